@@ -1,0 +1,1 @@
+"""Ground station: radar map, search patterns, min-max mTSP, relay repositioning, CLI."""

@@ -1,0 +1,1 @@
+"""JSBSim-backed autopilot shim speaking MAVLink, and the simulated world."""

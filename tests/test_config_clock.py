@@ -1,0 +1,45 @@
+import msgspec
+import pytest
+
+from albatross.clock import SimClock, WallClock
+from albatross.config import ConfigError, decode_toml
+
+
+class Inner(msgspec.Struct, forbid_unknown_fields=True):
+    gain: float = 1.0
+
+
+class Outer(msgspec.Struct, forbid_unknown_fields=True):
+    name: str
+    inner: Inner = msgspec.field(default_factory=Inner)
+
+
+def test_decode_valid():
+    cfg = decode_toml('name = "fw1"\n[inner]\ngain = 2.5\n', Outer)
+    assert cfg.name == "fw1" and cfg.inner.gain == 2.5
+
+
+def test_unknown_key_is_named():
+    with pytest.raises(ConfigError, match="gian"):
+        decode_toml('name = "x"\n[inner]\ngian = 2.5\n', Outer, "v.toml")
+
+
+def test_wrong_type_names_key():
+    with pytest.raises(ConfigError, match="inner.gain"):
+        decode_toml('name = "x"\n[inner]\ngain = "fast"\n', Outer, "v.toml")
+
+
+def test_sim_clock_monotonic():
+    c = SimClock()
+    c.advance(0.5)
+    c.set(1.0)
+    assert c.now() == 1.0
+    with pytest.raises(ValueError):
+        c.set(0.2)
+
+
+def test_wall_clock_moves():
+    c = WallClock()
+    t = c.now()
+    c.sleep_until(t + 0.01)
+    assert c.now() >= t + 0.01
