@@ -1,0 +1,374 @@
+"""Wire protocol: typed, versioned, compact binary messages (docs/protocol.md).
+
+Every message is a ``msgspec.Struct`` encoded as a MessagePack *array* (field names
+are not sent). All share a header, in this order:
+
+==========  =========================================================
+``version`` protocol version, :data:`WIRE_VERSION`
+``kind``    message type (:class:`Kind`)
+``sender``  id of the originating agent (0..65535)
+``seq``     per-sender sequence number (duplicate suppression)
+``hops``    radio hops travelled so far (0 when first sent)
+``t``       origin time [s] of the sender's clock
+==========  =========================================================
+
+followed by the fields of the type. Decoding validates the version, the type and
+every field's type and range (and cross-field rules such as equal list lengths);
+:func:`decode` logs one line and returns ``None`` for a bad message, it never
+raises. :func:`decode_strict` raises :class:`WireError` instead.
+
+Key expressions (Zenoh) are ``albatross/v1/<topic>/<sender>``; see :func:`key_for`.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+from typing import Annotated, ClassVar, TypeAlias
+
+import msgspec
+
+__all__ = [
+    "WIRE_VERSION",
+    "KEY_PREFIX",
+    "BROADCAST",
+    "Kind",
+    "Role",
+    "Mode",
+    "CommandCode",
+    "Message",
+    "State",
+    "RangeSet",
+    "PositionEstimate",
+    "Detection",
+    "Plan",
+    "Command",
+    "RelayReposition",
+    "AnyMessage",
+    "WireError",
+    "encode",
+    "decode",
+    "decode_strict",
+    "key_for",
+    "topic_of",
+    "parse_key",
+    "SeqCounter",
+    "TOPICS",
+]
+
+log = logging.getLogger(__name__)
+
+#: Protocol version carried by every message; a receiver drops any other.
+WIRE_VERSION = 1
+#: Root of every key expression.
+KEY_PREFIX = f"albatross/v{WIRE_VERSION}"
+#: ``target`` value addressing every agent.
+BROADCAST = 0xFFFF
+
+# Field types with their admissible ranges; msgspec checks them while decoding.
+# A bounded float also rejects NaN and +-inf.
+AgentId = Annotated[int, msgspec.Meta(ge=0, le=0xFFFF)]
+Seq = Annotated[int, msgspec.Meta(ge=0, le=0xFFFFFFFF)]
+Hops = Annotated[int, msgspec.Meta(ge=0, le=255)]
+Time = Annotated[float, msgspec.Meta(ge=0.0, le=1.0e7)]
+Coord = Annotated[float, msgspec.Meta(ge=-1.0e6, le=1.0e6)]
+Speed = Annotated[float, msgspec.Meta(ge=-300.0, le=300.0)]
+Range = Annotated[float, msgspec.Meta(ge=0.0, le=1.0e5)]
+Std = Annotated[float, msgspec.Meta(ge=0.0, le=1.0e5)]
+Var = Annotated[float, msgspec.Meta(ge=0.0, le=1.0e10)]
+CovOff = Annotated[float, msgspec.Meta(ge=-1.0e10, le=1.0e10)]
+Unit = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
+Small = Annotated[int, msgspec.Meta(ge=0, le=255)]
+Param = Annotated[float, msgspec.Meta(ge=-1.0e7, le=1.0e7)]
+Waypoint = tuple[Coord, Coord, Coord]
+
+
+class Kind(enum.IntEnum):
+    """Message type numbers (never reuse a number)."""
+
+    STATE = 1
+    RANGE_SET = 2
+    POSITION_ESTIMATE = 3
+    DETECTION = 4
+    PLAN = 5
+    COMMAND = 6
+    RELAY_REPOSITION = 7
+
+
+class Role(enum.IntEnum):
+    BASE = 0
+    ANCHOR = 1
+    RELAY = 2
+    FIXED_WING = 3
+
+
+class Mode(enum.IntEnum):
+    IDLE = 0
+    TAKEOFF = 1
+    SEARCH = 2
+    TRANSIT = 3
+    LOITER = 4
+    RETURN = 5
+    LANDED = 6
+    FAILSAFE = 7
+
+
+class CommandCode(enum.IntEnum):
+    ARM = 1
+    DISARM = 2
+    START_SEARCH = 3
+    STOP = 4
+    RETURN = 5
+    #: Ask the relays to move to configuration ``params[0]`` (0 or 1, one per half).
+    REQUEST_RELAY_CONFIG = 6
+    #: Target confirmed at ``params[0:2]`` (x, y): the search ends.
+    TARGET_CONFIRMED = 7
+
+
+class WireError(ValueError):
+    """A received message is malformed, of an unknown type or another version."""
+
+
+class Message(
+    msgspec.Struct, array_like=True, frozen=True, kw_only=True, forbid_unknown_fields=True
+):
+    """Common header; not sent on its own (see the module docstring)."""
+
+    KIND: ClassVar[int] = 0
+    TOPIC: ClassVar[str] = ""
+
+    version: int = WIRE_VERSION
+    kind: int = 0
+    sender: AgentId
+    seq: Seq
+    hops: Hops = 0
+    t: Time = 0.0
+
+    def __post_init__(self) -> None:
+        if self.kind != self.KIND:
+            raise ValueError(f"kind {self.kind} does not match {type(self).__name__}")
+
+    def forwarded(self) -> Message:
+        """This message with its hop count incremented, for a relay to re-send."""
+        return msgspec.structs.replace(self, hops=self.hops + 1)
+
+
+class State(Message, kw_only=True):
+    """Heartbeat and state of an agent, sent at ~1 Hz (supervision, relay map)."""
+
+    KIND: ClassVar[int] = Kind.STATE
+    TOPIC: ClassVar[str] = "state"
+    kind: int = Kind.STATE
+    role: Small
+    mode: Small = Mode.IDLE
+    armed: bool = False
+    x: Coord = 0.0
+    y: Coord = 0.0
+    z: Coord = 0.0
+    vx: Speed = 0.0
+    vy: Speed = 0.0
+    vz: Speed = 0.0
+    pos_std: Std = 0.0
+    battery: Unit = 1.0
+
+
+class RangeSet(Message, kw_only=True):
+    """Ranges measured by ``sender`` to ``peers`` at time ``t`` (1 Hz tick).
+
+    ``z`` is the sender's altitude (barometer), so a receiver can project slant
+    ranges to the horizontal plane. ``stds`` is the ranging standard deviation per
+    range, or empty when the receiver should assume its default model.
+    """
+
+    KIND: ClassVar[int] = Kind.RANGE_SET
+    TOPIC: ClassVar[str] = "ranges"
+    kind: int = Kind.RANGE_SET
+    z: Coord = 0.0
+    peers: Annotated[list[AgentId], msgspec.Meta(max_length=128)] = []
+    ranges: Annotated[list[Range], msgspec.Meta(max_length=128)] = []
+    stds: Annotated[list[Std], msgspec.Meta(max_length=128)] = []
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if len(self.peers) != len(self.ranges):
+            raise ValueError("peers and ranges differ in length")
+        if self.stds and len(self.stds) != len(self.ranges):
+            raise ValueError("stds and ranges differ in length")
+        if self.sender in self.peers:
+            raise ValueError("a range from the sender to itself")
+
+
+class PositionEstimate(Message, kw_only=True):
+    """Horizontal position estimate of ``agent`` with its 2x2 covariance [m^2].
+
+    ``tier`` is the anchor tier the agent can serve as (1 known exactly, 2 and 3
+    hovering relays localized from lower tiers, 0 not an anchor).
+    """
+
+    KIND: ClassVar[int] = Kind.POSITION_ESTIMATE
+    TOPIC: ClassVar[str] = "estimate"
+    kind: int = Kind.POSITION_ESTIMATE
+    agent: AgentId
+    tier: Annotated[int, msgspec.Meta(ge=0, le=3)] = 0
+    x: Coord
+    y: Coord
+    z: Coord = 0.0
+    cov_xx: Var
+    cov_xy: CovOff = 0.0
+    cov_yy: Var
+
+
+class Detection(Message, kw_only=True):
+    """A vessel seen by the sender's camera, placed in the world frame."""
+
+    KIND: ClassVar[int] = Kind.DETECTION
+    TOPIC: ClassVar[str] = "detection"
+    kind: int = Kind.DETECTION
+    vessel: Annotated[int, msgspec.Meta(ge=0, le=6)]  # 0..6 = types A..G
+    confidence: Unit
+    x: Coord
+    y: Coord
+    std: Std = 0.0
+
+
+class Plan(Message, kw_only=True):
+    """A path for ``target`` (waypoints x, y, z in the local ENU frame)."""
+
+    KIND: ClassVar[int] = Kind.PLAN
+    TOPIC: ClassVar[str] = "plan"
+    kind: int = Kind.PLAN
+    target: AgentId
+    plan_id: Seq
+    half: Annotated[int, msgspec.Meta(ge=0, le=1)] = 0
+    speed: Annotated[float, msgspec.Meta(ge=0.0, le=100.0)] = 25.0
+    waypoints: Annotated[list[Waypoint], msgspec.Meta(max_length=1024)] = []
+
+
+class Command(Message, kw_only=True):
+    """A command to ``target`` (or :data:`BROADCAST`)."""
+
+    KIND: ClassVar[int] = Kind.COMMAND
+    TOPIC: ClassVar[str] = "cmd"
+    kind: int = Kind.COMMAND
+    target: AgentId
+    code: Annotated[int, msgspec.Meta(ge=1, le=255)]
+    params: Annotated[list[Param], msgspec.Meta(max_length=8)] = []
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.code not in CommandCode._value2member_map_:
+            raise ValueError(f"unknown command code {self.code}")
+
+
+class RelayReposition(Message, kw_only=True):
+    """Move relay ``target`` to (x, y, z) as part of relay configuration ``config``."""
+
+    KIND: ClassVar[int] = Kind.RELAY_REPOSITION
+    TOPIC: ClassVar[str] = "relay"
+    kind: int = Kind.RELAY_REPOSITION
+    target: AgentId
+    config: Annotated[int, msgspec.Meta(ge=0, le=255)] = 0
+    x: Coord
+    y: Coord
+    z: Coord
+
+
+AnyMessage: TypeAlias = (
+    State | RangeSet | PositionEstimate | Detection | Plan | Command | RelayReposition
+)
+
+_TYPES: dict[int, type[Message]] = {
+    cls.KIND: cls
+    for cls in (State, RangeSet, PositionEstimate, Detection, Plan, Command, RelayReposition)
+}
+#: Topic name of each message type, as used in key expressions.
+TOPICS: dict[str, type[Message]] = {cls.TOPIC: cls for cls in _TYPES.values()}
+_DECODERS = {k: msgspec.msgpack.Decoder(cls) for k, cls in _TYPES.items()}
+_ENCODER = msgspec.msgpack.Encoder()
+
+
+class _Header(msgspec.Struct, array_like=True):
+    # Decoded first, alone: extra trailing fields are ignored, so a message of
+    # another version or type is identified before its body is interpreted.
+    version: int
+    kind: int
+
+
+_HEADER = msgspec.msgpack.Decoder(_Header)
+_MAX_SIZE = 64 * 1024
+
+
+def encode(msg: Message) -> bytes:
+    """Encode a message to bytes (MessagePack array)."""
+    return _ENCODER.encode(msg)
+
+
+def decode_strict(data: bytes, key: str | None = None) -> AnyMessage:
+    """Decode and validate ``data``; raise :class:`WireError` if it is bad.
+
+    When ``key`` is given it must be the message's own key expression
+    (topic of its type, sender id), so a message published on the wrong key is
+    rejected too.
+    """
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise WireError(f"payload is {type(data).__name__}, not bytes")
+    if len(data) > _MAX_SIZE:
+        raise WireError(f"payload of {len(data)} bytes exceeds {_MAX_SIZE}")
+    try:
+        head = _HEADER.decode(data)
+    except msgspec.DecodeError as exc:
+        raise WireError(f"bad header: {exc}") from None
+    if head.version != WIRE_VERSION:
+        raise WireError(f"version {head.version}, expected {WIRE_VERSION}")
+    dec = _DECODERS.get(head.kind)
+    if dec is None:
+        raise WireError(f"unknown message kind {head.kind}")
+    try:
+        msg = dec.decode(data)
+    except msgspec.DecodeError as exc:
+        raise WireError(f"bad {_TYPES[head.kind].__name__}: {exc}") from None
+    if key is not None:
+        topic, sender = parse_key(key)
+        if topic != msg.TOPIC or sender != msg.sender:
+            raise WireError(f"{type(msg).__name__} from {msg.sender} on key {key}")
+    return msg  # type: ignore[return-value]
+
+
+def decode(data: bytes, key: str | None = None) -> AnyMessage | None:
+    """Decode and validate ``data``; on any error log one line and return ``None``."""
+    try:
+        return decode_strict(data, key)
+    except WireError as exc:
+        log.warning("dropped message on %s: %s", key or "?", exc)
+        return None
+
+
+def topic_of(msg: Message | type[Message]) -> str:
+    return msg.TOPIC
+
+
+def key_for(msg: Message) -> str:
+    """Key expression of a message: ``albatross/v1/<topic>/<sender>``."""
+    return f"{KEY_PREFIX}/{msg.TOPIC}/{msg.sender}"
+
+
+def parse_key(key: str) -> tuple[str, int]:
+    """Split ``albatross/v1/<topic>/<sender>`` into (topic, sender); WireError if bad."""
+    parts = key.split("/")
+    if len(parts) != 4 or "/".join(parts[:2]) != KEY_PREFIX or parts[2] not in TOPICS:
+        raise WireError(f"not a message key: {key!r}")
+    if not parts[3].isdigit():
+        raise WireError(f"bad sender id in key {key!r}")
+    return parts[2], int(parts[3])
+
+
+class SeqCounter:
+    """Per-sender sequence numbers, wrapping at 2**32."""
+
+    def __init__(self, start: int = 0) -> None:
+        self._next = start & 0xFFFFFFFF
+
+    def __call__(self) -> int:
+        s = self._next
+        self._next = (s + 1) & 0xFFFFFFFF
+        return s
