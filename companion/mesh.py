@@ -1,0 +1,195 @@
+"""Relay mesh: multi-hop flooding with duplicate suppression and a hop limit.
+
+Paper section II-B: every radio delivery is a single hop, so quadrotor relays
+forward what they hear until the fixed-wings reach the base station.
+
+:class:`MeshRouter` is the pure decision logic (no I/O): for each received message
+it says whether to hand it to the application and whether, and as what, to
+re-send it. :class:`MeshNode` is the thin adapter joining a router to a
+:class:`~companion.bus.Bus` and the typed wire layer.
+
+Hop count
+---------
+``msg.hops`` counts the relays that have re-sent a message: 0 as originated, so a
+message received with ``hops = h`` has travelled ``h + 1`` radio hops. A router
+re-sends a message only while its copy can still arrive within ``hop_limit``
+radio hops, i.e. iff ``h + 2 <= hop_limit``.
+
+Duplicate suppression
+---------------------
+A message is identified by ``(sender, seq)``. A router remembers the last
+``memory`` identities it has seen (its own originated messages included) in LRU
+order; a message seen before is neither delivered nor forwarded again.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import OrderedDict
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+import msgspec
+
+from companion import wire
+from companion.bus import Bus, Subscription, send, subscribe_messages
+
+__all__ = ["MeshRouter", "MeshNode", "RouteDecision", "MeshStats"]
+
+log = logging.getLogger(__name__)
+
+M = TypeVar("M", bound=wire.Message)
+
+
+@dataclass(frozen=True)
+class RouteDecision:
+    """What to do with one received message."""
+
+    deliver: bool
+    forward: wire.Message | None = None
+    reason: str = ""
+
+
+@dataclass
+class MeshStats:
+    received: int = 0
+    delivered: int = 0
+    duplicates: int = 0
+    own_echoes: int = 0
+    forwarded: int = 0
+    hop_limited: int = 0
+    originated: int = 0
+    by_hops: dict[int, int] = field(default_factory=dict)
+
+
+class MeshRouter:
+    """Pure flooding router of one agent.
+
+    Parameters
+    ----------
+    node_id : int
+        This agent's id.
+    relay : bool
+        Whether this agent re-sends what it hears (relays, possibly anchors);
+        fixed-wings and the base station only originate and consume.
+    hop_limit : int
+        Maximum number of radio hops a message may travel (>= 1).
+    memory : int
+        Number of ``(sender, seq)`` identities remembered for duplicate suppression.
+    """
+
+    def __init__(self, node_id: int, *, relay: bool, hop_limit: int = 8, memory: int = 4096):
+        if hop_limit < 1:
+            raise ValueError("hop_limit must be at least 1")
+        if memory < 1:
+            raise ValueError("memory must be at least 1")
+        self.node_id = node_id
+        self.relay = relay
+        self.hop_limit = hop_limit
+        self.memory = memory
+        self._seen: OrderedDict[tuple[int, int], None] = OrderedDict()
+        self.stats = MeshStats()
+
+    def _remember(self, ident: tuple[int, int]) -> bool:
+        """Record ``ident``; return False if it was already known."""
+        if ident in self._seen:
+            self._seen.move_to_end(ident)
+            return False
+        self._seen[ident] = None
+        if len(self._seen) > self.memory:
+            self._seen.popitem(last=False)
+        return True
+
+    def originate(self, msg: wire.Message) -> None:
+        """Note a message this agent sends itself (its echoes are then ignored)."""
+        self._remember((msg.sender, msg.seq))
+        self.stats.originated += 1
+
+    def on_receive(self, msg: wire.Message) -> RouteDecision:
+        """Decide about a received, already validated message."""
+        self.stats.received += 1
+        if msg.sender == self.node_id:
+            self.stats.own_echoes += 1
+            return RouteDecision(False, None, "own message")
+        if not self._remember((msg.sender, msg.seq)):
+            self.stats.duplicates += 1
+            return RouteDecision(False, None, "duplicate")
+        self.stats.delivered += 1
+        self.stats.by_hops[msg.hops + 1] = self.stats.by_hops.get(msg.hops + 1, 0) + 1
+        if not self.relay:
+            return RouteDecision(True, None, "")
+        if getattr(msg, "target", None) == self.node_id:
+            return RouteDecision(True, None, "addressed to this agent")
+        if msg.hops + 2 > self.hop_limit:
+            self.stats.hop_limited += 1
+            return RouteDecision(True, None, "hop limit")
+        self.stats.forwarded += 1
+        return RouteDecision(True, msg.forwarded(), "")
+
+
+class MeshNode:
+    """An agent on the mesh: a :class:`MeshRouter` joined to a bus.
+
+    Received messages are validated (bad ones logged and dropped by the wire
+    layer), deduplicated, handed to the handlers registered with :meth:`on`, and
+    forwarded if this agent is a relay. Everything happens inside :meth:`poll`.
+
+    Examples
+    --------
+    >>> from companion.bus import MemoryHub
+    >>> hub = MemoryHub()
+    >>> gs = MeshNode(hub.connect(0), MeshRouter(0, relay=False))
+    >>> fw = MeshNode(hub.connect(11), MeshRouter(11, relay=False))
+    >>> got = []
+    >>> gs.on(wire.State, got.append)
+    >>> fw.send(fw.make(wire.State, t=1.0, role=wire.Role.FIXED_WING))
+    >>> _ = hub.poll_all()
+    >>> got[0].sender, got[0].seq
+    (11, 0)
+    """
+
+    def __init__(self, bus: Bus, router: MeshRouter):
+        if bus.node_id != router.node_id:
+            raise ValueError("bus and router belong to different agents")
+        self.bus = bus
+        self.router = router
+        self.node_id = router.node_id
+        self._seq = wire.SeqCounter()
+        self._handlers: list[tuple[type[wire.Message] | None, Callable[[Any], None]]] = []
+        self._sub: Subscription = subscribe_messages(bus, self._on_message)
+        self.bytes_sent = 0
+
+    def make(self, cls: type[M], *, t: float, **fields: Any) -> M:
+        """A new message of type ``cls`` from this agent with the next sequence number."""
+        return cls(sender=self.node_id, seq=self._seq(), t=t, **fields)
+
+    def send(self, msg: wire.Message) -> None:
+        """Originate ``msg`` (its ``sender`` must be this agent)."""
+        if msg.sender != self.node_id:
+            raise ValueError(f"agent {self.node_id} cannot originate a message of {msg.sender}")
+        if msg.hops != 0:
+            msg = msgspec.structs.replace(msg, hops=0)
+        self.router.originate(msg)
+        self.bytes_sent += send(self.bus, msg)
+
+    def on(self, cls: type[M] | None, handler: Callable[[M], None]) -> None:
+        """Call ``handler(msg)`` for each delivered message of type ``cls`` (None: all)."""
+        self._handlers.append((cls, handler))
+
+    def _on_message(self, msg: wire.AnyMessage) -> None:
+        decision = self.router.on_receive(msg)
+        if decision.forward is not None:
+            self.bytes_sent += send(self.bus, decision.forward)
+        if decision.deliver:
+            for cls, handler in self._handlers:
+                if cls is None or isinstance(msg, cls):
+                    handler(msg)
+
+    def poll(self) -> int:
+        """Process everything received so far; returns the number of samples."""
+        return self.bus.poll()
+
+    def close(self) -> None:
+        self._sub.close()
+        self.bus.close()

@@ -1,0 +1,147 @@
+"""Relay mesh over the simulated radio: three hops reach the base exactly once."""
+
+import math
+
+import numpy as np
+import pytest
+
+from albatross.clock import SimClock
+from companion import wire
+from companion.bus import MemoryHub
+from companion.mesh import MeshNode, MeshRouter
+from sitl.channel import ChannelParams, expected_drop_probability
+from sitl.radio import RadioBus
+
+BASE, R1, R2, FW = 0, 1, 2, 11
+CHAIN = {BASE: (0.0, 0.0, 0.0), R1: (400.0, 0.0, 30.0), R2: (800.0, 0.0, 30.0),
+         FW: (1200.0, 0.0, 30.0)}
+
+
+def make_chain(params, seed=1, hop_limit=8):
+    hub = MemoryHub()
+    clock = SimClock()
+    nodes = {}
+    for i in CHAIN:
+        bus = RadioBus(hub.connect(i), lambda: CHAIN, clock, seed, params)
+        nodes[i] = MeshNode(bus, MeshRouter(i, relay=i in (R1, R2), hop_limit=hop_limit))
+    return hub, clock, nodes
+
+
+def test_router_rules():
+    r = MeshRouter(5, relay=True, hop_limit=3)
+    m = wire.State(sender=1, seq=7, role=wire.Role.FIXED_WING)
+    d = r.on_receive(m)
+    assert d.deliver and d.forward is not None and d.forward.hops == 1
+    assert r.on_receive(m) == r.on_receive(m.forwarded()) and not r.on_receive(m).deliver
+    assert r.stats.duplicates == 3
+    # Received after 2 radio hops: one more would make 3 = hop_limit, allowed.
+    assert r.on_receive(wire.State(sender=1, seq=8, hops=1, role=1)).forward is not None
+    # Received after 3 radio hops: no further copy.
+    d = r.on_receive(wire.State(sender=1, seq=9, hops=2, role=1))
+    assert d.deliver and d.forward is None and r.stats.hop_limited == 1
+    # Own echo.
+    own = wire.State(sender=5, seq=0, role=2)
+    r.originate(own)
+    assert not r.on_receive(own).deliver
+    # Non-relays deliver, never forward.
+    leaf = MeshRouter(9, relay=False)
+    assert leaf.on_receive(m).forward is None
+    # Bounded memory: the oldest identity is forgotten.
+    small = MeshRouter(9, relay=False, memory=2)
+    for s in range(3):
+        small.on_receive(wire.State(sender=1, seq=s, role=1))
+    assert small.on_receive(wire.State(sender=1, seq=0, role=1)).deliver
+    with pytest.raises(ValueError):
+        MeshRouter(1, relay=True, hop_limit=0)
+
+
+def test_three_hops_exactly_once_lossless():
+    hub, clock, nodes = make_chain(ChannelParams(loss=False))
+    got = {i: [] for i in CHAIN}
+    for i, n in nodes.items():
+        n.on(wire.State, got[i].append)
+    msg = nodes[FW].make(wire.State, t=0.0, role=wire.Role.FIXED_WING, x=1200.0)
+    nodes[FW].send(msg)
+    hub.poll_all()
+    assert len(got[BASE]) == 1
+    assert got[BASE][0].hops == 2  # re-sent by R2 then R1: three radio hops
+    assert msgspec_equal_but_hops(got[BASE][0], msg)
+    assert len(got[R1]) == 1 and len(got[R2]) == 1 and got[FW] == []
+    # The relays heard each other's copies and dropped them as duplicates.
+    assert nodes[R2].router.stats.duplicates == 1 and nodes[R1].router.stats.duplicates == 0
+    # Direct link base <-> fixed-wing is out of range: nothing but the relay copy arrived.
+    assert nodes[BASE].router.stats.received == 1
+    # And the way back: a command from the base reaches the fixed-wing once.
+    nodes[BASE].send(nodes[BASE].make(wire.Command, t=0.0, target=FW,
+                                      code=wire.CommandCode.START_SEARCH))
+    got_cmd = []
+    nodes[FW].on(wire.Command, got_cmd.append)
+    hub.poll_all()
+    assert len(got_cmd) == 1 and got_cmd[0].hops == 2
+
+
+def msgspec_equal_but_hops(a, b):
+    import msgspec
+
+    return msgspec.structs.replace(a, hops=0) == msgspec.structs.replace(b, hops=0)
+
+
+def test_hop_limit_stops_the_flood():
+    hub, _, nodes = make_chain(ChannelParams(loss=False), hop_limit=2)
+    got = []
+    nodes[BASE].on(None, got.append)
+    nodes[FW].send(nodes[FW].make(wire.State, t=0.0, role=3))
+    hub.poll_all()
+    assert got == [] and nodes[R1].router.stats.delivered == 1  # R1 got it after 2 hops
+
+
+def run_seeded(seed, n=400):
+    hub, clock, nodes = make_chain(ChannelParams(), seed=seed)
+    got = []
+    nodes[BASE].on(wire.State, got.append)
+    size = 0
+    for k in range(n):
+        clock.set(float(k))
+        m = nodes[FW].make(wire.State, t=float(k), role=3, x=1200.0)
+        size = len(wire.encode(m))
+        nodes[FW].send(m)
+        hub.poll_all()
+    return got, size, nodes
+
+
+def test_three_hops_real_channel_seeded():
+    n = 400
+    got, size, nodes = run_seeded(seed=7, n=n)
+    seqs = [m.seq for m in got]
+    assert len(seqs) == len(set(seqs))  # never twice
+    assert all(m.hops == 2 for m in got)
+    # Each hop is one independent draw at 400 m: P(arrive) = (1 - p)^3.
+    p = expected_drop_probability(400.0, size)
+    p_arrive = (1 - p) ** 3
+    tol = 4 * math.sqrt(p_arrive * (1 - p_arrive) / n)
+    assert abs(len(got) / n - p_arrive) < tol
+    assert 0 < len(got) < n
+    # Repeatable from the seed; another seed gives another realisation.
+    again, _, _ = run_seeded(seed=7, n=n)
+    assert [m.seq for m in again] == seqs
+    other, _, _ = run_seeded(seed=8, n=n)
+    assert [m.seq for m in other] != seqs
+
+
+def test_radio_bus_respects_range_and_positions():
+    hub = MemoryHub()
+    clock = SimClock()
+    pos = {1: np.zeros(3), 2: np.array([499.0, 0, 0]), 3: np.array([501.0, 0, 0])}
+    buses = {i: RadioBus(hub.connect(i), lambda: pos, clock, 0, ChannelParams(loss=False))
+             for i in pos}
+    got = {i: [] for i in pos}
+    for i, b in buses.items():
+        b.subscribe("k/*", lambda k, p, i=i: got[i].append(p))
+    buses[1].publish("k/1", b"hello")
+    hub.poll_all()
+    assert got == {1: [], 2: [b"hello"], 3: []}
+    assert buses[1].stats.out_of_range == 1
+    pos[3] = np.array([100.0, 0, 0])  # moved into range: truth at send time counts
+    buses[1].publish("k/1", b"again")
+    hub.poll_all()
+    assert got[3] == [b"again"]
