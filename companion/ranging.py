@@ -1,0 +1,360 @@
+"""RF ranging: the interface the companion reads ranges from, a hardware backend,
+and the book of ranges an agent knows (its own and those heard over the mesh).
+
+* :class:`RangeSource` -- anything with ``read(t) -> list[RangeMeasurement]``: the
+  measurements that arrived since the last call, stamped with the caller's time.
+  The SITL backend is :class:`sitl.ranging.SimRanging`; the hardware one is
+  :class:`LineRangingSource`.
+* :class:`LineRangingSource` parses the ASCII line protocol of a ranging radio
+  from a byte transport (serial port or UDP), validating every line.
+* :class:`RangeBook` keeps the latest range of every pair and builds the distance
+  matrix the localization solves (:mod:`companion.localization`); it also turns
+  an agent's own measurements into the :class:`~companion.wire.RangeSet` it shares.
+
+Line protocol of the ranging radio
+----------------------------------
+One measurement per line, NMEA style, ASCII, ``\\n`` or ``\\r\\n`` terminated::
+
+    $RNG,<device_ms>,<peer_id>,<range_m>[,<std_m>]*<CS>
+
+``device_ms`` a non-negative integer (the radio's own clock, used only to reject
+repeats), ``peer_id`` 0..65535, ``range_m`` a decimal in [0, max_range_m],
+``std_m`` optional, positive; ``CS`` two hex digits, the XOR of every byte between
+``$`` and ``*``. A line that breaks any rule is logged (one line) and dropped;
+bytes that never end a line are discarded after 256 bytes.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import socket
+from collections.abc import Iterable, Sequence
+from typing import Protocol, runtime_checkable
+from urllib.parse import parse_qs, urlparse
+
+import msgspec
+import numpy as np
+from numpy.typing import NDArray
+
+from companion import wire
+
+__all__ = [
+    "RangeMeasurement",
+    "RangeSource",
+    "ByteTransport",
+    "LineRangingSource",
+    "UdpTransport",
+    "SerialTransport",
+    "open_ranging",
+    "nmea_checksum",
+    "format_line",
+    "RangeBook",
+]
+
+log = logging.getLogger(__name__)
+
+
+class RangeMeasurement(msgspec.Struct, frozen=True):
+    """One range between agents ``a`` and ``b`` measured at time ``t``.
+
+    ``range_m`` is the slant distance between the two antennas; ``std_m`` its
+    standard deviation (0: unknown, use the model default).
+    """
+
+    t: float
+    a: int
+    b: int
+    range_m: float
+    std_m: float = 0.0
+
+
+@runtime_checkable
+class RangeSource(Protocol):
+    """Where a companion gets its own range measurements from."""
+
+    def read(self, t: float) -> list[RangeMeasurement]:
+        """Measurements that arrived since the last call (non-blocking)."""
+        ...
+
+
+@runtime_checkable
+class ByteTransport(Protocol):
+    """Non-blocking byte source: ``read()`` returns what is available (maybe b"")."""
+
+    def read(self) -> bytes: ...
+
+    def close(self) -> None: ...
+
+
+def nmea_checksum(body: bytes) -> int:
+    """XOR of all bytes of ``body`` (the text between ``$`` and ``*``)."""
+    cs = 0
+    for ch in body:
+        cs ^= ch
+    return cs
+
+
+def format_line(device_ms: int, peer: int, range_m: float, std_m: float | None = None) -> bytes:
+    """One protocol line (what a ranging radio sends), for tests and simulators."""
+    body = f"RNG,{device_ms},{peer},{range_m:.3f}"
+    if std_m is not None:
+        body += f",{std_m:.3f}"
+    return f"${body}*{nmea_checksum(body.encode()):02X}\r\n".encode()
+
+
+class LineRangingSource:
+    """Hardware ranging backend: parses the line protocol from a byte transport.
+
+    Parameters
+    ----------
+    transport : ByteTransport
+        Serial port, UDP socket, or a fake byte stream in tests.
+    local_id : int
+        Agent id of the radio's own vehicle (``a`` of every measurement).
+    max_range_m : float
+        Ranges above this are rejected as invalid.
+    max_line : int
+        Longest accepted line in bytes.
+    """
+
+    def __init__(
+        self,
+        transport: ByteTransport,
+        local_id: int,
+        *,
+        max_range_m: float = 5000.0,
+        max_line: int = 256,
+    ):
+        self.transport = transport
+        self.local_id = local_id
+        self.max_range_m = max_range_m
+        self.max_line = max_line
+        self._buf = b""
+        self._last_ms: dict[int, int] = {}
+        self.n_ok = 0
+        self.n_bad = 0
+
+    def _reject(self, line: bytes, why: str) -> None:
+        self.n_bad += 1
+        log.warning("dropped ranging line %r: %s", line[:80], why)
+
+    def parse_line(self, line: bytes, t: float) -> RangeMeasurement | None:
+        """Validate one line (without its terminator); None (logged) if bad."""
+        line = line.strip(b"\r\n ")
+        if not line:
+            return None
+        if not line.startswith(b"$") or len(line) < 4 or line[-3:-2] != b"*":
+            self._reject(line, "not a $...*CS line")
+            return None
+        body, cs_txt = line[1:-3], line[-2:]
+        try:
+            cs = int(cs_txt, 16)
+        except ValueError:
+            self._reject(line, "checksum is not hex")
+            return None
+        if cs != nmea_checksum(body):
+            self._reject(line, f"checksum {cs:02X} != {nmea_checksum(body):02X}")
+            return None
+        try:
+            fields = body.decode("ascii").split(",")
+        except UnicodeDecodeError:
+            self._reject(line, "not ASCII")
+            return None
+        if fields[0] != "RNG":
+            self._reject(line, f"unknown sentence {fields[0]!r}")
+            return None
+        if len(fields) not in (4, 5):
+            self._reject(line, f"{len(fields) - 1} fields, expected 3 or 4")
+            return None
+        try:
+            dev_ms, peer = int(fields[1]), int(fields[2])
+            rng_m = float(fields[3])
+            std = float(fields[4]) if len(fields) == 5 else 0.0
+        except ValueError as exc:
+            self._reject(line, f"bad number: {exc}")
+            return None
+        if dev_ms < 0:
+            self._reject(line, "negative device time")
+            return None
+        if not 0 <= peer <= 0xFFFF or peer == self.local_id:
+            self._reject(line, f"bad peer id {peer}")
+            return None
+        if not (math.isfinite(rng_m) and 0.0 <= rng_m <= self.max_range_m):
+            self._reject(line, f"range {rng_m} outside [0, {self.max_range_m}]")
+            return None
+        if not (math.isfinite(std) and 0.0 <= std <= self.max_range_m):
+            self._reject(line, f"bad std {std}")
+            return None
+        last = self._last_ms.get(peer)
+        if last is not None and dev_ms <= last:
+            self._reject(line, f"device time {dev_ms} not after {last} (repeat)")
+            return None
+        self._last_ms[peer] = dev_ms
+        self.n_ok += 1
+        return RangeMeasurement(t, self.local_id, peer, rng_m, std)
+
+    def feed(self, data: bytes, t: float) -> list[RangeMeasurement]:
+        """Parse the complete lines in ``data`` (plus what was buffered)."""
+        self._buf += data
+        out: list[RangeMeasurement] = []
+        *lines, self._buf = self._buf.split(b"\n")
+        for line in lines:
+            if len(line) > self.max_line:
+                self._reject(line, "line too long")
+                continue
+            m = self.parse_line(line, t)
+            if m is not None:
+                out.append(m)
+        if len(self._buf) > self.max_line:
+            self._reject(self._buf, "no line end")
+            self._buf = b""
+        return out
+
+    def read(self, t: float) -> list[RangeMeasurement]:
+        out: list[RangeMeasurement] = []
+        while True:
+            try:
+                data = self.transport.read()
+            except OSError as exc:
+                log.warning("ranging transport error: %s", exc)
+                break
+            if not data:
+                break
+            out.extend(self.feed(data, t))
+        return out
+
+    def close(self) -> None:
+        self.transport.close()
+
+
+class UdpTransport:
+    """Datagrams from a ranging radio's UDP output, non-blocking."""
+
+    def __init__(self, host: str, port: int):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((host, port))
+        self.sock.setblocking(False)
+
+    @property
+    def address(self) -> tuple[str, int]:
+        return self.sock.getsockname()
+
+    def read(self) -> bytes:
+        try:
+            return self.sock.recv(65536)
+        except BlockingIOError:
+            return b""
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class SerialTransport:
+    """A serial port (needs the ``pyserial`` package), non-blocking reads."""
+
+    def __init__(self, device: str, baud: int = 115200):
+        try:
+            import serial  # type: ignore[import-not-found]
+        except ImportError:
+            raise RuntimeError("serial ranging needs the 'pyserial' package") from None
+        self.port = serial.Serial(device, baud, timeout=0)
+
+    def read(self) -> bytes:
+        return self.port.read(self.port.in_waiting or 1)
+
+    def close(self) -> None:
+        self.port.close()
+
+
+def open_ranging(url: str, local_id: int, **kw: float) -> LineRangingSource:
+    """Open a hardware ranging radio: ``udp://HOST:PORT`` or ``serial:///dev/X?baud=N``."""
+    u = urlparse(url)
+    if u.scheme == "udp":
+        if u.hostname is None or u.port is None:
+            raise ValueError(f"ranging url {url!r} needs udp://HOST:PORT")
+        return LineRangingSource(UdpTransport(u.hostname, u.port), local_id, **kw)  # type: ignore[arg-type]
+    if u.scheme == "serial":
+        baud = int(parse_qs(u.query).get("baud", ["115200"])[0])
+        return LineRangingSource(SerialTransport(u.path, baud), local_id, **kw)  # type: ignore[arg-type]
+    raise ValueError(f"unknown ranging url {url!r}: use udp://HOST:PORT or serial:///dev/..")
+
+
+class RangeBook:
+    """Latest range of every pair of agents, from own measurements and the mesh.
+
+    Parameters
+    ----------
+    max_age_s : float
+        Ranges older than this are left out of the matrix (pair treated missing).
+    rel_std : float
+        Range standard deviation as a fraction of the range, when none is given.
+    min_std_m : float
+        Floor of the range standard deviation.
+    """
+
+    def __init__(self, max_age_s: float = 3.0, rel_std: float = 0.01, min_std_m: float = 0.3):
+        self.max_age_s = max_age_s
+        self.rel_std = rel_std
+        self.min_std_m = min_std_m
+        self._r: dict[tuple[int, int], RangeMeasurement] = {}
+        self.altitudes: dict[int, tuple[float, float]] = {}  # id -> (t, z)
+
+    def add(self, m: RangeMeasurement) -> None:
+        if m.a == m.b:
+            return
+        key = (m.a, m.b) if m.a < m.b else (m.b, m.a)
+        old = self._r.get(key)
+        if old is None or m.t >= old.t:
+            self._r[key] = m
+
+    def add_many(self, ms: Iterable[RangeMeasurement]) -> None:
+        for m in ms:
+            self.add(m)
+
+    def set_altitude(self, agent: int, z: float, t: float) -> None:
+        old = self.altitudes.get(agent)
+        if old is None or t >= old[0]:
+            self.altitudes[agent] = (t, z)
+
+    def add_range_set(self, msg: wire.RangeSet) -> None:
+        """Take in a RangeSet heard over the mesh (and the sender's altitude)."""
+        self.set_altitude(msg.sender, msg.z, msg.t)
+        for k, (peer, r) in enumerate(zip(msg.peers, msg.ranges, strict=True)):
+            std = msg.stds[k] if msg.stds else 0.0
+            self.add(RangeMeasurement(msg.t, msg.sender, peer, r, std))
+
+    def own_range_set(
+        self, sender: int, seq: int, t: float, z: float, since: float
+    ) -> wire.RangeSet:
+        """The RangeSet to share: ``sender``'s ranges measured at or after ``since``."""
+        peers, ranges, stds = [], [], []
+        for (i, j), m in sorted(self._r.items()):
+            if sender in (i, j) and m.t >= since and (m.a == sender or m.b == sender):
+                peers.append(j if i == sender else i)
+                ranges.append(m.range_m)
+                stds.append(self._std(m))
+        return wire.RangeSet(sender=sender, seq=seq, t=t, z=z, peers=peers, ranges=ranges,
+                             stds=stds)
+
+    def _std(self, m: RangeMeasurement) -> float:
+        return m.std_m if m.std_m > 0 else max(self.min_std_m, self.rel_std * m.range_m)
+
+    def matrix(
+        self, ids: Sequence[int], t: float
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Slant-range matrix ``D`` and std matrix ``S`` over ``ids`` (NaN: missing)."""
+        idx = {a: k for k, a in enumerate(ids)}
+        n = len(ids)
+        D = np.full((n, n), np.nan)
+        S = np.full((n, n), np.nan)
+        np.fill_diagonal(D, 0.0)
+        for (i, j), m in self._r.items():
+            if i in idx and j in idx and t - m.t <= self.max_age_s:
+                a, b = idx[i], idx[j]
+                D[a, b] = D[b, a] = m.range_m
+                S[a, b] = S[b, a] = self._std(m)
+        return D, S
+
+    def altitude_vector(self, ids: Sequence[int], default: float = 0.0) -> NDArray[np.float64]:
+        return np.array([self.altitudes.get(a, (0.0, default))[1] for a in ids], dtype=float)
