@@ -1,0 +1,225 @@
+"""`albatross detector train|eval|footprint`: reproduce, evaluate and characterise the detector.
+
+These are ground tools, not the flight path: they render synthetic frames, so they import the
+SITL renderer lazily inside the commands (the flight code in ``companion/`` never imports
+``sitl``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+from companion.detector import CLASS_NAMES, FOOTPRINT_FILE, WEIGHTS_FILE, Detector
+from companion.detector_train import TrainConfig, evaluate, plot_confusion, train
+
+__all__ = ["register", "run"]
+
+DEFAULT_CONF = 0.3
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``detector`` subcommand with ``train``, ``eval`` and ``footprint``."""
+    p = subparsers.add_parser("detector", help="train, evaluate and characterise the vessel "
+                              "detector")
+    sub = p.add_subparsers(dest="detector_command", metavar="ACTION")
+    sub.required = True
+
+    t = sub.add_parser("train", help="reproduce the shipped weights (renders the data first)",
+                       description="Render (or reuse) a YOLO dataset from the shipped training "
+                       "styles and train the detector from scratch on the CPU.")
+    t.add_argument("--data", type=Path, default=None,
+                   help="existing YOLO dataset (default: render one into runs/)")
+    t.add_argument("--n", type=int, default=8000, help="frames to render (default 8000)")
+    t.add_argument("--data-seed", type=int, default=1, help="dataset seed (default 1)")
+    t.add_argument("--iters", type=int, default=TrainConfig.iters,
+                   help=f"training iterations (default {TrainConfig.iters})")
+    t.add_argument("--batch", type=int, default=TrainConfig.batch, help="crops per iteration")
+    t.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    t.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
+    t.add_argument("--out", type=Path, default=WEIGHTS_FILE,
+                   help=f"weights file (default {WEIGHTS_FILE})")
+    t.add_argument("--log", type=Path, default=None, help="also append the loss log here")
+    t.add_argument("--json", action="store_true", help="end with one JSON summary line")
+
+    e = sub.add_parser("eval", help="evaluate on a freshly rendered, seeded test set",
+                       description="Render N seeded test frames, run the detector and print "
+                       "per-class precision/recall, the 8x8 confusion matrix (7 types + "
+                       "background) and mAP@0.5; write the confusion matrix as a PNG.")
+    e.add_argument("--n", type=int, default=2000, help="test frames (default 2000)")
+    e.add_argument("--seed", type=int, default=12345, help="test-set seed (default 12345)")
+    e.add_argument("--style", type=Path, nargs="+", default=None,
+                   help="style TOML file(s) (default: the shipped training styles)")
+    e.add_argument("--weights", type=Path, default=None, help="weights (default: shipped)")
+    e.add_argument("--conf", type=float, default=DEFAULT_CONF,
+                   help=f"operating score for P/R and confusion (default {DEFAULT_CONF})")
+    e.add_argument("--png", type=Path, default=Path("runs/detector_confusion.png"),
+                   help="confusion-matrix PNG (default runs/detector_confusion.png)")
+    e.add_argument("--json", action="store_true", help="end with one JSON line of the metrics")
+
+    f = sub.add_parser("footprint", help="measure P(detect target) vs ground position",
+                       description="Render the target at a grid of ground positions relative "
+                       "to an aircraft in level flight, estimate the single-frame probability "
+                       "of detection per cell, save the map as a PNG and the effective "
+                       "footprint (largest track-centred rectangle with P >= --p-min) as TOML.")
+    f.add_argument("--height", type=float, default=100.0, help="flight height [m] (100)")
+    f.add_argument("--k", type=int, default=4, help="renders per grid cell (default 4)")
+    f.add_argument("--step", type=float, default=25.0, help="grid step [m] (default 25)")
+    f.add_argument("--p-min", type=float, default=0.9, help="P(detect) inside the footprint")
+    f.add_argument("--seed", type=int, default=777, help="seed (default 777)")
+    f.add_argument("--weights", type=Path, default=None, help="weights (default: shipped)")
+    f.add_argument("--conf", type=float, default=DEFAULT_CONF, help="operating score")
+    f.add_argument("--png", type=Path, default=Path("runs/detector_footprint.png"),
+                   help="map PNG (default runs/detector_footprint.png)")
+    f.add_argument("--out", type=Path, default=FOOTPRINT_FILE,
+                   help=f"footprint TOML (default {FOOTPRINT_FILE})")
+    f.add_argument("--json", action="store_true", help="end with one JSON line")
+    p.set_defaults(func=run)
+
+
+def _progress(quiet: bool) -> Progress:
+    return Progress("[progress.description]{task.description}", BarColumn(),
+                    MofNCompleteColumn(), TimeRemainingColumn(), transient=quiet,
+                    console=None if not quiet else None)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Dispatch to train / eval / footprint."""
+    return {"train": _train, "eval": _eval, "footprint": _footprint}[args.detector_command](args)
+
+
+def _train(args: argparse.Namespace) -> int:
+    from sitl.dataset import write_yolo_dataset
+    from sitl.renderer import shipped_styles
+
+    data = args.data
+    if data is None:
+        data = Path("runs") / f"detector_data_n{args.n}_s{args.data_seed}"
+        if not (data / "data.yaml").exists():
+            with _progress(args.json) as prog:
+                task = prog.add_task("rendering", total=args.n)
+                write_yolo_dataset(data, args.n, shipped_styles(), args.data_seed, workers=2,
+                                   progress=lambda k: prog.update(task, completed=k))
+    cfg = TrainConfig(iters=args.iters, batch=args.batch, seed=args.seed, threads=args.threads)
+    logf = open(args.log, "a") if args.log else None  # noqa: SIM115 - closed below
+
+    def log(line: str) -> None:
+        if logf:
+            logf.write(line + "\n")
+            logf.flush()
+
+    with _progress(args.json) as prog:
+        task = prog.add_task("training", total=cfg.iters)
+        res = train(data, args.out, cfg, log=log,
+                    progress=lambda k: prog.update(task, completed=k),
+                    checkpoint=Path(str(args.out) + ".ckpt"))
+    if logf:
+        logf.close()
+    res = {"weights": str(args.out), "data": str(data), **res}
+    print(json.dumps(res) if args.json else
+          f"trained {cfg.iters} iterations in {res['train_s'] / 60:.1f} min on "
+          f"{res['images']} images: loss {res['loss_first']:.3f} -> {res['loss_last']:.3f}; "
+          f"weights in {args.out}")
+    return 0
+
+
+def _frames(n: int, seed: int, styles: list):
+    from sitl.dataset import frame
+
+    for i in range(n):
+        _, res = frame(i, seed, styles)
+        boxes = np.array([[a.x0, a.y0, a.x1, a.y1] for a in res.annotations]).reshape(-1, 4)
+        yield res.image, boxes, [a.class_id for a in res.annotations]
+
+
+def _eval(args: argparse.Namespace) -> int:
+    import torch
+
+    from sitl.renderer import load_style, shipped_styles
+
+    torch.set_num_threads(2)
+    styles = [load_style(s) for s in args.style] if args.style else shipped_styles()
+    det = Detector(args.weights, score_thr=0.01)
+    with _progress(args.json) as prog:
+        task = prog.add_task("evaluating", total=args.n)
+        res = evaluate(det.detect, _frames(args.n, args.seed, styles), args.conf,
+                       progress=lambda k: prog.update(task, completed=k))
+    args.png.parent.mkdir(parents=True, exist_ok=True)
+    plot_confusion(res["confusion"], args.png,
+                   f"{args.n} frames, seed {args.seed}, {', '.join(s.name for s in styles)}")
+    out = sys.stdout
+    print(f"styles: {', '.join(s.name for s in styles)}; frames {args.n}; seed {args.seed}; "
+          f"operating score {args.conf}", file=out)
+    print(f"{'type':<5}{'n_gt':>7}{'precision':>11}{'recall':>9}{'AP@0.5':>9}", file=out)
+    for c in CLASS_NAMES:
+        r = res["per_class"][c]
+        print(f"{c:<5}{r['n_gt']:>7}{r['precision']:>11.3f}{r['recall']:>9.3f}"
+              f"{r['ap50']:>9.3f}", file=out)
+    print("confusion (rows predicted, columns true; bg = background):", file=out)
+    labels = list(CLASS_NAMES) + ["bg"]
+    print("      " + "".join(f"{x:>6}" for x in labels), file=out)
+    for i, row in enumerate(res["confusion"]):
+        print(f"{labels[i]:>6}" + "".join(f"{v:>6}" for v in row), file=out)
+    print(f"mAP@0.5 {res['map50']:.4f}; latency {res['latency_ms']:.1f} ms/frame; "
+          f"confusion PNG {args.png}", file=out)
+    if args.json:
+        summary = {
+            "map50": res["map50"],
+            "precision": {c: res["per_class"][c]["precision"] for c in CLASS_NAMES},
+            "recall": {c: res["per_class"][c]["recall"] for c in CLASS_NAMES},
+            "ap50": {c: res["per_class"][c]["ap50"] for c in CLASS_NAMES},
+            "n_gt": {c: res["per_class"][c]["n_gt"] for c in CLASS_NAMES},
+            "confusion": res["confusion"], "latency_ms": res["latency_ms"],
+            "frames": args.n, "seed": args.seed, "conf": args.conf,
+            "styles": [s.name for s in styles], "png": str(args.png),
+        }
+        print(json.dumps(_finite(summary)))
+    return 0
+
+
+def _finite(x):
+    """NaN (a class absent from the test set) -> null, so the line is strict JSON."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_finite(v) for v in x]
+    return x
+
+
+def _footprint(args: argparse.Namespace) -> int:
+    import torch
+
+    from companion.detector_train import effective_footprint, plot_footprint, write_footprint
+    from sitl.dataset import measure_pd
+
+    torch.set_num_threads(2)
+    det = Detector(args.weights, score_thr=args.conf)
+    xs = np.arange(-250.0, 250.0 + 1e-6, args.step)
+    ys = np.arange(50.0, 650.0 + 1e-6, args.step)
+    with _progress(args.json) as prog:
+        task = prog.add_task("rendering grid", total=len(xs) * len(ys) * args.k)
+        pd = measure_pd(det.detect, xs, ys, args.height, args.k, args.seed,
+                        progress=lambda k: prog.update(task, completed=k))
+    fp = effective_footprint(xs, ys, pd, args.p_min, args.height)
+    args.png.parent.mkdir(parents=True, exist_ok=True)
+    plot_footprint(xs, ys, pd, fp, args.png)
+    write_footprint(fp, args.out)
+    msg = (f"effective footprint at {args.height:.0f} m: {fp.width_m:.0f} m wide x "
+           f"{fp.length_m:.0f} m long, from {fp.near_m:.0f} m ahead (P >= {args.p_min}); "
+           f"map {args.png}; written to {args.out}")
+    print(msg)
+    if args.json:
+        print(json.dumps(_finite({"width_m": fp.width_m, "length_m": fp.length_m,
+                                  "near_m": fp.near_m,
+                          "p_min": fp.p_min, "height_m": fp.height_m, "png": str(args.png),
+                          "mean_pd_inside": fp.mean_pd_inside,
+                          "out": str(args.out)})))
+    return 0 if math.isfinite(fp.width_m) else 1

@@ -1,0 +1,1 @@
+"""Package data: camera configuration."""

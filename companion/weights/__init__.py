@@ -1,0 +1,1 @@
+"""Shipped detector weights and the measured detection footprint."""
