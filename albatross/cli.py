@@ -15,6 +15,8 @@ from albatross import __version__
 
 #: Modules that each add one or more subcommands via ``register(subparsers)``.
 COMMAND_MODULES: tuple[str, ...] = (
+    "sitl.commands",
+    "companion.commands",
     "sitl.commands_dataset",
     "companion.commands_detector",
 )

@@ -1,0 +1,184 @@
+"""Horizontal state estimation: the paper's linear Kalman filter (§II-A, eq. 1–7).
+
+State χ = [x ẋ ẍ y ẏ ÿ]ᵀ (ENU metres), constant-acceleration model
+χ_{k+1} = F_k χ_k + ω_k with F_k = blockdiag(C_k, C_k),
+
+    C_k = [[1, ΔT, ΔT²/2],
+           [0, 1,  ΔT    ],
+           [0, 0,  1     ]],
+
+and H = I₆: a position fix (from relative localization) brings the position, the
+velocity derived from consecutive fixes and the IMU acceleration; between fixes the
+filter dead-reckons on the IMU acceleration alone (the ẍ, ÿ rows of H). R comes from
+the fix's own covariance. The IMU specific force is rotated to the world frame with the
+autopilot's attitude, gravity removed, and low-pass filtered before use.
+
+Altitude is separate: a complementary filter on barometric altitude and vertical
+acceleration (:class:`AltitudeFilter`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.common import Q_discrete_white_noise
+from filterpy.kalman import KalmanFilter
+
+__all__ = [
+    "PositionFix",
+    "body_to_enu",
+    "world_acceleration",
+    "LowPass",
+    "HorizontalKF",
+    "AltitudeFilter",
+]
+
+G = 9.80665
+
+
+@dataclass(frozen=True)
+class PositionFix:
+    """A horizontal position measurement with its covariance (from localization)."""
+
+    t: float
+    x: float
+    y: float
+    cov: tuple[tuple[float, float], tuple[float, float]]
+
+
+def body_to_enu(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Rotation matrix taking body FRD vectors to ENU (yaw clockwise from north)."""
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    # Body FRD → NED (z-y-x Euler angles), then NED → ENU.
+    r_nb = np.array(
+        [
+            [cp * cy, sr * sp * cy - cr * sy, cr * sp * cy + sr * sy],
+            [cp * sy, sr * sp * sy + cr * cy, cr * sp * sy - sr * cy],
+            [-sp, sr * cp, cr * cp],
+        ]
+    )
+    ned_to_enu = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+    return ned_to_enu @ r_nb
+
+
+def world_acceleration(f_body: np.ndarray, roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Kinematic acceleration in ENU from the accelerometer's specific force (FRD)."""
+    a = body_to_enu(roll, pitch, yaw) @ np.asarray(f_body, float)
+    a[2] -= G
+    return a
+
+
+@dataclass
+class LowPass:
+    """First-order low-pass y ← y + α (u − y), α = ΔT / (τ + ΔT)."""
+
+    tau: float
+    y: np.ndarray | None = None
+
+    def update(self, u: np.ndarray, dt: float) -> np.ndarray:
+        u = np.asarray(u, float)
+        if self.y is None:
+            self.y = u.copy()
+        else:
+            self.y = self.y + (dt / (self.tau + dt)) * (u - self.y)
+        return self.y
+
+
+class HorizontalKF:
+    """The paper's constant-acceleration LKF, on filterpy's ``KalmanFilter``."""
+
+    def __init__(
+        self,
+        x0: float,
+        y0: float,
+        vx0: float = 0.0,
+        vy0: float = 0.0,
+        pos_sigma0: float = 10.0,
+        vel_sigma0: float = 3.0,
+        jerk_psd: float = 0.5,
+        accel_sigma: float = 0.3,
+    ) -> None:
+        kf = KalmanFilter(dim_x=6, dim_z=6)
+        kf.x = np.array([x0, vx0, 0.0, y0, vy0, 0.0], float)
+        kf.P = np.diag([pos_sigma0**2, vel_sigma0**2, 1.0, pos_sigma0**2, vel_sigma0**2, 1.0])
+        kf.H = np.eye(6)
+        self.kf = kf
+        self.jerk_psd = jerk_psd
+        self.accel_sigma = accel_sigma
+        self._dt: float | None = None
+        self._H_acc = np.zeros((2, 6))
+        self._H_acc[0, 2] = self._H_acc[1, 5] = 1.0
+        self._R_acc = np.eye(2) * accel_sigma**2
+        self._last_fix: PositionFix | None = None
+
+    def predict(self, dt: float) -> None:
+        """Propagate by ΔT with F_k of eq. (2)–(3) and white-jerk process noise."""
+        if dt <= 0:
+            return
+        if dt != self._dt:
+            c = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+            self.kf.F = np.kron(np.eye(2), c)
+            self.kf.Q = Q_discrete_white_noise(dim=3, dt=dt, var=self.jerk_psd, block_size=2)
+            self._dt = dt
+        self.kf.predict()
+
+    def update_acceleration(self, a_xy: np.ndarray) -> None:
+        """Dead-reckoning update with the world-frame IMU acceleration (rows ẍ, ÿ of H)."""
+        self.kf.update(np.asarray(a_xy, float), R=self._R_acc, H=self._H_acc)
+
+    def update_fix(self, fix: PositionFix, a_xy: np.ndarray) -> None:
+        """Full update z = [x ẋ ẍ y ẏ ÿ] with velocity derived from the previous fix."""
+        kf, prev = self.kf, self._last_fix
+        cov = np.asarray(fix.cov, float)
+        if prev is not None and 0.2 < fix.t - prev.t < 5.0:
+            dt = fix.t - prev.t
+            vx, vy = (fix.x - prev.x) / dt, (fix.y - prev.y) / dt
+            var_v = (np.diag(cov) + np.diag(np.asarray(prev.cov, float))) / dt**2
+            z = np.array([fix.x, vx, a_xy[0], fix.y, vy, a_xy[1]])
+            r = np.diag([cov[0, 0], var_v[0], self.accel_sigma**2,
+                         cov[1, 1], var_v[1], self.accel_sigma**2])
+            r[0, 3] = r[3, 0] = cov[0, 1]
+            kf.update(z, R=r, H=np.eye(6))
+        else:
+            h = np.zeros((2, 6))
+            h[0, 0] = h[1, 3] = 1.0
+            kf.update(np.array([fix.x, fix.y]), R=cov, H=h)
+        self._last_fix = fix
+
+    @property
+    def position(self) -> tuple[float, float]:
+        return float(self.kf.x[0]), float(self.kf.x[3])
+
+    @property
+    def velocity(self) -> tuple[float, float]:
+        return float(self.kf.x[1]), float(self.kf.x[4])
+
+    @property
+    def position_cov(self) -> np.ndarray:
+        return self.kf.P[np.ix_([0, 3], [0, 3])].copy()
+
+
+@dataclass
+class AltitudeFilter:
+    """Second-order complementary filter of barometric altitude and vertical acceleration.
+
+    ĥ̇ ← ĥ̇ + ΔT (a_z + k₂ (h_baro − ĥ)),  ĥ ← ĥ + ΔT (ĥ̇ + k₁ (h_baro − ĥ)),
+    with k₁ = 2ω, k₂ = ω² (critically damped crossover at ω rad/s).
+    """
+
+    omega: float = 0.8
+    h: float | None = None
+    h_dot: float = 0.0
+
+    def update(self, h_baro: float, a_up: float, dt: float) -> float:
+        if self.h is None:
+            self.h = h_baro
+            return self.h
+        e = h_baro - self.h
+        self.h_dot += dt * (a_up + self.omega**2 * e)
+        self.h += dt * (self.h_dot + 2.0 * self.omega * e)
+        return self.h

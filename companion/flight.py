@@ -1,0 +1,206 @@
+"""The companion's per-step flight logic for a fixed-wing, and a hover holder for relays.
+
+:class:`FixedWingCompanion` is fed decoded MAVLink messages. Each time a new
+ATTITUDE + HIGHRES_IMU pair arrives (one autopilot step) it runs, in order: estimation
+(:mod:`companion.estimator`), the fillet path manager (:mod:`companion.pathmanager`),
+path following (:mod:`companion.pathfollow`) and the two PID loops plus the speed curve
+(:mod:`companion.control`), and answers with one SET_ATTITUDE_TARGET stamped with the
+step's ``time_boot_ms``. It reads no wall clock and nothing from the simulator.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import numpy as np
+
+from albatross.config import ConfigError, check_range, load_toml
+from companion.control import LateralController, LongitudinalController
+from companion.estimator import AltitudeFilter, HorizontalKF, LowPass, world_acceleration
+from companion.fixes import FixSource
+from companion.link import AutopilotLink
+from companion.pathfollow import follow_orbit, follow_straight_line
+from companion.pathmanager import FilletPathManager, Line
+from companion.vehicle import VehicleConfig
+
+__all__ = ["Mission", "MissionFile", "load_mission", "rectangle_mission", "StepRecord",
+           "FixedWingCompanion", "HoverCompanion"]
+
+
+@dataclass(frozen=True)
+class Mission:
+    """Waypoints (ENU x, y, altitude) to fly at ``speed``; ``laps`` circuits if closed."""
+
+    waypoints: tuple[tuple[float, float, float], ...]
+    closed: bool = False
+    laps: int = 1
+    speed: float = 25.0
+
+    @classmethod
+    def from_points(cls, points: Sequence[Sequence[float]], **kw: Any) -> Mission:
+        return cls(tuple((float(p[0]), float(p[1]), float(p[2])) for p in points), **kw)
+
+
+@dataclass(frozen=True)
+class StepRecord:
+    t: float
+    x: float
+    y: float
+    h: float
+    vx: float
+    vy: float
+    roll_c: float
+    pitch_c: float
+    thrust: float
+    segment: str
+    index: int
+    fix: bool
+
+
+class FixedWingCompanion:
+    def __init__(
+        self,
+        config: VehicleConfig,
+        link: AutopilotLink,
+        mission: Mission,
+        start: tuple[float, float, float],
+        fix_source: FixSource | None = None,
+    ) -> None:
+        self.config = config
+        self.link = link
+        self.mission = mission
+        self.fix_source = fix_source
+        x0, y0, heading0 = start
+        v0 = mission.speed
+        est = config.estimator
+        self.kf = HorizontalKF(x0, y0, v0 * math.sin(heading0), v0 * math.cos(heading0),
+                               pos_sigma0=5.0, jerk_psd=est.jerk_psd,
+                               accel_sigma=est.accel_sigma)
+        self.alt = AltitudeFilter(omega=est.baro_crossover_rad_s)
+        self.acc_lp = LowPass(est.accel_lowpass_tau_s)
+        lat, lon = config.lateral, config.longitudinal
+        self.lateral = LateralController(lat.kp, lat.ki, math.radians(lat.bank_limit_deg))
+        self.longitudinal = LongitudinalController(
+            lon.kp, lon.ki, lon.kd, math.radians(lon.pitch_limit_deg),
+            math.radians(lon.theta_trim_deg))
+        self.curve = config.speed_curve()
+        self.radius = config.turn_radius(mission.speed)
+        self.path = FilletPathManager(mission.waypoints, self.radius, mission.closed)
+        self.chi_inf = math.radians(config.path.chi_inf_deg)
+        self._att: Any = None
+        self._t_prev: float | None = None
+        self.t = 0.0
+        self.history: list[StepRecord] = []
+        self.steps = 0
+        #: Fixed propeller command instead of the speed curve (calibration trials).
+        self.thrust_override: float | None = None
+
+    @property
+    def finished(self) -> bool:
+        if self.mission.closed:
+            return self.path.laps >= self.mission.laps
+        return self.path.finished
+
+    def process(self, msgs: Sequence[Any]) -> None:
+        for m in msgs:
+            self.link.handle(m)
+            mtype = m.get_type()
+            if mtype == "ATTITUDE":
+                self._att = m
+            elif mtype == "HIGHRES_IMU" and self._att is not None:
+                if self._att.time_boot_ms == m.time_usec // 1000:
+                    self.step(self._att, m)
+
+    def step(self, att: Any, imu: Any) -> None:
+        t = att.time_boot_ms / 1000.0
+        dt = 0.04 if self._t_prev is None else max(t - self._t_prev, 1e-3)
+        self._t_prev = t
+        self.t = t
+        self.steps += 1
+        roll, pitch, yaw = att.roll, att.pitch, att.yaw
+        # Estimation.
+        a_w = world_acceleration(np.array([imu.xacc, imu.yacc, imu.zacc]), roll, pitch, yaw)
+        a_f = self.acc_lp.update(a_w, dt)
+        self.kf.predict(dt)
+        fix = self.fix_source.poll(t) if self.fix_source is not None else None
+        if fix is not None:
+            self.kf.update_fix(fix, a_f[:2])
+        else:
+            self.kf.update_acceleration(a_f[:2])
+        h = self.alt.update(imu.pressure_alt, float(a_w[2]), dt)
+        x, y = self.kf.position
+        # Guidance: course = heading (paper's no-wind simplification).
+        chi = yaw
+        seg = self.path.update(x, y)
+        g = self.config.path
+        if isinstance(seg, Line):
+            cmd = follow_straight_line(seg.r, seg.q, x, y, chi, self.chi_inf, g.k_path)
+        else:
+            cmd = follow_orbit(seg.c, seg.rho, seg.lam, x, y, chi, g.k_orbit, self.mission.speed)
+        roll_c = self.lateral.update(cmd.chi_c, chi, dt, cmd.phi_ff)
+        pitch_c = self.longitudinal.update(cmd.h_c, h, self.alt.h_dot, dt, roll)
+        n = 1.0 / max(math.cos(roll), 0.3)
+        if self.thrust_override is not None:
+            thrust = self.thrust_override
+        else:
+            thrust = (self.curve.command_for(self.mission.speed)
+                      + self.config.speed.k_turn * (n - 1))
+        self.link.send_attitude_target(att.time_boot_ms, roll_c, pitch_c, yaw, thrust)
+        self.link.service()
+        vx, vy = self.kf.velocity
+        state, index = self.path.segment_id()
+        self.history.append(StepRecord(t, x, y, h, vx, vy, roll_c, pitch_c, thrust, state,
+                                       index, fix is not None))
+
+
+class HoverCompanion:
+    """Relay/anchor companion of this slice: streams one position set-point every step."""
+
+    def __init__(self, link: AutopilotLink, target: tuple[float, float, float]) -> None:
+        self.link = link
+        self.target = target
+        self.t = 0.0
+        self.steps = 0
+
+    def process(self, msgs: Sequence[Any]) -> None:
+        for m in msgs:
+            self.link.handle(m)
+            if m.get_type() == "HIGHRES_IMU":
+                self.t = m.time_usec / 1e6
+                self.steps += 1
+                self.link.send_position_target(int(m.time_usec // 1000), *self.target)
+                self.link.service()
+
+
+class MissionFile(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    """TOML form of a :class:`Mission`."""
+
+    waypoints: list[tuple[float, float, float]]
+    speed: float = 25.0
+    closed: bool = False
+    laps: int = 1
+
+
+def load_mission(path: str | Path) -> Mission:
+    src = str(path)
+    mf = load_toml(path, MissionFile)
+    if len(mf.waypoints) < 2:
+        raise ConfigError(f"{src}: `waypoints` needs at least two points")
+    check_range(src, "speed", mf.speed, 10.0, 40.0)
+    check_range(src, "laps", mf.laps, 1, 1000)
+    return Mission.from_points(mf.waypoints, closed=mf.closed, laps=mf.laps, speed=mf.speed)
+
+
+def rectangle_mission(length: float = 2000.0, width: float = 300.0, altitude: float = 100.0,
+                      speed: float = 25.0, origin: tuple[float, float] = (0.0, 100.0),
+                      laps: int = 1) -> Mission:
+    """The slice's test pattern: a closed rectangle, first leg due north from ``origin``."""
+    x0, y0 = origin
+    pts = [(x0, y0, altitude), (x0, y0 + length, altitude), (x0 + width, y0 + length, altitude),
+           (x0 + width, y0, altitude)]
+    return Mission.from_points(pts, closed=True, laps=laps, speed=speed)
