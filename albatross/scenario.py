@@ -26,7 +26,6 @@ The default scenario (``albatross/scenarios/default.toml``) fixes the SPEC numbe
 from __future__ import annotations
 
 import math
-from importlib import resources
 from pathlib import Path
 
 import msgspec
@@ -300,7 +299,7 @@ def load_scenario(path: str | Path) -> Scenario:
 
 def default_scenario_path() -> Path:
     """Path of the scenario shipped in the package."""
-    return Path(str(resources.files("albatross") / "scenarios" / "default.toml"))
+    return Path(__file__).with_name("scenarios") / "default.toml"
 
 
 def default_scenario() -> Scenario:
