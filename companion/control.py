@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -69,10 +70,14 @@ class SpeedCurve:
     def speed(self, p: float) -> float:
         return float(np.polynomial.polynomial.polyval(p, self.coefficients))
 
+    @cached_property
+    def _table(self) -> tuple[np.ndarray, np.ndarray]:
+        ps = np.linspace(self.p_min, self.p_max, 201)
+        return ps, np.polynomial.polynomial.polyval(ps, self.coefficients)
+
     def command_for(self, speed: float) -> float:
         """Propeller command that gives ``speed`` (clamped to the fitted range)."""
-        ps = np.linspace(self.p_min, self.p_max, 201)
-        vs = np.polynomial.polynomial.polyval(ps, self.coefficients)
+        ps, vs = self._table
         return float(np.interp(speed, vs, ps))
 
     @classmethod

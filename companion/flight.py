@@ -118,7 +118,8 @@ class FixedWingCompanion:
 
     def step(self, att: Any, imu: Any) -> None:
         t = att.time_boot_ms / 1000.0
-        dt = 0.04 if self._t_prev is None else max(t - self._t_prev, 1e-3)
+        # Round to the µs so a steady stream keeps one ΔT (and one F_k, Q) for the filter.
+        dt = 0.04 if self._t_prev is None else max(round(t - self._t_prev, 6), 1e-3)
         self._t_prev = t
         self.t = t
         self.steps += 1
