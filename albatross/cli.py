@@ -15,6 +15,7 @@ from albatross import __version__
 
 #: Modules that each add one or more subcommands via ``register(subparsers)``.
 COMMAND_MODULES: tuple[str, ...] = (
+    "sitl.linkbudget",
     "sitl.commands",
     "companion.commands",
     "sitl.commands_dataset",
