@@ -183,6 +183,21 @@ class MavEndpoint:
     def send(self, msg: Any) -> None:
         self.mav.send(msg)
 
+    def send_batch(self, msgs: list[Any]) -> None:
+        """Send several messages as one write (one UDP datagram): fewer wake-ups per step."""
+        frames = []
+        for m in msgs:
+            frames.append(bytes(m.pack(self.mav)))
+            self.mav.seq = (self.mav.seq + 1) % 256
+        if not frames:
+            return
+        self.transport.write(b"".join(frames))
+        self.tx_count += len(frames)
+        if self.tlog is not None:
+            t = self._time()
+            for f in frames:
+                self.tlog.write(t, f)
+
     def poll(self) -> list[Any]:
         """Decode everything that has arrived; return the valid messages."""
         data = self.transport.recv()

@@ -115,8 +115,7 @@ def run_shim(
             break
         step_msgs = shim.outgoing(sum(ep.rx_errors for ep in endpoints))
         for ep in endpoints:
-            for msg in step_msgs:
-                ep.send(msg)
+            ep.send_batch(step_msgs)
         if mode == "lockstep":
             t_wait = wall.now()
             t_last_send = t_wait
@@ -143,10 +142,10 @@ def run_shim(
                     free_running = True
                     break
                 if now - t_last_send > resend_s:
+                    again = [m for m in step_msgs
+                             if m.get_type() in ("ATTITUDE", "HIGHRES_IMU", "HEARTBEAT")]
                     for ep in endpoints:
-                        for msg in step_msgs:
-                            if msg.get_type() in ("ATTITUDE", "HIGHRES_IMU", "HEARTBEAT"):
-                                ep.send(msg)
+                        ep.send_batch(again)
                     t_last_send = now
                 endpoints[0].transport.wait(0.02)
         else:
