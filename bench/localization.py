@@ -8,7 +8,10 @@ dropouts; the outlier case replaces 10 % of the measured ranges by gross errors
 (+10 % to +100 %, as multipath makes them).
 
 * ours: :class:`companion.localization.RelativeLocalizer` (weighted SMACOF, missing
-  pairs weighted 0, robust reweighting, warm start from the references).
+  pairs weighted 0, robust reweighting, warm start from the references, the
+  tiered references as prior terms, rigid alignment). Also shown: its
+  ``mode="relative"`` (SMACOF of the ranges alone then the rigid fit, the paper's
+  pipeline as printed) and the references alone (what is known without ranges).
 * sklearn: ``MDS(metric_mds=True, metric="precomputed")`` (the 1.9 spelling of
   ``MDS(metric=True, dissimilarity="precomputed")``) with its default single
   random start. It has no weights, so the missing entries are filled as its users
@@ -81,10 +84,14 @@ def scenario(rng: np.random.Generator, *, outliers: float, dropout: float = 0.1)
     return truth, D, z, refs
 
 
-def ours(D, z, refs):
-    loc = RelativeLocalizer()
+def ours(D, z, refs, mode="anchored"):
+    loc = RelativeLocalizer(mode=mode)
     res = loc.solve(list(range(len(D))), D, refs, z=z)
     return res.positions
+
+
+def references_only(D, z, refs):
+    return np.array([refs[k].xy for k in range(len(D))])
 
 
 def _sk_mds(warm):
@@ -136,6 +143,8 @@ def run(trials: int, seed: int) -> dict:
     cases["outliers"] = [scenario(rng, outliers=0.10) for _ in range(trials)]
     solvers = {
         "ours (weighted SMACOF)": lambda D, z, r: ours(D, z, r),
+        "ours, relative+align only": lambda D, z, r: ours(D, z, r, "relative"),
+        "references alone (no ranges)": references_only,
         "sklearn MDS, random init": lambda D, z, r: sklearn_solve(D, z, r, False),
         "sklearn MDS, our warm start": lambda D, z, r: sklearn_solve(D, z, r, True),
     }
