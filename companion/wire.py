@@ -284,7 +284,17 @@ _TYPES: dict[int, type[Message]] = {
 #: Topic name of each message type, as used in key expressions.
 TOPICS: dict[str, type[Message]] = {cls.TOPIC: cls for cls in _TYPES.values()}
 _DECODERS = {k: msgspec.msgpack.Decoder(cls) for k, cls in _TYPES.items()}
-_ENCODER = msgspec.msgpack.Encoder()
+
+
+def _enc_hook(obj: object) -> object:
+    # numpy scalars and arrays (e.g. a position from the solver) as plain numbers.
+    item = getattr(obj, "tolist", None)
+    if item is not None and type(obj).__module__ == "numpy":
+        return item()
+    raise NotImplementedError(f"cannot encode {type(obj).__name__}")
+
+
+_ENCODER = msgspec.msgpack.Encoder(enc_hook=_enc_hook)
 
 
 class _Header(msgspec.Struct, array_like=True):
@@ -298,9 +308,27 @@ _HEADER = msgspec.msgpack.Decoder(_Header)
 _MAX_SIZE = 64 * 1024
 
 
-def encode(msg: Message) -> bytes:
-    """Encode a message to bytes (MessagePack array)."""
-    return _ENCODER.encode(msg)
+def encode(msg: Message, *, validate: bool = True) -> bytes:
+    """Encode a message to bytes (MessagePack array).
+
+    numpy scalars and arrays in fields are accepted. With ``validate`` (default)
+    the bytes are decoded again with the receiver's rules, so a message a
+    receiver would drop (a value out of range, lists of different lengths) raises
+    :class:`WireError` here, at its source.
+    """
+    try:
+        data = _ENCODER.encode(msg)
+    except (TypeError, NotImplementedError) as exc:
+        raise WireError(f"cannot encode {type(msg).__name__}: {exc}") from None
+    if validate:
+        dec = _DECODERS.get(msg.KIND)
+        if dec is None:
+            raise WireError(f"{type(msg).__name__} is not a message type")
+        try:
+            dec.decode(data)
+        except msgspec.DecodeError as exc:
+            raise WireError(f"invalid {type(msg).__name__}: {exc}") from None
+    return data
 
 
 def decode_strict(data: bytes, key: str | None = None) -> AnyMessage:

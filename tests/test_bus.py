@@ -151,17 +151,24 @@ def test_real_zenoh_loopback_round_trip_and_bad_message(caplog):
         assert got[0] == m
         a.poll()
         assert own == []  # no local echo
-        bad = msgspec.msgpack.decode(encode(m))
-        bad[0] = 99
         caplog.clear()
+        expected = []
         with caplog.at_level(logging.WARNING, logger="companion.wire"):
-            a.publish(key_for(m), msgspec.msgpack.encode(bad))
+            for good in samples():  # a wrong version and a truncated copy on every topic
+                bad = msgspec.msgpack.decode(encode(good))
+                bad[0] = 99
+                a.publish(key_for(good), msgspec.msgpack.encode(bad))
+                a.publish(key_for(good), encode(good)[:-1])
+                expected += [f"dropped message on {key_for(good)}: version 99, expected 1",
+                             f"dropped message on {key_for(good)}: bad"]
             m2 = State(sender=1, seq=2, t=2.0, role=Role.RELAY)
             send(a, m2)
             assert _poll_until(b, lambda: got[-1] == m2)
-        assert [r.getMessage() for r in caplog.records] == [
-            "dropped message on albatross/v1/state/1: version 99, expected 1"
-        ]
+        logged = [r.getMessage() for r in caplog.records]
+        assert len(logged) == len(expected) == 2 * len(samples())
+        for line, want in zip(sorted(logged), sorted(expected), strict=True):
+            assert line.startswith(want)
+        assert got[-1] == m2 and all(x == m for x in got[:-1])  # only valid ones got through
     finally:
         a.close()
         b.close()

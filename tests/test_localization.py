@@ -254,3 +254,46 @@ def test_robust_smacof_returns_rejected_weights():
     assert W[0, 3] == 0.0 and (W[mask & (D != 400.0)] > 0).all()
     R, t = rigid_align(res.X, X)
     assert np.abs(res.X @ R.T + t - X).max() < 0.05
+
+
+def test_end_to_end_ranges_over_the_mesh():
+    """SITL ranging -> RangeSet over the radio mesh -> one fixed-wing's solve."""
+    from albatross.clock import SimClock
+    from companion import wire
+    from companion.bus import MemoryHub
+    from companion.mesh import MeshNode, MeshRouter
+    from companion.ranging import RangeBook
+    from sitl.channel import ChannelParams
+    from sitl.radio import RadioBus
+    from sitl.ranging import SimRanging
+
+    rng = np.random.default_rng(10)
+    X = fleet(rng)
+    X[14:] = [(-300.0, 700.0), (-600.0, 400.0), (-200.0, 1000.0)]  # inside the mesh
+    z = np.array([10.0] * 4 + [30.0] * 10 + [100.0] * 3)
+    truth = {k: np.array([*X[k], z[k]]) for k in range(17)}
+    clock = SimClock()
+    hub = MemoryHub()
+    world = SimRanging(lambda: truth, np.random.default_rng(11))
+    agents = {}
+    for k in range(17):
+        bus = RadioBus(hub.connect(k), lambda: truth, clock, 12, ChannelParams(loss=False))
+        node = MeshNode(bus, MeshRouter(k, relay=4 <= k < 14))
+        book = RangeBook()
+        node.on(wire.RangeSet, book.add_range_set)
+        agents[k] = (node, book, world.source(k))
+    me = 15
+    for step in range(3):
+        clock.set(float(step))
+        for k, (node, book, src) in agents.items():
+            book.add_many(src.read(clock.now()))
+            book.set_altitude(k, z[k], clock.now())
+            node.send(book.own_range_set(k, node._seq(), clock.now(), z[k], since=clock.now()))
+        hub.poll_all()
+    node, book, _ = agents[me]
+    D, S = book.matrix(range(17), clock.now())
+    assert np.isfinite(D).sum() > 17 + 2 * 60  # it heard far more than its own ranges
+    refs = field_refs(X, rng)
+    res = RelativeLocalizer().solve(range(17), D, refs, S=S, z=book.altitude_vector(range(17)))
+    assert np.linalg.norm(res.position(me) - X[me]) < 10.0
+    assert res.covariance(me)[0, 0] < 100.0

@@ -149,3 +149,18 @@ def test_constructor_checks_kind():
 def test_seq_counter_wraps():
     c = wire.SeqCounter(0xFFFFFFFF)
     assert [c(), c(), c()] == [0xFFFFFFFF, 0, 1]
+
+
+def test_encode_accepts_numpy_and_rejects_invalid_at_source():
+    import numpy as np
+
+    m = State(sender=3, seq=np.int64(4), role=Role.RELAY, x=np.float64(1.5), y=np.float32(2.0))
+    back = decode_strict(encode(m))
+    assert back.x == 1.5 and back.y == 2.0 and back.seq == 4
+    rs = RangeSet(sender=3, seq=1, peers=list(np.array([1, 2])), ranges=np.array([5.0, 6.0]))
+    assert decode_strict(encode(rs)).ranges == [5.0, 6.0]
+    with pytest.raises(WireError, match="invalid"):
+        encode(State(sender=3, seq=1, role=Role.RELAY, x=float("nan")))
+    with pytest.raises(ValueError):  # cross-field rules already hold at construction
+        RangeSet(sender=3, seq=1, peers=[1], ranges=[])
+    assert encode(State(sender=3, seq=1, role=Role.RELAY, x=float("nan")), validate=False)
