@@ -229,9 +229,12 @@ class ZenohBus(Bus):
         default peer config.
     node_id : int
         This node's agent id (for the message layer; Zenoh has its own ids).
+    queue_size : int
+        Samples kept per subscription between two polls; beyond it the oldest
+        are dropped.
     """
 
-    def __init__(self, config: Any = None, node_id: int = 0):
+    def __init__(self, config: Any = None, node_id: int = 0, queue_size: int = 4096):
         import zenoh
 
         self._zenoh = zenoh
@@ -248,6 +251,7 @@ class ZenohBus(Bus):
                 raise FileNotFoundError(f"zenoh config file not found: {path}")
             cfg = zenoh.Config.from_file(str(path))
         self.node_id = node_id
+        self.queue_size = queue_size
         self._session = zenoh.open(cfg)
         self._pubs: dict[str, Any] = {}
         self._subs: list[tuple[Subscription, Any]] = []
@@ -264,9 +268,11 @@ class ZenohBus(Bus):
         pub.put(bytes(payload))
 
     def subscribe(self, key_expr: str, callback: Callback) -> Subscription:
+        # A ring keeps the newest samples when a slow poller falls behind; a FIFO
+        # would block Zenoh's receive thread instead, stalling every subscriber.
         zsub = self._session.declare_subscriber(
             key_expr,
-            self._zenoh.handlers.FifoChannel(1024),
+            self._zenoh.handlers.RingChannel(self.queue_size),
             allowed_origin=self._zenoh.Locality.REMOTE,
         )
         sub = Subscription(key_expr, callback, lambda: None)

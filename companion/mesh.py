@@ -160,6 +160,10 @@ class MeshNode:
         self._sub: Subscription = subscribe_messages(bus, self._on_message)
         self.bytes_sent = 0
 
+    def next_seq(self) -> int:
+        """The next sequence number of this agent (for messages built by hand)."""
+        return self._seq()
+
     def make(self, cls: type[M], *, t: float, **fields: Any) -> M:
         """A new message of type ``cls`` from this agent with the next sequence number."""
         return cls(sender=self.node_id, seq=self._seq(), t=t, **fields)

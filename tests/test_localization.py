@@ -288,7 +288,8 @@ def test_end_to_end_ranges_over_the_mesh():
         for k, (node, book, src) in agents.items():
             book.add_many(src.read(clock.now()))
             book.set_altitude(k, z[k], clock.now())
-            node.send(book.own_range_set(k, node._seq(), clock.now(), z[k], since=clock.now()))
+            node.send(book.own_range_set(k, node.next_seq(), clock.now(), z[k],
+                                         since=clock.now()))
         hub.poll_all()
     node, book, _ = agents[me]
     D, S = book.matrix(range(17), clock.now())
