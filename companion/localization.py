@@ -73,6 +73,7 @@ __all__ = [
     "classical_mds",
     "complete_by_shortest_path",
     "fisher_covariance",
+    "anchor_tiers",
     "TIER_STD_M",
 ]
 
@@ -508,6 +509,28 @@ def fisher_covariance(
     C = np.linalg.inv(J4.reshape(n * dim, n * dim) + np.eye(n * dim) / big)
     cov = C.reshape(n, dim, n, dim)[ar, :, ar, :]
     return 0.5 * (cov + cov.transpose(0, 2, 1))
+
+
+def anchor_tiers(
+    ids: Sequence[int], D: ArrayLike, tier1: Sequence[int], hovering: Sequence[int]
+) -> dict[int, int]:
+    """Tier of each hovering agent from the range graph (paper section II-C).
+
+    Tier 1: the anchors of ``tier1``. A hovering agent (relay) with ranges to at
+    least two Tier 1 anchors is Tier 2; one with ranges to at least two agents of
+    Tier <= 2 is Tier 3. Others get no tier (absent from the result). ``D`` is
+    the range matrix over ``ids`` (NaN where missing).
+    """
+    D = np.asarray(D, dtype=float)
+    has = np.isfinite(D) & (D > 0)
+    idx = {a: k for k, a in enumerate(ids)}
+    tiers = {a: 1 for a in tier1 if a in idx}
+    for tier in (2, 3):
+        known = [idx[a] for a, t in tiers.items() if t < tier]
+        for a in hovering:
+            if a in idx and a not in tiers and has[idx[a], known].sum() >= 2:
+                tiers[a] = tier
+    return tiers
 
 
 # ---------------------------------------------------------------- the solver

@@ -298,3 +298,16 @@ def test_end_to_end_ranges_over_the_mesh():
     res = RelativeLocalizer().solve(range(17), D, refs, S=S, z=book.altitude_vector(range(17)))
     assert np.linalg.norm(res.position(me) - X[me]) < 10.0
     assert res.covariance(me)[0, 0] < 100.0
+
+
+def test_anchor_tiers_from_the_range_graph():
+    from companion.localization import anchor_tiers
+
+    X = fleet(np.random.default_rng(11))
+    X[13] = (-400.0, 1800.0)  # a relay beyond the anchors' 1200 m
+    D = dmat(X)
+    D[D > 1200.0] = np.nan
+    tiers = anchor_tiers(range(17), D, tier1=range(4), hovering=range(4, 14))
+    assert all(tiers[k] == 1 for k in range(4))
+    assert tiers[4] == 2 and tiers[13] == 3
+    assert not any(k in tiers for k in range(14, 17))  # fixed-wings are never anchors
