@@ -11,12 +11,9 @@ import sys
 from dataclasses import astuple, fields
 from pathlib import Path
 
-from albatross.clock import WallClock
-from companion.fixes import UdpFixSource
-from companion.flight import FixedWingCompanion, StepRecord, load_mission, rectangle_mission
-from companion.link import AutopilotLink
-from companion.mavio import MavEndpoint, TlogWriter, open_transport
-from companion.vehicle import DEFAULT_VEHICLE_CONFIG, load_vehicle_config
+from companion.vehicle import DEFAULT_VEHICLE_CONFIG
+
+# Heavy imports live inside run(): `albatross --help` must not load the flight stack.
 
 __all__ = ["register", "parse_host_port", "parse_start"]
 
@@ -67,6 +64,18 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from albatross.clock import WallClock
+    from companion.fixes import UdpFixSource
+    from companion.flight import (
+        FixedWingCompanion,
+        StepRecord,
+        load_mission,
+        rectangle_mission,
+    )
+    from companion.link import AutopilotLink
+    from companion.mavio import MavEndpoint, TlogWriter, open_transport
+    from companion.vehicle import load_vehicle_config
+
     vehicle = load_vehicle_config(args.vehicle_config)
     mission = load_mission(args.mission) if args.mission else rectangle_mission()
     clock = WallClock()

@@ -14,19 +14,15 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import msgspec
-import numpy as np
+from companion.commands import DEFAULT_VEHICLE_CONFIG, parse_host_port
 
-from albatross.config import load_toml
-from companion.commands import parse_host_port
-from companion.flight import Mission, load_mission, rectangle_mission
-from companion.mavio import MavEndpoint, TlogWriter, open_transport
-from companion.vehicle import (
-    DEFAULT_VEHICLE_CONFIG,
-    load_vehicle_config,
-    save_vehicle_config,
-)
+if TYPE_CHECKING:
+    from companion.flight import Mission
+
+# Heavy imports (JSBSim, the flight stack, numpy) live inside the run functions so that
+# `albatross --help` and the other commands start quickly.
 
 __all__ = ["register"]
 
@@ -79,6 +75,10 @@ def _register_sitl(sub: argparse._SubParsersAction) -> None:
 
 
 def _shim_config(args: argparse.Namespace):
+    import msgspec
+
+    from albatross.config import load_toml
+    from companion.vehicle import load_vehicle_config
     from sitl.fixedwing import FixedWingInit
     from sitl.multirotor import MultirotorConfig
     from sitl.shim import ShimConfig
@@ -100,6 +100,9 @@ def _shim_config(args: argparse.Namespace):
 
 
 def _run_sitl(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from companion.mavio import MavEndpoint, TlogWriter, open_transport
     from sitl.runner import run_shim
     from sitl.shim import AutopilotShim, TruthLog
     from sitl.truthfix import NoisyTruthFixes, TruthFixSender
@@ -174,10 +177,13 @@ def _register_calibrate(sub: argparse._SubParsersAction) -> None:
 
 
 def _run_calibrate(args: argparse.Namespace) -> int:
+    import msgspec
+    import numpy as np
     from rich.console import Console
     from rich.progress import Progress
     from rich.table import Table
 
+    from companion.vehicle import load_vehicle_config, save_vehicle_config
     from sitl.flights import calibrate_speed_curve
 
     if not (0.0 < args.min < args.max <= 1.0):
@@ -252,9 +258,12 @@ def _write_mission(mission: Mission, path: Path) -> None:
 
 
 def _run_fly(args: argparse.Namespace) -> int:
+    import numpy as np
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+    from companion.flight import load_mission, rectangle_mission
+    from companion.vehicle import load_vehicle_config
     from sitl.evaluate import evaluate_track
     from sitl.flights import _mission_duration
     from sitl.plot import plot_ground_track
