@@ -22,6 +22,7 @@ from companion.detector_train import TrainConfig, evaluate, plot_confusion, trai
 __all__ = ["register", "run"]
 
 DEFAULT_CONF = 0.3
+_DEF = TrainConfig()
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -38,9 +39,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="existing YOLO dataset (default: render one into runs/)")
     t.add_argument("--n", type=int, default=8000, help="frames to render (default 8000)")
     t.add_argument("--data-seed", type=int, default=1, help="dataset seed (default 1)")
-    t.add_argument("--iters", type=int, default=TrainConfig.iters,
-                   help=f"training iterations (default {TrainConfig.iters})")
-    t.add_argument("--batch", type=int, default=TrainConfig.batch, help="crops per iteration")
+    t.add_argument("--iters", type=int, default=_DEF.iters,
+                   help=f"training iterations (default {_DEF.iters})")
+    t.add_argument("--batch", type=int, default=_DEF.batch, help="crops per iteration")
     t.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
     t.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
     t.add_argument("--out", type=Path, default=WEIGHTS_FILE,

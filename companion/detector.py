@@ -1,7 +1,7 @@
 """Compact single-stage vessel detector (CenterNet-style, anchor-free) and its inference.
 
 Network (:class:`VesselNet`): a plain conv-BN-ReLU backbone to stride 32, a small feature pyramid
-back up to stride 4, and three 1×1 heads at stride 4: a per-class centre heatmap (7 classes A-G,
+back up to stride 8, and three 1×1 heads at stride 8: a per-class centre heatmap (7 classes A-G,
 sigmoid), the box size (log w, log h in input pixels) and the sub-cell centre offset. It is fully
 convolutional: trained on crops, run on whole frames. A frame is padded at the bottom/right to a
 multiple of 32; nothing is resized, so small far vessels keep every pixel.
@@ -42,7 +42,7 @@ __all__ = [
 ]
 
 CLASS_NAMES: tuple[str, ...] = ("A", "B", "C", "D", "E", "F", "G")
-STRIDE = 4
+STRIDE = 8
 WEIGHTS_FILE = Path(__file__).with_name("weights") / "detector.pt"
 FOOTPRINT_FILE = Path(__file__).with_name("weights") / "footprint.toml"
 
@@ -90,7 +90,7 @@ class _Res(nn.Module):
 
 class VesselNet(nn.Module):
     """The detector network. ``forward(x)`` with x (N, 3, H, W), H and W multiples of 32,
-    values in [0, 1] RGB, returns (heatmap logits (N, 7, H/4, W/4), size (N, 2, ...),
+    values in [0, 1] RGB, returns (heatmap logits (N, 7, H/8, W/8), size (N, 2, ...),
     offset (N, 2, ...))."""
 
     def __init__(self, n_classes: int = 7, width: int = 1) -> None:
@@ -105,26 +105,22 @@ class VesselNet(nn.Module):
         self.l5 = nn.Conv2d(c5, f, 1)
         self.l4 = nn.Conv2d(c4, f, 1)
         self.l3 = nn.Conv2d(c3, f, 1)
-        self.l2 = nn.Conv2d(c2, f, 1)
         self.m4 = _cbr(f, f)
         self.m3 = _cbr(f, f)
-        self.m2 = _cbr(f, 48)
-        self.head = _cbr(48, 48)
-        self.hm = nn.Conv2d(48, n_classes, 1)
-        self.wh = nn.Conv2d(48, 2, 1)
-        self.off = nn.Conv2d(48, 2, 1)
+        self.head = _cbr(f, f)
+        self.hm = nn.Conv2d(f, n_classes, 1)
+        self.wh = nn.Conv2d(f, 2, 1)
+        self.off = nn.Conv2d(f, 2, 1)
         nn.init.constant_(self.hm.bias, -4.6)  # prior ~1 % so the focal loss starts sane
         nn.init.constant_(self.wh.bias, math.log(12.0))
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        x2 = self.s2(self.stem(x))
-        x3 = self.s3(x2)
+        x3 = self.s3(self.s2(self.stem(x)))
         x4 = self.s4(x3)
         x5 = self.s5(x4)
         p = self.l5(x5)
         p = self.m4(self.l4(x4) + F.interpolate(p, scale_factor=2.0, mode="nearest"))
         p = self.m3(self.l3(x3) + F.interpolate(p, scale_factor=2.0, mode="nearest"))
-        p = self.m2(self.l2(x2) + F.interpolate(p, scale_factor=2.0, mode="nearest"))
         h = self.head(p)
         return self.hm(h), self.wh(h), self.off(h)
 

@@ -53,10 +53,10 @@ NC = len(CLASS_NAMES)
 class TrainConfig(msgspec.Struct, forbid_unknown_fields=True):
     """Hyper-parameters of a training run (the shipped weights used the defaults)."""
 
-    iters: int = 4000
-    batch: int = 16
-    crop_w: int = 384
-    crop_h: int = 256
+    iters: int = 2500
+    batch: int = 12
+    crop_w: int = 256
+    crop_h: int = 192
     lr: float = 2e-3
     weight_decay: float = 1e-4
     warmup: int = 200
@@ -89,7 +89,7 @@ def make_targets(boxes: np.ndarray, classes: np.ndarray, h: int, w: int
 
     Returns
     -------
-    heat (7, h/4, w/4), size (2, ...) log w/h, offset (2, ...), mask (h/4, w/4) of centre cells.
+    heat (7, h/8, w/8), size (2, ...) log w/h, offset (2, ...), mask (h/8, w/8) of centre cells.
     """
     gh, gw = h // STRIDE, w // STRIDE
     heat = np.zeros((NC, gh, gw), np.float32)

@@ -1,0 +1,106 @@
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from albatross.cli import main
+from companion.detector import (
+    CLASS_NAMES,
+    FOOTPRINT_FILE,
+    STRIDE,
+    WEIGHTS_FILE,
+    Box,
+    Detector,
+    VesselNet,
+    decode,
+    load_footprint,
+)
+from companion.detector_train import (
+    TrainConfig,
+    average_precision,
+    effective_footprint,
+    make_targets,
+    match_frame,
+    summarise,
+    train,
+)
+
+
+def test_targets_decode_round_trip():
+    boxes = np.array([[40.0, 60.0, 72.0, 80.0], [200.0, 10.0, 206.0, 15.0]])
+    heat, size, off, mask = make_targets(boxes, np.array([4, 0]), 128, 256)
+    assert heat.shape == (7, 16, 32) and mask.sum() == 2 and heat[4].max() == 1.0
+    logit = torch.from_numpy(np.log(np.clip(heat, 1e-6, 1 - 1e-6) / (1 - np.clip(heat, 1e-6,
+                                                                                1 - 1e-6))))
+    (dets,) = decode(logit[None], torch.from_numpy(size)[None], torch.from_numpy(off)[None],
+                     score_thr=0.5)
+    got = sorted((d.cls, round(d.x0), round(d.y0), round(d.x1), round(d.y1)) for d in dets)
+    assert got == [(0, 200, 10, 206, 15), (4, 40, 60, 72, 80)]
+    assert STRIDE == 8
+
+
+def test_matching_confusion_and_ap():
+    gt = np.array([[0, 0, 10, 10], [20, 20, 40, 40], [50, 50, 60, 60]], float)
+    dets = [Box(4, 0.9, 0, 0, 10, 10), Box(1, 0.8, 20, 20, 40, 41), Box(2, 0.7, 80, 80, 90, 90)]
+    m = match_frame(gt, [4, 2, 3], dets, conf=0.3)
+    cm = np.array(m.confusion)
+    assert cm[4, 4] == 1 and cm[1, 2] == 1  # E right; C called B
+    assert cm[7, 3] == 1 and cm[2, 7] == 1  # D missed; a false alarm called C
+    assert m.det_tp == [True, False, False]
+    s = summarise([m])
+    assert s["per_class"]["E"]["recall"] == 1.0 and s["per_class"]["C"]["recall"] == 0.0
+    assert average_precision(np.array([0.9, 0.8]), np.array([True, True]), 2) == 1.0
+    assert average_precision(np.array([0.9, 0.8]), np.array([False, True]), 2) == pytest.approx(
+        0.25)
+
+
+def test_short_training_lowers_the_loss(tmp_path):
+    from sitl.dataset import write_yolo_dataset
+    from sitl.renderer import shipped_styles
+
+    data = write_yolo_dataset(tmp_path / "d", 12, shipped_styles(), seed=3)
+    cfg = TrainConfig(iters=40, batch=4, crop_w=256, crop_h=160, warmup=5, lr=3e-3)
+    res = train(data, tmp_path / "w.pt", cfg, log=lambda s: None)
+    assert res["loss_last"] < 0.85 * res["loss_first"]
+    Detector(tmp_path / "w.pt")  # the saved file loads
+
+
+def test_shipped_weights_small_and_load_safely():
+    assert WEIGHTS_FILE.exists() and WEIGHTS_FILE.stat().st_size <= 10 * 2 ** 20
+    sd = torch.load(WEIGHTS_FILE, map_location="cpu", weights_only=True)
+    VesselNet().load_state_dict(sd["model"])
+
+
+def _eval_json(capsys, *extra):
+    assert main(["detector", "eval", *extra, "--json"]) == 0
+    return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+
+def test_shipped_weights_on_fresh_test_set(capsys, tmp_path):
+    r = _eval_json(capsys, "--n", "300", "--seed", "424242", "--png", str(tmp_path / "cm.png"))
+    assert (tmp_path / "cm.png").stat().st_size > 1000
+    assert r["recall"]["E"] >= 0.97 and r["precision"]["E"] >= 0.95
+    assert r["map50"] >= 0.85
+    assert len(r["confusion"]) == 8 and all(len(row) == 8 for row in r["confusion"])
+    assert set(r["recall"]) == set(CLASS_NAMES) and r["latency_ms"] > 0
+
+
+def test_shipped_weights_on_heldout_style(capsys, tmp_path):
+    from sitl.renderer import HELDOUT_STYLE_DIR
+
+    r = _eval_json(capsys, "--n", "150", "--seed", "99", "--style",
+                   str(HELDOUT_STYLE_DIR / "dusk.toml"), "--png", str(tmp_path / "cm.png"))
+    assert r["styles"] == ["dusk"]
+    assert r["recall"]["E"] >= 0.9
+
+
+def test_footprint_file_and_rule():
+    fp = load_footprint(FOOTPRINT_FILE)
+    assert fp.height_m == 100.0 and 50.0 <= fp.width_m <= 600.0 and 50.0 <= fp.length_m <= 800.0
+    xs = np.arange(-100.0, 101.0, 25.0)
+    ys = np.arange(50.0, 301.0, 25.0)
+    pd = np.zeros((len(ys), len(xs)))
+    pd[2:8, 2:7] = 1.0  # 5 columns (125 m) x 6 rows (150 m), centred on the track
+    f = effective_footprint(xs, ys, pd, 0.9, 100.0)
+    assert (f.width_m, f.length_m, f.near_m) == (125.0, 150.0, 87.5)

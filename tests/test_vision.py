@@ -1,0 +1,66 @@
+import math
+
+import numpy as np
+
+from companion.camera import FrameSource
+from companion.camera_model import DEFAULT_CAMERA, world_to_pixel
+from companion.detector import Box, Detector
+from companion.vision import CENTRE_HEIGHT_FRACTION, CLASS_HEIGHTS_M, Detection, VisionPipeline
+from sitl.camerasim import SimCamera
+from sitl.renderer import RENDER_CAMERA, shipped_styles
+from sitl.vessels import VESSEL_TYPES, Vessel, sample_appearance
+
+POS = np.array([100.0, -50.0, 100.0])
+
+
+def test_heights_match_vessel_data():
+    assert CLASS_HEIGHTS_M == {k: t.height_m for k, t in VESSEL_TYPES.items()}
+
+
+class _Fixed:
+    def __init__(self):
+        self.reads = 0
+
+    def read(self):
+        self.reads += 1
+        return 1.0 * self.reads, np.zeros((360, 640, 3), np.uint8)
+
+
+def test_rate_limit_and_projection_of_a_box():
+    # A box centred where the camera sees a point 300 m ahead, 0.35·height above the sea.
+    yaw = math.radians(30.0)
+    h = CENTRE_HEIGHT_FRACTION * CLASS_HEIGHTS_M["E"]
+    ground = POS[:2] + 300.0 * np.array([math.sin(yaw), math.cos(yaw)])
+    uv, _ = world_to_pixel(np.r_[ground, h], POS, 0.0, 0.0, yaw, RENDER_CAMERA)
+    u, v = uv[0]
+    box = Box(4, 0.9, u - 5, v - 3, u + 5, v + 3)
+    out: list[Detection] = []
+    src = _Fixed()
+    assert isinstance(src, FrameSource)
+    pipe = VisionPipeline(src, lambda img: [box, Box(1, 0.1, 0, 0, 2, 2)], out.append,
+                          rate_hz=2.0, camera=DEFAULT_CAMERA)
+    for now in (0.0, 0.1, 0.3, 0.5, 0.9, 1.0):
+        pipe.step(now, POS, 0.0, 0.0, yaw)
+    assert src.reads == 3 and len(out) == 3  # runs at 0, 0.5, 1.0; the 0.1 box dropped
+    d = out[0]
+    assert d.vessel_type == "E" and math.hypot(d.x - ground[0], d.y - ground[1]) < 0.01
+
+
+def test_detection_in_flight_lands_within_15_m():
+    """SITL camera renders the target; the shipped detector finds it; the pipeline projects it
+    to within 15 m of the vessel at 100 m height (own estimate = truth here)."""
+    rng = np.random.default_rng(5)
+    yaw = math.radians(200.0)
+    errs = []
+    for dist, off in ((180.0, -0.2), (260.0, 0.15), (330.0, 0.0)):
+        ang = yaw + off
+        v = Vessel("E", POS[0] + dist * math.sin(ang), POS[1] + dist * math.cos(ang), 1.0, 1.5,
+                   sample_appearance("E", rng))
+        cam = SimCamera(lambda: (0.0, POS, 0.0, 0.0, yaw), lambda v=v: [v], shipped_styles()[0],
+                        rng)
+        got: list[Detection] = []
+        VisionPipeline(cam, Detector().detect, got.append, types=["E"]).step(0.0, POS, 0.0,
+                                                                              0.0, yaw)
+        assert len(got) == 1
+        errs.append(math.hypot(got[0].x - v.x, got[0].y - v.y))
+    assert max(errs) < 15.0, errs
