@@ -11,7 +11,7 @@ step's ``time_boot_ms``. It reads no wall clock and nothing from the simulator.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -160,11 +160,16 @@ class FixedWingCompanion:
 
 
 class HoverCompanion:
-    """Relay/anchor companion of this slice: streams one position set-point every step."""
+    """Relay/anchor companion: streams its position set-point every autopilot step.
 
-    def __init__(self, link: AutopilotLink, target: tuple[float, float, float]) -> None:
+    ``on_step(t)`` runs the role's other duties (the mesh agent) once per step.
+    """
+
+    def __init__(self, link: AutopilotLink, target: tuple[float, float, float],
+                 on_step: Callable[[float], None] | None = None) -> None:
         self.link = link
         self.target = target
+        self.on_step = on_step
         self.t = 0.0
         self.steps = 0
 
@@ -176,6 +181,8 @@ class HoverCompanion:
                 self.steps += 1
                 self.link.send_position_target(int(m.time_usec // 1000), *self.target)
                 self.link.service()
+                if self.on_step is not None:
+                    self.on_step(self.t)
 
 
 class MissionFile(msgspec.Struct, forbid_unknown_fields=True, frozen=True):

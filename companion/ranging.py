@@ -308,6 +308,10 @@ class RangeBook:
         if old is None or m.t >= old.t:
             self._r[key] = m
 
+    def agents(self) -> set[int]:
+        """Every agent that appears in a stored range."""
+        return {a for pair in self._r for a in pair}
+
     def add_many(self, ms: Iterable[RangeMeasurement]) -> None:
         for m in ms:
             self.add(m)

@@ -26,6 +26,10 @@ class MultirotorConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     max_accel_mps2: float = 3.0
     max_climb_mps: float = 3.0
     position_gain: float = 0.8
+    #: Error of the vehicle's own position estimate (truth = estimate − offset) [m]:
+    #: set-points arrive in the estimate's frame, so it hovers off by this much.
+    frame_offset_x: float = 0.0
+    frame_offset_y: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -46,14 +50,16 @@ class Multirotor:
     def __init__(self, config: MultirotorConfig) -> None:
         self.config = config
         self.t = 0.0
-        self.p = np.array([config.x, config.y, config.altitude_m], float)
+        self._offset = np.array([config.frame_offset_x, config.frame_offset_y, 0.0])
+        self.p = np.array([config.x, config.y, config.altitude_m], float) - self._offset
         self.v = np.zeros(3)
         self.a = np.zeros(3)
         self.target = self.p.copy()
         self.yaw = math.radians(config.heading_deg)
 
     def set_target(self, x: float, y: float, z: float, yaw: float | None = None) -> None:
-        self.target = np.array([x, y, z], float)
+        """Position set-point in the frame of the vehicle's own estimate."""
+        self.target = np.array([x, y, z], float) - self._offset
         if yaw is not None and math.isfinite(yaw):
             self.yaw = yaw
 

@@ -61,8 +61,16 @@ class InProcessFleet:
         return m
 
     def step(self) -> None:
-        """One control step of every vehicle: sensors out, companion answers, physics."""
+        """Advance every vehicle that is due: sensors out, companion answers, physics.
+
+        Vehicles may run at different rates (fixed-wings at 25 Hz, hovering relays
+        slower); each is stepped when its own time is the earliest of the fleet, and the
+        clock then reads the time every vehicle has reached.
+        """
+        t_due = min(m.shim.t for m in self.members)
         for m in self.members:
+            if m.shim.t > t_due + 1e-9:
+                continue
             for msg in m.shim.outgoing(m.shim_ep.rx_errors):
                 if not m.mute_shim:
                     m.shim_ep.send(msg)
@@ -76,7 +84,7 @@ class InProcessFleet:
                     if not m.mute_shim:
                         m.shim_ep.send(reply)
             m.shim.advance()
-        self.clock.set(max(m.shim.t for m in self.members))
+        self.clock.set(min(m.shim.t for m in self.members))
 
     def run(self, duration: float, until: Callable[[], bool] | None = None,
             on_step: Callable[[float], None] | None = None) -> None:

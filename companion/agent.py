@@ -1,0 +1,231 @@
+"""Mesh duties every companion runs, whatever its role (paper §II-B and §II-C).
+
+An anchor, a relay and a fixed-wing run the same :class:`MeshAgent`, configured by
+role:
+
+* every agent, once per ``period_s``: reads its own RF ranges, shares them as a
+  ``RangeSet``, and sends its ``State`` (the ground station's heartbeat);
+* anchors (Tier 1) also announce their known position as a ``PositionEstimate``;
+* relays forward what they hear (:class:`companion.mesh.MeshRouter`) and, hovering
+  where they were sent, announce that position with the anchor tier the range graph
+  gives them (Tier 2/3, :func:`companion.localization.anchor_tiers`) and that tier's
+  larger uncertainty;
+* fixed-wings localize themselves by SMACOF on every range that reached them and hand
+  the result to their Kalman filter: a :class:`MeshAgent` is a
+  :class:`companion.fixes.FixSource`.
+
+Nothing here knows whether the bus underneath is Zenoh over a real radio or the SITL's
+simulated channel. Time comes in as an argument.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion import wire
+from companion.estimator import PositionFix
+from companion.localization import TIER_STD_M, Reference, RelativeLocalizer, anchor_tiers
+from companion.mesh import MeshNode
+from companion.ranging import RangeBook, RangeSource
+
+__all__ = ["OwnState", "AgentStats", "MeshAgent"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class OwnState:
+    """What an agent knows of itself right now (from its own estimator)."""
+
+    x: float
+    y: float
+    z: float
+    vx: float = 0.0
+    vy: float = 0.0
+    pos_std: float = 5.0
+    mode: int = wire.Mode.SEARCH
+    armed: bool = True
+
+
+@dataclass
+class AgentStats:
+    ticks: int = 0
+    fixes: int = 0
+    rejected_fixes: int = 0
+    #: Per tick: how many distinct relays were heard directly (hops = 0) in the last period.
+    relays_heard: list[int] = field(default_factory=list)
+
+
+class MeshAgent:
+    """Ranges, states and localization of one agent on the mesh.
+
+    Parameters
+    ----------
+    node : MeshNode
+        This agent's mesh node (its router decides whether it forwards).
+    role : wire.Role
+        ANCHOR, RELAY or FIXED_WING.
+    ranging : RangeSource
+        This agent's own ranging radio.
+    own_state : callable
+        ``own_state() -> OwnState``: the agent's own estimate (or known position).
+    tier1 : mapping id -> (x, y)
+        Configured Tier 1 anchor positions (every agent knows them from the scenario).
+    relay_ids : set of int
+        Agents that are relays (candidate Tier 2/3 references).
+    period_s : float
+        Ranging, state and localization period.
+    gate_sigma : float
+        A fix further than this many standard deviations from the filter's own
+        prediction is rejected (a wrong local minimum, a bad geometry).
+    """
+
+    def __init__(
+        self,
+        node: MeshNode,
+        role: wire.Role,
+        ranging: RangeSource,
+        own_state: Callable[[], OwnState],
+        tier1: Mapping[int, tuple[float, float]],
+        relay_ids: set[int] | frozenset[int] = frozenset(),
+        period_s: float = 1.0,
+        gate_sigma: float = 6.0,
+    ) -> None:
+        self.node = node
+        self.id = node.node_id
+        self.role = role
+        self.ranging = ranging
+        self.own_state = own_state
+        self.tier1 = {int(k): (float(v[0]), float(v[1])) for k, v in tier1.items()}
+        self.relay_ids = set(relay_ids)
+        self.period_s = period_s
+        self.gate_sigma = gate_sigma
+        self.book = RangeBook(max_age_s=2.5 * period_s)
+        self.localizer = RelativeLocalizer()
+        self.estimates: dict[int, wire.PositionEstimate] = {}
+        self.tier = 1 if role == wire.Role.ANCHOR else 0
+        self.stats = AgentStats()
+        self.enabled = True  #: radio on (ranging and sending); False silences the agent
+        self._heard: dict[int, float] = {}
+        self._next_tick = 0.0
+        self._last_ranges_t = -math.inf
+        self._fix: PositionFix | None = None
+        node.on(wire.RangeSet, self.book.add_range_set)
+        node.on(wire.PositionEstimate, self._on_estimate)
+        node.on(None, self._on_any)
+
+    # -- receiving --------------------------------------------------------------------------
+    def _on_estimate(self, msg: wire.PositionEstimate) -> None:
+        old = self.estimates.get(msg.agent)
+        if old is None or msg.t >= old.t:
+            self.estimates[msg.agent] = msg
+
+    def _on_any(self, msg: wire.Message) -> None:
+        if msg.hops == 0 and msg.sender in self.relay_ids:
+            self._heard[msg.sender] = msg.t
+
+    # -- the periodic work ------------------------------------------------------------------
+    def tick(self, t: float) -> None:
+        """Process the mesh; at each period, range, share, announce and localize."""
+        self.node.poll()
+        if not self.enabled:
+            self.ranging.read(t)  # the radio is off: what it would have measured is lost
+            return
+        self.book.add_many(self.ranging.read(t))
+        if t + 1e-9 < self._next_tick:
+            return
+        self._next_tick = t + self.period_s
+        self.stats.ticks += 1
+        me = self.own_state()
+        self.book.set_altitude(self.id, me.z, t)
+        ranges = self.book.own_range_set(self.id, self.node.next_seq(), t, me.z,
+                                         since=self._last_ranges_t + 1e-9)
+        self._last_ranges_t = t
+        if ranges.peers:
+            self.node.send(ranges)
+        self.node.send(self.node.make(
+            wire.State, t=t, role=int(self.role), mode=int(me.mode), armed=me.armed,
+            x=me.x, y=me.y, z=me.z, vx=me.vx, vy=me.vy, vz=0.0, pos_std=me.pos_std))
+        recent = sum(1 for tt in self._heard.values() if t - tt <= self.period_s + 1e-6)
+        self.stats.relays_heard.append(recent)
+        if self.role == wire.Role.ANCHOR:
+            self._announce(t, me.x, me.y, me.z, np.eye(2) * TIER_STD_M[1] ** 2, tier=1)
+        elif self.role == wire.Role.RELAY:
+            self._announce_relay(t, me)
+        else:
+            self._localize(t, me)
+
+    def _announce(self, t: float, x: float, y: float, z: float, cov: np.ndarray,
+                  tier: int) -> None:
+        self.node.send(self.node.make(
+            wire.PositionEstimate, t=t, agent=self.id, tier=tier, x=x, y=y, z=z,
+            cov_xx=float(cov[0, 0]), cov_xy=float(cov[0, 1]), cov_yy=float(cov[1, 1])))
+
+    def _announce_relay(self, t: float, me: OwnState) -> None:
+        """A hovering relay is a Tier 2 (ranges to two Tier 1 anchors) or Tier 3 anchor."""
+        ids = sorted(self.book.agents() | set(self.tier1) | {self.id})
+        D, _ = self.book.matrix(ids, t)
+        tiers = anchor_tiers(ids, D, list(self.tier1), [self.id])
+        self.tier = tiers.get(self.id, 3)
+        std = max(TIER_STD_M[self.tier], me.pos_std)
+        self._announce(t, me.x, me.y, me.z, np.eye(2) * std**2, tier=self.tier)
+
+    def _references(self, t: float) -> dict[int, Reference]:
+        """Tier 1 anchors and the hovering relays' announced positions.
+
+        The agent's own prediction is deliberately not a reference (only the warm
+        start): a fix pulled towards the filter's prediction would feed the filter its
+        own belief back as a measurement.
+        """
+        refs = {a: Reference(xy, TIER_STD_M[1], 1) for a, xy in self.tier1.items()}
+        for a, est in self.estimates.items():
+            if a == self.id or a in refs or t - est.t > 10 * self.period_s:
+                continue
+            if est.tier >= 2:
+                std = math.sqrt(max(est.cov_xx, est.cov_yy, 1e-4))
+                refs[a] = Reference((est.x, est.y), max(std, TIER_STD_M[est.tier]), est.tier)
+        return refs
+
+    def _localize(self, t: float, me: OwnState) -> None:
+        refs = self._references(t)
+        known = self.book.agents() | set(refs) | {self.id}
+        ids = sorted(known)
+        D, S = self.book.matrix(ids, t)
+        k = ids.index(self.id)
+        if np.isfinite(D[k]).sum() - 1 < 3:
+            return  # fewer than three ranges: no fix
+        for a, est in self.estimates.items():
+            if a in known:
+                self.book.set_altitude(a, est.z, est.t)
+        for a in self.tier1:
+            if a in known and a not in self.book.altitudes:
+                self.book.set_altitude(a, 0.0, t)
+        z = self.book.altitude_vector(ids, default=me.z)
+        res = self.localizer.solve(ids, D, refs, S=S, z=z, warm={self.id: (me.x, me.y)})
+        if not res.observed[k]:
+            return
+        xy = res.positions[k]
+        cov = res.cov[k]
+        if not np.all(np.isfinite(cov)) or cov[0, 0] > 1e4 or cov[1, 1] > 1e4:
+            return
+        # Innovation gate against the filter's own prediction.
+        d = xy - np.array([me.x, me.y])
+        s = cov + np.eye(2) * me.pos_std**2
+        if float(d @ np.linalg.solve(s, d)) > self.gate_sigma**2:
+            self.stats.rejected_fixes += 1
+            return
+        self.stats.fixes += 1
+        c = ((float(cov[0, 0]), float(cov[0, 1])), (float(cov[1, 0]), float(cov[1, 1])))
+        self._fix = PositionFix(t, float(xy[0]), float(xy[1]), c)
+
+    # -- FixSource --------------------------------------------------------------------------
+    def poll(self, t: float) -> PositionFix | None:
+        """Tick, then hand over the newest position fix once (the estimator's source)."""
+        self.tick(t)
+        fix, self._fix = self._fix, None
+        return fix

@@ -1,0 +1,237 @@
+"""The simulated world of a mission, in-process: vehicles, radio mesh, RF ranging, base.
+
+Every vehicle is an autopilot shim plus the very companion objects a real vehicle runs
+(:class:`companion.flight.FixedWingCompanion` or a hovering companion, each with its
+:class:`companion.agent.MeshAgent`), joined by in-memory MAVLink pipes. Every message
+between agents goes through :class:`sitl.radio.RadioBus`: the simulated channel, drawn
+from the truth distances at send time. Ranges come from :class:`sitl.ranging.SimRanging`
+(truth, 1 Hz, 1 %). One :class:`SimClock` and the scenario seed make a run repeatable.
+
+The world also keeps the mission's truth-side bookkeeping (never visible to the flight
+code): localization error, connectivity to the base station, relays heard.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import msgspec
+import numpy as np
+
+from albatross.clock import SimClock
+from companion import wire
+from companion.agent import MeshAgent, OwnState
+from companion.bus import MemoryHub
+from companion.flight import FixedWingCompanion, HoverCompanion, Mission
+from companion.link import AutopilotLink
+from companion.mesh import MeshNode, MeshRouter
+from companion.vehicle import VehicleConfig
+from sitl.channel import ChannelParams
+from sitl.fixedwing import FixedWingInit
+from sitl.multirotor import MultirotorConfig
+from sitl.radio import RadioBus
+from sitl.ranging import SimRanging
+from sitl.runner import FleetMember, InProcessFleet
+from sitl.shim import AutopilotShim, ShimConfig
+
+__all__ = ["BASE_ID", "Agent", "FixedWingMetrics", "MeshWorld"]
+
+#: Node id of the ground station.
+BASE_ID = 0
+
+
+@dataclass
+class Agent:
+    node_id: int
+    name: str
+    role: wire.Role
+    member: FleetMember
+    mesh: MeshAgent
+    companion: Any
+    err: list[tuple[float, float]] = field(default_factory=list)  # (t, |est − truth|)
+
+
+@dataclass(frozen=True)
+class FixedWingMetrics:
+    """Per fixed-wing figures of SPEC §5 and §6 over a run."""
+
+    in_range_pct: float  #: share of its 1 Hz states that reached the base over the mesh
+    gt5_relays_pct: float  #: share of seconds it heard more than five relays directly
+    loc_rmse_m: float  #: horizontal RMSE of its own estimate against truth
+    loc_max_m: float
+    fixes: int
+    rejected_fixes: int
+
+
+class MeshWorld:
+    """Vehicles, radio mesh, ranging and base station of one simulated mission."""
+
+    def __init__(self, seed: int = 0, channel: ChannelParams | None = None,
+                 relay_rate_hz: float = 5.0, base_xyz: tuple[float, float, float] = (0, 0, 3),
+                 ranging_outliers: float = 0.0, relay_position_error_m: float = 2.0) -> None:
+        self.seed = seed
+        self._rng = np.random.default_rng([seed, 11])
+        self.relay_position_error_m = relay_position_error_m
+        self.clock = SimClock()
+        self.fleet = InProcessFleet(self.clock)
+        self.hub = MemoryHub()
+        self.channel = channel or ChannelParams()
+        self.relay_rate_hz = relay_rate_hz
+        self._pos: dict[int, np.ndarray] = {BASE_ID: np.asarray(base_xyz, float)}
+        self.ranging = SimRanging(self._positions_of_radios, np.random.default_rng([seed, 7]),
+                                  outlier_prob=ranging_outliers)
+        self.agents: dict[int, Agent] = {}
+        self.tier1: dict[int, tuple[float, float]] = {}
+        self.relay_ids: set[int] = set()
+        self.base = MeshNode(self._radio(BASE_ID), MeshRouter(BASE_ID, relay=False))
+        self.base_states: dict[int, list[float]] = {}
+        self.base.on(wire.State, self._on_base_state)
+        #: Ranging radios switched off (agent ids): no range involving them is measured.
+        self.ranging_off: set[int] = set()
+
+    # -- plumbing ---------------------------------------------------------------------------
+    def _positions(self) -> dict[int, np.ndarray]:
+        return self._pos
+
+    def _positions_of_radios(self) -> dict[int, np.ndarray]:
+        return {a: p for a, p in self._pos.items() if a != BASE_ID and a not in self.ranging_off}
+
+    def _radio(self, node_id: int) -> RadioBus:
+        return RadioBus(self.hub.connect(node_id), self._positions, self.clock, self.seed,
+                        self.channel)
+
+    def _on_base_state(self, msg: wire.State) -> None:
+        self.base_states.setdefault(msg.sender, []).append(msg.t)
+
+    def _update_positions(self) -> None:
+        for a in self.agents.values():
+            tr = a.member.shim.truth()
+            self._pos[a.node_id] = np.array([tr.x, tr.y, tr.z])
+
+    def _mesh_node(self, node_id: int, relay: bool) -> MeshNode:
+        return MeshNode(self._radio(node_id), MeshRouter(node_id, relay=relay))
+
+    # -- vehicles ---------------------------------------------------------------------------
+    def _add_hover(self, node_id: int, name: str, role: wire.Role,
+                   xyz: tuple[float, float, float]) -> Agent:
+        rate = self.relay_rate_hz
+        # A relay hovers where its own estimate says the target is: its truth position is
+        # off by the error of that estimate (none for the surveyed Tier 1 anchors).
+        err = (0.0, 0.0)
+        if role == wire.Role.RELAY and self.relay_position_error_m > 0:
+            err = tuple(self._rng.normal(0.0, self.relay_position_error_m, 2))
+        cfg = ShimConfig(vehicle_id=name, system_id=node_id, kind="multirotor", rate_hz=rate,
+                         seed=self.seed * 1000 + node_id,
+                         multirotor=MultirotorConfig(dt=1.0 / rate / 5, x=xyz[0], y=xyz[1],
+                                                     altitude_m=xyz[2], frame_offset_x=err[0],
+                                                     frame_offset_y=err[1]))
+        shim = AutopilotShim(cfg)
+        member = self.fleet.add(shim)
+        link = AutopilotLink(member.companion_ep, self.clock, target_system=node_id)
+        mesh_node = self._mesh_node(node_id, relay=(role == wire.Role.RELAY))
+
+        def own() -> OwnState:
+            # A hovering agent believes it is where it was sent (its estimate frame).
+            return OwnState(float(xyz[0]), float(xyz[1]), float(xyz[2]), pos_std=0.0,
+                            mode=wire.Mode.LOITER)
+
+        agent_mesh = MeshAgent(mesh_node, role, self.ranging.source(node_id), own, self.tier1,
+                               self.relay_ids)
+        comp = HoverCompanion(link, xyz, agent_mesh.tick)
+        member.companion = comp
+        agent = Agent(node_id, name, role, member, agent_mesh, comp)
+        self.agents[node_id] = agent
+        self._pos[node_id] = np.asarray(xyz, float)
+        return agent
+
+    def add_anchor(self, node_id: int, xyz: tuple[float, float, float],
+                   name: str | None = None) -> Agent:
+        """A Tier 1 anchor UAV holding a known position."""
+        self.tier1[node_id] = (float(xyz[0]), float(xyz[1]))
+        return self._add_hover(node_id, name or f"a{node_id}", wire.Role.ANCHOR, xyz)
+
+    def add_relay(self, node_id: int, xyz: tuple[float, float, float],
+                  name: str | None = None) -> Agent:
+        """A relay quadrotor hovering at ``xyz`` and forwarding what it hears."""
+        self.relay_ids.add(node_id)
+        return self._add_hover(node_id, name or f"r{node_id}", wire.Role.RELAY, xyz)
+
+    def add_fixed_wing(self, node_id: int, mission: Mission, vehicle: VehicleConfig,
+                       start: tuple[float, float, float], name: str | None = None) -> Agent:
+        """A fixed-wing flying ``mission`` on its own estimate (SMACOF fixes + IMU)."""
+        name = name or f"fw{node_id}"
+        x0, y0, hdg = start
+        curve = vehicle.speed_curve()
+        init = FixedWingInit(x=x0, y=y0, altitude_m=mission.waypoints[0][2],
+                             heading_deg=math.degrees(hdg), speed_mps=mission.speed,
+                             throttle=curve.command_for(mission.speed))
+        base = ShimConfig()
+        cfg = msgspec.structs.replace(
+            base, vehicle_id=name, system_id=node_id, seed=self.seed * 1000 + node_id,
+            fixedwing=msgspec.structs.replace(base.fixedwing, init=init),
+            loiter_throttle=curve.command_for(mission.speed))
+        shim = AutopilotShim(cfg)
+        member = self.fleet.add(shim)
+        link = AutopilotLink(member.companion_ep, self.clock, target_system=node_id)
+        holder: dict[str, FixedWingCompanion] = {}
+
+        def own() -> OwnState:
+            c = holder["c"]
+            x, y = c.kf.position
+            vx, vy = c.kf.velocity
+            std = math.sqrt(float(np.max(np.linalg.eigvalsh(c.kf.position_cov))))
+            h = c.alt.h if c.alt.h is not None else mission.waypoints[0][2]
+            return OwnState(x, y, h, vx, vy, pos_std=std)
+
+        mesh = MeshAgent(self._mesh_node(node_id, relay=False), wire.Role.FIXED_WING,
+                         self.ranging.source(node_id), own, self.tier1, self.relay_ids)
+        comp = FixedWingCompanion(vehicle, link, mission, start, mesh)
+        holder["c"] = comp
+        member.companion = comp
+        agent = Agent(node_id, name, wire.Role.FIXED_WING, member, mesh, comp)
+        self.agents[node_id] = agent
+        self._pos[node_id] = np.array([x0, y0, mission.waypoints[0][2]])
+        return agent
+
+    # -- running ----------------------------------------------------------------------------
+    @property
+    def fixed_wings(self) -> list[Agent]:
+        return [a for a in self.agents.values() if a.role == wire.Role.FIXED_WING]
+
+    def step(self) -> None:
+        self._update_positions()
+        self.fleet.step()
+        self.base.poll()
+        t = self.clock.now()
+        for a in self.fixed_wings:
+            c = a.companion
+            if c.steps and a.member.shim.t <= t + 1e-9:
+                tr = a.member.shim.truth()
+                x, y = c.kf.position
+                a.err.append((t, math.hypot(x - tr.x, y - tr.y)))
+
+    def run(self, duration: float, until: Callable[[], bool] | None = None,
+            on_step: Callable[[float], None] | None = None) -> None:
+        while self.clock.now() < duration - 1e-9:
+            self.step()
+            if on_step is not None:
+                on_step(self.clock.now())
+            if until is not None and until():
+                break
+
+    def metrics(self, agent: Agent, since: float = 0.0) -> FixedWingMetrics:
+        sent = agent.mesh.stats.ticks
+        got = len({round(t, 3) for t in self.base_states.get(agent.node_id, [])})
+        heard = np.asarray(agent.mesh.stats.relays_heard)
+        e = np.asarray([v for t, v in agent.err if t >= since])
+        return FixedWingMetrics(
+            in_range_pct=100.0 * got / max(sent, 1),
+            gt5_relays_pct=100.0 * float(np.mean(heard > 5)) if heard.size else 0.0,
+            loc_rmse_m=float(np.sqrt(np.mean(e**2))) if e.size else math.nan,
+            loc_max_m=float(e.max()) if e.size else math.nan,
+            fixes=agent.mesh.stats.fixes,
+            rejected_fixes=agent.mesh.stats.rejected_fixes,
+        )

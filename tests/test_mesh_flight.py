@@ -1,0 +1,78 @@
+"""A fixed-wing flying on its own estimate: SMACOF fixes from RF ranges over the mesh."""
+
+import numpy as np
+import pytest
+
+from companion.flight import Mission
+from companion.vehicle import load_vehicle_config
+from sitl.evaluate import evaluate_track
+from sitl.world import MeshWorld
+
+pytestmark = pytest.mark.sitl
+
+FW = 101
+LEG = Mission.from_points([(0, 100, 100), (0, 2100, 100), (250, 2100, 100), (250, 100, 100)])
+
+
+def build(seed: int) -> MeshWorld:
+    w = MeshWorld(seed=seed)
+    for i, (x, y) in enumerate([(-25, -25), (25, -25), (25, 25), (-25, 25)]):
+        w.add_anchor(1 + i, (x, y, 10.0))
+    k = 11
+    for y in (350, 750, 1150, 1550, 1950):
+        for x in (-150, 400):
+            w.add_relay(k, (x, y, 40.0))
+            k += 1
+    w.add_fixed_wing(FW, LEG, load_vehicle_config(), (0.0, 0.0, 0.0))
+    return w
+
+
+def fly(w: MeshWorld, outage: tuple[float, float] | None = None) -> np.ndarray:
+    fw = w.agents[FW]
+    rows = []
+
+    def on_step(t: float) -> None:
+        tr = fw.member.shim.truth()
+        rows.append((t, tr.x, tr.y, tr.z, tr.airspeed))
+        if outage is not None and outage[0] <= t < outage[1]:
+            w.ranging_off.add(FW)
+        else:
+            w.ranging_off.discard(FW)
+
+    w.run(240.0, until=lambda: fw.companion.finished, on_step=on_step)
+    return np.asarray(rows)
+
+
+@pytest.fixture(scope="module")
+def clean_flight():
+    w = build(seed=5)
+    return w, fly(w)
+
+
+def test_flies_straight_and_back_on_its_own_estimate(clean_flight):
+    w, truth = clean_flight
+    fw = w.agents[FW]
+    assert fw.companion.finished
+    # Nothing but SMACOF fixes reach the filter: no truth in the loop.
+    assert fw.companion.fix_source is fw.mesh
+    m = w.metrics(fw)
+    assert m.fixes > 100
+    assert m.loc_rmse_m <= 10.0
+    track = evaluate_track(truth[:, 1], truth[:, 2], truth[:, 3], truth[:, 4], LEG,
+                           fw.companion.radius)
+    assert track.cross_track_max_m <= 20.0
+    assert track.turn_overshoot_max_m <= 20.0
+    assert 0.0 < m.in_range_pct <= 100.0
+
+
+def test_dead_reckoning_grows_without_ranges_and_recovers():
+    w = build(seed=6)
+    off, on = 60.0, 90.0
+    fly(w, outage=(off, on))
+    err = np.asarray(w.agents[FW].err)
+    t, e = err[:, 0], err[:, 1]
+    before = e[(t > off - 20) & (t < off)].max()
+    during = e[(t > off) & (t < on)].max()
+    assert during > 2.0 * before and during > 10.0  # dead reckoning drifts
+    after = e[(t > on + 30) & (t < on + 60)]
+    assert after.max() <= 10.0  # back within 30 s of the ranges returning
