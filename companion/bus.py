@@ -29,6 +29,7 @@ import threading
 from abc import ABC, abstractmethod
 from collections import deque
 from collections.abc import Callable, Sequence
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -54,8 +55,13 @@ log = logging.getLogger(__name__)
 Callback = Callable[[str, bytes], None]
 
 
+@lru_cache(maxsize=65536)
 def key_matches(expr: str, key: str) -> bool:
-    """Whether the concrete ``key`` matches the key expression ``expr`` (``*``, ``**``)."""
+    """Whether the concrete ``key`` matches the key expression ``expr`` (``*``, ``**``).
+
+    Cached: a mission uses a few dozen keys (topic × sender) and expressions, and the
+    in-memory hub asks this for every delivery.
+    """
     return _match(expr.split("/"), key.split("/"))
 
 

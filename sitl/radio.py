@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable, Mapping
+from functools import lru_cache
 
 import msgspec
 import numpy as np
@@ -46,6 +47,12 @@ class _Frame(msgspec.Struct, array_like=True, frozen=True):
 
 _ENC = msgspec.msgpack.Encoder()
 _DEC = msgspec.msgpack.Decoder(_Frame)
+
+
+@lru_cache(maxsize=512)
+def _decode_frame(data: bytes) -> _Frame:
+    # One frame reaches every agent on the medium; decode it once, not once each.
+    return _DEC.decode(data)
 
 
 class RadioStats(msgspec.Struct):
@@ -114,7 +121,7 @@ class RadioBus(Bus):
     def subscribe(self, key_expr: str, callback: Callback) -> Subscription:
         def _on(key: str, data: bytes) -> None:
             try:
-                frame = _DEC.decode(data)
+                frame = _decode_frame(data)
             except msgspec.DecodeError as exc:
                 self.stats.bad_frames += 1
                 log.warning("dropped radio frame on %s: %s", key, exc)

@@ -125,7 +125,7 @@ class MeshWorld:
             err = tuple(self._rng.normal(0.0, self.relay_position_error_m, 2))
         cfg = ShimConfig(vehicle_id=name, system_id=node_id, kind="multirotor", rate_hz=rate,
                          seed=self.seed * 1000 + node_id,
-                         multirotor=MultirotorConfig(dt=1.0 / rate / 5, x=xyz[0], y=xyz[1],
+                         multirotor=MultirotorConfig(dt=1.0 / rate, x=xyz[0], y=xyz[1],
                                                      altitude_m=xyz[2], frame_offset_x=err[0],
                                                      frame_offset_y=err[1]))
         shim = AutopilotShim(cfg)
