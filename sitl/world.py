@@ -13,9 +13,11 @@ code): localization error, connectivity to the base station, relays heard.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
 import msgspec
@@ -52,14 +54,23 @@ class Agent:
     mesh: MeshAgent
     companion: Any
     err: list[tuple[float, float]] = field(default_factory=list)  # (t, |est − truth|)
+    connected: list[bool] = field(default_factory=list)  # per second: path to the base
+    relays_in_range: list[int] = field(default_factory=list)  # per second
 
 
 @dataclass(frozen=True)
 class FixedWingMetrics:
-    """Per fixed-wing figures of SPEC §5 and §6 over a run."""
+    """Per fixed-wing figures of SPEC §5 and §6 over a run.
 
-    in_range_pct: float  #: share of its 1 Hz states that reached the base over the mesh
+    ``in_range_pct`` is geometric: the share of seconds in which a chain of radio hops,
+    each within d_max, joined the fixed-wing to the base through relays. The two
+    empirical figures say what the lossy channel made of it.
+    """
+
+    in_range_pct: float  #: share of seconds with a multi-hop path to the base (hops ≤ d_max)
+    delivered_pct: float  #: share of its 1 Hz states that reached the base over the mesh
     gt5_relays_pct: float  #: share of seconds it heard more than five relays directly
+    gt5_in_range_pct: float  #: share of seconds more than five relays were within d_max
     loc_rmse_m: float  #: horizontal RMSE of its own estimate against truth
     loc_max_m: float
     fixes: int
@@ -91,6 +102,7 @@ class MeshWorld:
         self.base.on(wire.State, self._on_base_state)
         #: Ranging radios switched off (agent ids): no range involving them is measured.
         self.ranging_off: set[int] = set()
+        self._next_second = 0.0
 
     # -- plumbing ---------------------------------------------------------------------------
     def _positions(self) -> dict[int, np.ndarray]:
@@ -201,8 +213,32 @@ class MeshWorld:
     def fixed_wings(self) -> list[Agent]:
         return [a for a in self.agents.values() if a.role == wire.Role.FIXED_WING]
 
+    def _sample_connectivity(self) -> None:
+        """Per fixed-wing, once a second: a path to the base, and relays within d_max."""
+        d_max = self.channel.d_max_m
+        relays = [r for r in self.relay_ids if r in self._pos]
+        pts = {a: self._pos[a] for a in [BASE_ID, *relays]}
+        # Relays reachable from the base through relay hops (breadth-first).
+        reach = {BASE_ID}
+        frontier = [BASE_ID]
+        while frontier:
+            a = frontier.pop()
+            for r in relays:
+                if r not in reach and np.linalg.norm(pts[r] - pts[a]) <= d_max:
+                    reach.add(r)
+                    frontier.append(r)
+        for fw in self.fixed_wings:
+            p = self._pos[fw.node_id]
+            near = [r for r in relays if np.linalg.norm(pts[r] - p) <= d_max]
+            fw.relays_in_range.append(len(near))
+            fw.connected.append(np.linalg.norm(pts[BASE_ID] - p) <= d_max
+                                or any(r in reach for r in near))
+
     def step(self) -> None:
         self._update_positions()
+        if self.clock.now() + 1e-9 >= self._next_second:
+            self._sample_connectivity()
+            self._next_second += 1.0
         self.fleet.step()
         self.base.poll()
         t = self.clock.now()
@@ -227,11 +263,32 @@ class MeshWorld:
         got = len({round(t, 3) for t in self.base_states.get(agent.node_id, [])})
         heard = np.asarray(agent.mesh.stats.relays_heard)
         e = np.asarray([v for t, v in agent.err if t >= since])
+        conn = np.asarray(agent.connected, float)
+        near = np.asarray(agent.relays_in_range)
         return FixedWingMetrics(
-            in_range_pct=100.0 * got / max(sent, 1),
+            in_range_pct=100.0 * float(conn.mean()) if conn.size else 0.0,
+            delivered_pct=100.0 * got / max(sent, 1),
             gt5_relays_pct=100.0 * float(np.mean(heard > 5)) if heard.size else 0.0,
+            gt5_in_range_pct=100.0 * float(np.mean(near > 5)) if near.size else 0.0,
             loc_rmse_m=float(np.sqrt(np.mean(e**2))) if e.size else math.nan,
             loc_max_m=float(e.max()) if e.size else math.nan,
             fixes=agent.mesh.stats.fixes,
             rejected_fixes=agent.mesh.stats.rejected_fixes,
         )
+
+    def report(self, since: float = 0.0) -> dict[str, Any]:
+        """The world log's summary: per fixed-wing metrics and radio totals."""
+        radio = {a.name: msgspec.structs.asdict(a.mesh.node.bus.stats)
+                 for a in self.agents.values()}
+        return {
+            "sim_time_s": self.clock.now(),
+            "seed": self.seed,
+            "fixed_wings": {a.name: asdict(self.metrics(a, since)) for a in self.fixed_wings},
+            "radio": radio,
+        }
+
+    def write_report(self, path: str | Path, since: float = 0.0) -> dict[str, Any]:
+        rep = self.report(since)
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(json.dumps(rep, indent=2))
+        return rep

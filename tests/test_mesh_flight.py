@@ -76,3 +76,18 @@ def test_dead_reckoning_grows_without_ranges_and_recovers():
     assert during > 2.0 * before and during > 10.0  # dead reckoning drifts
     after = e[(t > on + 30) & (t < on + 60)]
     assert after.max() <= 10.0  # back within 30 s of the ranges returning
+
+
+def test_world_log_reports_link_statistics(clean_flight, tmp_path):
+    w, _ = clean_flight
+    rep = w.write_report(tmp_path / "world.json")
+    m = rep["fixed_wings"]["fw101"]
+    for key in ("in_range_pct", "delivered_pct", "gt5_relays_pct", "gt5_in_range_pct",
+                "loc_rmse_m"):
+        assert 0.0 <= m[key] <= 100.0 or key == "loc_rmse_m"
+    # The leg stays inside relay coverage: connected nearly all the time, and the lossy
+    # channel delivers less than the geometry allows.
+    assert m["in_range_pct"] >= 90.0
+    assert m["delivered_pct"] <= m["in_range_pct"] + 1e-9
+    assert (tmp_path / "world.json").stat().st_size > 100
+    assert rep["radio"]["fw101"]["sent"] > 0
