@@ -20,6 +20,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "companion.commands",
     "sitl.commands_dataset",
     "companion.commands_detector",
+    "groundstation.commands",
 )
 
 

@@ -39,6 +39,7 @@ __all__ = [
     "coverage_grid",
     "swept_coverage",
     "uncovered_points",
+    "first_seen_s",
 ]
 
 _EPS = 1e-6
@@ -198,3 +199,41 @@ def uncovered_points(covered: np.ndarray, bounds: tuple[float, float, float, flo
     xs, ys = coverage_grid(bounds, resolution)
     j, i = np.nonzero(~covered)
     return np.stack([xs[i], ys[j]], axis=1)
+
+
+def first_seen_s(paths: list[np.ndarray], radius: float, footprint_width: float,
+                 footprint_length: float, speed: float, target_xy: np.ndarray,
+                 target_vel: np.ndarray, t_start: float = 0.0, t_target: float = 0.0,
+                 step_m: float = 10.0) -> float:
+    """Earliest time [s] a footprint covers a target moving at constant velocity.
+
+    The vehicles fly ``paths`` (fillets of ``radius``) at ``speed`` from time ``t_start``; the
+    target is at ``target_xy`` at time ``t_target`` and moves at ``target_vel``. Only straight
+    parts image (as in :func:`swept_coverage`); they are sampled every ``step_m`` metres.
+    Returns ``inf`` if no footprint ever covers it.
+    """
+    p0 = np.asarray(target_xy, float)[:2]
+    v = np.asarray(target_vel, float)[:2]
+    best = np.inf
+    hw, hl = footprint_width / 2.0, footprint_length / 2.0
+    for wp in paths:
+        fp = flown_path(wp, radius)
+        if len(fp.straights) == 0:
+            continue
+        lens = np.linalg.norm(fp.straights[:, 1] - fp.straights[:, 0], axis=1)
+        arcs = np.r_[radius * fp.turns, 0.0][: len(lens)]
+        s0 = np.r_[0.0, np.cumsum(lens + arcs)[:-1]]
+        for (a, _), u, ln, s in zip(fp.straights, fp.directions, lens, s0, strict=True):
+            k = np.arange(0.0, ln + step_m, step_m)
+            k = np.minimum(k, ln)
+            tau = t_start + (s + k) / speed
+            pos = a + k[:, None] * u
+            tgt = p0 + (tau - t_target)[:, None] * v
+            d = tgt - pos
+            along = d @ u
+            across = d @ np.array([-u[1], u[0]])
+            hit = (np.abs(along) <= hl) & (np.abs(across) <= hw)
+            if hit.any():
+                best = min(best, float(tau[np.argmax(hit)]))
+                break
+    return best

@@ -42,7 +42,8 @@ _TOL = 1e-9
 
 @dataclass(frozen=True)
 class MTSPSolution:
-    """Routes as lists of point indices (vehicle k's route is ``routes[k]``)."""
+    """Routes as lists of point indices (vehicle k's route is ``routes[k]``); ``lengths``
+    include any start offsets."""
 
     routes: list[list[int]]
     lengths: np.ndarray
@@ -57,18 +58,20 @@ class MTSPSolution:
 
 
 class _Problem:
-    def __init__(self, points: np.ndarray, starts: np.ndarray, service: np.ndarray):
+    def __init__(self, points: np.ndarray, starts: np.ndarray, service: np.ndarray,
+                 offsets: np.ndarray | None = None):
         self.n = len(points)
         self.m = len(starts)
         allp = np.vstack([points, starts])
         self.d = cdist(allp, allp)
         self.svc = service
+        self.offsets = np.zeros(self.m) if offsets is None else np.asarray(offsets, float)
 
     def length(self, route: np.ndarray, k: int) -> float:
         if len(route) == 0:
-            return 0.0
+            return float(self.offsets[k])
         x = np.concatenate([[self.n + k], route])
-        return float(self.d[x[:-1], x[1:]].sum() + self.svc[route].sum())
+        return float(self.offsets[k] + self.d[x[:-1], x[1:]].sum() + self.svc[route].sum())
 
 
 def route_lengths(points: np.ndarray, starts: np.ndarray, routes: list[list[int]],
@@ -330,7 +333,8 @@ def _local_search(pb: _Problem, routes: list[np.ndarray], lengths: np.ndarray) -
 
 
 def solve_minmax_mtsp(points: np.ndarray, starts: np.ndarray, rng: np.random.Generator,
-                      service: np.ndarray | None = None, restarts: int = 3,
+                      service: np.ndarray | None = None, offsets: np.ndarray | None = None,
+                      restarts: int = 3,
                       iterations: int = 60, ruin_fraction: float = 0.15) -> MTSPSolution:
     """Solve the open MinMax mTSP (see the module docstring).
 
@@ -344,6 +348,9 @@ def solve_minmax_mtsp(points: np.ndarray, starts: np.ndarray, rng: np.random.Gen
         Source of all randomness (restart orders, ruin choices).
     service : (n,) array, optional
         Length added to a route for each point it visits (default 0).
+    offsets : (m,) array, optional
+        Length vehicle k has already flown (e.g. in the first half); the makespan is taken
+        over offset + route, so the second half balances whole missions (default 0).
     restarts : int
         Independent constructions, each improved by ``iterations`` ruin-and-recreate rounds.
     ruin_fraction : float
@@ -360,10 +367,10 @@ def solve_minmax_mtsp(points: np.ndarray, starts: np.ndarray, rng: np.random.Gen
     if len(st) == 0:
         raise ValueError("solve_minmax_mtsp needs at least one vehicle start")
     svc = np.zeros(len(pts)) if service is None else np.asarray(service, float)
-    pb = _Problem(pts, st, svc)
+    pb = _Problem(pts, st, svc, offsets)
     n, m = pb.n, pb.m
     if n == 0:
-        return MTSPSolution([[] for _ in range(m)], np.zeros(m))
+        return MTSPSolution([[] for _ in range(m)], pb.offsets.copy())
     near = np.argsort(pb.d[:n, :n], axis=1)
     q = max(2, int(round(ruin_fraction * n)))
     best_routes, best_len, best_f = None, None, np.inf
@@ -373,7 +380,7 @@ def solve_minmax_mtsp(points: np.ndarray, starts: np.ndarray, rng: np.random.Gen
         else:
             order = rng.permutation(n)
         routes = [np.zeros(0, dtype=np.int64) for _ in range(m)]
-        lengths = np.zeros(m)
+        lengths = pb.offsets.copy()
         _insert_minmax(pb, routes, lengths, order)
         _local_search(pb, routes, lengths)
         cur_f = _objective(lengths)
@@ -385,7 +392,7 @@ def solve_minmax_mtsp(points: np.ndarray, starts: np.ndarray, rng: np.random.Gen
             else:
                 removed = rng.choice(n, qq, replace=False)
             trial = [r[~np.isin(r, removed)] for r in routes]
-            tl = np.array([pb.length(r, k) for k, r in enumerate(trial)])
+            tl = np.array([pb.length(r, k) for k, r in enumerate(trial)])  # with offsets
             _insert_minmax(pb, trial, tl, rng.permutation(removed))
             _local_search(pb, trial, tl)
             f = _objective(tl)

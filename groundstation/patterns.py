@@ -152,12 +152,13 @@ def u_turn(end: Pose, start: Pose, radius: float) -> np.ndarray:
     return np.array([end.xy + m @ np.array(p) for p in local]).reshape(-1, 2)
 
 
-def connect(a: Pose, b: Pose, radius: float) -> np.ndarray:
+def connect(a: Pose, b: Pose, radius: float, depth: int = 0) -> np.ndarray:
     """Corner waypoints of a short flyable path from pose ``a`` to pose ``b``.
 
     Candidates: straight on (b ahead on a's line, same heading); one corner at the intersection
     of a's forward ray and b's backward ray; two corners a + p h_a, b − q h_b over a grid of lead
-    lengths; a U-turn when the headings are opposite. The shortest flyable candidate wins.
+    lengths; a U-turn when the headings are opposite; three corners swinging out sideways;
+    and, when b lies behind, a U-turn first. The shortest flyable candidate wins.
     """
     ha, hb = a.heading, b.heading
     d = b.xy - a.xy
@@ -189,6 +190,22 @@ def connect(a: Pose, b: Pose, radius: float) -> np.ndarray:
         cands += [np.stack([a.xy + p * ha, a.xy + p * ha + sg * r * na, b.xy - q * hb])
                   for p in coarse for q in coarse for r in coarse for sg in (1, -1)]
         best, best_len = _shortest(a, b, cands, radius)
+    if best is None and depth == 0:
+        # b lies behind a, heading away: turn round first (a U-turn 2R to either side)
+        na = np.array([-ha[1], ha[0]])
+        for sg in (1.0, -1.0):
+            mid = Pose(a.xy + sg * 2 * radius * na, -ha)
+            try:
+                first = u_turn(a, mid, radius)
+                rest = connect(mid, b, radius, depth=1)
+            except ValueError:
+                continue
+            c = np.vstack([first, mid.xy[None, :], rest])
+            wp = np.vstack([a.xy - ha, a.xy, c, b.xy, b.xy + hb])
+            if is_flyable(wp, radius):
+                ln = path_length(wp, radius)
+                if ln < best_len:
+                    best, best_len = c, ln
     if best is None:
         raise ValueError(f"no flyable connection from {a.xy} to {b.xy} at R = {radius:.0f} m")
     return best
@@ -198,7 +215,7 @@ def _shortest(a: Pose, b: Pose, cands: list[np.ndarray],
               radius: float) -> tuple[np.ndarray | None, float]:
     best, best_len = None, math.inf
     for c in cands:
-        wp = np.vstack([a.xy - a.heading, c, b.xy + b.heading]) if len(c) else \
+        wp = np.vstack([a.xy - a.heading, a.xy, c, b.xy, b.xy + b.heading]) if len(c) else \
             np.vstack([a.xy, b.xy])
         if not is_flyable(wp, radius):
             continue
@@ -310,7 +327,11 @@ def _lanes(bounds: tuple[float, float, float, float], axis: int, footprint_width
         for dirn in (0, 1):
             for j in range(n):
                 p = lane_pose(j, dirn)
-                c = connect(entry, p, radius)
+                try:
+                    c = connect(entry, p, radius)
+                except ValueError:
+                    entry_cost[dirn, j] = np.inf
+                    continue
                 entry_cost[dirn, j] = path_length(
                     np.vstack([entry.xy, c, p.xy, p.xy + p.heading]), radius)
     order, first = lane_order(pos, turn, entry_cost)

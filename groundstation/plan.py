@@ -20,9 +20,22 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from albatross.scenario import Scenario, VesselPlacement
-from groundstation.coverage import flyability_violations, path_length, swept_coverage
+from albatross.scenario import Scenario, VesselPlacement, place_vessels
+from groundstation.candidates import (
+    cluster_candidates,
+    expanding_square,
+    extract_candidates,
+    match_candidates,
+)
+from groundstation.coverage import (
+    first_seen_s,
+    flyability_violations,
+    path_length,
+    swept_coverage,
+)
+from groundstation.mtsp import solve_minmax_mtsp
 from groundstation.patterns import PATTERNS, Pose, TrackPlan, connect, half_patterns
+from groundstation.radarmap import RadarMap
 from groundstation.relays import (
     MeshCheck,
     RelayConfiguration,
@@ -32,9 +45,10 @@ from groundstation.relays import (
     relay_configurations,
     reposition_command,
 )
+from sitl.radar import RadarScan, simulate_radar
 
 __all__ = ["STRATEGIES", "VehiclePlan", "PlanMetrics", "Plan", "make_plan", "start_poses",
-           "relay_setup", "coverage_bound_s"]
+           "relay_setup", "coverage_bound_s", "informed_vehicles", "radar_map_from_scans"]
 
 STRATEGIES = PATTERNS + ("informed",)
 
@@ -198,12 +212,150 @@ def make_plan(scenario: Scenario, strategy: str, rng: np.random.Generator | None
     ``rng`` and ``vessels`` matter only to ``informed``: the radar scans the vessels (placed
     from ``rng`` when not given) and the mTSP restarts draw from ``rng``.
     """
+    if strategy not in STRATEGIES:
+        raise ValueError(f"unknown strategy {strategy!r}; choose one of {STRATEGIES}")
+    rng = rng if rng is not None else np.random.default_rng(scenario.seed)
+    vessels = vessels if vessels is not None else place_vessels(scenario, rng)
+    target = next((v for v in vessels if v.target), None)
     if strategy in PATTERNS:
-        return _finish(scenario, strategy, _pattern_vehicles(scenario, strategy))
-    if strategy == "informed":
-        from groundstation.informed import informed_vehicles
+        vehicles = _pattern_vehicles(scenario, strategy)
+        seen = _target_seen(scenario, vehicles, target, 0.0, 0.0)
+        return _finish(scenario, strategy, vehicles, {"vessels": vessels},
+                       {"target_seen_s": seen})
+    vehicles, info, extra = informed_vehicles(scenario, rng, vessels)
+    final = info["vessels_at_map"]
+    tgt = next((v for v in final if v.target), None)
+    t_map = info["t_map"]
+    extra["target_seen_s"] = _target_seen(scenario, vehicles, tgt, t_map, t_map)
+    return _finish(scenario, strategy, vehicles, info, extra)
 
-        rng = rng if rng is not None else np.random.default_rng(scenario.seed)
-        vehicles, info, extra = informed_vehicles(scenario, rng, vessels)
-        return _finish(scenario, strategy, vehicles, info, extra)
-    raise ValueError(f"unknown strategy {strategy!r}; choose one of {STRATEGIES}")
+
+def _target_seen(s: Scenario, vehicles: list[VehiclePlan], target: VesselPlacement | None,
+                 t_start: float, t_target: float) -> float | None:
+    """When a footprint first covers the (moving) target, from the start of the search."""
+    if target is None:
+        return None
+    vel = target.speed * np.array([np.sin(target.heading), np.cos(target.heading)])
+    t = first_seen_s([p.waypoints for p in vehicles], s.fixed_wing.min_turn_radius,
+                     s.camera.footprint_width, s.camera.footprint_length,
+                     s.fixed_wing.speed_mps, np.array([target.x, target.y]), vel,
+                     t_start=t_start, t_target=t_target)
+    return None if not np.isfinite(t) else t
+
+
+# ------------------------------------------------------------------------- informed
+
+def radar_map_from_scans(scenario: Scenario, scans: list[RadarScan],
+                         cell: float = 10.0) -> RadarMap:
+    """Fold radar revolutions into a :class:`RadarMap` over the zone plus 100 m."""
+    z, r = scenario.zone, scenario.radar
+    m = RadarMap((z.x_min - 100, z.x_max + 100, z.y_min - 100, z.y_max + 100), cell,
+                 (r.x, r.y), r.range_m)
+    for sc in scans:
+        m.update(sc.t, sc.xy, sc.sigma_m)
+    return m
+
+
+def _best_visit(s: Scenario, pose: Pose, aim: np.ndarray, half_extent: float,
+                rings: int, axis: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Transit + spiral to visit ``aim``: the arrival heading (direct ± 0-90°, or either way
+    along a cluster's principal ``axis``) and the turn side minimising the flown length, with
+    a 1 km penalty per spiral corner outside the zone (grown by 50 m)."""
+    rad = s.fixed_wing.min_turn_radius
+    w = s.camera.footprint_width
+    z = s.zone
+    d = aim - pose.xy
+    base = d / np.linalg.norm(d) if np.linalg.norm(d) > 1.0 else pose.heading
+    best, best_cost = None, np.inf
+    if axis is not None:
+        headings = [axis, -axis]
+    else:
+        headings = []
+        for off in np.radians([0, 30, -30, 60, -60, 90, -90]):
+            c_, s_ = np.cos(off), np.sin(off)
+            headings.append(np.array([c_ * base[0] - s_ * base[1], s_ * base[0] + c_ * base[1]]))
+    for hd in headings:
+        for turn in (1, -1):
+            sp = expanding_square(aim, hd, w, rad, rings, half_extent, turn)
+            try:
+                c = connect(pose, Pose(sp[0], hd), rad)
+            except ValueError:
+                continue
+            leg = np.vstack([c, sp]) if len(c) else sp
+            outside = ((sp[:, 0] < z.x_min - 50) | (sp[:, 0] > z.x_max + 50)
+                       | (sp[:, 1] < z.y_min - 50) | (sp[:, 1] > z.y_max + 50)).sum()
+            cost = path_length(np.vstack([pose.xy, leg]), rad) + 1000.0 * outside
+            if cost < best_cost:
+                best, best_cost = (leg, sp), cost
+    if best is None:
+        raise ValueError(f"no flyable visit of the candidate at {aim}")
+    return best
+
+
+def informed_vehicles(s: Scenario, rng: np.random.Generator,
+                      vessels: list[VesselPlacement], spiral_rings: int = 1,
+                      link_dist: float | None = None
+                      ) -> tuple[list[VehiclePlan], dict, dict]:
+    """Radar map → candidates → clusters → MinMax mTSP per half → routes with spirals.
+
+    The radar scans for ``radar.duration_s`` (the fixed-wings take off meanwhile); routes start
+    at the map time. Each spiral is aimed where the candidate is predicted to be on arrival,
+    c + v̂ (t_arrival − t_map), with v̂ the candidate's fitted velocity.
+    """
+    rad = s.fixed_wing.min_turn_radius
+    w = s.camera.footprint_width
+    speed = s.fixed_wing.speed_mps
+    link = 1.5 * w if link_dist is None else link_dist
+    scans, final = simulate_radar(s, vessels, rng)
+    t_map = len(scans) * s.radar.scan_period_s
+    rmap = radar_map_from_scans(s, scans)
+    cands = extract_candidates(rmap, s.zone.bounds(), s.coast_polygon, t_now=t_map)
+    match = match_candidates(cands, np.array([[v.x, v.y] for v in final]).reshape(-1, 2))
+    cxy = np.array([[c.x, c.y] for c in cands]).reshape(-1, 2)
+    cvel = np.array([[c.vx, c.vy] for c in cands]).reshape(-1, 2)
+    groups = cluster_candidates(cxy, link)
+    centres = np.array([cxy[g].mean(axis=0) for g in groups]).reshape(-1, 2)
+    vel = np.array([cvel[g].mean(axis=0) for g in groups]).reshape(-1, 2)
+    extent = np.array([np.hypot(*(cxy[g] - cxy[g].mean(axis=0)).T).max() for g in groups])
+    axes = [np.linalg.svd(cxy[g] - cxy[g].mean(axis=0))[2][0] if len(g) > 1 else None
+            for g in groups]
+    ids = s.fleet.fixed_wings[: s.fleet.informed_fixed_wings]
+    starts = start_poses(s, len(ids))
+    poses = list(starts)
+    elapsed = np.zeros(len(ids))               # flown length so far, per vehicle
+    halves_wp: list[list[np.ndarray]] = [[] for _ in ids]
+    spirals: list[np.ndarray] = []
+    aims: list[tuple[np.ndarray, np.ndarray]] = []
+    for h in (0, 1):
+        in_half = np.flatnonzero((centres[:, 1] <= s.zone.split_y) == (h == 0))
+        svc = np.array([path_length(expanding_square(centres[i], np.array([0.0, 1.0]), w, rad,
+                                                     spiral_rings, extent[i]), rad)
+                        for i in in_half])
+        sol = solve_minmax_mtsp(centres[in_half], np.array([p.xy for p in poses]), rng,
+                                service=svc, offsets=elapsed.copy())
+        for k, route in enumerate(sol.routes):
+            wps: list[np.ndarray] = []
+            pose = poses[k]
+            for local in route:
+                i = int(in_half[local])
+                eta = t_map + (elapsed[k] + float(np.hypot(*(centres[i] - pose.xy)))) / speed
+                aim = centres[i] + vel[i] * (eta - t_map)
+                leg, sp = _best_visit(s, pose, aim, extent[i], spiral_rings, axes[i])
+                aims.append((centres[i], aim))
+                elapsed[k] += path_length(np.vstack([pose.xy, leg]), rad)
+                wps.append(leg)
+                spirals.append(sp)
+                last = sp[-1] - sp[-2]
+                pose = Pose(sp[-1].copy(), last / np.linalg.norm(last))
+            halves_wp[k].append(np.vstack(wps) if wps else np.zeros((0, 2)))
+            poses[k] = pose
+    vehicles = [VehiclePlan(i, st, hw) for i, st, hw in zip(ids, starts, halves_wp, strict=True)]
+    info = {"map": rmap, "candidates": cands, "clusters": groups, "centres": centres,
+            "spirals": spirals, "aims": aims, "vessels": vessels, "vessels_at_map": final,
+            "t_map": t_map, "match": match}
+    extra = {"candidates": len(cands), "false_candidates": match.false_candidates,
+             "vessels_found": int(match.found.sum()), "vessels": len(final),
+             "candidate_error_m_max": round(float(match.error_m.max()), 1)
+             if len(final) else None,
+             "spirals": len(groups), "radar_map_s": t_map}
+    return vehicles, info, extra

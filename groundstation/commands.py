@@ -1,0 +1,142 @@
+"""`albatross plan`: offline planning on a scenario, a summary, a PNG and optional JSON."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["register", "run"]
+
+_DESCRIPTION = """\
+Plan a search offline on a scenario (no fleet needed) and report it.
+
+Strategies: parallel, creeping, spiral (non-informed coverage by all fixed-wings, one track
+each per half of the zone) or informed (simulated radar scan -> probabilistic map ->
+candidates -> MinMax mTSP per half with a square spiral at each candidate, using
+fleet.informed_fixed_wings fixed-wings). Every plan includes the two relay configurations and
+the repositioning trigger.
+
+Prints the summary, writes a PNG (zone, coast, radar map, relays, routes) and, with --json,
+ends stdout with one JSON line holding at least coverage_pct (geometric swept-footprint
+check of the zone), longest_path_m and est_time_s (the longest vehicle at cruise speed).
+"""
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("plan", help="plan a search offline and write a PNG",
+                              description=_DESCRIPTION,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--strategy", choices=["parallel", "creeping", "spiral", "informed"],
+                   default="parallel", help="search strategy (default: parallel)")
+    p.add_argument("--scenario", type=Path, default=None,
+                   help="scenario TOML (default: the packaged default scenario)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="seed for vessel placement, radar and mTSP (default: scenario.seed)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="PNG path (default: runs/plan-STRATEGY.png)")
+    p.add_argument("--no-png", action="store_true", help="do not write the PNG")
+    p.add_argument("--json", action="store_true",
+                   help="end stdout with one JSON line of metrics")
+    p.add_argument("--radar-trials", type=int, default=0, metavar="N",
+                   help="informed only: also run the radar and candidate extraction on N "
+                        "seeded vessel placements and report how often every vessel was "
+                        "within 50 m of a candidate, and the false candidates")
+    p.set_defaults(func=run)
+
+
+def _radar_trials(scenario, n: int, seed0: int) -> dict:
+    from rich.progress import Progress
+
+    from albatross.scenario import place_vessels
+    from groundstation.candidates import extract_candidates, match_candidates
+    from groundstation.plan import radar_map_from_scans
+    from sitl.radar import simulate_radar
+
+    all_found = 0
+    false = []
+    errors = []
+    with Progress(transient=True, disable=not sys.stderr.isatty()) as prog:
+        task = prog.add_task("radar trials", total=n)
+        for k in range(n):
+            rng = np.random.default_rng(seed0 + k)
+            vessels = place_vessels(scenario, rng)
+            scans, final = simulate_radar(scenario, vessels, rng)
+            rmap = radar_map_from_scans(scenario, scans)
+            t_map = len(scans) * scenario.radar.scan_period_s
+            cands = extract_candidates(rmap, scenario.zone.bounds(), scenario.coast_polygon,
+                                       t_now=t_map)
+            m = match_candidates(cands, np.array([[v.x, v.y] for v in final]))
+            all_found += m.all_found
+            false.append(m.false_candidates)
+            errors.extend(m.error_m.tolist())
+            prog.advance(task)
+    err = np.array(errors)
+    return {"radar_trials": n,
+            "all_vessels_within_50m_pct": round(100.0 * all_found / max(n, 1), 2),
+            "false_candidates_total": int(np.sum(false)),
+            "false_candidates_mean": round(float(np.mean(false)), 3) if false else 0.0,
+            "candidate_error_m_median": round(float(np.median(err)), 1) if err.size else None}
+
+
+def run(args: argparse.Namespace) -> int:
+    from albatross.scenario import default_scenario, load_scenario
+    from groundstation.plan import make_plan
+    from groundstation.plot import plot_plan
+
+    scenario = load_scenario(args.scenario) if args.scenario else default_scenario()
+    seed = scenario.seed if args.seed is None else args.seed
+    plan = make_plan(scenario, args.strategy, rng=np.random.default_rng(seed))
+    m = plan.metrics
+    d = m.as_dict()
+    d["strategy"] = args.strategy
+    d["seed"] = seed
+    d["fixed_wings"] = len(plan.vehicles)
+    if args.radar_trials and args.strategy == "informed":
+        d.update(_radar_trials(scenario, args.radar_trials, seed))
+    png = None
+    if not args.no_png:
+        png = args.out or Path("runs") / f"plan-{args.strategy}.png"
+        plot_plan(plan, png)
+        d["png"] = str(png)
+
+    v = scenario.fixed_wing
+    print(f"plan: {args.strategy} on scenario '{scenario.name}' (seed {seed}), "
+          f"{len(plan.vehicles)} fixed-wings at {v.speed_mps:g} m/s, R = "
+          f"{v.min_turn_radius:.0f} m (bank {v.bank_limit_deg:g} deg), footprint "
+          f"{scenario.camera.footprint_width:g} m x {scenario.camera.footprint_length:g} m")
+    for p in plan.vehicles:
+        print(f"  {p.id}: {m.path_m[p.id] / 1000:.2f} km ({m.path_m[p.id] / v.speed_mps:.0f} s),"
+              f" half 0 done at {m.half0_time_s[p.id]:.0f} s, waypoints "
+              f"{[len(h) for h in p.halves]}")
+    print(f"  coverage of the zone (swept footprint, geometric): {m.coverage_pct:.2f} %")
+    print(f"  longest path {m.longest_path_m:.0f} m -> est. time {m.est_time_s:.0f} s "
+          f"({m.est_time_s / 60:.1f} min); bound A/(W V n) = {m.bound_s:.0f} s "
+          f"for {len(plan.vehicles)} fixed-wings")
+    for h, mc in enumerate(m.mesh):
+        print(f"  relays, half {h}: {len(plan.relays[h].ids)} relays, points linked "
+              f"{100 * mc.linked_fraction:.1f} %, worst first hop {mc.max_first_hop:.0f} m, "
+              f"longest mesh hop {mc.max_mesh_hop:.0f} m, up to {mc.max_hops} hops")
+    print(f"  reposition: {len(plan.reposition.moves)} relays move "
+          f"({plan.reposition.transit_s:.0f} s transit), sent at ~{m.trigger_time_s:.0f} s "
+          f"when every fixed-wing has <= {plan.trigger.lead_time_s:.0f} s of half 0 left")
+    if args.strategy == "informed":
+        e = m.extra
+        print(f"  radar: {e['radar_map_s']:.0f} s of scans -> {e['candidates']} candidates "
+              f"({e['false_candidates']} false), {e['vessels_found']}/{e['vessels']} vessels "
+              f"within 50 m, {e['spirals']} spirals")
+    ts = m.extra.get("target_seen_s")
+    print("  target first under a footprint at "
+          + (f"{ts:.0f} s" if ts is not None else "never (it slipped through)"))
+    if "radar_trials" in d:
+        print(f"  radar trials: every vessel within 50 m of a candidate in "
+              f"{d['all_vessels_within_50m_pct']:.1f} % of {d['radar_trials']} seeds; "
+              f"{d['false_candidates_total']} false candidates in all")
+    if png:
+        print(f"  wrote {png}")
+    if args.json:
+        print(json.dumps(d))
+    return 0
