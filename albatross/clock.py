@@ -15,7 +15,7 @@ from __future__ import annotations
 import time
 from abc import ABC, abstractmethod
 
-__all__ = ["Clock", "WallClock", "SimClock"]
+__all__ = ["Clock", "WallClock", "SimClock", "EpochClock"]
 
 
 class Clock(ABC):
@@ -75,3 +75,27 @@ class SimClock(Clock):
     def sleep_until(self, t: float) -> None:
         # Simulated time does not pass by waiting; the owner advances it.
         return None
+
+
+class EpochClock(Clock):
+    """Wall-clock seconds since a shared mission epoch (a Unix time).
+
+    Agents in different processes or on different vehicles stamp mesh messages with
+    it, so their times compare: the ground station (or the fleet launcher) announces
+    the epoch; each vehicle's clock is disciplined (NTP/chrony) before flight.
+    """
+
+    def __init__(self, epoch_unix: float) -> None:
+        self.epoch = float(epoch_unix)
+
+    def now(self) -> float:
+        return time.time() - self.epoch
+
+    def sleep_until(self, t: float) -> None:
+        dt = t - self.now()
+        if dt > 0:
+            time.sleep(dt)
+
+    @property
+    def realtime(self) -> bool:
+        return True

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from albatross.clock import Clock
 from companion import wire
 from companion.estimator import PositionFix
 from companion.localization import TIER_STD_M, Reference, RelativeLocalizer, anchor_tiers
@@ -83,6 +84,11 @@ class MeshAgent:
     gate_sigma : float
         A fix further than this many standard deviations from the filter's own
         prediction is rejected (a wrong local minimum, a bad geometry).
+    clock : Clock, optional
+        The mesh's shared time base. Without it the ``t`` given to :meth:`tick` is
+        used (in-process runs, where every agent's autopilot time is the same). With
+        it (separate processes or vehicles, e.g. an :class:`~albatross.clock.EpochClock`)
+        every message and every fix is stamped with ``clock.now()``.
     """
 
     def __init__(
@@ -95,7 +101,9 @@ class MeshAgent:
         relay_ids: set[int] | frozenset[int] = frozenset(),
         period_s: float = 1.0,
         gate_sigma: float = 6.0,
+        clock: Clock | None = None,
     ) -> None:
+        self.clock = clock
         self.node = node
         self.id = node.node_id
         self.role = role
@@ -132,6 +140,8 @@ class MeshAgent:
     # -- the periodic work ------------------------------------------------------------------
     def tick(self, t: float) -> None:
         """Process the mesh; at each period, range, share, announce and localize."""
+        if self.clock is not None:
+            t = self.clock.now()
         self.node.poll()
         if not self.enabled:
             self.ranging.read(t)  # the radio is off: what it would have measured is lost

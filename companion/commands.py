@@ -39,11 +39,27 @@ def parse_start(text: str) -> tuple[float, float, float]:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "companion",
-        help="run the companion process of one fixed-wing against its autopilot",
-        description="Connect to one autopilot over MAVLink (the SITL shim, ArduPlane or PX4), "
-        "request GUIDED and arm, and fly the mission with the companion's estimator, path "
-        "following and control loops, streaming SET_ATTITUDE_TARGET every autopilot step.",
+        help="run the companion process of one vehicle (fixed-wing, relay or anchor)",
+        description="Connect to one autopilot over MAVLink (the SITL shim, ArduPilot or PX4) "
+        "and request GUIDED and arming. A fixed-wing flies the mission with the companion's "
+        "estimator, path following and control loops, streaming SET_ATTITUDE_TARGET every "
+        "autopilot step; a relay or anchor holds its position with SET_POSITION_TARGET. "
+        "With --bus every role also joins the mesh: it shares its RF ranges and state, "
+        "relays forward what they hear, anchors announce their known position, and a "
+        "fixed-wing localizes itself on the ranges (SMACOF) and flies on that estimate.",
     )
+    p.add_argument("--vehicle", help="name in the scenario's fleet (fw1, r3, a2): sets the "
+                   "role and the mesh id")
+    p.add_argument("--role", choices=["fixedwing", "relay", "anchor"],
+                   help="role (default: from --vehicle, else fixedwing)")
+    p.add_argument("--scenario", type=Path, help="scenario TOML (default: the built-in one)")
+    p.add_argument("--position", help="relay/anchor hold position X,Y,Z "
+                   "(an anchor defaults to its scenario position)")
+    p.add_argument("--bus", help="mesh bus: `zenoh`, `zenoh:CONFIG.json5` or inline "
+                   "`zenoh:{...}`; without it the vehicle is not on the mesh")
+    p.add_argument("--ranging", help="ranging radio: udp://HOST:PORT or serial:///dev/X?baud=N")
+    p.add_argument("--epoch", type=float,
+                   help="mission epoch (Unix time) shared by the fleet; default: now")
     p.add_argument("--mavlink", default="udpout:127.0.0.1:14550",
                    help="pymavlink connection string of the autopilot "
                    "(default: udpout:127.0.0.1:14550)")
@@ -63,29 +79,101 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+class _NoRanging:
+    """A vehicle without its own ranging radio: it only hears others' ranges."""
+
+    def read(self, t: float) -> list:
+        return []
+
+
+def _parse_xyz(text: str, what: str) -> tuple[float, float, float]:
+    try:
+        x, y, z = (float(v) for v in text.split(","))
+    except ValueError:
+        raise ValueError(f"{what} expects X,Y,Z, got `{text}`") from None
+    return x, y, z
+
+
 def run(args: argparse.Namespace) -> int:
-    from albatross.clock import WallClock
+    import time
+
+    from albatross.clock import EpochClock, WallClock
+    from albatross.nodes import node_ids, role_of
+    from albatross.scenario import default_scenario, load_scenario
+    from companion import wire
+    from companion.agent import MeshAgent, OwnState
+    from companion.bus import open_bus
     from companion.fixes import UdpFixSource
     from companion.flight import (
         FixedWingCompanion,
+        HoverCompanion,
         StepRecord,
         load_mission,
         rectangle_mission,
     )
     from companion.link import AutopilotLink
     from companion.mavio import MavEndpoint, TlogWriter, open_transport
+    from companion.mesh import MeshNode, MeshRouter
+    from companion.ranging import open_ranging
     from companion.vehicle import load_vehicle_config
 
-    vehicle = load_vehicle_config(args.vehicle_config)
-    mission = load_mission(args.mission) if args.mission else rectangle_mission()
+    scenario = load_scenario(args.scenario) if args.scenario else default_scenario()
+    ids = node_ids(scenario)
+    if args.vehicle is not None and args.vehicle not in ids:
+        role_of(scenario, args.vehicle)  # raises with a message naming the fleet
+    role = args.role or (role_of(scenario, args.vehicle) if args.vehicle else "fixedwing")
+    node_id = ids[args.vehicle] if args.vehicle else 101
+    tier1 = {ids[a.id]: (a.x, a.y) for a in scenario.fleet.anchors}
+    relay_ids = {ids[r] for r in scenario.fleet.relays}
+    position = None
+    if role != "fixedwing":
+        if args.position:
+            position = _parse_xyz(args.position, "--position")
+        elif role == "anchor" and args.vehicle:
+            a = next(a for a in scenario.fleet.anchors if a.id == args.vehicle)
+            position = (a.x, a.y, a.z)
+        else:
+            raise ValueError(f"a {role} needs --position X,Y,Z")
+
     clock = WallClock()
     tlog = TlogWriter(args.tlog) if args.tlog else None
     endpoint = MavEndpoint(open_transport(args.mavlink), 190, 191, tlog=tlog,
                            time_source=clock.now, name="companion")
+    vehicle = load_vehicle_config(args.vehicle_config)
     link = AutopilotLink(endpoint, clock, target_system=args.system_id,
                          loss_timeout_s=vehicle.link.loss_timeout_s)
-    fixes = UdpFixSource(*parse_host_port(args.fixes)) if args.fixes else None
-    comp = FixedWingCompanion(vehicle, link, mission, parse_start(args.start), fixes)
+
+    mesh: MeshAgent | None = None
+    holder: dict[str, FixedWingCompanion] = {}
+    if args.bus:
+        bus = open_bus(args.bus, node_id)
+        node = MeshNode(bus, MeshRouter(node_id, relay=(role == "relay")))
+        ranging = open_ranging(args.ranging, node_id) if args.ranging else _NoRanging()
+        mesh_clock = EpochClock(args.epoch if args.epoch is not None else time.time())
+
+        def own() -> OwnState:
+            if role != "fixedwing":
+                assert position is not None
+                return OwnState(*position, pos_std=0.0, mode=wire.Mode.LOITER)
+            c = holder["c"]
+            (x, y), (vx, vy) = c.kf.position, c.kf.velocity
+            std = float(max(c.kf.position_cov[0, 0], c.kf.position_cov[1, 1])) ** 0.5
+            return OwnState(x, y, c.alt.h or 0.0, vx, vy, pos_std=std)
+
+        roles = {"fixedwing": wire.Role.FIXED_WING, "relay": wire.Role.RELAY,
+                 "anchor": wire.Role.ANCHOR}
+        mesh = MeshAgent(node, roles[role], ranging, own, tier1, relay_ids, clock=mesh_clock)
+
+    if role == "fixedwing":
+        mission = load_mission(args.mission) if args.mission else rectangle_mission()
+        fixes = UdpFixSource(*parse_host_port(args.fixes)) if args.fixes else mesh
+        comp = FixedWingCompanion(vehicle, link, mission, parse_start(args.start), fixes)
+        holder["c"] = comp
+    else:
+        assert position is not None
+        comp = HoverCompanion(link, position, mesh.tick if mesh is not None else None)
+    print(f"companion: {role} {args.vehicle or ''} (mesh id {node_id}) on {args.mavlink}"
+          + (f", mesh {args.bus}" if args.bus else ""), flush=True)
     stop = False
 
     def _stop(*_: object) -> None:
@@ -96,7 +184,8 @@ def run(args: argparse.Namespace) -> int:
     written = 0
     writer = None
     log_f = None
-    if args.log:
+    history = getattr(comp, "history", None)
+    if args.log and history is not None:
         args.log.parent.mkdir(parents=True, exist_ok=True)
         log_f = open(args.log, "w", newline="")  # noqa: SIM115 - closed below
         writer = csv.writer(log_f)
@@ -107,13 +196,15 @@ def run(args: argparse.Namespace) -> int:
             endpoint.transport.wait(0.05)
             comp.process(endpoint.poll())
             link.service()
+            if mesh is not None:
+                mesh.tick(0.0)  # keeps relaying even while the autopilot is silent
             if link.loss_events > reported_loss:
                 reported_loss = link.loss_events
                 print("companion: autopilot link lost", file=sys.stderr, flush=True)
-            if writer is not None and len(comp.history) > written:
-                writer.writerows(astuple(r) for r in comp.history[written:])
-                written = len(comp.history)
-            if comp.finished or comp.t >= args.duration:
+            if writer is not None and history is not None and len(history) > written:
+                writer.writerows(astuple(r) for r in history[written:])
+                written = len(history)
+            if getattr(comp, "finished", False) or comp.t >= args.duration:
                 break
     except KeyboardInterrupt:
         pass
@@ -121,7 +212,10 @@ def run(args: argparse.Namespace) -> int:
         if log_f is not None:
             log_f.close()
         endpoint.close()
-        if fixes is not None:
-            fixes.close()
-    print(f"companion: done at t={comp.t:.1f} s, finished={comp.finished}", flush=True)
+        if mesh is not None:
+            mesh.node.close()
+        if args.fixes and isinstance(comp, FixedWingCompanion) and comp.fix_source is not None:
+            comp.fix_source.close()  # type: ignore[union-attr]
+    print(f"companion: done at t={comp.t:.1f} s, finished={getattr(comp, 'finished', False)}",
+          flush=True)
     return 0
