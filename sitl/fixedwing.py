@@ -114,6 +114,8 @@ class FixedWing:
         if not fdm.run_ic():
             raise RuntimeError("JSBSim initial conditions failed")
         fdm["propulsion/set-running"] = -1
+        # A trim guess from the Aerosonde's derivatives (level flight at the initial
+        # speed); the attitude loop's integrator removes what is left within seconds.
         # Spin the propeller up to its steady speed before the first step.
         fdm["propulsion/engine/propeller-rpm"] = 4600.0
         fdm["fcs/throttle-cmd-norm"] = self.throttle_cmd
@@ -195,6 +197,11 @@ class FixedWing:
                 fdm["accelerations/a-pilot-z-ft_sec2"],
             ]
         ) * FT
+
+    @property
+    def altitude(self) -> float:
+        """True altitude above sea level [m]."""
+        return float(self._fdm["position/h-sl-meters"])
 
     def static_pressure_pa(self) -> float:
         return float(self._fdm["atmosphere/P-psf"]) * PSF_TO_PA

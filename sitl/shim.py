@@ -323,7 +323,7 @@ class AutopilotShim:
 
     def _altitude(self) -> float:
         if self.fw is not None:
-            return float(self.fw._fdm["position/h-sl-meters"])
+            return self.fw.altitude
         assert self.mr is not None
         return float(self.mr.p[2])
 
