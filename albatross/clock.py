@@ -77,7 +77,7 @@ class SimClock(Clock):
         return None
 
 
-class EpochClock(Clock):
+class EpochClock(WallClock):
     """Wall-clock seconds since a shared mission epoch (a Unix time).
 
     Agents in different processes or on different vehicles stamp mesh messages with
@@ -90,12 +90,3 @@ class EpochClock(Clock):
 
     def now(self) -> float:
         return time.time() - self.epoch
-
-    def sleep_until(self, t: float) -> None:
-        dt = t - self.now()
-        if dt > 0:
-            time.sleep(dt)
-
-    @property
-    def realtime(self) -> bool:
-        return True

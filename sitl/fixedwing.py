@@ -9,7 +9,6 @@ world log only) and noisy IMU/barometer samples (for the autopilot's MAVLink str
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from pathlib import Path
 
 import jsbsim
@@ -19,8 +18,9 @@ import numpy as np
 from sitl.attitude import AttitudeController, AttitudeGains
 from sitl.geodesy import LocalFrame
 from sitl.sensors import BaroModel, BaroNoise, ImuModel, ImuNoise
+from sitl.truth import VehicleTruth
 
-__all__ = ["JSBSIM_ROOT", "FixedWingInit", "FixedWingConfig", "FixedWingTruth", "FixedWing"]
+__all__ = ["JSBSIM_ROOT", "FixedWingInit", "FixedWingConfig", "FixedWing"]
 
 JSBSIM_ROOT = Path(__file__).with_name("jsbsim")
 jsbsim.FGJSBBase().debug_lvl = 0  # no start-up banner on stdout
@@ -49,22 +49,6 @@ class FixedWingConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     init: FixedWingInit = FixedWingInit()
     imu: ImuNoise = ImuNoise()
     baro: BaroNoise = BaroNoise()
-
-
-@dataclass(frozen=True)
-class FixedWingTruth:
-    t: float
-    x: float
-    y: float
-    z: float
-    vx: float
-    vy: float
-    vz: float
-    roll: float
-    pitch: float
-    yaw: float
-    airspeed: float
-    throttle: float
 
 
 def _trim_alpha(speed: float, rho: float = 1.213) -> float:
@@ -157,10 +141,10 @@ class FixedWing:
     def t(self) -> float:
         return float(self._fdm["simulation/sim-time-sec"])
 
-    def truth(self) -> FixedWingTruth:
+    def truth(self) -> VehicleTruth:
         fdm = self._fdm
         x, y = self.frame.to_enu(fdm["position/lat-geod-rad"], fdm["position/long-gc-rad"])
-        return FixedWingTruth(
+        return VehicleTruth(
             t=self.t,
             x=x,
             y=y,

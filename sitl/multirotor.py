@@ -8,12 +8,13 @@ model that is never commanded, so they hold their position.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import msgspec
 import numpy as np
 
-__all__ = ["MultirotorConfig", "MultirotorTruth", "Multirotor"]
+from sitl.truth import VehicleTruth
+
+__all__ = ["MultirotorConfig", "Multirotor"]
 
 
 class MultirotorConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
@@ -30,20 +31,6 @@ class MultirotorConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     #: set-points arrive in the estimate's frame, so it hovers off by this much.
     frame_offset_x: float = 0.0
     frame_offset_y: float = 0.0
-
-
-@dataclass(frozen=True)
-class MultirotorTruth:
-    t: float
-    x: float
-    y: float
-    z: float
-    vx: float
-    vy: float
-    vz: float
-    roll: float
-    pitch: float
-    yaw: float
 
 
 class Multirotor:
@@ -89,9 +76,10 @@ class Multirotor:
         right = self.a[0] * cy - self.a[1] * sy
         return math.atan2(right, g), -math.atan2(fwd, g)
 
-    def truth(self) -> MultirotorTruth:
+    def truth(self) -> VehicleTruth:
         roll, pitch = self.tilt()
-        return MultirotorTruth(self.t, *self.p, *self.v, roll, pitch, self.yaw)
+        return VehicleTruth(self.t, *map(float, self.p), *map(float, self.v), roll, pitch,
+                            self.yaw, float(np.hypot(self.v[0], self.v[1])), 0.0)
 
     def specific_force_body(self) -> np.ndarray:
         """Accelerometer reading in body FRD (small-angle, level body)."""

@@ -19,7 +19,7 @@ from albatross.clock import Clock, SimClock, WallClock
 from companion.mavio import MavEndpoint, TlogWriter, memory_pipe
 from sitl.shim import AutopilotShim
 
-__all__ = ["CompanionLike", "FleetMember", "InProcessFleet", "run_shim"]
+__all__ = ["CompanionLike", "FleetMember", "InProcessFleet", "run_stepped", "run_shim"]
 
 log = logging.getLogger(__name__)
 
@@ -88,12 +88,19 @@ class InProcessFleet:
 
     def run(self, duration: float, until: Callable[[], bool] | None = None,
             on_step: Callable[[float], None] | None = None) -> None:
-        while self.clock.now() < duration - 1e-9:
-            self.step()
-            if on_step is not None:
-                on_step(self.clock.now())
-            if until is not None and until():
-                break
+        run_stepped(self.step, self.clock, duration, until, on_step)
+
+
+def run_stepped(step: Callable[[], None], clock: Clock, duration: float,
+                until: Callable[[], bool] | None = None,
+                on_step: Callable[[float], None] | None = None) -> None:
+    """Call ``step`` until ``clock`` reaches ``duration`` or ``until()`` holds."""
+    while clock.now() < duration - 1e-9:
+        step()
+        if on_step is not None:
+            on_step(clock.now())
+        if until is not None and until():
+            break
 
 
 def run_shim(

@@ -39,6 +39,7 @@ from sitl.sensors import (
     altitude_at_pressure,
     pressure_at_altitude,
 )
+from sitl.truth import VehicleTruth
 
 __all__ = ["ShimConfig", "AutopilotShim", "TruthLog", "PLANE_MODES", "COPTER_MODES"]
 
@@ -327,15 +328,16 @@ class AutopilotShim:
         assert self.mr is not None
         return float(self.mr.p[2])
 
-    def truth(self) -> Any:
-        return self.fw.truth() if self.fw is not None else self.mr.truth()  # type: ignore[union-attr]
+    def truth(self) -> VehicleTruth:
+        if self.fw is not None:
+            return self.fw.truth()
+        assert self.mr is not None
+        return self.mr.truth()
 
     def truth_row(self) -> tuple[Any, ...]:
         tr = self.truth()
-        speed = getattr(tr, "airspeed", math.hypot(tr.vx, tr.vy))
-        throttle = getattr(tr, "throttle", 0.0)
         return (self.t, tr.x, tr.y, tr.z, tr.vx, tr.vy, tr.vz, tr.roll, tr.pitch, tr.yaw,
-                speed, throttle, self.mode, int(self.failsafe))
+                tr.airspeed, tr.throttle, self.mode, int(self.failsafe))
 
 
 def _wrap(a: float) -> float:

@@ -36,7 +36,7 @@ from sitl.fixedwing import FixedWingInit
 from sitl.multirotor import MultirotorConfig
 from sitl.radio import RadioBus
 from sitl.ranging import SimRanging
-from sitl.runner import FleetMember, InProcessFleet
+from sitl.runner import FleetMember, InProcessFleet, run_stepped
 from sitl.shim import AutopilotShim, ShimConfig
 
 __all__ = ["BASE_ID", "Agent", "FixedWingMetrics", "MeshWorld"]
@@ -251,12 +251,7 @@ class MeshWorld:
 
     def run(self, duration: float, until: Callable[[], bool] | None = None,
             on_step: Callable[[float], None] | None = None) -> None:
-        while self.clock.now() < duration - 1e-9:
-            self.step()
-            if on_step is not None:
-                on_step(self.clock.now())
-            if until is not None and until():
-                break
+        run_stepped(self.step, self.clock, duration, until, on_step)
 
     def metrics(self, agent: Agent, since: float = 0.0) -> FixedWingMetrics:
         sent = agent.mesh.stats.ticks
