@@ -9,7 +9,8 @@ nearest its peak: a least-squares constant-velocity fit
 
     z_k ≈ p + v (t_k − t_now),   weights 1/σ_k²,
 
-evaluated at t_now (the map time), with one round of 3σ outlier rejection; fewer than 4 returns
+evaluated at t_now (the map time), with the velocity's standard deviation from the fit's
+covariance s² (AᵀWA)⁻¹, and one round of 3σ outlier rejection; fewer than 4 returns
 or less than ``min_span_s`` of them fall back to their weighted mean. A candidate is kept if its
 peak has P ≥ ``p_min``, or if its returns come from at least ``min_scans`` distinct revolutions
 (a small or fast hull paints a weak but persistent trail; a false alarm appears on one
@@ -56,13 +57,17 @@ class Candidate:
     score: float
     cells: int
     n_returns: int
+    #: standard deviation of each velocity component [m/s] (inf: no velocity fit)
+    sigma_v: float = float("inf")
 
 
 def _refine(t: np.ndarray, xy: np.ndarray, sig: np.ndarray, t_now: float,
-            min_span_s: float) -> tuple[np.ndarray, np.ndarray]:
+            min_span_s: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """Weighted constant-velocity fit → position at t_now, velocity, velocity std (per axis,
+    RMS of the two; inf when there is no fit)."""
     w = 1.0 / np.maximum(sig, 1e-3) ** 2
     keep = np.ones(len(t), bool)
-    p, v = np.average(xy, axis=0, weights=w), np.zeros(2)
+    p, v, sv = np.average(xy, axis=0, weights=w), np.zeros(2), np.inf
     for _ in range(2):
         tt, zz, ww = t[keep], xy[keep], w[keep]
         if len(tt) >= 4 and np.ptp(tt) >= min_span_s:
@@ -71,15 +76,19 @@ def _refine(t: np.ndarray, xy: np.ndarray, sig: np.ndarray, t_now: float,
             coef, *_ = np.linalg.lstsq(a * sw, zz * sw, rcond=None)
             p, v = coef[0], coef[1]
             pred = p + np.outer(t - t_now, v)
+            r = zz - (p + np.outer(tt - t_now, v))
+            s2 = float((ww[:, None] * r**2).sum() / max(2 * (len(tt) - 2), 1))
+            cov = np.linalg.inv((a * ww[:, None]).T @ a)
+            sv = float(np.sqrt(max(s2, 1.0) * cov[1, 1]))
         else:
-            p, v = np.average(zz, axis=0, weights=ww), np.zeros(2)
+            p, v, sv = np.average(zz, axis=0, weights=ww), np.zeros(2), np.inf
             pred = np.broadcast_to(p, xy.shape)
         res = np.hypot(*(xy - pred).T)
         new_keep = res <= 3 * np.maximum(sig, 1.0)
         if new_keep.sum() < 2 or (new_keep == keep).all():
             break
         keep = new_keep
-    return p, v
+    return p, v, sv
 
 
 def extract_candidates(radar_map: RadarMap, zone: tuple[float, float, float, float],
@@ -137,11 +146,11 @@ def extract_candidates(radar_map: RadarMap, zone: tuple[float, float, float, flo
             if score < p_min and len(np.unique(scan_id[own])) < min_scans:
                 continue   # weak and not seen on enough revolutions: a false alarm or two
             if len(own) == 0:
-                p, v = pk[q], np.zeros(2)
+                p, v, sv = pk[q], np.zeros(2), np.inf
             else:
-                p, v = _refine(t[own], xy[own], sig[own], t_now, min_span_s)
+                p, v, sv = _refine(t[own], xy[own], sig[own], t_now, min_span_s)
             raw.append(Candidate(float(p[0]), float(p[1]), float(v[0]), float(v[1]), score,
-                                 int(blob.sum()) // len(mine), len(own)))
+                                 int(blob.sum()) // len(mine), len(own), sv))
     return _merge(raw, merge_dist)
 
 
@@ -157,7 +166,7 @@ def _merge(cands: list[Candidate], dist: float) -> list[Candidate]:
             return float(np.average([getattr(c, attr) for c in cs], weights=w))
         out.append(Candidate(avg("x"), avg("y"), avg("vx"), avg("vy"),
                              max(c.score for c in cs), sum(c.cells for c in cs),
-                             sum(c.n_returns for c in cs)))
+                             sum(c.n_returns for c in cs), min(c.sigma_v for c in cs)))
     return out
 
 

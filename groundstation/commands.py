@@ -42,44 +42,66 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true",
                    help="end stdout with one JSON line of metrics")
     p.add_argument("--radar-trials", type=int, default=0, metavar="N",
-                   help="informed only: also run the radar and candidate extraction on N "
-                        "seeded vessel placements and report how often every vessel was "
-                        "within 50 m of a candidate, and the false candidates")
+                   help="informed only: also plan N seeded vessel placements and report how "
+                        "often every vessel was within 50 m of a candidate, the false "
+                        "candidates, and when the (moving) target is first imaged by the "
+                        "informed plan and by parallel lines")
+    p.add_argument("--static-vessels", action="store_true",
+                   help="place the vessels with zero speed (a like-for-like check of the "
+                        "patterns' geometric coverage against the radar plan)")
     p.set_defaults(func=run)
 
 
-def _radar_trials(scenario, n: int, seed0: int) -> dict:
-    from rich.progress import Progress
+def _place(scenario, rng, static: bool):
+    import msgspec
 
     from albatross.scenario import place_vessels
-    from groundstation.candidates import extract_candidates, match_candidates
-    from groundstation.plan import radar_map_from_scans
-    from sitl.radar import simulate_radar
 
+    vessels = place_vessels(scenario, rng)
+    return [msgspec.structs.replace(v, speed=0.0) for v in vessels] if static else vessels
+
+
+def _radar_trials(scenario, n: int, seed0: int, static: bool = False) -> dict:
+    """Seeded informed plans: candidate quality, and when the target is first imaged by the
+    informed plan (2 fixed-wings) and by parallel lines (3 fixed-wings) on the same vessels."""
+    from rich.progress import Progress
+
+    from groundstation.plan import make_plan, pattern_vehicles, target_seen_s
+
+    parallel = pattern_vehicles(scenario, "parallel")
     all_found = 0
-    false = []
-    errors = []
+    false, errors, seen_inf, seen_par = [], [], [], []
     with Progress(transient=True, disable=not sys.stderr.isatty()) as prog:
         task = prog.add_task("radar trials", total=n)
         for k in range(n):
             rng = np.random.default_rng(seed0 + k)
-            vessels = place_vessels(scenario, rng)
-            scans, final = simulate_radar(scenario, vessels, rng)
-            rmap = radar_map_from_scans(scenario, scans)
-            t_map = len(scans) * scenario.radar.scan_period_s
-            cands = extract_candidates(rmap, scenario.zone.bounds(), scenario.coast_polygon,
-                                       t_now=t_map)
-            m = match_candidates(cands, np.array([[v.x, v.y] for v in final]))
+            vessels = _place(scenario, rng, static)
+            plan = make_plan(scenario, "informed", rng=rng, vessels=vessels)
+            m = plan.informed["match"]
             all_found += m.all_found
             false.append(m.false_candidates)
             errors.extend(m.error_m.tolist())
+            target = next(v for v in vessels if v.target)
+            seen_inf.append(plan.metrics.extra["target_seen_s"])
+            seen_par.append(target_seen_s(scenario, parallel, target, 0.0, 0.0))
             prog.advance(task)
     err = np.array(errors)
+
+    def stats(xs: list) -> dict:
+        got = np.array([x for x in xs if x is not None], float)
+        return {"seen_pct": round(100.0 * len(got) / max(len(xs), 1), 1),
+                "median_s": round(float(np.median(got)), 1) if got.size else None}
+
+    both = [(a, b) for a, b in zip(seen_inf, seen_par, strict=True)]
+    faster = sum(1 for a, b in both if a is not None and (b is None or a < b))
     return {"radar_trials": n,
             "all_vessels_within_50m_pct": round(100.0 * all_found / max(n, 1), 2),
             "false_candidates_total": int(np.sum(false)),
             "false_candidates_mean": round(float(np.mean(false)), 3) if false else 0.0,
-            "candidate_error_m_median": round(float(np.median(err)), 1) if err.size else None}
+            "candidate_error_m_median": round(float(np.median(err)), 1) if err.size else None,
+            "target_seen_informed": stats(seen_inf),
+            "target_seen_parallel": stats(seen_par),
+            "informed_first_pct": round(100.0 * faster / max(n, 1), 1)}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -89,14 +111,16 @@ def run(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario) if args.scenario else default_scenario()
     seed = scenario.seed if args.seed is None else args.seed
-    plan = make_plan(scenario, args.strategy, rng=np.random.default_rng(seed))
+    rng = np.random.default_rng(seed)
+    plan = make_plan(scenario, args.strategy, rng=rng,
+                     vessels=_place(scenario, rng, args.static_vessels))
     m = plan.metrics
     d = m.as_dict()
     d["strategy"] = args.strategy
     d["seed"] = seed
     d["fixed_wings"] = len(plan.vehicles)
     if args.radar_trials and args.strategy == "informed":
-        d.update(_radar_trials(scenario, args.radar_trials, seed))
+        d.update(_radar_trials(scenario, args.radar_trials, seed, args.static_vessels))
     png = None
     if not args.no_png:
         png = args.out or Path("runs") / f"plan-{args.strategy}.png"
@@ -132,9 +156,13 @@ def run(args: argparse.Namespace) -> int:
     print("  target first under a footprint at "
           + (f"{ts:.0f} s" if ts is not None else "never (it slipped through)"))
     if "radar_trials" in d:
+        ti, tp = d["target_seen_informed"], d["target_seen_parallel"]
         print(f"  radar trials: every vessel within 50 m of a candidate in "
               f"{d['all_vessels_within_50m_pct']:.1f} % of {d['radar_trials']} seeds; "
               f"{d['false_candidates_total']} false candidates in all")
+        print(f"  target imaged: informed (2 FW) in {ti['seen_pct']:.0f} % of seeds, median "
+              f"{ti['median_s']} s; parallel (3 FW) in {tp['seen_pct']:.0f} %, median "
+              f"{tp['median_s']} s; informed first in {d['informed_first_pct']:.0f} %")
     if png:
         print(f"  wrote {png}")
     if args.json:

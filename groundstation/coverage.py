@@ -42,6 +42,11 @@ __all__ = [
     "first_seen_s",
 ]
 
+
+def _cat(*parts: object) -> np.ndarray:
+    """Concatenate scalars and 1-D arrays (a cheaper ``np.r_``)."""
+    return np.concatenate([np.atleast_1d(p) for p in parts])
+
 _EPS = 1e-6
 #: largest heading change a fillet may make [rad]; a reversal needs a U-turn of two corners
 MAX_TURN = np.deg2rad(175.0)
@@ -78,7 +83,7 @@ def _as_xy(waypoints: np.ndarray) -> np.ndarray:
         raise ValueError("waypoints must be an (n, 2) array")
     w = w[:, :2]
     if len(w) > 1:
-        keep = np.r_[True, np.linalg.norm(np.diff(w, axis=0), axis=1) > _EPS]
+        keep = _cat(True, np.linalg.norm(np.diff(w, axis=0), axis=1) > _EPS)
         w = w[keep]
     return w
 
@@ -98,8 +103,8 @@ def flown_path(waypoints: np.ndarray, radius: float) -> FlownPath:
     cosang = np.clip((q[:-1] * q[1:]).sum(axis=1), -1.0, 1.0)
     turns = np.arccos(cosang)
     tangents = radius * np.tan(np.minimum(turns, MAX_TURN) / 2.0)
-    t_start = np.r_[0.0, tangents]
-    t_end = np.r_[tangents, 0.0]
+    t_start = _cat(0.0, tangents)
+    t_end = _cat(tangents, 0.0)
     a = w[:-1] + q * t_start[:, None]
     straight_len = np.maximum(seg_len - t_start - t_end, 0.0)
     b = a + q * straight_len[:, None]
@@ -123,7 +128,7 @@ def flyability_violations(waypoints: np.ndarray, radius: float) -> list[str]:
         if turn > MAX_TURN:
             out.append(f"waypoint {i + 1}: heading reversal ({np.degrees(turn):.0f}°)")
     seg_len = np.linalg.norm(np.diff(w, axis=0), axis=1)
-    t = np.r_[0.0, fp.tangents, 0.0]
+    t = _cat(0.0, fp.tangents, 0.0)
     need = t[:-1] + t[1:]
     for i in np.flatnonzero(seg_len + 1e-6 < need):
         out.append(f"segment {i}->{i + 1}: {seg_len[i]:.1f} m < {need[i]:.1f} m needed by "
@@ -221,8 +226,8 @@ def first_seen_s(paths: list[np.ndarray], radius: float, footprint_width: float,
         if len(fp.straights) == 0:
             continue
         lens = np.linalg.norm(fp.straights[:, 1] - fp.straights[:, 0], axis=1)
-        arcs = np.r_[radius * fp.turns, 0.0][: len(lens)]
-        s0 = np.r_[0.0, np.cumsum(lens + arcs)[:-1]]
+        arcs = _cat(radius * fp.turns, 0.0)[: len(lens)]
+        s0 = _cat(0.0, np.cumsum(lens + arcs)[:-1])
         for (a, _), u, ln, s in zip(fp.straights, fp.directions, lens, s0, strict=True):
             k = np.arange(0.0, ln + step_m, step_m)
             k = np.minimum(k, ln)

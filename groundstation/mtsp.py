@@ -36,6 +36,11 @@ from scipy.spatial.distance import cdist
 
 __all__ = ["MTSPSolution", "route_lengths", "solve_minmax_mtsp"]
 
+
+def _cat(*parts: object) -> np.ndarray:
+    """Concatenate scalars and 1-D arrays (a cheaper ``np.r_``)."""
+    return np.concatenate([np.atleast_1d(p) for p in parts])
+
 _LAMBDA = 1e-3
 _TOL = 1e-9
 
@@ -212,7 +217,7 @@ def _removal_gains(pb: _Problem, route: np.ndarray, k: int) -> np.ndarray:
     d = pb.d
     prev, cur = x[:-1], x[1:]
     gain = d[prev, cur] + pb.svc[cur]
-    nxt = np.r_[x[2:], -1]
+    nxt = _cat(x[2:], -1)
     has = nxt >= 0
     gain[has] += d[cur[has], nxt[has]] - d[prev[has], nxt[has]]
     return gain
@@ -224,9 +229,9 @@ def _prefix_suffix(pb: _Problem, route: np.ndarray, k: int) -> tuple[np.ndarray,
     x = np.concatenate([[pb.n + k], route])
     arcs = pb.d[x[:-1], x[1:]]
     svc = pb.svc[route]
-    prefix = np.r_[0.0, np.cumsum(arcs + svc)]
-    inner = np.r_[arcs[1:], 0.0]                  # arc from point j to point j+1
-    suffix = np.r_[np.cumsum((inner + svc)[::-1])[::-1], 0.0]
+    prefix = _cat(0.0, np.cumsum(arcs + svc))
+    inner = _cat(arcs[1:], 0.0)                  # arc from point j to point j+1
+    suffix = _cat(np.cumsum((inner + svc)[::-1])[::-1], 0.0)
     return prefix, suffix
 
 
@@ -235,7 +240,7 @@ def _swap_delta(pb: _Problem, x: np.ndarray, newv: np.ndarray) -> np.ndarray:
     d = pb.d
     prev = x[:-1][:, None]
     cur = x[1:][:, None]
-    nxt = np.r_[x[2:], -1][:, None]
+    nxt = _cat(x[2:], -1)[:, None]
     has = nxt >= 0
     nv = newv[None, :]
     delta = d[prev, nv] - d[prev, cur] + pb.svc[nv] - pb.svc[cur]
@@ -290,8 +295,8 @@ def _inter(pb: _Problem, routes: list[np.ndarray], lengths: np.ndarray) -> bool:
         pd_, sd = _prefix_suffix(pb, r_dst, dst)
         xs_last = np.concatenate([[pb.n + src], r_src])      # last kept node of src, by i
         xd_last = np.concatenate([[pb.n + dst], r_dst])
-        tail_d = np.r_[r_dst, -1]                            # first moved node of dst, by j
-        tail_s = np.r_[r_src, -1]
+        tail_d = _cat(r_dst, -1)                            # first moved node of dst, by j
+        tail_s = _cat(r_src, -1)
         link_s = np.where(tail_d[None, :] >= 0,
                           d[xs_last[:, None], np.maximum(tail_d, 0)[None, :]], 0.0)
         link_d = np.where(tail_s[:, None] >= 0,
@@ -352,7 +357,8 @@ def solve_minmax_mtsp(points: np.ndarray, starts: np.ndarray, rng: np.random.Gen
         Length vehicle k has already flown (e.g. in the first half); the makespan is taken
         over offset + route, so the second half balances whole missions (default 0).
     restarts : int
-        Independent constructions, each improved by ``iterations`` ruin-and-recreate rounds.
+        Independent constructions, each improved by ``iterations`` ruin-and-recreate rounds
+        (at most 4 n of them, and at least 10).
     ruin_fraction : float
         A ruin removes between 2 and ``ruin_fraction · n + 1`` points: mostly a point and its
         nearest neighbours, sometimes points drawn at random.
@@ -384,7 +390,7 @@ def solve_minmax_mtsp(points: np.ndarray, starts: np.ndarray, rng: np.random.Gen
         _insert_minmax(pb, routes, lengths, order)
         _local_search(pb, routes, lengths)
         cur_f = _objective(lengths)
-        for _ in range(iterations):
+        for _ in range(min(iterations, max(10, 4 * n))):   # small instances settle fast
             seed = int(rng.integers(n))
             qq = min(int(rng.integers(2, q + 2)), n)
             if rng.random() < 0.8:

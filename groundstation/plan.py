@@ -48,7 +48,8 @@ from groundstation.relays import (
 from sitl.radar import RadarScan, simulate_radar
 
 __all__ = ["STRATEGIES", "VehiclePlan", "PlanMetrics", "Plan", "make_plan", "start_poses",
-           "relay_setup", "coverage_bound_s", "informed_vehicles", "radar_map_from_scans"]
+           "relay_setup", "coverage_bound_s", "informed_vehicles", "radar_map_from_scans",
+           "target_seen_s", "pattern_vehicles"]
 
 STRATEGIES = PATTERNS + ("informed",)
 
@@ -153,7 +154,7 @@ def _with_transit(entry: Pose, track: TrackPlan, radius: float) -> np.ndarray:
     return np.vstack([c, track.waypoints]) if len(c) else track.waypoints
 
 
-def _pattern_vehicles(s: Scenario, pattern: str) -> list[VehiclePlan]:
+def pattern_vehicles(s: Scenario, pattern: str) -> list[VehiclePlan]:
     ids = s.fleet.fixed_wings
     rad = s.fixed_wing.min_turn_radius
     w, ln = s.camera.footprint_width, s.camera.footprint_length
@@ -218,19 +219,19 @@ def make_plan(scenario: Scenario, strategy: str, rng: np.random.Generator | None
     vessels = vessels if vessels is not None else place_vessels(scenario, rng)
     target = next((v for v in vessels if v.target), None)
     if strategy in PATTERNS:
-        vehicles = _pattern_vehicles(scenario, strategy)
-        seen = _target_seen(scenario, vehicles, target, 0.0, 0.0)
+        vehicles = pattern_vehicles(scenario, strategy)
+        seen = target_seen_s(scenario, vehicles, target, 0.0, 0.0)
         return _finish(scenario, strategy, vehicles, {"vessels": vessels},
                        {"target_seen_s": seen})
     vehicles, info, extra = informed_vehicles(scenario, rng, vessels)
     final = info["vessels_at_map"]
     tgt = next((v for v in final if v.target), None)
     t_map = info["t_map"]
-    extra["target_seen_s"] = _target_seen(scenario, vehicles, tgt, t_map, t_map)
+    extra["target_seen_s"] = target_seen_s(scenario, vehicles, tgt, t_map, t_map)
     return _finish(scenario, strategy, vehicles, info, extra)
 
 
-def _target_seen(s: Scenario, vehicles: list[VehiclePlan], target: VesselPlacement | None,
+def target_seen_s(s: Scenario, vehicles: list[VehiclePlan], target: VesselPlacement | None,
                  t_start: float, t_target: float) -> float | None:
     """When a footprint first covers the (moving) target, from the start of the search."""
     if target is None:
@@ -274,19 +275,28 @@ def _best_visit(s: Scenario, pose: Pose, aim: np.ndarray, half_extent: float,
         for off in np.radians([0, 30, -30, 60, -60, 90, -90]):
             c_, s_ = np.cos(off), np.sin(off)
             headings.append(np.array([c_ * base[0] - s_ * base[1], s_ * base[0] + c_ * base[1]]))
+    options = []
     for hd in headings:
         for turn in (1, -1):
             sp = expanding_square(aim, hd, w, rad, rings, half_extent, turn)
-            try:
-                c = connect(pose, Pose(sp[0], hd), rad)
-            except ValueError:
-                continue
-            leg = np.vstack([c, sp]) if len(c) else sp
             outside = ((sp[:, 0] < z.x_min - 50) | (sp[:, 0] > z.x_max + 50)
                        | (sp[:, 1] < z.y_min - 50) | (sp[:, 1] > z.y_max + 50)).sum()
-            cost = path_length(np.vstack([pose.xy, leg]), rad) + 1000.0 * outside
-            if cost < best_cost:
-                best, best_cost = (leg, sp), cost
+            # lower bound: straight to the spiral start, then the spiral
+            bound = (float(np.hypot(*(sp[0] - pose.xy))) + path_length(sp, rad)
+                     + 1000.0 * outside)
+            options.append((bound, outside, hd, sp))
+    options.sort(key=lambda o: o[0])
+    for bound, outside, hd, sp in options:
+        if bound >= best_cost:
+            break
+        try:
+            c = connect(pose, Pose(sp[0], hd), rad)
+        except ValueError:
+            continue
+        leg = np.vstack([c, sp]) if len(c) else sp
+        cost = path_length(np.vstack([pose.xy, leg]), rad) + 1000.0 * outside
+        if cost < best_cost:
+            best, best_cost = (leg, sp), cost
     if best is None:
         raise ValueError(f"no flyable visit of the candidate at {aim}")
     return best
@@ -312,7 +322,9 @@ def informed_vehicles(s: Scenario, rng: np.random.Generator,
     cands = extract_candidates(rmap, s.zone.bounds(), s.coast_polygon, t_now=t_map)
     match = match_candidates(cands, np.array([[v.x, v.y] for v in final]).reshape(-1, 2))
     cxy = np.array([[c.x, c.y] for c in cands]).reshape(-1, 2)
-    cvel = np.array([[c.vx, c.vy] for c in cands]).reshape(-1, 2)
+    # a velocity is used only where it is significant (|v̂| > 2σ_v)
+    cvel = np.array([[c.vx, c.vy] if np.hypot(c.vx, c.vy) > 2 * c.sigma_v else [0.0, 0.0]
+                     for c in cands]).reshape(-1, 2)
     groups = cluster_candidates(cxy, link)
     centres = np.array([cxy[g].mean(axis=0) for g in groups]).reshape(-1, 2)
     vel = np.array([cvel[g].mean(axis=0) for g in groups]).reshape(-1, 2)

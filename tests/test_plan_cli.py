@@ -71,8 +71,8 @@ def default_scenario_path_text():
 
 
 def test_radar_trials_are_reported(capsys):
-    rc, out = _run(capsys, "--strategy", "informed", "--json", "--no-png", "--radar-trials", "3")
+    rc, out = _run(capsys, "--strategy", "informed", "--json", "--no-png", "--radar-trials", "2")
     d = json.loads(out.strip().splitlines()[-1])
-    assert rc == 0 and d["radar_trials"] == 3
+    assert rc == 0 and d["radar_trials"] == 2
     assert "all_vessels_within_50m_pct" in d and "false_candidates_total" in d
     assert default_scenario().vessels.n_others == 8
