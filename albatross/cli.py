@@ -21,6 +21,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "sitl.commands_dataset",
     "companion.commands_detector",
     "groundstation.commands",
+    "sitl.commands_experiment",
 )
 
 

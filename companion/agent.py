@@ -84,6 +84,9 @@ class MeshAgent:
     gate_sigma : float
         A fix further than this many standard deviations from the filter's own
         prediction is rejected (a wrong local minimum, a bad geometry).
+    on_reposition : callable, optional
+        Relays: ``on_reposition(x, y, z) -> transit_s`` moves the relay when the ground
+        station sends it a ``RelayReposition``; it announces no position while in transit.
     clock : Clock, optional
         The mesh's shared time base. Without it the ``t`` given to :meth:`tick` is
         used (in-process runs, where every agent's autopilot time is the same). With
@@ -102,8 +105,10 @@ class MeshAgent:
         period_s: float = 1.0,
         gate_sigma: float = 6.0,
         clock: Clock | None = None,
+        on_reposition: Callable[[float, float, float], float] | None = None,
     ) -> None:
         self.clock = clock
+        self.on_reposition = on_reposition
         self.node = node
         self.id = node.node_id
         self.role = role
@@ -123,7 +128,12 @@ class MeshAgent:
         self._next_tick = 0.0
         self._last_ranges_t = -math.inf
         self._fix: PositionFix | None = None
+        self._transit_until = -math.inf
+        self._last_t = 0.0
         node.on(wire.RangeSet, self.book.add_range_set)
+        node.on(wire.RelayReposition, self._on_reposition)
+        #: relay id -> time of the latest reposition order heard for it
+        self._reposition_seen: dict[int, float] = {}
         node.on(wire.PositionEstimate, self._on_estimate)
         node.on(None, self._on_any)
 
@@ -132,6 +142,24 @@ class MeshAgent:
         old = self.estimates.get(msg.agent)
         if old is None or msg.t >= old.t:
             self.estimates[msg.agent] = msg
+
+    def _on_reposition(self, msg: wire.RelayReposition) -> None:
+        self._reposition_seen[msg.target] = msg.t
+        if msg.target != self.id or self.on_reposition is None:
+            return
+        transit = self.on_reposition(msg.x, msg.y, msg.z)
+        self._transit_until = self._last_t + transit
+        log.info("agent %d: repositioning to (%.0f, %.0f), %.0f s", self.id, msg.x, msg.y,
+                 transit)
+
+    def send_command(self, t: float, target: int, code: wire.CommandCode,
+                     params: list[float] | None = None) -> None:
+        self.node.send(self.node.make(wire.Command, t=t, target=target, code=int(code),
+                                      params=params or []))
+
+    @property
+    def in_transit(self) -> bool:
+        return self._last_t < self._transit_until
 
     def _on_any(self, msg: wire.Message) -> None:
         if msg.hops == 0 and msg.sender in self.relay_ids:
@@ -142,6 +170,7 @@ class MeshAgent:
         """Process the mesh; at each period, range, share, announce and localize."""
         if self.clock is not None:
             t = self.clock.now()
+        self._last_t = t
         self.node.poll()
         if not self.enabled:
             self.ranging.read(t)  # the radio is off: what it would have measured is lost
@@ -166,7 +195,8 @@ class MeshAgent:
         if self.role == wire.Role.ANCHOR:
             self._announce(t, me.x, me.y, me.z, np.eye(2) * TIER_STD_M[1] ** 2, tier=1)
         elif self.role == wire.Role.RELAY:
-            self._announce_relay(t, me)
+            if not self.in_transit:  # a moving relay is no reference
+                self._announce_relay(t, me)
         else:
             self._localize(t, me)
 
@@ -196,7 +226,8 @@ class MeshAgent:
         for a, est in self.estimates.items():
             if a == self.id or a in refs or t - est.t > 10 * self.period_s:
                 continue
-            if est.tier >= 2:
+            # A relay ordered to move since it announced itself is no reference.
+            if est.tier >= 2 and self._reposition_seen.get(a, -math.inf) <= est.t:
                 std = math.sqrt(max(est.cov_xx, est.cov_yy, 1e-4))
                 refs[a] = Reference((est.x, est.y), max(std, TIER_STD_M[est.tier]), est.tier)
         return refs

@@ -40,6 +40,8 @@ class Mission:
     closed: bool = False
     laps: int = 1
     speed: float = 25.0
+    #: Fillet radius the plan was made for; None: the vehicle's V²/(g tan φ_turn).
+    radius: float | None = None
 
     @classmethod
     def from_points(cls, points: Sequence[Sequence[float]], **kw: Any) -> Mission:
@@ -89,7 +91,7 @@ class FixedWingCompanion:
             lon.kp, lon.ki, lon.kd, math.radians(lon.pitch_limit_deg),
             math.radians(lon.theta_trim_deg))
         self.curve = config.speed_curve()
-        self.radius = config.turn_radius(mission.speed)
+        self.radius = mission.radius or config.turn_radius(mission.speed)
         self.path = FilletPathManager(mission.waypoints, self.radius, mission.closed)
         self.chi_inf = math.radians(config.path.chi_inf_deg)
         self._att: Any = None

@@ -128,7 +128,7 @@ class MeshWorld:
 
     # -- vehicles ---------------------------------------------------------------------------
     def _add_hover(self, node_id: int, name: str, role: wire.Role,
-                   xyz: tuple[float, float, float]) -> Agent:
+                   xyz: tuple[float, float, float], speed_mps: float = 12.0) -> Agent:
         rate = self.relay_rate_hz
         # A relay hovers where its own estimate says the target is: its truth position is
         # off by the error of that estimate (none for the surveyed Tier 1 anchors).
@@ -139,20 +139,30 @@ class MeshWorld:
                          seed=self.seed * 1000 + node_id,
                          multirotor=MultirotorConfig(dt=1.0 / rate, x=xyz[0], y=xyz[1],
                                                      altitude_m=xyz[2], frame_offset_x=err[0],
-                                                     frame_offset_y=err[1]))
+                                                     frame_offset_y=err[1],
+                                                     max_speed_mps=speed_mps))
         shim = AutopilotShim(cfg)
         member = self.fleet.add(shim)
         link = AutopilotLink(member.companion_ep, self.clock, target_system=node_id)
         mesh_node = self._mesh_node(node_id, relay=(role == wire.Role.RELAY))
+        holder: dict[str, HoverCompanion] = {}
 
         def own() -> OwnState:
             # A hovering agent believes it is where it was sent (its estimate frame).
-            return OwnState(float(xyz[0]), float(xyz[1]), float(xyz[2]), pos_std=0.0,
-                            mode=wire.Mode.LOITER)
+            x, y, z = holder["c"].target
+            return OwnState(float(x), float(y), float(z), pos_std=0.0, mode=wire.Mode.LOITER)
+
+        def reposition(x: float, y: float, z: float) -> float:
+            c = holder["c"]
+            d = math.dist(c.target, (x, y, z))
+            c.target = (x, y, z)
+            # Kinematic transit at cruise speed, with time to accelerate and settle.
+            return d / speed_mps + 5.0
 
         agent_mesh = MeshAgent(mesh_node, role, self.ranging.source(node_id), own, self.tier1,
-                               self.relay_ids)
+                               self.relay_ids, on_reposition=reposition)
         comp = HoverCompanion(link, xyz, agent_mesh.tick)
+        holder["c"] = comp
         member.companion = comp
         agent = Agent(node_id, name, role, member, agent_mesh, comp)
         self.agents[node_id] = agent
@@ -166,10 +176,10 @@ class MeshWorld:
         return self._add_hover(node_id, name or f"a{node_id}", wire.Role.ANCHOR, xyz)
 
     def add_relay(self, node_id: int, xyz: tuple[float, float, float],
-                  name: str | None = None) -> Agent:
+                  name: str | None = None, speed_mps: float = 10.0) -> Agent:
         """A relay quadrotor hovering at ``xyz`` and forwarding what it hears."""
         self.relay_ids.add(node_id)
-        return self._add_hover(node_id, name or f"r{node_id}", wire.Role.RELAY, xyz)
+        return self._add_hover(node_id, name or f"r{node_id}", wire.Role.RELAY, xyz, speed_mps)
 
     def add_fixed_wing(self, node_id: int, mission: Mission, vehicle: VehicleConfig,
                        start: tuple[float, float, float], name: str | None = None) -> Agent:
