@@ -20,9 +20,10 @@ candidates -> MinMax mTSP per half with a square spiral at each candidate, using
 fleet.informed_fixed_wings fixed-wings). Every plan includes the two relay configurations and
 the repositioning trigger.
 
-Prints the summary, writes a PNG (zone, coast, radar map, relays, routes) and, with --json,
-ends stdout with one JSON line holding at least coverage_pct (geometric swept-footprint
-check of the zone), longest_path_m and est_time_s (the longest vehicle at cruise speed).
+Prints the summary, writes a PNG (zone, coast, radar map when informed, relays, routes) and,
+with --json, ends stdout with one JSON line holding at least coverage_pct (geometric
+swept-footprint check of the zone), longest_path_m and est_time_s (the longest vehicle at
+cruise speed).
 """
 
 
@@ -44,8 +45,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--radar-trials", type=int, default=0, metavar="N",
                    help="informed only: also plan N seeded vessel placements and report how "
                         "often every vessel was within 50 m of a candidate, the false "
-                        "candidates, and when the (moving) target is first imaged by the "
-                        "informed plan and by parallel lines")
+                        "candidates, and when the target (moving, unless --static-vessels) is "
+                        "first imaged by the "
+                        "informed plan and by parallel lines with all fixed-wings")
     p.add_argument("--static-vessels", action="store_true",
                    help="place the vessels with zero speed (a like-for-like check of the "
                         "patterns' geometric coverage against the radar plan)")

@@ -207,11 +207,13 @@ def _finish(s: Scenario, strategy: str, vehicles: list[VehiclePlan],
 
 
 def make_plan(scenario: Scenario, strategy: str, rng: np.random.Generator | None = None,
-              vessels: list[VesselPlacement] | None = None) -> Plan:
+              vessels: list[VesselPlacement] | None = None, spiral_rings: int = 1) -> Plan:
     """Build the plan of ``strategy`` for ``scenario``.
 
     ``rng`` and ``vessels`` matter only to ``informed``: the radar scans the vessels (placed
-    from ``rng`` when not given) and the mTSP restarts draw from ``rng``.
+    from ``rng`` when not given) and the mTSP restarts draw from ``rng``; ``spiral_rings`` is
+    the number of turns of the square spiral flown at each candidate. For the patterns the
+    vessels only serve the report of when the target is first imaged.
     """
     if strategy not in STRATEGIES:
         raise ValueError(f"unknown strategy {strategy!r}; choose one of {STRATEGIES}")
@@ -223,7 +225,7 @@ def make_plan(scenario: Scenario, strategy: str, rng: np.random.Generator | None
         seen = target_seen_s(scenario, vehicles, target, 0.0, 0.0)
         return _finish(scenario, strategy, vehicles, {"vessels": vessels},
                        {"target_seen_s": seen})
-    vehicles, info, extra = informed_vehicles(scenario, rng, vessels)
+    vehicles, info, extra = informed_vehicles(scenario, rng, vessels, spiral_rings)
     final = info["vessels_at_map"]
     tgt = next((v for v in final if v.target), None)
     t_map = info["t_map"]
