@@ -20,7 +20,8 @@ candidates -> MinMax mTSP per half with a square spiral at each candidate, using
 fleet.informed_fixed_wings fixed-wings). Every plan includes the two relay configurations and
 the repositioning trigger.
 
-Prints the summary, writes a PNG (zone, coast, radar map when informed, relays, routes) and,
+Prints the summary, writes a PNG (zone, coast, radar map when informed, relays, routes; for
+informed also the radar map alone, beside it as NAME-radar.png) and,
 with --json, ends stdout with one JSON line holding at least coverage_pct (geometric
 swept-footprint check of the zone), longest_path_m and est_time_s (the longest vehicle at
 cruise speed).
@@ -109,7 +110,7 @@ def _radar_trials(scenario, n: int, seed0: int, static: bool = False) -> dict:
 def run(args: argparse.Namespace) -> int:
     from albatross.scenario import default_scenario, load_scenario
     from groundstation.plan import make_plan
-    from groundstation.plot import plot_plan
+    from groundstation.plot import plot_plan, plot_radar_map
 
     scenario = load_scenario(args.scenario) if args.scenario else default_scenario()
     seed = scenario.seed if args.seed is None else args.seed
@@ -128,6 +129,11 @@ def run(args: argparse.Namespace) -> int:
         png = args.out or Path("runs") / f"plan-{args.strategy}.png"
         plot_plan(plan, png)
         d["png"] = str(png)
+        if "map" in plan.informed:
+            radar_png = png.with_name(png.stem + "-radar.png")
+            plot_radar_map(plan.informed["map"], radar_png, scenario.coast_polygon,
+                           scenario.zone.bounds(), plan.informed["candidates"])
+            d["radar_png"] = str(radar_png)
 
     v = scenario.fixed_wing
     print(f"plan: {args.strategy} on scenario '{scenario.name}' (seed {seed}), "
@@ -166,7 +172,7 @@ def run(args: argparse.Namespace) -> int:
               f"{ti['median_s']} s; parallel (3 FW) in {tp['seen_pct']:.0f} %, median "
               f"{tp['median_s']} s; informed first in {d['informed_first_pct']:.0f} %")
     if png:
-        print(f"  wrote {png}")
+        print(f"  wrote {png}" + (f" and {d['radar_png']}" if "radar_png" in d else ""))
     if args.json:
         print(json.dumps(d))
     return 0

@@ -17,7 +17,7 @@ from matplotlib.patches import Polygon, Rectangle  # noqa: E402
 from groundstation.coverage import flown_path  # noqa: E402
 from groundstation.plan import Plan  # noqa: E402
 
-__all__ = ["plot_plan", "fillet_polyline"]
+__all__ = ["plot_plan", "plot_radar_map", "fillet_polyline"]
 
 _COLOURS = ["tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown", "tab:pink"]
 
@@ -113,6 +113,40 @@ def plot_plan(plan: Plan, path: str | Path, title: str | None = None) -> Path:
                 z.x_max + pad)
     ax.set_ylim(min(z.y_min, rw.y) - pad, z.y_max + pad)
     ax.legend(loc="upper left", fontsize=7, framealpha=0.85)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def plot_radar_map(rmap, path: str | Path, coast: np.ndarray | None = None,
+                   zone: tuple[float, float, float, float] | None = None,
+                   candidates: list | None = None, title: str | None = None) -> Path:
+    """The probabilistic radar map alone (the paper's Fig. 4): P(vessel) per cell, darker is
+    likelier, with the coast outline, the zone and the candidates."""
+    fig, ax = plt.subplots(figsize=(8, 8), dpi=110)
+    x0, x1, y0, y1 = rmap.bounds
+    im = ax.imshow(rmap.probability, origin="lower", extent=(x0, x1, y0, y1), cmap="Greys",
+                   vmin=0, vmax=1)
+    fig.colorbar(im, ax=ax, shrink=0.8, label="P(vessel in cell)")
+    if coast is not None and len(coast):
+        ax.add_patch(Polygon(coast, closed=True, fill=False, ec="tab:brown", lw=1.2))
+    if zone is not None:
+        ax.add_patch(Rectangle((zone[0], zone[2]), zone[1] - zone[0], zone[3] - zone[2],
+                               fill=False, ec="tab:blue", lw=1.2))
+    if candidates:
+        cxy = np.array([[c.x, c.y] for c in candidates])
+        ax.plot(cxy[:, 0], cxy[:, 1], "o", mfc="none", mec="tab:cyan", ms=12, mew=1.5,
+                label="candidates")
+        ax.legend(loc="upper left", fontsize=8)
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x east [m]")
+    ax.set_ylabel("y north [m]")
+    ax.set_title(title or f"radar map after {rmap.n_updates} revolutions")
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

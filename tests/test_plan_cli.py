@@ -27,6 +27,7 @@ def test_plan_runs_offline_and_writes_json_and_png(capsys, tmp_path, strategy):
     if strategy == "informed":
         assert d["fixed_wings"] == 2 and d["candidates"] >= 1
         assert 0 < d["coverage_pct"] < 100
+        assert (tmp_path / "informed-radar.png").read_bytes()[:4] == b"\x89PNG"
     else:
         assert d["fixed_wings"] == 3 and d["coverage_pct"] == 100.0
         assert d["bound_s"] == pytest.approx(533.3, abs=0.1)
