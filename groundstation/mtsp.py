@@ -261,16 +261,23 @@ def _inter(pb: _Problem, routes: list[np.ndarray], lengths: np.ndarray) -> bool:
     for dst in range(m):
         if dst == src:
             continue
-        # relocate each point of src into every gap of dst
-        for i, v in enumerate(r_src):
-            deltas = _insertion_deltas(pb, routes[dst], dst, int(v))
-            j = int(np.argmin(deltas))
-            new = lengths.copy()
-            new[src] -= gains[i]
-            new[dst] += deltas[j]
-            f = _objective(new)
-            if f < best[0]:
-                best = (f, ("relocate", dst, i, j))
+        # relocate each point of src into every gap of dst, all at once:
+        # rows: the point r_src[i]; columns: the gap after x_dst[j] (last column: append)
+        xd = np.concatenate([[pb.n + dst], routes[dst]])
+        v = r_src[:, None]
+        ins = pb.d[xd[None, :], v] + pb.svc[v]
+        ins[:, :-1] += pb.d[v, xd[None, 1:]] - pb.d[xd[:-1], xd[1:]][None, :]
+        j_best = np.argmin(ins, axis=1)
+        inc = ins[np.arange(len(r_src)), j_best]
+        others = np.delete(lengths, [src, dst])
+        omax = others.max() if len(others) else 0.0
+        osum = others.sum() if len(others) else 0.0
+        new_src = lengths[src] - gains
+        new_dst = lengths[dst] + inc
+        f = np.maximum(np.maximum(new_src, new_dst), omax) + _LAMBDA * (new_src + new_dst + osum)
+        i = int(np.argmin(f))
+        if f[i] < best[0]:
+            best = (float(f[i]), ("relocate", dst, i, int(j_best[i])))
         # swap point i of src with point j of dst (in place)
         r_dst = routes[dst]
         if len(r_dst) == 0:
