@@ -23,6 +23,9 @@ __all__ = ["register", "run"]
 
 DEFAULT_CONF = 0.3
 _DEF = TrainConfig()
+#: Second training stage of the shipped weights: a warm restart of the cosine schedule.
+FINETUNE_ITERS = 0
+FINETUNE_LR = 1e-3
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -42,6 +45,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     t.add_argument("--iters", type=int, default=_DEF.iters,
                    help=f"training iterations (default {_DEF.iters})")
     t.add_argument("--batch", type=int, default=_DEF.batch, help="crops per iteration")
+    t.add_argument("--finetune-iters", type=int, default=FINETUNE_ITERS,
+                   help="iterations of the second stage (warm restart from the first stage's "
+                   f"averaged weights at lr {FINETUNE_LR:g}; 0 = none; default {FINETUNE_ITERS})")
+    t.add_argument("--init", type=Path, default=None,
+                   help="run only the second stage, starting from these weights")
     t.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
     t.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
     t.add_argument("--out", type=Path, default=WEIGHTS_FILE,
@@ -62,6 +70,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help=f"operating score for P/R and confusion (default {DEFAULT_CONF})")
     e.add_argument("--png", type=Path, default=Path("runs/detector_confusion.png"),
                    help="confusion-matrix PNG (default runs/detector_confusion.png)")
+    e.add_argument("--cache", type=Path, default=None,
+                   help="keep the rendered test frames here (lossless) and reuse them")
     e.add_argument("--json", action="store_true", help="end with one JSON line of the metrics")
 
     f = sub.add_parser("footprint", help="measure P(detect target) vs ground position",
@@ -71,7 +81,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                        "footprint (largest track-centred rectangle with P >= --p-min) as TOML.")
     f.add_argument("--height", type=float, default=100.0, help="flight height [m] (100)")
     f.add_argument("--k", type=int, default=4, help="renders per grid cell (default 4)")
-    f.add_argument("--step", type=float, default=25.0, help="grid step [m] (default 25)")
+    f.add_argument("--step", type=float, default=50.0, help="grid step [m] (default 50)")
     f.add_argument("--p-min", type=float, default=0.9, help="P(detect) inside the footprint")
     f.add_argument("--seed", type=int, default=777, help="seed (default 777)")
     f.add_argument("--weights", type=Path, default=None, help="weights (default: shipped)")
@@ -108,6 +118,8 @@ def _train(args: argparse.Namespace) -> int:
                 write_yolo_dataset(data, args.n, shipped_styles(), args.data_seed, workers=2,
                                    progress=lambda k: prog.update(task, completed=k))
     cfg = TrainConfig(iters=args.iters, batch=args.batch, seed=args.seed, threads=args.threads)
+    cfg2 = TrainConfig(iters=args.finetune_iters, batch=args.batch, seed=args.seed + 1,
+                       threads=args.threads, lr=FINETUNE_LR, warmup=50)
     logf = open(args.log, "a") if args.log else None  # noqa: SIM115 - closed below
 
     def log(line: str) -> None:
@@ -115,13 +127,21 @@ def _train(args: argparse.Namespace) -> int:
             logf.write(line + "\n")
             logf.flush()
 
+    stages = [] if args.init else [(cfg, None)]
+    if args.finetune_iters > 0:
+        stages.append((cfg2, args.init or args.out))
+    res: dict = {}
     with _progress(args.json) as prog:
-        task = prog.add_task("training", total=cfg.iters)
-        res = train(data, args.out, cfg, log=log,
-                    progress=lambda k: prog.update(task, completed=k),
-                    checkpoint=Path(str(args.out) + ".ckpt"))
+        for k, (c, init) in enumerate(stages, 1):
+            task = prog.add_task(f"training stage {k}", total=c.iters)
+            r = train(data, args.out, c, log=log,
+                      progress=lambda i, task=task: prog.update(task, completed=i),
+                      checkpoint=Path(str(args.out) + ".ckpt"), init=init)
+            res = {**r, "loss_first": res.get("loss_first", r["loss_first"]),
+                   "train_s": res.get("train_s", 0.0) + r["train_s"]}
     if logf:
         logf.close()
+    cfg = TrainConfig(iters=sum(c.iters for c, _ in stages))
     res = {"weights": str(args.out), "data": str(data), **res}
     print(json.dumps(res) if args.json else
           f"trained {cfg.iters} iterations in {res['train_s'] / 60:.1f} min on "
@@ -130,13 +150,29 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _frames(n: int, seed: int, styles: list):
+def _frames(n: int, seed: int, styles: list, cache: Path | None = None):
+    """Seeded test frames; with ``cache``, frames are kept as lossless PNG + boxes so that a
+    re-evaluation (another weights file) sees exactly the same images without re-rendering."""
+    import cv2
+
     from sitl.dataset import frame
 
+    key = f"s{seed}_" + "-".join(s.name for s in styles)
     for i in range(n):
-        _, res = frame(i, seed, styles)
-        boxes = np.array([[a.x0, a.y0, a.x1, a.y1] for a in res.annotations]).reshape(-1, 4)
-        yield res.image, boxes, [a.class_id for a in res.annotations]
+        img_p = cache / key / f"{i:06d}.png" if cache else None
+        if img_p is not None and img_p.exists():
+            img = cv2.imread(str(img_p))
+            rows = json.loads(img_p.with_suffix(".json").read_text())
+        else:
+            _, res = frame(i, seed, styles)
+            img = res.image
+            rows = [[a.x0, a.y0, a.x1, a.y1, a.class_id] for a in res.annotations]
+            if img_p is not None:
+                img_p.parent.mkdir(parents=True, exist_ok=True)
+                cv2.imwrite(str(img_p), img)
+                img_p.with_suffix(".json").write_text(json.dumps(rows))
+        boxes = np.array([r[:4] for r in rows], float).reshape(-1, 4)
+        yield img, boxes, [int(r[4]) for r in rows]
 
 
 def _eval(args: argparse.Namespace) -> int:
@@ -149,7 +185,7 @@ def _eval(args: argparse.Namespace) -> int:
     det = Detector(args.weights, score_thr=0.01)
     with _progress(args.json) as prog:
         task = prog.add_task("evaluating", total=args.n)
-        res = evaluate(det.detect, _frames(args.n, args.seed, styles), args.conf,
+        res = evaluate(det.detect, _frames(args.n, args.seed, styles, args.cache), args.conf,
                        progress=lambda k: prog.update(task, completed=k))
     args.png.parent.mkdir(parents=True, exist_ok=True)
     plot_confusion(res["confusion"], args.png,

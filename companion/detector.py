@@ -4,7 +4,8 @@ Network (:class:`VesselNet`): a plain conv-BN-ReLU backbone to stride 32, a smal
 back up to stride 8, and three 1×1 heads at stride 8: a per-class centre heatmap (7 classes A-G,
 sigmoid), the box size (log w, log h in input pixels) and the sub-cell centre offset. It is fully
 convolutional: trained on crops, run on whole frames. A frame is padded at the bottom/right to a
-multiple of 32; nothing is resized, so small far vessels keep every pixel.
+multiple of 32 (edge pixels repeated; peaks in the padding are dropped); nothing is resized, so
+small far vessels keep every pixel.
 
 Decoding (:func:`decode`): 3×3 max-pool peak picking on the heatmap, top-k, score threshold; a
 peak's class is the heatmap channel. A light class-agnostic NMS removes the rare double peak on
@@ -19,6 +20,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import cv2
 import msgspec
 import numpy as np
 import torch
@@ -199,6 +201,8 @@ def decode(
             ox, oy = off[b, 0, y, x].item(), off[b, 1, y, x].item()
             bw, bh = math.exp(wh[b, 0, y, x].item()), math.exp(wh[b, 1, y, x].item())
             cx, cy = (x + ox) * STRIDE, (y + oy) * STRIDE
+            if (width is not None and cx >= width) or (height is not None and cy >= height):
+                continue  # a peak in the padding
             x0, y0, x1, y1 = cx - bw / 2, cy - bh / 2, cx + bw / 2, cy + bh / 2
             if width is not None:
                 x0, x1 = max(0.0, x0), min(float(width), x1)
@@ -210,14 +214,13 @@ def decode(
 
 
 def pad_to_multiple(img: np.ndarray, m: int = 32) -> np.ndarray:
-    """Pad an (H, W, 3) image at the bottom/right with zeros to multiples of ``m``."""
+    """Pad an (H, W, 3) image at the bottom/right to multiples of ``m`` by repeating the edge
+    pixels (a black band would look like nothing the network saw in training)."""
     h, w = img.shape[:2]
     H, W = -(-h // m) * m, -(-w // m) * m
     if (H, W) == (h, w):
         return img
-    out = np.zeros((H, W) + img.shape[2:], img.dtype)
-    out[:h, :w] = img
-    return out
+    return cv2.copyMakeBorder(img, 0, H - h, 0, W - w, cv2.BORDER_REPLICATE)
 
 
 def to_tensor(bgr: np.ndarray) -> torch.Tensor:

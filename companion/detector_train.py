@@ -178,8 +178,11 @@ def train(
     log: Callable[[str], None] = print,
     progress: Callable[[int], None] | None = None,
     checkpoint: str | Path | None = None,
+    init: str | Path | None = None,
 ) -> dict[str, float]:
     """Train a :class:`VesselNet` on the ``train`` split of a YOLO dataset.
+
+    ``init`` starts from saved weights (a fine-tuning stage) instead of from scratch.
 
     Saves ``{"model": ema state dict, "config": ...}`` to ``out`` (and every 250 iterations to
     ``checkpoint`` when given). Returns the mean loss of the first and last 10 % of iterations.
@@ -191,6 +194,9 @@ def train(
     if not items:
         raise ValueError(f"{data}: no training images under images/train")
     model = VesselNet()
+    if init is not None:
+        sd = torch.load(init, map_location="cpu", weights_only=True)
+        model.load_state_dict(sd["model"] if "model" in sd else sd)
     ema = VesselNet()
     ema.load_state_dict(model.state_dict())
     for p in ema.parameters():
