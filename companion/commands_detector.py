@@ -44,6 +44,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     t.add_argument("--data-seed", type=int, default=1, help="dataset seed (default 1)")
     t.add_argument("--iters", type=int, default=_DEF.iters,
                    help=f"training iterations (default {_DEF.iters})")
+    t.add_argument("--stop-after", type=int, default=_DEF.stop_after,
+                   help="stop after this many iterations of the schedule (0 = run it all; "
+                   f"default {_DEF.stop_after}, as the shipped weights)")
     t.add_argument("--batch", type=int, default=_DEF.batch, help="crops per iteration")
     t.add_argument("--finetune-iters", type=int, default=FINETUNE_ITERS,
                    help="iterations of the second stage (warm restart from the first stage's "
@@ -70,6 +73,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help=f"operating score for P/R and confusion (default {DEFAULT_CONF})")
     e.add_argument("--png", type=Path, default=Path("runs/detector_confusion.png"),
                    help="confusion-matrix PNG (default runs/detector_confusion.png)")
+    e.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
     e.add_argument("--cache", type=Path, default=None,
                    help="keep the rendered test frames here (lossless) and reuse them")
     e.add_argument("--json", action="store_true", help="end with one JSON line of the metrics")
@@ -117,8 +121,10 @@ def _train(args: argparse.Namespace) -> int:
                 task = prog.add_task("rendering", total=args.n)
                 write_yolo_dataset(data, args.n, shipped_styles(), args.data_seed, workers=2,
                                    progress=lambda k: prog.update(task, completed=k))
-    cfg = TrainConfig(iters=args.iters, batch=args.batch, seed=args.seed, threads=args.threads)
+    cfg = TrainConfig(iters=args.iters, batch=args.batch, seed=args.seed, threads=args.threads,
+                      stop_after=args.stop_after or None)
     cfg2 = TrainConfig(iters=args.finetune_iters, batch=args.batch, seed=args.seed + 1,
+                       stop_after=None,
                        threads=args.threads, lr=FINETUNE_LR, warmup=50)
     logf = open(args.log, "a") if args.log else None  # noqa: SIM115 - closed below
 
@@ -133,7 +139,7 @@ def _train(args: argparse.Namespace) -> int:
     res: dict = {}
     with _progress(args.json) as prog:
         for k, (c, init) in enumerate(stages, 1):
-            task = prog.add_task(f"training stage {k}", total=c.iters)
+            task = prog.add_task(f"training stage {k}", total=c.stop_after or c.iters)
             r = train(data, args.out, c, log=log,
                       progress=lambda i, task=task: prog.update(task, completed=i),
                       checkpoint=Path(str(args.out) + ".ckpt"), init=init)
@@ -141,7 +147,7 @@ def _train(args: argparse.Namespace) -> int:
                    "train_s": res.get("train_s", 0.0) + r["train_s"]}
     if logf:
         logf.close()
-    cfg = TrainConfig(iters=sum(c.iters for c, _ in stages))
+    cfg = TrainConfig(iters=sum(c.stop_after or c.iters for c, _ in stages))
     res = {"weights": str(args.out), "data": str(data), **res}
     print(json.dumps(res) if args.json else
           f"trained {cfg.iters} iterations in {res['train_s'] / 60:.1f} min on "
@@ -180,7 +186,7 @@ def _eval(args: argparse.Namespace) -> int:
 
     from sitl.renderer import load_style, shipped_styles
 
-    torch.set_num_threads(2)
+    torch.set_num_threads(args.threads)
     styles = [load_style(s) for s in args.style] if args.style else shipped_styles()
     det = Detector(args.weights, score_thr=0.01)
     with _progress(args.json) as prog:

@@ -54,6 +54,9 @@ class TrainConfig(msgspec.Struct, forbid_unknown_fields=True):
     """Hyper-parameters of a training run (the shipped weights used the defaults)."""
 
     iters: int = 2500
+    #: Stop after this many iterations of the ``iters``-long schedule (None: run it all). The
+    #: shipped weights stopped at 2000 of 2500 (lr then at 10 % of peak) for lack of CPU.
+    stop_after: int | None = 2000
     batch: int = 12
     crop_w: int = 256
     crop_h: int = 192
@@ -205,7 +208,8 @@ def train(
     losses: list[float] = []
     t0 = time.monotonic()
     cache: dict[int, np.ndarray] = {}
-    for it in range(cfg.iters):
+    n_run = cfg.iters if cfg.stop_after is None else min(cfg.iters, cfg.stop_after)
+    for it in range(n_run):
         lr = cfg.lr * min(1.0, (it + 1) / cfg.warmup) * 0.5 * (1 + math.cos(math.pi * it
                                                                             / cfg.iters))
         for g in opt.param_groups:
@@ -253,7 +257,8 @@ def train(
         if checkpoint and (it + 1) % 250 == 0:
             torch.save({"model": ema.state_dict(), "iter": it + 1}, checkpoint)
     Path(out).parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"model": ema.state_dict(), "config": msgspec.to_builtins(cfg)}, out)
+    torch.save({"model": ema.state_dict(), "config": msgspec.to_builtins(cfg), "iter": n_run},
+               out)
     k = max(1, len(losses) // 10)
     return {"loss_first": float(np.mean(losses[:k])), "loss_last": float(np.mean(losses[-k:])),
             "train_s": time.monotonic() - t0, "images": len(items)}
