@@ -24,7 +24,7 @@ __all__ = ["register", "run"]
 DEFAULT_CONF = 0.3
 _DEF = TrainConfig()
 #: Second training stage of the shipped weights: a warm restart of the cosine schedule.
-FINETUNE_ITERS = 0
+FINETUNE_ITERS = 700
 FINETUNE_LR = 1e-3
 
 
@@ -94,6 +94,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="map PNG (default runs/detector_footprint.png)")
     f.add_argument("--out", type=Path, default=FOOTPRINT_FILE,
                    help=f"footprint TOML (default {FOOTPRINT_FILE})")
+    f.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
     f.add_argument("--json", action="store_true", help="end with one JSON line")
     p.set_defaults(func=run)
 
@@ -243,7 +244,7 @@ def _footprint(args: argparse.Namespace) -> int:
     from companion.detector_train import effective_footprint, plot_footprint, write_footprint
     from sitl.dataset import measure_pd
 
-    torch.set_num_threads(2)
+    torch.set_num_threads(args.threads)
     det = Detector(args.weights, score_thr=args.conf)
     xs = np.arange(-250.0, 250.0 + 1e-6, args.step)
     ys = np.arange(50.0, 650.0 + 1e-6, args.step)
