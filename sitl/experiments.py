@@ -121,9 +121,10 @@ def write_coverage_outputs(rows: Sequence[dict], summary: dict[str, dict[str, fl
         ax.set_xticks(x, pats)
         ax.set_title(title)
         ax.grid(axis="y", alpha=0.3)
-    axes[0].legend(fontsize=8)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=9)
     fig.suptitle("Non-informed coverage, 3 fixed-wings at 25 m/s, 100 m")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
     fig.savefig(png_path, dpi=110)
     plt.close(fig)
     return [csv_path, md_path, png_path]
