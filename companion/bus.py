@@ -144,8 +144,10 @@ class MemoryHub:
         self.nodes[node_id] = bus
         return bus
 
-    def _route(self, src: int, key: str, payload: bytes) -> None:
-        for nid in sorted(self.nodes):  # fixed order: deterministic
+    def _route(self, src: int, key: str, payload: bytes,
+               only: Sequence[int] | None = None) -> None:
+        targets = sorted(self.nodes) if only is None else sorted(set(only) & self.nodes.keys())
+        for nid in targets:  # fixed order: deterministic
             if nid == src:
                 continue
             node = self.nodes[nid]
@@ -185,6 +187,12 @@ class MemoryBus(Bus):
         if self.closed:
             raise RuntimeError("bus is closed")
         self.hub._route(self.node_id, key, bytes(payload))
+
+    def publish_to(self, receivers: Sequence[int], key: str, payload: bytes) -> None:
+        """Publish to some nodes only (a simulated radio that already knows who heard it)."""
+        if self.closed:
+            raise RuntimeError("bus is closed")
+        self.hub._route(self.node_id, key, bytes(payload), receivers)
 
     def subscribe(self, key_expr: str, callback: Callback) -> Subscription:
         sub = Subscription(key_expr, callback, lambda: None)

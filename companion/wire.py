@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import enum
 import logging
+from functools import lru_cache
 from typing import Annotated, ClassVar, TypeAlias
 
 import msgspec
@@ -336,8 +337,20 @@ def decode_strict(data: bytes, key: str | None = None) -> AnyMessage:
 
     When ``key`` is given it must be the message's own key expression
     (topic of its type, sender id), so a message published on the wrong key is
-    rejected too.
+    rejected too. Valid results are memoized (messages are immutable): on a flooded
+    mesh every agent receives the same bytes, often several times.
     """
+    if isinstance(data, bytes):
+        return _decode_cached(data, key)
+    return _decode_uncached(data, key)
+
+
+@lru_cache(maxsize=4096)
+def _decode_cached(data: bytes, key: str | None) -> AnyMessage:
+    return _decode_uncached(data, key)
+
+
+def _decode_uncached(data: bytes, key: str | None = None) -> AnyMessage:
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise WireError(f"payload is {type(data).__name__}, not bytes")
     if len(data) > _MAX_SIZE:

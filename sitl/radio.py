@@ -116,7 +116,12 @@ class RadioBus(Bus):
         to = [i for i, k in zip(others, ok, strict=True) if k]
         self.stats.delivered += len(to)
         if to:
-            self.inner.publish(key, _ENC.encode(_Frame(self.node_id, t, to, bytes(payload))))
+            frame = _ENC.encode(_Frame(self.node_id, t, to, bytes(payload)))
+            publish_to = getattr(self.inner, "publish_to", None)
+            if publish_to is not None:  # in-memory medium: skip the agents that lost it
+                publish_to(to, key, frame)
+            else:
+                self.inner.publish(key, frame)
 
     def subscribe(self, key_expr: str, callback: Callback) -> Subscription:
         def _on(key: str, data: bytes) -> None:
