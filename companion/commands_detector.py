@@ -24,7 +24,7 @@ __all__ = ["register", "run"]
 DEFAULT_CONF = 0.3
 _DEF = TrainConfig()
 #: Second training stage of the shipped weights: a warm restart of the cosine schedule.
-FINETUNE_ITERS = 700
+FINETUNE_ITERS = 3000
 FINETUNE_LR = 1e-3
 
 
