@@ -101,8 +101,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _progress(quiet: bool) -> Progress:
     return Progress("[progress.description]{task.description}", BarColumn(),
-                    MofNCompleteColumn(), TimeRemainingColumn(), transient=quiet,
-                    console=None if not quiet else None)
+                    MofNCompleteColumn(), TimeRemainingColumn(), transient=quiet)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -138,12 +137,13 @@ def _train(args: argparse.Namespace) -> int:
     if args.finetune_iters > 0:
         stages.append((cfg2, args.init or args.out))
     res: dict = {}
+    Path("runs").mkdir(exist_ok=True)
     with _progress(args.json) as prog:
         for k, (c, init) in enumerate(stages, 1):
             task = prog.add_task(f"training stage {k}", total=c.stop_after or c.iters)
             r = train(data, args.out, c, log=log,
                       progress=lambda i, task=task: prog.update(task, completed=i),
-                      checkpoint=Path(str(args.out) + ".ckpt"), init=init)
+                      checkpoint=Path("runs") / "detector_train.ckpt", init=init)
             res = {**r, "loss_first": res.get("loss_first", r["loss_first"]),
                    "train_s": res.get("train_s", 0.0) + r["train_s"]}
     if logf:

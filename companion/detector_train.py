@@ -376,7 +376,9 @@ def plot_confusion(cm: Sequence[Sequence[int]], path: str | Path, title: str = "
     ax.set_yticks(range(len(labels)), labels)
     ax.set_xlabel("true")
     ax.set_ylabel("predicted")
-    ax.set_title(title or "confusion matrix (column-normalised)")
+    import textwrap
+
+    ax.set_title("\n".join(textwrap.wrap(title or "confusion matrix", 60)), fontsize=9)
     fig.colorbar(im, ax=ax, fraction=0.046)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
