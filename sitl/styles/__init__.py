@@ -1,0 +1,1 @@
+"""Package data: scene styles used for training (the held-out ones live in heldout/)."""

@@ -1,0 +1,1 @@
+"""Package data: scene styles never used for training."""
