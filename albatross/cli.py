@@ -1,7 +1,9 @@
 """The `albatross` command line.
 
 Each subcommand lives beside the code it drives, in a module that exposes
-``register(subparsers)``; this file only lists those modules.
+``register(subparsers)``; this file only lists those modules and the commands each
+adds, so that running one command imports only its own module (the detector's pulls
+in PyTorch, the flight commands JSBSim): ``albatross --help`` imports them all.
 """
 
 from __future__ import annotations
@@ -13,19 +15,32 @@ import sys
 
 from albatross import __version__
 
-#: Modules that each add one or more subcommands via ``register(subparsers)``.
-COMMAND_MODULES: tuple[str, ...] = (
-    "sitl.linkbudget",
-    "sitl.commands",
-    "companion.commands",
-    "sitl.commands_dataset",
-    "companion.commands_detector",
-    "groundstation.commands",
-    "sitl.commands_experiment",
-)
+#: Modules that each add subcommands via ``register(subparsers)``, and those commands.
+COMMANDS: dict[str, tuple[str, ...]] = {
+    "sitl.commands": ("fly", "sitl", "calibrate"),
+    "companion.commands": ("companion",),
+    "groundstation.commands": ("plan",),
+    "sitl.commands_experiment": ("experiment",),
+    "sitl.commands_dataset": ("dataset",),
+    "companion.commands_detector": ("detector",),
+    "sitl.linkbudget": ("link-budget",),
+}
+COMMAND_MODULES: tuple[str, ...] = tuple(COMMANDS)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _modules_for(argv: list[str]) -> tuple[str, ...]:
+    """The module of the command named in ``argv`` (all of them if none is)."""
+    for arg in argv:
+        if arg.startswith("-"):
+            continue
+        for module, names in COMMANDS.items():
+            if arg in names:
+                return (module,)
+        break
+    return COMMAND_MODULES
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="albatross",
         description="Companion software, SITL and ground station for GNSS-denied maritime search.",
@@ -34,13 +49,15 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for name in COMMAND_MODULES:
+    modules = COMMAND_MODULES if argv is None else _modules_for(argv)
+    for name in modules:
         importlib.import_module(name).register(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
