@@ -305,8 +305,12 @@ def _lanes(bounds: tuple[float, float, float, float], axis: int, footprint_width
     s = width / n
     pos = lo_l + s * (np.arange(n) + 0.5)
     a0, a1 = lo_a + footprint_length / 2, hi_a - footprint_length / 2
-    if a0 > a1:
-        a0 = a1 = (lo_a + hi_a) / 2
+    if a0 >= a1:
+        # Lanes of zero length cannot be flown (and their end poses have no heading).
+        raise ValueError(
+            f"{pattern} lines: the track is {hi_a - lo_a:.0f} m along its lanes, not more than "
+            f"the {footprint_length:.0f} m footprint length; use fewer fixed-wings or "
+            f"another pattern for a zone this small")
 
     def pt(lat: float, al: float) -> np.ndarray:
         return np.array([lat, al]) if axis == 1 else np.array([al, lat])

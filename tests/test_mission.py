@@ -70,3 +70,10 @@ def test_experiment_cli_writes_table_and_json(tmp_path):
     for name in ("coverage.csv", "coverage.md", "coverage.png"):
         assert (out / name).stat().st_size > 0
     assert "paper" in (out / "coverage.md").read_text()
+
+
+def test_pattern_too_small_for_the_zone_is_a_clear_error():
+    from groundstation.plan import make_plan
+
+    with pytest.raises(ValueError, match="footprint length"):
+        make_plan(small_scenario(), "creeping")
