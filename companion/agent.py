@@ -123,7 +123,6 @@ class MeshAgent:
         self.estimates: dict[int, wire.PositionEstimate] = {}
         self.tier = 1 if role == wire.Role.ANCHOR else 0
         self.stats = AgentStats()
-        self.enabled = True  #: radio on (ranging and sending); False silences the agent
         self._heard: dict[int, float] = {}
         self._next_tick = 0.0
         self._last_ranges_t = -math.inf
@@ -172,9 +171,6 @@ class MeshAgent:
             t = self.clock.now()
         self._last_t = t
         self.node.poll()
-        if not self.enabled:
-            self.ranging.read(t)  # the radio is off: what it would have measured is lost
-            return
         self.book.add_many(self.ranging.read(t))
         if t + 1e-9 < self._next_tick:
             return
