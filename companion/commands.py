@@ -15,7 +15,7 @@ from companion.vehicle import DEFAULT_VEHICLE_CONFIG
 
 # Heavy imports live inside run(): `albatross --help` must not load the flight stack.
 
-__all__ = ["register", "parse_host_port", "parse_start"]
+__all__ = ["register", "parse_host_port", "parse_start", "parse_triple"]
 
 log = logging.getLogger(__name__)
 
@@ -28,11 +28,18 @@ def parse_host_port(text: str) -> tuple[str, int]:
         raise ValueError(f"expected HOST:PORT, got `{text}`") from None
 
 
-def parse_start(text: str) -> tuple[float, float, float]:
+def parse_triple(text: str, what: str, names: str = "X,Y,Z") -> tuple[float, float, float]:
+    """Three comma-separated numbers; ValueError naming the option otherwise."""
     try:
-        x, y, hdg = (float(v) for v in text.split(","))
+        a, b, c = (float(v) for v in text.split(","))
     except ValueError:
-        raise ValueError(f"--start expects X,Y,HEADING_DEG, got `{text}`") from None
+        raise ValueError(f"{what} expects {names}, got `{text}`") from None
+    return a, b, c
+
+
+def parse_start(text: str) -> tuple[float, float, float]:
+    """``X,Y,HEADING_DEG`` → (x, y, heading in radians)."""
+    x, y, hdg = parse_triple(text, "--start", "X,Y,HEADING_DEG")
     return x, y, math.radians(hdg)
 
 
@@ -86,14 +93,6 @@ class _NoRanging:
         return []
 
 
-def _parse_xyz(text: str, what: str) -> tuple[float, float, float]:
-    try:
-        x, y, z = (float(v) for v in text.split(","))
-    except ValueError:
-        raise ValueError(f"{what} expects X,Y,Z, got `{text}`") from None
-    return x, y, z
-
-
 def run(args: argparse.Namespace) -> int:
     import time
 
@@ -128,7 +127,7 @@ def run(args: argparse.Namespace) -> int:
     position = None
     if role != "fixedwing":
         if args.position:
-            position = _parse_xyz(args.position, "--position")
+            position = parse_triple(args.position, "--position")
         elif role == "anchor" and args.vehicle:
             a = next(a for a in scenario.fleet.anchors if a.id == args.vehicle)
             position = (a.x, a.y, a.z)

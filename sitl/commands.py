@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from companion.commands import DEFAULT_VEHICLE_CONFIG, parse_host_port
+from companion.commands import DEFAULT_VEHICLE_CONFIG, parse_host_port, parse_triple
 
 if TYPE_CHECKING:
     from companion.flight import Mission
@@ -84,10 +84,7 @@ def _shim_config(args: argparse.Namespace):
     from sitl.shim import ShimConfig
 
     base = load_toml(args.config, ShimConfig) if args.config else ShimConfig()
-    try:
-        x, y, hdg = (float(v) for v in args.start.split(","))
-    except ValueError:
-        raise ValueError(f"--start expects X,Y,HEADING_DEG, got `{args.start}`") from None
+    x, y, hdg = parse_triple(args.start, "--start", "X,Y,HEADING_DEG")
     vehicle = load_vehicle_config()
     throttle = vehicle.speed_curve().command_for(args.speed)
     fw = msgspec.structs.replace(base.fixedwing, init=FixedWingInit(
