@@ -24,6 +24,7 @@ import logging
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -36,7 +37,13 @@ from companion.ranging import RangeBook, RangeSource
 
 __all__ = ["OwnState", "AgentStats", "MeshAgent"]
 
+if TYPE_CHECKING:
+    from companion.vision import Detection
+
 log = logging.getLogger(__name__)
+
+#: ``wire.Detection.vessel`` is the index of the type's letter here.
+VESSEL_LETTERS = "ABCDEFG"
 
 
 @dataclass(frozen=True)
@@ -155,6 +162,12 @@ class MeshAgent:
                      params: list[float] | None = None) -> None:
         self.node.send(self.node.make(wire.Command, t=t, target=target, code=int(code),
                                       params=params or []))
+
+    def send_detection(self, det: Detection, std_m: float = 0.0) -> None:
+        """Report a vessel seen by this vehicle's camera (to the ground station)."""
+        self.node.send(self.node.make(
+            wire.Detection, t=det.t, vessel=VESSEL_LETTERS.index(det.vessel_type),
+            confidence=min(max(det.confidence, 0.0), 1.0), x=det.x, y=det.y, std=std_m))
 
     @property
     def in_transit(self) -> bool:

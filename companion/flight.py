@@ -5,7 +5,10 @@ ATTITUDE + HIGHRES_IMU pair arrives (one autopilot step) it runs, in order: esti
 (:mod:`companion.estimator`), the fillet path manager (:mod:`companion.pathmanager`),
 path following (:mod:`companion.pathfollow`) and the two PID loops plus the speed curve
 (:mod:`companion.control`), and answers with one SET_ATTITUDE_TARGET stamped with the
-step's ``time_boot_ms``. It reads no wall clock and nothing from the simulator.
+step's ``time_boot_ms``; then, if it has one, the vision pipeline (:mod:`companion.vision`)
+runs on the same estimate. Without a mission it circles its start point until
+:meth:`FixedWingCompanion.set_mission` hands it one (a ground-station plan). It reads no
+wall clock and nothing from the simulator.
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import msgspec
 import numpy as np
@@ -27,6 +30,9 @@ from companion.link import AutopilotLink
 from companion.pathfollow import follow_orbit, follow_straight_line
 from companion.pathmanager import FilletPathManager, Line
 from companion.vehicle import VehicleConfig
+
+if TYPE_CHECKING:
+    from companion.vision import VisionPipeline
 
 __all__ = ["Mission", "MissionFile", "load_mission", "rectangle_mission", "StepRecord",
            "FixedWingCompanion", "HoverCompanion"]
@@ -69,16 +75,19 @@ class FixedWingCompanion:
         self,
         config: VehicleConfig,
         link: AutopilotLink,
-        mission: Mission,
+        mission: Mission | None,
         start: tuple[float, float, float],
         fix_source: FixSource | None = None,
+        vision: VisionPipeline | None = None,
+        loiter_speed: float = 25.0,
+        loiter_altitude: float = 100.0,
     ) -> None:
         self.config = config
         self.link = link
-        self.mission = mission
         self.fix_source = fix_source
+        self.vision = vision
         x0, y0, heading0 = start
-        v0 = mission.speed
+        v0 = mission.speed if mission is not None else loiter_speed
         est = config.estimator
         self.kf = HorizontalKF(x0, y0, v0 * math.sin(heading0), v0 * math.cos(heading0),
                                pos_sigma0=5.0, jerk_psd=est.jerk_psd,
@@ -91,8 +100,6 @@ class FixedWingCompanion:
             lon.kp, lon.ki, lon.kd, math.radians(lon.pitch_limit_deg),
             math.radians(lon.theta_trim_deg))
         self.curve = config.speed_curve()
-        self.radius = mission.radius or config.turn_radius(mission.speed)
-        self.path = FilletPathManager(mission.waypoints, self.radius, mission.closed)
         self.chi_inf = math.radians(config.path.chi_inf_deg)
         self._att: Any = None
         self._t_prev: float | None = None
@@ -101,9 +108,27 @@ class FixedWingCompanion:
         self.steps = 0
         #: Fixed propeller command instead of the speed curve (calibration trials).
         self.thrust_override: float | None = None
+        self.mission: Mission | None = None
+        self.path: FilletPathManager | None = None
+        self.speed = v0
+        # Loiter circle before a mission: radius R, the start point on it, turning right.
+        r = config.turn_radius(v0)
+        self._loiter = (np.array([x0 + r * math.cos(heading0), y0 - r * math.sin(heading0)]),
+                        r, loiter_altitude)
+        if mission is not None:
+            self.set_mission(mission)
+
+    def set_mission(self, mission: Mission) -> None:
+        """Fly ``mission`` from now on (from its first waypoint, fillets at its radius)."""
+        self.mission = mission
+        self.speed = mission.speed
+        self.radius = mission.radius or self.config.turn_radius(mission.speed)
+        self.path = FilletPathManager(mission.waypoints, self.radius, mission.closed)
 
     @property
     def finished(self) -> bool:
+        if self.mission is None or self.path is None:
+            return False
         if self.mission.closed:
             return self.path.laps >= self.mission.laps
         return self.path.finished
@@ -139,26 +164,34 @@ class FixedWingCompanion:
         x, y = self.kf.position
         # Guidance: course = heading (paper's no-wind simplification).
         chi = yaw
-        seg = self.path.update(x, y)
         g = self.config.path
-        if isinstance(seg, Line):
-            cmd = follow_straight_line(seg.r, seg.q, x, y, chi, self.chi_inf, g.k_path)
+        if self.path is None:
+            c, r, alt = self._loiter
+            cmd = follow_orbit(np.array([c[0], c[1], alt]), r, 1, x, y, chi, g.k_orbit,
+                               self.speed)
+            state, index = "loiter", -1
         else:
-            cmd = follow_orbit(seg.c, seg.rho, seg.lam, x, y, chi, g.k_orbit, self.mission.speed)
+            seg = self.path.update(x, y)
+            if isinstance(seg, Line):
+                cmd = follow_straight_line(seg.r, seg.q, x, y, chi, self.chi_inf, g.k_path)
+            else:
+                cmd = follow_orbit(seg.c, seg.rho, seg.lam, x, y, chi, g.k_orbit, self.speed)
+            state, index = self.path.segment_id()
         roll_c = self.lateral.update(cmd.chi_c, chi, dt, cmd.phi_ff)
         pitch_c = self.longitudinal.update(cmd.h_c, h, self.alt.h_dot, dt, roll)
         n = 1.0 / max(math.cos(roll), 0.3)
         if self.thrust_override is not None:
             thrust = self.thrust_override
         else:
-            thrust = (self.curve.command_for(self.mission.speed)
+            thrust = (self.curve.command_for(self.speed)
                       + self.config.speed.k_turn * (n - 1))
         self.link.send_attitude_target(att.time_boot_ms, roll_c, pitch_c, yaw, thrust)
         self.link.service()
         vx, vy = self.kf.velocity
-        state, index = self.path.segment_id()
         self.history.append(StepRecord(t, x, y, h, vx, vy, roll_c, pitch_c, thrust, state,
                                        index, fix is not None))
+        if self.vision is not None:
+            self.vision.step(t, np.array([x, y, h]), roll, pitch, yaw)
 
 
 class HoverCompanion:

@@ -1,0 +1,108 @@
+"""Search supervision at the ground station: from vessel detections to a confirmed target.
+
+A single detection is not enough to stop a search: the detector confuses types now and then
+(C with B or D, the paper says; see ``docs/detector.md`` for ours) and a projection through a
+banked frame can land far off. :class:`TargetConfirmer` clusters the detections of the target
+type on the sea and confirms the target when one cluster holds ``min_hits`` detections taken at
+distinct frame times (so one frame cannot confirm itself), with a summed confidence of at least
+``min_score_sum``. The confirmed position is the confidence-weighted mean of the cluster.
+
+Pure logic: detections and times come in as arguments.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from companion import wire
+from companion.detector import CLASS_NAMES
+
+__all__ = ["Confirmation", "TargetConfirmer"]
+
+
+@dataclass(frozen=True)
+class Confirmation:
+    """The target, confirmed at time ``t`` (ground-station time of the deciding detection)."""
+
+    t: float
+    x: float
+    y: float
+    hits: int
+    senders: tuple[int, ...]
+    first_detection_t: float  #: frame time of the cluster's first detection
+
+
+@dataclass
+class _Cluster:
+    x: float
+    y: float
+    w: float
+    hits: list[tuple[float, int, float]] = field(default_factory=list)  # (frame t, sender, conf)
+
+    def add(self, x: float, y: float, conf: float, t: float, sender: int) -> None:
+        w = self.w + conf
+        self.x = (self.x * self.w + x * conf) / w
+        self.y = (self.y * self.w + y * conf) / w
+        self.w = w
+        self.hits.append((t, sender, conf))
+
+
+class TargetConfirmer:
+    """Confirms the target from repeated, consistent detections of its type.
+
+    Parameters
+    ----------
+    target_letter : str
+        The target's type, "A".."G".
+    radius_m : float
+        Detections within this distance of a cluster's centre join it.
+    min_hits : int
+        Detections at distinct frame times needed in one cluster.
+    min_score_sum : float
+        Summed detector confidence needed in that cluster.
+    max_age_s : float
+        A cluster not hit for this long is forgotten (a moving false alarm).
+    """
+
+    def __init__(self, target_letter: str = "E", radius_m: float = 50.0, min_hits: int = 3,
+                 min_score_sum: float = 1.2, max_age_s: float = 120.0) -> None:
+        if target_letter not in CLASS_NAMES:
+            raise ValueError(f"target type {target_letter!r} is not one of {CLASS_NAMES}")
+        if min_hits < 1:
+            raise ValueError("min_hits must be at least 1")
+        if radius_m <= 0:
+            raise ValueError("radius_m must be positive")
+        self.target = CLASS_NAMES.index(target_letter)
+        self.radius = radius_m
+        self.min_hits = min_hits
+        self.min_score_sum = min_score_sum
+        self.max_age_s = max_age_s
+        self.clusters: list[_Cluster] = []
+        self.detections: list[wire.Detection] = []  #: every detection received, any type
+        self.confirmed: Confirmation | None = None
+
+    def add(self, msg: wire.Detection, t: float) -> Confirmation | None:
+        """Take one detection (received at ground-station time ``t``); the confirmation once
+        it happens (and on every later call), else None."""
+        self.detections.append(msg)
+        if self.confirmed is not None:
+            return self.confirmed
+        if msg.vessel != self.target:
+            return None
+        self.clusters = [c for c in self.clusters
+                         if msg.t - max(h[0] for h in c.hits) <= self.max_age_s]
+        best = min(self.clusters, key=lambda c: math.hypot(c.x - msg.x, c.y - msg.y),
+                   default=None)
+        if best is None or math.hypot(best.x - msg.x, best.y - msg.y) > self.radius:
+            best = _Cluster(msg.x, msg.y, 0.0)
+            self.clusters.append(best)
+        best.add(msg.x, msg.y, msg.confidence, msg.t, msg.sender)
+        frames = {(h[1], round(h[0], 3)) for h in best.hits}
+        score = sum(h[2] for h in best.hits)
+        if len(frames) >= self.min_hits and score >= self.min_score_sum:
+            self.confirmed = Confirmation(
+                t=t, x=best.x, y=best.y, hits=len(best.hits),
+                senders=tuple(sorted({h[1] for h in best.hits})),
+                first_detection_t=min(h[0] for h in best.hits))
+        return self.confirmed
