@@ -146,16 +146,24 @@ class MemoryHub:
 
     def _route(self, src: int, key: str, payload: bytes,
                only: Sequence[int] | None = None) -> None:
-        targets = sorted(self.nodes) if only is None else sorted(set(only) & self.nodes.keys())
+        nodes = self.nodes
+        targets = sorted(nodes) if only is None else sorted(set(only))
+        link_filter = self.link_filter
+        item = (key, payload)
         for nid in targets:  # fixed order: deterministic
             if nid == src:
                 continue
-            node = self.nodes[nid]
-            if not node._wants(key):
+            node = nodes.get(nid)
+            if node is None:
                 continue
-            if self.link_filter is not None and not self.link_filter(src, nid, key, payload):
+            wants = node._wanted.get(key)
+            if wants is None:
+                wants = node._wants(key)
+            if not wants:
                 continue
-            node._inbox.append((key, payload))
+            if link_filter is not None and not link_filter(src, nid, key, payload):
+                continue
+            node._inbox.append(item)
 
     def pending(self) -> int:
         return sum(len(n._inbox) for n in self.nodes.values())
@@ -179,9 +187,27 @@ class MemoryBus(Bus):
         self._subs: list[Subscription] = []
         self._inbox: deque[tuple[str, bytes]] = deque()
         self.closed = False
+        # Per key: whether any subscription matches, and which ones (in subscription
+        # order). Both are rebuilt whenever the subscriptions change.
+        self._wanted: dict[str, bool] = {}
+        self._matching: dict[str, tuple[Subscription, ...]] = {}
+
+    def _subs_changed(self) -> None:
+        self._wanted.clear()
+        self._matching.clear()
 
     def _wants(self, key: str) -> bool:
-        return any(key_matches(s.key_expr, key) for s in self._subs)
+        wants = self._wanted.get(key)
+        if wants is None:
+            wants = self._wanted[key] = any(key_matches(s.key_expr, key) for s in self._subs)
+        return wants
+
+    def _subs_for(self, key: str) -> tuple[Subscription, ...]:
+        subs = self._matching.get(key)
+        if subs is None:
+            subs = tuple(s for s in self._subs if key_matches(s.key_expr, key))
+            self._matching[key] = subs
+        return subs
 
     def publish(self, key: str, payload: bytes) -> None:
         if self.closed:
@@ -196,25 +222,33 @@ class MemoryBus(Bus):
 
     def subscribe(self, key_expr: str, callback: Callback) -> Subscription:
         sub = Subscription(key_expr, callback, lambda: None)
-        sub._on_close = lambda: self._subs.remove(sub)
+
+        def _close() -> None:
+            self._subs.remove(sub)
+            self._subs_changed()
+
+        sub._on_close = _close
         self._subs.append(sub)
+        self._subs_changed()
         return sub
 
     def poll(self) -> int:
-        n = 0
         # Only what is queued now; callbacks may publish, and those replies are
         # delivered by the next poll, as over a real network.
-        for _ in range(len(self._inbox)):
-            key, payload = self._inbox.popleft()
-            for sub in list(self._subs):
-                if key_matches(sub.key_expr, key):
-                    sub.callback(key, payload)
-            n += 1
+        inbox = self._inbox
+        n = len(inbox)
+        for _ in range(n):
+            key, payload = inbox.popleft()
+            # The matching subscriptions as they are when the sample is taken (a
+            # callback that subscribes or closes one changes the next samples' set).
+            for sub in self._subs_for(key):
+                sub.callback(key, payload)
         return n
 
     def close(self) -> None:
         self.closed = True
         self._subs.clear()
+        self._subs_changed()
         self._inbox.clear()
         self.hub.nodes.pop(self.node_id, None)
 

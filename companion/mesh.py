@@ -15,6 +15,16 @@ message received with ``hops = h`` has travelled ``h + 1`` radio hops. A router
 re-sends a message only while its copy can still arrive within ``hop_limit``
 radio hops, i.e. iff ``h + 2 <= hop_limit``.
 
+Per-kind hop limits
+-------------------
+Not every message needs the whole mesh. ``RangeSet`` and ``PositionEstimate`` feed the
+localization of agents that range to their sender (RF ranging reaches ~1200 m, a radio
+hop 500 m), so they travel at most :data:`LOCAL_HOP_LIMIT` radio hops (the sender's
+neighbours and theirs); ``State``, ``Detection``, ``Plan``, ``Command`` and
+``RelayReposition`` must reach the base station or a fixed-wing anywhere and keep the
+router's ``hop_limit``. A kind's limit never exceeds ``hop_limit`` (see
+:data:`KIND_HOP_LIMITS` and docs/mesh.md).
+
 Duplicate suppression
 ---------------------
 A message is identified by ``(sender, seq)``. A router remembers the last
@@ -26,7 +36,7 @@ from __future__ import annotations
 
 import logging
 from collections import OrderedDict
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
@@ -35,11 +45,27 @@ import msgspec
 from companion import wire
 from companion.bus import Bus, Subscription, send, subscribe_messages
 
-__all__ = ["MeshRouter", "MeshNode", "RouteDecision", "MeshStats"]
+__all__ = [
+    "MeshRouter",
+    "MeshNode",
+    "RouteDecision",
+    "MeshStats",
+    "LOCAL_HOP_LIMIT",
+    "KIND_HOP_LIMITS",
+]
 
 log = logging.getLogger(__name__)
 
 M = TypeVar("M", bound=wire.Message)
+
+
+#: Radio hops of the messages only neighbours (and their neighbours) use.
+LOCAL_HOP_LIMIT = 2
+#: Default hop limit per message kind; kinds not listed use the router's ``hop_limit``.
+KIND_HOP_LIMITS: Mapping[int, int] = {
+    wire.Kind.RANGE_SET: LOCAL_HOP_LIMIT,
+    wire.Kind.POSITION_ESTIMATE: LOCAL_HOP_LIMIT,
+}
 
 
 @dataclass(frozen=True)
@@ -77,19 +103,33 @@ class MeshRouter:
         Maximum number of radio hops a message may travel (>= 1).
     memory : int
         Number of ``(sender, seq)`` identities remembered for duplicate suppression.
+    kind_hop_limits : mapping kind -> int, optional
+        Smaller hop limits of some message kinds (default :data:`KIND_HOP_LIMITS`;
+        ``{}``: every kind floods up to ``hop_limit``).
     """
 
-    def __init__(self, node_id: int, *, relay: bool, hop_limit: int = 8, memory: int = 4096):
+    def __init__(self, node_id: int, *, relay: bool, hop_limit: int = 8, memory: int = 4096,
+                 kind_hop_limits: Mapping[int, int] | None = None):
         if hop_limit < 1:
             raise ValueError("hop_limit must be at least 1")
         if memory < 1:
             raise ValueError("memory must be at least 1")
+        limits = KIND_HOP_LIMITS if kind_hop_limits is None else kind_hop_limits
+        if any(v < 1 for v in limits.values()):
+            raise ValueError("every kind's hop limit must be at least 1")
         self.node_id = node_id
         self.relay = relay
         self.hop_limit = hop_limit
         self.memory = memory
+        #: Effective hop limit of each kind that has its own (capped at ``hop_limit``).
+        self.kind_hop_limits: dict[int, int] = {int(k): min(int(v), hop_limit)
+                                                for k, v in limits.items()}
         self._seen: OrderedDict[tuple[int, int], None] = OrderedDict()
         self.stats = MeshStats()
+
+    def limit_for(self, kind: int) -> int:
+        """Radio hops a message of ``kind`` may travel through this router."""
+        return self.kind_hop_limits.get(kind, self.hop_limit)
 
     def _remember(self, ident: tuple[int, int]) -> bool:
         """Record ``ident``; return False if it was already known."""
@@ -108,24 +148,72 @@ class MeshRouter:
 
     def on_receive(self, msg: wire.Message) -> RouteDecision:
         """Decide about a received, already validated message."""
-        self.stats.received += 1
+        stats = self.stats
+        stats.received += 1
         if msg.sender == self.node_id:
-            self.stats.own_echoes += 1
-            return RouteDecision(False, None, "own message")
-        if not self._remember((msg.sender, msg.seq)):
-            self.stats.duplicates += 1
-            return RouteDecision(False, None, "duplicate")
-        self.stats.delivered += 1
-        self.stats.by_hops[msg.hops + 1] = self.stats.by_hops.get(msg.hops + 1, 0) + 1
+            stats.own_echoes += 1
+            return _OWN
+        # Inlined _remember: this runs for every copy of every message heard.
+        seen = self._seen
+        ident = (msg.sender, msg.seq)
+        if ident in seen:
+            seen.move_to_end(ident)
+            stats.duplicates += 1
+            return _DUPLICATE
+        seen[ident] = None
+        if len(seen) > self.memory:
+            seen.popitem(last=False)
+        stats.delivered += 1
+        h = msg.hops + 1
+        stats.by_hops[h] = stats.by_hops.get(h, 0) + 1
         if not self.relay:
-            return RouteDecision(True, None, "")
+            return _DELIVER
         if getattr(msg, "target", None) == self.node_id:
-            return RouteDecision(True, None, "addressed to this agent")
-        if msg.hops + 2 > self.hop_limit:
-            self.stats.hop_limited += 1
-            return RouteDecision(True, None, "hop limit")
-        self.stats.forwarded += 1
-        return RouteDecision(True, msg.forwarded(), "")
+            return _ADDRESSED
+        if msg.hops + 2 > self.kind_hop_limits.get(msg.kind, self.hop_limit):
+            stats.hop_limited += 1
+            return _HOP_LIMITED
+        stats.forwarded += 1
+        return RouteDecision(True, _forwarded(msg), "")
+
+
+# The decisions without a forward are always the same: made once.
+_OWN = RouteDecision(False, None, "own message")
+_DUPLICATE = RouteDecision(False, None, "duplicate")
+_DELIVER = RouteDecision(True, None, "")
+_ADDRESSED = RouteDecision(True, None, "addressed to this agent")
+_HOP_LIMITED = RouteDecision(True, None, "hop limit")
+
+# Every relay that hears the same (decoded once, shared) message forwards the same
+# copy with hops + 1: build it, and encode and validate it, once for all of them.
+# Keyed by the identity of the received message; the entry keeps that message alive
+# so its id cannot be reused while it is cached. Messages are frozen.
+_FORWARD_CACHE_SIZE = 4096
+_forward_cache: dict[int, tuple[wire.Message, wire.Message]] = {}
+_encode_cache: dict[int, tuple[wire.Message, str, bytes]] = {}
+
+
+def _forwarded(msg: wire.Message) -> wire.Message:
+    hit = _forward_cache.get(id(msg))
+    if hit is not None and hit[0] is msg:
+        return hit[1]
+    fwd = msg.forwarded()
+    if len(_forward_cache) >= _FORWARD_CACHE_SIZE:
+        del _forward_cache[next(iter(_forward_cache))]
+    _forward_cache[id(msg)] = (msg, fwd)
+    return fwd
+
+
+def _encoded(msg: wire.Message) -> tuple[str, bytes]:
+    """``(key, bytes)`` of a message to forward, as :func:`companion.bus.send` makes them."""
+    hit = _encode_cache.get(id(msg))
+    if hit is not None and hit[0] is msg:
+        return hit[1], hit[2]
+    key, data = wire.key_for(msg), wire.encode(msg)
+    if len(_encode_cache) >= _FORWARD_CACHE_SIZE:
+        del _encode_cache[next(iter(_encode_cache))]
+    _encode_cache[id(msg)] = (msg, key, data)
+    return key, data
 
 
 class MeshNode:
@@ -157,6 +245,8 @@ class MeshNode:
         self.node_id = router.node_id
         self._seq = wire.SeqCounter()
         self._handlers: list[tuple[type[wire.Message] | None, Callable[[Any], None]]] = []
+        # message type -> its handlers, in registration order (rebuilt by on()).
+        self._dispatch: dict[type, tuple[Callable[[Any], None], ...]] = {}
         self._sub: Subscription = subscribe_messages(bus, self._on_message)
         self.bytes_sent = 0
 
@@ -180,15 +270,24 @@ class MeshNode:
     def on(self, cls: type[M] | None, handler: Callable[[M], None]) -> None:
         """Call ``handler(msg)`` for each delivered message of type ``cls`` (None: all)."""
         self._handlers.append((cls, handler))
+        self._dispatch.clear()
+
+    def _handlers_for(self, typ: type) -> tuple[Callable[[Any], None], ...]:
+        hs = self._dispatch.get(typ)
+        if hs is None:
+            hs = tuple(h for cls, h in self._handlers if cls is None or issubclass(typ, cls))
+            self._dispatch[typ] = hs
+        return hs
 
     def _on_message(self, msg: wire.AnyMessage) -> None:
         decision = self.router.on_receive(msg)
         if decision.forward is not None:
-            self.bytes_sent += send(self.bus, decision.forward)
+            key, data = _encoded(decision.forward)
+            self.bus.publish(key, data)
+            self.bytes_sent += len(data)
         if decision.deliver:
-            for cls, handler in self._handlers:
-                if cls is None or isinstance(msg, cls):
-                    handler(msg)
+            for handler in self._handlers_for(type(msg)):
+                handler(msg)
 
     def poll(self) -> int:
         """Process everything received so far; returns the number of samples."""

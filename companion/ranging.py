@@ -323,10 +323,16 @@ class RangeBook:
 
     def add_range_set(self, msg: wire.RangeSet) -> None:
         """Take in a RangeSet heard over the mesh (and the sender's altitude)."""
-        self.set_altitude(msg.sender, msg.z, msg.t)
-        for k, (peer, r) in enumerate(zip(msg.peers, msg.ranges, strict=True)):
-            std = msg.stds[k] if msg.stds else 0.0
-            self.add(RangeMeasurement(msg.t, msg.sender, peer, r, std))
+        t, a = msg.t, msg.sender
+        self.set_altitude(a, msg.z, t)
+        stds = msg.stds or [0.0] * len(msg.ranges)
+        book = self._r
+        # add() inlined (a RangeSet has no self-range, the wire layer checks it).
+        for peer, r, std in zip(msg.peers, msg.ranges, stds, strict=True):
+            key = (a, peer) if a < peer else (peer, a)
+            old = book.get(key)
+            if old is None or t >= old.t:
+                book[key] = RangeMeasurement(t, a, peer, r, std)
 
     def own_range_set(
         self, sender: int, seq: int, t: float, z: float, since: float

@@ -217,6 +217,7 @@ class RadioChannel:
         if rng is None:
             raise ValueError("RadioChannel needs a seeded numpy.random.Generator")
         self.rng = rng
+        self._std = rx_std_db(self.params)
         self._buckets: dict[int, TokenBucket] = {}
         self.rate_limited = 0  # messages refused by the rate cap
 
@@ -265,7 +266,45 @@ class RadioChannel:
             return np.zeros(d.shape, dtype=bool)
         if not self.params.loss:
             return in_range
-        rx = self.sample_rx(d)
-        p = drop_probability(rx, n_bytes, self.params.noise_floor_dbm)
-        u = self.rng.random(d.shape)
-        return in_range & (u >= p)
+        return self._draw(mean_rx_power(d, self.params), n_bytes)
+
+    def transmit_mean(
+        self, sender: int, mean_dbm: NDArray[np.float64], n_bytes: int, t: float,
+        in_range: NDArray[np.intp] | None = None,
+    ) -> NDArray[np.bool_]:
+        """:meth:`transmit` from the receivers' mean received power instead of distances.
+
+        ``mean_dbm`` is :func:`mean_rx_power` of the distances (``-inf`` beyond
+        ``d_max``) and ``in_range``, if given, the indices where it is finite: for a
+        caller that keeps both between messages while nobody moves
+        (:class:`sitl.radio.RadioBus`). Same draws, same result as :meth:`transmit`.
+        """
+        mu = np.atleast_1d(mean_dbm)
+        if not self._bucket(sender).admit(int(n_bytes), t):
+            self.rate_limited += 1
+            return np.zeros(mu.shape, dtype=bool)
+        if not self.params.loss:
+            return mu > -np.inf
+        return self._draw(mu, n_bytes, in_range)
+
+    def _draw(self, mu: NDArray[np.float64], n_bytes: int,
+              idx: NDArray[np.intp] | None = None) -> NDArray[np.bool_]:
+        # One fading draw, then one loss draw, per receiver (in range or not: the
+        # generator's sequence does not depend on the geometry). The drop probability
+        # is only evaluated where it matters, in range (mu > -inf); out of range
+        # nothing arrives. Elementwise the same operations as drop_probability().
+        z = self.rng.standard_normal(mu.shape)
+        u = self.rng.random(mu.shape)
+        ok = np.zeros(mu.shape, dtype=bool)
+        if idx is None:
+            idx = np.flatnonzero(mu > -np.inf)
+        if idx.size:
+            nb = float(n_bytes)
+            if nb < 0:
+                raise ValueError("message size must be non-negative")
+            rx = mu[idx] + self._std * z[idx]
+            with np.errstate(over="ignore", divide="ignore"):
+                snr = np.power(10.0, (rx - self.params.noise_floor_dbm) / 10.0)
+                p = -np.expm1(nb * np.log1p(-erfc(np.sqrt(snr))))
+            ok[idx] = u[idx] >= p
+        return ok

@@ -14,6 +14,13 @@ Every agent draws from its own generator, ``numpy.random.default_rng([seed,
 node_id])``, so a run is repeatable whatever the order in which agents send.
 The message size ``N_B`` used for the drop probability is the payload size, the
 frame header is not counted.
+
+Between two moves nothing about the geometry changes, so the distances between every
+pair of agents and their mean received power are computed once per snapshot of the
+positions and shared by every ``RadioBus`` (:class:`_Geometry`). A snapshot is
+recognised by the identity of the mapping and of each position in it, and the time:
+the simulation replaces a moved agent's position (as :class:`sitl.world.MeshWorld`
+does every step), it does not modify the array in place.
 """
 
 from __future__ import annotations
@@ -21,6 +28,8 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable, Mapping
 from functools import lru_cache
+from operator import is_
+from typing import Any
 
 import msgspec
 import numpy as np
@@ -28,7 +37,7 @@ from numpy.typing import ArrayLike
 
 from albatross.clock import Clock
 from companion.bus import Bus, Callback, Subscription
-from sitl.channel import ChannelParams, RadioChannel
+from sitl.channel import ChannelParams, RadioChannel, mean_rx_power
 
 __all__ = ["RadioBus", "RadioStats", "PositionsFn"]
 
@@ -53,6 +62,65 @@ _DEC = msgspec.msgpack.Decoder(_Frame)
 def _decode_frame(data: bytes) -> _Frame:
     # One frame reaches every agent on the medium; decode it once, not once each.
     return _DEC.decode(data)
+
+
+class _Geometry:
+    """Distances and mean received powers between the agents of one positions snapshot."""
+
+    __slots__ = ("pos", "values", "t", "ids", "index", "others", "dist", "_mu")
+
+    def __init__(self, pos: Mapping[int, ArrayLike], t: float):
+        self.pos = pos
+        self.values = list(pos.values())  # kept: their identity marks the snapshot
+        self.t = t
+        ids = sorted(pos)
+        self.ids = ids
+        self.index = {a: k for k, a in enumerate(ids)}
+        self.others = _others(tuple(ids))
+        n = len(ids)
+        xyz = np.asarray([pos[i] for i in ids], dtype=float).reshape(n, -1)
+        # Row k: distance from agent k to every other agent, in id order (as
+        # norm(xyz_others - me, axis=1) gives it, the same floating-point operations).
+        full = np.linalg.norm(xyz[None, :, :] - xyz[:, None, :], axis=2)
+        self.dist = full[~np.eye(n, dtype=bool)].reshape(n, n - 1) if n > 1 else full[:, :0]
+        self._mu: dict[ChannelParams, tuple[np.ndarray, list[int], list[Any]]] = {}
+
+    def matches(self, pos: Mapping[int, ArrayLike], t: float) -> bool:
+        if pos is not self.pos or t != self.t or len(pos) != len(self.values):
+            return False
+        return all(map(is_, pos.values(), self.values))
+
+    def mean_power(self, k: int, params: ChannelParams) -> tuple[np.ndarray, int, np.ndarray]:
+        """Sender ``k``'s mean received power at every other agent, how many of them
+        are out of range, and the indices of those in range."""
+        hit = self._mu.get(params)
+        if hit is None:
+            mu = mean_rx_power(self.dist, params)
+            hit = (mu, (self.dist > params.d_max_m).sum(axis=1).tolist(), [None] * len(mu))
+            self._mu[params] = hit
+        mu, oor, inr = hit
+        idx = inr[k]
+        if idx is None:
+            idx = inr[k] = np.flatnonzero(mu[k] > -np.inf)
+        return mu[k], oor[k], idx
+
+
+@lru_cache(maxsize=16)
+def _others(ids: tuple[int, ...]) -> list[list[int]]:
+    return [[b for b in ids if b != a] for a in ids]
+
+
+# The snapshot last computed, shared by every RadioBus (in lockstep they all send
+# within one step of the same world).
+_geometry: list[_Geometry | None] = [None]
+
+
+def _geometry_of(pos: Mapping[int, ArrayLike], t: float) -> _Geometry:
+    g = _geometry[0]
+    if g is None or not g.matches(pos, t):
+        g = _Geometry(pos, t)
+        _geometry[0] = g
+    return g
 
 
 class RadioStats(msgspec.Struct):
@@ -103,18 +171,19 @@ class RadioBus(Bus):
         pos = self.positions()
         if self.node_id not in pos:
             return
-        me = np.asarray(pos[self.node_id], dtype=float)
-        others = sorted(i for i in pos if i != self.node_id)
-        self.stats.sent += 1
+        geo = _geometry_of(pos, t)
+        k = geo.index[self.node_id]
+        others = geo.others[k]
+        stats = self.stats
+        stats.sent += 1
         if not others:
             return
-        xyz = np.asarray([pos[i] for i in others], dtype=float)
-        dist = np.linalg.norm(xyz - me, axis=1)
-        ok = self.channel.transmit(self.node_id, dist, len(payload), t)
-        self.stats.attempted += len(others)
-        self.stats.out_of_range += int((dist > self.channel.params.d_max_m).sum())
-        to = [i for i, k in zip(others, ok, strict=True) if k]
-        self.stats.delivered += len(to)
+        mu, out_of_range, in_range = geo.mean_power(k, self.channel.params)
+        ok = self.channel.transmit_mean(self.node_id, mu, len(payload), t, in_range)
+        stats.attempted += len(others)
+        stats.out_of_range += out_of_range
+        to = [others[i] for i in ok.nonzero()[0].tolist()]
+        stats.delivered += len(to)
         if to:
             frame = _ENC.encode(_Frame(self.node_id, t, to, bytes(payload)))
             publish_to = getattr(self.inner, "publish_to", None)

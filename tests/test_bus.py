@@ -172,3 +172,24 @@ def test_real_zenoh_loopback_round_trip_and_bad_message(caplog):
     finally:
         a.close()
         b.close()
+
+
+def test_memory_bus_subscription_changes_take_effect_at_once():
+    hub = MemoryHub()
+    a, b = hub.connect(1), hub.connect(2)
+    got = []
+    a.publish("x/1", b"0")  # b has no subscription yet: not queued
+    s1 = b.subscribe("x/*", lambda k, p: got.append(("s1", p)))
+    a.publish("x/1", b"1")
+    b.poll()
+    s2 = b.subscribe("x/1", lambda k, p: got.append(("s2", p)))
+    a.publish("x/1", b"2")
+    a.publish("y/1", b"-")  # matches nothing
+    b.poll()
+    s1.close()
+    a.publish("x/1", b"3")
+    b.poll()
+    s2.close()
+    a.publish("x/1", b"4")
+    assert b.poll() == 0
+    assert got == [("s1", b"1"), ("s1", b"2"), ("s2", b"2"), ("s2", b"3")]

@@ -116,3 +116,19 @@ def test_seeded_repeatable():
 
     a, b = run(42), run(42)
     assert (a == b).all()
+
+
+@pytest.mark.parametrize("params", [ChannelParams(), ChannelParams(sigma_db=30.0),
+                                    ChannelParams(loss=False)])
+def test_transmit_from_mean_power_is_transmit(params):
+    rng = np.random.default_rng(3)
+    a = RadioChannel(params, np.random.default_rng(9))
+    b = RadioChannel(params, np.random.default_rng(9))
+    for k in range(200):
+        d = rng.uniform(0.0, 900.0, int(rng.integers(1, 30)))
+        nb = int(rng.integers(1, 300))
+        mu = mean_rx_power(d, params)
+        idx = np.flatnonzero(np.isfinite(mu)) if k % 2 else None
+        assert (a.transmit(4, d, nb, 0.01 * k) == b.transmit_mean(4, mu, nb, 0.01 * k,
+                                                                  idx)).all()
+    assert a.rate_limited == b.rate_limited

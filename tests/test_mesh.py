@@ -145,3 +145,99 @@ def test_radio_bus_respects_range_and_positions():
     buses[1].publish("k/1", b"again")
     hub.poll_all()
     assert got[3] == [b"again"]
+
+
+def test_per_kind_hop_limits():
+    from companion.mesh import KIND_HOP_LIMITS, LOCAL_HOP_LIMIT
+
+    assert KIND_HOP_LIMITS[wire.Kind.RANGE_SET] == LOCAL_HOP_LIMIT == 2
+    assert KIND_HOP_LIMITS[wire.Kind.POSITION_ESTIMATE] == LOCAL_HOP_LIMIT
+    for k in (wire.Kind.STATE, wire.Kind.DETECTION, wire.Kind.PLAN, wire.Kind.COMMAND,
+              wire.Kind.RELAY_REPOSITION):  # must reach the base or a fixed-wing
+        assert k not in KIND_HOP_LIMITS
+    r = MeshRouter(5, relay=True)
+    rs = wire.RangeSet(sender=1, seq=0, peers=[2], ranges=[100.0])
+    est = wire.PositionEstimate(sender=1, seq=1, agent=1, x=0.0, y=0.0, cov_xx=1.0, cov_yy=1.0)
+    # Heard directly (1 radio hop): re-sent once, so the sender's neighbours' neighbours hear it.
+    assert r.on_receive(rs).forward.hops == 1 and r.on_receive(est).forward is not None
+    # Heard through a relay (2 hops): delivered, not re-sent.
+    d = r.on_receive(wire.RangeSet(sender=1, seq=2, hops=1, peers=[2], ranges=[100.0]))
+    assert d.deliver and d.forward is None and r.stats.hop_limited == 1
+    # A State at the same hop count still floods.
+    assert r.on_receive(wire.State(sender=1, seq=3, hops=1, role=1)).forward.hops == 2
+    # No kind limits: everything floods up to hop_limit.
+    flood = MeshRouter(5, relay=True, kind_hop_limits={})
+    assert flood.on_receive(wire.RangeSet(sender=1, seq=2, hops=1, peers=[2],
+                                          ranges=[1.0])).forward is not None
+    # A kind's limit never exceeds the router's.
+    assert MeshRouter(5, relay=True, hop_limit=1,
+                      kind_hop_limits={wire.Kind.RANGE_SET: 4}).limit_for(wire.Kind.RANGE_SET) == 1
+    assert r.limit_for(wire.Kind.STATE) == 8 and r.limit_for(wire.Kind.RANGE_SET) == 2
+    with pytest.raises(ValueError):
+        MeshRouter(1, relay=True, kind_hop_limits={wire.Kind.RANGE_SET: 0})
+
+
+def test_range_sets_travel_two_hops_states_the_whole_chain():
+    hub, _, nodes = make_chain(ChannelParams(loss=False))
+    got = {i: [] for i in CHAIN}
+    for i, n in nodes.items():
+        n.on(None, got[i].append)
+    fw = nodes[FW]
+    fw.send(fw.make(wire.RangeSet, t=0.0, z=30.0, peers=[R2], ranges=[400.0]))
+    fw.send(fw.make(wire.State, t=0.0, role=3))
+    hub.poll_all()
+    kinds = {i: sorted(type(m).__name__ for m in ms) for i, ms in got.items()}
+    assert kinds[R2] == ["RangeSet", "State"] and kinds[R1] == ["RangeSet", "State"]
+    assert kinds[BASE] == ["State"]  # three hops away: the ranges stay local
+    assert nodes[R1].router.stats.hop_limited == 1
+
+
+def test_forwarded_copies_are_shared_and_the_original_untouched():
+    m = wire.decode(wire.encode(wire.State(sender=1, seq=4, role=1)), "albatross/v1/state/1")
+    a, b = MeshRouter(5, relay=True), MeshRouter(6, relay=True)
+    fa, fb = a.on_receive(m).forward, b.on_receive(m).forward
+    assert fa is fb and fa.hops == 1 and m.hops == 0
+    # The same message decoded again is the same (cached) object: same copy again.
+    again = wire.decode(wire.encode(wire.State(sender=1, seq=4, role=1)), "albatross/v1/state/1")
+    assert MeshRouter(7, relay=True).on_receive(again).forward == fa
+
+
+def test_handlers_by_type_and_registered_late():
+    hub = MemoryHub()
+    a = MeshNode(hub.connect(1), MeshRouter(1, relay=False))
+    b = MeshNode(hub.connect(2), MeshRouter(2, relay=False))
+    seen = []
+    b.on(wire.State, lambda m: seen.append(("state", m.seq)))
+    b.on(None, lambda m: seen.append(("any", m.seq)))
+    a.send(a.make(wire.State, t=0.0, role=1))
+    hub.poll_all()
+    b.on(wire.State, lambda m: seen.append(("late", m.seq)))
+    a.send(a.make(wire.State, t=0.0, role=1))
+    a.send(a.make(wire.Command, t=0.0, target=2, code=wire.CommandCode.ARM))
+    hub.poll_all()
+    assert seen == [("state", 0), ("any", 0), ("state", 1), ("any", 1), ("late", 1),
+                    ("any", 2)]
+
+
+def test_radio_geometry_follows_moves_and_other_worlds():
+    hub = MemoryHub()
+    clock = SimClock()
+    pos = {1: np.zeros(3), 2: np.array([100.0, 0, 0])}
+    buses = {i: RadioBus(hub.connect(i), lambda: pos, clock, 0, ChannelParams(loss=False))
+             for i in pos}
+    got = []
+    buses[2].subscribe("k/*", lambda k, p: got.append(p))
+    buses[1].publish("k/1", b"a")
+    pos[2] = np.array([900.0, 0, 0])  # moved out of range at the same time
+    buses[1].publish("k/1", b"b")
+    # Another medium with its own positions in between.
+    hub2 = MemoryHub()
+    other = {1: np.zeros(3), 2: np.array([10.0, 0, 0])}
+    RadioBus(hub2.connect(1), lambda: other, clock, 0, ChannelParams(loss=False)).publish("k/1",
+                                                                                         b"x")
+    clock.set(1.0)
+    pos[2] = np.array([50.0, 0, 0])
+    buses[1].publish("k/1", b"c")
+    hub.poll_all()
+    assert got == [b"a", b"c"]
+    assert buses[1].stats.out_of_range == 1 and buses[1].stats.attempted == 3
