@@ -24,6 +24,8 @@ COMMANDS: dict[str, tuple[str, ...]] = {
     "sitl.commands_dataset": ("dataset",),
     "companion.commands_detector": ("detector",),
     "sitl.linkbudget": ("link-budget",),
+    "sitl.commands_fleet": ("fleet", "world"),
+    "groundstation.commands_station": ("groundstation", "search"),
 }
 COMMAND_MODULES: tuple[str, ...] = tuple(COMMANDS)
 

@@ -83,7 +83,51 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="stop after this much autopilot time [s]")
     p.add_argument("--log", type=Path, help="write the companion's per-step log (CSV)")
     p.add_argument("--tlog", type=Path, help="write a MAVLink telemetry log (.tlog)")
+    p.add_argument("--sim-radio", action="store_true",
+                   help="SITL fleet: send every mesh message to the world process, which "
+                   "draws the radio channel (companion/simradio.py); never on hardware")
+    p.add_argument("--sim-time", action="store_true",
+                   help="stamp mesh messages with the autopilot's time instead of --epoch "
+                   "wall time (a lockstep SITL fleet, where every autopilot starts at 0)")
+    p.add_argument("--await-plan", action="store_true",
+                   help="fixed-wing: loiter around the start point until the ground station "
+                   "sends a plan over the mesh (wire.Plan), fly it, keep running after it")
     p.set_defaults(func=run)
+
+
+class _FollowClock:
+    """The mesh's clock in a lockstep SITL fleet: the autopilot time the companion has seen."""
+
+    realtime = False
+
+    def __init__(self) -> None:
+        self.source = None  # the companion, once built
+
+    def now(self) -> float:
+        return float(self.source.t) if self.source is not None else 0.0
+
+    def sleep_until(self, t: float) -> None:
+        return None
+
+
+def _loiter_mission(x: float, y: float, alt: float, speed: float, radius: float):
+    """A closed square around the start point (until flight.py loiters without a mission)."""
+    from companion.flight import Mission
+
+    a = 2.5 * radius
+    pts = [(x - a, y - a, alt), (x - a, y + a, alt), (x + a, y + a, alt), (x + a, y - a, alt)]
+    return Mission.from_points(pts, closed=True, laps=10**6, speed=speed)
+
+
+def _set_mission(comp, mission) -> None:
+    if hasattr(comp, "set_mission"):
+        comp.set_mission(mission)
+        return
+    from companion.pathmanager import FilletPathManager
+
+    comp.mission = mission
+    comp.radius = mission.radius or comp.config.turn_radius(mission.speed)
+    comp.path = FilletPathManager(mission.waypoints, comp.radius, mission.closed)
 
 
 class _NoRanging:
@@ -113,6 +157,7 @@ def run(args: argparse.Namespace) -> int:
     from companion.link import AutopilotLink
     from companion.mavio import MavEndpoint, TlogWriter, open_transport
     from companion.mesh import MeshNode, MeshRouter
+    from companion.plans import PlanAssembler, RelayTrigger
     from companion.ranging import open_ranging
     from companion.vehicle import load_vehicle_config
 
@@ -144,33 +189,73 @@ def run(args: argparse.Namespace) -> int:
 
     mesh: MeshAgent | None = None
     holder: dict[str, FixedWingCompanion] = {}
+    follow = _FollowClock()
+    plan_done = [False]  # the plan's last waypoint passed: loitering there
+    hover: dict[str, HoverCompanion] = {}
+    plans = PlanAssembler(node_id, scenario.fixed_wing.min_turn_radius)
     if args.bus:
         bus = open_bus(args.bus, node_id)
+        if args.sim_radio:
+            from companion.simradio import SimRadioBus
+
+            bus = SimRadioBus(bus, node_id)
         node = MeshNode(bus, MeshRouter(node_id, relay=(role == "relay")))
         ranging = open_ranging(args.ranging, node_id) if args.ranging else _NoRanging()
-        mesh_clock = EpochClock(args.epoch if args.epoch is not None else time.time())
+        mesh_clock = (follow if args.sim_time
+                      else EpochClock(args.epoch if args.epoch is not None else time.time()))
 
         def own() -> OwnState:
             if role != "fixedwing":
                 assert position is not None
-                return OwnState(*position, pos_std=0.0, mode=wire.Mode.LOITER)
+                xyz = hover["c"].target if "c" in hover else position
+                return OwnState(*xyz, pos_std=0.0, mode=wire.Mode.LOITER)
             c = holder["c"]
             (x, y), (vx, vy) = c.kf.position, c.kf.velocity
             std = float(max(c.kf.position_cov[0, 0], c.kf.position_cov[1, 1])) ** 0.5
-            return OwnState(x, y, c.alt.h or 0.0, vx, vy, pos_std=std)
+            mode = (wire.Mode.LOITER if args.await_plan and (plans.current is None
+                                                             or plan_done[0])
+                    else wire.Mode.SEARCH)
+            return OwnState(x, y, c.alt.h or 0.0, vx, vy, pos_std=std, mode=mode)
+
+        def reposition(x: float, y: float, z: float) -> float:
+            c = hover["c"]
+            d = math.dist(c.target, (x, y, z))
+            c.target = (x, y, z)
+            return d / scenario.relays.speed_mps + 5.0
 
         roles = {"fixedwing": wire.Role.FIXED_WING, "relay": wire.Role.RELAY,
                  "anchor": wire.Role.ANCHOR}
-        mesh = MeshAgent(node, roles[role], ranging, own, tier1, relay_ids, clock=mesh_clock)
+        mesh = MeshAgent(node, roles[role], ranging, own, tier1, relay_ids, clock=mesh_clock,
+                         on_reposition=reposition if role == "relay" else None)
 
+    trigger = RelayTrigger()
     if role == "fixedwing":
-        mission = load_mission(args.mission) if args.mission else rectangle_mission()
+        start = parse_start(args.start)
         fixes = UdpFixSource(*parse_host_port(args.fixes)) if args.fixes else mesh
-        comp = FixedWingCompanion(vehicle, link, mission, parse_start(args.start), fixes)
+        if args.await_plan:
+            fw = scenario.fixed_wing
+            mission = _loiter_mission(start[0], start[1], fw.altitude_m, fw.speed_mps,
+                                      fw.min_turn_radius)
+        else:
+            mission = load_mission(args.mission) if args.mission else rectangle_mission()
+        comp = FixedWingCompanion(vehicle, link, mission, start, fixes)
         holder["c"] = comp
+        if args.await_plan and mesh is not None:
+            def on_plan(msg: wire.Plan) -> None:
+                new = plans.add(msg)
+                if new is not None:
+                    _set_mission(comp, new)
+                    plan_done[0] = False
+                    trigger.reset(plans.half0_len)
+                    print(f"companion: flying plan {plans.current} "
+                          f"({len(new.waypoints)} waypoints)", flush=True)
+
+            mesh.node.on(wire.Plan, on_plan)
     else:
         assert position is not None
         comp = HoverCompanion(link, position, mesh.tick if mesh is not None else None)
+        hover["c"] = comp
+    follow.source = comp
     print(f"companion: {role} {args.vehicle or ''} (mesh id {node_id}) on {args.mavlink}"
           + (f", mesh {args.bus}" if args.bus else ""), flush=True)
     stop = False
@@ -203,7 +288,22 @@ def run(args: argparse.Namespace) -> int:
             if writer is not None and history is not None and len(history) > written:
                 writer.writerows(astuple(r) for r in history[written:])
                 written = len(history)
-            if getattr(comp, "finished", False) or comp.t >= args.duration:
+            if (mesh is not None and plans.current is not None and not plan_done[0]
+                    and trigger.due(comp.t, comp.path.i)):
+                mesh.send_command(mesh_clock.now(), 0, wire.CommandCode.REQUEST_RELAY_CONFIG,
+                                  [1.0])
+            if (args.await_plan and plans.current is not None and not plan_done[0]
+                    and getattr(comp, "finished", False)):
+                wx, wy, wz = comp.mission.waypoints[-1]
+                fw = scenario.fixed_wing
+                _set_mission(comp, _loiter_mission(wx, wy, wz, fw.speed_mps,
+                                                   fw.min_turn_radius))
+                plan_done[0] = True
+                print(f"companion: plan {plans.current} done at t={comp.t:.1f} s, loitering",
+                      flush=True)
+            if comp.t >= args.duration:
+                break
+            if getattr(comp, "finished", False) and not args.await_plan:
                 break
     except KeyboardInterrupt:
         pass

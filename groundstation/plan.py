@@ -49,6 +49,7 @@ from sitl.radar import RadarScan, simulate_radar
 
 __all__ = ["STRATEGIES", "VehiclePlan", "PlanMetrics", "Plan", "make_plan", "start_poses",
            "relay_setup", "coverage_bound_s", "informed_vehicles", "radar_map_from_scans",
+           "informed_from_scans", "plan_from_scans",
            "target_seen_s", "pattern_vehicles"]
 
 STRATEGIES = PATTERNS + ("informed",)
@@ -314,12 +315,26 @@ def informed_vehicles(s: Scenario, rng: np.random.Generator,
     at the map time. Each spiral is aimed where the candidate is predicted to be on arrival,
     c + v̂ (t_arrival − t_map), with v̂ the candidate's fitted velocity.
     """
+    scans, final = simulate_radar(s, vessels, rng)
+    t_map = len(scans) * s.radar.scan_period_s
+    vehicles, info, extra = informed_from_scans(s, rng, scans, t_map, spiral_rings, link_dist,
+                                                truth=final)
+    info["vessels"] = vessels
+    return vehicles, info, extra
+
+
+def informed_from_scans(s: Scenario, rng: np.random.Generator, scans: list[RadarScan],
+                        t_map: float, spiral_rings: int = 1, link_dist: float | None = None,
+                        truth: list[VesselPlacement] | None = None
+                        ) -> tuple[list[VehiclePlan], dict, dict]:
+    """The informed routes from radar revolutions already received (the ground station's
+    view: no truth needed); ``truth`` (the vessels at ``t_map``) only adds the evaluation
+    of the candidates to ``extra``."""
     rad = s.fixed_wing.min_turn_radius
     w = s.camera.footprint_width
     speed = s.fixed_wing.speed_mps
     link = 1.5 * w if link_dist is None else link_dist
-    scans, final = simulate_radar(s, vessels, rng)
-    t_map = len(scans) * s.radar.scan_period_s
+    final = truth if truth is not None else []
     rmap = radar_map_from_scans(s, scans)
     cands = extract_candidates(rmap, s.zone.bounds(), s.coast_polygon, t_now=t_map)
     match = match_candidates(cands, np.array([[v.x, v.y] for v in final]).reshape(-1, 2))
@@ -365,11 +380,25 @@ def informed_vehicles(s: Scenario, rng: np.random.Generator,
             poses[k] = pose
     vehicles = [VehiclePlan(i, st, hw) for i, st, hw in zip(ids, starts, halves_wp, strict=True)]
     info = {"map": rmap, "candidates": cands, "clusters": groups, "centres": centres,
-            "spirals": spirals, "aims": aims, "vessels": vessels, "vessels_at_map": final,
+            "spirals": spirals, "aims": aims, "vessels": final, "vessels_at_map": final,
             "t_map": t_map, "match": match}
-    extra = {"candidates": len(cands), "false_candidates": match.false_candidates,
-             "vessels_found": int(match.found.sum()), "vessels": len(final),
-             "candidate_error_m_max": round(float(match.error_m.max()), 1)
-             if len(final) else None,
-             "spirals": len(groups), "radar_map_s": t_map}
+    extra: dict = {"candidates": len(cands)}
+    if truth is not None:
+        extra.update({"false_candidates": match.false_candidates,
+                      "vessels_found": int(match.found.sum()), "vessels": len(final),
+                      "candidate_error_m_max": round(float(match.error_m.max()), 1)
+                      if len(final) else None})
+    extra.update({"spirals": len(groups), "radar_map_s": t_map})
     return vehicles, info, extra
+
+
+def plan_from_scans(scenario: Scenario, scans: list[RadarScan], t_map: float,
+                    rng: np.random.Generator | None = None, spiral_rings: int = 1) -> Plan:
+    """The informed plan from the radar revolutions the ground station has received."""
+    rng = rng if rng is not None else np.random.default_rng(scenario.seed)
+    if not scans:
+        raise ValueError("no radar scan received yet: the informed plan needs the radar map")
+    vehicles, info, extra = informed_from_scans(scenario, rng, scans, t_map, spiral_rings)
+    if not info["centres"].size:
+        raise ValueError("the radar map has no candidate vessel: nothing to visit")
+    return _finish(scenario, "informed", vehicles, info, extra)

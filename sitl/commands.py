@@ -71,6 +71,14 @@ def _register_sitl(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fix-sigma", type=float, default=2.0, help="fix noise std [m]")
     p.add_argument("--progress", action="store_true",
                    help="print `progress T` lines on stdout every 5 simulated seconds")
+    p.add_argument("--rate", type=float,
+                   help="sensor/control step rate [Hz] (default: the config's, 25 Hz)")
+    p.add_argument("--world", metavar="HOST:PORT",
+                   help="fleet lockstep: report each step's truth to the world process at "
+                   "this UDP address and run only the steps it grants (sitl/worldlink.py)")
+    p.add_argument("--lockstep-grace", type=float, default=1.0,
+                   help="wall seconds of companion silence after which a lockstep shim runs "
+                   "on without it (default 1)")
     p.set_defaults(func=_run_sitl)
 
 
@@ -80,7 +88,6 @@ def _shim_config(args: argparse.Namespace):
     from albatross.config import load_toml
     from companion.vehicle import load_vehicle_config
     from sitl.fixedwing import FixedWingInit
-    from sitl.multirotor import MultirotorConfig
     from sitl.shim import ShimConfig
 
     base = load_toml(args.config, ShimConfig) if args.config else ShimConfig()
@@ -90,8 +97,10 @@ def _shim_config(args: argparse.Namespace):
     fw = msgspec.structs.replace(base.fixedwing, init=FixedWingInit(
         x=x, y=y, altitude_m=args.altitude, heading_deg=hdg, speed_mps=args.speed,
         throttle=throttle))
-    mr = MultirotorConfig(x=x, y=y, altitude_m=args.altitude, heading_deg=hdg)
-    return msgspec.structs.replace(base, vehicle_id=args.vehicle, kind=args.kind,
+    mr = msgspec.structs.replace(base.multirotor, x=x, y=y, altitude_m=args.altitude,
+                                 heading_deg=hdg)
+    rate = base.rate_hz if args.rate is None else args.rate
+    return msgspec.structs.replace(base, vehicle_id=args.vehicle, kind=args.kind, rate_hz=rate,
                                    system_id=args.system_id, seed=args.seed, fixedwing=fw,
                                    multirotor=mr, loiter_throttle=throttle)
 
@@ -121,10 +130,22 @@ def _run_sitl(args: argparse.Namespace) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     next_report = [0.0]
+    world = None
+    if args.world:
+        from sitl.worldlink import Report, WorldLink
+
+        world = WorldLink(*parse_host_port(args.world), cfg.vehicle_id)
+
+        def report() -> Report:
+            tr = shim.truth()
+            return Report(1, cfg.vehicle_id, shim.t, tr.x, tr.y, tr.z, tr.vx, tr.vy, tr.vz,
+                          tr.roll, tr.pitch, tr.yaw)
 
     def on_step(s: AutopilotShim) -> None:
         if sender is not None:
             sender(s.t)
+        if world is not None and not world.step_done(s.t, report, stop.is_set):
+            stop.set()
         if args.progress and s.t >= next_report[0]:
             print(f"progress {s.t:.2f}", flush=True)
             next_report[0] += 5.0
@@ -132,8 +153,10 @@ def _run_sitl(args: argparse.Namespace) -> int:
     print(f"sitl {cfg.vehicle_id}: {cfg.kind}, {args.mode}, MAVLink on {', '.join(conns)}",
           flush=True)
     try:
+        if world is not None:
+            world.step_done(shim.t, report, stop.is_set)  # the first grant
         run_shim(shim, endpoints, args.mode, args.duration, on_step=on_step,
-                 should_stop=stop.is_set)
+                 should_stop=stop.is_set, lockstep_grace_s=args.lockstep_grace)
     except KeyboardInterrupt:
         pass
     finally:
@@ -143,6 +166,8 @@ def _run_sitl(args: argparse.Namespace) -> int:
             truth_log.close()
         if sender is not None:
             sender.close()
+        if world is not None:
+            world.close()
     print(f"sitl {cfg.vehicle_id}: stopped at t={shim.t:.2f} s", flush=True)
     return 0
 

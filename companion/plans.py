@@ -1,0 +1,82 @@
+"""A fixed-wing's side of the ground station's plans (pure logic, no I/O, no clock).
+
+The ground station sends each fixed-wing its search as ``wire.Plan`` messages: one per
+half (``half`` 0 and 1) under one ``plan_id``, repeated until the vehicle's ``State``
+shows it is flying it (the radio may drop any copy). :class:`PlanAssembler` collects the
+halves and returns the whole :class:`~companion.flight.Mission` once both have
+arrived; a newer ``plan_id`` replaces an older one, repeats are ignored.
+
+:class:`RelayTrigger` says when to ask the ground station for the second relay
+configuration (``Command REQUEST_RELAY_CONFIG``): from the second-to-last waypoint
+of half 0 on, then again every ``repeat_s`` up to ``max_requests`` times.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+from companion import wire
+from companion.flight import Mission
+
+__all__ = ["PlanAssembler", "RelayTrigger"]
+
+log = logging.getLogger(__name__)
+
+
+class PlanAssembler:
+    """Halves of the plans addressed to ``node_id`` -> whole missions."""
+
+    def __init__(self, node_id: int, radius: float | None = None) -> None:
+        self.node_id = node_id
+        self.radius = radius
+        self.current: int | None = None  #: plan id being flown
+        self.half0_len = 0  #: waypoints of half 0 in the current mission
+        self._parts: dict[int, dict[int, wire.Plan]] = {}
+
+    def add(self, msg: wire.Plan) -> Mission | None:
+        """Take one ``Plan``; the new mission once a plan is complete, else None."""
+        if msg.target != self.node_id:
+            return None
+        if self.current is not None and msg.plan_id <= self.current:
+            return None  # a repeat, or an older plan
+        parts = self._parts.setdefault(msg.plan_id, {})
+        parts[msg.half] = msg
+        if len(parts) < 2:
+            return None
+        h0, h1 = parts[0], parts[1]
+        pts = [tuple(w) for w in h0.waypoints] + [tuple(w) for w in h1.waypoints]
+        if len(pts) < 2:
+            log.warning("plan %d has fewer than two waypoints: ignored", msg.plan_id)
+            self._parts.pop(msg.plan_id, None)
+            return None
+        self.current = msg.plan_id
+        self.half0_len = len(h0.waypoints)
+        self._parts = {k: v for k, v in self._parts.items() if k > msg.plan_id}
+        return Mission.from_points(pts, speed=h0.speed, radius=self.radius)
+
+
+class RelayTrigger:
+    """When to send ``REQUEST_RELAY_CONFIG`` (see the module docstring)."""
+
+    def __init__(self, repeat_s: float = 10.0, max_requests: int = 6) -> None:
+        self.repeat_s = repeat_s
+        self.max_requests = max_requests
+        self.half0_len = 0
+        self.sent = 0
+        self._last = -math.inf
+
+    def reset(self, half0_len: int) -> None:
+        self.half0_len = half0_len
+        self.sent = 0
+        self._last = -math.inf
+
+    def due(self, t: float, waypoint_index: int) -> bool:
+        """Whether to send a request now, heading to waypoint ``waypoint_index``."""
+        if self.half0_len < 2 or self.sent >= self.max_requests:
+            return False
+        if waypoint_index < self.half0_len - 1 or t - self._last < self.repeat_s:
+            return False
+        self.sent += 1
+        self._last = t
+        return True

@@ -1,0 +1,240 @@
+"""`albatross groundstation` (node 0 of the mesh) and `albatross search` (the operator CLI)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import signal
+import sys
+import time
+import uuid
+from pathlib import Path
+
+__all__ = ["register"]
+
+log = logging.getLogger(__name__)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    _register_station(sub)
+    _register_search(sub)
+
+
+def _register_station(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "groundstation",
+        help="the ground-station process: node 0 of the mesh (started by `fleet up`)",
+        description="Join the mesh as node 0: track every vehicle's State (heartbeat), "
+        "keep the base radar's scans, run the relay repositioning, take detections and "
+        "confirm the target. Serves operators (`albatross search`) on the local Zenoh keys "
+        "albatross/operator/search and albatross/operator/status (never over the radio), "
+        "and writes RUN/groundstation.json for `albatross fleet status`.")
+    p.add_argument("--scenario", type=Path, help="scenario TOML (default: the built-in one)")
+    p.add_argument("--bus", default="zenoh", help="Zenoh bus: `zenoh`, `zenoh:CFG.json5` or "
+                   "inline `zenoh:{...}`")
+    p.add_argument("--sim", action="store_true",
+                   help="SITL fleet: the mesh goes through the world's simulated radio and "
+                   "time is the world's simulated time (albatross/sim/clock)")
+    p.add_argument("--run", type=Path, help="run folder for groundstation.json")
+    p.add_argument("--seed", type=int, default=0, help="seed of the planner's restarts")
+    p.set_defaults(func=_run_station)
+
+
+def _run_station(args: argparse.Namespace) -> int:
+    from albatross.clock import WallClock
+    from albatross.scenario import default_scenario, load_scenario
+    from companion.bus import open_bus
+    from companion.mesh import MeshNode, MeshRouter
+    from groundstation import operator as op
+    from groundstation.station import GroundStation
+
+    scenario = load_scenario(args.scenario) if args.scenario else default_scenario()
+    inner = open_bus(args.bus, 0)
+    bus = inner
+    if args.sim:
+        from companion.simradio import SimRadioBus
+
+        bus = SimRadioBus(inner, 0)
+    node = MeshNode(bus, MeshRouter(0, relay=False))
+    gs = GroundStation(scenario, node, seed=args.seed)
+    wall = WallClock()
+    t_sim = [0.0]
+    requests: list[op.SearchRequest] = []
+
+    def now() -> float:
+        return t_sim[0] if args.sim else wall.now()
+
+    def on_clock(_key: str, data: bytes) -> None:
+        m = op.decode(data, op.SimClockMsg)
+        if m is not None and m.t >= t_sim[0]:
+            t_sim[0] = m.t
+
+    def on_radar(_key: str, data: bytes) -> None:
+        m = op.decode(data, op.RadarScanMsg)
+        if m is not None:
+            gs.on_radar(m)
+
+    def on_search(_key: str, data: bytes) -> None:
+        m = op.decode(data, op.SearchRequest)
+        if m is not None:
+            requests.append(m)
+
+    inner.subscribe(op.CLOCK_KEY, on_clock)
+    inner.subscribe(op.RADAR_KEY, on_radar)
+    inner.subscribe(op.SEARCH_KEY, on_search)
+    stop = [False]
+
+    def _stop(*_: object) -> None:
+        stop[0] = True
+
+    signal.signal(signal.SIGTERM, _stop)
+    status_path = args.run / "groundstation.json" if args.run else None
+    print(f"groundstation: node 0, {len(gs.ids) - 1} vehicles in the scenario"
+          + (", SITL radio and clock" if args.sim else ""), flush=True)
+    next_status = 0.0
+    try:
+        while not stop[0]:
+            node.poll()
+            t = now()
+            while requests:
+                req = requests.pop(0)
+                if req.request_id != gs.request_id:
+                    print(f"groundstation: search request {req.request_id} "
+                          f"({req.strategy}) at t={t:.1f} s", flush=True)
+                gs.start_search(req, t)
+                if gs.message:
+                    print(f"groundstation: {gs.message}", flush=True)
+            gs.tick(t)
+            if wall.now() >= next_status:
+                next_status = wall.now() + 0.5
+                st = gs.status(t)
+                inner.publish(op.STATUS_KEY, op.encode(st))
+                if status_path is not None:
+                    import msgspec
+
+                    tmp = status_path.with_suffix(".tmp")
+                    tmp.write_bytes(msgspec.json.encode(st))
+                    tmp.replace(status_path)
+            time.sleep(0.01)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        node.close()
+    print(f"groundstation: stopped at t={now():.1f} s, phase {gs.phase}", flush=True)
+    return 0
+
+
+# -- albatross search -------------------------------------------------------------------------
+def _register_search(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "search",
+        help="start a search on the running fleet's ground station and follow it",
+        description="Ask the ground station of a running fleet (`albatross fleet up`) for a "
+        "search: it builds the plan (informed: from the base radar's scans) and sends each "
+        "fixed-wing its waypoints over the mesh. Shows time, each vehicle's position and "
+        "mode and the detections; exits 0 with a summary once the ground station has the "
+        "target confirmed, 1 on timeout or when no plan can be made.")
+    p.add_argument("--strategy", required=True,
+                   choices=["informed", "parallel", "creeping", "spiral"])
+    p.add_argument("--run", type=Path, default=Path("runs/fleet"),
+                   help="run folder of the fleet (default: runs/fleet)")
+    p.add_argument("--timeout", type=float,
+                   help="simulated seconds after the start of the search (default: the "
+                   "scenario's mission time limit)")
+    p.add_argument("--wall-timeout", type=float, default=math.inf,
+                   help="give up after this many wall seconds")
+    p.add_argument("--json", action="store_true", help="end with one JSON line")
+    p.set_defaults(func=_run_search)
+
+
+def _run_search(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from albatross.clock import WallClock
+    from albatross.scenario import load_scenario
+    from companion.bus import ZenohBus
+    from companion.wire import Mode
+    from groundstation import operator as op
+    from sitl.fleet import FLEET_FILE, FleetFile, zenoh_config
+
+    path = args.run / FLEET_FILE
+    if not path.exists():
+        print(f"albatross search: no fleet in {args.run} (no {FLEET_FILE}); start one with "
+              "`albatross fleet up`", file=sys.stderr)
+        return 1
+    ff = FleetFile.read(path)
+    scenario = load_scenario(ff.scenario)
+    timeout = args.timeout if args.timeout is not None else scenario.mission.time_limit_s
+    bus = ZenohBus(zenoh_config([ff.ports["station_zenoh"]]), node_id=0xFFFE)
+    latest: list[op.StationStatus] = []
+
+    def on_status(_key: str, data: bytes) -> None:
+        m = op.decode(data, op.StationStatus)
+        if m is not None:
+            latest.append(m)
+            del latest[:-1]
+
+    bus.subscribe(op.STATUS_KEY, on_status)
+    req = op.SearchRequest(op.OPERATOR_VERSION, uuid.uuid4().hex[:12], args.strategy)
+    console = Console(stderr=args.json)
+    wall = WallClock()
+    t_req = -math.inf
+    t_start: float | None = None
+    last_line = -math.inf
+    rc = 1
+    result: dict = {"strategy": args.strategy, "confirmed": False}
+    try:
+        while wall.now() < args.wall_timeout:
+            bus.poll()
+            st = latest[-1] if latest else None
+            mine = st is not None and st.request_id == req.request_id
+            if not mine and wall.now() - t_req >= 1.0:
+                bus.publish(op.SEARCH_KEY, op.encode(req))
+                t_req = wall.now()
+            if mine and st is not None:
+                if t_start is None:
+                    t_start = st.t
+                    console.print(f"search {req.request_id} ({args.strategy}) started at "
+                                  f"t={st.t:.1f} s: {st.message}")
+                if st.phase == "failed":
+                    console.print(f"[red]search failed: {st.message}")
+                    result["message"] = st.message
+                    break
+                if st.confirmed:
+                    dt = st.confirmed_t - t_start
+                    console.print(f"[green]target confirmed at ({st.target_x:.1f}, "
+                                  f"{st.target_y:.1f}) at t={st.confirmed_t:.1f} s, "
+                                  f"{dt:.1f} s after the start; {st.target_hits} target "
+                                  f"detections of {st.detections}")
+                    result.update(confirmed=True, x=st.target_x, y=st.target_y,
+                                  t=st.confirmed_t, search_s=dt, hits=st.target_hits,
+                                  detections=st.detections)
+                    rc = 0
+                    break
+                if st.t - t_start > timeout:
+                    console.print(f"[red]timeout: no confirmed target {timeout:.0f} s "
+                                  "(simulated) after the start of the search")
+                    result["message"] = "timeout"
+                    break
+                if wall.now() - last_line >= 2.0:
+                    last_line = wall.now()
+                    fw = [v for v in st.vehicles if v.role == 3]
+                    parts = [f"{v.name} {Mode(v.mode).name.lower()} ({v.x:.0f},{v.y:.0f}) "
+                             f"{st.t - v.t:.0f}s" for v in fw]
+                    console.print(f"t={st.t:7.1f} s  {st.phase:9s} plans {len(st.plan_acked)}/"
+                                  f"{len(fw)}  detections {st.detections} "
+                                  f"(target {st.target_hits})  " + "  ".join(parts))
+            time.sleep(0.05)
+        else:
+            console.print(f"[red]timeout: {args.wall_timeout:.0f} s wall without a confirmed "
+                          "target")
+            result["message"] = "wall timeout"
+    except KeyboardInterrupt:
+        rc = 130
+    finally:
+        bus.close()
+    if args.json:
+        print(json.dumps(result))
+    return rc

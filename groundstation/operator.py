@@ -1,0 +1,120 @@
+"""Local (non-radio) links of the ground station: operator CLI, base radar, SITL clock.
+
+These travel over Zenoh on ``albatross/operator/...`` and ``albatross/sim/...`` keys,
+never through the simulated radio: the operator's terminal, the ground station and the
+radar on the USV docked at the base are wired together at the base.
+
+==============================  ===================  ======================================
+key                             from -> to           payload
+==============================  ===================  ======================================
+``albatross/operator/search``   ``albatross search``  :class:`SearchRequest`
+                                -> ground station
+``albatross/operator/status``   ground station ->     :class:`StationStatus` (2 Hz wall)
+                                operators
+``albatross/operator/radar``    base radar (SITL:     :class:`RadarScanMsg`, one revolution
+                                world) -> station
+``albatross/sim/clock``         SITL world ->         :class:`SimClockMsg` every world tick
+                                ground station
+==============================  ===================  ======================================
+
+All are versioned MessagePack; :func:`decode` validates and returns None (one log line)
+for a malformed payload.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Annotated, TypeVar
+
+import msgspec
+
+__all__ = ["OPERATOR_VERSION", "SEARCH_KEY", "STATUS_KEY", "RADAR_KEY", "CLOCK_KEY",
+           "SearchRequest", "VehicleView", "StationStatus", "RadarScanMsg", "SimClockMsg",
+           "encode", "decode"]
+
+log = logging.getLogger(__name__)
+
+OPERATOR_VERSION = 1
+SEARCH_KEY = "albatross/operator/search"
+STATUS_KEY = "albatross/operator/status"
+RADAR_KEY = "albatross/operator/radar"
+CLOCK_KEY = "albatross/sim/clock"
+
+_F = Annotated[float, msgspec.Meta(ge=-1e7, le=1e7)]
+_T = Annotated[float, msgspec.Meta(ge=0.0, le=1e7)]
+
+
+class SearchRequest(msgspec.Struct, frozen=True):
+    version: int
+    request_id: Annotated[str, msgspec.Meta(min_length=1, max_length=64)]
+    strategy: Annotated[str, msgspec.Meta(max_length=32)]
+
+
+class VehicleView(msgspec.Struct, frozen=True):
+    """One vehicle as the ground station sees it from its heartbeats (``State``)."""
+
+    name: str
+    node_id: int
+    role: int
+    mode: int
+    t: _T  #: origin time of the latest State heard
+    x: _F
+    y: _F
+    z: _F
+    pos_std: float
+    heard: int  #: States heard so far
+
+
+class StationStatus(msgspec.Struct, frozen=True):
+    version: int
+    t: _T  #: the ground station's time (SITL: the world's simulated time)
+    vehicles: list[VehicleView]
+    request_id: str = ""
+    strategy: str = ""
+    phase: str = "idle"  #: idle | planning | sending | searching | confirmed | failed
+    message: str = ""
+    plan_acked: list[str] = []
+    detections: int = 0
+    target_hits: int = 0
+    confirmed: bool = False
+    target_x: float = 0.0
+    target_y: float = 0.0
+    confirmed_t: float = 0.0
+    relays_repositioned_t: float = -1.0
+    radar_scans: int = 0
+
+
+class RadarScanMsg(msgspec.Struct, frozen=True, array_like=True):
+    """One radar revolution's returns, as the radar outputs them (no truth)."""
+
+    version: int
+    t0: _T
+    t: list[float]
+    x: list[float]
+    y: list[float]
+    sigma: list[float]
+
+
+class SimClockMsg(msgspec.Struct, frozen=True, array_like=True):
+    version: int
+    t: _T
+
+
+_ENC = msgspec.msgpack.Encoder()
+M = TypeVar("M", SearchRequest, StationStatus, RadarScanMsg, SimClockMsg)
+
+
+def encode(msg: msgspec.Struct) -> bytes:
+    return _ENC.encode(msg)
+
+
+def decode(data: bytes, cls: type[M]) -> M | None:
+    try:
+        msg = msgspec.msgpack.decode(data, type=cls)
+    except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+        log.warning("dropped %s payload: %s", cls.__name__, exc)
+        return None
+    if msg.version != OPERATOR_VERSION:
+        log.warning("dropped %s payload: version %d", cls.__name__, msg.version)
+        return None
+    return msg

@@ -1,0 +1,222 @@
+"""The ground station on the mesh (node 0): supervision, planning, plans out, target in.
+
+:class:`GroundStation` is the logic of the ``albatross groundstation`` process, free of
+I/O and clocks (time comes in as arguments; the bus is behind a
+:class:`companion.mesh.MeshNode`):
+
+* tracks every vehicle's ``State`` (its heartbeat over the mesh) as a
+  :class:`groundstation.operator.VehicleView`;
+* keeps the base radar's revolutions for the informed plan;
+* on an operator's :class:`~groundstation.operator.SearchRequest` builds the plan
+  (:func:`groundstation.plan.make_plan` for the patterns,
+  :func:`groundstation.plan.plan_from_scans` for ``informed``) and sends each fixed-wing
+  its two halves as ``wire.Plan`` messages, again every ``resend_s`` until the vehicle's
+  ``State`` shows it flies a plan (mode SEARCH);
+* runs the relay repositioning (:class:`groundstation.supervisor.RelaySupervisor`),
+  repeating each order ``order_repeats`` times (the radio may lose one);
+* feeds every ``Detection`` to :class:`groundstation.search.TargetConfirmer` and, once
+  the target is confirmed, broadcasts ``Command TARGET_CONFIRMED``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from albatross.nodes import node_ids
+from albatross.scenario import Scenario
+from companion import wire
+from companion.mesh import MeshNode
+from groundstation import operator as op
+from groundstation.supervisor import RelayOrder, RelaySupervisor
+
+__all__ = ["GroundStation", "plan_messages"]
+
+log = logging.getLogger(__name__)
+
+
+def plan_messages(plan, ids: dict[str, int], plan_id: int, altitude: float,
+                  speed: float) -> dict[int, list[dict]]:
+    """Per fixed-wing id, the field sets of its two ``wire.Plan`` halves."""
+    out: dict[int, list[dict]] = {}
+    for vp in plan.vehicles:
+        halves = []
+        prev = None
+        for h, pts in enumerate(vp.halves[:2]):
+            wps = []
+            for x, y in np.asarray(pts).reshape(-1, 2):
+                if prev is not None and math.hypot(x - prev[0], y - prev[1]) < 1.0:
+                    continue
+                prev = (float(x), float(y))
+                wps.append((float(x), float(y), float(altitude)))
+            halves.append({"target": ids[vp.id], "plan_id": plan_id, "half": h,
+                           "speed": speed, "waypoints": wps})
+        while len(halves) < 2:
+            halves.append({"target": ids[vp.id], "plan_id": plan_id, "half": len(halves),
+                           "speed": speed, "waypoints": []})
+        out[ids[vp.id]] = halves
+    return out
+
+
+@dataclass
+class _Pending:
+    msgs: list[dict]
+    sent_t: float = -math.inf
+    acked: bool = False
+
+
+@dataclass
+class GroundStation:
+    scenario: Scenario
+    node: MeshNode
+    seed: int = 0
+    resend_s: float = 3.0
+    order_repeats: int = 3
+    order_every_s: float = 5.0
+    views: dict[int, op.VehicleView] = field(default_factory=dict)
+    scans: list = field(default_factory=list)
+    phase: str = "idle"
+    message: str = ""
+    request_id: str = ""
+    strategy: str = ""
+
+    def __post_init__(self) -> None:
+        from groundstation.plan import relay_setup
+        from groundstation.search import TargetConfirmer
+
+        s = self.scenario
+        self.ids = node_ids(s)
+        self.names = {v: k for k, v in self.ids.items()}
+        self.fixed_wings = [self.ids[f] for f in s.fleet.fixed_wings]
+        _, cmd, _ = relay_setup(s)
+        self.supervisor = RelaySupervisor(cmd, self.fixed_wings, self.ids)
+        self.confirmer = TargetConfirmer(s.vessels.target_type)
+        self.confirmation = None
+        self.pending: dict[int, _Pending] = {}
+        self.plan_id = 0
+        self.plan = None
+        self._orders: list[tuple[RelayOrder, int, float]] = []  # (order, sent, last t)
+        self._t = 0.0
+        self._confirm_sent = 0
+        self._confirm_last = -math.inf
+        self.node.on(wire.State, self._on_state)
+        self.node.on(wire.Detection, self._on_detection)
+        self.node.on(wire.Command, self._on_command)
+
+    # -- mesh in ----------------------------------------------------------------------------
+    def _on_state(self, msg: wire.State) -> None:
+        old = self.views.get(msg.sender)
+        if old is not None and msg.t < old.t:
+            return
+        name = self.names.get(msg.sender, str(msg.sender))
+        self.views[msg.sender] = op.VehicleView(
+            name, msg.sender, msg.role, msg.mode, msg.t, msg.x, msg.y, msg.z, msg.pos_std,
+            (old.heard if old else 0) + 1)
+        p = self.pending.get(msg.sender)
+        if (p is not None and not p.acked and msg.mode == wire.Mode.SEARCH
+                and msg.t > p.sent_t - 1e-6 and p.sent_t > -math.inf):
+            p.acked = True
+            log.info("%s flies plan %d", name, self.plan_id)
+            if all(q.acked for q in self.pending.values()) and self.phase == "sending":
+                self.phase = "searching"
+
+    def _on_detection(self, msg: wire.Detection) -> None:
+        c = self.confirmer.add(msg, self._t)
+        if c is not None and self.confirmation is None:
+            self.confirmation = c
+            self.phase = "confirmed"
+            self.message = f"target confirmed at ({c.x:.0f}, {c.y:.0f}) after {c.hits} hits"
+            log.info(self.message)
+
+    def _on_command(self, msg: wire.Command) -> None:
+        for o in self.supervisor.on_command(msg, self._t):
+            self._orders.append((o, 0, -math.inf))
+
+    def on_radar(self, scan: op.RadarScanMsg) -> None:
+        from sitl.radar import RadarScan
+
+        n = len(scan.t)
+        xy = np.column_stack([scan.x, scan.y]) if n else np.zeros((0, 2))
+        self.scans.append(RadarScan(scan.t0, np.asarray(scan.t, float), np.zeros(n),
+                                    np.zeros(n), xy, np.asarray(scan.sigma, float),
+                                    np.zeros(n, np.int64)))
+
+    # -- operator in ------------------------------------------------------------------------
+    def start_search(self, req: op.SearchRequest, t: float) -> None:
+        """Plan ``req.strategy`` now and start sending it."""
+        from groundstation.plan import STRATEGIES, make_plan, plan_from_scans
+
+        if req.request_id == self.request_id:
+            return  # a repeat of the request being served
+        self.request_id, self.strategy = req.request_id, req.strategy
+        s = self.scenario
+        rng = np.random.default_rng([self.seed, 17])
+        try:
+            if req.strategy not in STRATEGIES:
+                raise ValueError(f"unknown strategy {req.strategy!r}; one of {STRATEGIES}")
+            if req.strategy == "informed":
+                if t + 1e-6 < s.radar.duration_s:
+                    raise ValueError(f"the radar has scanned {t:.0f} s of the "
+                                     f"{s.radar.duration_s:.0f} s the informed map needs")
+                plan = plan_from_scans(s, self.scans, len(self.scans) * s.radar.scan_period_s,
+                                       rng)
+            else:
+                plan = make_plan(s, req.strategy, rng, vessels=[])
+        except ValueError as exc:
+            self.phase, self.message = "failed", f"no plan: {exc}"
+            log.warning(self.message)
+            return
+        self.plan = plan
+        self.plan_id += 1
+        msgs = plan_messages(plan, self.ids, self.plan_id, s.fixed_wing.altitude_m,
+                             s.fixed_wing.speed_mps)
+        self.pending = {fid: _Pending(m) for fid, m in msgs.items()}
+        self.phase = "sending"
+        n = sum(len(h["waypoints"]) for m in msgs.values() for h in m)
+        self.message = (f"plan {self.plan_id} ({req.strategy}): {len(msgs)} fixed-wings, "
+                        f"{n} waypoints, est. {plan.metrics.est_time_s:.0f} s")
+        log.info(self.message)
+
+    # -- periodic ---------------------------------------------------------------------------
+    def tick(self, t: float) -> None:
+        """Resend what is not acknowledged yet; called often, with the station's time."""
+        self._t = t
+        for p in self.pending.values():
+            if p.acked or t - p.sent_t < self.resend_s:
+                continue
+            for fields in p.msgs:
+                self.node.send(self.node.make(wire.Plan, t=t, **fields))
+            p.sent_t = t
+        kept = []
+        for o, n, last in self._orders:
+            if t - last >= self.order_every_s:
+                self.node.send(self.node.make(wire.RelayReposition, t=t, target=o.target,
+                                              config=o.config, x=o.x, y=o.y, z=o.z))
+                n, last = n + 1, t
+            if n < self.order_repeats:
+                kept.append((o, n, last))
+        self._orders = kept
+        c = self.confirmation
+        if c is not None and self._confirm_sent < 3 and t - self._confirm_last >= 2.0:
+            self.node.send(self.node.make(wire.Command, t=t, target=wire.BROADCAST,
+                                          code=int(wire.CommandCode.TARGET_CONFIRMED),
+                                          params=[c.x, c.y]))
+            self._confirm_sent += 1
+            self._confirm_last = t
+
+    def status(self, t: float) -> op.StationStatus:
+        c = self.confirmation
+        tgt = self.confirmer.target
+        return op.StationStatus(
+            op.OPERATOR_VERSION, max(t, 0.0), sorted(self.views.values(), key=lambda v: v.node_id),
+            self.request_id, self.strategy, self.phase, self.message,
+            sorted(self.names[f] for f, p in self.pending.items() if p.acked),
+            len(self.confirmer.detections),
+            sum(1 for d in self.confirmer.detections if d.vessel == tgt),
+            c is not None, c.x if c else 0.0, c.y if c else 0.0, c.t if c else 0.0,
+            self.supervisor.issued_at if self.supervisor.issued_at is not None else -1.0,
+            len(self.scans))
+
