@@ -87,14 +87,21 @@ class VisionPipeline:
         Boxes below this confidence are dropped.
     types : sequence of str, optional
         Only these types are published (default: all).
+    max_range_m : float, optional
+        Detections projected further than this from the vehicle are dropped: far vessels
+        are a few pixels tall, their type is a guess and their projection is off by tens of
+        metres (the detector's measured footprint ends 375 m ahead at 100 m height).
     """
 
     def __init__(self, source: FrameSource, detect: Callable[[np.ndarray], list[Box]],
                  publish: Callable[[Detection], None], rate_hz: float = 2.0,
                  camera: CameraConfig = DEFAULT_CAMERA, min_score: float = 0.3,
-                 types: Sequence[str] | None = None) -> None:
+                 types: Sequence[str] | None = None, max_range_m: float | None = None) -> None:
         if rate_hz <= 0:
             raise ValueError(f"rate_hz = {rate_hz} must be positive")
+        if max_range_m is not None and max_range_m <= 0:
+            raise ValueError(f"max_range_m = {max_range_m} must be positive")
+        self.max_range_m = max_range_m
         self.source = source
         self.detect = detect
         self.publish = publish
@@ -129,8 +136,11 @@ class VisionPipeline:
             p = project_box(b, pos, roll, pitch, yaw, cam)
             if p is None:
                 continue
+            rng = float(np.linalg.norm(p - pos))
+            if self.max_range_m is not None and rng > self.max_range_m:
+                continue
             d = Detection(b.letter, float(b.score), float(p[0]), float(p[1]), float(t),
-                          (b.x0, b.y0, b.x1, b.y1), float(np.linalg.norm(p - pos)))
+                          (b.x0, b.y0, b.x1, b.y1), rng)
             self.publish(d)
             out.append(d)
         return out

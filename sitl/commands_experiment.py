@@ -1,4 +1,5 @@
-"""`albatross experiment coverage`: Table I over many seeded missions."""
+"""`albatross experiment coverage|search`: Table I and informed-vs-parallel over seeded
+missions."""
 
 from __future__ import annotations
 
@@ -36,6 +37,32 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--json", action="store_true", help="end with one JSON line")
     c.set_defaults(func=_run_coverage)
 
+    q = esub.add_parser(
+        "search",
+        help="informed (radar + 2 FW) vs parallel lines (3 FW): time to detect the target",
+        description="On seeded random vessel layouts, fly the informed search (radar map, "
+        "MinMax mTSP, 2 fixed-wings) and parallel lines (3 fixed-wings) with the whole fleet "
+        "in lockstep SITL, in-process: nose cameras rendered from the truth, the shipped "
+        "detector on every frame with a vessel in view, detections projected with each "
+        "fixed-wing's own estimate and confirmed at the ground station. Time to detect "
+        "runs from the start of the search to the confirmation. Reports per method the "
+        "found share, median and IQR, and the ratio of medians with a paired bootstrap "
+        "95 %% CI. Each mission is appended to search.csv as it ends; a rerun with the "
+        "same --out skips what is there. Writes search.md and search.png.",
+    )
+    q.add_argument("--runs", type=int, default=100, help="vessel layouts (default 100)")
+    q.add_argument("--seed", type=int, default=0, help="first layout seed")
+    q.add_argument("--footprint", choices=["paper", "measured"], default="paper",
+                   help="plan with the paper's footprint (default) or ours, measured")
+    q.add_argument("--method", action="append", choices=["informed", "parallel"],
+                   help="method to fly (repeatable; default both)")
+    q.add_argument("--scenario", type=Path, help="scenario TOML (default: built-in)")
+    q.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+                   help="missions run at once (default: number of cores)")
+    q.add_argument("--out", type=Path, default=Path("runs/experiment-search"))
+    q.add_argument("--json", action="store_true", help="end with one JSON line")
+    q.set_defaults(func=_run_search)
+
 
 def _run_coverage(args: argparse.Namespace) -> int:
     from rich.console import Console
@@ -57,12 +84,61 @@ def _run_coverage(args: argparse.Namespace) -> int:
             max(args.jobs, 1), args.seed, on_done=lambda r: prog.advance(task))
     summary = summarise(rows)
     paths = write_coverage_outputs(rows, summary, args.out)
-    console.print(paths[1].read_text())
+    console.print(paths[1].read_text(), markup=False, highlight=False)
     console.print(f"wrote {', '.join(str(p) for p in paths)}")
     if args.json:
         out: dict = {"patterns": summary}
         if len(summary) == 1:
             (m,) = summary.values()
             out.update({k: m[k] for k in ("coverage_time_s", "in_range_pct", "gt5_relays_pct")})
+        print(json.dumps(out))
+    return 0
+
+
+def _run_search(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from sitl.experiments import search_experiment, summarise_search, write_search_outputs
+
+    if args.runs < 1:
+        raise ValueError("--runs must be at least 1")
+    if args.scenario is not None and not args.scenario.is_file():
+        raise FileNotFoundError(f"scenario file not found: {args.scenario}")
+    methods = args.method or ["informed", "parallel"]
+    console = Console(stderr=args.json)
+    csv_path = args.out / "search.csv"
+    with Progress(TextColumn("missions"), BarColumn(), MofNCompleteColumn(),
+                  TextColumn("{task.description}"), TimeElapsedColumn(),
+                  console=console) as prog:
+        task = prog.add_task("", total=len(methods) * args.runs)
+        from sitl.experiments import read_search_rows
+
+        done = {(r["method"], r["seed"]) for r in read_search_rows(csv_path)
+                if r["footprint"] == args.footprint}
+        prog.advance(task, sum(1 for m in methods for k in range(args.seed, args.seed + args.runs)
+                               if (m, k) in done))
+
+        def on_done(r: dict) -> None:
+            t = f"{r['time_to_detect_s']:.0f} s" if r["found"] else "not found"
+            prog.update(task, advance=1, description=f"last: {r['method']} seed {r['seed']} {t}")
+
+        rows = search_experiment(args.runs, csv_path,
+                                 str(args.scenario) if args.scenario else None,
+                                 max(args.jobs, 1), args.seed, args.footprint, methods,
+                                 on_done=on_done)
+    summary = summarise_search(rows)
+    paths = write_search_outputs(rows, summary, args.out)
+    console.print(paths[0].read_text(), markup=False, highlight=False)
+    console.print(f"wrote {csv_path}, {', '.join(str(p) for p in paths)}")
+    if args.json:
+        out: dict = {"footprint": args.footprint, "layouts": args.runs}
+        ms = summary["methods"]
+        for m in ms:
+            out[f"{m}_median_s"] = ms[m]["median_s"]
+            out[f"{m}_iqr_s"] = [ms[m]["q1_s"], ms[m]["q3_s"]]
+        out["median_ratio"] = summary.get("median_ratio")
+        out["median_ratio_ci95"] = summary.get("median_ratio_ci95")
+        out["found_pct"] = {m: ms[m]["found_pct"] for m in ms}
         print(json.dumps(out))
     return 0

@@ -3,6 +3,12 @@
 ``coverage`` reproduces Table I of the paper (3 fixed-wings, 25 m/s, 100 m): time to
 cover the whole area, in-the-range time and share of time with more than five relays,
 per search pattern, as the mean over seeded runs.
+
+``search`` compares the informed search (radar + 2 fixed-wings) with parallel lines
+(3 fixed-wings) on seeded random vessel layouts: the same layout (seed) for both methods,
+time to detect = start of the search to the ground station's confirmation. Every finished
+mission is appended to the CSV at once, and a rerun skips the (method, seed) pairs already
+there: nothing is lost when a long experiment is interrupted.
 """
 
 from __future__ import annotations
@@ -16,7 +22,8 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["PAPER_TABLE_I", "run_coverage_job", "coverage_experiment", "summarise",
-           "write_coverage_outputs"]
+           "write_coverage_outputs", "SEARCH_METHODS", "run_search_job", "search_experiment",
+           "read_search_rows", "summarise_search", "write_search_outputs"]
 
 #: Table I of the paper: mean of 3 runs, 3 fixed-wings at 25 m/s and 100 m.
 PAPER_TABLE_I = {
@@ -128,3 +135,201 @@ def write_coverage_outputs(rows: Sequence[dict], summary: dict[str, dict[str, fl
     fig.savefig(png_path, dpi=110)
     plt.close(fig)
     return [csv_path, md_path, png_path]
+
+
+# ----------------------------------------------------------------------------- search
+
+#: method name -> strategy of the plan (the fixed-wing count comes from the scenario:
+#: ``fleet.informed_fixed_wings`` for informed, every fixed-wing for the patterns).
+SEARCH_METHODS = {"informed": "informed", "parallel": "parallel"}
+
+_SEARCH_FIELDS = ["method", "strategy", "seed", "fixed_wings", "found", "time_to_detect_s",
+                  "first_detection_s", "position_error_m", "false_confirmation",
+                  "plan_seen_s", "plan_est_time_s", "release_s", "detections",
+                  "target_detections", "frames_rendered", "frames_skipped",
+                  "distance_flown_m", "in_range_pct", "gt5_relays_pct", "gt5_in_range_pct",
+                  "delivered_pct", "loc_rmse_m", "swept_pct", "reposition_s", "sim_time_s",
+                  "wall_time_s", "footprint"]
+
+
+def run_search_job(args: tuple[str | None, str, int, str]) -> dict:
+    """One seeded search mission (a worker process's job)."""
+    scenario_path, method, seed, footprint = args
+    import torch
+
+    torch.set_num_threads(1)  # one mission per core
+    from albatross.scenario import default_scenario, load_scenario
+    from sitl.mission import run_search
+
+    scenario = load_scenario(scenario_path) if scenario_path else default_scenario()
+    r = run_search(scenario, SEARCH_METHODS[method], seed, footprint=footprint).as_dict()
+    return {"method": method, "footprint": footprint, **r}
+
+
+def read_search_rows(path: Path) -> list[dict]:
+    """Rows of a search CSV, numbers as floats, flags as bools."""
+    if not path.is_file():
+        return []
+    rows = []
+    with open(path, newline="") as f:
+        for r in csv.DictReader(f):
+            out: dict = {}
+            for k, v in r.items():
+                if k in ("method", "strategy", "footprint"):
+                    out[k] = v
+                elif k in ("found", "false_confirmation"):
+                    out[k] = v == "True"
+                else:
+                    out[k] = float(v) if v not in ("", "None") else math.nan
+            out["seed"] = int(out["seed"])
+            rows.append(out)
+    return rows
+
+
+def search_experiment(runs: int, out_csv: Path, scenario_path: str | None = None,
+                      jobs: int = 2, seed0: int = 0, footprint: str = "paper",
+                      methods: Sequence[str] = tuple(SEARCH_METHODS),
+                      on_done: Callable[[dict], None] | None = None) -> list[dict]:
+    """Fly every method on seeds ``seed0 .. seed0 + runs - 1``, appending to ``out_csv``.
+
+    Pairs already in the CSV (same method, seed and footprint) are not flown again.
+    Returns the rows of those seeds (old and new).
+    """
+    seeds = range(seed0, seed0 + runs)
+    have = {(r["method"], r["seed"], r["footprint"]) for r in read_search_rows(out_csv)}
+    # Alternate methods so an interrupted run has both for most seeds.
+    tasks = [(scenario_path, m, k, footprint) for k in seeds for m in methods
+             if (m, k, footprint) not in have]
+    out_csv.parent.mkdir(parents=True, exist_ok=True)
+    new_file = not out_csv.is_file()
+    with open(out_csv, "a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=_SEARCH_FIELDS)
+        if new_file:
+            w.writeheader()
+
+        def keep(row: dict) -> None:
+            w.writerow({k: row.get(k) for k in _SEARCH_FIELDS})
+            f.flush()
+            if on_done is not None:
+                on_done(row)
+
+        if jobs <= 1:
+            for t in tasks:
+                keep(run_search_job(t))
+        else:
+            with ProcessPoolExecutor(max_workers=jobs) as pool:
+                for fut in as_completed([pool.submit(run_search_job, t) for t in tasks]):
+                    keep(fut.result())
+    return [r for r in read_search_rows(out_csv)
+            if r["seed"] in seeds and r["footprint"] == footprint and r["method"] in methods]
+
+
+def _median_iqr(v: np.ndarray) -> tuple[float, float, float]:
+    """Median and quartiles of times where not-found counts as +inf."""
+    q = np.quantile(np.where(np.isfinite(v), v, np.inf), [0.25, 0.5, 0.75],
+                    method="inverted_cdf")
+    return float(q[1]), float(q[0]), float(q[2])
+
+
+def summarise_search(rows: Sequence[dict], boot: int = 2000, seed: int = 0) -> dict:
+    """Per method: found %, median, IQR of the time to detect; and the ratio of medians
+    (informed / parallel) with a paired bootstrap 95 % CI over the layouts both flew."""
+    res: dict = {"methods": {}}
+    by = {m: {r["seed"]: r for r in rows if r["method"] == m}
+          for m in dict.fromkeys(r["method"] for r in rows)}
+    for m, rs in by.items():
+        t = np.array([r["time_to_detect_s"] if r["found"] else np.inf for r in rs.values()])
+        med, q1, q3 = _median_iqr(t)
+        res["methods"][m] = {
+            "runs": len(rs), "found_pct": 100.0 * float(np.isfinite(t).mean()),
+            "median_s": med, "q1_s": q1, "q3_s": q3,
+            "false_confirmations": int(sum(r["false_confirmation"] for r in rs.values())),
+            "mean_position_error_m": float(np.mean([r["position_error_m"] for r in rs.values()
+                                                    if r["found"]] or [math.nan])),
+            "realtime_factor": float(np.mean([r["sim_time_s"] / r["wall_time_s"]
+                                              for r in rs.values()])),
+        }
+    if "informed" in by and "parallel" in by:
+        common = sorted(set(by["informed"]) & set(by["parallel"]))
+        ti = np.array([by["informed"][k]["time_to_detect_s"] if by["informed"][k]["found"]
+                       else np.inf for k in common])
+        tp = np.array([by["parallel"][k]["time_to_detect_s"] if by["parallel"][k]["found"]
+                       else np.inf for k in common])
+        res["paired_layouts"] = len(common)
+        if common:
+            ratio = _median_iqr(ti)[0] / _median_iqr(tp)[0]
+            rng = np.random.default_rng(seed)
+            bs = []
+            for _ in range(boot):
+                idx = rng.integers(0, len(common), len(common))
+                bs.append(_median_iqr(ti[idx])[0] / _median_iqr(tp[idx])[0])
+            lo, hi = np.quantile(np.array(bs), [0.025, 0.975])
+            res["median_ratio"] = float(ratio)
+            res["median_ratio_ci95"] = [float(lo), float(hi)]
+            both = np.isfinite(ti) & np.isfinite(tp)
+            res["informed_faster_pct"] = 100.0 * float(np.mean(ti < tp))
+            res["per_layout_ratio_median"] = (float(np.median(ti[both] / tp[both]))
+                                              if both.any() else math.nan)
+    return res
+
+
+#: Time-to-detect the paper reports only as a figure (its time-comparison plot: informed faster
+#: than parallel lines over 10 runs with random vessel positions).
+PAPER_SEARCH_NOTE = "paper: informed (radar + 2 FW) faster than parallel lines (3 FW) over n = 10 runs"
+
+
+def write_search_outputs(rows: Sequence[dict], summary: dict, out: Path) -> list[Path]:
+    """search.md (table beside the paper's finding) and search.png (box plot + per-layout
+    scatter); the CSV is written as the runs finish."""
+    out.mkdir(parents=True, exist_ok=True)
+    md, png = out / "search.md", out / "search.png"
+    lines = ["| method | runs | found [%] | median time to detect [s] | IQR [s] "
+             "| false confirmations | mean position error [m] |", "|---|---|---|---|---|---|---|"]
+    for m, v in summary["methods"].items():
+        lines.append(f"| {m} | {v['runs']} | {v['found_pct']:.1f} | {v['median_s']:.1f} "
+                     f"| {v['q1_s']:.1f} – {v['q3_s']:.1f} | {v['false_confirmations']} "
+                     f"| {v['mean_position_error_m']:.1f} |")
+    if "median_ratio" in summary:
+        lo, hi = summary["median_ratio_ci95"]
+        lines += ["", f"Ratio of medians informed / parallel over {summary['paired_layouts']} "
+                  f"layouts: **{summary['median_ratio']:.2f}** (95 % CI {lo:.2f} – {hi:.2f}); "
+                  f"informed faster on {summary['informed_faster_pct']:.0f} % of layouts. "
+                  f"({PAPER_SEARCH_NOTE}.)"]
+    md.write_text("\n".join(lines) + "\n")
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    methods = list(summary["methods"])
+    by = {m: {r["seed"]: r for r in rows if r["method"] == m} for m in methods}
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    data = [[r["time_to_detect_s"] / 60 for r in by[m].values() if r["found"]] for m in methods]
+    axes[0].boxplot(data, tick_labels=[f"{m}\n(found {summary['methods'][m]['found_pct']:.0f} %)"
+                                       for m in methods])
+    axes[0].set_ylabel("time to detect [min]")
+    axes[0].set_title("time to confirmed detection")
+    axes[0].grid(axis="y", alpha=0.3)
+    if "informed" in by and "parallel" in by:
+        common = sorted(set(by["informed"]) & set(by["parallel"]))
+        cap = max([r["sim_time_s"] for m in methods for r in by[m].values()] + [60.0]) / 60
+
+        def t(m: str, k: int) -> float:
+            r = by[m][k]
+            return r["time_to_detect_s"] / 60 if r["found"] else cap
+
+        xs = [t("parallel", k) for k in common]
+        ys = [t("informed", k) for k in common]
+        axes[1].scatter(xs, ys, s=14, alpha=0.7)
+        axes[1].plot([0, cap], [0, cap], "k--", lw=0.8, label="equal")
+        axes[1].plot([0, cap], [0, cap / 2], "g:", lw=0.8, label="informed 2× faster")
+        axes[1].set_xlabel("parallel lines, 3 FW [min] (not found: plotted at the top)")
+        axes[1].set_ylabel("informed, 2 FW [min]")
+        axes[1].set_title("per layout")
+        axes[1].legend(fontsize=8)
+        axes[1].grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+    return [md, png]

@@ -1,12 +1,20 @@
-"""Whole missions in the simulated world: the non-informed coverage run of Table I.
+"""Whole missions in the simulated world: Table I's coverage runs and the target search.
 
-:func:`run_coverage` flies a ground-station plan (:func:`groundstation.plan.make_plan`)
-with every vehicle of the scenario in one lockstep :class:`sitl.world.MeshWorld`: the
-fixed-wings on their own SMACOF/IMU estimates, the relays in the first configuration,
-repositioned over the mesh when every fixed-wing has signalled that it has almost
-finished the first half, the anchors at the runway corners. The truth-side bookkeeping
-measures the time to cover the whole zone (the camera footprint swept along the truth
-track), the in-the-range time and the share of time with more than five relays.
+Both fly a ground-station plan (:func:`groundstation.plan.make_plan`) with every vehicle of
+the scenario in one lockstep :class:`sitl.world.MeshWorld`: the fixed-wings on their own
+SMACOF/IMU estimates, the relays in the first configuration, repositioned over the mesh
+when every fixed-wing has signalled that it has almost finished the first half, the anchors
+at the runway corners.
+
+* :func:`run_coverage` (non-informed patterns, no camera) measures the time to cover the
+  whole zone (the camera footprint swept along the truth track), the in-the-range time and
+  the share of time with more than five relays.
+* :func:`run_search` adds the vessels and the fixed-wings' nose cameras: each companion runs
+  the shipped detector on rendered frames, projects what it sees with its own estimate and
+  sends it over the mesh; the ground station's :class:`groundstation.search.TargetConfirmer`
+  ends the search. Informed: the fixed-wings circle the runway while the radar scans, then
+  get their routes; non-informed: they fly the pattern from the start. Time to detect counts
+  from the start of the search to the confirmation at the ground station (SPEC §9).
 """
 
 from __future__ import annotations
@@ -20,15 +28,17 @@ import msgspec
 import numpy as np
 
 from albatross.nodes import node_ids
-from albatross.scenario import Scenario
+from albatross.scenario import Scenario, VesselPlacement, place_vessels
 from companion import wire
 from companion.flight import Mission
 from companion.vehicle import VehicleConfig, load_vehicle_config
-from groundstation.plan import Plan, make_plan
+from groundstation.plan import PATTERNS, Plan, make_plan
+from groundstation.search import Confirmation, TargetConfirmer
 from groundstation.supervisor import RelaySupervisor
-from sitl.world import BASE_ID, MeshWorld
+from sitl.world import BASE_ID, Agent, MeshWorld
 
-__all__ = ["CoverageResult", "CoverageTracker", "build_coverage_world", "run_coverage"]
+__all__ = ["CoverageResult", "CoverageTracker", "SearchResult", "build_coverage_world",
+           "run_coverage", "run_search", "measured_footprint"]
 
 
 class CoverageTracker:
@@ -103,9 +113,29 @@ def _waypoints(plan_wp: np.ndarray, altitude: float) -> list[tuple[float, float,
     return out
 
 
+def _missions(s: Scenario, plan: Plan) -> dict[str, tuple[Mission, int]]:
+    """Per fixed-wing: its mission, and the mission index past which half 0 is almost done."""
+    out = {}
+    for vp in plan.vehicles:
+        wps = _waypoints(vp.waypoints, s.fixed_wing.altitude_m)
+        mission = Mission.from_points(wps, speed=s.fixed_wing.speed_mps,
+                                      radius=s.fixed_wing.min_turn_radius)
+        trigger = len(_waypoints(np.vstack([vp.start.xy[None, :],
+                                            vp.halves[0][: vp.trigger_index + 1]]),
+                                 s.fixed_wing.altitude_m))
+        out[vp.id] = (mission, trigger)
+    return out
+
+
 def build_coverage_world(scenario: Scenario, plan: Plan, vehicle: VehicleConfig,
-                         seed: int) -> tuple[MeshWorld, dict[int, int], RelaySupervisor]:
-    """The world for ``plan``: anchors, relays in the first configuration, fixed-wings."""
+                         seed: int, release: bool = True
+                         ) -> tuple[MeshWorld, dict[int, int], RelaySupervisor]:
+    """The world for ``plan``: anchors, relays in the first configuration, fixed-wings.
+
+    With ``release`` the fixed-wings fly their plan from the start; without, they circle
+    their start until given it (:func:`_release`). Returns the world, each fixed-wing's
+    trigger index and the relay supervisor.
+    """
     s = scenario
     ids = node_ids(s)
     world = MeshWorld(seed=seed, base_xyz=tuple(s.fleet.base_station))
@@ -115,19 +145,82 @@ def build_coverage_world(scenario: Scenario, plan: Plan, vehicle: VehicleConfig,
     for name, xyz in zip(cfg0.ids, cfg0.xyz(), strict=True):
         world.add_relay(ids[name], tuple(map(float, xyz)), name, s.relays.speed_mps)
     triggers: dict[int, int] = {}
-    radius = s.fixed_wing.min_turn_radius
+    missions = _missions(s, plan)
     for vp in plan.vehicles:
-        wps = _waypoints(vp.waypoints, s.fixed_wing.altitude_m)
-        mission = Mission.from_points(wps, speed=s.fixed_wing.speed_mps, radius=radius)
+        mission, trig = missions[vp.id]
         hdg = math.atan2(vp.start.heading[0], vp.start.heading[1])
-        world.add_fixed_wing(ids[vp.id], mission, vehicle, (vp.start.xy[0], vp.start.xy[1], hdg),
-                             vp.id)
-        # waypoint index (in the mission list) past which the first half is almost done
-        triggers[ids[vp.id]] = _waypoints(
-            np.vstack([vp.start.xy[None, :], vp.halves[0][: vp.trigger_index + 1]]),
-            s.fixed_wing.altitude_m).__len__()
+        world.add_fixed_wing(ids[vp.id], mission if release else None, vehicle,
+                             (vp.start.xy[0], vp.start.xy[1], hdg), vp.id,
+                             altitude=s.fixed_wing.altitude_m, speed=s.fixed_wing.speed_mps)
+        triggers[ids[vp.id]] = trig
     sup = RelaySupervisor(plan.reposition, [ids[v.id] for v in plan.vehicles], ids)
     return world, triggers, sup
+
+
+class _PlanFlight:
+    """The ground station's side of flying a plan: relay repositioning, progress sampling.
+
+    Call :meth:`on_step` every world step; it samples the truth (coverage, finish times)
+    twice a second and sends each fixed-wing's "half 0 almost done" request (again every
+    5 s until the relays are ordered: the radio may drop it).
+    """
+
+    def __init__(self, world: MeshWorld, plan: Plan, triggers: dict[int, int],
+                 sup: RelaySupervisor, cov: CoverageTracker) -> None:
+        self.world, self.plan, self.triggers, self.sup, self.cov = world, plan, triggers, sup, cov
+        self.fws = world.fixed_wings
+        self.signalled: set[int] = set()
+        self.done_at: dict[int, float] = {}
+        self._next_sample = 0.0
+        self._next_resend = 0.0
+        world.base.on(wire.Command, self._on_command)
+
+    def _on_command(self, msg: wire.Command) -> None:
+        w = self.world
+        for o in self.sup.on_command(msg, w.clock.now()):
+            w.base.send(w.base.make(wire.RelayReposition, t=w.clock.now(), target=o.target,
+                                    config=o.config, x=o.x, y=o.y, z=o.z))
+
+    def _request(self, a: Agent, t: float) -> None:
+        a.mesh.send_command(t, BASE_ID, wire.CommandCode.REQUEST_RELAY_CONFIG,
+                            [float(self.plan.reposition.config_half)])
+
+    @property
+    def all_done(self) -> bool:
+        return len(self.done_at) == len(self.fws)
+
+    def on_step(self, t: float) -> bool:
+        """Returns True when it sampled (twice a second)."""
+        if self.sup.issued_at is None and t + 1e-9 >= self._next_resend:
+            self._next_resend = t + 5.0
+            for a in self.fws:
+                if a.node_id in self.signalled:
+                    self._request(a, t)
+        if t + 1e-9 < self._next_sample:
+            return False
+        self._next_sample += 0.5
+        for a in self.fws:
+            tr = a.member.shim.truth()
+            self.cov.add(t, tr.x, tr.y, tr.yaw, tr.roll)
+            c = a.companion
+            if c.path is None:
+                continue
+            if a.node_id not in self.signalled and c.path.i >= self.triggers[a.node_id]:
+                self.signalled.add(a.node_id)
+                self._request(a, t)
+            if c.finished and a.node_id not in self.done_at:
+                self.done_at[a.node_id] = t
+        return True
+
+    def link_metrics(self) -> dict[str, float]:
+        ms = [self.world.metrics(a) for a in self.fws]
+        return {
+            "in_range_pct": float(np.mean([m.in_range_pct for m in ms])),
+            "gt5_relays_pct": float(np.mean([m.gt5_relays_pct for m in ms])),
+            "gt5_in_range_pct": float(np.mean([m.gt5_in_range_pct for m in ms])),
+            "delivered_pct": float(np.mean([m.delivered_pct for m in ms])),
+            "loc_rmse_m": float(np.sqrt(np.mean([m.loc_rmse_m**2 for m in ms]))),
+        }
 
 
 def run_coverage(scenario: Scenario, pattern: str, seed: int = 0,
@@ -144,63 +237,174 @@ def run_coverage(scenario: Scenario, pattern: str, seed: int = 0,
     vehicle = vehicle or load_vehicle_config()
     world, triggers, sup = build_coverage_world(s, plan, vehicle, seed)
     cov = CoverageTracker(s.zone.bounds(), s.camera.footprint_width, s.camera.footprint_length)
-    fws = world.fixed_wings
-    signalled: set[int] = set()
-    done_at: dict[int, float] = {}
-
-    def on_command(msg: wire.Command) -> None:
-        for o in sup.on_command(msg, world.clock.now()):
-            world.base.send(world.base.make(wire.RelayReposition, t=world.clock.now(),
-                                            target=o.target, config=o.config,
-                                            x=o.x, y=o.y, z=o.z))
-
-    world.base.on(wire.Command, on_command)
-    next_sample = [0.0]
+    flight = _PlanFlight(world, plan, triggers, sup, cov)
 
     def on_step(t: float) -> None:
-        if t + 1e-9 < next_sample[0]:
-            return
-        next_sample[0] += 0.5
-        for a in fws:
-            tr = a.member.shim.truth()
-            cov.add(t, tr.x, tr.y, tr.yaw, tr.roll)
-            c = a.companion
-            if a.node_id not in signalled and c.path.i >= triggers[a.node_id]:
-                signalled.add(a.node_id)
-                a.mesh.send_command(t, BASE_ID, wire.CommandCode.REQUEST_RELAY_CONFIG,
-                                    [float(plan.reposition.config_half)])
-            if c.finished and a.node_id not in done_at:
-                done_at[a.node_id] = t
-        if on_progress is not None:
+        if flight.on_step(t) and on_progress is not None:
             on_progress(t, 100 * cov.fraction)
 
-    # Retry a lost request: the radio may drop it; a fixed-wing asks again each 5 s.
-    def resend(t: float) -> None:
-        if sup.issued_at is not None or int(t * 10) % 50:
-            return
-        for a in fws:
-            if a.node_id in signalled:
-                a.mesh.send_command(t, BASE_ID, wire.CommandCode.REQUEST_RELAY_CONFIG,
-                                    [float(plan.reposition.config_half)])
-
     t_wall = time.perf_counter()
-    limit = s.mission.time_limit_s
-    world.run(limit, until=lambda: len(done_at) == len(fws),
-              on_step=lambda t: (on_step(t), resend(t)))
+    world.run(s.mission.time_limit_s, until=lambda: flight.all_done, on_step=on_step)
     wall = time.perf_counter() - t_wall
     if on_finish is not None:
         on_finish(world, plan)
-    ms = [world.metrics(a) for a in fws]
+    done_at = flight.done_at
     return CoverageResult(
         pattern=pattern, seed=seed,
-        coverage_time_s=max(done_at.values()) if len(done_at) == len(fws) else math.inf,
+        coverage_time_s=max(done_at.values()) if flight.all_done else math.inf,
         final_coverage_pct=100 * cov.fraction,
         t95_s=cov.t_mark if cov.t_mark is not None else math.inf,
-        in_range_pct=float(np.mean([m.in_range_pct for m in ms])),
-        gt5_relays_pct=float(np.mean([m.gt5_relays_pct for m in ms])),
-        gt5_in_range_pct=float(np.mean([m.gt5_in_range_pct for m in ms])),
-        delivered_pct=float(np.mean([m.delivered_pct for m in ms])),
-        loc_rmse_m=float(np.sqrt(np.mean([m.loc_rmse_m**2 for m in ms]))),
+        **flight.link_metrics(),
         reposition_s=sup.issued_at,
         plan_est_time_s=plan.metrics.est_time_s,
+        sim_time_s=world.clock.now(), wall_time_s=wall)
+
+
+# ----------------------------------------------------------------------------- search
+
+def measured_footprint(scenario: Scenario) -> Scenario:
+    """The scenario with the camera footprint our camera + detector achieve (measured by
+    ``albatross detector footprint``) instead of the paper's."""
+    from companion.detector import load_footprint
+
+    fp = load_footprint()
+    cam = msgspec.structs.replace(scenario.camera, footprint_width=fp.width_m,
+                                  footprint_length=fp.length_m)
+    return msgspec.structs.replace(scenario, camera=cam)
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    strategy: str
+    seed: int
+    fixed_wings: int
+    found: bool  #: the ground station confirmed the target within 100 m of it
+    #: from the start of the search to the confirmation at the ground station (inf: none)
+    time_to_detect_s: float
+    first_detection_s: float  #: frame time of the first detection of the confirmed cluster
+    position_error_m: float  #: confirmed position vs the target's truth then
+    false_confirmation: bool  #: a confirmation more than 100 m from the target
+    plan_seen_s: float  #: the planner's geometric prediction of when the target is imaged
+    plan_est_time_s: float
+    release_s: float  #: when the fixed-wings got their routes (informed: the radar map)
+    detections: int  #: detections that reached the ground station, any type
+    target_detections: int
+    frames_rendered: int
+    frames_skipped: int
+    distance_flown_m: float  #: summed over the fixed-wings, truth
+    in_range_pct: float
+    gt5_relays_pct: float
+    gt5_in_range_pct: float
+    delivered_pct: float
+    loc_rmse_m: float
+    swept_pct: float
+    reposition_s: float | None
+    sim_time_s: float
+    wall_time_s: float
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def _flown(a: Agent) -> float:
+    tr = np.asarray([(x, y) for _, x, y, _, _ in a.track])
+    return float(np.linalg.norm(np.diff(tr, axis=0), axis=1).sum()) if len(tr) > 1 else 0.0
+
+
+def run_search(scenario: Scenario, strategy: str, seed: int = 0,
+               vehicle: VehicleConfig | None = None, style: object | None = None,
+               camera_rate_hz: float = 1.0, footprint: str = "paper",
+               vessels: list[VesselPlacement] | None = None, grace_s: float = 60.0,
+               spiral_rings: int = 0,
+               on_progress: Callable[[float, MeshWorld, Confirmation | None], None] | None
+               = None,
+               on_finish: Callable[[MeshWorld, Plan, TargetConfirmer], None] | None = None
+               ) -> SearchResult:
+    """Search for the target with ``strategy`` (informed or a pattern) until the ground
+    station confirms it, every fixed-wing has finished its plan (plus ``grace_s``), or the
+    scenario's time limit.
+
+    ``footprint``: ``paper`` plans with the scenario's footprint (the paper's 100 m ×
+    250 m by default: like with like), ``measured`` with our camera + detector's.
+    ``spiral_rings``: turns of the square spiral flown around each radar candidate (0: one
+    pass straight over it, enough when the candidates are within half a footprint width of
+    the vessels, as the radar's are in 98 % of seeds). ``style``: a
+    :class:`sitl.renderer.SceneStyle` (default: one of the shipped styles, by seed).
+    ``on_progress(t, world, confirmation)`` twice a second.
+    """
+    from sitl.renderer import shipped_styles
+
+    if footprint not in ("measured", "paper"):
+        raise ValueError(f"footprint must be 'measured' or 'paper', not {footprint!r}")
+    s = msgspec.structs.replace(scenario, seed=seed)
+    if footprint == "measured":
+        s = measured_footprint(s)
+    rng = np.random.default_rng(seed)
+    vessels = vessels if vessels is not None else place_vessels(s, rng)
+    plan = make_plan(s, strategy, rng, vessels=vessels, spiral_rings=spiral_rings)
+    informed = strategy not in PATTERNS
+    release_s = float(plan.informed["t_map"]) if informed else 0.0
+    vehicle = vehicle or load_vehicle_config()
+    world, triggers, sup = build_coverage_world(s, plan, vehicle, seed, release=not informed)
+    world.set_vessels(vessels)
+    styles = shipped_styles()
+    style = style if style is not None else styles[seed % len(styles)]
+    for a in world.fixed_wings:
+        world.add_camera(a, style, rate_hz=camera_rate_hz)
+    cov = CoverageTracker(s.zone.bounds(), s.camera.footprint_width, s.camera.footprint_length)
+    flight = _PlanFlight(world, plan, triggers, sup, cov)
+    confirmer = TargetConfirmer(s.vessels.target_type)
+    world.base.on(wire.Detection, lambda m: confirmer.add(m, world.clock.now()))
+    missions = _missions(s, plan)
+    released = [not informed]
+    target = world.vessels[0]  # place_vessels puts the target first
+    confirmed_truth: list[tuple[float, float]] = []
+
+    def on_step(t: float) -> None:
+        if not released[0] and t + 1e-9 >= release_s:
+            released[0] = True
+            # The radar scanned meanwhile: the vessels are where its simulation left them.
+            world.move_vessels(plan.informed["vessels_at_map"])
+            for a in world.fixed_wings:
+                a.companion.set_mission(missions[a.name][0])
+        if confirmer.confirmed is not None and not confirmed_truth:
+            confirmed_truth.append((target.x, target.y))
+        if flight.on_step(t) and on_progress is not None:
+            on_progress(t, world, confirmer.confirmed)
+
+    end = [math.inf]
+
+    def until() -> bool:
+        if confirmer.confirmed is not None:
+            return True
+        if flight.all_done and not math.isfinite(end[0]):
+            end[0] = world.clock.now() + grace_s
+        return world.clock.now() >= end[0]
+
+    t_wall = time.perf_counter()
+    world.run(s.mission.time_limit_s, until=until, on_step=on_step)
+    wall = time.perf_counter() - t_wall
+    if on_finish is not None:
+        on_finish(world, plan, confirmer)
+    c = confirmer.confirmed
+    err = math.inf
+    if c is not None:
+        tx, ty = confirmed_truth[0] if confirmed_truth else (target.x, target.y)
+        err = math.hypot(c.x - tx, c.y - ty)
+    found = c is not None and err <= 100.0
+    n_target = sum(1 for m in confirmer.detections if m.vessel == confirmer.target)
+    cams = [a.camera for a in world.fixed_wings]
+    seen = plan.metrics.extra.get("target_seen_s")
+    return SearchResult(
+        strategy=strategy, seed=seed, fixed_wings=len(world.fixed_wings), found=found,
+        time_to_detect_s=c.t if found and c is not None else math.inf,
+        first_detection_s=c.first_detection_t if c is not None else math.inf,
+        position_error_m=err, false_confirmation=c is not None and not found,
+        plan_seen_s=float(seen) if seen is not None else math.inf,
+        plan_est_time_s=plan.metrics.est_time_s, release_s=release_s,
+        detections=len(confirmer.detections), target_detections=n_target,
+        frames_rendered=sum(cm.rendered for cm in cams),
+        frames_skipped=sum(cm.skipped for cm in cams),
+        distance_flown_m=sum(_flown(a) for a in world.fixed_wings),
+        **flight.link_metrics(), swept_pct=100 * cov.fraction, reposition_s=sup.issued_at,
         sim_time_s=world.clock.now(), wall_time_s=wall)

@@ -7,6 +7,11 @@ between agents goes through :class:`sitl.radio.RadioBus`: the simulated channel,
 from the truth distances at send time. Ranges come from :class:`sitl.ranging.SimRanging`
 (truth, 1 Hz, 1 %). One :class:`SimClock` and the scenario seed make a run repeatable.
 
+The world may hold vessels (moving, :func:`sitl.vessels.step_vessel`, once a second) and
+give fixed-wings a nose camera (:class:`sitl.camerasim.SimCamera`, rendered from the truth)
+whose frames the companion's :class:`companion.vision.VisionPipeline` runs the shipped
+detector on and projects with its own estimate; detections go over the mesh to the base.
+
 The world also keeps the mission's truth-side bookkeeping (never visible to the flight
 code): localization error, connectivity to the base station, relays heard.
 """
@@ -15,7 +20,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,6 +29,7 @@ import msgspec
 import numpy as np
 
 from albatross.clock import SimClock
+from albatross.scenario import VesselPlacement
 from companion import wire
 from companion.agent import MeshAgent, OwnState
 from companion.bus import MemoryHub
@@ -38,6 +44,7 @@ from sitl.radio import RadioBus
 from sitl.ranging import SimRanging
 from sitl.runner import FleetMember, InProcessFleet, run_stepped
 from sitl.shim import AutopilotShim, ShimConfig
+from sitl.vessels import Vessel, sample_appearance, step_vessel
 
 __all__ = ["BASE_ID", "Agent", "FixedWingMetrics", "MeshWorld"]
 
@@ -56,6 +63,9 @@ class Agent:
     err: list[tuple[float, float]] = field(default_factory=list)  # (t, |est − truth|)
     connected: list[bool] = field(default_factory=list)  # per second: path to the base
     relays_in_range: list[int] = field(default_factory=list)  # per second
+    camera: Any = None  # sitl.camerasim.SimCamera of a fixed-wing with a camera
+    track: list[tuple[float, float, float, float, float]] = field(default_factory=list)
+    #: per second: (t, truth x, truth y, estimate x, estimate y)
 
 
 @dataclass(frozen=True)
@@ -103,6 +113,12 @@ class MeshWorld:
         #: Ranging radios switched off (agent ids): no range involving them is measured.
         self.ranging_off: set[int] = set()
         self._next_second = 0.0
+        self.vessels: list[Vessel] = []
+        self._vessel_rng = np.random.default_rng([seed, 23])
+        self._detector: Any = None
+        #: Every detection that reached the base: (base time, message).
+        self.detections: list[tuple[float, wire.Detection]] = []
+        self.base.on(wire.Detection, lambda m: self.detections.append((self.clock.now(), m)))
 
     # -- plumbing ---------------------------------------------------------------------------
     def _positions(self) -> dict[int, np.ndarray]:
@@ -181,20 +197,24 @@ class MeshWorld:
         self.relay_ids.add(node_id)
         return self._add_hover(node_id, name or f"r{node_id}", wire.Role.RELAY, xyz, speed_mps)
 
-    def add_fixed_wing(self, node_id: int, mission: Mission, vehicle: VehicleConfig,
-                       start: tuple[float, float, float], name: str | None = None) -> Agent:
-        """A fixed-wing flying ``mission`` on its own estimate (SMACOF fixes + IMU)."""
+    def add_fixed_wing(self, node_id: int, mission: Mission | None, vehicle: VehicleConfig,
+                       start: tuple[float, float, float], name: str | None = None,
+                       altitude: float = 100.0, speed: float = 25.0) -> Agent:
+        """A fixed-wing flying ``mission`` on its own estimate (SMACOF fixes + IMU); without
+        one it circles its start at ``altitude`` and ``speed`` until it gets one."""
         name = name or f"fw{node_id}"
         x0, y0, hdg = start
         curve = vehicle.speed_curve()
-        init = FixedWingInit(x=x0, y=y0, altitude_m=mission.waypoints[0][2],
-                             heading_deg=math.degrees(hdg), speed_mps=mission.speed,
-                             throttle=curve.command_for(mission.speed))
+        if mission is not None:
+            altitude, speed = mission.waypoints[0][2], mission.speed
+        init = FixedWingInit(x=x0, y=y0, altitude_m=altitude,
+                             heading_deg=math.degrees(hdg), speed_mps=speed,
+                             throttle=curve.command_for(speed))
         base = ShimConfig()
         cfg = msgspec.structs.replace(
             base, vehicle_id=name, system_id=node_id, seed=self.seed * 1000 + node_id,
             fixedwing=msgspec.structs.replace(base.fixedwing, init=init),
-            loiter_throttle=curve.command_for(mission.speed))
+            loiter_throttle=curve.command_for(speed))
         shim = AutopilotShim(cfg)
         member = self.fleet.add(shim)
         link = AutopilotLink(member.companion_ep, self.clock, target_system=node_id)
@@ -205,18 +225,70 @@ class MeshWorld:
             x, y = c.kf.position
             vx, vy = c.kf.velocity
             std = math.sqrt(float(np.max(np.linalg.eigvalsh(c.kf.position_cov))))
-            h = c.alt.h if c.alt.h is not None else mission.waypoints[0][2]
-            return OwnState(x, y, h, vx, vy, pos_std=std)
+            h = c.alt.h if c.alt.h is not None else altitude
+            mode = wire.Mode.LOITER if c.mission is None else wire.Mode.SEARCH
+            return OwnState(x, y, h, vx, vy, pos_std=std, mode=mode)
 
         mesh = MeshAgent(self._mesh_node(node_id, relay=False), wire.Role.FIXED_WING,
                          self.ranging.source(node_id), own, self.tier1, self.relay_ids)
-        comp = FixedWingCompanion(vehicle, link, mission, start, mesh)
+        comp = FixedWingCompanion(vehicle, link, mission, start, mesh, loiter_speed=speed,
+                                  loiter_altitude=altitude)
         holder["c"] = comp
         member.companion = comp
         agent = Agent(node_id, name, wire.Role.FIXED_WING, member, mesh, comp)
         self.agents[node_id] = agent
-        self._pos[node_id] = np.array([x0, y0, mission.waypoints[0][2]])
+        self._pos[node_id] = np.array([x0, y0, altitude])
         return agent
+
+    # -- vessels and cameras ----------------------------------------------------------------
+    def set_vessels(self, placements: Sequence[VesselPlacement]) -> None:
+        """Put vessels in the world (appearances drawn from the seed)."""
+        rng = np.random.default_rng([self.seed, 29])
+        self.vessels = [Vessel(p.letter, p.x, p.y, p.heading, p.speed,
+                               sample_appearance(p.letter, rng)) for p in placements]
+
+    def move_vessels(self, placements: Sequence[VesselPlacement]) -> None:
+        """Set every vessel's position, heading and speed (same order as ``set_vessels``)."""
+        for v, p in zip(self.vessels, placements, strict=True):
+            v.x, v.y, v.heading, v.speed = p.x, p.y, p.heading, p.speed
+
+    def add_camera(self, agent: Agent, style: Any, rate_hz: float = 1.0,
+                   skip_empty: bool = True, min_score: float = 0.3,
+                   max_range_m: float = 500.0) -> Any:
+        """Give a fixed-wing its nose camera and vision pipeline; returns the pipeline.
+
+        Detections beyond ``max_range_m`` are not reported; with ``skip_empty`` frames
+        without a vessel within that range (+ 50 m) are not rendered.
+        """
+        from companion.detector import Detector
+        from companion.vision import VisionPipeline
+        from sitl.camerasim import SimCamera
+
+        if self._detector is None:
+            self._detector = Detector()
+        shim = agent.member.shim
+
+        def pose() -> tuple[float, np.ndarray, float, float, float]:
+            tr = shim.truth()
+            return tr.t, np.array([tr.x, tr.y, tr.z]), tr.roll, tr.pitch, tr.yaw
+
+        cam = SimCamera(pose, lambda: self.vessels, style,
+                        np.random.default_rng([self.seed, 31, agent.node_id]),
+                        skip_empty=skip_empty, max_range_m=max_range_m + 50.0)
+        c = agent.companion
+
+        def publish(d: Any) -> None:
+            std = math.sqrt(float(np.max(np.linalg.eigvalsh(c.kf.position_cov))))
+            agent.mesh.send_detection(d, std)
+
+        vision = VisionPipeline(cam, self._detector.detect, publish, rate_hz=rate_hz,
+                                min_score=min_score, max_range_m=max_range_m)
+        c.vision = vision
+        agent.camera = cam
+        return vision
+
+    def vessel_truth(self) -> list[tuple[str, float, float]]:
+        return [(v.letter, v.x, v.y) for v in self.vessels]
 
     # -- running ----------------------------------------------------------------------------
     @property
@@ -248,6 +320,13 @@ class MeshWorld:
         self._update_positions()
         if self.clock.now() + 1e-9 >= self._next_second:
             self._sample_connectivity()
+            if self._next_second > 0:
+                for v in self.vessels:
+                    step_vessel(v, 1.0, self._vessel_rng)
+            for a in self.fixed_wings:
+                tr = a.member.shim.truth()
+                x, y = a.companion.kf.position
+                a.track.append((self.clock.now(), tr.x, tr.y, float(x), float(y)))
             self._next_second += 1.0
         self.fleet.step()
         self.base.poll()
