@@ -92,6 +92,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--await-plan", action="store_true",
                    help="fixed-wing: loiter around the start point until the ground station "
                    "sends a plan over the mesh (wire.Plan), fly it, keep running after it")
+    p.add_argument("--camera", metavar="SOURCE",
+                   help="fixed-wing: run the vessel detector on this camera and send "
+                   "detections over the mesh: a device index or a URL/file (OpenCV), or "
+                   "`sim` for the SITL fleet's rendered camera (frames from the world's scene)")
+    p.add_argument("--camera-rate", type=float, default=1.0,
+                   help="camera frames per second through the detector (default 1)")
     p.set_defaults(func=run)
 
 
@@ -111,7 +117,7 @@ class _FollowClock:
 
 
 def _loiter_mission(x: float, y: float, alt: float, speed: float, radius: float):
-    """A closed square around the start point (until flight.py loiters without a mission)."""
+    """A closed square around a point: where a fixed-wing waits once its plan is flown."""
     from companion.flight import Mission
 
     a = 2.5 * radius
@@ -119,15 +125,32 @@ def _loiter_mission(x: float, y: float, alt: float, speed: float, radius: float)
     return Mission.from_points(pts, closed=True, laps=10**6, speed=speed)
 
 
-def _set_mission(comp, mission) -> None:
-    if hasattr(comp, "set_mission"):
-        comp.set_mission(mission)
-        return
-    from companion.pathmanager import FilletPathManager
+def _vision(args: argparse.Namespace, mesh, holder: dict):
+    """The fixed-wing's camera, detector and vision pipeline; detections go on the mesh."""
+    from companion.camera import VideoCaptureSource
+    from companion.detector import Detector
+    from companion.vision import VisionPipeline
 
-    comp.mission = mission
-    comp.radius = mission.radius or comp.config.turn_radius(mission.speed)
-    comp.path = FilletPathManager(mission.waypoints, comp.radius, mission.closed)
+    if mesh is None:
+        raise ValueError("--camera needs --bus: detections are sent over the mesh")
+    if args.camera == "sim":
+        if not args.sim_radio:
+            raise ValueError("--camera sim is the SITL fleet's camera: it needs --sim-radio")
+        from sitl.camerafeed import SceneCamera  # SITL only, never on the hardware path
+
+        source = SceneCamera(mesh.node.bus.inner, args.vehicle or "fw1")
+    else:
+        src: int | str = int(args.camera) if args.camera.isdigit() else args.camera
+        source = VideoCaptureSource(src, clock=lambda: holder["c"].t)
+    detector = Detector()
+
+    def publish(d) -> None:
+        c = holder["c"]
+        std = float(max(c.kf.position_cov[0, 0], c.kf.position_cov[1, 1])) ** 0.5
+        mesh.send_detection(d, std)
+
+    return VisionPipeline(source, detector.detect, publish, rate_hz=args.camera_rate,
+                          min_score=0.3, max_range_m=500.0)
 
 
 class _NoRanging:
@@ -232,19 +255,19 @@ def run(args: argparse.Namespace) -> int:
     if role == "fixedwing":
         start = parse_start(args.start)
         fixes = UdpFixSource(*parse_host_port(args.fixes)) if args.fixes else mesh
-        if args.await_plan:
-            fw = scenario.fixed_wing
-            mission = _loiter_mission(start[0], start[1], fw.altitude_m, fw.speed_mps,
-                                      fw.min_turn_radius)
-        else:
+        fw = scenario.fixed_wing
+        mission = None
+        if not args.await_plan:
             mission = load_mission(args.mission) if args.mission else rectangle_mission()
-        comp = FixedWingCompanion(vehicle, link, mission, start, fixes)
+        vision = _vision(args, mesh, holder) if args.camera else None
+        comp = FixedWingCompanion(vehicle, link, mission, start, fixes, vision=vision,
+                                  loiter_speed=fw.speed_mps, loiter_altitude=fw.altitude_m)
         holder["c"] = comp
         if args.await_plan and mesh is not None:
             def on_plan(msg: wire.Plan) -> None:
                 new = plans.add(msg)
                 if new is not None:
-                    _set_mission(comp, new)
+                    comp.set_mission(new)
                     plan_done[0] = False
                     trigger.reset(plans.half0_len)
                     print(f"companion: flying plan {plans.current} "
@@ -296,7 +319,7 @@ def run(args: argparse.Namespace) -> int:
                     and getattr(comp, "finished", False)):
                 wx, wy, wz = comp.mission.waypoints[-1]
                 fw = scenario.fixed_wing
-                _set_mission(comp, _loiter_mission(wx, wy, wz, fw.speed_mps,
+                comp.set_mission(_loiter_mission(wx, wy, wz, fw.speed_mps,
                                                    fw.min_turn_radius))
                 plan_done[0] = True
                 print(f"companion: plan {plans.current} done at t={comp.t:.1f} s, loitering",

@@ -171,6 +171,12 @@ class GroundStation:
             return
         self.plan = plan
         self.plan_id += 1
+        # A new search counts only the detections from its start.
+        from groundstation.search import TargetConfirmer
+
+        self.confirmer = TargetConfirmer(s.vessels.target_type)
+        self.confirmation = None
+        self._confirm_sent = 0
         msgs = plan_messages(plan, self.ids, self.plan_id, s.fixed_wing.altitude_m,
                              s.fixed_wing.speed_mps)
         self.pending = {fid: _Pending(m) for fid, m in msgs.items()}

@@ -39,6 +39,7 @@ from albatross.nodes import BASE_ID, node_ids
 from albatross.scenario import Scenario, place_vessels
 from companion.ranging import format_line
 from groundstation import operator as op
+from sitl.camerafeed import SCENE_KEY, SceneMsg, encode_scene
 from sitl.radiobridge import RadioBridge
 from sitl.ranging import SimRanging
 from sitl.worldlink import Grant, LockstepMaster, Report, decode, encode
@@ -47,7 +48,6 @@ __all__ = ["WorldOptions", "VesselField", "run_world"]
 
 log = logging.getLogger(__name__)
 
-SIM_VESSELS_KEY = "albatross/sim/vessels"
 
 
 @dataclass(frozen=True)
@@ -112,6 +112,7 @@ def run_world(opts: WorldOptions, should_stop: Callable[[], bool]) -> dict:
     ids = node_ids(s)
     names = {ids[n]: n for n in ids if n != "base"}
     expected = set(names.values())
+    fixed_wings = set(s.fleet.fixed_wings)
     base_xyz = np.asarray(s.fleet.base_station, float)
     positions: dict[int, np.ndarray] = {BASE_ID: base_xyz}
     master = LockstepMaster(expected, opts.tick_s, opts.stall_s)
@@ -164,6 +165,8 @@ def run_world(opts: WorldOptions, should_stop: Callable[[], bool]) -> dict:
             "radio": msgspec.structs.asdict(bridge.stats),
             "radio_per_sender": {names.get(k, "base"): v
                                  for k, v in sorted(bridge.per_sender.items())},
+            "target_truth": [[float(x), float(y)] for (x, y), tg
+                             in zip(vessels.xy, vessels.target, strict=True) if tg],
             "final": final,
         }
         tmp = status_path.with_suffix(".tmp")
@@ -218,8 +221,12 @@ def run_world(opts: WorldOptions, should_stop: Callable[[], bool]) -> dict:
                 next_scan += s.radar.scan_period_s
             bus.publish(op.CLOCK_KEY, op.encode(op.SimClockMsg(1, t)))
             if opts.publish_vessels:
-                bus.publish(SIM_VESSELS_KEY, msgspec.msgpack.encode(
-                    [1, t, vessels.letters, vessels.xy.tolist(), vessels.hd.tolist()]))
+                poses = {n: (r.x, r.y, r.z, r.roll, r.pitch, r.yaw)
+                         for n, r in master.reports.items() if n in fixed_wings}
+                bus.publish(SCENE_KEY, encode_scene(SceneMsg(
+                    1, t, opts.seed, vessels.letters, vessels.xy[:, 0].tolist(),
+                    vessels.xy[:, 1].tolist(), vessels.hd.tolist(), vessels.sp.tolist(),
+                    poses)))
             if opts.mode == "realtime":
                 # The steps of [t, t + tick) may start once the wall clock reaches t.
                 target = t_wall0 + t / opts.speedup
