@@ -1,0 +1,237 @@
+"""The multi-process SITL fleet: radio bridge, lockstep bookkeeping, plans, and one whole
+tiny fleet brought up, searched and brought down."""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import msgspec
+import pytest
+
+from albatross.config import dump_toml
+from albatross.scenario import Anchor, default_scenario
+from companion import wire
+from companion.bus import MemoryHub, send, subscribe_messages
+from companion.plans import PlanAssembler, RelayTrigger
+from companion.simradio import (
+    RadioFrameError,
+    SimRadioBus,
+    decode_rx,
+    decode_tx,
+    encode_rx,
+    encode_tx,
+    rx_key,
+    tx_key,
+)
+from sitl.channel import ChannelParams
+from sitl.fleet import vehicles
+from sitl.procs import alive
+from sitl.radiobridge import RadioBridge
+from sitl.worldlink import Grant, LockstepMaster, Report, decode, encode
+
+R = msgspec.structs.replace
+
+
+def tiny_scenario():
+    s = default_scenario()
+    return R(s, name="tiny",
+             zone=R(s.zone, x_min=-200.0, x_max=200.0, y_min=100.0, y_max=700.0,
+                    split_y=400.0),
+             coast=R(s.coast, polygon=[]), vessels=R(s.vessels, n_others=2),
+             radar=R(s.radar, duration_s=10.0),
+             fleet=R(s.fleet, fixed_wings=["fw1"], relays=["r1", "r2"],
+                     informed_fixed_wings=1,
+                     anchors=[Anchor("a1", -25.0, -25.0, 2.0), Anchor("a2", 25.0, 25.0, 2.0)]),
+             mission=R(s.mission, time_limit_s=600.0))
+
+
+# -- the radio across processes ---------------------------------------------------------------
+def test_bridge_drops_beyond_range_and_rejects_malformed_frames(caplog):
+    bridge = RadioBridge(seed=1, params=ChannelParams(loss=False))
+    pos = {0: (0.0, 0.0, 0.0), 5: (300.0, 0.0, 0.0), 7: (800.0, 0.0, 0.0)}
+    payload = b"x" * 60
+    out = bridge.route(tx_key(0), encode_tx("albatross/v1/state/0", payload), pos, 0.0)
+    assert [k for k, _ in out] == [rx_key(5)]  # 7 is 800 m away: beyond d_max = 500 m
+    frame = decode_rx(out[0][1])
+    assert (frame.tx, frame.key, frame.payload) == (0, "albatross/v1/state/0", payload)
+    assert bridge.stats.out_of_range == 1 and bridge.stats.delivered == 1
+    with caplog.at_level(logging.WARNING, logger="sitl.radiobridge"):
+        assert bridge.route(tx_key(5), b"\x93\x01garbage", pos, 0.0) == []
+        assert bridge.route(tx_key(5), msgspec.msgpack.encode([2, "k", b""]), pos, 0.0) == []
+        assert bridge.route(tx_key(99), encode_tx("k/a", b"1"), pos, 0.0) == []  # unknown
+    lines = [r for r in caplog.records if r.name == "sitl.radiobridge"]
+    assert len(lines) == 3 and all("dropped radio frame" in r.getMessage() for r in lines)
+    assert bridge.stats.bad_frames == 2 and bridge.stats.unknown_sender == 1
+
+
+def test_lossy_bridge_draws_per_sender_and_repeats_from_the_seed():
+    pos = {0: (0.0, 0.0, 0.0), 1: (450.0, 0.0, 0.0), 2: (100.0, 0.0, 0.0)}
+
+    def run() -> list[list[str]]:
+        b = RadioBridge(seed=3)
+        return [[k for k, _ in b.route(tx_key(0), encode_tx("a/b", b"y" * 200), pos, i * 0.1)]
+                for i in range(50)]
+
+    first = run()
+    assert first == run()
+    near = sum(rx_key(2) in d for d in first)
+    far = sum(rx_key(1) in d for d in first)
+    assert near > far  # more loss at 450 m than at 100 m
+
+
+def test_sim_radio_bus_carries_wire_messages_through_a_bridge(caplog):
+    hub = MemoryHub()
+    world = hub.connect(1000)
+    a, b = SimRadioBus(hub.connect(1), 1), SimRadioBus(hub.connect(2), 2)
+    bridge = RadioBridge(seed=0, params=ChannelParams(loss=False))
+    pos = {1: (0.0, 0.0, 0.0), 2: (100.0, 0.0, 0.0)}
+    world.subscribe("albatross/radio/tx/*", lambda k, d: [
+        world.publish(rk, f) for rk, f in bridge.route(k, d, pos, 0.0)])
+    got: list[wire.AnyMessage] = []
+    subscribe_messages(b, got.append)
+    send(a, wire.State(sender=1, seq=1, t=0.5, role=1, mode=4, armed=True, x=1, y=2, z=3,
+                       vx=0, vy=0, vz=0, pos_std=0, battery=1))
+    hub.poll_all()
+    assert len(got) == 1 and got[0].sender == 1 and got[0].x == 1
+    # A malformed rx frame: one log line, no exception, nothing delivered.
+    with caplog.at_level(logging.WARNING, logger="companion.simradio"):
+        world.publish(rx_key(2), b"\xff\x00")
+        hub.poll_all()
+    assert b.bad_frames == 1 and len(got) == 1
+    with pytest.raises(RadioFrameError):
+        decode_tx(encode_rx(1, "k/a", b""))
+
+
+# -- lockstep bookkeeping and plans -----------------------------------------------------------
+def test_lockstep_master_waits_for_every_shim_then_gives_up_on_a_silent_one():
+    m = LockstepMaster({"a", "b"}, tick_s=0.2, stall_s=5.0, startup_s=20.0)
+    rep = lambda n, t: Report(1, n, t, 0.0, 0.0, 0.0)  # noqa: E731
+    m.on_report(rep("a", 0.0), ("127.0.0.1", 1), now=0.0)
+    assert m.waiting_for(1.0) == ["b"]
+    assert m.waiting_for(25.0) == []  # never started: no longer waited for
+    m.on_report(rep("b", 0.0), ("127.0.0.1", 2), now=26.0)
+    m.on_report(rep("a", 0.0), ("127.0.0.1", 1), now=26.0)
+    assert m.next_grant() == pytest.approx(0.2) and m.waiting_for(26.1) == ["a", "b"]
+    m.on_report(rep("a", 0.2), ("127.0.0.1", 1), now=26.2)
+    assert m.waiting_for(26.3) == ["b"] and m.waiting_for(40.0) == []  # b silent 14 s
+    assert isinstance(decode(encode(Grant(1, 0.4))), Grant)
+    assert decode(b"\x01\x02") is None and decode(encode(Grant(2, 0.4))) is None
+
+
+def test_plan_assembler_needs_both_halves_and_ignores_repeats():
+    pa = PlanAssembler(101)
+    h0 = wire.Plan(sender=0, seq=1, t=0, target=101, plan_id=1, half=0,
+                   waypoints=[(0, 0, 100), (0, 500, 100)])
+    h1 = R(h0, seq=2, half=1, waypoints=[(100, 500, 100)])
+    assert pa.add(h0) is None
+    m = pa.add(h1)
+    assert m is not None and len(m.waypoints) == 3 and pa.half0_len == 2
+    assert pa.add(h1) is None and pa.add(R(h0, target=102, plan_id=2)) is None
+    trig = RelayTrigger(repeat_s=10.0, max_requests=2)
+    trig.reset(pa.half0_len)
+    assert trig.due(0.0, 1) and not trig.due(5.0, 1) and trig.due(10.0, 2)
+    assert not trig.due(30.0, 2)
+
+
+def test_layout_has_every_vehicle_with_ids_of_the_scenario():
+    s = tiny_scenario()
+    vs = {v.name: v for v in vehicles(s)}
+    assert set(vs) == {"a1", "a2", "r1", "r2", "fw1"}
+    assert (vs["a1"].node_id, vs["r1"].node_id, vs["fw1"].node_id) == (1, 21, 101)
+
+
+# -- the whole fleet ------------------------------------------------------------------------
+def _procs_with(text: str) -> list[int]:
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes()
+        except OSError:
+            continue
+        if text.encode() in cmd:
+            out.append(int(d.name))
+    return out
+
+
+def _cli(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "albatross.cli", *args], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def test_fleet_up_search_down(tmp_path):
+    scen = tmp_path / "tiny.toml"
+    scen.write_text(dump_toml(tiny_scenario()))
+    run = tmp_path / "run"
+    up = subprocess.Popen([sys.executable, "-m", "albatross.cli", "fleet", "up", "--scenario",
+                           str(scen), "--run", str(run), "--lockstep", "--camera", "--quiet"],
+                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                          start_new_session=True)
+    pids: list[int] = []
+    try:
+        deadline = time.monotonic() + 60
+        status: dict = {}
+        while time.monotonic() < deadline:  # every vehicle heard by the ground station
+            time.sleep(1.0)
+            if not (run / "fleet.json").exists():
+                continue
+            r = _cli("fleet", "status", "--run", str(run), "--json")
+            if r.returncode == 0:
+                status = json.loads(r.stdout)
+                if all(v is not None for v in status["vehicles"].values()):
+                    break
+        assert status and all(p["alive"] for p in status["procs"].values()), status
+        assert all(v is not None and v["heard"] > 0 for v in status["vehicles"].values()), status
+        pids = [p["pid"] for p in status["procs"].values()]
+        assert len(pids) == 2 + 2 * 5
+        human = _cli("fleet", "status", "--run", str(run))
+        assert human.returncode == 0 and "fw1" in human.stdout and "LOITER" in human.stdout
+        s = _cli("search", "--strategy", "parallel", "--run", str(run), "--wall-timeout", "150",
+                 "--json", timeout=180)
+        assert s.returncode == 0, s.stdout + s.stderr
+        res = json.loads(s.stdout.strip().splitlines()[-1])
+        world = json.loads((run / "world.json").read_text())
+        (tx, ty), = world["target_truth"]
+        assert res["confirmed"] and abs(res["x"] - tx) < 60 and abs(res["y"] - ty) < 60
+        # Every mesh message went through the world's channel: it saw every agent transmit.
+        assert set(world["radio_per_sender"]) == {"base", "a1", "a2", "r1", "r2", "fw1"}
+        assert world["radio"]["bad_frames"] == 0
+        assert (run / "tlogs" / "fw1.tlog").stat().st_size > 0
+        t0 = time.monotonic()
+        d = _cli("fleet", "down", "--run", str(run))
+        assert d.returncode == 0, d.stderr
+        assert time.monotonic() - t0 < 15
+        up.wait(timeout=20)
+        assert not any(alive(p) for p in pids)
+        assert _procs_with(str(run)) == []
+        assert not (run / "fleet.json").exists()
+        again = _cli("fleet", "down", "--run", str(run))
+        assert again.returncode == 1 and "nothing to stop" in again.stderr
+    finally:
+        if up.poll() is None:
+            os.killpg(up.pid, signal.SIGTERM)
+            up.wait(timeout=20)
+        for p in _procs_with(str(run)):
+            os.kill(p, signal.SIGKILL)
+
+
+def test_stale_fleet_file_is_reported_and_removed(tmp_path):
+    from sitl.fleet import FleetFile, ProcSpec
+
+    run = tmp_path / "run"
+    run.mkdir()
+    FleetFile(str(run), "lockstep", 1.0, "x.toml", 0.0, 2**22 + 12345, {}, [],
+              [ProcSpec("world", "world", ["x"], "w.log", 2**22 + 12346, 1)]).write(
+        run / "fleet.json")
+    st = _cli("fleet", "status", "--run", str(run))
+    assert st.returncode == 0 and "stale" in st.stdout
+    d = _cli("fleet", "down", "--run", str(run))
+    assert d.returncode == 0 and "stale" in d.stdout and not (run / "fleet.json").exists()
