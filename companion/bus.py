@@ -237,11 +237,15 @@ class MemoryBus(Bus):
         # delivered by the next poll, as over a real network.
         inbox = self._inbox
         n = len(inbox)
+        matching = self._matching
         for _ in range(n):
             key, payload = inbox.popleft()
             # The matching subscriptions as they are when the sample is taken (a
             # callback that subscribes or closes one changes the next samples' set).
-            for sub in self._subs_for(key):
+            subs = matching.get(key)
+            if subs is None:
+                subs = self._subs_for(key)
+            for sub in subs:
                 sub.callback(key, payload)
         return n
 

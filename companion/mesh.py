@@ -43,7 +43,7 @@ from typing import Any, TypeVar
 import msgspec
 
 from companion import wire
-from companion.bus import Bus, Subscription, send, subscribe_messages
+from companion.bus import Bus, Subscription, send
 
 __all__ = [
     "MeshRouter",
@@ -247,7 +247,8 @@ class MeshNode:
         self._handlers: list[tuple[type[wire.Message] | None, Callable[[Any], None]]] = []
         # message type -> its handlers, in registration order (rebuilt by on()).
         self._dispatch: dict[type, tuple[Callable[[Any], None], ...]] = {}
-        self._sub: Subscription = subscribe_messages(bus, self._on_message)
+        # As subscribe_messages() would, with one call level less per copy heard.
+        self._sub: Subscription = bus.subscribe(f"{wire.KEY_PREFIX}/*/*", self._on_payload)
         self.bytes_sent = 0
 
     def next_seq(self) -> int:
@@ -279,14 +280,20 @@ class MeshNode:
             self._dispatch[typ] = hs
         return hs
 
-    def _on_message(self, msg: wire.AnyMessage) -> None:
+    def _on_payload(self, key: str, payload: bytes) -> None:
+        msg = wire.decode(payload, key)  # a bad one is logged (one line) and dropped
+        if msg is None:
+            return
         decision = self.router.on_receive(msg)
         if decision.forward is not None:
             key, data = _encoded(decision.forward)
             self.bus.publish(key, data)
             self.bytes_sent += len(data)
         if decision.deliver:
-            for handler in self._handlers_for(type(msg)):
+            handlers = self._dispatch.get(type(msg))
+            if handlers is None:
+                handlers = self._handlers_for(type(msg))
+            for handler in handlers:
                 handler(msg)
 
     def poll(self) -> int:

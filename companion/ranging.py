@@ -298,19 +298,30 @@ class RangeBook:
         self.rel_std = rel_std
         self.min_std_m = min_std_m
         self._r: dict[tuple[int, int], RangeMeasurement] = {}
+        # Index of _r (pairs are never removed): the pairs of each agent.
+        self._pairs_of: dict[int, set[tuple[int, int]]] = {}
         self.altitudes: dict[int, tuple[float, float]] = {}  # id -> (t, z)
+
+    def _new_pair(self, key: tuple[int, int]) -> None:
+        for a in key:
+            pairs = self._pairs_of.get(a)
+            if pairs is None:
+                pairs = self._pairs_of[a] = set()
+            pairs.add(key)
 
     def add(self, m: RangeMeasurement) -> None:
         if m.a == m.b:
             return
         key = (m.a, m.b) if m.a < m.b else (m.b, m.a)
         old = self._r.get(key)
+        if old is None:
+            self._new_pair(key)
         if old is None or m.t >= old.t:
             self._r[key] = m
 
     def agents(self) -> set[int]:
         """Every agent that appears in a stored range."""
-        return {a for pair in self._r for a in pair}
+        return set(self._pairs_of)
 
     def add_many(self, ms: Iterable[RangeMeasurement]) -> None:
         for m in ms:
@@ -331,6 +342,8 @@ class RangeBook:
         for peer, r, std in zip(msg.peers, msg.ranges, stds, strict=True):
             key = (a, peer) if a < peer else (peer, a)
             old = book.get(key)
+            if old is None:
+                self._new_pair(key)
             if old is None or t >= old.t:
                 book[key] = RangeMeasurement(t, a, peer, r, std)
 
@@ -339,8 +352,9 @@ class RangeBook:
     ) -> wire.RangeSet:
         """The RangeSet to share: ``sender``'s ranges measured at or after ``since``."""
         peers, ranges, stds = [], [], []
-        for (i, j), m in sorted(self._r.items()):
-            if sender in (i, j) and m.t >= since and (m.a == sender or m.b == sender):
+        for i, j in sorted(self._pairs_of.get(sender, ())):
+            m = self._r[(i, j)]
+            if m.t >= since and (m.a == sender or m.b == sender):
                 peers.append(j if i == sender else i)
                 ranges.append(m.range_m)
                 stds.append(self._std(m))
@@ -359,11 +373,29 @@ class RangeBook:
         D = np.full((n, n), np.nan)
         S = np.full((n, n), np.nan)
         np.fill_diagonal(D, 0.0)
+        rows: list[int] = []
+        cols: list[int] = []
+        rs: list[float] = []
+        ss: list[float] = []
+        max_age, rel, floor = self.max_age_s, self.rel_std, self.min_std_m
+        get = idx.get
         for (i, j), m in self._r.items():
-            if i in idx and j in idx and t - m.t <= self.max_age_s:
-                a, b = idx[i], idx[j]
-                D[a, b] = D[b, a] = m.range_m
-                S[a, b] = S[b, a] = self._std(m)
+            a = get(i)
+            if a is None:
+                continue
+            b = get(j)
+            if b is None or t - m.t > max_age:
+                continue
+            rows.append(a)
+            cols.append(b)
+            r = m.range_m
+            rs.append(r)
+            ss.append(m.std_m if m.std_m > 0 else max(floor, rel * r))  # _std(m)
+        if rows:
+            D[rows, cols] = rs
+            D[cols, rows] = rs
+            S[rows, cols] = ss
+            S[cols, rows] = ss
         return D, S
 
     def altitude_vector(self, ids: Sequence[int], default: float = 0.0) -> NDArray[np.float64]:

@@ -378,7 +378,10 @@ def _decode_uncached(data: bytes, key: str | None = None) -> AnyMessage:
 def decode(data: bytes, key: str | None = None) -> AnyMessage | None:
     """Decode and validate ``data``; on any error log one line and return ``None``."""
     try:
-        return decode_strict(data, key)
+        # decode_strict(), without one call level: this runs for every copy heard.
+        if isinstance(data, bytes):
+            return _decode_cached(data, key)
+        return _decode_uncached(data, key)
     except WireError as exc:
         log.warning("dropped message on %s: %s", key or "?", exc)
         return None

@@ -266,7 +266,9 @@ class RadioChannel:
             return np.zeros(d.shape, dtype=bool)
         if not self.params.loss:
             return in_range
-        return self._draw(mean_rx_power(d, self.params), n_bytes)
+        ok = np.zeros(d.shape, dtype=bool)
+        ok[self._draw(mean_rx_power(d, self.params), n_bytes, np.flatnonzero(in_range))] = True
+        return ok
 
     def transmit_mean(
         self, sender: int, mean_dbm: NDArray[np.float64], n_bytes: int, t: float,
@@ -276,35 +278,44 @@ class RadioChannel:
 
         ``mean_dbm`` is :func:`mean_rx_power` of the distances (``-inf`` beyond
         ``d_max``) and ``in_range``, if given, the indices where it is finite: for a
-        caller that keeps both between messages while nobody moves
-        (:class:`sitl.radio.RadioBus`). Same draws, same result as :meth:`transmit`.
+        caller that keeps both between messages while nobody moves. Same draws, same
+        result as :meth:`transmit`.
         """
         mu = np.atleast_1d(mean_dbm)
+        ok = np.zeros(mu.shape, dtype=bool)
+        ok[self.receivers(sender, mu, n_bytes, t, in_range)] = True
+        return ok
+
+    def receivers(
+        self, sender: int, mean_dbm: NDArray[np.float64], n_bytes: int, t: float,
+        in_range: NDArray[np.intp] | None = None,
+    ) -> NDArray[np.intp]:
+        """:meth:`transmit_mean` as the indices of the receivers that got the message."""
+        mu = mean_dbm
+        if in_range is None:
+            in_range = np.flatnonzero(mu > -np.inf)
         if not self._bucket(sender).admit(int(n_bytes), t):
             self.rate_limited += 1
-            return np.zeros(mu.shape, dtype=bool)
+            return in_range[:0]
         if not self.params.loss:
-            return mu > -np.inf
+            return in_range
         return self._draw(mu, n_bytes, in_range)
 
     def _draw(self, mu: NDArray[np.float64], n_bytes: int,
-              idx: NDArray[np.intp] | None = None) -> NDArray[np.bool_]:
+              idx: NDArray[np.intp]) -> NDArray[np.intp]:
         # One fading draw, then one loss draw, per receiver (in range or not: the
         # generator's sequence does not depend on the geometry). The drop probability
-        # is only evaluated where it matters, in range (mu > -inf); out of range
-        # nothing arrives. Elementwise the same operations as drop_probability().
+        # is only evaluated where it matters, in range (``idx``, mu > -inf); out of
+        # range nothing arrives. Elementwise the same operations as drop_probability().
         z = self.rng.standard_normal(mu.shape)
         u = self.rng.random(mu.shape)
-        ok = np.zeros(mu.shape, dtype=bool)
-        if idx is None:
-            idx = np.flatnonzero(mu > -np.inf)
-        if idx.size:
-            nb = float(n_bytes)
-            if nb < 0:
-                raise ValueError("message size must be non-negative")
-            rx = mu[idx] + self._std * z[idx]
-            with np.errstate(over="ignore", divide="ignore"):
-                snr = np.power(10.0, (rx - self.params.noise_floor_dbm) / 10.0)
-                p = -np.expm1(nb * np.log1p(-erfc(np.sqrt(snr))))
-            ok[idx] = u[idx] >= p
-        return ok
+        if not idx.size:
+            return idx
+        nb = float(n_bytes)
+        if nb < 0:
+            raise ValueError("message size must be non-negative")
+        rx = mu[idx] + self._std * z[idx]
+        with np.errstate(over="ignore", divide="ignore"):
+            snr = np.power(10.0, (rx - self.params.noise_floor_dbm) / 10.0)
+            p = -np.expm1(nb * np.log1p(-erfc(np.sqrt(snr))))
+        return idx[u[idx] >= p]

@@ -179,10 +179,10 @@ class RadioBus(Bus):
         if not others:
             return
         mu, out_of_range, in_range = geo.mean_power(k, self.channel.params)
-        ok = self.channel.transmit_mean(self.node_id, mu, len(payload), t, in_range)
+        got = self.channel.receivers(self.node_id, mu, len(payload), t, in_range)
         stats.attempted += len(others)
         stats.out_of_range += out_of_range
-        to = [others[i] for i in ok.nonzero()[0].tolist()]
+        to = [others[i] for i in got.tolist()]
         stats.delivered += len(to)
         if to:
             frame = _ENC.encode(_Frame(self.node_id, t, to, bytes(payload)))

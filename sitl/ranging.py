@@ -18,6 +18,7 @@ moment; in lockstep every companion reads each step, so that is the tick's step.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -25,6 +26,11 @@ from numpy.typing import ArrayLike
 from companion.ranging import RangeMeasurement
 
 __all__ = ["SimRanging", "SimRangeSource"]
+
+
+@lru_cache(maxsize=8)
+def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    return np.triu_indices(n, 1)
 
 
 class SimRanging:
@@ -74,18 +80,35 @@ class SimRanging:
         """One tick: a measurement per pair in range, from truth now (a < b)."""
         pos = self.positions()
         ids = sorted(pos)
-        xyz = np.asarray([pos[i] for i in ids], dtype=float).reshape(len(ids), -1)
+        n = len(ids)
+        if n < 2:
+            return []
+        xyz = np.asarray([pos[i] for i in ids], dtype=float).reshape(n, -1)
+        # Every pair p < q in the order of the double loop over ids; the distance as
+        # norm(xyz[p] - xyz[q]) computes it (a dot product), for all pairs at once.
+        P, Q = _pairs(n)
+        diff = xyz[P] - xyz[Q]
+        dist = np.sqrt(np.matmul(diff[:, None, :], diff[:, :, None])[:, 0, 0])
+        near = np.flatnonzero(~(dist > self.max_range_m))
+        d = dist[near].tolist()
+        a = [ids[k] for k in P[near].tolist()]
+        b = [ids[k] for k in Q[near].tolist()]
+        s = self.rel_std
+        if not self.outlier_prob:
+            # One normal draw per pair in range, in pair order: the same stream as
+            # drawing them one by one.
+            eps = (self.rng.standard_normal(len(d)) * s).tolist()
+        else:
+            eps = []
+            for _ in d:
+                e = self.rng.standard_normal() * s
+                if self.rng.random() < self.outlier_prob:
+                    e = self.rng.uniform(0.1, 1.0)
+                eps.append(e)
         out: list[RangeMeasurement] = []
-        for p in range(len(ids)):
-            for q in range(p + 1, len(ids)):
-                d = float(np.linalg.norm(xyz[p] - xyz[q]))
-                if d > self.max_range_m:
-                    continue
-                eps = self.rng.standard_normal() * self.rel_std
-                if self.outlier_prob and self.rng.random() < self.outlier_prob:
-                    eps = self.rng.uniform(0.1, 1.0)
-                r = max(0.0, d * (1.0 + eps))
-                out.append(RangeMeasurement(t, ids[p], ids[q], r, self.rel_std * r))
+        for ai, bi, di, e in zip(a, b, d, eps, strict=True):
+            r = max(0.0, di * (1.0 + e))
+            out.append(RangeMeasurement(t, ai, bi, r, s * r))
         return out
 
     def advance(self, t: float) -> None:
