@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/albatross fly --out runs/demo
+	$(BIN)/albatross mission --strategy informed --out runs/demo
 
 test: $(STAMP)
 	$(BIN)/ruff check .

@@ -21,6 +21,7 @@ COMMANDS: dict[str, tuple[str, ...]] = {
     "companion.commands": ("companion",),
     "groundstation.commands": ("plan",),
     "sitl.commands_experiment": ("experiment",),
+    "sitl.commands_mission": ("mission",),
     "sitl.commands_dataset": ("dataset",),
     "companion.commands_detector": ("detector",),
     "sitl.linkbudget": ("link-budget",),

@@ -5,6 +5,7 @@ matplotlib with the Agg backend (no display needed).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import matplotlib
@@ -12,6 +13,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.patches import Polygon, Rectangle  # noqa: E402
 
 from groundstation.coverage import flown_path  # noqa: E402
@@ -43,8 +45,12 @@ def fillet_polyline(waypoints: np.ndarray, radius: float, step: float = 5.0) -> 
     return np.vstack(out)
 
 
-def plot_plan(plan: Plan, path: str | Path, title: str | None = None) -> Path:
-    """Draw ``plan`` and write it to ``path`` (PNG); returns the path."""
+def plot_plan(plan: Plan, path: str | Path, title: str | None = None,
+              overlay: Callable[[Axes], None] | None = None) -> Path:
+    """Draw ``plan`` and write it to ``path`` (PNG); returns the path.
+
+    ``overlay(ax)`` draws more on top (a mission report's flown tracks and detections).
+    """
     s = plan.scenario
     z = s.zone
     rad = s.fixed_wing.min_turn_radius
@@ -102,6 +108,8 @@ def plot_plan(plan: Plan, path: str | Path, title: str | None = None) -> Path:
     if vessels:
         ax.plot([], [], "r*", label="target (truth)")
         ax.plot([], [], "rx", label="other vessels (truth)")
+    if overlay is not None:
+        overlay(ax)
     m = plan.metrics
     ax.set_title(title or (f"{plan.strategy}: coverage {m.coverage_pct:.1f} %, longest "
                            f"{m.longest_path_m / 1000:.2f} km, est. {m.est_time_s:.0f} s"))

@@ -5,11 +5,11 @@
 ``(t, position_enu, roll, pitch, yaw)`` and the current vessel list.
 
 Rendering a frame costs ~0.15 s of CPU, far more than a mission step, so whole-mission runs
-skip the frames that would show sea and sky only: with ``skip_empty`` (the default) a frame
-is rendered only when some vessel lies in front of the camera, inside the image (with a margin),
-at least ``min_px`` pixels long there and, with ``max_range_m``, within that slant range; otherwise :meth:`SimCamera.read` returns None, which
-the vision pipeline treats as "no frame". The detector's false alarms on empty sea are thus
-not simulated (``docs/detector.md`` gives its rate on rendered frames).
+skip the frames that would show sea and sky only: with ``skip_empty`` (the mission world sets
+it) a frame is rendered only when some vessel lies in front of the camera, inside the image
+(with a margin), at least ``min_px`` pixels long there and, with ``max_range_m``, within that
+slant range; otherwise :meth:`SimCamera.read` returns None, which the vision pipeline treats
+as "no frame". The detector's false alarms on empty sea are thus not simulated.
 """
 
 from __future__ import annotations

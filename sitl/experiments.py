@@ -275,7 +275,8 @@ def summarise_search(rows: Sequence[dict], boot: int = 2000, seed: int = 0) -> d
 
 #: Time-to-detect the paper reports only as a figure (its time-comparison plot: informed faster
 #: than parallel lines over 10 runs with random vessel positions).
-PAPER_SEARCH_NOTE = "paper: informed (radar + 2 FW) faster than parallel lines (3 FW) over n = 10 runs"
+PAPER_SEARCH_NOTE = ("paper: informed (radar + 2 FW) faster than parallel lines (3 FW) "
+                     "over n = 10 runs")
 
 
 def write_search_outputs(rows: Sequence[dict], summary: dict, out: Path) -> list[Path]:

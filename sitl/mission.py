@@ -128,7 +128,7 @@ def _missions(s: Scenario, plan: Plan) -> dict[str, tuple[Mission, int]]:
 
 
 def build_coverage_world(scenario: Scenario, plan: Plan, vehicle: VehicleConfig,
-                         seed: int, release: bool = True
+                         seed: int, release: bool = True, tlog_dir: str | None = None
                          ) -> tuple[MeshWorld, dict[int, int], RelaySupervisor]:
     """The world for ``plan``: anchors, relays in the first configuration, fixed-wings.
 
@@ -138,7 +138,7 @@ def build_coverage_world(scenario: Scenario, plan: Plan, vehicle: VehicleConfig,
     """
     s = scenario
     ids = node_ids(s)
-    world = MeshWorld(seed=seed, base_xyz=tuple(s.fleet.base_station))
+    world = MeshWorld(seed=seed, base_xyz=tuple(s.fleet.base_station), tlog_dir=tlog_dir)
     for a in s.fleet.anchors:
         world.add_anchor(ids[a.id], (a.x, a.y, a.z), a.id)
     cfg0 = plan.relays[0]
@@ -315,7 +315,7 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
                vehicle: VehicleConfig | None = None, style: object | None = None,
                camera_rate_hz: float = 1.0, footprint: str = "paper",
                vessels: list[VesselPlacement] | None = None, grace_s: float = 60.0,
-               spiral_rings: int = 0,
+               spiral_rings: int = 0, tlog_dir: str | None = None,
                on_progress: Callable[[float, MeshWorld, Confirmation | None], None] | None
                = None,
                on_finish: Callable[[MeshWorld, Plan, TargetConfirmer], None] | None = None
@@ -330,7 +330,8 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
     pass straight over it, enough when the candidates are within half a footprint width of
     the vessels, as the radar's are in 98 % of seeds). ``style``: a
     :class:`sitl.renderer.SceneStyle` (default: one of the shipped styles, by seed).
-    ``on_progress(t, world, confirmation)`` twice a second.
+    ``on_progress(t, world, confirmation)`` twice a second. ``tlog_dir``: write every
+    vehicle's MAVLink traffic there.
     """
     from sitl.renderer import shipped_styles
 
@@ -345,7 +346,8 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
     informed = strategy not in PATTERNS
     release_s = float(plan.informed["t_map"]) if informed else 0.0
     vehicle = vehicle or load_vehicle_config()
-    world, triggers, sup = build_coverage_world(s, plan, vehicle, seed, release=not informed)
+    world, triggers, sup = build_coverage_world(s, plan, vehicle, seed, release=not informed,
+                                                tlog_dir=tlog_dir)
     world.set_vessels(vessels)
     styles = shipped_styles()
     style = style if style is not None else styles[seed % len(styles)]
@@ -384,6 +386,7 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
     t_wall = time.perf_counter()
     world.run(s.mission.time_limit_s, until=until, on_step=on_step)
     wall = time.perf_counter() - t_wall
+    world.close()
     if on_finish is not None:
         on_finish(world, plan, confirmer)
     c = confirmer.confirmed

@@ -35,6 +35,7 @@ from companion.agent import MeshAgent, OwnState
 from companion.bus import MemoryHub
 from companion.flight import FixedWingCompanion, HoverCompanion, Mission
 from companion.link import AutopilotLink
+from companion.mavio import TlogWriter
 from companion.mesh import MeshNode, MeshRouter
 from companion.vehicle import VehicleConfig
 from sitl.channel import ChannelParams
@@ -92,8 +93,12 @@ class MeshWorld:
 
     def __init__(self, seed: int = 0, channel: ChannelParams | None = None,
                  relay_rate_hz: float = 5.0, base_xyz: tuple[float, float, float] = (0, 0, 3),
-                 ranging_outliers: float = 0.0, relay_position_error_m: float = 2.0) -> None:
+                 ranging_outliers: float = 0.0, relay_position_error_m: float = 2.0,
+                 tlog_dir: str | Path | None = None) -> None:
         self.seed = seed
+        #: With a folder, every vehicle's companion-side MAVLink traffic goes to NAME.tlog.
+        self.tlog_dir = Path(tlog_dir) if tlog_dir is not None else None
+        self._tlogs: list[TlogWriter] = []
         self._rng = np.random.default_rng([seed, 11])
         self.relay_position_error_m = relay_position_error_m
         self.clock = SimClock()
@@ -139,6 +144,19 @@ class MeshWorld:
             tr = a.member.shim.truth()
             self._pos[a.node_id] = np.array([tr.x, tr.y, tr.z])
 
+    def _add_member(self, shim: AutopilotShim) -> FleetMember:
+        tlog = None
+        if self.tlog_dir is not None:
+            tlog = TlogWriter(self.tlog_dir / f"{shim.config.vehicle_id}.tlog")
+            self._tlogs.append(tlog)
+        return self.fleet.add(shim, tlog=tlog)
+
+    def close(self) -> None:
+        """Flush and close the tlogs."""
+        for t in self._tlogs:
+            t.close()
+        self._tlogs.clear()
+
     def _mesh_node(self, node_id: int, relay: bool) -> MeshNode:
         return MeshNode(self._radio(node_id), MeshRouter(node_id, relay=relay))
 
@@ -158,7 +176,7 @@ class MeshWorld:
                                                      frame_offset_y=err[1],
                                                      max_speed_mps=speed_mps))
         shim = AutopilotShim(cfg)
-        member = self.fleet.add(shim)
+        member = self._add_member(shim)
         link = AutopilotLink(member.companion_ep, self.clock, target_system=node_id)
         mesh_node = self._mesh_node(node_id, relay=(role == wire.Role.RELAY))
         holder: dict[str, HoverCompanion] = {}
@@ -216,7 +234,7 @@ class MeshWorld:
             fixedwing=msgspec.structs.replace(base.fixedwing, init=init),
             loiter_throttle=curve.command_for(speed))
         shim = AutopilotShim(cfg)
-        member = self.fleet.add(shim)
+        member = self._add_member(shim)
         link = AutopilotLink(member.companion_ep, self.clock, target_system=node_id)
         holder: dict[str, FixedWingCompanion] = {}
 

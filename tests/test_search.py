@@ -1,0 +1,127 @@
+"""Target search: confirmation logic, and whole short searches in lockstep SITL (small zone)
+with rendered cameras and the shipped detector in the loop."""
+
+import json
+import math
+import subprocess
+import sys
+
+import msgspec
+import numpy as np
+import pytest
+
+from albatross.config import dump_toml
+from albatross.scenario import Zone, default_scenario
+from companion import wire
+from groundstation.search import TargetConfirmer
+from sitl.experiments import summarise_search
+
+E = 4  # wire index of type E
+
+
+def det(t, x, y, vessel=E, conf=0.6, sender=101, seq=[0]):  # noqa: B006 - a counter
+    seq[0] += 1
+    return wire.Detection(sender=sender, seq=seq[0], t=t, vessel=vessel, confidence=conf,
+                          x=x, y=y)
+
+
+def test_confirmer_needs_repeated_consistent_detections_of_the_target_type():
+    c = TargetConfirmer("E", radius_m=50, min_hits=3, min_score_sum=1.2)
+    assert c.add(det(1.0, 100, 100), 1.1) is None
+    # the same frame twice (two boxes) does not count twice
+    assert c.add(det(1.0, 105, 100), 1.1) is None
+    # another type at the same place does not count at all
+    assert c.add(det(2.0, 100, 100, vessel=2), 2.1) is None
+    # far away: a separate cluster
+    assert c.add(det(2.0, 400, 100), 2.1) is None
+    assert c.add(det(3.0, 98, 104), 3.1) is None
+    got = c.add(det(4.0, 102, 96), 4.2)
+    assert got is not None and got.t == 4.2 and got.hits == 4
+    assert math.hypot(got.x - 101, got.y - 100) < 5
+    assert got.first_detection_t == 1.0
+    assert c.add(det(9.0, 500, 500), 9.0) is got  # stays confirmed
+
+
+def test_confirmer_weak_scores_do_not_confirm_and_bad_type_is_an_error():
+    c = TargetConfirmer("E", min_hits=3, min_score_sum=1.2)
+    for k in range(3):
+        assert c.add(det(float(k), 0, 0, conf=0.3), float(k)) is None
+    assert c.add(det(3.0, 0, 0, conf=0.35), 3.0) is not None  # 1.25 ≥ 1.2
+    with pytest.raises(ValueError, match="target type"):
+        TargetConfirmer("Q")
+
+
+def test_search_summary_counts_not_found_as_slower():
+    rows = [{"method": "informed", "seed": k, "found": True, "time_to_detect_s": 100.0 + k,
+             "false_confirmation": False, "position_error_m": 10.0, "sim_time_s": 100.0,
+             "wall_time_s": 10.0} for k in range(4)]
+    rows += [{"method": "parallel", "seed": k, "found": k < 2, "time_to_detect_s":
+              300.0 if k < 2 else math.inf, "false_confirmation": False,
+              "position_error_m": 10.0, "sim_time_s": 100.0, "wall_time_s": 10.0}
+             for k in range(4)]
+    s = summarise_search(rows, boot=200)
+    assert s["methods"]["parallel"]["found_pct"] == 50.0
+    assert s["methods"]["informed"]["median_s"] == 101.0  # lower median of 100..103
+    assert s["methods"]["parallel"]["median_s"] == 300.0
+    assert s["median_ratio"] == pytest.approx(101.0 / 300.0)
+    lo, hi = s["median_ratio_ci95"]
+    assert lo <= s["median_ratio"] <= hi
+    assert s["informed_faster_pct"] == 100.0
+
+
+def small_search_scenario():
+    s = default_scenario()
+    return msgspec.structs.replace(
+        s, zone=Zone(x_min=-300, x_max=300, y_min=100, y_max=700, split_y=400),
+        fleet=msgspec.structs.replace(s.fleet, relays=[f"r{i}" for i in range(1, 7)]),
+        vessels=msgspec.structs.replace(s.vessels, n_others=2))
+
+
+@pytest.mark.sitl
+@pytest.mark.parametrize("strategy", ["parallel", "informed"])
+def test_short_search_finds_the_target_and_writes_the_report(tmp_path, strategy):
+    """A whole search to confirmed detection, every vehicle in lockstep SITL, through the CLI
+    (the demo's command): the report folder holds the map, the summary, the world log, the
+    detections and a tlog per vehicle."""
+    scen = tmp_path / "small.toml"
+    s = small_search_scenario()
+    scen.write_text(dump_toml(s))
+    out = tmp_path / "run"
+    p = subprocess.run(
+        [sys.executable, "-m", "albatross.cli", "mission", "--strategy", strategy, "--scenario",
+         str(scen), "--seed", "3", "--out", str(out), "--no-live", "--json"],
+        capture_output=True, text=True, timeout=900)
+    assert p.returncode == 0, p.stderr[-3000:]
+    r = json.loads(p.stdout.strip().splitlines()[-1])
+    assert r["found"] and not r["false_confirmation"]
+    assert r["position_error_m"] < 60.0
+    assert 0 < r["time_to_detect_s"] < 600
+    assert r["fixed_wings"] == (2 if strategy == "informed" else 3)
+    if strategy == "informed":
+        assert r["release_s"] == pytest.approx(s.radar.duration_s, abs=s.radar.scan_period_s)
+        assert r["time_to_detect_s"] > r["release_s"]
+    assert r["frames_rendered"] > 0 and r["target_detections"] >= 3
+    for name in ("map.png", "summary.json", "world.json", "detections.csv"):
+        assert (out / name).stat().st_size > 100, name
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["confirmation"]["hits"] >= 3
+    tlogs = sorted(p.name for p in (out / "tlogs").glob("*.tlog"))
+    n_vehicles = len(s.fleet.anchors) + len(s.fleet.relays) + r["fixed_wings"]
+    assert len(tlogs) == n_vehicles
+    # the tlogs are real MAVLink: the fixed-wing's holds its attitude targets
+    from pymavlink import mavutil
+
+    mlog = mavutil.mavlink_connection(str(out / "tlogs" / "fw1.tlog"))
+    types = set()
+    for _ in range(2000):
+        m = mlog.recv_match()
+        if m is None:
+            break
+        types.add(m.get_type())
+    assert {"ATTITUDE", "SET_ATTITUDE_TARGET"} <= types
+    rows = (out / "detections.csv").read_text().splitlines()[1:]
+    xy = np.array([[float(v) for v in line.split(",")[5:7]] for line in rows])
+    assert len(xy) == r["detections"]
+    # every detection lies on the sea within the camera's reach of the zone
+    z = s.zone
+    assert (xy[:, 0] > z.x_min - 600).all() and (xy[:, 0] < z.x_max + 600).all()
