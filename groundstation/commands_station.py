@@ -94,6 +94,7 @@ def _run_station(args: argparse.Namespace) -> int:
     print(f"groundstation: node 0, {len(gs.ids) - 1} vehicles in the scenario"
           + (", SITL radio and clock" if args.sim else ""), flush=True)
     next_status = 0.0
+    said = ""
     try:
         while not stop[0]:
             node.poll()
@@ -104,9 +105,10 @@ def _run_station(args: argparse.Namespace) -> int:
                     print(f"groundstation: search request {req.request_id} "
                           f"({req.strategy}) at t={t:.1f} s", flush=True)
                 gs.start_search(req, t)
-                if gs.message:
-                    print(f"groundstation: {gs.message}", flush=True)
             gs.tick(t)
+            if gs.message != said:
+                said = gs.message
+                print(f"groundstation: t={t:.1f} s {gs.phase}: {gs.message}", flush=True)
             if wall.now() >= next_status:
                 next_status = wall.now() + 0.5
                 st = gs.status(t)

@@ -102,6 +102,7 @@ class GroundStation:
         self._t = 0.0
         self._confirm_sent = 0
         self._confirm_last = -math.inf
+        self._deferred: op.SearchRequest | None = None
         self.node.on(wire.State, self._on_state)
         self.node.on(wire.Detection, self._on_detection)
         self.node.on(wire.Command, self._on_command)
@@ -149,8 +150,9 @@ class GroundStation:
         """Plan ``req.strategy`` now and start sending it."""
         from groundstation.plan import STRATEGIES, make_plan, plan_from_scans
 
-        if req.request_id == self.request_id:
+        if req.request_id == self.request_id and self._deferred is None:
             return  # a repeat of the request being served
+        self._deferred = None
         self.request_id, self.strategy = req.request_id, req.strategy
         s = self.scenario
         rng = np.random.default_rng([self.seed, 17])
@@ -159,8 +161,12 @@ class GroundStation:
                 raise ValueError(f"unknown strategy {req.strategy!r}; one of {STRATEGIES}")
             if req.strategy == "informed":
                 if t + 1e-6 < s.radar.duration_s:
-                    raise ValueError(f"the radar has scanned {t:.0f} s of the "
-                                     f"{s.radar.duration_s:.0f} s the informed map needs")
+                    # Plan once the radar has scanned long enough (tick does it).
+                    self._deferred = req
+                    self.phase = "planning"
+                    self.message = (f"waiting for the radar map ({t:.0f} of "
+                                    f"{s.radar.duration_s:.0f} s scanned)")
+                    return
                 plan = plan_from_scans(s, self.scans, len(self.scans) * s.radar.scan_period_s,
                                        rng)
             else:
@@ -190,6 +196,8 @@ class GroundStation:
     def tick(self, t: float) -> None:
         """Resend what is not acknowledged yet; called often, with the station's time."""
         self._t = t
+        if self._deferred is not None and t + 1e-6 >= self.scenario.radar.duration_s:
+            self.start_search(self._deferred, t)
         for p in self.pending.values():
             if p.acked or t - p.sent_t < self.resend_s:
                 continue
