@@ -298,11 +298,33 @@ class RangeBook:
         self.rel_std = rel_std
         self.min_std_m = min_std_m
         self._r: dict[tuple[int, int], RangeMeasurement] = {}
-        # Index of _r (pairs are never removed): the pairs of each agent.
+        # Indexes of _r (pairs are never removed): the pairs of each agent, and one
+        # slot per pair holding its ids and its latest time, range and std in columns
+        # (for matrix()).
         self._pairs_of: dict[int, set[tuple[int, int]]] = {}
+        self._slot: dict[tuple[int, int], int] = {}
+        self._col_i: list[int] = []
+        self._col_j: list[int] = []
+        self._col_t: list[float] = []
+        self._col_r: list[float] = []
+        self._col_s: list[float] = []
         self.altitudes: dict[int, tuple[float, float]] = {}  # id -> (t, z)
 
-    def _new_pair(self, key: tuple[int, int]) -> None:
+    def _store(self, key: tuple[int, int], m: RangeMeasurement) -> None:
+        """Keep ``m`` as the range of ``key`` (the caller checked it is the newest)."""
+        self._r[key] = m
+        slot = self._slot.get(key)
+        if slot is not None:
+            self._col_t[slot] = m.t
+            self._col_r[slot] = m.range_m
+            self._col_s[slot] = m.std_m
+            return
+        self._slot[key] = len(self._col_i)
+        self._col_i.append(key[0])
+        self._col_j.append(key[1])
+        self._col_t.append(m.t)
+        self._col_r.append(m.range_m)
+        self._col_s.append(m.std_m)
         for a in key:
             pairs = self._pairs_of.get(a)
             if pairs is None:
@@ -314,10 +336,8 @@ class RangeBook:
             return
         key = (m.a, m.b) if m.a < m.b else (m.b, m.a)
         old = self._r.get(key)
-        if old is None:
-            self._new_pair(key)
         if old is None or m.t >= old.t:
-            self._r[key] = m
+            self._store(key, m)
 
     def agents(self) -> set[int]:
         """Every agent that appears in a stored range."""
@@ -342,10 +362,8 @@ class RangeBook:
         for peer, r, std in zip(msg.peers, msg.ranges, stds, strict=True):
             key = (a, peer) if a < peer else (peer, a)
             old = book.get(key)
-            if old is None:
-                self._new_pair(key)
             if old is None or t >= old.t:
-                book[key] = RangeMeasurement(t, a, peer, r, std)
+                self._store(key, RangeMeasurement(t, a, peer, r, std))
 
     def own_range_set(
         self, sender: int, seq: int, t: float, z: float, since: float
@@ -373,29 +391,21 @@ class RangeBook:
         D = np.full((n, n), np.nan)
         S = np.full((n, n), np.nan)
         np.fill_diagonal(D, 0.0)
-        rows: list[int] = []
-        cols: list[int] = []
-        rs: list[float] = []
-        ss: list[float] = []
-        max_age, rel, floor = self.max_age_s, self.rel_std, self.min_std_m
+        if not self._col_i:
+            return D, S
         get = idx.get
-        for (i, j), m in self._r.items():
-            a = get(i)
-            if a is None:
-                continue
-            b = get(j)
-            if b is None or t - m.t > max_age:
-                continue
-            rows.append(a)
-            cols.append(b)
-            r = m.range_m
-            rs.append(r)
-            ss.append(m.std_m if m.std_m > 0 else max(floor, rel * r))  # _std(m)
-        if rows:
-            D[rows, cols] = rs
-            D[cols, rows] = rs
-            S[rows, cols] = ss
-            S[cols, rows] = ss
+        a = np.array([get(i, -1) for i in self._col_i])
+        b = np.array([get(j, -1) for j in self._col_j])
+        keep = (a >= 0) & (b >= 0) & (t - np.array(self._col_t) <= self.max_age_s)
+        if keep.any():
+            a, b = a[keep], b[keep]
+            r = np.array(self._col_r)[keep]
+            sd = np.array(self._col_s)[keep]
+            std = np.where(sd > 0, sd, np.maximum(self.min_std_m, self.rel_std * r))  # _std()
+            D[a, b] = r
+            D[b, a] = r
+            S[a, b] = std
+            S[b, a] = std
         return D, S
 
     def altitude_vector(self, ids: Sequence[int], default: float = 0.0) -> NDArray[np.float64]:
