@@ -122,8 +122,8 @@ def _fleet_up(args: argparse.Namespace) -> int:
     def _stop(*_: object) -> None:
         stop[0] = True
 
-    signal.signal(signal.SIGTERM, _stop)
-    signal.signal(signal.SIGINT, _stop)
+    for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):  # SIGHUP: terminal closed
+        signal.signal(sig, _stop)
     t0 = time.monotonic()
     try:
         for spec in specs:
@@ -141,11 +141,16 @@ def _fleet_up(args: argparse.Namespace) -> int:
               f"run folder {run} (started in {time.monotonic() - t0:.1f} s)", flush=True)
         _watch(run, ff, stop, quiet=args.quiet)
     finally:
+        for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):  # let the cleanup finish
+            signal.signal(sig, signal.SIG_IGN)
         killed = P.stop_groups([(s.pid, s.start_ticks) for s in specs if s.pid],
                                timeout_s=10.0, reap=children)
         ff_path.unlink(missing_ok=True)
-        print(f"fleet down: {len(children)} processes stopped"
-              + (f", {len(killed)} killed" if killed else ""), flush=True)
+        try:
+            print(f"fleet down: {len(children)} processes stopped"
+                  + (f", {len(killed)} killed" if killed else ""), flush=True)
+        except OSError:
+            pass  # the terminal is gone
     return 0
 
 
