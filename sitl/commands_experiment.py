@@ -33,6 +33,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--scenario", type=Path, help="scenario TOML (default: built-in)")
     c.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
                    help="missions run at once (default: number of cores)")
+    c.add_argument("--footprint", choices=["paper", "measured"], default="paper",
+                   help="plan with the paper's footprint (default: Table I like with like) "
+                   "or ours, measured (a separate, labelled result)")
     c.add_argument("--out", type=Path, default=Path("runs/experiment-coverage"))
     c.add_argument("--json", action="store_true", help="end with one JSON line")
     c.set_defaults(func=_run_coverage)
@@ -81,13 +84,14 @@ def _run_coverage(args: argparse.Namespace) -> int:
         task = prog.add_task("runs", total=len(patterns) * args.runs)
         rows = coverage_experiment(
             patterns, args.runs, str(args.scenario) if args.scenario else None,
-            max(args.jobs, 1), args.seed, on_done=lambda r: prog.advance(task))
+            max(args.jobs, 1), args.seed, on_done=lambda r: prog.advance(task),
+            footprint=args.footprint)
     summary = summarise(rows)
     paths = write_coverage_outputs(rows, summary, args.out)
     console.print(paths[1].read_text(), markup=False, highlight=False)
     console.print(f"wrote {', '.join(str(p) for p in paths)}")
     if args.json:
-        out: dict = {"patterns": summary}
+        out: dict = {"footprint": args.footprint, "patterns": summary}
         if len(summary) == 1:
             (m,) = summary.values()
             out.update({k: m[k] for k in ("coverage_time_s", "in_range_pct", "gt5_relays_pct")})

@@ -33,21 +33,22 @@ PAPER_TABLE_I = {
 }
 
 
-def run_coverage_job(args: tuple[str | None, str, int]) -> dict:
+def run_coverage_job(args: tuple[str | None, str, int, str]) -> dict:
     """One seeded coverage mission (a worker process's job)."""
-    scenario_path, pattern, seed = args
+    scenario_path, pattern, seed, footprint = args
     from albatross.scenario import default_scenario, load_scenario
     from sitl.mission import run_coverage
 
     scenario = load_scenario(scenario_path) if scenario_path else default_scenario()
-    return run_coverage(scenario, pattern, seed).as_dict()
+    return run_coverage(scenario, pattern, seed, footprint=footprint).as_dict()
 
 
 def coverage_experiment(patterns: Sequence[str], runs: int, scenario_path: str | None = None,
                         jobs: int = 2, seed0: int = 0,
-                        on_done: Callable[[dict], None] | None = None) -> list[dict]:
+                        on_done: Callable[[dict], None] | None = None,
+                        footprint: str = "paper") -> list[dict]:
     """Run ``runs`` seeds of each pattern, ``jobs`` at a time; rows in submission order."""
-    tasks = [(scenario_path, p, seed0 + k) for p in patterns for k in range(runs)]
+    tasks = [(scenario_path, p, seed0 + k, footprint) for p in patterns for k in range(runs)]
     if jobs <= 1:
         rows = []
         for t in tasks:
@@ -91,7 +92,13 @@ def write_coverage_outputs(rows: Sequence[dict], summary: dict[str, dict[str, fl
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
+    fp = rows[0].get("footprint", "paper")
     lines = [
+        f"Footprint used by the plans: {fp}"
+        + (" (the scenario's, 100 m × 250 m by default: the paper's)" if fp == "paper"
+           else " (ours, measured: `companion/weights/footprint.toml`; not the paper's "
+                "setting, compare with care)"),
+        "",
         "| pattern | runs | time to cover [min] (paper) | in-the-range [%] (paper) "
         "| > 5 relays heard [%] (paper) | > 5 relays in range [%] | swept by truth [%] "
         "| localization RMSE [m] |",

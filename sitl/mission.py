@@ -86,6 +86,7 @@ class CoverageTracker:
 class CoverageResult:
     pattern: str
     seed: int
+    footprint: str  #: "paper" (the scenario's) or "measured" (ours)
     #: time to cover the whole area: the last fixed-wing's end of its (100 % covering) plan
     coverage_time_s: float
     final_coverage_pct: float  #: share of the zone swept by the footprint along truth tracks
@@ -226,13 +227,15 @@ class _PlanFlight:
 def run_coverage(scenario: Scenario, pattern: str, seed: int = 0,
                  vehicle: VehicleConfig | None = None,
                  on_progress: Callable[[float, float], None] | None = None,
-                 on_finish: Callable[[MeshWorld, Plan], None] | None = None) -> CoverageResult:
+                 on_finish: Callable[[MeshWorld, Plan], None] | None = None,
+                 footprint: str = "paper") -> CoverageResult:
     """Fly ``pattern`` over the scenario's zone with the whole fleet, in lockstep.
 
     ``on_progress(t, swept_pct)`` is called twice a second of simulated time;
     ``on_finish(world, plan)`` gets the world at the end (its logs, its vehicles).
+    ``footprint``: plan with the scenario's (``paper``) or our ``measured`` footprint.
     """
-    s = msgspec.structs.replace(scenario, seed=seed)
+    s = _with_footprint(msgspec.structs.replace(scenario, seed=seed), footprint)
     plan = make_plan(s, pattern, np.random.default_rng(seed))
     vehicle = vehicle or load_vehicle_config()
     world, triggers, sup = build_coverage_world(s, plan, vehicle, seed)
@@ -250,7 +253,7 @@ def run_coverage(scenario: Scenario, pattern: str, seed: int = 0,
         on_finish(world, plan)
     done_at = flight.done_at
     return CoverageResult(
-        pattern=pattern, seed=seed,
+        pattern=pattern, seed=seed, footprint=footprint,
         coverage_time_s=max(done_at.values()) if flight.all_done else math.inf,
         final_coverage_pct=100 * cov.fraction,
         t95_s=cov.t_mark if cov.t_mark is not None else math.inf,
@@ -271,6 +274,12 @@ def measured_footprint(scenario: Scenario) -> Scenario:
     cam = msgspec.structs.replace(scenario.camera, footprint_width=fp.width_m,
                                   footprint_length=fp.length_m)
     return msgspec.structs.replace(scenario, camera=cam)
+
+
+def _with_footprint(s: Scenario, footprint: str) -> Scenario:
+    if footprint not in ("measured", "paper"):
+        raise ValueError(f"footprint must be 'measured' or 'paper', not {footprint!r}")
+    return measured_footprint(s) if footprint == "measured" else s
 
 
 @dataclass(frozen=True)
@@ -316,6 +325,7 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
                camera_rate_hz: float = 1.0, footprint: str = "paper",
                vessels: list[VesselPlacement] | None = None, grace_s: float = 60.0,
                spiral_rings: int = 0, tlog_dir: str | None = None,
+               stop_at_confirmation: bool = True,
                on_progress: Callable[[float, MeshWorld, Confirmation | None], None] | None
                = None,
                on_finish: Callable[[MeshWorld, Plan, TargetConfirmer], None] | None = None
@@ -331,15 +341,12 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
     the vessels, as the radar's are in 98 % of seeds). ``style``: a
     :class:`sitl.renderer.SceneStyle` (default: one of the shipped styles, by seed).
     ``on_progress(t, world, confirmation)`` twice a second. ``tlog_dir``: write every
-    vehicle's MAVLink traffic there.
+    vehicle's MAVLink traffic there. Without ``stop_at_confirmation`` the plans are flown
+    to their end whatever is detected (a whole coverage mission with the cameras on).
     """
     from sitl.renderer import shipped_styles
 
-    if footprint not in ("measured", "paper"):
-        raise ValueError(f"footprint must be 'measured' or 'paper', not {footprint!r}")
-    s = msgspec.structs.replace(scenario, seed=seed)
-    if footprint == "measured":
-        s = measured_footprint(s)
+    s = _with_footprint(msgspec.structs.replace(scenario, seed=seed), footprint)
     rng = np.random.default_rng(seed)
     vessels = vessels if vessels is not None else place_vessels(s, rng)
     plan = make_plan(s, strategy, rng, vessels=vessels, spiral_rings=spiral_rings)
@@ -377,7 +384,7 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
     end = [math.inf]
 
     def until() -> bool:
-        if confirmer.confirmed is not None:
+        if confirmer.confirmed is not None and stop_at_confirmation:
             return True
         if flight.all_done and not math.isfinite(end[0]):
             end[0] = world.clock.now() + grace_s

@@ -1,0 +1,135 @@
+"""Realtime factor of a whole 3-fixed-wing parallel-lines mission with cameras and detector on.
+
+Peer: the wall clock (real time). Two runs of the default scenario (3 JSBSim fixed-wings, 16
+relays, 4 anchors, every message through the radio channel, RF ranging, nose cameras rendered
+from the truth and the shipped detector at 1 Hz on each fixed-wing):
+
+* in-process: ``sitl.mission.run_search`` flying the parallel plan to its end
+  (``stop_at_confirmation=False``), one process;
+* multi-process lockstep: ``albatross fleet up --camera`` (a shim and a companion process per
+  vehicle, the world and the ground station: 48 processes) and ``albatross search --strategy
+  parallel``; simulated time and wall time from the world's ``RUN/world.json`` once the
+  fixed-wings fly their plans.
+
+    .venv/bin/python bench/mission_speed.py [--sim-seconds S] [--skip-multiprocess]
+
+Defaults: the in-process run flies the whole mission (~615 s simulated); the multi-process run
+flies ``--mp-sim-seconds`` (default 120 s) of it, enough for a steady factor. Targets on the
+2-core machine: in-process >= 20x, multi-process lockstep >= 5x. Last line: JSON with
+``inprocess_realtime_factor`` and ``multiprocess_realtime_factor``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import msgspec
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from albatross.scenario import default_scenario  # noqa: E402
+
+EXE = [sys.executable, "-m", "albatross.cli"]
+
+
+def inprocess(sim_s: float | None) -> dict:
+    import torch
+
+    torch.set_num_threads(1)
+    from sitl.mission import run_search
+
+    s = default_scenario()
+    if sim_s is not None:
+        s = msgspec.structs.replace(s, mission=msgspec.structs.replace(s.mission,
+                                                                    time_limit_s=sim_s))
+    r = run_search(s, "parallel", 0, stop_at_confirmation=False, grace_s=0.0)
+    return {"sim_s": r.sim_time_s, "wall_s": r.wall_time_s,
+            "rtf": r.sim_time_s / r.wall_time_s, "frames_rendered": r.frames_rendered,
+            "frames_skipped": r.frames_skipped}
+
+
+def _world(run: Path) -> dict:
+    try:
+        return json.loads((run / "world.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return {}
+
+
+def multiprocess(sim_s: float, timeout_s: float = 1800.0) -> dict:
+    run = Path(tempfile.mkdtemp(prefix="albatross-bench-fleet-"))
+    up = subprocess.Popen([*EXE, "fleet", "up", "--camera", "--quiet", "--run", str(run)],
+                          stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
+                          start_new_session=True)
+    search = None
+    try:
+        t_end = time.monotonic() + timeout_s
+        while not (run / "fleet.json").is_file() and time.monotonic() < t_end:
+            time.sleep(0.5)
+        search = subprocess.Popen([*EXE, "search", "--strategy", "parallel", "--run", str(run),
+                                   "--timeout", str(sim_s + 60)],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+        # Measure from the first plan-flying moment: wait for simulated time to pass 5 s.
+        w0 = {}
+        while time.monotonic() < t_end:
+            w0 = _world(run)
+            if w0.get("t", 0.0) >= 5.0:
+                break
+            time.sleep(0.5)
+        t0_wall, t0_sim = time.monotonic(), w0.get("t", 0.0)
+        w = w0
+        while time.monotonic() < t_end:
+            w = _world(run)
+            if w.get("t", 0.0) >= t0_sim + sim_s:
+                break
+            time.sleep(1.0)
+        wall = time.monotonic() - t0_wall
+        sim = w.get("t", 0.0) - t0_sim
+        procs = len(json.loads((run / "fleet.json").read_text()).get("procs", []))
+        return {"sim_s": sim, "wall_s": wall, "rtf": sim / wall if wall > 0 else 0.0,
+                "processes": procs, "run": str(run)}
+    finally:
+        if search is not None and search.poll() is None:
+            search.terminate()
+        subprocess.run([*EXE, "fleet", "down", "--run", str(run)], capture_output=True,
+                       timeout=120)
+        try:
+            up.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            os.killpg(up.pid, signal.SIGKILL)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sim-seconds", type=float, default=None,
+                    help="in-process: simulated seconds (default: the whole mission)")
+    ap.add_argument("--mp-sim-seconds", type=float, default=120.0,
+                    help="multi-process: simulated seconds measured (default 120)")
+    ap.add_argument("--skip-multiprocess", action="store_true")
+    args = ap.parse_args()
+    ip = inprocess(args.sim_seconds)
+    print(f"in-process:    {ip['sim_s']:7.1f} s simulated in {ip['wall_s']:7.1f} s wall: "
+          f"{ip['rtf']:5.1f}x real time (target 20x); frames rendered {ip['frames_rendered']}, "
+          f"skipped {ip['frames_skipped']}")
+    mp = None
+    if not args.skip_multiprocess:
+        mp = multiprocess(args.mp_sim_seconds)
+        print(f"multi-process: {mp['sim_s']:7.1f} s simulated in {mp['wall_s']:7.1f} s wall: "
+              f"{mp['rtf']:5.1f}x real time (target 5x), {mp['processes']} processes")
+    print(json.dumps({"inprocess_realtime_factor": round(ip["rtf"], 2),
+                      "inprocess_sim_s": round(ip["sim_s"], 1),
+                      "multiprocess_realtime_factor": round(mp["rtf"], 2) if mp else None,
+                      "multiprocess_sim_s": round(mp["sim_s"], 1) if mp else None,
+                      "cores": os.cpu_count()}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
