@@ -297,47 +297,42 @@ class RangeBook:
         self.max_age_s = max_age_s
         self.rel_std = rel_std
         self.min_std_m = min_std_m
-        self._r: dict[tuple[int, int], RangeMeasurement] = {}
-        # Indexes of _r (pairs are never removed): the pairs of each agent, and one
-        # slot per pair holding its ids and its latest time, range and std in columns
-        # (for matrix()).
-        self._pairs_of: dict[int, set[tuple[int, int]]] = {}
+        # The latest range of each pair (i < j), one slot per pair (pairs are never
+        # removed), in columns: ids, time, range, std. matrix() works on whole columns.
         self._slot: dict[tuple[int, int], int] = {}
         self._col_i: list[int] = []
         self._col_j: list[int] = []
         self._col_t: list[float] = []
         self._col_r: list[float] = []
         self._col_s: list[float] = []
+        self._pairs_of: dict[int, list[tuple[int, int]]] = {}  # agent -> its pairs
         self.altitudes: dict[int, tuple[float, float]] = {}  # id -> (t, z)
 
-    def _store(self, key: tuple[int, int], m: RangeMeasurement) -> None:
-        """Keep ``m`` as the range of ``key`` (the caller checked it is the newest)."""
-        self._r[key] = m
-        slot = self._slot.get(key)
-        if slot is not None:
-            self._col_t[slot] = m.t
-            self._col_r[slot] = m.range_m
-            self._col_s[slot] = m.std_m
-            return
+    def _new_pair(self, key: tuple[int, int], t: float, r: float, std: float) -> None:
         self._slot[key] = len(self._col_i)
         self._col_i.append(key[0])
         self._col_j.append(key[1])
-        self._col_t.append(m.t)
-        self._col_r.append(m.range_m)
-        self._col_s.append(m.std_m)
+        self._col_t.append(t)
+        self._col_r.append(r)
+        self._col_s.append(std)
         for a in key:
             pairs = self._pairs_of.get(a)
             if pairs is None:
-                pairs = self._pairs_of[a] = set()
-            pairs.add(key)
+                pairs = self._pairs_of[a] = []
+            pairs.append(key)
 
     def add(self, m: RangeMeasurement) -> None:
+        """Keep ``m`` unless a newer range of the same pair is known."""
         if m.a == m.b:
             return
         key = (m.a, m.b) if m.a < m.b else (m.b, m.a)
-        old = self._r.get(key)
-        if old is None or m.t >= old.t:
-            self._store(key, m)
+        slot = self._slot.get(key)
+        if slot is None:
+            self._new_pair(key, m.t, m.range_m, m.std_m)
+        elif m.t >= self._col_t[slot]:
+            self._col_t[slot] = m.t
+            self._col_r[slot] = m.range_m
+            self._col_s[slot] = m.std_m
 
     def agents(self) -> set[int]:
         """Every agent that appears in a stored range."""
@@ -357,13 +352,17 @@ class RangeBook:
         t, a = msg.t, msg.sender
         self.set_altitude(a, msg.z, t)
         stds = msg.stds or [0.0] * len(msg.ranges)
-        book = self._r
+        slot_of, col_t, col_r, col_s = self._slot, self._col_t, self._col_r, self._col_s
         # add() inlined (a RangeSet has no self-range, the wire layer checks it).
         for peer, r, std in zip(msg.peers, msg.ranges, stds, strict=True):
             key = (a, peer) if a < peer else (peer, a)
-            old = book.get(key)
-            if old is None or t >= old.t:
-                self._store(key, RangeMeasurement(t, a, peer, r, std))
+            slot = slot_of.get(key)
+            if slot is None:
+                self._new_pair(key, t, r, std)
+            elif t >= col_t[slot]:
+                col_t[slot] = t
+                col_r[slot] = r
+                col_s[slot] = std
 
     def own_range_set(
         self, sender: int, seq: int, t: float, z: float, since: float
@@ -371,11 +370,12 @@ class RangeBook:
         """The RangeSet to share: ``sender``'s ranges measured at or after ``since``."""
         peers, ranges, stds = [], [], []
         for i, j in sorted(self._pairs_of.get(sender, ())):
-            m = self._r[(i, j)]
-            if m.t >= since and (m.a == sender or m.b == sender):
+            k = self._slot[(i, j)]
+            if self._col_t[k] >= since:
+                r, sd = self._col_r[k], self._col_s[k]
                 peers.append(j if i == sender else i)
-                ranges.append(m.range_m)
-                stds.append(self._std(m))
+                ranges.append(r)
+                stds.append(sd if sd > 0 else max(self.min_std_m, self.rel_std * r))  # _std
         return wire.RangeSet(sender=sender, seq=seq, t=t, z=z, peers=peers, ranges=ranges,
                              stds=stds)
 

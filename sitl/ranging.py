@@ -85,10 +85,10 @@ class SimRanging:
             return []
         xyz = np.asarray([pos[i] for i in ids], dtype=float).reshape(n, -1)
         # Every pair p < q in the order of the double loop over ids; the distance as
-        # norm(xyz[p] - xyz[q]) computes it (a dot product), for all pairs at once.
+        # norm(xyz[p] - xyz[q]) computes it (the square root of a dot product).
         P, Q = _pairs(n)
         diff = xyz[P] - xyz[Q]
-        dist = np.sqrt(np.matmul(diff[:, None, :], diff[:, :, None])[:, 0, 0])
+        dist = np.sqrt([v.dot(v) for v in diff])
         near = np.flatnonzero(~(dist > self.max_range_m))
         d = dist[near].tolist()
         a = [ids[k] for k in P[near].tolist()]
