@@ -97,6 +97,7 @@ def _run_station(args: argparse.Namespace) -> int:
     said = ""
     try:
         while not stop[0]:
+            gs.set_time(now())
             node.poll()
             t = now()
             while requests:

@@ -37,6 +37,9 @@ __all__ = ["GroundStation", "plan_messages"]
 
 log = logging.getLogger(__name__)
 
+#: Waypoints one ``wire.Plan`` holds (its ``waypoints`` field's max_length).
+PLAN_MAX_WAYPOINTS = 1024
+
 
 def plan_messages(plan, ids: dict[str, int], plan_id: int, altitude: float,
                   speed: float) -> dict[int, list[dict]]:
@@ -175,6 +178,15 @@ class GroundStation:
             self.phase, self.message = "failed", f"no plan: {exc}"
             log.warning(self.message)
             return
+        too_long = [self.names[f] for f, m in plan_messages(
+            plan, self.ids, 0, s.fixed_wing.altitude_m, s.fixed_wing.speed_mps).items()
+            if any(len(h["waypoints"]) > PLAN_MAX_WAYPOINTS for h in m)]
+        if too_long:
+            self.phase = "failed"
+            self.message = (f"no plan: a half of {', '.join(too_long)} has more than "
+                            f"{PLAN_MAX_WAYPOINTS} waypoints, more than one wire.Plan holds")
+            log.warning(self.message)
+            return
         self.plan = plan
         self.plan_id += 1
         # A new search counts only the detections from its start.
@@ -193,6 +205,10 @@ class GroundStation:
         log.info(self.message)
 
     # -- periodic ---------------------------------------------------------------------------
+    def set_time(self, t: float) -> None:
+        """The station's time for what the next poll of the mesh delivers."""
+        self._t = t
+
     def tick(self, t: float) -> None:
         """Resend what is not acknowledged yet; called often, with the station's time."""
         self._t = t

@@ -348,12 +348,14 @@ def _run_world(args: argparse.Namespace) -> int:
     from sitl.worldproc import WorldOptions, run_world
 
     scenario = load_scenario(args.scenario)
-    ports = {}
+    ports: dict[str, int] = {}
+    initial: dict[str, tuple[float, float, float]] = {}
     deadline = time.monotonic() + 30.0
     while time.monotonic() < deadline:  # the launcher writes fleet.json first
         d = _read_json(args.run / FLEET_FILE)
         if d.get("vehicles"):
             ports = {v["name"]: int(v["ranging_port"]) for v in d["vehicles"]}
+            initial = {v["name"]: (v["x"], v["y"], v["z"]) for v in d["vehicles"]}
             break
         time.sleep(0.1)
     if not ports:
@@ -366,7 +368,7 @@ def _run_world(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _stop)
     opts = WorldOptions(scenario, args.run, args.mode, args.speedup, args.tick,
                         args.lockstep_port, args.bus, args.seed, ports, args.duration,
-                        publish_vessels=args.camera)
+                        publish_vessels=args.camera, initial=initial)
     stats = run_world(opts, lambda: stop[0])
     print(f"world: stopped at t={stats.get('t', 0):.1f} s", flush=True)
     return 0

@@ -64,6 +64,8 @@ class WorldOptions:
     duration_s: float = math.inf
     stall_s: float = 15.0
     publish_vessels: bool = False
+    #: vehicle name -> start position, until its shim's first report
+    initial: dict[str, tuple[float, float, float]] | None = None
 
 
 class VesselField:
@@ -115,6 +117,9 @@ def run_world(opts: WorldOptions, should_stop: Callable[[], bool]) -> dict:
     fixed_wings = set(s.fleet.fixed_wings)
     base_xyz = np.asarray(s.fleet.base_station, float)
     positions: dict[int, np.ndarray] = {BASE_ID: base_xyz}
+    for n, xyz in (opts.initial or {}).items():
+        if n in ids:
+            positions[ids[n]] = np.asarray(xyz, float)
     master = LockstepMaster(expected, opts.tick_s, opts.stall_s)
     bridge = RadioBridge(opts.seed, _channel_params(s))
     rng_rng = np.random.default_rng([opts.seed, 7])

@@ -235,3 +235,43 @@ def test_stale_fleet_file_is_reported_and_removed(tmp_path):
     assert st.returncode == 0 and "stale" in st.stdout
     d = _cli("fleet", "down", "--run", str(run))
     assert d.returncode == 0 and "stale" in d.stdout and not (run / "fleet.json").exists()
+
+
+def test_ground_station_sends_plans_until_acked_and_orders_the_relays():
+    from companion.mesh import MeshNode, MeshRouter
+    from groundstation import operator as op
+    from groundstation.station import GroundStation
+
+    s = tiny_scenario()
+    hub = MemoryHub()
+    gs = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)), resend_s=3.0)
+    fw = MeshNode(hub.connect(101), MeshRouter(101, relay=False))
+    got: list[wire.AnyMessage] = []
+    fw.on(None, got.append)
+    gs.start_search(op.SearchRequest(1, "r1", "informed"), t=0.0)
+    assert gs.phase == "planning"  # the radar has not scanned radar.duration_s yet
+    gs.start_search(op.SearchRequest(1, "r2", "parallel"), t=1.0)
+    assert gs.phase == "sending"
+    gs.tick(1.0)
+    hub.poll_all()
+    plans = [m for m in got if isinstance(m, wire.Plan)]
+    assert sorted(p.half for p in plans) == [0, 1] and all(p.target == 101 for p in plans)
+    gs.tick(2.0)
+    hub.poll_all()
+    assert len([m for m in got if isinstance(m, wire.Plan)]) == 2  # not yet resent
+    gs.tick(4.5)
+    hub.poll_all()
+    assert len([m for m in got if isinstance(m, wire.Plan)]) == 4  # resent: no ack yet
+    fw.send(fw.make(wire.State, t=5.0, role=3, mode=int(wire.Mode.SEARCH), armed=True,
+                    x=0, y=0, z=100, vx=0, vy=25, vz=0, pos_std=3, battery=1))
+    hub.poll_all()
+    assert gs.phase == "searching" and gs.status(5.0).plan_acked == ["fw1"]
+    fw.send(fw.make(wire.Command, t=6.0, target=0,
+                    code=int(wire.CommandCode.REQUEST_RELAY_CONFIG), params=[1.0]))
+    gs.set_time(6.0)
+    hub.poll_all()
+    gs.tick(6.0)
+    hub.poll_all()
+    moves = [m for m in got if isinstance(m, wire.RelayReposition)]
+    assert {m.target for m in moves} == {21, 22}
+    assert gs.status(6.0).relays_repositioned_t == 6.0
