@@ -294,7 +294,8 @@ class RadioChannel:
         mu = mean_dbm
         if in_range is None:
             in_range = np.flatnonzero(mu > -np.inf)
-        if not self._bucket(sender).admit(int(n_bytes), t):
+        bucket = self._buckets.get(sender) or self._bucket(sender)
+        if not bucket.admit(int(n_bytes), t):
             self.rate_limited += 1
             return in_range[:0]
         if not self.params.loss:

@@ -171,7 +171,9 @@ class RadioBus(Bus):
         pos = self.positions()
         if self.node_id not in pos:
             return
-        geo = _geometry_of(pos, t)
+        geo = _geometry[0]
+        if geo is None or not geo.matches(pos, t):
+            geo = _geometry_of(pos, t)
         k = geo.index[self.node_id]
         others = geo.others[k]
         stats = self.stats
