@@ -241,3 +241,21 @@ def test_radio_geometry_follows_moves_and_other_worlds():
     hub.poll_all()
     assert got == [b"a", b"c"]
     assert buses[1].stats.out_of_range == 1 and buses[1].stats.attempted == 3
+
+
+def test_mesh_node_drops_a_malformed_message_with_one_log_line(caplog):
+    import logging
+
+    hub = MemoryHub()
+    raw = hub.connect(1)
+    node = MeshNode(hub.connect(2), MeshRouter(2, relay=True))
+    got = []
+    node.on(None, got.append)
+    good = wire.encode(wire.State(sender=1, seq=0, role=1))
+    with caplog.at_level(logging.WARNING):
+        raw.publish("albatross/v1/state/1", b"\x93garbage")
+        raw.publish("albatross/v1/ranges/1", good)  # a State on the RangeSet key
+        raw.publish("albatross/v1/state/1", good)
+        node.poll()
+    assert [m.seq for m in got] == [0] and node.router.stats.received == 1
+    assert len([r for r in caplog.records if "dropped message" in r.getMessage()]) == 2
