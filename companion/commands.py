@@ -10,7 +10,9 @@ import signal
 import sys
 from dataclasses import astuple, fields
 from pathlib import Path
+from typing import Any
 
+from albatross.clock import Clock
 from companion.vehicle import DEFAULT_VEHICLE_CONFIG
 
 # Heavy imports live inside run(): `albatross --help` must not load the flight stack.
@@ -101,13 +103,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-class _FollowClock:
+class _FollowClock(Clock):
     """The mesh's clock in a lockstep SITL fleet: the autopilot time the companion has seen."""
 
-    realtime = False
-
     def __init__(self) -> None:
-        self.source = None  # the companion, once built
+        self.source: Any = None  # the companion, once built
 
     def now(self) -> float:
         return float(self.source.t) if self.source is not None else 0.0

@@ -227,7 +227,7 @@ def _run_search(args: argparse.Namespace) -> int:
                     parts = [f"{v.name} {Mode(v.mode).name.lower()} ({v.x:.0f},{v.y:.0f}) "
                              f"{st.t - v.t:.0f}s" for v in fw]
                     console.print(f"t={st.t:7.1f} s  {st.phase:9s} plans {len(st.plan_acked)}/"
-                                  f"{len(fw)}  detections {st.detections} "
+                                  f"{len(st.plan_vehicles)}  detections {st.detections} "
                                   f"(target {st.target_hits})  " + "  ".join(parts))
             time.sleep(0.05)
         else:

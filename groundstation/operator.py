@@ -82,6 +82,7 @@ class StationStatus(msgspec.Struct, frozen=True):
     confirmed_t: float = 0.0
     relays_repositioned_t: float = -1.0
     radar_scans: int = 0
+    plan_vehicles: list[str] = []  #: the fixed-wings the current plan uses
 
 
 class RadarScanMsg(msgspec.Struct, frozen=True, array_like=True):

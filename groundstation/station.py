@@ -248,5 +248,5 @@ class GroundStation:
             sum(1 for d in self.confirmer.detections if d.vessel == tgt),
             c is not None, c.x if c else 0.0, c.y if c else 0.0, c.t if c else 0.0,
             self.supervisor.issued_at if self.supervisor.issued_at is not None else -1.0,
-            len(self.scans))
+            len(self.scans), sorted(self.names[f] for f in self.pending))
 
