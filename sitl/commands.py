@@ -76,6 +76,10 @@ def _register_sitl(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--world", metavar="HOST:PORT",
                    help="fleet lockstep: report each step's truth to the world process at "
                    "this UDP address and run only the steps it grants (sitl/worldlink.py)")
+    p.add_argument("--position-error", type=float, default=0.0, metavar="SIGMA_M",
+                   help="multirotor: error of its own position estimate, drawn once from "
+                   "N(0, SIGMA_M) per axis from --seed (it hovers that far off its set-point)")
+    p.add_argument("--max-speed", type=float, help="multirotor: top speed [m/s]")
     p.add_argument("--lockstep-grace", type=float, default=1.0,
                    help="wall seconds of companion silence after which a lockstep shim runs "
                    "on without it (default 1)")
@@ -97,8 +101,14 @@ def _shim_config(args: argparse.Namespace):
     fw = msgspec.structs.replace(base.fixedwing, init=FixedWingInit(
         x=x, y=y, altitude_m=args.altitude, heading_deg=hdg, speed_mps=args.speed,
         throttle=throttle))
+    import numpy as np
+
+    off = (0.0, 0.0)
+    if args.position_error > 0:  # a relay hovers off its set-point by its estimate's error
+        off = tuple(np.random.default_rng([args.seed, 11]).normal(0.0, args.position_error, 2))
     mr = msgspec.structs.replace(base.multirotor, x=x, y=y, altitude_m=args.altitude,
-                                 heading_deg=hdg)
+                                 heading_deg=hdg, frame_offset_x=off[0], frame_offset_y=off[1],
+                                 max_speed_mps=args.max_speed or base.multirotor.max_speed_mps)
     rate = base.rate_hz if args.rate is None else args.rate
     return msgspec.structs.replace(base, vehicle_id=args.vehicle, kind=args.kind, rate_hz=rate,
                                    system_id=args.system_id, seed=args.seed, fixedwing=fw,

@@ -32,6 +32,8 @@ FLEET_FILE = "fleet.json"
 TICK_S = 0.2
 HOVER_RATE_HZ = 5.0
 FIXED_WING_RATE_HZ = 25.0
+#: A relay hovers off its set-point by its own estimate's error (as sitl.world.MeshWorld).
+RELAY_POSITION_ERROR_M = 2.0
 
 
 @dataclass(frozen=True)
@@ -172,6 +174,9 @@ def layout(scenario: Scenario, scenario_path: Path, run: Path, mode: str, speedu
                      "--log", str(run / "companion" / f"{v.name}.csv")]
             if camera:
                 comp += ["--camera", "sim"]
+        if v.role == "relay":
+            shim += ["--position-error", str(RELAY_POSITION_ERROR_M),
+                     "--max-speed", str(scenario.relays.speed_mps)]
         procs.append(ProcSpec(f"{v.name}.sitl", "sitl", shim, str(logs / f"{v.name}.sitl.log")))
         procs.append(ProcSpec(f"{v.name}.companion", "companion", comp,
                               str(logs / f"{v.name}.companion.log")))

@@ -140,11 +140,24 @@ def test_plan_assembler_needs_both_halves_and_ignores_repeats():
     assert not trig.due(30.0, 2)
 
 
-def test_layout_has_every_vehicle_with_ids_of_the_scenario():
+def test_layout_has_every_vehicle_and_links_companions_only_to_the_world(tmp_path):
+    from sitl.fleet import layout
+
     s = tiny_scenario()
     vs = {v.name: v for v in vehicles(s)}
     assert set(vs) == {"a1", "a2", "r1", "r2", "fw1"}
     assert (vs["a1"].node_id, vs["r1"].node_id, vs["fw1"].node_id) == (1, 21, 101)
+    ports = {"world_udp": 1, "world_zenoh": 2, "station_zenoh": 3}
+    ports.update({f"{n}.{k}": 10 + i for i, n in enumerate(vs) for k in ("mavlink", "ranging")})
+    procs = layout(s, tmp_path / "s.toml", tmp_path, "lockstep", 1.0, ports)
+    assert len(procs) == 2 + 2 * len(vs)
+    for p in procs:
+        if p.kind != "companion":
+            continue
+        cfg = json.loads(p.argv[p.argv.index("--bus") + 1][len("zenoh:"):])
+        assert cfg["connect"]["endpoints"] == ["tcp/127.0.0.1:2"]
+        assert cfg["listen"]["endpoints"] == [] and not cfg["scouting"]["gossip"]["enabled"]
+        assert "--sim-radio" in p.argv and "--sim-time" in p.argv
 
 
 # -- the whole fleet ------------------------------------------------------------------------
