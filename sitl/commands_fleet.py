@@ -136,7 +136,8 @@ def _fleet_up(args: argparse.Namespace) -> int:
             ff.write(ff_path)
             if spec.kind == "world":
                 if not P.wait_port(ports["world_zenoh"], 60.0, lambda p=proc: p.poll() is None):
-                    raise RuntimeError(f"the world did not start; see {spec.log}")
+                    # ValueError: the CLI prints one line, the finally stops what started.
+                    raise ValueError(f"the world process did not start; see {spec.log}")
         print(f"fleet up: {len(specs)} processes ({len(vs)} vehicles), {args.mode}, "
               f"run folder {run} (started in {time.monotonic() - t0:.1f} s)", flush=True)
         _watch(run, ff, stop, quiet=args.quiet)
