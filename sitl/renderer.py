@@ -1,6 +1,7 @@
 """Nose-camera renderer (numpy + OpenCV, CPU only) with exact bounding-box annotations.
 
-A frame is drawn per pixel from the camera rays (:func:`companion.camera_model.pixel_rays`):
+A frame is drawn per pixel from the camera rays (those of :func:`companion.camera_model.pixel_rays`,
+rotated from a grid built once per camera); sky and sea pixels are shaded apart, in float32:
 
 * sky: a gradient from the horizon colour to ``sky_color`` with the sun's disc and halo, and
   clouds from a tileable noise texture projected on a cloud layer (``cloud_cover`` sets how much
@@ -29,7 +30,12 @@ import msgspec
 import numpy as np
 
 from albatross.config import ConfigError, check_range, load_toml
-from companion.camera_model import DEFAULT_CAMERA, CameraConfig, pixel_rays, world_to_pixel
+from companion.camera_model import (
+    DEFAULT_CAMERA,
+    CameraConfig,
+    rotation_camera_to_world,
+    world_to_pixel,
+)
 from sitl.vessels import TYPE_LETTERS, Vessel, vessel_faces
 
 __all__ = [
@@ -202,16 +208,61 @@ def _smoothstep(e0: float, e1: float, x: np.ndarray) -> np.ndarray:
     return t * t * (3 - 2 * t)
 
 
-def _sky(rz: np.ndarray, rays: np.ndarray, style: SceneStyle, sun: np.ndarray,
-         horizon: np.ndarray) -> np.ndarray:
-    """Sky radiance (linear-ish 0-255 RGB) for rays, shape rays.shape."""
-    zen = np.asarray(style.sky_color, np.float32)
-    t = np.clip(rz, 0.0, 1.0)[..., None] ** 0.45
-    sky = horizon + (zen - horizon) * t
-    cosang = np.clip(rays @ sun, -1.0, 1.0)[..., None]
-    sunc = np.asarray(style.sun_color, np.float32)
-    sky = sky + sunc * (0.25 * np.clip(cosang, 0, 1) ** 16 + 2.0 * (cosang > 0.9997))
-    return sky
+@lru_cache(maxsize=8)
+def _pixel_dirs(width: int, height: int, fx: float, cx: float, cy: float) -> np.ndarray:
+    """Unit directions through the pixel centres in the camera frame, (3, H·W) float64.
+
+    Rotated to the world they are :func:`pixel_rays` (a rotation keeps their length), so the grid
+    is built once per camera instead of once per frame."""
+    uu, vv = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
+    d = np.stack([((uu - cx) / fx).ravel(), ((vv - cy) / fx).ravel(), np.ones(uu.size)])
+    d /= np.linalg.norm(d, axis=0)
+    d.flags.writeable = False
+    return d
+
+
+def _sample_wrap(tex: np.ndarray, mx: np.ndarray, my: np.ndarray) -> np.ndarray:
+    """Bilinear samples of ``tex`` (wrapping) at the 1-D float32 coordinates ``mx``, ``my``.
+
+    ``cv2.remap`` wants 2-D maps under 32767 a side, so the points go in as rows of 1024."""
+    n = mx.size
+    cols = 1024
+    rows = max(1, -(-n // cols))
+    m = np.zeros((2, rows * cols), np.float32)
+    m[0, :n] = mx
+    m[1, :n] = my
+    out = cv2.remap(tex, m[0].reshape(rows, cols), m[1].reshape(rows, cols), cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_WRAP)
+    return out.ravel()[:n]
+
+
+def _sky_terms(x: np.ndarray, y: np.ndarray, z: np.ndarray,
+               sun: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-ray factors of the sky radiance for unit rays (x, y, z): the sky is
+    ``horizon + (zenith - horizon) · g + sun_color · s`` with (g, s) returned."""
+    g = np.power(np.clip(z, 0.0, 1.0), 0.45)
+    cosang = x * sun[0]
+    cosang += y * sun[1]
+    cosang += z * sun[2]
+    np.clip(cosang, -1.0, 1.0, out=cosang)
+    s = np.power(np.clip(cosang, 0.0, 1.0), 16)
+    s *= 0.25
+    np.add(s, 2.0, out=s, where=cosang > 0.9997)  # the sun's disc
+    return g, s
+
+
+def _mix(weights: list[np.ndarray], colors: list[np.ndarray], out: np.ndarray,
+         at: np.ndarray) -> None:
+    """Write Σ_k weights[k] (n,) × colors[k] (3,) into the planes ``out`` (3, H·W) at the n
+    flat pixel indices ``at`` (plain loops: BLAS threads stall on a busy CPU)."""
+    acc = np.empty_like(weights[0])
+    tmp = np.empty_like(acc)
+    for ch in range(3):
+        np.multiply(weights[0], colors[0][ch], out=acc)
+        for w, col in zip(weights[1:], colors[1:], strict=True):
+            np.multiply(w, col[ch], out=tmp)
+            acc += tmp
+        out[ch][at] = acc
 
 
 def render_frame(
@@ -243,102 +294,80 @@ def render_frame(
         Camera at the render resolution (default: the HD camera at half resolution, 640×360).
     time_s : float
         Scene time, moves the waves.
+
+    Notes
+    -----
+    Sky and sea pixels are shaded apart, each only where it is seen, in float32, and every
+    colour is a weighted sum of a few style colours. The generator is drawn from in a fixed
+    order and amount whatever is in view.
     """
     W, H = camera.width, camera.height
     pos = np.asarray(position_enu, float)
-    uu, vv = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
-    rays = pixel_rays(uu, vv, roll, pitch, yaw, camera).astype(np.float32)
-    rz = rays[..., 2]
+    rot = rotation_camera_to_world(roll, pitch, yaw, camera)
+    dirs = _pixel_dirs(W, H, camera.fx, camera.cx, camera.cy)
+    rays = np.empty(dirs.shape, np.float32)
+    for i in range(3):  # rot @ dirs, in float64
+        r = dirs[0] * rot[i, 0]
+        r += dirs[1] * rot[i, 1]
+        r += dirs[2] * rot[i, 2]
+        rays[i] = r
+    rx, ry, rz = rays
     sun = _sun_dir(style).astype(np.float32)
     zen = np.asarray(style.sky_color, np.float32)
     horizon = (np.asarray(style.horizon_color, np.float32) if style.horizon_color is not None
                else 0.55 * zen + 0.45 * np.float32(235.0))
+    # Colours in BGR (OpenCV order), as the weights of _mix multiply them.
+    hz_bgr = horizon[::-1]
+    dz_bgr = (zen - horizon)[::-1]
+    sunc_bgr = np.asarray(style.sun_color, np.float32)[::-1]
     tex = _noise_texture()
     ntex = tex.shape[0]
+    down = rz < -1e-4
+    sea_i = np.flatnonzero(down)
+    sky_i = np.flatnonzero(~down)
+    planes = np.empty((3, H * W), np.float32)  # B, G, R
 
     # --- sky and clouds -------------------------------------------------------------------
-    sky = _sky(rz, rays, style, sun, horizon)
-    up = rz > 0.0
+    sx, sy, sz = rx[sky_i], ry[sky_i], rz[sky_i]
+    g, s_sun = _sky_terms(sx, sy, sz, sun)
+    up = sz > 0.0
     if style.cloud_cover > 0.0 and up.any():
         hcl = 1500.0
         with np.errstate(divide="ignore", invalid="ignore"):
-            s = np.where(up, hcl / np.maximum(rz, 1e-3), 0.0)
+            s = np.where(up, hcl / np.maximum(sz, 1e-3), 0.0)
         off = rng.uniform(0, ntex, 2)
         scale = ntex / 3000.0
-        mx = ((rays[..., 0] * s + pos[0]) * scale + off[0]) % ntex
-        my = ((rays[..., 1] * s + pos[1]) * scale + off[1]) % ntex
-        n = cv2.remap(tex, mx.astype(np.float32), my.astype(np.float32), cv2.INTER_LINEAR,
-                      borderMode=cv2.BORDER_WRAP)
+        mx = ((sx * s + pos[0]) * scale + off[0]) % ntex
+        my = ((sy * s + pos[1]) * scale + off[1]) % ntex
+        n = _sample_wrap(tex, mx.astype(np.float32), my.astype(np.float32))
         thr = 1.0 - style.cloud_cover
         dens = _smoothstep(thr - 0.08, thr + 0.25, n)
-        dens *= _smoothstep(0.0, 0.08, rz)  # clouds thin out into the horizon haze
-        ccol = np.asarray(style.cloud_color, np.float32) * (0.75 + 0.25 * n[..., None])
-        sky = sky * (1 - dens[..., None]) + ccol * dens[..., None]
+        dens *= _smoothstep(0.0, 0.08, sz)  # clouds thin out into the horizon haze
+        clear = 1 - dens
+        _mix([clear, g * clear, s_sun * clear, (0.75 + 0.25 * n) * dens],
+             [hz_bgr, dz_bgr, sunc_bgr, np.asarray(style.cloud_color, np.float32)[::-1]],
+             planes, sky_i)
         cloud_shade = 1.0 - 0.5 * style.cloud_cover
     else:
+        _mix([np.ones_like(g), g, s_sun], [hz_bgr, dz_bgr, sunc_bgr], planes, sky_i)
         cloud_shade = 1.0
 
     # --- sea ------------------------------------------------------------------------------
-    down = rz < -1e-4
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(down, -pos[2] / np.minimum(rz, -1e-4), 1e6).astype(np.float32)
-    gx = pos[0] + rays[..., 0] * t
-    gy = pos[1] + rays[..., 1] * t
-    # Pixel footprint on the sea (m): distance × angular pixel size / grazing sine.
-    foot = t / camera.fx / np.maximum(-rz, 0.02)
-    nx = np.zeros_like(t)
-    ny = np.zeros_like(t)
+    # The wave draws come first, in the order and number they always had.
     wind = rng.uniform(0, 2 * math.pi)
-    amp = style.wave_amplitude
-    lam0 = style.wave_length_m
+    waves = []
     for i in range(6):
-        lam = lam0 * (0.45 + 0.9 * (i / 5.0) ** 1.2) * rng.uniform(0.85, 1.15)
-        k = 2 * math.pi / lam
-        ang = wind + rng.normal(0, 0.6)
-        kx, ky = k * math.cos(ang), k * math.sin(ang)
-        a = amp * (lam / lam0) * 0.5 * rng.uniform(0.6, 1.0)
+        lam_u = rng.uniform(0.85, 1.15)
+        ang_n = rng.normal(0, 0.6)
+        a_u = rng.uniform(0.6, 1.0)
         ph = rng.uniform(0, 2 * math.pi)
-        omega = math.sqrt(9.81 * k)
-        att = np.exp(-((k * foot) ** 2) * 0.5)  # footprint filtering against aliasing
-        c = np.cos(kx * gx + ky * gy - omega * time_s + ph) * (a * k) * att
-        nx -= kx / k * c
-        ny -= ky / k * c
-    nz = np.ones_like(t)
-    nrm = np.sqrt(nx * nx + ny * ny + 1.0)
-    nx, ny, nz = nx / nrm, ny / nrm, nz / nrm
-    # Reflect the view ray about the wave normal.
-    dn = rays[..., 0] * nx + rays[..., 1] * ny + rays[..., 2] * nz
-    refl = np.stack([rays[..., 0] - 2 * dn * nx, rays[..., 1] - 2 * dn * ny,
-                     np.abs(rays[..., 2] - 2 * dn * nz)], -1)
-    cos_i = np.clip(-dn, 0.0, 1.0)
-    fres = 0.02 + 0.98 * (1 - cos_i) ** 5
-    sky_r = _sky(refl[..., 2], refl, style, sun, horizon) * cloud_shade
-    sun_k = max(0.0, math.sin(math.radians(style.sun_elevation_deg)))
-    body = np.asarray(style.sea_color, np.float32) * (0.55 + 0.45 * sun_k + 0.25 * nz[..., None]
-                                                      - 0.25)
-    sea = body * (1 - fres[..., None]) + sky_r * fres[..., None]
-    # Sun glint: Blinn-Phong on the half vector between sun and reflected-view.
-    if style.glint > 0 and style.sun_elevation_deg > -2:
-        hx, hy, hz = sun[0] - rays[..., 0], sun[1] - rays[..., 1], sun[2] - rays[..., 2]
-        hn = np.sqrt(hx * hx + hy * hy + hz * hz)
-        spec = np.clip((hx * nx + hy * ny + hz * nz) / hn, 0, 1) ** 400
-        sea = sea + (style.glint * 900.0 * cloud_shade) * spec[..., None] * np.asarray(
-            style.sun_color, np.float32) / 255.0
-    # Whitecaps when the sea is rough.
-    if amp > 0.5:
-        off = rng.uniform(0, ntex, 2)
-        wm = cv2.remap(tex, ((gx / 6.0 + off[0]) % ntex).astype(np.float32),
-                       ((gy / 6.0 + off[1]) % ntex).astype(np.float32), cv2.INTER_LINEAR,
-                       borderMode=cv2.BORDER_WRAP)
-        foam = _smoothstep(0.93 - 0.05 * min(amp, 2.0), 1.0, wm) * np.exp(-foot / 0.5)
-        sea = sea * (1 - foam[..., None]) + 230.0 * foam[..., None]
-
-    img = np.where(down[..., None], sea, sky)
-    # Haze: extinction per km; the sky far from zenith is already horizon-coloured.
-    fog = 1.0 - np.exp(-style.haze * np.minimum(t, 20000.0) / 1000.0)
-    fog = np.where(down, fog, 0.0)[..., None]
-    img = img * (1 - fog) + horizon * fog
-    img = np.ascontiguousarray(img[..., ::-1])  # RGB -> BGR for OpenCV drawing
+        waves.append((i, lam_u, ang_n, a_u, ph))
+    amp = style.wave_amplitude
+    foam_off = rng.uniform(0, ntex, 2) if amp > 0.5 else None
+    if sea_i.size:
+        _shade_sea(rx[sea_i], ry[sea_i], rz[sea_i], pos, camera, style, sun, horizon, waves,
+                   wind, time_s, cloud_shade, foam_off, tex, planes, sea_i)
+    img = cv2.merge(list(planes)).reshape(H, W, 3)
 
     # --- vessels --------------------------------------------------------------------------
     annotations: list[Annotation] = []
@@ -365,9 +394,12 @@ def render_frame(
         if x1 < 0 or y1 < 0 or x0 > W or y0 > H:
             continue
         fogv = 1.0 - math.exp(-style.haze * rng_m / 1000.0)
-        hz_bgr = horizon[::-1]
         _draw_wake(img, v, pos, roll, pitch, yaw, camera, fogv, hz_bgr)
-        mask = np.zeros((H, W), np.uint8)
+        # The vessel's pixel mask only over its box (every face lies inside it; never empty).
+        bx0, by0 = max(math.floor(x0) - 2, 0), max(math.floor(y0) - 2, 0)
+        bx1, by1 = min(math.ceil(x1) + 3, W), min(math.ceil(y1) + 3, H)
+        mask = np.zeros((by1 - by0, bx1 - bx0), np.uint8)
+        moff = np.array([bx0 * 16, by0 * 16], np.int32)
         drawn = []
         for verts, col in faces:
             e1, e2 = verts[1] - verts[0], verts[2] - verts[0]
@@ -389,8 +421,8 @@ def render_frame(
         for _, uvf, c in drawn:
             pts = np.round(uvf * 16).astype(np.int32).reshape(-1, 1, 2)
             cv2.fillPoly(img, [pts], [float(x) for x in c], cv2.LINE_AA, shift=4)
-            cv2.fillPoly(mask, [pts], 1, cv2.LINE_8, shift=4)
-        ids[mask > 0] = idx
+            cv2.fillPoly(mask, [pts - moff], 1, cv2.LINE_8, shift=4)
+        ids[by0:by1, bx0:bx1][mask > 0] = idx
         area = int(mask.sum())
         boxes[idx] = (max(0.0, x0), max(0.0, y0), min(float(W), x1), min(float(H), y1), area)
     counts = np.bincount((ids[ids >= 0]).ravel(), minlength=len(vessels)) if boxes else []
@@ -403,14 +435,129 @@ def render_frame(
     annotations.sort(key=lambda a: a.index)
 
     # --- sensor ---------------------------------------------------------------------------
-    img = img * style.exposure
+    img *= np.float32(style.exposure)
     if style.blur_px > 0.05:
         img = cv2.GaussianBlur(img, (0, 0), style.blur_px)
     if style.noise_level > 0:
-        sig = style.noise_level * np.sqrt(np.clip(img, 1, 255) / 128.0)
-        img = img + rng.standard_normal(img.shape, dtype=np.float32) * sig
-    out = np.clip(img, 0, 255).astype(np.uint8)
-    return RenderResult(out, annotations)
+        sig = np.clip(img, 1, 255)
+        sig /= 128.0
+        np.sqrt(sig, out=sig)
+        sig *= style.noise_level
+        noise = rng.standard_normal(img.shape, dtype=np.float32)
+        noise *= sig
+        img += noise
+    np.clip(img, 0, 255, out=img)
+    return RenderResult(img.astype(np.uint8), annotations)
+
+
+def _shade_sea(rx: np.ndarray, ry: np.ndarray, rz: np.ndarray, pos: np.ndarray,
+               camera: CameraConfig, style: SceneStyle, sun: np.ndarray, horizon: np.ndarray,
+               waves: list[tuple[int, float, float, float, float]], wind: float, time_s: float,
+               cloud_shade: float, foam_off: np.ndarray | None, tex: np.ndarray,
+               planes: np.ndarray, at: np.ndarray) -> None:
+    """Shade the sea seen along the n downward rays (rx, ry, rz) into the BGR float32
+    ``planes`` (3, H·W) at the flat pixel indices ``at``."""
+    ntex = tex.shape[0]
+    t = np.divide(-float(pos[2]), rz, dtype=np.float64).astype(np.float32)  # range to the sea
+    dx = rx * t  # ground point relative to the camera
+    dy = ry * t
+    # Pixel footprint on the sea (m): distance × angular pixel size / grazing sine.
+    foot = t / camera.fx / np.maximum(-rz, 0.02)
+    nx = np.zeros_like(t)
+    ny = np.zeros_like(t)
+    amp = style.wave_amplitude
+    lam0 = style.wave_length_m
+    ph_arg = np.empty_like(t)
+    att = np.empty_like(t)
+    for i, lam_u, ang_n, a_u, ph in waves:
+        lam = lam0 * (0.45 + 0.9 * (i / 5.0) ** 1.2) * lam_u
+        k = 2 * math.pi / lam
+        ang = wind + ang_n
+        kx, ky = k * math.cos(ang), k * math.sin(ang)
+        a = amp * (lam / lam0) * 0.5 * a_u
+        omega = math.sqrt(9.81 * k)
+        # Footprint filtering against aliasing; below e^-50 a wave adds nothing visible, and
+        # the clamp keeps exp off its slow underflow path.
+        np.multiply(foot, k, out=att)
+        np.square(att, out=att)
+        att *= -0.5
+        np.maximum(att, -50.0, out=att)
+        np.exp(att, out=att)
+        # Phase: the constant part (camera position, time, phase) reduced in float64.
+        const = (kx * pos[0] + ky * pos[1] - omega * time_s + ph) % (2 * math.pi)
+        np.multiply(dx, kx, out=ph_arg)
+        ph_arg += dy * ky
+        ph_arg += const
+        c = np.cos(ph_arg, out=ph_arg)
+        c *= a * k
+        c *= att
+        nx -= (kx / k) * c
+        ny -= (ky / k) * c
+    nrm = np.sqrt(nx * nx + ny * ny + 1.0)
+    nx /= nrm
+    ny /= nrm
+    nz = 1.0 / nrm
+    # Reflect the view ray about the wave normal.
+    dn = rx * nx
+    dn += ry * ny
+    dn += rz * nz
+    dn2 = 2 * dn
+    ux = rx - dn2 * nx
+    uy = ry - dn2 * ny
+    uz = np.abs(rz - dn2 * nz)
+    cos_i = np.clip(-dn, 0.0, 1.0)
+    fres = np.power(1 - cos_i, 5)
+    fres *= 0.98
+    fres += 0.02
+    g, s_sun = _sky_terms(ux, uy, uz, sun)
+    sun_k = max(0.0, math.sin(math.radians(style.sun_elevation_deg)))
+    body = nz * 0.25
+    body += 0.55 + 0.45 * sun_k
+    body -= 0.25
+    body *= 1 - fres
+    fres *= cloud_shade  # from here on: the reflected sky's weight
+    sunw = s_sun * fres
+    # Sun glint: Blinn-Phong on the half vector between sun and reflected-view.
+    if style.glint > 0 and style.sun_elevation_deg > -2:
+        hx, hy, hz = sun[0] - rx, sun[1] - ry, sun[2] - rz
+        hn = np.sqrt(hx * hx + hy * hy + hz * hz)
+        q = hx * nx
+        q += hy * ny
+        q += hz * nz
+        q /= hn
+        # q**400 < 2e-39 for q <= 0.8: only the pixels above that are raised (the slow part).
+        lit = np.flatnonzero(q > 0.8)
+        if lit.size:
+            spec = np.power(np.minimum(q[lit], 1.0), 400)
+            sunw[lit] += (style.glint * 900.0 * cloud_shade / 255.0) * spec
+    weights = [body, fres, g * fres, sunw]
+    colors = [np.asarray(style.sea_color, np.float32)[::-1], horizon[::-1],
+              (np.asarray(style.sky_color, np.float32) - horizon)[::-1],
+              np.asarray(style.sun_color, np.float32)[::-1]]
+    # Whitecaps when the sea is rough.
+    if foam_off is not None:
+        ox = (pos[0] / 6.0 + foam_off[0]) % ntex
+        oy = (pos[1] / 6.0 + foam_off[1]) % ntex
+        wm = _sample_wrap(tex, (dx / 6.0 + ox) % ntex, (dy / 6.0 + oy) % ntex)
+        foam = _smoothstep(0.93 - 0.05 * min(amp, 2.0), 1.0, wm)
+        foam *= np.exp(np.maximum(foot / -0.5, -50.0))
+        keep = 1 - foam
+        for w in weights:
+            w *= keep
+        weights.append(foam * 230.0)
+        colors.append(np.ones(3, np.float32))
+    # Haze: extinction per km; the sky far from zenith is already horizon-coloured. (Clamping
+    # the exponent at -80 changes nothing: 1 - e^-80 is 1 in float32.)
+    if style.haze > 0:
+        fog = np.minimum(t, 20000.0)
+        fog *= -style.haze
+        fog /= 1000.0
+        np.maximum(fog, -80.0, out=fog)
+        np.exp(fog, out=fog)  # 1 - fog
+        for w in weights:
+            w *= fog
+        weights[1] += 1 - fog
+    _mix(weights, colors, planes, at)
 
 
 def _draw_wake(img: np.ndarray, v: Vessel, pos: np.ndarray, roll: float, pitch: float,

@@ -11,6 +11,7 @@ from sitl.renderer import (
     SceneStyle,
     heldout_styles,
     load_style,
+    perturb_style,
     render_frame,
     shipped_styles,
 )
@@ -127,3 +128,58 @@ def test_hidden_or_out_of_view_vessel_is_not_annotated():
     behind = Vessel("E", 0.0, -200.0, 0.0, 0.0, sample_appearance("E", rng))
     res = render_frame(POS, 0.0, 0.0, 0.0, [behind], style, rng)
     assert res.annotations == []
+
+
+# The look of the renderer, pinned: what four seeded frames (every kind of sky and sea the styles
+# have: clouds, whitecaps, glint, overcast, the held-out dusk; banked and level, 2-3 vessels each)
+# came out as when the shipped detector was trained. Per frame: mean and standard deviation of
+# each BGR channel, mean grey level of a 3 × 3 grid of image blocks, and the annotations. The
+# detector depends on the look, so a change that moves these has to be a deliberate one.
+PINNED = [
+    ("choppy", 120.0, 0.35, 0.03, 0.4, [("C", 0.1, 300.0), ("F", -0.35, 450.0)],
+     [134.98, 111.53, 80.31], [37.98, 37.54, 43.88],
+     [174.8, 155.1, 111.3, 134.6, 92.8, 80.0, 89.0, 74.6, 68.7],
+     [("C", 0, 416.394736, 178.628496, 432.259401, 188.125646),
+      ("F", 1, 213.601861, 195.30506, 226.310273, 207.758274)]),
+    ("morning_glint", 70.0, -0.2, 0.0, 1.4, [("A", 0.0, 180.0), ("E", 0.4, 380.0),
+                                             ("G", -0.2, 520.0)],
+     [137.46, 128.11, 118.58], [54.55, 65.72, 75.66],
+     [177.7, 178.9, 213.8, 145.6, 87.6, 114.3, 94.9, 64.5, 74.7],
+     [("A", 0, 280.565562, 182.262813, 294.583176, 189.404152),
+      ("E", 1, 478.868373, 138.275608, 491.382278, 146.151897),
+      ("G", 2, 193.170554, 49.301549, 235.347436, 64.427258)]),
+    ("overcast", 150.0, 0.0, -0.05, 3.5, [("B", -0.15, 260.0), ("D", 0.3, 600.0)],
+     [98.84, 99.39, 85.7], [27.09, 26.42, 31.4],
+     [130.9, 127.8, 131.0, 86.1, 82.3, 86.0, 70.2, 67.7, 69.9],
+     [("B", 0, 257.782384, 235.278319, 261.999633, 242.090687),
+      ("D", 1, 454.336762, 110.183192, 461.411322, 115.455697)]),
+    ("dusk", 95.0, -0.5, 0.05, 5.0, [("E", 0.2, 220.0), ("C", -0.3, 330.0)],
+     [61.39, 79.23, 93.84], [23.02, 34.91, 48.88],
+     [76.1, 118.1, 118.4, 47.0, 68.7, 119.0, 38.5, 43.4, 73.7],
+     [("E", 0, 292.35239, 236.994937, 303.448916, 253.332841),
+      ("C", 1, 106.473225, 86.342453, 124.344506, 96.420368)]),
+]
+
+
+@pytest.mark.parametrize("k", range(len(PINNED)), ids=[p[0] for p in PINNED])
+def test_seeded_frames_keep_their_look(k):
+    name, h, roll, pitch, yaw, placed, mean, std, grid, boxes = PINNED[k]
+    style = {s.name: s for s in shipped_styles() + heldout_styles()}[name]
+    rng = np.random.default_rng([31, k])
+    style = perturb_style(style, rng)
+    x, y = 100.0 * k, -50.0 * k
+    vessels = [Vessel(letter, x + d * math.sin(yaw + off), y + d * math.cos(yaw + off),
+                      float(rng.uniform(0, 2 * math.pi)), 2.0, sample_appearance(letter, rng))
+               for letter, off, d in placed]
+    res = render_frame(np.array([x, y, h]), roll, pitch, yaw, vessels, style, rng,
+                       time_s=10.0 * k)
+    img = res.image.astype(float)
+    assert np.allclose(img.mean((0, 1)), mean, atol=0.5)
+    assert np.allclose(img.std((0, 1)), std, atol=0.5)
+    grey = img.mean(-1)
+    H, W = grey.shape
+    blocks = grey[: H // 3 * 3, : W // 3 * 3].reshape(3, H // 3, 3, W // 3).mean((1, 3))
+    assert np.allclose(blocks.ravel(), grid, atol=1.0)
+    got = [(a.letter, a.index, a.x0, a.y0, a.x1, a.y1) for a in res.annotations]
+    assert [g[:2] for g in got] == [b[:2] for b in boxes]
+    assert np.allclose([g[2:] for g in got], [b[2:] for b in boxes], rtol=0, atol=1e-6)
