@@ -192,6 +192,11 @@ def _run_search(args: argparse.Namespace) -> int:
         while wall.now() < args.wall_timeout:
             bus.poll()
             st = latest[-1] if latest else None
+            if st is None and wall.now() > 30.0:
+                console.print("[red]no answer from the ground station in 30 s: is the fleet "
+                              f"up? (`albatross fleet status --run {args.run}`)")
+                result["message"] = "no ground station"
+                break
             mine = st is not None and st.request_id == req.request_id
             if not mine and wall.now() - t_req >= 1.0:
                 bus.publish(op.SEARCH_KEY, op.encode(req))

@@ -328,7 +328,7 @@ def _register_world(sub: argparse._SubParsersAction) -> None:
         "(--lockstep-port), moves the vessels, scans with the base radar, sends RF ranges at "
         "1 Hz to each companion's ranging port and routes every radio frame through the "
         "channel model. Normally started by `albatross fleet up`; reads RUN/fleet.json for "
-        "the vehicles' ranging ports.")
+        "the vehicles' ranging ports and start positions.")
     p.add_argument("--scenario", type=Path, required=True)
     p.add_argument("--run", type=Path, required=True)
     p.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
