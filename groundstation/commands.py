@@ -16,9 +16,9 @@ Plan a search offline on a scenario (no fleet needed) and report it.
 
 Strategies: parallel, creeping, spiral (non-informed coverage by all fixed-wings, one track
 each per half of the zone) or informed (simulated radar scan -> probabilistic map ->
-candidates -> MinMax mTSP per half with a square spiral at each candidate, using
-fleet.informed_fixed_wings fixed-wings). Every plan includes the two relay configurations and
-the repositioning trigger.
+candidates -> MinMax mTSP per half with one pass over each candidate, or a square spiral of
+--spiral-rings turns, using fleet.informed_fixed_wings fixed-wings). Every plan includes the
+two relay configurations and the repositioning trigger.
 
 Prints the summary, writes a PNG (zone, coast, radar map when informed, relays, routes; for
 informed also the radar map alone, beside it as NAME-radar.png) and,
@@ -49,6 +49,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "candidates, and when the target (moving, unless --static-vessels) is "
                         "first imaged by the "
                         "informed plan and by parallel lines with all fixed-wings")
+    p.add_argument("--spiral-rings", type=int, default=0, metavar="N",
+                   help="informed only: turns of the square spiral around each candidate "
+                        "(default 0: one pass straight over it)")
     p.add_argument("--static-vessels", action="store_true",
                    help="place the vessels with zero speed (a like-for-like check of the "
                         "patterns' geometric coverage against the radar plan)")
@@ -64,7 +67,7 @@ def _place(scenario, rng, static: bool):
     return [msgspec.structs.replace(v, speed=0.0) for v in vessels] if static else vessels
 
 
-def _radar_trials(scenario, n: int, seed0: int, static: bool = False) -> dict:
+def _radar_trials(scenario, n: int, seed0: int, static: bool = False, rings: int = 0) -> dict:
     """Seeded informed plans: candidate quality, and when the target is first imaged by the
     informed plan (2 fixed-wings) and by parallel lines (3 fixed-wings) on the same vessels."""
     from rich.progress import Progress
@@ -79,7 +82,8 @@ def _radar_trials(scenario, n: int, seed0: int, static: bool = False) -> dict:
         for k in range(n):
             rng = np.random.default_rng(seed0 + k)
             vessels = _place(scenario, rng, static)
-            plan = make_plan(scenario, "informed", rng=rng, vessels=vessels)
+            plan = make_plan(scenario, "informed", rng=rng, vessels=vessels,
+                             spiral_rings=rings)
             m = plan.informed["match"]
             all_found += m.all_found
             false.append(m.false_candidates)
@@ -115,15 +119,19 @@ def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario) if args.scenario else default_scenario()
     seed = scenario.seed if args.seed is None else args.seed
     rng = np.random.default_rng(seed)
+    if args.spiral_rings < 0:
+        raise ValueError("--spiral-rings must be 0 or more")
     plan = make_plan(scenario, args.strategy, rng=rng,
-                     vessels=_place(scenario, rng, args.static_vessels))
+                     vessels=_place(scenario, rng, args.static_vessels),
+                     spiral_rings=args.spiral_rings)
     m = plan.metrics
     d = m.as_dict()
     d["strategy"] = args.strategy
     d["seed"] = seed
     d["fixed_wings"] = len(plan.vehicles)
     if args.radar_trials and args.strategy == "informed":
-        d.update(_radar_trials(scenario, args.radar_trials, seed, args.static_vessels))
+        d.update(_radar_trials(scenario, args.radar_trials, seed, args.static_vessels,
+                               args.spiral_rings))
     png = None
     if not args.no_png:
         png = args.out or Path("runs") / f"plan-{args.strategy}.png"

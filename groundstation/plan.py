@@ -208,13 +208,15 @@ def _finish(s: Scenario, strategy: str, vehicles: list[VehiclePlan],
 
 
 def make_plan(scenario: Scenario, strategy: str, rng: np.random.Generator | None = None,
-              vessels: list[VesselPlacement] | None = None, spiral_rings: int = 1) -> Plan:
+              vessels: list[VesselPlacement] | None = None, spiral_rings: int = 0) -> Plan:
     """Build the plan of ``strategy`` for ``scenario``.
 
     ``rng`` and ``vessels`` matter only to ``informed``: the radar scans the vessels (placed
     from ``rng`` when not given) and the mTSP restarts draw from ``rng``; ``spiral_rings`` is
-    the number of turns of the square spiral flown at each candidate. For the patterns the
-    vessels only serve the report of when the target is first imaged.
+    the number of turns of the square spiral flown at each candidate (0, the default: one pass
+    straight over it, enough while the radar's candidates lie within half a footprint width
+    of the vessels, as they do in 98 % of the default scenario's seeds). For the patterns
+    the vessels only serve the report of when the target is first imaged.
     """
     if strategy not in STRATEGIES:
         raise ValueError(f"unknown strategy {strategy!r}; choose one of {STRATEGIES}")
@@ -306,7 +308,7 @@ def _best_visit(s: Scenario, pose: Pose, aim: np.ndarray, half_extent: float,
 
 
 def informed_vehicles(s: Scenario, rng: np.random.Generator,
-                      vessels: list[VesselPlacement], spiral_rings: int = 1,
+                      vessels: list[VesselPlacement], spiral_rings: int = 0,
                       link_dist: float | None = None
                       ) -> tuple[list[VehiclePlan], dict, dict]:
     """Radar map → candidates → clusters → MinMax mTSP per half → routes with spirals.
@@ -324,7 +326,7 @@ def informed_vehicles(s: Scenario, rng: np.random.Generator,
 
 
 def informed_from_scans(s: Scenario, rng: np.random.Generator, scans: list[RadarScan],
-                        t_map: float, spiral_rings: int = 1, link_dist: float | None = None,
+                        t_map: float, spiral_rings: int = 0, link_dist: float | None = None,
                         truth: list[VesselPlacement] | None = None
                         ) -> tuple[list[VehiclePlan], dict, dict]:
     """The informed routes from radar revolutions already received (the ground station's
@@ -393,7 +395,7 @@ def informed_from_scans(s: Scenario, rng: np.random.Generator, scans: list[Radar
 
 
 def plan_from_scans(scenario: Scenario, scans: list[RadarScan], t_map: float,
-                    rng: np.random.Generator | None = None, spiral_rings: int = 1) -> Plan:
+                    rng: np.random.Generator | None = None, spiral_rings: int = 0) -> Plan:
     """The informed plan from the radar revolutions the ground station has received."""
     rng = rng if rng is not None else np.random.default_rng(scenario.seed)
     if not scans:
