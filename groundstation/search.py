@@ -4,8 +4,11 @@ A single detection is not enough to stop a search: the detector confuses types n
 (C with B or D, the paper says; see ``docs/detector.md`` for ours) and a projection through a
 banked frame can land far off. :class:`TargetConfirmer` clusters the detections of the target
 type on the sea and confirms the target when one cluster holds ``min_hits`` detections taken at
-distinct frame times (so one frame cannot confirm itself), with a summed confidence of at least
-``min_score_sum``. The confirmed position is the confidence-weighted mean of the cluster.
+distinct frames (so one frame cannot confirm itself), with a summed confidence of at least
+``min_score_sum``, and the target's type is at least ``min_type_share`` of every detection,
+of any type, within the cluster radius: a vessel of another type that the detector calls the
+target now and then (an F seen as E three times out of seventeen) is not confirmed. The
+confirmed position is the confidence-weighted mean of the cluster.
 
 Pure logic: detections and times come in as arguments.
 """
@@ -63,16 +66,22 @@ class TargetConfirmer:
         Summed detector confidence needed in that cluster.
     max_age_s : float
         A cluster not hit for this long is forgotten (a moving false alarm).
+    min_type_share : float
+        Share of the target's type among all detections within ``radius_m`` of the cluster.
     """
 
     def __init__(self, target_letter: str = "E", radius_m: float = 50.0, min_hits: int = 3,
-                 min_score_sum: float = 1.2, max_age_s: float = 120.0) -> None:
+                 min_score_sum: float = 1.2, max_age_s: float = 120.0,
+                 min_type_share: float = 0.5) -> None:
         if target_letter not in CLASS_NAMES:
             raise ValueError(f"target type {target_letter!r} is not one of {CLASS_NAMES}")
         if min_hits < 1:
             raise ValueError("min_hits must be at least 1")
         if radius_m <= 0:
             raise ValueError("radius_m must be positive")
+        if not 0.0 <= min_type_share <= 1.0:
+            raise ValueError("min_type_share must be within [0, 1]")
+        self.min_type_share = min_type_share
         self.target = CLASS_NAMES.index(target_letter)
         self.radius = radius_m
         self.min_hits = min_hits
@@ -100,9 +109,20 @@ class TargetConfirmer:
         best.add(msg.x, msg.y, msg.confidence, msg.t, msg.sender)
         frames = {(h[1], round(h[0], 3)) for h in best.hits}
         score = sum(h[2] for h in best.hits)
-        if len(frames) >= self.min_hits and score >= self.min_score_sum:
+        if (len(frames) >= self.min_hits and score >= self.min_score_sum
+                and self.type_share(best.x, best.y) >= self.min_type_share):
             self.confirmed = Confirmation(
                 t=t, x=best.x, y=best.y, hits=len(best.hits),
                 senders=tuple(sorted({h[1] for h in best.hits})),
                 first_detection_t=min(h[0] for h in best.hits))
         return self.confirmed
+
+    def type_share(self, x: float, y: float) -> float:
+        """Share of the target's type among the recent detections within the radius of
+        (x, y) (those at most ``max_age_s`` older than the newest)."""
+        if not self.detections:
+            return 0.0
+        t_new = self.detections[-1].t
+        near = [m.vessel == self.target for m in self.detections
+                if t_new - m.t <= self.max_age_s and math.hypot(m.x - x, m.y - y) <= self.radius]
+        return sum(near) / len(near) if near else 0.0

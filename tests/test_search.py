@@ -42,6 +42,22 @@ def test_confirmer_needs_repeated_consistent_detections_of_the_target_type():
     assert c.add(det(9.0, 500, 500), 9.0) is got  # stays confirmed
 
 
+def test_confirmer_does_not_confirm_a_vessel_mostly_seen_as_another_type():
+    c = TargetConfirmer("E", min_hits=3, min_score_sum=1.2)
+    F = 5
+    for k in range(10):  # an F, called F ten times ...
+        c.add(det(float(k), 500, 500, vessel=F, conf=0.8), float(k))
+    for k in range(3):  # ... and E three times: not the target
+        assert c.add(det(10.0 + k, 505, 498, conf=0.6), 10.0 + k) is None
+    assert c.type_share(500, 500) == pytest.approx(3 / 13)
+    # the real E elsewhere, mostly seen as E (once as D)
+    c.add(det(20.0, -300, 900, vessel=3), 20.0)
+    for k in range(2):
+        assert c.add(det(21.0 + k, -302, 903), 21.0 + k) is None
+    got = c.add(det(23.0, -298, 899), 23.0)
+    assert got is not None and math.hypot(got.x + 300, got.y - 900) < 5
+
+
 def test_confirmer_weak_scores_do_not_confirm_and_bad_type_is_an_error():
     c = TargetConfirmer("E", min_hits=3, min_score_sum=1.2)
     for k in range(3):
