@@ -16,8 +16,9 @@ from pathlib import Path
 import numpy as np
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
-from companion.detector import CLASS_NAMES, FOOTPRINT_FILE, WEIGHTS_FILE, Detector
-from companion.detector_train import TrainConfig, evaluate, plot_confusion, train
+from companion.detector_config import CLASS_NAMES, FOOTPRINT_FILE, WEIGHTS_FILE, TrainConfig
+
+# PyTorch loads inside the commands: `albatross --help` must stay quick.
 
 __all__ = ["register", "run"]
 
@@ -110,6 +111,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
+    from companion.detector_train import train
     from sitl.dataset import write_yolo_dataset
     from sitl.renderer import shipped_styles
 
@@ -185,6 +187,8 @@ def _frames(n: int, seed: int, styles: list, cache: Path | None = None):
 def _eval(args: argparse.Namespace) -> int:
     import torch
 
+    from companion.detector import Detector
+    from companion.detector_train import evaluate, plot_confusion
     from sitl.renderer import load_style, shipped_styles
 
     torch.set_num_threads(args.threads)
@@ -241,6 +245,7 @@ def _finite(x):
 def _footprint(args: argparse.Namespace) -> int:
     import torch
 
+    from companion.detector import Detector
     from companion.detector_train import effective_footprint, plot_footprint, write_footprint
     from sitl.dataset import measure_pd
 

@@ -27,6 +27,15 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from companion.detector_config import (
+    CLASS_NAMES,
+    FOOTPRINT_FILE,
+    STRIDE,
+    WEIGHTS_FILE,
+    Footprint,
+    load_footprint,
+)
+
 __all__ = [
     "CLASS_NAMES",
     "STRIDE",
@@ -42,36 +51,6 @@ __all__ = [
     "pad_to_multiple",
     "to_tensor",
 ]
-
-CLASS_NAMES: tuple[str, ...] = ("A", "B", "C", "D", "E", "F", "G")
-STRIDE = 8
-WEIGHTS_FILE = Path(__file__).with_name("weights") / "detector.pt"
-FOOTPRINT_FILE = Path(__file__).with_name("weights") / "footprint.toml"
-
-
-class Footprint(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
-    """Measured effective camera+detector footprint (what search planners space lanes by).
-
-    A rectangle centred on the ground track, ``width_m`` across it and ``length_m`` along it,
-    starting ``near_m`` ahead of the aircraft, inside which the single-frame probability of
-    detecting the target is at least ``p_min``, measured at ``height_m`` in level flight.
-    """
-
-    width_m: float
-    length_m: float
-    near_m: float
-    p_min: float
-    height_m: float
-    mean_pd_inside: float = float("nan")
-    note: str = ""
-
-
-def load_footprint(path: str | Path = FOOTPRINT_FILE) -> Footprint:
-    """Read the footprint TOML written by ``albatross detector footprint``."""
-    from albatross.config import load_toml
-
-    return load_toml(path, Footprint)
-
 
 def _cbr(cin: int, cout: int, stride: int = 1, k: int = 3) -> nn.Sequential:
     return nn.Sequential(nn.Conv2d(cin, cout, k, stride, k // 2, bias=False),

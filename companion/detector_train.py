@@ -29,6 +29,7 @@ import torch
 import torch.nn.functional as F
 
 from companion.detector import CLASS_NAMES, STRIDE, Box, Footprint, VesselNet, _iou
+from companion.detector_config import TrainConfig
 
 __all__ = [
     "TrainConfig",
@@ -48,25 +49,6 @@ __all__ = [
 ]
 
 NC = len(CLASS_NAMES)
-
-
-class TrainConfig(msgspec.Struct, forbid_unknown_fields=True):
-    """Hyper-parameters of a training run (the shipped weights used the defaults)."""
-
-    iters: int = 2500
-    #: Stop after this many iterations of the ``iters``-long schedule (None: run it all). The
-    #: shipped weights stopped at 2000 of 2500 (lr then at 10 % of peak) for lack of CPU.
-    stop_after: int | None = 2000
-    batch: int = 12
-    crop_w: int = 256
-    crop_h: int = 192
-    lr: float = 2e-3
-    weight_decay: float = 1e-4
-    warmup: int = 200
-    ema: float = 0.998
-    p_object_crop: float = 0.75
-    seed: int = 0
-    threads: int = 2
 
 
 def load_yolo_split(root: str | Path, split: str) -> list[tuple[Path, np.ndarray]]:

@@ -19,7 +19,7 @@ import math
 from dataclasses import dataclass, field
 
 from companion import wire
-from companion.detector import CLASS_NAMES
+from companion.detector_config import CLASS_NAMES
 
 __all__ = ["Confirmation", "TargetConfirmer"]
 

@@ -268,7 +268,7 @@ def run_coverage(scenario: Scenario, pattern: str, seed: int = 0,
 def measured_footprint(scenario: Scenario) -> Scenario:
     """The scenario with the camera footprint our camera + detector achieve (measured by
     ``albatross detector footprint``) instead of the paper's."""
-    from companion.detector import load_footprint
+    from companion.detector_config import load_footprint
 
     fp = load_footprint()
     cam = msgspec.structs.replace(scenario.camera, footprint_width=fp.width_m,

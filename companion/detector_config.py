@@ -1,0 +1,61 @@
+"""What the detector's users need without PyTorch: class names, file locations, the measured
+footprint and the training hyper-parameters (the ground station, the planners and the
+command line import this; :mod:`companion.detector` holds the network)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import msgspec
+
+__all__ = ["CLASS_NAMES", "STRIDE", "WEIGHTS_FILE", "FOOTPRINT_FILE", "Footprint",
+           "load_footprint", "TrainConfig"]
+
+CLASS_NAMES: tuple[str, ...] = ("A", "B", "C", "D", "E", "F", "G")
+STRIDE = 8
+WEIGHTS_FILE = Path(__file__).with_name("weights") / "detector.pt"
+FOOTPRINT_FILE = Path(__file__).with_name("weights") / "footprint.toml"
+
+
+class Footprint(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    """Measured effective camera+detector footprint (what search planners space lanes by).
+
+    A rectangle centred on the ground track, ``width_m`` across it and ``length_m`` along it,
+    starting ``near_m`` ahead of the aircraft, inside which the single-frame probability of
+    detecting the target is at least ``p_min``, measured at ``height_m`` in level flight.
+    """
+
+    width_m: float
+    length_m: float
+    near_m: float
+    p_min: float
+    height_m: float
+    mean_pd_inside: float = float("nan")
+    note: str = ""
+
+
+def load_footprint(path: str | Path = FOOTPRINT_FILE) -> Footprint:
+    """Read the footprint TOML written by ``albatross detector footprint``."""
+    from albatross.config import load_toml
+
+    return load_toml(path, Footprint)
+
+
+
+class TrainConfig(msgspec.Struct, forbid_unknown_fields=True):
+    """Hyper-parameters of a training run (the shipped weights used the defaults)."""
+
+    iters: int = 2500
+    #: Stop after this many iterations of the ``iters``-long schedule (None: run it all). The
+    #: shipped weights stopped at 2000 of 2500 (lr then at 10 % of peak) for lack of CPU.
+    stop_after: int | None = 2000
+    batch: int = 12
+    crop_w: int = 256
+    crop_h: int = 192
+    lr: float = 2e-3
+    weight_decay: float = 1e-4
+    warmup: int = 200
+    ema: float = 0.998
+    p_object_crop: float = 0.75
+    seed: int = 0
+    threads: int = 2
