@@ -5,7 +5,7 @@ A single detection is not enough to stop a search: the detector confuses types n
 banked frame can land far off. :class:`TargetConfirmer` clusters the detections of the target
 type on the sea and confirms the target when one cluster holds ``min_hits`` detections taken at
 distinct frames (so one frame cannot confirm itself), with a summed confidence of at least
-``min_score_sum``, and the target's type is at least ``min_type_share`` of every detection,
+``min_score_sum``, and the target's type is at least ``min_type_share`` (60 %) of every detection,
 of any type, within the cluster radius: a vessel of another type that the detector calls the
 target now and then (an F seen as E three times out of seventeen) is not confirmed. The
 confirmed position is the confidence-weighted mean of the cluster.
@@ -72,7 +72,7 @@ class TargetConfirmer:
 
     def __init__(self, target_letter: str = "E", radius_m: float = 50.0, min_hits: int = 3,
                  min_score_sum: float = 1.2, max_age_s: float = 120.0,
-                 min_type_share: float = 0.5) -> None:
+                 min_type_share: float = 0.6) -> None:
         if target_letter not in CLASS_NAMES:
             raise ValueError(f"target type {target_letter!r} is not one of {CLASS_NAMES}")
         if min_hits < 1:

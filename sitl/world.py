@@ -272,7 +272,7 @@ class MeshWorld:
 
     def add_camera(self, agent: Agent, style: Any, rate_hz: float = 1.0,
                    skip_empty: bool = True, min_score: float = 0.3,
-                   max_range_m: float = 500.0) -> Any:
+                   max_range_m: float = 400.0) -> Any:
         """Give a fixed-wing its nose camera and vision pipeline; returns the pipeline.
 
         Detections beyond ``max_range_m`` are not reported; with ``skip_empty`` frames
