@@ -315,11 +315,6 @@ class SearchResult:
         return asdict(self)
 
 
-def _flown(a: Agent) -> float:
-    tr = np.asarray([(x, y) for _, x, y, _, _ in a.track])
-    return float(np.linalg.norm(np.diff(tr, axis=0), axis=1).sum()) if len(tr) > 1 else 0.0
-
-
 def run_search(scenario: Scenario, strategy: str, seed: int = 0,
                vehicle: VehicleConfig | None = None, style: object | None = None,
                camera_rate_hz: float = 1.0, footprint: str = "paper",
@@ -415,6 +410,6 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
         detections=len(confirmer.detections), target_detections=n_target,
         frames_rendered=sum(cm.rendered for cm in cams),
         frames_skipped=sum(cm.skipped for cm in cams),
-        distance_flown_m=sum(_flown(a) for a in world.fixed_wings),
+        distance_flown_m=sum(a.distance_flown_m() for a in world.fixed_wings),
         **flight.link_metrics(), swept_pct=100 * cov.fraction, reposition_s=sup.issued_at,
         sim_time_s=world.clock.now(), wall_time_s=wall)

@@ -80,11 +80,9 @@ def write_search_report(out: Path, world: MeshWorld, plan: Plan, confirmer: Targ
 
     per_fw = {}
     for a in world.fixed_wings:
-        tr = np.asarray([(x, y) for _, x, y, _, _ in a.track])
         m = world.metrics(a)
         per_fw[a.name] = {
-            "distance_flown_m": float(np.linalg.norm(np.diff(tr, axis=0), axis=1).sum())
-            if len(tr) > 1 else 0.0,
+            "distance_flown_m": a.distance_flown_m(),
             "in_range_pct": m.in_range_pct, "delivered_pct": m.delivered_pct,
             "gt5_relays_pct": m.gt5_relays_pct, "loc_rmse_m": m.loc_rmse_m,
             "loc_max_m": m.loc_max_m,
@@ -125,8 +123,7 @@ def summary_lines(result: Any, world: MeshWorld) -> list[str]:
     else:
         lines.append(f"target not found in {r.sim_time_s:.0f} s")
     for a in world.fixed_wings:
-        tr = np.asarray([(x, y) for _, x, y, _, _ in a.track])
-        d = float(np.linalg.norm(np.diff(tr, axis=0), axis=1).sum()) if len(tr) > 1 else 0.0
+        d = a.distance_flown_m()
         m = world.metrics(a)
         lines.append(f"{a.name}: flew {d / 1000:.2f} km, in range {m.in_range_pct:.0f} %, "
                      f"states delivered {m.delivered_pct:.0f} %, >5 relays "

@@ -68,6 +68,11 @@ class Agent:
     track: list[tuple[float, float, float, float, float]] = field(default_factory=list)
     #: per second: (t, truth x, truth y, estimate x, estimate y)
 
+    def distance_flown_m(self) -> float:
+        """Length of the truth track sampled once a second."""
+        tr = np.asarray([(x, y) for _, x, y, _, _ in self.track])
+        return float(np.linalg.norm(np.diff(tr, axis=0), axis=1).sum()) if len(tr) > 1 else 0.0
+
 
 @dataclass(frozen=True)
 class FixedWingMetrics:
