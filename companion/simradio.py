@@ -16,7 +16,7 @@ log line and is dropped. This module imports nothing from ``sitl/``.
 from __future__ import annotations
 
 import logging
-from typing import Annotated
+from typing import Annotated, Any
 
 import msgspec
 
@@ -87,28 +87,25 @@ def _check(frame: TxFrame | RxFrame) -> None:
         raise RadioFrameError(f"bad key {frame.key!r}")
 
 
-def decode_tx(data: bytes) -> TxFrame:
-    """Decode and validate a :class:`TxFrame`; :class:`RadioFrameError` if bad."""
+def _decode(data: bytes, decoder: msgspec.msgpack.Decoder) -> Any:
     if len(data) > MAX_PAYLOAD + 512:
         raise RadioFrameError(f"frame of {len(data)} bytes is too long")
     try:
-        frame = _DEC_TX.decode(data)
+        frame = decoder.decode(data)
     except (msgspec.DecodeError, msgspec.ValidationError) as exc:
         raise RadioFrameError(str(exc)) from None
     _check(frame)
     return frame
+
+
+def decode_tx(data: bytes) -> TxFrame:
+    """Decode and validate a :class:`TxFrame`; :class:`RadioFrameError` if bad."""
+    return _decode(data, _DEC_TX)
 
 
 def decode_rx(data: bytes) -> RxFrame:
     """Decode and validate an :class:`RxFrame`; :class:`RadioFrameError` if bad."""
-    if len(data) > MAX_PAYLOAD + 512:
-        raise RadioFrameError(f"frame of {len(data)} bytes is too long")
-    try:
-        frame = _DEC_RX.decode(data)
-    except (msgspec.DecodeError, msgspec.ValidationError) as exc:
-        raise RadioFrameError(str(exc)) from None
-    _check(frame)
-    return frame
+    return _decode(data, _DEC_RX)
 
 
 class SimRadioBus(Bus):

@@ -45,6 +45,15 @@ def fillet_polyline(waypoints: np.ndarray, radius: float, step: float = 5.0) -> 
     return np.vstack(out)
 
 
+def _save(fig: plt.Figure, path: str | Path) -> Path:
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def plot_plan(plan: Plan, path: str | Path, title: str | None = None,
               overlay: Callable[[Axes], None] | None = None) -> Path:
     """Draw ``plan`` and write it to ``path`` (PNG); returns the path.
@@ -121,12 +130,7 @@ def plot_plan(plan: Plan, path: str | Path, title: str | None = None,
                 z.x_max + pad)
     ax.set_ylim(min(z.y_min, rw.y) - pad, z.y_max + pad)
     ax.legend(loc="upper left", fontsize=7, framealpha=0.85)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_radar_map(rmap, path: str | Path, coast: np.ndarray | None = None,
@@ -155,9 +159,4 @@ def plot_radar_map(rmap, path: str | Path, coast: np.ndarray | None = None,
     ax.set_xlabel("x east [m]")
     ax.set_ylabel("y north [m]")
     ax.set_title(title or f"radar map after {rmap.n_updates} revolutions")
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
