@@ -279,7 +279,7 @@ def smacof(
         P = np.where(T[:, None] > 0, P, 0.0)
     Minv = _system_inverse(W, T)
     WD = W * D
-    eye = np.eye(n)
+    zeros = np.zeros((n, n))
     # In 2-D a configuration is a complex vector: one abs() gives all distances.
     cplx = dim == 2
     if cplx:
@@ -311,7 +311,8 @@ def smacof(
                 converged = True
                 break
             f_old = f
-        ratio = WD / (dist + eye)
+        # Guttman transform: b_ij = w_ij d_ij / ‖x_i − x_j‖, 0 where two points coincide
+        ratio = np.divide(WD, dist, out=zeros.copy(), where=dist > 0)
         bx = (ratio * dz).sum(axis=1) if cplx else np.einsum("ij,ijk->ik", ratio, dz)
         g = Minv @ (bx + tp)
         if xtol > 0:

@@ -311,3 +311,18 @@ def test_anchor_tiers_from_the_range_graph():
     assert all(tiers[k] == 1 for k in range(4))
     assert tiers[4] == 2 and tiers[13] == 3
     assert not any(k in tiers for k in range(14, 17))  # fixed-wings are never anchors
+
+
+def test_smacof_separates_coincident_starting_points():
+    """Two agents warm-started at the same point (fixed-wings on one runway) get a finite
+    solution: the Guttman transform's 0/0 is 0, not NaN."""
+    from companion.localization import smacof
+
+    truth = np.array([[0.0, 0.0], [100.0, 0.0], [0.0, 100.0], [60.0, 40.0], [30.0, 70.0]])
+    D = np.hypot(*(truth[:, None] - truth[None]).transpose(2, 0, 1))
+    X0 = truth.copy()
+    X0[3] = X0[4] = (40.0, 40.0)
+    with np.errstate(invalid="raise", divide="raise"):
+        res = smacof(D, np.ones_like(D) - np.eye(5), X0, max_iter=300)
+    assert np.all(np.isfinite(res.X))
+    assert res.stress < 1.0
