@@ -50,7 +50,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "fixed-wing's own estimate and confirmed at the ground station. Time to detect "
         "runs from the start of the search to the confirmation. Reports per method the "
         "found share, median and IQR, and the ratio of medians with a paired bootstrap "
-        "95 %% CI. Each mission is appended to search.csv as it ends; a rerun with the "
+        "95 % CI. Each mission is appended to search.csv as it ends; a rerun with the "
         "same --out skips what is there. Writes search.md and search.png.",
     )
     q.add_argument("--runs", type=int, default=100, help="vessel layouts (default 100)")
