@@ -9,7 +9,8 @@ role:
 * relays forward what they hear (:class:`companion.mesh.MeshRouter`) and, hovering
   where they were sent, announce that position with the anchor tier the range graph
   gives them (Tier 2/3, :func:`companion.localization.anchor_tiers`) and that tier's
-  larger uncertainty;
+  larger uncertainty; in transit between configurations, a relay announces the
+  straight-line prediction of its move as a Tier 3 reference of ``TRANSIT_STD_M``;
 * fixed-wings localize themselves by SMACOF on every range that reached them and hand
   the result to their Kalman filter: a :class:`MeshAgent` is a
   :class:`companion.fixes.FixSource`.
@@ -44,6 +45,8 @@ log = logging.getLogger(__name__)
 
 #: ``wire.Detection.vessel`` is the index of the type's letter here.
 VESSEL_LETTERS = "ABCDEFG"
+#: standard deviation [m] of a moving relay's announced (predicted) position
+TRANSIT_STD_M = 10.0
 
 
 @dataclass(frozen=True)
@@ -204,7 +207,13 @@ class MeshAgent:
         if self.role == wire.Role.ANCHOR:
             self._announce(t, me.x, me.y, me.z, np.eye(2) * TIER_STD_M[1] ** 2, tier=1)
         elif self.role == wire.Role.RELAY:
-            if not self.in_transit:  # a moving relay is no reference
+            if self.in_transit:
+                # Its position is a straight-line prediction: a Tier 3 reference with
+                # TRANSIT_STD_M (the fixed-wings' fixes would otherwise lose every relay
+                # of the configuration being left until the next one is in place).
+                std = max(TRANSIT_STD_M, me.pos_std)
+                self._announce(t, me.x, me.y, me.z, np.eye(2) * std**2, tier=3)
+            else:
                 self._announce_relay(t, me)
         else:
             self._localize(t, me)

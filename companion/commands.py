@@ -116,15 +116,6 @@ class _FollowClock(Clock):
         return None
 
 
-def _loiter_mission(x: float, y: float, alt: float, speed: float, radius: float):
-    """A closed square around a point: where a fixed-wing waits once its plan is flown."""
-    from companion.flight import Mission
-
-    a = 2.5 * radius
-    pts = [(x - a, y - a, alt), (x - a, y + a, alt), (x + a, y + a, alt), (x + a, y - a, alt)]
-    return Mission.from_points(pts, closed=True, laps=10**6, speed=speed)
-
-
 def _vision(args: argparse.Namespace, mesh, holder: dict):
     """The fixed-wing's camera, detector and vision pipeline; detections go on the mesh."""
     from companion.camera import VideoCaptureSource
@@ -174,6 +165,7 @@ def run(args: argparse.Namespace) -> int:
         FixedWingCompanion,
         HoverCompanion,
         StepRecord,
+        hold_mission,
         load_mission,
         rectangle_mission,
     )
@@ -230,7 +222,7 @@ def run(args: argparse.Namespace) -> int:
         def own() -> OwnState:
             if role != "fixedwing":
                 assert position is not None
-                xyz = hover["c"].target if "c" in hover else position
+                xyz = hover["c"].believed(hover["c"].t) if "c" in hover else position
                 return OwnState(*xyz, pos_std=0.0, mode=wire.Mode.LOITER)
             c = holder["c"]
             (x, y), (vx, vy) = c.kf.position, c.kf.velocity
@@ -241,10 +233,7 @@ def run(args: argparse.Namespace) -> int:
             return OwnState(x, y, c.alt.h or 0.0, vx, vy, pos_std=std, mode=mode)
 
         def reposition(x: float, y: float, z: float) -> float:
-            c = hover["c"]
-            d = math.dist(c.target, (x, y, z))
-            c.target = (x, y, z)
-            return d / scenario.relays.speed_mps + 5.0
+            return hover["c"].move_to((x, y, z))
 
         roles = {"fixedwing": wire.Role.FIXED_WING, "relay": wire.Role.RELAY,
                  "anchor": wire.Role.ANCHOR}
@@ -276,7 +265,8 @@ def run(args: argparse.Namespace) -> int:
             mesh.node.on(wire.Plan, on_plan)
     else:
         assert position is not None
-        comp = HoverCompanion(link, position, mesh.tick if mesh is not None else None)
+        comp = HoverCompanion(link, position, mesh.tick if mesh is not None else None,
+                              speed_mps=scenario.relays.speed_mps)
         hover["c"] = comp
     follow.source = comp
     print(f"companion: {role} {args.vehicle or ''} (mesh id {node_id}) on {args.mavlink}"
@@ -319,8 +309,7 @@ def run(args: argparse.Namespace) -> int:
                     and getattr(comp, "finished", False)):
                 wx, wy, wz = comp.mission.waypoints[-1]
                 fw = scenario.fixed_wing
-                comp.set_mission(_loiter_mission(wx, wy, wz, fw.speed_mps,
-                                                   fw.min_turn_radius))
+                comp.set_mission(hold_mission(wx, wy, wz, fw.speed_mps, fw.min_turn_radius))
                 plan_done[0] = True
                 print(f"companion: plan {plans.current} done at t={comp.t:.1f} s, loitering",
                       flush=True)

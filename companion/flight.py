@@ -34,7 +34,8 @@ from companion.vehicle import VehicleConfig
 if TYPE_CHECKING:
     from companion.vision import VisionPipeline
 
-__all__ = ["Mission", "MissionFile", "load_mission", "rectangle_mission", "StepRecord",
+__all__ = ["Mission", "MissionFile", "load_mission", "rectangle_mission", "hold_mission",
+           "StepRecord",
            "FixedWingCompanion", "HoverCompanion"]
 
 
@@ -197,16 +198,49 @@ class FixedWingCompanion:
 class HoverCompanion:
     """Relay/anchor companion: streams its position set-point every autopilot step.
 
-    ``on_step(t)`` runs the role's other duties (the mesh agent) once per step.
+    ``on_step(t)`` runs the role's other duties (the mesh agent) once per step. A move
+    (:meth:`move_to`) is flown straight at ``speed_mps`` after accelerating at
+    ``accel_mps2``; :meth:`believed` is where the vehicle then thinks it is (there is no
+    position fix of its own: it hovers where it was sent, and in transit follows that
+    straight-line profile).
     """
 
     def __init__(self, link: AutopilotLink, target: tuple[float, float, float],
-                 on_step: Callable[[float], None] | None = None) -> None:
+                 on_step: Callable[[float], None] | None = None, speed_mps: float = 10.0,
+                 accel_mps2: float = 3.0) -> None:
+        if speed_mps <= 0 or accel_mps2 <= 0:
+            raise ValueError("a hover vehicle's speed and acceleration must be positive")
         self.link = link
         self.target = target
         self.on_step = on_step
+        self.speed = speed_mps
+        self.accel = accel_mps2
         self.t = 0.0
         self.steps = 0
+        self._from = target
+        self._t0 = 0.0
+
+    def move_to(self, xyz: tuple[float, float, float]) -> float:
+        """Head for ``xyz`` from where it believes it is now; returns the transit time [s]:
+        cruise, plus 5 s to accelerate and settle."""
+        self._from = self.believed(self.t)
+        self._t0 = self.t
+        self.target = (float(xyz[0]), float(xyz[1]), float(xyz[2]))
+        return math.dist(self._from, self.target) / self.speed + 5.0
+
+    def believed(self, t: float) -> tuple[float, float, float]:
+        """The position it believes it has at ``t``: along the straight line of the last
+        move, at the distance of a rest-to-cruise profile, the target once reached."""
+        d = math.dist(self._from, self.target)
+        dt = max(t - self._t0, 0.0)
+        t_acc = self.speed / self.accel
+        run = (0.5 * self.accel * dt * dt if dt < t_acc
+               else self.speed * dt - 0.5 * self.speed * t_acc)
+        if d < 1e-9 or run >= d:
+            return self.target
+        f = run / d
+        a, b = self._from, self.target
+        return (a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1]), a[2] + f * (b[2] - a[2]))
 
     def process(self, msgs: Sequence[Any]) -> None:
         for m in msgs:
@@ -227,6 +261,13 @@ class MissionFile(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     speed: float = 25.0
     closed: bool = False
     laps: int = 1
+
+
+def hold_mission(x: float, y: float, alt: float, speed: float, radius: float) -> Mission:
+    """A closed square around a point: where a fixed-wing waits once its plan is flown."""
+    a = 2.5 * radius
+    pts = [(x - a, y - a, alt), (x - a, y + a, alt), (x + a, y + a, alt), (x + a, y - a, alt)]
+    return Mission.from_points(pts, closed=True, laps=10**6, speed=speed)
 
 
 def load_mission(path: str | Path) -> Mission:

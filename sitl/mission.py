@@ -30,7 +30,7 @@ import numpy as np
 from albatross.nodes import node_ids
 from albatross.scenario import Scenario, VesselPlacement, place_vessels
 from companion import wire
-from companion.flight import Mission
+from companion.flight import Mission, hold_mission
 from companion.vehicle import VehicleConfig, load_vehicle_config
 from groundstation.plan import PATTERNS, Plan, make_plan
 from groundstation.search import Confirmation, TargetConfirmer
@@ -163,7 +163,8 @@ class _PlanFlight:
 
     Call :meth:`on_step` every world step; it samples the truth (coverage, finish times)
     twice a second and sends each fixed-wing's "half 0 almost done" request (again every
-    5 s until the relays are ordered: the radio may drop it).
+    5 s until the relays are ordered: the radio may drop it). A fixed-wing done with its
+    plan then holds over its last waypoint (as the companion process does).
     """
 
     def __init__(self, world: MeshWorld, plan: Plan, triggers: dict[int, int],
@@ -211,6 +212,10 @@ class _PlanFlight:
                 self._request(a, t)
             if c.finished and a.node_id not in self.done_at:
                 self.done_at[a.node_id] = t
+                # As the companion process does: hold over the plan's last waypoint.
+                wx, wy, wz = c.mission.waypoints[-1]
+                fw = self.plan.scenario.fixed_wing
+                c.set_mission(hold_mission(wx, wy, wz, fw.speed_mps, fw.min_turn_radius))
         return True
 
     def link_metrics(self) -> dict[str, float]:

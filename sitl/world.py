@@ -188,19 +188,16 @@ class MeshWorld:
 
         def own() -> OwnState:
             # A hovering agent believes it is where it was sent (its estimate frame).
-            x, y, z = holder["c"].target
-            return OwnState(float(x), float(y), float(z), pos_std=0.0, mode=wire.Mode.LOITER)
+            c = holder["c"]
+            x, y, z = c.believed(c.t)
+            return OwnState(x, y, z, pos_std=0.0, mode=wire.Mode.LOITER)
 
         def reposition(x: float, y: float, z: float) -> float:
-            c = holder["c"]
-            d = math.dist(c.target, (x, y, z))
-            c.target = (x, y, z)
-            # Kinematic transit at cruise speed, with time to accelerate and settle.
-            return d / speed_mps + 5.0
+            return holder["c"].move_to((x, y, z))
 
         agent_mesh = MeshAgent(mesh_node, role, self.ranging.source(node_id), own, self.tier1,
                                self.relay_ids, on_reposition=reposition)
-        comp = HoverCompanion(link, xyz, agent_mesh.tick)
+        comp = HoverCompanion(link, xyz, agent_mesh.tick, speed_mps=speed_mps)
         holder["c"] = comp
         member.companion = comp
         agent = Agent(node_id, name, role, member, agent_mesh, comp)

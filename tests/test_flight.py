@@ -73,3 +73,19 @@ def test_throttle_calibration_recovers_shipped_curve(vehicle):
     shipped = vehicle.speed_curve()
     for p in (0.6, 0.8):
         assert curve.speed(p) == pytest.approx(shipped.speed(p), abs=0.5)
+
+
+def test_hover_companion_believes_a_rest_to_cruise_straight_transit():
+    from companion.flight import HoverCompanion
+
+    c = HoverCompanion(None, (0.0, 0.0, 40.0), speed_mps=10.0, accel_mps2=2.0)
+    assert c.believed(5.0) == (0.0, 0.0, 40.0)
+    c.t = 10.0
+    assert c.move_to((0.0, 1000.0, 40.0)) == pytest.approx(105.0)
+    assert c.believed(10.0) == (0.0, 0.0, 40.0)
+    assert c.believed(12.0)[1] == pytest.approx(4.0)  # ½ a t² while accelerating
+    assert c.believed(20.0)[1] == pytest.approx(100.0 - 25.0)  # then cruise, 25 m behind
+    assert c.believed(200.0) == (0.0, 1000.0, 40.0)
+    c.t = 20.0  # a new order mid-way starts from where it believes it is
+    c.move_to((0.0, 0.0, 40.0))
+    assert c.believed(20.0)[1] == pytest.approx(75.0)

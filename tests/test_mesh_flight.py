@@ -91,3 +91,36 @@ def test_world_log_reports_link_statistics(clean_flight, tmp_path):
     assert m["delivered_pct"] <= m["in_range_pct"] + 1e-9
     assert (tmp_path / "world.json").stat().st_size > 100
     assert rep["radio"]["fw101"]["sent"] > 0
+
+
+def test_moving_relay_announces_its_predicted_position_as_a_tier3_reference():
+    """A relay ordered to move keeps announcing where its straight-line transit puts it
+    (Tier 3, TRANSIT_STD_M); the simulated quadrotor is within that of it all the way."""
+    from companion import wire
+    from companion.agent import TRANSIT_STD_M
+
+    w = MeshWorld(seed=3)
+    for i, (x, y) in enumerate([(-25, -25), (25, -25), (25, 25), (-25, 25)]):
+        w.add_anchor(1 + i, (x, y, 10.0))
+    relay = w.add_relay(11, (0.0, 300.0, 40.0), speed_mps=10.0)
+    heard: list[wire.PositionEstimate] = []
+    w.base.on(wire.PositionEstimate, lambda m: heard.append(m) if m.agent == 11 else None)
+    truth: dict[float, tuple[float, float]] = {}
+
+    def on_step(t: float) -> None:
+        if abs(t - 10.0) < 1e-6:
+            w.base.send(w.base.make(wire.RelayReposition, t=t, target=11, config=1,
+                                    x=300.0, y=300.0, z=40.0))
+        tr = relay.member.shim.truth()
+        truth[round(t, 2)] = (tr.x, tr.y)
+
+    w.run(60.0, on_step=on_step)
+    moving = [m for m in heard if 11.0 <= m.t <= 40.0]
+    assert len(moving) >= 20
+    assert all(m.tier == 3 and m.cov_xx == TRANSIT_STD_M**2 for m in moving)
+    errs = [np.hypot(m.x - truth[round(m.t, 2)][0], m.y - truth[round(m.t, 2)][1])
+            for m in moving]
+    assert max(errs) < TRANSIT_STD_M, max(errs)
+    assert max(m.x for m in moving) > 250.0  # it did move along the way
+    settled = [m for m in heard if m.t >= 50.0]
+    assert settled and all(m.tier in (2, 3) and abs(m.x - 300.0) < 1e-6 for m in settled)
