@@ -68,6 +68,7 @@ class AgentStats:
     ticks: int = 0
     fixes: int = 0
     rejected_fixes: int = 0
+    filter_resets: int = 0  #: fixes that restarted the filter after a run of rejections
     #: Per tick: how many distinct relays were heard directly (hops = 0) in the last period.
     relays_heard: list[int] = field(default_factory=list)
 
@@ -93,10 +94,18 @@ class MeshAgent:
         Ranging, state and localization period.
     gate_sigma : float
         A fix further than this many standard deviations from the filter's own
-        prediction is rejected (a wrong local minimum, a bad geometry).
+        prediction is rejected (a wrong local minimum, a bad geometry)...
+    max_rejected : int
+        ...unless it is the ``max_rejected``-th in a row of confident fixes (standard
+        deviation ≤ ``reset_std_m``) that move as the filter says the vehicle flies (the
+        velocity between successive ones within ``max(velocity_tol_mps, half its
+        speed)`` of the filter's): then the filter is the suspect (a velocity error
+        locks every later fix out) and the fix restarts it (``PositionFix.reset``), its
+        velocity from the run of fixes.
     on_reposition : callable, optional
         Relays: ``on_reposition(x, y, z) -> transit_s`` moves the relay when the ground
-        station sends it a ``RelayReposition``; it announces no position while in transit.
+        station sends it a ``RelayReposition``; in transit it announces
+        its predicted position (Tier 3).
     clock : Clock, optional
         The mesh's shared time base. Without it the ``t`` given to :meth:`tick` is
         used (in-process runs, where every agent's autopilot time is the same). With
@@ -114,6 +123,9 @@ class MeshAgent:
         relay_ids: set[int] | frozenset[int] = frozenset(),
         period_s: float = 1.0,
         gate_sigma: float = 6.0,
+        max_rejected: int = 5,
+        velocity_tol_mps: float = 10.0,
+        reset_std_m: float = 5.0,
         clock: Clock | None = None,
         on_reposition: Callable[[float, float, float], float] | None = None,
     ) -> None:
@@ -128,6 +140,11 @@ class MeshAgent:
         self.relay_ids = set(relay_ids)
         self.period_s = period_s
         self.gate_sigma = gate_sigma
+        self.max_rejected = max_rejected
+        self.velocity_tol_mps = velocity_tol_mps
+        self.reset_std_m = reset_std_m
+        #: consecutive rejected fixes, with the filter's velocity at each
+        self._rejected: list[tuple[PositionFix, float, float]] = []
         self.book = RangeBook(max_age_s=2.5 * period_s)
         self.localizer = RelativeLocalizer()
         self.estimates: dict[int, wire.PositionEstimate] = {}
@@ -272,15 +289,40 @@ class MeshAgent:
         cov = res.cov[k]
         if not np.all(np.isfinite(cov)) or cov[0, 0] > 1e4 or cov[1, 1] > 1e4:
             return
+        c = ((float(cov[0, 0]), float(cov[0, 1])), (float(cov[1, 0]), float(cov[1, 1])))
+        fix = PositionFix(t, float(xy[0]), float(xy[1]), c)
         # Innovation gate against the filter's own prediction.
         d = xy - np.array([me.x, me.y])
         s = cov + np.eye(2) * me.pos_std**2
         if float(d @ np.linalg.solve(s, d)) > self.gate_sigma**2:
             self.stats.rejected_fixes += 1
-            return
+            if max(cov[0, 0], cov[1, 1]) > self.reset_std_m**2:
+                self._rejected = []  # a vague fix: no evidence against the filter
+                return
+            self._rejected.append((fix, me.vx, me.vy))
+            if not self._rejected_agree():
+                self._rejected = self._rejected[-1:]
+            if len(self._rejected) < self.max_rejected:
+                return
+            first = self._rejected[0][0]
+            span = fix.t - first.t
+            fix = PositionFix(fix.t, fix.x, fix.y, fix.cov, reset=True,
+                              vx=(fix.x - first.x) / span, vy=(fix.y - first.y) / span)
+            self.stats.filter_resets += 1
+        self._rejected = []
         self.stats.fixes += 1
-        c = ((float(cov[0, 0]), float(cov[0, 1])), (float(cov[1, 0]), float(cov[1, 1])))
-        self._fix = PositionFix(t, float(xy[0]), float(xy[1]), c)
+        self._fix = fix
+
+    def _rejected_agree(self) -> bool:
+        """Whether the last two rejected fixes moved as the filter says the vehicle flew."""
+        if len(self._rejected) < 2:
+            return True
+        (a, _, _), (b, vx, vy) = self._rejected[-2], self._rejected[-1]
+        dt = b.t - a.t
+        if dt <= 0:
+            return False
+        dv = math.hypot((b.x - a.x) / dt - vx, (b.y - a.y) / dt - vy)
+        return dv <= max(self.velocity_tol_mps, 0.5 * math.hypot(vx, vy))
 
     # -- FixSource --------------------------------------------------------------------------
     def poll(self, t: float) -> PositionFix | None:

@@ -46,6 +46,10 @@ class PositionFix:
     x: float
     y: float
     cov: tuple[tuple[float, float], tuple[float, float]]
+    #: the filter's own state is the suspect: restart it here, at velocity (vx, vy)
+    reset: bool = False
+    vx: float = 0.0
+    vy: float = 0.0
 
 
 def body_to_enu(roll: float, pitch: float, yaw: float) -> np.ndarray:
@@ -105,6 +109,7 @@ class HorizontalKF:
         kf = KalmanFilter(dim_x=6, dim_z=6)
         kf.x = np.array([x0, vx0, 0.0, y0, vy0, 0.0], float)
         kf.P = np.diag([pos_sigma0**2, vel_sigma0**2, 1.0, pos_sigma0**2, vel_sigma0**2, 1.0])
+        self.vel_sigma0 = vel_sigma0
         kf.H = np.eye(6)
         self.kf = kf
         self.jerk_psd = jerk_psd
@@ -131,9 +136,17 @@ class HorizontalKF:
         self.kf.update(np.asarray(a_xy, float), R=self._R_acc, H=self._H_acc)
 
     def update_fix(self, fix: PositionFix, a_xy: np.ndarray) -> None:
-        """Full update z = [x ẋ ẍ y ẏ ÿ] with velocity derived from the previous fix."""
+        """Full update z = [x ẋ ẍ y ẏ ÿ] with velocity derived from the previous fix; a
+        ``reset`` fix restarts the position there, velocity uncertain again."""
         kf, prev = self.kf, self._last_fix
         cov = np.asarray(fix.cov, float)
+        if fix.reset:
+            kf.x[0], kf.x[1], kf.x[3], kf.x[4] = fix.x, fix.vx, fix.y, fix.vy
+            v2 = self.vel_sigma0**2
+            kf.P = np.diag([cov[0, 0], v2, 1.0, cov[1, 1], v2, 1.0])
+            kf.P[0, 3] = kf.P[3, 0] = cov[0, 1]
+            self._last_fix = fix
+            return
         if prev is not None and 0.2 < fix.t - prev.t < 5.0:
             dt = fix.t - prev.t
             vx, vy = (fix.x - prev.x) / dt, (fix.y - prev.y) / dt

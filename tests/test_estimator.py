@@ -79,3 +79,16 @@ def test_altitude_filter_converges_to_baro_with_noise():
         f.update(100.0 + rng.normal(0, 0.3), 0.0, 0.04)
     assert f.h == pytest.approx(100.0, abs=0.3)
     assert abs(f.h_dot) < 0.3
+
+
+def test_a_reset_fix_restarts_position_and_velocity():
+    from companion.estimator import HorizontalKF, PositionFix
+
+    kf = HorizontalKF(0.0, 0.0, vx0=8.0, vy0=25.0, pos_sigma0=1.0, vel_sigma0=3.0)
+    kf.predict(0.04)
+    fix = PositionFix(1.0, 120.0, -40.0, ((4.0, 0.0), (0.0, 4.0)), reset=True, vx=0.5, vy=24.0)
+    kf.update_fix(fix, np.zeros(2))
+    assert kf.position == (120.0, -40.0)
+    assert kf.velocity == (0.5, 24.0)
+    assert np.allclose(kf.position_cov, np.diag([4.0, 4.0]))
+    assert kf.kf.P[1, 1] == 9.0  # velocity uncertain again

@@ -124,3 +124,26 @@ def test_moving_relay_announces_its_predicted_position_as_a_tier3_reference():
     assert max(m.x for m in moving) > 250.0  # it did move along the way
     settled = [m for m in heard if m.t >= 50.0]
     assert settled and all(m.tier in (2, 3) and abs(m.x - 300.0) < 1e-6 for m in settled)
+
+
+def test_filter_knocked_off_by_a_wrong_velocity_recovers_through_the_gate():
+    """A wrong velocity makes every later fix look like an outlier to the innovation gate;
+    a run of rejected fixes that agree with each other restarts the filter instead of
+    locking it out for good."""
+    w = build(seed=2)
+    fw = w.agents[FW]
+    errs = []
+
+    def on_step(t: float) -> None:
+        c = fw.companion
+        if abs(t - 20.0) < 1e-6:
+            c.kf.kf.x[1] += 8.0  # 8 m/s of velocity error, east
+        if t >= 20.0 and abs(t - round(t)) < 1e-6:
+            tr = fw.member.shim.truth()
+            x, y = c.kf.position
+            errs.append(np.hypot(x - tr.x, y - tr.y))
+
+    w.run(60.0, on_step=on_step)
+    assert max(errs[:8]) > 20.0                      # it was knocked off...
+    assert fw.mesh.stats.filter_resets >= 1
+    assert max(errs[-15:]) < 10.0                    # ...and is back on its fixes
