@@ -96,12 +96,13 @@ class MeshAgent:
         A fix further than this many standard deviations from the filter's own
         prediction is rejected (a wrong local minimum, a bad geometry)...
     max_rejected : int
-        ...unless it is the ``max_rejected``-th in a row of confident fixes (standard
-        deviation ≤ ``reset_std_m``) that move as the filter says the vehicle flies (the
-        velocity between successive ones within ``max(velocity_tol_mps, half its
-        speed)`` of the filter's): then the filter is the suspect (a velocity error
-        locks every later fix out) and the fix restarts it (``PositionFix.reset``), its
-        velocity from the run of fixes.
+        ...unless it is the ``max_rejected``-th in a row of fixes that move as the
+        filter says the vehicle flies (the velocity between successive ones within
+        ``max(velocity_tol_mps, half its speed)`` of the filter's) and are either
+        confident (standard deviation ≤ ``reset_std_m``) or come after ``stale_s`` or
+        more of dead reckoning: then the filter is the suspect (a velocity error, or
+        drift through a gap in the fixes, locks every later fix out) and the fix
+        restarts it (``PositionFix.reset``), its velocity from the run of fixes.
     on_reposition : callable, optional
         Relays: ``on_reposition(x, y, z) -> transit_s`` moves the relay when the ground
         station sends it a ``RelayReposition``; in transit it announces
@@ -126,6 +127,7 @@ class MeshAgent:
         max_rejected: int = 5,
         velocity_tol_mps: float = 10.0,
         reset_std_m: float = 5.0,
+        stale_s: float = 10.0,
         clock: Clock | None = None,
         on_reposition: Callable[[float, float, float], float] | None = None,
     ) -> None:
@@ -143,6 +145,8 @@ class MeshAgent:
         self.max_rejected = max_rejected
         self.velocity_tol_mps = velocity_tol_mps
         self.reset_std_m = reset_std_m
+        self.stale_s = stale_s
+        self._last_accepted_t = -math.inf
         #: consecutive rejected fixes, with the filter's velocity at each
         self._rejected: list[tuple[PositionFix, float, float]] = []
         self.book = RangeBook(max_age_s=2.5 * period_s)
@@ -296,8 +300,9 @@ class MeshAgent:
         s = cov + np.eye(2) * me.pos_std**2
         if float(d @ np.linalg.solve(s, d)) > self.gate_sigma**2:
             self.stats.rejected_fixes += 1
-            if max(cov[0, 0], cov[1, 1]) > self.reset_std_m**2:
-                self._rejected = []  # a vague fix: no evidence against the filter
+            stale = t - self._last_accepted_t >= self.stale_s
+            if max(cov[0, 0], cov[1, 1]) > self.reset_std_m**2 and not stale:
+                self._rejected = []  # a vague fix against a fresh filter: no evidence
                 return
             self._rejected.append((fix, me.vx, me.vy))
             if not self._rejected_agree():
@@ -310,6 +315,7 @@ class MeshAgent:
                               vx=(fix.x - first.x) / span, vy=(fix.y - first.y) / span)
             self.stats.filter_resets += 1
         self._rejected = []
+        self._last_accepted_t = t
         self.stats.fixes += 1
         self._fix = fix
 
