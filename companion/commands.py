@@ -165,7 +165,6 @@ def run(args: argparse.Namespace) -> int:
         FixedWingCompanion,
         HoverCompanion,
         StepRecord,
-        hold_mission,
         load_mission,
         rectangle_mission,
     )
@@ -222,7 +221,7 @@ def run(args: argparse.Namespace) -> int:
         def own() -> OwnState:
             if role != "fixedwing":
                 assert position is not None
-                xyz = hover["c"].believed(hover["c"].t) if "c" in hover else position
+                xyz = hover["c"].position if "c" in hover else position
                 return OwnState(*xyz, pos_std=0.0, mode=wire.Mode.LOITER)
             c = holder["c"]
             (x, y), (vx, vy) = c.kf.position, c.kf.velocity
@@ -307,9 +306,7 @@ def run(args: argparse.Namespace) -> int:
                                   [1.0])
             if (args.await_plan and plans.current is not None and not plan_done[0]
                     and getattr(comp, "finished", False)):
-                wx, wy, wz = comp.mission.waypoints[-1]
-                fw = scenario.fixed_wing
-                comp.set_mission(hold_mission(wx, wy, wz, fw.speed_mps, fw.min_turn_radius))
+                comp.hold_at_last_waypoint(scenario.fixed_wing.min_turn_radius)
                 plan_done[0] = True
                 print(f"companion: plan {plans.current} done at t={comp.t:.1f} s, loitering",
                       flush=True)

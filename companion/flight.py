@@ -126,6 +126,13 @@ class FixedWingCompanion:
         self.radius = mission.radius or self.config.turn_radius(mission.speed)
         self.path = FilletPathManager(mission.waypoints, self.radius, mission.closed)
 
+    def hold_at_last_waypoint(self, radius: float) -> None:
+        """Once the plan is flown: circle a square around its last waypoint
+        (:func:`hold_mission`) at the mission's speed."""
+        assert self.mission is not None
+        wx, wy, wz = self.mission.waypoints[-1]
+        self.set_mission(hold_mission(wx, wy, wz, self.mission.speed, radius))
+
     @property
     def finished(self) -> bool:
         if self.mission is None or self.path is None:
@@ -227,6 +234,11 @@ class HoverCompanion:
         self._t0 = self.t
         self.target = (float(xyz[0]), float(xyz[1]), float(xyz[2]))
         return math.dist(self._from, self.target) / self.speed + 5.0
+
+    @property
+    def position(self) -> tuple[float, float, float]:
+        """Where it believes it is now (:meth:`believed` at its autopilot time)."""
+        return self.believed(self.t)
 
     def believed(self, t: float) -> tuple[float, float, float]:
         """The position it believes it has at ``t``: along the straight line of the last

@@ -30,7 +30,7 @@ import numpy as np
 from albatross.nodes import node_ids
 from albatross.scenario import Scenario, VesselPlacement, place_vessels
 from companion import wire
-from companion.flight import Mission, hold_mission
+from companion.flight import Mission
 from companion.vehicle import VehicleConfig, load_vehicle_config
 from groundstation.plan import PATTERNS, Plan, make_plan
 from groundstation.search import Confirmation, TargetConfirmer
@@ -213,9 +213,7 @@ class _PlanFlight:
             if c.finished and a.node_id not in self.done_at:
                 self.done_at[a.node_id] = t
                 # As the companion process does: hold over the plan's last waypoint.
-                wx, wy, wz = c.mission.waypoints[-1]
-                fw = self.plan.scenario.fixed_wing
-                c.set_mission(hold_mission(wx, wy, wz, fw.speed_mps, fw.min_turn_radius))
+                c.hold_at_last_waypoint(self.plan.scenario.fixed_wing.min_turn_radius)
         return True
 
     def link_metrics(self) -> dict[str, float]:

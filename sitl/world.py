@@ -188,8 +188,7 @@ class MeshWorld:
 
         def own() -> OwnState:
             # A hovering agent believes it is where it was sent (its estimate frame).
-            c = holder["c"]
-            x, y, z = c.believed(c.t)
+            x, y, z = holder["c"].position
             return OwnState(x, y, z, pos_std=0.0, mode=wire.Mode.LOITER)
 
         def reposition(x: float, y: float, z: float) -> float:
