@@ -48,7 +48,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "often every vessel was within 50 m of a candidate, the false "
                         "candidates, and when the target (moving, unless --static-vessels) is "
                         "first imaged by the "
-                        "informed plan and by parallel lines with all fixed-wings")
+                        "informed plan and by parallel lines with all fixed-wings (by the "
+                        "planning footprint and by the measured camera footprint)")
     p.add_argument("--spiral-rings", type=int, default=0, metavar="N",
                    help="informed only: turns of the square spiral around each candidate "
                         "(default 0: one pass straight over it)")
@@ -72,11 +73,13 @@ def _radar_trials(scenario, n: int, seed0: int, static: bool = False, rings: int
     informed plan (2 fixed-wings) and by parallel lines (3 fixed-wings) on the same vessels."""
     from rich.progress import Progress
 
+    from companion.detector_config import load_footprint
     from groundstation.plan import make_plan, pattern_vehicles, target_seen_s
 
     parallel = pattern_vehicles(scenario, "parallel")
+    camera = load_footprint()
     all_found = 0
-    false, errors, seen_inf, seen_par = [], [], [], []
+    false, errors, seen_inf, seen_par, cam_inf, cam_par = [], [], [], [], [], []
     with Progress(transient=True, disable=not sys.stderr.isatty()) as prog:
         task = prog.add_task("radar trials", total=n)
         for k in range(n):
@@ -91,6 +94,8 @@ def _radar_trials(scenario, n: int, seed0: int, static: bool = False, rings: int
             target = next(v for v in vessels if v.target)
             seen_inf.append(plan.metrics.extra["target_seen_s"])
             seen_par.append(target_seen_s(scenario, parallel, target, 0.0, 0.0))
+            cam_inf.append(plan.metrics.extra["target_seen_camera_s"])
+            cam_par.append(target_seen_s(scenario, parallel, target, 0.0, 0.0, camera))
             prog.advance(task)
     err = np.array(errors)
 
@@ -99,8 +104,10 @@ def _radar_trials(scenario, n: int, seed0: int, static: bool = False, rings: int
         return {"seen_pct": round(100.0 * len(got) / max(len(xs), 1), 1),
                 "median_s": round(float(np.median(got)), 1) if got.size else None}
 
-    both = [(a, b) for a, b in zip(seen_inf, seen_par, strict=True)]
-    faster = sum(1 for a, b in both if a is not None and (b is None or a < b))
+    def first_pct(xs: list, ys: list) -> float:
+        wins = sum(1 for a, b in zip(xs, ys, strict=True) if a is not None and (b is None or a < b))
+        return round(100.0 * wins / max(n, 1), 1)
+
     return {"radar_trials": n,
             "all_vessels_within_50m_pct": round(100.0 * all_found / max(n, 1), 2),
             "false_candidates_total": int(np.sum(false)),
@@ -108,7 +115,11 @@ def _radar_trials(scenario, n: int, seed0: int, static: bool = False, rings: int
             "candidate_error_m_median": round(float(np.median(err)), 1) if err.size else None,
             "target_seen_informed": stats(seen_inf),
             "target_seen_parallel": stats(seen_par),
-            "informed_first_pct": round(100.0 * faster / max(n, 1), 1)}
+            "informed_first_pct": first_pct(seen_inf, seen_par),
+            # the same plans seen by our camera + detector's measured footprint
+            "camera_seen_informed": stats(cam_inf),
+            "camera_seen_parallel": stats(cam_par),
+            "camera_informed_first_pct": first_pct(cam_inf, cam_par)}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -179,6 +190,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"  target imaged: informed (2 FW) in {ti['seen_pct']:.0f} % of seeds, median "
               f"{ti['median_s']} s; parallel (3 FW) in {tp['seen_pct']:.0f} %, median "
               f"{tp['median_s']} s; informed first in {d['informed_first_pct']:.0f} %")
+        ci, cp = d["camera_seen_informed"], d["camera_seen_parallel"]
+        print(f"  with the measured camera footprint: informed in {ci['seen_pct']:.0f} %, "
+              f"median {ci['median_s']} s; parallel in {cp['seen_pct']:.0f} %, median "
+              f"{cp['median_s']} s; informed first in {d['camera_informed_first_pct']:.0f} %")
     if png:
         print(f"  wrote {png}" + (f" and {d['radar_png']}" if "radar_png" in d else ""))
     if args.json:

@@ -209,12 +209,14 @@ def uncovered_points(covered: np.ndarray, bounds: tuple[float, float, float, flo
 def first_seen_s(paths: list[np.ndarray], radius: float, footprint_width: float,
                  footprint_length: float, speed: float, target_xy: np.ndarray,
                  target_vel: np.ndarray, t_start: float = 0.0, t_target: float = 0.0,
-                 step_m: float = 10.0) -> float:
+                 step_m: float = 10.0, ahead: float = 0.0) -> float:
     """Earliest time [s] a footprint covers a target moving at constant velocity.
 
     The vehicles fly ``paths`` (fillets of ``radius``) at ``speed`` from time ``t_start``; the
     target is at ``target_xy`` at time ``t_target`` and moves at ``target_vel``. Only straight
     parts image (as in :func:`swept_coverage`); they are sampled every ``step_m`` metres.
+    The footprint is centred ``ahead`` metres in front of the vehicle (0: the planners'
+    convention, centred on it; a forward-looking camera sees a rectangle further on).
     Returns ``inf`` if no footprint ever covers it.
     """
     p0 = np.asarray(target_xy, float)[:2]
@@ -235,7 +237,7 @@ def first_seen_s(paths: list[np.ndarray], radius: float, footprint_width: float,
             pos = a + k[:, None] * u
             tgt = p0 + (tau - t_target)[:, None] * v
             d = tgt - pos
-            along = d @ u
+            along = d @ u - ahead
             across = d @ np.array([-u[1], u[0]])
             hit = (np.abs(along) <= hl) & (np.abs(across) <= hw)
             if hit.any():

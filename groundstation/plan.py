@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from albatross.scenario import Scenario, VesselPlacement, place_vessels
+from companion.detector_config import Footprint, load_footprint
 from groundstation.candidates import (
     cluster_candidates,
     expanding_square,
@@ -226,26 +227,39 @@ def make_plan(scenario: Scenario, strategy: str, rng: np.random.Generator | None
     if strategy in PATTERNS:
         vehicles = pattern_vehicles(scenario, strategy)
         seen = target_seen_s(scenario, vehicles, target, 0.0, 0.0)
+        cam = target_seen_s(scenario, vehicles, target, 0.0, 0.0, load_footprint())
         return _finish(scenario, strategy, vehicles, {"vessels": vessels},
-                       {"target_seen_s": seen})
+                       {"target_seen_s": seen, "target_seen_camera_s": cam})
     vehicles, info, extra = informed_vehicles(scenario, rng, vessels, spiral_rings)
     final = info["vessels_at_map"]
     tgt = next((v for v in final if v.target), None)
     t_map = info["t_map"]
     extra["target_seen_s"] = target_seen_s(scenario, vehicles, tgt, t_map, t_map)
+    extra["target_seen_camera_s"] = target_seen_s(scenario, vehicles, tgt, t_map, t_map,
+                                                  load_footprint())
     return _finish(scenario, strategy, vehicles, info, extra)
 
 
 def target_seen_s(s: Scenario, vehicles: list[VehiclePlan], target: VesselPlacement | None,
-                 t_start: float, t_target: float) -> float | None:
-    """When a footprint first covers the (moving) target, from the start of the search."""
+                 t_start: float, t_target: float, camera: Footprint | None = None
+                 ) -> float | None:
+    """When a footprint first covers the (moving) target, from the start of the search.
+
+    The planning footprint of the scenario (centred on the vehicle), or with ``camera`` a
+    measured camera + detector footprint (``width_m`` × ``length_m``, from ``near_m`` ahead):
+    with ours that predicts when the flown mission first detects the target (see
+    docs/missions.md).
+    """
     if target is None:
         return None
     vel = target.speed * np.array([np.sin(target.heading), np.cos(target.heading)])
-    t = first_seen_s([p.waypoints for p in vehicles], s.fixed_wing.min_turn_radius,
-                     s.camera.footprint_width, s.camera.footprint_length,
+    if camera is None:
+        w, ln, ahead = s.camera.footprint_width, s.camera.footprint_length, 0.0
+    else:
+        w, ln, ahead = camera.width_m, camera.length_m, camera.near_m + camera.length_m / 2
+    t = first_seen_s([p.waypoints for p in vehicles], s.fixed_wing.min_turn_radius, w, ln,
                      s.fixed_wing.speed_mps, np.array([target.x, target.y]), vel,
-                     t_start=t_start, t_target=t_target)
+                     t_start=t_start, t_target=t_target, ahead=ahead)
     return None if not np.isfinite(t) else t
 
 

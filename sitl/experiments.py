@@ -152,7 +152,7 @@ SEARCH_METHODS = {"informed": "informed", "parallel": "parallel"}
 
 _SEARCH_FIELDS = ["method", "strategy", "seed", "fixed_wings", "found", "time_to_detect_s",
                   "first_detection_s", "position_error_m", "false_confirmation",
-                  "plan_seen_s", "plan_est_time_s", "release_s", "detections",
+                  "plan_seen_s", "plan_seen_camera_s", "plan_est_time_s", "release_s", "detections",
                   "target_detections", "frames_rendered", "frames_skipped",
                   "distance_flown_m", "in_range_pct", "gt5_relays_pct", "gt5_in_range_pct",
                   "delivered_pct", "loc_rmse_m", "swept_pct", "reposition_s", "sim_time_s",
@@ -203,6 +203,14 @@ def search_experiment(runs: int, out_csv: Path, scenario_path: str | None = None
     Returns the rows of those seeds (old and new).
     """
     seeds = range(seed0, seed0 + runs)
+    if out_csv.is_file():
+        with open(out_csv, newline="") as f:
+            header = next(csv.reader(f), [])
+        if header != _SEARCH_FIELDS:
+            raise ValueError(f"{out_csv} has other columns than this version writes "
+                             f"(missing: {sorted(set(_SEARCH_FIELDS) - set(header))}, extra: "
+                             f"{sorted(set(header) - set(_SEARCH_FIELDS))}); runs from another "
+                             "version cannot be mixed in: choose another --out")
     have = {(r["method"], r["seed"], r["footprint"]) for r in read_search_rows(out_csv)}
     # Alternate methods so an interrupted run has both for most seeds.
     tasks = [(scenario_path, m, k, footprint) for k in seeds for m in methods

@@ -297,6 +297,9 @@ class SearchResult:
     position_error_m: float  #: confirmed position vs the target's truth then
     false_confirmation: bool  #: a confirmation more than 100 m from the target
     plan_seen_s: float  #: the planner's geometric prediction of when the target is imaged
+    #: the same with our measured camera footprint (350 m wide, 175-375 m ahead): predicts
+    #: the first detection of a flown mission within seconds (inf: the plan never images it)
+    plan_seen_camera_s: float
     plan_est_time_s: float
     release_s: float  #: when the fixed-wings got their routes (informed: the radar map)
     detections: int  #: detections that reached the ground station, any type
@@ -403,12 +406,14 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
     n_target = sum(1 for m in confirmer.detections if m.vessel == confirmer.target)
     cams = [a.camera for a in world.fixed_wings]
     seen = plan.metrics.extra.get("target_seen_s")
+    seen_cam = plan.metrics.extra.get("target_seen_camera_s")
     return SearchResult(
         strategy=strategy, seed=seed, fixed_wings=len(world.fixed_wings), found=found,
         time_to_detect_s=c.t if found and c is not None else math.inf,
         first_detection_s=c.first_detection_t if c is not None else math.inf,
         position_error_m=err, false_confirmation=c is not None and not found,
         plan_seen_s=float(seen) if seen is not None else math.inf,
+        plan_seen_camera_s=float(seen_cam) if seen_cam is not None else math.inf,
         plan_est_time_s=plan.metrics.est_time_s, release_s=release_s,
         detections=len(confirmer.detections), target_detections=n_target,
         frames_rendered=sum(cm.rendered for cm in cams),

@@ -3,6 +3,7 @@ import pytest
 
 from albatross.scenario import default_scenario
 from groundstation.coverage import (
+    first_seen_s,
     flyability_violations,
     path_length,
     swept_coverage,
@@ -31,6 +32,21 @@ def test_coverage_detects_a_gap():
     assert f == pytest.approx(1.0)
     _, f = swept_coverage([lane], R, 80, 250, b, 2.0)  # narrower swath misses both edges
     assert f < 0.9
+
+
+def test_first_seen_with_a_footprint_ahead_of_the_vehicle():
+    lane = np.array([[0.0, 0.0], [0.0, 2000.0]])
+    tgt, still = np.array([0.0, 1000.0]), np.zeros(2)
+    # centred 250 m footprint: the target enters it with the vehicle 125 m short of it
+    t = first_seen_s([lane], R, 100, 250, 25.0, tgt, still, step_m=1.0)
+    assert t == pytest.approx(875 / 25.0, abs=0.05)
+    # a camera looking 175-375 m ahead sees it 375 m before
+    t = first_seen_s([lane], R, 350, 200, 25.0, tgt, still, step_m=1.0, ahead=275.0)
+    assert t == pytest.approx(625 / 25.0, abs=0.05)
+    # a target beside the lane, outside the 100 m swath but inside the camera's 350 m
+    side = np.array([150.0, 1000.0])
+    assert first_seen_s([lane], R, 100, 250, 25.0, side, still) == np.inf
+    assert np.isfinite(first_seen_s([lane], R, 350, 200, 25.0, side, still, ahead=275.0))
 
 
 @pytest.mark.parametrize("pattern", PATTERNS)

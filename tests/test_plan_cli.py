@@ -76,4 +76,6 @@ def test_radar_trials_are_reported(capsys):
     d = json.loads(out.strip().splitlines()[-1])
     assert rc == 0 and d["radar_trials"] == 2
     assert "all_vessels_within_50m_pct" in d and "false_candidates_total" in d
+    # a camera that sees 350 m across images the target no later than the 100 m footprint
+    assert d["camera_seen_parallel"]["seen_pct"] >= d["target_seen_parallel"]["seen_pct"]
     assert default_scenario().vessels.n_others == 8

@@ -14,7 +14,7 @@ from albatross.config import dump_toml
 from albatross.scenario import Zone, default_scenario
 from companion import wire
 from groundstation.search import TargetConfirmer
-from sitl.experiments import summarise_search
+from sitl.experiments import search_experiment, summarise_search
 
 E = 4  # wire index of type E
 
@@ -85,6 +85,15 @@ def test_search_summary_counts_not_found_as_slower():
     assert s["informed_faster_pct"] == 100.0
 
 
+def test_search_experiment_refuses_a_csv_of_another_version(tmp_path):
+    old = tmp_path / "search.csv"
+    old.write_text("method,strategy,seed,found,time_to_detect_s,footprint\n"
+                   "informed,informed,0,True,100.0,paper\n")
+    with pytest.raises(ValueError, match="other columns.*another --out"):
+        search_experiment(1, old)
+    assert old.read_text().count("\n") == 2  # nothing appended
+
+
 def small_search_scenario():
     s = default_scenario()
     return msgspec.structs.replace(
@@ -117,6 +126,8 @@ def test_short_search_finds_the_target_and_writes_the_report(tmp_path, strategy)
         assert r["release_s"] == pytest.approx(s.radar.duration_s, abs=s.radar.scan_period_s)
         assert r["time_to_detect_s"] > r["release_s"]
     assert r["frames_rendered"] > 0 and r["target_detections"] >= 3
+    # the plan's prediction with the measured camera footprint: when it is first detected
+    assert abs(r["first_detection_s"] - r["plan_seen_camera_s"]) < 20.0
     for name in ("map.png", "summary.json", "world.json", "detections.csv"):
         assert (out / name).stat().st_size > 100, name
     summary = json.loads((out / "summary.json").read_text())
