@@ -24,8 +24,9 @@ __all__ = ["register", "run"]
 
 DEFAULT_CONF = 0.3
 _DEF = TrainConfig()
-#: Second training stage of the shipped weights: a warm restart of the cosine schedule.
-FINETUNE_ITERS = 3000
+#: Optional second training stage: a warm restart of the cosine schedule (the shipped weights
+#: use one stage).
+FINETUNE_ITERS = 0
 FINETUNE_LR = 1e-3
 
 
@@ -45,9 +46,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     t.add_argument("--data-seed", type=int, default=1, help="dataset seed (default 1)")
     t.add_argument("--iters", type=int, default=_DEF.iters,
                    help=f"training iterations (default {_DEF.iters})")
-    t.add_argument("--stop-after", type=int, default=_DEF.stop_after,
-                   help="stop after this many iterations of the schedule (0 = run it all; "
-                   f"default {_DEF.stop_after}, as the shipped weights)")
+    t.add_argument("--stop-after", type=int, default=_DEF.stop_after or 0,
+                   help="stop after this many iterations of the schedule (default 0: run it "
+                   "all, as the shipped weights)")
     t.add_argument("--batch", type=int, default=_DEF.batch, help="crops per iteration")
     t.add_argument("--finetune-iters", type=int, default=FINETUNE_ITERS,
                    help="iterations of the second stage (warm restart from the first stage's "
@@ -204,11 +205,13 @@ def _eval(args: argparse.Namespace) -> int:
     out = sys.stdout
     print(f"styles: {', '.join(s.name for s in styles)}; frames {args.n}; seed {args.seed}; "
           f"operating score {args.conf}", file=out)
-    print(f"{'type':<5}{'n_gt':>7}{'precision':>11}{'recall':>9}{'AP@0.5':>9}", file=out)
+    print(f"{'type':<5}{'n_gt':>7}{'precision':>11}{'recall':>9}{'AP@0.5':>9}"
+          f"{'recall at precision >= 0.98 (score)':>38}", file=out)
     for c in CLASS_NAMES:
         r = res["per_class"][c]
         print(f"{c:<5}{r['n_gt']:>7}{r['precision']:>11.3f}{r['recall']:>9.3f}"
-              f"{r['ap50']:>9.3f}", file=out)
+              f"{r['ap50']:>9.3f}{r['recall_at_p98']:>30.3f} ({r['score_at_p98']:.2f})",
+              file=out)
     print("confusion (rows predicted, columns true; bg = background):", file=out)
     labels = list(CLASS_NAMES) + ["bg"]
     print("      " + "".join(f"{x:>6}" for x in labels), file=out)
@@ -223,6 +226,8 @@ def _eval(args: argparse.Namespace) -> int:
             "recall": {c: res["per_class"][c]["recall"] for c in CLASS_NAMES},
             "ap50": {c: res["per_class"][c]["ap50"] for c in CLASS_NAMES},
             "n_gt": {c: res["per_class"][c]["n_gt"] for c in CLASS_NAMES},
+            "recall_at_p98": {c: res["per_class"][c]["recall_at_p98"] for c in CLASS_NAMES},
+            "score_at_p98": {c: res["per_class"][c]["score_at_p98"] for c in CLASS_NAMES},
             "confusion": res["confusion"], "latency_ms": res["latency_ms"],
             "frames": args.n, "seed": args.seed, "conf": args.conf,
             "styles": [s.name for s in styles], "png": str(args.png),

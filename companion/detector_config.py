@@ -45,10 +45,9 @@ def load_footprint(path: str | Path = FOOTPRINT_FILE) -> Footprint:
 class TrainConfig(msgspec.Struct, forbid_unknown_fields=True):
     """Hyper-parameters of a training run (the shipped weights used the defaults)."""
 
-    iters: int = 2500
-    #: Stop after this many iterations of the ``iters``-long schedule (None: run it all). The
-    #: shipped weights stopped at 2000 of 2500 (lr then at 10 % of peak) for lack of CPU.
-    stop_after: int | None = 2000
+    iters: int = 15000
+    #: Stop after this many iterations of the ``iters``-long schedule (None: run it all).
+    stop_after: int | None = None
     batch: int = 12
     crop_w: int = 256
     crop_h: int = 192

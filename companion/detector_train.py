@@ -152,7 +152,9 @@ def _sample_crop(img: np.ndarray, lab: np.ndarray, cfg: TrainConfig, rng: np.ran
         bc = np.column_stack([cw - bc[:, 2], bc[:, 1], cw - bc[:, 0], bc[:, 3]])
     gain = rng.uniform(0.85, 1.15)
     bias = rng.uniform(-12, 12)
-    crop = np.clip(crop.astype(np.float32) * gain + bias, 0, 255)
+    # a colour cast (per-channel gain): light of another colour than the styles' (dusk)
+    cast = rng.uniform(0.92, 1.08, 3).astype(np.float32)
+    crop = np.clip(crop.astype(np.float32) * (gain * cast) + bias, 0, 255)
     return crop, bc, cls
 
 
@@ -315,6 +317,26 @@ def average_precision(scores: np.ndarray, tp: np.ndarray, n_gt: int) -> float:
     return float(np.sum((mrec[idx + 1] - mrec[idx]) * mpre[idx + 1]))
 
 
+def recall_at_precision(scores: np.ndarray, tp: np.ndarray, n_gt: int, p_min: float
+                        ) -> tuple[float, float]:
+    """Highest recall of one class at a score threshold where its precision is ≥ ``p_min``,
+    and that threshold (``(0, inf)`` when no threshold reaches the precision)."""
+    if n_gt == 0 or len(scores) == 0:
+        return 0.0, math.inf
+    o = np.argsort(-scores, kind="stable")
+    s, t = scores[o], tp[o]
+    tpc, fpc = np.cumsum(t), np.cumsum(~t)
+    # a threshold keeps every detection down to a score: cut only where the score changes
+    last = np.r_[s[1:] != s[:-1], True]
+    prec = tpc / np.maximum(tpc + fpc, 1)
+    ok = last & (prec >= p_min)
+    if not ok.any():
+        return 0.0, math.inf
+    rec = np.where(ok, tpc / n_gt, -1.0)
+    k = int(np.argmax(rec))
+    return float(rec[k]), float(s[k])
+
+
 def summarise(matches: Sequence[FrameMatch]) -> dict:
     """Per-class AP@0.5, precision and recall at the operating score, mAP and confusion."""
     cls = np.concatenate([m.det_cls for m in matches] or [[]]).astype(int)
@@ -330,8 +352,10 @@ def summarise(matches: Sequence[FrameMatch]) -> dict:
         aps.append(ap)
         hit = int(cm[c, c])
         predicted = int(cm[c, :].sum())
+        r98, thr98 = recall_at_precision(sc[sel], tp[sel], int(n_gt[c]), 0.98)
         per[name] = {"ap50": ap, "precision": hit / predicted if predicted else float("nan"),
-                     "recall": hit / n_gt[c] if n_gt[c] else float("nan"), "n_gt": int(n_gt[c])}
+                     "recall": hit / n_gt[c] if n_gt[c] else float("nan"), "n_gt": int(n_gt[c]),
+                     "recall_at_p98": r98, "score_at_p98": thr98}
     valid = [a for a in aps if not math.isnan(a)]
     return {"map50": float(np.mean(valid)) if valid else float("nan"), "per_class": per,
             "confusion": np.asarray(cm).astype(int).tolist()}

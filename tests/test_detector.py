@@ -22,6 +22,7 @@ from companion.detector_train import (
     effective_footprint,
     make_targets,
     match_frame,
+    recall_at_precision,
     summarise,
     train,
 )
@@ -55,6 +56,17 @@ def test_matching_confusion_and_ap():
         0.25)
 
 
+def test_recall_at_precision_picks_the_best_threshold():
+    sc = np.array([0.9, 0.8, 0.7, 0.6, 0.5])
+    tp = np.array([True, True, False, True, True])
+    # thresholds 0.8 (2/2 right, recall 2/4) ... 0.5 (4/5 = 0.8 precision, recall 1)
+    assert recall_at_precision(sc, tp, 4, 0.98) == (0.5, 0.8)
+    assert recall_at_precision(sc, tp, 4, 0.8) == (1.0, 0.5)
+    assert recall_at_precision(sc, ~tp, 4, 0.98) == (0.0, float("inf"))
+    # tied scores are kept or dropped together
+    assert recall_at_precision(np.array([0.9, 0.9]), np.array([True, False]), 2, 0.98)[0] == 0.0
+
+
 def test_short_training_lowers_the_loss(tmp_path):
     from sitl.dataset import write_yolo_dataset
     from sitl.renderer import shipped_styles
@@ -77,7 +89,7 @@ def test_shipped_weights_small_and_load_safely():
 # passes (strict=False) once better weights ship. REGRESSION is what the shipped weights do on
 # these seeded sets, less a margin for the small sample: a worse weights file fails it.
 ACCEPT = {"e_recall": 0.97, "e_precision": 0.95, "map50": 0.85, "heldout_e_recall": 0.90}
-REGRESS = {"e_recall": 0.92, "e_precision": 0.90, "map50": 0.84,  # measured 0.957, 0.936, 0.879
+REGRESS = {"e_recall": 0.93, "e_precision": 0.93, "map50": 0.92,  # measured 0.967, 0.967, 0.945
            "heldout_e_recall": 0.75}  # measured 0.825
 BELOW_ACCEPTANCE = pytest.mark.xfail(
     reason="shipped weights are below the acceptance bounds (CPU-limited training)", strict=False)
