@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from albatross.clock import Clock
+from companion.detector_config import DEFAULT_RATE_HZ
 from companion.vehicle import DEFAULT_VEHICLE_CONFIG
 
 # Heavy imports live inside run(): `albatross --help` must not load the flight stack.
@@ -98,8 +99,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="fixed-wing: run the vessel detector on this camera and send "
                    "detections over the mesh: a device index or a URL/file (OpenCV), or "
                    "`sim` for the SITL fleet's rendered camera (frames from the world's scene)")
-    p.add_argument("--camera-rate", type=float, default=1.0,
-                   help="camera frames per second through the detector (default 1)")
+    p.add_argument("--camera-rate", type=float, default=DEFAULT_RATE_HZ,
+                   help="camera frames per second through the detector "
+                   f"(default {DEFAULT_RATE_HZ:g})")
     p.set_defaults(func=run)
 
 

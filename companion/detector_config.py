@@ -8,13 +8,17 @@ from pathlib import Path
 
 import msgspec
 
-__all__ = ["CLASS_NAMES", "STRIDE", "WEIGHTS_FILE", "FOOTPRINT_FILE", "Footprint",
-           "load_footprint", "TrainConfig"]
+__all__ = ["CLASS_NAMES", "STRIDE", "DEFAULT_RATE_HZ", "WEIGHTS_FILE", "FOOTPRINT_FILE",
+           "Footprint", "load_footprint", "TrainConfig"]
 
 CLASS_NAMES: tuple[str, ...] = ("A", "B", "C", "D", "E", "F", "G")
 STRIDE = 8
 WEIGHTS_FILE = Path(__file__).with_name("weights") / "detector.pt"
 FOOTPRINT_FILE = Path(__file__).with_name("weights") / "footprint.toml"
+#: Detector runs per second per fixed-wing. One pass over a vessel then gives the ground
+#: station twice the frames it confirms on: on 50 seeded informed searches 2 Hz found the
+#: target in 92 % (1 Hz: 82 %), docs/results.md. The detector takes ~25 ms a frame on a core.
+DEFAULT_RATE_HZ = 2.0
 
 
 class Footprint(msgspec.Struct, forbid_unknown_fields=True, frozen=True):

@@ -24,6 +24,7 @@ import numpy as np
 from companion.camera import FrameSource
 from companion.camera_model import DEFAULT_CAMERA, CameraConfig, pixel_to_ground
 from companion.detector import Box
+from companion.detector_config import DEFAULT_RATE_HZ
 
 __all__ = [
     "Detection",
@@ -94,7 +95,7 @@ class VisionPipeline:
     """
 
     def __init__(self, source: FrameSource, detect: Callable[[np.ndarray], list[Box]],
-                 publish: Callable[[Detection], None], rate_hz: float = 2.0,
+                 publish: Callable[[Detection], None], rate_hz: float = DEFAULT_RATE_HZ,
                  camera: CameraConfig = DEFAULT_CAMERA, min_score: float = 0.3,
                  types: Sequence[str] | None = None, max_range_m: float | None = None) -> None:
         if rate_hz <= 0:

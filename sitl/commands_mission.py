@@ -7,6 +7,8 @@ import json
 import math
 from pathlib import Path
 
+from companion.detector_config import DEFAULT_RATE_HZ
+
 __all__ = ["register"]
 
 
@@ -29,8 +31,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="vessel layout, radar and radio seed")
     p.add_argument("--footprint", choices=["paper", "measured"], default="paper",
                    help="plan with the scenario's (paper's) footprint or our measured one")
-    p.add_argument("--camera-rate", type=float, default=1.0,
-                   help="detector runs per second per fixed-wing (default 1)")
+    p.add_argument("--camera-rate", type=float, default=DEFAULT_RATE_HZ,
+                   help=f"detector runs per second per fixed-wing (default {DEFAULT_RATE_HZ:g})")
     p.add_argument("--out", type=Path, default=Path("runs/mission"), help="report folder")
     p.add_argument("--no-live", action="store_true", help="no live view (logs, CI)")
     p.add_argument("--json", action="store_true", help="end with one JSON line")

@@ -152,7 +152,8 @@ SEARCH_METHODS = {"informed": "informed", "parallel": "parallel"}
 
 _SEARCH_FIELDS = ["method", "strategy", "seed", "fixed_wings", "found", "time_to_detect_s",
                   "first_detection_s", "position_error_m", "false_confirmation",
-                  "plan_seen_s", "plan_seen_camera_s", "plan_est_time_s", "release_s", "detections",
+                  "plan_seen_s", "plan_seen_camera_s", "camera_rate_hz",
+                  "plan_est_time_s", "release_s", "detections",
                   "target_detections", "frames_rendered", "frames_skipped",
                   "distance_flown_m", "in_range_pct", "gt5_relays_pct", "gt5_in_range_pct",
                   "delivered_pct", "loc_rmse_m", "swept_pct", "reposition_s", "sim_time_s",

@@ -30,6 +30,7 @@ import numpy as np
 from albatross.nodes import node_ids
 from albatross.scenario import Scenario, VesselPlacement, place_vessels
 from companion import wire
+from companion.detector_config import DEFAULT_RATE_HZ
 from companion.flight import Mission
 from companion.vehicle import VehicleConfig, load_vehicle_config
 from groundstation.plan import PATTERNS, Plan, make_plan
@@ -300,6 +301,7 @@ class SearchResult:
     #: the same with our measured camera footprint (350 m wide, 175-375 m ahead): predicts
     #: the first detection of a flown mission within seconds (inf: the plan never images it)
     plan_seen_camera_s: float
+    camera_rate_hz: float  #: detector runs per second per fixed-wing
     plan_est_time_s: float
     release_s: float  #: when the fixed-wings got their routes (informed: the radar map)
     detections: int  #: detections that reached the ground station, any type
@@ -323,7 +325,7 @@ class SearchResult:
 
 def run_search(scenario: Scenario, strategy: str, seed: int = 0,
                vehicle: VehicleConfig | None = None, style: object | None = None,
-               camera_rate_hz: float = 1.0, footprint: str = "paper",
+               camera_rate_hz: float = DEFAULT_RATE_HZ, footprint: str = "paper",
                vessels: list[VesselPlacement] | None = None, grace_s: float = 60.0,
                spiral_rings: int = 0, tlog_dir: str | None = None,
                stop_at_confirmation: bool = True,
@@ -414,6 +416,7 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
         position_error_m=err, false_confirmation=c is not None and not found,
         plan_seen_s=float(seen) if seen is not None else math.inf,
         plan_seen_camera_s=float(seen_cam) if seen_cam is not None else math.inf,
+        camera_rate_hz=camera_rate_hz,
         plan_est_time_s=plan.metrics.est_time_s, release_s=release_s,
         detections=len(confirmer.detections), target_detections=n_target,
         frames_rendered=sum(cm.rendered for cm in cams),

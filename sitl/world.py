@@ -33,6 +33,7 @@ from albatross.scenario import VesselPlacement
 from companion import wire
 from companion.agent import MeshAgent, OwnState
 from companion.bus import MemoryHub
+from companion.detector_config import DEFAULT_RATE_HZ
 from companion.flight import FixedWingCompanion, HoverCompanion, Mission
 from companion.link import AutopilotLink
 from companion.mavio import TlogWriter
@@ -271,7 +272,7 @@ class MeshWorld:
         for v, p in zip(self.vessels, placements, strict=True):
             v.x, v.y, v.heading, v.speed = p.x, p.y, p.heading, p.speed
 
-    def add_camera(self, agent: Agent, style: Any, rate_hz: float = 1.0,
+    def add_camera(self, agent: Agent, style: Any, rate_hz: float = DEFAULT_RATE_HZ,
                    skip_empty: bool = True, min_score: float = 0.3,
                    max_range_m: float = 400.0) -> Any:
         """Give a fixed-wing its nose camera and vision pipeline; returns the pipeline.
