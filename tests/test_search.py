@@ -127,7 +127,10 @@ def test_short_search_finds_the_target_and_writes_the_report(tmp_path, strategy)
         assert r["time_to_detect_s"] > r["release_s"]
     assert r["frames_rendered"] > 0 and r["target_detections"] >= 3
     # the plan's prediction with the measured camera footprint: when it is first detected
-    assert abs(r["first_detection_s"] - r["plan_seen_camera_s"]) < 20.0
+    # (no later; the informed fixed-wings may see it sooner, from their loiter before the plan)
+    assert r["first_detection_s"] <= r["plan_seen_camera_s"] + 20.0
+    if strategy == "parallel":
+        assert abs(r["first_detection_s"] - r["plan_seen_camera_s"]) < 20.0
     for name in ("map.png", "summary.json", "world.json", "detections.csv"):
         assert (out / name).stat().st_size > 100, name
     summary = json.loads((out / "summary.json").read_text())
