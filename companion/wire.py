@@ -292,6 +292,8 @@ def _enc_hook(obj: object) -> object:
     item = getattr(obj, "tolist", None)
     if item is not None and type(obj).__module__ == "numpy":
         return item()
+    # msgspec's enc_hook protocol: NotImplementedError says "not a type I encode" (encode()
+    # turns it into a WireError). Not a stub.
     raise NotImplementedError(f"cannot encode {type(obj).__name__}")
 
 

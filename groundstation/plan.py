@@ -17,6 +17,7 @@ Time estimates are flown length / V: no wind, constant airspeed, turns at R (SPE
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cache
 
 import numpy as np
 
@@ -227,7 +228,7 @@ def make_plan(scenario: Scenario, strategy: str, rng: np.random.Generator | None
     if strategy in PATTERNS:
         vehicles = pattern_vehicles(scenario, strategy)
         seen = target_seen_s(scenario, vehicles, target, 0.0, 0.0)
-        cam = target_seen_s(scenario, vehicles, target, 0.0, 0.0, load_footprint())
+        cam = target_seen_s(scenario, vehicles, target, 0.0, 0.0, _camera())
         return _finish(scenario, strategy, vehicles, {"vessels": vessels},
                        {"target_seen_s": seen, "target_seen_camera_s": cam})
     vehicles, info, extra = informed_vehicles(scenario, rng, vessels, spiral_rings)
@@ -236,8 +237,14 @@ def make_plan(scenario: Scenario, strategy: str, rng: np.random.Generator | None
     t_map = info["t_map"]
     extra["target_seen_s"] = target_seen_s(scenario, vehicles, tgt, t_map, t_map)
     extra["target_seen_camera_s"] = target_seen_s(scenario, vehicles, tgt, t_map, t_map,
-                                                  load_footprint())
+                                                  _camera())
     return _finish(scenario, strategy, vehicles, info, extra)
+
+
+@cache
+def _camera() -> Footprint:
+    """The shipped measured footprint, read once per process (every plan reports with it)."""
+    return load_footprint()
 
 
 def target_seen_s(s: Scenario, vehicles: list[VehiclePlan], target: VesselPlacement | None,
