@@ -211,7 +211,13 @@ def test_fleet_up_search_down(tmp_path):
                  "--json", timeout=180)
         assert s.returncode == 0, s.stdout + s.stderr
         res = json.loads(s.stdout.strip().splitlines()[-1])
-        world = json.loads((run / "world.json").read_text())
+        # world.json is rewritten once a wall second: read one written after the confirmation
+        # (the tiny fleet can confirm within a wall second of the plan being sent).
+        for _ in range(50):
+            world = json.loads((run / "world.json").read_text())
+            if world["t"] >= res.get("t", 0.0):
+                break
+            time.sleep(0.2)
         (tx, ty), = world["target_truth"]
         assert res["confirmed"] and abs(res["x"] - tx) < 60 and abs(res["y"] - ty) < 60
         # Every mesh message went through the world's channel: it saw every agent transmit.
