@@ -115,11 +115,19 @@ def _waypoints(plan_wp: np.ndarray, altitude: float) -> list[tuple[float, float,
     return out
 
 
-def _missions(s: Scenario, plan: Plan) -> dict[str, tuple[Mission, int]]:
-    """Per fixed-wing: its mission, and the mission index past which half 0 is almost done."""
-    out = {}
+def _missions(s: Scenario, plan: Plan) -> dict[str, tuple[Mission | None, int]]:
+    """Per fixed-wing: its mission, and the mission index past which half 0 is almost done.
+
+    A fixed-wing the plan gives nothing to fly (an informed plan may leave one without a
+    candidate) has no mission: it goes on circling its start, as the companion process does
+    with a plan of fewer than two waypoints.
+    """
+    out: dict[str, tuple[Mission | None, int]] = {}
     for vp in plan.vehicles:
         wps = _waypoints(vp.waypoints, s.fixed_wing.altitude_m)
+        if len(wps) < 2:
+            out[vp.id] = (None, 0)
+            continue
         mission = Mission.from_points(wps, speed=s.fixed_wing.speed_mps,
                                       radius=s.fixed_wing.min_turn_radius)
         trigger = len(_waypoints(np.vstack([vp.start.xy[None, :],
@@ -177,6 +185,10 @@ class _PlanFlight:
         self._next_sample = 0.0
         self._next_resend = 0.0
         world.base.on(wire.Command, self._on_command)
+        missions = _missions(plan.scenario, plan)
+        for a in self.fws:
+            if missions[a.name][0] is None:
+                self.done_at[a.node_id] = 0.0  # nothing to fly: done from the start
 
     def _on_command(self, msg: wire.Command) -> None:
         w = self.world
@@ -378,7 +390,9 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
             # The radar scanned meanwhile: the vessels are where its simulation left them.
             world.move_vessels(plan.informed["vessels_at_map"])
             for a in world.fixed_wings:
-                a.companion.set_mission(missions[a.name][0])
+                mission = missions[a.name][0]
+                if mission is not None:
+                    a.companion.set_mission(mission)
         if confirmer.confirmed is not None and not confirmed_truth:
             confirmed_truth.append((target.x, target.y))
         if flight.on_step(t) and on_progress is not None:
