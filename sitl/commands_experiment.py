@@ -8,6 +8,8 @@ import json
 import os
 from pathlib import Path
 
+from companion.detector_config import DEFAULT_RATE_HZ
+
 __all__ = ["register"]
 
 
@@ -59,6 +61,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="plan with the paper's footprint (default) or ours, measured")
     q.add_argument("--method", action="append", choices=["informed", "parallel"],
                    help="method to fly (repeatable; default both)")
+    q.add_argument("--camera-rate", type=float, default=DEFAULT_RATE_HZ, metavar="HZ",
+                   help=f"detector frames per second per fixed-wing (default {DEFAULT_RATE_HZ:g})")
     q.add_argument("--scenario", type=Path, help="scenario TOML (default: built-in)")
     q.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
                    help="missions run at once (default: number of cores)")
@@ -107,6 +111,8 @@ def _run_search(args: argparse.Namespace) -> int:
 
     if args.runs < 1:
         raise ValueError("--runs must be at least 1")
+    if not args.camera_rate > 0:
+        raise ValueError(f"--camera-rate must be positive, got {args.camera_rate:g}")
     if args.scenario is not None and not args.scenario.is_file():
         raise FileNotFoundError(f"scenario file not found: {args.scenario}")
     methods = args.method or ["informed", "parallel"]
@@ -116,12 +122,11 @@ def _run_search(args: argparse.Namespace) -> int:
                   TextColumn("{task.description}"), TimeElapsedColumn(),
                   console=console) as prog:
         task = prog.add_task("", total=len(methods) * args.runs)
-        from sitl.experiments import read_search_rows
+        from sitl.experiments import read_search_rows, search_key
 
-        done = {(r["method"], r["seed"]) for r in read_search_rows(csv_path)
-                if r["footprint"] == args.footprint}
+        done = {search_key(r) for r in read_search_rows(csv_path)}
         prog.advance(task, sum(1 for m in methods for k in range(args.seed, args.seed + args.runs)
-                               if (m, k) in done))
+                               if (m, k, args.footprint, args.camera_rate) in done))
 
         def on_done(r: dict) -> None:
             t = f"{r['time_to_detect_s']:.0f} s" if r["found"] else "not found"
@@ -130,13 +135,14 @@ def _run_search(args: argparse.Namespace) -> int:
         rows = search_experiment(args.runs, csv_path,
                                  str(args.scenario) if args.scenario else None,
                                  max(args.jobs, 1), args.seed, args.footprint, methods,
-                                 on_done=on_done)
+                                 on_done=on_done, camera_rate_hz=args.camera_rate)
     summary = summarise_search(rows)
     paths = write_search_outputs(rows, summary, args.out)
     console.print(paths[0].read_text(), markup=False, highlight=False)
     console.print(f"wrote {csv_path}, {', '.join(str(p) for p in paths)}")
     if args.json:
-        out: dict = {"footprint": args.footprint, "layouts": args.runs}
+        out: dict = {"footprint": args.footprint, "layouts": args.runs,
+                     "camera_rate_hz": args.camera_rate}
         ms = summary["methods"]
         for m in ms:
             out[f"{m}_median_s"] = ms[m]["median_s"]

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from companion.detector_config import DEFAULT_RATE_HZ
+
 __all__ = ["PAPER_TABLE_I", "run_coverage_job", "coverage_experiment", "summarise",
            "write_coverage_outputs", "SEARCH_METHODS", "run_search_job", "search_experiment",
            "read_search_rows", "summarise_search", "write_search_outputs"]
@@ -160,9 +162,9 @@ _SEARCH_FIELDS = ["method", "strategy", "seed", "fixed_wings", "found", "time_to
                   "wall_time_s", "footprint"]
 
 
-def run_search_job(args: tuple[str | None, str, int, str]) -> dict:
+def run_search_job(args: tuple[str | None, str, int, str, float]) -> dict:
     """One seeded search mission (a worker process's job)."""
-    scenario_path, method, seed, footprint = args
+    scenario_path, method, seed, footprint, rate = args
     import torch
 
     torch.set_num_threads(1)  # one mission per core
@@ -170,8 +172,14 @@ def run_search_job(args: tuple[str | None, str, int, str]) -> dict:
     from sitl.mission import run_search
 
     scenario = load_scenario(scenario_path) if scenario_path else default_scenario()
-    r = run_search(scenario, SEARCH_METHODS[method], seed, footprint=footprint).as_dict()
+    r = run_search(scenario, SEARCH_METHODS[method], seed, footprint=footprint,
+                   camera_rate_hz=rate).as_dict()
     return {"method": method, "footprint": footprint, **r}
+
+
+def search_key(row: dict) -> tuple[str, int, str, float]:
+    """What makes two search missions the same one: method, seed, footprint, camera rate."""
+    return row["method"], int(row["seed"]), row["footprint"], float(row["camera_rate_hz"])
 
 
 def read_search_rows(path: Path) -> list[dict]:
@@ -197,10 +205,12 @@ def read_search_rows(path: Path) -> list[dict]:
 def search_experiment(runs: int, out_csv: Path, scenario_path: str | None = None,
                       jobs: int = 2, seed0: int = 0, footprint: str = "paper",
                       methods: Sequence[str] = tuple(SEARCH_METHODS),
-                      on_done: Callable[[dict], None] | None = None) -> list[dict]:
+                      on_done: Callable[[dict], None] | None = None,
+                      camera_rate_hz: float = DEFAULT_RATE_HZ) -> list[dict]:
     """Fly every method on seeds ``seed0 .. seed0 + runs - 1``, appending to ``out_csv``.
 
-    Pairs already in the CSV (same method, seed and footprint) are not flown again.
+    Missions already in the CSV (same method, seed, footprint and camera rate) are not
+    flown again.
     Returns the rows of those seeds (old and new).
     """
     seeds = range(seed0, seed0 + runs)
@@ -212,10 +222,10 @@ def search_experiment(runs: int, out_csv: Path, scenario_path: str | None = None
                              f"(missing: {sorted(set(_SEARCH_FIELDS) - set(header))}, extra: "
                              f"{sorted(set(header) - set(_SEARCH_FIELDS))}); runs from another "
                              "version cannot be mixed in: choose another --out")
-    have = {(r["method"], r["seed"], r["footprint"]) for r in read_search_rows(out_csv)}
+    have = {search_key(r) for r in read_search_rows(out_csv)}
     # Alternate methods so an interrupted run has both for most seeds.
-    tasks = [(scenario_path, m, k, footprint) for k in seeds for m in methods
-             if (m, k, footprint) not in have]
+    tasks = [(scenario_path, m, k, footprint, camera_rate_hz) for k in seeds for m in methods
+             if (m, k, footprint, float(camera_rate_hz)) not in have]
     out_csv.parent.mkdir(parents=True, exist_ok=True)
     new_file = not out_csv.is_file()
     with open(out_csv, "a", newline="") as f:
@@ -237,7 +247,8 @@ def search_experiment(runs: int, out_csv: Path, scenario_path: str | None = None
                 for fut in as_completed([pool.submit(run_search_job, t) for t in tasks]):
                     keep(fut.result())
     return [r for r in read_search_rows(out_csv)
-            if r["seed"] in seeds and r["footprint"] == footprint and r["method"] in methods]
+            if r["seed"] in seeds and r["method"] in methods
+            and search_key(r)[2:] == (footprint, float(camera_rate_hz))]
 
 
 def _median_iqr(v: np.ndarray) -> tuple[float, float, float]:
