@@ -124,7 +124,8 @@ class FixedWingCompanion:
         self.mission = mission
         self.speed = mission.speed
         self.radius = mission.radius or self.config.turn_radius(mission.speed)
-        self.path = FilletPathManager(mission.waypoints, self.radius, mission.closed)
+        self.path = FilletPathManager(mission.waypoints, self.radius, mission.closed,
+                                      self.config.turn_lead(mission.speed, self.radius))
 
     def hold_at_last_waypoint(self, radius: float) -> None:
         """Once the plan is flown: circle a square around its last waypoint

@@ -10,6 +10,12 @@ q_{i−1} = (w_i − w_{i−1})/‖·‖ and q_i = (w_{i+1} − w_i)/‖·‖ an
   direction λ = sign(q_{i−1,n} q_{i,e} − q_{i−1,e} q_{i,n});
 * it ends at half-plane H2: z₂ = w_i + (R / tan(ϱ/2)) q_i, normal q_i.
 
+An aircraft needs time to roll into (and out of) the bank of a turn. Switching exactly at
+H1 and H2 it lags the fillet, swings outside it and corrects back: with fillets flown at
+45° bank the Aerosonde overshot by 18 m and flew 2.5 % further than the plan. ``lead``
+moves both half-planes back along their normals by a distance, so the segment switches
+that much earlier (Beard & McLain switch at the half-planes, ``lead = 0``).
+
 Pure geometry and a two-state machine; positions are ENU (x east, y north, z up).
 """
 
@@ -89,7 +95,7 @@ class FilletPathManager:
     """
 
     def __init__(self, waypoints: Sequence[Sequence[float]], radius: float,
-                 closed: bool = False) -> None:
+                 closed: bool = False, lead: float = 0.0) -> None:
         w = np.asarray(waypoints, float)
         if w.ndim != 2 or w.shape[1] != 3:
             raise ValueError("waypoints must be a sequence of (x, y, z) points")
@@ -97,9 +103,12 @@ class FilletPathManager:
             raise ValueError("a path needs at least two waypoints")
         if radius <= 0:
             raise ValueError(f"fillet radius must be positive, got {radius}")
+        if not 0.0 <= lead < radius:
+            raise ValueError(f"turn lead must be in [0, R = {radius:g}) m, got {lead}")
         self.waypoints = w
         self.radius = float(radius)
         self.closed = closed
+        self.lead = float(lead)  #: [m] switch this far before H1 and H2
         self.i = 1  # index of the waypoint we are heading to
         self.state = "line"
         self.finished = False
@@ -138,7 +147,7 @@ class FilletPathManager:
                 if (p - self._w(self.i)[:2]) @ q_in[:2] >= 0:
                     self.finished = True
                 return Line(tuple(a), tuple(q_in), self.i)
-            if (p - f.z1[:2]) @ f.q_in[:2] >= 0:
+            if (p - f.z1[:2]) @ f.q_in[:2] >= -self.lead:
                 if f.straight:
                     self._advance()
                     return self.update(x, y)
@@ -146,7 +155,7 @@ class FilletPathManager:
             else:
                 return Line(tuple(a), tuple(f.q_in), self.i)
         assert f is not None
-        if (p - f.z2[:2]) @ f.q_out[:2] >= 0:
+        if (p - f.z2[:2]) @ f.q_out[:2] >= -self.lead:
             self._advance()
             return self.update(x, y)
         return Orbit(tuple(f.c), self.radius, f.lam, self.i)

@@ -50,6 +50,9 @@ class PathGains(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     k_path: float = 0.025  #: k_path [1/m]
     k_orbit: float = 2.0  #: k_orbit
     turn_bank_deg: float = 30.0  #: bank for the planned fillet radius R = V²/(g tan φ)
+    #: switch to (and out of) a fillet this long before its half-plane, at the mission's
+    #: speed: the time the aircraft needs to roll into the turn
+    turn_lead_s: float = 0.0
 
 
 class SpeedConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
@@ -95,6 +98,11 @@ class VehicleConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
         v = self.speed.cruise_mps if speed is None else speed
         return v * v / (G * math.tan(math.radians(self.path.turn_bank_deg)))
 
+    def turn_lead(self, speed: float, radius: float) -> float:
+        """Distance [m] before a fillet's half-planes at which to switch: ``turn_lead_s`` at
+        ``speed``, at most R/2."""
+        return min(self.path.turn_lead_s * speed, 0.5 * radius)
+
     def validate(self, source: str) -> VehicleConfig:
         check_range(source, "lateral.bank_limit_deg", self.lateral.bank_limit_deg, 5, 60)
         check_range(source, "longitudinal.pitch_limit_deg",
@@ -102,6 +110,7 @@ class VehicleConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
         check_range(source, "path.turn_bank_deg", self.path.turn_bank_deg, 5,
                     self.lateral.bank_limit_deg)
         check_range(source, "path.chi_inf_deg", self.path.chi_inf_deg, 1, 90)
+        check_range(source, "path.turn_lead_s", self.path.turn_lead_s, 0, 2)
         check_range(source, "speed.cruise_mps", self.speed.cruise_mps, self.speed.min_mps,
                     self.speed.max_mps)
         check_range(source, "speed.p_min", self.speed.p_min, 0, self.speed.p_max)

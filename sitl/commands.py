@@ -390,7 +390,7 @@ def _run_fly(args: argparse.Namespace) -> int:
         radius = vehicle.turn_radius(mission.speed)
     wall = time.monotonic() - t_wall0
     metrics = evaluate_track(truth[:, 1], truth[:, 2], truth[:, 3], truth[:, 10], mission,
-                             radius)
+                             radius, vehicle.turn_lead(mission.speed, radius))
     png = out / "ground_track.png"
     plot_ground_track(png, mission, radius, truth[:, 1], truth[:, 2],
                       title=f"planned vs flown, seed {args.seed}")

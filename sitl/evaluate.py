@@ -42,10 +42,13 @@ def evaluate_track(
     speed: np.ndarray,
     mission: Mission,
     radius: float,
+    lead: float = 0.0,
 ) -> TrackMetrics:
     """Cross-track on straight segments after the first, altitude and speed errors
-    over the same span, and the largest excursion outside each fillet circle."""
-    pm = FilletPathManager(mission.waypoints, radius, mission.closed)
+    over the same span, and the largest excursion outside each fillet circle. ``lead``: the
+    companion's turn lead (:class:`companion.pathmanager.FilletPathManager`), so samples go
+    to the segment the companion was flying."""
+    pm = FilletPathManager(mission.waypoints, radius, mission.closed, lead)
     xt: list[float] = []
     over: list[float] = []
     keep = np.zeros(len(x), bool)

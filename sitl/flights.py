@@ -123,7 +123,7 @@ def fly_inprocess(
     metrics = None
     if evaluate:
         metrics = evaluate_track(truth[:, 1], truth[:, 2], truth[:, 3], truth[:, 10], mission,
-                                 comp.radius)
+                                 comp.radius, comp.path.lead if comp.path else 0.0)
     return FlightResult(truth, comp, shim, metrics)
 
 

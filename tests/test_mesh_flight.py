@@ -59,7 +59,7 @@ def test_flies_straight_and_back_on_its_own_estimate(clean_flight):
     assert m.fixes > 100
     assert m.loc_rmse_m <= 10.0
     track = evaluate_track(truth[:, 1], truth[:, 2], truth[:, 3], truth[:, 4], LEG,
-                           fw.companion.radius)
+                           fw.companion.radius, fw.companion.path.lead)
     assert track.cross_track_max_m <= 20.0
     assert track.turn_overshoot_max_m <= 20.0
     assert 0.0 < m.in_range_pct <= 100.0

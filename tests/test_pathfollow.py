@@ -92,6 +92,18 @@ def test_path_manager_sequence_on_rectangle():
     assert pm.laps == 1
 
 
+def test_path_manager_lead_switches_before_the_half_planes():
+    w = [(0, 0, 100), (0, 1000, 100), (300, 1000, 100)]
+    plain, early = FilletPathManager(w, 100.0), FilletPathManager(w, 100.0, lead=20.0)
+    # z1 at y = 900, z2 at x = 100
+    assert isinstance(plain.update(0, 885), Line)
+    assert isinstance(early.update(0, 885), Orbit)
+    assert isinstance(plain.update(85, 1000), Orbit)
+    assert isinstance(early.update(85, 1000), Line)
+    with pytest.raises(ValueError, match="turn lead"):
+        FilletPathManager(w, 100.0, lead=100.0)
+
+
 def test_path_manager_rejects_bad_input():
     with pytest.raises(ValueError):
         FilletPathManager([(0, 0, 100)], 100.0)

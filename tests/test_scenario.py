@@ -1,5 +1,3 @@
-import math
-
 import numpy as np
 import pytest
 
@@ -23,9 +21,9 @@ def test_default_scenario_numbers():
     half = s.runway.size_m / 2
     corners = {(a.x, a.y) for a in s.fleet.anchors}
     assert corners == {(-half, -half), (half, -half), (half, half), (-half, half)}
-    # R = V^2 / (g tan phi) at 25 m/s and 35 deg
-    assert s.fixed_wing.min_turn_radius == pytest.approx(625 / (9.80665 * math.tan(
-        math.radians(35))))
+    # R = V^2 / (g tan phi) at 25 m/s and 40 deg
+    assert s.fixed_wing.min_turn_radius == pytest.approx(625 / (9.80665 * np.tan(
+        np.radians(40))))
     # the coast lies within radar range and partly inside the zone
     poly = s.coast_polygon
     assert np.hypot(poly[:, 0] - s.radar.x, poly[:, 1] - s.radar.y).min() < s.radar.range_m

@@ -1,6 +1,7 @@
 """Target search: confirmation logic, and whole short searches in lockstep SITL (small zone)
 with rendered cameras and the shipped detector in the loop."""
 
+import csv
 import json
 import math
 import subprocess
@@ -14,7 +15,7 @@ from albatross.config import dump_toml
 from albatross.scenario import Zone, default_scenario
 from companion import wire
 from groundstation.search import TargetConfirmer
-from sitl.experiments import search_experiment, summarise_search
+from sitl.experiments import _SEARCH_FIELDS, search_experiment, summarise_search
 
 E = 4  # wire index of type E
 
@@ -94,6 +95,27 @@ def test_search_experiment_refuses_a_csv_of_another_version(tmp_path):
     assert old.read_text().count("\n") == 2  # nothing appended
 
 
+def test_search_experiment_resumes_per_camera_rate(tmp_path):
+    """A mission already in the CSV is not flown again, and only when its camera rate is the
+    asked one: rows at another rate are neither returned nor taken for this run's."""
+    path = tmp_path / "search.csv"
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=_SEARCH_FIELDS)
+        w.writeheader()
+        for rate in (1.0, 2.0):
+            for m in ("informed", "parallel"):
+                w.writerow({k: "" for k in _SEARCH_FIELDS} | {
+                    "method": m, "strategy": m, "seed": 0, "found": True,
+                    "time_to_detect_s": 100.0 * rate, "false_confirmation": False,
+                    "footprint": "paper", "camera_rate_hz": rate})
+    before = path.read_text()
+    for rate in (1.0, 2.0):
+        rows = search_experiment(1, path, camera_rate_hz=rate)
+        assert sorted(r["method"] for r in rows) == ["informed", "parallel"]
+        assert {r["time_to_detect_s"] for r in rows} == {100.0 * rate}
+    assert path.read_text() == before  # nothing flown, nothing appended
+
+
 def small_search_scenario():
     s = default_scenario()
     return msgspec.structs.replace(
@@ -107,14 +129,15 @@ def small_search_scenario():
 def test_short_search_finds_the_target_and_writes_the_report(tmp_path, strategy):
     """A whole search to confirmed detection, every vehicle in lockstep SITL, through the CLI
     (the demo's command): the report folder holds the map, the summary, the world log, the
-    detections and a tlog per vehicle."""
+    detections and a tlog per vehicle. On seed 4 the informed plan gives fw2 no candidate:
+    it circles its start while fw1 searches."""
     scen = tmp_path / "small.toml"
     s = small_search_scenario()
     scen.write_text(dump_toml(s))
     out = tmp_path / "run"
     p = subprocess.run(
         [sys.executable, "-m", "albatross.cli", "mission", "--strategy", strategy, "--scenario",
-         str(scen), "--seed", "3", "--out", str(out), "--no-live", "--json"],
+         str(scen), "--seed", "4", "--out", str(out), "--no-live", "--json"],
         capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, p.stderr[-3000:]
     r = json.loads(p.stdout.strip().splitlines()[-1])
