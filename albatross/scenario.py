@@ -16,8 +16,8 @@ The default scenario (``albatross/scenarios/default.toml``) fixes the SPEC numbe
 * a coast (land polygon) along the west side, inside the 3.5 km radar range and partly outside
   the zone;
 * fleet: fixed-wings fw1..fw3, relays r1..r16, base station at the origin;
-* fixed-wing: 25 m/s, 100 m altitude, bank limit 35° (minimum turn radius
-  R = V² / (g tan φ) = 91 m, below the 100 m lane spacing, which a square spiral needs);
+* fixed-wing: 25 m/s, 100 m altitude, turns planned at 40° bank (minimum turn radius
+  R = V² / (g tan φ) = 76 m, below the 100 m lane spacing, which a square spiral needs);
 * camera footprint 100 m across × 250 m along track at 100 m height (the paper's);
 * vessels: target E plus 8 others of types A-G, 0-3 m/s, placed from the seed;
 * mission time limit 60 min.

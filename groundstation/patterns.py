@@ -7,7 +7,7 @@ fillet follower of minimum turn radius
 
     R = V² / (g tan φ_max)
 
-(25 m/s and 35° give 91 m): every waypoint's fillet fits between its neighbours
+(25 m/s and 40° give 76 m): every waypoint's fillet fits between its neighbours
 (:func:`groundstation.coverage.flyability_violations`).
 
 * **Parallel lines**: lanes along the track's long side (y), n = ⌈w_track / W⌉ of them, spaced
@@ -21,7 +21,7 @@ fillet follower of minimum turn radius
   side the rings are spaced s ≤ W with an odd number of lanes, and the spiral ends with a bulb
   U-turn into the centre lane (the last ring's short leg would need s ≥ 2R); needs R ≤ s.
   Along the long side the rings are spaced s_y ≤ W − g, where g = R − (L − W)/2 is the corner
-  the fillet leaves outside both legs' swaths at an inner corner (16 m with the defaults).
+  the fillet leaves outside both legs' swaths at an inner corner (1 m with the defaults).
 
 Transits between poses (take-off to the first lane, half to half) use :func:`connect`: the
 shortest flyable of a direct corner, two corners, or a bulb U-turn.
