@@ -200,6 +200,8 @@ def run(args: argparse.Namespace) -> int:
     endpoint = MavEndpoint(open_transport(args.mavlink), 190, 191, tlog=tlog,
                            time_source=clock.now, name="companion")
     vehicle = load_vehicle_config(args.vehicle_config)
+    if role == "fixedwing":
+        vehicle.check_planned_bank(scenario.fixed_wing.bank_limit_deg, "scenario")
     link = AutopilotLink(endpoint, clock, target_system=args.system_id,
                          loss_timeout_s=vehicle.link.loss_timeout_s)
 

@@ -98,6 +98,14 @@ class VehicleConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
         v = self.speed.cruise_mps if speed is None else speed
         return v * v / (G * math.tan(math.radians(self.path.turn_bank_deg)))
 
+    def check_planned_bank(self, bank_deg: float, source: str) -> None:
+        """Refuse plans whose turns need more bank than the course loop may command."""
+        if bank_deg > self.lateral.bank_limit_deg:
+            raise ConfigError(
+                f"{source}: `fixed_wing.bank_limit_deg` = {bank_deg:g} plans turns the "
+                f"companion cannot fly: its `lateral.bank_limit_deg` is "
+                f"{self.lateral.bank_limit_deg:g}")
+
     def turn_lead(self, speed: float, radius: float) -> float:
         """Distance [m] before a fillet's half-planes at which to switch: ``turn_lead_s`` at
         ``speed``, at most R/2."""

@@ -39,7 +39,7 @@ from groundstation.supervisor import RelaySupervisor
 from sitl.world import BASE_ID, Agent, MeshWorld
 
 __all__ = ["CoverageResult", "CoverageTracker", "SearchResult", "build_coverage_world",
-           "run_coverage", "run_search", "measured_footprint"]
+           "plan_missions", "run_coverage", "run_search", "measured_footprint"]
 
 
 class CoverageTracker:
@@ -115,7 +115,7 @@ def _waypoints(plan_wp: np.ndarray, altitude: float) -> list[tuple[float, float,
     return out
 
 
-def _missions(s: Scenario, plan: Plan) -> dict[str, tuple[Mission | None, int]]:
+def plan_missions(s: Scenario, plan: Plan) -> dict[str, tuple[Mission | None, int]]:
     """Per fixed-wing: its mission, and the mission index past which half 0 is almost done.
 
     A fixed-wing the plan gives nothing to fly (an informed plan may leave one without a
@@ -147,6 +147,7 @@ def build_coverage_world(scenario: Scenario, plan: Plan, vehicle: VehicleConfig,
     trigger index and the relay supervisor.
     """
     s = scenario
+    vehicle.check_planned_bank(s.fixed_wing.bank_limit_deg, "scenario")
     ids = node_ids(s)
     world = MeshWorld(seed=seed, base_xyz=tuple(s.fleet.base_station), tlog_dir=tlog_dir)
     for a in s.fleet.anchors:
@@ -155,7 +156,7 @@ def build_coverage_world(scenario: Scenario, plan: Plan, vehicle: VehicleConfig,
     for name, xyz in zip(cfg0.ids, cfg0.xyz(), strict=True):
         world.add_relay(ids[name], tuple(map(float, xyz)), name, s.relays.speed_mps)
     triggers: dict[int, int] = {}
-    missions = _missions(s, plan)
+    missions = plan_missions(s, plan)
     for vp in plan.vehicles:
         mission, trig = missions[vp.id]
         hdg = math.atan2(vp.start.heading[0], vp.start.heading[1])
@@ -185,7 +186,7 @@ class _PlanFlight:
         self._next_sample = 0.0
         self._next_resend = 0.0
         world.base.on(wire.Command, self._on_command)
-        missions = _missions(plan.scenario, plan)
+        missions = plan_missions(plan.scenario, plan)
         for a in self.fws:
             if missions[a.name][0] is None:
                 self.done_at[a.node_id] = 0.0  # nothing to fly: done from the start
@@ -379,7 +380,7 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
     flight = _PlanFlight(world, plan, triggers, sup, cov)
     confirmer = TargetConfirmer(s.vessels.target_type)
     world.base.on(wire.Detection, lambda m: confirmer.add(m, world.clock.now()))
-    missions = _missions(s, plan)
+    missions = plan_missions(s, plan)
     released = [not informed]
     target = world.vessels[0]  # place_vessels puts the target first
     confirmed_truth: list[tuple[float, float]] = []

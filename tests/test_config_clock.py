@@ -43,3 +43,17 @@ def test_wall_clock_moves():
     t = c.now()
     c.sleep_until(t + 0.01)
     assert c.now() >= t + 0.01
+
+
+def test_shipped_vehicle_flies_the_default_scenarios_turns_and_refuses_steeper():
+    from albatross.scenario import default_scenario
+    from companion.vehicle import load_vehicle_config
+
+    v = load_vehicle_config()
+    bank = default_scenario().fixed_wing.bank_limit_deg
+    v.check_planned_bank(bank, "scenario")  # the shipped pair is consistent
+    with pytest.raises(ConfigError, match="fixed_wing.bank_limit_deg.*lateral.bank_limit_deg"):
+        v.check_planned_bank(v.lateral.bank_limit_deg + 1, "scenario")
+    # the turn lead: the configured time at the speed, at most half the radius
+    assert v.turn_lead(25.0, 76.0) == pytest.approx(min(v.path.turn_lead_s * 25.0, 38.0))
+    assert v.turn_lead(25.0, 10.0) == 5.0
