@@ -2,7 +2,7 @@
 
 Peer: the wall clock (real time). Two runs of the default scenario (3 JSBSim fixed-wings, 16
 relays, 4 anchors, every message through the radio channel, RF ranging, nose cameras rendered
-from the truth and the shipped detector at 1 Hz on each fixed-wing):
+from the truth and the shipped detector at its default rate, 2 Hz, on each fixed-wing):
 
 * in-process: ``sitl.mission.run_search`` flying the parallel plan to its end
   (``stop_at_confirmation=False``), one process;
