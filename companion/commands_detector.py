@@ -24,9 +24,9 @@ __all__ = ["register", "run"]
 
 DEFAULT_CONF = 0.3
 _DEF = TrainConfig()
-#: Optional second training stage: a warm restart of the cosine schedule (the shipped weights
-#: use one stage).
-FINETUNE_ITERS = 0
+#: Second training stage: a warm restart of the cosine schedule from the first stage's weights
+#: (the shipped weights: 15 000 + 3000 iterations, 49 + 10 min on an idle 2-core CPU).
+FINETUNE_ITERS = 3000
 FINETUNE_LR = 1e-3
 
 

@@ -89,8 +89,8 @@ def test_shipped_weights_small_and_load_safely():
 # passes (strict=False) once better weights ship. REGRESSION is what the shipped weights do on
 # these seeded sets, less a margin for the small sample: a worse weights file fails it.
 ACCEPT = {"e_recall": 0.97, "e_precision": 0.95, "map50": 0.85, "heldout_e_recall": 0.90}
-REGRESS = {"e_recall": 0.93, "e_precision": 0.93, "map50": 0.92,  # measured 0.967, 0.967, 0.945
-           "heldout_e_recall": 0.75}  # measured 0.825
+REGRESS = {"e_recall": 0.93, "e_precision": 0.93, "map50": 0.92,  # measured 0.967, 0.978, 0.948
+           "heldout_e_recall": 0.78}  # measured 0.850
 BELOW_ACCEPTANCE = pytest.mark.xfail(
     reason="shipped weights are below the acceptance bounds (CPU-limited training)", strict=False)
 
