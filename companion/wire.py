@@ -292,9 +292,8 @@ def _enc_hook(obj: object) -> object:
     item = getattr(obj, "tolist", None)
     if item is not None and type(obj).__module__ == "numpy":
         return item()
-    # msgspec's enc_hook protocol: NotImplementedError says "not a type I encode" (encode()
-    # turns it into a WireError). Not a stub.
-    raise NotImplementedError(f"cannot encode {type(obj).__name__}")
+    # Anything else is not a wire type: encode() turns this into a WireError.
+    raise TypeError(f"cannot encode {type(obj).__name__}")
 
 
 _ENCODER = msgspec.msgpack.Encoder(enc_hook=_enc_hook)
@@ -321,7 +320,7 @@ def encode(msg: Message, *, validate: bool = True) -> bytes:
     """
     try:
         data = _ENCODER.encode(msg)
-    except (TypeError, NotImplementedError) as exc:
+    except TypeError as exc:
         raise WireError(f"cannot encode {type(msg).__name__}: {exc}") from None
     if validate:
         dec = _DECODERS.get(msg.KIND)

@@ -139,12 +139,13 @@ def plan_missions(s: Scenario, plan: Plan) -> dict[str, tuple[Mission | None, in
 
 def build_coverage_world(scenario: Scenario, plan: Plan, vehicle: VehicleConfig,
                          seed: int, release: bool = True, tlog_dir: str | None = None
-                         ) -> tuple[MeshWorld, dict[int, int], RelaySupervisor]:
+                         ) -> tuple[MeshWorld, dict[str, tuple[Mission | None, int]],
+                                    RelaySupervisor]:
     """The world for ``plan``: anchors, relays in the first configuration, fixed-wings.
 
     With ``release`` the fixed-wings fly their plan from the start; without, they circle
     their start until given it (:func:`_release`). Returns the world, each fixed-wing's
-    trigger index and the relay supervisor.
+    mission and trigger index (:func:`plan_missions`) and the relay supervisor.
     """
     s = scenario
     vehicle.check_planned_bank(s.fixed_wing.bank_limit_deg, "scenario")
@@ -155,17 +156,15 @@ def build_coverage_world(scenario: Scenario, plan: Plan, vehicle: VehicleConfig,
     cfg0 = plan.relays[0]
     for name, xyz in zip(cfg0.ids, cfg0.xyz(), strict=True):
         world.add_relay(ids[name], tuple(map(float, xyz)), name, s.relays.speed_mps)
-    triggers: dict[int, int] = {}
     missions = plan_missions(s, plan)
     for vp in plan.vehicles:
-        mission, trig = missions[vp.id]
+        mission, _ = missions[vp.id]
         hdg = math.atan2(vp.start.heading[0], vp.start.heading[1])
         world.add_fixed_wing(ids[vp.id], mission if release else None, vehicle,
                              (vp.start.xy[0], vp.start.xy[1], hdg), vp.id,
                              altitude=s.fixed_wing.altitude_m, speed=s.fixed_wing.speed_mps)
-        triggers[ids[vp.id]] = trig
     sup = RelaySupervisor(plan.reposition, [ids[v.id] for v in plan.vehicles], ids)
-    return world, triggers, sup
+    return world, missions, sup
 
 
 class _PlanFlight:
@@ -177,16 +176,17 @@ class _PlanFlight:
     plan then holds over its last waypoint (as the companion process does).
     """
 
-    def __init__(self, world: MeshWorld, plan: Plan, triggers: dict[int, int],
-                 sup: RelaySupervisor, cov: CoverageTracker) -> None:
-        self.world, self.plan, self.triggers, self.sup, self.cov = world, plan, triggers, sup, cov
+    def __init__(self, world: MeshWorld, plan: Plan,
+                 missions: dict[str, tuple[Mission | None, int]], sup: RelaySupervisor,
+                 cov: CoverageTracker) -> None:
+        self.world, self.plan, self.sup, self.cov = world, plan, sup, cov
+        self.triggers = {a.node_id: missions[a.name][1] for a in world.fixed_wings}
         self.fws = world.fixed_wings
         self.signalled: set[int] = set()
         self.done_at: dict[int, float] = {}
         self._next_sample = 0.0
         self._next_resend = 0.0
         world.base.on(wire.Command, self._on_command)
-        missions = plan_missions(plan.scenario, plan)
         for a in self.fws:
             if missions[a.name][0] is None:
                 self.done_at[a.node_id] = 0.0  # nothing to fly: done from the start
@@ -255,9 +255,9 @@ def run_coverage(scenario: Scenario, pattern: str, seed: int = 0,
     s = _with_footprint(msgspec.structs.replace(scenario, seed=seed), footprint)
     plan = make_plan(s, pattern, np.random.default_rng(seed))
     vehicle = vehicle or load_vehicle_config()
-    world, triggers, sup = build_coverage_world(s, plan, vehicle, seed)
+    world, missions, sup = build_coverage_world(s, plan, vehicle, seed)
     cov = CoverageTracker(s.zone.bounds(), s.camera.footprint_width, s.camera.footprint_length)
-    flight = _PlanFlight(world, plan, triggers, sup, cov)
+    flight = _PlanFlight(world, plan, missions, sup, cov)
 
     def on_step(t: float) -> None:
         if flight.on_step(t) and on_progress is not None:
@@ -369,7 +369,7 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
     informed = strategy not in PATTERNS
     release_s = float(plan.informed["t_map"]) if informed else 0.0
     vehicle = vehicle or load_vehicle_config()
-    world, triggers, sup = build_coverage_world(s, plan, vehicle, seed, release=not informed,
+    world, missions, sup = build_coverage_world(s, plan, vehicle, seed, release=not informed,
                                                 tlog_dir=tlog_dir)
     world.set_vessels(vessels)
     styles = shipped_styles()
@@ -377,10 +377,9 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
     for a in world.fixed_wings:
         world.add_camera(a, style, rate_hz=camera_rate_hz)
     cov = CoverageTracker(s.zone.bounds(), s.camera.footprint_width, s.camera.footprint_length)
-    flight = _PlanFlight(world, plan, triggers, sup, cov)
+    flight = _PlanFlight(world, plan, missions, sup, cov)
     confirmer = TargetConfirmer(s.vessels.target_type)
     world.base.on(wire.Detection, lambda m: confirmer.add(m, world.clock.now()))
-    missions = plan_missions(s, plan)
     released = [not informed]
     target = world.vessels[0]  # place_vessels puts the target first
     confirmed_truth: list[tuple[float, float]] = []
