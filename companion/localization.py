@@ -66,6 +66,7 @@ __all__ = [
     "LocalizationResult",
     "RelativeLocalizer",
     "horizontal_ranges",
+    "horizontal_std",
     "stress",
     "smacof",
     "robust_smacof",
@@ -168,6 +169,23 @@ def horizontal_ranges(D: ArrayLike, z: ArrayLike) -> Array:
     z = np.asarray(z, dtype=float)
     dz = z[:, None] - z[None, :]
     return np.sqrt(np.maximum(D * D - dz * dz, 0.0))
+
+
+def horizontal_std(D: ArrayLike, H: ArrayLike, z: ArrayLike, S: ArrayLike,
+                   alt_std_m: float, h_min_m: float = 1.0) -> Array:
+    """Standard deviation of the horizontal ranges ``H`` projected from slant ranges ``D``
+    (std ``S``) with altitudes ``z`` (std ``alt_std_m`` each), to first order:
+
+    .. math:: s_h = \\sqrt{(d\\,s_d)^2 + (\\Delta z\\,\\sqrt2\\,s_z)^2}\\,/\\,\\max(h, h_{min}).
+
+    A steep pair (a climbing aircraft above the anchors) has a horizontal range far less
+    certain than its slant range; at :math:`\\Delta z \\ll d` it is the slant std.
+    """
+    D = np.asarray(D, dtype=float)
+    z = np.asarray(z, dtype=float)
+    dz = z[:, None] - z[None, :]
+    num = np.hypot(D * np.asarray(S, dtype=float), dz * (np.sqrt(2.0) * alt_std_m))
+    return num / np.maximum(np.asarray(H, dtype=float), h_min_m)
 
 
 @lru_cache(maxsize=64)
@@ -567,6 +585,9 @@ class RelativeLocalizer:
         anchors, added to the problem as measurements.
     max_iter, rtol, xtol, relax : solver limits (per reweighting round) and the
         over-relaxation factor, see :func:`smacof`.
+    alt_std_m : float
+        Standard deviation of each agent's altitude [m]: with altitudes given, the
+        horizontal ranges' std follows from it and the slant std (:func:`horizontal_std`).
     """
 
     def __init__(
@@ -582,6 +603,7 @@ class RelativeLocalizer:
         rtol: float = 1e-5,
         xtol: float = 0.1,
         relax: float = 1.5,
+        alt_std_m: float = 1.0,
     ):
         if mode not in ("anchored", "relative"):
             raise ValueError(f"mode must be 'anchored' or 'relative', not {mode!r}")
@@ -595,6 +617,7 @@ class RelativeLocalizer:
         self.rtol = rtol
         self.xtol = xtol
         self.relax = relax
+        self.alt_std_m = alt_std_m
         self.last: dict[int, Array] = {}
 
     def reset(self) -> None:
@@ -688,7 +711,9 @@ class RelativeLocalizer:
             S = np.where(np.isfinite(S), S, S.T)
             S = np.maximum(np.nan_to_num(S, nan=1.0), 1e-6)
         if z is not None:
-            D = np.where(mask, horizontal_ranges(D0, z), np.nan)
+            H = horizontal_ranges(D0, z)
+            S = np.where(mask, horizontal_std(D0, H, z, S, self.alt_std_m), S)
+            D = np.where(mask, H, np.nan)
         idset = set(ids)
         refs = {a: r for a, r in references.items() if a in idset}
         pair_w = np.ones((n, n))

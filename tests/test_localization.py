@@ -10,6 +10,7 @@ from companion.localization import (
     classical_mds,
     fisher_covariance,
     horizontal_ranges,
+    horizontal_std,
     rigid_align,
     robust_smacof,
     smacof,
@@ -93,6 +94,42 @@ def test_horizontal_projection_and_classical_mds():
     X = np.random.default_rng(3).normal(0, 50, (6, 2))
     C = classical_mds(dmat(X))
     assert np.allclose(dmat(C), dmat(X))
+
+
+def test_horizontal_std_of_steep_pairs():
+    D = np.array([[0.0, 100.0, 1000.0], [100.0, 0.0, 1000.0], [1000.0, 1000.0, 0.0]])
+    z = [0.0, 80.0, 0.0]
+    H = horizontal_ranges(D, z)
+    S = np.ones((3, 3))
+    Sh = horizontal_std(D, H, z, S, alt_std_m=0.0)
+    assert Sh[0, 1] == pytest.approx(100.0 / 60.0)  # h = 60 m from d = 100 m
+    assert Sh[0, 2] == pytest.approx(1.0)            # a level pair keeps the slant std
+    Sh = horizontal_std(D, H, z, S, alt_std_m=2.0)
+    assert Sh[0, 1] == pytest.approx(np.hypot(100.0, 80.0 * np.sqrt(2) * 2.0) / 60.0)
+
+
+def test_fix_of_an_aircraft_climbing_over_the_anchors_is_consistent():
+    """Just after take-off the aircraft is 60-90 m above the 50 m anchor square: its
+    horizontal ranges to the anchors are short and steep, and an altitude a metre off moves
+    them by metres. The fix must say so in its covariance (what the Kalman filter's
+    innovation gate trusts), not claim the slant ranges' 1 %."""
+    rng = np.random.default_rng(11)
+    anchors = [(-25, -25), (25, -25), (25, 25), (-25, 25)]
+    relays = [(-300, 250), (300, 300), (0, 600)]
+    X = np.array(anchors + relays + [(20.0, 40.0)], float)
+    z_true = np.array([2.0] * 4 + [60.0] * 3 + [75.0])
+    refs = {k: Reference(tuple(X[k]), 0.01, 1) for k in range(4)}
+    refs.update({k: Reference(tuple(X[k]), 3.0, 2) for k in range(4, 7)})
+    T = np.sqrt(dmat(X) ** 2 + (z_true[:, None] - z_true[None]) ** 2)
+    nees = []
+    for _ in range(80):
+        D = T * (1 + 0.01 * rng.standard_normal(T.shape))
+        D = np.triu(D, 1) + np.triu(D, 1).T
+        z = z_true + rng.normal(0.0, 1.0, len(z_true))   # barometric altitudes, 1 m std
+        res = RelativeLocalizer().solve(range(8), D, refs, z=z)
+        e = res.positions[7] - X[7]
+        nees.append(e @ np.linalg.solve(res.cov[7], e))
+    assert np.mean(nees) < 4.0  # ~2 when the covariance covers the error
 
 
 def test_localizer_exact_on_noiseless_sparse_fleet():
