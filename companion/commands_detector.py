@@ -26,8 +26,10 @@ DEFAULT_CONF = 0.3
 _DEF = TrainConfig()
 #: Second training stage: a warm restart of the cosine schedule from the first stage's weights
 #: (the shipped weights: 15 000 + 3000 iterations, 49 + 10 min on an idle 2-core CPU).
-FINETUNE_ITERS = 3000
+FINETUNE_ITERS = 2700
 FINETUNE_LR = 1e-3
+#: What the second stage adds to the first's recipe (see TrainConfig).
+FINETUNE_EXTRA = {"p_photometric": 0.5, "target_weight": 2.0, "p_target_crop": 0.5}
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -128,7 +130,7 @@ def _train(args: argparse.Namespace) -> int:
                       stop_after=args.stop_after or None)
     cfg2 = TrainConfig(iters=args.finetune_iters, batch=args.batch, seed=args.seed + 1,
                        stop_after=None,
-                       threads=args.threads, lr=FINETUNE_LR, warmup=50)
+                       threads=args.threads, lr=FINETUNE_LR, warmup=50, **FINETUNE_EXTRA)
     logf = open(args.log, "a") if args.log else None  # noqa: SIM115 - closed below
 
     def log(line: str) -> None:

@@ -60,5 +60,14 @@ class TrainConfig(msgspec.Struct, forbid_unknown_fields=True):
     warmup: int = 200
     ema: float = 0.998
     p_object_crop: float = 0.75
+    #: Share of crops that also get the strong photometric augmentation (gamma, gain
+    #: 0.6-1.2, colour cast ±15 %, lower contrast, extra sensor noise): light unlike any
+    #: shipped style's. 0 draws nothing extra from the generator.
+    p_photometric: float = 0.0
+    #: Weight of the target type's heatmap channel in the focal loss (1: like the others).
+    target_weight: float = 1.0
+    #: Chance that an object-centred crop is centred on a target-type vessel when the frame
+    #: has one (0: any vessel, uniformly).
+    p_target_crop: float = 0.0
     seed: int = 0
     threads: int = 2

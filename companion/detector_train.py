@@ -49,6 +49,7 @@ __all__ = [
 ]
 
 NC = len(CLASS_NAMES)
+TARGET_CLASS = CLASS_NAMES.index("E")
 
 
 def load_yolo_split(root: str | Path, split: str) -> list[tuple[Path, np.ndarray]]:
@@ -104,14 +105,20 @@ def make_targets(boxes: np.ndarray, classes: np.ndarray, h: int, w: int
 
 def centernet_loss(out: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
                    heat: torch.Tensor, size: torch.Tensor, off: torch.Tensor,
-                   mask: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
-    """Focal heatmap loss + L1 size (log) + L1 offset, normalised by the number of objects."""
+                   mask: torch.Tensor, class_weight: torch.Tensor | None = None
+                   ) -> tuple[torch.Tensor, dict[str, float]]:
+    """Focal heatmap loss + L1 size (log) + L1 offset, normalised by the number of objects.
+
+    ``class_weight`` (7,) scales each class channel's focal terms (default: all 1)."""
     hm_logit, wh, of = out
     p = torch.sigmoid(hm_logit).clamp(1e-4, 1 - 1e-4)
     pos = heat.eq(1.0).float()
     neg = 1.0 - pos
     pos_l = torch.log(p) * (1 - p) ** 2 * pos
     neg_l = torch.log(1 - p) * p ** 2 * (1 - heat) ** 4 * neg
+    if class_weight is not None:
+        w = class_weight.view(1, -1, 1, 1)
+        pos_l, neg_l = pos_l * w, neg_l * w
     n = pos.sum().clamp(min=1.0)
     l_hm = -(pos_l.sum() + neg_l.sum()) / n
     m = mask.unsqueeze(1)
@@ -130,6 +137,10 @@ def _sample_crop(img: np.ndarray, lab: np.ndarray, cfg: TrainConfig, rng: np.ran
                              (lab[:, 1] + lab[:, 3] / 2) * W, (lab[:, 2] + lab[:, 4] / 2) * H])
     if len(lab) and rng.random() < cfg.p_object_crop:
         k = int(rng.integers(len(lab)))
+        if cfg.p_target_crop > 0 and rng.random() < cfg.p_target_crop:
+            targets = np.flatnonzero(lab[:, 0] == TARGET_CLASS)
+            if len(targets):
+                k = int(targets[rng.integers(len(targets))])
         cx, cy = (boxes[k, 0] + boxes[k, 2]) / 2, (boxes[k, 1] + boxes[k, 3]) / 2
         x0 = int(np.clip(cx - rng.uniform(0.1, 0.9) * cw, 0, max(W - cw, 0)))
         y0 = int(np.clip(cy - rng.uniform(0.1, 0.9) * ch, 0, max(H - ch, 0)))
@@ -155,7 +166,30 @@ def _sample_crop(img: np.ndarray, lab: np.ndarray, cfg: TrainConfig, rng: np.ran
     # a colour cast (per-channel gain): light of another colour than the styles' (dusk)
     cast = rng.uniform(0.92, 1.08, 3).astype(np.float32)
     crop = np.clip(crop.astype(np.float32) * (gain * cast) + bias, 0, 255)
+    if cfg.p_photometric > 0 and rng.random() < cfg.p_photometric:
+        crop = _photometric(crop, rng)
     return crop, bc, cls
+
+
+def _photometric(crop: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Strong photometric change of a float32 crop in [0, 255]: gamma 0.75-1.35, gain
+    0.6-1.2, per-channel cast ±15 %, contrast pulled towards the mean by up to 30 %, extra
+    Gaussian noise up to σ 5. (A lookup table and OpenCV's noise, seeded from ``rng``: it
+    runs on half the crops and must not slow training.)"""
+    gamma = rng.uniform(0.75, 1.35)
+    gain = 255.0 * rng.uniform(0.6, 1.2) * rng.uniform(0.85, 1.15, 3)
+    a = rng.uniform(0.7, 1.0)
+    sigma = rng.uniform(0.0, 5.0)
+    lut = ((np.arange(256) / 255.0) ** gamma)[:, None] * gain[None, :]   # (256, 3)
+    x = cv2.LUT(crop.astype(np.uint8), lut.astype(np.float32).reshape(256, 1, 3))
+    mean = np.asarray(cv2.mean(x)[:3], np.float32)
+    x *= np.float32(a)
+    x += (1 - a) * mean
+    noise = np.empty_like(x)
+    cv2.setRNGSeed(int(rng.integers(2**31)))
+    cv2.randn(noise, (0.0,) * 3, (sigma,) * 3)  # a Scalar per channel, not one
+    x += noise
+    return np.clip(x, 0, 255, out=x)
 
 
 def train(
@@ -192,6 +226,10 @@ def train(
     losses: list[float] = []
     t0 = time.monotonic()
     cache: dict[int, np.ndarray] = {}
+    class_weight = None
+    if cfg.target_weight != 1.0:
+        class_weight = torch.ones(NC)
+        class_weight[TARGET_CLASS] = cfg.target_weight
     n_run = cfg.iters if cfg.stop_after is None else min(cfg.iters, cfg.stop_after)
     for it in range(n_run):
         lr = cfg.lr * min(1.0, (it + 1) / cfg.warmup) * 0.5 * (1 + math.cos(math.pi * it
@@ -218,7 +256,7 @@ def train(
         loss, parts = centernet_loss(model(x), torch.from_numpy(np.stack(hs)),
                                      torch.from_numpy(np.stack(ss)),
                                      torch.from_numpy(np.stack(os_)),
-                                     torch.from_numpy(np.stack(ms)))
+                                     torch.from_numpy(np.stack(ms)), class_weight)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)

@@ -78,19 +78,72 @@ def test_short_training_lowers_the_loss(tmp_path):
     Detector(tmp_path / "w.pt")  # the saved file loads
 
 
+def test_target_crops_are_centred_on_the_target_type():
+    from companion.detector_train import _sample_crop
+
+    img = np.full((360, 640, 3), 90, np.uint8)
+    # an A at the left, an E at the right (class cx cy w h, normalised)
+    lab = np.array([[0, 0.1, 0.5, 0.03, 0.03], [4, 0.9, 0.5, 0.03, 0.03]], np.float32)
+    rng = np.random.default_rng(1)
+    kept = {0: 0, 4: 0}
+    for _ in range(60):
+        _, _, cls = _sample_crop(img, lab, TrainConfig(p_object_crop=1.0, p_target_crop=1.0),
+                                 rng)
+        for c in cls:
+            kept[int(c)] += 1
+    assert kept[4] == 60 and kept[0] == 0  # 256 px wide crops: never both, always the E
+    rng = np.random.default_rng(1)
+    seen = [int(c) for _ in range(60) for c in _sample_crop(
+        img, lab, TrainConfig(p_object_crop=1.0), rng)[2]]
+    assert 15 < seen.count(0) < 45  # without the option: either vessel
+
+
+def test_photometric_augmentation_is_seeded_and_in_range():
+    from companion.detector_train import _photometric
+
+    crop = np.random.default_rng(0).uniform(0, 255, (192, 256, 3)).astype(np.float32)
+    a = _photometric(crop, np.random.default_rng(5))
+    b = _photometric(crop, np.random.default_rng(5))
+    assert a.dtype == np.float32 and a.shape == crop.shape
+    assert np.array_equal(a, b) and 0 <= a.min() and a.max() <= 255
+    assert np.abs(a - crop).mean() > 3.0  # it changes the light
+    noise = np.diff(_photometric(np.full_like(crop, 128), np.random.default_rng(2)), axis=1)
+    assert (noise.std(axis=(0, 1)) > 0.1).all()  # sensor noise on every channel
+
+
+def test_target_weight_scales_only_the_target_channel():
+    from companion.detector_train import TARGET_CLASS, centernet_loss
+
+    boxes = np.array([[40.0, 60.0, 72.0, 80.0]])
+    heat, size, off, mask = (torch.from_numpy(a)[None] for a in
+                             make_targets(boxes, np.array([TARGET_CLASS]), 128, 256))
+    hm = torch.full((1, 7, 16, 32), -4.0)
+    out = (hm, size.clone(), off.clone())
+    w = torch.ones(7)
+    w[TARGET_CLASS] = 2.0
+    w_other = torch.ones(7)
+    w_other[0] = 2.0
+    base, _ = centernet_loss(out, heat, size, off, mask)
+    heavy, _ = centernet_loss(out, heat, size, off, mask, class_weight=w)
+    other, _ = centernet_loss(out, heat, size, off, mask, class_weight=w_other)
+    assert heavy > 1.5 * base  # the missed E peak dominates the loss
+    assert other < 1.2 * base
+
+
 def test_shipped_weights_small_and_load_safely():
     assert WEIGHTS_FILE.exists() and WEIGHTS_FILE.stat().st_size <= 10 * 2 ** 20
     sd = torch.load(WEIGHTS_FILE, map_location="cpu", weights_only=True)
     VesselNet().load_state_dict(sd["model"])
 
 
-# Bounds. ACCEPTANCE is what the project asks of the detector; the shipped weights do not reach
-# it yet (docs/detector.md, "Results"), so those tests are expected failures that turn into
-# passes (strict=False) once better weights ship. REGRESSION is what the shipped weights do on
-# these seeded sets, less a margin for the small sample: a worse weights file fails it.
+# Bounds. ACCEPTANCE is what the project asks of the detector; the shipped weights reach it on
+# the held-out style but not yet on the shipped styles (docs/detector.md, "Results"), so that
+# test is an expected failure that turns into a pass (strict=False) once better weights ship.
+# REGRESSION is what the shipped weights do on these seeded sets, less a margin for the small
+# sample: a worse weights file fails it.
 ACCEPT = {"e_recall": 0.97, "e_precision": 0.95, "map50": 0.85, "heldout_e_recall": 0.90}
-REGRESS = {"e_recall": 0.93, "e_precision": 0.93, "map50": 0.92,  # measured 0.967, 0.978, 0.948
-           "heldout_e_recall": 0.78}  # measured 0.850
+REGRESS = {"e_recall": 0.93, "e_precision": 0.93, "map50": 0.92,  # measured 0.957, 0.946, 0.938
+           "heldout_e_recall": 0.87}  # measured 0.925
 BELOW_ACCEPTANCE = pytest.mark.xfail(
     reason="shipped weights are below the acceptance bounds (CPU-limited training)", strict=False)
 
@@ -146,7 +199,6 @@ def test_shipped_weights_acceptance(shipped_eval):
     assert r["map50"] >= ACCEPT["map50"]
 
 
-@BELOW_ACCEPTANCE
 def test_heldout_style_acceptance(heldout_eval):
     assert heldout_eval["recall"]["E"] >= ACCEPT["heldout_e_recall"]
 
