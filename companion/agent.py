@@ -47,6 +47,30 @@ log = logging.getLogger(__name__)
 VESSEL_LETTERS = "ABCDEFG"
 #: standard deviation [m] of a moving relay's announced (predicted) position
 TRANSIT_STD_M = 10.0
+#: No fix when this agent's own ranges to references leave its position more uncertain
+#: than this [m] (e.g. only the 50 m anchor square, 900 m away: ~150 m across the bearing).
+MAX_OWN_STD_M = 60.0
+#: A relay announcing itself this close to where it was last ordered has arrived there.
+ARRIVED_M = 15.0
+
+
+def _own_reference_std(xy: np.ndarray, ranged: list[tuple[tuple[float, float], float, float]]
+                       ) -> float:
+    """Largest position std [m] that this agent's own ranges to references, alone, allow
+    at ``xy``: ``ranged`` holds (reference xy, its std, the range's std) per ranged
+    reference; the Fisher information of ranges to known points, :math:`\\sum u u^T / s^2`.
+    A joint solve may look sure of a fix that only other agents' stale ranges pin down;
+    beyond the mesh an aircraft has nothing else."""
+    J = np.zeros((2, 2))
+    for (rx, ry), ref_std, range_std in ranged:
+        u = np.array([xy[0] - rx, xy[1] - ry])
+        n = float(np.hypot(*u))
+        if n < 1e-6:
+            continue
+        u /= n
+        J += np.outer(u, u) / (range_std**2 + ref_std**2)
+    w = np.linalg.eigvalsh(J)
+    return math.inf if w[0] <= 1e-12 else 1.0 / math.sqrt(w[0])
 
 
 @dataclass(frozen=True)
@@ -68,6 +92,8 @@ class AgentStats:
     ticks: int = 0
     fixes: int = 0
     rejected_fixes: int = 0
+    #: solves dropped because its own ranges to references leave it unobservable
+    unobservable_fixes: int = 0
     filter_resets: int = 0  #: fixes that restarted the filter after a run of rejections
     #: Per tick: how many distinct relays were heard directly (hops = 0) in the last period.
     relays_heard: list[int] = field(default_factory=list)
@@ -103,6 +129,11 @@ class MeshAgent:
         more of dead reckoning: then the filter is the suspect (a velocity error, or
         drift through a gap in the fixes, locks every later fix out) and the fix
         restarts it (``PositionFix.reset``), its velocity from the run of fixes.
+    hover_ref_age_s : float
+        A hovering relay's announced position stays a reference this long after it was
+        last heard (other announcements: ten periods). An aircraft at the edge of the
+        mesh still ranges to relays it no longer hears; a relay in transit, or ordered
+        to move since, is never a stale reference.
     on_reposition : callable, optional
         Relays: ``on_reposition(x, y, z) -> transit_s`` moves the relay when the ground
         station sends it a ``RelayReposition``; in transit it announces
@@ -128,6 +159,7 @@ class MeshAgent:
         velocity_tol_mps: float = 10.0,
         reset_std_m: float = 5.0,
         stale_s: float = 10.0,
+        hover_ref_age_s: float = 60.0,
         clock: Clock | None = None,
         on_reposition: Callable[[float, float, float], float] | None = None,
     ) -> None:
@@ -146,6 +178,7 @@ class MeshAgent:
         self.velocity_tol_mps = velocity_tol_mps
         self.reset_std_m = reset_std_m
         self.stale_s = stale_s
+        self.hover_ref_age_s = hover_ref_age_s
         self._last_accepted_t = -math.inf
         #: consecutive rejected fixes, with the filter's velocity at each
         self._rejected: list[tuple[PositionFix, float, float]] = []
@@ -162,8 +195,8 @@ class MeshAgent:
         self._last_t = 0.0
         node.on(wire.RangeSet, self.book.add_range_set)
         node.on(wire.RelayReposition, self._on_reposition)
-        #: relay id -> time of the latest reposition order heard for it
-        self._reposition_seen: dict[int, float] = {}
+        #: relay id -> (time, x, y) of the latest reposition order heard for it
+        self._reposition_seen: dict[int, tuple[float, float, float]] = {}
         node.on(wire.PositionEstimate, self._on_estimate)
         node.on(None, self._on_any)
 
@@ -174,7 +207,7 @@ class MeshAgent:
             self.estimates[msg.agent] = msg
 
     def _on_reposition(self, msg: wire.RelayReposition) -> None:
-        self._reposition_seen[msg.target] = msg.t
+        self._reposition_seen[msg.target] = (msg.t, msg.x, msg.y)
         if msg.target != self.id or self.on_reposition is None:
             return
         transit = self.on_reposition(msg.x, msg.y, msg.z)
@@ -263,12 +296,21 @@ class MeshAgent:
         """
         refs = {a: Reference(xy, TIER_STD_M[1], 1) for a, xy in self.tier1.items()}
         for a, est in self.estimates.items():
-            if a == self.id or a in refs or t - est.t > 10 * self.period_s:
+            if a == self.id or a in refs or est.tier < 2:
                 continue
-            # A relay ordered to move since it announced itself is no reference.
-            if est.tier >= 2 and self._reposition_seen.get(a, -math.inf) <= est.t:
-                std = math.sqrt(max(est.cov_xx, est.cov_yy, 1e-4))
-                refs[a] = Reference((est.x, est.y), max(std, TIER_STD_M[est.tier]), est.tier)
+            order = self._reposition_seen.get(a)
+            if order is not None and order[0] > est.t:
+                continue  # ordered to move since it announced itself: no reference
+            age = t - est.t
+            hovering = order is None or math.hypot(est.x - order[1],
+                                                   est.y - order[2]) <= ARRIVED_M
+            # A relay in transit is no longer where it announced itself a period ago; a
+            # hovering one not heard for a while (this aircraft is beyond the relay mesh)
+            # is still where it was put.
+            if age > (self.hover_ref_age_s if hovering else 1.5 * self.period_s):
+                continue
+            std = math.sqrt(max(est.cov_xx, est.cov_yy, 1e-4))
+            refs[a] = Reference((est.x, est.y), max(std, TIER_STD_M[est.tier]), est.tier)
         return refs
 
     def _localize(self, t: float, me: OwnState) -> None:
@@ -292,6 +334,11 @@ class MeshAgent:
         xy = res.positions[k]
         cov = res.cov[k]
         if not np.all(np.isfinite(cov)) or cov[0, 0] > 1e4 or cov[1, 1] > 1e4:
+            return
+        if _own_reference_std(xy, [(refs[b].xy, refs[b].std, S[k, j])
+                                   for j, b in enumerate(ids)
+                                   if b in refs and np.isfinite(D[k, j])]) > MAX_OWN_STD_M:
+            self.stats.unobservable_fixes += 1
             return
         c = ((float(cov[0, 0]), float(cov[0, 1])), (float(cov[1, 0]), float(cov[1, 1])))
         fix = PositionFix(t, float(xy[0]), float(xy[1]), c)
