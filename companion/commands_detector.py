@@ -25,7 +25,7 @@ __all__ = ["register", "run"]
 DEFAULT_CONF = 0.3
 _DEF = TrainConfig()
 #: Second training stage: a warm restart of the cosine schedule from the first stage's weights
-#: (the shipped weights: 15 000 + 3000 iterations, 49 + 10 min on an idle 2-core CPU).
+#: (the shipped weights: 15 000 + 2700 iterations, 48.8 + 9.4 min on an idle 2-core CPU).
 FINETUNE_ITERS = 2700
 FINETUNE_LR = 1e-3
 #: What the second stage adds to the first's recipe (see TrainConfig).
@@ -54,7 +54,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     t.add_argument("--batch", type=int, default=_DEF.batch, help="crops per iteration")
     t.add_argument("--finetune-iters", type=int, default=FINETUNE_ITERS,
                    help="iterations of the second stage (warm restart from the first stage's "
-                   f"averaged weights at lr {FINETUNE_LR:g}; 0 = none; default {FINETUNE_ITERS})")
+                   f"averaged weights at lr {FINETUNE_LR:g}, with the strong photometric "
+                   f"augmentation and the target emphasis; 0 = none; default {FINETUNE_ITERS})")
     t.add_argument("--init", type=Path, default=None,
                    help="run only the second stage, starting from these weights")
     t.add_argument("--seed", type=int, default=0, help="training seed (default 0)")

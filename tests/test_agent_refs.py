@@ -56,3 +56,14 @@ def test_a_relay_in_transit_is_a_reference_only_while_its_announcement_is_fresh(
     a._on_estimate(_estimate(R_MOVED, 60.0, 600.0, 600.0, 3))
     assert R_MOVED in a._references(60.0 + a.period_s)
     assert R_MOVED not in a._references(60.0 + 2 * a.period_s)
+
+
+def test_own_reference_geometry_bound():
+    from companion.agent import MAX_OWN_STD_M, _own_reference_std
+
+    square = [(xy, 0.01, 9.0) for xy in TIER1.values()]
+    # 900 m from the 50 m anchor square: the ranges fix the distance, not the bearing
+    assert _own_reference_std((900.0, 300.0), square) > 2 * MAX_OWN_STD_M
+    spread = square + [((600.0, 900.0), 3.0, 6.0), ((1200.0, -200.0), 3.0, 6.0)]
+    assert _own_reference_std((900.0, 300.0), spread) < 15.0
+    assert _own_reference_std((900.0, 300.0), []) == float("inf")
