@@ -30,6 +30,7 @@ import torch.nn.functional as F
 
 from companion.detector import CLASS_NAMES, STRIDE, Box, Footprint, VesselNet, _iou
 from companion.detector_config import TrainConfig
+from sitl.vessels import TARGET_TYPE
 
 __all__ = [
     "TrainConfig",
@@ -49,7 +50,7 @@ __all__ = [
 ]
 
 NC = len(CLASS_NAMES)
-TARGET_CLASS = CLASS_NAMES.index("E")
+TARGET_CLASS = CLASS_NAMES.index(TARGET_TYPE)
 
 
 def load_yolo_split(root: str | Path, split: str) -> list[tuple[Path, np.ndarray]]:
