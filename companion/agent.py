@@ -95,6 +95,8 @@ class AgentStats:
     #: solves dropped because its own ranges to references leave it unobservable
     unobservable_fixes: int = 0
     filter_resets: int = 0  #: fixes that restarted the filter after a run of rejections
+    #: references the ranges contradicted (left out of a solve), summed over solves
+    dropped_refs: int = 0
     #: Per tick: how many distinct relays were heard directly (hops = 0) in the last period.
     relays_heard: list[int] = field(default_factory=list)
 
@@ -129,6 +131,8 @@ class MeshAgent:
         more of dead reckoning: then the filter is the suspect (a velocity error, or
         drift through a gap in the fixes, locks every later fix out) and the fix
         restarts it (``PositionFix.reset``), its velocity from the run of fixes.
+        After ``stale_s`` the filter's velocity is as suspect as its position: a run
+        of fixes that move as each other (at no more than ``max_speed_mps``) will do.
     hover_ref_age_s : float
         A hovering relay's announced position stays a reference this long after it was
         last heard (other announcements: ten periods). An aircraft at the edge of the
@@ -159,6 +163,7 @@ class MeshAgent:
         velocity_tol_mps: float = 10.0,
         reset_std_m: float = 5.0,
         stale_s: float = 10.0,
+        max_speed_mps: float = 40.0,
         hover_ref_age_s: float = 60.0,
         clock: Clock | None = None,
         on_reposition: Callable[[float, float, float], float] | None = None,
@@ -178,6 +183,7 @@ class MeshAgent:
         self.velocity_tol_mps = velocity_tol_mps
         self.reset_std_m = reset_std_m
         self.stale_s = stale_s
+        self.max_speed_mps = max_speed_mps
         self.hover_ref_age_s = hover_ref_age_s
         self._last_accepted_t = -math.inf
         #: consecutive rejected fixes, with the filter's velocity at each
@@ -329,6 +335,7 @@ class MeshAgent:
                 self.book.set_altitude(a, 0.0, t)
         z = self.book.altitude_vector(ids, default=me.z)
         res = self.localizer.solve(ids, D, refs, S=S, z=z, warm={self.id: (me.x, me.y)})
+        self.stats.dropped_refs += len(res.dropped_refs)
         if not res.observed[k]:
             return
         xy = res.positions[k]
@@ -341,21 +348,27 @@ class MeshAgent:
             self.stats.unobservable_fixes += 1
             return
         c = ((float(cov[0, 0]), float(cov[0, 1])), (float(cov[1, 0]), float(cov[1, 1])))
-        fix = PositionFix(t, float(xy[0]), float(xy[1]), c)
-        # Innovation gate against the filter's own prediction.
-        d = xy - np.array([me.x, me.y])
+        fix = self._gate(PositionFix(t, float(xy[0]), float(xy[1]), c), me)
+        if fix is not None:
+            self._fix = fix
+
+    def _gate(self, fix: PositionFix, me: OwnState) -> PositionFix | None:
+        """The innovation gate and the reset rule: the fix to hand the filter (possibly
+        marked ``reset``), or None when it is rejected."""
+        t, cov = fix.t, np.asarray(fix.cov, float)
+        d = np.array([fix.x - me.x, fix.y - me.y])
         s = cov + np.eye(2) * me.pos_std**2
         if float(d @ np.linalg.solve(s, d)) > self.gate_sigma**2:
             self.stats.rejected_fixes += 1
             stale = t - self._last_accepted_t >= self.stale_s
             if max(cov[0, 0], cov[1, 1]) > self.reset_std_m**2 and not stale:
                 self._rejected = []  # a vague fix against a fresh filter: no evidence
-                return
+                return None
             self._rejected.append((fix, me.vx, me.vy))
-            if not self._rejected_agree():
+            if not self._rejected_agree(stale):
                 self._rejected = self._rejected[-1:]
             if len(self._rejected) < self.max_rejected:
-                return
+                return None
             first = self._rejected[0][0]
             span = fix.t - first.t
             fix = PositionFix(fix.t, fix.x, fix.y, fix.cov, reset=True,
@@ -364,18 +377,33 @@ class MeshAgent:
         self._rejected = []
         self._last_accepted_t = t
         self.stats.fixes += 1
-        self._fix = fix
+        return fix
 
-    def _rejected_agree(self) -> bool:
-        """Whether the last two rejected fixes moved as the filter says the vehicle flew."""
+    def _rejected_agree(self, stale: bool) -> bool:
+        """Whether the last two rejected fixes moved as the vehicle flies: as the filter
+        says, or, once ``stale`` (the filter's velocity is then as suspect as its
+        position), as the two rejected fixes before them did, at a speed it can fly."""
         if len(self._rejected) < 2:
             return True
         (a, _, _), (b, vx, vy) = self._rejected[-2], self._rejected[-1]
         dt = b.t - a.t
         if dt <= 0:
             return False
-        dv = math.hypot((b.x - a.x) / dt - vx, (b.y - a.y) / dt - vy)
-        return dv <= max(self.velocity_tol_mps, 0.5 * math.hypot(vx, vy))
+        ux, uy = (b.x - a.x) / dt, (b.y - a.y) / dt
+
+        def close(wx: float, wy: float) -> bool:
+            return math.hypot(ux - wx, uy - wy) <= max(self.velocity_tol_mps,
+                                                       0.5 * math.hypot(wx, wy))
+
+        if close(vx, vy):
+            return True
+        if not stale or math.hypot(ux, uy) > self.max_speed_mps:
+            return False
+        if len(self._rejected) < 3:
+            return True  # the run starts here; the next pair is judged against this one
+        p = self._rejected[-3][0]
+        dtp = a.t - p.t
+        return dtp > 0 and close((a.x - p.x) / dtp, (a.y - p.y) / dtp)
 
     # -- FixSource --------------------------------------------------------------------------
     def poll(self, t: float) -> PositionFix | None:

@@ -40,6 +40,9 @@ Choices
   standardised residuals :math:`u_{ij} = r_{ij} / (s_{ij} \\hat\\sigma_{ij})`, with a
   robust scale per agent (:func:`robust_smacof`) so that an agent whose warm start
   is poor does not lose its good ranges; a range with :math:`|u| > c` gets weight 0.
+  References are tested too: a Tier 2/3 reference the solution puts more than
+  ``ref_c`` of its standard deviations from its announced position (a relay that
+  moved on an order this agent never heard) is dropped and the problem solved again.
 * Covariance: the inverse of the Fisher information of the horizontal positions,
   :math:`J = \\sum_{ij} \\frac{w_{ij}}{s_{ij}^2} (e_i - e_j)(e_i - e_j)^T \\otimes u_{ij}u_{ij}^T
   + \\sum_{k \\in \\text{refs}} \\frac{1}{\\sigma_k^2} e_k e_k^T \\otimes I_2`
@@ -137,6 +140,8 @@ class LocalizationResult:
         RMS of the used range residuals [m].
     align_rms_m : float
         Weighted RMS distance between the aligned solution and the references [m].
+    dropped_refs : tuple of int
+        Tier 2/3 references the ranges contradicted, left out of the solution.
     """
 
     ids: list[int]
@@ -149,6 +154,7 @@ class LocalizationResult:
     rms_residual_m: float
     align_rms_m: float
     index: dict[int, int] = field(default_factory=dict)
+    dropped_refs: tuple[int, ...] = ()
 
     def position(self, agent: int) -> Array:
         return self.positions[self.index[agent]]
@@ -588,6 +594,12 @@ class RelativeLocalizer:
     alt_std_m : float
         Standard deviation of each agent's altitude [m]: with altitudes given, the
         horizontal ranges' std follows from it and the slant std (:func:`horizontal_std`).
+    ref_c, max_ref_drops : float, int
+        Anchored mode: a Tier 2/3 reference whose solved position lies more than
+        ``ref_c`` of its standard deviations from where it claims to be is dropped and
+        the problem solved again, at most ``max_ref_drops`` times (the worst first).
+        An announced relay position can be stale: the relay may have moved on an
+        order this agent never heard.
     """
 
     def __init__(
@@ -604,6 +616,8 @@ class RelativeLocalizer:
         xtol: float = 0.1,
         relax: float = 1.5,
         alt_std_m: float = 1.0,
+        ref_c: float = 4.0,
+        max_ref_drops: int = 3,
     ):
         if mode not in ("anchored", "relative"):
             raise ValueError(f"mode must be 'anchored' or 'relative', not {mode!r}")
@@ -618,6 +632,8 @@ class RelativeLocalizer:
         self.xtol = xtol
         self.relax = relax
         self.alt_std_m = alt_std_m
+        self.ref_c = ref_c
+        self.max_ref_drops = max_ref_drops
         self.last: dict[int, Array] = {}
 
     def reset(self) -> None:
@@ -755,6 +771,7 @@ class RelativeLocalizer:
             R, t = rigid_align(X[ref_idx], Y, tau)
             return X @ R.T + t
 
+        dropped: list[int] = []
         if self.mode == "relative" or not ref_idx:
             res, Wf = _solve(X0, prior=False)
             X = _align(res.X)
@@ -764,6 +781,22 @@ class RelativeLocalizer:
             # removes what is left of a rotation/translation bias.
             res, Wf = _solve(X0, prior=True)
             X = _align(res.X)
+            # A Tier 2/3 reference the ranges put further than ref_c of its own std
+            # from where it claims to be is not there (a relay that moved since it was
+            # last heard): drop the worst and solve again, from this solution.
+            while len(dropped) < self.max_ref_drops:
+                u = np.linalg.norm(X[ref_idx] - Y, axis=1) / ref_std
+                u[[refs[ids[k]].tier == 1 for k in ref_idx]] = 0.0
+                j = int(np.argmax(u))
+                if u[j] <= self.ref_c:
+                    break
+                dropped.append(ids[ref_idx[j]])
+                ref_idx = ref_idx[:j] + ref_idx[j + 1:]
+                ref_std = np.delete(ref_std, j)
+                Y = np.delete(Y, j, axis=0)
+                tau = 1.0 / ref_std**2
+                res, Wf = _solve(X, prior=True)
+                X = _align(res.X)
         if ref_idx:
             r2 = np.sum((X[ref_idx] - Y) ** 2, axis=1)
             align_rms = float(np.sqrt(np.sum(tau * r2) / np.sum(tau)))
@@ -795,4 +828,5 @@ class RelativeLocalizer:
             rms_residual_m=rms,
             align_rms_m=align_rms,
             index={a: k for k, a in enumerate(ids)},
+            dropped_refs=tuple(dropped),
         )

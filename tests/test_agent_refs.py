@@ -67,3 +67,39 @@ def test_own_reference_geometry_bound():
     spread = square + [((600.0, 900.0), 3.0, 6.0), ((1200.0, -200.0), 3.0, 6.0)]
     assert _own_reference_std((900.0, 300.0), spread) < 15.0
     assert _own_reference_std((900.0, 300.0), []) == float("inf")
+
+
+def _fixes_along(a, me, t0, n, x0, y0, vx, vy, jitter=None):
+    """Feed ``n`` 1 Hz fixes along a straight track to the gate; the fixes it returned."""
+    import numpy as np
+
+    from companion.estimator import PositionFix
+
+    rng = np.random.default_rng(4)
+    out = []
+    for k in range(n):
+        t = t0 + k
+        dx, dy = (jitter(k) if jitter else rng.normal(0.0, 2.0, 2))
+        f = a._gate(PositionFix(t, x0 + vx * k + dx, y0 + vy * k + dy, ((16.0, 0.0), (0.0, 16.0))),
+                    me)
+        if f is not None:
+            out.append(f)
+    return out
+
+
+def test_a_filter_with_a_wrong_velocity_is_restarted_by_fixes_that_agree_with_each_other():
+    # The filter is 300 m off and believes 15 m/s north; the aircraft flies 25 m/s
+    # north-north-west. Its fixes never move as the filter says, but after stale_s of
+    # rejections a run of them that move as each other restarts it.
+    a = _agent()
+    a._last_accepted_t = 99.0
+    me = OwnState(0.0, 0.0, 100.0, 0.0, 15.0, pos_std=10.0)
+    got = _fixes_along(a, me, 100.0, 40, 300.0, 0.0, -3.0, 25.0)
+    assert got and got[0].reset
+    assert got[0].t <= 100.0 + a.stale_s + a.max_rejected + 1
+    assert abs(got[0].vx + 3.0) < 3.0 and abs(got[0].vy - 25.0) < 3.0
+    # Fixes that jump about (a wrong local minimum one second, another the next) never do.
+    b = _agent()
+    b._last_accepted_t = 99.0
+    assert _fixes_along(b, me, 100.0, 40, 300.0, 0.0, -3.0, 25.0,
+                        jitter=lambda k: (150.0 * (k % 2), -120.0 * (k % 3 == 0))) == []

@@ -363,3 +363,28 @@ def test_smacof_separates_coincident_starting_points():
         res = smacof(D, np.ones_like(D) - np.eye(5), X0, max_iter=300)
     assert np.all(np.isfinite(res.X))
     assert res.stress < 1.0
+
+
+def test_a_reference_the_ranges_contradict_is_dropped():
+    # A relay that moved on an order this agent never heard: its announced position is
+    # 150 m from where it now is, and its ranges are measured where it is. The aircraft
+    # are at the far edge of the relays, where that relay is among the few they range to.
+    rng = np.random.default_rng(21)
+    errs, errs_kept = [], []
+    for _ in range(8):
+        X = fleet(rng)
+        X[14:, 1] = rng.uniform(1500, 2000, 3)
+        refs = {k: r for k, r in field_refs(X, rng).items() if r.tier > 0}
+        refs[13] = Reference((X[13, 0] + 150.0, X[13, 1]), 8.0, 3)
+        D, _ = noisy(X, np.random.default_rng(rng.integers(1 << 30)))
+        res = RelativeLocalizer().solve(range(17), D, refs)
+        assert res.dropped_refs == (13,)
+        errs.append(np.abs(res.positions[14:] - X[14:]).max())
+        kept = RelativeLocalizer(max_ref_drops=0).solve(range(17), D, refs)
+        assert kept.dropped_refs == ()
+        errs_kept.append(np.abs(kept.positions[14:] - X[14:]).max())
+    assert np.median(errs_kept) > 2.0 * np.median(errs), (errs, errs_kept)
+    # Consistent references are all kept.
+    X = fleet(rng)
+    D, _ = noisy(X, np.random.default_rng(3))
+    assert RelativeLocalizer().solve(range(17), D, field_refs(X, rng)).dropped_refs == ()
