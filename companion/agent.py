@@ -344,7 +344,8 @@ class MeshAgent:
             return
         if _own_reference_std(xy, [(refs[b].xy, refs[b].std, S[k, j])
                                    for j, b in enumerate(ids)
-                                   if b in refs and np.isfinite(D[k, j])]) > MAX_OWN_STD_M:
+                                   if b in refs and b not in res.dropped_refs
+                                   and np.isfinite(D[k, j])]) > MAX_OWN_STD_M:
             self.stats.unobservable_fixes += 1
             return
         c = ((float(cov[0, 0]), float(cov[0, 1])), (float(cov[1, 0]), float(cov[1, 1])))

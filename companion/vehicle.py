@@ -69,7 +69,7 @@ class SpeedConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
 
 class EstimatorConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     jerk_psd: float = 0.5
-    accel_sigma: float = 0.3
+    accel_sigma: float = 0.6  #: the shipped aerosonde.toml value (docs/localization.md)
     accel_lowpass_tau_s: float = 0.1
     baro_crossover_rad_s: float = 0.8
 
