@@ -6,9 +6,10 @@ banked frame can land far off. :class:`TargetConfirmer` clusters the detections 
 type on the sea and confirms the target when one cluster holds ``min_hits`` detections taken at
 distinct frames (so one frame cannot confirm itself), with a summed confidence of at least
 ``min_score_sum``, and the target's type is at least ``min_type_share`` (60 %) of every detection,
-of any type, within the cluster radius: a vessel of another type that the detector calls the
-target now and then (an F seen as E three times out of seventeen) is not confirmed. The
-confirmed position is the confidence-weighted mean of the cluster.
+of any type, within the cluster radius, and outnumbers the others there by ``min_margin`` (2): a
+vessel of another type that the detector calls the target now and then (an F seen as E three
+times out of seventeen; a D seen as E three times out of five, at one aspect, on search layout 7)
+is not confirmed. The confirmed position is the confidence-weighted mean of the cluster.
 
 Pure logic: detections and times come in as arguments.
 """
@@ -68,11 +69,15 @@ class TargetConfirmer:
         A cluster not hit for this long is forgotten (a moving false alarm).
     min_type_share : float
         Share of the target's type among all detections within ``radius_m`` of the cluster.
+    min_margin : int
+        How many more detections of the target's type than of all others together there
+        must be within ``radius_m`` of the cluster. Successive frames of one vessel look
+        alike, so a type confusion comes in runs: three of five is not enough.
     """
 
     def __init__(self, target_letter: str = "E", radius_m: float = 50.0, min_hits: int = 3,
                  min_score_sum: float = 1.2, max_age_s: float = 120.0,
-                 min_type_share: float = 0.6) -> None:
+                 min_type_share: float = 0.6, min_margin: int = 2) -> None:
         if target_letter not in CLASS_NAMES:
             raise ValueError(f"target type {target_letter!r} is not one of {CLASS_NAMES}")
         if min_hits < 1:
@@ -82,6 +87,7 @@ class TargetConfirmer:
         if not 0.0 <= min_type_share <= 1.0:
             raise ValueError("min_type_share must be within [0, 1]")
         self.min_type_share = min_type_share
+        self.min_margin = min_margin
         self.target = CLASS_NAMES.index(target_letter)
         self.radius = radius_m
         self.min_hits = min_hits
@@ -109,20 +115,28 @@ class TargetConfirmer:
         best.add(msg.x, msg.y, msg.confidence, msg.t, msg.sender)
         frames = {(h[1], round(h[0], 3)) for h in best.hits}
         score = sum(h[2] for h in best.hits)
+        n_target, n_other = self.type_counts(best.x, best.y)
         if (len(frames) >= self.min_hits and score >= self.min_score_sum
-                and self.type_share(best.x, best.y) >= self.min_type_share):
+                and n_target >= self.min_type_share * (n_target + n_other)
+                and n_target - n_other >= self.min_margin):
             self.confirmed = Confirmation(
                 t=t, x=best.x, y=best.y, hits=len(best.hits),
                 senders=tuple(sorted({h[1] for h in best.hits})),
                 first_detection_t=min(h[0] for h in best.hits))
         return self.confirmed
 
-    def type_share(self, x: float, y: float) -> float:
-        """Share of the target's type among the recent detections within the radius of
-        (x, y) (those at most ``max_age_s`` older than the newest)."""
+    def type_counts(self, x: float, y: float) -> tuple[int, int]:
+        """Recent detections (at most ``max_age_s`` older than the newest) within the
+        radius of (x, y): (of the target's type, of any other)."""
         if not self.detections:
-            return 0.0
+            return 0, 0
         t_new = self.detections[-1].t
         near = [m.vessel == self.target for m in self.detections
                 if t_new - m.t <= self.max_age_s and math.hypot(m.x - x, m.y - y) <= self.radius]
-        return sum(near) / len(near) if near else 0.0
+        return sum(near), len(near) - sum(near)
+
+    def type_share(self, x: float, y: float) -> float:
+        """Share of the target's type among the recent detections within the radius of
+        (x, y)."""
+        n_target, n_other = self.type_counts(x, y)
+        return n_target / (n_target + n_other) if n_target + n_other else 0.0

@@ -59,6 +59,20 @@ def test_confirmer_does_not_confirm_a_vessel_mostly_seen_as_another_type():
     assert got is not None and math.hypot(got.x + 300, got.y - 900) < 5
 
 
+def test_confirmer_wants_the_target_type_to_outnumber_the_others():
+    # Search layout 7 (parallel lines): a D seen from one aspect, called D, D, E, E, E in
+    # five successive frames. Three of five is 60 %, but not evidence enough.
+    c = TargetConfirmer("E", min_hits=3, min_score_sum=1.2)
+    D = 3
+    seq = [(33.80, E, 0.31), (34.32, D, 0.45), (34.84, D, 0.52), (35.36, E, 0.55),
+           (35.88, E, 0.51)]
+    for t, v, conf in seq:
+        assert c.add(det(t, -480, 940, vessel=v, conf=conf), t + 0.1) is None
+    assert c.type_counts(-480, 940) == (3, 2)
+    # One more frame of E: four to two, confirmed.
+    assert c.add(det(36.40, -479, 939, conf=0.6), 36.5) is not None
+
+
 def test_confirmer_weak_scores_do_not_confirm_and_bad_type_is_an_error():
     c = TargetConfirmer("E", min_hits=3, min_score_sum=1.2)
     for k in range(3):
