@@ -40,7 +40,7 @@ Choices
   standardised residuals :math:`u_{ij} = r_{ij} / (s_{ij} \\hat\\sigma_{ij})`, with a
   robust scale per agent (:func:`robust_smacof`) so that an agent whose warm start
   is poor does not lose its good ranges; a range with :math:`|u| > c` gets weight 0.
-  References are tested too: a Tier 2/3 reference the solution puts more than
+  References are tested too: a reference (not a Tier 1 anchor) the solution puts more than
   ``ref_c`` of its standard deviations from its announced position (a relay that
   moved on an order this agent never heard) is dropped and the problem solved again.
 * Covariance: the inverse of the Fisher information of the horizontal positions,
@@ -141,7 +141,8 @@ class LocalizationResult:
     align_rms_m : float
         Weighted RMS distance between the aligned solution and the references [m].
     dropped_refs : tuple of int
-        Tier 2/3 references the ranges contradicted, left out of the solution.
+        References (never Tier 1 anchors) the ranges contradicted, left out of the
+        solution.
     """
 
     ids: list[int]
@@ -595,9 +596,10 @@ class RelativeLocalizer:
         Standard deviation of each agent's altitude [m]: with altitudes given, the
         horizontal ranges' std follows from it and the slant std (:func:`horizontal_std`).
     ref_c, max_ref_drops : float, int
-        Anchored mode: a Tier 2/3 reference whose solved position lies more than
-        ``ref_c`` of its standard deviations from where it claims to be is dropped and
-        the problem solved again, at most ``max_ref_drops`` times (the worst first).
+        Anchored mode: a reference other than a Tier 1 anchor whose solved position lies
+        more than ``ref_c`` of its standard deviations from where it claims to be is
+        dropped and the problem solved again, at most ``max_ref_drops`` times (the worst
+        first, never below two references).
         An announced relay position can be stale: the relay may have moved on an
         order this agent never heard.
     """
@@ -781,10 +783,11 @@ class RelativeLocalizer:
             # removes what is left of a rotation/translation bias.
             res, Wf = _solve(X0, prior=True)
             X = _align(res.X)
-            # A Tier 2/3 reference the ranges put further than ref_c of its own std
-            # from where it claims to be is not there (a relay that moved since it was
-            # last heard): drop the worst and solve again, from this solution.
-            while len(dropped) < self.max_ref_drops:
+            # A reference (not a Tier 1 anchor) the ranges put further than ref_c of its
+            # own std from where it claims to be is not there (a relay that moved since
+            # it was last heard): drop the worst and solve again, from this solution.
+            # Two references are always kept: the rigid fit needs them.
+            while len(dropped) < self.max_ref_drops and len(ref_idx) > 2:
                 u = np.linalg.norm(X[ref_idx] - Y, axis=1) / ref_std
                 u[[refs[ids[k]].tier == 1 for k in ref_idx]] = 0.0
                 j = int(np.argmax(u))

@@ -86,6 +86,8 @@ class TargetConfirmer:
             raise ValueError("radius_m must be positive")
         if not 0.0 <= min_type_share <= 1.0:
             raise ValueError("min_type_share must be within [0, 1]")
+        if min_margin < 0:
+            raise ValueError("min_margin must be at least 0")
         self.min_type_share = min_type_share
         self.min_margin = min_margin
         self.target = CLASS_NAMES.index(target_letter)

@@ -388,3 +388,7 @@ def test_a_reference_the_ranges_contradict_is_dropped():
     X = fleet(rng)
     D, _ = noisy(X, np.random.default_rng(3))
     assert RelativeLocalizer().solve(range(17), D, field_refs(X, rng)).dropped_refs == ()
+    # Without anchors, two references are kept whatever they say (the rigid fit needs two).
+    two = {5: Reference(tuple(X[5] + 200.0), 8.0, 3), 6: Reference(tuple(X[6]), 8.0, 3)}
+    res = RelativeLocalizer().solve(range(17), D, two)
+    assert res.dropped_refs == () and np.all(np.isfinite(res.positions))
