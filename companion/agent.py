@@ -135,7 +135,7 @@ class MeshAgent:
         of fixes that move as each other (at no more than ``max_speed_mps``) will do.
     hover_ref_age_s : float
         A hovering relay's announced position stays a reference this long after it was
-        last heard (other announcements: ten periods). An aircraft at the edge of the
+        last heard (one announced in transit: 1.5 periods). An aircraft at the edge of the
         mesh still ranges to relays it no longer hears; a relay in transit, or ordered
         to move since, is never a stale reference.
     on_reposition : callable, optional

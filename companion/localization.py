@@ -748,10 +748,15 @@ class RelativeLocalizer:
             pair_w[p, q] = self.anchor_weight
             mask[p, q] = True
         X0 = self._start(ids, D, mask, refs, warm)
+
+        def _ref_arrays(idx: list[int]) -> tuple[Array, Array, Array]:
+            """Stds, positions and prior weights of the references at rows ``idx``."""
+            std = np.array([max(refs[ids[k]].std, 1e-3) for k in idx])
+            xy = np.array([refs[ids[k]].xy for k in idx], dtype=float).reshape(-1, 2)
+            return std, xy, 1.0 / std**2
+
         ref_idx = [k for k, a in enumerate(ids) if a in refs]
-        ref_std = np.array([max(refs[ids[k]].std, 1e-3) for k in ref_idx])
-        Y = np.array([refs[ids[k]].xy for k in ref_idx], dtype=float).reshape(-1, 2)
-        tau = 1.0 / ref_std**2
+        ref_std, Y, tau = _ref_arrays(ref_idx)
 
         def _solve(X_start: Array, prior: bool) -> tuple[SmacofResult, Array]:
             pw = px = None
@@ -793,11 +798,8 @@ class RelativeLocalizer:
                 j = int(np.argmax(u))
                 if u[j] <= self.ref_c:
                     break
-                dropped.append(ids[ref_idx[j]])
-                ref_idx = ref_idx[:j] + ref_idx[j + 1:]
-                ref_std = np.delete(ref_std, j)
-                Y = np.delete(Y, j, axis=0)
-                tau = 1.0 / ref_std**2
+                dropped.append(ids[ref_idx.pop(j)])
+                ref_std, Y, tau = _ref_arrays(ref_idx)
                 res, Wf = _solve(X, prior=True)
                 X = _align(res.X)
         if ref_idx:

@@ -117,9 +117,10 @@ class TargetConfirmer:
         best.add(msg.x, msg.y, msg.confidence, msg.t, msg.sender)
         frames = {(h[1], round(h[0], 3)) for h in best.hits}
         score = sum(h[2] for h in best.hits)
-        n_target, n_other = self.type_counts(best.x, best.y)
-        if (len(frames) >= self.min_hits and score >= self.min_score_sum
-                and n_target >= self.min_type_share * (n_target + n_other)
+        if len(frames) < self.min_hits or score < self.min_score_sum:
+            return None
+        n_target, n_other = self.type_counts(best.x, best.y)  # a scan of every detection
+        if (n_target >= self.min_type_share * (n_target + n_other)
                 and n_target - n_other >= self.min_margin):
             self.confirmed = Confirmation(
                 t=t, x=best.x, y=best.y, hits=len(best.hits),
