@@ -69,5 +69,18 @@ class TrainConfig(msgspec.Struct, forbid_unknown_fields=True):
     #: Chance that an object-centred crop is centred on a target-type vessel when the frame
     #: has one (0: any vessel, uniformly).
     p_target_crop: float = 0.0
+    #: The type the search looks for (the scenario's ``vessels.target_type``), which
+    #: ``target_weight`` and ``p_target_crop`` favour.
+    target_type: str = "E"
     seed: int = 0
     threads: int = 2
+
+    def __post_init__(self) -> None:
+        if self.target_type not in CLASS_NAMES:
+            raise ValueError(f"TrainConfig.target_type = {self.target_type!r} is not one of "
+                             f"{CLASS_NAMES}")
+
+    @property
+    def target_class(self) -> int:
+        """The target type's class index (its heatmap channel)."""
+        return CLASS_NAMES.index(self.target_type)

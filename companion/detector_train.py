@@ -30,7 +30,6 @@ import torch.nn.functional as F
 
 from companion.detector import CLASS_NAMES, STRIDE, Box, Footprint, VesselNet, _iou
 from companion.detector_config import TrainConfig
-from sitl.vessels import TARGET_TYPE
 
 __all__ = [
     "TrainConfig",
@@ -50,7 +49,6 @@ __all__ = [
 ]
 
 NC = len(CLASS_NAMES)
-TARGET_CLASS = CLASS_NAMES.index(TARGET_TYPE)
 
 
 def load_yolo_split(root: str | Path, split: str) -> list[tuple[Path, np.ndarray]]:
@@ -139,7 +137,7 @@ def _sample_crop(img: np.ndarray, lab: np.ndarray, cfg: TrainConfig, rng: np.ran
     if len(lab) and rng.random() < cfg.p_object_crop:
         k = int(rng.integers(len(lab)))
         if cfg.p_target_crop > 0 and rng.random() < cfg.p_target_crop:
-            targets = np.flatnonzero(lab[:, 0] == TARGET_CLASS)
+            targets = np.flatnonzero(lab[:, 0] == cfg.target_class)
             if len(targets):
                 k = int(targets[rng.integers(len(targets))])
         cx, cy = (boxes[k, 0] + boxes[k, 2]) / 2, (boxes[k, 1] + boxes[k, 3]) / 2
@@ -230,7 +228,7 @@ def train(
     class_weight = None
     if cfg.target_weight != 1.0:
         class_weight = torch.ones(NC)
-        class_weight[TARGET_CLASS] = cfg.target_weight
+        class_weight[cfg.target_class] = cfg.target_weight
     n_run = cfg.iters if cfg.stop_after is None else min(cfg.iters, cfg.stop_after)
     for it in range(n_run):
         lr = cfg.lr * min(1.0, (it + 1) / cfg.warmup) * 0.5 * (1 + math.cos(math.pi * it

@@ -112,7 +112,12 @@ def test_photometric_augmentation_is_seeded_and_in_range():
 
 
 def test_target_weight_scales_only_the_target_channel():
-    from companion.detector_train import TARGET_CLASS, centernet_loss
+    from companion.detector_train import centernet_loss
+
+    TARGET_CLASS = TrainConfig().target_class  # E
+    assert TARGET_CLASS == 4
+    with pytest.raises(ValueError, match="target_type"):
+        TrainConfig(target_type="X")
 
     boxes = np.array([[40.0, 60.0, 72.0, 80.0]])
     heat, size, off, mask = (torch.from_numpy(a)[None] for a in
