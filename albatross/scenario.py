@@ -188,6 +188,10 @@ class Fleet(_S):
     base_station: tuple[float, float, float] = (0.0, 0.0, 2.0)
     #: number of fixed-wings used by the informed (radar) strategy (the paper: 2)
     informed_fixed_wings: int = 2
+    #: informed: while the radar scans, fly straight legs out from the runway (towards the
+    #: centres of equal strips of the first half) instead of circling it; the routes start
+    #: where the legs end (docs/missions.md)
+    scan_legs: bool = True
 
 
 class Mission(_S):

@@ -17,8 +17,10 @@ Plan a search offline on a scenario (no fleet needed) and report it.
 Strategies: parallel, creeping, spiral (non-informed coverage by all fixed-wings, one track
 each per half of the zone) or informed (simulated radar scan -> probabilistic map ->
 candidates -> MinMax mTSP per half with one pass over each candidate, or a square spiral of
---spiral-rings turns, using fleet.informed_fixed_wings fixed-wings). Every plan includes the
-two relay configurations and the repositioning trigger.
+--spiral-rings turns, using fleet.informed_fixed_wings fixed-wings; while the radar scans
+they fly straight legs out towards the first half, with fleet.scan_legs, and a fixed-wing
+done with the first half early flies wait laps there until the relays have moved). Every
+plan includes the two relay configurations and the repositioning trigger.
 
 Prints the summary, writes a PNG (zone, coast, radar map when informed, relays, routes; for
 informed also the radar map alone, beside it as NAME-radar.png) and,

@@ -16,6 +16,7 @@ Time estimates are flown length / V: no wind, constant airspeed, turns at R (SPE
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from functools import cache
 
@@ -235,8 +236,9 @@ def make_plan(scenario: Scenario, strategy: str, rng: np.random.Generator | None
     final = info["vessels_at_map"]
     tgt = next((v for v in final if v.target), None)
     t_map = info["t_map"]
-    extra["target_seen_s"] = target_seen_s(scenario, vehicles, tgt, t_map, t_map)
-    extra["target_seen_camera_s"] = target_seen_s(scenario, vehicles, tgt, t_map, t_map,
+    t_fly = 0.0 if info["scan_legs"] else t_map   # the paths start at t = 0 with scan legs
+    extra["target_seen_s"] = target_seen_s(scenario, vehicles, tgt, t_fly, t_map)
+    extra["target_seen_camera_s"] = target_seen_s(scenario, vehicles, tgt, t_fly, t_map,
                                                   _camera())
     return _finish(scenario, strategy, vehicles, info, extra)
 
@@ -328,6 +330,68 @@ def _best_visit(s: Scenario, pose: Pose, aim: np.ndarray, half_extent: float,
     return best
 
 
+def scan_leg_paths(s: Scenario, starts: list[Pose], t_map: float) -> list[np.ndarray]:
+    """What the informed fixed-wings fly while the radar scans: fixed-wing k of n straight
+    from its start towards the centre of the k-th of n equal strips (west to east) of the
+    first half, for the length flown by ``t_map`` at cruise speed or up to that centre if
+    it is nearer (there it circles until the routes come). Returns per vehicle the
+    (2, 2) array [start, end]."""
+    ell = s.fixed_wing.speed_mps * t_map
+    x0, x1, y0, y1 = s.zone.half(0)
+    n = len(starts)
+    out = []
+    for k, st in enumerate(starts):
+        aim = np.array([x0 + (k + 0.5) * (x1 - x0) / n, (y0 + y1) / 2])
+        d = aim - st.xy
+        dist = float(np.linalg.norm(d))
+        end = st.xy + d * min(1.0, ell / dist) if dist > 1.0 else st.xy + ell * st.heading
+        out.append(np.stack([st.xy, end]))
+    return out
+
+
+def relay_wait_loop(pose: Pose, wait_m: float, radius: float, toward: np.ndarray
+                    ) -> tuple[np.ndarray, float]:
+    """Where a fixed-wing done with the first half early waits for the relays: whole laps
+    (as many as fit ``wait_m`` metres of flight best) of a 2.5 R × 2.5 R square on the side
+    of ``toward``, reaching R ahead of ``pose`` and 1.5 R behind it. Each lap ends on
+    ``pose`` along its heading, so the first leg and the route after the laps are flown as
+    planned without the loop. Returns the waypoints (empty when no lap fits) and their
+    flown length."""
+    side, ahead = 2.5 * radius, radius
+    lap = 4 * side - 4 * (2 - math.pi / 2) * radius   # four fillets of 90°
+    laps = int(round(wait_m / lap))
+    if laps <= 0:
+        return np.zeros((0, 2)), 0.0
+    h = pose.heading
+    n = np.array([-h[1], h[0]])
+    if float((toward - pose.xy) @ n) < 0:
+        n = -n
+    p = pose.xy
+    a, b = p + ahead * h, p - (side - ahead) * h
+    square = np.stack([a, a + side * n, b + side * n, b, p])
+    return np.vstack([square] * laps), laps * lap
+
+
+def _end_pose(path: np.ndarray) -> Pose:
+    """The pose at a path's end, heading along its last segment of non-zero length."""
+    d = np.diff(path, axis=0)
+    n = np.linalg.norm(d, axis=1)
+    i = int(np.flatnonzero(n > 1e-6)[-1])
+    return Pose(path[-1].copy(), d[i] / n[i])
+
+
+def path_until(path: np.ndarray, length: float) -> np.ndarray:
+    """The polyline ``path`` up to ``length`` metres from its start, the cut point last
+    (corners counted sharp: the filleted flight is a little further on)."""
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    cum = np.r_[0.0, np.cumsum(seg)]
+    if length >= cum[-1]:
+        return path.copy()
+    i = int(np.searchsorted(cum, length, side="right")) - 1
+    cut = path[i] + (path[i + 1] - path[i]) * ((length - cum[i]) / seg[i])
+    return np.vstack([path[: i + 1], cut])
+
+
 def informed_vehicles(s: Scenario, rng: np.random.Generator,
                       vessels: list[VesselPlacement], spiral_rings: int = 0,
                       link_dist: float | None = None
@@ -340,19 +404,28 @@ def informed_vehicles(s: Scenario, rng: np.random.Generator,
     """
     scans, final = simulate_radar(s, vessels, rng)
     t_map = len(scans) * s.radar.scan_period_s
+    flown = scan_leg_paths(s, start_poses(s, s.fleet.informed_fixed_wings), t_map) \
+        if s.fleet.scan_legs else None
     vehicles, info, extra = informed_from_scans(s, rng, scans, t_map, spiral_rings, link_dist,
-                                                truth=final)
+                                                truth=final, flown=flown)
     info["vessels"] = vessels
     return vehicles, info, extra
 
 
 def informed_from_scans(s: Scenario, rng: np.random.Generator, scans: list[RadarScan],
                         t_map: float, spiral_rings: int = 0, link_dist: float | None = None,
-                        truth: list[VesselPlacement] | None = None
+                        truth: list[VesselPlacement] | None = None,
+                        flown: list[np.ndarray] | None = None
                         ) -> tuple[list[VehiclePlan], dict, dict]:
     """The informed routes from radar revolutions already received (the ground station's
     view: no truth needed); ``truth`` (the vessels at ``t_map``) only adds the evaluation
-    of the candidates to ``extra``."""
+    of the candidates to ``extra``.
+
+    ``flown``: per fixed-wing, the waypoints it flew from its take-off pose (t = 0) until
+    ``t_map`` while the radar scanned (:func:`scan_leg_paths`, or the path of an earlier
+    plan cut at ``t_map`` by :func:`path_until`); its routes start where that ends, heading
+    along its last segment, and each plan's first half begins with it. None: the
+    fixed-wings circled the runway and the routes start there."""
     rad = s.fixed_wing.min_turn_radius
     w = s.camera.footprint_width
     speed = s.fixed_wing.speed_mps
@@ -373,12 +446,24 @@ def informed_from_scans(s: Scenario, rng: np.random.Generator, scans: list[Radar
             for g in groups]
     ids = s.fleet.fixed_wings[: s.fleet.informed_fixed_wings]
     starts = start_poses(s, len(ids))
-    poses = list(starts)
+    legs = list(flown) if flown is not None else []
+    poses = [_end_pose(leg) for leg in legs] or list(starts)
     elapsed = np.zeros(len(ids))               # flown length so far, per vehicle
     halves_wp: list[list[np.ndarray]] = [[] for _ in ids]
     spirals: list[np.ndarray] = []
     aims: list[tuple[np.ndarray, np.ndarray]] = []
     for h in (0, 1):
+        if h == 1:
+            # The relays reach the second half's configuration when the last fixed-wing
+            # is done with the first; one done sooner waits for them where it is.
+            x0, x1, y0, y1 = s.zone.half(0)
+            mid = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
+            for k in range(len(ids)):
+                loop, flown_m = relay_wait_loop(poses[k], float(elapsed.max() - elapsed[k]),
+                                                rad, mid)
+                if len(loop):
+                    halves_wp[k][0] = np.vstack([halves_wp[k][0], loop])
+                    elapsed[k] += flown_m
         in_half = np.flatnonzero((centres[:, 1] <= s.zone.split_y) == (h == 0))
         svc = np.array([path_length(expanding_square(centres[i], np.array([0.0, 1.0]), w, rad,
                                                      spiral_rings, extent[i]), rad)
@@ -399,12 +484,14 @@ def informed_from_scans(s: Scenario, rng: np.random.Generator, scans: list[Radar
                 spirals.append(sp)
                 last = sp[-1] - sp[-2]
                 pose = Pose(sp[-1].copy(), last / np.linalg.norm(last))
+            if h == 0 and legs:
+                wps.insert(0, legs[k][1:])
             halves_wp[k].append(np.vstack(wps) if wps else np.zeros((0, 2)))
             poses[k] = pose
     vehicles = [VehiclePlan(i, st, hw) for i, st, hw in zip(ids, starts, halves_wp, strict=True)]
     info = {"map": rmap, "candidates": cands, "clusters": groups, "centres": centres,
             "spirals": spirals, "aims": aims, "vessels": final, "vessels_at_map": final,
-            "t_map": t_map, "match": match}
+            "t_map": t_map, "match": match, "scan_legs": legs}
     extra: dict = {"candidates": len(cands)}
     if truth is not None:
         extra.update({"false_candidates": match.false_candidates,

@@ -12,8 +12,9 @@ at the runway corners.
 * :func:`run_search` adds the vessels and the fixed-wings' nose cameras: each companion runs
   the shipped detector on rendered frames, projects what it sees with its own estimate and
   sends it over the mesh; the ground station's :class:`groundstation.search.TargetConfirmer`
-  ends the search. Informed: the fixed-wings circle the runway while the radar scans, then
-  get their routes; non-informed: they fly the pattern from the start. Time to detect counts
+  ends the search. Informed: while the radar scans the fixed-wings fly their scan legs out
+  from the runway (or circle it, with ``fleet.scan_legs = false``), then get their routes
+  from where the legs end; non-informed: they fly the pattern from the start. Time to detect counts
   from the start of the search to the confirmation at the ground station (SPEC §9).
 """
 
@@ -22,7 +23,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import msgspec
 import numpy as np
@@ -137,6 +138,32 @@ def plan_missions(s: Scenario, plan: Plan) -> dict[str, tuple[Mission | None, in
     return out
 
 
+def scan_leg_missions(s: Scenario, plan: Plan) -> dict[str, Mission]:
+    """Per fixed-wing of an informed plan with scan legs: the leg flown while the radar
+    scans. A leg as long as the scan (its end reached at about the map time) goes on
+    straight for 10 s more, so that the routes find the fixed-wing on its line; a shorter
+    one ends at its aim, where the fixed-wing circles until the routes come."""
+    out = {}
+    v = s.fixed_wing.speed_mps
+    ell = v * float(plan.informed.get("t_map", 0.0))
+    for vp, leg in zip(plan.vehicles, plan.informed.get("scan_legs", []), strict=False):
+        a, b = leg[0], leg[-1]
+        d = float(np.linalg.norm(b - a))
+        pts = np.vstack([a, b, b + (b - a) * (10.0 * v / d)]) if d >= ell - 1.0 else leg
+        out[vp.id] = Mission.from_points(_waypoints(pts, s.fixed_wing.altitude_m),
+                                         speed=s.fixed_wing.speed_mps,
+                                         radius=s.fixed_wing.min_turn_radius)
+    return out
+
+
+def after_scan(mission: Mission | None, trigger: int) -> tuple[Mission | None, int]:
+    """The mission (and trigger index) handed over at the map time when the fixed-wing has
+    flown its scan leg: the plan from the leg's end on (its start, the runway, dropped)."""
+    if mission is None or len(mission.waypoints) < 3:
+        return None, 0
+    return replace(mission, waypoints=mission.waypoints[1:]), max(trigger - 1, 0)
+
+
 def build_coverage_world(scenario: Scenario, plan: Plan, vehicle: VehicleConfig,
                          seed: int, release: bool = True, tlog_dir: str | None = None
                          ) -> tuple[MeshWorld, dict[str, tuple[Mission | None, int]],
@@ -178,8 +205,11 @@ class _PlanFlight:
 
     def __init__(self, world: MeshWorld, plan: Plan,
                  missions: dict[str, tuple[Mission | None, int]], sup: RelaySupervisor,
-                 cov: CoverageTracker) -> None:
+                 cov: CoverageTracker, armed: bool = True) -> None:
         self.world, self.plan, self.sup, self.cov = world, plan, sup, cov
+        #: False until the fixed-wings fly the plan (informed: the map time); before, what
+        #: they fly (a scan leg) neither triggers the relays nor counts as finished
+        self.armed = armed
         self.triggers = {a.node_id: missions[a.name][1] for a in world.fixed_wings}
         self.fws = world.fixed_wings
         self.signalled: set[int] = set()
@@ -220,6 +250,11 @@ class _PlanFlight:
             self.cov.add(t, tr.x, tr.y, tr.yaw, tr.roll)
             c = a.companion
             if c.path is None:
+                continue
+            if not self.armed:
+                if c.finished and c.mission is not None and not c.mission.closed:
+                    # a scan leg flown before the routes came: circle there meanwhile
+                    c.hold_at_last_waypoint(self.plan.scenario.fixed_wing.min_turn_radius)
                 continue
             if a.node_id not in self.signalled and c.path.i >= self.triggers[a.node_id]:
                 self.signalled.add(a.node_id)
@@ -371,13 +406,19 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
     vehicle = vehicle or load_vehicle_config()
     world, missions, sup = build_coverage_world(s, plan, vehicle, seed, release=not informed,
                                                 tlog_dir=tlog_dir)
+    legs = scan_leg_missions(s, plan) if informed else {}
+    if legs:
+        missions = {k: after_scan(*m) for k, m in missions.items()}
+        for a in world.fixed_wings:
+            if a.name in legs:
+                a.companion.set_mission(legs[a.name])
     world.set_vessels(vessels)
     styles = shipped_styles()
     style = style if style is not None else styles[seed % len(styles)]
     for a in world.fixed_wings:
         world.add_camera(a, style, rate_hz=camera_rate_hz)
     cov = CoverageTracker(s.zone.bounds(), s.camera.footprint_width, s.camera.footprint_length)
-    flight = _PlanFlight(world, plan, missions, sup, cov)
+    flight = _PlanFlight(world, plan, missions, sup, cov, armed=not informed)
     confirmer = TargetConfirmer(s.vessels.target_type)
     world.base.on(wire.Detection, lambda m: confirmer.add(m, world.clock.now()))
     released = [not informed]
@@ -393,6 +434,9 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
                 mission = missions[a.name][0]
                 if mission is not None:
                     a.companion.set_mission(mission)
+                elif a.name in legs:
+                    a.companion.hold_at_last_waypoint(s.fixed_wing.min_turn_radius)
+            flight.armed = True
         if confirmer.confirmed is not None and not confirmed_truth:
             confirmed_truth.append((target.x, target.y))
         if flight.on_step(t) and on_progress is not None:

@@ -116,3 +116,92 @@ def test_expanding_square_is_flyable_and_covers_around_the_candidate(extent):
     x1, y1 = sp.max(axis=0)
     _, frac = swept_coverage([wp], R, 100.0, 250.0, (x0, x1, y0, y1), 5.0)
     assert frac > 0.7
+
+
+def _informed(s, seed, scan_legs):
+    from groundstation.plan import informed_from_scans, scan_leg_paths, start_poses
+
+    rng = np.random.default_rng(seed)
+    scans, final = simulate_radar(s, place_vessels(s, rng), rng)
+    t_map = len(scans) * s.radar.scan_period_s
+    starts = start_poses(s, s.fleet.informed_fixed_wings)
+    flown = scan_leg_paths(s, starts, t_map) if scan_legs else None
+    vehicles, info, _ = informed_from_scans(s, np.random.default_rng(1), scans, t_map,
+                                            truth=final, flown=flown)
+    return vehicles, info, t_map
+
+
+def test_informed_fixed_wings_fly_out_while_the_radar_scans():
+    R, v = S.fixed_wing.min_turn_radius, S.fixed_wing.speed_mps
+    vehicles, info, t_map = _informed(S, 3, scan_legs=True)
+    legs = info["scan_legs"]
+    assert len(legs) == len(vehicles) == 2
+    runway = np.array([S.runway.x, S.runway.y])
+    x0, x1, y0, y1 = S.zone.half(0)
+    for k, (vp, leg) in enumerate(zip(vehicles, legs, strict=True)):
+        assert np.allclose(leg[0], runway)
+        # as far as the scan lasts (the strip centre, 781 m off, is further) ...
+        assert np.linalg.norm(leg[1] - leg[0]) == pytest.approx(v * t_map)
+        # ... towards the centre of its strip of the first half: fw1 west, fw2 east
+        aim = np.array([x0 + (k + 0.5) * (x1 - x0) / 2, (y0 + y1) / 2])
+        u = (leg[1] - leg[0]) / np.linalg.norm(leg[1] - leg[0])
+        assert u @ (aim - runway) / np.linalg.norm(aim - runway) == pytest.approx(1.0)
+        # the plan flies the leg, then its route from the leg's end
+        assert np.allclose(vp.halves[0][0], leg[1])
+        assert flyability_violations(vp.waypoints, R) == []
+    # without: the routes start at the runway (the fixed-wings circle it while it scans)
+    circling, info0, _ = _informed(S, 3, scan_legs=False)
+    assert info0["scan_legs"] == []
+    for vp, leg in zip(circling, legs, strict=True):
+        assert np.linalg.norm(vp.halves[0][0] - leg[1]) > 100.0
+    # in a small zone the legs stop at the strip centres, nearer than 30 s of flight
+    small = msgspec.structs.replace(S, zone=msgspec.structs.replace(
+        S.zone, x_min=-300, x_max=300, y_min=100, y_max=700, split_y=400))
+    _, info_s, _ = _informed(small, 3, scan_legs=True)
+    ends = np.array([leg[1] for leg in info_s["scan_legs"]])
+    assert np.allclose(ends, [[-150.0, 250.0], [150.0, 250.0]])
+
+
+def test_after_the_scan_the_mission_goes_on_from_the_leg_end():
+    from companion.flight import Mission
+    from sitl.mission import after_scan
+
+    m = Mission.from_points([(0, 0, 100), (-480, 575, 100), (-300, 900, 100), (0, 1000, 100)])
+    rest, trigger = after_scan(m, 3)
+    assert rest.waypoints == m.waypoints[1:] and trigger == 2
+    assert rest.speed == m.speed and rest.radius == m.radius
+    assert after_scan(None, 0) == (None, 0)
+    # only the leg itself: nothing left to fly after it
+    assert after_scan(Mission.from_points([(0, 0, 100), (-480, 575, 100)]), 0) == (None, 0)
+
+
+def test_a_fixed_wing_done_with_the_first_half_early_waits_for_the_relays():
+    from groundstation.coverage import path_length
+    from groundstation.patterns import Pose
+    from groundstation.plan import relay_wait_loop
+
+    R = S.fixed_wing.min_turn_radius
+    pose = Pose.make(500.0, 1050.0, 0.0, 1.0)            # heading north, near the split
+    lap = 4 * 2.5 * R - 4 * (2 - np.pi / 2) * R
+    loop, flown = relay_wait_loop(pose, 2.4 * lap, R, np.array([0.0, 600.0]))
+    assert len(loop) == 10 and flown == pytest.approx(2 * lap)  # two whole laps fit best
+    # arriving on its heading, leaving on it: flyable with a short last segment before
+    # (a pass over a candidate ends 38 m on) and a turn right after
+    before, after = pose.xy - [0.0, 38.0], pose.xy + [2 * R, 2 * R]
+    wp = np.vstack([pose.xy - [0.0, 300.0], before, pose.xy, loop, after])
+    assert flyability_violations(wp, R) == []
+    without = np.vstack([pose.xy - [0.0, 300.0], before, pose.xy, after])
+    assert path_length(wp, R) - path_length(without, R) == pytest.approx(flown, rel=1e-3)
+    # back at the pose after each lap, the square on the first half's side, mostly behind
+    assert np.allclose(loop[4], pose.xy) and np.allclose(loop[9], pose.xy)
+    assert (loop[:, 1] <= pose.xy[1] + R + 1e-9).all()
+    assert (loop[:, 0] <= pose.xy[0] + 1e-9).all()
+    assert relay_wait_loop(pose, 0.4 * lap, R, np.zeros(2))[0].shape == (0, 2)
+    # Layout 50: the MinMax routes gave fw2 one first-half candidate and fw1 five; fw2 went
+    # on into the far half 110 s before the relays and, beyond them, lost its position.
+    # Now it waits: both finish the first half within half a lap of each other.
+    vehicles, _, _ = _informed(S, 50, scan_legs=True)
+    v = S.fixed_wing.speed_mps
+    ends = [vp.half_length(0, R) / v for vp in vehicles]
+    assert abs(ends[0] - ends[1]) <= lap / v / 2 + 1.0
+    assert all(flyability_violations(vp.waypoints, R) == [] for vp in vehicles)

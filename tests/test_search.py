@@ -139,14 +139,18 @@ def small_search_scenario():
 
 
 @pytest.mark.sitl
-@pytest.mark.parametrize("strategy", ["parallel", "informed"])
-def test_short_search_finds_the_target_and_writes_the_report(tmp_path, strategy):
+@pytest.mark.parametrize("strategy,scan_legs", [("parallel", True), ("informed", True),
+                                                ("informed", False)])
+def test_short_search_finds_the_target_and_writes_the_report(tmp_path, strategy, scan_legs):
     """A whole search to confirmed detection, every vehicle in lockstep SITL, through the CLI
     (the demo's command): the report folder holds the map, the summary, the world log, the
-    detections and a tlog per vehicle. On seed 4 the informed plan gives fw2 no candidate:
-    it circles its start while fw1 searches."""
+    detections and a tlog per vehicle. Informed, seed 4: with scan legs (the default) the
+    fixed-wings fly out while the radar scans, and in this small zone their cameras see
+    most of it meanwhile; circling the runway instead (``fleet.scan_legs = false``) they
+    find the target on the routes handed over at the map time."""
     scen = tmp_path / "small.toml"
     s = small_search_scenario()
+    s = msgspec.structs.replace(s, fleet=msgspec.structs.replace(s.fleet, scan_legs=scan_legs))
     scen.write_text(dump_toml(s))
     out = tmp_path / "run"
     p = subprocess.run(
@@ -161,10 +165,11 @@ def test_short_search_finds_the_target_and_writes_the_report(tmp_path, strategy)
     assert r["fixed_wings"] == (2 if strategy == "informed" else 3)
     if strategy == "informed":
         assert r["release_s"] == pytest.approx(s.radar.duration_s, abs=s.radar.scan_period_s)
-        assert r["time_to_detect_s"] > r["release_s"]
+        if not scan_legs:
+            assert r["time_to_detect_s"] > r["release_s"]
     assert r["frames_rendered"] > 0 and r["target_detections"] >= 3
     # the plan's prediction with the measured camera footprint: when it is first detected
-    # (no later; the informed fixed-wings may see it sooner, from their loiter before the plan)
+    # (no later; the informed fixed-wings may see it sooner, from their scan legs)
     assert r["first_detection_s"] <= r["plan_seen_camera_s"] + 20.0
     if strategy == "parallel":
         assert abs(r["first_detection_s"] - r["plan_seen_camera_s"]) < 20.0
