@@ -380,18 +380,6 @@ def _end_pose(path: np.ndarray) -> Pose:
     return Pose(path[-1].copy(), d[i] / n[i])
 
 
-def path_until(path: np.ndarray, length: float) -> np.ndarray:
-    """The polyline ``path`` up to ``length`` metres from its start, the cut point last
-    (corners counted sharp: the filleted flight is a little further on)."""
-    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
-    cum = np.r_[0.0, np.cumsum(seg)]
-    if length >= cum[-1]:
-        return path.copy()
-    i = int(np.searchsorted(cum, length, side="right")) - 1
-    cut = path[i] + (path[i + 1] - path[i]) * ((length - cum[i]) / seg[i])
-    return np.vstack([path[: i + 1], cut])
-
-
 def informed_vehicles(s: Scenario, rng: np.random.Generator,
                       vessels: list[VesselPlacement], spiral_rings: int = 0,
                       link_dist: float | None = None
@@ -422,10 +410,9 @@ def informed_from_scans(s: Scenario, rng: np.random.Generator, scans: list[Radar
     of the candidates to ``extra``.
 
     ``flown``: per fixed-wing, the waypoints it flew from its take-off pose (t = 0) until
-    ``t_map`` while the radar scanned (:func:`scan_leg_paths`, or the path of an earlier
-    plan cut at ``t_map`` by :func:`path_until`); its routes start where that ends, heading
-    along its last segment, and each plan's first half begins with it. None: the
-    fixed-wings circled the runway and the routes start there."""
+    ``t_map`` while the radar scanned (:func:`scan_leg_paths`); its routes start where that
+    ends, heading along its last segment, and each plan's first half begins with it. None:
+    the fixed-wings circled the runway and the routes start there."""
     rad = s.fixed_wing.min_turn_radius
     w = s.camera.footprint_width
     speed = s.fixed_wing.speed_mps
@@ -447,6 +434,8 @@ def informed_from_scans(s: Scenario, rng: np.random.Generator, scans: list[Radar
     ids = s.fleet.fixed_wings[: s.fleet.informed_fixed_wings]
     starts = start_poses(s, len(ids))
     legs = list(flown) if flown is not None else []
+    if legs and len(legs) != len(ids):
+        raise ValueError(f"flown: {len(legs)} paths for {len(ids)} informed fixed-wings")
     poses = [_end_pose(leg) for leg in legs] or list(starts)
     elapsed = np.zeros(len(ids))               # flown length so far, per vehicle
     halves_wp: list[list[np.ndarray]] = [[] for _ in ids]
