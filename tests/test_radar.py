@@ -198,7 +198,7 @@ def test_a_fixed_wing_done_with_the_first_half_early_waits_for_the_relays():
     assert (loop[:, 0] <= pose.xy[0] + 1e-9).all()
     assert relay_wait_loop(pose, 0.4 * lap, R, np.zeros(2))[0].shape == (0, 2)
     # Layout 50: the MinMax routes gave fw2 one first-half candidate and fw1 five; fw2 went
-    # on into the far half 110 s before the relays and, beyond them, lost its position.
+    # on into the far half some 120 s before the relays and, beyond them, lost its position.
     # Now it waits: both finish the first half within half a lap of each other.
     vehicles, _, _ = _informed(S, 50, scan_legs=True)
     v = S.fixed_wing.speed_mps
