@@ -471,8 +471,7 @@ def informed_from_scans(s: Scenario, rng: np.random.Generator, scans: list[Radar
                 elapsed[k] += path_length(np.vstack([pose.xy, leg]), rad)
                 wps.append(leg)
                 spirals.append(sp)
-                last = sp[-1] - sp[-2]
-                pose = Pose(sp[-1].copy(), last / np.linalg.norm(last))
+                pose = _end_pose(sp)
             if h == 0 and legs:
                 wps.insert(0, legs[k][1:])
             halves_wp[k].append(np.vstack(wps) if wps else np.zeros((0, 2)))

@@ -116,6 +116,12 @@ def _waypoints(plan_wp: np.ndarray, altitude: float) -> list[tuple[float, float,
     return out
 
 
+def _mission(s: Scenario, wps: list[tuple[float, float, float]]) -> Mission:
+    """A fixed-wing mission through ``wps`` at the scenario's cruise speed and turn radius."""
+    return Mission.from_points(wps, speed=s.fixed_wing.speed_mps,
+                               radius=s.fixed_wing.min_turn_radius)
+
+
 def plan_missions(s: Scenario, plan: Plan) -> dict[str, tuple[Mission | None, int]]:
     """Per fixed-wing: its mission, and the mission index past which half 0 is almost done.
 
@@ -129,8 +135,7 @@ def plan_missions(s: Scenario, plan: Plan) -> dict[str, tuple[Mission | None, in
         if len(wps) < 2:
             out[vp.id] = (None, 0)
             continue
-        mission = Mission.from_points(wps, speed=s.fixed_wing.speed_mps,
-                                      radius=s.fixed_wing.min_turn_radius)
+        mission = _mission(s, wps)
         trigger = len(_waypoints(np.vstack([vp.start.xy[None, :],
                                             vp.halves[0][: vp.trigger_index + 1]]),
                                  s.fixed_wing.altitude_m))
@@ -150,9 +155,7 @@ def scan_leg_missions(s: Scenario, plan: Plan) -> dict[str, Mission]:
         a, b = leg[0], leg[-1]
         d = float(np.linalg.norm(b - a))
         pts = np.vstack([a, b, b + (b - a) * (10.0 * v / d)]) if d >= ell - 1.0 else leg
-        out[vp.id] = Mission.from_points(_waypoints(pts, s.fixed_wing.altitude_m),
-                                         speed=s.fixed_wing.speed_mps,
-                                         radius=s.fixed_wing.min_turn_radius)
+        out[vp.id] = _mission(s, _waypoints(pts, s.fixed_wing.altitude_m))
     return out
 
 
