@@ -3,9 +3,9 @@
 Network (:class:`VesselNet`): a plain conv-BN-ReLU backbone to stride 32, a small feature pyramid
 back up to stride 8, and three 1×1 heads at stride 8: a per-class centre heatmap (7 classes A-G,
 sigmoid), the box size (log w, log h in input pixels) and the sub-cell centre offset. It is fully
-convolutional: trained on crops, run on whole frames. A frame is padded at the bottom/right to a
-multiple of 32 (edge pixels repeated; peaks in the padding are dropped); nothing is resized, so
-small far vessels keep every pixel.
+convolutional: trained on crops, run on whole frames. A frame is padded with black rows at the
+top (and black columns at the right) to a multiple of 32 (peaks in the padding are dropped);
+nothing is resized, so small far vessels keep every pixel.
 
 Decoding (:func:`decode`): 3×3 max-pool peak picking on the heatmap, top-k, score threshold; a
 peak's class is the heatmap channel. A light class-agnostic NMS removes the rare double peak on
@@ -161,9 +161,10 @@ def decode(
     topk: int = 50,
     width: int | None = None,
     height: int | None = None,
+    top: int = 0,
 ) -> list[list[Box]]:
-    """Turn network outputs into boxes per image (input-pixel coordinates, clipped to
-    ``width`` × ``height`` when given)."""
+    """Turn network outputs into boxes per image, in the coordinates of the frame before
+    padding (``top`` rows were added above it; clipped to ``width`` × ``height`` when given)."""
     hm = torch.sigmoid(hm_logits)
     peaks = (F.max_pool2d(hm, 3, 1, 1) == hm) & (hm >= score_thr)
     hm = hm * peaks
@@ -179,8 +180,9 @@ def decode(
             y, x = divmod(rem, w)
             ox, oy = off[b, 0, y, x].item(), off[b, 1, y, x].item()
             bw, bh = math.exp(wh[b, 0, y, x].item()), math.exp(wh[b, 1, y, x].item())
-            cx, cy = (x + ox) * STRIDE, (y + oy) * STRIDE
-            if (width is not None and cx >= width) or (height is not None and cy >= height):
+            cx, cy = (x + ox) * STRIDE, (y + oy) * STRIDE - top
+            if (cy < 0 or (width is not None and cx >= width)
+                    or (height is not None and cy >= height)):
                 continue  # a peak in the padding
             x0, y0, x1, y1 = cx - bw / 2, cy - bh / 2, cx + bw / 2, cy + bh / 2
             if width is not None:
@@ -192,14 +194,21 @@ def decode(
     return out
 
 
-def pad_to_multiple(img: np.ndarray, m: int = 32) -> np.ndarray:
-    """Pad an (H, W, 3) image at the bottom/right to multiples of ``m`` by repeating the edge
-    pixels (a black band would look like nothing the network saw in training)."""
+def pad_to_multiple(img: np.ndarray, m: int = 32) -> tuple[np.ndarray, int]:
+    """Pad an (H, W, 3) image to multiples of ``m`` with black rows at the top and black
+    columns at the right; returns the padded image and the number of rows added at the top.
+
+    The rows go at the top because the bottom edge is where the frame cuts near vessels: the
+    network learned such cut vessels from training crops, whose edges the convolutions pad
+    with zeros, and sees the same thing here. (Repeating the bottom rows instead smeared a cut
+    hull into a band the network never saw: E recall at precision >= 0.98 0.953 instead of
+    0.990 on 2000 test frames; docs/detector.md.) The top is sky in level flight.
+    """
     h, w = img.shape[:2]
     H, W = -(-h // m) * m, -(-w // m) * m
     if (H, W) == (h, w):
-        return img
-    return cv2.copyMakeBorder(img, 0, H - h, 0, W - w, cv2.BORDER_REPLICATE)
+        return img, 0
+    return cv2.copyMakeBorder(img, H - h, 0, 0, W - w, cv2.BORDER_CONSTANT, value=0), H - h
 
 
 def to_tensor(bgr: np.ndarray) -> torch.Tensor:
@@ -236,10 +245,11 @@ class Detector:
                      ) -> list[list[Box]]:
         """Detect in BGR uint8 frames of equal size."""
         h, w = images[0].shape[:2]
-        x = torch.stack([to_tensor(pad_to_multiple(im)) for im in images])
+        padded = [pad_to_multiple(im) for im in images]
+        x = torch.stack([to_tensor(im) for im, _ in padded])
         hm, wh, off = self.model(x)
         thr = self.score_thr if score_thr is None else score_thr
-        return decode(hm, wh, off, thr, width=w, height=h)
+        return decode(hm, wh, off, thr, width=w, height=h, top=padded[0][1])
 
     def detect(self, image: np.ndarray, score_thr: float | None = None) -> list[Box]:
         """Detect in one BGR uint8 frame."""

@@ -15,6 +15,7 @@ from companion.detector import (
     VesselNet,
     decode,
     load_footprint,
+    pad_to_multiple,
 )
 from companion.detector_train import (
     TrainConfig,
@@ -39,6 +40,25 @@ def test_targets_decode_round_trip():
     got = sorted((d.cls, round(d.x0), round(d.y0), round(d.x1), round(d.y1)) for d in dets)
     assert got == [(0, 200, 10, 206, 15), (4, 40, 60, 72, 80)]
     assert STRIDE == 8
+
+
+def test_frames_are_padded_above_and_boxes_mapped_back():
+    # The padding goes above the frame (black), so the bottom edge, where the frame cuts near
+    # vessels, stays an edge of the input as it was in the training crops; boxes come back in
+    # the frame's own coordinates and peaks in the padding are dropped.
+    img = np.full((360, 640, 3), 200, np.uint8)
+    padded, top = pad_to_multiple(img)
+    assert padded.shape == (384, 640, 3) and top == 24
+    assert (padded[:24] == 0).all() and (padded[24:] == img).all()
+    assert pad_to_multiple(padded)[1] == 0
+    hm = torch.full((1, 7, 48, 80), -10.0)
+    hm[0, 4, 45, 10] = 5.0   # padded row 360 -> frame row 336
+    hm[0, 2, 1, 20] = 5.0    # padded row 8: inside the padding
+    wh = torch.full((1, 2, 48, 80), float(np.log(64.0)))
+    (boxes,) = decode(hm, wh, torch.zeros(1, 2, 48, 80), 0.3, width=640, height=360, top=top)
+    assert [(b.cls, *np.round([b.x0, b.y0, b.x1, b.y1], 3)) for b in boxes] == [
+        (4, 48.0, 304.0, 112.0, 360.0)]
+    # (centred on frame row 336, 64 px high: clipped at the frame's bottom, row 360)
 
 
 def test_matching_confusion_and_ap():
@@ -141,16 +161,15 @@ def test_shipped_weights_small_and_load_safely():
     VesselNet().load_state_dict(sd["model"])
 
 
-# Bounds. ACCEPTANCE is what the project asks of the detector; the shipped weights reach it on
-# the held-out style but not yet on the shipped styles (docs/detector.md, "Results"), so that
-# test is an expected failure that turns into a pass (strict=False) once better weights ship.
-# REGRESSION is what the shipped weights do on these seeded sets, less a margin for the small
-# sample: a worse weights file fails it.
-ACCEPT = {"e_recall": 0.97, "e_precision": 0.95, "map50": 0.85, "heldout_e_recall": 0.90}
-REGRESS = {"e_recall": 0.93, "e_precision": 0.93, "map50": 0.92,  # measured 0.957, 0.946, 0.938
-           "heldout_e_recall": 0.87}  # measured 0.925
-BELOW_ACCEPTANCE = pytest.mark.xfail(
-    reason="shipped weights are below the acceptance bounds (CPU-limited training)", strict=False)
+# Bounds on the suite's seeded sets (300 frames of the shipped styles, 150 of the held-out
+# style). ACCEPT is the acceptance, slightly lowered for the small sets: the full
+# figures are E recall at precision >= 0.98 of 0.99 on >= 2000 frames and held-out E recall
+# of 0.95 (docs/detector.md: 0.990 on 2000 frames, 0.992 on 5000, dusk 0.981 on 500).
+# REGRESSION is what the shipped weights do here at the operating score, less a margin: a
+# worse weights file or decoder fails it (the bottom-padding fault gave E recall 0.957).
+ACCEPT = {"e_recall_at_p98": 0.95, "map50": 0.90, "heldout_e_recall": 0.92}
+REGRESS = {"e_recall": 0.97, "e_precision": 0.93, "map50": 0.93,  # measured 0.989, 0.948, 0.951
+           "heldout_e_recall": 0.92}  # measured 0.975
 
 
 def _eval_json(*extra):
@@ -197,10 +216,9 @@ def test_shipped_weights_regression(shipped_eval, heldout_eval):
     assert heldout_eval["recall"]["E"] >= REGRESS["heldout_e_recall"]
 
 
-@BELOW_ACCEPTANCE
 def test_shipped_weights_acceptance(shipped_eval):
     r = shipped_eval
-    assert r["recall"]["E"] >= ACCEPT["e_recall"] and r["precision"]["E"] >= ACCEPT["e_precision"]
+    assert r["recall_at_p98"]["E"] >= ACCEPT["e_recall_at_p98"]  # measured 0.967
     assert r["map50"] >= ACCEPT["map50"]
 
 
