@@ -261,7 +261,7 @@ def run(args: argparse.Namespace) -> int:
                 if new is not None:
                     comp.set_mission(new)
                     plan_done[0] = False
-                    trigger.reset(plans.half0_len)
+                    trigger.reset(plans.half0_len, plans.relay_after)
                     print(f"companion: flying plan {plans.current} "
                           f"({len(new.waypoints)} waypoints)", flush=True)
 

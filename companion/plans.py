@@ -7,8 +7,10 @@ halves and returns the whole :class:`~companion.flight.Mission` once both have
 arrived; a newer ``plan_id`` replaces an older one, repeats are ignored.
 
 :class:`RelayTrigger` says when to ask the ground station for the second relay
-configuration (``Command REQUEST_RELAY_CONFIG``): from the second-to-last waypoint
-of half 0 on, then again every ``repeat_s`` up to ``max_requests`` times.
+configuration (``Command REQUEST_RELAY_CONFIG``): once the vehicle has passed half 0's
+``relay_after`` waypoints (the plan's point from which half 0 ends within the relays'
+transit time; a plan without it: from the second-to-last waypoint of half 0), then again
+every ``repeat_s`` up to ``max_requests`` times.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ class PlanAssembler:
         self.radius = radius
         self.current: int | None = None  #: plan id being flown
         self.half0_len = 0  #: waypoints of half 0 in the current mission
+        self.relay_after = 0  #: half 0's ``relay_after`` of the current plan (0: not given)
         self._parts: dict[int, dict[int, wire.Plan]] = {}
 
     def add(self, msg: wire.Plan) -> Mission | None:
@@ -52,6 +55,7 @@ class PlanAssembler:
             return None
         self.current = msg.plan_id
         self.half0_len = len(h0.waypoints)
+        self.relay_after = min(h0.relay_after, self.half0_len)
         self._parts = {k: v for k, v in self._parts.items() if k > msg.plan_id}
         return Mission.from_points(pts, speed=h0.speed, radius=self.radius)
 
@@ -63,11 +67,15 @@ class RelayTrigger:
         self.repeat_s = repeat_s
         self.max_requests = max_requests
         self.half0_len = 0
+        self.after = 0
         self.sent = 0
         self._last = -math.inf
 
-    def reset(self, half0_len: int) -> None:
+    def reset(self, half0_len: int, relay_after: int = 0) -> None:
+        """A new mission: ``half0_len`` waypoints in half 0, the request due from waypoint
+        index ``relay_after`` on (0: from the second-to-last waypoint of half 0)."""
         self.half0_len = half0_len
+        self.after = relay_after if relay_after > 0 else half0_len - 1
         self.sent = 0
         self._last = -math.inf
 
@@ -75,7 +83,7 @@ class RelayTrigger:
         """Whether to send a request now, heading to waypoint ``waypoint_index``."""
         if self.half0_len < 2 or self.sent >= self.max_requests:
             return False
-        if waypoint_index < self.half0_len - 1 or t - self._last < self.repeat_s:
+        if waypoint_index < self.after or t - self._last < self.repeat_s:
             return False
         self.sent += 1
         self._last = t

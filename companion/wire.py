@@ -243,6 +243,15 @@ class Plan(Message, kw_only=True):
     half: Annotated[int, msgspec.Meta(ge=0, le=1)] = 0
     speed: Annotated[float, msgspec.Meta(ge=0.0, le=100.0)] = 25.0
     waypoints: Annotated[list[Waypoint], msgspec.Meta(max_length=1024)] = []
+    #: Half 0 only: ask for the second relay configuration once this many of the mission's
+    #: waypoints are passed (the plan's lead time: relays arrive as half 0 ends). 0: not
+    #: given, from the second-to-last waypoint of half 0.
+    relay_after: Annotated[int, msgspec.Meta(ge=0, le=1024)] = 0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.relay_after > len(self.waypoints) or (self.half == 1 and self.relay_after):
+            raise ValueError(f"relay_after {self.relay_after} is not a waypoint count of half 0")
 
 
 class Command(Message, kw_only=True):

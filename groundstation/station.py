@@ -43,20 +43,31 @@ PLAN_MAX_WAYPOINTS = 1024
 
 def plan_messages(plan, ids: dict[str, int], plan_id: int, altitude: float,
                   speed: float) -> dict[int, list[dict]]:
-    """Per fixed-wing id, the field sets of its two ``wire.Plan`` halves."""
+    """Per fixed-wing id, the field sets of its two ``wire.Plan`` halves.
+
+    Half 0 carries ``relay_after``: the waypoints of the mission (half 0 + half 1, as the
+    companion assembles it) up to and including ``halves[0][trigger_index]``, the plan's
+    "almost done with half 0" point, past which the vehicle asks for the relay move (the
+    in-process missions use the same point, :func:`sitl.mission.plan_missions`).
+    """
     out: dict[int, list[dict]] = {}
     for vp in plan.vehicles:
         halves = []
         prev = None
         for h, pts in enumerate(vp.halves[:2]):
             wps = []
-            for x, y in np.asarray(pts).reshape(-1, 2):
-                if prev is not None and math.hypot(x - prev[0], y - prev[1]) < 1.0:
-                    continue
-                prev = (float(x), float(y))
-                wps.append((float(x), float(y), float(altitude)))
-            halves.append({"target": ids[vp.id], "plan_id": plan_id, "half": h,
-                           "speed": speed, "waypoints": wps})
+            relay_after = 0
+            for k, (x, y) in enumerate(np.asarray(pts).reshape(-1, 2)):
+                if prev is None or math.hypot(x - prev[0], y - prev[1]) >= 1.0:
+                    prev = (float(x), float(y))
+                    wps.append((float(x), float(y), float(altitude)))
+                if h == 0 and k == vp.trigger_index:
+                    relay_after = len(wps)
+            fields = {"target": ids[vp.id], "plan_id": plan_id, "half": h,
+                      "speed": speed, "waypoints": wps}
+            if h == 0:
+                fields["relay_after"] = relay_after
+            halves.append(fields)
         while len(halves) < 2:
             halves.append({"target": ids[vp.id], "plan_id": plan_id, "half": len(halves),
                            "speed": speed, "waypoints": []})

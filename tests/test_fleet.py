@@ -135,9 +135,46 @@ def test_plan_assembler_needs_both_halves_and_ignores_repeats():
     assert m is not None and len(m.waypoints) == 3 and pa.half0_len == 2
     assert pa.add(h1) is None and pa.add(R(h0, target=102, plan_id=2)) is None
     trig = RelayTrigger(repeat_s=10.0, max_requests=2)
-    trig.reset(pa.half0_len)
+    trig.reset(pa.half0_len, pa.relay_after)  # a plan without relay_after
+    assert not trig.due(0.0, 0)
     assert trig.due(0.0, 1) and not trig.due(5.0, 1) and trig.due(10.0, 2)
     assert not trig.due(30.0, 2)
+    # with relay_after, the request is due once that many waypoints are passed
+    h0 = R(h0, plan_id=3, waypoints=[(0, 0, 100), (0, 250, 100), (0, 500, 100)],
+           relay_after=1)
+    assert pa.add(h0) is None and pa.add(R(h1, plan_id=3)) is not None
+    assert (pa.half0_len, pa.relay_after) == (3, 1)
+    trig.reset(pa.half0_len, pa.relay_after)
+    assert not trig.due(0.0, 0) and trig.due(0.0, 1)
+
+
+@pytest.mark.parametrize("strategy", ["parallel", "informed"])
+def test_fleet_plans_ask_for_the_relays_where_the_in_process_missions_do(strategy):
+    # The ground station's plan messages and the in-process missions put the relay request
+    # at the same waypoint: the plan's point where half 0 has the relays' transit time left.
+    import numpy as np
+
+    from groundstation.plan import make_plan
+    from groundstation.station import plan_messages
+    from sitl.mission import plan_missions
+
+    s = default_scenario()
+    plan = make_plan(s, strategy, rng=np.random.default_rng(3))
+    ids = {vp.id: k for k, vp in enumerate(plan.vehicles, 101)}
+    msgs = plan_messages(plan, ids, 1, s.fixed_wing.altitude_m, s.fixed_wing.speed_mps)
+    missions = plan_missions(s, plan)
+    checked = 0
+    for vp in plan.vehicles:
+        h0, h1 = msgs[ids[vp.id]]
+        mission, trigger = missions[vp.id]
+        if mission is None:
+            continue
+        fleet_wps = [tuple(w) for w in h0["waypoints"] + h1["waypoints"]]
+        k = h0["relay_after"]
+        assert 0 < k < len(h0["waypoints"])  # earlier than the old rule's last waypoint
+        assert fleet_wps[k - 1] == pytest.approx(tuple(mission.waypoints[trigger - 1]))
+        checked += 1
+    assert checked >= 2
 
 
 def test_layout_has_every_vehicle_and_links_companions_only_to_the_world(tmp_path):

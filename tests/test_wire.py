@@ -124,6 +124,16 @@ def test_field_and_cross_field_rules():
     cmd[7] = 200  # no such command
     with pytest.raises(WireError, match="command code"):
         decode_strict(msgspec.msgpack.encode(cmd))
+    plan = wire.Plan(sender=0, seq=1, target=101, plan_id=1, waypoints=[(0, 0, 100)] * 2,
+                     relay_after=2)
+    assert decode_strict(encode(plan)) == plan
+    older = msgspec.msgpack.decode(encode(plan))[:-1]  # a plan from before relay_after
+    assert decode_strict(msgspec.msgpack.encode(older)).relay_after == 0
+    for pos, value in ((11, 3), (8, 1)):  # beyond the waypoints; on half 1
+        raw = msgspec.msgpack.decode(encode(plan))
+        raw[pos] = value
+        with pytest.raises(WireError, match="relay_after"):
+            decode_strict(msgspec.msgpack.encode(raw))
     st = msgspec.msgpack.decode(encode(samples()[0]))
     st[1] = wire.Kind.DETECTION  # a State body labelled as a Detection
     with pytest.raises(WireError):
