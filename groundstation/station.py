@@ -208,6 +208,13 @@ class GroundStation:
         self._confirm_sent = 0
         msgs = plan_messages(plan, self.ids, self.plan_id, s.fixed_wing.altitude_m,
                              s.fixed_wing.speed_mps)
+        if self.supervisor.issued_at is None:
+            # The relays move once every fixed-wing that flies a first half has asked: the
+            # informed plan flies two of the three (the third loiters and never asks), and
+            # a vehicle whose half 0 has fewer than two waypoints has no point to ask from.
+            self.supervisor = RelaySupervisor(
+                self.supervisor.command,
+                [fid for fid, m in msgs.items() if len(m[0]["waypoints"]) >= 2], self.ids)
         self.pending = {fid: _Pending(m) for fid, m in msgs.items()}
         self.phase = "sending"
         n = sum(len(h["waypoints"]) for m in msgs.values() for h in m)

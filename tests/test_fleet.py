@@ -331,3 +331,35 @@ def test_ground_station_sends_plans_until_acked_and_orders_the_relays():
     moves = [m for m in got if isinstance(m, wire.RelayReposition)]
     assert {m.target for m in moves} == {21, 22}
     assert gs.status(6.0).relays_repositioned_t == 6.0
+
+
+def test_informed_search_moves_the_relays_when_its_fixed_wings_have_asked():
+    # The informed plan flies informed_fixed_wings of the fleet's fixed-wings; the others
+    # loiter and never ask for the relay move, so the ground station must not wait for them.
+    import numpy as np
+
+    from companion.mesh import MeshNode, MeshRouter
+    from groundstation import operator as op
+    from groundstation.station import GroundStation
+    from sitl.mission import place_vessels
+    from sitl.radar import simulate_radar
+
+    s = tiny_scenario()
+    s = R(s, fleet=R(s.fleet, fixed_wings=["fw1", "fw2"], informed_fixed_wings=1))
+    hub = MemoryHub()
+    gs = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)))
+    rng = np.random.default_rng(5)
+    gs.scans, _ = simulate_radar(s, place_vessels(s, rng), rng)
+    gs.start_search(op.SearchRequest(1, "r1", "informed"), t=s.radar.duration_s)
+    assert gs.phase == "sending" and set(gs.pending) == {101}  # fw2 is not in the plan
+    assert gs.supervisor.fixed_wings == {101}
+    fw = MeshNode(hub.connect(101), MeshRouter(101, relay=False))
+    got: list[wire.AnyMessage] = []
+    fw.on(wire.RelayReposition, got.append)
+    fw.send(fw.make(wire.Command, t=40.0, target=0,
+                    code=int(wire.CommandCode.REQUEST_RELAY_CONFIG), params=[1.0]))
+    gs.set_time(40.0)
+    hub.poll_all()
+    gs.tick(40.0)
+    hub.poll_all()
+    assert {m.target for m in got} == {21, 22} and gs.status(40.0).relays_repositioned_t == 40.0
