@@ -212,9 +212,10 @@ class GroundStation:
             # The relays move once every fixed-wing that flies a first half has asked: the
             # informed plan flies two of the three (the third loiters and never asks), and
             # a vehicle whose half 0 has fewer than two waypoints has no point to ask from.
-            self.supervisor = RelaySupervisor(
-                self.supervisor.command,
-                [fid for fid, m in msgs.items() if len(m[0]["waypoints"]) >= 2], self.ids)
+            asking = [fid for fid, m in msgs.items() if len(m[0]["waypoints"]) >= 2]
+            self.supervisor = RelaySupervisor(self.supervisor.command, asking, self.ids)
+            if not asking:  # no first half to fly (an informed map with nothing near)
+                self._orders.extend((o, 0, -math.inf) for o in self.supervisor.issue(t))
         self.pending = {fid: _Pending(m) for fid, m in msgs.items()}
         self.phase = "sending"
         n = sum(len(h["waypoints"]) for m in msgs.values() for h in m)

@@ -46,6 +46,12 @@ class RelaySupervisor:
             self.requested.add(msg.sender)
         if self.requested < self.fixed_wings:  # type: ignore[operator]
             return []
+        return self.issue(t)
+
+    def issue(self, t: float) -> list[RelayOrder]:
+        """The orders of the second configuration, now (once; later calls: none)."""
+        if self.issued_at is not None:
+            return []
         self.issued_at = t
         return [RelayOrder(self.node_ids[m.id], self.command.config_half, m.x, m.y, m.z)
                 for m in self.command.moves]

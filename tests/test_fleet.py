@@ -363,3 +363,30 @@ def test_informed_search_moves_the_relays_when_its_fixed_wings_have_asked():
     gs.tick(40.0)
     hub.poll_all()
     assert {m.target for m in got} == {21, 22} and gs.status(40.0).relays_repositioned_t == 40.0
+
+
+def test_relays_move_at_once_when_no_fixed_wing_has_a_first_half(monkeypatch):
+    # An informed map with nothing in the near half leaves every half 0 empty: nobody will
+    # ask, so the ground station orders the second configuration with the plan.
+    import numpy as np
+
+    import groundstation.plan as gplan
+    from companion.mesh import MeshNode, MeshRouter
+    from groundstation import operator as op
+    from groundstation.station import GroundStation
+
+    s = tiny_scenario()
+    plan = gplan.make_plan(s, "parallel", np.random.default_rng(0), vessels=[])
+    for vp in plan.vehicles:
+        vp.halves[0] = np.zeros((0, 2))
+    monkeypatch.setattr(gplan, "make_plan", lambda *a, **k: plan)
+    hub = MemoryHub()
+    gs = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)))
+    relay = MeshNode(hub.connect(21), MeshRouter(21, relay=False))
+    got: list[wire.AnyMessage] = []
+    relay.on(wire.RelayReposition, got.append)
+    gs.start_search(op.SearchRequest(1, "r1", "parallel"), t=1.0)
+    gs.tick(1.0)
+    hub.poll_all()
+    assert gs.supervisor.fixed_wings == frozenset() and gs.status(1.0).relays_repositioned_t == 1.0
+    assert 21 in {m.target for m in got}
