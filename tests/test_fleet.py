@@ -293,6 +293,17 @@ def test_stale_fleet_file_is_reported_and_removed(tmp_path):
     assert d.returncode == 0 and "stale" in d.stdout and not (run / "fleet.json").exists()
 
 
+def _ask_for_the_relays(fw, gs, hub, t: float) -> None:
+    """Fixed-wing ``fw`` asks for the second relay configuration at ``t``; the ground station
+    takes it in and sends what it orders."""
+    fw.send(fw.make(wire.Command, t=t, target=0,
+                    code=int(wire.CommandCode.REQUEST_RELAY_CONFIG), params=[1.0]))
+    gs.set_time(t)
+    hub.poll_all()
+    gs.tick(t)
+    hub.poll_all()
+
+
 def test_ground_station_sends_plans_until_acked_and_orders_the_relays():
     from companion.mesh import MeshNode, MeshRouter
     from groundstation import operator as op
@@ -322,12 +333,7 @@ def test_ground_station_sends_plans_until_acked_and_orders_the_relays():
                     x=0, y=0, z=100, vx=0, vy=25, vz=0, pos_std=3, battery=1))
     hub.poll_all()
     assert gs.phase == "searching" and gs.status(5.0).plan_acked == ["fw1"]
-    fw.send(fw.make(wire.Command, t=6.0, target=0,
-                    code=int(wire.CommandCode.REQUEST_RELAY_CONFIG), params=[1.0]))
-    gs.set_time(6.0)
-    hub.poll_all()
-    gs.tick(6.0)
-    hub.poll_all()
+    _ask_for_the_relays(fw, gs, hub, 6.0)
     moves = [m for m in got if isinstance(m, wire.RelayReposition)]
     assert {m.target for m in moves} == {21, 22}
     assert gs.status(6.0).relays_repositioned_t == 6.0
@@ -356,12 +362,7 @@ def test_informed_search_moves_the_relays_when_its_fixed_wings_have_asked():
     fw = MeshNode(hub.connect(101), MeshRouter(101, relay=False))
     got: list[wire.AnyMessage] = []
     fw.on(wire.RelayReposition, got.append)
-    fw.send(fw.make(wire.Command, t=40.0, target=0,
-                    code=int(wire.CommandCode.REQUEST_RELAY_CONFIG), params=[1.0]))
-    gs.set_time(40.0)
-    hub.poll_all()
-    gs.tick(40.0)
-    hub.poll_all()
+    _ask_for_the_relays(fw, gs, hub, 40.0)
     assert {m.target for m in got} == {21, 22} and gs.status(40.0).relays_repositioned_t == 40.0
 
 
