@@ -223,6 +223,9 @@ class _PlanFlight:
         for a in self.fws:
             if missions[a.name][0] is None:
                 self.done_at[a.node_id] = 0.0  # nothing to fly: done from the start
+        # As the fleet's ground station does: the relays wait only for the fixed-wings that
+        # fly something (one with nothing never asks).
+        sup.fixed_wings = frozenset(a.node_id for a in self.fws if missions[a.name][0] is not None)
 
     def _on_command(self, msg: wire.Command) -> None:
         w = self.world

@@ -197,3 +197,24 @@ def test_short_search_finds_the_target_and_writes_the_report(tmp_path, strategy,
     # every detection lies on the sea within the camera's reach of the zone
     z = s.zone
     assert (xy[:, 0] > z.x_min - 600).all() and (xy[:, 0] < z.x_max + 600).all()
+
+
+def test_relays_do_not_wait_for_a_fixed_wing_with_nothing_to_fly():
+    # In-process as in the fleet: a fixed-wing the plan leaves without a mission never asks
+    # for the relay move, so the supervisor expects only the others.
+    from types import SimpleNamespace
+
+    from groundstation.plan import make_plan
+    from groundstation.supervisor import RelaySupervisor
+    from sitl.mission import _PlanFlight, plan_missions
+
+    s = default_scenario()
+    plan = make_plan(s, "parallel", np.random.default_rng(0), vessels=[])
+    missions = plan_missions(s, plan)
+    missions["fw2"] = (None, 0)
+    fws = [SimpleNamespace(node_id=k, name=n) for k, n in ((101, "fw1"), (102, "fw2"),
+                                                           (103, "fw3"))]
+    world = SimpleNamespace(fixed_wings=fws, base=SimpleNamespace(on=lambda *a: None))
+    sup = RelaySupervisor(plan.reposition, [101, 102, 103], {})
+    flight = _PlanFlight(world, plan, missions, sup, cov=None)
+    assert sup.fixed_wings == {101, 103} and flight.done_at == {102: 0.0}
