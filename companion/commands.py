@@ -173,7 +173,7 @@ def run(args: argparse.Namespace) -> int:
     from companion.link import AutopilotLink
     from companion.mavio import MavEndpoint, TlogWriter, open_transport
     from companion.mesh import MeshNode, MeshRouter
-    from companion.plans import PlanAssembler, RelayTrigger
+    from companion.plans import PlanAssembler
     from companion.ranging import open_ranging
     from companion.vehicle import load_vehicle_config
 
@@ -243,7 +243,6 @@ def run(args: argparse.Namespace) -> int:
         mesh = MeshAgent(node, roles[role], ranging, own, tier1, relay_ids, clock=mesh_clock,
                          on_reposition=reposition if role == "relay" else None)
 
-    trigger = RelayTrigger()
     if role == "fixedwing":
         start = parse_start(args.start)
         fixes = UdpFixSource(*parse_host_port(args.fixes)) if args.fixes else mesh
@@ -261,7 +260,6 @@ def run(args: argparse.Namespace) -> int:
                 if new is not None:
                     comp.set_mission(new)
                     plan_done[0] = False
-                    trigger.reset(plans.half0_len, plans.relay_after)
                     print(f"companion: flying plan {plans.current} "
                           f"({len(new.waypoints)} waypoints)", flush=True)
 
@@ -305,7 +303,7 @@ def run(args: argparse.Namespace) -> int:
                 writer.writerows(astuple(r) for r in history[written:])
                 written = len(history)
             if (mesh is not None and plans.current is not None and not plan_done[0]
-                    and trigger.due(comp.t, comp.path.i)):
+                    and plans.trigger.due(comp.t, comp.path.i)):
                 mesh.send_command(mesh_clock.now(), 0, wire.CommandCode.REQUEST_RELAY_CONFIG,
                                   [1.0])
             if (args.await_plan and plans.current is not None and not plan_done[0]

@@ -245,6 +245,9 @@ class Detector:
                      ) -> list[list[Box]]:
         """Detect in BGR uint8 frames of equal size."""
         h, w = images[0].shape[:2]
+        if any(im.shape[:2] != (h, w) for im in images):
+            raise ValueError(f"frames of different sizes in one batch: "
+                             f"{sorted({im.shape[:2] for im in images})}")
         padded = [pad_to_multiple(im) for im in images]
         x = torch.stack([to_tensor(im) for im, _ in padded])
         hm, wh, off = self.model(x)

@@ -27,14 +27,19 @@ log = logging.getLogger(__name__)
 
 
 class PlanAssembler:
-    """Halves of the plans addressed to ``node_id`` -> whole missions."""
+    """Halves of the plans addressed to ``node_id`` -> whole missions, and when to ask for
+    the relays on the current one (``trigger``, reset with each new mission)."""
 
-    def __init__(self, node_id: int, radius: float | None = None) -> None:
+    def __init__(self, node_id: int, radius: float | None = None,
+                 trigger: RelayTrigger | None = None) -> None:
         self.node_id = node_id
         self.radius = radius
         self.current: int | None = None  #: plan id being flown
         self.half0_len = 0  #: waypoints of half 0 in the current mission
-        self.relay_after = 0  #: half 0's ``relay_after`` of the current plan (0: not given)
+        #: half 0's ``relay_after`` of the current plan (0: not given), capped at the
+        #: mission's last waypoint index so that it can be reached
+        self.relay_after = 0
+        self.trigger = trigger if trigger is not None else RelayTrigger()
         self._parts: dict[int, dict[int, wire.Plan]] = {}
 
     def add(self, msg: wire.Plan) -> Mission | None:
@@ -55,7 +60,8 @@ class PlanAssembler:
             return None
         self.current = msg.plan_id
         self.half0_len = len(h0.waypoints)
-        self.relay_after = min(h0.relay_after, self.half0_len)
+        self.relay_after = min(h0.relay_after, self.half0_len, len(pts) - 1)
+        self.trigger.reset(self.half0_len, self.relay_after)
         self._parts = {k: v for k, v in self._parts.items() if k > msg.plan_id}
         return Mission.from_points(pts, speed=h0.speed, radius=self.radius)
 

@@ -235,3 +235,10 @@ def test_footprint_file_and_rule():
     pd[2:8, 2:7] = 1.0  # 5 columns (125 m) x 6 rows (150 m), centred on the track
     f = effective_footprint(xs, ys, pd, 0.9, 100.0)
     assert (f.width_m, f.length_m, f.near_m) == (125.0, 150.0, 87.5)
+
+
+def test_batch_of_frames_of_different_sizes_is_refused():
+    det = Detector(score_thr=0.3)
+    frames = [np.zeros((360, 640, 3), np.uint8), np.zeros((355, 640, 3), np.uint8)]
+    with pytest.raises(ValueError, match="different sizes"):
+        det.detect_batch(frames)

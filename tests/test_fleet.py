@@ -126,7 +126,7 @@ def test_lockstep_master_waits_for_every_shim_then_gives_up_on_a_silent_one():
 
 
 def test_plan_assembler_needs_both_halves_and_ignores_repeats():
-    pa = PlanAssembler(101)
+    pa = PlanAssembler(101, trigger=RelayTrigger(repeat_s=10.0, max_requests=2))
     h0 = wire.Plan(sender=0, seq=1, t=0, target=101, plan_id=1, half=0,
                    waypoints=[(0, 0, 100), (0, 500, 100)])
     h1 = R(h0, seq=2, half=1, waypoints=[(100, 500, 100)])
@@ -134,8 +134,7 @@ def test_plan_assembler_needs_both_halves_and_ignores_repeats():
     m = pa.add(h1)
     assert m is not None and len(m.waypoints) == 3 and pa.half0_len == 2
     assert pa.add(h1) is None and pa.add(R(h0, target=102, plan_id=2)) is None
-    trig = RelayTrigger(repeat_s=10.0, max_requests=2)
-    trig.reset(pa.half0_len, pa.relay_after)  # a plan without relay_after
+    trig = pa.trigger  # reset by the new mission; a plan without relay_after: old rule
     assert not trig.due(0.0, 0)
     assert trig.due(0.0, 1) and not trig.due(5.0, 1) and trig.due(10.0, 2)
     assert not trig.due(30.0, 2)
@@ -144,8 +143,11 @@ def test_plan_assembler_needs_both_halves_and_ignores_repeats():
            relay_after=1)
     assert pa.add(h0) is None and pa.add(R(h1, plan_id=3)) is not None
     assert (pa.half0_len, pa.relay_after) == (3, 1)
-    trig.reset(pa.half0_len, pa.relay_after)
     assert not trig.due(0.0, 0) and trig.due(0.0, 1)
+    # a relay point past the mission's last waypoint index (half 1 empty) is pulled back to it
+    h0 = R(h0, plan_id=4, relay_after=3)
+    assert pa.add(h0) is None and pa.add(R(h1, plan_id=4, waypoints=[])) is not None
+    assert pa.relay_after == 2 and not trig.due(0.0, 1) and trig.due(0.0, 2)
 
 
 @pytest.mark.parametrize("strategy", ["parallel", "informed"])
