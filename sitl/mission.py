@@ -169,13 +169,12 @@ def after_scan(mission: Mission | None, trigger: int) -> tuple[Mission | None, i
 
 def build_coverage_world(scenario: Scenario, plan: Plan, vehicle: VehicleConfig,
                          seed: int, release: bool = True, tlog_dir: str | None = None
-                         ) -> tuple[MeshWorld, dict[str, tuple[Mission | None, int]],
-                                    RelaySupervisor]:
+                         ) -> tuple[MeshWorld, dict[str, tuple[Mission | None, int]]]:
     """The world for ``plan``: anchors, relays in the first configuration, fixed-wings.
 
     With ``release`` the fixed-wings fly their plan from the start; without, they circle
-    their start until given it (:func:`_release`). Returns the world, each fixed-wing's
-    mission and trigger index (:func:`plan_missions`) and the relay supervisor.
+    their start until given it (:func:`_release`). Returns the world and each fixed-wing's
+    mission and trigger index (:func:`plan_missions`).
     """
     s = scenario
     vehicle.check_planned_bank(s.fixed_wing.bank_limit_deg, "scenario")
@@ -193,8 +192,7 @@ def build_coverage_world(scenario: Scenario, plan: Plan, vehicle: VehicleConfig,
         world.add_fixed_wing(ids[vp.id], mission if release else None, vehicle,
                              (vp.start.xy[0], vp.start.xy[1], hdg), vp.id,
                              altitude=s.fixed_wing.altitude_m, speed=s.fixed_wing.speed_mps)
-    sup = RelaySupervisor(plan.reposition, [ids[v.id] for v in plan.vehicles], ids)
-    return world, missions, sup
+    return world, missions
 
 
 class _PlanFlight:
@@ -207,9 +205,15 @@ class _PlanFlight:
     """
 
     def __init__(self, world: MeshWorld, plan: Plan,
-                 missions: dict[str, tuple[Mission | None, int]], sup: RelaySupervisor,
-                 cov: CoverageTracker, armed: bool = True) -> None:
-        self.world, self.plan, self.sup, self.cov = world, plan, sup, cov
+                 missions: dict[str, tuple[Mission | None, int]], cov: CoverageTracker,
+                 armed: bool = True) -> None:
+        self.world, self.plan, self.cov = world, plan, cov
+        # As the fleet's ground station does: the relays wait only for the fixed-wings that
+        # fly something (one with nothing never asks).
+        self.sup = RelaySupervisor(
+            plan.reposition,
+            [a.node_id for a in world.fixed_wings if missions[a.name][0] is not None],
+            node_ids(plan.scenario))
         #: False until the fixed-wings fly the plan (informed: the map time); before, what
         #: they fly (a scan leg) neither triggers the relays nor counts as finished
         self.armed = armed
@@ -223,9 +227,6 @@ class _PlanFlight:
         for a in self.fws:
             if missions[a.name][0] is None:
                 self.done_at[a.node_id] = 0.0  # nothing to fly: done from the start
-        # As the fleet's ground station does: the relays wait only for the fixed-wings that
-        # fly something (one with nothing never asks).
-        sup.fixed_wings = frozenset(a.node_id for a in self.fws if missions[a.name][0] is not None)
 
     def _on_command(self, msg: wire.Command) -> None:
         w = self.world
@@ -296,9 +297,9 @@ def run_coverage(scenario: Scenario, pattern: str, seed: int = 0,
     s = _with_footprint(msgspec.structs.replace(scenario, seed=seed), footprint)
     plan = make_plan(s, pattern, np.random.default_rng(seed))
     vehicle = vehicle or load_vehicle_config()
-    world, missions, sup = build_coverage_world(s, plan, vehicle, seed)
+    world, missions = build_coverage_world(s, plan, vehicle, seed)
     cov = CoverageTracker(s.zone.bounds(), s.camera.footprint_width, s.camera.footprint_length)
-    flight = _PlanFlight(world, plan, missions, sup, cov)
+    flight = _PlanFlight(world, plan, missions, cov)
 
     def on_step(t: float) -> None:
         if flight.on_step(t) and on_progress is not None:
@@ -316,7 +317,7 @@ def run_coverage(scenario: Scenario, pattern: str, seed: int = 0,
         final_coverage_pct=100 * cov.fraction,
         t95_s=cov.t_mark if cov.t_mark is not None else math.inf,
         **flight.link_metrics(),
-        reposition_s=sup.issued_at,
+        reposition_s=flight.sup.issued_at,
         plan_est_time_s=plan.metrics.est_time_s,
         sim_time_s=world.clock.now(), wall_time_s=wall)
 
@@ -410,7 +411,7 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
     informed = strategy not in PATTERNS
     release_s = float(plan.informed["t_map"]) if informed else 0.0
     vehicle = vehicle or load_vehicle_config()
-    world, missions, sup = build_coverage_world(s, plan, vehicle, seed, release=not informed,
+    world, missions = build_coverage_world(s, plan, vehicle, seed, release=not informed,
                                                 tlog_dir=tlog_dir)
     legs = scan_leg_missions(s, plan) if informed else {}
     if legs:
@@ -424,7 +425,7 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
     for a in world.fixed_wings:
         world.add_camera(a, style, rate_hz=camera_rate_hz)
     cov = CoverageTracker(s.zone.bounds(), s.camera.footprint_width, s.camera.footprint_length)
-    flight = _PlanFlight(world, plan, missions, sup, cov, armed=not informed)
+    flight = _PlanFlight(world, plan, missions, cov, armed=not informed)
     confirmer = TargetConfirmer(s.vessels.target_type)
     world.base.on(wire.Detection, lambda m: confirmer.add(m, world.clock.now()))
     released = [not informed]
@@ -486,5 +487,5 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
         frames_rendered=sum(cm.rendered for cm in cams),
         frames_skipped=sum(cm.skipped for cm in cams),
         distance_flown_m=sum(a.distance_flown_m() for a in world.fixed_wings),
-        **flight.link_metrics(), swept_pct=100 * cov.fraction, reposition_s=sup.issued_at,
+        **flight.link_metrics(), swept_pct=100 * cov.fraction, reposition_s=flight.sup.issued_at,
         sim_time_s=world.clock.now(), wall_time_s=wall)

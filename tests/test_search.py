@@ -205,7 +205,6 @@ def test_relays_do_not_wait_for_a_fixed_wing_with_nothing_to_fly():
     from types import SimpleNamespace
 
     from groundstation.plan import make_plan
-    from groundstation.supervisor import RelaySupervisor
     from sitl.mission import _PlanFlight, plan_missions
 
     s = default_scenario()
@@ -215,6 +214,5 @@ def test_relays_do_not_wait_for_a_fixed_wing_with_nothing_to_fly():
     fws = [SimpleNamespace(node_id=k, name=n) for k, n in ((101, "fw1"), (102, "fw2"),
                                                            (103, "fw3"))]
     world = SimpleNamespace(fixed_wings=fws, base=SimpleNamespace(on=lambda *a: None))
-    sup = RelaySupervisor(plan.reposition, [101, 102, 103], {})
-    flight = _PlanFlight(world, plan, missions, sup, cov=None)
-    assert sup.fixed_wings == {101, 103} and flight.done_at == {102: 0.0}
+    flight = _PlanFlight(world, plan, missions, cov=None)
+    assert flight.sup.fixed_wings == {101, 103} and flight.done_at == {102: 0.0}
