@@ -10,7 +10,8 @@ arrived; a newer ``plan_id`` replaces an older one, repeats are ignored.
 configuration (``Command REQUEST_RELAY_CONFIG``): once the vehicle has passed half 0's
 ``relay_after`` waypoints (the plan's point from which half 0 ends within the relays'
 transit time; a plan without it: from the second-to-last waypoint of half 0), then again
-every ``repeat_s`` up to ``max_requests`` times.
+every ``repeat_s`` up to ``max_requests`` times. A half 0 of one waypoint has its point
+there; an empty one (all the vehicle's work lies in half 1) asks at once.
 """
 
 from __future__ import annotations
@@ -87,7 +88,7 @@ class RelayTrigger:
 
     def due(self, t: float, waypoint_index: int) -> bool:
         """Whether to send a request now, heading to waypoint ``waypoint_index``."""
-        if self.half0_len < 2 or self.sent >= self.max_requests:
+        if self.sent >= self.max_requests:
             return False
         if waypoint_index < self.after or t - self._last < self.repeat_s:
             return False

@@ -75,6 +75,14 @@ def plan_messages(plan, ids: dict[str, int], plan_id: int, altitude: float,
     return out
 
 
+def asks_for_relays(halves: list[dict]) -> bool:
+    """Whether the fixed-wing given these plan halves will ask for the relay move: it flies
+    them (two waypoints at least, :class:`companion.plans.PlanAssembler`) and has a first
+    half to be almost done with (one with an empty half 0 is past it from the start)."""
+    return (len(halves[0]["waypoints"]) > 0
+            and sum(len(h["waypoints"]) for h in halves) >= 2)
+
+
 @dataclass
 class _Pending:
     msgs: list[dict]
@@ -210,9 +218,8 @@ class GroundStation:
                              s.fixed_wing.speed_mps)
         if self.supervisor.issued_at is None:
             # The relays move once every fixed-wing that flies a first half has asked: the
-            # informed plan flies two of the three (the third loiters and never asks), and
-            # a vehicle whose half 0 has fewer than two waypoints has no point to ask from.
-            asking = [fid for fid, m in msgs.items() if len(m[0]["waypoints"]) >= 2]
+            # informed plan flies two of the three (the third loiters and never asks).
+            asking = [fid for fid, m in msgs.items() if asks_for_relays(m)]
             self.supervisor = RelaySupervisor(self.supervisor.command, asking, self.ids)
             if not asking:  # no first half to fly (an informed map with nothing near)
                 self._orders.extend((o, 0, -math.inf) for o in self.supervisor.issue(t))

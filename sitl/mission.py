@@ -36,7 +36,7 @@ from companion.flight import Mission
 from companion.vehicle import VehicleConfig, load_vehicle_config
 from groundstation.plan import PATTERNS, Plan, make_plan
 from groundstation.search import Confirmation, TargetConfirmer
-from groundstation.supervisor import RelaySupervisor
+from groundstation.supervisor import RelayOrder, RelaySupervisor
 from sitl.world import BASE_ID, Agent, MeshWorld
 
 __all__ = ["CoverageResult", "CoverageTracker", "SearchResult", "build_coverage_world",
@@ -208,11 +208,14 @@ class _PlanFlight:
                  missions: dict[str, tuple[Mission | None, int]], cov: CoverageTracker,
                  armed: bool = True) -> None:
         self.world, self.plan, self.cov = world, plan, cov
-        # As the fleet's ground station does: the relays wait only for the fixed-wings that
-        # fly something (one with nothing never asks).
+        # As the fleet's ground station does (groundstation.station.asks_for_relays): the
+        # relays wait only for the fixed-wings that fly something and have a first half to
+        # finish; with none such, they move as soon as the plan is flown.
+        half0 = {vp.id: len(vp.halves[0]) for vp in plan.vehicles}
         self.sup = RelaySupervisor(
             plan.reposition,
-            [a.node_id for a in world.fixed_wings if missions[a.name][0] is not None],
+            [a.node_id for a in world.fixed_wings
+             if missions[a.name][0] is not None and half0.get(a.name, 0) > 0],
             node_ids(plan.scenario))
         #: False until the fixed-wings fly the plan (informed: the map time); before, what
         #: they fly (a scan leg) neither triggers the relays nor counts as finished
@@ -229,8 +232,11 @@ class _PlanFlight:
                 self.done_at[a.node_id] = 0.0  # nothing to fly: done from the start
 
     def _on_command(self, msg: wire.Command) -> None:
+        self._order(self.sup.on_command(msg, self.world.clock.now()))
+
+    def _order(self, orders: list[RelayOrder]) -> None:
         w = self.world
-        for o in self.sup.on_command(msg, w.clock.now()):
+        for o in orders:
             w.base.send(w.base.make(wire.RelayReposition, t=w.clock.now(), target=o.target,
                                     config=o.config, x=o.x, y=o.y, z=o.z))
 
@@ -244,6 +250,8 @@ class _PlanFlight:
 
     def on_step(self, t: float) -> bool:
         """Returns True when it sampled (twice a second)."""
+        if self.armed and self.sup.issued_at is None and not self.sup.fixed_wings:
+            self._order(self.sup.issue(t))  # nobody will ask
         if self.sup.issued_at is None and t + 1e-9 >= self._next_resend:
             self._next_resend = t + 5.0
             for a in self.fws:

@@ -150,6 +150,16 @@ def test_plan_assembler_needs_both_halves_and_ignores_repeats():
     assert pa.relay_after == 2 and not trig.due(0.0, 1) and trig.due(0.0, 2)
 
 
+def test_relay_trigger_on_short_first_halves():
+    # One waypoint in half 0: the request is due once past it (the ground station's
+    # relay_after = 1); an empty half 0 (all the work in half 1): due at once.
+    trig = RelayTrigger(repeat_s=10.0, max_requests=1)
+    trig.reset(1, 1)
+    assert not trig.due(0.0, 0) and trig.due(0.0, 1) and not trig.due(20.0, 2)
+    trig.reset(0, 0)
+    assert trig.due(0.0, 0)
+
+
 @pytest.mark.parametrize("strategy", ["parallel", "informed"])
 def test_fleet_plans_ask_for_the_relays_where_the_in_process_missions_do(strategy):
     # The ground station's plan messages and the in-process missions put the relay request
@@ -366,6 +376,16 @@ def test_informed_search_moves_the_relays_when_its_fixed_wings_have_asked():
     fw.on(wire.RelayReposition, got.append)
     _ask_for_the_relays(fw, gs, hub, 40.0)
     assert {m.target for m in got} == {21, 22} and gs.status(40.0).relays_repositioned_t == 40.0
+
+
+def test_which_fixed_wings_the_relays_wait_for():
+    from groundstation.station import asks_for_relays
+
+    def h(*ns):
+        return [{"waypoints": [(0.0, float(k), 100.0) for k in range(n)]} for n in ns]
+    assert asks_for_relays(h(1, 3)) and asks_for_relays(h(2, 0))  # one half-0 point is enough
+    assert not asks_for_relays(h(0, 4))   # past half 0 from the start
+    assert not asks_for_relays(h(1, 0))   # nothing to fly: the companion ignores the plan
 
 
 def test_relays_move_at_once_when_no_fixed_wing_has_a_first_half(monkeypatch):

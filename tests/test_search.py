@@ -216,3 +216,36 @@ def test_relays_do_not_wait_for_a_fixed_wing_with_nothing_to_fly():
     world = SimpleNamespace(fixed_wings=fws, base=SimpleNamespace(on=lambda *a: None))
     flight = _PlanFlight(world, plan, missions, cov=None)
     assert flight.sup.fixed_wings == {101, 103} and flight.done_at == {102: 0.0}
+    # one half-0 waypoint: still asks (past it); an empty half 0: past it from the start
+    plan.vehicles[0].halves[0] = plan.vehicles[0].halves[0][:1]
+    plan.vehicles[2].halves[0] = np.zeros((0, 2))
+    flight = _PlanFlight(world, plan, missions, cov=None)
+    assert flight.sup.fixed_wings == {101}
+
+
+def test_in_process_relays_move_when_the_plan_is_flown_if_nobody_will_ask():
+    from types import SimpleNamespace
+
+    from companion.flight import Mission
+    from groundstation.plan import make_plan
+    from sitl.mission import _PlanFlight
+
+    s = default_scenario()
+    plan = make_plan(s, "parallel", np.random.default_rng(0), vessels=[])
+    for vp in plan.vehicles:
+        vp.halves[0] = np.zeros((0, 2))
+    sent = []
+    base = SimpleNamespace(on=lambda *a: None, send=sent.append,
+                           make=lambda cls, **kw: SimpleNamespace(**kw))
+    world = SimpleNamespace(fixed_wings=[], base=base,
+                            clock=SimpleNamespace(now=lambda: 31.0))
+    mission = Mission.from_points([(0, 0, 100), (0, 500, 100)])
+    flight = _PlanFlight(world, plan, {vp.id: (mission, 1) for vp in plan.vehicles},
+                         cov=None, armed=False)
+    assert flight.sup.fixed_wings == frozenset()
+    flight.on_step(30.0)
+    assert flight.sup.issued_at is None  # not before the plan is flown (informed: the map)
+    flight.armed = True
+    flight.on_step(31.0)
+    assert flight.sup.issued_at == 31.0
+    assert {m.target for m in sent} == {21 + k for k in range(12)} and len(sent) == 12
