@@ -1,0 +1,136 @@
+"""How fast could any informed search be? An oracle bound on the time to detect.
+
+Peer: an oracle that the radar cannot be, told at the map time which vessel is the target.
+Per seeded layout of the default scenario (the layouts ``albatross experiment search`` flies):
+
+* the shipped informed plan's prediction (``plan_seen_camera_s``: when its route first brings
+  the target into our measured camera footprint; the flown missions follow it within seconds,
+  docs/missions.md);
+* the oracle: the fixed-wings fly the same scan legs while the radar scans (their cameras on),
+  then at the map time the nearer one sees the target as soon as it is within the footprint's
+  far edge (``near_m + length_m`` ahead), flying straight at it at cruise speed with no turn,
+  no detector miss and no confirmation delay. Every informed plan that waits for the radar
+  map, as the specification's does, is slower on every layout;
+* parallel lines (3 fixed-wings): the plan's prediction, and, if the per-mission CSV of a
+  flown experiment is given (default: docs/figures/search_informed_vs_parallel.csv), the
+  flown medians, whose early take-off detections the prediction lacks.
+
+Medians count a target never in view as slower than any found. Prints the medians and the
+ratios informed / parallel, then a JSON line with ``oracle_median_s``,
+``oracle_ratio_to_parallel`` (against the flown parallel median where the CSV is there) and
+``informed_plan_median_s``.
+
+    .venv/bin/python bench/search_bound.py [--runs N] [--csv FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+from pathlib import Path
+
+import msgspec
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from albatross.scenario import default_scenario, place_vessels  # noqa: E402
+from companion.detector_config import load_footprint  # noqa: E402
+from groundstation.coverage import first_seen_s  # noqa: E402
+from groundstation.plan import make_plan  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_CSV = ROOT / "docs" / "figures" / "search_informed_vs_parallel.csv"
+
+
+def median_inf(v: list[float]) -> float:
+    """Median with not-found (inf) counted as slower than any found (as the experiment)."""
+    return float(np.quantile(np.array(v, float), 0.5, method="inverted_cdf"))
+
+
+def oracle_s(plan, camera) -> float:
+    """The oracle's time to see the target (see the module docstring)."""
+    s = plan.scenario
+    info = plan.informed
+    t_map = float(info["t_map"])
+    tgt = next(v for v in info["vessels_at_map"] if v.target)
+    xy = np.array([tgt.x, tgt.y])
+    vel = tgt.speed * np.array([math.sin(tgt.heading), math.cos(tgt.heading)])
+    reach = camera.near_m + camera.length_m
+    t_legs = first_seen_s(list(info["scan_legs"]), s.fixed_wing.min_turn_radius,
+                          camera.width_m, camera.length_m, s.fixed_wing.speed_mps, xy, vel,
+                          t_start=0.0, t_target=t_map,
+                          ahead=camera.near_m + camera.length_m / 2)
+    if t_legs <= t_map:
+        return float(t_legs)
+    d = min(float(np.hypot(*(xy - leg[-1]))) for leg in info["scan_legs"])
+    return t_map + max(0.0, d - reach) / s.fixed_wing.speed_mps
+
+
+def seen_s(plan) -> float:
+    """The plan's prediction of when our camera first sees the target (inf: never)."""
+    t = plan.metrics.extra.get("target_seen_camera_s")
+    return math.inf if t is None else float(t)
+
+
+def flown_medians(path: Path) -> dict[str, float]:
+    rows = list(csv.DictReader(path.open()))
+    out = {}
+    for m in ("informed", "parallel"):
+        t = [float(r["time_to_detect_s"]) if r["found"] == "True" else math.inf
+             for r in rows if r["method"] == m]
+        if t:
+            out[m] = median_inf(t)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--runs", type=int, default=100, help="layouts (seeds 0..N-1)")
+    ap.add_argument("--csv", type=Path, default=DEFAULT_CSV,
+                    help="per-mission CSV of a flown search experiment (skipped if absent)")
+    a = ap.parse_args()
+    if a.runs < 1:
+        ap.error("--runs must be at least 1")
+    camera = load_footprint()
+    base = default_scenario()
+    if not base.fleet.scan_legs:
+        sys.exit("the oracle flies the scan legs: the default scenario has them off")
+    oracle, informed, parallel = [], [], []
+    for seed in range(a.runs):
+        s = msgspec.structs.replace(base, seed=seed)
+        rng = np.random.default_rng(seed)
+        vessels = place_vessels(s, rng)
+        plan = make_plan(s, "informed", rng, vessels=vessels)
+        oracle.append(oracle_s(plan, camera))
+        informed.append(seen_s(plan))
+        parallel.append(seen_s(make_plan(s, "parallel", rng, vessels=vessels)))
+        if (seed + 1) % 10 == 0:
+            print(f"  {seed + 1}/{a.runs} layouts", file=sys.stderr, flush=True)
+    med = {"oracle": median_inf(oracle), "informed plan": median_inf(informed),
+           "parallel plan": median_inf(parallel)}
+    flown = flown_medians(a.csv) if a.csv.exists() else {}
+    print(f"{a.runs} layouts; medians of the time to see the target [s]:")
+    for k, v in med.items():
+        print(f"  {k:16s} {v:7.1f}")
+    for k, v in flown.items():
+        print(f"  {k + ' flown':16s} {v:7.1f}   ({a.csv.name})")
+    par_ref = flown.get("parallel", med["parallel plan"])
+    for k in ("oracle", "informed plan"):
+        print(f"  {k} / parallel: {med[k] / par_ref:.2f}")
+    share = float(np.mean(np.array(oracle) <= 0.5 * par_ref))
+    print(f"  layouts the oracle sees within half the parallel median ({0.5 * par_ref:.1f} s):"
+          f" {100 * share:.0f} % (a median ratio <= 0.5 needs 50 %)")
+    print(json.dumps({"runs": a.runs, "oracle_median_s": med["oracle"],
+                      "informed_plan_median_s": med["informed plan"],
+                      "parallel_plan_median_s": med["parallel plan"],
+                      "parallel_flown_median_s": flown.get("parallel"),
+                      "oracle_ratio_to_parallel": med["oracle"] / par_ref,
+                      "oracle_within_half_parallel_pct": 100 * share}))
+
+
+if __name__ == "__main__":
+    main()
