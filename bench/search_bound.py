@@ -15,6 +15,10 @@ Per seeded layout of the default scenario (the layouts ``albatross experiment se
   flown experiment is given (default: docs/figures/search_informed_vs_parallel.csv), the
   flown medians, whose early take-off detections the prediction lacks.
 
+It also counts, as the room a re-tasking ground station would have, the other vessels the
+informed plan's cameras see 30 s or more before the plan flies over them (the plan's own
+footprint, centred on the aircraft): visits a station that trusted the detector could drop.
+
 Medians count a target never in view as slower than any found. Prints the medians and the
 ratios informed / parallel, then a JSON line with ``oracle_median_s``,
 ``oracle_ratio_to_parallel`` (against the flown parallel median where the CSV is there) and
@@ -40,7 +44,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from albatross.scenario import default_scenario, place_vessels  # noqa: E402
 from companion.detector_config import load_footprint  # noqa: E402
 from groundstation.coverage import first_seen_s  # noqa: E402
-from groundstation.plan import make_plan  # noqa: E402
+from groundstation.plan import make_plan, target_seen_s  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_CSV = ROOT / "docs" / "figures" / "search_informed_vs_parallel.csv"
@@ -68,6 +72,23 @@ def oracle_s(plan, camera) -> float:
         return float(t_legs)
     d = min(float(np.hypot(*(xy - leg[-1]))) for leg in info["scan_legs"])
     return t_map + max(0.0, d - reach) / s.fixed_wing.speed_mps
+
+
+def seen_early(plan, camera, margin_s: float = 30.0) -> tuple[int, int]:
+    """(vessels other than the target the cameras see >= ``margin_s`` before the plan flies
+    over them, vessels the plan flies over)."""
+    s, info = plan.scenario, plan.informed
+    early = over = 0
+    for v in info["vessels_at_map"]:
+        if v.target:
+            continue
+        t_over = target_seen_s(s, plan.vehicles, v, 0.0, info["t_map"])
+        t_cam = target_seen_s(s, plan.vehicles, v, 0.0, info["t_map"], camera)
+        if t_over is None:
+            continue
+        over += 1
+        early += t_cam is not None and t_cam <= t_over - margin_s
+    return early, over
 
 
 def seen_s(plan) -> float:
@@ -100,6 +121,7 @@ def main() -> None:
     if not base.fleet.scan_legs:
         sys.exit("the oracle flies the scan legs: the default scenario has them off")
     oracle, informed, parallel = [], [], []
+    early = over = 0
     for seed in range(a.runs):
         s = msgspec.structs.replace(base, seed=seed)
         rng = np.random.default_rng(seed)
@@ -107,6 +129,8 @@ def main() -> None:
         plan = make_plan(s, "informed", rng, vessels=vessels)
         oracle.append(oracle_s(plan, camera))
         informed.append(seen_s(plan))
+        e, o = seen_early(plan, camera)
+        early, over = early + e, over + o
         parallel.append(seen_s(make_plan(s, "parallel", rng, vessels=vessels)))
         if (seed + 1) % 10 == 0:
             print(f"  {seed + 1}/{a.runs} layouts", file=sys.stderr, flush=True)
@@ -124,12 +148,15 @@ def main() -> None:
     share = float(np.mean(np.array(oracle) <= 0.5 * par_ref))
     print(f"  layouts the oracle sees within half the parallel median ({0.5 * par_ref:.1f} s):"
           f" {100 * share:.0f} % (a median ratio <= 0.5 needs 50 %)")
+    print(f"  other vessels seen >= 30 s before the informed plan flies over them: {early} of"
+          f" {over} ({100 * early / max(over, 1):.0f} %, {early / a.runs:.1f} per layout)")
     print(json.dumps({"runs": a.runs, "oracle_median_s": med["oracle"],
                       "informed_plan_median_s": med["informed plan"],
                       "parallel_plan_median_s": med["parallel plan"],
                       "parallel_flown_median_s": flown.get("parallel"),
                       "oracle_ratio_to_parallel": med["oracle"] / par_ref,
-                      "oracle_within_half_parallel_pct": 100 * share}))
+                      "oracle_within_half_parallel_pct": 100 * share,
+                      "others_seen_early_pct": 100 * early / max(over, 1)}))
 
 
 if __name__ == "__main__":
