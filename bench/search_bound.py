@@ -1,4 +1,4 @@
-"""How fast could any informed search be? An oracle bound on the time to detect.
+"""How fast could an informed search be? An oracle estimate of the time to detect.
 
 Peer: an oracle that the radar cannot be, told at the map time which vessel is the target.
 Per seeded layout of the default scenario (the layouts ``albatross experiment search`` flies):
@@ -6,23 +6,30 @@ Per seeded layout of the default scenario (the layouts ``albatross experiment se
 * the shipped informed plan's prediction (``plan_seen_camera_s``: when its route first brings
   the target into our measured camera footprint; the flown missions follow it within seconds,
   docs/missions.md);
-* the oracle: the fixed-wings fly the same scan legs while the radar scans (their cameras on),
-  then at the map time the nearer one sees the target as soon as it is within the footprint's
-  far edge (``near_m + length_m`` ahead), flying straight at it at cruise speed with no turn,
-  no detector miss and no confirmation delay. Every informed plan that waits for the radar
-  map, as the specification's does, is slower on every layout;
+* the oracle: the fixed-wings fly the shipped scan legs while the radar scans (cameras on,
+  the measured footprint), then at the map time the nearer one sees the target as soon as it
+  is within the footprint's farthest corner, flying straight at it at cruise speed while the
+  target comes straight at it at its own speed, with no turn, no detector miss and no
+  confirmation delay. With the flown CSV, also the earlier of that and the flown informed
+  mission's first detection of the target: the real camera sometimes detects beyond the
+  measured footprint (the rectangle where the detection probability is >= ``p_min``), most
+  often right after take-off;
 * parallel lines (3 fixed-wings): the plan's prediction, and, if the per-mission CSV of a
   flown experiment is given (default: docs/figures/search_informed_vs_parallel.csv), the
   flown medians, whose early take-off detections the prediction lacks.
 
-It also counts, as the room a re-tasking ground station would have, the other vessels the
-informed plan's cameras see 30 s or more before the plan flies over them (the plan's own
-footprint, centred on the aircraft): visits a station that trusted the detector could drop.
+The oracle is optimistic, not a proof for every conceivable plan: other scan legs would
+change which targets are seen before the map (the legs image about 2 x 25 m/s x 30 s x 350 m
+= 0.5 km² of the 4 km² zone whatever their direction).
+
+It also counts the other vessels the informed plan's cameras see 30 s or more before the
+plan first flies over them (the plan's own footprint, centred on the aircraft): room a
+re-tasking ground station could use, where a visit serves that vessel alone.
 
 Medians count a target never in view as slower than any found. Prints the medians and the
 ratios informed / parallel, then a JSON line with ``oracle_median_s``,
-``oracle_ratio_to_parallel`` (against the flown parallel median where the CSV is there) and
-``informed_plan_median_s``.
+``oracle_ratio_to_parallel`` (the lower of the two oracles, against the flown parallel median
+where the CSV is there) and ``informed_plan_median_s``.
 
     .venv/bin/python bench/search_bound.py [--runs N] [--csv FILE]
 """
@@ -63,7 +70,7 @@ def oracle_s(plan, camera) -> float:
     tgt = next(v for v in info["vessels_at_map"] if v.target)
     xy = np.array([tgt.x, tgt.y])
     vel = tgt.speed * np.array([math.sin(tgt.heading), math.cos(tgt.heading)])
-    reach = camera.near_m + camera.length_m
+    reach = math.hypot(camera.near_m + camera.length_m, camera.width_m / 2)
     t_legs = first_seen_s(list(info["scan_legs"]), s.fixed_wing.min_turn_radius,
                           camera.width_m, camera.length_m, s.fixed_wing.speed_mps, xy, vel,
                           t_start=0.0, t_target=t_map,
@@ -71,7 +78,7 @@ def oracle_s(plan, camera) -> float:
     if t_legs <= t_map:
         return float(t_legs)
     d = min(float(np.hypot(*(xy - leg[-1]))) for leg in info["scan_legs"])
-    return t_map + max(0.0, d - reach) / s.fixed_wing.speed_mps
+    return t_map + max(0.0, d - reach) / (s.fixed_wing.speed_mps + tgt.speed)
 
 
 def seen_early(plan, camera, margin_s: float = 30.0) -> tuple[int, int]:
@@ -97,7 +104,9 @@ def seen_s(plan) -> float:
     return math.inf if t is None else float(t)
 
 
-def flown_medians(path: Path) -> dict[str, float]:
+def read_flown(path: Path) -> tuple[dict[str, float], dict[int, float]]:
+    """Medians of the flown times to detect per method, and the informed missions' first
+    detection of the target per seed."""
     rows = list(csv.DictReader(path.open()))
     out = {}
     for m in ("informed", "parallel"):
@@ -105,7 +114,9 @@ def flown_medians(path: Path) -> dict[str, float]:
              for r in rows if r["method"] == m]
         if t:
             out[m] = median_inf(t)
-    return out
+    first = {int(r["seed"]): float(r["first_detection_s"]) for r in rows
+             if r["method"] == "informed" and r["found"] == "True"}
+    return out, first
 
 
 def main() -> None:
@@ -134,27 +145,32 @@ def main() -> None:
         parallel.append(seen_s(make_plan(s, "parallel", rng, vessels=vessels)))
         if (seed + 1) % 10 == 0:
             print(f"  {seed + 1}/{a.runs} layouts", file=sys.stderr, flush=True)
+    flown, first = read_flown(a.csv) if a.csv.exists() else ({}, {})
     med = {"oracle": median_inf(oracle), "informed plan": median_inf(informed),
            "parallel plan": median_inf(parallel)}
-    flown = flown_medians(a.csv) if a.csv.exists() else {}
+    if first:
+        oracle = [min(t, first.get(k, math.inf)) for k, t in enumerate(oracle)]
+        med["oracle or flown"] = median_inf(oracle)
     print(f"{a.runs} layouts; medians of the time to see the target [s]:")
     for k, v in med.items():
         print(f"  {k:16s} {v:7.1f}")
     for k, v in flown.items():
         print(f"  {k + ' flown':16s} {v:7.1f}   ({a.csv.name})")
     par_ref = flown.get("parallel", med["parallel plan"])
-    for k in ("oracle", "informed plan"):
-        print(f"  {k} / parallel: {med[k] / par_ref:.2f}")
+    for k in ("oracle", "oracle or flown", "informed plan"):
+        if k in med:
+            print(f"  {k} / parallel: {med[k] / par_ref:.2f}")
     share = float(np.mean(np.array(oracle) <= 0.5 * par_ref))
     print(f"  layouts the oracle sees within half the parallel median ({0.5 * par_ref:.1f} s):"
           f" {100 * share:.0f} % (a median ratio <= 0.5 needs 50 %)")
     print(f"  other vessels seen >= 30 s before the informed plan flies over them: {early} of"
           f" {over} ({100 * early / max(over, 1):.0f} %, {early / a.runs:.1f} per layout)")
-    print(json.dumps({"runs": a.runs, "oracle_median_s": med["oracle"],
+    best = median_inf(oracle)
+    print(json.dumps({"runs": a.runs, "oracle_median_s": best,
                       "informed_plan_median_s": med["informed plan"],
                       "parallel_plan_median_s": med["parallel plan"],
                       "parallel_flown_median_s": flown.get("parallel"),
-                      "oracle_ratio_to_parallel": med["oracle"] / par_ref,
+                      "oracle_ratio_to_parallel": best / par_ref,
                       "oracle_within_half_parallel_pct": 100 * share,
                       "others_seen_early_pct": 100 * early / max(over, 1)}))
 

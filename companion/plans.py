@@ -10,8 +10,10 @@ arrived; a newer ``plan_id`` replaces an older one, repeats are ignored.
 configuration (``Command REQUEST_RELAY_CONFIG``): once the vehicle has passed half 0's
 ``relay_after`` waypoints (the plan's point from which half 0 ends within the relays'
 transit time; a plan without it: from the second-to-last waypoint of half 0), then again
-every ``repeat_s`` up to ``max_requests`` times. A half 0 of one waypoint has its point
-there; an empty one (all the vehicle's work lies in half 1) asks at once.
+every ``repeat_s`` up to ``max_requests`` times. The mission starts on the line out of its
+first waypoint, so a half 0 of one waypoint asks at once (the in-process missions, which
+start at the vehicle's pose, ask once past that waypoint); an empty half 0 (all the
+vehicle's work lies in half 1) never asks, and the ground station does not wait for it.
 """
 
 from __future__ import annotations
@@ -88,7 +90,7 @@ class RelayTrigger:
 
     def due(self, t: float, waypoint_index: int) -> bool:
         """Whether to send a request now, heading to waypoint ``waypoint_index``."""
-        if self.sent >= self.max_requests:
+        if self.half0_len == 0 or self.sent >= self.max_requests:
             return False
         if waypoint_index < self.after or t - self._last < self.repeat_s:
             return False

@@ -127,7 +127,9 @@ def plan_missions(s: Scenario, plan: Plan) -> dict[str, tuple[Mission | None, in
 
     A fixed-wing the plan gives nothing to fly (an informed plan may leave one without a
     candidate) has no mission: it goes on circling its start, as the companion process does
-    with a plan of fewer than two waypoints.
+    with a plan of fewer than two waypoints. (The mission here starts at the vehicle's pose,
+    the companion's at the plan's first waypoint, so a plan of one waypoint is flown here
+    and ignored there.) The index is capped at the mission's last, so that it is reached.
     """
     out: dict[str, tuple[Mission | None, int]] = {}
     for vp in plan.vehicles:
@@ -139,7 +141,7 @@ def plan_missions(s: Scenario, plan: Plan) -> dict[str, tuple[Mission | None, in
         trigger = len(_waypoints(np.vstack([vp.start.xy[None, :],
                                             vp.halves[0][: vp.trigger_index + 1]]),
                                  s.fixed_wing.altitude_m))
-        out[vp.id] = (mission, trigger)
+        out[vp.id] = (mission, min(trigger, len(wps) - 1))
     return out
 
 
@@ -271,7 +273,8 @@ class _PlanFlight:
                     # a scan leg flown before the routes came: circle there meanwhile
                     c.hold_at_last_waypoint(self.plan.scenario.fixed_wing.min_turn_radius)
                 continue
-            if a.node_id not in self.signalled and c.path.i >= self.triggers[a.node_id]:
+            if (a.node_id not in self.signalled and a.node_id in self.sup.fixed_wings
+                    and c.path.i >= self.triggers[a.node_id]):
                 self.signalled.add(a.node_id)
                 self._request(a, t)
             if c.finished and a.node_id not in self.done_at:

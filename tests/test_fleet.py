@@ -151,13 +151,14 @@ def test_plan_assembler_needs_both_halves_and_ignores_repeats():
 
 
 def test_relay_trigger_on_short_first_halves():
-    # One waypoint in half 0: the request is due once past it (the ground station's
-    # relay_after = 1); an empty half 0 (all the work in half 1): due at once.
+    # One waypoint in half 0 (the ground station's relay_after = 1): the mission starts on
+    # the line out of it (path index 1), so the request is due at once; an empty half 0
+    # (all the work in half 1): never, the ground station does not wait for it.
     trig = RelayTrigger(repeat_s=10.0, max_requests=1)
     trig.reset(1, 1)
-    assert not trig.due(0.0, 0) and trig.due(0.0, 1) and not trig.due(20.0, 2)
+    assert trig.due(0.0, 1) and not trig.due(20.0, 2)
     trig.reset(0, 0)
-    assert trig.due(0.0, 0)
+    assert not any(trig.due(t, i) for t in (0.0, 50.0) for i in (0, 1, 5))
 
 
 @pytest.mark.parametrize("strategy", ["parallel", "informed"])
@@ -386,6 +387,27 @@ def test_which_fixed_wings_the_relays_wait_for():
     assert asks_for_relays(h(1, 3)) and asks_for_relays(h(2, 0))  # one half-0 point is enough
     assert not asks_for_relays(h(0, 4))   # past half 0 from the start
     assert not asks_for_relays(h(1, 0))   # nothing to fly: the companion ignores the plan
+
+
+def test_ground_station_waits_for_the_fixed_wings_with_a_first_half(monkeypatch):
+    import numpy as np
+
+    import groundstation.plan as gplan
+    from companion.mesh import MeshNode, MeshRouter
+    from groundstation import operator as op
+    from groundstation.station import GroundStation
+
+    s = tiny_scenario()
+    s = R(s, fleet=R(s.fleet, fixed_wings=["fw1", "fw2", "fw3"]))
+    plan = gplan.make_plan(s, "parallel", np.random.default_rng(0), vessels=[])
+    assert [vp.id for vp in plan.vehicles] == ["fw1", "fw2", "fw3"]
+    plan.vehicles[0].halves[0] = plan.vehicles[0].halves[0][:1]  # one point: asks
+    plan.vehicles[1].halves[0] = np.zeros((0, 2))                # none: past half 0
+    monkeypatch.setattr(gplan, "make_plan", lambda *a, **k: plan)
+    hub = MemoryHub()
+    gs = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)))
+    gs.start_search(op.SearchRequest(1, "r1", "parallel"), t=1.0)
+    assert gs.supervisor.fixed_wings == {101, 103} and gs.supervisor.issued_at is None
 
 
 def test_relays_move_at_once_when_no_fixed_wing_has_a_first_half(monkeypatch):

@@ -221,6 +221,10 @@ def test_relays_do_not_wait_for_a_fixed_wing_with_nothing_to_fly():
     plan.vehicles[2].halves[0] = np.zeros((0, 2))
     flight = _PlanFlight(world, plan, missions, cov=None)
     assert flight.sup.fixed_wings == {101}
+    # a whole plan of one waypoint is flown start -> it, and its request point is reachable
+    plan.vehicles[0].halves = [plan.vehicles[0].halves[0], np.zeros((0, 2))]
+    mission, trigger = plan_missions(s, plan)["fw1"]
+    assert len(mission.waypoints) == 2 and trigger == 1
 
 
 def test_in_process_relays_move_when_the_plan_is_flown_if_nobody_will_ask():
