@@ -37,7 +37,6 @@ where the CSV is there) and ``informed_plan_median_s``.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import sys
@@ -52,6 +51,7 @@ from albatross.scenario import default_scenario, place_vessels  # noqa: E402
 from companion.detector_config import load_footprint  # noqa: E402
 from groundstation.coverage import first_seen_s  # noqa: E402
 from groundstation.plan import make_plan, target_seen_s  # noqa: E402
+from sitl.experiments import median_iqr, read_search_rows  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_CSV = ROOT / "docs" / "figures" / "search_informed_vs_parallel.csv"
@@ -59,7 +59,7 @@ DEFAULT_CSV = ROOT / "docs" / "figures" / "search_informed_vs_parallel.csv"
 
 def median_inf(v: list[float]) -> float:
     """Median with not-found (inf) counted as slower than any found (as the experiment)."""
-    return float(np.quantile(np.array(v, float), 0.5, method="inverted_cdf"))
+    return median_iqr(np.array(v, float))[0]
 
 
 def oracle_s(plan, camera) -> float:
@@ -107,15 +107,15 @@ def seen_s(plan) -> float:
 def read_flown(path: Path) -> tuple[dict[str, float], dict[int, float]]:
     """Medians of the flown times to detect per method, and the informed missions' first
     detection of the target per seed."""
-    rows = list(csv.DictReader(path.open()))
+    rows = read_search_rows(path)
     out = {}
     for m in ("informed", "parallel"):
-        t = [float(r["time_to_detect_s"]) if r["found"] == "True" else math.inf
+        t = [r["time_to_detect_s"] if r["found"] else math.inf
              for r in rows if r["method"] == m]
         if t:
             out[m] = median_inf(t)
-    first = {int(r["seed"]): float(r["first_detection_s"]) for r in rows
-             if r["method"] == "informed" and r["found"] == "True"}
+    first = {r["seed"]: r["first_detection_s"] for r in rows
+             if r["method"] == "informed" and r["found"]}
     return out, first
 
 

@@ -38,12 +38,19 @@ class PlanAssembler:
         self.node_id = node_id
         self.radius = radius
         self.current: int | None = None  #: plan id being flown
-        self.half0_len = 0  #: waypoints of half 0 in the current mission
-        #: half 0's ``relay_after`` of the current plan (0: not given), capped at the
-        #: mission's last waypoint index so that it can be reached
-        self.relay_after = 0
         self.trigger = trigger if trigger is not None else RelayTrigger()
         self._parts: dict[int, dict[int, wire.Plan]] = {}
+
+    @property
+    def half0_len(self) -> int:
+        """Waypoints of half 0 in the current mission."""
+        return self.trigger.half0_len
+
+    @property
+    def relay_after(self) -> int:
+        """Half 0's ``relay_after`` of the current plan (0: not given), capped at the
+        mission's last waypoint index so that it can be reached."""
+        return self.trigger.relay_after
 
     def add(self, msg: wire.Plan) -> Mission | None:
         """Take one ``Plan``; the new mission once a plan is complete, else None."""
@@ -62,9 +69,8 @@ class PlanAssembler:
             self._parts.pop(msg.plan_id, None)
             return None
         self.current = msg.plan_id
-        self.half0_len = len(h0.waypoints)
-        self.relay_after = min(h0.relay_after, self.half0_len, len(pts) - 1)
-        self.trigger.reset(self.half0_len, self.relay_after)
+        n0 = len(h0.waypoints)
+        self.trigger.reset(n0, min(h0.relay_after, n0, len(pts) - 1))
         self._parts = {k: v for k, v in self._parts.items() if k > msg.plan_id}
         return Mission.from_points(pts, speed=h0.speed, radius=self.radius)
 
@@ -76,7 +82,7 @@ class RelayTrigger:
         self.repeat_s = repeat_s
         self.max_requests = max_requests
         self.half0_len = 0
-        self.after = 0
+        self.relay_after = 0
         self.sent = 0
         self._last = -math.inf
 
@@ -84,9 +90,14 @@ class RelayTrigger:
         """A new mission: ``half0_len`` waypoints in half 0, the request due from waypoint
         index ``relay_after`` on (0: from the second-to-last waypoint of half 0)."""
         self.half0_len = half0_len
-        self.after = relay_after if relay_after > 0 else half0_len - 1
+        self.relay_after = relay_after
         self.sent = 0
         self._last = -math.inf
+
+    @property
+    def after(self) -> int:
+        """The waypoint index from which the request is due."""
+        return self.relay_after if self.relay_after > 0 else self.half0_len - 1
 
     def due(self, t: float, waypoint_index: int) -> bool:
         """Whether to send a request now, heading to waypoint ``waypoint_index``."""

@@ -113,8 +113,9 @@ class GroundStation:
         self.ids = node_ids(s)
         self.names = {v: k for k, v in self.ids.items()}
         self.fixed_wings = [self.ids[f] for f in s.fleet.fixed_wings]
-        _, cmd, _ = relay_setup(s)
-        self.supervisor = RelaySupervisor(cmd, self.fixed_wings, self.ids)
+        _, self._reposition, _ = relay_setup(s)
+        #: the relay repositioning of the current plan (None before the first plan)
+        self.supervisor: RelaySupervisor | None = None
         self.confirmer = TargetConfirmer(s.vessels.target_type)
         self.confirmation = None
         self.pending: dict[int, _Pending] = {}
@@ -155,6 +156,8 @@ class GroundStation:
             log.info(self.message)
 
     def _on_command(self, msg: wire.Command) -> None:
+        if self.supervisor is None:
+            return  # no plan yet: nothing to reposition for
         for o in self.supervisor.on_command(msg, self._t):
             self._orders.append((o, 0, -math.inf))
 
@@ -216,11 +219,11 @@ class GroundStation:
         self._confirm_sent = 0
         msgs = plan_messages(plan, self.ids, self.plan_id, s.fixed_wing.altitude_m,
                              s.fixed_wing.speed_mps)
-        if self.supervisor.issued_at is None:
+        if self.supervisor is None or self.supervisor.issued_at is None:
             # The relays move once every fixed-wing that flies a first half has asked: the
             # informed plan flies two of the three (the third loiters and never asks).
             asking = [fid for fid, m in msgs.items() if asks_for_relays(m)]
-            self.supervisor = RelaySupervisor(self.supervisor.command, asking, self.ids)
+            self.supervisor = RelaySupervisor(self._reposition, asking, self.ids)
             if not asking:  # no first half to fly (an informed map with nothing near)
                 self._orders.extend((o, 0, -math.inf) for o in self.supervisor.issue(t))
         self.pending = {fid: _Pending(m) for fid, m in msgs.items()}
@@ -273,6 +276,8 @@ class GroundStation:
             len(self.confirmer.detections),
             sum(1 for d in self.confirmer.detections if d.vessel == tgt),
             c is not None, c.x if c else 0.0, c.y if c else 0.0, c.t if c else 0.0,
-            self.supervisor.issued_at if self.supervisor.issued_at is not None else -1.0,
+            (self.supervisor.issued_at
+             if self.supervisor is not None and self.supervisor.issued_at is not None
+             else -1.0),
             len(self.scans), sorted(self.names[f] for f in self.pending))
 

@@ -251,7 +251,7 @@ def search_experiment(runs: int, out_csv: Path, scenario_path: str | None = None
             and search_key(r)[2:] == (footprint, float(camera_rate_hz))]
 
 
-def _median_iqr(v: np.ndarray) -> tuple[float, float, float]:
+def median_iqr(v: np.ndarray) -> tuple[float, float, float]:
     """Median and quartiles of times where not-found counts as +inf."""
     q = np.quantile(np.where(np.isfinite(v), v, np.inf), [0.25, 0.5, 0.75],
                     method="inverted_cdf")
@@ -266,7 +266,7 @@ def summarise_search(rows: Sequence[dict], boot: int = 2000, seed: int = 0) -> d
           for m in dict.fromkeys(r["method"] for r in rows)}
     for m, rs in by.items():
         t = np.array([r["time_to_detect_s"] if r["found"] else np.inf for r in rs.values()])
-        med, q1, q3 = _median_iqr(t)
+        med, q1, q3 = median_iqr(t)
         res["methods"][m] = {
             "runs": len(rs), "found_pct": 100.0 * float(np.isfinite(t).mean()),
             "median_s": med, "q1_s": q1, "q3_s": q3,
@@ -284,12 +284,12 @@ def summarise_search(rows: Sequence[dict], boot: int = 2000, seed: int = 0) -> d
                        else np.inf for k in common])
         res["paired_layouts"] = len(common)
         if common:
-            ratio = _median_iqr(ti)[0] / _median_iqr(tp)[0]
+            ratio = median_iqr(ti)[0] / median_iqr(tp)[0]
             rng = np.random.default_rng(seed)
             bs = []
             for _ in range(boot):
                 idx = rng.integers(0, len(common), len(common))
-                bs.append(_median_iqr(ti[idx])[0] / _median_iqr(tp[idx])[0])
+                bs.append(median_iqr(ti[idx])[0] / median_iqr(tp[idx])[0])
             lo, hi = np.quantile(np.array(bs), [0.025, 0.975])
             res["median_ratio"] = float(ratio)
             res["median_ratio_ci95"] = [float(lo), float(hi)]

@@ -36,6 +36,7 @@ from companion.flight import Mission
 from companion.vehicle import VehicleConfig, load_vehicle_config
 from groundstation.plan import PATTERNS, Plan, make_plan
 from groundstation.search import Confirmation, TargetConfirmer
+from groundstation.station import asks_for_relays, plan_messages
 from groundstation.supervisor import RelayOrder, RelaySupervisor
 from sitl.world import BASE_ID, Agent, MeshWorld
 
@@ -210,15 +211,17 @@ class _PlanFlight:
                  missions: dict[str, tuple[Mission | None, int]], cov: CoverageTracker,
                  armed: bool = True) -> None:
         self.world, self.plan, self.cov = world, plan, cov
-        # As the fleet's ground station does (groundstation.station.asks_for_relays): the
-        # relays wait only for the fixed-wings that fly something and have a first half to
-        # finish; with none such, they move as soon as the plan is flown.
-        half0 = {vp.id: len(vp.halves[0]) for vp in plan.vehicles}
+        # The fleet's ground station's rule on the same plan messages: the relays wait only
+        # for the fixed-wings that fly something and have a first half to finish; with none
+        # such, they move as soon as the plan is flown.
+        s = plan.scenario
+        ids = node_ids(s)
+        msgs = plan_messages(plan, ids, 0, s.fixed_wing.altitude_m, s.fixed_wing.speed_mps)
         self.sup = RelaySupervisor(
             plan.reposition,
             [a.node_id for a in world.fixed_wings
-             if missions[a.name][0] is not None and half0.get(a.name, 0) > 0],
-            node_ids(plan.scenario))
+             if missions[a.name][0] is not None and asks_for_relays(msgs[a.node_id])],
+            ids)
         #: False until the fixed-wings fly the plan (informed: the map time); before, what
         #: they fly (a scan leg) neither triggers the relays nor counts as finished
         self.armed = armed
