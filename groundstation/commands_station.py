@@ -138,7 +138,8 @@ def _register_search(sub: argparse._SubParsersAction) -> None:
         "search: it builds the plan (informed: from the base radar's scans) and sends each "
         "fixed-wing its waypoints over the mesh. Shows time, each vehicle's position and "
         "mode and the detections; exits 0 with a summary once the ground station has the "
-        "target confirmed, 1 on timeout or when no plan can be made.")
+        "target confirmed; 1 on timeout, when no plan can be made, or when the ground "
+        "station goes silent or the fleet's clock stops (--stale-after).")
     p.add_argument("--strategy", required=True,
                    choices=["informed", "parallel", "creeping", "spiral"])
     p.add_argument("--run", type=Path, default=Path("runs/fleet"),
@@ -148,6 +149,10 @@ def _register_search(sub: argparse._SubParsersAction) -> None:
                    "scenario's mission time limit)")
     p.add_argument("--wall-timeout", type=float, default=math.inf,
                    help="give up after this many wall seconds")
+    p.add_argument("--stale-after", type=float, default=30.0, metavar="S",
+                   help="give up when the ground station has sent no status, or the fleet's "
+                   "clock has not moved, for S wall seconds (fleet down, world stopped; "
+                   "default 30)")
     p.add_argument("--json", action="store_true", help="end with one JSON line")
     p.set_defaults(func=_run_search)
 
@@ -171,18 +176,27 @@ def _run_search(args: argparse.Namespace) -> int:
     scenario = load_scenario(ff.scenario)
     timeout = args.timeout if args.timeout is not None else scenario.mission.time_limit_s
     bus = ZenohBus(zenoh_config([ff.ports["station_zenoh"]]), node_id=0xFFFE)
+    if not args.stale_after > 0:
+        print(f"albatross search: --stale-after {args.stale_after} must be positive",
+              file=sys.stderr)
+        return 2
+    wall = WallClock()
     latest: list[op.StationStatus] = []
+    heard = [-math.inf]  # wall time of the last status
+    moved = [-math.inf, -math.inf]  # the last status time seen, and the wall time it changed
 
     def on_status(_key: str, data: bytes) -> None:
         m = op.decode(data, op.StationStatus)
         if m is not None:
             latest.append(m)
             del latest[:-1]
+            heard[0] = wall.now()
+            if m.t != moved[0]:
+                moved[:] = [m.t, heard[0]]
 
     bus.subscribe(op.STATUS_KEY, on_status)
     req = op.SearchRequest(op.OPERATOR_VERSION, uuid.uuid4().hex[:12], args.strategy)
     console = Console(stderr=args.json)
-    wall = WallClock()
     t_req = -math.inf
     t_start: float | None = None
     last_line = -math.inf
@@ -192,10 +206,23 @@ def _run_search(args: argparse.Namespace) -> int:
         while wall.now() < args.wall_timeout:
             bus.poll()
             st = latest[-1] if latest else None
-            if st is None and wall.now() > 30.0:
-                console.print("[red]no answer from the ground station in 30 s: is the fleet "
-                              f"up? (`albatross fleet status --run {args.run}`)")
+            if st is None and wall.now() > args.stale_after:
+                console.print(f"[red]no answer from the ground station in "
+                              f"{args.stale_after:.0f} s: is the fleet up? (`albatross fleet "
+                              f"status --run {args.run}`)")
                 result["message"] = "no ground station"
+                break
+            if st is not None and wall.now() - heard[0] > args.stale_after:
+                console.print(f"[red]lost the ground station: no status for "
+                              f"{args.stale_after:.0f} s (is the fleet down? `albatross fleet "
+                              f"status --run {args.run}`)")
+                result["message"] = "ground station lost"
+                break
+            if st is not None and wall.now() - moved[1] > args.stale_after:
+                console.print(f"[red]the fleet's clock has stopped at t={st.t:.1f} s for "
+                              f"{args.stale_after:.0f} s (world process down or stalled? "
+                              f"`albatross fleet status --run {args.run}`)")
+                result["message"] = "fleet clock stopped"
                 break
             mine = st is not None and st.request_id == req.request_id
             if not mine and wall.now() - t_req >= 1.0:

@@ -306,6 +306,57 @@ def test_stale_fleet_file_is_reported_and_removed(tmp_path):
     assert d.returncode == 0 and "stale" in d.stdout and not (run / "fleet.json").exists()
 
 
+@pytest.mark.parametrize("failure", ["silent", "clock"])
+def test_search_gives_up_when_the_ground_station_or_its_clock_stops(tmp_path, failure):
+    """`albatross search` against a stand-in ground station that answers the request for a
+    few seconds, then falls silent (fleet down) or keeps answering with a frozen time (world
+    stopped): the client must end with exit 1 and say which, not wait forever."""
+    import socket
+
+    from companion.bus import ZenohBus
+    from groundstation import operator as op
+    from sitl.fleet import FleetFile, zenoh_config
+    from sitl.procs import free_ports
+
+    port, = free_ports(1, kind=socket.SOCK_STREAM)
+    run = tmp_path / "run"
+    run.mkdir()
+    scen = Path(__file__).resolve().parents[1] / "albatross" / "scenarios" / "default.toml"
+    FleetFile(str(run), "lockstep", 1.0, str(scen), time.time(), os.getpid(),
+              {"station_zenoh": port}, []).write(run / "fleet.json")
+    bus = ZenohBus(zenoh_config([], listen=port), node_id=0)
+    requests: list[op.SearchRequest] = []
+    bus.subscribe(op.SEARCH_KEY, lambda _k, d: requests.append(op.decode(d, op.SearchRequest)))
+    search = subprocess.Popen([sys.executable, "-m", "albatross.cli", "search", "--strategy",
+                               "parallel", "--run", str(run), "--stale-after", "3", "--json"],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        t0, t = time.monotonic(), 0.0
+        while search.poll() is None and time.monotonic() - t0 < 60:
+            bus.poll()
+            answering = failure == "clock" or time.monotonic() - t0 < 8.0
+            if requests and answering:
+                if failure == "silent" or time.monotonic() - t0 < 8.0:
+                    t += 0.5
+                bus.publish(op.STATUS_KEY, op.encode(op.StationStatus(
+                    op.OPERATOR_VERSION, t, [], requests[-1].request_id, "parallel",
+                    "searching")))
+            time.sleep(0.5)
+        out, err = search.communicate(timeout=30)
+    finally:
+        if search.poll() is None:
+            search.kill()
+        bus.close()
+    assert requests, "the search never asked"
+    assert search.returncode == 1, out + err
+    # It followed the search while it ran, then gave up within a few seconds.
+    assert time.monotonic() - t0 < 20
+    res = json.loads(out.strip().splitlines()[-1])
+    want = {"silent": "ground station lost", "clock": "fleet clock stopped"}[failure]
+    assert res == {"strategy": "parallel", "confirmed": False, "message": want}, res
+    assert "started at" in err
+
+
 def _ask_for_the_relays(fw, gs, hub, t: float) -> None:
     """Fixed-wing ``fw`` asks for the second relay configuration at ``t``; the ground station
     takes it in and sends what it orders."""
