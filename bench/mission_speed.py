@@ -63,6 +63,31 @@ def _world(run: Path) -> dict:
         return {}
 
 
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process so far (0 if it is gone)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return 0.0
+    fields = stat[stat.rfind(")") + 2:].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _group(name: str, kind: str, fixed_wings: set[str]) -> str:
+    if kind in ("sitl", "companion"):
+        return f"{kind} ({'fixed-wing' if name.split('.')[0] in fixed_wings else 'hover'})"
+    return kind
+
+
+def _cpu_by_group(procs: list[dict], fixed_wings: set[str]) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for p in procs:
+        if p.get("pid"):
+            g = _group(p["name"], p["kind"], fixed_wings)
+            out[g] = out.get(g, 0.0) + _cpu_s(p["pid"])
+    return out
+
+
 def multiprocess(sim_s: float, timeout_s: float = 1800.0) -> dict:
     run = Path(tempfile.mkdtemp(prefix="albatross-bench-fleet-"))
     up = subprocess.Popen([*EXE, "fleet", "up", "--camera", "--quiet", "--run", str(run)],
@@ -83,6 +108,9 @@ def multiprocess(sim_s: float, timeout_s: float = 1800.0) -> dict:
             if w0.get("t", 0.0) >= 5.0:
                 break
             time.sleep(0.5)
+        fleet = json.loads((run / "fleet.json").read_text())
+        fws = {v["name"] for v in fleet.get("vehicles", []) if v.get("role") == "fixedwing"}
+        cpu0 = _cpu_by_group(fleet["procs"], fws)
         t0_wall, t0_sim = time.monotonic(), w0.get("t", 0.0)
         w = w0
         while time.monotonic() < t_end:
@@ -90,11 +118,12 @@ def multiprocess(sim_s: float, timeout_s: float = 1800.0) -> dict:
             if w.get("t", 0.0) >= t0_sim + sim_s:
                 break
             time.sleep(1.0)
+        cpu1 = _cpu_by_group(fleet["procs"], fws)
         wall = time.monotonic() - t0_wall
         sim = w.get("t", 0.0) - t0_sim
-        procs = len(json.loads((run / "fleet.json").read_text()).get("procs", []))
+        cpu = {g: (cpu1[g] - cpu0.get(g, 0.0)) / sim if sim > 0 else 0.0 for g in cpu1}
         return {"sim_s": sim, "wall_s": wall, "rtf": sim / wall if wall > 0 else 0.0,
-                "processes": procs, "run": str(run)}
+                "processes": len(fleet["procs"]), "run": str(run), "cpu_per_sim_s": cpu}
     finally:
         if search is not None and search.poll() is None:
             search.terminate()
@@ -123,10 +152,19 @@ def main() -> int:
         mp = multiprocess(args.mp_sim_seconds)
         print(f"multi-process: {mp['sim_s']:7.1f} s simulated in {mp['wall_s']:7.1f} s wall: "
               f"{mp['rtf']:5.1f}x real time (target 5x), {mp['processes']} processes")
+        cpu = mp["cpu_per_sim_s"]
+        total = sum(cpu.values())
+        print("  CPU seconds per simulated second (user + system, per group of processes):")
+        for g, v in sorted(cpu.items(), key=lambda kv: -kv[1]):
+            print(f"    {g:26s} {v:6.3f}  ({100 * v / total:4.1f} %)")
+        print(f"    {'all':26s} {total:6.3f}: on {os.cpu_count()} cores no faster than "
+              f"{os.cpu_count() / total:.1f}x real time")
     print(json.dumps({"inprocess_realtime_factor": round(ip["rtf"], 2),
                       "inprocess_sim_s": round(ip["sim_s"], 1),
                       "multiprocess_realtime_factor": round(mp["rtf"], 2) if mp else None,
                       "multiprocess_sim_s": round(mp["sim_s"], 1) if mp else None,
+                      "multiprocess_cpu_per_sim_s": round(sum(mp["cpu_per_sim_s"].values()), 3)
+                      if mp else None,
                       "cores": os.cpu_count()}))
     return 0
 

@@ -102,6 +102,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--camera-rate", type=float, default=DEFAULT_RATE_HZ,
                    help="camera frames per second through the detector "
                    f"(default {DEFAULT_RATE_HZ:g})")
+    p.add_argument("--detector-threads", type=int, default=1, metavar="N",
+                   help="CPU threads of the detector (default 1: one 640x360 frame takes "
+                   "~30 ms on one core, far inside the frame period, and idle threads of a "
+                   "multi-threaded detector spin on a shared CPU)")
     p.set_defaults(func=run)
 
 
@@ -135,7 +139,9 @@ def _vision(args: argparse.Namespace, mesh, holder: dict):
     else:
         src: int | str = int(args.camera) if args.camera.isdigit() else args.camera
         source = VideoCaptureSource(src, clock=lambda: holder["c"].t)
-    detector = Detector()
+    if args.detector_threads < 1:
+        raise ValueError(f"--detector-threads {args.detector_threads} must be at least 1")
+    detector = Detector(threads=args.detector_threads)
 
     def publish(d) -> None:
         c = holder["c"]
