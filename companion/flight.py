@@ -280,7 +280,9 @@ def hold_mission(x: float, y: float, alt: float, speed: float, radius: float) ->
     """A closed square around a point: where a fixed-wing waits once its plan is flown."""
     a = 2.5 * radius
     pts = [(x - a, y - a, alt), (x - a, y + a, alt), (x + a, y + a, alt), (x + a, y - a, alt)]
-    return Mission.from_points(pts, closed=True, laps=10**6, speed=speed)
+    # Fillets of the radius the square is sized for (leaving 3R of straight per side),
+    # not the vehicle's default turn radius, which may be larger than the square allows.
+    return Mission.from_points(pts, closed=True, laps=10**6, speed=speed, radius=radius)
 
 
 def load_mission(path: str | Path) -> Mission:

@@ -113,6 +113,7 @@ class FilletPathManager:
         self.state = "line"
         self.finished = False
         self.laps = 0
+        self._passed = 0
         self._fillets: dict[int, Fillet] = {}
 
     @property
@@ -138,6 +139,13 @@ class FilletPathManager:
         return self.state, k
 
     def update(self, x: float, y: float) -> Line | Orbit:
+        # One position passes at most every waypoint once; more means the fillets of a
+        # closed path overlap (each one's H2 lies past the next one's H1) and would be
+        # switched through forever.
+        self._passed = 0
+        return self._update(x, y)
+
+    def _update(self, x: float, y: float) -> Line | Orbit:
         p = np.array([x, y])
         f = self.fillet(self.i)
         if self.state == "line":
@@ -150,17 +158,22 @@ class FilletPathManager:
             if (p - f.z1[:2]) @ f.q_in[:2] >= -self.lead:
                 if f.straight:
                     self._advance()
-                    return self.update(x, y)
+                    return self._update(x, y)
                 self.state = "orbit"
             else:
                 return Line(tuple(a), tuple(f.q_in), self.i)
         assert f is not None
         if (p - f.z2[:2]) @ f.q_out[:2] >= -self.lead:
             self._advance()
-            return self.update(x, y)
+            return self._update(x, y)
         return Orbit(tuple(f.c), self.radius, f.lam, self.i)
 
     def _advance(self) -> None:
+        self._passed += 1
+        if self._passed > self.n:
+            raise ValueError(
+                f"fillets of R = {self.radius:g} m (turn lead {self.lead:g} m) overlap on "
+                f"this {self.n}-waypoint path: its segments are too short to fly")
         self.state = "line"
         self.i += 1
         if self.closed and self.i % self.n == 1:

@@ -112,3 +112,26 @@ def test_path_manager_rejects_bad_input():
     pm = FilletPathManager([(0, 0, 100), (0, 0, 100), (5, 5, 100)], 10.0)
     with pytest.raises(ValueError, match="coincide"):
         pm.update(0, 0)
+
+
+def test_overlapping_fillets_of_a_closed_path_are_an_error_not_a_recursion():
+    # A square of side 2.2 R: each corner's fillet takes R of both sides, so with a turn
+    # lead the H2 of one corner lies past the H1 of the next, all the way round.
+    a = 111.5
+    sq = [(-a, -a, 100), (-a, a, 100), (a, a, 100), (a, -a, 100)]
+    pm = FilletPathManager(sq, 110.4, closed=True, lead=16.25)
+    with pytest.raises(ValueError, match="overlap"):
+        pm.update(0.0, 0.0)  # where the hold starts: at the plan's last waypoint
+    # The same square with fillets of the radius it is sized for is flown lap after lap.
+    ok = FilletPathManager(sq, a / 2.5, closed=True, lead=16.25)
+    assert isinstance(ok.update(0.0, 0.0), Line)
+
+
+def test_hold_square_turns_at_the_radius_it_is_sized_for():
+    from companion.flight import hold_mission
+    from groundstation.coverage import flyability_violations
+
+    m = hold_mission(0.0, 0.0, 100.0, 25.0, 44.6)  # 55° bank at 25 m/s
+    assert m.radius == 44.6
+    wp = np.array([p[:2] for p in (*m.waypoints, m.waypoints[0], m.waypoints[1])])
+    assert not flyability_violations(wp, m.radius)
