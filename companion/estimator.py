@@ -11,7 +11,8 @@ and H = I₆: a position fix (from relative localization) brings the position, t
 velocity derived from consecutive fixes and the IMU acceleration; between fixes the
 filter dead-reckons on the IMU acceleration alone (the ẍ, ÿ rows of H). R comes from
 the fix's own covariance. The IMU specific force is rotated to the world frame with the
-autopilot's attitude, gravity removed, and low-pass filtered before use.
+autopilot's attitude and gravity removed, after a low-pass filter in the body frame
+(:class:`ImuAcceleration`).
 
 Altitude is separate: a complementary filter on barometric altitude and vertical
 acceleration (:class:`AltitudeFilter`).
@@ -31,6 +32,7 @@ __all__ = [
     "body_to_enu",
     "world_acceleration",
     "LowPass",
+    "ImuAcceleration",
     "HorizontalKF",
     "AltitudeFilter",
 ]
@@ -90,6 +92,31 @@ class LowPass:
         else:
             self.y = self.y + (dt / (self.tau + dt)) * (u - self.y)
         return self.y
+
+
+class ImuAcceleration:
+    """World-frame kinematic acceleration (ENU) from the accelerometer's specific force.
+
+    The specific force is low-pass filtered in the body frame and then rotated with the
+    attitude of the moment. In a steady turn it is constant in the body frame, while the
+    world-frame (centripetal) acceleration turns at ω = V/R: a filter in the world frame
+    would lag it by ωτ and leave an error of about a·ωτ (0.8 m/s² at 55° bank and 25 m/s
+    for τ = 0.1 s), which the Kalman filter dead-reckons through every turn.
+    """
+
+    def __init__(self, tau: float) -> None:
+        self.lp = LowPass(tau)
+
+    def update(self, f_body: np.ndarray, roll: float, pitch: float, yaw: float,
+               dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(raw, filtered)`` world-frame accelerations [m/s²] (gravity removed)."""
+        r = body_to_enu(roll, pitch, yaw)
+        f = np.asarray(f_body, float)
+        raw = r @ f
+        filt = r @ self.lp.update(f, dt)
+        raw[2] -= G
+        filt[2] -= G
+        return raw, filt
 
 
 class HorizontalKF:

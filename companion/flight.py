@@ -24,7 +24,7 @@ import numpy as np
 
 from albatross.config import ConfigError, check_range, load_toml
 from companion.control import LateralController, LongitudinalController
-from companion.estimator import AltitudeFilter, HorizontalKF, LowPass, world_acceleration
+from companion.estimator import AltitudeFilter, HorizontalKF, ImuAcceleration
 from companion.fixes import FixSource
 from companion.link import AutopilotLink
 from companion.pathfollow import follow_orbit, follow_straight_line
@@ -94,7 +94,7 @@ class FixedWingCompanion:
                                pos_sigma0=5.0, jerk_psd=est.jerk_psd,
                                accel_sigma=est.accel_sigma)
         self.alt = AltitudeFilter(omega=est.baro_crossover_rad_s)
-        self.acc_lp = LowPass(est.accel_lowpass_tau_s)
+        self.acc = ImuAcceleration(est.accel_lowpass_tau_s)
         lat, lon = config.lateral, config.longitudinal
         self.lateral = LateralController(lat.kp, lat.ki, math.radians(lat.bank_limit_deg))
         self.longitudinal = LongitudinalController(
@@ -161,8 +161,8 @@ class FixedWingCompanion:
         self.steps += 1
         roll, pitch, yaw = att.roll, att.pitch, att.yaw
         # Estimation.
-        a_w = world_acceleration(np.array([imu.xacc, imu.yacc, imu.zacc]), roll, pitch, yaw)
-        a_f = self.acc_lp.update(a_w, dt)
+        a_w, a_f = self.acc.update(np.array([imu.xacc, imu.yacc, imu.zacc]), roll, pitch,
+                                   yaw, dt)
         self.kf.predict(dt)
         fix = self.fix_source.poll(t) if self.fix_source is not None else None
         if fix is not None:

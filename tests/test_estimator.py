@@ -7,6 +7,8 @@ from companion.estimator import (
     AltitudeFilter,
     G,
     HorizontalKF,
+    ImuAcceleration,
+    LowPass,
     PositionFix,
     body_to_enu,
     world_acceleration,
@@ -30,6 +32,24 @@ def test_world_acceleration_removes_gravity_in_a_coordinated_turn():
     a = world_acceleration(f_body, phi, 0.0, 0.0)  # heading north, banked right
     assert a[2] == pytest.approx(0.0, abs=1e-9)
     assert a[0] == pytest.approx(G * math.tan(phi))  # centripetal, towards the east
+
+
+def test_filtered_acceleration_does_not_lag_a_steady_turn():
+    # 55° bank at 25 m/s: R = 44.6 m, the centripetal acceleration (14 m/s²) turns at
+    # V/R = 0.56 rad/s. Filtered in the body frame, where the specific force is constant,
+    # it comes out exact; filtered in the world frame it lags by ωτ.
+    phi, v, tau, dt = math.radians(55), 25.0, 0.1, 0.04
+    omega = G * math.tan(phi) / v
+    f_body = np.array([0.0, 0.0, -G / math.cos(phi)])
+    body, world = ImuAcceleration(tau), LowPass(tau)
+    for k in range(200):
+        yaw = omega * k * dt
+        raw, filt = body.update(f_body, phi, 0.0, yaw, dt)
+        lagged = world.update(raw, dt)
+    truth = G * math.tan(phi) * np.array([math.cos(yaw), -math.sin(yaw)])  # towards the centre
+    np.testing.assert_allclose(raw[:2], truth, atol=1e-9)
+    np.testing.assert_allclose(filt[:2], truth, atol=1e-9)
+    assert np.linalg.norm(lagged[:2] - truth) > 0.6  # what the world-frame filter left
 
 
 def _truth(t):
