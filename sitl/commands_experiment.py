@@ -33,6 +33,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--runs", type=int, default=3, help="seeded runs per pattern (default 3)")
     c.add_argument("--seed", type=int, default=0, help="first seed")
     c.add_argument("--scenario", type=Path, help="scenario TOML (default: built-in)")
+    c.add_argument("--vehicle", type=Path,
+                   help="companion vehicle config TOML of the fixed-wings (default: the "
+                   "shipped companion/vehicles/aerosonde.toml)")
     c.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
                    help="missions run at once (default: number of cores)")
     c.add_argument("--footprint", choices=["paper", "measured"], default="paper",
@@ -81,6 +84,10 @@ def _run_coverage(args: argparse.Namespace) -> int:
         raise ValueError("--runs must be at least 1")
     if args.scenario is not None and not args.scenario.is_file():
         raise FileNotFoundError(f"scenario file not found: {args.scenario}")
+    if args.vehicle is not None:
+        from companion.vehicle import load_vehicle_config
+
+        load_vehicle_config(args.vehicle)  # a bad file is an error here, not in a worker
     patterns = args.pattern or ["parallel", "creeping", "spiral"]
     console = Console(stderr=args.json)
     with Progress(TextColumn("missions"), BarColumn(), MofNCompleteColumn(),
@@ -89,7 +96,8 @@ def _run_coverage(args: argparse.Namespace) -> int:
         rows = coverage_experiment(
             patterns, args.runs, str(args.scenario) if args.scenario else None,
             max(args.jobs, 1), args.seed, on_done=lambda r: prog.advance(task),
-            footprint=args.footprint)
+            footprint=args.footprint,
+            vehicle_path=str(args.vehicle) if args.vehicle else None)
     summary = summarise(rows)
     paths = write_coverage_outputs(rows, summary, args.out)
     console.print(paths[1].read_text(), markup=False, highlight=False)

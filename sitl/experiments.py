@@ -35,22 +35,25 @@ PAPER_TABLE_I = {
 }
 
 
-def run_coverage_job(args: tuple[str | None, str, int, str]) -> dict:
+def run_coverage_job(args: tuple[str | None, str, int, str, str | None]) -> dict:
     """One seeded coverage mission (a worker process's job)."""
-    scenario_path, pattern, seed, footprint = args
+    scenario_path, pattern, seed, footprint, vehicle_path = args
     from albatross.scenario import default_scenario, load_scenario
+    from companion.vehicle import load_vehicle_config
     from sitl.mission import run_coverage
 
     scenario = load_scenario(scenario_path) if scenario_path else default_scenario()
-    return run_coverage(scenario, pattern, seed, footprint=footprint).as_dict()
+    vehicle = load_vehicle_config(vehicle_path) if vehicle_path else None
+    return run_coverage(scenario, pattern, seed, vehicle=vehicle, footprint=footprint).as_dict()
 
 
 def coverage_experiment(patterns: Sequence[str], runs: int, scenario_path: str | None = None,
                         jobs: int = 2, seed0: int = 0,
                         on_done: Callable[[dict], None] | None = None,
-                        footprint: str = "paper") -> list[dict]:
+                        footprint: str = "paper", vehicle_path: str | None = None) -> list[dict]:
     """Run ``runs`` seeds of each pattern, ``jobs`` at a time; rows in submission order."""
-    tasks = [(scenario_path, p, seed0 + k, footprint) for p in patterns for k in range(runs)]
+    tasks = [(scenario_path, p, seed0 + k, footprint, vehicle_path)
+             for p in patterns for k in range(runs)]
     if jobs <= 1:
         rows = []
         for t in tasks:

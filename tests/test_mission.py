@@ -72,6 +72,27 @@ def test_experiment_cli_writes_table_and_json(tmp_path):
     assert "paper" in (out / "coverage.md").read_text()
 
 
+def test_experiment_cli_flies_the_given_vehicle_config(tmp_path):
+    # A vehicle whose course loop may not bank as far as the scenario plans its turns is
+    # refused: proof that --vehicle reaches the missions (it would fly the shipped one).
+    from pathlib import Path
+
+    shipped = Path(__file__).resolve().parents[1] / "companion" / "vehicles" / "aerosonde.toml"
+    text = shipped.read_text()
+    assert "bank_limit_deg = 50.0" in text
+    stiff = tmp_path / "stiff.toml"
+    stiff.write_text(text.replace("bank_limit_deg = 50.0", "bank_limit_deg = 35.0"))
+    scen = tmp_path / "small.toml"
+    scen.write_text(dump_toml(small_scenario()))
+    res = subprocess.run([sys.executable, "-m", "albatross.cli", "experiment", "coverage",
+                          "--pattern", "parallel", "--runs", "1", "--jobs", "1",
+                          "--scenario", str(scen), "--vehicle", str(stiff),
+                          "--out", str(tmp_path / "exp")],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode != 0
+    assert "cannot fly" in res.stderr and "35" in res.stderr, res.stderr[-2000:]
+
+
 def test_pattern_too_small_for_the_zone_is_a_clear_error():
     from groundstation.plan import make_plan
 
