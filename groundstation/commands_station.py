@@ -175,15 +175,17 @@ def _run_search(args: argparse.Namespace) -> int:
     ff = FleetFile.read(path)
     scenario = load_scenario(ff.scenario)
     timeout = args.timeout if args.timeout is not None else scenario.mission.time_limit_s
-    bus = ZenohBus(zenoh_config([ff.ports["station_zenoh"]]), node_id=0xFFFE)
     if not args.stale_after > 0:
         print(f"albatross search: --stale-after {args.stale_after} must be positive",
               file=sys.stderr)
         return 2
+    bus = ZenohBus(zenoh_config([ff.ports["station_zenoh"]]), node_id=0xFFFE)
     wall = WallClock()
     latest: list[op.StationStatus] = []
     heard = [-math.inf]  # wall time of the last status
-    moved = [-math.inf, -math.inf]  # the last status time seen, and the wall time it changed
+    # The clock as last seen, the wall time it last moved, and whether it has moved since we
+    # first heard it (a fleet just brought up waits for every shim before its first tick).
+    clock = {"t": None, "wall": -math.inf, "ticking": False}
 
     def on_status(_key: str, data: bytes) -> None:
         m = op.decode(data, op.StationStatus)
@@ -191,8 +193,8 @@ def _run_search(args: argparse.Namespace) -> int:
             latest.append(m)
             del latest[:-1]
             heard[0] = wall.now()
-            if m.t != moved[0]:
-                moved[:] = [m.t, heard[0]]
+            if m.t != clock["t"]:
+                clock.update(ticking=clock["t"] is not None, t=m.t, wall=heard[0])
 
     bus.subscribe(op.STATUS_KEY, on_status)
     req = op.SearchRequest(op.OPERATOR_VERSION, uuid.uuid4().hex[:12], args.strategy)
@@ -218,7 +220,7 @@ def _run_search(args: argparse.Namespace) -> int:
                               f"status --run {args.run}`)")
                 result["message"] = "ground station lost"
                 break
-            if st is not None and wall.now() - moved[1] > args.stale_after:
+            if clock["ticking"] and wall.now() - clock["wall"] > args.stale_after:
                 console.print(f"[red]the fleet's clock has stopped at t={st.t:.1f} s for "
                               f"{args.stale_after:.0f} s (world process down or stalled? "
                               f"`albatross fleet status --run {args.run}`)")

@@ -306,11 +306,12 @@ def test_stale_fleet_file_is_reported_and_removed(tmp_path):
     assert d.returncode == 0 and "stale" in d.stdout and not (run / "fleet.json").exists()
 
 
-@pytest.mark.parametrize("failure", ["silent", "clock"])
+@pytest.mark.parametrize("failure", ["silent", "clock", "starting"])
 def test_search_gives_up_when_the_ground_station_or_its_clock_stops(tmp_path, failure):
     """`albatross search` against a stand-in ground station that answers the request for a
     few seconds, then falls silent (fleet down) or keeps answering with a frozen time (world
-    stopped): the client must end with exit 1 and say which, not wait forever."""
+    stopped): the client must end with exit 1 and say which, not wait forever. A clock that
+    has not moved since the client first heard it is a fleet still starting: waited for."""
     import socket
 
     from companion.bus import ZenohBus
@@ -328,15 +329,16 @@ def test_search_gives_up_when_the_ground_station_or_its_clock_stops(tmp_path, fa
     requests: list[op.SearchRequest] = []
     bus.subscribe(op.SEARCH_KEY, lambda _k, d: requests.append(op.decode(d, op.SearchRequest)))
     search = subprocess.Popen([sys.executable, "-m", "albatross.cli", "search", "--strategy",
-                               "parallel", "--run", str(run), "--stale-after", "3", "--json"],
+                               "parallel", "--run", str(run), "--stale-after", "3",
+                               "--wall-timeout", "15", "--json"],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         t0, t = time.monotonic(), 0.0
         while search.poll() is None and time.monotonic() - t0 < 60:
             bus.poll()
-            answering = failure == "clock" or time.monotonic() - t0 < 8.0
-            if requests and answering:
-                if failure == "silent" or time.monotonic() - t0 < 8.0:
+            early = time.monotonic() - t0 < 8.0
+            if requests and (early or failure != "silent"):
+                if failure == "silent" or (failure == "clock" and early):
                     t += 0.5
                 bus.publish(op.STATUS_KEY, op.encode(op.StationStatus(
                     op.OPERATOR_VERSION, t, [], requests[-1].request_id, "parallel",
@@ -349,12 +351,12 @@ def test_search_gives_up_when_the_ground_station_or_its_clock_stops(tmp_path, fa
         bus.close()
     assert requests, "the search never asked"
     assert search.returncode == 1, out + err
-    # It followed the search while it ran, then gave up within a few seconds.
-    assert time.monotonic() - t0 < 20
+    assert time.monotonic() - t0 < 25
     res = json.loads(out.strip().splitlines()[-1])
-    want = {"silent": "ground station lost", "clock": "fleet clock stopped"}[failure]
+    want = {"silent": "ground station lost", "clock": "fleet clock stopped",
+            "starting": "wall timeout"}[failure]
     assert res == {"strategy": "parallel", "confirmed": False, "message": want}, res
-    assert "started at" in err
+    assert "started at" in err  # it followed the search before giving up
 
 
 def _ask_for_the_relays(fw, gs, hub, t: float) -> None:
