@@ -9,14 +9,18 @@ from the truth and the shipped detector at its default rate, 2 Hz, on each fixed
 * multi-process lockstep: ``albatross fleet up --camera`` (a shim and a companion process per
   vehicle, the world and the ground station: 48 processes) and ``albatross search --strategy
   parallel``; simulated time and wall time from the world's ``RUN/world.json`` once the
-  fixed-wings fly their plans.
+  fixed-wings fly their plans. Over the same window it reads every fleet process's CPU
+  time (/proc) and prints CPU seconds per simulated second per group of processes: the
+  wall-clock factor swings run to run on a shared machine, the CPU cost much less, and
+  cores / total CPU cost is the fastest this fleet could run here.
 
     .venv/bin/python bench/mission_speed.py [--sim-seconds S] [--skip-multiprocess]
 
 Defaults: the in-process run flies the whole mission (~615 s simulated); the multi-process run
 flies ``--mp-sim-seconds`` (default 120 s) of it, enough for a steady factor. Targets on the
 2-core machine: in-process >= 20x, multi-process lockstep >= 5x. Last line: JSON with
-``inprocess_realtime_factor`` and ``multiprocess_realtime_factor``.
+``inprocess_realtime_factor``, ``multiprocess_realtime_factor`` and
+``multiprocess_cpu_per_sim_s``.
 """
 
 from __future__ import annotations
@@ -40,12 +44,31 @@ from albatross.scenario import default_scenario  # noqa: E402
 EXE = [sys.executable, "-m", "albatross.cli"]
 
 
+def _timed(cls: type, name: str, acc: list[float]) -> None:
+    """Wrap ``cls.name`` so that the wall time spent in it adds up in ``acc[0]``."""
+    inner = getattr(cls, name)
+
+    def wrapper(*a, **k):
+        t0 = time.perf_counter()
+        try:
+            return inner(*a, **k)
+        finally:
+            acc[0] += time.perf_counter() - t0
+
+    setattr(cls, name, wrapper)
+
+
 def inprocess(sim_s: float | None) -> dict:
     import torch
 
     torch.set_num_threads(1)
+    from companion.detector import Detector
+    from sitl.camerasim import SimCamera
     from sitl.mission import run_search
 
+    render, detect = [0.0], [0.0]
+    _timed(SimCamera, "read", render)  # the projection test and the render
+    _timed(Detector, "detect", detect)
     s = default_scenario()
     if sim_s is not None:
         s = msgspec.structs.replace(s, mission=msgspec.structs.replace(s.mission,
@@ -53,7 +76,7 @@ def inprocess(sim_s: float | None) -> dict:
     r = run_search(s, "parallel", 0, stop_at_confirmation=False, grace_s=0.0)
     return {"sim_s": r.sim_time_s, "wall_s": r.wall_time_s,
             "rtf": r.sim_time_s / r.wall_time_s, "frames_rendered": r.frames_rendered,
-            "frames_skipped": r.frames_skipped}
+            "frames_skipped": r.frames_skipped, "render_s": render[0], "detect_s": detect[0]}
 
 
 def _world(run: Path) -> dict:
@@ -147,6 +170,11 @@ def main() -> int:
     print(f"in-process:    {ip['sim_s']:7.1f} s simulated in {ip['wall_s']:7.1f} s wall: "
           f"{ip['rtf']:5.1f}x real time (target 20x); frames rendered {ip['frames_rendered']}, "
           f"skipped {ip['frames_skipped']}")
+    rest = ip["wall_s"] - ip["render_s"] - ip["detect_s"]
+    print(f"  of its wall time: rendering {ip['render_s']:.1f} s, detector {ip['detect_s']:.1f} s, "
+          f"the rest {rest:.1f} s; the cameras alone would cap it at "
+          f"{ip['sim_s'] / (ip['render_s'] + ip['detect_s']):.1f}x, the rest alone at "
+          f"{ip['sim_s'] / rest:.1f}x")
     mp = None
     if not args.skip_multiprocess:
         mp = multiprocess(args.mp_sim_seconds)
@@ -161,6 +189,7 @@ def main() -> int:
               f"{os.cpu_count() / total:.1f}x real time")
     print(json.dumps({"inprocess_realtime_factor": round(ip["rtf"], 2),
                       "inprocess_sim_s": round(ip["sim_s"], 1),
+                      "inprocess_camera_s": round(ip["render_s"] + ip["detect_s"], 1),
                       "multiprocess_realtime_factor": round(mp["rtf"], 2) if mp else None,
                       "multiprocess_sim_s": round(mp["sim_s"], 1) if mp else None,
                       "multiprocess_cpu_per_sim_s": round(sum(mp["cpu_per_sim_s"].values()), 3)
