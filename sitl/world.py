@@ -285,7 +285,9 @@ class MeshWorld:
         from sitl.camerasim import SimCamera
 
         if self._detector is None:
-            self._detector = Detector()
+            # One thread, as the experiments and the fleet's companions run it: a frame is
+            # ~30 ms of one core, and on a loaded CPU torch's idle second thread spins.
+            self._detector = Detector(threads=1)
         shim = agent.member.shim
 
         def pose() -> tuple[float, np.ndarray, float, float, float]:
