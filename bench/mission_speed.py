@@ -40,6 +40,7 @@ import msgspec
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from albatross.scenario import default_scenario  # noqa: E402
+from sitl.procs import cpu_seconds  # noqa: E402
 
 EXE = [sys.executable, "-m", "albatross.cli"]
 
@@ -86,16 +87,6 @@ def _world(run: Path) -> dict:
         return {}
 
 
-def _cpu_s(pid: int) -> float:
-    """User + system CPU seconds of a process so far (0 if it is gone)."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return 0.0
-    fields = stat[stat.rfind(")") + 2:].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
 def _group(name: str, kind: str, fixed_wings: set[str]) -> str:
     if kind in ("sitl", "companion"):
         return f"{kind} ({'fixed-wing' if name.split('.')[0] in fixed_wings else 'hover'})"
@@ -107,7 +98,7 @@ def _cpu_by_group(procs: list[dict], fixed_wings: set[str]) -> dict[str, float]:
     for p in procs:
         if p.get("pid"):
             g = _group(p["name"], p["kind"], fixed_wings)
-            out[g] = out.get(g, 0.0) + _cpu_s(p["pid"])
+            out[g] = out.get(g, 0.0) + cpu_seconds(p["pid"])
     return out
 
 

@@ -73,7 +73,11 @@ def body_to_enu(roll: float, pitch: float, yaw: float) -> np.ndarray:
 
 def world_acceleration(f_body: np.ndarray, roll: float, pitch: float, yaw: float) -> np.ndarray:
     """Kinematic acceleration in ENU from the accelerometer's specific force (FRD)."""
-    a = body_to_enu(roll, pitch, yaw) @ np.asarray(f_body, float)
+    return _kinematic(body_to_enu(roll, pitch, yaw), f_body)
+
+
+def _kinematic(r_body_to_enu: np.ndarray, f_body: np.ndarray) -> np.ndarray:
+    a = r_body_to_enu @ np.asarray(f_body, float)
     a[2] -= G
     return a
 
@@ -111,12 +115,7 @@ class ImuAcceleration:
                dt: float) -> tuple[np.ndarray, np.ndarray]:
         """``(raw, filtered)`` world-frame accelerations [m/s²] (gravity removed)."""
         r = body_to_enu(roll, pitch, yaw)
-        f = np.asarray(f_body, float)
-        raw = r @ f
-        filt = r @ self.lp.update(f, dt)
-        raw[2] -= G
-        filt[2] -= G
-        return raw, filt
+        return _kinematic(r, f_body), _kinematic(r, self.lp.update(f_body, dt))
 
 
 class HorizontalKF:

@@ -182,19 +182,18 @@ def _run_search(args: argparse.Namespace) -> int:
     bus = ZenohBus(zenoh_config([ff.ports["station_zenoh"]]), node_id=0xFFFE)
     wall = WallClock()
     latest: list[op.StationStatus] = []
-    heard = [-math.inf]  # wall time of the last status
-    # The clock as last seen, the wall time it last moved, and whether it has moved since we
-    # first heard it (a fleet just brought up waits for every shim before its first tick).
-    clock = {"t": None, "wall": -math.inf, "ticking": False}
+    # Wall times of the last status and of the last move of the fleet's clock, and whether
+    # it has moved since we first heard it (a fleet just brought up waits for every shim
+    # before its first tick).
+    seen = {"status": -math.inf, "moved": -math.inf, "ticking": False}
 
     def on_status(_key: str, data: bytes) -> None:
         m = op.decode(data, op.StationStatus)
         if m is not None:
-            latest.append(m)
-            del latest[:-1]
-            heard[0] = wall.now()
-            if m.t != clock["t"]:
-                clock.update(ticking=clock["t"] is not None, t=m.t, wall=heard[0])
+            if latest and m.t != latest[-1].t:
+                seen.update(moved=wall.now(), ticking=True)
+            latest[:] = [m]
+            seen["status"] = wall.now()
 
     bus.subscribe(op.STATUS_KEY, on_status)
     req = op.SearchRequest(op.OPERATOR_VERSION, uuid.uuid4().hex[:12], args.strategy)
@@ -214,13 +213,13 @@ def _run_search(args: argparse.Namespace) -> int:
                               f"status --run {args.run}`)")
                 result["message"] = "no ground station"
                 break
-            if st is not None and wall.now() - heard[0] > args.stale_after:
+            if st is not None and wall.now() - seen["status"] > args.stale_after:
                 console.print(f"[red]lost the ground station: no status for "
                               f"{args.stale_after:.0f} s (is the fleet down? `albatross fleet "
                               f"status --run {args.run}`)")
                 result["message"] = "ground station lost"
                 break
-            if clock["ticking"] and wall.now() - clock["wall"] > args.stale_after:
+            if seen["ticking"] and wall.now() - seen["moved"] > args.stale_after:
                 console.print(f"[red]the fleet's clock has stopped at t={st.t:.1f} s for "
                               f"{args.stale_after:.0f} s (world process down or stalled? "
                               f"`albatross fleet status --run {args.run}`)")

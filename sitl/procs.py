@@ -16,22 +16,36 @@ import time
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
-__all__ = ["start_ticks", "alive", "spawn", "stop_groups", "free_ports", "wait_port"]
+__all__ = ["start_ticks", "cpu_seconds", "alive", "spawn", "stop_groups", "free_ports", "wait_port"]
+
+
+def _stat_fields(pid: int) -> list[str]:
+    """The fields of /proc/PID/stat after the command name (state first); [] if gone."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return []
+    return stat[stat.rfind(")") + 2:].split()
 
 
 def start_ticks(pid: int) -> int | None:
     """The process's start time in clock ticks since boot, None if it does not exist."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return None
-    fields = stat[stat.rfind(")") + 2:].split()
+    fields = _stat_fields(pid)
     if fields and fields[0] == "Z":
         return None  # a zombie has exited
     try:
         return int(fields[19])
     except (IndexError, ValueError):
         return None
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds the process has used so far (0 if it is gone)."""
+    fields = _stat_fields(pid)
+    try:
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (IndexError, ValueError):
+        return 0.0
 
 
 def alive(pid: int | None, ticks: int | None = None) -> bool:
