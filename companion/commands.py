@@ -148,8 +148,9 @@ def _vision(args: argparse.Namespace, mesh, holder: dict):
         std = float(max(c.kf.position_cov[0, 0], c.kf.position_cov[1, 1])) ** 0.5
         mesh.send_detection(d, std)
 
+    # The detector's envelope (range, bank) is the pipeline's default, as in-process.
     return VisionPipeline(source, detector.detect, publish, rate_hz=args.camera_rate,
-                          min_score=0.3, max_range_m=500.0)
+                          min_score=0.3)
 
 
 class _NoRanging:

@@ -24,7 +24,7 @@ import numpy as np
 from companion.camera import FrameSource
 from companion.camera_model import DEFAULT_CAMERA, CameraConfig, pixel_to_ground
 from companion.detector import Box
-from companion.detector_config import DEFAULT_RATE_HZ
+from companion.detector_config import DEFAULT_RATE_HZ, MAX_RANGE_M, MAX_ROLL_DEG
 
 __all__ = [
     "Detection",
@@ -91,18 +91,27 @@ class VisionPipeline:
     max_range_m : float, optional
         Detections projected further than this from the vehicle are dropped: far vessels
         are a few pixels tall, their type is a guess and their projection is off by tens of
-        metres (the detector's measured footprint ends 375 m ahead at 100 m height).
+        metres (the detector's measured footprint ends 375 m ahead at 100 m height). Default:
+        the detector's envelope, ``MAX_RANGE_M``; None: no limit.
+    max_roll_deg : float, optional
+        No frame is read while the estimated bank exceeds this: the detector was not
+        trained on such views and mistakes other vessels for the target there. Default:
+        ``MAX_ROLL_DEG``; None: no limit. Such skipped runs are counted in ``banked``.
     """
 
     def __init__(self, source: FrameSource, detect: Callable[[np.ndarray], list[Box]],
                  publish: Callable[[Detection], None], rate_hz: float = DEFAULT_RATE_HZ,
                  camera: CameraConfig = DEFAULT_CAMERA, min_score: float = 0.3,
-                 types: Sequence[str] | None = None, max_range_m: float | None = None) -> None:
+                 types: Sequence[str] | None = None, max_range_m: float | None = MAX_RANGE_M,
+                 max_roll_deg: float | None = MAX_ROLL_DEG) -> None:
         if rate_hz <= 0:
             raise ValueError(f"rate_hz = {rate_hz} must be positive")
         if max_range_m is not None and max_range_m <= 0:
             raise ValueError(f"max_range_m = {max_range_m} must be positive")
+        if max_roll_deg is not None and not 0.0 < max_roll_deg <= 90.0:
+            raise ValueError(f"max_roll_deg = {max_roll_deg} must be within (0, 90]")
         self.max_range_m = max_range_m
+        self.max_roll = math.radians(max_roll_deg) if max_roll_deg is not None else math.inf
         self.source = source
         self.detect = detect
         self.publish = publish
@@ -112,6 +121,7 @@ class VisionPipeline:
         self.types = set(types) if types else None
         self._last = -math.inf
         self.frames = 0
+        self.banked = 0  #: runs skipped for the bank (no frame read)
 
     def step(self, now: float, position_enu: np.ndarray, roll: float, pitch: float,
              yaw: float) -> list[Detection]:
@@ -122,6 +132,9 @@ class VisionPipeline:
         if now - self._last < self.period - 1e-9:
             return []
         self._last = now
+        if abs(roll) > self.max_roll:
+            self.banked += 1
+            return []
         got = self.source.read()
         if got is None:
             return []

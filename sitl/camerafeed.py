@@ -22,6 +22,7 @@ import msgspec
 import numpy as np
 
 from companion.bus import Bus
+from companion.detector_config import MAX_RANGE_M
 
 __all__ = ["SCENE_KEY", "SceneMsg", "encode_scene", "decode_scene", "SceneCamera"]
 
@@ -73,10 +74,12 @@ class SceneCamera:
     name : str
         The fixed-wing's name in the scene's ``poses``.
     max_range_m : float
-        Frames with no vessel within this slant range are not rendered.
+        Frames with no vessel within this slant range are not rendered (default: 50 m past
+        the detector's envelope, as in-process).
     """
 
-    def __init__(self, bus: Bus, name: str, max_range_m: float = 550.0) -> None:
+    def __init__(self, bus: Bus, name: str,
+                 max_range_m: float = MAX_RANGE_M + 50.0) -> None:
         self.bus = bus
         self.name = name
         self.max_range_m = max_range_m

@@ -273,14 +273,16 @@ class MeshWorld:
             v.x, v.y, v.heading, v.speed = p.x, p.y, p.heading, p.speed
 
     def add_camera(self, agent: Agent, style: Any, rate_hz: float = DEFAULT_RATE_HZ,
-                   skip_empty: bool = True, min_score: float = 0.3,
-                   max_range_m: float = 400.0) -> Any:
+                   skip_empty: bool = True, min_score: float = 0.3) -> Any:
         """Give a fixed-wing its nose camera and vision pipeline; returns the pipeline.
 
-        Detections beyond ``max_range_m`` are not reported; with ``skip_empty`` frames
-        without a vessel within that range (+ 50 m) are not rendered.
+        The pipeline keeps to the detector's envelope (``companion.detector_config``):
+        detections beyond ``MAX_RANGE_M`` are not reported, and no frame is taken banked
+        beyond ``MAX_ROLL_DEG``. With ``skip_empty`` frames without a vessel within that
+        range (+ 50 m) are not rendered.
         """
         from companion.detector import Detector
+        from companion.detector_config import MAX_RANGE_M
         from companion.vision import VisionPipeline
         from sitl.camerasim import SimCamera
 
@@ -296,7 +298,7 @@ class MeshWorld:
 
         cam = SimCamera(pose, lambda: self.vessels, style,
                         np.random.default_rng([self.seed, 31, agent.node_id]),
-                        skip_empty=skip_empty, max_range_m=max_range_m + 50.0)
+                        skip_empty=skip_empty, max_range_m=MAX_RANGE_M + 50.0)
         c = agent.companion
 
         def publish(d: Any) -> None:
@@ -304,7 +306,7 @@ class MeshWorld:
             agent.mesh.send_detection(d, std)
 
         vision = VisionPipeline(cam, self._detector.detect, publish, rate_hz=rate_hz,
-                                min_score=min_score, max_range_m=max_range_m)
+                                min_score=min_score)
         c.vision = vision
         agent.camera = cam
         return vision

@@ -64,3 +64,25 @@ def test_detection_in_flight_lands_within_15_m():
         assert len(got) == 1
         errs.append(math.hypot(got[0].x - v.x, got[0].y - v.y))
     assert max(errs) < 15.0, errs
+
+
+def test_no_frame_is_taken_banked_beyond_the_detectors_envelope():
+    """Beyond MAX_ROLL_DEG of bank the detector calls other vessels the target
+    (bench/detector_envelope.py): such frames are not even read, and are counted."""
+    from companion.detector_config import MAX_ROLL_DEG
+
+    src = _Fixed()
+    box = Box(4, 0.9, 300, 200, 310, 206)
+    out: list[Detection] = []
+    pipe = VisionPipeline(src, lambda img: [box], out.append, rate_hz=2.0,
+                          camera=DEFAULT_CAMERA)
+    steep, level = math.radians(MAX_ROLL_DEG + 5.0), math.radians(MAX_ROLL_DEG - 5.0)
+    assert pipe.step(0.0, POS, -steep, 0.0, 0.0) == []
+    assert pipe.step(0.5, POS, steep, 0.0, 0.0) == []
+    assert src.reads == 0 and pipe.banked == 2 and not out
+    assert len(pipe.step(1.0, POS, level, 0.0, 0.0)) == 1 and src.reads == 1
+    # The limit can be lifted, for tests of the detector itself.
+    free_src = _Fixed()
+    free = VisionPipeline(free_src, lambda img: [box], out.append, max_roll_deg=None)
+    free.step(0.0, POS, steep, 0.0, 0.0)
+    assert free_src.reads == 1 and free.banked == 0
