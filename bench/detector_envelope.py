@@ -133,8 +133,8 @@ def main() -> int:
     s = summarize(measure(a.frames, a.seed))
     ref = s[f"{BANDS[0][0]}, <= {MAX_RANGE_M:.0f} m"]
     ref_false = max(ref["tug_called_target"], 1.0 / max(ref["n_tug"], 1))
-    print(f"\n{'band':<36} {'tug -> E':>14} {'x trained':>9} {'A-D,G -> E':>14} "
-          f"{'E recall':>14}")
+    print(f"\n{'band':<36} {'tug -> E':>15} {'x trained':>9} {'A-D,G -> E':>15} "
+          f"{'E recall':>15}")
     for k, v in s.items():
         print(f"{k:<36} {v['tug_called_target']:>6.1%} of {v['n_tug']:<5} "
               f"{v['tug_called_target'] / ref_false:>8.1f}x "

@@ -19,14 +19,14 @@ FOOTPRINT_FILE = Path(__file__).with_name("weights") / "footprint.toml"
 #: station twice the frames it confirms on: on 50 seeded informed searches 2 Hz found the
 #: target in 92 % (1 Hz: 82 %), docs/results.md. The detector takes ~25 ms a frame on a core.
 DEFAULT_RATE_HZ = 2.0
-#: Where the detector's calls are trusted in flight (``bench/detector_envelope.py``). It was
-#: trained on views banked up to 30° with vessels within 420 m slant range. Beyond 400 m a tug
-#: (F) is called the target (E) in 3-28 % of frames, whatever the bank; within 400 m, in
-#: 0.2 % of frames up to 30° of bank, 0.8 % at 30-45° and 4.4 % beyond 45°, where the
-#: target's own recall drops to 93 %. Successive frames of one vessel look alike, so such
-#: calls come in runs: on search layouts 62 and 70 three of them confirmed a tug as the target.
-#: Detections further than MAX_RANGE_M are dropped, and frames taken banked beyond
-#: MAX_ROLL_DEG are not read.
+#: Where the detector's calls are trusted in flight (``bench/detector_envelope.py``, 3000
+#: frames). It was trained on views banked up to 30° with vessels within 420 m slant range.
+#: Within 400 m a tug (F) is called the target (E) in 0.5 % of frames up to 30° of bank,
+#: 1.0 % at 30-45° and 3.4 % beyond 45°, where the target's own recall falls to 92 %; beyond
+#: 400 m in 10-22 % of frames, whatever the bank. Successive frames of one vessel look alike,
+#: so such calls come in runs: on search layout 70 three of them, banked 50-53° at 350-390 m,
+#: confirmed a tug as the target. Detections further than MAX_RANGE_M are dropped, and no
+#: frame is read while banked beyond MAX_ROLL_DEG.
 MAX_RANGE_M = 400.0
 MAX_ROLL_DEG = 45.0
 
