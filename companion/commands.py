@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from albatross.clock import Clock
-from companion.detector_config import DEFAULT_RATE_HZ
+from companion.detector_config import DEFAULT_RATE_HZ, MAX_RANGE_M, MAX_ROLL_DEG
 from companion.vehicle import DEFAULT_VEHICLE_CONFIG
 
 # Heavy imports live inside run(): `albatross --help` must not load the flight stack.
@@ -98,7 +98,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--camera", metavar="SOURCE",
                    help="fixed-wing: run the vessel detector on this camera and send "
                    "detections over the mesh: a device index or a URL/file (OpenCV), or "
-                   "`sim` for the SITL fleet's rendered camera (frames from the world's scene)")
+                   "`sim` for the SITL fleet's rendered camera (frames from the world's scene). "
+                   f"Frames are taken only while banked at most {MAX_ROLL_DEG:g}°, and "
+                   f"detections reported within {MAX_RANGE_M:g} m: the detector's envelope")
     p.add_argument("--camera-rate", type=float, default=DEFAULT_RATE_HZ,
                    help="camera frames per second through the detector "
                    f"(default {DEFAULT_RATE_HZ:g})")
