@@ -230,7 +230,8 @@ class MeshAgent:
         """Report a vessel seen by this vehicle's camera (to the ground station)."""
         self.node.send(self.node.make(
             wire.Detection, t=det.t, vessel=VESSEL_LETTERS.index(det.vessel_type),
-            confidence=min(max(det.confidence, 0.0), 1.0), x=det.x, y=det.y, std=std_m))
+            confidence=min(max(det.confidence, 0.0), 1.0), x=det.x, y=det.y, std=std_m,
+            banked=det.banked))
 
     @property
     def in_transit(self) -> bool:

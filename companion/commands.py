@@ -99,8 +99,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="fixed-wing: run the vessel detector on this camera and send "
                    "detections over the mesh: a device index or a URL/file (OpenCV), or "
                    "`sim` for the SITL fleet's rendered camera (frames from the world's scene). "
-                   f"Frames are taken only while banked at most {MAX_ROLL_DEG:g}°, and "
-                   f"detections reported within {MAX_RANGE_M:g} m: the detector's envelope")
+                   f"Detections are reported within {MAX_RANGE_M:g} m, and marked when the "
+                   f"frame was taken banked beyond {MAX_ROLL_DEG:g}°: the detector's envelope")
     p.add_argument("--camera-rate", type=float, default=DEFAULT_RATE_HZ,
                    help="camera frames per second through the detector "
                    f"(default {DEFAULT_RATE_HZ:g})")

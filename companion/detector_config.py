@@ -25,8 +25,10 @@ DEFAULT_RATE_HZ = 2.0
 #: 1.0 % at 30-45° and 3.4 % beyond 45°, where the target's own recall falls to 92 %; beyond
 #: 400 m in 10-22 % of frames, whatever the bank. Successive frames of one vessel look alike,
 #: so such calls come in runs: on search layout 70 three of them, banked 50-53° at 350-390 m,
-#: confirmed a tug as the target. Detections further than MAX_RANGE_M are dropped, and no
-#: frame is read while banked beyond MAX_ROLL_DEG.
+#: confirmed a tug as the target. Detections further than MAX_RANGE_M are dropped; those
+#: from frames banked beyond MAX_ROLL_DEG are marked ``banked``, and the ground station does
+#: not confirm a target on such frames alone. (Not taking those frames at all cost parallel
+#: lines its take-off detections: 10 of 45 layouts later, one lost.)
 MAX_RANGE_M = 400.0
 MAX_ROLL_DEG = 45.0
 

@@ -43,7 +43,8 @@ CENTRE_HEIGHT_FRACTION = 0.35
 
 class Detection(msgspec.Struct, frozen=True):
     """A vessel seen by this vehicle: type letter, detector confidence, estimated world
-    position (ENU x, y [m]), frame time [s], and the box it came from (pixels)."""
+    position (ENU x, y [m]), frame time [s], the box it came from (pixels), the slant range
+    [m] and whether the frame was taken banked beyond the detector's envelope."""
 
     vessel_type: str
     confidence: float
@@ -52,6 +53,7 @@ class Detection(msgspec.Struct, frozen=True):
     t: float
     box: tuple[float, float, float, float]
     range_m: float
+    banked: bool = False
 
 
 def project_box(box: Box, position_enu: np.ndarray, roll: float, pitch: float, yaw: float,
@@ -94,9 +96,10 @@ class VisionPipeline:
         metres (the detector's measured footprint ends 375 m ahead at 100 m height). Default:
         the detector's envelope, ``MAX_RANGE_M``; None: no limit.
     max_roll_deg : float, optional
-        No frame is read while the estimated bank exceeds this: the detector was not
-        trained on such views and mistakes other vessels for the target there. Default:
-        ``MAX_ROLL_DEG``; None: no limit. Such skipped runs are counted in ``banked``.
+        Detections from a frame taken while the estimated bank exceeds this are marked
+        ``banked``: the detector was not trained on such views and calls other vessels the
+        target more often there, so the ground station does not confirm on them alone.
+        Default: ``MAX_ROLL_DEG``; None: never marked.
     """
 
     def __init__(self, source: FrameSource, detect: Callable[[np.ndarray], list[Box]],
@@ -121,7 +124,6 @@ class VisionPipeline:
         self.types = set(types) if types else None
         self._last = -math.inf
         self.frames = 0
-        self.banked = 0  #: runs skipped for the bank (no frame read)
 
     def step(self, now: float, position_enu: np.ndarray, roll: float, pitch: float,
              yaw: float) -> list[Detection]:
@@ -132,9 +134,6 @@ class VisionPipeline:
         if now - self._last < self.period - 1e-9:
             return []
         self._last = now
-        if abs(roll) > self.max_roll:
-            self.banked += 1
-            return []
         got = self.source.read()
         if got is None:
             return []
@@ -143,6 +142,7 @@ class VisionPipeline:
         h, w = img.shape[:2]
         cam = self.camera if w == self.camera.width else self.camera.scaled(w / self.camera.width)
         pos = np.asarray(position_enu, float)
+        banked = abs(roll) > self.max_roll
         out = []
         for b in self.detect(img):
             if b.score < self.min_score or (self.types and b.letter not in self.types):
@@ -154,7 +154,7 @@ class VisionPipeline:
             if self.max_range_m is not None and rng > self.max_range_m:
                 continue
             d = Detection(b.letter, float(b.score), float(p[0]), float(p[1]), float(t),
-                          (b.x0, b.y0, b.x1, b.y1), rng)
+                          (b.x0, b.y0, b.x1, b.y1), rng, banked)
             self.publish(d)
             out.append(d)
         return out

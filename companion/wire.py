@@ -230,6 +230,8 @@ class Detection(Message, kw_only=True):
     x: Coord
     y: Coord
     std: Std = 0.0
+    #: the frame was taken banked beyond the detector's envelope (a less reliable call)
+    banked: bool = False
 
 
 class Plan(Message, kw_only=True):

@@ -9,7 +9,11 @@ distinct frames (so one frame cannot confirm itself), with a summed confidence o
 of any type, within the cluster radius, and outnumbers the others there by ``min_margin`` (2): a
 vessel of another type that the detector calls the target now and then (an F seen as E three
 times out of seventeen; a D seen as E three times out of five, at one aspect, on search layout 7)
-is not confirmed. The confirmed position is the confidence-weighted mean of the cluster.
+is not confirmed. At least ``min_level_hits`` (1) of the cluster's frames must have been taken
+within the detector's bank envelope (``wire.Detection.banked`` false): banked beyond 45° the
+detector calls a tug the target in 3.4 % of frames instead of 0.5 %, in runs (search layout 70
+confirmed a tug on three frames of one steep turn), ``docs/detector.md``. The confirmed
+position is the confidence-weighted mean of the cluster.
 
 Pure logic: detections and times come in as arguments.
 """
@@ -42,14 +46,16 @@ class _Cluster:
     x: float
     y: float
     w: float
-    hits: list[tuple[float, int, float]] = field(default_factory=list)  # (frame t, sender, conf)
+    #: (frame t, sender, conf, banked)
+    hits: list[tuple[float, int, float, bool]] = field(default_factory=list)
 
-    def add(self, x: float, y: float, conf: float, t: float, sender: int) -> None:
+    def add(self, x: float, y: float, conf: float, t: float, sender: int,
+            banked: bool = False) -> None:
         w = self.w + conf
         self.x = (self.x * self.w + x * conf) / w
         self.y = (self.y * self.w + y * conf) / w
         self.w = w
-        self.hits.append((t, sender, conf))
+        self.hits.append((t, sender, conf, banked))
 
 
 class TargetConfirmer:
@@ -73,11 +79,15 @@ class TargetConfirmer:
         How many more detections of the target's type than of all others together there
         must be within ``radius_m`` of the cluster. Successive frames of one vessel look
         alike, so a type confusion comes in runs: three of five is not enough.
+    min_level_hits : int
+        Distinct frames of the cluster that must have been taken within the detector's bank
+        envelope (detections not marked ``banked``).
     """
 
     def __init__(self, target_letter: str = "E", radius_m: float = 50.0, min_hits: int = 3,
                  min_score_sum: float = 1.2, max_age_s: float = 120.0,
-                 min_type_share: float = 0.6, min_margin: int = 2) -> None:
+                 min_type_share: float = 0.6, min_margin: int = 2,
+                 min_level_hits: int = 1) -> None:
         if target_letter not in CLASS_NAMES:
             raise ValueError(f"target type {target_letter!r} is not one of {CLASS_NAMES}")
         if min_hits < 1:
@@ -88,6 +98,9 @@ class TargetConfirmer:
             raise ValueError("min_type_share must be within [0, 1]")
         if min_margin < 0:
             raise ValueError("min_margin must be at least 0")
+        if not 0 <= min_level_hits <= min_hits:
+            raise ValueError("min_level_hits must be within [0, min_hits]")
+        self.min_level_hits = min_level_hits
         self.min_type_share = min_type_share
         self.min_margin = min_margin
         self.target = CLASS_NAMES.index(target_letter)
@@ -114,10 +127,12 @@ class TargetConfirmer:
         if best is None or math.hypot(best.x - msg.x, best.y - msg.y) > self.radius:
             best = _Cluster(msg.x, msg.y, 0.0)
             self.clusters.append(best)
-        best.add(msg.x, msg.y, msg.confidence, msg.t, msg.sender)
+        best.add(msg.x, msg.y, msg.confidence, msg.t, msg.sender, msg.banked)
         frames = {(h[1], round(h[0], 3)) for h in best.hits}
+        level = {(h[1], round(h[0], 3)) for h in best.hits if not h[3]}
         score = sum(h[2] for h in best.hits)
-        if len(frames) < self.min_hits or score < self.min_score_sum:
+        if (len(frames) < self.min_hits or len(level) < self.min_level_hits
+                or score < self.min_score_sum):
             return None
         n_target, n_other = self.type_counts(best.x, best.y)  # a scan of every detection
         if (n_target >= self.min_type_share * (n_target + n_other)

@@ -159,7 +159,7 @@ _SEARCH_FIELDS = ["method", "strategy", "seed", "fixed_wings", "found", "time_to
                   "first_detection_s", "position_error_m", "false_confirmation",
                   "plan_seen_s", "plan_seen_camera_s", "camera_rate_hz",
                   "plan_est_time_s", "release_s", "detections",
-                  "target_detections", "frames_rendered", "frames_skipped", "frames_banked",
+                  "target_detections", "frames_rendered", "frames_skipped",
                   "distance_flown_m", "in_range_pct", "gt5_relays_pct", "gt5_in_range_pct",
                   "delivered_pct", "loc_rmse_m", "swept_pct", "reposition_s", "sim_time_s",
                   "wall_time_s", "footprint"]

@@ -377,8 +377,6 @@ class SearchResult:
     target_detections: int
     frames_rendered: int
     frames_skipped: int
-    #: detector runs not taken because the aircraft was banked beyond the detector's envelope
-    frames_banked: int
     distance_flown_m: float  #: summed over the fixed-wings, truth
     in_range_pct: float
     gt5_relays_pct: float
@@ -502,7 +500,6 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
         detections=len(confirmer.detections), target_detections=n_target,
         frames_rendered=sum(cm.rendered for cm in cams),
         frames_skipped=sum(cm.skipped for cm in cams),
-        frames_banked=sum(a.companion.vision.banked for a in world.fixed_wings),
         distance_flown_m=sum(a.distance_flown_m() for a in world.fixed_wings),
         **flight.link_metrics(), swept_pct=100 * cov.fraction, reposition_s=flight.sup.issued_at,
         sim_time_s=world.clock.now(), wall_time_s=wall)

@@ -22,7 +22,6 @@ from typing import Any
 
 import numpy as np
 
-from companion.detector_config import MAX_ROLL_DEG
 from groundstation.plan import Plan
 from groundstation.search import TargetConfirmer
 from sitl.world import MeshWorld
@@ -131,8 +130,7 @@ def summary_lines(result: Any, world: MeshWorld) -> list[str]:
                      f"{m.gt5_relays_pct:.0f} %, localization RMSE {m.loc_rmse_m:.1f} m")
     lines.append(f"detections at the ground station: {r.detections} "
                  f"({r.target_detections} of the target's type); frames rendered "
-                 f"{r.frames_rendered}, skipped (nothing in range) {r.frames_skipped}, "
-                 f"not taken (banked beyond {MAX_ROLL_DEG:.0f}°) {r.frames_banked}")
+                 f"{r.frames_rendered}, skipped (nothing in range) {r.frames_skipped}")
     lines.append(f"simulated {r.sim_time_s:.0f} s in {r.wall_time_s:.0f} s "
                  f"({r.sim_time_s / max(r.wall_time_s, 1e-9):.1f}x real time)")
     return lines

@@ -277,9 +277,9 @@ class MeshWorld:
         """Give a fixed-wing its nose camera and vision pipeline; returns the pipeline.
 
         The pipeline keeps to the detector's envelope (``companion.detector_config``):
-        detections beyond ``MAX_RANGE_M`` are not reported, and no frame is taken banked
-        beyond ``MAX_ROLL_DEG``. With ``skip_empty`` frames without a vessel within that
-        range (+ 50 m) are not rendered.
+        detections beyond ``MAX_RANGE_M`` are not reported, and those from frames taken
+        banked beyond ``MAX_ROLL_DEG`` are marked so. With ``skip_empty`` frames without a
+        vessel within that range (+ 50 m) are not rendered.
         """
         from companion.detector import Detector
         from companion.detector_config import MAX_RANGE_M

@@ -20,10 +20,23 @@ from sitl.experiments import _SEARCH_FIELDS, search_experiment, summarise_search
 E = 4  # wire index of type E
 
 
-def det(t, x, y, vessel=E, conf=0.6, sender=101, seq=[0]):  # noqa: B006 - a counter
-    seq[0] += 1
+def det(t, x, y, vessel=E, conf=0.6, sender=101, seq=[0], banked=False):  # noqa: B006
+    seq[0] += 1  # a counter shared by every call
     return wire.Detection(sender=sender, seq=seq[0], t=t, vessel=vessel, confidence=conf,
-                          x=x, y=y)
+                          x=x, y=y, banked=banked)
+
+
+def test_frames_taken_steeply_banked_cannot_confirm_on_their_own():
+    """Search layout 70: a tug called E on three frames of one steep turn was confirmed.
+    Such detections still join the cluster, but one frame within the bank envelope is
+    needed, and once it comes the banked frames count."""
+    c = TargetConfirmer("E", radius_m=50, min_hits=3, min_score_sum=1.2)
+    for t in (1.0, 1.5, 2.0, 2.5):
+        assert c.add(det(t, 100, 100, banked=True), t + 0.1) is None
+    got = c.add(det(3.0, 102, 99), 3.1)
+    assert got is not None and got.hits == 5 and got.first_detection_t == 1.0
+    with pytest.raises(ValueError, match="min_level_hits"):
+        TargetConfirmer("E", min_hits=3, min_level_hits=4)
 
 
 def test_confirmer_needs_repeated_consistent_detections_of_the_target_type():

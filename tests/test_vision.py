@@ -66,23 +66,21 @@ def test_detection_in_flight_lands_within_15_m():
     assert max(errs) < 15.0, errs
 
 
-def test_no_frame_is_taken_banked_beyond_the_detectors_envelope():
-    """Beyond MAX_ROLL_DEG of bank the detector calls other vessels the target
-    (bench/detector_envelope.py): such frames are not even read, and are counted."""
+def test_detections_from_steeply_banked_frames_are_marked():
+    """Beyond MAX_ROLL_DEG of bank the detector calls other vessels the target more often
+    (bench/detector_envelope.py): such frames are still read, their detections marked."""
     from companion.detector_config import MAX_ROLL_DEG
 
     src = _Fixed()
-    box = Box(4, 0.9, 300, 200, 310, 206)
+    box = Box(4, 0.9, 300, 300, 310, 306)
     out: list[Detection] = []
     pipe = VisionPipeline(src, lambda img: [box], out.append, rate_hz=2.0,
-                          camera=DEFAULT_CAMERA)
+                          camera=DEFAULT_CAMERA, max_range_m=None)
     steep, level = math.radians(MAX_ROLL_DEG + 5.0), math.radians(MAX_ROLL_DEG - 5.0)
-    assert pipe.step(0.0, POS, -steep, 0.0, 0.0) == []
-    assert pipe.step(0.5, POS, steep, 0.0, 0.0) == []
-    assert src.reads == 0 and pipe.banked == 2 and not out
-    assert len(pipe.step(1.0, POS, level, 0.0, 0.0)) == 1 and src.reads == 1
-    # The limit can be lifted, for tests of the detector itself.
-    free_src = _Fixed()
-    free = VisionPipeline(free_src, lambda img: [box], out.append, max_roll_deg=None)
-    free.step(0.0, POS, steep, 0.0, 0.0)
-    assert free_src.reads == 1 and free.banked == 0
+    for now, roll in ((0.0, -steep), (0.5, steep), (1.0, level)):
+        pipe.step(now, POS, roll, 0.0, 0.0)
+    assert src.reads == 3 and [d.banked for d in out] == [True, True, False]
+    free: list[Detection] = []
+    VisionPipeline(_Fixed(), lambda img: [box], free.append, max_range_m=None,
+                   max_roll_deg=None).step(0.0, POS, steep, 0.0, 0.0)
+    assert len(free) == 1 and not free[0].banked

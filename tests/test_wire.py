@@ -31,7 +31,8 @@ def samples():
         PositionEstimate(
             sender=11, seq=3, agent=11, x=1.0, y=2.0, cov_xx=4.0, cov_xy=0.5, cov_yy=9.0
         ),
-        Detection(sender=12, seq=4, vessel=4, confidence=0.9, x=500.0, y=1500.0, std=8.0),
+        Detection(sender=12, seq=4, vessel=4, confidence=0.9, x=500.0, y=1500.0, std=8.0,
+                  banked=True),
         Plan(sender=0, seq=5, target=11, plan_id=7, waypoints=[(0.0, 100.0, 100.0)] * 3),
         Command(sender=0, seq=6, target=wire.BROADCAST, code=CommandCode.REQUEST_RELAY_CONFIG,
                 params=[1.0]),
@@ -48,6 +49,16 @@ def test_every_type_round_trips_with_its_key():
         assert key_for(m) == f"albatross/v1/{m.TOPIC}/{m.sender}"
         topics.add(m.TOPIC)
     assert topics == set(wire.TOPICS)
+
+
+def test_a_detection_without_the_later_banked_field_still_decodes():
+    """``banked`` was added at the end with a default: a message from before reads as a
+    detection from a frame within the envelope."""
+    m = samples()[3]
+    raw = msgspec.msgpack.decode(encode(m))
+    assert raw[-1] is True
+    old = decode_strict(msgspec.msgpack.encode(raw[:-1]), key_for(m))
+    assert old == msgspec.structs.replace(m, banked=False)
 
 
 def test_compact_positional_encoding():
