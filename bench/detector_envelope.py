@@ -13,8 +13,9 @@ vessel by its best box overlapping the rendered annotation (IoU > 0.2).
 The flight envelope (``companion.detector_config.MAX_RANGE_M`` and ``MAX_ROLL_DEG``) is
 chosen from these figures: a false call of the target is only a risk when it repeats over
 successive frames, and it does where the rate is high. Prints the rates per bank band and
-range band, their ratio to the trained band, and a JSON line with ``false_target_rate``
-and ``target_recall`` per band.
+range band, the tug's rate over the trained band's, and a JSON line with
+``tug_called_target``, ``other_called_target`` and ``target_recall`` per band (null where a
+band got no frame).
 
     .venv/bin/python bench/detector_envelope.py [--frames N] [--seed S]
 """
@@ -62,7 +63,8 @@ def measure(frames: int, seed: int) -> list[dict]:
     t0 = time.perf_counter()
     for i in range(frames):
         letter = _letter(i, rng)
-        roll = math.radians(float(rng.choice(ROLLS_DEG)) * float(rng.choice([-1, 1])))
+        roll_deg = float(rng.choice(ROLLS_DEG))  # kept as drawn: the bands compare it exactly
+        roll = math.radians(roll_deg * float(rng.choice([-1, 1])))
         pitch = math.radians(rng.uniform(-3.0, 5.0))
         yaw = rng.uniform(0.0, 2 * math.pi)
         for _ in range(100):
@@ -87,7 +89,7 @@ def measure(frames: int, seed: int) -> list[dict]:
             union = (a.x1 - a.x0) * (a.y1 - a.y0) + (b.x1 - b.x0) * (b.y1 - b.y0) - ix * iy
             if union > 0 and ix * iy / union > 0.2 and b.score > best:
                 call, best = b.letter, b.score
-        rows.append({"letter": letter, "roll_deg": abs(math.degrees(roll)),
+        rows.append({"letter": letter, "roll_deg": roll_deg,
                      "range_m": float(np.linalg.norm(g - pos)), "call": call})
         if (i + 1) % 250 == 0:
             el = time.perf_counter() - t0
@@ -132,7 +134,8 @@ def main() -> int:
     print(f"rendering and detecting {a.frames} frames (one vessel each)", flush=True)
     s = summarize(measure(a.frames, a.seed))
     ref = s[f"{BANDS[0][0]}, <= {MAX_RANGE_M:.0f} m"]
-    ref_false = max(ref["tug_called_target"], 1.0 / max(ref["n_tug"], 1))
+    # floored at one frame of the band (and 1 when it has no tug at all)
+    ref_false = (max(ref["tug_called_target"], 1.0 / ref["n_tug"]) if ref["n_tug"] else 1.0)
     print(f"\n{'band':<36} {'tug -> E':>15} {'x trained':>9} {'A-D,G -> E':>15} "
           f"{'E recall':>15}")
     for k, v in s.items():
@@ -142,10 +145,15 @@ def main() -> int:
               f"{v['target_recall']:>6.1%} of {v['n_target']:<5}")
     print(f"(x trained: the tug's rate over the trained band's within {MAX_RANGE_M:.0f} m, "
           "floored at one frame)")
+    def val(x: float) -> float | None:
+        return None if math.isnan(x) else x
+
     print(json.dumps({"max_roll_deg": MAX_ROLL_DEG, "max_range_m": MAX_RANGE_M,
-                      "false_target_rate": {k: v["tug_called_target"] for k, v in s.items()},
-                      "target_recall": {k: v["target_recall"] for k, v in s.items()},
-                      "bands": s}))
+                      **{key: {k: val(v[key]) for k, v in s.items()}
+                         for key in ("tug_called_target", "other_called_target",
+                                     "target_recall")},
+                      "counts": {k: {c: v[c] for c in ("n_tug", "n_other", "n_target")}
+                                 for k, v in s.items()}}))
     return 0
 
 

@@ -23,7 +23,7 @@ DEFAULT_RATE_HZ = 2.0
 #: frames). It was trained on views banked up to 30° with vessels within 420 m slant range.
 #: Within 400 m a tug (F) is called the target (E) in 0.5 % of frames up to 30° of bank,
 #: 1.0 % at 30-45° and 3.4 % beyond 45°, where the target's own recall falls to 92 %; beyond
-#: 400 m in 10-22 % of frames, whatever the bank. Successive frames of one vessel look alike,
+#: 400 m in 9.5-22 % of frames, whatever the bank. Successive frames of one vessel look alike,
 #: so such calls come in runs: on search layout 70 three of them, banked 50-53° at 350-390 m,
 #: confirmed a tug as the target. Detections further than MAX_RANGE_M are dropped; those
 #: from frames banked beyond MAX_ROLL_DEG are marked ``banked``, and the ground station does

@@ -103,10 +103,12 @@ def write_search_report(out: Path, world: MeshWorld, plan: Plan, confirmer: Targ
     dc = out / "detections.csv"
     with open(dc, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["t_base", "t_frame", "sender", "type", "confidence", "x", "y", "std"])
+        w.writerow(["t_base", "t_frame", "sender", "type", "confidence", "x", "y", "std",
+                    "banked"])
         for t, m in world.detections:
             w.writerow([f"{t:.2f}", f"{m.t:.2f}", m.sender, _LETTERS[m.vessel],
-                        f"{m.confidence:.3f}", f"{m.x:.1f}", f"{m.y:.1f}", f"{m.std:.1f}"])
+                        f"{m.confidence:.3f}", f"{m.x:.1f}", f"{m.y:.1f}", f"{m.std:.1f}",
+                        int(m.banked)])
     return [png, js, wj, dc]
 
 

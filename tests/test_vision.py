@@ -84,3 +84,41 @@ def test_detections_from_steeply_banked_frames_are_marked():
     VisionPipeline(_Fixed(), lambda img: [box], free.append, max_range_m=None,
                    max_roll_deg=None).step(0.0, POS, steep, 0.0, 0.0)
     assert len(free) == 1 and not free[0].banked
+
+
+def _box_at(dist_m: float, yaw: float) -> Box:
+    """A box of type E centred where the camera sees the centre of an E ``dist_m`` ahead."""
+    h = CENTRE_HEIGHT_FRACTION * CLASS_HEIGHTS_M["E"]
+    ground = POS[:2] + dist_m * np.array([math.sin(yaw), math.cos(yaw)])
+    uv, _ = world_to_pixel(np.r_[ground, h], POS, 0.0, 0.0, yaw, RENDER_CAMERA)
+    u, v = uv[0]
+    return Box(4, 0.9, u - 5, v - 3, u + 5, v + 3)
+
+
+def test_by_default_detections_beyond_the_envelope_range_are_dropped():
+    """The fleet's companions and the in-process world both rely on this default."""
+    from companion.detector_config import MAX_RANGE_M
+
+    got: list[Detection] = []
+    near, far = _box_at(MAX_RANGE_M - 60.0, 0.3), _box_at(MAX_RANGE_M + 40.0, 0.3)
+    VisionPipeline(_Fixed(), lambda img: [near, far], got.append,
+                   camera=DEFAULT_CAMERA).step(0.0, POS, 0.0, 0.0, 0.3)
+    assert len(got) == 1 and got[0].range_m < MAX_RANGE_M
+
+
+def test_the_banked_mark_reaches_the_ground_station():
+    from companion import wire
+    from companion.agent import MeshAgent, OwnState
+    from companion.bus import MemoryHub
+    from companion.mesh import MeshNode, MeshRouter
+
+    hub = MemoryHub()
+    base = MeshNode(hub.connect(0), MeshRouter(0, relay=False))
+    fw = MeshAgent(MeshNode(hub.connect(11), MeshRouter(11, relay=False)),
+                   wire.Role.FIXED_WING, None, lambda: OwnState(0.0, 0.0, 100.0), {})
+    got: list[wire.Detection] = []
+    base.on(wire.Detection, got.append)
+    for banked in (True, False):
+        fw.send_detection(Detection("E", 0.8, 10.0, 20.0, 1.0, (0, 0, 1, 1), 300.0, banked))
+    hub.poll_all()
+    assert [m.banked for m in got] == [True, False]
