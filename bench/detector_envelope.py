@@ -50,7 +50,7 @@ def measure(frames: int, seed: int) -> list[dict]:
     import torch
 
     torch.set_num_threads(1)
-    from companion.detector import Detector
+    from companion.detector import Detector, _iou
     from sitl.renderer import RENDER_CAMERA, render_frame, shipped_styles
     from sitl.vessels import Vessel, sample_appearance
 
@@ -82,13 +82,14 @@ def measure(frames: int, seed: int) -> list[dict]:
         if not r.annotations:
             continue
         a = r.annotations[0]
-        call, best = None, 0.0
-        for b in det.detect(r.image, 0.3):
-            ix = max(0.0, min(a.x1, b.x1) - max(a.x0, b.x0))
-            iy = max(0.0, min(a.y1, b.y1) - max(a.y0, b.y0))
-            union = (a.x1 - a.x0) * (a.y1 - a.y0) + (b.x1 - b.x0) * (b.y1 - b.y0) - ix * iy
-            if union > 0 and ix * iy / union > 0.2 and b.score > best:
-                call, best = b.letter, b.score
+        boxes = det.detect(r.image, 0.3)
+        call = None
+        if boxes:
+            iou = _iou(np.array([[b.x0, b.y0, b.x1, b.y1] for b in boxes]),
+                       np.array([[a.x0, a.y0, a.x1, a.y1]]))[:, 0]
+            on_it = [b for b, o in zip(boxes, iou, strict=True) if o > 0.2]
+            if on_it:
+                call = max(on_it, key=lambda b: b.score).letter
         rows.append({"letter": letter, "roll_deg": roll_deg,
                      "range_m": float(np.linalg.norm(g - pos)), "call": call})
         if (i + 1) % 250 == 0:

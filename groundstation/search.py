@@ -50,7 +50,7 @@ class _Cluster:
     hits: list[tuple[float, int, float, bool]] = field(default_factory=list)
 
     def add(self, x: float, y: float, conf: float, t: float, sender: int,
-            banked: bool = False) -> None:
+            banked: bool) -> None:
         w = self.w + conf
         self.x = (self.x * self.w + x * conf) / w
         self.y = (self.y * self.w + y * conf) / w

@@ -22,7 +22,6 @@ import msgspec
 import numpy as np
 
 from companion.bus import Bus
-from companion.detector_config import MAX_RANGE_M
 
 __all__ = ["SCENE_KEY", "SceneMsg", "encode_scene", "decode_scene", "SceneCamera"]
 
@@ -65,7 +64,8 @@ def decode_scene(data: bytes) -> SceneMsg | None:
 
 
 class SceneCamera:
-    """The nose camera of fixed-wing ``name``, fed by the world's scene messages.
+    """The nose camera of fixed-wing ``name``, fed by the world's scene messages. Frames
+    with no vessel within ``sitl.camerasim.SKIP_BEYOND_M`` are not rendered, as in-process.
 
     Parameters
     ----------
@@ -73,16 +73,11 @@ class SceneCamera:
         A bus reaching the world (the companion's Zenoh session, not the radio).
     name : str
         The fixed-wing's name in the scene's ``poses``.
-    max_range_m : float
-        Frames with no vessel within this slant range are not rendered (default: 50 m past
-        the detector's envelope, as in-process).
     """
 
-    def __init__(self, bus: Bus, name: str,
-                 max_range_m: float = MAX_RANGE_M + 50.0) -> None:
+    def __init__(self, bus: Bus, name: str) -> None:
         self.bus = bus
         self.name = name
-        self.max_range_m = max_range_m
         self.scene: SceneMsg | None = None
         self._cam = None
         self._vessels: list = []
@@ -104,7 +99,7 @@ class SceneCamera:
             v.x, v.y, v.heading, v.speed = x, y, h, s
 
     def _build(self, msg: SceneMsg) -> None:
-        from sitl.camerasim import SimCamera
+        from sitl.camerasim import SKIP_BEYOND_M, SimCamera
         from sitl.renderer import shipped_styles
         from sitl.vessels import Vessel, sample_appearance
 
@@ -116,7 +111,7 @@ class SceneCamera:
         styles = shipped_styles()
         self._cam = SimCamera(self._pose, lambda: self._vessels, styles[msg.seed % len(styles)],
                               np.random.default_rng([msg.seed, 31, zlib.crc32(self.name.encode())]),
-                              skip_empty=True, max_range_m=self.max_range_m)
+                              skip_empty=True, max_range_m=SKIP_BEYOND_M)
 
     def _pose(self) -> tuple[float, np.ndarray, float, float, float]:
         assert self.scene is not None

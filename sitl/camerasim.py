@@ -19,10 +19,15 @@ from collections.abc import Callable
 import numpy as np
 
 from companion.camera_model import CameraConfig, world_to_pixel
+from companion.detector_config import MAX_RANGE_M
 from sitl.renderer import RENDER_CAMERA, RenderResult, SceneStyle, render_frame
 from sitl.vessels import VESSEL_TYPES, Vessel
 
-__all__ = ["SimCamera", "vessel_in_view"]
+__all__ = ["SimCamera", "vessel_in_view", "SKIP_BEYOND_M"]
+
+#: Missions render a frame only with a vessel within this slant range: 50 m past the range
+#: the vision pipeline reports detections within (the projected box lands a little off).
+SKIP_BEYOND_M = MAX_RANGE_M + 50.0
 
 Pose = tuple[float, np.ndarray, float, float, float]
 

@@ -279,12 +279,11 @@ class MeshWorld:
         The pipeline keeps to the detector's envelope (``companion.detector_config``):
         detections beyond ``MAX_RANGE_M`` are not reported, and those from frames taken
         banked beyond ``MAX_ROLL_DEG`` are marked so. With ``skip_empty`` frames without a
-        vessel within that range (+ 50 m) are not rendered.
+        vessel within ``sitl.camerasim.SKIP_BEYOND_M`` are not rendered.
         """
         from companion.detector import Detector
-        from companion.detector_config import MAX_RANGE_M
         from companion.vision import VisionPipeline
-        from sitl.camerasim import SimCamera
+        from sitl.camerasim import SKIP_BEYOND_M, SimCamera
 
         if self._detector is None:
             # One thread, as the experiments and the fleet's companions run it: a frame is
@@ -298,7 +297,7 @@ class MeshWorld:
 
         cam = SimCamera(pose, lambda: self.vessels, style,
                         np.random.default_rng([self.seed, 31, agent.node_id]),
-                        skip_empty=skip_empty, max_range_m=MAX_RANGE_M + 50.0)
+                        skip_empty=skip_empty, max_range_m=SKIP_BEYOND_M)
         c = agent.companion
 
         def publish(d: Any) -> None:

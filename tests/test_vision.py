@@ -26,14 +26,19 @@ class _Fixed:
         return 1.0 * self.reads, np.zeros((360, 640, 3), np.uint8)
 
 
-def test_rate_limit_and_projection_of_a_box():
-    # A box centred where the camera sees a point 300 m ahead, 0.35·height above the sea.
-    yaw = math.radians(30.0)
+def _box_at(dist_m: float, yaw: float) -> tuple[Box, np.ndarray]:
+    """A box of type E centred where the level camera sees the centre of an E ``dist_m``
+    ahead (0.35·height above the sea), and the sea point below that centre."""
     h = CENTRE_HEIGHT_FRACTION * CLASS_HEIGHTS_M["E"]
-    ground = POS[:2] + 300.0 * np.array([math.sin(yaw), math.cos(yaw)])
+    ground = POS[:2] + dist_m * np.array([math.sin(yaw), math.cos(yaw)])
     uv, _ = world_to_pixel(np.r_[ground, h], POS, 0.0, 0.0, yaw, RENDER_CAMERA)
     u, v = uv[0]
-    box = Box(4, 0.9, u - 5, v - 3, u + 5, v + 3)
+    return Box(4, 0.9, u - 5, v - 3, u + 5, v + 3), ground
+
+
+def test_rate_limit_and_projection_of_a_box():
+    yaw = math.radians(30.0)
+    box, ground = _box_at(300.0, yaw)
     out: list[Detection] = []
     src = _Fixed()
     assert isinstance(src, FrameSource)
@@ -86,21 +91,12 @@ def test_detections_from_steeply_banked_frames_are_marked():
     assert len(free) == 1 and not free[0].banked
 
 
-def _box_at(dist_m: float, yaw: float) -> Box:
-    """A box of type E centred where the camera sees the centre of an E ``dist_m`` ahead."""
-    h = CENTRE_HEIGHT_FRACTION * CLASS_HEIGHTS_M["E"]
-    ground = POS[:2] + dist_m * np.array([math.sin(yaw), math.cos(yaw)])
-    uv, _ = world_to_pixel(np.r_[ground, h], POS, 0.0, 0.0, yaw, RENDER_CAMERA)
-    u, v = uv[0]
-    return Box(4, 0.9, u - 5, v - 3, u + 5, v + 3)
-
-
 def test_by_default_detections_beyond_the_envelope_range_are_dropped():
     """The fleet's companions and the in-process world both rely on this default."""
     from companion.detector_config import MAX_RANGE_M
 
     got: list[Detection] = []
-    near, far = _box_at(MAX_RANGE_M - 60.0, 0.3), _box_at(MAX_RANGE_M + 40.0, 0.3)
+    (near, _), (far, _) = _box_at(MAX_RANGE_M - 60.0, 0.3), _box_at(MAX_RANGE_M + 40.0, 0.3)
     VisionPipeline(_Fixed(), lambda img: [near, far], got.append,
                    camera=DEFAULT_CAMERA).step(0.0, POS, 0.0, 0.0, 0.3)
     assert len(got) == 1 and got[0].range_m < MAX_RANGE_M
