@@ -14,8 +14,11 @@ I/O and clocks (time comes in as arguments; the bus is behind a
   ``State`` shows it flies a plan (mode SEARCH);
 * runs the relay repositioning (:class:`groundstation.supervisor.RelaySupervisor`),
   repeating each order ``order_repeats`` times (the radio may lose one);
-* feeds every ``Detection`` to :class:`groundstation.search.TargetConfirmer` and, once
-  the target is confirmed, broadcasts ``Command TARGET_CONFIRMED``.
+* once a search is planned, feeds every ``Detection`` to
+  :class:`groundstation.search.TargetConfirmer` and, once the target is confirmed,
+  broadcasts ``Command TARGET_CONFIRMED`` (before the first plan nothing is confirmed: a
+  fleet loitering before the operator's request, or while the radar scans, is not
+  searching).
 """
 
 from __future__ import annotations
@@ -148,6 +151,10 @@ class GroundStation:
                 self.phase = "searching"
 
     def _on_detection(self, msg: wire.Detection) -> None:
+        if self.plan is None:
+            # No search planned yet (the fixed-wings loiter, or the radar still scans): a
+            # new plan counts only the detections from its start, and none confirms before.
+            return
         c = self.confirmer.add(msg, self._t)
         if c is not None and self.confirmation is None:
             self.confirmation = c

@@ -405,6 +405,35 @@ def test_ground_station_sends_plans_until_acked_and_orders_the_relays():
     assert gs.status(6.0).relays_repositioned_t == 6.0
 
 
+def test_ground_station_confirms_only_within_a_search():
+    # A fleet loiters until the operator asks for a search; what its cameras see meanwhile
+    # must not confirm a target (a long-running fleet confirmed one with no search).
+    from companion.mesh import MeshNode, MeshRouter
+    from groundstation import operator as op
+    from groundstation.station import GroundStation
+
+    s = tiny_scenario()
+    hub = MemoryHub()
+    gs = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)))
+    fw = MeshNode(hub.connect(101), MeshRouter(101, relay=False))
+    target = "ABCDEFG".index(s.vessels.target_type)
+
+    def see(t0: float) -> None:
+        for k in range(4):
+            gs.set_time(t0 + k)
+            fw.send(fw.make(wire.Detection, t=t0 + k, vessel=target, confidence=0.9,
+                            x=100.0, y=300.0))
+            hub.poll_all()
+
+    see(1.0)
+    assert gs.confirmation is None and gs.status(5.0).detections == 0
+    gs.start_search(op.SearchRequest(1, "r1", "parallel"), t=5.0)
+    see(6.0)
+    c = gs.confirmation
+    assert c is not None and gs.phase == "confirmed" and (c.x, c.y) == (100.0, 300.0)
+    assert gs.status(10.0).detections == 4
+
+
 def test_informed_search_moves_the_relays_when_its_fixed_wings_have_asked():
     # The informed plan flies informed_fixed_wings of the fleet's fixed-wings; the others
     # loiter and never ask for the relay move, so the ground station must not wait for them.
