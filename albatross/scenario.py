@@ -134,6 +134,10 @@ class FixedWing(_S):
     altitude_m: float = 100.0
     #: bank angle limit φ_max [deg]; the minimum turn radius is V² / (g tan φ_max)
     bank_limit_deg: float = 35.0
+    #: how far the planned lanes of parallel and creeping lines run past the point where the
+    #: footprint reaches the zone's edge [m]: the aircraft banks into each turn before the
+    #: lane's end, and a banked camera does not sweep the edge (0: lanes end there)
+    lane_overrun_m: float = 0.0
 
     @property
     def min_turn_radius(self) -> float:
@@ -254,6 +258,7 @@ def _validate(s: Scenario, source: str) -> Scenario:
     check_range(source, "fixed_wing.speed_mps", fw.speed_mps, 5.0, 100.0)
     check_range(source, "fixed_wing.altitude_m", fw.altitude_m, 10.0, 3000.0)
     check_range(source, "fixed_wing.bank_limit_deg", fw.bank_limit_deg, 5.0, 60.0)
+    check_range(source, "fixed_wing.lane_overrun_m", fw.lane_overrun_m, 0.0, 500.0)
     c = s.camera
     check_range(source, "camera.footprint_width", c.footprint_width, 1.0, 5000.0)
     check_range(source, "camera.footprint_length", c.footprint_length, 1.0, 5000.0)

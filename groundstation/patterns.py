@@ -295,8 +295,9 @@ def _turn_length(d: float, radius: float) -> float:
 
 def _lanes(bounds: tuple[float, float, float, float], axis: int, footprint_width: float,
            footprint_length: float, radius: float, entry: Pose | None,
-           pattern: str) -> TrackPlan:
-    """Boustrophedon lanes along ``axis`` (1: lanes along y, 0: along x) over ``bounds``."""
+           pattern: str, overrun: float = 0.0) -> TrackPlan:
+    """Boustrophedon lanes along ``axis`` (1: lanes along y, 0: along x) over ``bounds``,
+    each ending where the footprint reaches the edge, plus ``overrun`` metres."""
     x0, x1, y0, y1 = bounds
     lo_l, hi_l = (x0, x1) if axis == 1 else (y0, y1)      # lateral extent
     lo_a, hi_a = (y0, y1) if axis == 1 else (x0, x1)      # along-lane extent
@@ -311,6 +312,7 @@ def _lanes(bounds: tuple[float, float, float, float], axis: int, footprint_width
             f"{pattern} lines: the track is {hi_a - lo_a:.0f} m along its lanes, not more than "
             f"the {footprint_length:.0f} m footprint length; use fewer fixed-wings or "
             f"another pattern for a zone this small")
+    a0, a1 = a0 - overrun, a1 + overrun
 
     def pt(lat: float, al: float) -> np.ndarray:
         return np.array([lat, al]) if axis == 1 else np.array([al, lat])
@@ -355,24 +357,27 @@ def _lanes(bounds: tuple[float, float, float, float], axis: int, footprint_width
 
 def parallel_lines(bounds: tuple[float, float, float, float], footprint_width: float,
                    footprint_length: float, min_turn_radius: float,
-                   entry: Pose | None = None) -> TrackPlan:
-    """Parallel lines over one track: lanes along y (the track's long side), spaced ≤ W."""
+                   entry: Pose | None = None, overrun: float = 0.0) -> TrackPlan:
+    """Parallel lines over one track: lanes along y (the track's long side), spaced ≤ W,
+    run ``overrun`` metres past where the footprint reaches the edge."""
     return _lanes(bounds, 1, footprint_width, footprint_length, min_turn_radius, entry,
-                  "parallel")
+                  "parallel", overrun)
 
 
 def creeping_lines(bounds: tuple[float, float, float, float], footprint_width: float,
                    footprint_length: float, min_turn_radius: float,
-                   entry: Pose | None = None) -> TrackPlan:
-    """Creeping lines over one track: lanes across the track (along x), stepping along y."""
+                   entry: Pose | None = None, overrun: float = 0.0) -> TrackPlan:
+    """Creeping lines over one track: lanes across the track (along x), stepping along y,
+    run ``overrun`` metres past where the footprint reaches the edge."""
     return _lanes(bounds, 0, footprint_width, footprint_length, min_turn_radius, entry,
-                  "creeping")
+                  "creeping", overrun)
 
 
 def square_spiral(bounds: tuple[float, float, float, float], footprint_width: float,
                   footprint_length: float, min_turn_radius: float,
-                  entry: Pose | None = None) -> TrackPlan:
-    """Inward square spiral over one track (see the module docstring for the geometry)."""
+                  entry: Pose | None = None, overrun: float = 0.0) -> TrackPlan:
+    """Inward square spiral over one track (see the module docstring for the geometry).
+    ``overrun`` is not used: the spiral has no lane ends, it turns at the corners of rings."""
     x0, x1, y0, y1 = bounds
     transpose = (x1 - x0) > (y1 - y0)
     if transpose:
@@ -447,19 +452,20 @@ _BUILDERS = {"parallel": parallel_lines, "creeping": creeping_lines, "spiral": s
 
 def track_pattern(pattern: str, bounds: tuple[float, float, float, float],
                   footprint_width: float, footprint_length: float, min_turn_radius: float,
-                  entry: Pose | None = None) -> TrackPlan:
+                  entry: Pose | None = None, overrun: float = 0.0) -> TrackPlan:
     """Dispatch to :func:`parallel_lines`, :func:`creeping_lines` or :func:`square_spiral`."""
     try:
         build = _BUILDERS[pattern]
     except KeyError:
         raise ValueError(f"unknown pattern {pattern!r}; choose one of {PATTERNS}") from None
-    return build(bounds, footprint_width, footprint_length, min_turn_radius, entry)
+    return build(bounds, footprint_width, footprint_length, min_turn_radius, entry, overrun)
 
 
 def half_patterns(pattern: str, half_bounds: tuple[float, float, float, float],
                   entries: list[Pose], footprint_width: float, footprint_length: float,
-                  min_turn_radius: float) -> list[TrackPlan]:
+                  min_turn_radius: float, overrun: float = 0.0) -> list[TrackPlan]:
     """One track per vehicle over a half; vehicle i takes strip i (left to right)."""
     tracks = split_tracks(half_bounds, len(entries))
-    return [track_pattern(pattern, t, footprint_width, footprint_length, min_turn_radius, e)
+    return [track_pattern(pattern, t, footprint_width, footprint_length, min_turn_radius, e,
+                          overrun)
             for t, e in zip(tracks, entries, strict=True)]

@@ -166,7 +166,8 @@ def pattern_vehicles(s: Scenario, pattern: str) -> list[VehiclePlan]:
     entries = starts
     halves_wp: list[list[np.ndarray]] = [[] for _ in ids]
     for h in (0, 1):
-        tracks = half_patterns(pattern, s.zone.half(h), entries, w, ln, rad)
+        tracks = half_patterns(pattern, s.zone.half(h), entries, w, ln, rad,
+                               s.fixed_wing.lane_overrun_m)
         nxt = []
         for i, (e, t) in enumerate(zip(entries, tracks, strict=True)):
             halves_wp[i].append(_with_transit(e, t, rad))

@@ -59,6 +59,26 @@ def test_each_track_pattern_is_flyable_and_covers_its_track(pattern):
     assert frac == 1.0
 
 
+@pytest.mark.parametrize("pattern", ["parallel", "creeping"])
+def test_lane_overrun_lengthens_every_lane_at_both_ends(pattern):
+    entry = Pose.make(0.0, 0.0, 0.0, 1.0)
+    base = track_pattern(pattern, TRACK, 100.0, 250.0, R, entry)
+    longer = track_pattern(pattern, TRACK, 100.0, 250.0, R, entry, overrun=30.0)
+    assert flyability_violations(longer.waypoints, R) == []
+    assert longer.meta["order"] == base.meta["order"]
+    # each lane is a (start, end) pair of the lanes' waypoints: 60 m longer
+    def lanes(tp):
+        w = tp.waypoints
+        axis = 1 if pattern == "parallel" else 0
+        return [(a, b) for a, b in zip(w[:-1], w[1:], strict=True)
+                if abs(a[1 - axis] - b[1 - axis]) < 1e-9 and abs(a[axis] - b[axis]) > 300]
+    got, want = lanes(longer), lanes(base)
+    assert len(got) == len(want) == base.n_lanes
+    for (a, b), (c, d) in zip(got, want, strict=True):
+        assert np.linalg.norm(b - a) == pytest.approx(np.linalg.norm(d - c) + 60.0)
+        assert np.linalg.norm((a + b) / 2 - (c + d) / 2) == pytest.approx(0.0, abs=1e-9)
+
+
 def test_u_turns_are_flyable_narrow_and_wide():
     end = Pose.make(0.0, 0.0, 0.0, 1.0)
     for d in (60.0, 100.0, 2 * R + 5, -150.0, 400.0):
