@@ -48,6 +48,7 @@ from groundstation.relays import (
     relay_configurations,
     reposition_command,
 )
+from groundstation.retask import Visit
 from sitl.radar import RadarScan, simulate_radar
 
 __all__ = ["STRATEGIES", "VehiclePlan", "PlanMetrics", "Plan", "make_plan", "start_poses",
@@ -440,6 +441,7 @@ def informed_from_scans(s: Scenario, rng: np.random.Generator, scans: list[Radar
     poses = [_end_pose(leg) for leg in legs] or list(starts)
     elapsed = np.zeros(len(ids))               # flown length so far, per vehicle
     halves_wp: list[list[np.ndarray]] = [[] for _ in ids]
+    visits: list[list[Visit]] = [[] for _ in ids]  # per vehicle, in flight order
     spirals: list[np.ndarray] = []
     aims: list[tuple[np.ndarray, np.ndarray]] = []
     for h in (0, 1):
@@ -469,6 +471,8 @@ def informed_from_scans(s: Scenario, rng: np.random.Generator, scans: list[Radar
                 aim = centres[i] + vel[i] * (eta - t_map)
                 leg, sp = _best_visit(s, pose, aim, extent[i], spiral_rings, axes[i])
                 aims.append((centres[i], aim))
+                visits[k].append(Visit(h, centres[i].copy(), vel[i].copy(), float(extent[i]),
+                                       leg[0].copy(), sp))
                 elapsed[k] += path_length(np.vstack([pose.xy, leg]), rad)
                 wps.append(leg)
                 spirals.append(sp)
@@ -480,7 +484,7 @@ def informed_from_scans(s: Scenario, rng: np.random.Generator, scans: list[Radar
     vehicles = [VehiclePlan(i, st, hw) for i, st, hw in zip(ids, starts, halves_wp, strict=True)]
     info = {"map": rmap, "candidates": cands, "clusters": groups, "centres": centres,
             "spirals": spirals, "aims": aims, "vessels": final, "vessels_at_map": final,
-            "t_map": t_map, "match": match, "scan_legs": legs}
+            "t_map": t_map, "match": match, "scan_legs": legs, "visits": visits}
     extra: dict = {"candidates": len(cands)}
     if truth is not None:
         extra.update({"false_candidates": match.false_candidates,

@@ -9,6 +9,7 @@ import os
 from pathlib import Path
 
 from companion.detector_config import DEFAULT_RATE_HZ
+from sitl.experiments import SEARCH_METHODS
 
 __all__ = ["register"]
 
@@ -62,8 +63,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--seed", type=int, default=0, help="first layout seed")
     q.add_argument("--footprint", choices=["paper", "measured"], default="paper",
                    help="plan with the paper's footprint (default) or ours, measured")
-    q.add_argument("--method", action="append", choices=["informed", "parallel"],
-                   help="method to fly (repeatable; default both)")
+    q.add_argument("--method", action="append", choices=list(SEARCH_METHODS),
+                   help="method to fly (repeatable; default informed and parallel): "
+                   "informed re-tasks its routes on the vessels the cameras have identified "
+                   "as others, informed-static flies them as planned at the map time")
     q.add_argument("--camera-rate", type=float, default=DEFAULT_RATE_HZ, metavar="HZ",
                    help=f"detector frames per second per fixed-wing (default {DEFAULT_RATE_HZ:g})")
     q.add_argument("--scenario", type=Path, help="scenario TOML (default: built-in)")

@@ -153,7 +153,9 @@ def write_coverage_outputs(rows: Sequence[dict], summary: dict[str, dict[str, fl
 
 #: method name -> strategy of the plan (the fixed-wing count comes from the scenario:
 #: ``fleet.informed_fixed_wings`` for informed, every fixed-wing for the patterns).
-SEARCH_METHODS = {"informed": "informed", "parallel": "parallel"}
+#: ``informed`` re-tasks on what the cameras have identified (:mod:`groundstation.retask`);
+#: ``informed-static`` flies its routes as planned at the map time.
+SEARCH_METHODS = {"informed": "informed", "parallel": "parallel", "informed-static": "informed"}
 
 _SEARCH_FIELDS = ["method", "strategy", "seed", "fixed_wings", "found", "time_to_detect_s",
                   "first_detection_s", "position_error_m", "false_confirmation",
@@ -162,7 +164,7 @@ _SEARCH_FIELDS = ["method", "strategy", "seed", "fixed_wings", "found", "time_to
                   "target_detections", "frames_rendered", "frames_skipped",
                   "distance_flown_m", "in_range_pct", "gt5_relays_pct", "gt5_in_range_pct",
                   "delivered_pct", "loc_rmse_m", "swept_pct", "reposition_s", "sim_time_s",
-                  "wall_time_s", "footprint"]
+                  "wall_time_s", "footprint", "visits_skipped"]
 
 
 def run_search_job(args: tuple[str | None, str, int, str, float]) -> dict:
@@ -176,7 +178,7 @@ def run_search_job(args: tuple[str | None, str, int, str, float]) -> dict:
 
     scenario = load_scenario(scenario_path) if scenario_path else default_scenario()
     r = run_search(scenario, SEARCH_METHODS[method], seed, footprint=footprint,
-                   camera_rate_hz=rate).as_dict()
+                   camera_rate_hz=rate, retask=method == "informed").as_dict()
     return {"method": method, "footprint": footprint, **r}
 
 
@@ -207,7 +209,7 @@ def read_search_rows(path: Path) -> list[dict]:
 
 def search_experiment(runs: int, out_csv: Path, scenario_path: str | None = None,
                       jobs: int = 2, seed0: int = 0, footprint: str = "paper",
-                      methods: Sequence[str] = tuple(SEARCH_METHODS),
+                      methods: Sequence[str] = ("informed", "parallel"),
                       on_done: Callable[[dict], None] | None = None,
                       camera_rate_hz: float = DEFAULT_RATE_HZ) -> list[dict]:
     """Fly every method on seeds ``seed0 .. seed0 + runs - 1``, appending to ``out_csv``.

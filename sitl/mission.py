@@ -355,6 +355,80 @@ def _with_footprint(s: Scenario, footprint: str) -> Scenario:
     return measured_footprint(s) if footprint == "measured" else s
 
 
+class _Retasker:
+    """The ground station's re-tasking of an informed search, in-process: detections in
+    (:class:`groundstation.retask.OtherVessels`), and a fixed-wing's route without the
+    visit of a candidate already identified as another vessel
+    (:func:`groundstation.retask.skip_visit`), handed to its companion at the next step
+    (as the routes themselves are at the map time). A vehicle flies on its own estimate:
+    the new route starts where its filter puts it."""
+
+    def __init__(self, s: Scenario, world: MeshWorld, plan: Plan, flight: _PlanFlight) -> None:
+        from companion.detector_config import CLASS_NAMES
+        from groundstation.retask import OtherVessels
+
+        self.s, self.world, self.flight = s, world, flight
+        self.visits = plan.informed["visits"]
+        self.t_map = float(plan.informed["t_map"])
+        self.names = [vp.id for vp in plan.vehicles]
+        self.others = OtherVessels(CLASS_NAMES.index(s.vessels.target_type))
+        self.done: set[tuple[int, int]] = set()  # skipped, or could not be
+        self.skipped: list[tuple[float, str, int]] = []  # (t, vehicle, visit index)
+        self._new: list = []
+        #: the route Mission each fixed-wing flies (set at the map time, then by skips)
+        self.routes: dict[str, Mission] = {}
+        world.base.on(wire.Detection, self._on_detection)
+
+    def _on_detection(self, msg: wire.Detection) -> None:
+        ident = self.others.add(msg)
+        if ident is not None:
+            self._new.append(ident)
+
+    def step(self, t: float) -> None:
+        from groundstation.retask import cleared_visit
+
+        new, self._new = self._new, []
+        for ident in new:
+            kj = cleared_visit(self.visits, ident, self.t_map, self.done)
+            if kj is not None:
+                self._skip(t, *kj)
+
+    def _skip(self, t: float, k: int, j: int) -> None:
+        from groundstation.retask import skip_visit
+
+        name = self.names[k]
+        agent = next(a for a in self.world.fixed_wings if a.name == name)
+        c = agent.companion
+        if c.mission is None or c.mission is not self.routes.get(name) or c.path is None:
+            return  # not on its route (before the map time, or holding at its end)
+        route = [(jj, v) for jj, v in enumerate(self.visits[k]) if (k, jj) not in self.done]
+        local = [jj for jj, _ in route].index(j)
+        vx, vy = c.kf.velocity
+        speed = math.hypot(vx, vy)
+        if speed < 1.0:
+            return
+        self.done.add((k, j))
+        got = skip_visit(np.array(c.mission.waypoints), c.path.i, np.array(c.kf.position),
+                         np.array([vx, vy]) / speed, [v for _, v in route], local,
+                         self.s.fixed_wing.min_turn_radius)
+        if got is None:
+            return
+        wps, index = got
+        heading_to = c.path.i
+        mission = _mission(self.s, [(float(x), float(y), self.s.fixed_wing.altitude_m)
+                                    for x, y in wps])
+        c.set_mission(mission)
+        self.routes[name] = mission
+        tr = self.flight.triggers.get(agent.node_id)
+        if tr is not None:
+            # the relay trigger's waypoint in the new list (one skipped over: where the
+            # connection starts; one passed already: at once)
+            self.flight.triggers[agent.node_id] = (
+                index[tr] if tr in index else 0 if tr < heading_to
+                else max([n for o, n in index.items() if o < tr], default=0) + 1)
+        self.skipped.append((t, name, j))
+
+
 @dataclass(frozen=True)
 class SearchResult:
     strategy: str
@@ -387,6 +461,8 @@ class SearchResult:
     reposition_s: float | None
     sim_time_s: float
     wall_time_s: float
+    #: informed with re-tasking: visits skipped, their candidate identified as another vessel
+    visits_skipped: int = 0
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -397,7 +473,7 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
                camera_rate_hz: float = DEFAULT_RATE_HZ, footprint: str = "paper",
                vessels: list[VesselPlacement] | None = None, grace_s: float = 60.0,
                spiral_rings: int = 0, tlog_dir: str | None = None,
-               stop_at_confirmation: bool = True,
+               stop_at_confirmation: bool = True, retask: bool = False,
                on_progress: Callable[[float, MeshWorld, Confirmation | None], None] | None
                = None,
                on_finish: Callable[[MeshWorld, Plan, TargetConfirmer], None] | None = None
@@ -415,6 +491,9 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
     ``on_progress(t, world, confirmation)`` twice a second. ``tlog_dir``: write every
     vehicle's MAVLink traffic there. Without ``stop_at_confirmation`` the plans are flown
     to their end whatever is detected (a whole coverage mission with the cameras on).
+    ``retask`` (informed only): the ground station takes out of the routes the visits of
+    candidates the cameras have already identified as other vessels
+    (:mod:`groundstation.retask`).
     """
     from sitl.renderer import shipped_styles
 
@@ -442,6 +521,7 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
     flight = _PlanFlight(world, plan, missions, cov, armed=not informed)
     confirmer = TargetConfirmer(s.vessels.target_type)
     world.base.on(wire.Detection, lambda m: confirmer.add(m, world.clock.now()))
+    retasker = _Retasker(s, world, plan, flight) if informed and retask else None
     released = [not informed]
     target = world.vessels[0]  # place_vessels puts the target first
     confirmed_truth: list[tuple[float, float]] = []
@@ -455,9 +535,13 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
                 mission = missions[a.name][0]
                 if mission is not None:
                     a.companion.set_mission(mission)
+                    if retasker is not None:
+                        retasker.routes[a.name] = mission
                 elif a.name in legs:
                     a.companion.hold_at_last_waypoint(s.fixed_wing.min_turn_radius)
             flight.armed = True
+        if retasker is not None and released[0]:
+            retasker.step(t)
         if confirmer.confirmed is not None and not confirmed_truth:
             confirmed_truth.append((target.x, target.y))
         if flight.on_step(t) and on_progress is not None:
@@ -502,4 +586,5 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
         frames_skipped=sum(cm.skipped for cm in cams),
         distance_flown_m=sum(a.distance_flown_m() for a in world.fixed_wings),
         **flight.link_metrics(), swept_pct=100 * cov.fraction, reposition_s=flight.sup.issued_at,
-        sim_time_s=world.clock.now(), wall_time_s=wall)
+        sim_time_s=world.clock.now(), wall_time_s=wall,
+        visits_skipped=len(retasker.skipped) if retasker is not None else 0)

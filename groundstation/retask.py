@@ -1,0 +1,223 @@
+"""Re-tasking an informed search on what the cameras have already told apart.
+
+The informed routes visit every radar candidate, because the radar cannot tell the target
+from the other vessels. The nose cameras see 350 m across, though, and often identify a
+candidate's vessel as another type well before the route comes to it: on the default
+scenario's layouts a quarter of the other vessels are in the camera's footprint 30 s or more
+before their visit (``bench/search_bound.py``). Such a visit is wasted flight.
+
+* :class:`OtherVessels` clusters every detection the ground station receives, whatever its
+  type, and reports a vessel once it has been seen in ``min_frames`` distinct frames, all of
+  one other type (``min_share``), with no detection of the target's type anywhere near it.
+* :func:`cleared_visit` finds the route's visit of the candidate that vessel explains: the
+  candidate, carried on along its fitted velocity to the time of the sighting, lies within
+  ``match_m`` of it, and it is a single vessel (a candidate cluster wider than ``max_extent_m``
+  may hide another one beside it).
+* :func:`skip_visit` takes that visit out of a fixed-wing's waypoints: from where the vehicle
+  is, on along its route up to the visit's transit, then the shortest flyable connection to
+  the next visit's pass, and the rest of the route unchanged. Only a visit followed by
+  another one of the same half is skipped: the last one of the first half leads into the
+  wait for the relays, which must stay as planned.
+
+Pure logic: detections, poses and times come in as arguments.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion import wire
+from groundstation.patterns import Pose, connect
+
+__all__ = ["Visit", "Identified", "OtherVessels", "cleared_visit", "skip_visit"]
+
+
+@dataclass
+class Visit:
+    """One pass of an informed route over a radar candidate (cluster)."""
+
+    half: int
+    centre: np.ndarray  #: the candidate (cluster centre) at the map time
+    vel: np.ndarray  #: its fitted velocity (zero where not significant)
+    extent: float  #: radius of the candidate cluster [m]
+    leg_start: np.ndarray  #: first waypoint of the transit to the pass
+    spiral: np.ndarray  #: the pass (square spiral) waypoints, (n, 2)
+
+    def at(self, t: float, t_map: float) -> np.ndarray:
+        """Where the candidate is predicted at time ``t``."""
+        return self.centre + self.vel * (t - t_map)
+
+
+@dataclass(frozen=True)
+class Identified:
+    """A vessel the cameras have identified as another type than the target."""
+
+    x: float
+    y: float
+    t: float  #: frame time of the deciding detection
+    vessel: int  #: its type (0..6 = A..G)
+    frames: int
+
+
+@dataclass
+class _Cluster:
+    x: float
+    y: float
+    w: float = 0.0
+    #: (frame t, sender, type, banked)
+    hits: list[tuple[float, int, int, bool]] = field(default_factory=list)
+    reported: bool = False
+
+
+class OtherVessels:
+    """Clusters detections of every type; reports the vessels told apart from the target.
+
+    Parameters
+    ----------
+    target : int
+        The target's type index (0..6).
+    radius_m : float
+        Detections within this distance of a cluster's centre join it.
+    min_frames : int
+        Distinct frames (sender, frame time) a cluster needs.
+    min_share : float
+        Share of the cluster's detections that must be of its most common type.
+    exclusion_m : float
+        No detection of the target's type may lie this near the cluster (over the
+        ``max_age_s`` before it): a target beside another vessel is not explained away.
+    max_age_s : float
+        A cluster not hit for this long is forgotten (the vessels move).
+    """
+
+    def __init__(self, target: int, radius_m: float = 40.0, min_frames: int = 3,
+                 min_share: float = 0.9, exclusion_m: float = 100.0,
+                 max_age_s: float = 30.0) -> None:
+        self.target = target
+        self.radius = radius_m
+        self.min_frames = min_frames
+        self.min_share = min_share
+        self.exclusion = exclusion_m
+        self.max_age = max_age_s
+        self.clusters: list[_Cluster] = []
+        self._targets: list[tuple[float, float, float]] = []  # t, x, y of target-type calls
+        self.identified: list[Identified] = []
+
+    def add(self, msg: wire.Detection) -> Identified | None:
+        """Take one detection; the vessel it identifies, the first time it does, else None."""
+        t = msg.t
+        if msg.vessel == self.target:
+            self._targets.append((t, msg.x, msg.y))
+        self._targets = [p for p in self._targets if t - p[0] <= self.max_age]
+        self.clusters = [c for c in self.clusters if t - c.hits[-1][0] <= self.max_age]
+        best = min(self.clusters, key=lambda c: math.hypot(c.x - msg.x, c.y - msg.y),
+                   default=None)
+        if best is None or math.hypot(best.x - msg.x, best.y - msg.y) > self.radius:
+            best = _Cluster(msg.x, msg.y)
+            self.clusters.append(best)
+        w = best.w + msg.confidence
+        best.x = (best.x * best.w + msg.x * msg.confidence) / w
+        best.y = (best.y * best.w + msg.y * msg.confidence) / w
+        best.w = w
+        best.hits.append((t, msg.sender, msg.vessel, msg.banked))
+        if best.reported:
+            return None
+        types = [h[2] for h in best.hits]
+        letter = max(set(types), key=types.count)
+        frames = {(h[1], round(h[0], 3)) for h in best.hits}
+        if (letter == self.target or len(frames) < self.min_frames
+                or types.count(letter) < self.min_share * len(types)
+                or all(h[3] for h in best.hits)
+                or any(math.hypot(x - best.x, y - best.y) <= self.exclusion
+                       for _, x, y in self._targets)):
+            return None
+        best.reported = True
+        ident = Identified(best.x, best.y, t, letter, len(frames))
+        self.identified.append(ident)
+        return ident
+
+
+def cleared_visit(visits: list[list[Visit]], ident: Identified, t_map: float,
+                  done: set[tuple[int, int]] | frozenset = frozenset(), match_m: float = 60.0,
+                  max_extent_m: float = 30.0) -> tuple[int, int] | None:
+    """(vehicle index, visit index) of the visit, not in ``done``, whose candidate the vessel
+    ``ident`` explains (the nearest within ``match_m`` at the sighting's time), or None."""
+    best, best_d = None, match_m
+    p = np.array([ident.x, ident.y])
+    for k, route in enumerate(visits):
+        for j, v in enumerate(route):
+            if (k, j) in done or v.extent > max_extent_m:
+                continue
+            d = float(np.linalg.norm(v.at(ident.t, t_map) - p))
+            if d <= best_d:
+                best, best_d = (k, j), d
+    return best
+
+
+def _locate(w: np.ndarray, xy: np.ndarray, start: int, tol: float = 1.5) -> int | None:
+    """First index ≥ ``start`` of the waypoint within ``tol`` of ``xy``."""
+    d = np.hypot(*(w[start:, :2] - xy).T)
+    hit = np.flatnonzero(d <= tol)
+    return int(start + hit[0]) if len(hit) else None
+
+
+def _heading(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    d = np.asarray(b, float)[:2] - np.asarray(a, float)[:2]
+    return d / np.linalg.norm(d)
+
+
+def skip_visit(waypoints: np.ndarray, heading_to: int, pos: np.ndarray, heading: np.ndarray,
+               route: list[Visit], j: int, radius: float
+               ) -> tuple[np.ndarray, dict[int, int]] | None:
+    """The route ``waypoints`` (n, 2) without visit ``j`` of ``route``, flown from ``pos``.
+
+    ``route`` holds the visits still in ``waypoints``, in order (earlier skips left out).
+    ``heading_to`` is the index of the waypoint the vehicle flies towards, ``heading`` its
+    unit heading. Returns the new waypoints (starting at ``pos``) and, for each old index
+    that is kept, its new index; None when the visit cannot be skipped (the vehicle is
+    already on its pass, it is the last of its half or of the route, or no flyable
+    connection exists).
+    """
+    w = np.asarray(waypoints, float)[:, :2]
+    if j + 1 >= len(route) or route[j + 1].half != route[j].half:
+        return None
+    s_j = _locate(w, route[j].spiral[0], 0)
+    s_next = _locate(w, route[j + 1].spiral[0], s_j + 1) if s_j is not None else None
+    if s_j is None or s_next is None:
+        return None
+    # The visit's transit starts after the previous pass of its half, where that is still
+    # in the list (an earlier skip may have rebuilt the transit); the first visit of a
+    # half has its own transit, as planned.
+    prev = route[j - 1] if j > 0 and route[j - 1].half == route[j].half else None
+    e_prev = _locate(w, prev.spiral[-1], 0) if prev is not None else None
+    if e_prev is not None and e_prev < s_j:
+        t_j = e_prev + 1
+    else:
+        t0 = _locate(w, route[j].leg_start, 0) if prev is None else None
+        t_j = t0 if t0 is not None and t0 <= s_j else 0
+    if heading_to > s_j:
+        return None  # flying the pass already
+    nxt = Pose(w[s_next].copy(), _heading(w[s_next], w[s_next + 1]))
+    if 0 < heading_to < t_j:
+        # On along the route up to the visit's transit, then across to the next pass.
+        kept = list(range(heading_to, t_j))
+        a = Pose(w[t_j - 1].copy(), _heading(w[t_j - 2], w[t_j - 1]) if t_j >= 2
+                 else np.asarray(heading, float))
+    else:
+        kept = []
+        a = Pose(np.asarray(pos, float)[:2].copy(), np.asarray(heading, float))
+    try:
+        corners = connect(a, nxt, radius)
+    except ValueError:
+        return None
+    p = np.asarray(pos, float)[:2]
+    first = w[kept[0]] if kept else (corners[0] if len(corners) else w[s_next])
+    lead = [p] if np.hypot(*(first - p)) >= 1.0 else []  # no waypoint twice
+    head = lead + [w[i] for i in kept] + list(corners)
+    new = np.vstack(head + [w[s_next:]])
+    index = {i: len(lead) + n for n, i in enumerate(kept)}
+    off = len(head) - s_next
+    index.update({i: i + off for i in range(s_next, len(w))})
+    return new, index

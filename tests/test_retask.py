@@ -1,0 +1,95 @@
+"""Re-tasking an informed search: other vessels told apart, their visits taken out."""
+
+import numpy as np
+import pytest
+
+from companion import wire
+from groundstation.coverage import flyability_violations
+from groundstation.retask import OtherVessels, Visit, cleared_visit, skip_visit
+
+E, F = 4, 5
+R = 76.0
+
+
+def _det(t, vessel, x=500.0, y=800.0, sender=11, banked=False):
+    return wire.Detection(sender=sender, seq=int(t * 10), t=t, vessel=vessel, confidence=0.8,
+                          x=x, y=y, banked=banked)
+
+
+def test_a_vessel_seen_three_times_as_another_type_is_identified_once():
+    ov = OtherVessels(E)
+    assert ov.add(_det(1.0, F)) is None
+    assert ov.add(_det(1.5, F, x=505.0)) is None
+    got = ov.add(_det(2.0, F, y=795.0))
+    assert got is not None and got.vessel == F and got.frames == 3
+    assert abs(got.x - 501.7) < 0.1 and abs(got.y - 798.3) < 0.1
+    assert ov.add(_det(2.5, F)) is None  # reported once
+
+
+@pytest.mark.parametrize("case", ["target near", "mixed types", "all banked", "one frame"])
+def test_a_vessel_is_not_identified_on_doubtful_evidence(case):
+    ov = OtherVessels(E)
+    dets = [_det(t, F) for t in (1.0, 1.5, 2.0, 2.5)]
+    if case == "target near":  # a target-type call 80 m away: it may be the target beside
+        ov.add(_det(0.5, E, x=580.0))
+    elif case == "mixed types":
+        dets[1] = _det(1.5, E)
+    elif case == "all banked":
+        dets = [_det(t, F, banked=True) for t in (1.0, 1.5, 2.0, 2.5)]
+    else:
+        dets = [_det(1.0, F, sender=s) for s in (11, 11, 11)]
+    assert all(ov.add(d) is None for d in dets)
+
+
+def _visit(half, x, y, vel=(0.0, 0.0), extent=0.0, heading=(0.0, 1.0)):
+    c = np.array([x, y], float)
+    h = np.array(heading, float)
+    return Visit(half, c, np.array(vel, float), extent, c - 150 * h,
+                 np.stack([c - 100 * h, c + 100 * h]))
+
+
+def test_the_visit_cleared_is_the_candidate_the_vessel_explains_where_it_has_moved():
+    ov = OtherVessels(E)
+    for t in (40.0, 40.5, 41.0):
+        got = ov.add(_det(t, F, x=500.0, y=850.0))
+    visits = [[_visit(0, 0.0, 400.0), _visit(0, 500.0, 800.0, vel=(0.0, 5.0))],
+              [_visit(0, 560.0, 850.0, extent=60.0)]]
+    # candidate (500, 800) moving 5 m/s north since t_map = 30 s: at (500, 855) by t = 41
+    assert cleared_visit(visits, got, t_map=30.0) == (0, 1)
+    assert cleared_visit(visits, got, t_map=30.0, done={(0, 1)}) is None  # the wide one stays
+
+
+def _route():
+    """A route from (0, 0) north: three passes, A and B in half 0, C in half 0 too, D in
+    half 1; corners between them as a planner would put them."""
+    visits = [_visit(0, 0.0, 400.0), _visit(0, 0.0, 1000.0), _visit(0, 0.0, 1600.0),
+              _visit(1, 0.0, 2400.0)]
+    pts = [np.array([0.0, 0.0])]
+    for v in visits:
+        pts += [v.leg_start, *v.spiral]
+    return np.array(pts), visits
+
+
+def test_skip_visit_flies_on_to_the_next_pass_and_keeps_the_rest():
+    w, visits = _route()
+    # flying towards A's pass (index 2); skip B: keep A, connect to C, then C and D as planned
+    got = skip_visit(w, 2, np.array([0.0, 200.0]), np.array([0.0, 1.0]), visits, 1, R)
+    assert got is not None
+    new, index = got
+    assert not any(np.allclose(p, q) for p in new for q in visits[1].spiral)
+    s_c = int(np.flatnonzero(np.all(w == visits[2].spiral[0], axis=1))[0])
+    assert np.array_equal(new[index[s_c]:], w[s_c:])
+    assert np.array_equal(new[index[2]], w[2]) and np.array_equal(new[0], [0.0, 200.0])
+    assert flyability_violations(new, R) == []
+    # the same from within B's transit: straight from where the vehicle is
+    new2, index2 = skip_visit(w, 5, np.array([0.0, 760.0]), np.array([0.0, 1.0]), visits, 1, R)
+    assert np.array_equal(new2[0], [0.0, 760.0]) and 2 not in index2
+    assert np.array_equal(new2[index2[s_c]:], w[s_c:])
+
+
+def test_skip_visit_refuses_a_pass_begun_or_the_last_of_a_half():
+    w, visits = _route()
+    pos, hd = np.array([0.0, 950.0]), np.array([0.0, 1.0])
+    assert skip_visit(w, 7, pos, hd, visits, 1, R) is None   # on B's pass already
+    assert skip_visit(w, 2, pos, hd, visits, 2, R) is None   # C leads into the next half
+    assert skip_visit(w, 2, pos, hd, visits, 3, R) is None   # D is the last visit
