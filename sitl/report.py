@@ -133,6 +133,9 @@ def summary_lines(result: Any, world: MeshWorld) -> list[str]:
     lines.append(f"detections at the ground station: {r.detections} "
                  f"({r.target_detections} of the target's type); frames rendered "
                  f"{r.frames_rendered}, skipped (nothing in range) {r.frames_skipped}")
+    if r.visits_skipped:
+        lines.append(f"re-tasking: {r.visits_skipped} visit(s) taken out of the routes, their "
+                     "candidates identified as other vessels")
     lines.append(f"simulated {r.sim_time_s:.0f} s in {r.wall_time_s:.0f} s "
                  f"({r.sim_time_s / max(r.wall_time_s, 1e-9):.1f}x real time)")
     return lines
