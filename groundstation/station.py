@@ -94,6 +94,30 @@ class _Pending:
 
 
 @dataclass
+class _Route:
+    """What the station knows of a fixed-wing's informed route, for re-tasking it."""
+
+    k: int  #: the vehicle's index in the plan (its visits)
+    waypoints: np.ndarray  #: (n, 2), as the companion assembles the two halves
+    half0_len: int
+    relay_after: int
+    heading_to: int = 1  #: from its States: the waypoint it flies towards (lags a fillet)
+    pos: np.ndarray | None = None  #: its latest State's position and velocity estimate
+    vel: np.ndarray | None = None
+
+    def follow(self, x: float, y: float, vx: float, vy: float) -> None:
+        """Take a State: advance past the waypoints the vehicle at (x, y) has passed (the
+        half-plane through each, across the route)."""
+        self.pos, self.vel = np.array([x, y]), np.array([vx, vy])
+        w = self.waypoints
+        while self.heading_to < len(w) - 1:
+            a, b = w[self.heading_to - 1], w[self.heading_to]
+            if float((np.array([x, y]) - b) @ (b - a)) < 0:
+                break
+            self.heading_to += 1
+
+
+@dataclass
 class GroundStation:
     scenario: Scenario
     node: MeshNode
@@ -107,6 +131,9 @@ class GroundStation:
     message: str = ""
     request_id: str = ""
     strategy: str = ""
+    #: informed: take out of the routes the visits of candidates the cameras have
+    #: identified as other vessels (groundstation.retask)
+    retask: bool = True
 
     def __post_init__(self) -> None:
         from groundstation.plan import relay_setup
@@ -129,6 +156,14 @@ class GroundStation:
         self._confirm_sent = 0
         self._confirm_last = -math.inf
         self._deferred: op.SearchRequest | None = None
+        #: informed re-tasking (groundstation.retask): routes per fixed-wing id, the
+        #: detections' other vessels, the visits taken out (or found impossible to)
+        self._routes: dict[int, _Route] = {}
+        self._others = None
+        self._skipped: set[tuple[int, int]] = set()
+        self.visits_skipped = 0
+        #: re-tasked plans still to send: [fields of both halves, copies sent, last t]
+        self._retasks: list[list] = []
         self.node.on(wire.State, self._on_state)
         self.node.on(wire.Detection, self._on_detection)
         self.node.on(wire.Command, self._on_command)
@@ -142,6 +177,9 @@ class GroundStation:
         self.views[msg.sender] = op.VehicleView(
             name, msg.sender, msg.role, msg.mode, msg.t, msg.x, msg.y, msg.z, msg.pos_std,
             (old.heard if old else 0) + 1)
+        route = self._routes.get(msg.sender)
+        if route is not None and msg.mode == wire.Mode.SEARCH:
+            route.follow(msg.x, msg.y, msg.vx, msg.vy)
         p = self.pending.get(msg.sender)
         if (p is not None and not p.acked and msg.mode == wire.Mode.SEARCH
                 and msg.t > p.sent_t - 1e-6 and p.sent_t > -math.inf):
@@ -156,6 +194,10 @@ class GroundStation:
             # new plan counts only the detections from its start, and none confirms before.
             return
         c = self.confirmer.add(msg, self._t)
+        if self._others is not None and self.confirmation is None:
+            ident = self._others.add(msg)
+            if ident is not None:
+                self._retask(ident)
         if c is not None and self.confirmation is None:
             self.confirmation = c
             self.phase = "confirmed"
@@ -234,11 +276,83 @@ class GroundStation:
             if not asking:  # no first half to fly (an informed map with nothing near)
                 self._orders.extend((o, 0, -math.inf) for o in self.supervisor.issue(t))
         self.pending = {fid: _Pending(m) for fid, m in msgs.items()}
+        self._setup_retask(plan, msgs)
         self.phase = "sending"
         n = sum(len(h["waypoints"]) for m in msgs.values() for h in m)
         self.message = (f"plan {self.plan_id} ({req.strategy}): {len(msgs)} fixed-wings, "
                         f"{n} waypoints, est. {plan.metrics.est_time_s:.0f} s")
         log.info(self.message)
+
+    # -- re-tasking (informed) ----------------------------------------------------------------
+    def _setup_retask(self, plan, msgs: dict[int, list[dict]]) -> None:
+        from companion.detector_config import CLASS_NAMES
+        from groundstation.retask import OtherVessels
+
+        self._routes, self._others, self._skipped, self._retasks = {}, None, set(), []
+        self.visits_skipped = 0
+        if plan.strategy != "informed" or not self.retask:
+            return
+        for k, vp in enumerate(plan.vehicles):
+            fid = self.ids[vp.id]
+            h0, h1 = msgs[fid]
+            pts = [w[:2] for w in h0["waypoints"] + h1["waypoints"]]
+            if len(pts) >= 2:
+                self._routes[fid] = _Route(k, np.array(pts, float), len(h0["waypoints"]),
+                                           h0.get("relay_after", 0))
+        self._others = OtherVessels(CLASS_NAMES.index(self.scenario.vessels.target_type))
+
+    def _retask(self, ident) -> None:
+        """Take the visit of the candidate ``ident`` explains out of its vehicle's route and
+        send that vehicle the rest as a new plan."""
+        from groundstation.retask import cleared_visit, skip_visit
+
+        visits = self.plan.informed["visits"]
+        kj = cleared_visit(visits, ident, float(self.plan.informed["t_map"]), self._skipped)
+        if kj is None:
+            return
+        self._skipped.add(kj)
+        k, j = kj
+        fid = self.ids[self.plan.vehicles[k].id]
+        route = self._routes.get(fid)
+        if route is None or route.pos is None or route.vel is None:
+            return
+        speed = float(np.hypot(*route.vel))
+        if speed < 1.0:
+            return
+        kept = [(jj, v) for jj, v in enumerate(visits[k])
+                if (k, jj) not in self._skipped or jj == j]
+        s = self.scenario
+        got = skip_visit(route.waypoints, route.heading_to, route.pos, route.vel / speed,
+                         [v for _, v in kept], [jj for jj, _ in kept].index(j),
+                         s.fixed_wing.min_turn_radius)
+        if got is None:
+            return
+        wps, index = got
+        old_h0, heading_to = route.half0_len, route.heading_to
+
+        def new_index(i: int) -> int:
+            """Where old waypoint ``i`` went (one taken out: the connection's start)."""
+            if i in index:
+                return index[i]
+            if i < heading_to:
+                return 0
+            return max([n for o, n in index.items() if o < i], default=-1) + 1
+
+        h0 = new_index(old_h0) if old_h0 > heading_to - 1 else 0
+        ra = new_index(route.relay_after) if route.relay_after else 0
+        self._routes[fid] = _Route(k, wps, h0, ra, 1, route.pos, route.vel)
+        self.plan_id += 1
+        alt, speed = s.fixed_wing.altitude_m, s.fixed_wing.speed_mps
+        pts = [(float(x), float(y), alt) for x, y in wps]
+        halves = [{"target": fid, "plan_id": self.plan_id, "half": 0, "speed": speed,
+                   "waypoints": pts[:h0], "relay_after": min(ra, h0)},
+                  {"target": fid, "plan_id": self.plan_id, "half": 1, "speed": speed,
+                   "waypoints": pts[h0:]}]
+        self._retasks = [r for r in self._retasks if r[0][0]["target"] != fid]
+        self._retasks.append([halves, 0, -math.inf])
+        self.visits_skipped += 1
+        log.info("re-tasking %s: visit %d taken out (a %s at (%.0f, %.0f)), plan %d",
+                 self.names[fid], j, "ABCDEFG"[ident.vessel], ident.x, ident.y, self.plan_id)
 
     # -- periodic ---------------------------------------------------------------------------
     def set_time(self, t: float) -> None:
@@ -256,6 +370,12 @@ class GroundStation:
             for fields in p.msgs:
                 self.node.send(self.node.make(wire.Plan, t=t, **fields))
             p.sent_t = t
+        for r in self._retasks:
+            if t - r[2] >= self.resend_s:
+                for fields in r[0]:
+                    self.node.send(self.node.make(wire.Plan, t=t, **fields))
+                r[1], r[2] = r[1] + 1, t
+        self._retasks = [r for r in self._retasks if r[1] < self.order_repeats]
         kept = []
         for o, n, last in self._orders:
             if t - last >= self.order_every_s:

@@ -461,6 +461,60 @@ def test_informed_search_moves_the_relays_when_its_fixed_wings_have_asked():
     assert {m.target for m in got} == {21, 22} and gs.status(40.0).relays_repositioned_t == 40.0
 
 
+def test_informed_ground_station_re_tasks_on_a_vessel_told_apart():
+    # Three frames of a tug where the route will pass over a candidate: the station sends
+    # the fixed-wing a new plan without that visit, the rest of the route as it was.
+    import numpy as np
+
+    from companion.mesh import MeshNode, MeshRouter
+    from groundstation import operator as op
+    from groundstation.station import GroundStation
+    from sitl.mission import place_vessels
+    from sitl.radar import simulate_radar
+
+    s = tiny_scenario()
+    hub = MemoryHub()
+    gs = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)))
+    rng = np.random.default_rng(6)  # fw1 visits two candidates in half 0, one in half 1
+    gs.scans, _ = simulate_radar(s, place_vessels(s, rng), rng)
+    t0 = s.radar.duration_s
+    gs.start_search(op.SearchRequest(1, "r1", "informed"), t=t0)
+    visits = gs.plan.informed["visits"][0]
+    j = next(j for j in range(len(visits) - 1) if visits[j].half == visits[j + 1].half)
+    fw = MeshNode(hub.connect(101), MeshRouter(101, relay=False))
+    plans: list[wire.Plan] = []
+    fw.on(wire.Plan, plans.append)
+    gs.tick(t0)
+    hub.poll_all()
+    old = [p for p in plans if p.plan_id == 1]
+    old_wps = [w for h in sorted(old, key=lambda p: p.half) for w in h.waypoints]
+    start = np.array(old_wps[0][:2])
+    fw.send(fw.make(wire.State, t=t0 + 1, role=3, mode=int(wire.Mode.SEARCH), armed=True,
+                    x=start[0], y=start[1], z=100, vx=0, vy=25, vz=0, pos_std=3, battery=1))
+    hub.poll_all()
+    for n in range(3):
+        t = t0 + 2 + 0.5 * n
+        x, y = visits[j].at(t, gs.plan.informed["t_map"])
+        gs.set_time(t)
+        fw.send(fw.make(wire.Detection, t=t, vessel=5, confidence=0.8, x=x, y=y))
+        hub.poll_all()
+    assert gs.visits_skipped == 1
+    gs.tick(t0 + 4)
+    hub.poll_all()
+    new = sorted([p for p in plans if p.plan_id == 2], key=lambda p: p.half)
+    assert [p.half for p in new] == [0, 1] and all(p.target == 101 for p in new)
+    wps = np.array([w[:2] for h in new for w in h.waypoints])
+    assert np.allclose(wps[0], start)  # from where the vehicle is
+    gone = visits[j].spiral
+    assert not any(np.hypot(*(wps - p).T).min() < 1.0 for p in gone)
+    nxt = visits[j + 1].spiral[0]
+    k = int(np.argmin(np.hypot(*(wps - nxt).T)))
+    old_arr = np.array([w[:2] for w in old_wps])
+    k_old = int(np.argmin(np.hypot(*(old_arr - nxt).T)))
+    assert np.allclose(wps[k:], old_arr[k_old:])  # the rest as planned
+    assert len(new[0].waypoints) < len(old[0].waypoints) or visits[j].half == 1
+
+
 def test_which_fixed_wings_the_relays_wait_for():
     from groundstation.station import asks_for_relays
 
