@@ -173,7 +173,9 @@ def skip_visit(waypoints: np.ndarray, heading_to: int, pos: np.ndarray, heading:
                ) -> tuple[np.ndarray, dict[int, int]] | None:
     """The route ``waypoints`` (n, 2) without visit ``j`` of ``route``, flown from ``pos``.
 
-    ``route`` holds the visits still in ``waypoints``, in order (earlier skips left out).
+    ``route`` holds the visits not identified yet, in order, and visit ``j``. A visit
+    identified before but left in ``waypoints`` (its pass was being flown, or no connection
+    was flyable) is not in it, so it goes out with the next one: its vessel is known.
     ``heading_to`` is the index of the waypoint the vehicle flies towards, ``heading`` its
     unit heading. Returns the new waypoints (starting at ``pos``) and, for each old index
     that is kept, its new index; None when the visit cannot be skipped (the vehicle is
