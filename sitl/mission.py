@@ -368,6 +368,7 @@ class _Retasker:
         from groundstation.retask import OtherVessels
 
         self.s, self.world, self.flight = s, world, flight
+        self.info = plan.informed
         self.visits = plan.informed["visits"]
         self.t_map = float(plan.informed["t_map"])
         self.names = [vp.id for vp in plan.vehicles]
@@ -427,6 +428,8 @@ class _Retasker:
                 index[tr] if tr in index else 0 if tr < heading_to
                 else max([n for o, n in index.items() if o < tr], default=0) + 1)
         self.skipped.append((t, name, j))
+        # for the report's map: what was taken out, and when
+        self.info.setdefault("skipped", []).append((t, name, self.visits[k][j]))
 
 
 @dataclass(frozen=True)

@@ -68,6 +68,12 @@ def write_search_report(out: Path, world: MeshWorld, plan: Plan, confirmer: Targ
         if c is not None:
             ax.plot(c.x, c.y, "P", color="tab:green", ms=14, mec="k", zorder=12,
                     label=f"confirmed at t = {c.t:.0f} s")
+        for n, (t, _, visit) in enumerate(plan.informed.get("skipped", [])):
+            p = visit.spiral.mean(axis=0)
+            ax.plot(p[0], p[1], "X", color="tab:purple", ms=11, mec="k", zorder=12,
+                    label="visits taken out (vessel identified)" if n == 0 else None)
+            ax.annotate(f"{t:.0f} s", p, textcoords="offset points", xytext=(6, -10),
+                        fontsize=7, color="tab:purple", zorder=12)
         for v in world.vessels:
             ax.plot(v.x, v.y, "s", mfc="none", mec="tab:red", ms=7, zorder=8)
         ax.plot([], [], "s", mfc="none", mec="tab:red", label="vessels at the end (truth)")
