@@ -16,6 +16,7 @@ from albatross.scenario import Zone, default_scenario
 from companion import wire
 from groundstation.search import TargetConfirmer
 from sitl.experiments import _SEARCH_FIELDS, search_experiment, summarise_search
+from sitl.mission import run_search
 
 E = 4  # wire index of type E
 
@@ -210,6 +211,27 @@ def test_short_search_finds_the_target_and_writes_the_report(tmp_path, strategy,
     # every detection lies on the sea within the camera's reach of the zone
     z = s.zone
     assert (xy[:, 0] > z.x_min - 600).all() and (xy[:, 0] < z.x_max + 600).all()
+
+
+@pytest.mark.sitl
+def test_informed_search_takes_out_the_visit_of_a_vessel_already_identified():
+    """Seed 1 of the small zone, the fixed-wings circling while the radar scans: by the map
+    time their cameras have identified a G on fw1's route; the route goes without that
+    visit, and the target is still found."""
+    s = small_search_scenario()
+    s = msgspec.structs.replace(s, fleet=msgspec.structs.replace(s.fleet, scan_legs=False),
+                                vessels=msgspec.structs.replace(s.vessels, n_others=4))
+    keep: dict = {}
+    r = run_search(s, "informed", 1, retask=True,
+                   on_finish=lambda w, p, c: keep.update(world=w, plan=p))
+    assert r.found and not r.false_confirmation
+    assert r.visits_skipped == 1
+    (t, name, visit), = keep["plan"].informed["skipped"]
+    assert name == "fw1" and t == pytest.approx(keep["plan"].informed["t_map"], abs=0.5)
+    # the candidate taken out is another vessel's: the nearest vessel is not the target
+    c = visit.at(t, keep["plan"].informed["t_map"])
+    near = min(keep["world"].vessels, key=lambda v: np.hypot(v.x - c[0], v.y - c[1]))
+    assert near.letter != s.vessels.target_type and near is not keep["world"].vessels[0]
 
 
 def test_relays_do_not_wait_for_a_fixed_wing_with_nothing_to_fly():
