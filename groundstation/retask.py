@@ -15,9 +15,10 @@ before their visit (``bench/search_bound.py``). Such a visit is wasted flight.
   may hide another one beside it).
 * :func:`skip_visit` takes that visit out of a fixed-wing's waypoints: from where the vehicle
   is, on along its route up to the visit's transit, then the shortest flyable connection to
-  the next visit's pass, and the rest of the route unchanged. Only a visit followed by
-  another one of the same half is skipped: the last one of the first half leads into the
-  wait for the relays, which must stay as planned.
+  the next visit's pass. The half's later passes are reached sooner than planned, so they
+  move back along their candidates' velocities by the time saved. Only a visit followed by
+  another one of the same half is skipped, and the last one of the first half does not
+  move: the wait for the relays starts from its end and must stay as planned.
 
 Pure logic: detections, poses and times come in as arguments.
 """
@@ -169,7 +170,7 @@ def _heading(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def skip_visit(waypoints: np.ndarray, heading_to: int, pos: np.ndarray, heading: np.ndarray,
-               route: list[Visit], j: int, radius: float
+               route: list[Visit], j: int, radius: float, speed: float
                ) -> tuple[np.ndarray, dict[int, int]] | None:
     """The route ``waypoints`` (n, 2) without visit ``j`` of ``route``, flown from ``pos``.
 
@@ -177,22 +178,43 @@ def skip_visit(waypoints: np.ndarray, heading_to: int, pos: np.ndarray, heading:
     identified before but left in ``waypoints`` (its pass was being flown, or no connection
     was flyable) is not in it, so it goes out with the next one: its vessel is known.
     ``heading_to`` is the index of the waypoint the vehicle flies towards, ``heading`` its
-    unit heading. Returns the new waypoints (starting at ``pos``) and, for each old index
-    that is kept, its new index; None when the visit cannot be skipped (the vehicle is
-    already on its pass, it is the last of its half or of the route, or no flyable
-    connection exists).
+    unit heading, ``speed`` its cruise speed.
+
+    The later visits of the half are reached sooner than planned, so their passes were
+    aimed where the candidates would be later: each is moved back along its candidate's
+    velocity by the time saved and joined to the next by :func:`connect`. The last visit
+    of the first half stays where it was (the wait for the relays starts from its end),
+    and so does all that follows it.
+
+    Returns the new waypoints (starting at ``pos``) and, for each old index that is kept,
+    its new index; None when the visit cannot be skipped (the vehicle is already on its
+    pass, it is the last of its half or of the route, or no flyable connection exists).
     """
+    from groundstation.coverage import path_length
+
     w = np.asarray(waypoints, float)[:, :2]
-    if j + 1 >= len(route) or route[j + 1].half != route[j].half:
+    half = route[j].half
+    if j + 1 >= len(route) or route[j + 1].half != half:
         return None
     s_j = _locate(w, route[j].spiral[0], 0)
-    s_next = _locate(w, route[j + 1].spiral[0], s_j + 1) if s_j is not None else None
-    if s_j is None or s_next is None:
+    if s_j is None:
         return None
+    # passes of the half after visit j: (visit, start index, end index) in w
+    later = []
+    start = s_j + 1
+    for v in route[j + 1:]:
+        if v.half != half:
+            break
+        a = _locate(w, v.spiral[0], start)
+        b = _locate(w, v.spiral[-1], a) if a is not None else None
+        if a is None or b is None:
+            return None
+        later.append((v, a, b))
+        start = b + 1
     # The visit's transit starts after the previous pass of its half, where that is still
     # in the list (an earlier skip may have rebuilt the transit); the first visit of a
     # half has its own transit, as planned.
-    prev = route[j - 1] if j > 0 and route[j - 1].half == route[j].half else None
+    prev = route[j - 1] if j > 0 and route[j - 1].half == half else None
     e_prev = _locate(w, prev.spiral[-1], 0) if prev is not None else None
     if e_prev is not None and e_prev < s_j:
         t_j = e_prev + 1
@@ -201,7 +223,7 @@ def skip_visit(waypoints: np.ndarray, heading_to: int, pos: np.ndarray, heading:
         t_j = t0 if t0 is not None and t0 <= s_j else 0
     if heading_to > s_j:
         return None  # flying the pass already
-    nxt = Pose(w[s_next].copy(), _heading(w[s_next], w[s_next + 1]))
+    p = np.asarray(pos, float)[:2]
     if 0 < heading_to < t_j:
         # On along the route up to the visit's transit, then across to the next pass.
         kept = list(range(heading_to, t_j))
@@ -209,17 +231,45 @@ def skip_visit(waypoints: np.ndarray, heading_to: int, pos: np.ndarray, heading:
                  else np.asarray(heading, float))
     else:
         kept = []
-        a = Pose(np.asarray(pos, float)[:2].copy(), np.asarray(heading, float))
+        a = Pose(p.copy(), np.asarray(heading, float))
+    moved = later[:-1] if half == 0 else later  # the first half's last pass stays
+    s_next = later[0][1]
     try:
-        corners = connect(a, nxt, radius)
+        corners = connect(a, Pose(w[s_next].copy(), _heading(w[s_next], w[s_next + 1])),
+                          radius)
+        old_len = path_length(np.vstack([p, w[heading_to:s_next + 1]]), radius)
+        new_len = path_length(np.vstack([p, *(w[i] for i in kept), *corners, w[s_next]]),
+                              radius)
+        saved = max(old_len - new_len, 0.0) / speed
+        body: list[np.ndarray] = []
+        for n, (v, a_i, b_i) in enumerate(moved):
+            passes = w[a_i:b_i + 1] - v.vel * saved
+            hd = _heading(passes[0], passes[1])
+            if n == 0:
+                corners = connect(a, Pose(passes[0].copy(), hd), radius)
+                body += list(corners)
+            else:
+                end = Pose(body[-1].copy(), _heading(body[-2], body[-1]))
+                body += list(connect(end, Pose(passes[0].copy(), hd), radius))
+            body += list(passes)
+        rest = later[len(moved)][1] if len(moved) < len(later) else None
+        if not moved:
+            body = list(corners)
+        elif rest is not None:
+            end = Pose(body[-1].copy(), _heading(body[-2], body[-1]))
+            body += list(connect(end, Pose(w[rest].copy(), _heading(w[rest], w[rest + 1])),
+                                 radius))
     except ValueError:
         return None
-    p = np.asarray(pos, float)[:2]
-    first = w[kept[0]] if kept else (corners[0] if len(corners) else w[s_next])
+    if rest is None and moved:
+        rest = len(w) if later[-1][2] == len(w) - 1 else later[-1][2] + 1
+    elif not moved:
+        rest = s_next
+    first = w[kept[0]] if kept else (body[0] if body else w[rest])
     lead = [p] if np.hypot(*(first - p)) >= 1.0 else []  # no waypoint twice
-    head = lead + [w[i] for i in kept] + list(corners)
-    new = np.vstack(head + [w[s_next:]])
+    head = lead + [w[i] for i in kept] + body
+    new = np.vstack(head + ([w[rest:]] if rest < len(w) else []))
     index = {i: len(lead) + n for n, i in enumerate(kept)}
-    off = len(head) - s_next
-    index.update({i: i + off for i in range(s_next, len(w))})
+    off = len(head) - rest
+    index.update({i: i + off for i in range(rest, len(w))})
     return new, index

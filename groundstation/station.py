@@ -324,7 +324,7 @@ class GroundStation:
         s = self.scenario
         got = skip_visit(route.waypoints, route.heading_to, route.pos, route.vel / speed,
                          [v for _, v in kept], [jj for jj, _ in kept].index(j),
-                         s.fixed_wing.min_turn_radius)
+                         s.fixed_wing.min_turn_radius, s.fixed_wing.speed_mps)
         if got is None:
             return
         wps, index = got

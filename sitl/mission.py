@@ -411,7 +411,7 @@ class _Retasker:
         self.done.add((k, j))
         got = skip_visit(np.array(c.mission.waypoints), c.path.i, np.array(c.kf.position),
                          np.array([vx, vy]) / speed, [v for _, v in route], local,
-                         self.s.fixed_wing.min_turn_radius)
+                         self.s.fixed_wing.min_turn_radius, self.s.fixed_wing.speed_mps)
         if got is None:
             return
         wps, index = got

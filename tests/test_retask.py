@@ -73,7 +73,7 @@ def _route():
 def test_skip_visit_flies_on_to_the_next_pass_and_keeps_the_rest():
     w, visits = _route()
     # flying towards A's pass (index 2); skip B: keep A, connect to C, then C and D as planned
-    got = skip_visit(w, 2, np.array([0.0, 200.0]), np.array([0.0, 1.0]), visits, 1, R)
+    got = skip_visit(w, 2, np.array([0.0, 200.0]), np.array([0.0, 1.0]), visits, 1, R, 25.0)
     assert got is not None
     new, index = got
     assert not any(np.allclose(p, q) for p in new for q in visits[1].spiral)
@@ -82,7 +82,8 @@ def test_skip_visit_flies_on_to_the_next_pass_and_keeps_the_rest():
     assert np.array_equal(new[index[2]], w[2]) and np.array_equal(new[0], [0.0, 200.0])
     assert flyability_violations(new, R) == []
     # the same from within B's transit: straight from where the vehicle is
-    new2, index2 = skip_visit(w, 5, np.array([0.0, 760.0]), np.array([0.0, 1.0]), visits, 1, R)
+    new2, index2 = skip_visit(w, 5, np.array([0.0, 760.0]), np.array([0.0, 1.0]), visits, 1,
+                              R, 25.0)
     assert np.array_equal(new2[0], [0.0, 760.0]) and 2 not in index2
     assert np.array_equal(new2[index2[s_c]:], w[s_c:])
 
@@ -90,6 +91,29 @@ def test_skip_visit_flies_on_to_the_next_pass_and_keeps_the_rest():
 def test_skip_visit_refuses_a_pass_begun_or_the_last_of_a_half():
     w, visits = _route()
     pos, hd = np.array([0.0, 950.0]), np.array([0.0, 1.0])
-    assert skip_visit(w, 7, pos, hd, visits, 1, R) is None   # on B's pass already
-    assert skip_visit(w, 2, pos, hd, visits, 2, R) is None   # C leads into the next half
-    assert skip_visit(w, 2, pos, hd, visits, 3, R) is None   # D is the last visit
+    assert skip_visit(w, 7, pos, hd, visits, 1, R, 25.0) is None   # on B's pass already
+    assert skip_visit(w, 2, pos, hd, visits, 2, R, 25.0) is None   # C leads into the next half
+    assert skip_visit(w, 2, pos, hd, visits, 3, R, 25.0) is None   # D is the last visit
+
+
+def test_skip_visit_moves_the_later_passes_back_along_their_candidates_velocity():
+    # Half 1, the last: P off to the west, then Q and R ahead, both candidates drifting
+    # east at 2 m/s. Without P they are reached sooner, where the candidates are further
+    # west than the planned passes.
+    c = np.array
+    p = Visit(1, c([-300.0, 500.0]), c([0.0, 0.0]), 0.0, c([-300.0, 350.0]),
+              c([[-300.0, 400.0], [-300.0, 600.0]]))
+    q = Visit(1, c([0.0, 1000.0]), c([2.0, 0.0]), 0.0, c([0.0, 850.0]),
+              c([[0.0, 900.0], [0.0, 1100.0]]))
+    r = Visit(1, c([0.0, 1600.0]), c([2.0, 0.0]), 0.0, c([0.0, 1450.0]),
+              c([[0.0, 1500.0], [0.0, 1700.0]]))
+    w = np.vstack([[0.0, 0.0], p.leg_start, p.spiral, q.leg_start, q.spiral, r.leg_start,
+                   r.spiral])
+    new, index = skip_visit(w, 1, c([0.0, 100.0]), c([0.0, 1.0]), [p, q, r], 0, R, 25.0)
+    assert flyability_violations(new, R) == []
+    shift = new[-1] - r.spiral[-1]
+    assert shift[1] == pytest.approx(0.0) and -40.0 < shift[0] < -10.0  # 5-20 s sooner
+    for v in (q, r):
+        k = int(np.argmin(np.hypot(*(new - (v.spiral[0] + shift)).T)))
+        assert np.allclose(new[k:k + 2], v.spiral + shift)
+    assert index == {}  # nothing of the old list is kept as it was
