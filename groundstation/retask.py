@@ -170,7 +170,8 @@ def _heading(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def skip_visit(waypoints: np.ndarray, heading_to: int, pos: np.ndarray, heading: np.ndarray,
-               route: list[Visit], j: int, radius: float, speed: float
+               route: list[Visit], j: int, radius: float, speed: float,
+               wait_toward: np.ndarray | None = None
                ) -> tuple[np.ndarray, dict[int, int]] | None:
     """The route ``waypoints`` (n, 2) without visit ``j`` of ``route``, flown from ``pos``.
 
@@ -184,7 +185,11 @@ def skip_visit(waypoints: np.ndarray, heading_to: int, pos: np.ndarray, heading:
     aimed where the candidates would be later: each is moved back along its candidate's
     velocity by the time saved and joined to the next by :func:`connect`. The last visit
     of the first half stays where it was (the wait for the relays starts from its end),
-    and so does all that follows it.
+    and so does all that follows it. In the first half the time saved is then flown as
+    whole laps of a square after that last pass (``groundstation.plan.relay_wait_loop``, on
+    the side of ``wait_toward``): the relays move when every fixed-wing is almost done with
+    the first half, so a vehicle done sooner than planned would enter the second half
+    before them, out of the mesh's reach, and what its camera saw there would be lost.
 
     Returns the new waypoints (starting at ``pos``) and, for each old index that is kept,
     its new index; None when the visit cannot be skipped (the vehicle is already on its
@@ -265,11 +270,21 @@ def skip_visit(waypoints: np.ndarray, heading_to: int, pos: np.ndarray, heading:
         rest = len(w) if later[-1][2] == len(w) - 1 else later[-1][2] + 1
     elif not moved:
         rest = s_next
+    laps = np.zeros((0, 2))
+    e_last = later[-1][2]
+    if half == 0:
+        from groundstation.plan import relay_wait_loop
+
+        end = Pose(w[e_last].copy(), _heading(w[e_last - 1], w[e_last]))
+        toward = wait_toward if wait_toward is not None else end.xy - end.heading
+        laps, _ = relay_wait_loop(end, saved * speed, radius, np.asarray(toward, float))
     first = w[kept[0]] if kept else (body[0] if body else w[rest])
     lead = [p] if np.hypot(*(first - p)) >= 1.0 else []  # no waypoint twice
     head = lead + [w[i] for i in kept] + body
-    new = np.vstack(head + ([w[rest:]] if rest < len(w) else []))
+    tail = [w[rest:e_last + 1], laps, w[e_last + 1:]] if half == 0 else [w[rest:]]
+    new = np.vstack(head + [t for t in tail if len(t)])
     index = {i: len(lead) + n for n, i in enumerate(kept)}
     off = len(head) - rest
-    index.update({i: i + off for i in range(rest, len(w))})
+    index.update({i: i + off + (len(laps) if half == 0 and i > e_last else 0)
+                  for i in range(rest, len(w))})
     return new, index

@@ -324,7 +324,9 @@ class GroundStation:
         s = self.scenario
         got = skip_visit(route.waypoints, route.heading_to, route.pos, route.vel / speed,
                          [v for _, v in kept], [jj for jj, _ in kept].index(j),
-                         s.fixed_wing.min_turn_radius, s.fixed_wing.speed_mps)
+                         s.fixed_wing.min_turn_radius, s.fixed_wing.speed_mps,
+                         np.array([(s.zone.half(0)[0] + s.zone.half(0)[1]) / 2,
+                                   (s.zone.half(0)[2] + s.zone.half(0)[3]) / 2]))
         if got is None:
             return
         wps, index = got

@@ -378,6 +378,8 @@ class _Retasker:
         self._new: list = []
         #: the route Mission each fixed-wing flies (set at the map time, then by skips)
         self.routes: dict[str, Mission] = {}
+        x0, x1, y0, y1 = s.zone.half(0)
+        self._half0_centre = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
         world.base.on(wire.Detection, self._on_detection)
 
     def _on_detection(self, msg: wire.Detection) -> None:
@@ -411,7 +413,8 @@ class _Retasker:
         self.done.add((k, j))
         got = skip_visit(np.array(c.mission.waypoints), c.path.i, np.array(c.kf.position),
                          np.array([vx, vy]) / speed, [v for _, v in route], local,
-                         self.s.fixed_wing.min_turn_radius, self.s.fixed_wing.speed_mps)
+                         self.s.fixed_wing.min_turn_radius, self.s.fixed_wing.speed_mps,
+                         self._half0_centre)
         if got is None:
             return
         wps, index = got

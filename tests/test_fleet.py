@@ -507,12 +507,12 @@ def test_informed_ground_station_re_tasks_on_a_vessel_told_apart():
     assert np.allclose(wps[0], start)  # from where the vehicle is
     gone = visits[j].spiral
     assert not any(np.hypot(*(wps - p).T).min() < 1.0 for p in gone)
-    nxt = visits[j + 1].spiral[0]
-    k = int(np.argmin(np.hypot(*(wps - nxt).T)))
-    old_arr = np.array([w[:2] for w in old_wps])
-    k_old = int(np.argmin(np.hypot(*(old_arr - nxt).T)))
-    assert np.allclose(wps[k:], old_arr[k_old:])  # the rest as planned
-    assert len(new[0].waypoints) < len(old[0].waypoints) or visits[j].half == 1
+    # the half's last pass as planned (then laps for the time saved), the second half too
+    nxt = visits[j + 1].spiral
+    k = int(np.argmin(np.hypot(*(wps - nxt[0]).T)))
+    assert np.allclose(wps[k:k + len(nxt)], nxt)
+    assert new[1].waypoints == old[1].waypoints
+    assert np.allclose(new[0].waypoints[-1][:2], nxt[-1])
 
 
 def test_which_fixed_wings_the_relays_wait_for():

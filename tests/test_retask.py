@@ -117,3 +117,27 @@ def test_skip_visit_moves_the_later_passes_back_along_their_candidates_velocity(
         k = int(np.argmin(np.hypot(*(new - (v.spiral[0] + shift)).T)))
         assert np.allclose(new[k:k + 2], v.spiral + shift)
     assert index == {}  # nothing of the old list is kept as it was
+
+
+def test_time_saved_in_the_first_half_is_flown_as_laps_before_the_second():
+    # Without P (far to the west) the vehicle would be done with the first half a minute
+    # early, before the relays move: it flies that minute as laps after Q, the half's last.
+    c = np.array
+    p = Visit(0, c([-800.0, 500.0]), c([0.0, 0.0]), 0.0, c([-800.0, 350.0]),
+              c([[-800.0, 400.0], [-800.0, 600.0]]))
+    q = Visit(0, c([0.0, 1000.0]), c([0.0, 0.0]), 0.0, c([0.0, 850.0]),
+              c([[0.0, 900.0], [0.0, 1100.0]]))
+    d = Visit(1, c([0.0, 1600.0]), c([0.0, 0.0]), 0.0, c([0.0, 1450.0]),
+              c([[0.0, 1500.0], [0.0, 1700.0]]))
+    w = np.vstack([[0.0, 0.0], p.leg_start, p.spiral, q.leg_start, q.spiral, d.leg_start,
+                   d.spiral])
+    new, index = skip_visit(w, 1, c([0.0, 100.0]), c([0.0, 1.0]), [p, q, d], 0, R, 25.0,
+                            wait_toward=c([0.0, 600.0]))
+    e_q = 6  # Q's pass end in w
+    k = index[e_q]
+    assert np.array_equal(new[k - 1:k + 1], q.spiral)
+    laps = new[k + 1:index[e_q + 1]]
+    assert len(laps) % 5 == 0 and len(laps) >= 10   # whole laps of the square, 2 or more
+    assert np.allclose(laps[4::5], w[e_q])            # each lap ends on Q's pass end
+    assert np.array_equal(new[index[e_q + 1]:], w[e_q + 1:])  # the second half as planned
+    assert flyability_violations(new, R) == []
