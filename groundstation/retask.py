@@ -26,14 +26,15 @@ Pure logic: detections, poses and times come in as arguments.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from companion import wire
 from groundstation.patterns import Pose, connect
 
-__all__ = ["Visit", "Identified", "OtherVessels", "cleared_visit", "skip_visit"]
+__all__ = ["Visit", "Identified", "OtherVessels", "cleared_visit", "skip_visit", "new_index",
+           "RouteVisits"]
 
 
 @dataclass
@@ -172,7 +173,7 @@ def _heading(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def skip_visit(waypoints: np.ndarray, heading_to: int, pos: np.ndarray, heading: np.ndarray,
                route: list[Visit], j: int, radius: float, speed: float,
                wait_toward: np.ndarray | None = None
-               ) -> tuple[np.ndarray, dict[int, int]] | None:
+               ) -> tuple[np.ndarray, dict[int, int], dict[int, np.ndarray]] | None:
     """The route ``waypoints`` (n, 2) without visit ``j`` of ``route``, flown from ``pos``.
 
     ``route`` holds the visits not identified yet, in order, and visit ``j``. A visit
@@ -191,9 +192,11 @@ def skip_visit(waypoints: np.ndarray, heading_to: int, pos: np.ndarray, heading:
     the first half, so a vehicle done sooner than planned would enter the second half
     before them, out of the mesh's reach, and what its camera saw there would be lost.
 
-    Returns the new waypoints (starting at ``pos``) and, for each old index that is kept,
-    its new index; None when the visit cannot be skipped (the vehicle is already on its
-    pass, it is the last of its half or of the route, or no flyable connection exists).
+    Returns the new waypoints (starting at ``pos``); for each old index that is kept, or
+    moved with its pass, its new index; and the moved passes, by their position in
+    ``route`` (the caller keeps them: a later skip finds the passes where they are now).
+    None when the visit cannot be skipped (the vehicle is already on its pass, it is the
+    last of its half or of the route, or no flyable connection exists).
     """
     from groundstation.coverage import path_length
 
@@ -230,8 +233,14 @@ def skip_visit(waypoints: np.ndarray, heading_to: int, pos: np.ndarray, heading:
         return None  # flying the pass already
     p = np.asarray(pos, float)[:2]
     if 0 < heading_to < t_j:
-        # On along the route up to the visit's transit, then across to the next pass.
+        # On along the route up to the visit's transit, then across to the next pass; a
+        # waypoint the vehicle is turning at already (near, and over 60° off its nose) is
+        # not flown back to.
         kept = list(range(heading_to, t_j))
+        d = w[kept[0]] - p
+        dist = float(np.hypot(*d))
+        if len(kept) > 1 and dist < 2 * radius and d @ np.asarray(heading) < 0.5 * dist:
+            kept = kept[1:]
         a = Pose(w[t_j - 1].copy(), _heading(w[t_j - 2], w[t_j - 1]) if t_j >= 2
                  else np.asarray(heading, float))
     else:
@@ -247,6 +256,7 @@ def skip_visit(waypoints: np.ndarray, heading_to: int, pos: np.ndarray, heading:
                               radius)
         saved = max(old_len - new_len, 0.0) / speed
         body: list[np.ndarray] = []
+        placed: list[tuple[int, int]] = []  # (old index of a moved pass start, its body index)
         for n, (v, a_i, b_i) in enumerate(moved):
             passes = w[a_i:b_i + 1] - v.vel * saved
             hd = _heading(passes[0], passes[1])
@@ -256,6 +266,7 @@ def skip_visit(waypoints: np.ndarray, heading_to: int, pos: np.ndarray, heading:
             else:
                 end = Pose(body[-1].copy(), _heading(body[-2], body[-1]))
                 body += list(connect(end, Pose(passes[0].copy(), hd), radius))
+            placed.append((a_i, len(body)))
             body += list(passes)
         rest = later[len(moved)][1] if len(moved) < len(later) else None
         if not moved:
@@ -284,7 +295,52 @@ def skip_visit(waypoints: np.ndarray, heading_to: int, pos: np.ndarray, heading:
     tail = [w[rest:e_last + 1], laps, w[e_last + 1:]] if half == 0 else [w[rest:]]
     new = np.vstack(head + [t for t in tail if len(t)])
     index = {i: len(lead) + n for n, i in enumerate(kept)}
+    at = len(lead) + len(kept)
+    for (a_i, n), (_, _, b_i) in zip(placed, moved, strict=True):
+        index.update({a_i + m: at + n + m for m in range(b_i - a_i + 1)})
     off = len(head) - rest
     index.update({i: i + off + (len(laps) if half == 0 and i > e_last else 0)
                   for i in range(rest, len(w))})
-    return new, index
+    shifted = {j + 1 + m: new[at + n: at + n + b_i - a_i + 1].copy()
+               for m, ((_, a_i, b_i), (_, n)) in enumerate(zip(moved, placed, strict=True))}
+    return new, index, shifted
+
+
+def new_index(index: dict[int, int], i: int, heading_to: int) -> int:
+    """Where old waypoint ``i`` went in :func:`skip_visit`'s route: its new index if kept or
+    moved; 0 if the vehicle had passed it; taken out: the start of the new connection."""
+    if i in index:
+        return index[i]
+    if i < heading_to:
+        return 0
+    return max([n for o, n in index.items() if o < i], default=-1) + 1
+
+
+class RouteVisits:
+    """Each fixed-wing's visits as its route holds them now: those taken out are left out
+    and moved passes are where they were moved to (what :func:`skip_visit` needs next)."""
+
+    def __init__(self, visits: list[list[Visit]]) -> None:
+        self.visits = [list(r) for r in visits]  #: per vehicle, all planned, passes updated
+        self.removed: set[tuple[int, int]] = set()
+
+    def skip(self, k: int, j: int, waypoints: np.ndarray, heading_to: int, pos: np.ndarray,
+             heading: np.ndarray, radius: float, speed: float,
+             wait_toward: np.ndarray | None = None
+             ) -> tuple[np.ndarray, dict[int, int]] | None:
+        """:func:`skip_visit` of vehicle ``k``'s visit ``j`` (an index into its planned
+        visits); on success the visit counts as removed and the moved passes are kept."""
+        kept = [jj for jj in range(len(self.visits[k])) if (k, jj) not in self.removed]
+        if j not in kept:
+            return None
+        got = skip_visit(waypoints, heading_to, pos, heading,
+                         [self.visits[k][jj] for jj in kept], kept.index(j), radius, speed,
+                         wait_toward)
+        if got is None:
+            return None
+        new, index, shifted = got
+        for m, spiral in shifted.items():
+            jj = kept[m]
+            self.visits[k][jj] = replace(self.visits[k][jj], spiral=spiral)
+        self.removed.add((k, j))
+        return new, index

@@ -106,13 +106,17 @@ class _Route:
     vel: np.ndarray | None = None
 
     def follow(self, x: float, y: float, vx: float, vy: float) -> None:
-        """Take a State: advance past the waypoints the vehicle at (x, y) has passed (the
-        half-plane through each, across the route)."""
+        """Take a State: advance past the waypoints the vehicle at (x, y) has passed: the
+        half-plane through each along the bisector of its corner (a fillet rounds a sharp
+        corner without reaching the line square to the leg in)."""
         self.pos, self.vel = np.array([x, y]), np.array([vx, vy])
         w = self.waypoints
         while self.heading_to < len(w) - 1:
-            a, b = w[self.heading_to - 1], w[self.heading_to]
-            if float((np.array([x, y]) - b) @ (b - a)) < 0:
+            a, b, c = w[self.heading_to - 1], w[self.heading_to], w[self.heading_to + 1]
+            n = (b - a) / np.linalg.norm(b - a) + (c - b) / np.linalg.norm(c - b)
+            if float(n @ n) < 1e-12:
+                n = b - a  # a U-turn on the spot: square to the leg in
+            if float((self.pos - b) @ n) < 0:
                 break
             self.heading_to += 1
 
@@ -158,9 +162,15 @@ class GroundStation:
         self._deferred: op.SearchRequest | None = None
         #: informed re-tasking (groundstation.retask): routes per fixed-wing id, the
         #: detections' other vessels, the visits taken out (or found impossible to)
+        from companion.detector_config import CLASS_NAMES
+        from groundstation.retask import OtherVessels
+
         self._routes: dict[int, _Route] = {}
-        self._others = None
-        self._skipped: set[tuple[int, int]] = set()
+        #: every detection, from the start: vessels told apart (before a plan too)
+        self._others = OtherVessels(CLASS_NAMES.index(s.vessels.target_type))
+        self._route_visits = None
+        self._done: set[tuple[int, int]] = set()  # visits matched (taken out or not)
+        self._early: list = []  # identified during the radar scan, for the plan to come
         self.visits_skipped = 0
         #: re-tasked plans still to send: [fields of both halves, copies sent, last t]
         self._retasks: list[list] = []
@@ -180,6 +190,9 @@ class GroundStation:
         route = self._routes.get(msg.sender)
         if route is not None and msg.mode == wire.Mode.SEARCH:
             route.follow(msg.x, msg.y, msg.vx, msg.vy)
+            if self._early and self.confirmation is None:
+                # the ones for a vehicle not heard in SEARCH yet wait for it
+                self._early = [i for i in self._early if not self._retask(i)]
         p = self.pending.get(msg.sender)
         if (p is not None and not p.acked and msg.mode == wire.Mode.SEARCH
                 and msg.t > p.sent_t - 1e-6 and p.sent_t > -math.inf):
@@ -189,15 +202,14 @@ class GroundStation:
                 self.phase = "searching"
 
     def _on_detection(self, msg: wire.Detection) -> None:
+        ident = self._others.add(msg) if self.retask else None
+        if ident is not None and self.confirmation is None and not self._retask(ident):
+            self._early.append(ident)
         if self.plan is None:
             # No search planned yet (the fixed-wings loiter, or the radar still scans): a
             # new plan counts only the detections from its start, and none confirms before.
             return
         c = self.confirmer.add(msg, self._t)
-        if self._others is not None and self.confirmation is None:
-            ident = self._others.add(msg)
-            if ident is not None:
-                self._retask(ident)
         if c is not None and self.confirmation is None:
             self.confirmation = c
             self.phase = "confirmed"
@@ -285,10 +297,9 @@ class GroundStation:
 
     # -- re-tasking (informed) ----------------------------------------------------------------
     def _setup_retask(self, plan, msgs: dict[int, list[dict]]) -> None:
-        from companion.detector_config import CLASS_NAMES
-        from groundstation.retask import OtherVessels
+        from groundstation.retask import RouteVisits
 
-        self._routes, self._others, self._skipped, self._retasks = {}, None, set(), []
+        self._routes, self._route_visits, self._done, self._retasks = {}, None, set(), []
         self.visits_skipped = 0
         if plan.strategy != "informed" or not self.retask:
             return
@@ -299,49 +310,47 @@ class GroundStation:
             if len(pts) >= 2:
                 self._routes[fid] = _Route(k, np.array(pts, float), len(h0["waypoints"]),
                                            h0.get("relay_after", 0))
-        self._others = OtherVessels(CLASS_NAMES.index(self.scenario.vessels.target_type))
+        self._route_visits = RouteVisits(plan.informed["visits"])
+        # Vessels identified while the radar scanned (the fixed-wings loiter meanwhile):
+        # taken out as soon as a vehicle is heard flying its route.
+        t_scan = float(plan.informed["t_map"]) - self.scenario.radar.duration_s
+        self._early = [i for i in self._others.identified if i.t >= t_scan]
 
-    def _retask(self, ident) -> None:
+    def _retask(self, ident) -> bool:
         """Take the visit of the candidate ``ident`` explains out of its vehicle's route and
-        send that vehicle the rest as a new plan."""
-        from groundstation.retask import cleared_visit, skip_visit
+        send that vehicle the rest as a new plan. False: that vehicle has not been heard
+        flying its route yet (nothing done)."""
+        from groundstation.retask import cleared_visit, new_index
 
-        visits = self.plan.informed["visits"]
-        kj = cleared_visit(visits, ident, float(self.plan.informed["t_map"]), self._skipped)
+        rv = self._route_visits
+        if rv is None:
+            return True
+        kj = cleared_visit(rv.visits, ident, float(self.plan.informed["t_map"]), self._done)
         if kj is None:
-            return
-        self._skipped.add(kj)
+            return True
         k, j = kj
         fid = self.ids[self.plan.vehicles[k].id]
         route = self._routes.get(fid)
-        if route is None or route.pos is None or route.vel is None:
-            return
-        speed = float(np.hypot(*route.vel))
-        if speed < 1.0:
-            return
-        kept = [(jj, v) for jj, v in enumerate(visits[k])
-                if (k, jj) not in self._skipped or jj == j]
+        if route is None:
+            return True
+        speed = float(np.hypot(*route.vel)) if route.vel is not None else 0.0
+        if route.pos is None or speed < 1.0:
+            return False
+        self._done.add(kj)
         s = self.scenario
-        got = skip_visit(route.waypoints, route.heading_to, route.pos, route.vel / speed,
-                         [v for _, v in kept], [jj for jj, _ in kept].index(j),
-                         s.fixed_wing.min_turn_radius, s.fixed_wing.speed_mps,
-                         np.array([(s.zone.half(0)[0] + s.zone.half(0)[1]) / 2,
-                                   (s.zone.half(0)[2] + s.zone.half(0)[3]) / 2]))
+        x0, x1, y0, y1 = s.zone.half(0)
+        heading_to = route.heading_to
+        got = rv.skip(k, j, route.waypoints, heading_to, route.pos, route.vel / speed,
+                      s.fixed_wing.min_turn_radius, s.fixed_wing.speed_mps,
+                      np.array([(x0 + x1) / 2, (y0 + y1) / 2]))
         if got is None:
-            return
+            return True
         wps, index = got
-        old_h0, heading_to = route.half0_len, route.heading_to
-
-        def new_index(i: int) -> int:
-            """Where old waypoint ``i`` went (one taken out: the connection's start)."""
-            if i in index:
-                return index[i]
-            if i < heading_to:
-                return 0
-            return max([n for o, n in index.items() if o < i], default=-1) + 1
-
-        h0 = new_index(old_h0) if old_h0 > heading_to - 1 else 0
-        ra = new_index(route.relay_after) if route.relay_after else 0
+        old_h0 = route.half0_len
+        h0 = new_index(index, old_h0, heading_to) if old_h0 >= heading_to else 0
+        # relay_after 0 reads "not given" to the companion: a point passed is due at once (1)
+        ra = (max(new_index(index, route.relay_after, heading_to), 1) if route.relay_after
+              else 0)
         self._routes[fid] = _Route(k, wps, h0, ra, 1, route.pos, route.vel)
         self.plan_id += 1
         alt, speed = s.fixed_wing.altitude_m, s.fixed_wing.speed_mps
@@ -355,6 +364,7 @@ class GroundStation:
         self.visits_skipped += 1
         log.info("re-tasking %s: visit %d taken out (a %s at (%.0f, %.0f)), plan %d",
                  self.names[fid], j, "ABCDEFG"[ident.vessel], ident.x, ident.y, self.plan_id)
+        return True
 
     # -- periodic ---------------------------------------------------------------------------
     def set_time(self, t: float) -> None:

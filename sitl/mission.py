@@ -368,8 +368,11 @@ class _Retasker:
         from groundstation.retask import OtherVessels
 
         self.s, self.world, self.flight = s, world, flight
+        from groundstation.retask import RouteVisits
+
         self.info = plan.informed
         self.visits = plan.informed["visits"]
+        self.routes_visits = RouteVisits(self.visits)
         self.t_map = float(plan.informed["t_map"])
         self.names = [vp.id for vp in plan.vehicles]
         self.others = OtherVessels(CLASS_NAMES.index(s.vessels.target_type))
@@ -392,44 +395,38 @@ class _Retasker:
 
         new, self._new = self._new, []
         for ident in new:
-            kj = cleared_visit(self.visits, ident, self.t_map, self.done)
+            kj = cleared_visit(self.routes_visits.visits, ident, self.t_map, self.done)
             if kj is not None:
                 self._skip(t, *kj)
 
     def _skip(self, t: float, k: int, j: int) -> None:
-        from groundstation.retask import skip_visit
+        from groundstation.retask import new_index
 
         name = self.names[k]
         agent = next(a for a in self.world.fixed_wings if a.name == name)
         c = agent.companion
         if c.mission is None or c.mission is not self.routes.get(name) or c.path is None:
             return  # not on its route (before the map time, or holding at its end)
-        route = [(jj, v) for jj, v in enumerate(self.visits[k]) if (k, jj) not in self.done]
-        local = [jj for jj, _ in route].index(j)
         vx, vy = c.kf.velocity
         speed = math.hypot(vx, vy)
         if speed < 1.0:
             return
         self.done.add((k, j))
-        got = skip_visit(np.array(c.mission.waypoints), c.path.i, np.array(c.kf.position),
-                         np.array([vx, vy]) / speed, [v for _, v in route], local,
-                         self.s.fixed_wing.min_turn_radius, self.s.fixed_wing.speed_mps,
-                         self._half0_centre)
+        heading_to = c.path.i
+        got = self.routes_visits.skip(k, j, np.array(c.mission.waypoints), heading_to,
+                                      np.array(c.kf.position), np.array([vx, vy]) / speed,
+                                      self.s.fixed_wing.min_turn_radius,
+                                      self.s.fixed_wing.speed_mps, self._half0_centre)
         if got is None:
             return
         wps, index = got
-        heading_to = c.path.i
         mission = _mission(self.s, [(float(x), float(y), self.s.fixed_wing.altitude_m)
                                     for x, y in wps])
         c.set_mission(mission)
         self.routes[name] = mission
         tr = self.flight.triggers.get(agent.node_id)
-        if tr is not None:
-            # the relay trigger's waypoint in the new list (one skipped over: where the
-            # connection starts; one passed already: at once)
-            self.flight.triggers[agent.node_id] = (
-                index[tr] if tr in index else 0 if tr < heading_to
-                else max([n for o, n in index.items() if o < tr], default=0) + 1)
+        if tr is not None:  # the relay trigger's waypoint in the new list
+            self.flight.triggers[agent.node_id] = new_index(index, tr, heading_to)
         self.skipped.append((t, name, j))
         # for the report's map: what was taken out, and when
         self.info.setdefault("skipped", []).append((t, name, self.visits[k][j]))

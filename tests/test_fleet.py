@@ -515,6 +515,58 @@ def test_informed_ground_station_re_tasks_on_a_vessel_told_apart():
     assert np.allclose(new[0].waypoints[-1][:2], nxt[-1])
 
 
+def test_ground_station_follows_a_route_round_a_sharp_corner():
+    import numpy as np
+
+    from groundstation.station import _Route
+
+    # 135° corner at (0, 500): a fillet of R = 76 m never reaches y = 500 on the way round
+    w = np.array([[0.0, 0.0], [0.0, 500.0], [-300.0, 200.0], [-300.0, -100.0]])
+    r = _Route(0, w, 4, 0)
+    for x, y in [(0.0, 300.0), (-10.0, 460.0), (-60.0, 440.0)]:
+        r.follow(x, y, 0.0, 25.0)
+    assert r.heading_to == 2
+    r.follow(-200.0, 300.0, -18.0, -18.0)
+    assert r.heading_to == 2
+    r.follow(-300.0, 150.0, 0.0, -25.0)
+    assert r.heading_to == 3
+
+
+def test_informed_ground_station_takes_out_a_vessel_seen_while_the_radar_scanned():
+    # As the in-process missions do: what the cameras told apart before the plan counts,
+    # once the vehicle is heard flying its route.
+    import numpy as np
+
+    from companion.mesh import MeshNode, MeshRouter
+    from groundstation import operator as op
+    from groundstation.station import GroundStation
+    from sitl.mission import place_vessels
+    from sitl.radar import simulate_radar
+
+    s = tiny_scenario()
+    hub = MemoryHub()
+    gs = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)))
+    rng = np.random.default_rng(6)
+    gs.scans, _ = simulate_radar(s, place_vessels(s, rng), rng)
+    fw = MeshNode(hub.connect(101), MeshRouter(101, relay=False))
+    t0 = s.radar.duration_s
+    from groundstation.plan import plan_from_scans
+
+    visits = plan_from_scans(s, gs.scans, t0, np.random.default_rng([0, 17])).informed["visits"]
+    for n in range(3):
+        t = t0 - 5 + 0.5 * n
+        x, y = visits[0][0].at(t, t0)
+        gs.set_time(t)
+        fw.send(fw.make(wire.Detection, t=t, vessel=5, confidence=0.8, x=x, y=y))
+        hub.poll_all()
+    gs.start_search(op.SearchRequest(1, "r1", "informed"), t=t0)
+    assert gs.visits_skipped == 0  # not heard flying it yet
+    fw.send(fw.make(wire.State, t=t0 + 1, role=3, mode=int(wire.Mode.SEARCH), armed=True,
+                    x=0, y=50, z=100, vx=0, vy=25, vz=0, pos_std=3, battery=1))
+    hub.poll_all()
+    assert gs.visits_skipped == 1
+
+
 def test_which_fixed_wings_the_relays_wait_for():
     from groundstation.station import asks_for_relays
 

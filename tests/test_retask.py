@@ -5,7 +5,14 @@ import pytest
 
 from companion import wire
 from groundstation.coverage import flyability_violations
-from groundstation.retask import OtherVessels, Visit, cleared_visit, skip_visit
+from groundstation.retask import (
+    OtherVessels,
+    RouteVisits,
+    Visit,
+    cleared_visit,
+    new_index,
+    skip_visit,
+)
 
 E, F = 4, 5
 R = 76.0
@@ -75,15 +82,15 @@ def test_skip_visit_flies_on_to_the_next_pass_and_keeps_the_rest():
     # flying towards A's pass (index 2); skip B: keep A, connect to C, then C and D as planned
     got = skip_visit(w, 2, np.array([0.0, 200.0]), np.array([0.0, 1.0]), visits, 1, R, 25.0)
     assert got is not None
-    new, index = got
+    new, index, _ = got
     assert not any(np.allclose(p, q) for p in new for q in visits[1].spiral)
     s_c = int(np.flatnonzero(np.all(w == visits[2].spiral[0], axis=1))[0])
     assert np.array_equal(new[index[s_c]:], w[s_c:])
     assert np.array_equal(new[index[2]], w[2]) and np.array_equal(new[0], [0.0, 200.0])
     assert flyability_violations(new, R) == []
     # the same from within B's transit: straight from where the vehicle is
-    new2, index2 = skip_visit(w, 5, np.array([0.0, 760.0]), np.array([0.0, 1.0]), visits, 1,
-                              R, 25.0)
+    new2, index2, _ = skip_visit(w, 5, np.array([0.0, 760.0]), np.array([0.0, 1.0]), visits, 1,
+                                 R, 25.0)
     assert np.array_equal(new2[0], [0.0, 760.0]) and 2 not in index2
     assert np.array_equal(new2[index2[s_c]:], w[s_c:])
 
@@ -109,14 +116,24 @@ def test_skip_visit_moves_the_later_passes_back_along_their_candidates_velocity(
               c([[0.0, 1500.0], [0.0, 1700.0]]))
     w = np.vstack([[0.0, 0.0], p.leg_start, p.spiral, q.leg_start, q.spiral, r.leg_start,
                    r.spiral])
-    new, index = skip_visit(w, 1, c([0.0, 100.0]), c([0.0, 1.0]), [p, q, r], 0, R, 25.0)
+    new, index, moved = skip_visit(w, 1, c([0.0, 100.0]), c([0.0, 1.0]), [p, q, r], 0, R,
+                                   25.0)
     assert flyability_violations(new, R) == []
     shift = new[-1] - r.spiral[-1]
     assert shift[1] == pytest.approx(0.0) and -40.0 < shift[0] < -10.0  # 5-20 s sooner
-    for v in (q, r):
+    for m, v in ((1, q), (2, r)):
         k = int(np.argmin(np.hypot(*(new - (v.spiral[0] + shift)).T)))
         assert np.allclose(new[k:k + 2], v.spiral + shift)
-    assert index == {}  # nothing of the old list is kept as it was
+        assert np.allclose(moved[m], v.spiral + shift)
+        assert index[int(np.flatnonzero(np.all(w == v.spiral[0], axis=1))[0])] == k
+    # a second skip finds the moved passes: R's stays where the first put it
+    rv = RouteVisits([[p, q, r]])
+    first = rv.skip(0, 0, w, 1, c([0.0, 100.0]), c([0.0, 1.0]), R, 25.0)
+    assert first is not None and np.allclose(rv.visits[0][2].spiral, r.spiral + shift)
+    k_q = int(np.argmin(np.hypot(*(first[0] - rv.visits[0][1].spiral[0]).T)))
+    again = rv.skip(0, 1, first[0], k_q, first[0][k_q - 1], c([0.0, 1.0]), R, 25.0)
+    assert again is not None and rv.removed == {(0, 0), (0, 1)}
+    assert np.allclose(again[0][-1], rv.visits[0][2].spiral[-1])
 
 
 def test_time_saved_in_the_first_half_is_flown_as_laps_before_the_second():
@@ -131,8 +148,8 @@ def test_time_saved_in_the_first_half_is_flown_as_laps_before_the_second():
               c([[0.0, 1500.0], [0.0, 1700.0]]))
     w = np.vstack([[0.0, 0.0], p.leg_start, p.spiral, q.leg_start, q.spiral, d.leg_start,
                    d.spiral])
-    new, index = skip_visit(w, 1, c([0.0, 100.0]), c([0.0, 1.0]), [p, q, d], 0, R, 25.0,
-                            wait_toward=c([0.0, 600.0]))
+    new, index, _ = skip_visit(w, 1, c([0.0, 100.0]), c([0.0, 1.0]), [p, q, d], 0, R, 25.0,
+                               wait_toward=c([0.0, 600.0]))
     e_q = 6  # Q's pass end in w
     k = index[e_q]
     assert np.array_equal(new[k - 1:k + 1], q.spiral)
@@ -141,3 +158,10 @@ def test_time_saved_in_the_first_half_is_flown_as_laps_before_the_second():
     assert np.allclose(laps[4::5], w[e_q])            # each lap ends on Q's pass end
     assert np.array_equal(new[index[e_q + 1]:], w[e_q + 1:])  # the second half as planned
     assert flyability_violations(new, R) == []
+
+
+def test_new_index_of_waypoints_kept_passed_and_taken_out():
+    index = {3: 1, 4: 2, 9: 5}  # 5..8 taken out, the connection from new index 3 on
+    assert new_index(index, 4, heading_to=3) == 2
+    assert new_index(index, 1, heading_to=3) == 0   # passed: at once
+    assert new_index(index, 6, heading_to=3) == 3   # taken out: where the connection starts
