@@ -39,9 +39,9 @@ def _register_station(sub: argparse._SubParsersAction) -> None:
                    "time is the world's simulated time (albatross/sim/clock)")
     p.add_argument("--run", type=Path, help="run folder for groundstation.json")
     p.add_argument("--seed", type=int, default=0, help="seed of the planner's restarts")
-    p.add_argument("--no-retask", action="store_true",
-                   help="informed: fly the routes as planned at the map time, without taking "
-                   "out the visits of candidates the cameras have identified as other vessels")
+    p.add_argument("--retask", action="store_true",
+                   help="informed: take out of the routes the visits of candidates the "
+                   "cameras have identified as other vessels (docs/missions.md)")
     p.set_defaults(func=_run_station)
 
 
@@ -61,7 +61,7 @@ def _run_station(args: argparse.Namespace) -> int:
 
         bus = SimRadioBus(inner, 0)
     node = MeshNode(bus, MeshRouter(0, relay=False))
-    gs = GroundStation(scenario, node, seed=args.seed, retask=not args.no_retask)
+    gs = GroundStation(scenario, node, seed=args.seed, retask=args.retask)
     wall = WallClock()
     t_sim = [0.0]
     requests: list[op.SearchRequest] = []

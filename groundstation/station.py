@@ -137,7 +137,7 @@ class GroundStation:
     strategy: str = ""
     #: informed: take out of the routes the visits of candidates the cameras have
     #: identified as other vessels (groundstation.retask)
-    retask: bool = True
+    retask: bool = False
 
     def __post_init__(self) -> None:
         from groundstation.plan import relay_setup

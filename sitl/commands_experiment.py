@@ -65,8 +65,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="plan with the paper's footprint (default) or ours, measured")
     q.add_argument("--method", action="append", choices=list(SEARCH_METHODS),
                    help="method to fly (repeatable; default informed and parallel): "
-                   "informed re-tasks its routes on the vessels the cameras have identified "
-                   "as others, informed-static flies them as planned at the map time")
+                   "informed-retask is informed with its routes re-tasked on the vessels the "
+                   "cameras have identified as others")
     q.add_argument("--camera-rate", type=float, default=DEFAULT_RATE_HZ, metavar="HZ",
                    help=f"detector frames per second per fixed-wing (default {DEFAULT_RATE_HZ:g})")
     q.add_argument("--scenario", type=Path, help="scenario TOML (default: built-in)")

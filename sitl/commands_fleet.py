@@ -55,6 +55,9 @@ def _register_fleet(sub: argparse._SubParsersAction) -> None:
     up.add_argument("--run", type=Path, default=DEFAULT_RUN,
                     help=f"run folder (default: {DEFAULT_RUN})")
     up.add_argument("--seed", type=int, help="seed (default: the scenario's)")
+    up.add_argument("--retask", action="store_true",
+                    help="the ground station re-tasks informed routes: a candidate the cameras "
+                    "have identified as another vessel is not visited (docs/missions.md)")
     up.add_argument("--camera", action="store_true",
                     help="fixed-wings run the vessel detector on SITL camera frames")
     up.add_argument("--nice", type=int, default=0, help="nice increment of every process")
@@ -108,7 +111,7 @@ def _fleet_up(args: argparse.Namespace) -> int:
         ports[f"{v.name}.mavlink"] = udp[1 + 2 * k]
         ports[f"{v.name}.ranging"] = udp[2 + 2 * k]
     specs = layout(scenario, scen_path.resolve(), run.resolve(), args.mode, args.speedup, ports,
-                   seed=args.seed, camera=args.camera)
+                   seed=args.seed, camera=args.camera, retask=args.retask)
     # The world learns the ranging ports from fleet.json's vehicles.
     vdicts = [dict(v.__dict__, mavlink_port=ports[f"{v.name}.mavlink"],
                    ranging_port=ports[f"{v.name}.ranging"]) for v in vs]

@@ -33,9 +33,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="plan with the scenario's (paper's) footprint or our measured one")
     p.add_argument("--camera-rate", type=float, default=DEFAULT_RATE_HZ,
                    help=f"detector runs per second per fixed-wing (default {DEFAULT_RATE_HZ:g})")
-    p.add_argument("--no-retask", action="store_true",
-                   help="informed: fly the routes as planned at the map time, without taking "
-                   "out the visits of candidates the cameras have identified as other vessels")
+    p.add_argument("--retask", action="store_true",
+                   help="informed: take out of the routes the visits of candidates the "
+                   "cameras have identified as other vessels (docs/missions.md)")
     p.add_argument("--out", type=Path, default=Path("runs/mission"), help="report folder")
     p.add_argument("--no-live", action="store_true", help="no live view (logs, CI)")
     p.add_argument("--json", action="store_true", help="end with one JSON line")
@@ -100,7 +100,7 @@ def _run(args: argparse.Namespace) -> int:
     try:
         result = run_search(scenario, args.strategy, args.seed, footprint=args.footprint,
                             camera_rate_hz=args.camera_rate, tlog_dir=str(out / "tlogs"),
-                            retask=not args.no_retask,
+                            retask=args.retask,
                             on_progress=on_progress, on_finish=on_finish)
     finally:
         if live is not None:

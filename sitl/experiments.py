@@ -153,9 +153,9 @@ def write_coverage_outputs(rows: Sequence[dict], summary: dict[str, dict[str, fl
 
 #: method name -> strategy of the plan (the fixed-wing count comes from the scenario:
 #: ``fleet.informed_fixed_wings`` for informed, every fixed-wing for the patterns).
-#: ``informed`` re-tasks on what the cameras have identified (:mod:`groundstation.retask`);
-#: ``informed-static`` flies its routes as planned at the map time.
-SEARCH_METHODS = {"informed": "informed", "parallel": "parallel", "informed-static": "informed"}
+#: ``informed`` flies its routes as planned at the map time; ``informed-retask`` re-tasks
+#: them on what the cameras have identified (:mod:`groundstation.retask`).
+SEARCH_METHODS = {"informed": "informed", "parallel": "parallel", "informed-retask": "informed"}
 
 _SEARCH_FIELDS = ["method", "strategy", "seed", "fixed_wings", "found", "time_to_detect_s",
                   "first_detection_s", "position_error_m", "false_confirmation",
@@ -178,7 +178,7 @@ def run_search_job(args: tuple[str | None, str, int, str, float]) -> dict:
 
     scenario = load_scenario(scenario_path) if scenario_path else default_scenario()
     r = run_search(scenario, SEARCH_METHODS[method], seed, footprint=footprint,
-                   camera_rate_hz=rate, retask=method == "informed").as_dict()
+                   camera_rate_hz=rate, retask=method == "informed-retask").as_dict()
     return {"method": method, "footprint": footprint, **r}
 
 

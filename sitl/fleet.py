@@ -126,7 +126,8 @@ def zenoh_config(connect: list[int], listen: int | None = None) -> str:
 
 def layout(scenario: Scenario, scenario_path: Path, run: Path, mode: str, speedup: float,
            ports: dict[str, int], seed: int | None = None,
-           python: str | None = None, camera: bool = False) -> list[ProcSpec]:
+           python: str | None = None, camera: bool = False,
+           retask: bool = False) -> list[ProcSpec]:
     """The processes of a fleet and their command lines (nothing is started).
 
     ``ports`` holds ``world_udp`` (lockstep), ``world_zenoh``, ``station_zenoh``
@@ -146,7 +147,8 @@ def layout(scenario: Scenario, scenario_path: Path, run: Path, mode: str, speedu
         "groundstation", "--scenario", str(scenario_path), "--run", str(run), "--sim",
         "--bus", "zenoh:" + zenoh_config([ports["world_zenoh"]],
                                          listen=ports["station_zenoh"]),
-        "--seed", str(seed)], str(logs / "groundstation.log")))
+        "--seed", str(seed)] + (["--retask"] if retask else []),
+        str(logs / "groundstation.log")))
     for v in vehicles(scenario):
         hover = v.role != "fixedwing"
         rate = HOVER_RATE_HZ if hover else FIXED_WING_RATE_HZ

@@ -208,6 +208,10 @@ def test_layout_has_every_vehicle_and_links_companions_only_to_the_world(tmp_pat
         assert cfg["connect"]["endpoints"] == ["tcp/127.0.0.1:2"]
         assert cfg["listen"]["endpoints"] == [] and not cfg["scouting"]["gossip"]["enabled"]
         assert "--sim-radio" in p.argv and "--sim-time" in p.argv
+    gs = {p.name: p for p in procs}["groundstation"]
+    assert "--retask" not in gs.argv
+    procs = layout(s, tmp_path / "s.toml", tmp_path, "lockstep", 1.0, ports, retask=True)
+    assert "--retask" in {p.name: p for p in procs}["groundstation"].argv
 
 
 # -- the whole fleet ------------------------------------------------------------------------
@@ -474,7 +478,7 @@ def test_informed_ground_station_re_tasks_on_a_vessel_told_apart():
 
     s = tiny_scenario()
     hub = MemoryHub()
-    gs = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)))
+    gs = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)), retask=True)
     rng = np.random.default_rng(6)  # fw1 visits two candidates in half 0, one in half 1
     gs.scans, _ = simulate_radar(s, place_vessels(s, rng), rng)
     t0 = s.radar.duration_s
@@ -545,7 +549,7 @@ def test_informed_ground_station_takes_out_a_vessel_seen_while_the_radar_scanned
 
     s = tiny_scenario()
     hub = MemoryHub()
-    gs = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)))
+    gs = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)), retask=True)
     rng = np.random.default_rng(6)
     gs.scans, _ = simulate_radar(s, place_vessels(s, rng), rng)
     fw = MeshNode(hub.connect(101), MeshRouter(101, relay=False))
