@@ -108,12 +108,8 @@ def test_skip_visit_moves_the_later_passes_back_along_their_candidates_velocity(
     # east at 2 m/s. Without P they are reached sooner, where the candidates are further
     # west than the planned passes.
     c = np.array
-    p = Visit(1, c([-300.0, 500.0]), c([0.0, 0.0]), 0.0, c([-300.0, 350.0]),
-              c([[-300.0, 400.0], [-300.0, 600.0]]))
-    q = Visit(1, c([0.0, 1000.0]), c([2.0, 0.0]), 0.0, c([0.0, 850.0]),
-              c([[0.0, 900.0], [0.0, 1100.0]]))
-    r = Visit(1, c([0.0, 1600.0]), c([2.0, 0.0]), 0.0, c([0.0, 1450.0]),
-              c([[0.0, 1500.0], [0.0, 1700.0]]))
+    p, q, r = _visit(1, -300.0, 500.0), _visit(1, 0.0, 1000.0, vel=(2.0, 0.0)), \
+        _visit(1, 0.0, 1600.0, vel=(2.0, 0.0))
     w = np.vstack([[0.0, 0.0], p.leg_start, p.spiral, q.leg_start, q.spiral, r.leg_start,
                    r.spiral])
     new, index, moved = skip_visit(w, 1, c([0.0, 100.0]), c([0.0, 1.0]), [p, q, r], 0, R,
@@ -140,12 +136,7 @@ def test_time_saved_in_the_first_half_is_flown_as_laps_before_the_second():
     # Without P (far to the west) the vehicle would be done with the first half a minute
     # early, before the relays move: it flies that minute as laps after Q, the half's last.
     c = np.array
-    p = Visit(0, c([-800.0, 500.0]), c([0.0, 0.0]), 0.0, c([-800.0, 350.0]),
-              c([[-800.0, 400.0], [-800.0, 600.0]]))
-    q = Visit(0, c([0.0, 1000.0]), c([0.0, 0.0]), 0.0, c([0.0, 850.0]),
-              c([[0.0, 900.0], [0.0, 1100.0]]))
-    d = Visit(1, c([0.0, 1600.0]), c([0.0, 0.0]), 0.0, c([0.0, 1450.0]),
-              c([[0.0, 1500.0], [0.0, 1700.0]]))
+    p, q, d = _visit(0, -800.0, 500.0), _visit(0, 0.0, 1000.0), _visit(1, 0.0, 1600.0)
     w = np.vstack([[0.0, 0.0], p.leg_start, p.spiral, q.leg_start, q.spiral, d.leg_start,
                    d.spiral])
     new, index, _ = skip_visit(w, 1, c([0.0, 100.0]), c([0.0, 1.0]), [p, q, d], 0, R, 25.0,
