@@ -362,8 +362,10 @@ class GroundStation:
         self._retasks = [r for r in self._retasks if r[0][0]["target"] != fid]
         self._retasks.append([halves, 0, -math.inf])
         self.visits_skipped += 1
-        log.info("re-tasking %s: visit %d taken out (a %s at (%.0f, %.0f)), plan %d",
-                 self.names[fid], j, "ABCDEFG"[ident.vessel], ident.x, ident.y, self.plan_id)
+        self.message = (f"re-tasking {self.names[fid]}: visit {j} taken out (a "
+                        f"{'ABCDEFG'[ident.vessel]} at ({ident.x:.0f}, {ident.y:.0f})), "
+                        f"plan {self.plan_id}")
+        log.info(self.message)
         return True
 
     # -- periodic ---------------------------------------------------------------------------

@@ -502,7 +502,7 @@ def test_informed_ground_station_re_tasks_on_a_vessel_told_apart():
         gs.set_time(t)
         fw.send(fw.make(wire.Detection, t=t, vessel=5, confidence=0.8, x=x, y=y))
         hub.poll_all()
-    assert gs.visits_skipped == 1
+    assert gs.visits_skipped == 1 and gs.message.startswith("re-tasking fw1: visit")
     gs.tick(t0 + 4)
     hub.poll_all()
     new = sorted([p for p in plans if p.plan_id == 2], key=lambda p: p.half)
