@@ -101,7 +101,7 @@ class _Route:
     waypoints: np.ndarray  #: (n, 2), as the companion assembles the two halves
     half0_len: int
     relay_after: int
-    heading_to: int = 1  #: from its States: the waypoint it flies towards (lags a fillet)
+    heading_to: int = 1  #: from its States: the waypoint it flies towards (switched at bisectors)
     pos: np.ndarray | None = None  #: its latest State's position and velocity estimate
     vel: np.ndarray | None = None
 
