@@ -88,6 +88,11 @@ class Zone(_S):
             return (self.x_min, self.x_max, self.split_y, self.y_max)
         raise ValueError(f"half index must be 0 or 1, not {index}")
 
+    def half_centre(self, index: int) -> tuple[float, float]:
+        """Centre ``(x, y)`` of half 0 (near) or 1 (far)."""
+        x0, x1, y0, y1 = self.half(index)
+        return ((x0 + x1) / 2, (y0 + y1) / 2)
+
     def bounds(self) -> tuple[float, float, float, float]:
         return (self.x_min, self.x_max, self.y_min, self.y_max)
 

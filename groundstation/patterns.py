@@ -48,6 +48,7 @@ __all__ = [
     "creeping_lines",
     "square_spiral",
     "track_pattern",
+    "end_pose",
     "half_patterns",
 ]
 
@@ -150,6 +151,14 @@ def u_turn(end: Pose, start: Pose, radius: float) -> np.ndarray:
     else:
         local = _bulb(d, top, radius) or []
     return np.array([end.xy + m @ np.array(p) for p in local]).reshape(-1, 2)
+
+
+def end_pose(path: np.ndarray) -> Pose:
+    """The pose at a path's end, heading along its last segment of non-zero length."""
+    d = np.diff(path, axis=0)
+    n = np.linalg.norm(d, axis=1)
+    i = int(np.flatnonzero(n > 1e-6)[-1])
+    return Pose(path[-1].copy(), d[i] / n[i])
 
 
 def connect(a: Pose, b: Pose, radius: float, depth: int = 0) -> np.ndarray:

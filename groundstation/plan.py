@@ -37,7 +37,7 @@ from groundstation.coverage import (
     swept_coverage,
 )
 from groundstation.mtsp import solve_minmax_mtsp
-from groundstation.patterns import PATTERNS, Pose, TrackPlan, connect, half_patterns
+from groundstation.patterns import PATTERNS, Pose, TrackPlan, connect, end_pose, half_patterns
 from groundstation.radarmap import RadarMap
 from groundstation.relays import (
     MeshCheck,
@@ -374,14 +374,6 @@ def relay_wait_loop(pose: Pose, wait_m: float, radius: float, toward: np.ndarray
     return np.vstack([square] * laps), laps * lap
 
 
-def _end_pose(path: np.ndarray) -> Pose:
-    """The pose at a path's end, heading along its last segment of non-zero length."""
-    d = np.diff(path, axis=0)
-    n = np.linalg.norm(d, axis=1)
-    i = int(np.flatnonzero(n > 1e-6)[-1])
-    return Pose(path[-1].copy(), d[i] / n[i])
-
-
 def informed_vehicles(s: Scenario, rng: np.random.Generator,
                       vessels: list[VesselPlacement], spiral_rings: int = 0,
                       link_dist: float | None = None
@@ -438,7 +430,7 @@ def informed_from_scans(s: Scenario, rng: np.random.Generator, scans: list[Radar
     legs = list(flown) if flown is not None else []
     if legs and len(legs) != len(ids):
         raise ValueError(f"flown: {len(legs)} paths for {len(ids)} informed fixed-wings")
-    poses = [_end_pose(leg) for leg in legs] or list(starts)
+    poses = [end_pose(leg) for leg in legs] or list(starts)
     elapsed = np.zeros(len(ids))               # flown length so far, per vehicle
     halves_wp: list[list[np.ndarray]] = [[] for _ in ids]
     visits: list[list[Visit]] = [[] for _ in ids]  # per vehicle, in flight order
@@ -448,8 +440,7 @@ def informed_from_scans(s: Scenario, rng: np.random.Generator, scans: list[Radar
         if h == 1:
             # The relays reach the second half's configuration when the last fixed-wing
             # is done with the first; one done sooner waits for them where it is.
-            x0, x1, y0, y1 = s.zone.half(0)
-            mid = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
+            mid = np.array(s.zone.half_centre(0))
             for k in range(len(ids)):
                 loop, flown_m = relay_wait_loop(poses[k], float(elapsed.max() - elapsed[k]),
                                                 rad, mid)
@@ -476,7 +467,7 @@ def informed_from_scans(s: Scenario, rng: np.random.Generator, scans: list[Radar
                 elapsed[k] += path_length(np.vstack([pose.xy, leg]), rad)
                 wps.append(leg)
                 spirals.append(sp)
-                pose = _end_pose(sp)
+                pose = end_pose(sp)
             if h == 0 and legs:
                 wps.insert(0, legs[k][1:])
             halves_wp[k].append(np.vstack(wps) if wps else np.zeros((0, 2)))

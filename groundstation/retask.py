@@ -31,7 +31,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from companion import wire
-from groundstation.patterns import Pose, connect
+from groundstation.patterns import Pose, connect, end_pose
 
 __all__ = ["Visit", "Identified", "OtherVessels", "cleared_visit", "skip_visit", "new_index",
            "RouteVisits"]
@@ -170,6 +170,11 @@ def _heading(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return d / np.linalg.norm(d)
 
 
+def _pose_at(w: np.ndarray, i: int) -> Pose:
+    """Waypoint ``i`` of ``w``, heading along its next segment."""
+    return Pose(w[i].copy(), _heading(w[i], w[i + 1]))
+
+
 def skip_visit(waypoints: np.ndarray, heading_to: int, pos: np.ndarray, heading: np.ndarray,
                route: list[Visit], j: int, radius: float, speed: float,
                wait_toward: np.ndarray | None = None
@@ -248,9 +253,10 @@ def skip_visit(waypoints: np.ndarray, heading_to: int, pos: np.ndarray, heading:
         a = Pose(p.copy(), np.asarray(heading, float))
     moved = later[:-1] if half == 0 else later  # the first half's last pass stays
     s_next = later[0][1]
+    # where the route goes on unchanged: the first half's last pass, or after the half
+    rest = later[len(moved)][1] if len(moved) < len(later) else later[-1][2] + 1
     try:
-        corners = connect(a, Pose(w[s_next].copy(), _heading(w[s_next], w[s_next + 1])),
-                          radius)
+        corners = connect(a, _pose_at(w, s_next), radius)
         old_len = path_length(np.vstack([p, w[heading_to:s_next + 1]]), radius)
         new_len = path_length(np.vstack([p, *(w[i] for i in kept), *corners, w[s_next]]),
                               radius)
@@ -260,33 +266,22 @@ def skip_visit(waypoints: np.ndarray, heading_to: int, pos: np.ndarray, heading:
         for n, (v, a_i, b_i) in enumerate(moved):
             passes = w[a_i:b_i + 1] - v.vel * saved
             hd = _heading(passes[0], passes[1])
-            if n == 0:
-                corners = connect(a, Pose(passes[0].copy(), hd), radius)
-                body += list(corners)
-            else:
-                end = Pose(body[-1].copy(), _heading(body[-2], body[-1]))
-                body += list(connect(end, Pose(passes[0].copy(), hd), radius))
+            start_pose = a if n == 0 else end_pose(np.array(body))
+            body += list(connect(start_pose, Pose(passes[0].copy(), hd), radius))
             placed.append((a_i, len(body)))
             body += list(passes)
-        rest = later[len(moved)][1] if len(moved) < len(later) else None
         if not moved:
             body = list(corners)
-        elif rest is not None:
-            end = Pose(body[-1].copy(), _heading(body[-2], body[-1]))
-            body += list(connect(end, Pose(w[rest].copy(), _heading(w[rest], w[rest + 1])),
-                                 radius))
+        elif len(moved) < len(later):
+            body += list(connect(end_pose(np.array(body)), _pose_at(w, rest), radius))
     except ValueError:
         return None
-    if rest is None and moved:
-        rest = len(w) if later[-1][2] == len(w) - 1 else later[-1][2] + 1
-    elif not moved:
-        rest = s_next
     laps = np.zeros((0, 2))
     e_last = later[-1][2]
     if half == 0:
         from groundstation.plan import relay_wait_loop
 
-        end = Pose(w[e_last].copy(), _heading(w[e_last - 1], w[e_last]))
+        end = end_pose(w[:e_last + 1])
         toward = wait_toward if wait_toward is not None else end.xy - end.heading
         laps, _ = relay_wait_loop(end, saved * speed, radius, np.asarray(toward, float))
     first = w[kept[0]] if kept else (body[0] if body else w[rest])
@@ -318,18 +313,27 @@ def new_index(index: dict[int, int], i: int, heading_to: int) -> int:
 
 class RouteVisits:
     """Each fixed-wing's visits as its route holds them now: those taken out are left out
-    and moved passes are where they were moved to (what :func:`skip_visit` needs next)."""
+    and moved passes are where they were moved to (what :func:`skip_visit` needs next);
+    and which visits identified vessels have been matched to, taken out or not."""
 
-    def __init__(self, visits: list[list[Visit]]) -> None:
+    def __init__(self, visits: list[list[Visit]], t_map: float) -> None:
         self.visits = [list(r) for r in visits]  #: per vehicle, all planned, passes updated
+        self.t_map = t_map
         self.removed: set[tuple[int, int]] = set()
+        self.done: set[tuple[int, int]] = set()  #: matched: a skip was tried
+
+    def match(self, ident: Identified) -> tuple[int, int] | None:
+        """:func:`cleared_visit` among the visits not matched yet."""
+        return cleared_visit(self.visits, ident, self.t_map, self.done)
 
     def skip(self, k: int, j: int, waypoints: np.ndarray, heading_to: int, pos: np.ndarray,
              heading: np.ndarray, radius: float, speed: float,
              wait_toward: np.ndarray | None = None
              ) -> tuple[np.ndarray, dict[int, int]] | None:
         """:func:`skip_visit` of vehicle ``k``'s visit ``j`` (an index into its planned
-        visits); on success the visit counts as removed and the moved passes are kept."""
+        visits), which then counts as matched; on success it counts as removed and the
+        moved passes are kept."""
+        self.done.add((k, j))
         kept = [jj for jj in range(len(self.visits[k])) if (k, jj) not in self.removed]
         if j not in kept:
             return None

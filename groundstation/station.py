@@ -155,7 +155,9 @@ class GroundStation:
         self.pending: dict[int, _Pending] = {}
         self.plan_id = 0
         self.plan = None
-        self._orders: list[tuple[RelayOrder, int, float]] = []  # (order, sent, last t)
+        #: messages sent a fixed number of times (order_repeats), no acknowledgement:
+        #: relay orders and re-tasked plans; [type, field sets, copies sent, last t, every]
+        self._repeats: list[list] = []
         self._t = 0.0
         self._confirm_sent = 0
         self._confirm_last = -math.inf
@@ -169,11 +171,8 @@ class GroundStation:
         #: every detection, from the start: vessels told apart (before a plan too)
         self._others = OtherVessels(CLASS_NAMES.index(s.vessels.target_type))
         self._route_visits = None
-        self._done: set[tuple[int, int]] = set()  # visits matched (taken out or not)
         self._early: list = []  # identified during the radar scan, for the plan to come
         self.visits_skipped = 0
-        #: re-tasked plans still to send: [fields of both halves, copies sent, last t]
-        self._retasks: list[list] = []
         self.node.on(wire.State, self._on_state)
         self.node.on(wire.Detection, self._on_detection)
         self.node.on(wire.Command, self._on_command)
@@ -219,8 +218,7 @@ class GroundStation:
     def _on_command(self, msg: wire.Command) -> None:
         if self.supervisor is None:
             return  # no plan yet: nothing to reposition for
-        for o in self.supervisor.on_command(msg, self._t):
-            self._orders.append((o, 0, -math.inf))
+        self._order_relays(self.supervisor.on_command(msg, self._t))
 
     def on_radar(self, scan: op.RadarScanMsg) -> None:
         from sitl.radar import RadarScan
@@ -286,7 +284,7 @@ class GroundStation:
             asking = [fid for fid, m in msgs.items() if asks_for_relays(m)]
             self.supervisor = RelaySupervisor(self._reposition, asking, self.ids)
             if not asking:  # no first half to fly (an informed map with nothing near)
-                self._orders.extend((o, 0, -math.inf) for o in self.supervisor.issue(t))
+                self._order_relays(self.supervisor.issue(t))
         self.pending = {fid: _Pending(m) for fid, m in msgs.items()}
         self._setup_retask(plan, msgs)
         self.phase = "sending"
@@ -295,11 +293,17 @@ class GroundStation:
                         f"{n} waypoints, est. {plan.metrics.est_time_s:.0f} s")
         log.info(self.message)
 
+    def _order_relays(self, orders: list[RelayOrder]) -> None:
+        self._repeats.extend([wire.RelayReposition, [{"target": o.target, "config": o.config,
+                                                       "x": o.x, "y": o.y, "z": o.z}],
+                              0, -math.inf, self.order_every_s] for o in orders)
+
     # -- re-tasking (informed) ----------------------------------------------------------------
     def _setup_retask(self, plan, msgs: dict[int, list[dict]]) -> None:
         from groundstation.retask import RouteVisits
 
-        self._routes, self._route_visits, self._done, self._retasks = {}, None, set(), []
+        self._routes, self._route_visits = {}, None
+        self._repeats = [r for r in self._repeats if r[0] is not wire.Plan]
         self.visits_skipped = 0
         if plan.strategy != "informed" or not self.retask:
             return
@@ -310,7 +314,7 @@ class GroundStation:
             if len(pts) >= 2:
                 self._routes[fid] = _Route(k, np.array(pts, float), len(h0["waypoints"]),
                                            h0.get("relay_after", 0))
-        self._route_visits = RouteVisits(plan.informed["visits"])
+        self._route_visits = RouteVisits(plan.informed["visits"], float(plan.informed["t_map"]))
         # Vessels identified while the radar scanned (the fixed-wings loiter meanwhile):
         # taken out as soon as a vehicle is heard flying its route.
         t_scan = float(plan.informed["t_map"]) - self.scenario.radar.duration_s
@@ -320,12 +324,12 @@ class GroundStation:
         """Take the visit of the candidate ``ident`` explains out of its vehicle's route and
         send that vehicle the rest as a new plan. False: that vehicle has not been heard
         flying its route yet (nothing done)."""
-        from groundstation.retask import cleared_visit, new_index
+        from groundstation.retask import new_index
 
         rv = self._route_visits
         if rv is None:
             return True
-        kj = cleared_visit(rv.visits, ident, float(self.plan.informed["t_map"]), self._done)
+        kj = rv.match(ident)
         if kj is None:
             return True
         k, j = kj
@@ -336,13 +340,11 @@ class GroundStation:
         speed = float(np.hypot(*route.vel)) if route.vel is not None else 0.0
         if route.pos is None or speed < 1.0:
             return False
-        self._done.add(kj)
         s = self.scenario
-        x0, x1, y0, y1 = s.zone.half(0)
         heading_to = route.heading_to
         got = rv.skip(k, j, route.waypoints, heading_to, route.pos, route.vel / speed,
                       s.fixed_wing.min_turn_radius, s.fixed_wing.speed_mps,
-                      np.array([(x0 + x1) / 2, (y0 + y1) / 2]))
+                      np.array(s.zone.half_centre(0)))
         if got is None:
             return True
         wps, index = got
@@ -359,8 +361,9 @@ class GroundStation:
                    "waypoints": pts[:h0], "relay_after": min(ra, h0)},
                   {"target": fid, "plan_id": self.plan_id, "half": 1, "speed": speed,
                    "waypoints": pts[h0:]}]
-        self._retasks = [r for r in self._retasks if r[0][0]["target"] != fid]
-        self._retasks.append([halves, 0, -math.inf])
+        self._repeats = [r for r in self._repeats
+                         if r[0] is not wire.Plan or r[1][0]["target"] != fid]
+        self._repeats.append([wire.Plan, halves, 0, -math.inf, self.resend_s])
         self.visits_skipped += 1
         self.message = (f"re-tasking {self.names[fid]}: visit {j} taken out (a "
                         f"{'ABCDEFG'[ident.vessel]} at ({ident.x:.0f}, {ident.y:.0f})), "
@@ -384,21 +387,13 @@ class GroundStation:
             for fields in p.msgs:
                 self.node.send(self.node.make(wire.Plan, t=t, **fields))
             p.sent_t = t
-        for r in self._retasks:
-            if t - r[2] >= self.resend_s:
-                for fields in r[0]:
-                    self.node.send(self.node.make(wire.Plan, t=t, **fields))
-                r[1], r[2] = r[1] + 1, t
-        self._retasks = [r for r in self._retasks if r[1] < self.order_repeats]
-        kept = []
-        for o, n, last in self._orders:
-            if t - last >= self.order_every_s:
-                self.node.send(self.node.make(wire.RelayReposition, t=t, target=o.target,
-                                              config=o.config, x=o.x, y=o.y, z=o.z))
-                n, last = n + 1, t
-            if n < self.order_repeats:
-                kept.append((o, n, last))
-        self._orders = kept
+        for r in self._repeats:
+            cls, msgs, _, last, every = r
+            if t - last >= every:
+                for fields in msgs:
+                    self.node.send(self.node.make(cls, t=t, **fields))
+                r[2], r[3] = r[2] + 1, t
+        self._repeats = [r for r in self._repeats if r[2] < self.order_repeats]
         c = self.confirmation
         if c is not None and self._confirm_sent < 3 and t - self._confirm_last >= 2.0:
             self.node.send(self.node.make(wire.Command, t=t, target=wire.BROADCAST,

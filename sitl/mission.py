@@ -365,24 +365,18 @@ class _Retasker:
 
     def __init__(self, s: Scenario, world: MeshWorld, plan: Plan, flight: _PlanFlight) -> None:
         from companion.detector_config import CLASS_NAMES
-        from groundstation.retask import OtherVessels
+        from groundstation.retask import OtherVessels, RouteVisits
 
         self.s, self.world, self.flight = s, world, flight
-        from groundstation.retask import RouteVisits
-
-        self.info = plan.informed
-        self.visits = plan.informed["visits"]
-        self.routes_visits = RouteVisits(self.visits)
-        self.t_map = float(plan.informed["t_map"])
+        self.planned = plan.informed["visits"]
+        self.visits = RouteVisits(self.planned, float(plan.informed["t_map"]))
+        #: what was taken out, (t, vehicle, planned visit): the count and the report's map
+        self.skipped: list = plan.informed.setdefault("skipped", [])
         self.names = [vp.id for vp in plan.vehicles]
         self.others = OtherVessels(CLASS_NAMES.index(s.vessels.target_type))
-        self.done: set[tuple[int, int]] = set()  # skipped, or could not be
-        self.skipped: list[tuple[float, str, int]] = []  # (t, vehicle, visit index)
         self._new: list = []
         #: the route Mission each fixed-wing flies (set at the map time, then by skips)
         self.routes: dict[str, Mission] = {}
-        x0, x1, y0, y1 = s.zone.half(0)
-        self._half0_centre = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
         world.base.on(wire.Detection, self._on_detection)
 
     def _on_detection(self, msg: wire.Detection) -> None:
@@ -391,11 +385,9 @@ class _Retasker:
             self._new.append(ident)
 
     def step(self, t: float) -> None:
-        from groundstation.retask import cleared_visit
-
         new, self._new = self._new, []
         for ident in new:
-            kj = cleared_visit(self.routes_visits.visits, ident, self.t_map, self.done)
+            kj = self.visits.match(ident)
             if kj is not None:
                 self._skip(t, *kj)
 
@@ -411,12 +403,11 @@ class _Retasker:
         speed = math.hypot(vx, vy)
         if speed < 1.0:
             return
-        self.done.add((k, j))
         heading_to = c.path.i
-        got = self.routes_visits.skip(k, j, np.array(c.mission.waypoints), heading_to,
-                                      np.array(c.kf.position), np.array([vx, vy]) / speed,
-                                      self.s.fixed_wing.min_turn_radius,
-                                      self.s.fixed_wing.speed_mps, self._half0_centre)
+        got = self.visits.skip(k, j, np.array(c.mission.waypoints), heading_to,
+                               np.array(c.kf.position), np.array([vx, vy]) / speed,
+                               self.s.fixed_wing.min_turn_radius, self.s.fixed_wing.speed_mps,
+                               np.array(self.s.zone.half_centre(0)))
         if got is None:
             return
         wps, index = got
@@ -427,9 +418,7 @@ class _Retasker:
         tr = self.flight.triggers.get(agent.node_id)
         if tr is not None:  # the relay trigger's waypoint in the new list
             self.flight.triggers[agent.node_id] = new_index(index, tr, heading_to)
-        self.skipped.append((t, name, j))
-        # for the report's map: what was taken out, and when
-        self.info.setdefault("skipped", []).append((t, name, self.visits[k][j]))
+        self.skipped.append((t, name, self.planned[k][j]))
 
 
 @dataclass(frozen=True)

@@ -123,7 +123,7 @@ def test_skip_visit_moves_the_later_passes_back_along_their_candidates_velocity(
         assert np.allclose(moved[m], v.spiral + shift)
         assert index[int(np.flatnonzero(np.all(w == v.spiral[0], axis=1))[0])] == k
     # a second skip finds the moved passes: R's stays where the first put it
-    rv = RouteVisits([[p, q, r]])
+    rv = RouteVisits([[p, q, r]], t_map=0.0)
     first = rv.skip(0, 0, w, 1, c([0.0, 100.0]), c([0.0, 1.0]), R, 25.0)
     assert first is not None and np.allclose(rv.visits[0][2].spiral, r.spiral + shift)
     k_q = int(np.argmin(np.hypot(*(first[0] - rv.visits[0][1].spiral[0]).T)))
