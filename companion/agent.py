@@ -31,6 +31,7 @@ import numpy as np
 
 from albatross.clock import Clock
 from companion import wire
+from companion.delivery import DetectionOutbox
 from companion.estimator import PositionFix
 from companion.localization import TIER_STD_M, Reference, RelativeLocalizer, anchor_tiers
 from companion.mesh import MeshNode
@@ -205,6 +206,9 @@ class MeshAgent:
         self._reposition_seen: dict[int, tuple[float, float, float]] = {}
         node.on(wire.PositionEstimate, self._on_estimate)
         node.on(None, self._on_any)
+        #: detections sent and not yet acknowledged by the ground station (resent)
+        self.outbox = DetectionOutbox()
+        node.on(wire.DetectionAck, self._on_detection_ack)
 
     # -- receiving --------------------------------------------------------------------------
     def _on_estimate(self, msg: wire.PositionEstimate) -> None:
@@ -227,11 +231,25 @@ class MeshAgent:
                                       params=params or []))
 
     def send_detection(self, det: Detection, std_m: float = 0.0) -> None:
-        """Report a vessel seen by this vehicle's camera (to the ground station)."""
-        self.node.send(self.node.make(
+        """Report a vessel seen by this vehicle's camera to the ground station, again
+        until it acknowledges it (:class:`~companion.delivery.DetectionOutbox`)."""
+        msg = self.node.make(
             wire.Detection, t=det.t, vessel=VESSEL_LETTERS.index(det.vessel_type),
             confidence=min(max(det.confidence, 0.0), 1.0), x=det.x, y=det.y, std=std_m,
-            banked=det.banked))
+            banked=det.banked)
+        self.node.send(msg)
+        self.outbox.sent(msg, self.clock.now() if self.clock is not None else self._last_t)
+
+    def _on_detection_ack(self, msg: wire.DetectionAck) -> None:
+        if msg.target != self.id:
+            return
+        before = self.outbox.stats.recovered
+        self.outbox.ack(msg.seqs)
+        if self.outbox.stats.recovered > before:
+            st = self.outbox.stats
+            log.info("agent %d: %d detection(s) reached the ground station only when resent "
+                     "(%d of %d so far; %d waiting)", self.id, st.recovered - before,
+                     st.recovered, st.sent, len(self.outbox))
 
     @property
     def in_transit(self) -> bool:
@@ -248,6 +266,8 @@ class MeshAgent:
             t = self.clock.now()
         self._last_t = t
         self.node.poll()
+        for copy in self.outbox.resend(t, self.node.next_seq):
+            self.node.send(copy)
         self.book.add_many(self.ranging.read(t))
         if t + 1e-9 < self._next_tick:
             return

@@ -20,8 +20,8 @@ Per-kind hop limits
 Not every message needs the whole mesh. ``RangeSet`` and ``PositionEstimate`` feed the
 localization of agents that range to their sender (RF ranging reaches ~1200 m, a radio
 hop 500 m), so they travel at most :data:`LOCAL_HOP_LIMIT` radio hops (the sender's
-neighbours and theirs); ``State``, ``Detection``, ``Plan``, ``Command`` and
-``RelayReposition`` must reach the base station or a fixed-wing anywhere and keep the
+neighbours and theirs); ``State``, ``Detection``, ``DetectionAck``, ``Plan``, ``Command``
+and ``RelayReposition`` must reach the base station or a fixed-wing anywhere and keep the
 router's ``hop_limit``. A kind's limit never exceeds ``hop_limit`` (see
 :data:`KIND_HOP_LIMITS` and docs/mesh.md).
 

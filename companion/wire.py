@@ -45,6 +45,7 @@ __all__ = [
     "Plan",
     "Command",
     "RelayReposition",
+    "DetectionAck",
     "AnyMessage",
     "WireError",
     "encode",
@@ -94,6 +95,7 @@ class Kind(enum.IntEnum):
     PLAN = 5
     COMMAND = 6
     RELAY_REPOSITION = 7
+    DETECTION_ACK = 8
 
 
 class Role(enum.IntEnum):
@@ -285,13 +287,25 @@ class RelayReposition(Message, kw_only=True):
     z: Coord
 
 
+class DetectionAck(Message, kw_only=True):
+    """The ground station has ``target``'s detections sent with these sequence numbers."""
+
+    KIND: ClassVar[int] = Kind.DETECTION_ACK
+    TOPIC: ClassVar[str] = "detack"
+    kind: int = Kind.DETECTION_ACK
+    target: AgentId
+    seqs: Annotated[list[Seq], msgspec.Meta(min_length=1, max_length=64)]
+
+
 AnyMessage: TypeAlias = (
     State | RangeSet | PositionEstimate | Detection | Plan | Command | RelayReposition
+    | DetectionAck
 )
 
 _TYPES: dict[int, type[Message]] = {
     cls.KIND: cls
-    for cls in (State, RangeSet, PositionEstimate, Detection, Plan, Command, RelayReposition)
+    for cls in (State, RangeSet, PositionEstimate, Detection, Plan, Command, RelayReposition,
+                DetectionAck)
 }
 #: Topic name of each message type, as used in key expressions.
 TOPICS: dict[str, type[Message]] = {cls.TOPIC: cls for cls in _TYPES.values()}

@@ -14,7 +14,10 @@ I/O and clocks (time comes in as arguments; the bus is behind a
   ``State`` shows it flies a plan (mode SEARCH);
 * runs the relay repositioning (:class:`groundstation.supervisor.RelaySupervisor`),
   repeating each order ``order_repeats`` times (the radio may lose one);
-* once a search is planned, feeds every ``Detection`` to
+* acknowledges every ``Detection`` copy received, once a second
+  (:class:`companion.delivery.DetectionInbox`: the vehicles resend what is not
+  acknowledged, and a resent copy is used once);
+* once a search is planned, feeds every new detection to
   :class:`groundstation.search.TargetConfirmer` and, once the target is confirmed,
   broadcasts ``Command TARGET_CONFIRMED`` (before the first plan nothing is confirmed: a
   fleet loitering before the operator's request, or while the radar scans, is not
@@ -32,6 +35,7 @@ import numpy as np
 from albatross.nodes import node_ids
 from albatross.scenario import Scenario
 from companion import wire
+from companion.delivery import DetectionInbox
 from companion.mesh import MeshNode
 from groundstation import operator as op
 from groundstation.supervisor import RelayOrder, RelaySupervisor
@@ -152,6 +156,7 @@ class GroundStation:
         self.supervisor: RelaySupervisor | None = None
         self.confirmer = TargetConfirmer(s.vessels.target_type)
         self.confirmation = None
+        self.inbox = DetectionInbox()
         self.pending: dict[int, _Pending] = {}
         self.plan_id = 0
         self.plan = None
@@ -201,6 +206,8 @@ class GroundStation:
                 self.phase = "searching"
 
     def _on_detection(self, msg: wire.Detection) -> None:
+        if not self.inbox.receive(msg):
+            return  # a resent copy of one received before (acknowledged again)
         ident = self._others.add(msg) if self.retask else None
         if ident is not None and self.confirmation is None and not self._retask(ident):
             self._early.append(ident)
@@ -394,6 +401,8 @@ class GroundStation:
                     self.node.send(self.node.make(cls, t=t, **fields))
                 r[2], r[3] = r[2] + 1, t
         self._repeats = [r for r in self._repeats if r[2] < self.order_repeats]
+        for target, seqs in self.inbox.acks(t):
+            self.node.send(self.node.make(wire.DetectionAck, t=t, target=target, seqs=seqs))
         c = self.confirmation
         if c is not None and self._confirm_sent < 3 and t - self._confirm_last >= 2.0:
             self.node.send(self.node.make(wire.Command, t=t, target=wire.BROADCAST,

@@ -377,7 +377,7 @@ class _Retasker:
         self._new: list = []
         #: the route Mission each fixed-wing flies (set at the map time, then by skips)
         self.routes: dict[str, Mission] = {}
-        world.base.on(wire.Detection, self._on_detection)
+        world.on_detection(self._on_detection)
 
     def _on_detection(self, msg: wire.Detection) -> None:
         ident = self.others.add(msg)
@@ -455,6 +455,9 @@ class SearchResult:
     wall_time_s: float
     #: informed with re-tasking: visits skipped, their candidate identified as another vessel
     visits_skipped: int = 0
+    #: detections whose first copy was lost on the mesh, acknowledged on a resent one
+    #: (companion.delivery)
+    detections_recovered: int = 0
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -512,7 +515,7 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
     cov = CoverageTracker(s.zone.bounds(), s.camera.footprint_width, s.camera.footprint_length)
     flight = _PlanFlight(world, plan, missions, cov, armed=not informed)
     confirmer = TargetConfirmer(s.vessels.target_type)
-    world.base.on(wire.Detection, lambda m: confirmer.add(m, world.clock.now()))
+    world.on_detection(lambda m: confirmer.add(m, world.clock.now()))
     retasker = _Retasker(s, world, plan, flight) if informed and retask else None
     released = [not informed]
     target = world.vessels[0]  # place_vessels puts the target first
@@ -579,4 +582,5 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
         distance_flown_m=sum(a.distance_flown_m() for a in world.fixed_wings),
         **flight.link_metrics(), swept_pct=100 * cov.fraction, reposition_s=flight.sup.issued_at,
         sim_time_s=world.clock.now(), wall_time_s=wall,
-        visits_skipped=len(retasker.skipped) if retasker is not None else 0)
+        visits_skipped=len(retasker.skipped) if retasker is not None else 0,
+        detections_recovered=sum(a.mesh.outbox.stats.recovered for a in world.fixed_wings))

@@ -139,6 +139,9 @@ def summary_lines(result: Any, world: MeshWorld) -> list[str]:
     lines.append(f"detections at the ground station: {r.detections} "
                  f"({r.target_detections} of the target's type); frames rendered "
                  f"{r.frames_rendered}, skipped (nothing in range) {r.frames_skipped}")
+    if r.detections_recovered:
+        lines.append(f"{r.detections_recovered} detection(s) reached it only when resent, "
+                     "their first copy lost on the mesh")
     if r.visits_skipped:
         lines.append(f"re-tasking: {r.visits_skipped} visit(s) taken out of the routes, their "
                      "candidates identified as other vessels")

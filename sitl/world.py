@@ -33,6 +33,7 @@ from albatross.scenario import VesselPlacement
 from companion import wire
 from companion.agent import MeshAgent, OwnState
 from companion.bus import MemoryHub
+from companion.delivery import DetectionInbox
 from companion.detector_config import DEFAULT_RATE_HZ
 from companion.flight import FixedWingCompanion, HoverCompanion, Mission
 from companion.link import AutopilotLink
@@ -127,9 +128,12 @@ class MeshWorld:
         self.vessels: list[Vessel] = []
         self._vessel_rng = np.random.default_rng([seed, 23])
         self._detector: Any = None
-        #: Every detection that reached the base: (base time, message).
+        #: Every detection that reached the base (a resent copy once): (base time, message).
         self.detections: list[tuple[float, wire.Detection]] = []
-        self.base.on(wire.Detection, lambda m: self.detections.append((self.clock.now(), m)))
+        #: the base's record of the copies received, and their acknowledgements
+        self.inbox = DetectionInbox()
+        self._detection_handlers: list[Callable[[wire.Detection], None]] = []
+        self.base.on(wire.Detection, self._on_base_detection)
 
     # -- plumbing ---------------------------------------------------------------------------
     def _positions(self) -> dict[int, np.ndarray]:
@@ -144,6 +148,18 @@ class MeshWorld:
 
     def _on_base_state(self, msg: wire.State) -> None:
         self.base_states.setdefault(msg.sender, []).append(msg.t)
+
+    def on_detection(self, handler: Callable[[wire.Detection], None]) -> None:
+        """Call ``handler(msg)`` for each detection reaching the base (once, however many
+        copies the vehicle sent)."""
+        self._detection_handlers.append(handler)
+
+    def _on_base_detection(self, msg: wire.Detection) -> None:
+        if not self.inbox.receive(msg):
+            return
+        self.detections.append((self.clock.now(), msg))
+        for handler in self._detection_handlers:
+            handler(msg)
 
     def _update_positions(self) -> None:
         for a in self.agents.values():
@@ -354,6 +370,8 @@ class MeshWorld:
         self.fleet.step()
         self.base.poll()
         t = self.clock.now()
+        for target, seqs in self.inbox.acks(t):
+            self.base.send(self.base.make(wire.DetectionAck, t=t, target=target, seqs=seqs))
         for a in self.fixed_wings:
             c = a.companion
             if c.steps and a.member.shim.t <= t + 1e-9:

@@ -10,6 +10,7 @@ from companion.wire import (
     Command,
     CommandCode,
     Detection,
+    DetectionAck,
     Plan,
     PositionEstimate,
     RangeSet,
@@ -37,6 +38,7 @@ def samples():
         Command(sender=0, seq=6, target=wire.BROADCAST, code=CommandCode.REQUEST_RELAY_CONFIG,
                 params=[1.0]),
         RelayReposition(sender=0, seq=7, target=5, config=1, x=100.0, y=900.0, z=30.0),
+        DetectionAck(sender=0, seq=8, t=9.0, target=12, seqs=[4, 40, 2**32 - 1]),
     ]
 
 
@@ -145,6 +147,11 @@ def test_field_and_cross_field_rules():
         raw[pos] = value
         with pytest.raises(WireError, match="relay_after"):
             decode_strict(msgspec.msgpack.encode(raw))
+    for seqs in ([], list(range(65)), [-1], [2**32]):  # none, too many, out of range
+        ack = msgspec.msgpack.decode(encode(samples()[7]))
+        ack[7] = seqs
+        with pytest.raises(WireError):
+            decode_strict(msgspec.msgpack.encode(ack))
     st = msgspec.msgpack.decode(encode(samples()[0]))
     st[1] = wire.Kind.DETECTION  # a State body labelled as a Detection
     with pytest.raises(WireError):
