@@ -100,7 +100,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "detections over the mesh: a device index or a URL/file (OpenCV), or "
                    "`sim` for the SITL fleet's rendered camera (frames from the world's scene). "
                    f"Detections are reported within {MAX_RANGE_M:g} m, and marked when the "
-                   f"frame was taken banked beyond {MAX_ROLL_DEG:g}°: the detector's envelope")
+                   f"frame was taken banked beyond {MAX_ROLL_DEG:g}°: the detector's envelope; "
+                   "each is resent until the ground station acknowledges it")
     p.add_argument("--camera-rate", type=float, default=DEFAULT_RATE_HZ,
                    help="camera frames per second through the detector "
                    f"(default {DEFAULT_RATE_HZ:g})")
@@ -337,4 +338,9 @@ def run(args: argparse.Namespace) -> int:
             comp.fix_source.close()  # type: ignore[union-attr]
     print(f"companion: done at t={comp.t:.1f} s, finished={getattr(comp, 'finished', False)}",
           flush=True)
+    if mesh is not None and mesh.outbox.stats.sent:
+        st = mesh.outbox.stats
+        print(f"companion: detections sent {st.sent}, acknowledged {st.acked} ({st.recovered} "
+              f"only when resent; {st.resent} copies resent), unacknowledged {len(mesh.outbox)}",
+              flush=True)
     return 0

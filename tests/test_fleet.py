@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -286,6 +287,11 @@ def test_fleet_up_search_down(tmp_path):
         assert not any(alive(p) for p in pids)
         assert _procs_with(str(run)) == []
         assert not (run / "fleet.json").exists()
+        # the ground station acknowledged the fixed-wing's detections (companion.delivery)
+        line, = [ln for ln in (run / "logs" / "fw1.companion.log").read_text().splitlines()
+                 if ln.startswith("companion: detections sent")]
+        sent, acked = (int(w) for w in re.findall(r"\b(?:sent|acknowledged) (\d+)", line))
+        assert 3 <= sent and 0 < acked <= sent, line
         again = _cli("fleet", "down", "--run", str(run))
         assert again.returncode == 1 and "nothing to stop" in again.stderr
     finally:
