@@ -242,7 +242,7 @@ def run(args: argparse.Namespace) -> int:
             std = float(max(c.kf.position_cov[0, 0], c.kf.position_cov[1, 1])) ** 0.5
             mode = (wire.Mode.LOITER if args.await_plan and (plans.current is None
                                                              or plan_done[0])
-                    else wire.Mode.SEARCH)
+                    else wire.Mode.TRANSIT if plans.transit else wire.Mode.SEARCH)
             return OwnState(x, y, c.alt.h or 0.0, vx, vy, pos_std=std, mode=mode)
 
         def reposition(x: float, y: float, z: float) -> float:
@@ -271,7 +271,8 @@ def run(args: argparse.Namespace) -> int:
                     comp.set_mission(new)
                     plan_done[0] = False
                     print(f"companion: flying plan {plans.current} "
-                          f"({len(new.waypoints)} waypoints)", flush=True)
+                          f"({len(new.waypoints)} waypoints"
+                          f"{', a transit' if plans.transit else ''})", flush=True)
 
             mesh.node.on(wire.Plan, on_plan)
     else:

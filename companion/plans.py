@@ -13,7 +13,8 @@ transit time; a plan without it: from the second-to-last waypoint of half 0), th
 every ``repeat_s`` up to ``max_requests`` times. The mission starts on the line out of its
 first waypoint, so a half 0 of one waypoint asks at once (the in-process missions, which
 start at the vehicle's pose, ask once past that waypoint); an empty half 0 (all the
-vehicle's work lies in half 1) never asks, and the ground station does not wait for it.
+vehicle's work lies in half 1) never asks, and the ground station does not wait for it;
+nor does a ``transit`` plan (the informed search's scan leg, flown while the radar scans).
 """
 
 from __future__ import annotations
@@ -38,6 +39,8 @@ class PlanAssembler:
         self.node_id = node_id
         self.radius = radius
         self.current: int | None = None  #: plan id being flown
+        #: the current plan is a transit (``wire.Plan.transit``: a scan leg), not a search
+        self.transit = False
         self.trigger = trigger if trigger is not None else RelayTrigger()
         self._parts: dict[int, dict[int, wire.Plan]] = {}
 
@@ -69,7 +72,8 @@ class PlanAssembler:
             self._parts.pop(msg.plan_id, None)
             return None
         self.current = msg.plan_id
-        n0 = len(h0.waypoints)
+        self.transit = h0.transit
+        n0 = 0 if h0.transit else len(h0.waypoints)  # a transit asks for no relays
         self.trigger.reset(n0, min(h0.relay_after, n0, len(pts) - 1))
         self._parts = {k: v for k, v in self._parts.items() if k > msg.plan_id}
         return Mission.from_points(pts, speed=h0.speed, radius=self.radius)

@@ -251,6 +251,10 @@ class Plan(Message, kw_only=True):
     #: waypoints are passed (the plan's lead time: relays arrive as half 0 ends). 0: not
     #: given, from the second-to-last waypoint of half 0.
     relay_after: Annotated[int, msgspec.Meta(ge=0, le=1024)] = 0
+    #: Not the search itself but a leg to fly while it is planned (the informed search's
+    #: scan leg, flown while the radar scans): the vehicle says TRANSIT, holds at its end
+    #: and asks for no relays.
+    transit: bool = False
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -487,12 +487,15 @@ def informed_from_scans(s: Scenario, rng: np.random.Generator, scans: list[Radar
 
 
 def plan_from_scans(scenario: Scenario, scans: list[RadarScan], t_map: float,
-                    rng: np.random.Generator | None = None, spiral_rings: int = 0) -> Plan:
-    """The informed plan from the radar revolutions the ground station has received."""
+                    rng: np.random.Generator | None = None, spiral_rings: int = 0,
+                    flown: list[np.ndarray] | None = None) -> Plan:
+    """The informed plan from the radar revolutions the ground station has received;
+    ``flown``: the scan legs flown meanwhile (:func:`informed_from_scans`)."""
     rng = rng if rng is not None else np.random.default_rng(scenario.seed)
     if not scans:
         raise ValueError("no radar scan received yet: the informed plan needs the radar map")
-    vehicles, info, extra = informed_from_scans(scenario, rng, scans, t_map, spiral_rings)
+    vehicles, info, extra = informed_from_scans(scenario, rng, scans, t_map, spiral_rings,
+                                                flown=flown)
     if not info["centres"].size:
         raise ValueError("the radar map has no candidate vessel: nothing to visit")
     return _finish(scenario, "informed", vehicles, info, extra)

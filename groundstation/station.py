@@ -95,6 +95,8 @@ class _Pending:
     msgs: list[dict]
     sent_t: float = -math.inf
     acked: bool = False
+    #: the mode in the vehicle's State that says it flies these (a scan leg: TRANSIT)
+    mode: int = wire.Mode.SEARCH
 
 
 @dataclass
@@ -177,6 +179,8 @@ class GroundStation:
         self._others = OtherVessels(CLASS_NAMES.index(s.vessels.target_type))
         self._route_visits = None
         self._early: list = []  # identified during the radar scan, for the plan to come
+        #: informed: the scan legs flown while the radar scans (None: none out)
+        self._legs: list[np.ndarray] | None = None
         self.visits_skipped = 0
         self.node.on(wire.State, self._on_state)
         self.node.on(wire.Detection, self._on_detection)
@@ -198,10 +202,13 @@ class GroundStation:
                 # the ones for a vehicle not heard in SEARCH yet wait for it
                 self._early = [i for i in self._early if not self._retask(i)]
         p = self.pending.get(msg.sender)
-        if (p is not None and not p.acked and msg.mode == wire.Mode.SEARCH
+        if (p is not None and not p.acked and msg.mode == p.mode
                 and msg.t > p.sent_t - 1e-6 and p.sent_t > -math.inf):
             p.acked = True
-            log.info("%s flies plan %d", name, self.plan_id)
+            log.info("%s flies plan %d%s", name, self.plan_id,
+                     " (its scan leg)" if p.mode == wire.Mode.TRANSIT else "")
+            if p.mode == wire.Mode.TRANSIT:
+                return
             if all(q.acked for q in self.pending.values()) and self.phase == "sending":
                 self.phase = "searching"
 
@@ -211,9 +218,9 @@ class GroundStation:
         ident = self._others.add(msg) if self.retask else None
         if ident is not None and self.confirmation is None and not self._retask(ident):
             self._early.append(ident)
-        if self.plan is None:
-            # No search planned yet (the fixed-wings loiter, or the radar still scans): a
-            # new plan counts only the detections from its start, and none confirms before.
+        if self.plan is None and self._legs is None:
+            # No search started yet (the fixed-wings loiter): a new search counts only the
+            # detections from its start (its scan legs'), and none confirms before.
             return
         c = self.confirmer.add(msg, self._t)
         if c is not None and self.confirmation is None:
@@ -241,28 +248,33 @@ class GroundStation:
         """Plan ``req.strategy`` now and start sending it."""
         from groundstation.plan import STRATEGIES, make_plan, plan_from_scans
 
-        if req.request_id == self.request_id and self._deferred is None:
-            return  # a repeat of the request being served
+        s = self.scenario
+        if req.request_id == self.request_id and (
+                self._deferred is None or t + 1e-6 < s.radar.duration_s):
+            return  # a repeat of the request being served (or waiting for the radar)
         self._deferred = None
         self.request_id, self.strategy = req.request_id, req.strategy
-        s = self.scenario
         rng = np.random.default_rng([self.seed, 17])
         try:
             if req.strategy not in STRATEGIES:
                 raise ValueError(f"unknown strategy {req.strategy!r}; one of {STRATEGIES}")
             if req.strategy == "informed":
                 if t + 1e-6 < s.radar.duration_s:
-                    # Plan once the radar has scanned long enough (tick does it).
+                    # Plan once the radar has scanned long enough (tick does it); the
+                    # fixed-wings fly their scan legs meanwhile.
                     self._deferred = req
                     self.phase = "planning"
                     self.message = (f"waiting for the radar map ({t:.0f} of "
                                     f"{s.radar.duration_s:.0f} s scanned)")
+                    if s.fleet.scan_legs:
+                        self._send_scan_legs(t)
                     return
                 plan = plan_from_scans(s, self.scans, len(self.scans) * s.radar.scan_period_s,
-                                       rng)
+                                       rng, flown=self._legs)
             else:
                 plan = make_plan(s, req.strategy, rng, vessels=[])
         except ValueError as exc:
+            self._legs = None
             self.phase, self.message = "failed", f"no plan: {exc}"
             log.warning(self.message)
             return
@@ -277,12 +289,9 @@ class GroundStation:
             return
         self.plan = plan
         self.plan_id += 1
-        # A new search counts only the detections from its start.
-        from groundstation.search import TargetConfirmer
-
-        self.confirmer = TargetConfirmer(s.vessels.target_type)
-        self.confirmation = None
-        self._confirm_sent = 0
+        if self._legs is None or plan.strategy != "informed":
+            self._new_search()  # (after scan legs: from the legs' start)
+        self._legs = None
         msgs = plan_messages(plan, self.ids, self.plan_id, s.fixed_wing.altitude_m,
                              s.fixed_wing.speed_mps)
         if self.supervisor is None or self.supervisor.issued_at is None:
@@ -298,6 +307,43 @@ class GroundStation:
         n = sum(len(h["waypoints"]) for m in msgs.values() for h in m)
         self.message = (f"plan {self.plan_id} ({req.strategy}): {len(msgs)} fixed-wings, "
                         f"{n} waypoints, est. {plan.metrics.est_time_s:.0f} s")
+        log.info(self.message)
+
+    def _new_search(self) -> None:
+        """A new search counts only the detections from its start."""
+        from groundstation.search import TargetConfirmer
+
+        self.confirmer = TargetConfirmer(self.scenario.vessels.target_type)
+        self.confirmation = None
+        self._confirm_sent = 0
+
+    def _send_scan_legs(self, t: float) -> None:
+        """The informed fixed-wings' scan legs, as the in-process missions fly them
+        (:func:`groundstation.plan.scan_leg_paths`), from the runway for the time left until
+        the radar map: each a ``transit`` plan (its State then says TRANSIT; it asks for no
+        relays), and the routes will start where the legs end."""
+        from groundstation.plan import scan_leg_paths, start_poses
+
+        s = self.scenario
+        names = s.fleet.fixed_wings[:s.fleet.informed_fixed_wings]
+        legs = scan_leg_paths(s, start_poses(s, len(names)), s.radar.duration_s - t)
+        self.plan, self._legs = None, legs
+        self._new_search()
+        self.plan_id += 1
+        z, v = s.fixed_wing.altitude_m, s.fixed_wing.speed_mps
+        self.pending = {}
+        for name, (a, b) in zip(names, legs, strict=True):
+            d = float(np.linalg.norm(b - a))
+            # on straight for 10 s past the map time, so the routes find it on its line
+            pts = [a, b, b + (b - a) * (10.0 * v / d)] if d > 1.0 else [a, b]
+            wps = [(float(x), float(y), float(z)) for x, y in pts]
+            fid = self.ids[name]
+            self.pending[fid] = _Pending(
+                [{"target": fid, "plan_id": self.plan_id, "half": 0, "speed": v,
+                  "waypoints": wps, "transit": True},
+                 {"target": fid, "plan_id": self.plan_id, "half": 1, "speed": v,
+                  "waypoints": [], "transit": True}], mode=wire.Mode.TRANSIT)
+        self.message += f"; {len(legs)} fixed-wings fly their scan legs (plan {self.plan_id})"
         log.info(self.message)
 
     def _order_relays(self, orders: list[RelayOrder]) -> None:

@@ -149,6 +149,14 @@ def test_plan_assembler_needs_both_halves_and_ignores_repeats():
     h0 = R(h0, plan_id=4, relay_after=3)
     assert pa.add(h0) is None and pa.add(R(h1, plan_id=4, waypoints=[])) is not None
     assert pa.relay_after == 2 and not trig.due(0.0, 1) and trig.due(0.0, 2)
+    assert not pa.transit
+    # a transit (the informed scan leg) is flown, and never asks for the relays
+    leg = R(h0, plan_id=5, waypoints=[(0, 0, 100), (0, 750, 100), (0, 1000, 100)],
+            relay_after=0, transit=True)
+    assert pa.add(leg) is None and pa.add(R(h1, plan_id=5, waypoints=[], transit=True))
+    assert pa.transit and not any(trig.due(t, i) for t in (0.0, 50.0) for i in range(3))
+    assert pa.add(R(h0, plan_id=6)) is None and pa.add(R(h1, plan_id=6)) is not None
+    assert not pa.transit
 
 
 def test_relay_trigger_on_short_first_halves():
@@ -393,11 +401,16 @@ def test_ground_station_sends_plans_until_acked_and_orders_the_relays():
     fw.on(None, got.append)
     gs.start_search(op.SearchRequest(1, "r1", "informed"), t=0.0)
     assert gs.phase == "planning"  # the radar has not scanned radar.duration_s yet
+    gs.tick(0.0)
+    hub.poll_all()
+    assert {(m.half, m.transit) for m in got} == {(0, True), (1, True)}  # the scan leg
+    got.clear()
     gs.start_search(op.SearchRequest(1, "r2", "parallel"), t=1.0)
     assert gs.phase == "sending"
     gs.tick(1.0)
     hub.poll_all()
     plans = [m for m in got if isinstance(m, wire.Plan)]
+    assert not any(p.transit for p in plans)
     assert sorted(p.half for p in plans) == [0, 1] and all(p.target == 101 for p in plans)
     gs.tick(2.0)
     hub.poll_all()
@@ -413,6 +426,75 @@ def test_ground_station_sends_plans_until_acked_and_orders_the_relays():
     moves = [m for m in got if isinstance(m, wire.RelayReposition)]
     assert {m.target for m in moves} == {21, 22}
     assert gs.status(6.0).relays_repositioned_t == 6.0
+
+
+def test_informed_fleet_flies_scan_legs_while_the_radar_scans():
+    # As the in-process missions do: asked for an informed search before the radar map, the
+    # station sends the informed fixed-wings their scan legs at once (transit plans, acked
+    # by a TRANSIT State), counts their detections, and plans the routes from the legs' ends.
+    import numpy as np
+
+    from companion.mesh import MeshNode, MeshRouter
+    from groundstation import operator as op
+    from groundstation.plan import scan_leg_paths, start_poses
+    from groundstation.station import GroundStation
+    from sitl.mission import place_vessels
+    from sitl.radar import simulate_radar
+
+    s = tiny_scenario()
+    s = R(s, fleet=R(s.fleet, fixed_wings=["fw1", "fw2"], informed_fixed_wings=2))
+    hub = MemoryHub()
+    gs = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)), resend_s=3.0)
+    fws = {i: MeshNode(hub.connect(i), MeshRouter(i, relay=False)) for i in (101, 102)}
+    got: dict[int, list] = {i: [] for i in fws}
+    for i, n in fws.items():
+        n.on(wire.Plan, lambda m, i=i: got[i].append(m) if m.target == i else None)
+    gs.start_search(op.SearchRequest(1, "r1", "informed"), t=4.0)
+    gs.tick(4.0)
+    hub.poll_all()
+    assert gs.phase == "planning" and "scan legs" in gs.message
+    legs = scan_leg_paths(s, start_poses(s, 2), s.radar.duration_s - 4.0)
+    for k, i in enumerate(fws):
+        h0, h1 = sorted(got[i], key=lambda m: m.half)
+        assert h0.transit and h1.transit and h1.waypoints == [] and h0.relay_after == 0
+        a, b = np.array(h0.waypoints[0][:2]), np.array(h0.waypoints[1][:2])
+        assert np.allclose([a, b], legs[k])
+        # 6 s of flight: the leg ends at the map time (and goes on straight 10 s more)
+        assert np.linalg.norm(b - a) == pytest.approx(6.0 * s.fixed_wing.speed_mps)
+    gs.start_search(op.SearchRequest(1, "r1", "informed"), t=5.0)  # a repeat: nothing anew
+    gs.tick(5.0)
+    hub.poll_all()
+    assert all(len(v) == 2 for v in got.values())
+    fw1 = fws[101]
+    fw1.send(fw1.make(wire.State, t=6.0, role=3, mode=int(wire.Mode.TRANSIT), armed=True,
+                      x=0, y=50, z=100, vx=0, vy=25, vz=0, pos_std=3, battery=1))
+    target = "ABCDEFG".index(s.vessels.target_type)
+    for k in range(4):  # seen from the leg
+        gs.set_time(6.0 + k)
+        fw1.send(fw1.make(wire.Detection, t=6.0 + k, vessel=target, confidence=0.9,
+                          x=10.0, y=600.0))
+    hub.poll_all()
+    assert gs.pending[101].acked and not gs.pending[102].acked
+    assert gs.status(7.0).detections == 4
+    gs.tick(7.5)  # fw2 has not said TRANSIT: resent
+    hub.poll_all()
+    assert len(got[102]) == 4 and len(got[101]) == 2
+    rng = np.random.default_rng(5)
+    gs.scans, _ = simulate_radar(s, place_vessels(s, rng), rng)
+    got = {i: [] for i in fws}
+    gs.tick(s.radar.duration_s)
+    hub.poll_all()
+    assert gs.phase in ("sending", "confirmed")
+    assert gs.status(10.0).detections == 4  # the legs' detections still count
+    for k, i in enumerate(fws):
+        h0 = next(m for m in got[i] if m.half == 0)
+        assert not h0.transit and h0.plan_id == 2
+        assert np.allclose(h0.waypoints[0][:2], legs[k][1])  # the route starts at the leg end
+    assert not gs.pending[101].acked  # a TRANSIT State does not ack the routes
+    fw1.send(fw1.make(wire.State, t=11.0, role=3, mode=int(wire.Mode.SEARCH), armed=True,
+                      x=0, y=200, z=100, vx=0, vy=25, vz=0, pos_std=3, battery=1))
+    hub.poll_all()
+    assert gs.pending[101].acked
 
 
 def test_ground_station_confirms_only_within_a_search():

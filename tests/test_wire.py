@@ -140,7 +140,9 @@ def test_field_and_cross_field_rules():
     plan = wire.Plan(sender=0, seq=1, target=101, plan_id=1, waypoints=[(0, 0, 100)] * 2,
                      relay_after=2)
     assert decode_strict(encode(plan)) == plan
-    older = msgspec.msgpack.decode(encode(plan))[:-1]  # a plan from before relay_after
+    older = msgspec.msgpack.decode(encode(plan))[:-1]  # a plan from before transit
+    assert decode_strict(msgspec.msgpack.encode(older)).transit is False
+    older = older[:-1]  # from before relay_after
     assert decode_strict(msgspec.msgpack.encode(older)).relay_after == 0
     for pos, value in ((11, 3), (8, 1)):  # beyond the waypoints; on half 1
         raw = msgspec.msgpack.decode(encode(plan))
