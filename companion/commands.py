@@ -273,6 +273,10 @@ def run(args: argparse.Namespace) -> int:
                     print(f"companion: flying plan {plans.current} "
                           f"({len(new.waypoints)} waypoints"
                           f"{', a transit' if plans.transit else ''})", flush=True)
+                if msg.target == node_id and msg.plan_id == plans.current:
+                    # every copy is acknowledged: the station resends until one ack arrives
+                    mesh.send_command(mesh_clock.now(), 0, wire.CommandCode.PLAN_RECEIVED,
+                                      [float(msg.plan_id)])
 
             mesh.node.on(wire.Plan, on_plan)
     else:

@@ -1,8 +1,9 @@
 """A fixed-wing's side of the ground station's plans (pure logic, no I/O, no clock).
 
 The ground station sends each fixed-wing its search as ``wire.Plan`` messages: one per
-half (``half`` 0 and 1) under one ``plan_id``, repeated until the vehicle's ``State``
-shows it is flying it (the radio may drop any copy). :class:`PlanAssembler` collects the
+half (``half`` 0 and 1) under one ``plan_id``, repeated until the vehicle acknowledges it
+(``Command PLAN_RECEIVED``, for every copy received: the radio may drop any copy, and any
+acknowledgement). :class:`PlanAssembler` collects the
 halves and returns the whole :class:`~companion.flight.Mission` once both have
 arrived; a newer ``plan_id`` replaces an older one, repeats are ignored.
 

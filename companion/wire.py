@@ -126,6 +126,9 @@ class CommandCode(enum.IntEnum):
     REQUEST_RELAY_CONFIG = 6
     #: Target confirmed at ``params[0:2]`` (x, y): the search ends.
     TARGET_CONFIRMED = 7
+    #: To the ground station: the sender flies plan ``params[0]`` (its ``plan_id``), sent
+    #: for every copy of its halves received.
+    PLAN_RECEIVED = 8
 
 
 class WireError(ValueError):

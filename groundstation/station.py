@@ -10,8 +10,8 @@ I/O and clocks (time comes in as arguments; the bus is behind a
 * on an operator's :class:`~groundstation.operator.SearchRequest` builds the plan
   (:func:`groundstation.plan.make_plan` for the patterns,
   :func:`groundstation.plan.plan_from_scans` for ``informed``) and sends each fixed-wing
-  its two halves as ``wire.Plan`` messages, again every ``resend_s`` until the vehicle's
-  ``State`` shows it flies a plan (mode SEARCH);
+  its two halves as ``wire.Plan`` messages, again every ``resend_s`` until the vehicle
+  acknowledges that plan (``Command PLAN_RECEIVED``);
 * runs the relay repositioning (:class:`groundstation.supervisor.RelaySupervisor`),
   repeating each order ``order_repeats`` times (the radio may lose one);
 * acknowledges every ``Detection`` copy received, once a second
@@ -95,8 +95,14 @@ class _Pending:
     msgs: list[dict]
     sent_t: float = -math.inf
     acked: bool = False
-    #: the mode in the vehicle's State that says it flies these (a scan leg: TRANSIT)
-    mode: int = wire.Mode.SEARCH
+
+    @property
+    def plan_id(self) -> int:
+        return self.msgs[0]["plan_id"]
+
+    @property
+    def transit(self) -> bool:
+        return bool(self.msgs[0].get("transit", False))
 
 
 @dataclass
@@ -162,8 +168,8 @@ class GroundStation:
         self.pending: dict[int, _Pending] = {}
         self.plan_id = 0
         self.plan = None
-        #: messages sent a fixed number of times (order_repeats), no acknowledgement:
-        #: relay orders and re-tasked plans; [type, field sets, copies sent, last t, every]
+        #: relay orders, each sent order_repeats times (no acknowledgement):
+        #: [field set, copies sent, last t]
         self._repeats: list[list] = []
         self._t = 0.0
         self._confirm_sent = 0
@@ -201,16 +207,6 @@ class GroundStation:
             if self._early and self.confirmation is None:
                 # the ones for a vehicle not heard in SEARCH yet wait for it
                 self._early = [i for i in self._early if not self._retask(i)]
-        p = self.pending.get(msg.sender)
-        if (p is not None and not p.acked and msg.mode == p.mode
-                and msg.t > p.sent_t - 1e-6 and p.sent_t > -math.inf):
-            p.acked = True
-            log.info("%s flies plan %d%s", name, self.plan_id,
-                     " (its scan leg)" if p.mode == wire.Mode.TRANSIT else "")
-            if p.mode == wire.Mode.TRANSIT:
-                return
-            if all(q.acked for q in self.pending.values()) and self.phase == "sending":
-                self.phase = "searching"
 
     def _on_detection(self, msg: wire.Detection) -> None:
         if not self.inbox.receive(msg):
@@ -230,6 +226,16 @@ class GroundStation:
             log.info(self.message)
 
     def _on_command(self, msg: wire.Command) -> None:
+        if msg.code == wire.CommandCode.PLAN_RECEIVED:
+            p = self.pending.get(msg.sender)
+            if p is not None and not p.acked and msg.params and msg.params[0] == p.plan_id:
+                p.acked = True
+                log.info("%s flies plan %d%s", self.names.get(msg.sender, str(msg.sender)),
+                         p.plan_id, " (its scan leg)" if p.transit else "")
+                if (not p.transit and self.phase == "sending"
+                        and all(q.acked for q in self.pending.values())):
+                    self.phase = "searching"
+            return
         if self.supervisor is None:
             return  # no plan yet: nothing to reposition for
         self._order_relays(self.supervisor.on_command(msg, self._t))
@@ -342,21 +348,19 @@ class GroundStation:
                 [{"target": fid, "plan_id": self.plan_id, "half": 0, "speed": v,
                   "waypoints": wps, "transit": True},
                  {"target": fid, "plan_id": self.plan_id, "half": 1, "speed": v,
-                  "waypoints": [], "transit": True}], mode=wire.Mode.TRANSIT)
+                  "waypoints": [], "transit": True}])
         self.message += f"; {len(legs)} fixed-wings fly their scan legs (plan {self.plan_id})"
         log.info(self.message)
 
     def _order_relays(self, orders: list[RelayOrder]) -> None:
-        self._repeats.extend([wire.RelayReposition, [{"target": o.target, "config": o.config,
-                                                       "x": o.x, "y": o.y, "z": o.z}],
-                              0, -math.inf, self.order_every_s] for o in orders)
+        self._repeats.extend([{"target": o.target, "config": o.config, "x": o.x, "y": o.y,
+                               "z": o.z}, 0, -math.inf] for o in orders)
 
     # -- re-tasking (informed) ----------------------------------------------------------------
     def _setup_retask(self, plan, msgs: dict[int, list[dict]]) -> None:
         from groundstation.retask import RouteVisits
 
         self._routes, self._route_visits = {}, None
-        self._repeats = [r for r in self._repeats if r[0] is not wire.Plan]
         self.visits_skipped = 0
         if plan.strategy != "informed" or not self.retask:
             return
@@ -414,9 +418,7 @@ class GroundStation:
                    "waypoints": pts[:h0], "relay_after": min(ra, h0)},
                   {"target": fid, "plan_id": self.plan_id, "half": 1, "speed": speed,
                    "waypoints": pts[h0:]}]
-        self._repeats = [r for r in self._repeats
-                         if r[0] is not wire.Plan or r[1][0]["target"] != fid]
-        self._repeats.append([wire.Plan, halves, 0, -math.inf, self.resend_s])
+        self.pending[fid] = _Pending(halves)  # sent until acknowledged, as the first was
         self.visits_skipped += 1
         self.message = (f"re-tasking {self.names[fid]}: visit {j} taken out (a "
                         f"{'ABCDEFG'[ident.vessel]} at ({ident.x:.0f}, {ident.y:.0f})), "
@@ -433,7 +435,10 @@ class GroundStation:
         """Resend what is not acknowledged yet; called often, with the station's time."""
         self._t = t
         if self._deferred is not None and t + 1e-6 >= self.scenario.radar.duration_s:
-            self.start_search(self._deferred, t)
+            if self.confirmation is None:
+                self.start_search(self._deferred, t)
+            else:  # confirmed from the scan legs: no routes to fly
+                self._deferred = None
         for p in self.pending.values():
             if p.acked or t - p.sent_t < self.resend_s:
                 continue
@@ -441,12 +446,10 @@ class GroundStation:
                 self.node.send(self.node.make(wire.Plan, t=t, **fields))
             p.sent_t = t
         for r in self._repeats:
-            cls, msgs, _, last, every = r
-            if t - last >= every:
-                for fields in msgs:
-                    self.node.send(self.node.make(cls, t=t, **fields))
-                r[2], r[3] = r[2] + 1, t
-        self._repeats = [r for r in self._repeats if r[2] < self.order_repeats]
+            if t - r[2] >= self.order_every_s:
+                self.node.send(self.node.make(wire.RelayReposition, t=t, **r[0]))
+                r[1], r[2] = r[1] + 1, t
+        self._repeats = [r for r in self._repeats if r[1] < self.order_repeats]
         for target, seqs in self.inbox.acks(t):
             self.node.send(self.node.make(wire.DetectionAck, t=t, target=target, seqs=seqs))
         c = self.confirmation

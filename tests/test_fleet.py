@@ -283,6 +283,8 @@ def test_fleet_up_search_down(tmp_path):
             time.sleep(0.2)
         (tx, ty), = world["target_truth"]
         assert res["confirmed"] and abs(res["x"] - tx) < 60 and abs(res["y"] - ty) < 60
+        # the companion acknowledged its plan (Command PLAN_RECEIVED)
+        assert json.loads((run / "groundstation.json").read_text())["plan_acked"] == ["fw1"]
         # Every mesh message went through the world's channel: it saw every agent transmit.
         assert set(world["radio_per_sender"]) == {"base", "a1", "a2", "r1", "r2", "fw1"}
         assert world["radio"]["bad_frames"] == 0
@@ -388,6 +390,11 @@ def _ask_for_the_relays(fw, gs, hub, t: float) -> None:
     hub.poll_all()
 
 
+def _ack_plan(fw, plan_id: int, t: float) -> None:
+    fw.send(fw.make(wire.Command, t=t, target=0, code=int(wire.CommandCode.PLAN_RECEIVED),
+                    params=[float(plan_id)]))
+
+
 def test_ground_station_sends_plans_until_acked_and_orders_the_relays():
     from companion.mesh import MeshNode, MeshRouter
     from groundstation import operator as op
@@ -418,28 +425,29 @@ def test_ground_station_sends_plans_until_acked_and_orders_the_relays():
     gs.tick(4.5)
     hub.poll_all()
     assert len([m for m in got if isinstance(m, wire.Plan)]) == 4  # resent: no ack yet
+    # a State saying SEARCH is no acknowledgement (it may fly an older plan), nor is the
+    # acknowledgement of another plan
     fw.send(fw.make(wire.State, t=5.0, role=3, mode=int(wire.Mode.SEARCH), armed=True,
                     x=0, y=0, z=100, vx=0, vy=25, vz=0, pos_std=3, battery=1))
+    _ack_plan(fw, plans[0].plan_id - 1, 5.0)
+    hub.poll_all()
+    assert gs.phase == "sending" and not gs.pending[101].acked
+    _ack_plan(fw, plans[0].plan_id, 5.0)
     hub.poll_all()
     assert gs.phase == "searching" and gs.status(5.0).plan_acked == ["fw1"]
+    gs.tick(9.0)
+    hub.poll_all()
+    assert len([m for m in got if isinstance(m, wire.Plan)]) == 4  # acked: no more copies
     _ask_for_the_relays(fw, gs, hub, 6.0)
     moves = [m for m in got if isinstance(m, wire.RelayReposition)]
     assert {m.target for m in moves} == {21, 22}
     assert gs.status(6.0).relays_repositioned_t == 6.0
 
 
-def test_informed_fleet_flies_scan_legs_while_the_radar_scans():
-    # As the in-process missions do: asked for an informed search before the radar map, the
-    # station sends the informed fixed-wings their scan legs at once (transit plans, acked
-    # by a TRANSIT State), counts their detections, and plans the routes from the legs' ends.
-    import numpy as np
-
+def _legs_station():
     from companion.mesh import MeshNode, MeshRouter
     from groundstation import operator as op
-    from groundstation.plan import scan_leg_paths, start_poses
     from groundstation.station import GroundStation
-    from sitl.mission import place_vessels
-    from sitl.radar import simulate_radar
 
     s = tiny_scenario()
     s = R(s, fleet=R(s.fleet, fixed_wings=["fw1", "fw2"], informed_fixed_wings=2))
@@ -452,6 +460,28 @@ def test_informed_fleet_flies_scan_legs_while_the_radar_scans():
     gs.start_search(op.SearchRequest(1, "r1", "informed"), t=4.0)
     gs.tick(4.0)
     hub.poll_all()
+    return s, hub, gs, fws, got
+
+
+def _see_target(s, gs, fw, hub, t0: float, n: int) -> None:
+    target = "ABCDEFG".index(s.vessels.target_type)
+    for k in range(n):
+        gs.set_time(t0 + k)
+        fw.send(fw.make(wire.Detection, t=t0 + k, vessel=target, confidence=0.9,
+                        x=10.0, y=600.0))
+        hub.poll_all()
+
+
+def test_informed_fleet_flies_scan_legs_while_the_radar_scans():
+    # As the in-process missions do: asked for an informed search before the radar map, the
+    # station sends the informed fixed-wings their scan legs at once (transit plans) and
+    # counts what they see: a target confirmed from the legs needs no routes.
+    import numpy as np
+
+    from groundstation import operator as op
+    from groundstation.plan import scan_leg_paths, start_poses
+
+    s, hub, gs, fws, got = _legs_station()
     assert gs.phase == "planning" and "scan legs" in gs.message
     legs = scan_leg_paths(s, start_poses(s, 2), s.radar.duration_s - 4.0)
     for k, i in enumerate(fws):
@@ -465,36 +495,45 @@ def test_informed_fleet_flies_scan_legs_while_the_radar_scans():
     gs.tick(5.0)
     hub.poll_all()
     assert all(len(v) == 2 for v in got.values())
-    fw1 = fws[101]
-    fw1.send(fw1.make(wire.State, t=6.0, role=3, mode=int(wire.Mode.TRANSIT), armed=True,
-                      x=0, y=50, z=100, vx=0, vy=25, vz=0, pos_std=3, battery=1))
-    target = "ABCDEFG".index(s.vessels.target_type)
-    for k in range(4):  # seen from the leg
-        gs.set_time(6.0 + k)
-        fw1.send(fw1.make(wire.Detection, t=6.0 + k, vessel=target, confidence=0.9,
-                          x=10.0, y=600.0))
+    _ack_plan(fws[101], 1, 6.0)
     hub.poll_all()
     assert gs.pending[101].acked and not gs.pending[102].acked
-    assert gs.status(7.0).detections == 4
-    gs.tick(7.5)  # fw2 has not said TRANSIT: resent
+    assert gs.phase == "planning"  # a leg's acknowledgement does not start the routes
+    gs.tick(7.5)  # fw2 has not acknowledged its leg: resent
     hub.poll_all()
     assert len(got[102]) == 4 and len(got[101]) == 2
-    rng = np.random.default_rng(5)
-    gs.scans, _ = simulate_radar(s, place_vessels(s, rng), rng)
-    got = {i: [] for i in fws}
+    _see_target(s, gs, fws[101], hub, 6.0, 4)
+    assert gs.phase == "confirmed" and gs.status(9.0).detections == 4
     gs.tick(s.radar.duration_s)
     hub.poll_all()
-    assert gs.phase in ("sending", "confirmed")
-    assert gs.status(10.0).detections == 4  # the legs' detections still count
-    for k, i in enumerate(fws):
-        h0 = next(m for m in got[i] if m.half == 0)
-        assert not h0.transit and h0.plan_id == 2
-        assert np.allclose(h0.waypoints[0][:2], legs[k][1])  # the route starts at the leg end
-    assert not gs.pending[101].acked  # a TRANSIT State does not ack the routes
-    fw1.send(fw1.make(wire.State, t=11.0, role=3, mode=int(wire.Mode.SEARCH), armed=True,
-                      x=0, y=200, z=100, vx=0, vy=25, vz=0, pos_std=3, battery=1))
+    assert gs.plan is None and len(got[101]) == 2  # no routes to fly
+
+
+def test_informed_fleet_routes_start_where_the_scan_legs_end():
+    import numpy as np
+
+    from groundstation.plan import scan_leg_paths, start_poses
+    from sitl.mission import place_vessels
+    from sitl.radar import simulate_radar
+
+    s, hub, gs, fws, got = _legs_station()
+    legs = scan_leg_paths(s, start_poses(s, 2), s.radar.duration_s - 4.0)
+    _ack_plan(fws[101], 1, 5.0)
+    _see_target(s, gs, fws[101], hub, 6.0, 2)  # seen from the leg: not yet confirmed
+    rng = np.random.default_rng(5)
+    gs.scans, _ = simulate_radar(s, place_vessels(s, rng), rng)
+    gs.tick(s.radar.duration_s)
     hub.poll_all()
-    assert gs.pending[101].acked
+    assert gs.phase == "sending" and gs.status(10.0).detections == 2  # the legs' still count
+    for k, i in enumerate(fws):
+        h0 = next(m for m in got[i] if m.half == 0 and m.plan_id == 2)
+        assert not h0.transit
+        assert np.allclose(h0.waypoints[0][:2], legs[k][1])  # the route starts at the leg end
+    assert not gs.pending[101].acked  # the leg's acknowledgement is not the routes'
+    _ack_plan(fws[101], 2, 11.0)
+    _ack_plan(fws[102], 2, 11.0)
+    hub.poll_all()
+    assert gs.phase == "searching"
 
 
 def test_ground_station_confirms_only_within_a_search():
@@ -593,7 +632,17 @@ def test_informed_ground_station_re_tasks_on_a_vessel_told_apart():
     assert gs.visits_skipped == 1 and gs.message.startswith("re-tasking fw1: visit")
     gs.tick(t0 + 4)
     hub.poll_all()
-    new = sorted([p for p in plans if p.plan_id == 2], key=lambda p: p.half)
+    # sent until acknowledged (the vehicle already says SEARCH: only an ack tells)
+    for k in range(1, 5):
+        gs.tick(t0 + 4 + 3.0 * k)
+        hub.poll_all()
+    assert len([p for p in plans if p.plan_id == 2]) == 10 and not gs.pending[101].acked
+    _ack_plan(fw, 2, t0 + 17)
+    hub.poll_all()
+    gs.tick(t0 + 30)
+    hub.poll_all()
+    assert len([p for p in plans if p.plan_id == 2]) == 10 and gs.pending[101].acked
+    new = sorted([p for p in plans if p.plan_id == 2], key=lambda p: p.half)[::5]
     assert [p.half for p in new] == [0, 1] and all(p.target == 101 for p in new)
     wps = np.array([w[:2] for h in new for w in h.waypoints])
     assert np.allclose(wps[0], start)  # from where the vehicle is
