@@ -247,7 +247,7 @@ class MeshAgent:
         self.outbox.ack(msg.seqs)
         if self.outbox.stats.recovered > before:
             st = self.outbox.stats
-            log.info("agent %d: %d detection(s) reached the ground station only when resent "
+            log.info("agent %d: %d detection(s) acknowledged on a resent copy "
                      "(%d of %d so far; %d waiting)", self.id, st.recovered - before,
                      st.recovered, st.sent, len(self.outbox))
 

@@ -346,6 +346,6 @@ def run(args: argparse.Namespace) -> int:
     if mesh is not None and mesh.outbox.stats.sent:
         st = mesh.outbox.stats
         print(f"companion: detections sent {st.sent}, acknowledged {st.acked} ({st.recovered} "
-              f"only when resent; {st.resent} copies resent), unacknowledged {len(mesh.outbox)}",
+              f"on a resent copy; {st.resent} copies resent), unacknowledged {len(mesh.outbox)}",
               flush=True)
     return 0

@@ -42,7 +42,8 @@ class OutboxStats:
     sent: int = 0  #: detections sent (first copies)
     resent: int = 0  #: copies sent again
     acked: int = 0  #: detections acknowledged
-    recovered: int = 0  #: acknowledged on a resent copy (the first copy was lost)
+    #: acknowledged on a resent copy: the first copy, or its acknowledgement, was lost
+    recovered: int = 0
     dropped: int = 0  #: given up on, the outbox being full
 
 

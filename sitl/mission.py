@@ -455,8 +455,8 @@ class SearchResult:
     wall_time_s: float
     #: informed with re-tasking: visits skipped, their candidate identified as another vessel
     visits_skipped: int = 0
-    #: detections whose first copy was lost on the mesh, acknowledged on a resent one
-    #: (companion.delivery)
+    #: detections acknowledged on a resent copy: the first copy or its acknowledgement was
+    #: lost on the mesh (companion.delivery)
     detections_recovered: int = 0
 
     def as_dict(self) -> dict:

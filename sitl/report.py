@@ -22,9 +22,14 @@ from typing import Any
 
 import numpy as np
 
+from companion.delivery import DetectionOutbox
 from groundstation.plan import Plan
 from groundstation.search import TargetConfirmer
 from sitl.world import MeshWorld
+
+#: A detection reaching the base this long after its frame came on a resent copy: the first
+#: resend goes out then, and a first copy crosses the mesh in a couple of seconds.
+LATE_S = DetectionOutbox.ack_timeout_s
 
 __all__ = ["write_search_report", "summary_lines"]
 
@@ -139,9 +144,11 @@ def summary_lines(result: Any, world: MeshWorld) -> list[str]:
     lines.append(f"detections at the ground station: {r.detections} "
                  f"({r.target_detections} of the target's type); frames rendered "
                  f"{r.frames_rendered}, skipped (nothing in range) {r.frames_skipped}")
-    if r.detections_recovered:
-        lines.append(f"{r.detections_recovered} detection(s) reached it only when resent, "
-                     "their first copy lost on the mesh")
+    late = sum(1 for t, m in world.detections if t - m.t >= LATE_S)
+    if r.detections_recovered or late:
+        lines.append(f"resent detections: {late} reached the ground station only on a resent "
+                     f"copy ({LATE_S:g} s or more after their frame); {r.detections_recovered} "
+                     "acknowledged on a resent copy")
     if r.visits_skipped:
         lines.append(f"re-tasking: {r.visits_skipped} visit(s) taken out of the routes, their "
                      "candidates identified as other vessels")
