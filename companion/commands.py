@@ -273,10 +273,10 @@ def run(args: argparse.Namespace) -> int:
                     print(f"companion: flying plan {plans.current} "
                           f"({len(new.waypoints)} waypoints"
                           f"{', a transit' if plans.transit else ''})", flush=True)
-                if msg.target == node_id and msg.plan_id == plans.current:
-                    # every copy is acknowledged: the station resends until one ack arrives
+                ack = plans.ack_for(msg)
+                if ack is not None:
                     mesh.send_command(mesh_clock.now(), 0, wire.CommandCode.PLAN_RECEIVED,
-                                      [float(msg.plan_id)])
+                                      [float(ack)])
 
             mesh.node.on(wire.Plan, on_plan)
     else:
@@ -346,6 +346,7 @@ def run(args: argparse.Namespace) -> int:
     if mesh is not None and mesh.outbox.stats.sent:
         st = mesh.outbox.stats
         print(f"companion: detections sent {st.sent}, acknowledged {st.acked} ({st.recovered} "
-              f"on a resent copy; {st.resent} copies resent), unacknowledged {len(mesh.outbox)}",
+              f"on a resent copy; {st.resent} copies resent), unacknowledged {len(mesh.outbox)}"
+              + (f", given up {st.dropped} (outbox full)" if st.dropped else ""),
               flush=True)
     return 0

@@ -33,8 +33,7 @@ __all__ = ["DetectionOutbox", "DetectionInbox", "OutboxStats"]
 
 log = logging.getLogger(__name__)
 
-#: Sequence numbers per ``DetectionAck`` (the message's limit).
-ACK_MAX_SEQS = 64
+ACK_MAX_SEQS = wire.DETECTION_ACK_MAX_SEQS
 
 
 @dataclass

@@ -79,6 +79,14 @@ class PlanAssembler:
         self._parts = {k: v for k, v in self._parts.items() if k > msg.plan_id}
         return Mission.from_points(pts, speed=h0.speed, radius=self.radius)
 
+    def ack_for(self, msg: wire.Plan) -> int | None:
+        """After :meth:`add`: the plan id to acknowledge for this copy (``Command
+        PLAN_RECEIVED``), or None. Every copy of the plan flown is acknowledged, repeats
+        included: the ground station resends until one acknowledgement arrives."""
+        if msg.target == self.node_id and msg.plan_id == self.current:
+            return msg.plan_id
+        return None
+
 
 class RelayTrigger:
     """When to send ``REQUEST_RELAY_CONFIG`` (see the module docstring)."""

@@ -46,6 +46,7 @@ __all__ = [
     "Command",
     "RelayReposition",
     "DetectionAck",
+    "DETECTION_ACK_MAX_SEQS",
     "AnyMessage",
     "WireError",
     "encode",
@@ -294,6 +295,10 @@ class RelayReposition(Message, kw_only=True):
     z: Coord
 
 
+#: Sequence numbers one ``DetectionAck`` holds at most.
+DETECTION_ACK_MAX_SEQS = 64
+
+
 class DetectionAck(Message, kw_only=True):
     """The ground station has ``target``'s detections sent with these sequence numbers."""
 
@@ -301,7 +306,7 @@ class DetectionAck(Message, kw_only=True):
     TOPIC: ClassVar[str] = "detack"
     kind: int = Kind.DETECTION_ACK
     target: AgentId
-    seqs: Annotated[list[Seq], msgspec.Meta(min_length=1, max_length=64)]
+    seqs: Annotated[list[Seq], msgspec.Meta(min_length=1, max_length=DETECTION_ACK_MAX_SEQS)]
 
 
 AnyMessage: TypeAlias = (

@@ -351,6 +351,18 @@ def scan_leg_paths(s: Scenario, starts: list[Pose], t_map: float) -> list[np.nda
     return out
 
 
+def scan_leg_points(leg: np.ndarray, t_leg: float, speed: float) -> np.ndarray:
+    """The waypoints flown for one scan leg (``[start, end]`` of :func:`scan_leg_paths` for
+    ``t_leg`` seconds): a leg as long as that goes on straight for 10 s more, so that the
+    routes find the fixed-wing on its line; a shorter one ends at its aim, where the
+    fixed-wing circles until the routes come."""
+    a, b = np.asarray(leg[0], float), np.asarray(leg[-1], float)
+    d = float(np.linalg.norm(b - a))
+    if d > 1.0 and d >= speed * t_leg - 1.0:
+        return np.vstack([a, b, b + (b - a) * (10.0 * speed / d)])
+    return np.vstack([a, b])
+
+
 def relay_wait_loop(pose: Pose, wait_m: float, radius: float, toward: np.ndarray
                     ) -> tuple[np.ndarray, float]:
     """Where a fixed-wing done with the first half early waits for the relays: whole laps

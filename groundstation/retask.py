@@ -105,18 +105,15 @@ class OtherVessels:
         self.max_age = max_age_s
         self.clusters: list[_Cluster] = []
         self._targets: list[tuple[float, float, float]] = []  # t, x, y of target-type calls
-        self._newest = -math.inf  # the latest frame time (resent detections come late)
         self.identified: list[Identified] = []
 
     def add(self, msg: wire.Detection) -> Identified | None:
         """Take one detection; the vessel it identifies, the first time it does, else None."""
         t = msg.t
-        now = self._newest = max(self._newest, t)
         if msg.vessel == self.target:
             self._targets.append((t, msg.x, msg.y))
-        self._targets = [p for p in self._targets if now - p[0] <= self.max_age]
-        self.clusters = [c for c in self.clusters
-                         if now - max(h[0] for h in c.hits) <= self.max_age]
+        self._targets = [p for p in self._targets if t - p[0] <= self.max_age]
+        self.clusters = [c for c in self.clusters if t - c.hits[-1][0] <= self.max_age]
         best = min(self.clusters, key=lambda c: math.hypot(c.x - msg.x, c.y - msg.y),
                    default=None)
         if best is None or math.hypot(best.x - msg.x, best.y - msg.y) > self.radius:

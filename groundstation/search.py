@@ -110,14 +110,12 @@ class TargetConfirmer:
         self.max_age_s = max_age_s
         self.clusters: list[_Cluster] = []
         self.detections: list[wire.Detection] = []  #: every detection received, any type
-        self._t_newest = -math.inf  # the latest frame time received (resent ones come late)
         self.confirmed: Confirmation | None = None
 
     def add(self, msg: wire.Detection, t: float) -> Confirmation | None:
         """Take one detection (received at ground-station time ``t``); the confirmation once
         it happens (and on every later call), else None."""
         self.detections.append(msg)
-        self._t_newest = max(self._t_newest, msg.t)
         if self.confirmed is not None:
             return self.confirmed
         if msg.vessel != self.target:
@@ -146,9 +144,12 @@ class TargetConfirmer:
         return self.confirmed
 
     def type_counts(self, x: float, y: float) -> tuple[int, int]:
-        """Recent detections (at most ``max_age_s`` older than the newest) within the
-        radius of (x, y): (of the target's type, of any other)."""
-        t_new = self._t_newest
+        """Recent detections (at most ``max_age_s`` older than the one received last: in
+        :meth:`add`, the one being added, so that one resent late is weighed among those of
+        its own time) within the radius of (x, y): (of the target's type, of any other)."""
+        if not self.detections:
+            return 0, 0
+        t_new = self.detections[-1].t
         near = [m.vessel == self.target for m in self.detections
                 if t_new - m.t <= self.max_age_s and math.hypot(m.x - x, m.y - y) <= self.radius]
         return sum(near), len(near) - sum(near)

@@ -17,11 +17,11 @@ I/O and clocks (time comes in as arguments; the bus is behind a
 * acknowledges every ``Detection`` copy received, once a second
   (:class:`companion.delivery.DetectionInbox`: the vehicles resend what is not
   acknowledged, and a resent copy is used once);
-* once a search is planned, feeds every new detection to
-  :class:`groundstation.search.TargetConfirmer` and, once the target is confirmed,
-  broadcasts ``Command TARGET_CONFIRMED`` (before the first plan nothing is confirmed: a
-  fleet loitering before the operator's request, or while the radar scans, is not
-  searching).
+* once a search is asked for, feeds every new detection to
+  :class:`groundstation.search.TargetConfirmer` (an informed search's from its scan legs,
+  flown while the radar scans) and, once the target is confirmed, broadcasts ``Command
+  TARGET_CONFIRMED`` (before the operator's first request nothing is confirmed: a fleet
+  loitering is not searching).
 """
 
 from __future__ import annotations
@@ -187,6 +187,7 @@ class GroundStation:
         self._early: list = []  # identified during the radar scan, for the plan to come
         #: informed: the scan legs flown while the radar scans (None: none out)
         self._legs: list[np.ndarray] | None = None
+        self._searching = False  # a search was asked for: detections count
         self.visits_skipped = 0
         self.node.on(wire.State, self._on_state)
         self.node.on(wire.Detection, self._on_detection)
@@ -214,8 +215,8 @@ class GroundStation:
         ident = self._others.add(msg) if self.retask else None
         if ident is not None and self.confirmation is None and not self._retask(ident):
             self._early.append(ident)
-        if self.plan is None and self._legs is None:
-            # No search started yet (the fixed-wings loiter): a new search counts only the
+        if not self._searching:
+            # No search asked for yet (the fixed-wings loiter): a new search counts only the
             # detections from its start (its scan legs'), and none confirms before.
             return
         c = self.confirmer.add(msg, self._t)
@@ -228,7 +229,10 @@ class GroundStation:
     def _on_command(self, msg: wire.Command) -> None:
         if msg.code == wire.CommandCode.PLAN_RECEIVED:
             p = self.pending.get(msg.sender)
-            if p is not None and not p.acked and msg.params and msg.params[0] == p.plan_id:
+            if p is None or not msg.params or msg.params[0] != p.plan_id:
+                log.debug("plan acknowledgement %s from %d: not the plan sent to it",
+                          msg.params, msg.sender)
+            elif not p.acked:
                 p.acked = True
                 log.info("%s flies plan %d%s", self.names.get(msg.sender, str(msg.sender)),
                          p.plan_id, " (its scan leg)" if p.transit else "")
@@ -255,8 +259,10 @@ class GroundStation:
         from groundstation.plan import STRATEGIES, make_plan, plan_from_scans
 
         s = self.scenario
-        if req.request_id == self.request_id and (
-                self._deferred is None or t + 1e-6 < s.radar.duration_s):
+        #: the informed request deferred until the radar map, back from tick()
+        resumed = self._deferred is not None and req.request_id == self.request_id
+        if req.request_id == self.request_id and not (
+                resumed and t + 1e-6 >= s.radar.duration_s):
             return  # a repeat of the request being served (or waiting for the radar)
         self._deferred = None
         self.request_id, self.strategy = req.request_id, req.strategy
@@ -272,11 +278,12 @@ class GroundStation:
                     self.phase = "planning"
                     self.message = (f"waiting for the radar map ({t:.0f} of "
                                     f"{s.radar.duration_s:.0f} s scanned)")
-                    if s.fleet.scan_legs:
+                    self._new_search()  # the old plan's routes are not re-tasked any more
+                    if s.fleet.scan_legs and s.radar.duration_s - t >= 1.0:
                         self._send_scan_legs(t)
                     return
                 plan = plan_from_scans(s, self.scans, len(self.scans) * s.radar.scan_period_s,
-                                       rng, flown=self._legs)
+                                       rng, flown=self._legs if resumed else None)
             else:
                 plan = make_plan(s, req.strategy, rng, vessels=[])
         except ValueError as exc:
@@ -293,10 +300,10 @@ class GroundStation:
                             f"{PLAN_MAX_WAYPOINTS} waypoints, more than one wire.Plan holds")
             log.warning(self.message)
             return
+        if not resumed:  # (a deferred one counts from the request, its scan legs')
+            self._new_search()
         self.plan = plan
         self.plan_id += 1
-        if self._legs is None or plan.strategy != "informed":
-            self._new_search()  # (after scan legs: from the legs' start)
         self._legs = None
         msgs = plan_messages(plan, self.ids, self.plan_id, s.fixed_wing.altitude_m,
                              s.fixed_wing.speed_mps)
@@ -319,30 +326,29 @@ class GroundStation:
         """A new search counts only the detections from its start."""
         from groundstation.search import TargetConfirmer
 
+        self._searching = True
         self.confirmer = TargetConfirmer(self.scenario.vessels.target_type)
         self.confirmation = None
         self._confirm_sent = 0
+        self.plan = None
+        self._routes, self._route_visits = {}, None
 
     def _send_scan_legs(self, t: float) -> None:
         """The informed fixed-wings' scan legs, as the in-process missions fly them
         (:func:`groundstation.plan.scan_leg_paths`), from the runway for the time left until
         the radar map: each a ``transit`` plan (its State then says TRANSIT; it asks for no
         relays), and the routes will start where the legs end."""
-        from groundstation.plan import scan_leg_paths, start_poses
+        from groundstation.plan import scan_leg_paths, scan_leg_points, start_poses
 
         s = self.scenario
         names = s.fleet.fixed_wings[:s.fleet.informed_fixed_wings]
-        legs = scan_leg_paths(s, start_poses(s, len(names)), s.radar.duration_s - t)
-        self.plan, self._legs = None, legs
-        self._new_search()
+        t_leg = s.radar.duration_s - t
+        self._legs = legs = scan_leg_paths(s, start_poses(s, len(names)), t_leg)
         self.plan_id += 1
         z, v = s.fixed_wing.altitude_m, s.fixed_wing.speed_mps
         self.pending = {}
-        for name, (a, b) in zip(names, legs, strict=True):
-            d = float(np.linalg.norm(b - a))
-            # on straight for 10 s past the map time, so the routes find it on its line
-            pts = [a, b, b + (b - a) * (10.0 * v / d)] if d > 1.0 else [a, b]
-            wps = [(float(x), float(y), float(z)) for x, y in pts]
+        for name, leg in zip(names, legs, strict=True):
+            wps = [(float(x), float(y), float(z)) for x, y in scan_leg_points(leg, t_leg, v)]
             fid = self.ids[name]
             self.pending[fid] = _Pending(
                 [{"target": fid, "plan_id": self.plan_id, "half": 0, "speed": v,
@@ -372,7 +378,7 @@ class GroundStation:
                 self._routes[fid] = _Route(k, np.array(pts, float), len(h0["waypoints"]),
                                            h0.get("relay_after", 0))
         self._route_visits = RouteVisits(plan.informed["visits"], float(plan.informed["t_map"]))
-        # Vessels identified while the radar scanned (the fixed-wings loiter meanwhile):
+        # Vessels identified while the radar scanned (the scan legs, or the loiter):
         # taken out as soon as a vehicle is heard flying its route.
         t_scan = float(plan.informed["t_map"]) - self.scenario.radar.duration_s
         self._early = [i for i in self._others.identified if i.t >= t_scan]
@@ -438,7 +444,8 @@ class GroundStation:
             if self.confirmation is None:
                 self.start_search(self._deferred, t)
             else:  # confirmed from the scan legs: no routes to fly
-                self._deferred = None
+                self._deferred, self._legs = None, None
+                self.pending = {f: p for f, p in self.pending.items() if not p.transit}
         for p in self.pending.values():
             if p.acked or t - p.sent_t < self.resend_s:
                 continue

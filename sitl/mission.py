@@ -34,7 +34,7 @@ from companion import wire
 from companion.detector_config import DEFAULT_RATE_HZ
 from companion.flight import Mission
 from companion.vehicle import VehicleConfig, load_vehicle_config
-from groundstation.plan import PATTERNS, Plan, make_plan
+from groundstation.plan import PATTERNS, Plan, make_plan, scan_leg_points
 from groundstation.search import Confirmation, TargetConfirmer
 from groundstation.station import asks_for_relays, plan_messages
 from groundstation.supervisor import RelayOrder, RelaySupervisor
@@ -151,15 +151,10 @@ def scan_leg_missions(s: Scenario, plan: Plan) -> dict[str, Mission]:
     scans. A leg as long as the scan (its end reached at about the map time) goes on
     straight for 10 s more, so that the routes find the fixed-wing on its line; a shorter
     one ends at its aim, where the fixed-wing circles until the routes come."""
-    out = {}
-    v = s.fixed_wing.speed_mps
-    ell = v * float(plan.informed.get("t_map", 0.0))
-    for vp, leg in zip(plan.vehicles, plan.informed.get("scan_legs", []), strict=False):
-        a, b = leg[0], leg[-1]
-        d = float(np.linalg.norm(b - a))
-        pts = np.vstack([a, b, b + (b - a) * (10.0 * v / d)]) if d >= ell - 1.0 else leg
-        out[vp.id] = _mission(s, _waypoints(pts, s.fixed_wing.altitude_m))
-    return out
+    t_map = float(plan.informed.get("t_map", 0.0))
+    return {vp.id: _mission(s, _waypoints(scan_leg_points(leg, t_map, s.fixed_wing.speed_mps),
+                                          s.fixed_wing.altitude_m))
+            for vp, leg in zip(plan.vehicles, plan.informed.get("scan_legs", []), strict=False)}
 
 
 def after_scan(mission: Mission | None, trigger: int) -> tuple[Mission | None, int]:

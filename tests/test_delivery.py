@@ -148,3 +148,53 @@ def test_a_detection_lost_on_the_mesh_reaches_the_ground_station_once_the_link_i
     st = fw.outbox.stats
     assert (st.sent, st.acked, st.recovered) == (1, 1, 1)
     assert st.resent == 2  # at 6 s (lost) and 16 s (through); none after the ack
+
+
+def test_late_detections_still_confirm_the_target_and_identify_other_vessels():
+    """Resent detections come late, after newer ones of other vehicles: fw1's three frames
+    of the target at t = 50-52 s, arriving after fw2's detection of another vessel at
+    t = 200 s, still confirm it; fw1's three late frames of a tug still identify it."""
+    from companion.detector_config import CLASS_NAMES
+    from groundstation.retask import OtherVessels
+    from groundstation.search import TargetConfirmer
+
+    target = CLASS_NAMES.index("E")
+    conf = TargetConfirmer("E")
+    others = OtherVessels(target)
+    far = wire.Detection(sender=13, seq=1, t=200.0, vessel=5, confidence=0.9, x=-900.0,
+                         y=100.0)
+    conf.add(far, 201.0)
+    others.add(far)
+    for k in range(3):
+        late = wire.Detection(sender=12, seq=10 + k, t=50.0 + k, vessel=target,
+                              confidence=0.8, x=500.0 + k, y=900.0)
+        c = conf.add(late, 210.0 + k)
+    assert c is not None and abs(c.x - 501.0) < 1.0
+    ident = None
+    for k in range(3):
+        tug = wire.Detection(sender=12, seq=20 + k, t=60.0 + k, vessel=5, confidence=0.8,
+                             x=-200.0, y=300.0 + k)
+        ident = others.add(tug) or ident
+    assert ident is not None and ident.vessel == 5
+
+
+def test_the_in_process_base_and_the_fleet_station_use_a_resent_copy_once():
+    from albatross.scenario import default_scenario
+    from groundstation import operator as op
+    from groundstation.station import GroundStation
+    from sitl.world import MeshWorld
+
+    world = MeshWorld(seed=1)
+    got = []
+    world.on_detection(got.append)
+    for seq in (1, 9, 9):  # a copy, a resent copy, and that copy again
+        world._on_base_detection(_det(seq))
+    assert got == [_det(1)] and [m for _, m in world.detections] == [_det(1)]
+    assert world.inbox.acks(0.0) == [(12, [1, 9, 9])]
+
+    hub = MemoryHub()
+    gs = GroundStation(default_scenario(), MeshNode(hub.connect(0), MeshRouter(0, relay=False)))
+    gs.start_search(op.SearchRequest(1, "r1", "parallel"), t=0.0)
+    for seq in (1, 9):
+        gs._on_detection(_det(seq))
+    assert gs.status(1.0).detections == 1

@@ -131,9 +131,12 @@ def test_plan_assembler_needs_both_halves_and_ignores_repeats():
     h0 = wire.Plan(sender=0, seq=1, t=0, target=101, plan_id=1, half=0,
                    waypoints=[(0, 0, 100), (0, 500, 100)])
     h1 = R(h0, seq=2, half=1, waypoints=[(100, 500, 100)])
-    assert pa.add(h0) is None
+    assert pa.add(h0) is None and pa.ack_for(h0) is None  # half a plan: nothing to fly yet
     m = pa.add(h1)
     assert m is not None and len(m.waypoints) == 3 and pa.half0_len == 2
+    # every copy of the plan flown is acknowledged, a repeat too; not another's
+    assert pa.ack_for(h1) == 1 and pa.add(h0) is None and pa.ack_for(h0) == 1
+    assert pa.ack_for(R(h0, target=102)) is None
     assert pa.add(h1) is None and pa.add(R(h0, target=102, plan_id=2)) is None
     trig = pa.trigger  # reset by the new mission; a plan without relay_after: old rule
     assert not trig.due(0.0, 0)
@@ -157,6 +160,17 @@ def test_plan_assembler_needs_both_halves_and_ignores_repeats():
     assert pa.transit and not any(trig.due(t, i) for t in (0.0, 50.0) for i in range(3))
     assert pa.add(R(h0, plan_id=6)) is None and pa.add(R(h1, plan_id=6)) is not None
     assert not pa.transit
+
+
+def test_scan_leg_points_go_on_past_a_full_leg_and_stop_at_a_near_aim():
+    import numpy as np
+
+    from groundstation.plan import scan_leg_points
+
+    full = scan_leg_points(np.array([[0.0, 0.0], [0.0, 750.0]]), 30.0, 25.0)
+    assert np.allclose(full, [[0, 0], [0, 750], [0, 1000]])  # 10 s more, straight on
+    near = scan_leg_points(np.array([[0.0, 0.0], [300.0, 400.0]]), 30.0, 25.0)
+    assert np.allclose(near, [[0, 0], [300, 400]])  # the aim, 500 m off: circle there
 
 
 def test_relay_trigger_on_short_first_halves():
@@ -480,6 +494,8 @@ def test_informed_fleet_flies_scan_legs_while_the_radar_scans():
 
     from groundstation import operator as op
     from groundstation.plan import scan_leg_paths, start_poses
+    from sitl.mission import place_vessels
+    from sitl.radar import simulate_radar
 
     s, hub, gs, fws, got = _legs_station()
     assert gs.phase == "planning" and "scan legs" in gs.message
@@ -507,6 +523,42 @@ def test_informed_fleet_flies_scan_legs_while_the_radar_scans():
     gs.tick(s.radar.duration_s)
     hub.poll_all()
     assert gs.plan is None and len(got[101]) == 2  # no routes to fly
+    assert set(gs.pending) == set()  # nor the legs, any more
+    # a new search later starts afresh: its own confirmation, routes from the runway
+    rng = np.random.default_rng(5)
+    gs.scans, _ = simulate_radar(s, place_vessels(s, rng), rng)
+    gs.start_search(op.SearchRequest(1, "r2", "informed"), t=40.0)
+    gs.tick(40.0)
+    hub.poll_all()
+    assert gs.phase == "sending" and gs.confirmation is None and gs.plan_id == 2
+    h0 = next(m for m in got[101] if m.plan_id == 2 and m.half == 0)
+    assert not np.allclose(h0.waypoints[0][:2], legs[0][1])
+
+
+def test_a_deferred_informed_search_after_a_confirmed_one_is_planned():
+    # Without scan legs: the last search's confirmation must not cancel the new one.
+    import numpy as np
+
+    from companion.mesh import MeshNode, MeshRouter
+    from groundstation import operator as op
+    from groundstation.station import GroundStation
+    from sitl.mission import place_vessels
+    from sitl.radar import simulate_radar
+
+    s = tiny_scenario()
+    s = R(s, fleet=R(s.fleet, scan_legs=False))
+    hub = MemoryHub()
+    gs = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)))
+    fw = MeshNode(hub.connect(101), MeshRouter(101, relay=False))
+    gs.start_search(op.SearchRequest(1, "r1", "parallel"), t=1.0)
+    _see_target(s, gs, fw, hub, 2.0, 4)
+    assert gs.phase == "confirmed"
+    gs.start_search(op.SearchRequest(1, "r2", "informed"), t=6.0)
+    assert gs.phase == "planning" and gs.confirmation is None
+    rng = np.random.default_rng(5)
+    gs.scans, _ = simulate_radar(s, place_vessels(s, rng), rng)
+    gs.tick(s.radar.duration_s)
+    assert gs.phase == "sending" and gs.plan is not None and gs.plan.strategy == "informed"
 
 
 def test_informed_fleet_routes_start_where_the_scan_legs_end():
