@@ -48,6 +48,16 @@ log = logging.getLogger(__name__)
 PLAN_MAX_WAYPOINTS = 1024
 
 
+def plan_halves(target: int, plan_id: int, speed: float, half0: list, half1: list,
+                relay_after: int = 0, transit: bool = False) -> list[dict]:
+    """The field sets of the two ``wire.Plan`` messages of one vehicle's plan."""
+    extra = {"transit": True} if transit else {}
+    return [{"target": target, "plan_id": plan_id, "half": 0, "speed": speed,
+             "waypoints": half0, "relay_after": relay_after, **extra},
+            {"target": target, "plan_id": plan_id, "half": 1, "speed": speed,
+             "waypoints": half1, **extra}]
+
+
 def plan_messages(plan, ids: dict[str, int], plan_id: int, altitude: float,
                   speed: float) -> dict[int, list[dict]]:
     """Per fixed-wing id, the field sets of its two ``wire.Plan`` halves.
@@ -59,26 +69,19 @@ def plan_messages(plan, ids: dict[str, int], plan_id: int, altitude: float,
     """
     out: dict[int, list[dict]] = {}
     for vp in plan.vehicles:
-        halves = []
+        halves: list[list] = [[], []]
         prev = None
+        relay_after = 0
         for h, pts in enumerate(vp.halves[:2]):
-            wps = []
-            relay_after = 0
+            wps = halves[h]
             for k, (x, y) in enumerate(np.asarray(pts).reshape(-1, 2)):
                 if prev is None or math.hypot(x - prev[0], y - prev[1]) >= 1.0:
                     prev = (float(x), float(y))
                     wps.append((float(x), float(y), float(altitude)))
                 if h == 0 and k == vp.trigger_index:
                     relay_after = len(wps)
-            fields = {"target": ids[vp.id], "plan_id": plan_id, "half": h,
-                      "speed": speed, "waypoints": wps}
-            if h == 0:
-                fields["relay_after"] = relay_after
-            halves.append(fields)
-        while len(halves) < 2:
-            halves.append({"target": ids[vp.id], "plan_id": plan_id, "half": len(halves),
-                           "speed": speed, "waypoints": []})
-        out[ids[vp.id]] = halves
+        out[ids[vp.id]] = plan_halves(ids[vp.id], plan_id, speed, *halves,
+                                      relay_after=relay_after)
     return out
 
 
@@ -350,11 +353,8 @@ class GroundStation:
         for name, leg in zip(names, legs, strict=True):
             wps = [(float(x), float(y), float(z)) for x, y in scan_leg_points(leg, t_leg, v)]
             fid = self.ids[name]
-            self.pending[fid] = _Pending(
-                [{"target": fid, "plan_id": self.plan_id, "half": 0, "speed": v,
-                  "waypoints": wps, "transit": True},
-                 {"target": fid, "plan_id": self.plan_id, "half": 1, "speed": v,
-                  "waypoints": [], "transit": True}])
+            self.pending[fid] = _Pending(plan_halves(fid, self.plan_id, v, wps, [],
+                                                     transit=True))
         self.message += f"; {len(legs)} fixed-wings fly their scan legs (plan {self.plan_id})"
         log.info(self.message)
 
@@ -420,10 +420,8 @@ class GroundStation:
         self.plan_id += 1
         alt, speed = s.fixed_wing.altitude_m, s.fixed_wing.speed_mps
         pts = [(float(x), float(y), alt) for x, y in wps]
-        halves = [{"target": fid, "plan_id": self.plan_id, "half": 0, "speed": speed,
-                   "waypoints": pts[:h0], "relay_after": min(ra, h0)},
-                  {"target": fid, "plan_id": self.plan_id, "half": 1, "speed": speed,
-                   "waypoints": pts[h0:]}]
+        halves = plan_halves(fid, self.plan_id, speed, pts[:h0], pts[h0:],
+                             relay_after=min(ra, h0))
         self.pending[fid] = _Pending(halves)  # sent until acknowledged, as the first was
         self.visits_skipped += 1
         self.message = (f"re-tasking {self.names[fid]}: visit {j} taken out (a "
