@@ -33,8 +33,6 @@ __all__ = ["DetectionOutbox", "DetectionInbox", "OutboxStats"]
 
 log = logging.getLogger(__name__)
 
-ACK_MAX_SEQS = wire.DETECTION_ACK_MAX_SEQS
-
 
 @dataclass
 class OutboxStats:
@@ -161,8 +159,8 @@ class DetectionInbox:
         if not self._pending or t - self._last_ack < self.ack_every_s:
             return []
         self._last_ack = t
-        out = [(sender, seqs[i:i + ACK_MAX_SEQS])
+        out = [(sender, seqs[i:i + wire.DETECTION_ACK_MAX_SEQS])
                for sender, seqs in sorted(self._pending.items())
-               for i in range(0, len(seqs), ACK_MAX_SEQS)]
+               for i in range(0, len(seqs), wire.DETECTION_ACK_MAX_SEQS)]
         self._pending.clear()
         return out
