@@ -182,7 +182,7 @@ def run(args: argparse.Namespace) -> int:
     )
     from companion.link import AutopilotLink
     from companion.mavio import MavEndpoint, TlogWriter, open_transport
-    from companion.mesh import MeshNode, MeshRouter
+    from companion.mesh import MeshNode, MeshRouter, random_first_seq
     from companion.plans import PlanAssembler
     from companion.ranging import open_ranging
     from companion.vehicle import load_vehicle_config
@@ -227,7 +227,7 @@ def run(args: argparse.Namespace) -> int:
             from companion.simradio import SimRadioBus
 
             bus = SimRadioBus(bus, node_id)
-        node = MeshNode(bus, MeshRouter(node_id, relay=(role == "relay")))
+        node = MeshNode(bus, MeshRouter(node_id, relay=(role == "relay")), random_first_seq())
         ranging = open_ranging(args.ranging, node_id) if args.ranging else _NoRanging()
         mesh_clock = (follow if args.sim_time
                       else EpochClock(args.epoch if args.epoch is not None else time.time()))

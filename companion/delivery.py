@@ -62,13 +62,16 @@ class DetectionOutbox:
     burst: int = 4
     #: detections kept at most; the oldest is given up (with a log line) beyond
     capacity: int = 1024
+    #: sequence numbers remembered per detection, the latest copies' (an acknowledgement
+    #: of an older copy, minutes late, is not recognised and costs one more resend)
+    max_copies: int = 16
     stats: OutboxStats = field(default_factory=OutboxStats)
 
     def __post_init__(self) -> None:
         if self.ack_timeout_s <= 0 or self.max_wait_s < self.ack_timeout_s:
             raise ValueError("need 0 < ack_timeout_s <= max_wait_s")
-        if self.burst < 1 or self.capacity < 1:
-            raise ValueError("burst and capacity must be at least 1")
+        if self.burst < 1 or self.capacity < 1 or self.max_copies < 1:
+            raise ValueError("burst, capacity and max_copies must be at least 1")
         self._entries: dict[int, _Entry] = {}  # by the first copy's seq, oldest first
         self._by_seq: dict[int, int] = {}  # seq of any copy -> first copy's seq
         self._next_due = float("inf")
@@ -116,6 +119,8 @@ class DetectionOutbox:
                 copy = msgspec.structs.replace(e.msg, seq=next_seq())
                 e.seqs.append(copy.seq)
                 self._by_seq[copy.seq] = e.msg.seq
+                if len(e.seqs) > self.max_copies:
+                    self._by_seq.pop(e.seqs.pop(0), None)
                 e.wait_s = min(2.0 * e.wait_s, self.max_wait_s)
                 e.next_t = t + e.wait_s
                 out.append(copy)
@@ -131,11 +136,17 @@ class DetectionOutbox:
 class DetectionInbox:
     """The ground station's record of the detections received, and what to acknowledge."""
 
-    def __init__(self, ack_every_s: float = 1.0) -> None:
+    def __init__(self, ack_every_s: float = 1.0, memory: int = 65536) -> None:
         if ack_every_s <= 0:
             raise ValueError("ack_every_s must be positive")
+        if memory < 1:
+            raise ValueError("memory must be at least 1")
         self.ack_every_s = ack_every_s
-        self._seen: set[tuple[int, float, int, float, float]] = set()
+        #: detections remembered for telling a resent copy from a new one, the latest
+        #: ``memory`` (a day of three cameras at 2 Hz is ~500 000; a copy of one forgotten
+        #: would be used a second time)
+        self.memory = memory
+        self._seen: dict[tuple[int, float, int, float, float], None] = {}
         self._pending: dict[int, list[int]] = {}  # sender -> seqs to acknowledge
         self._last_ack = -float("inf")
         self.received = 0  #: copies received
@@ -150,7 +161,9 @@ class DetectionInbox:
         if key in self._seen:
             self.duplicates += 1
             return False
-        self._seen.add(key)
+        self._seen[key] = None
+        if len(self._seen) > self.memory:
+            del self._seen[next(iter(self._seen))]
         return True
 
     def acks(self, t: float) -> list[tuple[int, list[int]]]:

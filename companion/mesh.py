@@ -35,6 +35,7 @@ order; a message seen before is neither delivered nor forwarded again.
 from __future__ import annotations
 
 import logging
+import secrets
 from collections import OrderedDict
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -48,6 +49,7 @@ from companion.bus import Bus, Subscription, send
 __all__ = [
     "MeshRouter",
     "MeshNode",
+    "random_first_seq",
     "RouteDecision",
     "MeshStats",
     "LOCAL_HOP_LIMIT",
@@ -216,12 +218,23 @@ def _encoded(msg: wire.Message) -> tuple[str, bytes]:
     return key, data
 
 
+def random_first_seq() -> int:
+    """A random first sequence number for a process joining a running mesh."""
+    return secrets.randbits(32)
+
+
 class MeshNode:
     """An agent on the mesh: a :class:`MeshRouter` joined to a bus.
 
     Received messages are validated (bad ones logged and dropped by the wire
     layer), deduplicated, handed to the handlers registered with :meth:`on`, and
     forwarded if this agent is a relay. Everything happens inside :meth:`poll`.
+
+    ``first_seq`` is this agent's first sequence number. A process that can restart
+    while the mesh runs on (a companion, the ground station) starts at a random one
+    (:func:`random_first_seq`): counting from 0 again, its new messages could be taken
+    by the relays for old ones they remember, and an acknowledgement of an old
+    detection for a new one. In-process runs start at 0, to stay repeatable.
 
     Examples
     --------
@@ -237,13 +250,13 @@ class MeshNode:
     (11, 0)
     """
 
-    def __init__(self, bus: Bus, router: MeshRouter):
+    def __init__(self, bus: Bus, router: MeshRouter, first_seq: int = 0):
         if bus.node_id != router.node_id:
             raise ValueError("bus and router belong to different agents")
         self.bus = bus
         self.router = router
         self.node_id = router.node_id
-        self._seq = wire.SeqCounter()
+        self._seq = wire.SeqCounter(first_seq)
         self._handlers: list[tuple[type[wire.Message] | None, Callable[[Any], None]]] = []
         # message type -> its handlers, in registration order (rebuilt by on()).
         self._dispatch: dict[type, tuple[Callable[[Any], None], ...]] = {}

@@ -49,7 +49,7 @@ def _run_station(args: argparse.Namespace) -> int:
     from albatross.clock import WallClock
     from albatross.scenario import default_scenario, load_scenario
     from companion.bus import open_bus
-    from companion.mesh import MeshNode, MeshRouter
+    from companion.mesh import MeshNode, MeshRouter, random_first_seq
     from groundstation import operator as op
     from groundstation.station import GroundStation
 
@@ -60,7 +60,7 @@ def _run_station(args: argparse.Namespace) -> int:
         from companion.simradio import SimRadioBus
 
         bus = SimRadioBus(inner, 0)
-    node = MeshNode(bus, MeshRouter(0, relay=False))
+    node = MeshNode(bus, MeshRouter(0, relay=False), random_first_seq())
     gs = GroundStation(scenario, node, seed=args.seed, retask=args.retask)
     wall = WallClock()
     t_sim = [0.0]

@@ -77,6 +77,26 @@ def test_a_full_outbox_gives_up_the_oldest_with_a_log_line(caplog):
     assert box.ack([0]) == 0 and box.ack([1, 2]) == 2
 
 
+def test_only_the_latest_copies_seqs_are_remembered():
+    box = DetectionOutbox(ack_timeout_s=1.0, max_wait_s=1.0, max_copies=3)
+    box.sent(_det(1), 0.0)
+    seq = _Seq(100)
+    for t in range(1, 6):
+        assert len(box.resend(float(t), seq)) == 1  # copies 101..105
+    # Copies 1, 101 and 102 are forgotten: a very late acknowledgement of them clears nothing.
+    assert box.ack([1, 101, 102]) == 0 and len(box) == 1
+    assert box.ack([103]) == 1 and len(box) == 0
+    assert box.stats.recovered == 1
+
+
+def test_the_inbox_remembers_the_latest_detections_only():
+    box = DetectionInbox(memory=2)
+    for x in (1.0, 2.0, 3.0):
+        assert box.receive(_det(int(x), x=x))
+    assert not box.receive(_det(9, x=3.0)) and not box.receive(_det(10, x=2.0))
+    assert box.receive(_det(11, x=1.0))  # forgotten: taken as new
+
+
 def test_bad_outbox_and_inbox_settings_are_refused():
     with pytest.raises(ValueError):
         DetectionOutbox(ack_timeout_s=0.0)
@@ -85,7 +105,11 @@ def test_bad_outbox_and_inbox_settings_are_refused():
     with pytest.raises(ValueError):
         DetectionOutbox(burst=0)
     with pytest.raises(ValueError):
+        DetectionOutbox(max_copies=0)
+    with pytest.raises(ValueError):
         DetectionInbox(ack_every_s=0.0)
+    with pytest.raises(ValueError):
+        DetectionInbox(memory=0)
 
 
 def test_the_inbox_uses_a_resent_copy_once_and_acknowledges_every_copy():

@@ -8,7 +8,7 @@ import pytest
 from albatross.clock import SimClock
 from companion import wire
 from companion.bus import MemoryHub
-from companion.mesh import MeshNode, MeshRouter
+from companion.mesh import MeshNode, MeshRouter, random_first_seq
 from sitl.channel import ChannelParams, expected_drop_probability
 from sitl.radio import RadioBus
 
@@ -259,3 +259,29 @@ def test_mesh_node_drops_a_malformed_message_with_one_log_line(caplog):
         node.poll()
     assert [m.seq for m in got] == [0] and node.router.stats.received == 1
     assert len([r for r in caplog.records if "dropped message" in r.getMessage()]) == 2
+
+
+def test_a_restarted_agent_is_heard_only_if_it_does_not_count_from_zero_again():
+    hub = MemoryHub()
+    relay = MeshNode(hub.connect(R1), MeshRouter(R1, relay=True))
+    heard = []
+    relay.on(wire.State, heard.append)
+    fw = MeshNode(hub.connect(FW), MeshRouter(FW, relay=False))
+    for _ in range(3):
+        fw.send(fw.make(wire.State, t=0.0, role=wire.Role.FIXED_WING))
+    hub.poll_all()
+    assert [m.seq for m in heard] == [0, 1, 2]
+    # The companion restarts: counting from 0 again, the relay takes its news for repeats.
+    fw.close()
+    again = MeshNode(hub.connect(FW), MeshRouter(FW, relay=False))
+    again.send(again.make(wire.State, t=9.0, role=wire.Role.FIXED_WING))
+    hub.poll_all()
+    assert len(heard) == 3 and relay.router.stats.duplicates == 1
+    # Started at a random first sequence number (as the processes do), it is heard.
+    again.close()
+    first = random_first_seq()
+    fresh = MeshNode(hub.connect(FW), MeshRouter(FW, relay=False), first_seq=first)
+    fresh.send(fresh.make(wire.State, t=9.5, role=wire.Role.FIXED_WING))
+    hub.poll_all()
+    assert heard[-1].t == 9.5 and heard[-1].seq == first
+    assert 0 <= first < 2**32 and random_first_seq() != random_first_seq()
