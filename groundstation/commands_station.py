@@ -243,13 +243,13 @@ def _run_search(args: argparse.Namespace) -> int:
                     break
                 if st.confirmed:
                     dt = st.confirmed_t - t_start
-                    console.print(f"[green]target confirmed at ({st.target_x:.1f}, "
-                                  f"{st.target_y:.1f}) at t={st.confirmed_t:.1f} s, "
-                                  f"{dt:.1f} s after the start; {st.target_hits} target "
-                                  f"detections of {st.detections}")
+                    console.print(f"[green]target confirmed at t={st.confirmed_t:.1f} s, "
+                                  f"{dt:.1f} s after the start: at ({st.target_x:.1f}, "
+                                  f"{st.target_y:.1f}) at t={st.target_seen_t:.1f} s; "
+                                  f"{st.target_hits} target detections of {st.detections}")
                     result.update(confirmed=True, x=st.target_x, y=st.target_y,
-                                  t=st.confirmed_t, search_s=dt, hits=st.target_hits,
-                                  detections=st.detections)
+                                  seen_t=st.target_seen_t, t=st.confirmed_t, search_s=dt,
+                                  hits=st.target_hits, detections=st.detections)
                     rc = 0
                     break
                 if st.t - t_start > timeout:

@@ -83,6 +83,9 @@ class StationStatus(msgspec.Struct, frozen=True):
     relays_repositioned_t: float = -1.0
     radar_scans: int = 0
     plan_vehicles: list[str] = []  #: the fixed-wings the current plan uses
+    #: frame time at which the target was at (target_x, target_y): a detection can reach
+    #: the station long after its frame, and the target moves on meanwhile
+    target_seen_t: float = 0.0
 
 
 class RadarScanMsg(msgspec.Struct, frozen=True, array_like=True):

@@ -13,7 +13,10 @@ is not confirmed. At least ``min_level_hits`` (1) of the cluster's frames must h
 within the detector's bank envelope (``wire.Detection.banked`` false): banked beyond 45° the
 detector calls a tug the target in 3.4 % of frames instead of 0.5 %, in runs (search layout 70
 confirmed a tug on three frames of one steep turn), ``docs/detector.md``. The confirmed
-position is the confidence-weighted mean of the cluster.
+position is the confidence-weighted mean of the cluster, and ``seen_t`` the same mean of its
+frame times: where the target was then. A detection can reach the ground station long after
+its frame (resent, :mod:`companion.delivery`), and a vessel at 3 m/s moves 100 m in 35 s, so
+the position is the target's at ``seen_t``, not at the confirmation.
 
 Pure logic: detections and times come in as arguments.
 """
@@ -39,6 +42,8 @@ class Confirmation:
     hits: int
     senders: tuple[int, ...]
     first_detection_t: float  #: frame time of the cluster's first detection
+    #: frame time the position is the target's at (the cluster's confidence-weighted mean)
+    seen_t: float = math.nan
 
 
 @dataclass
@@ -48,12 +53,14 @@ class _Cluster:
     w: float
     #: (frame t, sender, conf, banked)
     hits: list[tuple[float, int, float, bool]] = field(default_factory=list)
+    t: float = 0.0  #: confidence-weighted mean frame time, as x and y
 
     def add(self, x: float, y: float, conf: float, t: float, sender: int,
             banked: bool) -> None:
         w = self.w + conf
         self.x = (self.x * self.w + x * conf) / w
         self.y = (self.y * self.w + y * conf) / w
+        self.t = (self.t * self.w + t * conf) / w
         self.w = w
         self.hits.append((t, sender, conf, banked))
 
@@ -140,7 +147,7 @@ class TargetConfirmer:
             self.confirmed = Confirmation(
                 t=t, x=best.x, y=best.y, hits=len(best.hits),
                 senders=tuple(sorted({h[1] for h in best.hits})),
-                first_detection_t=min(h[0] for h in best.hits))
+                first_detection_t=min(h[0] for h in best.hits), seen_t=best.t)
         return self.confirmed
 
     def type_counts(self, x: float, y: float) -> tuple[int, int]:

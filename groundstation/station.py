@@ -478,5 +478,6 @@ class GroundStation:
             (self.supervisor.issued_at
              if self.supervisor is not None and self.supervisor.issued_at is not None
              else -1.0),
-            len(self.scans), sorted(self.names[f] for f in self.pending))
+            len(self.scans), sorted(self.names[f] for f in self.pending),
+            c.seen_t if c else 0.0)
 

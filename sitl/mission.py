@@ -20,9 +20,10 @@ at the runway corners.
 
 from __future__ import annotations
 
+import bisect
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
 
 import msgspec
@@ -425,7 +426,8 @@ class SearchResult:
     #: from the start of the search to the confirmation at the ground station (inf: none)
     time_to_detect_s: float
     first_detection_s: float  #: frame time of the first detection of the confirmed cluster
-    position_error_m: float  #: confirmed position vs the target's truth then
+    #: confirmed position vs the target's truth when it was seen there (its ``seen_t``)
+    position_error_m: float
     false_confirmation: bool  #: a confirmation more than 100 m from the target
     plan_seen_s: float  #: the planner's geometric prediction of when the target is imaged
     #: the same with our measured camera footprint (350 m wide, 175-375 m ahead): predicts
@@ -453,9 +455,24 @@ class SearchResult:
     #: detections acknowledged on a resent copy: the first copy or its acknowledgement was
     #: lost on the mesh (companion.delivery)
     detections_recovered: int = 0
+    #: frame time the confirmed position is the target's at (not in the search CSV)
+    seen_s: float = math.inf
 
     def as_dict(self) -> dict:
         return asdict(self)
+
+
+def truth_at(track: Sequence[tuple[float, float, float]], t: float) -> tuple[float, float]:
+    """Position at time ``t`` on a ``(t, x, y)`` track sorted by time, linearly
+    interpolated (held at its ends)."""
+    i = bisect.bisect_left(track, t, key=lambda r: r[0])
+    if i == 0:
+        return track[0][1], track[0][2]
+    if i == len(track):
+        return track[-1][1], track[-1][2]
+    (t0, x0, y0), (t1, x1, y1) = track[i - 1], track[i]
+    f = (t - t0) / (t1 - t0) if t1 > t0 else 1.0
+    return x0 + f * (x1 - x0), y0 + f * (y1 - y0)
 
 
 def run_search(scenario: Scenario, strategy: str, seed: int = 0,
@@ -514,7 +531,7 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
     retasker = _Retasker(s, world, plan, flight) if informed and retask else None
     released = [not informed]
     target = world.vessels[0]  # place_vessels puts the target first
-    confirmed_truth: list[tuple[float, float]] = []
+    track: list[tuple[float, float, float]] = []  # the target's truth (t, x, y) each step
 
     def on_step(t: float) -> None:
         if not released[0] and t + 1e-9 >= release_s:
@@ -532,8 +549,7 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
             flight.armed = True
         if retasker is not None and released[0]:
             retasker.step(t)
-        if confirmer.confirmed is not None and not confirmed_truth:
-            confirmed_truth.append((target.x, target.y))
+        track.append((t, target.x, target.y))
         if flight.on_step(t) and on_progress is not None:
             on_progress(t, world, confirmer.confirmed)
 
@@ -555,7 +571,7 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
     c = confirmer.confirmed
     err = math.inf
     if c is not None:
-        tx, ty = confirmed_truth[0] if confirmed_truth else (target.x, target.y)
+        tx, ty = truth_at(track, c.seen_t) if track else (target.x, target.y)
         err = math.hypot(c.x - tx, c.y - ty)
     found = c is not None and err <= 100.0
     n_target = sum(1 for m in confirmer.detections if m.vessel == confirmer.target)
@@ -578,4 +594,5 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
         **flight.link_metrics(), swept_pct=100 * cov.fraction, reposition_s=flight.sup.issued_at,
         sim_time_s=world.clock.now(), wall_time_s=wall,
         visits_skipped=len(retasker.skipped) if retasker is not None else 0,
-        detections_recovered=sum(a.mesh.outbox.stats.recovered for a in world.fixed_wings))
+        detections_recovered=sum(a.mesh.outbox.stats.recovered for a in world.fixed_wings),
+        seen_s=c.seen_t if c is not None else math.inf)

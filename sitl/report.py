@@ -103,7 +103,7 @@ def write_search_report(out: Path, world: MeshWorld, plan: Plan, confirmer: Targ
         "result": result.as_dict(),
         "confirmation": None if c is None else {
             "t": c.t, "x": c.x, "y": c.y, "hits": c.hits, "senders": list(c.senders),
-            "first_detection_t": c.first_detection_t},
+            "first_detection_t": c.first_detection_t, "seen_t": c.seen_t},
         "fixed_wings": per_fw,
         "plan": plan.metrics.as_dict(),
     }
@@ -130,9 +130,11 @@ def summary_lines(result: Any, world: MeshWorld) -> list[str]:
     if r.found:
         lines.append(f"target found at t = {r.time_to_detect_s:.1f} s "
                      f"({r.time_to_detect_s / 60:.2f} min from the start of the search), "
-                     f"position error {r.position_error_m:.1f} m")
+                     f"position error {r.position_error_m:.1f} m (where the target was at "
+                     f"t = {r.seen_s:.1f} s, when seen there)")
     elif r.false_confirmation:
-        lines.append(f"FALSE confirmation: {r.position_error_m:.0f} m from the target")
+        lines.append(f"FALSE confirmation: {r.position_error_m:.0f} m from where the target "
+                     f"was at t = {r.seen_s:.1f} s")
     else:
         lines.append(f"target not found in {r.sim_time_s:.0f} s")
     for a in world.fixed_wings:

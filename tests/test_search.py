@@ -16,7 +16,7 @@ from albatross.scenario import Zone, default_scenario
 from companion import wire
 from groundstation.search import TargetConfirmer
 from sitl.experiments import _SEARCH_FIELDS, search_experiment, summarise_search
-from sitl.mission import run_search
+from sitl.mission import run_search, truth_at
 
 E = 4  # wire index of type E
 
@@ -55,6 +55,25 @@ def test_confirmer_needs_repeated_consistent_detections_of_the_target_type():
     assert math.hypot(got.x - 101, got.y - 100) < 5
     assert got.first_detection_t == 1.0
     assert c.add(det(9.0, 500, 500), 9.0) is got  # stays confirmed
+
+
+def test_the_confirmed_position_is_where_the_target_was_when_seen():
+    """Parallel search layout 60: three detections 7-13 m from a target at 3 m/s, frames at
+    349-352 s, reached the ground station resent, confirming at 385 s; the target was 105 m
+    on by then. The confirmation gives the time its position is the target's at: the
+    detections' confidence-weighted mean frame time, as the position is their mean."""
+    c = TargetConfirmer("E", radius_m=50, min_hits=3, min_score_sum=1.2)
+    for t, y, conf in ((349.0, 2209.0, 0.8), (350.0, 2212.0, 0.4), (351.0, 2215.0, 0.8)):
+        got = c.add(det(t, 550.0, y, conf=conf), 385.0)
+    assert got is not None and got.t == 385.0
+    assert got.seen_t == pytest.approx(350.0) and got.y == pytest.approx(2212.0)
+
+
+def test_truth_is_interpolated_along_the_target_track():
+    track = [(0.0, 0.0, 0.0), (1.0, 3.0, 0.0), (2.0, 3.0, 4.0)]
+    assert truth_at(track, 0.5) == pytest.approx((1.5, 0.0))
+    assert truth_at(track, 1.75) == pytest.approx((3.0, 3.0))
+    assert truth_at(track, -1.0) == (0.0, 0.0) and truth_at(track, 9.0) == (3.0, 4.0)
 
 
 def test_confirmer_does_not_confirm_a_vessel_mostly_seen_as_another_type():
