@@ -160,6 +160,10 @@ def _run_search(args: argparse.Namespace) -> int:
             out[f"{m}_iqr_s"] = [ms[m]["q1_s"], ms[m]["q3_s"]]
         out["median_ratio"] = summary.get("median_ratio")
         out["median_ratio_ci95"] = summary.get("median_ratio_ci95")
+        for m, r in summary.get("ratios", {}).items():
+            if m != "informed":
+                out[f"{m}_median_ratio"] = r["median_ratio"]
+                out[f"{m}_median_ratio_ci95"] = r["ci95"]
         out["found_pct"] = {m: ms[m]["found_pct"] for m in ms}
         print(json.dumps(out))
     return 0

@@ -263,6 +263,31 @@ def median_iqr(v: np.ndarray) -> tuple[float, float, float]:
     return float(q[1]), float(q[0]), float(q[2])
 
 
+def _paired_ratio(a: dict, b: dict, boot: int, seed: int) -> dict | None:
+    """Ratio of the medians of method ``a`` over method ``b`` (rows by seed) on the layouts
+    both flew, with a paired bootstrap 95 % CI; None if they share no layout."""
+    common = sorted(set(a) & set(b))
+    if not common:
+        return None
+
+    def times(rs: dict) -> np.ndarray:
+        return np.array([rs[k]["time_to_detect_s"] if rs[k]["found"] else np.inf
+                         for k in common])
+
+    ta, tb = times(a), times(b)
+    rng = np.random.default_rng(seed)
+    bs = []
+    for _ in range(boot):
+        idx = rng.integers(0, len(common), len(common))
+        bs.append(median_iqr(ta[idx])[0] / median_iqr(tb[idx])[0])
+    lo, hi = np.quantile(np.array(bs), [0.025, 0.975])
+    both = np.isfinite(ta) & np.isfinite(tb)
+    return {"layouts": len(common), "median_ratio": float(median_iqr(ta)[0] / median_iqr(tb)[0]),
+            "ci95": [float(lo), float(hi)], "faster_pct": 100.0 * float(np.mean(ta < tb)),
+            "per_layout_ratio_median": (float(np.median(ta[both] / tb[both]))
+                                        if both.any() else math.nan)}
+
+
 def summarise_search(rows: Sequence[dict], boot: int = 2000, seed: int = 0) -> dict:
     """Per method: found %, median, IQR of the time to detect; and the ratio of medians
     (informed / parallel) with a paired bootstrap 95 % CI over the layouts both flew."""
@@ -281,27 +306,21 @@ def summarise_search(rows: Sequence[dict], boot: int = 2000, seed: int = 0) -> d
             "realtime_factor": float(np.mean([r["sim_time_s"] / r["wall_time_s"]
                                               for r in rs.values()])),
         }
-    if "informed" in by and "parallel" in by:
-        common = sorted(set(by["informed"]) & set(by["parallel"]))
-        ti = np.array([by["informed"][k]["time_to_detect_s"] if by["informed"][k]["found"]
-                       else np.inf for k in common])
-        tp = np.array([by["parallel"][k]["time_to_detect_s"] if by["parallel"][k]["found"]
-                       else np.inf for k in common])
-        res["paired_layouts"] = len(common)
-        if common:
-            ratio = median_iqr(ti)[0] / median_iqr(tp)[0]
-            rng = np.random.default_rng(seed)
-            bs = []
-            for _ in range(boot):
-                idx = rng.integers(0, len(common), len(common))
-                bs.append(median_iqr(ti[idx])[0] / median_iqr(tp[idx])[0])
-            lo, hi = np.quantile(np.array(bs), [0.025, 0.975])
-            res["median_ratio"] = float(ratio)
-            res["median_ratio_ci95"] = [float(lo), float(hi)]
-            both = np.isfinite(ti) & np.isfinite(tp)
-            res["informed_faster_pct"] = 100.0 * float(np.mean(ti < tp))
-            res["per_layout_ratio_median"] = (float(np.median(ti[both] / tp[both]))
-                                              if both.any() else math.nan)
+    # Each informed method against parallel lines, paired by layout; the top-level keys
+    # are the plain informed method's.
+    for m in by:
+        if m == "parallel" or SEARCH_METHODS.get(m) != "informed" or "parallel" not in by:
+            continue
+        pair = _paired_ratio(by[m], by["parallel"], boot, seed)
+        if pair is None:
+            continue
+        res.setdefault("ratios", {})[m] = pair
+        if m == "informed":
+            res["paired_layouts"] = pair["layouts"]
+            res["median_ratio"] = pair["median_ratio"]
+            res["median_ratio_ci95"] = pair["ci95"]
+            res["informed_faster_pct"] = pair["faster_pct"]
+            res["per_layout_ratio_median"] = pair["per_layout_ratio_median"]
     return res
 
 
@@ -322,12 +341,13 @@ def write_search_outputs(rows: Sequence[dict], summary: dict, out: Path) -> list
         lines.append(f"| {m} | {v['runs']} | {v['found_pct']:.1f} | {v['median_s']:.1f} "
                      f"| {v['q1_s']:.1f} – {v['q3_s']:.1f} | {v['false_confirmations']} "
                      f"| {v['mean_position_error_m']:.1f} |")
-    if "median_ratio" in summary:
-        lo, hi = summary["median_ratio_ci95"]
-        lines += ["", f"Ratio of medians informed / parallel over {summary['paired_layouts']} "
-                  f"layouts: **{summary['median_ratio']:.2f}** (95 % CI {lo:.2f} – {hi:.2f}); "
-                  f"informed faster on {summary['informed_faster_pct']:.0f} % of layouts. "
-                  f"({PAPER_SEARCH_NOTE}.)"]
+    for m, r in summary.get("ratios", {}).items():
+        lo, hi = r["ci95"]
+        lines += ["", f"Ratio of medians {m} / parallel over {r['layouts']} "
+                  f"layouts: **{r['median_ratio']:.2f}** (95 % CI {lo:.2f} – {hi:.2f}); "
+                  f"{m} faster on {r['faster_pct']:.0f} % of layouts."]
+    if summary.get("ratios"):
+        lines += ["", f"({PAPER_SEARCH_NOTE}.)"]
     md.write_text("\n".join(lines) + "\n")
 
     import matplotlib

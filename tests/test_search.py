@@ -123,6 +123,8 @@ def test_search_summary_counts_not_found_as_slower():
               300.0 if k < 2 else math.inf, "false_confirmation": False,
               "position_error_m": 10.0, "sim_time_s": 100.0, "wall_time_s": 10.0}
              for k in range(4)]
+    rows += [{**r, "method": "informed-retask", "time_to_detect_s": 50.0 + r["seed"]}
+             for r in rows[:3]]  # re-tasking, on three of the layouts
     s = summarise_search(rows, boot=200)
     assert s["methods"]["parallel"]["found_pct"] == 50.0
     assert s["methods"]["informed"]["median_s"] == 101.0  # lower median of 100..103
@@ -131,6 +133,10 @@ def test_search_summary_counts_not_found_as_slower():
     lo, hi = s["median_ratio_ci95"]
     assert lo <= s["median_ratio"] <= hi
     assert s["informed_faster_pct"] == 100.0
+    # every informed method gets its own ratio, over the layouts it shares with parallel
+    rt = s["ratios"]["informed-retask"]
+    assert rt["layouts"] == 3 and rt["median_ratio"] == pytest.approx(51.0 / 300.0)
+    assert s["ratios"]["informed"]["median_ratio"] == s["median_ratio"]
 
 
 def test_search_experiment_refuses_a_csv_of_another_version(tmp_path):
