@@ -39,9 +39,10 @@ def _register_station(sub: argparse._SubParsersAction) -> None:
                    "time is the world's simulated time (albatross/sim/clock)")
     p.add_argument("--run", type=Path, help="run folder for groundstation.json")
     p.add_argument("--seed", type=int, default=0, help="seed of the planner's restarts")
-    p.add_argument("--retask", action="store_true",
+    p.add_argument("--retask", action=argparse.BooleanOptionalAction, default=True,
                    help="informed: take out of the routes the visits of candidates the "
-                   "cameras have identified as other vessels (docs/missions.md)")
+                   "cameras have identified as other vessels (default; --no-retask flies "
+                   "the routes as planned at the map time, as the paper; docs/missions.md)")
     p.set_defaults(func=_run_station)
 
 

@@ -55,9 +55,10 @@ def _register_fleet(sub: argparse._SubParsersAction) -> None:
     up.add_argument("--run", type=Path, default=DEFAULT_RUN,
                     help=f"run folder (default: {DEFAULT_RUN})")
     up.add_argument("--seed", type=int, help="seed (default: the scenario's)")
-    up.add_argument("--retask", action="store_true",
+    up.add_argument("--retask", action=argparse.BooleanOptionalAction, default=True,
                     help="the ground station re-tasks informed routes: a candidate the cameras "
-                    "have identified as another vessel is not visited (docs/missions.md)")
+                    "have identified as another vessel is not visited (default; --no-retask "
+                    "flies the routes as planned; docs/missions.md)")
     up.add_argument("--camera", action="store_true",
                     help="fixed-wings run the vessel detector on SITL camera frames")
     up.add_argument("--nice", type=int, default=0, help="nice increment of every process")

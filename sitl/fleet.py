@@ -147,7 +147,7 @@ def layout(scenario: Scenario, scenario_path: Path, run: Path, mode: str, speedu
         "groundstation", "--scenario", str(scenario_path), "--run", str(run), "--sim",
         "--bus", "zenoh:" + zenoh_config([ports["world_zenoh"]],
                                          listen=ports["station_zenoh"]),
-        "--seed", str(seed)] + (["--retask"] if retask else []),
+        "--seed", str(seed), "--retask" if retask else "--no-retask"],
         str(logs / "groundstation.log")))
     for v in vehicles(scenario):
         hover = v.role != "fixedwing"

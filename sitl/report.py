@@ -130,8 +130,8 @@ def summary_lines(result: Any, world: MeshWorld) -> list[str]:
     if r.found:
         lines.append(f"target found at t = {r.time_to_detect_s:.1f} s "
                      f"({r.time_to_detect_s / 60:.2f} min from the start of the search), "
-                     f"position error {r.position_error_m:.1f} m (where the target was at "
-                     f"t = {r.seen_s:.1f} s, when seen there)")
+                     f"position error {r.position_error_m:.1f} m (from where the target was "
+                     f"at t = {r.seen_s:.1f} s, when its detections were taken)")
     elif r.false_confirmation:
         lines.append(f"FALSE confirmation: {r.position_error_m:.0f} m from where the target "
                      f"was at t = {r.seen_s:.1f} s")

@@ -232,9 +232,16 @@ def test_layout_has_every_vehicle_and_links_companions_only_to_the_world(tmp_pat
         assert cfg["listen"]["endpoints"] == [] and not cfg["scouting"]["gossip"]["enabled"]
         assert "--sim-radio" in p.argv and "--sim-time" in p.argv
     gs = {p.name: p for p in procs}["groundstation"]
-    assert "--retask" not in gs.argv
+    assert "--no-retask" in gs.argv and "--retask" not in gs.argv
     procs = layout(s, tmp_path / "s.toml", tmp_path, "lockstep", 1.0, ports, retask=True)
-    assert "--retask" in {p.name: p for p in procs}["groundstation"].argv
+    gs = {p.name: p for p in procs}["groundstation"]
+    assert "--retask" in gs.argv and "--no-retask" not in gs.argv
+    # The operator's commands re-task by default; --no-retask flies the plan as made.
+    from albatross.cli import build_parser
+
+    for argv in (["fleet", "up"], ["mission"], ["groundstation"]):
+        assert build_parser().parse_args(argv).retask
+        assert not build_parser().parse_args([*argv, "--no-retask"]).retask
 
 
 # -- the whole fleet ------------------------------------------------------------------------
