@@ -289,8 +289,9 @@ def _paired_ratio(a: dict, b: dict, boot: int, seed: int) -> dict | None:
 
 
 def summarise_search(rows: Sequence[dict], boot: int = 2000, seed: int = 0) -> dict:
-    """Per method: found %, median, IQR of the time to detect; and the ratio of medians
-    (informed / parallel) with a paired bootstrap 95 % CI over the layouts both flew."""
+    """Per method: found %, median, IQR of the time to detect; and for every informed
+    method the ratio of medians to parallel lines (``ratios``) with a paired bootstrap 95 %
+    CI over the layouts both flew (the plain ``informed`` one's also at the top level)."""
     res: dict = {"methods": {}}
     by = {m: {r["seed"]: r for r in rows if r["method"] == m}
           for m in dict.fromkeys(r["method"] for r in rows)}
