@@ -110,13 +110,15 @@ def plot_plan(plan: Plan, path: str | Path, title: str | None = None,
         ax.plot([c[0], aim[0]], [c[1], aim[1]], "-", color="tab:cyan", lw=0.8, zorder=7)
         ax.plot(aim[0], aim[1], "+", color="tab:cyan", ms=9, mew=1.5, zorder=7,
                 label="predicted on arrival" if k == 0 else None)
-    vessels = plan.informed.get("vessels_at_map") or plan.informed.get("vessels") or []
+    at_map = plan.informed.get("vessels_at_map")
+    vessels = at_map or plan.informed.get("vessels") or []
+    when = "at the map time" if at_map else "at the start"
     for ves in vessels:
         ax.plot(ves.x, ves.y, "r*" if ves.target else "rx", ms=9 if ves.target else 5,
                 zorder=8)
-    if vessels:
-        ax.plot([], [], "r*", label="target (truth)")
-        ax.plot([], [], "rx", label="other vessels (truth)")
+    if vessels:  # they move on at up to 3 m/s: the labels say when they were there
+        ax.plot([], [], "r*", label=f"target (truth {when})")
+        ax.plot([], [], "rx", label=f"other vessels (truth {when})")
     if overlay is not None:
         overlay(ax)
     m = plan.metrics
