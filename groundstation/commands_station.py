@@ -42,7 +42,7 @@ def _register_station(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--retask", action=argparse.BooleanOptionalAction, default=True,
                    help="informed: take out of the routes the visits of candidates the "
                    "cameras have identified as other vessels (default; --no-retask flies "
-                   "the routes as planned at the map time, as the paper; docs/missions.md)")
+                   "the routes as planned at the map time, as the paper does; docs/missions.md)")
     p.set_defaults(func=_run_station)
 
 

@@ -36,7 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--retask", action=argparse.BooleanOptionalAction, default=True,
                    help="informed: take out of the routes the visits of candidates the "
                    "cameras have identified as other vessels (default; --no-retask flies "
-                   "the routes as planned at the map time, as the paper; docs/missions.md)")
+                   "the routes as planned at the map time, as the paper does; docs/missions.md)")
     p.add_argument("--out", type=Path, default=Path("runs/mission"), help="report folder")
     p.add_argument("--no-live", action="store_true", help="no live view (logs, CI)")
     p.add_argument("--json", action="store_true", help="end with one JSON line")
