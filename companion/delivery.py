@@ -22,6 +22,7 @@ Pure logic: times come in as arguments, messages go out as return values.
 from __future__ import annotations
 
 import logging
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -146,7 +147,7 @@ class DetectionInbox:
         #: ``memory`` (a day of three cameras at 2 Hz is ~500 000; a copy of one forgotten
         #: would be used a second time)
         self.memory = memory
-        self._seen: dict[tuple[int, float, int, float, float], None] = {}
+        self._seen: OrderedDict[tuple[int, float, int, float, float], None] = OrderedDict()
         self._pending: dict[int, list[int]] = {}  # sender -> seqs to acknowledge
         self._last_ack = -float("inf")
         self.received = 0  #: copies received
@@ -163,7 +164,7 @@ class DetectionInbox:
             return False
         self._seen[key] = None
         if len(self._seen) > self.memory:
-            del self._seen[next(iter(self._seen))]
+            self._seen.popitem(last=False)
         return True
 
     def acks(self, t: float) -> list[tuple[int, list[int]]]:

@@ -244,9 +244,11 @@ def _run_search(args: argparse.Namespace) -> int:
                     break
                 if st.confirmed:
                     dt = st.confirmed_t - t_start
+                    seen = (f" at t={st.target_seen_t:.1f} s" if st.target_seen_t > 0
+                            else "")  # a station before target_seen_t sends 0
                     console.print(f"[green]target confirmed at t={st.confirmed_t:.1f} s, "
                                   f"{dt:.1f} s after the start: at ({st.target_x:.1f}, "
-                                  f"{st.target_y:.1f}) at t={st.target_seen_t:.1f} s; "
+                                  f"{st.target_y:.1f}){seen}; "
                                   f"{st.target_hits} target detections of {st.detections}")
                     result.update(confirmed=True, x=st.target_x, y=st.target_y,
                                   seen_t=st.target_seen_t, t=st.confirmed_t, search_s=dt,

@@ -119,9 +119,10 @@ class OtherVessels:
         if best is None or math.hypot(best.x - msg.x, best.y - msg.y) > self.radius:
             best = _Cluster(msg.x, msg.y)
             self.clusters.append(best)
-        w = best.w + msg.confidence
-        best.x = (best.x * best.w + msg.x * msg.confidence) / w
-        best.y = (best.y * best.w + msg.y * msg.confidence) / w
+        conf = max(msg.confidence, 1e-9)  # a zero-confidence detection still places it
+        w = best.w + conf
+        best.x = (best.x * best.w + msg.x * conf) / w
+        best.y = (best.y * best.w + msg.y * conf) / w
         best.w = w
         best.hits.append((t, msg.sender, msg.vessel, msg.banked))
         if best.reported:

@@ -57,6 +57,7 @@ class _Cluster:
 
     def add(self, x: float, y: float, conf: float, t: float, sender: int,
             banked: bool) -> None:
+        conf = max(conf, 1e-9)  # a zero-confidence detection still places the cluster
         w = self.w + conf
         self.x = (self.x * self.w + x * conf) / w
         self.y = (self.y * self.w + y * conf) / w

@@ -164,7 +164,8 @@ _SEARCH_FIELDS = ["method", "strategy", "seed", "fixed_wings", "found", "time_to
                   "target_detections", "frames_rendered", "frames_skipped",
                   "distance_flown_m", "in_range_pct", "gt5_relays_pct", "gt5_in_range_pct",
                   "delivered_pct", "loc_rmse_m", "swept_pct", "reposition_s", "sim_time_s",
-                  "wall_time_s", "footprint", "visits_skipped", "detections_recovered"]
+                  "wall_time_s", "footprint", "visits_skipped", "detections_recovered",
+                  "seen_s"]
 
 
 def run_search_job(args: tuple[str | None, str, int, str, float]) -> dict:

@@ -455,7 +455,8 @@ class SearchResult:
     #: detections acknowledged on a resent copy: the first copy or its acknowledgement was
     #: lost on the mesh (companion.delivery)
     detections_recovered: int = 0
-    #: frame time the confirmed position is the target's at (not in the search CSV)
+    #: frame time the confirmed position is the target's at, which ``position_error_m``
+    #: is measured at (its column tells a search CSV of 84342b3 on from older ones)
     seen_s: float = math.inf
 
     def as_dict(self) -> dict:

@@ -305,7 +305,7 @@ def test_fleet_up_search_down(tmp_path):
         (tx, ty), = world["target_truth"]
         assert res["confirmed"] and abs(res["x"] - tx) < 60 and abs(res["y"] - ty) < 60
         # the position is the target's at its detections' frame time, before the confirmation
-        assert 0.0 < res["seen_t"] <= res["t"]
+        assert 0.0 < res["seen_t"] < res["t"]
         # the companion acknowledged its plan (Command PLAN_RECEIVED)
         assert json.loads((run / "groundstation.json").read_text())["plan_acked"] == ["fw1"]
         # Every mesh message went through the world's channel: it saw every agent transmit.

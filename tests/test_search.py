@@ -63,10 +63,22 @@ def test_the_confirmed_position_is_where_the_target_was_when_seen():
     on by then. The confirmation gives the time its position is the target's at: the
     detections' confidence-weighted mean frame time, as the position is their mean."""
     c = TargetConfirmer("E", radius_m=50, min_hits=3, min_score_sum=1.2)
-    for t, y, conf in ((349.0, 2209.0, 0.8), (350.0, 2212.0, 0.4), (351.0, 2215.0, 0.8)):
+    for t, y, conf in ((349.0, 2209.0, 0.9), (350.0, 2212.0, 0.3), (351.0, 2215.0, 0.3)):
         got = c.add(det(t, 550.0, y, conf=conf), 385.0)
     assert got is not None and got.t == 385.0
-    assert got.seen_t == pytest.approx(350.0) and got.y == pytest.approx(2212.0)
+    # weighted by confidence (a plain mean would say 350 s, 2212 m): 3 m/s north
+    assert got.seen_t == pytest.approx(349.6) and got.y == pytest.approx(2209.0 + 3 * 0.6)
+
+
+def test_a_zero_confidence_detection_is_taken_without_dividing_by_zero():
+    from groundstation.retask import OtherVessels
+
+    c = TargetConfirmer("E", min_hits=1, min_score_sum=0.0, min_margin=0)
+    got = c.add(det(1.0, 100.0, 200.0, conf=0.0), 1.5)
+    assert got is not None and (got.x, got.y, got.seen_t) == pytest.approx((100.0, 200.0, 1.0))
+    others = OtherVessels(E)
+    others.add(det(1.0, 300.0, 200.0, vessel=2, conf=0.0))
+    assert (others.clusters[0].x, others.clusters[0].y) == pytest.approx((300.0, 200.0))
 
 
 def test_truth_is_interpolated_along_the_target_track():
@@ -186,7 +198,8 @@ def test_short_search_finds_the_target_and_writes_the_report(tmp_path, strategy,
     detections and a tlog per vehicle. Informed, seed 4: with scan legs (the default) the
     fixed-wings fly out while the radar scans, and in this small zone their cameras see
     most of it meanwhile; circling the runway instead (``fleet.scan_legs = false``) they
-    find the target on the routes handed over at the map time."""
+    find the target on the routes handed over at the map time (re-tasked on the way, the
+    command's default)."""
     scen = tmp_path / "small.toml"
     s = small_search_scenario()
     s = msgspec.structs.replace(s, fleet=msgspec.structs.replace(s.fleet, scan_legs=scan_legs))
@@ -201,6 +214,8 @@ def test_short_search_finds_the_target_and_writes_the_report(tmp_path, strategy,
     assert r["found"] and not r["false_confirmation"]
     assert r["position_error_m"] < 60.0
     assert 0 < r["time_to_detect_s"] < 600
+    # the error is measured where the target was when its detections were taken
+    assert r["first_detection_s"] <= r["seen_s"] < r["time_to_detect_s"]
     assert r["fixed_wings"] == (2 if strategy == "informed" else 3)
     if strategy == "informed":
         assert r["release_s"] == pytest.approx(s.radar.duration_s, abs=s.radar.scan_period_s)
