@@ -20,7 +20,6 @@ at the runway corners.
 
 from __future__ import annotations
 
-import bisect
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -466,14 +465,8 @@ class SearchResult:
 def truth_at(track: Sequence[tuple[float, float, float]], t: float) -> tuple[float, float]:
     """Position at time ``t`` on a ``(t, x, y)`` track sorted by time, linearly
     interpolated (held at its ends)."""
-    i = bisect.bisect_left(track, t, key=lambda r: r[0])
-    if i == 0:
-        return track[0][1], track[0][2]
-    if i == len(track):
-        return track[-1][1], track[-1][2]
-    (t0, x0, y0), (t1, x1, y1) = track[i - 1], track[i]
-    f = (t - t0) / (t1 - t0) if t1 > t0 else 1.0
-    return x0 + f * (x1 - x0), y0 + f * (y1 - y0)
+    ts, xs, ys = np.asarray(track, float).T
+    return float(np.interp(t, ts, xs)), float(np.interp(t, ts, ys))
 
 
 def run_search(scenario: Scenario, strategy: str, seed: int = 0,
