@@ -181,6 +181,39 @@ def test_search_experiment_resumes_per_camera_rate(tmp_path):
     assert path.read_text() == before  # nothing flown, nothing appended
 
 
+
+
+def test_experiment_search_json_gives_every_informed_methods_ratio(tmp_path):
+    """`experiment search --json` over missions already in its CSV: nothing is flown, and the
+    last line has the issue's keys plus a ratio for each informed method it was asked for."""
+    times = {"informed": [100.0, 120.0, 140.0], "informed-retask": [60.0, 70.0, 80.0],
+             "parallel": [200.0, 240.0, 280.0]}
+    path = tmp_path / "search.csv"
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=_SEARCH_FIELDS)
+        w.writeheader()
+        for m, ts in times.items():
+            for seed, t in enumerate(ts):
+                w.writerow({k: "" for k in _SEARCH_FIELDS} | {
+                    "method": m, "strategy": m.split("-")[0], "seed": seed, "found": True,
+                    "time_to_detect_s": t, "false_confirmation": False, "position_error_m": 5.0,
+                    "sim_time_s": t, "wall_time_s": 1.0, "footprint": "paper",
+                    "camera_rate_hz": 2.0})
+    before = path.read_text()
+    p = subprocess.run([sys.executable, "-m", "albatross.cli", "experiment", "search",
+                        "--runs", "3", "--method", "informed", "--method", "informed-retask",
+                        "--method", "parallel", "--out", str(tmp_path), "--json"],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert path.read_text() == before  # nothing flown
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    assert out["informed_median_s"] == 120.0 and out["parallel_median_s"] == 240.0
+    assert out["median_ratio"] == pytest.approx(0.5)
+    assert out["informed-retask_median_ratio"] == pytest.approx(70.0 / 240.0)
+    lo, hi = out["informed-retask_median_ratio_ci95"]
+    assert lo <= 70.0 / 240.0 <= hi
+    assert "informed_median_ratio" not in out  # the issue's own key says it
+    assert out["found_pct"] == {"informed": 100.0, "informed-retask": 100.0, "parallel": 100.0}
 def small_search_scenario():
     s = default_scenario()
     return msgspec.structs.replace(
