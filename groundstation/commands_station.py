@@ -142,8 +142,10 @@ def _register_search(sub: argparse._SubParsersAction) -> None:
         "search: it builds the plan (informed: from the base radar's scans) and sends each "
         "fixed-wing its waypoints over the mesh. Shows time, each vehicle's position and "
         "mode and the detections; exits 0 with a summary once the ground station has the "
-        "target confirmed; 1 on timeout, when no plan can be made, or when the ground "
-        "station goes silent or the fleet's clock stops (--stale-after).")
+        "target confirmed; 1 on timeout, when no plan can be made, when every fixed-wing "
+        "has flown its plan with no target confirmed (after a minute's wait for late "
+        "detections), or when the ground station goes silent or the fleet's clock stops "
+        "(--stale-after).")
     p.add_argument("--strategy", required=True,
                    choices=["informed", "parallel", "creeping", "spiral"])
     p.add_argument("--run", type=Path, default=Path("runs/fleet"),
@@ -238,8 +240,8 @@ def _run_search(args: argparse.Namespace) -> int:
                     t_start = st.t
                     console.print(f"search {req.request_id} ({args.strategy}) started at "
                                   f"t={st.t:.1f} s: {st.message}")
-                if st.phase == "failed":
-                    console.print(f"[red]search failed: {st.message}")
+                if st.phase in ("failed", "flown"):
+                    console.print(f"[red]search {st.phase}: {st.message}")
                     result["message"] = st.message
                     break
                 if st.confirmed:

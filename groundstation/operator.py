@@ -71,7 +71,9 @@ class StationStatus(msgspec.Struct, frozen=True):
     vehicles: list[VehicleView]
     request_id: str = ""
     strategy: str = ""
-    phase: str = "idle"  #: idle | planning | sending | searching | confirmed | failed
+    #: idle | planning | sending | searching | confirmed | failed | flown (every fixed-wing
+    #: has flown its plan, none confirmed the target)
+    phase: str = "idle"
     message: str = ""
     plan_acked: list[str] = []
     detections: int = 0

@@ -153,6 +153,10 @@ class GroundStation:
     #: informed: take out of the routes the visits of candidates the cameras have
     #: identified as other vessels (groundstation.retask)
     retask: bool = False
+    #: once every fixed-wing has flown its plan with no target confirmed, how long to wait
+    #: for late detections (resent copies) before the phase says "flown" (as the
+    #: in-process missions' grace_s)
+    flown_grace_s: float = 60.0
 
     def __post_init__(self) -> None:
         from groundstation.plan import relay_setup
@@ -192,6 +196,10 @@ class GroundStation:
         self._legs: list[np.ndarray] | None = None
         self._searching = False  # a search was asked for: detections count
         self.visits_skipped = 0
+        #: the current plan's flying fixed-wings: "sent", then "flying" (a State saying
+        #: SEARCH once it has acknowledged the plan), then "done" (LOITER after that)
+        self._flight: dict[int, str] = {}
+        self._flown_t: float | None = None  # when the last of them was done
         self.node.on(wire.State, self._on_state)
         self.node.on(wire.Detection, self._on_detection)
         self.node.on(wire.Command, self._on_command)
@@ -205,12 +213,25 @@ class GroundStation:
         self.views[msg.sender] = op.VehicleView(
             name, msg.sender, msg.role, msg.mode, msg.t, msg.x, msg.y, msg.z, msg.pos_std,
             (old.heard if old else 0) + 1)
+        self._follow_flight(msg)
         route = self._routes.get(msg.sender)
         if route is not None and msg.mode == wire.Mode.SEARCH:
             route.follow(msg.x, msg.y, msg.vx, msg.vy)
             if self._early and self.confirmation is None:
                 # the ones for a vehicle not heard in SEARCH yet wait for it
                 self._early = [i for i in self._early if not self._retask(i)]
+
+    def _follow_flight(self, msg: wire.State) -> None:
+        """Note a flying fixed-wing's progress through its plan from its State."""
+        state = self._flight.get(msg.sender)
+        p = self.pending.get(msg.sender)
+        if state == "sent" and msg.mode == wire.Mode.SEARCH and p is not None and p.acked:
+            self._flight[msg.sender] = "flying"
+        elif state == "flying" and msg.mode == wire.Mode.LOITER:
+            self._flight[msg.sender] = "done"
+            log.info("%s has flown its plan", self.names.get(msg.sender, str(msg.sender)))
+            if all(v == "done" for v in self._flight.values()):
+                self._flown_t = self._t
 
     def _on_detection(self, msg: wire.Detection) -> None:
         if not self.inbox.receive(msg):
@@ -318,6 +339,10 @@ class GroundStation:
             if not asking:  # no first half to fly (an informed map with nothing near)
                 self._order_relays(self.supervisor.issue(t))
         self.pending = {fid: _Pending(m) for fid, m in msgs.items()}
+        # (a vehicle given fewer than two waypoints does not fly them, nor say SEARCH)
+        self._flight = {fid: "sent" for fid, m in msgs.items()
+                        if sum(len(h["waypoints"]) for h in m) >= 2}
+        self._flown_t = None
         self._setup_retask(plan, msgs)
         self.phase = "sending"
         n = sum(len(h["waypoints"]) for m in msgs.values() for h in m)
@@ -335,6 +360,7 @@ class GroundStation:
         self._confirm_sent = 0
         self.plan = None
         self._routes, self._route_visits = {}, None
+        self._flight, self._flown_t = {}, None
 
     def _send_scan_legs(self, t: float) -> None:
         """The informed fixed-wings' scan legs, as the in-process missions fly them
@@ -457,6 +483,13 @@ class GroundStation:
         self._repeats = [r for r in self._repeats if r[1] < self.order_repeats]
         for target, seqs in self.inbox.acks(t):
             self.node.send(self.node.make(wire.DetectionAck, t=t, target=target, seqs=seqs))
+        if (self._flown_t is not None and self.confirmation is None
+                and self.phase == "searching" and t - self._flown_t >= self.flown_grace_s):
+            self.phase = "flown"
+            self.message = (f"plan {self.plan_id} flown: every fixed-wing has finished its "
+                            f"route, and no target is confirmed ({len(self.confirmer.detections)}"
+                            " detections); they loiter at their routes' ends")
+            log.info(self.message)
         c = self.confirmation
         if c is not None and self._confirm_sent < 3 and t - self._confirm_last >= 2.0:
             self.node.send(self.node.make(wire.Command, t=t, target=wire.BROADCAST,

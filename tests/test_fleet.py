@@ -349,12 +349,16 @@ def test_stale_fleet_file_is_reported_and_removed(tmp_path):
     assert d.returncode == 0 and "stale" in d.stdout and not (run / "fleet.json").exists()
 
 
-@pytest.mark.parametrize("failure", ["silent", "clock", "starting"])
+FLOWN = "plan 1 flown: every fixed-wing has finished its route, and no target is confirmed"
+
+
+@pytest.mark.parametrize("failure", ["silent", "clock", "starting", "flown"])
 def test_search_gives_up_when_the_ground_station_or_its_clock_stops(tmp_path, failure):
     """`albatross search` against a stand-in ground station that answers the request for a
     few seconds, then falls silent (fleet down) or keeps answering with a frozen time (world
     stopped): the client must end with exit 1 and say which, not wait forever. A clock that
-    has not moved since the client first heard it is a fleet still starting: waited for."""
+    has not moved since the client first heard it is a fleet still starting: waited for.
+    A station that says its plan is flown with no target confirmed ends it too."""
     import socket
 
     from companion.bus import ZenohBus
@@ -381,11 +385,12 @@ def test_search_gives_up_when_the_ground_station_or_its_clock_stops(tmp_path, fa
             bus.poll()
             early = time.monotonic() - t0 < 8.0
             if requests and (early or failure != "silent"):
-                if failure == "silent" or (failure == "clock" and early):
+                if failure in ("silent", "flown") or (failure == "clock" and early):
                     t += 0.5
+                phase = "flown" if failure == "flown" and not early else "searching"
                 bus.publish(op.STATUS_KEY, op.encode(op.StationStatus(
                     op.OPERATOR_VERSION, t, [], requests[-1].request_id, "parallel",
-                    "searching")))
+                    phase, FLOWN if phase == "flown" else "")))
             time.sleep(0.5)
         out, err = search.communicate(timeout=30)
     finally:
@@ -397,7 +402,7 @@ def test_search_gives_up_when_the_ground_station_or_its_clock_stops(tmp_path, fa
     assert time.monotonic() - t0 < 25
     res = json.loads(out.strip().splitlines()[-1])
     want = {"silent": "ground station lost", "clock": "fleet clock stopped",
-            "starting": "wall timeout"}[failure]
+            "starting": "wall timeout", "flown": FLOWN}[failure]
     assert res == {"strategy": "parallel", "confirmed": False, "message": want}, res
     assert "started at" in err  # it followed the search before giving up
 
@@ -465,6 +470,63 @@ def test_ground_station_sends_plans_until_acked_and_orders_the_relays():
     moves = [m for m in got if isinstance(m, wire.RelayReposition)]
     assert {m.target for m in moves} == {21, 22}
     assert gs.status(6.0).relays_repositioned_t == 6.0
+
+
+def _state(fw, t: float, mode: wire.Mode) -> None:
+    fw.send(fw.make(wire.State, t=t, role=3, mode=int(mode), armed=True, x=0, y=0, z=100,
+                    vx=0, vy=25, vz=0, pos_std=3, battery=1))
+
+
+def test_ground_station_says_when_its_plan_is_flown_with_no_target():
+    # Before, `albatross search` waited for its timeout while the fixed-wings loitered at
+    # the ends of their routes. The station now says "flown" once each has flown its plan
+    # (SEARCH, then LOITER) and a grace for late detections has passed; as in-process.
+    from companion.mesh import MeshNode, MeshRouter
+    from groundstation import operator as op
+    from groundstation.station import GroundStation
+
+    s = tiny_scenario()
+    s = R(s, fleet=R(s.fleet, fixed_wings=["fw1", "fw2"]))
+    hub = MemoryHub()
+    gs = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)),
+                       flown_grace_s=60.0)
+    fws = [MeshNode(hub.connect(i), MeshRouter(i, relay=False)) for i in (101, 102)]
+
+    def at(t: float, send) -> None:
+        gs.set_time(t)
+        send()
+        hub.poll_all()
+        gs.tick(t)
+
+    gs.start_search(op.SearchRequest(1, "r1", "parallel"), t=0.0)
+    gs.tick(0.0)
+    plan_id = gs.pending[101].plan_id
+    at(1.0, lambda: _state(fws[0], 1.0, wire.Mode.LOITER))  # still loitering from before
+    for fw in fws:
+        at(2.0, lambda fw=fw: _ack_plan(fw, plan_id, 2.0))
+        at(2.5, lambda fw=fw: _state(fw, 2.5, wire.Mode.LOITER))  # not flown yet
+    at(70.0, lambda: None)
+    assert gs.phase == "searching"  # acknowledged, but neither said SEARCH yet
+    for fw in fws:
+        at(71.0, lambda fw=fw: _state(fw, 71.0, wire.Mode.SEARCH))
+    at(100.0, lambda: _state(fws[0], 100.0, wire.Mode.LOITER))  # fw1 done, fw2 flies on
+    at(200.0, lambda: None)
+    assert gs.phase == "searching"
+    at(210.0, lambda: _state(fws[1], 210.0, wire.Mode.LOITER))
+    at(269.0, lambda: None)
+    assert gs.phase == "searching"  # late detections may still come
+    at(270.0, lambda: None)
+    st = gs.status(270.0)
+    assert st.phase == "flown" and "no target is confirmed" in st.message
+    # A late detection still confirms it.
+    _see_target(s, gs, fws[1], hub, 271.0, 4)
+    assert gs.phase == "confirmed"
+    # A new search starts over.
+    gs.start_search(op.SearchRequest(1, "r2", "parallel"), t=300.0)
+    gs.tick(300.0)
+    at(400.0, lambda: _state(fws[0], 400.0, wire.Mode.LOITER))
+    at(500.0, lambda: None)
+    assert gs.phase == "sending"
 
 
 def _legs_station():
