@@ -409,7 +409,8 @@ def informed_vehicles(s: Scenario, rng: np.random.Generator,
 def informed_from_scans(s: Scenario, rng: np.random.Generator, scans: list[RadarScan],
                         t_map: float, spiral_rings: int = 0, link_dist: float | None = None,
                         truth: list[VesselPlacement] | None = None,
-                        flown: list[np.ndarray] | None = None
+                        flown: list[np.ndarray] | None = None,
+                        starts: list[Pose] | None = None
                         ) -> tuple[list[VehiclePlan], dict, dict]:
     """The informed routes from radar revolutions already received (the ground station's
     view: no truth needed); ``truth`` (the vessels at ``t_map``) only adds the evaluation
@@ -418,7 +419,9 @@ def informed_from_scans(s: Scenario, rng: np.random.Generator, scans: list[Radar
     ``flown``: per fixed-wing, the waypoints it flew from its take-off pose (t = 0) until
     ``t_map`` while the radar scanned (:func:`scan_leg_paths`); its routes start where that
     ends, heading along its last segment, and each plan's first half begins with it. None:
-    the fixed-wings circled the runway and the routes start there."""
+    the fixed-wings circled the runway and the routes start there. ``starts`` (not with
+    ``flown``): the fixed-wings' poses at ``t_map`` instead, for a search started while they
+    are already out (the routes start there)."""
     rad = s.fixed_wing.min_turn_radius
     w = s.camera.footprint_width
     speed = s.fixed_wing.speed_mps
@@ -438,7 +441,10 @@ def informed_from_scans(s: Scenario, rng: np.random.Generator, scans: list[Radar
     axes = [np.linalg.svd(cxy[g] - cxy[g].mean(axis=0))[2][0] if len(g) > 1 else None
             for g in groups]
     ids = s.fleet.fixed_wings[: s.fleet.informed_fixed_wings]
-    starts = start_poses(s, len(ids))
+    if starts is not None and (flown is not None or len(starts) != len(ids)):
+        raise ValueError(f"starts: {len(starts)} poses for {len(ids)} informed fixed-wings"
+                         + (", and flown given too" if flown is not None else ""))
+    starts = list(starts) if starts is not None else start_poses(s, len(ids))
     legs = list(flown) if flown is not None else []
     if legs and len(legs) != len(ids):
         raise ValueError(f"flown: {len(legs)} paths for {len(ids)} informed fixed-wings")
@@ -500,14 +506,16 @@ def informed_from_scans(s: Scenario, rng: np.random.Generator, scans: list[Radar
 
 def plan_from_scans(scenario: Scenario, scans: list[RadarScan], t_map: float,
                     rng: np.random.Generator | None = None, spiral_rings: int = 0,
-                    flown: list[np.ndarray] | None = None) -> Plan:
+                    flown: list[np.ndarray] | None = None,
+                    starts: list[Pose] | None = None) -> Plan:
     """The informed plan from the radar revolutions the ground station has received;
-    ``flown``: the scan legs flown meanwhile (:func:`informed_from_scans`)."""
+    ``flown``: the scan legs flown meanwhile, or ``starts``: where the fixed-wings are
+    (:func:`informed_from_scans`)."""
     rng = rng if rng is not None else np.random.default_rng(scenario.seed)
     if not scans:
         raise ValueError("no radar scan received yet: the informed plan needs the radar map")
     vehicles, info, extra = informed_from_scans(scenario, rng, scans, t_map, spiral_rings,
-                                                flown=flown)
+                                                flown=flown, starts=starts)
     if not info["centres"].size:
         raise ValueError("the radar map has no candidate vessel: nothing to visit")
     return _finish(scenario, "informed", vehicles, info, extra)

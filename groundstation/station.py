@@ -6,7 +6,9 @@ I/O and clocks (time comes in as arguments; the bus is behind a
 
 * tracks every vehicle's ``State`` (its heartbeat over the mesh) as a
   :class:`groundstation.operator.VehicleView`;
-* keeps the base radar's revolutions for the informed plan;
+* keeps the base radar's latest ``radar.duration_s`` of revolutions for the informed plan
+  (the radar keeps turning): a search asked for after that plans from the latest map, its
+  routes starting where the fixed-wings are (their latest ``State``);
 * on an operator's :class:`~groundstation.operator.SearchRequest` builds the plan
   (:func:`groundstation.plan.make_plan` for the patterns,
   :func:`groundstation.plan.plan_from_scans` for ``informed``) and sends each fixed-wing
@@ -200,6 +202,10 @@ class GroundStation:
         #: SEARCH once it has acknowledged the plan), then "done" (LOITER after that)
         self._flight: dict[int, str] = {}
         self._flown_t: float | None = None  # when the last of them was done
+        #: revolutions in one radar map (radar.duration_s)
+        self.radar_window = max(1, math.ceil(s.radar.duration_s / s.radar.scan_period_s - 1e-9))
+        self.radar_scans = 0  #: revolutions received
+        self._motion: dict[int, tuple[float, float, float, float]] = {}  # x, y, vx, vy
         self.node.on(wire.State, self._on_state)
         self.node.on(wire.Detection, self._on_detection)
         self.node.on(wire.Command, self._on_command)
@@ -213,6 +219,7 @@ class GroundStation:
         self.views[msg.sender] = op.VehicleView(
             name, msg.sender, msg.role, msg.mode, msg.t, msg.x, msg.y, msg.z, msg.pos_std,
             (old.heard if old else 0) + 1)
+        self._motion[msg.sender] = (msg.x, msg.y, msg.vx, msg.vy)
         self._follow_flight(msg)
         route = self._routes.get(msg.sender)
         if route is not None and msg.mode == wire.Mode.SEARCH:
@@ -243,7 +250,9 @@ class GroundStation:
             # No search asked for yet (the fixed-wings loiter): a new search counts only the
             # detections from its start (its scan legs'), and none confirms before.
             return
-        c = self.confirmer.add(msg, self._t)
+        # (the station's time is the last world tick it heard: a frame of the tick under way
+        # can be later, and a confirmation is not before what it confirms)
+        c = self.confirmer.add(msg, max(self._t, msg.t))
         if c is not None and self.confirmation is None:
             self.confirmation = c
             self.phase = "confirmed"
@@ -276,6 +285,27 @@ class GroundStation:
         self.scans.append(RadarScan(scan.t0, np.asarray(scan.t, float), np.zeros(n),
                                     np.zeros(n), xy, np.asarray(scan.sigma, float),
                                     np.zeros(n, np.int64)))
+        # (two more: the first map's, for the search that waits for it, may come a little
+        # after the next revolutions)
+        del self.scans[:-(self.radar_window + 2)]
+        self.radar_scans += 1
+
+    def _poses_now(self) -> list | None:
+        """The informed fixed-wings' poses from their latest States (the runway's for one
+        not heard, or flying slower than 1 m/s); None if none is heard."""
+        from groundstation.patterns import Pose
+        from groundstation.plan import start_poses
+
+        s = self.scenario
+        ids = [self.ids[f] for f in s.fleet.fixed_wings[: s.fleet.informed_fixed_wings]]
+        if not any(i in self._motion for i in ids):
+            return None
+        runway = start_poses(s, len(ids))
+        out = []
+        for i, home in zip(ids, runway, strict=True):
+            x, y, vx, vy = self._motion.get(i, (0.0, 0.0, 0.0, 0.0))
+            out.append(Pose.make(x, y, vx, vy) if math.hypot(vx, vy) >= 1.0 else home)
+        return out
 
     # -- operator in ------------------------------------------------------------------------
     def start_search(self, req: op.SearchRequest, t: float) -> None:
@@ -306,8 +336,16 @@ class GroundStation:
                     if s.fleet.scan_legs and s.radar.duration_s - t >= 1.0:
                         self._send_scan_legs(t)
                     return
-                plan = plan_from_scans(s, self.scans, len(self.scans) * s.radar.scan_period_s,
-                                       rng, flown=self._legs if resumed else None)
+                # The latest map's worth of revolutions, up to the end of the last one. A
+                # search resumed after the radar's first map flies on from its scan legs;
+                # one asked for later, from where the fixed-wings are.
+                period = s.radar.scan_period_s
+                scans = [sc for sc in self.scans if not resumed
+                         or sc.t0 + period <= s.radar.duration_s + 1e-6][-self.radar_window:]
+                t_map = scans[-1].t0 + period if scans else 0.0
+                plan = plan_from_scans(s, scans, t_map, rng,
+                                       flown=self._legs if resumed else None,
+                                       starts=None if resumed else self._poses_now())
             else:
                 plan = make_plan(s, req.strategy, rng, vessels=[])
         except ValueError as exc:
@@ -511,6 +549,6 @@ class GroundStation:
             (self.supervisor.issued_at
              if self.supervisor is not None and self.supervisor.issued_at is not None
              else -1.0),
-            len(self.scans), sorted(self.names[f] for f in self.pending),
+            self.radar_scans, sorted(self.names[f] for f in self.pending),
             c.seen_t if c else 0.0)
 

@@ -7,7 +7,8 @@ It owns the truth and the clock. Each world tick (:data:`sitl.fleet.TICK_S`):
    clock × speedup);
 2. take the truth positions from those reports, move the vessels
    (:func:`sitl.vessels.step_vessel` kinematics), run a radar revolution when one is due
-   (for ``radar.duration_s``, published to the ground station on a local key), send the
+   (every ``radar.scan_period_s`` while the world runs, as the base radar keeps turning;
+   published to the ground station on a local key), send the
    RF ranges at 1 Hz to each companion's UDP ranging port (the ``$RNG`` line format of
    :mod:`companion.ranging`), publish the simulated time;
 3. grant the next tick to every shim.
@@ -216,7 +217,7 @@ def run_world(opts: WorldOptions, should_stop: Callable[[], bool]) -> dict:
                     if addr is not None:
                         rsock.sendto(data, addr)
                 next_range += 1.0
-            if t + 1e-9 >= next_scan and t < s.radar.duration_s:
+            if t + 1e-9 >= next_scan:
                 sc = radar.scan(t, vessels.xy, vessels.velocity, lengths, vessels.hd,
                                 radar_rng)
                 bus.publish(op.RADAR_KEY, op.encode(op.RadarScanMsg(

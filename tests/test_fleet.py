@@ -311,6 +311,9 @@ def test_fleet_up_search_down(tmp_path):
         # Every mesh message went through the world's channel: it saw every agent transmit.
         assert set(world["radio_per_sender"]) == {"base", "a1", "a2", "r1", "r2", "fw1"}
         assert world["radio"]["bad_frames"] == 0
+        # The base radar keeps turning past its first map (radar.duration_s = 10 s here).
+        period = tiny_scenario().radar.scan_period_s
+        assert world["t"] > 15.0 and world["radar_scans"] >= world["t"] // period, world
         assert (run / "tlogs" / "fw1.tlog").stat().st_size > 0
         t0 = time.monotonic()
         d = _cli("fleet", "down", "--run", str(run))
@@ -632,6 +635,50 @@ def test_a_deferred_informed_search_after_a_confirmed_one_is_planned():
     assert gs.phase == "sending" and gs.plan is not None and gs.plan.strategy == "informed"
 
 
+def test_a_later_informed_search_plans_from_the_latest_map_and_where_the_fixed_wings_are():
+    # The world's radar scanned only for radar.duration_s, so an informed search asked for
+    # later (the fleet left loitering, or a second search after a plan flown) was planned
+    # from that first map, the vessels since moved by up to 3 m/s, and from the runway.
+    # The radar keeps turning now; the station keeps one map's worth of revolutions.
+    import numpy as np
+
+    from companion.mesh import MeshNode, MeshRouter
+    from groundstation import operator as op
+    from groundstation.station import GroundStation
+    from sitl.mission import place_vessels
+    from sitl.radar import simulate_radar
+
+    s = tiny_scenario()
+    s = R(s, fleet=R(s.fleet, scan_legs=False),
+          vessels=R(s.vessels, speed_min_mps=2.5, speed_max_mps=3.0))
+    hub = MemoryHub()
+    gs = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)))
+    fw = MeshNode(hub.connect(101), MeshRouter(101, relay=False))
+    rng = np.random.default_rng(3)
+    first = place_vessels(s, rng)
+    scans, now = simulate_radar(s, first, rng, duration_s=60.0)  # 24 revolutions, to 60 s
+    for sc in scans:
+        gs.on_radar(op.RadarScanMsg(1, sc.t0, sc.t.tolist(), sc.xy[:, 0].tolist(),
+                                    sc.xy[:, 1].tolist(), sc.sigma_m.tolist()))
+    assert gs.status(60.0).radar_scans == 24 and len(gs.scans) == gs.radar_window + 2
+    gs.set_time(60.0)
+    fw.send(fw.make(wire.State, t=60.0, role=3, mode=int(wire.Mode.LOITER), armed=True,
+                    x=120.0, y=250.0, z=100, vx=-25.0, vy=0.0, vz=0, pos_std=3, battery=1))
+    hub.poll_all()
+    gs.start_search(op.SearchRequest(1, "r1", "informed"), t=60.0)
+    assert gs.phase == "sending", gs.message
+    info = gs.plan.informed
+    assert info["t_map"] == pytest.approx(60.0)
+    vp = gs.plan.vehicles[0]
+    assert np.allclose(vp.start.xy, [120.0, 250.0]) and np.allclose(vp.start.heading, [-1, 0])
+    # Every vessel is found where it is now, not where the first map had it (75+ m away).
+    centres = info["centres"]
+    for v0, v in zip(first, now, strict=True):
+        assert np.hypot(v.x - v0.x, v.y - v0.y) > 60.0
+        d = np.hypot(*(centres - [v.x, v.y]).T).min()
+        assert d < 30.0, (v, centres)
+
+
 def test_informed_fleet_routes_start_where_the_scan_legs_end():
     import numpy as np
 
@@ -686,6 +733,28 @@ def test_ground_station_confirms_only_within_a_search():
     c = gs.confirmation
     assert c is not None and gs.phase == "confirmed" and (c.x, c.y) == (100.0, 300.0)
     assert gs.status(10.0).detections == 4
+
+
+def test_a_confirmation_is_not_before_the_frames_it_confirms():
+    # The fleet's station keeps the time of the last world tick it heard; frames of the tick
+    # under way come later than that. The heavy fleet test saw seen_t > confirmed_t.
+    from companion.mesh import MeshNode, MeshRouter
+    from groundstation import operator as op
+    from groundstation.station import GroundStation
+
+    s = tiny_scenario()
+    hub = MemoryHub()
+    gs = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)))
+    fw = MeshNode(hub.connect(101), MeshRouter(101, relay=False))
+    gs.start_search(op.SearchRequest(1, "r1", "parallel"), t=5.0)
+    target = "ABCDEFG".index(s.vessels.target_type)
+    gs.set_time(10.0)
+    for t in (10.02, 10.08, 10.14, 10.19):
+        fw.send(fw.make(wire.Detection, t=t, vessel=target, confidence=0.9, x=100.0, y=300.0))
+    hub.poll_all()
+    c = gs.confirmation
+    assert c is not None and c.t >= 10.14 and c.seen_t < c.t
+    assert gs.status(10.0).confirmed_t == c.t
 
 
 def test_informed_search_moves_the_relays_when_its_fixed_wings_have_asked():
