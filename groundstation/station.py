@@ -197,6 +197,7 @@ class GroundStation:
         #: informed: the scan legs flown while the radar scans (None: none out)
         self._legs: list[np.ndarray] | None = None
         self._searching = False  # a search was asked for: detections count
+        self._search_t0 = 0.0  # from this frame time on
         self.visits_skipped = 0
         #: the current plan's flying fixed-wings: "sent", then "flying" (a State saying
         #: SEARCH once it has acknowledged the plan), then "done" (LOITER after that)
@@ -246,9 +247,10 @@ class GroundStation:
         ident = self._others.add(msg) if self.retask else None
         if ident is not None and self.confirmation is None and not self._retask(ident):
             self._early.append(ident)
-        if not self._searching:
+        if not self._searching or msg.t < self._search_t0:
             # No search asked for yet (the fixed-wings loiter): a new search counts only the
-            # detections from its start (its scan legs'), and none confirms before.
+            # detections from its start (its scan legs'), and none confirms before. A frame
+            # from before the search (a resent copy, or one late) is the last search's.
             return
         # (the station's time is the last world tick it heard: a frame of the tick under way
         # can be later, and a confirmation is not before what it confirms)
@@ -332,7 +334,7 @@ class GroundStation:
                     self.phase = "planning"
                     self.message = (f"waiting for the radar map ({t:.0f} of "
                                     f"{s.radar.duration_s:.0f} s scanned)")
-                    self._new_search()  # the old plan's routes are not re-tasked any more
+                    self._new_search(t)  # the old plan's routes are not re-tasked any more
                     if s.fleet.scan_legs and s.radar.duration_s - t >= 1.0:
                         self._send_scan_legs(t)
                     return
@@ -363,7 +365,7 @@ class GroundStation:
             log.warning(self.message)
             return
         if not resumed:  # (a deferred one counts from the request, its scan legs')
-            self._new_search()
+            self._new_search(t)
         self.plan = plan
         self.plan_id += 1
         self._legs = None
@@ -388,11 +390,13 @@ class GroundStation:
                         f"{n} waypoints, est. {plan.metrics.est_time_s:.0f} s")
         log.info(self.message)
 
-    def _new_search(self) -> None:
-        """A new search counts only the detections from its start."""
+    def _new_search(self, t: float) -> None:
+        """A new search counts only the detections from its start: those of frames taken
+        from ``t`` on (copies of earlier frames still arrive: resent, or late)."""
         from groundstation.search import TargetConfirmer
 
         self._searching = True
+        self._search_t0 = t
         self.confirmer = TargetConfirmer(self.scenario.vessels.target_type)
         self.confirmation = None
         self._confirm_sent = 0

@@ -757,6 +757,30 @@ def test_a_confirmation_is_not_before_the_frames_it_confirms():
     assert gs.status(10.0).confirmed_t == c.t
 
 
+def test_a_new_search_is_not_confirmed_by_frames_from_before_it():
+    # Fleet check of 845cde5: a second informed search, asked for 1.6 s after the first was
+    # confirmed, was "confirmed 0.0 s after the start" by detections of frames taken before
+    # it (resent or late copies reaching the station after the request).
+    from companion.mesh import MeshNode, MeshRouter
+    from groundstation import operator as op
+    from groundstation.station import GroundStation
+
+    s = tiny_scenario()
+    hub = MemoryHub()
+    gs = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)))
+    fw = MeshNode(hub.connect(101), MeshRouter(101, relay=False))
+    gs.start_search(op.SearchRequest(1, "r1", "parallel"), t=1.0)
+    _see_target(s, gs, fw, hub, 100.0, 4)
+    assert gs.phase == "confirmed"
+    gs.set_time(110.0)
+    gs.start_search(op.SearchRequest(1, "r2", "parallel"), t=110.0)
+    _see_target(s, gs, fw, hub, 105.0, 4)  # frames of 105-108 s arriving now
+    assert gs.confirmation is None and gs.status(110.0).detections == 0
+    _see_target(s, gs, fw, hub, 111.0, 4)
+    c = gs.confirmation
+    assert c is not None and c.seen_t > 110.0 and gs.status(115.0).detections == 4
+
+
 def test_informed_search_moves_the_relays_when_its_fixed_wings_have_asked():
     # The informed plan flies informed_fixed_wings of the fleet's fixed-wings; the others
     # loiter and never ask for the relay move, so the ground station must not wait for them.
