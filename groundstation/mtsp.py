@@ -308,8 +308,9 @@ def _inter(pb: _Problem, routes: list[np.ndarray], lengths: np.ndarray) -> bool:
                           d[xs_last[:, None], np.maximum(tail_d, 0)[None, :]], 0.0)
         link_d = np.where(tail_s[:, None] >= 0,
                           d[xd_last[None, :], np.maximum(tail_s, 0)[:, None]], 0.0)
-        new_src = ps[:, None] + link_s + sd[None, :]
-        new_dst = pd_[None, :] + link_d + ss[:, None]
+        # (prefix and suffix leave out the start offsets, which lengths include)
+        new_src = pb.offsets[src] + ps[:, None] + link_s + sd[None, :]
+        new_dst = pb.offsets[dst] + pd_[None, :] + link_d + ss[:, None]
         f = np.maximum(np.maximum(new_src, new_dst), omax) + _LAMBDA * (new_src + new_dst + osum)
         a = np.unravel_index(np.argmin(f), f.shape)
         if f[a] < best[0]:

@@ -6,7 +6,7 @@ import pytest
 from groundstation.mtsp import route_lengths, solve_minmax_mtsp
 
 
-def brute_force(points, starts, service=None):
+def brute_force(points, starts, service=None, offsets=(0.0, 0.0)):
     """Optimal open MinMax makespan for 2 vehicles by enumeration."""
     n = len(points)
     svc = np.zeros(n) if service is None else np.asarray(service, float)
@@ -15,9 +15,9 @@ def brute_force(points, starts, service=None):
 
     def length(route, k):
         if not route:
-            return 0.0
+            return offsets[k]
         x = [n + k, *route]
-        return sum(d[a, b] for a, b in itertools.pairwise(x)) + svc[list(route)].sum()
+        return offsets[k] + sum(d[a, b] for a, b in itertools.pairwise(x)) + svc[list(route)].sum()
 
     best = np.inf
     for perm in itertools.permutations(range(n)):
@@ -33,6 +33,23 @@ def test_matches_brute_force_on_small_instances(seed):
     starts = np.array([[0.0, 0.0], [1000.0, 0.0]])
     sol = solve_minmax_mtsp(pts, starts, np.random.default_rng(seed))
     assert sol.makespan == pytest.approx(brute_force(pts, starts), rel=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_matches_brute_force_with_start_offsets(seed):
+    # The informed plan's second half starts each vehicle with what it has flown in the
+    # first. The tail exchange (2-opt-star) left the offsets out of its new lengths: every
+    # exchange, the identity too, looked like a gain, so the local search ran to its cap
+    # and its routes were 5-47 % longer than the optimum on 11 of 12 such instances.
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(0, 1000, (6, 2))
+    starts = np.array([[0.0, 0.0], [1000.0, 0.0]])
+    svc = rng.uniform(0, 200, 6)
+    off = (float(rng.uniform(0, 2500)), 0.0)
+    sol = solve_minmax_mtsp(pts, starts, np.random.default_rng(seed), service=svc,
+                            offsets=np.array(off))
+    assert sol.makespan == pytest.approx(brute_force(pts, starts, svc, off), rel=1e-9)
+    assert np.allclose(route_lengths(pts, starts, sol.routes, svc) + off, sol.lengths)
 
 
 def test_service_lengths_count():
