@@ -735,17 +735,23 @@ def test_ground_station_confirms_only_within_a_search():
     assert gs.status(10.0).detections == 4
 
 
+def _station_and_fw(s, **kw):
+    """A ground station and one fixed-wing (node 101) on a memory hub."""
+    from companion.mesh import MeshNode, MeshRouter
+    from groundstation.station import GroundStation
+
+    hub = MemoryHub()
+    gs = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)), **kw)
+    return hub, gs, MeshNode(hub.connect(101), MeshRouter(101, relay=False))
+
+
 def test_a_confirmation_is_not_before_the_frames_it_confirms():
     # The fleet's station keeps the time of the last world tick it heard; frames of the tick
     # under way come later than that. The heavy fleet test saw seen_t > confirmed_t.
-    from companion.mesh import MeshNode, MeshRouter
     from groundstation import operator as op
-    from groundstation.station import GroundStation
 
     s = tiny_scenario()
-    hub = MemoryHub()
-    gs = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)))
-    fw = MeshNode(hub.connect(101), MeshRouter(101, relay=False))
+    hub, gs, fw = _station_and_fw(s)
     gs.start_search(op.SearchRequest(1, "r1", "parallel"), t=5.0)
     target = "ABCDEFG".index(s.vessels.target_type)
     gs.set_time(10.0)
@@ -761,14 +767,10 @@ def test_a_new_search_is_not_confirmed_by_frames_from_before_it():
     # Fleet check of 845cde5: a second informed search, asked for 1.6 s after the first was
     # confirmed, was "confirmed 0.0 s after the start" by detections of frames taken before
     # it (resent or late copies reaching the station after the request).
-    from companion.mesh import MeshNode, MeshRouter
     from groundstation import operator as op
-    from groundstation.station import GroundStation
 
     s = tiny_scenario()
-    hub = MemoryHub()
-    gs = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)))
-    fw = MeshNode(hub.connect(101), MeshRouter(101, relay=False))
+    hub, gs, fw = _station_and_fw(s)
     gs.start_search(op.SearchRequest(1, "r1", "parallel"), t=1.0)
     _see_target(s, gs, fw, hub, 100.0, 4)
     assert gs.phase == "confirmed"
