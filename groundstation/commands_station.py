@@ -62,7 +62,7 @@ def _run_station(args: argparse.Namespace) -> int:
 
         bus = SimRadioBus(inner, 0)
     node = MeshNode(bus, MeshRouter(0, relay=False), random_first_seq())
-    gs = GroundStation(scenario, node, seed=args.seed, retask=args.retask)
+    gs = GroundStation(scenario, node, seed=args.seed, retask=args.retask, shared_clock=args.sim)
     wall = WallClock()
     t_sim = [0.0]
     requests: list[op.SearchRequest] = []

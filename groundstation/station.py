@@ -159,6 +159,10 @@ class GroundStation:
     #: for late detections (resent copies) before the phase says "flown" (as the
     #: in-process missions' grace_s)
     flown_grace_s: float = 60.0
+    #: the station's time and the vehicles' frame times are one clock (SITL: the world's;
+    #: the station's time is the last tick it heard, so a frame can be a little later): a
+    #: confirmation is then not earlier than the detection that makes it
+    shared_clock: bool = True
 
     def __post_init__(self) -> None:
         from groundstation.plan import relay_setup
@@ -197,7 +201,9 @@ class GroundStation:
         #: informed: the scan legs flown while the radar scans (None: none out)
         self._legs: list[np.ndarray] | None = None
         self._searching = False  # a search was asked for: detections count
-        self._search_t0 = 0.0  # from this frame time on
+        #: per vehicle, the time of its latest State at the search's start: its frames from
+        #: then on count (its own clock: a vehicle's times need not be the station's)
+        self._search_from: dict[int, float] = {}
         self.visits_skipped = 0
         #: the current plan's flying fixed-wings: "sent", then "flying" (a State saying
         #: SEARCH once it has acknowledged the plan), then "done" (LOITER after that)
@@ -247,14 +253,12 @@ class GroundStation:
         ident = self._others.add(msg) if self.retask else None
         if ident is not None and self.confirmation is None and not self._retask(ident):
             self._early.append(ident)
-        if not self._searching or msg.t < self._search_t0:
+        if not self._searching or msg.t < self._search_from.get(msg.sender, -math.inf):
             # No search asked for yet (the fixed-wings loiter): a new search counts only the
             # detections from its start (its scan legs'), and none confirms before. A frame
             # from before the search (a resent copy, or one late) is the last search's.
             return
-        # (the station's time is the last world tick it heard: a frame of the tick under way
-        # can be later, and a confirmation is not before what it confirms)
-        c = self.confirmer.add(msg, max(self._t, msg.t))
+        c = self.confirmer.add(msg, max(self._t, msg.t) if self.shared_clock else self._t)
         if c is not None and self.confirmation is None:
             self.confirmation = c
             self.phase = "confirmed"
@@ -334,7 +338,7 @@ class GroundStation:
                     self.phase = "planning"
                     self.message = (f"waiting for the radar map ({t:.0f} of "
                                     f"{s.radar.duration_s:.0f} s scanned)")
-                    self._new_search(t)  # the old plan's routes are not re-tasked any more
+                    self._new_search()  # the old plan's routes are not re-tasked any more
                     if s.fleet.scan_legs and s.radar.duration_s - t >= 1.0:
                         self._send_scan_legs(t)
                     return
@@ -365,7 +369,7 @@ class GroundStation:
             log.warning(self.message)
             return
         if not resumed:  # (a deferred one counts from the request, its scan legs')
-            self._new_search(t)
+            self._new_search()
         self.plan = plan
         self.plan_id += 1
         self._legs = None
@@ -390,13 +394,14 @@ class GroundStation:
                         f"{n} waypoints, est. {plan.metrics.est_time_s:.0f} s")
         log.info(self.message)
 
-    def _new_search(self, t: float) -> None:
+    def _new_search(self) -> None:
         """A new search counts only the detections from its start: those of frames taken
-        from ``t`` on (copies of earlier frames still arrive: resent, or late)."""
+        after each vehicle's latest State (copies of earlier frames still arrive: resent,
+        or late)."""
         from groundstation.search import TargetConfirmer
 
         self._searching = True
-        self._search_t0 = t
+        self._search_from = {i: v.t for i, v in self.views.items()}
         self.confirmer = TargetConfirmer(self.scenario.vessels.target_type)
         self.confirmation = None
         self._confirm_sent = 0

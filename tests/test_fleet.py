@@ -751,16 +751,21 @@ def test_a_confirmation_is_not_before_the_frames_it_confirms():
     from groundstation import operator as op
 
     s = tiny_scenario()
-    hub, gs, fw = _station_and_fw(s)
-    gs.start_search(op.SearchRequest(1, "r1", "parallel"), t=5.0)
     target = "ABCDEFG".index(s.vessels.target_type)
-    gs.set_time(10.0)
-    for t in (10.02, 10.08, 10.14, 10.19):
-        fw.send(fw.make(wire.Detection, t=t, vessel=target, confidence=0.9, x=100.0, y=300.0))
-    hub.poll_all()
-    c = gs.confirmation
-    assert c is not None and c.t >= 10.14 and c.seen_t < c.t
-    assert gs.status(10.0).confirmed_t == c.t
+    for shared in (True, False):
+        hub, gs, fw = _station_and_fw(s, shared_clock=shared)
+        gs.start_search(op.SearchRequest(1, "r1", "parallel"), t=5.0)
+        gs.set_time(10.0)
+        for t in (10.02, 10.08, 10.14, 10.19):
+            fw.send(fw.make(wire.Detection, t=t, vessel=target, confidence=0.9, x=100.0,
+                            y=300.0))
+        hub.poll_all()
+        c = gs.confirmation
+        assert c is not None and gs.status(10.0).confirmed_t == c.t
+        if shared:
+            assert c.t >= 10.14 and c.seen_t < c.t
+        else:  # (off SITL the two clocks need not compare: the station's own time)
+            assert c.t == 10.0
 
 
 def test_a_new_search_is_not_confirmed_by_frames_from_before_it():
@@ -774,6 +779,8 @@ def test_a_new_search_is_not_confirmed_by_frames_from_before_it():
     gs.start_search(op.SearchRequest(1, "r1", "parallel"), t=1.0)
     _see_target(s, gs, fw, hub, 100.0, 4)
     assert gs.phase == "confirmed"
+    _state(fw, 109.5, wire.Mode.SEARCH)
+    hub.poll_all()
     gs.set_time(110.0)
     gs.start_search(op.SearchRequest(1, "r2", "parallel"), t=110.0)
     _see_target(s, gs, fw, hub, 105.0, 4)  # frames of 105-108 s arriving now
@@ -781,6 +788,14 @@ def test_a_new_search_is_not_confirmed_by_frames_from_before_it():
     _see_target(s, gs, fw, hub, 111.0, 4)
     c = gs.confirmation
     assert c is not None and c.seen_t > 110.0 and gs.status(115.0).detections == 4
+    # Each vehicle by its own clock: off SITL a companion stamps its mission time, which
+    # need not be the station's (here 1000 s behind), and its new frames count.
+    _state(fw, 200.0, wire.Mode.SEARCH)
+    hub.poll_all()
+    gs.set_time(1200.0)
+    gs.start_search(op.SearchRequest(1, "r3", "parallel"), t=1200.0)
+    _see_target(s, gs, fw, hub, 201.0, 4)
+    assert gs.confirmation is not None and gs.status(1205.0).detections == 4
 
 
 def test_informed_search_moves_the_relays_when_its_fixed_wings_have_asked():
