@@ -420,8 +420,8 @@ def informed_from_scans(s: Scenario, rng: np.random.Generator, scans: list[Radar
     ``t_map`` while the radar scanned (:func:`scan_leg_paths`); its routes start where that
     ends, heading along its last segment, and each plan's first half begins with it. None:
     the fixed-wings circled the runway and the routes start there. ``starts`` (not with
-    ``flown``): the fixed-wings' poses at ``t_map`` instead, for a search started while they
-    are already out (the routes start there)."""
+    ``flown``): the fixed-wings' poses instead, for a search started while they are already
+    out (the routes start there; the ground station's latest States of them)."""
     rad = s.fixed_wing.min_turn_radius
     w = s.camera.footprint_width
     speed = s.fixed_wing.speed_mps

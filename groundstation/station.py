@@ -201,9 +201,11 @@ class GroundStation:
         #: informed: the scan legs flown while the radar scans (None: none out)
         self._legs: list[np.ndarray] | None = None
         self._searching = False  # a search was asked for: detections count
-        #: per vehicle, the time of its latest State at the search's start: its frames from
-        #: then on count (its own clock: a vehicle's times need not be the station's)
+        #: per vehicle, the search's start by its own clock (a vehicle's times need not be
+        #: the station's): its frames from then on count
         self._search_from: dict[int, float] = {}
+        #: per vehicle, its clock minus the station's, from its latest State's arrival
+        self._clock_offset: dict[int, float] = {}
         self.visits_skipped = 0
         #: the current plan's flying fixed-wings: "sent", then "flying" (a State saying
         #: SEARCH once it has acknowledged the plan), then "done" (LOITER after that)
@@ -227,6 +229,7 @@ class GroundStation:
             name, msg.sender, msg.role, msg.mode, msg.t, msg.x, msg.y, msg.z, msg.pos_std,
             (old.heard if old else 0) + 1)
         self._motion[msg.sender] = (msg.x, msg.y, msg.vx, msg.vy)
+        self._clock_offset[msg.sender] = msg.t - self._t
         self._follow_flight(msg)
         route = self._routes.get(msg.sender)
         if route is not None and msg.mode == wire.Mode.SEARCH:
@@ -291,9 +294,8 @@ class GroundStation:
         self.scans.append(RadarScan(scan.t0, np.asarray(scan.t, float), np.zeros(n),
                                     np.zeros(n), xy, np.asarray(scan.sigma, float),
                                     np.zeros(n, np.int64)))
-        # (two more: the first map's, for the search that waits for it, may come a little
-        # after the next revolutions)
-        del self.scans[:-(self.radar_window + 2)]
+        if self._deferred is None:  # (a search waiting for the first map keeps it whole)
+            del self.scans[:-(self.radar_window + 2)]
         self.radar_scans += 1
 
     def _poses_now(self) -> list | None:
@@ -338,7 +340,7 @@ class GroundStation:
                     self.phase = "planning"
                     self.message = (f"waiting for the radar map ({t:.0f} of "
                                     f"{s.radar.duration_s:.0f} s scanned)")
-                    self._new_search()  # the old plan's routes are not re-tasked any more
+                    self._new_search(t)  # the old plan's routes are not re-tasked any more
                     if s.fleet.scan_legs and s.radar.duration_s - t >= 1.0:
                         self._send_scan_legs(t)
                     return
@@ -346,8 +348,14 @@ class GroundStation:
                 # search resumed after the radar's first map flies on from its scan legs;
                 # one asked for later, from where the fixed-wings are.
                 period = s.radar.scan_period_s
+                # (the first map: the revolutions begun before radar.duration_s)
                 scans = [sc for sc in self.scans if not resumed
-                         or sc.t0 + period <= s.radar.duration_s + 1e-6][-self.radar_window:]
+                         or sc.t0 < s.radar.duration_s - 1e-9][-self.radar_window:]
+                if not resumed and len(scans) < self.radar_window:
+                    wait = period * (self.radar_window - len(scans))
+                    raise ValueError(
+                        f"the radar map is incomplete: {len(scans)} of {self.radar_window} "
+                        f"revolutions received; ask again in {wait:.0f} s")
                 t_map = scans[-1].t0 + period if scans else 0.0
                 plan = plan_from_scans(s, scans, t_map, rng,
                                        flown=self._legs if resumed else None,
@@ -369,7 +377,7 @@ class GroundStation:
             log.warning(self.message)
             return
         if not resumed:  # (a deferred one counts from the request, its scan legs')
-            self._new_search()
+            self._new_search(t)
         self.plan = plan
         self.plan_id += 1
         self._legs = None
@@ -382,10 +390,11 @@ class GroundStation:
             self.supervisor = RelaySupervisor(self._reposition, asking, self.ids)
             if not asking:  # no first half to fly (an informed map with nothing near)
                 self._order_relays(self.supervisor.issue(t))
-        self.pending = {fid: _Pending(m) for fid, m in msgs.items()}
-        # (a vehicle given fewer than two waypoints does not fly them, nor say SEARCH)
-        self._flight = {fid: "sent" for fid, m in msgs.items()
+        # A vehicle given fewer than two waypoints would not fly them (nor acknowledge
+        # them, nor say SEARCH): it is not sent a plan, nor waited for.
+        self.pending = {fid: _Pending(m) for fid, m in msgs.items()
                         if sum(len(h["waypoints"]) for h in m) >= 2}
+        self._flight = {fid: "sent" for fid in self.pending}
         self._flown_t = None
         self._setup_retask(plan, msgs)
         self.phase = "sending"
@@ -394,14 +403,15 @@ class GroundStation:
                         f"{n} waypoints, est. {plan.metrics.est_time_s:.0f} s")
         log.info(self.message)
 
-    def _new_search(self) -> None:
-        """A new search counts only the detections from its start: those of frames taken
-        after each vehicle's latest State (copies of earlier frames still arrive: resent,
-        or late)."""
+    def _new_search(self, t: float) -> None:
+        """A new search counts only the detections from its start, at station time ``t``:
+        those of frames taken from then on, by each vehicle's clock as its States tell it
+        (copies of earlier frames still arrive: resent, or late). A vehicle never heard
+        has every frame counted."""
         from groundstation.search import TargetConfirmer
 
         self._searching = True
-        self._search_from = {i: v.t for i, v in self.views.items()}
+        self._search_from = {i: t + off for i, off in self._clock_offset.items()}
         self.confirmer = TargetConfirmer(self.scenario.vessels.target_type)
         self.confirmation = None
         self._confirm_sent = 0

@@ -532,6 +532,70 @@ def test_ground_station_says_when_its_plan_is_flown_with_no_target():
     assert gs.phase == "sending"
 
 
+def test_a_fixed_wing_with_nothing_to_fly_is_not_waited_for(monkeypatch):
+    # A vehicle given fewer than two waypoints ignores its plan and never acknowledges it:
+    # the station resent it forever, stayed "sending", and so never said "flown".
+    from companion.mesh import MeshNode, MeshRouter
+    from groundstation import operator as op
+    from groundstation import station
+    from groundstation.station import GroundStation
+
+    real = station.plan_messages
+
+    def fw2_gets_nothing(*a, **k):
+        msgs = real(*a, **k)
+        for h in msgs[102]:
+            h["waypoints"] = []
+        return msgs
+
+    monkeypatch.setattr(station, "plan_messages", fw2_gets_nothing)
+    s = tiny_scenario()
+    s = R(s, fleet=R(s.fleet, fixed_wings=["fw1", "fw2"]))
+    hub = MemoryHub()
+    gs = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)),
+                       flown_grace_s=10.0)
+    fw = MeshNode(hub.connect(101), MeshRouter(101, relay=False))
+    gs.start_search(op.SearchRequest(1, "r1", "parallel"), t=0.0)
+    assert set(gs.pending) == {101} and gs.status(0.0).plan_vehicles == ["fw1"]
+    for t, heard in ((1.0, lambda: _ack_plan(fw, gs.plan_id, 1.0)),
+                     (2.0, lambda: _state(fw, 2.0, wire.Mode.SEARCH)),
+                     (50.0, lambda: _state(fw, 50.0, wire.Mode.LOITER)), (61.0, lambda: None)):
+        gs.set_time(t)
+        heard()
+        hub.poll_all()
+        gs.tick(t)
+    assert gs.phase == "flown"
+
+
+def test_a_search_waiting_for_the_first_map_plans_from_it_whatever_comes_after():
+    # The radar keeps turning: revolutions after the first map may reach the station before
+    # the search that waits for it resumes, and must not shift its map.
+    import numpy as np
+
+    from groundstation import operator as op
+    from groundstation.plan import plan_from_scans
+    from sitl.mission import place_vessels
+    from sitl.radar import simulate_radar
+
+    s, hub, gs, fws, got = _legs_station()  # asked for at t = 4 s; the map is at 10 s
+    legs = gs._legs
+    rng = np.random.default_rng(5)
+    scans, _ = simulate_radar(s, place_vessels(s, rng), rng, duration_s=20.0)  # 8 revolutions
+    for sc in scans:
+        gs.on_radar(op.RadarScanMsg(1, sc.t0, sc.t.tolist(), sc.xy[:, 0].tolist(),
+                                    sc.xy[:, 1].tolist(), sc.sigma_m.tolist()))
+    gs.tick(20.0)
+    assert gs.phase == "sending" and gs.plan.informed["t_map"] == s.radar.duration_s
+    want = plan_from_scans(s, scans[:4], s.radar.duration_s, np.random.default_rng([0, 17]),
+                           flown=legs)
+    assert all(np.array_equal(np.vstack(a.halves), np.vstack(b.halves))
+               for a, b in zip(gs.plan.vehicles, want.vehicles, strict=True))
+    # A later search with fewer revolutions than a map (a station restarted): refused.
+    gs.scans = scans[:2]
+    gs.start_search(op.SearchRequest(1, "r2", "informed"), t=30.0)
+    assert gs.phase == "failed" and "radar map is incomplete: 2 of 4" in gs.message
+
+
 def _legs_station():
     from companion.mesh import MeshNode, MeshRouter
     from groundstation import operator as op
@@ -776,24 +840,30 @@ def test_a_new_search_is_not_confirmed_by_frames_from_before_it():
 
     s = tiny_scenario()
     hub, gs, fw = _station_and_fw(s)
-    gs.start_search(op.SearchRequest(1, "r1", "parallel"), t=1.0)
+
+    def heard(t_station: float, t_vehicle: float) -> None:
+        gs.set_time(t_station)
+        _state(fw, t_vehicle, wire.Mode.SEARCH)
+        hub.poll_all()
+
+    heard(50.0, 50.0)  # last heard at 50 s: the States after are lost
+    gs.start_search(op.SearchRequest(1, "r1", "parallel"), t=51.0)
     _see_target(s, gs, fw, hub, 100.0, 4)
     assert gs.phase == "confirmed"
-    _state(fw, 109.5, wire.Mode.SEARCH)
-    hub.poll_all()
     gs.set_time(110.0)
     gs.start_search(op.SearchRequest(1, "r2", "parallel"), t=110.0)
     _see_target(s, gs, fw, hub, 105.0, 4)  # frames of 105-108 s arriving now
+    _see_target(s, gs, fw, hub, 80.0, 4)  # and older ones
     assert gs.confirmation is None and gs.status(110.0).detections == 0
     _see_target(s, gs, fw, hub, 111.0, 4)
     c = gs.confirmation
     assert c is not None and c.seen_t > 110.0 and gs.status(115.0).detections == 4
     # Each vehicle by its own clock: off SITL a companion stamps its mission time, which
     # need not be the station's (here 1000 s behind), and its new frames count.
-    _state(fw, 200.0, wire.Mode.SEARCH)
-    hub.poll_all()
+    heard(1199.0, 199.0)
     gs.set_time(1200.0)
     gs.start_search(op.SearchRequest(1, "r3", "parallel"), t=1200.0)
+    _see_target(s, gs, fw, hub, 196.0, 4)  # (196-199 s by its clock: before the request)
     _see_target(s, gs, fw, hub, 201.0, 4)
     assert gs.confirmation is not None and gs.status(1205.0).detections == 4
 

@@ -214,6 +214,8 @@ def test_experiment_search_json_gives_every_informed_methods_ratio(tmp_path):
     assert lo <= 70.0 / 240.0 <= hi
     assert "informed_median_ratio" not in out  # the issue's own key says it
     assert out["found_pct"] == {"informed": 100.0, "informed-retask": 100.0, "parallel": 100.0}
+
+
 def small_search_scenario():
     s = default_scenario()
     return msgspec.structs.replace(
