@@ -87,12 +87,17 @@ def plan_messages(plan, ids: dict[str, int], plan_id: int, altitude: float,
     return out
 
 
+def flies(halves: list[dict]) -> bool:
+    """Whether the fixed-wing given these plan halves flies them: two waypoints at least
+    (:class:`companion.plans.PlanAssembler` ignores a plan of fewer)."""
+    return sum(len(h["waypoints"]) for h in halves) >= 2
+
+
 def asks_for_relays(halves: list[dict]) -> bool:
     """Whether the fixed-wing given these plan halves will ask for the relay move: it flies
-    them (two waypoints at least, :class:`companion.plans.PlanAssembler`) and has a first
-    half to be almost done with (one with an empty half 0 is past it from the start)."""
-    return (len(halves[0]["waypoints"]) > 0
-            and sum(len(h["waypoints"]) for h in halves) >= 2)
+    them (:func:`flies`) and has a first half to be almost done with (one with an empty
+    half 0 is past it from the start)."""
+    return len(halves[0]["waypoints"]) > 0 and flies(halves)
 
 
 @dataclass
@@ -204,8 +209,6 @@ class GroundStation:
         #: per vehicle, the search's start by its own clock (a vehicle's times need not be
         #: the station's): its frames from then on count
         self._search_from: dict[int, float] = {}
-        #: per vehicle, its clock minus the station's, from its latest State's arrival
-        self._clock_offset: dict[int, float] = {}
         self.visits_skipped = 0
         #: the current plan's flying fixed-wings: "sent", then "flying" (a State saying
         #: SEARCH once it has acknowledged the plan), then "done" (LOITER after that)
@@ -214,7 +217,8 @@ class GroundStation:
         #: revolutions in one radar map (radar.duration_s)
         self.radar_window = max(1, math.ceil(s.radar.duration_s / s.radar.scan_period_s - 1e-9))
         self.radar_scans = 0  #: revolutions received
-        self._motion: dict[int, tuple[float, float, float, float]] = {}  # x, y, vx, vy
+        #: per vehicle, its latest State and the station's time at its arrival
+        self._heard: dict[int, tuple[wire.State, float]] = {}
         self.node.on(wire.State, self._on_state)
         self.node.on(wire.Detection, self._on_detection)
         self.node.on(wire.Command, self._on_command)
@@ -228,8 +232,7 @@ class GroundStation:
         self.views[msg.sender] = op.VehicleView(
             name, msg.sender, msg.role, msg.mode, msg.t, msg.x, msg.y, msg.z, msg.pos_std,
             (old.heard if old else 0) + 1)
-        self._motion[msg.sender] = (msg.x, msg.y, msg.vx, msg.vy)
-        self._clock_offset[msg.sender] = msg.t - self._t
+        self._heard[msg.sender] = (msg, self._t)
         self._follow_flight(msg)
         route = self._routes.get(msg.sender)
         if route is not None and msg.mode == wire.Mode.SEARCH:
@@ -306,13 +309,13 @@ class GroundStation:
 
         s = self.scenario
         ids = [self.ids[f] for f in s.fleet.fixed_wings[: s.fleet.informed_fixed_wings]]
-        if not any(i in self._motion for i in ids):
+        if not any(i in self._heard for i in ids):
             return None
-        runway = start_poses(s, len(ids))
         out = []
-        for i, home in zip(ids, runway, strict=True):
-            x, y, vx, vy = self._motion.get(i, (0.0, 0.0, 0.0, 0.0))
-            out.append(Pose.make(x, y, vx, vy) if math.hypot(vx, vy) >= 1.0 else home)
+        for i, home in zip(ids, start_poses(s, len(ids)), strict=True):
+            m = self._heard[i][0] if i in self._heard else None
+            fast = m is not None and math.hypot(m.vx, m.vy) >= 1.0
+            out.append(Pose.make(m.x, m.y, m.vx, m.vy) if fast else home)
         return out
 
     # -- operator in ------------------------------------------------------------------------
@@ -348,9 +351,9 @@ class GroundStation:
                 # search resumed after the radar's first map flies on from its scan legs;
                 # one asked for later, from where the fixed-wings are.
                 period = s.radar.scan_period_s
-                # (the first map: the revolutions begun before radar.duration_s)
-                scans = [sc for sc in self.scans if not resumed
-                         or sc.t0 < s.radar.duration_s - 1e-9][-self.radar_window:]
+                # (resumed: the first map's, the revolutions begun before radar.duration_s)
+                scans = ([sc for sc in self.scans if sc.t0 < s.radar.duration_s - 1e-9]
+                         if resumed else self.scans)[-self.radar_window:]
                 if not resumed and len(scans) < self.radar_window:
                     wait = period * (self.radar_window - len(scans))
                     raise ValueError(
@@ -367,9 +370,10 @@ class GroundStation:
             self.phase, self.message = "failed", f"no plan: {exc}"
             log.warning(self.message)
             return
-        too_long = [self.names[f] for f, m in plan_messages(
-            plan, self.ids, 0, s.fixed_wing.altitude_m, s.fixed_wing.speed_mps).items()
-            if any(len(h["waypoints"]) > PLAN_MAX_WAYPOINTS for h in m)]
+        msgs = plan_messages(plan, self.ids, self.plan_id + 1, s.fixed_wing.altitude_m,
+                             s.fixed_wing.speed_mps)
+        too_long = [self.names[f] for f, m in msgs.items()
+                    if any(len(h["waypoints"]) > PLAN_MAX_WAYPOINTS for h in m)]
         if too_long:
             self.phase = "failed"
             self.message = (f"no plan: a half of {', '.join(too_long)} has more than "
@@ -379,10 +383,8 @@ class GroundStation:
         if not resumed:  # (a deferred one counts from the request, its scan legs')
             self._new_search(t)
         self.plan = plan
-        self.plan_id += 1
+        self.plan_id += 1  # (the id msgs carry)
         self._legs = None
-        msgs = plan_messages(plan, self.ids, self.plan_id, s.fixed_wing.altitude_m,
-                             s.fixed_wing.speed_mps)
         if self.supervisor is None or self.supervisor.issued_at is None:
             # The relays move once every fixed-wing that flies a first half has asked: the
             # informed plan flies two of the three (the third loiters and never asks).
@@ -392,8 +394,7 @@ class GroundStation:
                 self._order_relays(self.supervisor.issue(t))
         # A vehicle given fewer than two waypoints would not fly them (nor acknowledge
         # them, nor say SEARCH): it is not sent a plan, nor waited for.
-        self.pending = {fid: _Pending(m) for fid, m in msgs.items()
-                        if sum(len(h["waypoints"]) for h in m) >= 2}
+        self.pending = {fid: _Pending(m) for fid, m in msgs.items() if flies(m)}
         self._flight = {fid: "sent" for fid in self.pending}
         self._flown_t = None
         self._setup_retask(plan, msgs)
@@ -411,7 +412,8 @@ class GroundStation:
         from groundstation.search import TargetConfirmer
 
         self._searching = True
-        self._search_from = {i: t + off for i, off in self._clock_offset.items()}
+        # (a vehicle's clock minus the station's, as its latest State showed on arrival)
+        self._search_from = {i: t + m.t - t_arr for i, (m, t_arr) in self._heard.items()}
         self.confirmer = TargetConfirmer(self.scenario.vessels.target_type)
         self.confirmation = None
         self._confirm_sent = 0
