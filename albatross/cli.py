@@ -1,9 +1,10 @@
 """The `albatross` command line.
 
-Each subcommand lives beside the code it drives, in a module that exposes
-``register(subparsers)``; this file only lists those modules and the commands each
-adds, so that running one command imports only its own module (the detector's pulls
-in PyTorch, the flight commands JSBSim): ``albatross --help`` imports them all.
+Each subcommand lives in a module named for it, in the ``cli`` folder of the package
+whose code it drives (``sitl/cli/fleet.py`` is ``albatross fleet``); each exposes
+``register(subparsers)``, and this file only lists those modules, so that running one
+command imports only its own module (the detector's pulls in PyTorch, the flight
+commands JSBSim): ``albatross --help`` imports them all.
 """
 
 from __future__ import annotations
@@ -17,16 +18,20 @@ from albatross import __version__
 
 #: Modules that each add subcommands via ``register(subparsers)``, and those commands.
 COMMANDS: dict[str, tuple[str, ...]] = {
-    "sitl.commands": ("fly", "sitl", "calibrate"),
-    "companion.commands": ("companion",),
-    "groundstation.commands": ("plan",),
-    "sitl.commands_experiment": ("experiment",),
-    "sitl.commands_mission": ("mission",),
-    "sitl.commands_dataset": ("dataset",),
-    "companion.commands_detector": ("detector",),
-    "sitl.linkbudget": ("link-budget",),
-    "sitl.commands_fleet": ("fleet", "world"),
-    "groundstation.commands_station": ("groundstation", "search"),
+    "sitl.cli.fly": ("fly",),
+    "sitl.cli.sitl": ("sitl",),
+    "sitl.cli.calibrate": ("calibrate",),
+    "companion.cli.companion": ("companion",),
+    "groundstation.cli.plan": ("plan",),
+    "sitl.cli.experiment": ("experiment",),
+    "sitl.cli.mission": ("mission",),
+    "sitl.cli.dataset": ("dataset",),
+    "sitl.cli.detector": ("detector",),
+    "sitl.cli.link_budget": ("link-budget",),
+    "sitl.cli.fleet": ("fleet",),
+    "sitl.cli.world": ("world",),
+    "groundstation.cli.groundstation": ("groundstation",),
+    "groundstation.cli.search": ("search",),
 }
 COMMAND_MODULES: tuple[str, ...] = tuple(COMMANDS)
 

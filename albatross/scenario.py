@@ -6,7 +6,8 @@ with ``forbid_unknown_fields=True``, so a misspelt key or an out-of-range value 
 :class:`~albatross.config.ConfigError` naming the key.
 
 Frame: local ENU metres, origin at the centre of the base runway, ``z`` = altitude above sea.
-Headings follow the nautical convention (clockwise from north, radians), as in ``sitl.vessels``.
+Headings follow the nautical convention (clockwise from north, radians), as in
+``sitl.world.vessels``.
 
 The default scenario (``albatross/scenarios/default.toml``) fixes the SPEC numbers:
 

@@ -17,8 +17,8 @@ import numpy as np
 import torch
 
 from companion.detector import Detector
-from sitl.dataset import frame
-from sitl.renderer import shipped_styles
+from sitl.vision.dataset import frame
+from sitl.vision.renderer import shipped_styles
 
 RATE_HZ = 2.0
 AIRCRAFT = 3

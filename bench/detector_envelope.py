@@ -2,7 +2,7 @@
 target's recall, by the bank of the aircraft and the slant range of the vessel.
 
 Peer: the detector inside the views it was trained on (banked at most 30°, vessels within
-420 m slant: ``sitl.dataset.sample_view``), measured in the same run on the same kind of
+420 m slant: ``sitl.vision.dataset.sample_view``), measured in the same run on the same kind of
 frames. Each frame is rendered with one vessel in view, from 100 m height with a random
 heading, a bank drawn from ±{0, 15, 30, 40, 45, 50, 55}°, a pitch of -3..5° and a random
 shipped style; the vessel sits at a random pixel whose sea point is 110-450 m away. Half the
@@ -51,8 +51,8 @@ def measure(frames: int, seed: int) -> list[dict]:
 
     torch.set_num_threads(1)
     from companion.detector import Detector, _iou
-    from sitl.renderer import RENDER_CAMERA, render_frame, shipped_styles
-    from sitl.vessels import Vessel, sample_appearance
+    from sitl.vision.renderer import RENDER_CAMERA, render_frame, shipped_styles
+    from sitl.world.vessels import Vessel, sample_appearance
 
     cam = RENDER_CAMERA
     det = Detector(threads=1)

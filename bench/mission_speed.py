@@ -4,7 +4,7 @@ Peer: the wall clock (real time). Two runs of the default scenario (3 JSBSim fix
 relays, 4 anchors, every message through the radio channel, RF ranging, nose cameras rendered
 from the truth and the shipped detector at its default rate, 2 Hz, on each fixed-wing):
 
-* in-process: ``sitl.mission.run_search`` flying the parallel plan to its end
+* in-process: ``sitl.missions.mission.run_search`` flying the parallel plan to its end
   (``stop_at_confirmation=False``), one process;
 * multi-process lockstep: ``albatross fleet up --camera`` (a shim and a companion process per
   vehicle, the world and the ground station: 48 processes) and ``albatross search --strategy
@@ -40,7 +40,7 @@ import msgspec
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from albatross.scenario import default_scenario  # noqa: E402
-from sitl.procs import cpu_seconds  # noqa: E402
+from sitl.fleet.processes import cpu_seconds  # noqa: E402
 
 EXE = [sys.executable, "-m", "albatross.cli"]
 
@@ -64,8 +64,8 @@ def inprocess(sim_s: float | None) -> dict:
 
     torch.set_num_threads(1)
     from companion.detector import Detector
-    from sitl.camerasim import SimCamera
-    from sitl.mission import run_search
+    from sitl.missions.mission import run_search
+    from sitl.vision.sim_camera import SimCamera
 
     render, detect = [0.0], [0.0]
     _timed(SimCamera, "read", render)  # the projection test and the render

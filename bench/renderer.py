@@ -1,6 +1,6 @@
 """CPU cost of rendering a nose-camera frame, next to the detector's on the same frames.
 
-Renders N seeded search views (:func:`sitl.dataset.sample_view`: 60-150 m, banked up to 30°,
+Renders N seeded search views (:func:`sitl.vision.dataset.sample_view`: 60-150 m, banked up to 30°,
 0-4 vessels, every shipped style) at the mission resolution (640x360), and runs the shipped
 detector on each rendered frame. Both are timed per frame, best of ``--repeat`` runs so that other
 load on the machine counts as little as possible, and summed over the frames; the detector runs
@@ -22,8 +22,8 @@ import numpy as np
 import torch
 
 from companion.detector import Detector
-from sitl.dataset import render_view, sample_view
-from sitl.renderer import RENDER_CAMERA, shipped_styles
+from sitl.vision.dataset import render_view, sample_view
+from sitl.vision.renderer import RENDER_CAMERA, shipped_styles
 
 SEED = 2024
 

@@ -50,8 +50,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from albatross.scenario import default_scenario, place_vessels  # noqa: E402
 from companion.detector_config import load_footprint  # noqa: E402
 from groundstation.coverage import first_seen_s  # noqa: E402
-from groundstation.plan import make_plan, target_seen_s  # noqa: E402
-from sitl.experiments import median_iqr, read_search_rows  # noqa: E402
+from groundstation.planner import make_plan, target_seen_s  # noqa: E402
+from sitl.missions.experiments import median_iqr, read_search_rows  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_CSV = ROOT / "docs" / "figures" / "search_informed_vs_parallel.csv"

@@ -29,10 +29,10 @@ from albatross.clock import SimClock
 from companion.flight import FixedWingCompanion, rectangle_mission
 from companion.link import AutopilotLink
 from companion.vehicle import load_vehicle_config
-from sitl.fixedwing import FixedWing, FixedWingConfig
-from sitl.runner import InProcessFleet
-from sitl.shim import AutopilotShim, ShimConfig
-from sitl.truthfix import NoisyTruthFixes
+from sitl.autopilot.fixedwing import FixedWing, FixedWingConfig
+from sitl.autopilot.runner import InProcessFleet
+from sitl.autopilot.shim import AutopilotShim, ShimConfig
+from sitl.world.truth_fixes import NoisyTruthFixes
 
 EXE = [sys.executable, "-m", "albatross.cli"]
 

@@ -26,9 +26,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from albatross.scenario import default_scenario  # noqa: E402
 from companion.vehicle import load_vehicle_config  # noqa: E402
-from groundstation.plan import make_plan  # noqa: E402
-from sitl.flights import fly_inprocess  # noqa: E402
-from sitl.mission import plan_missions  # noqa: E402
+from groundstation.planner import make_plan  # noqa: E402
+from sitl.missions.mission import plan_missions  # noqa: E402
+from sitl.missions.single_aircraft import fly_inprocess  # noqa: E402
 
 
 def main() -> int:

@@ -130,7 +130,7 @@ class MemoryHub:
     """In-process medium connecting :class:`MemoryBus` nodes.
 
     ``link_filter(src, dst, key, payload) -> bool`` may veto single deliveries
-    (a test hook; the radio model lives in :mod:`sitl.radio`).
+    (a test hook; the radio model lives in :mod:`sitl.radio.radio_bus`).
     """
 
     def __init__(self, link_filter: Callable[[int, int, str, bytes], bool] | None = None):

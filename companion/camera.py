@@ -2,7 +2,7 @@
 
 The flight code sees only :class:`FrameSource`: ``read()`` returns ``(t, image)`` (time in
 seconds on the caller's clock, BGR uint8 (H, W, 3)) or None when no frame is available. The SITL
-backend, which renders from the simulated world, is ``sitl.camerasim.SimCamera``.
+backend, which renders from the simulated world, is ``sitl.vision.sim_camera.SimCamera``.
 """
 
 from __future__ import annotations

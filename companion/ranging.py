@@ -3,7 +3,7 @@ and the book of ranges an agent knows (its own and those heard over the mesh).
 
 * :class:`RangeSource` -- anything with ``read(t) -> list[RangeMeasurement]``: the
   measurements that arrived since the last call, stamped with the caller's time.
-  The SITL backend is :class:`sitl.ranging.SimRanging`; the hardware one is
+  The SITL backend is :class:`sitl.radio.sim_ranging.SimRanging`; the hardware one is
   :class:`LineRangingSource`.
 * :class:`LineRangingSource` parses the ASCII line protocol of a ranging radio
   from a byte transport (serial port or UDP), validating every line.

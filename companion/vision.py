@@ -34,7 +34,8 @@ __all__ = [
     "project_box",
 ]
 
-#: Nominal height above the waterline of each vessel type [m] (as ``sitl/data/vessel_types.toml``;
+#: Nominal height above the waterline of each vessel type [m]
+#: (as ``sitl/world/data/vessel_types.toml``;
 #: a test keeps the two equal).
 CLASS_HEIGHTS_M: dict[str, float] = {"A": 1.6, "B": 2.3, "C": 4.2, "D": 5.0, "E": 5.5,
                                      "F": 9.0, "G": 14.0}

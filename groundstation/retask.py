@@ -193,7 +193,7 @@ def skip_visit(waypoints: np.ndarray, heading_to: int, pos: np.ndarray, heading:
     velocity by the time saved and joined to the next by :func:`connect`. The last visit
     of the first half stays where it was (the wait for the relays starts from its end),
     and so does all that follows it. In the first half the time saved is then flown as
-    whole laps of a square after that last pass (``groundstation.plan.relay_wait_loop``, on
+    whole laps of a square after that last pass (``groundstation.planner.relay_wait_loop``, on
     the side of ``wait_toward``): the relays move when every fixed-wing is almost done with
     the first half, so a vehicle done sooner than planned would enter the second half
     before them, out of the mesh's reach, and what its camera saw there would be lost.
@@ -280,7 +280,7 @@ def skip_visit(waypoints: np.ndarray, heading_to: int, pos: np.ndarray, heading:
     laps = np.zeros((0, 2))
     e_last = later[-1][2]
     if half == 0:
-        from groundstation.plan import relay_wait_loop
+        from groundstation.planner import relay_wait_loop
 
         end = end_pose(w[:e_last + 1])
         toward = wait_toward if wait_toward is not None else end.xy - end.heading

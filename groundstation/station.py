@@ -5,22 +5,22 @@ I/O and clocks (time comes in as arguments; the bus is behind a
 :class:`companion.mesh.MeshNode`):
 
 * tracks every vehicle's ``State`` (its heartbeat over the mesh) as a
-  :class:`groundstation.operator.VehicleView`;
+  :class:`groundstation.local_wire.VehicleView`;
 * keeps the base radar's latest ``radar.duration_s`` of revolutions for the informed plan
   (the radar keeps turning): a search asked for after that plans from the latest map, its
   routes starting where the fixed-wings are (their latest ``State``);
-* on an operator's :class:`~groundstation.operator.SearchRequest` builds the plan
-  (:func:`groundstation.plan.make_plan` for the patterns,
-  :func:`groundstation.plan.plan_from_scans` for ``informed``) and sends each fixed-wing
+* on an operator's :class:`~groundstation.local_wire.SearchRequest` builds the plan
+  (:func:`groundstation.planner.make_plan` for the patterns,
+  :func:`groundstation.planner.plan_from_scans` for ``informed``) and sends each fixed-wing
   its two halves as ``wire.Plan`` messages, again every ``resend_s`` until the vehicle
   acknowledges that plan (``Command PLAN_RECEIVED``);
-* runs the relay repositioning (:class:`groundstation.supervisor.RelaySupervisor`),
+* runs the relay repositioning (:class:`groundstation.relay_supervisor.RelaySupervisor`),
   repeating each order ``order_repeats`` times (the radio may lose one);
 * acknowledges every ``Detection`` copy received, once a second
   (:class:`companion.delivery.DetectionInbox`: the vehicles resend what is not
   acknowledged, and a resent copy is used once);
 * once a search is asked for, feeds every new detection to
-  :class:`groundstation.search.TargetConfirmer` (an informed search's from its scan legs,
+  :class:`groundstation.confirm.TargetConfirmer` (an informed search's from its scan legs,
   flown while the radar scans) and, once the target is confirmed, broadcasts ``Command
   TARGET_CONFIRMED`` (before the operator's first request nothing is confirmed: a fleet
   loitering is not searching).
@@ -39,8 +39,8 @@ from albatross.scenario import Scenario
 from companion import wire
 from companion.delivery import DetectionInbox
 from companion.mesh import MeshNode
-from groundstation import operator as op
-from groundstation.supervisor import RelayOrder, RelaySupervisor
+from groundstation import local_wire as op
+from groundstation.relay_supervisor import RelayOrder, RelaySupervisor
 
 __all__ = ["GroundStation", "plan_messages"]
 
@@ -67,7 +67,7 @@ def plan_messages(plan, ids: dict[str, int], plan_id: int, altitude: float,
     Half 0 carries ``relay_after``: the waypoints of the mission (half 0 + half 1, as the
     companion assembles it) up to and including ``halves[0][trigger_index]``, the plan's
     "almost done with half 0" point, past which the vehicle asks for the relay move (the
-    in-process missions use the same point, :func:`sitl.mission.plan_missions`).
+    in-process missions use the same point, :func:`sitl.missions.mission.plan_missions`).
     """
     out: dict[int, list[dict]] = {}
     for vp in plan.vehicles:
@@ -89,7 +89,7 @@ def plan_messages(plan, ids: dict[str, int], plan_id: int, altitude: float,
 
 def flies(halves: list[dict]) -> bool:
     """Whether the fixed-wing given these plan halves flies them: two waypoints at least
-    (:class:`companion.plans.PlanAssembler` ignores a plan of fewer)."""
+    (:class:`companion.plan_follower.PlanAssembler` ignores a plan of fewer)."""
     return sum(len(h["waypoints"]) for h in halves) >= 2
 
 
@@ -170,8 +170,8 @@ class GroundStation:
     shared_clock: bool = True
 
     def __post_init__(self) -> None:
-        from groundstation.plan import relay_setup
-        from groundstation.search import TargetConfirmer
+        from groundstation.confirm import TargetConfirmer
+        from groundstation.planner import relay_setup
 
         s = self.scenario
         self.ids = node_ids(s)
@@ -290,7 +290,7 @@ class GroundStation:
         self._order_relays(self.supervisor.on_command(msg, self._t))
 
     def on_radar(self, scan: op.RadarScanMsg) -> None:
-        from sitl.radar import RadarScan
+        from sitl.world.radar import RadarScan
 
         n = len(scan.t)
         xy = np.column_stack([scan.x, scan.y]) if n else np.zeros((0, 2))
@@ -305,7 +305,7 @@ class GroundStation:
         """The informed fixed-wings' poses from their latest States (the runway's for one
         not heard, or flying slower than 1 m/s); None if none is heard."""
         from groundstation.patterns import Pose
-        from groundstation.plan import start_poses
+        from groundstation.planner import start_poses
 
         s = self.scenario
         ids = [self.ids[f] for f in s.fleet.fixed_wings[: s.fleet.informed_fixed_wings]]
@@ -321,7 +321,7 @@ class GroundStation:
     # -- operator in ------------------------------------------------------------------------
     def start_search(self, req: op.SearchRequest, t: float) -> None:
         """Plan ``req.strategy`` now and start sending it."""
-        from groundstation.plan import STRATEGIES, make_plan, plan_from_scans
+        from groundstation.planner import STRATEGIES, make_plan, plan_from_scans
 
         s = self.scenario
         #: the informed request deferred until the radar map, back from tick()
@@ -409,7 +409,7 @@ class GroundStation:
         those of frames taken from then on, by each vehicle's clock as its States tell it
         (copies of earlier frames still arrive: resent, or late). A vehicle never heard
         has every frame counted."""
-        from groundstation.search import TargetConfirmer
+        from groundstation.confirm import TargetConfirmer
 
         self._searching = True
         # (a vehicle's clock minus the station's, as its latest State showed on arrival)
@@ -423,10 +423,10 @@ class GroundStation:
 
     def _send_scan_legs(self, t: float) -> None:
         """The informed fixed-wings' scan legs, as the in-process missions fly them
-        (:func:`groundstation.plan.scan_leg_paths`), from the runway for the time left until
+        (:func:`groundstation.planner.scan_leg_paths`), from the runway for the time left until
         the radar map: each a ``transit`` plan (its State then says TRANSIT; it asks for no
         relays), and the routes will start where the legs end."""
-        from groundstation.plan import scan_leg_paths, scan_leg_points, start_poses
+        from groundstation.planner import scan_leg_paths, scan_leg_points, start_poses
 
         s = self.scenario
         names = s.fleet.fixed_wings[:s.fleet.informed_fixed_wings]

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy import integrate
 
-from sitl.channel import (
+from sitl.radio.channel import (
     ChannelParams,
     RadioChannel,
     TokenBucket,

@@ -4,8 +4,8 @@ import math
 import numpy as np
 
 from albatross.cli import main
-from sitl.dataset import frame, sample_view, write_yolo_dataset, yolo_lines
-from sitl.renderer import RENDER_CAMERA, shipped_styles
+from sitl.vision.dataset import frame, sample_view, write_yolo_dataset, yolo_lines
+from sitl.vision.renderer import RENDER_CAMERA, shipped_styles
 
 
 def test_views_are_fixed_wing_search_views():

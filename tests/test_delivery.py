@@ -179,8 +179,8 @@ def test_late_detections_still_confirm_the_target_and_identify_other_vessels():
     of the target at t = 50-52 s, arriving after fw2's detection of another vessel at
     t = 200 s, still confirm it; fw1's three late frames of a tug still identify it."""
     from companion.detector_config import CLASS_NAMES
+    from groundstation.confirm import TargetConfirmer
     from groundstation.retask import OtherVessels
-    from groundstation.search import TargetConfirmer
 
     target = CLASS_NAMES.index("E")
     conf = TargetConfirmer("E")
@@ -204,9 +204,9 @@ def test_late_detections_still_confirm_the_target_and_identify_other_vessels():
 
 def test_the_in_process_base_and_the_fleet_station_use_a_resent_copy_once():
     from albatross.scenario import default_scenario
-    from groundstation import operator as op
+    from groundstation import local_wire as op
     from groundstation.station import GroundStation
-    from sitl.world import MeshWorld
+    from sitl.world.mesh_world import MeshWorld
 
     world = MeshWorld(seed=1)
     got = []

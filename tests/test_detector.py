@@ -17,7 +17,7 @@ from companion.detector import (
     load_footprint,
     pad_to_multiple,
 )
-from companion.detector_train import (
+from sitl.vision.training import (
     TrainConfig,
     average_precision,
     effective_footprint,
@@ -88,8 +88,8 @@ def test_recall_at_precision_picks_the_best_threshold():
 
 
 def test_short_training_lowers_the_loss(tmp_path):
-    from sitl.dataset import write_yolo_dataset
-    from sitl.renderer import shipped_styles
+    from sitl.vision.dataset import write_yolo_dataset
+    from sitl.vision.renderer import shipped_styles
 
     data = write_yolo_dataset(tmp_path / "d", 12, shipped_styles(), seed=3)
     cfg = TrainConfig(iters=40, batch=4, crop_w=256, crop_h=160, warmup=5, lr=3e-3)
@@ -99,7 +99,7 @@ def test_short_training_lowers_the_loss(tmp_path):
 
 
 def test_target_crops_are_centred_on_the_target_type():
-    from companion.detector_train import _sample_crop
+    from sitl.vision.training import _sample_crop
 
     img = np.full((360, 640, 3), 90, np.uint8)
     # an A at the left, an E at the right (class cx cy w h, normalised)
@@ -119,7 +119,7 @@ def test_target_crops_are_centred_on_the_target_type():
 
 
 def test_photometric_augmentation_is_seeded_and_in_range():
-    from companion.detector_train import _photometric
+    from sitl.vision.training import _photometric
 
     crop = np.random.default_rng(0).uniform(0, 255, (192, 256, 3)).astype(np.float32)
     a = _photometric(crop, np.random.default_rng(5))
@@ -132,7 +132,7 @@ def test_photometric_augmentation_is_seeded_and_in_range():
 
 
 def test_target_weight_scales_only_the_target_channel():
-    from companion.detector_train import centernet_loss
+    from sitl.vision.training import centernet_loss
 
     TARGET_CLASS = TrainConfig().target_class  # E
     assert TARGET_CLASS == 4
@@ -192,7 +192,7 @@ def shipped_eval(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def heldout_eval(tmp_path_factory):
-    from sitl.renderer import HELDOUT_STYLE_DIR
+    from sitl.vision.renderer import HELDOUT_STYLE_DIR
 
     png = tmp_path_factory.mktemp("held") / "cm.png"
     return _eval_json("--n", "150", "--seed", "99", "--style",

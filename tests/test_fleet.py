@@ -20,8 +20,11 @@ from albatross.config import dump_toml
 from albatross.scenario import Anchor, default_scenario
 from companion import wire
 from companion.bus import MemoryHub, send, subscribe_messages
-from companion.plans import PlanAssembler, RelayTrigger
-from companion.simradio import (
+from companion.plan_follower import PlanAssembler, RelayTrigger
+from sitl.fleet.lockstep import Grant, LockstepMaster, Report, decode, encode
+from sitl.fleet.manifest import vehicles
+from sitl.fleet.processes import alive
+from sitl.fleet.radio_client import (
     RadioFrameError,
     SimRadioBus,
     decode_rx,
@@ -31,11 +34,8 @@ from companion.simradio import (
     rx_key,
     tx_key,
 )
-from sitl.channel import ChannelParams
-from sitl.fleet import vehicles
-from sitl.procs import alive
-from sitl.radiobridge import RadioBridge
-from sitl.worldlink import Grant, LockstepMaster, Report, decode, encode
+from sitl.radio.bridge import RadioBridge
+from sitl.radio.channel import ChannelParams
 
 R = msgspec.structs.replace
 
@@ -63,11 +63,11 @@ def test_bridge_drops_beyond_range_and_rejects_malformed_frames(caplog):
     frame = decode_rx(out[0][1])
     assert (frame.tx, frame.key, frame.payload) == (0, "albatross/v1/state/0", payload)
     assert bridge.stats.out_of_range == 1 and bridge.stats.delivered == 1
-    with caplog.at_level(logging.WARNING, logger="sitl.radiobridge"):
+    with caplog.at_level(logging.WARNING, logger="sitl.radio.bridge"):
         assert bridge.route(tx_key(5), b"\x93\x01garbage", pos, 0.0) == []
         assert bridge.route(tx_key(5), msgspec.msgpack.encode([2, "k", b""]), pos, 0.0) == []
         assert bridge.route(tx_key(99), encode_tx("k/a", b"1"), pos, 0.0) == []  # unknown
-    lines = [r for r in caplog.records if r.name == "sitl.radiobridge"]
+    lines = [r for r in caplog.records if r.name == "sitl.radio.bridge"]
     assert len(lines) == 3 and all("dropped radio frame" in r.getMessage() for r in lines)
     assert bridge.stats.bad_frames == 2 and bridge.stats.unknown_sender == 1
 
@@ -102,7 +102,7 @@ def test_sim_radio_bus_carries_wire_messages_through_a_bridge(caplog):
     hub.poll_all()
     assert len(got) == 1 and got[0].sender == 1 and got[0].x == 1
     # A malformed rx frame: one log line, no exception, nothing delivered.
-    with caplog.at_level(logging.WARNING, logger="companion.simradio"):
+    with caplog.at_level(logging.WARNING, logger="sitl.fleet.radio_client"):
         world.publish(rx_key(2), b"\xff\x00")
         hub.poll_all()
     assert b.bad_frames == 1 and len(got) == 1
@@ -165,7 +165,7 @@ def test_plan_assembler_needs_both_halves_and_ignores_repeats():
 def test_scan_leg_points_go_on_past_a_full_leg_and_stop_at_a_near_aim():
     import numpy as np
 
-    from groundstation.plan import scan_leg_points
+    from groundstation.planner import scan_leg_points
 
     full = scan_leg_points(np.array([[0.0, 0.0], [0.0, 750.0]]), 30.0, 25.0)
     assert np.allclose(full, [[0, 0], [0, 750], [0, 1000]])  # 10 s more, straight on
@@ -190,9 +190,9 @@ def test_fleet_plans_ask_for_the_relays_where_the_in_process_missions_do(strateg
     # at the same waypoint: the plan's point where half 0 has the relays' transit time left.
     import numpy as np
 
-    from groundstation.plan import make_plan
+    from groundstation.planner import make_plan
     from groundstation.station import plan_messages
-    from sitl.mission import plan_missions
+    from sitl.missions.mission import plan_missions
 
     s = default_scenario()
     plan = make_plan(s, strategy, rng=np.random.default_rng(3))
@@ -214,7 +214,7 @@ def test_fleet_plans_ask_for_the_relays_where_the_in_process_missions_do(strateg
 
 
 def test_layout_has_every_vehicle_and_links_companions_only_to_the_world(tmp_path):
-    from sitl.fleet import layout
+    from sitl.fleet.manifest import layout
 
     s = tiny_scenario()
     vs = {v.name: v for v in vehicles(s)}
@@ -339,7 +339,7 @@ def test_fleet_up_search_down(tmp_path):
 
 
 def test_stale_fleet_file_is_reported_and_removed(tmp_path):
-    from sitl.fleet import FleetFile, ProcSpec
+    from sitl.fleet.manifest import FleetFile, ProcSpec
 
     run = tmp_path / "run"
     run.mkdir()
@@ -365,9 +365,9 @@ def test_search_gives_up_when_the_ground_station_or_its_clock_stops(tmp_path, fa
     import socket
 
     from companion.bus import ZenohBus
-    from groundstation import operator as op
-    from sitl.fleet import FleetFile, zenoh_config
-    from sitl.procs import free_ports
+    from groundstation import local_wire as op
+    from sitl.fleet.manifest import FleetFile, zenoh_config
+    from sitl.fleet.processes import free_ports
 
     port, = free_ports(1, kind=socket.SOCK_STREAM)
     run = tmp_path / "run"
@@ -428,7 +428,7 @@ def _ack_plan(fw, plan_id: int, t: float) -> None:
 
 def test_ground_station_sends_plans_until_acked_and_orders_the_relays():
     from companion.mesh import MeshNode, MeshRouter
-    from groundstation import operator as op
+    from groundstation import local_wire as op
     from groundstation.station import GroundStation
 
     s = tiny_scenario()
@@ -485,7 +485,7 @@ def test_ground_station_says_when_its_plan_is_flown_with_no_target():
     # the ends of their routes. The station now says "flown" once each has flown its plan
     # (SEARCH, then LOITER) and a grace for late detections has passed; as in-process.
     from companion.mesh import MeshNode, MeshRouter
-    from groundstation import operator as op
+    from groundstation import local_wire as op
     from groundstation.station import GroundStation
 
     s = tiny_scenario()
@@ -536,7 +536,7 @@ def test_a_fixed_wing_with_nothing_to_fly_is_not_waited_for(monkeypatch):
     # A vehicle given fewer than two waypoints ignores its plan and never acknowledges it:
     # the station resent it forever, stayed "sending", and so never said "flown".
     from companion.mesh import MeshNode, MeshRouter
-    from groundstation import operator as op
+    from groundstation import local_wire as op
     from groundstation import station
     from groundstation.station import GroundStation
 
@@ -572,10 +572,10 @@ def test_a_search_waiting_for_the_first_map_plans_from_it_whatever_comes_after()
     # the search that waits for it resumes, and must not shift its map.
     import numpy as np
 
-    from groundstation import operator as op
-    from groundstation.plan import plan_from_scans
-    from sitl.mission import place_vessels
-    from sitl.radar import simulate_radar
+    from groundstation import local_wire as op
+    from groundstation.planner import plan_from_scans
+    from sitl.missions.mission import place_vessels
+    from sitl.world.radar import simulate_radar
 
     s, hub, gs, fws, got = _legs_station()  # asked for at t = 4 s; the map is at 10 s
     legs = gs._legs
@@ -598,7 +598,7 @@ def test_a_search_waiting_for_the_first_map_plans_from_it_whatever_comes_after()
 
 def _legs_station():
     from companion.mesh import MeshNode, MeshRouter
-    from groundstation import operator as op
+    from groundstation import local_wire as op
     from groundstation.station import GroundStation
 
     s = tiny_scenario()
@@ -630,10 +630,10 @@ def test_informed_fleet_flies_scan_legs_while_the_radar_scans():
     # counts what they see: a target confirmed from the legs needs no routes.
     import numpy as np
 
-    from groundstation import operator as op
-    from groundstation.plan import scan_leg_paths, start_poses
-    from sitl.mission import place_vessels
-    from sitl.radar import simulate_radar
+    from groundstation import local_wire as op
+    from groundstation.planner import scan_leg_paths, start_poses
+    from sitl.missions.mission import place_vessels
+    from sitl.world.radar import simulate_radar
 
     s, hub, gs, fws, got = _legs_station()
     assert gs.phase == "planning" and "scan legs" in gs.message
@@ -678,10 +678,10 @@ def test_a_deferred_informed_search_after_a_confirmed_one_is_planned():
     import numpy as np
 
     from companion.mesh import MeshNode, MeshRouter
-    from groundstation import operator as op
+    from groundstation import local_wire as op
     from groundstation.station import GroundStation
-    from sitl.mission import place_vessels
-    from sitl.radar import simulate_radar
+    from sitl.missions.mission import place_vessels
+    from sitl.world.radar import simulate_radar
 
     s = tiny_scenario()
     s = R(s, fleet=R(s.fleet, scan_legs=False))
@@ -707,10 +707,10 @@ def test_a_later_informed_search_plans_from_the_latest_map_and_where_the_fixed_w
     import numpy as np
 
     from companion.mesh import MeshNode, MeshRouter
-    from groundstation import operator as op
+    from groundstation import local_wire as op
     from groundstation.station import GroundStation
-    from sitl.mission import place_vessels
-    from sitl.radar import simulate_radar
+    from sitl.missions.mission import place_vessels
+    from sitl.world.radar import simulate_radar
 
     s = tiny_scenario()
     s = R(s, fleet=R(s.fleet, scan_legs=False),
@@ -746,9 +746,9 @@ def test_a_later_informed_search_plans_from_the_latest_map_and_where_the_fixed_w
 def test_informed_fleet_routes_start_where_the_scan_legs_end():
     import numpy as np
 
-    from groundstation.plan import scan_leg_paths, start_poses
-    from sitl.mission import place_vessels
-    from sitl.radar import simulate_radar
+    from groundstation.planner import scan_leg_paths, start_poses
+    from sitl.missions.mission import place_vessels
+    from sitl.world.radar import simulate_radar
 
     s, hub, gs, fws, got = _legs_station()
     legs = scan_leg_paths(s, start_poses(s, 2), s.radar.duration_s - 4.0)
@@ -774,7 +774,7 @@ def test_ground_station_confirms_only_within_a_search():
     # A fleet loiters until the operator asks for a search; what its cameras see meanwhile
     # must not confirm a target (a long-running fleet confirmed one with no search).
     from companion.mesh import MeshNode, MeshRouter
-    from groundstation import operator as op
+    from groundstation import local_wire as op
     from groundstation.station import GroundStation
 
     s = tiny_scenario()
@@ -812,7 +812,7 @@ def _station_and_fw(s, **kw):
 def test_a_confirmation_is_not_before_the_frames_it_confirms():
     # The fleet's station keeps the time of the last world tick it heard; frames of the tick
     # under way come later than that. The heavy fleet test saw seen_t > confirmed_t.
-    from groundstation import operator as op
+    from groundstation import local_wire as op
 
     s = tiny_scenario()
     target = "ABCDEFG".index(s.vessels.target_type)
@@ -836,7 +836,7 @@ def test_a_new_search_is_not_confirmed_by_frames_from_before_it():
     # Fleet check of 845cde5: a second informed search, asked for 1.6 s after the first was
     # confirmed, was "confirmed 0.0 s after the start" by detections of frames taken before
     # it (resent or late copies reaching the station after the request).
-    from groundstation import operator as op
+    from groundstation import local_wire as op
 
     s = tiny_scenario()
     hub, gs, fw = _station_and_fw(s)
@@ -874,10 +874,10 @@ def test_informed_search_moves_the_relays_when_its_fixed_wings_have_asked():
     import numpy as np
 
     from companion.mesh import MeshNode, MeshRouter
-    from groundstation import operator as op
+    from groundstation import local_wire as op
     from groundstation.station import GroundStation
-    from sitl.mission import place_vessels
-    from sitl.radar import simulate_radar
+    from sitl.missions.mission import place_vessels
+    from sitl.world.radar import simulate_radar
 
     s = tiny_scenario()
     s = R(s, fleet=R(s.fleet, fixed_wings=["fw1", "fw2"], informed_fixed_wings=1))
@@ -901,10 +901,10 @@ def test_informed_ground_station_re_tasks_on_a_vessel_told_apart():
     import numpy as np
 
     from companion.mesh import MeshNode, MeshRouter
-    from groundstation import operator as op
+    from groundstation import local_wire as op
     from groundstation.station import GroundStation
-    from sitl.mission import place_vessels
-    from sitl.radar import simulate_radar
+    from sitl.missions.mission import place_vessels
+    from sitl.world.radar import simulate_radar
 
     s = tiny_scenario()
     hub = MemoryHub()
@@ -982,10 +982,10 @@ def test_informed_ground_station_takes_out_a_vessel_seen_while_the_radar_scanned
     import numpy as np
 
     from companion.mesh import MeshNode, MeshRouter
-    from groundstation import operator as op
+    from groundstation import local_wire as op
     from groundstation.station import GroundStation
-    from sitl.mission import place_vessels
-    from sitl.radar import simulate_radar
+    from sitl.missions.mission import place_vessels
+    from sitl.world.radar import simulate_radar
 
     s = tiny_scenario()
     hub = MemoryHub()
@@ -994,7 +994,7 @@ def test_informed_ground_station_takes_out_a_vessel_seen_while_the_radar_scanned
     gs.scans, _ = simulate_radar(s, place_vessels(s, rng), rng)
     fw = MeshNode(hub.connect(101), MeshRouter(101, relay=False))
     t0 = s.radar.duration_s
-    from groundstation.plan import plan_from_scans
+    from groundstation.planner import plan_from_scans
 
     visits = plan_from_scans(s, gs.scans, t0, np.random.default_rng([0, 17])).informed["visits"]
     for n in range(3):
@@ -1024,9 +1024,9 @@ def test_which_fixed_wings_the_relays_wait_for():
 def test_ground_station_waits_for_the_fixed_wings_with_a_first_half(monkeypatch):
     import numpy as np
 
-    import groundstation.plan as gplan
+    import groundstation.planner as gplan
     from companion.mesh import MeshNode, MeshRouter
-    from groundstation import operator as op
+    from groundstation import local_wire as op
     from groundstation.station import GroundStation
 
     s = tiny_scenario()
@@ -1047,9 +1047,9 @@ def test_relays_move_at_once_when_no_fixed_wing_has_a_first_half(monkeypatch):
     # ask, so the ground station orders the second configuration with the plan.
     import numpy as np
 
-    import groundstation.plan as gplan
+    import groundstation.planner as gplan
     from companion.mesh import MeshNode, MeshRouter
-    from groundstation import operator as op
+    from groundstation import local_wire as op
     from groundstation.station import GroundStation
 
     s = tiny_scenario()

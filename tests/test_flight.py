@@ -7,7 +7,7 @@ import pytest
 
 from companion.flight import Mission, rectangle_mission
 from companion.vehicle import load_vehicle_config
-from sitl.flights import calibrate_speed_curve, fly_inprocess
+from sitl.missions.single_aircraft import calibrate_speed_curve, fly_inprocess
 
 pytestmark = pytest.mark.sitl
 

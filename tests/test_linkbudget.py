@@ -8,7 +8,7 @@ import sys
 import pytest
 
 from albatross.cli import main
-from sitl.channel import ChannelParams, expected_drop_probability
+from sitl.radio.channel import ChannelParams, expected_drop_probability
 
 
 def run_json(capsys, *argv):

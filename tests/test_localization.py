@@ -300,9 +300,9 @@ def test_end_to_end_ranges_over_the_mesh():
     from companion.bus import MemoryHub
     from companion.mesh import MeshNode, MeshRouter
     from companion.ranging import RangeBook
-    from sitl.channel import ChannelParams
-    from sitl.radio import RadioBus
-    from sitl.ranging import SimRanging
+    from sitl.radio.channel import ChannelParams
+    from sitl.radio.radio_bus import RadioBus
+    from sitl.radio.sim_ranging import SimRanging
 
     rng = np.random.default_rng(10)
     X = fleet(rng)

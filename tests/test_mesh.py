@@ -9,8 +9,8 @@ from albatross.clock import SimClock
 from companion import wire
 from companion.bus import MemoryHub
 from companion.mesh import MeshNode, MeshRouter, random_first_seq
-from sitl.channel import ChannelParams, expected_drop_probability
-from sitl.radio import RadioBus
+from sitl.radio.channel import ChannelParams, expected_drop_probability
+from sitl.radio.radio_bus import RadioBus
 
 BASE, R1, R2, FW = 0, 1, 2, 11
 CHAIN = {BASE: (0.0, 0.0, 0.0), R1: (400.0, 0.0, 30.0), R2: (800.0, 0.0, 30.0),

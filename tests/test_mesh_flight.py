@@ -5,8 +5,8 @@ import pytest
 
 from companion.flight import Mission
 from companion.vehicle import load_vehicle_config
-from sitl.evaluate import evaluate_track
-from sitl.world import MeshWorld
+from sitl.missions.track_metrics import evaluate_track
+from sitl.world.mesh_world import MeshWorld
 
 pytestmark = pytest.mark.sitl
 

@@ -12,7 +12,7 @@ import pytest
 from albatross.config import dump_toml
 from albatross.nodes import node_ids
 from albatross.scenario import Zone, default_scenario
-from sitl.mission import CoverageTracker, run_coverage
+from sitl.missions.mission import CoverageTracker, run_coverage
 
 pytestmark = pytest.mark.sitl
 
@@ -94,7 +94,7 @@ def test_experiment_cli_flies_the_given_vehicle_config(tmp_path):
 
 
 def test_pattern_too_small_for_the_zone_is_a_clear_error():
-    from groundstation.plan import make_plan
+    from groundstation.planner import make_plan
 
     with pytest.raises(ValueError, match="footprint length"):
         make_plan(small_scenario(), "creeping")

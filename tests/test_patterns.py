@@ -9,7 +9,7 @@ from groundstation.coverage import (
     swept_coverage,
 )
 from groundstation.patterns import PATTERNS, Pose, connect, track_pattern, u_turn
-from groundstation.plan import coverage_bound_s, make_plan
+from groundstation.planner import coverage_bound_s, make_plan
 
 R = default_scenario().fixed_wing.min_turn_radius
 TRACK = (-1000.0, -1000.0 + 2000.0 / 3, 100.0, 1100.0)

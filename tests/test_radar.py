@@ -10,9 +10,9 @@ from groundstation.candidates import (
     match_candidates,
 )
 from groundstation.coverage import flyability_violations, swept_coverage
-from groundstation.plan import radar_map_from_scans
+from groundstation.planner import radar_map_from_scans
 from groundstation.radarmap import RadarMap
-from sitl.radar import SOURCE_CLUTTER, SOURCE_FALSE_ALARM, ShipRadar, simulate_radar
+from sitl.world.radar import SOURCE_CLUTTER, SOURCE_FALSE_ALARM, ShipRadar, simulate_radar
 
 S = default_scenario()
 
@@ -119,7 +119,7 @@ def test_expanding_square_is_flyable_and_covers_around_the_candidate(extent):
 
 
 def _informed(s, seed, scan_legs):
-    from groundstation.plan import informed_from_scans, scan_leg_paths, start_poses
+    from groundstation.planner import informed_from_scans, scan_leg_paths, start_poses
 
     rng = np.random.default_rng(seed)
     scans, final = simulate_radar(s, place_vessels(s, rng), rng)
@@ -164,7 +164,7 @@ def test_informed_fixed_wings_fly_out_while_the_radar_scans():
 
 def test_after_the_scan_the_mission_goes_on_from_the_leg_end():
     from companion.flight import Mission
-    from sitl.mission import after_scan
+    from sitl.missions.mission import after_scan
 
     m = Mission.from_points([(0, 0, 100), (-480, 575, 100), (-300, 900, 100), (0, 1000, 100)])
     rest, trigger = after_scan(m, 3)
@@ -178,7 +178,7 @@ def test_after_the_scan_the_mission_goes_on_from_the_leg_end():
 def test_a_fixed_wing_done_with_the_first_half_early_waits_for_the_relays():
     from groundstation.coverage import path_length
     from groundstation.patterns import Pose
-    from groundstation.plan import relay_wait_loop
+    from groundstation.planner import relay_wait_loop
 
     R = S.fixed_wing.min_turn_radius
     pose = Pose.make(500.0, 1050.0, 0.0, 1.0)            # heading north, near the split

@@ -18,7 +18,7 @@ from companion.ranging import (
     nmea_checksum,
     open_ranging,
 )
-from sitl.ranging import SimRanging
+from sitl.radio.sim_ranging import SimRanging
 
 
 class FakeStream:

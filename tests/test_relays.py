@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from albatross.scenario import default_scenario
-from groundstation.plan import relay_setup
+from groundstation.planner import relay_setup
 from groundstation.relays import (
     RepositionTrigger,
     lattice,

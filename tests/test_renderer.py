@@ -6,7 +6,7 @@ import pytest
 
 from albatross.config import ConfigError
 from companion.camera_model import world_to_pixel
-from sitl.renderer import (
+from sitl.vision.renderer import (
     RENDER_CAMERA,
     SceneStyle,
     heldout_styles,
@@ -15,7 +15,7 @@ from sitl.renderer import (
     render_frame,
     shipped_styles,
 )
-from sitl.vessels import TYPE_LETTERS, VESSEL_TYPES, Vessel, sample_appearance, vessel_corners
+from sitl.world.vessels import TYPE_LETTERS, VESSEL_TYPES, Vessel, sample_appearance, vessel_corners
 
 REQUIRED = """sea_color = [20, 60, 90]
 sky_color = [70, 130, 210]

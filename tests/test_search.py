@@ -14,9 +14,9 @@ import pytest
 from albatross.config import dump_toml
 from albatross.scenario import Zone, default_scenario
 from companion import wire
-from groundstation.search import TargetConfirmer
-from sitl.experiments import _SEARCH_FIELDS, search_experiment, summarise_search
-from sitl.mission import run_search, truth_at
+from groundstation.confirm import TargetConfirmer
+from sitl.missions.experiments import _SEARCH_FIELDS, search_experiment, summarise_search
+from sitl.missions.mission import run_search, truth_at
 
 E = 4  # wire index of type E
 
@@ -317,8 +317,8 @@ def test_relays_do_not_wait_for_a_fixed_wing_with_nothing_to_fly():
     # for the relay move, so the supervisor expects only the others.
     from types import SimpleNamespace
 
-    from groundstation.plan import make_plan
-    from sitl.mission import _PlanFlight, plan_missions
+    from groundstation.planner import make_plan
+    from sitl.missions.mission import _PlanFlight, plan_missions
 
     s = default_scenario()
     plan = make_plan(s, "parallel", np.random.default_rng(0), vessels=[])
@@ -344,8 +344,8 @@ def test_in_process_relays_move_when_the_plan_is_flown_if_nobody_will_ask():
     from types import SimpleNamespace
 
     from companion.flight import Mission
-    from groundstation.plan import make_plan
-    from sitl.mission import _PlanFlight
+    from groundstation.planner import make_plan
+    from sitl.missions.mission import _PlanFlight
 
     s = default_scenario()
     plan = make_plan(s, "parallel", np.random.default_rng(0), vessels=[])

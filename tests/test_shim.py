@@ -8,9 +8,9 @@ import pytest
 from albatross.clock import SimClock
 from companion.link import AutopilotLink, euler_to_quaternion
 from companion.mavio import mavlink2 as M
-from sitl.multirotor import MultirotorConfig
-from sitl.runner import InProcessFleet
-from sitl.shim import AutopilotShim, ShimConfig, quaternion_to_euler
+from sitl.autopilot.multirotor import MultirotorConfig
+from sitl.autopilot.runner import InProcessFleet
+from sitl.autopilot.shim import AutopilotShim, ShimConfig, quaternion_to_euler
 
 POSITION_MESSAGES = {"GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "GPS_RAW_INT",
                      "GPS2_RAW", "HIL_GPS", "GPS_INPUT"}

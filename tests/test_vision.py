@@ -6,9 +6,9 @@ from companion.camera import FrameSource
 from companion.camera_model import DEFAULT_CAMERA, world_to_pixel
 from companion.detector import Box, Detector
 from companion.vision import CENTRE_HEIGHT_FRACTION, CLASS_HEIGHTS_M, Detection, VisionPipeline
-from sitl.camerasim import SimCamera
-from sitl.renderer import RENDER_CAMERA, shipped_styles
-from sitl.vessels import VESSEL_TYPES, Vessel, sample_appearance
+from sitl.vision.renderer import RENDER_CAMERA, shipped_styles
+from sitl.vision.sim_camera import SimCamera
+from sitl.world.vessels import VESSEL_TYPES, Vessel, sample_appearance
 
 POS = np.array([100.0, -50.0, 100.0])
 

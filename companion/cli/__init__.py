@@ -1,0 +1,1 @@
+"""companion/cli."""

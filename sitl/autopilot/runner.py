@@ -1,0 +1,181 @@
+"""Runners: how shims and companions are driven in time.
+
+* :class:`InProcessFleet` -- shims and companions in one process, joined by in-memory
+  MAVLink byte pipes (real MAVLink 2 encode/decode), one :class:`SimClock` for all:
+  bit-for-bit repeatable from the seeds.
+* :func:`run_shim` -- one shim over real transports, ``lockstep`` (physics advances only
+  once the companion has answered the current step) or ``realtime`` (paced to the wall
+  clock).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal, Protocol
+
+from albatross.clock import Clock, SimClock, WallClock
+from companion.mavio import MavEndpoint, TlogWriter, memory_pipe
+from sitl.autopilot.shim import AutopilotShim
+
+__all__ = ["CompanionLike", "FleetMember", "InProcessFleet", "run_stepped", "run_shim"]
+
+log = logging.getLogger(__name__)
+
+
+class CompanionLike(Protocol):
+    t: float
+
+    def process(self, msgs: Sequence[Any]) -> None: ...
+
+
+@dataclass
+class FleetMember:
+    shim: AutopilotShim
+    shim_ep: MavEndpoint
+    companion_ep: MavEndpoint
+    companion: CompanionLike | None = None
+    #: While True the companion's output is discarded (simulates a silent companion).
+    mute_companion: bool = False
+    #: While True the shim's output is discarded (simulates a silent autopilot).
+    mute_shim: bool = False
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+class InProcessFleet:
+    """Shims and companions stepped together on one simulated clock."""
+
+    def __init__(self, clock: SimClock | None = None) -> None:
+        self.clock = clock or SimClock()
+        self.members: list[FleetMember] = []
+
+    def add(self, shim: AutopilotShim, companion_system_id: int = 190,
+            tlog: TlogWriter | None = None) -> FleetMember:
+        a, b = memory_pipe()
+        shim_ep = MavEndpoint(a, shim.config.system_id, 1, name=f"{shim.config.vehicle_id}/shim")
+        comp_ep = MavEndpoint(b, companion_system_id, 191, tlog=tlog, time_source=self.clock.now,
+                              name=f"{shim.config.vehicle_id}/companion")
+        m = FleetMember(shim, shim_ep, comp_ep)
+        self.members.append(m)
+        return m
+
+    def step(self) -> None:
+        """Advance every vehicle that is due: sensors out, companion answers, physics.
+
+        Vehicles may run at different rates (fixed-wings at 25 Hz, hovering relays
+        slower); each is stepped when its own time is the earliest of the fleet, and the
+        clock then reads the time every vehicle has reached.
+        """
+        t_due = min(m.shim.t for m in self.members)
+        for m in self.members:
+            if m.shim.t > t_due + 1e-9:
+                continue
+            for msg in m.shim.outgoing(m.shim_ep.rx_errors):
+                if not m.mute_shim:
+                    m.shim_ep.send(msg)
+            msgs = m.companion_ep.poll()
+            if m.companion is not None:
+                m.companion.process(msgs)
+                if m.mute_companion:
+                    m.shim_ep.transport.recv()  # the companion's words are lost
+            for msg in m.shim_ep.poll():
+                for reply in m.shim.handle(msg):
+                    if not m.mute_shim:
+                        m.shim_ep.send(reply)
+            m.shim.advance()
+        self.clock.set(min(m.shim.t for m in self.members))
+
+    def run(self, duration: float, until: Callable[[], bool] | None = None,
+            on_step: Callable[[float], None] | None = None) -> None:
+        run_stepped(self.step, self.clock, duration, until, on_step)
+
+
+def run_stepped(step: Callable[[], None], clock: Clock, duration: float,
+                until: Callable[[], bool] | None = None,
+                on_step: Callable[[float], None] | None = None) -> None:
+    """Call ``step`` until ``clock`` reaches ``duration`` or ``until()`` holds."""
+    while clock.now() < duration - 1e-9:
+        step()
+        if on_step is not None:
+            on_step(clock.now())
+        if until is not None and until():
+            break
+
+
+def run_shim(
+    shim: AutopilotShim,
+    endpoints: Sequence[MavEndpoint],
+    mode: Literal["lockstep", "realtime"] = "realtime",
+    duration: float = float("inf"),
+    lockstep_grace_s: float = 1.0,
+    resend_s: float = 0.25,
+    clock: Clock | None = None,
+    on_step: Callable[[AutopilotShim], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+) -> None:
+    """Drive one shim over real transports until ``duration`` of simulated time.
+
+    Lockstep: after sending step k's sensors the shim waits until the companion (on any
+    endpoint) answers with a target stamped with step k's ``time_boot_ms``, resending
+    the step every ``resend_s`` wall seconds (lost datagrams, late start). Once a
+    companion has been heard, silence longer than ``lockstep_grace_s`` lets the shim run
+    on without it, so the 3 s command timeout and its failsafe still happen.
+    """
+    wall = clock or WallClock()
+    heard = False
+    free_running = False
+    while shim.t < duration - 1e-9:
+        if should_stop is not None and should_stop():
+            break
+        step_msgs = shim.outgoing(sum(ep.rx_errors for ep in endpoints))
+        for ep in endpoints:
+            ep.send_batch(step_msgs)
+        if mode == "lockstep":
+            t_wait = wall.now()
+            t_last_send = t_wait
+            while shim.acked_step != shim.step_index:
+                if should_stop is not None and should_stop():
+                    return
+                got = _service(shim, endpoints)
+                if got:
+                    if not heard:
+                        log.info("%s: companion connected", shim.config.vehicle_id)
+                    heard = True
+                    if free_running:
+                        log.warning("%s: companion back, lockstep resumed",
+                                    shim.config.vehicle_id)
+                        free_running = False
+                    t_wait = wall.now()
+                    continue
+                if free_running:
+                    break
+                now = wall.now()
+                if heard and now - t_wait > lockstep_grace_s:
+                    log.warning("%s: companion silent for %.1f s wall, running on without it",
+                                shim.config.vehicle_id, now - t_wait)
+                    free_running = True
+                    break
+                if now - t_last_send > resend_s:
+                    again = [m for m in step_msgs
+                             if m.get_type() in ("ATTITUDE", "HIGHRES_IMU", "HEARTBEAT")]
+                    for ep in endpoints:
+                        ep.send_batch(again)
+                    t_last_send = now
+                endpoints[0].transport.wait(0.02)
+        else:
+            _service(shim, endpoints)
+            wall.sleep_until(shim.t + shim.period)
+        shim.advance()
+        if on_step is not None:
+            on_step(shim)
+
+
+def _service(shim: AutopilotShim, endpoints: Sequence[MavEndpoint]) -> bool:
+    got = False
+    for ep in endpoints:
+        for msg in ep.poll():
+            got = True
+            for reply in shim.handle(msg):
+                ep.send(reply)
+    return got

@@ -1,0 +1,282 @@
+"""`albatross detector train|eval|footprint`: reproduce, evaluate and characterise the detector.
+
+These are ground tools, not the flight path: they render synthetic frames, so they import the
+SITL renderer lazily inside the commands (the flight code in ``companion/`` never imports
+``sitl``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+from companion.detector_config import CLASS_NAMES, FOOTPRINT_FILE, WEIGHTS_FILE, TrainConfig
+
+# PyTorch loads inside the commands: `albatross --help` must stay quick.
+
+__all__ = ["register", "run"]
+
+DEFAULT_CONF = 0.3
+_DEF = TrainConfig()
+#: Second training stage: a warm restart of the cosine schedule from the first stage's weights
+#: (the shipped weights: 15 000 + 2700 iterations, 48.8 + 9.4 min on an idle 2-core CPU).
+FINETUNE_ITERS = 2700
+FINETUNE_LR = 1e-3
+#: What the second stage adds to the first's recipe (see TrainConfig).
+FINETUNE_EXTRA = {"p_photometric": 0.5, "target_weight": 2.0, "p_target_crop": 0.5}
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``detector`` subcommand with ``train``, ``eval`` and ``footprint``."""
+    p = subparsers.add_parser("detector", help="train, evaluate and characterise the vessel "
+                              "detector")
+    sub = p.add_subparsers(dest="detector_command", metavar="ACTION")
+    sub.required = True
+
+    t = sub.add_parser("train", help="reproduce the shipped weights (renders the data first)",
+                       description="Render (or reuse) a YOLO dataset from the shipped training "
+                       "styles and train the detector from scratch on the CPU.")
+    t.add_argument("--data", type=Path, default=None,
+                   help="existing YOLO dataset (default: render one into runs/)")
+    t.add_argument("--n", type=int, default=8000, help="frames to render (default 8000)")
+    t.add_argument("--data-seed", type=int, default=1, help="dataset seed (default 1)")
+    t.add_argument("--iters", type=int, default=_DEF.iters,
+                   help=f"training iterations (default {_DEF.iters})")
+    t.add_argument("--stop-after", type=int, default=_DEF.stop_after or 0,
+                   help="stop after this many iterations of the schedule (default 0: run it "
+                   "all, as the shipped weights)")
+    t.add_argument("--batch", type=int, default=_DEF.batch, help="crops per iteration")
+    t.add_argument("--finetune-iters", type=int, default=FINETUNE_ITERS,
+                   help="iterations of the second stage (warm restart from the first stage's "
+                   f"averaged weights at lr {FINETUNE_LR:g}, with the strong photometric "
+                   f"augmentation and the target emphasis; 0 = none; default {FINETUNE_ITERS})")
+    t.add_argument("--init", type=Path, default=None,
+                   help="run only the second stage, starting from these weights")
+    t.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    t.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
+    t.add_argument("--out", type=Path, default=WEIGHTS_FILE,
+                   help=f"weights file (default {WEIGHTS_FILE})")
+    t.add_argument("--log", type=Path, default=None, help="also append the loss log here")
+    t.add_argument("--json", action="store_true", help="end with one JSON summary line")
+
+    e = sub.add_parser("eval", help="evaluate on a freshly rendered, seeded test set",
+                       description="Render N seeded test frames, run the detector and print "
+                       "per-class precision/recall, the 8x8 confusion matrix (7 types + "
+                       "background) and mAP@0.5; write the confusion matrix as a PNG.")
+    e.add_argument("--n", type=int, default=2000, help="test frames (default 2000)")
+    e.add_argument("--seed", type=int, default=12345, help="test-set seed (default 12345)")
+    e.add_argument("--style", type=Path, nargs="+", default=None,
+                   help="style TOML file(s) (default: the shipped training styles)")
+    e.add_argument("--weights", type=Path, default=None, help="weights (default: shipped)")
+    e.add_argument("--conf", type=float, default=DEFAULT_CONF,
+                   help=f"operating score for P/R and confusion (default {DEFAULT_CONF})")
+    e.add_argument("--png", type=Path, default=Path("runs/detector_confusion.png"),
+                   help="confusion-matrix PNG (default runs/detector_confusion.png)")
+    e.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
+    e.add_argument("--cache", type=Path, default=None,
+                   help="keep the rendered test frames here (lossless) and reuse them")
+    e.add_argument("--json", action="store_true", help="end with one JSON line of the metrics")
+
+    f = sub.add_parser("footprint", help="measure P(detect target) vs ground position",
+                       description="Render the target at a grid of ground positions relative "
+                       "to an aircraft in level flight, estimate the single-frame probability "
+                       "of detection per cell, save the map as a PNG and the effective "
+                       "footprint (largest track-centred rectangle with P >= --p-min) as TOML.")
+    f.add_argument("--height", type=float, default=100.0, help="flight height [m] (100)")
+    f.add_argument("--k", type=int, default=4, help="renders per grid cell (default 4)")
+    f.add_argument("--step", type=float, default=50.0, help="grid step [m] (default 50)")
+    f.add_argument("--p-min", type=float, default=0.9, help="P(detect) inside the footprint")
+    f.add_argument("--seed", type=int, default=777, help="seed (default 777)")
+    f.add_argument("--weights", type=Path, default=None, help="weights (default: shipped)")
+    f.add_argument("--conf", type=float, default=DEFAULT_CONF, help="operating score")
+    f.add_argument("--png", type=Path, default=Path("runs/detector_footprint.png"),
+                   help="map PNG (default runs/detector_footprint.png)")
+    f.add_argument("--out", type=Path, default=FOOTPRINT_FILE,
+                   help=f"footprint TOML (default {FOOTPRINT_FILE})")
+    f.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
+    f.add_argument("--json", action="store_true", help="end with one JSON line")
+    p.set_defaults(func=run)
+
+
+def _progress(quiet: bool) -> Progress:
+    return Progress("[progress.description]{task.description}", BarColumn(),
+                    MofNCompleteColumn(), TimeRemainingColumn(), transient=quiet)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Dispatch to train / eval / footprint."""
+    return {"train": _train, "eval": _eval, "footprint": _footprint}[args.detector_command](args)
+
+
+def _train(args: argparse.Namespace) -> int:
+    from sitl.vision.dataset import write_yolo_dataset
+    from sitl.vision.renderer import shipped_styles
+    from sitl.vision.training import train
+
+    data = args.data
+    if data is None:
+        data = Path("runs") / f"detector_data_n{args.n}_s{args.data_seed}"
+        if not (data / "data.yaml").exists():
+            with _progress(args.json) as prog:
+                task = prog.add_task("rendering", total=args.n)
+                write_yolo_dataset(data, args.n, shipped_styles(), args.data_seed, workers=2,
+                                   progress=lambda k: prog.update(task, completed=k))
+    cfg = TrainConfig(iters=args.iters, batch=args.batch, seed=args.seed, threads=args.threads,
+                      stop_after=args.stop_after or None)
+    cfg2 = TrainConfig(iters=args.finetune_iters, batch=args.batch, seed=args.seed + 1,
+                       stop_after=None,
+                       threads=args.threads, lr=FINETUNE_LR, warmup=50, **FINETUNE_EXTRA)
+    logf = open(args.log, "a") if args.log else None  # noqa: SIM115 - closed below
+
+    def log(line: str) -> None:
+        if logf:
+            logf.write(line + "\n")
+            logf.flush()
+
+    stages = [] if args.init else [(cfg, None)]
+    if args.finetune_iters > 0:
+        stages.append((cfg2, args.init or args.out))
+    res: dict = {}
+    Path("runs").mkdir(exist_ok=True)
+    with _progress(args.json) as prog:
+        for k, (c, init) in enumerate(stages, 1):
+            task = prog.add_task(f"training stage {k}", total=c.stop_after or c.iters)
+            r = train(data, args.out, c, log=log,
+                      progress=lambda i, task=task: prog.update(task, completed=i),
+                      checkpoint=Path("runs") / "detector_train.ckpt", init=init)
+            res = {**r, "loss_first": res.get("loss_first", r["loss_first"]),
+                   "train_s": res.get("train_s", 0.0) + r["train_s"]}
+    if logf:
+        logf.close()
+    cfg = TrainConfig(iters=sum(c.stop_after or c.iters for c, _ in stages))
+    res = {"weights": str(args.out), "data": str(data), **res}
+    print(json.dumps(res) if args.json else
+          f"trained {cfg.iters} iterations in {res['train_s'] / 60:.1f} min on "
+          f"{res['images']} images: loss {res['loss_first']:.3f} -> {res['loss_last']:.3f}; "
+          f"weights in {args.out}")
+    return 0
+
+
+def _frames(n: int, seed: int, styles: list, cache: Path | None = None):
+    """Seeded test frames; with ``cache``, frames are kept as lossless PNG + boxes so that a
+    re-evaluation (another weights file) sees exactly the same images without re-rendering."""
+    import cv2
+
+    from sitl.vision.dataset import frame
+
+    key = f"s{seed}_" + "-".join(s.name for s in styles)
+    for i in range(n):
+        img_p = cache / key / f"{i:06d}.png" if cache else None
+        if img_p is not None and img_p.exists():
+            img = cv2.imread(str(img_p))
+            rows = json.loads(img_p.with_suffix(".json").read_text())
+        else:
+            _, res = frame(i, seed, styles)
+            img = res.image
+            rows = [[a.x0, a.y0, a.x1, a.y1, a.class_id] for a in res.annotations]
+            if img_p is not None:
+                img_p.parent.mkdir(parents=True, exist_ok=True)
+                cv2.imwrite(str(img_p), img)
+                img_p.with_suffix(".json").write_text(json.dumps(rows))
+        boxes = np.array([r[:4] for r in rows], float).reshape(-1, 4)
+        yield img, boxes, [int(r[4]) for r in rows]
+
+
+def _eval(args: argparse.Namespace) -> int:
+    import torch
+
+    from companion.detector import Detector
+    from sitl.vision.renderer import load_style, shipped_styles
+    from sitl.vision.training import evaluate, plot_confusion
+
+    torch.set_num_threads(args.threads)
+    styles = [load_style(s) for s in args.style] if args.style else shipped_styles()
+    det = Detector(args.weights, score_thr=0.01)
+    with _progress(args.json) as prog:
+        task = prog.add_task("evaluating", total=args.n)
+        res = evaluate(det.detect, _frames(args.n, args.seed, styles, args.cache), args.conf,
+                       progress=lambda k: prog.update(task, completed=k))
+    args.png.parent.mkdir(parents=True, exist_ok=True)
+    plot_confusion(res["confusion"], args.png,
+                   f"{args.n} frames, seed {args.seed}, {', '.join(s.name for s in styles)}")
+    out = sys.stdout
+    print(f"styles: {', '.join(s.name for s in styles)}; frames {args.n}; seed {args.seed}; "
+          f"operating score {args.conf}", file=out)
+    print(f"{'type':<5}{'n_gt':>7}{'precision':>11}{'recall':>9}{'AP@0.5':>9}"
+          f"{'recall at precision >= 0.98 (score)':>38}", file=out)
+    for c in CLASS_NAMES:
+        r = res["per_class"][c]
+        print(f"{c:<5}{r['n_gt']:>7}{r['precision']:>11.3f}{r['recall']:>9.3f}"
+              f"{r['ap50']:>9.3f}{r['recall_at_p98']:>30.3f} ({r['score_at_p98']:.2f})",
+              file=out)
+    print("confusion (rows predicted, columns true; bg = background):", file=out)
+    labels = list(CLASS_NAMES) + ["bg"]
+    print("      " + "".join(f"{x:>6}" for x in labels), file=out)
+    for i, row in enumerate(res["confusion"]):
+        print(f"{labels[i]:>6}" + "".join(f"{v:>6}" for v in row), file=out)
+    print(f"mAP@0.5 {res['map50']:.4f}; latency {res['latency_ms']:.1f} ms/frame; "
+          f"confusion PNG {args.png}", file=out)
+    if args.json:
+        summary = {
+            "map50": res["map50"],
+            "precision": {c: res["per_class"][c]["precision"] for c in CLASS_NAMES},
+            "recall": {c: res["per_class"][c]["recall"] for c in CLASS_NAMES},
+            "ap50": {c: res["per_class"][c]["ap50"] for c in CLASS_NAMES},
+            "n_gt": {c: res["per_class"][c]["n_gt"] for c in CLASS_NAMES},
+            "recall_at_p98": {c: res["per_class"][c]["recall_at_p98"] for c in CLASS_NAMES},
+            "score_at_p98": {c: res["per_class"][c]["score_at_p98"] for c in CLASS_NAMES},
+            "confusion": res["confusion"], "latency_ms": res["latency_ms"],
+            "frames": args.n, "seed": args.seed, "conf": args.conf,
+            "styles": [s.name for s in styles], "png": str(args.png),
+        }
+        print(json.dumps(_finite(summary)))
+    return 0
+
+
+def _finite(x):
+    """NaN (a class absent from the test set) -> null, so the line is strict JSON."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_finite(v) for v in x]
+    return x
+
+
+def _footprint(args: argparse.Namespace) -> int:
+    import torch
+
+    from companion.detector import Detector
+    from sitl.vision.dataset import measure_pd
+    from sitl.vision.training import effective_footprint, plot_footprint, write_footprint
+
+    torch.set_num_threads(args.threads)
+    det = Detector(args.weights, score_thr=args.conf)
+    xs = np.arange(-250.0, 250.0 + 1e-6, args.step)
+    ys = np.arange(50.0, 650.0 + 1e-6, args.step)
+    with _progress(args.json) as prog:
+        task = prog.add_task("rendering grid", total=len(xs) * len(ys) * args.k)
+        pd = measure_pd(det.detect, xs, ys, args.height, args.k, args.seed,
+                        progress=lambda k: prog.update(task, completed=k))
+    fp = effective_footprint(xs, ys, pd, args.p_min, args.height)
+    args.png.parent.mkdir(parents=True, exist_ok=True)
+    plot_footprint(xs, ys, pd, fp, args.png)
+    write_footprint(fp, args.out)
+    msg = (f"effective footprint at {args.height:.0f} m: {fp.width_m:.0f} m wide x "
+           f"{fp.length_m:.0f} m long, from {fp.near_m:.0f} m ahead (P >= {args.p_min}); "
+           f"map {args.png}; written to {args.out}")
+    print(msg)
+    if args.json:
+        print(json.dumps(_finite({"width_m": fp.width_m, "length_m": fp.length_m,
+                                  "near_m": fp.near_m,
+                          "p_min": fp.p_min, "height_m": fp.height_m, "png": str(args.png),
+                          "mean_pd_inside": fp.mean_pd_inside,
+                          "out": str(args.out)})))
+    return 0 if math.isfinite(fp.width_m) else 1

@@ -1,0 +1,169 @@
+"""`albatross experiment coverage|search`: Table I and informed-vs-parallel over seeded
+missions."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+from companion.detector_config import DEFAULT_RATE_HZ
+from sitl.missions.experiments import SEARCH_METHODS
+
+__all__ = ["register"]
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("experiment", help="run seeded missions and compare with the paper",
+                       description="Experiments over many seeded missions, in parallel.")
+    esub = p.add_subparsers(dest="experiment", metavar="EXPERIMENT")
+    esub.required = True
+    c = esub.add_parser(
+        "coverage",
+        help="Table I: time to cover the zone, in-the-range time, > 5 relays",
+        description="Fly the non-informed search with the whole fleet in lockstep SITL "
+        "(in-process: JSBSim fixed-wings on their own SMACOF/IMU estimates, relays "
+        "repositioned between the halves over the simulated mesh) and report, per "
+        "pattern, the mean over the runs of the time to cover the whole area, the "
+        "in-the-range time and the share of time with more than five relays, beside the "
+        "paper's Table I. Writes coverage.csv, coverage.md and coverage.png.",
+    )
+    c.add_argument("--pattern", action="append", choices=["parallel", "creeping", "spiral"],
+                   help="pattern to fly (repeatable; default: all three)")
+    c.add_argument("--runs", type=int, default=3, help="seeded runs per pattern (default 3)")
+    c.add_argument("--seed", type=int, default=0, help="first seed")
+    c.add_argument("--scenario", type=Path, help="scenario TOML (default: built-in)")
+    c.add_argument("--vehicle", type=Path,
+                   help="companion vehicle config TOML of the fixed-wings (default: the "
+                   "shipped companion/vehicles/aerosonde.toml)")
+    c.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+                   help="missions run at once (default: number of cores)")
+    c.add_argument("--footprint", choices=["paper", "measured"], default="paper",
+                   help="plan with the paper's footprint (default: Table I like with like) "
+                   "or ours, measured (a separate, labelled result)")
+    c.add_argument("--out", type=Path, default=Path("runs/experiment-coverage"))
+    c.add_argument("--json", action="store_true", help="end with one JSON line")
+    c.set_defaults(func=_run_coverage)
+
+    q = esub.add_parser(
+        "search",
+        help="informed (radar + 2 FW) vs parallel lines (3 FW): time to detect the target",
+        description="On seeded random vessel layouts, fly the informed search (radar map, "
+        "MinMax mTSP, 2 fixed-wings) and parallel lines (3 fixed-wings) with the whole fleet "
+        "in lockstep SITL, in-process: nose cameras rendered from the truth, the shipped "
+        "detector on every frame with a vessel in view, detections projected with each "
+        "fixed-wing's own estimate and confirmed at the ground station. Time to detect "
+        "runs from the start of the search to the confirmation. Reports per method the "
+        "found share, median and IQR, and the ratio of medians with a paired bootstrap "
+        "95 % CI. Each mission is appended to search.csv as it ends; a rerun with the "
+        "same --out skips what is there. Writes search.md and search.png.",
+    )
+    q.add_argument("--runs", type=int, default=100, help="vessel layouts (default 100)")
+    q.add_argument("--seed", type=int, default=0, help="first layout seed")
+    q.add_argument("--footprint", choices=["paper", "measured"], default="paper",
+                   help="plan with the paper's footprint (default) or ours, measured")
+    q.add_argument("--method", action="append", choices=list(SEARCH_METHODS),
+                   help="method to fly (repeatable; default informed and parallel): "
+                   "informed-retask is informed with its routes re-tasked on the vessels the "
+                   "cameras have identified as others")
+    q.add_argument("--camera-rate", type=float, default=DEFAULT_RATE_HZ, metavar="HZ",
+                   help=f"detector frames per second per fixed-wing (default {DEFAULT_RATE_HZ:g})")
+    q.add_argument("--scenario", type=Path, help="scenario TOML (default: built-in)")
+    q.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+                   help="missions run at once (default: number of cores)")
+    q.add_argument("--out", type=Path, default=Path("runs/experiment-search"))
+    q.add_argument("--json", action="store_true", help="end with one JSON line")
+    q.set_defaults(func=_run_search)
+
+
+def _run_coverage(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from sitl.missions.experiments import coverage_experiment, summarise, write_coverage_outputs
+
+    if args.runs < 1:
+        raise ValueError("--runs must be at least 1")
+    if args.scenario is not None and not args.scenario.is_file():
+        raise FileNotFoundError(f"scenario file not found: {args.scenario}")
+    if args.vehicle is not None:
+        from companion.vehicle import load_vehicle_config
+
+        load_vehicle_config(args.vehicle)  # a bad file is an error here, not in a worker
+    patterns = args.pattern or ["parallel", "creeping", "spiral"]
+    console = Console(stderr=args.json)
+    with Progress(TextColumn("missions"), BarColumn(), MofNCompleteColumn(),
+                  TimeElapsedColumn(), console=console) as prog:
+        task = prog.add_task("runs", total=len(patterns) * args.runs)
+        rows = coverage_experiment(
+            patterns, args.runs, str(args.scenario) if args.scenario else None,
+            max(args.jobs, 1), args.seed, on_done=lambda r: prog.advance(task),
+            footprint=args.footprint,
+            vehicle_path=str(args.vehicle) if args.vehicle else None)
+    summary = summarise(rows)
+    paths = write_coverage_outputs(rows, summary, args.out)
+    console.print(paths[1].read_text(), markup=False, highlight=False)
+    console.print(f"wrote {', '.join(str(p) for p in paths)}")
+    if args.json:
+        out: dict = {"footprint": args.footprint, "patterns": summary}
+        if len(summary) == 1:
+            (m,) = summary.values()
+            out.update({k: m[k] for k in ("coverage_time_s", "in_range_pct", "gt5_relays_pct")})
+        print(json.dumps(out))
+    return 0
+
+
+def _run_search(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from sitl.missions.experiments import search_experiment, summarise_search, write_search_outputs
+
+    if args.runs < 1:
+        raise ValueError("--runs must be at least 1")
+    if not args.camera_rate > 0:
+        raise ValueError(f"--camera-rate must be positive, got {args.camera_rate:g}")
+    if args.scenario is not None and not args.scenario.is_file():
+        raise FileNotFoundError(f"scenario file not found: {args.scenario}")
+    methods = args.method or ["informed", "parallel"]
+    console = Console(stderr=args.json)
+    csv_path = args.out / "search.csv"
+    with Progress(TextColumn("missions"), BarColumn(), MofNCompleteColumn(),
+                  TextColumn("{task.description}"), TimeElapsedColumn(),
+                  console=console) as prog:
+        task = prog.add_task("", total=len(methods) * args.runs)
+        from sitl.missions.experiments import read_search_rows, search_key
+
+        done = {search_key(r) for r in read_search_rows(csv_path)}
+        prog.advance(task, sum(1 for m in methods for k in range(args.seed, args.seed + args.runs)
+                               if (m, k, args.footprint, args.camera_rate) in done))
+
+        def on_done(r: dict) -> None:
+            t = f"{r['time_to_detect_s']:.0f} s" if r["found"] else "not found"
+            prog.update(task, advance=1, description=f"last: {r['method']} seed {r['seed']} {t}")
+
+        rows = search_experiment(args.runs, csv_path,
+                                 str(args.scenario) if args.scenario else None,
+                                 max(args.jobs, 1), args.seed, args.footprint, methods,
+                                 on_done=on_done, camera_rate_hz=args.camera_rate)
+    summary = summarise_search(rows)
+    paths = write_search_outputs(rows, summary, args.out)
+    console.print(paths[0].read_text(), markup=False, highlight=False)
+    console.print(f"wrote {csv_path}, {', '.join(str(p) for p in paths)}")
+    if args.json:
+        out: dict = {"footprint": args.footprint, "layouts": args.runs,
+                     "camera_rate_hz": args.camera_rate}
+        ms = summary["methods"]
+        for m in ms:
+            out[f"{m}_median_s"] = ms[m]["median_s"]
+            out[f"{m}_iqr_s"] = [ms[m]["q1_s"], ms[m]["q3_s"]]
+        out["median_ratio"] = summary.get("median_ratio")
+        out["median_ratio_ci95"] = summary.get("median_ratio_ci95")
+        for m, r in summary.get("ratios", {}).items():
+            if m != "informed":
+                out[f"{m}_median_ratio"] = r["median_ratio"]
+                out[f"{m}_median_ratio_ci95"] = r["ci95"]
+        out["found_pct"] = {m: ms[m]["found_pct"] for m in ms}
+        print(json.dumps(out))
+    return 0

@@ -1,0 +1,317 @@
+"""`albatross fleet up|status|down`: the multi-process SITL fleet."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+
+__all__ = ["register"]
+
+log = logging.getLogger(__name__)
+
+DEFAULT_RUN = Path("runs/fleet")
+
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    _register_fleet(sub)
+
+
+# -- albatross fleet --------------------------------------------------------------------------
+def _register_fleet(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "fleet",
+        help="bring a multi-process SITL fleet up, show its status, bring it down",
+        description="A SITL fleet as separate processes: one world (master clock, vessels, "
+        "radar, RF ranging, the radio channel between every agent), one ground station "
+        "(node 0) and, per vehicle of the scenario, a SITL shim and a companion joined by "
+        "MAVLink over UDP. Companions reach each other only through the world's simulated "
+        "radio. See docs/fleet.md.",
+    )
+    fsub = p.add_subparsers(dest="action", metavar="ACTION")
+    fsub.required = True
+    up = fsub.add_parser(
+        "up", help="start the fleet and show its status until Ctrl-C or `fleet down`",
+        description="Start the world, the ground station and a shim + companion per vehicle; "
+        "per-process logs in RUN/logs/, tlogs in RUN/tlogs/, truth in RUN/truth/, pids and "
+        "ports in RUN/fleet.json. Stays in the foreground with a compact status; Ctrl-C "
+        "(or `albatross fleet down` from another terminal) stops every process.")
+    up.add_argument("--scenario", type=Path, help="scenario TOML (default: the built-in one)")
+    mode = up.add_mutually_exclusive_group()
+    mode.add_argument("--lockstep", dest="mode", action="store_const", const="lockstep",
+                      help="the world advances as soon as every vehicle has answered (default)")
+    mode.add_argument("--realtime", dest="mode", action="store_const", const="realtime",
+                      help="the world paces its ticks to the wall clock (x --speedup)")
+    up.set_defaults(mode="lockstep")
+    up.add_argument("--speedup", type=float, default=1.0,
+                    help="real-time mode: simulated seconds per wall second (default 1)")
+    up.add_argument("--run", type=Path, default=DEFAULT_RUN,
+                    help=f"run folder (default: {DEFAULT_RUN})")
+    up.add_argument("--seed", type=int, help="seed (default: the scenario's)")
+    up.add_argument("--retask", action=argparse.BooleanOptionalAction, default=True,
+                    help="the ground station re-tasks informed routes: a candidate the cameras "
+                    "have identified as another vessel is not visited (default; --no-retask "
+                    "flies the routes as planned; docs/missions.md)")
+    up.add_argument("--camera", action="store_true",
+                    help="fixed-wings run the vessel detector on SITL camera frames")
+    up.add_argument("--nice", type=int, default=0, help="nice increment of every process")
+    up.add_argument("--quiet", action="store_true", help="no live status table")
+    up.set_defaults(func=_fleet_up)
+    st = fsub.add_parser("status", help="each process alive/dead, each vehicle as the ground "
+                         "station sees it", description="Print each process of the fleet "
+                         "(alive/dead) and each vehicle's last heartbeat age, mode and "
+                         "position as the ground station sees them.")
+    st.add_argument("--run", type=Path, default=DEFAULT_RUN)
+    st.add_argument("--json", action="store_true", help="one JSON object instead of tables")
+    st.set_defaults(func=_fleet_status)
+    dn = fsub.add_parser("down", help="stop every process of the fleet",
+                         description="SIGTERM every process group of the fleet (and the "
+                         "`fleet up` launcher), wait, SIGKILL what is left after --timeout.")
+    dn.add_argument("--run", type=Path, default=DEFAULT_RUN)
+    dn.add_argument("--timeout", type=float, default=10.0, help="seconds before SIGKILL")
+    dn.set_defaults(func=_fleet_down)
+
+
+def _fleet_up(args: argparse.Namespace) -> int:
+    from albatross.config import dump_toml
+    from albatross.scenario import default_scenario, load_scenario
+    from sitl.fleet import processes as P
+    from sitl.fleet.manifest import FLEET_FILE, FleetFile, layout, vehicles
+
+    if not (args.speedup > 0 and math.isfinite(args.speedup)):
+        raise ValueError(f"--speedup must be positive, got {args.speedup}")
+    run: Path = args.run
+    ff_path = run / FLEET_FILE
+    if ff_path.exists():
+        old = FleetFile.read(ff_path)
+        if any(P.alive(p.pid, p.start_ticks) for p in old.procs) or P.alive(
+                old.launcher_pid, old.launcher_start_ticks):
+            raise ValueError(f"a fleet is already up in {run} (launcher pid "
+                             f"{old.launcher_pid}); run `albatross fleet down --run {run}`")
+        ff_path.unlink()
+    scenario = load_scenario(args.scenario) if args.scenario else default_scenario()
+    run.mkdir(parents=True, exist_ok=True)
+    for sub in ("logs", "tlogs", "truth", "companion"):
+        (run / sub).mkdir(exist_ok=True)
+    for stale in ("world.json", "groundstation.json"):
+        (run / stale).unlink(missing_ok=True)
+    scen_path = run / "scenario.toml"
+    scen_path.write_text(dump_toml(scenario))
+    vs = vehicles(scenario)
+    udp = P.free_ports(1 + 2 * len(vs))
+    tcp = P.free_ports(2, kind=__import__("socket").SOCK_STREAM)
+    ports = {"world_udp": udp[0], "world_zenoh": tcp[0], "station_zenoh": tcp[1]}
+    for k, v in enumerate(vs):
+        ports[f"{v.name}.mavlink"] = udp[1 + 2 * k]
+        ports[f"{v.name}.ranging"] = udp[2 + 2 * k]
+    specs = layout(scenario, scen_path.resolve(), run.resolve(), args.mode, args.speedup, ports,
+                   seed=args.seed, camera=args.camera, retask=args.retask)
+    # The world learns the ranging ports from fleet.json's vehicles.
+    vdicts = [dict(v.__dict__, mavlink_port=ports[f"{v.name}.mavlink"],
+                   ranging_port=ports[f"{v.name}.ranging"]) for v in vs]
+    ff = FleetFile(str(run.resolve()), args.mode, args.speedup, str(scen_path.resolve()),
+                   time.time(), os.getpid(), ports, vdicts, specs,
+                   P.start_ticks(os.getpid()))
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    children = []
+    stop = [False]
+
+    def _stop(*_: object) -> None:
+        stop[0] = True
+
+    for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):  # SIGHUP: terminal closed
+        signal.signal(sig, _stop)
+    t0 = time.monotonic()
+    try:
+        for spec in specs:
+            if stop[0]:
+                break
+            proc = P.spawn(spec.argv, Path(spec.log), env=env, nice=args.nice)
+            children.append(proc)
+            spec.pid = proc.pid
+            spec.start_ticks = P.start_ticks(proc.pid)
+            ff.write(ff_path)
+            if spec.kind == "world":
+                if not P.wait_port(ports["world_zenoh"], 60.0, lambda p=proc: p.poll() is None):
+                    # ValueError: the CLI prints one line, the finally stops what started.
+                    raise ValueError(f"the world process did not start; see {spec.log}")
+        print(f"fleet up: {len(specs)} processes ({len(vs)} vehicles), {args.mode}, "
+              f"run folder {run} (started in {time.monotonic() - t0:.1f} s)", flush=True)
+        _watch(run, ff, stop, quiet=args.quiet)
+    finally:
+        for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):  # let the cleanup finish
+            signal.signal(sig, signal.SIG_IGN)
+        killed = P.stop_groups([(s.pid, s.start_ticks) for s in specs if s.pid],
+                               timeout_s=10.0, reap=children)
+        ff_path.unlink(missing_ok=True)
+        try:
+            print(f"fleet down: {len(children)} processes stopped"
+                  + (f", {len(killed)} killed" if killed else ""), flush=True)
+        except OSError:
+            pass  # the terminal is gone
+    return 0
+
+
+def _watch(run: Path, ff, stop: list[bool], quiet: bool) -> None:
+    from rich.console import Console
+    from rich.live import Live
+
+    console = Console()
+    if quiet or not console.is_terminal:
+        while not stop[0]:
+            time.sleep(0.2)
+        return
+    with Live(_status_table(run, ff), console=console, refresh_per_second=2,
+              transient=True) as live:
+        while not stop[0]:
+            time.sleep(0.5)
+            live.update(_status_table(run, ff))
+
+
+def _fmt_mode(mode: int) -> str:
+    from companion.wire import Mode
+
+    try:
+        return Mode(mode).name
+    except ValueError:
+        return str(mode)
+
+
+def status_dict(run: Path) -> dict:
+    """What ``fleet status`` shows, as one dict (also the test's view)."""
+    from sitl.fleet import processes as P
+    from sitl.fleet.manifest import FLEET_FILE, FleetFile, read_json
+
+    ff = FleetFile.read(run / FLEET_FILE)
+    world = read_json(run / "world.json")
+    gs = read_json(run / "groundstation.json")
+    t_gs = float(gs.get("t", 0.0))
+    procs = {p.name: {"pid": p.pid, "alive": P.alive(p.pid, p.start_ticks)} for p in ff.procs}
+    seen = {v["name"]: v for v in gs.get("vehicles", [])}
+    vehicles = {}
+    for v in ff.vehicles:
+        s = seen.get(v["name"])
+        vehicles[v["name"]] = None if s is None else {
+            "age_s": round(t_gs - s["t"], 2), "mode": _fmt_mode(s["mode"]),
+            "x": round(s["x"], 1), "y": round(s["y"], 1), "z": round(s["z"], 1),
+            "heard": s["heard"]}
+    return {"run": str(run), "mode": ff.mode, "launcher_alive": P.alive(
+        ff.launcher_pid, ff.launcher_start_ticks), "sim_time_s": world.get("t"),
+        "realtime_factor": world.get("realtime_factor"),
+        "waiting_for": world.get("waiting_for", []), "radio": world.get("radio", {}),
+        "groundstation_t": t_gs, "phase": gs.get("phase"), "procs": procs,
+        "vehicles": vehicles}
+
+
+def _status_table(run: Path, ff=None):
+    from rich.console import Group
+    from rich.table import Table
+
+    try:
+        d = status_dict(run)
+    except ValueError as exc:
+        return Table(title=str(exc))
+    dead = [n for n, p in d["procs"].items() if not p["alive"]]
+    rtf = d["realtime_factor"]
+    head = Table.grid(padding=(0, 2))
+    head.add_row(f"t = {d['sim_time_s'] or 0:.1f} s sim", f"{rtf or 0:.2f}x real time",
+                 f"{len(d['procs']) - len(dead)}/{len(d['procs'])} processes alive",
+                 f"phase: {d['phase'] or '-'}")
+    if dead:
+        head.add_row("[red]dead: " + ", ".join(dead[:8]) + (" ..." if len(dead) > 8 else ""))
+    tab = Table(show_edge=False, pad_edge=False)
+    for c in ("vehicle", "procs", "age s", "mode", "x", "y", "z"):
+        tab.add_column(c)
+    for name, v in d["vehicles"].items():
+        ok = all(d["procs"].get(f"{name}.{k}", {}).get("alive") for k in ("sitl", "companion"))
+        pr = "up" if ok else "[red]down"
+        if v is None:
+            tab.add_row(name, pr, "-", "not heard", "", "", "")
+        else:
+            tab.add_row(name, pr, f"{v['age_s']:.1f}", v["mode"], f"{v['x']:.0f}",
+                        f"{v['y']:.0f}", f"{v['z']:.0f}")
+    return Group(head, tab)
+
+
+def _fleet_status(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.table import Table
+
+    from sitl.fleet.manifest import FLEET_FILE
+
+    if not (args.run / FLEET_FILE).exists():
+        print(f"no fleet in {args.run} (no {FLEET_FILE}); start one with `albatross fleet up`",
+              file=sys.stderr)
+        return 1
+    d = status_dict(args.run)
+    if args.json:
+        print(json.dumps(d))
+        return 0
+    console = Console()
+    if not d["launcher_alive"] and not any(p["alive"] for p in d["procs"].values()):
+        console.print(f"[yellow]stale {FLEET_FILE}: no process of this fleet is alive; "
+                      f"`albatross fleet down --run {args.run}` cleans it up")
+    console.print(f"fleet in {d['run']}: {d['mode']}, simulated t = "
+                  f"{d['sim_time_s'] or 0:.1f} s, {d['realtime_factor'] or 0:.2f}x real time, "
+                  f"ground station t = {d['groundstation_t']:.1f} s, phase {d['phase']}")
+    pt = Table(title="processes")
+    pt.add_column("process")
+    pt.add_column("pid")
+    pt.add_column("state")
+    for name, p in d["procs"].items():
+        pt.add_row(name, str(p["pid"]), "alive" if p["alive"] else "[red]dead")
+    console.print(pt)
+    vt = Table(title="vehicles as the ground station sees them")
+    for c in ("vehicle", "heartbeat age [s]", "mode", "x", "y", "z", "states heard"):
+        vt.add_column(c)
+    for name, v in d["vehicles"].items():
+        if v is None:
+            vt.add_row(name, "never heard", "", "", "", "", "0")
+        else:
+            vt.add_row(name, f"{v['age_s']:.1f}", v["mode"], f"{v['x']:.1f}", f"{v['y']:.1f}",
+                       f"{v['z']:.1f}", str(v["heard"]))
+    console.print(vt)
+    return 0
+
+
+def _fleet_down(args: argparse.Namespace) -> int:
+    from sitl.fleet import processes as P
+    from sitl.fleet.manifest import FLEET_FILE, FleetFile
+
+    path = args.run / FLEET_FILE
+    if not path.exists():
+        print(f"no fleet in {args.run} (no {FLEET_FILE}): nothing to stop", file=sys.stderr)
+        return 1
+    ff = FleetFile.read(path)
+    targets = [(p.pid, p.start_ticks) for p in ff.procs if p.pid]
+    live = [t for t in targets if P.alive(*t)]
+    launcher = (ff.launcher_pid, ff.launcher_start_ticks)
+    launcher_alive = P.alive(*launcher) and ff.launcher_pid != os.getpid()
+    if not live and not launcher_alive:
+        path.unlink(missing_ok=True)
+        print(f"stale {FLEET_FILE} in {args.run}: none of its {len(targets)} processes is "
+              "alive; removed it")
+        return 0
+    t0 = time.monotonic()
+    if launcher_alive:
+        try:
+            os.kill(ff.launcher_pid, signal.SIGTERM)
+        except ProcessLookupError:
+            pass
+    killed = P.stop_groups(live, timeout_s=args.timeout)
+    deadline = time.monotonic() + args.timeout
+    while launcher_alive and P.alive(*launcher) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    if P.alive(*launcher) and ff.launcher_pid != os.getpid():
+        os.kill(ff.launcher_pid, signal.SIGKILL)
+    path.unlink(missing_ok=True)
+    print(f"fleet down: {len(live)} processes stopped in {time.monotonic() - t0:.1f} s"
+          + (f" ({len(killed)} needed SIGKILL)" if killed else ""))
+    return 0

@@ -1,0 +1,117 @@
+"""`albatross mission`: one whole simulated search, in-process, with a live view and a report."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+from companion.detector_config import DEFAULT_RATE_HZ
+
+__all__ = ["register"]
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "mission",
+        help="fly one whole search in-process (the demo): live view, summary, report folder",
+        description="Fly a search on a scenario with the whole simulated fleet in lockstep, "
+        "in one process: JSBSim fixed-wings on their own SMACOF/IMU estimates, the relay "
+        "mesh with every message through the radio channel, relays repositioned between "
+        "the halves, moving vessels, the radar (informed), nose cameras rendered from the "
+        "truth and the shipped detector on each fixed-wing, confirmation at the ground "
+        "station. Stops when the target is confirmed (or the plans end, or the scenario's "
+        "time limit). Writes OUT/map.png, summary.json, world.json, detections.csv and "
+        "tlogs/NAME.tlog for every vehicle.",
+    )
+    p.add_argument("--strategy", choices=["informed", "parallel", "creeping", "spiral"],
+                   default="informed", help="search method (default: informed)")
+    p.add_argument("--scenario", type=Path, help="scenario TOML (default: built-in)")
+    p.add_argument("--seed", type=int, default=0, help="vessel layout, radar and radio seed")
+    p.add_argument("--footprint", choices=["paper", "measured"], default="paper",
+                   help="plan with the scenario's (paper's) footprint or our measured one")
+    p.add_argument("--camera-rate", type=float, default=DEFAULT_RATE_HZ,
+                   help=f"detector runs per second per fixed-wing (default {DEFAULT_RATE_HZ:g})")
+    p.add_argument("--retask", action=argparse.BooleanOptionalAction, default=True,
+                   help="informed: take out of the routes the visits of candidates the "
+                   "cameras have identified as other vessels (default; --no-retask flies "
+                   "the routes as planned at the map time, as the paper does; docs/missions.md)")
+    p.add_argument("--out", type=Path, default=Path("runs/mission"), help="report folder")
+    p.add_argument("--no-live", action="store_true", help="no live view (logs, CI)")
+    p.add_argument("--json", action="store_true", help="end with one JSON line")
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.live import Live
+    from rich.table import Table
+
+    from albatross.scenario import default_scenario, load_scenario
+    from sitl.missions.mission import run_search
+    from sitl.missions.report import summary_lines, write_search_report
+
+    if args.scenario is not None and not args.scenario.is_file():
+        raise FileNotFoundError(f"scenario file not found: {args.scenario}")
+    if args.camera_rate <= 0:
+        raise ValueError("--camera-rate must be positive")
+    scenario = load_scenario(args.scenario) if args.scenario else default_scenario()
+    console = Console(stderr=args.json)
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    kept: dict = {}
+
+    def view(t: float, world, conf) -> Table:  # type: ignore[no-untyped-def]
+        tab = Table(title=f"{args.strategy} search, seed {args.seed}: t = {t:6.1f} s "
+                    f"({t / 60:.1f} min)", title_justify="left")
+        for col in ("vehicle", "mode", "estimate x, y [m]", "error [m]", "waypoint",
+                    "relays heard"):
+            tab.add_column(col)
+        for a in world.fixed_wings:
+            c = a.companion
+            tr = a.member.shim.truth()
+            x, y = c.kf.position
+            wp = "loiter" if c.path is None else (
+                "done" if c.finished else f"{c.path.i}/{len(c.mission.waypoints)}")
+            heard = a.mesh.stats.relays_heard[-1] if a.mesh.stats.relays_heard else 0
+            tab.add_row(a.name, "search" if c.path is not None else "loiter",
+                        f"{x:7.0f}, {y:7.0f}", f"{math.hypot(x - tr.x, y - tr.y):5.1f}", wp,
+                        str(heard))
+        n_t = sum(1 for _, m in world.detections if m.vessel == 4)
+        status = (f"CONFIRMED at ({conf.x:.0f}, {conf.y:.0f})" if conf is not None
+                  else "searching")
+        tab.caption = (f"detections at the ground station: {len(world.detections)} "
+                       f"({n_t} of type E) — {status}")
+        return tab
+
+    live = None if args.no_live else Live(console=console, refresh_per_second=4)
+    last = [-1.0]
+
+    def on_progress(t: float, world, conf) -> None:  # type: ignore[no-untyped-def]
+        if live is not None and t - last[0] >= 1.0:
+            last[0] = t
+            live.update(view(t, world, conf))
+
+    def on_finish(world, plan, confirmer) -> None:  # type: ignore[no-untyped-def]
+        kept.update(world=world, plan=plan, confirmer=confirmer)
+
+    if live is not None:
+        live.start()
+    try:
+        result = run_search(scenario, args.strategy, args.seed, footprint=args.footprint,
+                            camera_rate_hz=args.camera_rate, tlog_dir=str(out / "tlogs"),
+                            retask=args.retask,
+                            on_progress=on_progress, on_finish=on_finish)
+    finally:
+        if live is not None:
+            live.stop()
+            console.print()
+    paths = write_search_report(out, kept["world"], kept["plan"], kept["confirmer"], result)
+    for line in summary_lines(result, kept["world"]):
+        console.print(line, markup=False, highlight=False)
+    console.print(f"report: {', '.join(str(p) for p in paths)}, {out / 'tlogs'}/",
+                  markup=False, highlight=False)
+    if args.json:
+        print(json.dumps(json.loads((out / "summary.json").read_text())["result"]))
+    return 0 if result.found else 1

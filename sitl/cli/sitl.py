@@ -1,0 +1,176 @@
+"""`albatross sitl`: run one SITL autopilot shim."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import signal
+import threading
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from companion.cli.companion import parse_host_port, parse_triple
+
+if TYPE_CHECKING:
+    pass
+
+# Heavy imports (JSBSim, the flight stack, numpy) live inside the run functions so that
+# `albatross --help` and the other commands start quickly.
+
+__all__ = ["register"]
+
+log = logging.getLogger(__name__)
+
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    _register_sitl(sub)
+
+
+# -- albatross sitl ---------------------------------------------------------------------------
+def _register_sitl(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "sitl",
+        help="run one SITL autopilot shim (JSBSim fixed-wing or kinematic quadrotor)",
+        description="Run one simulated autopilot speaking MAVLink 2 on the given endpoints. "
+        "Real time by default; with --lockstep physics advances only when the companion has "
+        "answered the current step (the first endpoint is the companion's). Any MAVLink "
+        "ground station can be pointed at an endpoint. It sends no position: truth goes to "
+        "--truth-log only.",
+    )
+    p.add_argument("--vehicle", default="fw1", help="vehicle id (default: fw1)")
+    p.add_argument("--kind", choices=["fixedwing", "multirotor"], default="fixedwing")
+    p.add_argument("--config", type=Path,
+                   help="shim config TOML (see sitl/autopilot/shim.py ShimConfig)")
+    p.add_argument("--mavlink", action="append", metavar="CONNECTION",
+                   help="pymavlink connection string, repeatable "
+                   "(default: udpin:127.0.0.1:14550)")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--realtime", dest="mode", action="store_const", const="realtime",
+                      help="pace physics to the wall clock (default)")
+    mode.add_argument("--lockstep", dest="mode", action="store_const", const="lockstep",
+                      help="advance only when the companion has answered each step")
+    p.set_defaults(mode="realtime")
+    p.add_argument("--system-id", type=int, default=1)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--start", default="0,0,0", help="initial position and heading X,Y,HDG_DEG")
+    p.add_argument("--altitude", type=float, default=100.0, help="initial altitude [m]")
+    p.add_argument("--speed", type=float, default=25.0, help="initial airspeed [m/s]")
+    p.add_argument("--duration", type=float, default=math.inf, help="simulated seconds to run")
+    p.add_argument("--truth-log", type=Path, help="world-truth CSV of this vehicle")
+    p.add_argument("--tlog", type=Path, help="MAVLink telemetry log of the first endpoint")
+    p.add_argument("--fix-feed", metavar="HOST:PORT",
+                   help="SITL-only: send noisy truth position fixes (1 Hz) to this UDP address")
+    p.add_argument("--fix-sigma", type=float, default=2.0, help="fix noise std [m]")
+    p.add_argument("--progress", action="store_true",
+                   help="print `progress T` lines on stdout every 5 simulated seconds")
+    p.add_argument("--rate", type=float,
+                   help="sensor/control step rate [Hz] (default: the config's, 25 Hz)")
+    p.add_argument("--world", metavar="HOST:PORT",
+                   help="fleet lockstep: report each step's truth to the world process at "
+                   "this UDP address and run only the steps it grants (sitl/fleet/lockstep.py)")
+    p.add_argument("--position-error", type=float, default=0.0, metavar="SIGMA_M",
+                   help="multirotor: error of its own position estimate, drawn once from "
+                   "N(0, SIGMA_M) per axis from --seed (it hovers that far off its set-point)")
+    p.add_argument("--max-speed", type=float, help="multirotor: top speed [m/s]")
+    p.add_argument("--lockstep-grace", type=float, default=1.0,
+                   help="wall seconds of companion silence after which a lockstep shim runs "
+                   "on without it (default 1)")
+    p.set_defaults(func=_run_sitl)
+
+
+def _shim_config(args: argparse.Namespace):
+    import msgspec
+
+    from albatross.config import load_toml
+    from companion.vehicle import load_vehicle_config
+    from sitl.autopilot.fixedwing import FixedWingInit
+    from sitl.autopilot.shim import ShimConfig
+
+    base = load_toml(args.config, ShimConfig) if args.config else ShimConfig()
+    x, y, hdg = parse_triple(args.start, "--start", "X,Y,HEADING_DEG")
+    vehicle = load_vehicle_config()
+    throttle = vehicle.speed_curve().command_for(args.speed)
+    fw = msgspec.structs.replace(base.fixedwing, init=FixedWingInit(
+        x=x, y=y, altitude_m=args.altitude, heading_deg=hdg, speed_mps=args.speed,
+        throttle=throttle))
+    import numpy as np
+
+    off = (0.0, 0.0)
+    if args.position_error > 0:  # a relay hovers off its set-point by its estimate's error
+        off = tuple(np.random.default_rng([args.seed, 11]).normal(0.0, args.position_error, 2))
+    mr = msgspec.structs.replace(base.multirotor, x=x, y=y, altitude_m=args.altitude,
+                                 heading_deg=hdg, frame_offset_x=off[0], frame_offset_y=off[1],
+                                 max_speed_mps=args.max_speed or base.multirotor.max_speed_mps)
+    rate = base.rate_hz if args.rate is None else args.rate
+    return msgspec.structs.replace(base, vehicle_id=args.vehicle, kind=args.kind, rate_hz=rate,
+                                   system_id=args.system_id, seed=args.seed, fixedwing=fw,
+                                   multirotor=mr, loiter_throttle=throttle)
+
+
+def _run_sitl(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from companion.mavio import MavEndpoint, TlogWriter, open_transport
+    from sitl.autopilot.runner import run_shim
+    from sitl.autopilot.shim import AutopilotShim, TruthLog
+    from sitl.world.truth_fixes import NoisyTruthFixes, TruthFixSender
+
+    cfg = _shim_config(args)
+    truth_log = TruthLog(args.truth_log) if args.truth_log else None
+    shim = AutopilotShim(cfg, truth_log)
+    conns = args.mavlink or ["udpin:127.0.0.1:14550"]
+    endpoints = []
+    for i, c in enumerate(conns):
+        tlog = TlogWriter(args.tlog) if (args.tlog and i == 0) else None
+        endpoints.append(MavEndpoint(open_transport(c), cfg.system_id, 1, tlog=tlog,
+                                     time_source=lambda: shim.t, name=f"{cfg.vehicle_id}:{c}"))
+    sender = None
+    if args.fix_feed:
+        fixes = NoisyTruthFixes(shim.truth, args.fix_sigma, 1.0,
+                                np.random.default_rng(cfg.seed + 1000))
+        sender = TruthFixSender(fixes, *parse_host_port(args.fix_feed))
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    next_report = [0.0]
+    world = None
+    if args.world:
+        from sitl.fleet.lockstep import Report, WorldLink
+
+        world = WorldLink(*parse_host_port(args.world), cfg.vehicle_id)
+
+        def report() -> Report:
+            tr = shim.truth()
+            return Report(1, cfg.vehicle_id, shim.t, tr.x, tr.y, tr.z, tr.vx, tr.vy, tr.vz,
+                          tr.roll, tr.pitch, tr.yaw)
+
+    def on_step(s: AutopilotShim) -> None:
+        if sender is not None:
+            sender(s.t)
+        if world is not None and not world.step_done(s.t, report, stop.is_set):
+            stop.set()
+        if args.progress and s.t >= next_report[0]:
+            print(f"progress {s.t:.2f}", flush=True)
+            next_report[0] += 5.0
+
+    print(f"sitl {cfg.vehicle_id}: {cfg.kind}, {args.mode}, MAVLink on {', '.join(conns)}",
+          flush=True)
+    try:
+        if world is not None:
+            world.step_done(shim.t, report, stop.is_set)  # the first grant
+        run_shim(shim, endpoints, args.mode, args.duration, on_step=on_step,
+                 should_stop=stop.is_set, lockstep_grace_s=args.lockstep_grace)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        for ep in endpoints:
+            ep.close()
+        if truth_log is not None:
+            truth_log.close()
+        if sender is not None:
+            sender.close()
+        if world is not None:
+            world.close()
+    print(f"sitl {cfg.vehicle_id}: stopped at t={shim.t:.2f} s", flush=True)
+    return 0

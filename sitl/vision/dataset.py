@@ -1,0 +1,257 @@
+"""Synthetic, exactly annotated camera views for training and testing the vessel detector.
+
+:func:`sample_view` draws what a fixed-wing at 60-150 m sees while searching: random heading,
+level flight or a bank up to 30°, small pitch, 0-4 vessels of random type, heading and speed
+placed on the sea inside the camera's view and within ``max_range_m`` (slant) of it, and a
+per-frame perturbation of one scene style. :func:`write_yolo_dataset` renders many such views into
+a YOLO-format tree::
+
+    DIR/images/{train,val,test}/000123.jpg
+    DIR/labels/{train,val,test}/000123.txt   # class cx cy w h, normalised to [0, 1]
+    DIR/data.yaml                            # paths, nc = 7, names A..G
+    DIR/meta.jsonl                           # per image: split, style, pose, vessels
+
+Frame ``i`` depends only on ``(seed, i)`` (its generator is ``default_rng([seed, i])``), so a
+dataset is bit-for-bit repeatable, and any slice of it can be rendered alone.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import cv2
+import msgspec
+import numpy as np
+
+from companion.camera_model import CameraConfig, pixel_to_ground
+from sitl.vision.renderer import (
+    RENDER_CAMERA,
+    RenderResult,
+    SceneStyle,
+    perturb_style,
+    render_frame,
+)
+from sitl.world.vessels import TYPE_LETTERS, VESSEL_TYPES, Vessel, sample_appearance
+
+__all__ = [
+    "View",
+    "sample_view",
+    "render_view",
+    "frame",
+    "yolo_lines",
+    "write_yolo_dataset",
+    "SPLITS",
+    "measure_pd",
+]
+
+SPLITS: tuple[tuple[str, float], ...] = (("train", 0.8), ("val", 0.1), ("test", 0.1))
+
+
+class View(msgspec.Struct):
+    """One camera view: vehicle pose (ENU position, roll, pitch, yaw [rad]), vessels, style."""
+
+    position: tuple[float, float, float]
+    roll: float
+    pitch: float
+    yaw: float
+    vessels: list[Vessel]
+    style: SceneStyle
+    time_s: float = 0.0
+
+
+def sample_view(
+    rng: np.random.Generator,
+    styles: Sequence[SceneStyle],
+    camera: CameraConfig = RENDER_CAMERA,
+    height_range: tuple[float, float] = (60.0, 150.0),
+    max_range_m: float = 420.0,
+    p_empty: float = 0.08,
+) -> View:
+    """Draw a random search view (see module docstring)."""
+    h = rng.uniform(*height_range)
+    if rng.random() < 0.5:
+        roll = rng.normal(0.0, math.radians(4.0))
+    else:
+        roll = rng.uniform(-math.radians(30.0), math.radians(30.0))
+    pitch = rng.normal(math.radians(2.0), math.radians(3.0))
+    yaw = rng.uniform(0.0, 2 * math.pi)
+    pos = np.array([rng.uniform(-1000, 1000), rng.uniform(-1000, 1000), h])
+    style = perturb_style(styles[int(rng.integers(len(styles)))], rng)
+    vessels: list[Vessel] = []
+    n = 0 if rng.random() < p_empty else int(rng.choice([1, 2, 3, 4], p=[0.35, 0.3, 0.2, 0.15]))
+    for _ in range(n):
+        letter = TYPE_LETTERS[int(rng.integers(7))]
+        t = VESSEL_TYPES[letter]
+        for _try in range(40):
+            u = rng.uniform(0.02, 0.98) * camera.width
+            v = rng.uniform(0.0, 1.0) * camera.height
+            g = pixel_to_ground(u, v, pos, roll, pitch, yaw, camera=camera)
+            if not np.isfinite(g).all() or np.linalg.norm(g - pos) > max_range_m:
+                continue
+            if any(math.hypot(g[0] - o.x, g[1] - o.y)
+                   < 0.5 * (t.length_m + VESSEL_TYPES[o.letter].length_m) + 4.0 for o in vessels):
+                continue
+            vessels.append(Vessel(letter=letter, x=float(g[0]), y=float(g[1]),
+                                  heading=float(rng.uniform(0, 2 * math.pi)),
+                                  speed=float(rng.uniform(0.0, t.speed_max_mps)),
+                                  appearance=sample_appearance(letter, rng)))
+            break
+    return View((float(pos[0]), float(pos[1]), float(pos[2])), float(roll), float(pitch),
+                float(yaw), vessels, style, float(rng.uniform(0, 100)))
+
+
+def render_view(view: View, rng: np.random.Generator,
+                camera: CameraConfig = RENDER_CAMERA) -> RenderResult:
+    """Render a :class:`View` with the renderer."""
+    return render_frame(np.asarray(view.position), view.roll, view.pitch, view.yaw, view.vessels,
+                        view.style, rng, camera, view.time_s)
+
+
+def frame(i: int, seed: int, styles: Sequence[SceneStyle],
+          camera: CameraConfig = RENDER_CAMERA) -> tuple[View, RenderResult]:
+    """Frame ``i`` of the dataset with seed ``seed``: its view and render."""
+    rng = np.random.default_rng([seed, i])
+    view = sample_view(rng, styles, camera)
+    return view, render_view(view, rng, camera)
+
+
+def yolo_lines(res: RenderResult) -> list[str]:
+    """YOLO label lines ``class cx cy w h`` (normalised) of a render."""
+    H, W = res.image.shape[:2]
+    out = []
+    for a in res.annotations:
+        cx, cy = (a.x0 + a.x1) / 2 / W, (a.y0 + a.y1) / 2 / H
+        out.append(f"{a.class_id} {cx:.6f} {cy:.6f} {(a.x1 - a.x0) / W:.6f} "
+                   f"{(a.y1 - a.y0) / H:.6f}")
+    return out
+
+
+def _split_of(i: int, n: int) -> str:
+    acc = 0.0
+    for name, frac in SPLITS:
+        acc += frac
+        if i < round(acc * n):
+            return name
+    return SPLITS[-1][0]
+
+
+def _render_one(args: tuple[int, int, int, list[SceneStyle], str]) -> str:
+    i, n, seed, styles, out = args
+    view, res = frame(i, seed, styles)
+    split = _split_of(i, n)
+    root = Path(out)
+    cv2.imwrite(str(root / "images" / split / f"{i:06d}.jpg"), res.image,
+                [cv2.IMWRITE_JPEG_QUALITY, 93])
+    (root / "labels" / split / f"{i:06d}.txt").write_text(
+        "".join(line + "\n" for line in yolo_lines(res)))
+    meta = {"i": i, "split": split, "style": view.style.name,
+            "position": view.position, "roll": view.roll, "pitch": view.pitch, "yaw": view.yaw,
+            "vessels": [{"type": v.letter, "x": v.x, "y": v.y, "heading": v.heading,
+                         "speed": v.speed} for v in view.vessels],
+            "boxes": [[a.letter, a.x0, a.y0, a.x1, a.y1] for a in res.annotations]}
+    return json.dumps(meta)
+
+
+def write_yolo_dataset(
+    out: str | Path,
+    n: int,
+    styles: Sequence[SceneStyle],
+    seed: int = 0,
+    workers: int = 1,
+    progress: Callable[[int], None] | None = None,
+) -> Path:
+    """Render ``n`` frames into a YOLO dataset at ``out`` (80/10/10 % train/val/test by index).
+
+    ``progress`` is called with the number of frames finished after each frame.
+    """
+    root = Path(out)
+    for split, _ in SPLITS:
+        (root / "images" / split).mkdir(parents=True, exist_ok=True)
+        (root / "labels" / split).mkdir(parents=True, exist_ok=True)
+    jobs = [(i, n, seed, list(styles), str(root)) for i in range(n)]
+    metas: list[str] = []
+    if workers > 1:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(workers) as pool:
+            for k, m in enumerate(pool.imap(_render_one, jobs, chunksize=8), 1):
+                metas.append(m)
+                if progress:
+                    progress(k)
+    else:
+        for k, job in enumerate(jobs, 1):
+            metas.append(_render_one(job))
+            if progress:
+                progress(k)
+    (root / "meta.jsonl").write_text("".join(m + "\n" for m in metas))
+    names = "\n".join(f"  {k}: {c}" for k, c in enumerate(TYPE_LETTERS))
+    (root / "data.yaml").write_text(
+        f"# Albatross synthetic vessel dataset: {n} frames, seed {seed}, styles "
+        f"{', '.join(s.name for s in styles)}\n"
+        f"path: {root.resolve()}\ntrain: images/train\nval: images/val\ntest: images/test\n"
+        f"nc: {len(TYPE_LETTERS)}\nnames:\n{names}\n")
+    return root
+
+
+def measure_pd(
+    detect: Callable[[np.ndarray], list],
+    xs: np.ndarray,
+    ys: np.ndarray,
+    height_m: float,
+    k: int,
+    seed: int,
+    styles: Sequence[SceneStyle] | None = None,
+    target: str = "E",
+    progress: Callable[[int], None] | None = None,
+) -> np.ndarray:
+    """Single-frame probability of detecting ``target`` per ground cell relative to the aircraft.
+
+    The aircraft flies level (roll = pitch = 0) at ``height_m`` with a random heading and
+    position; the target (random heading, speed, appearance) sits ``x`` metres right of the
+    track and ``y`` metres ahead. A render counts as detected when a box of the target's type
+    overlaps its true box with IoU ≥ 0.5 (a target outside the view is not detected).
+    Cell (iy, ix), render j uses ``default_rng([seed, iy, ix, j])``.
+
+    Returns
+    -------
+    (len(ys), len(xs)) array of detection frequencies.
+    """
+    from sitl.vision.renderer import shipped_styles
+    from sitl.vision.training import _iou  # evaluation helper, pure numpy
+
+    styles = list(styles) if styles else shipped_styles()
+    pd = np.zeros((len(ys), len(xs)))
+    done = 0
+    tid = TYPE_LETTERS.index(target)
+    for iy, y in enumerate(ys):
+        for ix, x in enumerate(xs):
+            hits = 0
+            for j in range(k):
+                rng = np.random.default_rng([seed, iy, ix, j])
+                yaw = rng.uniform(0, 2 * math.pi)
+                pos = np.array([rng.uniform(-1000, 1000), rng.uniform(-1000, 1000), height_m])
+                fwd = np.array([math.sin(yaw), math.cos(yaw)])
+                right = np.array([math.cos(yaw), -math.sin(yaw)])
+                g = pos[:2] + fwd * y + right * x
+                t = VESSEL_TYPES[target]
+                v = Vessel(target, float(g[0]), float(g[1]), float(rng.uniform(0, 2 * math.pi)),
+                           float(rng.uniform(0, t.speed_max_mps)), sample_appearance(target, rng))
+                style = perturb_style(styles[int(rng.integers(len(styles)))], rng)
+                view = View((float(pos[0]), float(pos[1]), height_m), 0.0, 0.0, float(yaw), [v],
+                            style, float(rng.uniform(0, 100)))
+                res = render_view(view, rng)
+                if res.annotations:
+                    a = res.annotations[0]
+                    gt = np.array([[a.x0, a.y0, a.x1, a.y1]])
+                    boxes = [b for b in detect(res.image) if b.cls == tid]
+                    if boxes:
+                        db = np.array([[b.x0, b.y0, b.x1, b.y1] for b in boxes])
+                        hits += int((_iou(db, gt) >= 0.5).any())
+                done += 1
+                if progress:
+                    progress(done)
+            pd[iy, ix] = hits / k
+    return pd

@@ -1,0 +1,419 @@
+"""The simulated world of a mission, in-process: vehicles, radio mesh, RF ranging, base.
+
+Every vehicle is an autopilot shim plus the very companion objects a real vehicle runs
+(:class:`companion.flight.FixedWingCompanion` or a hovering companion, each with its
+:class:`companion.agent.MeshAgent`), joined by in-memory MAVLink pipes. Every message
+between agents goes through :class:`sitl.radio.radio_bus.RadioBus`: the simulated channel, drawn
+from the truth distances at send time. Ranges come from :class:`sitl.radio.sim_ranging.SimRanging`
+(truth, 1 Hz, 1 %). One :class:`SimClock` and the scenario seed make a run repeatable.
+
+The world may hold vessels (moving, :func:`sitl.world.vessels.step_vessel`, once a second) and
+give fixed-wings a nose camera (:class:`sitl.vision.sim_camera.SimCamera`, rendered from the truth)
+whose frames the companion's :class:`companion.vision.VisionPipeline` runs the shipped
+detector on and projects with its own estimate; detections go over the mesh to the base.
+
+The world also keeps the mission's truth-side bookkeeping (never visible to the flight
+code): localization error, connectivity to the base station, relays heard.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import numpy as np
+
+from albatross.clock import SimClock
+from albatross.scenario import VesselPlacement
+from companion import wire
+from companion.agent import MeshAgent, OwnState
+from companion.bus import MemoryHub
+from companion.delivery import DetectionInbox
+from companion.detector_config import DEFAULT_RATE_HZ
+from companion.flight import FixedWingCompanion, HoverCompanion, Mission
+from companion.link import AutopilotLink
+from companion.mavio import TlogWriter
+from companion.mesh import MeshNode, MeshRouter
+from companion.vehicle import VehicleConfig
+from sitl.autopilot.fixedwing import FixedWingInit
+from sitl.autopilot.multirotor import MultirotorConfig
+from sitl.autopilot.runner import FleetMember, InProcessFleet, run_stepped
+from sitl.autopilot.shim import AutopilotShim, ShimConfig
+from sitl.radio.channel import ChannelParams
+from sitl.radio.radio_bus import RadioBus
+from sitl.radio.sim_ranging import SimRanging
+from sitl.world.vessels import Vessel, sample_appearance, step_vessel
+
+__all__ = ["BASE_ID", "Agent", "FixedWingMetrics", "MeshWorld"]
+
+#: Node id of the ground station.
+BASE_ID = 0
+
+
+@dataclass
+class Agent:
+    node_id: int
+    name: str
+    role: wire.Role
+    member: FleetMember
+    mesh: MeshAgent
+    companion: Any
+    err: list[tuple[float, float]] = field(default_factory=list)  # (t, |est − truth|)
+    connected: list[bool] = field(default_factory=list)  # per second: path to the base
+    relays_in_range: list[int] = field(default_factory=list)  # per second
+    camera: Any = None  # sitl.vision.sim_camera.SimCamera of a fixed-wing with a camera
+    track: list[tuple[float, float, float, float, float]] = field(default_factory=list)
+    #: per second: (t, truth x, truth y, estimate x, estimate y)
+
+    def distance_flown_m(self) -> float:
+        """Length of the truth track sampled once a second."""
+        tr = np.asarray([(x, y) for _, x, y, _, _ in self.track])
+        return float(np.linalg.norm(np.diff(tr, axis=0), axis=1).sum()) if len(tr) > 1 else 0.0
+
+
+@dataclass(frozen=True)
+class FixedWingMetrics:
+    """Per fixed-wing figures of SPEC §5 and §6 over a run.
+
+    ``in_range_pct`` is geometric: the share of seconds in which a chain of radio hops,
+    each within d_max, joined the fixed-wing to the base through relays. The two
+    empirical figures say what the lossy channel made of it.
+    """
+
+    in_range_pct: float  #: share of seconds with a multi-hop path to the base (hops ≤ d_max)
+    delivered_pct: float  #: share of its 1 Hz states that reached the base over the mesh
+    gt5_relays_pct: float  #: share of seconds it heard more than five relays directly
+    gt5_in_range_pct: float  #: share of seconds more than five relays were within d_max
+    loc_rmse_m: float  #: horizontal RMSE of its own estimate against truth
+    loc_max_m: float
+    fixes: int
+    rejected_fixes: int
+
+
+class MeshWorld:
+    """Vehicles, radio mesh, ranging and base station of one simulated mission."""
+
+    def __init__(self, seed: int = 0, channel: ChannelParams | None = None,
+                 relay_rate_hz: float = 5.0, base_xyz: tuple[float, float, float] = (0, 0, 3),
+                 ranging_outliers: float = 0.0, relay_position_error_m: float = 2.0,
+                 tlog_dir: str | Path | None = None) -> None:
+        self.seed = seed
+        #: With a folder, every vehicle's companion-side MAVLink traffic goes to NAME.tlog.
+        self.tlog_dir = Path(tlog_dir) if tlog_dir is not None else None
+        self._tlogs: list[TlogWriter] = []
+        self._rng = np.random.default_rng([seed, 11])
+        self.relay_position_error_m = relay_position_error_m
+        self.clock = SimClock()
+        self.fleet = InProcessFleet(self.clock)
+        self.hub = MemoryHub()
+        self.channel = channel or ChannelParams()
+        self.relay_rate_hz = relay_rate_hz
+        self._pos: dict[int, np.ndarray] = {BASE_ID: np.asarray(base_xyz, float)}
+        self.ranging = SimRanging(self._positions_of_radios, np.random.default_rng([seed, 7]),
+                                  outlier_prob=ranging_outliers)
+        self.agents: dict[int, Agent] = {}
+        self.tier1: dict[int, tuple[float, float]] = {}
+        self.relay_ids: set[int] = set()
+        self.base = MeshNode(self._radio(BASE_ID), MeshRouter(BASE_ID, relay=False))
+        self.base_states: dict[int, list[float]] = {}
+        self.base.on(wire.State, self._on_base_state)
+        #: Ranging radios switched off (agent ids): no range involving them is measured.
+        self.ranging_off: set[int] = set()
+        self._next_second = 0.0
+        self.vessels: list[Vessel] = []
+        self._vessel_rng = np.random.default_rng([seed, 23])
+        self._detector: Any = None
+        #: Every detection that reached the base (a resent copy once): (base time, message).
+        self.detections: list[tuple[float, wire.Detection]] = []
+        #: the base's record of the copies received, and their acknowledgements
+        self.inbox = DetectionInbox()
+        self._detection_handlers: list[Callable[[wire.Detection], None]] = []
+        self.base.on(wire.Detection, self._on_base_detection)
+
+    # -- plumbing ---------------------------------------------------------------------------
+    def _positions(self) -> dict[int, np.ndarray]:
+        return self._pos
+
+    def _positions_of_radios(self) -> dict[int, np.ndarray]:
+        return {a: p for a, p in self._pos.items() if a != BASE_ID and a not in self.ranging_off}
+
+    def _radio(self, node_id: int) -> RadioBus:
+        return RadioBus(self.hub.connect(node_id), self._positions, self.clock, self.seed,
+                        self.channel)
+
+    def _on_base_state(self, msg: wire.State) -> None:
+        self.base_states.setdefault(msg.sender, []).append(msg.t)
+
+    def on_detection(self, handler: Callable[[wire.Detection], None]) -> None:
+        """Call ``handler(msg)`` for each detection reaching the base (once, however many
+        copies the vehicle sent)."""
+        self._detection_handlers.append(handler)
+
+    def _on_base_detection(self, msg: wire.Detection) -> None:
+        if not self.inbox.receive(msg):
+            return
+        self.detections.append((self.clock.now(), msg))
+        for handler in self._detection_handlers:
+            handler(msg)
+
+    def _update_positions(self) -> None:
+        for a in self.agents.values():
+            tr = a.member.shim.truth()
+            self._pos[a.node_id] = np.array([tr.x, tr.y, tr.z])
+
+    def _add_member(self, shim: AutopilotShim) -> FleetMember:
+        tlog = None
+        if self.tlog_dir is not None:
+            tlog = TlogWriter(self.tlog_dir / f"{shim.config.vehicle_id}.tlog")
+            self._tlogs.append(tlog)
+        return self.fleet.add(shim, tlog=tlog)
+
+    def close(self) -> None:
+        """Flush and close the tlogs."""
+        for t in self._tlogs:
+            t.close()
+        self._tlogs.clear()
+
+    def _mesh_node(self, node_id: int, relay: bool) -> MeshNode:
+        return MeshNode(self._radio(node_id), MeshRouter(node_id, relay=relay))
+
+    # -- vehicles ---------------------------------------------------------------------------
+    def _add_hover(self, node_id: int, name: str, role: wire.Role,
+                   xyz: tuple[float, float, float], speed_mps: float = 12.0) -> Agent:
+        rate = self.relay_rate_hz
+        # A relay hovers where its own estimate says the target is: its truth position is
+        # off by the error of that estimate (none for the surveyed Tier 1 anchors).
+        err = (0.0, 0.0)
+        if role == wire.Role.RELAY and self.relay_position_error_m > 0:
+            err = tuple(self._rng.normal(0.0, self.relay_position_error_m, 2))
+        cfg = ShimConfig(vehicle_id=name, system_id=node_id, kind="multirotor", rate_hz=rate,
+                         seed=self.seed * 1000 + node_id,
+                         multirotor=MultirotorConfig(dt=1.0 / rate, x=xyz[0], y=xyz[1],
+                                                     altitude_m=xyz[2], frame_offset_x=err[0],
+                                                     frame_offset_y=err[1],
+                                                     max_speed_mps=speed_mps))
+        shim = AutopilotShim(cfg)
+        member = self._add_member(shim)
+        link = AutopilotLink(member.companion_ep, self.clock, target_system=node_id)
+        mesh_node = self._mesh_node(node_id, relay=(role == wire.Role.RELAY))
+        holder: dict[str, HoverCompanion] = {}
+
+        def own() -> OwnState:
+            # A hovering agent believes it is where it was sent (its estimate frame).
+            x, y, z = holder["c"].position
+            return OwnState(x, y, z, pos_std=0.0, mode=wire.Mode.LOITER)
+
+        def reposition(x: float, y: float, z: float) -> float:
+            return holder["c"].move_to((x, y, z))
+
+        agent_mesh = MeshAgent(mesh_node, role, self.ranging.source(node_id), own, self.tier1,
+                               self.relay_ids, on_reposition=reposition)
+        comp = HoverCompanion(link, xyz, agent_mesh.tick, speed_mps=speed_mps)
+        holder["c"] = comp
+        member.companion = comp
+        agent = Agent(node_id, name, role, member, agent_mesh, comp)
+        self.agents[node_id] = agent
+        self._pos[node_id] = np.asarray(xyz, float)
+        return agent
+
+    def add_anchor(self, node_id: int, xyz: tuple[float, float, float],
+                   name: str | None = None) -> Agent:
+        """A Tier 1 anchor UAV holding a known position."""
+        self.tier1[node_id] = (float(xyz[0]), float(xyz[1]))
+        return self._add_hover(node_id, name or f"a{node_id}", wire.Role.ANCHOR, xyz)
+
+    def add_relay(self, node_id: int, xyz: tuple[float, float, float],
+                  name: str | None = None, speed_mps: float = 10.0) -> Agent:
+        """A relay quadrotor hovering at ``xyz`` and forwarding what it hears."""
+        self.relay_ids.add(node_id)
+        return self._add_hover(node_id, name or f"r{node_id}", wire.Role.RELAY, xyz, speed_mps)
+
+    def add_fixed_wing(self, node_id: int, mission: Mission | None, vehicle: VehicleConfig,
+                       start: tuple[float, float, float], name: str | None = None,
+                       altitude: float = 100.0, speed: float = 25.0) -> Agent:
+        """A fixed-wing flying ``mission`` on its own estimate (SMACOF fixes + IMU); without
+        one it circles its start at ``altitude`` and ``speed`` until it gets one."""
+        name = name or f"fw{node_id}"
+        x0, y0, hdg = start
+        curve = vehicle.speed_curve()
+        if mission is not None:
+            altitude, speed = mission.waypoints[0][2], mission.speed
+        init = FixedWingInit(x=x0, y=y0, altitude_m=altitude,
+                             heading_deg=math.degrees(hdg), speed_mps=speed,
+                             throttle=curve.command_for(speed))
+        base = ShimConfig()
+        cfg = msgspec.structs.replace(
+            base, vehicle_id=name, system_id=node_id, seed=self.seed * 1000 + node_id,
+            fixedwing=msgspec.structs.replace(base.fixedwing, init=init),
+            loiter_throttle=curve.command_for(speed))
+        shim = AutopilotShim(cfg)
+        member = self._add_member(shim)
+        link = AutopilotLink(member.companion_ep, self.clock, target_system=node_id)
+        holder: dict[str, FixedWingCompanion] = {}
+
+        def own() -> OwnState:
+            c = holder["c"]
+            x, y = c.kf.position
+            vx, vy = c.kf.velocity
+            std = math.sqrt(float(np.max(np.linalg.eigvalsh(c.kf.position_cov))))
+            h = c.alt.h if c.alt.h is not None else altitude
+            mode = wire.Mode.LOITER if c.mission is None else wire.Mode.SEARCH
+            return OwnState(x, y, h, vx, vy, pos_std=std, mode=mode)
+
+        mesh = MeshAgent(self._mesh_node(node_id, relay=False), wire.Role.FIXED_WING,
+                         self.ranging.source(node_id), own, self.tier1, self.relay_ids)
+        comp = FixedWingCompanion(vehicle, link, mission, start, mesh, loiter_speed=speed,
+                                  loiter_altitude=altitude)
+        holder["c"] = comp
+        member.companion = comp
+        agent = Agent(node_id, name, wire.Role.FIXED_WING, member, mesh, comp)
+        self.agents[node_id] = agent
+        self._pos[node_id] = np.array([x0, y0, altitude])
+        return agent
+
+    # -- vessels and cameras ----------------------------------------------------------------
+    def set_vessels(self, placements: Sequence[VesselPlacement]) -> None:
+        """Put vessels in the world (appearances drawn from the seed)."""
+        rng = np.random.default_rng([self.seed, 29])
+        self.vessels = [Vessel(p.letter, p.x, p.y, p.heading, p.speed,
+                               sample_appearance(p.letter, rng)) for p in placements]
+
+    def move_vessels(self, placements: Sequence[VesselPlacement]) -> None:
+        """Set every vessel's position, heading and speed (same order as ``set_vessels``)."""
+        for v, p in zip(self.vessels, placements, strict=True):
+            v.x, v.y, v.heading, v.speed = p.x, p.y, p.heading, p.speed
+
+    def add_camera(self, agent: Agent, style: Any, rate_hz: float = DEFAULT_RATE_HZ,
+                   skip_empty: bool = True, min_score: float = 0.3) -> Any:
+        """Give a fixed-wing its nose camera and vision pipeline; returns the pipeline.
+
+        The pipeline keeps to the detector's envelope (``companion.detector_config``):
+        detections beyond ``MAX_RANGE_M`` are not reported, and those from frames taken
+        banked beyond ``MAX_ROLL_DEG`` are marked so. With ``skip_empty`` frames without a
+        vessel within ``sitl.vision.sim_camera.SKIP_BEYOND_M`` are not rendered.
+        """
+        from companion.detector import Detector
+        from companion.vision import VisionPipeline
+        from sitl.vision.sim_camera import SKIP_BEYOND_M, SimCamera
+
+        if self._detector is None:
+            # One thread, as the experiments and the fleet's companions run it: a frame is
+            # ~30 ms of one core, and on a loaded CPU torch's idle second thread spins.
+            self._detector = Detector(threads=1)
+        shim = agent.member.shim
+
+        def pose() -> tuple[float, np.ndarray, float, float, float]:
+            tr = shim.truth()
+            return tr.t, np.array([tr.x, tr.y, tr.z]), tr.roll, tr.pitch, tr.yaw
+
+        cam = SimCamera(pose, lambda: self.vessels, style,
+                        np.random.default_rng([self.seed, 31, agent.node_id]),
+                        skip_empty=skip_empty, max_range_m=SKIP_BEYOND_M)
+        c = agent.companion
+
+        def publish(d: Any) -> None:
+            std = math.sqrt(float(np.max(np.linalg.eigvalsh(c.kf.position_cov))))
+            agent.mesh.send_detection(d, std)
+
+        vision = VisionPipeline(cam, self._detector.detect, publish, rate_hz=rate_hz,
+                                min_score=min_score)
+        c.vision = vision
+        agent.camera = cam
+        return vision
+
+    def vessel_truth(self) -> list[tuple[str, float, float]]:
+        return [(v.letter, v.x, v.y) for v in self.vessels]
+
+    # -- running ----------------------------------------------------------------------------
+    @property
+    def fixed_wings(self) -> list[Agent]:
+        return [a for a in self.agents.values() if a.role == wire.Role.FIXED_WING]
+
+    def _sample_connectivity(self) -> None:
+        """Per fixed-wing, once a second: a path to the base, and relays within d_max."""
+        d_max = self.channel.d_max_m
+        relays = [r for r in self.relay_ids if r in self._pos]
+        pts = {a: self._pos[a] for a in [BASE_ID, *relays]}
+        # Relays reachable from the base through relay hops (breadth-first).
+        reach = {BASE_ID}
+        frontier = [BASE_ID]
+        while frontier:
+            a = frontier.pop()
+            for r in relays:
+                if r not in reach and np.linalg.norm(pts[r] - pts[a]) <= d_max:
+                    reach.add(r)
+                    frontier.append(r)
+        for fw in self.fixed_wings:
+            p = self._pos[fw.node_id]
+            near = [r for r in relays if np.linalg.norm(pts[r] - p) <= d_max]
+            fw.relays_in_range.append(len(near))
+            fw.connected.append(np.linalg.norm(pts[BASE_ID] - p) <= d_max
+                                or any(r in reach for r in near))
+
+    def step(self) -> None:
+        self._update_positions()
+        if self.clock.now() + 1e-9 >= self._next_second:
+            self._sample_connectivity()
+            if self._next_second > 0:
+                for v in self.vessels:
+                    step_vessel(v, 1.0, self._vessel_rng)
+            for a in self.fixed_wings:
+                tr = a.member.shim.truth()
+                x, y = a.companion.kf.position
+                a.track.append((self.clock.now(), tr.x, tr.y, float(x), float(y)))
+            self._next_second += 1.0
+        self.fleet.step()
+        self.base.poll()
+        t = self.clock.now()
+        for target, seqs in self.inbox.acks(t):
+            self.base.send(self.base.make(wire.DetectionAck, t=t, target=target, seqs=seqs))
+        for a in self.fixed_wings:
+            c = a.companion
+            if c.steps and a.member.shim.t <= t + 1e-9:
+                tr = a.member.shim.truth()
+                x, y = c.kf.position
+                a.err.append((t, math.hypot(x - tr.x, y - tr.y)))
+
+    def run(self, duration: float, until: Callable[[], bool] | None = None,
+            on_step: Callable[[float], None] | None = None) -> None:
+        run_stepped(self.step, self.clock, duration, until, on_step)
+
+    def metrics(self, agent: Agent, since: float = 0.0) -> FixedWingMetrics:
+        sent = agent.mesh.stats.ticks
+        got = len({round(t, 3) for t in self.base_states.get(agent.node_id, [])})
+        heard = np.asarray(agent.mesh.stats.relays_heard)
+        e = np.asarray([v for t, v in agent.err if t >= since])
+        conn = np.asarray(agent.connected, float)
+        near = np.asarray(agent.relays_in_range)
+        return FixedWingMetrics(
+            in_range_pct=100.0 * float(conn.mean()) if conn.size else 0.0,
+            delivered_pct=100.0 * got / max(sent, 1),
+            gt5_relays_pct=100.0 * float(np.mean(heard > 5)) if heard.size else 0.0,
+            gt5_in_range_pct=100.0 * float(np.mean(near > 5)) if near.size else 0.0,
+            loc_rmse_m=float(np.sqrt(np.mean(e**2))) if e.size else math.nan,
+            loc_max_m=float(e.max()) if e.size else math.nan,
+            fixes=agent.mesh.stats.fixes,
+            rejected_fixes=agent.mesh.stats.rejected_fixes,
+        )
+
+    def report(self, since: float = 0.0) -> dict[str, Any]:
+        """The world log's summary: per fixed-wing metrics and radio totals."""
+        radio = {a.name: msgspec.structs.asdict(a.mesh.node.bus.stats)
+                 for a in self.agents.values()}
+        return {
+            "sim_time_s": self.clock.now(),
+            "seed": self.seed,
+            "fixed_wings": {a.name: asdict(self.metrics(a, since)) for a in self.fixed_wings},
+            "radio": radio,
+        }
+
+    def write_report(self, path: str | Path, since: float = 0.0) -> dict[str, Any]:
+        rep = self.report(since)
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(json.dumps(rep, indent=2))
+        return rep
