@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -48,6 +49,8 @@ log = logging.getLogger(__name__)
 
 #: Waypoints one ``wire.Plan`` holds (its ``waypoints`` field's max_length).
 PLAN_MAX_WAYPOINTS = 1024
+#: Detections the station keeps a record of (an hour of three cameras at 2 Hz is 21 600).
+RECEIVED_MEMORY = 100_000
 
 
 def plan_halves(target: int, plan_id: int, speed: float, half0: list, half1: list,
@@ -183,6 +186,9 @@ class GroundStation:
         self.confirmer = TargetConfirmer(s.vessels.target_type)
         self.confirmation = None
         self.inbox = DetectionInbox()
+        #: every detection received (a resent copy once), with the station's time at its
+        #: arrival: the mission report's record (the latest RECEIVED_MEMORY)
+        self.received: deque[tuple[float, wire.Detection]] = deque(maxlen=RECEIVED_MEMORY)
         self.pending: dict[int, _Pending] = {}
         self.plan_id = 0
         self.plan = None
@@ -256,6 +262,7 @@ class GroundStation:
     def _on_detection(self, msg: wire.Detection) -> None:
         if not self.inbox.receive(msg):
             return  # a resent copy of one received before (acknowledged again)
+        self.received.append((self._t, msg))
         ident = self._others.add(msg) if self.retask else None
         if ident is not None and self.confirmation is None and not self._retask(ident):
             self._early.append(ident)
