@@ -7,9 +7,10 @@ fixed-wings 101…, in the order the scenario lists them.
 
 from __future__ import annotations
 
+from albatross.roles import Role
 from albatross.scenario import Scenario
 
-__all__ = ["BASE_ID", "node_ids", "role_of"]
+__all__ = ["BASE_ID", "Role", "node_ids", "role_of"]
 
 BASE_ID = 0
 
@@ -23,14 +24,17 @@ def node_ids(scenario: Scenario) -> dict[str, int]:
     return ids
 
 
-def role_of(scenario: Scenario, name: str) -> str:
-    """``"anchor"``, ``"relay"`` or ``"fixedwing"``; ValueError for an unknown name."""
+def role_of(scenario: Scenario, name: str) -> Role:
+    """The role of agent ``name`` in the scenario's fleet (``base`` is the ground station);
+    ValueError for a name not in it."""
     fleet = scenario.fleet
+    if name == "base":
+        return Role.BASE
     if name in {a.id for a in fleet.anchors}:
-        return "anchor"
+        return Role.ANCHOR
     if name in fleet.relays:
-        return "relay"
+        return Role.RELAY
     if name in fleet.fixed_wings:
-        return "fixedwing"
+        return Role.FIXED_WING
     raise ValueError(f"`{name}` is not in the scenario's fleet "
                      f"(anchors, relays, fixed_wings of scenario `{scenario.name}`)")

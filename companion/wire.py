@@ -29,6 +29,9 @@ from typing import Annotated, ClassVar, TypeAlias
 
 import msgspec
 
+# The one role type of the project, defined beside the scenario's fleet (albatross/roles.py).
+from albatross.roles import Role
+
 __all__ = [
     "WIRE_VERSION",
     "KEY_PREFIX",
@@ -97,13 +100,6 @@ class Kind(enum.IntEnum):
     COMMAND = 6
     RELAY_REPOSITION = 7
     DETECTION_ACK = 8
-
-
-class Role(enum.IntEnum):
-    BASE = 0
-    ANCHOR = 1
-    RELAY = 2
-    FIXED_WING = 3
 
 
 class Mode(enum.IntEnum):

@@ -191,7 +191,7 @@ def run(args: argparse.Namespace) -> int:
     ids = node_ids(scenario)
     if args.vehicle is not None and args.vehicle not in ids:
         role_of(scenario, args.vehicle)  # raises with a message naming the fleet
-    role = args.role or (role_of(scenario, args.vehicle) if args.vehicle else "fixedwing")
+    role = args.role or (role_of(scenario, args.vehicle).label if args.vehicle else "fixedwing")
     node_id = ids[args.vehicle] if args.vehicle else 101
     tier1 = {ids[a.id]: (a.x, a.y) for a in scenario.fleet.anchors}
     relay_ids = {ids[r] for r in scenario.fleet.relays}
