@@ -9,6 +9,10 @@ agent: everything it publishes goes, wrapped in a :class:`TxFrame`, to the world
 (:class:`companion.mesh.MeshNode`) does not know the difference; on hardware the
 companion uses :class:`companion.bus.ZenohBus` over the real radio instead.
 
+The companion never imports this module: :class:`SimRadioBus` is registered as the bus
+wrapper ``sim-radio`` (entry-point group ``albatross.bus_wrappers`` in ``pyproject.toml``,
+:mod:`companion.registry`), which ``albatross companion --sim-radio`` resolves by name.
+
 Frames are versioned MessagePack arrays and validated on receipt: a bad frame is one
 log line and is dropped. This module imports nothing from ``sitl/``.
 """
@@ -109,7 +113,8 @@ def decode_rx(data: bytes) -> RxFrame:
 
 
 class SimRadioBus(Bus):
-    """One agent's bus over the world's simulated radio (see the module docstring).
+    """One agent's bus over the world's simulated radio (see the module docstring); a
+    :class:`companion.registry.BusWrapper`.
 
     Parameters
     ----------

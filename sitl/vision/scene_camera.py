@@ -8,8 +8,10 @@ and renders its view with :class:`sitl.vision.sim_camera.SimCamera` (skipping fr
 vessel in view, as the in-process world does). Vessel appearances are drawn from the
 scenario seed in the scene, so every camera sees the same boats.
 
-Only ``albatross companion --camera sim`` imports this module; the hardware path uses
-:class:`companion.camera.VideoCaptureSource`.
+The companion never imports this module: it is registered as the camera ``sim`` (entry-point
+group ``albatross.cameras`` in ``pyproject.toml``, :mod:`companion.registry`), and
+``albatross companion --camera sim`` resolves it by name to :func:`open_scene_camera`; the
+hardware path uses :class:`companion.camera.VideoCaptureSource`.
 """
 
 from __future__ import annotations
@@ -22,8 +24,10 @@ import msgspec
 import numpy as np
 
 from companion.bus import Bus
+from companion.camera import CameraContext
 
-__all__ = ["SCENE_KEY", "SceneMsg", "encode_scene", "decode_scene", "SceneCamera"]
+__all__ = ["SCENE_KEY", "SceneMsg", "encode_scene", "decode_scene", "SceneCamera",
+           "open_scene_camera"]
 
 log = logging.getLogger(__name__)
 
@@ -127,3 +131,17 @@ class SceneCamera:
     @property
     def rendered(self) -> int:
         return self._cam.rendered if self._cam is not None else 0
+
+
+def open_scene_camera(ctx: CameraContext) -> SceneCamera:
+    """The camera registered as ``sim``: :class:`SceneCamera` of the process's vehicle
+    (``fw1`` if it has no name) on its own Zenoh session, the one that reaches the world.
+
+    Only a SITL fleet's companion has a world to render from: one whose mesh goes through
+    the simulated radio (``--sim-radio``); anywhere else it is a ValueError.
+    """
+    if ctx.bus is None:
+        raise ValueError("--camera needs --bus: detections are sent over the mesh")
+    if "sim-radio" not in ctx.bus_wrappers:
+        raise ValueError("--camera sim is the SITL fleet's camera: it needs --sim-radio")
+    return SceneCamera(ctx.bus, ctx.vehicle or "fw1")
