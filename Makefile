@@ -18,8 +18,12 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/albatross mission --strategy informed --out runs/demo
 
+# lint-imports holds the package boundaries of pyproject's [tool.importlinter] (companion and
+# groundstation never import sitl, no import cycles); it exits non-zero on a broken contract.
+# No cache: the check takes under a second, and a cache folder would litter the tree.
 test: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/lint-imports --no-cache
 	$(BIN)/python -m pytest
 
 bench: $(STAMP)
@@ -27,6 +31,7 @@ bench: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/lint-imports --no-cache
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .ruff_cache
