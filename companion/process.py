@@ -1,0 +1,408 @@
+"""The companion process of one vehicle (``albatross companion``), as an object.
+
+:class:`CompanionProcess` is the program a vehicle runs, on hardware or in the SITL fleet:
+one autopilot over MAVLink, optionally the mesh, and the role's companion (a fixed-wing
+flying a mission or the ground station's plans, a relay or anchor holding a position).
+Its state is named: the MAVLink ``endpoint`` and ``link``, the ``mesh`` agent, the
+``companion``, the fixed-wing's ``follower`` (:class:`~companion.plan_follower.PlanFollower`,
+the same object the in-process missions fly with) and ``vision``, the per-step log.
+Its life is four steps: :meth:`~CompanionProcess.build`, :meth:`~CompanionProcess.step`
+until it is told to stop or its mission ends, :meth:`~CompanionProcess.shutdown`, and the
+:meth:`~CompanionProcess.summary` lines the fleet's tests and operators read.
+
+What the process was asked comes as :class:`CompanionOptions` (typed; the command line
+builds them in :mod:`companion.cli.companion`). The seams the SITL fills, the camera and the
+simulated radio, are resolved by name from entry points (:mod:`companion.registry`): this
+module imports nothing of ``sitl/`` or ``groundstation/``.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import signal
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import astuple, dataclass, fields
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from albatross.clock import Clock, EpochClock, WallClock
+from albatross.nodes import node_ids, role_of
+from albatross.roles import Role
+from albatross.scenario import Scenario, default_scenario, load_scenario
+from companion import registry, wire
+from companion.agent import MeshAgent, OwnState
+from companion.bus import Bus, open_bus
+from companion.camera import CameraContext, CameraFactory, FrameSource, camera_factory
+from companion.detector_config import DEFAULT_RATE_HZ
+from companion.fixes import UdpFixSource
+from companion.flight import (
+    FixedWingCompanion,
+    HoverCompanion,
+    StepRecord,
+    load_mission,
+    rectangle_mission,
+)
+from companion.link import AutopilotLink
+from companion.mavio import MavEndpoint, TlogWriter, open_transport
+from companion.mesh import MeshNode, MeshRouter, random_first_seq
+from companion.plan_follower import PlanFollower
+from companion.ranging import open_ranging
+from companion.vehicle import DEFAULT_VEHICLE_CONFIG, VehicleConfig, load_vehicle_config
+
+if TYPE_CHECKING:
+    from companion.vision import VisionPipeline
+
+__all__ = ["CompanionOptions", "CompanionProcess", "SIM_RADIO"]
+
+#: The bus wrapper ``--sim-radio`` asks for (:data:`companion.registry.BUS_WRAPPERS`).
+SIM_RADIO = "sim-radio"
+#: Mesh id of a vehicle run without ``--vehicle`` (the first fixed-wing's).
+DEFAULT_NODE_ID = 101
+
+
+@dataclass(frozen=True)
+class CompanionOptions:
+    """What one companion process is asked to do (``albatross companion --help`` says each).
+
+    ``role`` None: the role of ``vehicle`` in the scenario's fleet, else a fixed-wing.
+    ``position`` is a relay's or anchor's hold position (an anchor's defaults to the
+    scenario's), ``start`` a fixed-wing's initial estimate (x, y, heading in radians),
+    ``fixes`` the (host, port) position fixes arrive on.
+    """
+
+    vehicle: str | None = None
+    role: Role | None = None
+    scenario: Path | None = None
+    position: tuple[float, float, float] | None = None
+    bus: str | None = None
+    ranging: str | None = None
+    epoch: float | None = None
+    mavlink: str = "udpout:127.0.0.1:14550"
+    vehicle_config: Path = DEFAULT_VEHICLE_CONFIG
+    mission: Path | None = None
+    start: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    fixes: tuple[str, int] | None = None
+    system_id: int = 1
+    duration: float = math.inf
+    log: Path | None = None
+    tlog: Path | None = None
+    sim_radio: bool = False
+    sim_time: bool = False
+    await_plan: bool = False
+    camera: str | None = None
+    camera_rate: float = DEFAULT_RATE_HZ
+    detector_threads: int = 1
+
+
+class _CompanionTime(Clock):
+    """The mesh's clock in a lockstep SITL fleet (``--sim-time``): the autopilot time the
+    companion has seen, which every vehicle of the fleet shares."""
+
+    def __init__(self, now: Callable[[], float]) -> None:
+        self._now = now
+
+    def now(self) -> float:
+        return self._now()
+
+    def sleep_until(self, t: float) -> None:
+        return None
+
+
+class _NoRanging:
+    """A vehicle without its own ranging radio: it only hears others' ranges."""
+
+    def read(self, t: float) -> list:
+        return []
+
+
+class _StepLog:
+    """The fixed-wing's per-step CSV (``--log``): :class:`StepRecord`'s fields as the header,
+    then each step once flown (appended as the loop goes, so a killed process keeps its log)."""
+
+    def __init__(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._f = open(path, "w", newline="")  # noqa: SIM115 - closed by close()
+        self._writer = csv.writer(self._f)
+        self._writer.writerow([f.name for f in fields(StepRecord)])
+        self._written = 0
+
+    def write(self, history: Sequence[StepRecord]) -> None:
+        if len(history) > self._written:
+            self._writer.writerows(astuple(r) for r in history[self._written:])
+            self._written = len(history)
+
+    def close(self) -> None:
+        self._f.close()
+
+
+def _pos_std(c: FixedWingCompanion) -> float:
+    """The larger horizontal standard deviation of the fixed-wing's estimate [m]."""
+    return float(max(c.kf.position_cov[0, 0], c.kf.position_cov[1, 1])) ** 0.5
+
+
+class CompanionProcess:
+    """The companion process of one vehicle (see the module docstring).
+
+    Constructing one checks what it was asked and resolves its identity (mesh id, role,
+    hold position) and its seams (camera, bus wrapper) by name, opening nothing, so a
+    wrong option is an error before any socket or device opens. :meth:`run` does the rest.
+    """
+
+    def __init__(self, opts: CompanionOptions, scenario: Scenario | None = None) -> None:
+        self.opts = opts
+        if scenario is None:
+            scenario = load_scenario(opts.scenario) if opts.scenario else default_scenario()
+        self.scenario = scenario
+        self.node_id, self.role, self.hold = self._identity()
+        fixed_wing = self.role is Role.FIXED_WING
+        if fixed_wing and opts.camera is not None:
+            if opts.bus is None:
+                raise ValueError("--camera needs --bus: detections are sent over the mesh")
+            if opts.detector_threads < 1:
+                raise ValueError(f"--detector-threads {opts.detector_threads} must be at "
+                                 "least 1")
+        #: how the camera opens (a relay's --camera is ignored, as it always was)
+        self.camera: CameraFactory | None = (camera_factory(opts.camera)
+                                             if fixed_wing and opts.camera is not None else None)
+        self.bus_wrappers: tuple[str, ...] = (SIM_RADIO,) if opts.sim_radio else ()
+        self._wrap = [registry.load(registry.BUS_WRAPPERS, name, f"--{name}")
+                      for name in self.bus_wrappers] if opts.bus else []
+        # Opened by build():
+        self.clock: Clock = WallClock()
+        self.endpoint: MavEndpoint | None = None
+        self.link: AutopilotLink | None = None
+        self.vehicle: VehicleConfig | None = None
+        self.session: Bus | None = None  #: the process's own bus, before any wrapper
+        self.mesh_clock: Clock | None = None
+        self.mesh: MeshAgent | None = None
+        self.companion: FixedWingCompanion | HoverCompanion | None = None
+        self.follower: PlanFollower | None = None
+        self.camera_source: FrameSource | None = None
+        self.vision: VisionPipeline | None = None
+        self.step_log: _StepLog | None = None
+        self._reported_loss = 0
+        self._stop = False
+
+    # -- identity ------------------------------------------------------------------------
+
+    def _identity(self) -> tuple[int, Role, tuple[float, float, float] | None]:
+        """(mesh id, role, hold position): from --vehicle's place in the fleet, --role
+        and --position. ValueError for a name not in the fleet or a hover role with no
+        position."""
+        s, o = self.scenario, self.opts
+        in_fleet = role_of(s, o.vehicle) if o.vehicle is not None else None  # raises
+        if in_fleet is Role.BASE:
+            raise ValueError("`base` is the ground station (node 0), not a vehicle: "
+                             "run `albatross groundstation`")
+        role = o.role if o.role is not None else (in_fleet if in_fleet is not None
+                                                  else Role.FIXED_WING)
+        node_id = node_ids(s)[o.vehicle] if o.vehicle is not None else DEFAULT_NODE_ID
+        if role is Role.FIXED_WING:
+            return node_id, role, None
+        if o.position is not None:
+            return node_id, role, o.position
+        anchor = next((a for a in s.fleet.anchors if a.id == o.vehicle), None)
+        if role is Role.ANCHOR and anchor is not None:
+            return node_id, role, (anchor.x, anchor.y, anchor.z)
+        raise ValueError(f"a {role.label} needs --position X,Y,Z")
+
+    # -- build ---------------------------------------------------------------------------
+
+    def build(self) -> None:
+        """Open the autopilot link, join the mesh (with --bus) and build the role's
+        companion; the order matters: the companion's position fixes come from the mesh."""
+        o = self.opts
+        tlog = TlogWriter(o.tlog) if o.tlog else None
+        self.endpoint = MavEndpoint(open_transport(o.mavlink), 190, 191, tlog=tlog,
+                                    time_source=self.clock.now, name="companion")
+        self.vehicle = load_vehicle_config(o.vehicle_config)
+        if self.role is Role.FIXED_WING:
+            self.vehicle.check_planned_bank(self.scenario.fixed_wing.bank_limit_deg, "scenario")
+        self.link = AutopilotLink(self.endpoint, self.clock, target_system=o.system_id,
+                                  loss_timeout_s=self.vehicle.link.loss_timeout_s)
+        if o.bus:
+            self.mesh = self._join_mesh(o.bus)
+        if self.role is Role.FIXED_WING:
+            self.companion = self._build_fixed_wing()
+            if o.log is not None:
+                self.step_log = _StepLog(o.log)
+        else:
+            self.companion = self._build_hover()
+
+    def _join_mesh(self, bus_spec: str) -> MeshAgent:
+        o = self.opts
+        self.session = open_bus(bus_spec, self.node_id)
+        bus = self.session
+        for wrap in self._wrap:
+            bus = wrap(bus, self.node_id)
+        node = MeshNode(bus, MeshRouter(self.node_id, relay=self.role is Role.RELAY),
+                        random_first_seq())
+        ranging = open_ranging(o.ranging, self.node_id) if o.ranging else _NoRanging()
+        ids = node_ids(self.scenario)
+        tier1 = {ids[a.id]: (a.x, a.y) for a in self.scenario.fleet.anchors}
+        relay_ids = {ids[r] for r in self.scenario.fleet.relays}
+        self.mesh_clock = (_CompanionTime(self._t) if o.sim_time
+                           else EpochClock(o.epoch if o.epoch is not None else time.time()))
+        return MeshAgent(node, self.role, ranging, self._own_state, tier1, relay_ids,
+                         clock=self.mesh_clock,
+                         on_reposition=self._reposition if self.role is Role.RELAY else None)
+
+    def _build_fixed_wing(self) -> FixedWingCompanion:
+        o, fw = self.opts, self.scenario.fixed_wing
+        assert self.vehicle is not None and self.link is not None
+        fixes = UdpFixSource(*o.fixes) if o.fixes else self.mesh
+        mission = None
+        if not o.await_plan:
+            mission = load_mission(o.mission) if o.mission else rectangle_mission()
+        if self.camera is not None:
+            self.vision = self._build_vision(self.camera)
+        comp = FixedWingCompanion(self.vehicle, self.link, mission, o.start, fixes,
+                                  vision=self.vision, loiter_speed=fw.speed_mps,
+                                  loiter_altitude=fw.altitude_m)
+        self.follower = PlanFollower(self.node_id, comp, self._send_command,
+                                     radius=fw.min_turn_radius, on_event=self._say)
+        if o.await_plan and self.mesh is not None:
+            self.mesh.node.on(wire.Plan, self.follower.on_plan)
+        return comp
+
+    def _build_vision(self, camera: CameraFactory) -> VisionPipeline:
+        """The camera, detector and vision pipeline; detections go on the mesh."""
+        # PyTorch (seconds to import, ~200 MB): loaded only by a vehicle with a camera.
+        from companion.detector import Detector
+        from companion.vision import VisionPipeline
+
+        o = self.opts
+        self.camera_source = camera(CameraContext(clock=self._t, vehicle=o.vehicle,
+                                                  bus=self.session,
+                                                  bus_wrappers=self.bus_wrappers))
+        detector = Detector(threads=o.detector_threads)
+        # The detector's envelope (range, bank) is the pipeline's default, as in-process.
+        return VisionPipeline(self.camera_source, detector.detect, self._publish_detection,
+                              rate_hz=o.camera_rate, min_score=0.3)
+
+    def _build_hover(self) -> HoverCompanion:
+        assert self.link is not None and self.hold is not None
+        return HoverCompanion(self.link, self.hold,
+                              self.mesh.tick if self.mesh is not None else None,
+                              speed_mps=self.scenario.relays.speed_mps)
+
+    # -- what the parts ask of the process -------------------------------------------------
+
+    def _t(self) -> float:
+        """The companion's time [s]: its autopilot's, 0 before the companion exists."""
+        return float(self.companion.t) if self.companion is not None else 0.0
+
+    def _own_state(self) -> OwnState:
+        """What the mesh agent tells others of this vehicle."""
+        c = self.companion
+        if not isinstance(c, FixedWingCompanion):
+            assert self.hold is not None
+            xyz = c.position if c is not None else self.hold
+            return OwnState(*xyz, pos_std=0.0, mode=wire.Mode.LOITER)
+        assert self.follower is not None
+        (x, y), (vx, vy) = c.kf.position, c.kf.velocity
+        return OwnState(x, y, c.alt.h or 0.0, vx, vy, pos_std=_pos_std(c),
+                        mode=self.follower.mode)
+
+    def _reposition(self, x: float, y: float, z: float) -> float:
+        assert isinstance(self.companion, HoverCompanion)
+        return self.companion.move_to((x, y, z))
+
+    def _send_command(self, code: wire.CommandCode, params: list[float]) -> None:
+        """A ``wire.Command`` to the ground station (node 0)."""
+        assert self.mesh is not None and self.mesh_clock is not None
+        self.mesh.send_command(self.mesh_clock.now(), 0, code, params)
+
+    def _publish_detection(self, d) -> None:
+        assert self.mesh is not None and isinstance(self.companion, FixedWingCompanion)
+        self.mesh.send_detection(d, _pos_std(self.companion))
+
+    @staticmethod
+    def _say(text: str) -> None:
+        print(f"companion: {text}", flush=True)
+
+    # -- run -----------------------------------------------------------------------------
+
+    def step(self) -> bool:
+        """One pass of the loop: MAVLink in and out, the mesh, the log, the plan's duties.
+        False once the process should end (--duration reached, or a mission given on the
+        command line flown)."""
+        assert self.endpoint is not None and self.link is not None
+        c = self.companion
+        assert c is not None
+        self.endpoint.transport.wait(0.05)
+        c.process(self.endpoint.poll())
+        self.link.service()
+        if self.mesh is not None:
+            self.mesh.tick(0.0)  # keeps relaying even while the autopilot is silent
+        if self.link.loss_events > self._reported_loss:
+            self._reported_loss = self.link.loss_events
+            print("companion: autopilot link lost", file=sys.stderr, flush=True)
+        if self.step_log is not None and isinstance(c, FixedWingCompanion):
+            self.step_log.write(c.history)
+        if self.follower is not None:
+            self.follower.step()  # the relay request when due, the loiter at the plan's end
+        if c.t >= self.opts.duration:
+            return False
+        return not (self._finished() and not self.opts.await_plan)
+
+    def _finished(self) -> bool:
+        return isinstance(self.companion, FixedWingCompanion) and self.companion.finished
+
+    def stop(self, *_: object) -> None:
+        """Ask the loop to end after its current step (the SIGTERM handler)."""
+        self._stop = True
+
+    def run(self) -> int:
+        """Build, loop until stopped (SIGTERM, Ctrl-C) or done, shut down, print the
+        summary; the exit status."""
+        try:
+            self.build()
+            self._say(f"{self.role.label} {self.opts.vehicle or ''} (mesh id {self.node_id}) "
+                      f"on {self.opts.mavlink}"
+                      + (f", mesh {self.opts.bus}" if self.opts.bus else ""))
+            signal.signal(signal.SIGTERM, self.stop)
+            while not self._stop and self.step():
+                pass
+        except KeyboardInterrupt:
+            pass
+        finally:
+            self.shutdown()
+        for line in self.summary():
+            print(line, flush=True)
+        return 0
+
+    def shutdown(self) -> None:
+        """Close what :meth:`build` opened (whatever of it was opened)."""
+        if self.step_log is not None:
+            self.step_log.close()
+        if self.endpoint is not None:
+            self.endpoint.close()
+        if self.mesh is not None:
+            self.mesh.node.close()  # and the bus session under it
+        elif self.session is not None:
+            self.session.close()
+        close_camera = getattr(self.camera_source, "close", None)
+        if close_camera is not None:
+            close_camera()
+        c = self.companion
+        if self.opts.fixes and isinstance(c, FixedWingCompanion) and c.fix_source is not None:
+            c.fix_source.close()  # type: ignore[union-attr]
+
+    def summary(self) -> list[str]:
+        """The closing lines: where the companion ended, and what became of its detections."""
+        c = self.companion
+        lines = [f"companion: done at t={self._t():.1f} s, finished={self._finished()}"]
+        if c is None:
+            return lines
+        if self.mesh is not None and self.mesh.outbox.stats.sent:
+            st = self.mesh.outbox.stats
+            lines.append(
+                f"companion: detections sent {st.sent}, acknowledged {st.acked} ({st.recovered} "
+                f"on a resent copy; {st.resent} copies resent), unacknowledged "
+                f"{len(self.mesh.outbox)}"
+                + (f", given up {st.dropped} (outbox full)" if st.dropped else ""))
+        return lines
