@@ -1,0 +1,123 @@
+"""Plans and the ground station's traffic pinned bit for bit.
+
+``tests/data/pinned_plans.json`` was written at commit eefa490, before the ground station
+was split by responsibility and the radar simulation moved out of the planner: the informed
+plan of layout 50 of the default scenario (radar simulated from the layout, the routes from
+its scans), the parallel plan, and the scripted mesh traffic of
+``tests/station_script.py`` (every message the station sends, each status change). A
+refactor that changes a plan, a message or its timing fails here.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from albatross.scenario import default_scenario, place_vessels
+
+HERE = Path(__file__).parent
+PINNED = json.loads((HERE / "data" / "pinned_plans.json").read_text())
+
+
+def _arr(a) -> list:
+    return np.asarray(a, float).tolist()
+
+
+def _vehicles(plan) -> list:
+    return [{"id": vp.id, "start": _arr(vp.start.xy), "heading": _arr(vp.start.heading),
+             "halves": [_arr(h) for h in vp.halves], "trigger_index": vp.trigger_index}
+            for vp in plan.vehicles]
+
+
+def _metrics(plan, truth=None) -> tuple[dict, dict]:
+    m = plan.metrics
+    extra = dict(m.extra)
+    as_dict = m.as_dict()
+    raw = {"coverage_pct": m.coverage_pct, "longest_path_m": m.longest_path_m,
+           "est_time_s": m.est_time_s, "trigger_time_s": m.trigger_time_s,
+           "path_m": m.path_m, "half0_time_s": m.half0_time_s, "extra": extra}
+    return as_dict, raw
+
+
+def _informed(s, seed):
+    """The informed plan of layout ``seed`` and the vessels at the map time."""
+    from groundstation.planner import make_plan
+
+    rng = np.random.default_rng(seed)
+    plan = make_plan(s, "informed", rng, vessels=place_vessels(s, rng))
+    return plan, plan.informed["vessels_at_map"], plan.informed["match"]
+
+
+def _info(plan) -> dict:
+    i = plan.informed
+    return {"t_map": i["t_map"], "centres": _arr(i["centres"]),
+            "clusters": [list(map(int, g)) for g in i["clusters"]],
+            "aims": [[_arr(c), _arr(a)] for c, a in i["aims"]],
+            "spirals": [_arr(x) for x in i["spirals"]],
+            "scan_legs": [_arr(x) for x in i["scan_legs"]],
+            "candidates": [[c.x, c.y, c.vx, c.vy, c.sigma_v] for c in i["candidates"]],
+            "visits": [[[v.half, _arr(v.centre), _arr(v.vel), v.extent, _arr(v.leg_start),
+                         _arr(v.spiral)] for v in r] for r in i["visits"]],
+            "map_logodds_sha256": hashlib.sha256(
+                np.ascontiguousarray(i["map"].logodds).tobytes()).hexdigest()}
+
+
+def test_the_radar_simulation_is_pinned():
+    from sitl.world.radar import simulate_radar
+
+    s = default_scenario()
+    rng = np.random.default_rng(50)
+    scans, _ = simulate_radar(s, place_vessels(s, rng), rng)
+    h = hashlib.sha256()
+    for sc in scans:
+        for a in (sc.t, sc.xy, sc.sigma_m):
+            h.update(np.ascontiguousarray(a, float).tobytes())
+    assert h.hexdigest() == PINNED["informed_scans_sha256"]
+
+
+def test_the_informed_plan_of_layout_50_is_pinned():
+    want = PINNED["informed_seed50"]
+    plan, at_map, match = _informed(default_scenario(), 50)
+    assert plan.strategy == want["strategy"]
+    assert _vehicles(plan) == want["vehicles"]
+    got = _info(plan)
+    for key, value in got.items():
+        assert value == want["informed"][key], key
+    assert [[v.letter, v.x, v.y, v.heading, v.speed, v.target] for v in at_map] == \
+        want["informed"]["vessels_at_map"]
+    assert {"false_candidates": int(match.false_candidates),
+            "found": [bool(x) for x in match.found], "error_m": _arr(match.error_m)} == \
+        want["informed"]["match"]
+    as_dict, raw = _metrics(plan)
+    assert as_dict == want["metrics"] and raw == want["metrics_raw"]
+
+
+def test_the_parallel_plan_is_pinned():
+    from groundstation.planner import make_plan
+
+    want = PINNED["parallel_seed3"]
+    plan = make_plan(default_scenario(), "parallel", np.random.default_rng(3))
+    assert _vehicles(plan) == want["vehicles"]
+    as_dict, raw = _metrics(plan)
+    assert as_dict == want["metrics"] and raw == want["metrics_raw"]
+
+
+@pytest.mark.parametrize("seed", ["1", "2"])
+def test_the_station_traffic_is_pinned(seed):
+    sys.path.insert(0, str(HERE))
+    try:
+        from station_script import drive
+    finally:
+        sys.path.remove(str(HERE))
+    want = PINNED["station"][seed]
+    got = json.loads(json.dumps(drive(int(seed))))
+    for n, (a, b) in enumerate(zip(got["events"], want["events"], strict=False)):
+        assert a == b, f"event {n} differs"
+    assert len(got["events"]) == len(want["events"])
+    assert got["plan"] == want["plan"] and got["end_t"] == want["end_t"]
+    assert got["digest"] == want["digest"]
