@@ -366,15 +366,13 @@ def test_search_gives_up_when_the_ground_station_or_its_clock_stops(tmp_path, fa
 
     from companion.bus import ZenohBus
     from groundstation import local_wire as op
-    from sitl.fleet.manifest import FleetFile, zenoh_config
+    from sitl.fleet.manifest import zenoh_config
     from sitl.fleet.processes import free_ports
 
     port, = free_ports(1, kind=socket.SOCK_STREAM)
     run = tmp_path / "run"
     run.mkdir()
-    scen = Path(__file__).resolve().parents[1] / "albatross" / "scenarios" / "default.toml"
-    FleetFile(str(run), "lockstep", 1.0, str(scen), time.time(), os.getpid(),
-              {"station_zenoh": port}, []).write(run / "fleet.json")
+    (run / "station_bus.json5").write_text(zenoh_config([port]))  # as `fleet up` writes it
     bus = ZenohBus(zenoh_config([], listen=port), node_id=0)
     requests: list[op.SearchRequest] = []
     bus.subscribe(op.SEARCH_KEY, lambda _k, d: requests.append(op.decode(d, op.SearchRequest)))

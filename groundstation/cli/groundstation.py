@@ -7,11 +7,29 @@ import logging
 import signal
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-__all__ = ["register"]
+import msgspec
+
+from albatross.clock import WallClock
+from albatross.scenario import default_scenario, load_scenario
+from companion import registry
+from companion.bus import Bus, open_bus
+from companion.mesh import MeshNode, MeshRouter, random_first_seq
+from groundstation import local_wire as op
+
+if TYPE_CHECKING:
+    from groundstation.station import GroundStation
+
+# groundstation.station (its planners load scipy.optimize) is imported by the command
+# itself: `albatross --help` must not load it.
+
+__all__ = ["register", "StationProcess"]
 
 log = logging.getLogger(__name__)
 
+#: The bus wrapper of a SITL fleet's radio (:mod:`companion.registry`), for --sim.
+SIM_RADIO = "sim-radio"
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -43,87 +61,127 @@ def _register_station(sub: argparse._SubParsersAction) -> None:
 
 
 def _run_station(args: argparse.Namespace) -> int:
-    from albatross.clock import WallClock
-    from albatross.scenario import default_scenario, load_scenario
-    from companion.bus import open_bus
-    from companion.mesh import MeshNode, MeshRouter, random_first_seq
-    from groundstation import local_wire as op
     from groundstation.station import GroundStation
 
     scenario = load_scenario(args.scenario) if args.scenario else default_scenario()
     inner = open_bus(args.bus, 0)
-    bus = inner
-    if args.sim:
-        from sitl.fleet.radio_client import SimRadioBus
-
-        bus = SimRadioBus(inner, 0)
+    # In SITL the mesh goes through the world's simulated radio, registered from outside
+    # this package as a bus wrapper; the local links stay on the plain session.
+    bus = registry.wrap_bus(SIM_RADIO, inner, 0, "--sim") if args.sim else inner
     node = MeshNode(bus, MeshRouter(0, relay=False), random_first_seq())
     gs = GroundStation(scenario, node, seed=args.seed, retask=args.retask, shared_clock=args.sim)
-    wall = WallClock()
-    t_sim = [0.0]
-    requests: list[op.SearchRequest] = []
-
-    def now() -> float:
-        return t_sim[0] if args.sim else wall.now()
-
-    def on_clock(_key: str, data: bytes) -> None:
-        m = op.decode(data, op.SimClockMsg)
-        if m is not None and m.t >= t_sim[0]:
-            t_sim[0] = m.t
-
-    def on_radar(_key: str, data: bytes) -> None:
-        m = op.decode(data, op.RadarScanMsg)
-        if m is not None:
-            gs.on_radar(m)
-
-    def on_search(_key: str, data: bytes) -> None:
-        m = op.decode(data, op.SearchRequest)
-        if m is not None:
-            requests.append(m)
-
-    inner.subscribe(op.CLOCK_KEY, on_clock)
-    inner.subscribe(op.RADAR_KEY, on_radar)
-    inner.subscribe(op.SEARCH_KEY, on_search)
-    stop = [False]
-
-    def _stop(*_: object) -> None:
-        stop[0] = True
-
-    signal.signal(signal.SIGTERM, _stop)
-    status_path = args.run / "groundstation.json" if args.run else None
+    proc = StationProcess(gs, node, inner, sim=args.sim,
+                          status_path=args.run / "groundstation.json" if args.run else None)
+    signal.signal(signal.SIGTERM, proc.stop)
     print(f"groundstation: node 0, {len(gs.ids) - 1} vehicles in the scenario"
           + (", SITL radio and clock" if args.sim else ""), flush=True)
-    next_status = 0.0
-    said = ""
     try:
-        while not stop[0]:
-            gs.set_time(now())
-            node.poll()
-            t = now()
-            while requests:
-                req = requests.pop(0)
-                if req.request_id != gs.request_id:
-                    print(f"groundstation: search request {req.request_id} "
-                          f"({req.strategy}) at t={t:.1f} s", flush=True)
-                gs.start_search(req, t)
-            gs.tick(t)
-            if gs.message != said:
-                said = gs.message
-                print(f"groundstation: t={t:.1f} s {gs.phase}: {gs.message}", flush=True)
-            if wall.now() >= next_status:
-                next_status = wall.now() + 0.5
-                st = gs.status(t)
-                inner.publish(op.STATUS_KEY, op.encode(st))
-                if status_path is not None:
-                    import msgspec
-
-                    tmp = status_path.with_suffix(".tmp")
-                    tmp.write_bytes(msgspec.json.encode(st))
-                    tmp.replace(status_path)
-            time.sleep(0.01)
+        proc.run()
     except KeyboardInterrupt:
         pass
     finally:
         node.close()
-    print(f"groundstation: stopped at t={now():.1f} s, phase {gs.phase}", flush=True)
+    print(f"groundstation: stopped at t={proc.now():.1f} s, phase {gs.phase}", flush=True)
     return 0
+
+
+class StationProcess:
+    """The ground-station process around a :class:`~groundstation.station.GroundStation`:
+    its clock, its local links and its loop.
+
+    The station itself does no I/O; this takes what reaches the base on the local keys of
+    :mod:`groundstation.local_wire` (never over the radio): the SITL world's clock, the base
+    radar's revolutions and the operators' search requests, and publishes the station's
+    status to the operators (and to ``status_path`` for ``albatross fleet status``).
+
+    Parameters
+    ----------
+    gs : GroundStation
+        The station, already on the mesh through ``node``.
+    node : MeshNode
+        Polled every loop.
+    local : Bus
+        The process's own bus session, for the local keys.
+    sim : bool
+        Time is the SITL world's simulated time (``albatross/sim/clock``), not the wall's.
+    status_path : Path or None
+        Where to write each status as JSON.
+    """
+
+    #: Wall seconds between two statuses to the operators.
+    STATUS_PERIOD_S = 0.5
+    #: Wall seconds the loop sleeps between two rounds.
+    LOOP_SLEEP_S = 0.01
+
+    def __init__(self, gs: GroundStation, node: MeshNode, local: Bus, *, sim: bool,
+                 status_path: Path | None = None) -> None:
+        self.gs = gs
+        self.node = node
+        self.local = local
+        self.sim = sim
+        self.status_path = status_path
+        self.wall = WallClock()
+        self.t_sim = 0.0
+        self.requests: list[op.SearchRequest] = []
+        self.stopped = False
+        self._next_status = 0.0
+        self._said = ""
+        local.subscribe(op.CLOCK_KEY, self._on_clock)
+        local.subscribe(op.RADAR_KEY, self._on_radar)
+        local.subscribe(op.SEARCH_KEY, self._on_search)
+
+    def now(self) -> float:
+        return self.t_sim if self.sim else self.wall.now()
+
+    def stop(self, *_: object) -> None:
+        """Ends :meth:`run` after the current round (a signal handler)."""
+        self.stopped = True
+
+    def _on_clock(self, _key: str, data: bytes) -> None:
+        m = op.decode(data, op.SimClockMsg)
+        if m is not None and m.t >= self.t_sim:
+            self.t_sim = m.t
+
+    def _on_radar(self, _key: str, data: bytes) -> None:
+        m = op.decode(data, op.RadarScanMsg)
+        if m is not None:
+            self.gs.on_radar(m)
+
+    def _on_search(self, _key: str, data: bytes) -> None:
+        m = op.decode(data, op.SearchRequest)
+        if m is not None:
+            self.requests.append(m)
+
+    def run(self) -> None:
+        while not self.stopped:
+            self.round()
+            time.sleep(self.LOOP_SLEEP_S)
+
+    def round(self) -> None:
+        """One pass: deliver what came, start what operators asked for, tick the station,
+        say what changed, and publish its status when one is due."""
+        gs = self.gs
+        gs.set_time(self.now())
+        self.node.poll()
+        t = self.now()
+        while self.requests:
+            req = self.requests.pop(0)
+            if req.request_id != gs.request_id:
+                print(f"groundstation: search request {req.request_id} "
+                      f"({req.strategy}) at t={t:.1f} s", flush=True)
+            gs.start_search(req, t)
+        gs.tick(t)
+        if gs.message != self._said:
+            self._said = gs.message
+            print(f"groundstation: t={t:.1f} s {gs.phase}: {gs.message}", flush=True)
+        if self.wall.now() >= self._next_status:
+            self._next_status = self.wall.now() + self.STATUS_PERIOD_S
+            self._publish_status(t)
+
+    def _publish_status(self, t: float) -> None:
+        st = self.gs.status(t)
+        self.local.publish(op.STATUS_KEY, op.encode(st))
+        if self.status_path is not None:
+            tmp = self.status_path.with_suffix(".tmp")
+            tmp.write_bytes(msgspec.json.encode(st))
+            tmp.replace(self.status_path)

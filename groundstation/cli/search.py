@@ -1,4 +1,13 @@
-"""`albatross search`: ask a running fleet's ground station for a search and follow it."""
+"""`albatross search`: ask the ground station for a search and follow it.
+
+The operator's terminal reaches the ground station the way every node reaches the mesh: by a
+bus configuration (``--bus``, the syntax of ``albatross companion --bus``), on the station's
+local keys (:mod:`groundstation.local_wire`), never over the radio. Nothing of the simulator
+is read, so the same command serves a SITL fleet and the station of a real one.
+``albatross fleet up`` writes the configuration that reaches its station into its run folder
+(:data:`STATION_BUS_FILE`); without ``--bus``, ``--run`` (default ``runs/fleet``) reads it,
+and the scenario beside it for the default time limit.
+"""
 
 from __future__ import annotations
 
@@ -9,12 +18,27 @@ import math
 import sys
 import time
 import uuid
+from dataclasses import dataclass, field
 from pathlib import Path
 
-__all__ = ["register"]
+from rich.console import Console
+
+from albatross.clock import WallClock
+from albatross.roles import Role
+from albatross.scenario import default_scenario, load_scenario
+from companion.bus import Bus, open_bus
+from companion.wire import Mode
+from groundstation import local_wire as op
+
+__all__ = ["register", "STATION_BUS_FILE", "DEFAULT_RUN", "SearchFollower", "station_bus"]
 
 log = logging.getLogger(__name__)
 
+#: The Zenoh config (JSON5) that reaches the ground station, in a run folder.
+STATION_BUS_FILE = "station_bus.json5"
+DEFAULT_RUN = Path("runs/fleet")
+#: The operator's node id on the bus: no vehicle's, never routed by the mesh.
+OPERATOR_NODE_ID = 0xFFFE
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -25,10 +49,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _register_search(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "search",
-        help="start a search on the running fleet's ground station and follow it",
-        description="Ask the ground station of a running fleet (`albatross fleet up`) for a "
-        "search: it builds the plan (informed: from the base radar's scans) and sends each "
-        "fixed-wing its waypoints over the mesh. Shows time, each vehicle's position and "
+        help="start a search on the ground station and follow it",
+        description="Ask the ground station (of a fleet brought up by `albatross fleet up`, "
+        "or of real vehicles) for a search: it builds the plan (informed: from the base "
+        "radar's scans) and sends each fixed-wing its waypoints over the mesh. The station "
+        f"is reached by --bus, or else by RUN/{STATION_BUS_FILE}, which `fleet up` writes. "
+        "Shows time, each vehicle's position and "
         "mode and the detections; exits 0 with a summary once the ground station has the "
         "target confirmed; 1 on timeout, when no plan can be made, when every fixed-wing "
         "has flown its plan with no target confirmed (after a minute's wait for late "
@@ -36,11 +62,18 @@ def _register_search(sub: argparse._SubParsersAction) -> None:
         "(--stale-after).")
     p.add_argument("--strategy", required=True,
                    choices=["informed", "parallel", "creeping", "spiral"])
-    p.add_argument("--run", type=Path, default=Path("runs/fleet"),
-                   help="run folder of the fleet (default: runs/fleet)")
+    p.add_argument("--bus", help="bus that reaches the ground station: `zenoh`, "
+                   "`zenoh:CONFIG.json5` or inline `zenoh:{...}` (default: "
+                   f"zenoh:RUN/{STATION_BUS_FILE})")
+    p.add_argument("--run", type=Path, default=DEFAULT_RUN,
+                   help=f"run folder of a SITL fleet, for its {STATION_BUS_FILE} and "
+                   f"scenario.toml when --bus or --scenario is not given (default: {DEFAULT_RUN})")
+    p.add_argument("--scenario", type=Path,
+                   help="scenario TOML, for the default --timeout (default: RUN/scenario.toml "
+                   "without --bus, else the built-in one)")
     p.add_argument("--timeout", type=float,
-                   help="simulated seconds after the start of the search (default: the "
-                   "scenario's mission time limit)")
+                   help="seconds of the station's time (SITL: simulated) after the start of "
+                   "the search (default: the scenario's mission time limit)")
     p.add_argument("--wall-timeout", type=float, default=math.inf,
                    help="give up after this many wall seconds")
     p.add_argument("--stale-after", type=float, default=30.0, metavar="S",
@@ -51,122 +84,196 @@ def _register_search(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_run_search)
 
 
+def station_bus(bus: str | None, run: Path) -> str | None:
+    """The bus spec that reaches the station: ``bus``, else the run folder's
+    :data:`STATION_BUS_FILE`; None when neither is there."""
+    if bus:
+        return bus
+    path = run / STATION_BUS_FILE
+    return f"zenoh:{path}" if path.is_file() else None
+
+
+def _time_limit(args: argparse.Namespace) -> float:
+    """``--timeout``, else the mission time limit of the scenario in use."""
+    if args.timeout is not None:
+        return float(args.timeout)
+    path = args.scenario
+    if path is None and not args.bus and (args.run / "scenario.toml").is_file():
+        path = args.run / "scenario.toml"
+    scenario = load_scenario(path) if path is not None else default_scenario()
+    return scenario.mission.time_limit_s
+
+
+@dataclass
+class SearchFollower:
+    """What the operator knows of the station and of its own search, status by status.
+
+    Pure bookkeeping on wall times passed in (no I/O), so that the rules for giving up can
+    be read in one place: :meth:`check` says why to stop, or None to go on.
+
+    Parameters
+    ----------
+    request : SearchRequest
+        This operator's request; only statuses that name its ``request_id`` are followed.
+    timeout_s : float
+        Station seconds after the start of the search before a timeout.
+    stale_after_s : float
+        Wall seconds without a status, or without the station's clock moving, before
+        giving up.
+    hint : str
+        Where to look when the station is silent (appended to the messages).
+    """
+
+    request: op.SearchRequest
+    timeout_s: float
+    stale_after_s: float
+    hint: str = ""
+    latest: op.StationStatus | None = None
+    t_status: float = -math.inf  #: wall time of the last status
+    t_moved: float = -math.inf  #: wall time of the last move of the station's clock
+    #: The clock has moved since first heard: a fleet just brought up waits for every shim
+    #: before its first tick, and is not stopped.
+    ticking: bool = False
+    t_asked: float = -math.inf
+    t_start: float | None = None  #: station time at which the search started
+    t_line: float = -math.inf
+    result: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.result = {"strategy": self.request.strategy, "confirmed": False}
+
+    def on_status(self, m: op.StationStatus, now: float) -> None:
+        if self.latest is not None and m.t != self.latest.t:
+            self.t_moved, self.ticking = now, True
+        self.latest = m
+        self.t_status = now
+
+    @property
+    def mine(self) -> bool:
+        """The station's status is about this operator's request."""
+        return self.latest is not None and self.latest.request_id == self.request.request_id
+
+    def should_ask(self, now: float) -> bool:
+        """Whether to (re)send the request: once a second until the station takes it."""
+        if self.mine or now - self.t_asked < 1.0:
+            return False
+        self.t_asked = now
+        return True
+
+    def check_link(self, now: float) -> tuple[str, str] | None:
+        """``(message, console line)`` when the station or its clock is gone, else None."""
+        st, stale = self.latest, self.stale_after_s
+        if st is None and now > stale:
+            return "no ground station", (
+                f"[red]no answer from the ground station in {stale:.0f} s: "
+                f"is it up?{self.hint}")
+        if st is not None and now - self.t_status > stale:
+            return "ground station lost", (
+                f"[red]lost the ground station: no status for {stale:.0f} s "
+                f"(is it down?{self.hint})")
+        if st is not None and self.ticking and now - self.t_moved > stale:
+            return "fleet clock stopped", (
+                f"[red]the fleet's clock has stopped at t={st.t:.1f} s for {stale:.0f} s "
+                f"(world process down or stalled?{self.hint})")
+        return None
+
+    def follow(self, now: float) -> tuple[list[str], int | None]:
+        """Console lines for the latest status of this search, and the exit code once it
+        has ended (None while it goes on)."""
+        st = self.latest
+        if st is None or not self.mine:
+            return [], None
+        lines: list[str] = []
+        if self.t_start is None:
+            self.t_start = st.t
+            lines.append(f"search {self.request.request_id} ({self.request.strategy}) "
+                         f"started at t={st.t:.1f} s: {st.message}")
+        if st.phase in ("failed", "flown"):
+            self.result["message"] = st.message
+            return [*lines, f"[red]search {st.phase}: {st.message}"], 1
+        if st.confirmed:
+            dt = st.confirmed_t - self.t_start
+            at = (f" at t={st.target_seen_t:.1f} s" if st.target_seen_t > 0
+                  else "")  # a station before target_seen_t sends 0
+            self.result.update(confirmed=True, x=st.target_x, y=st.target_y,
+                               seen_t=st.target_seen_t, t=st.confirmed_t, search_s=dt,
+                               hits=st.target_hits, detections=st.detections)
+            return [*lines, f"[green]target confirmed at t={st.confirmed_t:.1f} s, "
+                    f"{dt:.1f} s after the start: at ({st.target_x:.1f}, "
+                    f"{st.target_y:.1f}){at}; "
+                    f"{st.target_hits} target detections of {st.detections}"], 0
+        if st.t - self.t_start > self.timeout_s:
+            self.result["message"] = "timeout"
+            return [*lines, f"[red]timeout: no confirmed target {self.timeout_s:.0f} s "
+                    "(simulated) after the start of the search"], 1
+        if now - self.t_line >= 2.0:
+            self.t_line = now
+            lines.append(_progress_line(st))
+        return lines, None
+
+
+def _progress_line(st: op.StationStatus) -> str:
+    parts = [f"{v.name} {Mode(v.mode).name.lower()} ({v.x:.0f},{v.y:.0f}) {st.t - v.t:.0f}s"
+             for v in st.vehicles if v.role == Role.FIXED_WING]
+    return (f"t={st.t:7.1f} s  {st.phase:9s} plans {len(st.plan_acked)}/"
+            f"{len(st.plan_vehicles)}  detections {st.detections} "
+            f"(target {st.target_hits})  " + "  ".join(parts))
+
+
 def _run_search(args: argparse.Namespace) -> int:
-    from rich.console import Console
-
-    from albatross.clock import WallClock
-    from albatross.scenario import load_scenario
-    from companion.bus import ZenohBus
-    from companion.wire import Mode
-    from groundstation import local_wire as op
-    from sitl.fleet.manifest import FLEET_FILE, FleetFile, zenoh_config
-
-    path = args.run / FLEET_FILE
-    if not path.exists():
-        print(f"albatross search: no fleet in {args.run} (no {FLEET_FILE}); start one with "
-              "`albatross fleet up`", file=sys.stderr)
+    spec = station_bus(args.bus, args.run)
+    if spec is None:
+        print(f"albatross search: no fleet in {args.run} (no {STATION_BUS_FILE}); start one "
+              "with `albatross fleet up`, or reach the ground station with --bus",
+              file=sys.stderr)
         return 1
-    ff = FleetFile.read(path)
-    scenario = load_scenario(ff.scenario)
-    timeout = args.timeout if args.timeout is not None else scenario.mission.time_limit_s
     if not args.stale_after > 0:
         print(f"albatross search: --stale-after {args.stale_after} must be positive",
               file=sys.stderr)
         return 2
-    bus = ZenohBus(zenoh_config([ff.ports["station_zenoh"]]), node_id=0xFFFE)
-    wall = WallClock()
-    latest: list[op.StationStatus] = []
-    # Wall times of the last status and of the last move of the fleet's clock, and whether
-    # it has moved since we first heard it (a fleet just brought up waits for every shim
-    # before its first tick).
-    seen = {"status": -math.inf, "moved": -math.inf, "ticking": False}
-
-    def on_status(_key: str, data: bytes) -> None:
-        m = op.decode(data, op.StationStatus)
-        if m is not None:
-            if latest and m.t != latest[-1].t:
-                seen.update(moved=wall.now(), ticking=True)
-            latest[:] = [m]
-            seen["status"] = wall.now()
-
-    bus.subscribe(op.STATUS_KEY, on_status)
-    req = op.SearchRequest(op.OPERATOR_VERSION, uuid.uuid4().hex[:12], args.strategy)
+    hint = "" if args.bus else f" `albatross fleet status --run {args.run}`"
+    follower = SearchFollower(
+        op.SearchRequest(op.OPERATOR_VERSION, uuid.uuid4().hex[:12], args.strategy),
+        _time_limit(args), args.stale_after, hint)
+    bus = open_bus(spec, OPERATOR_NODE_ID)
     console = Console(stderr=args.json)
-    t_req = -math.inf
-    t_start: float | None = None
-    last_line = -math.inf
-    rc = 1
-    result: dict = {"strategy": args.strategy, "confirmed": False}
     try:
-        while wall.now() < args.wall_timeout:
-            bus.poll()
-            st = latest[-1] if latest else None
-            if st is None and wall.now() > args.stale_after:
-                console.print(f"[red]no answer from the ground station in "
-                              f"{args.stale_after:.0f} s: is the fleet up? (`albatross fleet "
-                              f"status --run {args.run}`)")
-                result["message"] = "no ground station"
-                break
-            if st is not None and wall.now() - seen["status"] > args.stale_after:
-                console.print(f"[red]lost the ground station: no status for "
-                              f"{args.stale_after:.0f} s (is the fleet down? `albatross fleet "
-                              f"status --run {args.run}`)")
-                result["message"] = "ground station lost"
-                break
-            if seen["ticking"] and wall.now() - seen["moved"] > args.stale_after:
-                console.print(f"[red]the fleet's clock has stopped at t={st.t:.1f} s for "
-                              f"{args.stale_after:.0f} s (world process down or stalled? "
-                              f"`albatross fleet status --run {args.run}`)")
-                result["message"] = "fleet clock stopped"
-                break
-            mine = st is not None and st.request_id == req.request_id
-            if not mine and wall.now() - t_req >= 1.0:
-                bus.publish(op.SEARCH_KEY, op.encode(req))
-                t_req = wall.now()
-            if mine and st is not None:
-                if t_start is None:
-                    t_start = st.t
-                    console.print(f"search {req.request_id} ({args.strategy}) started at "
-                                  f"t={st.t:.1f} s: {st.message}")
-                if st.phase in ("failed", "flown"):
-                    console.print(f"[red]search {st.phase}: {st.message}")
-                    result["message"] = st.message
-                    break
-                if st.confirmed:
-                    dt = st.confirmed_t - t_start
-                    seen = (f" at t={st.target_seen_t:.1f} s" if st.target_seen_t > 0
-                            else "")  # a station before target_seen_t sends 0
-                    console.print(f"[green]target confirmed at t={st.confirmed_t:.1f} s, "
-                                  f"{dt:.1f} s after the start: at ({st.target_x:.1f}, "
-                                  f"{st.target_y:.1f}){seen}; "
-                                  f"{st.target_hits} target detections of {st.detections}")
-                    result.update(confirmed=True, x=st.target_x, y=st.target_y,
-                                  seen_t=st.target_seen_t, t=st.confirmed_t, search_s=dt,
-                                  hits=st.target_hits, detections=st.detections)
-                    rc = 0
-                    break
-                if st.t - t_start > timeout:
-                    console.print(f"[red]timeout: no confirmed target {timeout:.0f} s "
-                                  "(simulated) after the start of the search")
-                    result["message"] = "timeout"
-                    break
-                if wall.now() - last_line >= 2.0:
-                    last_line = wall.now()
-                    fw = [v for v in st.vehicles if v.role == 3]
-                    parts = [f"{v.name} {Mode(v.mode).name.lower()} ({v.x:.0f},{v.y:.0f}) "
-                             f"{st.t - v.t:.0f}s" for v in fw]
-                    console.print(f"t={st.t:7.1f} s  {st.phase:9s} plans {len(st.plan_acked)}/"
-                                  f"{len(st.plan_vehicles)}  detections {st.detections} "
-                                  f"(target {st.target_hits})  " + "  ".join(parts))
-            time.sleep(0.05)
-        else:
-            console.print(f"[red]timeout: {args.wall_timeout:.0f} s wall without a confirmed "
-                          "target")
-            result["message"] = "wall timeout"
+        rc = _follow_search(bus, follower, console, args.wall_timeout)
     except KeyboardInterrupt:
         rc = 130
     finally:
         bus.close()
     if args.json:
-        print(json.dumps(result))
+        print(json.dumps(follower.result))
     return rc
+
+
+def _follow_search(bus: Bus, f: SearchFollower, console: Console, wall_timeout: float) -> int:
+    """Ask and follow until the search ends, the station is gone or ``wall_timeout``."""
+    wall = WallClock()
+
+    def on_status(_key: str, data: bytes) -> None:
+        m = op.decode(data, op.StationStatus)
+        if m is not None:
+            f.on_status(m, wall.now())
+
+    bus.subscribe(op.STATUS_KEY, on_status)
+    while wall.now() < wall_timeout:
+        bus.poll()
+        now = wall.now()
+        gone = f.check_link(now)
+        if gone is not None:
+            f.result["message"], line = gone
+            console.print(line)
+            return 1
+        if f.should_ask(now):
+            bus.publish(op.SEARCH_KEY, op.encode(f.request))
+        lines, rc = f.follow(now)
+        for line in lines:
+            console.print(line)
+        if rc is not None:
+            return rc
+        time.sleep(0.05)
+    console.print(f"[red]timeout: {wall_timeout:.0f} s wall without a confirmed target")
+    f.result["message"] = "wall timeout"
+    return 1

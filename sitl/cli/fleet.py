@@ -8,16 +8,35 @@ import logging
 import math
 import os
 import signal
+import socket
 import sys
 import time
 from pathlib import Path
+
+from rich.console import Console, Group
+from rich.live import Live
+from rich.table import Table
+
+from albatross.config import dump_toml
+from albatross.scenario import Scenario, default_scenario, load_scenario
+from companion.wire import Mode
+from groundstation.cli.search import STATION_BUS_FILE
+from sitl.fleet import processes as P
+from sitl.fleet.manifest import (
+    FLEET_FILE,
+    FleetFile,
+    VehicleSpec,
+    layout,
+    read_json,
+    vehicles,
+    zenoh_config,
+)
 
 __all__ = ["register"]
 
 log = logging.getLogger(__name__)
 
 DEFAULT_RUN = Path("runs/fleet")
-
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -41,7 +60,8 @@ def _register_fleet(sub: argparse._SubParsersAction) -> None:
         "up", help="start the fleet and show its status until Ctrl-C or `fleet down`",
         description="Start the world, the ground station and a shim + companion per vehicle; "
         "per-process logs in RUN/logs/, tlogs in RUN/tlogs/, truth in RUN/truth/, pids and "
-        "ports in RUN/fleet.json. Stays in the foreground with a compact status; Ctrl-C "
+        f"ports in RUN/fleet.json, the ground station's bus config in RUN/{STATION_BUS_FILE} "
+        "(for `albatross search`). Stays in the foreground with a compact status; Ctrl-C "
         "(or `albatross fleet down` from another terminal) stops every process.")
     up.add_argument("--scenario", type=Path, help="scenario TOML (default: the built-in one)")
     mode = up.add_mutually_exclusive_group()
@@ -80,37 +100,15 @@ def _register_fleet(sub: argparse._SubParsersAction) -> None:
 
 
 def _fleet_up(args: argparse.Namespace) -> int:
-    from albatross.config import dump_toml
-    from albatross.scenario import default_scenario, load_scenario
-    from sitl.fleet import processes as P
-    from sitl.fleet.manifest import FLEET_FILE, FleetFile, layout, vehicles
-
     if not (args.speedup > 0 and math.isfinite(args.speedup)):
         raise ValueError(f"--speedup must be positive, got {args.speedup}")
     run: Path = args.run
     ff_path = run / FLEET_FILE
-    if ff_path.exists():
-        old = FleetFile.read(ff_path)
-        if any(P.alive(p.pid, p.start_ticks) for p in old.procs) or P.alive(
-                old.launcher_pid, old.launcher_start_ticks):
-            raise ValueError(f"a fleet is already up in {run} (launcher pid "
-                             f"{old.launcher_pid}); run `albatross fleet down --run {run}`")
-        ff_path.unlink()
+    _refuse_a_running_fleet(run)
     scenario = load_scenario(args.scenario) if args.scenario else default_scenario()
-    run.mkdir(parents=True, exist_ok=True)
-    for sub in ("logs", "tlogs", "truth", "companion"):
-        (run / sub).mkdir(exist_ok=True)
-    for stale in ("world.json", "groundstation.json"):
-        (run / stale).unlink(missing_ok=True)
-    scen_path = run / "scenario.toml"
-    scen_path.write_text(dump_toml(scenario))
+    scen_path = _prepare_run(run, scenario)
     vs = vehicles(scenario)
-    udp = P.free_ports(1 + 2 * len(vs))
-    tcp = P.free_ports(2, kind=__import__("socket").SOCK_STREAM)
-    ports = {"world_udp": udp[0], "world_zenoh": tcp[0], "station_zenoh": tcp[1]}
-    for k, v in enumerate(vs):
-        ports[f"{v.name}.mavlink"] = udp[1 + 2 * k]
-        ports[f"{v.name}.ranging"] = udp[2 + 2 * k]
+    ports = _ports(vs)
     specs = layout(scenario, scen_path.resolve(), run.resolve(), args.mode, args.speedup, ports,
                    seed=args.seed, camera=args.camera, retask=args.retask)
     # The world learns the ranging ports from fleet.json's vehicles.
@@ -130,6 +128,9 @@ def _fleet_up(args: argparse.Namespace) -> int:
         signal.signal(sig, _stop)
     t0 = time.monotonic()
     try:
+        # How an operator reaches this fleet's station (`albatross search`): the kind of
+        # bus config a real station's operator is given, not this launcher's bookkeeping.
+        (run / STATION_BUS_FILE).write_text(zenoh_config([ports["station_zenoh"]]))
         for spec in specs:
             if stop[0]:
                 break
@@ -150,7 +151,7 @@ def _fleet_up(args: argparse.Namespace) -> int:
             signal.signal(sig, signal.SIG_IGN)
         killed = P.stop_groups([(s.pid, s.start_ticks) for s in specs if s.pid],
                                timeout_s=10.0, reap=children)
-        ff_path.unlink(missing_ok=True)
+        _remove_fleet_files(run)
         try:
             print(f"fleet down: {len(children)} processes stopped"
                   + (f", {len(killed)} killed" if killed else ""), flush=True)
@@ -159,10 +160,52 @@ def _fleet_up(args: argparse.Namespace) -> int:
     return 0
 
 
-def _watch(run: Path, ff, stop: list[bool], quiet: bool) -> None:
-    from rich.console import Console
-    from rich.live import Live
+def _refuse_a_running_fleet(run: Path) -> None:
+    """ValueError if a fleet of ``run`` is still up; a stale fleet file is removed."""
+    ff_path = run / FLEET_FILE
+    if not ff_path.exists():
+        return
+    old = FleetFile.read(ff_path)
+    if any(P.alive(p.pid, p.start_ticks) for p in old.procs) or P.alive(
+            old.launcher_pid, old.launcher_start_ticks):
+        raise ValueError(f"a fleet is already up in {run} (launcher pid "
+                         f"{old.launcher_pid}); run `albatross fleet down --run {run}`")
+    ff_path.unlink()
 
+
+def _prepare_run(run: Path, scenario: Scenario) -> Path:
+    """The run folder's sub-folders, no stale status file, and the scenario every process
+    loads (its path)."""
+    run.mkdir(parents=True, exist_ok=True)
+    for sub in ("logs", "tlogs", "truth", "companion"):
+        (run / sub).mkdir(exist_ok=True)
+    for stale in ("world.json", "groundstation.json", STATION_BUS_FILE):
+        (run / stale).unlink(missing_ok=True)
+    scen_path = run / "scenario.toml"
+    scen_path.write_text(dump_toml(scenario))
+    return scen_path
+
+
+def _ports(vs: list[VehicleSpec]) -> dict[str, int]:
+    """Free local ports: the world's lockstep (UDP) and Zenoh (TCP), the station's operator
+    link (TCP), and per vehicle its MAVLink and ranging ports (UDP)."""
+    udp = P.free_ports(1 + 2 * len(vs))
+    tcp = P.free_ports(2, kind=socket.SOCK_STREAM)
+    ports = {"world_udp": udp[0], "world_zenoh": tcp[0], "station_zenoh": tcp[1]}
+    for k, v in enumerate(vs):
+        ports[f"{v.name}.mavlink"] = udp[1 + 2 * k]
+        ports[f"{v.name}.ranging"] = udp[2 + 2 * k]
+    return ports
+
+
+def _remove_fleet_files(run: Path) -> None:
+    """What says a fleet is up: gone with it, so that `status`, `down` and `search` say at
+    once that there is none."""
+    for name in (FLEET_FILE, STATION_BUS_FILE):
+        (run / name).unlink(missing_ok=True)
+
+
+def _watch(run: Path, ff, stop: list[bool], quiet: bool) -> None:
     console = Console()
     if quiet or not console.is_terminal:
         while not stop[0]:
@@ -176,8 +219,6 @@ def _watch(run: Path, ff, stop: list[bool], quiet: bool) -> None:
 
 
 def _fmt_mode(mode: int) -> str:
-    from companion.wire import Mode
-
     try:
         return Mode(mode).name
     except ValueError:
@@ -186,9 +227,6 @@ def _fmt_mode(mode: int) -> str:
 
 def status_dict(run: Path) -> dict:
     """What ``fleet status`` shows, as one dict (also the test's view)."""
-    from sitl.fleet import processes as P
-    from sitl.fleet.manifest import FLEET_FILE, FleetFile, read_json
-
     ff = FleetFile.read(run / FLEET_FILE)
     world = read_json(run / "world.json")
     gs = read_json(run / "groundstation.json")
@@ -211,9 +249,6 @@ def status_dict(run: Path) -> dict:
 
 
 def _status_table(run: Path, ff=None):
-    from rich.console import Group
-    from rich.table import Table
-
     try:
         d = status_dict(run)
     except ValueError as exc:
@@ -241,11 +276,6 @@ def _status_table(run: Path, ff=None):
 
 
 def _fleet_status(args: argparse.Namespace) -> int:
-    from rich.console import Console
-    from rich.table import Table
-
-    from sitl.fleet.manifest import FLEET_FILE
-
     if not (args.run / FLEET_FILE).exists():
         print(f"no fleet in {args.run} (no {FLEET_FILE}); start one with `albatross fleet up`",
               file=sys.stderr)
@@ -282,9 +312,6 @@ def _fleet_status(args: argparse.Namespace) -> int:
 
 
 def _fleet_down(args: argparse.Namespace) -> int:
-    from sitl.fleet import processes as P
-    from sitl.fleet.manifest import FLEET_FILE, FleetFile
-
     path = args.run / FLEET_FILE
     if not path.exists():
         print(f"no fleet in {args.run} (no {FLEET_FILE}): nothing to stop", file=sys.stderr)
@@ -295,7 +322,7 @@ def _fleet_down(args: argparse.Namespace) -> int:
     launcher = (ff.launcher_pid, ff.launcher_start_ticks)
     launcher_alive = P.alive(*launcher) and ff.launcher_pid != os.getpid()
     if not live and not launcher_alive:
-        path.unlink(missing_ok=True)
+        _remove_fleet_files(args.run)
         print(f"stale {FLEET_FILE} in {args.run}: none of its {len(targets)} processes is "
               "alive; removed it")
         return 0
@@ -311,7 +338,7 @@ def _fleet_down(args: argparse.Namespace) -> int:
         time.sleep(0.05)
     if P.alive(*launcher) and ff.launcher_pid != os.getpid():
         os.kill(ff.launcher_pid, signal.SIGKILL)
-    path.unlink(missing_ok=True)
+    _remove_fleet_files(args.run)
     print(f"fleet down: {len(live)} processes stopped in {time.monotonic() - t0:.1f} s"
           + (f" ({len(killed)} needed SIGKILL)" if killed else ""))
     return 0
