@@ -24,10 +24,13 @@ import msgspec
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from albatross.nodes import node_ids  # noqa: E402
 from albatross.scenario import default_scenario  # noqa: E402
+from companion import wire  # noqa: E402
+from companion.plan_follower import PlanAssembler  # noqa: E402
 from companion.vehicle import load_vehicle_config  # noqa: E402
 from groundstation.planner import make_plan  # noqa: E402
-from sitl.missions.mission import plan_missions  # noqa: E402
+from groundstation.station import plan_messages  # noqa: E402
 from sitl.missions.single_aircraft import fly_inprocess  # noqa: E402
 
 
@@ -45,7 +48,14 @@ def main() -> int:
     if lead <= 0:
         raise SystemExit("--lead-s must be positive: it is compared with no lead")
     plan = make_plan(s, "parallel")
-    mission, _ = plan_missions(s, plan)[args.vehicle]
+    # The mission fw's companion assembles from the ground station's plan messages.
+    nid = node_ids(s)[args.vehicle]
+    fw = s.fixed_wing
+    halves = plan_messages(plan, node_ids(s), 1, fw.altitude_m, fw.speed_mps)[nid]
+    assembler = PlanAssembler(nid, fw.min_turn_radius)
+    mission = None
+    for h in halves:
+        mission = assembler.add(wire.Plan(sender=0, seq=0, t=0.0, **h)) or mission
     assert mission is not None
     vp = next(p for p in plan.vehicles if p.id == args.vehicle)
     plan_s = vp.length(s.fixed_wing.min_turn_radius) / s.fixed_wing.speed_mps

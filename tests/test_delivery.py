@@ -202,23 +202,16 @@ def test_late_detections_still_confirm_the_target_and_identify_other_vessels():
     assert ident is not None and ident.vessel == 5
 
 
-def test_the_in_process_base_and_the_fleet_station_use_a_resent_copy_once():
+def test_the_station_uses_a_resent_copy_once():
     from albatross.scenario import default_scenario
     from groundstation import local_wire as op
     from groundstation.station import GroundStation
-    from sitl.world.mesh_world import MeshWorld
-
-    world = MeshWorld(seed=1)
-    got = []
-    world.on_detection(got.append)
-    for seq in (1, 9, 9):  # a copy, a resent copy, and that copy again
-        world._on_base_detection(_det(seq))
-    assert got == [_det(1)] and [m for _, m in world.detections] == [_det(1)]
-    assert world.inbox.acks(0.0) == [(12, [1, 9, 9])]
 
     hub = MemoryHub()
     gs = GroundStation(default_scenario(), MeshNode(hub.connect(0), MeshRouter(0, relay=False)))
     gs.start_search(op.SearchRequest(1, "r1", "parallel"), t=0.0)
-    for seq in (1, 9):
+    for seq in (1, 9, 9):  # a copy, a resent copy, and that copy again
         gs._on_detection(_det(seq))
     assert gs.status(1.0).detections == 1
+    assert [m for _, m in gs.received] == [_det(1)]  # the mission report's record: once
+    assert gs.inbox.acks(0.0) == [(12, [1, 9, 9])]  # every copy acknowledged

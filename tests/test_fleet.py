@@ -184,35 +184,6 @@ def test_relay_trigger_on_short_first_halves():
     assert not any(trig.due(t, i) for t in (0.0, 50.0) for i in (0, 1, 5))
 
 
-@pytest.mark.parametrize("strategy", ["parallel", "informed"])
-def test_fleet_plans_ask_for_the_relays_where_the_in_process_missions_do(strategy):
-    # The ground station's plan messages and the in-process missions put the relay request
-    # at the same waypoint: the plan's point where half 0 has the relays' transit time left.
-    import numpy as np
-
-    from groundstation.planner import make_plan
-    from groundstation.station import plan_messages
-    from sitl.missions.mission import plan_missions
-
-    s = default_scenario()
-    plan = make_plan(s, strategy, rng=np.random.default_rng(3))
-    ids = {vp.id: k for k, vp in enumerate(plan.vehicles, 101)}
-    msgs = plan_messages(plan, ids, 1, s.fixed_wing.altitude_m, s.fixed_wing.speed_mps)
-    missions = plan_missions(s, plan)
-    checked = 0
-    for vp in plan.vehicles:
-        h0, h1 = msgs[ids[vp.id]]
-        mission, trigger = missions[vp.id]
-        if mission is None:
-            continue
-        fleet_wps = [tuple(w) for w in h0["waypoints"] + h1["waypoints"]]
-        k = h0["relay_after"]
-        assert 0 < k < len(h0["waypoints"])  # earlier than the old rule's last waypoint
-        assert fleet_wps[k - 1] == pytest.approx(tuple(mission.waypoints[trigger - 1]))
-        checked += 1
-    assert checked >= 2
-
-
 def test_layout_has_every_vehicle_and_links_companions_only_to_the_world(tmp_path):
     from sitl.fleet.manifest import layout
 

@@ -162,19 +162,6 @@ def test_informed_fixed_wings_fly_out_while_the_radar_scans():
     assert np.allclose(ends, [[-150.0, 250.0], [150.0, 250.0]])
 
 
-def test_after_the_scan_the_mission_goes_on_from_the_leg_end():
-    from companion.flight import Mission
-    from sitl.missions.mission import after_scan
-
-    m = Mission.from_points([(0, 0, 100), (-480, 575, 100), (-300, 900, 100), (0, 1000, 100)])
-    rest, trigger = after_scan(m, 3)
-    assert rest.waypoints == m.waypoints[1:] and trigger == 2
-    assert rest.speed == m.speed and rest.radius == m.radius
-    assert after_scan(None, 0) == (None, 0)
-    # only the leg itself: nothing left to fly after it
-    assert after_scan(Mission.from_points([(0, 0, 100), (-480, 575, 100)]), 0) == (None, 0)
-
-
 def test_a_fixed_wing_done_with_the_first_half_early_waits_for_the_relays():
     from groundstation.coverage import path_length
     from groundstation.patterns import Pose

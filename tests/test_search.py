@@ -298,13 +298,16 @@ def test_informed_search_takes_out_the_visit_of_a_vessel_already_identified():
                                 vessels=msgspec.structs.replace(s.vessels, n_others=4))
     keep: dict = {}
     r = run_search(s, "informed", 1, retask=True,
-                   on_finish=lambda w, p, c: keep.update(world=w, plan=p))
+                   on_finish=lambda w, st: keep.update(world=w, station=st))
     assert r.found and not r.false_confirmation
     assert r.visits_skipped == 1
-    (t, name, visit), = keep["plan"].informed["skipped"]
-    assert name == "fw1" and t == pytest.approx(keep["plan"].informed["t_map"], abs=0.5)
+    station = keep["station"]
+    t_map = station.plan.informed["t_map"]
+    (t, name, visit), = station.skipped
+    # taken out once the station has heard fw1 on its route (its States, once a second)
+    assert name == "fw1" and t_map <= t <= t_map + 5.0
     # the candidate taken out is another vessel's: the nearest vessel is not the target
-    c = visit.at(t, keep["plan"].informed["t_map"])
+    c = visit.at(t, t_map)
     near = min(keep["world"].vessels, key=lambda v: np.hypot(v.x - c[0], v.y - c[1]))
     assert near.letter != s.vessels.target_type and near is not keep["world"].vessels[0]
     # the base acknowledged the detections (companion.delivery)
@@ -312,57 +315,60 @@ def test_informed_search_takes_out_the_visit_of_a_vessel_already_identified():
     assert all(a.mesh.outbox.stats.acked > 0 for a in w.fixed_wings)
 
 
-def test_relays_do_not_wait_for_a_fixed_wing_with_nothing_to_fly():
-    # In-process as in the fleet: a fixed-wing the plan leaves without a mission never asks
-    # for the relay move, so the supervisor expects only the others.
-    from types import SimpleNamespace
-
-    from groundstation.planner import make_plan
-    from sitl.missions.mission import _PlanFlight, plan_missions
-
-    s = default_scenario()
-    plan = make_plan(s, "parallel", np.random.default_rng(0), vessels=[])
-    missions = plan_missions(s, plan)
-    missions["fw2"] = (None, 0)
-    fws = [SimpleNamespace(node_id=k, name=n) for k, n in ((101, "fw1"), (102, "fw2"),
-                                                           (103, "fw3"))]
-    world = SimpleNamespace(fixed_wings=fws, base=SimpleNamespace(on=lambda *a: None))
-    flight = _PlanFlight(world, plan, missions, cov=None)
-    assert flight.sup.fixed_wings == {101, 103} and flight.done_at == {102: 0.0}
-    # one half-0 waypoint: still asks (past it); an empty half 0: past it from the start
-    plan.vehicles[0].halves[0] = plan.vehicles[0].halves[0][:1]
-    plan.vehicles[2].halves[0] = np.zeros((0, 2))
-    flight = _PlanFlight(world, plan, missions, cov=None)
-    assert flight.sup.fixed_wings == {101}
-    # a whole plan of one waypoint is flown start -> it, and its request point is reachable
-    plan.vehicles[0].halves = [plan.vehicles[0].halves[0], np.zeros((0, 2))]
-    mission, trigger = plan_missions(s, plan)["fw1"]
-    assert len(mission.waypoints) == 2 and trigger == 1
-
-
-def test_in_process_relays_move_when_the_plan_is_flown_if_nobody_will_ask():
-    from types import SimpleNamespace
-
-    from companion.flight import Mission
-    from groundstation.planner import make_plan
-    from sitl.missions.mission import _PlanFlight
+@pytest.mark.sitl
+def test_in_process_missions_fly_the_plans_the_fleet_station_sends():
+    """One ground station: the in-process mission hosts the real GroundStation, whose plans
+    reach the fixed-wings as wire.Plan messages over the simulated radio. A station of the
+    fleet's kind (alone on a memory bus, as ``albatross groundstation`` runs it), asked for
+    the same search and given the same radar revolutions at the same times, sends the very
+    same plans: the scan legs at once, then the routes planned from the map at 30 s (the
+    default scenario, its first 40 s)."""
+    from companion import wire
+    from companion.bus import MemoryHub
+    from companion.mesh import MeshNode, MeshRouter
+    from groundstation.station import GroundStation
+    from sitl.missions.mission import ask_for_search
 
     s = default_scenario()
-    plan = make_plan(s, "parallel", np.random.default_rng(0), vessels=[])
-    for vp in plan.vehicles:
-        vp.halves[0] = np.zeros((0, 2))
-    sent = []
-    base = SimpleNamespace(on=lambda *a: None, send=sent.append,
-                           make=lambda cls, **kw: SimpleNamespace(**kw))
-    world = SimpleNamespace(fixed_wings=[], base=base,
-                            clock=SimpleNamespace(now=lambda: 31.0))
-    mission = Mission.from_points([(0, 0, 100), (0, 500, 100)])
-    flight = _PlanFlight(world, plan, {vp.id: (mission, 1) for vp in plan.vehicles},
-                         cov=None, armed=False)
-    assert flight.sup.fixed_wings == frozenset()
-    flight.on_step(30.0)
-    assert flight.sup.issued_at is None  # not before the plan is flown (informed: the map)
-    flight.armed = True
-    flight.on_step(31.0)
-    assert flight.sup.issued_at == 31.0
-    assert {m.target for m in sent} == {21 + k for k in range(12)} and len(sent) == 12
+    s = msgspec.structs.replace(s, mission=msgspec.structs.replace(s.mission, time_limit_s=40.0))
+
+    def keep_plans(node, node_id: int, into: dict) -> None:
+        """Record the first copy of each plan half addressed to ``node_id``."""
+        def on_plan(m: wire.Plan) -> None:
+            if m.target == node_id:
+                into.setdefault((m.plan_id, m.half), m)
+        node.on(wire.Plan, on_plan)
+
+    flown: dict[int, dict] = {}  # fixed-wing id -> (plan id, half) -> the wire.Plan it got
+    scans: list = []  # (t, the radar revolution handed to the station)
+
+    def on_start(world, station) -> None:
+        for a in world.fixed_wings:
+            keep_plans(a.mesh.node, a.node_id, flown.setdefault(a.node_id, {}))
+        hand_over = station.on_radar
+        station.on_radar = lambda msg: (scans.append((world.clock.now(), msg)),
+                                        hand_over(msg))
+
+    r = run_search(s, "informed", 0, on_start=on_start)
+    assert r.release_s == pytest.approx(s.radar.duration_s, abs=s.radar.scan_period_s)
+    assert all({pid for pid, _ in got} == {1, 2} for got in flown.values())  # legs, routes
+    assert len(flown) == s.fleet.informed_fixed_wings
+
+    hub = MemoryHub()
+    station = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)), seed=0)
+    heard: dict[int, dict] = {i: {} for i in flown}
+    nodes = [MeshNode(hub.connect(i), MeshRouter(i, relay=False)) for i in flown]
+    for node, i in zip(nodes, flown, strict=True):
+        keep_plans(node, i, heard[i])
+    ask_for_search(station, "informed")
+    for t, msg in scans:
+        station.on_radar(msg)
+        station.tick(t)
+    for node in nodes:
+        node.poll()
+    assert heard.keys() == flown.keys()
+    for i, got in flown.items():
+        assert heard[i].keys() == got.keys()
+        for key, m in got.items():
+            assert heard[i][key].waypoints == m.waypoints, (i, key)
+            assert heard[i][key].relay_after == m.relay_after

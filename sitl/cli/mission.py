@@ -93,8 +93,8 @@ def _run(args: argparse.Namespace) -> int:
             last[0] = t
             live.update(view(t, world, conf))
 
-    def on_finish(world, plan, confirmer) -> None:  # type: ignore[no-untyped-def]
-        kept.update(world=world, plan=plan, confirmer=confirmer)
+    def on_finish(world, station) -> None:  # type: ignore[no-untyped-def]
+        kept.update(world=world, station=station)
 
     if live is not None:
         live.start()
@@ -107,7 +107,7 @@ def _run(args: argparse.Namespace) -> int:
         if live is not None:
             live.stop()
             console.print()
-    paths = write_search_report(out, kept["world"], kept["plan"], kept["confirmer"], result)
+    paths = write_search_report(out, kept["world"], kept["station"], result)
     for line in summary_lines(result, kept["world"]):
         console.print(line, markup=False, highlight=False)
     console.print(f"report: {', '.join(str(p) for p in paths)}, {out / 'tlogs'}/",

@@ -1,21 +1,27 @@
 """Whole missions in the simulated world: Table I's coverage runs and the target search.
 
-Both fly a ground-station plan (:func:`groundstation.planner.make_plan`) with every vehicle of
-the scenario in one lockstep :class:`sitl.world.mesh_world.MeshWorld`: the fixed-wings on their own
-SMACOF/IMU estimates, the relays in the first configuration, repositioned over the mesh
-when every fixed-wing has signalled that it has almost finished the first half, the anchors
-at the runway corners.
+Both put every vehicle of the scenario in one lockstep :class:`sitl.world.mesh_world.MeshWorld`
+(the fixed-wings on their own SMACOF/IMU estimates, the relays in the first configuration,
+the anchors at the runway corners) and host the real ground station on the world's base
+node, :class:`groundstation.station.GroundStation`, the very code the fleet's
+``albatross groundstation`` runs: asked for a search at t = 0, it plans, sends each
+fixed-wing its plan as ``wire.Plan`` messages over the simulated radio (again until
+acknowledged), moves the relays when the fixed-wings ask, re-tasks informed routes,
+acknowledges and confirms detections. The fixed-wings take the plans as the companion
+process does (:class:`companion.plan_follower.PlanFollower`). This module only builds the
+world, asks, and measures from the truth.
 
 * :func:`run_coverage` (non-informed patterns, no camera) measures the time to cover the
   whole zone (the camera footprint swept along the truth track), the in-the-range time and
   the share of time with more than five relays.
-* :func:`run_search` adds the vessels and the fixed-wings' nose cameras: each companion runs
-  the shipped detector on rendered frames, projects what it sees with its own estimate and
-  sends it over the mesh; the ground station's :class:`groundstation.confirm.TargetConfirmer`
-  ends the search. Informed: while the radar scans the fixed-wings fly their scan legs out
-  from the runway (or circle it, with ``fleet.scan_legs = false``), then get their routes
-  from where the legs end; non-informed: they fly the pattern from the start. Time to detect counts
-  from the start of the search to the confirmation at the ground station (SPEC §9).
+* :func:`run_search` adds the vessels, the base radar (informed) and the fixed-wings' nose
+  cameras: each companion runs the shipped detector on rendered frames, projects what it
+  sees with its own estimate and sends it over the mesh; the station's confirmation ends
+  the search. Informed: while the radar scans, the fixed-wings fly the scan legs the
+  station sends (or circle the runway, with ``fleet.scan_legs = false``), then get their
+  routes from where the legs end; non-informed: they fly the pattern from the start. Time
+  to detect counts from the start of the search to the confirmation at the ground station
+  (SPEC §9).
 """
 
 from __future__ import annotations
@@ -23,25 +29,45 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 
 import msgspec
 import numpy as np
 
 from albatross.nodes import node_ids
 from albatross.scenario import Scenario, VesselPlacement, place_vessels
-from companion import wire
-from companion.detector_config import DEFAULT_RATE_HZ
-from companion.flight import Mission
+from companion.detector_config import DEFAULT_RATE_HZ, load_footprint
+from companion.plan_follower import FlightProgress
 from companion.vehicle import VehicleConfig, load_vehicle_config
-from groundstation.confirm import Confirmation, TargetConfirmer
-from groundstation.planner import PATTERNS, Plan, make_plan, scan_leg_points
-from groundstation.relay_supervisor import RelayOrder, RelaySupervisor
-from groundstation.station import asks_for_relays, plan_messages
-from sitl.world.mesh_world import BASE_ID, Agent, MeshWorld
+from groundstation import local_wire as op
+from groundstation.confirm import Confirmation
+from groundstation.planner import (
+    PATTERNS,
+    STRATEGIES,
+    Plan,
+    relay_setup,
+    start_poses,
+    target_seen_s,
+)
+from groundstation.station import GroundStation, flies, plan_messages
+from sitl.vision.renderer import shipped_styles
+from sitl.world.mesh_world import MeshWorld
+from sitl.world.radar import RadarScan, ShipRadar, _hull_lengths
 
-__all__ = ["CoverageResult", "CoverageTracker", "SearchResult", "build_coverage_world",
-           "plan_missions", "run_coverage", "run_search", "measured_footprint"]
+__all__ = ["CoverageResult", "CoverageTracker", "PlanProgress", "SearchResult", "build_world",
+           "fixed_wings_of", "link_metrics", "measured_footprint", "run_coverage",
+           "run_search", "truth_at"]
+
+
+def hull_lengths() -> dict[str, float]:
+    """Per vessel type, the hull length the radar sees (the vessel types' data)."""
+    return _hull_lengths()
+
+
+def station_scan(sc: RadarScan) -> op.RadarScanMsg:
+    """A revolution as the base radar's local link hands it to the station (no truth)."""
+    return op.RadarScanMsg(1, sc.t0, sc.t.tolist(), sc.xy[:, 0].tolist(),
+                           sc.xy[:, 1].tolist(), sc.sigma_m.tolist())
 
 
 class CoverageTracker:
@@ -108,188 +134,121 @@ class CoverageResult:
         return asdict(self)
 
 
-def _waypoints(plan_wp: np.ndarray, altitude: float) -> list[tuple[float, float, float]]:
-    out: list[tuple[float, float, float]] = []
-    for x, y in plan_wp:
-        if out and math.hypot(x - out[-1][0], y - out[-1][1]) < 1.0:
-            continue  # the start pose repeats as the transit's first point
-        out.append((float(x), float(y), altitude))
-    return out
+def fixed_wings_of(s: Scenario, strategy: str) -> list[str]:
+    """The fixed-wings that fly ``strategy``: the informed search's first
+    ``fleet.informed_fixed_wings``, a pattern's every one (the only ones in the world)."""
+    names = list(s.fleet.fixed_wings)
+    return names if strategy in PATTERNS else names[: s.fleet.informed_fixed_wings]
 
 
-def _mission(s: Scenario, wps: list[tuple[float, float, float]]) -> Mission:
-    """A fixed-wing mission through ``wps`` at the scenario's cruise speed and turn radius."""
-    return Mission.from_points(wps, speed=s.fixed_wing.speed_mps,
-                               radius=s.fixed_wing.min_turn_radius)
+def build_world(s: Scenario, vehicle: VehicleConfig, seed: int, fixed_wings: Sequence[str],
+                tlog_dir: str | None = None, retask: bool = False, grace_s: float = 60.0
+                ) -> tuple[MeshWorld, GroundStation]:
+    """The world of a mission and the ground station on its base node.
 
-
-def plan_missions(s: Scenario, plan: Plan) -> dict[str, tuple[Mission | None, int]]:
-    """Per fixed-wing: its mission, and the mission index past which half 0 is almost done.
-
-    A fixed-wing the plan gives nothing to fly (an informed plan may leave one without a
-    candidate) has no mission: it goes on circling its start, as the companion process does
-    with a plan of fewer than two waypoints. (The mission here starts at the vehicle's pose,
-    the companion's at the plan's first waypoint, so a plan of one waypoint is flown here
-    and ignored there.) The index is capped at the mission's last, so that it is reached.
+    Anchors at the runway corners, the relays in the first configuration
+    (:func:`groundstation.planner.relay_setup`), ``fixed_wings`` circling the runway
+    (their take-off poses, :func:`groundstation.planner.start_poses`) until a plan comes,
+    and the real :class:`~groundstation.station.GroundStation` (``retask``: it re-tasks
+    informed routes; ``grace_s``: its wait for late detections once the plans are flown).
     """
-    out: dict[str, tuple[Mission | None, int]] = {}
-    for vp in plan.vehicles:
-        wps = _waypoints(vp.waypoints, s.fixed_wing.altitude_m)
-        if len(wps) < 2:
-            out[vp.id] = (None, 0)
-            continue
-        mission = _mission(s, wps)
-        trigger = len(_waypoints(np.vstack([vp.start.xy[None, :],
-                                            vp.halves[0][: vp.trigger_index + 1]]),
-                                 s.fixed_wing.altitude_m))
-        out[vp.id] = (mission, min(trigger, len(wps) - 1))
-    return out
-
-
-def scan_leg_missions(s: Scenario, plan: Plan) -> dict[str, Mission]:
-    """Per fixed-wing of an informed plan with scan legs: the leg flown while the radar
-    scans. A leg as long as the scan (its end reached at about the map time) goes on
-    straight for 10 s more, so that the routes find the fixed-wing on its line; a shorter
-    one ends at its aim, where the fixed-wing circles until the routes come."""
-    t_map = float(plan.informed.get("t_map", 0.0))
-    return {vp.id: _mission(s, _waypoints(scan_leg_points(leg, t_map, s.fixed_wing.speed_mps),
-                                          s.fixed_wing.altitude_m))
-            for vp, leg in zip(plan.vehicles, plan.informed.get("scan_legs", []), strict=False)}
-
-
-def after_scan(mission: Mission | None, trigger: int) -> tuple[Mission | None, int]:
-    """The mission (and trigger index) handed over at the map time when the fixed-wing has
-    flown its scan leg: the plan from the leg's end on (its start, the runway, dropped)."""
-    if mission is None or len(mission.waypoints) < 3:
-        return None, 0
-    return replace(mission, waypoints=mission.waypoints[1:]), max(trigger - 1, 0)
-
-
-def build_coverage_world(scenario: Scenario, plan: Plan, vehicle: VehicleConfig,
-                         seed: int, release: bool = True, tlog_dir: str | None = None
-                         ) -> tuple[MeshWorld, dict[str, tuple[Mission | None, int]]]:
-    """The world for ``plan``: anchors, relays in the first configuration, fixed-wings.
-
-    With ``release`` the fixed-wings fly their plan from the start; without, they circle
-    their start until given it (:func:`_release`). Returns the world and each fixed-wing's
-    mission and trigger index (:func:`plan_missions`).
-    """
-    s = scenario
     vehicle.check_planned_bank(s.fixed_wing.bank_limit_deg, "scenario")
     ids = node_ids(s)
+    fw = s.fixed_wing
     world = MeshWorld(seed=seed, base_xyz=tuple(s.fleet.base_station), tlog_dir=tlog_dir)
     for a in s.fleet.anchors:
         world.add_anchor(ids[a.id], (a.x, a.y, a.z), a.id)
-    cfg0 = plan.relays[0]
+    cfg0 = relay_setup(s)[0][0]
     for name, xyz in zip(cfg0.ids, cfg0.xyz(), strict=True):
         world.add_relay(ids[name], tuple(map(float, xyz)), name, s.relays.speed_mps)
-    missions = plan_missions(s, plan)
-    for vp in plan.vehicles:
-        mission, _ = missions[vp.id]
-        hdg = math.atan2(vp.start.heading[0], vp.start.heading[1])
-        world.add_fixed_wing(ids[vp.id], mission if release else None, vehicle,
-                             (vp.start.xy[0], vp.start.xy[1], hdg), vp.id,
-                             altitude=s.fixed_wing.altitude_m, speed=s.fixed_wing.speed_mps)
-    return world, missions
+    for name, pose in zip(fixed_wings, start_poses(s, len(fixed_wings)), strict=True):
+        hdg = math.atan2(pose.heading[0], pose.heading[1])
+        world.add_fixed_wing(ids[name], None, vehicle, (pose.xy[0], pose.xy[1], hdg), name,
+                             altitude=fw.altitude_m, speed=fw.speed_mps,
+                             plan_radius=fw.min_turn_radius)
+    station = GroundStation(s, world.base, seed=seed, retask=retask, flown_grace_s=grace_s)
+    world.attach_station(station)
+    return world, station
 
 
-class _PlanFlight:
-    """The ground station's side of flying a plan: relay repositioning, progress sampling.
+def ask_for_search(station: GroundStation, strategy: str, t: float = 0.0) -> None:
+    """The operator's request, as ``albatross search`` sends it; a station that cannot
+    plan it says why (phase ``failed``)."""
+    station.start_search(op.SearchRequest(op.OPERATOR_VERSION, f"{strategy}-{t:.0f}",
+                                          strategy), t)
 
-    Call :meth:`on_step` every world step; it samples the truth (coverage, finish times)
-    twice a second and sends each fixed-wing's "half 0 almost done" request (again every
-    5 s until the relays are ordered: the radio may drop it). A fixed-wing done with its
-    plan then holds over its last waypoint (as the companion process does).
-    """
 
-    def __init__(self, world: MeshWorld, plan: Plan,
-                 missions: dict[str, tuple[Mission | None, int]], cov: CoverageTracker,
-                 armed: bool = True) -> None:
-        self.world, self.plan, self.cov = world, plan, cov
-        # The fleet's ground station's rule on the same plan messages: the relays wait only
-        # for the fixed-wings that fly something and have a first half to finish; with none
-        # such, they move as soon as the plan is flown.
-        s = plan.scenario
-        ids = node_ids(s)
-        msgs = plan_messages(plan, ids, 0, s.fixed_wing.altitude_m, s.fixed_wing.speed_mps)
-        self.sup = RelaySupervisor(
-            plan.reposition,
-            [a.node_id for a in world.fixed_wings
-             if missions[a.name][0] is not None and asks_for_relays(msgs[a.node_id])],
-            ids)
-        #: False until the fixed-wings fly the plan (informed: the map time); before, what
-        #: they fly (a scan leg) neither triggers the relays nor counts as finished
-        self.armed = armed
-        self.triggers = {a.node_id: missions[a.name][1] for a in world.fixed_wings}
-        self.fws = world.fixed_wings
-        self.signalled: set[int] = set()
-        self.done_at: dict[int, float] = {}
-        self._next_sample = 0.0
-        self._next_resend = 0.0
-        world.base.on(wire.Command, self._on_command)
-        for a in self.fws:
-            if missions[a.name][0] is None:
-                self.done_at[a.node_id] = 0.0  # nothing to fly: done from the start
+class PlanProgress:
+    """The harness's view of who has flown the station's current plan (truth-side
+    bookkeeping: what the companions did, when). A fixed-wing the plan gives nothing to fly
+    (an informed map may leave one without a candidate; the station sends it nothing) is
+    done from the plan's arrival; one flying a transit (a scan leg) is not done."""
 
-    def _on_command(self, msg: wire.Command) -> None:
-        self._order(self.sup.on_command(msg, self.world.clock.now()))
+    def __init__(self, world: MeshWorld, station: GroundStation) -> None:
+        self.world, self.station = world, station
+        self.ids = node_ids(station.scenario)
+        self._plan: Plan | None = None
+        self._flying: set[int] = set()
 
-    def _order(self, orders: list[RelayOrder]) -> None:
-        w = self.world
-        for o in orders:
-            w.base.send(w.base.make(wire.RelayReposition, t=w.clock.now(), target=o.target,
-                                    config=o.config, x=o.x, y=o.y, z=o.z))
+    def _flying_in(self, plan: Plan) -> set[int]:
+        """The fixed-wings ``plan`` gives something to fly (as the station sends it)."""
+        if plan is not self._plan:
+            s = self.station.scenario
+            msgs = plan_messages(plan, self.ids, 0, s.fixed_wing.altitude_m,
+                                 s.fixed_wing.speed_mps)
+            self._plan, self._flying = plan, {i for i, m in msgs.items() if flies(m)}
+        return self._flying
 
-    def _request(self, a: Agent, t: float) -> None:
-        a.mesh.send_command(t, BASE_ID, wire.CommandCode.REQUEST_RELAY_CONFIG,
-                            [float(self.plan.reposition.config_half)])
+    def done_at(self) -> dict[str, float]:
+        """Per fixed-wing done with the current plan, when (companion time)."""
+        plan = self.station.plan
+        if plan is None:
+            return {}
+        flying = self._flying_in(plan)
+        out: dict[str, float] = {}
+        for a in self.world.fixed_wings:
+            f = a.plans
+            assert f is not None
+            if a.node_id not in flying:
+                out[a.name] = 0.0
+            elif f.progress is FlightProgress.DONE and not f.plans.transit and f.finished_at:
+                out[a.name] = f.finished_at[-1][1]
+        return out
 
     @property
     def all_done(self) -> bool:
-        return len(self.done_at) == len(self.fws)
+        return len(self.done_at()) == len(self.world.fixed_wings)
 
-    def on_step(self, t: float) -> bool:
-        """Returns True when it sampled (twice a second)."""
-        if self.armed and self.sup.issued_at is None and not self.sup.fixed_wings:
-            self._order(self.sup.issue(t))  # nobody will ask
-        if self.sup.issued_at is None and t + 1e-9 >= self._next_resend:
-            self._next_resend = t + 5.0
-            for a in self.fws:
-                if a.node_id in self.signalled:
-                    self._request(a, t)
-        if t + 1e-9 < self._next_sample:
+
+def link_metrics(world: MeshWorld) -> dict[str, float]:
+    """The fixed-wings' link and localization figures, averaged over them."""
+    ms = [world.metrics(a) for a in world.fixed_wings]
+    return {
+        "in_range_pct": float(np.mean([m.in_range_pct for m in ms])),
+        "gt5_relays_pct": float(np.mean([m.gt5_relays_pct for m in ms])),
+        "gt5_in_range_pct": float(np.mean([m.gt5_in_range_pct for m in ms])),
+        "delivered_pct": float(np.mean([m.delivered_pct for m in ms])),
+        "loc_rmse_m": float(np.sqrt(np.mean([m.loc_rmse_m**2 for m in ms]))),
+    }
+
+
+class _TruthSampler:
+    """Twice a second: the swept share along the truth tracks."""
+
+    def __init__(self, world: MeshWorld, cov: CoverageTracker) -> None:
+        self.world, self.cov = world, cov
+        self._next = 0.0
+
+    def step(self, t: float) -> bool:
+        """Returns True when it sampled."""
+        if t + 1e-9 < self._next:
             return False
-        self._next_sample += 0.5
-        for a in self.fws:
+        self._next += 0.5
+        for a in self.world.fixed_wings:
             tr = a.member.shim.truth()
             self.cov.add(t, tr.x, tr.y, tr.yaw, tr.roll)
-            c = a.companion
-            if c.path is None:
-                continue
-            if not self.armed:
-                if c.finished and c.mission is not None and not c.mission.closed:
-                    # a scan leg flown before the routes came: circle there meanwhile
-                    c.hold_at_last_waypoint(self.plan.scenario.fixed_wing.min_turn_radius)
-                continue
-            if (a.node_id not in self.signalled and a.node_id in self.sup.fixed_wings
-                    and c.path.i >= self.triggers[a.node_id]):
-                self.signalled.add(a.node_id)
-                self._request(a, t)
-            if c.finished and a.node_id not in self.done_at:
-                self.done_at[a.node_id] = t
-                # As the companion process does: hold over the plan's last waypoint.
-                c.hold_at_last_waypoint(self.plan.scenario.fixed_wing.min_turn_radius)
         return True
 
-    def link_metrics(self) -> dict[str, float]:
-        ms = [self.world.metrics(a) for a in self.fws]
-        return {
-            "in_range_pct": float(np.mean([m.in_range_pct for m in ms])),
-            "gt5_relays_pct": float(np.mean([m.gt5_relays_pct for m in ms])),
-            "gt5_in_range_pct": float(np.mean([m.gt5_in_range_pct for m in ms])),
-            "delivered_pct": float(np.mean([m.delivered_pct for m in ms])),
-            "loc_rmse_m": float(np.sqrt(np.mean([m.loc_rmse_m**2 for m in ms]))),
-        }
 
 
 def run_coverage(scenario: Scenario, pattern: str, seed: int = 0,
@@ -299,34 +258,44 @@ def run_coverage(scenario: Scenario, pattern: str, seed: int = 0,
                  footprint: str = "paper") -> CoverageResult:
     """Fly ``pattern`` over the scenario's zone with the whole fleet, in lockstep.
 
-    ``on_progress(t, swept_pct)`` is called twice a second of simulated time;
-    ``on_finish(world, plan)`` gets the world at the end (its logs, its vehicles).
-    ``footprint``: plan with the scenario's (``paper``) or our ``measured`` footprint.
+    The ground station is asked for the pattern at t = 0 and sends each fixed-wing its
+    plan over the mesh, as in the fleet. ``on_progress(t, swept_pct)`` is called twice a
+    second of simulated time; ``on_finish(world, plan)`` gets the world at the end (its
+    logs, its vehicles) and the station's plan. ``footprint``: plan with the scenario's
+    (``paper``) or our ``measured`` footprint.
     """
     s = _with_footprint(msgspec.structs.replace(scenario, seed=seed), footprint)
-    plan = make_plan(s, pattern, np.random.default_rng(seed))
+    if pattern not in PATTERNS:
+        raise ValueError(f"unknown pattern {pattern!r}; one of {PATTERNS}")
     vehicle = vehicle or load_vehicle_config()
-    world, missions = build_coverage_world(s, plan, vehicle, seed)
+    world, station = build_world(s, vehicle, seed, fixed_wings_of(s, pattern))
+    ask_for_search(station, pattern)
+    if station.plan is None:
+        raise ValueError(station.message)
     cov = CoverageTracker(s.zone.bounds(), s.camera.footprint_width, s.camera.footprint_length)
-    flight = _PlanFlight(world, plan, missions, cov)
+    sampler = _TruthSampler(world, cov)
+    progress = PlanProgress(world, station)
 
     def on_step(t: float) -> None:
-        if flight.on_step(t) and on_progress is not None:
+        if sampler.step(t) and on_progress is not None:
             on_progress(t, 100 * cov.fraction)
 
     t_wall = time.perf_counter()
-    world.run(s.mission.time_limit_s, until=lambda: flight.all_done, on_step=on_step)
+    world.run(s.mission.time_limit_s, until=lambda: progress.all_done, on_step=on_step)
     wall = time.perf_counter() - t_wall
+    plan = station.plan
     if on_finish is not None:
         on_finish(world, plan)
-    done_at = flight.done_at
+    done_at = progress.done_at()
+    all_done = len(done_at) == len(world.fixed_wings)
+    sup = station.supervisor
     return CoverageResult(
         pattern=pattern, seed=seed, footprint=footprint,
-        coverage_time_s=max(done_at.values()) if flight.all_done else math.inf,
+        coverage_time_s=max(done_at.values()) if all_done else math.inf,
         final_coverage_pct=100 * cov.fraction,
         t95_s=cov.t_mark if cov.t_mark is not None else math.inf,
-        **flight.link_metrics(),
-        reposition_s=flight.sup.issued_at,
+        **link_metrics(world),
+        reposition_s=sup.issued_at if sup is not None else None,
         plan_est_time_s=plan.metrics.est_time_s,
         sim_time_s=world.clock.now(), wall_time_s=wall)
 
@@ -336,8 +305,6 @@ def run_coverage(scenario: Scenario, pattern: str, seed: int = 0,
 def measured_footprint(scenario: Scenario) -> Scenario:
     """The scenario with the camera footprint our camera + detector achieve (measured by
     ``albatross detector footprint``) instead of the paper's."""
-    from companion.detector_config import load_footprint
-
     fp = load_footprint()
     cam = msgspec.structs.replace(scenario.camera, footprint_width=fp.width_m,
                                   footprint_length=fp.length_m)
@@ -348,72 +315,6 @@ def _with_footprint(s: Scenario, footprint: str) -> Scenario:
     if footprint not in ("measured", "paper"):
         raise ValueError(f"footprint must be 'measured' or 'paper', not {footprint!r}")
     return measured_footprint(s) if footprint == "measured" else s
-
-
-class _Retasker:
-    """The ground station's re-tasking of an informed search, in-process: detections in
-    (:class:`groundstation.retask.OtherVessels`), and a fixed-wing's route without the
-    visit of a candidate already identified as another vessel
-    (:func:`groundstation.retask.skip_visit`), handed to its companion at the next step
-    (as the routes themselves are at the map time). A vehicle flies on its own estimate:
-    the new route starts where its filter puts it."""
-
-    def __init__(self, s: Scenario, world: MeshWorld, plan: Plan, flight: _PlanFlight) -> None:
-        from companion.detector_config import CLASS_NAMES
-        from groundstation.retask import OtherVessels, RouteVisits
-
-        self.s, self.world, self.flight = s, world, flight
-        self.planned = plan.informed["visits"]
-        self.visits = RouteVisits(self.planned, float(plan.informed["t_map"]))
-        #: what was taken out, (t, vehicle, planned visit): the count and the report's map
-        self.skipped: list = plan.informed.setdefault("skipped", [])
-        self.names = [vp.id for vp in plan.vehicles]
-        self.others = OtherVessels(CLASS_NAMES.index(s.vessels.target_type))
-        self._new: list = []
-        #: the route Mission each fixed-wing flies (set at the map time, then by skips)
-        self.routes: dict[str, Mission] = {}
-        world.on_detection(self._on_detection)
-
-    def _on_detection(self, msg: wire.Detection) -> None:
-        ident = self.others.add(msg)
-        if ident is not None:
-            self._new.append(ident)
-
-    def step(self, t: float) -> None:
-        new, self._new = self._new, []
-        for ident in new:
-            kj = self.visits.match(ident)
-            if kj is not None:
-                self._skip(t, *kj)
-
-    def _skip(self, t: float, k: int, j: int) -> None:
-        from groundstation.retask import new_index
-
-        name = self.names[k]
-        agent = next(a for a in self.world.fixed_wings if a.name == name)
-        c = agent.companion
-        if c.mission is None or c.mission is not self.routes.get(name) or c.path is None:
-            return  # not on its route (before the map time, or holding at its end)
-        vx, vy = c.kf.velocity
-        speed = math.hypot(vx, vy)
-        if speed < 1.0:
-            return
-        heading_to = c.path.i
-        got = self.visits.skip(k, j, np.array(c.mission.waypoints), heading_to,
-                               np.array(c.kf.position), np.array([vx, vy]) / speed,
-                               self.s.fixed_wing.min_turn_radius, self.s.fixed_wing.speed_mps,
-                               np.array(self.s.zone.half_centre(0)))
-        if got is None:
-            return
-        wps, index = got
-        mission = _mission(self.s, [(float(x), float(y), self.s.fixed_wing.altitude_m)
-                                    for x, y in wps])
-        c.set_mission(mission)
-        self.routes[name] = mission
-        tr = self.flight.triggers.get(agent.node_id)
-        if tr is not None:  # the relay trigger's waypoint in the new list
-            self.flight.triggers[agent.node_id] = new_index(index, tr, heading_to)
-        self.skipped.append((t, name, self.planned[k][j]))
 
 
 @dataclass(frozen=True)
@@ -473,86 +374,76 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
                vehicle: VehicleConfig | None = None, style: object | None = None,
                camera_rate_hz: float = DEFAULT_RATE_HZ, footprint: str = "paper",
                vessels: list[VesselPlacement] | None = None, grace_s: float = 60.0,
-               spiral_rings: int = 0, tlog_dir: str | None = None,
-               stop_at_confirmation: bool = True, retask: bool = False,
+               tlog_dir: str | None = None, stop_at_confirmation: bool = True,
+               retask: bool = False,
                on_progress: Callable[[float, MeshWorld, Confirmation | None], None] | None
                = None,
-               on_finish: Callable[[MeshWorld, Plan, TargetConfirmer], None] | None = None
+               on_finish: Callable[[MeshWorld, GroundStation], None] | None = None,
+               on_start: Callable[[MeshWorld, GroundStation], None] | None = None
                ) -> SearchResult:
     """Search for the target with ``strategy`` (informed or a pattern) until the ground
     station confirms it, every fixed-wing has finished its plan (plus ``grace_s``), or the
     scenario's time limit.
 
+    The ground station is asked for the search at t = 0 and does the rest, as in the
+    fleet: informed, it sends the scan legs, plans from the base radar's revolutions of
+    the world's vessels once it has scanned for ``radar.duration_s``, and sends the routes.
     ``footprint``: ``paper`` plans with the scenario's footprint (the paper's 100 m ×
     250 m by default: like with like), ``measured`` with our camera + detector's.
-    ``spiral_rings``: turns of the square spiral flown around each radar candidate (0: one
-    pass straight over it, enough when the candidates are within half a footprint width of
-    the vessels, as the radar's are in 98 % of seeds). ``style``: a
-    :class:`sitl.vision.renderer.SceneStyle` (default: one of the shipped styles, by seed).
-    ``on_progress(t, world, confirmation)`` twice a second. ``tlog_dir``: write every
+    ``style``: a :class:`sitl.vision.renderer.SceneStyle` (default: one of the shipped
+    styles, by seed). ``on_progress(t, world, confirmation)`` twice a second;
+    ``on_start(world, station)`` once both are built, before the search is asked for (to
+    watch them), ``on_finish(world, station)`` at the end. ``tlog_dir``: write every
     vehicle's MAVLink traffic there. Without ``stop_at_confirmation`` the plans are flown
-    to their end whatever is detected (a whole coverage mission with the cameras on).
-    ``retask`` (informed only): the ground station takes out of the routes the visits of
-    candidates the cameras have already identified as other vessels
-    (:mod:`groundstation.retask`).
+    to their end whatever is detected (a whole coverage mission with the cameras on). ``retask``
+    (informed only): the ground station takes out of the routes the visits of candidates
+    the cameras have already identified as other vessels (:mod:`groundstation.retask`).
     """
-    from sitl.vision.renderer import shipped_styles
-
     s = _with_footprint(msgspec.structs.replace(scenario, seed=seed), footprint)
+    if strategy not in STRATEGIES:
+        raise ValueError(f"unknown strategy {strategy!r}; one of {STRATEGIES}")
     rng = np.random.default_rng(seed)
     vessels = vessels if vessels is not None else place_vessels(s, rng)
-    plan = make_plan(s, strategy, rng, vessels=vessels, spiral_rings=spiral_rings)
     informed = strategy not in PATTERNS
-    release_s = float(plan.informed["t_map"]) if informed else 0.0
     vehicle = vehicle or load_vehicle_config()
-    world, missions = build_coverage_world(s, plan, vehicle, seed, release=not informed,
-                                                tlog_dir=tlog_dir)
-    legs = scan_leg_missions(s, plan) if informed else {}
-    if legs:
-        missions = {k: after_scan(*m) for k, m in missions.items()}
-        for a in world.fixed_wings:
-            if a.name in legs:
-                a.companion.set_mission(legs[a.name])
+    world, station = build_world(s, vehicle, seed, fixed_wings_of(s, strategy), tlog_dir,
+                                 retask=retask and informed, grace_s=grace_s)
     world.set_vessels(vessels)
+    if informed:
+        world.add_radar(ShipRadar(s.radar, s.coast_polygon), station_scan,
+                        np.random.default_rng([seed, 13]), hull_lengths())
     styles = shipped_styles()
     style = style if style is not None else styles[seed % len(styles)]
     for a in world.fixed_wings:
         world.add_camera(a, style, rate_hz=camera_rate_hz)
     cov = CoverageTracker(s.zone.bounds(), s.camera.footprint_width, s.camera.footprint_length)
-    flight = _PlanFlight(world, plan, missions, cov, armed=not informed)
-    confirmer = TargetConfirmer(s.vessels.target_type)
-    world.on_detection(lambda m: confirmer.add(m, world.clock.now()))
-    retasker = _Retasker(s, world, plan, flight) if informed and retask else None
-    released = [not informed]
+    sampler = _TruthSampler(world, cov)
+    progress = PlanProgress(world, station)
+    if on_start is not None:
+        on_start(world, station)
+    ask_for_search(station, strategy)
     target = world.vessels[0]  # place_vessels puts the target first
     track: list[tuple[float, float, float]] = []  # the target's truth (t, x, y) each step
+    #: the station's search plan once made, with the target's truth then (the plan's
+    #: prediction of when it is imaged is measured against it)
+    planned: list = []
 
     def on_step(t: float) -> None:
-        if not released[0] and t + 1e-9 >= release_s:
-            released[0] = True
-            # The radar scanned meanwhile: the vessels are where its simulation left them.
-            world.move_vessels(plan.informed["vessels_at_map"])
-            for a in world.fixed_wings:
-                mission = missions[a.name][0]
-                if mission is not None:
-                    a.companion.set_mission(mission)
-                    if retasker is not None:
-                        retasker.routes[a.name] = mission
-                elif a.name in legs:
-                    a.companion.hold_at_last_waypoint(s.fixed_wing.min_turn_radius)
-            flight.armed = True
-        if retasker is not None and released[0]:
-            retasker.step(t)
         track.append((t, target.x, target.y))
-        if flight.on_step(t) and on_progress is not None:
-            on_progress(t, world, confirmer.confirmed)
+        if not planned and station.plan is not None:
+            planned.append((station.plan, VesselPlacement(target.letter, target.x, target.y,
+                                                          target.heading, target.speed, True)))
+        if sampler.step(t) and on_progress is not None:
+            on_progress(t, world, station.confirmation)
 
     end = [math.inf]
 
     def until() -> bool:
-        if confirmer.confirmed is not None and stop_at_confirmation:
+        if station.confirmation is not None and stop_at_confirmation:
             return True
-        if flight.all_done and not math.isfinite(end[0]):
+        if station.phase == "failed":
+            return True  # no plan (an informed map without a candidate): nothing to fly
+        if not math.isfinite(end[0]) and progress.all_done:
             end[0] = world.clock.now() + grace_s
         return world.clock.now() >= end[0]
 
@@ -561,32 +452,51 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
     wall = time.perf_counter() - t_wall
     world.close()
     if on_finish is not None:
-        on_finish(world, plan, confirmer)
-    c = confirmer.confirmed
+        on_finish(world, station)
+    plan, target_then = planned[0] if planned else (None, None)
+    c = station.confirmation
     err = math.inf
     if c is not None:
         tx, ty = truth_at(track, c.seen_t) if track else (target.x, target.y)
         err = math.hypot(c.x - tx, c.y - ty)
     found = c is not None and err <= 100.0
+    confirmer = station.confirmer
     n_target = sum(1 for m in confirmer.detections if m.vessel == confirmer.target)
     cams = [a.camera for a in world.fixed_wings]
-    seen = plan.metrics.extra.get("target_seen_s")
-    seen_cam = plan.metrics.extra.get("target_seen_camera_s")
+    release_s = float(plan.informed["t_map"]) if plan is not None and informed else 0.0
+    seen, seen_cam = (_plan_seen(s, plan, target_then, informed) if plan is not None
+                      else (math.inf, math.inf))
+    sup = station.supervisor
     return SearchResult(
         strategy=strategy, seed=seed, fixed_wings=len(world.fixed_wings), found=found,
         time_to_detect_s=c.t if found and c is not None else math.inf,
         first_detection_s=c.first_detection_t if c is not None else math.inf,
         position_error_m=err, false_confirmation=c is not None and not found,
-        plan_seen_s=float(seen) if seen is not None else math.inf,
-        plan_seen_camera_s=float(seen_cam) if seen_cam is not None else math.inf,
-        camera_rate_hz=camera_rate_hz,
-        plan_est_time_s=plan.metrics.est_time_s, release_s=release_s,
+        plan_seen_s=seen, plan_seen_camera_s=seen_cam, camera_rate_hz=camera_rate_hz,
+        plan_est_time_s=plan.metrics.est_time_s if plan is not None else math.inf,
+        release_s=release_s,
         detections=len(confirmer.detections), target_detections=n_target,
         frames_rendered=sum(cm.rendered for cm in cams),
         frames_skipped=sum(cm.skipped for cm in cams),
         distance_flown_m=sum(a.distance_flown_m() for a in world.fixed_wings),
-        **flight.link_metrics(), swept_pct=100 * cov.fraction, reposition_s=flight.sup.issued_at,
+        **link_metrics(world), swept_pct=100 * cov.fraction,
+        reposition_s=sup.issued_at if sup is not None else None,
         sim_time_s=world.clock.now(), wall_time_s=wall,
-        visits_skipped=len(retasker.skipped) if retasker is not None else 0,
+        visits_skipped=station.visits_skipped,
         detections_recovered=sum(a.mesh.outbox.stats.recovered for a in world.fixed_wings),
         seen_s=c.seen_t if c is not None else math.inf)
+
+
+def _plan_seen(s: Scenario, plan: Plan, target: VesselPlacement | None, informed: bool
+               ) -> tuple[float, float]:
+    """When the plan's footprint (the scenario's, then our measured camera's) first covers
+    the target, from the start of the search (inf: never): the planner's prediction,
+    measured against the target's truth when the plan was made."""
+    t_map = float(plan.informed["t_map"]) if informed else 0.0
+    # With scan legs the plan's paths start at t = 0 (the legs first), else at the map.
+    t_fly = 0.0 if not informed or plan.informed.get("scan_legs") else t_map
+    out = []
+    for camera in (None, load_footprint()):
+        t = target_seen_s(s, plan.vehicles, target, t_fly, t_map, camera)
+        out.append(float(t) if t is not None else math.inf)
+    return out[0], out[1]

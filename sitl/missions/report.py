@@ -1,6 +1,6 @@
 """Mission report folder of a simulated search: map PNG, JSON summary, world log, tlogs.
 
-``write_search_report(out, world, plan, confirmer, result)`` writes, beside the tlogs the
+``write_search_report(out, world, station, result)`` writes, beside the tlogs the
 world already wrote to ``out/tlogs``:
 
 * ``map.png`` — zone, coast, radar map (informed), relays (both configurations), planned
@@ -23,8 +23,7 @@ from typing import Any
 import numpy as np
 
 from companion.delivery import DetectionOutbox
-from groundstation.confirm import TargetConfirmer
-from groundstation.planner import Plan
+from groundstation.station import GroundStation
 from sitl.world.mesh_world import MeshWorld
 
 #: A detection reaching the base this long after its frame came on a resent copy: the first
@@ -46,11 +45,14 @@ def _json_safe(v: Any) -> Any:
     return v
 
 
-def write_search_report(out: Path, world: MeshWorld, plan: Plan, confirmer: TargetConfirmer,
+def write_search_report(out: Path, world: MeshWorld, station: GroundStation,
                         result: Any) -> list[Path]:
+    """The report of a mission flown with ``station`` (its plan, confirmation and
+    re-tasking); without a plan (the station could not make one) there is no map."""
     from groundstation.plan_plot import plot_plan
 
     out.mkdir(parents=True, exist_ok=True)
+    plan, confirmer = station.plan, station.confirmer
     target_idx = confirmer.target
 
     def overlay(ax: Any) -> None:
@@ -73,7 +75,7 @@ def write_search_report(out: Path, world: MeshWorld, plan: Plan, confirmer: Targ
         if c is not None:
             ax.plot(c.x, c.y, "P", color="tab:green", ms=14, mec="k", zorder=12,
                     label=f"confirmed at t = {c.t:.0f} s")
-        for n, (t, _, visit) in enumerate(plan.informed.get("skipped", [])):
+        for n, (t, _, visit) in enumerate(getattr(station, "skipped", [])):
             p = visit.spiral.mean(axis=0)
             ax.plot(p[0], p[1], "X", color="tab:purple", ms=11, mec="k", zorder=12,
                     label="visits taken out (vessel identified)" if n == 0 else None)
@@ -84,10 +86,12 @@ def write_search_report(out: Path, world: MeshWorld, plan: Plan, confirmer: Targ
         ax.plot([], [], "s", mfc="none", mec="tab:red", label="vessels at the end (truth)")
 
     found = "found" if result.found else "not found"
-    title = (f"{plan.strategy} search, seed {result.seed}: target {found}"
+    title = (f"{result.strategy} search, seed {result.seed}: target {found}"
              + (f" at t = {result.time_to_detect_s:.0f} s, error {result.position_error_m:.0f} m"
                 if result.found else ""))
-    png = plot_plan(plan, out / "map.png", title=title, overlay=overlay)
+    written = []
+    if plan is not None:
+        written.append(plot_plan(plan, out / "map.png", title=title, overlay=overlay))
 
     per_fw = {}
     for a in world.fixed_wings:
@@ -105,7 +109,8 @@ def write_search_report(out: Path, world: MeshWorld, plan: Plan, confirmer: Targ
             "t": c.t, "x": c.x, "y": c.y, "hits": c.hits, "senders": list(c.senders),
             "first_detection_t": c.first_detection_t, "seen_t": c.seen_t},
         "fixed_wings": per_fw,
-        "plan": plan.metrics.as_dict(),
+        "plan": plan.metrics.as_dict() if plan is not None else None,
+        "station": {"phase": str(station.phase), "message": station.message},
     }
     js = out / "summary.json"
     js.write_text(json.dumps(_json_safe(summary), indent=2))
@@ -120,7 +125,7 @@ def write_search_report(out: Path, world: MeshWorld, plan: Plan, confirmer: Targ
             w.writerow([f"{t:.2f}", f"{m.t:.2f}", m.sender, _LETTERS[m.vessel],
                         f"{m.confidence:.3f}", f"{m.x:.1f}", f"{m.y:.1f}", f"{m.std:.1f}",
                         int(m.banked)])
-    return [png, js, wj, dc]
+    return [*written, js, wj, dc]
 
 
 def summary_lines(result: Any, world: MeshWorld) -> list[str]:

@@ -7,9 +7,16 @@ between agents goes through :class:`sitl.radio.radio_bus.RadioBus`: the simulate
 from the truth distances at send time. Ranges come from :class:`sitl.radio.sim_ranging.SimRanging`
 (truth, 1 Hz, 1 %). One :class:`SimClock` and the scenario seed make a run repeatable.
 
+Every fixed-wing takes the ground station's plans as a real one does: a
+:class:`companion.plan_follower.PlanFollower` on its mesh node (``wire.Plan`` in, acknowledged,
+flown, the relay move asked for). The base node (0) hosts whatever station is attached
+(:meth:`MeshWorld.attach_station`: the real :class:`groundstation.station.GroundStation` in
+the missions, :mod:`sitl.missions.mission`), given the world's time before and after each
+poll of the mesh, and the base radar's revolutions over its local link (:meth:`add_radar`).
+
 The world may hold vessels (moving, :func:`sitl.world.vessels.step_vessel`, once a second) and
-give fixed-wings a nose camera (:class:`sitl.vision.sim_camera.SimCamera`, rendered from the truth)
-whose frames the companion's :class:`companion.vision.VisionPipeline` runs the shipped
+give fixed-wings a nose camera (:class:`sitl.vision.sim_camera.SimCamera`, rendered from the
+truth) whose frames the companion's :class:`companion.vision.VisionPipeline` runs the shipped
 detector on and projects with its own estimate; detections go over the mesh to the base.
 
 The world also keeps the mission's truth-side bookkeeping (never visible to the flight
@@ -23,7 +30,7 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import msgspec
 import numpy as np
@@ -33,12 +40,12 @@ from albatross.scenario import VesselPlacement
 from companion import wire
 from companion.agent import MeshAgent, OwnState
 from companion.bus import MemoryHub
-from companion.delivery import DetectionInbox
 from companion.detector_config import DEFAULT_RATE_HZ
 from companion.flight import FixedWingCompanion, HoverCompanion, Mission
 from companion.link import AutopilotLink
 from companion.mavio import TlogWriter
 from companion.mesh import MeshNode, MeshRouter
+from companion.plan_follower import PlanFollower
 from companion.vehicle import VehicleConfig
 from sitl.autopilot.fixedwing import FixedWingInit
 from sitl.autopilot.multirotor import MultirotorConfig
@@ -47,12 +54,25 @@ from sitl.autopilot.shim import AutopilotShim, ShimConfig
 from sitl.radio.channel import ChannelParams
 from sitl.radio.radio_bus import RadioBus
 from sitl.radio.sim_ranging import SimRanging
+from sitl.world.radar import RadarScan, ShipRadar
 from sitl.world.vessels import Vessel, sample_appearance, step_vessel
 
-__all__ = ["BASE_ID", "Agent", "FixedWingMetrics", "MeshWorld"]
+__all__ = ["BASE_ID", "Agent", "BaseStation", "FixedWingMetrics", "MeshWorld"]
 
 #: Node id of the ground station.
 BASE_ID = 0
+
+
+class BaseStation(Protocol):
+    """What the world drives at its base node (:class:`groundstation.station.GroundStation`)."""
+
+    received: Any  #: the detections received, ``(station time, wire.Detection)``
+
+    def set_time(self, t: float) -> None: ...
+
+    def tick(self, t: float) -> None: ...
+
+    def on_radar(self, scan: Any) -> None: ...
 
 
 @dataclass
@@ -67,6 +87,8 @@ class Agent:
     connected: list[bool] = field(default_factory=list)  # per second: path to the base
     relays_in_range: list[int] = field(default_factory=list)  # per second
     camera: Any = None  # sitl.vision.sim_camera.SimCamera of a fixed-wing with a camera
+    #: a fixed-wing's side of the ground station's plans
+    plans: PlanFollower | None = None
     track: list[tuple[float, float, float, float, float]] = field(default_factory=list)
     #: per second: (t, truth x, truth y, estimate x, estimate y)
 
@@ -128,12 +150,12 @@ class MeshWorld:
         self.vessels: list[Vessel] = []
         self._vessel_rng = np.random.default_rng([seed, 23])
         self._detector: Any = None
-        #: Every detection that reached the base (a resent copy once): (base time, message).
-        self.detections: list[tuple[float, wire.Detection]] = []
-        #: the base's record of the copies received, and their acknowledgements
-        self.inbox = DetectionInbox()
-        self._detection_handlers: list[Callable[[wire.Detection], None]] = []
-        self.base.on(wire.Detection, self._on_base_detection)
+        #: the ground station on the base node (attach_station), and the base radar
+        self.station: BaseStation | None = None
+        self._radar: tuple[ShipRadar, Callable[[RadarScan], Any], np.random.Generator,
+                           dict[str, float]] | None = None
+        self._next_scan = 0.0
+        self.radar_scans = 0
 
     # -- plumbing ---------------------------------------------------------------------------
     def _positions(self) -> dict[int, np.ndarray]:
@@ -149,17 +171,38 @@ class MeshWorld:
     def _on_base_state(self, msg: wire.State) -> None:
         self.base_states.setdefault(msg.sender, []).append(msg.t)
 
-    def on_detection(self, handler: Callable[[wire.Detection], None]) -> None:
-        """Call ``handler(msg)`` for each detection reaching the base (once, however many
-        copies the vehicle sent)."""
-        self._detection_handlers.append(handler)
+    @property
+    def detections(self) -> list[tuple[float, wire.Detection]]:
+        """Every detection that reached the station (a resent copy once): (its time, msg)."""
+        return list(self.station.received) if self.station is not None else []
 
-    def _on_base_detection(self, msg: wire.Detection) -> None:
-        if not self.inbox.receive(msg):
-            return
-        self.detections.append((self.clock.now(), msg))
-        for handler in self._detection_handlers:
-            handler(msg)
+    def attach_station(self, station: BaseStation) -> None:
+        """Run ``station`` on the base node: its time set before each poll of the mesh,
+        ticked after it, every world step."""
+        self.station = station
+
+    def add_radar(self, radar: ShipRadar, to_station: Callable[[RadarScan], Any],
+                  rng: np.random.Generator, hull_lengths: dict[str, float]) -> None:
+        """The base radar: a revolution of the world's vessels every ``scan_period_s``
+        from t = 0 on (it keeps turning), each handed to the attached station as
+        ``to_station(scan)`` over the base's local link, as the fleet's world process
+        publishes them. ``hull_lengths``: per vessel type, the length it reflects
+        (``radar.reference_length_m`` for a type not given)."""
+        self._radar = (radar, to_station, rng, hull_lengths)
+
+    def _scan(self, t: float) -> None:
+        assert self._radar is not None
+        radar, to_station, rng, hulls = self._radar
+        vs = self.vessels
+        hd = np.array([v.heading for v in vs], float)
+        sp = np.array([v.speed for v in vs], float)
+        xy = np.array([[v.x, v.y] for v in vs], float).reshape(-1, 2)
+        vel = sp[:, None] * np.stack([np.sin(hd), np.cos(hd)], axis=1)
+        lengths = np.array([hulls.get(v.letter, radar.p.reference_length_m) for v in vs], float)
+        scan = radar.scan(t, xy, vel.reshape(-1, 2), lengths, hd, rng)
+        self.radar_scans += 1
+        if self.station is not None:
+            self.station.on_radar(to_station(scan))
 
     def _update_positions(self) -> None:
         for a in self.agents.values():
@@ -235,9 +278,12 @@ class MeshWorld:
 
     def add_fixed_wing(self, node_id: int, mission: Mission | None, vehicle: VehicleConfig,
                        start: tuple[float, float, float], name: str | None = None,
-                       altitude: float = 100.0, speed: float = 25.0) -> Agent:
+                       altitude: float = 100.0, speed: float = 25.0,
+                       plan_radius: float | None = None) -> Agent:
         """A fixed-wing flying ``mission`` on its own estimate (SMACOF fixes + IMU); without
-        one it circles its start at ``altitude`` and ``speed`` until it gets one."""
+        one it circles its start at ``altitude`` and ``speed`` until it gets one, from the
+        ground station as a ``wire.Plan`` (:class:`companion.plan_follower.PlanFollower`,
+        fillets of ``plan_radius``, the scenario's turn radius)."""
         name = name or f"fw{node_id}"
         x0, y0, hdg = start
         curve = vehicle.speed_curve()
@@ -254,24 +300,30 @@ class MeshWorld:
         shim = AutopilotShim(cfg)
         member = self._add_member(shim)
         link = AutopilotLink(member.companion_ep, self.clock, target_system=node_id)
-        holder: dict[str, FixedWingCompanion] = {}
+        holder: dict[str, PlanFollower] = {}
 
         def own() -> OwnState:
-            c = holder["c"]
+            follower = holder["plans"]
+            c = follower.companion
             x, y = c.kf.position
             vx, vy = c.kf.velocity
             std = math.sqrt(float(np.max(np.linalg.eigvalsh(c.kf.position_cov))))
             h = c.alt.h if c.alt.h is not None else altitude
-            mode = wire.Mode.LOITER if c.mission is None else wire.Mode.SEARCH
-            return OwnState(x, y, h, vx, vy, pos_std=std, mode=mode)
+            return OwnState(x, y, h, vx, vy, pos_std=std, mode=follower.mode)
 
         mesh = MeshAgent(self._mesh_node(node_id, relay=False), wire.Role.FIXED_WING,
                          self.ranging.source(node_id), own, self.tier1, self.relay_ids)
         comp = FixedWingCompanion(vehicle, link, mission, start, mesh, loiter_speed=speed,
                                   loiter_altitude=altitude)
-        holder["c"] = comp
+
+        def command(code: wire.CommandCode, params: list[float]) -> None:
+            mesh.send_command(comp.t, BASE_ID, code, params)
+
+        follower = PlanFollower(node_id, comp, command, radius=plan_radius)
+        mesh.node.on(wire.Plan, follower.on_plan)
+        holder["plans"] = follower
         member.companion = comp
-        agent = Agent(node_id, name, wire.Role.FIXED_WING, member, mesh, comp)
+        agent = Agent(node_id, name, wire.Role.FIXED_WING, member, mesh, comp, plans=follower)
         self.agents[node_id] = agent
         self._pos[node_id] = np.array([x0, y0, altitude])
         return agent
@@ -367,12 +419,19 @@ class MeshWorld:
                 x, y = a.companion.kf.position
                 a.track.append((self.clock.now(), tr.x, tr.y, float(x), float(y)))
             self._next_second += 1.0
+        if self._radar is not None and self.clock.now() + 1e-9 >= self._next_scan:
+            self._scan(self._next_scan)
+            self._next_scan += self._radar[0].p.scan_period_s
         self.fleet.step()
-        self.base.poll()
         t = self.clock.now()
-        for target, seqs in self.inbox.acks(t):
-            self.base.send(self.base.make(wire.DetectionAck, t=t, target=target, seqs=seqs))
+        if self.station is not None:
+            self.station.set_time(t)
+        self.base.poll()
+        if self.station is not None:
+            self.station.tick(t)
         for a in self.fixed_wings:
+            if a.plans is not None:
+                a.plans.step()
             c = a.companion
             if c.steps and a.member.shim.t <= t + 1e-9:
                 tr = a.member.shim.truth()
