@@ -161,9 +161,8 @@ PINNED = [
 ]
 
 
-@pytest.mark.parametrize("k", range(len(PINNED)), ids=[p[0] for p in PINNED])
-def test_seeded_frames_keep_their_look(k):
-    name, h, roll, pitch, yaw, placed, mean, std, grid, boxes = PINNED[k]
+def _pinned_render(k: int):
+    name, h, roll, pitch, yaw, placed = PINNED[k][:6]
     style = {s.name: s for s in shipped_styles() + heldout_styles()}[name]
     rng = np.random.default_rng([31, k])
     style = perturb_style(style, rng)
@@ -171,8 +170,14 @@ def test_seeded_frames_keep_their_look(k):
     vessels = [Vessel(letter, x + d * math.sin(yaw + off), y + d * math.cos(yaw + off),
                       float(rng.uniform(0, 2 * math.pi)), 2.0, sample_appearance(letter, rng))
                for letter, off, d in placed]
-    res = render_frame(np.array([x, y, h]), roll, pitch, yaw, vessels, style, rng,
-                       time_s=10.0 * k)
+    return render_frame(np.array([x, y, h]), roll, pitch, yaw, vessels, style, rng,
+                        time_s=10.0 * k)
+
+
+@pytest.mark.parametrize("k", range(len(PINNED)), ids=[p[0] for p in PINNED])
+def test_seeded_frames_keep_their_look(k):
+    mean, std, grid, boxes = PINNED[k][6:]
+    res = _pinned_render(k)
     img = res.image.astype(float)
     assert np.allclose(img.mean((0, 1)), mean, atol=0.5)
     assert np.allclose(img.std((0, 1)), std, atol=0.5)
@@ -183,3 +188,47 @@ def test_seeded_frames_keep_their_look(k):
     got = [(a.letter, a.index, a.x0, a.y0, a.x1, a.y1) for a in res.annotations]
     assert [g[:2] for g in got] == [b[:2] for b in boxes]
     assert np.allclose([g[2:] for g in got], [b[2:] for b in boxes], rtol=0, atol=1e-6)
+
+
+def _numeric_platform() -> str:
+    """What float32 results can depend on besides the code: the libraries' versions and the
+    SIMD paths NumPy dispatches to (its float32 exp, cos and power differ in the last bit
+    between them)."""
+    import platform
+
+    import cv2
+    from numpy._core._multiarray_umath import __cpu_features__ as cpu
+
+    simd = next((f for f in ("AVX512_SKX", "AVX2", "SSE42", "ASIMD") if cpu.get(f)), "baseline")
+    return f"numpy {np.__version__}, opencv {cv2.__version__}, {platform.machine()} {simd}"
+
+
+def _sha(res) -> str:
+    import hashlib
+
+    h = hashlib.sha256(res.image.tobytes())
+    h.update(repr([(a.letter, a.index, float(a.x0), float(a.y0), float(a.x1), float(a.y1))
+                   for a in res.annotations]).encode())
+    return h.hexdigest()[:16]
+
+
+# Bit for bit, on the platform the pins were taken on: the shipped detector and the measured
+# figures depend on the frames, so a refactor of the renderer must leave every bit alone (the
+# looser pins above also hold elsewhere). Pinned frames above, then dataset frames (seed 5 of
+# the shipped styles, seed 9 of the held-out one: the sampled views and style perturbations).
+BIT_PLATFORM = "numpy 2.4.6, opencv 5.1.0, x86_64 AVX512_SKX"
+BIT_PINNED = {"choppy": "5040b8e76e216f9d", "morning_glint": "ebe9bb8078068aa4",
+              "overcast": "d413225a7078b05c", "dusk": "a8a0ca52f440b41d",
+              "ship0": "af78bb3ddde210d4", "ship7": "96ea9e0663c8994a",
+              "held3": "6cc5fbb5299ebe94"}
+
+
+def test_seeded_frames_are_bit_identical():
+    if _numeric_platform() != BIT_PLATFORM:
+        pytest.skip(f"bit pins taken on {BIT_PLATFORM}; this is {_numeric_platform()}")
+    from sitl.vision.dataset import frame
+
+    got = {PINNED[k][0]: _sha(_pinned_render(k)) for k in range(len(PINNED))}
+    got |= {f"ship{i}": _sha(frame(i, 5, shipped_styles())[1]) for i in (0, 7)}
+    got["held3"] = _sha(frame(3, 9, heldout_styles())[1])
+    assert got == BIT_PINNED

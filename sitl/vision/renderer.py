@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 from functools import lru_cache
 from pathlib import Path
+from typing import NamedTuple
 
 import cv2
 import msgspec
@@ -36,7 +37,7 @@ from companion.camera_model import (
     rotation_camera_to_world,
     world_to_pixel,
 )
-from sitl.world.vessels import TYPE_LETTERS, Vessel, vessel_faces
+from sitl.world.vessels import TYPE_LETTERS, VESSEL_TYPES, Vessel, vessel_faces
 
 __all__ = [
     "SceneStyle",
@@ -265,6 +266,35 @@ def _mix(weights: list[np.ndarray], colors: list[np.ndarray], out: np.ndarray,
         out[ch][at] = acc
 
 
+class _Palette(NamedTuple):
+    """The scene's light, from its style: the sun's direction (float32, world frame), the horizon
+    colour (RGB) and the sky's colours in BGR, the order of the image planes they are mixed
+    into."""
+
+    sun: np.ndarray
+    horizon: np.ndarray
+    horizon_bgr: np.ndarray
+    zenith_minus_horizon_bgr: np.ndarray
+    sun_bgr: np.ndarray
+
+    @classmethod
+    def of(cls, style: SceneStyle) -> _Palette:
+        zen = np.asarray(style.sky_color, np.float32)
+        horizon = (np.asarray(style.horizon_color, np.float32) if style.horizon_color is not None
+                   else 0.55 * zen + 0.45 * np.float32(235.0))
+        return cls(_sun_dir(style).astype(np.float32), horizon, horizon[::-1],
+                   (zen - horizon)[::-1], np.asarray(style.sun_color, np.float32)[::-1])
+
+
+class _SeaState(NamedTuple):
+    """The frame's random sea: wind direction, six wave components ``(i, λ jitter, direction
+    jitter, amplitude jitter, phase)`` and the whitecap texture offset (None on a calm sea)."""
+
+    wind: float
+    waves: list[tuple[int, float, float, float, float]]
+    foam_off: np.ndarray | None
+
+
 def render_frame(
     position_enu: np.ndarray,
     roll: float,
@@ -299,61 +329,82 @@ def render_frame(
     -----
     Sky and sea pixels are shaded apart, each only where it is seen, in float32, and every
     colour is a weighted sum of a few style colours. The generator is drawn from in a fixed
-    order and amount whatever is in view.
+    order and amount whatever is in view: the cloud offset (when clouds are seen), the sea
+    state, the sensor noise. The shipped detector was trained on these frames, so the steps
+    below keep the exact arithmetic (and order) they had (``tests/test_renderer.py`` pins
+    frames bit for bit).
     """
     W, H = camera.width, camera.height
     pos = np.asarray(position_enu, float)
+    rx, ry, rz = _camera_rays(roll, pitch, yaw, camera)
+    light = _Palette.of(style)
+    tex = _noise_texture()
+    down = rz < -1e-4
+    sea_i = np.flatnonzero(down)
+    sky_i = np.flatnonzero(~down)
+    planes = np.empty((3, H * W), np.float32)  # B, G, R
+    cloud_shade = _shade_sky(rx[sky_i], ry[sky_i], rz[sky_i], pos, style, light, tex, rng,
+                             planes, sky_i)
+    sea = _draw_sea_state(style, tex.shape[0], rng)
+    if sea_i.size:
+        _shade_sea(rx[sea_i], ry[sea_i], rz[sea_i], pos, camera, style, light, sea, time_s,
+                   cloud_shade, tex, planes, sea_i)
+    img = cv2.merge(list(planes)).reshape(H, W, 3)
+    annotations = _draw_vessels(img, vessels, pos, roll, pitch, yaw, camera, style, light,
+                                cloud_shade)
+    return RenderResult(_apply_sensor(img, style, rng), annotations)
+
+
+def _camera_rays(roll: float, pitch: float, yaw: float, camera: CameraConfig) -> np.ndarray:
+    """Unit world-frame rays through every pixel, (3, H·W) float32 (x, y, z planes)."""
     rot = rotation_camera_to_world(roll, pitch, yaw, camera)
-    dirs = _pixel_dirs(W, H, camera.fx, camera.cx, camera.cy)
+    dirs = _pixel_dirs(camera.width, camera.height, camera.fx, camera.cx, camera.cy)
     rays = np.empty(dirs.shape, np.float32)
     for i in range(3):  # rot @ dirs, in float64
         r = dirs[0] * rot[i, 0]
         r += dirs[1] * rot[i, 1]
         r += dirs[2] * rot[i, 2]
         rays[i] = r
-    rx, ry, rz = rays
-    sun = _sun_dir(style).astype(np.float32)
-    zen = np.asarray(style.sky_color, np.float32)
-    horizon = (np.asarray(style.horizon_color, np.float32) if style.horizon_color is not None
-               else 0.55 * zen + 0.45 * np.float32(235.0))
-    # Colours in BGR (OpenCV order), as the weights of _mix multiply them.
-    hz_bgr = horizon[::-1]
-    dz_bgr = (zen - horizon)[::-1]
-    sunc_bgr = np.asarray(style.sun_color, np.float32)[::-1]
-    tex = _noise_texture()
+    return rays
+
+
+def _shade_sky(sx: np.ndarray, sy: np.ndarray, sz: np.ndarray, pos: np.ndarray,
+               style: SceneStyle, light: _Palette, tex: np.ndarray, rng: np.random.Generator,
+               planes: np.ndarray, at: np.ndarray) -> float:
+    """Shade the sky and clouds seen along the upward rays (sx, sy, sz) into ``planes`` at the
+    flat pixel indices ``at``; return the clouds' dimming of the sunlight (1 without clouds).
+
+    Clouds come from the noise texture projected on a layer 1500 m up; the texture offset is
+    drawn from ``rng`` only when clouds are on and some ray rises."""
     ntex = tex.shape[0]
-    down = rz < -1e-4
-    sea_i = np.flatnonzero(down)
-    sky_i = np.flatnonzero(~down)
-    planes = np.empty((3, H * W), np.float32)  # B, G, R
-
-    # --- sky and clouds -------------------------------------------------------------------
-    sx, sy, sz = rx[sky_i], ry[sky_i], rz[sky_i]
-    g, s_sun = _sky_terms(sx, sy, sz, sun)
+    g, s_sun = _sky_terms(sx, sy, sz, light.sun)
     up = sz > 0.0
-    if style.cloud_cover > 0.0 and up.any():
-        hcl = 1500.0
-        with np.errstate(divide="ignore", invalid="ignore"):
-            s = np.where(up, hcl / np.maximum(sz, 1e-3), 0.0)
-        off = rng.uniform(0, ntex, 2)
-        scale = ntex / 3000.0
-        mx = ((sx * s + pos[0]) * scale + off[0]) % ntex
-        my = ((sy * s + pos[1]) * scale + off[1]) % ntex
-        n = _sample_wrap(tex, mx.astype(np.float32), my.astype(np.float32))
-        thr = 1.0 - style.cloud_cover
-        dens = _smoothstep(thr - 0.08, thr + 0.25, n)
-        dens *= _smoothstep(0.0, 0.08, sz)  # clouds thin out into the horizon haze
-        clear = 1 - dens
-        _mix([clear, g * clear, s_sun * clear, (0.75 + 0.25 * n) * dens],
-             [hz_bgr, dz_bgr, sunc_bgr, np.asarray(style.cloud_color, np.float32)[::-1]],
-             planes, sky_i)
-        cloud_shade = 1.0 - 0.5 * style.cloud_cover
-    else:
-        _mix([np.ones_like(g), g, s_sun], [hz_bgr, dz_bgr, sunc_bgr], planes, sky_i)
-        cloud_shade = 1.0
+    if not (style.cloud_cover > 0.0 and up.any()):
+        _mix([np.ones_like(g), g, s_sun],
+             [light.horizon_bgr, light.zenith_minus_horizon_bgr, light.sun_bgr], planes, at)
+        return 1.0
+    hcl = 1500.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(up, hcl / np.maximum(sz, 1e-3), 0.0)
+    off = rng.uniform(0, ntex, 2)
+    scale = ntex / 3000.0
+    mx = ((sx * s + pos[0]) * scale + off[0]) % ntex
+    my = ((sy * s + pos[1]) * scale + off[1]) % ntex
+    n = _sample_wrap(tex, mx.astype(np.float32), my.astype(np.float32))
+    thr = 1.0 - style.cloud_cover
+    dens = _smoothstep(thr - 0.08, thr + 0.25, n)
+    dens *= _smoothstep(0.0, 0.08, sz)  # clouds thin out into the horizon haze
+    clear = 1 - dens
+    _mix([clear, g * clear, s_sun * clear, (0.75 + 0.25 * n) * dens],
+         [light.horizon_bgr, light.zenith_minus_horizon_bgr, light.sun_bgr,
+          np.asarray(style.cloud_color, np.float32)[::-1]],
+         planes, at)
+    return 1.0 - 0.5 * style.cloud_cover
 
-    # --- sea ------------------------------------------------------------------------------
-    # The wave draws come first, in the order and number they always had.
+
+def _draw_sea_state(style: SceneStyle, ntex: int, rng: np.random.Generator) -> _SeaState:
+    """Draw the sea's randomness, in the order and number it always had (whether or not any
+    sea is in view, so the sensor noise that follows sees the same generator state)."""
     wind = rng.uniform(0, 2 * math.pi)
     waves = []
     for i in range(6):
@@ -362,117 +413,54 @@ def render_frame(
         a_u = rng.uniform(0.6, 1.0)
         ph = rng.uniform(0, 2 * math.pi)
         waves.append((i, lam_u, ang_n, a_u, ph))
-    amp = style.wave_amplitude
-    foam_off = rng.uniform(0, ntex, 2) if amp > 0.5 else None
-    if sea_i.size:
-        _shade_sea(rx[sea_i], ry[sea_i], rz[sea_i], pos, camera, style, sun, horizon, waves,
-                   wind, time_s, cloud_shade, foam_off, tex, planes, sea_i)
-    img = cv2.merge(list(planes)).reshape(H, W, 3)
-
-    # --- vessels --------------------------------------------------------------------------
-    annotations: list[Annotation] = []
-    ids = np.full((H, W), -1, np.int16)
-    order = sorted(range(len(vessels)),
-                   key=lambda i: -math.hypot(vessels[i].x - pos[0], vessels[i].y - pos[1]))
-    boxes: dict[int, tuple[float, float, float, float, int]] = {}
-    for idx in order:
-        v = vessels[idx]
-        centre = np.array([v.x, v.y, 0.0])
-        rng_m = float(np.linalg.norm(centre - pos))
-        uvc, zc = world_to_pixel(centre, pos, roll, pitch, yaw, camera)
-        if zc[0] < 1.0 or rng_m > 8000:
-            continue
-        if not (-0.5 * W < uvc[0, 0] < 1.5 * W and -0.5 * H < uvc[0, 1] < 1.5 * H):
-            continue
-        faces = vessel_faces(v)
-        allv = np.concatenate([f for f, _ in faces])
-        uv_all, z_all = world_to_pixel(allv, pos, roll, pitch, yaw, camera)
-        if (z_all < 0.5).any():
-            continue
-        x0, y0 = uv_all.min(0)
-        x1, y1 = uv_all.max(0)
-        if x1 < 0 or y1 < 0 or x0 > W or y0 > H:
-            continue
-        fogv = 1.0 - math.exp(-style.haze * rng_m / 1000.0)
-        _draw_wake(img, v, pos, roll, pitch, yaw, camera, fogv, hz_bgr)
-        # The vessel's pixel mask only over its box (every face lies inside it; never empty).
-        bx0, by0 = max(math.floor(x0) - 2, 0), max(math.floor(y0) - 2, 0)
-        bx1, by1 = min(math.ceil(x1) + 3, W), min(math.ceil(y1) + 3, H)
-        mask = np.zeros((by1 - by0, bx1 - bx0), np.uint8)
-        moff = np.array([bx0 * 16, by0 * 16], np.int32)
-        drawn = []
-        for verts, col in faces:
-            e1, e2 = verts[1] - verts[0], verts[2] - verts[0]
-            nrm_f = np.cross(e1, e2)
-            ln = np.linalg.norm(nrm_f)
-            if ln < 1e-9:
-                continue
-            nrm_f /= ln
-            ctr = verts.mean(0)
-            if np.dot(nrm_f, ctr - pos) >= 0:
-                continue  # back face
-            lam = max(0.0, float(np.dot(nrm_f, sun)))
-            shade = style.ambient * (0.8 + 0.2 * nrm_f[2]) + (1 - style.ambient) * lam
-            c = np.asarray(col, np.float32) * shade * cloud_shade ** 0.5
-            c = c * (1 - fogv) + horizon * fogv
-            uvf, _ = world_to_pixel(verts, pos, roll, pitch, yaw, camera)
-            drawn.append((float(np.linalg.norm(ctr - pos)), uvf, c[::-1]))
-        drawn.sort(key=lambda d: -d[0])
-        for _, uvf, c in drawn:
-            pts = np.round(uvf * 16).astype(np.int32).reshape(-1, 1, 2)
-            cv2.fillPoly(img, [pts], [float(x) for x in c], cv2.LINE_AA, shift=4)
-            cv2.fillPoly(mask, [pts - moff], 1, cv2.LINE_8, shift=4)
-        ids[by0:by1, bx0:bx1][mask > 0] = idx
-        area = int(mask.sum())
-        boxes[idx] = (max(0.0, x0), max(0.0, y0), min(float(W), x1), min(float(H), y1), area)
-    counts = np.bincount((ids[ids >= 0]).ravel(), minlength=len(vessels)) if boxes else []
-    for idx, (x0, y0, x1, y1, area) in boxes.items():
-        if x1 - x0 < 2.0 or y1 - y0 < 2.0 or area == 0:
-            continue
-        if counts[idx] < 0.3 * area:
-            continue
-        annotations.append(Annotation(vessels[idx].letter, idx, x0, y0, x1, y1))
-    annotations.sort(key=lambda a: a.index)
-
-    # --- sensor ---------------------------------------------------------------------------
-    img *= np.float32(style.exposure)
-    if style.blur_px > 0.05:
-        img = cv2.GaussianBlur(img, (0, 0), style.blur_px)
-    if style.noise_level > 0:
-        sig = np.clip(img, 1, 255)
-        sig /= 128.0
-        np.sqrt(sig, out=sig)
-        sig *= style.noise_level
-        noise = rng.standard_normal(img.shape, dtype=np.float32)
-        noise *= sig
-        img += noise
-    np.clip(img, 0, 255, out=img)
-    return RenderResult(img.astype(np.uint8), annotations)
+    foam_off = rng.uniform(0, ntex, 2) if style.wave_amplitude > 0.5 else None
+    return _SeaState(wind, waves, foam_off)
 
 
 def _shade_sea(rx: np.ndarray, ry: np.ndarray, rz: np.ndarray, pos: np.ndarray,
-               camera: CameraConfig, style: SceneStyle, sun: np.ndarray, horizon: np.ndarray,
-               waves: list[tuple[int, float, float, float, float]], wind: float, time_s: float,
-               cloud_shade: float, foam_off: np.ndarray | None, tex: np.ndarray,
-               planes: np.ndarray, at: np.ndarray) -> None:
+               camera: CameraConfig, style: SceneStyle, light: _Palette, sea: _SeaState,
+               time_s: float, cloud_shade: float, tex: np.ndarray, planes: np.ndarray,
+               at: np.ndarray) -> None:
     """Shade the sea seen along the n downward rays (rx, ry, rz) into the BGR float32
-    ``planes`` (3, H·W) at the flat pixel indices ``at``."""
-    ntex = tex.shape[0]
+    ``planes`` (3, H·W) at the flat pixel indices ``at``.
+
+    Each term is a weight per ray on a style colour (sea body, reflected horizon and sky, sun,
+    foam), mixed once at the end."""
     t = np.divide(-float(pos[2]), rz, dtype=np.float64).astype(np.float32)  # range to the sea
     dx = rx * t  # ground point relative to the camera
     dy = ry * t
     # Pixel footprint on the sea (m): distance × angular pixel size / grazing sine.
     foot = t / camera.fx / np.maximum(-rz, 0.02)
-    nx = np.zeros_like(t)
-    ny = np.zeros_like(t)
+    nx, ny, nz = _wave_normals(dx, dy, foot, pos, style, sea, time_s)
+    weights = _sea_reflection(rx, ry, rz, nx, ny, nz, style, light, cloud_shade)
+    if style.glint > 0 and style.sun_elevation_deg > -2:
+        _add_glint(weights[3], rx, ry, rz, nx, ny, nz, style, light.sun, cloud_shade)
+    colors = [np.asarray(style.sea_color, np.float32)[::-1], light.horizon_bgr,
+              light.zenith_minus_horizon_bgr, light.sun_bgr]
+    if sea.foam_off is not None:
+        _add_whitecaps(weights, colors, dx, dy, foot, pos, style.wave_amplitude, sea.foam_off,
+                       tex)
+    if style.haze > 0:
+        _add_haze(weights, t, style.haze)
+    _mix(weights, colors, planes, at)
+
+
+def _wave_normals(dx: np.ndarray, dy: np.ndarray, foot: np.ndarray, pos: np.ndarray,
+                  style: SceneStyle, sea: _SeaState, time_s: float
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Unit normals of the sum of the six directional waves at the sea points (dx, dy) relative
+    to the camera, each wave filtered by the pixel footprint ``foot`` so the far sea does not
+    alias."""
+    nx = np.zeros_like(dx)
+    ny = np.zeros_like(dx)
     amp = style.wave_amplitude
     lam0 = style.wave_length_m
-    ph_arg = np.empty_like(t)
-    att = np.empty_like(t)
-    for i, lam_u, ang_n, a_u, ph in waves:
+    ph_arg = np.empty_like(dx)
+    att = np.empty_like(dx)
+    for i, lam_u, ang_n, a_u, ph in sea.waves:
         lam = lam0 * (0.45 + 0.9 * (i / 5.0) ** 1.2) * lam_u
         k = 2 * math.pi / lam
-        ang = wind + ang_n
+        ang = sea.wind + ang_n
         kx, ky = k * math.cos(ang), k * math.sin(ang)
         a = amp * (lam / lam0) * 0.5 * a_u
         omega = math.sqrt(9.81 * k)
@@ -497,6 +485,14 @@ def _shade_sea(rx: np.ndarray, ry: np.ndarray, rz: np.ndarray, pos: np.ndarray,
     nx /= nrm
     ny /= nrm
     nz = 1.0 / nrm
+    return nx, ny, nz
+
+
+def _sea_reflection(rx: np.ndarray, ry: np.ndarray, rz: np.ndarray, nx: np.ndarray,
+                    ny: np.ndarray, nz: np.ndarray, style: SceneStyle, light: _Palette,
+                    cloud_shade: float) -> list[np.ndarray]:
+    """Weights of the sea body and of the sky reflected about the wave normal (Schlick's
+    Fresnel term), on ``[sea, horizon, zenith - horizon, sun]`` colours."""
     # Reflect the view ray about the wave normal.
     dn = rx * nx
     dn += ry * ny
@@ -509,7 +505,7 @@ def _shade_sea(rx: np.ndarray, ry: np.ndarray, rz: np.ndarray, pos: np.ndarray,
     fres = np.power(1 - cos_i, 5)
     fres *= 0.98
     fres += 0.02
-    g, s_sun = _sky_terms(ux, uy, uz, sun)
+    g, s_sun = _sky_terms(ux, uy, uz, light.sun)
     sun_k = max(0.0, math.sin(math.radians(style.sun_elevation_deg)))
     body = nz * 0.25
     body += 0.55 + 0.45 * sun_k
@@ -517,54 +513,175 @@ def _shade_sea(rx: np.ndarray, ry: np.ndarray, rz: np.ndarray, pos: np.ndarray,
     body *= 1 - fres
     fres *= cloud_shade  # from here on: the reflected sky's weight
     sunw = s_sun * fres
-    # Sun glint: Blinn-Phong on the half vector between sun and reflected-view.
-    if style.glint > 0 and style.sun_elevation_deg > -2:
-        hx, hy, hz = sun[0] - rx, sun[1] - ry, sun[2] - rz
-        hn = np.sqrt(hx * hx + hy * hy + hz * hz)
-        q = hx * nx
-        q += hy * ny
-        q += hz * nz
-        q /= hn
-        # q**400 < 2e-39 for q <= 0.8: only the pixels above that are raised (the slow part).
-        lit = np.flatnonzero(q > 0.8)
-        if lit.size:
-            spec = np.power(np.minimum(q[lit], 1.0), 400)
-            sunw[lit] += (style.glint * 900.0 * cloud_shade / 255.0) * spec
-    weights = [body, fres, g * fres, sunw]
-    colors = [np.asarray(style.sea_color, np.float32)[::-1], horizon[::-1],
-              (np.asarray(style.sky_color, np.float32) - horizon)[::-1],
-              np.asarray(style.sun_color, np.float32)[::-1]]
-    # Whitecaps when the sea is rough.
-    if foam_off is not None:
-        ox = (pos[0] / 6.0 + foam_off[0]) % ntex
-        oy = (pos[1] / 6.0 + foam_off[1]) % ntex
-        wm = _sample_wrap(tex, (dx / 6.0 + ox) % ntex, (dy / 6.0 + oy) % ntex)
-        foam = _smoothstep(0.93 - 0.05 * min(amp, 2.0), 1.0, wm)
-        foam *= np.exp(np.maximum(foot / -0.5, -50.0))
-        keep = 1 - foam
-        for w in weights:
-            w *= keep
-        weights.append(foam * 230.0)
-        colors.append(np.ones(3, np.float32))
-    # Haze: extinction per km; the sky far from zenith is already horizon-coloured. (Clamping
-    # the exponent at -80 changes nothing: 1 - e^-80 is 1 in float32.)
-    if style.haze > 0:
-        fog = np.minimum(t, 20000.0)
-        fog *= -style.haze
-        fog /= 1000.0
-        np.maximum(fog, -80.0, out=fog)
-        np.exp(fog, out=fog)  # 1 - fog
-        for w in weights:
-            w *= fog
-        weights[1] += 1 - fog
-    _mix(weights, colors, planes, at)
+    return [body, fres, g * fres, sunw]
+
+
+def _add_glint(sunw: np.ndarray, rx: np.ndarray, ry: np.ndarray, rz: np.ndarray,
+               nx: np.ndarray, ny: np.ndarray, nz: np.ndarray, style: SceneStyle,
+               sun: np.ndarray, cloud_shade: float) -> None:
+    """Add the sun glint to the sun's weight ``sunw``: Blinn-Phong on the half vector between
+    the sun and the reversed view ray."""
+    hx, hy, hz = sun[0] - rx, sun[1] - ry, sun[2] - rz
+    hn = np.sqrt(hx * hx + hy * hy + hz * hz)
+    q = hx * nx
+    q += hy * ny
+    q += hz * nz
+    q /= hn
+    # q**400 < 2e-39 for q <= 0.8: only the pixels above that are raised (the slow part).
+    lit = np.flatnonzero(q > 0.8)
+    if lit.size:
+        spec = np.power(np.minimum(q[lit], 1.0), 400)
+        sunw[lit] += (style.glint * 900.0 * cloud_shade / 255.0) * spec
+
+
+def _add_whitecaps(weights: list[np.ndarray], colors: list[np.ndarray], dx: np.ndarray,
+                   dy: np.ndarray, foot: np.ndarray, pos: np.ndarray, amp: float,
+                   foam_off: np.ndarray, tex: np.ndarray) -> None:
+    """Whitecaps on a rough sea: the brightest texels of the noise texture (a 6 m texel), more
+    of them the higher the waves, faded out where a pixel covers more than ~0.5 m."""
+    ntex = tex.shape[0]
+    ox = (pos[0] / 6.0 + foam_off[0]) % ntex
+    oy = (pos[1] / 6.0 + foam_off[1]) % ntex
+    wm = _sample_wrap(tex, (dx / 6.0 + ox) % ntex, (dy / 6.0 + oy) % ntex)
+    foam = _smoothstep(0.93 - 0.05 * min(amp, 2.0), 1.0, wm)
+    foam *= np.exp(np.maximum(foot / -0.5, -50.0))
+    keep = 1 - foam
+    for w in weights:
+        w *= keep
+    weights.append(foam * 230.0)
+    colors.append(np.ones(3, np.float32))
+
+
+def _add_haze(weights: list[np.ndarray], t: np.ndarray, haze: float) -> None:
+    """Haze: extinction ``haze`` per km along the range ``t`` towards the horizon colour (the
+    weight of index 1); the sky far from zenith is already horizon-coloured. (Clamping the
+    exponent at -80 changes nothing: 1 - e^-80 is 1 in float32.)"""
+    fog = np.minimum(t, 20000.0)
+    fog *= -haze
+    fog /= 1000.0
+    np.maximum(fog, -80.0, out=fog)
+    np.exp(fog, out=fog)  # 1 - fog
+    for w in weights:
+        w *= fog
+    weights[1] += 1 - fog
+
+
+def _draw_vessels(img: np.ndarray, vessels: list[Vessel], pos: np.ndarray, roll: float,
+                  pitch: float, yaw: float, camera: CameraConfig, style: SceneStyle,
+                  light: _Palette, cloud_shade: float) -> list[Annotation]:
+    """Draw the vessels in view far to near (each with its wake) into ``img`` and annotate the
+    ones seen enough (see the module docstring), in the order of ``vessels``."""
+    W, H = camera.width, camera.height
+    ids = np.full((H, W), -1, np.int16)  # which vessel each pixel shows, -1: none
+    order = sorted(range(len(vessels)),
+                   key=lambda i: -math.hypot(vessels[i].x - pos[0], vessels[i].y - pos[1]))
+    boxes: dict[int, tuple[float, float, float, float, int]] = {}
+    for idx in order:
+        v = vessels[idx]
+        seen = _vessel_in_view(v, pos, roll, pitch, yaw, camera)
+        if seen is None:
+            continue
+        faces, rng_m, (x0, y0, x1, y1) = seen
+        fogv = 1.0 - math.exp(-style.haze * rng_m / 1000.0)
+        _draw_wake(img, v, pos, roll, pitch, yaw, camera, fogv, light.horizon_bgr)
+        # The vessel's pixel mask only over its box (every face lies inside it; never empty).
+        bx0, by0 = max(math.floor(x0) - 2, 0), max(math.floor(y0) - 2, 0)
+        bx1, by1 = min(math.ceil(x1) + 3, W), min(math.ceil(y1) + 3, H)
+        mask = np.zeros((by1 - by0, bx1 - bx0), np.uint8)
+        moff = np.array([bx0 * 16, by0 * 16], np.int32)
+        drawn = _lit_faces(faces, pos, roll, pitch, yaw, camera, style, light, cloud_shade, fogv)
+        for uvf, c in drawn:
+            pts = np.round(uvf * 16).astype(np.int32).reshape(-1, 1, 2)
+            cv2.fillPoly(img, [pts], [float(x) for x in c], cv2.LINE_AA, shift=4)
+            cv2.fillPoly(mask, [pts - moff], 1, cv2.LINE_8, shift=4)
+        ids[by0:by1, bx0:bx1][mask > 0] = idx
+        area = int(mask.sum())
+        boxes[idx] = (max(0.0, x0), max(0.0, y0), min(float(W), x1), min(float(H), y1), area)
+    counts = np.bincount((ids[ids >= 0]).ravel(), minlength=len(vessels)) if boxes else []
+    annotations: list[Annotation] = []
+    for idx, (x0, y0, x1, y1, area) in boxes.items():
+        if x1 - x0 < 2.0 or y1 - y0 < 2.0 or area == 0:
+            continue
+        if counts[idx] < 0.3 * area:
+            continue  # mostly hidden behind nearer vessels
+        annotations.append(Annotation(vessels[idx].letter, idx, x0, y0, x1, y1))
+    annotations.sort(key=lambda a: a.index)
+    return annotations
+
+
+def _vessel_in_view(v: Vessel, pos: np.ndarray, roll: float, pitch: float, yaw: float,
+                    camera: CameraConfig
+                    ) -> tuple[list, float, tuple[float, float, float, float]] | None:
+    """The vessel's faces, its range [m] and its projected extent (x0, y0, x1, y1) [px], or None
+    when it is behind the camera, beyond 8 km, far off the image or partly behind the lens."""
+    W, H = camera.width, camera.height
+    centre = np.array([v.x, v.y, 0.0])
+    rng_m = float(np.linalg.norm(centre - pos))
+    uvc, zc = world_to_pixel(centre, pos, roll, pitch, yaw, camera)
+    if zc[0] < 1.0 or rng_m > 8000:
+        return None
+    if not (-0.5 * W < uvc[0, 0] < 1.5 * W and -0.5 * H < uvc[0, 1] < 1.5 * H):
+        return None
+    faces = vessel_faces(v)
+    allv = np.concatenate([f for f, _ in faces])
+    uv_all, z_all = world_to_pixel(allv, pos, roll, pitch, yaw, camera)
+    if (z_all < 0.5).any():
+        return None
+    x0, y0 = uv_all.min(0)
+    x1, y1 = uv_all.max(0)
+    if x1 < 0 or y1 < 0 or x0 > W or y0 > H:
+        return None
+    return faces, rng_m, (x0, y0, x1, y1)
+
+
+def _lit_faces(faces: list, pos: np.ndarray, roll: float, pitch: float, yaw: float,
+               camera: CameraConfig, style: SceneStyle, light: _Palette, cloud_shade: float,
+               fogv: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The front faces of a vessel as (projected vertices [px], BGR colour), far to near: each
+    Lambert-shaded by the sun over an ambient term, dimmed by the clouds and fogged by ``fogv``
+    towards the horizon colour."""
+    drawn = []
+    for verts, col in faces:
+        e1, e2 = verts[1] - verts[0], verts[2] - verts[0]
+        nrm_f = np.cross(e1, e2)
+        ln = np.linalg.norm(nrm_f)
+        if ln < 1e-9:
+            continue
+        nrm_f /= ln
+        ctr = verts.mean(0)
+        if np.dot(nrm_f, ctr - pos) >= 0:
+            continue  # back face
+        lam = max(0.0, float(np.dot(nrm_f, light.sun)))
+        shade = style.ambient * (0.8 + 0.2 * nrm_f[2]) + (1 - style.ambient) * lam
+        c = np.asarray(col, np.float32) * shade * cloud_shade ** 0.5
+        c = c * (1 - fogv) + light.horizon * fogv
+        uvf, _ = world_to_pixel(verts, pos, roll, pitch, yaw, camera)
+        drawn.append((float(np.linalg.norm(ctr - pos)), uvf, c[::-1]))
+    drawn.sort(key=lambda d: -d[0])
+    return [(uvf, c) for _, uvf, c in drawn]
+
+
+def _apply_sensor(img: np.ndarray, style: SceneStyle, rng: np.random.Generator) -> np.ndarray:
+    """The camera's sensor on the float32 scene: exposure, optical blur, shot-and-read noise
+    (σ growing with the square root of the signal) and 8-bit quantisation."""
+    img *= np.float32(style.exposure)
+    if style.blur_px > 0.05:
+        img = cv2.GaussianBlur(img, (0, 0), style.blur_px)
+    if style.noise_level > 0:
+        sig = np.clip(img, 1, 255)
+        sig /= 128.0
+        np.sqrt(sig, out=sig)
+        sig *= style.noise_level
+        noise = rng.standard_normal(img.shape, dtype=np.float32)
+        noise *= sig
+        img += noise
+    np.clip(img, 0, 255, out=img)
+    return img.astype(np.uint8)
 
 
 def _draw_wake(img: np.ndarray, v: Vessel, pos: np.ndarray, roll: float, pitch: float,
                yaw: float, camera: CameraConfig, fogv: float, hz_bgr: np.ndarray) -> None:
     """A V-shaped foam wake behind a moving vessel, and a foam ring at the waterline."""
-    from sitl.world.vessels import VESSEL_TYPES
-
     t = VESSEL_TYPES[v.letter]
     L = t.length_m * v.appearance.scale
     B = t.beam_m * v.appearance.scale
