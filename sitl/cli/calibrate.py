@@ -6,20 +6,25 @@ import argparse
 import json
 import logging
 from pathlib import Path
-from typing import TYPE_CHECKING
+
+import msgspec
+import numpy as np
+from rich.console import Console
+from rich.progress import Progress
+from rich.table import Table
 
 from companion.cli.companion import DEFAULT_VEHICLE_CONFIG
+from companion.vehicle import load_vehicle_config, save_vehicle_config
 
-if TYPE_CHECKING:
-    pass
-
-# Heavy imports (JSBSim, the flight stack, numpy) live inside the run functions so that
-# `albatross --help` and the other commands start quickly.
+# The SITL trials (sitl.missions: JSBSim, the flight stack) are imported by the command
+# itself, so that `albatross --help` and the other commands start quickly.
 
 __all__ = ["register"]
 
 log = logging.getLogger(__name__)
 
+#: Seconds of each trial left out while the speed settles (the rest is measured).
+SETTLE_S = 30.0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -46,33 +51,33 @@ def _register_calibrate(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--max", type=float, default=1.0, help="highest propeller command")
     t.add_argument("--trials", type=int, default=11, help="number of commands in the sweep")
     t.add_argument("--degree", type=int, default=2, help="polynomial degree of V(P)")
-    t.add_argument("--trial-seconds", type=float, default=60.0)
+    t.add_argument("--trial-seconds", type=float, default=60.0,
+                   help=f"simulated seconds per trial, the first {SETTLE_S:g} to settle "
+                   "(default 60)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--json", action="store_true", help="end with one JSON line")
     t.set_defaults(func=_run_calibrate)
 
 
 def _run_calibrate(args: argparse.Namespace) -> int:
-    import msgspec
-    import numpy as np
-    from rich.console import Console
-    from rich.progress import Progress
-    from rich.table import Table
-
-    from companion.vehicle import load_vehicle_config, save_vehicle_config
     from sitl.missions.single_aircraft import calibrate_speed_curve
 
     if not (0.0 < args.min < args.max <= 1.0):
         raise ValueError(f"need 0 < --min < --max <= 1, got {args.min}, {args.max}")
     if args.trials < args.degree + 1:
         raise ValueError(f"--trials must be at least --degree + 1 = {args.degree + 1}")
+    if not args.trial_seconds > SETTLE_S:
+        # Before, a trial with nothing left to measure ended in an IndexError traceback.
+        raise ValueError(f"--trial-seconds {args.trial_seconds:g} leaves nothing to measure: "
+                         f"the first {SETTLE_S:g} s of a trial are for the speed to settle")
     vehicle = load_vehicle_config(args.vehicle_config)
     commands = np.linspace(args.min, args.max, args.trials)
     console = Console(stderr=args.json)
     with Progress(console=console, transient=True) as prog:
         task = prog.add_task("calibration trials", total=len(commands))
         curve, points = calibrate_speed_curve(
-            vehicle, commands, trial_s=args.trial_seconds, seed=args.seed, degree=args.degree,
+            vehicle, commands, trial_s=args.trial_seconds, settle_s=SETTLE_S, seed=args.seed,
+            degree=args.degree,
             on_trial=lambda p, v: prog.advance(task))
     table = Table(title="level-flight speed vs propeller command")
     table.add_column("P")

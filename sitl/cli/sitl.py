@@ -8,20 +8,22 @@ import math
 import signal
 import threading
 from pathlib import Path
-from typing import TYPE_CHECKING
 
+import msgspec
+import numpy as np
+
+from albatross.config import load_toml
 from companion.cli.companion import parse_host_port, parse_triple
+from companion.vehicle import load_vehicle_config
+from sitl.fleet.lockstep import Report, WorldLink
 
-if TYPE_CHECKING:
-    pass
-
-# Heavy imports (JSBSim, the flight stack, numpy) live inside the run functions so that
-# `albatross --help` and the other commands start quickly.
+# The shim (JSBSim), the MAVLink layer (pymavlink) and the truth fixes (filterpy) are
+# imported by the run functions, so that `albatross --help` and the other commands start
+# quickly.
 
 __all__ = ["register"]
 
 log = logging.getLogger(__name__)
-
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -81,10 +83,6 @@ def _register_sitl(sub: argparse._SubParsersAction) -> None:
 
 
 def _shim_config(args: argparse.Namespace):
-    import msgspec
-
-    from albatross.config import load_toml
-    from companion.vehicle import load_vehicle_config
     from sitl.autopilot.fixedwing import FixedWingInit
     from sitl.autopilot.shim import ShimConfig
 
@@ -95,8 +93,6 @@ def _shim_config(args: argparse.Namespace):
     fw = msgspec.structs.replace(base.fixedwing, init=FixedWingInit(
         x=x, y=y, altitude_m=args.altitude, heading_deg=hdg, speed_mps=args.speed,
         throttle=throttle))
-    import numpy as np
-
     off = (0.0, 0.0)
     if args.position_error > 0:  # a relay hovers off its set-point by its estimate's error
         off = tuple(np.random.default_rng([args.seed, 11]).normal(0.0, args.position_error, 2))
@@ -110,8 +106,6 @@ def _shim_config(args: argparse.Namespace):
 
 
 def _run_sitl(args: argparse.Namespace) -> int:
-    import numpy as np
-
     from companion.mavio import MavEndpoint, TlogWriter, open_transport
     from sitl.autopilot.runner import run_shim
     from sitl.autopilot.shim import AutopilotShim, TruthLog
@@ -136,8 +130,6 @@ def _run_sitl(args: argparse.Namespace) -> int:
     next_report = [0.0]
     world = None
     if args.world:
-        from sitl.fleet.lockstep import Report, WorldLink
-
         world = WorldLink(*parse_host_port(args.world), cfg.vehicle_id)
 
         def report() -> Report:

@@ -9,12 +9,12 @@ import signal
 import time
 from pathlib import Path
 
+from albatross.scenario import load_scenario
+from sitl.fleet.manifest import FLEET_FILE, read_json
+
 __all__ = ["register"]
 
 log = logging.getLogger(__name__)
-
-DEFAULT_RUN = Path("runs/fleet")
-
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -45,8 +45,8 @@ def _register_world(sub: argparse._SubParsersAction) -> None:
 
 
 def _run_world(args: argparse.Namespace) -> int:
-    from albatross.scenario import load_scenario
-    from sitl.fleet.manifest import FLEET_FILE, read_json
+    # Here, not at the top: the world's radio, radar and camera modules cost `albatross
+    # --help` (which imports every command module) some 50 ms.
     from sitl.fleet.world_process import WorldOptions, run_world
 
     scenario = load_scenario(args.scenario)

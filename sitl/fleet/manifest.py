@@ -95,6 +95,8 @@ def vehicles(scenario: Scenario) -> list[VehicleSpec]:
     (:func:`groundstation.planner.relay_setup`), fixed-wings over the runway heading north
     (as :func:`groundstation.planner.start_poses`), 40 m apart across the runway.
     """
+    # Here, not at the top: the planner loads scipy.optimize, and `albatross --help` imports
+    # this module (through `albatross fleet`).
     from groundstation.planner import relay_setup
 
     s = scenario

@@ -38,17 +38,19 @@ import numpy as np
 from albatross.clock import WallClock
 from albatross.nodes import BASE_ID, node_ids
 from albatross.scenario import Scenario, place_vessels
+from companion.bus import open_bus
 from companion.ranging import format_line
 from groundstation import local_wire as op
 from sitl.fleet.lockstep import Grant, LockstepMaster, Report, decode, encode
 from sitl.radio.bridge import RadioBridge
+from sitl.radio.channel import ChannelParams
 from sitl.radio.sim_ranging import SimRanging
 from sitl.vision.scene_camera import SCENE_KEY, SceneMsg, encode_scene
+from sitl.world.radar import ShipRadar, _hull_lengths
 
-__all__ = ["WorldOptions", "VesselField", "run_world"]
+__all__ = ["WorldOptions", "VesselField", "WorldProcess", "run_world"]
 
 log = logging.getLogger(__name__)
-
 
 
 @dataclass(frozen=True)
@@ -108,149 +110,184 @@ def _ranging_datagrams(ranging: SimRanging, t: float, ids: dict[int, str]
 
 def run_world(opts: WorldOptions, should_stop: Callable[[], bool]) -> dict:
     """Run the world until ``should_stop()`` or ``duration_s``; the final counters."""
-    from companion.bus import open_bus
-    from sitl.world.radar import ShipRadar, _hull_lengths
+    world = WorldProcess(opts)
+    try:
+        world.run(should_stop)
+    finally:
+        world.close()
+    return world.stats
 
-    s = opts.scenario
-    ids = node_ids(s)
-    names = {ids[n]: n for n in ids if n != "base"}
-    expected = set(names.values())
-    fixed_wings = set(s.fleet.fixed_wings)
-    base_xyz = np.asarray(s.fleet.base_station, float)
-    positions: dict[int, np.ndarray] = {BASE_ID: base_xyz}
-    for n, xyz in (opts.initial or {}).items():
-        if n in ids:
-            positions[ids[n]] = np.asarray(xyz, float)
-    master = LockstepMaster(expected, opts.tick_s, opts.stall_s)
-    bridge = RadioBridge(opts.seed, _channel_params(s))
-    rng_rng = np.random.default_rng([opts.seed, 7])
-    ranging = SimRanging(lambda: {i: p for i, p in positions.items() if i != BASE_ID},
-                         rng_rng)
-    vessels = VesselField(s, np.random.default_rng(opts.seed))
-    radar = ShipRadar(s.radar, s.coast_polygon)
-    lengths_by_type = _hull_lengths()
-    lengths = np.array([lengths_by_type.get(v, s.radar.reference_length_m)
-                        for v in vessels.letters])
-    radar_rng = np.random.default_rng([opts.seed, 13])
-    ranging_addr = {ids[n]: ("127.0.0.1", p) for n, p in (opts.ranging_ports or {}).items()}
 
-    bus = open_bus(opts.bus, 0xFFFF)
-    t_now = [0.0]
+class WorldProcess:
+    """The world of a multi-process fleet: its truth, its clock and its sockets (see the
+    module docstring for what a tick does).
 
-    def on_tx(key: str, data: bytes) -> None:
-        for rk, frame in bridge.route(key, data, positions, t_now[0]):
-            bus.publish(rk, frame)
+    Built from :class:`WorldOptions`, it opens its bus and its lockstep socket at once;
+    :meth:`run` loops until told to stop, :meth:`close` writes the final status and closes
+    everything. ``stats`` holds the latest ``RUN/world.json``.
+    """
 
-    bus.subscribe("albatross/radio/tx/*", on_tx)
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind(("127.0.0.1", opts.lockstep_port))
-    sock.setblocking(False)
-    rsock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    wall = WallClock()
-    t_wall0: float | None = None
-    next_range = 0.0
-    next_scan = 0.0
-    scans = 0
-    next_status = 0.0
-    status_path = opts.run / "world.json"
-    stats: dict = {}
-    log.info("world: %d vehicles, %s, tick %.2f s, lockstep UDP %d", len(expected), opts.mode,
-             opts.tick_s, sock.getsockname()[1])
-    print(f"world: {len(expected)} vehicles, {opts.mode}, lockstep UDP "
-          f"{sock.getsockname()[1]}", flush=True)
+    def __init__(self, opts: WorldOptions) -> None:
+        self.opts = opts
+        s = self.scenario = opts.scenario
+        self.ids = ids = node_ids(s)
+        self.names = {ids[n]: n for n in ids if n != "base"}
+        self.expected = set(self.names.values())
+        self.fixed_wings = set(s.fleet.fixed_wings)
+        #: Truth positions by agent id: the base, the shims' latest reports (until the
+        #: first, the start positions of ``opts.initial``).
+        self.positions: dict[int, np.ndarray] = {BASE_ID: np.asarray(s.fleet.base_station,
+                                                                     float)}
+        for n, xyz in (opts.initial or {}).items():
+            if n in ids:
+                self.positions[ids[n]] = np.asarray(xyz, float)
+        self.master = LockstepMaster(self.expected, opts.tick_s, opts.stall_s)
+        self.bridge = RadioBridge(opts.seed, _channel_params(s))
+        positions = self.positions
+        self.ranging = SimRanging(lambda: {i: p for i, p in positions.items() if i != BASE_ID},
+                                  np.random.default_rng([opts.seed, 7]))
+        self.vessels = VesselField(s, np.random.default_rng(opts.seed))
+        self.radar = ShipRadar(s.radar, s.coast_polygon)
+        lengths_by_type = _hull_lengths()
+        self.lengths = np.array([lengths_by_type.get(v, s.radar.reference_length_m)
+                                 for v in self.vessels.letters])
+        self.radar_rng = np.random.default_rng([opts.seed, 13])
+        self.ranging_addr = {ids[n]: ("127.0.0.1", p)
+                             for n, p in (opts.ranging_ports or {}).items()}
+        self.bus = open_bus(opts.bus, 0xFFFF)
+        self.t = 0.0  #: the simulated time every shim has reached
+        self.bus.subscribe("albatross/radio/tx/*", self._on_tx)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", opts.lockstep_port))
+        self.sock.setblocking(False)
+        self.rsock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.wall = WallClock()
+        self.t_wall0: float | None = None
+        self.next_range = 0.0
+        self.next_scan = 0.0
+        self.scans = 0
+        self.next_status = 0.0
+        self.status_path = opts.run / "world.json"
+        self.stats: dict = {}
+        port = self.sock.getsockname()[1]
+        log.info("world: %d vehicles, %s, tick %.2f s, lockstep UDP %d", len(self.expected),
+                 opts.mode, opts.tick_s, port)
+        print(f"world: {len(self.expected)} vehicles, {opts.mode}, lockstep UDP {port}",
+              flush=True)
 
-    def write_status(final: bool = False) -> None:
-        nonlocal stats
-        elapsed = wall.now() - (t_wall0 if t_wall0 is not None else wall.now())
-        stats = {
-            "t": t_now[0], "wall_s": elapsed,
-            "realtime_factor": t_now[0] / elapsed if elapsed > 0 else 0.0,
-            "mode": opts.mode, "tick_s": opts.tick_s,
+    def _on_tx(self, key: str, data: bytes) -> None:
+        for rk, frame in self.bridge.route(key, data, self.positions, self.t):
+            self.bus.publish(rk, frame)
+
+    def run(self, should_stop: Callable[[], bool]) -> None:
+        """Tick until ``should_stop()`` or ``duration_s``."""
+        master = self.master
+        while not should_stop():
+            self._take_reports()
+            self.bus.poll()
+            now = self.wall.now()
+            if now >= self.next_status:
+                self.write_status()
+                self.next_status = now + 1.0
+            if not master.reports or not master.all_reported(now):
+                select.select([self.sock], [], [], 0.002)
+                continue
+            t = master.until  # every shim has reached t
+            if t >= self.opts.duration_s:
+                break
+            self._advance(t)
+            if self.opts.mode == "realtime":
+                self._pace(t, should_stop)
+            g = encode(Grant(1, master.next_grant()))
+            for addr in master.addresses.values():
+                self.sock.sendto(g, addr)
+
+    def _take_reports(self) -> None:
+        """Every shim's report waiting on the lockstep socket: its truth pose, its time."""
+        master, ids = self.master, self.ids
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(4096)
+            except BlockingIOError:
+                return
+            msg = decode(data)
+            if not isinstance(msg, Report):
+                continue
+            master.on_report(msg, addr, self.wall.now())
+            if msg.name in ids:
+                self.positions[ids[msg.name]] = np.array([msg.x, msg.y, msg.z])
+            if msg.t < master.until - 1e-6:  # it lost its grant: send it again
+                self.sock.sendto(encode(Grant(1, master.until)), addr)
+
+    def _advance(self, t: float) -> None:
+        """The world's part of the tick ending at ``t``: vessels, ranges, radar, clock,
+        camera scene."""
+        opts, vessels = self.opts, self.vessels
+        self.t = t
+        if self.t_wall0 is None:
+            self.t_wall0 = self.wall.now()
+        if t > 0:
+            vessels.step(opts.tick_s)
+        if t + 1e-9 >= self.next_range:
+            for nid, data in _ranging_datagrams(self.ranging, t, self.names).items():
+                addr = self.ranging_addr.get(nid)
+                if addr is not None:
+                    self.rsock.sendto(data, addr)
+            self.next_range += 1.0
+        if t + 1e-9 >= self.next_scan:
+            sc = self.radar.scan(t, vessels.xy, vessels.velocity, self.lengths, vessels.hd,
+                                 self.radar_rng)
+            self.bus.publish(op.RADAR_KEY, op.encode(op.RadarScanMsg(
+                1, sc.t0, sc.t.tolist(), sc.xy[:, 0].tolist(), sc.xy[:, 1].tolist(),
+                sc.sigma_m.tolist())))
+            self.scans += 1
+            self.next_scan += self.scenario.radar.scan_period_s
+        self.bus.publish(op.CLOCK_KEY, op.encode(op.SimClockMsg(1, t)))
+        if opts.publish_vessels:
+            poses = {n: (r.x, r.y, r.z, r.roll, r.pitch, r.yaw)
+                     for n, r in self.master.reports.items() if n in self.fixed_wings}
+            self.bus.publish(SCENE_KEY, encode_scene(SceneMsg(
+                1, t, opts.seed, vessels.letters, vessels.xy[:, 0].tolist(),
+                vessels.xy[:, 1].tolist(), vessels.hd.tolist(), vessels.sp.tolist(), poses)))
+
+    def _pace(self, t: float, should_stop: Callable[[], bool]) -> None:
+        """Real-time mode: the steps of [t, t + tick) may start once the wall clock reaches
+        t (× speedup); the radio is routed meanwhile."""
+        assert self.t_wall0 is not None
+        target = self.t_wall0 + t / self.opts.speedup
+        while self.wall.now() < target and not should_stop():
+            self.bus.poll()
+            select.select([], [], [], min(0.005, max(target - self.wall.now(), 0)))
+
+    def write_status(self, final: bool = False) -> None:
+        """``RUN/world.json`` (and :attr:`stats`): time, real-time factor, radio counters,
+        shims waited for, the target's truth."""
+        wall, master, bridge, vessels = self.wall, self.master, self.bridge, self.vessels
+        elapsed = wall.now() - (self.t_wall0 if self.t_wall0 is not None else wall.now())
+        self.stats = {
+            "t": self.t, "wall_s": elapsed,
+            "realtime_factor": self.t / elapsed if elapsed > 0 else 0.0,
+            "mode": self.opts.mode, "tick_s": self.opts.tick_s,
             "waiting_for": master.waiting_for(wall.now()), "stalled": sorted(master.stalled),
-            "reported": sorted(master.reports), "radar_scans": scans,
+            "reported": sorted(master.reports), "radar_scans": self.scans,
             "radio": msgspec.structs.asdict(bridge.stats),
-            "radio_per_sender": {names.get(k, "base"): v
+            "radio_per_sender": {self.names.get(k, "base"): v
                                  for k, v in sorted(bridge.per_sender.items())},
             "target_truth": [[float(x), float(y)] for (x, y), tg
                              in zip(vessels.xy, vessels.target, strict=True) if tg],
             "final": final,
         }
-        tmp = status_path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(stats, indent=1))
-        tmp.replace(status_path)
+        tmp = self.status_path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(self.stats, indent=1))
+        tmp.replace(self.status_path)
 
-    try:
-        while not should_stop():
-            # Reports from the shims.
-            while True:
-                try:
-                    data, addr = sock.recvfrom(4096)
-                except BlockingIOError:
-                    break
-                msg = decode(data)
-                if not isinstance(msg, Report):
-                    continue
-                master.on_report(msg, addr, wall.now())
-                if msg.name in ids:
-                    positions[ids[msg.name]] = np.array([msg.x, msg.y, msg.z])
-                if msg.t < master.until - 1e-6:  # it lost its grant: send it again
-                    sock.sendto(encode(Grant(1, master.until)), addr)
-            bus.poll()
-            now = wall.now()
-            if now >= next_status:
-                write_status()
-                next_status = now + 1.0
-            if not master.reports or not master.all_reported(now):
-                select.select([sock], [], [], 0.002)
-                continue
-            t = master.until  # every shim has reached t
-            if t >= opts.duration_s:
-                break
-            t_now[0] = t
-            if t_wall0 is None:
-                t_wall0 = wall.now()
-            if t > 0:
-                vessels.step(opts.tick_s)
-            if t + 1e-9 >= next_range:
-                for nid, data in _ranging_datagrams(ranging, t, names).items():
-                    addr = ranging_addr.get(nid)
-                    if addr is not None:
-                        rsock.sendto(data, addr)
-                next_range += 1.0
-            if t + 1e-9 >= next_scan:
-                sc = radar.scan(t, vessels.xy, vessels.velocity, lengths, vessels.hd,
-                                radar_rng)
-                bus.publish(op.RADAR_KEY, op.encode(op.RadarScanMsg(
-                    1, sc.t0, sc.t.tolist(), sc.xy[:, 0].tolist(), sc.xy[:, 1].tolist(),
-                    sc.sigma_m.tolist())))
-                scans += 1
-                next_scan += s.radar.scan_period_s
-            bus.publish(op.CLOCK_KEY, op.encode(op.SimClockMsg(1, t)))
-            if opts.publish_vessels:
-                poses = {n: (r.x, r.y, r.z, r.roll, r.pitch, r.yaw)
-                         for n, r in master.reports.items() if n in fixed_wings}
-                bus.publish(SCENE_KEY, encode_scene(SceneMsg(
-                    1, t, opts.seed, vessels.letters, vessels.xy[:, 0].tolist(),
-                    vessels.xy[:, 1].tolist(), vessels.hd.tolist(), vessels.sp.tolist(),
-                    poses)))
-            if opts.mode == "realtime":
-                # The steps of [t, t + tick) may start once the wall clock reaches t.
-                target = t_wall0 + t / opts.speedup
-                while wall.now() < target and not should_stop():
-                    bus.poll()
-                    select.select([], [], [], min(0.005, max(target - wall.now(), 0)))
-            g = encode(Grant(1, master.next_grant()))
-            for addr in master.addresses.values():
-                sock.sendto(g, addr)
-    finally:
-        write_status(final=True)
-        sock.close()
-        rsock.close()
-        bus.close()
-    return stats
+    def close(self) -> None:
+        """The final status, then every socket and the bus."""
+        self.write_status(final=True)
+        self.sock.close()
+        self.rsock.close()
+        self.bus.close()
 
 
-def _channel_params(s: Scenario):
-    from sitl.radio.channel import ChannelParams
-
+def _channel_params(s: Scenario) -> ChannelParams:
     return ChannelParams(d_max_m=s.radio.range_m)
