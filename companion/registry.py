@@ -13,7 +13,7 @@ crazyflie-lib picks its link drivers. This distribution registers the SITL's in
     sim = "sitl.vision.scene_camera:open_scene_camera"      # albatross companion --camera sim
 
     [project.entry-points."albatross.bus_wrappers"]
-    sim-radio = "sitl.fleet.radio_client:SimRadioBus"       # albatross companion --sim-radio
+    sim-radio = "sitl.radio.client:SimRadioBus"       # albatross companion --sim-radio
 
 so the flight package runs on hardware without ``sitl/`` (a linter contract holds it), and a
 site's own camera driver is one entry point away. Entry points are read from the installed

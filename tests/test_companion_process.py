@@ -40,7 +40,7 @@ def test_one_role_type_from_the_fleet_the_wire_and_the_command_line():
 
 
 def test_the_sim_camera_and_the_sim_radio_resolve_through_their_entry_points():
-    from sitl.fleet.radio_client import SimRadioBus
+    from sitl.radio.client import SimRadioBus
     from sitl.vision.scene_camera import SceneCamera, open_scene_camera
 
     assert "sim" in registry.registered(registry.CAMERAS)

@@ -24,7 +24,9 @@ from companion.plan_follower import PlanAssembler, RelayTrigger
 from sitl.fleet.lockstep import Grant, LockstepMaster, Report, decode, encode
 from sitl.fleet.manifest import vehicles
 from sitl.fleet.processes import alive
-from sitl.fleet.radio_client import (
+from sitl.radio.bridge import RadioBridge
+from sitl.radio.channel import ChannelParams
+from sitl.radio.client import (
     RadioFrameError,
     SimRadioBus,
     decode_rx,
@@ -34,8 +36,6 @@ from sitl.fleet.radio_client import (
     rx_key,
     tx_key,
 )
-from sitl.radio.bridge import RadioBridge
-from sitl.radio.channel import ChannelParams
 
 R = msgspec.structs.replace
 
@@ -102,7 +102,7 @@ def test_sim_radio_bus_carries_wire_messages_through_a_bridge(caplog):
     hub.poll_all()
     assert len(got) == 1 and got[0].sender == 1 and got[0].x == 1
     # A malformed rx frame: one log line, no exception, nothing delivered.
-    with caplog.at_level(logging.WARNING, logger="sitl.fleet.radio_client"):
+    with caplog.at_level(logging.WARNING, logger="sitl.radio.client"):
         world.publish(rx_key(2), b"\xff\x00")
         hub.poll_all()
     assert b.bad_frames == 1 and len(got) == 1

@@ -72,10 +72,11 @@ def _run(args: argparse.Namespace) -> int:
             c = a.companion
             tr = a.member.shim.truth()
             x, y = c.kf.position
-            wp = "loiter" if c.path is None else (
-                "done" if c.finished else f"{c.path.i}/{len(c.mission.waypoints)}")
+            progress = a.plans.progress
+            wp = ("-" if c.path is None or progress.value in ("awaiting", "done")
+                  else f"{c.path.i}/{len(c.mission.waypoints)}")
             heard = a.mesh.stats.relays_heard[-1] if a.mesh.stats.relays_heard else 0
-            tab.add_row(a.name, "search" if c.path is not None else "loiter",
+            tab.add_row(a.name, progress.value,
                         f"{x:7.0f}, {y:7.0f}", f"{math.hypot(x - tr.x, y - tr.y):5.1f}", wp,
                         str(heard))
         n_t = sum(1 for _, m in world.detections if m.vessel == 4)

@@ -51,7 +51,8 @@ from groundstation.planner import (
 )
 from groundstation.station import GroundStation, flies, plan_messages
 from sitl.vision.renderer import shipped_styles
-from sitl.world.mesh_world import MeshWorld
+from sitl.vision.sim_camera import SKIP_BEYOND_M, SimCamera
+from sitl.world.mesh_world import Agent, MeshWorld
 from sitl.world.radar import RadarScan, ShipRadar, _hull_lengths
 
 __all__ = ["CoverageResult", "CoverageTracker", "PlanProgress", "SearchResult", "build_world",
@@ -220,6 +221,20 @@ class PlanProgress:
         return len(self.done_at()) == len(self.world.fixed_wings)
 
 
+def nose_camera(world: MeshWorld, agent: Agent, style: object) -> SimCamera:
+    """A fixed-wing's nose camera, rendered from its truth and the world's vessels; frames
+    with no vessel within ``SKIP_BEYOND_M`` are not rendered (nothing to detect)."""
+    shim = agent.member.shim
+
+    def pose() -> tuple[float, np.ndarray, float, float, float]:
+        tr = shim.truth()
+        return tr.t, np.array([tr.x, tr.y, tr.z]), tr.roll, tr.pitch, tr.yaw
+
+    return SimCamera(pose, lambda: world.vessels, style,
+                     np.random.default_rng([world.seed, 31, agent.node_id]),
+                     skip_empty=True, max_range_m=SKIP_BEYOND_M)
+
+
 def link_metrics(world: MeshWorld) -> dict[str, float]:
     """The fixed-wings' link and localization figures, averaged over them."""
     ms = [world.metrics(a) for a in world.fixed_wings]
@@ -335,7 +350,9 @@ class SearchResult:
     plan_seen_camera_s: float
     camera_rate_hz: float  #: detector runs per second per fixed-wing
     plan_est_time_s: float
-    release_s: float  #: when the fixed-wings got their routes (informed: the radar map)
+    #: when the fixed-wings got their routes (informed: the radar map; one confirmed from
+    #: the scan legs, before any route: when the map was due, ``radar.duration_s``)
+    release_s: float
     detections: int  #: detections that reached the ground station, any type
     target_detections: int
     frames_rendered: int
@@ -415,7 +432,7 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
     styles = shipped_styles()
     style = style if style is not None else styles[seed % len(styles)]
     for a in world.fixed_wings:
-        world.add_camera(a, style, rate_hz=camera_rate_hz)
+        world.add_camera(a, nose_camera(world, a, style), rate_hz=camera_rate_hz)
     cov = CoverageTracker(s.zone.bounds(), s.camera.footprint_width, s.camera.footprint_length)
     sampler = _TruthSampler(world, cov)
     progress = PlanProgress(world, station)
@@ -463,7 +480,9 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
     confirmer = station.confirmer
     n_target = sum(1 for m in confirmer.detections if m.vessel == confirmer.target)
     cams = [a.camera for a in world.fixed_wings]
-    release_s = float(plan.informed["t_map"]) if plan is not None and informed else 0.0
+    release_s = 0.0
+    if informed:
+        release_s = float(plan.informed["t_map"]) if plan is not None else s.radar.duration_s
     seen, seen_cam = (_plan_seen(s, plan, target_then, informed) if plan is not None
                       else (math.inf, math.inf))
     sup = station.supervisor

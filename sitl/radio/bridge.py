@@ -1,7 +1,7 @@
 """The world's side of the simulated radio across processes (pure logic, no I/O).
 
 Every agent of a SITL fleet transmits on ``albatross/radio/tx/<id>``
-(:class:`sitl.fleet.radio_client.SimRadioBus`). :class:`RadioBridge` takes one such frame,
+(:class:`sitl.radio.client.SimRadioBus`). :class:`RadioBridge` takes one such frame,
 checks it, draws the channel of :mod:`sitl.radio.channel` once per other agent at the truth
 distances of the moment (range limit, fading loss for the payload size, the sender's
 rate cap; the same model and the same per-sender generators ``default_rng([seed, id])``
@@ -18,8 +18,8 @@ import msgspec
 import numpy as np
 from numpy.typing import ArrayLike
 
-from sitl.fleet.radio_client import TX_PREFIX, RadioFrameError, decode_tx, encode_rx, rx_key
 from sitl.radio.channel import ChannelParams, RadioChannel
+from sitl.radio.client import TX_PREFIX, RadioFrameError, decode_tx, encode_rx, rx_key
 
 __all__ = ["BridgeStats", "RadioBridge"]
 

@@ -340,42 +340,33 @@ class MeshWorld:
         for v, p in zip(self.vessels, placements, strict=True):
             v.x, v.y, v.heading, v.speed = p.x, p.y, p.heading, p.speed
 
-    def add_camera(self, agent: Agent, style: Any, rate_hz: float = DEFAULT_RATE_HZ,
-                   skip_empty: bool = True, min_score: float = 0.3) -> Any:
-        """Give a fixed-wing its nose camera and vision pipeline; returns the pipeline.
+    def add_camera(self, agent: Agent, camera: Any, rate_hz: float = DEFAULT_RATE_HZ,
+                   min_score: float = 0.3) -> Any:
+        """Give a fixed-wing its nose camera (a frame source, e.g.
+        :class:`sitl.vision.sim_camera.SimCamera` on this world's truth) and the vision
+        pipeline; returns the pipeline.
 
         The pipeline keeps to the detector's envelope (``companion.detector_config``):
         detections beyond ``MAX_RANGE_M`` are not reported, and those from frames taken
-        banked beyond ``MAX_ROLL_DEG`` are marked so. With ``skip_empty`` frames without a
-        vessel within ``sitl.vision.sim_camera.SKIP_BEYOND_M`` are not rendered.
+        banked beyond ``MAX_ROLL_DEG`` are marked so.
         """
-        from companion.detector import Detector
+        from companion.detector import Detector  # PyTorch: only for a world with cameras
         from companion.vision import VisionPipeline
-        from sitl.vision.sim_camera import SKIP_BEYOND_M, SimCamera
 
         if self._detector is None:
             # One thread, as the experiments and the fleet's companions run it: a frame is
             # ~30 ms of one core, and on a loaded CPU torch's idle second thread spins.
             self._detector = Detector(threads=1)
-        shim = agent.member.shim
-
-        def pose() -> tuple[float, np.ndarray, float, float, float]:
-            tr = shim.truth()
-            return tr.t, np.array([tr.x, tr.y, tr.z]), tr.roll, tr.pitch, tr.yaw
-
-        cam = SimCamera(pose, lambda: self.vessels, style,
-                        np.random.default_rng([self.seed, 31, agent.node_id]),
-                        skip_empty=skip_empty, max_range_m=SKIP_BEYOND_M)
         c = agent.companion
 
         def publish(d: Any) -> None:
             std = math.sqrt(float(np.max(np.linalg.eigvalsh(c.kf.position_cov))))
             agent.mesh.send_detection(d, std)
 
-        vision = VisionPipeline(cam, self._detector.detect, publish, rate_hz=rate_hz,
+        vision = VisionPipeline(camera, self._detector.detect, publish, rate_hz=rate_hz,
                                 min_score=min_score)
         c.vision = vision
-        agent.camera = cam
+        agent.camera = camera
         return vision
 
     def vessel_truth(self) -> list[tuple[str, float, float]]:
