@@ -108,8 +108,9 @@ def _time_limit(args: argparse.Namespace) -> float:
 class SearchFollower:
     """What the operator knows of the station and of its own search, status by status.
 
-    Pure bookkeeping on wall times passed in (no I/O), so that the rules for giving up can
-    be read in one place: :meth:`check` says why to stop, or None to go on.
+    Pure bookkeeping on wall times passed in (no I/O), so that the rules can be read in one
+    place: :meth:`should_ask` when to (re)send the request, :meth:`check_link` why to give
+    up on the station, :meth:`follow` what to show and when the search has ended.
 
     Parameters
     ----------
@@ -128,16 +129,19 @@ class SearchFollower:
     timeout_s: float
     stale_after_s: float
     hint: str = ""
-    latest: op.StationStatus | None = None
-    t_status: float = -math.inf  #: wall time of the last status
-    t_moved: float = -math.inf  #: wall time of the last move of the station's clock
+    latest: op.StationStatus | None = field(default=None, init=False)
+    t_status: float = field(default=-math.inf, init=False)  #: wall time of the last status
+    #: wall time of the last move of the station's clock
+    t_moved: float = field(default=-math.inf, init=False)
     #: The clock has moved since first heard: a fleet just brought up waits for every shim
     #: before its first tick, and is not stopped.
-    ticking: bool = False
-    t_asked: float = -math.inf
-    t_start: float | None = None  #: station time at which the search started
-    t_line: float = -math.inf
-    result: dict = field(default_factory=dict)
+    ticking: bool = field(default=False, init=False)
+    t_asked: float = field(default=-math.inf, init=False)
+    #: station time at which the search started
+    t_start: float | None = field(default=None, init=False)
+    t_line: float = field(default=-math.inf, init=False)
+    #: what ``--json`` prints at the end
+    result: dict = field(init=False)
 
     def __post_init__(self) -> None:
         self.result = {"strategy": self.request.strategy, "confirmed": False}
