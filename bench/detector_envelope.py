@@ -50,7 +50,7 @@ def measure(frames: int, seed: int) -> list[dict]:
     import torch
 
     torch.set_num_threads(1)
-    from companion.detector import Detector, _iou
+    from companion.detector import Detector, box_iou
     from sitl.vision.renderer import RENDER_CAMERA, render_frame, shipped_styles
     from sitl.world.vessels import Vessel, sample_appearance
 
@@ -85,7 +85,7 @@ def measure(frames: int, seed: int) -> list[dict]:
         boxes = det.detect(r.image, 0.3)
         call = None
         if boxes:
-            iou = _iou(np.array([[b.x0, b.y0, b.x1, b.y1] for b in boxes]),
+            iou = box_iou(np.array([[b.x0, b.y0, b.x1, b.y1] for b in boxes]),
                        np.array([[a.x0, a.y0, a.x1, a.y1]]))[:, 0]
             on_it = [b for b, o in zip(boxes, iou, strict=True) if o > 0.2]
             if on_it:

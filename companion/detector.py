@@ -46,11 +46,13 @@ __all__ = [
     "VesselNet",
     "Box",
     "decode",
+    "box_iou",
     "nms",
     "Detector",
     "pad_to_multiple",
     "to_tensor",
 ]
+
 
 def _cbr(cin: int, cout: int, stride: int = 1, k: int = 3) -> nn.Sequential:
     return nn.Sequential(nn.Conv2d(cin, cout, k, stride, k // 2, bias=False),
@@ -127,8 +129,11 @@ class Box(msgspec.Struct, frozen=True):
         return (self.x0 + self.x1) / 2, (self.y0 + self.y1) / 2
 
 
-def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """IoU of boxes a (n, 4) against b (m, 4), (n, m)."""
+def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU of boxes a (n, 4) against b (m, 4), (n, m); boxes as x0, y0, x1, y1.
+
+    Pure numpy: the decoder's NMS uses it, and so does the evaluation of the detector
+    (``sitl.vision.training``), which must measure overlap exactly as inference does."""
     x0 = np.maximum(a[:, None, 0], b[None, :, 0])
     y0 = np.maximum(a[:, None, 1], b[None, :, 1])
     x1 = np.minimum(a[:, None, 2], b[None, :, 2])
@@ -145,7 +150,7 @@ def nms(boxes: list[Box], iou: float = 0.6) -> list[Box]:
     if len(boxes) < 2:
         return boxes
     arr = np.array([[b.x0, b.y0, b.x1, b.y1] for b in boxes])
-    m = _iou(arr, arr)
+    m = box_iou(arr, arr)
     keep: list[int] = []
     for i in range(len(boxes)):
         if all(m[i, j] < iou for j in keep):

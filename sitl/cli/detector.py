@@ -1,8 +1,9 @@
 """`albatross detector train|eval|footprint`: reproduce, evaluate and characterise the detector.
 
-These are ground tools, not the flight path: they render synthetic frames, so they import the
-SITL renderer lazily inside the commands (the flight code in ``companion/`` never imports
-``sitl``).
+Ground tools, not the flight path: training, evaluation and the footprint live in
+``sitl/vision`` (:mod:`sitl.vision.training`), beside the renderer whose frames they use; the
+flight package ``companion/`` holds only inference (:mod:`companion.detector`) and imports
+nothing of them.
 """
 
 from __future__ import annotations
@@ -16,9 +17,13 @@ from pathlib import Path
 import numpy as np
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
-from companion.detector_config import CLASS_NAMES, FOOTPRINT_FILE, WEIGHTS_FILE, TrainConfig
+from companion.detector_config import CLASS_NAMES, FOOTPRINT_FILE, WEIGHTS_FILE
+from sitl.vision.dataset import cached_frames, write_yolo_dataset
+from sitl.vision.renderer import load_style, shipped_styles
+from sitl.vision.train_config import TrainConfig
 
-# PyTorch loads inside the commands: `albatross --help` must stay quick.
+# PyTorch (the detector, and the training and evaluation module, which import it) loads
+# inside the commands: `albatross --help` imports this module and must stay quick.
 
 __all__ = ["register", "run"]
 
@@ -80,7 +85,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="confusion-matrix PNG (default runs/detector_confusion.png)")
     e.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
     e.add_argument("--cache", type=Path, default=None,
-                   help="keep the rendered test frames here (lossless) and reuse them")
+                   help="keep the rendered test frames here (lossless, keyed by the renderer's "
+                   "code, the styles and the seed) and reuse them")
     e.add_argument("--json", action="store_true", help="end with one JSON line of the metrics")
 
     f = sub.add_parser("footprint", help="measure P(detect target) vs ground position",
@@ -115,8 +121,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from sitl.vision.dataset import write_yolo_dataset
-    from sitl.vision.renderer import shipped_styles
     from sitl.vision.training import train
 
     data = args.data
@@ -163,36 +167,10 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _frames(n: int, seed: int, styles: list, cache: Path | None = None):
-    """Seeded test frames; with ``cache``, frames are kept as lossless PNG + boxes so that a
-    re-evaluation (another weights file) sees exactly the same images without re-rendering."""
-    import cv2
-
-    from sitl.vision.dataset import frame
-
-    key = f"s{seed}_" + "-".join(s.name for s in styles)
-    for i in range(n):
-        img_p = cache / key / f"{i:06d}.png" if cache else None
-        if img_p is not None and img_p.exists():
-            img = cv2.imread(str(img_p))
-            rows = json.loads(img_p.with_suffix(".json").read_text())
-        else:
-            _, res = frame(i, seed, styles)
-            img = res.image
-            rows = [[a.x0, a.y0, a.x1, a.y1, a.class_id] for a in res.annotations]
-            if img_p is not None:
-                img_p.parent.mkdir(parents=True, exist_ok=True)
-                cv2.imwrite(str(img_p), img)
-                img_p.with_suffix(".json").write_text(json.dumps(rows))
-        boxes = np.array([r[:4] for r in rows], float).reshape(-1, 4)
-        yield img, boxes, [int(r[4]) for r in rows]
-
-
 def _eval(args: argparse.Namespace) -> int:
     import torch
 
     from companion.detector import Detector
-    from sitl.vision.renderer import load_style, shipped_styles
     from sitl.vision.training import evaluate, plot_confusion
 
     torch.set_num_threads(args.threads)
@@ -200,8 +178,8 @@ def _eval(args: argparse.Namespace) -> int:
     det = Detector(args.weights, score_thr=0.01)
     with _progress(args.json) as prog:
         task = prog.add_task("evaluating", total=args.n)
-        res = evaluate(det.detect, _frames(args.n, args.seed, styles, args.cache), args.conf,
-                       progress=lambda k: prog.update(task, completed=k))
+        res = evaluate(det.detect, cached_frames(args.n, args.seed, styles, args.cache),
+                       args.conf, progress=lambda k: prog.update(task, completed=k))
     args.png.parent.mkdir(parents=True, exist_ok=True)
     plot_confusion(res["confusion"], args.png,
                    f"{args.n} frames, seed {args.seed}, {', '.join(s.name for s in styles)}")
@@ -254,8 +232,12 @@ def _footprint(args: argparse.Namespace) -> int:
     import torch
 
     from companion.detector import Detector
-    from sitl.vision.dataset import measure_pd
-    from sitl.vision.training import effective_footprint, plot_footprint, write_footprint
+    from sitl.vision.training import (
+        effective_footprint,
+        measure_pd,
+        plot_footprint,
+        write_footprint,
+    )
 
     torch.set_num_threads(args.threads)
     det = Detector(args.weights, score_thr=args.conf)

@@ -12,14 +12,23 @@ a YOLO-format tree::
     DIR/meta.jsonl                           # per image: split, style, pose, vessels
 
 Frame ``i`` depends only on ``(seed, i)`` (its generator is ``default_rng([seed, i])``), so a
-dataset is bit-for-bit repeatable, and any slice of it can be rendered alone.
+dataset is bit-for-bit repeatable, and any slice of it can be rendered alone. That also makes
+frames worth keeping: :func:`cached_frames` keeps them losslessly under a key of everything they
+depend on, so evaluating another weights file (or re-running the test suite) reads them back
+instead of rendering them again.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import logging
 import math
-from collections.abc import Callable, Sequence
+import os
+import platform
+import shutil
+import sys
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import cv2
@@ -36,6 +45,8 @@ from sitl.vision.renderer import (
 )
 from sitl.world.vessels import TYPE_LETTERS, VESSEL_TYPES, Vessel, sample_appearance
 
+log = logging.getLogger(__name__)
+
 __all__ = [
     "View",
     "sample_view",
@@ -44,7 +55,10 @@ __all__ = [
     "yolo_lines",
     "write_yolo_dataset",
     "SPLITS",
-    "measure_pd",
+    "renderer_fingerprint",
+    "frame_cache_dir",
+    "prune_frame_cache",
+    "cached_frames",
 ]
 
 SPLITS: tuple[tuple[str, float], ...] = (("train", 0.8), ("val", 0.1), ("test", 0.1))
@@ -196,62 +210,95 @@ def write_yolo_dataset(
     return root
 
 
-def measure_pd(
-    detect: Callable[[np.ndarray], list],
-    xs: np.ndarray,
-    ys: np.ndarray,
-    height_m: float,
-    k: int,
-    seed: int,
-    styles: Sequence[SceneStyle] | None = None,
-    target: str = "E",
-    progress: Callable[[int], None] | None = None,
-) -> np.ndarray:
-    """Single-frame probability of detecting ``target`` per ground cell relative to the aircraft.
+#: Prefix of the directories :func:`cached_frames` keeps frames in, one per renderer version.
+CACHE_PREFIX = "render-"
 
-    The aircraft flies level (roll = pitch = 0) at ``height_m`` with a random heading and
-    position; the target (random heading, speed, appearance) sits ``x`` metres right of the
-    track and ``y`` metres ahead. A render counts as detected when a box of the target's type
-    overlaps its true box with IoU ≥ 0.5 (a target outside the view is not detected).
-    Cell (iy, ix), render j uses ``default_rng([seed, iy, ix, j])``.
 
-    Returns
-    -------
-    (len(ys), len(xs)) array of detection frequencies.
+def renderer_fingerprint() -> str:
+    """A digest of what seeded frames depend on besides their seed and styles: the source of
+    the modules that sample and draw them, the vessel types' data, the render camera, and the
+    NumPy and OpenCV builds (their float32 kernels differ in the last bit between versions).
+
+    Any edit of those modules changes it (a docstring edit too: a spurious miss re-renders, a
+    spurious hit would evaluate old frames)."""
+    h = hashlib.sha256()
+    for fn in (render_frame, sample_view, sample_appearance, pixel_to_ground):
+        h.update(Path(sys.modules[fn.__module__].__file__).read_bytes())
+    h.update(msgspec.json.encode([VESSEL_TYPES, RENDER_CAMERA]))
+    h.update(f"numpy {np.__version__}; opencv {cv2.__version__}; {platform.machine()}".encode())
+    return h.hexdigest()[:16]
+
+
+def frame_cache_dir(cache: str | Path, seed: int, styles: Sequence[SceneStyle]) -> Path:
+    """Where :func:`cached_frames` keeps the frames of ``(seed, styles)`` under ``cache``:
+    ``render-<renderer fingerprint>/s<seed>-<digest of the styles' values>``."""
+    styles_key = hashlib.sha256(msgspec.json.encode(list(styles))).hexdigest()[:12]
+    return Path(cache) / f"{CACHE_PREFIX}{renderer_fingerprint()}" / f"s{seed}-{styles_key}"
+
+
+def prune_frame_cache(cache: str | Path) -> list[Path]:
+    """Delete the frames under ``cache`` that another renderer version wrote (they can never be
+    read again); returns the directories removed."""
+    keep = f"{CACHE_PREFIX}{renderer_fingerprint()}"
+    gone = [d for d in Path(cache).glob(f"{CACHE_PREFIX}*") if d.is_dir() and d.name != keep]
+    for d in gone:
+        shutil.rmtree(d, ignore_errors=True)
+    return gone
+
+
+def _rendered_rows(i: int, seed: int, styles: Sequence[SceneStyle]
+                   ) -> tuple[np.ndarray, list[list[float]]]:
+    _, res = frame(i, seed, styles)
+    rows = [[float(a.x0), float(a.y0), float(a.x1), float(a.y1), a.class_id]
+            for a in res.annotations]
+    return res.image, rows
+
+
+def _read_cached(d: Path, i: int) -> tuple[np.ndarray, list[list[float]]] | None:
+    img_p, rows_p = d / f"{i:06d}.png", d / f"{i:06d}.json"
+    if not rows_p.exists():  # written last: present means the image is complete
+        return None
+    img = cv2.imread(str(img_p), cv2.IMREAD_COLOR)
+    return None if img is None else (img, json.loads(rows_p.read_text()))
+
+
+def _write_cached(d: Path, i: int, img: np.ndarray, rows: list[list[float]]) -> None:
+    d.mkdir(parents=True, exist_ok=True)
+    for name, data in ((f"{i:06d}.png", cv2.imencode(".png", img)[1].tobytes()),
+                       (f"{i:06d}.json", json.dumps(rows).encode())):
+        tmp = d / f".{name}.{os.getpid()}"
+        tmp.write_bytes(data)
+        os.replace(tmp, d / name)  # whole or absent, even if the run is interrupted
+
+
+def cached_frames(n: int, seed: int, styles: Sequence[SceneStyle],
+                  cache: str | Path | None = None
+                  ) -> Iterator[tuple[np.ndarray, np.ndarray, list[int]]]:
+    """Frames ``0 .. n-1`` of ``(seed, styles)`` as (BGR image, true boxes (k, 4) x0 y0 x1 y1,
+    true classes), what :func:`sitl.vision.training.evaluate` reads.
+
+    With ``cache``, each frame is kept losslessly (PNG and JSON) in :func:`frame_cache_dir` and
+    read back instead of rendered. The key covers what the frames depend on; as a guard against
+    anything it misses, the first frame read back is also rendered afresh and compared bit for
+    bit, and on a difference the directory is rebuilt (a stale cache never feeds old frames).
     """
-    from sitl.vision.renderer import shipped_styles
-    from sitl.vision.training import _iou  # evaluation helper, pure numpy
-
-    styles = list(styles) if styles else shipped_styles()
-    pd = np.zeros((len(ys), len(xs)))
-    done = 0
-    tid = TYPE_LETTERS.index(target)
-    for iy, y in enumerate(ys):
-        for ix, x in enumerate(xs):
-            hits = 0
-            for j in range(k):
-                rng = np.random.default_rng([seed, iy, ix, j])
-                yaw = rng.uniform(0, 2 * math.pi)
-                pos = np.array([rng.uniform(-1000, 1000), rng.uniform(-1000, 1000), height_m])
-                fwd = np.array([math.sin(yaw), math.cos(yaw)])
-                right = np.array([math.cos(yaw), -math.sin(yaw)])
-                g = pos[:2] + fwd * y + right * x
-                t = VESSEL_TYPES[target]
-                v = Vessel(target, float(g[0]), float(g[1]), float(rng.uniform(0, 2 * math.pi)),
-                           float(rng.uniform(0, t.speed_max_mps)), sample_appearance(target, rng))
-                style = perturb_style(styles[int(rng.integers(len(styles)))], rng)
-                view = View((float(pos[0]), float(pos[1]), height_m), 0.0, 0.0, float(yaw), [v],
-                            style, float(rng.uniform(0, 100)))
-                res = render_view(view, rng)
-                if res.annotations:
-                    a = res.annotations[0]
-                    gt = np.array([[a.x0, a.y0, a.x1, a.y1]])
-                    boxes = [b for b in detect(res.image) if b.cls == tid]
-                    if boxes:
-                        db = np.array([[b.x0, b.y0, b.x1, b.y1] for b in boxes])
-                        hits += int((_iou(db, gt) >= 0.5).any())
-                done += 1
-                if progress:
-                    progress(done)
-            pd[iy, ix] = hits / k
-    return pd
+    d = frame_cache_dir(cache, seed, styles) if cache is not None else None
+    checked = False
+    for i in range(n):
+        got = _read_cached(d, i) if d is not None else None
+        if got is not None and not checked:
+            checked = True
+            fresh = _rendered_rows(i, seed, styles)
+            if not (np.array_equal(fresh[0], got[0]) and fresh[1] == got[1]):
+                log.warning("%s: cached frame %d differs from a fresh render; rendering the "
+                            "set again", d, i)
+                shutil.rmtree(d, ignore_errors=True)
+                _write_cached(d, i, *fresh)
+                got = fresh
+        if got is None:
+            got = _rendered_rows(i, seed, styles)
+            if d is not None:
+                _write_cached(d, i, *got)
+        img, rows = got
+        yield (img, np.array([r[:4] for r in rows], float).reshape(-1, 4),
+               [int(r[4]) for r in rows])

@@ -12,12 +12,18 @@ class, precision/recall at an operating score, and the 8×8 confusion matrix (7 
 background) built as YOLOv5 does: each ground-truth box is matched to the best-overlapping
 detection above the operating score (IoU ≥ 0.5, any class); unmatched ground truths count in
 the background column (missed), unmatched detections in the background row (false alarms).
+:func:`measure_pd` and :func:`effective_footprint` characterise the detector by ground position
+(``albatross detector footprint``).
+
+Ground tools, not flight code: this module renders frames and imports the simulator; inference
+(the network, decoding, IoU) is :mod:`companion.detector`, which imports nothing of this.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import textwrap
 import time
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
@@ -28,8 +34,12 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from companion.detector import CLASS_NAMES, STRIDE, Box, Footprint, VesselNet, _iou
-from companion.detector_config import TrainConfig
+from albatross.config import dump_toml
+from companion.detector import CLASS_NAMES, STRIDE, Box, Footprint, VesselNet, box_iou
+from sitl.vision.dataset import View, render_view
+from sitl.vision.renderer import SceneStyle, perturb_style, shipped_styles
+from sitl.vision.train_config import TrainConfig
+from sitl.world.vessels import TYPE_LETTERS, VESSEL_TYPES, Vessel, sample_appearance
 
 __all__ = [
     "TrainConfig",
@@ -43,6 +53,7 @@ __all__ = [
     "summarise",
     "plot_confusion",
     "evaluate",
+    "measure_pd",
     "effective_footprint",
     "write_footprint",
     "plot_footprint",
@@ -304,7 +315,7 @@ def match_frame(gt_boxes: np.ndarray, gt_cls: Sequence[int], dets: Sequence[Box]
     gt_cls = np.asarray(gt_cls, int)
     dets = sorted(dets, key=lambda b: -b.score)
     db = np.array([[d.x0, d.y0, d.x1, d.y1] for d in dets]).reshape(-1, 4)
-    iou = _iou(db, gt_boxes) if len(dets) and len(gt_boxes) else np.zeros((len(dets),
+    iou = box_iou(db, gt_boxes) if len(dets) and len(gt_boxes) else np.zeros((len(dets),
                                                                             len(gt_boxes)))
     # AP matching: per class, greedy by score.
     tp = [False] * len(dets)
@@ -419,8 +430,6 @@ def plot_confusion(cm: Sequence[Sequence[int]], path: str | Path, title: str = "
     ax.set_yticks(range(len(labels)), labels)
     ax.set_xlabel("true")
     ax.set_ylabel("predicted")
-    import textwrap
-
     ax.set_title("\n".join(textwrap.wrap(title or "confusion matrix", 60)), fontsize=9)
     fig.colorbar(im, ax=ax, fraction=0.046)
     fig.tight_layout()
@@ -455,6 +464,64 @@ def evaluate(
     out["frames"] = n
     out["conf"] = conf
     return out
+
+
+def measure_pd(
+    detect: Callable[[np.ndarray], list],
+    xs: np.ndarray,
+    ys: np.ndarray,
+    height_m: float,
+    k: int,
+    seed: int,
+    styles: Sequence[SceneStyle] | None = None,
+    target: str = "E",
+    progress: Callable[[int], None] | None = None,
+) -> np.ndarray:
+    """Single-frame probability of detecting ``target`` per ground cell relative to the aircraft.
+
+    The aircraft flies level (roll = pitch = 0) at ``height_m`` with a random heading and
+    position; the target (random heading, speed, appearance) sits ``x`` metres right of the
+    track and ``y`` metres ahead. A render counts as detected when a box of the target's type
+    overlaps its true box with IoU ≥ 0.5 (a target outside the view is not detected).
+    Cell (iy, ix), render j uses ``default_rng([seed, iy, ix, j])``.
+
+    Returns
+    -------
+    (len(ys), len(xs)) array of detection frequencies.
+    """
+    styles = list(styles) if styles else shipped_styles()
+    pd = np.zeros((len(ys), len(xs)))
+    done = 0
+    tid = TYPE_LETTERS.index(target)
+    for iy, y in enumerate(ys):
+        for ix, x in enumerate(xs):
+            hits = 0
+            for j in range(k):
+                rng = np.random.default_rng([seed, iy, ix, j])
+                yaw = rng.uniform(0, 2 * math.pi)
+                pos = np.array([rng.uniform(-1000, 1000), rng.uniform(-1000, 1000), height_m])
+                fwd = np.array([math.sin(yaw), math.cos(yaw)])
+                right = np.array([math.cos(yaw), -math.sin(yaw)])
+                g = pos[:2] + fwd * y + right * x
+                t = VESSEL_TYPES[target]
+                v = Vessel(target, float(g[0]), float(g[1]), float(rng.uniform(0, 2 * math.pi)),
+                           float(rng.uniform(0, t.speed_max_mps)), sample_appearance(target, rng))
+                style = perturb_style(styles[int(rng.integers(len(styles)))], rng)
+                view = View((float(pos[0]), float(pos[1]), height_m), 0.0, 0.0, float(yaw), [v],
+                            style, float(rng.uniform(0, 100)))
+                res = render_view(view, rng)
+                if res.annotations:
+                    a = res.annotations[0]
+                    gt = np.array([[a.x0, a.y0, a.x1, a.y1]])
+                    boxes = [b for b in detect(res.image) if b.cls == tid]
+                    if boxes:
+                        db = np.array([[b.x0, b.y0, b.x1, b.y1] for b in boxes])
+                        hits += int((box_iou(db, gt) >= 0.5).any())
+                done += 1
+                if progress:
+                    progress(done)
+            pd[iy, ix] = hits / k
+    return pd
 
 
 def effective_footprint(xs: np.ndarray, ys: np.ndarray, pd: np.ndarray, p_min: float,
@@ -500,8 +567,6 @@ def effective_footprint(xs: np.ndarray, ys: np.ndarray, pd: np.ndarray, p_min: f
 
 def write_footprint(fp: Footprint, path: str | Path) -> None:
     """Write the footprint as TOML (read back by :func:`companion.detector.load_footprint`)."""
-    from albatross.config import dump_toml
-
     Path(path).write_text("# Written by `albatross detector footprint`; read by the planner.\n"
                           + dump_toml(fp))
 
