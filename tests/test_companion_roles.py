@@ -12,8 +12,6 @@ from companion import wire
 from companion.bus import ZenohBus, send, subscribe_messages, zenoh_loopback_config
 from companion.ranging import format_line
 
-pytestmark = pytest.mark.sitl
-
 EXE = [sys.executable, "-m", "albatross.cli"]
 ENV = dict(os.environ, PYTHONUNBUFFERED="1")
 R1 = 21  # mesh id of relay r1 in the default scenario
@@ -25,6 +23,7 @@ def free_port(kind=socket.SOCK_DGRAM) -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.sitl
 def test_relay_process_shares_ranges_announces_itself_and_forwards():
     p_mav, p_rng = free_port(), free_port()
     z_relay, z_test = free_port(socket.SOCK_STREAM), free_port(socket.SOCK_STREAM)

@@ -1,5 +1,6 @@
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -58,3 +59,58 @@ def test_dataset_cli_json(tmp_path, capsys):
     import cv2
 
     assert cv2.imread(str(img)).shape == (RENDER_CAMERA.height, RENDER_CAMERA.width, 3)
+
+
+def test_cached_frames_are_the_rendered_ones_and_read_back(tmp_path, monkeypatch):
+    import sitl.vision.dataset as ds
+
+    styles = shipped_styles()[:2]
+    fresh = list(ds.cached_frames(3, 21, styles))
+    renders = []
+    real = ds.frame
+    monkeypatch.setattr(ds, "frame", lambda *a, **k: renders.append(a[0]) or real(*a, **k))
+    first = list(ds.cached_frames(3, 21, styles, tmp_path))
+    again = list(ds.cached_frames(3, 21, styles, tmp_path))
+    assert renders == [0, 1, 2, 0]  # read back; frame 0 rendered once more to check the cache
+    for a, b, c in zip(fresh, first, again, strict=True):
+        assert np.array_equal(a[0], b[0]) and np.array_equal(a[0], c[0])
+        assert np.array_equal(a[1], c[1]) and a[2] == b[2] == c[2]
+    assert sum(len(f[2]) for f in fresh) > 0
+
+
+def test_a_stale_frame_cache_is_rendered_again(tmp_path, caplog):
+    import cv2
+
+    import sitl.vision.dataset as ds
+
+    styles = shipped_styles()[:1]
+    want = list(ds.cached_frames(2, 4, styles, tmp_path))
+    d = ds.frame_cache_dir(tmp_path, 4, styles)
+    img = cv2.imread(str(d / "000000.png"))
+    img[0, 0] ^= 1  # what a renderer change the key missed would leave behind
+    cv2.imwrite(str(d / "000000.png"), img)
+    got = list(ds.cached_frames(2, 4, styles, tmp_path))
+    assert "differs from a fresh render" in caplog.text
+    assert all(np.array_equal(a[0], b[0]) for a, b in zip(want, got, strict=True))
+    assert np.array_equal(cv2.imread(str(d / "000000.png")), want[0][0])  # cache mended
+
+
+def test_frame_cache_key_follows_what_frames_depend_on(tmp_path, monkeypatch):
+    import msgspec
+
+    import sitl.vision.dataset as ds
+    import sitl.vision.renderer as renderer
+
+    styles = shipped_styles()[:2]
+    key = ds.frame_cache_dir(tmp_path, 4, styles)
+    assert ds.frame_cache_dir(tmp_path, 4, styles) == key
+    assert ds.frame_cache_dir(tmp_path, 5, styles) != key
+    hazier = [msgspec.structs.replace(styles[0], haze=styles[0].haze + 0.1), styles[1]]
+    assert ds.frame_cache_dir(tmp_path, 4, hazier) != key  # same name, other values
+    edited = tmp_path / "renderer.py"
+    edited.write_bytes(Path(renderer.__file__).read_bytes() + b"\n# an edit\n")
+    monkeypatch.setattr(renderer, "__file__", str(edited))
+    assert ds.frame_cache_dir(tmp_path, 4, styles) != key  # the renderer's code changed
+    (tmp_path / "render-old").mkdir()
+    assert ds.prune_frame_cache(tmp_path) == [tmp_path / "render-old"]
+    assert not (tmp_path / "render-old").exists()

@@ -92,7 +92,8 @@ def test_short_training_lowers_the_loss(tmp_path):
     from sitl.vision.renderer import shipped_styles
 
     data = write_yolo_dataset(tmp_path / "d", 12, shipped_styles(), seed=3)
-    cfg = TrainConfig(iters=40, batch=4, crop_w=256, crop_h=160, warmup=5, lr=3e-3)
+    # One thread: two on a busy 2-core machine run several times slower, not faster.
+    cfg = TrainConfig(iters=40, batch=4, crop_w=256, crop_h=160, warmup=5, lr=3e-3, threads=1)
     res = train(data, tmp_path / "w.pt", cfg, log=lambda s: None)
     assert res["loss_last"] < 0.85 * res["loss_first"]
     Detector(tmp_path / "w.pt")  # the saved file loads
@@ -178,37 +179,45 @@ def _eval_json(*extra):
 
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
-        assert main(["detector", "eval", *extra, "--json"]) == 0
+        # One torch thread: two on a busy 2-core machine run several times slower.
+        assert main(["detector", "eval", *extra, "--threads", "1", "--json"]) == 0
     return json.loads(buf.getvalue().strip().splitlines()[-1])
 
 
+# The accuracy checks evaluate 450 frames (about a minute, most of it the detector): they are
+# acceptance checks (`pytest -m acceptance`), run by `make test` but not by the unit tests
+# (`pytest -m "not sitl and not acceptance"`). Their frames are rendered once and kept in the
+# pytest cache (conftest.py `frame_cache`), keyed by what the frames depend on.
 @pytest.fixture(scope="module")
-def shipped_eval(tmp_path_factory):
+def shipped_eval(tmp_path_factory, frame_cache):
     png = tmp_path_factory.mktemp("eval") / "cm.png"
-    r = _eval_json("--n", "300", "--seed", "424242", "--png", str(png))
-    r["png_size"] = png.stat().st_size
-    return r
+    return _eval_json("--n", "300", "--seed", "424242", "--png", str(png),
+                      "--cache", str(frame_cache))
 
 
 @pytest.fixture(scope="module")
-def heldout_eval(tmp_path_factory):
+def heldout_eval(tmp_path_factory, frame_cache):
     from sitl.vision.renderer import HELDOUT_STYLE_DIR
 
     png = tmp_path_factory.mktemp("held") / "cm.png"
     return _eval_json("--n", "150", "--seed", "99", "--style",
-                      str(HELDOUT_STYLE_DIR / "dusk.toml"), "--png", str(png))
+                      str(HELDOUT_STYLE_DIR / "dusk.toml"), "--png", str(png),
+                      "--cache", str(frame_cache))
 
 
-def test_eval_output_shape(shipped_eval):
-    r = shipped_eval
-    assert r["png_size"] > 1000 and r["frames"] == 300
+def test_eval_output_shape(tmp_path):
+    png = tmp_path / "cm.png"
+    r = _eval_json("--n", "6", "--seed", "424242", "--png", str(png))
+    assert png.stat().st_size > 1000 and r["frames"] == 6
     assert len(r["confusion"]) == 8 and all(len(row) == 8 for row in r["confusion"])
     assert set(r["recall"]) == set(CLASS_NAMES) and r["latency_ms"] > 0
-    assert sum(map(sum, r["confusion"])) >= sum(r["n_gt"].values())
+    assert sum(map(sum, r["confusion"])) >= sum(r["n_gt"].values()) > 0
 
 
+@pytest.mark.acceptance
 def test_shipped_weights_regression(shipped_eval, heldout_eval):
     r = shipped_eval
+    assert r["frames"] == 300
     assert r["recall"]["E"] >= REGRESS["e_recall"]
     assert r["precision"]["E"] >= REGRESS["e_precision"]
     assert r["map50"] >= REGRESS["map50"]
@@ -216,12 +225,14 @@ def test_shipped_weights_regression(shipped_eval, heldout_eval):
     assert heldout_eval["recall"]["E"] >= REGRESS["heldout_e_recall"]
 
 
+@pytest.mark.acceptance
 def test_shipped_weights_acceptance(shipped_eval):
     r = shipped_eval
     assert r["recall_at_p98"]["E"] >= ACCEPT["e_recall_at_p98"]  # measured 0.967
     assert r["map50"] >= ACCEPT["map50"]
 
 
+@pytest.mark.acceptance
 def test_heldout_style_acceptance(heldout_eval):
     assert heldout_eval["recall"]["E"] >= ACCEPT["heldout_e_recall"]
 

@@ -9,8 +9,6 @@ from companion.flight import Mission, rectangle_mission
 from companion.vehicle import load_vehicle_config
 from sitl.missions.single_aircraft import calibrate_speed_curve, fly_inprocess
 
-pytestmark = pytest.mark.sitl
-
 
 @pytest.fixture(scope="module")
 def vehicle():
@@ -22,6 +20,7 @@ def rectangle_flight(vehicle):
     return fly_inprocess(rectangle_mission(), vehicle, seed=7)
 
 
+@pytest.mark.sitl
 def test_rectangle_meets_tracking_bounds(rectangle_flight, vehicle):
     r = rectangle_flight
     m = r.metrics
@@ -35,6 +34,7 @@ def test_rectangle_meets_tracking_bounds(rectangle_flight, vehicle):
     assert m.turn_overshoot_max_m <= 15.0
 
 
+@pytest.mark.sitl
 def test_rectangle_flown_in_guided_without_failsafe(rectangle_flight):
     mode = rectangle_flight.column("mode")
     failsafe = rectangle_flight.column("failsafe")
@@ -42,6 +42,7 @@ def test_rectangle_flown_in_guided_without_failsafe(rectangle_flight):
     assert not failsafe.any()
 
 
+@pytest.mark.sitl
 def test_same_seed_identical_flight_bit_for_bit(vehicle):
     mission = Mission.from_points([(0, 100, 100), (0, 900, 100), (300, 900, 100)])
     a = fly_inprocess(mission, vehicle, seed=3, duration=40.0, evaluate=False)
@@ -52,6 +53,7 @@ def test_same_seed_identical_flight_bit_for_bit(vehicle):
     assert not np.array_equal(a.truth, c.truth)
 
 
+@pytest.mark.sitl
 @pytest.mark.parametrize("speed", [18.0, 35.0])
 def test_controllable_across_speed_envelope(vehicle, speed):
     mission = Mission.from_points([(0, 0, 100), (0, 5000, 100)], speed=speed)
@@ -65,6 +67,7 @@ def test_controllable_across_speed_envelope(vehicle, speed):
     assert np.abs(x).max() < 5.0
 
 
+@pytest.mark.sitl
 def test_throttle_calibration_recovers_shipped_curve(vehicle):
     curve, points = calibrate_speed_curve(vehicle, np.array([0.55, 0.75, 0.95]), trial_s=30.0,
                                           settle_s=15.0)

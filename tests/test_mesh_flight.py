@@ -8,8 +8,6 @@ from companion.vehicle import load_vehicle_config
 from sitl.missions.track_metrics import evaluate_track
 from sitl.world.mesh_world import MeshWorld
 
-pytestmark = pytest.mark.sitl
-
 FW = 101
 LEG = Mission.from_points([(0, 100, 100), (0, 2100, 100), (250, 2100, 100), (250, 100, 100)])
 
@@ -49,6 +47,7 @@ def clean_flight():
     return w, fly(w)
 
 
+@pytest.mark.sitl
 def test_flies_straight_and_back_on_its_own_estimate(clean_flight):
     w, truth = clean_flight
     fw = w.agents[FW]
@@ -65,6 +64,7 @@ def test_flies_straight_and_back_on_its_own_estimate(clean_flight):
     assert 0.0 < m.in_range_pct <= 100.0
 
 
+@pytest.mark.sitl
 def test_dead_reckoning_grows_without_ranges_and_recovers():
     w = build(seed=6)
     off, on = 60.0, 90.0
@@ -78,6 +78,7 @@ def test_dead_reckoning_grows_without_ranges_and_recovers():
     assert after.max() <= 10.0  # back within 30 s of the ranges returning
 
 
+@pytest.mark.sitl
 def test_world_log_reports_link_statistics(clean_flight, tmp_path):
     w, _ = clean_flight
     rep = w.write_report(tmp_path / "world.json")
@@ -126,6 +127,7 @@ def test_moving_relay_announces_its_predicted_position_as_a_tier3_reference():
     assert settled and all(m.tier in (2, 3) and abs(m.x - 300.0) < 1e-6 for m in settled)
 
 
+@pytest.mark.sitl
 def test_filter_knocked_off_by_a_wrong_velocity_recovers_through_the_gate():
     """A wrong velocity makes every later fix look like an outlier to the innovation gate;
     a run of rejected fixes that agree with each other restarts the filter instead of
