@@ -22,7 +22,7 @@ COMMANDS: dict[str, tuple[str, ...]] = {
     "sitl.cli.sitl": ("sitl",),
     "sitl.cli.calibrate": ("calibrate",),
     "companion.cli.companion": ("companion",),
-    "groundstation.cli.plan": ("plan",),
+    "sitl.cli.plan": ("plan",),
     "sitl.cli.experiment": ("experiment",),
     "sitl.cli.mission": ("mission",),
     "sitl.cli.dataset": ("dataset",),

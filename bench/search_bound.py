@@ -47,11 +47,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from albatross.scenario import default_scenario, place_vessels  # noqa: E402
-from companion.detector_config import load_footprint  # noqa: E402
+from albatross.scenario import VesselPlacement, default_scenario, place_vessels  # noqa: E402
+from companion.detector_config import Footprint, load_footprint  # noqa: E402
 from groundstation.coverage import first_seen_s  # noqa: E402
-from groundstation.planner import make_plan, target_seen_s  # noqa: E402
+from groundstation.planner import Plan  # noqa: E402
 from sitl.missions.experiments import median_iqr, read_search_rows  # noqa: E402
+from sitl.missions.plan_truth import PlanTruth, plan_for_layout, target_seen_s  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_CSV = ROOT / "docs" / "figures" / "search_informed_vs_parallel.csv"
@@ -62,35 +63,42 @@ def median_inf(v: list[float]) -> float:
     return median_iqr(np.array(v, float))[0]
 
 
-def oracle_s(plan, camera) -> float:
-    """The oracle's time to see the target (see the module docstring)."""
+def _informed(plan: Plan):
+    assert plan.informed is not None, "an informed plan"
+    return plan.informed
+
+
+def oracle_s(plan: Plan, at_map: list[VesselPlacement], camera: Footprint) -> float:
+    """The oracle's time to see the target (see the module docstring); ``at_map``: the
+    vessels at the map time."""
     s = plan.scenario
-    info = plan.informed
-    t_map = float(info["t_map"])
-    tgt = next(v for v in info["vessels_at_map"] if v.target)
+    info = _informed(plan)
+    t_map = float(info.t_map)
+    tgt = next(v for v in at_map if v.target)
     xy = np.array([tgt.x, tgt.y])
     vel = tgt.speed * np.array([math.sin(tgt.heading), math.cos(tgt.heading)])
     reach = math.hypot(camera.near_m + camera.length_m, camera.width_m / 2)
-    t_legs = first_seen_s(list(info["scan_legs"]), s.fixed_wing.min_turn_radius,
+    t_legs = first_seen_s(list(info.scan_legs), s.fixed_wing.min_turn_radius,
                           camera.width_m, camera.length_m, s.fixed_wing.speed_mps, xy, vel,
                           t_start=0.0, t_target=t_map,
                           ahead=camera.near_m + camera.length_m / 2)
     if t_legs <= t_map:
         return float(t_legs)
-    d = min(float(np.hypot(*(xy - leg[-1]))) for leg in info["scan_legs"])
+    d = min(float(np.hypot(*(xy - leg[-1]))) for leg in info.scan_legs)
     return t_map + max(0.0, d - reach) / (s.fixed_wing.speed_mps + tgt.speed)
 
 
-def seen_early(plan, camera, margin_s: float = 30.0) -> tuple[int, int]:
+def seen_early(plan: Plan, at_map: list[VesselPlacement], camera: Footprint,
+               margin_s: float = 30.0) -> tuple[int, int]:
     """(vessels other than the target the cameras see >= ``margin_s`` before the plan flies
     over them, vessels the plan flies over)."""
-    s, info = plan.scenario, plan.informed
+    s, t_map = plan.scenario, _informed(plan).t_map
     early = over = 0
-    for v in info["vessels_at_map"]:
+    for v in at_map:
         if v.target:
             continue
-        t_over = target_seen_s(s, plan.vehicles, v, 0.0, info["t_map"])
-        t_cam = target_seen_s(s, plan.vehicles, v, 0.0, info["t_map"], camera)
+        t_over = target_seen_s(s, plan.vehicles, v, 0.0, t_map)
+        t_cam = target_seen_s(s, plan.vehicles, v, 0.0, t_map, camera)
         if t_over is None:
             continue
         over += 1
@@ -98,9 +106,9 @@ def seen_early(plan, camera, margin_s: float = 30.0) -> tuple[int, int]:
     return early, over
 
 
-def seen_s(plan) -> float:
+def seen_s(truth: PlanTruth) -> float:
     """The plan's prediction of when our camera first sees the target (inf: never)."""
-    t = plan.metrics.extra.get("target_seen_camera_s")
+    t = truth.target_seen_camera_s
     return math.inf if t is None else float(t)
 
 
@@ -137,12 +145,13 @@ def main() -> None:
         s = msgspec.structs.replace(base, seed=seed)
         rng = np.random.default_rng(seed)
         vessels = place_vessels(s, rng)
-        plan = make_plan(s, "informed", rng, vessels=vessels)
-        oracle.append(oracle_s(plan, camera))
-        informed.append(seen_s(plan))
-        e, o = seen_early(plan, camera)
+        plan, truth = plan_for_layout(s, "informed", vessels, rng)
+        at_map = list(truth.vessels)
+        oracle.append(oracle_s(plan, at_map, camera))
+        informed.append(seen_s(truth))
+        e, o = seen_early(plan, at_map, camera)
         early, over = early + e, over + o
-        parallel.append(seen_s(make_plan(s, "parallel", rng, vessels=vessels)))
+        parallel.append(seen_s(plan_for_layout(s, "parallel", vessels, rng)[1]))
         if (seed + 1) % 10 == 0:
             print(f"  {seed + 1}/{a.runs} layouts", file=sys.stderr, flush=True)
     flown, first = read_flown(a.csv) if a.csv.exists() else ({}, {})

@@ -18,6 +18,10 @@ frame times: where the target was then. A detection can reach the ground station
 its frame (resent, :mod:`companion.delivery`), and a vessel at 3 m/s moves 100 m in 35 s, so
 the position is the target's at ``seen_t``, not at the confirmation.
 
+:class:`TargetWatch` is the ground station's use of it: one confirmer per search, fed only
+the detections of frames taken since that search began, and the ``TARGET_CONFIRMED``
+broadcast, repeated.
+
 Pure logic: detections and times come in as arguments.
 """
 
@@ -29,7 +33,7 @@ from dataclasses import dataclass, field
 from companion import wire
 from companion.detector_config import CLASS_NAMES
 
-__all__ = ["Confirmation", "TargetConfirmer"]
+__all__ = ["Confirmation", "TargetConfirmer", "TargetWatch"]
 
 
 @dataclass(frozen=True)
@@ -167,3 +171,65 @@ class TargetConfirmer:
         (x, y)."""
         n_target, n_other = self.type_counts(x, y)
         return n_target / (n_target + n_other) if n_target + n_other else 0.0
+
+
+class TargetWatch:
+    """The target within the current search: a :class:`TargetConfirmer` per search and the
+    broadcasts of its confirmation.
+
+    Before the first search nothing is confirmed (a fleet loitering is not searching). A
+    search counts only the detections of frames taken from its start, by each vehicle's
+    own clock: copies of earlier frames still arrive (resent, or late), and are the last
+    search's.
+
+    Parameters
+    ----------
+    target_letter : the target's type, "A".."G".
+    shared_clock : the station's time and the vehicles' frame times are one clock (SITL:
+        the world's; the station's time is the last tick it heard, so a frame can be a
+        little later): a confirmation is then not earlier than the detection that makes it.
+    repeats, every_s : ``TARGET_CONFIRMED`` is broadcast ``repeats`` times ``every_s``
+        apart (no acknowledgement: the radio may lose one).
+    """
+
+    def __init__(self, target_letter: str, shared_clock: bool = True, repeats: int = 3,
+                 every_s: float = 2.0) -> None:
+        self.target_letter = target_letter
+        self.shared_clock = shared_clock
+        self.repeats, self.every_s = repeats, every_s
+        self.confirmer = TargetConfirmer(target_letter)
+        self.confirmation: Confirmation | None = None
+        self.searching = False  #: a search was asked for: detections count
+        #: per vehicle, the search's start by its own clock: its frames from then on count
+        self._from: dict[int, float] = {}
+        self._sent = 0
+        self._last = -math.inf
+
+    def new_search(self, starts: dict[int, float]) -> None:
+        """A search begins; ``starts``: its start by each vehicle's clock (a vehicle not in
+        it has every frame counted)."""
+        self.searching = True
+        self._from = starts
+        self.confirmer = TargetConfirmer(self.target_letter)
+        self.confirmation = None
+        self._sent = 0
+
+    def add(self, msg: wire.Detection, t: float) -> Confirmation | None:
+        """Take a detection (a copy received once) at station time ``t``; the confirmation
+        it makes, the first time, else None."""
+        if not self.searching or msg.t < self._from.get(msg.sender, -math.inf):
+            return None
+        c = self.confirmer.add(msg, max(t, msg.t) if self.shared_clock else t)
+        if c is None or self.confirmation is not None:
+            return None
+        self.confirmation = c
+        return c
+
+    def due(self, t: float) -> Confirmation | None:
+        """The confirmation to broadcast at ``t`` (None: nothing due)."""
+        c = self.confirmation
+        if c is None or self._sent >= self.repeats or t - self._last < self.every_s:
+            return None
+        self._sent += 1
+        self._last = t
+        return c

@@ -24,11 +24,12 @@ for a malformed payload.
 from __future__ import annotations
 
 import logging
+from enum import StrEnum
 from typing import Annotated, TypeVar
 
 import msgspec
 
-__all__ = ["OPERATOR_VERSION", "SEARCH_KEY", "STATUS_KEY", "RADAR_KEY", "CLOCK_KEY",
+__all__ = ["OPERATOR_VERSION", "SEARCH_KEY", "STATUS_KEY", "RADAR_KEY", "CLOCK_KEY", "Phase",
            "SearchRequest", "VehicleView", "StationStatus", "RadarScanMsg", "SimClockMsg",
            "encode", "decode"]
 
@@ -42,6 +43,18 @@ CLOCK_KEY = "albatross/sim/clock"
 
 _F = Annotated[float, msgspec.Meta(ge=-1e7, le=1e7)]
 _T = Annotated[float, msgspec.Meta(ge=0.0, le=1e7)]
+
+
+class Phase(StrEnum):
+    """Where the ground station's search stands (a string on the wire and in comparisons)."""
+
+    IDLE = "idle"  #: no search asked for yet
+    PLANNING = "planning"  #: an informed search waits for the radar map (scan legs flown)
+    SENDING = "sending"  #: the plan is out; not every fixed-wing has acknowledged it
+    SEARCHING = "searching"  #: every fixed-wing flies its plan
+    CONFIRMED = "confirmed"  #: the target is confirmed
+    FAILED = "failed"  #: no plan could be made (the message says why)
+    FLOWN = "flown"  #: every fixed-wing has flown its plan, none confirmed the target
 
 
 class SearchRequest(msgspec.Struct, frozen=True):
@@ -71,9 +84,7 @@ class StationStatus(msgspec.Struct, frozen=True):
     vehicles: list[VehicleView]
     request_id: str = ""
     strategy: str = ""
-    #: idle | planning | sending | searching | confirmed | failed | flown (every fixed-wing
-    #: has flown its plan, none confirmed the target)
-    phase: str = "idle"
+    phase: Phase = Phase.IDLE
     message: str = ""
     plan_acked: list[str] = []
     detections: int = 0

@@ -248,76 +248,105 @@ def _swap_delta(pb: _Problem, x: np.ndarray, newv: np.ndarray) -> np.ndarray:
     return delta + np.where(has, d[nv, nx] - d[cur, nx], 0.0)
 
 
+#: A move between two routes: (kind, dst, i, j) (see :func:`_inter`).
+_Move = tuple[str, int, int, int]
+
+
 def _inter(pb: _Problem, routes: list[np.ndarray], lengths: np.ndarray) -> bool:
-    """One improving relocate or swap involving the longest route; True if applied."""
-    m = pb.m
+    """One improving relocate, swap or tail exchange (2-opt*) involving the longest route;
+    True if applied. Each kind is evaluated for all positions at once (arrays), against
+    every other route."""
     f0 = _objective(lengths)
     src = int(np.argmax(lengths))
     r_src = routes[src]
     if len(r_src) == 0:
         return False
     gains = _removal_gains(pb, r_src, src)
-    best = (f0 - 1e-7, None)
-    for dst in range(m):
+    best: tuple[float, _Move | None] = (f0 - 1e-7, None)
+    for dst in range(pb.m):
         if dst == src:
             continue
-        # relocate each point of src into every gap of dst, all at once:
-        # rows: the point r_src[i]; columns: the gap after x_dst[j] (last column: append)
-        xd = np.concatenate([[pb.n + dst], routes[dst]])
-        v = r_src[:, None]
-        ins = pb.d[xd[None, :], v] + pb.svc[v]
-        ins[:, :-1] += pb.d[v, xd[None, 1:]] - pb.d[xd[:-1], xd[1:]][None, :]
-        j_best = np.argmin(ins, axis=1)
-        inc = ins[np.arange(len(r_src)), j_best]
         others = np.delete(lengths, [src, dst])
         omax = others.max() if len(others) else 0.0
         osum = others.sum() if len(others) else 0.0
-        new_src = lengths[src] - gains
-        new_dst = lengths[dst] + inc
-        f = np.maximum(np.maximum(new_src, new_dst), omax) + _LAMBDA * (new_src + new_dst + osum)
-        i = int(np.argmin(f))
-        if f[i] < best[0]:
-            best = (float(f[i]), ("relocate", dst, i, int(j_best[i])))
-        # swap point i of src with point j of dst (in place)
-        r_dst = routes[dst]
-        if len(r_dst) == 0:
-            continue
-        xs = np.concatenate([[pb.n + src], r_src])
-        xd = np.concatenate([[pb.n + dst], r_dst])
-        d = pb.d
-
-        ds = _swap_delta(pb, xs, r_dst)           # (len src, len dst): src pos i gets r_dst[j]
-        dd = _swap_delta(pb, xd, r_src).T         # (len src, len dst): dst pos j gets r_src[i]
-        new_src = lengths[src] + ds
-        new_dst = lengths[dst] + dd
-        others = np.delete(lengths, [src, dst])
-        omax = others.max() if len(others) else 0.0
-        osum = others.sum() if len(others) else 0.0
-        f = np.maximum(np.maximum(new_src, new_dst), omax) + _LAMBDA * (new_src + new_dst + osum)
-        a = np.unravel_index(np.argmin(f), f.shape)
-        if f[a] < best[0]:
-            best = (float(f[a]), ("swap", dst, int(a[0]), int(a[1])))
-        # 2-opt-star: exchange tails, src keeps r_src[:i] + r_dst[j:], dst r_dst[:j] + r_src[i:]
-        ps, ss = _prefix_suffix(pb, r_src, src)
-        pd_, sd = _prefix_suffix(pb, r_dst, dst)
-        xs_last = np.concatenate([[pb.n + src], r_src])      # last kept node of src, by i
-        xd_last = np.concatenate([[pb.n + dst], r_dst])
-        tail_d = _cat(r_dst, -1)                            # first moved node of dst, by j
-        tail_s = _cat(r_src, -1)
-        link_s = np.where(tail_d[None, :] >= 0,
-                          d[xs_last[:, None], np.maximum(tail_d, 0)[None, :]], 0.0)
-        link_d = np.where(tail_s[:, None] >= 0,
-                          d[xd_last[None, :], np.maximum(tail_s, 0)[:, None]], 0.0)
-        # (prefix and suffix leave out the start offsets, which lengths include)
-        new_src = pb.offsets[src] + ps[:, None] + link_s + sd[None, :]
-        new_dst = pb.offsets[dst] + pd_[None, :] + link_d + ss[:, None]
-        f = np.maximum(np.maximum(new_src, new_dst), omax) + _LAMBDA * (new_src + new_dst + osum)
-        a = np.unravel_index(np.argmin(f), f.shape)
-        if f[a] < best[0]:
-            best = (float(f[a]), ("cross", dst, int(a[0]), int(a[1])))
+        moves = [_best_relocate(pb, routes, lengths, src, dst, gains, omax, osum)]
+        if len(routes[dst]):
+            moves.append(_best_swap(pb, routes, lengths, src, dst, omax, osum))
+            moves.append(_best_cross(pb, routes, src, dst, omax, osum))
+        for f, move in moves:
+            if f < best[0]:
+                best = (f, move)
     if best[1] is None:
         return False
     kind, dst, i, j = best[1]
+    _apply(routes, kind, src, dst, i, j)
+    for k in (src, dst):
+        _intra(pb, routes, lengths, k)
+    return True
+
+
+def _spread(new_src: np.ndarray, new_dst: np.ndarray, omax: float, osum: float) -> np.ndarray:
+    """The objective with src and dst at these lengths, the other routes' max and sum."""
+    return np.maximum(np.maximum(new_src, new_dst), omax) + _LAMBDA * (new_src + new_dst + osum)
+
+
+def _best_relocate(pb: _Problem, routes: list[np.ndarray], lengths: np.ndarray, src: int,
+                   dst: int, gains: np.ndarray, omax: float, osum: float
+                   ) -> tuple[float, _Move]:
+    """Relocate each point of src into every gap of dst, all at once: rows: the point
+    r_src[i]; columns: the gap after x_dst[j] (last column: append)."""
+    r_src = routes[src]
+    xd = np.concatenate([[pb.n + dst], routes[dst]])
+    v = r_src[:, None]
+    ins = pb.d[xd[None, :], v] + pb.svc[v]
+    ins[:, :-1] += pb.d[v, xd[None, 1:]] - pb.d[xd[:-1], xd[1:]][None, :]
+    j_best = np.argmin(ins, axis=1)
+    inc = ins[np.arange(len(r_src)), j_best]
+    f = _spread(lengths[src] - gains, lengths[dst] + inc, omax, osum)
+    i = int(np.argmin(f))
+    return float(f[i]), ("relocate", dst, i, int(j_best[i]))
+
+
+def _best_swap(pb: _Problem, routes: list[np.ndarray], lengths: np.ndarray, src: int,
+               dst: int, omax: float, osum: float) -> tuple[float, _Move]:
+    """Swap point i of src with point j of dst (in place)."""
+    r_src, r_dst = routes[src], routes[dst]
+    xs = np.concatenate([[pb.n + src], r_src])
+    xd = np.concatenate([[pb.n + dst], r_dst])
+    ds = _swap_delta(pb, xs, r_dst)           # (len src, len dst): src pos i gets r_dst[j]
+    dd = _swap_delta(pb, xd, r_src).T         # (len src, len dst): dst pos j gets r_src[i]
+    f = _spread(lengths[src] + ds, lengths[dst] + dd, omax, osum)
+    a = np.unravel_index(np.argmin(f), f.shape)
+    return float(f[a]), ("swap", dst, int(a[0]), int(a[1]))
+
+
+def _best_cross(pb: _Problem, routes: list[np.ndarray], src: int, dst: int, omax: float,
+                osum: float) -> tuple[float, _Move]:
+    """2-opt-star: exchange tails, src keeps r_src[:i] + r_dst[j:], dst r_dst[:j] +
+    r_src[i:]."""
+    r_src, r_dst = routes[src], routes[dst]
+    d = pb.d
+    ps, ss = _prefix_suffix(pb, r_src, src)
+    pd_, sd = _prefix_suffix(pb, r_dst, dst)
+    xs_last = np.concatenate([[pb.n + src], r_src])      # last kept node of src, by i
+    xd_last = np.concatenate([[pb.n + dst], r_dst])
+    tail_d = _cat(r_dst, -1)                            # first moved node of dst, by j
+    tail_s = _cat(r_src, -1)
+    link_s = np.where(tail_d[None, :] >= 0,
+                      d[xs_last[:, None], np.maximum(tail_d, 0)[None, :]], 0.0)
+    link_d = np.where(tail_s[:, None] >= 0,
+                      d[xd_last[None, :], np.maximum(tail_s, 0)[:, None]], 0.0)
+    # (prefix and suffix leave out the start offsets, which lengths include)
+    new_src = pb.offsets[src] + ps[:, None] + link_s + sd[None, :]
+    new_dst = pb.offsets[dst] + pd_[None, :] + link_d + ss[:, None]
+    f = _spread(new_src, new_dst, omax, osum)
+    a = np.unravel_index(np.argmin(f), f.shape)
+    return float(f[a]), ("cross", dst, int(a[0]), int(a[1]))
+
+
+def _apply(routes: list[np.ndarray], kind: str, src: int, dst: int, i: int, j: int) -> None:
+    """Make the move ``kind`` between routes src and dst at positions i and j."""
+    r_src = routes[src]
     if kind == "cross":
         a_, b_ = routes[src], routes[dst]
         routes[src] = np.concatenate([a_[:i], b_[j:]])
@@ -332,9 +361,6 @@ def _inter(pb: _Problem, routes: list[np.ndarray], lengths: np.ndarray) -> bool:
         routes[src][i] = vj
         routes[dst] = routes[dst].copy()
         routes[dst][j] = vi
-    for k in (src, dst):
-        _intra(pb, routes, lengths, k)
-    return True
 
 
 def _local_search(pb: _Problem, routes: list[np.ndarray], lengths: np.ndarray) -> None:

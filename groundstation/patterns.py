@@ -24,7 +24,8 @@ fillet follower of minimum turn radius
   the fillet leaves outside both legs' swaths at an inner corner (1 m with the defaults).
 
 Transits between poses (take-off to the first lane, half to half) use :func:`connect`: the
-shortest flyable of a direct corner, two corners, or a bulb U-turn.
+shortest flyable of a direct corner, two corners, or a bulb U-turn; a fixed-wing that must
+wait somewhere (for the relays) flies whole laps of a square, :func:`relay_wait_loop`.
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ __all__ = [
     "track_pattern",
     "end_pose",
     "half_patterns",
+    "relay_wait_loop",
 ]
 
 PATTERNS = ("parallel", "creeping", "spiral")
@@ -159,6 +161,29 @@ def end_pose(path: np.ndarray) -> Pose:
     n = np.linalg.norm(d, axis=1)
     i = int(np.flatnonzero(n > 1e-6)[-1])
     return Pose(path[-1].copy(), d[i] / n[i])
+
+
+def relay_wait_loop(pose: Pose, wait_m: float, radius: float, toward: np.ndarray
+                    ) -> tuple[np.ndarray, float]:
+    """Where a fixed-wing done with the first half early waits for the relays: whole laps
+    (as many as fit ``wait_m`` metres of flight best) of a 2.5 R × 2.5 R square on the side
+    of ``toward``, reaching R ahead of ``pose`` and 1.5 R behind it. Each lap ends on
+    ``pose`` along its heading, so the first leg and the route after the laps are flown as
+    planned without the loop. Returns the waypoints (empty when no lap fits) and their
+    flown length."""
+    side, ahead = 2.5 * radius, radius
+    lap = 4 * side - 4 * (2 - math.pi / 2) * radius   # four fillets of 90°
+    laps = int(round(wait_m / lap))
+    if laps <= 0:
+        return np.zeros((0, 2)), 0.0
+    h = pose.heading
+    n = np.array([-h[1], h[0]])
+    if float((toward - pose.xy) @ n) < 0:
+        n = -n
+    p = pose.xy
+    a, b = p + ahead * h, p - (side - ahead) * h
+    square = np.stack([a, a + side * n, b + side * n, b, p])
+    return np.vstack([square] * laps), laps * lap
 
 
 def connect(a: Pose, b: Pose, radius: float, depth: int = 0) -> np.ndarray:

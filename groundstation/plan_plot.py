@@ -5,7 +5,7 @@ matplotlib with the Agg backend (no display needed).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import matplotlib
@@ -16,8 +16,11 @@ import numpy as np  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.patches import Polygon, Rectangle  # noqa: E402
 
+from albatross.scenario import VesselPlacement  # noqa: E402
+from groundstation.candidates import Candidate  # noqa: E402
 from groundstation.coverage import flown_path  # noqa: E402
-from groundstation.planner import Plan  # noqa: E402
+from groundstation.planner import InformedPlan, Plan  # noqa: E402
+from groundstation.radarmap import RadarMap  # noqa: E402
 
 __all__ = ["plot_plan", "plot_radar_map", "fillet_polyline"]
 
@@ -55,18 +58,22 @@ def _save(fig: plt.Figure, path: str | Path) -> Path:
 
 
 def plot_plan(plan: Plan, path: str | Path, title: str | None = None,
-              overlay: Callable[[Axes], None] | None = None) -> Path:
+              overlay: Callable[[Axes], None] | None = None,
+              vessels: Sequence[VesselPlacement] = ()) -> Path:
     """Draw ``plan`` and write it to ``path`` (PNG); returns the path.
 
     ``overlay(ax)`` draws more on top (a mission report's flown tracks and detections).
+    ``vessels``: the vessels' truth to mark (a simulation's; the plan holds none), when
+    its routes begin: an informed plan's at its map time, a pattern's at the start.
     """
     s = plan.scenario
     z = s.zone
     rad = s.fixed_wing.min_turn_radius
     fig, ax = plt.subplots(figsize=(9, 9), dpi=110)
     # radar map underneath (informed)
-    rmap = plan.informed.get("map")
-    if rmap is not None:
+    info = plan.informed
+    if info is not None:
+        rmap = info.radar_map
         x0, x1, y0, y1 = rmap.bounds
         ax.imshow(rmap.probability, origin="lower", extent=(x0, x1, y0, y1), cmap="Greys",
                   vmin=0, vmax=1, alpha=0.85, zorder=0)
@@ -82,37 +89,16 @@ def plot_plan(plan: Plan, path: str | Path, title: str | None = None,
                            fc="0.4", ec="k", zorder=3, label="runway"))
     for a in s.fleet.anchors:
         ax.plot(a.x, a.y, "k^", ms=4, zorder=4)
-    # relays: half 0 filled, half 1 hollow; mesh links ≤ range
-    base = np.asarray(s.fleet.base_station, float)
-    for cfg, style in zip(plan.relays, [dict(mfc="tab:red"), dict(mfc="none")], strict=False):
-        xyz = cfg.xyz()
-        nodes = np.vstack([base[None, :], xyz])
-        d = np.linalg.norm(nodes[:, None] - nodes[None], axis=-1)
-        for i, j in zip(*np.nonzero(np.triu(d <= s.relays.spacing_m * 1.05, 1)), strict=True):
-            ax.plot(nodes[[i, j], 0], nodes[[i, j], 1], color="tab:red", lw=0.4, alpha=0.35,
-                    zorder=3)
-        ax.plot(xyz[:, 0], xyz[:, 1], "o", mec="tab:red", ms=6, zorder=5,
-                label=f"relays, half {cfg.half}", **style)
-    # routes
-    for k, v in enumerate(plan.vehicles):
+    _draw_relays(ax, plan)
+    for k, v in enumerate(plan.vehicles):  # the routes
         col = _COLOURS[k % len(_COLOURS)]
         line = fillet_polyline(v.waypoints, rad)
         ax.plot(line[:, 0], line[:, 1], "-", color=col, lw=1.1, zorder=6, label=v.id)
         wp = v.waypoints
         ax.plot(wp[:, 0], wp[:, 1], ".", color=col, ms=3, zorder=6)
-    # candidates and vessels (informed)
-    cands = plan.informed.get("candidates") or []
-    if cands:
-        cxy = np.array([[c.x, c.y] for c in cands])
-        ax.plot(cxy[:, 0], cxy[:, 1], "o", mfc="none", mec="tab:cyan", ms=11, mew=1.5,
-                zorder=7, label="candidates")
-    for k, (c, aim) in enumerate(plan.informed.get("aims") or []):
-        ax.plot([c[0], aim[0]], [c[1], aim[1]], "-", color="tab:cyan", lw=0.8, zorder=7)
-        ax.plot(aim[0], aim[1], "+", color="tab:cyan", ms=9, mew=1.5, zorder=7,
-                label="predicted on arrival" if k == 0 else None)
-    at_map = plan.informed.get("vessels_at_map")
-    vessels = at_map or plan.informed.get("vessels") or []
-    when = "at the map time" if at_map else "at the start"
+    if info is not None:
+        _draw_candidates(ax, info)
+    when = "at the map time" if info is not None else "at the start"
     for ves in vessels:
         ax.plot(ves.x, ves.y, "r*" if ves.target else "rx", ms=9 if ves.target else 5,
                 zorder=8)
@@ -135,9 +121,37 @@ def plot_plan(plan: Plan, path: str | Path, title: str | None = None,
     return _save(fig, path)
 
 
-def plot_radar_map(rmap, path: str | Path, coast: np.ndarray | None = None,
+def _draw_relays(ax: Axes, plan: Plan) -> None:
+    """The relays: half 0 filled, half 1 hollow; mesh links ≤ range."""
+    s = plan.scenario
+    base = np.asarray(s.fleet.base_station, float)
+    for cfg, style in zip(plan.relays, [dict(mfc="tab:red"), dict(mfc="none")], strict=False):
+        xyz = cfg.xyz()
+        nodes = np.vstack([base[None, :], xyz])
+        d = np.linalg.norm(nodes[:, None] - nodes[None], axis=-1)
+        for i, j in zip(*np.nonzero(np.triu(d <= s.relays.spacing_m * 1.05, 1)), strict=True):
+            ax.plot(nodes[[i, j], 0], nodes[[i, j], 1], color="tab:red", lw=0.4, alpha=0.35,
+                    zorder=3)
+        ax.plot(xyz[:, 0], xyz[:, 1], "o", mec="tab:red", ms=6, zorder=5,
+                label=f"relays, half {cfg.half}", **style)
+
+
+def _draw_candidates(ax: Axes, info: InformedPlan) -> None:
+    """An informed plan's candidates, and where each pass expects its candidate."""
+    if info.candidates:
+        cxy = np.array([[c.x, c.y] for c in info.candidates])
+        ax.plot(cxy[:, 0], cxy[:, 1], "o", mfc="none", mec="tab:cyan", ms=11, mew=1.5,
+                zorder=7, label="candidates")
+    for k, (c, aim) in enumerate(info.aims):
+        ax.plot([c[0], aim[0]], [c[1], aim[1]], "-", color="tab:cyan", lw=0.8, zorder=7)
+        ax.plot(aim[0], aim[1], "+", color="tab:cyan", ms=9, mew=1.5, zorder=7,
+                label="predicted on arrival" if k == 0 else None)
+
+
+def plot_radar_map(rmap: RadarMap, path: str | Path, coast: np.ndarray | None = None,
                    zone: tuple[float, float, float, float] | None = None,
-                   candidates: list | None = None, title: str | None = None) -> Path:
+                   candidates: Sequence[Candidate] | None = None,
+                   title: str | None = None) -> Path:
     """The probabilistic radar map alone (the paper's Fig. 4): P(vessel) per cell, darker is
     likelier, with the coast outline, the zone and the candidates."""
     fig, ax = plt.subplots(figsize=(8, 8), dpi=110)

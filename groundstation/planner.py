@@ -1,44 +1,55 @@
 """Mission plans: a strategy turned into per-vehicle waypoints per half, relays and metrics.
 
-``make_plan(scenario, strategy)`` builds, for ``strategy`` in ``parallel | creeping | spiral``
-(non-informed, all fixed-wings) or ``informed`` (radar map + MinMax mTSP, ``informed_fixed_wings``
-of them):
+Two ways in, one :class:`Plan` out:
+
+* :func:`make_plan` for a coverage pattern (``parallel | creeping | spiral``, every
+  fixed-wing);
+* :func:`plan_from_scans` for ``informed``: from the base radar's revolutions as the ground
+  station received them (:class:`groundstation.radarmap.RadarReturns`): radar map →
+  candidates → clusters → MinMax mTSP per half → routes with a pass over each candidate,
+  for ``fleet.informed_fixed_wings`` fixed-wings. Simulating the radar is the harness's job
+  (``sitl.world.radar``), and so is scoring a plan against the vessels' truth
+  (``sitl.missions.plan_truth``): the planner never sees either.
+
+Each plan holds:
 
 * each fixed-wing's waypoints for half 0 (near) and half 1 (far), flyable with fillets of the
   minimum turn radius R; half h's list starts with the transit into it;
 * the two relay configurations, the repositioning command between them, and its trigger;
 * metrics: geometric coverage of the zone by the swept footprint, path lengths, the estimated
   time of the longest vehicle at cruise speed, and the coverage lower bound
-  A / (W · V · n) (SPEC §9: 4 km² / (100 m · 25 m/s · 3) = 533 s).
+  A / (W · V · n) (SPEC §9: 4 km² / (100 m · 25 m/s · 3) = 533 s);
+* informed only, :class:`InformedPlan`: the map, the candidates and how the routes visit them.
 
 Time estimates are flown length / V: no wind, constant airspeed, turns at R (SPEC §4).
 """
 
 from __future__ import annotations
 
-import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from functools import cache
 
 import numpy as np
 
-from albatross.scenario import Scenario, VesselPlacement, place_vessels
-from companion.detector_config import Footprint, load_footprint
+from albatross.scenario import Scenario
 from groundstation.candidates import (
+    Candidate,
     cluster_candidates,
     expanding_square,
     extract_candidates,
-    match_candidates,
 )
-from groundstation.coverage import (
-    first_seen_s,
-    flyability_violations,
-    path_length,
-    swept_coverage,
-)
+from groundstation.coverage import flyability_violations, path_length, swept_coverage
 from groundstation.mtsp import solve_minmax_mtsp
-from groundstation.patterns import PATTERNS, Pose, TrackPlan, connect, end_pose, half_patterns
-from groundstation.radarmap import RadarMap
+from groundstation.patterns import (
+    PATTERNS,
+    Pose,
+    TrackPlan,
+    connect,
+    end_pose,
+    half_patterns,
+    relay_wait_loop,
+)
+from groundstation.radarmap import RadarMap, RadarReturns
 from groundstation.relays import (
     MeshCheck,
     RelayConfiguration,
@@ -48,13 +59,11 @@ from groundstation.relays import (
     relay_configurations,
     reposition_command,
 )
-from groundstation.retask import Visit
-from sitl.world.radar import RadarScan, simulate_radar
 
-__all__ = ["STRATEGIES", "VehiclePlan", "PlanMetrics", "Plan", "make_plan", "start_poses",
-           "relay_setup", "coverage_bound_s", "informed_vehicles", "radar_map_from_scans",
-           "informed_from_scans", "plan_from_scans",
-           "target_seen_s", "pattern_vehicles"]
+__all__ = ["PATTERNS", "STRATEGIES", "VehiclePlan", "PlanMetrics", "Plan", "Visit",
+           "InformedPlan", "make_plan", "start_poses", "relay_setup", "coverage_bound_s",
+           "pattern_vehicles", "radar_map_from_scans", "informed_routes", "informed_plan",
+           "plan_from_scans", "scan_leg_paths", "scan_leg_points"]
 
 STRATEGIES = PATTERNS + ("informed",)
 
@@ -81,6 +90,43 @@ class VehiclePlan:
         """Flown length up to the end of half ``h`` (from the start)."""
         parts = [self.start.xy[None, :]] + [x for x in self.halves[: h + 1] if len(x)]
         return path_length(np.vstack(parts), radius)
+
+
+@dataclass
+class Visit:
+    """One pass of an informed route over a radar candidate (cluster)."""
+
+    half: int
+    centre: np.ndarray  #: the candidate (cluster centre) at the map time
+    vel: np.ndarray  #: its fitted velocity (zero where not significant)
+    extent: float  #: radius of the candidate cluster [m]
+    leg_start: np.ndarray  #: first waypoint of the transit to the pass
+    spiral: np.ndarray  #: the pass (square spiral) waypoints, (n, 2)
+
+    def at(self, t: float, t_map: float) -> np.ndarray:
+        """Where the candidate is predicted at time ``t``."""
+        return self.centre + self.vel * (t - t_map)
+
+
+@dataclass(frozen=True)
+class InformedPlan:
+    """What an informed plan was made from and how its routes visit it (``Plan.informed``).
+
+    Only what the ground station knows: the vessels' truth, and how the candidates match
+    it, are the harness's (``sitl.missions.plan_truth``).
+    """
+
+    t_map: float  #: the radar map's time: the routes are flown from then on
+    radar_map: RadarMap
+    candidates: tuple[Candidate, ...]
+    clusters: tuple[list[int], ...]  #: indices into ``candidates``, one pass each
+    centres: np.ndarray  #: (m, 2) the clusters' centres at ``t_map``
+    spirals: tuple[np.ndarray, ...]  #: every pass, in planning order
+    #: per pass, (cluster centre, where it is predicted on arrival)
+    aims: tuple[tuple[np.ndarray, np.ndarray], ...]
+    #: per fixed-wing, the leg [start, end] flown while the radar scanned (none: it circled)
+    scan_legs: tuple[np.ndarray, ...]
+    visits: tuple[tuple[Visit, ...], ...]  #: per fixed-wing, its passes in flight order
 
 
 @dataclass
@@ -125,8 +171,8 @@ class Plan:
     reposition: RepositionCommand
     trigger: RepositionTrigger
     metrics: PlanMetrics
-    #: informed strategy only: the radar map, candidates, clusters, true vessels
-    informed: dict = field(default_factory=dict)
+    #: informed strategy only: the radar map, candidates, clusters and visits
+    informed: InformedPlan | None = None
 
 
 def coverage_bound_s(scenario: Scenario, n_vehicles: int) -> float:
@@ -178,7 +224,7 @@ def pattern_vehicles(s: Scenario, pattern: str) -> list[VehiclePlan]:
 
 
 def _finish(s: Scenario, strategy: str, vehicles: list[VehiclePlan],
-            informed: dict | None = None, extra: dict | None = None) -> Plan:
+            informed: InformedPlan | None = None, extra: dict | None = None) -> Plan:
     rad = s.fixed_wing.min_turn_radius
     v = s.fixed_wing.speed_mps
     cfgs, cmd, checks = relay_setup(s)
@@ -209,81 +255,33 @@ def _finish(s: Scenario, strategy: str, vehicles: list[VehiclePlan],
         flyable=flyable,
         extra=extra or {},
     )
-    return Plan(strategy, s, vehicles, cfgs, cmd, trigger, metrics, informed or {})
+    return Plan(strategy, s, vehicles, cfgs, cmd, trigger, metrics, informed)
 
 
-def make_plan(scenario: Scenario, strategy: str, rng: np.random.Generator | None = None,
-              vessels: list[VesselPlacement] | None = None, spiral_rings: int = 0) -> Plan:
-    """Build the plan of ``strategy`` for ``scenario``.
+def make_plan(scenario: Scenario, strategy: str) -> Plan:
+    """The plan of the coverage pattern ``strategy`` (``parallel | creeping | spiral``) for
+    ``scenario``, flown by every fixed-wing.
 
-    ``rng`` and ``vessels`` matter only to ``informed``: the radar scans the vessels (placed
-    from ``rng`` when not given) and the mTSP restarts draw from ``rng``; ``spiral_rings`` is
-    the number of turns of the square spiral flown at each candidate (0, the default: one pass
-    straight over it, enough while the radar's candidates lie within half a footprint width
-    of the vessels, as they do in 98 % of the default scenario's seeds). For the patterns
-    the vessels only serve the report of when the target is first imaged.
+    The informed strategy plans from the radar's revolutions (:func:`plan_from_scans`).
     """
-    if strategy not in STRATEGIES:
+    if strategy == "informed":
+        raise ValueError("the informed plan is made from the radar's revolutions "
+                         "(groundstation.planner.plan_from_scans), not by make_plan")
+    if strategy not in PATTERNS:
         raise ValueError(f"unknown strategy {strategy!r}; choose one of {STRATEGIES}")
-    rng = rng if rng is not None else np.random.default_rng(scenario.seed)
-    vessels = vessels if vessels is not None else place_vessels(scenario, rng)
-    target = next((v for v in vessels if v.target), None)
-    if strategy in PATTERNS:
-        vehicles = pattern_vehicles(scenario, strategy)
-        seen = target_seen_s(scenario, vehicles, target, 0.0, 0.0)
-        cam = target_seen_s(scenario, vehicles, target, 0.0, 0.0, _camera())
-        return _finish(scenario, strategy, vehicles, {"vessels": vessels},
-                       {"target_seen_s": seen, "target_seen_camera_s": cam})
-    vehicles, info, extra = informed_vehicles(scenario, rng, vessels, spiral_rings)
-    final = info["vessels_at_map"]
-    tgt = next((v for v in final if v.target), None)
-    t_map = info["t_map"]
-    t_fly = 0.0 if info["scan_legs"] else t_map   # the paths start at t = 0 with scan legs
-    extra["target_seen_s"] = target_seen_s(scenario, vehicles, tgt, t_fly, t_map)
-    extra["target_seen_camera_s"] = target_seen_s(scenario, vehicles, tgt, t_fly, t_map,
-                                                  _camera())
-    return _finish(scenario, strategy, vehicles, info, extra)
-
-
-@cache
-def _camera() -> Footprint:
-    """The shipped measured footprint, read once per process (every plan reports with it)."""
-    return load_footprint()
-
-
-def target_seen_s(s: Scenario, vehicles: list[VehiclePlan], target: VesselPlacement | None,
-                 t_start: float, t_target: float, camera: Footprint | None = None
-                 ) -> float | None:
-    """When a footprint first covers the (moving) target, from the start of the search.
-
-    The planning footprint of the scenario (centred on the vehicle), or with ``camera`` a
-    measured camera + detector footprint (``width_m`` × ``length_m``, from ``near_m`` ahead):
-    with ours that predicts when the flown mission first detects the target (see
-    docs/missions.md).
-    """
-    if target is None:
-        return None
-    vel = target.speed * np.array([np.sin(target.heading), np.cos(target.heading)])
-    if camera is None:
-        w, ln, ahead = s.camera.footprint_width, s.camera.footprint_length, 0.0
-    else:
-        w, ln, ahead = camera.width_m, camera.length_m, camera.near_m + camera.length_m / 2
-    t = first_seen_s([p.waypoints for p in vehicles], s.fixed_wing.min_turn_radius, w, ln,
-                     s.fixed_wing.speed_mps, np.array([target.x, target.y]), vel,
-                     t_start=t_start, t_target=t_target, ahead=ahead)
-    return None if not np.isfinite(t) else t
+    return _finish(scenario, strategy, pattern_vehicles(scenario, strategy))
 
 
 # ------------------------------------------------------------------------- informed
 
-def radar_map_from_scans(scenario: Scenario, scans: list[RadarScan],
+def radar_map_from_scans(scenario: Scenario, scans: Sequence[RadarReturns],
                          cell: float = 10.0) -> RadarMap:
     """Fold radar revolutions into a :class:`RadarMap` over the zone plus 100 m."""
     z, r = scenario.zone, scenario.radar
     m = RadarMap((z.x_min - 100, z.x_max + 100, z.y_min - 100, z.y_max + 100), cell,
                  (r.x, r.y), r.range_m)
     for sc in scans:
-        m.update(sc.t, sc.xy, sc.sigma_m)
+        m.add(sc)
     return m
 
 
@@ -363,58 +361,126 @@ def scan_leg_points(leg: np.ndarray, t_leg: float, speed: float) -> np.ndarray:
     return np.vstack([a, b])
 
 
-def relay_wait_loop(pose: Pose, wait_m: float, radius: float, toward: np.ndarray
-                    ) -> tuple[np.ndarray, float]:
-    """Where a fixed-wing done with the first half early waits for the relays: whole laps
-    (as many as fit ``wait_m`` metres of flight best) of a 2.5 R × 2.5 R square on the side
-    of ``toward``, reaching R ahead of ``pose`` and 1.5 R behind it. Each lap ends on
-    ``pose`` along its heading, so the first leg and the route after the laps are flown as
-    planned without the loop. Returns the waypoints (empty when no lap fits) and their
-    flown length."""
-    side, ahead = 2.5 * radius, radius
-    lap = 4 * side - 4 * (2 - math.pi / 2) * radius   # four fillets of 90°
-    laps = int(round(wait_m / lap))
-    if laps <= 0:
-        return np.zeros((0, 2)), 0.0
-    h = pose.heading
-    n = np.array([-h[1], h[0]])
-    if float((toward - pose.xy) @ n) < 0:
-        n = -n
-    p = pose.xy
-    a, b = p + ahead * h, p - (side - ahead) * h
-    square = np.stack([a, a + side * n, b + side * n, b, p])
-    return np.vstack([square] * laps), laps * lap
+@dataclass(frozen=True)
+class _Clusters:
+    """The candidates grouped for the routes: one pass per cluster."""
+
+    groups: list[list[int]]
+    centres: np.ndarray  #: (m, 2)
+    vel: np.ndarray  #: (m, 2) mean significant velocity
+    extent: np.ndarray  #: (m,) radius around the centre
+    axes: list[np.ndarray | None]  #: principal axis of a cluster of two or more
+
+    @classmethod
+    def of(cls, cands: list[Candidate], link: float) -> _Clusters:
+        cxy = np.array([[c.x, c.y] for c in cands]).reshape(-1, 2)
+        # a velocity is used only where it is significant (|v̂| > 2σ_v)
+        cvel = np.array([[c.vx, c.vy] if np.hypot(c.vx, c.vy) > 2 * c.sigma_v else [0.0, 0.0]
+                         for c in cands]).reshape(-1, 2)
+        groups = cluster_candidates(cxy, link)
+        return cls(
+            groups,
+            np.array([cxy[g].mean(axis=0) for g in groups]).reshape(-1, 2),
+            np.array([cvel[g].mean(axis=0) for g in groups]).reshape(-1, 2),
+            np.array([np.hypot(*(cxy[g] - cxy[g].mean(axis=0)).T).max() for g in groups]),
+            [np.linalg.svd(cxy[g] - cxy[g].mean(axis=0))[2][0] if len(g) > 1 else None
+             for g in groups])
 
 
-def informed_vehicles(s: Scenario, rng: np.random.Generator,
-                      vessels: list[VesselPlacement], spiral_rings: int = 0,
-                      link_dist: float | None = None
-                      ) -> tuple[list[VehiclePlan], dict, dict]:
-    """Radar map → candidates → clusters → MinMax mTSP per half → routes with spirals.
-
-    The radar scans for ``radar.duration_s`` (the fixed-wings take off meanwhile); routes start
-    at the map time. Each spiral is aimed where the candidate is predicted to be on arrival,
-    c + v̂ (t_arrival − t_map), with v̂ the candidate's fitted velocity.
-    """
-    scans, final = simulate_radar(s, vessels, rng)
-    t_map = len(scans) * s.radar.scan_period_s
-    flown = scan_leg_paths(s, start_poses(s, s.fleet.informed_fixed_wings), t_map) \
-        if s.fleet.scan_legs else None
-    vehicles, info, extra = informed_from_scans(s, rng, scans, t_map, spiral_rings, link_dist,
-                                                truth=final, flown=flown)
-    info["vessels"] = vessels
-    return vehicles, info, extra
+def _route_starts(s: Scenario, n: int, flown: Sequence[np.ndarray] | None,
+                  starts: Sequence[Pose] | None) -> tuple[list[Pose], list[np.ndarray]]:
+    """The informed fixed-wings' take-off poses and the scan legs they flew (see
+    :func:`informed_routes`), checked against their number ``n``."""
+    if starts is not None and (flown is not None or len(starts) != n):
+        raise ValueError(f"starts: {len(starts)} poses for {n} informed fixed-wings"
+                         + (", and flown given too" if flown is not None else ""))
+    poses = list(starts) if starts is not None else start_poses(s, n)
+    legs = list(flown) if flown is not None else []
+    if legs and len(legs) != n:
+        raise ValueError(f"flown: {len(legs)} paths for {n} informed fixed-wings")
+    return poses, legs
 
 
-def informed_from_scans(s: Scenario, rng: np.random.Generator, scans: list[RadarScan],
-                        t_map: float, spiral_rings: int = 0, link_dist: float | None = None,
-                        truth: list[VesselPlacement] | None = None,
-                        flown: list[np.ndarray] | None = None,
-                        starts: list[Pose] | None = None
-                        ) -> tuple[list[VehiclePlan], dict, dict]:
+class _Router:
+    """The informed routes, built half by half: where each fixed-wing is (``poses``), how
+    far it has flown (``elapsed``), its waypoints per half and its visits."""
+
+    def __init__(self, s: Scenario, t_map: float, clusters: _Clusters, rings: int,
+                 legs: list[np.ndarray], starts: list[Pose]) -> None:
+        self.s, self.t_map, self.c, self.rings, self.legs = s, t_map, clusters, rings, legs
+        n = len(starts)
+        self.poses = [end_pose(leg) for leg in legs] or list(starts)
+        self.elapsed = np.zeros(n)  # flown length so far, per vehicle
+        self.halves_wp: list[list[np.ndarray]] = [[] for _ in range(n)]
+        self.visits: list[list[Visit]] = [[] for _ in range(n)]  # per vehicle, in order
+        self.spirals: list[np.ndarray] = []
+        self.aims: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def wait_for_relays(self) -> None:
+        """The relays reach the second half's configuration when the last fixed-wing is
+        done with the first; one done sooner waits for them where it is."""
+        rad = self.s.fixed_wing.min_turn_radius
+        mid = np.array(self.s.zone.half_centre(0))
+        elapsed = self.elapsed
+        for k in range(len(self.poses)):
+            # (the longest so far, with the laps of the vehicles before k)
+            loop, flown_m = relay_wait_loop(self.poses[k], float(elapsed.max() - elapsed[k]),
+                                            rad, mid)
+            if len(loop):
+                self.halves_wp[k][0] = np.vstack([self.halves_wp[k][0], loop])
+                elapsed[k] += flown_m
+
+    def route_half(self, h: int, rng: np.random.Generator) -> None:
+        """The MinMax mTSP over half ``h``'s clusters, from where the vehicles are, with
+        each cluster's pass as its service length; then each vehicle's passes in order."""
+        s, c = self.s, self.c
+        rad, w = s.fixed_wing.min_turn_radius, s.camera.footprint_width
+        in_half = np.flatnonzero((c.centres[:, 1] <= s.zone.split_y) == (h == 0))
+        svc = np.array([path_length(expanding_square(c.centres[i], np.array([0.0, 1.0]), w,
+                                                     rad, self.rings, c.extent[i]), rad)
+                        for i in in_half])
+        sol = solve_minmax_mtsp(c.centres[in_half], np.array([p.xy for p in self.poses]), rng,
+                                service=svc, offsets=self.elapsed.copy())
+        for k, route in enumerate(sol.routes):
+            wps: list[np.ndarray] = []
+            pose = self.poses[k]
+            for local in route:
+                leg, pose = self._visit(k, h, int(in_half[local]), pose)
+                wps.append(leg)
+            if h == 0 and self.legs:
+                wps.insert(0, self.legs[k][1:])
+            self.halves_wp[k].append(np.vstack(wps) if wps else np.zeros((0, 2)))
+            self.poses[k] = pose
+
+    def _visit(self, k: int, h: int, i: int, pose: Pose) -> tuple[np.ndarray, Pose]:
+        """Vehicle ``k``'s pass over cluster ``i`` from ``pose``, aimed where the candidate
+        is predicted on arrival, c + v̂ (t_arrival − t_map); the leg and the pose after."""
+        s, c = self.s, self.c
+        rad, speed = s.fixed_wing.min_turn_radius, s.fixed_wing.speed_mps
+        eta = self.t_map + (self.elapsed[k] + float(np.hypot(*(c.centres[i] - pose.xy)))) / speed
+        aim = c.centres[i] + c.vel[i] * (eta - self.t_map)
+        leg, sp = _best_visit(s, pose, aim, c.extent[i], self.rings, c.axes[i])
+        self.aims.append((c.centres[i], aim))
+        self.visits[k].append(Visit(h, c.centres[i].copy(), c.vel[i].copy(), float(c.extent[i]),
+                                    leg[0].copy(), sp))
+        self.elapsed[k] += path_length(np.vstack([pose.xy, leg]), rad)
+        self.spirals.append(sp)
+        return leg, end_pose(sp)
+
+
+def informed_routes(s: Scenario, scans: Sequence[RadarReturns], t_map: float,
+                    rng: np.random.Generator, spiral_rings: int = 0,
+                    link_dist: float | None = None, flown: Sequence[np.ndarray] | None = None,
+                    starts: Sequence[Pose] | None = None
+                    ) -> tuple[list[VehiclePlan], InformedPlan]:
     """The informed routes from radar revolutions already received (the ground station's
-    view: no truth needed); ``truth`` (the vessels at ``t_map``) only adds the evaluation
-    of the candidates to ``extra``.
+    view: no truth).
+
+    Radar map → candidates (at ``t_map``) → clusters (single linkage within ``link_dist``,
+    default 1.5 footprint widths) → MinMax mTSP per half (restarts drawn from ``rng``) →
+    per cluster a pass, a square spiral of ``spiral_rings`` turns, aimed where the candidate
+    is predicted on arrival. A fixed-wing done with the first half before the others waits
+    there for the relays (:func:`groundstation.patterns.relay_wait_loop`).
 
     ``flown``: per fixed-wing, the waypoints it flew from its take-off pose (t = 0) until
     ``t_map`` while the radar scanned (:func:`scan_leg_paths`); its routes start where that
@@ -422,100 +488,56 @@ def informed_from_scans(s: Scenario, rng: np.random.Generator, scans: list[Radar
     the fixed-wings circled the runway and the routes start there. ``starts`` (not with
     ``flown``): the fixed-wings' poses instead, for a search started while they are already
     out (the routes start there; the ground station's latest States of them)."""
-    rad = s.fixed_wing.min_turn_radius
-    w = s.camera.footprint_width
-    speed = s.fixed_wing.speed_mps
-    link = 1.5 * w if link_dist is None else link_dist
-    final = truth if truth is not None else []
+    link = 1.5 * s.camera.footprint_width if link_dist is None else link_dist
     rmap = radar_map_from_scans(s, scans)
     cands = extract_candidates(rmap, s.zone.bounds(), s.coast_polygon, t_now=t_map)
-    match = match_candidates(cands, np.array([[v.x, v.y] for v in final]).reshape(-1, 2))
-    cxy = np.array([[c.x, c.y] for c in cands]).reshape(-1, 2)
-    # a velocity is used only where it is significant (|v̂| > 2σ_v)
-    cvel = np.array([[c.vx, c.vy] if np.hypot(c.vx, c.vy) > 2 * c.sigma_v else [0.0, 0.0]
-                     for c in cands]).reshape(-1, 2)
-    groups = cluster_candidates(cxy, link)
-    centres = np.array([cxy[g].mean(axis=0) for g in groups]).reshape(-1, 2)
-    vel = np.array([cvel[g].mean(axis=0) for g in groups]).reshape(-1, 2)
-    extent = np.array([np.hypot(*(cxy[g] - cxy[g].mean(axis=0)).T).max() for g in groups])
-    axes = [np.linalg.svd(cxy[g] - cxy[g].mean(axis=0))[2][0] if len(g) > 1 else None
-            for g in groups]
+    clusters = _Clusters.of(cands, link)
     ids = s.fleet.fixed_wings[: s.fleet.informed_fixed_wings]
-    if starts is not None and (flown is not None or len(starts) != len(ids)):
-        raise ValueError(f"starts: {len(starts)} poses for {len(ids)} informed fixed-wings"
-                         + (", and flown given too" if flown is not None else ""))
-    starts = list(starts) if starts is not None else start_poses(s, len(ids))
-    legs = list(flown) if flown is not None else []
-    if legs and len(legs) != len(ids):
-        raise ValueError(f"flown: {len(legs)} paths for {len(ids)} informed fixed-wings")
-    poses = [end_pose(leg) for leg in legs] or list(starts)
-    elapsed = np.zeros(len(ids))               # flown length so far, per vehicle
-    halves_wp: list[list[np.ndarray]] = [[] for _ in ids]
-    visits: list[list[Visit]] = [[] for _ in ids]  # per vehicle, in flight order
-    spirals: list[np.ndarray] = []
-    aims: list[tuple[np.ndarray, np.ndarray]] = []
-    for h in (0, 1):
-        if h == 1:
-            # The relays reach the second half's configuration when the last fixed-wing
-            # is done with the first; one done sooner waits for them where it is.
-            mid = np.array(s.zone.half_centre(0))
-            for k in range(len(ids)):
-                loop, flown_m = relay_wait_loop(poses[k], float(elapsed.max() - elapsed[k]),
-                                                rad, mid)
-                if len(loop):
-                    halves_wp[k][0] = np.vstack([halves_wp[k][0], loop])
-                    elapsed[k] += flown_m
-        in_half = np.flatnonzero((centres[:, 1] <= s.zone.split_y) == (h == 0))
-        svc = np.array([path_length(expanding_square(centres[i], np.array([0.0, 1.0]), w, rad,
-                                                     spiral_rings, extent[i]), rad)
-                        for i in in_half])
-        sol = solve_minmax_mtsp(centres[in_half], np.array([p.xy for p in poses]), rng,
-                                service=svc, offsets=elapsed.copy())
-        for k, route in enumerate(sol.routes):
-            wps: list[np.ndarray] = []
-            pose = poses[k]
-            for local in route:
-                i = int(in_half[local])
-                eta = t_map + (elapsed[k] + float(np.hypot(*(centres[i] - pose.xy)))) / speed
-                aim = centres[i] + vel[i] * (eta - t_map)
-                leg, sp = _best_visit(s, pose, aim, extent[i], spiral_rings, axes[i])
-                aims.append((centres[i], aim))
-                visits[k].append(Visit(h, centres[i].copy(), vel[i].copy(), float(extent[i]),
-                                       leg[0].copy(), sp))
-                elapsed[k] += path_length(np.vstack([pose.xy, leg]), rad)
-                wps.append(leg)
-                spirals.append(sp)
-                pose = end_pose(sp)
-            if h == 0 and legs:
-                wps.insert(0, legs[k][1:])
-            halves_wp[k].append(np.vstack(wps) if wps else np.zeros((0, 2)))
-            poses[k] = pose
-    vehicles = [VehiclePlan(i, st, hw) for i, st, hw in zip(ids, starts, halves_wp, strict=True)]
-    info = {"map": rmap, "candidates": cands, "clusters": groups, "centres": centres,
-            "spirals": spirals, "aims": aims, "vessels": final, "vessels_at_map": final,
-            "t_map": t_map, "match": match, "scan_legs": legs, "visits": visits}
-    extra: dict = {"candidates": len(cands)}
-    if truth is not None:
-        extra.update({"false_candidates": match.false_candidates,
-                      "vessels_found": int(match.found.sum()), "vessels": len(final),
-                      "candidate_error_m_max": round(float(match.error_m.max()), 1)
-                      if len(final) else None})
-    extra.update({"spirals": len(groups), "radar_map_s": t_map})
-    return vehicles, info, extra
+    poses, legs = _route_starts(s, len(ids), flown, starts)
+    router = _Router(s, t_map, clusters, spiral_rings, legs, poses)
+    router.route_half(0, rng)
+    router.wait_for_relays()
+    router.route_half(1, rng)
+    vehicles = [VehiclePlan(i, st, hw)
+                for i, st, hw in zip(ids, poses, router.halves_wp, strict=True)]
+    info = InformedPlan(t_map, rmap, tuple(cands), tuple(clusters.groups), clusters.centres,
+                        tuple(router.spirals), tuple(router.aims), tuple(legs),
+                        tuple(tuple(v) for v in router.visits))
+    return vehicles, info
 
 
-def plan_from_scans(scenario: Scenario, scans: list[RadarScan], t_map: float,
+def informed_plan(scenario: Scenario, scans: Sequence[RadarReturns], t_map: float,
+                  rng: np.random.Generator | None = None, spiral_rings: int = 0,
+                  link_dist: float | None = None, flown: Sequence[np.ndarray] | None = None,
+                  starts: Sequence[Pose] | None = None) -> Plan:
+    """The informed :class:`Plan` of :func:`informed_routes`, whatever the map holds (with
+    no candidate the routes are empty; :func:`plan_from_scans` refuses that).
+
+    ``spiral_rings`` is the number of turns of the square spiral flown at each candidate
+    (0, the default: one pass straight over it, enough while the radar's candidates lie
+    within half a footprint width of the vessels, as they do in 98 % of the default
+    scenario's seeds). ``rng`` (default: from ``scenario.seed``) draws the mTSP restarts.
+    """
+    rng = rng if rng is not None else np.random.default_rng(scenario.seed)
+    vehicles, info = informed_routes(scenario, scans, t_map, rng, spiral_rings, link_dist,
+                                     flown=flown, starts=starts)
+    extra = {"candidates": len(info.candidates), "spirals": len(info.clusters),
+             "radar_map_s": t_map}
+    return _finish(scenario, "informed", vehicles, info, extra)
+
+
+def plan_from_scans(scenario: Scenario, scans: Sequence[RadarReturns], t_map: float,
                     rng: np.random.Generator | None = None, spiral_rings: int = 0,
-                    flown: list[np.ndarray] | None = None,
-                    starts: list[Pose] | None = None) -> Plan:
+                    flown: Sequence[np.ndarray] | None = None,
+                    starts: Sequence[Pose] | None = None) -> Plan:
     """The informed plan from the radar revolutions the ground station has received;
     ``flown``: the scan legs flown meanwhile, or ``starts``: where the fixed-wings are
-    (:func:`informed_from_scans`)."""
-    rng = rng if rng is not None else np.random.default_rng(scenario.seed)
+    (:func:`informed_routes`). ValueError without a revolution, or when the map holds no
+    candidate (nothing to visit)."""
     if not scans:
         raise ValueError("no radar scan received yet: the informed plan needs the radar map")
-    vehicles, info, extra = informed_from_scans(scenario, rng, scans, t_map, spiral_rings,
-                                                flown=flown, starts=starts)
-    if not info["centres"].size:
+    plan = informed_plan(scenario, scans, t_map, rng, spiral_rings, flown=flown, starts=starts)
+    assert plan.informed is not None
+    if not plan.informed.centres.size:
         raise ValueError("the radar map has no candidate vessel: nothing to visit")
-    return _finish(scenario, "informed", vehicles, info, extra)
+    return plan

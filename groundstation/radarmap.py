@@ -18,13 +18,93 @@ After ~30 s (12 revolutions) the probability map P = 1 / (1 + e^{−l}) is the p
 
 The map also keeps the returns (time, position, σ) so the candidate extraction can refine each
 blob's position to the latest time (``groundstation.candidates``).
+
+A revolution reaches the station as :class:`RadarReturns` (from the base radar's local-link
+message, :class:`groundstation.local_wire.RadarScanMsg`): times, positions and spreads, no
+truth. :class:`RadarBuffer` keeps the latest map's worth of them while the radar keeps turning.
 """
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import numpy as np
 
-__all__ = ["RadarMap"]
+from groundstation import local_wire as op
+
+__all__ = ["RadarReturns", "RadarBuffer", "RadarMap"]
+
+
+@dataclass(frozen=True)
+class RadarReturns:
+    """One radar revolution's returns as the station knows them (k returns; no truth).
+
+    The simulator's :class:`sitl.world.radar.RadarScan` converts itself into this
+    (``RadarScan.returns()``), keeping its truth for the evaluation.
+    """
+
+    t0: float  #: the revolution's start [s]
+    t: np.ndarray  #: (k,) time each return was painted [s]
+    xy: np.ndarray  #: (k, 2) measured positions, local ENU [m]
+    sigma_m: np.ndarray  #: (k,) each return's measurement spread [m]
+
+    @classmethod
+    def from_message(cls, msg: op.RadarScanMsg) -> RadarReturns:
+        """The returns of one local-link radar message."""
+        n = len(msg.t)
+        xy = np.column_stack([msg.x, msg.y]) if n else np.zeros((0, 2))
+        return cls(msg.t0, np.asarray(msg.t, float), xy, np.asarray(msg.sigma, float))
+
+    def message(self) -> op.RadarScanMsg:
+        """The local-link message carrying these returns (the radar's output)."""
+        return op.RadarScanMsg(op.OPERATOR_VERSION, float(self.t0), self.t.tolist(),
+                               self.xy[:, 0].tolist(), self.xy[:, 1].tolist(),
+                               self.sigma_m.tolist())
+
+
+class RadarBuffer:
+    """The base radar's latest revolutions, enough for one map (``window`` of them).
+
+    The radar keeps turning: a search asked for after the first map plans from the latest
+    ``window`` revolutions. While a search waits for its first map (:attr:`keep_all`), none
+    is dropped, so that revolutions received after the map cannot shift it.
+    """
+
+    def __init__(self, duration_s: float, scan_period_s: float) -> None:
+        self.duration_s = duration_s
+        self.period = scan_period_s
+        #: revolutions in one radar map (radar.duration_s)
+        self.window = max(1, math.ceil(duration_s / scan_period_s - 1e-9))
+        self.scans: list[RadarReturns] = []
+        self.received = 0  #: revolutions received
+        self.keep_all = False
+
+    def add(self, scan: RadarReturns) -> None:
+        self.scans.append(scan)
+        if not self.keep_all:
+            del self.scans[:-(self.window + 2)]
+        self.received += 1
+
+    def first_map(self) -> tuple[list[RadarReturns], float]:
+        """The first map's revolutions (those begun before ``radar.duration_s``) and its
+        time (the end of the last of them; 0 with none)."""
+        return self._map([sc for sc in self.scans if sc.t0 < self.duration_s - 1e-9])
+
+    def latest_map(self) -> tuple[list[RadarReturns], float]:
+        """The latest map's revolutions and its time; ValueError if fewer than a map's
+        worth have been received (a station restarted)."""
+        scans, t_map = self._map(self.scans)
+        if len(scans) < self.window:
+            wait = self.period * (self.window - len(scans))
+            raise ValueError(
+                f"the radar map is incomplete: {len(scans)} of {self.window} "
+                f"revolutions received; ask again in {wait:.0f} s")
+        return scans, t_map
+
+    def _map(self, scans: list[RadarReturns]) -> tuple[list[RadarReturns], float]:
+        scans = scans[-self.window:]
+        return scans, (scans[-1].t0 + self.period if scans else 0.0)
 
 
 class RadarMap:
@@ -102,6 +182,10 @@ class RadarMap:
         ok = (ii >= 0) & (ii < self.nx) & (jj >= 0) & (jj < self.ny) & (g > 1e-4)
         np.add.at(log_miss, (jj[ok], ii[ok]), np.log1p(-np.minimum(g[ok], 1 - 1e-9)))
         return 1.0 - np.exp(log_miss)
+
+    def add(self, scan: RadarReturns) -> None:
+        """Fold in one revolution's returns (:meth:`update`)."""
+        self.update(scan.t, scan.xy, scan.sigma_m)
 
     def update(self, t: np.ndarray, xy: np.ndarray, sigma: np.ndarray) -> None:
         """Fold in one revolution: return times ``t``, positions ``xy``, spreads ``sigma``."""

@@ -1,19 +1,22 @@
-"""Mission supervision at the ground station (pure logic, fed by mesh messages).
+"""Relay supervision at the ground station (pure logic, fed by mesh messages).
 
 :class:`RelaySupervisor` implements the repositioning of SPEC §5/§7: each fixed-wing
 signals (``Command REQUEST_RELAY_CONFIG``) when it has almost finished the first half;
 once every fixed-wing has, the relays are told to take up the second configuration.
+:class:`RelayOrders` keeps the current plan's supervisor and repeats each order it gives
+(``wire.RelayReposition`` has no acknowledgement, and the radio may lose one).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
 from companion import wire
 from groundstation.relays import RepositionCommand
 
-__all__ = ["RelayOrder", "RelaySupervisor"]
+__all__ = ["RelayOrder", "RelaySupervisor", "RelayOrders"]
 
 
 @dataclass(frozen=True)
@@ -55,3 +58,58 @@ class RelaySupervisor:
         self.issued_at = t
         return [RelayOrder(self.node_ids[m.id], self.command.config_half, m.x, m.y, m.z)
                 for m in self.command.moves]
+
+
+@dataclass
+class _Repeat:
+    fields: dict  #: the ``wire.RelayReposition`` field set
+    copies: int = 0  #: sent so far
+    last_t: float = -math.inf
+
+
+class RelayOrders:
+    """The relay repositioning of the current plan (:attr:`supervisor`; None before the
+    first plan) and its orders, each sent ``repeats`` times ``every_s`` apart.
+
+    A plan made before the relays have moved brings a new supervisor, waiting for the
+    fixed-wings of that plan that fly a first half; once they have moved, later plans
+    keep them where they are.
+    """
+
+    def __init__(self, command: RepositionCommand, node_ids: Mapping[str, int],
+                 repeats: int = 3, every_s: float = 5.0) -> None:
+        self.command = command
+        self.node_ids = node_ids
+        self.repeats = repeats
+        self.every_s = every_s
+        self.supervisor: RelaySupervisor | None = None
+        self._repeats: list[_Repeat] = []
+
+    def new_plan(self, asking: list[int], t: float) -> None:
+        """A plan sent at ``t`` whose fixed-wings ``asking`` will ask for the move (with
+        none, no one will: the relays move at once)."""
+        if self.supervisor is not None and self.supervisor.issued_at is not None:
+            return
+        self.supervisor = RelaySupervisor(self.command, asking, self.node_ids)
+        if not asking:  # no first half to fly (an informed map with nothing near)
+            self._order(self.supervisor.issue(t))
+
+    def on_command(self, msg: wire.Command, t: float) -> None:
+        """Take a fixed-wing's command (a relay request, or any other: ignored)."""
+        if self.supervisor is None:
+            return  # no plan yet: nothing to reposition for
+        self._order(self.supervisor.on_command(msg, t))
+
+    def due(self, t: float) -> list[dict]:
+        """The ``wire.RelayReposition`` field sets to send at ``t``."""
+        out = []
+        for r in self._repeats:
+            if t - r.last_t >= self.every_s:
+                out.append(r.fields)
+                r.copies, r.last_t = r.copies + 1, t
+        self._repeats = [r for r in self._repeats if r.copies < self.repeats]
+        return out
+
+    def _order(self, orders: list[RelayOrder]) -> None:
+        self._repeats.extend(_Repeat({"target": o.target, "config": o.config, "x": o.x,
+                                      "y": o.y, "z": o.z}) for o in orders)

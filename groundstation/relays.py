@@ -32,7 +32,8 @@ from dataclasses import dataclass
 import msgspec
 import numpy as np
 from scipy.optimize import linear_sum_assignment
-from scipy.sparse.csgraph import breadth_first_order
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import breadth_first_order, minimum_spanning_tree
 from scipy.spatial.distance import cdist
 
 from groundstation.coverage import coverage_grid
@@ -217,7 +218,6 @@ def mesh_check(relays: np.ndarray, base: tuple[float, float, float],
     nodes = np.vstack([np.asarray(base, float)[None, :3], np.asarray(relays, float)[:, :3]])
     d = cdist(nodes, nodes)
     adj = (d <= radio_range) & ~np.eye(len(nodes), dtype=bool)
-    from scipy.sparse import csr_matrix
     reach, _ = breadth_first_order(csr_matrix(adj), 0, directed=False)
     connected = np.zeros(len(nodes), bool)
     connected[reach] = True
@@ -234,7 +234,6 @@ def mesh_check(relays: np.ndarray, base: tuple[float, float, float],
                     nxt.append(v)
         frontier = nxt
     # bottleneck edge to connect all relays: the longest edge of a minimum spanning tree
-    from scipy.sparse.csgraph import minimum_spanning_tree
     mst = minimum_spanning_tree(csr_matrix(d))
     max_mesh_hop = float(mst.data.max()) if mst.nnz else 0.0
     xs, ys = coverage_grid(bounds, resolution)

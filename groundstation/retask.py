@@ -19,6 +19,9 @@ before their visit (``bench/search_bound.py``). Such a visit is wasted flight.
   move back along their candidates' velocities by the time saved. Only a visit followed by
   another one of the same half is skipped, and the last one of the first half does not
   move: the wait for the relays starts from its end and must stay as planned.
+* :class:`Retasker` is the ground station's part: it follows each fixed-wing along its
+  route (:class:`FlownRoute`, from its States) and, for each vessel told apart, takes the
+  visit out of that vehicle's route and hands the rest to the station to send.
 
 Pure logic: detections, poses and times come in as arguments.
 """
@@ -26,31 +29,20 @@ Pure logic: detections, poses and times come in as arguments.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from albatross.scenario import Scenario
 from companion import wire
-from groundstation.patterns import Pose, connect, end_pose
+from companion.detector_config import CLASS_NAMES
+from groundstation.coverage import path_length
+from groundstation.patterns import Pose, connect, end_pose, relay_wait_loop
+from groundstation.planner import Plan, Visit
 
-__all__ = ["Visit", "Identified", "OtherVessels", "cleared_visit", "skip_visit", "new_index",
-           "RouteVisits"]
-
-
-@dataclass
-class Visit:
-    """One pass of an informed route over a radar candidate (cluster)."""
-
-    half: int
-    centre: np.ndarray  #: the candidate (cluster centre) at the map time
-    vel: np.ndarray  #: its fitted velocity (zero where not significant)
-    extent: float  #: radius of the candidate cluster [m]
-    leg_start: np.ndarray  #: first waypoint of the transit to the pass
-    spiral: np.ndarray  #: the pass (square spiral) waypoints, (n, 2)
-
-    def at(self, t: float, t_map: float) -> np.ndarray:
-        """Where the candidate is predicted at time ``t``."""
-        return self.centre + self.vel * (t - t_map)
+__all__ = ["Identified", "OtherVessels", "cleared_visit", "skip_visit", "new_index",
+           "RouteVisits", "FlownRoute", "Retasker"]
 
 
 @dataclass(frozen=True)
@@ -142,7 +134,7 @@ class OtherVessels:
         return ident
 
 
-def cleared_visit(visits: list[list[Visit]], ident: Identified, t_map: float,
+def cleared_visit(visits: Sequence[Sequence[Visit]], ident: Identified, t_map: float,
                   done: set[tuple[int, int]] | frozenset = frozenset(), match_m: float = 60.0,
                   max_extent_m: float = 30.0) -> tuple[int, int] | None:
     """(vehicle index, visit index) of the visit, not in ``done``, whose candidate the vessel
@@ -193,10 +185,11 @@ def skip_visit(waypoints: np.ndarray, heading_to: int, pos: np.ndarray, heading:
     velocity by the time saved and joined to the next by :func:`connect`. The last visit
     of the first half stays where it was (the wait for the relays starts from its end),
     and so does all that follows it. In the first half the time saved is then flown as
-    whole laps of a square after that last pass (``groundstation.planner.relay_wait_loop``, on
-    the side of ``wait_toward``): the relays move when every fixed-wing is almost done with
-    the first half, so a vehicle done sooner than planned would enter the second half
-    before them, out of the mesh's reach, and what its camera saw there would be lost.
+    whole laps of a square after that last pass
+    (:func:`groundstation.patterns.relay_wait_loop`, on the side of ``wait_toward``): the
+    relays move when every fixed-wing is almost done with the first half, so a vehicle done
+    sooner than planned would enter the second half before them, out of the mesh's reach,
+    and what its camera saw there would be lost.
 
     Returns the new waypoints (starting at ``pos``); for each old index that is kept, or
     moved with its pass, its new index; and the moved passes, by their position in
@@ -204,16 +197,57 @@ def skip_visit(waypoints: np.ndarray, heading_to: int, pos: np.ndarray, heading:
     None when the visit cannot be skipped (the vehicle is already on its pass, it is the
     last of its half or of the route, or no flyable connection exists).
     """
-    from groundstation.coverage import path_length
-
     w = np.asarray(waypoints, float)[:, :2]
     half = route[j].half
     if j + 1 >= len(route) or route[j + 1].half != half:
         return None
+    found = _passes_from(w, route, j)
+    if found is None:
+        return None
+    s_j, later = found
+    t_j = _transit_start(w, route, j, s_j)
+    if heading_to > s_j:
+        return None  # flying the pass already
+    p = np.asarray(pos, float)[:2]
+    kept, a = _rejoin(w, heading_to, t_j, p, np.asarray(heading, float), radius)
+    moved = later[:-1] if half == 0 else later  # the first half's last pass stays
+    # where the route goes on unchanged: the first half's last pass, or after the half
+    rest = later[len(moved)][1] if len(moved) < len(later) else later[-1][2] + 1
+    s_next = later[0][1]
+    try:
+        corners = connect(a, _pose_at(w, s_next), radius)
+        old_len = path_length(np.vstack([p, w[heading_to:s_next + 1]]), radius)
+        new_len = path_length(np.vstack([p, *(w[i] for i in kept), *corners, w[s_next]]),
+                              radius)
+        saved = max(old_len - new_len, 0.0) / speed
+        body, placed = _moved_passes(w, a, moved, saved, radius)
+        if not moved:
+            body = list(corners)
+        elif len(moved) < len(later):
+            body += list(connect(end_pose(np.array(body)), _pose_at(w, rest), radius))
+    except ValueError:
+        return None
+    laps = np.zeros((0, 2))
+    e_last = later[-1][2]
+    if half == 0:
+        end = end_pose(w[:e_last + 1])
+        toward = wait_toward if wait_toward is not None else end.xy - end.heading
+        laps, _ = relay_wait_loop(end, saved * speed, radius, np.asarray(toward, float))
+    return _assemble(w, p, kept, body, placed, moved, rest, e_last, laps, half, j)
+
+
+#: A pass of the route: (its visit, index of its first waypoint, of its last).
+_Pass = tuple[Visit, int, int]
+
+
+def _passes_from(w: np.ndarray, route: list[Visit], j: int
+                 ) -> tuple[int, list[_Pass]] | None:
+    """Where visit ``j``'s pass starts in ``w``, and the passes of its half after it (None
+    if one is not found where it should be)."""
+    half = route[j].half
     s_j = _locate(w, route[j].spiral[0], 0)
     if s_j is None:
         return None
-    # passes of the half after visit j: (visit, start index, end index) in w
     later = []
     start = s_j + 1
     for v in route[j + 1:]:
@@ -225,66 +259,65 @@ def skip_visit(waypoints: np.ndarray, heading_to: int, pos: np.ndarray, heading:
             return None
         later.append((v, a, b))
         start = b + 1
-    # The visit's transit starts after the previous pass of its half, where that is still
-    # in the list (an earlier skip may have rebuilt the transit); the first visit of a
-    # half has its own transit, as planned.
+    return s_j, later
+
+
+def _transit_start(w: np.ndarray, route: list[Visit], j: int, s_j: int) -> int:
+    """Index in ``w`` of the first waypoint of visit ``j``'s transit (its pass at ``s_j``):
+    after the previous pass of its half, where that is still in the list (an earlier skip
+    may have rebuilt the transit); the first visit of a half has its own transit, as
+    planned."""
+    half = route[j].half
     prev = route[j - 1] if j > 0 and route[j - 1].half == half else None
     e_prev = _locate(w, prev.spiral[-1], 0) if prev is not None else None
     if e_prev is not None and e_prev < s_j:
-        t_j = e_prev + 1
-    else:
-        t0 = _locate(w, route[j].leg_start, 0) if prev is None else None
-        t_j = t0 if t0 is not None and t0 <= s_j else 0
-    if heading_to > s_j:
-        return None  # flying the pass already
-    p = np.asarray(pos, float)[:2]
-    if 0 < heading_to < t_j:
-        # On along the route up to the visit's transit, then across to the next pass; a
-        # waypoint the vehicle is turning at already (near, and over 60° off its nose) is
-        # not flown back to.
-        kept = list(range(heading_to, t_j))
-        d = w[kept[0]] - p
-        dist = float(np.hypot(*d))
-        if len(kept) > 1 and dist < 2 * radius and d @ np.asarray(heading) < 0.5 * dist:
-            kept = kept[1:]
-        a = Pose(w[t_j - 1].copy(), _heading(w[t_j - 2], w[t_j - 1]) if t_j >= 2
-                 else np.asarray(heading, float))
-    else:
-        kept = []
-        a = Pose(p.copy(), np.asarray(heading, float))
-    moved = later[:-1] if half == 0 else later  # the first half's last pass stays
-    s_next = later[0][1]
-    # where the route goes on unchanged: the first half's last pass, or after the half
-    rest = later[len(moved)][1] if len(moved) < len(later) else later[-1][2] + 1
-    try:
-        corners = connect(a, _pose_at(w, s_next), radius)
-        old_len = path_length(np.vstack([p, w[heading_to:s_next + 1]]), radius)
-        new_len = path_length(np.vstack([p, *(w[i] for i in kept), *corners, w[s_next]]),
-                              radius)
-        saved = max(old_len - new_len, 0.0) / speed
-        body: list[np.ndarray] = []
-        placed: list[tuple[int, int]] = []  # (old index of a moved pass start, its body index)
-        for n, (v, a_i, b_i) in enumerate(moved):
-            passes = w[a_i:b_i + 1] - v.vel * saved
-            hd = _heading(passes[0], passes[1])
-            start_pose = a if n == 0 else end_pose(np.array(body))
-            body += list(connect(start_pose, Pose(passes[0].copy(), hd), radius))
-            placed.append((a_i, len(body)))
-            body += list(passes)
-        if not moved:
-            body = list(corners)
-        elif len(moved) < len(later):
-            body += list(connect(end_pose(np.array(body)), _pose_at(w, rest), radius))
-    except ValueError:
-        return None
-    laps = np.zeros((0, 2))
-    e_last = later[-1][2]
-    if half == 0:
-        from groundstation.planner import relay_wait_loop
+        return e_prev + 1
+    t0 = _locate(w, route[j].leg_start, 0) if prev is None else None
+    return t0 if t0 is not None and t0 <= s_j else 0
 
-        end = end_pose(w[:e_last + 1])
-        toward = wait_toward if wait_toward is not None else end.xy - end.heading
-        laps, _ = relay_wait_loop(end, saved * speed, radius, np.asarray(toward, float))
+
+def _rejoin(w: np.ndarray, heading_to: int, t_j: int, p: np.ndarray, heading: np.ndarray,
+            radius: float) -> tuple[list[int], Pose]:
+    """The waypoints kept before the new connection and the pose it starts from: on along
+    the route up to the visit's transit (``t_j``), or straight from the vehicle at ``p``
+    when it flies that transit already. A waypoint the vehicle is turning at already (near,
+    and over 60° off its nose) is not flown back to."""
+    if not 0 < heading_to < t_j:
+        return [], Pose(p.copy(), heading)
+    kept = list(range(heading_to, t_j))
+    d = w[kept[0]] - p
+    dist = float(np.hypot(*d))
+    if len(kept) > 1 and dist < 2 * radius and d @ heading < 0.5 * dist:
+        kept = kept[1:]
+    return kept, Pose(w[t_j - 1].copy(), _heading(w[t_j - 2], w[t_j - 1]) if t_j >= 2
+                      else heading)
+
+
+def _moved_passes(w: np.ndarray, a: Pose, moved: list[_Pass], saved: float, radius: float
+                  ) -> tuple[list[np.ndarray], list[tuple[int, int]]]:
+    """The passes ``moved`` back along their candidates' velocities by ``saved`` seconds,
+    joined from pose ``a`` and to each other; and, per pass, (its old start index, its
+    start's index in the body)."""
+    body: list[np.ndarray] = []
+    placed: list[tuple[int, int]] = []
+    for n, (v, a_i, b_i) in enumerate(moved):
+        passes = w[a_i:b_i + 1] - v.vel * saved
+        hd = _heading(passes[0], passes[1])
+        start_pose = a if n == 0 else end_pose(np.array(body))
+        body += list(connect(start_pose, Pose(passes[0].copy(), hd), radius))
+        placed.append((a_i, len(body)))
+        body += list(passes)
+    return body, placed
+
+
+def _assemble(w: np.ndarray, p: np.ndarray, kept: list[int], body: list[np.ndarray],
+              placed: list[tuple[int, int]], moved: list[_Pass], rest: int, e_last: int,
+              laps: np.ndarray, half: int, j: int
+              ) -> tuple[np.ndarray, dict[int, int], dict[int, np.ndarray]]:
+    """:func:`skip_visit`'s result: the vehicle's position (unless on the first waypoint
+    already), the waypoints kept, the new connection and moved passes, the rest of the route
+    (with the wait laps after the first half's last pass, ``e_last``); the old → new index
+    map and the moved passes by their position in the route."""
     first = w[kept[0]] if kept else (body[0] if body else w[rest])
     lead = [p] if np.hypot(*(first - p)) >= 1.0 else []  # no waypoint twice
     head = lead + [w[i] for i in kept] + body
@@ -317,7 +350,7 @@ class RouteVisits:
     and moved passes are where they were moved to (what :func:`skip_visit` needs next);
     and which visits identified vessels have been matched to, taken out or not."""
 
-    def __init__(self, visits: list[list[Visit]], t_map: float) -> None:
+    def __init__(self, visits: Sequence[Sequence[Visit]], t_map: float) -> None:
         self.visits = [list(r) for r in visits]  #: per vehicle, all planned, passes updated
         self.t_map = t_map
         self.removed: set[tuple[int, int]] = set()
@@ -349,3 +382,145 @@ class RouteVisits:
             self.visits[k][jj] = replace(self.visits[k][jj], spiral=spiral)
         self.removed.add((k, j))
         return new, index
+
+
+@dataclass
+class FlownRoute:
+    """What the ground station knows of a fixed-wing's informed route, for re-tasking it."""
+
+    k: int  #: the vehicle's index in the plan (its visits)
+    waypoints: np.ndarray  #: (n, 2), as the companion assembles the two halves
+    half0_len: int
+    relay_after: int
+    heading_to: int = 1  #: from its States: the waypoint it flies towards (switched at bisectors)
+    pos: np.ndarray | None = None  #: its latest State's position and velocity estimate
+    vel: np.ndarray | None = None
+
+    def follow(self, x: float, y: float, vx: float, vy: float) -> None:
+        """Take a State: advance past the waypoints the vehicle at (x, y) has passed: the
+        half-plane through each along the bisector of its corner (a fillet rounds a sharp
+        corner without reaching the line square to the leg in)."""
+        self.pos, self.vel = np.array([x, y]), np.array([vx, vy])
+        w = self.waypoints
+        while self.heading_to < len(w) - 1:
+            a, b, c = w[self.heading_to - 1], w[self.heading_to], w[self.heading_to + 1]
+            n = (b - a) / np.linalg.norm(b - a) + (c - b) / np.linalg.norm(c - b)
+            if float(n @ n) < 1e-12:
+                n = b - a  # a U-turn on the spot: square to the leg in
+            if float((self.pos - b) @ n) < 0:
+                break
+            self.heading_to += 1
+
+
+#: ``reroute(vehicle id, its new route, the vessel told apart, the visit taken out)``: the
+#: station sends the vehicle its new route (:class:`Retasker`).
+Reroute = Callable[[int, FlownRoute, Identified, int], None]
+
+
+class Retasker:
+    """The ground station's re-tasking of an informed search's routes.
+
+    Every detection received goes to :class:`OtherVessels` (from the start, before a plan
+    too: what the cameras tell apart during the radar scan counts). Once a plan is flown,
+    each vessel told apart takes its visit out of the route of the fixed-wing that would
+    fly it (:meth:`RouteVisits.skip`, from where the vehicle is as its States tell), and
+    ``reroute`` sends that vehicle the rest. A vessel identified before its vehicle is heard
+    flying its route waits (``early``) for the vehicle's first State in SEARCH.
+
+    Parameters
+    ----------
+    scenario : the mission's scenario (the target's type, turn radius, speed, zone).
+    ids : node id per vehicle name.
+    enabled : re-task at all (``groundstation --retask``); off, nothing is identified.
+    reroute : sends a vehicle its new route (see :data:`Reroute`).
+    """
+
+    def __init__(self, scenario: Scenario, ids: Mapping[str, int], enabled: bool,
+                 reroute: Reroute) -> None:
+        self.scenario = scenario
+        self.ids = ids
+        self.enabled = enabled
+        self.reroute = reroute
+        self.others = OtherVessels(CLASS_NAMES.index(scenario.vessels.target_type))
+        self.routes: dict[int, FlownRoute] = {}  #: per fixed-wing id, its route flown
+        self.visits: RouteVisits | None = None
+        self.early: list[Identified] = []  # identified, for a vehicle not heard in SEARCH yet
+        self.skipped = 0  #: visits taken out of the current plan's routes
+        self._vehicles: list[int] = []  # the plan's fixed-wing ids, in its order
+
+    def clear(self) -> None:
+        """A new search: the old plan's routes are not re-tasked any more."""
+        self.routes, self.visits = {}, None
+
+    def new_plan(self, plan: Plan, msgs: Mapping[int, list[dict]]) -> None:
+        """Follow the routes of ``plan`` as sent (``msgs``: per fixed-wing id, its two
+        ``wire.Plan`` field sets): only an informed plan's, and only when enabled."""
+        self.routes, self.visits = {}, None
+        self.skipped = 0
+        if plan.strategy != "informed" or not self.enabled or plan.informed is None:
+            return
+        self._vehicles = [self.ids[vp.id] for vp in plan.vehicles]
+        for k, fid in enumerate(self._vehicles):
+            h0, h1 = msgs[fid]
+            pts = [w[:2] for w in h0["waypoints"] + h1["waypoints"]]
+            if len(pts) >= 2:
+                self.routes[fid] = FlownRoute(k, np.array(pts, float), len(h0["waypoints"]),
+                                              h0.get("relay_after", 0))
+        t_map = float(plan.informed.t_map)
+        self.visits = RouteVisits(plan.informed.visits, t_map)
+        # Vessels identified while the radar scanned (the scan legs, or the loiter):
+        # taken out as soon as a vehicle is heard flying its route.
+        t_scan = t_map - self.scenario.radar.duration_s
+        self.early = [i for i in self.others.identified if i.t >= t_scan]
+
+    def on_state(self, msg: wire.State, confirmed: bool) -> None:
+        """Follow a fixed-wing flying its route; the vessels told apart before it was heard
+        come out now (not once the target is ``confirmed``)."""
+        route = self.routes.get(msg.sender)
+        if route is None or msg.mode != wire.Mode.SEARCH:
+            return
+        route.follow(msg.x, msg.y, msg.vx, msg.vy)
+        if self.early and not confirmed:
+            # the ones for a vehicle not heard in SEARCH yet wait for it
+            self.early = [i for i in self.early if not self.skip(i)]
+
+    def on_detection(self, msg: wire.Detection, confirmed: bool) -> None:
+        """Take a detection (a copy received once); a vessel it tells apart comes out of the
+        routes, at once or once its vehicle is heard (not once the target is ``confirmed``)."""
+        ident = self.others.add(msg) if self.enabled else None
+        if ident is not None and not confirmed and not self.skip(ident):
+            self.early.append(ident)
+
+    def skip(self, ident: Identified) -> bool:
+        """Take the visit of the candidate ``ident`` explains out of its vehicle's route and
+        send that vehicle the rest (``reroute``). False: that vehicle has not been heard
+        flying its route yet (nothing done); True otherwise (done, or nothing to do)."""
+        rv = self.visits
+        kj = rv.match(ident) if rv is not None else None
+        if rv is None or kj is None:
+            return True
+        k, j = kj
+        fid = self._vehicles[k]
+        route = self.routes.get(fid)
+        if route is None:
+            return True
+        speed = float(np.hypot(*route.vel)) if route.vel is not None else 0.0
+        if route.pos is None or route.vel is None or speed < 1.0:
+            return False
+        s = self.scenario
+        heading_to = route.heading_to
+        got = rv.skip(k, j, route.waypoints, heading_to, route.pos, route.vel / speed,
+                      s.fixed_wing.min_turn_radius, s.fixed_wing.speed_mps,
+                      np.array(s.zone.half_centre(0)))
+        if got is None:
+            return True
+        wps, index = got
+        old_h0 = route.half0_len
+        h0 = new_index(index, old_h0, heading_to) if old_h0 >= heading_to else 0
+        # relay_after 0 reads "not given" to the companion: a point passed is due at once (1)
+        ra = (max(new_index(index, route.relay_after, heading_to), 1) if route.relay_after
+              else 0)
+        self.routes[fid] = FlownRoute(k, wps, h0, ra, 1, route.pos, route.vel)
+        self.skipped += 1
+        self.reroute(fid, self.routes[fid], ident, j)
+        return True

@@ -28,6 +28,7 @@ from companion.bus import MemoryHub
 from companion.mesh import MeshNode, MeshRouter
 from groundstation import local_wire as op
 from groundstation.station import GroundStation
+from sitl.world.radar import simulate_radar
 
 R = msgspec.structs.replace
 DT = 0.5
@@ -124,8 +125,6 @@ class _Flyer:
 def drive(seed: int = 4, t_end: float = 1500.0) -> dict:
     """Run the script; returns ``{"digest": sha256 of every record, "events": [...]}``
     (the sends but detection acknowledgements, and each change of the status)."""
-    from sitl.world.radar import simulate_radar
-
     s = scenario()
     hub = MemoryHub()
     node = MeshNode(hub.connect(0), MeshRouter(0, relay=False))

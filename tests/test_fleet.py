@@ -931,7 +931,7 @@ def test_informed_ground_station_re_tasks_on_a_vessel_told_apart():
 def test_ground_station_follows_a_route_round_a_sharp_corner():
     import numpy as np
 
-    from groundstation.station import _Route
+    from groundstation.retask import FlownRoute as _Route
 
     # 135° corner at (0, 500): a fillet of R = 76 m never reaches y = 500 on the way round
     w = np.array([[0.0, 0.0], [0.0, 500.0], [-300.0, 200.0], [-300.0, -100.0]])

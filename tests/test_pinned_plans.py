@@ -19,6 +19,8 @@ import numpy as np
 import pytest
 
 from albatross.scenario import default_scenario, place_vessels
+from sitl.missions.plan_truth import plan_for_layout
+from sitl.world.radar import simulate_radar
 
 HERE = Path(__file__).parent
 PINNED = json.loads((HERE / "data" / "pinned_plans.json").read_text())
@@ -34,10 +36,12 @@ def _vehicles(plan) -> list:
             for vp in plan.vehicles]
 
 
-def _metrics(plan, truth=None) -> tuple[dict, dict]:
+def _metrics(plan, truth) -> tuple[dict, dict]:
+    """The plan's metrics with the truth's figures, as the planner reported them together
+    before the truth moved to the harness."""
     m = plan.metrics
-    extra = dict(m.extra)
-    as_dict = m.as_dict()
+    extra = {**m.extra, **truth.as_dict()}
+    as_dict = {**m.as_dict(), **truth.as_dict()}
     raw = {"coverage_pct": m.coverage_pct, "longest_path_m": m.longest_path_m,
            "est_time_s": m.est_time_s, "trigger_time_s": m.trigger_time_s,
            "path_m": m.path_m, "half0_time_s": m.half0_time_s, "extra": extra}
@@ -45,31 +49,27 @@ def _metrics(plan, truth=None) -> tuple[dict, dict]:
 
 
 def _informed(s, seed):
-    """The informed plan of layout ``seed`` and the vessels at the map time."""
-    from groundstation.planner import make_plan
-
+    """The informed plan of layout ``seed`` (the radar simulated over it, the plan from its
+    revolutions) and its truth."""
     rng = np.random.default_rng(seed)
-    plan = make_plan(s, "informed", rng, vessels=place_vessels(s, rng))
-    return plan, plan.informed["vessels_at_map"], plan.informed["match"]
+    return plan_for_layout(s, "informed", place_vessels(s, rng), rng)
 
 
 def _info(plan) -> dict:
     i = plan.informed
-    return {"t_map": i["t_map"], "centres": _arr(i["centres"]),
-            "clusters": [list(map(int, g)) for g in i["clusters"]],
-            "aims": [[_arr(c), _arr(a)] for c, a in i["aims"]],
-            "spirals": [_arr(x) for x in i["spirals"]],
-            "scan_legs": [_arr(x) for x in i["scan_legs"]],
-            "candidates": [[c.x, c.y, c.vx, c.vy, c.sigma_v] for c in i["candidates"]],
+    return {"t_map": i.t_map, "centres": _arr(i.centres),
+            "clusters": [list(map(int, g)) for g in i.clusters],
+            "aims": [[_arr(c), _arr(a)] for c, a in i.aims],
+            "spirals": [_arr(x) for x in i.spirals],
+            "scan_legs": [_arr(x) for x in i.scan_legs],
+            "candidates": [[c.x, c.y, c.vx, c.vy, c.sigma_v] for c in i.candidates],
             "visits": [[[v.half, _arr(v.centre), _arr(v.vel), v.extent, _arr(v.leg_start),
-                         _arr(v.spiral)] for v in r] for r in i["visits"]],
+                         _arr(v.spiral)] for v in r] for r in i.visits],
             "map_logodds_sha256": hashlib.sha256(
-                np.ascontiguousarray(i["map"].logodds).tobytes()).hexdigest()}
+                np.ascontiguousarray(i.radar_map.logodds).tobytes()).hexdigest()}
 
 
 def test_the_radar_simulation_is_pinned():
-    from sitl.world.radar import simulate_radar
-
     s = default_scenario()
     rng = np.random.default_rng(50)
     scans, _ = simulate_radar(s, place_vessels(s, rng), rng)
@@ -82,7 +82,8 @@ def test_the_radar_simulation_is_pinned():
 
 def test_the_informed_plan_of_layout_50_is_pinned():
     want = PINNED["informed_seed50"]
-    plan, at_map, match = _informed(default_scenario(), 50)
+    plan, truth = _informed(default_scenario(), 50)
+    at_map, match = truth.vessels, truth.match
     assert plan.strategy == want["strategy"]
     assert _vehicles(plan) == want["vehicles"]
     got = _info(plan)
@@ -93,17 +94,17 @@ def test_the_informed_plan_of_layout_50_is_pinned():
     assert {"false_candidates": int(match.false_candidates),
             "found": [bool(x) for x in match.found], "error_m": _arr(match.error_m)} == \
         want["informed"]["match"]
-    as_dict, raw = _metrics(plan)
+    as_dict, raw = _metrics(plan, truth)
     assert as_dict == want["metrics"] and raw == want["metrics_raw"]
 
 
 def test_the_parallel_plan_is_pinned():
-    from groundstation.planner import make_plan
-
     want = PINNED["parallel_seed3"]
-    plan = make_plan(default_scenario(), "parallel", np.random.default_rng(3))
+    s = default_scenario()
+    rng = np.random.default_rng(3)
+    plan, truth = plan_for_layout(s, "parallel", place_vessels(s, rng), rng)
     assert _vehicles(plan) == want["vehicles"]
-    as_dict, raw = _metrics(plan)
+    as_dict, raw = _metrics(plan, truth)
     assert as_dict == want["metrics"] and raw == want["metrics_raw"]
 
 

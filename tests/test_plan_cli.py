@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from albatross.cli import main
-from albatross.scenario import default_scenario
+from albatross.scenario import default_scenario, default_scenario_path
 
 
 def _run(capsys, *argv):
@@ -67,7 +67,6 @@ def test_custom_scenario_changes_the_plan(tmp_path, capsys):
 
 
 def default_scenario_path_text():
-    from albatross.scenario import default_scenario_path
     return default_scenario_path().read_text()
 
 

@@ -3,15 +3,22 @@ import numpy as np
 import pytest
 
 from albatross.scenario import default_scenario, distance_to_polygon, place_vessels
+from groundstation import local_wire as op
 from groundstation.candidates import (
     cluster_candidates,
     expanding_square,
     extract_candidates,
     match_candidates,
 )
-from groundstation.coverage import flyability_violations, swept_coverage
-from groundstation.planner import radar_map_from_scans
-from groundstation.radarmap import RadarMap
+from groundstation.coverage import flyability_violations, path_length, swept_coverage
+from groundstation.patterns import Pose, relay_wait_loop
+from groundstation.planner import (
+    informed_routes,
+    radar_map_from_scans,
+    scan_leg_paths,
+    start_poses,
+)
+from groundstation.radarmap import RadarBuffer, RadarMap, RadarReturns
 from sitl.world.radar import SOURCE_CLUTTER, SOURCE_FALSE_ALARM, ShipRadar, simulate_radar
 
 S = default_scenario()
@@ -21,7 +28,7 @@ def _run(seed):
     rng = np.random.default_rng(seed)
     vessels = place_vessels(S, rng)
     scans, final = simulate_radar(S, vessels, rng)
-    rmap = radar_map_from_scans(S, scans)
+    rmap = radar_map_from_scans(S, [sc.returns() for sc in scans])
     cands = extract_candidates(rmap, S.zone.bounds(), S.coast_polygon,
                                t_now=len(scans) * S.radar.scan_period_s)
     return scans, final, rmap, cands
@@ -78,7 +85,7 @@ def test_no_candidates_on_land_even_with_heavy_clutter():
     s = msgspec.structs.replace(S, radar=msgspec.structs.replace(S.radar, clutter_per_km2=3000.0))
     rng = np.random.default_rng(1)
     scans, _ = simulate_radar(s, [], rng)
-    rmap = radar_map_from_scans(s, scans)
+    rmap = radar_map_from_scans(s, [sc.returns() for sc in scans])
     land = np.array([[-850.0, 700.0]])
     i, j, _ = rmap.cell_index(land)
     assert rmap.probability[j[0], i[0]] > 0.99         # the coast is a big black spot
@@ -119,22 +126,20 @@ def test_expanding_square_is_flyable_and_covers_around_the_candidate(extent):
 
 
 def _informed(s, seed, scan_legs):
-    from groundstation.planner import informed_from_scans, scan_leg_paths, start_poses
-
     rng = np.random.default_rng(seed)
-    scans, final = simulate_radar(s, place_vessels(s, rng), rng)
+    scans, _ = simulate_radar(s, place_vessels(s, rng), rng)
     t_map = len(scans) * s.radar.scan_period_s
     starts = start_poses(s, s.fleet.informed_fixed_wings)
     flown = scan_leg_paths(s, starts, t_map) if scan_legs else None
-    vehicles, info, _ = informed_from_scans(s, np.random.default_rng(1), scans, t_map,
-                                            truth=final, flown=flown)
+    vehicles, info = informed_routes(s, [sc.returns() for sc in scans], t_map,
+                                     np.random.default_rng(1), flown=flown)
     return vehicles, info, t_map
 
 
 def test_informed_fixed_wings_fly_out_while_the_radar_scans():
     R, v = S.fixed_wing.min_turn_radius, S.fixed_wing.speed_mps
     vehicles, info, t_map = _informed(S, 3, scan_legs=True)
-    legs = info["scan_legs"]
+    legs = info.scan_legs
     assert len(legs) == len(vehicles) == 2
     runway = np.array([S.runway.x, S.runway.y])
     x0, x1, y0, y1 = S.zone.half(0)
@@ -151,22 +156,18 @@ def test_informed_fixed_wings_fly_out_while_the_radar_scans():
         assert flyability_violations(vp.waypoints, R) == []
     # without: the routes start at the runway (the fixed-wings circle it while it scans)
     circling, info0, _ = _informed(S, 3, scan_legs=False)
-    assert info0["scan_legs"] == []
+    assert info0.scan_legs == ()
     for vp, leg in zip(circling, legs, strict=True):
         assert np.linalg.norm(vp.halves[0][0] - leg[1]) > 100.0
     # in a small zone the legs stop at the strip centres, nearer than 30 s of flight
     small = msgspec.structs.replace(S, zone=msgspec.structs.replace(
         S.zone, x_min=-300, x_max=300, y_min=100, y_max=700, split_y=400))
     _, info_s, _ = _informed(small, 3, scan_legs=True)
-    ends = np.array([leg[1] for leg in info_s["scan_legs"]])
+    ends = np.array([leg[1] for leg in info_s.scan_legs])
     assert np.allclose(ends, [[-150.0, 250.0], [150.0, 250.0]])
 
 
 def test_a_fixed_wing_done_with_the_first_half_early_waits_for_the_relays():
-    from groundstation.coverage import path_length
-    from groundstation.patterns import Pose
-    from groundstation.planner import relay_wait_loop
-
     R = S.fixed_wing.min_turn_radius
     pose = Pose.make(500.0, 1050.0, 0.0, 1.0)            # heading north, near the split
     lap = 4 * 2.5 * R - 4 * (2 - np.pi / 2) * R
@@ -192,3 +193,40 @@ def test_a_fixed_wing_done_with_the_first_half_early_waits_for_the_relays():
     ends = [vp.half_length(0, R) / v for vp in vehicles]
     assert abs(ends[0] - ends[1]) <= lap / v / 2 + 1.0
     assert all(flyability_violations(vp.waypoints, R) == [] for vp in vehicles)
+
+
+def test_a_revolution_reaches_the_station_as_its_returns_without_truth():
+    # The radar's output crosses to the ground station as RadarReturns, over the base's
+    # local link as a RadarScanMsg: the same arrays both ways, bit for bit, and no truth.
+    rng = np.random.default_rng(4)
+    scans, _ = simulate_radar(S, place_vessels(S, rng), rng, duration_s=5.0)
+    for sc in scans:
+        r = sc.returns()
+        assert not hasattr(r, "source") and not hasattr(r, "range_m")
+        back = RadarReturns.from_message(op.decode(op.encode(sc.message()), op.RadarScanMsg))
+        assert back.t0 == sc.t0
+        for a, b in ((back.t, sc.t), (back.xy, sc.xy), (back.sigma_m, sc.sigma_m)):
+            assert a.dtype == b.dtype and np.array_equal(a, b)
+    empty = RadarReturns.from_message(op.RadarScanMsg(1, 2.5, [], [], [], []))
+    assert empty.xy.shape == (0, 2) and empty.t.shape == (0,)
+
+
+def test_the_radar_buffer_keeps_a_map_and_all_while_a_search_waits():
+    buf = RadarBuffer(duration_s=10.0, scan_period_s=2.5)
+    assert buf.window == 4
+    rev = [RadarReturns(2.5 * k, np.zeros(0), np.zeros((0, 2)), np.zeros(0)) for k in range(9)]
+    for r in rev[:3]:
+        buf.add(r)
+    with pytest.raises(ValueError, match="incomplete: 3 of 4 revolutions"):
+        buf.latest_map()
+    buf.keep_all = True  # a search waits for the first map: none dropped
+    for r in rev[3:]:
+        buf.add(r)
+    assert buf.received == 9 and len(buf.scans) == 9
+    first, t_first = buf.first_map()
+    assert [r.t0 for r in first] == [0.0, 2.5, 5.0, 7.5] and t_first == 10.0
+    latest, t_latest = buf.latest_map()
+    assert [r.t0 for r in latest] == [12.5, 15.0, 17.5, 20.0] and t_latest == 22.5
+    buf.keep_all = False
+    buf.add(rev[0])
+    assert len(buf.scans) == buf.window + 2  # two spare, for a search asked for meanwhile

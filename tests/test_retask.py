@@ -5,10 +5,10 @@ import pytest
 
 from companion import wire
 from groundstation.coverage import flyability_violations
+from groundstation.planner import Visit
 from groundstation.retask import (
     OtherVessels,
     RouteVisits,
-    Visit,
     cleared_visit,
     new_index,
     skip_visit,

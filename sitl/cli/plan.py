@@ -1,4 +1,12 @@
-"""`albatross plan`: offline planning on a scenario, a summary, a PNG and optional JSON."""
+"""`albatross plan`: offline planning on a simulated layout, a summary, a PNG and optional JSON.
+
+A simulation tool: it places the vessels, simulates the base radar over them (informed),
+plans as the ground station would (:mod:`groundstation.planner`) and scores the plan against
+the vessels' truth (:mod:`sitl.missions.plan_truth`).
+
+The planner (scipy), the plot (matplotlib) and the progress bar are imported by :func:`run`:
+``albatross --help`` imports every command module.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +15,17 @@ import json
 import sys
 from pathlib import Path
 
+import msgspec
 import numpy as np
+
+from albatross.scenario import (
+    Scenario,
+    VesselPlacement,
+    default_scenario,
+    load_scenario,
+    place_vessels,
+)
+from companion.detector_config import load_footprint
 
 __all__ = ["register", "run"]
 
@@ -61,24 +79,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _place(scenario, rng, static: bool):
-    import msgspec
-
-    from albatross.scenario import place_vessels
-
+def _place(scenario: Scenario, rng: np.random.Generator, static: bool
+           ) -> list[VesselPlacement]:
     vessels = place_vessels(scenario, rng)
     return [msgspec.structs.replace(v, speed=0.0) for v in vessels] if static else vessels
 
 
-def _radar_trials(scenario, n: int, seed0: int, static: bool = False, rings: int = 0) -> dict:
+def _radar_trials(scenario: Scenario, n: int, seed0: int, static: bool = False,
+                  rings: int = 0) -> dict:
     """Seeded informed plans: candidate quality, and when the target is first imaged by the
     informed plan (2 fixed-wings) and by parallel lines (3 fixed-wings) on the same vessels."""
     from rich.progress import Progress
 
-    from companion.detector_config import load_footprint
-    from groundstation.planner import make_plan, pattern_vehicles, target_seen_s
+    from groundstation.planner import pattern_vehicles
+    from sitl.missions.plan_truth import plan_for_layout, target_seen_s
 
-    parallel = pattern_vehicles(scenario, "parallel")
+    parallel = pattern_vehicles(scenario, "parallel")  # (its routes only: no metrics needed)
     camera = load_footprint()
     all_found = 0
     false, errors, seen_inf, seen_par, cam_inf, cam_par = [], [], [], [], [], []
@@ -87,16 +103,16 @@ def _radar_trials(scenario, n: int, seed0: int, static: bool = False, rings: int
         for k in range(n):
             rng = np.random.default_rng(seed0 + k)
             vessels = _place(scenario, rng, static)
-            plan = make_plan(scenario, "informed", rng=rng, vessels=vessels,
-                             spiral_rings=rings)
-            m = plan.informed["match"]
+            _, truth = plan_for_layout(scenario, "informed", vessels, rng, rings)
+            m = truth.match
+            assert m is not None
             all_found += m.all_found
             false.append(m.false_candidates)
             errors.extend(m.error_m.tolist())
             target = next(v for v in vessels if v.target)
-            seen_inf.append(plan.metrics.extra["target_seen_s"])
+            seen_inf.append(truth.target_seen_s)
             seen_par.append(target_seen_s(scenario, parallel, target, 0.0, 0.0))
-            cam_inf.append(plan.metrics.extra["target_seen_camera_s"])
+            cam_inf.append(truth.target_seen_camera_s)
             cam_par.append(target_seen_s(scenario, parallel, target, 0.0, 0.0, camera))
             prog.advance(task)
     err = np.array(errors)
@@ -125,20 +141,19 @@ def _radar_trials(scenario, n: int, seed0: int, static: bool = False, rings: int
 
 
 def run(args: argparse.Namespace) -> int:
-    from albatross.scenario import default_scenario, load_scenario
     from groundstation.plan_plot import plot_plan, plot_radar_map
-    from groundstation.planner import make_plan
+    from sitl.missions.plan_truth import plan_for_layout
 
     scenario = load_scenario(args.scenario) if args.scenario else default_scenario()
     seed = scenario.seed if args.seed is None else args.seed
     rng = np.random.default_rng(seed)
     if args.spiral_rings < 0:
         raise ValueError("--spiral-rings must be 0 or more")
-    plan = make_plan(scenario, args.strategy, rng=rng,
-                     vessels=_place(scenario, rng, args.static_vessels),
-                     spiral_rings=args.spiral_rings)
+    plan, truth = plan_for_layout(scenario, args.strategy,
+                                  _place(scenario, rng, args.static_vessels), rng,
+                                  args.spiral_rings)
     m = plan.metrics
-    d = m.as_dict()
+    d = {**m.as_dict(), **truth.as_dict()}
     d["strategy"] = args.strategy
     d["seed"] = seed
     d["fixed_wings"] = len(plan.vehicles)
@@ -148,12 +163,12 @@ def run(args: argparse.Namespace) -> int:
     png = None
     if not args.no_png:
         png = args.out or Path("runs") / f"plan-{args.strategy}.png"
-        plot_plan(plan, png)
+        plot_plan(plan, png, vessels=truth.vessels)
         d["png"] = str(png)
-        if "map" in plan.informed:
+        if plan.informed is not None:
             radar_png = png.with_name(png.stem + "-radar.png")
-            plot_radar_map(plan.informed["map"], radar_png, scenario.coast_polygon,
-                           scenario.zone.bounds(), plan.informed["candidates"])
+            plot_radar_map(plan.informed.radar_map, radar_png, scenario.coast_polygon,
+                           scenario.zone.bounds(), plan.informed.candidates)
             d["radar_png"] = str(radar_png)
 
     v = scenario.fixed_wing
@@ -177,11 +192,10 @@ def run(args: argparse.Namespace) -> int:
           f"({plan.reposition.transit_s:.0f} s transit), sent at ~{m.trigger_time_s:.0f} s "
           f"when every fixed-wing has <= {plan.trigger.lead_time_s:.0f} s of half 0 left")
     if args.strategy == "informed":
-        e = m.extra
-        print(f"  radar: {e['radar_map_s']:.0f} s of scans -> {e['candidates']} candidates "
-              f"({e['false_candidates']} false), {e['vessels_found']}/{e['vessels']} vessels "
-              f"within 50 m, {e['spirals']} spirals")
-    ts = m.extra.get("target_seen_s")
+        print(f"  radar: {d['radar_map_s']:.0f} s of scans -> {d['candidates']} candidates "
+              f"({d['false_candidates']} false), {d['vessels_found']}/{d['vessels']} vessels "
+              f"within 50 m, {d['spirals']} spirals")
+    ts = truth.target_seen_s
     print("  target first under a footprint at "
           + (f"{ts:.0f} s" if ts is not None else "never (it slipped through)"))
     if "radar_trials" in d:

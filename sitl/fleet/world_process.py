@@ -237,9 +237,7 @@ class WorldProcess:
         if t + 1e-9 >= self.next_scan:
             sc = self.radar.scan(t, vessels.xy, vessels.velocity, self.lengths, vessels.hd,
                                  self.radar_rng)
-            self.bus.publish(op.RADAR_KEY, op.encode(op.RadarScanMsg(
-                1, sc.t0, sc.t.tolist(), sc.xy[:, 0].tolist(), sc.xy[:, 1].tolist(),
-                sc.sigma_m.tolist())))
+            self.bus.publish(op.RADAR_KEY, op.encode(sc.message()))
             self.scans += 1
             self.next_scan += self.scenario.radar.scan_period_s
         self.bus.publish(op.CLOCK_KEY, op.encode(op.SimClockMsg(1, t)))

@@ -47,9 +47,9 @@ from groundstation.planner import (
     Plan,
     relay_setup,
     start_poses,
-    target_seen_s,
 )
 from groundstation.station import GroundStation, flies, plan_messages
+from sitl.missions.plan_truth import target_seen_s
 from sitl.vision.renderer import shipped_styles
 from sitl.vision.sim_camera import SKIP_BEYOND_M, SimCamera
 from sitl.world.mesh_world import Agent, MeshWorld
@@ -482,7 +482,7 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
     cams = [a.camera for a in world.fixed_wings]
     release_s = 0.0
     if informed:
-        release_s = float(plan.informed["t_map"]) if plan is not None else s.radar.duration_s
+        release_s = float(plan.informed.t_map) if plan is not None else s.radar.duration_s
     seen, seen_cam = (_plan_seen(s, plan, target_then, informed) if plan is not None
                       else (math.inf, math.inf))
     sup = station.supervisor
@@ -511,9 +511,9 @@ def _plan_seen(s: Scenario, plan: Plan, target: VesselPlacement | None, informed
     """When the plan's footprint (the scenario's, then our measured camera's) first covers
     the target, from the start of the search (inf: never): the planner's prediction,
     measured against the target's truth when the plan was made."""
-    t_map = float(plan.informed["t_map"]) if informed else 0.0
+    t_map = float(plan.informed.t_map) if informed else 0.0
     # With scan legs the plan's paths start at t = 0 (the legs first), else at the map.
-    t_fly = 0.0 if not informed or plan.informed.get("scan_legs") else t_map
+    t_fly = 0.0 if not informed or plan.informed.scan_legs else t_map
     out = []
     for camera in (None, load_footprint()):
         t = target_seen_s(s, plan.vehicles, target, t_fly, t_map, camera)

@@ -17,6 +17,11 @@ Vessels move between and during revolutions with the kinematics of
 (straight at their speed, heading on a slow random walk). Hull lengths come from
 ``sitl.world.vessels.VESSEL_TYPES`` when it loads, otherwise ``reference_length_m`` for every type.
 All randomness comes from the passed ``numpy.random.Generator``.
+
+A revolution keeps its truth (which vessel, false alarm or clutter each return is) for the
+evaluation; what the radar outputs, and the ground station receives, is
+:meth:`RadarScan.returns` (:class:`groundstation.radarmap.RadarReturns`), carried over the
+base's local link as :meth:`RadarScan.message`.
 """
 
 from __future__ import annotations
@@ -27,6 +32,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from albatross.scenario import Radar, Scenario, VesselPlacement, point_in_polygon
+from groundstation import local_wire as op
+from groundstation.radarmap import RadarReturns
 
 __all__ = ["RadarScan", "ShipRadar", "simulate_radar", "detection_probability",
            "SOURCE_FALSE_ALARM", "SOURCE_CLUTTER"]
@@ -65,6 +72,14 @@ class RadarScan:
     xy: np.ndarray
     sigma_m: np.ndarray
     source: np.ndarray
+
+    def returns(self) -> RadarReturns:
+        """What the radar outputs of this revolution: times, positions, spreads (no truth)."""
+        return RadarReturns(self.t0, self.t, self.xy, self.sigma_m)
+
+    def message(self) -> op.RadarScanMsg:
+        """This revolution's output as the base's local link carries it to the station."""
+        return self.returns().message()
 
 
 class ShipRadar:

@@ -1,0 +1,161 @@
+"""Plans against the vessels' truth: the harness's side of planning.
+
+The ground station plans from what it receives (:mod:`groundstation.planner`: the radar's
+revolutions, never the vessels). What a plan achieves depends on where the vessels really
+are, which only the simulation knows:
+
+* :func:`simulated_informed_plan` simulates the base radar over a layout for
+  ``radar.duration_s`` (:func:`sitl.world.radar.simulate_radar`) and makes the informed
+  plan from its revolutions (:func:`groundstation.planner.informed_plan`), the fixed-wings
+  flying their scan legs meanwhile (``fleet.scan_legs``), as the in-process missions do.
+  It draws from ``rng`` in the order the planner did when it simulated the radar itself:
+  the same seed gives the same plan as before that move;
+* :func:`plan_truth` scores a plan against the truth (:class:`PlanTruth`): when its
+  footprint first covers the target (the planning footprint, and our measured camera +
+  detector footprint, which predicts a flown mission's first detection, docs/missions.md),
+  and, informed, how its radar candidates match the vessels;
+* :func:`plan_for_layout` is both for a strategy and a layout (``albatross plan``, the
+  benchmarks).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import cache
+
+import numpy as np
+
+from albatross.scenario import Scenario, VesselPlacement
+from companion.detector_config import Footprint, load_footprint
+from groundstation.candidates import CandidateMatch, match_candidates
+from groundstation.coverage import first_seen_s
+from groundstation.planner import (
+    PATTERNS,
+    STRATEGIES,
+    Plan,
+    VehiclePlan,
+    informed_plan,
+    make_plan,
+    scan_leg_paths,
+    start_poses,
+)
+from sitl.world.radar import simulate_radar
+
+__all__ = ["PlanTruth", "plan_truth", "target_seen_s", "simulated_informed_plan",
+           "plan_for_layout"]
+
+
+@cache
+def _camera() -> Footprint:
+    """The shipped measured footprint, read once per process (every plan reports with it)."""
+    return load_footprint()
+
+
+def target_seen_s(s: Scenario, vehicles: list[VehiclePlan], target: VesselPlacement | None,
+                  t_start: float, t_target: float, camera: Footprint | None = None
+                  ) -> float | None:
+    """When a footprint first covers the (moving) ``target``, from the start of the search.
+
+    The vehicles fly their paths from ``t_start``; the target is at its placement at
+    ``t_target`` and goes on straight at its speed. The planning footprint of the scenario
+    (centred on the vehicle), or with ``camera`` a measured camera + detector footprint
+    (``width_m`` × ``length_m``, from ``near_m`` ahead). None: never (or no target).
+    """
+    if target is None:
+        return None
+    vel = target.speed * np.array([np.sin(target.heading), np.cos(target.heading)])
+    if camera is None:
+        w, ln, ahead = s.camera.footprint_width, s.camera.footprint_length, 0.0
+    else:
+        w, ln, ahead = camera.width_m, camera.length_m, camera.near_m + camera.length_m / 2
+    t = first_seen_s([p.waypoints for p in vehicles], s.fixed_wing.min_turn_radius, w, ln,
+                     s.fixed_wing.speed_mps, np.array([target.x, target.y]), vel,
+                     t_start=t_start, t_target=t_target, ahead=ahead)
+    return None if not np.isfinite(t) else t
+
+
+@dataclass(frozen=True)
+class PlanTruth:
+    """A plan scored against the vessels' truth (:func:`plan_truth`)."""
+
+    vessels: tuple[VesselPlacement, ...]  #: the truth it was scored against
+    target_seen_s: float | None  #: the planning footprint first covers the target
+    target_seen_camera_s: float | None  #: our measured camera footprint first does
+    #: informed: the radar candidates against the vessels at the map time
+    match: CandidateMatch | None = None
+
+    def as_dict(self) -> dict:
+        """The figures, as ``albatross plan --json`` reports them beside the plan's."""
+        out: dict = {}
+        m = self.match
+        if m is not None:
+            out.update({"false_candidates": m.false_candidates,
+                        "vessels_found": int(m.found.sum()), "vessels": len(self.vessels),
+                        "candidate_error_m_max": round(float(m.error_m.max()), 1)
+                        if len(self.vessels) else None})
+        out.update({"target_seen_s": self.target_seen_s,
+                    "target_seen_camera_s": self.target_seen_camera_s})
+        return out
+
+
+def plan_truth(plan: Plan, vessels: Sequence[VesselPlacement],
+               camera: Footprint | None = None, t_start: float | None = None) -> PlanTruth:
+    """Score ``plan`` against ``vessels``, their truth when its routes begin: a pattern's
+    at the start of the search (t = 0), an informed plan's at its map time
+    (``plan.informed.t_map``).
+
+    ``camera``: the measured footprint to predict the first detection with (default: the
+    shipped one). ``t_start``: when the vehicles start flying the plan's paths (default: 0
+    for a pattern and for an informed plan with scan legs, which begin at take-off; else
+    the map time).
+    """
+    info = plan.informed
+    target = next((v for v in vessels if v.target), None)
+    t_map = info.t_map if info is not None else 0.0
+    if t_start is None:
+        t_start = 0.0 if info is None or info.scan_legs else t_map
+    s = plan.scenario
+    match = None
+    if info is not None:
+        xy = np.array([[v.x, v.y] for v in vessels]).reshape(-1, 2)
+        match = match_candidates(list(info.candidates), xy)
+    return PlanTruth(
+        tuple(vessels),
+        target_seen_s(s, plan.vehicles, target, t_start, t_map),
+        target_seen_s(s, plan.vehicles, target, t_start, t_map,
+                      camera if camera is not None else _camera()),
+        match)
+
+
+def simulated_informed_plan(scenario: Scenario, vessels: Sequence[VesselPlacement],
+                            rng: np.random.Generator, spiral_rings: int = 0
+                            ) -> tuple[Plan, list[VesselPlacement]]:
+    """The informed plan of a layout: the radar simulated over ``vessels`` for
+    ``radar.duration_s`` (they move meanwhile), the plan made from its revolutions at the
+    map time with the scan legs flown since take-off (``fleet.scan_legs``; without, the
+    fixed-wings circle the runway). Returns the plan (whatever the map holds: with no
+    candidate its routes are empty) and the vessels at the map time."""
+    s = scenario
+    scans, at_map = simulate_radar(s, list(vessels), rng)
+    t_map = len(scans) * s.radar.scan_period_s
+    flown = (scan_leg_paths(s, start_poses(s, s.fleet.informed_fixed_wings), t_map)
+             if s.fleet.scan_legs else None)
+    plan = informed_plan(s, [sc.returns() for sc in scans], t_map, rng, spiral_rings,
+                         flown=flown)
+    return plan, at_map
+
+
+def plan_for_layout(scenario: Scenario, strategy: str, vessels: Sequence[VesselPlacement],
+                    rng: np.random.Generator, spiral_rings: int = 0,
+                    camera: Footprint | None = None) -> tuple[Plan, PlanTruth]:
+    """The plan of ``strategy`` for the layout ``vessels`` (informed:
+    :func:`simulated_informed_plan`, drawing from ``rng``; a pattern does not depend on the
+    layout) and its score against them."""
+    if strategy in PATTERNS:
+        plan = make_plan(scenario, strategy)
+        return plan, plan_truth(plan, vessels, camera)
+    if strategy != "informed":
+        raise ValueError(f"unknown strategy {strategy!r}; choose one of {STRATEGIES}")
+    plan, at_map = simulated_informed_plan(scenario, vessels, rng, spiral_rings)
+    return plan, plan_truth(plan, at_map, camera)
