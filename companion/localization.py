@@ -244,6 +244,8 @@ def _system_inverse(W: Array, T: Array | None) -> Array:
         return np.linalg.pinv(M)
 
 
+# Kept whole: one majorization loop whose steps (distances, objective, Guttman transform,
+# relaxed update) are the docstring's equations in sequence, over a dozen shared locals.
 def smacof(
     D: ArrayLike,
     W: ArrayLike,
@@ -355,6 +357,24 @@ def _tukey(u: Array, c: float) -> Array:
     return np.where(a < 1.0, (1.0 - a * a) ** 2, 0.0)
 
 
+def _biweights(u: Array, mask: NDArray[np.bool_], c: float) -> Array:
+    """Tukey biweights of the standardised residuals ``u`` on a robust scale per agent.
+
+    The scale of an agent is the median |u| of its ranges (``mask``). A pair is judged
+    on the larger scale of its two ends, so an agent whose start is still far off keeps
+    its ranges (all large) while one range that disagrees with the others of both its
+    ends is rejected.
+    """
+    n = len(u)
+    cnt = mask.sum(axis=1)
+    a = np.where(mask, np.abs(u), np.inf)
+    a.sort(axis=1)
+    med = np.where(cnt > 0, a[np.arange(n), np.minimum(cnt // 2, n - 1)], 0.0)
+    scale = np.maximum(1.0, 1.4826 * np.maximum(med[:, None], med[None, :]))
+    return np.where(mask, _tukey(u / scale, c), 0.0)
+
+
+# Long by its docstring: the code is the reweighting loop alone (the scale is _biweights).
 def robust_smacof(
     D: ArrayLike,
     S: ArrayLike,
@@ -421,25 +441,12 @@ def robust_smacof(
     rw = mask.astype(float)
     total = 0
     res = SmacofResult(X, float("nan"), 0, False)
-    n = len(D)
-    cnt = mask.sum(axis=1)
-    rows = np.arange(n)
-    weak = cnt < min_redundant
+    # Without redundancy a bad range cannot be told from a good one: the
+    # ranges of an agent with fewer than `min_redundant` are always kept.
+    weak = mask.sum(axis=1) < min_redundant
     protect = mask & (weak[:, None] | weak[None, :])
     for r in range(max(1, n_reweight)):
-        u = (D - _dist(X)) / S
-        # Robust scale per agent: the median |u| of its ranges. A pair is judged
-        # on the larger scale of its two ends, so an agent whose start is still
-        # far off keeps its ranges (all large) while one range that disagrees
-        # with the others of both its ends is rejected.
-        a = np.where(mask, np.abs(u), np.inf)
-        a.sort(axis=1)
-        med = np.where(cnt > 0, a[rows, np.minimum(cnt // 2, n - 1)], 0.0)
-        scale = np.maximum(1.0, 1.4826 * np.maximum(med[:, None], med[None, :]))
-        new_rw = np.where(mask, _tukey(u / scale, c), 0.0)
-        # Without redundancy a bad range cannot be told from a good one: the
-        # ranges of an agent with fewer than `min_redundant` are always kept.
-        new_rw = np.where(protect, 1.0, new_rw)
+        new_rw = np.where(protect, 1.0, _biweights((D - _dist(X)) / S, mask, c))
         if r and np.array_equal(new_rw > 0, rw > 0):
             break  # the same ranges are rejected: the soft weights alone move little
         rw = new_rw
@@ -560,6 +567,63 @@ def anchor_tiers(
 
 
 # ---------------------------------------------------------------- the solver
+
+
+@dataclass
+class _Ranges:
+    """The problem :meth:`RelativeLocalizer.solve` hands to SMACOF (rows in ``ids`` order).
+
+    ``D`` horizontal ranges [m] (NaN where missing), ``S`` their stds [m], ``mask`` the
+    pairs that have a range, ``pair_w`` the weight multipliers (``anchor_weight`` on the
+    Tier 1 anchor pairs).
+    """
+
+    D: Array
+    S: Array
+    mask: NDArray[np.bool_]
+    pair_w: Array
+
+
+@dataclass(frozen=True)
+class _RefSet:
+    """The references in use: rows ``idx``, stds, positions and weights ``tau = 1/std**2``."""
+
+    idx: list[int]
+    std: Array
+    xy: Array
+    tau: Array
+
+    @classmethod
+    def of(cls, ids: Sequence[int], refs: Mapping[int, Reference], idx: list[int]) -> _RefSet:
+        std = np.array([max(refs[ids[k]].std, 1e-3) for k in idx])
+        xy = np.array([refs[ids[k]].xy for k in idx], dtype=float).reshape(-1, 2)
+        return cls(idx, std, xy, 1.0 / std**2)
+
+    def align(self, X: Array) -> Array:
+        """``X`` moved by the weighted rigid fit to the references (unchanged without)."""
+        if not self.idx:
+            return X
+        R, t = rigid_align(X[self.idx], self.xy, self.tau)
+        return X @ R.T + t
+
+    def align_rms(self, X: Array) -> float:
+        """Weighted RMS distance of ``X`` to the references [m] (NaN without)."""
+        if not self.idx:
+            return float("nan")
+        r2 = np.sum((X[self.idx] - self.xy) ** 2, axis=1)
+        return float(np.sqrt(np.sum(self.tau * r2) / np.sum(self.tau)))
+
+
+@dataclass
+class _Placement:
+    """What :meth:`RelativeLocalizer._place` found: the last solve, the weights it used,
+    the aligned positions, the references kept and the ids of those dropped."""
+
+    res: SmacofResult
+    W: Array
+    X: Array
+    refs: _RefSet
+    dropped: tuple[int, ...]
 
 
 class RelativeLocalizer:
@@ -689,6 +753,14 @@ class RelativeLocalizer:
     ) -> LocalizationResult:
         """Locate every agent of ``ids`` from their ranges.
 
+        The steps of paper section II-C: the range and std matrices, projected to the
+        horizontal (:meth:`_ranges`), with the Tier 1 anchors' known distances added
+        (:meth:`_add_anchor_distances`); a start (:meth:`_start`); the SMACOF solve and
+        the rigid alignment, with the references as a prior and stale ones dropped in
+        anchored mode (:meth:`_place`); the quality figures: alignment RMS
+        (:meth:`_RefSet.align_rms`), χ²-scaled Fisher covariance and range residuals
+        (:meth:`_range_fit`).
+
         Parameters
         ----------
         ids : sequence of int
@@ -712,6 +784,36 @@ class RelativeLocalizer:
         LocalizationResult
         """
         ids = list(ids)
+        prob = self._ranges(ids, D, S, z)
+        idset = set(ids)
+        refs = {a: r for a, r in references.items() if a in idset}
+        self._add_anchor_distances(ids, refs, prob)
+        X0 = self._start(ids, prob.D, prob.mask, refs, warm)
+        fit = self._place(ids, prob, refs, X0)
+        X = fit.X
+        cov, used, rms = self._range_fit(prob, X, fit.W, fit.refs)
+        observed = used.any(axis=1)
+        for k, a in enumerate(ids):
+            if observed[k] or a in refs:
+                self.last[a] = X[k].copy()
+        return LocalizationResult(
+            ids=ids,
+            positions=X,
+            cov=cov,
+            observed=observed,
+            inliers=used,
+            stress=fit.res.stress,
+            n_iter=fit.res.n_iter,
+            rms_residual_m=rms,
+            align_rms_m=fit.refs.align_rms(X),
+            index={a: k for k, a in enumerate(ids)},
+            dropped_refs=fit.dropped,
+        )
+
+    def _ranges(
+        self, ids: list[int], D: ArrayLike, S: ArrayLike | None, z: ArrayLike | None
+    ) -> _Ranges:
+        """The symmetric (horizontal) range matrix, its stds and the pairs that have a range."""
         n = len(ids)
         D = np.array(D, dtype=float, copy=True)
         if D.shape != (n, n):
@@ -732,106 +834,94 @@ class RelativeLocalizer:
             H = horizontal_ranges(D0, z)
             S = np.where(mask, horizontal_std(D0, H, z, S, self.alt_std_m), S)
             D = np.where(mask, H, np.nan)
-        idset = set(ids)
-        refs = {a: r for a, r in references.items() if a in idset}
-        pair_w = np.ones((n, n))
-        # Tier 1 anchors know their mutual distances exactly: add them as
-        # measurements with a large weight (they fix the local geometry).
+        return _Ranges(D=D, S=S, mask=mask, pair_w=np.ones((n, n)))
+
+    def _add_anchor_distances(
+        self, ids: list[int], refs: Mapping[int, Reference], prob: _Ranges
+    ) -> None:
+        """Add the Tier 1 anchors' mutual distances to ``prob`` as measurements.
+
+        The anchors know them exactly, so they enter with ``anchor_weight`` times the
+        weight of a range of ``min_std_m``: they fix the local geometry.
+        """
         t1 = np.array([k for k, a in enumerate(ids) if a in refs and refs[a].tier == 1], int)
         if len(t1) > 1:
             A = np.array([refs[ids[k]].xy for k in t1], dtype=float)
             dA = _dist(A)
             p, q = np.nonzero(dA > 0)
             p, q = t1[p], t1[q]
-            D[p, q] = dA[dA > 0]
-            S[p, q] = self.min_std_m
-            pair_w[p, q] = self.anchor_weight
-            mask[p, q] = True
-        X0 = self._start(ids, D, mask, refs, warm)
+            prob.D[p, q] = dA[dA > 0]
+            prob.S[p, q] = self.min_std_m
+            prob.pair_w[p, q] = self.anchor_weight
+            prob.mask[p, q] = True
 
-        def _ref_arrays(idx: list[int]) -> tuple[Array, Array, Array]:
-            """Stds, positions and prior weights of the references at rows ``idx``."""
-            std = np.array([max(refs[ids[k]].std, 1e-3) for k in idx])
-            xy = np.array([refs[ids[k]].xy for k in idx], dtype=float).reshape(-1, 2)
-            return std, xy, 1.0 / std**2
+    def _smacof(
+        self, prob: _Ranges, X_start: Array, ref_set: _RefSet, prior: bool
+    ) -> tuple[SmacofResult, Array]:
+        """One solve from ``X_start`` (robust or plain), with ``ref_set`` as a prior when
+        ``prior``; returns the solution and the weights it used."""
+        n = len(prob.D)
+        pw = px = None
+        if prior:
+            pw = np.zeros(n)
+            pw[ref_set.idx] = ref_set.tau
+            px = np.zeros((n, 2))
+            px[ref_set.idx] = ref_set.xy
+        kw = dict(max_iter=self.max_iter, rtol=self.rtol, xtol=self.xtol,
+                  relax=self.relax, prior_w=pw, prior_xy=px)
+        if self.robust:
+            return robust_smacof(prob.D, prob.S, prob.mask, X_start, c=self.tukey_c,
+                                 pair_w=prob.pair_w, **kw)
+        Wf = np.where(prob.mask, prob.pair_w / (prob.S * prob.S), 0.0)
+        return smacof(prob.D, Wf, X_start, **kw), Wf
 
-        ref_idx = [k for k, a in enumerate(ids) if a in refs]
-        ref_std, Y, tau = _ref_arrays(ref_idx)
-
-        def _solve(X_start: Array, prior: bool) -> tuple[SmacofResult, Array]:
-            pw = px = None
-            if prior:
-                pw = np.zeros(n)
-                pw[ref_idx] = tau
-                px = np.zeros((n, 2))
-                px[ref_idx] = Y
-            kw = dict(max_iter=self.max_iter, rtol=self.rtol, xtol=self.xtol,
-                      relax=self.relax, prior_w=pw, prior_xy=px)
-            if self.robust:
-                return robust_smacof(D, S, mask, X_start, c=self.tukey_c, pair_w=pair_w, **kw)
-            Wf = np.where(mask, pair_w / (S * S), 0.0)
-            return smacof(D, Wf, X_start, **kw), Wf
-
-        def _align(X: Array) -> Array:
-            if not ref_idx:
-                return X
-            R, t = rigid_align(X[ref_idx], Y, tau)
-            return X @ R.T + t
-
+    def _place(
+        self, ids: list[int], prob: _Ranges, refs: Mapping[int, Reference], X0: Array
+    ) -> _Placement:
+        """Solve from ``X0`` and align to the references; anchored mode drops stale ones."""
+        ref_set = _RefSet.of(ids, refs, [k for k, a in enumerate(ids) if a in refs])
+        if self.mode == "relative" or not ref_set.idx:
+            res, W = self._smacof(prob, X0, ref_set, prior=False)
+            return _Placement(res, W, ref_set.align(res.X), ref_set, ())
+        # Global placement by the prior-weighted majorization, started from the
+        # warm start (already in the world frame); the final rigid fit only
+        # removes what is left of a rotation/translation bias.
+        res, W = self._smacof(prob, X0, ref_set, prior=True)
+        X = ref_set.align(res.X)
+        # A reference (not a Tier 1 anchor) the ranges put further than ref_c of its
+        # own std from where it claims to be is not there (a relay that moved since
+        # it was last heard): drop the worst and solve again, from this solution.
+        # Two references are always kept: the rigid fit needs them.
         dropped: list[int] = []
-        if self.mode == "relative" or not ref_idx:
-            res, Wf = _solve(X0, prior=False)
-            X = _align(res.X)
-        else:
-            # Global placement by the prior-weighted majorization, started from the
-            # warm start (already in the world frame); the final rigid fit only
-            # removes what is left of a rotation/translation bias.
-            res, Wf = _solve(X0, prior=True)
-            X = _align(res.X)
-            # A reference (not a Tier 1 anchor) the ranges put further than ref_c of its
-            # own std from where it claims to be is not there (a relay that moved since
-            # it was last heard): drop the worst and solve again, from this solution.
-            # Two references are always kept: the rigid fit needs them.
-            while len(dropped) < self.max_ref_drops and len(ref_idx) > 2:
-                u = np.linalg.norm(X[ref_idx] - Y, axis=1) / ref_std
-                u[[refs[ids[k]].tier == 1 for k in ref_idx]] = 0.0
-                j = int(np.argmax(u))
-                if u[j] <= self.ref_c:
-                    break
-                dropped.append(ids[ref_idx.pop(j)])
-                ref_std, Y, tau = _ref_arrays(ref_idx)
-                res, Wf = _solve(X, prior=True)
-                X = _align(res.X)
-        if ref_idx:
-            r2 = np.sum((X[ref_idx] - Y) ** 2, axis=1)
-            align_rms = float(np.sqrt(np.sum(tau * r2) / np.sum(tau)))
-        else:
-            align_rms = float("nan")
+        while len(dropped) < self.max_ref_drops and len(ref_set.idx) > 2:
+            u = np.linalg.norm(X[ref_set.idx] - ref_set.xy, axis=1) / ref_set.std
+            u[[refs[ids[k]].tier == 1 for k in ref_set.idx]] = 0.0
+            j = int(np.argmax(u))
+            if u[j] <= self.ref_c:
+                break
+            idx = list(ref_set.idx)
+            dropped.append(ids[idx.pop(j)])
+            ref_set = _RefSet.of(ids, refs, idx)
+            res, W = self._smacof(prob, X, ref_set, prior=True)
+            X = ref_set.align(res.X)
+        return _Placement(res, W, X, ref_set, tuple(dropped))
+
+    @staticmethod
+    def _range_fit(
+        prob: _Ranges, X: Array, W: Array, ref_set: _RefSet
+    ) -> tuple[Array, NDArray[np.bool_], float]:
+        """Covariance (Fisher information inflated by χ²/ν), the used ranges and their
+        RMS residual [m] at the solution ``X`` solved with weights ``W``."""
+        n = len(X)
         # Information of the used (inlier) ranges, without the anchor-distance boost.
-        W_info = np.where(Wf > 0, Wf / pair_w, 0.0)
+        W_info = np.where(W > 0, W / prob.pair_w, 0.0)
         used = W_info > 0
-        resid = np.where(used, D - _dist(X), 0.0)
+        resid = np.where(used, prob.D - _dist(X), 0.0)
         iu = _triu(n)
         m = int(used[iu].sum())
         chi2 = float(np.sum((resid[iu] ** 2) * W_info[iu]))
         dof = m - (2 * n - 3)
         factor = max(1.0, chi2 / dof) if dof > 0 else 1.0
-        cov = fisher_covariance(X, W_info, ref_idx, list(ref_std)) * factor
+        cov = fisher_covariance(X, W_info, ref_set.idx, list(ref_set.std)) * factor
         rms = float(np.sqrt(np.mean(resid[iu][used[iu]] ** 2))) if m else float("nan")
-        observed = used.any(axis=1)
-        for k, a in enumerate(ids):
-            if observed[k] or a in refs:
-                self.last[a] = X[k].copy()
-        return LocalizationResult(
-            ids=ids,
-            positions=X,
-            cov=cov,
-            observed=observed,
-            inliers=used,
-            stress=res.stress,
-            n_iter=res.n_iter,
-            rms_residual_m=rms,
-            align_rms_m=align_rms,
-            index={a: k for k, a in enumerate(ids)},
-            dropped_refs=tuple(dropped),
-        )
+        return cov, used, rms
