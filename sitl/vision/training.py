@@ -235,50 +235,24 @@ def train(
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     losses: list[float] = []
     t0 = time.monotonic()
-    cache: dict[int, np.ndarray] = {}
+    images: dict[int, np.ndarray] = {}
     class_weight = None
     if cfg.target_weight != 1.0:
         class_weight = torch.ones(NC)
         class_weight[cfg.target_class] = cfg.target_weight
     n_run = cfg.iters if cfg.stop_after is None else min(cfg.iters, cfg.stop_after)
     for it in range(n_run):
-        lr = cfg.lr * min(1.0, (it + 1) / cfg.warmup) * 0.5 * (1 + math.cos(math.pi * it
-                                                                            / cfg.iters))
+        lr = _learning_rate(it, cfg)
         for g in opt.param_groups:
             g["lr"] = lr
-        xs, hs, ss, os_, ms = [], [], [], [], []
-        for _ in range(cfg.batch):
-            k = int(rng.integers(len(items)))
-            img = cache.get(k)
-            if img is None:
-                img = cv2.imread(str(items[k][0]))
-                if len(cache) < 12000:
-                    cache[k] = img
-            crop, bx, cl = _sample_crop(img, items[k][1], cfg, rng)
-            h_, s_, o_, m_ = make_targets(bx, cl, cfg.crop_h, cfg.crop_w)
-            xs.append(torch.from_numpy(np.ascontiguousarray(crop[..., ::-1])).permute(2, 0, 1))
-            hs.append(h_)
-            ss.append(s_)
-            os_.append(o_)
-            ms.append(m_)
-        x = torch.stack(xs).float() / 255.0
+        x, targets = _sample_batch(items, images, cfg, rng)
         model.train()
-        loss, parts = centernet_loss(model(x), torch.from_numpy(np.stack(hs)),
-                                     torch.from_numpy(np.stack(ss)),
-                                     torch.from_numpy(np.stack(os_)),
-                                     torch.from_numpy(np.stack(ms)), class_weight)
+        loss, parts = centernet_loss(model(x), *targets, class_weight)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
         opt.step()
-        d = min(cfg.ema, (1 + it) / (10 + it))
-        with torch.no_grad():
-            for pe, pm in zip(ema.state_dict().values(), model.state_dict().values(),
-                              strict=True):
-                if pe.dtype.is_floating_point:
-                    pe.mul_(d).add_(pm.detach(), alpha=1 - d)
-                else:
-                    pe.copy_(pm)
+        _update_average(ema, model, min(cfg.ema, (1 + it) / (10 + it)))
         losses.append(loss.item())
         if progress:
             progress(it + 1)
@@ -294,6 +268,47 @@ def train(
     k = max(1, len(losses) // 10)
     return {"loss_first": float(np.mean(losses[:k])), "loss_last": float(np.mean(losses[-k:])),
             "train_s": time.monotonic() - t0, "images": len(items)}
+
+
+def _learning_rate(it: int, cfg: TrainConfig) -> float:
+    """Linear warm-up over ``cfg.warmup`` iterations times a cosine decay over ``cfg.iters``."""
+    return cfg.lr * min(1.0, (it + 1) / cfg.warmup) * 0.5 * (1 + math.cos(math.pi * it
+                                                                         / cfg.iters))
+
+
+def _sample_batch(items: list[tuple[Path, np.ndarray]], images: dict[int, np.ndarray],
+                  cfg: TrainConfig, rng: np.random.Generator
+                  ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
+    """``cfg.batch`` crops of random training images (kept decoded in ``images``, up to 12 000
+    of them) as an RGB batch in [0, 1] and its CenterNet targets (heat, size, offset, mask)."""
+    xs, hs, ss, os_, ms = [], [], [], [], []
+    for _ in range(cfg.batch):
+        k = int(rng.integers(len(items)))
+        img = images.get(k)
+        if img is None:
+            img = cv2.imread(str(items[k][0]))
+            if len(images) < 12000:
+                images[k] = img
+        crop, bx, cl = _sample_crop(img, items[k][1], cfg, rng)
+        h_, s_, o_, m_ = make_targets(bx, cl, cfg.crop_h, cfg.crop_w)
+        xs.append(torch.from_numpy(np.ascontiguousarray(crop[..., ::-1])).permute(2, 0, 1))
+        hs.append(h_)
+        ss.append(s_)
+        os_.append(o_)
+        ms.append(m_)
+    x = torch.stack(xs).float() / 255.0
+    return x, tuple(torch.from_numpy(np.stack(t)) for t in (hs, ss, os_, ms))
+
+
+def _update_average(ema: VesselNet, model: VesselNet, decay: float) -> None:
+    """Move the averaged weights towards the model's (``ema = decay·ema + (1 - decay)·model``);
+    integer buffers (BatchNorm's batch count) are copied."""
+    with torch.no_grad():
+        for pe, pm in zip(ema.state_dict().values(), model.state_dict().values(), strict=True):
+            if pe.dtype.is_floating_point:
+                pe.mul_(decay).add_(pm.detach(), alpha=1 - decay)
+            else:
+                pe.copy_(pm)
 
 
 class FrameMatch(msgspec.Struct):
