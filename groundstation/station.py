@@ -63,6 +63,7 @@ from groundstation.plan_delivery import (
     plan_halves,
     plan_messages,
 )
+from groundstation.planner import Visit
 from groundstation.radarmap import RadarBuffer, RadarReturns
 from groundstation.relay_supervisor import RelayOrders, RelaySupervisor
 from groundstation.retask import FlownRoute, Identified, Retasker
@@ -117,6 +118,9 @@ class GroundStation:
         _, reposition, _ = planner.relay_setup(s)
         self.relay_orders = RelayOrders(reposition, self.ids, order_repeats, order_every_s)
         self.retasker = Retasker(s, self.ids, retask, self._send_reroute)
+        #: the visits re-tasking took out of the current plan's routes: (station time,
+        #: fixed-wing, the visit), for the mission report's map
+        self.skipped: list[tuple[float, str, Visit]] = []
         self.watch = TargetWatch(s.vessels.target_type, shared_clock)
         self.inbox = DetectionInbox()
         self.flights = FlightTracker(self.names)
@@ -289,6 +293,7 @@ class GroundStation:
         self.delivery.replace({fid: m for fid, m in msgs.items() if flies(m)})
         self.flights.start(self.delivery.pending)
         self.retasker.new_plan(plan, msgs)
+        self.skipped = []
         self.phase = Phase.SENDING
         n = sum(len(h["waypoints"]) for m in msgs.values() for h in m)
         self.message = (f"plan {self.plan_id} ({plan.strategy}): {len(msgs)} fixed-wings, "
@@ -354,6 +359,9 @@ class GroundStation:
         h0 = route.half0_len
         self.delivery.send(fid, plan_halves(fid, self.plan_id, speed, pts[:h0], pts[h0:],
                                             relay_after=min(route.relay_after, h0)))
+        if self.plan is not None and self.plan.informed is not None:
+            self.skipped.append((self._t, self.names[fid],
+                                 self.plan.informed.visits[route.k][j]))
         self.message = (f"re-tasking {self.names[fid]}: visit {j} taken out (a "
                         f"{'ABCDEFG'[ident.vessel]} at ({ident.x:.0f}, {ident.y:.0f})), "
                         f"plan {self.plan_id}")

@@ -541,9 +541,9 @@ def test_a_search_waiting_for_the_first_map_plans_from_it_whatever_comes_after()
     # the search that waits for it resumes, and must not shift its map.
     import numpy as np
 
+    from albatross.scenario import place_vessels
     from groundstation import local_wire as op
     from groundstation.planner import plan_from_scans
-    from sitl.missions.mission import place_vessels
     from sitl.world.radar import simulate_radar
 
     s, hub, gs, fws, got = _legs_station()  # asked for at t = 4 s; the map is at 10 s
@@ -554,7 +554,7 @@ def test_a_search_waiting_for_the_first_map_plans_from_it_whatever_comes_after()
         gs.on_radar(op.RadarScanMsg(1, sc.t0, sc.t.tolist(), sc.xy[:, 0].tolist(),
                                     sc.xy[:, 1].tolist(), sc.sigma_m.tolist()))
     gs.tick(20.0)
-    assert gs.phase == "sending" and gs.plan.informed["t_map"] == s.radar.duration_s
+    assert gs.phase == "sending" and gs.plan.informed.t_map == s.radar.duration_s
     want = plan_from_scans(s, scans[:4], s.radar.duration_s, np.random.default_rng([0, 17]),
                            flown=legs)
     assert all(np.array_equal(np.vstack(a.halves), np.vstack(b.halves))
@@ -599,9 +599,9 @@ def test_informed_fleet_flies_scan_legs_while_the_radar_scans():
     # counts what they see: a target confirmed from the legs needs no routes.
     import numpy as np
 
+    from albatross.scenario import place_vessels
     from groundstation import local_wire as op
     from groundstation.planner import scan_leg_paths, start_poses
-    from sitl.missions.mission import place_vessels
     from sitl.world.radar import simulate_radar
 
     s, hub, gs, fws, got = _legs_station()
@@ -646,10 +646,10 @@ def test_a_deferred_informed_search_after_a_confirmed_one_is_planned():
     # Without scan legs: the last search's confirmation must not cancel the new one.
     import numpy as np
 
+    from albatross.scenario import place_vessels
     from companion.mesh import MeshNode, MeshRouter
     from groundstation import local_wire as op
     from groundstation.station import GroundStation
-    from sitl.missions.mission import place_vessels
     from sitl.world.radar import simulate_radar
 
     s = tiny_scenario()
@@ -675,10 +675,10 @@ def test_a_later_informed_search_plans_from_the_latest_map_and_where_the_fixed_w
     # The radar keeps turning now; the station keeps one map's worth of revolutions.
     import numpy as np
 
+    from albatross.scenario import place_vessels
     from companion.mesh import MeshNode, MeshRouter
     from groundstation import local_wire as op
     from groundstation.station import GroundStation
-    from sitl.missions.mission import place_vessels
     from sitl.world.radar import simulate_radar
 
     s = tiny_scenario()
@@ -701,11 +701,11 @@ def test_a_later_informed_search_plans_from_the_latest_map_and_where_the_fixed_w
     gs.start_search(op.SearchRequest(1, "r1", "informed"), t=60.0)
     assert gs.phase == "sending", gs.message
     info = gs.plan.informed
-    assert info["t_map"] == pytest.approx(60.0)
+    assert info.t_map == pytest.approx(60.0)
     vp = gs.plan.vehicles[0]
     assert np.allclose(vp.start.xy, [120.0, 250.0]) and np.allclose(vp.start.heading, [-1, 0])
     # Every vessel is found where it is now, not where the first map had it (75+ m away).
-    centres = info["centres"]
+    centres = info.centres
     for v0, v in zip(first, now, strict=True):
         assert np.hypot(v.x - v0.x, v.y - v0.y) > 60.0
         d = np.hypot(*(centres - [v.x, v.y]).T).min()
@@ -715,8 +715,8 @@ def test_a_later_informed_search_plans_from_the_latest_map_and_where_the_fixed_w
 def test_informed_fleet_routes_start_where_the_scan_legs_end():
     import numpy as np
 
+    from albatross.scenario import place_vessels
     from groundstation.planner import scan_leg_paths, start_poses
-    from sitl.missions.mission import place_vessels
     from sitl.world.radar import simulate_radar
 
     s, hub, gs, fws, got = _legs_station()
@@ -842,10 +842,10 @@ def test_informed_search_moves_the_relays_when_its_fixed_wings_have_asked():
     # loiter and never ask for the relay move, so the ground station must not wait for them.
     import numpy as np
 
+    from albatross.scenario import place_vessels
     from companion.mesh import MeshNode, MeshRouter
     from groundstation import local_wire as op
     from groundstation.station import GroundStation
-    from sitl.missions.mission import place_vessels
     from sitl.world.radar import simulate_radar
 
     s = tiny_scenario()
@@ -869,10 +869,10 @@ def test_informed_ground_station_re_tasks_on_a_vessel_told_apart():
     # the fixed-wing a new plan without that visit, the rest of the route as it was.
     import numpy as np
 
+    from albatross.scenario import place_vessels
     from companion.mesh import MeshNode, MeshRouter
     from groundstation import local_wire as op
     from groundstation.station import GroundStation
-    from sitl.missions.mission import place_vessels
     from sitl.world.radar import simulate_radar
 
     s = tiny_scenario()
@@ -882,7 +882,7 @@ def test_informed_ground_station_re_tasks_on_a_vessel_told_apart():
     gs.scans, _ = simulate_radar(s, place_vessels(s, rng), rng)
     t0 = s.radar.duration_s
     gs.start_search(op.SearchRequest(1, "r1", "informed"), t=t0)
-    visits = gs.plan.informed["visits"][0]
+    visits = gs.plan.informed.visits[0]
     j = next(j for j in range(len(visits) - 1) if visits[j].half == visits[j + 1].half)
     fw = MeshNode(hub.connect(101), MeshRouter(101, relay=False))
     plans: list[wire.Plan] = []
@@ -897,7 +897,7 @@ def test_informed_ground_station_re_tasks_on_a_vessel_told_apart():
     hub.poll_all()
     for n in range(3):
         t = t0 + 2 + 0.5 * n
-        x, y = visits[j].at(t, gs.plan.informed["t_map"])
+        x, y = visits[j].at(t, gs.plan.informed.t_map)
         gs.set_time(t)
         fw.send(fw.make(wire.Detection, t=t, vessel=5, confidence=0.8, x=x, y=y))
         hub.poll_all()
@@ -950,10 +950,10 @@ def test_informed_ground_station_takes_out_a_vessel_seen_while_the_radar_scanned
     # once the vehicle is heard flying its route.
     import numpy as np
 
+    from albatross.scenario import place_vessels
     from companion.mesh import MeshNode, MeshRouter
     from groundstation import local_wire as op
     from groundstation.station import GroundStation
-    from sitl.missions.mission import place_vessels
     from sitl.world.radar import simulate_radar
 
     s = tiny_scenario()
@@ -965,7 +965,7 @@ def test_informed_ground_station_takes_out_a_vessel_seen_while_the_radar_scanned
     t0 = s.radar.duration_s
     from groundstation.planner import plan_from_scans
 
-    visits = plan_from_scans(s, gs.scans, t0, np.random.default_rng([0, 17])).informed["visits"]
+    visits = plan_from_scans(s, gs.scans, t0, np.random.default_rng([0, 17])).informed.visits
     for n in range(3):
         t = t0 - 5 + 0.5 * n
         x, y = visits[0][0].at(t, t0)
@@ -1000,7 +1000,7 @@ def test_ground_station_waits_for_the_fixed_wings_with_a_first_half(monkeypatch)
 
     s = tiny_scenario()
     s = R(s, fleet=R(s.fleet, fixed_wings=["fw1", "fw2", "fw3"]))
-    plan = gplan.make_plan(s, "parallel", np.random.default_rng(0), vessels=[])
+    plan = gplan.make_plan(s, "parallel")
     assert [vp.id for vp in plan.vehicles] == ["fw1", "fw2", "fw3"]
     plan.vehicles[0].halves[0] = plan.vehicles[0].halves[0][:1]  # one point: asks
     plan.vehicles[1].halves[0] = np.zeros((0, 2))                # none: past half 0
@@ -1022,7 +1022,7 @@ def test_relays_move_at_once_when_no_fixed_wing_has_a_first_half(monkeypatch):
     from groundstation.station import GroundStation
 
     s = tiny_scenario()
-    plan = gplan.make_plan(s, "parallel", np.random.default_rng(0), vessels=[])
+    plan = gplan.make_plan(s, "parallel")
     for vp in plan.vehicles:
         vp.halves[0] = np.zeros((0, 2))
     monkeypatch.setattr(gplan, "make_plan", lambda *a, **k: plan)

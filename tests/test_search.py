@@ -302,7 +302,7 @@ def test_informed_search_takes_out_the_visit_of_a_vessel_already_identified():
     assert r.found and not r.false_confirmation
     assert r.visits_skipped == 1
     station = keep["station"]
-    t_map = station.plan.informed["t_map"]
+    t_map = station.plan.informed.t_map
     (t, name, visit), = station.skipped
     # taken out once the station has heard fw1 on its route (its States, once a second)
     assert name == "fw1" and t_map <= t <= t_map + 5.0

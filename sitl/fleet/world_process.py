@@ -46,7 +46,7 @@ from sitl.radio.bridge import RadioBridge
 from sitl.radio.channel import ChannelParams
 from sitl.radio.sim_ranging import SimRanging
 from sitl.vision.scene_camera import SCENE_KEY, SceneMsg, encode_scene
-from sitl.world.radar import ShipRadar, _hull_lengths
+from sitl.world.radar import ShipRadar, hull_lengths
 
 __all__ = ["WorldOptions", "VesselField", "WorldProcess", "run_world"]
 
@@ -148,7 +148,7 @@ class WorldProcess:
                                   np.random.default_rng([opts.seed, 7]))
         self.vessels = VesselField(s, np.random.default_rng(opts.seed))
         self.radar = ShipRadar(s.radar, s.coast_polygon)
-        lengths_by_type = _hull_lengths()
+        lengths_by_type = hull_lengths()
         self.lengths = np.array([lengths_by_type.get(v, s.radar.reference_length_m)
                                  for v in self.vessels.letters])
         self.radar_rng = np.random.default_rng([opts.seed, 13])

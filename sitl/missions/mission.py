@@ -49,26 +49,15 @@ from groundstation.planner import (
     start_poses,
 )
 from groundstation.station import GroundStation, flies, plan_messages
-from sitl.missions.plan_truth import target_seen_s
+from sitl.missions.plan_truth import plan_truth
 from sitl.vision.renderer import shipped_styles
 from sitl.vision.sim_camera import SKIP_BEYOND_M, SimCamera
 from sitl.world.mesh_world import Agent, MeshWorld
-from sitl.world.radar import RadarScan, ShipRadar, _hull_lengths
+from sitl.world.radar import RadarScan, ShipRadar, hull_lengths
 
 __all__ = ["CoverageResult", "CoverageTracker", "PlanProgress", "SearchResult", "build_world",
            "fixed_wings_of", "link_metrics", "measured_footprint", "run_coverage",
            "run_search", "truth_at"]
-
-
-def hull_lengths() -> dict[str, float]:
-    """Per vessel type, the hull length the radar sees (the vessel types' data)."""
-    return _hull_lengths()
-
-
-def station_scan(sc: RadarScan) -> op.RadarScanMsg:
-    """A revolution as the base radar's local link hands it to the station (no truth)."""
-    return op.RadarScanMsg(1, sc.t0, sc.t.tolist(), sc.xy[:, 0].tolist(),
-                           sc.xy[:, 1].tolist(), sc.sigma_m.tolist())
 
 
 class CoverageTracker:
@@ -427,95 +416,113 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
                                  retask=retask and informed, grace_s=grace_s)
     world.set_vessels(vessels)
     if informed:
-        world.add_radar(ShipRadar(s.radar, s.coast_polygon), station_scan,
+        world.add_radar(ShipRadar(s.radar, s.coast_polygon), RadarScan.message,
                         np.random.default_rng([seed, 13]), hull_lengths())
     styles = shipped_styles()
     style = style if style is not None else styles[seed % len(styles)]
     for a in world.fixed_wings:
         world.add_camera(a, nose_camera(world, a, style), rate_hz=camera_rate_hz)
-    cov = CoverageTracker(s.zone.bounds(), s.camera.footprint_width, s.camera.footprint_length)
-    sampler = _TruthSampler(world, cov)
-    progress = PlanProgress(world, station)
+    watch = _SearchWatch(world, station, grace_s, stop_at_confirmation, on_progress)
     if on_start is not None:
         on_start(world, station)
     ask_for_search(station, strategy)
-    target = world.vessels[0]  # place_vessels puts the target first
-    track: list[tuple[float, float, float]] = []  # the target's truth (t, x, y) each step
-    #: the station's search plan once made, with the target's truth then (the plan's
-    #: prediction of when it is imaged is measured against it)
-    planned: list = []
-
-    def on_step(t: float) -> None:
-        track.append((t, target.x, target.y))
-        if not planned and station.plan is not None:
-            planned.append((station.plan, VesselPlacement(target.letter, target.x, target.y,
-                                                          target.heading, target.speed, True)))
-        if sampler.step(t) and on_progress is not None:
-            on_progress(t, world, station.confirmation)
-
-    end = [math.inf]
-
-    def until() -> bool:
-        if station.confirmation is not None and stop_at_confirmation:
-            return True
-        if station.phase == "failed":
-            return True  # no plan (an informed map without a candidate): nothing to fly
-        if not math.isfinite(end[0]) and progress.all_done:
-            end[0] = world.clock.now() + grace_s
-        return world.clock.now() >= end[0]
-
     t_wall = time.perf_counter()
-    world.run(s.mission.time_limit_s, until=until, on_step=on_step)
+    world.run(s.mission.time_limit_s, until=watch.until, on_step=watch.on_step)
     wall = time.perf_counter() - t_wall
     world.close()
     if on_finish is not None:
         on_finish(world, station)
-    plan, target_then = planned[0] if planned else (None, None)
-    c = station.confirmation
-    err = math.inf
-    if c is not None:
-        tx, ty = truth_at(track, c.seen_t) if track else (target.x, target.y)
-        err = math.hypot(c.x - tx, c.y - ty)
-    found = c is not None and err <= 100.0
-    confirmer = station.confirmer
-    n_target = sum(1 for m in confirmer.detections if m.vessel == confirmer.target)
-    cams = [a.camera for a in world.fixed_wings]
-    release_s = 0.0
-    if informed:
-        release_s = float(plan.informed.t_map) if plan is not None else s.radar.duration_s
-    seen, seen_cam = (_plan_seen(s, plan, target_then, informed) if plan is not None
-                      else (math.inf, math.inf))
-    sup = station.supervisor
-    return SearchResult(
-        strategy=strategy, seed=seed, fixed_wings=len(world.fixed_wings), found=found,
-        time_to_detect_s=c.t if found and c is not None else math.inf,
-        first_detection_s=c.first_detection_t if c is not None else math.inf,
-        position_error_m=err, false_confirmation=c is not None and not found,
-        plan_seen_s=seen, plan_seen_camera_s=seen_cam, camera_rate_hz=camera_rate_hz,
-        plan_est_time_s=plan.metrics.est_time_s if plan is not None else math.inf,
-        release_s=release_s,
-        detections=len(confirmer.detections), target_detections=n_target,
-        frames_rendered=sum(cm.rendered for cm in cams),
-        frames_skipped=sum(cm.skipped for cm in cams),
-        distance_flown_m=sum(a.distance_flown_m() for a in world.fixed_wings),
-        **link_metrics(world), swept_pct=100 * cov.fraction,
-        reposition_s=sup.issued_at if sup is not None else None,
-        sim_time_s=world.clock.now(), wall_time_s=wall,
-        visits_skipped=station.visits_skipped,
-        detections_recovered=sum(a.mesh.outbox.stats.recovered for a in world.fixed_wings),
-        seen_s=c.seen_t if c is not None else math.inf)
+    return watch.result(strategy, seed, camera_rate_hz, wall)
 
 
-def _plan_seen(s: Scenario, plan: Plan, target: VesselPlacement | None, informed: bool
-               ) -> tuple[float, float]:
-    """When the plan's footprint (the scenario's, then our measured camera's) first covers
-    the target, from the start of the search (inf: never): the planner's prediction,
-    measured against the target's truth when the plan was made."""
-    t_map = float(plan.informed.t_map) if informed else 0.0
-    # With scan legs the plan's paths start at t = 0 (the legs first), else at the map.
-    t_fly = 0.0 if not informed or plan.informed.scan_legs else t_map
-    out = []
-    for camera in (None, load_footprint()):
-        t = target_seen_s(s, plan.vehicles, target, t_fly, t_map, camera)
-        out.append(float(t) if t is not None else math.inf)
-    return out[0], out[1]
+class _SearchWatch:
+    """What a search harness watches while the world runs: the target's truth track, the
+    station's search plan once made (with the target's truth then), the swept share, and
+    when to stop (confirmed, failed, or the plans flown plus ``grace_s``)."""
+
+    def __init__(self, world: MeshWorld, station: GroundStation, grace_s: float,
+                 stop_at_confirmation: bool,
+                 on_progress: Callable[[float, MeshWorld, Confirmation | None], None] | None
+                 ) -> None:
+        self.world, self.station = world, station
+        self.grace_s, self.stop_at_confirmation = grace_s, stop_at_confirmation
+        self.on_progress = on_progress
+        s = station.scenario
+        self.cov = CoverageTracker(s.zone.bounds(), s.camera.footprint_width,
+                                   s.camera.footprint_length)
+        self.sampler = _TruthSampler(world, self.cov)
+        self.progress = PlanProgress(world, station)
+        self.target = world.vessels[0]  # place_vessels puts the target first
+        self.track: list[tuple[float, float, float]] = []  # the target's truth (t, x, y)
+        self.plan: Plan | None = None
+        self.target_then: VesselPlacement | None = None
+        self._end = math.inf
+
+    def on_step(self, t: float) -> None:
+        tg = self.target
+        self.track.append((t, tg.x, tg.y))
+        if self.plan is None and self.station.plan is not None:
+            self.plan = self.station.plan
+            self.target_then = VesselPlacement(tg.letter, tg.x, tg.y, tg.heading, tg.speed,
+                                               True)
+        if self.sampler.step(t) and self.on_progress is not None:
+            self.on_progress(t, self.world, self.station.confirmation)
+
+    def until(self) -> bool:
+        st = self.station
+        if st.confirmation is not None and self.stop_at_confirmation:
+            return True
+        if st.phase == op.Phase.FAILED:
+            return True  # no plan (an informed map without a candidate): nothing to fly
+        now = self.world.clock.now()
+        if not math.isfinite(self._end) and self.progress.all_done:
+            self._end = now + self.grace_s
+        return now >= self._end
+
+    def result(self, strategy: str, seed: int, camera_rate_hz: float, wall: float
+               ) -> SearchResult:
+        world, station, plan = self.world, self.station, self.plan
+        s = station.scenario
+        informed = strategy not in PATTERNS
+        c = station.confirmation
+        err = math.inf
+        if c is not None:
+            tx, ty = (truth_at(self.track, c.seen_t) if self.track
+                      else (self.target.x, self.target.y))
+            err = math.hypot(c.x - tx, c.y - ty)
+        found = c is not None and err <= 100.0
+        confirmer = station.confirmer
+        cams = [a.camera for a in world.fixed_wings]
+        release_s = 0.0
+        if informed:  # (confirmed from the scan legs, before any route: when it was due)
+            release_s = plan.informed.t_map if plan is not None else s.radar.duration_s
+        seen = seen_cam = math.inf
+        if plan is not None and self.target_then is not None:
+            truth = plan_truth(plan, [self.target_then])
+            seen = _inf_if_none(truth.target_seen_s)
+            seen_cam = _inf_if_none(truth.target_seen_camera_s)
+        sup = station.supervisor
+        return SearchResult(
+            strategy=strategy, seed=seed, fixed_wings=len(world.fixed_wings), found=found,
+            time_to_detect_s=c.t if found and c is not None else math.inf,
+            first_detection_s=c.first_detection_t if c is not None else math.inf,
+            position_error_m=err, false_confirmation=c is not None and not found,
+            plan_seen_s=seen, plan_seen_camera_s=seen_cam, camera_rate_hz=camera_rate_hz,
+            plan_est_time_s=plan.metrics.est_time_s if plan is not None else math.inf,
+            release_s=release_s, detections=len(confirmer.detections),
+            target_detections=sum(1 for m in confirmer.detections
+                                  if m.vessel == confirmer.target),
+            frames_rendered=sum(cm.rendered for cm in cams),
+            frames_skipped=sum(cm.skipped for cm in cams),
+            distance_flown_m=sum(a.distance_flown_m() for a in world.fixed_wings),
+            **link_metrics(world), swept_pct=100 * self.cov.fraction,
+            reposition_s=sup.issued_at if sup is not None else None,
+            sim_time_s=world.clock.now(), wall_time_s=wall,
+            visits_skipped=station.visits_skipped,
+            detections_recovered=sum(a.mesh.outbox.stats.recovered
+                                     for a in world.fixed_wings),
+            seen_s=c.seen_t if c is not None else math.inf)
+
+
+def _inf_if_none(t: float | None) -> float:
+    return float(t) if t is not None else math.inf

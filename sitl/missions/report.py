@@ -75,7 +75,7 @@ def write_search_report(out: Path, world: MeshWorld, station: GroundStation,
         if c is not None:
             ax.plot(c.x, c.y, "P", color="tab:green", ms=14, mec="k", zorder=12,
                     label=f"confirmed at t = {c.t:.0f} s")
-        for n, (t, _, visit) in enumerate(getattr(station, "skipped", [])):
+        for n, (t, _, visit) in enumerate(station.skipped):
             p = visit.spiral.mean(axis=0)
             ax.plot(p[0], p[1], "X", color="tab:purple", ms=11, mec="k", zorder=12,
                     label="visits taken out (vessel identified)" if n == 0 else None)

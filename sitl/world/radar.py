@@ -42,7 +42,9 @@ SOURCE_FALSE_ALARM = -1
 SOURCE_CLUTTER = -2
 
 
-def _hull_lengths() -> dict[str, float]:
+def hull_lengths() -> dict[str, float]:
+    """Per vessel type, the hull length the radar sees (the vessel types' data; empty
+    without it, when every type reflects as ``radar.reference_length_m``)."""
     try:
         from sitl.world.vessels import VESSEL_TYPES
     except Exception:  # the appearance data is optional for the radar
@@ -167,7 +169,7 @@ def simulate_radar(scenario: Scenario, vessels: list[VesselPlacement],
     """
     p = scenario.radar
     radar = ShipRadar(p, scenario.coast_polygon)
-    lengths_by_type = _hull_lengths()
+    lengths_by_type = hull_lengths()
     lengths = np.array([lengths_by_type.get(v.letter, p.reference_length_m) for v in vessels])
     xy = np.array([[v.x, v.y] for v in vessels], float).reshape(-1, 2)
     hd = np.array([v.heading for v in vessels], float)
