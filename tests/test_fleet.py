@@ -235,6 +235,7 @@ def _cli(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
                           text=True, timeout=timeout)
 
 
+@pytest.mark.sitl
 def test_fleet_up_search_down(tmp_path):
     scen = tmp_path / "tiny.toml"
     scen.write_text(dump_toml(tiny_scenario()))
@@ -326,6 +327,7 @@ def test_stale_fleet_file_is_reported_and_removed(tmp_path):
 FLOWN = "plan 1 flown: every fixed-wing has finished its route, and no target is confirmed"
 
 
+@pytest.mark.acceptance
 @pytest.mark.parametrize("failure", ["silent", "clock", "starting", "flown"])
 def test_search_gives_up_when_the_ground_station_or_its_clock_stops(tmp_path, failure):
     """`albatross search` against a stand-in ground station that answers the request for a

@@ -14,8 +14,6 @@ from albatross.nodes import node_ids
 from albatross.scenario import Zone, default_scenario
 from sitl.missions.mission import CoverageTracker, run_coverage
 
-pytestmark = pytest.mark.sitl
-
 
 def small_scenario():
     s = default_scenario()
@@ -24,6 +22,7 @@ def small_scenario():
         fleet=msgspec.structs.replace(s.fleet, relays=[f"r{i}" for i in range(1, 7)]))
 
 
+@pytest.mark.sitl
 def test_coverage_mission_flies_the_plan_and_repositions_relays():
     s = small_scenario()
     seen = {}
@@ -54,6 +53,7 @@ def test_coverage_tracker_sweeps_a_rectangle():
     assert cov.fraction == pytest.approx(0.08, rel=0.05)
 
 
+@pytest.mark.sitl
 def test_experiment_cli_writes_table_and_json(tmp_path):
     scen = tmp_path / "small.toml"
     scen.write_text(dump_toml(small_scenario()))
@@ -72,6 +72,7 @@ def test_experiment_cli_writes_table_and_json(tmp_path):
     assert "paper" in (out / "coverage.md").read_text()
 
 
+@pytest.mark.sitl
 def test_experiment_cli_flies_the_given_vehicle_config(tmp_path):
     # A vehicle whose course loop may not bank as far as the scenario plans its turns is
     # refused: proof that --vehicle reaches the missions (it would fly the shipped one).
