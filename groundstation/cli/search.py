@@ -192,7 +192,7 @@ class SearchFollower:
             self.t_start = st.t
             lines.append(f"search {self.request.request_id} ({self.request.strategy}) "
                          f"started at t={st.t:.1f} s: {st.message}")
-        if st.phase in ("failed", "flown"):
+        if st.phase in (op.Phase.FAILED, op.Phase.FLOWN):
             self.result["message"] = st.message
             return [*lines, f"[red]search {st.phase}: {st.message}"], 1
         if st.confirmed:
