@@ -97,8 +97,8 @@ def test_sim_radio_bus_carries_wire_messages_through_a_bridge(caplog):
         world.publish(rk, f) for rk, f in bridge.route(k, d, pos, 0.0)])
     got: list[wire.AnyMessage] = []
     subscribe_messages(b, got.append)
-    send(a, wire.State(sender=1, seq=1, t=0.5, role=1, mode=4, armed=True, x=1, y=2, z=3,
-                       vx=0, vy=0, vz=0, pos_std=0, battery=1))
+    send(a, wire.State(sender=1, seq=1, t=0.5, role=wire.Role.ANCHOR, mode=4, armed=True,
+                       x=1, y=2, z=3, vx=0, vy=0, vz=0, pos_std=0, battery=1))
     hub.poll_all()
     assert len(got) == 1 and got[0].sender == 1 and got[0].x == 1
     # A malformed rx frame: one log line, no exception, nothing delivered.
@@ -429,8 +429,8 @@ def test_ground_station_sends_plans_until_acked_and_orders_the_relays():
     assert len([m for m in got if isinstance(m, wire.Plan)]) == 4  # resent: no ack yet
     # a State saying SEARCH is no acknowledgement (it may fly an older plan), nor is the
     # acknowledgement of another plan
-    fw.send(fw.make(wire.State, t=5.0, role=3, mode=int(wire.Mode.SEARCH), armed=True,
-                    x=0, y=0, z=100, vx=0, vy=25, vz=0, pos_std=3, battery=1))
+    fw.send(fw.make(wire.State, t=5.0, role=wire.Role.FIXED_WING, mode=int(wire.Mode.SEARCH),
+                    armed=True, x=0, y=0, z=100, vx=0, vy=25, vz=0, pos_std=3, battery=1))
     _ack_plan(fw, plans[0].plan_id - 1, 5.0)
     hub.poll_all()
     assert gs.phase == "sending" and not gs.pending[101].acked
@@ -447,8 +447,8 @@ def test_ground_station_sends_plans_until_acked_and_orders_the_relays():
 
 
 def _state(fw, t: float, mode: wire.Mode) -> None:
-    fw.send(fw.make(wire.State, t=t, role=3, mode=int(mode), armed=True, x=0, y=0, z=100,
-                    vx=0, vy=25, vz=0, pos_std=3, battery=1))
+    fw.send(fw.make(wire.State, t=t, role=wire.Role.FIXED_WING, mode=int(mode), armed=True,
+                    x=0, y=0, z=100, vx=0, vy=25, vz=0, pos_std=3, battery=1))
 
 
 def test_ground_station_says_when_its_plan_is_flown_with_no_target():
@@ -697,8 +697,9 @@ def test_a_later_informed_search_plans_from_the_latest_map_and_where_the_fixed_w
                                     sc.xy[:, 1].tolist(), sc.sigma_m.tolist()))
     assert gs.status(60.0).radar_scans == 24 and len(gs.scans) == gs.radar_window + 2
     gs.set_time(60.0)
-    fw.send(fw.make(wire.State, t=60.0, role=3, mode=int(wire.Mode.LOITER), armed=True,
-                    x=120.0, y=250.0, z=100, vx=-25.0, vy=0.0, vz=0, pos_std=3, battery=1))
+    fw.send(fw.make(wire.State, t=60.0, role=wire.Role.FIXED_WING, mode=int(wire.Mode.LOITER),
+                    armed=True, x=120.0, y=250.0, z=100, vx=-25.0, vy=0.0, vz=0, pos_std=3,
+                    battery=1))
     hub.poll_all()
     gs.start_search(op.SearchRequest(1, "r1", "informed"), t=60.0)
     assert gs.phase == "sending", gs.message
@@ -894,8 +895,9 @@ def test_informed_ground_station_re_tasks_on_a_vessel_told_apart():
     old = [p for p in plans if p.plan_id == 1]
     old_wps = [w for h in sorted(old, key=lambda p: p.half) for w in h.waypoints]
     start = np.array(old_wps[0][:2])
-    fw.send(fw.make(wire.State, t=t0 + 1, role=3, mode=int(wire.Mode.SEARCH), armed=True,
-                    x=start[0], y=start[1], z=100, vx=0, vy=25, vz=0, pos_std=3, battery=1))
+    fw.send(fw.make(wire.State, t=t0 + 1, role=wire.Role.FIXED_WING, mode=int(wire.Mode.SEARCH),
+                    armed=True, x=start[0], y=start[1], z=100, vx=0, vy=25, vz=0, pos_std=3,
+                    battery=1))
     hub.poll_all()
     for n in range(3):
         t = t0 + 2 + 0.5 * n
@@ -976,8 +978,8 @@ def test_informed_ground_station_takes_out_a_vessel_seen_while_the_radar_scanned
         hub.poll_all()
     gs.start_search(op.SearchRequest(1, "r1", "informed"), t=t0)
     assert gs.visits_skipped == 0  # not heard flying it yet
-    fw.send(fw.make(wire.State, t=t0 + 1, role=3, mode=int(wire.Mode.SEARCH), armed=True,
-                    x=0, y=50, z=100, vx=0, vy=25, vz=0, pos_std=3, battery=1))
+    fw.send(fw.make(wire.State, t=t0 + 1, role=wire.Role.FIXED_WING, mode=int(wire.Mode.SEARCH),
+                    armed=True, x=0, y=50, z=100, vx=0, vy=25, vz=0, pos_std=3, battery=1))
     hub.poll_all()
     assert gs.visits_skipped == 1
 

@@ -90,7 +90,7 @@ def test_hop_limit_stops_the_flood():
     hub, _, nodes = make_chain(ChannelParams(loss=False), hop_limit=2)
     got = []
     nodes[BASE].on(None, got.append)
-    nodes[FW].send(nodes[FW].make(wire.State, t=0.0, role=3))
+    nodes[FW].send(nodes[FW].make(wire.State, t=0.0, role=wire.Role.FIXED_WING))
     hub.poll_all()
     assert got == [] and nodes[R1].router.stats.delivered == 1  # R1 got it after 2 hops
 
@@ -102,7 +102,7 @@ def run_seeded(seed, n=400):
     size = 0
     for k in range(n):
         clock.set(float(k))
-        m = nodes[FW].make(wire.State, t=float(k), role=3, x=1200.0)
+        m = nodes[FW].make(wire.State, t=float(k), role=wire.Role.FIXED_WING, x=1200.0)
         size = len(wire.encode(m))
         nodes[FW].send(m)
         hub.poll_all()
@@ -184,7 +184,7 @@ def test_range_sets_travel_two_hops_states_the_whole_chain():
         n.on(None, got[i].append)
     fw = nodes[FW]
     fw.send(fw.make(wire.RangeSet, t=0.0, z=30.0, peers=[R2], ranges=[400.0]))
-    fw.send(fw.make(wire.State, t=0.0, role=3))
+    fw.send(fw.make(wire.State, t=0.0, role=wire.Role.FIXED_WING))
     hub.poll_all()
     kinds = {i: sorted(type(m).__name__ for m in ms) for i, ms in got.items()}
     assert kinds[R2] == ["RangeSet", "State"] and kinds[R1] == ["RangeSet", "State"]

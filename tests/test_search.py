@@ -259,7 +259,11 @@ def test_short_search_finds_the_target_and_writes_the_report(tmp_path, strategy,
     assert r["frames_rendered"] > 0 and r["target_detections"] >= 3
     # the plan's prediction with the measured camera footprint: when it is first detected
     # (no later; the informed fixed-wings may see it sooner, from their scan legs)
-    assert r["first_detection_s"] <= r["plan_seen_camera_s"] + 20.0
+    # (confirmed from the scan legs before the radar map, an informed search has no plan)
+    assert r["plan_seen_camera_s"] is not None or (strategy == "informed" and scan_legs
+                                                   and r["time_to_detect_s"] < r["release_s"])
+    if r["plan_seen_camera_s"] is not None:
+        assert r["first_detection_s"] <= r["plan_seen_camera_s"] + 20.0
     if strategy == "parallel":
         assert abs(r["first_detection_s"] - r["plan_seen_camera_s"]) < 20.0
     for name in ("map.png", "summary.json", "world.json", "detections.csv"):

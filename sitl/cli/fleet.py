@@ -112,7 +112,7 @@ def _fleet_up(args: argparse.Namespace) -> int:
     specs = layout(scenario, scen_path.resolve(), run.resolve(), args.mode, args.speedup, ports,
                    seed=args.seed, camera=args.camera, retask=args.retask)
     # The world learns the ranging ports from fleet.json's vehicles.
-    vdicts = [dict(v.__dict__, mavlink_port=ports[f"{v.name}.mavlink"],
+    vdicts = [dict(v.__dict__, role=v.role.label, mavlink_port=ports[f"{v.name}.mavlink"],
                    ranging_port=ports[f"{v.name}.ranging"]) for v in vs]
     ff = FleetFile(str(run.resolve()), args.mode, args.speedup, str(scen_path.resolve()),
                    time.time(), os.getpid(), ports, vdicts, specs,

@@ -22,6 +22,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from albatross.nodes import node_ids
+from albatross.roles import Role
 from albatross.scenario import Scenario
 
 __all__ = ["FLEET_FILE", "VehicleSpec", "ProcSpec", "FleetFile", "vehicles", "layout",
@@ -41,7 +42,7 @@ RELAY_POSITION_ERROR_M = 2.0
 class VehicleSpec:
     name: str
     node_id: int
-    role: str  #: anchor | relay | fixedwing
+    role: Role  #: written to fleet.json by its label (anchor | relay | fixedwing)
     x: float
     y: float
     z: float
@@ -101,16 +102,16 @@ def vehicles(scenario: Scenario) -> list[VehicleSpec]:
 
     s = scenario
     ids = node_ids(s)
-    out = [VehicleSpec(a.id, ids[a.id], "anchor", a.x, a.y, a.z) for a in s.fleet.anchors]
+    out = [VehicleSpec(a.id, ids[a.id], Role.ANCHOR, a.x, a.y, a.z) for a in s.fleet.anchors]
     cfgs, _, _ = relay_setup(s)
     cfg0 = cfgs[0]
     for name, xyz in zip(cfg0.ids, cfg0.xyz(), strict=True):
-        out.append(VehicleSpec(name, ids[name], "relay", float(xyz[0]), float(xyz[1]),
+        out.append(VehicleSpec(name, ids[name], Role.RELAY, float(xyz[0]), float(xyz[1]),
                                float(xyz[2])))
     n = len(s.fleet.fixed_wings)
     for k, name in enumerate(s.fleet.fixed_wings):
         dx = 40.0 * (k - (n - 1) / 2)
-        out.append(VehicleSpec(name, ids[name], "fixedwing", s.runway.x + dx, s.runway.y,
+        out.append(VehicleSpec(name, ids[name], Role.FIXED_WING, s.runway.x + dx, s.runway.y,
                                s.fixed_wing.altitude_m, 0.0))
     return out
 
@@ -153,7 +154,7 @@ def layout(scenario: Scenario, scenario_path: Path, run: Path, mode: str, speedu
         "--seed", str(seed), "--retask" if retask else "--no-retask"],
         str(logs / "groundstation.log")))
     for v in vehicles(scenario):
-        hover = v.role != "fixedwing"
+        hover = v.role != Role.FIXED_WING
         rate = HOVER_RATE_HZ if hover else FIXED_WING_RATE_HZ
         mav = ports[f"{v.name}.mavlink"]
         shim = exe + [
@@ -172,14 +173,14 @@ def layout(scenario: Scenario, scenario_path: Path, run: Path, mode: str, speedu
             "--ranging", f"udp://127.0.0.1:{ports[f'{v.name}.ranging']}",
             "--mavlink", f"udpout:127.0.0.1:{mav}", "--system-id", str(v.node_id),
             "--tlog", str(tlogs / f"{v.name}.tlog")]
-        if v.role == "relay":
+        if v.role == Role.RELAY:
             comp += [f"--position={v.x},{v.y},{v.z}"]
-        if v.role == "fixedwing":
+        if v.role == Role.FIXED_WING:
             comp += [f"--start={v.x},{v.y},{v.heading_deg}", "--await-plan",
                      "--log", str(run / "companion" / f"{v.name}.csv")]
             if camera:
                 comp += ["--camera", "sim"]
-        if v.role == "relay":
+        if v.role == Role.RELAY:
             shim += ["--position-error", str(RELAY_POSITION_ERROR_M),
                      "--max-speed", str(scenario.relays.speed_mps)]
         procs.append(ProcSpec(f"{v.name}.sitl", "sitl", shim, str(logs / f"{v.name}.sitl.log")))
