@@ -48,7 +48,7 @@ from groundstation.planner import (
     relay_setup,
     start_poses,
 )
-from groundstation.station import GroundStation, flies, plan_messages
+from groundstation.station import GroundStation
 from sitl.missions.plan_truth import plan_truth
 from sitl.vision.renderer import shipped_styles
 from sitl.vision.sim_camera import SKIP_BEYOND_M, SimCamera
@@ -170,36 +170,23 @@ def ask_for_search(station: GroundStation, strategy: str, t: float = 0.0) -> Non
 
 class PlanProgress:
     """The harness's view of who has flown the station's current plan (truth-side
-    bookkeeping: what the companions did, when). A fixed-wing the plan gives nothing to fly
-    (an informed map may leave one without a candidate; the station sends it nothing) is
-    done from the plan's arrival; one flying a transit (a scan leg) is not done."""
+    bookkeeping: what the companions did, when). A fixed-wing the station sent nothing to
+    fly (an informed map may leave one without a candidate) is done from the plan's
+    arrival; one flying a transit (a scan leg) is not done."""
 
     def __init__(self, world: MeshWorld, station: GroundStation) -> None:
         self.world, self.station = world, station
-        self.ids = node_ids(station.scenario)
-        self._plan: Plan | None = None
-        self._flying: set[int] = set()
-
-    def _flying_in(self, plan: Plan) -> set[int]:
-        """The fixed-wings ``plan`` gives something to fly (as the station sends it)."""
-        if plan is not self._plan:
-            s = self.station.scenario
-            msgs = plan_messages(plan, self.ids, 0, s.fixed_wing.altitude_m,
-                                 s.fixed_wing.speed_mps)
-            self._plan, self._flying = plan, {i for i, m in msgs.items() if flies(m)}
-        return self._flying
 
     def done_at(self) -> dict[str, float]:
         """Per fixed-wing done with the current plan, when (companion time)."""
-        plan = self.station.plan
-        if plan is None:
+        st = self.station
+        if st.plan is None:
             return {}
-        flying = self._flying_in(plan)
         out: dict[str, float] = {}
         for a in self.world.fixed_wings:
             f = a.plans
             assert f is not None
-            if a.node_id not in flying:
+            if a.node_id not in st.pending:
                 out[a.name] = 0.0
             elif f.progress is FlightProgress.DONE and not f.plans.transit and f.finished_at:
                 out[a.name] = f.finished_at[-1][1]

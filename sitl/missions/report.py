@@ -45,6 +45,42 @@ def _json_safe(v: Any) -> Any:
     return v
 
 
+def _draw_flight(ax: Any, world: MeshWorld, station: GroundStation) -> None:
+    """On the plan's map: the flown truth tracks, every detection at the station (the
+    target's type highlighted), the confirmation, the visits re-tasking took out and the
+    vessels' truth at the end."""
+    confirmer = station.confirmer
+    target_idx = confirmer.target
+    for k, a in enumerate(world.fixed_wings):
+        tr = np.asarray([(x, y) for _, x, y, _, _ in a.track])
+        if len(tr):
+            ax.plot(tr[:, 0], tr[:, 1], "-", color="k", lw=0.9, alpha=0.8, zorder=9,
+                    label="flown (truth)" if k == 0 else None)
+            ax.plot(tr[-1, 0], tr[-1, 1], ">", color="k", ms=6, zorder=9)
+    dets = [m for _, m in world.detections]
+    other = np.array([[m.x, m.y] for m in dets if m.vessel != target_idx]).reshape(-1, 2)
+    tgt = np.array([[m.x, m.y] for m in dets if m.vessel == target_idx]).reshape(-1, 2)
+    if len(other):
+        ax.plot(other[:, 0], other[:, 1], ".", color="tab:gray", ms=4, zorder=10,
+                label="detections, other types")
+    if len(tgt):
+        ax.plot(tgt[:, 0], tgt[:, 1], "o", mfc="gold", mec="k", ms=5, zorder=11,
+                label=f"detections, type {_LETTERS[target_idx]}")
+    c = confirmer.confirmed
+    if c is not None:
+        ax.plot(c.x, c.y, "P", color="tab:green", ms=14, mec="k", zorder=12,
+                label=f"confirmed at t = {c.t:.0f} s")
+    for n, (t, _, visit) in enumerate(station.skipped):
+        p = visit.spiral.mean(axis=0)
+        ax.plot(p[0], p[1], "X", color="tab:purple", ms=11, mec="k", zorder=12,
+                label="visits taken out (vessel identified)" if n == 0 else None)
+        ax.annotate(f"{t:.0f} s", p, textcoords="offset points", xytext=(6, -10),
+                    fontsize=7, color="tab:purple", zorder=12)
+    for v in world.vessels:
+        ax.plot(v.x, v.y, "s", mfc="none", mec="tab:red", ms=7, zorder=8)
+    ax.plot([], [], "s", mfc="none", mec="tab:red", label="vessels at the end (truth)")
+
+
 def write_search_report(out: Path, world: MeshWorld, station: GroundStation,
                         result: Any) -> list[Path]:
     """The report of a mission flown with ``station`` (its plan, confirmation and
@@ -53,37 +89,6 @@ def write_search_report(out: Path, world: MeshWorld, station: GroundStation,
 
     out.mkdir(parents=True, exist_ok=True)
     plan, confirmer = station.plan, station.confirmer
-    target_idx = confirmer.target
-
-    def overlay(ax: Any) -> None:
-        for k, a in enumerate(world.fixed_wings):
-            tr = np.asarray([(x, y) for _, x, y, _, _ in a.track])
-            if len(tr):
-                ax.plot(tr[:, 0], tr[:, 1], "-", color="k", lw=0.9, alpha=0.8, zorder=9,
-                        label="flown (truth)" if k == 0 else None)
-                ax.plot(tr[-1, 0], tr[-1, 1], ">", color="k", ms=6, zorder=9)
-        dets = [m for _, m in world.detections]
-        other = np.array([[m.x, m.y] for m in dets if m.vessel != target_idx]).reshape(-1, 2)
-        tgt = np.array([[m.x, m.y] for m in dets if m.vessel == target_idx]).reshape(-1, 2)
-        if len(other):
-            ax.plot(other[:, 0], other[:, 1], ".", color="tab:gray", ms=4, zorder=10,
-                    label="detections, other types")
-        if len(tgt):
-            ax.plot(tgt[:, 0], tgt[:, 1], "o", mfc="gold", mec="k", ms=5, zorder=11,
-                    label=f"detections, type {_LETTERS[target_idx]}")
-        c = confirmer.confirmed
-        if c is not None:
-            ax.plot(c.x, c.y, "P", color="tab:green", ms=14, mec="k", zorder=12,
-                    label=f"confirmed at t = {c.t:.0f} s")
-        for n, (t, _, visit) in enumerate(station.skipped):
-            p = visit.spiral.mean(axis=0)
-            ax.plot(p[0], p[1], "X", color="tab:purple", ms=11, mec="k", zorder=12,
-                    label="visits taken out (vessel identified)" if n == 0 else None)
-            ax.annotate(f"{t:.0f} s", p, textcoords="offset points", xytext=(6, -10),
-                        fontsize=7, color="tab:purple", zorder=12)
-        for v in world.vessels:
-            ax.plot(v.x, v.y, "s", mfc="none", mec="tab:red", ms=7, zorder=8)
-        ax.plot([], [], "s", mfc="none", mec="tab:red", label="vessels at the end (truth)")
 
     found = "found" if result.found else "not found"
     title = (f"{result.strategy} search, seed {result.seed}: target {found}"
@@ -91,7 +96,8 @@ def write_search_report(out: Path, world: MeshWorld, station: GroundStation,
                 if result.found else ""))
     written = []
     if plan is not None:
-        written.append(plot_plan(plan, out / "map.png", title=title, overlay=overlay))
+        written.append(plot_plan(plan, out / "map.png", title=title,
+                                 overlay=lambda ax: _draw_flight(ax, world, station)))
 
     per_fw = {}
     for a in world.fixed_wings:
