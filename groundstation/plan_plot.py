@@ -16,11 +16,12 @@ import numpy as np  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.patches import Polygon, Rectangle  # noqa: E402
 
-from albatross.scenario import VesselPlacement  # noqa: E402
+from albatross.scenario import Scenario, VesselPlacement  # noqa: E402
 from groundstation.candidates import Candidate  # noqa: E402
 from groundstation.coverage import flown_path  # noqa: E402
-from groundstation.planner import InformedPlan, Plan  # noqa: E402
+from groundstation.planner import InformedPlan, Plan, relay_setup  # noqa: E402
 from groundstation.radarmap import RadarMap  # noqa: E402
+from groundstation.relays import RelayConfiguration  # noqa: E402
 
 __all__ = ["plot_plan", "plot_radar_map", "fillet_polyline"]
 
@@ -57,21 +58,27 @@ def _save(fig: plt.Figure, path: str | Path) -> Path:
     return path
 
 
-def plot_plan(plan: Plan, path: str | Path, title: str | None = None,
+def plot_plan(plan: Plan | None, path: str | Path, title: str | None = None,
               overlay: Callable[[Axes], None] | None = None,
-              vessels: Sequence[VesselPlacement] = ()) -> Path:
+              vessels: Sequence[VesselPlacement] = (),
+              scenario: Scenario | None = None) -> Path:
     """Draw ``plan`` and write it to ``path`` (PNG); returns the path.
 
     ``overlay(ax)`` draws more on top (a mission report's flown tracks and detections).
     ``vessels``: the vessels' truth to mark (a simulation's; the plan holds none), when
     its routes begin: an informed plan's at its map time, a pattern's at the start.
+    Without a plan (a search that ended before one was made) the ``scenario``'s zone,
+    coast and relays are drawn, and whatever ``overlay`` adds.
     """
-    s = plan.scenario
+    if plan is None and scenario is None:
+        raise ValueError("plot_plan needs a plan or a scenario")
+    s = plan.scenario if plan is not None else scenario
+    assert s is not None
     z = s.zone
     rad = s.fixed_wing.min_turn_radius
     fig, ax = plt.subplots(figsize=(9, 9), dpi=110)
     # radar map underneath (informed)
-    info = plan.informed
+    info = plan.informed if plan is not None else None
     if info is not None:
         rmap = info.radar_map
         x0, x1, y0, y1 = rmap.bounds
@@ -89,8 +96,8 @@ def plot_plan(plan: Plan, path: str | Path, title: str | None = None,
                            fc="0.4", ec="k", zorder=3, label="runway"))
     for a in s.fleet.anchors:
         ax.plot(a.x, a.y, "k^", ms=4, zorder=4)
-    _draw_relays(ax, plan)
-    for k, v in enumerate(plan.vehicles):  # the routes
+    _draw_relays(ax, s, plan.relays if plan is not None else relay_setup(s)[0])
+    for k, v in enumerate(plan.vehicles if plan is not None else []):  # the routes
         col = _COLOURS[k % len(_COLOURS)]
         line = fillet_polyline(v.waypoints, rad)
         ax.plot(line[:, 0], line[:, 1], "-", color=col, lw=1.1, zorder=6, label=v.id)
@@ -107,9 +114,11 @@ def plot_plan(plan: Plan, path: str | Path, title: str | None = None,
         ax.plot([], [], "rx", label=f"other vessels (truth {when})")
     if overlay is not None:
         overlay(ax)
-    m = plan.metrics
-    ax.set_title(title or (f"{plan.strategy}: coverage {m.coverage_pct:.1f} %, longest "
-                           f"{m.longest_path_m / 1000:.2f} km, est. {m.est_time_s:.0f} s"))
+    if title is None and plan is not None:
+        m = plan.metrics
+        title = (f"{plan.strategy}: coverage {m.coverage_pct:.1f} %, longest "
+                 f"{m.longest_path_m / 1000:.2f} km, est. {m.est_time_s:.0f} s")
+    ax.set_title(title or s.name)
     ax.set_xlabel("x east [m]")
     ax.set_ylabel("y north [m]")
     ax.set_aspect("equal")
@@ -121,11 +130,10 @@ def plot_plan(plan: Plan, path: str | Path, title: str | None = None,
     return _save(fig, path)
 
 
-def _draw_relays(ax: Axes, plan: Plan) -> None:
+def _draw_relays(ax: Axes, s: Scenario, relays: Sequence[RelayConfiguration]) -> None:
     """The relays: half 0 filled, half 1 hollow; mesh links ≤ range."""
-    s = plan.scenario
     base = np.asarray(s.fleet.base_station, float)
-    for cfg, style in zip(plan.relays, [dict(mfc="tab:red"), dict(mfc="none")], strict=False):
+    for cfg, style in zip(relays, [dict(mfc="tab:red"), dict(mfc="none")], strict=False):
         xyz = cfg.xyz()
         nodes = np.vstack([base[None, :], xyz])
         d = np.linalg.norm(nodes[:, None] - nodes[None], axis=-1)

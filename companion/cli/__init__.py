@@ -1,1 +1,1 @@
-"""companion/cli."""
+"""The ``albatross companion`` command: the vehicle's process from its command line."""

@@ -1,1 +1,2 @@
-"""sitl/cli."""
+"""The simulator's ``albatross`` commands, one module per command (``fleet.py`` is
+``albatross fleet``)."""

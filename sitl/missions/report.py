@@ -84,7 +84,8 @@ def _draw_flight(ax: Any, world: MeshWorld, station: GroundStation) -> None:
 def write_search_report(out: Path, world: MeshWorld, station: GroundStation,
                         result: Any) -> list[Path]:
     """The report of a mission flown with ``station`` (its plan, confirmation and
-    re-tasking); without a plan (the station could not make one) there is no map."""
+    re-tasking); without a search plan (an informed search confirmed from its scan legs,
+    before the radar map) the map shows the zone, the relays and what was flown."""
     from groundstation.plan_plot import plot_plan
 
     out.mkdir(parents=True, exist_ok=True)
@@ -94,10 +95,8 @@ def write_search_report(out: Path, world: MeshWorld, station: GroundStation,
     title = (f"{result.strategy} search, seed {result.seed}: target {found}"
              + (f" at t = {result.time_to_detect_s:.0f} s, error {result.position_error_m:.0f} m"
                 if result.found else ""))
-    written = []
-    if plan is not None:
-        written.append(plot_plan(plan, out / "map.png", title=title,
-                                 overlay=lambda ax: _draw_flight(ax, world, station)))
+    png = plot_plan(plan, out / "map.png", title=title, scenario=station.scenario,
+                    overlay=lambda ax: _draw_flight(ax, world, station))
 
     per_fw = {}
     for a in world.fixed_wings:
@@ -131,7 +130,7 @@ def write_search_report(out: Path, world: MeshWorld, station: GroundStation,
             w.writerow([f"{t:.2f}", f"{m.t:.2f}", m.sender, _LETTERS[m.vessel],
                         f"{m.confidence:.3f}", f"{m.x:.1f}", f"{m.y:.1f}", f"{m.std:.1f}",
                         int(m.banked)])
-    return [*written, js, wj, dc]
+    return [png, js, wj, dc]
 
 
 def summary_lines(result: Any, world: MeshWorld) -> list[str]:
