@@ -294,22 +294,23 @@ def test_short_search_finds_the_target_and_writes_the_report(tmp_path, strategy,
 
 @pytest.mark.sitl
 def test_informed_search_takes_out_the_visit_of_a_vessel_already_identified():
-    """Seed 1 of the small zone, the fixed-wings circling while the radar scans: by the map
-    time their cameras have identified a G on fw1's route; the route goes without that
+    """Seed 0 of the small zone with six other vessels, the fixed-wings circling while the
+    radar scans: by the map time their cameras have identified another vessel on fw2's
+    route; once the station hears fw2 on that route it sends it the route without that
     visit, and the target is still found."""
     s = small_search_scenario()
     s = msgspec.structs.replace(s, fleet=msgspec.structs.replace(s.fleet, scan_legs=False),
-                                vessels=msgspec.structs.replace(s.vessels, n_others=4))
+                                vessels=msgspec.structs.replace(s.vessels, n_others=6))
     keep: dict = {}
-    r = run_search(s, "informed", 1, retask=True,
+    r = run_search(s, "informed", 0, retask=True,
                    on_finish=lambda w, st: keep.update(world=w, station=st))
     assert r.found and not r.false_confirmation
     assert r.visits_skipped == 1
     station = keep["station"]
     t_map = station.plan.informed.t_map
     (t, name, visit), = station.skipped
-    # taken out once the station has heard fw1 on its route (its States, once a second)
-    assert name == "fw1" and t_map <= t <= t_map + 5.0
+    # taken out once the station has heard fw2 on its route (its States, once a second)
+    assert name == "fw2" and t_map <= t <= t_map + 5.0
     # the candidate taken out is another vessel's: the nearest vessel is not the target
     c = visit.at(t, t_map)
     near = min(keep["world"].vessels, key=lambda v: np.hypot(v.x - c[0], v.y - c[1]))
