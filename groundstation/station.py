@@ -40,6 +40,7 @@ is confirmed: a fleet loitering is not searching.
 from __future__ import annotations
 
 import logging
+from collections import deque
 
 import numpy as np
 
@@ -74,6 +75,9 @@ __all__ = ["GroundStation", "PLAN_MAX_WAYPOINTS", "plan_messages", "plan_halves"
            "asks_for_relays"]
 
 log = logging.getLogger(__name__)
+
+#: Detections the station keeps a record of (an hour of three cameras at 2 Hz is 21 600).
+RECEIVED_MEMORY = 100_000
 
 
 class GroundStation:
@@ -110,8 +114,9 @@ class GroundStation:
         self.strategy = ""
         self.plan: planner.Plan | None = None
         self.plan_id = 0  #: the id of the last plan sent (scan legs and re-tasked routes too)
-        #: every detection received (a resent copy once): (station time, message)
-        self.received: list[tuple[float, wire.Detection]] = []
+        #: every detection received (a resent copy once): (station time, message), the
+        #: latest RECEIVED_MEMORY (the station process runs for as long as the fleet does)
+        self.received: deque[tuple[float, wire.Detection]] = deque(maxlen=RECEIVED_MEMORY)
         self.vehicles = VehicleViews(self.names)
         self.radar = RadarBuffer(s.radar.duration_s, s.radar.scan_period_s)
         self.delivery = PlanDelivery(resend_s)
