@@ -145,13 +145,13 @@ def main() -> None:
         s = msgspec.structs.replace(base, seed=seed)
         rng = np.random.default_rng(seed)
         vessels = place_vessels(s, rng)
-        plan, truth = plan_for_layout(s, "informed", vessels, rng)
+        plan, truth = plan_for_layout(s, "informed", vessels, seed)
         at_map = list(truth.vessels)
         oracle.append(oracle_s(plan, at_map, camera))
         informed.append(seen_s(truth))
         e, o = seen_early(plan, at_map, camera)
         early, over = early + e, over + o
-        parallel.append(seen_s(plan_for_layout(s, "parallel", vessels, rng)[1]))
+        parallel.append(seen_s(plan_for_layout(s, "parallel", vessels, seed)[1]))
         if (seed + 1) % 10 == 0:
             print(f"  {seed + 1}/{a.runs} layouts", file=sys.stderr, flush=True)
     flown, first = read_flown(a.csv) if a.csv.exists() else ({}, {})

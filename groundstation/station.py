@@ -96,18 +96,22 @@ class GroundStation:
         long to wait for late detections (resent copies) before the phase says ``flown``.
     shared_clock : the station's time and the vehicles' frame times are one clock (SITL:
         the world's): a confirmation is then not earlier than the detection that makes it.
+    spiral_rings : informed: turns of the square spiral flown around each radar candidate
+        (0: one pass straight over it; :func:`groundstation.planner.plan_from_scans`).
     """
 
     def __init__(self, scenario: Scenario, node: MeshNode, seed: int = 0,
                  resend_s: float = 3.0, order_repeats: int = 3, order_every_s: float = 5.0,
                  retask: bool = False, flown_grace_s: float = 60.0,
-                 shared_clock: bool = True) -> None:
+                 shared_clock: bool = True, spiral_rings: int = 0) -> None:
         s = scenario
         self.scenario, self.node, self.seed = scenario, node, seed
-        self.retask, self.flown_grace_s, self.shared_clock = retask, flown_grace_s, shared_clock
+        self.flown_grace_s, self.shared_clock = flown_grace_s, shared_clock
+        if spiral_rings < 0:
+            raise ValueError(f"spiral_rings {spiral_rings} must be 0 or more")
+        self.spiral_rings = spiral_rings
         self.ids = node_ids(s)
         self.names = {v: k for k, v in self.ids.items()}
-        self.fixed_wings = [self.ids[f] for f in s.fleet.fixed_wings]
         self.phase = Phase.IDLE
         self.message = ""
         self.request_id = ""
@@ -257,7 +261,7 @@ class GroundStation:
         # later, from where the fixed-wings are.
         scans, t_map = self.radar.first_map() if resumed else self.radar.latest_map()
         rng = np.random.default_rng([self.seed, 17])
-        return planner.plan_from_scans(s, scans, t_map, rng,
+        return planner.plan_from_scans(s, scans, t_map, rng, self.spiral_rings,
                                        flown=self._legs if resumed else None,
                                        starts=None if resumed else self._poses_now())
 

@@ -1,11 +1,13 @@
 """Plans and the ground station's traffic pinned bit for bit.
 
 ``tests/data/pinned_plans.json`` was written at commit eefa490, before the ground station
-was split by responsibility and the radar simulation moved out of the planner: the informed
-plan of layout 50 of the default scenario (radar simulated from the layout, the routes from
-its scans), the parallel plan, and the scripted mesh traffic of
-``tests/station_script.py`` (every message the station sends, each status change). A
-refactor that changes a plan, a message or its timing fails here.
+was split by responsibility and the radar simulation moved out of the planner: the parallel
+plan, the radar simulation of layout 50, and the scripted mesh traffic of
+``tests/station_script.py`` (every message the station sends, each status change). The
+informed plan of layout 50 of the default scenario was pinned again once ``albatross plan``
+made it as the missions fly it (``informed_seed50_made_at``: the mission's own sea, base
+radar and ground station, :mod:`sitl.world.sea`). A refactor that changes a plan, a
+message or its timing fails here.
 """
 
 from __future__ import annotations
@@ -49,10 +51,10 @@ def _metrics(plan, truth) -> tuple[dict, dict]:
 
 
 def _informed(s, seed):
-    """The informed plan of layout ``seed`` (the radar simulated over it, the plan from its
-    revolutions) and its truth."""
+    """The informed plan of layout ``seed`` (the plan a mission of that seed flies) and its
+    truth."""
     rng = np.random.default_rng(seed)
-    return plan_for_layout(s, "informed", place_vessels(s, rng), rng)
+    return plan_for_layout(s, "informed", place_vessels(s, rng), seed)
 
 
 def _info(plan) -> dict:
@@ -102,7 +104,7 @@ def test_the_parallel_plan_is_pinned():
     want = PINNED["parallel_seed3"]
     s = default_scenario()
     rng = np.random.default_rng(3)
-    plan, truth = plan_for_layout(s, "parallel", place_vessels(s, rng), rng)
+    plan, truth = plan_for_layout(s, "parallel", place_vessels(s, rng), 3)
     assert _vehicles(plan) == want["vehicles"]
     as_dict, raw = _metrics(plan, truth)
     assert as_dict == want["metrics"] and raw == want["metrics_raw"]

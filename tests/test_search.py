@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from albatross.config import dump_toml
-from albatross.scenario import Zone, default_scenario
+from albatross.nodes import node_ids
+from albatross.scenario import Zone, default_scenario, place_vessels
 from companion import wire
 from groundstation.confirm import TargetConfirmer
 from sitl.missions.experiments import _SEARCH_FIELDS, search_experiment, summarise_search
@@ -321,21 +322,25 @@ def test_informed_search_takes_out_the_visit_of_a_vessel_already_identified():
 
 
 @pytest.mark.sitl
-def test_in_process_missions_fly_the_plans_the_fleet_station_sends():
-    """One ground station: the in-process mission hosts the real GroundStation, whose plans
-    reach the fixed-wings as wire.Plan messages over the simulated radio. A station of the
-    fleet's kind (alone on a memory bus, as ``albatross groundstation`` runs it), asked for
-    the same search and given the same radar revolutions at the same times, sends the very
-    same plans: the scan legs at once, then the routes planned from the map at 30 s (the
-    default scenario, its first 40 s)."""
+def test_one_ground_station_in_process_in_the_fleet_and_in_albatross_plan():
+    """One ground station. The in-process mission hosts the real GroundStation, whose plans
+    reach the fixed-wings as wire.Plan messages over the simulated radio. The fleet's
+    station process (StationProcess on a memory bus: the local links' encoded clock, radar
+    and search messages, the round order of ``albatross groundstation``), given the same
+    revolutions at the same times, sends the very same plans: the scan legs at once, then
+    the routes planned from the map at 30 s. And ``albatross plan``'s informed plan of that
+    seed (sitl.missions.plan_truth) is the plan flown. Default scenario, its first 40 s."""
     from companion import wire
     from companion.bus import MemoryHub
     from companion.mesh import MeshNode, MeshRouter
-    from groundstation.station import GroundStation
-    from sitl.missions.mission import ask_for_search
+    from groundstation import local_wire as op
+    from groundstation.cli.groundstation import StationProcess
+    from groundstation.station import GroundStation, plan_messages
+    from sitl.missions.plan_truth import simulated_informed_plan
 
     s = default_scenario()
     s = msgspec.structs.replace(s, mission=msgspec.structs.replace(s.mission, time_limit_s=40.0))
+    seed = 0
 
     def keep_plans(node, node_id: int, into: dict) -> None:
         """Record the first copy of each plan half addressed to ``node_id``."""
@@ -354,26 +359,42 @@ def test_in_process_missions_fly_the_plans_the_fleet_station_sends():
         station.on_radar = lambda msg: (scans.append((world.clock.now(), msg)),
                                         hand_over(msg))
 
-    r = run_search(s, "informed", 0, on_start=on_start)
+    r = run_search(s, "informed", seed, on_start=on_start)
     assert r.release_s == pytest.approx(s.radar.duration_s, abs=s.radar.scan_period_s)
     assert all({pid for pid, _ in got} == {1, 2} for got in flown.values())  # legs, routes
     assert len(flown) == s.fleet.informed_fixed_wings
 
+    # The fleet's station process, on a memory bus.
     hub = MemoryHub()
-    station = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)), seed=0)
+    bus = hub.connect(0)
+    node = MeshNode(bus, MeshRouter(0, relay=False))
+    proc = StationProcess(GroundStation(s, node, seed=seed), node, bus, sim=True)
+    world = hub.connect(900)  # the world process's and the operator's local links
     heard: dict[int, dict] = {i: {} for i in flown}
     nodes = [MeshNode(hub.connect(i), MeshRouter(i, relay=False)) for i in flown]
-    for node, i in zip(nodes, flown, strict=True):
-        keep_plans(node, i, heard[i])
-    ask_for_search(station, "informed")
+    for fw, i in zip(nodes, flown, strict=True):
+        keep_plans(fw, i, heard[i])
+    world.publish(op.SEARCH_KEY, op.encode(op.SearchRequest(op.OPERATOR_VERSION, "r",
+                                                            "informed")))
     for t, msg in scans:
-        station.on_radar(msg)
-        station.tick(t)
-    for node in nodes:
-        node.poll()
+        world.publish(op.CLOCK_KEY, op.encode(op.SimClockMsg(1, t)))
+        world.publish(op.RADAR_KEY, op.encode(msg))
+        hub.poll_all()
+        proc.round()
+    hub.poll_all()
     assert heard.keys() == flown.keys()
     for i, got in flown.items():
         assert heard[i].keys() == got.keys()
         for key, m in got.items():
             assert heard[i][key].waypoints == m.waypoints, (i, key)
             assert heard[i][key].relay_after == m.relay_after
+
+    # albatross plan's informed plan of this seed is the one flown.
+    rng = np.random.default_rng(seed)
+    plan, _ = simulated_informed_plan(s, place_vessels(s, rng), seed)
+    ids = node_ids(s)
+    offline = plan_messages(plan, ids, 2, s.fixed_wing.altitude_m, s.fixed_wing.speed_mps)
+    for i, got in flown.items():
+        for h in (0, 1):
+            assert [tuple(w) for w in offline[i][h]["waypoints"]] == \
+                [tuple(w) for w in got[(2, h)].waypoints], (i, h)

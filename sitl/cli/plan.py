@@ -103,7 +103,7 @@ def _radar_trials(scenario: Scenario, n: int, seed0: int, static: bool = False,
         for k in range(n):
             rng = np.random.default_rng(seed0 + k)
             vessels = _place(scenario, rng, static)
-            _, truth = plan_for_layout(scenario, "informed", vessels, rng, rings)
+            _, truth = plan_for_layout(scenario, "informed", vessels, seed0 + k, rings)
             m = truth.match
             assert m is not None
             all_found += m.all_found
@@ -150,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
     if args.spiral_rings < 0:
         raise ValueError("--spiral-rings must be 0 or more")
     plan, truth = plan_for_layout(scenario, args.strategy,
-                                  _place(scenario, rng, args.static_vessels), rng,
+                                  _place(scenario, rng, args.static_vessels), seed,
                                   args.spiral_rings)
     m = plan.metrics
     d = {**m.as_dict(), **truth.as_dict()}

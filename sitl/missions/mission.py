@@ -53,7 +53,8 @@ from sitl.missions.plan_truth import plan_truth
 from sitl.vision.renderer import shipped_styles
 from sitl.vision.sim_camera import SKIP_BEYOND_M, SimCamera
 from sitl.world.mesh_world import Agent, MeshWorld
-from sitl.world.radar import RadarScan, ShipRadar, hull_lengths
+from sitl.world.radar import RadarScan
+from sitl.world.sea import BaseRadar
 
 __all__ = ["CoverageResult", "CoverageTracker", "PlanProgress", "SearchResult", "build_world",
            "fixed_wings_of", "link_metrics", "measured_footprint", "run_coverage",
@@ -403,8 +404,7 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
                                  retask=retask and informed, grace_s=grace_s)
     world.set_vessels(vessels)
     if informed:
-        world.add_radar(ShipRadar(s.radar, s.coast_polygon), RadarScan.message,
-                        np.random.default_rng([seed, 13]), hull_lengths())
+        world.add_radar(BaseRadar(s, seed), RadarScan.message)
     styles = shipped_styles()
     style = style if style is not None else styles[seed % len(styles)]
     for a in world.fixed_wings:

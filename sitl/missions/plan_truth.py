@@ -4,12 +4,11 @@ The ground station plans from what it receives (:mod:`groundstation.planner`: th
 revolutions, never the vessels). What a plan achieves depends on where the vessels really
 are, which only the simulation knows:
 
-* :func:`simulated_informed_plan` simulates the base radar over a layout for
-  ``radar.duration_s`` (:func:`sitl.world.radar.simulate_radar`) and makes the informed
-  plan from its revolutions (:func:`groundstation.planner.informed_plan`), the fixed-wings
-  flying their scan legs meanwhile (``fleet.scan_legs``), as the in-process missions do.
-  It draws from ``rng`` in the order the planner did when it simulated the radar itself:
-  the same seed gives the same plan as before that move;
+* :func:`simulated_informed_plan` is the informed plan a mission of that seed flies: the
+  mission's own sea and base radar (:mod:`sitl.world.sea`, stepped on the world's schedule)
+  feed a :class:`groundstation.station.GroundStation` asked for the search at t = 0, which
+  plans at the map time as the mission's station does (the fixed-wings flying their scan
+  legs meanwhile, ``fleet.scan_legs``): ``albatross plan`` shows what will be flown;
 * :func:`plan_truth` scores a plan against the truth (:class:`PlanTruth`): when its
   footprint first covers the target (the planning footprint, and our measured camera +
   detector footprint, which predicts a flown mission's first detection, docs/missions.md),
@@ -27,7 +26,10 @@ from functools import cache
 import numpy as np
 
 from albatross.scenario import Scenario, VesselPlacement
+from companion.bus import MemoryHub
 from companion.detector_config import Footprint, load_footprint
+from companion.mesh import MeshNode, MeshRouter
+from groundstation import local_wire as op
 from groundstation.candidates import CandidateMatch, match_candidates
 from groundstation.coverage import first_seen_s
 from groundstation.planner import (
@@ -35,12 +37,10 @@ from groundstation.planner import (
     STRATEGIES,
     Plan,
     VehiclePlan,
-    informed_plan,
     make_plan,
-    scan_leg_paths,
-    start_poses,
 )
-from sitl.world.radar import simulate_radar
+from groundstation.station import GroundStation
+from sitl.world.sea import BaseRadar, Sea
 
 __all__ = ["PlanTruth", "plan_truth", "target_seen_s", "simulated_informed_plan",
            "plan_for_layout"]
@@ -129,33 +129,45 @@ def plan_truth(plan: Plan, vessels: Sequence[VesselPlacement],
 
 
 def simulated_informed_plan(scenario: Scenario, vessels: Sequence[VesselPlacement],
-                            rng: np.random.Generator, spiral_rings: int = 0
+                            seed: int, spiral_rings: int = 0
                             ) -> tuple[Plan, list[VesselPlacement]]:
-    """The informed plan of a layout: the radar simulated over ``vessels`` for
-    ``radar.duration_s`` (they move meanwhile), the plan made from its revolutions at the
-    map time with the scan legs flown since take-off (``fleet.scan_legs``; without, the
-    fixed-wings circle the runway). Returns the plan (whatever the map holds: with no
-    candidate its routes are empty) and the vessels at the map time."""
+    """The informed plan a mission of ``seed`` on the layout ``vessels`` flies
+    (:func:`sitl.missions.mission.run_search`), and the vessels' truth when it is made.
+
+    The mission's sea and base radar (:class:`~sitl.world.sea.Sea`,
+    :class:`~sitl.world.sea.BaseRadar`) run on the world's schedule, each revolution handed
+    to a ground station asked for the search at t = 0, as in the mission; the station
+    plans at the map time, its scan legs flown since take-off (``fleet.scan_legs``; without,
+    the fixed-wings circle the runway). ValueError, with the station's reason, when it can
+    make no plan (a map without a candidate)."""
     s = scenario
-    scans, at_map = simulate_radar(s, list(vessels), rng)
-    t_map = len(scans) * s.radar.scan_period_s
-    flown = (scan_leg_paths(s, start_poses(s, s.fleet.informed_fixed_wings), t_map)
-             if s.fleet.scan_legs else None)
-    plan = informed_plan(s, [sc.returns() for sc in scans], t_map, rng, spiral_rings,
-                         flown=flown)
-    return plan, at_map
+    sea, radar = Sea(vessels, seed), BaseRadar(s, seed)
+    station = GroundStation(s, MeshNode(MemoryHub().connect(0), MeshRouter(0, relay=False)),
+                            seed=seed, spiral_rings=spiral_rings)
+    station.start_search(op.SearchRequest(op.OPERATOR_VERSION, "plan", "informed"), 0.0)
+    t = 0.0
+    while station.plan is None and station.phase != op.Phase.FAILED:
+        if t > s.radar.duration_s + radar.period_s:
+            raise RuntimeError("the station made no informed plan at the map time")
+        sea.advance(t)
+        station.on_radar(radar.revolve(sea.vessels).message())
+        station.tick(t)
+        t = radar.next_t0
+    if station.plan is None:
+        raise ValueError(station.message)
+    return station.plan, sea.placements()
 
 
 def plan_for_layout(scenario: Scenario, strategy: str, vessels: Sequence[VesselPlacement],
-                    rng: np.random.Generator, spiral_rings: int = 0,
+                    seed: int, spiral_rings: int = 0,
                     camera: Footprint | None = None) -> tuple[Plan, PlanTruth]:
     """The plan of ``strategy`` for the layout ``vessels`` (informed:
-    :func:`simulated_informed_plan`, drawing from ``rng``; a pattern does not depend on the
-    layout) and its score against them."""
+    :func:`simulated_informed_plan`, the plan a mission of ``seed`` flies; a pattern does
+    not depend on the layout) and its score against them."""
     if strategy in PATTERNS:
         plan = make_plan(scenario, strategy)
         return plan, plan_truth(plan, vessels, camera)
     if strategy != "informed":
         raise ValueError(f"unknown strategy {strategy!r}; choose one of {STRATEGIES}")
-    plan, at_map = simulated_informed_plan(scenario, vessels, rng, spiral_rings)
+    plan, at_map = simulated_informed_plan(scenario, vessels, seed, spiral_rings)
     return plan, plan_truth(plan, at_map, camera)

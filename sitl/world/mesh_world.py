@@ -14,7 +14,7 @@ flown, the relay move asked for). The base node (0) hosts whatever station is at
 the missions, :mod:`sitl.missions.mission`), given the world's time before and after each
 poll of the mesh, and the base radar's revolutions over its local link (:meth:`add_radar`).
 
-The world may hold vessels (moving, :func:`sitl.world.vessels.step_vessel`, once a second) and
+The world may hold vessels (a :class:`sitl.world.sea.Sea`: moving once a second) and
 give fixed-wings a nose camera (:class:`sitl.vision.sim_camera.SimCamera`, rendered from the
 truth) whose frames the companion's :class:`companion.vision.VisionPipeline` runs the shipped
 detector on and projects with its own estimate; detections go over the mesh to the base.
@@ -54,8 +54,9 @@ from sitl.autopilot.shim import AutopilotShim, ShimConfig
 from sitl.radio.channel import ChannelParams
 from sitl.radio.radio_bus import RadioBus
 from sitl.radio.sim_ranging import SimRanging
-from sitl.world.radar import RadarScan, ShipRadar
-from sitl.world.vessels import Vessel, sample_appearance, step_vessel
+from sitl.world.radar import RadarScan
+from sitl.world.sea import BaseRadar, Sea
+from sitl.world.vessels import Vessel
 
 __all__ = ["BASE_ID", "Agent", "BaseStation", "FixedWingMetrics", "MeshWorld"]
 
@@ -139,6 +140,7 @@ class MeshWorld:
         self.ranging = SimRanging(self._positions_of_radios, np.random.default_rng([seed, 7]),
                                   outlier_prob=ranging_outliers)
         self.agents: dict[int, Agent] = {}
+        self._fixed_wings: list[Agent] = []  # (in the order added; read every step)
         self.tier1: dict[int, tuple[float, float]] = {}
         self.relay_ids: set[int] = set()
         self.base = MeshNode(self._radio(BASE_ID), MeshRouter(BASE_ID, relay=False))
@@ -147,15 +149,12 @@ class MeshWorld:
         #: Ranging radios switched off (agent ids): no range involving them is measured.
         self.ranging_off: set[int] = set()
         self._next_second = 0.0
-        self.vessels: list[Vessel] = []
-        self._vessel_rng = np.random.default_rng([seed, 23])
+        #: the vessels (set_vessels), moving once a second
+        self.sea: Sea | None = None
         self._detector: Any = None
         #: the ground station on the base node (attach_station), and the base radar
         self.station: BaseStation | None = None
-        self._radar: tuple[ShipRadar, Callable[[RadarScan], Any], np.random.Generator,
-                           dict[str, float]] | None = None
-        self._next_scan = 0.0
-        self.radar_scans = 0
+        self._radar: tuple[BaseRadar, Callable[[RadarScan], Any]] | None = None
 
     # -- plumbing ---------------------------------------------------------------------------
     def _positions(self) -> dict[int, np.ndarray]:
@@ -181,28 +180,16 @@ class MeshWorld:
         ticked after it, every world step."""
         self.station = station
 
-    def add_radar(self, radar: ShipRadar, to_station: Callable[[RadarScan], Any],
-                  rng: np.random.Generator, hull_lengths: dict[str, float]) -> None:
+    def add_radar(self, radar: BaseRadar, to_station: Callable[[RadarScan], Any]) -> None:
         """The base radar: a revolution of the world's vessels every ``scan_period_s``
         from t = 0 on (it keeps turning), each handed to the attached station as
         ``to_station(scan)`` over the base's local link, as the fleet's world process
-        publishes them. ``hull_lengths``: per vessel type, the length it reflects
-        (``radar.reference_length_m`` for a type not given)."""
-        self._radar = (radar, to_station, rng, hull_lengths)
+        publishes them."""
+        self._radar = (radar, to_station)
 
-    def _scan(self, t: float) -> None:
-        assert self._radar is not None
-        radar, to_station, rng, hulls = self._radar
-        vs = self.vessels
-        hd = np.array([v.heading for v in vs], float)
-        sp = np.array([v.speed for v in vs], float)
-        xy = np.array([[v.x, v.y] for v in vs], float).reshape(-1, 2)
-        vel = sp[:, None] * np.stack([np.sin(hd), np.cos(hd)], axis=1)
-        lengths = np.array([hulls.get(v.letter, radar.p.reference_length_m) for v in vs], float)
-        scan = radar.scan(t, xy, vel.reshape(-1, 2), lengths, hd, rng)
-        self.radar_scans += 1
-        if self.station is not None:
-            self.station.on_radar(to_station(scan))
+    @property
+    def vessels(self) -> list[Vessel]:
+        return self.sea.vessels if self.sea is not None else []
 
     def _update_positions(self) -> None:
         for a in self.agents.values():
@@ -325,20 +312,14 @@ class MeshWorld:
         member.companion = comp
         agent = Agent(node_id, name, wire.Role.FIXED_WING, member, mesh, comp, plans=follower)
         self.agents[node_id] = agent
+        self._fixed_wings.append(agent)
         self._pos[node_id] = np.array([x0, y0, altitude])
         return agent
 
     # -- vessels and cameras ----------------------------------------------------------------
     def set_vessels(self, placements: Sequence[VesselPlacement]) -> None:
-        """Put vessels in the world (appearances drawn from the seed)."""
-        rng = np.random.default_rng([self.seed, 29])
-        self.vessels = [Vessel(p.letter, p.x, p.y, p.heading, p.speed,
-                               sample_appearance(p.letter, rng)) for p in placements]
-
-    def move_vessels(self, placements: Sequence[VesselPlacement]) -> None:
-        """Set every vessel's position, heading and speed (same order as ``set_vessels``)."""
-        for v, p in zip(self.vessels, placements, strict=True):
-            v.x, v.y, v.heading, v.speed = p.x, p.y, p.heading, p.speed
+        """Put vessels in the world (:class:`sitl.world.sea.Sea`, from the seed)."""
+        self.sea = Sea(placements, self.seed)
 
     def add_camera(self, agent: Agent, camera: Any, rate_hz: float = DEFAULT_RATE_HZ,
                    min_score: float = 0.3) -> Any:
@@ -369,13 +350,10 @@ class MeshWorld:
         agent.camera = camera
         return vision
 
-    def vessel_truth(self) -> list[tuple[str, float, float]]:
-        return [(v.letter, v.x, v.y) for v in self.vessels]
-
     # -- running ----------------------------------------------------------------------------
     @property
     def fixed_wings(self) -> list[Agent]:
-        return [a for a in self.agents.values() if a.role == wire.Role.FIXED_WING]
+        return self._fixed_wings
 
     def _sample_connectivity(self) -> None:
         """Per fixed-wing, once a second: a path to the base, and relays within d_max."""
@@ -402,17 +380,18 @@ class MeshWorld:
         self._update_positions()
         if self.clock.now() + 1e-9 >= self._next_second:
             self._sample_connectivity()
-            if self._next_second > 0:
-                for v in self.vessels:
-                    step_vessel(v, 1.0, self._vessel_rng)
             for a in self.fixed_wings:
                 tr = a.member.shim.truth()
                 x, y = a.companion.kf.position
                 a.track.append((self.clock.now(), tr.x, tr.y, float(x), float(y)))
             self._next_second += 1.0
-        if self._radar is not None and self.clock.now() + 1e-9 >= self._next_scan:
-            self._scan(self._next_scan)
-            self._next_scan += self._radar[0].p.scan_period_s
+        if self.sea is not None:
+            self.sea.advance(self.clock.now())
+        if self._radar is not None and self._radar[0].due(self.clock.now()):
+            radar, to_station = self._radar
+            scan = radar.revolve(self.vessels)
+            if self.station is not None:
+                self.station.on_radar(to_station(scan))
         self.fleet.step()
         t = self.clock.now()
         if self.station is not None:
