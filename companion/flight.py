@@ -135,6 +135,19 @@ class FixedWingCompanion:
         self.set_mission(hold_mission(wx, wy, wz, self.mission.speed, radius))
 
     @property
+    def pos_std(self) -> float:
+        """1-σ horizontal uncertainty of the estimate along its worst axis [m]: the square
+        root of the position covariance's larger eigenvalue (what a State and a detection
+        report)."""
+        return math.sqrt(float(np.max(np.linalg.eigvalsh(self.kf.position_cov))))
+
+    @property
+    def altitude(self) -> float:
+        """The barometric altitude estimate [m]; before its first one, the altitude the
+        vehicle was told to loiter at."""
+        return self.alt.h if self.alt.h is not None else self._loiter[2]
+
+    @property
     def finished(self) -> bool:
         if self.mission is None or self.path is None:
             return False

@@ -17,8 +17,7 @@ configuration (``Command REQUEST_RELAY_CONFIG``): once the vehicle has passed ha
 ``relay_after`` waypoints (the plan's point from which half 0 ends within the relays'
 transit time; a plan without it: from the second-to-last waypoint of half 0), then again
 every ``repeat_s`` up to ``max_requests`` times. The mission starts on the line out of its
-first waypoint, so a half 0 of one waypoint asks at once (the in-process missions, which
-start at the vehicle's pose, ask once past that waypoint); an empty half 0 (all the
+first waypoint, so a half 0 of one waypoint asks at once; an empty half 0 (all the
 vehicle's work lies in half 1) never asks, and the ground station does not wait for it;
 nor does a ``transit`` plan (the informed search's scan leg, flown while the radar scans).
 """
@@ -32,9 +31,17 @@ from enum import Enum
 from typing import Protocol
 
 from companion import wire
+from companion.agent import OwnState
+from companion.estimator import HorizontalKF
 from companion.flight import Mission
 
-__all__ = ["FlightProgress", "PlanAssembler", "PlanFollower", "RelayTrigger"]
+__all__ = ["FlightProgress", "PlanAssembler", "PlanFollower", "RelayTrigger",
+           "SECOND_RELAY_CONFIG"]
+
+#: The relay configuration a fixed-wing asks for when it has almost finished the first
+#: half (``Command REQUEST_RELAY_CONFIG`` carries it; the ground station's supervisor
+#: ignores a request for another one): the second half's, 1.
+SECOND_RELAY_CONFIG = 1
 
 log = logging.getLogger(__name__)
 
@@ -137,6 +144,13 @@ class _Flying(Protocol):
     t: float
     mission: Mission | None
     path: object | None
+    kf: HorizontalKF
+
+    @property
+    def pos_std(self) -> float: ...
+
+    @property
+    def altitude(self) -> float: ...
 
     @property
     def finished(self) -> bool: ...
@@ -179,8 +193,9 @@ class PlanFollower:
         self.on_event = on_event
         self.plans = PlanAssembler(node_id, radius)
         self.done = False  #: the current plan flown (loitering at its end)
-        #: companion time at which each plan flown so far was done: (plan id, t)
-        self.finished_at: list[tuple[int, float]] = []
+        #: companion time the current plan began, and when it was done (None: not yet)
+        self.started_t: float | None = None
+        self.done_t: float | None = None
 
     @property
     def progress(self) -> FlightProgress:
@@ -200,6 +215,13 @@ class PlanFollower:
         return {FlightProgress.DONE: wire.Mode.LOITER, FlightProgress.TRANSIT: wire.Mode.TRANSIT,
                 FlightProgress.SEARCH: wire.Mode.SEARCH}[p]
 
+    def own_state(self) -> OwnState:
+        """The fixed-wing's State for the mesh: its own estimate, and :attr:`mode`."""
+        c = self.companion
+        (x, y), (vx, vy) = c.kf.position, c.kf.velocity
+        return OwnState(float(x), float(y), c.altitude, float(vx), float(vy),
+                        pos_std=c.pos_std, mode=self.mode)
+
     def _event(self, text: str) -> None:
         if self.on_event is not None:
             self.on_event(text)
@@ -208,7 +230,7 @@ class PlanFollower:
         new = self.plans.add(msg)
         if new is not None:
             self.companion.set_mission(new)
-            self.done = False
+            self.done, self.started_t, self.done_t = False, self.companion.t, None
             self._event(f"flying plan {self.plans.current} ({len(new.waypoints)} waypoints"
                         f"{', a transit' if self.plans.transit else ''})")
         ack = self.plans.ack_for(msg)
@@ -221,9 +243,9 @@ class PlanFollower:
         if self.plans.current is None or self.done or c.path is None:
             return
         if self.plans.trigger.due(c.t, c.path.i):  # type: ignore[attr-defined]
-            self.send_command(wire.CommandCode.REQUEST_RELAY_CONFIG, [1.0])
+            self.send_command(wire.CommandCode.REQUEST_RELAY_CONFIG,
+                              [float(SECOND_RELAY_CONFIG)])
         if c.finished:
             c.hold_at_last_waypoint(self.radius if self.radius is not None else 0.0)
-            self.done = True
-            self.finished_at.append((self.plans.current, c.t))
+            self.done, self.done_t = True, c.t
             self._event(f"plan {self.plans.current} done at t={c.t:.1f} s, loitering")

@@ -138,11 +138,6 @@ class _StepLog:
         self._f.close()
 
 
-def _pos_std(c: FixedWingCompanion) -> float:
-    """The larger horizontal standard deviation of the fixed-wing's estimate [m]."""
-    return float(max(c.kf.position_cov[0, 0], c.kf.position_cov[1, 1])) ** 0.5
-
-
 class CompanionProcess:
     """The companion process of one vehicle (see the module docstring).
 
@@ -303,9 +298,7 @@ class CompanionProcess:
             xyz = c.position if c is not None else self.hold
             return OwnState(*xyz, pos_std=0.0, mode=wire.Mode.LOITER)
         assert self.follower is not None
-        (x, y), (vx, vy) = c.kf.position, c.kf.velocity
-        return OwnState(x, y, c.alt.h or 0.0, vx, vy, pos_std=_pos_std(c),
-                        mode=self.follower.mode)
+        return self.follower.own_state()
 
     def _reposition(self, x: float, y: float, z: float) -> float:
         assert isinstance(self.companion, HoverCompanion)
@@ -318,7 +311,7 @@ class CompanionProcess:
 
     def _publish_detection(self, d) -> None:
         assert self.mesh is not None and isinstance(self.companion, FixedWingCompanion)
-        self.mesh.send_detection(d, _pos_std(self.companion))
+        self.mesh.send_detection(d, self.companion.pos_std)
 
     @staticmethod
     def _say(text: str) -> None:

@@ -101,15 +101,30 @@ class StationStatus(msgspec.Struct, frozen=True):
     target_seen_t: float = 0.0
 
 
+#: Returns one revolution may hold (the default scenario's: ~40; land clutter adds a few
+#: hundred at most).
+RADAR_MAX_RETURNS = 20_000
+_Returns = Annotated[list[_F], msgspec.Meta(max_length=RADAR_MAX_RETURNS)]
+
+
 class RadarScanMsg(msgspec.Struct, frozen=True, array_like=True):
-    """One radar revolution's returns, as the radar outputs them (no truth)."""
+    """One radar revolution's returns, as the radar outputs them (no truth): per return
+    its time, position and spread, every one finite and bounded, the four lists of one
+    length (a payload that breaks either is dropped by :func:`decode`)."""
 
     version: int
     t0: _T
-    t: list[float]
-    x: list[float]
-    y: list[float]
-    sigma: list[float]
+    t: Annotated[list[_T], msgspec.Meta(max_length=RADAR_MAX_RETURNS)]
+    x: _Returns
+    y: _Returns
+    sigma: Annotated[list[Annotated[float, msgspec.Meta(ge=0.0, le=1e7)]],
+                     msgspec.Meta(max_length=RADAR_MAX_RETURNS)]
+
+    def __post_init__(self) -> None:
+        n = len(self.t)
+        if not len(self.x) == len(self.y) == len(self.sigma) == n:
+            raise ValueError(f"returns of unequal lengths: t {n}, x {len(self.x)}, "
+                             f"y {len(self.y)}, sigma {len(self.sigma)}")
 
 
 class SimClockMsg(msgspec.Struct, frozen=True, array_like=True):

@@ -6,7 +6,8 @@ The suite has three kinds of test, chosen by marker (declared in ``pyproject.tom
   acceptance"`` runs them alone, in a few minutes on a 2-core laptop;
 * ``sitl``: flies the real JSBSim SITL (or runs the processes that do);
 * ``acceptance``: the heavy checks of a figure the project reports (the shipped detector's
-  accuracy on hundreds of frames).
+  accuracy on hundreds of frames), and slow end-to-end ones (the search client waiting out
+  its timeouts).
 
 ``make test`` (plain ``pytest``) runs all three.
 """

@@ -230,3 +230,25 @@ def test_the_radar_buffer_keeps_a_map_and_all_while_a_search_waits():
     buf.keep_all = False
     buf.add(rev[0])
     assert len(buf.scans) == buf.window + 2  # two spare, for a search asked for meanwhile
+
+
+def test_a_malformed_radar_message_is_dropped_with_a_log_line(caplog):
+    """The station takes radar revolutions from its local link: a payload whose lists
+    differ in length, or that holds a NaN or a negative spread, is dropped (one line), not
+    handed to the radar map."""
+    import logging
+    import math
+
+    import msgspec
+
+    from groundstation import local_wire as op
+
+    good = [op.OPERATOR_VERSION, 0.0, [0.1], [1.0], [2.0], [3.0]]
+    assert op.decode(msgspec.msgpack.encode(good), op.RadarScanMsg) is not None
+    bad = [[op.OPERATOR_VERSION, 0.0, [0.1], [1.0, 5.0], [2.0], [3.0]],
+           [op.OPERATOR_VERSION, 0.0, [0.1], [math.nan], [2.0], [3.0]],
+           [op.OPERATOR_VERSION, 0.0, [0.1], [1.0], [2.0], [-1.0]]]
+    with caplog.at_level(logging.WARNING, logger="groundstation.local_wire"):
+        for b in bad:
+            assert op.decode(msgspec.msgpack.encode(b), op.RadarScanMsg) is None
+    assert len([r for r in caplog.records if "RadarScanMsg" in r.message]) == len(bad)

@@ -253,16 +253,19 @@ def test_short_search_finds_the_target_and_writes_the_report(tmp_path, strategy,
     # the error is measured where the target was when its detections were taken
     assert r["first_detection_s"] <= r["seen_s"] < r["time_to_detect_s"]
     assert r["fixed_wings"] == (2 if strategy == "informed" else 3)
-    if strategy == "informed":
-        assert r["release_s"] == pytest.approx(s.radar.duration_s, abs=s.radar.scan_period_s)
-        if not scan_legs:
-            assert r["time_to_detect_s"] > r["release_s"]
+    # the routes come over the radio once the radar has scanned: none if the target is
+    # confirmed from the scan legs before (informed, seed 4 with scan legs), and then no plan
+    before_map = r["time_to_detect_s"] < s.radar.duration_s
+    if strategy == "informed" and not before_map:
+        assert s.radar.duration_s <= r["release_s"] < s.radar.duration_s + 3.0
+        assert r["time_to_detect_s"] > r["release_s"]
+    if strategy == "informed" and before_map:
+        assert scan_legs and r["release_s"] is None and r["plan_seen_camera_s"] is None
+    if strategy == "parallel":
+        assert 0.0 < r["release_s"] < 2.0  # the plan, over the radio from the runway
     assert r["frames_rendered"] > 0 and r["target_detections"] >= 3
     # the plan's prediction with the measured camera footprint: when it is first detected
     # (no later; the informed fixed-wings may see it sooner, from their scan legs)
-    # (confirmed from the scan legs before the radar map, an informed search has no plan)
-    assert r["plan_seen_camera_s"] is not None or (strategy == "informed" and scan_legs
-                                                   and r["time_to_detect_s"] < r["release_s"])
     if r["plan_seen_camera_s"] is not None:
         assert r["first_detection_s"] <= r["plan_seen_camera_s"] + 20.0
     if strategy == "parallel":
@@ -360,7 +363,7 @@ def test_one_ground_station_in_process_in_the_fleet_and_in_albatross_plan():
                                         hand_over(msg))
 
     r = run_search(s, "informed", seed, on_start=on_start)
-    assert r.release_s == pytest.approx(s.radar.duration_s, abs=s.radar.scan_period_s)
+    assert s.radar.duration_s <= r.release_s < s.radar.duration_s + 3.0  # routes, by radio
     assert all({pid for pid, _ in got} == {1, 2} for got in flown.values())  # legs, routes
     assert len(flown) == s.fleet.informed_fixed_wings
 
@@ -398,3 +401,38 @@ def test_one_ground_station_in_process_in_the_fleet_and_in_albatross_plan():
         for h in (0, 1):
             assert [tuple(w) for w in offline[i][h]["waypoints"]] == \
                 [tuple(w) for w in got[(2, h)].waypoints], (i, h)
+
+
+def test_the_harness_counts_a_plan_flown_only_when_the_station_sent_it():
+    """PlanProgress, the missions' truth-side view of who has flown the station's plan: a
+    fixed-wing the station sent nothing to fly is done from the start; one on a transit
+    (a scan leg), or done with an older plan than the one the station is sending it (a
+    re-tasked route on its way), is not; done with the plan sent, it is, at its time."""
+    from types import SimpleNamespace
+
+    from companion.plan_follower import FlightProgress
+    from sitl.missions.mission import PlanProgress
+
+    def fw(node_id: int, name: str, progress, current: int | None, transit: bool = False,
+           done_t: float | None = None):
+        plans = SimpleNamespace(progress=progress, done_t=done_t,
+                                plans=SimpleNamespace(current=current, transit=transit))
+        return SimpleNamespace(node_id=node_id, name=name, plans=plans)
+
+    fws = [fw(101, "fw1", FlightProgress.DONE, 4, done_t=300.0),
+           fw(102, "fw2", FlightProgress.SEARCH, 2),
+           fw(103, "fw3", FlightProgress.DONE, 1, transit=True, done_t=28.0)]
+    world = SimpleNamespace(fixed_wings=fws)
+    pending = {101: SimpleNamespace(plan_id=4), 102: SimpleNamespace(plan_id=2)}
+    station = SimpleNamespace(plan=object(), pending=pending)
+    progress = PlanProgress(world, station)
+    # fw3 was sent nothing of this plan (its transit was the last search's)
+    assert progress.done_at() == {"fw1": 300.0, "fw3": 0.0} and not progress.all_done
+    pending[101] = SimpleNamespace(plan_id=5)  # fw1 re-tasked: a newer route on its way
+    assert "fw1" not in progress.done_at()
+    fws[1] = fw(102, "fw2", FlightProgress.DONE, 2, done_t=310.0)
+    fws[0] = fw(101, "fw1", FlightProgress.DONE, 5, done_t=320.0)
+    assert progress.done_at() == {"fw1": 320.0, "fw2": 310.0, "fw3": 0.0}
+    assert progress.all_done
+    station.plan = None  # an informed search waiting for its map: nothing to have flown
+    assert progress.done_at() == {} and not progress.all_done

@@ -49,6 +49,7 @@ def _run(args: argparse.Namespace) -> int:
     from rich.table import Table
 
     from albatross.scenario import default_scenario, load_scenario
+    from companion.plan_follower import FlightProgress
     from sitl.missions.mission import run_search
     from sitl.missions.report import summary_lines, write_search_report
 
@@ -62,6 +63,8 @@ def _run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     kept: dict = {}
 
+    target = "ABCDEFG".index(scenario.vessels.target_type)
+
     def view(t: float, world, conf) -> Table:  # type: ignore[no-untyped-def]
         tab = Table(title=f"{args.strategy} search, seed {args.seed}: t = {t:6.1f} s "
                     f"({t / 60:.1f} min)", title_justify="left")
@@ -73,17 +76,17 @@ def _run(args: argparse.Namespace) -> int:
             tr = a.member.shim.truth()
             x, y = c.kf.position
             progress = a.plans.progress
-            wp = ("-" if c.path is None or progress.value in ("awaiting", "done")
-                  else f"{c.path.i}/{len(c.mission.waypoints)}")
+            flying = progress in (FlightProgress.TRANSIT, FlightProgress.SEARCH)
+            wp = f"{c.path.i}/{len(c.mission.waypoints)}" if flying and c.path else "-"
             heard = a.mesh.stats.relays_heard[-1] if a.mesh.stats.relays_heard else 0
             tab.add_row(a.name, progress.value,
                         f"{x:7.0f}, {y:7.0f}", f"{math.hypot(x - tr.x, y - tr.y):5.1f}", wp,
                         str(heard))
-        n_t = sum(1 for _, m in world.detections if m.vessel == 4)
+        n_t = sum(1 for _, m in world.detections if m.vessel == target)
         status = (f"CONFIRMED at ({conf.x:.0f}, {conf.y:.0f})" if conf is not None
                   else "searching")
         tab.caption = (f"detections at the ground station: {len(world.detections)} "
-                       f"({n_t} of type E) — {status}")
+                       f"({n_t} of type {scenario.vessels.target_type}) — {status}")
         return tab
 
     live = None if args.no_live else Live(console=console, refresh_per_second=4)

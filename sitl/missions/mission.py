@@ -170,10 +170,12 @@ def ask_for_search(station: GroundStation, strategy: str, t: float = 0.0) -> Non
 
 
 class PlanProgress:
-    """The harness's view of who has flown the station's current plan (truth-side
-    bookkeeping: what the companions did, when). A fixed-wing the station sent nothing to
-    fly (an informed map may leave one without a candidate) is done from the plan's
-    arrival; one flying a transit (a scan leg) is not done."""
+    """The harness's view of who has flown the station's current plan: truth-side
+    bookkeeping of what the companions did and when (the station has its own view, from
+    the States that reach it over the radio, for its ``flown`` phase). A fixed-wing the
+    station sent nothing to fly (an informed map may leave one without a candidate) counts
+    as done from the start; one flying a transit (a scan leg), or an older plan than the
+    one the station is sending it (a re-tasked route on its way), is not done."""
 
     def __init__(self, world: MeshWorld, station: GroundStation) -> None:
         self.world, self.station = world, station
@@ -187,10 +189,12 @@ class PlanProgress:
         for a in self.world.fixed_wings:
             f = a.plans
             assert f is not None
-            if a.node_id not in st.pending:
+            sent = st.pending.get(a.node_id)
+            if sent is None:
                 out[a.name] = 0.0
-            elif f.progress is FlightProgress.DONE and not f.plans.transit and f.finished_at:
-                out[a.name] = f.finished_at[-1][1]
+            elif (f.progress is FlightProgress.DONE and not f.plans.transit
+                  and f.plans.current == sent.plan_id and f.done_t is not None):
+                out[a.name] = f.done_t
         return out
 
     @property
@@ -327,8 +331,9 @@ class SearchResult:
     plan_seen_camera_s: float
     camera_rate_hz: float  #: detector runs per second per fixed-wing
     plan_est_time_s: float
-    #: when the fixed-wings got their routes (informed: the radar map; one confirmed from
-    #: the scan legs, before any route: when the map was due, ``radar.duration_s``)
+    #: when the first fixed-wing began flying its route (a pattern: its plan), as it took
+    #: the station's plan off the radio (informed: just after the radar map; inf: never,
+    #: an informed search confirmed from its scan legs before the map)
     release_s: float
     detections: int  #: detections that reached the ground station, any type
     target_detections: int
@@ -443,6 +448,7 @@ class _SearchWatch:
         self.track: list[tuple[float, float, float]] = []  # the target's truth (t, x, y)
         self.plan: Plan | None = None
         self.target_then: VesselPlacement | None = None
+        self.release_s = math.inf  #: the first fixed-wing flying a route (not a scan leg)
         self._end = math.inf
 
     def on_step(self, t: float) -> None:
@@ -452,6 +458,10 @@ class _SearchWatch:
             self.plan = self.station.plan
             self.target_then = VesselPlacement(tg.letter, tg.x, tg.y, tg.heading, tg.speed,
                                                True)
+        if not math.isfinite(self.release_s) and any(
+                a.plans is not None and a.plans.progress is FlightProgress.SEARCH
+                for a in self.world.fixed_wings):
+            self.release_s = t
         if self.sampler.step(t) and self.on_progress is not None:
             self.on_progress(t, self.world, self.station.confirmation)
 
@@ -459,18 +469,17 @@ class _SearchWatch:
         st = self.station
         if st.confirmation is not None and self.stop_at_confirmation:
             return True
-        if st.phase == op.Phase.FAILED:
-            return True  # no plan (an informed map without a candidate): nothing to fly
         now = self.world.clock.now()
-        if not math.isfinite(self._end) and self.progress.all_done:
+        # No plan (an informed map without a candidate: the fixed-wings loiter where their
+        # scan legs ended), or every plan flown: late detections still count for grace_s.
+        if not math.isfinite(self._end) and (st.phase == op.Phase.FAILED
+                                              or self.progress.all_done):
             self._end = now + self.grace_s
         return now >= self._end
 
     def result(self, strategy: str, seed: int, camera_rate_hz: float, wall: float
                ) -> SearchResult:
         world, station, plan = self.world, self.station, self.plan
-        s = station.scenario
-        informed = strategy not in PATTERNS
         c = station.confirmation
         err = math.inf
         if c is not None:
@@ -480,9 +489,6 @@ class _SearchWatch:
         found = c is not None and err <= 100.0
         confirmer = station.confirmer
         cams = [a.camera for a in world.fixed_wings]
-        release_s = 0.0
-        if informed:  # (confirmed from the scan legs, before any route: when it was due)
-            release_s = plan.informed.t_map if plan is not None else s.radar.duration_s
         seen = seen_cam = math.inf
         if plan is not None and self.target_then is not None:
             truth = plan_truth(plan, [self.target_then])
@@ -496,7 +502,7 @@ class _SearchWatch:
             position_error_m=err, false_confirmation=c is not None and not found,
             plan_seen_s=seen, plan_seen_camera_s=seen_cam, camera_rate_hz=camera_rate_hz,
             plan_est_time_s=plan.metrics.est_time_s if plan is not None else math.inf,
-            release_s=release_s, detections=len(confirmer.detections),
+            release_s=self.release_s, detections=len(confirmer.detections),
             target_detections=sum(1 for m in confirmer.detections
                                   if m.vessel == confirmer.target),
             frames_rendered=sum(cm.rendered for cm in cams),

@@ -287,16 +287,10 @@ class MeshWorld:
         shim = AutopilotShim(cfg)
         member = self._add_member(shim)
         link = AutopilotLink(member.companion_ep, self.clock, target_system=node_id)
-        holder: dict[str, PlanFollower] = {}
+        holder: dict[str, PlanFollower] = {}  # (the follower needs the mesh agent's own)
 
         def own() -> OwnState:
-            follower = holder["plans"]
-            c = follower.companion
-            x, y = c.kf.position
-            vx, vy = c.kf.velocity
-            std = math.sqrt(float(np.max(np.linalg.eigvalsh(c.kf.position_cov))))
-            h = c.alt.h if c.alt.h is not None else altitude
-            return OwnState(x, y, h, vx, vy, pos_std=std, mode=follower.mode)
+            return holder["plans"].own_state()
 
         mesh = MeshAgent(self._mesh_node(node_id, relay=False), wire.Role.FIXED_WING,
                          self.ranging.source(node_id), own, self.tier1, self.relay_ids)
@@ -341,8 +335,7 @@ class MeshWorld:
         c = agent.companion
 
         def publish(d: Any) -> None:
-            std = math.sqrt(float(np.max(np.linalg.eigvalsh(c.kf.position_cov))))
-            agent.mesh.send_detection(d, std)
+            agent.mesh.send_detection(d, c.pos_std)
 
         vision = VisionPipeline(camera, self._detector.detect, publish, rate_hz=rate_hz,
                                 min_score=min_score)
