@@ -240,14 +240,25 @@ class HoverCompanion:
         self.steps = 0
         self._from = target
         self._t0 = 0.0
+        self._transit_s = 0.0  #: the current move's transit time, from _t0
 
     def move_to(self, xyz: tuple[float, float, float]) -> float:
         """Head for ``xyz`` from where it believes it is now; returns the transit time [s]:
-        cruise, plus 5 s to accelerate and settle."""
+        cruise, plus 5 s to accelerate and settle.
+
+        The same target again (the ground station repeats each relay order, the radio may
+        lose one) changes nothing: the autopilot flies on toward it, so the believed
+        profile goes on too (restarted from rest it would lag the vehicle by up to
+        ``speed² / 2·accel``, and the relay would announce itself where it is not); the
+        time left of the transit is returned."""
+        target = (float(xyz[0]), float(xyz[1]), float(xyz[2]))
+        if math.dist(target, self.target) < 1e-3:
+            return max(self._t0 + self._transit_s - self.t, 0.0)
         self._from = self.believed(self.t)
         self._t0 = self.t
-        self.target = (float(xyz[0]), float(xyz[1]), float(xyz[2]))
-        return math.dist(self._from, self.target) / self.speed + 5.0
+        self.target = target
+        self._transit_s = math.dist(self._from, self.target) / self.speed + 5.0
+        return self._transit_s
 
     @property
     def position(self) -> tuple[float, float, float]:

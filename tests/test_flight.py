@@ -89,6 +89,9 @@ def test_hover_companion_believes_a_rest_to_cruise_straight_transit():
     assert c.believed(12.0)[1] == pytest.approx(4.0)  # ½ a t² while accelerating
     assert c.believed(20.0)[1] == pytest.approx(100.0 - 25.0)  # then cruise, 25 m behind
     assert c.believed(200.0) == (0.0, 1000.0, 40.0)
+    c.t = 15.0  # the same order repeated (the station sends each one three times) ...
+    assert c.move_to((0.0, 1000.0, 40.0)) == pytest.approx(100.0)  # ... is the time left
+    assert c.believed(20.0)[1] == pytest.approx(100.0 - 25.0)  # and the profile goes on
     c.t = 20.0  # a new order mid-way starts from where it believes it is
     c.move_to((0.0, 0.0, 40.0))
     assert c.believed(20.0)[1] == pytest.approx(75.0)
