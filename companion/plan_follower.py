@@ -16,9 +16,10 @@ arrived; a newer ``plan_id`` replaces an older one, repeats are ignored.
 configuration (``Command REQUEST_RELAY_CONFIG``): once the vehicle has passed half 0's
 ``relay_after`` waypoints (the plan's point from which half 0 ends within the relays'
 transit time; a plan without it: from the second-to-last waypoint of half 0), then again
-every ``repeat_s`` up to ``max_requests`` times. The mission starts on the line out of its
-first waypoint, so a half 0 of one waypoint asks at once; an empty half 0 (all the
-vehicle's work lies in half 1) never asks, and the ground station does not wait for it;
+every ``repeat_s`` up to ``max_requests`` times (:class:`PlanFollower` flies the mission
+from where the vehicle is, and shifts these indices by the waypoint it puts first). A half 0
+of one waypoint asks at once; an empty half 0 (all the vehicle's work lies in half 1)
+never asks, and the ground station does not wait for it;
 nor does a ``transit`` plan (the informed search's scan leg, flown while the radar scans).
 """
 
@@ -27,6 +28,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
+from dataclasses import replace
 from enum import Enum
 from typing import Protocol
 
@@ -229,13 +231,29 @@ class PlanFollower:
     def on_plan(self, msg: wire.Plan) -> None:
         new = self.plans.add(msg)
         if new is not None:
-            self.companion.set_mission(new)
+            self.companion.set_mission(self._from_here(new))
             self.done, self.started_t, self.done_t = False, self.companion.t, None
             self._event(f"flying plan {self.plans.current} ({len(new.waypoints)} waypoints"
                         f"{', a transit' if self.plans.transit else ''})")
         ack = self.plans.ack_for(msg)
         if ack is not None:
             self.send_command(wire.CommandCode.PLAN_RECEIVED, [float(ack)])
+
+    def _from_here(self, mission: Mission) -> Mission:
+        """``mission`` flown from where the vehicle is: its own estimate (at the first
+        waypoint's altitude) as the start of the line to the first waypoint, as the plan
+        was made (its paths begin at the vehicle's pose). Without it the path manager
+        would join the line out of the first waypoint straight away, cutting off the
+        plan's first leg (a pattern's climb-out to its first lane: seconds early and
+        part of the zone unswept). The relay trigger counts the extra waypoint."""
+        x, y = (float(v) for v in self.companion.kf.position)
+        w0 = mission.waypoints[0]
+        if math.hypot(w0[0] - x, w0[1] - y) < 1.0:
+            return mission
+        t = self.plans.trigger
+        t.reset(t.half0_len + 1 if t.half0_len else 0,
+                t.relay_after + 1 if t.relay_after else 0)
+        return replace(mission, waypoints=((x, y, w0[2]), *mission.waypoints))
 
     def step(self) -> None:
         """After a step of the companion: the relay request when due, the loiter at the end."""

@@ -184,6 +184,42 @@ def test_relay_trigger_on_short_first_halves():
     assert not any(trig.due(t, i) for t in (0.0, 50.0) for i in (0, 1, 5))
 
 
+def test_a_plan_is_flown_from_where_the_fixed_wing_is_and_asks_for_the_relays_as_made():
+    """The plan's paths begin at the vehicle's pose: the follower puts the vehicle's own
+    estimate first, so the path manager flies to the first waypoint rather than joining the
+    line out of it (which would cut off a pattern's climb-out), and the relay request stays
+    at the plan's point (its index shifted by the waypoint put first)."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from companion.plan_follower import PlanFollower
+
+    flown = []
+    comp = SimpleNamespace(t=0.0, mission=None, path=None,
+                           kf=SimpleNamespace(position=np.array([0.0, -10.0])),
+                           set_mission=flown.append)
+    sent = []
+    f = PlanFollower(101, comp, lambda code, params: sent.append((code, params)), radius=76.0)
+    half0 = [(0.0, 80.0, 100.0), (-300.0, 150.0, 100.0), (-300.0, 600.0, 100.0)]
+    half1 = [(-300.0, 900.0, 100.0)]
+    for h, wps in enumerate((half0, half1)):
+        f.on_plan(wire.Plan(sender=0, seq=h, t=0.0, target=101, plan_id=1, half=h,
+                            speed=25.0, waypoints=wps, relay_after=2 if h == 0 else 0))
+    mission, = flown
+    assert mission.waypoints == ((0.0, -10.0, 100.0), *half0, *half1)
+    # due once the plan's first two waypoints are passed: heading to mission index 3
+    assert (f.plans.trigger.half0_len, f.plans.trigger.after) == (4, 3)
+    assert [c for c, _ in sent] == [wire.CommandCode.PLAN_RECEIVED]
+    # already at the first waypoint: nothing put first
+    comp.kf.position = np.array([-300.0, 900.4])
+    f.on_plan(wire.Plan(sender=0, seq=3, t=0.0, target=101, plan_id=2, half=0, speed=25.0,
+                        waypoints=[(-300.0, 900.0, 100.0), (0.0, 900.0, 100.0)]))
+    f.on_plan(wire.Plan(sender=0, seq=4, t=0.0, target=101, plan_id=2, half=1, speed=25.0))
+    assert flown[-1].waypoints == ((-300.0, 900.0, 100.0), (0.0, 900.0, 100.0))
+    assert (f.plans.trigger.half0_len, f.plans.trigger.after) == (2, 1)
+
+
 def test_layout_has_every_vehicle_and_links_companions_only_to_the_world(tmp_path):
     from sitl.fleet.manifest import layout
 
