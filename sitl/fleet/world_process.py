@@ -5,10 +5,11 @@ It owns the truth and the clock. Each world tick (:data:`sitl.fleet.manifest.TIC
 1. wait until every shim has reported the end of the current grant
    (:class:`sitl.fleet.lockstep.LockstepMaster`; real-time mode also waits for the wall
    clock × speedup);
-2. take the truth positions from those reports, move the vessels
-   (:func:`sitl.world.vessels.step_vessel` kinematics), run a radar revolution when one is due
-   (every ``radar.scan_period_s`` while the world runs, as the base radar keeps turning;
-   published to the ground station on a local key), send the
+2. take the truth positions from those reports, move the vessels and run a radar
+   revolution when one is due (the mission's :class:`~sitl.world.sea.Sea` and
+   :class:`~sitl.world.sea.BaseRadar`, as the in-process world steps them: the vessels once
+   a second, a revolution every ``radar.scan_period_s`` while the world runs, as the base
+   radar keeps turning; published to the ground station on a local key), send the
    RF ranges at 1 Hz to each companion's UDP ranging port (the ``$RNG`` line format of
    :mod:`companion.ranging`), publish the simulated time;
 3. grant the next tick to every shim.
@@ -46,9 +47,9 @@ from sitl.radio.bridge import RadioBridge
 from sitl.radio.channel import ChannelParams
 from sitl.radio.sim_ranging import SimRanging
 from sitl.vision.scene_camera import SCENE_KEY, SceneMsg, encode_scene
-from sitl.world.radar import ShipRadar, hull_lengths
+from sitl.world.sea import BaseRadar, Sea
 
-__all__ = ["WorldOptions", "VesselField", "WorldProcess", "run_world"]
+__all__ = ["WorldOptions", "WorldProcess", "run_world"]
 
 log = logging.getLogger(__name__)
 
@@ -69,31 +70,6 @@ class WorldOptions:
     publish_vessels: bool = False
     #: vehicle name -> start position, until its shim's first report
     initial: dict[str, tuple[float, float, float]] | None = None
-
-
-class VesselField:
-    """The vessels moving on the sea (the same kinematics as :mod:`sitl.world.radar`)."""
-
-    def __init__(self, scenario: Scenario, rng: np.random.Generator,
-                 turn_sigma_rad_s: float = 0.02) -> None:
-        self.placements = place_vessels(scenario, rng)
-        self.rng = rng
-        self.turn_sigma = turn_sigma_rad_s
-        self.xy = np.array([[v.x, v.y] for v in self.placements], float).reshape(-1, 2)
-        self.hd = np.array([v.heading for v in self.placements], float)
-        self.sp = np.array([v.speed for v in self.placements], float)
-        self.letters = [v.letter for v in self.placements]
-        self.target = [v.target for v in self.placements]
-
-    @property
-    def velocity(self) -> np.ndarray:
-        return self.sp[:, None] * np.stack([np.sin(self.hd), np.cos(self.hd)], axis=1)
-
-    def step(self, dt: float) -> None:
-        n = len(self.hd)
-        self.hd = (self.hd + self.rng.normal(0.0, self.turn_sigma * math.sqrt(dt), n)) % (
-            2 * math.pi)
-        self.xy = self.xy + self.velocity * dt
 
 
 def _ranging_datagrams(ranging: SimRanging, t: float, ids: dict[int, str]
@@ -146,12 +122,9 @@ class WorldProcess:
         positions = self.positions
         self.ranging = SimRanging(lambda: {i: p for i, p in positions.items() if i != BASE_ID},
                                   np.random.default_rng([opts.seed, 7]))
-        self.vessels = VesselField(s, np.random.default_rng(opts.seed))
-        self.radar = ShipRadar(s.radar, s.coast_polygon)
-        lengths_by_type = hull_lengths()
-        self.lengths = np.array([lengths_by_type.get(v, s.radar.reference_length_m)
-                                 for v in self.vessels.letters])
-        self.radar_rng = np.random.default_rng([opts.seed, 13])
+        # The mission's sea and base radar, as the in-process world steps them.
+        self.sea = Sea(place_vessels(s, np.random.default_rng(opts.seed)), opts.seed)
+        self.radar = BaseRadar(s, opts.seed)
         self.ranging_addr = {ids[n]: ("127.0.0.1", p)
                              for n, p in (opts.ranging_ports or {}).items()}
         self.bus = open_bus(opts.bus, 0xFFFF)
@@ -164,8 +137,6 @@ class WorldProcess:
         self.wall = WallClock()
         self.t_wall0: float | None = None
         self.next_range = 0.0
-        self.next_scan = 0.0
-        self.scans = 0
         self.next_status = 0.0
         self.status_path = opts.run / "world.json"
         self.stats: dict = {}
@@ -222,31 +193,28 @@ class WorldProcess:
     def _advance(self, t: float) -> None:
         """The world's part of the tick ending at ``t``: vessels, ranges, radar, clock,
         camera scene."""
-        opts, vessels = self.opts, self.vessels
+        opts = self.opts
         self.t = t
         if self.t_wall0 is None:
             self.t_wall0 = self.wall.now()
-        if t > 0:
-            vessels.step(opts.tick_s)
+        self.sea.advance(t)
+        vessels = self.sea.vessels
         if t + 1e-9 >= self.next_range:
             for nid, data in _ranging_datagrams(self.ranging, t, self.names).items():
                 addr = self.ranging_addr.get(nid)
                 if addr is not None:
                     self.rsock.sendto(data, addr)
             self.next_range += 1.0
-        if t + 1e-9 >= self.next_scan:
-            sc = self.radar.scan(t, vessels.xy, vessels.velocity, self.lengths, vessels.hd,
-                                 self.radar_rng)
-            self.bus.publish(op.RADAR_KEY, op.encode(sc.message()))
-            self.scans += 1
-            self.next_scan += self.scenario.radar.scan_period_s
+        while self.radar.due(t):
+            self.bus.publish(op.RADAR_KEY, op.encode(self.radar.revolve(vessels).message()))
         self.bus.publish(op.CLOCK_KEY, op.encode(op.SimClockMsg(1, t)))
         if opts.publish_vessels:
             poses = {n: (r.x, r.y, r.z, r.roll, r.pitch, r.yaw)
                      for n, r in self.master.reports.items() if n in self.fixed_wings}
             self.bus.publish(SCENE_KEY, encode_scene(SceneMsg(
-                1, t, opts.seed, vessels.letters, vessels.xy[:, 0].tolist(),
-                vessels.xy[:, 1].tolist(), vessels.hd.tolist(), vessels.sp.tolist(), poses)))
+                1, t, opts.seed, [v.letter for v in vessels], [v.x for v in vessels],
+                [v.y for v in vessels], [v.heading for v in vessels],
+                [v.speed for v in vessels], poses)))
 
     def _pace(self, t: float, should_stop: Callable[[], bool]) -> None:
         """Real-time mode: the steps of [t, t + tick) may start once the wall clock reaches
@@ -260,19 +228,19 @@ class WorldProcess:
     def write_status(self, final: bool = False) -> None:
         """``RUN/world.json`` (and :attr:`stats`): time, real-time factor, radio counters,
         shims waited for, the target's truth."""
-        wall, master, bridge, vessels = self.wall, self.master, self.bridge, self.vessels
+        wall, master, bridge = self.wall, self.master, self.bridge
         elapsed = wall.now() - (self.t_wall0 if self.t_wall0 is not None else wall.now())
         self.stats = {
             "t": self.t, "wall_s": elapsed,
             "realtime_factor": self.t / elapsed if elapsed > 0 else 0.0,
             "mode": self.opts.mode, "tick_s": self.opts.tick_s,
             "waiting_for": master.waiting_for(wall.now()), "stalled": sorted(master.stalled),
-            "reported": sorted(master.reports), "radar_scans": self.scans,
+            "reported": sorted(master.reports), "radar_scans": self.radar.revolutions,
             "radio": msgspec.structs.asdict(bridge.stats),
             "radio_per_sender": {self.names.get(k, "base"): v
                                  for k, v in sorted(bridge.per_sender.items())},
-            "target_truth": [[float(x), float(y)] for (x, y), tg
-                             in zip(vessels.xy, vessels.target, strict=True) if tg],
+            # (the layout puts the target first)
+            "target_truth": [[float(v.x), float(v.y)] for v in self.sea.vessels[:1]],
             "final": final,
         }
         tmp = self.status_path.with_suffix(".tmp")
