@@ -1,5 +1,5 @@
 """A scripted mesh around one :class:`groundstation.station.GroundStation`, recording all
-it sends and says: the regression trace of ``tests/test_station_trace.py``.
+it sends and says: the regression trace of ``tests/test_pinned_plans.py``.
 
 Two fixed-wings fly what the station sends them (straight at cruise speed from waypoint to
 waypoint), acknowledge plans (fw2 only from the second copy: the resends are exercised),
