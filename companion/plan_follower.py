@@ -240,20 +240,28 @@ class PlanFollower:
             self.send_command(wire.CommandCode.PLAN_RECEIVED, [float(ack)])
 
     def _from_here(self, mission: Mission) -> Mission:
-        """``mission`` flown from where the vehicle is: its own estimate (at the first
-        waypoint's altitude) as the start of the line to the first waypoint, as the plan
-        was made (its paths begin at the vehicle's pose). Without it the path manager
-        would join the line out of the first waypoint straight away, cutting off the
-        plan's first leg (a pattern's climb-out to its first lane: seconds early and
-        part of the zone unswept). The relay trigger counts the extra waypoint."""
+        """``mission`` flown from where the vehicle is, when its first waypoint lies ahead:
+        the vehicle's own estimate (at the first waypoint's altitude) goes first, the start
+        of the line to that waypoint, as the plan was made (a pattern's paths begin at the
+        runway, its first waypoint the end of the climb-out). Without it the path manager
+        would join the line out of the first waypoint straight away and cut off the first
+        leg (seconds early, part of the zone unswept). A vehicle already past the first
+        waypoint along the first leg (an informed route handed over past the end of its
+        scan leg, a re-tasked route starting where the vehicle was) joins that leg as it
+        is: sent back to the first waypoint it would have to reverse its course. The relay
+        trigger counts a waypoint put first."""
         x, y = (float(v) for v in self.companion.kf.position)
-        w0 = mission.waypoints[0]
-        if math.hypot(w0[0] - x, w0[1] - y) < 1.0:
+        w = mission.waypoints
+        ahead = (w[0][0] - x, w[0][1] - y)
+        if math.hypot(*ahead) < 1.0 or len(w) < 2:
             return mission
+        leg = (w[1][0] - w[0][0], w[1][1] - w[0][1])
+        if ahead[0] * leg[0] + ahead[1] * leg[1] <= 0.0:
+            return mission  # already past the first waypoint along the first leg
         t = self.plans.trigger
         t.reset(t.half0_len + 1 if t.half0_len else 0,
                 t.relay_after + 1 if t.relay_after else 0)
-        return replace(mission, waypoints=((x, y, w0[2]), *mission.waypoints))
+        return replace(mission, waypoints=((x, y, w[0][2]), *w))
 
     def step(self) -> None:
         """After a step of the companion: the relay request when due, the loiter at the end."""

@@ -218,6 +218,13 @@ def test_a_plan_is_flown_from_where_the_fixed_wing_is_and_asks_for_the_relays_as
     f.on_plan(wire.Plan(sender=0, seq=4, t=0.0, target=101, plan_id=2, half=1, speed=25.0))
     assert flown[-1].waypoints == ((-300.0, 900.0, 100.0), (0.0, 900.0, 100.0))
     assert (f.plans.trigger.half0_len, f.plans.trigger.after) == (2, 1)
+    # already past the first waypoint along the first leg (a route handed over beyond the
+    # end of its scan leg): it joins that leg, never sent back to reverse its course
+    comp.kf.position = np.array([-150.0, 902.0])
+    f.on_plan(wire.Plan(sender=0, seq=5, t=0.0, target=101, plan_id=3, half=0, speed=25.0,
+                        waypoints=[(-300.0, 900.0, 100.0), (0.0, 900.0, 100.0)]))
+    f.on_plan(wire.Plan(sender=0, seq=6, t=0.0, target=101, plan_id=3, half=1, speed=25.0))
+    assert flown[-1].waypoints == ((-300.0, 900.0, 100.0), (0.0, 900.0, 100.0))
 
 
 def test_layout_has_every_vehicle_and_links_companions_only_to_the_world(tmp_path):
