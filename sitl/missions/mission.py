@@ -246,7 +246,6 @@ class _TruthSampler:
         return True
 
 
-
 def run_coverage(scenario: Scenario, pattern: str, seed: int = 0,
                  vehicle: VehicleConfig | None = None,
                  on_progress: Callable[[float, float], None] | None = None,
