@@ -40,6 +40,8 @@ __all__ = [
     "Role",
     "Mode",
     "CommandCode",
+    "ReleaseReason",
+    "MAX_CUSTOM_MODE",
     "Message",
     "State",
     "RangeSet",
@@ -85,7 +87,10 @@ Var = Annotated[float, msgspec.Meta(ge=0.0, le=1.0e10)]
 CovOff = Annotated[float, msgspec.Meta(ge=-1.0e10, le=1.0e10)]
 Unit = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
 Small = Annotated[int, msgspec.Meta(ge=0, le=255)]
-Param = Annotated[float, msgspec.Meta(ge=-1.0e7, le=1.0e7)]
+#: The largest MAVLink ``custom_mode`` (a uint32): a RELEASED command carries one, and a
+#: PX4 mode word (main << 16 | sub << 24) is far above any coordinate.
+MAX_CUSTOM_MODE = 0xFFFFFFFF
+Param = Annotated[float, msgspec.Meta(ge=-float(MAX_CUSTOM_MODE), le=float(MAX_CUSTOM_MODE))]
 Waypoint = tuple[Coord, Coord, Coord]
 
 
@@ -103,14 +108,21 @@ class Kind(enum.IntEnum):
 
 
 class Mode(enum.IntEnum):
-    IDLE = 0
+    """What a vehicle is doing, as its ``State`` says (a fixed-wing's flight phase,
+    :mod:`companion.phases`, and its plan's progress)."""
+
+    IDLE = 0  #: on the ground (disarmed, or armed before a takeoff)
     TAKEOFF = 1
     SEARCH = 2
     TRANSIT = 3
-    LOITER = 4
+    LOITER = 4  #: airborne, not (yet) flying a plan: the autopilot's own loiter, or a plan's end
     RETURN = 5
     LANDED = 6
     FAILSAFE = 7
+    #: airborne, the companion has let go (``Command RELEASED``): the pilot's or the
+    #: autopilot's until the ground station engages it again
+    RELEASED = 8
+    LANDING = 9
 
 
 class CommandCode(enum.IntEnum):
@@ -126,6 +138,50 @@ class CommandCode(enum.IntEnum):
     #: To the ground station: the sender flies plan ``params[0]`` (its ``plan_id``), sent
     #: for every copy of its halves received.
     PLAN_RECEIVED = 8
+    #: Ground station -> vehicle: take control (the search's start, an operator's re-engage).
+    #: ``params[0]`` is the order's id: the station sends each order a few times over the
+    #: lossy mesh, and a vehicle acts on an id once, so a late copy cannot re-engage a
+    #: vehicle the pilot has taken back meanwhile.
+    ENGAGE = 9
+    #: Vehicle -> ground station: the companion has let go of the autopilot, sent once per
+    #: release: ``params`` = [:class:`ReleaseReason`, the autopilot's ``custom_mode`` then].
+    RELEASED = 10
+    #: Ground station -> vehicle (operator): take off (the autopilot's own takeoff).
+    TAKEOFF = 11
+    #: Ground station -> vehicle (operator): land (the autopilot's own landing).
+    LAND = 12
+
+
+class ReleaseReason(enum.IntEnum):
+    """Why a companion let go of its autopilot (``Command RELEASED`` ``params[0]``)."""
+
+    UNKNOWN = 0
+    MODE_CHANGE = 1  #: the pilot or the autopilot changed the mode (its failsafe RTL, ...)
+    DISARMED = 2
+    LANDED = 3
+    LINK_LOST = 4  #: the autopilot went silent
+    FAILSAFE = 5  #: the autopilot reports itself unhealthy (CRITICAL, EMERGENCY)
+    NOT_AIRBORNE = 6  #: told to engage while not armed and in the air
+    OPERATOR = 7  #: told to let go (an operator's return or landing)
+
+
+def _whole(v: float, lo: float, hi: float) -> bool:
+    return float(v).is_integer() and lo <= v <= hi
+
+
+def _check_params(code: int, params: list[float]) -> None:
+    """The rules on a command's ``params`` beyond their range (ValueError)."""
+    if code == CommandCode.ENGAGE:
+        if len(params) > 1 or (params and not _whole(params[0], 0, MAX_CUSTOM_MODE)):
+            raise ValueError(f"ENGAGE params {params}: at most one order id (a whole number)")
+    elif code == CommandCode.RELEASED:
+        if (len(params) != 2 or not _whole(params[0], 0, 255)
+                or int(params[0]) not in ReleaseReason._value2member_map_
+                or not _whole(params[1], 0, MAX_CUSTOM_MODE)):
+            raise ValueError(f"RELEASED params {params}: expected [reason code, custom_mode]")
+    elif code in (CommandCode.ARM, CommandCode.DISARM, CommandCode.TAKEOFF,
+                  CommandCode.RETURN, CommandCode.LAND) and params:
+        raise ValueError(f"{CommandCode(code).name} takes no params, got {params}")
 
 
 class WireError(ValueError):
@@ -276,6 +332,7 @@ class Command(Message, kw_only=True):
         super().__post_init__()
         if self.code not in CommandCode._value2member_map_:
             raise ValueError(f"unknown command code {self.code}")
+        _check_params(self.code, self.params)
 
 
 class RelayReposition(Message, kw_only=True):

@@ -1,0 +1,257 @@
+"""A fixed-wing's flight phases, from its autopilot's telemetry and the operator's orders.
+
+Pure logic (no I/O, no clock): :class:`FlightPhases` is stepped by the companion process
+(:mod:`companion.process`) with a :class:`Telemetry` snapshot of its
+:class:`~companion.link.AutopilotLink` (armed, in the air, the mode's name, the link's
+control state) after each pass, and told of each order the process carries out. It says
+
+* which :class:`Phase` the vehicle is in: ``on_ground -> takeoff -> airborne -> engaged ->
+  return -> landing -> landed`` (an engaged vehicle the pilot takes back is ``airborne``
+  again, in the pilot's hands);
+* what its ``State`` reports (:meth:`FlightPhases.wire_mode`: a ``wire.Mode``);
+* whether an order may be carried out now (:meth:`FlightPhases.allows`): ARM only on the
+  ground. Nothing here ever arms in flight, and there is no order to disarm: the
+  companion never disarms (the autopilot disarms itself after landing).
+
+The phase follows what the autopilot says, not what was asked: a return refused by the
+autopilot leaves the phase ``airborne``. Orders only fill what telemetry cannot tell yet:
+a takeoff asked for before the autopilot reports itself in the air, and ArduPlane's landing,
+flown in AUTO (a landing sequence), which its mode alone does not tell from a mission.
+
+Mode names are those of :mod:`companion.autopilots` (ArduPlane's ``RTL``, PX4's
+``AUTO.RTL``...); :func:`reason_code` turns the link's release reason (a short text such as
+``"mode FBWA"``) into the ``wire.ReleaseReason`` a ``Command RELEASED`` carries.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+from companion import wire
+
+__all__ = ["Phase", "Order", "ORDER_OF_CODE", "Telemetry", "FlightPhases", "reason_code",
+           "RETURN_MODES",
+           "LANDING_MODES", "TAKEOFF_MODES", "AUTO_MODES"]
+
+#: Modes in which the autopilot flies home on its own (ArduPlane RTL/QRTL, PX4 AUTO.RTL).
+RETURN_MODES = frozenset({"RTL", "QRTL", "AUTO.RTL"})
+#: Modes in which it lands (PX4 AUTO.LAND/PRECLAND; ArduPlane AUTOLAND and the Q-modes).
+LANDING_MODES = frozenset({"LAND", "AUTO.LAND", "AUTO.PRECLAND", "AUTOLAND", "QLAND",
+                           "LOITER_ALT_QLAND"})
+#: Modes of the autopilot's own takeoff (ArduPlane TAKEOFF, PX4 AUTO.TAKEOFF).
+TAKEOFF_MODES = frozenset({"TAKEOFF", "AUTO.TAKEOFF", "AUTO.VTOL_TAKEOFF"})
+#: Mission modes: ArduPlane lands in AUTO (DO_LAND_START), so after a LAND order AUTO is
+#: the landing.
+AUTO_MODES = frozenset({"AUTO", "AUTO.MISSION"})
+
+#: ``EXTENDED_SYS_STATE.landed_state`` values (MAVLink MAV_LANDED_STATE).
+LANDED_STATE_LANDING = 4
+
+
+class Phase(enum.StrEnum):
+    """Where a fixed-wing is in its flight (a string in the log and in comparisons)."""
+
+    ON_GROUND = "on_ground"  #: on the runway (disarmed, or armed before its takeoff)
+    TAKEOFF = "takeoff"  #: the autopilot's takeoff: launch and climb
+    AIRBORNE = "airborne"  #: in the air, flown by the autopilot (its loiter) or the pilot
+    ENGAGED = "engaged"  #: the companion has control: flying the plan
+    RETURN = "return"  #: the autopilot's return to launch
+    LANDING = "landing"  #: the autopilot's landing
+    LANDED = "landed"  #: back on the ground after a flight
+
+
+class Order(enum.StrEnum):
+    """What an operator (or ``--engage``) may ask of the vehicle's autopilot."""
+
+    ARM = "arm"
+    TAKEOFF = "takeoff"
+    ENGAGE = "engage"
+    RETURN = "return"
+    LAND = "land"
+
+
+#: The ``wire.CommandCode`` of each order, for the mesh.
+ORDER_OF_CODE: dict[int, Order] = {
+    wire.CommandCode.ARM: Order.ARM,
+    wire.CommandCode.TAKEOFF: Order.TAKEOFF,
+    wire.CommandCode.ENGAGE: Order.ENGAGE,
+    wire.CommandCode.RETURN: Order.RETURN,
+    wire.CommandCode.LAND: Order.LAND,
+}
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    """What the link knows of the autopilot now (:meth:`from_link` reads one).
+
+    ``in_air`` None: not known yet (no EXTENDED_SYS_STATE heard). ``control`` is the link's
+    control state's name (``IDLE``, ``ENGAGING``, ``ENGAGED``, ``RELEASED``).
+    """
+
+    armed: bool = False
+    in_air: bool | None = None
+    mode_name: str | None = None
+    control: str = "IDLE"
+    connected: bool = True
+    #: MAVLink landed_state (EXTENDED_SYS_STATE), None if not heard
+    landed_state: int | None = None
+    #: altitude above home [m] (VFR_HUD), None if not heard
+    altitude_m: float | None = None
+
+    @classmethod
+    def from_link(cls, link: object) -> Telemetry:
+        """The snapshot of an :class:`~companion.link.AutopilotLink` (attributes it lacks
+        read as unknown)."""
+        control = getattr(link, "control", None)
+        name = getattr(control, "name", None) or (str(control) if control is not None
+                                                  else "IDLE")
+        in_air = getattr(link, "in_air", None)
+        alt = getattr(link, "altitude", None)
+        landed = getattr(link, "landed_state", None)
+        return cls(armed=bool(getattr(link, "armed", False)),
+                   in_air=None if in_air is None else bool(in_air),
+                   mode_name=getattr(link, "mode_name", None),
+                   control=name.upper(),
+                   connected=bool(getattr(link, "connected", True)),
+                   landed_state=landed if isinstance(landed, int) else None,
+                   altitude_m=float(alt) if isinstance(alt, (int, float)) else None)
+
+
+class FlightPhases:
+    """The flight phase of one fixed-wing (see the module docstring).
+
+    Parameters
+    ----------
+    takeoff_altitude_m : float or None
+        Altitude above home at which a takeoff is done (ArduPlane's TKOFF_ALT): ArduPlane's
+        TAKEOFF mode loiters on in TAKEOFF once there. None: ``takeoff`` while the mode is a
+        takeoff mode.
+    """
+
+    def __init__(self, takeoff_altitude_m: float | None = None) -> None:
+        self.takeoff_altitude_m = takeoff_altitude_m
+        self.phase = Phase.ON_GROUND
+        #: the phases passed through, in order (for the log and tests)
+        self.history: list[Phase] = [Phase.ON_GROUND]
+        self._flown = False  # airborne since the last takeoff or arming on the ground
+        self._takeoff_asked = False
+        self._land_asked = False
+        self._released = False  # let go since the last engagement
+
+    # -- orders ---------------------------------------------------------------------------
+    def allows(self, order: Order, tel: Telemetry) -> tuple[bool, str]:
+        """Whether ``order`` may be carried out now, and if not, why. ARM: only known to be
+        on the ground (``in_air`` False) and not armed yet. The others go to the autopilot,
+        which has the last word."""
+        if order is Order.ARM:
+            if tel.in_air is not False:
+                return False, ("in flight: never armed in the air" if tel.in_air
+                               else "not known to be on the ground")
+            if tel.armed:
+                return False, "already armed"
+            return True, ""
+        if order is Order.TAKEOFF and tel.in_air:
+            return False, "already in the air"
+        if order in (Order.RETURN, Order.LAND) and tel.in_air is False:
+            return False, "on the ground"
+        return True, ""
+
+    def ordered(self, order: Order) -> None:
+        """An order carried out (sent to the link)."""
+        if order in (Order.ARM, Order.TAKEOFF):
+            self._flown = False
+            self._land_asked = False
+        if order is Order.TAKEOFF:
+            self._takeoff_asked = True
+        elif order is Order.LAND:
+            self._land_asked = True
+        elif order is Order.ENGAGE:
+            self._released = False
+            self._land_asked = False
+
+    def released(self) -> None:
+        """The link let go (its ``on_release``)."""
+        self._released = True
+
+    # -- telemetry ------------------------------------------------------------------------
+    def update(self, tel: Telemetry) -> Phase | None:
+        """Step on the latest telemetry; the new phase if it changed, else None."""
+        new = self._phase_of(tel)
+        if new is self.phase:
+            return None
+        self.phase = new
+        self.history.append(new)
+        return new
+
+    def _phase_of(self, tel: Telemetry) -> Phase:
+        mode = (tel.mode_name or "").upper()
+        if tel.in_air is None:
+            return self.phase  # no evidence yet either way
+        if not tel.in_air:
+            if self._flown:
+                return Phase.LANDED
+            if self._takeoff_asked and tel.armed:
+                return Phase.TAKEOFF  # launched, not yet reported in the air
+            if not tel.armed:
+                self._takeoff_asked = False
+            return Phase.ON_GROUND
+        self._flown = True
+        self._takeoff_asked = False
+        if (tel.landed_state == LANDED_STATE_LANDING or mode in LANDING_MODES
+                or (self._land_asked and mode in AUTO_MODES)):
+            return Phase.LANDING
+        if mode in RETURN_MODES:
+            return Phase.RETURN
+        if tel.control == "ENGAGED":
+            return Phase.ENGAGED
+        if mode in TAKEOFF_MODES and not self._climbed(tel):
+            return Phase.TAKEOFF
+        return Phase.AIRBORNE
+
+    def _climbed(self, tel: Telemetry) -> bool:
+        return (self.takeoff_altitude_m is not None and tel.altitude_m is not None
+                and tel.altitude_m >= self.takeoff_altitude_m - 2.0)
+
+    def wire_mode(self, plan_mode: wire.Mode, tel: Telemetry | None = None) -> wire.Mode:
+        """The mode the vehicle's ``State`` reports: the plan's (``plan_mode``: SEARCH,
+        TRANSIT, LOITER) while engaged, else its phase's; an airborne vehicle the companion
+        has let go says RELEASED."""
+        p = self.phase
+        if p is Phase.ENGAGED:
+            return plan_mode
+        if p is Phase.AIRBORNE:
+            released = self._released or (tel is not None and tel.control == "RELEASED")
+            return wire.Mode.RELEASED if released else wire.Mode.LOITER
+        return {Phase.ON_GROUND: wire.Mode.IDLE, Phase.TAKEOFF: wire.Mode.TAKEOFF,
+                Phase.RETURN: wire.Mode.RETURN, Phase.LANDING: wire.Mode.LANDING,
+                Phase.LANDED: wire.Mode.LANDED}[p]
+
+
+def reason_code(reason: object) -> wire.ReleaseReason:
+    """The ``wire.ReleaseReason`` of the link's release reason: an enum or its number as
+    is, else from the words of its text (``"mode FBWA"`` -> MODE_CHANGE, ``"disarmed"``,
+    ``"link lost"``, ``"autopilot CRITICAL"`` -> FAILSAFE, ``"operator: return"``...)."""
+    if isinstance(reason, wire.ReleaseReason):
+        return reason
+    if isinstance(reason, int) and reason in wire.ReleaseReason._value2member_map_:
+        return wire.ReleaseReason(reason)
+    name = getattr(reason, "name", None)
+    if isinstance(name, str) and name.upper() in wire.ReleaseReason.__members__:
+        return wire.ReleaseReason[name.upper()]
+    text = str(reason).lower()
+    rules = (
+        (("operator", "told", "asked", "requested"), wire.ReleaseReason.OPERATOR),
+        (("not airborne", "not in the air", "not armed", "on the ground"),
+         wire.ReleaseReason.NOT_AIRBORNE),
+        (("disarm",), wire.ReleaseReason.DISARMED),
+        (("landed", "touchdown"), wire.ReleaseReason.LANDED),
+        (("link", "lost", "silent", "timeout", "timed out"), wire.ReleaseReason.LINK_LOST),
+        (("failsafe", "critical", "emergency", "unhealthy", "health"),
+         wire.ReleaseReason.FAILSAFE),
+        (("mode",), wire.ReleaseReason.MODE_CHANGE),
+    )
+    for words, code in rules:
+        if any(w in text for w in words):
+            return code
+    return wire.ReleaseReason.UNKNOWN
