@@ -4,12 +4,30 @@ The vehicle takes roll and pitch targets plus a normalised propeller command (th
 motor voltage fraction, so steady propeller speed rises with it), runs the inner
 attitude loop of :mod:`sitl.autopilot.attitude` at the physics rate and exposes truth (for the
 world log only) and noisy IMU/barometer samples (for the autopilot's MAVLink stream).
+
+Ground handling. The Aerosonde model has no wheels, only three STRUCTURE contacts, so a
+runway take-off roll cannot be flown; real Aerosonde-class aircraft are catapult-launched
+and belly-land. The vehicle therefore has three ground states (:attr:`FixedWing.ground_state`):
+
+* ``"air"``: JSBSim integrates as before (the only state of an airborne start, whose
+  figures must not move);
+* ``"parked"``: on the runway at altitude 0, not moving; **JSBSim is not integrated**
+  (:meth:`FixedWing.step` only advances the clock), so a disarmed aircraft cannot creep or
+  bounce on its structure springs;
+* ``"sliding"``: after touchdown (CG below :data:`TOUCHDOWN_AGL_M`), a kinematic belly slide
+  along the touchdown track with Coulomb friction (the contacts' dynamic friction 0.5), wings
+  level, altitude 0, ending ``"parked"``; JSBSim's spring contacts are not used because they
+  bounce and cartwheel a belly-lander at 100 Hz.
+
+:meth:`FixedWing.launch` is the catapult: JSBSim is re-initialised just above the runway at
+flying speed along the parked heading (the launch stroke itself is not modelled).
 """
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Literal
 
 import jsbsim
 import msgspec
@@ -17,16 +35,31 @@ import numpy as np
 
 from sitl.autopilot.attitude import AttitudeController, AttitudeGains
 from sitl.autopilot.geodesy import LocalFrame
-from sitl.autopilot.sensors import BaroModel, BaroNoise, ImuModel, ImuNoise
+from sitl.autopilot.sensors import (
+    BaroModel,
+    BaroNoise,
+    ImuModel,
+    ImuNoise,
+    pressure_at_altitude,
+)
 from sitl.autopilot.truth import VehicleTruth
 
-__all__ = ["JSBSIM_ROOT", "FixedWingInit", "FixedWingConfig", "FixedWing"]
+__all__ = ["JSBSIM_ROOT", "FixedWingInit", "FixedWingConfig", "FixedWing", "GroundState",
+           "TOUCHDOWN_AGL_M"]
 
 JSBSIM_ROOT = Path(__file__).with_name("jsbsim")
 jsbsim.FGJSBBase().debug_lvl = 0  # no start-up banner on stdout
 FT = 0.3048
 PSF_TO_PA = 47.880258888889
 G0 = 9.80665
+#: CG height above the runway at which the belly touches (the STRUCTURE contacts sit 0.1 to
+#: 0.15 m below the reference point; a little margin for the fuselage) [m].
+TOUCHDOWN_AGL_M = 0.3
+#: Dynamic friction of the belly on the runway (the contacts' ``dynamic_friction``).
+SLIDE_FRICTION = 0.5
+#: CG height at the catapult's release [m].
+LAUNCH_HEIGHT_M = 1.5
+GroundState = Literal["air", "parked", "sliding"]
 
 
 class FixedWingInit(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
@@ -78,6 +111,12 @@ class FixedWing:
         self.roll_cmd = 0.0
         self.pitch_cmd = 0.0
         self.throttle_cmd = config.init.throttle
+        self.ground_state: GroundState = "air"
+        # While JSBSim is not integrated (parked, sliding) the clock runs on here.
+        self._t_offset = 0.0
+        self._gx = self._gy = 0.0
+        self._gheading = 0.0  # [rad]
+        self._gspeed = 0.0
         self._init_state(config.init)
 
     def _init_state(self, init: FixedWingInit) -> None:
@@ -116,9 +155,84 @@ class FixedWing:
         self.pitch_cmd = float(pitch)
         self.throttle_cmd = min(max(float(throttle), 0.0), 1.0)
 
+    # -- ground -----------------------------------------------------------------------------
+    @property
+    def on_ground(self) -> bool:
+        return self.ground_state != "air"
+
+    def park(self, x: float | None = None, y: float | None = None,
+             heading_deg: float | None = None) -> None:
+        """Put the aircraft on the runway, at rest (default: the initial x, y and heading)."""
+        init = self.config.init
+        self._gx = init.x if x is None else float(x)
+        self._gy = init.y if y is None else float(y)
+        self._gheading = math.radians(init.heading_deg if heading_deg is None else heading_deg)
+        self._gspeed = 0.0
+        self.ground_state = "parked"
+        self.attitude.reset()
+
+    def launch(self, speed_mps: float = 22.0, pitch_deg: float = 8.0) -> None:
+        """Catapult launch from the parked pose: flying speed along the heading, in the air.
+
+        JSBSim is re-initialised :data:`LAUNCH_HEIGHT_M` above the runway with the body
+        pitched ``pitch_deg`` and the velocity along the body axis at the trim angle of
+        attack, which is what a rail launcher gives at release.
+        """
+        if self.ground_state != "parked":
+            raise RuntimeError("launch needs the aircraft parked on the runway")
+        fdm = self._fdm
+        lat, lon = self.frame.to_geodetic_deg(self._gx, self._gy)
+        alpha = _trim_alpha(speed_mps)
+        t_before = self.t
+        fdm["ic/lat-geod-deg"] = lat
+        fdm["ic/long-gc-deg"] = lon
+        fdm["ic/h-sl-ft"] = LAUNCH_HEIGHT_M / FT
+        fdm["ic/psi-true-deg"] = math.degrees(self._gheading)
+        fdm["ic/phi-rad"] = 0.0
+        fdm["ic/theta-rad"] = math.radians(pitch_deg)
+        fdm["ic/u-fps"] = speed_mps * math.cos(alpha) / FT
+        fdm["ic/v-fps"] = 0.0
+        fdm["ic/w-fps"] = speed_mps * math.sin(alpha) / FT
+        fdm["ic/p-rad_sec"] = 0.0
+        fdm["ic/q-rad_sec"] = 0.0
+        fdm["ic/r-rad_sec"] = 0.0
+        if not fdm.run_ic():
+            raise RuntimeError("JSBSim launch initial conditions failed")
+        fdm["propulsion/set-running"] = -1
+        fdm["propulsion/engine/propeller-rpm"] = 4600.0
+        self._t_offset = t_before - float(fdm["simulation/sim-time-sec"])
+        self.ground_state = "air"
+
+    def _touchdown(self) -> None:
+        fdm = self._fdm
+        self._gx, self._gy = self.frame.to_enu(fdm["position/lat-geod-rad"],
+                                               fdm["position/long-gc-rad"])
+        ve = fdm["velocities/v-east-fps"] * FT
+        vn = fdm["velocities/v-north-fps"] * FT
+        self._gspeed = math.hypot(ve, vn)
+        self._gheading = math.atan2(ve, vn) if self._gspeed > 0.5 else fdm["attitude/psi-rad"]
+        self._t_offset = self.t
+        self.ground_state = "sliding"
+        self.attitude.reset()
+
+    def _ground_step(self) -> None:
+        dt = self.config.dt
+        self._t_offset += dt
+        if self.ground_state == "sliding":
+            v = max(0.0, self._gspeed - SLIDE_FRICTION * G0 * dt)
+            d = 0.5 * (self._gspeed + v) * dt
+            self._gx += d * math.sin(self._gheading)
+            self._gy += d * math.cos(self._gheading)
+            self._gspeed = v
+            if v <= 0.0:
+                self.ground_state = "parked"
+
     # -- physics ----------------------------------------------------------------------------
     def step(self) -> None:
-        """Advance one physics step: attitude loop, then JSBSim."""
+        """Advance one physics step: attitude loop, then JSBSim (on the ground: kinematics)."""
+        if self.ground_state != "air":
+            self._ground_step()
+            return
         fdm = self._fdm
         da, de, dr = self.attitude.update(
             self.roll_cmd,
@@ -136,12 +250,23 @@ class FixedWing:
         fdm["ap/rudder-cmd-rad"] = dr
         fdm["fcs/throttle-cmd-norm"] = self.throttle_cmd
         fdm.run()
+        if fdm["position/h-agl-ft"] * FT < TOUCHDOWN_AGL_M and fdm["velocities/h-dot-fps"] <= 0:
+            self._touchdown()
 
     @property
     def t(self) -> float:
-        return float(self._fdm["simulation/sim-time-sec"])
+        if self.ground_state != "air":
+            return self._t_offset
+        return float(self._fdm["simulation/sim-time-sec"]) + self._t_offset
 
     def truth(self) -> VehicleTruth:
+        if self.ground_state != "air":
+            vx = self._gspeed * math.sin(self._gheading)
+            vy = self._gspeed * math.cos(self._gheading)
+            return VehicleTruth(t=self.t, x=self._gx, y=self._gy, z=0.0, vx=vx, vy=vy, vz=0.0,
+                                roll=0.0, pitch=0.0, yaw=self._gheading % (2 * math.pi),
+                                airspeed=self._air_relative_speed(vx, vy),
+                                throttle=self.throttle_cmd)
         fdm = self._fdm
         x, y = self.frame.to_enu(fdm["position/lat-geod-rad"], fdm["position/long-gc-rad"])
         return VehicleTruth(
@@ -159,8 +284,14 @@ class FixedWing:
             throttle=self.throttle_cmd,
         )
 
+    def _air_relative_speed(self, vx: float, vy: float) -> float:
+        we, wn, _ = self.config.wind_enu_mps
+        return math.hypot(vx - we, vy - wn)
+
     def attitude_state(self) -> tuple[float, float, float, float, float, float]:
         """True (roll, pitch, yaw, p, q, r) as the autopilot's AHRS would report them."""
+        if self.ground_state != "air":
+            return (0.0, 0.0, self._gheading % (2 * math.pi), 0.0, 0.0, 0.0)
         fdm = self._fdm
         return (
             fdm["attitude/phi-rad"],
@@ -173,6 +304,10 @@ class FixedWing:
 
     def specific_force_body(self) -> np.ndarray:
         """What an ideal accelerometer at the CG reads, body FRD axes [m/s²]."""
+        if self.ground_state == "parked":
+            return np.array([0.0, 0.0, -G0])
+        if self.ground_state == "sliding":
+            return np.array([-SLIDE_FRICTION * G0 if self._gspeed > 0 else 0.0, 0.0, -G0])
         fdm = self._fdm
         return np.array(
             [
@@ -184,8 +319,12 @@ class FixedWing:
 
     @property
     def altitude(self) -> float:
-        """True altitude above sea level [m]."""
+        """True altitude above sea level [m] (the runway is at 0)."""
+        if self.ground_state != "air":
+            return 0.0
         return float(self._fdm["position/h-sl-meters"])
 
     def static_pressure_pa(self) -> float:
+        if self.ground_state != "air":
+            return pressure_at_altitude(0.0)  # JSBSim's standard atmosphere is the ISA
         return float(self._fdm["atmosphere/P-psf"]) * PSF_TO_PA
