@@ -10,6 +10,16 @@ Its life is four steps: :meth:`~CompanionProcess.build`, :meth:`~CompanionProces
 until it is told to stop or its mission ends, :meth:`~CompanionProcess.shutdown`, and the
 :meth:`~CompanionProcess.summary` lines the fleet's tests and operators read.
 
+Control is the pilot's until the companion is told to take it: a fixed-wing engages its
+autopilot (:meth:`~companion.link.AutopilotLink.engage`) on ``--engage`` or on the ground
+station's ``Command ENGAGE`` (each order id once), and the link lets go on its own when the
+pilot or the autopilot changes the mode; each release goes to the ground station as one
+``Command RELEASED`` (the reason, the autopilot's mode) and a printed line. The operator's
+ARM (only on the ground), TAKEOFF, RETURN and LAND commands go to the link; a DISARM is
+refused (the companion never disarms). The fixed-wing's flight phase
+(:class:`~companion.phases.FlightPhases`) is stepped on the link's telemetry, printed when
+it changes and told in its ``State``. A relay or anchor takes control at start, as ever.
+
 What the process was asked comes as :class:`CompanionOptions` (typed; the command line
 builds them in :mod:`companion.cli.companion`). The seams the SITL fills, the camera and the
 simulated radio, are resolved by name from entry points (:mod:`companion.registry`): this
@@ -19,12 +29,13 @@ module imports nothing of ``sitl/`` or ``groundstation/``.
 from __future__ import annotations
 
 import csv
+import inspect
 import math
 import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import astuple, dataclass, fields
+from dataclasses import astuple, dataclass, fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -48,6 +59,7 @@ from companion.flight import (
 from companion.link import AutopilotLink
 from companion.mavio import MavEndpoint, TlogWriter, open_transport
 from companion.mesh import MeshNode, MeshRouter, random_first_seq
+from companion.phases import ORDER_OF_CODE, FlightPhases, Order, Telemetry, reason_code
 from companion.plan_follower import PlanFollower
 from companion.ranging import open_ranging
 from companion.vehicle import DEFAULT_VEHICLE_CONFIG, VehicleConfig, load_vehicle_config
@@ -95,6 +107,11 @@ class CompanionOptions:
     camera: str | None = None
     camera_rate: float = DEFAULT_RATE_HZ
     detector_threads: int = 1
+    #: take control of the autopilot at start (a relay or anchor always does)
+    engage: bool = False
+    #: the autopilot's kind: "auto" (from its HEARTBEAT), "ardupilot" or "px4"; None: the
+    #: vehicle config's ``link.autopilot``
+    autopilot: str | None = None
 
 
 class _CompanionTime(Clock):
@@ -178,6 +195,11 @@ class CompanionProcess:
         self.camera_source: FrameSource | None = None
         self.vision: VisionPipeline | None = None
         self.step_log: _StepLog | None = None
+        #: a fixed-wing's flight phase, stepped on the link's telemetry
+        self.phases: FlightPhases | None = None
+        #: ``Command RELEASED`` sent (one per release of the link), for the summary
+        self.releases: list[tuple[float, wire.ReleaseReason, str]] = []
+        self._engage_order: float | None = None  # the last ENGAGE order id acted on
         self._reported_loss = 0
         self._stop = False
 
@@ -216,16 +238,25 @@ class CompanionProcess:
         self.vehicle = load_vehicle_config(o.vehicle_config)
         if self.role is Role.FIXED_WING:
             self.vehicle.check_planned_bank(self.scenario.fixed_wing.bank_limit_deg, "scenario")
-        self.link = AutopilotLink(self.endpoint, self.clock, target_system=o.system_id,
-                                  loss_timeout_s=self.vehicle.link.loss_timeout_s)
+        autopilot = o.autopilot or getattr(self.vehicle.link, "autopilot", "auto")
+        self.link = _new_link(self.endpoint, self.clock, target_system=o.system_id,
+                              loss_timeout_s=self.vehicle.link.loss_timeout_s,
+                              autopilot=autopilot, lockstep=o.sim_time)
         if o.bus:
             self.mesh = self._join_mesh(o.bus)
         if self.role is Role.FIXED_WING:
             self.companion = self._build_fixed_wing()
             if o.log is not None:
                 self.step_log = _StepLog(o.log)
+            self.phases = FlightPhases()
+            self.link.on_release = self._on_release  # type: ignore[attr-defined]
+            if self.mesh is not None:
+                self.mesh.node.on(wire.Command, self._on_command)
+            if o.engage:
+                self.carry_out(Order.ENGAGE)
         else:
             self.companion = self._build_hover()
+            _engage(self.link)  # a relay or anchor holds its position from the start
 
     def _join_mesh(self, bus_spec: str) -> MeshAgent:
         o = self.opts
@@ -291,14 +322,75 @@ class CompanionProcess:
         return float(self.companion.t) if self.companion is not None else 0.0
 
     def _own_state(self) -> OwnState:
-        """What the mesh agent tells others of this vehicle."""
+        """What the mesh agent tells others of this vehicle: a fixed-wing's mode is its
+        flight phase's (the plan's while engaged)."""
         c = self.companion
         if not isinstance(c, FixedWingCompanion):
             assert self.hold is not None
             xyz = c.position if c is not None else self.hold
             return OwnState(*xyz, pos_std=0.0, mode=wire.Mode.LOITER)
         assert self.follower is not None
-        return self.follower.own_state()
+        me = self.follower.own_state()
+        if self.phases is None or self.link is None:
+            return me
+        tel = Telemetry.from_link(self.link)
+        return replace(me, mode=int(self.phases.wire_mode(self.follower.mode, tel)),
+                       armed=tel.armed)
+
+    # -- control: orders in, releases out -------------------------------------------------
+
+    def _on_command(self, msg: wire.Command) -> None:
+        """A ground station's order to this fixed-wing (ENGAGE, ARM, TAKEOFF, RETURN, LAND;
+        a DISARM is refused). An ENGAGE order's copies share its id: acted on once."""
+        if msg.sender != 0 or msg.target not in (self.node_id, wire.BROADCAST):
+            return
+        if msg.code == wire.CommandCode.DISARM:
+            self._say("DISARM from the ground station refused: the companion never disarms")
+            return
+        order = ORDER_OF_CODE.get(msg.code)
+        if order is None:
+            return
+        if order is Order.ENGAGE:
+            order_id = msg.params[0] if msg.params else None
+            if order_id is not None and order_id == self._engage_order:
+                return  # another copy of the order acted on
+            self._engage_order = order_id
+        self._say(f"{order} from the ground station")
+        self.carry_out(order)
+
+    def carry_out(self, order: Order) -> bool:
+        """Hand ``order`` to the link if the flight phase allows it now (ARM only on the
+        ground); False, with a printed line, if it is refused here or by the link."""
+        assert self.link is not None and self.phases is not None
+        ok, why = self.phases.allows(order, Telemetry.from_link(self.link))
+        if not ok:
+            self._say(f"{order} refused: {why}")
+            return False
+        act = getattr(self.link, {Order.ARM: "arm", Order.TAKEOFF: "takeoff",
+                                  Order.ENGAGE: "engage", Order.RETURN: "return_to_launch",
+                                  Order.LAND: "land"}[order], None)
+        if act is None:
+            self._say(f"{order} refused: this autopilot link has no {order}")
+            return False
+        if act() is False:
+            self._say(f"{order} refused by the link")
+            return False
+        self.phases.ordered(order)
+        return True
+
+    def _on_release(self, reason: str) -> None:
+        """The link has let go: one ``Command RELEASED`` to the ground station (the reason,
+        the autopilot's mode) and a printed line."""
+        assert self.link is not None
+        code = reason_code(reason)
+        custom_mode = getattr(self.link, "mode", None) or 0
+        if self.phases is not None:
+            self.phases.released()
+        self.releases.append((self._t(), code, str(reason)))
+        self._say(f"released control at t={self._t():.1f} s: {reason} ({code.name.lower()}, "
+                  f"autopilot mode {custom_mode})")
+        if self.mesh is not None and self.mesh_clock is not None:
+            self._send_command(wire.CommandCode.RELEASED, [float(code), float(custom_mode)])
 
     def _reposition(self, x: float, y: float, z: float) -> float:
         assert isinstance(self.companion, HoverCompanion)
@@ -334,6 +426,10 @@ class CompanionProcess:
         if self.link.loss_events > self._reported_loss:
             self._reported_loss = self.link.loss_events
             print("companion: autopilot link lost", file=sys.stderr, flush=True)
+        if self.phases is not None:
+            new = self.phases.update(Telemetry.from_link(self.link))
+            if new is not None:
+                self._say(f"phase {new} at t={c.t:.1f} s")
         if self.step_log is not None and isinstance(c, FixedWingCompanion):
             self.step_log.write(c.history)
         if self.follower is not None:
@@ -391,6 +487,9 @@ class CompanionProcess:
         lines = [f"companion: done at t={self._t():.1f} s, finished={self._finished()}"]
         if c is None:
             return lines
+        if self.releases:
+            lines.append(f"companion: released control {len(self.releases)} time(s): "
+                         + "; ".join(f"t={t:.1f} s {why}" for t, _, why in self.releases))
         if self.mesh is not None and self.mesh.outbox.stats.sent:
             st = self.mesh.outbox.stats
             lines.append(
@@ -399,3 +498,18 @@ class CompanionProcess:
                 f"{len(self.mesh.outbox)}"
                 + (f", given up {st.dropped} (outbox full)" if st.dropped else ""))
         return lines
+
+
+def _new_link(endpoint: MavEndpoint, clock: Clock, **kw: object) -> AutopilotLink:
+    """An :class:`AutopilotLink` given the options it takes (``autopilot``, ``lockstep``
+    came with the autopilot profiles; an older link is built without them)."""
+    params = inspect.signature(AutopilotLink).parameters
+    return AutopilotLink(endpoint, clock, **{k: v for k, v in kw.items()  # type: ignore[arg-type]
+                                             if k in params})
+
+
+def _engage(link: AutopilotLink) -> None:
+    """Tell ``link`` to take control (an older link, without ``engage``, always has it)."""
+    engage = getattr(link, "engage", None)
+    if engage is not None:
+        engage()

@@ -13,6 +13,7 @@ from albatross.scenario import default_scenario
 from companion import registry, wire
 from companion.bus import MemoryHub, open_bus, send, subscribe_messages
 from companion.camera import CameraContext, FrameSource, camera_factory
+from companion.phases import Phase
 from companion.process import CompanionOptions, CompanionProcess
 
 R = msgspec.structs.replace
@@ -96,8 +97,9 @@ def test_the_process_flies_a_plan_heard_on_the_mesh_and_acknowledges_every_copy(
     assert (proc.role, proc.node_id, proc.hold) == (Role.FIXED_WING, 101, None)
     proc.build()
     try:
-        assert proc.follower is not None and proc.mesh is not None
-        assert proc._own_state().mode == wire.Mode.LOITER  # awaiting a plan: circling
+        assert proc.follower is not None and proc.mesh is not None and proc.phases is not None
+        # Nothing heard of the autopilot: on the ground as far as anyone knows, not engaged.
+        assert proc._own_state().mode == wire.Mode.IDLE
         h0 = wire.Plan(sender=0, seq=1, t=0.0, target=101, plan_id=1, half=0,
                        waypoints=[(0.0, 0.0, 100.0), (0.0, 500.0, 100.0)])
         h1 = R(h0, seq=2, half=1, waypoints=[(100.0, 500.0, 100.0)])
@@ -107,6 +109,8 @@ def test_the_process_flies_a_plan_heard_on_the_mesh_and_acknowledges_every_copy(
         station.poll()
         assert proc.companion is not None and proc.companion.mission is not None
         assert len(proc.companion.mission.waypoints) == 3
+        assert proc._own_state().mode == wire.Mode.IDLE  # the plan is had, not flown
+        proc.phases.phase = Phase.ENGAGED  # (what an engaged link's telemetry makes it)
         assert proc._own_state().mode == wire.Mode.SEARCH
         acks = [m for m in heard if isinstance(m, wire.Command)
                 and m.code == wire.CommandCode.PLAN_RECEIVED]

@@ -49,10 +49,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "companion",
         help="run the companion process of one vehicle (fixed-wing, relay or anchor)",
-        description="Connect to one autopilot over MAVLink (the SITL shim, ArduPilot or PX4) "
-        "and request GUIDED and arming. A fixed-wing flies the mission with the companion's "
-        "estimator, path following and control loops, streaming SET_ATTITUDE_TARGET every "
-        "autopilot step; a relay or anchor holds its position with SET_POSITION_TARGET. "
+        description="Connect to one autopilot over MAVLink (the SITL shim, ArduPlane or PX4). "
+        "A fixed-wing takes control only when told (--engage, or the ground station's "
+        "ENGAGE over the mesh) and only once the autopilot is armed, airborne and healthy; "
+        "it then flies the mission with the companion's estimator, path following and "
+        "control loops, streaming SET_ATTITUDE_TARGET every autopilot step, and lets go "
+        "(reporting RELEASED on the mesh) as soon as the pilot or the autopilot changes the "
+        "mode. It never arms in flight and never disarms; the operator's ARM (on the "
+        "ground), TAKEOFF, RETURN and LAND arrive over the mesh. A relay or anchor takes "
+        "control at start and holds its position with SET_POSITION_TARGET. "
         "With --bus every role also joins the mesh: it shares its RF ranges and state, "
         "relays forward what they hear, anchors announce their known position, and a "
         "fixed-wing localizes itself on the ranges (SMACOF) and flies on that estimate.",
@@ -81,6 +86,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fixes", metavar="HOST:PORT",
                    help="receive position fixes as datagrams on this UDP address")
     p.add_argument("--system-id", type=int, default=1, help="autopilot system id")
+    p.add_argument("--autopilot", choices=["auto", "ardupilot", "px4"],
+                   help="the autopilot's kind (default: the vehicle config's link.autopilot; "
+                   "`auto`: from its HEARTBEAT)")
+    p.add_argument("--engage", action="store_true",
+                   help="fixed-wing: take control at start (once the autopilot is armed, "
+                   "airborne and healthy) instead of waiting for the ground station's ENGAGE")
     p.add_argument("--duration", type=float, default=math.inf,
                    help="stop after this much autopilot time [s]")
     p.add_argument("--log", type=Path, help="write the companion's per-step log (CSV)")
@@ -91,7 +102,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "entry-point group albatross.bus_wrappers); never on hardware")
     p.add_argument("--sim-time", action="store_true",
                    help="stamp mesh messages with the autopilot's time instead of --epoch "
-                   "wall time (a lockstep SITL fleet, where every autopilot starts at 0)")
+                   "wall time, and acknowledge each autopilot step (a lockstep SITL fleet, "
+                   "where every autopilot starts at 0)")
     p.add_argument("--await-plan", action="store_true",
                    help="fixed-wing: loiter around the start point until the ground station "
                    "sends a plan over the mesh (wire.Plan), fly it, keep running after it")
@@ -130,7 +142,8 @@ def options_from_args(args: argparse.Namespace) -> CompanionOptions:
         system_id=args.system_id, duration=args.duration, log=args.log, tlog=args.tlog,
         sim_radio=args.sim_radio, sim_time=args.sim_time, await_plan=args.await_plan,
         camera=args.camera, camera_rate=args.camera_rate,
-        detector_threads=args.detector_threads)
+        detector_threads=args.detector_threads, engage=args.engage,
+        autopilot=args.autopilot)
 
 
 def run(args: argparse.Namespace) -> int:
