@@ -35,9 +35,19 @@ __all__ = [
     "ImuAcceleration",
     "HorizontalKF",
     "AltitudeFilter",
+    "pressure_altitude",
 ]
 
 G = 9.80665
+
+# International Standard Atmosphere, troposphere: the autopilots' barometric altitude.
+_P0, _T0, _L, _R = 101325.0, 288.15, 0.0065, 287.05287
+
+
+def pressure_altitude(press_hpa: float) -> float:
+    """ISA altitude [m] of a static pressure [hPa] (SCALED_PRESSURE's ``press_abs``): the
+    formula the autopilots (and the SITL shim) give HIGHRES_IMU's ``pressure_alt`` by."""
+    return _T0 / _L * (1.0 - (press_hpa * 100.0 / _P0) ** (_R * _L / G))
 
 
 @dataclass(frozen=True)
@@ -141,8 +151,13 @@ class HorizontalKF:
         self.jerk_psd = jerk_psd
         self.accel_sigma = accel_sigma
         self._dt: float | None = None
+        # F_k and Q per ΔT: jittered autopilot stamps give a handful of distinct ΔT (whole
+        # ms), each built once.
+        self._fq: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         self._H_acc = np.zeros((2, 6))
         self._H_acc[0, 2] = self._H_acc[1, 5] = 1.0
+        self._H_vel = np.zeros((2, 6))
+        self._H_vel[0, 1] = self._H_vel[1, 4] = 1.0
         self._R_acc = np.eye(2) * accel_sigma**2
         self._last_fix: PositionFix | None = None
 
@@ -151,9 +166,14 @@ class HorizontalKF:
         if dt <= 0:
             return
         if dt != self._dt:
-            c = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
-            self.kf.F = np.kron(np.eye(2), c)
-            self.kf.Q = Q_discrete_white_noise(dim=3, dt=dt, var=self.jerk_psd, block_size=2)
+            fq = self._fq.get(dt)
+            if fq is None:
+                c = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+                fq = (np.kron(np.eye(2), c),
+                      Q_discrete_white_noise(dim=3, dt=dt, var=self.jerk_psd, block_size=2))
+                if len(self._fq) < 256:
+                    self._fq[dt] = fq
+            self.kf.F, self.kf.Q = fq
             self._dt = dt
         self.kf.predict()
 
@@ -161,9 +181,15 @@ class HorizontalKF:
         """Dead-reckoning update with the world-frame IMU acceleration (rows ẍ, ÿ of H)."""
         self.kf.update(np.asarray(a_xy, float), R=self._R_acc, H=self._H_acc)
 
-    def update_fix(self, fix: PositionFix, a_xy: np.ndarray) -> None:
+    def update_velocity(self, v_xy: np.ndarray, sigma: float) -> None:
+        """Velocity pseudo-measurement (rows ẋ, ẏ of H), e.g. airspeed along the heading
+        when the autopilot sends no IMU; ``sigma`` [m/s] covers the unknown wind."""
+        self.kf.update(np.asarray(v_xy, float), R=np.eye(2) * sigma**2, H=self._H_vel)
+
+    def update_fix(self, fix: PositionFix, a_xy: np.ndarray | None) -> None:
         """Full update z = [x ẋ ẍ y ẏ ÿ] with velocity derived from the previous fix; a
-        ``reset`` fix restarts the position there, velocity uncertain again."""
+        ``reset`` fix restarts the position there, velocity uncertain again. Without an
+        IMU (``a_xy`` None) the acceleration rows are left out."""
         kf, prev = self.kf, self._last_fix
         cov = np.asarray(fix.cov, float)
         if fix.reset:
@@ -177,11 +203,18 @@ class HorizontalKF:
             dt = fix.t - prev.t
             vx, vy = (fix.x - prev.x) / dt, (fix.y - prev.y) / dt
             var_v = (np.diag(cov) + np.diag(np.asarray(prev.cov, float))) / dt**2
-            z = np.array([fix.x, vx, a_xy[0], fix.y, vy, a_xy[1]])
-            r = np.diag([cov[0, 0], var_v[0], self.accel_sigma**2,
-                         cov[1, 1], var_v[1], self.accel_sigma**2])
-            r[0, 3] = r[3, 0] = cov[0, 1]
-            kf.update(z, R=r, H=np.eye(6))
+            if a_xy is not None:
+                z = np.array([fix.x, vx, a_xy[0], fix.y, vy, a_xy[1]])
+                r = np.diag([cov[0, 0], var_v[0], self.accel_sigma**2,
+                             cov[1, 1], var_v[1], self.accel_sigma**2])
+                r[0, 3] = r[3, 0] = cov[0, 1]
+                kf.update(z, R=r, H=np.eye(6))
+            else:
+                rows = [0, 1, 3, 4]
+                z = np.array([fix.x, vx, fix.y, vy])
+                r = np.diag([cov[0, 0], var_v[0], cov[1, 1], var_v[1]])
+                r[0, 2] = r[2, 0] = cov[0, 1]
+                kf.update(z, R=r, H=np.eye(6)[rows])
         else:
             h = np.zeros((2, 6))
             h[0, 0] = h[1, 3] = 1.0

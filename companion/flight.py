@@ -29,6 +29,14 @@ from companion.fixes import FixSource
 from companion.link import AutopilotLink
 from companion.pathfollow import follow_orbit, follow_straight_line
 from companion.pathmanager import FilletPathManager, Line
+from companion.telemetry import (
+    IMU_KINDS,
+    AirData,
+    AttitudeSteps,
+    ImuSample,
+    ImuStore,
+    imu_sample,
+)
 from companion.vehicle import VehicleConfig
 
 if TYPE_CHECKING:
@@ -37,6 +45,14 @@ if TYPE_CHECKING:
 __all__ = ["Mission", "MissionFile", "load_mission", "rectangle_mission", "hold_mission",
            "StepRecord",
            "FixedWingCompanion", "HoverCompanion"]
+
+
+#: Longest ΔT the PID loops and the complementary filters integrate over in one step [s]
+#: (after a telemetry gap); the Kalman filter predicts across the whole gap.
+MAX_CONTROL_DT_S = 0.25
+#: 1-σ of the airspeed-along-heading velocity pseudo-measurement without an IMU [m/s]: the
+#: unknown wind and sideslip.
+AIRSPEED_VEL_SIGMA = 1.5
 
 
 @dataclass(frozen=True)
@@ -102,7 +118,13 @@ class FixedWingCompanion:
             math.radians(lon.theta_trim_deg))
         self.curve = config.speed_curve()
         self.chi_inf = math.radians(config.path.chi_inf_deg)
-        self._att: Any = None
+        self.attitudes = AttitudeSteps()
+        self.imu = ImuStore()
+        self.air = AirData()
+        #: The IMU sample the last step used (None: it had none, see :meth:`step`).
+        self.last_imu: ImuSample | None = None
+        self.imu_steps = 0  #: steps that had an IMU sample
+        self._last_target: tuple[int, float, float, float, float] | None = None
         self._t_prev: float | None = None
         self.t = 0.0
         self.history: list[StepRecord] = []
@@ -156,33 +178,74 @@ class FixedWingCompanion:
         return self.path.finished
 
     def process(self, msgs: Sequence[Any]) -> None:
+        """Take in a batch of decoded MAVLink messages; one step per new ATTITUDE.
+
+        Each ATTITUDE stamped newer than any before is stepped once, at the end of the
+        batch or when the next new one arrives (:class:`~companion.telemetry.AttitudeSteps`),
+        with the IMU sample nearest its stamp; repeats and older stamps are not stepped.
+        """
         for m in msgs:
             self.link.handle(m)
             mtype = m.get_type()
             if mtype == "ATTITUDE":
-                self._att = m
-            elif mtype == "HIGHRES_IMU" and self._att is not None:
-                if self._att.time_boot_ms == m.time_usec // 1000:
-                    self.step(self._att, m)
+                due, repeat = self.attitudes.offer(m)
+                if due is not None:
+                    self.step(*due)
+                if repeat:
+                    self._answer_again(int(m.time_boot_ms))
+            elif mtype in IMU_KINDS:
+                sample = imu_sample(m, self.attitudes.now_s)
+                if sample is not None:
+                    self.imu.add(sample)
+            elif mtype in ("VFR_HUD", "SCALED_PRESSURE"):
+                self.air.handle(m, self.attitudes.now_s)
+        due = self.attitudes.take()
+        if due is not None:
+            self.step(*due)
 
-    def step(self, att: Any, imu: Any) -> None:
-        t = att.time_boot_ms / 1000.0
+    def step(self, att: Any, t: float | None = None) -> None:
+        """One control step on the ATTITUDE ``att`` at companion time ``t`` (by default its
+        stamp): estimation always; the attitude target only while the link lets the
+        companion fly (``link.may_send``); the lockstep answer in any case."""
+        if t is None:
+            t = att.time_boot_ms / 1000.0
+        t_att = att.time_boot_ms / 1000.0  # the autopilot's own clock, as its IMU stamps
+        imu = self.imu.for_step(t_att)
         # Round to the µs so a steady stream keeps one ΔT (and one F_k, Q) for the filter.
         dt = 0.04 if self._t_prev is None else max(round(t - self._t_prev, 6), 1e-3)
+        # After a telemetry gap the filter predicts across all of it, but the PID
+        # integrators and the complementary filters must not take one giant Euler step.
+        dt_c = min(dt, MAX_CONTROL_DT_S)
         self._t_prev = t
         self.t = t
         self.steps += 1
         roll, pitch, yaw = att.roll, att.pitch, att.yaw
         # Estimation.
-        a_w, a_f = self.acc.update(np.array([imu.xacc, imu.yacc, imu.zacc]), roll, pitch,
-                                   yaw, dt)
         self.kf.predict(dt)
         fix = self.fix_source.poll(t) if self.fix_source is not None else None
-        if fix is not None:
-            self.kf.update_fix(fix, a_f[:2])
+        if imu is not None:
+            self.imu_steps += 1
+            a_w, a_f = self.acc.update(imu.acc, roll, pitch, yaw, dt_c)
+            a_xy: np.ndarray | None = a_f[:2]
+            a_up = float(a_w[2])
+            h_baro = imu.pressure_alt if imu.pressure_alt is not None else self.air.altitude(t_att)
         else:
-            self.kf.update_acceleration(a_f[:2])
-        h = self.alt.update(imu.pressure_alt, float(a_w[2]), dt)
+            # No IMU: attitude and airspeed. The paper's no-wind simplification again:
+            # the velocity is the airspeed along the heading, wind inside its sigma.
+            a_xy, a_up, h_baro = None, 0.0, self.air.altitude(t_att)
+            v_air = self.air.airspeed(t_att)
+            if v_air is not None:
+                self.kf.update_velocity(
+                    np.array([v_air * math.sin(yaw), v_air * math.cos(yaw)]), AIRSPEED_VEL_SIGMA)
+        if fix is not None:
+            self.kf.update_fix(fix, a_xy)
+        elif a_xy is not None:
+            self.kf.update_acceleration(a_xy)
+        if h_baro is not None:
+            h = self.alt.update(h_baro, a_up, dt_c)
+        else:
+            h = self.altitude
+        self.last_imu = imu
         x, y = self.kf.position
         # Guidance: course = heading (paper's no-wind simplification).
         chi = yaw
@@ -199,21 +262,44 @@ class FixedWingCompanion:
             else:
                 cmd = follow_orbit(seg.c, seg.rho, seg.lam, x, y, chi, g.k_orbit, self.speed)
             state, index = self.path.segment_id()
-        roll_c = self.lateral.update(cmd.chi_c, chi, dt, cmd.phi_ff)
-        pitch_c = self.longitudinal.update(cmd.h_c, h, self.alt.h_dot, dt, roll)
+        roll_c = self.lateral.update(cmd.chi_c, chi, dt_c, cmd.phi_ff)
+        pitch_c = self.longitudinal.update(cmd.h_c, h, self.alt.h_dot, dt_c, roll)
         n = 1.0 / max(math.cos(roll), 0.3)
         if self.thrust_override is not None:
             thrust = self.thrust_override
         else:
             thrust = (self.curve.command_for(self.speed)
                       + self.config.speed.k_turn * (n - 1))
-        self.link.send_attitude_target(att.time_boot_ms, roll_c, pitch_c, yaw, thrust)
+        stamp = int(att.time_boot_ms)
+        if getattr(self.link, "may_send", True):
+            self.link.send_attitude_target(stamp, roll_c, pitch_c, yaw, thrust)
+            self._last_target = (stamp, roll_c, pitch_c, yaw, thrust)
+        else:
+            # The autopilot (or the pilot) flies: the loops follow along without
+            # integrating, so that taking control again starts them clean.
+            self.lateral.reset()
+            self.longitudinal.reset()
+            self._last_target = None
+        self._lockstep_ack(stamp)
         self.link.service()
         vx, vy = self.kf.velocity
         self.history.append(StepRecord(t, x, y, h, vx, vy, roll_c, pitch_c, thrust, state,
                                        index, fix is not None))
         if self.vision is not None:
             self.vision.step(t, np.array([x, y, h]), roll, pitch, yaw)
+
+    def _lockstep_ack(self, stamp: int) -> None:
+        ack = getattr(self.link, "lockstep_ack", None)
+        if ack is not None:
+            ack(stamp)
+
+    def _answer_again(self, stamp: int) -> None:
+        """A lockstep autopilot resends a step whose answer it did not get: answer it
+        again (the lockstep value, or the same target once more), without a step."""
+        if hasattr(self.link, "lockstep_ack"):
+            self.link.lockstep_ack(stamp)
+        elif self._last_target is not None and self._last_target[0] == stamp:
+            self.link.send_attitude_target(*self._last_target)
 
 
 class HoverCompanion:
@@ -241,6 +327,7 @@ class HoverCompanion:
         self._from = target
         self._t0 = 0.0
         self._transit_s = 0.0  #: the current move's transit time, from _t0
+        self.attitudes = AttitudeSteps()
 
     def move_to(self, xyz: tuple[float, float, float]) -> float:
         """Head for ``xyz`` from where it believes it is now; returns the transit time [s]:
@@ -280,15 +367,36 @@ class HoverCompanion:
         return (a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1]), a[2] + f * (b[2] - a[2]))
 
     def process(self, msgs: Sequence[Any]) -> None:
+        """One step per new ATTITUDE (the copter shim's and ArduCopter's step), as
+        :meth:`FixedWingCompanion.process`: repeats and older stamps are not stepped."""
         for m in msgs:
             self.link.handle(m)
-            if m.get_type() == "HIGHRES_IMU":
-                self.t = m.time_usec / 1e6
-                self.steps += 1
-                self.link.send_position_target(int(m.time_usec // 1000), *self.target)
-                self.link.service()
-                if self.on_step is not None:
-                    self.on_step(self.t)
+            if m.get_type() == "ATTITUDE":
+                due, repeat = self.attitudes.offer(m)
+                if due is not None:
+                    self._step(*due)
+                if repeat:
+                    ack = getattr(self.link, "lockstep_ack", None)
+                    if ack is not None:
+                        ack(int(m.time_boot_ms))
+                    elif getattr(self.link, "may_send", True):
+                        self.link.send_position_target(int(m.time_boot_ms), *self.target)
+        due = self.attitudes.take()
+        if due is not None:
+            self._step(*due)
+
+    def _step(self, att: Any, t: float) -> None:
+        self.t = t
+        self.steps += 1
+        stamp = int(att.time_boot_ms)
+        if getattr(self.link, "may_send", True):
+            self.link.send_position_target(stamp, *self.target)
+        ack = getattr(self.link, "lockstep_ack", None)
+        if ack is not None:
+            ack(stamp)
+        self.link.service()
+        if self.on_step is not None:
+            self.on_step(self.t)
 
 
 class MissionFile(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
