@@ -1,0 +1,352 @@
+"""The simulated autopilot's own position estimate (what it navigates on and reports).
+
+A real ArduPlane or PX4 in a GNSS-denied area knows where it is only from what it is told
+(external navigation) and from dead reckoning; its loiter, RTL and landing fly on that
+estimate, and GLOBAL_POSITION_INT reports it. This module is that estimate for the shim.
+It never reads the truth except through the sensor models below, so a companion that
+stops sending external navigation sees the autopilot drift as a real one would.
+
+Model: a linear Kalman filter on ``[x, y, w_e, w_n]`` (ENU position and horizontal wind)
+driven by the air-relative velocity ``V_a (sin ψ, cos ψ)`` from the airspeed sensor and the
+heading of the AHRS, as ArduPilot's EKF3 dead-reckons on airspeed and its wind states when
+position aiding stops. Fixes from external navigation update position (and, with ODOMETRY,
+ground velocity), so the wind is estimated while they last and carried on afterwards. The
+sensors have seeded errors: an airspeed scale factor (uncalibrated pitot), white airspeed
+noise, a heading bias and a heading random walk (magnetometer). Height is the barometric
+altitude the shim measures (ArduPilot ``EK3_SRC1_POSZ`` = baro, PX4 ``EKF2_HGT_REF`` = baro,
+the defaults).
+
+Acceptance rules, from the autopilots' source (see /work/shared/reference/autopilot-facts.md):
+
+* ArduPilot (``libraries/GCS_MAVLink/GCS_Common.cpp`` handle_odometry / handle_vision_position_
+  estimate; ``libraries/AP_VisualOdom``): ODOMETRY is dropped unless ``frame_id`` is
+  MAV_FRAME_LOCAL_FRD (20) and ``child_frame_id`` MAV_FRAME_BODY_FRD (12); both it and
+  VISION_POSITION_ESTIMATE are used only once the EKF origin exists (SET_GPS_GLOBAL_ORIGIN;
+  later origins are ignored), and only if ``VISO_TYPE`` (when the parameter table has it) is
+  non-zero. Positions are taken as north/east/down metres from the origin (AP_VisualOdom
+  with ``VISO_ORIENT`` 0 and the yaw already aligned, which is what the companion sends).
+* PX4 (``src/modules/mavlink/mavlink_receiver.cpp``, ``src/modules/ekf2/params_external_
+  vision.yaml``): EKF2 fuses external vision only for the bits set in ``EKF2_EV_CTRL``
+  (bit 0 horizontal position, bit 2 velocity); **the default 0 ignores it**. ODOMETRY pose
+  frames LOCAL_NED (1) or LOCAL_FRD (20); without a SET_GPS_GLOBAL_ORIGIN the positions are
+  taken relative to the simulation's frame origin (EKF2 has a local position then).
+
+No position exists before the first accepted fix, unless :meth:`NavEstimate.init_at` is
+called (the shim's airborne start, initialised at the init point). All methods take the
+shim's time explicitly; nothing here reads a clock.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any, Literal
+
+import msgspec
+import numpy as np
+
+from sitl.autopilot.geodesy import LocalFrame
+
+__all__ = ["NavEstimateConfig", "NavEstimate", "MAV_FRAME_LOCAL_NED", "MAV_FRAME_LOCAL_FRD",
+           "MAV_FRAME_BODY_FRD"]
+
+MAV_FRAME_LOCAL_NED = 1
+MAV_FRAME_BODY_FRD = 12
+MAV_FRAME_LOCAL_FRD = 20
+
+Source = Literal["none", "extnav", "dead_reckoning"]
+
+
+class NavEstimateConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    #: A fix older than this no longer counts as external navigation [s].
+    ext_timeout_s: float = 1.0
+    #: Position noise of a fix when the message gives no covariance [m].
+    ext_pos_sigma_m: float = 2.0
+    #: Velocity noise of an ODOMETRY velocity without covariance [m/s].
+    ext_vel_sigma_mps: float = 0.5
+    #: 1-σ airspeed scale error (pitot not calibrated in flight) [-].
+    airspeed_scale_sigma: float = 0.03
+    #: White airspeed noise per step [m/s].
+    airspeed_noise_mps: float = 0.3
+    #: 1-σ heading bias of the AHRS (compass) [deg].
+    heading_bias_sigma_deg: float = 1.5
+    #: Heading random walk [deg/√s].
+    heading_walk_deg: float = 0.03
+    #: Process noise of the air-velocity input in the filter [m/s].
+    q_velocity_mps: float = 0.6
+    #: Wind random walk in the filter [m/s /√s].
+    q_wind: float = 0.03
+    #: 1-σ of the wind before any fix [m/s].
+    wind_sigma0_mps: float = 3.0
+    #: Time constant of the climb-rate filter on the barometric height [s].
+    vz_tau_s: float = 0.5
+
+
+def _bits(params: Mapping[str, float], name: str, default: int) -> int:
+    try:
+        return int(params.get(name, default))
+    except (TypeError, ValueError):
+        return default
+
+
+def _finite(v: float) -> bool:
+    return isinstance(v, (int, float)) and math.isfinite(v)
+
+
+class NavEstimate:
+    """The autopilot's horizontal/vertical position and velocity estimate (ENU, metres)."""
+
+    def __init__(
+        self,
+        personality: Literal["ardupilot", "px4"],
+        params: Mapping[str, float],
+        frame: LocalFrame,
+        rng: np.random.Generator,
+        config: NavEstimateConfig | None = None,
+    ) -> None:
+        if personality not in ("ardupilot", "px4"):
+            raise ValueError(f"personality must be 'ardupilot' or 'px4', not {personality!r}")
+        self.personality = personality
+        self.params = params  # read live: a PARAM_SET on the shim's table takes effect
+        self.frame = frame
+        self.config = cfg = config or NavEstimateConfig()
+        # Sensor errors, drawn once (seeded): what makes dead reckoning drift honestly.
+        self._rng = rng
+        self.airspeed_scale = 1.0 + float(rng.normal(0.0, cfg.airspeed_scale_sigma))
+        self.heading_bias = math.radians(float(rng.normal(0.0, cfg.heading_bias_sigma_deg)))
+        self.origin: tuple[float, float, float] | None = None
+        self._origin_enu = (0.0, 0.0)
+        self._x = np.zeros(4)
+        self._P = np.zeros((4, 4))
+        self.has_position = False
+        self._t: float | None = None
+        self._last_fix_t = -math.inf
+        self.z = 0.0
+        self.vz = 0.0
+        self._have_z = False
+        self._u = (0.0, 0.0)  # last air-relative velocity input (E, N)
+        self._on_ground = False
+        self.rejected = 0
+        self.accepted = 0
+
+    # -- state ------------------------------------------------------------------------------
+    @property
+    def x(self) -> float:
+        return float(self._x[0])
+
+    @property
+    def y(self) -> float:
+        return float(self._x[1])
+
+    @property
+    def wind(self) -> tuple[float, float]:
+        """Estimated wind (east, north) [m/s]."""
+        return float(self._x[2]), float(self._x[3])
+
+    @property
+    def vx(self) -> float:
+        return self._u[0] + float(self._x[2]) if self.has_position else 0.0
+
+    @property
+    def vy(self) -> float:
+        return self._u[1] + float(self._x[3]) if self.has_position else 0.0
+
+    @property
+    def position_sigma_m(self) -> float:
+        """1-σ horizontal position uncertainty the filter believes [m]."""
+        return math.sqrt(max(0.0, float(self._P[0, 0] + self._P[1, 1])))
+
+    def source(self, t: float) -> Source:
+        if not self.has_position:
+            return "none"
+        return "extnav" if self.ext_fresh(t) else "dead_reckoning"
+
+    def ext_fresh(self, t: float) -> bool:
+        return t - self._last_fix_t <= self.config.ext_timeout_s
+
+    def lat_lon_deg(self) -> tuple[float, float]:
+        """Geodetic position of the estimate (for GLOBAL_POSITION_INT)."""
+        return self.frame.to_geodetic_deg(self.x, self.y)
+
+    # -- sources ----------------------------------------------------------------------------
+    def init_at(self, t: float, x: float, y: float, sigma_m: float = 1.0) -> None:
+        """Airborne start: the estimate begins at the init point (wind unknown)."""
+        self._x[:] = (x, y, 0.0, 0.0)
+        w0 = self.config.wind_sigma0_mps ** 2
+        self._P = np.diag([sigma_m ** 2, sigma_m ** 2, w0, w0])
+        self.has_position = True
+        self._t = t
+
+    def set_origin(self, lat_deg: float, lon_deg: float, alt_m: float) -> bool:
+        """SET_GPS_GLOBAL_ORIGIN: the first one sets the EKF origin; later ones are ignored."""
+        if self.origin is not None:
+            return False
+        self.origin = (float(lat_deg), float(lon_deg), float(alt_m))
+        self._origin_enu = self.frame.to_enu(math.radians(lat_deg), math.radians(lon_deg))
+        return True
+
+    def _gate(self) -> tuple[bool, bool]:
+        """(use position, use velocity) by the personality's rules and parameters."""
+        if self.personality == "ardupilot":
+            if self.origin is None:
+                return False, False
+            if "VISO_TYPE" in self.params and _bits(self.params, "VISO_TYPE", 0) == 0:
+                return False, False
+            return True, True
+        ev = _bits(self.params, "EKF2_EV_CTRL", 0)
+        return bool(ev & 1), bool(ev & 4)
+
+    def odometry(self, t: float, msg: Any) -> bool:
+        """ODOMETRY (331); True if the estimate used it."""
+        frame, child = int(msg.frame_id), int(msg.child_frame_id)
+        if self.personality == "ardupilot":
+            ok_frames = frame == MAV_FRAME_LOCAL_FRD and child == MAV_FRAME_BODY_FRD
+        else:
+            ok_frames = frame in (MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_FRD)
+        use_pos, use_vel = self._gate()
+        if not ok_frames or not (use_pos or use_vel):
+            self.rejected += 1
+            return False
+        vel = None
+        if use_vel and all(_finite(v) for v in (msg.vx, msg.vy, msg.vz)):
+            v_frd = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
+            if child == MAV_FRAME_BODY_FRD:
+                v_ned = _quat_to_dcm(list(msg.q)) @ v_frd
+            else:
+                v_ned = v_frd
+            vs = _cov_sigma(getattr(msg, "velocity_covariance", None),
+                            self.config.ext_vel_sigma_mps)
+            vel = (float(v_ned[1]), float(v_ned[0]), vs)  # east, north
+        pos = None
+        if use_pos and _finite(msg.x) and _finite(msg.y):
+            ps = _cov_sigma(getattr(msg, "pose_covariance", None), self.config.ext_pos_sigma_m)
+            pos = (float(msg.x), float(msg.y), ps)
+        return self._fix(t, pos, vel)
+
+    def vision_position(self, t: float, msg: Any) -> bool:
+        """VISION_POSITION_ESTIMATE (102); True if the estimate used it."""
+        use_pos, _ = self._gate()
+        if not use_pos or not (_finite(msg.x) and _finite(msg.y)):
+            self.rejected += 1
+            return False
+        ps = _cov_sigma(getattr(msg, "covariance", None), self.config.ext_pos_sigma_m)
+        return self._fix(t, (float(msg.x), float(msg.y), ps), None)
+
+    def _fix(self, t: float, pos: tuple[float, float, float] | None,
+             vel: tuple[float, float, float] | None) -> bool:
+        if pos is None and vel is None:
+            self.rejected += 1
+            return False
+        self._predict_to(t)
+        if pos is not None:
+            north, east, sigma = pos
+            e = self._origin_enu[0] + east
+            n = self._origin_enu[1] + north
+            if not self.has_position:
+                # First fix: the estimate starts here (a real EKF resets to the first fix).
+                w0 = self.config.wind_sigma0_mps ** 2
+                self._x[:] = (e, n, 0.0, 0.0)
+                self._P = np.diag([sigma ** 2, sigma ** 2, w0, w0])
+                self.has_position = True
+                self._t = t
+            else:
+                H = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0]])
+                self._update(H, np.array([e, n]), sigma ** 2)
+        if vel is not None and self.has_position:
+            ve, vn, sigma = vel
+            H = np.array([[0, 0, 1.0, 0], [0, 0, 0, 1.0]])
+            # ground velocity = air velocity (input) + wind: the residual observes the wind
+            self._update(H, np.array([ve - self._u[0], vn - self._u[1]]), sigma ** 2)
+        if pos is None and not self.has_position:
+            self.rejected += 1
+            return False
+        self._last_fix_t = t
+        self.accepted += 1
+        return True
+
+    def _update(self, H: np.ndarray, z: np.ndarray, r: float) -> None:
+        S = H @ self._P @ H.T + r * np.eye(len(z))
+        K = self._P @ H.T @ np.linalg.inv(S)
+        self._x = self._x + K @ (z - H @ self._x)
+        self._P = (np.eye(4) - K @ H) @ self._P
+
+    # -- propagation ------------------------------------------------------------------------
+    def step(self, t: float, airspeed: float, yaw: float, baro_alt: float,
+             on_ground: bool = False, ground_speed: float = 0.0) -> None:
+        """Propagate to ``t`` with the step's sensor inputs.
+
+        Parameters
+        ----------
+        airspeed, yaw
+            True airspeed [m/s] and heading [rad, clockwise from north]; the estimate's own
+            pitot and compass models add their errors (the shim has no other copy of them).
+        baro_alt
+            The shim's barometric altitude [m] (its baro model's output).
+        on_ground, ground_speed
+            On the runway the pitot reads the wind, not motion: the land detector (here the
+            vehicle's ground state) switches the input to the along-track speed of the belly
+            slide (``ground_speed``, with the same scale error) and freezes the wind.
+        """
+        cfg = self.config
+        dt = 0.0 if self._t is None else max(0.0, t - self._t)
+        self.heading_bias += math.radians(cfg.heading_walk_deg) * math.sqrt(dt) * float(
+            self._rng.normal())
+        psi = yaw + self.heading_bias
+        if on_ground:
+            v = self.airspeed_scale * max(0.0, ground_speed)
+        else:
+            noise = float(self._rng.normal(0.0, cfg.airspeed_noise_mps))
+            v = max(0.0, self.airspeed_scale * airspeed + noise)
+        self._predict_to(t)
+        self._u = (v * math.sin(psi), v * math.cos(psi))
+        self._on_ground = on_ground
+        # height: barometer, climb rate low-passed
+        if self._have_z and dt > 0:
+            a = dt / (cfg.vz_tau_s + dt)
+            self.vz += a * ((baro_alt - self.z) / dt - self.vz)
+        self.z = float(baro_alt)
+        self._have_z = True
+        if self._t is None:
+            self._t = t
+
+    def _predict_to(self, t: float) -> None:
+        if self._t is None:
+            self._t = t
+            return
+        dt = t - self._t
+        if dt <= 0:
+            return
+        self._t = t
+        if not self.has_position:
+            return
+        cfg = self.config
+        wind_gain = 0.0 if self._on_ground else 1.0
+        F = np.eye(4)
+        F[0, 2] = F[1, 3] = dt * wind_gain
+        self._x = F @ self._x + np.array([self._u[0] * dt, self._u[1] * dt, 0.0, 0.0])
+        qv = cfg.q_velocity_mps ** 2 * dt * dt
+        qw = cfg.q_wind ** 2 * dt
+        self._P = F @ self._P @ F.T + np.diag([qv, qv, qw, qw])
+
+
+def _cov_sigma(cov: Any, default: float) -> float:
+    """1-σ from the first diagonal element of a MAVLink upper-triangle covariance (NaN: none)."""
+    try:
+        c = float(cov[0])
+    except (TypeError, IndexError, ValueError):
+        return default
+    if not math.isfinite(c) or c <= 0:
+        return default
+    return max(0.1, math.sqrt(c))
+
+
+def _quat_to_dcm(q: list[float]) -> np.ndarray:
+    """Body-to-NED rotation of a MAVLink quaternion (w, x, y, z)."""
+    w, x, y, z = q
+    n = math.sqrt(w * w + x * x + y * y + z * z) or 1.0
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
