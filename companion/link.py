@@ -1,28 +1,80 @@
 """The companion's side of its MAVLink link to one autopilot.
 
-Heartbeats both ways (1 Hz), GUIDED mode and arming requested until confirmed, attitude
-and position targets stamped with the autopilot time they answer, and loss detection:
-``lost`` once nothing valid has arrived for ``loss_timeout_s`` on the link's clock.
-Works the same against the SITL shim, ArduPlane/ArduCopter or PX4 (their GUIDED/offboard
-semantics differ only in the mode number, which is configurable).
+What the link keeps: the autopilot's telemetry state (mode, armed, in the air, healthy,
+airspeed, home), the clock offset to the autopilot (TIMESYNC), the telemetry streams it
+asked for (SET_MESSAGE_INTERVAL, re-asked within bounds when refused or silent), and loss
+detection (``lost`` once nothing has arrived for ``loss_timeout_s`` on the link's clock).
+
+What it decides: whether the companion is in control. A pilot must be able to trust it,
+so control is taken only when told (:meth:`AutopilotLink.engage`) and only from an
+autopilot that is armed, in the air and healthy; it is given up for good -- until told
+again -- the moment the pilot or the autopilot changes the mode, or the vehicle is
+disarmed. The link never arms in flight and never disarms. The autopilot-specific parts
+(mode numbers, the offboard switch, PX4's setpoint warm-up, the streams) come from the
+autopilot's profile (:mod:`companion.autopilots`); ``docs/autopilots.md`` has the facts
+and their sources.
+
+Control states::
+
+    IDLE --engage()--> ENGAGING --(armed, in air, healthy; PX4: >= 1 s of setpoints;
+                                   the offboard mode confirmed)--> ENGAGED
+    ENGAGING/ENGAGED --(another mode, disarmed, switch refused, release())--> RELEASED
+    RELEASED --engage()--> ENGAGING
+
+The flight code asks :attr:`AutopilotLink.may_send` (the send_* methods do, and send
+nothing otherwise).
 """
 
 from __future__ import annotations
 
+import enum
 import logging
 import math
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 from albatross.clock import Clock
+from companion.autopilots import (
+    AUTOPILOT_SETTINGS,
+    AutopilotProfile,
+    StreamRequest,
+    select_profile,
+)
+from companion.commands import TIMEOUT, CommandSender, result_name
+from companion.extnav import ExternalNav
 from companion.mavio import MavEndpoint, mavlink2
 
-__all__ = ["AutopilotLink", "euler_to_quaternion"]
+__all__ = ["AutopilotLink", "ControlState", "StreamState", "DEFAULT_ORIGIN",
+           "euler_to_quaternion"]
 
 log = logging.getLogger(__name__)
 M = mavlink2
 
-GUIDED_PLANE = 15
-GUIDED_COPTER = 4
+#: Latitude, longitude [deg] and altitude AMSL [m] of the SITL's ENU origin
+#: (``sitl.autopilot.fixedwing.FixedWingConfig``): the EKF origin told to the autopilot.
+DEFAULT_ORIGIN = (24.4, 54.4, 0.0)
+
+#: Requests of one stream at most (first ask + re-asks after a timeout, a temporary
+#: refusal or an accepted stream that never arrives).
+MAX_STREAM_REQUESTS = 3
+STREAM_RETRY_S = 2.0  #: wait before re-asking a timed-out or temporarily refused stream
+STREAM_SEEN_WAIT_S = 3.0  #: an accepted stream must show up within this (or 3 periods)
+HOME_RETRY_S = 5.0
+HOME_MAX_REQUESTS = 12
+#: EXTENDED_SYS_STATE older than this no longer says whether the vehicle flies.
+LANDED_STATE_FRESH_S = 3.0
+#: PX4 ACCEPTs a mode it then does not enter: the heartbeat must show it within this.
+OFFBOARD_CONFIRM_S = 3.0
+#: Setpoints further apart than this break PX4's warm-up stream (it wants >= 2 Hz).
+SETPOINT_GAP_S = 0.5
+TIMESYNC_SAMPLES = 8
+TIMESYNC_MAX_RTT_S = 1.0
+
+_REQUIRED_SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                     | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE)
+_REFUSED = (M.MAV_RESULT_DENIED, M.MAV_RESULT_UNSUPPORTED, M.MAV_RESULT_FAILED)
 
 
 def euler_to_quaternion(roll: float, pitch: float, yaw: float) -> list[float]:
@@ -38,8 +90,35 @@ def euler_to_quaternion(roll: float, pitch: float, yaw: float) -> list[float]:
     ]
 
 
+class ControlState(enum.Enum):
+    IDLE = "idle"
+    ENGAGING = "engaging"
+    ENGAGED = "engaged"
+    RELEASED = "released"
+
+
+@dataclass
+class StreamState:
+    """One requested stream: ``state`` is pending (asked, no answer yet or re-asking),
+    accepted (ACK ACCEPTED, none seen yet), seen, refused (FAILED/DENIED/UNSUPPORTED) or
+    gave_up (bounded re-asks spent)."""
+
+    request: StreamRequest
+    state: str = "pending"
+    requests: int = 0
+    accepted_at: float | None = None
+    retry_at: float | None = None
+    seen: int = 0  #: messages of this kind since the last request
+
+
 class AutopilotLink:
-    """Link supervision and command helpers over a :class:`MavEndpoint`."""
+    """Telemetry state, stream requests, TIMESYNC and control of one autopilot.
+
+    ``autopilot``: ``"auto"`` (the profile from the first HEARTBEAT's ``autopilot`` field),
+    ``"ardupilot"`` or ``"px4"`` (forced). ``lockstep``: acknowledge each ATTITUDE with a
+    NAMED_VALUE_INT "LOCKSTEP" (:meth:`lockstep_ack`), for the SITL's lockstep runner.
+    ``origin``: the geodetic origin of the companion's ENU frame, for external navigation.
+    """
 
     def __init__(
         self,
@@ -48,66 +127,212 @@ class AutopilotLink:
         target_system: int = 1,
         loss_timeout_s: float = 2.0,
         heartbeat_hz: float = 1.0,
-        guided_mode: int | None = None,
+        *,
+        autopilot: str = "auto",
         name: str = "companion",
+        lockstep: bool = False,
+        origin: tuple[float, float, float] = DEFAULT_ORIGIN,
+        extnav_hz: float = 10.0,
+        command_timeout_s: float = 1.0,
+        command_tries: int = 3,
+        timesync_hz: float = 1.0,
     ) -> None:
+        if autopilot not in AUTOPILOT_SETTINGS:
+            raise ValueError(f"autopilot {autopilot!r} is none of "
+                             f"{', '.join(AUTOPILOT_SETTINGS)}")
         self.endpoint = endpoint
         self.clock = clock
         self.target_system = target_system
         self.loss_timeout_s = loss_timeout_s
         self.heartbeat_period = 1.0 / heartbeat_hz
-        self.guided_mode = guided_mode
+        self.autopilot_setting = autopilot
         self.name = name
+        self.lockstep = lockstep
+        self.origin = origin
+        self.extnav_hz = extnav_hz
+        self.timesync_period = 1.0 / timesync_hz
+        self.commands = CommandSender(endpoint, clock, target_system, 1, command_timeout_s,
+                                      command_tries, name=name)
+        #: The autopilot's profile; forced ones from the start, "auto" from the HEARTBEAT.
+        self.profile: AutopilotProfile | None = select_profile(autopilot)
+        # -- telemetry state
         self.last_rx: float | None = None
         self.lost = False
         self.loss_events = 0
         self.mode: int | None = None
         self.armed = False
-        self.autopilot_state: int | None = None
+        self.system_status: int | None = None
         self.vehicle_type: int | None = None
+        self.autopilot_type: int | None = None
+        self.landed_state: int | None = None
+        self.airspeed: float | None = None
+        self.groundspeed: float | None = None
+        self.vfr_alt: float | None = None
+        self.climb: float | None = None
+        self.home: tuple[float, float, float] | None = None
         self.status_texts: list[tuple[float, str]] = []
+        self.streams: dict[str, StreamState] = {}
+        self._landed_at = -math.inf
+        self._sys_status_seen = False
+        self._sensors_ok = False
+        self._home_requests = 0
+        self._home_next = math.inf
+        # -- clock offset
+        self.clock_offset_s: float | None = None
+        self.timesync_rtt_s: float | None = None
+        self._ts_out: dict[int, float] = {}
+        self._ts_samples: deque[tuple[float, float]] = deque(maxlen=TIMESYNC_SAMPLES)
+        self._next_timesync = -math.inf
+        # -- control
+        self.control = ControlState.IDLE
+        self.release_reason: str | None = None
+        self.on_release: Callable[[str], None] | None = None
+        self._switch_sent = False
+        self._mode_before_switch: int | None = None
+        self._switch_accepted_at: float | None = None
+        self._sp_run_start: float | None = None
+        self._sp_last: float | None = None
+        self._extnav: ExternalNav | None = None
         self._next_heartbeat = -math.inf
-        self._next_request = -math.inf
+        self._warned_autopilot = False
 
-    # -- receiving --------------------------------------------------------------------------
+    # == receiving ========================================================================
     def handle(self, msg: Any) -> None:
+        """Take one message from the endpoint (every one: the link filters)."""
         if msg.get_srcSystem() != self.target_system:
             return
-        self.last_rx = self.clock.now()
+        now = self.clock.now()
+        self.last_rx = now
         if self.lost:
             self.lost = False
             log.warning("%s: autopilot link restored", self.name)
         mtype = msg.get_type()
+        st = self.streams.get(mtype)
+        if st is not None:
+            st.seen += 1
+            if st.state == "accepted":
+                st.state = "seen"
         if mtype == "HEARTBEAT":
-            if msg.type == M.MAV_TYPE_GCS or msg.type == M.MAV_TYPE_ONBOARD_CONTROLLER:
-                return
-            self.vehicle_type = msg.type
-            self.mode = msg.custom_mode
-            self.armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
-            self.autopilot_state = msg.system_status
-            if self.guided_mode is None:
-                plane = msg.type == M.MAV_TYPE_FIXED_WING
-                self.guided_mode = GUIDED_PLANE if plane else GUIDED_COPTER
+            self._on_heartbeat(msg)
+        elif mtype == "SYS_STATUS":
+            self._sys_status_seen = True
+            req = _REQUIRED_SENSORS
+            self._sensors_ok = (msg.onboard_control_sensors_present & req == req
+                                and msg.onboard_control_sensors_enabled & req == req
+                                and msg.onboard_control_sensors_health & req == req)
+        elif mtype == "EXTENDED_SYS_STATE":
+            self.landed_state = int(msg.landed_state)
+            self._landed_at = now
+        elif mtype == "VFR_HUD":
+            self.airspeed, self.groundspeed = float(msg.airspeed), float(msg.groundspeed)
+            self.vfr_alt, self.climb = float(msg.alt), float(msg.climb)
+        elif mtype == "HOME_POSITION":
+            self.home = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0)
+        elif mtype == "COMMAND_ACK":
+            self.commands.handle(msg)
+        elif mtype == "TIMESYNC":
+            self._on_timesync(msg, now)
         elif mtype == "STATUSTEXT":
             text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
-            self.status_texts.append((self.clock.now(), text))
+            self.status_texts.append((now, text))
             log.info("%s: autopilot says: %s", self.name, text)
+        if mtype in ("HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "COMMAND_ACK"):
+            self._update_control()
+
+    def _on_heartbeat(self, msg: Any) -> None:
+        # Ground stations, other companions and MAVSDK/MAVProxy sharing the link say
+        # MAV_AUTOPILOT_INVALID; only the autopilot's own heartbeat describes the vehicle.
+        if (msg.autopilot == M.MAV_AUTOPILOT_INVALID or msg.type == M.MAV_TYPE_GCS
+                or msg.type == M.MAV_TYPE_ONBOARD_CONTROLLER):
+            return
+        first = self.vehicle_type is None
+        was_armed = self.armed
+        self.vehicle_type = int(msg.type)
+        self.autopilot_type = int(msg.autopilot)
+        self.mode = int(msg.custom_mode)
+        self.armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+        self.system_status = int(msg.system_status)
+        if first:
+            self._on_first_heartbeat(msg)
+        elif self.armed and not was_armed and self.profile is not None:
+            self._request_home()  # arming sets home: ask for the new one
+        self._check_release()
+
+    def _on_first_heartbeat(self, msg: Any) -> None:
+        profile = select_profile(self.autopilot_setting, msg.autopilot, msg.type)
+        if (self.autopilot_setting != "auto" and profile is not None
+                and profile.autopilot != msg.autopilot):
+            log.warning("%s: link.autopilot forces %s but the HEARTBEAT says autopilot %d",
+                        self.name, profile.label, msg.autopilot)
+        if profile is None:
+            if not self._warned_autopilot:
+                self._warned_autopilot = True
+                log.warning("%s: HEARTBEAT autopilot %d (type %d) has no profile: "
+                            "set link.autopilot; the companion will not take control",
+                            self.name, msg.autopilot, msg.type)
+            self.vehicle_type = None  # try again on the next heartbeat
+            return
+        self.profile = profile
+        log.info("%s: %s, mode %s, %s", self.name, profile.label, self.mode_name,
+                 "armed" if self.armed else "disarmed")
+        for req in profile.streams:
+            self._request_stream(req)
+        self._request_home()
 
     @property
     def connected(self) -> bool:
         return self.last_rx is not None and not self.lost
 
     @property
+    def mode_name(self) -> str | None:
+        return self.profile.mode_name(self.mode) if self.profile is not None else None
+
+    @property
     def guided(self) -> bool:
-        return self.mode is not None and self.mode == self.guided_mode
+        """Whether the autopilot is in the profile's offboard mode (GUIDED/OFFBOARD)."""
+        return self.profile is not None and self.profile.is_offboard(self.mode)
 
     @property
     def autopilot_failsafe(self) -> bool:
-        return self.autopilot_state == M.MAV_STATE_CRITICAL
+        return self.system_status == M.MAV_STATE_CRITICAL
 
-    # -- periodic service -------------------------------------------------------------------
+    @property
+    def in_air(self) -> bool | None:
+        """Whether the vehicle flies: EXTENDED_SYS_STATE's landed state while fresh; else
+        (ArduPilot) the HEARTBEAT's system_status, ACTIVE only while flying; else None
+        (unknown)."""
+        if (self.landed_state is not None
+                and self.clock.now() - self._landed_at <= LANDED_STATE_FRESH_S):
+            if self.landed_state == M.MAV_LANDED_STATE_ON_GROUND:
+                return False
+            if self.landed_state in (M.MAV_LANDED_STATE_IN_AIR, M.MAV_LANDED_STATE_TAKEOFF,
+                                     M.MAV_LANDED_STATE_LANDING):
+                return True
+        if self.profile is not None and self.profile.status_active_means_flying:
+            if self.system_status == M.MAV_STATE_ACTIVE:
+                return True
+            if self.system_status == M.MAV_STATE_STANDBY:
+                return False
+        return None
+
+    @property
+    def healthy(self) -> bool:
+        """HEARTBEAT neither CRITICAL nor EMERGENCY, and the last SYS_STATUS has gyro,
+        accelerometer and barometer present, enabled and healthy."""
+        if self.system_status is None or self.system_status in (M.MAV_STATE_CRITICAL,
+                                                                 M.MAV_STATE_EMERGENCY):
+            return False
+        return self._sys_status_seen and self._sensors_ok
+
+    @property
+    def ready(self) -> bool:
+        """Armed, in the air and healthy: when control may be taken."""
+        return self.armed and self.in_air is True and self.healthy
+
+    # == periodic service ==================================================================
     def service(self) -> None:
-        """Heartbeat, mode/arm requests, loss check; call every step or wait cycle."""
+        """Heartbeat, TIMESYNC, command retries, stream checks, loss check, engagement;
+        call every step or wait cycle."""
         now = self.clock.now()
         if now >= self._next_heartbeat:
             self.endpoint.send(M.MAVLink_heartbeat_message(
@@ -119,31 +344,281 @@ class AutopilotLink:
             self.loss_events += 1
             log.warning("%s: autopilot link lost (silent for %.1f s)", self.name,
                         now - self.last_rx)
-        if self.connected and now >= self._next_request and self.guided_mode is not None:
-            if not self.guided:
-                self.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                             self.guided_mode)
+        self.commands.service()
+        if self.connected:
+            if now >= self._next_timesync:
+                self._send_timesync(now)
+            self._service_streams(now)
+            if (self.home is None and self._home_requests < HOME_MAX_REQUESTS
+                    and now >= self._home_next):
+                self._request_home()
+        self._update_control()
+
+    # == streams ===========================================================================
+    def _request_stream(self, req: StreamRequest) -> None:
+        st = self.streams.get(req.name)
+        if st is None:
+            st = self.streams[req.name] = StreamState(req)
+        st.requests += 1
+        st.state, st.seen, st.retry_at, st.accepted_at = "pending", 0, None, None
+        quiet = _REFUSED if req.fallback else ()
+        self.commands.send(M.MAV_CMD_SET_MESSAGE_INTERVAL, (req.msg_id, 1e6 / req.hz),
+                           on_result=lambda r, s=st: self._on_stream_result(s, r),
+                           quiet=quiet)
+
+    def _on_stream_result(self, st: StreamState, result: int) -> None:
+        now = self.clock.now()
+        req = st.request
+        if result == M.MAV_RESULT_ACCEPTED:
+            st.state, st.accepted_at = ("seen" if st.seen else "accepted"), now
+        elif result in (M.MAV_RESULT_TEMPORARILY_REJECTED, TIMEOUT):
+            st.state, st.retry_at = "pending", now + STREAM_RETRY_S
+        else:
+            st.state = "refused"
+            if req.fallback:
+                log.info("%s: %s refused (%s): asking for %s instead", self.name, req.name,
+                         result_name(result), ", ".join(f.name for f in req.fallback))
+                for f in req.fallback:
+                    self._request_stream(f)
+
+    def _service_streams(self, now: float) -> None:
+        for st in self.streams.values():
+            req = st.request
+            if st.state == "pending" and st.retry_at is not None and now >= st.retry_at:
+                if st.requests >= MAX_STREAM_REQUESTS:
+                    st.state = "gave_up"
+                    log.warning("%s: %s at %g Hz not granted after %d requests", self.name,
+                                req.name, req.hz, st.requests)
+                else:
+                    self._request_stream(req)
+            elif (st.state == "accepted" and st.accepted_at is not None
+                  and now - st.accepted_at > max(STREAM_SEEN_WAIT_S, 3.0 / req.hz)):
+                if st.requests >= MAX_STREAM_REQUESTS:
+                    st.state = "gave_up"
+                    log.warning("%s: %s accepted at %g Hz but none arrived after %d "
+                                "requests", self.name, req.name, req.hz, st.requests)
+                else:
+                    self._request_stream(req)
+
+    def _request_home(self) -> None:
+        self._home_requests += 1
+        self._home_next = self.clock.now() + HOME_RETRY_S
+        # FAILED means no home yet (before the first arming): asked again later.
+        self.commands.send(M.MAV_CMD_REQUEST_MESSAGE, (M.MAVLINK_MSG_ID_HOME_POSITION,),
+                           quiet=(M.MAV_RESULT_FAILED,))
+
+    # == TIMESYNC ==========================================================================
+    def _send_timesync(self, now: float) -> None:
+        ts1 = int(round(now * 1e9)) + 1  # tc1 = 0 marks a request; ts1 must not be 0 too
+        self._ts_out[ts1] = now
+        while len(self._ts_out) > TIMESYNC_SAMPLES:
+            self._ts_out.pop(next(iter(self._ts_out)))
+        self.endpoint.send(M.MAVLink_timesync_message(0, ts1))
+        self._next_timesync = now + self.timesync_period
+
+    def _on_timesync(self, msg: Any, now: float) -> None:
+        if msg.tc1 == 0:
+            # The autopilot asks (PX4 does, to stamp our external navigation): answer.
+            self.endpoint.send(M.MAVLink_timesync_message(int(round(now * 1e9)) + 1, msg.ts1))
+            return
+        sent = self._ts_out.pop(int(msg.ts1), None)
+        if sent is None:
+            return
+        rtt = now - sent
+        if rtt < 0 or rtt > TIMESYNC_MAX_RTT_S:
+            return
+        # The autopilot stamped tc1 about half a round trip after we sent ts1; the
+        # shortest round trip of the last few bounds that guess best.
+        self._ts_samples.append((rtt, msg.tc1 / 1e9 - (sent + now) / 2.0))
+        self.timesync_rtt_s, self.clock_offset_s = min(self._ts_samples)
+
+    def autopilot_time(self, t_link: float) -> float | None:
+        """The autopilot's boot-clock time [s] at link time ``t_link``; None before a
+        TIMESYNC answer."""
+        return None if self.clock_offset_s is None else t_link + self.clock_offset_s
+
+    def link_time(self, t_autopilot: float) -> float | None:
+        """The link clock's time at the autopilot's boot-clock time ``t_autopilot``."""
+        return None if self.clock_offset_s is None else t_autopilot - self.clock_offset_s
+
+    # == control ===========================================================================
+    @property
+    def may_send(self) -> bool:
+        """Whether the flight code may send setpoints now: ENGAGED, or ENGAGING on PX4
+        once ready (its offboard switch needs setpoints streaming before it)."""
+        if self.control is ControlState.ENGAGED:
+            return True
+        return (self.control is ControlState.ENGAGING and self.profile is not None
+                and self.profile.warmup_s > 0 and self.ready)
+
+    def engage(self) -> None:
+        """Take control when the autopilot is ready (see the module docstring). A no-op
+        while ENGAGING or ENGAGED."""
+        if self.control in (ControlState.ENGAGING, ControlState.ENGAGED):
+            return
+        self.control = ControlState.ENGAGING
+        self.release_reason = None
+        self._switch_sent = False
+        self._switch_accepted_at = None
+        self._sp_run_start = self._sp_last = None
+        log.info("%s: engage: waiting for armed, in the air and healthy", self.name)
+        self._update_control()
+
+    def release(self, reason: str) -> None:
+        """Give up control now (may_send False at once); ``on_release(reason)`` is called.
+        A no-op unless ENGAGING or ENGAGED."""
+        if self.control not in (ControlState.ENGAGING, ControlState.ENGAGED):
+            return
+        self.control = ControlState.RELEASED
+        self.release_reason = reason
+        if self._switch_sent:
+            # A retry of our offboard switch must not take control back.
+            self.commands.cancel(M.MAV_CMD_DO_SET_MODE)
+        self._switch_sent = False
+        log.warning("%s: released control: %s", self.name, reason)
+        if self.on_release is not None:
+            self.on_release(reason)
+
+    def _set_engaged(self) -> None:
+        self.control = ControlState.ENGAGED
+        if self._switch_sent:
+            self.commands.cancel(M.MAV_CMD_DO_SET_MODE)  # confirmed: no retry needed
+        self._switch_sent = False
+        log.info("%s: engaged (%s)", self.name, self.mode_name)
+
+    def _check_release(self) -> None:
+        """On each autopilot HEARTBEAT: has someone else taken over?"""
+        p = self.profile
+        if p is None:
+            return
+        if self.control is ControlState.ENGAGED:
             if not self.armed:
-                self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-            self._next_request = now + 1.0
+                self.release("disarmed")
+            elif not p.is_offboard(self.mode):
+                self.release(f"mode {self.mode_name}")
+        elif self.control is ControlState.ENGAGING and self._switch_sent:
+            if not self.armed:
+                self.release("disarmed")
+            elif not p.is_offboard(self.mode) and self.mode != self._mode_before_switch:
+                self.release(f"mode {self.mode_name}")
 
-    def command(self, command: int, *params: float) -> None:
-        p = list(params) + [0.0] * (7 - len(params))
-        self.endpoint.send(M.MAVLink_command_long_message(self.target_system, 1, command, 0, *p))
+    def _update_control(self) -> None:
+        p = self.profile
+        if self.control is not ControlState.ENGAGING or p is None or self.mode is None:
+            return
+        now = self.clock.now()
+        if self._switch_sent:
+            if p.is_offboard(self.mode):
+                self._set_engaged()
+            elif (self._switch_accepted_at is not None
+                  and now - self._switch_accepted_at > OFFBOARD_CONFIRM_S):
+                self.release(f"{p.offboard_mode} accepted but not entered "
+                             f"(mode {self.mode_name})")
+            return
+        if not self.ready:
+            return
+        if p.is_offboard(self.mode):
+            self._set_engaged()
+            return
+        if p.warmup_s > 0 and not self._warmed_up(now, p.warmup_s):
+            return
+        self._switch_sent = True
+        self._mode_before_switch = self.mode
+        self._switch_accepted_at = None
+        log.info("%s: %s -> %s", self.name, self.mode_name, p.offboard_mode)
+        self.commands.send(M.MAV_CMD_DO_SET_MODE, p.set_mode_params(p.offboard_mode),
+                           on_result=self._on_switch_result)
 
-    # -- targets ----------------------------------------------------------------------------
+    def _on_switch_result(self, result: int) -> None:
+        p = self.profile
+        if self.control is not ControlState.ENGAGING or not self._switch_sent or p is None:
+            return
+        if result == M.MAV_RESULT_ACCEPTED:
+            if p.ack_confirms_mode:
+                self._set_engaged()
+            else:
+                self._switch_accepted_at = self.clock.now()
+        else:
+            self.release(f"{p.offboard_mode} refused: {result_name(result)}")
+
+    def _note_setpoint(self, now: float) -> None:
+        if self._sp_last is None or now - self._sp_last > SETPOINT_GAP_S:
+            self._sp_run_start = now
+        self._sp_last = now
+
+    def _warmed_up(self, now: float, warmup_s: float) -> bool:
+        return (self._sp_run_start is not None and self._sp_last is not None
+                and self._sp_last - self._sp_run_start >= warmup_s - 1e-9
+                and now - self._sp_last <= SETPOINT_GAP_S)
+
+    # == operator commands =================================================================
+    def command(self, command: int, *params: float,
+                on_result: Callable[[int], None] | None = None) -> bool:
+        """Send a COMMAND_LONG through the command sender. Refused here (False, logged):
+        any DISARM, and ARM unless the vehicle is known to be on the ground."""
+        if command == M.MAV_CMD_COMPONENT_ARM_DISARM:
+            if not params or params[0] < 0.5:
+                log.warning("%s: refusing to send DISARM: the companion never disarms",
+                            self.name)
+                return False
+            if self.in_air is not False:
+                log.warning("%s: refusing to send ARM: the vehicle is not known to be on "
+                            "the ground (in_air %s)", self.name, self.in_air)
+                return False
+        self.commands.send(command, params, on_result=on_result)
+        return True
+
+    def arm(self) -> bool:
+        """Operator ARM: only on the ground (in_air False) and not armed already."""
+        if self.armed:
+            log.info("%s: arm: already armed", self.name)
+            return False
+        return self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+
+    def takeoff(self, altitude_m: float | None = None) -> bool:
+        """Operator takeoff (ArduPlane TAKEOFF mode, PX4 NAV_TAKEOFF); arming is separate."""
+        return self._operator("takeoff", lambda p: p.takeoff_commands(altitude_m))
+
+    def return_to_launch(self) -> bool:
+        """Operator return (ArduPlane RTL mode, PX4 NAV_RETURN_TO_LAUNCH)."""
+        return self._operator("return", lambda p: p.return_commands())
+
+    def land(self) -> bool:
+        """Operator landing (ArduPlane DO_LAND_START, PX4 NAV_LAND)."""
+        return self._operator("land", lambda p: p.land_commands())
+
+    def _operator(self, what: str, specs: Callable[[AutopilotProfile], list[Any]]) -> bool:
+        p = self.profile
+        if p is None:
+            log.warning("%s: %s: no autopilot profile yet (no HEARTBEAT)", self.name, what)
+            return False
+        self.release(f"operator {what}")
+        for spec in specs(p):
+            self.commands.send(spec.command, spec.padded())
+        return True
+
+    # == out: targets, lockstep, external navigation =======================================
     def send_attitude_target(self, time_boot_ms: int, roll: float, pitch: float, yaw: float,
-                             thrust: float) -> None:
+                             thrust: float) -> bool:
+        """SET_ATTITUDE_TARGET (attitude + thrust, rates ignored) stamped with the autopilot
+        time it answers; nothing is sent (False) unless :attr:`may_send`."""
+        if not self.may_send:
+            return False
         mask = (M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
                 | M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
                 | M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
         self.endpoint.send(M.MAVLink_set_attitude_target_message(
             time_boot_ms, self.target_system, 1, mask, euler_to_quaternion(roll, pitch, yaw),
             0.0, 0.0, 0.0, min(max(thrust, 0.0), 1.0)))
+        self._note_setpoint(self.clock.now())
+        return True
 
     def send_position_target(self, time_boot_ms: int, x: float, y: float, z: float,
-                             yaw: float = math.nan) -> None:
-        """Position set-point in ENU metres (sent as MAVLink local NED)."""
+                             yaw: float = math.nan) -> bool:
+        """Position set-point in ENU metres (sent as MAVLink local NED); nothing is sent
+        (False) unless :attr:`may_send`."""
+        if not self.may_send:
+            return False
         mask = 0x9F8  # ignore velocity, acceleration and yaw rate: position (+ yaw) only
         if not math.isfinite(yaw):
             mask |= 0x400  # ignore yaw too
@@ -151,3 +626,40 @@ class AutopilotLink:
         self.endpoint.send(M.MAVLink_set_position_target_local_ned_message(
             time_boot_ms, self.target_system, 1, M.MAV_FRAME_LOCAL_NED, mask & 0xFFFF,
             y, x, -z, 0, 0, 0, 0, 0, 0, yaw, 0))
+        self._note_setpoint(self.clock.now())
+        return True
+
+    def lockstep_ack(self, stamp_ms: int) -> bool:
+        """Tell the lockstep SITL the step stamped ``stamp_ms`` (the ATTITUDE's
+        time_boot_ms) is processed: NAMED_VALUE_INT "LOCKSTEP". Only with lockstep=True."""
+        if not self.lockstep:
+            return False
+        self.endpoint.send(M.MAVLink_named_value_int_message(
+            int(stamp_ms) & 0xFFFFFFFF, b"LOCKSTEP", 0))
+        return True
+
+    def send_external_nav(self, position: Sequence[float], velocity: Sequence[float],
+                          attitude: Sequence[float], pos_sigma_m: float,
+                          vel_sigma_mps: float = 1.0, stamp_s: float | None = None,
+                          reset_counter: int = 0) -> bool:
+        """The companion's estimate to the autopilot (:mod:`companion.extnav`), at most at
+        ``extnav_hz``: True when sent now. ``position``/``velocity`` ENU [m, m/s],
+        ``attitude`` roll, pitch, yaw [rad]; ``stamp_s``: the autopilot time the estimate
+        holds for (an ATTITUDE stamp), turned into link time with the TIMESYNC offset
+        (the link's now without one). Independent of control: the autopilot's own
+        fallbacks need it most when the companion is not flying it."""
+        p = self.profile
+        if p is None:
+            return False
+        if self._extnav is None or self._extnav.kind != p.extnav:
+            self._extnav = ExternalNav(p.extnav, self.target_system, self.origin,
+                                       self.extnav_hz)
+        now = self.clock.now()
+        t = now
+        if stamp_s is not None and self.clock_offset_s is not None:
+            t = stamp_s - self.clock_offset_s
+        msgs = self._extnav.messages(now, int(round(max(t, 0.0) * 1e6)), position, velocity,
+                                     attitude, pos_sigma_m, vel_sigma_mps, reset_counter)
+        for m in msgs:
+            self.endpoint.send(m)
+        return bool(msgs)

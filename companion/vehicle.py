@@ -12,6 +12,7 @@ from pathlib import Path
 import msgspec
 
 from albatross.config import ConfigError, check_range, dump_toml, load_toml
+from companion.autopilots import AUTOPILOT_SETTINGS
 from companion.control import SpeedCurve
 
 __all__ = [
@@ -78,6 +79,9 @@ class LinkConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     target_system: int = 1
     loss_timeout_s: float = 2.0
     heartbeat_hz: float = 1.0
+    #: "auto" (from the autopilot's HEARTBEAT), "ardupilot" or "px4": the autopilot
+    #: profile (companion/autopilots.py, docs/autopilots.md).
+    autopilot: str = "auto"
 
 
 class VehicleConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
@@ -124,6 +128,9 @@ class VehicleConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
         check_range(source, "speed.p_min", self.speed.p_min, 0, self.speed.p_max)
         check_range(source, "speed.p_max", self.speed.p_max, self.speed.p_min, 1)
         check_range(source, "link.loss_timeout_s", self.link.loss_timeout_s, 0.1, 60)
+        if self.link.autopilot not in AUTOPILOT_SETTINGS:
+            raise ConfigError(f"{source}: `link.autopilot` = {self.link.autopilot!r} is none "
+                              f"of {', '.join(repr(a) for a in AUTOPILOT_SETTINGS)}")
         if len(self.speed.curve) < 2:
             raise ConfigError(f"{source}: `speed.curve` needs at least two coefficients")
         return self
