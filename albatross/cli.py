@@ -32,6 +32,7 @@ COMMANDS: dict[str, tuple[str, ...]] = {
     "sitl.cli.world": ("world",),
     "groundstation.cli.groundstation": ("groundstation",),
     "groundstation.cli.search": ("search",),
+    "groundstation.cli.vehicle": ("vehicle",),
 }
 COMMAND_MODULES: tuple[str, ...] = tuple(COMMANDS)
 

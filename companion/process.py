@@ -199,7 +199,8 @@ class CompanionProcess:
         self.phases: FlightPhases | None = None
         #: ``Command RELEASED`` sent (one per release of the link), for the summary
         self.releases: list[tuple[float, wire.ReleaseReason, str]] = []
-        self._engage_order: float | None = None  # the last ENGAGE order id acted on
+        #: per order code, the id of the last order acted on (its copies share it)
+        self._orders_acted: dict[int, float] = {}
         self._reported_loss = 0
         self._stop = False
 
@@ -341,7 +342,7 @@ class CompanionProcess:
 
     def _on_command(self, msg: wire.Command) -> None:
         """A ground station's order to this fixed-wing (ENGAGE, ARM, TAKEOFF, RETURN, LAND;
-        a DISARM is refused). An ENGAGE order's copies share its id: acted on once."""
+        a DISARM is refused). The copies of an order share its id: acted on once."""
         if msg.sender != 0 or msg.target not in (self.node_id, wire.BROADCAST):
             return
         if msg.code == wire.CommandCode.DISARM:
@@ -350,11 +351,10 @@ class CompanionProcess:
         order = ORDER_OF_CODE.get(msg.code)
         if order is None:
             return
-        if order is Order.ENGAGE:
-            order_id = msg.params[0] if msg.params else None
-            if order_id is not None and order_id == self._engage_order:
-                return  # another copy of the order acted on
-            self._engage_order = order_id
+        if msg.params:
+            if self._orders_acted.get(msg.code) == msg.params[0]:
+                return  # another copy of an order acted on
+            self._orders_acted[msg.code] = msg.params[0]
         self._say(f"{order} from the ground station")
         self.carry_out(order)
 

@@ -41,6 +41,7 @@ __all__ = [
     "Mode",
     "CommandCode",
     "ReleaseReason",
+    "ORDER_CODES",
     "MAX_CUSTOM_MODE",
     "Message",
     "State",
@@ -152,6 +153,12 @@ class CommandCode(enum.IntEnum):
     LAND = 12
 
 
+#: The operator's orders to a vehicle: ``params`` is empty or [order id], the copies of one
+#: order sharing its id (acted on once; see ENGAGE).
+ORDER_CODES = frozenset({CommandCode.ARM, CommandCode.DISARM, CommandCode.ENGAGE,
+                         CommandCode.TAKEOFF, CommandCode.RETURN, CommandCode.LAND})
+
+
 class ReleaseReason(enum.IntEnum):
     """Why a companion let go of its autopilot (``Command RELEASED`` ``params[0]``)."""
 
@@ -171,17 +178,15 @@ def _whole(v: float, lo: float, hi: float) -> bool:
 
 def _check_params(code: int, params: list[float]) -> None:
     """The rules on a command's ``params`` beyond their range (ValueError)."""
-    if code == CommandCode.ENGAGE:
+    if code in ORDER_CODES:
         if len(params) > 1 or (params and not _whole(params[0], 0, MAX_CUSTOM_MODE)):
-            raise ValueError(f"ENGAGE params {params}: at most one order id (a whole number)")
+            raise ValueError(f"{CommandCode(code).name} params {params}: at most one order "
+                             "id (a whole number)")
     elif code == CommandCode.RELEASED:
         if (len(params) != 2 or not _whole(params[0], 0, 255)
                 or int(params[0]) not in ReleaseReason._value2member_map_
                 or not _whole(params[1], 0, MAX_CUSTOM_MODE)):
             raise ValueError(f"RELEASED params {params}: expected [reason code, custom_mode]")
-    elif code in (CommandCode.ARM, CommandCode.DISARM, CommandCode.TAKEOFF,
-                  CommandCode.RETURN, CommandCode.LAND) and params:
-        raise ValueError(f"{CommandCode(code).name} takes no params, got {params}")
 
 
 class WireError(ValueError):

@@ -13,6 +13,10 @@ key                             from -> to           payload
                                 operators
 ``albatross/operator/radar``    base radar (SITL:     :class:`RadarScanMsg`, one revolution
                                 world) -> station
+``albatross/operator/command``  ``albatross vehicle`` :class:`VehicleCommand` (engage, arm,
+                                -> ground station     takeoff, return, land one vehicle)
+``albatross/operator/control``  ground station ->     :class:`ControlStatus` (2 Hz wall): the
+                                operators             vehicles' releases, commands answered
 ``albatross/sim/clock``         SITL world ->         :class:`SimClockMsg` every world tick
                                 ground station
 ==============================  ===================  ======================================
@@ -29,9 +33,10 @@ from typing import Annotated, TypeVar
 
 import msgspec
 
-__all__ = ["OPERATOR_VERSION", "SEARCH_KEY", "STATUS_KEY", "RADAR_KEY", "CLOCK_KEY", "Phase",
-           "SearchRequest", "VehicleView", "StationStatus", "RadarScanMsg", "SimClockMsg",
-           "encode", "decode"]
+__all__ = ["OPERATOR_VERSION", "SEARCH_KEY", "STATUS_KEY", "RADAR_KEY", "CLOCK_KEY",
+           "COMMAND_KEY", "CONTROL_KEY", "Phase", "SearchRequest", "VehicleView",
+           "StationStatus", "RadarScanMsg", "SimClockMsg", "VEHICLE_COMMANDS", "VehicleCommand",
+           "Release", "CommandAnswer", "ControlStatus", "encode", "decode"]
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +45,8 @@ SEARCH_KEY = "albatross/operator/search"
 STATUS_KEY = "albatross/operator/status"
 RADAR_KEY = "albatross/operator/radar"
 CLOCK_KEY = "albatross/sim/clock"
+COMMAND_KEY = "albatross/operator/command"
+CONTROL_KEY = "albatross/operator/control"
 
 _F = Annotated[float, msgspec.Meta(ge=-1e7, le=1e7)]
 _T = Annotated[float, msgspec.Meta(ge=0.0, le=1e7)]
@@ -132,8 +139,53 @@ class SimClockMsg(msgspec.Struct, frozen=True, array_like=True):
     t: _T
 
 
+#: What an operator may ask of one vehicle (:class:`VehicleCommand`).
+VEHICLE_COMMANDS = ("engage", "arm", "takeoff", "return", "land")
+
+
+class VehicleCommand(msgspec.Struct, frozen=True):
+    """An operator's order to one vehicle, which the station sends it over the mesh:
+    ``engage`` (its companion takes control again), ``arm`` (on the ground only), ``takeoff``,
+    ``return``, ``land``. Re-sent by the operator until answered (:class:`ControlStatus`);
+    a repeat of ``request_id`` is answered, not carried out again."""
+
+    version: int
+    request_id: Annotated[str, msgspec.Meta(min_length=1, max_length=64)]
+    vehicle: Annotated[str, msgspec.Meta(min_length=1, max_length=32)]
+    command: Annotated[str, msgspec.Meta(max_length=16)]
+
+
+class Release(msgspec.Struct, frozen=True):
+    """A vehicle's companion let go of its autopilot (its ``Command RELEASED``)."""
+
+    vehicle: str
+    node_id: int
+    t: _T  #: the station's time it was heard
+    vehicle_t: _T  #: the vehicle's time it was sent
+    reason: str  #: ``wire.ReleaseReason`` name, lower case (``mode_change``, ...)
+    custom_mode: Annotated[int, msgspec.Meta(ge=0, le=0xFFFFFFFF)]
+
+
+class CommandAnswer(msgspec.Struct, frozen=True):
+    """What the station made of a :class:`VehicleCommand`."""
+
+    request_id: str
+    ok: bool
+    message: str
+
+
+class ControlStatus(msgspec.Struct, frozen=True):
+    """Who has let go, and the operators' latest commands answered."""
+
+    version: int
+    t: _T
+    releases: list[Release] = []
+    answers: list[CommandAnswer] = []
+
+
 _ENC = msgspec.msgpack.Encoder()
-M = TypeVar("M", SearchRequest, StationStatus, RadarScanMsg, SimClockMsg)
+M = TypeVar("M", SearchRequest, StationStatus, RadarScanMsg, SimClockMsg, VehicleCommand,
+            ControlStatus)
 
 
 def encode(msg: msgspec.Struct) -> bytes:

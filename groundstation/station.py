@@ -26,6 +26,12 @@ mesh message to the object whose job it is:
                        :class:`companion.delivery.DetectionInbox`)
 ``flights``            who has flown the current plan: the ``flown`` phase
                        (:class:`groundstation.fleet_view.FlightTracker`)
+``control``            with ``engage``: a ``Command ENGAGE`` to each fixed-wing given a plan
+                       when a search starts, the operator's orders to one vehicle
+                       (:meth:`GroundStation.vehicle_command`: engage again, arm, takeoff,
+                       return, land), and the vehicles' ``Command RELEASED`` recorded and
+                       logged; never an engage of its own accord
+                       (:class:`groundstation.control.VehicleControl`)
 =====================  ===============================================================
 
 On an operator's :class:`~groundstation.local_wire.SearchRequest` the station plans
@@ -52,6 +58,7 @@ from companion.mesh import MeshNode
 from groundstation import local_wire as op
 from groundstation import planner
 from groundstation.confirm import Confirmation, TargetConfirmer, TargetWatch
+from groundstation.control import ORDER_OF_COMMAND, VehicleControl
 from groundstation.fleet_view import FlightTracker, VehicleViews
 from groundstation.local_wire import Phase
 from groundstation.patterns import Pose
@@ -98,12 +105,16 @@ class GroundStation:
         the world's): a confirmation is then not earlier than the detection that makes it.
     spiral_rings : informed: turns of the square spiral flown around each radar candidate
         (0: one pass straight over it; :func:`groundstation.planner.plan_from_scans`).
+    engage : send each fixed-wing given a search's plan a ``Command ENGAGE`` (the station
+        process does: a real vehicle's companion takes control only when told). Off, the
+        station sends none (the in-process missions engage their vehicles at t = 0).
     """
 
     def __init__(self, scenario: Scenario, node: MeshNode, seed: int = 0,
                  resend_s: float = 3.0, order_repeats: int = 3, order_every_s: float = 5.0,
                  retask: bool = False, flown_grace_s: float = 60.0,
-                 shared_clock: bool = True, spiral_rings: int = 0) -> None:
+                 shared_clock: bool = True, spiral_rings: int = 0,
+                 engage: bool = False) -> None:
         s = scenario
         self.scenario, self.node, self.seed = scenario, node, seed
         self.flown_grace_s, self.shared_clock = flown_grace_s, shared_clock
@@ -133,6 +144,10 @@ class GroundStation:
         self.watch = TargetWatch(s.vessels.target_type, shared_clock)
         self.inbox = DetectionInbox()
         self.flights = FlightTracker(self.names)
+        self.engage = engage
+        self.control = VehicleControl(self.names)
+        #: the fixed-wings told to engage for the current search request
+        self._engaged: set[int] = set()
         self._t = 0.0
         #: an informed request waiting for the radar map (tick() plans it then)
         self._deferred: op.SearchRequest | None = None
@@ -210,6 +225,10 @@ class GroundStation:
             log.info(self.message)
 
     def _on_command(self, msg: wire.Command) -> None:
+        if msg.code == wire.CommandCode.RELEASED:
+            if msg.target == 0:
+                self.control.on_released(msg, self._t)
+            return
         if msg.code != wire.CommandCode.PLAN_RECEIVED:
             self.relay_orders.on_command(msg, self._t)
             return
@@ -234,6 +253,8 @@ class GroundStation:
                 resumed and t + 1e-6 >= self.scenario.radar.duration_s):
             return  # a repeat of the request being served (or waiting for the radar)
         self._defer(None)
+        if req.request_id != self.request_id:
+            self._engaged = set()  # a new search: its fixed-wings are told to engage
         self.request_id, self.strategy = req.request_id, req.strategy
         try:
             plan = self._make_plan(req, t, resumed)
@@ -243,6 +264,36 @@ class GroundStation:
             return
         if plan is not None:
             self._send_plan(plan, t, resumed)
+
+    def _engage_search(self, t: float) -> None:
+        """With ``engage``: tell the fixed-wings given this search's plans (or its scan
+        legs) to take control, each once per search request (a route that follows the scan
+        legs, or a re-tasked one, does not engage a vehicle its pilot has taken back)."""
+        if not self.engage:
+            return
+        new = sorted(set(self.delivery.pending) - self._engaged)
+        if new:
+            self._engaged |= set(new)
+            self.control.order(new, wire.CommandCode.ENGAGE, t)
+
+    def vehicle_command(self, req: op.VehicleCommand, t: float) -> op.CommandAnswer:
+        """An operator's order to one vehicle (engage, arm, takeoff, return, land), sent to
+        it over the mesh from ``t`` on; the answer (a repeat of the request: the first
+        answer, not sent again)."""
+        old = self.control.answered(req.request_id)
+        if old is not None:
+            return old
+        fid = self.ids.get(req.vehicle)
+        code = ORDER_OF_COMMAND.get(req.command)
+        if fid is None or fid == 0:
+            return self.control.answer(req.request_id, False, f"no vehicle {req.vehicle!r} "
+                                       f"in the scenario")
+        if code is None:
+            return self.control.answer(req.request_id, False, f"unknown command "
+                                       f"{req.command!r}; one of {op.VEHICLE_COMMANDS}")
+        oid = self.control.order([fid], code, t)
+        return self.control.answer(req.request_id, True, f"{req.command} sent to "
+                                   f"{req.vehicle} at t={t:.1f} s (order {oid})")
 
     def _make_plan(self, req: op.SearchRequest, t: float, resumed: bool
                    ) -> planner.Plan | None:
@@ -300,6 +351,7 @@ class GroundStation:
         # A vehicle given fewer than two waypoints would not fly them (nor acknowledge
         # them, nor say SEARCH): it is not sent a plan, nor waited for.
         self.delivery.replace({fid: m for fid, m in msgs.items() if flies(m)})
+        self._engage_search(t)
         self.flights.start(self.delivery.pending)
         self.retasker.new_plan(plan, msgs)
         self.skipped = []
@@ -355,6 +407,7 @@ class GroundStation:
                                    [(float(x), float(y), float(z)) for x, y in pts], [],
                                    transit=True)
         self.delivery.replace(out)
+        self._engage_search(t)
         self.message += f"; {len(legs)} fixed-wings fly their scan legs (plan {self.plan_id})"
         log.info(self.message)
 
@@ -395,6 +448,8 @@ class GroundStation:
             self.node.send(self.node.make(wire.Plan, t=t, **fields))
         for fields in self.relay_orders.due(t):
             self.node.send(self.node.make(wire.RelayReposition, t=t, **fields))
+        for fields in self.control.due(t):
+            self.node.send(self.node.make(wire.Command, t=t, **fields))
         for target, seqs in self.inbox.acks(t):
             self.node.send(self.node.make(wire.DetectionAck, t=t, target=target, seqs=seqs))
         flown_t = self.flights.flown_t

@@ -1,2 +1,2 @@
-"""The ground station's ``albatross`` commands: ``groundstation`` (node 0 of the mesh) and
-``search`` (the operator's client)."""
+"""The ground station's ``albatross`` commands: ``groundstation`` (node 0 of the mesh),
+``search`` and ``vehicle`` (the operator's clients)."""

@@ -42,9 +42,12 @@ def _register_station(sub: argparse._SubParsersAction) -> None:
         help="the ground-station process: node 0 of the mesh (started by `fleet up`)",
         description="Join the mesh as node 0: track every vehicle's State (heartbeat), "
         "keep the base radar's scans, run the relay repositioning, take detections and "
-        "confirm the target. Serves operators (`albatross search`) on the local Zenoh keys "
-        "albatross/operator/search and albatross/operator/status (never over the radio), "
-        "and writes RUN/groundstation.json for `albatross fleet status`.")
+        "confirm the target. A search's start tells each fixed-wing given a plan to take "
+        "control (ENGAGE); a vehicle whose companion lets go reports RELEASED, which is "
+        "logged and never answered by an engage of the station's own: the operator asks "
+        "(`albatross vehicle NAME engage`). Serves operators (`albatross search`, "
+        "`albatross vehicle`) on the local Zenoh keys albatross/operator/... (never over "
+        "the radio), and writes RUN/groundstation.json for `albatross fleet status`.")
     p.add_argument("--scenario", type=Path, help="scenario TOML (default: the built-in one)")
     p.add_argument("--bus", default="zenoh", help="Zenoh bus: `zenoh`, `zenoh:CFG.json5` or "
                    "inline `zenoh:{...}`")
@@ -57,6 +60,10 @@ def _register_station(sub: argparse._SubParsersAction) -> None:
                    help="informed: take out of the routes the visits of candidates the "
                    "cameras have identified as other vessels (default; --no-retask flies "
                    "the routes as planned at the map time, as the paper does; docs/missions.md)")
+    p.add_argument("--engage", action=argparse.BooleanOptionalAction, default=True,
+                   help="tell the fixed-wings given a search's plan to take control (default; "
+                   "--no-engage leaves that to `albatross vehicle NAME engage` or to "
+                   "`albatross companion --engage`)")
     p.set_defaults(func=_run_station)
 
 
@@ -69,7 +76,8 @@ def _run_station(args: argparse.Namespace) -> int:
     # this package as a bus wrapper; the local links stay on the plain session.
     bus = registry.wrap_bus(SIM_RADIO, inner, 0, "--sim") if args.sim else inner
     node = MeshNode(bus, MeshRouter(0, relay=False), random_first_seq())
-    gs = GroundStation(scenario, node, seed=args.seed, retask=args.retask, shared_clock=args.sim)
+    gs = GroundStation(scenario, node, seed=args.seed, retask=args.retask, shared_clock=args.sim,
+                       engage=args.engage)
     proc = StationProcess(gs, node, inner, sim=args.sim,
                           status_path=args.run / "groundstation.json" if args.run else None)
     signal.signal(signal.SIGTERM, proc.stop)
@@ -91,8 +99,10 @@ class StationProcess:
 
     The station itself does no I/O; this takes what reaches the base on the local keys of
     :mod:`groundstation.local_wire` (never over the radio): the SITL world's clock, the base
-    radar's revolutions and the operators' search requests, and publishes the station's
-    status to the operators (and to ``status_path`` for ``albatross fleet status``).
+    radar's revolutions, the operators' search requests and vehicle commands, and publishes
+    the station's status and its control status (releases, commands answered) to the
+    operators (and the status to ``status_path`` for ``albatross fleet status``); each
+    release heard is printed.
 
     Parameters
     ----------
@@ -123,12 +133,15 @@ class StationProcess:
         self.wall = WallClock()
         self.t_sim = 0.0
         self.requests: list[op.SearchRequest] = []
+        self.commands: list[op.VehicleCommand] = []
+        self._releases_said = 0
         self.stopped = False
         self._next_status = 0.0
         self._said = ""
         local.subscribe(op.CLOCK_KEY, self._on_clock)
         local.subscribe(op.RADAR_KEY, self._on_radar)
         local.subscribe(op.SEARCH_KEY, self._on_search)
+        local.subscribe(op.COMMAND_KEY, self._on_command)
 
     def now(self) -> float:
         return self.t_sim if self.sim else self.wall.now()
@@ -152,6 +165,11 @@ class StationProcess:
         if m is not None:
             self.requests.append(m)
 
+    def _on_command(self, _key: str, data: bytes) -> None:
+        m = op.decode(data, op.VehicleCommand)
+        if m is not None:
+            self.commands.append(m)
+
     def run(self) -> None:
         while not self.stopped:
             self.round()
@@ -170,7 +188,20 @@ class StationProcess:
                 print(f"groundstation: search request {req.request_id} "
                       f"({req.strategy}) at t={t:.1f} s", flush=True)
             gs.start_search(req, t)
+        while self.commands:
+            cmd = self.commands.pop(0)
+            new = gs.control.answered(cmd.request_id) is None
+            answer = gs.vehicle_command(cmd, t)
+            if new:
+                print(f"groundstation: t={t:.1f} s operator: {cmd.command} {cmd.vehicle}: "
+                      f"{answer.message}", flush=True)
         gs.tick(t)
+        fresh = min(gs.control.released - self._releases_said, len(gs.control.releases))
+        for r in list(gs.control.releases)[len(gs.control.releases) - fresh:]:
+            print(f"groundstation: t={r.t:.1f} s {r.vehicle} released control: {r.reason} "
+                  f"(autopilot mode {r.custom_mode}); engage it again with `albatross "
+                  f"vehicle {r.vehicle} engage`", flush=True)
+        self._releases_said = gs.control.released
         if gs.message != self._said:
             self._said = gs.message
             print(f"groundstation: t={t:.1f} s {gs.phase}: {gs.message}", flush=True)
@@ -181,6 +212,7 @@ class StationProcess:
     def _publish_status(self, t: float) -> None:
         st = self.gs.status(t)
         self.local.publish(op.STATUS_KEY, op.encode(st))
+        self.local.publish(op.CONTROL_KEY, op.encode(self.gs.control.status(t)))
         if self.status_path is not None:
             tmp = self.status_path.with_suffix(".tmp")
             tmp.write_bytes(msgspec.json.encode(st))
