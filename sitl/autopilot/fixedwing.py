@@ -130,12 +130,9 @@ class FixedWing:
         fdm["ic/u-fps"] = init.speed_mps * math.cos(alpha) / FT
         fdm["ic/w-fps"] = init.speed_mps * math.sin(alpha) / FT
         fdm["ic/theta-rad"] = alpha
-        we, wn, wu = self.config.wind_enu_mps
-        fdm["atmosphere/wind-north-fps"] = wn / FT
-        fdm["atmosphere/wind-east-fps"] = we / FT
-        fdm["atmosphere/wind-down-fps"] = -wu / FT
         if not fdm.run_ic():
             raise RuntimeError("JSBSim initial conditions failed")
+        self._set_wind()
         fdm["propulsion/set-running"] = -1
         # A trim guess from the Aerosonde's derivatives (level flight at the initial
         # speed); the attitude loop's integrator removes what is left within seconds.
@@ -148,6 +145,14 @@ class FixedWing:
         self.attitude._pitch_integral = -de_trim
         fdm["ap/elevator-cmd-rad"] = de_trim
         fdm["fcs/elevator-pos-rad"] = de_trim
+
+    def _set_wind(self) -> None:
+        # After run_ic: JSBSim's initial conditions reset the atmosphere's wind to zero.
+        fdm = self._fdm
+        we, wn, wu = self.config.wind_enu_mps
+        fdm["atmosphere/wind-north-fps"] = wn / FT
+        fdm["atmosphere/wind-east-fps"] = we / FT
+        fdm["atmosphere/wind-down-fps"] = -wu / FT
 
     # -- commands ---------------------------------------------------------------------------
     def set_targets(self, roll: float, pitch: float, throttle: float) -> None:
@@ -198,6 +203,7 @@ class FixedWing:
         fdm["ic/r-rad_sec"] = 0.0
         if not fdm.run_ic():
             raise RuntimeError("JSBSim launch initial conditions failed")
+        self._set_wind()
         fdm["propulsion/set-running"] = -1
         fdm["propulsion/engine/propeller-rpm"] = 4600.0
         self._t_offset = t_before - float(fdm["simulation/sim-time-sec"])
