@@ -75,7 +75,7 @@ class NavEstimateConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True)
     #: Process noise of the air-velocity input in the filter [m/s].
     q_velocity_mps: float = 0.6
     #: Wind random walk in the filter [m/s /√s].
-    q_wind: float = 0.03
+    q_wind: float = 0.008
     #: 1-σ of the wind before any fix [m/s].
     wind_sigma0_mps: float = 3.0
     #: Time constant of the climb-rate filter on the barometric height [s].
