@@ -169,6 +169,7 @@ class AutopilotLink:
         self.groundspeed: float | None = None
         self.vfr_alt: float | None = None
         self.climb: float | None = None
+        self.relative_alt: float | None = None  #: GLOBAL_POSITION_INT, above home [m]
         self.home: tuple[float, float, float] | None = None
         self.status_texts: list[tuple[float, str]] = []
         self.streams: dict[str, StreamState] = {}
@@ -226,6 +227,8 @@ class AutopilotLink:
         elif mtype == "VFR_HUD":
             self.airspeed, self.groundspeed = float(msg.airspeed), float(msg.groundspeed)
             self.vfr_alt, self.climb = float(msg.alt), float(msg.climb)
+        elif mtype == "GLOBAL_POSITION_INT":
+            self.relative_alt = msg.relative_alt / 1000.0
         elif mtype == "HOME_POSITION":
             self.home = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0)
         elif mtype == "COMMAND_ACK":
@@ -291,6 +294,12 @@ class AutopilotLink:
     def guided(self) -> bool:
         """Whether the autopilot is in the profile's offboard mode (GUIDED/OFFBOARD)."""
         return self.profile is not None and self.profile.is_offboard(self.mode)
+
+    @property
+    def altitude(self) -> float | None:
+        """Height above home [m] for display and flight phases: GLOBAL_POSITION_INT's
+        relative_alt, else VFR_HUD.alt; None before either."""
+        return self.relative_alt if self.relative_alt is not None else self.vfr_alt
 
     @property
     def autopilot_failsafe(self) -> bool:
@@ -539,7 +548,7 @@ class AutopilotLink:
             else:
                 self._switch_accepted_at = self.clock.now()
         else:
-            self.release(f"{p.offboard_mode} refused: {result_name(result)}")
+            self.release(f"mode change to {p.offboard_mode} refused: {result_name(result)}")
 
     def _note_setpoint(self, now: float) -> None:
         if self._sp_last is None or now - self._sp_last > SETPOINT_GAP_S:
