@@ -53,6 +53,9 @@ MAX_CONTROL_DT_S = 0.25
 #: 1-σ of the airspeed-along-heading velocity pseudo-measurement without an IMU [m/s]: the
 #: unknown wind and sideslip.
 AIRSPEED_VEL_SIGMA = 1.5
+#: Without an IMU, the time constant [s] with which the altitude filter's climb rate
+#: follows the autopilot's (VFR_HUD ``climb``).
+CLIMB_TAU_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -233,6 +236,12 @@ class FixedWingCompanion:
             # No IMU: attitude and airspeed. The paper's no-wind simplification again:
             # the velocity is the airspeed along the heading, wind inside its sigma.
             a_xy, a_up, h_baro = None, 0.0, self.air.altitude(t_att)
+            # Nor a vertical acceleration: the barometer alone gives ĥ̇ seconds late, and
+            # the pitch loop's damping on it turns into a ±3 m phugoid. The autopilot's
+            # own climb rate (VFR_HUD) pulls ĥ̇ instead, within CLIMB_TAU_S.
+            climb = self.air.climb(t_att)
+            if climb is not None:
+                a_up = (climb - self.alt.h_dot) / CLIMB_TAU_S
             v_air = self.air.airspeed(t_att)
             if v_air is not None:
                 self.kf.update_velocity(

@@ -13,8 +13,8 @@ same stamp (it would never come). Instead:
 * :class:`ImuStore` keeps the last few samples of each IMU message, in SI units, and hands
   a step the one nearest its ATTITUDE stamp if that lies within :data:`IMU_FRESH_S`
   (HIGHRES_IMU first, then SCALED_IMU, then RAW_IMU);
-* :class:`AirData` keeps VFR_HUD (airspeed, altitude) and SCALED_PRESSURE, what a step
-  falls back on without an IMU (and takes its altitude from without HIGHRES_IMU).
+* :class:`AirData` keeps VFR_HUD (airspeed, altitude, climb rate) and SCALED_PRESSURE, what
+  a step falls back on without an IMU (and takes its altitude from without HIGHRES_IMU).
 
 All times here are autopilot stamps in seconds, never the companion's wall clock.
 """
@@ -206,6 +206,7 @@ class AirData:
         self.fresh_s = fresh_s
         self._airspeed: tuple[float, float] | None = None
         self._hud_alt: tuple[float, float] | None = None
+        self._climb: tuple[float, float] | None = None
         self._baro_alt: tuple[float, float] | None = None
 
     def handle(self, msg: Any, now_s: float | None) -> None:
@@ -217,6 +218,8 @@ class AirData:
                 self._airspeed = (now_s, float(msg.airspeed))
             if math.isfinite(msg.alt):
                 self._hud_alt = (now_s, float(msg.alt))
+            if math.isfinite(msg.climb):
+                self._climb = (now_s, float(msg.climb))
         elif mtype == "SCALED_PRESSURE":
             if math.isfinite(msg.press_abs) and msg.press_abs > 0:
                 self._baro_alt = (msg.time_boot_ms / 1000.0, pressure_altitude(msg.press_abs))
@@ -229,6 +232,10 @@ class AirData:
     def airspeed(self, t: float) -> float | None:
         """Airspeed [m/s] fresh at autopilot time ``t``, or None."""
         return self._fresh(self._airspeed, t)
+
+    def climb(self, t: float) -> float | None:
+        """The autopilot's climb rate [m/s] (VFR_HUD, from its own IMU) fresh at ``t``."""
+        return self._fresh(self._climb, t)
 
     def altitude(self, t: float) -> float | None:
         """Barometric altitude [m] fresh at ``t`` (SCALED_PRESSURE, else VFR_HUD), or None."""
