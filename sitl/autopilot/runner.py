@@ -113,28 +113,40 @@ def run_shim(
     clock: Clock | None = None,
     on_step: Callable[[AutopilotShim], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
+    speedup: float = 1.0,
 ) -> None:
     """Drive one shim over real transports until ``duration`` of simulated time.
 
-    Lockstep: after sending step k's sensors the shim waits until the companion (on any
-    endpoint) answers with a target stamped with step k's ``time_boot_ms``, resending
-    the step every ``resend_s`` wall seconds (lost datagrams, late start). Once a
-    companion has been heard, silence longer than ``lockstep_grace_s`` lets the shim run
-    on without it, so the 3 s command timeout and its failsafe still happen.
+    Endpoint i is the shim's MAVLink channel i (its own stream rates, as a serial port
+    of a real autopilot); endpoint 0 is the companion's.
+
+    Lockstep: after sending step k's messages the shim waits only if an ATTITUDE went out
+    on channel 0 in that step (the step's streams and drops decide), until the companion
+    (on any endpoint) acknowledges it: NAMED_VALUE_INT "LOCKSTEP" or a target stamped
+    with that ATTITUDE's ``time_boot_ms``. It resends the step's ATTITUDE/IMU/HEARTBEAT
+    every ``resend_s`` wall seconds (lost datagrams, late start). Once a companion has
+    been heard, silence longer than ``lockstep_grace_s`` lets the shim run on without
+    it, so the autopilot's own timeouts (GUIDED, offboard loss) still happen.
+
+    Realtime: paced to the wall clock, ``speedup`` simulated seconds per wall second
+    (stock ground stations run against it in wall time at 1).
     """
+    if speedup <= 0:
+        raise ValueError(f"speedup must be positive, not {speedup}")
     wall = clock or WallClock()
     heard = False
     free_running = False
     while shim.t < duration - 1e-9:
         if should_stop is not None and should_stop():
             break
-        step_msgs = shim.outgoing(sum(ep.rx_errors for ep in endpoints))
-        for ep in endpoints:
-            ep.send_batch(step_msgs)
+        rx_errors = sum(ep.rx_errors for ep in endpoints)
+        step_msgs = [shim.outgoing(rx_errors, i) for i in range(len(endpoints))]
+        for ep, msgs in zip(endpoints, step_msgs, strict=True):
+            ep.send_batch(msgs)
         if mode == "lockstep":
             t_wait = wall.now()
             t_last_send = t_wait
-            while shim.acked_step != shim.step_index:
+            while shim.awaiting_ack:
                 if should_stop is not None and should_stop():
                     return
                 got = _service(shim, endpoints)
@@ -157,25 +169,27 @@ def run_shim(
                     free_running = True
                     break
                 if now - t_last_send > resend_s:
-                    again = [m for m in step_msgs
-                             if m.get_type() in ("ATTITUDE", "HIGHRES_IMU", "HEARTBEAT")]
-                    for ep in endpoints:
-                        ep.send_batch(again)
+                    for ep, msgs in zip(endpoints, step_msgs, strict=True):
+                        ep.send_batch([m for m in msgs if m.get_type() in _RESENT])
                     t_last_send = now
                 endpoints[0].transport.wait(0.02)
+            _service(shim, endpoints)  # whatever came with the acknowledgement
         else:
             _service(shim, endpoints)
-            wall.sleep_until(shim.t + shim.period)
+            wall.sleep_until((shim.t + shim.period) / speedup)
         shim.advance()
         if on_step is not None:
             on_step(shim)
 
 
+_RESENT = ("ATTITUDE", "HIGHRES_IMU", "RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "HEARTBEAT")
+
+
 def _service(shim: AutopilotShim, endpoints: Sequence[MavEndpoint]) -> bool:
     got = False
-    for ep in endpoints:
+    for i, ep in enumerate(endpoints):
         for msg in ep.poll():
             got = True
-            for reply in shim.handle(msg):
+            for reply in shim.handle(msg, i):
                 ep.send(reply)
     return got
