@@ -35,14 +35,22 @@ def _register_sitl(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "sitl",
         help="run one SITL autopilot shim (JSBSim fixed-wing or kinematic quadrotor)",
-        description="Run one simulated autopilot speaking MAVLink 2 on the given endpoints. "
-        "Real time by default; with --lockstep physics advances only when the companion has "
-        "answered the current step (the first endpoint is the companion's). Any MAVLink "
-        "ground station can be pointed at an endpoint. It sends no position: truth goes to "
-        "--truth-log only.",
+        description="Run one simulated autopilot speaking MAVLink 2 on the given endpoints: "
+        "a fixed-wing imitates ArduPlane (4.5+) or PX4 (1.15+) (--personality), disarmed on "
+        "the runway unless --airborne. Real time by default (--speedup N: N times faster); "
+        "with --lockstep physics advances only when the companion has acknowledged each step "
+        "whose ATTITUDE it was sent (the first endpoint is the companion's). Each endpoint is "
+        "one MAVLink channel with its own stream rates; any MAVLink ground station can be "
+        "pointed at one. Its GLOBAL_POSITION_INT is the autopilot's own estimate (external "
+        "navigation or dead reckoning); truth goes to --truth-log only.",
     )
     p.add_argument("--vehicle", default="fw1", help="vehicle id (default: fw1)")
     p.add_argument("--kind", choices=["fixedwing", "multirotor"], default="fixedwing")
+    p.add_argument("--personality", choices=["ardupilot", "px4"],
+                   help="fixed-wing autopilot to imitate (default: the config's, ardupilot)")
+    p.add_argument("--airborne", action="store_true",
+                   help="start armed and loitering at --start/--altitude/--speed, position "
+                   "known (default: disarmed on the runway at --start, no position)")
     p.add_argument("--config", type=Path,
                    help="shim config TOML (see sitl/autopilot/shim.py ShimConfig)")
     p.add_argument("--mavlink", action="append", metavar="CONNECTION",
@@ -54,6 +62,8 @@ def _register_sitl(sub: argparse._SubParsersAction) -> None:
     mode.add_argument("--lockstep", dest="mode", action="store_const", const="lockstep",
                       help="advance only when the companion has answered each step")
     p.set_defaults(mode="realtime")
+    p.add_argument("--speedup", type=float, default=1.0,
+                   help="realtime: simulated seconds per wall second (default 1)")
     p.add_argument("--system-id", type=int, default=1)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--start", default="0,0,0", help="initial position and heading X,Y,HDG_DEG")
@@ -79,6 +89,21 @@ def _register_sitl(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--lockstep-grace", type=float, default=1.0,
                    help="wall seconds of companion silence after which a lockstep shim runs "
                    "on without it (default 1)")
+    tel = p.add_argument_group("telemetry impairments (fixed-wing)")
+    tel.add_argument("--att-offset-ms", type=float,
+                     help="ATTITUDE stamped this many ms after the IMU sample of its step")
+    tel.add_argument("--att-jitter-ms", type=float,
+                     help="std of a normal jitter on the ATTITUDE stamp [ms]")
+    tel.add_argument("--drop", type=float, metavar="FRACTION",
+                     help="share of outgoing telemetry lost (never COMMAND_ACK)")
+    tel.add_argument("--no-highres-imu", action="store_true",
+                     help="a build without HIGHRES_IMU: RAW_IMU/SCALED_IMU instead")
+    tel.add_argument("--stream", action="append", default=[], metavar="MSG=HZ",
+                     help="boot rate of a message on every channel, repeatable "
+                     "(e.g. ATTITUDE=25)")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="override a parameter of the personality's table, repeatable "
+                   "(e.g. EKF2_EV_CTRL=15)")
     p.set_defaults(func=_run_sitl)
 
 
@@ -100,9 +125,36 @@ def _shim_config(args: argparse.Namespace):
                                  heading_deg=hdg, frame_offset_x=off[0], frame_offset_y=off[1],
                                  max_speed_mps=args.max_speed or base.multirotor.max_speed_mps)
     rate = base.rate_hz if args.rate is None else args.rate
-    return msgspec.structs.replace(base, vehicle_id=args.vehicle, kind=args.kind, rate_hz=rate,
-                                   system_id=args.system_id, seed=args.seed, fixedwing=fw,
-                                   multirotor=mr, loiter_throttle=throttle)
+    t = base.telemetry
+    tel = msgspec.structs.replace(
+        t, att_imu_offset_ms=_given(args.att_offset_ms, t.att_imu_offset_ms),
+        jitter_ms=_given(args.att_jitter_ms, t.jitter_ms),
+        drop_fraction=_given(args.drop, t.drop_fraction),
+        highres_imu=t.highres_imu and not args.no_highres_imu,
+        stream_hz={**t.stream_hz, **_pairs(args.stream, "--stream")})
+    return msgspec.structs.replace(
+        base, vehicle_id=args.vehicle, kind=args.kind, rate_hz=rate, system_id=args.system_id,
+        seed=args.seed, fixedwing=fw, multirotor=mr, loiter_throttle=throttle,
+        personality=args.personality or base.personality,
+        start="airborne" if args.airborne else base.start, telemetry=tel,
+        params={**base.params, **_pairs(args.param, "--param")})
+
+
+def _given(value: float | None, default: float) -> float:
+    return default if value is None else value
+
+
+def _pairs(items: list[str], flag: str) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        try:
+            if not sep or not name:
+                raise ValueError
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise SystemExit(f"{flag} {item!r}: expected NAME=NUMBER") from None
+    return out
 
 
 def _run_sitl(args: argparse.Namespace) -> int:
@@ -112,8 +164,13 @@ def _run_sitl(args: argparse.Namespace) -> int:
     from sitl.world.truth_fixes import NoisyTruthFixes, TruthFixSender
 
     cfg = _shim_config(args)
+    if args.speedup <= 0:
+        raise SystemExit(f"--speedup {args.speedup}: must be positive")
     truth_log = TruthLog(args.truth_log) if args.truth_log else None
-    shim = AutopilotShim(cfg, truth_log)
+    try:
+        shim = AutopilotShim(cfg, truth_log)
+    except ValueError as e:  # a bad parameter or stream name, named in the message
+        raise SystemExit(f"{args.config or 'albatross sitl'}: {e}") from None
     conns = args.mavlink or ["udpin:127.0.0.1:14550"]
     endpoints = []
     for i, c in enumerate(conns):
@@ -146,13 +203,15 @@ def _run_sitl(args: argparse.Namespace) -> int:
             print(f"progress {s.t:.2f}", flush=True)
             next_report[0] += 5.0
 
-    print(f"sitl {cfg.vehicle_id}: {cfg.kind}, {args.mode}, MAVLink on {', '.join(conns)}",
+    who = f"{cfg.kind} ({cfg.personality}, {cfg.start})" if cfg.kind == "fixedwing" else cfg.kind
+    print(f"sitl {cfg.vehicle_id}: {who}, {args.mode}, MAVLink on {', '.join(conns)}",
           flush=True)
     try:
         if world is not None:
             world.step_done(shim.t, report, stop.is_set)  # the first grant
         run_shim(shim, endpoints, args.mode, args.duration, on_step=on_step,
-                 should_stop=stop.is_set, lockstep_grace_s=args.lockstep_grace)
+                 should_stop=stop.is_set, lockstep_grace_s=args.lockstep_grace,
+                 speedup=args.speedup)
     except KeyboardInterrupt:
         pass
     finally:
