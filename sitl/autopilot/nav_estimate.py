@@ -64,16 +64,17 @@ class NavEstimateConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True)
     ext_pos_sigma_m: float = 2.0
     #: Velocity noise of an ODOMETRY velocity without covariance [m/s].
     ext_vel_sigma_mps: float = 0.5
-    #: 1-σ airspeed scale error (pitot not calibrated in flight) [-].
-    airspeed_scale_sigma: float = 0.03
+    #: 1-σ airspeed scale error left after the pitot calibration (ARSPD_RATIO) [-].
+    airspeed_scale_sigma: float = 0.02
     #: White airspeed noise per step [m/s].
     airspeed_noise_mps: float = 0.3
     #: 1-σ heading bias of the AHRS (compass) [deg].
     heading_bias_sigma_deg: float = 1.5
     #: Heading random walk [deg/√s].
     heading_walk_deg: float = 0.03
-    #: Process noise of the air-velocity input in the filter [m/s].
-    q_velocity_mps: float = 0.6
+    #: Process noise of the air-velocity input in the filter (a position random walk,
+    #: what the unmodelled pitot and compass errors look like to it) [m/s /√Hz].
+    q_velocity_mps: float = 1.0
     #: Wind random walk in the filter [m/s /√s].
     q_wind: float = 0.008
     #: 1-σ of the wind before any fix [m/s].
@@ -324,7 +325,7 @@ class NavEstimate:
         F = np.eye(4)
         F[0, 2] = F[1, 3] = dt * wind_gain
         self._x = F @ self._x + np.array([self._u[0] * dt, self._u[1] * dt, 0.0, 0.0])
-        qv = cfg.q_velocity_mps ** 2 * dt * dt
+        qv = cfg.q_velocity_mps ** 2 * dt
         qw = cfg.q_wind ** 2 * dt
         self._P = F @ self._P @ F.T + np.diag([qv, qv, qw, qw])
 

@@ -98,8 +98,8 @@ class NavConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
 
     #: Cruise airspeed (ArduPlane AIRSPEED_CRUISE / PX4 FW_AIRSPD_TRIM as set up for the
     #: airframe; the stock 15 m/s would stall the Aerosonde in a loiter bank) [m/s].
-    cruise_airspeed: float = 22.0
-    land_airspeed: float = 19.0
+    cruise_airspeed: float = 20.0
+    land_airspeed: float = 18.0
     min_airspeed: float = 16.0
     #: Catapult release speed and pitch.
     launch_speed: float = 22.0
