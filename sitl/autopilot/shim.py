@@ -800,11 +800,12 @@ class AutopilotShim:
 
     def _arm_disarm(self, p1: float, p2: float) -> int:
         px4 = self.pers.name == "px4"
-        forced = int(round(p2)) == 21196
+        # MAVSDK sends its unused params as NaN to PX4 (ARM: param2 NaN).
+        forced = math.isfinite(p2) and int(round(p2)) == 21196
         if abs(p1 - 1.0) < 1e-6:
             if self.armed:
                 return M.MAV_RESULT_ACCEPTED
-            skip = (not px4 and (int(round(p2)) == 2989
+            skip = (not px4 and ((math.isfinite(p2) and int(round(p2)) == 2989)
                                  or self.params.get("ARMING_CHECK", 1) == 0))
             if not skip and not self._prearm_ok():
                 self._statustext(self.pers.texts["no_position"], M.MAV_SEVERITY_CRITICAL)
