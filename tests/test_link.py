@@ -696,3 +696,87 @@ def test_targets_send_nothing_unless_may_send():
     rig.run(0.1)
     (_, m), = rig.ap.received("SET_POSITION_TARGET_LOCAL_NED")
     assert (m.x, m.y, m.z) == (2.0, 1.0, -3.0)
+
+
+# == against the SITL shim's personalities ======================================================
+class _Flyer:
+    """A minimal companion on the in-process fleet: level-flight targets on every ATTITUDE
+    while the link allows, the lockstep answer, the link serviced each step."""
+
+    def __init__(self, link: AutopilotLink) -> None:
+        self.link, self.t = link, 0.0
+        self.target_times: list[float] = []
+
+    def process(self, msgs: list[Any]) -> None:
+        for m in msgs:
+            self.link.handle(m)
+            if m.get_type() == "ATTITUDE":
+                self.t = m.time_boot_ms / 1000.0
+                self.link.lockstep_ack(m.time_boot_ms)
+                if self.link.send_attitude_target(m.time_boot_ms, 0.0, 0.05, 0.0, 0.62):
+                    self.target_times.append(self.link.clock.now())
+        self.link.service()
+
+
+def _shim_rig(personality: str, start: str = "airborne"):
+    from sitl.autopilot.runner import InProcessFleet
+    from sitl.autopilot.shim import AutopilotShim, ShimConfig
+
+    fleet = InProcessFleet(SimClock())
+    shim = AutopilotShim(ShimConfig(personality=personality, start=start))
+    member = fleet.add(shim)
+    link = AutopilotLink(member.companion_ep, fleet.clock, target_system=1)
+    flyer = _Flyer(link)
+    member.companion = flyer
+    return fleet, shim, link, flyer
+
+
+def _pilot_set_mode(shim: Any, custom_mode: int) -> None:
+    """A ground station (system 255) on the shim's second channel sends SET_MODE."""
+    a, b = memory_pipe()
+    gcs = MavEndpoint(a, 255, 190)
+    rx = MavEndpoint(b, 1, 1)
+    gcs.send(M.MAVLink_set_mode_message(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode))
+    for msg in rx.poll():
+        shim.handle(msg, 1)
+
+
+@pytest.mark.parametrize("personality,other,name", [
+    ("ardupilot", 5, "mode FBWA"),
+    ("px4", px4_custom_mode(4, 3), "mode AUTO.LOITER"),
+])
+def test_shim_personality_engage_release(personality, other, name):
+    fleet, shim, link, flyer = _shim_rig(personality)
+    link.engage()
+    fleet.run(4.0)
+    expected = ARDUPLANE if personality == "ardupilot" else PX4_FW
+    assert link.profile is expected and link.in_air is True and link.healthy
+    assert link.control is ControlState.ENGAGED and link.guided
+    assert link.streams["ATTITUDE"].state == "seen"
+    assert link.streams["EXTENDED_SYS_STATE"].state == "seen"
+    assert link.streams["VFR_HUD"].state == "seen" and link.airspeed
+    assert link.clock_offset_s is not None and abs(link.clock_offset_s) < 0.1
+    switch = [t for t, cmd, r in link.commands.log
+              if cmd == M.MAV_CMD_DO_SET_MODE and r == M.MAV_RESULT_ACCEPTED]
+    assert len(switch) == 1
+    if personality == "px4":
+        assert switch[0] - flyer.target_times[0] >= 1.0  # the offboard warm-up
+    else:
+        assert switch[0] <= 0.2  # engaged at once from the airborne start
+    _pilot_set_mode(shim, other)
+    fleet.run(fleet.clock.now() + 0.1)
+    assert link.control is ControlState.RELEASED and link.release_reason == name
+    n_targets = len(flyer.target_times)
+    fleet.run(fleet.clock.now() + 5.0)
+    assert len(flyer.target_times) == n_targets and link.mode == other
+    assert len([1 for _, cmd, _ in link.commands.log if cmd == M.MAV_CMD_DO_SET_MODE]) == 1
+
+
+def test_shim_ground_start_arms_only_on_the_ground():
+    fleet, shim, link, _ = _shim_rig("ardupilot", start="ground")
+    fleet.run(2.0)
+    assert link.in_air is False and not link.armed
+    link.engage()
+    fleet.run(4.0)
+    assert link.control is ControlState.ENGAGING  # not in the air: waits
+    assert not [1 for _, cmd, _ in link.commands.log if cmd == M.MAV_CMD_DO_SET_MODE]
