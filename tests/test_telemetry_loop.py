@@ -250,6 +250,11 @@ def test_attitude_steps_hold_one_until_the_batch_ends():
 # -- SITL: the rectangle on impaired telemetry ----------------------------------------------
 
 
+#: What :class:`Impairments` makes from HIGHRES_IMU itself: a shim's own are not passed on.
+_SUBSTITUTED = frozenset({"RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3",
+                          "SCALED_PRESSURE", "VFR_HUD"})
+
+
 class Impairments:
     """Between the shim and the companion: the stream as a real ArduPlane and radio send it.
 
@@ -259,8 +264,9 @@ class Impairments:
     (``highres`` False), or by SCALED_PRESSURE alone (``imu`` False); VFR_HUD (airspeed,
     baro altitude, climb rate) goes at ``hud_hz``; a share ``drop`` of every message is
     lost; ``repeat`` of the ATTITUDEs are sent twice, ``reorder`` held back a step and
-    delivered after the next one. Everything passes through a MAVLink encoder and decoder,
-    as on a wire.
+    delivered after the next one. The shim's own RAW_IMU, SCALED_IMU*, SCALED_PRESSURE and
+    VFR_HUD are not passed on (these are made here). Everything passes through a MAVLink
+    encoder and decoder, as on a wire.
     """
 
     def __init__(self, companion: Any, shim: Any, seed: int = 0, offset_ms: float = 3.5,
@@ -323,7 +329,7 @@ class Impairments:
                         0, 0, 0, 0, 2500))
                     out.append(M.MAVLink_scaled_pressure_message(
                         m.time_usec // 1000, m.abs_pressure, 0.0, 2500))
-            else:
+            elif mtype not in _SUBSTITUTED:
                 out.append(m)
         out.extend(held)
         kept = [self._wire(m) for m in out
@@ -333,13 +339,17 @@ class Impairments:
 
 
 def fly_impaired(vehicle, mission: Mission, seed: int = 7, duration: float | None = None,
-                 **impair: Any) -> tuple[TrackMetrics | None, FixedWingCompanion, Impairments,
-                                        np.ndarray]:
-    """Fly ``mission`` in lockstep in-process SITL through :class:`Impairments`."""
-    setup = build_flight(mission, vehicle, seed)
+                 shim_config: Any = None, filtered: bool = True, **impair: Any
+                 ) -> tuple[TrackMetrics | None, FixedWingCompanion, Impairments | None,
+                            np.ndarray]:
+    """Fly ``mission`` in lockstep in-process SITL, through :class:`Impairments` unless
+    ``filtered`` is False (then only the shim's own options, ``shim_config``, impair)."""
+    setup = build_flight(mission, vehicle, seed, shim_config=shim_config)
     comp = setup.companion
-    filt = Impairments(comp, setup.shim, seed=seed + 1, **impair)
-    setup.member.companion = filt
+    filt = None
+    if filtered:
+        filt = Impairments(comp, setup.shim, seed=seed + 1, **impair)
+        setup.member.companion = filt
     rows: list[tuple] = []
     w = np.asarray(mission.waypoints)
     legs = np.linalg.norm(np.diff(np.vstack([w, w[:1]]) if mission.closed else w, axis=0),
@@ -365,12 +375,45 @@ def _report(name: str, m: TrackMetrics, comp: FixedWingCompanion, shim_steps: in
           f"{comp.imu_steps}")
 
 
+def _shim_impairments() -> Any:
+    """The shim's own telemetry options for the acceptance case, None if it has none."""
+    try:
+        from sitl.autopilot.shim import ShimConfig, TelemetryConfig
+    except ImportError:
+        return None
+    return ShimConfig(telemetry=TelemetryConfig(att_imu_offset_ms=3.5, jitter_ms=5.0,
+                                                drop_fraction=0.05, highres_imu=False))
+
+
+@pytest.mark.sitl
+def test_rectangle_on_the_shims_impaired_telemetry_meets_the_cross_track_bound(vehicle):
+    """The acceptance case on the shim's own options: ATTITUDE stamped 3.5 ms after the IMU
+    sample with 5 ms jitter, a build without HIGHRES_IMU (the companion falls back to
+    RAW_IMU and SCALED_IMU), 5 % of the telemetry dropped."""
+    cfg = _shim_impairments()
+    if cfg is None:
+        pytest.skip("this shim has no telemetry options")
+    m, comp, _, truth = fly_impaired(vehicle, rectangle_mission(), shim_config=cfg,
+                                     filtered=False)
+    assert m is not None
+    _report("rectangle, shim telemetry +3.5 ms ±5 ms, no HIGHRES_IMU, 5 % dropped", m, comp,
+            len(truth))
+    assert m.laps == 1 and m.line_samples > 1000
+    assert m.cross_track_rms_m <= 3.0
+    assert m.altitude_rms_m <= 2.0
+    assert 0.9 * len(truth) < comp.steps < len(truth)
+    assert comp.imu_steps >= 0.95 * comp.steps
+    assert comp.last_imu is not None and comp.last_imu.kind in ("SCALED_IMU", "RAW_IMU")
+    assert comp.attitudes.restarts == 0
+
+
 @pytest.mark.sitl
 def test_rectangle_on_impaired_telemetry_meets_the_cross_track_bound(vehicle):
-    """ATTITUDE 3.5 ms after its IMU sample, 5 ms jitter, no HIGHRES_IMU, 5 % dropped."""
+    """The same through :class:`Impairments` (whatever the shim does): ATTITUDE 3.5 ms
+    after its IMU sample, 5 ms jitter, RAW_IMU for HIGHRES_IMU, 5 % dropped."""
     m, comp, filt, truth = fly_impaired(vehicle, rectangle_mission())
-    assert m is not None
-    _report("rectangle, ATTITUDE +3.5 ms ±5 ms, RAW_IMU, 5 % dropped", m, comp, len(truth))
+    assert m is not None and filt is not None
+    _report("rectangle, filter +3.5 ms ±5 ms, RAW_IMU, 5 % dropped", m, comp, len(truth))
     assert m.laps == 1 and m.line_samples > 1000
     assert m.cross_track_rms_m <= 3.0
     assert m.altitude_rms_m <= 2.0
@@ -399,6 +442,7 @@ def test_repeated_and_reordered_attitudes_never_stepped_twice_nor_backwards(vehi
     mission = Mission.from_points([(0, 100, 100), (0, 1500, 100)])
     _, comp, filt, truth = fly_impaired(vehicle, mission, duration=40.0, repeat=0.1,
                                         reorder=0.1)
+    assert filt is not None
     t = np.array([h.t for h in comp.history])
     assert np.all(np.diff(t) > 0)  # no stamp twice, none older than one stepped
     delivered = np.array(filt.delivered_stamps)
@@ -412,9 +456,16 @@ def test_repeated_and_reordered_attitudes_never_stepped_twice_nor_backwards(vehi
 
 @pytest.mark.sitl
 def test_todays_shim_stream_steps_every_step_on_its_own_highres_sample(vehicle):
-    """The shim's own stream (ATTITUDE and HIGHRES_IMU stamped alike): one step per shim
-    step, ΔT 40 ms, each on the HIGHRES_IMU sample of its own step, as before."""
-    setup = build_flight(Mission.from_points([(0, 100, 100), (0, 1500, 100)]), vehicle, 3)
+    """The shim's own stream (ATTITUDE and HIGHRES_IMU stamped alike, both every step from
+    the first, as the in-process missions preset them): one step per shim step, ΔT 40 ms,
+    each on the HIGHRES_IMU sample of its own step, as before."""
+    try:
+        from sitl.autopilot.shim import COMPANION_STREAMS, ShimConfig, TelemetryConfig
+        cfg = ShimConfig(telemetry=TelemetryConfig(stream_hz=dict(COMPANION_STREAMS)))
+    except ImportError:  # a shim that streams both every step regardless
+        cfg = None
+    setup = build_flight(Mission.from_points([(0, 100, 100), (0, 1500, 100)]), vehicle, 3,
+                         shim_config=cfg)
     comp = setup.companion
     used = []
     step = comp.step
