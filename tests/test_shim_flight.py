@@ -219,6 +219,27 @@ def test_rtl_reaches_home_and_loiters_at_rtl_altitude() -> None:
     assert abs(np.mean([tr.z for _, tr, _ in rows]) - 100.0) < 5.0  # RTL_ALTITUDE
 
 
+def test_px4_rtl_descends_over_home_and_lands_in_a_corkscrew() -> None:
+    f = Flight("px4", init=FixedWingInit(x=700.0, y=500.0, altitude_m=70.0, heading_deg=90.0),
+               params={"EKF2_EV_CTRL": 1})
+    f.nav.set_home(0.0, 0.0, 0.0, 0.0)
+    f.enter("rtl")
+    touchdown = None
+    for _ in range(int(300.0 / PERIOD)):
+        f.step()
+        if touchdown is None and f.fw.on_ground:
+            touchdown = f.fw.truth()
+        if not f.armed:
+            break
+    assert f.nav.behaviour == "land" and touchdown is not None
+    # off the NAV_LOITER_RAD circle along the flare's tangent, then the belly slide
+    assert _dist(touchdown, (0.0, 0.0)) < 150.0
+    assert _dist(f.fw.truth(), (0.0, 0.0)) < 200.0 and f.fw.ground_state == "parked"
+    landed_t = [t for t, e in f.events if e == "Landed"][0]
+    disarm_t = [t for t, e in f.events if e == "Auto disarmed"][0]
+    assert abs(disarm_t - landed_t - 2.0) < 0.1  # COM_DISARM_LAND
+
+
 def test_px4_offboard_loss_takes_the_configured_action() -> None:
     for act, want in ((0, "rtl"), (5, "loiter"), (4, "land")):
         f = Flight("px4", params={"COM_OBL_RC_ACT": float(act), "EKF2_EV_CTRL": 1})

@@ -18,8 +18,11 @@ Behaviours (the shim maps its personality's modes onto them):
   current location and altitude on entry, WP_LOITER_RAD, its sign the direction; PX4
   AUTO.LOITER/Hold: NAV_LOITER_RAD).
 * ``"rtl"``: ``ArduPlane/mode_rtl.cpp`` navigates with ``update_loiter`` around home at
-  RTL_ALTITUDE (RTL_RADIUS, 0 = WP_LOITER_RAD); PX4 AUTO.RTL at RTL_RETURN_ALT, loitering at
-  NAV_LOITER_RAD (landing after RTL_LAND_DELAY when the table gives one >= 0; not verified).
+  RTL_ALTITUDE (RTL_RADIUS, 0 = WP_LOITER_RAD) and loiters there (RTL_AUTOLAND 0). PX4
+  AUTO.RTL (``src/modules/navigator/rtl*.cpp``, ``rtl_params.c``): home at RTL_RETURN_ALT,
+  loiter down to RTL_DESCEND_ALT (NAV_LOITER_RAD), then after RTL_LAND_DELAY land there
+  (the Land corkscrew round home); RTL_LAND_DELAY −1 loiters for ever. Its default is 0 in
+  the newer parameter file and −1 in older ones; 0 is used.
 * ``"takeoff"``: ``ArduPlane/mode_takeoff.cpp``: needs a position and home, else throttle 0;
   on the ground, armed: the catapult launch (the Aerosonde has no wheels), then full throttle,
   heading hold (wings level below TKOFF_LVL_ALT), pitch up to TKOFF_LVL_PITCH with speed
@@ -28,12 +31,17 @@ Behaviours (the shim maps its personality's modes onto them):
   PX4 AUTO.TAKEOFF (``src/modules/fw_pos_control/FixedwingPositionControl.cpp``
   control_auto_takeoff, catapult launch): the same climb to MIS_TAKEOFF_ALT (at least the
   clearance FW_CLMBOUT_DIFF), then Hold, i.e. the behaviour changes to ``"loiter"``.
-* ``"land"``: approach home along the take-off heading: fly to the approach point
-  ``approach_dist_m`` before home at ``approach_alt_m``, track the final leg down a straight
-  glide slope at the landing airspeed, flare below LAND_FLARE_ALT (throttle off, sink-rate
-  hold), belly touchdown; landed, then disarm after LAND_DISARMDELAY (ArduPlane, 20 s) or
-  COM_DISARM_LAND (PX4, 2 s). ArduPlane lands through a mission NAV_LAND; the shim decides
-  which command reaches this behaviour.
+* ``"land"``, ArduPlane: approach home along the take-off heading (as AUTOLAND or a
+  DO_LAND_START mission would): fly to the approach point ``approach_dist_m`` before home at
+  ``approach_alt_m``, track the final leg down a straight glide slope at the landing
+  airspeed, flare below LAND_FLARE_ALT (throttle off, sink-rate hold), belly touchdown;
+  landed, then disarm after LAND_DISARMDELAY (20 s). ArduPlane has no MAV_CMD_NAV_LAND
+  handler; the shim decides which command reaches this behaviour.
+* ``"land"``, PX4 AUTO.LAND (docs.px4.io/v1.16 flight_modes_fw/land): a descending circle
+  (corkscrew) round where the mode was engaged (round home when RTL ends in it), radius
+  NAV_LOITER_RAD, sinking at FW_LND_ANG on the landing airspeed; below FW_LND_FLALT (here
+  at least 3 m: the barometer is the only height source) wings level and flare; disarm
+  COM_DISARM_LAND (2 s) after the land detector.
 * ``"guided"``: ArduPlane GUIDED (``ArduPlane/mode_guided.cpp``: the guided waypoint is where
   GUIDED was entered, ``update_loiter(0)`` around it, or the last DO_REPOSITION):
   SET_ATTITUDE_TARGET axes (roll, pitch, throttle) override the loiter, each timing out on its
@@ -87,7 +95,8 @@ ARDUPLANE_DEFAULTS: dict[str, float] = {
 }
 PX4_DEFAULTS: dict[str, float] = {
     "MIS_TAKEOFF_ALT": 2.5, "FW_CLMBOUT_DIFF": 10.0, "NAV_LOITER_RAD": 80.0,
-    "RTL_RETURN_ALT": 60.0, "RTL_LAND_DELAY": -1.0, "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 0.0,
+    "RTL_RETURN_ALT": 60.0, "RTL_DESCEND_ALT": 30.0, "RTL_LAND_DELAY": 0.0,
+    "FW_LND_ANG": 5.0, "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 0.0,
     "NAV_RCL_ACT": 2.0, "COM_DISARM_LAND": 2.0, "FW_R_LIM": 50.0, "FW_P_LIM_MAX": 30.0,
     "FW_P_LIM_MIN": -30.0, "FW_LND_FLALT": 3.0, "NAVL1_PERIOD": 17.0, "NAVL1_DAMPING": 0.75,
 }
@@ -119,7 +128,7 @@ class NavConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     approach_dist_m: float = 450.0
     approach_alt_m: float = 30.0
     #: Climb-rate demand during the flare [m/s, negative down].
-    flare_sink_mps: float = -0.4
+    flare_sink_mps: float = -0.8
     #: Ground speed below which the land detector says landed [m/s].
     landed_speed_mps: float = 0.5
 
@@ -327,6 +336,7 @@ class Navigator:
         self._was_flying = False
         self._rtl_arrived_t: float | None = None
         self._land_prev: tuple[float, float] | None = None
+        self._flare_i = 0.0
         self._told_no_pos = False
         self._events: list[str] = []
         self.flying = False
@@ -393,9 +403,11 @@ class Navigator:
             self.stage = "wait"
             self._launched = False
         elif behaviour == "land":
-            self.stage = "entry"
+            self.stage = "entry" if self.personality == "ardupilot" else "corkscrew"
+            self._flare_i = 0.0
             self._landed_t = None
             self._land_prev = here
+            self.center = center if center is not None else here
         if behaviour in ("takeoff", "ground"):
             self.tecs.reset_integrators()
 
@@ -556,11 +568,17 @@ class Navigator:
         if self.personality != "px4" or self.center is None or not est.has_position:
             return
         near = math.hypot(est.x - self.center[0], est.y - self.center[1]) < self.radius * 1.5
-        if near and self._rtl_arrived_t is None:
+        home_alt = self.home[2] if self.home is not None else 0.0
+        if near and self.stage == "":
+            # PX4 loiters down to RTL_DESCEND_ALT over home (never climbs for it).
+            self.stage = "descend"
+            self.target_alt = min(self.target_alt, home_alt + self.p("RTL_DESCEND_ALT"))
+        if self.stage == "descend" and abs(baro_alt - self.target_alt) < 3.0:
+            self.stage = "wait"
             self._rtl_arrived_t = t
         delay = self.p("RTL_LAND_DELAY")
         if self._rtl_arrived_t is not None and delay >= 0 and t - self._rtl_arrived_t >= delay:
-            self._switch("land", t, est, baro_alt, yaw)
+            self._switch("land", t, est, baro_alt, yaw, center=self.center)
 
     def _guided(self, out: NavOutput, t: float, dt: float, est: NavEstimate, baro_alt: float,
                 airspeed: float, yaw: float, on_ground: bool, ground_speed: float) -> None:
@@ -610,8 +628,8 @@ class Navigator:
         self.tecs.reset_integrators()
 
     def _switch(self, behaviour: str, t: float, est: NavEstimate, baro_alt: float,
-                yaw: float) -> None:
-        self.enter(behaviour, t, est, baro_alt, yaw)
+                yaw: float, center: tuple[float, float] | None = None) -> None:
+        self.enter(behaviour, t, est, baro_alt, yaw, center=center)
 
     def _takeoff(self, out: NavOutput, t: float, dt: float, est: NavEstimate, baro_alt: float,
                  airspeed: float, yaw: float, on_ground: bool, ground_speed: float) -> None:
@@ -707,6 +725,9 @@ class Navigator:
             self.stage = "rollout"
             out.roll = out.pitch = out.throttle = 0.0
             return
+        if self.personality == "px4":
+            self._land_px4(out, dt, est, baro_alt, airspeed, yaw)
+            return
         if self.home is None or not est.has_position:
             # Nowhere to go: land straight ahead (PX4 "Landing at current position").
             if self.home is None and est.has_position:
@@ -763,13 +784,37 @@ class Navigator:
         out.roll = self._roll_from_acc(lat, math.radians(5.0))
         self._flare(out, dt, est, baro_alt, airspeed)
 
+    def _land_px4(self, out: NavOutput, dt: float, est: NavEstimate, baro_alt: float,
+                  airspeed: float, yaw: float) -> None:
+        cfg = self.cfg
+        ground = self.home[2] if self.home is not None else 0.0
+        if self.center is None and est.has_position:
+            self.center = (est.x, est.y)
+        if self.stage == "corkscrew":
+            out.roll = self._loiter_roll(est, yaw, self.center, self.radius, self.direction)
+            sink = cfg.land_airspeed * math.tan(math.radians(self.p("FW_LND_ANG")))
+            self._alt_speed(out, dt, est, baro_alt, airspeed, ground,
+                            v_dem=cfg.land_airspeed, hdot_dem=-min(sink, cfg.sink_max))
+            if baro_alt - ground < max(self.p("FW_LND_FLALT"), 3.0):
+                self.stage = "flare"
+                self._course = yaw
+                self._events.append("Landing, flaring")
+            return
+        # flare: wings level on the heading it had, throttle off
+        lat = self.l1.heading_hold(self._course, yaw, max(airspeed, 1.0))
+        out.roll = self._roll_from_acc(lat, math.radians(5.0))
+        self._flare(out, dt, est, baro_alt, airspeed)
+
     def _flare(self, out: NavOutput, dt: float, est: NavEstimate, baro_alt: float,
                airspeed: float) -> None:
-        pitch, _ = self.tecs.update(dt, baro_alt, est.vz, airspeed, baro_alt,
-                                    self.cfg.min_airspeed, (math.radians(-2.0),
-                                                            math.radians(10.0)),
-                                    thr_max=0.0, hdot_dem=self.cfg.flare_sink_mps)
-        out.pitch = pitch
+        """Throttle off; pitch holds the flare sink rate alone (TECS SPDWEIGHT 0: the speed
+        bleeds off as it will)."""
+        v = max(airspeed, 5.0)
+        err = self.cfg.flare_sink_mps - est.vz
+        self._flare_i = _clip(self._flare_i + 0.1 * err * dt, -0.1, 0.1)
+        pitch = (_trim_alpha(v) + math.asin(_clip(self.cfg.flare_sink_mps / v, -0.5, 0.5))
+                 + 0.08 * err + self._flare_i)
+        out.pitch = _clip(pitch, math.radians(-2.0), math.radians(12.0))
         out.throttle = 0.0
 
     def _to_point(self, est: NavEstimate, yaw: float, x: float, y: float) -> float:
