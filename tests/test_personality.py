@@ -632,3 +632,23 @@ def test_realtime_speedup():
     assert 0.15 < clock.now() < 1.0
     with pytest.raises(ValueError, match="speedup"):
         run_shim(shim, [MavEndpoint(MemoryTransport(), 1, 1)], "realtime", speedup=0)
+
+
+def test_nan_params_and_ftp_get_answers():
+    """MAVSDK sends unused params as NaN to PX4; MAVProxy asks for params over FTP first."""
+    b = Bench(personality="px4", start="airborne")
+    b.step()
+    nan = math.nan
+    assert b.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0, nan, nan) == \
+        M.MAV_RESULT_TEMPORARILY_REJECTED
+    assert b.command(M.MAV_CMD_DO_SET_MODE, 1, 4, 3, nan) == M.MAV_RESULT_ACCEPTED
+    assert b.command(M.MAV_CMD_NAV_LAND, nan, nan, nan, nan, nan, nan, nan) == \
+        M.MAV_RESULT_ACCEPTED
+    assert b.command(M.MAV_CMD_DO_REPOSITION, nan, nan) == M.MAV_RESULT_UNSUPPORTED
+    n0 = len(b.rx)
+    req = (7).to_bytes(2, "little") + bytes([0, 4, 0, 0, 0, 0]) + bytes(4) + b"@PARAM/param.pck"
+    b.send(M.MAVLink_file_transfer_protocol_message(0, 1, 1, list(req.ljust(251, b"\0"))))
+    b.step()
+    (ftp,) = b.since(n0, "FILE_TRANSFER_PROTOCOL")
+    pl = bytes(ftp.payload)
+    assert int.from_bytes(pl[0:2], "little") == 8 and pl[3] == 129 and pl[5] == 4  # NAK

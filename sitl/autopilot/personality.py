@@ -284,7 +284,7 @@ PX4 = Personality(
     offboard="OFFBOARD", loiter="AUTO.LOITER", rtl="AUTO.RTL", takeoff="AUTO.TAKEOFF",
     land="AUTO.LAND", manual="STABILIZED", streams=_PX4_STREAMS, params=_PX4_PARAMS,
     version=(1, 15, 4), capabilities=_CAPS | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
-    | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED | M.MAV_PROTOCOL_CAPABILITY_FTP,
+    | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED,
     param_encoding="bytewise",
     texts={"armed": "Armed by external command", "disarmed": "Disarmed by external command",
            # Worded after Commander's "Arming denied: ..." texts (a STATUSTEXT holds 50).

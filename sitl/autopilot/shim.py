@@ -644,6 +644,18 @@ class AutopilotShim:
         if mtype == "VISION_POSITION_ESTIMATE":
             self._extnav(self.est.vision_position(self.t, msg))
             return []
+        if mtype == "FILE_TRANSFER_PROTOCOL":
+            if msg.target_system not in (0, sysid):
+                return []
+            # No MAVLink FTP here: a NAK (FileNotFound) at once, so that a ground station
+            # fetching @PARAM/param.pck (MAVProxy) falls back to PARAM_REQUEST_LIST now
+            # instead of after its retries (mavsdk_findings §0.6).
+            req = bytes(msg.payload)
+            seq = (int.from_bytes(req[0:2], "little") + 1) % 65536
+            nak = (seq.to_bytes(2, "little") + bytes([req[2], 129, 1, req[3], 0, 0])
+                   + bytes(4) + bytes([10]))
+            return [M.MAVLink_file_transfer_protocol_message(
+                0, msg.get_srcSystem(), msg.get_srcComponent(), list(nak.ljust(251, b"\0")))]
         if mtype == "MISSION_REQUEST_LIST":
             # No mission is stored: an empty list, so that ground stations stop asking.
             return [M.MAVLink_mission_count_message(msg.get_srcSystem(),
@@ -705,7 +717,12 @@ class AutopilotShim:
         if not self.is_plane:
             return [self._ack(msg, cmd, self._copter_command(msg))]
         extra: list[Any] = []
-        result = self._plane_command(msg, channel, extra)
+        try:
+            result = self._plane_command(msg, channel, extra)
+        except (ValueError, OverflowError) as e:  # odd params answer FAILED, never crash
+            log.warning("%s: command %d with params it cannot use: %s",
+                        self.config.vehicle_id, cmd, e)
+            result, extra = M.MAV_RESULT_FAILED, []
         return [self._ack(msg, cmd, result)] + extra
 
     def _copter_command(self, msg: Any) -> int:
@@ -717,7 +734,7 @@ class AutopilotShim:
                 self._statustext("armed" if want else "disarmed", M.MAV_SEVERITY_INFO)
             return M.MAV_RESULT_ACCEPTED
         if cmd == M.MAV_CMD_DO_SET_MODE:
-            mode = int(msg.param2)
+            mode = int(_num(msg.param2))
             name = next((k for k, v in self.modes.items() if v == mode), None)
             if name is None:
                 return M.MAV_RESULT_DENIED
@@ -730,7 +747,8 @@ class AutopilotShim:
     def _plane_command(self, msg: Any, channel: int, extra: list[Any]) -> int:
         cmd = msg.command
         px4 = self.pers.name == "px4"
-        p = [msg.param1, msg.param2, msg.param3, msg.param4]
+        # MAVSDK sends the params it does not use as NaN to PX4 (mavsdk_findings §0.1).
+        p = [_num(msg.param1), _num(msg.param2), _num(msg.param3), _num(msg.param4)]
         if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
             return self._arm_disarm(p[0], p[1])
         if cmd == M.MAV_CMD_DO_SET_MODE:
@@ -906,7 +924,7 @@ class AutopilotShim:
         guided waypoint and enters GUIDED when param2 bit 0 asks or it is in GUIDED
         already; PX4 needs param2 bit 0 (else UNSUPPORTED) and loiters there."""
         assert self.fw is not None
-        change = int(msg.param2) & 1
+        change = int(_num(msg.param2)) & 1
         if msg.get_type() == "COMMAND_INT":
             lat, lon, alt = msg.x / 1e7, msg.y / 1e7, msg.z
         else:
@@ -1103,6 +1121,11 @@ class AutopilotShim:
 _ORDER = ("HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "ATTITUDE", "HIGHRES_IMU",
           "RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_PRESSURE", "VFR_HUD",
           "GLOBAL_POSITION_INT", "HOME_POSITION")
+
+
+def _num(v: float, default: float = 0.0) -> float:
+    """A command param as a number: NaN (unused) and infinities read as ``default``."""
+    return float(v) if math.isfinite(v) else default
 
 
 def _param_id(raw: Any) -> str:
