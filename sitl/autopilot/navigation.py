@@ -412,8 +412,8 @@ class Navigator:
             self.tecs.reset_integrators()
 
     def _enter_rtl(self, baro_alt: float) -> None:
-        if self.home is not None:
-            self.center = (self.home[0], self.home[1])
+        # No home yet: nowhere to return to until one is set (wings level meanwhile).
+        self.center = (self.home[0], self.home[1]) if self.home is not None else None
         if self.personality == "ardupilot":
             alt = self.p("RTL_ALTITUDE")
             self.target_alt = baro_alt if alt < 0 else alt + (self.home[2] if self.home else 0.0)
