@@ -50,7 +50,8 @@ def inprocess_rtf(n_fw: int, sim_s: float) -> float:
     vehicle = load_vehicle_config()
     fleet = InProcessFleet(SimClock())
     for i in range(n_fw):
-        shim = AutopilotShim(ShimConfig(vehicle_id=f"fw{i + 1}", system_id=i + 1, seed=i))
+        shim = AutopilotShim(ShimConfig(vehicle_id=f"fw{i + 1}", system_id=i + 1, seed=i,
+                                        start="airborne"))
         m = fleet.add(shim)
         link = AutopilotLink(m.companion_ep, fleet.clock, target_system=i + 1)
         mission = rectangle_mission(origin=(400.0 * i, 100.0), laps=5)
@@ -76,7 +77,7 @@ def lockstep_udp_rtf(n_fw: int, sim_s: float) -> float:
         port, fport = _free_port(), _free_port()
         x0 = 400.0 * i
         shim = subprocess.Popen(
-            EXE + ["sitl", "--vehicle", f"fw{i + 1}", "--lockstep", "--mavlink",
+            EXE + ["sitl", "--vehicle", f"fw{i + 1}", "--lockstep", "--airborne", "--mavlink",
                    f"udpin:127.0.0.1:{port}", "--start", f"{x0},0,0", "--duration",
                    str(sim_s + 10), "--progress", "--fix-feed", f"127.0.0.1:{fport}",
                    "--seed", str(i)],

@@ -68,7 +68,7 @@ from sitl.autopilot.sensors import (
 from sitl.autopilot.truth import VehicleTruth
 
 __all__ = ["ShimConfig", "TelemetryConfig", "AutopilotShim", "TruthLog", "PLANE_MODES",
-           "COPTER_MODES", "COMPANION_STREAMS", "STREAM_IDS"]
+           "COPTER_MODES", "COMPANION_STREAMS", "MISSION_TELEMETRY", "STREAM_IDS"]
 
 log = logging.getLogger(__name__)
 M = mavlink2
@@ -106,6 +106,10 @@ class TelemetryConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     #: message name -> rate [Hz] on every channel at boot, over the personality's default
     #: (what SRn_* parameters or a PX4 startup ``mavlink stream`` line would set).
     stream_hz: dict[str, float] = {}
+
+
+#: The in-process missions' telemetry: the companion's streams already set at boot.
+MISSION_TELEMETRY = TelemetryConfig(stream_hz=COMPANION_STREAMS)
 
 
 class ShimConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):

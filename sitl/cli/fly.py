@@ -134,7 +134,8 @@ def _fly_commands(args: argparse.Namespace, mission: Mission, expected: float
     alt = np.asarray(mission.waypoints[0])[2]
     exe = [sys.executable, "-m", "albatross.cli"]
     shim_cmd = exe + [
-        "sitl", "--vehicle", "fw1", "--lockstep", "--mavlink", f"udpin:127.0.0.1:{port}",
+        "sitl", "--vehicle", "fw1", "--lockstep", "--airborne", "--mavlink",
+        f"udpin:127.0.0.1:{port}",
         "--seed", str(args.seed), "--start", f"{sx},{sy},{hdg}",
         "--altitude", str(alt), "--speed", str(mission.speed),
         "--duration", str(expected), "--truth-log", str(out / "fw1.truth.csv"),

@@ -159,7 +159,7 @@ def layout(scenario: Scenario, scenario_path: Path, run: Path, mode: str, speedu
         mav = ports[f"{v.name}.mavlink"]
         shim = exe + [
             "sitl", "--vehicle", v.name, "--kind", "multirotor" if hover else "fixedwing",
-            "--lockstep", "--rate", str(rate), "--system-id", str(v.node_id),
+            "--lockstep", "--airborne", "--rate", str(rate), "--system-id", str(v.node_id),
             "--seed", str(seed * 1000 + v.node_id),
             "--mavlink", f"udpin:127.0.0.1:{mav}",
             f"--start={v.x},{v.y},{v.heading_deg}", f"--altitude={v.z}",
