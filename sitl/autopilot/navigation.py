@@ -28,9 +28,11 @@ Behaviours (the shim maps its personality's modes onto them):
   heading hold (wings level below TKOFF_LVL_ALT), pitch up to TKOFF_LVL_PITCH with speed
   priority, until TKOFF_ALT − 2 m or TKOFF_DIST from the start; then it loiters round the
   point TKOFF_DIST ahead at TKOFF_ALT (still in TAKEOFF). Already flying: climb and loiter.
-  PX4 AUTO.TAKEOFF (``src/modules/fw_pos_control/FixedwingPositionControl.cpp``
-  control_auto_takeoff, catapult launch): the same climb to MIS_TAKEOFF_ALT (at least the
-  clearance FW_CLMBOUT_DIFF), then Hold, i.e. the behaviour changes to ``"loiter"``.
+  PX4 AUTO.TAKEOFF (docs.px4.io flight_modes_fw/takeoff: hand or catapult launch by default,
+  "take off to a specified height and then enter Hold mode"; the controller is
+  ``src/modules/fw_pos_control/FixedwingPositionControl.cpp``): the same climb to
+  MIS_TAKEOFF_ALT (at least the clearance FW_CLMBOUT_DIFF), then Hold, i.e. the behaviour
+  changes to ``"loiter"``. The climb-out to 200 m is this module's, not a PX4 parameter.
 * ``"land"``, ArduPlane: approach home along the take-off heading (as AUTOLAND or a
   DO_LAND_START mission would): fly to the approach point ``approach_dist_m`` before home at
   ``approach_alt_m``, track the final leg down a straight glide slope at the landing
