@@ -10,7 +10,9 @@ State χ = [x ẋ ẍ y ẏ ÿ]ᵀ (ENU metres), constant-acceleration model
 and H = I₆: a position fix (from relative localization) brings the position, the
 velocity derived from consecutive fixes and the IMU acceleration; between fixes the
 filter dead-reckons on the IMU acceleration alone (the ẍ, ÿ rows of H). R comes from
-the fix's own covariance. The IMU specific force is rotated to the world frame with the
+the fix's own covariance. An autopilot that sends no IMU message leaves the filter the
+airspeed along the heading as a velocity pseudo-measurement (the ẋ, ẏ rows), and fixes
+without their acceleration rows. The IMU specific force is rotated to the world frame with the
 autopilot's attitude and gravity removed, after a low-pass filter in the body frame
 (:class:`ImuAcceleration`).
 

@@ -1,14 +1,18 @@
 """The companion's per-step flight logic for a fixed-wing, and a hover holder for relays.
 
-:class:`FixedWingCompanion` is fed decoded MAVLink messages. Each time a new
-ATTITUDE + HIGHRES_IMU pair arrives (one autopilot step) it runs, in order: estimation
+:class:`FixedWingCompanion` is fed decoded MAVLink messages. Each ATTITUDE stamped newer
+than any before is one step (:mod:`companion.telemetry`: a real autopilot stamps its IMU
+messages apart from it, jittered, and a link drops, repeats and reorders); the step takes
+the IMU sample stamped nearest it if one is fresh (HIGHRES_IMU, SCALED_IMU or RAW_IMU),
+else attitude and airspeed alone, and runs, in order: estimation
 (:mod:`companion.estimator`), the fillet path manager (:mod:`companion.pathmanager`),
 path following (:mod:`companion.pathfollow`) and the two PID loops plus the speed curve
-(:mod:`companion.control`), and answers with one SET_ATTITUDE_TARGET stamped with the
-step's ``time_boot_ms``; then, if it has one, the vision pipeline (:mod:`companion.vision`)
-runs on the same estimate. Without a mission it circles its start point until
-:meth:`FixedWingCompanion.set_mission` hands it one (a ground-station plan). It reads no
-wall clock and nothing from the simulator.
+(:mod:`companion.control`); it answers with one SET_ATTITUDE_TARGET stamped with the
+ATTITUDE's ``time_boot_ms`` while the link lets it fly (``link.may_send``), and with the
+lockstep acknowledgement always; then, if it has one, the vision pipeline
+(:mod:`companion.vision`) runs on the same estimate. Without a mission it circles its
+start point until :meth:`FixedWingCompanion.set_mission` hands it one (a ground-station
+plan). It reads no wall clock and nothing from the simulator.
 """
 
 from __future__ import annotations
