@@ -522,11 +522,14 @@ def test_mavproxy_sees_the_mode_takes_over_and_cannot_disarm_in_flight(
         mp.expect(e.mp_disarm_refused, 5)
         mp.send(e.mp_return)
         mp.expect(f"Mode {e.mp_return_mode}", 5)
-        time.sleep(sitl.sim_s(5))
+        time.sleep(sitl.sim_s(2))
     finally:
+        sitl.stop()  # first: MAVProxy takes seconds to unload its modules
         mp.close()
-        sitl.stop()
     rows = sitl.truth()
-    modes = {int(float(r["mode"])) for r in rows}
-    assert rows[-1]["armed"] == "1" and float(rows[-1]["z"]) > 20.0
-    assert e.takeover_custom_mode in modes, sorted(modes)
+    modes = [int(float(r["mode"])) for r in rows]
+    assert e.takeover_custom_mode in modes, sorted(set(modes))
+    # From the take-over to the end, armed and flying: the disarm was refused.
+    after = rows[modes.index(e.takeover_custom_mode):]
+    assert all(r["armed"] == "1" and r["landed"] == "0" for r in after)
+    assert min(float(r["z"]) for r in after) > 20.0
