@@ -96,7 +96,7 @@ class Telemetry:
     connected: bool = True
     #: MAVLink landed_state (EXTENDED_SYS_STATE), None if not heard
     landed_state: int | None = None
-    #: altitude above home [m] (VFR_HUD), None if not heard
+    #: altitude above home [m] (GLOBAL_POSITION_INT.relative_alt), None if not heard
     altitude_m: float | None = None
 
     @classmethod
@@ -107,7 +107,7 @@ class Telemetry:
         name = getattr(control, "name", None) or (str(control) if control is not None
                                                   else "IDLE")
         in_air = getattr(link, "in_air", None)
-        alt = getattr(link, "altitude", None)
+        alt = getattr(link, "relative_alt", None)
         landed = getattr(link, "landed_state", None)
         return cls(armed=bool(getattr(link, "armed", False)),
                    in_air=None if in_air is None else bool(in_air),

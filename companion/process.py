@@ -29,7 +29,6 @@ module imports nothing of ``sitl/`` or ``groundstation/``.
 from __future__ import annotations
 
 import csv
-import inspect
 import math
 import signal
 import sys
@@ -239,10 +238,10 @@ class CompanionProcess:
         self.vehicle = load_vehicle_config(o.vehicle_config)
         if self.role is Role.FIXED_WING:
             self.vehicle.check_planned_bank(self.scenario.fixed_wing.bank_limit_deg, "scenario")
-        autopilot = o.autopilot or getattr(self.vehicle.link, "autopilot", "auto")
-        self.link = _new_link(self.endpoint, self.clock, target_system=o.system_id,
-                              loss_timeout_s=self.vehicle.link.loss_timeout_s,
-                              autopilot=autopilot, lockstep=o.sim_time)
+        self.link = AutopilotLink(self.endpoint, self.clock, target_system=o.system_id,
+                                  loss_timeout_s=self.vehicle.link.loss_timeout_s,
+                                  autopilot=o.autopilot or self.vehicle.link.autopilot,
+                                  lockstep=o.sim_time)
         if o.bus:
             self.mesh = self._join_mesh(o.bus)
         if self.role is Role.FIXED_WING:
@@ -250,14 +249,14 @@ class CompanionProcess:
             if o.log is not None:
                 self.step_log = _StepLog(o.log)
             self.phases = FlightPhases()
-            self.link.on_release = self._on_release  # type: ignore[attr-defined]
+            self.link.on_release = self._on_release
             if self.mesh is not None:
                 self.mesh.node.on(wire.Command, self._on_command)
             if o.engage:
                 self.carry_out(Order.ENGAGE)
         else:
             self.companion = self._build_hover()
-            _engage(self.link)  # a relay or anchor holds its position from the start
+            self.link.engage()  # a relay or anchor holds its position from the start
 
     def _join_mesh(self, bus_spec: str) -> MeshAgent:
         o = self.opts
@@ -366,13 +365,10 @@ class CompanionProcess:
         if not ok:
             self._say(f"{order} refused: {why}")
             return False
-        act = getattr(self.link, {Order.ARM: "arm", Order.TAKEOFF: "takeoff",
-                                  Order.ENGAGE: "engage", Order.RETURN: "return_to_launch",
-                                  Order.LAND: "land"}[order], None)
-        if act is None:
-            self._say(f"{order} refused: this autopilot link has no {order}")
-            return False
-        if act() is False:
+        link = self.link
+        act = {Order.ARM: link.arm, Order.TAKEOFF: link.takeoff, Order.ENGAGE: link.engage,
+               Order.RETURN: link.return_to_launch, Order.LAND: link.land}[order]
+        if act() is False:  # type: ignore[func-returns-value]
             self._say(f"{order} refused by the link")
             return False
         self.phases.ordered(order)
@@ -383,7 +379,7 @@ class CompanionProcess:
         the autopilot's mode) and a printed line."""
         assert self.link is not None
         code = reason_code(reason)
-        custom_mode = getattr(self.link, "mode", None) or 0
+        custom_mode = self.link.mode or 0
         if self.phases is not None:
             self.phases.released()
         self.releases.append((self._t(), code, str(reason)))
@@ -499,17 +495,3 @@ class CompanionProcess:
                 + (f", given up {st.dropped} (outbox full)" if st.dropped else ""))
         return lines
 
-
-def _new_link(endpoint: MavEndpoint, clock: Clock, **kw: object) -> AutopilotLink:
-    """An :class:`AutopilotLink` given the options it takes (``autopilot``, ``lockstep``
-    came with the autopilot profiles; an older link is built without them)."""
-    params = inspect.signature(AutopilotLink).parameters
-    return AutopilotLink(endpoint, clock, **{k: v for k, v in kw.items()  # type: ignore[arg-type]
-                                             if k in params})
-
-
-def _engage(link: AutopilotLink) -> None:
-    """Tell ``link`` to take control (an older link, without ``engage``, always has it)."""
-    engage = getattr(link, "engage", None)
-    if engage is not None:
-        engage()

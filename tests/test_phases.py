@@ -18,7 +18,7 @@ from albatross.scenario import default_scenario
 from companion import process as process_module
 from companion import wire
 from companion.bus import open_bus
-from companion.link import AutopilotLink
+from companion.link import AutopilotLink, ControlState
 from companion.mesh import MeshNode, MeshRouter
 from companion.phases import FlightPhases, Order, Phase, Telemetry, reason_code
 from companion.process import CompanionOptions, CompanionProcess
@@ -45,10 +45,9 @@ class FakeLink(AutopilotLink):
     in_air: bool | None = None
     mode_name: str | None = None
     mode: int | None = None
-    control = "IDLE"
     connected = True
     landed_state = None
-    vfr_alt = None
+    relative_alt = None
 
     def __init__(self, endpoint, clock, **kw) -> None:
         super().__init__(endpoint, clock, target_system=kw.get("target_system", 1))
@@ -56,7 +55,7 @@ class FakeLink(AutopilotLink):
         self.on_release = None
 
     def fly(self, *, armed: bool, in_air: bool | None, mode_name: str | None = None,
-            mode: int | None = None, control: str = "IDLE") -> None:
+            mode: int | None = None, control: ControlState = ControlState.IDLE) -> None:
         self.armed, self.in_air, self.mode_name, self.mode = armed, in_air, mode_name, mode
         self.control = control
 
@@ -65,7 +64,7 @@ class FakeLink(AutopilotLink):
 
     def release(self, reason: str) -> None:
         self.calls.append("release")
-        self.control = "RELEASED"
+        self.control = ControlState.RELEASED
         if self.on_release is not None:
             self.on_release(reason)
 
@@ -98,7 +97,7 @@ def fake_links(monkeypatch):
         made.append(FakeLink(endpoint, clock, **kw))
         return made[-1]
 
-    monkeypatch.setattr(process_module, "_new_link", new_link)
+    monkeypatch.setattr(process_module, "AutopilotLink", new_link)
     return made
 
 
@@ -296,12 +295,14 @@ def test_a_release_is_one_released_the_station_records_and_does_not_undo(fake_li
         m.gs.start_search(op.SearchRequest(op.OPERATOR_VERSION, "r1", "parallel"), m.t)
         m.run(1.0)  # the first ENGAGE copy is out, two are still to come
         assert m.link.calls == ["engage"]
-        m.link.fly(armed=True, in_air=True, mode_name="GUIDED", mode=15, control="ENGAGED")
+        m.link.fly(armed=True, in_air=True, mode_name="GUIDED", mode=15,
+                   control=ControlState.ENGAGED)
         m.run(1.0)
         assert m.proc.phases is not None and m.proc.phases.phase is Phase.ENGAGED
         assert m.proc._own_state().mode == wire.Mode.SEARCH
         # The pilot switches to FBWA: the link lets go.
-        m.link.fly(armed=True, in_air=True, mode_name="FBWA", mode=5, control="RELEASED")
+        m.link.fly(armed=True, in_air=True, mode_name="FBWA", mode=5,
+                   control=ControlState.RELEASED)
         m.link.on_release("mode FBWA")
         m.run(30.0)
         rel = m.released()
@@ -433,15 +434,16 @@ def test_the_station_process_answers_operators_and_shows_releases(capsys):
     assert "albatross vehicle fw1 engage" in out
 
 
-def test_in_process_missions_engage_every_vehicle_at_t0(monkeypatch):
+def test_in_process_missions_engage_every_vehicle_at_t0():
     from companion.vehicle import load_vehicle_config
-    from sitl.world import mesh_world
+    from sitl.world.mesh_world import MeshWorld
 
-    engaged: list[object] = []
-    monkeypatch.setattr(mesh_world, "_engage", engaged.append)
-    world = mesh_world.MeshWorld(seed=0)
+    world = MeshWorld(seed=0)
     fw = world.add_fixed_wing(FW1, None, load_vehicle_config(), (0.0, 0.0, 0.0))
     relay = world.add_relay(3, (0.0, 500.0, 30.0))
-    assert engaged == [fw.companion.link, relay.companion.link]
-    if "start" in mesh_world.ShimConfig.__struct_fields__:
-        assert fw.member.shim.config.start == "airborne"
+    assert fw.member.shim.config.start == "airborne"
+    links = (fw.companion.link, relay.companion.link)
+    assert all(link.control is not ControlState.IDLE for link in links)  # told at t=0
+    world.run(3.0)
+    assert [link.control for link in links] == [ControlState.ENGAGED] * 2
+    assert fw.companion.steps > 0 and world.agents[FW1].mesh.stats.ticks > 0

@@ -19,13 +19,13 @@ import numpy as np
 from albatross.clock import SimClock
 from companion.control import SpeedCurve
 from companion.flight import FixedWingCompanion, Mission
+from companion.link import AutopilotLink
 from companion.mavio import TlogWriter
 from companion.vehicle import VehicleConfig
 from sitl.autopilot.fixedwing import FixedWingInit
 from sitl.autopilot.runner import FleetMember, InProcessFleet
 from sitl.autopilot.shim import AutopilotShim, ShimConfig, TruthLog
 from sitl.missions.track_metrics import TrackMetrics, evaluate_track
-from sitl.world.mesh_world import _airborne, _engage, _new_link
 from sitl.world.truth_fixes import NoisyTruthFixes
 
 __all__ = ["FlightSetup", "FlightResult", "build_flight", "fly_inprocess",
@@ -75,17 +75,16 @@ def build_flight(
                          throttle=curve.command_for(mission.speed))
     cfg = msgspec.structs.replace(
         base, seed=seed, fixedwing=msgspec.structs.replace(base.fixedwing, init=init),
-        loiter_throttle=curve.command_for(mission.speed))
-    cfg = _airborne(cfg)
+        loiter_throttle=curve.command_for(mission.speed), start="airborne")
     truth_log = TruthLog(Path(run_dir) / f"{cfg.vehicle_id}.truth.csv") if run_dir else None
     tlog = TlogWriter(Path(run_dir) / f"{cfg.vehicle_id}.tlog") if run_dir else None
     shim = AutopilotShim(cfg, truth_log)
     fleet = InProcessFleet(SimClock())
     member = fleet.add(shim, tlog=tlog)
-    link = _new_link(member.companion_ep, fleet.clock, target_system=cfg.system_id,
-                     loss_timeout_s=vehicle.link.loss_timeout_s,
-                     autopilot=getattr(vehicle.link, "autopilot", "auto"))
-    _engage(link)
+    link = AutopilotLink(member.companion_ep, fleet.clock, target_system=cfg.system_id,
+                         loss_timeout_s=vehicle.link.loss_timeout_s,
+                         autopilot=vehicle.link.autopilot)
+    link.engage()
     fixes = None
     if fix_sigma_m is not None:
         fixes = NoisyTruthFixes(shim.truth, fix_sigma_m, 1.0, np.random.default_rng(seed + 1000),

@@ -7,10 +7,11 @@ between agents goes through :class:`sitl.radio.radio_bus.RadioBus`: the simulate
 from the truth distances at send time. Ranges come from :class:`sitl.radio.sim_ranging.SimRanging`
 (truth, 1 Hz, 1 %). One :class:`SimClock` and the scenario seed make a run repeatable.
 
-Every vehicle starts airborne (``ShimConfig.start="airborne"``: armed, in its autopilot's
-loiter) and its companion takes control at t = 0 (:meth:`~companion.link.AutopilotLink.engage`),
-which a real fixed-wing does on the ground station's ENGAGE: the missions' figures are those
-of vehicles flown by their companions from the start. Should a link let go all the same, the
+Every fixed-wing starts airborne (``ShimConfig.start="airborne"``: armed, in its autopilot's
+loiter; a relay or anchor hovers in GUIDED) and every companion takes control at t = 0
+(:meth:`~companion.link.AutopilotLink.engage`), which a real fixed-wing does on the ground
+station's ENGAGE: the missions' figures are those of vehicles flown by their companions from
+the start. Should a link let go all the same, the
 vehicle's ``State`` says RELEASED and one ``Command RELEASED`` goes to the base, as the
 companion process does.
 
@@ -32,7 +33,6 @@ code): localization error, connectivity to the base station, relays heard.
 
 from __future__ import annotations
 
-import inspect
 import json
 import math
 from collections.abc import Callable, Sequence
@@ -50,7 +50,7 @@ from companion.agent import MeshAgent, OwnState
 from companion.bus import MemoryHub
 from companion.detector_config import DEFAULT_RATE_HZ
 from companion.flight import FixedWingCompanion, HoverCompanion, Mission
-from companion.link import AutopilotLink
+from companion.link import AutopilotLink, ControlState
 from companion.mavio import TlogWriter
 from companion.mesh import MeshNode, MeshRouter
 from companion.phases import reason_code
@@ -236,9 +236,9 @@ class MeshWorld:
                                                      altitude_m=xyz[2], frame_offset_x=err[0],
                                                      frame_offset_y=err[1],
                                                      max_speed_mps=speed_mps))
-        shim = AutopilotShim(_airborne(cfg))
+        shim = AutopilotShim(cfg)  # a multirotor starts airborne, in GUIDED
         member = self._add_member(shim)
-        link = _new_link(member.companion_ep, self.clock, target_system=node_id, name=name)
+        link = AutopilotLink(member.companion_ep, self.clock, target_system=node_id, name=name)
         mesh_node = self._mesh_node(node_id, relay=(role == wire.Role.RELAY))
         holder: dict[str, HoverCompanion] = {}
 
@@ -253,7 +253,7 @@ class MeshWorld:
         agent_mesh = MeshAgent(mesh_node, role, self.ranging.source(node_id), own, self.tier1,
                                self.relay_ids, on_reposition=reposition)
         comp = HoverCompanion(link, xyz, agent_mesh.tick, speed_mps=speed_mps)
-        _engage(link)
+        link.engage()
         holder["c"] = comp
         member.companion = comp
         agent = Agent(node_id, name, role, member, agent_mesh, comp)
@@ -293,16 +293,16 @@ class MeshWorld:
         cfg = msgspec.structs.replace(
             base, vehicle_id=name, system_id=node_id, seed=self.seed * 1000 + node_id,
             fixedwing=msgspec.structs.replace(base.fixedwing, init=init),
-            loiter_throttle=curve.command_for(speed))
-        shim = AutopilotShim(_airborne(cfg))
+            loiter_throttle=curve.command_for(speed), start="airborne")
+        shim = AutopilotShim(cfg)
         member = self._add_member(shim)
-        link = _new_link(member.companion_ep, self.clock, target_system=node_id, name=name,
-                         autopilot=getattr(vehicle.link, "autopilot", "auto"))
+        link = AutopilotLink(member.companion_ep, self.clock, target_system=node_id, name=name,
+                             autopilot=vehicle.link.autopilot)
         holder: dict[str, PlanFollower] = {}  # (the follower needs the mesh agent's own)
 
         def own() -> OwnState:
             me = holder["plans"].own_state()
-            if str(getattr(link, "control", "")).upper().endswith("RELEASED"):
+            if link.control is ControlState.RELEASED:
                 return replace(me, mode=wire.Mode.RELEASED)
             return me
 
@@ -319,10 +319,10 @@ class MeshWorld:
 
         def released(reason: str) -> None:
             command(wire.CommandCode.RELEASED,
-                    [float(reason_code(reason)), float(getattr(link, "mode", None) or 0)])
+                    [float(reason_code(reason)), float(link.mode or 0)])
 
-        link.on_release = released  # type: ignore[attr-defined]
-        _engage(link)
+        link.on_release = released
+        link.engage()
         holder["plans"] = follower
         member.companion = comp
         agent = Agent(node_id, name, wire.Role.FIXED_WING, member, mesh, comp, plans=follower)
@@ -461,25 +461,3 @@ class MeshWorld:
         Path(path).write_text(json.dumps(rep, indent=2))
         return rep
 
-
-def _airborne(cfg: ShimConfig) -> ShimConfig:
-    """``cfg`` starting in the air, armed, in its autopilot's loiter (a shim that has no
-    ``start`` option always starts so)."""
-    if "start" in ShimConfig.__struct_fields__:
-        return msgspec.structs.replace(cfg, start="airborne")  # type: ignore[call-arg]
-    return cfg
-
-
-def _new_link(endpoint: Any, clock: SimClock, **kw: Any) -> AutopilotLink:
-    """An :class:`AutopilotLink` given the options it takes (``autopilot`` came with the
-    autopilot profiles; an older link is built without it)."""
-    params = inspect.signature(AutopilotLink).parameters
-    return AutopilotLink(endpoint, clock, **{k: v for k, v in kw.items() if k in params})
-
-
-def _engage(link: AutopilotLink) -> None:
-    """Tell ``link`` to take control at t = 0 (an older link, without ``engage``, always
-    has it)."""
-    engage = getattr(link, "engage", None)
-    if engage is not None:
-        engage()
