@@ -340,6 +340,7 @@ class Navigator:
         self._land_prev: tuple[float, float] | None = None
         self._flare_i = 0.0
         self._told_no_pos = False
+        self._wp_relocked = False
         self._events: list[str] = []
         self.flying = False
 
@@ -650,6 +651,7 @@ class Navigator:
                     self._told_no_pos = True
                 return
             self._told_no_pos = False
+            self._wp_relocked = False
             self._course = yaw
             self._start = (est.x, est.y, baro_alt)
             if on_ground:
@@ -680,6 +682,14 @@ class Navigator:
             sx, sy, sz = self._start
             climbed = baro_alt - sz
             gone = math.hypot(est.x - sx, est.y - sy) if est.has_position else 0.0
+            lvl_alt = self.p("TKOFF_LVL_ALT") if self.personality == "ardupilot" else 10.0
+            if not self._wp_relocked and (climbed >= lvl_alt or gone >= dist) and gone > 1.0:
+                # mode_takeoff.cpp: past TKOFF_LVL_ALT the loiter point is put on the
+                # bearing actually flown from the start (corrects a yaw error at launch).
+                self._wp_relocked = True
+                self._course = math.atan2(est.x - sx, est.y - sy)
+                self.center = (sx + dist * math.sin(self._course),
+                               sy + dist * math.cos(self._course))
             if baro_alt >= self.target_alt - 2.0 or gone >= dist:
                 self._events.append("Takeoff complete")
                 if self.personality == "px4":
@@ -691,7 +701,7 @@ class Navigator:
                     return
                 self.stage = "loiter"
             else:
-                lvl = self.p("TKOFF_LVL_ALT") if self.personality == "ardupilot" else 10.0
+                lvl = lvl_alt
                 lim = math.radians(self.p("LEVEL_ROLL_LIMIT") if self.personality == "ardupilot"
                                    else 5.0)
                 if climbed > lvl:
