@@ -199,7 +199,11 @@ def test_arming_on_the_ground_needs_a_position(pers, refused):
 
 
 def test_external_nav_gives_a_position_home_and_arming():
-    b = Bench()
+    stock = Bench()
+    stock.send(M.MAVLink_vision_position_estimate_message(0, 0, 0, 0, 0, 0, 0))
+    stock.step()
+    assert not stock.shim.est.has_position  # VISO_TYPE 0: no visual odometry backend
+    b = Bench(params={"VISO_TYPE": 1, "EK3_SRC1_POSXY": 6, "EK3_SRC1_VELXY": 6})
     b.step()
     o_lat, o_lon = 24.4, 54.4
     b.send(M.MAVLink_set_gps_global_origin_message(1, int(o_lat * 1e7), int(o_lon * 1e7), 0))
@@ -209,6 +213,8 @@ def test_external_nav_gives_a_position_home_and_arming():
             [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, [0.1] + [0] * 20, [0.1] + [0] * 20))
         b.step(5)
     assert b.shim.est.has_position
+    st = b.since(0, "SYS_STATUS")[-1]
+    assert st.onboard_control_sensors_health & M.MAV_SYS_STATUS_SENSOR_VISION_POSITION
     assert b.command(M.MAV_CMD_REQUEST_MESSAGE, 242) == M.MAV_RESULT_ACCEPTED
     assert b.since(0, "HOME_POSITION")
     assert b.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED

@@ -223,13 +223,11 @@ _AP_PARAMS = {
     "FS_SHORT_ACTN": Param(0, _INT8), "FS_LONG_ACTN": Param(0, _INT8),
     "FS_LONG_TIMEOUT": Param(5.0), "FS_GCS_ENABL": Param(0, _INT8),
     "ARMING_CHECK": Param(1, _INT32), "ARMING_REQUIRE": Param(1, _INT8),
-    # The project's GNSS-denied set-up, not the stock values (GPS_TYPE 1, VISO_TYPE 0,
-    # EK3_SRC1_POSXY/VELXY 3): no GNSS, external navigation over MAVLink as the EKF's
-    # position and velocity source (fact sheet §6; ardupilot.org mavlink-nongps-position-
-    # estimation), baro height, compass yaw.
-    "AHRS_EKF_TYPE": Param(3, _INT8), "GPS_TYPE": Param(0, _INT8),
-    "VISO_TYPE": Param(1, _INT8), "EK3_SRC1_POSXY": Param(6, _INT8),
-    "EK3_SRC1_VELXY": Param(6, _INT8), "EK3_SRC1_POSZ": Param(1, _INT8),
+    # Stock values: external navigation needs VISO_TYPE 1 (MAVLink) and EK3_SRC1_POSXY /
+    # VELXY 6 set (fact sheet §6); the shim's estimate reads VISO_TYPE (nav_estimate.py).
+    "AHRS_EKF_TYPE": Param(3, _INT8), "GPS_TYPE": Param(1, _INT8),
+    "VISO_TYPE": Param(0, _INT8), "EK3_SRC1_POSXY": Param(3, _INT8),
+    "EK3_SRC1_VELXY": Param(3, _INT8), "EK3_SRC1_POSZ": Param(1, _INT8),
     "EK3_SRC1_YAW": Param(1, _INT8),
     **{f"SR{n}_{g}": Param(1, _INT16) for n in range(3)
        for g in ("RAW_SENS", "EXT_STAT", "POSITION", "EXTRA1", "EXTRA2", "EXTRA3")},
@@ -272,11 +270,10 @@ _PX4_PARAMS = {
     "NAV_ACC_RAD": Param(10.0), "FW_AIRSPD_TRIM": Param(25.0), "FW_R_LIM": Param(50.0),
     "FW_P_LIM_MAX": Param(30.0), "FW_P_LIM_MIN": Param(-30.0), "FW_THR_TRIM": Param(0.6),
     "FW_LND_ANG": Param(5.0), "FW_TKO_PITCH_MIN": Param(10.0),
-    # The project's GNSS-denied set-up (stock: EKF2_EV_CTRL 0, EKF2_GPS_CTRL 7): external
-    # vision horizontal position (bit 0) and velocity (bit 2), baro height
-    # (params_external_vision.yaml).
-    "EKF2_EV_CTRL": Param(5, _INT32), "EKF2_HGT_REF": Param(1, _INT32),
-    "EKF2_GPS_CTRL": Param(0, _INT32), "EKF2_EV_DELAY": Param(0.0),
+    # Stock: EKF2_EV_CTRL 0 fuses no external vision until its bits are set
+    # (params_external_vision.yaml: 0 hpos, 1 vpos, 2 vel, 3 yaw).
+    "EKF2_EV_CTRL": Param(0, _INT32), "EKF2_HGT_REF": Param(1, _INT32),
+    "EKF2_GPS_CTRL": Param(7, _INT32), "EKF2_EV_DELAY": Param(0.0),
 }
 
 PX4 = Personality(

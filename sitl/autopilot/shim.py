@@ -389,6 +389,8 @@ class AutopilotShim:
             sensors |= (M.MAV_SYS_STATUS_SENSOR_3D_MAG
                         | M.MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE
                         | M.MAV_SYS_STATUS_AHRS | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
+            if self.est.has_position and self.est.ext_fresh(self.t):
+                sensors |= M.MAV_SYS_STATUS_SENSOR_VISION_POSITION  # external navigation in use
             health = sensors
             if self._prearm_ok():
                 sensors |= M.MAV_SYS_STATUS_PREARM_CHECK
