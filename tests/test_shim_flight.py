@@ -342,10 +342,17 @@ def test_ardupilot_extnav_rules_frames_and_origin() -> None:
     est2.set_origin(lat1, lon1, 0.0)
     est2.odometry(0.0, _odometry(MAV_FRAME_LOCAL_FRD, MAV_FRAME_BODY_FRD))
     assert (est2.x, est2.y) == pytest.approx((120.0, -190.0), abs=1e-3)
-    # VISO_TYPE 0 in the table: the visual-odometry backend is off
-    est3 = NavEstimate("ardupilot", {"VISO_TYPE": 0.0}, fw.frame, np.random.default_rng(1))
-    est3.set_origin(fw.frame.lat0_deg, fw.frame.lon0_deg, 0.0)
-    assert not est3.odometry(0.0, _odometry(MAV_FRAME_LOCAL_FRD, MAV_FRAME_BODY_FRD))
+    # stock VISO_TYPE 0 (backend off) or EK3_SRC1_POSXY 3 (GPS): not used
+    for stock in ({"VISO_TYPE": 0.0}, {"VISO_TYPE": 1.0, "EK3_SRC1_POSXY": 3.0,
+                                       "EK3_SRC1_VELXY": 3.0}):
+        est3 = NavEstimate("ardupilot", stock, fw.frame, np.random.default_rng(1))
+        est3.set_origin(fw.frame.lat0_deg, fw.frame.lon0_deg, 0.0)
+        assert not est3.odometry(0.0, _odometry(MAV_FRAME_LOCAL_FRD, MAV_FRAME_BODY_FRD))
+        assert not est3.has_position
+    set_up = {"VISO_TYPE": 1.0, "EK3_SRC1_POSXY": 6.0, "EK3_SRC1_VELXY": 6.0}
+    est4 = NavEstimate("ardupilot", set_up, fw.frame, np.random.default_rng(1))
+    est4.set_origin(fw.frame.lat0_deg, fw.frame.lon0_deg, 0.0)
+    assert est4.odometry(0.0, _odometry(MAV_FRAME_LOCAL_FRD, MAV_FRAME_BODY_FRD))
 
 
 def test_px4_external_vision_needs_ekf2_ev_ctrl() -> None:

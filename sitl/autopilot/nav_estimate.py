@@ -22,9 +22,11 @@ Acceptance rules, from the autopilots' source (see /work/shared/reference/autopi
   estimate; ``libraries/AP_VisualOdom``): ODOMETRY is dropped unless ``frame_id`` is
   MAV_FRAME_LOCAL_FRD (20) and ``child_frame_id`` MAV_FRAME_BODY_FRD (12); both it and
   VISION_POSITION_ESTIMATE are used only once the EKF origin exists (SET_GPS_GLOBAL_ORIGIN;
-  later origins are ignored), and only if ``VISO_TYPE`` (when the parameter table has it) is
-  non-zero. Positions are taken as north/east/down metres from the origin (AP_VisualOdom
-  with ``VISO_ORIENT`` 0 and the yaw already aligned, which is what the companion sends).
+  later origins are ignored), only if ``VISO_TYPE`` is non-zero, and position / velocity
+  only where ``EK3_SRC1_POSXY`` / ``EK3_SRC1_VELXY`` is 6 (ExternalNav) (each when the
+  parameter table has it; stock VISO_TYPE 0 and sources 3 = GPS ignore it). Positions are
+  taken as north/east/down metres from the origin (AP_VisualOdom with ``VISO_ORIENT`` 0 and
+  the yaw already aligned, which is what the companion sends).
 * PX4 (``src/modules/mavlink/mavlink_receiver.cpp``, ``src/modules/ekf2/params_external_
   vision.yaml``): EKF2 fuses external vision only for the bits set in ``EKF2_EV_CTRL``
   (bit 0 horizontal position, bit 2 velocity); **the default 0 ignores it**. ODOMETRY pose
@@ -193,7 +195,11 @@ class NavEstimate:
                 return False, False
             if "VISO_TYPE" in self.params and _bits(self.params, "VISO_TYPE", 0) == 0:
                 return False, False
-            return True, True
+            # EKF3 fuses it only where the source is ExternalNav (6); a table without the
+            # parameters is taken as set up for it.
+            pos = _bits(self.params, "EK3_SRC1_POSXY", 6) == 6
+            vel = _bits(self.params, "EK3_SRC1_VELXY", 6) == 6
+            return pos, vel
         ev = _bits(self.params, "EKF2_EV_CTRL", 0)
         return bool(ev & 1), bool(ev & 4)
 
