@@ -106,6 +106,7 @@ class Expect:
     rtl_alt_param: str
     vision_param: str  #: the integer parameter that turns external vision on, and its value
     vision_on: int
+    disarm_refused: ActionResult  #: MAVSDK's result for a disarm in flight
     #: MAVProxy: the mode an airborne start is in, the pilot's take-over command and
     #: the mode that shows, the return command and its mode.
     mp_loiter: str
@@ -123,7 +124,7 @@ EXPECT = {
         autopilot=Autopilot.ARDUPILOT, version_major=4, version_min_minor=5,
         float_param="TKOFF_ALT", float_default=50.0, int_param="SYSID_MYGCS", int_default=255,
         takeoff_alt_param="TKOFF_ALT", rtl_alt_param="RTL_ALTITUDE",
-        vision_param="VISO_TYPE", vision_on=1,
+        vision_param="VISO_TYPE", vision_on=1, disarm_refused=ActionResult.FAILED,
         mp_loiter="LOITER", mp_takeover="mode FBWA", mp_takeover_mode="FBWA",
         takeover_custom_mode=5,
         mp_return="rtl", mp_return_mode="RTL",
@@ -132,7 +133,7 @@ EXPECT = {
         autopilot=Autopilot.PX4, version_major=1, version_min_minor=15,
         float_param="COM_OF_LOSS_T", float_default=1.0, int_param="COM_OBL_RC_ACT",
         int_default=0, takeoff_alt_param="MIS_TAKEOFF_ALT", rtl_alt_param="RTL_RETURN_ALT",
-        vision_param="EKF2_EV_CTRL", vision_on=1,
+        vision_param="EKF2_EV_CTRL", vision_on=1, disarm_refused=ActionResult.COMMAND_DENIED,
         mp_loiter="LOITER", mp_takeover="long DO_SET_MODE 1 3 0", mp_takeover_mode="POSCTL",
         takeover_custom_mode=3 << 16,
         mp_return="long DO_SET_MODE 1 4 5", mp_return_mode="RTL",
@@ -163,7 +164,7 @@ class Sitl:
 
     def __init__(self, tmp_path: Path, personality: str, ports: list[int], *,
                  start: str = "ground", fix_port: int | None = None,
-                 duration_s: float = 600.0) -> None:
+                 duration_s: float = 600.0, speedup: float = SPEEDUP) -> None:
         help_text = _sitl_help()
         if "--personality" not in help_text:
             pytest.skip("albatross sitl has no --personality yet")
@@ -171,14 +172,14 @@ class Sitl:
         cmd = EXE + ["sitl", "--personality", personality, "--realtime",
                      "--duration", str(duration_s), "--truth-log", str(self.truth_path)]
         if "--speedup" in help_text:
-            cmd += ["--speedup", str(SPEEDUP)]
+            cmd += ["--speedup", str(speedup)]
         if start == "airborne":
             cmd += ["--airborne"]
         for p in ports:
             cmd += ["--mavlink", f"udpout:127.0.0.1:{p}"]
         if fix_port is not None:
             cmd += ["--fix-feed", f"127.0.0.1:{fix_port}", "--fix-sigma", "1.0"]
-        self.speedup = SPEEDUP if "--speedup" in help_text else 1.0
+        self.speedup = speedup if "--speedup" in help_text else 1.0
         self.proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.PIPE,
                                      stderr=subprocess.PIPE, text=True)
         self._lines: queue.Queue[str] = queue.Queue()
@@ -324,6 +325,54 @@ def _enu(lat: float, lon: float) -> tuple[float, float]:
     return LocalFrame(lat0, lon0).to_enu(math.radians(lat), math.radians(lon))
 
 
+# -- MAVSDK in real time: discovery and the first telemetry ---------------------------------------
+async def _first_telemetry(personality: str, port: int) -> dict[str, float]:
+    """Seconds from adding the connection to discovery and to each first value."""
+    sdk, system, discovery_s = await connect(port)
+    t0 = time.monotonic() - discovery_s
+    try:
+        assert await system.autopilot_type() == EXPECT[personality].autopilot
+        tel, info = TelemetryAsync(system), InfoAsync(system)
+        ActionAsync(system)  # its plugin asks for EXTENDED_SYS_STATE, as any MAVSDK app's does
+        firsts = {"discovery": discovery_s}
+
+        async def first(name: str, subscribe: Callable[[], AsyncIterator[Any]]) -> None:
+            await wait_value(subscribe, lambda v: True, 5.0, name)
+            firsts[name] = time.monotonic() - t0
+
+        async def version() -> None:
+            await retry(info.get_version, 5.0, "version")
+            firsts["version"] = time.monotonic() - t0
+
+        await asyncio.gather(
+            first("position", tel.subscribe_position), first("in_air", tel.subscribe_in_air),
+            first("armed", tel.subscribe_armed), first("flight_mode", tel.subscribe_flight_mode),
+            first("attitude", tel.subscribe_attitude_euler), version())
+        assert await wait_value(tel.subscribe_in_air, lambda v: True, 3, "in_air") is True
+        assert await wait_value(tel.subscribe_armed, lambda v: True, 3, "armed") is True
+        assert await wait_value(tel.subscribe_flight_mode, lambda v: True, 3,
+                                "mode") == FlightMode.HOLD  # LOITER / AUTO.LOITER
+        return firsts
+    finally:
+        sdk.destroy()
+
+
+@pytest.mark.parametrize("personality", ["ardupilot", "px4"])
+@pytest.mark.timeout(120)
+def test_mavsdk_discovers_within_2s_and_gets_the_first_telemetry_in_real_time(
+        tmp_path: Path, personality: str) -> None:
+    (port,) = free_ports(1)
+    sitl = Sitl(tmp_path, personality, [port], start="airborne", speedup=1.0)
+    try:
+        firsts = asyncio.run(_first_telemetry(personality, port))
+    finally:
+        sitl.stop()
+    print(personality, {k: round(v, 2) for k, v in firsts.items()})
+    assert firsts["discovery"] < 2.0
+    # ArduPlane's SR groups send at 1 Hz, and EXTENDED_SYS_STATE at the 1 Hz MAVSDK asked for.
+    assert max(firsts.values()) < 3.0, firsts
+
+
 # -- MAVSDK: discovery, telemetry, parameters, arm, takeoff, return, land -----------------------
 async def _fly_with_mavsdk(sitl: Sitl, personality: str, port: int, nav_port: int) -> dict:
     e = EXPECT[personality]
@@ -397,6 +446,10 @@ async def _fly_with_mavsdk(sitl: Sitl, personality: str, port: int, nav_port: in
         climbed = await wait_value(tel.subscribe_position, lambda p: p.relative_altitude_m > 20,
                                    sitl.sim_s(60) + 5, "climb above 20 m")
         report["climbed_m"] = climbed.relative_altitude_m
+        # A disarm in flight is refused (ArduPlane FAILED, PX4 TEMPORARILY_REJECTED).
+        with pytest.raises(ActionError) as no_disarm:
+            await act.disarm()
+        assert no_disarm.value.result == e.disarm_refused
 
         # Return.
         await act.return_to_launch()
@@ -449,6 +502,10 @@ def test_mavsdk_discovers_reads_arms_takes_off_returns_and_lands(tmp_path: Path,
     assert max(z) > 20.0
     assert z[-1] < 1.0 and float(rows[-1]["speed"]) < 2.0
     assert rows[-1]["armed"] == "0" and rows[-1]["landed"] == "1"
+    # The autopilot flew on what it was told: its estimate stayed near the truth.
+    err = [math.hypot(float(r["x"]) - float(r["est_x"]), float(r["y"]) - float(r["est_y"]))
+           for r in rows if r["est_x"] != "nan"]
+    assert err and max(err) < 20.0
 
 
 # -- MAVProxy: sees the mode, the pilot takes over, returns; a disarm in flight is refused -----
