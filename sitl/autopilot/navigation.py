@@ -658,9 +658,12 @@ class Navigator:
                 out.launch = True
                 self._launched = True
                 self.stage = "climb"
-                self._events.append(
-                    f"Takeoff to {alt:.0f}m for {dist:.1f}m heading "
-                    f"{math.degrees(yaw) % 360:.1f} deg")
+                if self.personality == "ardupilot":  # mode_takeoff.cpp's text
+                    self._events.append(
+                        f"Takeoff to {alt:.0f}m for {dist:.1f}m heading "
+                        f"{math.degrees(yaw) % 360:.1f} deg")
+                else:  # the land detector's event
+                    self._events.append("Takeoff detected")
             elif baro_alt - home_alt >= alt:
                 self._events.append("Above TKOFF alt - loitering")
                 self.center = (est.x, est.y)
