@@ -189,7 +189,6 @@ _AP_STREAMS = {
     "SCALED_IMU": 0.0,
     "EXTENDED_SYS_STATE": 0.0,
     "HOME_POSITION": 0.0,
-    "TIMESYNC": 0.0,
 }
 #: The SR parameter group of each ArduPilot stream (SRn_<group>, n = the channel).
 AP_STREAM_GROUP = {"SYS_STATUS": "EXT_STAT", "ATTITUDE": "EXTRA1", "VFR_HUD": "EXTRA2",
@@ -258,7 +257,7 @@ _PX4_BEHAVIOUR = {"AUTO.TAKEOFF": "takeoff", "AUTO.LOITER": "loiter", "AUTO.MISS
 # the shim's step rate. PX4 has no RAW_IMU/SCALED_IMU in the onboard set.
 _PX4_STREAMS = {"ATTITUDE": 100.0, "HIGHRES_IMU": 50.0, "GLOBAL_POSITION_INT": 50.0,
                 "EXTENDED_SYS_STATE": 5.0, "SYS_STATUS": 5.0, "HOME_POSITION": 0.5,
-                "VFR_HUD": 4.0, "TIMESYNC": 0.0, "RAW_IMU": 0.0, "SCALED_IMU": 0.0,
+                "VFR_HUD": 4.0, "RAW_IMU": 0.0, "SCALED_IMU": 0.0,
                 "SCALED_IMU2": 0.0, "SCALED_PRESSURE": 0.0}
 _PX4_PARAMS = {
     "MAV_SYS_ID": Param(1, _INT32), "COM_OF_LOSS_T": Param(1.0),

@@ -504,7 +504,7 @@ class AutopilotShim:
             hdg = int(math.degrees(s["att"][2]) % 360)
             return M.MAVLink_vfr_hud_message(tr.airspeed, gs, hdg,
                                              int(round(tr.throttle * 100)), self._baro_alt,
-                                             tr.vz)
+                                             est.vz)
         if name == "GLOBAL_POSITION_INT":
             est = self.est
             if not est.has_position:
