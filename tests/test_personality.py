@@ -658,3 +658,31 @@ def test_nan_params_and_ftp_get_answers():
     (ftp,) = b.since(n0, "FILE_TRANSFER_PROTOCOL")
     pl = bytes(ftp.payload)
     assert int.from_bytes(pl[0:2], "little") == 8 and pl[3] == 129 and pl[5] == 4  # NAK
+
+
+def test_run_shim_runs_on_when_the_companion_only_heartbeats():
+    """A companion that is alive but does not acknowledge does not hold the shim forever."""
+    a, b = memory_pipe()
+    shim = AutopilotShim(ShimConfig(start="airborne", telemetry=TelemetryConfig(
+        stream_hz={"ATTITUDE": 25})))
+    comp = MavEndpoint(b, 190, 191)
+    stop = threading.Event()
+
+    def heartbeats():
+        while not stop.is_set():
+            comp.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_ONBOARD_CONTROLLER,
+                                                  M.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3))
+            comp.poll()
+            time.sleep(0.05)
+
+    th = threading.Thread(target=heartbeats)
+    th.start()
+    t0 = time.monotonic()
+    try:
+        run_shim(shim, [MavEndpoint(a, 1, 1)], "lockstep", duration=5.0, lockstep_grace_s=0.3,
+                 should_stop=lambda: time.monotonic() - t0 > 10)
+    finally:
+        stop.set()
+        th.join()
+    assert shim.t == pytest.approx(5.0, abs=0.05)
+    assert time.monotonic() - t0 < 5

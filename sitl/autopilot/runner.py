@@ -124,9 +124,11 @@ def run_shim(
     on channel 0 in that step (the step's streams and drops decide), until the companion
     (on any endpoint) acknowledges it: NAMED_VALUE_INT "LOCKSTEP" or a target stamped
     with that ATTITUDE's ``time_boot_ms``. It resends the step's ATTITUDE/IMU/HEARTBEAT
-    every ``resend_s`` wall seconds (lost datagrams, late start). Once a companion has
-    been heard, silence longer than ``lockstep_grace_s`` lets the shim run on without
-    it, so the autopilot's own timeouts (GUIDED, offboard loss) still happen.
+    every ``resend_s`` wall seconds (lost datagrams, late start). Once the companion has
+    been heard on endpoint 0, ``lockstep_grace_s`` wall seconds without an acknowledgement
+    let the shim run on without it (a companion that died, or one that heartbeats but does
+    not step), so the autopilot's own timeouts (GUIDED, offboard loss) still happen; an
+    acknowledgement of any recent ATTITUDE brings the lockstep back.
 
     Realtime: paced to the wall clock, ``speedup`` simulated seconds per wall second
     (stock ground stations run against it in wall time at 1).
@@ -136,6 +138,7 @@ def run_shim(
     wall = clock or WallClock()
     heard = False
     free_running = False
+    acks_seen = shim.ack_count
     while shim.t < duration - 1e-9:
         if should_stop is not None and should_stop():
             break
@@ -146,26 +149,25 @@ def run_shim(
         if mode == "lockstep":
             t_wait = wall.now()
             t_last_send = t_wait
-            while shim.awaiting_ack:
+            while True:
                 if should_stop is not None and should_stop():
                     return
-                got = _service(shim, endpoints)
-                if got:
-                    if not heard:
-                        log.info("%s: companion connected", shim.config.vehicle_id)
+                if _service(shim, endpoints) and not heard:
+                    log.info("%s: companion connected", shim.config.vehicle_id)
                     heard = True
+                if shim.ack_count != acks_seen:  # the companion acknowledges: it keeps up
+                    acks_seen = shim.ack_count
+                    t_wait = wall.now()
                     if free_running:
                         log.warning("%s: companion back, lockstep resumed",
                                     shim.config.vehicle_id)
                         free_running = False
-                    t_wait = wall.now()
-                    continue
-                if free_running:
+                if not shim.awaiting_ack or free_running:
                     break
                 now = wall.now()
                 if heard and now - t_wait > lockstep_grace_s:
-                    log.warning("%s: companion silent for %.1f s wall, running on without it",
-                                shim.config.vehicle_id, now - t_wait)
+                    log.warning("%s: no acknowledgement from the companion for %.1f s wall, "
+                                "running on without it", shim.config.vehicle_id, now - t_wait)
                     free_running = True
                     break
                 if now - t_last_send > resend_s:
@@ -173,7 +175,6 @@ def run_shim(
                         ep.send_batch([m for m in msgs if m.get_type() in _RESENT])
                     t_last_send = now
                 endpoints[0].transport.wait(0.02)
-            _service(shim, endpoints)  # whatever came with the acknowledgement
         else:
             _service(shim, endpoints)
             wall.sleep_until((shim.t + shim.period) / speedup)
@@ -186,10 +187,11 @@ _RESENT = ("ATTITUDE", "HIGHRES_IMU", "RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "H
 
 
 def _service(shim: AutopilotShim, endpoints: Sequence[MavEndpoint]) -> bool:
+    """Handle what arrived on every endpoint; True if the companion's (the first) spoke."""
     got = False
     for i, ep in enumerate(endpoints):
         for msg in ep.poll():
-            got = True
+            got = got or i == 0
             for reply in shim.handle(msg, i):
                 ep.send(reply)
     return got

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -265,7 +266,10 @@ class AutopilotShim:
         self._entered = "guided"  #: the flight layer's behaviour as last entered
         self._landed_state = M.MAV_LANDED_STATE_IN_AIR
         self._sp_since = -math.inf
-        self._custom_loss = False
+        #: Stamps of the ATTITUDEs last sent on channel 0, and how many acknowledgements of
+        #: any of them arrived (the lockstep runner's sign that the companion keeps up).
+        self._recent_att: deque[int] = deque(maxlen=64)
+        self.ack_count = 0
         if self.is_plane:
             self._init_plane()
         else:
@@ -449,6 +453,7 @@ class AutopilotShim:
                 continue
             if name == "ATTITUDE" and channel == 0:
                 self.att_sent = True
+                self._recent_att.append(self.att_stamp_ms)
             out.append(msg)
         for _ in range(min(self.PARAMS_PER_STEP, len(ch.params_queue))):
             out.append(self._param_value(ch.params_queue.pop(0)))
@@ -463,6 +468,7 @@ class AutopilotShim:
         out.append(self._build("HIGHRES_IMU", rx_errors))
         if channel == 0:
             self.att_sent = True
+            self._recent_att.append(self.att_stamp_ms)
         return out
 
     def _build(self, name: str, rx_errors: int = 0) -> Any:
@@ -677,6 +683,9 @@ class AutopilotShim:
     def _mark_ack(self, time_boot_ms: int) -> None:
         if time_boot_ms == self.att_stamp_ms or time_boot_ms == self.time_boot_ms:
             self.acked_step = self.step_index
+            self.ack_count += 1
+        elif time_boot_ms in self._recent_att:
+            self.ack_count += 1  # a late one: the companion is there, behind
 
     def _setpoint_seen(self) -> None:
         """PX4's offboard proof of life: a setpoint stream of >= 2 Hz (fact sheet §10)."""
