@@ -142,7 +142,11 @@ def test_px4_do_set_mode_main_and_sub():
     b.run(1.5, setpoint)
     assert b.command(M.MAV_CMD_DO_SET_MODE, 1, 6) == M.MAV_RESULT_ACCEPTED
     b.step()
-    assert b.heartbeat().custom_mode == px4_mode(6)
+    hb = b.heartbeat()
+    assert hb.custom_mode == px4_mode(6)
+    # HEARTBEAT.hpp: offboard attitude control is no auto mode.
+    assert hb.base_mode & M.MAV_MODE_FLAG_STABILIZE_ENABLED
+    assert not hb.base_mode & (M.MAV_MODE_FLAG_AUTO_ENABLED | M.MAV_MODE_FLAG_GUIDED_ENABLED)
     n0 = len(b.rx)
     b.send(M.MAVLink_set_mode_message(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, px4_mode(4, 3)))
     b.step()

@@ -128,17 +128,21 @@ class Personality:
     def base_mode(self, mode: str, armed: bool) -> int:
         """HEARTBEAT.base_mode. ArduPlane ``GCS_MAVLINK_Plane::base_mode()``: manual
         modes MANUAL_INPUT, stabilised ones STABILIZE, position modes GUIDED|STABILIZE,
-        MANUAL_INPUT in every mode (stick mixing). PX4 ``get_mavlink_mode_state``:
-        AUTO|GUIDED|STABILIZE in auto and offboard modes, MANUAL_INPUT otherwise."""
+        MANUAL_INPUT in every mode (stick mixing). PX4
+        ``src/modules/mavlink/streams/HEARTBEAT.hpp``, from the control-mode flags:
+        MANUAL_INPUT when manual, STABILIZE when attitude-controlled, AUTO|GUIDED|STABILIZE
+        in the auto modes; OFFBOARD (attitude setpoints) STABILIZE only."""
         base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         beh = self.behaviour_of(mode)
         if self.name == "px4":
-            if beh in ("attitude", "loiter", "rtl", "takeoff", "land"):
+            if beh in ("loiter", "rtl", "takeoff", "land"):
                 base |= (M.MAV_MODE_FLAG_AUTO_ENABLED | M.MAV_MODE_FLAG_GUIDED_ENABLED
                          | M.MAV_MODE_FLAG_STABILIZE_ENABLED)
-            else:
+            elif beh == "attitude":
+                base |= M.MAV_MODE_FLAG_STABILIZE_ENABLED
+            elif mode != "TERMINATION":
                 base |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-                if mode != "MANUAL":
+                if mode not in ("MANUAL", "ACRO"):
                     base |= M.MAV_MODE_FLAG_STABILIZE_ENABLED
         else:
             base |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED

@@ -372,10 +372,17 @@ class AutopilotShim:
                                                state, 3)
         base = self.pers.base_mode(self.mode_name, self.armed)
         # ArduPlane send_heartbeat: CRITICAL only for a failsafe (a GUIDED timeout is
-        # none), ACTIVE while flying, else STANDBY; PX4: CRITICAL while a failsafe holds.
-        if self.pers.name == "px4" and self.failsafe:
-            state = M.MAV_STATE_CRITICAL
-        elif self.in_air or (self.pers.name == "px4" and self.armed):
+        # none), ACTIVE while flying, else STANDBY. PX4 (streams/HEARTBEAT.hpp): armed ->
+        # CRITICAL while a failsafe holds, else ACTIVE; disarmed STANDBY; TERMINATION
+        # overrides with FLIGHT_TERMINATION.
+        if self.pers.name == "px4":
+            if self.mode_name == "TERMINATION":
+                state = M.MAV_STATE_FLIGHT_TERMINATION
+            elif self.armed:
+                state = M.MAV_STATE_CRITICAL if self.failsafe else M.MAV_STATE_ACTIVE
+            else:
+                state = M.MAV_STATE_STANDBY
+        elif self.in_air:
             state = M.MAV_STATE_ACTIVE
         else:
             state = M.MAV_STATE_STANDBY
