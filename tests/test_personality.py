@@ -244,13 +244,16 @@ def test_arduplane_flight_commands():
 def test_px4_flight_commands():
     b = Bench(personality="px4", start="airborne")
     b.step()
-    assert b.command(M.MAV_CMD_NAV_TAKEOFF) == M.MAV_RESULT_TEMPORARILY_REJECTED  # flying
+    # Commander.cpp 1.15: NAV_TAKEOFF is the mode change, in the air too (climb, then Hold).
+    assert b.command(M.MAV_CMD_NAV_TAKEOFF) == M.MAV_RESULT_ACCEPTED
+    assert b.shim.mode == px4_mode(4, 2)
     assert b.command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH) == M.MAV_RESULT_ACCEPTED
     assert b.shim.mode == px4_mode(4, 5)
     assert b.command(M.MAV_CMD_NAV_LAND) == M.MAV_RESULT_ACCEPTED
     assert b.shim.mode == px4_mode(4, 6)
     b.step()
     assert b.shim.nav.behaviour == "land"
+    assert "Landing at current position" in b.texts()
     ground = Bench(personality="px4")
     ground.step()
     # No position: AUTO modes are not available.

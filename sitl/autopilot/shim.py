@@ -803,14 +803,15 @@ class AutopilotShim:
             return self._request_message(STREAM_IDS["HOME_POSITION"], extra)
         if cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             result = self._request_mode(self.pers.rtl)
+            if px4 and result == M.MAV_RESULT_ACCEPTED:
+                self._statustext("Returning to launch", M.MAV_SEVERITY_INFO)
             # ArduPlane: ACCEPTED even if the mode change fails (fact sheet §4).
             return result if px4 else M.MAV_RESULT_ACCEPTED
         if cmd == M.MAV_CMD_NAV_TAKEOFF:
             if not px4:
                 return M.MAV_RESULT_FAILED  # QuadPlane only (GCS_MAVLink_Plane.cpp)
-            if self.in_air:
-                return M.MAV_RESULT_TEMPORARILY_REJECTED
-            # param7: the takeoff altitude AMSL (NaN: MIS_TAKEOFF_ALT).
+            # Commander.cpp (1.15): only the mode change, in the air too (it then climbs
+            # and holds). param7: the takeoff altitude AMSL (NaN: MIS_TAKEOFF_ALT).
             alt = float(msg.param7 if msg.get_type() == "COMMAND_LONG" else msg.z)
             result = self._request_mode("AUTO.TAKEOFF")
             if result == M.MAV_RESULT_ACCEPTED and math.isfinite(alt) and alt > 0:
@@ -820,7 +821,10 @@ class AutopilotShim:
         if cmd == M.MAV_CMD_NAV_LAND:
             if not px4:
                 return M.MAV_RESULT_UNSUPPORTED  # no handler in ArduPlane (fact sheet §4)
-            return self._request_mode("AUTO.LAND")
+            result = self._request_mode("AUTO.LAND")
+            if result == M.MAV_RESULT_ACCEPTED:  # Commander.cpp's words
+                self._statustext("Landing at current position", M.MAV_SEVERITY_INFO)
+            return result
         if cmd == M.MAV_CMD_DO_LAND_START and not px4:
             # The shim's stored landing sequence: into the takeoff heading at home.
             if self.home is None:
