@@ -1014,7 +1014,9 @@ class AutopilotShim:
                 return M.MAV_RESULT_TEMPORARILY_REJECTED
             if beh in ("loiter", "rtl", "takeoff", "land") or name == "POSCTL":
                 if not self.est.has_position or (beh == "rtl" and self.home is None):
-                    self._statustext(f"Switching to {name} is currently not available",
+                    # Commander printRejectMode, with PX4's user-facing mode names.
+                    label = _PX4_LABELS.get(name, name)
+                    self._statustext(f"Switching to {label} is currently not available",
                                      M.MAV_SEVERITY_CRITICAL)
                     return M.MAV_RESULT_TEMPORARILY_REJECTED
         if name == "RTL" and self.params.get("RTL_AUTOLAND", 0) in (1, 2) and self.home:
@@ -1147,6 +1149,10 @@ class AutopilotShim:
 _ORDER = ("HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "ATTITUDE", "HIGHRES_IMU",
           "RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_PRESSURE", "VFR_HUD",
           "GLOBAL_POSITION_INT", "HOME_POSITION")
+
+
+_PX4_LABELS = {"AUTO.LOITER": "Hold", "AUTO.RTL": "Return", "AUTO.TAKEOFF": "Takeoff",
+               "AUTO.LAND": "Land", "AUTO.MISSION": "Mission", "POSCTL": "Position"}
 
 
 def _num(v: float, default: float = 0.0) -> float:
