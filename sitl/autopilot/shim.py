@@ -811,13 +811,9 @@ class AutopilotShim:
             if not px4:
                 return M.MAV_RESULT_FAILED  # QuadPlane only (GCS_MAVLink_Plane.cpp)
             # Commander.cpp (1.15): only the mode change, in the air too (it then climbs
-            # and holds). param7: the takeoff altitude AMSL (NaN: MIS_TAKEOFF_ALT).
-            alt = float(msg.param7 if msg.get_type() == "COMMAND_LONG" else msg.z)
-            result = self._request_mode("AUTO.TAKEOFF")
-            if result == M.MAV_RESULT_ACCEPTED and math.isfinite(alt) and alt > 0:
-                home_alt = self.home[2] if self.home else 0.0
-                self.params["MIS_TAKEOFF_ALT"] = max(1.0, alt - home_alt)
-            return result
+            # and holds). A finite param7 (takeoff altitude AMSL) is not modelled: the
+            # climb goes to MIS_TAKEOFF_ALT (MAVSDK sends NaN, which means just that).
+            return self._request_mode("AUTO.TAKEOFF")
         if cmd == M.MAV_CMD_NAV_LAND:
             if not px4:
                 return M.MAV_RESULT_UNSUPPORTED  # no handler in ArduPlane (fact sheet §4)
