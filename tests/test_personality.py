@@ -693,3 +693,26 @@ def test_run_shim_runs_on_when_the_companion_only_heartbeats():
         th.join()
     assert shim.t == pytest.approx(5.0, abs=0.05)
     assert time.monotonic() - t0 < 5
+
+
+def test_sitl_cli_options_reach_the_config():
+    import argparse
+
+    from sitl.cli.sitl import _shim_config, register
+
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers())
+    args = parser.parse_args([
+        "sitl", "--personality", "px4", "--airborne", "--att-offset-ms", "3.5",
+        "--att-jitter-ms", "5", "--drop", "0.05", "--no-highres-imu", "--stream", "ATTITUDE=25",
+        "--param", "COM_OF_LOSS_T=2", "--speedup", "4"])
+    cfg = _shim_config(args)
+    assert (cfg.personality, cfg.start) == ("px4", "airborne")
+    assert cfg.telemetry == TelemetryConfig(att_imu_offset_ms=3.5, jitter_ms=5.0,
+                                            drop_fraction=0.05, highres_imu=False,
+                                            stream_hz={"ATTITUDE": 25.0})
+    assert cfg.params == {"COM_OF_LOSS_T": 2.0} and args.speedup == 4.0
+    plain = _shim_config(parser.parse_args(["sitl"]))
+    assert (plain.personality, plain.start) == ("ardupilot", "ground")
+    with pytest.raises(SystemExit, match="--param"):
+        _shim_config(parser.parse_args(["sitl", "--param", "NOVALUE"]))
