@@ -716,3 +716,37 @@ def test_sitl_cli_options_reach_the_config():
     assert (plain.personality, plain.start) == ("ardupilot", "ground")
     with pytest.raises(SystemExit, match="--param"):
         _shim_config(parser.parse_args(["sitl", "--param", "NOVALUE"]))
+
+
+@pytest.mark.parametrize("pers", ["ardupilot", "px4"])
+def test_ground_start_takes_off_over_mavlink(pers):
+    """Runway, external navigation, arm, take off the way each autopilot does it."""
+    params = ({"VISO_TYPE": 1, "EK3_SRC1_POSXY": 6, "EK3_SRC1_VELXY": 6} if pers == "ardupilot"
+              else {"EKF2_EV_CTRL": 5})
+    b = Bench(personality=pers, params=params)
+    b.send(M.MAVLink_set_gps_global_origin_message(1, int(24.4e7), int(54.4e7), 0))
+
+    def extnav(b, got):  # a companion's position at 5 Hz (here the truth)
+        s = b.shim
+        if s.step_index % 5 == 0:
+            tr = s.truth()
+            b.send(M.MAVLink_vision_position_estimate_message(
+                int(s.t * 1e6), tr.y, tr.x, -tr.z, tr.roll, tr.pitch, tr.yaw))
+
+    b.run(1.0, extnav)
+    assert b.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 245, 500_000) == M.MAV_RESULT_ACCEPTED
+    if pers == "ardupilot":
+        assert b.command(M.MAV_CMD_DO_SET_MODE, 1, 13) == M.MAV_RESULT_ACCEPTED  # TAKEOFF
+    else:
+        assert b.command(M.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 7) == M.MAV_RESULT_ACCEPTED
+    b.run(1.0, extnav)
+    assert b.since(0, "EXTENDED_SYS_STATE")[-1].landed_state == M.MAV_LANDED_STATE_ON_GROUND
+    assert b.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    b.run(12.0, extnav)
+    assert b.shim.truth().z > 25
+    assert b.since(0, "EXTENDED_SYS_STATE")[-1].landed_state != M.MAV_LANDED_STATE_ON_GROUND
+    assert b.heartbeat().system_status == M.MAV_STATE_ACTIVE
+    gpi = b.since(0, "GLOBAL_POSITION_INT")[-1]
+    assert gpi.relative_alt / 1000 == pytest.approx(b.shim.truth().z, abs=5)
+    # Disarm refused now that it flies.
+    assert b.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0) != M.MAV_RESULT_ACCEPTED
