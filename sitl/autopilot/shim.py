@@ -1016,7 +1016,10 @@ class AutopilotShim:
                                      M.MAV_SEVERITY_CRITICAL)
                     return M.MAV_RESULT_TEMPORARILY_REJECTED
         if name == "RTL" and self.params.get("RTL_AUTOLAND", 0) in (1, 2) and self.home:
-            self._auto_land = True  # RTL_AUTOLAND: straight to the landing sequence
+            # RTL_AUTOLAND 2: straight to the landing sequence (DO_LAND_START). 1 (RTL
+            # first, then the sequence) is flown the same here: the shim's sequence starts
+            # with its own approach to home.
+            self._auto_land = True
             self._change_mode("AUTO", force_enter=True)
             return M.MAV_RESULT_ACCEPTED
         self._change_mode(name)
