@@ -14,8 +14,8 @@ docs/autopilots.md.
   as the companion would: the shim's SITL truth fixes (``--fix-feed``, truth plus noise)
   go to the autopilot through MAVSDK's Mocap plugin as VISION_POSITION_ESTIMATE, after
   the external-vision parameters are set with MAVSDK's Param plugin (ArduPilot
-  VISO_TYPE, PX4 EKF2_EV_CTRL, whose default 0 ignores vision) and the EKF origin with
-  SET_GPS_GLOBAL_ORIGIN.
+  VISO_TYPE and EK3_SRC1_POSXY/VELXY = ExternalNav, PX4 EKF2_EV_CTRL, whose default 0
+  ignores vision) and the EKF origin with SET_GPS_GLOBAL_ORIGIN.
 * The tests take the same actions on both personalities, and the real autopilots answer
   some of them differently. ArduPlane refuses MAVSDK's ``action.takeoff()``: MAVSDK first
   switches to GUIDED, then sends MAV_CMD_NAV_TAKEOFF, which ArduPlane takes only for a
@@ -104,8 +104,8 @@ class Expect:
     int_default: int
     takeoff_alt_param: str
     rtl_alt_param: str
-    vision_param: str  #: the integer parameter that turns external vision on, and its value
-    vision_on: int
+    #: the integer parameters that make the EKF fuse external vision
+    vision_params: dict[str, int]
     disarm_refused: ActionResult  #: MAVSDK's result for a disarm in flight
     #: MAVProxy: the mode an airborne start is in, the pilot's take-over command and
     #: the mode that shows, the return command and its mode.
@@ -124,7 +124,10 @@ EXPECT = {
         autopilot=Autopilot.ARDUPILOT, version_major=4, version_min_minor=5,
         float_param="TKOFF_ALT", float_default=50.0, int_param="SYSID_MYGCS", int_default=255,
         takeoff_alt_param="TKOFF_ALT", rtl_alt_param="RTL_ALTITUDE",
-        vision_param="VISO_TYPE", vision_on=1, disarm_refused=ActionResult.FAILED,
+        # ardupilot.org/dev/docs/mavlink-nongps-position-estimation.html (a real one
+        # needs a reboot after VISO_TYPE; the shim takes it at once)
+        vision_params={"VISO_TYPE": 1, "EK3_SRC1_POSXY": 6, "EK3_SRC1_VELXY": 6},
+        disarm_refused=ActionResult.FAILED,
         mp_loiter="LOITER", mp_takeover="mode FBWA", mp_takeover_mode="FBWA",
         takeover_custom_mode=5,
         mp_return="rtl", mp_return_mode="RTL",
@@ -133,7 +136,8 @@ EXPECT = {
         autopilot=Autopilot.PX4, version_major=1, version_min_minor=15,
         float_param="COM_OF_LOSS_T", float_default=1.0, int_param="COM_OBL_RC_ACT",
         int_default=0, takeoff_alt_param="MIS_TAKEOFF_ALT", rtl_alt_param="RTL_RETURN_ALT",
-        vision_param="EKF2_EV_CTRL", vision_on=1, disarm_refused=ActionResult.COMMAND_DENIED,
+        vision_params={"EKF2_EV_CTRL": 1},  # bit 0: horizontal position
+        disarm_refused=ActionResult.COMMAND_DENIED,
         mp_loiter="LOITER", mp_takeover="long DO_SET_MODE 1 3 0", mp_takeover_mode="POSCTL",
         takeover_custom_mode=3 << 16,
         mp_return="long DO_SET_MODE 1 4 5", mp_return_mode="RTL",
@@ -228,7 +232,8 @@ class Sitl:
 
 # -- MAVSDK helpers ------------------------------------------------------------------------------
 async def wait_value(subscribe: Callable[[], AsyncIterator[Any]], ok: Callable[[Any], bool],
-                     timeout_s: float, what: str) -> Any:
+                     timeout_s: float, what: str,
+                     context: Callable[[], str] = lambda: "") -> Any:
     """The first value of a MAVSDK subscription for which ``ok`` holds."""
     agen = subscribe()
     last: Any = "nothing"
@@ -242,7 +247,7 @@ async def wait_value(subscribe: Callable[[], AsyncIterator[Any]], ok: Callable[[
         pass
     finally:
         await agen.aclose()
-    raise AssertionError(f"{what}: not within {timeout_s:.1f} s (last: {last!r})")
+    raise AssertionError(f"{what}: not within {timeout_s:.1f} s (last: {last!r}) {context()}")
 
 
 async def retry(call: Callable[[], Any], timeout_s: float, what: str) -> Any:
@@ -403,9 +408,11 @@ async def _fly_with_mavsdk(sitl: Sitl, personality: str, port: int, nav_port: in
         assert await par.get_param_int(e.int_param) == e.int_default
         await par.set_param_float(e.takeoff_alt_param, 30.0)
         await par.set_param_float(e.rtl_alt_param, 40.0)
-        await par.set_param_int(e.vision_param, e.vision_on)
+        for name, value in e.vision_params.items():
+            await par.set_param_int(name, value)
         assert await par.get_param_float(e.takeoff_alt_param) == pytest.approx(30.0)
-        assert await par.get_param_int(e.vision_param) == e.vision_on
+        for name, value in e.vision_params.items():
+            assert await par.get_param_int(name) == value
 
         # Tell the autopilot where it is: the EKF origin, then vision fixes.
         lat0, lon0 = _origin()
@@ -416,7 +423,7 @@ async def _fly_with_mavsdk(sitl: Sitl, personality: str, port: int, nav_port: in
         nav = ExternalNav(nav_port, mocap)
         nav.start()
         pos = await wait_value(tel.subscribe_position, lambda p: True, sitl.sim_s(10) + 3,
-                               "GLOBAL_POSITION_INT")
+                               "GLOBAL_POSITION_INT", lambda: f"{nav.sent} fixes relayed")
         assert nav.last_xy is not None
         ex, ey = _enu(pos.latitude_deg, pos.longitude_deg)
         assert math.hypot(ex - nav.last_xy[0], ey - nav.last_xy[1]) < 15.0
