@@ -83,7 +83,7 @@ def lockstep_udp_rtf(n_fw: int, sim_s: float) -> float:
                    "--seed", str(i)],
             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env)
         comp = subprocess.Popen(
-            EXE + ["companion", "--mavlink", f"udpout:127.0.0.1:{port}", "--start",
+            EXE + ["companion", "--engage", "--mavlink", f"udpout:127.0.0.1:{port}", "--start",
                    f"{x0},0,0", "--fixes", f"127.0.0.1:{fport}"],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
         procs += [shim, comp]

@@ -142,7 +142,7 @@ def _fly_commands(args: argparse.Namespace, mission: Mission, expected: float
         "--tlog", str(out / "fw1.shim.tlog"), "--fix-feed", f"127.0.0.1:{fix_port}",
         "--fix-sigma", str(args.fix_sigma), "--progress"]
     comp_cmd = exe + [
-        "companion", "--mavlink", f"udpout:127.0.0.1:{port}", "--mission",
+        "companion", "--engage", "--mavlink", f"udpout:127.0.0.1:{port}", "--mission",
         str(out / "mission.toml"), "--vehicle-config", str(args.vehicle_config),
         "--start", f"{sx},{sy},{hdg}", "--fixes", f"127.0.0.1:{fix_port}",
         "--log", str(out / "fw1.companion.csv"), "--tlog", str(out / "fw1.tlog")]
