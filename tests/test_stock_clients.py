@@ -3,8 +3,9 @@
 MAVSDK-Python 4.x (the native binding; its wheel bundles the MAVSDK C library) and MAVProxy
 are clients nobody here wrote. Each test starts ``albatross sitl --personality X`` as its
 own process, in real time sped up, and drives it the way an operator would. What the
-clients send and expect, and what ArduPlane and PX4 answer, is written up in
-docs/autopilots.md.
+clients send was read in their source (MAVSDK ``cpp/src/mavsdk/plugins/action/action_impl.cpp``,
+``core/flight_mode.cpp``; MAVProxy ``modules/mavproxy_mode.py``) and logged against a fake
+autopilot; what ArduPlane and PX4 answer is in docs/autopilots.md and the shim's sources.
 
 * One MAVLink endpoint per client. A pymavlink ``udpin`` link answers only the last address
   it heard from, and a real autopilot gives each client its own serial port or UDP output.
@@ -23,6 +24,9 @@ docs/autopilots.md.
   (UNSUPPORTED). A fixed-wing ArduPlane takes off in TAKEOFF mode and lands through its
   landing sequence (DO_LAND_START). MAVSDK has no call for either, so its MavlinkDirect
   plugin sends those commands. PX4 takes all four actions as they are.
+* MAVSDK reads ``in_air`` only from EXTENDED_SYS_STATE, which it asks for at 1 Hz when an
+  Action plugin exists (ArduPlane sends it only when asked). Its Python FlightMode has
+  no FBWA, FBWB or GUIDED: ArduPlane's GUIDED shows as UNKNOWN.
 * MAVProxy on PX4: in MAVProxy 1.8.75 with pymavlink 2.4.50, ``mode POSCTL`` and its
   siblings fail ("required argument is not a float"), because the PX4 mode map holds
   (base, main, sub) tuples. ``long DO_SET_MODE 1 <main> <sub>`` is the working way.
@@ -570,6 +574,7 @@ class MavProxy:
 @pytest.mark.timeout(180)
 def test_mavproxy_sees_the_mode_takes_over_and_cannot_disarm_in_flight(
         tmp_path: Path, personality: str) -> None:
+    pytest.importorskip("MAVProxy")
     e = EXPECT[personality]
     (port,) = free_ports(1)
     sitl = Sitl(tmp_path, personality, [port], start="airborne")
