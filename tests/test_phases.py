@@ -434,6 +434,18 @@ def test_the_station_process_answers_operators_and_shows_releases(capsys):
     assert "albatross vehicle fw1 engage" in out
 
 
+def test_the_operators_search_shows_each_release_once():
+    from groundstation.cli.search import SearchFollower
+
+    f = SearchFollower(op.SearchRequest(op.OPERATOR_VERSION, "r1", "parallel"), 100.0, 30.0)
+    rel = op.Release("fw2", 102, 12.0, 11.9, "mode_change", 5)
+    st = op.ControlStatus(op.OPERATOR_VERSION, 12.5, [rel])
+    lines = f.on_control(st)
+    assert len(lines) == 1 and "fw2 released control at t=12.0 s: mode_change" in lines[0]
+    assert f.on_control(st) == []  # the next status repeats it: not shown again
+    assert f.result["releases"] == [{"vehicle": "fw2", "t": 12.0, "reason": "mode_change"}]
+
+
 def test_in_process_missions_engage_every_vehicle_at_t0():
     from companion.vehicle import load_vehicle_config
     from sitl.world.mesh_world import MeshWorld

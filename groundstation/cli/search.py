@@ -142,6 +142,8 @@ class SearchFollower:
     t_line: float = field(default=-math.inf, init=False)
     #: what ``--json`` prints at the end
     result: dict = field(init=False)
+    #: the releases already shown (:meth:`on_control`)
+    releases_shown: set[tuple[int, float]] = field(default_factory=set, init=False)
 
     def __post_init__(self) -> None:
         self.result = {"strategy": self.request.strategy, "confirmed": False}
@@ -151,6 +153,22 @@ class SearchFollower:
             self.t_moved, self.ticking = now, True
         self.latest = m
         self.t_status = now
+
+    def on_control(self, m: op.ControlStatus) -> list[str]:
+        """Console lines for the releases in the station's control status not shown yet: a
+        vehicle whose companion let go flies on in its pilot's or autopilot's hands until
+        the operator engages it again (``albatross vehicle NAME engage``)."""
+        lines = []
+        for r in m.releases:
+            if (r.node_id, r.vehicle_t) in self.releases_shown:
+                continue
+            self.releases_shown.add((r.node_id, r.vehicle_t))
+            self.result.setdefault("releases", []).append(
+                {"vehicle": r.vehicle, "t": r.t, "reason": r.reason})
+            lines.append(f"[yellow]{r.vehicle} released control at t={r.t:.1f} s: {r.reason} "
+                         f"(autopilot mode {r.custom_mode}); `albatross vehicle {r.vehicle} "
+                         "engage` takes it again")
+        return lines
 
     @property
     def mine(self) -> bool:
@@ -261,7 +279,14 @@ def _follow_search(bus: Bus, f: SearchFollower, console: Console, wall_timeout: 
         if m is not None:
             f.on_status(m, wall.now())
 
+    def on_control(_key: str, data: bytes) -> None:
+        m = op.decode(data, op.ControlStatus)
+        if m is not None:
+            for line in f.on_control(m):
+                console.print(line)
+
     bus.subscribe(op.STATUS_KEY, on_status)
+    bus.subscribe(op.CONTROL_KEY, on_control)
     while wall.now() < wall_timeout:
         bus.poll()
         now = wall.now()
