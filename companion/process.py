@@ -494,4 +494,3 @@ class CompanionProcess:
                 f"{len(self.mesh.outbox)}"
                 + (f", given up {st.dropped} (outbox full)" if st.dropped else ""))
         return lines
-

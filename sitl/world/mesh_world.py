@@ -460,4 +460,3 @@ class MeshWorld:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         Path(path).write_text(json.dumps(rep, indent=2))
         return rep
-
