@@ -11,6 +11,9 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[dev]'
+	# MAVProxy, a stock client the SITL is tested against (tests/test_stock_clients.py),
+	# without its GUI dependencies (pyproject.toml says why).
+	$(BIN)/pip install --quiet --no-deps 'MAVProxy>=1.8.70'
 	touch $(STAMP)
 
 venv: $(STAMP)

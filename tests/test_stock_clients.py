@@ -53,35 +53,32 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-
-pytest.importorskip("mavsdk", minversion="4.0")
-
-from mavsdk.asyncio import (  # noqa: E402
+from mavsdk.asyncio import (
     Autopilot,
     ComponentType,
     Configuration,
     Mavsdk,
     System,
 )
-from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
-from mavsdk.asyncio.plugins.info import InfoAsync  # noqa: E402
-from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync  # noqa: E402
-from mavsdk.asyncio.plugins.mocap import MocapAsync  # noqa: E402
-from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: E402
-from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
-from mavsdk.plugins.action import ActionError, ActionResult  # noqa: E402
-from mavsdk.plugins.mavlink_direct import MavlinkMessage  # noqa: E402
-from mavsdk.plugins.mocap import (  # noqa: E402
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.info import InfoAsync
+from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+from mavsdk.asyncio.plugins.mocap import MocapAsync
+from mavsdk.asyncio.plugins.param import ParamAsync
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+from mavsdk.plugins.action import ActionError, ActionResult
+from mavsdk.plugins.mavlink_direct import MavlinkMessage
+from mavsdk.plugins.mocap import (
     AngleBody,
     Covariance,
     PositionBody,
     VisionPositionEstimate,
 )
-from mavsdk.plugins.telemetry import FlightMode  # noqa: E402
+from mavsdk.plugins.telemetry import FlightMode
 
-from companion.fixes import decode_fix  # noqa: E402
-from sitl.autopilot.fixedwing import FixedWingConfig  # noqa: E402
-from sitl.autopilot.geodesy import LocalFrame  # noqa: E402
+from companion.fixes import decode_fix
+from sitl.autopilot.fixedwing import FixedWingConfig
+from sitl.autopilot.geodesy import LocalFrame
 
 pytestmark = pytest.mark.sitl
 
@@ -574,7 +571,6 @@ class MavProxy:
 @pytest.mark.timeout(180)
 def test_mavproxy_sees_the_mode_takes_over_and_cannot_disarm_in_flight(
         tmp_path: Path, personality: str) -> None:
-    pytest.importorskip("MAVProxy")
     e = EXPECT[personality]
     (port,) = free_ports(1)
     sitl = Sitl(tmp_path, personality, [port], start="airborne")
