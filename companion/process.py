@@ -72,6 +72,9 @@ __all__ = ["CompanionOptions", "CompanionProcess", "SIM_RADIO"]
 SIM_RADIO = "sim-radio"
 #: Mesh id of a vehicle run without ``--vehicle`` (the first fixed-wing's).
 DEFAULT_NODE_ID = 101
+#: Where a takeoff is done [m above home]: ArduPlane's TKOFF_ALT default (its TAKEOFF mode
+#: then loiters on in TAKEOFF; PX4 leaves AUTO.TAKEOFF for AUTO.LOITER by itself).
+TAKEOFF_ALTITUDE_M = 50.0
 
 
 @dataclass(frozen=True)
@@ -248,7 +251,7 @@ class CompanionProcess:
             self.companion = self._build_fixed_wing()
             if o.log is not None:
                 self.step_log = _StepLog(o.log)
-            self.phases = FlightPhases()
+            self.phases = FlightPhases(takeoff_altitude_m=TAKEOFF_ALTITUDE_M)
             self.link.on_release = self._on_release
             if self.mesh is not None:
                 self.mesh.node.on(wire.Command, self._on_command)
