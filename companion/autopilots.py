@@ -84,7 +84,8 @@ class AutopilotProfile:
     (``set_mode`` ran and succeeded), so the companion may take control on the ACK; PX4
     ACCEPTs an unknown main mode and changes nothing, so only the HEARTBEAT counts there.
     ``warmup_s``: how long setpoints must already stream (>= 2 Hz) before the switch:
-    PX4's offboard "proof of life" (> 1 s); ArduPilot takes targets only once in GUIDED.
+    PX4's offboard "proof of life" (> 1 s; 0.2 s more so a dropped or late setpoint does not
+    get the switch refused); ArduPilot takes targets only once in GUIDED.
     """
 
     name: str
@@ -233,7 +234,7 @@ ARDUCOPTER = AutopilotProfile(
 
 PX4_FW = AutopilotProfile(
     name="px4", label="PX4 fixed-wing", autopilot=M.MAV_AUTOPILOT_PX4,
-    modes=_PX4_MODES, offboard_mode="OFFBOARD", warmup_s=1.0, ack_confirms_mode=False,
+    modes=_PX4_MODES, offboard_mode="OFFBOARD", warmup_s=1.2, ack_confirms_mode=False,
     streams=_FIXED_WING_STREAMS, extnav="px4_vision",
     status_active_means_flying=False)
 

@@ -193,6 +193,7 @@ class AutopilotLink:
         self._switch_accepted_at: float | None = None
         self._sp_run_start: float | None = None
         self._sp_last: float | None = None
+        self._sp_last_link = -math.inf
         self._extnav: ExternalNav | None = None
         self._next_heartbeat = -math.inf
         self._warned_autopilot = False
@@ -550,15 +551,20 @@ class AutopilotLink:
         else:
             self.release(f"mode change to {p.offboard_mode} refused: {result_name(result)}")
 
-    def _note_setpoint(self, now: float) -> None:
-        if self._sp_last is None or now - self._sp_last > SETPOINT_GAP_S:
-            self._sp_run_start = now
-        self._sp_last = now
+    def _note_setpoint(self, time_boot_ms: int) -> None:
+        # The run of setpoints is timed on the autopilot's clock (the stamps they answer),
+        # as PX4 times its proof of life: in a lockstep SITL faster or slower than real
+        # time, the link's wall clock would switch early (refused) or late.
+        t_ap = time_boot_ms / 1000.0
+        if self._sp_last is None or not 0.0 <= t_ap - self._sp_last <= SETPOINT_GAP_S:
+            self._sp_run_start = t_ap
+        self._sp_last = t_ap
+        self._sp_last_link = self.clock.now()
 
     def _warmed_up(self, now: float, warmup_s: float) -> bool:
         return (self._sp_run_start is not None and self._sp_last is not None
                 and self._sp_last - self._sp_run_start >= warmup_s - 1e-9
-                and now - self._sp_last <= SETPOINT_GAP_S)
+                and now - self._sp_last_link <= SETPOINT_GAP_S)
 
     # == operator commands =================================================================
     def command(self, command: int, *params: float,
@@ -619,7 +625,7 @@ class AutopilotLink:
         self.endpoint.send(M.MAVLink_set_attitude_target_message(
             time_boot_ms, self.target_system, 1, mask, euler_to_quaternion(roll, pitch, yaw),
             0.0, 0.0, 0.0, min(max(thrust, 0.0), 1.0)))
-        self._note_setpoint(self.clock.now())
+        self._note_setpoint(time_boot_ms)
         return True
 
     def send_position_target(self, time_boot_ms: int, x: float, y: float, z: float,
@@ -635,7 +641,7 @@ class AutopilotLink:
         self.endpoint.send(M.MAVLink_set_position_target_local_ned_message(
             time_boot_ms, self.target_system, 1, M.MAV_FRAME_LOCAL_NED, mask & 0xFFFF,
             y, x, -z, 0, 0, 0, 0, 0, 0, yaw, 0))
-        self._note_setpoint(self.clock.now())
+        self._note_setpoint(time_boot_ms)
         return True
 
     def lockstep_ack(self, stamp_ms: int) -> bool:

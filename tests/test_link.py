@@ -453,6 +453,27 @@ def test_px4_streams_setpoints_for_a_second_before_offboard():
     assert rig.link.control is ControlState.ENGAGED and rig.ap.mode == PX4_OFFBOARD
 
 
+@pytest.mark.parametrize("rate", [4.0, 0.5])
+def test_px4_warm_up_is_timed_on_the_autopilot_clock(rate):
+    """A lockstep SITL runs 4x faster (or 2x slower) than the link's wall clock: the
+    second of setpoints PX4 wants is a second of its own time, whatever the link's."""
+    rig = Rig(autopilot=PX4, mode=PX4_LOITER, landed=M.MAV_LANDED_STATE_IN_AIR)
+    rig.link.engage()
+    stamps: list[int] = []
+    for _ in range(int(6.0 / DT)):
+        rig.ap.offset_s = (rate - 1.0) * rig.clock.now()  # autopilot time = rate * link time
+        rig.step(send_targets=True)
+        stamps.append(rig.ap.time_ms)
+        if _mode_sets(rig):
+            break
+    sets = _mode_sets(rig)
+    assert len(sets) == 1
+    sent = [m.time_boot_ms for _, m in rig.ap.received("SET_ATTITUDE_TARGET")]
+    # Switched after 1.2 s of setpoint stamps, not after 1.2 s of link time.
+    assert 1.2 - 1e-6 <= (sent[-1] - sent[0]) / 1000.0 <= 1.2 + 2 * rate * DT
+    assert rig.link.control is ControlState.ENGAGING or rig.link.control is ControlState.ENGAGED
+
+
 def test_px4_without_setpoints_never_switches():
     rig = Rig(autopilot=PX4, mode=PX4_LOITER, landed=M.MAV_LANDED_STATE_IN_AIR)
     rig.link.engage()
