@@ -456,9 +456,13 @@ class Navigator:
 
     @property
     def guided_timed_out(self) -> bool:
-        """True once no GUIDED axis is overridden (all back on the loiter)."""
+        """True once targets came in GUIDED and no axis is overridden any more (all back on
+        the loiter); entering GUIDED with no target yet is ArduPlane's guided loiter, not a
+        timeout."""
         t = self._t_prev if self._t_prev is not None else 0.0
-        return self.behaviour == "guided" and not any(self.guided_axes_fresh(t).values())
+        return (self.behaviour == "guided"
+                and any(math.isfinite(v) for v in self._axis_t.values())
+                and not any(self.guided_axes_fresh(t).values()))
 
     # -- the step ---------------------------------------------------------------------------
     def update(self, t: float, est: NavEstimate, baro_alt: float, airspeed: float, yaw: float,
