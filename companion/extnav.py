@@ -39,6 +39,8 @@ __all__ = [
 ]
 
 MIN_RATE_HZ = 5.0
+#: How often the EKF origin is sent again [s].
+ORIGIN_REPEAT_S = 10.0
 #: Attitude 1-σ reported with the pose [rad]: the autopilot's own AHRS is better; this
 #: only keeps the covariance meaningful (ArduPilot derives an angle error from it).
 ATTITUDE_SIGMA_RAD = 0.05
@@ -107,6 +109,7 @@ class ExternalNav:
         self.origin_sent = False
         self.sent = 0
         self._next = -math.inf
+        self._origin_next = -math.inf
 
     def due(self, now: float) -> bool:
         # Half a millisecond of slack: a 25 Hz step sequence must not skip a due slot
@@ -125,7 +128,11 @@ class ExternalNav:
             return []
         self._next = max(self._next + self.period, now + self.period - 5e-4)
         out: list[Any] = []
-        if not self.origin_sent:
+        # The origin again every ORIGIN_REPEAT_S: a datagram may be lost, or the autopilot
+        # may boot after the first. ArduPilot ignores it once it has an origin; PX4 sets it
+        # again, and it is the same one.
+        if now >= self._origin_next - 5e-4:
+            self._origin_next = now + ORIGIN_REPEAT_S
             lat, lon, alt = self.origin
             out.append(M.MAVLink_set_gps_global_origin_message(
                 self.target_system, int(round(lat * 1e7)), int(round(lon * 1e7)),

@@ -57,6 +57,8 @@ MAX_CONTROL_DT_S = 0.25
 #: 1-σ of the airspeed-along-heading velocity pseudo-measurement without an IMU [m/s]: the
 #: unknown wind and sideslip.
 AIRSPEED_VEL_SIGMA = 1.5
+#: σ of the zero-velocity update while disarmed on the ground [m/s].
+ZUPT_SIGMA = 0.05
 #: Without an IMU, the time constant [s] with which the altitude filter's climb rate
 #: follows the autopilot's (VFR_HUD ``climb``).
 CLIMB_TAU_S = 0.5
@@ -105,6 +107,7 @@ class FixedWingCompanion:
         vision: VisionPipeline | None = None,
         loiter_speed: float = 25.0,
         loiter_altitude: float = 100.0,
+        on_ground: bool = False,
     ) -> None:
         self.config = config
         self.link = link
@@ -113,7 +116,10 @@ class FixedWingCompanion:
         x0, y0, heading0 = start
         v0 = mission.speed if mission is not None else loiter_speed
         est = config.estimator
-        self.kf = HorizontalKF(x0, y0, v0 * math.sin(heading0), v0 * math.cos(heading0),
+        # On the runway it is still; in the air it flies at its speed along its heading.
+        v_start = 0.0 if on_ground else v0
+        self.kf = HorizontalKF(x0, y0, v_start * math.sin(heading0),
+                               v_start * math.cos(heading0),
                                pos_sigma0=5.0, jerk_psd=est.jerk_psd,
                                accel_sigma=est.accel_sigma)
         self.alt = AltitudeFilter(omega=est.baro_crossover_rad_s)
@@ -254,12 +260,21 @@ class FixedWingCompanion:
             self.kf.update_fix(fix, a_xy)
         elif a_xy is not None:
             self.kf.update_acceleration(a_xy)
+        if self.link.in_air is False and not self.link.armed:
+            # Disarmed on the ground it is not moving: a zero-velocity update keeps the
+            # estimate (and the external navigation the autopilot arms on) still.
+            self.kf.update_velocity(np.zeros(2), ZUPT_SIGMA)
         if h_baro is not None:
             h = self.alt.update(h_baro, a_up, dt_c)
         else:
             h = self.altitude
         self.last_imu = imu
         x, y = self.kf.position
+        vx, vy = self.kf.velocity
+        # The autopilot's position source in a GNSS-denied area, whoever flies: its own
+        # loiter, return and landing need it most when the companion does not.
+        self.link.send_external_nav((x, y, h), (vx, vy, self.alt.h_dot), (roll, pitch, yaw),
+                                    self.pos_std, stamp_s=t_att)
         # Guidance: course = heading (paper's no-wind simplification).
         chi = yaw
         g = self.config.path
@@ -284,7 +299,7 @@ class FixedWingCompanion:
             thrust = (self.curve.command_for(self.speed)
                       + self.config.speed.k_turn * (n - 1))
         stamp = int(att.time_boot_ms)
-        if getattr(self.link, "may_send", True):
+        if self.link.may_send:
             self.link.send_attitude_target(stamp, roll_c, pitch_c, yaw, thrust)
             self._last_target = (stamp, roll_c, pitch_c, yaw, thrust)
         else:
@@ -293,25 +308,19 @@ class FixedWingCompanion:
             self.lateral.reset()
             self.longitudinal.reset()
             self._last_target = None
-        self._lockstep_ack(stamp)
+        self.link.lockstep_ack(stamp)
         self.link.service()
-        vx, vy = self.kf.velocity
         self.history.append(StepRecord(t, x, y, h, vx, vy, roll_c, pitch_c, thrust, state,
                                        index, fix is not None))
         if self.vision is not None:
             self.vision.step(t, np.array([x, y, h]), roll, pitch, yaw)
 
-    def _lockstep_ack(self, stamp: int) -> None:
-        ack = getattr(self.link, "lockstep_ack", None)
-        if ack is not None:
-            ack(stamp)
-
     def _answer_again(self, stamp: int) -> None:
         """A lockstep autopilot resends a step whose answer it did not get: answer it
         again (the lockstep value, or the same target once more), without a step."""
-        if hasattr(self.link, "lockstep_ack"):
-            self.link.lockstep_ack(stamp)
-        elif self._last_target is not None and self._last_target[0] == stamp:
+        if self.link.lockstep_ack(stamp):
+            return
+        if self._last_target is not None and self._last_target[0] == stamp:
             self.link.send_attitude_target(*self._last_target)
 
 
@@ -388,12 +397,8 @@ class HoverCompanion:
                 due, repeat = self.attitudes.offer(m)
                 if due is not None:
                     self._step(*due)
-                if repeat:
-                    ack = getattr(self.link, "lockstep_ack", None)
-                    if ack is not None:
-                        ack(int(m.time_boot_ms))
-                    elif getattr(self.link, "may_send", True):
-                        self.link.send_position_target(int(m.time_boot_ms), *self.target)
+                if repeat and not self.link.lockstep_ack(int(m.time_boot_ms)):
+                    self.link.send_position_target(int(m.time_boot_ms), *self.target)
         due = self.attitudes.take()
         if due is not None:
             self._step(*due)
@@ -402,11 +407,8 @@ class HoverCompanion:
         self.t = t
         self.steps += 1
         stamp = int(att.time_boot_ms)
-        if getattr(self.link, "may_send", True):
-            self.link.send_position_target(stamp, *self.target)
-        ack = getattr(self.link, "lockstep_ack", None)
-        if ack is not None:
-            ack(stamp)
+        self.link.send_position_target(stamp, *self.target)  # nothing unless link.may_send
+        self.link.lockstep_ack(stamp)
         self.link.service()
         if self.on_step is not None:
             self.on_step(self.t)

@@ -673,7 +673,10 @@ class AutopilotLink:
         t = now
         if stamp_s is not None and self.clock_offset_s is not None:
             t = stamp_s - self.clock_offset_s
-        msgs = self._extnav.messages(now, int(round(max(t, 0.0) * 1e6)), position, velocity,
+        # Paced on the autopilot's time when the estimate carries it, so a lockstep SITL
+        # faster than the wall clock still gets extnav_hz of its own time.
+        pace = stamp_s if stamp_s is not None else now
+        msgs = self._extnav.messages(pace, int(round(max(t, 0.0) * 1e6)), position, velocity,
                                      attitude, pos_sigma_m, vel_sigma_mps, reset_counter)
         for m in msgs:
             self.endpoint.send(m)

@@ -68,15 +68,28 @@ def vfr_hud(airspeed: float, alt: float) -> Any:
 class RecordingLink:
     """What :class:`companion.flight.FixedWingCompanion` asks of its link, recorded.
 
-    ``lockstep`` False: a link without ``lockstep_ack`` (as before engineer H2's link)."""
+    ``lockstep`` False: a link not in a lockstep SITL (``lockstep_ack`` sends nothing);
+    airborne and armed, as the flights of these tests are."""
 
     def __init__(self, may_send: bool = True, lockstep: bool = True) -> None:
         self.may_send = may_send
+        self.lockstep = lockstep
+        self.in_air: bool | None = True
+        self.armed = True
         self.targets: list[tuple] = []
         self.positions: list[tuple] = []
         self.acks: list[int] = []
-        if lockstep:
-            self.lockstep_ack = self.acks.append
+        self.extnav: list[tuple] = []
+
+    def lockstep_ack(self, stamp: int) -> bool:
+        if self.lockstep:
+            self.acks.append(stamp)
+        return self.lockstep
+
+    def send_external_nav(self, position, velocity, attitude, pos_sigma_m,
+                          stamp_s=None) -> bool:
+        self.extnav.append((stamp_s, tuple(position)))
+        return True
 
     def handle(self, msg: Any) -> None:
         pass
@@ -204,6 +217,26 @@ def test_estimation_runs_while_the_link_forbids_sending(vehicle):
     link.may_send = True
     c.process([attitude(3000), highres(3_000_000)])
     assert [tg[0] for tg in link.targets] == [3000]
+
+
+def test_parked_and_disarmed_the_estimate_holds_still_and_goes_to_the_autopilot(vehicle):
+    """A ground start: no velocity to begin with, a zero-velocity update while disarmed on
+    the ground (the IMU's bias would walk it off), and the estimate sent as external
+    navigation every step whoever flies; armed, the update stops (a catapult launch must
+    not be held back)."""
+    link = RecordingLink(may_send=False)
+    link.in_air, link.armed = False, False
+    c = FixedWingCompanion(vehicle, link, None, (10.0, 20.0, 0.0), on_ground=True)
+    biased = (0.05, -0.04, -G)  # a 5 mg accelerometer bias
+    for k in range(250):  # 10 s
+        c.process([attitude(40 * k, pitch=0.0), highres(40_000 * k, acc=biased, alt=0.0)])
+    x, y = c.kf.position
+    assert math.hypot(x - 10.0, y - 20.0) < 0.05 and math.hypot(*c.kf.velocity) < 0.01
+    assert len(link.extnav) == 250 and link.extnav[-1][0] == pytest.approx(9.96)
+    link.armed = True
+    for k in range(250, 500):
+        c.process([attitude(40 * k, pitch=0.0), highres(40_000 * k, acc=biased, alt=0.0)])
+    assert math.hypot(*c.kf.velocity) > 0.1  # armed: the filter follows its IMU again
 
 
 def test_without_lockstep_ack_a_resent_step_gets_its_target_again(vehicle):

@@ -32,7 +32,7 @@ from typing import Literal
 from companion.mavio import mavlink2 as M
 
 __all__ = ["Personality", "ARDUPLANE", "PX4", "ARDUCOPTER", "personality", "Param",
-           "px4_mode", "BEHAVIOURS"]
+           "px4_mode", "BEHAVIOURS", "AIRFRAME_PARAMS", "airframe_params"]
 
 #: What the flight layer (:mod:`sitl.autopilot.navigation`) is asked to do in a mode.
 #: ``attitude``: the offboard/GUIDED attitude targets; ``wings_level``: a manual or
@@ -311,3 +311,21 @@ def personality(name: str) -> Personality:
     if name not in table:
         raise ValueError(f"unknown autopilot personality {name!r} (ardupilot, px4)")
     return table[name]
+
+
+#: The Albatross airframe's parameter file, over each personality's stock table: what an
+#: operator loads into the autopilot before the companion flies it (docs/autopilots.md).
+#: The companion's external navigation is the horizontal position and velocity source (the
+#: sea area has no GNSS; height stays barometric), and the autopilot's roll limit is the
+#: companion course loop's (``lateral.bank_limit_deg`` of companion/vehicles/aerosonde.toml),
+#: so the autopilot does not clip the targets it is sent.
+AIRFRAME_PARAMS: dict[str, dict[str, float]] = {
+    "ardupilot": {"VISO_TYPE": 1, "EK3_SRC1_POSXY": 6, "EK3_SRC1_VELXY": 6,
+                  "ROLL_LIMIT_DEG": 50.0},
+    "px4": {"EKF2_EV_CTRL": 1 | 4, "FW_R_LIM": 50.0},  # bit 0 horizontal position, 2 velocity
+}
+
+
+def airframe_params(name: str) -> dict[str, float]:
+    """:data:`AIRFRAME_PARAMS` of personality ``name`` (none for the relays' copter)."""
+    return dict(AIRFRAME_PARAMS.get(name, {}))

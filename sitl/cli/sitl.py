@@ -104,11 +104,16 @@ def _register_sitl(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="override a parameter of the personality's table, repeatable "
                    "(e.g. EKF2_EV_CTRL=15)")
+    p.add_argument("--stock-params", action="store_true",
+                   help="boot a fixed-wing with the autopilot's stock parameters, without "
+                   "the Albatross airframe's (external navigation as the position source, "
+                   "the companion's roll limit: sitl/autopilot/personality.py AIRFRAME_PARAMS)")
     p.set_defaults(func=_run_sitl)
 
 
 def _shim_config(args: argparse.Namespace):
     from sitl.autopilot.fixedwing import FixedWingInit
+    from sitl.autopilot.personality import airframe_params
     from sitl.autopilot.shim import ShimConfig
 
     base = load_toml(args.config, ShimConfig) if args.config else ShimConfig()
@@ -137,7 +142,9 @@ def _shim_config(args: argparse.Namespace):
         seed=args.seed, fixedwing=fw, multirotor=mr, loiter_throttle=throttle,
         personality=args.personality or base.personality,
         start="airborne" if args.airborne else base.start, telemetry=tel,
-        params={**base.params, **_pairs(args.param, "--param")})
+        params={**({} if args.stock_params or args.kind != "fixedwing"
+                   else airframe_params(args.personality or base.personality)),
+                **base.params, **_pairs(args.param, "--param")})
 
 
 def _given(value: float | None, default: float) -> float:

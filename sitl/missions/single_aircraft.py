@@ -23,6 +23,7 @@ from companion.link import AutopilotLink
 from companion.mavio import TlogWriter
 from companion.vehicle import VehicleConfig
 from sitl.autopilot.fixedwing import FixedWingInit
+from sitl.autopilot.personality import airframe_params
 from sitl.autopilot.runner import FleetMember, InProcessFleet
 from sitl.autopilot.shim import AutopilotShim, ShimConfig, TruthLog
 from sitl.missions.track_metrics import TrackMetrics, evaluate_track
@@ -75,7 +76,8 @@ def build_flight(
                          throttle=curve.command_for(mission.speed))
     cfg = msgspec.structs.replace(
         base, seed=seed, fixedwing=msgspec.structs.replace(base.fixedwing, init=init),
-        loiter_throttle=curve.command_for(mission.speed), start="airborne")
+        loiter_throttle=curve.command_for(mission.speed), start="airborne",
+        params={**airframe_params(base.personality), **base.params})
     truth_log = TruthLog(Path(run_dir) / f"{cfg.vehicle_id}.truth.csv") if run_dir else None
     tlog = TlogWriter(Path(run_dir) / f"{cfg.vehicle_id}.tlog") if run_dir else None
     shim = AutopilotShim(cfg, truth_log)

@@ -58,6 +58,7 @@ from companion.plan_follower import PlanFollower
 from companion.vehicle import VehicleConfig
 from sitl.autopilot.fixedwing import FixedWingInit
 from sitl.autopilot.multirotor import MultirotorConfig
+from sitl.autopilot.personality import airframe_params
 from sitl.autopilot.runner import FleetMember, InProcessFleet, run_stepped
 from sitl.autopilot.shim import AutopilotShim, ShimConfig
 from sitl.radio.channel import ChannelParams
@@ -293,7 +294,8 @@ class MeshWorld:
         cfg = msgspec.structs.replace(
             base, vehicle_id=name, system_id=node_id, seed=self.seed * 1000 + node_id,
             fixedwing=msgspec.structs.replace(base.fixedwing, init=init),
-            loiter_throttle=curve.command_for(speed), start="airborne")
+            loiter_throttle=curve.command_for(speed), start="airborne",
+            params={**airframe_params(base.personality), **base.params})
         shim = AutopilotShim(cfg)
         member = self._add_member(shim)
         link = AutopilotLink(member.companion_ep, self.clock, target_system=node_id, name=name,
