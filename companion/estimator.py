@@ -179,6 +179,10 @@ class HorizontalKF:
             self._dt = dt
         self.kf.predict()
 
+    def at_rest(self) -> None:
+        """It is known to stand still (on the runway): velocity and acceleration zero."""
+        self.kf.x[[1, 2, 4, 5]] = 0.0
+
     def update_acceleration(self, a_xy: np.ndarray) -> None:
         """Dead-reckoning update with the world-frame IMU acceleration (rows ẍ, ÿ of H)."""
         self.kf.update(np.asarray(a_xy, float), R=self._R_acc, H=self._H_acc)

@@ -59,6 +59,9 @@ MAX_CONTROL_DT_S = 0.25
 AIRSPEED_VEL_SIGMA = 1.5
 #: σ of the zero-velocity update while disarmed on the ground [m/s].
 ZUPT_SIGMA = 0.05
+#: How long [s] a companion that was not told waits for the autopilot to say whether it is
+#: on the ground before it assumes flight.
+START_WAIT_S = 3.0
 #: Without an IMU, the time constant [s] with which the altitude filter's climb rate
 #: follows the autopilot's (VFR_HUD ``climb``).
 CLIMB_TAU_S = 0.5
@@ -107,7 +110,7 @@ class FixedWingCompanion:
         vision: VisionPipeline | None = None,
         loiter_speed: float = 25.0,
         loiter_altitude: float = 100.0,
-        on_ground: bool = False,
+        on_ground: bool | None = None,
     ) -> None:
         self.config = config
         self.link = link
@@ -117,6 +120,8 @@ class FixedWingCompanion:
         v0 = mission.speed if mission is not None else loiter_speed
         est = config.estimator
         # On the runway it is still; in the air it flies at its speed along its heading.
+        # None: the autopilot says which (see step()); until then it is not estimated.
+        self._start_known = on_ground is not None
         v_start = 0.0 if on_ground else v0
         self.kf = HorizontalKF(x0, y0, v_start * math.sin(heading0),
                                v_start * math.cos(heading0),
@@ -139,6 +144,7 @@ class FixedWingCompanion:
         self.imu_steps = 0  #: steps that had an IMU sample
         self._last_target: tuple[int, float, float, float, float] | None = None
         self._t_prev: float | None = None
+        self._t_first: float | None = None
         self.t = 0.0
         self.history: list[StepRecord] = []
         self.steps = 0
@@ -223,6 +229,10 @@ class FixedWingCompanion:
         if t is None:
             t = att.time_boot_ms / 1000.0
         t_att = att.time_boot_ms / 1000.0  # the autopilot's own clock, as its IMU stamps
+        if not self._start_known and not self._learn_start(t):
+            self.link.lockstep_ack(int(att.time_boot_ms))
+            self.link.service()
+            return
         imu = self.imu.for_step(t_att)
         # Round to the µs so a steady stream keeps one ΔT (and one F_k, Q) for the filter.
         dt = 0.04 if self._t_prev is None else max(round(t - self._t_prev, 6), 1e-3)
@@ -314,6 +324,21 @@ class FixedWingCompanion:
                                        index, fix is not None))
         if self.vision is not None:
             self.vision.step(t, np.array([x, y, h]), roll, pitch, yaw)
+
+    def _learn_start(self, t: float) -> bool:
+        """Whether it is on the runway or flying, from the autopilot (ArduPilot's HEARTBEAT
+        state, EXTENDED_SYS_STATE), before the first estimation step: at rest on the ground,
+        else at its speed; unknown after START_WAIT_S, flying (a companion restarted in
+        flight must not stop its estimate). False while it waits."""
+        if self._t_first is None:
+            self._t_first = t
+        in_air = self.link.in_air
+        if in_air is None and t - self._t_first < START_WAIT_S:
+            return False
+        if in_air is False:
+            self.kf.at_rest()
+        self._start_known = True
+        return True
 
     def _answer_again(self, stamp: int) -> None:
         """A lockstep autopilot resends a step whose answer it did not get: answer it

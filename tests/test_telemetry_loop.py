@@ -226,17 +226,39 @@ def test_parked_and_disarmed_the_estimate_holds_still_and_goes_to_the_autopilot(
     not be held back)."""
     link = RecordingLink(may_send=False)
     link.in_air, link.armed = False, False
-    c = FixedWingCompanion(vehicle, link, None, (10.0, 20.0, 0.0), on_ground=True)
+    c = FixedWingCompanion(vehicle, link, None, (10.0, 20.0, 0.0))  # the link says where
     biased = (0.05, -0.04, -G)  # a 5 mg accelerometer bias
     for k in range(250):  # 10 s
         c.process([attitude(40 * k, pitch=0.0), highres(40_000 * k, acc=biased, alt=0.0)])
     x, y = c.kf.position
     assert math.hypot(x - 10.0, y - 20.0) < 0.05 and math.hypot(*c.kf.velocity) < 0.01
-    assert len(link.extnav) == 250 and link.extnav[-1][0] == pytest.approx(9.96)
+    assert c.steps == 250 and len(link.extnav) == 250
+    assert link.extnav[-1][0] == pytest.approx(9.96)
     link.armed = True
     for k in range(250, 500):
         c.process([attitude(40 * k, pitch=0.0), highres(40_000 * k, acc=biased, alt=0.0)])
     assert math.hypot(*c.kf.velocity) > 0.1  # armed: the filter follows its IMU again
+
+
+def test_a_companion_not_told_waits_for_the_autopilot_to_say_whether_it_flies(vehicle):
+    """Until the autopilot says whether it is on the ground (here after 1 s), nothing is
+    estimated (a parked aircraft taken for flying would run off at 25 m/s) but every step
+    is answered; unknown for START_WAIT_S, it is taken for flying."""
+    link = RecordingLink(may_send=False)
+    link.in_air, link.armed = None, False
+    c = FixedWingCompanion(vehicle, link, None, (0.0, 0.0, 0.0))
+    for k in range(50):
+        if k == 25:
+            link.in_air = False
+        c.process([attitude(40 * k, pitch=0.0), highres(40_000 * k, alt=0.0)])
+    assert c.steps == 25 and len(link.acks) == 50
+    assert math.hypot(*c.kf.position) < 0.01 and math.hypot(*c.kf.velocity) < 0.01
+    link2 = RecordingLink()
+    link2.in_air = None
+    c2 = FixedWingCompanion(vehicle, link2, None, (0.0, 0.0, 0.0))
+    for k in range(100):
+        c2.process([attitude(40 * k), highres(40_000 * k)])
+    assert c2.steps == 100 - 75 and c2.kf.velocity[1] > 20.0  # after 3 s: flying north
 
 
 def test_without_lockstep_ack_a_resent_step_gets_its_target_again(vehicle):
