@@ -711,9 +711,16 @@ def test_sitl_cli_options_reach_the_config():
     assert cfg.telemetry == TelemetryConfig(att_imu_offset_ms=3.5, jitter_ms=5.0,
                                             drop_fraction=0.05, highres_imu=False,
                                             stream_hz={"ATTITUDE": 25.0})
-    assert cfg.params == {"COM_OF_LOSS_T": 2.0} and args.speedup == 4.0
+    # The airframe's parameter file under the command line's --param.
+    assert cfg.params == {"EKF2_EV_CTRL": 5, "FW_R_LIM": 50.0, "COM_OF_LOSS_T": 2.0}
+    assert args.speedup == 4.0
     plain = _shim_config(parser.parse_args(["sitl"]))
     assert (plain.personality, plain.start) == ("ardupilot", "ground")
+    assert plain.params == {"VISO_TYPE": 1, "EK3_SRC1_POSXY": 6, "EK3_SRC1_VELXY": 6,
+                            "ROLL_LIMIT_DEG": 50.0}
+    assert _shim_config(parser.parse_args(["sitl", "--stock-params"])).params == {}
+    relay = _shim_config(parser.parse_args(["sitl", "--kind", "multirotor"]))
+    assert relay.params == {}
     with pytest.raises(SystemExit, match="--param"):
         _shim_config(parser.parse_args(["sitl", "--param", "NOVALUE"]))
 
@@ -750,3 +757,20 @@ def test_ground_start_takes_off_over_mavlink(pers):
     assert gpi.relative_alt / 1000 == pytest.approx(b.shim.truth().z, abs=5)
     # Disarm refused now that it flies.
     assert b.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0) != M.MAV_RESULT_ACCEPTED
+
+
+def test_the_relays_copter_sends_what_it_accepts_and_refuses_what_it_never_sends():
+    b = Bench(kind="multirotor", rate_hz=5.0)
+    b.step()
+    assert not b.since(0, "EXTENDED_SYS_STATE")  # in no stream until asked
+    ess = M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
+    assert b.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, ess, 5e5) == M.MAV_RESULT_ACCEPTED
+    n0 = len(b.rx)
+    b.step(10)  # 2 s at 5 Hz
+    states = b.since(n0, "EXTENDED_SYS_STATE")
+    assert 4 <= len(states) <= 5  # 2 Hz over 2 s, the window's ends either side
+    assert {m.landed_state for m in states} == {M.MAV_LANDED_STATE_IN_AIR}
+    assert (b.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_VFR_HUD, 5e5)
+            == M.MAV_RESULT_FAILED)
+    assert (b.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+            == M.MAV_RESULT_FAILED)

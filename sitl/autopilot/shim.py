@@ -195,6 +195,8 @@ class AutopilotShim:
         self.period = 1.0 / config.rate_hz
         self.truth_log = truth_log
         self.is_plane = config.kind == "fixedwing"
+        #: a multirotor sends EXTENDED_SYS_STATE every this many steps once asked (0: not)
+        self._copter_ess_every = 0
         tel = config.telemetry
         if not 0.0 <= tel.drop_fraction < 1.0:
             raise ValueError(f"{config.vehicle_id}: telemetry.drop_fraction "
@@ -473,6 +475,9 @@ class AutopilotShim:
             out.append(self.sys_status(rx_errors))
         out.append(self._build("ATTITUDE", rx_errors))
         out.append(self._build("HIGHRES_IMU", rx_errors))
+        if self._copter_ess_every and self.step_index % self._copter_ess_every == 0:
+            # A relay or anchor is on station in the air from the start.
+            out.append(M.MAVLink_extended_sys_state_message(0, M.MAV_LANDED_STATE_IN_AIR))
         if channel == 0:
             self.att_sent = True
             self._recent_att.append(self.att_stamp_ms)
@@ -762,8 +767,20 @@ class AutopilotShim:
                 return M.MAV_RESULT_DENIED
             self.mode_name = name
             return M.MAV_RESULT_ACCEPTED
-        if cmd in (M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAV_CMD_REQUEST_MESSAGE):
-            return M.MAV_RESULT_ACCEPTED  # streams at the step rate regardless
+        if cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+            msg_id, interval_us = int(_num(msg.param1)), _num(msg.param2)
+            if msg_id == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+                # Sent from now on, as ArduCopter does once asked (it is in no SR group).
+                hz = 1e6 / interval_us if interval_us > 0 else 0.0
+                self._copter_ess_every = (max(1, int(round(self.config.rate_hz / hz)))
+                                          if hz > 0 else 0)
+                return M.MAV_RESULT_ACCEPTED
+            if msg_id in (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_HIGHRES_IMU,
+                          M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_HEARTBEAT):
+                return M.MAV_RESULT_ACCEPTED  # streamed at the step rate regardless
+            return M.MAV_RESULT_FAILED  # nothing else is ever sent: say so
+        if cmd == M.MAV_CMD_REQUEST_MESSAGE:
+            return M.MAV_RESULT_FAILED
         return M.MAV_RESULT_UNSUPPORTED
 
     def _plane_command(self, msg: Any, channel: int, extra: list[Any]) -> int:
