@@ -195,7 +195,17 @@ class _L1:
             un, ue = math.cos(yaw), math.sin(yaw)
         xtrack_vel_cap = _cross(un, ue, vn, ve)
         ltrack_vel_cap = -(vn * un + ve * ue)
-        nu = _clip(math.atan2(xtrack_vel_cap, ltrack_vel_cap), -math.pi / 2, math.pi / 2)
+        nu = math.atan2(xtrack_vel_cap, ltrack_vel_cap)
+        # AP_L1_Control::_prevent_indecision: moving away from the centre and pointing away
+        # from it, a turn decision that flips sign keeps the last one (else, with the centre
+        # dead astern, the roll demand chatters between the limits for seconds).
+        bearing = math.atan2(ce - pe, cn - pn)
+        if (abs(nu) > 0.9 * math.pi and abs(self._last_nu) > 0.9 * math.pi
+                and abs(_wrap(bearing - yaw)) > math.radians(120.0)
+                and nu * self._last_nu < 0.0):
+            nu = self._last_nu
+        self._last_nu = nu
+        nu = _clip(nu, -math.pi / 2, math.pi / 2)
         lat_cap = k_l1 * gs * gs / l1_dist * math.sin(nu)
         xtrack_vel_circ = -ltrack_vel_cap
         xtrack_err_circ = dist - radius
