@@ -35,7 +35,8 @@ Behaviours (the shim maps its personality's modes onto them):
   changes to ``"loiter"``. The climb-out to 200 m is this module's, not a PX4 parameter.
 * ``"land"``, ArduPlane: approach home along the take-off heading (as AUTOLAND or a
   DO_LAND_START mission would): fly to the approach point ``approach_dist_m`` before home at
-  ``approach_alt_m``, track the final leg down a straight glide slope at the landing
+  ``approach_alt_m``, turn onto final there (height and cruise airspeed held, bank at most
+  ``approach_turn_roll_deg``), track the final leg down a straight glide slope at the landing
   airspeed, flare below LAND_FLARE_ALT (throttle off, sink-rate hold), belly touchdown;
   landed, then disarm after LAND_DISARMDELAY (20 s). ArduPlane has no MAV_CMD_NAV_LAND
   handler; the shim decides which command reaches this behaviour.
@@ -129,6 +130,9 @@ class NavConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     #: Landing approach geometry (AUTOLAND-like: a final leg along the take-off heading).
     approach_dist_m: float = 450.0
     approach_alt_m: float = 30.0
+    #: Bank limit of the turn onto final [deg]: the Aerosonde holds its height at cruise
+    #: airspeed in it (its RTL loiter banks 34 degrees).
+    approach_turn_roll_deg: float = 35.0
     #: Climb-rate demand during the flare [m/s, negative down].
     flare_sink_mps: float = -0.8
     #: Ground speed below which the land detector says landed [m/s].
@@ -793,9 +797,21 @@ class Navigator:
         if self.stage == "final":
             lat = self.l1.waypoint(est.y, est.x, est.vy, est.vx, ay, ax, fy, fx, yaw)
             d_to_aim = max(0.0, -along)
-            # Full bank to line up; gentle over the last stretch (LEVEL_ROLL_LIMIT-like).
+            # Full bank on the final leg; gentle over the last stretch (LEVEL_ROLL_LIMIT-like).
             lim = self._roll_limit() if d_to_aim > 150.0 else math.radians(20.0)
             out.roll = self._roll_from_acc(lat, lim)
+            lined_up = (abs(_wrap(yaw - self.home_heading)) < math.radians(40)
+                        and abs(cross) < 40.0)
+            if not lined_up and d_to_aim > 150.0:
+                # The turn onto final, at the approach height and cruise airspeed; the glide
+                # and the landing airspeed begin once lined up. This TECS has no load-factor
+                # compensation (ArduPlane's TECS_RLL2THR, update_load_factor): at the full
+                # roll limit and the landing airspeed the Aerosonde sank 27 m in this turn.
+                out.roll = self._roll_from_acc(lat, min(lim, math.radians(
+                    cfg.approach_turn_roll_deg)))
+                self._alt_speed(out, dt, est, baro_alt, airspeed,
+                                home_alt + cfg.approach_alt_m)
+                return
             h_dem = home_alt + cfg.approach_alt_m * min(1.0, d_to_aim / cfg.approach_dist_m)
             gs = max(math.hypot(est.vx, est.vy), 5.0)
             slope_rate = -cfg.approach_alt_m / cfg.approach_dist_m * gs
