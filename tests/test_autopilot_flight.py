@@ -24,8 +24,9 @@ so each client has one), is the pilot. The flight, in order:
 7. the operator's return, then land: the autopilot's own RTL and landing near the runway,
    and its own disarm after touchdown.
 
-The lockstep runs faster than real time; what is asserted is counted in simulated time
-and control steps, so a loaded machine changes only the wall time (its waits are generous).
+The lockstep runs faster than real time, and at real time while a MAVSDK call runs (its
+timeouts are wall seconds); what is asserted is counted in simulated time and control steps,
+so a loaded machine changes only the wall time (its waits are generous).
 The companion's position fixes come from the shim's ``--fix-feed`` (noisy truth at 1 Hz):
 with one vehicle there is no mesh ranging to localise it.
 """
