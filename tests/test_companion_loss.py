@@ -20,17 +20,18 @@ est_y) and from what the companion's end of the link still hears.
   offboard loss's fallback); 3 is Return, 5 Hold. The mode shows in the HEARTBEAT
   (AUTO.RTL / AUTO.LOITER), with a CRITICAL "Failsafe activated" STATUSTEXT and system status.
 * Altitude: the loiter holds the waypoint's altitude within 10 m (asserted). The reversal at
-  the roll limit on the way there costs more (up to some 15 m below for a few seconds at this
-  seed, both personalities): printed, not asserted.
+  the roll limit on the way there can cost about as much (5-10 m below for a few seconds at
+  this seed; the navigator's TECS has no load-factor compensation): printed, not asserted.
 * The autopilot's estimate after the kill is dead reckoning (airspeed, heading and the wind it
   learnt while external navigation came). Acceptance: within 20 m of the truth for 60 s.
   That figure depends on the seeded pitot and compass errors of the estimate
   (sitl/autopilot/nav_estimate.py): a straight leg cannot tell a compass bias from a cross
   wind, so what the estimate learns as wind on the way out is an error on the way back.
-  Over seeds 0-19 of exactly this flight the worst error of the minute is 6.5-114 m (ArduPlane,
-  2 of 20 seeds within 20 m), 9.5-111 m (PX4 Return, 1 of 20), 8.9-85 m (PX4 Hold, 4 of 20).
-  This file flies seed 4 (compass bias -0.5°), where ArduPlane and PX4 Hold meet 20 m
-  (asserted) and PX4 Return ends at 20.1 m (printed, not asserted).
+  Over seeds 0-19 of exactly this flight the worst error of the minute is 6.5-112 m (ArduPlane,
+  2 of 20 seeds within 20 m, median 50 m), 9.5-114 m (PX4 Return, 3 of 20), 8.9-85 m (PX4 Hold,
+  4 of 20); never told anything (stock parameters, dead reckoning from the airborne start, no
+  wind learnt) seeds 0-9 give 6.9-38 m and 9.0-34 m. This file flies seed 4 (compass bias
+  -0.5°), where every case meets 20 m (asserted).
 * Stock parameters (no external navigation accepted: ArduPlane VISO_TYPE 0 / EK3_SRC1_POSXY 3,
   PX4 EKF2_EV_CTRL 0; §6, §11): on the runway the autopilot has no position at all -- no
   GLOBAL_POSITION_INT, no home, arming refused; ArduPlane enters TAKEOFF (Mode::enter has no
@@ -475,8 +476,8 @@ def test_px4_takes_its_offboard_loss_action_after_the_companion_dies(action, par
                   f"{d[win].min():.1f}-{d[win].max():.1f}, estimate {d_est[win].min():.1f}-"
                   f"{d_est[win].max():.1f}, NAV_LOITER_RAD {radius:.0f}), altitude error max "
                   f"{alt_err:.1f} m")
-        # The acceptance's estimate figure, where this seed meets it (see the module doc).
-        assert est_err < 20.0, est_err
+    # The acceptance's estimate figure, at this seed (see the module doc for others).
+    assert est_err < 20.0, est_err
     assert k.shim.est.source(k.shim.t) == "dead_reckoning"
     print(f"\ncompanion loss [px4, COM_OBL_RC_ACT {action}, in-process]: AUTO mode "
           f"{'RTL' if mode == AUTO_RTL else 'LOITER'} +{t_mode - k.t_last:.2f} s after the "
