@@ -138,6 +138,9 @@ class FlightPhases:
         self._takeoff_asked = False
         self._land_asked = False
         self._released = False  # let go since the last engagement
+        # the takeoff's climb reached its altitude: ArduPlane's TAKEOFF mode then loiters
+        # on, and dipping below the mark in that loiter is not a second takeoff
+        self._climb_done = False
 
     # -- orders ---------------------------------------------------------------------------
     def allows(self, order: Order, tel: Telemetry) -> tuple[bool, str]:
@@ -162,6 +165,7 @@ class FlightPhases:
         if order in (Order.ARM, Order.TAKEOFF):
             self._flown = False
             self._land_asked = False
+            self._climb_done = False
         if order is Order.TAKEOFF:
             self._takeoff_asked = True
         elif order is Order.LAND:
@@ -205,8 +209,10 @@ class FlightPhases:
             return Phase.RETURN
         if tel.control == "ENGAGED":
             return Phase.ENGAGED
-        if mode in TAKEOFF_MODES and not self._climbed(tel):
-            return Phase.TAKEOFF
+        if mode in TAKEOFF_MODES and not self._climb_done:
+            if not self._climbed(tel):
+                return Phase.TAKEOFF
+            self._climb_done = True
         return Phase.AIRBORNE
 
     def _climbed(self, tel: Telemetry) -> bool:

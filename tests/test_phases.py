@@ -241,6 +241,16 @@ def test_a_flight_goes_through_every_phase(names):
     assert step(_tel(armed=True, in_air=False)) is Phase.ON_GROUND
 
 
+def test_arduplanes_takeoff_loiter_dipping_below_the_mark_is_not_a_second_takeoff():
+    """ArduPlane's TAKEOFF mode loiters on at TKOFF_ALT once it gets there; a dip below
+    the 2 m margin in that loiter stays airborne."""
+    p = FlightPhases(takeoff_altitude_m=50.0)
+    p.ordered(Order.TAKEOFF)
+    for alt in (10.0, 30.0, 48.5, 47.0, 49.0, 46.5):
+        p.update(_tel(mode="TAKEOFF", altitude_m=alt))
+    assert p.history == [Phase.ON_GROUND, Phase.TAKEOFF, Phase.AIRBORNE]
+
+
 def test_a_pilot_taking_over_leaves_the_vehicle_airborne_and_released():
     p = FlightPhases()
     p.update(_tel(mode="GUIDED", control="ENGAGED"))
