@@ -62,6 +62,7 @@ class _Pending:
     params: tuple[float, ...]
     on_result: Callable[[int], None] | None
     quiet: tuple[int, ...]  #: results not worth a log line for this caller
+    max_tries: int = 1
     tries: int = 0
     deadline: float = -math.inf
     in_progress: bool = False
@@ -91,17 +92,22 @@ class CommandSender:
     # -- sending -----------------------------------------------------------------------
     def send(self, command: int, params: Sequence[float] = (), *,
              on_result: Callable[[int], None] | None = None,
-             quiet: Sequence[int] = ()) -> None:
+             quiet: Sequence[int] = (), tries: int | None = None) -> None:
         """Send ``command`` now, or when the previous one of the same id is answered.
 
         ``on_result(result)`` is called once with the ACK's MAV_RESULT or :data:`TIMEOUT`.
         ``quiet``: results the caller handles itself (a stream request it falls back from)
-        and that need no refusal line in the log."""
+        and that need no refusal line in the log. ``tries``: this command's tries instead
+        of the sender's (1: never re-sent, for a command whose re-send could undo what
+        someone else did meanwhile)."""
         p = tuple(float(x) for x in params)
         if len(p) > 7:
             raise ValueError(f"{command_name(command)}: a COMMAND_LONG has 7 parameters")
         p = p + (0.0,) * (7 - len(p))
-        pending = _Pending(command, p, on_result, tuple(quiet))
+        if tries is not None and tries < 1:
+            raise ValueError(f"{command_name(command)}: at least one try")
+        pending = _Pending(command, p, on_result, tuple(quiet),
+                           max_tries=self.tries if tries is None else tries)
         if command in self._active:
             self._queued.setdefault(command, deque()).append(pending)
             return
@@ -133,11 +139,15 @@ class CommandSender:
     # -- receiving -----------------------------------------------------------------------
     def handle(self, msg: Any) -> bool:
         """Take a COMMAND_ACK if it answers one of ours; True if it did."""
-        if msg.get_type() != "COMMAND_ACK" or msg.get_srcSystem() != self.target_system:
+        if (msg.get_type() != "COMMAND_ACK" or msg.get_srcSystem() != self.target_system
+                or msg.get_srcComponent() != self.target_component):
             return False
-        # An ACK addressed to another client sharing the link (a GCS, MAVSDK) is not ours.
-        ours = self.endpoint.mav.srcSystem
-        if getattr(msg, "target_system", 0) not in (0, ours):
+        # An ACK addressed to another client sharing the link (a GCS, MAVSDK; another
+        # component of our own system) is not ours. Both autopilots fill both fields with
+        # the requester's ids; 0 is an old sender's "anyone".
+        mav = self.endpoint.mav
+        if (getattr(msg, "target_system", 0) not in (0, mav.srcSystem)
+                or getattr(msg, "target_component", 0) not in (0, mav.srcComponent)):
             return False
         pending = self._active.get(msg.command)
         if pending is None:
@@ -155,7 +165,7 @@ class CommandSender:
         for pending in list(self._active.values()):
             if now < pending.deadline:
                 continue
-            if pending.in_progress or pending.tries >= self.tries:
+            if pending.in_progress or pending.tries >= pending.max_tries:
                 self._finish(pending, TIMEOUT)
             else:
                 self._transmit(pending)

@@ -36,6 +36,7 @@ __all__ = [
     "enu_to_ned",
     "body_from_ned",
     "upper_triangle",
+    "euler_to_quaternion",
 ]
 
 MIN_RATE_HZ = 5.0
@@ -80,7 +81,8 @@ def upper_triangle(diagonal: Sequence[float]) -> list[float]:
     return out
 
 
-def _quaternion(roll: float, pitch: float, yaw: float) -> list[float]:
+def euler_to_quaternion(roll: float, pitch: float, yaw: float) -> list[float]:
+    """[w, x, y, z] of the z-y-x Euler angles (MAVLink's attitude quaternion)."""
     cr, sr = math.cos(roll / 2), math.sin(roll / 2)
     cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
     cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
@@ -150,7 +152,7 @@ class ExternalNav:
             vel_cov = upper_triangle([vv, vv, vv, math.nan, math.nan, math.nan])
             out.append(M.MAVLink_odometry_message(
                 int(time_usec), M.MAV_FRAME_LOCAL_FRD, M.MAV_FRAME_BODY_FRD, n, e, d,
-                _quaternion(roll, pitch, yaw), *vb, math.nan, math.nan, math.nan,
+                euler_to_quaternion(roll, pitch, yaw), *vb, math.nan, math.nan, math.nan,
                 pose_cov, vel_cov, reset_counter % 256, M.MAV_ESTIMATOR_TYPE_NAIVE, 0))
         else:
             out.append(M.MAVLink_vision_position_estimate_message(

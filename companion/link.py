@@ -2,27 +2,37 @@
 
 What the link keeps: the autopilot's telemetry state (mode, armed, in the air, healthy,
 airspeed, home), the clock offset to the autopilot (TIMESYNC), the telemetry streams it
-asked for (SET_MESSAGE_INTERVAL, re-asked within bounds when refused or silent), and loss
-detection (``lost`` once nothing has arrived for ``loss_timeout_s`` on the link's clock).
+asked for (SET_MESSAGE_INTERVAL; a timed-out, temporarily refused or silent stream is asked
+again within bounds, a refused one falls back), and loss detection (``lost`` once nothing
+has arrived for ``loss_timeout_s`` on the link's clock). Only the autopilot itself (the
+target system's component 1) is listened to: a gimbal or camera of the same system says
+nothing of the vehicle. After a loss or a restart of the autopilot (its ATTITUDE time going
+back) the streams and the clock offset are set up again: both are forgotten by a reboot.
 
 What it decides: whether the companion is in control. A pilot must be able to trust it,
 so control is taken only when told (:meth:`AutopilotLink.engage`) and only from an
 autopilot that is armed, in the air and healthy; it is given up for good -- until told
 again -- the moment the pilot or the autopilot changes the mode, or the vehicle is
-disarmed. The link never arms in flight and never disarms. The autopilot-specific parts
-(mode numbers, the offboard switch, PX4's setpoint warm-up, the streams) come from the
-autopilot's profile (:mod:`companion.autopilots`); ``docs/autopilots.md`` has the facts
-and their sources.
+disarmed. Told while the autopilot says it is on the ground, or while anyone changes the
+mode before the switch, or not ready in time, it gives up at once: it never waits to take
+a vehicle from its pilot at launch. The link never arms in flight and never disarms. The
+autopilot-specific parts (mode numbers, the offboard switch, PX4's setpoint warm-up, the
+streams) come from the autopilot's profile (:mod:`companion.autopilots`);
+``docs/autopilots.md`` has the facts and their sources.
 
 Control states::
 
     IDLE --engage()--> ENGAGING --(armed, in air, healthy; PX4: >= 1 s of setpoints;
                                    the offboard mode confirmed)--> ENGAGED
-    ENGAGING/ENGAGED --(another mode, disarmed, switch refused, release())--> RELEASED
+    ENGAGING --(on the ground, another mode, not ready within ENGAGE_WAIT_S + warm-up,
+                switch refused or unanswered)--> RELEASED
+    ENGAGED --(another mode, disarmed, release())--> RELEASED
     RELEASED --engage()--> ENGAGING
 
-The flight code asks :attr:`AutopilotLink.may_send` (the send_* methods do, and send
-nothing otherwise).
+Each release carries a :class:`Release`: a typed :class:`ReleaseCause` and a text for
+people. The flight code asks :attr:`AutopilotLink.may_send` (the send_* methods do, and send
+nothing otherwise -- nor anything not finite).
+
 """
 
 from __future__ import annotations
@@ -43,11 +53,11 @@ from companion.autopilots import (
     select_profile,
 )
 from companion.commands import TIMEOUT, CommandSender, result_name
-from companion.extnav import ExternalNav
+from companion.extnav import ExternalNav, euler_to_quaternion  # (re-exported)
 from companion.mavio import MavEndpoint, mavlink2
 
-__all__ = ["AutopilotLink", "ControlState", "StreamState", "DEFAULT_ORIGIN",
-           "euler_to_quaternion"]
+__all__ = ["AutopilotLink", "ControlState", "ReleaseCause", "Release", "StreamState",
+           "DEFAULT_ORIGIN", "AUTOPILOT_COMPONENT", "ENGAGE_WAIT_S", "euler_to_quaternion"]
 
 log = logging.getLogger(__name__)
 M = mavlink2
@@ -71,23 +81,27 @@ OFFBOARD_CONFIRM_S = 3.0
 SETPOINT_GAP_S = 0.5
 TIMESYNC_SAMPLES = 8
 TIMESYNC_MAX_RTT_S = 1.0
+#: MAV_COMP_ID_AUTOPILOT1: the only component whose messages describe the vehicle.
+AUTOPILOT_COMPONENT = 1
+#: How long ENGAGING waits for an armed, airborne, healthy autopilot (plus the profile's
+#: warm-up) before it gives up: an order told long ago must not take a vehicle later.
+ENGAGE_WAIT_S = 5.0
+#: The offboard switch goes out only on a heartbeat this recent: the mode it replaces must
+#: still be the one remembered (a pilot's change may be in a heartbeat not yet heard).
+HEARTBEAT_FRESH_S = 1.5
+#: ATTITUDE time going back by more than this is a restart of the autopilot, not reordering.
+RESTART_BACK_S = 3.0
+STATUS_TEXTS_KEPT = 100
 
 _REQUIRED_SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
                      | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE)
 _REFUSED = (M.MAV_RESULT_DENIED, M.MAV_RESULT_UNSUPPORTED, M.MAV_RESULT_FAILED)
 
 
-def euler_to_quaternion(roll: float, pitch: float, yaw: float) -> list[float]:
-    """[w, x, y, z] of the z-y-x Euler angles (MAVLink's attitude quaternion)."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return [
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    ]
+def _autopilot_name(autopilot: int) -> str:
+    entry = M.enums["MAV_AUTOPILOT"].get(autopilot)
+    name = entry.name.removeprefix("MAV_AUTOPILOT_") if entry is not None else "?"
+    return f"{autopilot} ({name})"
 
 
 class ControlState(enum.Enum):
@@ -95,6 +109,47 @@ class ControlState(enum.Enum):
     ENGAGING = "engaging"
     ENGAGED = "engaged"
     RELEASED = "released"
+
+
+class ReleaseCause(enum.Enum):
+    """Why the link let go (or refused to take control): what a program acts on; the
+    :class:`Release` text is for people."""
+
+    MODE_CHANGE = "mode_change"  #: the pilot or the autopilot changed the mode
+    DISARMED = "disarmed"
+    NOT_AIRBORNE = "not_airborne"  #: told to engage while the autopilot says on the ground
+    REFUSED = "refused"  #: the autopilot refused the offboard switch, or did not enter it
+    NO_ANSWER = "no_answer"  #: no COMMAND_ACK to the offboard switch
+    NOT_READY = "not_ready"  #: not armed, airborne and healthy in time; no profile
+    OPERATOR = "operator"  #: :meth:`AutopilotLink.release` (an operator's return, landing)
+
+
+@dataclass(frozen=True)
+class Release:
+    """One release: its cause and a short text (``"mode FBWA"``); ``str()`` is the text."""
+
+    cause: ReleaseCause
+    text: str
+
+    def __str__(self) -> str:
+        return self.text
+
+
+class _Elapsed:
+    """Seconds since a start, on the autopilot's clock (its newest ATTITUDE stamp) once
+    there is one, the link's before. A lockstep SITL runs faster or slower than the
+    link's wall clock: waits the autopilot should see are timed on its own time."""
+
+    def __init__(self, link_now: float, ap_now: float | None) -> None:
+        self.link0, self.ap0 = link_now, ap_now
+
+    def __call__(self, link_now: float, ap_now: float | None) -> float:
+        if ap_now is None:
+            return link_now - self.link0
+        if self.ap0 is None or ap_now < self.ap0:
+            # The first stamp (or a restarted autopilot's): go on from the link's count.
+            self.ap0 = ap_now - (link_now - self.link0)
+        return ap_now - self.ap0
 
 
 @dataclass
@@ -171,13 +226,17 @@ class AutopilotLink:
         self.climb: float | None = None
         self.relative_alt: float | None = None  #: GLOBAL_POSITION_INT, above home [m]
         self.home: tuple[float, float, float] | None = None
-        self.status_texts: list[tuple[float, str]] = []
+        self.status_texts: deque[tuple[float, str]] = deque(maxlen=STATUS_TEXTS_KEPT)
         self.streams: dict[str, StreamState] = {}
         self._landed_at = -math.inf
         self._sys_status_seen = False
         self._sensors_ok = False
         self._home_requests = 0
         self._home_next = math.inf
+        self._att_s: float | None = None  #: the newest ATTITUDE stamp [s, autopilot clock]
+        self._hb_age: _Elapsed | None = None  #: since the last autopilot HEARTBEAT
+        self._autopilot_heard = False  #: an autopilot HEARTBEAT came (profile or not)
+        self._nonfinite_warned: set[str] = set()
         # -- clock offset
         self.clock_offset_s: float | None = None
         self.timesync_rtt_s: float | None = None
@@ -187,9 +246,11 @@ class AutopilotLink:
         # -- control
         self.control = ControlState.IDLE
         self.release_reason: str | None = None
-        self.on_release: Callable[[str], None] | None = None
+        self.release_cause: ReleaseCause | None = None
+        self.on_release: Callable[[Release], None] | None = None
         self._switch_sent = False
-        self._mode_before_switch: int | None = None
+        self._mode_at_engage: int | None = None
+        self._engage_wait: _Elapsed | None = None
         self._switch_accepted_at: float | None = None
         self._sp_run_start: float | None = None
         self._sp_last: float | None = None
@@ -197,24 +258,32 @@ class AutopilotLink:
         self._extnav: ExternalNav | None = None
         self._next_heartbeat = -math.inf
         self._warned_autopilot = False
+        self._warned_contradiction = False
 
     # == receiving ========================================================================
     def handle(self, msg: Any) -> None:
         """Take one message from the endpoint (every one: the link filters)."""
-        if msg.get_srcSystem() != self.target_system:
+        if (msg.get_srcSystem() != self.target_system
+                or msg.get_srcComponent() != AUTOPILOT_COMPONENT):
             return
         now = self.clock.now()
         self.last_rx = now
+        if self.control is ControlState.ENGAGING and self._engage_wait is None:
+            self._engage_wait = _Elapsed(now, self._att_s)  # told before anything was heard
         if self.lost:
             self.lost = False
             log.warning("%s: autopilot link restored", self.name)
+            self._att_s = None  # the next ATTITUDE may come from a rebooted autopilot
+            self._set_up_again("link restored", reboot=False)
         mtype = msg.get_type()
         st = self.streams.get(mtype)
         if st is not None:
             st.seen += 1
             if st.state == "accepted":
                 st.state = "seen"
-        if mtype == "HEARTBEAT":
+        if mtype == "ATTITUDE":
+            self._on_attitude(msg)
+        elif mtype == "HEARTBEAT":
             self._on_heartbeat(msg)
         elif mtype == "SYS_STATUS":
             self._sys_status_seen = True
@@ -243,6 +312,38 @@ class AutopilotLink:
         if mtype in ("HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "COMMAND_ACK"):
             self._update_control()
 
+    def _on_attitude(self, msg: Any) -> None:
+        t = msg.time_boot_ms / 1000.0
+        if self._att_s is not None and t < self._att_s - RESTART_BACK_S:
+            self._att_s = t
+            self._set_up_again(f"the autopilot restarted (ATTITUDE time back to {t:.1f} s)",
+                               reboot=True)
+        elif self._att_s is None or t > self._att_s:
+            self._att_s = t
+
+    def _set_up_again(self, why: str, reboot: bool) -> None:
+        """Streams, TIMESYNC (and after a reboot, home and the EKF origin) afresh: message
+        intervals and the boot clock do not survive an autopilot's restart, and a link
+        that was lost may have been lost to one."""
+        log.warning("%s: %s: asking for the telemetry streams and the clock offset again",
+                    self.name, why)
+        self.commands.cancel(M.MAV_CMD_SET_MESSAGE_INTERVAL)
+        self.streams = {}
+        self._ts_out.clear()
+        self._ts_samples.clear()
+        self.clock_offset_s = self.timesync_rtt_s = None
+        self._next_timesync = -math.inf
+        if reboot:
+            self.home = None
+            self._home_requests = 0
+            self._extnav = None  # SET_GPS_GLOBAL_ORIGIN again with the next estimate
+        if self.profile is not None and self._autopilot_heard:
+            for req in self.profile.streams:
+                self._request_stream(req)
+            if self.home is None:
+                self.commands.cancel(M.MAV_CMD_REQUEST_MESSAGE)
+                self._request_home()
+
     def _on_heartbeat(self, msg: Any) -> None:
         # Ground stations, other companions and MAVSDK/MAVProxy sharing the link say
         # MAV_AUTOPILOT_INVALID; only the autopilot's own heartbeat describes the vehicle.
@@ -250,6 +351,11 @@ class AutopilotLink:
                 or msg.type == M.MAV_TYPE_ONBOARD_CONTROLLER):
             return
         first = self.vehicle_type is None
+        if (not first and self.profile is not None
+                and msg.autopilot != self.profile.autopilot):
+            return  # not the autopilot the profile was chosen from
+        self._autopilot_heard = True
+        self._hb_age = _Elapsed(self.clock.now(), self._att_s)
         was_armed = self.armed
         self.vehicle_type = int(msg.type)
         self.autopilot_type = int(msg.autopilot)
@@ -266,8 +372,17 @@ class AutopilotLink:
         profile = select_profile(self.autopilot_setting, msg.autopilot, msg.type)
         if (self.autopilot_setting != "auto" and profile is not None
                 and profile.autopilot != msg.autopilot):
-            log.warning("%s: link.autopilot forces %s but the HEARTBEAT says autopilot %d",
-                        self.name, profile.label, msg.autopilot)
+            # A forced profile only settles what the HEARTBEAT leaves open; against it,
+            # its mode numbers would command another mode (PX4's 6 is ArduPlane's FBWB).
+            if not self._warned_contradiction:
+                self._warned_contradiction = True
+                log.error("%s: link.autopilot = %r (%s) but the autopilot's HEARTBEAT says "
+                          "autopilot %s: no profile, the companion will not take control",
+                          self.name, self.autopilot_setting, profile.label,
+                          _autopilot_name(msg.autopilot))
+            self.profile = None
+            self.vehicle_type = None
+            return
         if profile is None:
             if not self._warned_autopilot:
                 self._warned_autopilot = True
@@ -298,8 +413,8 @@ class AutopilotLink:
 
     @property
     def altitude(self) -> float | None:
-        """Height above home [m] for display and flight phases: GLOBAL_POSITION_INT's
-        relative_alt, else VFR_HUD.alt; None before either."""
+        """Altitude [m] for display: GLOBAL_POSITION_INT's relative_alt (above home), else
+        VFR_HUD.alt (AMSL on ArduPilot: not a height above home); None before either."""
         return self.relative_alt if self.relative_alt is not None else self.vfr_alt
 
     @property
@@ -461,38 +576,45 @@ class AutopilotLink:
         return (self.control is ControlState.ENGAGING and self.profile is not None
                 and self.profile.warmup_s > 0 and self.ready)
 
-    def engage(self) -> None:
-        """Take control when the autopilot is ready (see the module docstring). A no-op
+    def engage(self) -> bool:
+        """Take control when the autopilot is ready (see the module docstring); True while
+        that is under way or done. Refused at once (RELEASED, ``on_release`` called, False)
+        when the autopilot says it is on the ground or has no profile. Told before anything
+        was heard of the autopilot, it decides on the autopilot's first messages. A no-op
         while ENGAGING or ENGAGED."""
         if self.control in (ControlState.ENGAGING, ControlState.ENGAGED):
-            return
+            return True
         self.control = ControlState.ENGAGING
-        self.release_reason = None
+        self.release_reason = self.release_cause = None
         self._switch_sent = False
         self._switch_accepted_at = None
         self._sp_run_start = self._sp_last = None
+        self._mode_at_engage = self.mode if self.connected else None
+        self._engage_wait = (_Elapsed(self.clock.now(), self._att_s) if self.connected
+                             else None)
         log.info("%s: engage: waiting for armed, in the air and healthy", self.name)
         self._update_control()
+        return self.control is not ControlState.RELEASED
 
-    def release(self, reason: str) -> None:
-        """Give up control now (may_send False at once); ``on_release(reason)`` is called.
-        A no-op unless ENGAGING or ENGAGED."""
+    def release(self, reason: str, cause: ReleaseCause = ReleaseCause.OPERATOR) -> None:
+        """Give up control now (may_send False at once); ``on_release(Release(cause,
+        reason))`` is called. A no-op unless ENGAGING or ENGAGED."""
         if self.control not in (ControlState.ENGAGING, ControlState.ENGAGED):
             return
         self.control = ControlState.RELEASED
-        self.release_reason = reason
+        self.release_reason, self.release_cause = reason, cause
         if self._switch_sent:
-            # A retry of our offboard switch must not take control back.
+            # A late answer to our offboard switch must not take control back.
             self.commands.cancel(M.MAV_CMD_DO_SET_MODE)
         self._switch_sent = False
         log.warning("%s: released control: %s", self.name, reason)
         if self.on_release is not None:
-            self.on_release(reason)
+            self.on_release(Release(cause, reason))
 
     def _set_engaged(self) -> None:
         self.control = ControlState.ENGAGED
         if self._switch_sent:
-            self.commands.cancel(M.MAV_CMD_DO_SET_MODE)  # confirmed: no retry needed
+            self.commands.cancel(M.MAV_CMD_DO_SET_MODE)  # confirmed: a late ACK is moot
         self._switch_sent = False
         log.info("%s: engaged (%s)", self.name, self.mode_name)
 
@@ -503,41 +625,71 @@ class AutopilotLink:
             return
         if self.control is ControlState.ENGAGED:
             if not self.armed:
-                self.release("disarmed")
+                self.release("disarmed", ReleaseCause.DISARMED)
             elif not p.is_offboard(self.mode):
-                self.release(f"mode {self.mode_name}")
-        elif self.control is ControlState.ENGAGING and self._switch_sent:
-            if not self.armed:
-                self.release("disarmed")
-            elif not p.is_offboard(self.mode) and self.mode != self._mode_before_switch:
-                self.release(f"mode {self.mode_name}")
+                self.release(f"mode {self.mode_name}", ReleaseCause.MODE_CHANGE)
+        elif self.control is ControlState.ENGAGING:
+            if self._mode_at_engage is None:
+                self._mode_at_engage = self.mode  # told before the first heartbeat
+            elif self._switch_sent and not self.armed:
+                self.release("disarmed", ReleaseCause.DISARMED)
+            elif not p.is_offboard(self.mode) and self.mode != self._mode_at_engage:
+                # The pilot's or the autopilot's (a failsafe RTL) choice, made while we
+                # waited: theirs stands.
+                self.release(f"mode {self.mode_name} before the switch",
+                             ReleaseCause.MODE_CHANGE)
 
     def _update_control(self) -> None:
+        if self.control is not ControlState.ENGAGING or self._engage_wait is None:
+            return  # not engaging, or nothing heard of the autopilot yet
         p = self.profile
-        if self.control is not ControlState.ENGAGING or p is None or self.mode is None:
-            return
         now = self.clock.now()
+        if p is None and self._autopilot_heard:
+            self.release("no autopilot profile (see the log)", ReleaseCause.NOT_READY)
+            return
         if self._switch_sent:
+            assert p is not None
             if p.is_offboard(self.mode):
                 self._set_engaged()
             elif (self._switch_accepted_at is not None
                   and now - self._switch_accepted_at > OFFBOARD_CONFIRM_S):
                 self.release(f"{p.offboard_mode} accepted but not entered "
-                             f"(mode {self.mode_name})")
+                             f"(mode {self.mode_name})", ReleaseCause.REFUSED)
             return
-        if not self.ready:
+        if self.in_air is False:
+            self.release("not airborne: the autopilot says it is on the ground",
+                         ReleaseCause.NOT_AIRBORNE)
+            return
+        wait = ENGAGE_WAIT_S + (p.warmup_s if p is not None else 0.0)
+        if self._engage_wait(now, self._att_s) > wait:
+            self.release(f"not ready within {wait:g} s ({self._not_ready_why()})",
+                         ReleaseCause.NOT_READY)
+            return
+        if p is None or self.mode is None or not self.ready:
             return
         if p.is_offboard(self.mode):
             self._set_engaged()
             return
         if p.warmup_s > 0 and not self._warmed_up(now, p.warmup_s):
             return
+        if self._hb_age is None or self._hb_age(now, self._att_s) > HEARTBEAT_FRESH_S:
+            return  # the mode we would replace may have changed unheard
         self._switch_sent = True
-        self._mode_before_switch = self.mode
         self._switch_accepted_at = None
         log.info("%s: %s -> %s", self.name, self.mode_name, p.offboard_mode)
+        # Once: a re-send could override a pilot's mode change whose heartbeat was lost.
         self.commands.send(M.MAV_CMD_DO_SET_MODE, p.set_mode_params(p.offboard_mode),
-                           on_result=self._on_switch_result)
+                           on_result=self._on_switch_result, tries=1)
+
+    def _not_ready_why(self) -> str:
+        if self.profile is None:
+            return "no HEARTBEAT"
+        missing = [what for what, ok in (("armed", self.armed),
+                                         ("in the air", self.in_air is True),
+                                         ("healthy", self.healthy)) if not ok]
+        if missing:
+            return "not " + ", ".join(missing)
+        return "no setpoint warm-up" if self.profile.warmup_s > 0 else "no fresh HEARTBEAT"
 
     def _on_switch_result(self, result: int) -> None:
         p = self.profile
@@ -548,8 +700,15 @@ class AutopilotLink:
                 self._set_engaged()
             else:
                 self._switch_accepted_at = self.clock.now()
+        elif result == TIMEOUT:
+            if p.is_offboard(self.mode):
+                self._set_engaged()  # the ACK was lost, the heartbeat says it is done
+            else:
+                self.release(f"no answer to the {p.offboard_mode} switch",
+                             ReleaseCause.NO_ANSWER)
         else:
-            self.release(f"mode change to {p.offboard_mode} refused: {result_name(result)}")
+            self.release(f"mode change to {p.offboard_mode} refused: {result_name(result)}",
+                         ReleaseCause.REFUSED)
 
     def _note_setpoint(self, time_boot_ms: int) -> None:
         # The run of setpoints is timed on the autopilot's clock (the stamps they answer),
@@ -617,7 +776,7 @@ class AutopilotLink:
                              thrust: float) -> bool:
         """SET_ATTITUDE_TARGET (attitude + thrust, rates ignored) stamped with the autopilot
         time it answers; nothing is sent (False) unless :attr:`may_send`."""
-        if not self.may_send:
+        if not self.may_send or not self._finite("attitude target", roll, pitch, yaw, thrust):
             return False
         mask = (M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
                 | M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
@@ -631,8 +790,8 @@ class AutopilotLink:
     def send_position_target(self, time_boot_ms: int, x: float, y: float, z: float,
                              yaw: float = math.nan) -> bool:
         """Position set-point in ENU metres (sent as MAVLink local NED); nothing is sent
-        (False) unless :attr:`may_send`."""
-        if not self.may_send:
+        (False) unless :attr:`may_send`. A yaw that is not finite is left out."""
+        if not self.may_send or not self._finite("position target", x, y, z):
             return False
         mask = 0x9F8  # ignore velocity, acceleration and yaw rate: position (+ yaw) only
         if not math.isfinite(yaw):
@@ -643,6 +802,27 @@ class AutopilotLink:
             y, x, -z, 0, 0, 0, 0, 0, 0, yaw, 0))
         self._note_setpoint(time_boot_ms)
         return True
+
+    def _finite(self, kind: str, *values: float) -> bool:
+        """The last guard before the autopilot: ArduPlane writes a thrust straight to the
+        throttle, and a NaN there or in a quaternion is nobody's command. One log line per
+        kind."""
+        if all(math.isfinite(v) for v in values):
+            return True
+        if kind not in self._nonfinite_warned:
+            self._nonfinite_warned.add(kind)
+            log.error("%s: %s not finite (%s): not sent", self.name, kind,
+                      ", ".join(f"{v:g}" for v in values))
+        return False
+
+    def _positive(self, kind: str, *values: float) -> bool:
+        if all(v > 0.0 for v in values):
+            return True
+        if kind not in self._nonfinite_warned:
+            self._nonfinite_warned.add(kind)
+            log.error("%s: %s not positive (%s): not sent", self.name, kind,
+                      ", ".join(f"{v:g}" for v in values))
+        return False
 
     def lockstep_ack(self, stamp_ms: int) -> bool:
         """Tell the lockstep SITL the step stamped ``stamp_ms`` (the ATTITUDE's
@@ -665,6 +845,11 @@ class AutopilotLink:
         fallbacks need it most when the companion is not flying it."""
         p = self.profile
         if p is None:
+            return False
+        if (not self._finite("external navigation", *position, *velocity, *attitude,
+                             pos_sigma_m, vel_sigma_mps)
+                or not self._positive("external navigation sigma", pos_sigma_m,
+                                      vel_sigma_mps)):
             return False
         if self._extnav is None or self._extnav.kind != p.extnav:
             self._extnav = ExternalNav(p.extnav, self.target_system, self.origin,

@@ -31,6 +31,8 @@ from companion.link import (
     MAX_STREAM_REQUESTS,
     AutopilotLink,
     ControlState,
+    Release,
+    ReleaseCause,
 )
 from companion.mavio import MavEndpoint, memory_pipe
 from companion.mavio import mavlink2 as M
@@ -67,6 +69,7 @@ class FakeAutopilot:
         self.stream_results: dict[int, int | None] = {}
         self.rx: list[tuple[float, Any]] = []
         self.step_index = 0
+        self.silent = False  #: sends nothing, hears nothing (a radio dropout)
 
     # -- out
     def heartbeat(self) -> None:
@@ -84,6 +87,8 @@ class FakeAutopilot:
     def telemetry(self) -> None:
         """What the autopilot sends this step: 1 Hz heartbeat + SYS_STATUS, 2 Hz landed
         state, ATTITUDE every step."""
+        if self.silent:
+            return
         k = self.step_index
         if k % 25 == 0:
             self.heartbeat()
@@ -106,6 +111,8 @@ class FakeAutopilot:
     # -- in
     def process(self) -> None:
         for m in self.ep.poll():
+            if self.silent:
+                continue
             self.rx.append((self.clock.now(), m))
             mtype = m.get_type()
             if mtype == "COMMAND_LONG":
@@ -153,7 +160,13 @@ class Rig:
                                   autopilot=link_kw.get("autopilot_setting", "auto"),
                                   lockstep=link_kw.get("lockstep", False))
         self.releases: list[str] = []
-        self.link.on_release = self.releases.append
+        self.causes: list[ReleaseCause] = []
+
+        def released(r: Release) -> None:
+            self.releases.append(str(r))
+            self.causes.append(r.cause)
+
+        self.link.on_release = released
         self.targets_sent = 0
 
     def step(self, on_msg: Callable[[Any], None] | None = None,
@@ -203,19 +216,38 @@ def test_unknown_autopilot_has_no_profile_and_is_never_engaged(caplog):
     rig.link.engage()
     with caplog.at_level(logging.WARNING, logger="companion.link"):
         rig.run(3.0)
-    assert rig.link.profile is None and rig.link.control is ControlState.ENGAGING
+    assert rig.link.profile is None and rig.link.control is ControlState.RELEASED
+    assert rig.causes == [ReleaseCause.NOT_READY]
     assert not _mode_sets(rig) and not rig.link.may_send
     assert sum("has no profile" in r.getMessage() for r in caplog.records) == 1
+    assert rig.link.engage() is False  # told again: refused at once
 
 
-def test_forced_profile_overrides_the_heartbeat():
-    rig = Rig(autopilot=AP, autopilot_setting="px4", mode=PX4_LOITER)
+@pytest.mark.parametrize("heartbeat,setting,start", [
+    (AP, "px4", 12),  # PX4's OFFBOARD main mode 6 is ArduPlane's FBWB
+    (PX4, "ardupilot", PX4_LOITER),  # PX4 ACCEPTs "main mode 15" and changes nothing
+])
+def test_forced_profile_against_the_heartbeat_is_no_profile(caplog, heartbeat, setting,
+                                                             start):
+    rig = Rig(autopilot=heartbeat, autopilot_setting=setting, mode=start,
+              landed=M.MAV_LANDED_STATE_IN_AIR)
+    assert rig.link.profile is not None  # forced: known before any heartbeat
+    rig.link.engage()
+    with caplog.at_level(logging.ERROR, logger="companion.link"):
+        rig.run(4.0, send_targets=True)
+    assert rig.link.profile is None and rig.link.control is ControlState.RELEASED
+    assert not _mode_sets(rig) and rig.targets_sent == 0 and rig.ap.mode == start
+    assert not rig.ap.commands(M.MAV_CMD_SET_MESSAGE_INTERVAL)
+    errors = [r.getMessage() for r in caplog.records if r.levelno == logging.ERROR]
+    assert len(errors) == 1 and repr(setting) in errors[0]
+    assert str(heartbeat) in errors[0]
+
+
+def test_forced_profile_settles_what_the_heartbeat_leaves_open():
+    rig = Rig(autopilot=PX4, autopilot_setting="px4", mode=PX4_LOITER)
     assert rig.link.profile is PX4_FW  # known before any heartbeat
     rig.run(0.2)
     assert rig.link.profile is PX4_FW and rig.link.mode_name == "AUTO.LOITER"
-    rig = Rig(autopilot=PX4, autopilot_setting="ardupilot")
-    rig.run(0.2)
-    assert rig.link.profile is ARDUPLANE
     rig = Rig(autopilot=AP, vtype=M.MAV_TYPE_QUADROTOR, autopilot_setting="ardupilot")
     rig.run(0.2)
     assert rig.link.profile is ARDUCOPTER
@@ -392,22 +424,36 @@ def test_ack_for_another_client_is_not_ours():
 
 
 # == engagement ====================================================================================
-def test_engaging_waits_for_armed_in_air_and_healthy():
+@pytest.mark.parametrize("mode", [5, 13])  # FBWA (a hand launch), ArduPlane's TAKEOFF
+def test_engage_on_the_ground_is_refused_and_the_launch_stays_the_pilots(mode):
+    rig = Rig(mode=mode, armed=mode == 13, status=M.MAV_STATE_STANDBY)
+    rig.run(2.0)
+    assert rig.link.in_air is False
+    assert rig.link.engage() is False
+    assert rig.link.control is ControlState.RELEASED
+    assert rig.causes == [ReleaseCause.NOT_AIRBORNE]
+    rig.ap.armed, rig.ap.status = True, M.MAV_STATE_ACTIVE  # launched, a few metres up
+    rig.run(5.0, send_targets=True)
+    assert not _mode_sets(rig) and rig.targets_sent == 0 and rig.ap.mode == mode
+    assert rig.link.control is ControlState.RELEASED
+
+
+def test_engage_told_before_anything_is_heard_decides_on_the_first_heartbeat():
     rig = Rig(armed=False, status=M.MAV_STATE_STANDBY, landed=M.MAV_LANDED_STATE_ON_GROUND)
+    assert rig.link.engage() is True  # nothing known yet: the autopilot will tell
+    rig.step()
+    assert rig.causes == [ReleaseCause.NOT_AIRBORNE] and not _mode_sets(rig)
+
+
+def test_engaging_waits_for_healthy_then_switches_once():
+    rig = Rig(landed=M.MAV_LANDED_STATE_IN_AIR, sensors_ok=False)  # flying, a gyro unhealthy
     rig.link.engage()
-    assert rig.link.control is ControlState.ENGAGING
-    rig.run(3.0, send_targets=True)
-    assert not _mode_sets(rig) and rig.targets_sent == 0
-    rig.ap.armed = True  # armed on the ground
-    rig.run(3.0, send_targets=True)
-    assert not _mode_sets(rig)
-    rig.ap.landed, rig.ap.status = M.MAV_LANDED_STATE_IN_AIR, M.MAV_STATE_ACTIVE
-    rig.ap.sensors_ok = False  # flying, but a gyro unhealthy
     rig.run(3.0, send_targets=True)
     assert not _mode_sets(rig) and not rig.link.healthy
     assert not rig.ap.received("SET_ATTITUDE_TARGET")
+    assert rig.link.control is ControlState.ENGAGING
     rig.ap.sensors_ok = True
-    rig.run(3.0, send_targets=True)
+    rig.run(1.5, send_targets=True)
     sets = _mode_sets(rig)
     assert len(sets) == 1 and sets[0][1].param2 == 15.0
     assert rig.link.control is ControlState.ENGAGED and rig.link.may_send
@@ -415,6 +461,47 @@ def test_engaging_waits_for_armed_in_air_and_healthy():
     first_target = rig.ap.received("SET_ATTITUDE_TARGET")[0][0]
     assert first_target > sets[0][0]
     _assert_never_armed_in_flight_or_disarmed(rig)
+
+
+@pytest.mark.parametrize("rate", [1.0, 4.0])
+def test_engaging_gives_up_when_not_ready_in_time(rate):
+    """The wait is the autopilot's time: a lockstep SITL 4x faster than the link gives up
+    after 5 s of its own time, not 20."""
+    rig = Rig(landed=M.MAV_LANDED_STATE_IN_AIR, sensors_ok=False)
+    rig.link.engage()
+    while rig.link.control is ControlState.ENGAGING and rig.clock.now() < 10.0:
+        rig.ap.offset_s = (rate - 1.0) * rig.clock.now()
+        rig.step()
+    assert rig.causes == [ReleaseCause.NOT_READY] and "not healthy" in rig.releases[0]
+    assert rig.clock.now() * rate == pytest.approx(5.0, abs=3 * rate * DT)
+    rig.ap.sensors_ok = True  # healthy ten minutes later: not taken
+    rig.run(5.0)
+    assert not _mode_sets(rig) and rig.link.control is ControlState.RELEASED
+
+
+def test_a_mode_change_while_engaging_releases_before_the_switch():
+    rig = Rig(mode=12, landed=M.MAV_LANDED_STATE_IN_AIR, sensors_ok=False)
+    rig.link.engage()
+    rig.run(1.0)
+    rig.ap.set_mode(5)  # the pilot takes it in FBWA while the companion waits
+    rig.step()
+    assert rig.releases == ["mode FBWA before the switch"]
+    assert rig.causes == [ReleaseCause.MODE_CHANGE]
+    rig.ap.sensors_ok = True
+    rig.run(3.0)
+    assert not _mode_sets(rig) and rig.ap.mode == 5
+
+
+def test_px4_rtl_during_the_warm_up_is_not_overridden():
+    rig = Rig(autopilot=PX4, mode=PX4_LOITER, armed=True, landed=M.MAV_LANDED_STATE_IN_AIR)
+    rig.run(2.0)
+    assert rig.link.engage() is True
+    rig.run(0.4, send_targets=True)
+    assert rig.link.may_send  # warming up
+    rig.ap.set_mode(px4_custom_mode(4, 5))  # a failsafe (or the pilot): AUTO.RTL
+    rig.run(3.0, send_targets=True)
+    assert rig.releases == ["mode AUTO.RTL before the switch"]
+    assert not _mode_sets(rig) and rig.ap.mode == px4_custom_mode(4, 5)
 
 
 def test_ardupilot_engaged_on_the_accepting_ack_without_waiting_for_a_heartbeat():
@@ -550,7 +637,7 @@ def test_disarm_releases_and_nothing_re_arms():
     assert not rig.ap.commands(M.MAV_CMD_COMPONENT_ARM_DISARM)
 
 
-def test_release_stops_a_pending_switch_retry():
+def test_release_before_the_switch_is_answered_ignores_its_late_answer():
     rig = Rig()
     rig.ap.results[M.MAV_CMD_DO_SET_MODE] = None  # the switch goes unanswered
     rig.link.engage()
@@ -560,7 +647,45 @@ def test_release_stops_a_pending_switch_retry():
     assert not rig.link.may_send
     rig.run(5.0)
     assert len(_mode_sets(rig)) == 1
-    assert rig.releases == ["operator stop"]
+    assert rig.releases == ["operator stop"] and rig.causes == [ReleaseCause.OPERATOR]
+
+
+def test_the_switch_is_sent_once_never_over_a_pilots_unheard_mode_change():
+    rig = Rig(mode=12, hb_on_mode_change=False, landed=M.MAV_LANDED_STATE_IN_AIR)
+    rig.run(2.0)
+    rig.ap.results[M.MAV_CMD_DO_SET_MODE] = None  # the first switch is lost
+    rig.link.engage()
+    rig.run(0.5)
+    rig.ap.mode = 5  # the pilot's FBWA; its heartbeat is lost
+    rig.ap.results[M.MAV_CMD_DO_SET_MODE] = M.MAV_RESULT_ACCEPTED
+    beat = rig.ap.heartbeat
+    lost = [1]
+
+    def heartbeat() -> None:
+        if lost:
+            lost.pop()
+            return
+        beat()
+
+    rig.ap.heartbeat = heartbeat  # type: ignore[method-assign]
+    rig.run(3.0)
+    assert len(_mode_sets(rig)) == 1 and rig.ap.mode == 5  # no re-send took it back
+    assert rig.causes == [ReleaseCause.NO_ANSWER]
+    assert rig.link.control is ControlState.RELEASED
+
+
+def test_an_unanswered_switch_the_heartbeat_confirms_engages():
+    rig = Rig(mode=12, landed=M.MAV_LANDED_STATE_IN_AIR)
+    rig.run(2.0)
+
+    def switch_without_ack(m: Any) -> None:  # the ACK lost, the mode changed
+        if m.command == M.MAV_CMD_DO_SET_MODE:
+            rig.ap.set_mode(int(m.param2))
+
+    rig.ap._command = switch_without_ack  # type: ignore[method-assign]
+    rig.link.engage()
+    rig.run(3.0)
+    assert rig.link.control is ControlState.ENGAGED and len(_mode_sets(rig)) == 1
 
 
 def test_operator_command_releases_first():
@@ -570,6 +695,105 @@ def test_operator_command_releases_first():
     rig.link.return_to_launch()
     assert rig.link.control is ControlState.RELEASED and not rig.link.may_send
     assert rig.releases == ["operator return"]
+
+
+def test_only_the_autopilot_component_is_listened_to():
+    rig = Rig(mode=12, landed=M.MAV_LANDED_STATE_IN_AIR)
+    rig.link.engage()
+    rig.run(2.0)
+    assert rig.link.control is ControlState.ENGAGED
+    gimbal = MavEndpoint(rig.ap.ep.transport, 1, 154, name="gimbal")  # same system
+    gimbal.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GIMBAL, M.MAV_AUTOPILOT_GENERIC, 0, 0,
+                                            M.MAV_STATE_ACTIVE, 3))
+    gimbal.send(M.MAVLink_sys_status_message(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0))
+    gimbal.send(M.MAVLink_extended_sys_state_message(0, M.MAV_LANDED_STATE_ON_GROUND))
+    rig.run(0.08)
+    assert rig.link.control is ControlState.ENGAGED and not rig.releases
+    assert rig.link.armed and rig.link.mode_name == "GUIDED" and rig.link.healthy
+    assert rig.link.in_air is True
+
+
+def test_an_ack_for_another_component_of_our_system_is_not_ours():
+    rig = Rig(mode=12, landed=M.MAV_LANDED_STATE_IN_AIR)
+    rig.ap.results[M.MAV_CMD_DO_SET_MODE] = None  # our own switch: no answer
+    rig.run(2.0)
+    rig.link.engage()
+    rig.run(0.08)
+    assert len(_mode_sets(rig)) == 1
+    # A second client with the companion's system id (190) but another component.
+    rig.ap.ep.send(M.MAVLink_command_ack_message(M.MAV_CMD_DO_SET_MODE, M.MAV_RESULT_ACCEPTED,
+                                                 0, 0, 190, 250))
+    rig.run(0.08)
+    assert rig.link.control is ControlState.ENGAGING
+    rig.run(2.0)
+    assert rig.causes == [ReleaseCause.NO_ANSWER]
+
+
+def test_no_target_or_estimate_that_is_not_finite_is_sent(caplog):
+    rig = Rig(mode=15, landed=M.MAV_LANDED_STATE_IN_AIR)
+    rig.link.engage()
+    rig.run(1.0)
+    assert rig.link.may_send
+    nan, inf = math.nan, math.inf
+    with caplog.at_level(logging.ERROR, logger="companion.link"):
+        assert rig.link.send_attitude_target(1234, nan, 0.0, 0.0, 0.5) is False
+        assert rig.link.send_attitude_target(1234, 0.0, 0.0, 0.0, nan) is False
+        assert rig.link.send_position_target(1234, 1.0, inf, 3.0) is False
+        assert rig.link.send_external_nav((nan, 0.0, 50.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                                          3.0) is False
+        assert rig.link.send_external_nav((0.0, 0.0, 50.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                                          inf) is False
+        assert rig.link.send_external_nav((0.0, 0.0, 50.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                                          0.0) is False
+    rig.ap.process()
+    assert not rig.ap.received("SET_ATTITUDE_TARGET")
+    assert not rig.ap.received("SET_POSITION_TARGET_LOCAL_NED")
+    assert not rig.ap.received("ODOMETRY") and not rig.ap.received("SET_GPS_GLOBAL_ORIGIN")
+    kinds = [r.getMessage().split(": ")[1].split(" not ")[0] for r in caplog.records]
+    assert kinds == ["attitude target", "position target", "external navigation",
+                     "external navigation sigma"]  # one line per kind
+    assert rig.link.send_attitude_target(1234, 0.1, 0.0, 0.0, 0.5) is True
+
+
+def _stream_asks(rig: Rig, name: str) -> int:
+    msg_id = getattr(M, f"MAVLINK_MSG_ID_{name}")
+    return sum(1 for _, i, _ in _interval_requests(rig) if i == msg_id)
+
+
+def test_streams_and_timesync_set_up_again_after_the_link_is_restored():
+    rig = Rig(offset_s=50.0)
+    rig.run(5.0)
+    assert _stream_asks(rig, "ATTITUDE") == 1 and rig.link.clock_offset_s is not None
+    rig.ap.silent = True
+    rig.run(3.0)
+    assert rig.link.lost
+    rig.ap.silent = False
+    rig.ap.offset_s = 0.0  # (the same clock would do; a new one shows the reset)
+    rig.step()
+    assert not rig.link.lost and rig.link.clock_offset_s is None
+    rig.run(5.0)
+    assert _stream_asks(rig, "ATTITUDE") == 2 and _stream_asks(rig, "SYS_STATUS") == 2
+    assert rig.link.streams["ATTITUDE"].state == "seen"
+    assert rig.link.clock_offset_s == pytest.approx(0.0, abs=DT)
+
+
+def test_streams_timesync_and_home_set_up_again_after_the_autopilot_restarts():
+    rig = Rig(offset_s=100.0)
+    rig.run(5.0)
+    homes = len(rig.ap.commands(M.MAV_CMD_REQUEST_MESSAGE))
+    assert _stream_asks(rig, "SYS_STATUS") == 1
+    assert rig.link.clock_offset_s == pytest.approx(100.0, abs=DT)
+    rig.ap.offset_s = -rig.clock.now()  # rebooted: its boot clock starts again at 0
+    rig.step()
+    assert rig.link.clock_offset_s is None
+    rig.run(5.0)
+    assert _stream_asks(rig, "ATTITUDE") == 2 and _stream_asks(rig, "SYS_STATUS") == 2
+    assert len(rig.ap.commands(M.MAV_CMD_REQUEST_MESSAGE)) > homes
+    assert rig.link.clock_offset_s == pytest.approx(-5.0, abs=DT)
+    # Jitter and reordering of a few stamps are not a restart.
+    rig.ap.offset_s -= 1.0
+    rig.run(2.0)
+    assert _stream_asks(rig, "ATTITUDE") == 2
 
 
 # == arming ======================================================================================
@@ -797,7 +1021,8 @@ def test_shim_ground_start_arms_only_on_the_ground():
     fleet, shim, link, _ = _shim_rig("ardupilot", start="ground")
     fleet.run(2.0)
     assert link.in_air is False and not link.armed
-    link.engage()
+    assert link.engage() is False  # on the runway: refused, not waited on
     fleet.run(4.0)
-    assert link.control is ControlState.ENGAGING  # not in the air: waits
+    assert link.control is ControlState.RELEASED
+    assert link.release_cause is ReleaseCause.NOT_AIRBORNE
     assert not [1 for _, cmd, _ in link.commands.log if cmd == M.MAV_CMD_DO_SET_MODE]
