@@ -10,8 +10,10 @@ control state) after each pass, and told of each order the process carries out. 
   again, in the pilot's hands);
 * what its ``State`` reports (:meth:`FlightPhases.wire_mode`: a ``wire.Mode``);
 * whether an order may be carried out now (:meth:`FlightPhases.allows`): ARM only on the
-  ground. Nothing here ever arms in flight, and there is no order to disarm: the
-  companion never disarms (the autopilot disarms itself after landing).
+  ground; ENGAGE only in free flight (not on the ground, in the takeoff's climb or the
+  landing: the companion never takes a vehicle from its pilot at launch). Nothing here
+  ever arms in flight, and there is no order to disarm: the companion never disarms (the
+  autopilot disarms itself after landing).
 
 The phase follows what the autopilot says, not what was asked: a return refused by the
 autopilot leaves the phase ``airborne``. Orders only fill what telemetry cannot tell yet:
@@ -19,16 +21,22 @@ a takeoff asked for before the autopilot reports itself in the air, and ArduPlan
 flown in AUTO (a landing sequence), which its mode alone does not tell from a mission.
 
 Mode names are those of :mod:`companion.autopilots` (ArduPlane's ``RTL``, PX4's
-``AUTO.RTL``...); :func:`reason_code` turns the link's release reason (a short text such as
-``"mode FBWA"``) into the ``wire.ReleaseReason`` a ``Command RELEASED`` carries.
+``AUTO.RTL``...); :func:`reason_code` turns the link's typed release cause
+(:class:`~companion.link.ReleaseCause`) into the ``wire.ReleaseReason`` a ``Command
+RELEASED`` carries.
 """
 
 from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from companion import wire
+from companion.link import Release, ReleaseCause
+
+if TYPE_CHECKING:
+    from companion.link import AutopilotLink
 
 __all__ = ["Phase", "Order", "ORDER_OF_CODE", "Telemetry", "FlightPhases", "reason_code",
            "RETURN_MODES",
@@ -100,22 +108,19 @@ class Telemetry:
     altitude_m: float | None = None
 
     @classmethod
-    def from_link(cls, link: object) -> Telemetry:
-        """The snapshot of an :class:`~companion.link.AutopilotLink` (attributes it lacks
-        read as unknown)."""
-        control = getattr(link, "control", None)
-        name = getattr(control, "name", None) or (str(control) if control is not None
-                                                  else "IDLE")
-        in_air = getattr(link, "in_air", None)
-        alt = getattr(link, "relative_alt", None)
-        landed = getattr(link, "landed_state", None)
-        return cls(armed=bool(getattr(link, "armed", False)),
+    def from_link(cls, link: AutopilotLink) -> Telemetry:
+        """The snapshot of an :class:`~companion.link.AutopilotLink`. The altitude is the
+        height above home only (``relative_alt``), not the link's ``altitude`` fallback:
+        VFR_HUD's is AMSL on ArduPilot, which would end a takeoff at once on a high field."""
+        in_air = link.in_air
+        alt = link.relative_alt
+        return cls(armed=bool(link.armed),
                    in_air=None if in_air is None else bool(in_air),
-                   mode_name=getattr(link, "mode_name", None),
-                   control=name.upper(),
-                   connected=bool(getattr(link, "connected", True)),
-                   landed_state=landed if isinstance(landed, int) else None,
-                   altitude_m=float(alt) if isinstance(alt, (int, float)) else None)
+                   mode_name=link.mode_name,
+                   control=link.control.name,
+                   connected=bool(link.connected),
+                   landed_state=link.landed_state,
+                   altitude_m=None if alt is None else float(alt))
 
 
 class FlightPhases:
@@ -145,8 +150,11 @@ class FlightPhases:
     # -- orders ---------------------------------------------------------------------------
     def allows(self, order: Order, tel: Telemetry) -> tuple[bool, str]:
         """Whether ``order`` may be carried out now, and if not, why. ARM: only known to be
-        on the ground (``in_air`` False) and not armed yet. The others go to the autopilot,
-        which has the last word."""
+        on the ground (``in_air`` False) and not armed yet. ENGAGE: not on the ground, in
+        the takeoff's climb, landing or landed; with nothing heard of the autopilot yet
+        (``in_air`` None) the link decides on its first word (it refuses on the ground).
+        RETURN and LAND are explicit operator orders: allowed in flight. The autopilot has
+        the last word on all of them."""
         if order is Order.ARM:
             if tel.in_air is not False:
                 return False, ("in flight: never armed in the air" if tel.in_air
@@ -154,6 +162,13 @@ class FlightPhases:
             if tel.armed:
                 return False, "already armed"
             return True, ""
+        if order is Order.ENGAGE and tel.in_air is not None:
+            if not tel.in_air or self.phase in (Phase.ON_GROUND, Phase.LANDED):
+                return False, "not airborne: on the ground"
+            if self.phase is Phase.TAKEOFF:
+                return False, "not airborne yet: the takeoff's climb is not done"
+            if self.phase is Phase.LANDING:
+                return False, "landing"
         if order is Order.TAKEOFF and tel.in_air:
             return False, "already in the air"
         if order in (Order.RETURN, Order.LAND) and tel.in_air is False:
@@ -234,30 +249,20 @@ class FlightPhases:
                 Phase.LANDED: wire.Mode.LANDED}[p]
 
 
-def reason_code(reason: object) -> wire.ReleaseReason:
-    """The ``wire.ReleaseReason`` of the link's release reason: an enum or its number as
-    is, else from the words of its text (``"mode FBWA"`` -> MODE_CHANGE, ``"disarmed"``,
-    ``"link lost"``, ``"autopilot CRITICAL"`` -> FAILSAFE, ``"operator: return"``...)."""
-    if isinstance(reason, wire.ReleaseReason):
-        return reason
-    if isinstance(reason, int) and reason in wire.ReleaseReason._value2member_map_:
-        return wire.ReleaseReason(reason)
-    name = getattr(reason, "name", None)
-    if isinstance(name, str) and name.upper() in wire.ReleaseReason.__members__:
-        return wire.ReleaseReason[name.upper()]
-    text = str(reason).lower()
-    rules = (
-        (("operator", "told", "asked", "requested"), wire.ReleaseReason.OPERATOR),
-        (("not airborne", "not in the air", "not armed", "on the ground"),
-         wire.ReleaseReason.NOT_AIRBORNE),
-        (("disarm",), wire.ReleaseReason.DISARMED),
-        (("landed", "touchdown"), wire.ReleaseReason.LANDED),
-        (("link", "lost", "silent", "timeout", "timed out"), wire.ReleaseReason.LINK_LOST),
-        (("failsafe", "critical", "emergency", "unhealthy", "health"),
-         wire.ReleaseReason.FAILSAFE),
-        (("mode",), wire.ReleaseReason.MODE_CHANGE),
-    )
-    for words, code in rules:
-        if any(w in text for w in words):
-            return code
-    return wire.ReleaseReason.UNKNOWN
+#: The wire's reason for each of the link's release causes.
+_WIRE_REASON: dict[ReleaseCause, wire.ReleaseReason] = {
+    ReleaseCause.MODE_CHANGE: wire.ReleaseReason.MODE_CHANGE,
+    ReleaseCause.DISARMED: wire.ReleaseReason.DISARMED,
+    ReleaseCause.NOT_AIRBORNE: wire.ReleaseReason.NOT_AIRBORNE,
+    ReleaseCause.REFUSED: wire.ReleaseReason.REFUSED,
+    ReleaseCause.NO_ANSWER: wire.ReleaseReason.NO_ANSWER,
+    ReleaseCause.NOT_READY: wire.ReleaseReason.NOT_READY,
+    ReleaseCause.OPERATOR: wire.ReleaseReason.OPERATOR,
+}
+
+
+def reason_code(release: Release | ReleaseCause) -> wire.ReleaseReason:
+    """The ``wire.ReleaseReason`` of the link's release (its typed cause; the text is for
+    people and is not read)."""
+    cause = release.cause if isinstance(release, Release) else release
+    return _WIRE_REASON.get(cause, wire.ReleaseReason.UNKNOWN)

@@ -12,9 +12,13 @@ until it is told to stop or its mission ends, :meth:`~CompanionProcess.shutdown`
 
 Control is the pilot's until the companion is told to take it: a fixed-wing engages its
 autopilot (:meth:`~companion.link.AutopilotLink.engage`) on ``--engage`` or on the ground
-station's ``Command ENGAGE`` (each order id once), and the link lets go on its own when the
-pilot or the autopilot changes the mode; each release goes to the ground station as one
-``Command RELEASED`` (the reason, the autopilot's mode) and a printed line. The operator's
+station's ``Command ENGAGE`` (each order id once; an order without an id is ignored), and
+the link lets go on its own when the pilot or the autopilot changes the mode; each release
+goes to the ground station as one ``Command RELEASED`` (the link's typed cause as a
+``wire.ReleaseReason``, the autopilot's mode) and a printed line. An ENGAGE refused -- by
+the flight phase (on the ground, taking off, landing) or by the link (the autopilot says it
+is on the ground) -- is answered the same way, ``RELEASED`` with NOT_AIRBORNE, so the
+station stops sending its copies and the operator sees why. The operator's
 ARM (only on the ground), TAKEOFF, RETURN and LAND commands go to the link; a DISARM is
 refused (the companion never disarms). The fixed-wing's flight phase
 (:class:`~companion.phases.FlightPhases`) is stepped on the link's telemetry, printed when
@@ -33,6 +37,7 @@ import math
 import signal
 import sys
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import astuple, dataclass, fields, replace
 from pathlib import Path
@@ -55,7 +60,7 @@ from companion.flight import (
     load_mission,
     rectangle_mission,
 )
-from companion.link import AutopilotLink
+from companion.link import AutopilotLink, Release
 from companion.mavio import MavEndpoint, TlogWriter, open_transport
 from companion.mesh import MeshNode, MeshRouter, random_first_seq
 from companion.phases import ORDER_OF_CODE, FlightPhases, Order, Telemetry, reason_code
@@ -72,6 +77,9 @@ __all__ = ["CompanionOptions", "CompanionProcess", "SIM_RADIO"]
 SIM_RADIO = "sim-radio"
 #: Mesh id of a vehicle run without ``--vehicle`` (the first fixed-wing's).
 DEFAULT_NODE_ID = 101
+#: Order ids remembered per order code: copies of an order may arrive late and out of order
+#: over the relays, but not after this many newer orders of the same code.
+ORDERS_REMEMBERED = 32
 #: Where a takeoff is done [m above home]: ArduPlane's TKOFF_ALT default (its TAKEOFF mode
 #: then loiters on in TAKEOFF; PX4 leaves AUTO.TAKEOFF for AUTO.LOITER by itself).
 TAKEOFF_ALTITUDE_M = 50.0
@@ -201,8 +209,8 @@ class CompanionProcess:
         self.phases: FlightPhases | None = None
         #: ``Command RELEASED`` sent (one per release of the link), for the summary
         self.releases: list[tuple[float, wire.ReleaseReason, str]] = []
-        #: per order code, the id of the last order acted on (its copies share it)
-        self._orders_acted: dict[int, float] = {}
+        #: per order code, the ids of the latest orders acted on (their copies share them)
+        self._orders_acted: dict[int, deque[int]] = {}
         self._reported_loss = 0
         self._stop = False
 
@@ -353,10 +361,15 @@ class CompanionProcess:
         order = ORDER_OF_CODE.get(msg.code)
         if order is None:
             return
-        if msg.params:
-            if self._orders_acted.get(msg.code) == msg.params[0]:
-                return  # another copy of an order acted on
-            self._orders_acted[msg.code] = msg.params[0]
+        if len(msg.params) != 1:
+            # Without an id its copies cannot be told apart: each would be carried out.
+            self._say(f"{order} from the ground station without an order id ignored")
+            return
+        oid = int(msg.params[0])
+        acted = self._orders_acted.setdefault(msg.code, deque(maxlen=ORDERS_REMEMBERED))
+        if oid in acted:
+            return  # another copy of an order acted on (or refused)
+        acted.append(oid)
         self._say(f"{order} from the ground station")
         self.carry_out(order)
 
@@ -367,26 +380,32 @@ class CompanionProcess:
         ok, why = self.phases.allows(order, Telemetry.from_link(self.link))
         if not ok:
             self._say(f"{order} refused: {why}")
+            if order is Order.ENGAGE:
+                self._report_release(wire.ReleaseReason.NOT_AIRBORNE, f"engage refused: {why}")
             return False
         link = self.link
         act = {Order.ARM: link.arm, Order.TAKEOFF: link.takeoff, Order.ENGAGE: link.engage,
                Order.RETURN: link.return_to_launch, Order.LAND: link.land}[order]
-        if act() is False:  # type: ignore[func-returns-value]
+        if not act():  # (an engage the link refused has reported its release)
             self._say(f"{order} refused by the link")
             return False
         self.phases.ordered(order)
         return True
 
-    def _on_release(self, reason: str) -> None:
-        """The link has let go: one ``Command RELEASED`` to the ground station (the reason,
-        the autopilot's mode) and a printed line."""
-        assert self.link is not None
-        code = reason_code(reason)
-        custom_mode = self.link.mode or 0
+    def _on_release(self, release: Release) -> None:
+        """The link has let go (or refused to take control): one ``Command RELEASED`` to
+        the ground station and a printed line."""
         if self.phases is not None:
             self.phases.released()
-        self.releases.append((self._t(), code, str(reason)))
-        self._say(f"released control at t={self._t():.1f} s: {reason} ({code.name.lower()}, "
+        self._report_release(reason_code(release), str(release))
+
+    def _report_release(self, code: wire.ReleaseReason, text: str) -> None:
+        """``Command RELEASED`` [reason, the autopilot's mode] to the ground station, and a
+        printed line."""
+        assert self.link is not None
+        custom_mode = self.link.mode or 0
+        self.releases.append((self._t(), code, text))
+        self._say(f"released control at t={self._t():.1f} s: {text} ({code.name.lower()}, "
                   f"autopilot mode {custom_mode})")
         if self.mesh is not None and self.mesh_clock is not None:
             self._send_command(wire.CommandCode.RELEASED, [float(code), float(custom_mode)])

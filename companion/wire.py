@@ -140,9 +140,10 @@ class CommandCode(enum.IntEnum):
     #: for every copy of its halves received.
     PLAN_RECEIVED = 8
     #: Ground station -> vehicle: take control (the search's start, an operator's re-engage).
-    #: ``params[0]`` is the order's id: the station sends each order a few times over the
-    #: lossy mesh, and a vehicle acts on an id once, so a late copy cannot re-engage a
-    #: vehicle the pilot has taken back meanwhile.
+    #: ``params`` = [the order's id] (required): the station sends each order a few times
+    #: over the lossy mesh, and a vehicle remembers the ids it acted on (the last few per
+    #: code, not only the newest, since relays may reorder copies), so a late copy does not
+    #: re-engage a vehicle the pilot has taken back meanwhile.
     ENGAGE = 9
     #: Vehicle -> ground station: the companion has let go of the autopilot, sent once per
     #: release: ``params`` = [:class:`ReleaseReason`, the autopilot's ``custom_mode`` then].
@@ -153,10 +154,13 @@ class CommandCode(enum.IntEnum):
     LAND = 12
 
 
-#: The operator's orders to a vehicle: ``params`` is empty or [order id], the copies of one
-#: order sharing its id (acted on once; see ENGAGE).
-ORDER_CODES = frozenset({CommandCode.ARM, CommandCode.DISARM, CommandCode.ENGAGE,
-                         CommandCode.TAKEOFF, CommandCode.RETURN, CommandCode.LAND})
+#: The operator's orders to a vehicle: ``params`` is [order id], the copies of one order
+#: sharing its id (acted on once; see ENGAGE). ENGAGE without an id is malformed; a
+#: companion ignores the others without one too (an id-less ARM is a valid message, not an
+#: order it acts on). DISARM is no order: no companion acts on it (it never disarms) and
+#: the station never sends it.
+ORDER_CODES = frozenset({CommandCode.ARM, CommandCode.ENGAGE, CommandCode.TAKEOFF,
+                         CommandCode.RETURN, CommandCode.LAND})
 
 
 class ReleaseReason(enum.IntEnum):
@@ -165,11 +169,17 @@ class ReleaseReason(enum.IntEnum):
     UNKNOWN = 0
     MODE_CHANGE = 1  #: the pilot or the autopilot changed the mode (its failsafe RTL, ...)
     DISARMED = 2
-    LANDED = 3
-    LINK_LOST = 4  #: the autopilot went silent
-    FAILSAFE = 5  #: the autopilot reports itself unhealthy (CRITICAL, EMERGENCY)
-    NOT_AIRBORNE = 6  #: told to engage while not armed and in the air
+    LANDED = 3  #: (not sent by this version's companion)
+    LINK_LOST = 4  #: the autopilot went silent (not sent: a loss does not release)
+    FAILSAFE = 5  #: the autopilot reports itself unhealthy (not sent by this version)
+    #: told to engage while the autopilot says it is on the ground, or while its flight
+    #: phase is not free flight (taking off, landing): refused
+    NOT_AIRBORNE = 6
     OPERATOR = 7  #: told to let go (an operator's return or landing)
+    REFUSED = 8  #: the autopilot refused the offboard switch, or accepted it and stayed out
+    NO_ANSWER = 9  #: no COMMAND_ACK to the offboard switch (sent once, never re-sent)
+    #: not armed, airborne and healthy within the engage wait, or no autopilot profile
+    NOT_READY = 10
 
 
 def _whole(v: float, lo: float, hi: float) -> bool:
@@ -178,7 +188,10 @@ def _whole(v: float, lo: float, hi: float) -> bool:
 
 def _check_params(code: int, params: list[float]) -> None:
     """The rules on a command's ``params`` beyond their range (ValueError)."""
-    if code in ORDER_CODES:
+    if code == CommandCode.ENGAGE:
+        if len(params) != 1 or not _whole(params[0], 0, MAX_CUSTOM_MODE):
+            raise ValueError(f"ENGAGE params {params}: expected [order id] (a whole number)")
+    elif code in ORDER_CODES:
         if len(params) > 1 or (params and not _whole(params[0], 0, MAX_CUSTOM_MODE)):
             raise ValueError(f"{CommandCode(code).name} params {params}: at most one order "
                              "id (a whole number)")

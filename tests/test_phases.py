@@ -18,7 +18,7 @@ from albatross.scenario import default_scenario
 from companion import process as process_module
 from companion import wire
 from companion.bus import open_bus
-from companion.link import AutopilotLink, ControlState
+from companion.link import AutopilotLink, ControlState, Release, ReleaseCause
 from companion.mesh import MeshNode, MeshRouter
 from companion.phases import FlightPhases, Order, Phase, Telemetry, reason_code
 from companion.process import CompanionOptions, CompanionProcess
@@ -59,14 +59,15 @@ class FakeLink(AutopilotLink):
         self.armed, self.in_air, self.mode_name, self.mode = armed, in_air, mode_name, mode
         self.control = control
 
-    def engage(self) -> None:
+    def engage(self) -> bool:
         self.calls.append("engage")
+        return True
 
-    def release(self, reason: str) -> None:
+    def release(self, reason: str, cause: ReleaseCause = ReleaseCause.OPERATOR) -> None:
         self.calls.append("release")
         self.control = ControlState.RELEASED
         if self.on_release is not None:
-            self.on_release(reason)
+            self.on_release(Release(cause, reason))
 
     def arm(self) -> bool:
         self.calls.append("arm")
@@ -164,6 +165,8 @@ def test_engage_and_released_are_checked_on_receipt():
            (wire.CommandCode.RELEASED, [1.0, 2.5]),
            (wire.CommandCode.RELEASED, [1.0, -1.0]),
            (wire.CommandCode.ENGAGE, [1.0, 2.0]),
+           (wire.CommandCode.ENGAGE, []),  # an order without its id
+           (wire.CommandCode.RELEASED, [11.0, 0.0]),
            (wire.CommandCode.ARM, [0.5])]
     for code, params in bad:
         with pytest.raises(ValueError):
@@ -174,19 +177,26 @@ def test_engage_and_released_are_checked_on_receipt():
         assert wire.decode(raw) is None
 
 
-def test_release_reasons_from_the_links_words():
-    cases = {"mode FBWA": wire.ReleaseReason.MODE_CHANGE,
-             "mode AUTO.RTL": wire.ReleaseReason.MODE_CHANGE,
-             "disarmed": wire.ReleaseReason.DISARMED,
-             "autopilot link lost": wire.ReleaseReason.LINK_LOST,
-             "autopilot CRITICAL": wire.ReleaseReason.FAILSAFE,
-             "operator return": wire.ReleaseReason.OPERATOR,
-             "not airborne": wire.ReleaseReason.NOT_AIRBORNE,
-             "landed": wire.ReleaseReason.LANDED,
-             "??": wire.ReleaseReason.UNKNOWN,
-             3: wire.ReleaseReason.LANDED}
-    for reason, code in cases.items():
-        assert reason_code(reason) is code, reason
+def test_release_reasons_from_the_links_typed_cause():
+    cases = {ReleaseCause.MODE_CHANGE: wire.ReleaseReason.MODE_CHANGE,
+             ReleaseCause.DISARMED: wire.ReleaseReason.DISARMED,
+             ReleaseCause.NOT_AIRBORNE: wire.ReleaseReason.NOT_AIRBORNE,
+             ReleaseCause.REFUSED: wire.ReleaseReason.REFUSED,
+             ReleaseCause.NO_ANSWER: wire.ReleaseReason.NO_ANSWER,
+             ReleaseCause.NOT_READY: wire.ReleaseReason.NOT_READY,
+             ReleaseCause.OPERATOR: wire.ReleaseReason.OPERATOR}
+    assert set(cases) == set(ReleaseCause)
+    for cause, code in cases.items():
+        assert reason_code(cause) is code
+    # The text is not read: a refused switch is not told as the pilot's mode change, an
+    # unanswered one not as a lost link.
+    assert reason_code(Release(ReleaseCause.REFUSED, "mode change to GUIDED refused: "
+                                                     "FAILED")) is wire.ReleaseReason.REFUSED
+    assert reason_code(Release(ReleaseCause.NO_ANSWER, "no answer to the GUIDED switch "
+                                                       "(link timeout)")) is \
+        wire.ReleaseReason.NO_ANSWER
+    # The wire keeps its numbers; the new reasons come after them.
+    assert [int(r) for r in wire.ReleaseReason] == list(range(11))
 
 
 # -- the phases -------------------------------------------------------------------------------
@@ -277,6 +287,30 @@ def test_never_arm_in_flight_nor_when_it_is_not_known_to_be_on_the_ground():
     assert not p.allows(Order.LAND, _tel(in_air=False))[0]
 
 
+def test_engage_only_in_free_flight():
+    p = FlightPhases(takeoff_altitude_m=50.0)
+    # Nothing heard yet: the link decides on the autopilot's first word.
+    assert p.allows(Order.ENGAGE, _tel(armed=False, in_air=None)) == (True, "")
+    p.update(_tel(armed=False, in_air=False))
+    assert p.allows(Order.ENGAGE, _tel(armed=False, in_air=False))[1].startswith(
+        "not airborne")
+    p.ordered(Order.TAKEOFF)
+    p.update(_tel(in_air=True, mode="TAKEOFF", altitude_m=20.0))
+    assert p.phase is Phase.TAKEOFF
+    ok, why = p.allows(Order.ENGAGE, _tel(in_air=True, mode="TAKEOFF", altitude_m=20.0))
+    assert not ok and "climb" in why
+    p.update(_tel(in_air=True, mode="TAKEOFF", altitude_m=50.0))  # loitering at TKOFF_ALT
+    assert p.allows(Order.ENGAGE, _tel(in_air=True, mode="TAKEOFF")) == (True, "")
+    p.update(_tel(in_air=True, mode="RTL"))
+    assert p.phase is Phase.RETURN
+    assert p.allows(Order.ENGAGE, _tel(in_air=True, mode="RTL")) == (True, "")  # explicit
+    p.update(_tel(in_air=True, mode="LAND"))
+    assert not p.allows(Order.ENGAGE, _tel(in_air=True, mode="LAND"))[0]
+    p.update(_tel(in_air=False, mode="LAND"))
+    assert p.phase is Phase.LANDED
+    assert not p.allows(Order.ENGAGE, _tel(in_air=False, mode="LAND"))[0]
+
+
 # -- the companion process and the ground station -----------------------------------------------
 def test_engage_from_the_station_reaches_the_link_once_per_order(fake_links, capsys):
     m = Mesh(fake_links)
@@ -313,7 +347,7 @@ def test_a_release_is_one_released_the_station_records_and_does_not_undo(fake_li
         # The pilot switches to FBWA: the link lets go.
         m.link.fly(armed=True, in_air=True, mode_name="FBWA", mode=5,
                    control=ControlState.RELEASED)
-        m.link.on_release("mode FBWA")
+        m.link.on_release(Release(ReleaseCause.MODE_CHANGE, "mode FBWA"))
         m.run(30.0)
         rel = m.released()
         assert len(rel) == 1
@@ -376,6 +410,47 @@ def test_operator_orders_go_to_the_link_arm_only_on_the_ground_never_a_disarm(fa
         m.close()
     out = capsys.readouterr().out
     assert "arm refused: in flight" in out and "never disarms" in out
+
+
+def test_an_engage_refused_on_the_ground_is_a_released_not_airborne(fake_links, capsys):
+    m = Mesh(fake_links)
+    try:
+        m.link.fly(armed=True, in_air=False, mode_name="TAKEOFF", mode=13)
+        m.run(1.0)
+        m.gs.start_search(op.SearchRequest(op.OPERATOR_VERSION, "r1", "parallel"), m.t)
+        m.run(10.0)
+        assert "engage" not in m.link.calls
+        rel = m.released()
+        assert len(rel) == 1 and rel[0].params == [float(wire.ReleaseReason.NOT_AIRBORNE),
+                                                   13.0]
+        assert len(m.engages()) < 3  # the station stopped sending its copies
+    finally:
+        m.close()
+    assert "engage refused: not airborne" in capsys.readouterr().out
+
+
+def test_orders_need_an_id_and_late_copies_of_older_orders_are_not_carried_out(fake_links,
+                                                                              capsys):
+    m = Mesh(fake_links)
+
+    def send(code: wire.CommandCode, *params: float) -> None:
+        m.node.send(m.node.make(wire.Command, t=m.t, target=FW1, code=int(code),
+                                params=list(params)))
+        m.run(0.5)
+
+    try:
+        m.link.fly(armed=True, in_air=True, mode_name="LOITER", mode=12)
+        m.run(1.0)
+        send(wire.CommandCode.RETURN)  # no id: its copies could not be told apart
+        assert m.link.calls == []
+        send(wire.CommandCode.ENGAGE, 7.0)
+        send(wire.CommandCode.ENGAGE, 8.0)
+        send(wire.CommandCode.ENGAGE, 7.0)  # a late copy of order 7, after 8
+        send(wire.CommandCode.ENGAGE, 8.0)
+        assert m.link.calls == ["engage", "engage"]
+    finally:
+        m.close()
+    assert "without an order id ignored" in capsys.readouterr().out
 
 
 def test_engage_at_start_when_told_and_only_then(fake_links):
