@@ -151,8 +151,9 @@ class AutopilotProfile:
         if self.takeoff_mode is not None:
             return [self.set_mode_command(self.takeoff_mode)]
         alt = math.nan if altitude_m is None else float(altitude_m)
+        # param1 is a minimum pitch, not a flag: NaN leaves it to the autopilot (as MAVSDK).
         return [CommandSpec(M.MAV_CMD_NAV_TAKEOFF,
-                            (-1.0, 0.0, 0.0, math.nan, math.nan, math.nan, alt))]
+                            (math.nan, 0.0, 0.0, math.nan, math.nan, math.nan, alt))]
 
     def return_commands(self) -> list[CommandSpec]:
         """ArduPlane: RTL mode by DO_SET_MODE (its NAV_RETURN_TO_LAUNCH ACCEPTs even when the

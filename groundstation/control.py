@@ -7,12 +7,14 @@ engage``); never of its own accord, not even after a release. The operator's oth
 (arm on the ground, takeoff, return, land) go out the same way. Each order carries an id
 (``params[0]``) and is sent ``copies`` times, ``period_s`` apart, over the lossy mesh; the
 vehicle acts on an id once, so a copy that arrives after the pilot has taken the vehicle
-back does not take it again.
+back does not take it again (a vehicle ignores an order without an id).
 
-A vehicle whose companion lets go (the pilot's or the autopilot's mode change, a disarm,
-the autopilot link lost...) sends one ``Command RELEASED`` with the reason and the
-autopilot's mode; :class:`VehicleControl` records it (:class:`~groundstation.local_wire.
-Release`), drops that vehicle's copies still to send, and tells the operators.
+A vehicle whose companion lets go (the pilot's or the autopilot's mode change, a disarm, its
+offboard switch refused or unanswered), or refuses to take control (on the ground, taking
+off, landing; not ready in time), sends one ``Command RELEASED`` with the reason and the
+autopilot's mode (a lost autopilot link releases nothing: the autopilot's own timeouts
+act); :class:`VehicleControl` records it (:class:`~groundstation.local_wire.Release`),
+drops that vehicle's copies still to send, and tells the operators.
 
 Pure logic: messages and times come in as arguments.
 """

@@ -298,6 +298,7 @@ def test_operator_sequences_per_autopilot():
     assert [m.command for m in cmds] == [M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_RETURN_TO_LAUNCH,
                                          M.MAV_CMD_NAV_LAND]
     assert cmds[0].param7 == 120.0
+    assert math.isnan(cmds[0].param1)  # a minimum pitch, not a flag: the autopilot's
 
 
 # == streams ====================================================================================
