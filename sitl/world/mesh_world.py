@@ -50,7 +50,7 @@ from companion.agent import MeshAgent, OwnState
 from companion.bus import MemoryHub
 from companion.detector_config import DEFAULT_RATE_HZ
 from companion.flight import FixedWingCompanion, HoverCompanion, Mission
-from companion.link import AutopilotLink, ControlState
+from companion.link import AutopilotLink, ControlState, Release
 from companion.mavio import TlogWriter
 from companion.mesh import MeshNode, MeshRouter
 from companion.phases import reason_code
@@ -319,9 +319,9 @@ class MeshWorld:
         follower = PlanFollower(node_id, comp, command, radius=plan_radius)
         mesh.node.on(wire.Plan, follower.on_plan)
 
-        def released(reason: str) -> None:
+        def released(release: Release) -> None:
             command(wire.CommandCode.RELEASED,
-                    [float(reason_code(reason)), float(link.mode or 0)])
+                    [float(reason_code(release)), float(link.mode or 0)])
 
         link.on_release = released
         link.engage()
