@@ -1,8 +1,10 @@
 """Companion killed in flight (issue 25): what each autopilot personality then does by itself.
 
-The companion flies a straight leg due north, away from where it took control (ArduPlane
-GUIDED / PX4 OFFBOARD entered at the start point), sending external navigation every step as
-companion/flight.py does; then it dies. From then on only the autopilot flies, and everything
+The companion takes control at the start point (ArduPlane GUIDED / PX4 OFFBOARD entered
+there), flies a 250 m square circuit through it -- the stretch of flight with turns that
+any real flight has before its autopilot must dead-reckon -- and then a straight leg due
+north, sending external navigation every step as companion/flight.py does; 580 m out along
+that leg it dies. From then on only the autopilot flies, and everything
 is read from the shim's truth log (world truth plus the autopilot's own estimate est_x,
 est_y) and from what the companion's end of the link still hears.
 
@@ -14,24 +16,25 @@ est_y) and from what the companion's end of the link still hears.
   --engage --sim-time`` over UDP, SIGKILL; the shim's lockstep grace lets it run on without
   acknowledgements) and once in-process, where the shim's own guided waypoint can be compared
   with the one read from the truth log.
-* PX4 (§10): after COM_OF_LOSS_T (1 s) of no setpoint, the COM_OBL_RC_ACT action. The shim has
-  no RC, so the default 0 (Position) becomes the RC-loss action NAV_RCL_ACT (default 2, Return)
-  (sitl/autopilot/navigation.py: the RC-loss failsafe, active without RC, outranks the
-  offboard loss's fallback); 3 is Return, 5 Hold. The mode shows in the HEARTBEAT
-  (AUTO.RTL / AUTO.LOITER), with a CRITICAL "Failsafe activated" STATUSTEXT and system status.
+* PX4 (§10): after COM_OF_LOSS_T (1 s) of no setpoint, the COM_OBL_RC_ACT action. The
+  default 0 is Position even with no RC in 1.15 and 1.16 (sitl/autopilot/navigation.py
+  cites failsafe.cpp / framework.cpp: no manual-control check in ``modeCanRun``, and the
+  RC-loss failsafe is off with COM_RC_IN_MODE 4 or when armed without RC; 1.17 changed
+  it): the fixed-wing holds the heading it had and its altitude, and flies on, away from
+  home. 3 is Return, 5 Hold. The mode shows in the HEARTBEAT (POSCTL / AUTO.RTL /
+  AUTO.LOITER), with a CRITICAL "Failsafe activated" STATUSTEXT and system status.
 * Altitude: the loiter holds the waypoint's altitude within 10 m (asserted). The reversal at
   the roll limit on the way there can cost about as much (5-10 m below for a few seconds at
   this seed; the navigator's TECS has no load-factor compensation): printed, not asserted.
-* The autopilot's estimate after the kill is dead reckoning (airspeed, heading and the wind it
-  learnt while external navigation came). Acceptance: within 20 m of the truth for 60 s.
-  That figure depends on the seeded pitot and compass errors of the estimate
-  (sitl/autopilot/nav_estimate.py): a straight leg cannot tell a compass bias from a cross
-  wind, so what the estimate learns as wind on the way out is an error on the way back.
-  Over seeds 0-19 of exactly this flight the worst error of the minute is 6.5-112 m (ArduPlane,
-  2 of 20 seeds within 20 m, median 50 m), 9.5-114 m (PX4 Return, 3 of 20), 8.9-85 m (PX4 Hold,
-  4 of 20); never told anything (stock parameters, dead reckoning from the airborne start, no
-  wind learnt) seeds 0-9 give 6.9-38 m and 9.0-34 m. This file flies seed 4 (compass bias
-  -0.5°), where every case meets 20 m (asserted).
+* The autopilot's estimate after the kill is dead reckoning on airspeed and heading with
+  the pitot scale, compass error and wind it learnt jointly while external navigation came
+  (sitl/autopilot/nav_estimate.py). Acceptance: within 20 m of the truth for 60 s, asserted
+  at seeds 0-5 for every external-navigation case. Over seeds 0-19 of this flight the worst
+  error of the minute is 7.3-19.5 m (ArduPlane, median 12.1 m), 5.2-16.5 m (PX4 Return,
+  median 9.1 m), 4.0-12.3 m (PX4 Hold, median 7.8 m); 20 of 20 within 20 m each. Without
+  the circuit (the straight leg alone, which cannot tell a compass bias or a pitot scale
+  from a wind) the same model gives up to 90-120 m, as the wind-only model did on that leg
+  (6.5-112 m ArduPlane, 2 of 20 within 20 m; 9.5-114 m PX4 Return; 8.9-85 m PX4 Hold).
 * Stock parameters (no external navigation accepted: ArduPlane VISO_TYPE 0 / EK3_SRC1_POSXY 3,
   PX4 EKF2_EV_CTRL 0; §6, §11): on the runway the autopilot has no position at all -- no
   GLOBAL_POSITION_INT, no home, arming refused; ArduPlane enters TAKEOFF (Mode::enter has no
@@ -74,10 +77,16 @@ from sitl.missions.single_aircraft import build_flight
 pytestmark = pytest.mark.sitl
 
 SEED = 4
+#: The estimate's acceptance is asserted at each of these seeds (the flights at SEED assert
+#: everything else as well).
+ESTIMATE_SEEDS = range(6)
 ALT = 100.0
 SPEED = 25.0
-#: The companion dies this long after taking control: 500 m out along the leg.
-KILL_S = 20.0
+#: Side of the square circuit flown through the start point before the northern leg.
+CIRCUIT_M = 250.0
+#: The companion dies this long after taking control: the circuit takes about 37 s, then
+#: 580 m out along the northern leg.
+KILL_S = 56.0
 #: How long the autopilot flies alone afterwards (the turn, ~25 s back, two loiter laps).
 AFTER_S = 95.0
 #: The estimate is judged over this long after the kill (the acceptance's minute).
@@ -89,11 +98,15 @@ LOITER_WINDOW_S = 30.0
 #: retuned navigator. The truth is off that circle by the estimate's error on top, so the
 #: truth's margin is this plus the worst estimate error over the same window.
 L1_TRACK_M = 5.0
+#: PX4 Position's heading hold: the estimate's distance from the held line [m].
+LINE_TRACK_M = 20.0
 #: Altitude band round the guided waypoint's altitude (the issue's figure).
 ALT_BAND_M = 10.0
 PERIOD = 0.04
 VEHICLE = load_vehicle_config()
-LEG = Mission.from_points([(0.0, 0.0, ALT), (0.0, 5000.0, ALT)], speed=SPEED)
+LEG = Mission.from_points(
+    [(0.0, 0.0, ALT), (0.0, CIRCUIT_M, ALT), (CIRCUIT_M, CIRCUIT_M, ALT), (CIRCUIT_M, 0.0, ALT),
+     (0.0, 0.0, ALT), (0.0, 5000.0, ALT)], speed=SPEED)
 COLUMNS = TruthLog.COLUMNS
 EXE = [sys.executable, "-m", "albatross.cli"]
 ENV = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -154,13 +167,13 @@ class Killed:
 
 
 def fly_and_kill(name: str, params: dict[str, float] | None = None,
-                 after_s: float = AFTER_S) -> Killed:
+                 after_s: float = AFTER_S, seed: int = SEED) -> Killed:
     """Airborne start, the companion engaged at t = 0 flying LEG, killed at KILL_S: from then
     on nothing it sends reaches the autopilot (FleetMember.mute_companion)."""
     w0 = time.perf_counter()
     cfg = ShimConfig(personality=name, telemetry=MISSION_TELEMETRY,  # type: ignore[arg-type]
                      params=dict(params or {}))
-    setup = build_flight(LEG, VEHICLE, SEED, start=(0.0, 0.0, 0.0), shim_config=cfg)
+    setup = build_flight(LEG, VEHICLE, seed, start=(0.0, 0.0, 0.0), shim_config=cfg)
     shim = setup.shim
     tap = Tap(setup.companion, shim)
     setup.member.companion = tap
@@ -327,7 +340,7 @@ def test_arduplane_real_companion_process_killed_mid_flight(tmp_path: Path):
     w0 = time.monotonic()
     port, fixes = _free_port(), _free_port()
     (tmp_path / "leg.toml").write_text(
-        f"waypoints = [[0.0, 0.0, {ALT}], [0.0, 5000.0, {ALT}]]\nspeed = {SPEED}\n")
+        f"waypoints = {[list(p) for p in LEG.waypoints]}\nspeed = {SPEED}\n")
     truth, tlog = tmp_path / "fw1.truth.csv", tmp_path / "fw1.shim.tlog"
     duration = KILL_S + AFTER_S
     shim_err = open(tmp_path / "sitl.log", "w")  # noqa: SIM115 - closed below
@@ -401,12 +414,14 @@ def test_arduplane_real_companion_process_killed_mid_flight(tmp_path: Path):
 
 # -- PX4 -----------------------------------------------------------------------------------
 OFFBOARD = px4_mode(6)
+POSCTL = px4_mode(3)
 AUTO_RTL = px4_mode(4, 5)
 AUTO_LOITER = px4_mode(4, 3)
+MODE_NAMES = {POSCTL: "POSCTL", AUTO_RTL: "AUTO.RTL", AUTO_LOITER: "AUTO.LOITER"}
 
 
 @pytest.mark.parametrize(("action", "params", "mode", "word"), [
-    ("default", {}, AUTO_RTL, "Return"),
+    ("default", {}, POSCTL, "Position"),
     ("Return", {"COM_OBL_RC_ACT": 3.0}, AUTO_RTL, "Return"),
     ("Hold", {"COM_OBL_RC_ACT": 5.0}, AUTO_LOITER, "Hold"),
 ], ids=["default", "return", "hold"])
@@ -437,7 +452,27 @@ def test_px4_takes_its_offboard_loss_action_after_the_companion_dies(action, par
     est_win = after & (t <= k.t_last + ESTIMATE_S)
     est_err = float(err[est_win].max())
     radius = float(personality("px4").params["NAV_LOITER_RAD"].value)
-    if word == "Return":
+    if word == "Position":
+        # Heading hold on the line it had (north) at the altitude it had: it flies on and
+        # never turns back for home; the estimate flies the line, the truth is off it by
+        # the estimate's error.
+        assert k.shim.nav.hold_line is not None
+        x0, y0, psi = k.shim.nav.hold_line
+        assert abs(math.degrees(math.remainder(psi, math.tau))) < 10.0
+        # L1 on the line has no integrator: a steady lateral offset of some metres grows in
+        # (up to about 10 m here), so the band is wider than the loiter's.
+        flying = after & (t > t_mode + 5.0)
+        cross_est = np.abs(tr["est_x"][flying] - x0)
+        assert np.all(cross_est < LINE_TRACK_M), cross_est.max()
+        assert np.all(np.abs(x[flying] - x0) < LINE_TRACK_M + est_err)
+        assert np.all(np.diff(y[after][::25]) > 15.0)  # north, > 15 m/s, all the way
+        assert np.all(np.abs(z[after] - z[i_loss]) < ALT_BAND_M)
+        assert np.all(tr["armed"][after] == 1)
+        figure = (f"Position, heading hold {math.degrees(psi):+.1f}° on x = {x0:.1f} m: "
+                  f"{y[-1] - y[i_loss]:.0f} m on north in {t[-1] - t_mode:.0f} s, cross-track "
+                  f"(estimate) max {cross_est.max():.1f} m, altitude "
+                  f"{z[after].min():.0f}-{z[after].max():.0f} m")
+    elif word == "Return":
         home = k.shim.home
         assert home is not None and math.hypot(home[0], home[1]) < 1.0  # the start point
         d = np.hypot(x - home[0], y - home[1])
@@ -476,18 +511,44 @@ def test_px4_takes_its_offboard_loss_action_after_the_companion_dies(action, par
                   f"{d[win].min():.1f}-{d[win].max():.1f}, estimate {d_est[win].min():.1f}-"
                   f"{d_est[win].max():.1f}, NAV_LOITER_RAD {radius:.0f}), altitude error max "
                   f"{alt_err:.1f} m")
-    # The acceptance's estimate figure, at this seed (see the module doc for others).
+    # The acceptance's estimate figure, at this seed (the other seeds: below).
     assert est_err < 20.0, est_err
     assert k.shim.est.source(k.shim.t) == "dead_reckoning"
-    print(f"\ncompanion loss [px4, COM_OBL_RC_ACT {action}, in-process]: AUTO mode "
-          f"{'RTL' if mode == AUTO_RTL else 'LOITER'} +{t_mode - k.t_last:.2f} s after the "
-          f"last target; {figure}; estimate error max {est_err:.1f} m over {ESTIMATE_S:.0f} s; "
-          f"wall {k.wall_s:.1f} s")
+    print(f"\ncompanion loss [px4, COM_OBL_RC_ACT {action}, in-process]: {MODE_NAMES[mode]} "
+          f"+{t_mode - k.t_last:.2f} s after the last target; {figure}; estimate error max "
+          f"{est_err:.1f} m over {ESTIMATE_S:.0f} s; wall {k.wall_s:.1f} s")
+
+
+# PX4 Position (the default action) flies straight on, where the estimate's error grows
+# least (seeds 0-19: see the module doc); it is asserted at SEED only, to keep this file
+# within a minute.
+@pytest.mark.parametrize(("name", "params"), [
+    ("ardupilot", {}), ("px4", {"COM_OBL_RC_ACT": 3.0}), ("px4", {"COM_OBL_RC_ACT": 5.0}),
+], ids=["ardupilot", "px4-return", "px4-hold"])
+def test_the_estimate_stays_within_20_m_for_a_minute_at_every_seed(name, params):
+    """The acceptance's estimate figure at ESTIMATE_SEEDS, not one seed: each seed draws its
+    own pitot scale and compass bias (and walk). Only the minute after the kill is flown."""
+    w0 = time.perf_counter()
+    worst = {}
+    for seed in ESTIMATE_SEEDS:
+        if seed == SEED:
+            continue  # flown, and its estimate asserted, by the tests above
+        k = fly_and_kill(name, params, after_s=ESTIMATE_S + PERIOD, seed=seed)
+        assert k.notes["source_at_kill"] == "extnav"
+        t = k.track["t"]
+        win = (t > k.t_last + 1e-6) & (t <= k.t_last + ESTIMATE_S)
+        worst[seed] = float(k.track.est_error()[win].max())
+        assert k.shim.est.source(k.shim.t) == "dead_reckoning"
+    assert all(v < 20.0 for v in worst.values()), worst
+    print(f"\ncompanion loss [{name} {params or 'default'}]: estimate error max over "
+          f"{ESTIMATE_S:.0f} s by seed " + ", ".join(f"{s}: {v:.1f}" for s, v in worst.items())
+          + f" m; wall {time.perf_counter() - w0:.1f} s")
 
 
 def test_px4_stock_params_dead_reckon_from_the_airborne_start_and_still_return():
-    """EKF2_EV_CTRL 0 (stock): no external vision fused; Return flies on dead reckoning."""
-    k = fly_and_kill("px4", _stock("px4"), after_s=60.0)
+    """EKF2_EV_CTRL 0 (stock): no external vision fused; Return (COM_OBL_RC_ACT 3) flies on
+    dead reckoning."""
+    k = fly_and_kill("px4", {**_stock("px4"), "COM_OBL_RC_ACT": 3.0}, after_s=60.0)
     assert k.notes["extnav_accepted"] == 0 and k.notes["extnav_rejected"] > 100
     assert k.notes["source_at_kill"] == "dead_reckoning"
     changed = [(tb, m) for tb, m in k.tap.of("HEARTBEAT")

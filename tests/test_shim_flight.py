@@ -244,7 +244,9 @@ def test_px4_rtl_descends_over_home_and_lands_in_a_corkscrew() -> None:
 
 
 def test_px4_offboard_loss_takes_the_configured_action() -> None:
-    for act, want in ((0, "rtl"), (5, "loiter"), (4, "land")):
+    # 0-2 are the manual modes even without RC (PX4 1.15/1.16, navigation.py's doc).
+    for act, want in ((0, "position"), (1, "altitude"), (3, "rtl"), (5, "loiter"),
+                      (4, "land")):
         f = Flight("px4", params={"COM_OBL_RC_ACT": float(act), "EKF2_EV_CTRL": 1})
         f.enter("offboard")
         for _ in range(int(3.0 / PERIOD)):
@@ -255,6 +257,33 @@ def test_px4_offboard_loss_takes_the_configured_action() -> None:
         f.run(0.3)  # COM_OF_LOSS_T 1 s
         assert f.nav.behaviour == want, act
         assert any(e.startswith("Failsafe activated: offboard lost") for _, e in f.events)
+
+
+def test_px4_position_after_offboard_loss_flies_the_heading_on_at_its_altitude() -> None:
+    """COM_OBL_RC_ACT 0 without RC: FW Position mode with the sticks centred holds the
+    heading it had on a straight line and the altitude: it flies on, away."""
+    f = Flight("px4", init=FixedWingInit(x=0.0, y=0.0, altitude_m=100.0, heading_deg=60.0),
+               params={"EKF2_EV_CTRL": 1})
+    f.enter("offboard")
+    for _ in range(int(3.0 / PERIOD)):  # wings level, the trim pitch and throttle
+        f.nav.attitude_target(f.t, roll=0.0, pitch=0.05, throttle=0.6)
+        f.step()
+    yaw_lost = f.fw.truth().yaw
+    f.run(1.2)
+    assert f.nav.behaviour == "position" and f.nav.hold_line is not None
+    x0, y0, psi = f.nav.hold_line
+    assert abs(math.degrees(math.remainder(psi - yaw_lost, math.tau))) < 3.0  # locked at once
+    rows = f.run(60.0)
+    ex, ny = math.sin(psi), math.cos(psi)
+    cross = [abs((tr.x - x0) * ny - (tr.y - y0) * ex) for _, tr, _ in rows[-1000:]]
+    along = [(tr.x - x0) * ex + (tr.y - y0) * ny for _, tr, _ in rows]
+    # The line is tracked on the estimate (dead reckoning in the wind after the last fix
+    # counts in); the truth stays near it and keeps going.
+    assert max(cross) < 30.0, max(cross)
+    assert along[-1] > 60.0 * 15.0 and all(b > a for a, b in zip(along[::25], along[25::25],
+                                                                  strict=False))
+    assert max(abs(tr.z - 100.0) for _, tr, _ in rows) < 10.0
+    assert any(e == "Failsafe activated: offboard lost, Position" for _, e in f.events)
 
 
 # -- landing ------------------------------------------------------------------------------
@@ -287,22 +316,25 @@ def test_landing_touches_down_near_the_runway_and_stops_then_disarms() -> None:
 
 
 # -- the estimate -------------------------------------------------------------------------
-def test_dead_reckoning_after_external_nav_stays_within_20_m() -> None:
-    """Loitering in 5 m/s of wind. Over seeds 0-7 the worst error of the minute is 4.8 to
-    20.7 m (seed 5 draws a 1.6° compass bias); this is seed 3, 8.4 m."""
-    f = Flight(init=FixedWingInit(x=0.0, y=0.0, altitude_m=100.0))
-    f.enter("loiter")
-    f.run(60.0)
-    assert f.est.source(f.t) == "extnav"
-    we, wn = f.est.wind
-    assert math.hypot(we - WIND[0], wn - WIND[1]) < 1.0  # it learnt the wind
-    f.extnav = False
-    rows = f.run(60.0)
-    assert f.est.source(f.t) == "dead_reckoning"
-    err = [math.hypot(tr.x - ex, tr.y - ey)
-           for (_, tr, _), (ex, ey) in zip(rows, f.est_track, strict=True)]
-    assert max(err) < 20.0, max(err)
-    assert err[-1] > 0.5  # honest: it does drift
+def test_dead_reckoning_after_external_nav_stays_within_10_m() -> None:
+    """Loitering in 5 m/s of wind: the turns let the estimate learn the wind, the pitot
+    scale and the compass error apart (nav_estimate.py). Over seeds 0-19 the worst error
+    of the minute is 1.8-4.5 m (median 2.7 m; before the joint model, which learnt the
+    sensor errors as wind, 4.8-20.7 m over seeds 0-7); asserted at seeds 0-5."""
+    for seed in range(6):
+        f = Flight(init=FixedWingInit(x=0.0, y=0.0, altitude_m=100.0), seed=seed)
+        f.enter("loiter")
+        f.run(60.0)
+        assert f.est.source(f.t) == "extnav"
+        we, wn = f.est.wind
+        assert math.hypot(we - WIND[0], wn - WIND[1]) < 1.0  # it learnt the wind
+        f.extnav = False
+        rows = f.run(60.0)
+        assert f.est.source(f.t) == "dead_reckoning"
+        err = [math.hypot(tr.x - ex, tr.y - ey)
+               for (_, tr, _), (ex, ey) in zip(rows, f.est_track, strict=True)]
+        assert max(err) < 10.0, (seed, max(err))
+        assert max(err) > 0.5  # honest: it does drift
 
 
 def test_dead_reckoning_without_wind_knowledge_drifts_with_the_wind() -> None:

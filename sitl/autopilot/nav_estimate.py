@@ -6,15 +6,38 @@ estimate, and GLOBAL_POSITION_INT reports it. This module is that estimate for t
 It never reads the truth except through the sensor models below, so a companion that
 stops sending external navigation sees the autopilot drift as a real one would.
 
-Model: a linear Kalman filter on ``[x, y, w_e, w_n]`` (ENU position and horizontal wind)
-driven by the air-relative velocity ``V_a (sin ψ, cos ψ)`` from the airspeed sensor and the
-heading of the AHRS, as ArduPilot's EKF3 dead-reckons on airspeed and its wind states when
-position aiding stops. Fixes from external navigation update position (and, with ODOMETRY,
-ground velocity), so the wind is estimated while they last and carried on afterwards. The
-sensors have seeded errors: an airspeed scale factor (uncalibrated pitot), white airspeed
-noise, a heading bias and a heading random walk (magnetometer). Height is the barometric
-altitude the shim measures (ArduPilot ``EK3_SRC1_POSZ`` = baro, PX4 ``EKF2_HGT_REF`` = baro,
-the defaults).
+Model: a linear Kalman filter on ``[x, y, z_r, z_i, w_e, w_n]``: ENU position, the
+air-data correction ``z = z_r + i z_i`` and the horizontal wind ``w``. With the measured
+air-relative velocity as a complex number ``u = V_m (sin ψ_m + i cos ψ_m)`` (east real,
+north imaginary; the pitot's airspeed along the AHRS heading) the ground velocity is
+``v = z u + w``, where ``z = e^{i b} / k`` undoes a pitot scale error ``k`` and a heading
+error ``b``. The model is linear in the state for a known ``u``, so one linear filter
+holds it all. External navigation updates position (and, with ODOMETRY, ground velocity);
+while it lasts the filter learns ``z`` and ``w`` **jointly**, and uses both when it
+dead-reckons afterwards. On one heading only ``z u + w`` is observed and the prior
+(``z`` near 1, the wind unknown) splits it, mostly into wind; once the heading has
+changed, ``z`` and ``w`` separate, which is why an autopilot that has flown turns with
+position aiding dead-reckons far better than one that has flown one straight leg.
+
+This is what the autopilots do, reduced to the horizontal plane:
+
+* ArduPilot: EKF3 carries the wind as states (``libraries/AP_NavEKF3``, the NE wind
+  states fused with the airspeed in ``AP_NavEKF3_AirDataFusion.cpp``) and dead-reckons on
+  airspeed and wind when position aiding stops; the pitot ratio is learnt in flight by
+  ``ARSPD_AUTOCAL`` (``libraries/AP_Airspeed/Airspeed_Calibration.cpp``: a 3-state filter,
+  wind x/y and ``1/sqrt(ratio)``, wind process noise 0.01, ratio 5e-7). The compass
+  error stands for EKF3's yaw and magnetometer-bias states, which position aiding
+  observes once the vehicle turns.
+* PX4: EKF2 estimates the wind states from airspeed and sideslip fusion
+  (``src/modules/ekf2/EKF/airspeed_fusion.cpp``), and the airspeed selector's wind
+  estimator (``src/lib/wind_estimator/WindEstimator.cpp``, used by
+  ``src/modules/airspeed_selector``) estimates wind N/E and the true-airspeed scale
+  jointly (``ASPD_WIND_NSD`` 0.1 m/s²/√Hz, ``ASPD_SCALE_NSD`` 1e-4 /s/√Hz).
+
+The sensors have seeded errors, drawn once as before: an airspeed scale factor
+(uncalibrated pitot), white airspeed noise, a heading bias and a heading random walk
+(magnetometer). Height is the barometric altitude the shim measures (ArduPilot
+``EK3_SRC1_POSZ`` = baro, PX4 ``EKF2_HGT_REF`` = baro, the defaults).
 
 Acceptance rules, from the autopilots' source (see /work/shared/reference/autopilot-facts.md):
 
@@ -58,6 +81,10 @@ MAV_FRAME_LOCAL_FRD = 20
 
 Source = Literal["none", "extnav", "dead_reckoning"]
 
+# State layout: position, the air-data correction z (real, imaginary), wind.
+_X, _Y, _ZR, _ZI, _WE, _WN = range(6)
+_N = 6
+
 
 class NavEstimateConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     #: A fix older than this no longer counts as external navigation [s].
@@ -66,6 +93,12 @@ class NavEstimateConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True)
     ext_pos_sigma_m: float = 2.0
     #: Velocity noise of an ODOMETRY velocity without covariance [m/s].
     ext_vel_sigma_mps: float = 0.5
+    #: Correlation time assumed for the errors of an external velocity [s]. A companion's
+    #: velocity comes from its own filter, whose errors last about its fix interval (1 s
+    #: here) while ODOMETRY arrives several times a second; fused as independent, each
+    #: error would count several times and pull the air-data correction (an inflation of
+    #: the measurement noise for time-correlated errors).
+    ext_vel_corr_s: float = 1.0
     #: 1-σ airspeed scale error left after the pitot calibration (ARSPD_RATIO) [-].
     airspeed_scale_sigma: float = 0.02
     #: White airspeed noise per step [m/s].
@@ -75,12 +108,24 @@ class NavEstimateConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True)
     #: Heading random walk [deg/√s].
     heading_walk_deg: float = 0.03
     #: Process noise of the air-velocity input in the filter (a position random walk,
-    #: what the unmodelled pitot and compass errors look like to it) [m/s /√Hz].
+    #: what the white airspeed noise and unmodelled errors look like to it) [m/s /√Hz].
     q_velocity_mps: float = 1.0
     #: Wind random walk in the filter [m/s /√s].
     q_wind: float = 0.008
     #: 1-σ of the wind before any fix [m/s].
     wind_sigma0_mps: float = 3.0
+    #: 1-σ of the air-data correction ``z`` before any fix, per component: the airspeed
+    #: scale (real part) and the heading error in radians (imaginary part); wider than
+    #: the seeded errors, as an autopilot knows its calibration only roughly [-].
+    air_sigma0: float = 0.05
+    #: Random walk of ``z``: the compass walk and a slowly drifting pitot [1 /√s].
+    q_air: float = 6e-4
+    #: Time constant of the airspeed low-pass whose output, along the current heading,
+    #: is the input a velocity fix is compared with. The raw sample's white noise would
+    #: otherwise read as airspeed changes the ground speed does not follow, and pull the
+    #: scale towards 0 (a regression on a noisy regressor); the heading is not filtered,
+    #: so turns do not lag [s].
+    airspeed_tau_s: float = 1.0
     #: Time constant of the climb-rate filter on the barometric height [s].
     vz_tau_s: float = 0.5
 
@@ -119,15 +164,20 @@ class NavEstimate:
         self.heading_bias = math.radians(float(rng.normal(0.0, cfg.heading_bias_sigma_deg)))
         self.origin: tuple[float, float, float] | None = None
         self._origin_enu = (0.0, 0.0)
-        self._x = np.zeros(4)
-        self._P = np.zeros((4, 4))
+        self._x = np.zeros(_N)
+        self._P = np.zeros((_N, _N))
         self.has_position = False
         self._t: float | None = None
         self._last_fix_t = -math.inf
+        self._last_vel_t = -math.inf
+        self._t_step: float | None = None  # the last step() [s]
         self.z = 0.0
         self.vz = 0.0
         self._have_z = False
         self._u = (0.0, 0.0)  # last air-relative velocity input (E, N)
+        self._have_u = False  # no air data yet: a velocity would all look like wind
+        self._u_fix = (0.0, 0.0)  # the input a velocity fix is compared with (E, N)
+        self._v_f = 0.0  # low-passed measured airspeed
         self._on_ground = False
         self.rejected = 0
         self.accepted = 0
@@ -144,15 +194,31 @@ class NavEstimate:
     @property
     def wind(self) -> tuple[float, float]:
         """Estimated wind (east, north) [m/s]."""
-        return float(self._x[2]), float(self._x[3])
+        return float(self._x[_WE]), float(self._x[_WN])
+
+    @property
+    def air_correction(self) -> tuple[float, float]:
+        """Estimated ``z`` (real, imaginary): ≈ (1/k, b) for a pitot scale k and a heading
+        error b [rad] (see the module doc)."""
+        return float(self._x[_ZR]), float(self._x[_ZI])
+
+    def _ground_velocity(self) -> tuple[float, float]:
+        """``z u + w`` (east, north): the air-relative input corrected, plus the wind
+        (none on the ground, where the input is the slide's own ground speed)."""
+        ue, un = self._u
+        zr, zi = float(self._x[_ZR]), float(self._x[_ZI])
+        ve, vn = zr * ue - zi * un, zi * ue + zr * un
+        if self._on_ground:
+            return ve, vn
+        return ve + float(self._x[_WE]), vn + float(self._x[_WN])
 
     @property
     def vx(self) -> float:
-        return self._u[0] + float(self._x[2]) if self.has_position else 0.0
+        return self._ground_velocity()[0] if self.has_position else 0.0
 
     @property
     def vy(self) -> float:
-        return self._u[1] + float(self._x[3]) if self.has_position else 0.0
+        return self._ground_velocity()[1] if self.has_position else 0.0
 
     @property
     def position_sigma_m(self) -> float:
@@ -174,9 +240,14 @@ class NavEstimate:
     # -- sources ----------------------------------------------------------------------------
     def init_at(self, t: float, x: float, y: float, sigma_m: float = 1.0) -> None:
         """Airborne start: the estimate begins at the init point (wind unknown)."""
-        self._x[:] = (x, y, 0.0, 0.0)
-        w0 = self.config.wind_sigma0_mps ** 2
-        self._P = np.diag([sigma_m ** 2, sigma_m ** 2, w0, w0])
+        self._start(t, x, y, sigma_m)
+
+    def _start(self, t: float, x: float, y: float, sigma_m: float) -> None:
+        """Position here, ``z`` at its prior 1, the wind unknown (a real EKF resets so)."""
+        cfg = self.config
+        self._x[:] = (x, y, 1.0, 0.0, 0.0, 0.0)
+        a0, w0 = cfg.air_sigma0 ** 2, cfg.wind_sigma0_mps ** 2
+        self._P = np.diag([sigma_m ** 2, sigma_m ** 2, a0, a0, w0, w0])
         self.has_position = True
         self._t = t
 
@@ -251,19 +322,21 @@ class NavEstimate:
             n = self._origin_enu[1] + north
             if not self.has_position:
                 # First fix: the estimate starts here (a real EKF resets to the first fix).
-                w0 = self.config.wind_sigma0_mps ** 2
-                self._x[:] = (e, n, 0.0, 0.0)
-                self._P = np.diag([sigma ** 2, sigma ** 2, w0, w0])
-                self.has_position = True
-                self._t = t
+                self._start(t, e, n, sigma)
             else:
-                H = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0]])
+                H = np.zeros((2, _N))
+                H[0, _X] = H[1, _Y] = 1.0
                 self._update(H, np.array([e, n]), sigma ** 2)
-        if vel is not None and self.has_position:
+        if vel is not None and self.has_position and self._have_u and not self._on_ground:
             ve, vn, sigma = vel
-            H = np.array([[0, 0, 1.0, 0], [0, 0, 0, 1.0]])
-            # ground velocity = air velocity (input) + wind: the residual observes the wind
-            self._update(H, np.array([ve - self._u[0], vn - self._u[1]]), sigma ** 2)
+            # A second velocity at the same instant says nothing new: all but ignored.
+            gap = max(t - self._last_vel_t, 1e-9)
+            self._last_vel_t = t
+            r = sigma ** 2 * max(1.0, self.config.ext_vel_corr_s / gap)
+            # ground velocity = z u + w: linear in (z, w) for the known input u, so each
+            # velocity observes the air-data correction and the wind together; only
+            # headings that differ tell them apart.
+            self._update(self._velocity_jacobian(self._u_fix), np.array([ve, vn]), r)
         if pos is None and not self.has_position:
             self.rejected += 1
             return False
@@ -271,15 +344,27 @@ class NavEstimate:
         self.accepted += 1
         return True
 
+    def _velocity_jacobian(self, u: tuple[float, float] | None = None) -> np.ndarray:
+        """d(ground velocity)/d(state): ``[[u_e, -u_n, 1, 0], [u_n, u_e, 0, 1]]`` on z, w
+        (``u``: the input, by default the step's raw one)."""
+        ue, un = self._u if u is None else u
+        H = np.zeros((2, _N))
+        H[0, _ZR], H[0, _ZI], H[0, _WE] = ue, -un, 1.0
+        H[1, _ZR], H[1, _ZI], H[1, _WN] = un, ue, 1.0
+        return H
+
     def _update(self, H: np.ndarray, z: np.ndarray, r: float) -> None:
         S = H @ self._P @ H.T + r * np.eye(len(z))
         K = self._P @ H.T @ np.linalg.inv(S)
         self._x = self._x + K @ (z - H @ self._x)
-        self._P = (np.eye(4) - K @ H) @ self._P
+        # Joseph form: the filter runs for hours of shim time at 25 Hz.
+        A = np.eye(_N) - K @ H
+        self._P = A @ self._P @ A.T + r * (K @ K.T)
 
     # -- propagation ------------------------------------------------------------------------
     def step(self, t: float, airspeed: float, yaw: float, baro_alt: float,
-             on_ground: bool = False, ground_speed: float = 0.0) -> None:
+             on_ground: bool = False, ground_speed: float = 0.0, roll: float = 0.0,
+             pitch: float = 0.0) -> None:
         """Propagate to ``t`` with the step's sensor inputs.
 
         Parameters
@@ -295,7 +380,10 @@ class NavEstimate:
             slide (``ground_speed``, with the same scale error) and freezes the wind.
         """
         cfg = self.config
-        dt = 0.0 if self._t is None else max(0.0, t - self._t)
+        # The sensors' own step: a fix handled at this t has already moved the filter's
+        # clock, which used to skip this step's compass walk and climb-rate update.
+        dt = 0.0 if self._t_step is None else max(0.0, t - self._t_step)
+        self._t_step = t
         self.heading_bias += math.radians(cfg.heading_walk_deg) * math.sqrt(dt) * float(
             self._rng.normal())
         psi = yaw + self.heading_bias
@@ -304,8 +392,16 @@ class NavEstimate:
         else:
             noise = float(self._rng.normal(0.0, cfg.airspeed_noise_mps))
             v = max(0.0, self.airspeed_scale * airspeed + noise)
+            psi, h = _air_track(roll, pitch, psi, self.vz / v if v > 5.0 else 0.0)
+            v *= h
         self._predict_to(t)
         self._u = (v * math.sin(psi), v * math.cos(psi))
+        if self._have_u and dt > 0:
+            self._v_f += dt / (cfg.airspeed_tau_s + dt) * (v - self._v_f)
+        else:
+            self._v_f = v
+        self._u_fix = (self._v_f * math.sin(psi), self._v_f * math.cos(psi))
+        self._have_u = True
         self._on_ground = on_ground
         # height: barometer, climb rate low-passed
         if self._have_z and dt > 0:
@@ -327,13 +423,41 @@ class NavEstimate:
         if not self.has_position:
             return
         cfg = self.config
-        wind_gain = 0.0 if self._on_ground else 1.0
-        F = np.eye(4)
-        F[0, 2] = F[1, 3] = dt * wind_gain
-        self._x = F @ self._x + np.array([self._u[0] * dt, self._u[1] * dt, 0.0, 0.0])
+        # x += (z u + w) dt: linear in the state for the held input u (on the ground the
+        # wind does not move the vehicle and is not learnt).
+        H = self._velocity_jacobian()
+        if self._on_ground:
+            H[:, _WE:] = 0.0
+        F = np.eye(_N)
+        F[_X:_Y + 1, :] += dt * H
+        self._x = F @ self._x
         qv = cfg.q_velocity_mps ** 2 * dt
-        qw = cfg.q_wind ** 2 * dt
-        self._P = F @ self._P @ F.T + np.diag([qv, qv, qw, qw])
+        qa = cfg.q_air ** 2 * dt
+        qw = 0.0 if self._on_ground else cfg.q_wind ** 2 * dt
+        self._P = F @ self._P @ F.T + np.diag([qv, qv, qa, qa, qw, qw])
+
+
+def _air_track(roll: float, pitch: float, yaw: float, sin_gamma: float) -> tuple[float, float]:
+    """Horizontal direction [rad] and horizontal share of the air-relative velocity.
+
+    The air velocity lies in the body x-z plane (no sideslip: the synthetic sideslip
+    both EKFs fuse on a plane, EKF3 ``FuseSideslip``, EKF2 ``EKF2_FUSE_BETA``), at the
+    angle of attack that makes its climb angle the barometer's: ``sin γ = -v_down / V``.
+    In a banked turn that direction is not the heading: it lies ``α sin φ`` outside it
+    (about 1.5° at 30° of bank here), which a heading-only model would learn as a
+    compass error in every turn. The horizontal share is ``cos γ`` (EKF3's airspeed
+    fusion predicts the true airspeed from all three velocity components)."""
+    sf, cf = math.sin(roll), math.cos(roll)
+    st, ct = math.sin(pitch), math.cos(pitch)
+    sp, cp = math.sin(yaw), math.cos(yaw)
+    # -v_down/V = sin θ cos α - cos φ cos θ sin α = sin γ  ->  α
+    a, b = cf * ct, st
+    r = math.hypot(a, b)
+    alpha = math.atan2(b, a) - math.asin(max(-1.0, min(1.0, sin_gamma / r)))
+    sa, ca = math.sin(alpha), math.cos(alpha)
+    north = ct * cp * ca + (cf * st * cp + sf * sp) * sa
+    east = ct * sp * ca + (cf * st * sp - sf * cp) * sa
+    return math.atan2(east, north), math.hypot(east, north)
 
 
 def _cov_sigma(cov: Any, default: float) -> float:
