@@ -52,9 +52,25 @@ Behaviours (the shim maps its personality's modes onto them):
 * ``"offboard"``: PX4 OFFBOARD: the attitude setpoint is flown; after COM_OF_LOSS_T without
   one, the COM_OBL_RC_ACT action (``src/modules/commander/failsafe/failsafe.cpp``
   fromOffboardLossActParam: 0 Position, 1 Altitude, 2 Stabilized, 3 Return, 4 Land, 5 Hold,
-  6 Terminate, 7 Disarm). The SITL has no RC, so 0-2 become the RC-loss action NAV_RCL_ACT
-  (default 2 Return; 1 Hold, 3 Land, 5 Terminate, 6 Disarm), as the failsafe framework does
-  when the manual control signal is lost.
+  6 Terminate, 7 Disarm). Up to 1.16 the manual modes are taken **without RC too** (read in
+  the failsafe.cpp that still has COM_POSCTL_NAVL, i.e. before 1.17):
+  ``checkModeFallback`` switches to the mode and ``FailsafeBase::modeCanRun`` does not
+  check the manual control signal (``framework.cpp``: "mode_req_manual_control: is handled
+  separately", PR 21403, April 2023); the RC-loss check that could apply NAV_RCL_ACT
+  instead is skipped with ``COM_RC_IN_MODE`` 4 (the table's value) and while manual
+  control was already lost at arming (``_manual_control_lost_at_arming``), the SITL's case
+  either way. PR 26289 ("failsafe: Prevent Offboard to Position without RC", January 2026,
+  in 1.17; the release branch of its backport, PR 26391, was not checked) takes NAV_RCL_ACT
+  instead when there is no manual control; this shim imitates 1.15.
+* ``"position"``, ``"altitude"``, ``"stabilized"``: PX4's fixed-wing Position, Altitude and
+  Stabilized modes with no stick input, entered by that offboard loss. Position
+  (docs.px4.io/v1.14/en/flight_modes: centred sticks give "level flight that follows a
+  straight line ground track in the current direction against any wind";
+  ``FixedwingPositionControl`` heading hold: the
+  yaw locks once its rate is below 0.15 rad/s, then a line from 100 m behind to 3000 m
+  ahead, re-extended) and altitude held, at cruise airspeed: the aircraft flies on,
+  away. Altitude: wings level and altitude held, no track. Stabilized is flown as Altitude
+  (its pitch and throttle follow sticks that are not there; not modelled).
 * ``"ground"`` and disarmed in any behaviour: throttle 0, surfaces neutral.
 
 Nothing reads a clock: every method takes the shim's time.
@@ -80,9 +96,14 @@ __all__ = ["Behaviour", "NavConfig", "NavOutput", "Navigator", "FlightStack",
 
 G = 9.80665
 Behaviour = Literal["ground", "takeoff", "loiter", "rtl", "land", "guided", "offboard",
-                    "terminate"]
+                    "terminate", "position", "altitude", "stabilized"]
 BEHAVIOURS: tuple[str, ...] = ("ground", "takeoff", "loiter", "rtl", "land", "guided",
-                               "offboard", "terminate")
+                               "offboard", "terminate", "position", "altitude", "stabilized")
+#: FixedwingPositionControl's heading hold: the yaw locks below this rate [rad/s]; the line
+#: runs from this far behind [m] to this far ahead [m].
+HDG_HOLD_YAWRATE = 0.15
+HDG_HOLD_BACK_M = 100.0
+HDG_HOLD_AHEAD_M = 3000.0
 MAV_LANDED_STATE_ON_GROUND = 1
 MAV_LANDED_STATE_IN_AIR = 2
 MAV_LANDED_STATE_TAKEOFF = 3
@@ -342,6 +363,9 @@ class Navigator:
         self._axis_t = {"roll": -math.inf, "pitch": -math.inf, "throttle": -math.inf}
         self._axis_v = {"roll": 0.0, "pitch": 0.0, "throttle": 0.0}
         self._offboard_t = -math.inf
+        # PX4 Position mode's heading hold: (x, y, yaw) where the yaw locked
+        self.hold_line: tuple[float, float, float] | None = None
+        self._yaw_prev: float | None = None
         # take-off / landing state
         self.stage = ""
         self._start: tuple[float, float, float] | None = None
@@ -408,6 +432,10 @@ class Navigator:
         if behaviour in ("loiter", "offboard"):
             self.center = center if center is not None else here
             self.target_alt = baro_alt if alt is None else alt
+        elif behaviour in ("position", "altitude", "stabilized"):
+            # Pitch stick centred: hold the altitude it had; the heading locks later.
+            self.target_alt = baro_alt if alt is None else alt
+            self.hold_line = None
         elif behaviour == "guided":
             c = center if center is not None else here
             a = baro_alt if alt is None else alt
@@ -509,6 +537,8 @@ class Navigator:
                 "ground": self._ground, "takeoff": self._takeoff, "loiter": self._loiter,
                 "rtl": self._rtl, "land": self._land, "guided": self._guided,
                 "offboard": self._offboard, "terminate": self._terminate,
+                "position": self._position, "altitude": self._wings_level,
+                "stabilized": self._wings_level,
             }[self.behaviour]
             handler(out, t, dt, est, baro_alt, airspeed, yaw, on_ground, ground_speed)
         # Auto-disarm once landed: ArduPlane only after its own landing (LAND_DISARMDELAY);
@@ -625,21 +655,21 @@ class Navigator:
                   airspeed: float, yaw: float, on_ground: bool, ground_speed: float) -> None:
         if t - self._offboard_t > self.p("COM_OF_LOSS_T"):
             action = int(self.p("COM_OBL_RC_ACT"))
-            if action in (0, 1, 2):
-                # No RC in the SITL: the failsafe framework replaces Position/Altitude/
-                # Stabilized by the RC-loss action.
-                rcl = int(self.p("NAV_RCL_ACT"))
-                action = {1: 5, 2: 3, 3: 4, 5: 6, 6: 7}.get(rcl, 5)
+            # 0-2 are taken as they are, RC or not (PX4 1.15/1.16; the module doc has the
+            # source); out-of-range values fall to Position like fromOffboardLossActParam's
+            # default.
             target, text = {
+                1: ("altitude", "Altitude"), 2: ("stabilized", "Stabilized"),
                 3: ("rtl", "Return"), 4: ("land", "Land"), 5: ("loiter", "Hold"),
                 6: ("terminate", "Terminate"), 7: ("terminate", "Disarm"),
-            }.get(action, ("loiter", "Hold"))
+            }.get(action, ("position", "Position"))
             self._events.append(f"Failsafe activated: offboard lost, {text}")
             self._switch(target, t, est, baro_alt, yaw)
             if action == 7:
                 out.disarm = True
             handler = {"rtl": self._rtl, "land": self._land, "loiter": self._loiter,
-                       "terminate": self._terminate}[target]
+                       "terminate": self._terminate, "position": self._position,
+                       "altitude": self._wings_level, "stabilized": self._wings_level}[target]
             handler(out, t, dt, est, baro_alt, airspeed, yaw, on_ground, ground_speed)
             return
         out.roll = _clip(self._axis_v["roll"], -self._roll_limit(), self._roll_limit())
@@ -647,6 +677,36 @@ class Navigator:
         out.pitch = _clip(self._axis_v["pitch"], lo, hi)
         out.throttle = _clip(self._axis_v["throttle"], 0.0, 1.0)
         self.tecs.reset_integrators()
+
+    def _wings_level(self, out: NavOutput, t: float, dt: float, est: NavEstimate,
+                     baro_alt: float, airspeed: float, yaw: float, on_ground: bool,
+                     ground_speed: float) -> None:
+        """Roll stick centred (wings level), pitch stick centred (altitude held)."""
+        self._yaw_prev = yaw
+        out.roll = 0.0
+        self._alt_speed(out, dt, est, baro_alt, airspeed, self.target_alt)
+
+    def _position(self, out: NavOutput, t: float, dt: float, est: NavEstimate,
+                  baro_alt: float, airspeed: float, yaw: float, on_ground: bool,
+                  ground_speed: float) -> None:
+        """PX4 fixed-wing Position mode, sticks centred: heading hold on a straight line."""
+        prev, self._yaw_prev = self._yaw_prev, yaw
+        if self.hold_line is None and est.has_position and prev is not None:
+            rate = abs(math.remainder(yaw - prev, math.tau)) / dt
+            if rate < HDG_HOLD_YAWRATE:
+                self.hold_line = (est.x, est.y, yaw)
+        if self.hold_line is None:
+            out.roll = 0.0  # wings level until the yaw settles
+        else:
+            x0, y0, psi = self.hold_line
+            ex, ny = math.sin(psi), math.cos(psi)
+            along = (est.x - x0) * ex + (est.y - y0) * ny
+            # The line moves on with the aircraft (PX4 re-extends it 1000 m before its end).
+            ax, ay = x0 + (along - HDG_HOLD_BACK_M) * ex, y0 + (along - HDG_HOLD_BACK_M) * ny
+            bx, by = x0 + (along + HDG_HOLD_AHEAD_M) * ex, y0 + (along + HDG_HOLD_AHEAD_M) * ny
+            lat = self.l1.waypoint(est.y, est.x, est.vy, est.vx, ay, ax, by, bx, yaw)
+            out.roll = self._roll_from_acc(lat)
+        self._alt_speed(out, dt, est, baro_alt, airspeed, self.target_alt)
 
     def _switch(self, behaviour: str, t: float, est: NavEstimate, baro_alt: float,
                 yaw: float, center: tuple[float, float] | None = None) -> None:
@@ -887,7 +947,8 @@ class FlightStack:
         fw = self.fw
         tr = fw.truth()
         gs = math.hypot(tr.vx, tr.vy)
-        self.est.step(t, tr.airspeed, tr.yaw, baro_alt, on_ground=fw.on_ground, ground_speed=gs)
+        self.est.step(t, tr.airspeed, tr.yaw, baro_alt, on_ground=fw.on_ground, ground_speed=gs,
+                      roll=tr.roll, pitch=tr.pitch)
         out = self.nav.update(t, self.est, baro_alt, tr.airspeed, tr.yaw, armed, fw.on_ground,
                               gs)
         if out.launch and fw.ground_state == "parked":

@@ -265,6 +265,9 @@ _PX4_STREAMS = {"ATTITUDE": 100.0, "HIGHRES_IMU": 50.0, "GLOBAL_POSITION_INT": 5
                 "SCALED_IMU2": 0.0, "SCALED_PRESSURE": 0.0}
 _PX4_PARAMS = {
     "MAV_SYS_ID": Param(1, _INT32), "COM_OF_LOSS_T": Param(1.0),
+    # COM_OBL_RC_ACT 0 = Position, taken in 1.15/1.16 even without RC: COM_RC_IN_MODE 4
+    # (stick input disabled) skips the RC-loss check that could replace it (failsafe.cpp;
+    # sitl/autopilot/navigation.py has the sources).
     "COM_OBL_RC_ACT": Param(0, _INT32), "COM_OBC_LOSS_T": Param(5.0),
     "COM_DISARM_LAND": Param(2.0), "COM_RC_IN_MODE": Param(4, _INT32),
     # 2.5 m in commander_params.c is a multicopter default; fixed-wing airframes set more.

@@ -1111,7 +1111,8 @@ class AutopilotShim:
         if self.pers.name != "px4":
             return
         name = {"loiter": "AUTO.LOITER", "rtl": "AUTO.RTL", "land": "AUTO.LAND",
-                "terminate": "TERMINATION"}.get(behaviour)
+                "terminate": "TERMINATION", "position": "POSCTL", "altitude": "ALTCTL",
+                "stabilized": "STABILIZED"}.get(behaviour)
         if before == "rtl" and behaviour == "land":
             return  # PX4's RTL lands in AUTO.RTL
         if name is None or name == self.mode_name:
