@@ -29,12 +29,14 @@ est_y) and from what the companion's end of the link still hears.
 * The autopilot's estimate after the kill is dead reckoning on airspeed and heading with
   the pitot scale, compass error and wind it learnt jointly while external navigation came
   (sitl/autopilot/nav_estimate.py). Acceptance: within 20 m of the truth for 60 s, asserted
-  at seeds 0-5 for every external-navigation case. Over seeds 0-19 of this flight the worst
-  error of the minute is 7.3-19.5 m (ArduPlane, median 12.1 m), 5.2-16.5 m (PX4 Return,
-  median 9.1 m), 4.0-12.3 m (PX4 Hold, median 7.8 m); 20 of 20 within 20 m each. Without
-  the circuit (the straight leg alone, which cannot tell a compass bias or a pitot scale
-  from a wind) the same model gives up to 90-120 m, as the wind-only model did on that leg
-  (6.5-112 m ArduPlane, 2 of 20 within 20 m; 9.5-114 m PX4 Return; 8.9-85 m PX4 Hold).
+  at seeds 0-4 for ArduPlane, PX4 Return and PX4 Hold, and at SEED for PX4 Position (this
+  file stays within a minute). Over seeds 0-19 of this flight the worst error of the minute
+  is 7.3-19.5 m (ArduPlane, median 12.1 m), 5.2-16.5 m (PX4 Return, median 9.1 m),
+  4.0-12.3 m (PX4 Hold, median 7.8 m), 1.9-17.0 m (PX4 Position, median 5.9 m): 20 of 20
+  within 20 m each. Without the circuit (the straight leg alone cannot tell a compass bias
+  or a pitot scale from a wind) the same model gives 14-91 m (ArduPlane, median 51 m),
+  14-132 m (PX4 Return), 6-101 m (PX4 Hold), no better than the wind-only model it replaced
+  on that leg (6.5-112 m, 9.5-114 m, 8.9-85 m).
 * Stock parameters (no external navigation accepted: ArduPlane VISO_TYPE 0 / EK3_SRC1_POSXY 3,
   PX4 EKF2_EV_CTRL 0; §6, §11): on the runway the autopilot has no position at all -- no
   GLOBAL_POSITION_INT, no home, arming refused; ArduPlane enters TAKEOFF (Mode::enter has no
@@ -79,7 +81,7 @@ pytestmark = pytest.mark.sitl
 SEED = 4
 #: The estimate's acceptance is asserted at each of these seeds (the flights at SEED assert
 #: everything else as well).
-ESTIMATE_SEEDS = range(6)
+ESTIMATE_SEEDS = range(5)
 ALT = 100.0
 SPEED = 25.0
 #: Side of the square circuit flown through the start point before the northern leg.
