@@ -283,8 +283,9 @@ class FixedWingCompanion:
         vx, vy = self.kf.velocity
         # The autopilot's position source in a GNSS-denied area, whoever flies: its own
         # loiter, return and landing need it most when the companion does not.
-        self.link.send_external_nav((x, y, h), (vx, vy, self.alt.h_dot), (roll, pitch, yaw),
-                                    self.pos_std, stamp_s=t_att)
+        if self.link.external_nav_due(t_att):  # pos_std is an eigen-decomposition
+            self.link.send_external_nav((x, y, h), (vx, vy, self.alt.h_dot),
+                                        (roll, pitch, yaw), self.pos_std, stamp_s=t_att)
         # Guidance: course = heading (paper's no-wind simplification).
         chi = yaw
         g = self.config.path

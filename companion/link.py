@@ -833,6 +833,15 @@ class AutopilotLink:
             int(stamp_ms) & 0xFFFFFFFF, b"LOCKSTEP", 0))
         return True
 
+    def external_nav_due(self, stamp_s: float | None = None) -> bool:
+        """Whether :meth:`send_external_nav` would send now (a profile known, its slot due
+        on the autopilot's time ``stamp_s``, else the link's): the caller may skip working
+        out an estimate's uncertainty on the other steps."""
+        if self.profile is None:
+            return False
+        pace = stamp_s if stamp_s is not None else self.clock.now()
+        return self._extnav is None or self._extnav.due(pace)
+
     def send_external_nav(self, position: Sequence[float], velocity: Sequence[float],
                           attitude: Sequence[float], pos_sigma_m: float,
                           vel_sigma_mps: float = 1.0, stamp_s: float | None = None,

@@ -883,10 +883,13 @@ def test_ardupilot_odometry_frames_origin_and_rate():
     rig.run(0.1)
     t0 = rig.clock.now()
     sent = 0
+    due = 0
     for _ in range(50):  # 2 s of 25 Hz steps
+        due += rig.link.external_nav_due()
         sent += rig.link.send_external_nav((100.0, 200.0, 80.0), (25.0, 0.0, 0.0),
                                            (0.0, 0.0, math.pi / 2), 3.0, 0.5)
         rig.step()
+    assert due == sent  # the caller may skip the estimate's uncertainty when not due
     origins = rig.ap.received("SET_GPS_GLOBAL_ORIGIN")
     odo = rig.ap.received("ODOMETRY")
     assert len(origins) == 1 and origins[0][0] <= odo[0][0]

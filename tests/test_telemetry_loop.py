@@ -86,6 +86,9 @@ class RecordingLink:
             self.acks.append(stamp)
         return self.lockstep
 
+    def external_nav_due(self, stamp_s=None) -> bool:
+        return True
+
     def send_external_nav(self, position, velocity, attitude, pos_sigma_m,
                           stamp_s=None) -> bool:
         self.extnav.append((stamp_s, tuple(position)))
