@@ -1,5 +1,5 @@
 """A whole flight against each autopilot personality, with a stock client as the pilot
-(issue 25, first acceptance point).
+(takeoff, engage, the pilot's takeover, re-engage, return, land).
 
 Nothing here is faked: ``albatross sitl --lockstep --personality X`` runs as its own process,
 on the ground, with the Albatross airframe's parameter file (the companion's external

@@ -1,4 +1,4 @@
-"""Companion killed in flight (issue 25): what each autopilot personality then does by itself.
+"""Companion killed in flight: what each autopilot personality then does by itself.
 
 The companion takes control at the start point (ArduPlane GUIDED / PX4 OFFBOARD entered
 there), flies a 250 m square circuit through it -- the stretch of flight with turns that

@@ -1,4 +1,4 @@
-"""The shim's ArduPlane and PX4 personalities at the MAVLink level (issue 25 item 6).
+"""The shim's ArduPlane and PX4 personalities at the MAVLink level.
 
 Each test drives a shim through real MAVLink 2 frames over a memory pipe from a scripted
 ground station, and checks what the autopilot it imitates would answer (the sources are

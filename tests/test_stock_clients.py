@@ -1,4 +1,4 @@
-"""Stock MAVLink clients against the SITL autopilot personalities (issue 25, item 7).
+"""Stock MAVLink clients against the SITL autopilot personalities.
 
 MAVSDK-Python 4.x (the native binding; its wheel bundles the MAVSDK C library) and MAVProxy
 are clients nobody here wrote. Each test starts ``albatross sitl --personality X`` as its

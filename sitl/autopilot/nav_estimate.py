@@ -39,7 +39,7 @@ The sensors have seeded errors, drawn once as before: an airspeed scale factor
 (magnetometer). Height is the barometric altitude the shim measures (ArduPilot
 ``EK3_SRC1_POSZ`` = baro, PX4 ``EKF2_HGT_REF`` = baro, the defaults).
 
-Acceptance rules, from the autopilots' source (see /work/shared/reference/autopilot-facts.md):
+Acceptance rules, from the autopilots' source (docs/autopilots.md):
 
 * ArduPilot (``libraries/GCS_MAVLink/GCS_Common.cpp`` handle_odometry / handle_vision_position_
   estimate; ``libraries/AP_VisualOdom``): ODOMETRY is dropped unless ``frame_id`` is

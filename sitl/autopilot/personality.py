@@ -298,7 +298,7 @@ PX4 = Personality(
 )
 
 # The relays' and anchors' autopilot, kept as it was (ArduCopter in GUIDED, every stream
-# at the step rate): issue 25 leaves the multirotor path alone.
+# at the step rate): the personalities leave the multirotor path alone.
 ARDUCOPTER = Personality(
     name="arducopter", autopilot=M.MAV_AUTOPILOT_ARDUPILOTMEGA,
     modes={"STABILIZE": 0, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9},

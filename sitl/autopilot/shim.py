@@ -94,7 +94,8 @@ _NOT_DROPPED = {"COMMAND_ACK", "PARAM_VALUE", "STATUSTEXT", "AUTOPILOT_VERSION",
 
 
 class TelemetryConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
-    """How the autopilot's telemetry differs from an ideal one (issue 25 item 2's tests)."""
+    """How the autopilot's telemetry differs from an ideal one (tests/test_telemetry_loop.py
+    flies it)."""
 
     #: ATTITUDE.time_boot_ms minus the IMU stamp of the same step [ms] (a real autopilot
     #: stamps each message when it is sent: ArduPilot GCS_Common.cpp ``millis()``).
