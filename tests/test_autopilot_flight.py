@@ -37,11 +37,8 @@ import asyncio
 import concurrent.futures
 import csv
 import math
-import os
 import queue
-import socket
 import subprocess
-import sys
 import threading
 import time
 import uuid
@@ -56,6 +53,7 @@ from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, System
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.plugins.action import ActionError, ActionResult
 from msgspec.structs import replace
+from sitl_procs import ENV, EXE, free_udp_ports
 
 from albatross.scenario import Anchor, Scenario, default_scenario
 from companion import wire
@@ -71,8 +69,6 @@ from groundstation.station import GroundStation
 pytestmark = pytest.mark.sitl
 
 M = mavlink2
-EXE = [sys.executable, "-m", "albatross.cli"]
-ENV = dict(os.environ, PYTHONUNBUFFERED="1")
 SYSID = 1
 SEED = 11
 #: Wall seconds any one phase may take on a loaded 2-core machine (it takes a few).
@@ -129,17 +125,6 @@ def small_scenario() -> Scenario:
                       informed_fixed_wings=1,
                       anchors=[Anchor("a1", -25.0, -25.0, 2.0), Anchor("a2", 25.0, 25.0, 2.0)]),
         mission=replace(s.mission, time_limit_s=900.0))
-
-
-def free_ports(n: int) -> list[int]:
-    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
-    try:
-        for s in socks:
-            s.bind(("127.0.0.1", 0))
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
 
 
 class Pilot:
@@ -226,7 +211,7 @@ class Flight:
     extnav_sent: list[float] = field(default_factory=list)
 
     def start(self) -> None:
-        pc, pm, pf = free_ports(3)
+        pc, pm, pf = free_udp_ports(3)
         self.truth_path = self.tmp_path / f"truth_{self.pers.name}.csv"
         cmd = EXE + ["sitl", "--lockstep", "--personality", self.pers.name,
                      "--seed", str(SEED), "--start", "0,0,0", "--duration", "1500",

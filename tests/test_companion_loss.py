@@ -50,12 +50,9 @@ Each case prints one ``companion loss [...]`` line of figures (run with ``pytest
 from __future__ import annotations
 
 import math
-import os
 import queue
 import signal
-import socket
 import subprocess
-import sys
 import threading
 import time
 from collections.abc import Sequence
@@ -66,6 +63,7 @@ from typing import Any
 import numpy as np
 import pytest
 from pymavlink import mavutil
+from sitl_procs import ENV, EXE, free_udp_ports, stop
 
 from companion.flight import FixedWingCompanion, Mission
 from companion.link import AutopilotLink
@@ -110,8 +108,6 @@ LEG = Mission.from_points(
     [(0.0, 0.0, ALT), (0.0, CIRCUIT_M, ALT), (CIRCUIT_M, CIRCUIT_M, ALT), (CIRCUIT_M, 0.0, ALT),
      (0.0, 0.0, ALT), (0.0, 5000.0, ALT)], speed=SPEED)
 COLUMNS = TruthLog.COLUMNS
-EXE = [sys.executable, "-m", "albatross.cli"]
-ENV = dict(os.environ, PYTHONUNBUFFERED="1")
 
 
 def _stock(name: str) -> dict[str, float]:
@@ -319,28 +315,12 @@ def test_arduplane_loiters_round_the_guided_waypoint_after_the_companion_dies(ex
           f"{tr.est_error()[tr['t'] <= k.t_last][-1]:.1f} m")
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-
-
 def test_arduplane_real_companion_process_killed_mid_flight(tmp_path: Path):
     """Two processes over UDP in lockstep; the companion is SIGKILLed once the shim reports
     KILL_S of simulated time. The shim waits its lockstep grace for an acknowledgement that
     never comes, then runs on alone: GUIDED_TIMEOUT, the turn and the loiter follow."""
     w0 = time.monotonic()
-    port, fixes = _free_port(), _free_port()
+    port, fixes = free_udp_ports(2)
     (tmp_path / "leg.toml").write_text(
         f"waypoints = {[list(p) for p in LEG.waypoints]}\nspeed = {SPEED}\n")
     truth, tlog = tmp_path / "fw1.truth.csv", tmp_path / "fw1.shim.tlog"
@@ -386,8 +366,8 @@ def test_arduplane_real_companion_process_killed_mid_flight(tmp_path: Path):
                 killed_at = float(line.split()[1])
         assert shim.wait(timeout=60) == 0, (tmp_path / "sitl.log").read_text()[-2000:]
     finally:
-        _stop(comp)
-        _stop(shim)
+        stop(comp)
+        stop(shim)
         shim_err.close()
         comp_err.close()
     assert killed_at is not None and comp.returncode == -signal.SIGKILL

@@ -39,7 +39,6 @@ import contextlib
 import csv
 import json
 import math
-import os
 import queue
 import shutil
 import socket
@@ -75,6 +74,7 @@ from mavsdk.plugins.mocap import (
     VisionPositionEstimate,
 )
 from mavsdk.plugins.telemetry import FlightMode
+from sitl_procs import ENV, EXE, free_udp_ports
 
 from companion.fixes import decode_fix
 from sitl.autopilot.fixedwing import FixedWingConfig
@@ -82,8 +82,6 @@ from sitl.autopilot.geodesy import LocalFrame
 
 pytestmark = pytest.mark.sitl
 
-EXE = [sys.executable, "-m", "albatross.cli"]
-ENV = dict(os.environ, PYTHONUNBUFFERED="1")
 #: Simulated seconds per wall second: a takeoff, return and landing fit in about a minute.
 SPEEDUP = 6.0
 MAV_CMD_DO_SET_MODE = 176
@@ -147,15 +145,6 @@ EXPECT = {
 
 
 # -- the SITL process ----------------------------------------------------------------------------
-def free_ports(n: int) -> list[int]:
-    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
-    try:
-        for s in socks:
-            s.bind(("127.0.0.1", 0))
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
 
 
 def _sitl_help() -> str:
@@ -367,7 +356,7 @@ async def _first_telemetry(personality: str, port: int) -> dict[str, float]:
 @pytest.mark.timeout(120)
 def test_mavsdk_discovers_within_2s_and_gets_the_first_telemetry_in_real_time(
         tmp_path: Path, personality: str) -> None:
-    (port,) = free_ports(1)
+    (port,) = free_udp_ports(1)
     sitl = Sitl(tmp_path, personality, [port], start="airborne", speedup=1.0)
     try:
         firsts = asyncio.run(_first_telemetry(personality, port))
@@ -495,7 +484,7 @@ async def _fly_with_mavsdk(sitl: Sitl, personality: str, port: int, nav_port: in
 @pytest.mark.timeout(240)
 def test_mavsdk_discovers_reads_arms_takes_off_returns_and_lands(tmp_path: Path,
                                                                   personality: str) -> None:
-    port, nav_port = free_ports(2)
+    port, nav_port = free_udp_ports(2)
     sitl = Sitl(tmp_path, personality, [port], fix_port=nav_port)
     try:
         report = asyncio.run(_fly_with_mavsdk(sitl, personality, port, nav_port))
@@ -572,7 +561,7 @@ class MavProxy:
 def test_mavproxy_sees_the_mode_takes_over_and_cannot_disarm_in_flight(
         tmp_path: Path, personality: str) -> None:
     e = EXPECT[personality]
-    (port,) = free_ports(1)
+    (port,) = free_udp_ports(1)
     sitl = Sitl(tmp_path, personality, [port], start="airborne")
     mp = MavProxy(tmp_path, port)
     try:

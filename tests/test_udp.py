@@ -10,31 +10,13 @@ from pathlib import Path
 
 import pytest
 from pymavlink import mavutil
+from sitl_procs import ENV, EXE, free_udp_ports, stop
 
 pytestmark = pytest.mark.sitl
 
-EXE = [sys.executable, "-m", "albatross.cli"]
-ENV = dict(os.environ, PYTHONUNBUFFERED="1")
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-
 
 def test_plain_mavutil_client_sees_heartbeat_and_attitude_and_errors_counted():
-    p_comp, p_gcs = free_port(), free_port()
+    p_comp, p_gcs = free_udp_ports(2)
     shim = subprocess.Popen(EXE + ["sitl", "--realtime", "--mavlink", f"udpin:127.0.0.1:{p_comp}",
                                    "--mavlink", f"udpout:127.0.0.1:{p_gcs}"], env=ENV,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -62,7 +44,7 @@ def test_plain_mavutil_client_sees_heartbeat_and_attitude_and_errors_counted():
 
 
 def test_companion_reports_link_loss_within_2s_when_autopilot_dies(tmp_path: Path):
-    port = free_port()
+    (port,) = free_udp_ports(1)
     shim = subprocess.Popen(EXE + ["sitl", "--lockstep", "--mavlink", f"udpin:127.0.0.1:{port}"],
                             env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     comp = subprocess.Popen(EXE + ["companion", "--mavlink", f"udpout:127.0.0.1:{port}",

@@ -1,0 +1,37 @@
+"""What the tests running ``albatross`` commands as processes share: the command and its
+environment, free UDP ports, and a stop that never leaves a process behind."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+
+__all__ = ["EXE", "ENV", "free_udp_ports", "stop"]
+
+EXE = [sys.executable, "-m", "albatross.cli"]
+ENV = dict(os.environ, PYTHONUNBUFFERED="1")
+
+
+def free_udp_ports(n: int) -> list[int]:
+    """``n`` distinct free UDP ports on 127.0.0.1 (all bound at once, so none repeats)."""
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
+    try:
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+def stop(proc: subprocess.Popen) -> None:
+    """Terminate ``proc`` if it still runs; kill it after 10 s."""
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
