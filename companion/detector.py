@@ -1,15 +1,17 @@
-"""Compact single-stage vessel detector (CenterNet-style, anchor-free) and its inference.
+"""Compact single-stage vessel detector (CenterNet-style, anchor-free): the network and its
+PyTorch inference.
 
 Network (:class:`VesselNet`): a plain conv-BN-ReLU backbone to stride 32, a small feature pyramid
 back up to stride 8, and three 1×1 heads at stride 8: a per-class centre heatmap (7 classes A-G,
 sigmoid), the box size (log w, log h in input pixels) and the sub-cell centre offset. It is fully
-convolutional: trained on crops, run on whole frames. A frame is padded with black rows at the
-top (and black columns at the right) to a multiple of 32 (peaks in the padding are dropped);
-nothing is resized, so small far vessels keep every pixel.
+convolutional: trained on crops, run on whole frames. :class:`ScoredNet` is the network as it is
+deployed: the heatmap through its sigmoid (what ``albatross detector export`` writes as ONNX,
+:mod:`companion.detector_export`).
 
-Decoding (:func:`decode`): 3×3 max-pool peak picking on the heatmap, top-k, score threshold; a
-peak's class is the heatmap channel. A light class-agnostic NMS removes the rare double peak on
-a large vessel.
+Frame preparation and decoding (padding above the frame, peak picking, NMS, :class:`Box`) are
+:mod:`companion.detector_decode`, without PyTorch, shared with the ONNX Runtime backend
+(:mod:`companion.detector_runtime`); they are re-exported here so ``from companion.detector
+import Box, decode, nms`` keeps working.
 
 :class:`Detector` loads the shipped weights (``companion/weights/detector.pt``, a plain state
 dict loaded with ``weights_only=True``) and runs on BGR uint8 frames.
@@ -20,8 +22,6 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import cv2
-import msgspec
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -35,6 +35,14 @@ from companion.detector_config import (
     Footprint,
     load_footprint,
 )
+from companion.detector_decode import (
+    Box,
+    box_iou,
+    decode,
+    decode_scores,
+    nms,
+    pad_to_multiple,
+)
 
 __all__ = [
     "CLASS_NAMES",
@@ -44,8 +52,11 @@ __all__ = [
     "Footprint",
     "load_footprint",
     "VesselNet",
+    "ScoredNet",
+    "load_vessel_net",
     "Box",
     "decode",
+    "decode_scores",
     "box_iou",
     "nms",
     "Detector",
@@ -108,112 +119,28 @@ class VesselNet(nn.Module):
         return self.hm(h), self.wh(h), self.off(h)
 
 
-class Box(msgspec.Struct, frozen=True):
-    """A detection in pixels of the input frame: class index, score, (x0, y0, x1, y1)."""
+class ScoredNet(nn.Module):
+    """:class:`VesselNet` as it is deployed: ``forward(x)`` returns (heatmap scores, i.e. the
+    logits through their sigmoid, size, offset). The sigmoid is the last layer of the network
+    here, so each runtime applies its own (PyTorch's here, ONNX Runtime's in the exported
+    graph) and everything after it is the shared numpy decoding."""
 
-    cls: int
-    score: float
-    x0: float
-    y0: float
-    x1: float
-    y1: float
+    def __init__(self, net: VesselNet) -> None:
+        super().__init__()
+        self.net = net
 
-    @property
-    def letter(self) -> str:
-        """Vessel type letter."""
-        return CLASS_NAMES[self.cls]
-
-    @property
-    def centre(self) -> tuple[float, float]:
-        """Box centre (u, v) [px]."""
-        return (self.x0 + self.x1) / 2, (self.y0 + self.y1) / 2
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        hm, wh, off = self.net(x)
+        return torch.sigmoid(hm), wh, off
 
 
-def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """IoU of boxes a (n, 4) against b (m, 4), (n, m); boxes as x0, y0, x1, y1.
-
-    Pure numpy: the decoder's NMS uses it, and so does the evaluation of the detector
-    (``sitl.vision.training``), which must measure overlap exactly as inference does."""
-    x0 = np.maximum(a[:, None, 0], b[None, :, 0])
-    y0 = np.maximum(a[:, None, 1], b[None, :, 1])
-    x1 = np.minimum(a[:, None, 2], b[None, :, 2])
-    y1 = np.minimum(a[:, None, 3], b[None, :, 3])
-    inter = np.clip(x1 - x0, 0, None) * np.clip(y1 - y0, 0, None)
-    aa = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
-    ab = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
-    return inter / np.maximum(aa[:, None] + ab[None, :] - inter, 1e-9)
-
-
-def nms(boxes: list[Box], iou: float = 0.6) -> list[Box]:
-    """Class-agnostic greedy non-maximum suppression, highest score first."""
-    boxes = sorted(boxes, key=lambda b: -b.score)
-    if len(boxes) < 2:
-        return boxes
-    arr = np.array([[b.x0, b.y0, b.x1, b.y1] for b in boxes])
-    m = box_iou(arr, arr)
-    keep: list[int] = []
-    for i in range(len(boxes)):
-        if all(m[i, j] < iou for j in keep):
-            keep.append(i)
-    return [boxes[i] for i in keep]
-
-
-def decode(
-    hm_logits: torch.Tensor,
-    wh: torch.Tensor,
-    off: torch.Tensor,
-    score_thr: float = 0.05,
-    topk: int = 50,
-    width: int | None = None,
-    height: int | None = None,
-    top: int = 0,
-) -> list[list[Box]]:
-    """Turn network outputs into boxes per image, in the coordinates of the frame before
-    padding (``top`` rows were added above it; clipped to ``width`` × ``height`` when given)."""
-    hm = torch.sigmoid(hm_logits)
-    peaks = (F.max_pool2d(hm, 3, 1, 1) == hm) & (hm >= score_thr)
-    hm = hm * peaks
-    n, c, h, w = hm.shape
-    out: list[list[Box]] = []
-    scores, idx = hm.view(n, -1).topk(min(topk, c * h * w))
-    for b in range(n):
-        boxes: list[Box] = []
-        for s, k in zip(scores[b].tolist(), idx[b].tolist(), strict=True):
-            if s < score_thr:
-                break
-            cls, rem = divmod(k, h * w)
-            y, x = divmod(rem, w)
-            ox, oy = off[b, 0, y, x].item(), off[b, 1, y, x].item()
-            bw, bh = math.exp(wh[b, 0, y, x].item()), math.exp(wh[b, 1, y, x].item())
-            cx, cy = (x + ox) * STRIDE, (y + oy) * STRIDE - top
-            if (cy < 0 or (width is not None and cx >= width)
-                    or (height is not None and cy >= height)):
-                continue  # a peak in the padding
-            x0, y0, x1, y1 = cx - bw / 2, cy - bh / 2, cx + bw / 2, cy + bh / 2
-            if width is not None:
-                x0, x1 = max(0.0, x0), min(float(width), x1)
-            if height is not None:
-                y0, y1 = max(0.0, y0), min(float(height), y1)
-            boxes.append(Box(cls, float(s), x0, y0, x1, y1))
-        out.append(nms(boxes))
-    return out
-
-
-def pad_to_multiple(img: np.ndarray, m: int = 32) -> tuple[np.ndarray, int]:
-    """Pad an (H, W, 3) image to multiples of ``m`` with black rows at the top and black
-    columns at the right; returns the padded image and the number of rows added at the top.
-
-    The rows go at the top because the bottom edge is where the frame cuts near vessels: the
-    network learned such cut vessels from training crops, whose edges the convolutions pad
-    with zeros, and sees the same thing here. (Repeating the bottom rows instead smeared a cut
-    hull into a band the network never saw: E recall at precision >= 0.98 0.953 instead of
-    0.990 on 2000 test frames; docs/detector.md.) The top is sky in level flight.
-    """
-    h, w = img.shape[:2]
-    H, W = -(-h // m) * m, -(-w // m) * m
-    if (H, W) == (h, w):
-        return img, 0
-    return cv2.copyMakeBorder(img, H - h, 0, 0, W - w, cv2.BORDER_CONSTANT, value=0), H - h
+def load_vessel_net(weights: str | Path | None = None) -> VesselNet:
+    """The network with the weights of a state-dict file (default: the shipped
+    ``detector.pt``), in eval mode; loaded with ``weights_only=True`` (no code runs)."""
+    model = VesselNet()
+    sd = torch.load(Path(weights or WEIGHTS_FILE), map_location="cpu", weights_only=True)
+    model.load_state_dict(sd["model"] if "model" in sd else sd)
+    return model.eval()
 
 
 def to_tensor(bgr: np.ndarray) -> torch.Tensor:
@@ -222,7 +149,8 @@ def to_tensor(bgr: np.ndarray) -> torch.Tensor:
 
 
 class Detector:
-    """Inference wrapper around :class:`VesselNet`.
+    """PyTorch inference of :class:`VesselNet` (the in-process SITL's detector; a companion
+    process opens its detector with :func:`companion.detector_runtime.open_detector`).
 
     Parameters
     ----------
@@ -238,11 +166,7 @@ class Detector:
                  threads: int | None = None, model: VesselNet | None = None) -> None:
         if threads is not None:
             torch.set_num_threads(threads)
-        if model is None:
-            model = VesselNet()
-            sd = torch.load(Path(weights or WEIGHTS_FILE), map_location="cpu", weights_only=True)
-            model.load_state_dict(sd["model"] if "model" in sd else sd)
-        self.model = model.eval()
+        self.model = (model if model is not None else load_vessel_net(weights)).eval()
         self.score_thr = score_thr
 
     @torch.no_grad()
@@ -257,7 +181,8 @@ class Detector:
         x = torch.stack([to_tensor(im) for im, _ in padded])
         hm, wh, off = self.model(x)
         thr = self.score_thr if score_thr is None else score_thr
-        return decode(hm, wh, off, thr, width=w, height=h, top=padded[0][1])
+        return decode_scores(torch.sigmoid(hm).numpy(), wh.numpy(), off.numpy(), thr,
+                             width=w, height=h, top=padded[0][1])
 
     def detect(self, image: np.ndarray, score_thr: float | None = None) -> list[Box]:
         """Detect in one BGR uint8 frame."""

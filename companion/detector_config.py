@@ -12,11 +12,13 @@ import msgspec
 from albatross.config import load_toml
 
 __all__ = ["CLASS_NAMES", "STRIDE", "DEFAULT_RATE_HZ", "MAX_RANGE_M", "MAX_ROLL_DEG",
-           "WEIGHTS_FILE", "FOOTPRINT_FILE", "Footprint", "load_footprint"]
+           "WEIGHTS_FILE", "ONNX_FILE", "FOOTPRINT_FILE", "Footprint", "load_footprint"]
 
 CLASS_NAMES: tuple[str, ...] = ("A", "B", "C", "D", "E", "F", "G")
 STRIDE = 8
 WEIGHTS_FILE = Path(__file__).with_name("weights") / "detector.pt"
+#: The same weights exported to ONNX (``albatross detector export``), for ONNX Runtime.
+ONNX_FILE = WEIGHTS_FILE.with_suffix(".onnx")
 FOOTPRINT_FILE = Path(__file__).with_name("weights") / "footprint.toml"
 #: Detector runs per second per fixed-wing. One pass over a vessel then gives the ground
 #: station twice the frames it confirms on: on 50 seeded informed searches 2 Hz found the

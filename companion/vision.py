@@ -23,8 +23,8 @@ import numpy as np
 
 from companion.camera import FrameSource
 from companion.camera_model import DEFAULT_CAMERA, CameraConfig, pixel_to_ground
-from companion.detector import Box
 from companion.detector_config import DEFAULT_RATE_HZ, MAX_RANGE_M, MAX_ROLL_DEG
+from companion.detector_decode import Box
 
 __all__ = [
     "Detection",
@@ -80,7 +80,7 @@ class VisionPipeline:
     source : FrameSource
         Camera.
     detect : callable
-        ``image -> list[Box]`` (e.g. ``companion.detector.Detector(...).detect``).
+        ``image -> list[Box]`` (e.g. ``companion.detector_runtime.open_detector().detect``).
     publish : callable
         Receives each :class:`Detection`.
     rate_hz : float

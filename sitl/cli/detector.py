@@ -1,9 +1,11 @@
-"""`albatross detector train|eval|footprint`: reproduce, evaluate and characterise the detector.
+"""`albatross detector train|eval|footprint|export`: reproduce, evaluate, characterise and
+export the detector.
 
 Ground tools, not the flight path: training, evaluation and the footprint live in
 ``sitl/vision`` (:mod:`sitl.vision.training`), beside the renderer whose frames they use; the
-flight package ``companion/`` holds only inference (:mod:`companion.detector`) and imports
-nothing of them.
+flight package ``companion/`` holds only inference (:mod:`companion.detector`,
+:mod:`companion.detector_runtime`) and the ONNX export (:mod:`companion.detector_export`, so a
+deploy machine without the simulator can run it) and imports nothing of them.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from pathlib import Path
 import numpy as np
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
-from companion.detector_config import CLASS_NAMES, FOOTPRINT_FILE, WEIGHTS_FILE
+from companion.detector_config import CLASS_NAMES, FOOTPRINT_FILE, ONNX_FILE, WEIGHTS_FILE
 from sitl.vision.dataset import cached_frames, write_yolo_dataset
 from sitl.vision.renderer import load_style, shipped_styles
 from sitl.vision.train_config import TrainConfig
@@ -38,7 +40,7 @@ FINETUNE_EXTRA = {"p_photometric": 0.5, "target_weight": 2.0, "p_target_crop": 0
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add the ``detector`` subcommand with ``train``, ``eval`` and ``footprint``."""
+    """Add the ``detector`` subcommand with ``train``, ``eval``, ``footprint`` and ``export``."""
     p = subparsers.add_parser("detector", help="train, evaluate and characterise the vessel "
                               "detector")
     sub = p.add_subparsers(dest="detector_command", metavar="ACTION")
@@ -107,6 +109,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help=f"footprint TOML (default {FOOTPRINT_FILE})")
     f.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
     f.add_argument("--json", action="store_true", help="end with one JSON line")
+
+    x = sub.add_parser("export", help="write the detector as ONNX (for ONNX Runtime)",
+                       description="Export the network with its weights to ONNX (opset 17, "
+                       "dynamic batch, height and width; the heatmap through its sigmoid), "
+                       "what `albatross companion` runs with ONNX Runtime. The same weights "
+                       "and PyTorch give the same file: the shipped detector.onnx is this "
+                       "command's output for the shipped detector.pt. Needs PyTorch and onnx.")
+    x.add_argument("--out", type=Path, default=ONNX_FILE,
+                   help=f"ONNX file (default {ONNX_FILE})")
+    x.add_argument("--weights", type=Path, default=None,
+                   help=f"PyTorch state dict (default: shipped, {WEIGHTS_FILE})")
     p.set_defaults(func=run)
 
 
@@ -116,8 +129,21 @@ def _progress(quiet: bool) -> Progress:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Dispatch to train / eval / footprint."""
-    return {"train": _train, "eval": _eval, "footprint": _footprint}[args.detector_command](args)
+    """Dispatch to train / eval / footprint / export."""
+    return {"train": _train, "eval": _eval, "footprint": _footprint,
+            "export": _export}[args.detector_command](args)
+
+
+def _export(args: argparse.Namespace) -> int:
+    import hashlib
+
+    from companion.detector_export import export_onnx
+
+    out = export_onnx(args.out, args.weights)
+    digest = hashlib.sha256(out.read_bytes()).hexdigest()
+    print(f"wrote {out} ({out.stat().st_size / 2 ** 20:.1f} MiB, sha256 {digest[:16]}) from "
+          f"{args.weights or WEIGHTS_FILE}")
+    return 0
 
 
 def _train(args: argparse.Namespace) -> int:
