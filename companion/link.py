@@ -5,9 +5,12 @@ airspeed, home), the clock offset to the autopilot (TIMESYNC), the telemetry str
 asked for (SET_MESSAGE_INTERVAL; a timed-out, temporarily refused or silent stream is asked
 again within bounds, a refused one falls back), and loss detection (``lost`` once nothing
 has arrived for ``loss_timeout_s`` on the link's clock). Only the autopilot itself (the
-target system's component 1) is listened to: a gimbal or camera of the same system says
-nothing of the vehicle. After a loss or a restart of the autopilot (its ATTITUDE time going
-back) the streams and the clock offset are set up again: both are forgotten by a reboot.
+target system's component 1) is listened to, and only what it sends to everyone or to the
+companion (:meth:`AutopilotLink.accepts`): a gimbal or camera of the same system, another
+vehicle or a ground station on a shared link, an answer to a ground station's command, say
+nothing of the vehicle or of the companion's requests. After a loss or a restart of the
+autopilot (its ATTITUDE time going back) the streams and the clock offset are set up
+again: both are forgotten by a reboot.
 
 What it decides: whether the companion is in control. A pilot must be able to trust it,
 so control is taken only when told (:meth:`AutopilotLink.engage`) and only from an
@@ -54,7 +57,7 @@ from companion.autopilots import (
 )
 from companion.commands import TIMEOUT, CommandSender, result_name
 from companion.extnav import ExternalNav, euler_to_quaternion  # (re-exported)
-from companion.mavio import MavEndpoint, mavlink2
+from companion.mavio import AUTOPILOT_COMPONENT_ID, MavEndpoint, addressed_to, mavlink2
 
 __all__ = ["AutopilotLink", "ControlState", "ReleaseCause", "Release", "StreamState",
            "DEFAULT_ORIGIN", "AUTOPILOT_COMPONENT", "ENGAGE_WAIT_S", "euler_to_quaternion"]
@@ -82,7 +85,7 @@ SETPOINT_GAP_S = 0.5
 TIMESYNC_SAMPLES = 8
 TIMESYNC_MAX_RTT_S = 1.0
 #: MAV_COMP_ID_AUTOPILOT1: the only component whose messages describe the vehicle.
-AUTOPILOT_COMPONENT = 1
+AUTOPILOT_COMPONENT = AUTOPILOT_COMPONENT_ID
 #: How long ENGAGING waits for an armed, airborne, healthy autopilot (plus the profile's
 #: warm-up) before it gives up: an order told long ago must not take a vehicle later.
 ENGAGE_WAIT_S = 5.0
@@ -259,12 +262,41 @@ class AutopilotLink:
         self._next_heartbeat = -math.inf
         self._warned_autopilot = False
         self._warned_contradiction = False
+        self._warned_sysids: set[int] = set()
 
     # == receiving ========================================================================
-    def handle(self, msg: Any) -> None:
-        """Take one message from the endpoint (every one: the link filters)."""
+    def accepts(self, msg: Any) -> bool:
+        """Whether ``msg`` is the companion's to act on: sent by its autopilot (the target
+        system's component 1) and addressed to everyone or to the companion's own system
+        and component (when the message has target fields, 0 = broadcast). Everything
+        else on a shared link -- a ground station's and a MAVSDK's traffic, their
+        COMMAND_ACKs and PARAM/MISSION answers, another vehicle's telemetry, a camera's or a
+        gimbal's -- is not (the flight code steps on nothing else either)."""
         if (msg.get_srcSystem() != self.target_system
                 or msg.get_srcComponent() != AUTOPILOT_COMPONENT):
+            self._note_stranger(msg)
+            return False
+        mav = self.endpoint.mav
+        return addressed_to(msg, mav.srcSystem, mav.srcComponent)
+
+    def _note_stranger(self, msg: Any) -> None:
+        # An autopilot on the link under another system id, while ours is silent, is most
+        # likely ours with SYSID_THISMAV / MAV_SYS_ID not what --system-id says: say so once.
+        sysid = msg.get_srcSystem()
+        if (self.last_rx is not None or sysid in self._warned_sysids
+                or msg.get_type() != "HEARTBEAT" or msg.get_srcComponent() != AUTOPILOT_COMPONENT
+                or msg.autopilot == M.MAV_AUTOPILOT_INVALID
+                or msg.type in (M.MAV_TYPE_GCS, M.MAV_TYPE_ONBOARD_CONTROLLER)):
+            return
+        self._warned_sysids.add(sysid)
+        log.warning("%s: an autopilot with system id %d is on the link, but the companion "
+                    "listens to system id %d only (--system-id)", self.name, sysid,
+                    self.target_system)
+
+    def handle(self, msg: Any) -> None:
+        """Take one message from the endpoint (every one: the link filters, see
+        :meth:`accepts`)."""
+        if not self.accepts(msg):
             return
         now = self.clock.now()
         self.last_rx = now

@@ -94,6 +94,9 @@ class RecordingLink:
         self.extnav.append((stamp_s, tuple(position)))
         return True
 
+    def accepts(self, msg: Any) -> bool:
+        return True
+
     def handle(self, msg: Any) -> None:
         pass
 
