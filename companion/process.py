@@ -61,7 +61,7 @@ from companion.flight import (
     rectangle_mission,
 )
 from companion.link import AutopilotLink, Release
-from companion.mavio import MavEndpoint, TlogWriter, open_transport
+from companion.mavio import COMPANION_COMPONENT_ID, MavEndpoint, TlogWriter, open_transport
 from companion.mesh import MeshNode, MeshRouter, random_first_seq
 from companion.phases import ORDER_OF_CODE, FlightPhases, Order, Telemetry, reason_code
 from companion.plan_follower import PlanFollower
@@ -103,10 +103,13 @@ class CompanionOptions:
     ranging: str | None = None
     epoch: float | None = None
     mavlink: str = "udpout:127.0.0.1:14550"
+    #: the serial baud when ``mavlink`` names a serial port without one (None: 921600)
+    baud: int | None = None
     vehicle_config: Path = DEFAULT_VEHICLE_CONFIG
     mission: Path | None = None
     start: tuple[float, float, float] = (0.0, 0.0, 0.0)
     fixes: tuple[str, int] | None = None
+    #: the autopilot's system id, which the companion takes as its own (with component 191)
     system_id: int = 1
     duration: float = math.inf
     log: Path | None = None
@@ -179,6 +182,11 @@ class CompanionProcess:
             scenario = load_scenario(opts.scenario) if opts.scenario else default_scenario()
         self.scenario = scenario
         self.node_id, self.role, self.hold = self._identity()
+        if not 1 <= opts.system_id <= 254:
+            # 0 is MAVLink's broadcast; 255 is SYSID_MYGCS's default: ArduPilot would take
+            # the companion's heartbeat for the ground station's and miss a lost GCS link.
+            raise ValueError(f"--system-id {opts.system_id}: the autopilot's system id is "
+                             "1..254 (255 is the ground station's)")
         fixed_wing = self.role is Role.FIXED_WING
         if fixed_wing and opts.camera is not None:
             if opts.bus is None:
@@ -244,7 +252,10 @@ class CompanionProcess:
         companion; the order matters: the companion's position fixes come from the mesh."""
         o = self.opts
         tlog = TlogWriter(o.tlog) if o.tlog else None
-        self.endpoint = MavEndpoint(open_transport(o.mavlink), 190, 191, tlog=tlog,
+        # A part of the vehicle: the autopilot's system id, the onboard computer's component
+        # (docs/autopilots.md, "Links").
+        self.endpoint = MavEndpoint(open_transport(o.mavlink, o.baud), o.system_id,
+                                    COMPANION_COMPONENT_ID, tlog=tlog,
                                     time_source=self.clock.now, name="companion")
         self.vehicle = load_vehicle_config(o.vehicle_config)
         if self.role is Role.FIXED_WING:

@@ -74,9 +74,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--ranging", help="ranging radio: udp://HOST:PORT or serial:///dev/X?baud=N")
     p.add_argument("--epoch", type=float,
                    help="mission epoch (Unix time) shared by the fleet; default: now")
-    p.add_argument("--mavlink", default="udpout:127.0.0.1:14550",
-                   help="pymavlink connection string of the autopilot "
-                   "(default: udpout:127.0.0.1:14550)")
+    p.add_argument("--mavlink", default="udpout:127.0.0.1:14550", metavar="CONNECTION",
+                   help="the autopilot's MAVLink link: serial:/dev/ttyAMA0:921600 (a UART; "
+                   "serial:/dev/ttyACM0 or a bare /dev/ttyACM0[:BAUD] for USB), "
+                   "udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or tcpin:HOST:PORT "
+                   "(default: udpout:127.0.0.1:14550, the SITL shim)")
+    p.add_argument("--baud", type=int, metavar="N",
+                   help="serial baud when --mavlink names none (default 921600, the "
+                   "autopilot's companion port: ArduPilot SERIALn_BAUD 921, PX4 "
+                   "SER_TEL2_BAUD 921600)")
     p.add_argument("--vehicle-config", type=Path, default=DEFAULT_VEHICLE_CONFIG,
                    help="vehicle config TOML (gains, limits, speed curve)")
     p.add_argument("--mission", type=Path,
@@ -85,7 +91,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--start", default="0,0,0", help="initial estimate X,Y,HEADING_DEG")
     p.add_argument("--fixes", metavar="HOST:PORT",
                    help="receive position fixes as datagrams on this UDP address")
-    p.add_argument("--system-id", type=int, default=1, help="autopilot system id")
+    p.add_argument("--system-id", type=int, default=1,
+                   help="the autopilot's system id (SYSID_THISMAV / MAV_SYS_ID, default 1): "
+                   "the companion listens to that system's autopilot only and speaks as its "
+                   "component 191 (onboard computer)")
     p.add_argument("--autopilot", choices=["auto", "ardupilot", "px4"],
                    help="the autopilot's kind (default: the vehicle config's link.autopilot; "
                    "`auto`: from its HEARTBEAT)")
@@ -136,6 +145,7 @@ def options_from_args(args: argparse.Namespace) -> CompanionOptions:
         scenario=args.scenario,
         position=parse_triple(args.position, "--position") if args.position else None,
         bus=args.bus, ranging=args.ranging, epoch=args.epoch, mavlink=args.mavlink,
+        baud=args.baud,
         vehicle_config=args.vehicle_config, mission=args.mission,
         start=parse_start(args.start),
         fixes=parse_host_port(args.fixes) if args.fixes else None,
