@@ -5,7 +5,10 @@
   bit-for-bit repeatable from the seeds.
 * :func:`run_shim` -- one shim over real transports, ``lockstep`` (physics advances only
   once the companion has answered the current step) or ``realtime`` (paced to the wall
-  clock).
+  clock), routing between its channels as the autopilot does (:mod:`sitl.autopilot.routing`).
+
+The companion is a component of the vehicle: the autopilot's system id, component 191
+(MAV_COMP_ID_ONBOARD_COMPUTER), as ``albatross companion`` speaks.
 """
 
 from __future__ import annotations
@@ -16,7 +19,8 @@ from dataclasses import dataclass, field
 from typing import Any, Literal, Protocol
 
 from albatross.clock import Clock, SimClock, WallClock
-from companion.mavio import MavEndpoint, TlogWriter, memory_pipe
+from companion.mavio import COMPANION_COMPONENT_ID, MavEndpoint, TlogWriter, memory_pipe
+from sitl.autopilot.routing import Router
 from sitl.autopilot.shim import AutopilotShim
 
 __all__ = ["CompanionLike", "FleetMember", "InProcessFleet", "run_stepped", "run_shim"]
@@ -50,11 +54,15 @@ class InProcessFleet:
         self.clock = clock or SimClock()
         self.members: list[FleetMember] = []
 
-    def add(self, shim: AutopilotShim, companion_system_id: int = 190,
+    def add(self, shim: AutopilotShim, companion_system_id: int | None = None,
             tlog: TlogWriter | None = None) -> FleetMember:
+        """A shim and its companion's endpoint (``companion_system_id`` None: the
+        autopilot's own, as a real companion has it)."""
         a, b = memory_pipe()
+        sysid = shim.config.system_id if companion_system_id is None else companion_system_id
         shim_ep = MavEndpoint(a, shim.config.system_id, 1, name=f"{shim.config.vehicle_id}/shim")
-        comp_ep = MavEndpoint(b, companion_system_id, 191, tlog=tlog, time_source=self.clock.now,
+        comp_ep = MavEndpoint(b, sysid, COMPANION_COMPONENT_ID, tlog=tlog,
+                              time_source=self.clock.now,
                               name=f"{shim.config.vehicle_id}/companion")
         m = FleetMember(shim, shim_ep, comp_ep)
         self.members.append(m)
@@ -114,6 +122,7 @@ def run_shim(
     on_step: Callable[[AutopilotShim], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
     speedup: float = 1.0,
+    router: Router | None = None,
 ) -> None:
     """Drive one shim over real transports until ``duration`` of simulated time.
 
@@ -132,9 +141,17 @@ def run_shim(
 
     Realtime: paced to the wall clock, ``speedup`` simulated seconds per wall second
     (stock ground stations run against it in wall time at 1).
+
+    What one channel receives that is for another (a ground station's heartbeat, the
+    companion's broadcasts, a command for the companion's component) goes out on that
+    other channel as the personality routes (:class:`~sitl.autopilot.routing.Router`;
+    ``router`` None: a new one for the shim).
     """
     if speedup <= 0:
         raise ValueError(f"speedup must be positive, not {speedup}")
+    if router is None:
+        router = Router(shim.pers.name if shim.is_plane else "ardupilot",
+                        shim.config.system_id)
     wall = clock or WallClock()
     heard = False
     free_running = False
@@ -152,7 +169,7 @@ def run_shim(
             while True:
                 if should_stop is not None and should_stop():
                     return
-                if _service(shim, endpoints) and not heard:
+                if _service(shim, endpoints, router) and not heard:
                     log.info("%s: companion connected", shim.config.vehicle_id)
                     heard = True
                 if shim.ack_count != acks_seen:  # the companion acknowledges: it keeps up
@@ -176,7 +193,7 @@ def run_shim(
                     t_last_send = now
                 endpoints[0].transport.wait(0.02)
         else:
-            _service(shim, endpoints)
+            _service(shim, endpoints, router)
             wall.sleep_until((shim.t + shim.period) / speedup)
         shim.advance()
         if on_step is not None:
@@ -186,12 +203,18 @@ def run_shim(
 _RESENT = ("ATTITUDE", "HIGHRES_IMU", "RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "HEARTBEAT")
 
 
-def _service(shim: AutopilotShim, endpoints: Sequence[MavEndpoint]) -> bool:
-    """Handle what arrived on every endpoint; True if the companion's (the first) spoke."""
+def _service(shim: AutopilotShim, endpoints: Sequence[MavEndpoint], router: Router) -> bool:
+    """Handle what arrived on every endpoint, routing it on as the autopilot would; True
+    if the companion's (the first) spoke."""
     got = False
+    n = len(endpoints)
     for i, ep in enumerate(endpoints):
         for msg in ep.poll():
             got = got or i == 0
-            for reply in shim.handle(msg, i):
-                ep.send(reply)
+            local, out = router.route(msg, i, n)
+            for j in out:
+                endpoints[j].forward(msg)
+            if local:
+                for reply in shim.handle(msg, i):
+                    ep.send(reply)
     return got

@@ -273,6 +273,11 @@ class AutopilotShim:
         #: any of them arrived (the lockstep runner's sign that the companion keeps up).
         self._recent_att: deque[int] = deque(maxlen=64)
         self.ack_count = 0
+        #: (role, system, component) -> heartbeats received; role "gcs" (what the autopilot
+        #: takes for its ground station), "onboard" (PX4: an onboard controller of this
+        #: system) or "other"
+        self.heartbeats_heard: dict[tuple[str, int, int], int] = {}
+        self.gcs_seen_t: float | None = None  #: the shim's time of the last GCS heartbeat
         if self.is_plane:
             self._init_plane()
         else:
@@ -587,9 +592,28 @@ class AutopilotShim:
 
     # -- MAVLink in -------------------------------------------------------------------------
     def handle(self, msg: Any, channel: int = 0) -> list[Any]:
-        """Process one received message; return the replies for its channel."""
+        """Process one received message; return the replies for its channel.
+
+        Who may talk to it, as the autopilots check (nothing else is checked of the
+        sender: the targets decide): ArduPilot's ``GCS_MAVLINK::accept_packet`` takes
+        everything from its own system id (its components: a companion computer), from
+        SYSID_MYGCS, RADIO_STATUS from anyone, and the rest only while SYSID_ENFORCE is 0
+        (the default); PX4 takes every sender. A HEARTBEAT only counts who is there
+        (:attr:`heartbeats_heard`): ArduPilot's ground station is whoever has the
+        SYSID_MYGCS system id (its GCS failsafe watches that), PX4's whoever says
+        MAV_TYPE_GCS, and PX4 notes an onboard controller only under its own system id
+        (``MavlinkReceiver::handle_message_heartbeat``)."""
         mtype = msg.get_type()
         sysid = self.config.system_id
+        src = msg.get_srcSystem()
+        if (src != sysid and self.pers.name != "px4"
+                and self.params.get("SYSID_ENFORCE", 0) >= 1
+                and src != int(self.params.get("SYSID_MYGCS", 255))
+                and mtype not in ("RADIO", "RADIO_STATUS")):
+            return []
+        if mtype == "HEARTBEAT":
+            self._heartbeat_heard(msg)
+            return []
         if mtype == "SET_ATTITUDE_TARGET" and self.is_plane:
             if msg.target_system not in (0, sysid):
                 return []
@@ -687,6 +711,29 @@ class AutopilotShim:
                                                     msg.get_srcComponent(), 0,
                                                     getattr(msg, "mission_type", 0))]
         return []
+
+    def _heartbeat_heard(self, msg: Any) -> None:
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if self.pers.name != "px4":
+            role = "gcs" if src[0] == int(self.params.get("SYSID_MYGCS", 255)) else None
+        else:
+            role = "gcs" if msg.type == M.MAV_TYPE_GCS else None
+        if role is None and src[0] == self.config.system_id and (
+                msg.type == M.MAV_TYPE_ONBOARD_CONTROLLER):
+            role = "onboard"
+        if role is None:
+            role = "other"
+        key = (role, *src)
+        self.heartbeats_heard[key] = self.heartbeats_heard.get(key, 0) + 1
+        if role == "gcs":
+            self.gcs_seen_t = self.t
+
+    def heard_summary(self) -> str:
+        """Who sent heartbeats, as the autopilot classes them: ``ground station 255:190 x12,
+        onboard computer 1:191 x30``."""
+        names = {"gcs": "ground station", "onboard": "onboard computer", "other": "other"}
+        return ", ".join(f"{names[role]} {s}:{c} x{n}" for (role, s, c), n
+                         in sorted(self.heartbeats_heard.items())) or "no heartbeats"
 
     def _extnav(self, used: bool) -> None:
         if used and self.home is None and self.est.has_position:

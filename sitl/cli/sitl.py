@@ -54,8 +54,12 @@ def _register_sitl(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", type=Path,
                    help="shim config TOML (see sitl/autopilot/shim.py ShimConfig)")
     p.add_argument("--mavlink", action="append", metavar="CONNECTION",
-                   help="pymavlink connection string, repeatable "
+                   help="a MAVLink channel, repeatable (the first is the companion's): "
+                   "udpin:HOST:PORT, udpout:HOST:PORT, tcp/tcpin:HOST:PORT, or a serial "
+                   "port as a real autopilot's TELEM port, serial:/dev/pts/3:921600 "
                    "(default: udpin:127.0.0.1:14550)")
+    p.add_argument("--baud", type=int, metavar="N",
+                   help="serial baud of a --mavlink that names none (default 921600)")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--realtime", dest="mode", action="store_const", const="realtime",
                       help="pace physics to the wall clock (default)")
@@ -181,8 +185,16 @@ def _run_sitl(args: argparse.Namespace) -> int:
     conns = args.mavlink or ["udpin:127.0.0.1:14550"]
     endpoints = []
     for i, c in enumerate(conns):
+        try:
+            transport = open_transport(c, args.baud)
+        except ValueError:  # names the string and what is wrong: one line, exit 2
+            for ep in endpoints:
+                ep.close()
+            if truth_log is not None:
+                truth_log.close()
+            raise
         tlog = TlogWriter(args.tlog) if (args.tlog and i == 0) else None
-        endpoints.append(MavEndpoint(open_transport(c), cfg.system_id, 1, tlog=tlog,
+        endpoints.append(MavEndpoint(transport, cfg.system_id, 1, tlog=tlog,
                                      time_source=lambda: shim.t, name=f"{cfg.vehicle_id}:{c}"))
     sender = None
     if args.fix_feed:
@@ -230,5 +242,6 @@ def _run_sitl(args: argparse.Namespace) -> int:
             sender.close()
         if world is not None:
             world.close()
-    print(f"sitl {cfg.vehicle_id}: stopped at t={shim.t:.2f} s", flush=True)
+    print(f"sitl {cfg.vehicle_id}: stopped at t={shim.t:.2f} s; heartbeats heard: "
+          f"{shim.heard_summary()}", flush=True)
     return 0
