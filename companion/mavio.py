@@ -321,19 +321,23 @@ class SerialTransport:
         self._flush()
         if self._port is None:
             return b""
+        fd = self._port.fd
         chunks = []
         while True:
             try:
-                data = os.read(self._port.fd, 65536)
+                # With VMIN = 0 (pyserial's timeout 0) an empty tty reads as b"", like a
+                # hang-up: only "ready, yet nothing" is one (pyserial's own test).
+                if not select.select([fd], [], [], 0)[0]:
+                    break
+                data = os.read(fd, 65536)
             except BlockingIOError:
                 break
-            except OSError as exc:
+            except (OSError, ValueError) as exc:
                 # EIO: a pty whose other end closed, a USB device gone.
-                self._lost(exc.strerror or str(exc))
+                self._lost(getattr(exc, "strerror", None) or str(exc))
                 break
             if not data:
-                # End of file on a tty is a hang-up, not silence (that is EAGAIN).
-                self._lost("hang-up")
+                self._lost("ready to read but no data: disconnected")
                 break
             chunks.append(data)
             if len(data) < 65536:
