@@ -403,7 +403,8 @@ MODE_NAMES = {POSCTL: "POSCTL", AUTO_RTL: "AUTO.RTL", AUTO_LOITER: "AUTO.LOITER"
 
 
 @pytest.mark.parametrize(("action", "params", "mode", "word"), [
-    ("default", {}, POSCTL, "Position"),
+    # PX4's default 0 (the airframe's parameter file sets Return: deploy/px4/albatross.params).
+    ("default", {"COM_OBL_RC_ACT": 0.0}, POSCTL, "Position"),
     ("Return", {"COM_OBL_RC_ACT": 3.0}, AUTO_RTL, "Return"),
     ("Hold", {"COM_OBL_RC_ACT": 5.0}, AUTO_LOITER, "Hold"),
 ], ids=["default", "return", "hold"])

@@ -18,7 +18,7 @@ import pytest
 from albatross.clock import WallClock
 from companion.mavio import MavEndpoint, MemoryTransport, memory_pipe
 from companion.mavio import mavlink2 as M
-from sitl.autopilot.personality import ARDUPLANE, PX4, px4_mode
+from sitl.autopilot.personality import ARDUPLANE, PX4, airframe_params, px4_mode
 from sitl.autopilot.runner import run_shim
 from sitl.autopilot.shim import AutopilotShim, ShimConfig, TelemetryConfig, TruthLog
 
@@ -711,13 +711,16 @@ def test_sitl_cli_options_reach_the_config():
     assert cfg.telemetry == TelemetryConfig(att_imu_offset_ms=3.5, jitter_ms=5.0,
                                             drop_fraction=0.05, highres_imu=False,
                                             stream_hz={"ATTITUDE": 25.0})
-    # The airframe's parameter file under the command line's --param.
-    assert cfg.params == {"EKF2_EV_CTRL": 5, "FW_R_LIM": 50.0, "COM_OF_LOSS_T": 2.0}
+    # The airframe's parameter file (the deployment kit's) under the command line's --param.
+    assert cfg.params == {**airframe_params("px4"), "COM_OF_LOSS_T": 2.0}
+    assert cfg.params["EKF2_EV_CTRL"] == 5 and cfg.params["FW_R_LIM"] == 50.0
     assert args.speedup == 4.0
     plain = _shim_config(parser.parse_args(["sitl"]))
     assert (plain.personality, plain.start) == ("ardupilot", "ground")
-    assert plain.params == {"VISO_TYPE": 1, "EK3_SRC1_POSXY": 6, "EK3_SRC1_VELXY": 6,
-                            "ROLL_LIMIT_DEG": 50.0}
+    assert plain.params == airframe_params("ardupilot")
+    assert {k: plain.params[k] for k in ("VISO_TYPE", "EK3_SRC1_POSXY", "EK3_SRC1_VELXY",
+                                         "ROLL_LIMIT_DEG")} == {
+        "VISO_TYPE": 1, "EK3_SRC1_POSXY": 6, "EK3_SRC1_VELXY": 6, "ROLL_LIMIT_DEG": 50.0}
     assert _shim_config(parser.parse_args(["sitl", "--stock-params"])).params == {}
     relay = _shim_config(parser.parse_args(["sitl", "--kind", "multirotor"]))
     assert relay.params == {}

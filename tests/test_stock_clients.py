@@ -133,8 +133,10 @@ EXPECT = {
         mp_disarm_refused="COMPONENT_ARM_DISARM: FAILED"),
     "px4": Expect(
         autopilot=Autopilot.PX4, version_major=1, version_min_minor=15,
+        # COM_OBL_RC_ACT as the airframe's parameter file sets it (deploy/px4/albatross.params:
+        # Return; PX4's own default is 0).
         float_param="COM_OF_LOSS_T", float_default=1.0, int_param="COM_OBL_RC_ACT",
-        int_default=0, takeoff_alt_param="MIS_TAKEOFF_ALT", rtl_alt_param="RTL_RETURN_ALT",
+        int_default=3, takeoff_alt_param="MIS_TAKEOFF_ALT", rtl_alt_param="RTL_RETURN_ALT",
         vision_params={"EKF2_EV_CTRL": 1},  # bit 0: horizontal position
         disarm_refused=ActionResult.COMMAND_DENIED,
         mp_loiter="LOITER", mp_takeover="long DO_SET_MODE 1 3 0", mp_takeover_mode="POSCTL",

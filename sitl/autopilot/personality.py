@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from companion.mavio import mavlink2 as M
+from companion.param_file import load_kit
 
 __all__ = ["Personality", "ARDUPLANE", "PX4", "ARDUCOPTER", "personality", "Param",
            "px4_mode", "BEHAVIOURS", "AIRFRAME_PARAMS", "airframe_params"]
@@ -46,8 +47,15 @@ _INT8, _INT16, _INT32, _REAL32 = (M.MAV_PARAM_TYPE_INT8, M.MAV_PARAM_TYPE_INT16,
 
 @dataclass(frozen=True)
 class Param:
+    """One parameter: its stock value and MAV_PARAM_TYPE, and where the autopilot's source
+    documents them, the admissible range (``lo``..``hi``) or values (``values``), against
+    which tests/test_deploy.py checks the deployment kit."""
+
     value: float
     type: int = _REAL32
+    lo: float | None = None
+    hi: float | None = None
+    values: tuple[float, ...] = ()
 
 
 def px4_mode(main: int, sub: int = 0) -> int:
@@ -219,19 +227,32 @@ _AP_PARAMS = {
     "WP_LOITER_RAD": Param(60, _INT16), "WP_RADIUS": Param(90, _INT16),
     # 4.7 (PR ArduPilot/ardupilot#31032); 4.5/4.6 hard-code the same 3 s (mode_guided.cpp).
     "GUIDED_TIMEOUT": Param(3.0),
-    "ROLL_LIMIT_DEG": Param(45.0), "PTCH_LIM_MAX_DEG": Param(20.0),
+    # 4.5 renamed LIM_ROLL_CD (cdeg, 0..9000, default 4500) to degrees.
+    "ROLL_LIMIT_DEG": Param(45.0, lo=0.0, hi=90.0), "PTCH_LIM_MAX_DEG": Param(20.0),
     "PTCH_LIM_MIN_DEG": Param(-25.0), "TRIM_THROTTLE": Param(45, _INT8),
     "THR_MAX": Param(100, _INT8), "AIRSPEED_CRUISE": Param(25.0),
     "LAND_FLARE_ALT": Param(3.0), "LAND_DISARMDELAY": Param(20, _INT8),
-    "FS_SHORT_ACTN": Param(0, _INT8), "FS_LONG_ACTN": Param(0, _INT8),
-    "FS_LONG_TIMEOUT": Param(5.0), "FS_GCS_ENABL": Param(0, _INT8),
+    # ArduPlane/Parameters.cpp (the failsafe enums, ArduPlane/defines.h): short 0 best
+    # guess .. 4 FBWB, long 0 continue .. 5 AUTOLAND, GCS 0 off .. 3 heartbeat in AUTO.
+    "FS_SHORT_ACTN": Param(0, _INT8, values=(0, 1, 2, 3, 4)),
+    "FS_LONG_ACTN": Param(0, _INT8, values=(0, 1, 2, 3, 4, 5)),
+    "FS_LONG_TIMEOUT": Param(5.0), "FS_GCS_ENABL": Param(0, _INT8, values=(0, 1, 2, 3)),
     "ARMING_CHECK": Param(1, _INT32), "ARMING_REQUIRE": Param(1, _INT8),
     # Stock values: external navigation needs VISO_TYPE 1 (MAVLink) and EK3_SRC1_POSXY /
     # VELXY 6 set (fact sheet §6); the shim's estimate reads VISO_TYPE (nav_estimate.py).
     "AHRS_EKF_TYPE": Param(3, _INT8), "GPS_TYPE": Param(1, _INT8),
-    "VISO_TYPE": Param(0, _INT8), "EK3_SRC1_POSXY": Param(3, _INT8),
-    "EK3_SRC1_VELXY": Param(3, _INT8), "EK3_SRC1_POSZ": Param(1, _INT8),
+    # libraries/AP_VisualOdom/AP_VisualOdom.cpp (0 none, 1 MAVLink, 2 T265, 3 VOXL) and
+    # libraries/AP_NavEKF/AP_NavEKF_Source.cpp (6 ExternalNav; GPS 3, baro 1 stock).
+    "VISO_TYPE": Param(0, _INT8, values=(0, 1, 2, 3)),
+    "EK3_SRC1_POSXY": Param(3, _INT8, values=(0, 3, 4, 6)),
+    "EK3_SRC1_VELXY": Param(3, _INT8, values=(0, 3, 4, 5, 6, 7)),
+    "EK3_SRC1_POSZ": Param(1, _INT8, values=(0, 1, 2, 3, 4, 6)),
     "EK3_SRC1_YAW": Param(1, _INT8),
+    # libraries/AP_SerialManager/AP_SerialManager.cpp: TELEM2 MAVLink2 at 57600 by default
+    # (DEFAULT_SERIAL2_PROTOCOL, AP_SERIALMANAGER_MAVLINK_BAUD/1000); the baud is coded.
+    "SERIAL2_PROTOCOL": Param(2, _INT8, lo=-1),
+    "SERIAL2_BAUD": Param(57, _INT32, values=(1, 2, 4, 9, 19, 38, 57, 111, 115, 230, 256,
+                                              460, 500, 921, 1500, 2000)),
     **{f"SR{n}_{g}": Param(1, _INT16) for n in range(3)
        for g in ("RAW_SENS", "EXT_STAT", "POSITION", "EXTRA1", "EXTRA2", "EXTRA3")},
 }
@@ -264,11 +285,22 @@ _PX4_STREAMS = {"ATTITUDE": 100.0, "HIGHRES_IMU": 50.0, "GLOBAL_POSITION_INT": 5
                 "VFR_HUD": 4.0, "RAW_IMU": 0.0, "SCALED_IMU": 0.0,
                 "SCALED_IMU2": 0.0, "SCALED_PRESSURE": 0.0}
 _PX4_PARAMS = {
-    "MAV_SYS_ID": Param(1, _INT32), "COM_OF_LOSS_T": Param(1.0),
+    "MAV_SYS_ID": Param(1, _INT32), "COM_OF_LOSS_T": Param(1.0, lo=0.0, hi=60.0),
     # COM_OBL_RC_ACT 0 = Position, taken in 1.15/1.16 even without RC: COM_RC_IN_MODE 4
     # (stick input disabled) skips the RC-loss check that could replace it (failsafe.cpp;
-    # sitl/autopilot/navigation.py has the sources).
-    "COM_OBL_RC_ACT": Param(0, _INT32), "COM_OBC_LOSS_T": Param(5.0),
+    # sitl/autopilot/navigation.py has the sources). commander_params.c: 0 Position ..
+    # 7 Disarm; COM_OBC_LOSS_T only warns; COM_RCL_EXCEPT bits 0 Mission, 1 Hold/auto,
+    # 2 Offboard (the shim has no RC, so it changes nothing here).
+    "COM_OBL_RC_ACT": Param(0, _INT32, lo=0, hi=7),
+    "COM_OBC_LOSS_T": Param(5.0, lo=0.0, hi=60.0),
+    "COM_RCL_EXCEPT": Param(0, _INT32, lo=0, hi=31),
+    # src/modules/mavlink/module.yaml: instance 1 (TELEM2, the companion link) disabled
+    # (0) by default, in Onboard mode (2); Tools/serial/generate_config.py: TELEM 2 is port
+    # 102, 921600 baud by default. None of them changes the shim's one channel per endpoint.
+    "MAV_1_CONFIG": Param(0, _INT32, values=(0, 6, 101, 102, 103, 104, 201, 202, 203, 300,
+                                             301, 401, 1000)),
+    "MAV_1_MODE": Param(2, _INT32, values=(0, 1, 2, 3, 4, 5, 7, 8, 10, 11, 12)),
+    "SER_TEL2_BAUD": Param(921600, _INT32),
     "COM_DISARM_LAND": Param(2.0), "COM_RC_IN_MODE": Param(4, _INT32),
     # 2.5 m in commander_params.c is a multicopter default; fixed-wing airframes set more.
     "MIS_TAKEOFF_ALT": Param(50.0), "RTL_RETURN_ALT": Param(60.0),
@@ -278,7 +310,9 @@ _PX4_PARAMS = {
     "FW_LND_ANG": Param(5.0), "FW_TKO_PITCH_MIN": Param(10.0),
     # Stock: EKF2_EV_CTRL 0 fuses no external vision until its bits are set
     # (params_external_vision.yaml: 0 hpos, 1 vpos, 2 vel, 3 yaw).
-    "EKF2_EV_CTRL": Param(0, _INT32), "EKF2_HGT_REF": Param(1, _INT32),
+    # EKF2_HGT_REF (ekf2's parameters): 0 baro, 1 GNSS (stock), 2 range, 3 vision.
+    "EKF2_EV_CTRL": Param(0, _INT32, lo=0, hi=15),
+    "EKF2_HGT_REF": Param(1, _INT32, values=(0, 1, 2, 3)),
     "EKF2_GPS_CTRL": Param(7, _INT32), "EKF2_EV_DELAY": Param(0.0),
 }
 
@@ -317,16 +351,16 @@ def personality(name: str) -> Personality:
 
 
 #: The Albatross airframe's parameter file, over each personality's stock table: what an
-#: operator loads into the autopilot before the companion flies it (docs/autopilots.md).
-#: The companion's external navigation is the horizontal position and velocity source (the
-#: sea area has no GNSS; height stays barometric), and the autopilot's roll limit is the
-#: companion course loop's (``lateral.bank_limit_deg`` of companion/vehicles/aerosonde.toml),
-#: so the autopilot does not clip the targets it is sent.
+#: operator loads into the autopilot before the companion flies it, read from the
+#: deployment kit itself (deploy/ardupilot/albatross.parm, deploy/px4/albatross.params;
+#: docs/deploy.md says why each value), so that the SITL boots what the operator loads and
+#: ``albatross preflight`` checks. The companion's external navigation is the horizontal
+#: position and velocity source (the sea area has no GNSS; height stays barometric), the
+#: autopilot's roll limit is the companion course loop's (``lateral.bank_limit_deg`` of
+#: companion/vehicles/aerosonde.toml), so the autopilot does not clip the targets it is
+#: sent, and PX4 returns when the companion's setpoints stop.
 AIRFRAME_PARAMS: dict[str, dict[str, float]] = {
-    "ardupilot": {"VISO_TYPE": 1, "EK3_SRC1_POSXY": 6, "EK3_SRC1_VELXY": 6,
-                  "ROLL_LIMIT_DEG": 50.0},
-    "px4": {"EKF2_EV_CTRL": 1 | 4, "FW_R_LIM": 50.0},  # bit 0 horizontal position, 2 velocity
-}
+    name: load_kit(name).values() for name in ("ardupilot", "px4")}
 
 
 def airframe_params(name: str) -> dict[str, float]:
