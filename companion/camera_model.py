@@ -25,10 +25,11 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
-from albatross.config import check_range, load_toml
+from albatross.config import ConfigError, check_range, load_toml
 
 __all__ = [
     "CameraConfig",
+    "CameraSpec",
     "DEFAULT_CAMERA",
     "CAMERA_FILE",
     "load_camera_config",
@@ -104,6 +105,82 @@ def load_camera_config(path: str | Path = CAMERA_FILE) -> CameraConfig:
 
 
 DEFAULT_CAMERA: CameraConfig = load_camera_config()
+
+
+class CameraSpec(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    """The camera of a vehicle (its config's ``[camera]`` section): the ideal pinhole the
+    flight code projects with and, for a real lens, its measured calibration.
+
+    ``width``, ``height``, ``hfov_deg`` and ``tilt_deg`` are :class:`CameraConfig`'s (defaults:
+    ``companion/data/camera.toml``); frames reach the detector in that pinhole, at that size.
+    ``matrix = [fx, fy, cx, cy]`` and ``distortion = [k1, k2, p1, p2, k3]`` (``k3`` may be left
+    out) are an OpenCV calibration of the real camera, in the pixels of the frames the device
+    delivers and OpenCV's pixel convention (pixel centres at integers): when given, every frame
+    is rectified to the ideal pinhole before the detector sees it
+    (:class:`companion.camera.VideoCaptureSource`). A simulated camera renders the pinhole
+    itself and ignores them.
+    """
+
+    width: int = DEFAULT_CAMERA.width
+    height: int = DEFAULT_CAMERA.height
+    hfov_deg: float = DEFAULT_CAMERA.hfov_deg
+    tilt_deg: float = DEFAULT_CAMERA.tilt_deg
+    matrix: tuple[float, float, float, float] | None = None
+    distortion: tuple[float, ...] | None = None
+
+    @property
+    def pinhole(self) -> CameraConfig:
+        """The ideal pinhole (what :mod:`companion.vision` projects boxes with)."""
+        return CameraConfig(self.width, self.height, self.hfov_deg, self.tilt_deg)
+
+    @property
+    def calibrated(self) -> bool:
+        """Whether frames are rectified (a measured matrix is given)."""
+        return self.matrix is not None
+
+    def camera_matrix(self) -> np.ndarray:
+        """The measured 3×3 matrix of the real camera (ValueError if none is given)."""
+        if self.matrix is None:
+            raise ValueError("no measured camera matrix")
+        fx, fy, cx, cy = self.matrix
+        return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+
+    def dist_coeffs(self) -> np.ndarray:
+        """The distortion coefficients (zeros when only a matrix is given)."""
+        return np.array(self.distortion if self.distortion is not None else (0.0,) * 5, float)
+
+    def validate(self, source: str, section: str = "camera") -> CameraSpec:
+        """Check the values (ConfigError naming ``source`` and the key); returns self."""
+        check_range(source, f"{section}.width", self.width, 16, 16384)
+        check_range(source, f"{section}.height", self.height, 16, 16384)
+        check_range(source, f"{section}.hfov_deg", self.hfov_deg, 1.0, 170.0)
+        check_range(source, f"{section}.tilt_deg", self.tilt_deg, -90.0, 90.0)
+        if self.distortion is not None:
+            if self.matrix is None:
+                raise ConfigError(f"{source}: `{section}.distortion` needs `{section}.matrix`: "
+                                  "distortion coefficients mean something only with the "
+                                  "camera matrix they were measured with")
+            if len(self.distortion) not in (4, 5):
+                raise ConfigError(f"{source}: `{section}.distortion` = {list(self.distortion)} "
+                                  "must be [k1, k2, p1, p2] or [k1, k2, p1, p2, k3]")
+            for i, k in enumerate(self.distortion):
+                if not math.isfinite(k) or abs(k) > 100.0:
+                    raise ConfigError(f"{source}: `{section}.distortion[{i}]` = {k} is not a "
+                                      "lens's coefficient (finite, |k| <= 100)")
+        if self.matrix is not None:
+            fx, fy, cx, cy = self.matrix
+            for key, v in (("fx", fx), ("fy", fy)):
+                if not (math.isfinite(v) and v > 0.0):
+                    raise ConfigError(f"{source}: `{section}.matrix` {key} = {v} must be a "
+                                      "positive focal length [px]")
+            for key, v in (("cx", cx), ("cy", cy)):
+                if not (math.isfinite(v) and v >= 0.0):
+                    raise ConfigError(f"{source}: `{section}.matrix` {key} = {v} must be a "
+                                      "pixel coordinate (>= 0)")
+            if not 0.5 < fx / fy < 2.0:
+                raise ConfigError(f"{source}: `{section}.matrix` fx/fy = {fx / fy:.3g}: not "
+                                  "one camera's focal lengths (give [fx, fy, cx, cy])")
+        return self
 
 
 def rotation_body_to_ned(roll: float, pitch: float, yaw: float) -> np.ndarray:

@@ -120,6 +120,8 @@ class CompanionOptions:
     camera: str | None = None
     camera_rate: float = DEFAULT_RATE_HZ
     detector_threads: int = 1
+    #: "auto" (ONNX Runtime when installed, else PyTorch), "onnxruntime" or "torch"
+    detector_backend: str = "auto"
     #: take control of the autopilot at start (a relay or anchor always does)
     engage: bool = False
     #: the autopilot's kind: "auto" (from its HEARTBEAT), "ardupilot" or "px4"; None: the
@@ -317,19 +319,30 @@ class CompanionProcess:
         return comp
 
     def _build_vision(self, camera: CameraFactory) -> VisionPipeline:
-        """The camera, detector and vision pipeline; detections go on the mesh."""
-        # PyTorch (seconds to import, ~200 MB): loaded only by a vehicle with a camera.
-        from companion.detector import Detector
+        """The detector, camera and vision pipeline; detections go on the mesh.
+
+        The detector opens first (a runtime or weights file missing is an error before a
+        device opens). A hardware camera delivers frames in the vehicle config's
+        ``[camera]`` pinhole, rectified with its calibration, and the pipeline projects
+        with that pinhole; the SITL's ``sim`` camera renders its own (the same pinhole at
+        half size: the shipped ``aerosonde.toml`` holds ``companion/data/camera.toml``)."""
+        # A runtime (ONNX Runtime, or PyTorch: seconds to import, ~200 MB) loads only for a
+        # vehicle with a camera.
+        from companion.detector_runtime import open_detector
         from companion.vision import VisionPipeline
 
         o = self.opts
+        assert self.vehicle is not None
+        detector = open_detector(backend=o.detector_backend, threads=o.detector_threads)
+        self._say(f"detector {detector.backend} ({detector.weights.name})")
         self.camera_source = camera(CameraContext(clock=self._t, vehicle=o.vehicle,
                                                   bus=self.session,
-                                                  bus_wrappers=self.bus_wrappers))
-        detector = Detector(threads=o.detector_threads)
+                                                  bus_wrappers=self.bus_wrappers,
+                                                  camera=self.vehicle.camera))
         # The detector's envelope (range, bank) is the pipeline's default, as in-process.
         return VisionPipeline(self.camera_source, detector.detect, self._publish_detection,
-                              rate_hz=o.camera_rate, min_score=0.3)
+                              rate_hz=o.camera_rate, camera=self.vehicle.camera.pinhole,
+                              min_score=0.3)
 
     def _build_hover(self) -> HoverCompanion:
         assert self.link is not None and self.hold is not None

@@ -1,7 +1,9 @@
 """Vehicle configuration of the companion (TOML, validated on load).
 
 The shipped ``companion/vehicles/aerosonde.toml`` holds the gains and limits of the
-SITL Aerosonde and the speed curve fitted by ``albatross calibrate throttle``.
+SITL Aerosonde and the speed curve fitted by ``albatross calibrate throttle``, and its nose
+camera (``[camera]``, :class:`companion.camera_model.CameraSpec`: the ideal pinhole of
+``companion/data/camera.toml``, no lens calibration: the SITL renders the pinhole itself).
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import msgspec
 
 from albatross.config import ConfigError, check_range, dump_toml, load_toml
 from companion.autopilots import AUTOPILOT_SETTINGS
+from companion.camera_model import CameraSpec
 from companion.control import SpeedCurve
 
 __all__ = [
@@ -92,6 +95,8 @@ class VehicleConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     speed: SpeedConfig = SpeedConfig()
     estimator: EstimatorConfig = EstimatorConfig()
     link: LinkConfig = LinkConfig()
+    #: the nose camera: the pinhole the flight code projects with, the lens calibration
+    camera: CameraSpec = CameraSpec()
 
     def speed_curve(self) -> SpeedCurve:
         s = self.speed
@@ -133,6 +138,7 @@ class VehicleConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
                               f"of {', '.join(repr(a) for a in AUTOPILOT_SETTINGS)}")
         if len(self.speed.curve) < 2:
             raise ConfigError(f"{source}: `speed.curve` needs at least two coefficients")
+        self.camera.validate(source)
         return self
 
 
@@ -142,7 +148,10 @@ def load_vehicle_config(path: str | Path | None = None) -> VehicleConfig:
 
 
 def save_vehicle_config(config: VehicleConfig, path: str | Path) -> None:
+    # TOML has no null: a camera without a lens calibration is written without its keys.
+    cam = {k: v for k, v in msgspec.to_builtins(config.camera).items() if v is not None}
+    body = {**msgspec.to_builtins(config), "camera": cam}
     Path(path).write_text(
         "# Albatross companion vehicle config. `speed.curve` is written by\n"
-        "# `albatross calibrate throttle`.\n" + dump_toml(config)
+        "# `albatross calibrate throttle`.\n" + dump_toml(body)
     )

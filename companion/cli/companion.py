@@ -131,6 +131,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="CPU threads of the detector (default 1: one 640x360 frame takes "
                    "~30 ms on one core, far inside the frame period, and idle threads of a "
                    "multi-threaded detector spin on a shared CPU)")
+    p.add_argument("--detector-backend", choices=["auto", "onnxruntime", "torch"],
+                   default="auto",
+                   help="what runs the detector: `onnxruntime` (the shipped detector.onnx; "
+                   "pip install 'albatross-uav[onnx]'), `torch` (detector.pt) or `auto` "
+                   "(default: ONNX Runtime when installed, else PyTorch)")
     p.set_defaults(func=run)
 
 
@@ -152,7 +157,8 @@ def options_from_args(args: argparse.Namespace) -> CompanionOptions:
         system_id=args.system_id, duration=args.duration, log=args.log, tlog=args.tlog,
         sim_radio=args.sim_radio, sim_time=args.sim_time, await_plan=args.await_plan,
         camera=args.camera, camera_rate=args.camera_rate,
-        detector_threads=args.detector_threads, engage=args.engage,
+        detector_threads=args.detector_threads, detector_backend=args.detector_backend,
+        engage=args.engage,
         autopilot=args.autopilot)
 
 
