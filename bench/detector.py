@@ -1,10 +1,15 @@
-"""CPU latency of the vessel detector: batch 1, 2 threads, on rendered 640x360 frames.
+"""CPU latency of the vessel detector, PyTorch and ONNX Runtime side by side: batch 1, one
+thread (the companion's default), on the companion's 640x360 frames rendered by the SITL.
 
-Prints per-frame latency (median, p90), frames per second, and the share of the in-flight
-budget it uses: 3 fixed-wings each running the detector at 2 Hz on one companion CPU (6 frames
-per second in all). The last line is one JSON object.
+Both backends come from ``companion.detector_runtime.open_detector`` (the shipped
+``detector.pt`` and ``detector.onnx``) and run the same frames in turn, frame by frame, so
+a load change on a shared machine falls on both alike; each time is the whole ``detect``
+(padding, the network, decoding). Prints per backend the median and p90 latency, frames per
+second and the share of one such CPU that 3 fixed-wings at 2 Hz (6 frames a second) use, and
+the ratio of the medians (PyTorch / ONNX Runtime: above 1, ONNX Runtime is faster). The last
+line is one JSON object.
 
-    .venv/bin/python bench/detector.py [--frames 60]
+    .venv/bin/python bench/detector.py [--frames 60] [--threads 1]
 """
 
 from __future__ import annotations
@@ -14,44 +19,50 @@ import json
 import time
 
 import numpy as np
-import torch
 
-from companion.detector import Detector
+from companion.detector_runtime import open_detector
 from sitl.vision.dataset import frame
 from sitl.vision.renderer import shipped_styles
 
 RATE_HZ = 2.0
 AIRCRAFT = 3
+BACKENDS = ("torch", "onnxruntime")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=60)
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
-    torch.set_num_threads(args.threads)
-    det = Detector()
+    dets = {b: open_detector(backend=b, threads=args.threads) for b in BACKENDS}
     styles = shipped_styles()
     imgs = [frame(i, 2024, styles)[1].image for i in range(min(args.frames, 20))]
-    for im in imgs[:3]:  # warm-up
-        det.detect(im)
-    times = []
+    for det in dets.values():
+        for im in imgs[:3]:  # warm-up
+            det.detect(im)
+    times: dict[str, list[float]] = {b: [] for b in BACKENDS}
     for k in range(args.frames):
-        t = time.perf_counter()
-        det.detect(imgs[k % len(imgs)])
-        times.append(time.perf_counter() - t)
-    ms = np.array(times) * 1000
-    med = float(np.median(ms))
-    fps = 1000.0 / float(ms.mean())
-    share = AIRCRAFT * RATE_HZ / fps
-    print(f"detector latency (batch 1, {args.threads} threads, {imgs[0].shape[1]}x"
-          f"{imgs[0].shape[0]}): median {med:.1f} ms, p90 {np.percentile(ms, 90):.1f} ms, "
-          f"{fps:.1f} frames/s; {AIRCRAFT} aircraft x {RATE_HZ:g} Hz uses {100 * share:.1f} % "
-          f"of one such CPU")
-    print(json.dumps({"latency_ms_median": round(med, 2),
-                      "latency_ms_p90": round(float(np.percentile(ms, 90)), 2),
-                      "fps": round(fps, 2), "threads": args.threads,
-                      "budget_share_3x2hz": round(share, 4), "frames": args.frames}))
+        for b, det in dets.items():
+            t = time.perf_counter()
+            det.detect(imgs[k % len(imgs)])
+            times[b].append(time.perf_counter() - t)
+    h, w = imgs[0].shape[:2]
+    out: dict = {"frames": args.frames, "threads": args.threads, "size": [w, h]}
+    print(f"detector latency (batch 1, {args.threads} thread(s), {w}x{h}, "
+          f"{args.frames} frames each, interleaved):")
+    for b in BACKENDS:
+        ms = np.array(times[b]) * 1000
+        med, p90 = float(np.median(ms)), float(np.percentile(ms, 90))
+        fps = 1000.0 / float(ms.mean())
+        share = AIRCRAFT * RATE_HZ / fps
+        print(f"  {b:<12} median {med:6.1f} ms, p90 {p90:6.1f} ms, {fps:5.1f} frames/s; "
+              f"{AIRCRAFT} aircraft x {RATE_HZ:g} Hz use {100 * share:4.1f} % of one such CPU")
+        out[b] = {"latency_ms_median": round(med, 2), "latency_ms_p90": round(p90, 2),
+                  "fps": round(fps, 2), "budget_share_3x2hz": round(share, 4)}
+    ratio = out["torch"]["latency_ms_median"] / out["onnxruntime"]["latency_ms_median"]
+    out["median_ratio_torch_over_onnxruntime"] = round(ratio, 3)
+    print(f"  PyTorch / ONNX Runtime median latency: {ratio:.2f}")
+    print(json.dumps(out))
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
-from typing import TYPE_CHECKING, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -335,13 +335,13 @@ def _is_file(spec: str) -> bool:
 class _Grabber(threading.Thread):
     """Reads a live capture as fast as it delivers, keeping only the latest frame."""
 
-    def __init__(self, cap, clock: Callable[[], float], name: str) -> None:  # noqa: ANN001
+    def __init__(self, cap: Any, clock: Callable[[], float], name: str) -> None:
         super().__init__(name=f"grab {name}", daemon=True)
         self._cap = cap
         self._clock = clock
         self._label = name
         self._lock = threading.Lock()
-        self._stop = threading.Event()
+        self._halt = threading.Event()
         self._latest: tuple[int, float, np.ndarray | None] = (0, 0.0, None)
 
     def latest(self) -> tuple[int, float, np.ndarray | None]:
@@ -350,14 +350,14 @@ class _Grabber(threading.Thread):
 
     def run(self) -> None:
         failing = False
-        while not self._stop.is_set():
+        while not self._halt.is_set():
             ok, img = self._cap.read()
             if not ok or img is None:
                 if not failing:
                     log.warning("%s: no frame (device gone or stream stalled); retrying",
                                 self._label)
                 failing = True
-                self._stop.wait(0.1)
+                self._halt.wait(0.1)
                 continue
             if failing:
                 log.warning("%s: frames again", self._label)
@@ -367,5 +367,5 @@ class _Grabber(threading.Thread):
                 self._latest = (self._latest[0] + 1, t, img)
 
     def stop(self) -> None:
-        self._stop.set()
+        self._halt.set()
         self.join(timeout=2.0)

@@ -18,6 +18,7 @@ from __future__ import annotations
 import importlib.util
 from collections.abc import Callable
 from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 
@@ -170,7 +171,7 @@ def _onnx_network(path: Path, threads: int) -> Network:
     so.log_severity_level = 3
     try:
         session = ort.InferenceSession(str(path), so, providers=_providers(ort))
-    except Exception as exc:  # noqa: BLE001 - ONNX Runtime raises its own exception types
+    except Exception as exc:  # ONNX Runtime raises its own types (InvalidGraph, ...)
         raise DetectorUnavailable(f"{path}: ONNX Runtime cannot load it: {exc}") from exc
     name = session.get_inputs()[0].name
     outputs = [o.name for o in session.get_outputs()]
@@ -182,7 +183,7 @@ def _onnx_network(path: Path, threads: int) -> Network:
     return run
 
 
-def _providers(ort) -> list[str]:  # noqa: ANN001 - the onnxruntime module
+def _providers(ort: ModuleType) -> list[str]:
     """The CPU provider, after CUDA where a GPU build offers it (a Jetson's onnxruntime-gpu);
     never a provider that needs a network or a compile step (Azure, TensorRT engines)."""
     have = ort.get_available_providers()

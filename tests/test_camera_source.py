@@ -307,3 +307,34 @@ def test_the_process_gives_the_vehicle_camera_to_the_source_and_the_pipeline(tmp
         assert vision.camera == RENDER_SPEC.pinhole
     finally:
         proc.camera_source.close()
+
+
+def test_a_live_source_keeps_only_its_latest_frame():
+    # OpenCV queues a live camera's frames; read at 2 Hz, a 30 fps queue would hand over
+    # frames seconds old. The grabber drains it and keeps the newest, stamped when grabbed.
+    import threading
+    import time
+
+    from companion.camera import _Grabber
+
+    class _Cap:
+        def __init__(self) -> None:
+            self.k = 0
+            self.done = threading.Event()
+
+        def read(self):
+            if self.k >= 40:
+                self.done.set()
+                time.sleep(0.005)
+                return False, None
+            self.k += 1
+            return True, np.full((4, 4, 3), self.k, np.uint8)
+
+    cap, clock = _Cap(), _Clock()
+    clock.t = 7.0
+    g = _Grabber(cap, clock, "camera 0")
+    g.start()
+    assert cap.done.wait(5.0)
+    seq, t, img = g.latest()
+    g.stop()
+    assert not g.is_alive() and (seq, t, int(img[0, 0, 0])) == (40, 7.0, 40)
