@@ -42,7 +42,10 @@ class DetectorUnavailable(ValueError):
 
 
 def _installed(module: str) -> bool:
-    return importlib.util.find_spec(module) is not None
+    try:
+        return importlib.util.find_spec(module) is not None
+    except (ImportError, ValueError):  # an import hook refusing it; a stub without a spec
+        return False
 
 
 def available_backends() -> list[str]:

@@ -109,7 +109,13 @@ def test_the_onnx_backend_runs_without_pytorch(tmp_path):
     # As on a companion computer with ONNX Runtime only: torch cannot be imported at all.
     code = textwrap.dedent("""
         import sys
-        sys.modules["torch"] = None  # import torch -> ImportError; find_spec -> None
+
+        class NoTorch:  # as if it were not installed: no import, no spec
+            def find_spec(self, name, path=None, target=None):
+                if name == "torch" or name.startswith("torch."):
+                    raise ModuleNotFoundError(f"No module named {name!r}")
+
+        sys.meta_path.insert(0, NoTorch())
         import numpy as np
         from companion.detector_runtime import DetectorUnavailable, open_detector
         import companion.vision, companion.camera
@@ -122,12 +128,13 @@ def test_the_onnx_backend_runs_without_pytorch(tmp_path):
             assert "pip install torch" in str(e) and "onnx" in str(e), e
         else:
             raise AssertionError("the torch backend opened without torch")
-        print("ok", sorted(m for m in sys.modules if m.startswith("torch")))
+        import companion.process  # the whole companion process imports without it too
+        print("ok", sorted(m for m in sys.modules if m.split(".")[0] == "torch"))
     """)
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        timeout=120)
     assert r.returncode == 0, r.stderr
-    assert r.stdout.strip() == "ok ['torch']"  # only the blocking None entry
+    assert r.stdout.strip() == "ok []"
 
 
 def test_asking_for_what_cannot_load_is_a_clear_error(tmp_path):
