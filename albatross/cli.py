@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, ...]] = {
     "sitl.cli.sitl": ("sitl",),
     "sitl.cli.calibrate": ("calibrate",),
     "companion.cli.companion": ("companion",),
+    "companion.cli.preflight": ("preflight",),
     "sitl.cli.plan": ("plan",),
     "sitl.cli.experiment": ("experiment",),
     "sitl.cli.mission": ("mission",),
