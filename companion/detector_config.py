@@ -12,7 +12,8 @@ import msgspec
 from albatross.config import load_toml
 
 __all__ = ["CLASS_NAMES", "STRIDE", "DEFAULT_RATE_HZ", "MAX_RANGE_M", "MAX_ROLL_DEG",
-           "WEIGHTS_FILE", "ONNX_FILE", "FOOTPRINT_FILE", "Footprint", "load_footprint"]
+           "TRAINED_FRAME_WIDTH", "WEIGHTS_FILE", "ONNX_FILE", "FOOTPRINT_FILE", "Footprint",
+           "load_footprint"]
 
 CLASS_NAMES: tuple[str, ...] = ("A", "B", "C", "D", "E", "F", "G")
 STRIDE = 8
@@ -36,6 +37,10 @@ DEFAULT_RATE_HZ = 2.0
 #: lines its take-off detections: 10 of 45 layouts later, one lost.)
 MAX_RANGE_M = 400.0
 MAX_ROLL_DEG = 45.0
+#: Width [px] of the frames the detector was trained on (640 × 360 renders of the nose
+#: camera): a vessel at a given range has the apparent size it learned only in frames of
+#: about this width, and a frame of twice the width costs four times the work.
+TRAINED_FRAME_WIDTH = 640
 
 
 class Footprint(msgspec.Struct, forbid_unknown_fields=True, frozen=True):

@@ -51,7 +51,7 @@ from companion import registry, wire
 from companion.agent import MeshAgent, OwnState
 from companion.bus import Bus, open_bus
 from companion.camera import CameraContext, CameraFactory, FrameSource, camera_factory
-from companion.detector_config import DEFAULT_RATE_HZ
+from companion.detector_config import DEFAULT_RATE_HZ, TRAINED_FRAME_WIDTH
 from companion.fixes import UdpFixSource
 from companion.flight import (
     FixedWingCompanion,
@@ -324,8 +324,9 @@ class CompanionProcess:
         The detector opens first (a runtime or weights file missing is an error before a
         device opens). A hardware camera delivers frames in the vehicle config's
         ``[camera]`` pinhole, rectified with its calibration, and the pipeline projects
-        with that pinhole; the SITL's ``sim`` camera renders its own (the same pinhole at
-        half size: the shipped ``aerosonde.toml`` holds ``companion/data/camera.toml``)."""
+        with that pinhole; the SITL's ``sim`` camera renders its own (the same pinhole: the
+        shipped ``aerosonde.toml`` holds ``companion/data/camera.toml``'s camera at the
+        detector's 640 × 360)."""
         # A runtime (ONNX Runtime, or PyTorch: seconds to import, ~200 MB) loads only for a
         # vehicle with a camera.
         from companion.detector_runtime import open_detector
@@ -339,6 +340,10 @@ class CompanionProcess:
                                                   bus=self.session,
                                                   bus_wrappers=self.bus_wrappers,
                                                   camera=self.vehicle.camera))
+        if abs(self.vehicle.camera.width / TRAINED_FRAME_WIDTH - 1.0) > 0.25:
+            self._say(f"warning: [camera] width {self.vehicle.camera.width} px: the detector "
+                      f"was trained on {TRAINED_FRAME_WIDTH} px frames (vessels of another "
+                      "apparent size, and more work a frame)")
         # The detector's envelope (range, bank) is the pipeline's default, as in-process.
         return VisionPipeline(self.camera_source, detector.detect, self._publish_detection,
                               rate_hz=o.camera_rate, camera=self.vehicle.camera.pinhole,

@@ -27,6 +27,7 @@ from companion.camera_model import (
     rotation_camera_to_world,
     world_to_pixel,
 )
+from companion.detector_config import TRAINED_FRAME_WIDTH
 from companion.detector_runtime import open_detector
 from companion.vehicle import DEFAULT_VEHICLE_CONFIG, load_vehicle_config
 from companion.vision import Detection, VisionPipeline
@@ -255,11 +256,14 @@ def test_pipelines_and_missing_sources_are_clear_errors(tmp_path):
         VideoCaptureSource(str(tmp_path / "none.mkv"), lambda: 0.0)
 
 
-def test_the_shipped_vehicle_camera_is_the_package_camera():
+def test_the_shipped_vehicle_camera_is_the_package_camera_at_the_detectors_size():
     # The SITL's figures rest on it: the fleet's companions project with the vehicle config's
-    # pinhole, the in-process world with the package default.
+    # pinhole, the in-process world with the package default; and a hardware camera's frames
+    # reach the detector at the size it was trained on.
     cam = load_vehicle_config().camera
-    assert cam.pinhole == DEFAULT_CAMERA == load_camera_config()
+    assert DEFAULT_CAMERA == load_camera_config()
+    assert cam.pinhole.width == TRAINED_FRAME_WIDTH
+    assert cam.pinhole == DEFAULT_CAMERA.scaled(TRAINED_FRAME_WIDTH / DEFAULT_CAMERA.width)
     assert cam.matrix is None and cam.distortion is None and not cam.calibrated
     assert "[camera]" in DEFAULT_VEHICLE_CONFIG.read_text()
 
@@ -293,9 +297,7 @@ def test_the_process_gives_the_vehicle_camera_to_the_source_and_the_pipeline(tmp
 
     video = tmp_path / f"v{SUFFIX}"
     _write_video(video, [np.zeros((360, 640, 3), np.uint8)] * 2, 2.0)
-    cfg = tmp_path / "v.toml"
-    cfg.write_text(DEFAULT_VEHICLE_CONFIG.read_text().replace(
-        "width = 1280\nheight = 720", "width = 640\nheight = 360"))
+    cfg = DEFAULT_VEHICLE_CONFIG
     proc = CompanionProcess(CompanionOptions(camera=str(video), bus="memory://cam-test",
                                              vehicle_config=cfg, detector_backend="onnxruntime"))
     proc.vehicle = load_vehicle_config(cfg)
