@@ -179,7 +179,8 @@ def compare_params(kit: ParamFile, read: Mapping[str, tuple[float, int]]) -> lis
     n = len(kit.params)
     detail = f"{same} of {n} as {kit.path.name}" + "".join(f"; {a}" for a in absent_ok)
     if out:
-        out.append(no_go("parameters", detail + f"; {len(out)} differ",
+        differ = f"{len(out)} differ" + ("s" if len(out) == 1 else "")
+        out.append(no_go("parameters", f"{detail}; {differ}",
                          f"load {kit.path.name} (docs/deploy.md) or set the rows above"))
     else:
         out.append(go("parameters", detail))
