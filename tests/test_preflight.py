@@ -4,8 +4,10 @@ The end-to-end cases run ``albatross sitl --personality X`` as a process, booted
 deployment kit's parameter file (what the operator loads), with one parameter set wrong by
 ``--param``, and nowhere at all; ``albatross preflight`` is a process too, reading the
 parameters back over UDP, asking for the streams as the companion asks and measuring them.
-The shims run in real time (the rates are measured in wall seconds), all at once, and so do
-the preflights: the file takes about as long as one preflight (~6 s) plus the shims' start.
+One more runs over a serial line at 921600 baud, paced as a UART is (two pseudo-terminals
+joined like a null-modem cable: tests/test_serial_link.py), as TELEM2 is wired. The shims run
+in real time (the rates are measured in wall seconds), all at once, and so do the
+preflights: the file takes about as long as one preflight (~6 s) plus the shims' start.
 
 The judgements are pure functions; their cases below need no link. The station check reads
 the ground station's status by its key and fields without importing the station: a real
@@ -24,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from sitl_procs import ENV, EXE, free_udp_ports, stop
+from test_serial_link import NullModem
 
 from companion.autopilots import ARDUPLANE, PX4_FW
 from companion.bus import MemoryHub
@@ -55,10 +58,10 @@ class Run:
     wall_s: float
 
 
-def _shim(personality: str, port: int, extra: list[str]) -> subprocess.Popen:
+def _shim(personality: str, link: str, extra: list[str]) -> subprocess.Popen:
     return subprocess.Popen(
         EXE + ["sitl", "--personality", personality, "--realtime", "--duration", "120",
-               "--mavlink", f"udpout:127.0.0.1:{port}", *extra],
+               "--mavlink", link, *extra],
         env=ENV, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
@@ -96,16 +99,21 @@ def runs() -> dict[str, Run]:
         "px4": ("px4", []),
         "px4_ev": ("px4", ["--param", "EKF2_EV_CTRL=0"]),
     }
-    ports = free_udp_ports(len(cases) + 1)
-    shims = {name: _shim(pers, port, extra)
-             for (name, (pers, extra)), port in zip(cases.items(), ports, strict=False)}
+    ports = free_udp_ports(len(cases) + 1)  # and one nobody sends to
+    links = {name: f"udpout:127.0.0.1:{port}" for name, port in zip(cases, ports, strict=False)}
+    listen = {name: f"udpin:127.0.0.1:{port}" for name, port in zip(cases, ports, strict=False)}
+    line = NullModem()
+    cases["serial"] = ("ardupilot", [])
+    links["serial"] = f"serial:{line.name(0)}:921600"
+    listen["serial"] = f"serial:{line.name(1)}"  # the baud from --baud below
+    shims = {name: _shim(pers, links[name], extra) for name, (pers, extra) in cases.items()}
     out: dict[str, Run] = {}
     try:
         for name, proc in shims.items():
             _wait_started(proc, f"albatross sitl ({name})")
-        procs = {name: (_preflight(["--mavlink", f"udpin:127.0.0.1:{port}",
+        procs = {name: (_preflight(["--mavlink", listen[name], "--baud", "921600",
                                     "--timeout", str(TIMEOUT_S)]), time.monotonic())
-                 for name, port in zip(cases, ports, strict=False)}
+                 for name in cases}
         procs["unreachable"] = (_preflight(["--mavlink", f"udpin:127.0.0.1:{ports[-1]}",
                                             "--timeout", str(UNREACHABLE_TIMEOUT_S)]),
                                 time.monotonic())
@@ -123,6 +131,7 @@ def runs() -> dict[str, Run]:
     finally:
         for proc in shims.values():
             stop(proc)
+        line.close()
     return out
 
 
@@ -136,19 +145,21 @@ def _row(run: Run, check: str) -> str:
 
 
 @pytest.mark.sitl
-@pytest.mark.parametrize("name", ["ardupilot", "px4"])
+@pytest.mark.parametrize("name", ["ardupilot", "px4", "serial"])
 def test_the_kit_loaded_is_a_go(runs: dict[str, Run], name: str) -> None:
     run = runs[name]
     assert run.rc == 0, run.out
     assert "GO: every check asked for passed" in run.out
-    label = "ArduPlane 4.5" if name == "ardupilot" else "PX4 fixed-wing 1.15"
+    label = "PX4 fixed-wing 1.15" if name == "px4" else "ArduPlane 4.5"
     assert label in _row(run, "autopilot link") and "GO" in _row(run, "autopilot link")
-    n = len(load_kit(name).params)
+    n = len(load_kit("px4" if name == "px4" else "ardupilot").params)
     assert f"{n} of {n} as" in _row(run, "parameters")
     for check in ("streams", "time sync"):
         assert " GO " in _row(run, check), run.out
     assert "not asked (--camera)" in _row(run, "camera")
     assert "not asked (--bus)" in _row(run, "ground station")
+    if name == "serial":
+        assert "on serial:/dev/" in _row(run, "autopilot link") and ":921600" in run.out
 
 
 @pytest.mark.sitl
