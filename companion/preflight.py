@@ -45,6 +45,7 @@ from typing import Any
 import msgspec
 
 from companion.autopilots import PX4_FW, AutopilotProfile, StreamRequest
+from companion.detector_config import TRAINED_FRAME_WIDTH
 from companion.mavio import mavlink2 as M
 from companion.param_file import INT_TYPES, ParamFile, load_kit, load_param_file
 
@@ -575,6 +576,9 @@ class Preflight:
             self._add(no_go("camera", detail + f", the pinhole is {spec.width}×{spec.height}",
                             "set [camera] width/height to the frames the detector sees"))
             return
+        if abs(w / TRAINED_FRAME_WIDTH - 1.0) > 0.25:  # as the companion warns, no fault
+            detail += (f" (the detector was trained on {TRAINED_FRAME_WIDTH} px frames: "
+                       "vessels of another apparent size)")
         self._add(go("camera", detail + (", rectified" if spec.calibrated else "")))
 
     def _detector(self) -> None:

@@ -180,7 +180,7 @@ def test_the_example_vehicle_config_loads_with_a_camera_calibration():
     cfg = load_vehicle_config(DEPLOY_DIR / "vehicle.example.toml")
     assert cfg.lateral.bank_limit_deg == 50.0
     assert cfg.link.autopilot == "auto"
-    assert (cfg.camera.width, cfg.camera.height) == (1280, 720) and cfg.camera.calibrated
+    assert (cfg.camera.width, cfg.camera.height) == (640, 360) and cfg.camera.calibrated
     # The kit's roll limits let the example's course loop bank as far as it asks.
     assert AIRFRAME_PARAMS["ardupilot"]["ROLL_LIMIT_DEG"] >= cfg.lateral.bank_limit_deg
     assert AIRFRAME_PARAMS["px4"]["FW_R_LIM"] >= cfg.lateral.bank_limit_deg
