@@ -355,6 +355,8 @@ class Preflight:
         self.opts = opts
         self.say = say or (lambda text: None)
         self.report = Report()
+        #: this vehicle's mesh id (a name not in the fleet is a usage error, before any I/O)
+        self.node_id = self._node_id()
         self.vehicle_config: Any = None
         #: the frame the camera gave (the detector runs on it)
         self.frame: Any = None
@@ -634,7 +636,7 @@ class Preflight:
             self._add(skipped("mesh", "not asked (--bus)"),
                       skipped("ground station", "not asked (--bus)"))
             return
-        node = self._node_id()
+        node = self.node_id
         self.say(f"joining the mesh ({o.bus}) as node {node}")
         try:
             bus = open_bus(o.bus, node)

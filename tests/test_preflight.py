@@ -200,6 +200,9 @@ def test_a_malformed_connection_string_is_a_usage_error() -> None:
                                 "deploy/vehicle.example.toml"],
                          env=ENV, capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "--vehicle-config" in out.stderr
+    out = subprocess.run(EXE + ["preflight", "--mavlink", "udpin:127.0.0.1:14550", "--vehicle",
+                                "fw99"], env=ENV, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "fw99: not in the scenario's fleet" in out.stderr
 
 
 # -- the judgements -------------------------------------------------------------------------------
