@@ -36,6 +36,9 @@ COMMANDS: dict[str, tuple[str, ...]] = {
     "groundstation.cli.vehicle": ("vehicle",),
 }
 COMMAND_MODULES: tuple[str, ...] = tuple(COMMANDS)
+#: The optional libraries (pyproject's extras) a command may need, and the extra that has each.
+_EXTRAS = {"torch": "torch", "jsbsim": "sim", "matplotlib": "sim", "onnx": "dev",
+           "onnxruntime": "onnx"}
 
 
 def _modules_for(argv: list[str]) -> tuple[str, ...]:
@@ -75,6 +78,15 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         return 130
+    except ModuleNotFoundError as exc:
+        extra = _EXTRAS.get((exc.name or "").partition(".")[0])
+        if extra is None:
+            raise
+        # A companion computer installs the package without the simulator's and the training's
+        # libraries (docs/deploy.md): say which extra the command needs, not a traceback.
+        print(f"albatross: error: `{args.command}` needs {exc.name}, which is not installed: "
+              f"pip install 'albatross-uav[{extra}]'", file=sys.stderr)
+        return 2
     except (ValueError, FileNotFoundError) as exc:
         # Configuration and input errors: one clear line, no traceback.
         print(f"albatross: error: {exc}", file=sys.stderr)

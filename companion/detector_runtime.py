@@ -196,9 +196,9 @@ def _providers(ort: ModuleType) -> list[str]:
 def _torch_network(path: Path, threads: int) -> Network:
     if not _installed("torch"):
         raise DetectorUnavailable(
-            "detector backend 'torch' needs PyTorch (pip install torch); on a companion "
-            "computer without it, install ONNX Runtime (pip install 'albatross-uav[onnx]') "
-            "and use the backend 'onnxruntime'")
+            "detector backend 'torch' needs PyTorch (pip install 'albatross-uav[torch]'); "
+            "on a companion computer without it, install ONNX Runtime "
+            "(pip install 'albatross-uav[onnx]') and use the backend 'onnxruntime'")
     import torch
 
     from companion.detector import ScoredNet, load_vessel_net

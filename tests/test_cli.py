@@ -30,3 +30,29 @@ def test_bad_input_is_one_line_not_a_traceback(capsys, tmp_path):
     err = capsys.readouterr().err
     assert "lateral.kp" in err
     assert "error" in err and "Traceback" not in err
+
+
+def test_a_command_whose_extra_is_missing_names_the_extra(capsys, monkeypatch):
+    # A companion computer installs the package without PyTorch and JSBSim (docs/deploy.md):
+    # a simulator command there says which extra to install, in one line.
+    def _run(args):
+        raise ModuleNotFoundError("No module named 'jsbsim'", name="jsbsim")
+
+    parser = cli.build_parser(["sitl"])
+    monkeypatch.setattr(cli, "build_parser", lambda argv: parser)
+    parser._subparsers._group_actions[0].choices["sitl"].set_defaults(func=_run)
+    assert cli.main(["sitl"]) == 2
+    err = capsys.readouterr().err
+    assert "`sitl` needs jsbsim" in err and "albatross-uav[sim]" in err and "Traceback" not in err
+
+
+def test_a_missing_module_of_no_extra_is_not_hidden(monkeypatch):
+    parser = cli.build_parser(["sitl"])
+    monkeypatch.setattr(cli, "build_parser", lambda argv: parser)
+
+    def _run(args):
+        raise ModuleNotFoundError("No module named 'nonesuch'", name="nonesuch")
+
+    parser._subparsers._group_actions[0].choices["sitl"].set_defaults(func=_run)
+    with pytest.raises(ModuleNotFoundError):
+        cli.main(["sitl"])
