@@ -41,6 +41,7 @@ from companion.detector_decode import (
     decode,
     decode_scores,
     nms,
+    pad_batch,
     pad_to_multiple,
 )
 
@@ -173,16 +174,11 @@ class Detector:
     def detect_batch(self, images: list[np.ndarray], score_thr: float | None = None
                      ) -> list[list[Box]]:
         """Detect in BGR uint8 frames of equal size."""
-        h, w = images[0].shape[:2]
-        if any(im.shape[:2] != (h, w) for im in images):
-            raise ValueError(f"frames of different sizes in one batch: "
-                             f"{sorted({im.shape[:2] for im in images})}")
-        padded = [pad_to_multiple(im) for im in images]
-        x = torch.stack([to_tensor(im) for im, _ in padded])
-        hm, wh, off = self.model(x)
+        padded, h, w, top = pad_batch(images)
+        hm, wh, off = self.model(torch.stack([to_tensor(im) for im in padded]))
         thr = self.score_thr if score_thr is None else score_thr
         return decode_scores(torch.sigmoid(hm).numpy(), wh.numpy(), off.numpy(), thr,
-                             width=w, height=h, top=padded[0][1])
+                             width=w, height=h, top=top)
 
     def detect(self, image: np.ndarray, score_thr: float | None = None) -> list[Box]:
         """Detect in one BGR uint8 frame."""

@@ -24,8 +24,8 @@ import numpy as np
 
 from companion.detector_config import CLASS_NAMES, STRIDE
 
-__all__ = ["Box", "box_iou", "nms", "pad_to_multiple", "to_input", "sigmoid", "decode",
-           "decode_scores", "TOPK"]
+__all__ = ["Box", "box_iou", "nms", "pad_to_multiple", "pad_batch", "to_input", "sigmoid",
+           "decode", "decode_scores", "TOPK"]
 
 #: Peaks kept per frame before the score threshold and NMS.
 TOPK = 50
@@ -111,6 +111,17 @@ def sigmoid(x: np.ndarray) -> np.ndarray:
     """Logistic function, float32 (for heatmap logits; the runtimes apply their own)."""
     x = np.asarray(x, np.float32)
     return (1.0 / (1.0 + np.exp(-x))).astype(np.float32)
+
+
+def pad_batch(images: list[np.ndarray]) -> tuple[list[np.ndarray], int, int, int]:
+    """Frames of one batch padded (:func:`pad_to_multiple`): the padded frames, the frames'
+    height and width, and the rows added at the top. ValueError if their sizes differ."""
+    h, w = images[0].shape[:2]
+    if any(im.shape[:2] != (h, w) for im in images):
+        raise ValueError(f"frames of different sizes in one batch: "
+                         f"{sorted({im.shape[:2] for im in images})}")
+    padded = [pad_to_multiple(im) for im in images]
+    return [im for im, _ in padded], h, w, padded[0][1]
 
 
 def _max_pool3(hm: np.ndarray) -> np.ndarray:

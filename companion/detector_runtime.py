@@ -23,7 +23,7 @@ from types import ModuleType
 import numpy as np
 
 from companion.detector_config import ONNX_FILE, WEIGHTS_FILE
-from companion.detector_decode import Box, decode_scores, pad_to_multiple, to_input
+from companion.detector_decode import Box, decode_scores, pad_batch, to_input
 
 __all__ = ["BACKENDS", "DetectorUnavailable", "RuntimeDetector", "open_detector",
            "available_backends"]
@@ -70,14 +70,10 @@ class RuntimeDetector:
     def detect_batch(self, images: list[np.ndarray], score_thr: float | None = None
                      ) -> list[list[Box]]:
         """Detect in BGR uint8 frames of equal size."""
-        h, w = images[0].shape[:2]
-        if any(im.shape[:2] != (h, w) for im in images):
-            raise ValueError(f"frames of different sizes in one batch: "
-                             f"{sorted({im.shape[:2] for im in images})}")
-        padded = [pad_to_multiple(im) for im in images]
-        hm, wh, off = self._network(to_input([im for im, _ in padded]))
+        padded, h, w, top = pad_batch(images)
+        hm, wh, off = self._network(to_input(padded))
         thr = self.score_thr if score_thr is None else score_thr
-        return decode_scores(hm, wh, off, thr, width=w, height=h, top=padded[0][1])
+        return decode_scores(hm, wh, off, thr, width=w, height=h, top=top)
 
     def detect(self, image: np.ndarray, score_thr: float | None = None) -> list[Box]:
         """Detect in one BGR uint8 frame."""

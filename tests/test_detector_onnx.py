@@ -125,7 +125,7 @@ def test_the_onnx_backend_runs_without_pytorch(tmp_path):
         try:
             open_detector(backend="torch")
         except DetectorUnavailable as e:
-            assert "pip install torch" in str(e) and "onnx" in str(e), e
+            assert "albatross-uav[torch]" in str(e) and "onnx" in str(e), e
         else:
             raise AssertionError("the torch backend opened without torch")
         import companion.process  # the whole companion process imports without it too
