@@ -561,6 +561,12 @@ class Preflight:
                 got = source.read()
                 if got is None:
                     time.sleep(0.02)
+        except (ValueError, OSError) as exc:
+            # The first frame builds the rectification: a calibration measured at another
+            # resolution is refused there, and is this check's finding, not a usage error.
+            self._add(no_go("camera", str(exc), "calibrate the camera at the resolution it "
+                            "delivers ([camera] matrix, distortion; docs/detector.md)"))
+            return
         finally:
             close = getattr(source, "close", None)
             if close is not None:

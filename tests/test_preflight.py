@@ -324,6 +324,18 @@ def test_the_camera_gives_a_frame_in_the_pinhole_and_a_wrong_size_is_named(tmp_p
     pf._camera()
     assert pf.report.results[0].status is Status.NO_GO
 
+    # A lens calibration measured at another resolution is refused with the first frame:
+    # a no-go row naming it, not an error that ends the preflight.
+    class Calibrated:
+        camera = CameraSpec(width=320, height=180, matrix=(1400.0, 1400.0, 959.5, 539.5))
+
+    pf = Preflight(PreflightOptions(mavlink="udpin:127.0.0.1:1", camera=str(video)))
+    pf.vehicle_config = Calibrated()
+    pf._camera()
+    (row,) = pf.report.results
+    assert row.status is Status.NO_GO and "principal point" in row.detail, row
+    assert "calibrate" in row.fix
+
 
 def test_the_detector_loads_and_runs_on_the_frame():
     pf = Preflight(PreflightOptions(mavlink="udpin:127.0.0.1:1", camera="0"))
