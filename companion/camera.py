@@ -320,11 +320,19 @@ class VideoCaptureSource:
         self._next += 1
         return now, img
 
-    def close(self) -> None:
-        """Stop reading and release the device."""
+    def close(self, timeout: float = 2.0) -> None:
+        """Stop reading and release the device.
+
+        A live source's capture belongs to its grabber thread, which releases it once its
+        current ``read()`` returns: a stalled stream can block there far longer than
+        ``timeout`` [s], and releasing under it could crash the process. ``close`` waits at
+        most ``timeout`` for that (logged if the thread is still reading); a file, read on
+        the caller's thread, is released at once.
+        """
         if self._grabber is not None:
-            self._grabber.stop()
-        self._cap.release()
+            self._grabber.stop(timeout)
+        else:
+            self._cap.release()
 
 
 def _is_file(spec: str) -> bool:
@@ -333,7 +341,8 @@ def _is_file(spec: str) -> bool:
 
 
 class _Grabber(threading.Thread):
-    """Reads a live capture as fast as it delivers, keeping only the latest frame."""
+    """Reads a live capture as fast as it delivers, keeping only the latest frame; it owns
+    the capture and releases it when it stops (never while a ``read()`` is under way)."""
 
     def __init__(self, cap: Any, clock: Callable[[], float], name: str) -> None:
         super().__init__(name=f"grab {name}", daemon=True)
@@ -349,6 +358,12 @@ class _Grabber(threading.Thread):
             return self._latest
 
     def run(self) -> None:
+        try:
+            self._grab()
+        finally:
+            self._cap.release()
+
+    def _grab(self) -> None:
         failing = False
         while not self._halt.is_set():
             ok, img = self._cap.read()
@@ -366,6 +381,12 @@ class _Grabber(threading.Thread):
             with self._lock:
                 self._latest = (self._latest[0] + 1, t, img)
 
-    def stop(self) -> None:
+    def stop(self, timeout: float = 2.0) -> bool:
+        """Ask the thread to stop and wait up to ``timeout`` [s]; whether it has stopped."""
         self._halt.set()
-        self.join(timeout=2.0)
+        self.join(timeout=timeout)
+        if self.is_alive():
+            log.warning("%s: still in a read %g s after close (a stalled stream); the capture "
+                        "is released when that read returns", self._label, timeout)
+            return False
+        return True

@@ -11,10 +11,15 @@ height where the centre of a vessel's silhouette lies, ``CENTRE_HEIGHT_FRACTION`
 on renders from 60-150 m) of the detected type's height above the waterline. That removes the
 bias of projecting to the waterline (about 10-20 m long at 300 m range); the remaining error
 comes from the pose estimate.
+
+A camera or detector that fails in flight (a ValueError or OSError: a calibration its first
+frame refuses, a device gone) stops the pipeline, logged once; the flight goes on without
+vision rather than the companion dying in the loop.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Callable, Mapping, Sequence
 
@@ -33,6 +38,8 @@ __all__ = [
     "CENTRE_HEIGHT_FRACTION",
     "project_box",
 ]
+
+log = logging.getLogger(__name__)
 
 #: Nominal height above the waterline of each vessel type [m]
 #: (as ``sitl/world/data/vessel_types.toml``;
@@ -101,6 +108,13 @@ class VisionPipeline:
         ``banked``: the detector was not trained on such views and calls other vessels the
         target more often there, so the ground station does not confirm on them alone.
         Default: ``MAX_ROLL_DEG``; None: never marked.
+
+    Attributes
+    ----------
+    failed : str or None
+        Why the pipeline stopped: a ValueError or OSError from the source's ``read()`` or the
+        detector (malformed input is logged, never a crash of the flight loop). Once set,
+        :meth:`step` reads nothing more and returns [].
     """
 
     def __init__(self, source: FrameSource, detect: Callable[[np.ndarray], list[Box]],
@@ -125,6 +139,7 @@ class VisionPipeline:
         self.types = set(types) if types else None
         self._last = -math.inf
         self.frames = 0
+        self.failed: str | None = None
 
     def step(self, now: float, position_enu: np.ndarray, roll: float, pitch: float,
              yaw: float) -> list[Detection]:
@@ -132,10 +147,13 @@ class VisionPipeline:
 
         ``position_enu`` and the attitude are the vehicle's own estimate at ``now``.
         """
-        if now - self._last < self.period - 1e-9:
+        if self.failed is not None or now - self._last < self.period - 1e-9:
             return []
         self._last = now
-        got = self.source.read()
+        try:
+            got = self.source.read()
+        except (ValueError, OSError) as e:
+            return self._fail(e)
         if got is None:
             return []
         t, img = got
@@ -144,8 +162,12 @@ class VisionPipeline:
         cam = self.camera if w == self.camera.width else self.camera.scaled(w / self.camera.width)
         pos = np.asarray(position_enu, float)
         banked = abs(roll) > self.max_roll
+        try:
+            boxes = self.detect(img)
+        except (ValueError, OSError) as e:
+            return self._fail(e, "the detector, on a frame of ")
         out = []
-        for b in self.detect(img):
+        for b in boxes:
             if b.score < self.min_score or (self.types and b.letter not in self.types):
                 continue
             p = project_box(b, pos, roll, pitch, yaw, cam)
@@ -159,3 +181,14 @@ class VisionPipeline:
             self.publish(d)
             out.append(d)
         return out
+
+    def _fail(self, e: Exception, what: str = "") -> list[Detection]:
+        # The same error would come back on every step (a calibration for another
+        # resolution, a device gone): say it once and stop; the flight itself goes on.
+        name = str(getattr(self.source, "name", type(self.source).__name__))
+        reason = str(e) or type(e).__name__
+        if what or not reason.startswith(name):  # a CameraUnavailable names its camera
+            reason = f"{what}{name}: {reason}"
+        self.failed = reason
+        log.error("vision stopped for the rest of the flight: %s", reason)
+        return []

@@ -332,6 +332,9 @@ def test_a_live_source_keeps_only_its_latest_frame():
             self.k += 1
             return True, np.full((4, 4, 3), self.k, np.uint8)
 
+        def release(self):
+            self.released = True
+
     cap, clock = _Cap(), _Clock()
     clock.t = 7.0
     g = _Grabber(cap, clock, "camera 0")
@@ -340,3 +343,126 @@ def test_a_live_source_keeps_only_its_latest_frame():
     seq, t, img = g.latest()
     g.stop()
     assert not g.is_alive() and (seq, t, int(img[0, 0, 0])) == (40, 7.0, 40)
+    assert cap.released  # by the grabber, which owns the capture
+
+
+class _RaisingSource:
+    name = "camera 'lens.mkv'"
+
+    def __init__(self) -> None:
+        self.reads = 0
+
+    def read(self):
+        self.reads += 1
+        raise CameraUnavailable(f"{self.name}: its calibration's principal point (960, 540) "
+                                "lies outside its 640x480 frames")
+
+
+def _no_detector(img):
+    raise AssertionError("the detector ran on a frame the camera refused")
+
+
+def _steps(pipe, n):
+    pos = np.array([0.0, 0.0, 100.0])
+    return [pipe.step(k / RATE_HZ, pos, 0.0, 0.0, 0.0) for k in range(n)]
+
+
+def test_a_camera_that_fails_in_flight_stops_vision_not_the_flight(caplog):
+    # A ValueError from read() (here the first frame refusing the calibration) must not
+    # escape into the flight loop: logged once, then no more reads, no detections.
+    src = _RaisingSource()
+    pipe = VisionPipeline(src, _no_detector, lambda d: None, rate_hz=RATE_HZ)
+    with caplog.at_level(logging.ERROR, logger="companion.vision"):
+        assert _steps(pipe, 4) == [[]] * 4
+    assert src.reads == 1
+    errors = [r for r in caplog.records if r.levelno == logging.ERROR]
+    assert len(errors) == 1 and pipe.failed is not None
+    assert src.name in errors[0].getMessage() and "principal point" in errors[0].getMessage()
+    assert errors[0].getMessage().count(src.name) == 1  # the reason names it already
+
+
+def test_a_detector_that_fails_stops_vision(caplog):
+    frames = []
+
+    class _Src:
+        def read(self):
+            frames.append(1)
+            return 0.0, np.zeros((36, 64, 3), np.uint8)
+
+    def bad(img):
+        raise OSError("model file unreadable")
+
+    pipe = VisionPipeline(_Src(), bad, lambda d: None, rate_hz=RATE_HZ,
+                          camera=CameraSpec(width=64, height=36).pinhole)
+    with caplog.at_level(logging.ERROR, logger="companion.vision"):
+        assert _steps(pipe, 3) == [[]] * 3
+    assert len(frames) == 1 and "model file unreadable" in pipe.failed
+    assert "the detector" in pipe.failed and "_Src" in pipe.failed
+    assert len([r for r in caplog.records if r.levelno == logging.ERROR]) == 1
+
+
+def test_a_file_whose_calibration_its_frames_refuse_stops_vision(tmp_path, caplog):
+    path = tmp_path / f"small{SUFFIX}"
+    _write_video(path, [np.zeros((36, 64, 3), np.uint8)] * 4, RATE_HZ)
+    # A matrix measured at 1920 × 1080: its principal point lies outside the 64 × 36 frames.
+    spec = CameraSpec(width=64, height=36, matrix=(900.0, 900.0, 960.0, 540.0))
+    src = VideoCaptureSource(str(path), _Clock(), camera=spec)  # opening does not decode
+    pipe = VisionPipeline(src, _no_detector, lambda d: None, rate_hz=RATE_HZ,
+                          camera=spec.pinhole)
+    with caplog.at_level(logging.ERROR, logger="companion.vision"):
+        assert _steps(pipe, 3) == [[]] * 3
+    errors = [r for r in caplog.records if r.levelno == logging.ERROR]
+    assert len(errors) == 1 and "principal point" in errors[0].getMessage()
+    assert src.name in errors[0].getMessage() and pipe.failed is not None
+    assert src._next == 1  # the one frame that was refused, nothing read after it
+    src.close()
+    assert not src._cap.isOpened()  # a file has no grabber: close releases it
+
+
+def test_close_does_not_release_a_capture_under_a_stalled_read(monkeypatch, caplog):
+    # A stalled RTSP/GStreamer read can block for long; releasing the capture meanwhile
+    # could crash the process. close() returns within its timeout, and the grabber releases
+    # the capture only once the read has returned.
+    import threading
+    import time
+
+    class _StalledCap:
+        def __init__(self) -> None:
+            self.go = threading.Event()
+            self.reading = threading.Event()
+            self.in_read = False
+            self.released_by: list[tuple[str, bool]] = []  # (thread, while reading)
+
+        def isOpened(self):
+            return True
+
+        def set(self, prop, value):
+            return True
+
+        def get(self, prop):
+            return 0.0
+
+        def read(self):
+            self.in_read = True
+            self.reading.set()
+            self.go.wait(10.0)
+            self.in_read = False
+            return True, np.zeros((4, 4, 3), np.uint8)
+
+        def release(self):
+            self.released_by.append((threading.current_thread().name, self.in_read))
+
+    cap = _StalledCap()
+    monkeypatch.setattr(cv2, "VideoCapture", lambda *a, **k: cap)
+    src = VideoCaptureSource("rtsp://10.0.0.2/cam", _Clock())
+    assert src.live and cap.reading.wait(5.0)
+    t0 = time.monotonic()
+    with caplog.at_level(logging.WARNING, logger="companion.camera"):
+        src.close(timeout=0.2)
+    assert time.monotonic() - t0 < 1.5
+    assert cap.released_by == []  # not released under the read
+    assert any("still in a read" in r.getMessage() for r in caplog.records)
+    cap.go.set()  # the stream answers at last
+    src._grabber.join(5.0)
+    assert not src._grabber.is_alive()
+    assert cap.released_by == [(src._grabber.name, False)]  # once, by the grabber, after it
