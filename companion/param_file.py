@@ -1,4 +1,9 @@
-"""The autopilot parameter files of the deployment kit (``deploy/``): read and found.
+"""The autopilot parameter files of the deployment kit: read and found.
+
+The files live in the package (``companion/kit/``), so that an installed companion (a wheel,
+no checkout) finds what ``albatross preflight`` compares with and the SITL boots;
+``deploy/ardupilot/albatross.parm`` and ``deploy/px4/albatross.params`` are links to them,
+where the rest of the kit is.
 
 Each file is in the format its autopilot's ground stations load, so that an operator loads
 the very file ``albatross preflight`` compares with and the SITL shim boots:
@@ -30,12 +35,16 @@ from typing import Literal
 
 from albatross.config import ConfigError
 
-__all__ = ["DEPLOY_DIR", "KIT_FILES", "KitParam", "ParamFile", "load_param_file",
+__all__ = ["KIT_DIR", "DEPLOY_DIR", "KIT_FILES", "KitParam", "ParamFile", "load_param_file",
            "kit_path", "load_kit", "INT_TYPES", "REAL32"]
 
-#: The deployment kit, next to the package (an install from a checkout, as docs/deploy.md).
+#: The kit's parameter files, package data.
+KIT_DIR = Path(__file__).with_name("kit")
+#: The deployment kit in a checkout (units, configs, links to the parameter files); absent
+#: from an installed package.
 DEPLOY_DIR = Path(__file__).resolve().parents[1] / "deploy"
-#: The kit's parameter file of each autopilot family, relative to :data:`DEPLOY_DIR`.
+#: The kit's parameter file of each autopilot family, relative to :data:`KIT_DIR` (and to
+#: :data:`DEPLOY_DIR`, where a link stands for it).
 KIT_FILES = {"ardupilot": Path("ardupilot") / "albatross.parm",
              "px4": Path("px4") / "albatross.params"}
 
@@ -86,7 +95,7 @@ def kit_path(autopilot: str) -> Path:
     if autopilot not in KIT_FILES:
         raise ValueError(f"no kit parameter file for autopilot {autopilot!r} "
                          f"({', '.join(KIT_FILES)})")
-    return DEPLOY_DIR / KIT_FILES[autopilot]
+    return KIT_DIR / KIT_FILES[autopilot]
 
 
 def load_kit(autopilot: str) -> ParamFile:
