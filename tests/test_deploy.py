@@ -152,8 +152,9 @@ def test_the_unit_builds_a_command_line_albatross_accepts(unit: str):
 @pytest.mark.parametrize("unit", sorted(UNITS))
 def test_the_units_pass_systemd_analyze_verify(tmp_path: Path, unit: str):
     text = (SYSTEMD / unit).read_text()
-    for key in ("Restart=on-failure", "RestartSec=", "StandardOutput=journal", "User=",
-                "After=network-online.target", "EnvironmentFile=/etc/albatross/"):
+    for key in ("Restart=on-failure", "RestartSec=", "RestartPreventExitStatus=2",
+                "StandardOutput=journal", "User=", "After=network-online.target",
+                "EnvironmentFile=/etc/albatross/"):
         assert key in text, key
     if unit == "albatross-companion.service":
         assert "SupplementaryGroups=dialout" in text
