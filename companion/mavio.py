@@ -24,10 +24,12 @@ counts and drops malformed bytes, and records every frame to a ``.tlog``.
 from __future__ import annotations
 
 import errno
+import fcntl
 import logging
 import os
 import select
 import struct
+import termios
 import time
 from collections import deque
 from collections.abc import Callable
@@ -210,8 +212,9 @@ class SerialTransport:
     """A serial port (UART, USB CDC) as a MAVLink byte transport, through pyserial.
 
     Opened raw (no line discipline: 8N1, no echo, no CR/LF mapping), without flow control,
-    non-blocking, and locked (``exclusive``: a second opener, a forgotten MAVProxy, fails
-    instead of stealing half the bytes). Writes that do not fit the driver's buffer wait in
+    non-blocking, and locked (pyserial's ``exclusive`` flock and the kernel's TIOCEXCL: a
+    second opener, a forgotten MAVProxy, ModemManager probing, fails instead of stealing
+    half the bytes; root may still open it). Writes that do not fit the driver's buffer wait in
     an outgoing queue of at most :attr:`MAX_PENDING` bytes; beyond that a whole write is
     dropped (counted in :attr:`tx_dropped`), never half of one. A device that goes away (a
     USB autopilot rebooting, a cable pulled) is logged once and reopened every
@@ -248,10 +251,18 @@ class SerialTransport:
     def _open(self) -> Any:
         import serial
 
-        return serial.Serial(self.device, self.baud, bytesize=serial.EIGHTBITS,
+        port = serial.Serial(self.device, self.baud, bytesize=serial.EIGHTBITS,
                              parity=serial.PARITY_NONE, stopbits=serial.STOPBITS_ONE,
                              timeout=0, write_timeout=0, xonxoff=False, rtscts=False,
                              dsrdtr=False, exclusive=True)
+        # pyserial's `exclusive` is an advisory flock, which only programs that ask for it
+        # respect (pymavlink and ModemManager do not): TIOCEXCL makes the kernel refuse any
+        # further open of the tty (EBUSY) while this one holds it, root's excepted.
+        try:
+            fcntl.ioctl(port.fd, termios.TIOCEXCL)
+        except OSError as exc:  # not a tty (a test's pipe): the flock still holds
+            log.debug("%s: TIOCEXCL refused: %s", self.connection, exc)
+        return port
 
     @property
     def is_open(self) -> bool:

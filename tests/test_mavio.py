@@ -172,6 +172,13 @@ def test_serial_is_raw_non_blocking_and_exclusive():
         with pytest.raises(ValueError) as e:
             open_transport(name)
         assert "lock" in str(e.value) and "in use by another program" in str(e.value)
+        # And not by the advisory lock alone, which pymavlink and ModemManager do not ask
+        # for: the tty is in exclusive mode (TIOCGEXCL, Linux: _IOR('T', 0x40, int)).
+        import fcntl
+        import struct
+
+        excl = fcntl.ioctl(t.fd, 0x80045440, struct.pack("i", 0))
+        assert struct.unpack("i", excl)[0] == 1
         t.close()
     finally:
         os.close(master)
