@@ -180,3 +180,24 @@ def test_px4_forwards_all_but_its_own_messages_and_heartbeats():
     assert r.route(wire(lock, (1, 191)), companion, 2) == (True, [gcs])
     cmd = M.MAVLink_command_long_message(1, 191, 512, 0, 148, 0, 0, 0, 0, 0, 0)
     assert r.route(wire(cmd, (255, 190)), gcs, 2) == (True, [companion])
+
+
+def test_px4_forwards_only_between_instances_whose_forwarding_is_on():
+    # Stock PX4 (and the kit) forward on instance 0 (TELEM1) only: nothing crosses between
+    # a companion on TELEM2 and a ground station on TELEM1 (Mavlink::handle_message,
+    # forward_message). The shim's channel n is instance n, read from MAV_n_FORWARD.
+    from sitl.autopilot.personality import personality
+
+    stock = {k: p.value for k, p in personality("px4").params.items()}
+    assert [stock[f"MAV_{n}_FORWARD"] for n in range(3)] == [1, 0, 0]
+    r = Router("px4", 1, forwarding=lambda c: bool(stock.get(f"MAV_{c}_FORWARD", 0)))
+    gcs, companion = 0, 1
+    r.route(_hb((255, 190), M.MAV_TYPE_GCS), gcs, 2)
+    r.route(_hb((1, 191), M.MAV_TYPE_ONBOARD_CONTROLLER), companion, 2)
+    lock = M.MAVLink_named_value_int_message(40, b"LOCKSTEP", 0)
+    assert r.route(wire(lock, (1, 191)), companion, 2) == (True, [])
+    cmd = M.MAVLink_command_long_message(1, 191, 512, 0, 148, 0, 0, 0, 0, 0, 0)
+    assert r.route(wire(cmd, (255, 190)), gcs, 2) == (True, [])
+    # With MAV_1_FORWARD 1 both forward, and the broadcast crosses.
+    r.forwarding = lambda c: c in (0, 1)
+    assert r.route(wire(lock, (1, 191)), companion, 2) == (True, [gcs])

@@ -301,6 +301,12 @@ _PX4_PARAMS = {
                                              301, 401, 1000)),
     "MAV_1_MODE": Param(2, _INT32, values=(0, 1, 2, 3, 4, 5, 7, 8, 10, 11, 12)),
     "SER_TEL2_BAUD": Param(921600, _INT32),
+    # module.yaml: MAV_n_FORWARD default [true, false, false]. The shim's channel n is
+    # MAVLink instance n (channel 0 TELEM1's, 1 TELEM2's): a message crosses from one to
+    # another only when both forward (Mavlink::handle_message, forward_message).
+    "MAV_0_FORWARD": Param(1, _INT32, values=(0, 1)),
+    "MAV_1_FORWARD": Param(0, _INT32, values=(0, 1)),
+    "MAV_2_FORWARD": Param(0, _INT32, values=(0, 1)),
     "COM_DISARM_LAND": Param(2.0), "COM_RC_IN_MODE": Param(4, _INT32),
     # 2.5 m in commander_params.c is a multicopter default; fixed-wing airframes set more.
     "MIS_TAKEOFF_ALT": Param(50.0), "RTL_RETURN_ALT": Param(60.0),

@@ -17,17 +17,21 @@ came on, as both autopilots answer.
   channels that system/component was heard on. It is processed locally when it has no
   target, targets 0, or this system and component 0 or 1, or targets this system but was
   forwarded nowhere. RADIO / RADIO_STATUS and ADSB_VEHICLE are never forwarded.
-* **PX4** (``Mavlink::forward_message``, ``src/modules/mavlink/mavlink_main.cpp``), with
-  forwarding on for every channel (``MAV_n_FORWARD`` 1): everything is processed locally (the
-  handlers check targets) and forwarded, except a message targeted at exactly this system
-  and component, and heartbeats (not forwarded unless ``MAV_HB_FORW_EN``), to the channels
-  on which its target (any, for a broadcast) was seen.
+* **PX4** (``Mavlink::handle_message``, ``Mavlink::forward_message``,
+  ``src/modules/mavlink/mavlink_main.cpp``): everything is processed locally (the handlers
+  check targets). A message received on an instance with forwarding on (``MAV_n_FORWARD``;
+  stock only instance 0, TELEM1) goes on to the other instances with forwarding on on which
+  its target (any, for a broadcast) was seen, except a message targeted at exactly this
+  system and component, and heartbeats (not forwarded unless ``MAV_HB_FORW_EN``). The
+  shim's channel n is instance n: with the stock values nothing crosses between a companion
+  on one channel and a ground station on another, as nothing crosses TELEM2 and TELEM1.
 
 In-process runs have one channel per shim and route nothing.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 __all__ = ["Router"]
@@ -44,11 +48,15 @@ class Router:
     """One autopilot's routing table and rules (see the module docstring)."""
 
     def __init__(self, personality: str, system_id: int, component_id: int = 1,
-                 forward_heartbeats: bool = False) -> None:
+                 forward_heartbeats: bool = False,
+                 forwarding: Callable[[int], bool] | None = None) -> None:
         self.personality = personality
         self.system_id = system_id
         self.component_id = component_id
         self.forward_heartbeats = forward_heartbeats  #: PX4 MAV_HB_FORW_EN
+        #: PX4: whether channel n forwards (MAV_n_FORWARD, read when a message comes);
+        #: None: every channel does
+        self.forwarding = forwarding
         #: (system, component) -> the channels it was heard on
         self.routes: dict[tuple[int, int], set[int]] = {}
         self.forwarded = 0
@@ -107,9 +115,12 @@ class Router:
             return []
         if msg.get_type() == "HEARTBEAT" and not self.forward_heartbeats:
             return []
+        fwd = self.forwarding or (lambda _c: True)
+        if not fwd(channel):
+            return []
         out = []
         for c in range(channels):
-            if c == channel:
+            if c == channel or not fwd(c):
                 continue
             seen = [(s, k) for (s, k), chans in self.routes.items() if c in chans]
             if ts == 0 and seen or any(s == ts and tc in (0, k) for s, k in seen):

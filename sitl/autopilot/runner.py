@@ -151,7 +151,8 @@ def run_shim(
         raise ValueError(f"speedup must be positive, not {speedup}")
     if router is None:
         router = Router(shim.pers.name if shim.is_plane else "ardupilot",
-                        shim.config.system_id)
+                        shim.config.system_id,
+                        forwarding=lambda c: bool(shim.params.get(f"MAV_{c}_FORWARD", 0)))
     wall = clock or WallClock()
     heard = False
     free_running = False
