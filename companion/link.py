@@ -3,7 +3,9 @@
 What the link keeps: the autopilot's telemetry state (mode, armed, in the air, healthy,
 airspeed, home), the clock offset to the autopilot (TIMESYNC), the telemetry streams it
 asked for (SET_MESSAGE_INTERVAL; a timed-out, temporarily refused or silent stream is asked
-again within bounds, a refused one falls back), and loss detection (``lost`` once nothing
+again within bounds, a refused one falls back, and one the control loop steps on that
+arrives at under half its rate -- another client set it down -- is asked again, within
+bounds too), and loss detection (``lost`` once nothing
 has arrived for ``loss_timeout_s`` on the link's clock). Only the autopilot itself (the
 target system's component 1) is listened to, and only what it sends to everyone or to the
 companion (:meth:`AutopilotLink.accepts`): a gimbal or camera of the same system, another
@@ -74,6 +76,16 @@ DEFAULT_ORIGIN = (24.4, 54.4, 0.0)
 MAX_STREAM_REQUESTS = 3
 STREAM_RETRY_S = 2.0  #: wait before re-asking a timed-out or temporarily refused stream
 STREAM_SEEN_WAIT_S = 3.0  #: an accepted stream must show up within this (or 3 periods)
+#: The streams the control loop steps on (ATTITUDE, the IMU's: asked at 10 Hz or more) are
+#: watched once they arrive: a ground station or router sharing the channel may set their
+#: rates down (ArduPilot's REQUEST_DATA_STREAM sets every SR group of the channel, ATTITUDE
+#: with them; MAVProxy sends one at 4 Hz on connecting), and the companion would then fly on
+#: a 4 Hz loop. Below RATE_LOW_FRACTION of the rate asked over RATE_WINDOW_S of link time,
+#: the stream is asked for again, at most RATE_REASKS times per set-up.
+RATE_WATCH_MIN_HZ = 10.0
+RATE_WINDOW_S = 5.0
+RATE_LOW_FRACTION = 0.5
+RATE_REASKS = 3
 HOME_RETRY_S = 5.0
 HOME_MAX_REQUESTS = 12
 #: EXTENDED_SYS_STATE older than this no longer says whether the vehicle flies.
@@ -167,6 +179,10 @@ class StreamState:
     accepted_at: float | None = None
     retry_at: float | None = None
     seen: int = 0  #: messages of this kind since the last request
+    #: rate watch (RATE_WINDOW_S): start of the window and its count, re-asks made
+    window_start: float | None = None
+    window_count: int = 0
+    rate_reasks: int = 0
 
 
 class AutopilotLink:
@@ -311,6 +327,7 @@ class AutopilotLink:
         st = self.streams.get(mtype)
         if st is not None:
             st.seen += 1
+            st.window_count += 1
             if st.state == "accepted":
                 st.state = "seen"
         if mtype == "ATTITUDE":
@@ -518,6 +535,7 @@ class AutopilotLink:
             st = self.streams[req.name] = StreamState(req)
         st.requests += 1
         st.state, st.seen, st.retry_at, st.accepted_at = "pending", 0, None, None
+        st.window_start = None
         quiet = _REFUSED if req.fallback else ()
         self.commands.send(M.MAV_CMD_SET_MESSAGE_INTERVAL, (req.msg_id, 1e6 / req.hz),
                            on_result=lambda r, s=st: self._on_stream_result(s, r),
@@ -548,6 +566,8 @@ class AutopilotLink:
                                 req.name, req.hz, st.requests)
                 else:
                     self._request_stream(req)
+            elif st.state == "seen" and req.hz >= RATE_WATCH_MIN_HZ and not self.lost:
+                self._watch_rate(st, now)
             elif (st.state == "accepted" and st.accepted_at is not None
                   and now - st.accepted_at > max(STREAM_SEEN_WAIT_S, 3.0 / req.hz)):
                 if st.requests >= MAX_STREAM_REQUESTS:
@@ -556,6 +576,35 @@ class AutopilotLink:
                                 "requests", self.name, req.name, req.hz, st.requests)
                 else:
                     self._request_stream(req)
+
+    def _watch_rate(self, st: StreamState, now: float) -> None:
+        """Ask again for a control-loop stream that arrives at well under its rate (see
+        RATE_WINDOW_S): another client on the channel has set it down."""
+        if st.window_start is None:
+            st.window_start, st.window_count = now, 0
+            return
+        elapsed = now - st.window_start
+        if elapsed < RATE_WINDOW_S:
+            return
+        rate = st.window_count / elapsed
+        st.window_start, st.window_count = now, 0
+        req = st.request
+        if rate >= RATE_LOW_FRACTION * req.hz:
+            return
+        if st.rate_reasks >= RATE_REASKS:
+            if st.rate_reasks == RATE_REASKS:
+                st.rate_reasks += 1
+                log.error("%s: %s still at %.1f Hz after %d requests for %g Hz: not asking "
+                          "again, the control loop steps at that rate (another client keeps "
+                          "setting the stream rates: stop it)", self.name, req.name, rate,
+                          RATE_REASKS, req.hz)
+            return
+        st.rate_reasks += 1
+        log.warning("%s: %s arrives at %.1f Hz, asked for %g Hz: asking again (a ground "
+                    "station or router on the link set the stream rates? MAVProxy: "
+                    "--streamrate -1 leaves them alone)", self.name, req.name, rate, req.hz)
+        st.requests = 0  # a fresh request: its own bounded retries
+        self._request_stream(req)
 
     def _request_home(self) -> None:
         self._home_requests += 1

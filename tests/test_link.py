@@ -29,6 +29,7 @@ from companion.commands import TIMEOUT, CommandSender
 from companion.extnav import body_from_ned, enu_to_ned
 from companion.link import (
     MAX_STREAM_REQUESTS,
+    RATE_REASKS,
     AutopilotLink,
     ControlState,
     Release,
@@ -70,6 +71,10 @@ class FakeAutopilot:
         self.rx: list[tuple[float, Any]] = []
         self.step_index = 0
         self.silent = False  #: sends nothing, hears nothing (a radio dropout)
+        #: ATTITUDE every this many steps (1: the companion's 25 Hz); a SET_MESSAGE_INTERVAL
+        #: for it sets it back to 1 unless `attitude_sticky`
+        self.attitude_every = 1
+        self.attitude_sticky = False
 
     # -- out
     def heartbeat(self) -> None:
@@ -95,7 +100,8 @@ class FakeAutopilot:
             self.sys_status()
         if self.landed is not None and k % 12 == 0:
             self.ep.send(M.MAVLink_extended_sys_state_message(0, self.landed))
-        self.ep.send(M.MAVLink_attitude_message(self.time_ms, 0.0, 0.0, 0.0, 0, 0, 0))
+        if k % self.attitude_every == 0:
+            self.ep.send(M.MAVLink_attitude_message(self.time_ms, 0.0, 0.0, 0.0, 0, 0, 0))
         self.step_index += 1
 
     @property
@@ -125,6 +131,9 @@ class FakeAutopilot:
         cmd = m.command
         if cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             result = self.stream_results.get(int(m.param1), M.MAV_RESULT_ACCEPTED)
+            if (int(m.param1) == M.MAVLINK_MSG_ID_ATTITUDE and result == M.MAV_RESULT_ACCEPTED
+                    and not self.attitude_sticky):
+                self.attitude_every = 1
         else:
             result = self.results.get(cmd, M.MAV_RESULT_ACCEPTED)
         if result is None:
@@ -363,6 +372,42 @@ def test_unanswered_stream_request_retried_then_re_requested_within_bounds(caplo
     assert rig.link.streams["VFR_HUD"].state == "gave_up"
     # The other streams were not held up behind it for ever.
     assert rig.link.streams["SYS_STATUS"].state == "seen"
+
+
+def test_a_control_stream_set_down_by_another_client_is_asked_for_again(caplog):
+    # A ground station on the channel sets ATTITUDE down to 4 Hz (ArduPilot's
+    # REQUEST_DATA_STREAM, MAVProxy's default): the control loop would step at 4 Hz.
+    rig = Rig()
+    rig.run(3.0)
+    assert rig.link.streams["ATTITUDE"].state == "seen"
+    before = len(_interval_requests(rig))
+    rig.ap.attitude_every = 6  # 25 Hz / 6 ~ 4 Hz
+    with caplog.at_level(logging.WARNING):
+        rig.run(12.0)
+    again = [r for r in _interval_requests(rig)[before:] if r[1] == M.MAVLINK_MSG_ID_ATTITUDE]
+    assert len(again) == 1 and again[0][2] == pytest.approx(40_000)
+    assert rig.ap.attitude_every == 1  # the autopilot took the companion's interval again
+    said = [r.getMessage() for r in caplog.records if "ATTITUDE arrives at" in r.getMessage()]
+    assert len(said) == 1 and "asked for 25 Hz" in said[0]
+    # Nothing else was asked again because of it: the same run at 25 Hz throughout asks
+    # for the other streams alike (the fake never sends some of them: asked within bounds).
+    calm = Rig()
+    calm.run(15.0)
+    others = [r[1:] for r in _interval_requests(rig) if r[1] != M.MAVLINK_MSG_ID_ATTITUDE]
+    assert others == [r[1:] for r in _interval_requests(calm)
+                      if r[1] != M.MAVLINK_MSG_ID_ATTITUDE]
+
+
+def test_a_control_stream_held_down_is_asked_for_a_bounded_number_of_times(caplog):
+    rig = Rig()
+    rig.run(3.0)
+    before = len(_interval_requests(rig))
+    rig.ap.attitude_every, rig.ap.attitude_sticky = 6, True  # a client that insists
+    with caplog.at_level(logging.WARNING):
+        rig.run(40.0)
+    again = [r for r in _interval_requests(rig)[before:] if r[1] == M.MAVLINK_MSG_ID_ATTITUDE]
+    assert len(again) == RATE_REASKS
+    assert sum("not asking again" in r.getMessage() for r in caplog.records) == 1
 
 
 def test_temporarily_rejected_stream_re_requested():

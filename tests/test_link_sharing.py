@@ -35,7 +35,7 @@ from typing import Any
 import pytest
 from sitl_procs import ENV, EXE, free_udp_ports, stop
 
-from companion.link import ReleaseCause
+from companion.link import RATE_REASKS, ReleaseCause
 from companion.mavio import mavlink2 as M
 from companion.process import CompanionOptions, CompanionProcess
 
@@ -175,3 +175,92 @@ def test_a_ground_station_sharing_the_link_keeps_its_heartbeats_params_and_comma
     print(f"\nshared link: MAVProxy and the companion; {len(acks_for_others)} COMMAND_ACKs "
           f"for the ground station seen by the companion, none taken; streams {streams}; "
           f"{last.strip()}")
+
+
+def test_a_router_that_sets_the_stream_rates_down_does_not_slow_the_control_loop(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    # MAVProxy as router, the companion flying engaged at 25 Hz; then the ground station sets
+    # the stream rate (`set streamrate 4`, what MAVProxy does by default on connecting): its
+    # REQUEST_DATA_STREAM sets every SR group of the shared channel, ATTITUDE with them. The
+    # companion sees its control stream fall to 4 Hz and asks for 25 Hz again.
+    p_sitl, p_comp, p_fix = free_udp_ports(3)
+    sitl = subprocess.Popen(EXE + [
+        "sitl", "--realtime", "--airborne", "--personality", "ardupilot", "--seed", "3",
+        "--duration", "300", "--mavlink", f"udpin:127.0.0.1:{p_sitl}",
+        "--fix-feed", f"127.0.0.1:{p_fix}"], env=ENV, stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True)
+    sitl_lines = Lines(sitl)
+    exe = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent))
+    mp_cmd = [sys.executable, exe] if exe else [sys.executable, "-m", "MAVProxy.mavproxy"]
+    mavproxy = subprocess.Popen(
+        mp_cmd + [f"--master=udpout:127.0.0.1:{p_sitl}", f"--out=udpout:127.0.0.1:{p_comp}",
+                  "--streamrate=-1", "--no-state", f"--state-basedir={tmp_path}"],
+        cwd=tmp_path, env=dict(ENV, HOME=str(tmp_path)), stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    mp = Lines(mavproxy)
+    proc = CompanionProcess(CompanionOptions(
+        mavlink=f"udpin:127.0.0.1:{p_comp}", engage=True, system_id=1,
+        fixes=("127.0.0.1", p_fix)))
+    attitudes: list[float] = []
+
+    def say(line: str) -> None:
+        assert mavproxy.stdin is not None
+        mavproxy.stdin.write(line + "\n")
+        mavproxy.stdin.flush()
+
+    def fly(seconds: float) -> None:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < seconds:
+            proc.step()
+
+    def rate(since: float, until: float) -> float:
+        return sum(since < t <= until for t in attitudes) / (until - since)
+
+    try:
+        proc.build()
+        link, ep = proc.link, proc.endpoint
+        assert link is not None and ep is not None
+        poll = ep.poll
+
+        def recording_poll() -> list[Any]:
+            msgs = poll()
+            attitudes.extend(time.monotonic() for m in msgs if m.get_type() == "ATTITUDE")
+            return msgs
+
+        ep.poll = recording_poll  # type: ignore[method-assign]
+        deadline = time.monotonic() + WALL_S
+        while link.control.name != "ENGAGED" and time.monotonic() < deadline:
+            proc.step()
+        assert link.control.name == "ENGAGED", (link.control, link.release_reason)
+        fly(3.0)
+        t_before = time.monotonic()
+        with caplog.at_level("WARNING", logger="companion.link"):
+            say("set streamrate 4")
+            fly(24.0)
+        engaged = link.control.name
+    finally:
+        proc.shutdown()
+        stop(sitl)
+        sitl_lines.join()
+        if mavproxy.poll() is None:
+            with contextlib.suppress(BrokenPipeError, OSError):
+                say("exit")
+        stop(mavproxy)
+
+    # ATTITUDEs per wall second since the router's request.
+    per_s = [sum(t_before + k < t <= t_before + k + 1 for t in attitudes) for k in range(24)]
+    before = rate(t_before - 3.0, t_before)
+    reasks = [r.getMessage() for r in caplog.records if "ATTITUDE arrives at" in r.getMessage()]
+    gave_up = [r.getMessage() for r in caplog.records if "not asking again" in r.getMessage()]
+    print(f"\nrouter sets 4 Hz: ATTITUDE {before:.1f} Hz before; per second after: {per_s}; "
+          f"{len(reasks)} re-asks, gave up: {bool(gave_up)}")
+    # The router did set it down, and the companion saw it within its window and asked again.
+    assert before > 20.0 and min(per_s[1:5]) <= 6, (before, per_s, "".join(mp.out[-20:]))
+    assert 1 <= len(reasks) <= RATE_REASKS, reasks
+    first = next(k for k in range(1, 24) if per_s[k] >= 20)  # 25 Hz again after a re-ask
+    assert first <= 5 + 3, per_s
+    # MAVProxy sets the rates again and again: the companion asks a bounded number of
+    # times, says so, and flies on (engaged) at the rate it gets -- no tug of war for ever.
+    if len(reasks) == RATE_REASKS:
+        assert len(gave_up) <= 1
+    assert engaged == "ENGAGED"
