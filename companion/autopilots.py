@@ -103,6 +103,11 @@ class AutopilotProfile:
     status_active_means_flying: bool
     takeoff_mode: str | None = None  #: takeoff by mode change (ArduPlane TAKEOFF)
     return_mode: str | None = None  #: return by mode change (ArduPlane RTL)
+    #: whether the link asks again for a control-loop stream set down by another client
+    #: (``companion.link.RATE_WINDOW_S``): the fixed-wing's attitude loop steps on every
+    #: ATTITUDE; a relay's position hold does not need 25 Hz (and the SITL's in-process
+    #: relays, stepped at 5 Hz, send no more)
+    watch_stream_rates: bool = True
     _names: Mapping[int, str] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -231,7 +236,8 @@ ARDUCOPTER = AutopilotProfile(
     name="arducopter", label="ArduCopter", autopilot=M.MAV_AUTOPILOT_ARDUPILOTMEGA,
     modes=_COPTER_MODES, offboard_mode="GUIDED", warmup_s=0.0, ack_confirms_mode=True,
     streams=_COPTER_STREAMS, extnav="ardupilot_odometry",
-    status_active_means_flying=True, takeoff_mode=None, return_mode="RTL")
+    status_active_means_flying=True, takeoff_mode=None, return_mode="RTL",
+    watch_stream_rates=False)
 
 PX4_FW = AutopilotProfile(
     name="px4", label="PX4 fixed-wing", autopilot=M.MAV_AUTOPILOT_PX4,

@@ -566,7 +566,8 @@ class AutopilotLink:
                                 req.name, req.hz, st.requests)
                 else:
                     self._request_stream(req)
-            elif st.state == "seen" and req.hz >= RATE_WATCH_MIN_HZ and not self.lost:
+            elif (st.state == "seen" and req.hz >= RATE_WATCH_MIN_HZ and not self.lost
+                  and self.profile is not None and self.profile.watch_stream_rates):
                 self._watch_rate(st, now)
             elif (st.state == "accepted" and st.accepted_at is not None
                   and now - st.accepted_at > max(STREAM_SEEN_WAIT_S, 3.0 / req.hz)):
