@@ -204,9 +204,8 @@ class FixedWingCompanion:
         with the IMU sample nearest its stamp; repeats and older stamps are not stepped.
         """
         for m in msgs:
-            if not self.link.accepts(m):
+            if not self.link.handle(m):
                 continue  # another system's or component's, or addressed to someone else
-            self.link.handle(m)
             mtype = m.get_type()
             if mtype == "ATTITUDE":
                 due, repeat = self.attitudes.offer(m)
@@ -420,9 +419,8 @@ class HoverCompanion:
         """One step per new ATTITUDE (the copter shim's and ArduCopter's step), as
         :meth:`FixedWingCompanion.process`: repeats and older stamps are not stepped."""
         for m in msgs:
-            if not self.link.accepts(m):
+            if not self.link.handle(m):
                 continue
-            self.link.handle(m)
             if m.get_type() == "ATTITUDE":
                 due, repeat = self.attitudes.offer(m)
                 if due is not None:

@@ -309,11 +309,12 @@ class AutopilotLink:
                     "listens to system id %d only (--system-id)", self.name, sysid,
                     self.target_system)
 
-    def handle(self, msg: Any) -> None:
+    def handle(self, msg: Any) -> bool:
         """Take one message from the endpoint (every one: the link filters, see
-        :meth:`accepts`)."""
+        :meth:`accepts`); whether it was the companion's (the flight code steps on nothing
+        else)."""
         if not self.accepts(msg):
-            return
+            return False
         now = self.clock.now()
         self.last_rx = now
         if self.control is ControlState.ENGAGING and self._engage_wait is None:
@@ -360,6 +361,7 @@ class AutopilotLink:
             log.info("%s: autopilot says: %s", self.name, text)
         if mtype in ("HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "COMMAND_ACK"):
             self._update_control()
+        return True
 
     def _on_attitude(self, msg: Any) -> None:
         t = msg.time_boot_ms / 1000.0

@@ -94,11 +94,8 @@ class RecordingLink:
         self.extnav.append((stamp_s, tuple(position)))
         return True
 
-    def accepts(self, msg: Any) -> bool:
+    def handle(self, msg: Any) -> bool:
         return True
-
-    def handle(self, msg: Any) -> None:
-        pass
 
     def service(self) -> None:
         pass
