@@ -29,6 +29,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -72,91 +73,119 @@ class Lines:
         self._thread.join(timeout=10)
 
 
-def test_a_ground_station_sharing_the_link_keeps_its_heartbeats_params_and_commands(
-        tmp_path: Path) -> None:
-    p_sitl, p_comp, p_fix = free_udp_ports(3)
-    sitl = subprocess.Popen(EXE + [
-        "sitl", "--realtime", "--airborne", "--personality", "ardupilot", "--seed", "3",
-        "--duration", "300", "--mavlink", f"udpin:127.0.0.1:{p_sitl}",
-        "--fix-feed", f"127.0.0.1:{p_fix}"], env=ENV, stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT, text=True)
-    sitl_lines = Lines(sitl)
-    exe = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent))
-    mp_cmd = [sys.executable, exe] if exe else [sys.executable, "-m", "MAVProxy.mavproxy"]
-    mavproxy = subprocess.Popen(
-        mp_cmd + [f"--master=udpout:127.0.0.1:{p_sitl}", f"--out=udpout:127.0.0.1:{p_comp}",
-                  "--streamrate=-1", "--no-state", f"--state-basedir={tmp_path}"],
-        cwd=tmp_path, env=dict(ENV, HOME=str(tmp_path)), stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    mp = Lines(mavproxy)
-    proc = CompanionProcess(CompanionOptions(
-        mavlink=f"udpin:127.0.0.1:{p_comp}", engage=True, system_id=1,
-        fixes=("127.0.0.1", p_fix)))
-    acks_for_others: list[Any] = []
+class SharedLink:
+    """The set-up of both tests: ``albatross sitl --realtime --airborne`` (ArduPlane), stock
+    MAVProxy as its router and ground station (``say`` types a command on its stdin), and
+    the real companion (``--engage``) behind MAVProxy's output; every process stopped on
+    leaving the ``with`` block, whatever happened."""
 
-    def say(line: str) -> None:
-        assert mavproxy.stdin is not None
-        mavproxy.stdin.write(line + "\n")
-        mavproxy.stdin.flush()
+    def __init__(self, tmp_path: Path) -> None:
+        p_sitl, p_comp, p_fix = free_udp_ports(3)
+        self.sitl = subprocess.Popen(EXE + [
+            "sitl", "--realtime", "--airborne", "--personality", "ardupilot", "--seed", "3",
+            "--duration", "300", "--mavlink", f"udpin:127.0.0.1:{p_sitl}",
+            "--fix-feed", f"127.0.0.1:{p_fix}"], env=ENV, stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT, text=True)
+        self.sitl_lines = Lines(self.sitl)
+        exe = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent))
+        mp_cmd = [sys.executable, exe] if exe else [sys.executable, "-m", "MAVProxy.mavproxy"]
+        self.mavproxy = subprocess.Popen(
+            mp_cmd + [f"--master=udpout:127.0.0.1:{p_sitl}",
+                      f"--out=udpout:127.0.0.1:{p_comp}",
+                      "--streamrate=-1", "--no-state", f"--state-basedir={tmp_path}"],
+            cwd=tmp_path, env=dict(ENV, HOME=str(tmp_path)), stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        self.mp = Lines(self.mavproxy)
+        self.proc = CompanionProcess(CompanionOptions(
+            mavlink=f"udpin:127.0.0.1:{p_comp}", engage=True, system_id=1,
+            fixes=("127.0.0.1", p_fix)))
 
-    def fly_until(text: str, what: str) -> str:
-        """Step the companion until MAVProxy prints ``text``."""
-        deadline = time.monotonic() + WALL_S
-        while time.monotonic() < deadline:
-            proc.step()
-            line = mp.seen(text)
-            if line is not None:
-                return line
-            if sitl.poll() is not None or mavproxy.poll() is not None:
-                break
-        raise AssertionError(f"{what}: MAVProxy never printed {text!r}:\n"
-                             + "".join(mp.out[-30:]) + "\nsitl:\n" + "".join(sitl_lines.out))
+    def __enter__(self) -> SharedLink:
+        return self
 
-    try:
-        proc.build()
-        link, ep = proc.link, proc.endpoint
+    def __exit__(self, *exc: object) -> None:
+        self.proc.shutdown()
+        stop(self.sitl)
+        self.sitl_lines.join()
+        if self.mavproxy.poll() is None:
+            with contextlib.suppress(BrokenPipeError, OSError):
+                self.say("exit")
+        stop(self.mavproxy)
+
+    def say(self, line: str) -> None:
+        assert self.mavproxy.stdin is not None
+        self.mavproxy.stdin.write(line + "\n")
+        self.mavproxy.stdin.flush()
+
+    def build(self, on_messages: Callable[[list[Any]], None]) -> Any:
+        """Build the companion, hand every batch it polls to ``on_messages``; its link."""
+        self.proc.build()
+        link, ep = self.proc.link, self.proc.endpoint
         assert link is not None and ep is not None
         poll = ep.poll
 
         def recording_poll() -> list[Any]:
             msgs = poll()
-            for m in msgs:
-                if m.get_type() == "COMMAND_ACK" and m.target_system not in (0, 1):
-                    acks_for_others.append(m)
+            on_messages(msgs)
             return msgs
 
         ep.poll = recording_poll  # type: ignore[method-assign]
-        fly_until("Detected vehicle 1:1", "vehicle detected")
-        fly_until("Received ", "the parameter list")  # "Received N parameters"
+        return link
+
+    def engage(self, link: Any) -> None:
         deadline = time.monotonic() + WALL_S
         while link.control.name != "ENGAGED" and time.monotonic() < deadline:
-            proc.step()
+            self.proc.step()
         assert link.control.name == "ENGAGED", (link.control, link.release_reason)
-        say("param fetch SYSID_MYGCS")
-        assert "255" in fly_until("SYSID_MYGCS = ", "a parameter read")
+
+    def fly(self, seconds: float) -> None:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < seconds:
+            self.proc.step()
+
+    def fly_until(self, text: str, what: str) -> str:
+        """Step the companion until MAVProxy prints ``text``."""
+        deadline = time.monotonic() + WALL_S
+        while time.monotonic() < deadline:
+            self.proc.step()
+            line = self.mp.seen(text)
+            if line is not None:
+                return line
+            if self.sitl.poll() is not None or self.mavproxy.poll() is not None:
+                break
+        raise AssertionError(f"{what}: MAVProxy never printed {text!r}:\n"
+                             + "".join(self.mp.out[-30:]) + "\nsitl:\n"
+                             + "".join(self.sitl_lines.out))
+
+
+def test_a_ground_station_sharing_the_link_keeps_its_heartbeats_params_and_commands(
+        tmp_path: Path) -> None:
+    acks_for_others: list[Any] = []
+
+    def record_acks(msgs: list[Any]) -> None:
+        acks_for_others.extend(m for m in msgs if m.get_type() == "COMMAND_ACK"
+                               and m.target_system not in (0, 1))
+
+    with SharedLink(tmp_path) as s:
+        link = s.build(record_acks)
+        s.fly_until("Detected vehicle 1:1", "vehicle detected")
+        s.fly_until("Received ", "the parameter list")  # "Received N parameters"
+        s.engage(link)
+        s.say("param fetch SYSID_MYGCS")
+        assert "255" in s.fly_until("SYSID_MYGCS = ", "a parameter read")
         # The companion's own command id, for a message this autopilot does not have.
-        say("long SET_MESSAGE_INTERVAL 9999 1000000")
-        fly_until("SET_MESSAGE_INTERVAL: FAILED", "the ground station's command")
-        t_cmd = time.monotonic()
-        while time.monotonic() - t_cmd < 2.0:  # the companion flies on, engaged
-            proc.step()
+        s.say("long SET_MESSAGE_INTERVAL 9999 1000000")
+        s.fly_until("SET_MESSAGE_INTERVAL: FAILED", "the ground station's command")
+        s.fly(2.0)  # the companion flies on, engaged
         assert link.control.name == "ENGAGED"
-        say("mode FBWA")  # the pilot takes over
-        fly_until("Mode FBWA", "the pilot's mode change")
+        s.say("mode FBWA")  # the pilot takes over
+        s.fly_until("Mode FBWA", "the pilot's mode change")
         t_mode = time.monotonic()
         while link.control.name == "ENGAGED" and time.monotonic() - t_mode < 5.0:
-            proc.step()
+            s.proc.step()
         streams = {name: st.state for name, st in link.streams.items()}
         results = list(link.commands.log)
-    finally:
-        proc.shutdown()
-        stop(sitl)
-        sitl_lines.join()
-        if mavproxy.poll() is None:
-            with contextlib.suppress(BrokenPipeError, OSError):
-                say("exit")
-        stop(mavproxy)
-
+    sitl_out = s.sitl_lines.out
     # The pilot's take-over released the companion; nothing else did.
     assert link.control.name == "RELEASED" and link.release_cause is ReleaseCause.MODE_CHANGE
     assert link.release_reason == "mode FBWA"
@@ -168,7 +197,7 @@ def test_a_ground_station_sharing_the_link_keeps_its_heartbeats_params_and_comma
                 and r == M.MAV_RESULT_FAILED], results
     assert streams and set(streams.values()) == {"seen"}, streams
     # The autopilot heard the ground station and the companion for what each is.
-    last = "".join(sitl_lines.out[-3:])
+    last = "".join(sitl_out[-3:])
     assert "ground station 255:230" in last and "onboard computer 1:191" in last, last
     gcs_beats = int(last.split("ground station 255:230 x")[1].split(",")[0].split()[0])
     assert gcs_beats >= 5, last
@@ -183,69 +212,22 @@ def test_a_router_that_sets_the_stream_rates_down_does_not_slow_the_control_loop
     # the stream rate (`set streamrate 4`, what MAVProxy does by default on connecting): its
     # REQUEST_DATA_STREAM sets every SR group of the shared channel, ATTITUDE with them. The
     # companion sees its control stream fall to 4 Hz and asks for 25 Hz again.
-    p_sitl, p_comp, p_fix = free_udp_ports(3)
-    sitl = subprocess.Popen(EXE + [
-        "sitl", "--realtime", "--airborne", "--personality", "ardupilot", "--seed", "3",
-        "--duration", "300", "--mavlink", f"udpin:127.0.0.1:{p_sitl}",
-        "--fix-feed", f"127.0.0.1:{p_fix}"], env=ENV, stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT, text=True)
-    sitl_lines = Lines(sitl)
-    exe = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent))
-    mp_cmd = [sys.executable, exe] if exe else [sys.executable, "-m", "MAVProxy.mavproxy"]
-    mavproxy = subprocess.Popen(
-        mp_cmd + [f"--master=udpout:127.0.0.1:{p_sitl}", f"--out=udpout:127.0.0.1:{p_comp}",
-                  "--streamrate=-1", "--no-state", f"--state-basedir={tmp_path}"],
-        cwd=tmp_path, env=dict(ENV, HOME=str(tmp_path)), stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    mp = Lines(mavproxy)
-    proc = CompanionProcess(CompanionOptions(
-        mavlink=f"udpin:127.0.0.1:{p_comp}", engage=True, system_id=1,
-        fixes=("127.0.0.1", p_fix)))
     attitudes: list[float] = []
-
-    def say(line: str) -> None:
-        assert mavproxy.stdin is not None
-        mavproxy.stdin.write(line + "\n")
-        mavproxy.stdin.flush()
-
-    def fly(seconds: float) -> None:
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < seconds:
-            proc.step()
 
     def rate(since: float, until: float) -> float:
         return sum(since < t <= until for t in attitudes) / (until - since)
 
-    try:
-        proc.build()
-        link, ep = proc.link, proc.endpoint
-        assert link is not None and ep is not None
-        poll = ep.poll
-
-        def recording_poll() -> list[Any]:
-            msgs = poll()
-            attitudes.extend(time.monotonic() for m in msgs if m.get_type() == "ATTITUDE")
-            return msgs
-
-        ep.poll = recording_poll  # type: ignore[method-assign]
-        deadline = time.monotonic() + WALL_S
-        while link.control.name != "ENGAGED" and time.monotonic() < deadline:
-            proc.step()
-        assert link.control.name == "ENGAGED", (link.control, link.release_reason)
-        fly(3.0)
+    with SharedLink(tmp_path) as s:
+        link = s.build(lambda msgs: attitudes.extend(
+            time.monotonic() for m in msgs if m.get_type() == "ATTITUDE"))
+        s.engage(link)
+        s.fly(3.0)
         t_before = time.monotonic()
         with caplog.at_level("WARNING", logger="companion.link"):
-            say("set streamrate 4")
-            fly(24.0)
+            s.say("set streamrate 4")
+            s.fly(24.0)
         engaged = link.control.name
-    finally:
-        proc.shutdown()
-        stop(sitl)
-        sitl_lines.join()
-        if mavproxy.poll() is None:
-            with contextlib.suppress(BrokenPipeError, OSError):
-                say("exit")
-        stop(mavproxy)
+    mp = s.mp
 
     # ATTITUDEs per wall second since the router's request.
     per_s = [sum(t_before + k < t <= t_before + k + 1 for t in attitudes) for k in range(24)]
