@@ -267,16 +267,17 @@ class Flight:
         def t() -> float:
             return float(proc.companion.t) if proc.companion is not None else 0.0
 
-        def handled(msg: Any) -> None:
-            handle(msg)
+        def handled(msg: Any) -> bool:
+            taken = handle(msg)
             mtype = msg.get_type()
             if msg.get_srcSystem() != SYSID:
-                return
+                return taken
             if mtype == "ATTITUDE":
                 self.events.append(Event("rx", mtype, t(), stamp=int(msg.time_boot_ms)))
             elif mtype == "HEARTBEAT" and msg.autopilot != M.MAV_AUTOPILOT_INVALID:
                 self.events.append(Event("rx", mtype, t(), mode=int(msg.custom_mode),
                                          control=link.control.name))
+            return taken
 
         def sent(msg: Any) -> None:
             mtype = msg.get_type()
