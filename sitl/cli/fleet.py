@@ -25,18 +25,22 @@ from sitl.fleet import processes as P
 from sitl.fleet.manifest import (
     FLEET_FILE,
     FleetFile,
+    ProcSpec,
     VehicleSpec,
     layout,
     read_json,
     vehicles,
     zenoh_config,
 )
+from sitl.fleet.supervisor import Supervisor
 
 __all__ = ["register"]
 
 log = logging.getLogger(__name__)
 
 DEFAULT_RUN = Path("runs/fleet")
+#: RUN/logs/SUPERVISOR_LOG: each exit, restart and give-up of a fleet process, one a line.
+SUPERVISOR_LOG = "supervisor.log"
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -145,7 +149,11 @@ def _fleet_up(args: argparse.Namespace) -> int:
                     raise ValueError(f"the world process did not start; see {spec.log}")
         print(f"fleet up: {len(specs)} processes ({len(vs)} vehicles), {args.mode}, "
               f"run folder {run} (started in {time.monotonic() - t0:.1f} s)", flush=True)
-        _watch(run, ff, stop, quiet=args.quiet)
+        sup = Supervisor(zip(specs, children, strict=False),
+                         lambda s: _respawn(s, env, args.nice), time.monotonic,
+                         on_event=lambda line: _supervisor_event(run, line))
+        children = sup.children  # the restarted ones too, for the reaping below
+        _watch(run, ff, stop, quiet=args.quiet, sup=sup, ff_path=ff_path)
     finally:
         for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):  # let the cleanup finish
             signal.signal(sig, signal.SIG_IGN)
@@ -153,7 +161,7 @@ def _fleet_up(args: argparse.Namespace) -> int:
                                timeout_s=10.0, reap=children)
         _remove_fleet_files(run)
         try:
-            print(f"fleet down: {len(children)} processes stopped"
+            print(f"fleet down: {sum(1 for s in specs if s.pid)} processes stopped"
                   + (f", {len(killed)} killed" if killed else ""), flush=True)
         except OSError:
             pass  # the terminal is gone
@@ -205,17 +213,50 @@ def _remove_fleet_files(run: Path) -> None:
         (run / name).unlink(missing_ok=True)
 
 
-def _watch(run: Path, ff, stop: list[bool], quiet: bool) -> None:
+def _respawn(spec: ProcSpec, env: dict[str, str], nice: int):
+    """``spec`` started again with its own command line, its log appended to (a line says
+    where the restart begins)."""
+    with open(spec.log, "a") as f:
+        f.write(f"\n=== fleet up: restarted ({spec.reason}) ===\n")
+    return P.spawn(spec.argv, Path(spec.log), env=env, nice=nice)
+
+
+def _supervisor_event(run: Path, line: str) -> None:
+    """One exit, restart or give-up: printed, and appended to RUN/logs/supervisor.log with
+    the fleet's simulated time (the figures from a kill to the restart read from it)."""
+    t = read_json(run / "world.json").get("t")
+    text = f"fleet: t={t if t is not None else float('nan'):.1f} s sim: {line}"
+    log.warning("%s", line)
+    try:
+        with open(run / "logs" / SUPERVISOR_LOG, "a") as f:
+            f.write(f"{time.time():.3f} {text}\n")
+        print(text, flush=True)
+    except OSError:
+        pass  # the terminal is gone; the log line is written first
+
+
+def _watch(run: Path, ff: FleetFile, stop: list[bool], quiet: bool,
+           sup: Supervisor | None = None, ff_path: Path | None = None) -> None:
+    """Until stopped: the supervisor's rounds every 0.2 s (``fleet.json`` rewritten when a
+    process changes), the live table every 0.5 s unless ``quiet``."""
     console = Console()
-    if quiet or not console.is_terminal:
+    live = None
+    if not quiet and console.is_terminal:
+        live = Live(_status_table(run, ff), console=console, refresh_per_second=2,
+                    transient=True)
+        live.start()
+    try:
+        last = time.monotonic()
         while not stop[0]:
             time.sleep(0.2)
-        return
-    with Live(_status_table(run, ff), console=console, refresh_per_second=2,
-              transient=True) as live:
-        while not stop[0]:
-            time.sleep(0.5)
-            live.update(_status_table(run, ff))
+            if sup is not None and not stop[0] and sup.poll() and ff_path is not None:
+                ff.write(ff_path)
+            if live is not None and time.monotonic() - last >= 0.5:
+                last = time.monotonic()
+                live.update(_status_table(run, ff))
+    finally:
+        if live is not None:
+            live.stop()
 
 
 def _fmt_mode(mode: int) -> str:
@@ -231,7 +272,9 @@ def status_dict(run: Path) -> dict:
     world = read_json(run / "world.json")
     gs = read_json(run / "groundstation.json")
     t_gs = float(gs.get("t", 0.0))
-    procs = {p.name: {"pid": p.pid, "alive": P.alive(p.pid, p.start_ticks)} for p in ff.procs}
+    procs = {p.name: {"pid": p.pid, "alive": P.alive(p.pid, p.start_ticks), "state": p.state,
+                      "restarts": p.restarts, "exit_code": p.exit_code, "reason": p.reason}
+             for p in ff.procs}
     seen = {v["name"]: v for v in gs.get("vehicles", [])}
     vehicles = {}
     for v in ff.vehicles:
@@ -248,12 +291,22 @@ def status_dict(run: Path) -> dict:
         "vehicles": vehicles}
 
 
+def _proc_state(p: dict) -> str:
+    """alive, restarting, down (the supervisor gave up or may not restart it), or dead (it
+    died and the launcher has not seen it yet, or the launcher is gone)."""
+    if p["alive"]:
+        return "alive"
+    if p["state"] == "restarting":
+        return "[yellow]restarting"
+    return "[red]down" if p["state"] == "down" else "[red]dead"
+
+
 def _status_table(run: Path, ff=None):
     try:
         d = status_dict(run)
     except ValueError as exc:
         return Table(title=str(exc))
-    dead = [n for n, p in d["procs"].items() if not p["alive"]]
+    dead = [f"{n} ({_proc_state(p)})" for n, p in d["procs"].items() if not p["alive"]]
     rtf = d["realtime_factor"]
     head = Table.grid(padding=(0, 2))
     head.add_row(f"t = {d['sim_time_s'] or 0:.1f} s sim", f"{rtf or 0:.2f}x real time",
@@ -295,8 +348,10 @@ def _fleet_status(args: argparse.Namespace) -> int:
     pt.add_column("process")
     pt.add_column("pid")
     pt.add_column("state")
+    pt.add_column("restarts")
+    pt.add_column("why")
     for name, p in d["procs"].items():
-        pt.add_row(name, str(p["pid"]), "alive" if p["alive"] else "[red]dead")
+        pt.add_row(name, str(p["pid"]), _proc_state(p), str(p["restarts"]), p["reason"])
     console.print(pt)
     vt = Table(title="vehicles as the ground station sees them")
     for c in ("vehicle", "heartbeat age [s]", "mode", "x", "y", "z", "states heard"):

@@ -57,6 +57,12 @@ class ProcSpec:
     log: str
     pid: int | None = None
     start_ticks: int | None = None  #: /proc start time, tells a reused pid apart
+    #: up | restarting | down (:mod:`sitl.fleet.supervisor`; "up" says nothing of a pid
+    #: that died since: ``fleet status`` checks /proc)
+    state: str = "up"
+    restarts: int = 0  #: restarts by the supervisor so far
+    exit_code: int | None = None  #: the last exit's Popen return code (< 0: a signal)
+    reason: str = ""  #: why it is down or restarting, or how often it was restarted
 
 
 @dataclass

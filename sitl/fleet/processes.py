@@ -16,7 +16,8 @@ import time
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
-__all__ = ["start_ticks", "cpu_seconds", "alive", "spawn", "stop_groups", "free_ports", "wait_port"]
+__all__ = ["start_ticks", "cpu_seconds", "alive", "spawn", "stop_groups", "kill_group",
+           "free_ports", "wait_port"]
 
 
 def _stat_fields(pid: int) -> list[str]:
@@ -108,6 +109,16 @@ def stop_groups(procs: Iterable[tuple[int, int | None]], timeout_s: float = 10.0
         except subprocess.TimeoutExpired:
             pass
     return killed
+
+
+def kill_group(pgid: int) -> None:
+    """SIGKILL what is left of a process group whose leader has exited (and been reaped):
+    the children a crashed process started must not outlive it into its restart."""
+    if _group_alive(pgid):
+        try:
+            os.killpg(pgid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
 
 
 def _group_alive(pgid: int) -> bool:
