@@ -8,7 +8,7 @@ loads into an autopilot is what the project checks and simulates.
 * The systemd units pass ``systemd-analyze verify`` (where it is installed) with their
   ExecStart pointed at this venv's ``albatross`` and their EnvironmentFile at the examples,
   and the command line they build from the example environment is one ``albatross``
-  accepts.
+  accepts; they restart a crash within a start limit, never an exit 2.
 * The example vehicle config and Zenoh configs load; docs/deploy.md explains every kit
   parameter.
 """
@@ -145,6 +145,35 @@ def test_the_unit_builds_a_command_line_albatross_accepts(unit: str):
         assert args.camera == "0" and args.ranging.startswith("serial:///dev/")
     else:
         assert args.bus == "zenoh:/etc/albatross/zenoh-station.json5"
+
+
+def _unit_sections(unit: Path) -> dict[str, dict[str, str]]:
+    """[Section] -> key -> value (the last of a repeated key, as systemd takes these)."""
+    out: dict[str, dict[str, str]] = {}
+    sec = out.setdefault("", {})
+    for line in unit.read_text().splitlines():
+        if line.startswith("[") and line.endswith("]"):
+            sec = out.setdefault(line[1:-1], {})
+        elif "=" in line and not line.startswith("#"):
+            key, _, value = line.partition("=")
+            sec[key.strip()] = value.strip()
+    return out
+
+
+@pytest.mark.parametrize("unit", sorted(UNITS))
+def test_the_unit_restarts_a_crash_within_bounds_but_not_a_configuration_error(unit: str):
+    # What `fleet up`'s supervisor does in SITL (sitl/fleet/supervisor.py), here without
+    # systemd-analyze: the start limit is a [Unit] key (systemd >= 230 ignores it in
+    # [Service]), and exit 2 is the CLI's configuration error.
+    from sitl.fleet.supervisor import CONFIG_ERROR_EXIT
+
+    u = _unit_sections(SYSTEMD / unit)
+    svc = u["Service"]
+    assert svc["Restart"] == "on-failure" and float(svc["RestartSec"]) > 0
+    assert svc["RestartPreventExitStatus"] == str(CONFIG_ERROR_EXIT)
+    assert 0 < int(u["Unit"]["StartLimitBurst"]) <= 10
+    assert float(u["Unit"]["StartLimitIntervalSec"]) > 0
+    assert "StartLimitBurst" not in svc and "StartLimitIntervalSec" not in svc
 
 
 @pytest.mark.skipif(shutil.which("systemd-analyze") is None,
