@@ -16,7 +16,9 @@ A malformed string, an unknown scheme, a bad port or baud, a missing device or a
 pyserial is a :class:`ValueError` naming the string and what is wrong, before anything opens.
 
 :class:`MavEndpoint` encodes and decodes real MAVLink 2 frames over a transport,
-counts and drops malformed bytes, and records every frame to a ``.tlog``.
+counts and drops malformed bytes, and records every frame to a ``.tlog``; given a
+:class:`~companion.signing.Signing`, it signs what it sends and refuses what is not signed
+with the key (:mod:`companion.signing`).
 :func:`addressed_to` says whether a message is for a given system and component (MAVLink's
 ``target_system`` / ``target_component``, 0 for everyone).
 """
@@ -35,12 +37,15 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2  # noqa: E402
+
+if TYPE_CHECKING:
+    from companion.signing import Signing
 
 __all__ = [
     "mavlink2",
@@ -476,6 +481,10 @@ class MavEndpoint:
 
     Malformed input (bad CRC, garbage, truncated frames) is counted in
     :attr:`rx_errors` and dropped, never raised. ``time_source`` stamps tlog records.
+    ``signing``: sign every frame sent and refuse unsigned, badly signed and replayed frames
+    (counted in :attr:`rx_refused`, not in :attr:`rx_errors`: they are well formed), with
+    ``link_id`` in the signatures; ``secure`` accepts unsigned frames on this link (an
+    autopilot's USB port, ArduPilot's channel 0).
     """
 
     def __init__(
@@ -486,6 +495,9 @@ class MavEndpoint:
         tlog: TlogWriter | None = None,
         time_source: Callable[[], float] | None = None,
         name: str = "mavlink",
+        signing: Signing | None = None,
+        link_id: int = 0,
+        secure: bool = False,
     ) -> None:
         self.transport = transport
         self.tlog = tlog
@@ -498,6 +510,10 @@ class MavEndpoint:
         self.tx_count = 0
         self.rx_bytes = 0  #: bytes received (frames and garbage alike)
         self.tx_bytes = 0  #: bytes sent: the link's load
+        self.rx_refused = 0  #: frames refused by signing (unsigned, other key, replayed)
+        self.signing = signing
+        if signing is not None:
+            signing.attach(self.mav, link_id, secure=secure, name=name)
 
     # pymavlink's MAVLink object writes encoded frames to its ``file``: this endpoint.
     def write(self, buf: bytes) -> None:
@@ -534,6 +550,8 @@ class MavEndpoint:
 
     def poll(self) -> list[Any]:
         """Decode everything that has arrived; return the valid messages."""
+        if self.signing is not None:
+            self.signing.tick()
         data = self.transport.recv()
         out: list[Any] = []
         while data:
@@ -546,6 +564,9 @@ class MavEndpoint:
                 msgs = None
             for m in msgs or ():
                 if m.get_type() == "BAD_DATA":
+                    if self.signing is not None and m.reason == _REFUSED:
+                        self.rx_refused += 1  # logged, rate-limited, by the signing
+                        continue
                     self.rx_errors += 1
                     log.debug("%s: bad MAVLink data: %s", self.name, m.reason)
                     continue
@@ -560,3 +581,11 @@ class MavEndpoint:
         self.transport.close()
         if self.tlog is not None:
             self.tlog.close()
+        if self.signing is not None:
+            self.signing.close()  # the timestamp stored at exit
+
+
+#: pymavlink's BAD_DATA reason for a frame its signature check refused
+#: (companion.signing.REFUSED_REASON; not imported, to keep this module's imports light).
+_REFUSED = "Invalid signature"
+

@@ -66,6 +66,7 @@ from companion.mesh import MeshNode, MeshRouter, random_first_seq
 from companion.phases import ORDER_OF_CODE, FlightPhases, Order, Telemetry, reason_code
 from companion.plan_follower import PlanFollower
 from companion.ranging import open_ranging
+from companion.signing import Signing
 from companion.vehicle import DEFAULT_VEHICLE_CONFIG, VehicleConfig, load_vehicle_config
 
 if TYPE_CHECKING:
@@ -105,6 +106,8 @@ class CompanionOptions:
     mavlink: str = "udpout:127.0.0.1:14550"
     #: the serial baud when ``mavlink`` names a serial port without one (None: 921600)
     baud: int | None = None
+    #: MAVLink 2 signing key file (companion/signing.py); None: unsigned
+    signing_key: Path | None = None
     vehicle_config: Path = DEFAULT_VEHICLE_CONFIG
     mission: Path | None = None
     start: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -256,9 +259,12 @@ class CompanionProcess:
         tlog = TlogWriter(o.tlog) if o.tlog else None
         # A part of the vehicle: the autopilot's system id, the onboard computer's component
         # (docs/autopilots.md, "Links").
+        signing = (Signing.from_key_file(o.signing_key, "companion")
+                   if o.signing_key is not None else None)  # SigningError names the file
         self.endpoint = MavEndpoint(open_transport(o.mavlink, o.baud), o.system_id,
                                     COMPANION_COMPONENT_ID, tlog=tlog,
-                                    time_source=self.clock.now, name="companion")
+                                    time_source=self.clock.now, name="companion",
+                                    signing=signing)
         self.vehicle = load_vehicle_config(o.vehicle_config)
         if self.role is Role.FIXED_WING:
             self.vehicle.check_planned_bank(self.scenario.fixed_wing.bank_limit_deg, "scenario")
@@ -532,6 +538,8 @@ class CompanionProcess:
         """The closing lines: where the companion ended, and what became of its detections."""
         c = self.companion
         lines = [f"companion: done at t={self._t():.1f} s, finished={self._finished()}"]
+        if self.endpoint is not None and self.endpoint.signing is not None:
+            lines.append(f"companion: MAVLink {self.endpoint.signing.summary()}")
         if c is None:
             return lines
         if self.releases:

@@ -83,6 +83,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="serial baud when --mavlink names none (default 921600, the "
                    "autopilot's companion port: ArduPilot SERIALn_BAUD 921, PX4 "
                    "SER_TEL2_BAUD 921600)")
+    p.add_argument("--signing-key", type=Path, metavar="FILE",
+                   help="MAVLink 2 signing with the autopilot: the key (64 hex digits, "
+                   "`openssl rand -hex 32`, mode 600; the autopilot set to the same one, "
+                   "docs/deploy.md); its timestamp is kept in FILE.timestamp, which must be "
+                   "writable. Every frame sent is signed; unsigned, badly signed and replayed "
+                   "frames are refused (default: no signing)")
     p.add_argument("--vehicle-config", type=Path, default=DEFAULT_VEHICLE_CONFIG,
                    help="vehicle config TOML (gains, limits, speed curve)")
     p.add_argument("--mission", type=Path,
@@ -150,7 +156,7 @@ def options_from_args(args: argparse.Namespace) -> CompanionOptions:
         scenario=args.scenario,
         position=parse_triple(args.position, "--position") if args.position else None,
         bus=args.bus, ranging=args.ranging, epoch=args.epoch, mavlink=args.mavlink,
-        baud=args.baud,
+        baud=args.baud, signing_key=args.signing_key,
         vehicle_config=args.vehicle_config, mission=args.mission,
         start=parse_start(args.start),
         fixes=parse_host_port(args.fixes) if args.fixes else None,

@@ -24,7 +24,16 @@ level (``ShimConfig.personality``; the differences are data in
   (loiter, RTL, takeoff, landing) and its position estimate (external navigation or dead
   reckoning) come from the flight layer behind :class:`FlightSeam`;
 * multirotor (relays and anchors): ArduCopter in GUIDED, SET_POSITION_TARGET_LOCAL_NED,
-  ATTITUDE + HIGHRES_IMU every step, as it always was.
+  ATTITUDE + HIGHRES_IMU every step, as it always was;
+* MAVLink 2 signing as ArduPilot has it (``GCS_Signing.cpp``), when the runner gives the shim
+  a :class:`~companion.signing.Signing` (:attr:`AutopilotShim.signing`, the endpoints attached
+  to it): SETUP_SIGNING stores the key and timestamp (all-zero: off) and applies them to
+  every channel at once, refused while armed ("ERROR: Won't setup signing when armed", as
+  ArduPilot 4.5 and PX4 1.18 do); with a key, unsigned, badly signed and replayed packets
+  never reach :meth:`AutopilotShim.handle` -- the endpoints refuse them, except RADIO_STATUS
+  and RADIO, and everything on a channel the runner marks as the USB port (ArduPilot's
+  channel 0; ``albatross sitl --usb-channel``; none by default: the companion's channel is a
+  TELEM port).
 
 The shim is transport- and clock-agnostic: a runner (:mod:`sitl.autopilot.runner`) calls
 :meth:`AutopilotShim.outgoing` for each channel (endpoint), feeds
@@ -47,6 +56,7 @@ import msgspec
 import numpy as np
 
 from companion.mavio import mavlink2
+from companion.signing import Signing
 from sitl.autopilot.fixedwing import FixedWing, FixedWingConfig
 from sitl.autopilot.multirotor import Multirotor, MultirotorConfig
 from sitl.autopilot.nav_estimate import NavEstimate
@@ -273,6 +283,9 @@ class AutopilotShim:
         #: any of them arrived (the lockstep runner's sign that the companion keeps up).
         self._recent_att: deque[int] = deque(maxlen=64)
         self.ack_count = 0
+        #: The autopilot's signing storage and state (companion/signing.py); None: a build
+        #: without signing (the in-process runs), SETUP_SIGNING ignored.
+        self.signing: Signing | None = None
         #: (role, system, component) -> heartbeats received; role "gcs" (what the autopilot
         #: takes for its ground station), "onboard" (PX4: an onboard controller of this
         #: system) or "other"
@@ -650,6 +663,10 @@ class AutopilotShim:
             if msg.tc1 == 0:  # a request: answer with our own clock [ns]
                 return [M.MAVLink_timesync_message(int(round(self.t * 1e9)), msg.ts1)]
             return []
+        if mtype == "SETUP_SIGNING":
+            if msg.target_system in (0, sysid):
+                self._setup_signing(msg)
+            return []  # no acknowledgement: SETUP_SIGNING is a message, not a command
         if not self.is_plane:
             return []
         if mtype == "PARAM_REQUEST_LIST":
@@ -711,6 +728,20 @@ class AutopilotShim:
                                                     msg.get_srcComponent(), 0,
                                                     getattr(msg, "mission_type", 0))]
         return []
+
+    def _setup_signing(self, msg: Any) -> None:
+        """Store and apply a signing key (``handle_setup_signing``). Whoever may send it is
+        decided before: once a key is set only a packet signed with it (or one on the USB
+        channel) gets here; before that anyone may, as on ArduPilot (its issue #10298)."""
+        if self.signing is None:
+            log.warning("%s: SETUP_SIGNING ignored: this shim has no signing storage",
+                        self.config.vehicle_id)
+            return
+        if self.armed:
+            self._statustext("ERROR: Won't setup signing when armed", M.MAV_SEVERITY_WARNING)
+            return
+        if not self.signing.set_key(bytes(msg.secret_key), int(msg.initial_timestamp)):
+            self._statustext("ERROR: Failed to save signing key", M.MAV_SEVERITY_WARNING)
 
     def _heartbeat_heard(self, msg: Any) -> None:
         src = (msg.get_srcSystem(), msg.get_srcComponent())

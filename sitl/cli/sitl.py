@@ -60,6 +60,15 @@ def _register_sitl(sub: argparse._SubParsersAction) -> None:
                    "(default: udpin:127.0.0.1:14550)")
     p.add_argument("--baud", type=int, metavar="N",
                    help="serial baud of a --mavlink that names none (default 921600)")
+    p.add_argument("--signing-key", type=Path, metavar="FILE",
+                   help="MAVLink 2 signing on, as ArduPilot's: FILE is the autopilot's key "
+                   "storage (64 hex digits; its timestamp in FILE.timestamp), which "
+                   "SETUP_SIGNING rewrites; unsigned, badly signed and replayed packets are "
+                   "refused except RADIO_STATUS/RADIO (default: no key; a SETUP_SIGNING sets "
+                   "one in memory)")
+    p.add_argument("--usb-channel", type=int, metavar="N",
+                   help="the Nth --mavlink (0 = the first) is the autopilot's USB port, "
+                   "ArduPilot's channel 0, which accepts unsigned packets (default: none)")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--realtime", dest="mode", action="store_const", const="realtime",
                       help="pace physics to the wall clock (default)")
@@ -170,6 +179,7 @@ def _pairs(items: list[str], flag: str) -> dict[str, float]:
 
 def _run_sitl(args: argparse.Namespace) -> int:
     from companion.mavio import MavEndpoint, TlogWriter, open_transport
+    from companion.signing import Signing
     from sitl.autopilot.runner import run_shim
     from sitl.autopilot.shim import AutopilotShim, TruthLog
     from sitl.world.truth_fixes import NoisyTruthFixes, TruthFixSender
@@ -183,6 +193,13 @@ def _run_sitl(args: argparse.Namespace) -> int:
     except ValueError as e:  # a bad parameter or stream name, named in the message
         raise SystemExit(f"{args.config or 'albatross sitl'}: {e}") from None
     conns = args.mavlink or ["udpin:127.0.0.1:14550"]
+    if args.usb_channel is not None and not 0 <= args.usb_channel < len(conns):
+        raise SystemExit(f"--usb-channel {args.usb_channel}: there are {len(conns)} --mavlink "
+                         f"channels (0..{len(conns) - 1})")
+    # A SigningError names the key file: one line, exit 2 (albatross/cli.py).
+    signing = (Signing.from_key_file(args.signing_key, cfg.vehicle_id, storage=True)
+               if args.signing_key else Signing(name=cfg.vehicle_id))
+    shim.signing = signing
     endpoints = []
     for i, c in enumerate(conns):
         try:
@@ -195,7 +212,9 @@ def _run_sitl(args: argparse.Namespace) -> int:
             raise
         tlog = TlogWriter(args.tlog) if (args.tlog and i == 0) else None
         endpoints.append(MavEndpoint(transport, cfg.system_id, 1, tlog=tlog,
-                                     time_source=lambda: shim.t, name=f"{cfg.vehicle_id}:{c}"))
+                                     time_source=lambda: shim.t, name=f"{cfg.vehicle_id}:{c}",
+                                     signing=signing, link_id=i,
+                                     secure=i == args.usb_channel))
     sender = None
     if args.fix_feed:
         fixes = NoisyTruthFixes(shim.truth, args.fix_sigma, 1.0,
@@ -223,8 +242,8 @@ def _run_sitl(args: argparse.Namespace) -> int:
             next_report[0] += 5.0
 
     who = f"{cfg.kind} ({cfg.personality}, {cfg.start})" if cfg.kind == "fixedwing" else cfg.kind
-    print(f"sitl {cfg.vehicle_id}: {who}, {args.mode}, MAVLink on {', '.join(conns)}",
-          flush=True)
+    print(f"sitl {cfg.vehicle_id}: {who}, {args.mode}, MAVLink on {', '.join(conns)}"
+          f"{', signed' if signing.enabled else ''}", flush=True)
     try:
         if world is not None:
             world.step_done(shim.t, report, stop.is_set)  # the first grant
@@ -243,5 +262,5 @@ def _run_sitl(args: argparse.Namespace) -> int:
         if world is not None:
             world.close()
     print(f"sitl {cfg.vehicle_id}: stopped at t={shim.t:.2f} s; heartbeats heard: "
-          f"{shim.heard_summary()}", flush=True)
+          f"{shim.heard_summary()}; {signing.summary()}", flush=True)
     return 0
