@@ -32,7 +32,7 @@ from sitl.fleet.manifest import (
     vehicles,
     zenoh_config,
 )
-from sitl.fleet.supervisor import Supervisor
+from sitl.fleet.supervisor import RestartPolicy, Supervisor
 
 __all__ = ["register"]
 
@@ -87,6 +87,11 @@ def _register_fleet(sub: argparse._SubParsersAction) -> None:
                     help="fixed-wings run the vessel detector on SITL camera frames")
     up.add_argument("--nice", type=int, default=0, help="nice increment of every process")
     up.add_argument("--quiet", action="store_true", help="no live status table")
+    up.add_argument("--restart-delay", type=float, default=RestartPolicy.first_delay_s,
+                    help="wall seconds before a crashed companion is started again, doubling "
+                    f"for each further restart; at most {RestartPolicy.max_restarts} within "
+                    f"{RestartPolicy.window_s:.0f} s, never after exit 2 (default "
+                    f"{RestartPolicy.first_delay_s:g}; longer: an outage the station notices)")
     up.set_defaults(func=_fleet_up)
     st = fsub.add_parser("status", help="each process alive/dead, each vehicle as the ground "
                          "station sees it", description="Print each process of the fleet "
@@ -106,6 +111,8 @@ def _register_fleet(sub: argparse._SubParsersAction) -> None:
 def _fleet_up(args: argparse.Namespace) -> int:
     if not (args.speedup > 0 and math.isfinite(args.speedup)):
         raise ValueError(f"--speedup must be positive, got {args.speedup}")
+    if not (0 <= args.restart_delay <= 600):
+        raise ValueError(f"--restart-delay must be 0 to 600 s, got {args.restart_delay}")
     run: Path = args.run
     ff_path = run / FLEET_FILE
     _refuse_a_running_fleet(run)
@@ -149,8 +156,10 @@ def _fleet_up(args: argparse.Namespace) -> int:
                     raise ValueError(f"the world process did not start; see {spec.log}")
         print(f"fleet up: {len(specs)} processes ({len(vs)} vehicles), {args.mode}, "
               f"run folder {run} (started in {time.monotonic() - t0:.1f} s)", flush=True)
+        policy = RestartPolicy(first_delay_s=args.restart_delay,
+                               max_delay_s=max(RestartPolicy.max_delay_s, args.restart_delay))
         sup = Supervisor(zip(specs, children, strict=False),
-                         lambda s: _respawn(s, env, args.nice), time.monotonic,
+                         lambda s: _respawn(s, env, args.nice), time.monotonic, policy,
                          on_event=lambda line: _supervisor_event(run, line))
         children = sup.children  # the restarted ones too, for the reaping below
         _watch(run, ff, stop, quiet=args.quiet, sup=sup, ff_path=ff_path)
@@ -226,7 +235,6 @@ def _supervisor_event(run: Path, line: str) -> None:
     the fleet's simulated time (the figures from a kill to the restart read from it)."""
     t = read_json(run / "world.json").get("t")
     text = f"fleet: t={t if t is not None else float('nan'):.1f} s sim: {line}"
-    log.warning("%s", line)
     try:
         with open(run / "logs" / SUPERVISOR_LOG, "a") as f:
             f.write(f"{time.time():.3f} {text}\n")
