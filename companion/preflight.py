@@ -321,6 +321,7 @@ class PreflightOptions:
     params: Path | None = None
     epoch: float | None = None
     timeout: float = 10.0
+    signing_key: Path | None = None
 
 
 class Progress:
@@ -413,6 +414,7 @@ class Preflight:
             open_transport,
             parse_connection,
         )
+        from companion.signing import Signing
 
         o = self.opts
         bank = self.vehicle_config is not None
@@ -426,7 +428,10 @@ class Preflight:
             return
         # Silent until the HEARTBEAT names the autopilot's system id, which the companion
         # then speaks as (with component 191).
-        endpoint = MavEndpoint(transport, 0, COMPANION_COMPONENT_ID, name="preflight")
+        signing = (Signing.from_key_file(o.signing_key, "preflight")
+                   if o.signing_key is not None else None)
+        endpoint = MavEndpoint(transport, 0, COMPANION_COMPONENT_ID, name="preflight",
+                               signing=signing)
         clock = WallClock()
         try:
             self._with_link(endpoint, clock, label, spec.kind, bank)
@@ -450,11 +455,18 @@ class Preflight:
             endpoint.transport.wait(0.05)
         return None, others
 
+    def _signing_row(self, endpoint: Any, hb: Any) -> None:
+        from companion.signing import judge_link
+
+        ok, detail, fix = judge_link(endpoint.signing, hb)
+        self._add(go("MAVLink signing", detail) if ok else no_go("MAVLink signing", detail, fix))
+
     def _with_link(self, endpoint: Any, clock: Any, label: str, kind: str, bank: bool) -> None:
         from companion.link import AutopilotLink
 
         o = self.opts
         hb, others = self._wait_heartbeat(endpoint, clock, label)
+        self._signing_row(endpoint, hb)
         if hb is None:
             why = f"no autopilot HEARTBEAT on {label} within {o.timeout:g} s"
             if others:

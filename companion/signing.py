@@ -73,6 +73,8 @@ __all__ = [
     "timestamp_path",
     "load_timestamp",
     "save_timestamp",
+    "vehicle_keys",
+    "judge_link",
     "REFUSED_REASON",
 ]
 
@@ -223,6 +225,46 @@ def save_timestamp(path: str | Path, ticks: int) -> None:
            "utc": time.strftime("%Y-%m-%dT%H:%M:%SZ",
                                 time.gmtime(EPOCH_2015 + ticks / TICKS_PER_S))}
     _write_private(Path(path), (json.dumps(doc) + "\n").encode("ascii"))
+
+
+def vehicle_keys(folder: str | Path, name: str) -> tuple[Path, Path]:
+    """One fresh key for one vehicle, written twice under ``folder`` (mode 0700): the
+    autopilot's storage ``NAME.autopilot.key`` and the companion's ``NAME.companion.key`` --
+    two files, as on a vehicle, so that each end stores its own timestamp beside its own
+    copy. What ``albatross fleet up`` gives each shim and companion."""
+    d = Path(folder)
+    d.mkdir(parents=True, exist_ok=True)
+    os.chmod(d, 0o700)
+    autopilot, companion = d / f"{name}.autopilot.key", d / f"{name}.companion.key"
+    write_key(companion, write_key(autopilot))
+    return autopilot, companion
+
+
+def judge_link(signing: Signing | None, heartbeat: Any | None) -> tuple[bool, str, str]:
+    """What a preflight says of signing on the autopilot link: (go, detail, fix).
+    ``signing``: the companion's (None: no --signing-key); ``heartbeat``: the autopilot's
+    HEARTBEAT as received, None if none came. A keyed autopilot signs what it sends
+    (ArduPilot on every channel once keyed), so its HEARTBEAT's signed flag says whether it
+    has a key; whether it is *this* key, only the check of it (a refused HEARTBEAT) tells."""
+    signed = heartbeat is not None and bool(heartbeat._header.incompat_flags & 1)
+    setup = ("set the autopilot's key to the same one (MAVProxy `signing setup`, or "
+             "SETUP_SIGNING over USB: docs/deploy.md)")
+    if signing is None:
+        if signed:
+            return (False, "the autopilot signs (it has a key); the companion has none: its "
+                    "commands and targets would be refused",
+                    "give --signing-key FILE with the autopilot's key")
+        return True, "off: anyone who reaches the link can command the autopilot", ""
+    c = signing.counts
+    if heartbeat is None:
+        if c["unsigned"]:
+            return (False, f"{c['unsigned']} unsigned frames refused: the autopilot has no key",
+                    setup)
+        if c["bad_signature"]:
+            return (False, f"{c['bad_signature']} frames signed with another key refused",
+                    "the autopilot's key and --signing-key differ: " + setup)
+        return False, "nothing heard to check", "see the autopilot link row"
+    return True, f"on: the autopilot's frames verified with the key ({c['accepted']})", ""
 
 
 class _Link:

@@ -425,3 +425,113 @@ def test_cli_bad_key_file_is_one_line_exit_2(tmp_path: Path):
                          env=ENV, capture_output=True, text=True, timeout=120)
     assert res.returncode == 2
     assert str(bad) in res.stderr and "64 hex digits" in res.stderr
+
+
+# -- (e) a signed lockstep flight, two processes over UDP ------------------------------------
+@pytest.mark.sitl
+def test_e_signed_lockstep_flight_end_to_end_and_an_unsigned_companion_refused(tmp_path: Path):
+    from sitl_procs import ENV, EXE, free_udp_ports, stop
+
+    from companion.signing import vehicle_keys
+
+    shim_key, comp_key = vehicle_keys(tmp_path / "keys", "fw1")
+    port, fix_port = free_udp_ports(2)
+    duration = 20.0
+    shim = subprocess.Popen(
+        EXE + ["sitl", "--lockstep", "--airborne", "--mavlink", f"udpin:127.0.0.1:{port}",
+               "--signing-key", str(shim_key), "--duration", str(duration),
+               "--fix-feed", f"127.0.0.1:{fix_port}", "--start", "0,0,90"],
+        env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    comp = subprocess.Popen(
+        EXE + ["companion", "--engage", "--mavlink", f"udpout:127.0.0.1:{port}",
+               "--signing-key", str(comp_key), "--fixes", f"127.0.0.1:{fix_port}",
+               "--start", "0,0,90", "--log", str(tmp_path / "c.csv")],
+        env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        out, err = shim.communicate(timeout=240)
+    finally:
+        stop(shim)
+        stop(comp)
+    c_out, c_err = comp.communicate(timeout=30)
+    assert shim.returncode == 0, err[-2000:]
+    assert ", signed" in out
+    # Lockstep reached the end: every step was acknowledged by signed packets.
+    last = out.strip().splitlines()[-1]
+    assert f"stopped at t={duration:.2f} s" in last, out[-2000:]
+    assert "signing on:" in last and " 0 refused" in last, last
+    assert "MAVLink signing on:" in c_out and " 0 refused" in c_out, c_out[-2000:]
+    rows = (tmp_path / "c.csv").read_text().splitlines()
+    assert len(rows) > 100  # it flew (engaged, a log row per step)
+    for f in (timestamp_path(shim_key), timestamp_path(comp_key)):
+        assert load_timestamp(f) is not None  # both ends stored their timestamps
+
+    # The same shim key, a companion without it: nothing it says is obeyed, lockstep never
+    # starts, the shim says why.
+    (port,) = free_udp_ports(1)
+    shim = subprocess.Popen(
+        EXE + ["sitl", "--lockstep", "--airborne", "--mavlink", f"udpin:127.0.0.1:{port}",
+               "--signing-key", str(shim_key), "--duration", "5"],
+        env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    comp = subprocess.Popen(
+        EXE + ["companion", "--engage", "--mavlink", f"udpout:127.0.0.1:{port}"],
+        env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        time.sleep(15)
+        assert shim.poll() is None  # still waiting at its first step
+    finally:
+        stop(comp)
+        stop(shim)
+    out, err = shim.communicate(timeout=30)
+    assert "stopped at t=0.00 s" in out, out[-1000:]
+    assert "unsigned" in err and "refused" in err
+
+
+# -- preflight -------------------------------------------------------------------------------
+def test_preflight_judges_the_link_from_the_heartbeat_and_what_was_refused():
+    from companion.signing import judge_link
+
+    tx = M.MAVLink(None, 1, 1)
+    unsigned = M.MAVLink(None).parse_char(
+        M.MAVLink_heartbeat_message(1, 3, 0, 0, 0, 3).pack(tx))
+    tx.signing.secret_key, tx.signing.sign_outgoing = KEY, True
+    signed = M.MAVLink(None).parse_char(M.MAVLink_heartbeat_message(1, 3, 0, 0, 0, 3).pack(tx))
+    assert judge_link(None, unsigned)[0]
+    ok, detail, fix = judge_link(None, signed)
+    assert not ok and "--signing-key" in fix
+    s = Signing(KEY)
+    assert judge_link(s, signed)[0]
+    s.counts["unsigned"] = 3
+    ok, detail, fix = judge_link(s, None)
+    assert not ok and "no key" in detail and "signing setup" in fix
+    s.counts["unsigned"], s.counts["bad_signature"] = 0, 2
+    assert "another key" in judge_link(s, None)[1]
+
+
+@pytest.mark.sitl
+def test_preflight_with_and_without_the_key(tmp_path: Path):
+    from sitl_procs import ENV, EXE, free_udp_ports, stop
+
+    from companion.signing import vehicle_keys
+
+    shim_key, comp_key = vehicle_keys(tmp_path, "fw1")
+    p_with, p_without = free_udp_ports(2)
+    shim = subprocess.Popen(
+        EXE + ["sitl", "--realtime", "--duration", "120", "--signing-key", str(shim_key),
+               "--mavlink", f"udpout:127.0.0.1:{p_with}",
+               "--mavlink", f"udpout:127.0.0.1:{p_without}"],
+        env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        runs = [subprocess.Popen(EXE + ["preflight", "--mavlink", f"udpin:127.0.0.1:{port}",
+                                        "--timeout", "8", *extra],
+                                 env=ENV, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                 text=True)
+                for port, extra in ((p_with, ["--signing-key", str(comp_key)]),
+                                    (p_without, []))]
+        (with_key, _), (without, _) = (r.communicate(timeout=120) for r in runs)
+    finally:
+        stop(shim)
+    row = next(line for line in with_key.splitlines() if "MAVLink signing" in line)
+    assert "GO" in row.upper() and "verified with the key" in with_key, with_key
+    assert runs[0].returncode == 0, with_key
+    assert runs[1].returncode == 1, without
+    assert "the autopilot signs" in without

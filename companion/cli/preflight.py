@@ -27,6 +27,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "serial:/dev/ttyAMA0:921600, /dev/ttyACM0, udpin:HOST:PORT, tcp:HOST:PORT …")
     p.add_argument("--baud", type=int, metavar="N",
                    help="serial baud when --mavlink names none (default 921600)")
+    p.add_argument("--signing-key", type=Path, metavar="FILE",
+                   help="the companion's MAVLink signing key, as `albatross companion "
+                   "--signing-key`: the link is checked signed (a row says whether the "
+                   "autopilot has a key and whether it is this one)")
     p.add_argument("--system-id", type=int, metavar="ID",
                    help="the autopilot's system id (default: the first autopilot heard)")
     p.add_argument("--autopilot", choices=["auto", "ardupilot", "px4"],
@@ -75,11 +79,16 @@ def _run(args: argparse.Namespace) -> int:
                          "(as `albatross companion --vehicle`); the config goes to "
                          "--vehicle-config")
     parse_connection(args.mavlink, args.baud)  # a malformed string is a usage error (2)
+    if args.signing_key is not None:
+        from companion.signing import load_key
+
+        load_key(args.signing_key)  # a bad key file is a usage error too, naming it
     opts = PreflightOptions(
         mavlink=args.mavlink, baud=args.baud, system_id=args.system_id,
         autopilot=args.autopilot, vehicle=args.vehicle, vehicle_config=args.vehicle_config,
         scenario=args.scenario, camera=args.camera, detector_backend=args.detector_backend,
-        bus=args.bus, params=args.params, epoch=args.epoch, timeout=args.timeout)
+        bus=args.bus, params=args.params, epoch=args.epoch, timeout=args.timeout,
+        signing_key=args.signing_key)
     console = Console()
     if not console.is_terminal:
         # A log or a pipe: wide enough that a fix is not folded mid-command.

@@ -19,6 +19,7 @@ from rich.table import Table
 
 from albatross.config import dump_toml
 from albatross.scenario import Scenario, default_scenario, load_scenario
+from companion.signing import vehicle_keys
 from companion.wire import Mode
 from groundstation.cli.search import STATION_BUS_FILE
 from sitl.fleet import processes as P
@@ -85,6 +86,9 @@ def _register_fleet(sub: argparse._SubParsersAction) -> None:
                     "flies the routes as planned; docs/missions.md)")
     up.add_argument("--camera", action="store_true",
                     help="fixed-wings run the vessel detector on SITL camera frames")
+    up.add_argument("--signing", action=argparse.BooleanOptionalAction, default=True,
+                    help="MAVLink 2 signing between each shim and its companion, a fresh key "
+                    "per vehicle in RUN/keys/ (default; --no-signing: unsigned links)")
     up.add_argument("--nice", type=int, default=0, help="nice increment of every process")
     up.add_argument("--quiet", action="store_true", help="no live status table")
     up.add_argument("--restart-delay", type=float, default=RestartPolicy.first_delay_s,
@@ -120,8 +124,10 @@ def _fleet_up(args: argparse.Namespace) -> int:
     scen_path = _prepare_run(run, scenario)
     vs = vehicles(scenario)
     ports = _ports(vs)
+    keys = ({v.name: vehicle_keys(run.resolve() / "keys", v.name) for v in vs}
+            if args.signing else None)
     specs = layout(scenario, scen_path.resolve(), run.resolve(), args.mode, args.speedup, ports,
-                   seed=args.seed, camera=args.camera, retask=args.retask)
+                   seed=args.seed, camera=args.camera, retask=args.retask, mavlink_keys=keys)
     # The world learns the ranging ports from fleet.json's vehicles.
     vdicts = [dict(v.__dict__, role=v.role.label, mavlink_port=ports[f"{v.name}.mavlink"],
                    ranging_port=ports[f"{v.name}.ranging"]) for v in vs]

@@ -137,11 +137,14 @@ def zenoh_config(connect: list[int], listen: int | None = None) -> str:
 def layout(scenario: Scenario, scenario_path: Path, run: Path, mode: str, speedup: float,
            ports: dict[str, int], seed: int | None = None,
            python: str | None = None, camera: bool = False,
-           retask: bool = False) -> list[ProcSpec]:
+           retask: bool = False,
+           mavlink_keys: dict[str, tuple[Path, Path]] | None = None) -> list[ProcSpec]:
     """The processes of a fleet and their command lines (nothing is started).
 
     ``ports`` holds ``world_udp`` (lockstep), ``world_zenoh``, ``station_zenoh``
     (operator link) and, per vehicle, ``<name>.mavlink`` and ``<name>.ranging``.
+    ``mavlink_keys``: per vehicle, the MAVLink signing key files of its shim and its
+    companion (companion/signing.py ``vehicle_keys``); None: unsigned.
     """
     exe = [python or sys.executable, "-m", "albatross.cli"]
     seed = scenario.seed if seed is None else seed
@@ -179,6 +182,9 @@ def layout(scenario: Scenario, scenario_path: Path, run: Path, mode: str, speedu
             "--ranging", f"udp://127.0.0.1:{ports[f'{v.name}.ranging']}",
             "--mavlink", f"udpout:127.0.0.1:{mav}", "--system-id", str(v.node_id),
             "--tlog", str(tlogs / f"{v.name}.tlog")]
+        if mavlink_keys is not None:
+            shim += ["--signing-key", str(mavlink_keys[v.name][0])]
+            comp += ["--signing-key", str(mavlink_keys[v.name][1])]
         if v.role == Role.RELAY:
             comp += [f"--position={v.x},{v.y},{v.z}"]
         if v.role == Role.FIXED_WING:
