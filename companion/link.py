@@ -518,8 +518,8 @@ class AutopilotLink:
         if self.last_rx is not None and not self.lost and now - self.last_rx > self.loss_timeout_s:
             self.lost = True
             self.loss_events += 1
-            log.warning("%s: autopilot link lost (silent for %.1f s)", self.name,
-                        now - self.last_rx)
+            log.warning("%s: autopilot link lost (silent for %.1f s)%s", self.name,
+                        now - self.last_rx, _signing_note(self.endpoint))
         self.commands.service()
         if self.connected:
             if now >= self._next_timesync:
@@ -959,3 +959,11 @@ class AutopilotLink:
         for m in msgs:
             self.endpoint.send(m)
         return bool(msgs)
+
+def _signing_note(endpoint: Any) -> str:
+    """What signing refused on the link, for a loss line: an autopilot keyed with another key
+    (or none) falls silent to a signing companion, and the line should say why."""
+    signing = getattr(endpoint, "signing", None)
+    if signing is None or not signing.refused:
+        return ""
+    return f"; MAVLink {signing.summary()}"

@@ -535,3 +535,31 @@ def test_preflight_with_and_without_the_key(tmp_path: Path):
     assert runs[0].returncode == 0, with_key
     assert runs[1].returncode == 1, without
     assert "the autopilot signs" in without
+
+
+# -- the fleet -------------------------------------------------------------------------------
+def test_fleet_signs_by_default_with_one_key_per_vehicle_in_two_files(tmp_path: Path):
+    from albatross.cli import build_parser
+    from albatross.scenario import default_scenario
+    from companion.signing import vehicle_keys
+    from sitl.fleet.manifest import layout, vehicles
+
+    assert build_parser().parse_args(["fleet", "up"]).signing
+    assert not build_parser().parse_args(["fleet", "up", "--no-signing"]).signing
+    s = default_scenario()
+    vs = vehicles(s)
+    ports = {"world_udp": 1, "world_zenoh": 2, "station_zenoh": 3}
+    ports.update({f"{v.name}.{k}": 10 + i for i, v in enumerate(vs)
+                  for k in ("mavlink", "ranging")})
+    keys = {v.name: vehicle_keys(tmp_path / "keys", v.name) for v in vs}
+    assert (tmp_path / "keys").stat().st_mode & 0o777 == 0o700
+    assert len({load_key(k[0]) for k in keys.values()}) == len(vs)  # one key per vehicle
+    procs = {p.name: p for p in layout(s, tmp_path / "s.toml", tmp_path, "lockstep", 1.0,
+                                       ports, mavlink_keys=keys)}
+    for v in vs:
+        shim, comp = procs[f"{v.name}.sitl"].argv, procs[f"{v.name}.companion"].argv
+        a = Path(shim[shim.index("--signing-key") + 1])
+        c = Path(comp[comp.index("--signing-key") + 1])
+        assert a != c and load_key(a) == load_key(c)
+    unsigned = layout(s, tmp_path / "s.toml", tmp_path, "lockstep", 1.0, ports)
+    assert not any("--signing-key" in p.argv for p in unsigned)
