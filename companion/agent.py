@@ -280,9 +280,7 @@ class MeshAgent:
         self._last_ranges_t = t
         if ranges.peers:
             self.node.send(ranges)
-        self.node.send(self.node.make(
-            wire.State, t=t, role=int(self.role), mode=int(me.mode), armed=me.armed,
-            x=me.x, y=me.y, z=me.z, vx=me.vx, vy=me.vy, vz=0.0, pos_std=me.pos_std))
+        self._send_state(t, me)
         recent = sum(1 for tt in self._heard.values() if t - tt <= self.period_s + 1e-6)
         self.stats.relays_heard.append(recent)
         if self.role == wire.Role.ANCHOR:
@@ -298,6 +296,19 @@ class MeshAgent:
                 self._announce_relay(t, me)
         else:
             self._localize(t, me)
+
+    def _send_state(self, t: float, me: OwnState) -> None:
+        self.node.send(self.node.make(
+            wire.State, t=t, role=int(self.role), mode=int(me.mode), armed=me.armed,
+            x=me.x, y=me.y, z=me.z, vx=me.vx, vy=me.vy, vz=0.0, pos_std=me.pos_std))
+
+    def send_state_now(self) -> None:
+        """Send this agent's ``State`` at once, between periods: a change the ground
+        station must hear within a budget shorter than a period plus a detection time (the
+        autopilot link lost) does not wait for the next tick. The periodic States go on as
+        scheduled."""
+        t = self.clock.now() if self.clock is not None else self._last_t
+        self._send_state(t, self.own_state())
 
     def _announce(self, t: float, x: float, y: float, z: float, cov: np.ndarray,
                   tier: int) -> None:

@@ -32,6 +32,7 @@ Control states::
     ENGAGING --(on the ground, another mode, not ready within ENGAGE_WAIT_S + warm-up,
                 switch refused or unanswered)--> RELEASED
     ENGAGED --(another mode, disarmed, release())--> RELEASED
+    ENGAGING, ENGAGED --(the autopilot silent for loss_timeout_s; not lockstep)--> RELEASED
     RELEASED --engage()--> ENGAGING
 
 Each release carries a :class:`Release`: a typed :class:`ReleaseCause` and a text for
@@ -137,6 +138,7 @@ class ReleaseCause(enum.Enum):
     NO_ANSWER = "no_answer"  #: no COMMAND_ACK to the offboard switch
     NOT_READY = "not_ready"  #: not armed, airborne and healthy in time; no profile
     OPERATOR = "operator"  #: :meth:`AutopilotLink.release` (an operator's return, landing)
+    LINK_LOST = "link_lost"  #: nothing heard of the autopilot for ``loss_timeout_s``
 
 
 @dataclass(frozen=True)
@@ -520,6 +522,11 @@ class AutopilotLink:
             self.loss_events += 1
             log.warning("%s: autopilot link lost (silent for %.1f s)%s", self.name,
                         now - self.last_rx, _signing_note(self.endpoint))
+            # What the autopilot does meanwhile is its own (GUIDED timeout, offboard-loss
+            # action); back, it is not taken again until told. A lockstep SITL's autopilot
+            # is silent whenever the fleet's clock waits, as a real one never is.
+            if not self.lockstep:
+                self.release("autopilot link lost", ReleaseCause.LINK_LOST)
         self.commands.service()
         if self.connected:
             if now >= self._next_timesync:

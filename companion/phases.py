@@ -8,7 +8,8 @@ control state) after each pass, and told of each order the process carries out. 
 * which :class:`Phase` the vehicle is in: ``on_ground -> takeoff -> airborne -> engaged ->
   return -> landing -> landed`` (an engaged vehicle the pilot takes back is ``airborne``
   again, in the pilot's hands);
-* what its ``State`` reports (:meth:`FlightPhases.wire_mode`: a ``wire.Mode``);
+* what its ``State`` reports (:meth:`FlightPhases.wire_mode`: a ``wire.Mode``; FAILSAFE
+  while the autopilot link is lost);
 * whether an order may be carried out now (:meth:`FlightPhases.allows`): ARM only on the
   ground; ENGAGE only in free flight (not on the ground, in the takeoff's climb or the
   landing: the companion never takes a vehicle from its pilot at launch). Nothing here
@@ -102,6 +103,8 @@ class Telemetry:
     mode_name: str | None = None
     control: str = "IDLE"
     connected: bool = True
+    #: heard before, silent for the link's ``loss_timeout_s`` since (``AutopilotLink.lost``)
+    lost: bool = False
     #: MAVLink landed_state (EXTENDED_SYS_STATE), None if not heard
     landed_state: int | None = None
     #: altitude above home [m] (GLOBAL_POSITION_INT.relative_alt), None if not heard
@@ -119,6 +122,7 @@ class Telemetry:
                    mode_name=link.mode_name,
                    control=link.control.name,
                    connected=bool(link.connected),
+                   lost=bool(link.lost),
                    landed_state=link.landed_state,
                    altitude_m=None if alt is None else float(alt))
 
@@ -235,9 +239,12 @@ class FlightPhases:
                 and tel.altitude_m >= self.takeoff_altitude_m - 2.0)
 
     def wire_mode(self, plan_mode: wire.Mode, tel: Telemetry | None = None) -> wire.Mode:
-        """The mode the vehicle's ``State`` reports: the plan's (``plan_mode``: SEARCH,
-        TRANSIT, LOITER) while engaged, else its phase's; an airborne vehicle the companion
-        has let go says RELEASED."""
+        """The mode the vehicle's ``State`` reports: FAILSAFE while the autopilot link is
+        lost (whatever the phase was: the companion neither knows nor flies it then); else
+        the plan's (``plan_mode``: SEARCH, TRANSIT, LOITER) while engaged, else its phase's;
+        an airborne vehicle the companion has let go says RELEASED."""
+        if tel is not None and tel.lost:
+            return wire.Mode.FAILSAFE
         p = self.phase
         if p is Phase.ENGAGED:
             return plan_mode
@@ -258,6 +265,7 @@ _WIRE_REASON: dict[ReleaseCause, wire.ReleaseReason] = {
     ReleaseCause.NO_ANSWER: wire.ReleaseReason.NO_ANSWER,
     ReleaseCause.NOT_READY: wire.ReleaseReason.NOT_READY,
     ReleaseCause.OPERATOR: wire.ReleaseReason.OPERATOR,
+    ReleaseCause.LINK_LOST: wire.ReleaseReason.LINK_LOST,
 }
 
 

@@ -35,7 +35,7 @@ from typing import Protocol
 from companion import wire
 from companion.agent import OwnState
 from companion.estimator import HorizontalKF
-from companion.flight import Mission
+from companion.flight import Mission, hold_mission
 
 __all__ = ["FlightProgress", "PlanAssembler", "PlanFollower", "RelayTrigger",
            "SECOND_RELAY_CONFIG"]
@@ -195,6 +195,11 @@ class PlanFollower:
         self.on_event = on_event
         self.plans = PlanAssembler(node_id, radius)
         self.done = False  #: the current plan flown (loitering at its end)
+        #: loiter over the base, not the plan's last waypoint, once the plan is flown (the
+        #: ground station lost: :meth:`finish_then_base`)
+        self.base_at_end: tuple[float, float, float] | None = None
+        #: flying to, or loitering over, the base after the station was lost
+        self.at_base = False
         #: companion time the current plan began, and when it was done (None: not yet)
         self.started_t: float | None = None
         self.done_t: float | None = None
@@ -233,6 +238,7 @@ class PlanFollower:
         if new is not None:
             self.companion.set_mission(self._from_here(new))
             self.done, self.started_t, self.done_t = False, self.companion.t, None
+            self.base_at_end, self.at_base = None, False  # the station is back: its plan
             self._event(f"flying plan {self.plans.current} ({len(new.waypoints)} waypoints"
                         f"{', a transit' if self.plans.transit else ''})")
         ack = self.plans.ack_for(msg)
@@ -263,6 +269,31 @@ class PlanFollower:
                 t.relay_after + 1 if t.relay_after else 0)
         return replace(mission, waypoints=((x, y, w[0][2]), *w))
 
+    def flying_a_plan(self) -> bool:
+        """Whether a plan from the station is being flown (not yet done)."""
+        return self.plans.current is not None and not self.done
+
+    def finish_then_base(self, base: tuple[float, float, float]) -> None:
+        """The ground station is lost (``finish``): fly the plan to its end, then loiter
+        over ``base`` (x, y, altitude); with no plan being flown, go there now."""
+        if not self.flying_a_plan():
+            self.go_to_base(base)
+            return
+        self.base_at_end = base
+        self._event(f"plan {self.plans.current}: finishing it, then loitering over the base")
+
+    def go_to_base(self, base: tuple[float, float, float]) -> None:
+        """Loiter over ``base`` (x, y, altitude) now, whatever was flown (``return``, or a
+        ``finish`` with no plan left): a square round it (:func:`hold_mission`) at the
+        mission's speed, flown from where the vehicle is."""
+        c = self.companion
+        speed = c.mission.speed if c.mission is not None else 25.0
+        c.set_mission(hold_mission(*base, speed, self.radius or 0.0))
+        self.done, self.done_t = True, c.t
+        self.base_at_end, self.at_base = None, True
+        self._event(f"loitering over the base ({base[0]:.0f}, {base[1]:.0f}) at "
+                    f"t={c.t:.1f} s")
+
     def step(self) -> None:
         """After a step of the companion: the relay request when due, the loiter at the end."""
         c = self.companion
@@ -272,6 +303,9 @@ class PlanFollower:
             self.send_command(wire.CommandCode.REQUEST_RELAY_CONFIG,
                               [float(SECOND_RELAY_CONFIG)])
         if c.finished:
+            self._event(f"plan {self.plans.current} done at t={c.t:.1f} s, loitering")
+            if self.base_at_end is not None:
+                self.go_to_base(self.base_at_end)
+                return
             c.hold_at_last_waypoint(self.radius if self.radius is not None else 0.0)
             self.done, self.done_t = True, c.t
-            self._event(f"plan {self.plans.current} done at t={c.t:.1f} s, loitering")

@@ -60,6 +60,7 @@ from companion.flight import (
     load_mission,
     rectangle_mission,
 )
+from companion.gcs_watch import GcsLossAction, GcsWatch
 from companion.link import AutopilotLink, Release
 from companion.mavio import COMPANION_COMPONENT_ID, MavEndpoint, TlogWriter, open_transport
 from companion.mesh import MeshNode, MeshRouter, random_first_seq
@@ -181,8 +182,11 @@ class CompanionProcess:
     wrong option is an error before any socket or device opens. :meth:`run` does the rest.
     """
 
-    def __init__(self, opts: CompanionOptions, scenario: Scenario | None = None) -> None:
+    def __init__(self, opts: CompanionOptions, scenario: Scenario | None = None,
+                 clock: Clock | None = None) -> None:
         self.opts = opts
+        #: a test's simulated clock, for the link and (unless --sim-time) the mesh
+        self._given_clock = clock
         if scenario is None:
             scenario = load_scenario(opts.scenario) if opts.scenario else default_scenario()
         self.scenario = scenario
@@ -206,7 +210,7 @@ class CompanionProcess:
         self._wrap = [registry.load(registry.BUS_WRAPPERS, name, f"--{name}")
                       for name in self.bus_wrappers] if opts.bus else []
         # Opened by build():
-        self.clock: Clock = WallClock()
+        self.clock: Clock = clock if clock is not None else WallClock()
         self.endpoint: MavEndpoint | None = None
         self.link: AutopilotLink | None = None
         self.vehicle: VehicleConfig | None = None
@@ -224,7 +228,9 @@ class CompanionProcess:
         self.releases: list[tuple[float, wire.ReleaseReason, str]] = []
         #: per order code, the ids of the latest orders acted on (their copies share them)
         self._orders_acted: dict[int, deque[int]] = {}
-        self._reported_loss = 0
+        self._link_lost = False  #: the autopilot link's loss as last reported
+        #: a fixed-wing on the mesh: whether the ground station is still heard
+        self.gcs: GcsWatch | None = None
         self._stop = False
 
     # -- identity ------------------------------------------------------------------------
@@ -282,6 +288,8 @@ class CompanionProcess:
             self.link.on_release = self._on_release
             if self.mesh is not None:
                 self.mesh.node.on(wire.Command, self._on_command)
+                self.gcs = GcsWatch(self.vehicle.failsafe.gcs_loss_s)
+                self.mesh.node.on(None, self._on_mesh_message)
             if o.engage:
                 self.carry_out(Order.ENGAGE)
         else:
@@ -300,8 +308,12 @@ class CompanionProcess:
         ids = node_ids(self.scenario)
         tier1 = {ids[a.id]: (a.x, a.y) for a in self.scenario.fleet.anchors}
         relay_ids = {ids[r] for r in self.scenario.fleet.relays}
-        self.mesh_clock = (_CompanionTime(self._t) if o.sim_time
-                           else EpochClock(o.epoch if o.epoch is not None else time.time()))
+        if o.sim_time:
+            self.mesh_clock = _CompanionTime(self._t)
+        elif self._given_clock is not None:
+            self.mesh_clock = self._given_clock
+        else:
+            self.mesh_clock = EpochClock(o.epoch if o.epoch is not None else time.time())
         return MeshAgent(node, self.role, ranging, self._own_state, tier1, relay_ids,
                          clock=self.mesh_clock,
                          on_reposition=self._reposition if self.role is Role.RELAY else None)
@@ -445,6 +457,54 @@ class CompanionProcess:
         if self.mesh is not None and self.mesh_clock is not None:
             self._send_command(wire.CommandCode.RELEASED, [float(code), float(custom_mode)])
 
+    # -- failsafes ------------------------------------------------------------------------
+
+    def _on_mesh_message(self, msg: wire.Message) -> None:
+        """Any message of the ground station's (node 0) shows it alive: its plans, orders,
+        acknowledgements and heartbeat."""
+        if msg.sender == 0 and self.gcs is not None and self.mesh_clock is not None:
+            self.gcs.heard(self.mesh_clock.now(), heartbeat=isinstance(msg, wire.State))
+
+    def _check_autopilot_link(self) -> None:
+        """The autopilot link lost or back: a line, and a ``State`` on the mesh at once (its
+        mode FAILSAFE while lost), not at the next period: the station hears of a loss
+        within the link's ``loss_timeout_s`` plus one pass of the loop. The link has let go
+        already (``Command RELEASED`` LINK_LOST); back, it flies nothing until told."""
+        assert self.link is not None
+        if self.link.lost == self._link_lost:
+            return
+        self._link_lost = self.link.lost
+        if self._link_lost:
+            print(f"companion: autopilot link lost at t={self._t():.1f} s", file=sys.stderr,
+                  flush=True)
+        else:
+            self._say(f"autopilot link back at t={self._t():.1f} s; control stays "
+                      f"{self.link.control.name.lower()} until the ground station engages")
+        if self.mesh is not None:
+            self.mesh.send_state_now()
+
+    def _check_ground_station(self) -> None:
+        """The ground station silent for ``failsafe.gcs_loss_s``: the configured action
+        (:mod:`companion.gcs_watch`), once per loss."""
+        if self.gcs is None or self.mesh_clock is None or self.follower is None:
+            return
+        event = self.gcs.update(self.mesh_clock.now())
+        if event is None:
+            return
+        assert self.vehicle is not None
+        action = self.vehicle.failsafe.action
+        if event == "back":
+            self._say("ground station heard again; flying on as it is until it sends a plan")
+            return
+        self._say(f"ground station lost: nothing heard for {self.gcs.loss_s:g} s; "
+                  f"{action.value}")
+        bx, by, _ = self.scenario.fleet.base_station
+        base = (float(bx), float(by), float(self.scenario.fixed_wing.altitude_m))
+        if action is GcsLossAction.FINISH:
+            self.follower.finish_then_base(base)
+        elif action is GcsLossAction.RETURN:
+            self.follower.go_to_base(base)
+
     def _reposition(self, x: float, y: float, z: float) -> float:
         assert isinstance(self.companion, HoverCompanion)
         return self.companion.move_to((x, y, z))
@@ -476,9 +536,8 @@ class CompanionProcess:
         self.link.service()
         if self.mesh is not None:
             self.mesh.tick(0.0)  # keeps relaying even while the autopilot is silent
-        if self.link.loss_events > self._reported_loss:
-            self._reported_loss = self.link.loss_events
-            print("companion: autopilot link lost", file=sys.stderr, flush=True)
+        self._check_autopilot_link()
+        self._check_ground_station()
         if self.phases is not None:
             new = self.phases.update(Telemetry.from_link(self.link))
             if new is not None:

@@ -17,6 +17,7 @@ from albatross.config import ConfigError, check_range, dump_toml, load_toml
 from companion.autopilots import AUTOPILOT_SETTINGS
 from companion.camera_model import CameraSpec
 from companion.control import SpeedCurve
+from companion.gcs_watch import FailsafeConfig
 
 __all__ = [
     "DEFAULT_VEHICLE_CONFIG",
@@ -80,7 +81,8 @@ class EstimatorConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
 
 class LinkConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     target_system: int = 1
-    loss_timeout_s: float = 2.0
+    #: 1 s: the companion reports a lost autopilot on the mesh within 2 s (docs/safety.md)
+    loss_timeout_s: float = 1.0
     heartbeat_hz: float = 1.0
     #: "auto" (from the autopilot's HEARTBEAT), "ardupilot" or "px4": the autopilot
     #: profile (companion/autopilots.py, docs/autopilots.md).
@@ -95,6 +97,8 @@ class VehicleConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     speed: SpeedConfig = SpeedConfig()
     estimator: EstimatorConfig = EstimatorConfig()
     link: LinkConfig = LinkConfig()
+    #: the companion's own failsafes (ground-station loss: companion/gcs_watch.py)
+    failsafe: FailsafeConfig = FailsafeConfig()
     #: the nose camera: the pinhole the flight code projects with, the lens calibration
     camera: CameraSpec = CameraSpec()
 
@@ -133,6 +137,7 @@ class VehicleConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
         check_range(source, "speed.p_min", self.speed.p_min, 0, self.speed.p_max)
         check_range(source, "speed.p_max", self.speed.p_max, self.speed.p_min, 1)
         check_range(source, "link.loss_timeout_s", self.link.loss_timeout_s, 0.1, 60)
+        self.failsafe.validate(source)
         if self.link.autopilot not in AUTOPILOT_SETTINGS:
             raise ConfigError(f"{source}: `link.autopilot` = {self.link.autopilot!r} is none "
                               f"of {', '.join(repr(a) for a in AUTOPILOT_SETTINGS)}")

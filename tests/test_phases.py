@@ -184,7 +184,8 @@ def test_release_reasons_from_the_links_typed_cause():
              ReleaseCause.REFUSED: wire.ReleaseReason.REFUSED,
              ReleaseCause.NO_ANSWER: wire.ReleaseReason.NO_ANSWER,
              ReleaseCause.NOT_READY: wire.ReleaseReason.NOT_READY,
-             ReleaseCause.OPERATOR: wire.ReleaseReason.OPERATOR}
+             ReleaseCause.OPERATOR: wire.ReleaseReason.OPERATOR,
+             ReleaseCause.LINK_LOST: wire.ReleaseReason.LINK_LOST}
     assert set(cases) == set(ReleaseCause)
     for cause, code in cases.items():
         assert reason_code(cause) is code

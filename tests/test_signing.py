@@ -11,6 +11,7 @@ flight of `albatross sitl` and `albatross companion` with --signing-key flies si
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
@@ -563,3 +564,65 @@ def test_fleet_signs_by_default_with_one_key_per_vehicle_in_two_files(tmp_path: 
         assert a != c and load_key(a) == load_key(c)
     unsigned = layout(s, tmp_path / "s.toml", tmp_path, "lockstep", 1.0, ports)
     assert not any("--signing-key" in p.argv for p in unsigned)
+
+
+# -- (f) MAVProxy with the same key ------------------------------------------------------------
+@pytest.mark.sitl
+def test_f_mavproxy_with_the_passphrase_key_talks_to_a_signed_shim(tmp_path: Path):
+    """Stock MAVProxy as a ground station: parameters read only once it has the key
+    (`signing key PASSPHRASE`, the passphrase whose SHA-256 is the shim's key), and a
+    `long` command acknowledged then."""
+    import shutil
+    import sys
+
+    from sitl_procs import ENV, EXE, free_udp_ports, stop
+    from test_link_sharing import Lines
+
+    storage = tmp_path / "fw1.key"
+    write_key(storage, key_from_passphrase("albatross-test"))
+    (port,) = free_udp_ports(1)
+    sitl = subprocess.Popen(EXE + [
+        "sitl", "--realtime", "--airborne", "--duration", "300", "--signing-key", str(storage),
+        "--mavlink", f"udpin:127.0.0.1:{port}"], env=ENV, stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE, text=True)
+    exe = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent))
+    mp_cmd = [sys.executable, exe] if exe else [sys.executable, "-m", "MAVProxy.mavproxy"]
+    mp = subprocess.Popen(mp_cmd + [f"--master=udpout:127.0.0.1:{port}", "--streamrate=-1",
+                                    "--no-state", f"--state-basedir={tmp_path}"],
+                          cwd=tmp_path, env=dict(ENV, HOME=str(tmp_path)),
+                          stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                          stderr=subprocess.STDOUT, text=True)
+    lines = Lines(mp)
+
+    def say(text: str) -> None:
+        assert mp.stdin is not None
+        mp.stdin.write(text + "\n")
+        mp.stdin.flush()
+
+    def wait_for(text: str, seconds: float = 30.0) -> bool:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            if lines.seen(text) is not None:
+                return True
+            time.sleep(0.1)
+        return False
+
+    try:
+        # MAVProxy hears the vehicle (its telemetry is readable, signed or not) ...
+        assert wait_for("Detected vehicle 1:1"), "".join(lines.out[-30:])
+        # ... but its unsigned requests are refused: no acknowledgement.
+        say("long SET_MESSAGE_INTERVAL 9999 1000000")
+        assert not wait_for("SET_MESSAGE_INTERVAL: ", 4.0)
+        say("signing key albatross-test")
+        assert wait_for("Setup signing key")
+        say("long SET_MESSAGE_INTERVAL 9999 1000000")
+        assert wait_for("SET_MESSAGE_INTERVAL: FAILED"), "".join(lines.out[-30:])
+    finally:
+        if mp.poll() is None:
+            with contextlib.suppress(BrokenPipeError, OSError):
+                say("exit")
+        stop(mp)
+        stop(sitl)
+        lines.join()
+    _, err = sitl.communicate(timeout=30)
+    assert "refused" in err and "unsigned" in err
