@@ -119,6 +119,7 @@ class Mode(enum.IntEnum):
     LOITER = 4  #: airborne, not (yet) flying a plan: the autopilot's own loiter, or a plan's end
     RETURN = 5
     LANDED = 6
+    #: the companion hears nothing from its autopilot (link lost): it has let go
     FAILSAFE = 7
     #: airborne, the companion has let go (``Command RELEASED``): the pilot's or the
     #: autopilot's until the ground station engages it again
@@ -170,7 +171,7 @@ class ReleaseReason(enum.IntEnum):
     MODE_CHANGE = 1  #: the pilot or the autopilot changed the mode (its failsafe RTL, ...)
     DISARMED = 2
     LANDED = 3  #: (not sent by this version's companion)
-    LINK_LOST = 4  #: the autopilot went silent (not sent: a loss does not release)
+    LINK_LOST = 4  #: the autopilot went silent for the link's ``loss_timeout_s``
     FAILSAFE = 5  #: the autopilot reports itself unhealthy (not sent by this version)
     #: told to engage while the autopilot says it is on the ground, or while its flight
     #: phase is not free flight (taking off, landing): refused
