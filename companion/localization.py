@@ -54,6 +54,7 @@ Choices
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -666,6 +667,11 @@ class RelativeLocalizer:
         first, never below two references).
         An announced relay position can be stale: the relay may have moved on an
         order this agent never heard.
+    max_agents : int
+        A problem of more agents is trimmed before it is solved (:meth:`_trim`): the cost
+        of a solve grows with the square of its agents at least, and the ids come from
+        the mesh, which anyone may fill with forged ones. A fleet below it is solved as
+        it is.
     """
 
     def __init__(
@@ -684,6 +690,7 @@ class RelativeLocalizer:
         alt_std_m: float = 1.0,
         ref_c: float = 4.0,
         max_ref_drops: int = 3,
+        max_agents: int = 32,
     ):
         if mode not in ("anchored", "relative"):
             raise ValueError(f"mode must be 'anchored' or 'relative', not {mode!r}")
@@ -700,6 +707,9 @@ class RelativeLocalizer:
         self.alt_std_m = alt_std_m
         self.ref_c = ref_c
         self.max_ref_drops = max_ref_drops
+        self.max_agents = max_agents
+        #: solves whose problem was trimmed to ``max_agents`` (see :meth:`solve`)
+        self.trimmed = 0
         self.last: dict[int, Array] = {}
 
     def reset(self) -> None:
@@ -784,6 +794,8 @@ class RelativeLocalizer:
         LocalizationResult
         """
         ids = list(ids)
+        if len(ids) > self.max_agents:
+            return self._solve_trimmed(ids, D, references, S, z, warm)
         prob = self._ranges(ids, D, S, z)
         idset = set(ids)
         refs = {a: r for a, r in references.items() if a in idset}
@@ -809,6 +821,73 @@ class RelativeLocalizer:
             index={a: k for k, a in enumerate(ids)},
             dropped_refs=fit.dropped,
         )
+
+    def _trim(self, ids: list[int], D: ArrayLike, keep: set[int]) -> list[int]:
+        """The rows of ``ids`` to solve when there are more than ``max_agents``.
+
+        First, repeatedly, every agent with at most one range that is not in ``keep`` (the
+        references and the warm-started agents): such a leaf can always sit exactly at its
+        one range, so it changes nobody else's solution nor their information; a forged
+        ``RangeSet`` naming many ids is mostly leaves. Then, if still too many, the agents
+        nearest (in hops of ranges) to the warm-started ones, ``keep`` first.
+        """
+        Dm = np.asarray(D, dtype=float)
+        adj = np.isfinite(Dm) | np.isfinite(Dm.T)
+        np.fill_diagonal(adj, False)
+        alive = np.ones(len(ids), bool)
+        protected = np.array([a in keep for a in ids])
+        while True:
+            deg = (adj & alive[None, :]).sum(axis=1)
+            leaf = alive & ~protected & (deg <= 1)
+            if not leaf.any():
+                break
+            alive &= ~leaf
+        rows = [k for k in range(len(ids)) if alive[k]]
+        if len(rows) <= self.max_agents:
+            return rows
+        # Breadth first from the warm-started agents (the solver's own), then the rest of
+        # keep, then by hops; at most max_agents.
+        order = [k for k in rows if protected[k]]
+        seen = set(order)
+        frontier = list(order)
+        while frontier and len(order) < self.max_agents:
+            nxt = [j for k in frontier for j in np.flatnonzero(adj[k] & alive).tolist()
+                   if j not in seen]
+            nxt = list(dict.fromkeys(nxt))
+            seen.update(nxt)
+            order.extend(nxt)
+            frontier = nxt
+        return sorted(order[: max(self.max_agents, int(protected.sum()))])
+
+    def _solve_trimmed(self, ids: list[int], D: ArrayLike, references: Mapping[int, Reference],
+                       S: ArrayLike | None, z: ArrayLike | None,
+                       warm: Mapping[int, ArrayLike] | None) -> LocalizationResult:
+        """:meth:`solve` on the rows :meth:`_trim` keeps; the others come back unobserved
+        (NaN position, 1e8 m^2 variance)."""
+        self.trimmed += 1
+        keep = set(warm or ()) | (set(references) & set(ids))
+        rows = self._trim(ids, D, keep)
+        ix = np.ix_(rows, rows)
+        sub = self.solve([ids[k] for k in rows], np.asarray(D, dtype=float)[ix], references,
+                         S=None if S is None else np.asarray(S, dtype=float)[ix],
+                         z=None if z is None else np.asarray(z, dtype=float)[rows],
+                         warm=warm) if len(rows) <= self.max_agents else None
+        n = len(ids)
+        pos = np.full((n, 2), np.nan)
+        cov = np.tile(np.eye(2) * 1e8, (n, 1, 1))
+        observed = np.zeros(n, bool)
+        inliers = np.zeros((n, n), bool)
+        if sub is None:  # (max_agents below the references and warm ones: nothing solved)
+            return LocalizationResult(ids, pos, cov, observed, inliers, math.nan, 0, math.nan,
+                                      math.nan, {a: k for k, a in enumerate(ids)})
+        r = np.asarray(rows)
+        pos[r] = sub.positions
+        cov[r] = sub.cov
+        observed[r] = sub.observed
+        inliers[np.ix_(r, r)] = sub.inliers
+        return LocalizationResult(ids, pos, cov, observed, inliers, sub.stress, sub.n_iter,
+                                  sub.rms_residual_m, sub.align_rms_m,
+                                  {a: k for k, a in enumerate(ids)}, sub.dropped_refs)
 
     def _ranges(
         self, ids: list[int], D: ArrayLike, S: ArrayLike | None, z: ArrayLike | None

@@ -30,6 +30,16 @@ Duplicate suppression
 A message is identified by ``(sender, seq)``. A router remembers the last
 ``memory`` identities it has seen (its own originated messages included) in LRU
 order; a message seen before is neither delivered nor forwarded again.
+
+Intake guard
+------------
+:meth:`MeshNode._on_payload` is the one door of every received sample: a payload that
+does not decode, a message from a sender outside the fleet's roster (when the node knows
+it), a kind only the ground station sends (``Plan``, ``RelayReposition``,
+``DetectionAck``) from another sender, and a handler that raises are each dropped, counted
+by reason in :attr:`MeshNode.drops` (:class:`albatross.ratelog.DropLog`, one rate-limited
+line per reason) and the loop goes on: no message kills the process that heard it.
+Dropped messages are not forwarded either, so a relay does not spread a forgery.
 """
 
 from __future__ import annotations
@@ -37,12 +47,13 @@ from __future__ import annotations
 import logging
 import secrets
 from collections import OrderedDict
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
 import msgspec
 
+from albatross.ratelog import DropLog
 from companion import wire
 from companion.bus import Bus, Subscription, send
 
@@ -54,6 +65,8 @@ __all__ = [
     "MeshStats",
     "LOCAL_HOP_LIMIT",
     "KIND_HOP_LIMITS",
+    "STATION_ID",
+    "STATION_KINDS",
 ]
 
 log = logging.getLogger(__name__)
@@ -68,6 +81,13 @@ KIND_HOP_LIMITS: Mapping[int, int] = {
     wire.Kind.RANGE_SET: LOCAL_HOP_LIMIT,
     wire.Kind.POSITION_ESTIMATE: LOCAL_HOP_LIMIT,
 }
+
+
+#: The ground station's mesh id (:data:`albatross.nodes.BASE_ID`).
+STATION_ID = 0
+#: Kinds only the ground station originates: the same kind from anyone else is forged.
+STATION_KINDS: frozenset[type[wire.Message]] = frozenset(
+    {wire.Plan, wire.RelayReposition, wire.DetectionAck})
 
 
 @dataclass(frozen=True)
@@ -218,6 +238,14 @@ def _encoded(msg: wire.Message) -> tuple[str, bytes]:
     return key, data
 
 
+def _names_outside(msg: wire.Message, roster: Collection[int]) -> bool:
+    """Whether ``msg`` names an agent outside ``roster`` (a RangeSet's peers, a target)."""
+    if type(msg) is wire.RangeSet:
+        return not all(p in roster for p in msg.peers)  # type: ignore[attr-defined]
+    target = getattr(msg, "target", None)
+    return target is not None and target != wire.BROADCAST and target not in roster
+
+
 def random_first_seq() -> int:
     """A random first sequence number for a process joining a running mesh."""
     return secrets.randbits(32)
@@ -250,9 +278,19 @@ class MeshNode:
     (11, 0)
     """
 
-    def __init__(self, bus: Bus, router: MeshRouter, first_seq: int = 0):
+    def __init__(self, bus: Bus, router: MeshRouter, first_seq: int = 0, *,
+                 roster: Collection[int] | None = None,
+                 station_id: int | None = STATION_ID):
         if bus.node_id != router.node_id:
             raise ValueError("bus and router belong to different agents")
+        #: The fleet's ids (None: not known, any id is taken): a message from another
+        #: sender, or naming another agent (a RangeSet's peer, a target), is dropped.
+        #: Kept as given, so an in-process world can add the agents it builds later.
+        self.roster: Collection[int] | None = roster
+        #: Only this sender's :data:`STATION_KINDS` are taken (None: anyone's).
+        self.station_id = station_id
+        #: What this node dropped, by reason (the process's status and summary show it).
+        self.drops = DropLog(log, f"message at node {router.node_id}")
         self.bus = bus
         self.router = router
         self.node_id = router.node_id
@@ -294,8 +332,28 @@ class MeshNode:
         return hs
 
     def _on_payload(self, key: str, payload: bytes) -> None:
-        msg = wire.decode(payload, key)  # a bad one is logged (one line) and dropped
-        if msg is None:
+        try:
+            msg = wire.decode_strict(payload, key)
+        except wire.WireError as exc:
+            self.drops.drop(exc.reason, exc, where=str(key)[:80])
+            return
+        except Exception as exc:  # noqa: BLE001 - no payload may end the receive loop
+            self.drops.drop("decoder error", f"{type(exc).__name__}: {exc}")
+            return
+        typ = type(msg)
+        roster = self.roster
+        if roster is not None:
+            if msg.sender not in roster:
+                self.drops.drop("sender not in the fleet", f"{typ.__name__} from {msg.sender}")
+                return
+            if _names_outside(msg, roster):
+                self.drops.drop("names an id not in the fleet",
+                                f"{typ.__name__} from {msg.sender}")
+                return
+        if (self.station_id is not None and typ in STATION_KINDS
+                and msg.sender != self.station_id):
+            self.drops.drop("station's kind from another node",
+                            f"{typ.__name__} from {msg.sender}")
             return
         decision = self.router.on_receive(msg)
         if decision.forward is not None:
@@ -303,11 +361,17 @@ class MeshNode:
             self.bus.publish(key, data)
             self.bytes_sent += len(data)
         if decision.deliver:
-            handlers = self._dispatch.get(type(msg))
+            handlers = self._dispatch.get(typ)
             if handlers is None:
-                handlers = self._handlers_for(type(msg))
+                handlers = self._handlers_for(typ)
             for handler in handlers:
-                handler(msg)
+                try:
+                    handler(msg)
+                except Exception as exc:  # noqa: BLE001 - one message must not kill the node
+                    # A handler's bug on one (valid but unforeseen) message: the others
+                    # still get it and the loop goes on; the count and the line say so.
+                    self.drops.drop(f"{typ.__name__} handler raised {type(exc).__name__}",
+                                    f"{getattr(handler, '__qualname__', handler)}: {exc}")
 
     def poll(self) -> int:
         """Process everything received so far; returns the number of samples."""

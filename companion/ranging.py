@@ -283,6 +283,19 @@ def open_ranging(url: str, local_id: int, **kw: float) -> LineRangingSource:
 class RangeBook:
     """Latest range of every pair of agents, from own measurements and the mesh.
 
+    Bounded whatever the mesh sends: a pair not updated for ``keep_s`` is forgotten, an
+    agent keeps at most ``max_pairs_per_agent`` pairs and the book ``max_pairs`` (the
+    oldest go first), a range dated more than ``keep_s`` ahead of the book's clock is
+    refused, and :meth:`agents` -- the ids the localization solves for, whose cost grows
+    with their square at least -- returns at most ``max_agents``: those of the freshest
+    pairs nearest (in hops of fresh ranges) to the book's owner. A real fleet is far
+    below every cap, so they change nothing for it; a forged ``RangeSet`` naming
+    thousands of ids costs a receiver a bounded table and a bounded solve.
+
+    The book's clock is the receiver's own: the time of its own measurements
+    (:meth:`add`), of its :meth:`own_range_set` and of :meth:`matrix`, never a received
+    message's stamp.
+
     Parameters
     ----------
     max_age_s : float
@@ -291,14 +304,32 @@ class RangeBook:
         Range standard deviation as a fraction of the range, when none is given.
     min_std_m : float
         Floor of the range standard deviation.
+    keep_s : float
+        A pair (and an altitude) not updated for this long is forgotten.
+    max_pairs_per_agent, max_pairs, max_agents : int
+        The caps (see above). ``owner`` is the agent whose book this is (default: the
+        sender of the first :meth:`own_range_set`).
     """
 
-    def __init__(self, max_age_s: float = 3.0, rel_std: float = 0.01, min_std_m: float = 0.3):
+    def __init__(self, max_age_s: float = 3.0, rel_std: float = 0.01, min_std_m: float = 0.3,
+                 *, keep_s: float = 120.0, max_pairs_per_agent: int = 64,
+                 max_pairs: int = 4096, max_agents: int = 64, owner: int | None = None):
         self.max_age_s = max_age_s
         self.rel_std = rel_std
         self.min_std_m = min_std_m
-        # The latest range of each pair (i < j), one slot per pair (pairs are never
-        # removed), in columns: ids, time, range, std. matrix() works on whole columns.
+        self.keep_s = max(keep_s, max_age_s)
+        self.max_pairs_per_agent = max_pairs_per_agent
+        self.max_pairs = max_pairs
+        self.max_agents = max_agents
+        self.owner = owner
+        #: the receiver's latest time (see the class docstring); -inf before any
+        self.now = -math.inf
+        self._pruned_at = -math.inf
+        #: ranges refused or pairs evicted by the bounds, by reason
+        self.dropped: dict[str, int] = {}
+        # The latest range of each pair (i < j), one slot per pair, in columns: ids, time,
+        # range, std. matrix() works on whole columns; a removed pair's slot is filled
+        # with the last one.
         self._slot: dict[tuple[int, int], int] = {}
         self._col_i: list[int] = []
         self._col_j: list[int] = []
@@ -308,7 +339,28 @@ class RangeBook:
         self._pairs_of: dict[int, list[tuple[int, int]]] = {}  # agent -> its pairs
         self.altitudes: dict[int, tuple[float, float]] = {}  # id -> (t, z)
 
+    def _count(self, reason: str, n: int = 1) -> None:
+        self.dropped[reason] = self.dropped.get(reason, 0) + n
+
+    def _tick(self, t: float) -> None:
+        if t > self.now:
+            self.now = t
+        if self.now - self._pruned_at >= 1.0:
+            self._prune()
+
     def _new_pair(self, key: tuple[int, int], t: float, r: float, std: float) -> None:
+        for a in key:
+            pairs = self._pairs_of.get(a)
+            if pairs is not None and len(pairs) >= self.max_pairs_per_agent:
+                self._count("pairs per agent")
+                self._remove(min(pairs, key=lambda p: self._col_t[self._slot[p]]))
+        if len(self._col_i) >= self.max_pairs:
+            # Full: the oldest eighth goes at once (one sort, not one scan per new pair).
+            order = sorted(range(len(self._col_t)), key=self._col_t.__getitem__)
+            gone = [(self._col_i[k], self._col_j[k]) for k in order[: max(1, self.max_pairs // 8)]]
+            self._count("pairs", len(gone))
+            for p in gone:
+                self._remove(p)
         self._slot[key] = len(self._col_i)
         self._col_i.append(key[0])
         self._col_j.append(key[1])
@@ -321,10 +373,47 @@ class RangeBook:
                 pairs = self._pairs_of[a] = []
             pairs.append(key)
 
+    def _remove(self, key: tuple[int, int]) -> None:
+        """Forget one pair: the last slot moves into its place."""
+        k = self._slot.pop(key)
+        last = len(self._col_i) - 1
+        cols = (self._col_i, self._col_j, self._col_t, self._col_r, self._col_s)
+        if k != last:
+            for c in cols:
+                c[k] = c[last]
+            self._slot[(self._col_i[k], self._col_j[k])] = k
+        for c in cols:
+            c.pop()
+        for a in key:
+            pairs = self._pairs_of[a]
+            pairs.remove(key)
+            if not pairs:
+                del self._pairs_of[a]
+
+    def _prune(self) -> None:
+        """Forget the pairs and altitudes older than ``keep_s`` (by the book's clock)."""
+        self._pruned_at = self.now
+        old = self.now - self.keep_s
+        ahead = self.now + self.keep_s  # (taken in before this book had a clock)
+        gone = [(i, j) for i, j, tt in zip(self._col_i, self._col_j, self._col_t, strict=True)
+                if tt < old or tt > ahead]
+        for key in gone:
+            self._remove(key)
+        stale = [a for a, (tt, _) in self.altitudes.items()
+                 if (tt < old or tt > ahead) and a not in self._pairs_of]
+        for a in stale:
+            del self.altitudes[a]
+
+    def _too_new(self, t: float) -> bool:
+        # A stamp far ahead of this receiver's clock would keep its range fresh forever.
+        return self.now > -math.inf and t > self.now + self.keep_s
+
     def add(self, m: RangeMeasurement) -> None:
-        """Keep ``m`` unless a newer range of the same pair is known."""
+        """Keep ``m`` unless a newer range of the same pair is known (an own measurement:
+        its time is this receiver's)."""
         if m.a == m.b:
             return
+        self._tick(m.t)
         key = (m.a, m.b) if m.a < m.b else (m.b, m.a)
         slot = self._slot.get(key)
         if slot is None:
@@ -335,30 +424,78 @@ class RangeBook:
             self._col_s[slot] = m.std_m
 
     def agents(self) -> set[int]:
-        """Every agent that appears in a stored range."""
-        return set(self._pairs_of)
+        """The agents to localize: every agent of a stored range, at most ``max_agents``
+        of them (see the class docstring); the owner first, then by hops from it over
+        ranges of the last ``max_age_s``, the freshest first."""
+        agents = self._pairs_of
+        if len(agents) <= self.max_agents:
+            return set(agents)
+        return self._nearest(self.max_agents)
+
+    def _nearest(self, n: int) -> set[int]:
+        fresh = self.now - self.max_age_s
+        col_t, slot = self._col_t, self._slot
+
+        def newest(a: int) -> float:
+            return max(col_t[slot[p]] for p in self._pairs_of[a])
+
+        if self.owner is not None and self.owner in self._pairs_of:
+            frontier = [self.owner]
+        else:  # no owner yet: the agents of the freshest ranges
+            return set(sorted(self._pairs_of, key=newest, reverse=True)[:n])
+        out = {self.owner}
+        while frontier and len(out) < n:
+            nxt: dict[int, float] = {}
+            for a in frontier:
+                for p in self._pairs_of.get(a, ()):
+                    tt = col_t[slot[p]]
+                    b = p[1] if p[0] == a else p[0]
+                    if tt >= fresh and b not in out and tt > nxt.get(b, -math.inf):
+                        nxt[b] = tt
+            ranked = sorted(nxt, key=lambda b: (-nxt[b], b))[: n - len(out)]
+            out.update(ranked)
+            frontier = ranked
+        return out
 
     def add_many(self, ms: Iterable[RangeMeasurement]) -> None:
         for m in ms:
             self.add(m)
 
     def set_altitude(self, agent: int, z: float, t: float) -> None:
+        if self._too_new(t):
+            return
         old = self.altitudes.get(agent)
-        if old is None or t >= old[0]:
-            self.altitudes[agent] = (t, z)
+        if old is None:
+            if len(self.altitudes) >= self.max_pairs:
+                self._count("altitudes")
+                return
+        elif t < old[0]:
+            return
+        self.altitudes[agent] = (t, z)
 
     def add_range_set(self, msg: wire.RangeSet) -> None:
         """Take in a RangeSet heard over the mesh (and the sender's altitude)."""
         t, a = msg.t, msg.sender
+        if self._too_new(t):
+            self._count("dated ahead")
+            return
         self.set_altitude(a, msg.z, t)
         stds = msg.stds or [0.0] * len(msg.ranges)
         slot_of, col_t, col_r, col_s = self._slot, self._col_t, self._col_r, self._col_s
+        own = self._pairs_of.get(a)
         # add() inlined (a RangeSet has no self-range, the wire layer checks it).
         for peer, r, std in zip(msg.peers, msg.ranges, stds, strict=True):
             key = (a, peer) if a < peer else (peer, a)
             slot = slot_of.get(key)
             if slot is None:
+                # A sender claims at most max_pairs_per_agent pairs: the rest of a longer
+                # list is refused, not swapped for its older ones (cheap, and no churn).
+                if own is not None and len(own) >= self.max_pairs_per_agent:
+                    self._count("pairs per sender")
+                    continue
                 self._new_pair(key, t, r, std)
+                if own is None:
+                    own = self._pairs_of.get(a)
             elif t >= col_t[slot]:
                 col_t[slot] = t
                 col_r[slot] = r
@@ -368,6 +505,9 @@ class RangeBook:
         self, sender: int, seq: int, t: float, z: float, since: float
     ) -> wire.RangeSet:
         """The RangeSet to share: ``sender``'s ranges measured at or after ``since``."""
+        if self.owner is None:
+            self.owner = sender
+        self._tick(t)
         peers, ranges, stds = [], [], []
         for i, j in sorted(self._pairs_of.get(sender, ())):
             k = self._slot[(i, j)]
@@ -386,6 +526,7 @@ class RangeBook:
         self, ids: Sequence[int], t: float
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Slant-range matrix ``D`` and std matrix ``S`` over ``ids`` (NaN: missing)."""
+        self._tick(t)
         idx = {a: k for k, a in enumerate(ids)}
         n = len(ids)
         D = np.full((n, n), np.nan)

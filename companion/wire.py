@@ -29,6 +29,8 @@ from typing import Annotated, ClassVar, TypeAlias
 
 import msgspec
 
+from albatross.ratelog import DropLog
+
 # The one role type of the project, defined beside the scenario's fleet (albatross/roles.py).
 from albatross.roles import Role
 
@@ -66,6 +68,8 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+#: Messages :func:`decode` dropped, by reason (one rate-limited line per reason).
+drops = DropLog(log, "message")
 
 #: Protocol version carried by every message; a receiver drops any other.
 WIRE_VERSION = 1
@@ -204,7 +208,15 @@ def _check_params(code: int, params: list[float]) -> None:
 
 
 class WireError(ValueError):
-    """A received message is malformed, of an unknown type or another version."""
+    """A received message is malformed, of an unknown type or another version.
+
+    ``reason`` is a short fixed phrase (``"bad header"``, ``"bad Plan"``, ``"key"``...):
+    receivers count drops by it, so it must not carry received data.
+    """
+
+    def __init__(self, message: str, reason: str = "malformed") -> None:
+        super().__init__(message)
+        self.reason = reason
 
 
 class Message(
@@ -294,6 +306,13 @@ class PositionEstimate(Message, kw_only=True):
     cov_xx: Var
     cov_xy: CovOff = 0.0
     cov_yy: Var
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        # Each agent announces only itself: an estimate "of" another id is forged, and
+        # would grow every receiver's table of estimates by an id nobody flies.
+        if self.agent != self.sender:
+            raise ValueError(f"an estimate of agent {self.agent} sent by {self.sender}")
 
 
 class Detection(Message, kw_only=True):
@@ -462,39 +481,47 @@ def _decode_cached(data: bytes, key: str | None) -> AnyMessage:
 
 def _decode_uncached(data: bytes, key: str | None = None) -> AnyMessage:
     if not isinstance(data, (bytes, bytearray, memoryview)):
-        raise WireError(f"payload is {type(data).__name__}, not bytes")
+        raise WireError(f"payload is {type(data).__name__}, not bytes", "not bytes")
     if len(data) > _MAX_SIZE:
-        raise WireError(f"payload of {len(data)} bytes exceeds {_MAX_SIZE}")
+        raise WireError(f"payload of {len(data)} bytes exceeds {_MAX_SIZE}", "too large")
+    # The key first: it is cheap, and a payload on a key that is not a message key is
+    # nobody's message whatever it holds.
+    topic, sender = parse_key(key) if key is not None else ("", -1)
     try:
         head = _HEADER.decode(data)
     except msgspec.DecodeError as exc:
-        raise WireError(f"bad header: {exc}") from None
+        raise WireError(f"bad header: {exc}", "bad header") from None
     if head.version != WIRE_VERSION:
-        raise WireError(f"version {head.version}, expected {WIRE_VERSION}")
+        raise WireError(f"version {head.version}, expected {WIRE_VERSION}", "version")
     dec = _DECODERS.get(head.kind)
     if dec is None:
-        raise WireError(f"unknown message kind {head.kind}")
+        raise WireError(f"unknown message kind {head.kind}", "unknown kind")
+    name = _TYPES[head.kind].__name__
     try:
         msg = dec.decode(data)
     except msgspec.DecodeError as exc:
-        raise WireError(f"bad {_TYPES[head.kind].__name__}: {exc}") from None
-    if key is not None:
-        topic, sender = parse_key(key)
-        if topic != msg.TOPIC or sender != msg.sender:
-            raise WireError(f"{type(msg).__name__} from {msg.sender} on key {key}")
+        raise WireError(f"bad {name}: {exc}", f"bad {name}") from None
+    if key is not None and (topic != msg.TOPIC or sender != msg.sender):
+        # A node publishes only under its own id (and the access control of the bus
+        # enforces it where it is on): a claimed sender that is not the key's is forged.
+        raise WireError(f"{name} from {msg.sender} on key {key}", "sender is not the key's")
     return msg  # type: ignore[return-value]
 
 
 def decode(data: bytes, key: str | None = None) -> AnyMessage | None:
-    """Decode and validate ``data``; on any error log one line and return ``None``."""
+    """Decode and validate ``data``; on any error log one (rate-limited) line and return
+    ``None``. It never raises: an error this module did not foresee is a drop too."""
     try:
         # decode_strict(), without one call level: this runs for every copy heard.
-        if isinstance(data, bytes):
+        if isinstance(data, bytes) and (key is None or isinstance(key, str)):
             return _decode_cached(data, key)
         return _decode_uncached(data, key)
     except WireError as exc:
-        log.warning("dropped message on %s: %s", key or "?", exc)
-        return None
+        drops.drop(exc.reason, exc, where=f"{key:.80}" if isinstance(key, str) else "?")
+    except Exception as exc:  # noqa: BLE001 - the contract: a bad message is only a drop
+        drops.drop("decoder error", f"{type(exc).__name__}: {exc}",
+                   where=f"{key:.80}" if isinstance(key, str) else "?")
+    return None
 
 
 def topic_of(msg: Message | type[Message]) -> str:
@@ -506,14 +533,26 @@ def key_for(msg: Message) -> str:
     return f"{KEY_PREFIX}/{msg.TOPIC}/{msg.sender}"
 
 
+_ASCII_DIGITS = frozenset("0123456789")
+
+
 def parse_key(key: str) -> tuple[str, int]:
-    """Split ``albatross/v1/<topic>/<sender>`` into (topic, sender); WireError if bad."""
+    """Split ``albatross/v1/<topic>/<sender>`` into (topic, sender); WireError if bad.
+
+    The sender must be plain ASCII digits, 0..65535: ``str.isdigit`` also accepts other
+    scripts' digits and superscripts, some of which ``int`` refuses (a crash), others it
+    reads as a number the key was never written with.
+    """
+    if not isinstance(key, str) or len(key) > 128:
+        raise WireError(f"not a message key: {key!r:.80}", "bad key")
     parts = key.split("/")
-    if len(parts) != 4 or "/".join(parts[:2]) != KEY_PREFIX or parts[2] not in TOPICS:
-        raise WireError(f"not a message key: {key!r}")
-    if not parts[3].isdigit():
-        raise WireError(f"bad sender id in key {key!r}")
-    return parts[2], int(parts[3])
+    if len(parts) != 4 or parts[0] != "albatross" or parts[1] != f"v{WIRE_VERSION}" \
+            or parts[2] not in TOPICS:
+        raise WireError(f"not a message key: {key!r:.80}", "bad key")
+    sid = parts[3]
+    if not sid or len(sid) > 5 or not _ASCII_DIGITS.issuperset(sid) or int(sid) > 0xFFFF:
+        raise WireError(f"bad sender id in key {key!r:.80}", "bad key")
+    return parts[2], int(sid)
 
 
 class SeqCounter:

@@ -76,7 +76,11 @@ def test_open_bus_strings():
         open_bus("zenoh:/nonexistent/cfg.json5", 1)
 
 
-def test_typed_layer_and_bad_messages_on_every_topic(caplog):
+def test_typed_layer_and_bad_messages_on_every_topic(caplog, monkeypatch):
+    from companion import wire
+
+    # No rate limit here: every bad message has its line (albatross.ratelog limits them).
+    monkeypatch.setattr(wire.drops, "every_s", 0.0)
     hub = MemoryHub()
     tx, rx = hub.connect(1), hub.connect(2)
     got = []
@@ -137,7 +141,10 @@ def _poll_until(bus, cond, timeout=5.0):
     return False
 
 
-def test_real_zenoh_loopback_round_trip_and_bad_message(caplog):
+def test_real_zenoh_loopback_round_trip_and_bad_message(caplog, monkeypatch):
+    from companion import wire
+
+    monkeypatch.setattr(wire.drops, "every_s", 0.0)  # a line for each (no rate limit)
     p1 = _free_port()
     a = ZenohBus(zenoh_loopback_config(p1), node_id=1)
     b = open_bus("zenoh:" + zenoh_loopback_config(_free_port(), [p1]), 2)

@@ -109,7 +109,9 @@ def _bad_variants(m):
 
 
 @pytest.mark.parametrize("m", samples(), ids=lambda m: m.TOPIC)
-def test_bad_messages_rejected_with_one_log_line(m, caplog):
+def test_bad_messages_rejected_with_one_log_line(m, caplog, monkeypatch):
+    # No rate limit here: every bad message has its line (the limit is tested below).
+    monkeypatch.setattr(wire.drops, "every_s", 0.0)
     for what, data in _bad_variants(m).items():
         caplog.clear()
         with caplog.at_level(logging.WARNING, logger="companion.wire"):

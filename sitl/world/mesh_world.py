@@ -153,7 +153,11 @@ class MeshWorld:
         self._fixed_wings: list[Agent] = []  # (in the order added; read every step)
         self.tier1: dict[int, tuple[float, float]] = {}
         self.relay_ids: set[int] = set()
-        self.base = MeshNode(self._radio(BASE_ID), MeshRouter(BASE_ID, relay=False))
+        #: every agent's id, the base's first: each node drops messages from, or naming,
+        #: an id not in it (a forgery; the set grows as agents are added)
+        self.roster: set[int] = {BASE_ID}
+        self.base = MeshNode(self._radio(BASE_ID), MeshRouter(BASE_ID, relay=False),
+                             roster=self.roster)
         self.base_states: dict[int, list[float]] = {}
         self.base.on(wire.State, self._on_base_state)
         #: Ranging radios switched off (agent ids): no range involving them is measured.
@@ -220,7 +224,9 @@ class MeshWorld:
         self._tlogs.clear()
 
     def _mesh_node(self, node_id: int, relay: bool) -> MeshNode:
-        return MeshNode(self._radio(node_id), MeshRouter(node_id, relay=relay))
+        self.roster.add(node_id)
+        return MeshNode(self._radio(node_id), MeshRouter(node_id, relay=relay),
+                        roster=self.roster)
 
     # -- vehicles ---------------------------------------------------------------------------
     def _add_hover(self, node_id: int, name: str, role: wire.Role,
