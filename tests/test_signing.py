@@ -626,3 +626,17 @@ def test_f_mavproxy_with_the_passphrase_key_talks_to_a_signed_shim(tmp_path: Pat
         lines.join()
     _, err = sitl.communicate(timeout=30)
     assert "refused" in err and "unsigned" in err
+
+
+def test_fly_signing_gives_both_processes_one_key(tmp_path: Path):
+    from albatross.cli import build_parser
+    from companion.flight import rectangle_mission
+    from sitl.cli.fly import _fly_commands
+
+    args = build_parser().parse_args(["fly", "--out", str(tmp_path), "--signing"])
+    shim, comp = _fly_commands(args, rectangle_mission(), 10.0)
+    a = Path(shim[shim.index("--signing-key") + 1])
+    c = Path(comp[comp.index("--signing-key") + 1])
+    assert a.parent == c.parent == tmp_path / "keys" and load_key(a) == load_key(c)
+    args = build_parser().parse_args(["fly", "--out", str(tmp_path)])
+    assert not any("--signing-key" in cmd for cmd in _fly_commands(args, rectangle_mission(), 1.0))

@@ -59,6 +59,9 @@ def _register_fly(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--inprocess", action="store_true",
                    help="run shim and companion in this process over in-memory pipes")
     p.add_argument("--json", action="store_true", help="end with one JSON line of metrics")
+    p.add_argument("--signing", action="store_true",
+                   help="two processes: sign their MAVLink link (a fresh key in OUT/keys/, as "
+                   "`fleet up` does; off by default so that the timings stay comparable)")
     p.set_defaults(func=_run_fly)
 
 
@@ -146,6 +149,12 @@ def _fly_commands(args: argparse.Namespace, mission: Mission, expected: float
         str(out / "mission.toml"), "--vehicle-config", str(args.vehicle_config),
         "--start", f"{sx},{sy},{hdg}", "--fixes", f"127.0.0.1:{fix_port}",
         "--log", str(out / "fw1.companion.csv"), "--tlog", str(out / "fw1.tlog")]
+    if getattr(args, "signing", False):
+        from companion.signing import vehicle_keys
+
+        shim_key, comp_key = vehicle_keys(out / "keys", "fw1")
+        shim_cmd += ["--signing-key", str(shim_key)]
+        comp_cmd += ["--signing-key", str(comp_key)]
     return shim_cmd, comp_cmd
 
 
