@@ -88,8 +88,9 @@ def main(argv: list[str] | None = None) -> int:
               f"pip install 'albatross-uav[{extra}]'", file=sys.stderr)
         return 2
     except (ValueError, FileNotFoundError) as exc:
-        # Configuration and input errors: one clear line, no traceback.
-        print(f"albatross: error: {exc}", file=sys.stderr)
+        # Configuration and input errors: one clear line, no traceback (a TOML parser's or an
+        # OS message may hold newlines; the line is what a journal and a test read).
+        print(f"albatross: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
 
 

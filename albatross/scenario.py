@@ -28,11 +28,12 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Annotated
 
 import msgspec
 import numpy as np
 
-from albatross.config import ConfigError, check_range, decode_toml
+from albatross.config import MAX_SEED, Check, ConfigError, check_range, decode_toml
 
 __all__ = [
     "GRAVITY",
@@ -62,6 +63,29 @@ __all__ = [
 GRAVITY = 9.80665  # m/s²
 TYPE_LETTERS = "ABCDEFG"
 
+#: Every coordinate of the local frame lies within this of the base [m]: the relay mesh,
+#: radar and radio reach kilometres, not hundreds of them.
+MAX_COORD_M = 100_000.0
+#: Longest a search may take to sweep its zone once (zone area / (fixed-wings x speed x
+#: footprint width)) [s]: beyond it the mission would fly, and the SITL run, for hours.
+MAX_SWEEP_S = 6 * 3600.0
+#: Most vehicles of a role: node ids are 1-20 for anchors, 21-100 for relays, 101- for
+#: fixed-wings (:mod:`albatross.nodes`), and a fleet is two processes per vehicle.
+MAX_ANCHORS, MAX_RELAYS, MAX_FIXED_WINGS = 20, 80, 20
+#: A vehicle id names processes, log files and mesh keys: a letter, then letters, digits, _-.
+VEHICLE_ID = r"[A-Za-z][A-Za-z0-9_-]{0,31}"
+
+# Declared bounds (albatross.config.Check): a key added to a section is validated by giving
+# it one of these, or its own ``Annotated[float, Check(lo, hi, why=...)]``.
+Coord = Annotated[float, Check(-MAX_COORD_M, MAX_COORD_M, why="within 100 km of the base")]
+Height = Annotated[float, Check(-100.0, 10_000.0)]
+VehicleId = Annotated[str, Check(pattern=VEHICLE_ID, why="a vehicle id (a letter, then up to "
+                                 "31 letters, digits, _ or -)")]
+
+
+def _r(lo: float, hi: float, why: str = "") -> Check:
+    return Check(lo, hi, why=why)
+
 
 class _S(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     pass
@@ -70,12 +94,12 @@ class _S(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
 class Zone(_S):
     """Axis-aligned search zone [m] and the split into two halves at ``y = split_y``."""
 
-    x_min: float = -1000.0
-    x_max: float = 1000.0
-    y_min: float = 100.0
-    y_max: float = 2100.0
+    x_min: Coord = -1000.0
+    x_max: Coord = 1000.0
+    y_min: Coord = 100.0
+    y_max: Coord = 2100.0
     #: the halves are y ∈ [y_min, split_y] (first, near the base) and [split_y, y_max]
-    split_y: float = 1100.0
+    split_y: Coord = 1100.0
 
     @property
     def area(self) -> float:
@@ -101,49 +125,50 @@ class Zone(_S):
 class Runway(_S):
     """Square runway / start gate centred at ``(x, y)``."""
 
-    x: float = 0.0
-    y: float = 0.0
-    size_m: float = 50.0
+    x: Coord = 0.0
+    y: Coord = 0.0
+    size_m: Annotated[float, _r(1.0, 1000.0)] = 50.0
 
 
 class Coast(_S):
     """Land polygon (vertices ``[x, y]``, any orientation). Vessels never enter it."""
 
-    polygon: list[tuple[float, float]] = msgspec.field(default_factory=list)
+    polygon: Annotated[list[tuple[Coord, Coord]], Check(max_len=10_000)] = msgspec.field(
+        default_factory=list)
 
 
 class Radar(_S):
     """Scanning radar on a USV docked at the base (SPEC §7)."""
 
-    x: float = 0.0
-    y: float = -20.0
-    height_m: float = 6.0
-    range_m: float = 3500.0
+    x: Coord = 0.0
+    y: Coord = -20.0
+    height_m: Annotated[float, _r(0.0, 1000.0)] = 6.0
+    range_m: Annotated[float, _r(100.0, 50_000.0)] = 3500.0
     #: one antenna revolution [s]
-    scan_period_s: float = 2.5
+    scan_period_s: Annotated[float, _r(0.1, 60.0)] = 2.5
     #: scanning time before the map is handed to the planner [s]
-    duration_s: float = 30.0
-    range_sigma_m: float = 7.5
-    bearing_sigma_deg: float = 0.4
+    duration_s: Annotated[float, _r(0.1, 3600.0)] = 30.0
+    range_sigma_m: Annotated[float, _r(0.0, 500.0)] = 7.5
+    bearing_sigma_deg: Annotated[float, _r(0.0, 10.0)] = 0.4
     #: per-scan detection probability of a vessel of ``reference_length_m``; smaller hulls
     #: are seen less often, P_d(L) = 1 - (1 - p_detect)^(L / L_ref), capped at 0.98
-    p_detect: float = 0.85
-    reference_length_m: float = 10.0
+    p_detect: Annotated[float, _r(0.0, 1.0)] = 0.85
+    reference_length_m: Annotated[float, _r(0.1, 500.0)] = 10.0
     #: mean number of false alarms per scan over the whole radar disc
-    false_alarms_per_scan: float = 30.0
+    false_alarms_per_scan: Annotated[float, _r(0.0, 1e5)] = 30.0
     #: mean number of land-clutter returns per km² of land in range, per scan
-    clutter_per_km2: float = 400.0
+    clutter_per_km2: Annotated[float, _r(0.0, 1e6)] = 400.0
 
 
 class FixedWing(_S):
-    speed_mps: float = 25.0
-    altitude_m: float = 100.0
+    speed_mps: Annotated[float, _r(5.0, 100.0)] = 25.0
+    altitude_m: Annotated[float, _r(10.0, 3000.0)] = 100.0
     #: bank angle limit φ_max [deg]; the minimum turn radius is V² / (g tan φ_max)
-    bank_limit_deg: float = 35.0
+    bank_limit_deg: Annotated[float, _r(5.0, 60.0)] = 35.0
     #: how far the planned lanes of parallel and creeping lines run past the point where the
     #: footprint reaches the zone's edge [m]: the aircraft banks into each turn before the
     #: lane's end, and a banked camera does not sweep the edge (0: lanes end there)
-    lane_overrun_m: float = 0.0
+    lane_overrun_m: Annotated[float, _r(0.0, 500.0)] = 0.0
 
     @property
     def min_turn_radius(self) -> float:
@@ -153,51 +178,54 @@ class FixedWing(_S):
 class Camera(_S):
     """Camera ground footprint at ``height_m``: across-track width × along-track length [m]."""
 
-    footprint_width: float = 100.0
-    footprint_length: float = 250.0
-    height_m: float = 100.0
+    footprint_width: Annotated[float, _r(1.0, 5000.0)] = 100.0
+    footprint_length: Annotated[float, _r(1.0, 5000.0)] = 250.0
+    height_m: Annotated[float, _r(1.0, 3000.0)] = 100.0
 
 
 class RelayParams(_S):
-    altitude_m: float = 40.0
-    #: design distance between neighbouring relays [m] (paper: 300 m)
-    spacing_m: float = 300.0
+    altitude_m: Annotated[float, _r(1.0, 1000.0)] = 40.0
+    #: design distance between neighbouring relays [m] (paper: 300 m); at most radio.range_m
+    spacing_m: Annotated[float, _r(10.0, 100_000.0)] = 300.0
     #: horizontal cruise speed when repositioning [m/s]
-    speed_mps: float = 10.0
+    speed_mps: Annotated[float, _r(0.5, 50.0)] = 10.0
 
 
 class Radio(_S):
     #: d_max: beyond it nothing arrives (SPEC §5)
-    range_m: float = 500.0
+    range_m: Annotated[float, _r(10.0, 100_000.0)] = 500.0
 
 
 class VesselSpec(_S):
-    target_type: str = "E"
-    n_others: int = 8
-    speed_min_mps: float = 0.0
-    speed_max_mps: float = 3.0
+    target_type: Annotated[str, Check(choices=tuple(TYPE_LETTERS))] = "E"
+    n_others: Annotated[int, _r(0, 100)] = 8
+    speed_min_mps: Annotated[float, _r(0.0, 20.0)] = 0.0
+    speed_max_mps: Annotated[float, _r(0.0, 20.0)] = 3.0
     #: vessels keep this far from land [m] (no vessel hugs the shore)
-    coast_clearance_m: float = 100.0
+    coast_clearance_m: Annotated[float, _r(0.0, 5000.0)] = 100.0
     #: and this far inside the zone boundary [m]
-    zone_margin_m: float = 30.0
+    zone_margin_m: Annotated[float, _r(0.0, MAX_COORD_M)] = 30.0
     #: minimum distance between two vessels [m]
-    min_separation_m: float = 30.0
+    min_separation_m: Annotated[float, _r(0.0, 1000.0)] = 30.0
 
 
 class Anchor(_S):
-    id: str
-    x: float
-    y: float
-    z: float = 2.0
+    id: VehicleId
+    x: Coord
+    y: Coord
+    z: Height = 2.0
 
 
 class Fleet(_S):
-    fixed_wings: list[str] = msgspec.field(default_factory=lambda: ["fw1", "fw2", "fw3"])
-    relays: list[str] = msgspec.field(default_factory=lambda: [f"r{i}" for i in range(1, 17)])
-    anchors: list[Anchor] = msgspec.field(default_factory=list)
-    base_station: tuple[float, float, float] = (0.0, 0.0, 2.0)
+    fixed_wings: Annotated[list[VehicleId], Check(min_len=1, max_len=MAX_FIXED_WINGS)] = \
+        msgspec.field(default_factory=lambda: ["fw1", "fw2", "fw3"])
+    relays: Annotated[list[VehicleId], Check(max_len=MAX_RELAYS)] = msgspec.field(
+        default_factory=lambda: [f"r{i}" for i in range(1, 17)])
+    anchors: Annotated[list[Anchor], Check(max_len=MAX_ANCHORS)] = msgspec.field(
+        default_factory=list)
+    base_station: tuple[Coord, Coord, Height] = (0.0, 0.0, 2.0)
     #: number of fixed-wings used by the informed (radar) strategy (the paper: 2)
-    informed_fixed_wings: int = 2
+    informed_fixed_wings: Annotated[int, _r(1, MAX_FIXED_WINGS)] = 2
     #: informed: while the radar scans, fly straight legs out from the runway (towards the
     #: centres of equal strips of the first half) instead of circling it; the routes start
     #: where the legs end (docs/missions.md)
@@ -205,12 +233,14 @@ class Fleet(_S):
 
 
 class Mission(_S):
-    time_limit_s: float = 3600.0
+    time_limit_s: Annotated[float, _r(1.0, 86_400.0)] = 3600.0
+    #: the ground station's silence before a vehicle is lost (groundstation.vehicle_loss)
+    vehicle_lost_s: Annotated[float, _r(1.0, 3600.0)] = 10.0
 
 
 class Scenario(_S):
     name: str = "default"
-    seed: int = 0
+    seed: Annotated[int, _r(0, MAX_SEED)] = 0
     zone: Zone = msgspec.field(default_factory=Zone)
     runway: Runway = msgspec.field(default_factory=Runway)
     coast: Coast = msgspec.field(default_factory=Coast)
@@ -241,59 +271,89 @@ class VesselPlacement(msgspec.Struct, frozen=True):
     target: bool = False
 
 
+def _duration(seconds: float) -> str:
+    if seconds < 2 * 3600:
+        return f"{seconds / 60:.0f} min"
+    if seconds < 3 * 86400:
+        return f"{seconds / 3600:.1f} h"
+    return f"{seconds / 86400:.0f} days"
+
+
+def sweep_time(s: Scenario) -> float:
+    """Time [s] the whole fleet of fixed-wings takes to sweep the zone once with its camera
+    footprint: zone area / (fixed-wings x speed x footprint width), turns not counted."""
+    rate = len(s.fleet.fixed_wings) * s.fixed_wing.speed_mps * s.camera.footprint_width
+    return s.zone.area / rate
+
+
+def min_relays(s: Scenario) -> int:
+    """Fewest relays the lattice over the larger zone half can have
+    (:func:`groundstation.relays.lattice`: nodes ``relays.spacing_m`` apart, every point of
+    the half within ``radio.range_m`` of one), spine not counted: a necessary bound, so a
+    zone no fleet of ``fleet.relays`` can cover is refused before the lattice search (which
+    grows with the count) runs for minutes."""
+    dz = abs(s.fixed_wing.altitude_m - s.relays.altitude_m)
+    reach = math.sqrt(max(s.radio.range_m**2 - dz**2, 0.0))
+    if reach <= 0.0:
+        return 10**9
+    z, pitch = s.zone, s.relays.spacing_m
+
+    def per_axis(length: float) -> int:
+        return 1 + max(0, math.ceil((length - 2 * reach) / pitch - 1e-9))
+
+    width = z.x_max - z.x_min
+    return max(per_axis(width) * per_axis(z.split_y - z.y_min),
+               per_axis(width) * per_axis(z.y_max - z.split_y))
+
+
 def _validate(s: Scenario, source: str) -> Scenario:
+    """The rules that tie keys together; each key's own bounds are its field's ``Check``,
+    checked by :func:`albatross.config.convert` before this runs."""
     z = s.zone
-    if not (z.x_min < z.x_max and z.y_min < z.y_max):
-        raise ConfigError(f"{source}: `zone` needs x_min < x_max and y_min < y_max")
-    check_range(source, "zone.split_y", z.split_y, z.y_min + 1.0, z.y_max - 1.0)
-    check_range(source, "runway.size_m", s.runway.size_m, 1.0, 1000.0)
-    poly = s.coast_polygon
-    if len(s.coast.polygon) and len(poly) < 3:
-        raise ConfigError(f"{source}: `coast.polygon` needs at least 3 vertices")
+    if not z.x_min < z.x_max:
+        raise ConfigError(f"{source}: zone.x_max: must be above zone.x_min = {z.x_min:g}, "
+                          f"got {z.x_max:g}")
+    if not z.y_min < z.y_max:
+        raise ConfigError(f"{source}: zone.y_max: must be above zone.y_min = {z.y_min:g}, "
+                          f"got {z.y_max:g}")
+    check_range(source, "zone.split_y", z.split_y, z.y_min + 1.0, z.y_max - 1.0,
+                "inside the zone")
+    if len(s.coast.polygon) and len(s.coast.polygon) < 3:
+        raise ConfigError(f"{source}: coast.polygon: needs at least 3 vertices, got "
+                          f"{len(s.coast.polygon)}")
     r = s.radar
-    check_range(source, "radar.range_m", r.range_m, 100.0, 50_000.0)
-    check_range(source, "radar.scan_period_s", r.scan_period_s, 0.1, 60.0)
-    check_range(source, "radar.duration_s", r.duration_s, r.scan_period_s, 3600.0)
-    check_range(source, "radar.range_sigma_m", r.range_sigma_m, 0.0, 500.0)
-    check_range(source, "radar.bearing_sigma_deg", r.bearing_sigma_deg, 0.0, 10.0)
-    check_range(source, "radar.p_detect", r.p_detect, 0.0, 1.0)
-    check_range(source, "radar.reference_length_m", r.reference_length_m, 0.1, 500.0)
-    check_range(source, "radar.false_alarms_per_scan", r.false_alarms_per_scan, 0.0, 1e5)
-    check_range(source, "radar.clutter_per_km2", r.clutter_per_km2, 0.0, 1e6)
-    fw = s.fixed_wing
-    check_range(source, "fixed_wing.speed_mps", fw.speed_mps, 5.0, 100.0)
-    check_range(source, "fixed_wing.altitude_m", fw.altitude_m, 10.0, 3000.0)
-    check_range(source, "fixed_wing.bank_limit_deg", fw.bank_limit_deg, 5.0, 60.0)
-    check_range(source, "fixed_wing.lane_overrun_m", fw.lane_overrun_m, 0.0, 500.0)
-    c = s.camera
-    check_range(source, "camera.footprint_width", c.footprint_width, 1.0, 5000.0)
-    check_range(source, "camera.footprint_length", c.footprint_length, 1.0, 5000.0)
-    check_range(source, "camera.height_m", c.height_m, 1.0, 3000.0)
-    check_range(source, "relays.altitude_m", s.relays.altitude_m, 1.0, 1000.0)
-    check_range(source, "relays.spacing_m", s.relays.spacing_m, 10.0, s.radio.range_m)
-    check_range(source, "relays.speed_mps", s.relays.speed_mps, 0.5, 50.0)
-    check_range(source, "radio.range_m", s.radio.range_m, 10.0, 100_000.0)
+    check_range(source, "radar.duration_s", r.duration_s, r.scan_period_s, 3600.0,
+                "at least one radar.scan_period_s")
+    check_range(source, "relays.spacing_m", s.relays.spacing_m, 10.0, s.radio.range_m,
+                "neighbouring relays must hear each other: at most radio.range_m")
     v = s.vessels
-    if v.target_type not in TYPE_LETTERS:
-        raise ConfigError(f"{source}: `vessels.target_type` = {v.target_type!r} is not one of "
-                          f"{TYPE_LETTERS}")
-    check_range(source, "vessels.n_others", v.n_others, 0, 100)
-    check_range(source, "vessels.speed_min_mps", v.speed_min_mps, 0.0, 20.0)
-    check_range(source, "vessels.speed_max_mps", v.speed_max_mps, v.speed_min_mps, 20.0)
-    check_range(source, "vessels.coast_clearance_m", v.coast_clearance_m, 0.0, 5000.0)
+    check_range(source, "vessels.speed_max_mps", v.speed_max_mps, v.speed_min_mps, 20.0,
+                "at least vessels.speed_min_mps")
     check_range(source, "vessels.zone_margin_m", v.zone_margin_m, 0.0,
-                min(z.x_max - z.x_min, z.y_max - z.y_min) / 4)
-    check_range(source, "vessels.min_separation_m", v.min_separation_m, 0.0, 1000.0)
+                min(z.x_max - z.x_min, z.y_max - z.y_min) / 4, "a quarter of the zone")
     f = s.fleet
-    if not f.fixed_wings:
-        raise ConfigError(f"{source}: `fleet.fixed_wings` is empty")
     ids = list(f.fixed_wings) + list(f.relays) + [a.id for a in f.anchors]
-    dup = sorted({i for i in ids if ids.count(i) > 1})
+    dup = sorted({i for i in ids if ids.count(i) > 1} | ({"base"} & set(ids)))
     if dup:
-        raise ConfigError(f"{source}: `fleet` repeats vehicle ids {dup}")
+        raise ConfigError(f"{source}: fleet: repeats vehicle ids {dup} (`base` is the "
+                          "ground station's)")
     check_range(source, "fleet.informed_fixed_wings", f.informed_fixed_wings, 1,
-                len(f.fixed_wings))
-    check_range(source, "mission.time_limit_s", s.mission.time_limit_s, 1.0, 86_400.0)
+                len(f.fixed_wings), "at most the fleet's fixed-wings")
+    sweep = sweep_time(s)
+    if sweep > MAX_SWEEP_S:
+        raise ConfigError(
+            f"{source}: zone: {z.area / 1e6:g} km² takes ≈ {_duration(sweep)} to sweep once "
+            f"with {len(f.fixed_wings)} fixed-wings at {s.fixed_wing.speed_mps:g} m/s and a "
+            f"{s.camera.footprint_width:g} m footprint; the limit is "
+            f"{_duration(MAX_SWEEP_S)}: make the zone smaller or the fleet larger")
+    need = min_relays(s)
+    # No relays at all: a planning-only fleet (relay_setup says so if a mission needs them).
+    if f.relays and need > len(f.relays):
+        raise ConfigError(
+            f"{source}: fleet.relays: the relay lattice over a half of the "
+            f"{(z.x_max - z.x_min) / 1e3:g} km x {(z.y_max - z.y_min) / 1e3:g} km zone needs "
+            f"at least {need} relays (relays.spacing_m = {s.relays.spacing_m:g}, "
+            f"radio.range_m = {s.radio.range_m:g}); the fleet lists {len(f.relays)}")
     return s
 
 

@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Annotated
 
 import msgspec
 
-from albatross.config import ConfigError, check_range, dump_toml, load_toml
+from albatross.config import Check, ConfigError, check_range, dump_toml, load_toml
 from companion.autopilots import AUTOPILOT_SETTINGS
 from companion.camera_model import CameraSpec
 from companion.control import SpeedCurve
@@ -36,54 +37,63 @@ DEFAULT_VEHICLE_CONFIG = Path(__file__).with_name("vehicles") / "aerosonde.toml"
 G = 9.80665
 
 
+#: Bounds of the gains: non-negative, and far above any that flies (the shipped ones are < 3).
+Gain = Annotated[float, Check(0.0, 100.0)]
+
+
 class LateralGains(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
-    kp: float = 1.6
-    ki: float = 0.02
-    bank_limit_deg: float = 40.0
+    kp: Gain = 1.6
+    ki: Gain = 0.02
+    bank_limit_deg: Annotated[float, Check(5.0, 60.0)] = 40.0
 
 
 class LongitudinalGains(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
-    kp: float = 0.035
-    ki: float = 0.006
-    kd: float = 0.03
-    pitch_limit_deg: float = 15.0
-    theta_trim_deg: float = 3.0
+    kp: Gain = 0.035
+    ki: Gain = 0.006
+    kd: Gain = 0.03
+    pitch_limit_deg: Annotated[float, Check(2.0, 30.0)] = 15.0
+    theta_trim_deg: Annotated[float, Check(-20.0, 20.0)] = 3.0
 
 
 class PathGains(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
-    chi_inf_deg: float = 60.0  #: χ∞, approach angle far from the line
-    k_path: float = 0.025  #: k_path [1/m]
-    k_orbit: float = 2.0  #: k_orbit
-    turn_bank_deg: float = 30.0  #: bank for the planned fillet radius R = V²/(g tan φ)
+    #: χ∞, approach angle far from the line
+    chi_inf_deg: Annotated[float, Check(1.0, 90.0)] = 60.0
+    k_path: Annotated[float, Check(1e-6, 10.0)] = 0.025  #: k_path [1/m]
+    k_orbit: Annotated[float, Check(1e-3, 100.0)] = 2.0  #: k_orbit
+    #: bank for the planned fillet radius R = V²/(g tan φ), at most lateral.bank_limit_deg
+    turn_bank_deg: Annotated[float, Check(5.0, 60.0)] = 30.0
     #: switch to (and out of) a fillet this long before its half-plane, at the mission's
     #: speed: the time the aircraft needs to roll into the turn
-    turn_lead_s: float = 0.0
+    turn_lead_s: Annotated[float, Check(0.0, 2.0)] = 0.0
 
 
 class SpeedConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
-    cruise_mps: float = 25.0
-    min_mps: float = 18.0
-    max_mps: float = 35.0
+    cruise_mps: Annotated[float, Check(1.0, 200.0)] = 25.0
+    min_mps: Annotated[float, Check(1.0, 200.0)] = 18.0
+    max_mps: Annotated[float, Check(1.0, 200.0)] = 35.0
     #: V(P) = Σ c_i P^i, fitted by `albatross calibrate throttle`.
-    curve: list[float] = msgspec.field(default_factory=lambda: [0.0, 38.0])
-    p_min: float = 0.3
-    p_max: float = 1.0
+    curve: Annotated[list[float], Check(-1e6, 1e6, min_len=2, max_len=10)] = msgspec.field(
+        default_factory=lambda: [0.0, 38.0])
+    p_min: Annotated[float, Check(0.0, 1.0)] = 0.3
+    p_max: Annotated[float, Check(0.0, 1.0)] = 1.0
     #: Extra propeller command per unit of load factor above 1 in turns.
-    k_turn: float = 0.05
+    k_turn: Annotated[float, Check(0.0, 10.0)] = 0.05
 
 
 class EstimatorConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
-    jerk_psd: float = 0.5
-    accel_sigma: float = 0.6  #: the shipped aerosonde.toml value (docs/localization.md)
-    accel_lowpass_tau_s: float = 0.1
-    baro_crossover_rad_s: float = 0.8
+    jerk_psd: Annotated[float, Check(1e-9, 1e3)] = 0.5
+    #: the shipped aerosonde.toml value (docs/localization.md)
+    accel_sigma: Annotated[float, Check(1e-6, 100.0)] = 0.6
+    accel_lowpass_tau_s: Annotated[float, Check(0.0, 10.0)] = 0.1
+    baro_crossover_rad_s: Annotated[float, Check(1e-4, 100.0)] = 0.8
 
 
 class LinkConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
-    target_system: int = 1
+    #: the autopilot's MAVLink system id (1-255; 0 is the broadcast address)
+    target_system: Annotated[int, Check(1, 255)] = 1
     #: 1 s: the companion reports a lost autopilot on the mesh within 2 s (docs/safety.md)
-    loss_timeout_s: float = 1.0
-    heartbeat_hz: float = 1.0
+    loss_timeout_s: Annotated[float, Check(0.1, 60.0)] = 1.0
+    heartbeat_hz: Annotated[float, Check(0.1, 50.0)] = 1.0
     #: "auto" (from the autopilot's HEARTBEAT), "ardupilot" or "px4": the autopilot
     #: profile (companion/autopilots.py, docs/autopilots.md).
     autopilot: str = "auto"
@@ -125,18 +135,16 @@ class VehicleConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
         return min(self.path.turn_lead_s * speed, 0.5 * radius)
 
     def validate(self, source: str) -> VehicleConfig:
-        check_range(source, "lateral.bank_limit_deg", self.lateral.bank_limit_deg, 5, 60)
-        check_range(source, "longitudinal.pitch_limit_deg",
-                    self.longitudinal.pitch_limit_deg, 2, 30)
+        """The rules that tie keys together (each key's own bounds are its field's
+        ``Check``, which :func:`albatross.config.load_toml` applies); returns self."""
         check_range(source, "path.turn_bank_deg", self.path.turn_bank_deg, 5,
-                    self.lateral.bank_limit_deg)
-        check_range(source, "path.chi_inf_deg", self.path.chi_inf_deg, 1, 90)
-        check_range(source, "path.turn_lead_s", self.path.turn_lead_s, 0, 2)
+                    self.lateral.bank_limit_deg, "at most lateral.bank_limit_deg")
+        check_range(source, "speed.max_mps", self.speed.max_mps, self.speed.min_mps, 200,
+                    "at least speed.min_mps")
         check_range(source, "speed.cruise_mps", self.speed.cruise_mps, self.speed.min_mps,
-                    self.speed.max_mps)
-        check_range(source, "speed.p_min", self.speed.p_min, 0, self.speed.p_max)
-        check_range(source, "speed.p_max", self.speed.p_max, self.speed.p_min, 1)
-        check_range(source, "link.loss_timeout_s", self.link.loss_timeout_s, 0.1, 60)
+                    self.speed.max_mps, "between speed.min_mps and speed.max_mps")
+        check_range(source, "speed.p_min", self.speed.p_min, 0, self.speed.p_max,
+                    "at most speed.p_max")
         self.failsafe.validate(source)
         if self.link.autopilot not in AUTOPILOT_SETTINGS:
             raise ConfigError(f"{source}: `link.autopilot` = {self.link.autopilot!r} is none "

@@ -276,7 +276,7 @@ def test_the_camera_section_is_validated_naming_file_and_key(tmp_path):
         "matrix = [800, 800, 320]": "camera.matrix",
         "matrix = [800.0, -5.0, 320.0, 180.0]": "camera.matrix",
         "matrix = [800.0, 800.0, 320.0, 180.0]\ndistortion = [0.1, 0.2]": "camera.distortion",
-        "focal = 3": "unknown field `focal` - at `camera`",
+        "focal = 3": "camera.focal: unknown key",
     }
     for body, key in cases.items():
         f = tmp_path / "v.toml"

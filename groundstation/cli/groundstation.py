@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 import msgspec
 
 from albatross.clock import WallClock
+from albatross.config import seed_arg
 from albatross.scenario import default_scenario, load_scenario
 from companion import registry
 from companion.bus import Bus, open_bus
@@ -55,7 +56,7 @@ def _register_station(sub: argparse._SubParsersAction) -> None:
                    help="SITL fleet: the mesh goes through the world's simulated radio and "
                    "time is the world's simulated time (albatross/sim/clock)")
     p.add_argument("--run", type=Path, help="run folder for groundstation.json")
-    p.add_argument("--seed", type=int, default=0, help="seed of the planner's restarts")
+    p.add_argument("--seed", type=seed_arg, default=0, help="seed of the planner's restarts")
     p.add_argument("--retask", action=argparse.BooleanOptionalAction, default=True,
                    help="informed: take out of the routes the visits of candidates the "
                    "cameras have identified as other vessels (default; --no-retask flies "

@@ -13,6 +13,7 @@ from rich.console import Console
 from rich.progress import Progress
 from rich.table import Table
 
+from albatross.config import seed_arg
 from companion.cli.companion import DEFAULT_VEHICLE_CONFIG
 from companion.vehicle import load_vehicle_config, save_vehicle_config
 
@@ -54,7 +55,7 @@ def _register_calibrate(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--trial-seconds", type=float, default=60.0,
                    help=f"simulated seconds per trial, the first {SETTLE_S:g} to settle "
                    "(default 60)")
-    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--seed", type=seed_arg, default=0)
     t.add_argument("--json", action="store_true", help="end with one JSON line")
     t.set_defaults(func=_run_calibrate)
 

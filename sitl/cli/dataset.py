@@ -8,6 +8,7 @@ from pathlib import Path
 
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
+from albatross.config import seed_arg
 from sitl.vision.dataset import write_yolo_dataset
 from sitl.vision.renderer import load_style, shipped_styles
 
@@ -27,7 +28,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--styles", nargs="+", type=Path, default=None,
                    help="scene style TOML files (default: the shipped training styles)")
-    p.add_argument("--seed", type=int, default=0, help="dataset seed (default 0)")
+    p.add_argument("--seed", type=seed_arg, default=0, help="dataset seed (default 0)")
     p.add_argument("--workers", type=int, default=1, help="rendering processes (default 1)")
     p.add_argument("--json", action="store_true", help="end with one JSON summary line")
     p.set_defaults(func=run)

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
+from albatross.config import seed_arg
 from companion.detector_config import CLASS_NAMES, FOOTPRINT_FILE, ONNX_FILE, WEIGHTS_FILE
 from sitl.vision.dataset import cached_frames, write_yolo_dataset
 from sitl.vision.renderer import load_style, shipped_styles
@@ -52,7 +53,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     t.add_argument("--data", type=Path, default=None,
                    help="existing YOLO dataset (default: render one into runs/)")
     t.add_argument("--n", type=int, default=8000, help="frames to render (default 8000)")
-    t.add_argument("--data-seed", type=int, default=1, help="dataset seed (default 1)")
+    t.add_argument("--data-seed", type=seed_arg, default=1, help="dataset seed (default 1)")
     t.add_argument("--iters", type=int, default=_DEF.iters,
                    help=f"training iterations (default {_DEF.iters})")
     t.add_argument("--stop-after", type=int, default=_DEF.stop_after or 0,
@@ -65,7 +66,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    f"augmentation and the target emphasis; 0 = none; default {FINETUNE_ITERS})")
     t.add_argument("--init", type=Path, default=None,
                    help="run only the second stage, starting from these weights")
-    t.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    t.add_argument("--seed", type=seed_arg, default=0, help="training seed (default 0)")
     t.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
     t.add_argument("--out", type=Path, default=WEIGHTS_FILE,
                    help=f"weights file (default {WEIGHTS_FILE})")
@@ -77,7 +78,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                        "per-class precision/recall, the 8x8 confusion matrix (7 types + "
                        "background) and mAP@0.5; write the confusion matrix as a PNG.")
     e.add_argument("--n", type=int, default=2000, help="test frames (default 2000)")
-    e.add_argument("--seed", type=int, default=12345, help="test-set seed (default 12345)")
+    e.add_argument("--seed", type=seed_arg, default=12345, help="test-set seed (default 12345)")
     e.add_argument("--style", type=Path, nargs="+", default=None,
                    help="style TOML file(s) (default: the shipped training styles)")
     e.add_argument("--weights", type=Path, default=None, help="weights (default: shipped)")
@@ -100,7 +101,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     f.add_argument("--k", type=int, default=4, help="renders per grid cell (default 4)")
     f.add_argument("--step", type=float, default=50.0, help="grid step [m] (default 50)")
     f.add_argument("--p-min", type=float, default=0.9, help="P(detect) inside the footprint")
-    f.add_argument("--seed", type=int, default=777, help="seed (default 777)")
+    f.add_argument("--seed", type=seed_arg, default=777, help="seed (default 777)")
     f.add_argument("--weights", type=Path, default=None, help="weights (default: shipped)")
     f.add_argument("--conf", type=float, default=DEFAULT_CONF, help="operating score")
     f.add_argument("--png", type=Path, default=Path("runs/detector_footprint.png"),

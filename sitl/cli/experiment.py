@@ -8,6 +8,7 @@ import json
 import os
 from pathlib import Path
 
+from albatross.config import seed_arg
 from companion.detector_config import DEFAULT_RATE_HZ
 from sitl.missions.experiments import SEARCH_METHODS
 
@@ -32,7 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--pattern", action="append", choices=["parallel", "creeping", "spiral"],
                    help="pattern to fly (repeatable; default: all three)")
     c.add_argument("--runs", type=int, default=3, help="seeded runs per pattern (default 3)")
-    c.add_argument("--seed", type=int, default=0, help="first seed")
+    c.add_argument("--seed", type=seed_arg, default=0, help="first seed")
     c.add_argument("--scenario", type=Path, help="scenario TOML (default: built-in)")
     c.add_argument("--vehicle", type=Path,
                    help="companion vehicle config TOML of the fixed-wings (default: the "
@@ -60,7 +61,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "same --out skips what is there. Writes search.md and search.png.",
     )
     q.add_argument("--runs", type=int, default=100, help="vessel layouts (default 100)")
-    q.add_argument("--seed", type=int, default=0, help="first layout seed")
+    q.add_argument("--seed", type=seed_arg, default=0, help="first layout seed")
     q.add_argument("--footprint", choices=["paper", "measured"], default="paper",
                    help="plan with the paper's footprint (default) or ours, measured")
     q.add_argument("--method", action="append", choices=list(SEARCH_METHODS),
@@ -87,6 +88,10 @@ def _run_coverage(args: argparse.Namespace) -> int:
         raise ValueError("--runs must be at least 1")
     if args.scenario is not None and not args.scenario.is_file():
         raise FileNotFoundError(f"scenario file not found: {args.scenario}")
+    if args.scenario is not None:
+        from albatross.scenario import load_scenario
+
+        load_scenario(args.scenario)  # a bad file is an error here, not in a worker
     if args.vehicle is not None:
         from companion.vehicle import load_vehicle_config
 
@@ -126,6 +131,10 @@ def _run_search(args: argparse.Namespace) -> int:
         raise ValueError(f"--camera-rate must be positive, got {args.camera_rate:g}")
     if args.scenario is not None and not args.scenario.is_file():
         raise FileNotFoundError(f"scenario file not found: {args.scenario}")
+    if args.scenario is not None:
+        from albatross.scenario import load_scenario
+
+        load_scenario(args.scenario)  # a bad file is an error here, not in a worker
     methods = args.method or ["informed", "parallel"]
     console = Console(stderr=args.json)
     csv_path = args.out / "search.csv"

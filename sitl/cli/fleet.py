@@ -17,7 +17,7 @@ from rich.console import Console, Group
 from rich.live import Live
 from rich.table import Table
 
-from albatross.config import dump_toml
+from albatross.config import dump_toml, seed_arg
 from albatross.scenario import Scenario, default_scenario, load_scenario
 from companion.signing import vehicle_keys
 from companion.wire import Mode
@@ -28,6 +28,7 @@ from sitl.fleet.manifest import (
     FleetFile,
     ProcSpec,
     VehicleSpec,
+    check_fleet,
     layout,
     read_json,
     vehicles,
@@ -79,7 +80,7 @@ def _register_fleet(sub: argparse._SubParsersAction) -> None:
                     help="real-time mode: simulated seconds per wall second (default 1)")
     up.add_argument("--run", type=Path, default=DEFAULT_RUN,
                     help=f"run folder (default: {DEFAULT_RUN})")
-    up.add_argument("--seed", type=int, help="seed (default: the scenario's)")
+    up.add_argument("--seed", type=seed_arg, help="seed (default: the scenario's)")
     up.add_argument("--retask", action=argparse.BooleanOptionalAction, default=True,
                     help="the ground station re-tasks informed routes: a candidate the cameras "
                     "have identified as another vessel is not visited (default; --no-retask "
@@ -121,6 +122,7 @@ def _fleet_up(args: argparse.Namespace) -> int:
     ff_path = run / FLEET_FILE
     _refuse_a_running_fleet(run)
     scenario = load_scenario(args.scenario) if args.scenario else default_scenario()
+    check_fleet(scenario, str(args.scenario or "the built-in scenario"), args.seed)
     scen_path = _prepare_run(run, scenario)
     vs = vehicles(scenario)
     ports = _ports(vs)

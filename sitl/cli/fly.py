@@ -20,7 +20,7 @@ import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from albatross.config import dump_toml
+from albatross.config import dump_toml, seed_arg
 from companion.cli.companion import DEFAULT_VEHICLE_CONFIG
 from companion.vehicle import VehicleConfig, load_vehicle_config
 
@@ -53,7 +53,7 @@ def _register_fly(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=Path("runs/fly"), help="run folder")
     p.add_argument("--mission", type=Path, help="mission TOML (default: the test rectangle)")
     p.add_argument("--vehicle-config", type=Path, default=DEFAULT_VEHICLE_CONFIG)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_arg, default=0)
     p.add_argument("--fix-sigma", type=float, default=2.0,
                    help="SITL-only truth-fix noise until relative localization runs [m]")
     p.add_argument("--inprocess", action="store_true",

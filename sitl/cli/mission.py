@@ -7,6 +7,7 @@ import json
 import math
 from pathlib import Path
 
+from albatross.config import seed_arg
 from companion.detector_config import DEFAULT_RATE_HZ
 
 __all__ = ["register"]
@@ -28,7 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--strategy", choices=["informed", "parallel", "creeping", "spiral"],
                    default="informed", help="search method (default: informed)")
     p.add_argument("--scenario", type=Path, help="scenario TOML (default: built-in)")
-    p.add_argument("--seed", type=int, default=0, help="vessel layout, radar and radio seed")
+    p.add_argument("--seed", type=seed_arg, default=0, help="vessel layout, radar and radio seed")
     p.add_argument("--footprint", choices=["paper", "measured"], default="paper",
                    help="plan with the scenario's (paper's) footprint or our measured one")
     p.add_argument("--camera-rate", type=float, default=DEFAULT_RATE_HZ,

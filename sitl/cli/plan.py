@@ -18,6 +18,7 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
+from albatross.config import seed_arg
 from albatross.scenario import (
     Scenario,
     VesselPlacement,
@@ -56,7 +57,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    default="parallel", help="search strategy (default: parallel)")
     p.add_argument("--scenario", type=Path, default=None,
                    help="scenario TOML (default: the packaged default scenario)")
-    p.add_argument("--seed", type=int, default=None,
+    p.add_argument("--seed", type=seed_arg, default=None,
                    help="seed for vessel placement, radar and mTSP (default: scenario.seed)")
     p.add_argument("--out", type=Path, default=None,
                    help="PNG path (default: runs/plan-STRATEGY.png)")

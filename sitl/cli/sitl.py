@@ -12,7 +12,7 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
-from albatross.config import load_toml
+from albatross.config import load_toml, seed_arg
 from companion.cli.companion import parse_host_port, parse_triple
 from companion.vehicle import load_vehicle_config
 from sitl.fleet.lockstep import Report, WorldLink
@@ -78,7 +78,7 @@ def _register_sitl(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--speedup", type=float, default=1.0,
                    help="realtime: simulated seconds per wall second (default 1)")
     p.add_argument("--system-id", type=int, default=1)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_arg, default=0)
     p.add_argument("--start", default="0,0,0", help="initial position and heading X,Y,HDG_DEG")
     p.add_argument("--altitude", type=float, default=100.0, help="initial altitude [m]")
     p.add_argument("--speed", type=float, default=25.0, help="initial airspeed [m/s]")

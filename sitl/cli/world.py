@@ -9,6 +9,7 @@ import signal
 import time
 from pathlib import Path
 
+from albatross.config import seed_arg
 from albatross.scenario import load_scenario
 from sitl.fleet.manifest import FLEET_FILE, read_json
 
@@ -37,7 +38,7 @@ def _register_world(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--tick", type=float, default=0.2, help="world tick [s]")
     p.add_argument("--lockstep-port", type=int, required=True)
     p.add_argument("--bus", default="zenoh")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_arg, default=0)
     p.add_argument("--duration", type=float, default=math.inf)
     p.add_argument("--camera", action="store_true", help="publish vessel states for "
                    "the companions' SITL cameras")

@@ -21,12 +21,13 @@ import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from albatross.config import MAX_SEED, ConfigError
 from albatross.nodes import node_ids
 from albatross.roles import Role
 from albatross.scenario import Scenario
 
 __all__ = ["FLEET_FILE", "VehicleSpec", "ProcSpec", "FleetFile", "vehicles", "layout",
-           "zenoh_config", "TICK_S", "HOVER_RATE_HZ"]
+           "zenoh_config", "check_fleet", "TICK_S", "HOVER_RATE_HZ", "MAX_FLEET_VEHICLES"]
 
 FLEET_FILE = "fleet.json"
 #: The world's lockstep tick: 5 steps of a 25 Hz fixed-wing, 1 of a 5 Hz hover vehicle.
@@ -36,6 +37,27 @@ FIXED_WING_RATE_HZ = 25.0
 #: A relay hovers off its set-point by its own estimate's error
 #: (as sitl.world.mesh_world.MeshWorld).
 RELAY_POSITION_ERROR_M = 2.0
+#: The most vehicles `fleet up` starts: two processes each (shim, companion), plus the world
+#: and the station, on one machine's cores; the default fleet is 23.
+MAX_FLEET_VEHICLES = 64
+#: A shim's seed is the fleet's seed x this + its node id (:func:`layout`).
+SHIM_SEED_STRIDE = 1000
+
+
+def check_fleet(scenario: Scenario, source: str, seed: int | None = None) -> None:
+    """What a multi-process fleet needs of a scenario beyond what the scenario loader
+    checks (ConfigError naming ``source`` and the key): a bounded number of processes, and
+    a seed whose shims' seeds (``seed x 1000 + node id``) are seeds too."""
+    f = scenario.fleet
+    n = len(f.anchors) + len(f.relays) + len(f.fixed_wings)
+    if n > MAX_FLEET_VEHICLES:
+        raise ConfigError(f"{source}: fleet: {n} vehicles would start {2 * n + 2} processes; "
+                          f"`fleet up` starts at most {MAX_FLEET_VEHICLES} vehicles")
+    s = scenario.seed if seed is None else seed
+    top = (MAX_SEED - SHIM_SEED_STRIDE) // SHIM_SEED_STRIDE
+    if s > top:
+        raise ConfigError(f"{source}: seed: must be at most {top} in a fleet (each shim's "
+                          f"seed is it x {SHIM_SEED_STRIDE} + its node id), got {s}")
 
 
 @dataclass(frozen=True)

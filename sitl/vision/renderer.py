@@ -24,13 +24,13 @@ from __future__ import annotations
 import math
 from functools import lru_cache
 from pathlib import Path
-from typing import NamedTuple
+from typing import Annotated, NamedTuple
 
 import cv2
 import msgspec
 import numpy as np
 
-from albatross.config import ConfigError, check_range, load_toml
+from albatross.config import Check, load_toml
 from companion.camera_model import (
     DEFAULT_CAMERA,
     CameraConfig,
@@ -57,6 +57,8 @@ STYLE_DIR = Path(__file__).with_name("styles")
 HELDOUT_STYLE_DIR = STYLE_DIR / "heldout"
 
 RGB = tuple[float, float, float]
+#: An sRGB colour of a style file, each channel 0-255.
+RGB255 = Annotated[RGB, Check(0.0, 255.0)]
 
 #: The HD nose camera sampled at half resolution (640×360): what frames are rendered at.
 RENDER_CAMERA: CameraConfig = DEFAULT_CAMERA.scaled(0.5)
@@ -71,48 +73,29 @@ class SceneStyle(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     ``exposure`` (gain, 1 = nominal). The others have defaults.
     """
 
-    sea_color: tuple[float, float, float]
-    sky_color: tuple[float, float, float]
-    sun_elevation_deg: float
-    sun_azimuth_deg: float
-    wave_amplitude: float
-    cloud_cover: float
-    haze: float
-    noise_level: float
-    exposure: float
+    sea_color: RGB255
+    sky_color: RGB255
+    sun_elevation_deg: Annotated[float, Check(-10.0, 90.0)]
+    sun_azimuth_deg: Annotated[float, Check(-360.0, 360.0)]
+    wave_amplitude: Annotated[float, Check(0.0, 5.0)]
+    cloud_cover: Annotated[float, Check(0.0, 1.0)]
+    haze: Annotated[float, Check(0.0, 20.0)]
+    noise_level: Annotated[float, Check(0.0, 50.0)]
+    exposure: Annotated[float, Check(0.05, 10.0)]
     name: str = ""
-    horizon_color: tuple[float, float, float] | None = None
-    sun_color: tuple[float, float, float] = (255.0, 248.0, 235.0)
-    cloud_color: tuple[float, float, float] = (235.0, 235.0, 238.0)
-    wave_length_m: float = 8.0
-    glint: float = 1.0
-    blur_px: float = 0.6
-    ambient: float = 0.45
-
-
-def _check_style(s: SceneStyle, src: str) -> None:
-    for key in ("sea_color", "sky_color", "sun_color", "cloud_color", "horizon_color"):
-        c = getattr(s, key)
-        if c is not None and not all(0.0 <= x <= 255.0 for x in c):
-            raise ConfigError(f"{src}: `{key}` = {list(c)} is out of range [0, 255]")
-    check_range(src, "sun_elevation_deg", s.sun_elevation_deg, -10.0, 90.0)
-    check_range(src, "sun_azimuth_deg", s.sun_azimuth_deg, -360.0, 360.0)
-    check_range(src, "wave_amplitude", s.wave_amplitude, 0.0, 5.0)
-    check_range(src, "cloud_cover", s.cloud_cover, 0.0, 1.0)
-    check_range(src, "haze", s.haze, 0.0, 20.0)
-    check_range(src, "noise_level", s.noise_level, 0.0, 50.0)
-    check_range(src, "exposure", s.exposure, 0.05, 10.0)
-    check_range(src, "wave_length_m", s.wave_length_m, 0.5, 200.0)
-    check_range(src, "glint", s.glint, 0.0, 10.0)
-    check_range(src, "blur_px", s.blur_px, 0.0, 10.0)
-    check_range(src, "ambient", s.ambient, 0.0, 1.0)
+    horizon_color: RGB255 | None = None
+    sun_color: RGB255 = (255.0, 248.0, 235.0)
+    cloud_color: RGB255 = (235.0, 235.0, 238.0)
+    wave_length_m: Annotated[float, Check(0.5, 200.0)] = 8.0
+    glint: Annotated[float, Check(0.0, 10.0)] = 1.0
+    blur_px: Annotated[float, Check(0.0, 10.0)] = 0.6
+    ambient: Annotated[float, Check(0.0, 1.0)] = 0.45
 
 
 def load_style(path: str | Path) -> SceneStyle:
     """Load and validate a style file; its ``name`` defaults to the file stem."""
     path = Path(path)
-    s = load_toml(path, SceneStyle)
-    _check_style(s, str(path))
+    s = load_toml(path, SceneStyle)  # every key's bounds: its field's Check
     if not s.name:
         s = msgspec.structs.replace(s, name=path.stem)
     return s
