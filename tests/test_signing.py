@@ -640,3 +640,54 @@ def test_fly_signing_gives_both_processes_one_key(tmp_path: Path):
     assert a.parent == c.parent == tmp_path / "keys" and load_key(a) == load_key(c)
     args = build_parser().parse_args(["fly", "--out", str(tmp_path)])
     assert not any("--signing-key" in cmd for cmd in _fly_commands(args, rectangle_mission(), 1.0))
+
+
+def test_seeded_fuzz_of_the_receive_check_never_raises_and_accepts_only_forward_stamps():
+    """Frames with valid CRCs and random trailers (signature, link id, timestamp), and
+    genuinely signed ones in a random timestamp order from a few streams: the endpoint never
+    raises, accepts no forged trailer, and accepts a genuine frame exactly when its timestamp
+    is past its stream's last accepted one (and not over 60 s behind for a new stream)."""
+    import random
+
+    rng = random.Random(27)
+    a, b = memory_pipe()
+    rx_sig = Signing(KEY, name="rx")
+    rx = MavEndpoint(b, 1, 1, signing=rx_sig, name="rx")
+    base = rx.mav.signing.timestamp
+    last: dict[tuple[int, int, int], int] = {}
+    expected = 0
+    for _ in range(3000):
+        link, comp = rng.choice((0, 1, 2)), rng.choice((191, 190))
+        tx = M.MAVLink(None, srcSystem=1, srcComponent=comp)
+        tx.signing.secret_key = KEY if rng.random() < 0.7 else os.urandom(32)
+        tx.signing.sign_outgoing = True
+        tx.signing.link_id = link
+        tx.signing.timestamp = base + rng.randint(-70 * TICKS_PER_S, 200)
+        frame = bytearray(M.MAVLink_heartbeat_message(18, 8, 0, 0, 0, 3).pack(tx))
+        if rng.random() < 0.1:  # a random trailer on a valid frame
+            frame[-13:] = os.urandom(13)
+        genuine = tx.signing.secret_key == KEY and bytes(frame) == bytes(
+            M.MAVLink_heartbeat_message(18, 8, 0, 0, 0, 3).pack(_copy_of(tx, frame)))
+        ts = int.from_bytes(frame[-12:-6], "little")
+        stream = (frame[-13], 1, comp)
+        if genuine:
+            prev = last.get(stream)
+            local = rx.mav.signing.timestamp
+            ok = ts > prev if prev is not None else ts + 60 * TICKS_PER_S >= local
+            if ok:
+                last[stream] = ts
+                expected += 1
+        a.write(bytes(frame))
+        rx.poll()
+    assert rx_sig.counts["accepted"] == expected
+    assert rx.rx_errors == 0
+
+
+def _copy_of(tx, frame):
+    """A MAVLink object that would sign ``frame``'s header with the key at its stamp."""
+    c = M.MAVLink(None, srcSystem=tx.srcSystem, srcComponent=tx.srcComponent)
+    c.seq = frame[4]
+    c.signing.secret_key, c.signing.sign_outgoing = KEY, True
+    c.signing.link_id = frame[-13]
+    c.signing.timestamp = int.from_bytes(frame[-12:-6], "little")
+    return c
