@@ -302,10 +302,11 @@ class CompanionProcess:
         bus = self.session
         for wrap in self._wrap:
             bus = wrap(bus, self.node_id)
-        node = MeshNode(bus, MeshRouter(self.node_id, relay=self.role is Role.RELAY),
-                        random_first_seq())
-        ranging = open_ranging(o.ranging, self.node_id) if o.ranging else _NoRanging()
         ids = node_ids(self.scenario)
+        # The fleet's ids: a message from, or naming, any other is a forgery (dropped).
+        node = MeshNode(bus, MeshRouter(self.node_id, relay=self.role is Role.RELAY),
+                        random_first_seq(), roster=frozenset(ids.values()))
+        ranging = open_ranging(o.ranging, self.node_id) if o.ranging else _NoRanging()
         tier1 = {ids[a.id]: (a.x, a.y) for a in self.scenario.fleet.anchors}
         relay_ids = {ids[r] for r in self.scenario.fleet.relays}
         if o.sim_time:
@@ -601,6 +602,8 @@ class CompanionProcess:
             lines.append(f"companion: MAVLink {self.endpoint.signing.summary()}")
         if c is None:
             return lines
+        if self.mesh is not None and self.mesh.node.drops.counts:
+            lines.append(f"companion: mesh messages dropped: {self.mesh.node.drops.summary()}")
         if self.releases:
             lines.append(f"companion: released control {len(self.releases)} time(s): "
                          + "; ".join(f"t={t:.1f} s {why}" for t, _, why in self.releases))

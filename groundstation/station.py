@@ -85,6 +85,9 @@ log = logging.getLogger(__name__)
 
 #: Detections the station keeps a record of (an hour of three cameras at 2 Hz is 21 600).
 RECEIVED_MEMORY = 100_000
+#: A State stamped this far past the station's clock is refused [s] (clocks of one fleet
+#: agree to well under a second; a forged far-future one froze the station's view).
+MAX_AHEAD_S = 30.0
 
 
 class GroundStation:
@@ -149,6 +152,7 @@ class GroundStation:
         #: the fixed-wings told to engage for the current search request
         self._engaged: set[int] = set()
         self._t = 0.0
+        self._clocked = False  #: whether _t is the station's clock yet (set_time, tick)
         #: an informed request waiting for the radar map (tick() plans it then)
         self._deferred: op.SearchRequest | None = None
         #: informed: the scan legs flown while the radar scans (None: none out)
@@ -206,7 +210,21 @@ class GroundStation:
         return self.retasker.skipped
 
     # -- mesh in ----------------------------------------------------------------------------
+    def _forged(self, msg: wire.State | wire.Detection) -> bool:
+        """A State or Detection the station refuses on its own (its node has already
+        dropped those of ids outside the fleet, where it knows the roster): a State dated
+        more than ``MAX_AHEAD_S`` past the station's clock (it would hide every later true
+        one: an older State is ignored). Counted and logged (rate-limited) with the mesh
+        node's drops."""
+        if type(msg) is wire.State and self._clocked and msg.t > self._t + MAX_AHEAD_S:
+            self.node.drops.drop("State dated ahead", f"{self.names[msg.sender]} at t="
+                                 f"{msg.t:.1f} s, the station's {self._t:.1f} s")
+            return True
+        return False
+
     def _on_state(self, msg: wire.State) -> None:
+        if self._forged(msg):
+            return
         if not self.vehicles.on_state(msg, self._t):
             return
         p = self.delivery.pending.get(msg.sender)
@@ -214,6 +232,8 @@ class GroundStation:
         self.retasker.on_state(msg, confirmed=self.confirmation is not None)
 
     def _on_detection(self, msg: wire.Detection) -> None:
+        if self._forged(msg):
+            return
         if not self.inbox.receive(msg):
             return  # a resent copy of one received before (acknowledged again)
         self.received.append((self._t, msg))
@@ -433,10 +453,12 @@ class GroundStation:
     def set_time(self, t: float) -> None:
         """The station's time for what the next poll of the mesh delivers."""
         self._t = t
+        self._clocked = True
 
     def tick(self, t: float) -> None:
         """Resend what is not acknowledged yet; called often, with the station's time."""
         self._t = t
+        self._clocked = True
         if self._deferred is not None and t + 1e-6 >= self.scenario.radar.duration_s:
             if self.confirmation is None:
                 self.start_search(self._deferred, t)
