@@ -24,6 +24,13 @@ refused (the companion never disarms). The fixed-wing's flight phase
 (:class:`~companion.phases.FlightPhases`) is stepped on the link's telemetry, printed when
 it changes and told in its ``State``. A relay or anchor takes control at start, as ever.
 
+Failsafes (``docs/safety.md``): the autopilot silent for the vehicle config's
+``link.loss_timeout_s`` -- the link lets go (``Command RELEASED`` LINK_LOST) and a ``State`` of
+mode FAILSAFE goes out at once; back, the companion flies nothing until told again. The ground
+station silent for ``failsafe.gcs_loss_s`` once its heartbeat has been heard -- the configured
+``failsafe.gcs_loss_action`` (:mod:`companion.gcs_watch`: finish the plan then loiter over the
+base, return there now, or continue).
+
 What the process was asked comes as :class:`CompanionOptions` (typed; the command line
 builds them in :mod:`companion.cli.companion`). The seams the SITL fills, the camera and the
 simulated radio, are resolved by name from entry points (:mod:`companion.registry`): this

@@ -37,6 +37,7 @@ from companion.bus import open_bus, send, subscribe_messages
 from companion.gcs_watch import FailsafeConfig, GcsWatch
 from companion.link import ControlState
 from companion.mavio import MavEndpoint, memory_pipe
+from companion.phases import FlightPhases, Phase, Telemetry
 from companion.process import CompanionOptions, CompanionProcess
 from companion.vehicle import DEFAULT_VEHICLE_CONFIG, load_vehicle_config
 from sitl.autopilot.fixedwing import FixedWingInit
@@ -353,3 +354,16 @@ def test_a_bad_failsafe_table_names_the_file_and_the_key(tmp_path, table, key):
         load_vehicle_config(path)
     assert str(path) in str(e.value)
     assert load_vehicle_config(DEFAULT_VEHICLE_CONFIG).failsafe == FailsafeConfig()
+
+
+def test_a_lost_autopilot_link_is_failsafe_in_the_state_whatever_the_phase():
+    ph = FlightPhases()
+    for phase in Phase:
+        ph.phase = phase
+        lost = Telemetry(armed=True, in_air=True, control="RELEASED", connected=False, lost=True)
+        assert ph.wire_mode(wire.Mode.SEARCH, lost) == wire.Mode.FAILSAFE
+    ph.phase = Phase.ENGAGED
+    assert ph.wire_mode(wire.Mode.SEARCH, Telemetry(control="ENGAGED")) == wire.Mode.SEARCH
+    # Nothing heard yet is not a loss: on the ground as far as anyone knows.
+    ph.phase = Phase.ON_GROUND
+    assert ph.wire_mode(wire.Mode.SEARCH, Telemetry(connected=False)) == wire.Mode.IDLE
