@@ -55,6 +55,7 @@ from typing import Any, Literal
 import msgspec
 import numpy as np
 
+from albatross.ratelog import DropLog
 from companion.mavio import mavlink2
 from companion.signing import Signing
 from sitl.autopilot.fixedwing import FixedWing, FixedWingConfig
@@ -283,6 +284,15 @@ class AutopilotShim:
         #: any of them arrived (the lockstep runner's sign that the companion keeps up).
         self._recent_att: deque[int] = deque(maxlen=64)
         self.ack_count = 0
+        #: Received messages refused as invalid (non-finite or out-of-range fields), those
+        #: whose handler failed (dropped), and attitude / position targets received although
+        #: their stamp was older than the command timeout (taken where the mode takes
+        #: targets, as ArduPlane and PX4 take them: neither checks time_boot_ms; counted so
+        #: that tests can see a stale companion). By reason: :attr:`rx_drops`.
+        self.rx_rejected = 0
+        self.rx_faults = 0
+        self.stale_targets = 0
+        self.rx_drops = DropLog(log, "MAVLink message")
         #: The autopilot's signing storage and state (companion/signing.py); None: a build
         #: without signing (the in-process runs), SETUP_SIGNING ignored.
         self.signing: Signing | None = None
@@ -607,14 +617,33 @@ class AutopilotShim:
     def handle(self, msg: Any, channel: int = 0) -> list[Any]:
         """Process one received message; return the replies for its channel.
 
-        Who may talk to it, as the autopilots check (nothing else is checked of the
-        sender: the targets decide): ArduPilot's ``GCS_MAVLINK::accept_packet`` takes
-        everything from its own system id (its components: a companion computer), from
-        SYSID_MYGCS, RADIO_STATUS from anyone, and the rest only while SYSID_ENFORCE is 0
-        (the default); PX4 takes every sender. A HEARTBEAT only counts who is there
-        (:attr:`heartbeats_heard`): ArduPilot's ground station is whoever has the
-        SYSID_MYGCS system id (its GCS failsafe watches that), PX4's whoever says
-        MAV_TYPE_GCS, and PX4 notes an onboard controller only under its own system id
+        Never raises: a message whose fields are not finite or out of range is refused as
+        the autopilots refuse it (:meth:`_invalid`; counted in :attr:`rx_rejected`, one
+        rate-limited line per reason), and one whose handler fails all the same is dropped
+        and counted in :attr:`rx_faults` -- a bug in one handler must not stop the vehicle's
+        autopilot, which a real one never does for a message."""
+        try:
+            return self._handle(msg, channel)
+        except Exception as exc:  # noqa: BLE001 - the loop goes on, the fault is counted
+            self.rx_faults += 1
+            self.rx_drops.drop("handler fault", f"{msg.get_type()}: {type(exc).__name__}: "
+                               f"{exc}", where=self.config.vehicle_id)
+            return []
+
+    def rx_summary(self) -> str:
+        """What the shim refused or dropped of what it received, and the stale targets it
+        accepted, by reason ('' if none)."""
+        return self.rx_drops.summary()
+
+    def _handle(self, msg: Any, channel: int) -> list[Any]:
+        """:meth:`handle`'s work. Who may talk to it, as the autopilots check (nothing else is
+        checked of the sender: the targets decide): ArduPilot's ``GCS_MAVLINK::accept_packet``
+        takes everything from its own system id (its components: a companion computer), from
+        SYSID_MYGCS, RADIO_STATUS from anyone, and the rest only while SYSID_ENFORCE is 0 (the
+        default); PX4 takes every sender. A HEARTBEAT only counts who is there
+        (:attr:`heartbeats_heard`): ArduPilot's ground station is whoever has the SYSID_MYGCS
+        system id (its GCS failsafe watches that), PX4's whoever says MAV_TYPE_GCS, and PX4 notes
+        an onboard controller only under its own system id
         (``MavlinkReceiver::handle_message_heartbeat``)."""
         mtype = msg.get_type()
         sysid = self.config.system_id
@@ -637,6 +666,13 @@ class AutopilotShim:
             if msg.target_system not in (0, sysid):
                 return []
             self._mark_ack(msg.time_boot_ms)
+            if not self.is_plane and not _position_ok(msg.x, msg.y, msg.z):
+                # ArduCopter's handle_set_position_target_local_ned: a position it cannot
+                # use is no target (the vehicle holds the last one).
+                self._refuse("position target not finite or out of range",
+                             f"x {msg.x:g}, y {msg.y:g}, z {msg.z:g}")
+                return []
+            self._note_stamp(msg.time_boot_ms)
             if not self.is_plane and self.mode_name == "GUIDED" and self.armed:
                 assert self.mr is not None
                 # MAVLink local NED: x north, y east, z down; ENU internally.
@@ -687,7 +723,13 @@ class AutopilotShim:
             if name not in self.params:
                 return []  # both autopilots stay silent on an unknown name
             ptype = self.pers.params[name].type if name in self.pers.params else msg.param_type
-            self.params[name] = self.pers.decode_param(msg.param_value, ptype)
+            value = self.pers.decode_param(msg.param_value, ptype)
+            if not math.isfinite(value):
+                # AP_Param::set_float returns on NaN and inf, and the current value is
+                # reported back; PX4's param_set refuses a non-finite float likewise.
+                self._refuse("parameter value not finite", f"{name} = {value:g}")
+                return [self._param_value(name)]
+            self.params[name] = _param_clamp(value, ptype)
             self._param_changed(name)
             return [self._param_value(name)]
         if mtype == "REQUEST_DATA_STREAM" and self.pers.name == "ardupilot":
@@ -699,15 +741,29 @@ class AutopilotShim:
         if mtype == "SET_GPS_GLOBAL_ORIGIN":
             if msg.target_system in (0, sysid):
                 origin = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0)
+                if not _latlon_ok(*origin[:2]):
+                    # ArduPilot's handle_set_gps_global_origin: check_latlng or ignored.
+                    self._refuse("origin out of range", f"{origin[0]:g}, {origin[1]:g}")
+                    return []
                 if self.est.set_origin(*origin):
                     self.origin = origin
                     self._broadcast_next.append(M.MAVLink_gps_global_origin_message(
                         msg.latitude, msg.longitude, msg.altitude, int(self.t * 1e6)))
             return []
         if mtype == "ODOMETRY":
+            q = list(msg.q)
+            if not _extnav_ok(msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz) or not (
+                    _quaternion_ok(q) or all(math.isnan(v) for v in q)):
+                self._refuse("external navigation not finite or out of range",
+                             f"ODOMETRY {msg.x:g}, {msg.y:g}, {msg.z:g}, q {q}")
+                return []
             self._extnav(self.est.odometry(self.t, msg))
             return []
         if mtype == "VISION_POSITION_ESTIMATE":
+            if not _extnav_ok(msg.x, msg.y, msg.z, msg.roll, msg.pitch, msg.yaw):
+                self._refuse("external navigation not finite or out of range",
+                             f"VISION_POSITION_ESTIMATE {msg.x:g}, {msg.y:g}, {msg.z:g}")
+                return []
             self._extnav(self.est.vision_position(self.t, msg))
             return []
         if mtype == "FILE_TRANSFER_PROTOCOL":
@@ -778,6 +834,31 @@ class AutopilotShim:
         elif time_boot_ms in self._recent_att:
             self.ack_count += 1  # a late one: the companion is there, behind
 
+    def _refuse(self, reason: str, detail: str) -> None:
+        """Count a received message refused as invalid, with its rate-limited line."""
+        self.rx_rejected += 1
+        self.rx_drops.drop(reason, detail, where=self.config.vehicle_id)
+
+    def _note_stamp(self, time_boot_ms: int) -> None:
+        """Count a target computed from telemetry older than the command timeout (by its own
+        stamp, the ATTITUDE time it answers). It is taken all the same where the mode takes
+        targets, as ArduPlane's handle_set_attitude_target and PX4's offboard handlers take
+        it: neither reads time_boot_ms; a companion must not send such a target
+        (companion/link.py, companion/telemetry.py ``drain_stale``)."""
+        age_s = self.t - time_boot_ms / 1000.0
+        if age_s > self._command_timeout_s():
+            self.stale_targets += 1
+            self.rx_drops.drop("stale target received", f"{age_s:.1f} s old",
+                               where=self.config.vehicle_id)
+
+    def _command_timeout_s(self) -> float:
+        """The autopilot's own loss timeout of companion targets: ArduPlane GUIDED_TIMEOUT,
+        PX4 COM_OF_LOSS_T, the relay's the config's."""
+        if self.is_plane:
+            key = "COM_OF_LOSS_T" if self.pers.name == "px4" else "GUIDED_TIMEOUT"
+            return float(self.params.get(key, self.config.command_timeout_s))
+        return self.config.command_timeout_s
+
     def _setpoint_seen(self) -> None:
         """PX4's offboard proof of life: a setpoint stream of >= 2 Hz (fact sheet §10)."""
         if self.t - self._sp_last > 0.5:
@@ -788,12 +869,23 @@ class AutopilotShim:
         return self.t - self._sp_last <= 0.5 and self._sp_last - self._sp_since >= 1.0
 
     def _attitude_target(self, msg: Any) -> None:
+        mask = int(msg.type_mask)
+        att_ignored = bool(mask & 0x80)
+        q = list(msg.q)
+        q_used = (not att_ignored or (self.pers.name == "ardupilot" and mask & 0x03 != 0x03))
+        thrust_used = not mask & 0x40
+        if (q_used and not _quaternion_ok(q)) or (thrust_used and not math.isfinite(msg.thrust)):
+            # ArduCopter's handle_set_attitude_target drops a quaternion that is not of
+            # unit length (a NaN is not); ArduPlane would take Euler angles of anything and
+            # fly NaN: refused here, as no target (the GUIDED / offboard timeouts go on).
+            self._refuse("attitude target not finite or not a unit quaternion",
+                         f"q {q}, thrust {msg.thrust:g}")
+            return
+        self._note_stamp(msg.time_boot_ms)
         self._setpoint_seen()
         if self._behaviour() not in ("guided", "offboard") or not self.armed:
             return  # ArduPlane: ignored outside GUIDED (no ack: it is a message)
-        roll_q, pitch_q, _ = quaternion_to_euler(list(msg.q))
-        mask = int(msg.type_mask)
-        att_ignored = bool(mask & 0x80)
+        roll_q, pitch_q, _ = quaternion_to_euler(q)
         # ArduPlane (GCS_MAVLINK_Plane::handle_set_attitude_target): with the attitude
         # ignored, a cleared rate bit still takes that axis's angle from q; thrust only
         # if not ignored (and TRIM_THROTTLE > 1). PX4 flies q when not ignored (rates
@@ -806,7 +898,8 @@ class AutopilotShim:
             roll = None if att_ignored else roll_q
             pitch = None if att_ignored else pitch_q
             thr_ok = True
-        thrust = float(msg.thrust) if (thr_ok and not mask & 0x40) else None
+        # Both constrain the throttle to its range (ArduPlane 0..100 %).
+        thrust = min(max(float(msg.thrust), 0.0), 1.0) if (thr_ok and thrust_used) else None
         self.nav.attitude_target(self.t, roll, pitch, thrust)
         self.last_target_t = self.t
         self.rx_commands += 1
@@ -820,6 +913,13 @@ class AutopilotShim:
 
     def _command(self, msg: Any, channel: int) -> list[Any]:
         cmd = msg.command
+        why = _command_invalid(msg)
+        if why is not None:
+            # NaN is a command's "unused" (MAVSDK sends it so, PX4 reads it so) and stays
+            # that; an infinity, a message id or mode number that is not one, is refused.
+            self._refuse("command with parameters it cannot use", f"command {cmd}: {why}")
+            return [self._ack(msg, cmd, M.MAV_RESULT_DENIED if self.pers.name == "px4"
+                              else M.MAV_RESULT_FAILED)]
         if not self.is_plane:
             return [self._ack(msg, cmd, self._copter_command(msg))]
         extra: list[Any] = []
@@ -834,6 +934,8 @@ class AutopilotShim:
     def _copter_command(self, msg: Any) -> int:
         cmd = msg.command
         if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
+            if not math.isfinite(msg.param1):
+                return M.MAV_RESULT_UNSUPPORTED  # neither 1 (arm) nor 0 (disarm)
             want = msg.param1 > 0.5
             if want != self.armed:
                 self.armed = want
@@ -868,6 +970,10 @@ class AutopilotShim:
         # MAVSDK sends the params it does not use as NaN to PX4 (mavsdk_findings §0.1).
         p = [_num(msg.param1), _num(msg.param2), _num(msg.param3), _num(msg.param4)]
         if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
+            if not math.isfinite(msg.param1):
+                # ArduPilot: neither 1 nor 0, UNSUPPORTED; PX4 Commander: "Unsupported
+                # ARM_DISARM param", DENIED. Read as 0 it would be a disarm.
+                return M.MAV_RESULT_DENIED if px4 else M.MAV_RESULT_UNSUPPORTED
             return self._arm_disarm(p[0], p[1])
         if cmd == M.MAV_CMD_DO_SET_MODE:
             name, result = self.pers.set_mode_request(p[0], p[1], p[2])
@@ -1249,6 +1355,79 @@ _ORDER = ("HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "ATTITUDE", "HIGHRES_
 
 _PX4_LABELS = {"AUTO.LOITER": "Hold", "AUTO.RTL": "Return", "AUTO.TAKEOFF": "Takeoff",
                "AUTO.LAND": "Land", "AUTO.MISSION": "Mission", "POSCTL": "Position"}
+
+
+#: Largest local position [m] an intake takes (external navigation, a relay's target): a
+#: thousand kilometres from the origin is no position of this system's vehicles.
+MAX_LOCAL_M = 1e6
+#: Commands whose param1 is a MAVLink message id (a uint16 on the wire of the answer).
+_MSG_ID_COMMANDS = (M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAV_CMD_GET_MESSAGE_INTERVAL,
+                    M.MAV_CMD_REQUEST_MESSAGE)
+_INT_PARAM_RANGES = {1: (0, 255), 2: (-128, 127), 3: (0, 65535), 4: (-32768, 32767),
+                     5: (0, 2**32 - 1), 6: (-(2**31), 2**31 - 1)}
+
+
+def _command_invalid(msg: Any) -> str | None:
+    """Why a COMMAND_LONG / COMMAND_INT cannot be carried out, or None."""
+    params = [msg.param1, msg.param2, msg.param3, msg.param4]
+    if msg.get_type() == "COMMAND_LONG":
+        params += [msg.param5, msg.param6, msg.param7]
+    else:
+        params.append(msg.z)
+    if any(math.isinf(v) for v in params):
+        return "an infinite parameter"
+    cmd = msg.command
+    if cmd in _MSG_ID_COMMANDS and not (math.isfinite(msg.param1)
+                                        and 0 <= msg.param1 <= 65535):
+        return f"param1 {msg.param1:g} is no message id"
+    if cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL and not (
+            math.isnan(msg.param2) or -1 <= msg.param2 <= 2**31 - 1):
+        return f"param2 {msg.param2:g} is no interval"
+    if cmd == M.MAV_CMD_DO_SET_MODE and not (math.isfinite(msg.param1)
+                                             and math.isfinite(msg.param2)):
+        # A NaN read as 0 would be ArduPlane's MANUAL.
+        return "no mode number"
+    if cmd == M.MAV_CMD_DO_REPOSITION:
+        if msg.get_type() == "COMMAND_INT":
+            lat, lon = msg.x / 1e7, msg.y / 1e7
+        else:
+            lat, lon = msg.param5, msg.param6
+        if (math.isfinite(lat) and math.isfinite(lon) and (lat != 0 or lon != 0)
+                and not _latlon_ok(lat, lon)):
+            return f"no location ({lat:g}, {lon:g})"
+        if math.isfinite(params[-1]) and abs(params[-1]) > 1e5:
+            return f"altitude {params[-1]:g}"
+    return None
+
+
+def _quaternion_ok(q: list[float]) -> bool:
+    """Finite and of unit length (ArduPilot's Quaternion::is_unit_length tolerance)."""
+    if not all(math.isfinite(v) for v in q):
+        return False
+    return abs(sum(v * v for v in q) - 1.0) < 1e-3
+
+
+def _position_ok(*xyz: float) -> bool:
+    return all(math.isfinite(v) and abs(v) <= MAX_LOCAL_M for v in xyz)
+
+
+def _extnav_ok(*values: float) -> bool:
+    """NaN is "not known" in external navigation (the estimate's gate drops it); an
+    infinity or a position beyond :data:`MAX_LOCAL_M` is refused."""
+    return all(math.isnan(v) or abs(v) <= MAX_LOCAL_M for v in values)
+
+
+def _latlon_ok(lat: float, lon: float) -> bool:
+    """ArduPilot's check_latlng."""
+    return math.isfinite(lat) and math.isfinite(lon) and abs(lat) <= 90 and abs(lon) <= 180
+
+
+def _param_clamp(value: float, ptype: int) -> float:
+    """An integer parameter holds what its type holds (AP_Param casts, PX4 stores int32)."""
+    lim = _INT_PARAM_RANGES.get(int(ptype))
+    if lim is None:
+        return value
+    return float(min(max(round(value), lim[0]), lim[1]))
 
 
 def _num(v: float, default: float = 0.0) -> float:
