@@ -31,6 +31,7 @@ from filterpy.kalman import KalmanFilter
 
 __all__ = [
     "PositionFix",
+    "fix_usable",
     "body_to_enu",
     "world_acceleration",
     "LowPass",
@@ -64,6 +65,32 @@ class PositionFix:
     reset: bool = False
     vx: float = 0.0
     vy: float = 0.0
+
+
+#: A fix further than this from the origin [m], or with a larger sigma, is no fix of a
+#: vehicle of this system (a km-scale zone): a corrupted or overflowing one.
+MAX_FIX_M = 1e7
+
+
+def fix_usable(fix: PositionFix) -> bool:
+    """Whether a fix is finite and in range: position and velocity within
+    :data:`MAX_FIX_M`, a symmetric covariance with positive, finite variances (under
+    ``MAX_FIX_M²``) and a correlation within ±1."""
+    vals = (fix.t, fix.x, fix.y, fix.vx, fix.vy)
+    if not all(math.isfinite(v) for v in vals) or max(abs(v) for v in vals[1:]) > MAX_FIX_M:
+        return False
+    try:
+        (sxx, sxy), (syx, syy) = fix.cov
+        sxx, sxy, syx, syy = float(sxx), float(sxy), float(syx), float(syy)
+    except (TypeError, ValueError):
+        return False
+    if not all(math.isfinite(v) for v in (sxx, sxy, syx, syy)):
+        return False
+    if not (0.0 < sxx < MAX_FIX_M**2 and 0.0 < syy < MAX_FIX_M**2):
+        return False
+    if abs(sxy - syx) > 1e-6 * (sxx + syy):
+        return False
+    return sxy * syx <= sxx * syy
 
 
 def body_to_enu(roll: float, pitch: float, yaw: float) -> np.ndarray:
@@ -162,6 +189,7 @@ class HorizontalKF:
         self._H_vel[0, 1] = self._H_vel[1, 4] = 1.0
         self._R_acc = np.eye(2) * accel_sigma**2
         self._last_fix: PositionFix | None = None
+        self.rejected_fixes = 0  #: fixes not finite or out of range (:func:`fix_usable`)
 
     def predict(self, dt: float) -> None:
         """Propagate by ΔT with F_k of eq. (2)–(3) and white-jerk process noise."""
@@ -195,7 +223,12 @@ class HorizontalKF:
     def update_fix(self, fix: PositionFix, a_xy: np.ndarray | None) -> None:
         """Full update z = [x ẋ ẍ y ẏ ÿ] with velocity derived from the previous fix; a
         ``reset`` fix restarts the position there, velocity uncertain again. Without an
-        IMU (``a_xy`` None) the acceleration rows are left out."""
+        IMU (``a_xy`` None) the acceleration rows are left out. A fix that is not finite or
+        out of range (:func:`fix_usable`) is not taken (counted in :attr:`rejected_fixes`):
+        one would make the whole state NaN, for good."""
+        if not fix_usable(fix):
+            self.rejected_fixes += 1
+            return
         kf, prev = self.kf, self._last_fix
         cov = np.asarray(fix.cov, float)
         if fix.reset:

@@ -39,6 +39,7 @@ from companion.telemetry import (
     AttitudeSteps,
     ImuSample,
     ImuStore,
+    drain_stale,
     imu_sample,
 )
 from companion.vehicle import VehicleConfig
@@ -203,7 +204,7 @@ class FixedWingCompanion:
         batch or when the next new one arrives (:class:`~companion.telemetry.AttitudeSteps`),
         with the IMU sample nearest its stamp; repeats and older stamps are not stepped.
         """
-        for m in msgs:
+        for m in drain_stale(msgs):  # a frozen companion steps on the present only
             if not self.link.handle(m):
                 continue  # another system's or component's, or addressed to someone else
             mtype = m.get_type()
@@ -418,7 +419,7 @@ class HoverCompanion:
     def process(self, msgs: Sequence[Any]) -> None:
         """One step per new ATTITUDE (the copter shim's and ArduCopter's step), as
         :meth:`FixedWingCompanion.process`: repeats and older stamps are not stepped."""
-        for m in msgs:
+        for m in drain_stale(msgs):
             if not self.link.handle(m):
                 continue
             if m.get_type() == "ATTITUDE":

@@ -52,6 +52,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from albatross.clock import Clock
+from albatross.ratelog import DropLog
 from companion.autopilots import (
     AUTOPILOT_SETTINGS,
     AutopilotProfile,
@@ -63,7 +64,8 @@ from companion.extnav import ExternalNav, euler_to_quaternion  # (re-exported)
 from companion.mavio import AUTOPILOT_COMPONENT_ID, MavEndpoint, addressed_to, mavlink2
 
 __all__ = ["AutopilotLink", "ControlState", "ReleaseCause", "Release", "StreamState",
-           "DEFAULT_ORIGIN", "AUTOPILOT_COMPONENT", "ENGAGE_WAIT_S", "euler_to_quaternion"]
+           "DEFAULT_ORIGIN", "AUTOPILOT_COMPONENT", "ENGAGE_WAIT_S", "euler_to_quaternion",
+           "telemetry_invalid"]
 
 log = logging.getLogger(__name__)
 M = mavlink2
@@ -107,11 +109,58 @@ ENGAGE_WAIT_S = 5.0
 HEARTBEAT_FRESH_S = 1.5
 #: ATTITUDE time going back by more than this is a restart of the autopilot, not reordering.
 RESTART_BACK_S = 3.0
+#: The autopilots' own timeouts of companion targets with stock parameters (ArduPlane
+#: GUIDED_TIMEOUT, PX4 COM_OF_LOSS_T): a target older than this is not sent.
+ARDUPILOT_GUIDED_TIMEOUT_S = 3.0
+PX4_OFFBOARD_LOSS_S = 1.0
+#: Bounds of what an autopilot's telemetry can hold (beyond: a corrupted or forged field).
+MAX_RATE_RAD_S = 100.0  #: body rate (ArduPilot's gyros saturate at 2000 deg/s, 35 rad/s)
+MAX_ACCEL_MPS2 = 1000.0  #: specific force (about 100 g; IMUs saturate at 16-32 g)
+MAX_SPEED_MPS = 1000.0  #: airspeed, groundspeed, climb rate
+MAX_ALT_M = 1e5  #: altitude above sea level or home, either sign
 STATUS_TEXTS_KEPT = 100
 
 _REQUIRED_SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
                      | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE)
 _REFUSED = (M.MAV_RESULT_DENIED, M.MAV_RESULT_UNSUPPORTED, M.MAV_RESULT_FAILED)
+
+
+def telemetry_invalid(msg: Any) -> str | None:
+    """Why a message from the autopilot cannot be used (a field not finite or out of what
+    the autopilot can send), or None. Integer fields are bounded by the wire; the float
+    ones are checked where a step, the estimator or the link state uses them."""
+    mtype = msg.get_type()
+    if mtype == "ATTITUDE":
+        angles = (msg.roll, msg.pitch, msg.yaw)
+        if not all(math.isfinite(v) and abs(v) <= 2 * math.pi + 1e-3 for v in angles):
+            return "attitude not finite or out of range"
+        if not all(math.isfinite(v) and abs(v) <= MAX_RATE_RAD_S
+                   for v in (msg.rollspeed, msg.pitchspeed, msg.yawspeed)):
+            return "body rates not finite or out of range"
+    elif mtype == "HIGHRES_IMU":
+        if not all(math.isfinite(v) and abs(v) <= MAX_ACCEL_MPS2
+                   for v in (msg.xacc, msg.yacc, msg.zacc)):
+            return "acceleration not finite or out of range"
+        if not all(math.isfinite(v) and abs(v) <= MAX_RATE_RAD_S
+                   for v in (msg.xgyro, msg.ygyro, msg.zgyro)):
+            return "body rates not finite or out of range"
+        if math.isinf(msg.pressure_alt) or abs(msg.pressure_alt) > MAX_ALT_M:
+            return "pressure altitude out of range"  # NaN: none (imu_sample)
+    elif mtype == "SCALED_PRESSURE":
+        if not (math.isfinite(msg.press_abs) and 0.0 <= msg.press_abs <= 2000.0):
+            return "pressure not finite or out of range"
+    elif mtype == "VFR_HUD":
+        if not all(math.isfinite(v) and abs(v) <= MAX_SPEED_MPS
+                   for v in (msg.airspeed, msg.groundspeed, msg.climb)):
+            return "speeds not finite or out of range"
+        if not (math.isfinite(msg.alt) and abs(msg.alt) <= MAX_ALT_M):
+            return "altitude not finite or out of range"
+    elif mtype in ("GLOBAL_POSITION_INT", "HOME_POSITION", "GPS_GLOBAL_ORIGIN"):
+        lat = msg.lat if mtype == "GLOBAL_POSITION_INT" else msg.latitude
+        lon = msg.lon if mtype == "GLOBAL_POSITION_INT" else msg.longitude
+        if abs(lat) > 900_000_000 or abs(lon) > 1_800_000_000:
+            return "position out of range"
+    return None
 
 
 def _autopilot_name(autopilot: int) -> str:
@@ -258,6 +307,15 @@ class AutopilotLink:
         self._hb_age: _Elapsed | None = None  #: since the last autopilot HEARTBEAT
         self._autopilot_heard = False  #: an autopilot HEARTBEAT came (profile or not)
         self._nonfinite_warned: set[str] = set()
+        #: What the link refused of its autopilot's messages (fields not finite or out of
+        #: range: never handed to the flight loop), by reason in :attr:`rx_drops`; and the
+        #: targets it did not send: not finite (``targets_not_finite``) or computed from
+        #: telemetry older than the autopilot's command timeout (``stale_targets``).
+        self.rx_rejected = 0
+        self.rx_drops = DropLog(log, "autopilot message")
+        self.targets_not_finite = 0
+        self.stale_targets = 0
+        self.tx_drops = DropLog(log, "target")
         # -- clock offset
         self.clock_offset_s: float | None = None
         self.timesync_rtt_s: float | None = None
@@ -316,6 +374,11 @@ class AutopilotLink:
         :meth:`accepts`); whether it was the companion's (the flight code steps on nothing
         else)."""
         if not self.accepts(msg):
+            return False
+        why = telemetry_invalid(msg)
+        if why is not None:
+            self.rx_rejected += 1
+            self.rx_drops.drop(why, msg.get_type(), where=self.name)
             return False
         now = self.clock.now()
         self.last_rx = now
@@ -866,8 +929,10 @@ class AutopilotLink:
     def send_attitude_target(self, time_boot_ms: int, roll: float, pitch: float, yaw: float,
                              thrust: float) -> bool:
         """SET_ATTITUDE_TARGET (attitude + thrust, rates ignored) stamped with the autopilot
-        time it answers; nothing is sent (False) unless :attr:`may_send`."""
-        if not self.may_send or not self._finite("attitude target", roll, pitch, yaw, thrust):
+        time it answers; nothing is sent (False) unless :attr:`may_send`, nor a target that
+        is not finite or is stale (:meth:`_fresh`)."""
+        if (not self.may_send or not self._finite("attitude target", roll, pitch, yaw, thrust)
+                or not self._fresh(time_boot_ms)):
             return False
         mask = (M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
                 | M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
@@ -882,7 +947,8 @@ class AutopilotLink:
                              yaw: float = math.nan) -> bool:
         """Position set-point in ENU metres (sent as MAVLink local NED); nothing is sent
         (False) unless :attr:`may_send`. A yaw that is not finite is left out."""
-        if not self.may_send or not self._finite("position target", x, y, z):
+        if (not self.may_send or not self._finite("position target", x, y, z)
+                or not self._fresh(time_boot_ms)):
             return False
         mask = 0x9F8  # ignore velocity, acceleration and yaw rate: position (+ yaw) only
         if not math.isfinite(yaw):
@@ -896,14 +962,41 @@ class AutopilotLink:
 
     def _finite(self, kind: str, *values: float) -> bool:
         """The last guard before the autopilot: ArduPlane writes a thrust straight to the
-        throttle, and a NaN there or in a quaternion is nobody's command. One log line per
-        kind."""
+        throttle, and a NaN there or in a quaternion is nobody's command. Counted
+        (:attr:`targets_not_finite`), one log line per kind (an error: the companion's own
+        computation failed)."""
         if all(math.isfinite(v) for v in values):
             return True
+        self.targets_not_finite += 1
         if kind not in self._nonfinite_warned:
             self._nonfinite_warned.add(kind)
             log.error("%s: %s not finite (%s): not sent", self.name, kind,
                       ", ".join(f"{v:g}" for v in values))
+        return False
+
+    @property
+    def command_timeout_s(self) -> float:
+        """How long the autopilot flies on a companion target before its own timeout takes
+        over, with the stock parameters: ArduPlane GUIDED_TIMEOUT 3 s, PX4 COM_OF_LOSS_T
+        1 s (the shorter where the autopilot is not known yet)."""
+        if self.profile is not None and self.profile.name in ("ardupilot", "arducopter"):
+            return ARDUPILOT_GUIDED_TIMEOUT_S
+        return PX4_OFFBOARD_LOSS_S
+
+    def _fresh(self, time_boot_ms: int) -> bool:
+        """Whether a target answering the ATTITUDE stamped ``time_boot_ms`` is still the
+        autopilot's present: its stamp no older than :attr:`command_timeout_s` before the
+        newest autopilot time the link has seen. Neither autopilot checks a target's
+        time_boot_ms (ArduPlane and PX4 fly whatever comes), so a companion that was
+        frozen must not send what it computed from the telemetry it finds buffered."""
+        if self._att_s is None:
+            return True
+        age_s = self._att_s - time_boot_ms / 1000.0
+        if age_s <= self.command_timeout_s:
+            return True
+        self.stale_targets += 1
+        self.tx_drops.drop("stale target", f"computed from telemetry {age_s:.1f} s older "
+                           "than the autopilot's latest: not sent", where=self.name)
         return False
 
     def _positive(self, kind: str, *values: float) -> bool:
@@ -966,6 +1059,7 @@ class AutopilotLink:
         for m in msgs:
             self.endpoint.send(m)
         return bool(msgs)
+
 
 def _signing_note(endpoint: Any) -> str:
     """What signing refused on the link, for a loss line: an autopilot keyed with another key

@@ -24,6 +24,7 @@ from __future__ import annotations
 import logging
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,8 +32,8 @@ import numpy as np
 
 from companion.estimator import G, pressure_altitude
 
-__all__ = ["IMU_FRESH_S", "AIR_DATA_FRESH_S", "REBOOT_S", "IMU_KINDS", "ImuSample",
-           "imu_sample", "AttitudeSteps", "ImuStore", "AirData"]
+__all__ = ["IMU_FRESH_S", "AIR_DATA_FRESH_S", "REBOOT_S", "IMU_KINDS", "STALE_TELEMETRY_S",
+           "ImuSample", "imu_sample", "drain_stale", "AttitudeSteps", "ImuStore", "AirData"]
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +48,11 @@ AIR_DATA_FRESH_S = 1.5
 REBOOT_S = 10.0
 #: The IMU messages a step may use, in the order preferred.
 IMU_KINDS = ("HIGHRES_IMU", "SCALED_IMU", "RAW_IMU")
+#: Telemetry this much older than the newest ATTITUDE of the same batch is not stepped on
+#: (:func:`drain_stale`): half the shorter of the autopilots' own timeouts of a companion's
+#: targets (PX4 COM_OF_LOSS_T 1 s; ArduPlane GUIDED_TIMEOUT 3 s), so that a target from the
+#: oldest telemetry kept still reaches the autopilot within its timeout, latency and all.
+STALE_TELEMETRY_S = 0.5
 
 _MG = G / 1000.0  # one milli-g [m/s²]
 # MAVLink: time_usec is boot time or UNIX time, "inferred by the magnitude of the number".
@@ -99,6 +105,47 @@ def imu_sample(msg: Any, now_s: float | None = None) -> ImuSample | None:
         return None
     return ImuSample(t, np.array([msg.xacc, msg.yacc, msg.zacc], float) * _MG,
                      np.array([msg.xgyro, msg.ygyro, msg.zgyro], float) / 1000.0, None, mtype)
+
+
+def _stamp_s(msg: Any) -> float | None:
+    """The autopilot time [s] a telemetry message is stamped with, None if it has none
+    (or a UNIX-time one)."""
+    ms = getattr(msg, "time_boot_ms", None)
+    if ms is not None:
+        return ms / 1000.0
+    us = getattr(msg, "time_usec", None)
+    if us is not None and us < _UNIX_USEC:
+        return us / 1e6
+    return None
+
+
+def drain_stale(msgs: Sequence[Any], max_age_s: float = STALE_TELEMETRY_S) -> list[Any]:
+    """``msgs`` without the stamped telemetry older than ``max_age_s`` before the last
+    ATTITUDE of the same sender in the batch.
+
+    A companion frozen (SIGSTOP, a stalled disk, a debugger) finds seconds of telemetry
+    buffered when it runs again; stepping on each would send seconds of targets computed
+    from the past, and neither ArduPlane nor PX4 checks a target's stamp: they would fly
+    them. The batch is drained to its newest instead (the estimator predicts across the
+    gap). Unstamped messages (HEARTBEAT, COMMAND_ACK, VFR_HUD, ...) all stay: they carry
+    state, not a time to fly on. The reference is the last ATTITUDE in arrival order, not
+    the largest stamp, so that an autopilot that restarted within the batch is not
+    drained of everything after its restart."""
+    newest: dict[tuple[int, int], float] = {}
+    for m in msgs:
+        if m.get_type() == "ATTITUDE":
+            newest[(m.get_srcSystem(), m.get_srcComponent())] = m.time_boot_ms / 1000.0
+    if not newest:
+        return list(msgs)
+    out = []
+    for m in msgs:
+        ref = newest.get((m.get_srcSystem(), m.get_srcComponent()))
+        if ref is not None:
+            t = _stamp_s(m)
+            if t is not None and ref - t > max_age_s:
+                continue
+        out.append(m)
+    return out
 
 
 def _usec(time_usec: int, now_s: float | None) -> float | None:
