@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, ...]] = {
     "sitl.cli.calibrate": ("calibrate",),
     "companion.cli.companion": ("companion",),
     "companion.cli.preflight": ("preflight",),
+    "companion.cli.keys": ("keys",),
     "sitl.cli.plan": ("plan",),
     "sitl.cli.experiment": ("experiment",),
     "sitl.cli.mission": ("mission",),

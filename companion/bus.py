@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from companion import wire
+from companion.zenoh_security import check_node_certificate
 
 __all__ = [
     "Bus",
@@ -302,6 +303,8 @@ class ZenohBus(Bus):
             if not path.is_file():
                 raise FileNotFoundError(f"zenoh config file not found: {path}")
             cfg = zenoh.Config.from_file(str(path))
+        # Its certificate must be its own id's (companion/zenoh_security.py).
+        check_node_certificate(cfg, node_id)
         self.node_id = node_id
         self.queue_size = queue_size
         self._session = zenoh.open(cfg)

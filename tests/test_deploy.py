@@ -221,7 +221,8 @@ def test_the_zenoh_configs_load(name: str):
     import zenoh
 
     cfg = zenoh.Config.from_file(str(DEPLOY_DIR / "zenoh" / name))
-    assert cfg.get_json("mode") == '"peer"'
+    # The station is the router the vehicles are clients of (docs/deploy.md, "Authenticated bus").
+    assert cfg.get_json("mode") == {"vehicle.json5": '"client"', "station.json5": '"router"'}[name]
     assert cfg.get_json("scouting/multicast/enabled") == "false"
 
 
