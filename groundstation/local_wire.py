@@ -33,6 +33,8 @@ from typing import Annotated, TypeVar
 
 import msgspec
 
+from albatross.ratelog import DropLog
+
 __all__ = ["OPERATOR_VERSION", "SEARCH_KEY", "STATUS_KEY", "RADAR_KEY", "CLOCK_KEY",
            "COMMAND_KEY", "CONTROL_KEY", "Phase", "SearchRequest", "VehicleView",
            "StationStatus", "RadarScanMsg", "SimClockMsg", "VEHICLE_COMMANDS", "VehicleCommand",
@@ -192,13 +194,42 @@ def encode(msg: msgspec.Struct) -> bytes:
     return _ENC.encode(msg)
 
 
+#: Payloads :func:`decode` dropped, by reason (one rate-limited line per reason).
+drops = DropLog(log, "operator payload")
+_DECODERS: dict[type, msgspec.msgpack.Decoder] = {}
+#: Longest payload taken (a status of a large fleet is a few kB; a radar revolution of
+#: RADAR_MAX_RETURNS returns ~720 kB).
+MAX_PAYLOAD = 1 << 20
+
+
+def _printable(text: str) -> bool:
+    return text.isascii() and text.isprintable()
+
+
 def decode(data: bytes, cls: type[M]) -> M | None:
+    """The ``cls`` in ``data``, or None (one rate-limited line) if it is malformed, of
+    another version, or an operator's request whose ids are not printable ASCII (they go
+    into log lines and file names). Never raises."""
+    name = getattr(cls, "__name__", "?")
     try:
-        msg = msgspec.msgpack.decode(data, type=cls)
+        if not isinstance(data, (bytes, bytearray, memoryview)) or len(data) > MAX_PAYLOAD:
+            drops.drop(f"bad {name}", "not bytes, or too long")
+            return None
+        dec = _DECODERS.get(cls)
+        if dec is None:
+            dec = _DECODERS[cls] = msgspec.msgpack.Decoder(cls)
+        msg = dec.decode(data)
     except (msgspec.DecodeError, msgspec.ValidationError) as exc:
-        log.warning("dropped %s payload: %s", cls.__name__, exc)
+        drops.drop(f"bad {name}", exc)
+        return None
+    except Exception as exc:  # noqa: BLE001 - a payload is only ever a drop
+        drops.drop(f"bad {name}", f"{type(exc).__name__}: {exc}")
         return None
     if msg.version != OPERATOR_VERSION:
-        log.warning("dropped %s payload: version %d", cls.__name__, msg.version)
+        drops.drop(f"{name} version", f"version {msg.version}")
+        return None
+    if isinstance(msg, SearchRequest | VehicleCommand) and not all(
+            _printable(v) for v in msgspec.structs.astuple(msg)[1:]):
+        drops.drop(f"bad {name}", "a field is not printable ASCII")
         return None
     return msg

@@ -56,6 +56,7 @@ def tiny_scenario():
 # -- the radio across processes ---------------------------------------------------------------
 def test_bridge_drops_beyond_range_and_rejects_malformed_frames(caplog):
     bridge = RadioBridge(seed=1, params=ChannelParams(loss=False))
+    bridge.drops.every_s = 0.0  # a line for each bad frame (no rate limit)
     pos = {0: (0.0, 0.0, 0.0), 5: (300.0, 0.0, 0.0), 7: (800.0, 0.0, 0.0)}
     payload = b"x" * 60
     out = bridge.route(tx_key(0), encode_tx("albatross/v1/state/0", payload), pos, 0.0)

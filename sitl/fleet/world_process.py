@@ -38,6 +38,7 @@ import numpy as np
 
 from albatross.clock import WallClock
 from albatross.nodes import BASE_ID, node_ids
+from albatross.ratelog import DropLog
 from albatross.scenario import Scenario, place_vessels
 from companion.bus import open_bus
 from companion.ranging import format_line
@@ -140,6 +141,8 @@ class WorldProcess:
         self.next_status = 0.0
         self.status_path = opts.run / "world.json"
         self.stats: dict = {}
+        #: radio frames and lockstep datagrams dropped, by reason (world.json's "dropped")
+        self.drops = DropLog(log, "world input")
         port = self.sock.getsockname()[1]
         log.info("world: %d vehicles, %s, tick %.2f s, lockstep UDP %d", len(self.expected),
                  opts.mode, opts.tick_s, port)
@@ -147,7 +150,13 @@ class WorldProcess:
               flush=True)
 
     def _on_tx(self, key: str, data: bytes) -> None:
-        for rk, frame in self.bridge.route(key, data, self.positions, self.t):
+        # The world serves every node: one frame that breaks it must not end the fleet.
+        try:
+            out = self.bridge.route(key, data, self.positions, self.t)
+        except Exception as exc:  # noqa: BLE001 - counted and logged, the loop goes on
+            self.drops.drop(f"radio frame raised {type(exc).__name__}", exc, where=str(key)[:80])
+            return
+        for rk, frame in out:
             self.bus.publish(rk, frame)
 
     def run(self, should_stop: Callable[[], bool]) -> None:
@@ -183,6 +192,11 @@ class WorldProcess:
                 return
             msg = decode(data)
             if not isinstance(msg, Report):
+                self.drops.drop("not a lockstep report", where=f"{addr}")
+                continue
+            if msg.name not in self.expected:
+                # (an unknown name would be waited for, and kept, for ever)
+                self.drops.drop("report of a shim not in the fleet", repr(msg.name)[:40])
                 continue
             master.on_report(msg, addr, self.wall.now())
             if msg.name in ids:
@@ -237,6 +251,8 @@ class WorldProcess:
             "waiting_for": master.waiting_for(wall.now()), "stalled": sorted(master.stalled),
             "reported": sorted(master.reports), "radar_scans": self.radar.revolutions,
             "radio": msgspec.structs.asdict(bridge.stats),
+            "dropped": {**self.drops.counts, **{f"radio: {k}": v
+                                                for k, v in bridge.drops.counts.items()}},
             "radio_per_sender": {self.names.get(k, "base"): v
                                  for k, v in sorted(bridge.per_sender.items())},
             # (the layout puts the target first)

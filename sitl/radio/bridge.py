@@ -18,6 +18,7 @@ import msgspec
 import numpy as np
 from numpy.typing import ArrayLike
 
+from albatross.ratelog import DropLog
 from sitl.radio.channel import ChannelParams, RadioChannel
 from sitl.radio.client import TX_PREFIX, RadioFrameError, decode_tx, encode_rx, rx_key
 
@@ -53,6 +54,8 @@ class RadioBridge:
         self.stats = BridgeStats()
         #: per sender: [frames, delivered]
         self.per_sender: dict[int, list[int]] = {}
+        #: frames dropped, by reason (one rate-limited line each)
+        self.drops = DropLog(log, "radio frame")
 
     def _channel(self, sender: int) -> RadioChannel:
         ch = self._channels.get(sender)
@@ -64,8 +67,13 @@ class RadioBridge:
     @staticmethod
     def sender_of(key: str) -> int | None:
         """The agent id of a ``albatross/radio/tx/<id>`` key (None if it is not one)."""
+        if not isinstance(key, str):
+            return None
         head, _, tail = key.rpartition("/")
-        if head != TX_PREFIX or not tail.isdigit():
+        # ASCII digits only: str.isdigit() takes other scripts' digits, which int() refuses
+        # (the crash that ended the world process, and with it every node).
+        if head != TX_PREFIX or not 0 < len(tail) <= 5 or not tail.isascii() \
+                or not tail.isdigit() or int(tail) > 0xFFFF:
             return None
         return int(tail)
 
@@ -79,13 +87,13 @@ class RadioBridge:
         sender = self.sender_of(key)
         if sender is None or sender not in positions:
             self.stats.unknown_sender += 1
-            log.warning("dropped radio frame on %s: unknown transmitter", key)
+            self.drops.drop("unknown transmitter", where=str(key)[:80])
             return []
         try:
             frame = decode_tx(data)
         except RadioFrameError as exc:
             self.stats.bad_frames += 1
-            log.warning("dropped radio frame on %s: %s", key, exc)
+            self.drops.drop("bad frame", exc, where=str(key)[:80])
             return []
         me = np.asarray(positions[sender], dtype=float)
         others = sorted(i for i in positions if i != sender)

@@ -24,6 +24,7 @@ from typing import Annotated, Any
 
 import msgspec
 
+from albatross.ratelog import DropLog
 from companion.bus import Bus, Callback, Subscription, key_matches
 
 __all__ = ["RADIO_VERSION", "TX_PREFIX", "RX_PREFIX", "TxFrame", "RxFrame", "SimRadioBus",
@@ -92,12 +93,16 @@ def _check(frame: TxFrame | RxFrame) -> None:
 
 
 def _decode(data: bytes, decoder: msgspec.msgpack.Decoder) -> Any:
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise RadioFrameError(f"frame is {type(data).__name__}, not bytes")
     if len(data) > MAX_PAYLOAD + 512:
         raise RadioFrameError(f"frame of {len(data)} bytes is too long")
     try:
         frame = decoder.decode(data)
     except (msgspec.DecodeError, msgspec.ValidationError) as exc:
         raise RadioFrameError(str(exc)) from None
+    except Exception as exc:  # noqa: BLE001 - a frame's decoder must not raise anything else
+        raise RadioFrameError(f"{type(exc).__name__}: {exc}") from None
     _check(frame)
     return frame
 
@@ -132,6 +137,8 @@ class SimRadioBus(Bus):
         self.sent = 0
         self.received = 0
         self.bad_frames = 0
+        #: frames dropped, by reason (one rate-limited line each)
+        self.drops = DropLog(log, "radio frame")
         self._rx_sub = inner.subscribe(rx_key(self.node_id), self._on_rx)
 
     def publish(self, key: str, payload: bytes) -> None:
@@ -143,7 +150,7 @@ class SimRadioBus(Bus):
             frame = decode_rx(data)
         except RadioFrameError as exc:
             self.bad_frames += 1
-            log.warning("dropped radio frame on %s: %s", key, exc)
+            self.drops.drop("bad frame", exc, where=str(key)[:80])
             return
         if frame.tx == self.node_id:
             return  # a node never receives its own publications

@@ -29,13 +29,14 @@ import logging
 from collections.abc import Callable, Mapping
 from functools import lru_cache
 from operator import is_
-from typing import Any
+from typing import Annotated, Any
 
 import msgspec
 import numpy as np
 from numpy.typing import ArrayLike
 
 from albatross.clock import Clock
+from albatross.ratelog import DropLog
 from companion.bus import Bus, Callback, Subscription
 from sitl.radio.channel import ChannelParams, RadioChannel, mean_rx_power
 
@@ -48,10 +49,11 @@ PositionsFn = Callable[[], Mapping[int, ArrayLike]]
 
 
 class _Frame(msgspec.Struct, array_like=True, frozen=True):
-    tx: int
-    t: float
-    to: list[int]
-    payload: bytes
+    tx: Annotated[int, msgspec.Meta(ge=0, le=0xFFFF)]
+    t: Annotated[float, msgspec.Meta(ge=0.0, le=1e7)]
+    to: Annotated[list[Annotated[int, msgspec.Meta(ge=0, le=0xFFFF)]],
+                  msgspec.Meta(max_length=1024)]
+    payload: Annotated[bytes, msgspec.Meta(max_length=65536)]
 
 
 _ENC = msgspec.msgpack.Encoder()
@@ -165,6 +167,8 @@ class RadioBus(Bus):
         self.clock = clock
         self.channel = RadioChannel(params, np.random.default_rng([seed, self.node_id]))
         self.stats = RadioStats()
+        #: frames dropped, by reason (one rate-limited line each)
+        self.drops = DropLog(log, "radio frame")
 
     def publish(self, key: str, payload: bytes) -> None:
         t = self.clock.now()
@@ -198,9 +202,10 @@ class RadioBus(Bus):
         def _on(key: str, data: bytes) -> None:
             try:
                 frame = _decode_frame(data)
-            except msgspec.DecodeError as exc:
+            except Exception as exc:  # noqa: BLE001 - a bad frame is a drop, never a crash
                 self.stats.bad_frames += 1
-                log.warning("dropped radio frame on %s: %s", key, exc)
+                self.drops.drop("bad frame", f"{type(exc).__name__}: {exc}",
+                                where=str(key)[:80])
                 return
             if self.node_id in frame.to:
                 self.stats.received += 1
