@@ -85,6 +85,11 @@ log = logging.getLogger(__name__)
 
 #: Detections the station keeps a record of (an hour of three cameras at 2 Hz is 21 600).
 RECEIVED_MEMORY = 100_000
+#: With ``engage`` (the station process), a ``State`` of role BASE this often [s]: the
+#: heartbeat by which its vehicles' companions know it is alive (companion/gcs_watch.py). The
+#: in-process missions send none: their companions have no such watch, and more messages on
+#: their seeded radio would move their figures.
+HEARTBEAT_S = 1.0
 #: A State stamped this far past the station's clock is refused [s] (clocks of one fleet
 #: agree to well under a second; a forged far-future one froze the station's view).
 MAX_AHEAD_S = 30.0
@@ -148,6 +153,7 @@ class GroundStation:
         self.inbox = DetectionInbox()
         self.flights = FlightTracker(self.names)
         self.engage = engage
+        self._next_heartbeat = 0.0
         self.control = VehicleControl(self.names)
         #: the fixed-wings told to engage for the current search request
         self._engaged: set[int] = set()
@@ -474,6 +480,11 @@ class GroundStation:
             self.node.send(self.node.make(wire.Command, t=t, **fields))
         for target, seqs in self.inbox.acks(t):
             self.node.send(self.node.make(wire.DetectionAck, t=t, target=target, seqs=seqs))
+        if self.engage and t >= self._next_heartbeat:
+            self._next_heartbeat = t + HEARTBEAT_S
+            bx, by, bz = self.scenario.fleet.base_station
+            self.node.send(self.node.make(wire.State, t=max(t, 0.0), role=int(wire.Role.BASE),
+                                          x=bx, y=by, z=bz))
         flown_t = self.flights.flown_t
         if (flown_t is not None and self.confirmation is None
                 and self.phase == Phase.SEARCHING and t - flown_t >= self.flown_grace_s):

@@ -367,3 +367,31 @@ def test_a_lost_autopilot_link_is_failsafe_in_the_state_whatever_the_phase():
     # Nothing heard yet is not a loss: on the ground as far as anyone knows.
     ph.phase = Phase.ON_GROUND
     assert ph.wire_mode(wire.Mode.SEARCH, Telemetry(connected=False)) == wire.Mode.IDLE
+
+
+@pytest.mark.parametrize("engage", [True, False])
+def test_the_station_process_sends_its_heartbeat_and_the_in_process_missions_do_not(engage):
+    from companion.mesh import MeshNode, MeshRouter
+    from groundstation.station import HEARTBEAT_S, GroundStation
+
+    bus = f"memory://test-failsafes-heartbeat-{engage}"
+    heard: list[wire.Message] = []
+    listener = open_bus(bus, NODE)
+    subscribe_messages(listener, heard.append)
+    node = MeshNode(open_bus(bus, 0), MeshRouter(0, relay=False))
+    try:
+        gs = GroundStation(default_scenario(), node, engage=engage)
+        for k in range(26):
+            gs.tick(0.2 * k)  # 5 s
+        listener.poll()
+    finally:
+        node.close()
+        listener.close()
+    beats = [m for m in heard if isinstance(m, wire.State) and m.sender == 0]
+    assert len(beats) == (int(5.0 / HEARTBEAT_S) + 1 if engage else 0)
+    assert all(b.role == wire.Role.BASE for b in beats)
+    # Each arms and refreshes a companion's watch.
+    w = GcsWatch(10.0)
+    for b in beats:
+        w.heard(b.t, heartbeat=True)
+    assert w.armed is engage
