@@ -34,6 +34,7 @@ from sitl.fleet.manifest import (
     vehicles,
     zenoh_config,
 )
+from sitl.fleet.secure_bus import secure_fleet
 from sitl.fleet.supervisor import RestartPolicy, Supervisor
 
 __all__ = ["register"]
@@ -92,6 +93,10 @@ def _register_fleet(sub: argparse._SubParsersAction) -> None:
                     "per vehicle in RUN/keys/ (default; --no-signing: unsigned links)")
     up.add_argument("--nice", type=int, default=0, help="nice increment of every process")
     up.add_argument("--quiet", action="store_true", help="no live status table")
+    up.add_argument("--insecure-bus", action="store_true",
+                    help="plain TCP Zenoh without certificates or access control (debugging "
+                    "with stock Zenoh tools); by default every link is mutual TLS from a fleet "
+                    "CA made in RUN/keys/zenoh, with access control (docs/fleet.md)")
     up.add_argument("--restart-delay", type=float, default=RestartPolicy.first_delay_s,
                     help="wall seconds before a crashed companion is started again, doubling "
                     f"for each further restart; at most {RestartPolicy.max_restarts} within "
@@ -130,6 +135,8 @@ def _fleet_up(args: argparse.Namespace) -> int:
             if args.signing else None)
     specs = layout(scenario, scen_path.resolve(), run.resolve(), args.mode, args.speedup, ports,
                    seed=args.seed, camera=args.camera, retask=args.retask, mavlink_keys=keys)
+    operator_bus = (zenoh_config([ports["station_zenoh"]]) if args.insecure_bus
+                    else secure_fleet(run, specs, vs, ports))
     # The world learns the ranging ports from fleet.json's vehicles.
     vdicts = [dict(v.__dict__, role=v.role.label, mavlink_port=ports[f"{v.name}.mavlink"],
                    ranging_port=ports[f"{v.name}.ranging"]) for v in vs]
@@ -149,7 +156,7 @@ def _fleet_up(args: argparse.Namespace) -> int:
     try:
         # How an operator reaches this fleet's station (`albatross search`): the kind of
         # bus config a real station's operator is given, not this launcher's bookkeeping.
-        (run / STATION_BUS_FILE).write_text(zenoh_config([ports["station_zenoh"]]))
+        (run / STATION_BUS_FILE).write_text(operator_bus)
         for spec in specs:
             if stop[0]:
                 break
