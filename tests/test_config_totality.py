@@ -280,3 +280,30 @@ def test_a_negative_or_huge_seed_is_a_usage_error_naming_the_option(argv, capsys
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert "argument --seed" in err and "Traceback" not in err, err
+
+
+def test_fleet_up_refuses_a_fleet_too_large_to_start_and_a_seed_its_shims_overflow(
+        tmp_path, capsys):
+    from sitl.fleet.manifest import MAX_FLEET_VEHICLES
+
+    f = tmp_path / "scenario.toml"
+    more = ", ".join(f'"x{i}"' for i in range(60))
+    f.write_text(SCENARIO.replace('"r15", "r16"]', f'"r15", "r16", {more}]'))
+    load_scenario(f)  # a valid scenario (in-process missions fly it) ...
+    line = _one_line_exit_2(["fleet", "up", "--quiet", "--scenario", str(f), "--run",
+                             str(tmp_path / "run")], capsys)
+    # ... but not one `fleet up` starts two processes a vehicle of
+    assert f"{f}: fleet: 83 vehicles would start 168 processes" in line, line
+    assert f"at most {MAX_FLEET_VEHICLES} vehicles" in line, line
+    line = _one_line_exit_2(["fleet", "up", "--quiet", "--seed", str(MAX_SEED // 10),
+                             "--run", str(tmp_path / "run")], capsys)
+    assert "the built-in scenario: seed: must be at most" in line, line
+
+
+def test_the_detector_names_a_broken_style(tmp_path, capsys):
+    pytest.importorskip("torch")
+    f = tmp_path / "style.toml"
+    f.write_text(STYLE.replace("haze = 0.4", "haze = nan"))
+    line = _one_line_exit_2(["detector", "eval", "--n", "1", "--style", str(f),
+                             "--png", str(tmp_path / "c.png")], capsys)
+    assert line == f"albatross: error: {f}: haze: must be a finite number, got nan", line
