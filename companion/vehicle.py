@@ -91,8 +91,9 @@ class EstimatorConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
 class LinkConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     #: the autopilot's MAVLink system id (1-255; 0 is the broadcast address)
     target_system: Annotated[int, Check(1, 255)] = 1
-    #: 1 s: the companion reports a lost autopilot on the mesh within 2 s (docs/safety.md)
-    loss_timeout_s: Annotated[float, Check(0.1, 60.0)] = 1.0
+    #: 1.5 s: the companion reports a lost autopilot on the mesh within 2 s, and a loaded
+    #: machine's pause of a second does not take control from it (docs/safety.md)
+    loss_timeout_s: Annotated[float, Check(0.1, 60.0)] = 1.5
     heartbeat_hz: Annotated[float, Check(0.1, 50.0)] = 1.0
     #: "auto" (from the autopilot's HEARTBEAT), "ardupilot" or "px4": the autopilot
     #: profile (companion/autopilots.py, docs/autopilots.md).

@@ -7,7 +7,7 @@ MAVLink pipe, on one simulated clock, with a ground station of the test's on a m
 * **Autopilot loss.** Everything the shim sends (and everything sent to it) is dropped for
   a few seconds. The companion lets go (``Command RELEASED`` LINK_LOST) and says so in a
   ``State`` of mode FAILSAFE, measured from the autopilot's last message (budget 2 s: the
-  link's ``loss_timeout_s`` of 1 s plus one pass of the loop). When the link comes back it
+  link's ``loss_timeout_s`` of 1.5 s plus one pass of the loop). When the link comes back it
   sends no setpoint -- ArduPlane is still in GUIDED after its GUIDED timeout, PX4 in its
   offboard-loss action's mode -- until the station orders ENGAGE again.
 * **Ground-station loss.** The station sends its heartbeat and a plan, then falls silent;
