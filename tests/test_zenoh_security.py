@@ -11,7 +11,6 @@ import json
 import socket
 import stat
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -268,10 +267,13 @@ def test_identities():
             Identity.of(*bad)
 
 
-def test_keys_cli(tmp_path):
+def test_keys_cli(tmp_path, capsys):
+    from albatross.cli import main
+
     def run(*argv: str) -> subprocess.CompletedProcess:
-        return subprocess.run([sys.executable, "-m", "albatross.cli", "keys", *argv],
-                              capture_output=True, text=True, timeout=60)
+        rc = main(["keys", *argv])
+        out = capsys.readouterr()
+        return subprocess.CompletedProcess(argv, rc, out.out, out.err)
 
     d = tmp_path / "k"
     assert run("init", str(d)).returncode == 0
@@ -297,3 +299,42 @@ def test_keys_cli(tmp_path):
     assert grants["put:fixedwing-101"] == [_key(t, 101) for t in zs.VEHICLE_TOPICS]
     every = run("config", "0", "--dir", str(d), "--listen", "tls/0.0.0.0:7447")
     assert every.returncode == 2 and "every interface" in every.stderr
+
+
+def test_the_sitl_world_lets_a_vehicle_transmit_as_itself_only(tmp_path):
+    from albatross.scenario import default_scenario
+    from sitl.fleet.manifest import layout, vehicles
+    from sitl.fleet.secure_bus import secure_fleet
+    from sitl.radio.client import tx_key
+
+    scen = default_scenario()
+    vs = vehicles(scen)
+    ports = {"world_udp": 1, "world_zenoh": _free_port(), "station_zenoh": _free_port()}
+    for k, v in enumerate(vs):
+        ports[f"{v.name}.mavlink"] = 20000 + 2 * k
+        ports[f"{v.name}.ranging"] = 20001 + 2 * k
+    specs = layout(scen, tmp_path / "scenario.toml", tmp_path, "lockstep", 1.0, ports)
+    secure_fleet(tmp_path, specs, vs, ports)
+    cfg = {s.name: s.argv[s.argv.index("--bus") + 1][len("zenoh:"):] for s in specs
+           if "--bus" in s.argv}
+    relay = next(v for v in vs if v.role.label == "relay")
+    other = next(v for v in vs if v.role.label == "fixedwing")
+    world = ZenohBus(cfg["world"], node_id=0xFFFF)
+    try:
+        got = _collect(world, "albatross/radio/tx/*")
+        # Plain TCP to the world's port is no link at all.
+        with pytest.raises(zenoh.ZError):
+            ZenohBus(zs.zenoh_config(mode="client",
+                                     connect=[f"tcp/127.0.0.1:{ports['world_zenoh']}"]), 9)
+        comp = ZenohBus(cfg[f"{relay.name}.companion"], node_id=relay.node_id)
+        try:
+            time.sleep(0.3)
+            comp.publish(tx_key(other.node_id), b"forged")
+            comp.publish(tx_key(0), b"forged")
+            comp.publish(tx_key(relay.node_id), b"own")
+            assert _wait_for([world, comp], got, tx_key(relay.node_id))
+            assert got == [tx_key(relay.node_id)]
+        finally:
+            comp.close()
+    finally:
+        world.close()
