@@ -254,6 +254,8 @@ def judge_link(signing: Signing | None, heartbeat: Any | None) -> tuple[bool, st
             return (False, "the autopilot signs (it has a key); the companion has none: its "
                     "commands and targets would be refused",
                     "give --signing-key FILE with the autopilot's key")
+        if heartbeat is None:
+            return True, "off (no --signing-key)", ""
         return True, "off: anyone who reaches the link can command the autopilot", ""
     c = signing.counts
     if heartbeat is None:
