@@ -338,3 +338,18 @@ def test_the_sitl_world_lets_a_vehicle_transmit_as_itself_only(tmp_path):
             comp.close()
     finally:
         world.close()
+
+
+def test_the_deploy_station_config_is_the_generators_for_the_built_in_fleet():
+    from albatross.nodes import node_ids
+    from albatross.scenario import default_scenario
+
+    ids = [Identity(zs.default_role(n), str(n)) for n in node_ids(default_scenario()).values()]
+    ids += [Identity("operator", "base"), Identity("world", "radar")]
+    path = Path(__file__).resolve().parents[1] / "deploy" / "zenoh" / "station.json5"
+    acl = json.loads(zenoh.Config.from_file(str(path)).get_json("access_control"))
+    want = zs.access_control(zs.wire_grants(ids))
+    for part in ("rules", "subjects", "policies"):
+        # Zenoh reads back the fields left out as null.
+        got = [{k: v for k, v in item.items() if v is not None} for item in acl[part]]
+        assert got == want[part], part
