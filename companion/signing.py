@@ -400,7 +400,10 @@ class Signing:
             return False
         self.key = None if off else key
         self.streams.clear()  # streams signed with the old key say nothing of the new one
-        start = min(max(int(timestamp), clock_ticks(self._clock())), _MAX_TICKS)
+        # ArduPilot's load_signing_key starts at the stored timestamp + 60 s, after a
+        # SETUP_SIGNING as after a boot; the clock (its GPS time) only ever raises it.
+        start = min(max(int(timestamp) + BOOT_MARGIN_TICKS, clock_ticks(self._clock())),
+                    _MAX_TICKS)
         self.timestamp = start
         for link in self._links:
             link.mav.signing.timestamp = start
