@@ -90,7 +90,7 @@ def _register_fleet(sub: argparse._SubParsersAction) -> None:
                     help="fixed-wings run the vessel detector on SITL camera frames")
     up.add_argument("--signing", action=argparse.BooleanOptionalAction, default=True,
                     help="MAVLink 2 signing between each shim and its companion, a fresh key "
-                    "per vehicle in RUN/keys/ (default; --no-signing: unsigned links)")
+                    "per vehicle in RUN/keys/mavlink/ (default; --no-signing: unsigned links)")
     up.add_argument("--nice", type=int, default=0, help="nice increment of every process")
     up.add_argument("--quiet", action="store_true", help="no live status table")
     up.add_argument("--insecure-bus", action="store_true",
@@ -131,7 +131,7 @@ def _fleet_up(args: argparse.Namespace) -> int:
     scen_path = _prepare_run(run, scenario)
     vs = vehicles(scenario)
     ports = _ports(vs)
-    keys = ({v.name: vehicle_keys(run.resolve() / "keys", v.name) for v in vs}
+    keys = ({v.name: vehicle_keys(run.resolve() / "keys" / "mavlink", v.name) for v in vs}
             if args.signing else None)
     specs = layout(scenario, scen_path.resolve(), run.resolve(), args.mode, args.speedup, ports,
                    seed=args.seed, camera=args.camera, retask=args.retask, mavlink_keys=keys)
