@@ -85,6 +85,10 @@ class VehicleView(msgspec.Struct, frozen=True):
     z: _F
     pos_std: float
     heard: int  #: States heard so far
+    #: the station has lost it: silent for ``mission.vehicle_lost_s`` (its position is the
+    #: last it said, ``silent_s`` ago)
+    lost: bool = False
+    silent_s: float = 0.0  #: seconds since the station last heard it
 
 
 class StationStatus(msgspec.Struct, frozen=True):
@@ -108,6 +112,8 @@ class StationStatus(msgspec.Struct, frozen=True):
     #: frame time at which the target was at (target_x, target_y): a detection can reach
     #: the station long after its frame, and the target moves on meanwhile
     target_seen_t: float = 0.0
+    lost: list[str] = []  #: the vehicles lost (silent for ``mission.vehicle_lost_s``)
+    replans: int = 0  #: plans re-made for a fixed-wing lost or back
 
 
 #: Returns one revolution may hold (the default scenario's: ~40; land clutter adds a few

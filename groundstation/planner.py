@@ -63,7 +63,8 @@ from groundstation.relays import (
 __all__ = ["PATTERNS", "STRATEGIES", "VehiclePlan", "PlanMetrics", "Plan", "Visit",
            "InformedPlan", "make_plan", "start_poses", "relay_setup", "coverage_bound_s",
            "pattern_vehicles", "radar_map_from_scans", "informed_routes", "informed_plan",
-           "plan_from_scans", "scan_leg_paths", "scan_leg_points"]
+           "plan_from_scans", "scan_leg_paths", "scan_leg_points", "replan_informed",
+           "replan_pattern"]
 
 STRATEGIES = PATTERNS + ("informed",)
 
@@ -102,6 +103,9 @@ class Visit:
     extent: float  #: radius of the candidate cluster [m]
     leg_start: np.ndarray  #: first waypoint of the transit to the pass
     spiral: np.ndarray  #: the pass (square spiral) waypoints, (n, 2)
+    #: the cluster's principal axis the pass is flown along (None: a single candidate),
+    #: kept so that a re-plan (:func:`replan_informed`) flies the pass as planned
+    axis: np.ndarray | None = None
 
     def at(self, t: float, t_map: float) -> np.ndarray:
         """Where the candidate is predicted at time ``t``."""
@@ -186,12 +190,14 @@ def start_poses(scenario: Scenario, n: int) -> list[Pose]:
     return [Pose.make(scenario.runway.x, scenario.runway.y, 0.0, 1.0) for _ in range(n)]
 
 
-def relay_setup(scenario: Scenario) -> tuple[list[RelayConfiguration], RepositionCommand,
-                                             list[MeshCheck]]:
-    """The two relay configurations, the move between them and their mesh checks."""
+def relay_setup(scenario: Scenario, relays: Sequence[str] | None = None
+                ) -> tuple[list[RelayConfiguration], RepositionCommand, list[MeshCheck]]:
+    """The two relay configurations, the move between them and their mesh checks
+    (``relays``: of these relays only, the fleet's others lost; default: all of them)."""
     s = scenario
     halves = [s.zone.half(0), s.zone.half(1)]
-    cfgs = relay_configurations(halves, s.fleet.base_station, s.fleet.relays,
+    ids = list(s.fleet.relays) if relays is None else list(relays)
+    cfgs = relay_configurations(halves, s.fleet.base_station, ids,
                                 s.relays.spacing_m, s.radio.range_m, s.relays.altitude_m,
                                 s.fixed_wing.altitude_m)
     cmd = reposition_command(cfgs[0], cfgs[1], s.relays.speed_mps)
@@ -370,6 +376,9 @@ class _Clusters:
     vel: np.ndarray  #: (m, 2) mean significant velocity
     extent: np.ndarray  #: (m,) radius around the centre
     axes: list[np.ndarray | None]  #: principal axis of a cluster of two or more
+    #: the half each cluster is routed in (None: by its centre, north of ``split_y`` or
+    #: not); a re-plan keeps the halves its visits had
+    halves: np.ndarray | None = None
 
     @classmethod
     def of(cls, cands: list[Candidate], link: float) -> _Clusters:
@@ -435,7 +444,8 @@ class _Router:
         each cluster's pass as its service length; then each vehicle's passes in order."""
         s, c = self.s, self.c
         rad, w = s.fixed_wing.min_turn_radius, s.camera.footprint_width
-        in_half = np.flatnonzero((c.centres[:, 1] <= s.zone.split_y) == (h == 0))
+        in_half = (np.flatnonzero(c.halves == h) if c.halves is not None
+                   else np.flatnonzero((c.centres[:, 1] <= s.zone.split_y) == (h == 0)))
         svc = np.array([path_length(expanding_square(c.centres[i], np.array([0.0, 1.0]), w,
                                                      rad, self.rings, c.extent[i]), rad)
                         for i in in_half])
@@ -461,8 +471,10 @@ class _Router:
         aim = c.centres[i] + c.vel[i] * (eta - self.t_map)
         leg, sp = _best_visit(s, pose, aim, c.extent[i], self.rings, c.axes[i])
         self.aims.append((c.centres[i], aim))
+        axis = c.axes[i]
         self.visits[k].append(Visit(h, c.centres[i].copy(), c.vel[i].copy(), float(c.extent[i]),
-                                    leg[0].copy(), sp))
+                                    leg[0].copy(), sp,
+                                    axis.copy() if axis is not None else None))
         self.elapsed[k] += path_length(np.vstack([pose.xy, leg]), rad)
         self.spirals.append(sp)
         return leg, end_pose(sp)
@@ -541,3 +553,81 @@ def plan_from_scans(scenario: Scenario, scans: Sequence[RadarReturns], t_map: fl
     if not plan.informed.centres.size:
         raise ValueError("the radar map has no candidate vessel: nothing to visit")
     return plan
+
+
+# ------------------------------------------------------------------------- re-planning
+
+def replan_informed(scenario: Scenario, old: InformedPlan, visits: Sequence[Visit],
+                    t: float, ids: Sequence[str], poses: Sequence[Pose],
+                    rng: np.random.Generator, spiral_rings: int = 0,
+                    relays_moved: bool = False) -> Plan:
+    """The informed plan of the ``visits`` still to fly (of plan ``old``) for the fixed-wings
+    ``ids`` from where they are at ``t`` (``poses``): a vehicle lost, or back, changes who
+    flies what, not what is flown.
+
+    Each visit keeps its half and its pass's axis, and is aimed where its candidate is
+    predicted on the new arrival (from ``old.t_map`` along its fitted velocity). The MinMax
+    mTSP of :func:`informed_routes` shares them out half by half; a fixed-wing done with
+    the first half waits there for the relays unless they have moved already
+    (``relays_moved``). The plan's :class:`InformedPlan` has ``t`` for its map time (its
+    visits' centres are at ``t``) and no scan legs.
+    """
+    s = scenario
+    if len(ids) != len(poses) or not ids:
+        raise ValueError(f"replan_informed: {len(poses)} poses for {len(ids)} fixed-wings")
+    vs = list(visits)
+    centres = np.array([v.at(t, old.t_map) for v in vs]).reshape(-1, 2)
+    clusters = _Clusters([[i] for i in range(len(vs))], centres,
+                         np.array([v.vel for v in vs]).reshape(-1, 2),
+                         np.array([v.extent for v in vs]),
+                         [v.axis for v in vs], np.array([v.half for v in vs], int))
+    router = _Router(s, t, clusters, spiral_rings, [], list(poses))
+    router.route_half(0, rng)
+    if not relays_moved:
+        router.wait_for_relays()
+    router.route_half(1, rng)
+    vehicles = [VehiclePlan(i, st, hw) for i, st, hw in zip(ids, poses, router.halves_wp,
+                                                             strict=True)]
+    info = InformedPlan(t, old.radar_map, old.candidates, tuple(clusters.groups), centres,
+                        tuple(router.spirals), tuple(router.aims), (),
+                        tuple(tuple(v) for v in router.visits))
+    extra = {"candidates": len(old.candidates), "spirals": len(vs), "replanned_t": t}
+    return _finish(s, "informed", vehicles, info, extra)
+
+
+def _left_m(pose: Pose, halves: Sequence[np.ndarray], radius: float) -> float:
+    """Flown length from ``pose`` through ``halves``' waypoints."""
+    w = np.vstack([pose.xy[None, :], *[x for x in halves if len(x)]])
+    return path_length(w, radius) if len(w) > 1 else 0.0
+
+
+def replan_pattern(scenario: Scenario, strategy: str, ids: Sequence[str],
+                   poses: Sequence[Pose], own: Sequence[Sequence[np.ndarray]],
+                   adopted: Sequence[Sequence[np.ndarray]]) -> Plan:
+    """A coverage pattern's plan for the fixed-wings ``ids`` (at ``poses``) that fly on what
+    is left of their own lanes, ``own[k][h]`` per half, and the lanes ``adopted`` of a
+    vehicle lost: ``adopted[h]`` is a list of waypoint runs, each given to the fixed-wing
+    with the least left to fly in half ``h`` (after its own lanes of that half, joined by
+    :func:`groundstation.patterns.connect`), so the halves stay in order for the relays."""
+    s = scenario
+    rad = s.fixed_wing.min_turn_radius
+    halves = [[np.asarray(own[k][h], float).reshape(-1, 2) for h in (0, 1)]
+              for k in range(len(ids))]
+    for h in (0, 1):
+        for run in adopted[h]:
+            run = np.asarray(run, float).reshape(-1, 2)
+            if len(run) < 2:
+                continue
+
+            k = min(range(len(ids)), key=lambda k, h=h: _left_m(poses[k], halves[k][:h + 1],
+                                                               rad))
+            prev = np.vstack([poses[k].xy[None, :], *[x for x in halves[k][:h + 1] if len(x)]])
+            d = run[1] - run[0]
+            entry = Pose(run[0].copy(), d / max(float(np.linalg.norm(d)), 1e-9))
+            try:
+                join = connect(end_pose(prev) if len(prev) > 1 else poses[k], entry, rad)
+            except ValueError:
+                join = np.zeros((0, 2))
+            halves[k][h] = np.vstack([halves[k][h], join.reshape(-1, 2), run])
+    vehicles = [VehiclePlan(i, p, hw) for i, p, hw in zip(ids, poses, halves, strict=True)]
+    return _finish(s, strategy, vehicles)

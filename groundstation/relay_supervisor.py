@@ -100,6 +100,18 @@ class RelayOrders:
             return  # no plan yet: nothing to reposition for
         self._order(self.supervisor.on_command(msg, t))
 
+    def order_config(self, orders: list[tuple[int, int, float, float, float]]) -> None:
+        """Send these orders now, each ``(relay id, config, x, y, z)`` (relays re-placed
+        after one is lost)."""
+        self._order([RelayOrder(*o) for o in orders])
+
+    def set_command(self, command: RepositionCommand) -> None:
+        """The move to the far half is ``command`` from now on (the relays left after a
+        loss), for the current plan's supervisor too if it has not moved them yet."""
+        self.command = command
+        if self.supervisor is not None and self.supervisor.issued_at is None:
+            self.supervisor.command = command
+
     def due(self, t: float) -> list[dict]:
         """The ``wire.RelayReposition`` field sets to send at ``t``."""
         out = []

@@ -26,6 +26,13 @@ mesh message to the object whose job it is:
                        :class:`companion.delivery.DetectionInbox`)
 ``flights``            who has flown the current plan: the ``flown`` phase
                        (:class:`groundstation.fleet_view.FlightTracker`)
+``loss``               each vehicle's last word and which are lost: silent for
+                       ``lost_s`` (:class:`groundstation.vehicle_loss.LossWatch`); a
+                       fixed-wing lost or back re-plans the search (:meth:`GroundStation.
+                       replan`), a relay lost re-places the others where the mesh no longer
+                       covers the half
+``progress``           where each fixed-wing is along its route, for the re-plans
+                       (:class:`groundstation.replan.RouteProgress`)
 ``control``            with ``engage``: a ``Command ENGAGE`` to each fixed-wing given a plan
                        when a search starts, the operator's orders to one vehicle
                        (:meth:`GroundStation.vehicle_command`: engage again, arm, takeoff,
@@ -48,6 +55,7 @@ from __future__ import annotations
 import logging
 from collections import deque
 
+import msgspec
 import numpy as np
 
 from albatross.nodes import node_ids
@@ -74,7 +82,10 @@ from groundstation.plan_delivery import (
 from groundstation.planner import Visit
 from groundstation.radarmap import RadarBuffer, RadarReturns
 from groundstation.relay_supervisor import RelayOrders, RelaySupervisor
+from groundstation.relays import mesh_check, reposition_assignment, reposition_command
+from groundstation.replan import RouteProgress
 from groundstation.retask import FlownRoute, Identified, Retasker
+from groundstation.vehicle_loss import LossWatch
 
 # plan_messages, flies, asks_for_relays and plan_halves live in groundstation.plan_delivery;
 # the station's module names them too, for the harnesses that read its plans.
@@ -115,14 +126,18 @@ class GroundStation:
         (0: one pass straight over it; :func:`groundstation.planner.plan_from_scans`).
     engage : send each fixed-wing given a search's plan a ``Command ENGAGE`` (the station
         process does: a real vehicle's companion takes control only when told). Off, the
-        station sends none (the in-process missions engage their vehicles at t = 0).
+        station sends none (the in-process missions engage their vehicles at t = 0). A
+        vehicle back after a loss is sent its plan, never an ENGAGE: its pilot or the
+        operator decides whether it flies it (``albatross vehicle NAME engage``).
+    lost_s : the silence after which a vehicle is lost (None: the scenario's
+        ``mission.vehicle_lost_s``).
     """
 
     def __init__(self, scenario: Scenario, node: MeshNode, seed: int = 0,
                  resend_s: float = 3.0, order_repeats: int = 3, order_every_s: float = 5.0,
                  retask: bool = False, flown_grace_s: float = 60.0,
                  shared_clock: bool = True, spiral_rings: int = 0,
-                 engage: bool = False) -> None:
+                 engage: bool = False, lost_s: float | None = None) -> None:
         s = scenario
         self.scenario, self.node, self.seed = scenario, node, seed
         self.flown_grace_s, self.shared_clock = flown_grace_s, shared_clock
@@ -155,6 +170,17 @@ class GroundStation:
         self.engage = engage
         self._next_heartbeat = 0.0
         self.control = VehicleControl(self.names)
+        self.loss = LossWatch(self.names, s.mission.vehicle_lost_s if lost_s is None
+                              else lost_s)
+        self.progress = RouteProgress()
+        #: the fixed-wings the current search's plan was made for (a re-plan shares its
+        #: work among those not lost)
+        self._search_fws: list[str] = []
+        #: a pattern's lanes each lost fixed-wing had left (given back when it is heard)
+        self._lost_share: dict[int, list[np.ndarray]] = {}
+        self.replans = 0  #: plans re-made for a vehicle lost or back
+        #: relays lost whose positions the others have taken over (the current half's)
+        self._relays_gone: set[int] = set()
         #: the fixed-wings told to engage for the current search request
         self._engaged: set[int] = set()
         self._t = 0.0
@@ -235,11 +261,19 @@ class GroundStation:
             return
         p = self.delivery.pending.get(msg.sender)
         self.flights.on_state(msg, p is not None and p.acked, self._t)
+        self.progress.on_state(msg)
         self.retasker.on_state(msg, confirmed=self.confirmation is not None)
+        self._heard(msg.sender)
+
+    def _heard(self, fid: int) -> None:
+        """``fid`` has said something: a lost vehicle is back."""
+        if self.loss.heard(fid, self._t):
+            self._on_back(fid, self._t)
 
     def _on_detection(self, msg: wire.Detection) -> None:
         if self._forged(msg):
             return
+        self._heard(msg.sender)
         if not self.inbox.receive(msg):
             return  # a resent copy of one received before (acknowledged again)
         self.received.append((self._t, msg))
@@ -251,6 +285,7 @@ class GroundStation:
             log.info(self.message)
 
     def _on_command(self, msg: wire.Command) -> None:
+        self._heard(msg.sender)
         if msg.code == wire.CommandCode.RELEASED:
             if msg.target == 0:
                 self.control.on_released(msg, self._t)
@@ -380,12 +415,19 @@ class GroundStation:
         self._engage_search(t)
         self.flights.start(self.delivery.pending)
         self.retasker.new_plan(plan, msgs)
+        self.progress.new_plan(plan, self.ids, msgs)
+        self._search_fws = [vp.id for vp in plan.vehicles]
+        self._lost_share = {}
         self.skipped = []
         self.phase = Phase.SENDING
         n = sum(len(h["waypoints"]) for m in msgs.values() for h in m)
         self.message = (f"plan {self.plan_id} ({plan.strategy}): {len(msgs)} fixed-wings, "
                         f"{n} waypoints, est. {plan.metrics.est_time_s:.0f} s")
         log.info(self.message)
+        gone = [self.names[self.ids[n]] for n in self._search_fws
+                if self.loss.is_lost(self.ids[n])]
+        if gone:  # planned for a fixed-wing lost meanwhile (on its scan leg)
+            self.replan(t, f"{', '.join(gone)} lost")
 
     def _fail(self, message: str) -> None:
         self.phase, self.message = Phase.FAILED, message
@@ -405,7 +447,9 @@ class GroundStation:
         self.watch.new_search(self.vehicles.clocks_at(t))
         self.plan = None
         self.retasker.clear()
+        self.progress.clear()
         self.flights.clear()
+        self._search_fws, self._lost_share = [], {}
 
     def _poses_now(self) -> list[Pose] | None:
         """The informed fixed-wings' poses from their latest States (the runway's for one
@@ -447,6 +491,7 @@ class GroundStation:
         h0 = route.half0_len
         self.delivery.send(fid, plan_halves(fid, self.plan_id, speed, pts[:h0], pts[h0:],
                                             relay_after=min(route.relay_after, h0)))
+        self.progress.rerouted(fid, route)
         if self.plan is not None and self.plan.informed is not None:
             self.skipped.append((self._t, self.names[fid],
                                  self.plan.informed.visits[route.k][j]))
@@ -454,6 +499,188 @@ class GroundStation:
                         f"{'ABCDEFG'[ident.vessel]} at ({ident.x:.0f}, {ident.y:.0f})), "
                         f"plan {self.plan_id}")
         log.info(self.message)
+
+    # -- vehicle loss -----------------------------------------------------------------------
+    def _replannable(self) -> bool:
+        """A search is being flown that a re-plan can change: planned, not confirmed, not
+        failed nor flown to its end."""
+        return (self.plan is not None and self.confirmation is None
+                and self.phase in (Phase.SENDING, Phase.SEARCHING))
+
+    def _on_lost(self, fid: int, t: float) -> None:
+        """``fid`` has been silent for ``lost_s``: no plan for it any more; a fixed-wing's
+        share of the search goes to the others, a relay's place to the other relays."""
+        name = self.names[fid]
+        if name in self.scenario.fleet.relays:
+            self._relay_lost(fid, t)
+            return
+        if name in self._search_fws and self._replannable():
+            if self.plan is not None and self.plan.strategy != "informed":
+                self._lost_share[fid] = self.progress.left(fid)
+            self.replan(t, f"{name} lost")
+        elif self.phase == Phase.PLANNING and fid in self.delivery.pending:
+            # its scan leg: not resent; the plan made at the radar map shares its work out
+            self.delivery.pending.pop(fid)
+
+    def _on_back(self, fid: int, t: float) -> None:
+        """A lost ``fid`` is heard again: a fixed-wing of the search gets a plan (informed:
+        the visits left, shared out again with it; a pattern: the lanes it had left)."""
+        name = self.names[fid]
+        if name in self.scenario.fleet.relays:
+            return  # (its place was given to the others; it is a spare now)
+        if name not in self._search_fws or not self._replannable():
+            return
+        plan = self.plan
+        assert plan is not None
+        if plan.strategy == "informed":
+            self.replan(t, f"{name} back")
+            return
+        share = self._lost_share.pop(fid, None)
+        if share is None or not sum(len(h) for h in share):
+            return
+        poses = self._poses([name])
+        new = planner.replan_pattern(self.scenario, plan.strategy, [name], poses,
+                                     [share], [[], []])
+        self._send_replan(new, t, f"{name} back", only=fid)
+
+    def _poses(self, names: list[str]) -> list[Pose]:
+        """The fixed-wings' poses from their latest States (the runway's if not heard)."""
+        ids = [self.ids[n] for n in names]
+        homes = planner.start_poses(self.scenario, len(ids))
+        return self.vehicles.poses(ids, homes) or homes
+
+    def replan(self, t: float, why: str) -> None:
+        """Share what the current plan has left to fly among the search's fixed-wings that
+        are not lost, from where they are (their latest States), and send it.
+
+        Informed: every visit not flown yet (:meth:`groundstation.replan.RouteProgress.
+        unvisited`), the ones re-tasking took out left out, by
+        :func:`groundstation.planner.replan_informed`. A pattern: each lost fixed-wing's
+        lanes left go to the one with the least left in that half
+        (:func:`groundstation.planner.replan_pattern`)."""
+        plan = self.plan
+        if plan is None:
+            return
+        s = self.scenario
+        active = [n for n in self._search_fws if not self.loss.is_lost(self.ids[n])]
+        if not active:
+            # (the plans out stay as they are: one heard again flies on with its own)
+            self.message = (f"re-plan ({why}): no fixed-wing of the search is left to fly it; "
+                            "waiting for one to be heard again")
+            log.warning(self.message)
+            return
+        poses = self._poses(active)
+        sup = self.supervisor
+        moved = sup is not None and sup.issued_at is not None
+        try:
+            if plan.strategy == "informed":
+                assert plan.informed is not None
+                rv = self.retasker.visits
+                visits = (rv.visits if rv is not None
+                          else [list(v) for v in plan.informed.visits])
+                left = self.progress.unvisited(visits, rv.removed if rv is not None else set())
+                rng = np.random.default_rng([self.seed, 17, self.replans + 1])
+                new = planner.replan_informed(s, plan.informed, left, t, active, poses, rng,
+                                              self.spiral_rings, relays_moved=moved)
+            else:
+                own = [self.progress.left(self.ids[n], rewind=False) for n in active]
+                adopted: list[list[np.ndarray]] = [[], []]
+                for fid, share in self._lost_share.items():
+                    if self.loss.is_lost(fid):
+                        for h in (0, 1):
+                            adopted[h].append(share[h])
+                new = planner.replan_pattern(s, plan.strategy, active, poses, own, adopted)
+        except ValueError as exc:
+            self.message = f"re-plan ({why}) failed: {exc}; the plans flown stay as they are"
+            log.warning(self.message)
+            return
+        self._send_replan(new, t, why)
+
+    def _send_replan(self, new: planner.Plan, t: float, why: str,
+                     only: int | None = None) -> None:
+        """Send the re-made plan ``new`` (``only``: to that fixed-wing, the others' plans
+        unchanged), keeping the search's start, its detections and the relays' move."""
+        s = self.scenario
+        msgs = plan_messages(new, self.ids, self.plan_id + 1, s.fixed_wing.altitude_m,
+                             s.fixed_wing.speed_mps)
+        if any(len(h["waypoints"]) > PLAN_MAX_WAYPOINTS for m in msgs.values() for h in m):
+            self.message = (f"re-plan ({why}) failed: a half has more than "
+                            f"{PLAN_MAX_WAYPOINTS} waypoints; the plans flown stay as they are")
+            log.warning(self.message)
+            return
+        self.plan_id += 1
+        self.replans += 1
+        flying = {fid: m for fid, m in msgs.items() if flies(m)}
+        if only is not None:
+            for fid, m in flying.items():
+                self.delivery.send(fid, m)
+            self.progress.add(new, self.ids, flying)
+        else:
+            self.plan = new
+            # The relays move once every fixed-wing left that flies a first half has asked
+            # (a lost one never will); once moved, they stay.
+            self.relay_orders.new_plan([fid for fid, m in msgs.items() if asks_for_relays(m)],
+                                       t)
+            self.delivery.replace(flying)
+            self.flights.start(self.delivery.pending)
+            skipped = self.retasker.skipped
+            self.retasker.new_plan(new, msgs)
+            self.retasker.skipped = skipped
+            self.progress.new_plan(new, self.ids, msgs)
+        self.phase = Phase.SENDING if flying else self.phase
+        n = sum(len(h["waypoints"]) for m in flying.values() for h in m)
+        who = ", ".join(self.names[f] for f in flying) or "none"
+        self.message = (f"re-plan {self.plan_id} ({why}): {who} fly {n} waypoints, "
+                        f"est. {new.metrics.est_time_s:.0f} s")
+        log.warning(self.message)
+
+    def _relay_lost(self, fid: int, t: float) -> None:
+        """A relay lost: the mesh floods around it where others reach; where the half the
+        fixed-wings fly is no longer covered without it, the relays left take up a new
+        configuration (:func:`groundstation.planner.relay_setup` for the relays left),
+        and the move to the far half is re-made for it."""
+        s = self.scenario
+        sup = self.supervisor
+        half = 1 if sup is not None and sup.issued_at is not None else 0
+        self._relays_gone.add(fid)
+        cfgs, _, _ = planner.relay_setup(s)
+        cur = cfgs[half]
+        alive = [i for i, r in enumerate(cur.ids) if self.ids[r] not in self._relays_gone]
+        zone = s.zone.half(half)
+        full = mesh_check(cur.xyz(), s.fleet.base_station, zone, s.radio.range_m,
+                          s.fixed_wing.altitude_m).linked_fraction
+        now = mesh_check(cur.xyz()[alive], s.fleet.base_station, zone, s.radio.range_m,
+                         s.fixed_wing.altitude_m).linked_fraction
+        if now >= full - 1e-9:
+            self.message = (f"relay {self.names[fid]} lost: the mesh covers half {half} "
+                            "without it")
+            log.warning(self.message)
+            return
+        names = [cur.ids[i] for i in alive]
+        try:
+            new = planner.relay_setup(s, relays=names)[0]
+        except ValueError as exc:
+            self.message = (f"relay {self.names[fid]} lost: half {half} is {100 * now:.0f} % "
+                            f"covered, and the relays left cannot cover it ({exc})")
+            log.warning(self.message)
+            return
+        # the relays left go to the new configuration's places, the nearest way
+        here = cur.xyz()[alive]
+        perm = reposition_assignment(here, new[half].xyz())
+        self.relay_orders.order_config(
+            [(self.ids[names[i]], half, *new[half].positions[int(k)])
+             for i, k in enumerate(perm)])
+        if half == 0:
+            placed = [new[0].positions[int(k)] for k in perm]
+            cfg0 = msgspec.structs.replace(new[0], ids=names, positions=placed)
+            perm1 = reposition_assignment(cfg0.xyz(), new[1].xyz())
+            cfg1 = msgspec.structs.replace(new[1], ids=names,
+                                           positions=[new[1].positions[int(k)]
+                                                      for k in perm1])
+            self.relay_orders.set_command(reposition_command(cfg0, cfg1, s.relays.speed_mps))
+        self.message = (f"relay {self.names[fid]} lost: half {half} was {100 * now:.0f} % "
+                        f"covered; {len(names)} relays re-placed")
+        log.warning(self.message)
 
     # -- periodic ---------------------------------------------------------------------------
     def set_time(self, t: float) -> None:
@@ -465,6 +692,8 @@ class GroundStation:
         """Resend what is not acknowledged yet; called often, with the station's time."""
         self._t = t
         self._clocked = True
+        for fid in self.loss.due(t):
+            self._on_lost(fid, t)
         if self._deferred is not None and t + 1e-6 >= self.scenario.radar.duration_s:
             if self.confirmation is None:
                 self.start_search(self._deferred, t)
@@ -503,8 +732,11 @@ class GroundStation:
         c = self.confirmation
         tgt = self.confirmer.target
         sup = self.supervisor
+        views = [msgspec.structs.replace(v, lost=self.loss.is_lost(v.node_id),
+                                         silent_s=self.loss.silent_s(v.node_id, t))
+                 for v in sorted(self.views.values(), key=lambda v: v.node_id)]
         return op.StationStatus(
-            op.OPERATOR_VERSION, max(t, 0.0), sorted(self.views.values(), key=lambda v: v.node_id),
+            op.OPERATOR_VERSION, max(t, 0.0), views,
             self.request_id, self.strategy, self.phase, self.message,
             sorted(self.names[f] for f, p in self.pending.items() if p.acked),
             len(self.confirmer.detections),
@@ -512,4 +744,5 @@ class GroundStation:
             c is not None, c.x if c else 0.0, c.y if c else 0.0, c.t if c else 0.0,
             sup.issued_at if sup is not None and sup.issued_at is not None else -1.0,
             self.radar.received, sorted(self.names[f] for f in self.pending),
-            c.seen_t if c else 0.0)
+            c.seen_t if c else 0.0,
+            sorted(self.names[f] for f in self.loss.lost), self.replans)

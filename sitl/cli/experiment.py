@@ -70,6 +70,13 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "cameras have identified as others")
     q.add_argument("--camera-rate", type=float, default=DEFAULT_RATE_HZ, metavar="HZ",
                    help=f"detector frames per second per fixed-wing (default {DEFAULT_RATE_HZ:g})")
+    q.add_argument("--fault", action="append", default=[], metavar="KIND:VEHICLE@T",
+                   help="fly every layout again with this fault (repeatable): kill:fw1@60 "
+                   "stops fw1's companion 60 s into the search (its autopilot then does what "
+                   "it does on a companion's loss); the summary sets the found share with it "
+                   "beside the share without, layout by layout")
+    q.add_argument("--faults-only", action="store_true",
+                   help="with --fault: fly only the missions with a fault")
     q.add_argument("--scenario", type=Path, help="scenario TOML (default: built-in)")
     q.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
                    help="missions run at once (default: number of cores)")
@@ -135,27 +142,37 @@ def _run_search(args: argparse.Namespace) -> int:
         from albatross.scenario import load_scenario
 
         load_scenario(args.scenario)  # a bad file is an error here, not in a worker
+    from sitl.missions.mission import Fault
+
+    for f in args.fault:
+        Fault.parse(f)  # a bad one is an error here, not in a worker
+    if args.faults_only and not args.fault:
+        raise ValueError("--faults-only needs a --fault")
+    faults = ([] if args.faults_only else [""]) + [str(Fault.parse(f)) for f in args.fault]
     methods = args.method or ["informed", "parallel"]
     console = Console(stderr=args.json)
     csv_path = args.out / "search.csv"
     with Progress(TextColumn("missions"), BarColumn(), MofNCompleteColumn(),
                   TextColumn("{task.description}"), TimeElapsedColumn(),
                   console=console) as prog:
-        task = prog.add_task("", total=len(methods) * args.runs)
-        from sitl.missions.experiments import read_search_rows, search_key
+        task = prog.add_task("", total=len(methods) * args.runs * len(faults))
+        from sitl.missions.experiments import method_label, read_search_rows, search_key
 
         done = {search_key(r) for r in read_search_rows(csv_path)}
         prog.advance(task, sum(1 for m in methods for k in range(args.seed, args.seed + args.runs)
-                               if (m, k, args.footprint, args.camera_rate) in done))
+                               for fa in faults
+                               if (m, k, args.footprint, args.camera_rate, fa) in done))
 
         def on_done(r: dict) -> None:
             t = f"{r['time_to_detect_s']:.0f} s" if r["found"] else "not found"
-            prog.update(task, advance=1, description=f"last: {r['method']} seed {r['seed']} {t}")
+            prog.update(task, advance=1,
+                        description=f"last: {method_label(r)} seed {r['seed']} {t}")
 
         rows = search_experiment(args.runs, csv_path,
                                  str(args.scenario) if args.scenario else None,
                                  max(args.jobs, 1), args.seed, args.footprint, methods,
-                                 on_done=on_done, camera_rate_hz=args.camera_rate)
+                                 on_done=on_done, camera_rate_hz=args.camera_rate,
+                                 faults=faults)
     summary = summarise_search(rows)
     paths = write_search_outputs(rows, summary, args.out)
     console.print(paths[0].read_text(), markup=False, highlight=False)
@@ -174,5 +191,8 @@ def _run_search(args: argparse.Namespace) -> int:
                 out[f"{m}_median_ratio"] = r["median_ratio"]
                 out[f"{m}_median_ratio_ci95"] = r["ci95"]
         out["found_pct"] = {m: ms[m]["found_pct"] for m in ms}
+        if summary.get("fault_ratios"):
+            out["fault_found_ratio"] = {m: r["found_ratio"]
+                                        for m, r in summary["fault_ratios"].items()}
         print(json.dumps(out))
     return 0

@@ -8,7 +8,11 @@ per search pattern, as the mean over seeded runs.
 (3 fixed-wings) on seeded random vessel layouts: the same layout (seed) for both methods,
 time to detect = start of the search to the ground station's confirmation. Every finished
 mission is appended to the CSV at once, and a rerun skips the (method, seed) pairs already
-there: nothing is lost when a long experiment is interrupted.
+there: nothing is lost when a long experiment is interrupted. With a fault
+(``--fault kill:fw1@60``: that fixed-wing's companion stops 60 s into the search,
+:class:`sitl.missions.mission.Fault`) the rows carry it, and a method flown with and
+without it is summarised as two (``informed`` and ``informed, kill:fw1@60``), paired by
+layout (``fault_ratios``: found share with the fault over without).
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ from companion.detector_config import DEFAULT_RATE_HZ
 
 __all__ = ["PAPER_TABLE_I", "run_coverage_job", "coverage_experiment", "summarise",
            "write_coverage_outputs", "SEARCH_METHODS", "run_search_job", "search_experiment",
-           "read_search_rows", "summarise_search", "write_search_outputs"]
+           "read_search_rows", "summarise_search", "write_search_outputs", "method_label"]
 
 #: Table I of the paper: mean of 3 runs, 3 fixed-wings at 25 m/s and 100 m.
 PAPER_TABLE_I = {
@@ -165,27 +169,38 @@ _SEARCH_FIELDS = ["method", "strategy", "seed", "fixed_wings", "found", "time_to
                   "distance_flown_m", "in_range_pct", "gt5_relays_pct", "gt5_in_range_pct",
                   "delivered_pct", "loc_rmse_m", "swept_pct", "reposition_s", "sim_time_s",
                   "wall_time_s", "footprint", "visits_skipped", "detections_recovered",
-                  "seen_s"]
+                  "seen_s", "fault", "vehicles_lost", "replans"]
 
 
-def run_search_job(args: tuple[str | None, str, int, str, float]) -> dict:
-    """One seeded search mission (a worker process's job)."""
-    scenario_path, method, seed, footprint, rate = args
+def run_search_job(args: tuple[str | None, str, int, str, float, str]) -> dict:
+    """One seeded search mission (a worker process's job); the last item of ``args`` is
+    the fault (``""``: none)."""
+    scenario_path, method, seed, footprint, rate, fault = args
     import torch
 
     torch.set_num_threads(1)  # one mission per core
     from albatross.scenario import default_scenario, load_scenario
-    from sitl.missions.mission import run_search
+    from sitl.missions.mission import Fault, run_search
 
     scenario = load_scenario(scenario_path) if scenario_path else default_scenario()
+    faults = [Fault.parse(f) for f in fault.split(",") if f]
     r = run_search(scenario, SEARCH_METHODS[method], seed, footprint=footprint,
-                   camera_rate_hz=rate, retask=method == "informed-retask").as_dict()
+                   camera_rate_hz=rate, retask=method == "informed-retask",
+                   faults=faults).as_dict()
     return {"method": method, "footprint": footprint, **r}
 
 
-def search_key(row: dict) -> tuple[str, int, str, float]:
-    """What makes two search missions the same one: method, seed, footprint, camera rate."""
-    return row["method"], int(row["seed"]), row["footprint"], float(row["camera_rate_hz"])
+def search_key(row: dict) -> tuple[str, int, str, float, str]:
+    """What makes two search missions the same one: method, seed, footprint, camera rate,
+    fault."""
+    return (row["method"], int(row["seed"]), row["footprint"], float(row["camera_rate_hz"]),
+            str(row.get("fault") or ""))
+
+
+def method_label(row: dict) -> str:
+    """A row's method as the summary names it: with its fault, if any."""
+    fault = str(row.get("fault") or "")
+    return f"{row['method']}, {fault}" if fault else row["method"]
 
 
 def read_search_rows(path: Path) -> list[dict]:
@@ -197,7 +212,7 @@ def read_search_rows(path: Path) -> list[dict]:
         for r in csv.DictReader(f):
             out: dict = {}
             for k, v in r.items():
-                if k in ("method", "strategy", "footprint"):
+                if k in ("method", "strategy", "footprint", "fault"):
                     out[k] = v
                 elif k in ("found", "false_confirmation"):
                     out[k] = v == "True"
@@ -212,11 +227,13 @@ def search_experiment(runs: int, out_csv: Path, scenario_path: str | None = None
                       jobs: int = 2, seed0: int = 0, footprint: str = "paper",
                       methods: Sequence[str] = ("informed", "parallel"),
                       on_done: Callable[[dict], None] | None = None,
-                      camera_rate_hz: float = DEFAULT_RATE_HZ) -> list[dict]:
-    """Fly every method on seeds ``seed0 .. seed0 + runs - 1``, appending to ``out_csv``.
+                      camera_rate_hz: float = DEFAULT_RATE_HZ,
+                      faults: Sequence[str] = ("",)) -> list[dict]:
+    """Fly every method on seeds ``seed0 .. seed0 + runs - 1``, appending to ``out_csv``,
+    once per item of ``faults`` (``""``: with none; ``"kill:fw1@60"``: that fault).
 
-    Missions already in the CSV (same method, seed, footprint and camera rate) are not
-    flown again.
+    Missions already in the CSV (same method, seed, footprint, camera rate and fault) are
+    not flown again.
     Returns the rows of those seeds (old and new).
     """
     seeds = range(seed0, seed0 + runs)
@@ -230,8 +247,9 @@ def search_experiment(runs: int, out_csv: Path, scenario_path: str | None = None
                              "version cannot be mixed in: choose another --out")
     have = {search_key(r) for r in read_search_rows(out_csv)}
     # Alternate methods so an interrupted run has both for most seeds.
-    tasks = [(scenario_path, m, k, footprint, camera_rate_hz) for k in seeds for m in methods
-             if (m, k, footprint, float(camera_rate_hz)) not in have]
+    tasks = [(scenario_path, m, k, footprint, camera_rate_hz, fa) for k in seeds
+             for m in methods for fa in faults
+             if (m, k, footprint, float(camera_rate_hz), fa) not in have]
     out_csv.parent.mkdir(parents=True, exist_ok=True)
     new_file = not out_csv.is_file()
     with open(out_csv, "a", newline="") as f:
@@ -254,7 +272,8 @@ def search_experiment(runs: int, out_csv: Path, scenario_path: str | None = None
                     keep(fut.result())
     return [r for r in read_search_rows(out_csv)
             if r["seed"] in seeds and r["method"] in methods
-            and search_key(r)[2:] == (footprint, float(camera_rate_hz))]
+            and search_key(r)[2:4] == (footprint, float(camera_rate_hz))
+            and search_key(r)[4] in faults]
 
 
 def median_iqr(v: np.ndarray) -> tuple[float, float, float]:
@@ -294,8 +313,8 @@ def summarise_search(rows: Sequence[dict], boot: int = 2000, seed: int = 0) -> d
     method the ratio of medians to parallel lines (``ratios``) with a paired bootstrap 95 %
     CI over the layouts both flew (the plain ``informed`` one's also at the top level)."""
     res: dict = {"methods": {}}
-    by = {m: {r["seed"]: r for r in rows if r["method"] == m}
-          for m in dict.fromkeys(r["method"] for r in rows)}
+    by = {m: {r["seed"]: r for r in rows if method_label(r) == m}
+          for m in dict.fromkeys(method_label(r) for r in rows)}
     for m, rs in by.items():
         t = np.array([r["time_to_detect_s"] if r["found"] else np.inf for r in rs.values()])
         med, q1, q3 = median_iqr(t)
@@ -308,6 +327,22 @@ def summarise_search(rows: Sequence[dict], boot: int = 2000, seed: int = 0) -> d
             "realtime_factor": float(np.mean([r["sim_time_s"] / r["wall_time_s"]
                                               for r in rs.values()])),
         }
+    # A method flown with a fault against the same without, on the layouts both flew.
+    for m in by:
+        base = m.split(", ")[0]
+        if m == base or base not in by:
+            continue
+        common = sorted(set(by[m]) & set(by[base]))
+        if not common:
+            continue
+        f_with = 100.0 * float(np.mean([by[m][k]["found"] for k in common]))
+        f_without = 100.0 * float(np.mean([by[base][k]["found"] for k in common]))
+        res.setdefault("fault_ratios", {})[m] = {
+            "layouts": len(common), "found_pct": f_with, "found_pct_without": f_without,
+            "found_ratio": f_with / f_without if f_without > 0 else math.nan,
+            "lost_declared": int(sum(by[m][k].get("vehicles_lost", 0) or 0 for k in common)),
+            "lost_declared_without": int(sum(by[base][k].get("vehicles_lost", 0) or 0
+                                             for k in common))}
     # Each informed method against parallel lines, paired by layout; the top-level keys
     # are the plain informed method's.
     for m in by:
@@ -343,6 +378,11 @@ def write_search_outputs(rows: Sequence[dict], summary: dict, out: Path) -> list
         lines.append(f"| {m} | {v['runs']} | {v['found_pct']:.1f} | {v['median_s']:.1f} "
                      f"| {v['q1_s']:.1f} – {v['q3_s']:.1f} | {v['false_confirmations']} "
                      f"| {v['mean_position_error_m']:.1f} |")
+    for m, r in summary.get("fault_ratios", {}).items():
+        lines += ["", f"Found with `{m.split(', ', 1)[1]}` over without, on {r['layouts']} "
+                  f"layouts: {r['found_pct']:.1f} % / {r['found_pct_without']:.1f} % = "
+                  f"**{r['found_ratio']:.3f}** (vehicles declared lost: {r['lost_declared']} "
+                  f"with, {r['lost_declared_without']} without)."]
     for m, r in summary.get("ratios", {}).items():
         lo, hi = r["ci95"]
         lines += ["", f"Ratio of medians {m} / parallel over {r['layouts']} "
@@ -358,7 +398,7 @@ def write_search_outputs(rows: Sequence[dict], summary: dict, out: Path) -> list
     import matplotlib.pyplot as plt
 
     methods = list(summary["methods"])
-    by = {m: {r["seed"]: r for r in rows if r["method"] == m} for m in methods}
+    by = {m: {r["seed"]: r for r in rows if method_label(r) == m} for m in methods}
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     data = [[r["time_to_detect_s"] / 60 for r in by[m].values() if r["found"]] for m in methods]
     axes[0].boxplot(data, tick_labels=[f"{m}\n(found {summary['methods'][m]['found_pct']:.0f} %)"

@@ -22,6 +22,12 @@ world, asks, and measures from the truth.
   routes from where the legs end; non-informed: they fly the pattern from the start. Time
   to detect counts from the start of the search to the confirmation at the ground station
   (SPEC §9).
+
+A :class:`Fault` (``kill:fw1@60``: fw1's companion stops at t = 60 s) makes a search fly
+with a vehicle lost: its companion steps no more, its radio and its ranging go quiet, and
+its autopilot, no longer commanded, does what it does on a companion's loss (the shim's
+GUIDED timeout and failsafe); the station finds it silent and re-plans
+(:mod:`groundstation.vehicle_loss`, :mod:`groundstation.replan`).
 """
 
 from __future__ import annotations
@@ -56,9 +62,9 @@ from sitl.world.mesh_world import Agent, MeshWorld
 from sitl.world.radar import RadarScan
 from sitl.world.sea import BaseRadar
 
-__all__ = ["CoverageResult", "CoverageTracker", "PlanProgress", "SearchResult", "build_world",
-           "fixed_wings_of", "link_metrics", "measured_footprint", "run_coverage",
-           "run_search", "truth_at"]
+__all__ = ["CoverageResult", "CoverageTracker", "Fault", "PlanProgress", "SearchResult",
+           "build_world", "fixed_wings_of", "kill_companion", "link_metrics",
+           "measured_footprint", "run_coverage", "run_search", "truth_at"]
 
 
 class CoverageTracker:
@@ -169,6 +175,67 @@ def ask_for_search(station: GroundStation, strategy: str, t: float = 0.0) -> Non
                                           strategy), t)
 
 
+@dataclass(frozen=True)
+class Fault:
+    """A fault injected into an in-process mission: ``kill`` stops vehicle ``vehicle``'s
+    companion at ``t`` (simulated seconds from the search's start)."""
+
+    kind: str
+    vehicle: str
+    t: float
+
+    KINDS = ("kill",)
+
+    @classmethod
+    def parse(cls, text: str) -> Fault:
+        """``KIND:VEHICLE@T``, e.g. ``kill:fw1@60``; ValueError naming what is wrong."""
+        kind, sep, rest = text.partition(":")
+        vehicle, at, t = rest.partition("@")
+        if not sep or not at or kind not in cls.KINDS or not vehicle:
+            raise ValueError(f"fault {text!r}: expected KIND:VEHICLE@SECONDS with KIND one "
+                             f"of {cls.KINDS} (e.g. kill:fw1@60)")
+        try:
+            when = float(t)
+        except ValueError:
+            raise ValueError(f"fault {text!r}: {t!r} is not a number of seconds") from None
+        if not (math.isfinite(when) and when >= 0):
+            raise ValueError(f"fault {text!r}: the time must be finite and >= 0")
+        return cls(kind, vehicle, when)
+
+    def __str__(self) -> str:
+        return f"{self.kind}:{self.vehicle}@{self.t:g}"
+
+
+def kill_companion(world: MeshWorld, agent: Agent) -> None:
+    """Stop ``agent``'s companion, as a ``kill -9`` of its process does: it steps no more
+    (the autopilot hears no setpoint and acts on its own timeouts), its camera, radio and
+    ranging radio fall silent, and it takes no plan."""
+    agent.member.companion = None
+    agent.plans = None
+    world.hub.nodes.pop(agent.node_id, None)
+    world.ranging_off.add(agent.node_id)
+
+
+class _Faults:
+    """Injects the mission's faults at their times (each once)."""
+
+    def __init__(self, world: MeshWorld, faults: Sequence[Fault]) -> None:
+        names = {a.name: a for a in world.fixed_wings}
+        for f in faults:
+            if f.vehicle not in names:
+                raise ValueError(f"fault {f}: no fixed-wing {f.vehicle!r} in this mission "
+                                 f"(one of {sorted(names)})")
+        self.world, self.names = world, names
+        self.todo = sorted(faults, key=lambda f: f.t)
+        self.killed: set[str] = set()
+
+    def step(self, t: float) -> None:
+        while self.todo and t + 1e-9 >= self.todo[0].t:
+            f = self.todo.pop(0)
+            kill_companion(self.world, self.names[f.vehicle])
+            self.killed.add(f.vehicle)
+
+
 class PlanProgress:
     """The harness's view of who has flown the station's current plan: truth-side
     bookkeeping of what the companions did and when (the station has its own view, from
@@ -188,9 +255,10 @@ class PlanProgress:
         out: dict[str, float] = {}
         for a in self.world.fixed_wings:
             f = a.plans
-            assert f is not None
             sent = st.pending.get(a.node_id)
-            if sent is None:
+            if f is None:
+                out[a.name] = 0.0  # its companion is gone (a fault): it flies nothing more
+            elif sent is None:
                 out[a.name] = 0.0
             elif (f.progress is FlightProgress.DONE and not f.plans.transit
                   and f.plans.current == sent.plan_id and f.done_t is not None):
@@ -356,6 +424,11 @@ class SearchResult:
     #: frame time the confirmed position is the target's at, which ``position_error_m``
     #: is measured at (its column tells a search CSV of 84342b3 on from older ones)
     seen_s: float = math.inf
+    #: the faults injected (``kill:fw1@60``; empty: none)
+    fault: str = ""
+    #: vehicles the station declared lost, and plans it re-made for a vehicle lost or back
+    vehicles_lost: int = 0
+    replans: int = 0
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -377,7 +450,8 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
                on_progress: Callable[[float, MeshWorld, Confirmation | None], None] | None
                = None,
                on_finish: Callable[[MeshWorld, GroundStation], None] | None = None,
-               on_start: Callable[[MeshWorld, GroundStation], None] | None = None
+               on_start: Callable[[MeshWorld, GroundStation], None] | None = None,
+               faults: Sequence[Fault] = ()
                ) -> SearchResult:
     """Search for the target with ``strategy`` (informed or a pattern) until the ground
     station confirms it, every fixed-wing has finished its plan (plus ``grace_s``), or the
@@ -396,6 +470,7 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
     to their end whatever is detected (a whole coverage mission with the cameras on). ``retask``
     (informed only): the ground station takes out of the routes the visits of candidates
     the cameras have already identified as other vessels (:mod:`groundstation.retask`).
+    ``faults``: injected at their times (:class:`Fault`: a companion killed).
     """
     s = _with_footprint(msgspec.structs.replace(scenario, seed=seed), footprint)
     if strategy not in STRATEGIES:
@@ -413,7 +488,8 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
     style = style if style is not None else styles[seed % len(styles)]
     for a in world.fixed_wings:
         world.add_camera(a, nose_camera(world, a, style), rate_hz=camera_rate_hz)
-    watch = _SearchWatch(world, station, grace_s, stop_at_confirmation, on_progress)
+    watch = _SearchWatch(world, station, grace_s, stop_at_confirmation, on_progress,
+                         _Faults(world, faults))
     if on_start is not None:
         on_start(world, station)
     ask_for_search(station, strategy)
@@ -423,7 +499,8 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
     world.close()
     if on_finish is not None:
         on_finish(world, station)
-    return watch.result(strategy, seed, camera_rate_hz, wall)
+    return watch.result(strategy, seed, camera_rate_hz, wall,
+                        ",".join(str(f) for f in faults))
 
 
 class _SearchWatch:
@@ -433,9 +510,10 @@ class _SearchWatch:
 
     def __init__(self, world: MeshWorld, station: GroundStation, grace_s: float,
                  stop_at_confirmation: bool,
-                 on_progress: Callable[[float, MeshWorld, Confirmation | None], None] | None
-                 ) -> None:
+                 on_progress: Callable[[float, MeshWorld, Confirmation | None], None] | None,
+                 faults: _Faults | None = None) -> None:
         self.world, self.station = world, station
+        self.faults = faults
         self.grace_s, self.stop_at_confirmation = grace_s, stop_at_confirmation
         self.on_progress = on_progress
         s = station.scenario
@@ -451,6 +529,8 @@ class _SearchWatch:
         self._end = math.inf
 
     def on_step(self, t: float) -> None:
+        if self.faults is not None:
+            self.faults.step(t)
         tg = self.target
         self.track.append((t, tg.x, tg.y))
         if self.plan is None and self.station.plan is not None:
@@ -476,8 +556,8 @@ class _SearchWatch:
             self._end = now + self.grace_s
         return now >= self._end
 
-    def result(self, strategy: str, seed: int, camera_rate_hz: float, wall: float
-               ) -> SearchResult:
+    def result(self, strategy: str, seed: int, camera_rate_hz: float, wall: float,
+               fault: str = "") -> SearchResult:
         world, station, plan = self.world, self.station, self.plan
         c = station.confirmation
         err = math.inf
@@ -513,7 +593,8 @@ class _SearchWatch:
             visits_skipped=station.visits_skipped,
             detections_recovered=sum(a.mesh.outbox.stats.recovered
                                      for a in world.fixed_wings),
-            seen_s=c.seen_t if c is not None else math.inf)
+            seen_s=c.seen_t if c is not None else math.inf, fault=fault,
+            vehicles_lost=station.loss.losses, replans=station.replans)
 
 
 def _inf_if_none(t: float | None) -> float:

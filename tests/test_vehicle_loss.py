@@ -1,0 +1,280 @@
+"""A vehicle lost, re-planned for, and back: the ground station's side (issue 27, item 3).
+
+Fast: the real GroundStation on a memory hub, the vehicles' States sent by hand; one short
+in-process mission with a companion killed (marked ``sitl``).
+"""
+
+from __future__ import annotations
+
+import logging
+
+import msgspec
+import numpy as np
+import pytest
+
+from albatross.nodes import node_ids
+from albatross.scenario import default_scenario, place_vessels
+from companion import wire
+from companion.bus import MemoryHub
+from companion.mesh import MeshNode, MeshRouter
+from groundstation import local_wire as op
+from groundstation.station import GroundStation
+from groundstation.vehicle_loss import LossWatch
+from sitl.world.radar import simulate_radar
+
+R = msgspec.structs.replace
+
+
+class _Fleet:
+    """The station and a mesh node per vehicle, on one memory hub."""
+
+    def __init__(self, s, names, **kw) -> None:
+        self.s = s
+        self.hub = MemoryHub()
+        self.ids = node_ids(s)
+        self.gs = GroundStation(s, MeshNode(self.hub.connect(0), MeshRouter(0, relay=False)),
+                                **kw)
+        self.nodes = {n: MeshNode(self.hub.connect(self.ids[n]),
+                                  MeshRouter(self.ids[n], relay=False)) for n in names}
+
+    def state(self, name, t, x=0.0, y=0.0, vx=0.0, vy=25.0, mode=wire.Mode.SEARCH,
+              role=wire.Role.FIXED_WING) -> None:
+        node = self.nodes[name]
+        node.send(node.make(wire.State, t=t, role=int(role), mode=int(mode), x=x, y=y,
+                            vx=vx, vy=vy))
+
+    def step(self, t) -> None:
+        self.gs.set_time(t)
+        self.gs.node.poll()
+        self.gs.tick(t)
+
+    def fly(self, name, t, along: np.ndarray, k: int) -> None:
+        """A State of ``name`` at waypoint ``k`` of ``along``, heading to the next."""
+        a, b = along[k], along[min(k + 1, len(along) - 1)]
+        d = (b - a) / max(np.linalg.norm(b - a), 1e-9) * 25.0
+        self.state(name, t, float(a[0]), float(a[1]), float(d[0]), float(d[1]))
+
+
+def test_a_vehicle_is_lost_after_the_silence_and_not_before(caplog):
+    s = default_scenario()
+    f = _Fleet(s, ["fw1", "fw2"])
+    assert f.gs.loss.lost_s == s.mission.vehicle_lost_s == 10.0
+    caplog.set_level(logging.WARNING)
+    t = 0.0
+    while t < 20.0:  # fw2 heard every second; fw1 with a 9 s gap (a lossy radio's worst)
+        f.state("fw2", t)
+        if not 5.0 < t < 14.0:
+            f.state("fw1", t)
+        f.step(t)
+        t += 0.5
+    assert not f.gs.loss.lost and "lost" not in caplog.text
+    for k in range(60):  # fw1 goes silent at 19.5 s
+        t = 20.0 + 0.25 * k
+        f.state("fw2", t)
+        f.step(t)
+        lost = f.gs.loss.is_lost(f.ids["fw1"])
+        assert lost == (t - 19.5 > 10.0), t
+    st = f.gs.status(t)
+    v1 = next(v for v in st.vehicles if v.name == "fw1")
+    v2 = next(v for v in st.vehicles if v.name == "fw2")
+    assert v1.lost and v1.silent_s == pytest.approx(t - 19.5) and not v2.lost
+    assert st.lost == ["fw1"]
+    # once, in the words the fleet's tests look for; on the operators' wire too
+    assert caplog.text.count("vehicle fw1 lost (silent for 10.2 s)") == 1
+    back = op.decode(op.encode(st), op.StationStatus)
+    assert back is not None and back.lost == ["fw1"]
+    # heard again: back, and said so
+    f.state("fw1", t + 1.0)
+    f.step(t + 1.0)
+    assert not f.gs.loss.lost and "vehicle fw1 back (heard again after" in caplog.text
+    assert f.gs.status(t + 1.0).lost == []
+
+
+def test_the_loss_watch_refuses_a_silence_that_is_not_a_time():
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="lost_s"):
+            LossWatch({1: "fw1"}, bad)
+
+
+def _informed_fleet(seed=3):
+    s = default_scenario()
+    f = _Fleet(s, ["fw1", "fw2"], seed=seed)
+    rng = np.random.default_rng(seed)
+    scans, _ = simulate_radar(s, place_vessels(s, rng), rng)
+    for sc in scans:
+        f.gs.on_radar(op.RadarScanMsg(1, sc.t0, sc.t.tolist(), sc.xy[:, 0].tolist(),
+                                      sc.xy[:, 1].tolist(), sc.sigma_m.tolist()))
+    t = s.radar.duration_s
+    f.step(t)
+    f.gs.start_search(op.SearchRequest(1, "r1", "informed"), t)
+    assert f.gs.phase == "sending" and f.gs.plan.informed is not None
+    return s, f, t
+
+
+def _route(f, name) -> np.ndarray:
+    m = f.gs.pending[f.ids[name]].msgs
+    return np.array([w[:2] for w in m[0]["waypoints"] + m[1]["waypoints"]], float)
+
+
+def _acks(f, t) -> None:
+    for n, node in f.nodes.items():
+        p = f.gs.pending.get(f.ids[n])
+        if p is not None:
+            node.send(node.make(wire.Command, t=t, target=0,
+                                code=int(wire.CommandCode.PLAN_RECEIVED),
+                                params=[float(p.plan_id)]))
+
+
+def test_a_lost_fixed_wing_s_candidates_are_re_planned_among_the_others():
+    s, f, t = _informed_fleet()
+    gs = f.gs
+    plan = gs.plan
+    k1 = [vp.id for vp in plan.vehicles].index("fw1")
+    w1, w2 = _route(f, "fw1"), _route(f, "fw2")
+    _acks(f, t)
+    # both fly: fw1 gets past its first pass, then goes silent
+    first = plan.informed.visits[k1][0]
+    end1 = int(np.flatnonzero(np.hypot(*(w1 - first.spiral[-1]).T) < 1.5)[0])
+    for k in range(1, end1 + 2):
+        t += 1.0
+        f.fly("fw1", t, w1, k)
+        f.fly("fw2", t, w2, 1)
+        f.step(t)
+    assert gs.phase == "searching"
+    lost_from = t
+    while t < lost_from + 10.5:
+        t += 0.5
+        f.fly("fw2", t, w2, 1)
+        f.step(t)
+    assert gs.loss.is_lost(f.ids["fw1"]) and gs.replans == 1
+    # no plan for fw1 any more; fw2's new plan flies every visit not flown
+    assert f.ids["fw1"] not in gs.pending and f.ids["fw2"] in gs.pending
+    assert [vp.id for vp in gs.plan.vehicles] == ["fw2"]
+    old_t = plan.informed.t_map
+    left = [v for k, vs in enumerate(plan.informed.visits) for j, v in enumerate(vs)
+            if not (k == k1 and j == 0)]
+    new = gs.plan.informed
+    got = np.array([v.centre for v in new.visits[0]])
+    for v in left:
+        assert np.hypot(*(got - v.at(new.t_map, old_t)).T).min() < 1.0
+    assert len(new.visits[0]) == len(left)
+    # the plan sent to fw2 flies every one of those passes, from where fw2 is
+    w = _route(f, "fw2")
+    for v in new.visits[0]:
+        for p in v.spiral:
+            assert np.hypot(*(w - p).T).min() < 1.5
+    assert np.hypot(*(gs.plan.vehicles[0].start.xy - w2[1])) < 1.0
+    # fw1 heard again: it gets a plan back, the visits left shared out with it
+    t += 1.0
+    f.fly("fw1", t, w1, end1 + 1)
+    f.fly("fw2", t, w, 1)
+    f.step(t)
+    assert not gs.loss.lost and gs.replans == 2
+    assert {vp.id for vp in gs.plan.vehicles} == {"fw1", "fw2"}
+    assert f.ids["fw1"] in gs.pending and not gs.pending[f.ids["fw1"]].acked
+    assert sum(len(vs) for vs in gs.plan.informed.visits) == len(left)
+    st = gs.status(t)
+    assert st.replans == 2 and st.lost == []
+
+
+def test_a_lost_fixed_wing_s_lanes_go_to_the_others_and_come_back_to_it():
+    s = default_scenario()
+    f = _Fleet(s, ["fw1", "fw2", "fw3"])
+    gs = f.gs
+    t = 0.0
+    gs.start_search(op.SearchRequest(1, "p1", "parallel"), t)
+    routes = {n: _route(f, n) for n in ("fw1", "fw2", "fw3")}
+    _acks(f, t)
+    for k in range(1, 4):
+        t += 1.0
+        for n, w in routes.items():
+            f.fly(n, t, w, k)
+        f.step(t)
+    # fw1 flies towards waypoint h: its lane from the one before is not flown
+    h = gs.progress.passed(f.ids["fw1"])
+    assert 3 <= h <= 4
+    left1 = routes["fw1"][h - 1:]
+    silent = t
+    passed = {}
+    while t < silent + 10.5:
+        t += 0.5
+        for n in ("fw2", "fw3"):
+            f.fly(n, t, routes[n], 3)
+        if not gs.loss.lost:
+            passed = {n: gs.progress.passed(f.ids[n]) for n in ("fw2", "fw3")}
+        f.step(t)
+    assert gs.loss.is_lost(f.ids["fw1"]) and f.ids["fw1"] not in gs.pending
+    new = np.vstack([_route(f, n) for n in ("fw2", "fw3")])
+    for p in left1:  # every waypoint fw1 had left is flown by one of the others
+        assert np.hypot(*(new - p).T).min() < 1e-6
+    # and each keeps its own lanes
+    for n in ("fw2", "fw3"):
+        w = _route(f, n)
+        for p in routes[n][passed[n]:]:
+            assert np.hypot(*(w - p).T).min() < 1e-6
+    # fw1 back: it gets its lanes back (a new plan, as a restarted companion needs)
+    t += 1.0
+    f.fly("fw1", t, routes["fw1"], 3)
+    f.step(t)
+    w = _route(f, "fw1")
+    assert gs.pending[f.ids["fw1"]].plan_id == gs.plan_id
+    for p in left1:
+        assert np.hypot(*(w - p).T).min() < 1e-6
+
+
+def test_a_lost_relay_whose_place_the_mesh_needs_is_taken_by_the_others():
+    s = default_scenario()
+    f = _Fleet(s, ["fw1", "r1", "r2"])
+    gs = f.gs
+    gs.start_search(op.SearchRequest(1, "p1", "parallel"), 0.0)
+    t = 0.0
+    for _ in range(4):
+        t += 1.0
+        for n in ("r1", "r2"):
+            f.state(n, t, role=wire.Role.RELAY, mode=wire.Mode.LOITER, vy=0.0)
+        f.state("fw1", t)
+        f.step(t)
+    sent = []
+    f.nodes["r2"].on(wire.RelayReposition, sent.append)
+    while t < 16.0:
+        t += 0.5
+        f.state("fw1", t)
+        f.state("r2", t, role=wire.Role.RELAY, mode=wire.Mode.LOITER, vy=0.0)
+        f.step(t)
+        f.nodes["r2"].poll()
+    assert gs.loss.is_lost(f.ids["r1"]) and gs.status(t).lost == ["r1"]
+    assert "relay r1 lost" in gs.message
+    if "re-placed" in gs.message:  # r1 held a place the mesh needed: the others move
+        assert sent and all(m.config == 0 for m in sent)
+        moves = {m.id for m in gs.relay_orders.command.moves}
+        assert "r1" not in moves
+
+
+@pytest.mark.sitl
+def test_a_search_with_a_fixed_wing_killed_still_confirms_the_target():
+    """A small zone, the fixed-wings circling while the radar scans; fw1's companion is
+    killed 5 s after the routes go out. The station declares it lost 10 s later, gives its
+    visits to fw2, and the target is confirmed."""
+    from sitl.missions.mission import Fault, run_search
+    from tests.test_search import small_search_scenario
+
+    s = small_search_scenario()
+    s = R(s, fleet=R(s.fleet, scan_legs=False))
+    keep: dict = {}
+    r = run_search(s, "informed", 1, faults=[Fault.parse("kill:fw1@35")],
+                   on_finish=lambda w, st: keep.update(station=st))
+    st = keep["station"]
+    assert r.fault == "kill:fw1@35" and r.vehicles_lost >= 1 and r.replans >= 1
+    assert st.loss.is_lost(node_ids(s)["fw1"])
+    assert r.found and not r.false_confirmation and r.time_to_detect_s > 45.0
+
+
+def test_a_fault_is_parsed_or_refused_with_its_reason():
+    from sitl.missions.mission import Fault
+
+    f = Fault.parse("kill:fw1@60")
+    assert (f.kind, f.vehicle, f.t, str(f)) == ("kill", "fw1", 60.0, "kill:fw1@60")
+    for bad in ("kill:fw1", "stop:fw1@3", "kill:@3", "kill:fw1@x", "kill:fw1@nan",
+                "kill:fw1@-1"):
+        with pytest.raises(ValueError, match="fault"):
+            Fault.parse(bad)
