@@ -8,6 +8,8 @@ frames are counted there and dropped), and hands every message to the receiver's
   OFFBOARD (so attitude targets act), two channels routed as the personality routes
   (:class:`~sitl.autopilot.routing.Router`); replies are encoded as they would be sent;
 * ``shim.arducopter.handle``: the relay's ArduCopter shim, in GUIDED;
+* ``preflight.ardupilot.params``, ``preflight.px4.params``: ``albatross preflight`` reading
+  the parameters and version back beside its link, and judging them against the kit;
 * ``companion.ardupilot.process``, ``companion.px4.process``: a fixed-wing companion
   engaged in flight (its :class:`~companion.link.AutopilotLink` and flight loop: telemetry,
   COMMAND_ACK, TIMESYNC, STATUSTEXT, its estimator and controller), every message it sends
@@ -350,6 +352,46 @@ def _check_sent(m: Any) -> None:
         raise AssertionError(f"the companion sent a non-finite {mtype}: {vals}")
 
 
+def _preflight_setup(personality: str) -> Callable[[], Callable[[Any], bool]]:
+    """``albatross preflight``'s reading of the autopilot: its PARAM_VALUE / AUTOPILOT_VERSION
+    intake beside the link's, and the judgement of what was read against the kit."""
+
+    def setup() -> Callable[[Any], bool]:
+        from albatross.clock import SimClock
+        from companion.autopilots import select_profile
+        from companion.link import AutopilotLink
+        from companion.param_file import load_kit
+        from companion.preflight import _MavlinkRun, compare_params
+
+        wire = _Wire(1, 191, f"fuzz/preflight/{personality}")
+        clock = SimClock()
+        link = AutopilotLink(wire.ep, clock, target_system=1, autopilot=personality)
+        profile = select_profile(personality)
+        assert profile is not None
+        run = _MavlinkRun(wire.ep, clock, link, profile, 1, 0.0, lambda text: None)
+        kit = load_kit(personality)
+
+        def feed(data: Any) -> bool:
+            rejected, before = link.rx_rejected, len(run.params)
+            msgs = wire.decode(data)
+            for msg in msgs:
+                run._take(msg, clock.now())
+                link.handle(msg)
+            if len(run.params) != before or not msgs:
+                compare_params(kit, run.params)
+            run.too_old()
+            run.version_text()
+            if len(run.params) > 4096:  # a preflight reads the kit's few hundred names
+                run.params.clear()
+            wire.sent()
+            clock.advance(0.01)
+            return bool(msgs) and link.rx_rejected == rejected
+
+        return feed
+
+    return setup
+
+
 def targets() -> list[Target]:
     """The MAVLink side's receive paths."""
     shim_peers = (_COMPANION, _GCS)
@@ -365,6 +407,10 @@ def targets() -> list[Target]:
     for pers in ("ardupilot", "px4"):
         out.append(Target(f"companion.{pers}.process", _companion_setup(pers),
                           companion_seeds,
+                          _structured(_companion_messages, comp_peers, [10_000]),
+                          reset_every=20_000))
+    for pers in ("ardupilot", "px4"):
+        out.append(Target(f"preflight.{pers}.params", _preflight_setup(pers), companion_seeds,
                           _structured(_companion_messages, comp_peers, [10_000]),
                           reset_every=20_000))
     return out
