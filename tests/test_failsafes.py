@@ -15,19 +15,27 @@ MAVLink pipe, on one simulated clock, with a ground station of the test's on a m
   the plan to its end and then loiters over the base, ``return`` goes there at once,
   ``continue`` loiters over the plan's end as ever. Positions are the shim's truth.
 
-Companion loss (the companion stops, the autopilot's own failsafe flies) is
-tests/test_companion_loss.py. Each case prints one ``failsafe [...]`` line (``pytest -s``).
+The autopilot loss is also measured in real time: a ``--realtime`` shim process frozen with
+SIGSTOP under the companion process over UDP. Companion loss (the companion stops, the
+autopilot's own failsafe flies) is tests/test_companion_loss.py. Each case prints one
+``failsafe [...]`` line (``pytest -s``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
+import signal
+import subprocess
+import time
 from pathlib import Path
 from typing import Any
 
 import msgspec
 import numpy as np
 import pytest
+from sitl_procs import ENV, EXE, free_udp_ports, stop
 
 from albatross.clock import SimClock
 from albatross.scenario import default_scenario
@@ -395,3 +403,86 @@ def test_the_station_process_sends_its_heartbeat_and_the_in_process_missions_do_
     for b in beats:
         w.heard(b.t, heartbeat=True)
     assert w.armed is engage
+
+
+# -- the same in real time, against a shim process --------------------------------------------
+@pytest.mark.sitl
+def test_a_stopped_autopilot_process_is_on_the_mesh_within_2_wall_seconds():
+    """``albatross sitl --realtime --airborne`` (ArduPlane) frozen with SIGSTOP under an engaged
+    companion process (wall clock, UDP): the wall time from the last MAVLink batch the
+    companion read to the FAILSAFE State on the bus; then SIGCONT, and no setpoint."""
+    p_sitl, p_fix = free_udp_ports(2)
+    shim = subprocess.Popen(EXE + [
+        "sitl", "--realtime", "--airborne", "--personality", "ardupilot", "--seed", str(SEED),
+        "--duration", "300", "--mavlink", f"udpin:127.0.0.1:{p_sitl}",
+        "--fix-feed", f"127.0.0.1:{p_fix}"], env=ENV, stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL)
+    bus = "memory://test-failsafes-realtime"
+    station = open_bus(bus, 0)
+    heard: list[tuple[float, wire.Message]] = []
+    subscribe_messages(station, lambda m: heard.append((time.monotonic(), m)))
+    proc = CompanionProcess(CompanionOptions(
+        vehicle="fw1", bus=bus, mavlink=f"udpout:127.0.0.1:{p_sitl}", engage=True,
+        fixes=("127.0.0.1", p_fix)))
+    last_rx = [0.0]
+    targets = [0]
+    try:
+        proc.build()
+        ep, link = proc.endpoint, proc.link
+        assert ep is not None and link is not None
+        poll, send_ep = ep.poll, ep.send
+
+        def timed_poll() -> list[Any]:
+            msgs = poll()
+            if msgs:
+                last_rx[0] = time.monotonic()
+            return msgs
+
+        def counting_send(msg: Any) -> Any:
+            if msg.get_type() == "SET_ATTITUDE_TARGET":
+                targets[0] += 1
+            return send_ep(msg)
+
+        ep.poll = timed_poll  # type: ignore[method-assign]
+        ep.send = counting_send  # type: ignore[method-assign]
+
+        def run_until(done, wall_s: float) -> None:
+            deadline = time.monotonic() + wall_s
+            while not done() and time.monotonic() < deadline:
+                proc.step()
+                station.poll()
+
+        run_until(lambda: link.control is ControlState.ENGAGED, 60.0)
+        assert link.control is ControlState.ENGAGED, (link.control, link.release_reason)
+        t0 = time.monotonic()
+        run_until(lambda: time.monotonic() - t0 > 3.0, 10.0)
+        assert targets[0] > 25
+        os.kill(shim.pid, signal.SIGSTOP)
+        t_stop = time.monotonic()
+
+        def failsafe_heard() -> bool:
+            return any(isinstance(m, wire.State) and m.sender == NODE
+                       and m.mode == wire.Mode.FAILSAFE for _, m in heard)
+
+        run_until(failsafe_heard, 10.0)
+        assert failsafe_heard()
+        t_state = next(t for t, m in heard if isinstance(m, wire.State) and m.sender == NODE
+                       and m.mode == wire.Mode.FAILSAFE)
+        latency = t_state - last_rx[0]
+        assert last_rx[0] <= t_stop + 0.1 and latency < REPORT_BUDGET_S, latency
+        assert link.control is ControlState.RELEASED
+        os.kill(shim.pid, signal.SIGCONT)
+        sent = targets[0]
+        t1 = time.monotonic()
+        run_until(lambda: time.monotonic() - t1 > 3.0, 10.0)
+        assert link.connected and link.control is ControlState.RELEASED
+        assert targets[0] == sent, "setpoints after the link came back, untold"
+    finally:
+        proc.shutdown()
+        station.close()
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(shim.pid, signal.SIGCONT)
+        stop(shim)
+    print(f"\nfailsafe [autopilot loss, real time]: State FAILSAFE on the bus "
+          f"{latency:.2f} wall s after the companion's last MAVLink batch (budget "
+          f"{REPORT_BUDGET_S:g} s)")
