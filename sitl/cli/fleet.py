@@ -305,13 +305,22 @@ def status_dict(run: Path) -> dict:
         vehicles[v["name"]] = None if s is None else {
             "age_s": round(t_gs - s["t"], 2), "mode": _fmt_mode(s["mode"]),
             "x": round(s["x"], 1), "y": round(s["y"], 1), "z": round(s["z"], 1),
-            "heard": s["heard"]}
+            "heard": s["heard"], "lost": bool(s.get("lost", False)),
+            "silent_s": round(float(s.get("silent_s", 0.0)), 1)}
     return {"run": str(run), "mode": ff.mode, "launcher_alive": P.alive(
         ff.launcher_pid, ff.launcher_start_ticks), "sim_time_s": world.get("t"),
         "realtime_factor": world.get("realtime_factor"),
         "waiting_for": world.get("waiting_for", []), "radio": world.get("radio", {}),
         "groundstation_t": t_gs, "phase": gs.get("phase"), "procs": procs,
         "vehicles": vehicles}
+
+
+def _fmt_seen(v: dict) -> str:
+    """The vehicle's mode, or LOST once the station has declared it so (its mode and
+    position are then the last it said, not where it is)."""
+    if v.get("lost"):
+        return f"[red]LOST[/red] (silent {v['silent_s']:.0f} s; was {v['mode']})"
+    return v["mode"]
 
 
 def _proc_state(p: dict) -> str:
@@ -346,7 +355,7 @@ def _status_table(run: Path, ff=None):
         if v is None:
             tab.add_row(name, pr, "-", "not heard", "", "", "")
         else:
-            tab.add_row(name, pr, f"{v['age_s']:.1f}", v["mode"], f"{v['x']:.0f}",
+            tab.add_row(name, pr, f"{v['age_s']:.1f}", _fmt_seen(v), f"{v['x']:.0f}",
                         f"{v['y']:.0f}", f"{v['z']:.0f}")
     return Group(head, tab)
 
@@ -383,7 +392,7 @@ def _fleet_status(args: argparse.Namespace) -> int:
         if v is None:
             vt.add_row(name, "never heard", "", "", "", "", "0")
         else:
-            vt.add_row(name, f"{v['age_s']:.1f}", v["mode"], f"{v['x']:.1f}", f"{v['y']:.1f}",
+            vt.add_row(name, f"{v['age_s']:.1f}", _fmt_seen(v), f"{v['x']:.1f}", f"{v['y']:.1f}",
                        f"{v['z']:.1f}", str(v["heard"]))
     console.print(vt)
     return 0
