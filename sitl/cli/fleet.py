@@ -345,7 +345,7 @@ def _status_table(run: Path, ff=None):
                  f"{len(d['procs']) - len(dead)}/{len(d['procs'])} processes alive",
                  f"phase: {d['phase'] or '-'}")
     if dead:
-        head.add_row("[red]dead: " + ", ".join(dead[:8]) + (" ..." if len(dead) > 8 else ""))
+        head.add_row("[red]not running: " + ", ".join(dead[:8]) + (" ..." if len(dead) > 8 else ""))
     tab = Table(show_edge=False, pad_edge=False)
     for c in ("vehicle", "procs", "age s", "mode", "x", "y", "z"):
         tab.add_column(c)
