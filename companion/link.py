@@ -32,7 +32,7 @@ Control states::
     ENGAGING --(on the ground, another mode, not ready within ENGAGE_WAIT_S + warm-up,
                 switch refused or unanswered)--> RELEASED
     ENGAGED --(another mode, disarmed, release())--> RELEASED
-    ENGAGING, ENGAGED --(the autopilot silent for loss_timeout_s; not lockstep)--> RELEASED
+    ENGAGING, ENGAGED --(silent for loss_timeout_s; release_on_loss, not lockstep)--> RELEASED
     RELEASED --engage()--> ENGAGING
 
 Each release carries a :class:`Release`: a typed :class:`ReleaseCause` and a text for
@@ -242,6 +242,8 @@ class AutopilotLink:
     ``autopilot``: ``"auto"`` (the profile from the first HEARTBEAT's ``autopilot`` field),
     ``"ardupilot"`` or ``"px4"`` (forced). ``lockstep``: acknowledge each ATTITUDE with a
     NAMED_VALUE_INT "LOCKSTEP" (:meth:`lockstep_ack`), for the SITL's lockstep runner.
+    ``release_on_loss``: a lost link releases control (a fixed-wing's; a relay holding its
+    position takes it up again when the link is back, as it took it at start).
     ``origin``: the geodetic origin of the companion's ENU frame, for external navigation.
     """
 
@@ -256,6 +258,7 @@ class AutopilotLink:
         autopilot: str = "auto",
         name: str = "companion",
         lockstep: bool = False,
+        release_on_loss: bool = True,
         origin: tuple[float, float, float] = DEFAULT_ORIGIN,
         extnav_hz: float = 10.0,
         command_timeout_s: float = 1.0,
@@ -273,6 +276,7 @@ class AutopilotLink:
         self.autopilot_setting = autopilot
         self.name = name
         self.lockstep = lockstep
+        self.release_on_loss = release_on_loss
         self.origin = origin
         self.extnav_hz = extnav_hz
         self.timesync_period = 1.0 / timesync_hz
@@ -588,7 +592,7 @@ class AutopilotLink:
             # What the autopilot does meanwhile is its own (GUIDED timeout, offboard-loss
             # action); back, it is not taken again until told. A lockstep SITL's autopilot
             # is silent whenever the fleet's clock waits, as a real one never is.
-            if not self.lockstep:
+            if self.release_on_loss and not self.lockstep:
                 self.release("autopilot link lost", ReleaseCause.LINK_LOST)
         self.commands.service()
         if self.connected:

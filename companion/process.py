@@ -68,7 +68,7 @@ from companion.flight import (
     rectangle_mission,
 )
 from companion.gcs_watch import GcsLossAction, GcsWatch
-from companion.link import AutopilotLink, Release
+from companion.link import AutopilotLink, ControlState, Release
 from companion.mavio import COMPANION_COMPONENT_ID, MavEndpoint, TlogWriter, open_transport
 from companion.mesh import MeshNode, MeshRouter, random_first_seq
 from companion.phases import ORDER_OF_CODE, FlightPhases, Order, Telemetry, reason_code
@@ -284,7 +284,8 @@ class CompanionProcess:
         self.link = AutopilotLink(self.endpoint, self.clock, target_system=o.system_id,
                                   loss_timeout_s=self.vehicle.link.loss_timeout_s,
                                   autopilot=o.autopilot or self.vehicle.link.autopilot,
-                                  lockstep=o.sim_time)
+                                  lockstep=o.sim_time,
+                                  release_on_loss=self.role is Role.FIXED_WING)
         if o.bus:
             self.mesh = self._join_mesh(o.bus)
         if self.role is Role.FIXED_WING:
@@ -394,7 +395,9 @@ class CompanionProcess:
         if not isinstance(c, FixedWingCompanion):
             assert self.hold is not None
             xyz = c.position if c is not None else self.hold
-            return OwnState(*xyz, pos_std=0.0, mode=wire.Mode.LOITER)
+            lost = self.link is not None and self.link.lost
+            return OwnState(*xyz, pos_std=0.0,
+                            mode=wire.Mode.FAILSAFE if lost else wire.Mode.LOITER)
         assert self.follower is not None
         me = self.follower.own_state()
         if self.phases is None or self.link is None:
@@ -486,8 +489,11 @@ class CompanionProcess:
             print(f"companion: autopilot link lost at t={self._t():.1f} s", file=sys.stderr,
                   flush=True)
         else:
-            self._say(f"autopilot link back at t={self._t():.1f} s; control stays "
-                      f"{self.link.control.name.lower()} until the ground station engages")
+            control = self.link.control
+            self._say(f"autopilot link back at t={self._t():.1f} s; control "
+                      f"{control.name.lower()}"
+                      + (" until the ground station engages"
+                         if control is ControlState.RELEASED else ""))
         if self.mesh is not None:
             self.mesh.send_state_now()
 

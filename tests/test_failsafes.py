@@ -43,7 +43,7 @@ from companion import process as process_mod
 from companion import wire
 from companion.bus import open_bus, send, subscribe_messages
 from companion.gcs_watch import FailsafeConfig, GcsWatch
-from companion.link import ControlState
+from companion.link import ControlState, ReleaseCause
 from companion.mavio import MavEndpoint, memory_pipe
 from companion.phases import FlightPhases, Phase, Telemetry
 from companion.process import CompanionOptions, CompanionProcess
@@ -60,6 +60,8 @@ SPEED = 25.0
 #: the issue's budget: autopilot silent -> the mesh hears it [s]
 REPORT_BUDGET_S = 2.0
 ARDUPLANE_GUIDED = 15
+#: MAV_LANDED_STATE_IN_AIR
+M_IN_AIR = 2
 
 
 class Rig:
@@ -486,3 +488,30 @@ def test_a_stopped_autopilot_process_is_on_the_mesh_within_2_wall_seconds():
     print(f"\nfailsafe [autopilot loss, real time]: State FAILSAFE on the bus "
           f"{latency:.2f} wall s after the companion's last MAVLink batch (budget "
           f"{REPORT_BUDGET_S:g} s)")
+
+
+@pytest.mark.parametrize("release_on_loss", [True, False])
+def test_a_lost_link_releases_a_fixed_wing_but_a_relay_holds_on(release_on_loss):
+    """The link alone, against test_link's scripted autopilot: a fixed-wing's link lets go
+    (LINK_LOST) and stays let go when the autopilot is back; a relay's (``release_on_loss``
+    off, as the process builds it) stays engaged and sends its targets again."""
+    from test_link import Rig as LinkRig
+
+    rig = LinkRig(landed=M_IN_AIR)
+    rig.link.release_on_loss = release_on_loss
+    rig.link.engage()
+    rig.run(3.0, send_targets=True)
+    assert rig.link.control is ControlState.ENGAGED
+    rig.ap.silent = True
+    rig.run(3.0, send_targets=True)
+    assert rig.link.lost
+    rig.ap.silent = False
+    sent = rig.targets_sent
+    rig.run(3.0, send_targets=True)
+    assert rig.link.connected
+    if release_on_loss:
+        assert rig.link.control is ControlState.RELEASED
+        assert rig.causes == [ReleaseCause.LINK_LOST] and rig.targets_sent == sent
+    else:
+        assert rig.link.control is ControlState.ENGAGED
+        assert rig.causes == [] and rig.targets_sent > sent + 25
