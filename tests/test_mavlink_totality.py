@@ -21,9 +21,17 @@ from __future__ import annotations
 
 import logging
 import math
+import queue
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
 from typing import Any
 
 import pytest
+from pymavlink import mavutil
+from sitl_procs import ENV, EXE, free_udp_ports, stop
 
 import companion.flight as flight_mod
 from albatross.fuzz import fuzz_target
@@ -276,6 +284,89 @@ def test_without_the_drain_the_shim_counts_the_stale_targets(monkeypatch):
     monkeypatch.setattr(flight_mod, "drain_stale", lambda msgs: list(msgs))
     fl, _, _ = _frozen_flight("ardupilot")
     assert fl.shim.stale_targets > 100  # what the fix removes (175 at this seed)
+
+
+def test_a_real_companion_process_stopped_for_10_s_sends_no_stale_target(tmp_path: Path):
+    """``albatross sitl --lockstep`` and ``albatross companion --sim-time`` over UDP; the
+    companion is SIGSTOPped at t = 15 s for 10 s of wall time. The shim waits its lockstep
+    grace, then runs on alone (some hundred seconds of simulated time); its datagrams queue
+    in the stopped companion's socket. SIGCONT: every target the shim then receives answers
+    an ATTITUDE of its present (the shim's tlog: none older than GUIDED_TIMEOUT, 3 s, behind
+    the newest ATTITUDE it sent). Without the drain this run gave 378 targets up to 366 s
+    old, which a real ArduPlane would fly."""
+    port, fixes = free_udp_ports(2)
+    (tmp_path / "leg.toml").write_text("waypoints = [[0, 0, 100], [0, 30000, 100]]\n"
+                                       "speed = 25.0\n")
+    tlog = tmp_path / "fw1.shim.tlog"
+    shim_err = open(tmp_path / "sitl.log", "w")  # noqa: SIM115 - closed below
+    comp_err = open(tmp_path / "companion.log", "w")  # noqa: SIM115 - closed below
+    shim = subprocess.Popen(
+        EXE + ["sitl", "--lockstep", "--airborne", "--mavlink", f"udpin:127.0.0.1:{port}",
+               "--seed", "4", "--start", "0,0,0", "--altitude", "100", "--speed", "25",
+               "--duration", "5000", "--tlog", str(tlog), "--fix-feed", f"127.0.0.1:{fixes}",
+               "--progress", "--lockstep-grace", "2.0"],
+        env=ENV, stdout=subprocess.PIPE, stderr=shim_err, text=True)
+    comp = subprocess.Popen(
+        EXE + ["companion", "--engage", "--sim-time", "--mavlink", f"udpout:127.0.0.1:{port}",
+               "--mission", str(tmp_path / "leg.toml"), "--start", "0,0,0",
+               "--fixes", f"127.0.0.1:{fixes}"],
+        env=ENV, stdout=subprocess.DEVNULL, stderr=comp_err)
+    lines: queue.Queue[str | None] = queue.Queue()
+
+    def read() -> None:
+        assert shim.stdout is not None
+        for line in shim.stdout:
+            lines.put(line)
+        lines.put(None)
+
+    threading.Thread(target=read, daemon=True).start()
+    stopped_w = resumed_w = None
+    resumed_t = 0.0
+    try:
+        deadline = time.monotonic() + 180.0  # a hang guard: the run takes about 30 s
+        while time.monotonic() < deadline:
+            try:
+                line = lines.get(timeout=1.0)
+            except queue.Empty:
+                line = ""
+            if line is None:
+                pytest.fail("the SITL ended early:\n" + (tmp_path / "sitl.log").read_text())
+            now = time.monotonic()
+            t = float(line.split()[1]) if line.startswith("progress") else None
+            if stopped_w is None and t is not None and t >= 15.0:
+                comp.send_signal(signal.SIGSTOP)
+                stopped_w = now
+            elif stopped_w is not None and resumed_w is None and now - stopped_w >= 10.0:
+                comp.send_signal(signal.SIGCONT)
+                resumed_w = now
+            elif resumed_w is not None and t is not None and not resumed_t:
+                resumed_t = t
+            elif resumed_w is not None and now - resumed_w >= 8.0:
+                break
+        assert resumed_w is not None, "the companion was never resumed"
+    finally:
+        if comp.poll() is None:
+            comp.send_signal(signal.SIGCONT)
+        stop(shim)
+        stop(comp)
+        shim_err.close()
+        comp_err.close()
+    sitl_log = (tmp_path / "sitl.log").read_text()
+    assert "running on without it" in sitl_log and "lockstep resumed" in sitl_log
+    log = mavutil.mavlink_connection(str(tlog))
+    newest = 0
+    ages, after = [], 0
+    while (m := log.recv_match(type=["ATTITUDE", "SET_ATTITUDE_TARGET"])) is not None:
+        if m.get_type() == "ATTITUDE":
+            newest = max(newest, m.time_boot_ms)
+        else:
+            ages.append((newest - m.time_boot_ms) / 1000.0)
+            after += m.time_boot_ms / 1000.0 > resumed_t
+    log.close()
+    print(f"\nSIGSTOP 10 s: resumed at t = {resumed_t:.0f} s, {len(ages)} targets, "
+          f"{after} after the resume, oldest {max(ages):.2f} s behind the shim's newest ATTITUDE")
+    assert after > 50  # it flies again
+    assert max(ages) <= 3.0 and "stale target" not in sitl_log
 
 
 # == fuzz ======================================================================================
