@@ -533,7 +533,8 @@ class Signing:
 
 
 def _msg_name(msg_id: int) -> str:
-    from companion.mavio import mavlink2
+    # The v2 dialect module directly: companion.mavio imports this module (a cycle).
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
     cls = mavlink2.mavlink_map.get(msg_id)
     return cls.msgname if cls is not None else f"message {msg_id}"
