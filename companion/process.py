@@ -514,6 +514,9 @@ class CompanionProcess:
                   f"{action.value}")
         bx, by, _ = self.scenario.fleet.base_station
         base = (float(bx), float(by), float(self.scenario.fixed_wing.altitude_m))
+        if (action is GcsLossAction.FINISH and not self.opts.await_plan
+                and self.follower.plans.current is None):
+            return  # the command line's mission: flown to its end, where the process ends
         if action is GcsLossAction.FINISH:
             self.follower.finish_then_base(base)
         elif action is GcsLossAction.RETURN:
