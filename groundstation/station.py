@@ -178,6 +178,7 @@ class GroundStation:
         self._search_fws: list[str] = []
         #: a pattern's lanes each lost fixed-wing had left (given back when it is heard)
         self._lost_share: dict[int, list[np.ndarray]] = {}
+        self._adopted: set[int] = set()  #: lost fixed-wings whose lanes others fly now
         self.replans = 0  #: plans re-made for a vehicle lost or back
         #: relays lost whose positions the others have taken over (the current half's)
         self._relays_gone: set[int] = set()
@@ -417,7 +418,7 @@ class GroundStation:
         self.retasker.new_plan(plan, msgs)
         self.progress.new_plan(plan, self.ids, msgs)
         self._search_fws = [vp.id for vp in plan.vehicles]
-        self._lost_share = {}
+        self._lost_share, self._adopted = {}, set()
         self.skipped = []
         self.phase = Phase.SENDING
         n = sum(len(h["waypoints"]) for m in msgs.values() for h in m)
@@ -427,6 +428,9 @@ class GroundStation:
         gone = [self.names[self.ids[n]] for n in self._search_fws
                 if self.loss.is_lost(self.ids[n])]
         if gone:  # planned for a fixed-wing lost meanwhile (on its scan leg)
+            if plan.strategy != "informed":
+                for n in gone:
+                    self._lost_share[self.ids[n]] = self.progress.left(self.ids[n])
             self.replan(t, f"{', '.join(gone)} lost")
 
     def _fail(self, message: str) -> None:
@@ -449,7 +453,7 @@ class GroundStation:
         self.retasker.clear()
         self.progress.clear()
         self.flights.clear()
-        self._search_fws, self._lost_share = [], {}
+        self._search_fws, self._lost_share, self._adopted = [], {}, set()
 
     def _poses_now(self) -> list[Pose] | None:
         """The informed fixed-wings' poses from their latest States (the runway's for one
@@ -536,6 +540,7 @@ class GroundStation:
             self.replan(t, f"{name} back")
             return
         share = self._lost_share.pop(fid, None)
+        self._adopted.discard(fid)
         if share is None or not sum(len(h) for h in share):
             return
         poses = self._poses([name])
@@ -585,11 +590,13 @@ class GroundStation:
             else:
                 own = [self.progress.left(self.ids[n], rewind=False) for n in active]
                 adopted: list[list[np.ndarray]] = [[], []]
-                for fid, share in self._lost_share.items():
-                    if self.loss.is_lost(fid):
-                        for h in (0, 1):
-                            adopted[h].append(share[h])
+                taken = [f for f in self._lost_share
+                         if self.loss.is_lost(f) and f not in self._adopted]
+                for fid in taken:  # (an adopter lost later has them in its own lanes)
+                    for h in (0, 1):
+                        adopted[h].append(self._lost_share[fid][h])
                 new = planner.replan_pattern(s, plan.strategy, active, poses, own, adopted)
+                self._adopted |= set(taken)
         except ValueError as exc:
             self.message = f"re-plan ({why}) failed: {exc}; the plans flown stay as they are"
             log.warning(self.message)

@@ -23,11 +23,12 @@ __all__ = ["DEFAULT_LOST_S", "LossWatch"]
 
 log = logging.getLogger(__name__)
 
-#: Default silence [s] after which a vehicle is lost. The in-process missions' longest gap
-#: between two States of a fixed-wing that reach the station is a few seconds on the
-#: default scenario (1 Hz States, 96 % of seconds in the mesh's reach); ten of them in a
-#: row are not lost by chance, and ten seconds at 25 m/s is 250 m of a route not flown.
-DEFAULT_LOST_S = 10.0
+#: Default silence [s] after which a vehicle is lost (the scenario's
+#: ``mission.vehicle_lost_s``). The mesh loses States in runs: on the default scenario's
+#: informed layouts as few as 61 % of a fixed-wing's 1 Hz States reach the station (seed 0),
+#: and a live fixed-wing was once unheard for 15 s; 20 s of silence is beyond that, and
+#: costs 500 m of route at 25 m/s before its share is flown by the others.
+DEFAULT_LOST_S = 20.0
 
 
 class LossWatch:

@@ -19,7 +19,7 @@ from companion.bus import MemoryHub
 from companion.mesh import MeshNode, MeshRouter
 from groundstation import local_wire as op
 from groundstation.station import GroundStation
-from groundstation.vehicle_loss import LossWatch
+from groundstation.vehicle_loss import DEFAULT_LOST_S, LossWatch
 from sitl.world.radar import simulate_radar
 
 R = msgspec.structs.replace
@@ -58,29 +58,30 @@ class _Fleet:
 def test_a_vehicle_is_lost_after_the_silence_and_not_before(caplog):
     s = default_scenario()
     f = _Fleet(s, ["fw1", "fw2"])
-    assert f.gs.loss.lost_s == s.mission.vehicle_lost_s == 10.0
+    lost_s = f.gs.loss.lost_s
+    assert lost_s == s.mission.vehicle_lost_s == DEFAULT_LOST_S == 20.0
     caplog.set_level(logging.WARNING)
     t = 0.0
-    while t < 20.0:  # fw2 heard every second; fw1 with a 9 s gap (a lossy radio's worst)
+    while t < 40.0:  # fw2 heard every second; fw1 with a 19 s gap (a lossy radio's)
         f.state("fw2", t)
-        if not 5.0 < t < 14.0:
+        if not 5.0 < t < 24.0:
             f.state("fw1", t)
         f.step(t)
         t += 0.5
     assert not f.gs.loss.lost and "lost" not in caplog.text
-    for k in range(60):  # fw1 goes silent at 19.5 s
-        t = 20.0 + 0.25 * k
+    for k in range(100):  # fw1 goes silent at 39.5 s
+        t = 40.0 + 0.25 * k
         f.state("fw2", t)
         f.step(t)
         lost = f.gs.loss.is_lost(f.ids["fw1"])
-        assert lost == (t - 19.5 > 10.0), t
+        assert lost == (t - 39.5 > lost_s), t
     st = f.gs.status(t)
     v1 = next(v for v in st.vehicles if v.name == "fw1")
     v2 = next(v for v in st.vehicles if v.name == "fw2")
-    assert v1.lost and v1.silent_s == pytest.approx(t - 19.5) and not v2.lost
+    assert v1.lost and v1.silent_s == pytest.approx(t - 39.5) and not v2.lost
     assert st.lost == ["fw1"]
     # once, in the words the fleet's tests look for; on the operators' wire too
-    assert caplog.text.count("vehicle fw1 lost (silent for 10.2 s)") == 1
+    assert caplog.text.count("vehicle fw1 lost (silent for 20.2 s)") == 1
     back = op.decode(op.encode(st), op.StationStatus)
     assert back is not None and back.lost == ["fw1"]
     # heard again: back, and said so
@@ -142,7 +143,7 @@ def test_a_lost_fixed_wing_s_candidates_are_re_planned_among_the_others():
         f.step(t)
     assert gs.phase == "searching"
     lost_from = t
-    while t < lost_from + 10.5:
+    while t < lost_from + gs.loss.lost_s + 0.5:
         t += 0.5
         f.fly("fw2", t, w2, 1)
         f.step(t)
@@ -196,7 +197,7 @@ def test_a_lost_fixed_wing_s_lanes_go_to_the_others_and_come_back_to_it():
     left1 = routes["fw1"][h - 1:]
     silent = t
     passed = {}
-    while t < silent + 10.5:
+    while t < silent + gs.loss.lost_s + 0.5:
         t += 0.5
         for n in ("fw2", "fw3"):
             f.fly(n, t, routes[n], 3)
@@ -236,7 +237,7 @@ def test_a_lost_relay_whose_place_the_mesh_needs_is_taken_by_the_others():
         f.step(t)
     sent = []
     f.nodes["r2"].on(wire.RelayReposition, sent.append)
-    while t < 16.0:
+    while t < 26.0:
         t += 0.5
         f.state("fw1", t)
         f.state("r2", t, role=wire.Role.RELAY, mode=wire.Mode.LOITER, vy=0.0)
@@ -253,7 +254,7 @@ def test_a_lost_relay_whose_place_the_mesh_needs_is_taken_by_the_others():
 @pytest.mark.sitl
 def test_a_search_with_a_fixed_wing_killed_still_confirms_the_target():
     """A small zone, the fixed-wings circling while the radar scans; fw1's companion is
-    killed 5 s after the routes go out. The station declares it lost 10 s later, gives its
+    killed 5 s after the routes go out. The station declares it lost 20 s later, gives its
     visits to fw2, and the target is confirmed."""
     from sitl.missions.mission import Fault, run_search
     from tests.test_search import small_search_scenario
@@ -266,7 +267,7 @@ def test_a_search_with_a_fixed_wing_killed_still_confirms_the_target():
     st = keep["station"]
     assert r.fault == "kill:fw1@35" and r.vehicles_lost >= 1 and r.replans >= 1
     assert st.loss.is_lost(node_ids(s)["fw1"])
-    assert r.found and not r.false_confirmation and r.time_to_detect_s > 45.0
+    assert r.found and not r.false_confirmation and r.time_to_detect_s > 55.0
 
 
 def test_a_fault_is_parsed_or_refused_with_its_reason():
@@ -278,3 +279,30 @@ def test_a_fault_is_parsed_or_refused_with_its_reason():
                 "kill:fw1@-1"):
         with pytest.raises(ValueError, match="fault"):
             Fault.parse(bad)
+
+
+def test_the_mesh_floods_around_a_lost_relay():
+    """Base 0 and fixed-wing 11 out of each other's reach, relays 20 and 21 each in reach of
+    both: a State from 11 reaches the base through either, and through 21 alone once 20 is
+    gone (its node off the hub, as a killed companion's radio)."""
+    links = {(0, 20), (0, 21), (11, 20), (11, 21)}
+    hub = MemoryHub(link_filter=lambda a, b, key, p: (a, b) in links or (b, a) in links)
+    base = MeshNode(hub.connect(0), MeshRouter(0, relay=False))
+    fw = MeshNode(hub.connect(11), MeshRouter(11, relay=False))
+    relays = {i: MeshNode(hub.connect(i), MeshRouter(i, relay=True)) for i in (20, 21)}
+    got: list = []
+    base.on(wire.State, got.append)
+
+    def round_trip(t: float) -> None:
+        fw.send(fw.make(wire.State, t=t, role=int(wire.Role.FIXED_WING)))
+        for _ in range(2):
+            for r in list(relays.values()):
+                r.poll()
+        base.poll()
+
+    round_trip(1.0)
+    assert [m.t for m in got] == [1.0]  # once: the second copy is a duplicate
+    del relays[20]
+    hub.nodes.pop(20)
+    round_trip(2.0)
+    assert [m.t for m in got] == [1.0, 2.0] and got[-1].hops == 1

@@ -144,6 +144,8 @@ class SearchFollower:
     result: dict = field(init=False)
     #: the releases already shown (:meth:`on_control`)
     releases_shown: set[tuple[int, float]] = field(default_factory=set, init=False)
+    #: the vehicles shown as lost (:meth:`follow`)
+    lost_shown: set[str] = field(default_factory=set, init=False)
 
     def __post_init__(self) -> None:
         self.result = {"strategy": self.request.strategy, "confirmed": False}
@@ -228,6 +230,14 @@ class SearchFollower:
             self.result["message"] = "timeout"
             return [*lines, f"[red]timeout: no confirmed target {self.timeout_s:.0f} s "
                     "(simulated) after the start of the search"], 1
+        lost = set(st.lost)
+        for name in sorted(lost - self.lost_shown):
+            lines.append(f"[red]{name} lost: the station has not heard it for "
+                         f"{next((v.silent_s for v in st.vehicles if v.name == name), 0):.0f} "
+                         f"s; {st.message}")
+        for name in sorted(self.lost_shown - lost):
+            lines.append(f"[green]{name} back: {st.message}")
+        self.lost_shown = lost
         if now - self.t_line >= 2.0:
             self.t_line = now
             lines.append(_progress_line(st))
@@ -235,7 +245,11 @@ class SearchFollower:
 
 
 def _progress_line(st: op.StationStatus) -> str:
-    parts = [f"{v.name} {Mode(v.mode).name.lower()} ({v.x:.0f},{v.y:.0f}) {st.t - v.t:.0f}s"
+    """One line of the search's progress: per fixed-wing its mode, position and the age of
+    its latest State; a vehicle the station has lost reads LOST, its last position marked
+    stale, with how long it has been silent."""
+    parts = [f"{v.name} LOST (last at {v.x:.0f},{v.y:.0f}, stale {v.silent_s:.0f}s)" if v.lost
+             else f"{v.name} {Mode(v.mode).name.lower()} ({v.x:.0f},{v.y:.0f}) {st.t - v.t:.0f}s"
              for v in st.vehicles if v.role == Role.FIXED_WING]
     return (f"t={st.t:7.1f} s  {st.phase:9s} plans {len(st.plan_acked)}/"
             f"{len(st.plan_vehicles)}  detections {st.detections} "

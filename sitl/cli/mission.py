@@ -38,6 +38,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="informed: take out of the routes the visits of candidates the "
                    "cameras have identified as other vessels (default; --no-retask flies "
                    "the routes as planned at the map time, as the paper does; docs/missions.md)")
+    p.add_argument("--fault", action="append", default=[], metavar="KIND:VEHICLE@T",
+                   help="inject a fault (repeatable): kill:fw1@60 stops fw1's companion 60 s "
+                   "into the search; the ground station finds it silent and re-plans")
     p.add_argument("--out", type=Path, default=Path("runs/mission"), help="report folder")
     p.add_argument("--no-live", action="store_true", help="no live view (logs, CI)")
     p.add_argument("--json", action="store_true", help="end with one JSON line")
@@ -51,7 +54,9 @@ def _run(args: argparse.Namespace) -> int:
 
     from albatross.scenario import default_scenario, load_scenario
     from companion.plan_follower import FlightProgress
-    from sitl.missions.mission import run_search
+    from sitl.missions.mission import Fault, run_search
+
+    faults = [Fault.parse(f) for f in args.fault]
     from sitl.missions.report import summary_lines, write_search_report
 
     if args.scenario is not None and not args.scenario.is_file():
@@ -76,11 +81,14 @@ def _run(args: argparse.Namespace) -> int:
             c = a.companion
             tr = a.member.shim.truth()
             x, y = c.kf.position
-            progress = a.plans.progress
+            progress = a.plans.progress if a.plans is not None else None
             flying = progress in (FlightProgress.TRANSIT, FlightProgress.SEARCH)
             wp = f"{c.path.i}/{len(c.mission.waypoints)}" if flying and c.path else "-"
             heard = a.mesh.stats.relays_heard[-1] if a.mesh.stats.relays_heard else 0
-            tab.add_row(a.name, progress.value,
+            mode = progress.value if progress is not None else "killed"
+            if world.station is not None and world.station.loss.is_lost(a.node_id):
+                mode += ", LOST at the station"
+            tab.add_row(a.name, mode,
                         f"{x:7.0f}, {y:7.0f}", f"{math.hypot(x - tr.x, y - tr.y):5.1f}", wp,
                         str(heard))
         n_t = sum(1 for _, m in world.detections if m.vessel == target)
@@ -106,7 +114,7 @@ def _run(args: argparse.Namespace) -> int:
     try:
         result = run_search(scenario, args.strategy, args.seed, footprint=args.footprint,
                             camera_rate_hz=args.camera_rate, tlog_dir=str(out / "tlogs"),
-                            retask=args.retask,
+                            retask=args.retask, faults=faults,
                             on_progress=on_progress, on_finish=on_finish)
     finally:
         if live is not None:
