@@ -9,6 +9,7 @@ test feed until localization runs, and by external positioning systems).
 from __future__ import annotations
 
 import logging
+import math
 import socket
 from typing import Protocol
 
@@ -56,7 +57,13 @@ def decode_fix(data: bytes) -> PositionFix:
         raise ValueError(f"malformed fix message: {exc}") from exc
     if m.version != FIX_WIRE_VERSION:
         raise ValueError(f"fix message version {m.version}, expected {FIX_WIRE_VERSION}")
-    if not (m.cov_xx > 0 and m.cov_yy > 0 and m.cov_xy**2 < m.cov_xx * m.cov_yy):
+    # Finite and bounded first: an overflowing field (1e308 squared) raised OverflowError
+    # here, which the receive loop did not expect, and a NaN position passed.
+    vals = (m.t, m.x, m.y, m.cov_xx, m.cov_xy, m.cov_yy)
+    if not all(isinstance(v, float | int) and math.isfinite(v) and abs(v) <= 1e10
+               for v in vals):
+        raise ValueError("fix message field not finite or out of range")
+    if not (m.cov_xx > 0 and m.cov_yy > 0 and m.cov_xy * m.cov_xy < m.cov_xx * m.cov_yy):
         raise ValueError("fix covariance is not positive definite")
     return PositionFix(m.t, m.x, m.y, ((m.cov_xx, m.cov_xy), (m.cov_xy, m.cov_yy)))
 

@@ -35,7 +35,7 @@ Intake guard
 ------------
 :meth:`MeshNode._on_payload` is the one door of every received sample: a payload that
 does not decode, a message from a sender outside the fleet's roster (when the node knows
-it), a kind only the ground station sends (``Plan``, ``RelayReposition``,
+it; or a RangeSet naming one outside it), a kind only the ground station sends (``Plan``, ``RelayReposition``,
 ``DetectionAck``) from another sender, and a handler that raises are each dropped, counted
 by reason in :attr:`MeshNode.drops` (:class:`albatross.ratelog.DropLog`, one rate-limited
 line per reason) and the loop goes on: no message kills the process that heard it.
@@ -239,11 +239,12 @@ def _encoded(msg: wire.Message) -> tuple[str, bytes]:
 
 
 def _names_outside(msg: wire.Message, roster: Collection[int]) -> bool:
-    """Whether ``msg`` names an agent outside ``roster`` (a RangeSet's peers, a target)."""
-    if type(msg) is wire.RangeSet:
-        return not all(p in roster for p in msg.peers)  # type: ignore[attr-defined]
-    target = getattr(msg, "target", None)
-    return target is not None and target != wire.BROADCAST and target not in roster
+    """Whether ``msg`` is a RangeSet with a peer outside ``roster``: ids that nobody flies
+    would each cost the localization a row. (A target outside it is left to its
+    addressee: nobody acts on it, and an in-process world may leave out some of the
+    scenario's vehicles the station still addresses.)"""
+    return type(msg) is wire.RangeSet and not all(
+        p in roster for p in msg.peers)  # type: ignore[attr-defined]
 
 
 def random_first_seq() -> int:
@@ -284,7 +285,7 @@ class MeshNode:
         if bus.node_id != router.node_id:
             raise ValueError("bus and router belong to different agents")
         #: The fleet's ids (None: not known, any id is taken): a message from another
-        #: sender, or naming another agent (a RangeSet's peer, a target), is dropped.
+        #: sender, or a RangeSet naming another agent, is dropped.
         #: Kept as given, so an in-process world can add the agents it builds later.
         self.roster: Collection[int] | None = roster
         #: Only this sender's :data:`STATION_KINDS` are taken (None: anyone's).
