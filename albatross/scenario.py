@@ -235,7 +235,7 @@ class Fleet(_S):
 class Mission(_S):
     time_limit_s: Annotated[float, _r(1.0, 86_400.0)] = 3600.0
     #: the ground station's silence before a vehicle is lost (groundstation.vehicle_loss)
-    vehicle_lost_s: Annotated[float, _r(1.0, 3600.0)] = 20.0
+    vehicle_lost_s: Annotated[float, _r(1.0, 3600.0)] = 45.0
 
 
 class Scenario(_S):

@@ -24,11 +24,11 @@ __all__ = ["DEFAULT_LOST_S", "LossWatch"]
 log = logging.getLogger(__name__)
 
 #: Default silence [s] after which a vehicle is lost (the scenario's
-#: ``mission.vehicle_lost_s``). The mesh loses States in runs: on the default scenario's
-#: informed layouts as few as 61 % of a fixed-wing's 1 Hz States reach the station (seed 0),
-#: and a live fixed-wing was once unheard for 15 s; 20 s of silence is beyond that, and
-#: costs 500 m of route at 25 m/s before its share is flown by the others.
-DEFAULT_LOST_S = 20.0
+#: ``mission.vehicle_lost_s``). The flooded mesh loses States in runs: on the default
+#: scenario's informed layout 0, 61 % of a fixed-wing's 1 Hz States reach the station, and
+#: the longest gap between two of a live fixed-wing's is 22 s (a hovering relay's: 10 s).
+#: Twice that is not a gap; it costs 1.1 km of route at 25 m/s before the others fly it.
+DEFAULT_LOST_S = 45.0
 
 
 class LossWatch:

@@ -59,17 +59,17 @@ def test_a_vehicle_is_lost_after_the_silence_and_not_before(caplog):
     s = default_scenario()
     f = _Fleet(s, ["fw1", "fw2"])
     lost_s = f.gs.loss.lost_s
-    assert lost_s == s.mission.vehicle_lost_s == DEFAULT_LOST_S == 20.0
+    assert lost_s == s.mission.vehicle_lost_s == DEFAULT_LOST_S == 45.0
     caplog.set_level(logging.WARNING)
     t = 0.0
-    while t < 40.0:  # fw2 heard every second; fw1 with a 19 s gap (a lossy radio's)
+    while t < 40.0:  # fw2 heard every second; fw1 with a 30 s gap (a lossy mesh's)
         f.state("fw2", t)
-        if not 5.0 < t < 24.0:
+        if not 5.0 < t < 35.0:
             f.state("fw1", t)
         f.step(t)
         t += 0.5
     assert not f.gs.loss.lost and "lost" not in caplog.text
-    for k in range(100):  # fw1 goes silent at 39.5 s
+    for k in range(200):  # fw1 goes silent at 39.5 s
         t = 40.0 + 0.25 * k
         f.state("fw2", t)
         f.step(t)
@@ -81,7 +81,7 @@ def test_a_vehicle_is_lost_after_the_silence_and_not_before(caplog):
     assert v1.lost and v1.silent_s == pytest.approx(t - 39.5) and not v2.lost
     assert st.lost == ["fw1"]
     # once, in the words the fleet's tests look for; on the operators' wire too
-    assert caplog.text.count("vehicle fw1 lost (silent for 20.2 s)") == 1
+    assert caplog.text.count("vehicle fw1 lost (silent for 45.2 s)") == 1
     back = op.decode(op.encode(st), op.StationStatus)
     assert back is not None and back.lost == ["fw1"]
     # heard again: back, and said so
@@ -237,7 +237,7 @@ def test_a_lost_relay_whose_place_the_mesh_needs_is_taken_by_the_others():
         f.step(t)
     sent = []
     f.nodes["r2"].on(wire.RelayReposition, sent.append)
-    while t < 26.0:
+    while t < 51.0:
         t += 0.5
         f.state("fw1", t)
         f.state("r2", t, role=wire.Role.RELAY, mode=wire.Mode.LOITER, vy=0.0)
@@ -254,7 +254,7 @@ def test_a_lost_relay_whose_place_the_mesh_needs_is_taken_by_the_others():
 @pytest.mark.sitl
 def test_a_search_with_a_fixed_wing_killed_still_confirms_the_target():
     """A small zone, the fixed-wings circling while the radar scans; fw1's companion is
-    killed 5 s after the routes go out. The station declares it lost 20 s later, gives its
+    killed 5 s after the routes go out. The station declares it lost 45 s later, gives its
     visits to fw2, and the target is confirmed."""
     from sitl.missions.mission import Fault, run_search
     from tests.test_search import small_search_scenario
@@ -267,7 +267,7 @@ def test_a_search_with_a_fixed_wing_killed_still_confirms_the_target():
     st = keep["station"]
     assert r.fault == "kill:fw1@35" and r.vehicles_lost >= 1 and r.replans >= 1
     assert st.loss.is_lost(node_ids(s)["fw1"])
-    assert r.found and not r.false_confirmation and r.time_to_detect_s > 55.0
+    assert r.found and not r.false_confirmation and r.time_to_detect_s > 80.0
 
 
 def test_a_fault_is_parsed_or_refused_with_its_reason():
