@@ -34,11 +34,12 @@ order; a message seen before is neither delivered nor forwarded again.
 Intake guard
 ------------
 :meth:`MeshNode._on_payload` is the one door of every received sample: a payload that
-does not decode, a message from a sender outside the fleet's roster (when the node knows
-it; or a RangeSet naming one outside it), a kind only the ground station sends (``Plan``, ``RelayReposition``,
-``DetectionAck``) from another sender, and a handler that raises are each dropped, counted
-by reason in :attr:`MeshNode.drops` (:class:`albatross.ratelog.DropLog`, one rate-limited
-line per reason) and the loop goes on: no message kills the process that heard it.
+does not decode, a message from a sender outside the fleet's roster or a RangeSet naming
+one (when the node knows the roster), a kind only the ground station sends (``Plan``,
+``RelayReposition``, ``DetectionAck``) from another sender, and a handler that raises are
+each dropped, counted by reason in :attr:`MeshNode.drops`
+(:class:`albatross.ratelog.DropLog`, one rate-limited line per reason) and the loop goes
+on: no message kills the process that heard it.
 Dropped messages are not forwarded either, so a relay does not spread a forgery.
 """
 
