@@ -114,6 +114,8 @@ class StationStatus(msgspec.Struct, frozen=True):
     target_seen_t: float = 0.0
     lost: list[str] = []  #: the vehicles lost (silent for ``mission.vehicle_lost_s``)
     replans: int = 0  #: plans re-made for a fixed-wing lost or back
+    #: mesh messages the station dropped, by reason (malformed, forged, dated ahead...)
+    dropped: dict[str, int] = {}
 
 
 #: Returns one revolution may hold (the default scenario's: ~40; land clutter adds a few

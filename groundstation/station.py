@@ -752,4 +752,5 @@ class GroundStation:
             sup.issued_at if sup is not None and sup.issued_at is not None else -1.0,
             self.radar.received, sorted(self.names[f] for f in self.pending),
             c.seen_t if c else 0.0,
-            sorted(self.names[f] for f in self.loss.lost), self.replans)
+            sorted(self.names[f] for f in self.loss.lost), self.replans,
+            dropped={**wire.drops.counts, **self.node.drops.counts})
