@@ -94,7 +94,7 @@ def test_a_killed_companion_is_restarted_with_backoff_three_times_then_left_down
         pids.append(c.pid)
         t += delay + 1.0
     # the same command line, the log appended to by each run
-    assert open(f"/proc/{c.pid}/cmdline").read().split("\0")[:-1] == SLEEPER
+    assert f._child(c).args == SLEEPER
     f.kill(c)  # a fourth death within 60 s: left down
     assert f.at(t) and c.state == "down" and "3 restarts within 60 s" in c.reason
     assert not f.at(t + 100.0) and c.state == "down" and not P.alive(c.pid, c.start_ticks)
@@ -211,6 +211,10 @@ def test_fleet_status_says_which_process_is_down_and_why(tmp_path):
 
 
 # -- the whole fleet: a fixed-wing companion killed in a search -------------------------------
+#: The station's silence before a loss here: the tiny fleet's mesh (four relays in a line)
+#: leaves no live fixed-wing unheard that long, and the default 45 s (sized on the default
+#: scenario's flooded mesh) would make the test's outage, and the test, longer.
+LOST_S = 20.0
 def _loss_scenario():
     """The tiny fleet of tests/test_fleet.py with two informed fixed-wings and a zone
     400-1200 m out (four relays), at a seed whose target lies at its far end (4, 1152): 750 m
@@ -224,6 +228,7 @@ def _loss_scenario():
     R = msgspec.structs.replace
     s = tiny_scenario()
     return R(s, name="loss", seed=4, radar=R(s.radar, duration_s=30.0),
+             mission=R(s.mission, vehicle_lost_s=LOST_S),
              zone=R(s.zone, y_min=400.0, y_max=1200.0, split_y=800.0),
              fleet=R(s.fleet, relays=["r1", "r2", "r3", "r4"], fixed_wings=["fw1", "fw2"],
                      informed_fixed_wings=2))
@@ -248,9 +253,9 @@ def _station_lines(run: Path) -> list[tuple[float, str]]:
 def test_a_killed_companion_is_lost_replanned_restarted_and_the_target_confirmed(tmp_path):
     # Acceptance (issue 27, item 3), in the fleet with `kill -9`: the station says "lost",
     # re-plans, the supervisor restarts the companion, it is heard again and gets its plan
-    # back, and the target is confirmed. The restart waits 20 s wall so that the outage
+    # back, and the target is confirmed. The restart waits 30 s wall so that the outage
     # (frozen for the shim's 5 s lockstep grace, then flown on without the companion) is
-    # longer than the station's 10 s of silence on any machine that runs the fleet at 1x
+    # longer than the station's LOST_S of silence on any machine that runs the fleet at 1x
     # real time or more.
     from albatross.config import dump_toml
 
@@ -261,7 +266,7 @@ def test_a_killed_companion_is_lost_replanned_restarted_and_the_target_confirmed
     t_wall = time.monotonic()
     up = subprocess.Popen([sys.executable, "-m", "albatross.cli", "fleet", "up", "--scenario",
                            str(scen), "--run", str(run), "--lockstep", "--camera", "--quiet",
-                           "--restart-delay", "20"], stdout=out, stderr=subprocess.STDOUT,
+                           "--restart-delay", "30"], stdout=out, stderr=subprocess.STDOUT,
                           start_new_session=True)
     search = None
     try:
@@ -321,9 +326,13 @@ def test_a_killed_companion_is_lost_replanned_restarted_and_the_target_confirmed
         t_restart = float(next(ln for ln in sup.splitlines() if "restarted" in ln)
                           .split("t=")[1].split(" s")[0])
         assert t_restart > t_kill, sup
+        # its shim flew on without it after the lockstep grace, and took it back restarted
+        slog = (run / "logs" / f"{fw}.sitl.log").read_text()
+        assert "running on without it" in slog and "lockstep resumed" in slog, slog[-2000:]
         # The restarted companion finds its autopilot again (the lockstep resumes), the
         # station hears it again, and it takes no control by itself: nobody ordered an
-        # ENGAGE after its restart. Heard again before the confirmation, it gets a plan.
+        # ENGAGE after its restart. Heard again before the confirmation, it is re-planned for
+        # (informed: the visits left shared out again, which may leave it none).
         clog = (run / "logs" / f"{fw}.companion.log").read_text().split(
             "=== fleet up: restarted")
         assert len(clog) == 2 and "phase airborne" in clog[1], clog[-1][-2000:]
@@ -331,8 +340,8 @@ def test_a_killed_companion_is_lost_replanned_restarted_and_the_target_confirmed
         # "vehicle fw2 back (heard again after X s lost)": back at the loss's time + X
         back_t = lost_t + float(re.search(rf"vehicle {fw} back \(heard again after ([0-9.]+)",
                                           glog).group(1))
-        if back_t < res["t"]:
-            assert "flying plan" in clog[1], clog[1]
+        if back_t < res["t"]:  # back within the search: the visits left shared out again
+            assert any(f"({fw} back)" in m for _, m in lines), lines
         print(f"fleet loss: {fw} killed at t={t_kill:.1f} s, re-plan (lost) at {lost_t:.1f} s, "
               f"restart at {t_restart:.1f} s ({time.monotonic() - w_kill:.0f} s wall to the "
               f"end), back at {back_t:.1f} s, confirmed at "
