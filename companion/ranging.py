@@ -338,6 +338,7 @@ class RangeBook:
         self._col_s: list[float] = []
         self._pairs_of: dict[int, list[tuple[int, int]]] = {}  # agent -> its pairs
         self.altitudes: dict[int, tuple[float, float]] = {}  # id -> (t, z)
+        self._lut = np.full(0x10000, -1, dtype=np.int32)  # id -> row, in matrix() only
 
     def _count(self, reason: str, n: int = 1) -> None:
         self.dropped[reason] = self.dropped.get(reason, 0) + n
@@ -534,9 +535,15 @@ class RangeBook:
         np.fill_diagonal(D, 0.0)
         if not self._col_i:
             return D, S
-        get = idx.get
-        a = np.array([get(i, -1) for i in self._col_i])
-        b = np.array([get(j, -1) for j in self._col_j])
+        # ids -> rows through a table over the whole id space (one numpy gather per
+        # column, not a dict lookup per pair: the book may hold thousands of pairs).
+        lut = self._lut
+        rows = np.fromiter(idx.keys(), dtype=np.int64, count=len(idx))
+        ok = (rows >= 0) & (rows <= 0xFFFF)
+        lut[rows[ok]] = np.fromiter(idx.values(), dtype=np.int32, count=len(idx))[ok]
+        a = lut[np.asarray(self._col_i, dtype=np.int64)]
+        b = lut[np.asarray(self._col_j, dtype=np.int64)]
+        lut[rows[ok]] = -1
         keep = (a >= 0) & (b >= 0) & (t - np.array(self._col_t) <= self.max_age_s)
         if keep.any():
             a, b = a[keep], b[keep]

@@ -13,6 +13,7 @@ import msgspec
 
 from albatross.clock import WallClock
 from albatross.config import seed_arg
+from albatross.nodes import node_ids
 from albatross.scenario import default_scenario, load_scenario
 from companion import registry
 from companion.bus import Bus, open_bus
@@ -76,7 +77,9 @@ def _run_station(args: argparse.Namespace) -> int:
     # In SITL the mesh goes through the world's simulated radio, registered from outside
     # this package as a bus wrapper; the local links stay on the plain session.
     bus = registry.wrap_bus(SIM_RADIO, inner, 0, "--sim") if args.sim else inner
-    node = MeshNode(bus, MeshRouter(0, relay=False), random_first_seq())
+    # The scenario's ids: a message from, or a RangeSet naming, any other is dropped.
+    node = MeshNode(bus, MeshRouter(0, relay=False), random_first_seq(),
+                    roster=frozenset(node_ids(scenario).values()))
     gs = GroundStation(scenario, node, seed=args.seed, retask=args.retask, shared_clock=args.sim,
                        engage=args.engage)
     proc = StationProcess(gs, node, inner, sim=args.sim,
