@@ -122,6 +122,22 @@ class _Flyer:
                 vy=float(self.vel[1]), vz=0.0, pos_std=3.0, battery=1.0))
 
 
+#: Status fields added after the trace was pinned, left out while at their defaults (the
+#: vehicles lost and the re-plans, the mesh messages dropped): the trace stays comparable.
+_LATER_FIELDS: dict = {"lost": [], "replans": 0, "dropped": {}}
+
+
+def _as_pinned(st: dict) -> dict:
+    """A status as the trace pinned it: the later fields left out while at their defaults,
+    and each vehicle's ``lost`` (while False) and ``silent_s`` (its arrival times are in the
+    trace already)."""
+    out = {k: v for k, v in st.items() if not (k in _LATER_FIELDS and v == _LATER_FIELDS[k])}
+    out["vehicles"] = [{k: v for k, v in view.items()
+                        if k != "silent_s" and not (k == "lost" and not v)}
+                       for view in st["vehicles"]]
+    return out
+
+
 def drive(seed: int = 4, t_end: float = 1500.0) -> dict:
     """Run the script; returns ``{"digest": sha256 of every record, "events": [...]}``
     (the sends but detection acknowledgements, and each change of the status)."""
@@ -197,10 +213,11 @@ def drive(seed: int = 4, t_end: float = 1500.0) -> dict:
         gs.tick(t)
         hub.poll_all()
         st = msgspec.to_builtins(gs.status(t))
-        record("tick", [t, st, gs.plan_id, gs.visits_skipped,
+        record("tick", [t, _as_pinned(st), gs.plan_id, gs.visits_skipped,
                         gs.supervisor.issued_at if gs.supervisor is not None else None])
         brief = {k2: v2 for k2, v2 in st.items()
-                 if k2 not in ("t", "vehicles", "detections", "target_hits", "radar_scans")}
+                 if k2 not in ("t", "vehicles", "detections", "target_hits", "radar_scans")
+                 and not (k2 in _LATER_FIELDS and v2 == _LATER_FIELDS[k2])}
         if brief != last_status:
             last_status = brief
             events.append(["status", [t, brief]])
