@@ -202,16 +202,34 @@ def _extreme(rng: random.Random, fmt: str, length: int, current: Any) -> Any:
     return pick()
 
 
+def _attitude_in_range(rng: random.Random, t_ms: int) -> Any:
+    """An ATTITUDE anywhere in what an autopilot sends: angles to ±2π, rates to ±100 rad/s
+    (companion/link.py ``telemetry_invalid``), the bounds most often."""
+
+    def v(lim: float) -> float:
+        return rng.choice((lim, -lim, 0.0, rng.uniform(-lim, lim), rng.uniform(-0.3, 0.3)))
+
+    return M.MAVLink_attitude_message(t_ms, v(2 * math.pi), v(math.pi / 2), v(2 * math.pi),
+                                      v(100.0), v(100.0), v(100.0))
+
+
 def _structured(messages: Callable[[int], list[Any]], peers: tuple[tuple[int, int], ...],
-                clock: list[int]) -> Callable[[random.Random], bytes]:
+                clock: list[int], step_on: Callable[[random.Random, int], Any] | None = None
+                ) -> Callable[[random.Random], bytes]:
     """A generator of valid messages with one to three fields extreme, from a peer (80 %)
     or a forged sender. ``clock[0]`` goes on by a step per call, so that stamped messages
-    keep being new to a receiver that steps on them."""
+    keep being new to a receiver that steps on them; ``step_on``, if given, makes a quarter
+    of the inputs the in-range message a receiver steps on (with the peer's ids)."""
 
     def gen(rng: random.Random) -> bytes:
         clock[0] += 40
-        t_ms = clock[0] if rng.random() < 0.9 else rng.choice((0, 2 ** 32 - 1, clock[0] - 10_000))
-        msg = rng.choice(messages(t_ms))
+        t_ms = clock[0] if rng.random() < 0.97 else rng.choice((0, 2**32 - 1, clock[0] - 10_000))
+        batch = messages(t_ms)
+        if step_on is not None and rng.random() < 0.25:
+            # A step: a fresh in-range stamp and values anywhere in the range a receiver
+            # takes (its bounds included), so that whatever steps on it runs on them.
+            return _encode(step_on(rng, t_ms), peers[0], rng.randrange(256))
+        msg = rng.choice(batch)
         names, types = msg.fieldnames, msg.fieldtypes
         for _ in range(rng.randint(1, 3)):
             i = rng.randrange(len(names))
@@ -319,8 +337,27 @@ def _companion_setup(personality: str) -> Callable[[], Callable[[Any], bool]]:
             raise RuntimeError(f"fuzz set-up: the {personality} companion did not engage")
         ep = flight.member.companion_ep
         out = flight.member.shim_ep  # the shim's end: what the companion sent
+        comp.fix_source = None  # the fixes are the mesh side's path (sitl/fuzz/mesh.py)
+        # What puts a released link back in control: the autopilot in the offboard mode,
+        # armed, flying and healthy, and the companion told again (the controller and the
+        # target path are what a fuzzed HEARTBEAT would otherwise switch off for good).
+        offboard = 15 if personality == "ardupilot" else 6 << 16
+        autopilot = (M.MAV_AUTOPILOT_ARDUPILOTMEGA if personality == "ardupilot"
+                     else M.MAV_AUTOPILOT_PX4)
+        back = b"".join(_encode(m, _AUTOPILOT, i) for i, m in enumerate((
+            M.MAVLink_heartbeat_message(M.MAV_TYPE_FIXED_WING, autopilot, 0x81 | 0x08,
+                                        offboard, M.MAV_STATE_ACTIVE, 3),
+            M.MAVLink_sys_status_message(0x2F, 0x2F, 0x2F, 100, 22200, 5000, 80, 0, 0, 0, 0,
+                                         0, 0),
+            M.MAVLink_extended_sys_state_message(0, M.MAV_LANDED_STATE_IN_AIR))))
+        count = [0]
 
         def feed(data: Any) -> bool:
+            count[0] += 1
+            if not link.may_send and count[0] % 200 == 0:
+                out.transport.write(back)
+                comp.process(ep.poll())
+                link.engage()
             rejected = link.rx_rejected
             out.transport.write(data)
             msgs = ep.poll()
@@ -407,7 +444,8 @@ def targets() -> list[Target]:
     for pers in ("ardupilot", "px4"):
         out.append(Target(f"companion.{pers}.process", _companion_setup(pers),
                           companion_seeds,
-                          _structured(_companion_messages, comp_peers, [10_000]),
+                          _structured(_companion_messages, comp_peers, [10_000],
+                                      _attitude_in_range),
                           reset_every=20_000))
     for pers in ("ardupilot", "px4"):
         out.append(Target(f"preflight.{pers}.params", _preflight_setup(pers), companion_seeds,
