@@ -312,10 +312,12 @@ class AutopilotLink:
         self._autopilot_heard = False  #: an autopilot HEARTBEAT came (profile or not)
         self._nonfinite_warned: set[str] = set()
         #: What the link refused of its autopilot's messages (fields not finite or out of
-        #: range: never handed to the flight loop), by reason in :attr:`rx_drops`; and the
+        #: range: never handed to the flight loop) or failed on (``rx_faults``), by reason
+        #: in :attr:`rx_drops`; and the
         #: targets it did not send: not finite (``targets_not_finite``) or computed from
         #: telemetry older than the autopilot's command timeout (``stale_targets``).
         self.rx_rejected = 0
+        self.rx_faults = 0
         self.rx_drops = DropLog(log, "autopilot message")
         self.targets_not_finite = 0
         self.stale_targets = 0
@@ -376,7 +378,17 @@ class AutopilotLink:
     def handle(self, msg: Any) -> bool:
         """Take one message from the endpoint (every one: the link filters, see
         :meth:`accepts`); whether it was the companion's (the flight code steps on nothing
-        else)."""
+        else). Never raises: a message the link's own handling fails on is dropped (False)
+        and counted in :attr:`rx_faults`, with one rate-limited line, and the loop goes on."""
+        try:
+            return self._handle(msg)
+        except Exception as exc:  # noqa: BLE001 - one message must not end the companion
+            self.rx_faults += 1
+            self.rx_drops.drop("handler fault", f"{msg.get_type()}: {type(exc).__name__}: "
+                               f"{exc}", where=self.name)
+            return False
+
+    def _handle(self, msg: Any) -> bool:
         if not self.accepts(msg):
             return False
         why = telemetry_invalid(msg)

@@ -190,6 +190,22 @@ def test_an_inf_attitude_neither_crashes_the_companion_nor_reaches_the_autopilot
     assert fl.shim.rx_commands > sent and fl.shim.rx_rejected == 0  # flies on, all finite
 
 
+def test_a_link_handler_that_fails_drops_its_message_and_the_companion_goes_on(monkeypatch):
+    fl = build_flight(rectangle_mission(), load_vehicle_config())
+    fl.fleet.run(2.0)
+    link = fl.companion.link
+
+    def broken(msg: Any, now: float) -> None:
+        raise ValueError("a bug")
+
+    monkeypatch.setattr(link, "_on_timesync", broken)
+    ts = wire(M.MAVLink_timesync_message(0, 5), _AP)
+    assert link.handle(ts) is False and link.rx_faults == 1
+    steps = fl.companion.steps
+    fl.fleet.run(4.0)  # the shim's own TIMESYNC answers fail too: the flight goes on
+    assert fl.companion.steps > steps + 40 and link.may_send
+
+
 def test_the_estimator_takes_no_fix_that_would_make_it_nan():
     kf = HorizontalKF(0.0, 0.0, 0.0, 25.0)
     good = ((4.0, 0.0), (0.0, 4.0))

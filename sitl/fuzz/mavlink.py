@@ -358,12 +358,14 @@ def _companion_setup(personality: str) -> Callable[[], Callable[[Any], bool]]:
                 out.transport.write(back)
                 comp.process(ep.poll())
                 link.engage()
-            rejected = link.rx_rejected
+            rejected, faults = link.rx_rejected, link.rx_faults
             out.transport.write(data)
             msgs = ep.poll()
             comp.process(msgs)
             for m in out.poll():
                 _check_sent(m)
+            if link.rx_faults != faults:  # guarded in flight, a crash of the path here
+                raise AssertionError(f"the link failed on a message: {link.rx_drops.summary()}")
             return bool(msgs) and link.rx_rejected == rejected
 
         return feed
@@ -413,7 +415,7 @@ def _preflight_setup(personality: str) -> Callable[[], Callable[[Any], bool]]:
             msgs = wire.decode(data)
             for msg in msgs:
                 run._take(msg, clock.now())
-                link.handle(msg)
+                link._handle(msg)  # not handle(): its guard would hide a fault
             if len(run.params) != before or not msgs:
                 compare_params(kit, run.params)
             run.too_old()
