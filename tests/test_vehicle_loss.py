@@ -254,20 +254,24 @@ def test_a_lost_relay_whose_place_the_mesh_needs_is_taken_by_the_others():
 @pytest.mark.sitl
 def test_a_search_with_a_fixed_wing_killed_still_confirms_the_target():
     """A small zone, the fixed-wings circling while the radar scans; fw1's companion is
-    killed 5 s after the routes go out. The station declares it lost 45 s later, gives its
-    visits to fw2, and the target is confirmed."""
+    killed at t = 1 s, and the routes made at the map (30 s) give it the target's candidate.
+    The station declares fw1 lost 45 s after its last word, gives its visits to fw2, and
+    fw2 confirms the target (layout 3)."""
     from sitl.missions.mission import Fault, run_search
     from tests.test_search import small_search_scenario
 
     s = small_search_scenario()
     s = R(s, fleet=R(s.fleet, scan_legs=False))
     keep: dict = {}
-    r = run_search(s, "informed", 1, faults=[Fault.parse("kill:fw1@35")],
+    r = run_search(s, "informed", 3, faults=[Fault.parse("kill:fw1@1")],
                    on_finish=lambda w, st: keep.update(station=st))
     st = keep["station"]
-    assert r.fault == "kill:fw1@35" and r.vehicles_lost >= 1 and r.replans >= 1
-    assert st.loss.is_lost(node_ids(s)["fw1"])
-    assert r.found and not r.false_confirmation and r.time_to_detect_s > 80.0
+    assert r.fault == "kill:fw1@1" and r.vehicles_lost == 1 and r.replans == 1
+    assert st.loss.is_lost(node_ids(s)["fw1"]) and [vp.id for vp in st.plan.vehicles] == ["fw2"]
+    assert r.found and not r.false_confirmation
+    assert r.time_to_detect_s > 1.0 + st.loss.lost_s  # after the re-plan
+    # what was seen after the kill, fw2 saw
+    assert {d.sender for d in st.confirmer.detections if d.t > 1.5} == {node_ids(s)["fw2"]}
 
 
 def test_a_fault_is_parsed_or_refused_with_its_reason():
