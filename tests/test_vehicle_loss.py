@@ -310,3 +310,25 @@ def test_the_mesh_floods_around_a_lost_relay():
     hub.nodes.pop(20)
     round_trip(2.0)
     assert [m.t for m in got] == [1.0, 2.0] and got[-1].hops == 1
+
+
+def test_the_search_summary_sets_the_found_share_with_a_fault_beside_without():
+    from sitl.missions.experiments import method_label, search_key, summarise_search
+
+    def row(seed, found, fault=""):
+        return {"method": "informed", "seed": seed, "found": found, "fault": fault,
+                "time_to_detect_s": 100.0 if found else float("inf"),
+                "false_confirmation": False, "position_error_m": 5.0, "sim_time_s": 100.0,
+                "wall_time_s": 10.0, "vehicles_lost": 1 if fault else 0}
+
+    rows = [row(0, True), row(1, True), row(0, True, "kill:fw1@60"),
+            row(1, False, "kill:fw1@60")]
+    assert method_label(rows[2]) == "informed, kill:fw1@60"
+    assert search_key({**rows[2], "footprint": "paper", "camera_rate_hz": 2.0})[4] == \
+        "kill:fw1@60"
+    s = summarise_search(rows, boot=10)
+    assert s["methods"]["informed"]["found_pct"] == 100.0
+    assert s["methods"]["informed, kill:fw1@60"]["found_pct"] == 50.0
+    r = s["fault_ratios"]["informed, kill:fw1@60"]
+    assert (r["layouts"], r["found_ratio"], r["lost_declared"], r["lost_declared_without"]) == \
+        (2, 0.5, 2, 0)
