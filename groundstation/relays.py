@@ -50,6 +50,7 @@ __all__ = [
     "mesh_check",
     "reposition_assignment",
     "reposition_command",
+    "cover_for_lost",
 ]
 
 
@@ -288,3 +289,39 @@ def reposition_command(src: RelayConfiguration, dst: RelayConfiguration,
              for i, p, dd in zip(src.ids, b, dist, strict=True) if dd > 1e-6]
     transit = float(dist.max() / relay_speed) if len(dist) else 0.0
     return RepositionCommand(config_half=dst.half, moves=moves, transit_s=transit)
+
+
+def cover_for_lost(cfg: RelayConfiguration, lost: set[str] | frozenset[str],
+                   base: tuple[float, float, float], bounds: tuple[float, float, float, float],
+                   radio_range: float = 500.0, vehicle_altitude: float = 100.0
+                   ) -> tuple[RelayConfiguration, float, float]:
+    """Configuration ``cfg`` without the relays ``lost``, each lost relay's place taken by the
+    relay whose own place the mesh misses least, where that covers more of ``bounds``
+    (greedy, one lost place after the other, in ``cfg``'s order): a lost spine relay cuts
+    the half off the base, a lattice corner costs a few per cent, so a corner relay fills
+    in for a spine one. Returns the configuration of the relays left (their order kept) and
+    the linked fraction of :func:`mesh_check` before the places were filled, and after."""
+    ids = [r for r in cfg.ids if r not in lost]
+    pos = {r: tuple(cfg.positions[cfg.ids.index(r)]) for r in ids}
+
+    def linked(p: dict) -> float:
+        if not ids:
+            return 0.0
+        return mesh_check(np.array([p[r] for r in ids], float), base, bounds, radio_range,
+                          vehicle_altitude).linked_fraction
+
+    before = now = linked(pos)
+    for r_lost in (r for r in cfg.ids if r in lost):
+        slot = tuple(cfg.positions[cfg.ids.index(r_lost)])
+        best, who = now, None
+        for r in ids:
+            f = linked({**pos, r: slot})
+            if f > best + 1e-9:
+                best, who = f, r
+        if who is not None:
+            pos[who], now = slot, best
+    spine_xy = {tuple(np.round(cfg.positions[i][:2], 6)) for i in cfg.spine}
+    spine = [k for k, r in enumerate(ids) if tuple(np.round(pos[r][:2], 6)) in spine_xy]
+    out = RelayConfiguration(half=cfg.half, ids=ids,
+                             positions=[tuple(map(float, pos[r])) for r in ids], spine=spine)
+    return out, before, now

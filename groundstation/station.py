@@ -82,7 +82,7 @@ from groundstation.plan_delivery import (
 from groundstation.planner import Visit
 from groundstation.radarmap import RadarBuffer, RadarReturns
 from groundstation.relay_supervisor import RelayOrders, RelaySupervisor
-from groundstation.relays import mesh_check, reposition_assignment, reposition_command
+from groundstation.relays import RelayConfiguration, cover_for_lost, reposition_command
 from groundstation.replan import RouteProgress
 from groundstation.retask import FlownRoute, Identified, Retasker
 from groundstation.vehicle_loss import LossWatch
@@ -643,50 +643,38 @@ class GroundStation:
 
     def _relay_lost(self, fid: int, t: float) -> None:
         """A relay lost: the mesh floods around it where others reach; where the half the
-        fixed-wings fly is no longer covered without it, the relays left take up a new
-        configuration (:func:`groundstation.planner.relay_setup` for the relays left),
-        and the move to the far half is re-made for it."""
+        fixed-wings fly is no longer covered without it, the relays left fill its place
+        (:func:`groundstation.relays.cover_for_lost`: the one whose own place the mesh
+        misses least moves there), and the move to the far half is re-made for the relays
+        left, its places filled the same way."""
         s = self.scenario
         sup = self.supervisor
         half = 1 if sup is not None and sup.issued_at is not None else 0
         self._relays_gone.add(fid)
+        gone = {self.names[f] for f in self._relays_gone}
         cfgs, _, _ = planner.relay_setup(s)
-        cur = cfgs[half]
-        alive = [i for i, r in enumerate(cur.ids) if self.ids[r] not in self._relays_gone]
-        zone = s.zone.half(half)
-        full = mesh_check(cur.xyz(), s.fleet.base_station, zone, s.radio.range_m,
-                          s.fixed_wing.altitude_m).linked_fraction
-        now = mesh_check(cur.xyz()[alive], s.fleet.base_station, zone, s.radio.range_m,
-                         s.fixed_wing.altitude_m).linked_fraction
-        if now >= full - 1e-9:
-            self.message = (f"relay {self.names[fid]} lost: the mesh covers half {half} "
-                            "without it")
+
+        def fill(h: int) -> tuple[RelayConfiguration, float, float]:
+            return cover_for_lost(cfgs[h], gone, s.fleet.base_station, s.zone.half(h),
+                                  s.radio.range_m, s.fixed_wing.altitude_m)
+
+        cur, before, after = fill(half)
+        if half == 0:  # the move to the far half, for the relays left
+            far, _, _ = fill(1)
+            self.relay_orders.set_command(reposition_command(cur, far, s.relays.speed_mps))
+        name = self.names[fid]
+        if after <= before + 1e-9:
+            self.message = (f"relay {name} lost: half {half} {100 * before:.1f} % covered "
+                            "by the mesh without it; no relay moves")
             log.warning(self.message)
             return
-        names = [cur.ids[i] for i in alive]
-        try:
-            new = planner.relay_setup(s, relays=names)[0]
-        except ValueError as exc:
-            self.message = (f"relay {self.names[fid]} lost: half {half} is {100 * now:.0f} % "
-                            f"covered, and the relays left cannot cover it ({exc})")
-            log.warning(self.message)
-            return
-        # the relays left go to the new configuration's places, the nearest way
-        here = cur.xyz()[alive]
-        perm = reposition_assignment(here, new[half].xyz())
-        self.relay_orders.order_config(
-            [(self.ids[names[i]], half, *new[half].positions[int(k)])
-             for i, k in enumerate(perm)])
-        if half == 0:
-            placed = [new[0].positions[int(k)] for k in perm]
-            cfg0 = msgspec.structs.replace(new[0], ids=names, positions=placed)
-            perm1 = reposition_assignment(cfg0.xyz(), new[1].xyz())
-            cfg1 = msgspec.structs.replace(new[1], ids=names,
-                                           positions=[new[1].positions[int(k)]
-                                                      for k in perm1])
-            self.relay_orders.set_command(reposition_command(cfg0, cfg1, s.relays.speed_mps))
-        self.message = (f"relay {self.names[fid]} lost: half {half} was {100 * now:.0f} % "
-                        f"covered; {len(names)} relays re-placed")
+        here = {r: p for r, p in zip(cfgs[half].ids, cfgs[half].positions, strict=True)}
+        moved = [(r, p) for r, p in zip(cur.ids, cur.positions, strict=True)
+                 if np.hypot(p[0] - here[r][0], p[1] - here[r][1]) > 1e-6]
+        self.relay_orders.order_config([(self.ids[r], half, *p) for r, p in moved])
+        self.message = (f"relay {name} lost: half {half} {100 * before:.1f} % covered "
+                        f"without it, {100 * after:.1f} % once "
+                        f"{', '.join(r for r, _ in moved)} re-placed")
         log.warning(self.message)
 
     # -- periodic ---------------------------------------------------------------------------

@@ -223,32 +223,57 @@ def test_a_lost_fixed_wing_s_lanes_go_to_the_others_and_come_back_to_it():
         assert np.hypot(*(w - p).T).min() < 1e-6
 
 
-def test_a_lost_relay_whose_place_the_mesh_needs_is_taken_by_the_others():
+def test_a_lost_relay_s_place_is_taken_by_the_one_the_mesh_misses_least():
+    from groundstation.planner import relay_setup
+    from groundstation.relays import cover_for_lost
+
     s = default_scenario()
-    f = _Fleet(s, ["fw1", "r1", "r2"])
+    cfgs, _, _ = relay_setup(s)
+    far = cfgs[1]
+    # r13 is on the far half's spine: without it the far half is cut off the base
+    cfg, before, after = cover_for_lost(far, {"r13"}, s.fleet.base_station, s.zone.half(1),
+                                        s.radio.range_m, s.fixed_wing.altitude_m)
+    assert before == 0.0 and after > 0.98 and "r13" not in cfg.ids
+    slot = far.positions[far.ids.index("r13")]
+    (who,) = [r for r, p in zip(cfg.ids, cfg.positions, strict=True) if p == slot]
+    assert who.startswith("r") and who != "r13"  # a lattice relay the others stand in for
+    # a lattice corner lost: a relay whose place the others cover stands in for it
+    cfg, before, after = cover_for_lost(far, {"r1"}, s.fleet.base_station, s.zone.half(1),
+                                        s.radio.range_m, s.fixed_wing.altitude_m)
+    assert 0.98 < before < 1.0 and after == 1.0
+    # with nothing to gain, nobody moves
+    cfg, before, after = cover_for_lost(far, {"r2"}, s.fleet.base_station, s.zone.half(1),
+                                        s.radio.range_m, s.fixed_wing.altitude_m)
+    assert before == after == 1.0 and cfg.positions == [p for r, p in
+                                                         zip(far.ids, far.positions,
+                                                             strict=True) if r != "r2"]
+
+
+def test_a_lost_relay_is_declared_and_the_move_to_the_far_half_fills_its_place():
+    s = default_scenario()
+    f = _Fleet(s, ["fw1", "r13", "r2"])
     gs = f.gs
     gs.start_search(op.SearchRequest(1, "p1", "parallel"), 0.0)
     t = 0.0
     for _ in range(4):
         t += 1.0
-        for n in ("r1", "r2"):
+        for n in ("r13", "r2"):
             f.state(n, t, role=wire.Role.RELAY, mode=wire.Mode.LOITER, vy=0.0)
         f.state("fw1", t)
         f.step(t)
-    sent = []
-    f.nodes["r2"].on(wire.RelayReposition, sent.append)
-    while t < 51.0:
+    while t < 4.0 + gs.loss.lost_s + 1.0:
         t += 0.5
         f.state("fw1", t)
         f.state("r2", t, role=wire.Role.RELAY, mode=wire.Mode.LOITER, vy=0.0)
         f.step(t)
-        f.nodes["r2"].poll()
-    assert gs.loss.is_lost(f.ids["r1"]) and gs.status(t).lost == ["r1"]
-    assert "relay r1 lost" in gs.message
-    if "re-placed" in gs.message:  # r1 held a place the mesh needed: the others move
-        assert sent and all(m.config == 0 for m in sent)
-        moves = {m.id for m in gs.relay_orders.command.moves}
-        assert "r1" not in moves
+    assert gs.loss.is_lost(f.ids["r13"]) and gs.status(t).lost == ["r13"]
+    assert "relay r13 lost: half 0 100.0 % covered by the mesh without it" in gs.message
+    cmd = gs.relay_orders.command
+    assert "r13" not in {m.id for m in cmd.moves}
+    assert gs.supervisor.command == cmd  # the plan's move, when the fixed-wings ask
+    cfgs = __import__("groundstation.planner", fromlist=["relay_setup"]).relay_setup(s)[0]
+    slot = cfgs[1].positions[cfgs[1].ids.index("r13")]
+    assert any((m.x, m.y, m.z) == slot for m in cmd.moves)
 
 
 @pytest.mark.sitl
