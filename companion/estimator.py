@@ -207,6 +207,19 @@ class HorizontalKF:
             self._dt = dt
         self.kf.predict()
 
+    def restart(self, x: float, y: float, vx: float, vy: float, pos_sigma: float,
+                vel_sigma: float) -> None:
+        """Start again at (x, y) moving at (vx, vy), with these 1-σ [m, m/s] and no
+        correlation: the estimate of another source taken over (the autopilot's own, when
+        the companion starts in flight), or none at all (a large ``pos_sigma``, so the
+        first fix is taken whole). The previous fix is forgotten: a velocity derived across
+        the restart would be the jump, not the motion."""
+        kf = self.kf
+        kf.x = np.array([x, vx, 0.0, y, vy, 0.0], float)
+        p2, v2 = pos_sigma**2, vel_sigma**2
+        kf.P = np.diag([p2, v2, 1.0, p2, v2, 1.0])
+        self._last_fix = None
+
     def at_rest(self) -> None:
         """It is known to stand still (on the runway): velocity and acceleration zero."""
         self.kf.x[[1, 2, 4, 5]] = 0.0

@@ -17,12 +17,24 @@ in its own message and frame:
 The companion's frame is ENU (x east, y north, z up) with yaw the heading clockwise from
 north (ATTITUDE.yaw); MAVLink's local frames are NED. Sent at ``rate_hz`` (>= 5: ArduPilot
 wants >= 4 Hz, PX4 suggests 30-50 Hz for vision; 10 Hz is the default).
+
+The way back: a companion that starts while the vehicle flies (restarted in flight) has
+no estimate of its own, and the autopilot's is the best there is (it holds what it was
+last told and dead-reckons since). :func:`autopilot_position` reads it, in the companion's
+frame, from LOCAL_POSITION_NED (the EKF's own local frame, whose origin is the one this
+frame's SET_GPS_GLOBAL_ORIGIN set: the extnav frame itself) or GLOBAL_POSITION_INT (lat/lon
+on the WGS-84 tangent plane at ``origin``, as the SITL shim's frame; ArduPilot's own
+location offsets use a sphere, a 0.5 % scale difference at these latitudes: 5 m at 1 km
+from the origin). Both autopilots send GLOBAL_POSITION_INT (ArduPilot SRx_POSITION with
+LOCAL_POSITION_NED; PX4 onboard at 50 Hz, LOCAL_POSITION_NED at 30 Hz), neither one while
+it has no position.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -33,6 +45,9 @@ from companion.mavio import mavlink2 as M
 __all__ = [
     "MIN_RATE_HZ",
     "ExternalNav",
+    "AutopilotPosition",
+    "autopilot_position",
+    "geodetic_to_enu",
     "enu_to_ned",
     "body_from_ned",
     "upper_triangle",
@@ -50,6 +65,57 @@ ATTITUDE_SIGMA_RAD = 0.05
 def enu_to_ned(x: float, y: float, z: float) -> tuple[float, float, float]:
     """ENU (east, north, up) -> NED (north, east, down)."""
     return y, x, -z
+
+
+#: WGS-84 semi-major axis [m] and first eccentricity squared.
+_WGS84_A, _WGS84_E2 = 6378137.0, 6.69437999014e-3
+#: A position further than this from the origin [m] is none of this system's (a km-scale
+#: zone): a corrupted message, not an estimate to start from.
+MAX_AUTOPILOT_POSITION_M = 1e6
+
+
+def geodetic_to_enu(lat_deg: float, lon_deg: float,
+                    origin: tuple[float, float, float]) -> tuple[float, float]:
+    """East, north [m] of a latitude and longitude [deg] on the WGS-84 tangent plane at
+    ``origin`` (lat, lon [deg], alt): the meridian and prime-vertical radii at the origin,
+    accurate to centimetres over a mission's few kilometres."""
+    lat0, lon0 = math.radians(origin[0]), math.radians(origin[1])
+    s = math.sin(lat0)
+    w = 1.0 - _WGS84_E2 * s * s
+    m = _WGS84_A * (1.0 - _WGS84_E2) / w**1.5
+    n = _WGS84_A / math.sqrt(w)
+    return ((math.radians(lon_deg) - lon0) * n * math.cos(lat0),
+            (math.radians(lat_deg) - lat0) * m)
+
+
+@dataclass(frozen=True)
+class AutopilotPosition:
+    """The autopilot's own horizontal estimate in the companion's ENU frame."""
+
+    t: float  #: its stamp [s, the autopilot's boot clock]
+    x: float
+    y: float
+    vx: float
+    vy: float
+    source: str  #: the message it came in
+
+
+def autopilot_position(msg: Any, origin: tuple[float, float, float]) -> AutopilotPosition | None:
+    """The autopilot's estimate from a LOCAL_POSITION_NED or GLOBAL_POSITION_INT (None for
+    any other message, and for one not finite or further than
+    :data:`MAX_AUTOPILOT_POSITION_M` from the origin)."""
+    mtype = msg.get_type()
+    if mtype == "LOCAL_POSITION_NED":
+        vals = (float(msg.y), float(msg.x), float(msg.vy), float(msg.vx))
+    elif mtype == "GLOBAL_POSITION_INT":
+        e, n = geodetic_to_enu(msg.lat / 1e7, msg.lon / 1e7, origin)
+        vals = (e, n, msg.vy / 100.0, msg.vx / 100.0)
+    else:
+        return None
+    if not all(math.isfinite(v) for v in vals) or max(abs(vals[0]), abs(vals[1])) \
+            > MAX_AUTOPILOT_POSITION_M or max(abs(vals[2]), abs(vals[3])) > 1e3:
+        return None
+    return AutopilotPosition(msg.time_boot_ms / 1000.0, *vals, source=mtype)
 
 
 def _rotation_ned_from_body(roll: float, pitch: float, yaw: float) -> np.ndarray:

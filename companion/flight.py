@@ -13,22 +13,38 @@ lockstep acknowledgement always; then, if it has one, the vision pipeline
 (:mod:`companion.vision`) runs on the same estimate. Without a mission it circles its
 start point until :meth:`FixedWingCompanion.set_mission` hands it one (a ground-station
 plan). It reads no wall clock and nothing from the simulator.
+
+Where the estimate starts: on the ground (the autopilot says so), at rest at ``start``.
+In the air, ``in_flight_start`` decides: ``"given"`` (the in-process missions, which place
+the vehicle and its companion together) starts at ``start`` at the mission's speed;
+``"autopilot"`` (the companion process, which may be a restart in flight: ``start`` is
+then the runway, km from the vehicle) starts from the autopilot's own estimate
+(LOCAL_POSITION_NED or GLOBAL_POSITION_INT, :func:`companion.extnav.autopilot_position`)
+with the 1-σ :data:`AUTOPILOT_START_SIGMA_M` of dead reckoning, or from the first mesh fix
+if that comes first. Until one of them has, the companion sends no external navigation (it
+would drag the autopilot's estimate to ``start``), no attitude target, and runs no vision;
+an autopilot that has reported no position for :data:`AUTOPILOT_POSITION_WAIT_S` is said
+so in one line. The same holds after a telemetry gap of more than
+:data:`REINIT_GAP_S` in flight (the link lost and back): its own estimate has only
+predicted across the gap, the autopilot's has dead-reckoned through it.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import msgspec
 import numpy as np
 
 from albatross.config import ConfigError, check_range, load_toml
 from companion.control import LateralController, LongitudinalController
-from companion.estimator import AltitudeFilter, HorizontalKF, ImuAcceleration
+from companion.estimator import AltitudeFilter, HorizontalKF, ImuAcceleration, fix_usable
+from companion.extnav import AutopilotPosition, autopilot_position
 from companion.fixes import FixSource
 from companion.link import AutopilotLink
 from companion.pathfollow import follow_orbit, follow_straight_line
@@ -66,6 +82,31 @@ START_WAIT_S = 3.0
 #: Without an IMU, the time constant [s] with which the altitude filter's climb rate
 #: follows the autopilot's (VFR_HUD ``climb``).
 CLIMB_TAU_S = 0.5
+#: 1-σ [m] of the autopilot's own estimate when a companion starts from it in flight: it
+#: has dead-reckoned since its last external navigation, for as long as the companion was
+#: down (a restart: seconds; unknown to the new one). The shim's dead reckoning stays within
+#: 20 m for a minute (tests/test_companion_loss.py); 30 m covers that, and lets the mesh
+#: agent's 6-σ gate take the first fixes that pull it in.
+AUTOPILOT_START_SIGMA_M = 30.0
+#: 1-σ [m/s] of its velocity (ground velocity from the same message; the wind is in it).
+AUTOPILOT_START_VEL_SIGMA = 3.0
+#: The autopilot's position is fresh for a start this long after its stamp [s] (both
+#: autopilots stream it at >= 1 Hz; the companion asks for 2 Hz).
+AUTOPILOT_POSITION_FRESH_S = 2.0
+#: How long [s] a companion starting in flight waits for the autopilot's position before it
+#: says, once, that it has none (it waits on for a mesh fix, its extnav off).
+AUTOPILOT_POSITION_WAIT_S = 5.0
+#: 1-σ [m] of the estimate while it waits: none at all (the first mesh fix is taken whole,
+#: and the agent's gate lets any through).
+UNKNOWN_POSITION_SIGMA_M = 1e4
+#: A telemetry gap longer than this in flight [s] (the link lost and back, a frozen
+#: companion) starts the estimate again as a start in flight does: the link's loss timeout.
+REINIT_GAP_S = 2.0
+
+log = logging.getLogger(__name__)
+
+#: Where an estimate started in flight comes from (see the module docstring).
+InFlightStart = Literal["given", "autopilot"]
 
 
 @dataclass(frozen=True)
@@ -112,7 +153,12 @@ class FixedWingCompanion:
         loiter_speed: float = 25.0,
         loiter_altitude: float = 100.0,
         on_ground: bool | None = None,
+        in_flight_start: InFlightStart = "given",
+        on_event: Callable[[str], None] | None = None,
     ) -> None:
+        if in_flight_start not in ("given", "autopilot"):
+            raise ValueError(f"in_flight_start {in_flight_start!r} is neither 'given' nor "
+                             "'autopilot'")
         self.config = config
         self.link = link
         self.fix_source = fix_source
@@ -123,11 +169,24 @@ class FixedWingCompanion:
         # On the runway it is still; in the air it flies at its speed along its heading.
         # None: the autopilot says which (see step()); until then it is not estimated.
         self._start_known = on_ground is not None
+        self.in_flight_start: InFlightStart = in_flight_start
+        self.on_event = on_event
+        #: where the estimate was started from: "start" (the given one), "autopilot",
+        #: "fix" (a mesh fix); None while a start in flight waits for one of them
+        self.nav_source: str | None = "start"
+        #: the autopilot's own estimate, newest (read only for a start in flight)
+        self.autopilot_position: AutopilotPosition | None = None
+        self._origin = getattr(link, "origin", None)
+        self._pending_since: float | None = None
+        self._said_no_position = False
+        self._start_xy = (x0, y0)
         v_start = 0.0 if on_ground else v0
         self.kf = HorizontalKF(x0, y0, v_start * math.sin(heading0),
                                v_start * math.cos(heading0),
                                pos_sigma0=5.0, jerk_psd=est.jerk_psd,
                                accel_sigma=est.accel_sigma)
+        if on_ground is False and in_flight_start == "autopilot":
+            self._await_position(None)  # told it flies: from the autopilot's estimate
         self.alt = AltitudeFilter(omega=est.baro_crossover_rad_s)
         self.acc = ImuAcceleration(est.accel_lowpass_tau_s)
         lat, lon = config.lateral, config.longitudinal
@@ -220,6 +279,15 @@ class FixedWingCompanion:
                     self.imu.add(sample)
             elif mtype in ("VFR_HUD", "SCALED_PRESSURE"):
                 self.air.handle(m, self.attitudes.now_s)
+            elif (mtype in ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED")
+                  and self.in_flight_start == "autopilot" and self._origin is not None):
+                ap = autopilot_position(m, self._origin)
+                if ap is not None and (mtype == "LOCAL_POSITION_NED"
+                                       or self.autopilot_position is None
+                                       or self.autopilot_position.source != "LOCAL_POSITION_NED"
+                                       or ap.t - self.autopilot_position.t > 1.0):
+                    # The EKF's own frame is preferred while it comes (no projection).
+                    self.autopilot_position = ap
         due = self.attitudes.take()
         if due is not None:
             self.step(*due)
@@ -245,9 +313,24 @@ class FixedWingCompanion:
         self.t = t
         self.steps += 1
         roll, pitch, yaw = att.roll, att.pitch, att.yaw
+        if (dt > REINIT_GAP_S and self.in_flight_start == "autopilot"
+                and self.nav_source is not None and self.link.in_air is not False):
+            self._say(f"telemetry gap of {dt:.1f} s in flight at t={t:.1f} s: the estimate "
+                      "starts again from the autopilot's, external navigation off until then")
+            self._await_position(t)
         # Estimation.
         self.kf.predict(dt)
         fix = self.fix_source.poll(t) if self.fix_source is not None else None
+        if self.nav_source is None:
+            fix = self._start_in_flight(t, t_att, fix, yaw)
+            if self.nav_source is None:
+                # Nothing to fly or tell the autopilot on: its own estimate stays its own.
+                self.lateral.reset()
+                self.longitudinal.reset()
+                self._last_target = None
+                self.link.lockstep_ack(int(att.time_boot_ms))
+                self.link.service()
+                return
         if imu is not None:
             self.imu_steps += 1
             a_w, a_f = self.acc.update(imu.acc, roll, pitch, yaw, dt_c)
@@ -340,8 +423,55 @@ class FixedWingCompanion:
             return False
         if in_air is False:
             self.kf.at_rest()
+        elif self.in_flight_start == "autopilot":
+            self._await_position(t)
         self._start_known = True
         return True
+
+    def _await_position(self, t: float | None) -> None:
+        """A start in flight: no estimate until the autopilot's or a mesh fix gives one."""
+        self.nav_source = None
+        self._pending_since = t
+        self._said_no_position = False
+        x, y = self.kf.position if self._start_known else self._start_xy
+        self.kf.restart(x, y, 0.0, 0.0, UNKNOWN_POSITION_SIGMA_M, AUTOPILOT_START_VEL_SIGMA)
+
+    def _start_in_flight(self, t: float, t_att: float, fix: Any, yaw: float) -> Any:
+        """Start the estimate from the autopilot's own (fresh) or from a usable mesh fix,
+        whichever is there first; the fix to apply this step (a mesh fix that starts it
+        becomes a ``reset`` one, at the airspeed along the heading)."""
+        ap = self.autopilot_position
+        if ap is not None and -1.0 <= t_att - ap.t <= AUTOPILOT_POSITION_FRESH_S:
+            age = max(t_att - ap.t, 0.0)
+            x, y = ap.x + ap.vx * age, ap.y + ap.vy * age
+            self.kf.restart(x, y, ap.vx, ap.vy, AUTOPILOT_START_SIGMA_M,
+                            AUTOPILOT_START_VEL_SIGMA)
+            self.nav_source = "autopilot"
+            self._say(f"in flight at t={t:.1f} s: estimate started from the autopilot's "
+                      f"({ap.source}) at ({x:.0f}, {y:.0f}), sigma "
+                      f"{AUTOPILOT_START_SIGMA_M:g} m")
+            return fix
+        if fix is not None and fix_usable(fix):
+            v = self.air.airspeed(t_att) or self.speed
+            fix = replace(fix, reset=True, vx=v * math.sin(yaw), vy=v * math.cos(yaw))
+            self.nav_source = "fix"
+            self._say(f"in flight at t={t:.1f} s: estimate started from a mesh fix at "
+                      f"({fix.x:.0f}, {fix.y:.0f})")
+            return fix
+        if self._pending_since is None:
+            self._pending_since = t
+        if not self._said_no_position and t - self._pending_since >= AUTOPILOT_POSITION_WAIT_S:
+            self._said_no_position = True
+            self._say(f"in flight at t={t:.1f} s: the autopilot has reported no position for "
+                      f"{AUTOPILOT_POSITION_WAIT_S:g} s; external navigation stays off until "
+                      "a mesh fix")
+        return None
+
+    def _say(self, text: str) -> None:
+        if self.on_event is not None:
+            self.on_event(text)
+        else:
+            log.warning("%s", text)
 
     def _answer_again(self, stamp: int) -> None:
         """A lockstep autopilot resends a step whose answer it did not get: answer it

@@ -336,9 +336,12 @@ class CompanionProcess:
             mission = load_mission(o.mission) if o.mission else rectangle_mission()
         if self.camera is not None:
             self.vision = self._build_vision(self.camera)
+        # Started in flight (a restart), ``--start`` is the runway: the estimate starts
+        # from the autopilot's own instead, and no external navigation goes out until then.
         comp = FixedWingCompanion(self.vehicle, self.link, mission, o.start, fixes,
                                   vision=self.vision, loiter_speed=fw.speed_mps,
-                                  loiter_altitude=fw.altitude_m)
+                                  loiter_altitude=fw.altitude_m, in_flight_start="autopilot",
+                                  on_event=self._say)
         self.follower = PlanFollower(self.node_id, comp, self._send_command,
                                      radius=fw.min_turn_radius, on_event=self._say)
         if o.await_plan and self.mesh is not None:
@@ -436,6 +439,10 @@ class CompanionProcess:
         ground); False, with a printed line, if it is refused here or by the link."""
         assert self.link is not None and self.phases is not None
         ok, why = self.phases.allows(order, Telemetry.from_link(self.link))
+        c = self.companion
+        if (ok and order is Order.ENGAGE and isinstance(c, FixedWingCompanion)
+                and c.nav_source is None):
+            ok, why = False, "no position estimate yet (started in flight)"
         if not ok:
             self._say(f"{order} refused: {why}")
             if order is Order.ENGAGE:

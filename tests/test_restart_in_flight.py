@@ -1,0 +1,200 @@
+"""A companion restarted in flight starts from the autopilot's estimate, not from ``--start``.
+
+``fleet up`` (and systemd on a vehicle) restarts a crashed companion while its fixed-wing
+flies; its command line still says ``--start`` = the runway. Started there, its external
+navigation dragged the autopilot's estimate km off within a second (the GNSS-denied EKF
+holds what it is told). Here, in a lockstep in-process SITL: a companion flies a
+rectangle engaged, on mesh-like fixes; it stops (nothing for RESTART_GAP_S, as a crash
+and the supervisor's delay); a NEW companion object with its own link, as the restarted
+process builds it (``in_flight_start="autopilot"``, ``start`` = (0, 0, 0), 1.5 km from the
+vehicle), starts on the same shim, with no fixes for FIXES_BACK_S (the mesh agent's gate
+holds a restarted companion's first fixes back), then engages and flies its plan again.
+
+The ``given`` case is the hazard itself (the companion before the fix): asserted, so the
+figure is measured in the same run.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import msgspec
+import numpy as np
+import pytest
+
+from companion.flight import FixedWingCompanion, Mission
+from companion.link import AutopilotLink
+from companion.vehicle import load_vehicle_config
+from sitl.autopilot.personality import airframe_params
+from sitl.autopilot.runner import InProcessFleet
+from sitl.autopilot.shim import MISSION_TELEMETRY, AutopilotShim, ShimConfig, TruthLog
+from sitl.missions.single_aircraft import build_flight
+from sitl.world.truth_fixes import NoisyTruthFixes
+
+pytestmark = pytest.mark.sitl
+
+SEED = 3
+VEHICLE = load_vehicle_config()
+ALT, SPEED = 100.0, 25.0
+#: A long rectangle, first leg due north: at the restart the vehicle is ~1.5 km from (0, 0).
+CORNERS = [(0.0, 100.0), (0.0, 2600.0), (400.0, 2600.0), (400.0, 100.0)]
+MISSION = Mission.from_points([(x, y, ALT) for x, y in CORNERS], closed=True, laps=3,
+                              speed=SPEED)
+KILL_S = 60.0
+RESTART_GAP_S = 5.0
+#: The new companion's fixes come back this long after it starts.
+FIXES_BACK_S = 20.0
+#: Flown after the restart (the northern leg's end, the short leg, the long leg back).
+AFTER_S = 150.0
+#: The autopilot's estimate may move this far from the truth [m] while the new companion
+#: starts (its dead reckoning over the gap is a few metres).
+DRAG_LIMIT_M = 50.0
+#: ... and at most this much more than it does with no companion at all [m].
+DRAG_ADDED_M = 20.0
+COLUMNS = TruthLog.COLUMNS
+
+
+def _xte_on_legs(x: np.ndarray, y: np.ndarray, margin: float) -> np.ndarray:
+    """Distance to the rectangle's nearest edge, for samples on a straight (further than
+    ``margin`` from every corner along the edge they are nearest)."""
+    out = []
+    for px, py in zip(x, y, strict=True):
+        best = math.inf
+        for (ax, ay), (bx, by) in zip(CORNERS, CORNERS[1:] + CORNERS[:1], strict=True):
+            L = math.hypot(bx - ax, by - ay)
+            ux, uy = (bx - ax) / L, (by - ay) / L
+            s = (px - ax) * ux + (py - ay) * uy
+            if margin < s < L - margin:
+                best = min(best, abs(-(px - ax) * uy + (py - ay) * ux))
+        out.append(best)
+    a = np.asarray(out)
+    return a[np.isfinite(a)]
+
+
+def fly_restart(name: str, in_flight_start: str | None) -> dict[str, float]:
+    """The flight, the stop and the restart (``in_flight_start`` None: no new companion,
+    the autopilot dead-reckons alone: the reference for the drag)."""
+    w0 = time.perf_counter()
+    cfg = ShimConfig(personality=name, telemetry=MISSION_TELEMETRY)  # type: ignore[arg-type]
+    setup = build_flight(MISSION, VEHICLE, SEED, start=(0.0, 0.0, 0.0), shim_config=cfg)
+    shim, member, fleet = setup.shim, setup.member, setup.fleet
+    rows: list[tuple] = []
+    fleet.run(KILL_S, on_step=lambda t: rows.append(shim.truth_row()))
+    first = np.array([[float(v) for v in r] for r in rows])
+    member.companion = None  # crashed: nothing heard, nothing sent
+    fleet.run(KILL_S + RESTART_GAP_S, on_step=lambda t: rows.append(shim.truth_row()))
+    t0 = shim.t
+    tr0 = shim.truth()
+    est0 = (shim.est.x, shim.est.y)
+    assert math.hypot(tr0.x, tr0.y) > 1000.0  # far from the runway the new one is told
+    if in_flight_start is None:
+        fleet.run(t0 + FIXES_BACK_S, on_step=lambda t: rows.append(shim.truth_row()))
+        tr = np.array([[float(v) for v in r] for r in rows])
+        err = np.hypot(tr[:, 1] - tr[:, COLUMNS.index("est_x")],
+                       tr[:, 2] - tr[:, COLUMNS.index("est_y")])
+        return {"drag_max": float(err[tr[:, 0] > t0].max())}
+    link = AutopilotLink(member.companion_ep, fleet.clock, target_system=cfg.system_id,
+                         loss_timeout_s=VEHICLE.link.loss_timeout_s,
+                         autopilot=VEHICLE.link.autopilot)
+    fixes = NoisyTruthFixes(shim.truth, 2.0, 1.0, np.random.default_rng(SEED + 7),
+                            outage=lambda t: t < t0 + FIXES_BACK_S)
+    events: list[str] = []
+    comp = FixedWingCompanion(VEHICLE, link, MISSION, (0.0, 0.0, 0.0), fixes,
+                              in_flight_start=in_flight_start,  # type: ignore[arg-type]
+                              on_event=events.append)
+    member.companion = comp
+    link.engage()
+    start: dict[str, float] = {}
+
+    def record(t: float) -> None:
+        rows.append(shim.truth_row())
+        if "d_start" not in start and comp.nav_source is not None and comp.steps > 0 \
+                and comp.history:
+            x, y = comp.kf.position
+            start["d_start"] = math.hypot(x - shim.est.x, y - shim.est.y)
+            start["t_start"] = t - t0
+
+    fleet.run(t0 + AFTER_S, on_step=record)
+    tr = np.array([[float(v) for v in r] for r in rows])
+    c = {k: COLUMNS.index(k) for k in ("t", "x", "y", "est_x", "est_y")}
+    t = tr[:, c["t"]]
+    err = np.hypot(tr[:, c["x"]] - tr[:, c["est_x"]], tr[:, c["y"]] - tr[:, c["est_y"]])
+    win = (t > t0) & (t <= t0 + FIXES_BACK_S)
+    margin = 3.0 * VEHICLE.turn_radius(SPEED)
+    before = first[first[:, 0] > 20.0]
+    after = tr[t > t0 + FIXES_BACK_S + 20.0]
+    xte_before = _xte_on_legs(before[:, 1], before[:, 2], margin)
+    xte_after = _xte_on_legs(after[:, c["x"]], after[:, c["y"]], margin)
+    return {
+        "err_at_restart": float(err[t <= t0][-1]),
+        "est0_x": est0[0], "est0_y": est0[1],
+        "drag_max": float(err[win].max()),
+        "d_start": start.get("d_start", math.nan),
+        "t_start": start.get("t_start", math.nan),
+        "xte_before_max": float(xte_before.max()), "xte_after_max": float(xte_after.max()),
+        "xte_after_rms": float(np.sqrt(np.mean(xte_after**2))),
+        "n_after": float(len(xte_after)),
+        "err_end": float(err[-1]),
+        "nav_autopilot": float(comp.nav_source == "autopilot"),
+        "engaged": float(link.may_send),
+        "wall_s": time.perf_counter() - w0,
+        "events": events,  # type: ignore[dict-item]
+    }
+
+
+@pytest.mark.parametrize("name", ["ardupilot", "px4"])
+def test_a_companion_restarted_in_flight_starts_from_the_autopilots_estimate(name):
+    """ArduPlane re-engages and flies its plan; PX4 has taken its offboard-loss action
+    (RTL), and its HEARTBEAT says CRITICAL while in it, so the link does not engage: the
+    companion tells it its own estimate back (no drag) and flies nothing."""
+    r = fly_restart(name, "autopilot")
+    alone = fly_restart(name, None)["drag_max"]
+    print(f"\nrestart in flight [{name}, from the autopilot]: autopilot estimate error "
+          f"{r['err_at_restart']:.1f} m at the restart, max {r['drag_max']:.1f} m over the "
+          f"{FIXES_BACK_S:.0f} s without fixes (dead reckoning alone: {alone:.1f} m); "
+          f"engaged {bool(r['engaged'])}; new estimate {r['d_start']:.1f} m from the "
+          f"autopilot's, {r['t_start']:.2f} s after the start; cross-track max "
+          f"{r['xte_before_max']:.1f} m before, {r['xte_after_max']:.1f} m after (RMS "
+          f"{r['xte_after_rms']:.1f}); wall {r['wall_s']:.1f} s; {r['events']}")
+    assert r["nav_autopilot"] == 1.0
+    assert any("started from the autopilot's" in e for e in r["events"])
+    # What the companion adds to the autopilot's own dead-reckoning error.
+    assert r["drag_max"] < alone + DRAG_ADDED_M, (r, alone)
+    assert r["d_start"] < 30.0 and r["t_start"] < 3.0, r
+    if name == "ardupilot":
+        assert r["engaged"] and r["drag_max"] < DRAG_LIMIT_M, r
+        assert r["n_after"] > 500, r
+        assert r["xte_after_max"] < max(2.0 * r["xte_before_max"], 10.0), r
+        assert r["err_end"] < 20.0, r
+
+
+def test_the_hazard_a_restart_at_its_given_start_drags_the_autopilot_off():
+    """The companion before the fix (``given``: its start is the runway, 1.5 km off)."""
+    r = fly_restart("ardupilot", "given")
+    print(f"\nrestart in flight [ardupilot, at --start (0, 0), the hazard]: autopilot "
+          f"estimate error {r['err_at_restart']:.1f} m at the restart, max "
+          f"{r['drag_max']:.1f} m over the {FIXES_BACK_S:.0f} s without fixes; wall "
+          f"{r['wall_s']:.1f} s")
+    assert r["drag_max"] > 500.0, r
+
+
+@pytest.mark.parametrize("name", ["ardupilot", "px4"])
+def test_on_the_ground_the_estimate_starts_at_start_as_before(name):
+    """Parked and disarmed: the estimate starts at rest at ``start`` and goes out as external
+    navigation at once (the autopilot arms on it); the autopilot's own position plays no
+    part."""
+    base = ShimConfig(personality=name, start="ground", seed=SEED)  # type: ignore[arg-type]
+    cfg = msgspec.structs.replace(base, params={**airframe_params(name), **base.params})
+    shim = AutopilotShim(cfg)
+    fleet = InProcessFleet()
+    member = fleet.add(shim)
+    link = AutopilotLink(member.companion_ep, fleet.clock, target_system=1)
+    comp = FixedWingCompanion(VEHICLE, link, None, (10.0, 20.0, 0.0),
+                              in_flight_start="autopilot")
+    member.companion = comp
+    fleet.run(5.0)
+    assert link.in_air is False and comp.nav_source == "start"
+    x, y = comp.kf.position
+    assert math.hypot(x - 10.0, y - 20.0) < 0.5
+    assert shim.est.has_position and math.hypot(shim.est.x - 10.0, shim.est.y - 20.0) < 1.0
