@@ -33,6 +33,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
+from albatross.ratelog import DropLog
 from companion import wire
 from companion.zenoh_security import check_node_certificate
 
@@ -51,6 +52,8 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+#: Messages whose :func:`subscribe_messages` handler raised, by reason (rate-limited lines).
+drops = DropLog(log, "message")
 
 #: ``callback(key, payload)`` called from :meth:`Bus.poll`.
 Callback = Callable[[str, bytes], None]
@@ -413,7 +416,8 @@ def subscribe_messages(
 
     A malformed message, another version, an unknown type or a message on a key
     that does not match it is logged (one line) and dropped; ``handler`` only
-    ever sees valid messages and no exception reaches the caller of ``poll``.
+    ever sees valid messages and no exception reaches the caller of ``poll`` (one the
+    handler raises is counted in :data:`drops` and logged, rate-limited).
     """
     if topic != "*" and topic not in wire.TOPICS:
         raise ValueError(f"unknown topic {topic!r}; known: {sorted(wire.TOPICS)}")
@@ -421,6 +425,10 @@ def subscribe_messages(
     def _on(key: str, payload: bytes) -> None:
         msg = wire.decode(payload, key)
         if msg is not None:
-            handler(msg)
+            try:
+                handler(msg)
+            except Exception as exc:  # noqa: BLE001 - the docstring's promise: poll goes on
+                drops.drop(f"{type(msg).__name__} handler raised {type(exc).__name__}", exc,
+                           where=key[:80])
 
     return bus.subscribe(f"{wire.KEY_PREFIX}/{topic}/*", _on)
