@@ -67,7 +67,7 @@ from groundstation import local_wire as op
 from groundstation import planner
 from groundstation.confirm import Confirmation, TargetConfirmer, TargetWatch
 from groundstation.control import ORDER_OF_COMMAND, VehicleControl
-from groundstation.fleet_view import FlightTracker, VehicleViews
+from groundstation.fleet_view import FlightState, FlightTracker, VehicleViews
 from groundstation.local_wire import Phase
 from groundstation.patterns import Pose
 from groundstation.plan_delivery import (
@@ -180,6 +180,8 @@ class GroundStation:
         self._lost_share: dict[int, list[np.ndarray]] = {}
         self._adopted: set[int] = set()  #: lost fixed-wings whose lanes others fly now
         self.replans = 0  #: plans re-made for a vehicle lost or back
+        #: per fixed-wing, the plan id it was sent again after it lost its plan
+        self._resent: dict[int, int] = {}
         #: relays lost whose positions the others have taken over (the current half's)
         self._relays_gone: set[int] = set()
         #: the fixed-wings told to engage for the current search request
@@ -260,11 +262,45 @@ class GroundStation:
             return
         if not self.vehicles.on_state(msg, self._t):
             return
+        self._heard(msg.sender)
+        if self._plan_dropped(msg):
+            return  # (not done with it: sent the rest of its route again)
         p = self.delivery.pending.get(msg.sender)
         self.flights.on_state(msg, p is not None and p.acked, self._t)
         self.progress.on_state(msg)
         self.retasker.on_state(msg, confirmed=self.confirmation is not None)
-        self._heard(msg.sender)
+
+    def _plan_dropped(self, msg: wire.State) -> bool:
+        """A fixed-wing seen flying its plan says it loiters far from its route's end: its
+        companion has lost the plan it acknowledged (restarted before the station found it
+        silent for ``lost_s``). It is sent the rest of its route under a new id, once per
+        plan (True); otherwise False."""
+        fid = msg.sender
+        p = self.delivery.pending.get(fid)
+        route = self.progress.routes.get(fid)
+        if (msg.mode != wire.Mode.LOITER or p is None or not p.acked or p.transit
+                or route is None or self.flights.states.get(fid) is not FlightState.FLYING
+                or self._resent.get(fid) == p.plan_id or not self._replannable()
+                or self.plan is None):
+            return False
+        far = 3.0 * self.scenario.fixed_wing.min_turn_radius
+        if float(np.hypot(msg.x - route.waypoints[-1][0], msg.y - route.waypoints[-1][1])) <= far:
+            return False  # at its route's end: done with it
+        left = self.progress.left(fid)
+        if sum(len(h) for h in left) < 2:
+            return False
+        name = self.names[fid]
+        log.warning("%s loiters %.0f m from its route's end: its plan %d is lost (a restarted "
+                    "companion); the rest is sent again", name,
+                    np.hypot(msg.x - route.waypoints[-1][0], msg.y - route.waypoints[-1][1]),
+                    p.plan_id)
+        new = planner.replan_pattern(self.scenario, self.plan.strategy, [name],
+                                     self._poses([name]), [left], [[], []])
+        self._send_replan(new, self._t, f"{name} lost its plan", only=fid)
+        if fid in self.delivery.pending:
+            self._resent[fid] = self.delivery.pending[fid].plan_id
+            self.flights.states[fid] = FlightState.SENT
+        return True
 
     def _heard(self, fid: int) -> None:
         """``fid`` has said something: a lost vehicle is back."""

@@ -357,3 +357,36 @@ def test_the_search_summary_sets_the_found_share_with_a_fault_beside_without():
     r = s["fault_ratios"]["informed, kill:fw1@60"]
     assert (r["layouts"], r["found_ratio"], r["lost_declared"], r["lost_declared_without"]) == \
         (2, 0.5, 2, 0)
+
+
+def test_a_companion_restarted_before_it_is_lost_gets_the_rest_of_its_route(caplog):
+    """Seen flying its plan, fw1 says it loiters halfway along its route (its companion
+    restarted within the loss time, with no plan): it is sent the rest under a new id, once."""
+    s = default_scenario()
+    f = _Fleet(s, ["fw1", "fw2", "fw3"])
+    gs = f.gs
+    gs.start_search(op.SearchRequest(1, "p1", "parallel"), 0.0)
+    routes = {n: _route(f, n) for n in ("fw1", "fw2", "fw3")}
+    _acks(f, 0.0)
+    t = 0.0
+    for k in range(1, 4):
+        t += 1.0
+        for n, w in routes.items():
+            f.fly(n, t, w, k)
+        f.step(t)
+    old = gs.pending[f.ids["fw1"]].plan_id
+    h = gs.progress.passed(f.ids["fw1"])
+    caplog.set_level(logging.WARNING)
+    for _ in range(2):
+        t += 1.0
+        p = routes["fw1"][3]
+        f.state("fw1", t, float(p[0]), float(p[1]), mode=wire.Mode.LOITER)
+        f.step(t)
+    assert "fw1 loiters" in caplog.text and "its plan 1 is lost" in caplog.text
+    new = gs.pending[f.ids["fw1"]]
+    assert new.plan_id > old and not new.acked and caplog.text.count("fw1 loiters") == 1
+    w = _route(f, "fw1")
+    for q in routes["fw1"][h - 1:]:
+        assert np.hypot(*(w - q).T).min() < 1e-6
+    # the others fly on with theirs
+    assert all(gs.pending[f.ids[n]].plan_id == old for n in ("fw2", "fw3"))
