@@ -22,17 +22,25 @@ import time
 import msgspec
 import numpy as np
 import pytest
+from test_telemetry_loop import RecordingLink, attitude, highres, wire
 
-from companion.flight import FixedWingCompanion, Mission
-from companion.link import AutopilotLink
+from companion.estimator import HorizontalKF, PositionFix
+from companion.extnav import autopilot_position, geodetic_to_enu
+from companion.flight import (
+    AUTOPILOT_POSITION_WAIT_S,
+    AUTOPILOT_START_SIGMA_M,
+    FixedWingCompanion,
+    Mission,
+)
+from companion.link import DEFAULT_ORIGIN, AutopilotLink
+from companion.mavio import mavlink2 as M
 from companion.vehicle import load_vehicle_config
+from sitl.autopilot.geodesy import LocalFrame
 from sitl.autopilot.personality import airframe_params
 from sitl.autopilot.runner import InProcessFleet
 from sitl.autopilot.shim import MISSION_TELEMETRY, AutopilotShim, ShimConfig, TruthLog
 from sitl.missions.single_aircraft import build_flight
 from sitl.world.truth_fixes import NoisyTruthFixes
-
-pytestmark = pytest.mark.sitl
 
 SEED = 3
 VEHICLE = load_vehicle_config()
@@ -143,6 +151,7 @@ def fly_restart(name: str, in_flight_start: str | None) -> dict[str, float]:
     }
 
 
+@pytest.mark.sitl
 @pytest.mark.parametrize("name", ["ardupilot", "px4"])
 def test_a_companion_restarted_in_flight_starts_from_the_autopilots_estimate(name):
     """ArduPlane re-engages and flies its plan; PX4 has taken its offboard-loss action
@@ -169,6 +178,7 @@ def test_a_companion_restarted_in_flight_starts_from_the_autopilots_estimate(nam
         assert r["err_end"] < 20.0, r
 
 
+@pytest.mark.sitl
 def test_the_hazard_a_restart_at_its_given_start_drags_the_autopilot_off():
     """The companion before the fix (``given``: its start is the runway, 1.5 km off)."""
     r = fly_restart("ardupilot", "given")
@@ -179,6 +189,7 @@ def test_the_hazard_a_restart_at_its_given_start_drags_the_autopilot_off():
     assert r["drag_max"] > 500.0, r
 
 
+@pytest.mark.sitl
 @pytest.mark.parametrize("name", ["ardupilot", "px4"])
 def test_on_the_ground_the_estimate_starts_at_start_as_before(name):
     """Parked and disarmed: the estimate starts at rest at ``start`` and goes out as external
@@ -198,3 +209,122 @@ def test_on_the_ground_the_estimate_starts_at_start_as_before(name):
     x, y = comp.kf.position
     assert math.hypot(x - 10.0, y - 20.0) < 0.5
     assert shim.est.has_position and math.hypot(shim.est.x - 10.0, shim.est.y - 20.0) < 1.0
+
+
+# -- the pieces, without a simulator ---------------------------------------------------------
+def _gpi(ms: int, e: float, n: float, ve: float = 0.0, vn: float = 25.0) -> object:
+    lat, lon = LocalFrame(DEFAULT_ORIGIN[0], DEFAULT_ORIGIN[1]).to_geodetic_deg(e, n)
+    return wire(M.MAVLink_global_position_int_message(
+        ms, int(round(lat * 1e7)), int(round(lon * 1e7)), 100_000, 100_000,
+        int(vn * 100), int(ve * 100), 0, 0))
+
+
+def test_the_autopilots_position_in_the_companions_frame():
+    """GLOBAL_POSITION_INT on the origin's tangent plane (the shim's frame: a decimetre from
+    its 1e-7° quantisation at 3 km), LOCAL_POSITION_NED as it is; nothing out of range."""
+    ap = autopilot_position(_gpi(5000, 1200.0, -3000.0, 3.0, 24.0), DEFAULT_ORIGIN)
+    assert ap is not None and ap.source == "GLOBAL_POSITION_INT" and ap.t == 5.0
+    assert math.hypot(ap.x - 1200.0, ap.y + 3000.0) < 0.1
+    assert (ap.vx, ap.vy) == pytest.approx((3.0, 24.0))
+    e, n = geodetic_to_enu(*LocalFrame(24.0, 54.0).to_geodetic_deg(-500.0, 800.0),
+                           (24.0, 54.0, 0.0))
+    assert math.hypot(e + 500.0, n - 800.0) < 1e-6
+    lp = wire(M.MAVLink_local_position_ned_message(7000, 40.0, -10.0, -100.0, 20.0, 1.0, 0.0))
+    ap = autopilot_position(lp, DEFAULT_ORIGIN)
+    assert ap is not None and (ap.x, ap.y, ap.vx, ap.vy) == pytest.approx((-10.0, 40.0, 1.0,
+                                                                           20.0))
+    bad = wire(M.MAVLink_local_position_ned_message(7000, math.nan, 0, 0, 0, 0, 0))
+    assert autopilot_position(bad, DEFAULT_ORIGIN) is None
+    far = wire(M.MAVLink_local_position_ned_message(7000, 5e6, 0, 0, 0, 0, 0))
+    assert autopilot_position(far, DEFAULT_ORIGIN) is None
+    assert autopilot_position(attitude(1000), DEFAULT_ORIGIN) is None
+
+
+def test_a_filter_restarted_takes_the_new_state_and_forgets_its_last_fix():
+    kf = HorizontalKF(0.0, 0.0)
+    kf.update_fix(PositionFix(1.0, 1.0, 1.0, ((4.0, 0.0), (0.0, 4.0))), None)
+    kf.restart(100.0, 200.0, 3.0, 24.0, 30.0, 3.0)
+    assert kf.position == (100.0, 200.0) and kf.velocity == (3.0, 24.0)
+    assert np.allclose(kf.position_cov, np.diag([900.0, 900.0]))
+    assert kf._last_fix is None
+
+
+class _Fixes:
+    def __init__(self) -> None:
+        self.next: PositionFix | None = None
+
+    def poll(self, t: float) -> PositionFix | None:
+        fix, self.next = self.next, None
+        return fix
+
+
+def _in_flight(vehicle_link: RecordingLink, fixes: _Fixes | None = None):
+    vehicle_link.origin = DEFAULT_ORIGIN  # type: ignore[attr-defined]
+    events: list[str] = []
+    c = FixedWingCompanion(VEHICLE, vehicle_link, MISSION, (0.0, 0.0, 0.0), fixes,
+                           in_flight_start="autopilot", on_event=events.append)
+    return c, events
+
+
+def test_in_flight_the_estimate_starts_from_the_autopilots_and_extnav_waits_for_it():
+    link = RecordingLink()
+    c, events = _in_flight(link)
+    for k in range(50):  # 2 s: the autopilot's position comes at 1 s
+        msgs = [attitude(40 * k), highres(40_000 * k)]
+        if k == 25:
+            msgs.append(_gpi(1000, 300.0, 1500.0))
+        c.process(msgs)
+    assert c.nav_source == "autopilot" and len(link.acks) == 50
+    n_wait = 25
+    assert len(link.extnav) == 50 - n_wait and len(link.targets) == 50 - n_wait
+    x0, y0 = link.extnav[0][1][:2]
+    assert math.hypot(x0 - 300.0, y0 - 1500.0) < 2.0  # its own estimate back, not (0, 0)
+    assert c.pos_std == pytest.approx(AUTOPILOT_START_SIGMA_M, rel=0.05)
+    assert len(events) == 1 and "started from the autopilot's" in events[0]
+
+
+def test_an_autopilot_without_a_position_leaves_extnav_off_until_a_mesh_fix():
+    """One line once the autopilot has reported no position for AUTOPILOT_POSITION_WAIT_S;
+    a mesh fix then starts the estimate (a reset, at the airspeed along the heading)."""
+    link = RecordingLink()
+    fixes = _Fixes()
+    c, events = _in_flight(link, fixes)
+    n = int((AUTOPILOT_POSITION_WAIT_S + 2.0) / 0.04)
+    for k in range(n):
+        c.process([attitude(40 * k), highres(40_000 * k)])
+    assert c.nav_source is None and not link.extnav and not link.targets
+    assert len(link.acks) == n
+    assert len(events) == 1 and "reported no position" in events[0]
+    fixes.next = PositionFix(n * 0.04, 800.0, -400.0, ((9.0, 0.0), (0.0, 9.0)))
+    c.process([attitude(40 * n), highres(40_000 * n)])
+    assert c.nav_source == "fix" and len(link.extnav) == 1
+    assert math.hypot(link.extnav[0][1][0] - 800.0, link.extnav[0][1][1] + 400.0) < 3.0
+    assert "mesh fix" in events[-1]
+
+
+def test_a_telemetry_gap_in_flight_starts_the_estimate_again_from_the_autopilots():
+    link = RecordingLink()
+    c, events = _in_flight(link)
+    c.process([attitude(0), highres(0), _gpi(0, 0.0, 1000.0)])
+    for k in range(1, 25):
+        c.process([attitude(40 * k), highres(40_000 * k)])
+    assert c.nav_source == "autopilot"
+    sent = len(link.extnav)
+    c.process([attitude(6000), highres(6_000_000)])  # 5 s later: nothing fresh to start on
+    assert c.nav_source is None and len(link.extnav) == sent
+    c.process([attitude(6040), highres(6_040_000), _gpi(6040, 100.0, 1120.0)])
+    assert c.nav_source == "autopilot" and len(link.extnav) == sent + 1
+    assert math.hypot(link.extnav[-1][1][0] - 100.0, link.extnav[-1][1][1] - 1120.0) < 2.0
+    assert any("telemetry gap" in e for e in events)
+
+
+def test_on_the_ground_or_given_the_start_is_as_before():
+    link = RecordingLink()
+    link.in_air, link.armed = False, False
+    c, _ = _in_flight(link)
+    c.process([attitude(0, pitch=0.0), highres(0, alt=0.0), _gpi(0, 500.0, 500.0)])
+    assert c.nav_source == "start" and len(link.extnav) == 1
+    assert math.hypot(*link.extnav[0][1][:2]) < 0.01
+    given = FixedWingCompanion(VEHICLE, RecordingLink(), MISSION, (0.0, 0.0, 0.0))
+    given.process([attitude(0), highres(0), _gpi(0, 500.0, 500.0)])
+    assert given.nav_source == "start" and given.autopilot_position is None
