@@ -18,7 +18,9 @@ goes to the ground station as one ``Command RELEASED`` (the link's typed cause a
 ``wire.ReleaseReason``, the autopilot's mode) and a printed line. An ENGAGE refused -- by
 the flight phase (on the ground, taking off, landing) or by the link (the autopilot says it
 is on the ground) -- is answered the same way, ``RELEASED`` with NOT_AIRBORNE, so the
-station stops sending its copies and the operator sees why. The operator's
+station stops sending its copies and the operator sees why; one refused because the
+companion, started in flight (a restart), has no estimate yet (:mod:`companion.flight`:
+until the autopilot's own position or a mesh fix starts it) says NOT_READY. The operator's
 ARM (only on the ground), TAKEOFF, RETURN and LAND commands go to the link; a DISARM is
 refused (the companion never disarms). The fixed-wing's flight phase
 (:class:`~companion.phases.FlightPhases`) is stepped on the link's telemetry, printed when
@@ -439,14 +441,18 @@ class CompanionProcess:
         ground); False, with a printed line, if it is refused here or by the link."""
         assert self.link is not None and self.phases is not None
         ok, why = self.phases.allows(order, Telemetry.from_link(self.link))
+        code = wire.ReleaseReason.NOT_AIRBORNE
         c = self.companion
         if (ok and order is Order.ENGAGE and isinstance(c, FixedWingCompanion)
                 and c.nav_source is None):
+            # Started in flight: nothing to fly on until the autopilot's estimate (or a mesh
+            # fix) has started its own.
             ok, why = False, "no position estimate yet (started in flight)"
+            code = wire.ReleaseReason.NOT_READY
         if not ok:
             self._say(f"{order} refused: {why}")
             if order is Order.ENGAGE:
-                self._report_release(wire.ReleaseReason.NOT_AIRBORNE, f"engage refused: {why}")
+                self._report_release(code, f"engage refused: {why}")
             return False
         link = self.link
         act = {Order.ARM: link.arm, Order.TAKEOFF: link.takeoff, Order.ENGAGE: link.engage,

@@ -328,3 +328,23 @@ def test_on_the_ground_or_given_the_start_is_as_before():
     given = FixedWingCompanion(VEHICLE, RecordingLink(), MISSION, (0.0, 0.0, 0.0))
     given.process([attitude(0), highres(0), _gpi(0, 500.0, 500.0)])
     assert given.nav_source == "start" and given.autopilot_position is None
+
+
+def test_the_companion_process_starts_in_flight_from_the_autopilot_and_engages_only_then(capsys):
+    from test_companion_process import _silent_udp
+
+    from companion.phases import Order
+    from companion.process import CompanionOptions, CompanionProcess
+
+    proc = CompanionProcess(CompanionOptions(vehicle="fw1", mavlink=_silent_udp(),
+                                             await_plan=True, sim_time=True, duration=1.0))
+    proc.build()
+    try:
+        c = proc.companion
+        assert isinstance(c, FixedWingCompanion) and c.in_flight_start == "autopilot"
+        c.nav_source = None  # (a start in flight until the autopilot's position has come)
+        assert not proc.carry_out(Order.ENGAGE)
+    finally:
+        proc.shutdown()
+    out = capsys.readouterr().out
+    assert "engage refused: no position estimate yet" in out and "(not_ready," in out
