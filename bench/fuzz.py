@@ -4,8 +4,11 @@ Each path gets ``--inputs`` inputs (default 10^6: random bytes, mutated valid en
 in-range messages with NaN/inf/extreme fields and forged ids, valid ones), and the table
 says per path: inputs, accepted, rejected, crashed, the slowest call [ms] and the peak RSS
 of the process so far [MiB] (one process runs every path: the column only grows). The
-issue's acceptance: 0 crashed, no call over 50 ms. Progress goes to stderr every 10^5
-inputs; the last line is JSON (with the first crashes' inputs and tracebacks).
+issue's acceptance: 0 crashed, no call over 50 ms. Each receiver's start-up heap is frozen
+out of the cyclic collector (``gc.freeze``; ``--no-gc-freeze`` leaves it in: its full
+collections then add 100-300 ms pauses to a few feeds of the world-based paths).
+Progress goes to stderr every 10^5 inputs; the last line is JSON (with the first crashes'
+inputs and tracebacks).
 
     .venv/bin/python bench/fuzz.py                              # every path, 10^6 each
     .venv/bin/python bench/fuzz.py --inputs 20000 --paths 'wire.*,station.*'
@@ -14,7 +17,9 @@ inputs; the last line is JSON (with the first crashes' inputs and tracebacks).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import fnmatch
+import gc
 import json
 import sys
 import time
@@ -26,6 +31,16 @@ from albatross.fuzz import PathStats, fuzz_target  # noqa: E402
 from sitl.fuzz import all_targets  # noqa: E402
 
 
+def _frozen(setup):  # type: ignore[no-untyped-def]
+    def wrapped():  # type: ignore[no-untyped-def]
+        gc.unfreeze()
+        feed = setup()
+        gc.collect()
+        gc.freeze()
+        return feed
+    return wrapped
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--inputs", type=int, default=1_000_000, help="inputs per path")
@@ -33,6 +48,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="comma-separated globs of path names (default: every path)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--list", action="store_true", help="print the path names and exit")
+    ap.add_argument("--no-gc-freeze", action="store_true",
+                    help="leave the receiver's start-up heap to the cyclic collector")
     a = ap.parse_args(argv)
     if a.inputs < 1:
         ap.error(f"--inputs {a.inputs}: at least 1")
@@ -43,6 +60,13 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if not targets:
         ap.error(f"--paths {a.paths!r} matches no path (see --list)")
+    if not a.no_gc_freeze:
+        # A receiver built as in flight (a whole in-process world for the companions') is
+        # hundreds of thousands of long-lived objects; a full collection walks them all,
+        # 100-300 ms in the middle of some feed, which is the collector's pause, not the
+        # path's. Frozen after set-up (as a long-running process does after start-up),
+        # the collector walks only what the feeds make.
+        targets = [dataclasses.replace(t, setup=_frozen(t.setup)) for t in targets]
 
     def progress(st: PathStats) -> None:
         print(f"  {st.name}: {st.inputs} inputs, {st.crashed} crashed, slowest "
