@@ -18,9 +18,10 @@ goes to the ground station as one ``Command RELEASED`` (the link's typed cause a
 ``wire.ReleaseReason``, the autopilot's mode) and a printed line. An ENGAGE refused -- by
 the flight phase (on the ground, taking off, landing) or by the link (the autopilot says it
 is on the ground) -- is answered the same way, ``RELEASED`` with NOT_AIRBORNE, so the
-station stops sending its copies and the operator sees why; one refused because the
-companion, started in flight (a restart), has no estimate yet (:mod:`companion.flight`:
-until the autopilot's own position or a mesh fix starts it) says NOT_READY. The operator's
+station stops sending its copies and the operator sees why. One told while the companion,
+started in flight (a restart), has no estimate yet (:mod:`companion.flight`: until the
+autopilot's own position or a mesh fix starts it) waits, and is carried out once it has one
+(a later order drops it). The operator's
 ARM (only on the ground), TAKEOFF, RETURN and LAND commands go to the link; a DISARM is
 refused (the companion never disarms). The fixed-wing's flight phase
 (:class:`~companion.phases.FlightPhases`) is stepped on the link's telemetry, printed when
@@ -238,6 +239,8 @@ class CompanionProcess:
         #: per order code, the ids of the latest orders acted on (their copies share them)
         self._orders_acted: dict[int, deque[int]] = {}
         self._link_lost = False  #: the autopilot link's loss as last reported
+        #: an ENGAGE told before an estimate started in flight had begun: carried out then
+        self._engage_deferred = False
         #: a fixed-wing on the mesh: whether the ground station is still heard
         self.gcs: GcsWatch | None = None
         self._stop = False
@@ -441,18 +444,19 @@ class CompanionProcess:
         ground); False, with a printed line, if it is refused here or by the link."""
         assert self.link is not None and self.phases is not None
         ok, why = self.phases.allows(order, Telemetry.from_link(self.link))
-        code = wire.ReleaseReason.NOT_AIRBORNE
-        c = self.companion
-        if (ok and order is Order.ENGAGE and isinstance(c, FixedWingCompanion)
-                and c.nav_source is None):
-            # Started in flight: nothing to fly on until the autopilot's estimate (or a mesh
-            # fix) has started its own.
-            ok, why = False, "no position estimate yet (started in flight)"
-            code = wire.ReleaseReason.NOT_READY
         if not ok:
             self._say(f"{order} refused: {why}")
             if order is Order.ENGAGE:
-                self._report_release(code, f"engage refused: {why}")
+                self._report_release(wire.ReleaseReason.NOT_AIRBORNE, f"engage refused: {why}")
+            return False
+        c = self.companion
+        self._engage_deferred = False  # a later order overrides an engage still waiting
+        if order is Order.ENGAGE and isinstance(c, FixedWingCompanion) and c.nav_source is None:
+            # Started in flight: nothing to fly on until the autopilot's estimate (or a mesh
+            # fix) has started its own; refused, the station would not engage it again.
+            self._engage_deferred = True
+            self._say("ENGAGE deferred: no position estimate yet (started in flight); "
+                      "engaging once it has one")
             return False
         link = self.link
         act = {Order.ARM: link.arm, Order.TAKEOFF: link.takeoff, Order.ENGAGE: link.engage,
@@ -568,6 +572,11 @@ class CompanionProcess:
             self.mesh.tick(0.0)  # keeps relaying even while the autopilot is silent
         self._check_autopilot_link()
         self._check_ground_station()
+        if (self._engage_deferred and isinstance(c, FixedWingCompanion)
+                and c.nav_source is not None):
+            self._engage_deferred = False
+            self._say(f"estimate started at t={c.t:.1f} s: carrying out the deferred ENGAGE")
+            self.carry_out(Order.ENGAGE)
         if self.phases is not None:
             new = self.phases.update(Telemetry.from_link(self.link))
             if new is not None:

@@ -331,6 +331,8 @@ def test_on_the_ground_or_given_the_start_is_as_before():
 
 
 def test_the_companion_process_starts_in_flight_from_the_autopilot_and_engages_only_then(capsys):
+    """An ENGAGE told before the estimate has started waits for it (refused, the station
+    would not engage the vehicle again)."""
     from test_companion_process import _silent_udp
 
     from companion.phases import Order
@@ -343,8 +345,17 @@ def test_the_companion_process_starts_in_flight_from_the_autopilot_and_engages_o
         c = proc.companion
         assert isinstance(c, FixedWingCompanion) and c.in_flight_start == "autopilot"
         c.nav_source = None  # (a start in flight until the autopilot's position has come)
-        assert not proc.carry_out(Order.ENGAGE)
+        assert proc.link is not None
+        engaged: list[bool] = []
+        proc.link.engage = lambda: engaged.append(True) or True  # type: ignore[method-assign]
+        assert not proc.carry_out(Order.ENGAGE) and not engaged
+        proc.step()
+        assert not engaged
+        c.nav_source = "autopilot"
+        proc.step()
+        assert engaged == [True]
     finally:
         proc.shutdown()
     out = capsys.readouterr().out
-    assert "engage refused: no position estimate yet" in out and "(not_ready," in out
+    assert "ENGAGE deferred: no position estimate yet" in out
+    assert "carrying out the deferred ENGAGE" in out and "released control" not in out
