@@ -105,17 +105,23 @@ def autopilot_position(msg: Any, origin: tuple[float, float, float]) -> Autopilo
     any other message, and for one not finite or further than
     :data:`MAX_AUTOPILOT_POSITION_M` from the origin)."""
     mtype = msg.get_type()
-    if mtype == "LOCAL_POSITION_NED":
-        vals = (float(msg.y), float(msg.x), float(msg.vy), float(msg.vx))
-    elif mtype == "GLOBAL_POSITION_INT":
-        e, n = geodetic_to_enu(msg.lat / 1e7, msg.lon / 1e7, origin)
-        vals = (e, n, msg.vy / 100.0, msg.vx / 100.0)
-    else:
+    try:  # a received message: never raises (a field of another type is no position)
+        if mtype == "LOCAL_POSITION_NED":
+            vals = (float(msg.y), float(msg.x), float(msg.vy), float(msg.vx))
+        elif mtype == "GLOBAL_POSITION_INT":
+            e, n = geodetic_to_enu(msg.lat / 1e7, msg.lon / 1e7, origin)
+            vals = (e, n, msg.vy / 100.0, msg.vx / 100.0)
+        else:
+            return None
+        t = float(msg.time_boot_ms) / 1000.0
+    except (TypeError, ValueError, AttributeError, OverflowError):
         return None
-    if not all(math.isfinite(v) for v in vals) or max(abs(vals[0]), abs(vals[1])) \
-            > MAX_AUTOPILOT_POSITION_M or max(abs(vals[2]), abs(vals[3])) > 1e3:
+    if not all(math.isfinite(v) for v in (t, *vals)):
         return None
-    return AutopilotPosition(msg.time_boot_ms / 1000.0, *vals, source=mtype)
+    if max(abs(vals[0]), abs(vals[1])) > MAX_AUTOPILOT_POSITION_M or max(abs(vals[2]),
+                                                                         abs(vals[3])) > 1e3:
+        return None
+    return AutopilotPosition(t, *vals, source=mtype)
 
 
 def _rotation_ned_from_body(roll: float, pitch: float, yaw: float) -> np.ndarray:
