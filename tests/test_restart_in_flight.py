@@ -359,3 +359,84 @@ def test_the_companion_process_starts_in_flight_from_the_autopilot_and_engages_o
     out = capsys.readouterr().out
     assert "ENGAGE deferred: no position estimate yet" in out
     assert "carrying out the deferred ENGAGE" in out and "released control" not in out
+
+
+@pytest.mark.sitl
+def test_a_real_companion_process_killed_and_started_again_in_flight(tmp_path):
+    """Two processes over UDP in lockstep, ArduPlane: the companion flies a leg north on
+    truth fixes, is SIGKILLed 1.4 km out and started again at once with the same
+    ``--start 0,0,0`` (what ``fleet up`` and systemd do), without fixes: the autopilot's
+    estimate is not dragged to the runway (judged over FIXES_BACK_S, as in-process)."""
+    import queue
+    import signal
+    import subprocess
+    import threading
+
+    from sitl_procs import ENV, EXE, free_udp_ports, stop
+
+    port, fixes = free_udp_ports(2)
+    (tmp_path / "leg.toml").write_text("waypoints = [[0.0, 0.0, 100.0], [0.0, 5000.0, 100.0]]"
+                                       f"\nspeed = {SPEED}\n")
+    truth = tmp_path / "fw1.truth.csv"
+    kill_s, duration = 56.0, 130.0
+    logs = [open(tmp_path / n, "w") for n in ("sitl.log", "c1.log", "c2.log")]  # noqa: SIM115
+    shim = subprocess.Popen(
+        EXE + ["sitl", "--lockstep", "--airborne", "--mavlink", f"udpin:127.0.0.1:{port}",
+               "--seed", str(SEED), "--start", "0,0,0", "--altitude", str(ALT),
+               "--speed", str(SPEED), "--duration", str(duration), "--truth-log", str(truth),
+               "--fix-feed", f"127.0.0.1:{fixes}", "--progress", "--lockstep-grace", "15.0"],
+        env=ENV, stdout=subprocess.PIPE, stderr=logs[0], text=True)
+    args = ["companion", "--engage", "--sim-time", "--mavlink", f"udpout:127.0.0.1:{port}",
+            "--mission", str(tmp_path / "leg.toml"), "--start", "0,0,0"]
+    comp = subprocess.Popen(EXE + args + ["--fixes", f"127.0.0.1:{fixes}"], env=ENV,
+                            stdout=logs[1], stderr=subprocess.STDOUT)
+    comp2 = None
+    lines: queue.Queue[str | None] = queue.Queue()
+
+    def read() -> None:
+        assert shim.stdout is not None
+        for line in shim.stdout:
+            lines.put(line)
+        lines.put(None)
+
+    threading.Thread(target=read, daemon=True).start()
+    killed_at = None
+    try:
+        deadline = time.monotonic() + 180.0  # a hang guard only
+        while True:
+            try:
+                line = lines.get(timeout=max(0.1, deadline - time.monotonic()))
+            except queue.Empty:
+                pytest.fail("the SITL made no progress; see sitl.log / c1.log / c2.log")
+            if line is None:
+                break
+            if line.startswith("progress") and killed_at is None \
+                    and float(line.split()[1]) >= kill_s:
+                comp.send_signal(signal.SIGKILL)
+                comp.wait(timeout=10)
+                killed_at = float(line.split()[1])
+                comp2 = subprocess.Popen(EXE + args, env=ENV, stdout=logs[2],
+                                         stderr=subprocess.STDOUT)
+        assert shim.wait(timeout=60) == 0
+    finally:
+        for p in (comp, comp2, shim):
+            if p is not None:
+                stop(p)
+        for f in logs:
+            f.close()
+    assert killed_at is not None
+    out2 = (tmp_path / "c2.log").read_text()
+    assert "estimate started from the autopilot's (GLOBAL_POSITION_INT)" in out2, out2[-3000:]
+    arr = np.genfromtxt(truth, delimiter=",", names=True)
+    t = arr["t"]
+    err = np.hypot(arr["x"] - arr["est_x"], arr["y"] - arr["est_y"])
+    after = t > killed_at
+    win = after & (t <= killed_at + FIXES_BACK_S)
+    assert math.hypot(arr["x"][after][0], arr["y"][after][0]) > 1000.0
+    # Past the window the estimate is the companion's IMU dead reckoning alone, told to the
+    # autopilot (no fixes at all here): it drifts as that does, reported.
+    print(f"\nrestart in flight [ardupilot, real processes]: killed at t={killed_at:.1f} s, "
+          f"autopilot estimate error {err[~after][-1]:.1f} m then, max {err[win].max():.1f} m "
+          f"over the next {FIXES_BACK_S:.0f} s, {err[after].max():.1f} m by t={t[-1]:.0f} s "
+          f"(no fixes); {[ln for ln in out2.splitlines() if 'in flight' in ln]}")
+    assert err[win].max() < DRAG_LIMIT_M
