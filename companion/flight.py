@@ -318,8 +318,10 @@ class FixedWingCompanion:
             self._say(f"telemetry gap of {dt:.1f} s in flight at t={t:.1f} s: the estimate "
                       "starts again from the autopilot's, external navigation off until then")
             self._await_position(t)
-        # Estimation.
-        self.kf.predict(dt)
+        # Estimation. (Waiting for a start in flight there is nothing to predict: the
+        # uncertainty stays UNKNOWN_POSITION_SIGMA_M, which a State can carry, however long.)
+        if self.nav_source is not None:
+            self.kf.predict(dt)
         fix = self.fix_source.poll(t) if self.fix_source is not None else None
         if self.nav_source is None:
             fix = self._start_in_flight(t, t_att, fix, yaw)
@@ -415,7 +417,9 @@ class FixedWingCompanion:
         """Whether it is on the runway or flying, from the autopilot (ArduPilot's HEARTBEAT
         state, EXTENDED_SYS_STATE), before the first estimation step: at rest on the ground,
         else at its speed; unknown after START_WAIT_S, flying (a companion restarted in
-        flight must not stop its estimate). False while it waits."""
+        flight must not stop its estimate). Flying, ``in_flight_start`` "autopilot" then
+        waits for the autopilot's estimate or a mesh fix (:meth:`_start_in_flight`). False
+        while it waits."""
         if self._t_first is None:
             self._t_first = t
         in_air = self.link.in_air

@@ -440,3 +440,18 @@ def test_a_real_companion_process_killed_and_started_again_in_flight(tmp_path):
           f"over the next {FIXES_BACK_S:.0f} s, {err[after].max():.1f} m by t={t[-1]:.0f} s "
           f"(no fixes); {[ln for ln in out2.splitlines() if 'in flight' in ln]}")
     assert err[win].max() < DRAG_LIMIT_M
+
+
+def test_waiting_long_the_uncertainty_stays_one_a_state_can_carry():
+    """No position from the autopilot and no fix for 10 min: the filter does not predict
+    while it waits, so its sigma stays UNKNOWN_POSITION_SIGMA_M (a State's ``pos_std`` is at
+    most 1e5 m)."""
+    from companion.flight import UNKNOWN_POSITION_SIGMA_M
+
+    link = RecordingLink()
+    c, events = _in_flight(link)
+    for k in range(0, 15_000, 5):  # every fifth step of 10 min
+        c.process([attitude(40 * k), highres(40_000 * k)])
+    assert c.nav_source is None and not link.extnav
+    assert c.pos_std == pytest.approx(UNKNOWN_POSITION_SIGMA_M, rel=1e-3)
+    assert sum("reported no position" in e for e in events) == 1
