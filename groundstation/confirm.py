@@ -70,6 +70,14 @@ class _Cluster:
         self.hits.append((t, sender, conf, banked))
 
 
+#: Detections a confirmer keeps (an hour of three cameras at 2 Hz is 21 600): beyond it the
+#: older half goes. Each detection of the target's type scans the recent ones, so a flood
+#: of them would otherwise make every later one slower, without end.
+MAX_DETECTIONS = 100_000
+#: Clusters a confirmer keeps (each far from the others is one): beyond it the stalest go.
+MAX_CLUSTERS = 10_000
+
+
 class TargetConfirmer:
     """Confirms the target from repeated, consistent detections of its type.
 
@@ -121,13 +129,16 @@ class TargetConfirmer:
         self.min_score_sum = min_score_sum
         self.max_age_s = max_age_s
         self.clusters: list[_Cluster] = []
-        self.detections: list[wire.Detection] = []  #: every detection received, any type
+        #: every detection received, any type (the latest MAX_DETECTIONS at most)
+        self.detections: list[wire.Detection] = []
         self.confirmed: Confirmation | None = None
 
     def add(self, msg: wire.Detection, t: float) -> Confirmation | None:
         """Take one detection (received at ground-station time ``t``); the confirmation once
         it happens (and on every later call), else None."""
         self.detections.append(msg)
+        if len(self.detections) > MAX_DETECTIONS:
+            del self.detections[: MAX_DETECTIONS // 2]
         if self.confirmed is not None:
             return self.confirmed
         if msg.vessel != self.target:
@@ -138,6 +149,9 @@ class TargetConfirmer:
                    default=None)
         if best is None or math.hypot(best.x - msg.x, best.y - msg.y) > self.radius:
             best = _Cluster(msg.x, msg.y, 0.0)
+            if len(self.clusters) >= MAX_CLUSTERS:
+                self.clusters.sort(key=lambda c: max(h[0] for h in c.hits))
+                del self.clusters[: MAX_CLUSTERS // 2]
             self.clusters.append(best)
         best.add(msg.x, msg.y, msg.confidence, msg.t, msg.sender, msg.banked)
         frames = {(h[1], round(h[0], 3)) for h in best.hits}

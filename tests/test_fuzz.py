@@ -119,3 +119,16 @@ def test_range_book_and_localization_stay_bounded_under_forged_ids():
     res = loc.solve(ids, D, {}, S=S, warm={101: (0.0, 0.0)})
     assert loc.trimmed == 1 and len(res.ids) == len(ids)
     assert sum(res.observed) <= loc.max_agents
+
+
+def test_the_confirmer_keeps_a_bounded_record(monkeypatch):
+    from companion import wire
+    from groundstation import confirm
+
+    monkeypatch.setattr(confirm, "MAX_DETECTIONS", 200)
+    monkeypatch.setattr(confirm, "MAX_CLUSTERS", 50)
+    c = confirm.TargetConfirmer("E")
+    for k in range(2000):  # each far from the others: a cluster of its own
+        c.add(wire.Detection(sender=101, seq=k, t=1.0 + k * 1e-3, vessel=4, confidence=0.1,
+                             x=100.0 * k, y=0.0), 1.0)
+    assert len(c.detections) <= 200 and len(c.clusters) <= 50 and c.confirmed is None
