@@ -188,7 +188,7 @@ _FIXED_WING_STREAMS = (
     StreamRequest("VFR_HUD", 5.0),  # airspeed, the no-IMU velocity pseudo-measurement
     StreamRequest("SCALED_PRESSURE", 5.0),
     StreamRequest("EXTENDED_SYS_STATE", 2.0),  # landed state: in_air
-    StreamRequest("GLOBAL_POSITION_INT", 2.0),  # display only, never the estimate
+    StreamRequest("GLOBAL_POSITION_INT", 2.0),  # display; a start in flight (flight.py)
     StreamRequest("SYS_STATUS", 1.0),  # sensor health
 )
 
