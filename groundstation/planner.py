@@ -560,7 +560,7 @@ def plan_from_scans(scenario: Scenario, scans: Sequence[RadarReturns], t_map: fl
 def replan_informed(scenario: Scenario, old: InformedPlan, visits: Sequence[Visit],
                     t: float, ids: Sequence[str], poses: Sequence[Pose],
                     rng: np.random.Generator, spiral_rings: int = 0,
-                    relays_moved: bool = False) -> Plan:
+                    relays_moved: bool = False, relay_wait_s: float = 0.0) -> Plan:
     """The informed plan of the ``visits`` still to fly (of plan ``old``) for the fixed-wings
     ``ids`` from where they are at ``t`` (``poses``): a vehicle lost, or back, changes who
     flies what, not what is flown.
@@ -569,8 +569,12 @@ def replan_informed(scenario: Scenario, old: InformedPlan, visits: Sequence[Visi
     predicted on the new arrival (from ``old.t_map`` along its fitted velocity). The MinMax
     mTSP of :func:`informed_routes` shares them out half by half; a fixed-wing done with
     the first half waits there for the relays unless they have moved already
-    (``relays_moved``). The plan's :class:`InformedPlan` has ``t`` for its map time (its
-    visits' centres are at ``t``) and no scan legs.
+    (``relays_moved``). Each first half lasts ``relay_wait_s`` at least (the relays' transit
+    still to come: their move starts when the fixed-wings are almost done with it, or has
+    started), laps of :func:`groundstation.patterns.relay_wait_loop` added at its end: a
+    fixed-wing given a short first half would otherwise reach the far half long before the
+    relays, out of the mesh's reach. The plan's :class:`InformedPlan` has ``t`` for its map
+    time (its visits' centres are at ``t``) and no scan legs.
     """
     s = scenario
     if len(ids) != len(poses) or not ids:
@@ -585,6 +589,17 @@ def replan_informed(scenario: Scenario, old: InformedPlan, visits: Sequence[Visi
     router.route_half(0, rng)
     if not relays_moved:
         router.wait_for_relays()
+    rad = s.fixed_wing.min_turn_radius
+    lap = 10.0 * rad - 4 * (2 - np.pi / 2) * rad  # (relay_wait_loop's 2.5 R square)
+    mid = np.array(s.zone.half_centre(0))
+    for k in range(len(ids)):
+        short = relay_wait_s * s.fixed_wing.speed_mps - router.elapsed[k]
+        if short > 0:  # (laps rounded up: the relays are there when it is)
+            loop, flown_m = relay_wait_loop(router.poses[k], short + 0.5 * lap, rad, mid)
+            if len(loop):
+                h0 = router.halves_wp[k][0]
+                router.halves_wp[k][0] = np.vstack([h0, loop]) if len(h0) else loop
+                router.elapsed[k] += flown_m
     router.route_half(1, rng)
     vehicles = [VehiclePlan(i, st, hw) for i, st, hw in zip(ids, poses, router.halves_wp,
                                                              strict=True)]

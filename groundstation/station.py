@@ -621,8 +621,12 @@ class GroundStation:
                           else [list(v) for v in plan.informed.visits])
                 left = self.progress.unvisited(visits, rv.removed if rv is not None else set())
                 rng = np.random.default_rng([self.seed, 17, self.replans + 1])
+                transit = self.relay_orders.command.transit_s
+                wait = (max(sup.issued_at + transit - t, 0.0)
+                        if sup is not None and sup.issued_at is not None else transit)
                 new = planner.replan_informed(s, plan.informed, left, t, active, poses, rng,
-                                              self.spiral_rings, relays_moved=moved)
+                                              self.spiral_rings, relays_moved=moved,
+                                              relay_wait_s=wait)
             else:
                 own = [self.progress.left(self.ids[n], rewind=False) for n in active]
                 adopted: list[list[np.ndarray]] = [[], []]

@@ -165,6 +165,11 @@ def test_a_lost_fixed_wing_s_candidates_are_re_planned_among_the_others():
         for p in v.spiral:
             assert np.hypot(*(w - p).T).min() < 1.5
     assert np.hypot(*(gs.plan.vehicles[0].start.xy - w2[1])) < 1.0
+    # its first half lasts as long as the relays' move at least: it does not reach the far
+    # half before them
+    transit = gs.relay_orders.command.transit_s
+    lap_s = (10.0 - 4 * (2 - np.pi / 2)) * s.fixed_wing.min_turn_radius / 25.0
+    assert gs.plan.metrics.half0_time_s["fw2"] >= transit - lap_s / 2
     # fw1 heard again: it gets a plan back, the visits left shared out with it
     t += 1.0
     f.fly("fw1", t, w1, end1 + 1)
