@@ -85,8 +85,11 @@ class PathStats:
     accepted: int = 0
     rejected: int = 0
     crashed: int = 0
-    slowest_s: float = 0.0
+    slowest_s: float = 0.0  #: the slowest call's wall time
     slowest_kind: str = ""
+    #: the most CPU time one call used (this thread's): on a shared machine the wall time
+    #: of a call includes waiting for a core, its CPU time is the path's own cost
+    slowest_cpu_s: float = 0.0
     wall_s: float = 0.0
     peak_rss_mib: float = 0.0
     #: The first few crashes: (generator, input repr, traceback's last lines).
@@ -95,12 +98,13 @@ class PathStats:
 
     def row(self) -> str:
         return (f"{self.name:32s} {self.inputs:9d} {self.accepted:9d} {self.rejected:9d} "
-                f"{self.crashed:7d} {self.slowest_s * 1e3:9.2f} {self.peak_rss_mib:8.0f}")
+                f"{self.crashed:7d} {self.slowest_s * 1e3:9.2f} {self.slowest_cpu_s * 1e3:9.2f} "
+                f"{self.peak_rss_mib:8.0f}")
 
     @staticmethod
     def header() -> str:
         return (f"{'path':32s} {'inputs':>9s} {'accepted':>9s} {'rejected':>9s} "
-                f"{'crashed':>7s} {'max ms':>9s} {'RSS MiB':>8s}")
+                f"{'crashed':>7s} {'max ms':>9s} {'max CPU':>9s} {'RSS MiB':>8s}")
 
 
 def random_bytes(rng: random.Random, max_len: int = 512) -> bytes:
@@ -180,6 +184,7 @@ def fuzz_target(target: Target, n_inputs: int, seed: int = 0, *,
             else:
                 data = rng.choice(seeds)
             stats.by_kind[kind] = stats.by_kind.get(kind, 0) + 1
+            c0 = time.thread_time()
             t0 = time.perf_counter()
             crashed = False
             try:
@@ -191,6 +196,7 @@ def fuzz_target(target: Target, n_inputs: int, seed: int = 0, *,
                     tb = traceback.format_exc().strip().splitlines()[-3:]
                     stats.crashes.append((kind, repr(data)[:200], " | ".join(tb)))
             dt = time.perf_counter() - t0
+            stats.slowest_cpu_s = max(stats.slowest_cpu_s, time.thread_time() - c0)
             if ok:
                 stats.accepted += 1
             elif not crashed:

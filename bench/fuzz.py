@@ -2,7 +2,9 @@
 
 Each path gets ``--inputs`` inputs (default 10^6: random bytes, mutated valid encodings,
 in-range messages with NaN/inf/extreme fields and forged ids, valid ones), and the table
-says per path: inputs, accepted, rejected, crashed, the slowest call [ms] and the peak RSS
+says per path: inputs, accepted, rejected, crashed, the slowest call [ms of wall time],
+the most CPU one call used [ms; the wall time on a shared machine includes waiting for a
+core] and the peak RSS
 of the process so far [MiB] (one process runs every path: the column only grows). The
 issue's acceptance: 0 crashed, no call over 50 ms. Each receiver's start-up heap is frozen
 out of the cyclic collector (``gc.freeze``; ``--no-gc-freeze`` leaves it in: its full
@@ -84,17 +86,21 @@ def main(argv: list[str] | None = None) -> int:
             print(f"    crash ({kind}): {data} -> {tb}", flush=True)
     crashed = sum(r.crashed for r in rows)
     over = [r.name for r in rows if r.slowest_s > 0.050]
+    over_cpu = [r.name for r in rows if r.slowest_cpu_s > 0.050]
     print(f"{len(rows)} paths, {sum(r.inputs for r in rows)} inputs, {crashed} crashed; "
-          f"calls over 50 ms on: {', '.join(over) or 'none'}; "
+          f"calls over 50 ms (wall) on: {', '.join(over) or 'none'}; "
+          f"over 50 ms of CPU on: {', '.join(over_cpu) or 'none'}; "
+          f"peak RSS {max(r.peak_rss_mib for r in rows):.0f} MiB; "
           f"{time.perf_counter() - t0:.0f} s", flush=True)
     print(json.dumps({
         "inputs_per_path": a.inputs, "seed": a.seed,
         "paths": [{"name": r.name, "inputs": r.inputs, "accepted": r.accepted,
                    "rejected": r.rejected, "crashed": r.crashed,
                    "slowest_ms": round(r.slowest_s * 1e3, 3), "slowest_kind": r.slowest_kind,
+                   "slowest_cpu_ms": round(r.slowest_cpu_s * 1e3, 3),
                    "wall_s": round(r.wall_s, 1), "peak_rss_mib": round(r.peak_rss_mib, 1),
                    "by_kind": r.by_kind, "crashes": r.crashes} for r in rows],
-        "crashed": crashed, "over_50ms": over}))
+        "crashed": crashed, "over_50ms": over, "over_50ms_cpu": over_cpu}))
     return 1 if crashed else 0
 
 
