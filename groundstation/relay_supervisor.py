@@ -100,6 +100,16 @@ class RelayOrders:
             return  # no plan yet: nothing to reposition for
         self._order(self.supervisor.on_command(msg, t))
 
+    def stop_waiting_for(self, fid: int, t: float) -> None:
+        """Fixed-wing ``fid`` is lost: the move no longer waits for its request (at ``t``
+        the relays move if every other has asked, or none is left to ask)."""
+        sup = self.supervisor
+        if sup is None or sup.issued_at is not None or fid not in sup.fixed_wings:
+            return
+        sup.fixed_wings = frozenset(sup.fixed_wings) - {fid}
+        if sup.requested >= sup.fixed_wings:  # type: ignore[operator]
+            self._order(sup.issue(t))
+
     def order_config(self, orders: list[tuple[int, int, float, float, float]]) -> None:
         """Send these orders now, each ``(relay id, config, x, y, z)`` (relays re-placed
         after one is lost)."""

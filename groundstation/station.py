@@ -554,6 +554,9 @@ class GroundStation:
         if name in self.scenario.fleet.relays:
             self._relay_lost(fid, t)
             return
+        # The relays' move waits no more for its request: the others would otherwise fly
+        # into the far half before the relays, out of the mesh's reach.
+        self.relay_orders.stop_waiting_for(fid, t)
         if name in self._search_fws and self._replannable():
             if self.plan is not None and self.plan.strategy != "informed":
                 self._lost_share[fid] = self.progress.left(fid)

@@ -395,3 +395,19 @@ def test_a_companion_restarted_before_it_is_lost_gets_the_rest_of_its_route(capl
         assert np.hypot(*(w - q).T).min() < 1e-6
     # the others fly on with theirs
     assert all(gs.pending[f.ids[n]].plan_id == old for n in ("fw2", "fw3"))
+
+
+def test_the_relays_move_without_waiting_for_a_lost_fixed_wing_s_request():
+    from groundstation.planner import relay_setup
+    from groundstation.relay_supervisor import RelayOrders
+
+    s = default_scenario()
+    ids = node_ids(s)
+    orders = RelayOrders(relay_setup(s)[1], ids)
+    orders.new_plan([ids["fw1"], ids["fw2"]], 0.0)
+    ask = wire.Command(sender=ids["fw2"], seq=1, t=50.0, target=0,
+                       code=int(wire.CommandCode.REQUEST_RELAY_CONFIG), params=[1.0])
+    orders.on_command(ask, 50.0)
+    assert orders.supervisor.issued_at is None  # fw1 has not asked
+    orders.stop_waiting_for(ids["fw1"], 105.0)  # lost before it asked
+    assert orders.supervisor.issued_at == 105.0 and orders.due(105.0)
