@@ -32,6 +32,7 @@ senders and keys.
 from __future__ import annotations
 
 import copy
+import itertools
 import math
 import random
 import socket
@@ -637,6 +638,10 @@ def _fixes_target() -> Target:
 # -- the world process ---------------------------------------------------------------------
 
 class _WorldProc:
+    #: A fresh hub name per world: ``id(self)`` repeats once an old world is collected, and
+    #: the process-wide hub of that name still holds the old world's node.
+    _serial = itertools.count()
+
     def __init__(self) -> None:
         from sitl.fleet.world_process import WorldOptions, WorldProcess
 
@@ -645,7 +650,7 @@ class _WorldProc:
         ids = _ids()
         initial = {n: (float(100 * k), 0.0, 30.0) for k, n in enumerate(ids) if n != "base"}
         self.proc = WorldProcess(WorldOptions(scenario=s, run=Path(self._tmp.name),
-                                              bus=f"memory://fuzz-world-{id(self)}",
+                                              bus=f"memory://fuzz-world-{next(self._serial)}",
                                               initial=initial))
 
 
