@@ -490,9 +490,16 @@ def test_ground_station_sends_plans_until_acked_and_orders_the_relays():
     assert gs.status(6.0).relays_repositioned_t == 6.0
 
 
-def _state(fw, t: float, mode: wire.Mode) -> None:
+def _state(fw, t: float, mode: wire.Mode, at: tuple[float, float] = (0.0, 0.0)) -> None:
     fw.send(fw.make(wire.State, t=t, role=wire.Role.FIXED_WING, mode=int(mode), armed=True,
-                    x=0, y=0, z=100, vx=0, vy=25, vz=0, pos_std=3, battery=1))
+                    x=at[0], y=at[1], z=100, vx=0, vy=25, vz=0, pos_std=3, battery=1))
+
+
+def _route_end(gs, fid: int) -> tuple[float, float]:
+    """Where a fixed-wing done with its plan loiters (the station takes a LOITER far from
+    there for a companion that lost its plan)."""
+    x, y = gs.progress.routes[fid].waypoints[-1][:2]
+    return (float(x), float(y))
 
 
 def test_ground_station_says_when_its_plan_is_flown_with_no_target():
@@ -504,7 +511,9 @@ def test_ground_station_says_when_its_plan_is_flown_with_no_target():
     from groundstation.station import GroundStation
 
     s = tiny_scenario()
-    s = R(s, fleet=R(s.fleet, fixed_wings=["fw1", "fw2"]))
+    # The script's States are minutes apart (a fleet sends one a second): no loss here.
+    s = R(s, fleet=R(s.fleet, fixed_wings=["fw1", "fw2"]),
+          mission=R(s.mission, vehicle_lost_s=3600.0))
     hub = MemoryHub()
     gs = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)),
                        flown_grace_s=60.0)
@@ -527,10 +536,10 @@ def test_ground_station_says_when_its_plan_is_flown_with_no_target():
     assert gs.phase == "searching"  # acknowledged, but neither said SEARCH yet
     for fw in fws:
         at(71.0, lambda fw=fw: _state(fw, 71.0, wire.Mode.SEARCH))
-    at(100.0, lambda: _state(fws[0], 100.0, wire.Mode.LOITER))  # fw1 done, fw2 flies on
+    at(100.0, lambda: _state(fws[0], 100.0, wire.Mode.LOITER, _route_end(gs, 101)))  # fw1 done
     at(200.0, lambda: None)
     assert gs.phase == "searching"
-    at(210.0, lambda: _state(fws[1], 210.0, wire.Mode.LOITER))
+    at(210.0, lambda: _state(fws[1], 210.0, wire.Mode.LOITER, _route_end(gs, 102)))
     at(269.0, lambda: None)
     assert gs.phase == "searching"  # late detections may still come
     at(270.0, lambda: None)
@@ -565,7 +574,9 @@ def test_a_fixed_wing_with_nothing_to_fly_is_not_waited_for(monkeypatch):
 
     monkeypatch.setattr(station, "plan_messages", fw2_gets_nothing)
     s = tiny_scenario()
-    s = R(s, fleet=R(s.fleet, fixed_wings=["fw1", "fw2"]))
+    # The script's States are tens of seconds apart (a fleet sends one a second): no loss.
+    s = R(s, fleet=R(s.fleet, fixed_wings=["fw1", "fw2"]),
+          mission=R(s.mission, vehicle_lost_s=3600.0))
     hub = MemoryHub()
     gs = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)),
                        flown_grace_s=10.0)
@@ -574,7 +585,8 @@ def test_a_fixed_wing_with_nothing_to_fly_is_not_waited_for(monkeypatch):
     assert set(gs.pending) == {101} and gs.status(0.0).plan_vehicles == ["fw1"]
     for t, heard in ((1.0, lambda: _ack_plan(fw, gs.plan_id, 1.0)),
                      (2.0, lambda: _state(fw, 2.0, wire.Mode.SEARCH)),
-                     (50.0, lambda: _state(fw, 50.0, wire.Mode.LOITER)), (61.0, lambda: None)):
+                     (50.0, lambda: _state(fw, 50.0, wire.Mode.LOITER, _route_end(gs, 101))),
+                     (61.0, lambda: None)):
         gs.set_time(t)
         heard()
         hub.poll_all()
