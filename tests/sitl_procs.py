@@ -4,9 +4,11 @@ environment, free UDP ports, and a stop that never leaves a process behind."""
 from __future__ import annotations
 
 import os
+import queue
 import socket
 import subprocess
 import sys
+import threading
 
 __all__ = ["EXE", "ENV", "free_udp_ports", "stop"]
 
@@ -35,3 +37,18 @@ def stop(proc: subprocess.Popen) -> None:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+
+
+def stdout_lines(proc: subprocess.Popen) -> queue.Queue[str | None]:
+    """A queue of ``proc``'s stdout lines, read by a daemon thread, then None at its end: a
+    test waits on it with a timeout instead of blocking on a process that hangs."""
+    lines: queue.Queue[str | None] = queue.Queue()
+
+    def read() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            lines.put(line)
+        lines.put(None)
+
+    threading.Thread(target=read, daemon=True).start()
+    return lines

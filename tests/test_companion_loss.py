@@ -53,7 +53,6 @@ import math
 import queue
 import signal
 import subprocess
-import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -63,7 +62,7 @@ from typing import Any
 import numpy as np
 import pytest
 from pymavlink import mavutil
-from sitl_procs import ENV, EXE, free_udp_ports, stop
+from sitl_procs import ENV, EXE, free_udp_ports, stdout_lines, stop
 
 from companion.flight import FixedWingCompanion, Mission
 from companion.link import AutopilotLink
@@ -339,15 +338,7 @@ def test_arduplane_real_companion_process_killed_mid_flight(tmp_path: Path):
                "--mission", str(tmp_path / "leg.toml"), "--start", "0,0,0",
                "--fixes", f"127.0.0.1:{fixes}"],
         env=ENV, stdout=subprocess.DEVNULL, stderr=comp_err)
-    lines: queue.Queue[str | None] = queue.Queue()
-
-    def read() -> None:
-        assert shim.stdout is not None
-        for line in shim.stdout:
-            lines.put(line)
-        lines.put(None)
-
-    threading.Thread(target=read, daemon=True).start()
+    lines = stdout_lines(shim)
     killed_at = None
     try:
         deadline = time.monotonic() + 120.0  # a hang guard only: the run takes seconds

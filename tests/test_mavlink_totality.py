@@ -24,14 +24,13 @@ import math
 import queue
 import signal
 import subprocess
-import threading
 import time
 from pathlib import Path
 from typing import Any
 
 import pytest
 from pymavlink import mavutil
-from sitl_procs import ENV, EXE, free_udp_ports, stop
+from sitl_procs import ENV, EXE, free_udp_ports, stdout_lines, stop
 
 import companion.flight as flight_mod
 from albatross.fuzz import fuzz_target
@@ -327,15 +326,7 @@ def test_a_real_companion_process_stopped_for_10_s_sends_no_stale_target(tmp_pat
                "--mission", str(tmp_path / "leg.toml"), "--start", "0,0,0",
                "--fixes", f"127.0.0.1:{fixes}"],
         env=ENV, stdout=subprocess.DEVNULL, stderr=comp_err)
-    lines: queue.Queue[str | None] = queue.Queue()
-
-    def read() -> None:
-        assert shim.stdout is not None
-        for line in shim.stdout:
-            lines.put(line)
-        lines.put(None)
-
-    threading.Thread(target=read, daemon=True).start()
+    lines = stdout_lines(shim)
     stopped_w = resumed_w = None
     resumed_t = 0.0
     try:

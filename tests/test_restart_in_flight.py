@@ -370,9 +370,8 @@ def test_a_real_companion_process_killed_and_started_again_in_flight(tmp_path):
     import queue
     import signal
     import subprocess
-    import threading
 
-    from sitl_procs import ENV, EXE, free_udp_ports, stop
+    from sitl_procs import ENV, EXE, free_udp_ports, stdout_lines, stop
 
     port, fixes = free_udp_ports(2)
     (tmp_path / "leg.toml").write_text("waypoints = [[0.0, 0.0, 100.0], [0.0, 5000.0, 100.0]]"
@@ -391,15 +390,7 @@ def test_a_real_companion_process_killed_and_started_again_in_flight(tmp_path):
     comp = subprocess.Popen(EXE + args + ["--fixes", f"127.0.0.1:{fixes}"], env=ENV,
                             stdout=logs[1], stderr=subprocess.STDOUT)
     comp2 = None
-    lines: queue.Queue[str | None] = queue.Queue()
-
-    def read() -> None:
-        assert shim.stdout is not None
-        for line in shim.stdout:
-            lines.put(line)
-        lines.put(None)
-
-    threading.Thread(target=read, daemon=True).start()
+    lines = stdout_lines(shim)
     killed_at = None
     try:
         deadline = time.monotonic() + 180.0  # a hang guard only
