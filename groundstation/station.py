@@ -784,4 +784,6 @@ class GroundStation:
             self.radar.received, sorted(self.names[f] for f in self.pending),
             c.seen_t if c else 0.0,
             sorted(self.names[f] for f in self.loss.lost), self.replans,
-            dropped={**wire.drops.counts, **self.node.drops.counts})
+            # Its own node's drops: wire.drops counts every decoder of this process (an
+            # in-process mission's companions, a test's earlier fuzz run).
+            dropped=dict(self.node.drops.counts))

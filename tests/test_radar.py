@@ -232,7 +232,7 @@ def test_the_radar_buffer_keeps_a_map_and_all_while_a_search_waits():
     assert len(buf.scans) == buf.window + 2  # two spare, for a search asked for meanwhile
 
 
-def test_a_malformed_radar_message_is_dropped_with_a_log_line(caplog):
+def test_a_malformed_radar_message_is_dropped_with_a_log_line(caplog, monkeypatch):
     """The station takes radar revolutions from its local link: a payload whose lists
     differ in length, or that holds a NaN or a negative spread, is dropped (one line), not
     handed to the radar map."""
@@ -248,6 +248,9 @@ def test_a_malformed_radar_message_is_dropped_with_a_log_line(caplog):
     bad = [[op.OPERATOR_VERSION, 0.0, [0.1], [1.0, 5.0], [2.0], [3.0]],
            [op.OPERATOR_VERSION, 0.0, [0.1], [math.nan], [2.0], [3.0]],
            [op.OPERATOR_VERSION, 0.0, [0.1], [1.0], [2.0], [-1.0]]]
+    # No rate limit here (the limit's own test is in test_wire): each has its line, even
+    # when an earlier test of this process dropped operator payloads seconds ago.
+    monkeypatch.setattr(op.drops, "every_s", 0.0)
     with caplog.at_level(logging.WARNING, logger="groundstation.local_wire"):
         for b in bad:
             assert op.decode(msgspec.msgpack.encode(b), op.RadarScanMsg) is None
