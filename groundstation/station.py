@@ -182,6 +182,8 @@ class GroundStation:
         self.replans = 0  #: plans re-made for a vehicle lost or back
         #: per fixed-wing, the plan id it was sent again after it lost its plan
         self._resent: dict[int, int] = {}
+        #: each fixed-wing's mode in its State before the latest
+        self._prev_mode: dict[int, int] = {}
         #: relays lost whose positions the others have taken over (the current half's)
         self._relays_gone: set[int] = set()
         #: the fixed-wings told to engage for the current search request
@@ -263,22 +265,27 @@ class GroundStation:
         if not self.vehicles.on_state(msg, self._t):
             return
         self._heard(msg.sender)
-        if self._plan_dropped(msg):
+        prev = self._prev_mode.get(msg.sender)
+        self._prev_mode[msg.sender] = msg.mode
+        if self._plan_dropped(msg, prev):
             return  # (not done with it: sent the rest of its route again)
         p = self.delivery.pending.get(msg.sender)
         self.flights.on_state(msg, p is not None and p.acked, self._t)
         self.progress.on_state(msg)
         self.retasker.on_state(msg, confirmed=self.confirmation is not None)
 
-    def _plan_dropped(self, msg: wire.State) -> bool:
-        """A fixed-wing seen flying its plan says it loiters far from its route's end: its
-        companion has lost the plan it acknowledged (restarted before the station found it
-        silent for ``lost_s``). It is sent the rest of its route under a new id, once per
-        plan (True); otherwise False."""
+    def _plan_dropped(self, msg: wire.State, prev: int | None) -> bool:
+        """A fixed-wing seen flying its plan says it loiters far from its route's end, right
+        after flying it (``prev``, its State before, said SEARCH or TRANSIT): its companion has
+        lost the plan it acknowledged (restarted before the station found it silent for
+        ``lost_s``). It is sent the rest of its route under a new id, once per plan (True);
+        otherwise False. A vehicle a pilot took back says RELEASED first, and then LOITER
+        while an operator's ENGAGE waits for the autopilot: that plan is not lost."""
         fid = msg.sender
         p = self.delivery.pending.get(fid)
         route = self.progress.routes.get(fid)
-        if (msg.mode != wire.Mode.LOITER or p is None or not p.acked or p.transit
+        if (msg.mode != wire.Mode.LOITER or prev not in (wire.Mode.SEARCH, wire.Mode.TRANSIT)
+                or p is None or not p.acked or p.transit
                 or route is None or self.flights.states.get(fid) is not FlightState.FLYING
                 or self._resent.get(fid) == p.plan_id or not self._replannable()
                 or self.plan is None):
