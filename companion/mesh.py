@@ -357,11 +357,15 @@ class MeshNode:
             self.drops.drop("station's kind from another node",
                             f"{typ.__name__} from {msg.sender}")
             return
-        decision = self.router.on_receive(msg)
-        if decision.forward is not None:
-            key, data = _encoded(decision.forward)
-            self.bus.publish(key, data)
-            self.bytes_sent += len(data)
+        try:
+            decision = self.router.on_receive(msg)
+            if decision.forward is not None:
+                key, data = _encoded(decision.forward)
+                self.bus.publish(key, data)
+                self.bytes_sent += len(data)
+        except Exception as exc:  # noqa: BLE001 - no payload may end the receive loop
+            self.drops.drop("forward failed", f"{typ.__name__}: {type(exc).__name__}: {exc}")
+            return
         if decision.deliver:
             handlers = self._dispatch.get(typ)
             if handlers is None:

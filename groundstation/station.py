@@ -253,9 +253,13 @@ class GroundStation:
         more than ``MAX_AHEAD_S`` past the station's clock (it would hide every later true
         one: an older State is ignored). Counted and logged (rate-limited) with the mesh
         node's drops."""
-        if type(msg) is wire.State and self._clocked and msg.t > self._t + MAX_AHEAD_S:
-            self.node.drops.drop("State dated ahead", f"{self.names[msg.sender]} at t="
-                                 f"{msg.t:.1f} s, the station's {self._t:.1f} s")
+        # Only where the vehicles' stamps are the station's clock (SITL); on hardware each
+        # companion's clock starts at its own epoch (vehicles.clocks_at holds the offsets).
+        if (type(msg) is wire.State and self.shared_clock and self._clocked
+                and msg.t > self._t + MAX_AHEAD_S):
+            who = self.names.get(msg.sender, msg.sender)
+            self.node.drops.drop("State dated ahead", f"{who} at t={msg.t:.1f} s, the "
+                                 f"station's {self._t:.1f} s")
             return True
         return False
 

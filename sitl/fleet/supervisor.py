@@ -172,7 +172,11 @@ class Supervisor:
         w.due = None
         if s.pid is not None:
             P.kill_group(s.pid)  # what the dead leader started in its group goes with it
-        proc = self.spawn(s)
+        try:
+            proc = self.spawn(s)
+        except OSError as exc:  # its program gone, no memory left: down, not the launcher
+            self._down(s, f"restart failed: {exc}", f"{s.name} could not be started again")
+            return
         self.children.append(proc)
         w.proc = proc
         w.restarts_at.append(now)
