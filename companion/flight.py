@@ -236,14 +236,6 @@ class FixedWingCompanion:
         self.set_mission(hold_mission(wx, wy, wz, self.mission.speed, radius))
 
     @property
-    def has_estimate(self) -> bool:
-        """Whether there is a position estimate to fly on: not before the autopilot has said
-        whether the vehicle flies (a start in flight then waits), nor while a start in flight
-        waits for the autopilot's estimate or a mesh fix."""
-        return self.nav_source is not None and (self._start_known
-                                                or self.in_flight_start == "given")
-
-    @property
     def pos_std(self) -> float:
         """1-σ horizontal uncertainty of the estimate along its worst axis [m]: the square
         root of the position covariance's larger eigenvalue (what a State and a detection

@@ -451,7 +451,7 @@ class CompanionProcess:
             return False
         c = self.companion
         self._engage_deferred = False  # a later order overrides an engage still waiting
-        if order is Order.ENGAGE and isinstance(c, FixedWingCompanion) and not c.has_estimate:
+        if order is Order.ENGAGE and isinstance(c, FixedWingCompanion) and c.nav_source is None:
             # Started in flight: nothing to fly on until the autopilot's estimate (or a mesh
             # fix) has started its own; refused, the station would not engage it again.
             self._engage_deferred = True
@@ -572,16 +572,15 @@ class CompanionProcess:
             self.mesh.tick(0.0)  # keeps relaying even while the autopilot is silent
         self._check_autopilot_link()
         self._check_ground_station()
+        if (self._engage_deferred and isinstance(c, FixedWingCompanion)
+                and c.nav_source is not None):
+            self._engage_deferred = False
+            self._say(f"estimate started at t={c.t:.1f} s: carrying out the deferred ENGAGE")
+            self.carry_out(Order.ENGAGE)
         if self.phases is not None:
             new = self.phases.update(Telemetry.from_link(self.link))
             if new is not None:
                 self._say(f"phase {new} at t={c.t:.1f} s")
-        # After the phases have taken this step's telemetry: an ENGAGE deferred before the
-        # autopilot said the vehicle flies is judged on the phase that says so.
-        if self._engage_deferred and isinstance(c, FixedWingCompanion) and c.has_estimate:
-            self._engage_deferred = False
-            self._say(f"estimate started at t={c.t:.1f} s: carrying out the deferred ENGAGE")
-            self.carry_out(Order.ENGAGE)
         if self.step_log is not None and isinstance(c, FixedWingCompanion):
             self.step_log.write(c.history)
         if self.follower is not None:

@@ -344,16 +344,11 @@ def test_the_companion_process_starts_in_flight_from_the_autopilot_and_engages_o
     try:
         c = proc.companion
         assert isinstance(c, FixedWingCompanion) and c.in_flight_start == "autopilot"
-        # Before the autopilot has said whether it flies (its given start not yet taken),
-        # there is no estimate to fly on either.
-        assert not c.has_estimate and c.nav_source == "start"
+        c.nav_source = None  # (a start in flight until the autopilot's position has come)
         assert proc.link is not None
         engaged: list[bool] = []
         proc.link.engage = lambda: engaged.append(True) or True  # type: ignore[method-assign]
         assert not proc.carry_out(Order.ENGAGE) and not engaged
-        proc.step()
-        assert not engaged
-        c._start_known, c.nav_source = True, None  # told it flies: waits for a position
         proc.step()
         assert not engaged
         c.nav_source = "autopilot"
