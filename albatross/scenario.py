@@ -233,7 +233,9 @@ class Fleet(_S):
 
 
 class Mission(_S):
-    time_limit_s: Annotated[float, _r(1.0, 86_400.0)] = 3600.0
+    #: the search's time limit [s] (MBZIRC's hour): a search ends at the target's
+    #: confirmation or here; plans flown without one are followed by the station's next round
+    limit_s: Annotated[float, _r(1.0, 86_400.0)] = 3600.0
     #: the ground station's silence before a vehicle is lost (groundstation.vehicle_loss)
     vehicle_lost_s: Annotated[float, _r(1.0, 3600.0)] = 45.0
 

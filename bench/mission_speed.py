@@ -73,7 +73,7 @@ def inprocess(sim_s: float | None) -> dict:
     s = default_scenario()
     if sim_s is not None:
         s = msgspec.structs.replace(s, mission=msgspec.structs.replace(s.mission,
-                                                                    time_limit_s=sim_s))
+                                                                    limit_s=sim_s))
     r = run_search(s, "parallel", 0, stop_at_confirmation=False, grace_s=0.0)
     return {"sim_s": r.sim_time_s, "wall_s": r.wall_time_s,
             "rtf": r.sim_time_s / r.wall_time_s, "frames_rendered": r.frames_rendered,

@@ -47,7 +47,7 @@ def scenario():
              fleet=R(s.fleet, fixed_wings=["fw1", "fw2"], relays=[f"r{i}" for i in range(1, 6)],
                      informed_fixed_wings=2,
                      anchors=[Anchor("a1", -25.0, -25.0, 2.0), Anchor("a2", 25.0, 25.0, 2.0)]),
-             mission=R(s.mission, time_limit_s=1800.0))
+             mission=R(s.mission, limit_s=1800.0))
 
 
 class _Flyer:

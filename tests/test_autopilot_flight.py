@@ -124,7 +124,7 @@ def small_scenario() -> Scenario:
         fleet=replace(s.fleet, fixed_wings=["fw1"], relays=["r1", "r2"],
                       informed_fixed_wings=1,
                       anchors=[Anchor("a1", -25.0, -25.0, 2.0), Anchor("a2", 25.0, 25.0, 2.0)]),
-        mission=replace(s.mission, time_limit_s=900.0))
+        mission=replace(s.mission, limit_s=900.0))
 
 
 class Pilot:

@@ -66,7 +66,7 @@ CASES = [
     Case(S, "spacing_m = 300.0", "spacing_m = nan", "relays.spacing_m", "finite"),
     Case(S, "[radio]\nrange_m = 500.0", "[radio]\nrange_m = inf", "radio.range_m"),
     Case(S, "speed_max_mps = 3.0", "speed_max_mps = nan", "vessels.speed_max_mps"),
-    Case(S, "time_limit_s = 3600.0", "time_limit_s = inf", "mission.time_limit_s"),
+    Case(S, "limit_s = 3600.0", "limit_s = inf", "mission.limit_s"),
     # -- scenario: out of range, with physical sense
     Case(S, "x_max = 1000.0", "x_max = -2000.0", "zone.x_max", "above zone.x_min"),
     Case(S, "split_y = 1100.0", "split_y = 5000.0", "zone.split_y", "inside the zone"),
@@ -81,7 +81,7 @@ CASES = [
     Case(S, "speed_min_mps = 0.0\nspeed_max_mps = 3.0",
          "speed_min_mps = 2.0\nspeed_max_mps = 1.0", "vessels.speed_max_mps",
          "at least vessels.speed_min_mps"),
-    Case(S, "time_limit_s = 3600.0", "time_limit_s = 1e7", "mission.time_limit_s"),
+    Case(S, "limit_s = 3600.0", "limit_s = 1e7", "mission.limit_s"),
     Case(S, 'target_type = "E"', 'target_type = "Z"', "vessels.target_type", "one of"),
     # -- scenario: wrong types and unknown keys
     Case(S, "speed_mps = 25.0", "speed_mps = '25'", "fixed_wing.speed_mps", "a string"),
@@ -90,7 +90,7 @@ CASES = [
     Case(S, "seed = 0", "seed = 1.5", "seed", "an integer"),
     Case(S, "[runway]\nx = 0.0\ny = 0.0\nsize_m = 50.0", "", "runway", "a table",
          top="runway = [0.0, 0.0]"),
-    Case(S, "[mission]\ntime_limit_s = 3600.0", "", "mission", "a table", top="mission = 5"),
+    Case(S, "[mission]\nlimit_s = 3600.0", "", "mission", "a table", top="mission = 5"),
     Case(S, "x_min = -1000.0", "x_min = [-1000.0]", "zone.x_min", "an array"),
     Case(S, "[mission]", "[mission]\ntime_limit = 60", "mission.time_limit", "unknown key"),
     Case(S, "", "colour = 'red'", "colour", "unknown key"),

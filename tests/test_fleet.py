@@ -50,7 +50,7 @@ def tiny_scenario():
              fleet=R(s.fleet, fixed_wings=["fw1"], relays=["r1", "r2"],
                      informed_fixed_wings=1,
                      anchors=[Anchor("a1", -25.0, -25.0, 2.0), Anchor("a2", 25.0, 25.0, 2.0)]),
-             mission=R(s.mission, time_limit_s=600.0))
+             mission=R(s.mission, limit_s=600.0))
 
 
 # -- the radio across processes ---------------------------------------------------------------

@@ -342,7 +342,7 @@ def test_one_ground_station_in_process_in_the_fleet_and_in_albatross_plan():
     from sitl.missions.plan_truth import simulated_informed_plan
 
     s = default_scenario()
-    s = msgspec.structs.replace(s, mission=msgspec.structs.replace(s.mission, time_limit_s=40.0))
+    s = msgspec.structs.replace(s, mission=msgspec.structs.replace(s.mission, limit_s=40.0))
     seed = 0
 
     def keep_plans(node, node_id: int, into: dict) -> None:

@@ -101,7 +101,7 @@ def _time_limit(args: argparse.Namespace) -> float:
     if path is None and not args.bus and (args.run / "scenario.toml").is_file():
         path = args.run / "scenario.toml"
     scenario = load_scenario(path) if path is not None else default_scenario()
-    return scenario.mission.time_limit_s
+    return scenario.mission.limit_s
 
 
 @dataclass

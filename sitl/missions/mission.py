@@ -344,7 +344,7 @@ def run_coverage(scenario: Scenario, pattern: str, seed: int = 0,
             on_progress(t, 100 * cov.fraction)
 
     t_wall = time.perf_counter()
-    world.run(s.mission.time_limit_s, until=lambda: progress.all_done, on_step=on_step)
+    world.run(s.mission.limit_s, until=lambda: progress.all_done, on_step=on_step)
     wall = time.perf_counter() - t_wall
     plan = station.plan
     if on_finish is not None:
@@ -494,7 +494,7 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
         on_start(world, station)
     ask_for_search(station, strategy)
     t_wall = time.perf_counter()
-    world.run(s.mission.time_limit_s, until=watch.until, on_step=watch.on_step)
+    world.run(s.mission.limit_s, until=watch.until, on_step=watch.on_step)
     wall = time.perf_counter() - t_wall
     world.close()
     if on_finish is not None:
