@@ -25,11 +25,14 @@ from pathlib import Path
 
 import numpy as np
 
+from albatross.scenario import Mission
 from companion.detector_config import DEFAULT_RATE_HZ
 
 __all__ = ["PAPER_TABLE_I", "run_coverage_job", "coverage_experiment", "summarise",
            "write_coverage_outputs", "SEARCH_METHODS", "run_search_job", "search_experiment",
-           "read_search_rows", "summarise_search", "write_search_outputs", "method_label"]
+           "read_search_rows", "summarise_search", "write_search_outputs", "method_label",
+           "DEFAULT_LIMIT_S", "times_at_limit", "wilcoxon_p", "paired_comparison",
+           "search_markdown"]
 
 #: Table I of the paper: mean of 3 runs, 3 fixed-wings at 25 m/s and 100 m.
 PAPER_TABLE_I = {
@@ -283,51 +286,158 @@ def median_iqr(v: np.ndarray) -> tuple[float, float, float]:
     return float(q[1]), float(q[0]), float(q[2])
 
 
-def _paired_ratio(a: dict, b: dict, boot: int, seed: int) -> dict | None:
-    """Ratio of the medians of method ``a`` over method ``b`` (rows by seed) on the layouts
-    both flew, with a paired bootstrap 95 % CI; None if they share no layout."""
+#: The search's limit a summary counts a miss at when it is given none: the scenario's
+#: default ``mission.limit_s`` (MBZIRC's hour).
+DEFAULT_LIMIT_S = Mission().limit_s
+
+#: Fewest layouts with unequal times (ties dropped) for a Wilcoxon p: below 6 the exact
+#: two-sided p cannot fall under 0.05 whatever the times, so a p there tells no method apart.
+MIN_WILCOXON_PAIRS = 6
+
+
+def times_at_limit(rows: Sequence[dict], limit_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Time to detect of each row, a miss counted at the limit, and which rows are hits.
+
+    A miss is a row not found (a false confirmation included) or found after ``limit_s``:
+    the search would have ended at the limit, so that is the time a user waits before
+    knowing it failed. Counting it at the limit (not at +inf) gives every row a finite time,
+    so means and ratios of means exist, and they weigh a miss as the time it costs.
+    """
+    t = np.array([float(r["time_to_detect_s"]) if r["found"] else np.inf for r in rows])
+    hit = np.isfinite(t) & (t <= limit_s)
+    return np.where(hit, t, limit_s), hit
+
+
+def _stats(t: np.ndarray) -> tuple[float, float, float]:
+    """Median, mean and p90 of times: the quantiles are observed times (``inverted_cdf``: the
+    lower median of an even count), as the table has always printed them."""
+    med, p90 = np.quantile(t, [0.5, 0.9], method="inverted_cdf", axis=-1)
+    return med, t.mean(axis=-1), p90
+
+
+def _ratio(a: np.ndarray | float, b: np.ndarray | float) -> np.ndarray:
+    """a / b, NaN where b is 0 (two take-off detections at t = 0), without a warning."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(b > 0, a / np.where(b > 0, b, 1.0), np.nan)
+
+
+def wilcoxon_p(ta: np.ndarray, tb: np.ndarray) -> tuple[float, int, str]:
+    """Two-sided Wilcoxon signed-rank p of paired times, with the number of untied pairs it
+    rests on and, where it is NaN, why.
+
+    Tied layouts (equal times: both missed, both at the limit) are dropped, as the test's
+    own zero method does; they are reported beside it as ties. scipy would answer all
+    ties with p = 1 and a warning, which reads as evidence of equality: NaN says there is
+    none either way.
+    """
+    from scipy.stats import wilcoxon
+
+    d = np.asarray(ta, float) - np.asarray(tb, float)
+    n = int(np.count_nonzero(d))
+    if len(d) == 0:
+        return math.nan, 0, "no layout flown by both"
+    if n == 0:
+        return math.nan, 0, "every layout ties"
+    if n < MIN_WILCOXON_PAIRS:
+        return (math.nan, n, f"{n} untied layout{'s' if n > 1 else ''}, fewer than "
+                f"{MIN_WILCOXON_PAIRS}: no p could fall under 0.05")
+    return float(wilcoxon(d[d != 0]).pvalue), n, ""
+
+
+def paired_comparison(ta: np.ndarray, tb: np.ndarray, boot: int, seed: int) -> dict:
+    """Method a against method b on the same layouts (``ta[i]``, ``tb[i]``: layout i, misses
+    at the limit): who is faster how often, the Wilcoxon p, and the ratios a / b of the
+    medians, means and p90s with paired bootstrap 95 % CIs.
+
+    The bootstrap draws layouts with replacement and keeps each layout's two times together,
+    so the CI holds what the layouts share (a hard layout is hard for both). The draws are
+    those the summary has always made (one ``integers`` call per resample from
+    ``default_rng(seed)``): with no miss among the rows, the median CI is the one it gave.
+    A resample whose b statistic is 0 has no ratio and is left out of the CI.
+    """
+    n = len(ta)
+    rng = np.random.default_rng(seed)
+    idx = np.array([rng.integers(0, n, n) for _ in range(boot)]).reshape(boot, n)
+    sa, sb = _stats(ta[idx]), _stats(tb[idx])
+    pa, pb = _stats(ta), _stats(tb)
+    p, n_untied, why = wilcoxon_p(ta, tb)
+    out: dict = {"layouts": n}
+    for name, x, y, bx, by_ in zip(("median", "mean", "p90"), pa, pb, sa, sb, strict=True):
+        r = _ratio(bx, by_)
+        r = r[np.isfinite(r)]
+        lo, hi = np.quantile(r, [0.025, 0.975]) if len(r) else (math.nan, math.nan)
+        out[f"{name}_ratio"] = float(_ratio(x, y))
+        out[f"{name}_ratio_ci95"] = [float(lo), float(hi)]
+    out.update({
+        "a_faster_pct": 100.0 * float(np.mean(ta < tb)),
+        "b_faster_pct": 100.0 * float(np.mean(ta > tb)),
+        "ties_pct": 100.0 * float(np.mean(ta == tb)),
+        "wilcoxon_p": p, "wilcoxon_untied": n_untied, "wilcoxon_reason": why})
+    return out
+
+
+def _paired_ratio(a: dict, b: dict, boot: int, seed: int,
+                  limit_s: float = DEFAULT_LIMIT_S) -> dict | None:
+    """Method ``a`` against method ``b`` (rows by seed) on the layouts both flew
+    (:func:`paired_comparison`), a miss at ``limit_s``; None if they share no layout.
+
+    ``ci95`` and ``faster_pct`` are the median ratio's CI and ``a_faster_pct`` under the
+    names the summary gave them first; ``per_layout_ratio_median`` is the median of the
+    per-layout ratios over the layouts both found.
+    """
     common = sorted(set(a) & set(b))
     if not common:
         return None
-
-    def times(rs: dict) -> np.ndarray:
-        return np.array([rs[k]["time_to_detect_s"] if rs[k]["found"] else np.inf
-                         for k in common])
-
-    ta, tb = times(a), times(b)
-    rng = np.random.default_rng(seed)
-    bs = []
-    for _ in range(boot):
-        idx = rng.integers(0, len(common), len(common))
-        bs.append(median_iqr(ta[idx])[0] / median_iqr(tb[idx])[0])
-    lo, hi = np.quantile(np.array(bs), [0.025, 0.975])
-    both = np.isfinite(ta) & np.isfinite(tb)
-    return {"layouts": len(common), "median_ratio": float(median_iqr(ta)[0] / median_iqr(tb)[0]),
-            "ci95": [float(lo), float(hi)], "faster_pct": 100.0 * float(np.mean(ta < tb)),
-            "per_layout_ratio_median": (float(np.median(ta[both] / tb[both]))
+    ta, hit_a = times_at_limit([a[k] for k in common], limit_s)
+    tb, hit_b = times_at_limit([b[k] for k in common], limit_s)
+    out = paired_comparison(ta, tb, boot, seed)
+    both = hit_a & hit_b
+    return {**out, "ci95": out["median_ratio_ci95"], "faster_pct": out["a_faster_pct"],
+            "per_layout_ratio_median": (float(np.median(_ratio(ta[both], tb[both])))
                                         if both.any() else math.nan)}
 
 
-def summarise_search(rows: Sequence[dict], boot: int = 2000, seed: int = 0) -> dict:
-    """Per method: found %, median, IQR of the time to detect; and for every informed
-    method the ratio of medians to parallel lines (``ratios``) with a paired bootstrap 95 %
-    CI over the layouts both flew (the plain ``informed`` one's also at the top level)."""
-    res: dict = {"methods": {}}
+def summarise_search(rows: Sequence[dict], boot: int = 2000, seed: int = 0,
+                     limit_s: float = DEFAULT_LIMIT_S) -> dict:
+    """What a user needs to pick a method, from the rows of ``search.csv``.
+
+    A miss (not found, a false confirmation, found after the limit) counts at ``limit_s``,
+    the scenario's ``mission.limit_s``: the time the search would have gone on.
+
+    - ``methods``: per method, found %, misses, the median, mean and p90 of the time to
+      detect, its quartiles (IQR), false confirmations, mean position error of the found.
+    - ``pairs``: every pair compared, paired by layout (:func:`_paired_ratio`): each informed
+      method against parallel lines (also in ``ratios``, by method), and each method flown
+      with a fault against the same without.
+    - ``fault_ratios``: found share with a fault over without, on the layouts both flew.
+    - the plain ``informed`` method's ratio to parallel lines at the top level, as before.
+
+    ``limit_s`` is in the result, so a reader knows what a miss was counted at.
+    """
+    if not limit_s > 0:
+        raise ValueError(f"limit_s must be positive, got {limit_s!r}")
+    res: dict = {"limit_s": float(limit_s), "methods": {}, "pairs": []}
     by = {m: {r["seed"]: r for r in rows if method_label(r) == m}
           for m in dict.fromkeys(method_label(r) for r in rows)}
     for m, rs in by.items():
-        t = np.array([r["time_to_detect_s"] if r["found"] else np.inf for r in rs.values()])
+        t, found = times_at_limit(list(rs.values()), limit_s)
         med, q1, q3 = median_iqr(t)
+        _, mean, p90 = _stats(t)
         res["methods"][m] = {
-            "runs": len(rs), "found_pct": 100.0 * float(np.isfinite(t).mean()),
-            "median_s": med, "q1_s": q1, "q3_s": q3,
+            "runs": len(rs), "found_pct": 100.0 * float(found.mean()),
+            "missed": int((~found).sum()),
+            "median_s": med, "q1_s": q1, "q3_s": q3, "iqr_s": q3 - q1,
+            "mean_s": float(mean), "p90_s": float(p90),
             "false_confirmations": int(sum(r["false_confirmation"] for r in rs.values())),
             "mean_position_error_m": float(np.mean([r["position_error_m"] for r in rs.values()
                                                     if r["found"]] or [math.nan])),
             "realtime_factor": float(np.mean([r["sim_time_s"] / r["wall_time_s"]
                                               for r in rs.values()])),
         }
-    # A method flown with a fault against the same without, on the layouts both flew.
+    # A method flown with a fault against the same without, on the layouts both flew (the
+    # timing pairs listed after the methods against parallel lines).
+    fault_pairs: list[dict] = []
     for m in by:
         base = m.split(", ")[0]
         if m == base or base not in by:
@@ -343,21 +453,26 @@ def summarise_search(rows: Sequence[dict], boot: int = 2000, seed: int = 0) -> d
             "lost_declared": int(sum(by[m][k].get("vehicles_lost", 0) or 0 for k in common)),
             "lost_declared_without": int(sum(by[base][k].get("vehicles_lost", 0) or 0
                                              for k in common))}
+        pair = _paired_ratio(by[m], by[base], boot, seed, limit_s)
+        if pair is not None:
+            fault_pairs.append({"a": m, "b": base, **pair})
     # Each informed method against parallel lines, paired by layout; the top-level keys
     # are the plain informed method's.
     for m in by:
         if m == "parallel" or SEARCH_METHODS.get(m) != "informed" or "parallel" not in by:
             continue
-        pair = _paired_ratio(by[m], by["parallel"], boot, seed)
+        pair = _paired_ratio(by[m], by["parallel"], boot, seed, limit_s)
         if pair is None:
             continue
         res.setdefault("ratios", {})[m] = pair
+        res["pairs"].append({"a": m, "b": "parallel", **pair})
         if m == "informed":
             res["paired_layouts"] = pair["layouts"]
             res["median_ratio"] = pair["median_ratio"]
             res["median_ratio_ci95"] = pair["ci95"]
             res["informed_faster_pct"] = pair["faster_pct"]
             res["per_layout_ratio_median"] = pair["per_layout_ratio_median"]
+    res["pairs"] += fault_pairs
     return res
 
 
@@ -367,30 +482,76 @@ PAPER_SEARCH_NOTE = ("paper: informed (radar + 2 FW) faster than parallel lines 
                      "over n = 10 runs")
 
 
-def write_search_outputs(rows: Sequence[dict], summary: dict, out: Path) -> list[Path]:
-    """search.md (table beside the paper's finding) and search.png (box plot + per-layout
-    scatter); the CSV is written as the runs finish."""
-    out.mkdir(parents=True, exist_ok=True)
-    md, png = out / "search.md", out / "search.png"
-    lines = ["| method | runs | found [%] | median time to detect [s] | IQR [s] "
-             "| false confirmations | mean position error [m] |", "|---|---|---|---|---|---|---|"]
+def _ci(r: dict, name: str) -> str:
+    lo, hi = r[f"{name}_ratio_ci95"]
+    return f"**{r[f'{name}_ratio']:.2f}** ({lo:.2f} – {hi:.2f})"
+
+
+def _p(r: dict) -> str:
+    if math.isnan(r["wilcoxon_p"]):
+        return f"– ({r['wilcoxon_reason']})"
+    return f"{r['wilcoxon_p']:.3g} (n = {r['wilcoxon_untied']})"
+
+
+def search_markdown(summary: dict) -> str:
+    """search.md: the per-method table, the pairwise table, the fault lines and what each
+    column means (a reader choosing a method should not need the code to read them)."""
+    lim = summary.get("limit_s", DEFAULT_LIMIT_S)
+    lines = ["| method | runs | found [%] | missed | median [s] | mean [s] | p90 [s] | IQR [s] "
+             "| false confirmations | mean position error [m] |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for m, v in summary["methods"].items():
-        lines.append(f"| {m} | {v['runs']} | {v['found_pct']:.1f} | {v['median_s']:.1f} "
+        lines.append(f"| {m} | {v['runs']} | {v['found_pct']:.1f} | {v['missed']} "
+                     f"| {v['median_s']:.1f} | {v['mean_s']:.1f} | {v['p90_s']:.1f} "
                      f"| {v['q1_s']:.1f} – {v['q3_s']:.1f} | {v['false_confirmations']} "
                      f"| {v['mean_position_error_m']:.1f} |")
+    lines += ["", f"Time to detect: from the start of the search to the ground station's "
+              f"confirmation; a miss (not found, a false confirmation, or found after the "
+              f"limit) counts as the limit, {lim:g} s (`mission.limit_s`). *found*: the share "
+              "of layouts confirmed within the limit; *missed*: how many were not. *median*, "
+              "*mean*, *p90* (9 in 10 layouts found by then) and *IQR* (the middle half, lower "
+              "to upper quartile) are over every layout, misses included; the quantiles are "
+              "observed times (the lower one of an even count). *mean position error*: over "
+              "the found, against where the target was when seen."]
+    if summary.get("pairs"):
+        lines += ["", "| A | B | layouts | A faster [%] | B faster [%] | ties [%] "
+                  "| Wilcoxon p | median A / B (95 % CI) | mean A / B (95 % CI) "
+                  "| p90 A / B (95 % CI) |", "|---|---|---|---|---|---|---|---|---|---|"]
+        for r in summary["pairs"]:
+            lines.append(f"| {r['a']} | {r['b']} | {r['layouts']} | {r['a_faster_pct']:.0f} "
+                         f"| {r['b_faster_pct']:.0f} | {r['ties_pct']:.0f} | {_p(r)} "
+                         f"| {_ci(r, 'median')} | {_ci(r, 'mean')} | {_ci(r, 'p90')} |")
+        lines += ["", "Pairs on the layouts both methods flew, a miss at the limit. *A faster*, "
+                  "*B faster*, *ties*: shares of those layouts where A's time was shorter, B's, "
+                  "or both the same (both missed, mostly). *Wilcoxon p*: two-sided signed-rank "
+                  "test of the per-layout differences, ties left out (n: the layouts left); "
+                  "small says the two differ on the same layouts more than chance would make "
+                  f"them; none under {MIN_WILCOXON_PAIRS} untied layouts. *median / mean / "
+                  "p90 A / B*: A's statistic over B's (under 1: A sooner), with a paired "
+                  "bootstrap 95 % CI (layouts resampled with their two times together); the "
+                  "median says the typical layout, the mean and the p90 the long waits and the "
+                  "misses."]
     for m, r in summary.get("fault_ratios", {}).items():
         lines += ["", f"Found with `{m.split(', ', 1)[1]}` over without, on {r['layouts']} "
                   f"layouts: {r['found_pct']:.1f} % / {r['found_pct_without']:.1f} % = "
                   f"**{r['found_ratio']:.3f}** (vehicles declared lost: {r['lost_declared']} "
                   f"with, {r['lost_declared_without']} without)."]
-    for m, r in summary.get("ratios", {}).items():
-        lo, hi = r["ci95"]
-        lines += ["", f"Ratio of medians {m} / parallel over {r['layouts']} "
-                  f"layouts: **{r['median_ratio']:.2f}** (95 % CI {lo:.2f} – {hi:.2f}); "
-                  f"{m} faster on {r['faster_pct']:.0f} % of layouts."]
     if summary.get("ratios"):
         lines += ["", f"({PAPER_SEARCH_NOTE}.)"]
-    md.write_text("\n".join(lines) + "\n")
+    return "\n".join(lines) + "\n"
+
+
+def write_search_outputs(rows: Sequence[dict], summary: dict, out: Path) -> list[Path]:
+    """search.md (:func:`search_markdown`) and search.png (box plot + per-layout scatter);
+    the CSV is written as the runs finish.
+
+    Both plots draw a miss at the limit, marked apart and counted, so a method that misses
+    more does not look faster for the layouts it left out.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    md, png = out / "search.md", out / "search.png"
+    md.write_text(search_markdown(summary))
+    lim = summary.get("limit_s", DEFAULT_LIMIT_S)
 
     import matplotlib
 
@@ -399,31 +560,63 @@ def write_search_outputs(rows: Sequence[dict], summary: dict, out: Path) -> list
 
     methods = list(summary["methods"])
     by = {m: {r["seed"]: r for r in rows if method_label(r) == m} for m in methods}
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-    data = [[r["time_to_detect_s"] / 60 for r in by[m].values() if r["found"]] for m in methods]
-    axes[0].boxplot(data, tick_labels=[f"{m}\n(found {summary['methods'][m]['found_pct']:.0f} %)"
-                                       for m in methods])
-    axes[0].set_ylabel("time to detect [min]")
-    axes[0].set_title("time to confirmed detection")
-    axes[0].grid(axis="y", alpha=0.3)
-    if "informed" in by and "parallel" in by:
-        common = sorted(set(by["informed"]) & set(by["parallel"]))
-        cap = max([r["sim_time_s"] for m in methods for r in by[m].values()] + [60.0]) / 60
-
-        def t(m: str, k: int) -> float:
-            r = by[m][k]
-            return r["time_to_detect_s"] / 60 if r["found"] else cap
-
-        xs = [t("parallel", k) for k in common]
-        ys = [t("informed", k) for k in common]
-        axes[1].scatter(xs, ys, s=14, alpha=0.7)
-        axes[1].plot([0, cap], [0, cap], "k--", lw=0.8, label="equal")
-        axes[1].plot([0, cap], [0, cap / 2], "g:", lw=0.8, label="informed 2× faster")
-        axes[1].set_xlabel("parallel lines, 3 FW [min] (not found: at the right edge)")
-        axes[1].set_ylabel("informed, 2 FW [min] (not found: at the top)")
-        axes[1].set_title("per layout")
-        axes[1].legend(fontsize=8)
-        axes[1].grid(alpha=0.3)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.6))
+    ax = axes[0]
+    ts = {m: times_at_limit(list(by[m].values()), lim) for m in methods}
+    # A log axis: detections at take-off (seconds) and misses at the limit (an hour) on one
+    # plot; times of 0 are drawn at a tenth of a second.
+    floor = 0.1 / 60
+    data = [np.maximum(ts[m][0] / 60, floor) for m in methods]
+    ax.boxplot(data, whis=(10, 90), showmeans=True, showfliers=False,
+               meanprops={"marker": "^", "markerfacecolor": "white", "markeredgecolor": "k"},
+               tick_labels=[f"{m.replace(', ', chr(10))}\nfound "
+                            f"{summary['methods'][m]['found_pct']:.0f} %\n"
+                            f"{summary['methods'][m]['missed']} missed" for m in methods])
+    ax.tick_params(axis="x", labelsize=8)
+    rng = np.random.default_rng(0)  # the jitter only spreads the points
+    for i, m in enumerate(methods, start=1):
+        t, hit = ts[m]
+        x = i + rng.uniform(-0.15, 0.15, len(t))
+        ax.scatter(x[hit], np.maximum(t[hit] / 60, floor), s=8, color="tab:blue", alpha=0.4,
+                   zorder=3)
+        ax.scatter(x[~hit], np.full((~hit).sum(), lim / 60), s=30, marker="x",
+                   color="tab:red", zorder=4, label="missed (at the limit)" if i == 1 else None)
+    ax.axhline(lim / 60, color="tab:red", ls="--", lw=0.8)
+    ax.set_yscale("log")
+    ax.set_ylabel(f"time to detect [min] (a miss at the limit, {lim / 60:g} min)")
+    ax.set_title("time to confirmed detection (box: quartiles, whiskers: p10–p90, ▲ mean)",
+                 fontsize=9)
+    ax.grid(axis="y", alpha=0.3)
+    if any(not ts[m][1].all() for m in methods):
+        ax.legend(fontsize=8, loc="lower right")
+    informed = [m for m in methods if m != "parallel" and SEARCH_METHODS.get(m) == "informed"]
+    if informed and "parallel" in by:
+        ax = axes[1]
+        cap, low = lim / 60, lim / 60
+        for m, color in zip(informed, ("tab:blue", "tab:orange", "tab:green", "tab:purple"),
+                            strict=False):
+            common = sorted(set(by[m]) & set(by["parallel"]))
+            if not common:
+                continue
+            tp, hp = times_at_limit([by["parallel"][k] for k in common], lim)
+            ti, hi = times_at_limit([by[m][k] for k in common], lim)
+            xs, ys = np.maximum(tp / 60, floor), np.maximum(ti / 60, floor)
+            both = hp & hi
+            low = min(low, float(xs.min()), float(ys.min()))
+            ax.scatter(xs[both], ys[both], s=14, alpha=0.7, color=color,
+                       label=f"{m} ({(~hi).sum()} missed, parallel {(~hp).sum()})")
+            ax.scatter(xs[~both], ys[~both], s=30, marker="x", color=color)
+        ax.plot([low, cap], [low, cap], "k--", lw=0.8, label="equal")
+        ax.plot([low, cap], [low / 2, cap / 2], "g:", lw=0.8, label="informed 2× faster")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("parallel lines, 3 FW [min] (a miss: at the limit, ×)")
+        ax.set_ylabel("informed, 2 FW [min] (a miss: at the limit, ×)")
+        ax.set_title("per layout")
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+    else:
+        axes[1].set_axis_off()
     fig.tight_layout()
     fig.savefig(png, dpi=110)
     plt.close(fig)
