@@ -152,6 +152,101 @@ def test_search_summary_counts_not_found_as_slower():
     assert s["ratios"]["informed"]["median_ratio"] == s["median_ratio"]
 
 
+def _rows(method, times, seed0=0, **kw):
+    """Summary rows of one method: a time per layout, None for a miss."""
+    return [{"method": method, "seed": seed0 + k, "found": t is not None,
+             "time_to_detect_s": math.inf if t is None else t, "false_confirmation": False,
+             "position_error_m": 5.0, "sim_time_s": 100.0, "wall_time_s": 10.0, **kw}
+            for k, t in enumerate(times)]
+
+
+def test_search_summary_counts_a_miss_at_the_limit():
+    """A miss weighs what it costs, the search's whole limit: in the mean, the p90 and the
+    quartiles, not dropped; a row found after the limit is a miss under that limit, and a
+    false confirmation (found False, a finite time) one too."""
+    rows = _rows("parallel", [100.0, 200.0, 300.0, None, 1500.0])
+    rows[2]["found"] = False  # a false confirmation at 300 s
+    s = summarise_search(rows, boot=50, limit_s=1000.0)
+    m = s["methods"]["parallel"]
+    assert s["limit_s"] == 1000.0
+    assert (m["found_pct"], m["missed"]) == (40.0, 3)
+    assert m["mean_s"] == pytest.approx((100 + 200 + 3 * 1000) / 5)
+    # the times 100, 200, 1000, 1000, 1000: observed quantiles
+    assert (m["median_s"], m["p90_s"], m["q1_s"], m["q3_s"]) == (1000.0, 1000.0, 200.0, 1000.0)
+    assert m["iqr_s"] == 800.0
+    with pytest.raises(ValueError, match="limit_s"):
+        summarise_search(rows, limit_s=0.0)
+
+
+def test_search_pairs_ratios_and_cis_by_hand():
+    """Informed twice as fast as parallel lines on every layout: every ratio is 0.5, and so
+    is every bootstrap resample's (the layouts keep their two times), so the CIs close on it;
+    A faster on all, and the signed-rank p of 8 layouts all one way is exact, 2 / 2⁸."""
+    tb = [20.0, 40.0, 60.0, 80.0, 100.0, 120.0, 140.0, 160.0]
+    rows = _rows("informed", [t / 2 for t in tb]) + _rows("parallel", tb)
+    s = summarise_search(rows, boot=300, limit_s=3600.0)
+    r = s["ratios"]["informed"]
+    for k in ("median", "mean", "p90"):
+        assert r[f"{k}_ratio"] == pytest.approx(0.5)
+        assert r[f"{k}_ratio_ci95"] == pytest.approx([0.5, 0.5])
+    assert (r["a_faster_pct"], r["b_faster_pct"], r["ties_pct"]) == (100.0, 0.0, 0.0)
+    assert r["wilcoxon_p"] == pytest.approx(2 / 2 ** 8) and r["wilcoxon_untied"] == 8
+    assert r["wilcoxon_reason"] == ""
+    assert s["pairs"] == [{"a": "informed", "b": "parallel", **r}]
+
+    # Two layouts, the informed one missing the second: times (100, limit) against (200, 400).
+    rows = _rows("informed", [100.0, None]) + _rows("parallel", [200.0, 400.0])
+    r = summarise_search(rows, boot=400, limit_s=1000.0)["ratios"]["informed"]
+    assert r["median_ratio"] == pytest.approx(100 / 200)  # lower medians
+    assert r["mean_ratio"] == pytest.approx(1100 / 600)
+    assert r["p90_ratio"] == pytest.approx(1000 / 400)
+    assert (r["a_faster_pct"], r["b_faster_pct"], r["ties_pct"]) == (50.0, 50.0, 0.0)
+    # Resamples: layout 0 twice (ratios 0.5), layout 1 twice (2.5), or both: the CIs span
+    # from the one to the other.
+    for k in ("median", "mean", "p90"):
+        assert r[f"{k}_ratio_ci95"] == pytest.approx([0.5, 2.5])
+    assert math.isnan(r["per_layout_ratio_median"]) is False
+    assert r["per_layout_ratio_median"] == pytest.approx(0.5)  # over the layout both found
+    assert math.isnan(r["wilcoxon_p"]) and "fewer than 6" in r["wilcoxon_reason"]
+
+
+@pytest.mark.filterwarnings("error")
+def test_wilcoxon_on_all_ties_is_nan_with_its_reason():
+    """Every layout ties (the same times, or both missed): scipy would say p = 1 with a
+    warning; the summary says there is no p and why, and does not fail."""
+    from sitl.missions.experiments import wilcoxon_p
+
+    rows = _rows("informed", [50.0, None, None]) + _rows("parallel", [50.0, None, None])
+    r = summarise_search(rows, boot=50, limit_s=600.0)["ratios"]["informed"]
+    assert math.isnan(r["wilcoxon_p"]) and r["wilcoxon_reason"] == "every layout ties"
+    assert (r["ties_pct"], r["wilcoxon_untied"]) == (100.0, 0)
+    assert r["median_ratio"] == r["mean_ratio"] == r["p90_ratio"] == 1.0
+    p, n, why = wilcoxon_p(np.array([]), np.array([]))
+    assert math.isnan(p) and n == 0 and why
+    # A take-off detection at 0 s on both: no ratio of medians, and no crash either.
+    rows = _rows("informed", [0.0, 0.0, 10.0]) + _rows("parallel", [0.0, 0.0, 20.0])
+    r = summarise_search(rows, boot=50, limit_s=600.0)["ratios"]["informed"]
+    assert math.isnan(r["median_ratio"]) and r["mean_ratio"] == pytest.approx(0.5)
+
+
+def test_search_outputs_name_the_misses_and_explain_the_columns(tmp_path):
+    from sitl.missions.experiments import write_search_outputs
+
+    rows = (_rows("informed", [60.0, 90.0, None, 30.0])
+            + _rows("parallel", [120.0, None, None, 10.0])
+            + _rows("informed", [60.0, None, None, 30.0], fault="kill:fw1@60"))
+    s = summarise_search(rows, boot=50, limit_s=3600.0)
+    md, png = write_search_outputs(rows, s, tmp_path)
+    text = md.read_text()
+    # the misses in the mean and the p90, not dropped
+    assert "| parallel | 4 | 50.0 | 2 | 120.0 | 1832.5 | 3600.0 | 10.0 – 3600.0 |" in text
+    assert "counts as the limit, 3600 s" in text and "*Wilcoxon p*" in text
+    assert "| informed | parallel | 4 | 50 | 25 | 25 |" in text
+    assert "| informed, kill:fw1@60 | informed | 4 |" in text
+    assert "Found with `kill:fw1@60` over without" in text
+    assert png.stat().st_size > 10_000
+
+
 def test_search_experiment_refuses_a_csv_of_another_version(tmp_path):
     old = tmp_path / "search.csv"
     old.write_text("method,strategy,seed,found,time_to_detect_s,footprint\n"
@@ -215,6 +310,18 @@ def test_experiment_search_json_gives_every_informed_methods_ratio(tmp_path):
     assert lo <= 70.0 / 240.0 <= hi
     assert "informed_median_ratio" not in out  # the issue's own key says it
     assert out["found_pct"] == {"informed": 100.0, "informed-retask": 100.0, "parallel": 100.0}
+    # the measures that tell a user what to pick, per informed method, and the limit
+    assert out["limit_s"] == default_scenario().mission.limit_s
+    assert out["mean_ratio"] == pytest.approx(120.0 / 240.0)
+    assert out["p90_ratio"] == pytest.approx(140.0 / 280.0)
+    assert out["informed-retask_mean_ratio"] == pytest.approx(70.0 / 240.0)
+    assert out["informed-retask_p90_ratio"] == pytest.approx(80.0 / 280.0)
+    for pre in ("", "informed-retask_"):
+        for k in ("median_ratio_ci95", "mean_ratio_ci95", "p90_ratio_ci95"):
+            lo, hi = out[pre + k]
+            assert lo <= out[pre + k.removesuffix("_ci95")] <= hi
+        assert out[pre + "wilcoxon_p"] is None  # 3 layouts: too few for a p (null, not NaN)
+    assert out["parallel_mean_s"] == 240.0 and out["parallel_p90_s"] == 280.0
 
 
 def small_search_scenario():

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 from pathlib import Path
 
@@ -55,10 +56,15 @@ def register(sub: argparse._SubParsersAction) -> None:
         "in lockstep SITL, in-process: nose cameras rendered from the truth, the shipped "
         "detector on every frame with a vessel in view, detections projected with each "
         "fixed-wing's own estimate and confirmed at the ground station. Time to detect "
-        "runs from the start of the search to the confirmation. Reports per method the "
-        "found share, median and IQR, and the ratio of medians with a paired bootstrap "
-        "95 % CI. Each mission is appended to search.csv as it ends; a rerun with the "
-        "same --out skips what is there. Writes search.md and search.png.",
+        "runs from the start of the search to the confirmation; a miss counts as the "
+        "scenario's mission.limit_s. Reports per method the found share, the misses and the "
+        "median, mean, p90 and IQR of the time to detect; per pair (each informed method "
+        "against parallel lines, a method with a fault against it without) on the layouts "
+        "both flew, the share where each was faster and the ties, a Wilcoxon signed-rank p "
+        "and the ratios of the medians, means and p90s with paired bootstrap 95 % CIs. "
+        "Each mission is appended to search.csv as it ends; a rerun with the same --out "
+        "skips what is there. Writes search.md (the tables and what each column means) and "
+        "search.png (box plot and per-layout scatter, misses drawn at the limit).",
     )
     q.add_argument("--runs", type=int, default=100, help="vessel layouts (default 100)")
     q.add_argument("--seed", type=seed_arg, default=0, help="first layout seed")
@@ -81,8 +87,25 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
                    help="missions run at once (default: number of cores)")
     q.add_argument("--out", type=Path, default=Path("runs/experiment-search"))
-    q.add_argument("--json", action="store_true", help="end with one JSON line")
+    q.add_argument("--json", action="store_true",
+                   help="end with one JSON line: limit_s; per method M found_pct[M], "
+                   "M_median_s, M_iqr_s, M_mean_s, M_p90_s; informed against parallel lines "
+                   "median_ratio, mean_ratio, p90_ratio (each with _ci95) and wilcoxon_p, "
+                   "another informed method M's as M_median_ratio, M_mean_ratio, ...; "
+                   "fault_found_ratio with --fault; a figure that does not exist is null")
     q.set_defaults(func=_run_search)
+
+
+def _finite(v: object) -> object:
+    """``v`` with every NaN or infinity as None: ``json.dumps`` would write them as NaN and
+    Infinity, which no strict JSON reader takes."""
+    if isinstance(v, dict):
+        return {k: _finite(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_finite(x) for x in v]
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
 
 
 def _run_coverage(args: argparse.Namespace) -> int:
@@ -173,26 +196,35 @@ def _run_search(args: argparse.Namespace) -> int:
                                  max(args.jobs, 1), args.seed, args.footprint, methods,
                                  on_done=on_done, camera_rate_hz=args.camera_rate,
                                  faults=faults)
-    summary = summarise_search(rows)
+    from albatross.scenario import default_scenario, load_scenario
+
+    scenario = load_scenario(args.scenario) if args.scenario else default_scenario()
+    summary = summarise_search(rows, limit_s=scenario.mission.limit_s)
     paths = write_search_outputs(rows, summary, args.out)
     console.print(paths[0].read_text(), markup=False, highlight=False)
     console.print(f"wrote {csv_path}, {', '.join(str(p) for p in paths)}")
     if args.json:
         out: dict = {"footprint": args.footprint, "layouts": args.runs,
-                     "camera_rate_hz": args.camera_rate}
+                     "camera_rate_hz": args.camera_rate, "limit_s": summary["limit_s"]}
         ms = summary["methods"]
         for m in ms:
             out[f"{m}_median_s"] = ms[m]["median_s"]
             out[f"{m}_iqr_s"] = [ms[m]["q1_s"], ms[m]["q3_s"]]
-        out["median_ratio"] = summary.get("median_ratio")
-        out["median_ratio_ci95"] = summary.get("median_ratio_ci95")
-        for m, r in summary.get("ratios", {}).items():
-            if m != "informed":
-                out[f"{m}_median_ratio"] = r["median_ratio"]
-                out[f"{m}_median_ratio_ci95"] = r["ci95"]
+            out[f"{m}_mean_s"] = ms[m]["mean_s"]
+            out[f"{m}_p90_s"] = ms[m]["p90_s"]
+        # The plain informed method's ratios keep the bare names (the paper's comparison);
+        # every other informed method's are prefixed with its name. A key is there (null)
+        # even when the method was not flown, so a reader need not test for it.
+        ratios = summary.get("ratios", {})
+        for m in dict.fromkeys(["informed", *ratios]):
+            r, pre = ratios.get(m), "" if m == "informed" else f"{m}_"
+            for k in ("median_ratio", "mean_ratio", "p90_ratio"):
+                out[pre + k] = r[k] if r else None
+                out[f"{pre}{k}_ci95"] = r[f"{k}_ci95"] if r else None
+            out[pre + "wilcoxon_p"] = r["wilcoxon_p"] if r else None
         out["found_pct"] = {m: ms[m]["found_pct"] for m in ms}
         if summary.get("fault_ratios"):
             out["fault_found_ratio"] = {m: r["found_ratio"]
                                         for m, r in summary["fault_ratios"].items()}
-        print(json.dumps(out))
+        print(json.dumps(_finite(out), allow_nan=False))
     return 0
