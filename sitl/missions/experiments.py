@@ -6,7 +6,10 @@ per search pattern, as the mean over seeded runs.
 
 ``search`` compares the informed search (radar + 2 fixed-wings) with parallel lines
 (3 fixed-wings) on seeded random vessel layouts: the same layout (seed) for both methods,
-time to detect = start of the search to the ground station's confirmation. Every finished
+time to detect = start of the search to the ground station's confirmation, a miss counted
+at the scenario's ``mission.limit_s`` (:func:`summarise_search`: found share, median, mean,
+p90, IQR per method; per pair of methods the faster shares, a Wilcoxon p and bootstrap CIs
+of the ratios). Every finished
 mission is appended to the CSV at once, and a rerun skips the (method, seed) pairs already
 there: nothing is lost when a long experiment is interrupted. With a fault
 (``--fault kill:fw1@60``: that fixed-wing's companion stops 60 s into the search,
