@@ -17,6 +17,12 @@ peak has P ≥ ``p_min``, or if its returns come from at least ``min_scans`` dis
 revolution). Candidates whose refined positions are closer than ``merge_dist`` merge (score-
 weighted).
 
+Each candidate also carries what its returns say of its hull, for ranking it
+(:mod:`groundstation.candidate_prior`): its *strength*, the revolutions that painted it out
+of those in the map (the radar's P_d grows with hull length), and its *spread*, the mean
+squared residual of its returns from the fitted track along the hull axis beside their
+measurement noise along it (a hull of length L, painted anywhere along it, adds L²/12).
+
 **Clusters** (:func:`cluster_candidates`): candidates within ``link_dist`` of each other (single
 linkage) share one spiral; the spiral is enlarged to the cluster's extent.
 
@@ -34,7 +40,7 @@ image; everything within W/2 of the first leg and beyond the first ring is cover
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy import ndimage
@@ -59,6 +65,28 @@ class Candidate:
     n_returns: int
     #: standard deviation of each velocity component [m/s] (inf: no velocity fit)
     sigma_v: float = float("inf")
+    #: revolutions that painted it (distinct revolutions among its returns): the radar's
+    #: P_d grows with hull length, so this is its strength
+    revolutions: int = 0
+    #: revolutions folded into the map (how often it could have been painted)
+    map_revolutions: int = 0
+    #: mean squared residual of its returns along the hull axis (the fitted track's
+    #: direction, or the returns' principal axis) [m²], corrected for the fit's two
+    #: parameters along that axis: a hull of length L painted at a uniform point along it
+    #: adds L²/12 to the measurement noise (nan: fewer than 3 returns)
+    along_m2: float = float("nan")
+    #: the returns' mean measurement variance along that axis [m²] (radial and cross-range
+    #: noise projected on it)
+    along_noise_m2: float = float("nan")
+    #: returns behind ``along_m2``
+    n_along: int = 0
+
+    @property
+    def extent_m(self) -> float:
+        """The hull length the returns' spread suggests, √(12 max(0, along − noise)) [m]
+        (0 where the spread is all noise; nan without a spread)."""
+        return math.sqrt(12.0 * max(self.along_m2 - self.along_noise_m2, 0.0)) \
+            if self.n_along else float("nan")
 
 
 def _refine(t: np.ndarray, xy: np.ndarray, sig: np.ndarray, t_now: float,
@@ -97,8 +125,12 @@ def extract_candidates(radar_map: RadarMap, zone: tuple[float, float, float, flo
                        merge_dist: float = 40.0, min_span_s: float = 8.0,
                        peak_sep: float = 40.0, zone_margin: float = 100.0,
                        p_low: float = 0.7, min_scans: int = 4,
-                       t_now: float | None = None) -> list[Candidate]:
-    """Candidates from ``radar_map`` (see the module docstring)."""
+                       t_now: float | None = None,
+                       radar_xy: tuple[float, float] | None = None,
+                       range_sigma_m: float | None = None) -> list[Candidate]:
+    """Candidates from ``radar_map`` (see the module docstring). ``radar_xy`` and
+    ``range_sigma_m`` (the radar's position and range noise) split each return's spread
+    into its line-of-sight and cross-range parts for the spread along the hull."""
     prob = radar_map.probability
     gx, gy = np.meshgrid(radar_map.xs, radar_map.ys)
     x0, x1, y0, y1 = zone
@@ -128,6 +160,7 @@ def extract_candidates(radar_map: RadarMap, zone: tuple[float, float, float, flo
         if all(math.hypot(pi[k] - a, pj[k] - b) * radar_map.cell >= peak_sep for a, b in peaks):
             peaks.append((int(pi[k]), int(pj[k])))
     raw: list[Candidate] = []
+    owned: list[np.ndarray] = []  # per raw candidate, the indices of its returns
     for lab in range(1, n + 1):
         blob = labels == lab
         mine = [(a, b) for a, b in peaks if blob[b, a]]
@@ -151,12 +184,64 @@ def extract_candidates(radar_map: RadarMap, zone: tuple[float, float, float, flo
                 p, v, sv = _refine(t[own], xy[own], sig[own], t_now, min_span_s)
             raw.append(Candidate(float(p[0]), float(p[1]), float(v[0]), float(v[1]), score,
                                  int(blob.sum()) // len(mine), len(own), sv))
-    return _merge(raw, merge_dist)
+            owned.append(own)
+    merged, groups = _merge(raw, merge_dist)
+    out = []
+    for c, g in zip(merged, groups, strict=True):
+        own = np.unique(np.concatenate([owned[i] for i in g]))
+        along, noise, n_along = _along_spread(c, t[own], xy[own], sig[own], t_now, radar_xy,
+                                              range_sigma_m)
+        out.append(replace(c, revolutions=int(len(np.unique(scan_id[own]))),
+                           map_revolutions=radar_map.n_updates, along_m2=along,
+                           along_noise_m2=noise, n_along=n_along))
+    return out
 
 
-def _merge(cands: list[Candidate], dist: float) -> list[Candidate]:
+def _along_spread(c: Candidate, t: np.ndarray, xy: np.ndarray, sig: np.ndarray, t_now: float,
+                  radar_xy: tuple[float, float] | None, range_sigma_m: float | None,
+                  gate_m: float = 40.0) -> tuple[float, float, int]:
+    """The spread of a candidate's returns along its hull axis: (mean squared residual from
+    its fitted track, dof-corrected; their mean measurement variance along the axis; how
+    many returns), for :attr:`Candidate.extent_m` and the type likelihoods of
+    :mod:`groundstation.candidate_prior`.
+
+    The axis is the fitted velocity's direction where it is significant (|v̂| > 2σ_v: a
+    vessel moves along its hull), else the residuals' principal axis. A return is measured
+    with σ_r along the line of sight and the rest of its spread σ across it (with no radar
+    position: half its variance each way). Residuals beyond ``gate_m`` of the track (a
+    false alarm in the gate) are left out."""
+    p, v = np.array([c.x, c.y]), np.array([c.vx, c.vy])
+    r = xy - (p + np.outer(t - t_now, v))
+    keep = np.hypot(*r.T) <= gate_m if len(r) else np.zeros(0, bool)
+    r, xy, sig = r[keep], xy[keep], sig[keep]
+    n = len(r)
+    fitted = math.isfinite(c.sigma_v)
+    if n < 3 or (fitted and n < 4):
+        return float("nan"), float("nan"), 0
+    speed = float(np.hypot(*v))
+    if fitted and speed > 2 * c.sigma_v:
+        axis = v / speed
+    else:
+        axis = np.linalg.svd(r - r.mean(axis=0), full_matrices=False)[2][0]
+    var = sig**2
+    if radar_xy is not None and range_sigma_m is not None:
+        los = xy - np.asarray(radar_xy, float)
+        los /= np.maximum(np.hypot(*los.T), 1e-9)[:, None]
+        cos2 = (los @ axis) ** 2
+        sr2 = min(range_sigma_m**2, float(var.min()))
+        noise = sr2 * cos2 + (var - sr2) * (1.0 - cos2)
+    else:
+        noise = var / 2
+    a = r @ axis
+    along = float((a**2).sum() / (n - (2 if fitted else 1)))
+    return along, float(noise.mean()), n
+
+
+def _merge(cands: list[Candidate], dist: float) -> tuple[list[Candidate], list[list[int]]]:
+    """Candidates closer than ``dist`` merged (score-weighted), and which raw ones each
+    merged candidate is."""
     if len(cands) <= 1:
-        return cands
+        return cands, [[i] for i in range(len(cands))]
     groups = cluster_candidates(np.array([[c.x, c.y] for c in cands]), dist)
     out = []
     for g in groups:
@@ -167,7 +252,7 @@ def _merge(cands: list[Candidate], dist: float) -> list[Candidate]:
         out.append(Candidate(avg("x"), avg("y"), avg("vx"), avg("vy"),
                              max(c.score for c in cs), sum(c.cells for c in cs),
                              sum(c.n_returns for c in cs), min(c.sigma_v for c in cs)))
-    return out
+    return out, groups
 
 
 def cluster_candidates(xy: np.ndarray, link_dist: float) -> list[list[int]]:

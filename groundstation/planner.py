@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from albatross.scenario import Scenario
+from groundstation.candidate_prior import target_probabilities
 from groundstation.candidates import (
     Candidate,
     cluster_candidates,
@@ -39,6 +40,7 @@ from groundstation.candidates import (
     extract_candidates,
 )
 from groundstation.coverage import flyability_violations, path_length, swept_coverage
+from groundstation.latency import solve_latency
 from groundstation.mtsp import solve_minmax_mtsp
 from groundstation.patterns import (
     PATTERNS,
@@ -64,9 +66,13 @@ __all__ = ["PATTERNS", "STRATEGIES", "VehiclePlan", "PlanMetrics", "Plan", "Visi
            "InformedPlan", "make_plan", "start_poses", "relay_setup", "coverage_bound_s",
            "pattern_vehicles", "radar_map_from_scans", "informed_routes", "informed_plan",
            "plan_from_scans", "scan_leg_paths", "scan_leg_points", "replan_informed",
-           "replan_pattern"]
+           "replan_pattern", "OBJECTIVES"]
 
 STRATEGIES = PATTERNS + ("informed",)
+#: How the informed routes order their visits: ``makespan``, the paper's MinMax mTSP (the
+#: shortest longest route), or ``expected``, the least expected time until the target is
+#: seen (Σ p_i t_i over the candidates' probabilities, :mod:`groundstation.latency`).
+OBJECTIVES = ("makespan", "expected")
 
 
 @dataclass
@@ -106,6 +112,9 @@ class Visit:
     #: the cluster's principal axis the pass is flown along (None: a single candidate),
     #: kept so that a re-plan (:func:`replan_informed`) flies the pass as planned
     axis: np.ndarray | None = None
+    #: the probability that the pass finds the target (its candidates'; None: not ranked,
+    #: a re-plan then takes every such visit as equally likely)
+    p_target: float | None = None
 
     def at(self, t: float, t_map: float) -> np.ndarray:
         """Where the candidate is predicted at time ``t``."""
@@ -131,6 +140,11 @@ class InformedPlan:
     #: per fixed-wing, the leg [start, end] flown while the radar scanned (none: it circled)
     scan_legs: tuple[np.ndarray, ...]
     visits: tuple[tuple[Visit, ...], ...]  #: per fixed-wing, its passes in flight order
+    #: per candidate, the probability that it is the target
+    #: (:func:`groundstation.candidate_prior.target_probabilities`; empty: not ranked)
+    p_target: tuple[float, ...] = ()
+    #: the routes' objective (:data:`OBJECTIVES`)
+    objective: str = "makespan"
 
 
 @dataclass
@@ -379,9 +393,12 @@ class _Clusters:
     #: the half each cluster is routed in (None: by its centre, north of ``split_y`` or
     #: not); a re-plan keeps the halves its visits had
     halves: np.ndarray | None = None
+    #: (m,) the probability that each cluster holds the target (its candidates' sum)
+    p: np.ndarray | None = None
 
     @classmethod
-    def of(cls, cands: list[Candidate], link: float) -> _Clusters:
+    def of(cls, cands: list[Candidate], link: float,
+           p_target: np.ndarray | None = None) -> _Clusters:
         cxy = np.array([[c.x, c.y] for c in cands]).reshape(-1, 2)
         # a velocity is used only where it is significant (|v̂| > 2σ_v)
         cvel = np.array([[c.vx, c.vy] if np.hypot(c.vx, c.vy) > 2 * c.sigma_v else [0.0, 0.0]
@@ -393,7 +410,9 @@ class _Clusters:
             np.array([cvel[g].mean(axis=0) for g in groups]).reshape(-1, 2),
             np.array([np.hypot(*(cxy[g] - cxy[g].mean(axis=0)).T).max() for g in groups]),
             [np.linalg.svd(cxy[g] - cxy[g].mean(axis=0))[2][0] if len(g) > 1 else None
-             for g in groups])
+             for g in groups],
+            p=(np.array([float(np.sum(p_target[g])) for g in groups])
+               if p_target is not None and len(p_target) else None))
 
 
 def _route_starts(s: Scenario, n: int, flown: Sequence[np.ndarray] | None,
@@ -415,8 +434,12 @@ class _Router:
     far it has flown (``elapsed``), its waypoints per half and its visits."""
 
     def __init__(self, s: Scenario, t_map: float, clusters: _Clusters, rings: int,
-                 legs: list[np.ndarray], starts: list[Pose]) -> None:
+                 legs: list[np.ndarray], starts: list[Pose],
+                 objective: str = "makespan") -> None:
+        if objective not in OBJECTIVES:
+            raise ValueError(f"objective: {objective!r}, not one of {OBJECTIVES}")
         self.s, self.t_map, self.c, self.rings, self.legs = s, t_map, clusters, rings, legs
+        self.objective = objective
         n = len(starts)
         self.poses = [end_pose(leg) for leg in legs] or list(starts)
         self.elapsed = np.zeros(n)  # flown length so far, per vehicle
@@ -439,19 +462,34 @@ class _Router:
                 self.halves_wp[k][0] = np.vstack([self.halves_wp[k][0], loop])
                 elapsed[k] += flown_m
 
+    def _in_half(self, h: int) -> np.ndarray:
+        c = self.c
+        return (np.flatnonzero(c.halves == h) if c.halves is not None
+                else np.flatnonzero((c.centres[:, 1] <= self.s.zone.split_y) == (h == 0)))
+
     def route_half(self, h: int, rng: np.random.Generator) -> None:
-        """The MinMax mTSP over half ``h``'s clusters, from where the vehicles are, with
-        each cluster's pass as its service length; then each vehicle's passes in order."""
+        """The order of half ``h``'s clusters, from where the vehicles are, with each
+        cluster's pass as its service length: the MinMax mTSP (``makespan``) or the least
+        expected length until the target is seen (``expected``: the clusters' probabilities
+        as weights, and in the first half the second half's probability on its makespan,
+        since the second half starts when the last vehicle is done with the first); then
+        each vehicle's passes in order."""
         s, c = self.s, self.c
         rad, w = s.fixed_wing.min_turn_radius, s.camera.footprint_width
-        in_half = (np.flatnonzero(c.halves == h) if c.halves is not None
-                   else np.flatnonzero((c.centres[:, 1] <= s.zone.split_y) == (h == 0)))
+        in_half = self._in_half(h)
         svc = np.array([path_length(expanding_square(c.centres[i], np.array([0.0, 1.0]), w,
                                                      rad, self.rings, c.extent[i]), rad)
                         for i in in_half])
-        sol = solve_minmax_mtsp(c.centres[in_half], np.array([p.xy for p in self.poses]), rng,
-                                service=svc, offsets=self.elapsed.copy())
-        for k, route in enumerate(sol.routes):
+        starts = np.array([p.xy for p in self.poses])
+        if self.objective == "expected":
+            p = c.p if c.p is not None else np.ones(len(c.centres))
+            later = float(p[self._in_half(1)].sum()) if h == 0 else 0.0
+            routes = solve_latency(c.centres[in_half], starts, p[in_half], rng, service=svc,
+                                   offsets=self.elapsed.copy(), tail_weight=later).routes
+        else:
+            routes = solve_minmax_mtsp(c.centres[in_half], starts, rng, service=svc,
+                                       offsets=self.elapsed.copy()).routes
+        for k, route in enumerate(routes):
             wps: list[np.ndarray] = []
             pose = self.poses[k]
             for local in route:
@@ -474,7 +512,8 @@ class _Router:
         axis = c.axes[i]
         self.visits[k].append(Visit(h, c.centres[i].copy(), c.vel[i].copy(), float(c.extent[i]),
                                     leg[0].copy(), sp,
-                                    axis.copy() if axis is not None else None))
+                                    axis.copy() if axis is not None else None,
+                                    float(c.p[i]) if c.p is not None else None))
         self.elapsed[k] += path_length(np.vstack([pose.xy, leg]), rad)
         self.spirals.append(sp)
         return leg, end_pose(sp)
@@ -483,16 +522,21 @@ class _Router:
 def informed_routes(s: Scenario, scans: Sequence[RadarReturns], t_map: float,
                     rng: np.random.Generator, spiral_rings: int = 0,
                     link_dist: float | None = None, flown: Sequence[np.ndarray] | None = None,
-                    starts: Sequence[Pose] | None = None
+                    starts: Sequence[Pose] | None = None, objective: str = "makespan"
                     ) -> tuple[list[VehiclePlan], InformedPlan]:
     """The informed routes from radar revolutions already received (the ground station's
     view: no truth).
 
     Radar map → candidates (at ``t_map``) → clusters (single linkage within ``link_dist``,
-    default 1.5 footprint widths) → MinMax mTSP per half (restarts drawn from ``rng``) →
-    per cluster a pass, a square spiral of ``spiral_rings`` turns, aimed where the candidate
-    is predicted on arrival. A fixed-wing done with the first half before the others waits
-    there for the relays (:func:`groundstation.patterns.relay_wait_loop`).
+    default 1.5 footprint widths) → the visits' order per half (restarts drawn from
+    ``rng``) → per cluster a pass, a square spiral of ``spiral_rings`` turns, aimed where
+    the candidate is predicted on arrival. A fixed-wing done with the first half before the
+    others waits there for the relays (:func:`groundstation.patterns.relay_wait_loop`).
+    Each candidate's probability of being the target is computed from its returns
+    (:func:`groundstation.candidate_prior.target_probabilities`) and kept on the plan;
+    ``objective`` (:data:`OBJECTIVES`) orders the visits by the MinMax mTSP (``makespan``,
+    the paper's, the default) or by the least expected time until the target is seen under
+    those probabilities (``expected``).
 
     ``flown``: per fixed-wing, the waypoints it flew from its take-off pose (t = 0) until
     ``t_map`` while the radar scanned (:func:`scan_leg_paths`); its routes start where that
@@ -502,11 +546,14 @@ def informed_routes(s: Scenario, scans: Sequence[RadarReturns], t_map: float,
     out (the routes start there; the ground station's latest States of them)."""
     link = 1.5 * s.camera.footprint_width if link_dist is None else link_dist
     rmap = radar_map_from_scans(s, scans)
-    cands = extract_candidates(rmap, s.zone.bounds(), s.coast_polygon, t_now=t_map)
-    clusters = _Clusters.of(cands, link)
+    cands = extract_candidates(rmap, s.zone.bounds(), s.coast_polygon, t_now=t_map,
+                               radar_xy=(s.radar.x, s.radar.y),
+                               range_sigma_m=s.radar.range_sigma_m)
+    p_target = target_probabilities(cands, s)
+    clusters = _Clusters.of(cands, link, p_target)
     ids = s.fleet.fixed_wings[: s.fleet.informed_fixed_wings]
     poses, legs = _route_starts(s, len(ids), flown, starts)
-    router = _Router(s, t_map, clusters, spiral_rings, legs, poses)
+    router = _Router(s, t_map, clusters, spiral_rings, legs, poses, objective)
     router.route_half(0, rng)
     router.wait_for_relays()
     router.route_half(1, rng)
@@ -514,41 +561,46 @@ def informed_routes(s: Scenario, scans: Sequence[RadarReturns], t_map: float,
                 for i, st, hw in zip(ids, poses, router.halves_wp, strict=True)]
     info = InformedPlan(t_map, rmap, tuple(cands), tuple(clusters.groups), clusters.centres,
                         tuple(router.spirals), tuple(router.aims), tuple(legs),
-                        tuple(tuple(v) for v in router.visits))
+                        tuple(tuple(v) for v in router.visits),
+                        tuple(float(x) for x in p_target), objective)
     return vehicles, info
 
 
 def informed_plan(scenario: Scenario, scans: Sequence[RadarReturns], t_map: float,
                   rng: np.random.Generator | None = None, spiral_rings: int = 0,
                   link_dist: float | None = None, flown: Sequence[np.ndarray] | None = None,
-                  starts: Sequence[Pose] | None = None) -> Plan:
+                  starts: Sequence[Pose] | None = None, objective: str = "makespan") -> Plan:
     """The informed :class:`Plan` of :func:`informed_routes`, whatever the map holds (with
     no candidate the routes are empty; :func:`plan_from_scans` refuses that).
 
     ``spiral_rings`` is the number of turns of the square spiral flown at each candidate
     (0, the default: one pass straight over it, enough while the radar's candidates lie
     within half a footprint width of the vessels, as they do in 98 % of the default
-    scenario's seeds). ``rng`` (default: from ``scenario.seed``) draws the mTSP restarts.
+    scenario's seeds). ``rng`` (default: from ``scenario.seed``) draws the solver's
+    restarts; ``objective``: see :func:`informed_routes`.
     """
     rng = rng if rng is not None else np.random.default_rng(scenario.seed)
     vehicles, info = informed_routes(scenario, scans, t_map, rng, spiral_rings, link_dist,
-                                     flown=flown, starts=starts)
+                                     flown=flown, starts=starts, objective=objective)
     extra = {"candidates": len(info.candidates), "spirals": len(info.clusters),
              "radar_map_s": t_map}
+    if objective != "makespan":
+        extra["objective"] = objective
     return _finish(scenario, "informed", vehicles, info, extra)
 
 
 def plan_from_scans(scenario: Scenario, scans: Sequence[RadarReturns], t_map: float,
                     rng: np.random.Generator | None = None, spiral_rings: int = 0,
                     flown: Sequence[np.ndarray] | None = None,
-                    starts: Sequence[Pose] | None = None) -> Plan:
+                    starts: Sequence[Pose] | None = None, objective: str = "makespan") -> Plan:
     """The informed plan from the radar revolutions the ground station has received;
-    ``flown``: the scan legs flown meanwhile, or ``starts``: where the fixed-wings are
-    (:func:`informed_routes`). ValueError without a revolution, or when the map holds no
-    candidate (nothing to visit)."""
+    ``flown``: the scan legs flown meanwhile, or ``starts``: where the fixed-wings are;
+    ``objective``: ``makespan`` or ``expected`` (:func:`informed_routes`). ValueError
+    without a revolution, or when the map holds no candidate (nothing to visit)."""
     if not scans:
         raise ValueError("no radar scan received yet: the informed plan needs the radar map")
-    plan = informed_plan(scenario, scans, t_map, rng, spiral_rings, flown=flown, starts=starts)
+    plan = informed_plan(scenario, scans, t_map, rng, spiral_rings, flown=flown, starts=starts,
+                         objective=objective)
     assert plan.informed is not None
     if not plan.informed.centres.size:
         raise ValueError("the radar map has no candidate vessel: nothing to visit")
@@ -560,7 +612,8 @@ def plan_from_scans(scenario: Scenario, scans: Sequence[RadarReturns], t_map: fl
 def replan_informed(scenario: Scenario, old: InformedPlan, visits: Sequence[Visit],
                     t: float, ids: Sequence[str], poses: Sequence[Pose],
                     rng: np.random.Generator, spiral_rings: int = 0,
-                    relays_moved: bool = False, relay_wait_s: float = 0.0) -> Plan:
+                    relays_moved: bool = False, relay_wait_s: float = 0.0,
+                    objective: str = "makespan") -> Plan:
     """The informed plan of the ``visits`` still to fly (of plan ``old``) for the fixed-wings
     ``ids`` from where they are at ``t`` (``poses``): a vehicle lost, or back, changes who
     flies what, not what is flown.
@@ -575,17 +628,26 @@ def replan_informed(scenario: Scenario, old: InformedPlan, visits: Sequence[Visi
     fixed-wing given a short first half would otherwise reach the far half long before the
     relays, out of the mesh's reach. The plan's :class:`InformedPlan` has ``t`` for its map
     time (its visits' centres are at ``t``) and no scan legs.
+
+    ``objective`` (:data:`OBJECTIVES`): ``expected`` orders the visits by the least
+    expected time until the target is seen, with the visits' probabilities
+    (:attr:`Visit.p_target`) renormalised over those given: the target was not seen at the
+    visits flown or taken out (a visit without one, or all of them zero: equally likely).
     """
     s = scenario
     if len(ids) != len(poses) or not ids:
         raise ValueError(f"replan_informed: {len(poses)} poses for {len(ids)} fixed-wings")
     vs = list(visits)
     centres = np.array([v.at(t, old.t_map) for v in vs]).reshape(-1, 2)
+    p = np.array([v.p_target if v.p_target is not None else np.nan for v in vs], float)
+    if np.isnan(p).any() or p.sum() <= 0:
+        p = np.ones(len(vs))
     clusters = _Clusters([[i] for i in range(len(vs))], centres,
                          np.array([v.vel for v in vs]).reshape(-1, 2),
                          np.array([v.extent for v in vs]),
-                         [v.axis for v in vs], np.array([v.half for v in vs], int))
-    router = _Router(s, t, clusters, spiral_rings, [], list(poses))
+                         [v.axis for v in vs], np.array([v.half for v in vs], int),
+                         p / p.sum() if len(vs) else p)
+    router = _Router(s, t, clusters, spiral_rings, [], list(poses), objective)
     router.route_half(0, rng)
     if not relays_moved:
         router.wait_for_relays()
@@ -605,7 +667,7 @@ def replan_informed(scenario: Scenario, old: InformedPlan, visits: Sequence[Visi
                                                              strict=True)]
     info = InformedPlan(t, old.radar_map, old.candidates, tuple(clusters.groups), centres,
                         tuple(router.spirals), tuple(router.aims), (),
-                        tuple(tuple(v) for v in router.visits))
+                        tuple(tuple(v) for v in router.visits), old.p_target, objective)
     extra = {"candidates": len(old.candidates), "spirals": len(vs), "replanned_t": t}
     return _finish(s, "informed", vehicles, info, extra)
 
