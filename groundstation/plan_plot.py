@@ -145,11 +145,28 @@ def _draw_relays(ax: Axes, s: Scenario, relays: Sequence[RelayConfiguration]) ->
 
 
 def _draw_candidates(ax: Axes, info: InformedPlan) -> None:
-    """An informed plan's candidates, and where each pass expects its candidate."""
+    """An informed plan's candidates, and where each pass expects its candidate. Ranked
+    candidates (``info.p_target``) are drawn larger and warmer the likelier each is the
+    target, labelled with that probability in %."""
     if info.candidates:
         cxy = np.array([[c.x, c.y] for c in info.candidates])
-        ax.plot(cxy[:, 0], cxy[:, 1], "o", mfc="none", mec="tab:cyan", ms=11, mew=1.5,
-                zorder=7, label="candidates")
+        p = np.asarray(info.p_target, float)
+        if len(p) != len(cxy):
+            ax.plot(cxy[:, 0], cxy[:, 1], "o", mfc="none", mec="tab:cyan", ms=11, mew=1.5,
+                    zorder=7, label="candidates")
+        else:
+            # marker area ∝ p (a uniform 1/9 gives the unranked marker's 11 pt)
+            size = 121.0 * np.clip(p * 9.0, 0.15, 6.0)
+            cmap = plt.get_cmap("cool")
+            ax.scatter(cxy[:, 0], cxy[:, 1], s=size, facecolors="none",
+                       edgecolors=cmap(np.clip(p / max(float(p.max()), 1e-9), 0, 1)),
+                       linewidths=1.8, zorder=7,
+                       label="candidates (size, colour, %: P(target))")
+            for (x, y), pk in zip(cxy, p, strict=True):
+                ax.annotate(f"{100 * pk:.0f}", (x, y), xytext=(7, 5),
+                            textcoords="offset points", fontsize=7, color="tab:purple",
+                            bbox=dict(boxstyle="round,pad=0.1", fc="white", ec="none",
+                                      alpha=0.7), zorder=9)
     for k, (c, aim) in enumerate(info.aims):
         ax.plot([c[0], aim[0]], [c[1], aim[1]], "-", color="tab:cyan", lw=0.8, zorder=7)
         ax.plot(aim[0], aim[1], "+", color="tab:cyan", ms=9, mew=1.5, zorder=7,
