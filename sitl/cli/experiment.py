@@ -83,7 +83,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "beside the share without, layout by layout")
     q.add_argument("--faults-only", action="store_true",
                    help="with --fault: fly only the missions with a fault")
-    q.add_argument("--scenario", type=Path, help="scenario TOML (default: built-in)")
+    q.add_argument("--scenario", type=Path,
+                   help="scenario TOML (default: built-in); its mission.limit_s ends a search "
+                   "and is the time a miss counts as in the summary")
     q.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
                    help="missions run at once (default: number of cores)")
     q.add_argument("--out", type=Path, default=Path("runs/experiment-search"))
