@@ -329,16 +329,18 @@ def _turn_length(d: float, radius: float) -> float:
 
 def _lanes(bounds: tuple[float, float, float, float], axis: int, footprint_width: float,
            footprint_length: float, radius: float, entry: Pose | None,
-           pattern: str, overrun: float = 0.0) -> TrackPlan:
+           pattern: str, overrun: float = 0.0, shift: float = 0.0) -> TrackPlan:
     """Boustrophedon lanes along ``axis`` (1: lanes along y, 0: along x) over ``bounds``,
-    each ending where the footprint reaches the edge, plus ``overrun`` metres."""
+    each ending where the footprint reaches the edge, plus ``overrun`` metres; ``shift``
+    moves every lane across by that fraction of the lane spacing (a later sweep's lanes
+    then run along the seams of the first, where its swaths are at their edges)."""
     x0, x1, y0, y1 = bounds
     lo_l, hi_l = (x0, x1) if axis == 1 else (y0, y1)      # lateral extent
     lo_a, hi_a = (y0, y1) if axis == 1 else (x0, x1)      # along-lane extent
     width = hi_l - lo_l
     n = max(1, int(math.ceil(width / footprint_width - 1e-9)))
     s = width / n
-    pos = lo_l + s * (np.arange(n) + 0.5)
+    pos = np.clip(lo_l + s * (np.arange(n) + 0.5 + shift), lo_l, hi_l)
     a0, a1 = lo_a + footprint_length / 2, hi_a - footprint_length / 2
     if a0 >= a1:
         # Lanes of zero length cannot be flown (and their end poses have no heading).
@@ -391,27 +393,33 @@ def _lanes(bounds: tuple[float, float, float, float], axis: int, footprint_width
 
 def parallel_lines(bounds: tuple[float, float, float, float], footprint_width: float,
                    footprint_length: float, min_turn_radius: float,
-                   entry: Pose | None = None, overrun: float = 0.0) -> TrackPlan:
+                   entry: Pose | None = None, overrun: float = 0.0,
+                   shift: float = 0.0) -> TrackPlan:
     """Parallel lines over one track: lanes along y (the track's long side), spaced ≤ W,
-    run ``overrun`` metres past where the footprint reaches the edge."""
+    run ``overrun`` metres past where the footprint reaches the edge (``shift``: see
+    :func:`_lanes`)."""
     return _lanes(bounds, 1, footprint_width, footprint_length, min_turn_radius, entry,
-                  "parallel", overrun)
+                  "parallel", overrun, shift)
 
 
 def creeping_lines(bounds: tuple[float, float, float, float], footprint_width: float,
                    footprint_length: float, min_turn_radius: float,
-                   entry: Pose | None = None, overrun: float = 0.0) -> TrackPlan:
+                   entry: Pose | None = None, overrun: float = 0.0,
+                   shift: float = 0.0) -> TrackPlan:
     """Creeping lines over one track: lanes across the track (along x), stepping along y,
-    run ``overrun`` metres past where the footprint reaches the edge."""
+    run ``overrun`` metres past where the footprint reaches the edge (``shift``: see
+    :func:`_lanes`)."""
     return _lanes(bounds, 0, footprint_width, footprint_length, min_turn_radius, entry,
-                  "creeping", overrun)
+                  "creeping", overrun, shift)
 
 
 def square_spiral(bounds: tuple[float, float, float, float], footprint_width: float,
                   footprint_length: float, min_turn_radius: float,
-                  entry: Pose | None = None, overrun: float = 0.0) -> TrackPlan:
+                  entry: Pose | None = None, overrun: float = 0.0,
+                  shift: float = 0.0) -> TrackPlan:
     """Inward square spiral over one track (see the module docstring for the geometry).
-    ``overrun`` is not used: the spiral has no lane ends, it turns at the corners of rings."""
+    ``overrun`` and ``shift`` are not used: the spiral has no lane ends, it turns at the
+    corners of rings, and its rings are fixed by the corners' coverage."""
     x0, x1, y0, y1 = bounds
     transpose = (x1 - x0) > (y1 - y0)
     if transpose:
@@ -486,20 +494,23 @@ _BUILDERS = {"parallel": parallel_lines, "creeping": creeping_lines, "spiral": s
 
 def track_pattern(pattern: str, bounds: tuple[float, float, float, float],
                   footprint_width: float, footprint_length: float, min_turn_radius: float,
-                  entry: Pose | None = None, overrun: float = 0.0) -> TrackPlan:
+                  entry: Pose | None = None, overrun: float = 0.0,
+                  shift: float = 0.0) -> TrackPlan:
     """Dispatch to :func:`parallel_lines`, :func:`creeping_lines` or :func:`square_spiral`."""
     try:
         build = _BUILDERS[pattern]
     except KeyError:
         raise ValueError(f"unknown pattern {pattern!r}; choose one of {PATTERNS}") from None
-    return build(bounds, footprint_width, footprint_length, min_turn_radius, entry, overrun)
+    return build(bounds, footprint_width, footprint_length, min_turn_radius, entry, overrun,
+                 shift)
 
 
 def half_patterns(pattern: str, half_bounds: tuple[float, float, float, float],
                   entries: list[Pose], footprint_width: float, footprint_length: float,
-                  min_turn_radius: float, overrun: float = 0.0) -> list[TrackPlan]:
+                  min_turn_radius: float, overrun: float = 0.0,
+                  shift: float = 0.0) -> list[TrackPlan]:
     """One track per vehicle over a half; vehicle i takes strip i (left to right)."""
     tracks = split_tracks(half_bounds, len(entries))
     return [track_pattern(pattern, t, footprint_width, footprint_length, min_turn_radius, e,
-                          overrun)
+                          overrun, shift)
             for t, e in zip(tracks, entries, strict=True)]

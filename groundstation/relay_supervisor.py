@@ -115,6 +115,14 @@ class RelayOrders:
         after one is lost)."""
         self._order([RelayOrder(*o) for o in orders])
 
+    def restart(self, orders: list[tuple[int, int, float, float, float]]) -> None:
+        """A new round of the search: the relays that moved are sent back, each order
+        ``(relay id, config, x, y, z)`` (orders of the round before are not repeated any
+        more), and the next plan brings a new supervisor for the move to the far half."""
+        self.supervisor = None
+        self._repeats = []
+        self.order_config(orders)
+
     def set_command(self, command: RepositionCommand) -> None:
         """The move to the far half is ``command`` from now on (the relays left after a
         loss), for the current plan's supervisor too if it has not moved them yet."""

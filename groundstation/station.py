@@ -65,6 +65,7 @@ from companion.delivery import DetectionInbox
 from companion.mesh import MeshNode
 from groundstation import local_wire as op
 from groundstation import planner
+from groundstation import rounds as rounds_mod
 from groundstation.confirm import Confirmation, TargetConfirmer, TargetWatch
 from groundstation.control import ORDER_OF_COMMAND, VehicleControl
 from groundstation.fleet_view import FlightState, FlightTracker, VehicleViews
@@ -118,8 +119,15 @@ class GroundStation:
     order_repeats, order_every_s : each relay order is sent this many times, this far apart.
     retask : informed: take out of the routes the visits of candidates the cameras have
         identified as other vessels (:mod:`groundstation.retask`).
-    flown_grace_s : once every fixed-wing has flown its plan with no target confirmed, how
-        long to wait for late detections (resent copies) before the phase says ``flown``.
+    flown_grace_s : without ``rounds``: once every fixed-wing has flown its plan with no
+        target confirmed, how long to wait for late detections (resent copies) before the
+        phase says ``flown``.
+    rounds : a search goes on until the target is confirmed or ``mission.limit_s`` after
+        its request: once every fixed-wing has flown its plan, the station plans and sends
+        the next round itself (:mod:`groundstation.rounds`); at the limit the phase says
+        ``flown``. Off: one round, then ``flown`` after ``flown_grace_s`` (a coverage
+        mission flown to its end).
+    sweep : a pattern's next round (:data:`groundstation.rounds.SWEEPS`).
     shared_clock : the station's time and the vehicles' frame times are one clock (SITL:
         the world's): a confirmation is then not earlier than the detection that makes it.
     spiral_rings : informed: turns of the square spiral flown around each radar candidate
@@ -137,8 +145,15 @@ class GroundStation:
                  resend_s: float = 3.0, order_repeats: int = 3, order_every_s: float = 5.0,
                  retask: bool = False, flown_grace_s: float = 60.0,
                  shared_clock: bool = True, spiral_rings: int = 0,
-                 engage: bool = False, lost_s: float | None = None) -> None:
+                 engage: bool = False, lost_s: float | None = None, rounds: bool = True,
+                 sweep: str = "reverse") -> None:
         s = scenario
+        rounds_mod.sweep_shift(sweep, 1)  # (ValueError naming the sweeps)
+        self.rounds, self.sweep = rounds, sweep
+        self.round = 0  #: the current search's round (1: its first plan; 0: none yet)
+        self.round_starts: list[float] = []  #: station time each round's plan was sent
+        self._search_t0 = 0.0  #: station time of the current search's request
+        self._round_retry_t = -np.inf  #: a round that could not be planned, tried again then
         self.scenario, self.node, self.seed = scenario, node, seed
         self.flown_grace_s, self.shared_clock = flown_grace_s, shared_clock
         if spiral_rings < 0:
@@ -364,6 +379,8 @@ class GroundStation:
         self._defer(None)
         if req.request_id != self.request_id:
             self._engaged = set()  # a new search: its fixed-wings are told to engage
+            self._search_t0, self.round, self._round_retry_t = t, 0, -np.inf
+            self.round_starts = []
         self.request_id, self.strategy = req.request_id, req.strategy
         try:
             plan = self._make_plan(req, t, resumed)
@@ -439,7 +456,7 @@ class GroundStation:
 
     def _send_plan(self, plan: planner.Plan, t: float, resumed: bool) -> None:
         """Start sending ``plan``, made at ``t`` (``resumed``: the deferred informed one,
-        whose search began at its request)."""
+        whose search began at its request, or a next round of the search)."""
         s = self.scenario
         msgs = plan_messages(plan, self.ids, self.plan_id + 1, s.fixed_wing.altitude_m,
                              s.fixed_wing.speed_mps)
@@ -468,9 +485,13 @@ class GroundStation:
         self._lost_share, self._adopted = {}, set()
         self.skipped = []
         self.phase = Phase.SENDING
+        self.round += 1
+        self.round_starts.append(t)
         n = sum(len(h["waypoints"]) for m in msgs.values() for h in m)
-        self.message = (f"plan {self.plan_id} ({plan.strategy}): {len(msgs)} fixed-wings, "
-                        f"{n} waypoints, est. {plan.metrics.est_time_s:.0f} s")
+        self.message = (f"plan {self.plan_id} ({plan.strategy}"
+                        f"{f', round {self.round}' if self.round > 1 else ''}): "
+                        f"{len(msgs)} fixed-wings, {n} waypoints, "
+                        f"est. {plan.metrics.est_time_s:.0f} s")
         log.info(self.message)
         gone = [self.names[self.ids[n]] for n in self._search_fws
                 if self.loss.is_lost(self.ids[n])]
@@ -705,13 +726,8 @@ class GroundStation:
         sup = self.supervisor
         half = 1 if sup is not None and sup.issued_at is not None else 0
         self._relays_gone.add(fid)
-        gone = {self.names[f] for f in self._relays_gone}
         cfgs, _, _ = planner.relay_setup(s)
-
-        def fill(h: int) -> tuple[RelayConfiguration, float, float]:
-            return cover_for_lost(cfgs[h], gone, s.fleet.base_station, s.zone.half(h),
-                                  s.radio.range_m, s.fixed_wing.altitude_m)
-
+        fill = self._relay_config
         cur, before, after = fill(half)
         if half == 0:  # the move to the far half, for the relays left
             far, _, _ = fill(1)
@@ -730,6 +746,74 @@ class GroundStation:
                         f"without it, {100 * after:.1f} % once "
                         f"{', '.join(r for r, _ in moved)} re-placed")
         log.warning(self.message)
+
+    def _relay_config(self, h: int) -> tuple[RelayConfiguration, float, float]:
+        """Half ``h``'s relay configuration for the relays not lost, a lost one's place
+        filled by another where that covers more (:func:`groundstation.relays.
+        cover_for_lost`), and the linked fractions before and after."""
+        s = self.scenario
+        cfgs, _, _ = planner.relay_setup(s)
+        gone = {self.names[f] for f in self._relays_gone}
+        return cover_for_lost(cfgs[h], gone, s.fleet.base_station, s.zone.half(h),
+                              s.radio.range_m, s.fixed_wing.altitude_m)
+
+    # -- rounds -----------------------------------------------------------------------------
+    def _next_round(self, t: float) -> None:
+        """Every fixed-wing has flown the current plan with no target confirmed: plan the
+        search's next round from where they are and send it (:mod:`groundstation.rounds`):
+        informed, from the newest radar map; a pattern, its next sweep. The relays that
+        moved for the far half are sent back first. One that cannot be planned is tried
+        again a radar map later (the map may hold a candidate by then)."""
+        plan = self.plan
+        assert plan is not None
+        s = self.scenario
+        nxt = self.round + 1
+        active = [n for n in self._search_fws if not self.loss.is_lost(self.ids[n])]
+        try:
+            if not active:
+                raise ValueError("no fixed-wing of the search is left to fly it")
+            if plan.strategy == "informed":
+                scans, t_map = self.radar.latest_map()
+                rng = np.random.default_rng([self.seed, 17, 1000 + nxt])
+                new = planner.plan_from_scans(s, scans, t_map, rng, self.spiral_rings,
+                                              starts=self._poses_now())
+            else:
+                new = rounds_mod.next_sweep(s, plan.strategy, self._search_fws,
+                                            self._poses(self._search_fws),
+                                            rounds_mod.sweep_shift(self.sweep, nxt))
+        except ValueError as exc:
+            self._round_retry_t = t + s.radar.duration_s
+            self.message = (f"round {nxt}: no plan ({exc}); trying again at "
+                            f"t={self._round_retry_t:.0f} s")
+            log.warning(self.message)
+            return
+        sup = self.supervisor
+        if sup is not None and sup.issued_at is not None:
+            back, _, _ = self._relay_config(0)
+            far, _, _ = self._relay_config(1)
+            there = {r: p for r, p in zip(far.ids, far.positions, strict=True)}
+            self.relay_orders.restart(
+                [(self.ids[r], 0, *p) for r, p in zip(back.ids, back.positions, strict=True)
+                 if np.hypot(p[0] - there[r][0], p[1] - there[r][1]) > 1e-6])
+        log.info("round %d of the search: plan %d flown with no target confirmed",
+                 nxt, self.plan_id)
+        self._send_plan(new, t, resumed=True)
+
+    def _check_rounds(self, t: float) -> None:
+        """With ``rounds``: the next round once the plan is flown, the end at the limit."""
+        if self.confirmation is not None or self.plan is None:
+            return
+        if self.phase in (Phase.SENDING, Phase.SEARCHING, Phase.PLANNING) and (
+                t - self._search_t0 >= self.scenario.mission.limit_s):
+            self.phase = Phase.FLOWN
+            self.message = (f"mission limit reached: {self.scenario.mission.limit_s:.0f} s "
+                            f"searched in {self.round} round(s), no target confirmed "
+                            f"({len(self.confirmer.detections)} detections)")
+            log.info(self.message)
+            return
+        if (self.phase == Phase.SEARCHING and self.flights.flown_t is not None
+                and t >= self._round_retry_t):
+            self._next_round(t)
 
     # -- periodic ---------------------------------------------------------------------------
     def set_time(self, t: float) -> None:
@@ -764,7 +848,9 @@ class GroundStation:
             self.node.send(self.node.make(wire.State, t=max(t, 0.0), role=int(wire.Role.BASE),
                                           x=bx, y=by, z=bz))
         flown_t = self.flights.flown_t
-        if (flown_t is not None and self.confirmation is None
+        if self.rounds:
+            self._check_rounds(t)
+        elif (flown_t is not None and self.confirmation is None
                 and self.phase == Phase.SEARCHING and t - flown_t >= self.flown_grace_s):
             self.phase = Phase.FLOWN
             self.message = (f"plan {self.plan_id} flown: every fixed-wing has finished its "

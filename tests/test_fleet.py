@@ -502,10 +502,11 @@ def _route_end(gs, fid: int) -> tuple[float, float]:
     return (float(x), float(y))
 
 
-def test_ground_station_says_when_its_plan_is_flown_with_no_target():
+def test_ground_station_in_one_round_says_when_its_plan_is_flown_with_no_target():
     # Before, `albatross search` waited for its timeout while the fixed-wings loitered at
-    # the ends of their routes. The station now says "flown" once each has flown its plan
-    # (SEARCH, then LOITER) and a grace for late detections has passed; as in-process.
+    # the ends of their routes. In one round (a coverage mission) the station says "flown"
+    # once each has flown its plan (SEARCH, then LOITER) and a grace for late detections
+    # has passed; as in-process.
     from companion.mesh import MeshNode, MeshRouter
     from groundstation import local_wire as op
     from groundstation.station import GroundStation
@@ -516,7 +517,7 @@ def test_ground_station_says_when_its_plan_is_flown_with_no_target():
           mission=R(s.mission, vehicle_lost_s=3600.0))
     hub = MemoryHub()
     gs = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)),
-                       flown_grace_s=60.0)
+                       flown_grace_s=60.0, rounds=False)
     fws = [MeshNode(hub.connect(i), MeshRouter(i, relay=False)) for i in (101, 102)]
 
     def at(t: float, send) -> None:
@@ -556,6 +557,54 @@ def test_ground_station_says_when_its_plan_is_flown_with_no_target():
     assert gs.phase == "sending"
 
 
+def test_ground_station_plans_the_next_round_until_the_mission_limit():
+    """A search goes on until found: once both fixed-wings have flown the parallel lines
+    with no target confirmed, the station sends the next sweep at once, from where they
+    are (round 2, a new plan id), and at ``mission.limit_s`` after the request it says
+    the search has ended; a late detection still confirms the target."""
+    import numpy as np
+
+    from companion.mesh import MeshNode, MeshRouter
+    from groundstation import local_wire as op
+    from groundstation.station import GroundStation
+
+    s = tiny_scenario()
+    s = R(s, fleet=R(s.fleet, fixed_wings=["fw1", "fw2"]),
+          mission=R(s.mission, vehicle_lost_s=3600.0, limit_s=500.0))
+    hub = MemoryHub()
+    gs = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)))
+    fws = [MeshNode(hub.connect(i), MeshRouter(i, relay=False)) for i in (101, 102)]
+
+    def at(t: float, send) -> None:
+        gs.set_time(t)
+        send()
+        hub.poll_all()
+        gs.tick(t)
+
+    gs.start_search(op.SearchRequest(1, "r1", "parallel"), t=10.0)
+    first = gs.plan
+    plan_id = gs.pending[101].plan_id
+    for fw in fws:
+        at(12.0, lambda fw=fw: _ack_plan(fw, plan_id, 12.0))
+        at(13.0, lambda fw=fw: _state(fw, 13.0, wire.Mode.SEARCH))
+    at(100.0, lambda: _state(fws[0], 100.0, wire.Mode.LOITER, _route_end(gs, 101)))
+    assert gs.phase == "searching" and gs.plan is first  # fw2 still flies
+    end = _route_end(gs, 102)
+    at(210.0, lambda: _state(fws[1], 210.0, wire.Mode.LOITER, end))
+    assert gs.plan is not first and gs.round == 2 and gs.phase == "sending"
+    assert "round 2" in gs.message and gs.pending[102].plan_id > plan_id
+    # the next sweep starts where fw2 is
+    fw2 = next(vp for vp in gs.plan.vehicles if vp.id == "fw2")
+    assert np.allclose(fw2.start.xy, end)
+    at(509.0, lambda: None)
+    assert gs.phase == "sending"
+    at(510.0, lambda: None)  # the limit, from the request at t = 10 s
+    st = gs.status(510.0)
+    assert st.phase == "flown" and "mission limit reached" in st.message, st.message
+    _see_target(s, gs, fws[1], hub, 511.0, 4)
+    assert gs.phase == "confirmed"
+
+
 def test_a_fixed_wing_with_nothing_to_fly_is_not_waited_for(monkeypatch):
     # A vehicle given fewer than two waypoints ignores its plan and never acknowledges it:
     # the station resent it forever, stayed "sending", and so never said "flown".
@@ -579,7 +628,7 @@ def test_a_fixed_wing_with_nothing_to_fly_is_not_waited_for(monkeypatch):
           mission=R(s.mission, vehicle_lost_s=3600.0))
     hub = MemoryHub()
     gs = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)),
-                       flown_grace_s=10.0)
+                       flown_grace_s=10.0, rounds=False)
     fw = MeshNode(hub.connect(101), MeshRouter(101, relay=False))
     gs.start_search(op.SearchRequest(1, "r1", "parallel"), t=0.0)
     assert set(gs.pending) == {101} and gs.status(0.0).plan_vehicles == ["fw1"]

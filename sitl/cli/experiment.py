@@ -73,7 +73,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--method", action="append", choices=list(SEARCH_METHODS),
                    help="method to fly (repeatable; default informed and parallel): "
                    "informed-retask is informed with its routes re-tasked on the vessels the "
-                   "cameras have identified as others")
+                   "cameras have identified as others; parallel-offset is parallel lines whose "
+                   "next rounds' lanes move across by half their spacing every other round "
+                   "(parallel: the same lanes from where the fixed-wings are)")
     q.add_argument("--camera-rate", type=float, default=DEFAULT_RATE_HZ, metavar="HZ",
                    help=f"detector frames per second per fixed-wing (default {DEFAULT_RATE_HZ:g})")
     q.add_argument("--fault", action="append", default=[], metavar="KIND:VEHICLE@T",

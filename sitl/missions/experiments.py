@@ -164,8 +164,12 @@ def write_coverage_outputs(rows: Sequence[dict], summary: dict[str, dict[str, fl
 #: method name -> strategy of the plan (the fixed-wing count comes from the scenario:
 #: ``fleet.informed_fixed_wings`` for informed, every fixed-wing for the patterns).
 #: ``informed`` flies its routes as planned at the map time; ``informed-retask`` re-tasks
-#: them on what the cameras have identified (:mod:`groundstation.retask`).
-SEARCH_METHODS = {"informed": "informed", "parallel": "parallel", "informed-retask": "informed"}
+#: them on what the cameras have identified (:mod:`groundstation.retask`). A search goes on
+#: in rounds until found or ``mission.limit_s`` (:mod:`groundstation.rounds`): ``parallel``
+#: sweeps again over the same lanes from where the fixed-wings are, ``parallel-offset``
+#: with its lanes moved across by half their spacing every other round.
+SEARCH_METHODS = {"informed": "informed", "parallel": "parallel", "informed-retask": "informed",
+                  "parallel-offset": "parallel"}
 
 _SEARCH_FIELDS = ["method", "strategy", "seed", "fixed_wings", "found", "time_to_detect_s",
                   "first_detection_s", "position_error_m", "false_confirmation",
@@ -175,7 +179,7 @@ _SEARCH_FIELDS = ["method", "strategy", "seed", "fixed_wings", "found", "time_to
                   "distance_flown_m", "in_range_pct", "gt5_relays_pct", "gt5_in_range_pct",
                   "delivered_pct", "loc_rmse_m", "swept_pct", "reposition_s", "sim_time_s",
                   "wall_time_s", "footprint", "visits_skipped", "detections_recovered",
-                  "seen_s", "fault", "vehicles_lost", "replans"]
+                  "seen_s", "fault", "vehicles_lost", "replans", "rounds"]
 
 
 def run_search_job(args: tuple[str | None, str, int, str, float, str]) -> dict:
@@ -192,6 +196,7 @@ def run_search_job(args: tuple[str | None, str, int, str, float, str]) -> dict:
     faults = [Fault.parse(f) for f in fault.split(",") if f]
     r = run_search(scenario, SEARCH_METHODS[method], seed, footprint=footprint,
                    camera_rate_hz=rate, retask=method == "informed-retask",
+                   sweep="offset" if method == "parallel-offset" else "reverse",
                    faults=faults).as_dict()
     return {"method": method, "footprint": footprint, **r}
 

@@ -139,7 +139,8 @@ def fixed_wings_of(s: Scenario, strategy: str) -> list[str]:
 
 
 def build_world(s: Scenario, vehicle: VehicleConfig, seed: int, fixed_wings: Sequence[str],
-                tlog_dir: str | None = None, retask: bool = False, grace_s: float = 60.0
+                tlog_dir: str | None = None, retask: bool = False, grace_s: float = 60.0,
+                rounds: bool = True, sweep: str = "reverse"
                 ) -> tuple[MeshWorld, GroundStation]:
     """The world of a mission and the ground station on its base node.
 
@@ -147,7 +148,9 @@ def build_world(s: Scenario, vehicle: VehicleConfig, seed: int, fixed_wings: Seq
     (:func:`groundstation.planner.relay_setup`), ``fixed_wings`` circling the runway
     (their take-off poses, :func:`groundstation.planner.start_poses`) until a plan comes,
     and the real :class:`~groundstation.station.GroundStation` (``retask``: it re-tasks
-    informed routes; ``grace_s``: its wait for late detections once the plans are flown).
+    informed routes; ``rounds``: it plans the next round when the plans are flown with no
+    target confirmed, until ``mission.limit_s``, a pattern's by ``sweep``; without,
+    ``grace_s`` is its wait for late detections once the plans are flown).
     """
     vehicle.check_planned_bank(s.fixed_wing.bank_limit_deg, "scenario")
     ids = node_ids(s)
@@ -163,7 +166,8 @@ def build_world(s: Scenario, vehicle: VehicleConfig, seed: int, fixed_wings: Seq
         world.add_fixed_wing(ids[name], None, vehicle, (pose.xy[0], pose.xy[1], hdg), name,
                              altitude=fw.altitude_m, speed=fw.speed_mps,
                              plan_radius=fw.min_turn_radius)
-    station = GroundStation(s, world.base, seed=seed, retask=retask, flown_grace_s=grace_s)
+    station = GroundStation(s, world.base, seed=seed, retask=retask, flown_grace_s=grace_s,
+                            rounds=rounds, sweep=sweep)
     world.attach_station(station)
     return world, station
 
@@ -331,7 +335,8 @@ def run_coverage(scenario: Scenario, pattern: str, seed: int = 0,
     if pattern not in PATTERNS:
         raise ValueError(f"unknown pattern {pattern!r}; one of {PATTERNS}")
     vehicle = vehicle or load_vehicle_config()
-    world, station = build_world(s, vehicle, seed, fixed_wings_of(s, pattern))
+    # (one sweep: the coverage of a pattern's plan, not a search that goes on)
+    world, station = build_world(s, vehicle, seed, fixed_wings_of(s, pattern), rounds=False)
     ask_for_search(station, pattern)
     if station.plan is None:
         raise ValueError(station.message)
@@ -429,6 +434,8 @@ class SearchResult:
     #: vehicles the station declared lost, and plans it re-made for a vehicle lost or back
     vehicles_lost: int = 0
     replans: int = 0
+    #: the search's rounds planned (1: its first plan only; 0: none, confirmed before one)
+    rounds: int = 0
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -446,7 +453,7 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
                camera_rate_hz: float = DEFAULT_RATE_HZ, footprint: str = "paper",
                vessels: list[VesselPlacement] | None = None, grace_s: float = 60.0,
                tlog_dir: str | None = None, stop_at_confirmation: bool = True,
-               retask: bool = False,
+               retask: bool = False, sweep: str = "reverse",
                on_progress: Callable[[float, MeshWorld, Confirmation | None], None] | None
                = None,
                on_finish: Callable[[MeshWorld, GroundStation], None] | None = None,
@@ -454,8 +461,9 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
                faults: Sequence[Fault] = ()
                ) -> SearchResult:
     """Search for the target with ``strategy`` (informed or a pattern) until the ground
-    station confirms it, every fixed-wing has finished its plan (plus ``grace_s``), or the
-    scenario's time limit.
+    station confirms it or the scenario's ``mission.limit_s`` (the station plans a next
+    round whenever the plans are flown with no confirmation: :mod:`groundstation.rounds`,
+    a pattern's by ``sweep``), or it fails to plan (plus ``grace_s`` for late detections).
 
     The ground station is asked for the search at t = 0 and does the rest, as in the
     fleet: informed, it sends the scan legs, plans from the base radar's revolutions of
@@ -467,7 +475,8 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
     ``on_start(world, station)`` once both are built, before the search is asked for (to
     watch them), ``on_finish(world, station)`` at the end. ``tlog_dir``: write every
     vehicle's MAVLink traffic there. Without ``stop_at_confirmation`` the plans are flown
-    to their end whatever is detected (a whole coverage mission with the cameras on). ``retask``
+    to their end whatever is detected, in one round, and the mission ends ``grace_s`` after
+    (a whole coverage mission with the cameras on). ``retask``
     (informed only): the ground station takes out of the routes the visits of candidates
     the cameras have already identified as other vessels (:mod:`groundstation.retask`).
     ``faults``: injected at their times (:class:`Fault`: a companion killed).
@@ -480,7 +489,8 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
     informed = strategy not in PATTERNS
     vehicle = vehicle or load_vehicle_config()
     world, station = build_world(s, vehicle, seed, fixed_wings_of(s, strategy), tlog_dir,
-                                 retask=retask and informed, grace_s=grace_s)
+                                 retask=retask and informed, grace_s=grace_s,
+                                 rounds=stop_at_confirmation, sweep=sweep)
     world.set_vessels(vessels)
     if informed:
         world.add_radar(BaseRadar(s, seed), RadarScan.message)
@@ -506,7 +516,8 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
 class _SearchWatch:
     """What a search harness watches while the world runs: the target's truth track, the
     station's search plan once made (with the target's truth then), the swept share, and
-    when to stop (confirmed, failed, or the plans flown plus ``grace_s``)."""
+    when to stop (confirmed; the station's search ended at its limit; failed plus
+    ``grace_s``; in one round, the plans flown plus ``grace_s``)."""
 
     def __init__(self, world: MeshWorld, station: GroundStation, grace_s: float,
                  stop_at_confirmation: bool,
@@ -549,10 +560,13 @@ class _SearchWatch:
         if st.confirmation is not None and self.stop_at_confirmation:
             return True
         now = self.world.clock.now()
+        if st.rounds and st.phase == op.Phase.FLOWN:
+            return True  # (the station's limit: it plans a next round until then)
         # No plan (an informed map without a candidate: the fixed-wings loiter where their
-        # scan legs ended), or every plan flown: late detections still count for grace_s.
-        if not math.isfinite(self._end) and (st.phase == op.Phase.FAILED
-                                              or self.progress.all_done):
+        # scan legs ended), or, in one round, every plan flown: late detections still count
+        # for grace_s.
+        if not math.isfinite(self._end) and (
+                st.phase == op.Phase.FAILED or (not st.rounds and self.progress.all_done)):
             self._end = now + self.grace_s
         return now >= self._end
 
@@ -594,7 +608,8 @@ class _SearchWatch:
             detections_recovered=sum(a.mesh.outbox.stats.recovered
                                      for a in world.fixed_wings),
             seen_s=c.seen_t if c is not None else math.inf, fault=fault,
-            vehicles_lost=station.loss.losses, replans=station.replans)
+            vehicles_lost=station.loss.losses, replans=station.replans,
+            rounds=station.round)
 
 
 def _inf_if_none(t: float | None) -> float:

@@ -1,0 +1,90 @@
+"""A search goes on until found: the ground station's next rounds (groundstation.rounds)."""
+
+from __future__ import annotations
+
+import math
+
+import msgspec
+import numpy as np
+import pytest
+
+from albatross.scenario import VesselPlacement, default_scenario
+from groundstation import planner
+from groundstation.patterns import Pose
+from groundstation.rounds import SWEEPS, next_sweep, sweep_shift
+
+
+def test_a_pattern_sweeps_again_from_where_the_fixed_wings_are():
+    """The next sweep covers the zone again, each fixed-wing from its pose, near half then
+    far half; ``offset`` moves the lanes across by half their spacing on even rounds."""
+    s = default_scenario()
+    first = planner.make_plan(s, "parallel")
+    ids = [vp.id for vp in first.vehicles]
+    ends = [Pose(vp.halves[1][-1], np.array([0.0, 1.0])) for vp in first.vehicles]
+    again = next_sweep(s, "parallel", ids, ends)
+    assert [vp.id for vp in again.vehicles] == ids
+    assert all(np.allclose(vp.start.xy, e.xy) for vp, e in zip(again.vehicles, ends,
+                                                                  strict=True))
+    assert again.metrics.coverage_pct >= first.metrics.coverage_pct - 1.0
+    assert again.metrics.flyable
+    # the same lanes (reverse) or lanes half a spacing across (offset)
+    shifted = next_sweep(s, "parallel", ids, ends, sweep_shift("offset", 2))
+    assert shifted.metrics.flyable and shifted.metrics.coverage_pct >= 95.0
+    for a, b in zip(again.vehicles, shifted.vehicles, strict=True):
+        xa, xb = _lane_xs(a.halves[0]), _lane_xs(b.halves[0])
+        assert len(xa) >= 3 and len(xb) >= 3
+        step = float(np.median(np.diff(xa)))
+        assert np.allclose(np.diff(xa), step, atol=1.0)
+        # every inner lane of the offset sweep lies halfway between two of the first's
+        mid = (xb[1:-1, None] - xa[None, :]) / step
+        assert np.allclose(np.min(np.abs(mid), axis=1), 0.5, atol=0.02), (xa, xb)
+
+
+def _lane_xs(wp: np.ndarray) -> np.ndarray:
+    """The x of each lane (a leg along y longer than 100 m) of waypoints ``wp``, sorted."""
+    d = np.diff(wp, axis=0)
+    along = (np.abs(d[:, 0]) < 1e-6) & (np.abs(d[:, 1]) > 100.0)
+    return np.unique(np.round(wp[:-1][along, 0], 3))
+
+
+def test_sweeps_are_named_and_rounds_count_from_one():
+    assert SWEEPS == ("reverse", "offset")
+    assert [sweep_shift("offset", k) for k in (1, 2, 3, 4)] == [0.0, 0.5, 0.0, 0.5]
+    assert [sweep_shift("reverse", k) for k in (1, 2)] == [0.0, 0.0]
+    with pytest.raises(ValueError, match="sweep"):
+        sweep_shift("zigzag", 2)
+    with pytest.raises(ValueError, match="round"):
+        sweep_shift("offset", 0)
+    with pytest.raises(ValueError, match="pattern"):
+        next_sweep(default_scenario(), "informed", ["fw1"], [Pose(np.zeros(2),
+                                                                  np.array([0.0, 1.0]))])
+
+
+@pytest.mark.sitl
+def test_a_target_outside_the_first_plan_is_found_in_the_next_round():
+    """Informed, small zone, every vehicle in lockstep SITL: the target starts 260 m east
+    of the zone (outside the radar map's candidates at 30 s) heading west at 3 m/s. The
+    first plan visits the other vessels and is flown with no target confirmed; the station
+    plans round 2 from the newest radar map, from where the fixed-wings are, sends the
+    relays back for the near half, and the target is confirmed on that round."""
+    from sitl.missions.mission import place_vessels, run_search
+    from tests.test_search import small_search_scenario
+
+    s = small_search_scenario()
+    s = msgspec.structs.replace(s, fleet=msgspec.structs.replace(s.fleet, scan_legs=False),
+                                mission=msgspec.structs.replace(s.mission, limit_s=900.0))
+    seed = 0
+    vs = place_vessels(msgspec.structs.replace(s, seed=seed), np.random.default_rng(seed))
+    vs[0] = VesselPlacement(vs[0].letter, s.zone.x_max + 260.0, 500.0, 1.5 * math.pi, 3.0,
+                            True)
+    keep: dict = {}
+    r = run_search(s, "informed", seed, vessels=vs,
+                   on_finish=lambda w, st: keep.update(station=st))
+    st = keep["station"]
+    assert r.found and not r.false_confirmation, st.message
+    assert r.rounds == 2 and len(st.round_starts) == 2
+    first = st.round_starts[0]
+    # the first plan had no candidate near the target's start; the second is made later
+    assert st.round_starts[1] > first + 10.0
+    assert r.time_to_detect_s > st.round_starts[1]
+    assert st.plan.informed.t_map > first  # planned from a newer map
