@@ -37,6 +37,7 @@ import numpy as np
 from albatross.scenario import Scenario
 from companion import wire
 from companion.detector_config import CLASS_NAMES
+from groundstation.candidate_prior import identified
 from groundstation.coverage import path_length
 from groundstation.patterns import Pose, connect, end_pose, relay_wait_loop
 from groundstation.planner import Plan, Visit
@@ -366,8 +367,16 @@ class RouteVisits:
              ) -> tuple[np.ndarray, dict[int, int]] | None:
         """:func:`skip_visit` of vehicle ``k``'s visit ``j`` (an index into its planned
         visits), which then counts as matched; on success it counts as removed and the
-        moved passes are kept."""
+        moved passes are kept. Its vessel is another than the target: the visit's
+        probability of finding it becomes 0, the others' are renormalised (what a re-plan
+        by expected time weighs them with)."""
         self.done.add((k, j))
+        flat = [(a, b) for a, r in enumerate(self.visits) for b in range(len(r))]
+        ps = [self.visits[a][b].p_target for a, b in flat]
+        if ps and None not in ps:
+            q = identified(np.array(ps, float), flat.index((k, j)))
+            for (a, b), x in zip(flat, q, strict=True):
+                self.visits[a][b] = replace(self.visits[a][b], p_target=float(x))
         kept = [jj for jj in range(len(self.visits[k])) if (k, jj) not in self.removed]
         if j not in kept:
             return None

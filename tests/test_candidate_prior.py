@@ -79,3 +79,17 @@ def test_a_sizes_file_missing_a_type_names_the_file(tmp_path):
     f.write_text("[A]\nlength_m = -5.0\n")
     with pytest.raises(ConfigError, match="sizes.toml.*length_m"):
         load_vessel_sizes(f)
+
+
+def test_a_visit_identified_as_another_vessel_weighs_nothing_in_a_replan():
+    from groundstation.planner import Visit
+    from groundstation.retask import RouteVisits
+
+    def visit(y, p):
+        c = np.array([0.0, y])
+        return Visit(0, c, np.zeros(2), 0.0, c - [0, 150], np.stack([c - [0, 100], c + [0, 100]]),
+                     p_target=p)
+
+    rv = RouteVisits([[visit(400, 0.5), visit(900, 0.3)], [visit(600, 0.2)]], t_map=0.0)
+    rv.skip(0, 0, np.zeros((2, 2)), 1, np.zeros(2), np.array([0.0, 1.0]), 76.0, 25.0)
+    assert [v.p_target for r in rv.visits for v in r] == pytest.approx([0.0, 0.6, 0.4])
