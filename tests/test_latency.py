@@ -68,7 +68,7 @@ def test_zero_weights_route_by_length_and_bad_weights_are_refused():
 
 def test_the_informed_plan_takes_an_objective():
     from albatross.scenario import default_scenario, place_vessels
-    from groundstation.planner import informed_plan
+    from groundstation.planner import informed_plan, replan_informed, start_poses
     from sitl.world.radar import simulate_radar
 
     s = default_scenario()
@@ -88,3 +88,12 @@ def test_the_informed_plan_takes_an_objective():
         assert sum(v.p_target for v in visits) == pytest.approx(1.0)
     assert plans["expected"].metrics.extra["objective"] == "expected"
     assert "objective" not in plans["makespan"].metrics.extra
+    # a re-plan of the visits left (the first flown) weighs them renormalised
+    info = plans["expected"].informed
+    left = [v for vs in info.visits for v in vs][1:]
+    poses = start_poses(s, 2)
+    re = replan_informed(s, info, left, 60.0, ["fw1", "fw2"], poses, np.random.default_rng(1),
+                         objective="expected")
+    got = [v for vs in re.informed.visits for v in vs]
+    assert len(got) == len(left) and re.informed.objective == "expected"
+    assert sum(v.p_target for v in got) == pytest.approx(1.0)
