@@ -169,7 +169,8 @@ def drive(seed: int = 4, t_end: float = 1500.0) -> dict:
         real_send(msg)
 
     node.send = send  # type: ignore[method-assign]
-    gs = GroundStation(s, node, seed=seed, retask=True, flown_grace_s=20.0)
+    # One round, as pinned (a search's next rounds: tests/test_rounds.py, tests/test_fleet.py)
+    gs = GroundStation(s, node, seed=seed, retask=True, flown_grace_s=20.0, rounds=False)
     flyers = [_Flyer(MeshNode(hub.connect(i), MeshRouter(i, relay=False)), x)
               for i, x in ((101, -20.0), (102, 20.0))]
     for f in flyers:

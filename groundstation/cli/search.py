@@ -56,10 +56,10 @@ def _register_search(sub: argparse._SubParsersAction) -> None:
         f"is reached by --bus, or else by RUN/{STATION_BUS_FILE}, which `fleet up` writes. "
         "Shows time, each vehicle's position and "
         "mode and the detections; exits 0 with a summary once the ground station has the "
-        "target confirmed; 1 on timeout, when no plan can be made, when every fixed-wing "
-        "has flown its plan with no target confirmed (after a minute's wait for late "
-        "detections), or when the ground station goes silent or the fleet's clock stops "
-        "(--stale-after).")
+        "target confirmed; 1 on timeout, when no plan can be made, when the search ends "
+        "with no target confirmed (the station plans round after round until the "
+        "scenario's mission.limit_s), or when the ground station goes silent or the "
+        "fleet's clock stops (--stale-after).")
     p.add_argument("--strategy", required=True,
                    choices=["informed", "parallel", "creeping", "spiral"])
     p.add_argument("--bus", help="bus that reaches the ground station: `zenoh`, "
