@@ -136,7 +136,8 @@ class LocalizationResult:
     stress : float
         Final weighted stress (chi-square of the used ranges).
     n_iter : int
-        Total Guttman iterations.
+        Total Guttman iterations: every reweighting round and every re-solve after a
+        dropped reference (at most ``RelativeLocalizer.max_total_iter``).
     rms_residual_m : float
         RMS of the used range residuals [m].
     align_rms_m : float
@@ -353,6 +354,10 @@ def smacof(
     return SmacofResult(X, float(0.5 * np.sum(W * (D - _dist(X)) ** 2)), k, converged)
 
 
+#: Reweighting rounds of :func:`robust_smacof` (and so of a robust localization solve).
+_REWEIGHT_ROUNDS = 3
+
+
 def _tukey(u: Array, c: float) -> Array:
     a = np.abs(u) / c
     return np.where(a < 1.0, (1.0 - a * a) ** 2, 0.0)
@@ -383,7 +388,7 @@ def robust_smacof(
     X0: ArrayLike,
     *,
     c: float = 4.685,
-    n_reweight: int = 3,
+    n_reweight: int = _REWEIGHT_ROUNDS,
     max_iter: int = 200,
     rtol: float = 1e-7,
     xtol: float = 0.0,
@@ -392,6 +397,7 @@ def robust_smacof(
     pair_w: ArrayLike | None = None,
     prior_w: ArrayLike | None = None,
     prior_xy: ArrayLike | None = None,
+    max_total_iter: int | None = None,
 ) -> tuple[SmacofResult, Array]:
     """Iteratively reweighted SMACOF with Tukey's biweight (outlier-robust).
 
@@ -426,11 +432,16 @@ def robust_smacof(
         anchor-anchor distances.
     prior_w, prior_xy : arrays, optional
         Reference terms passed on to :func:`smacof`.
+    max_total_iter : int, optional
+        Guttman iterations of all rounds together (default ``n_reweight * max_iter``, what
+        the rounds' own limits allow): the rounds stop once it is spent, the last one cut
+        short to what is left (a caller's budget for several solves, see
+        :meth:`RelativeLocalizer._place`).
 
     Returns
     -------
     (SmacofResult, W) : the final solution and the weights it used
-        (``pair_w * rho / s**2``).
+        (``pair_w * rho / s**2``); ``n_iter`` counts the iterations of every round.
     """
     mask = np.asarray(mask, dtype=bool)
     S = np.where(mask, np.asarray(S, dtype=float), 1.0)
@@ -446,12 +457,16 @@ def robust_smacof(
     # ranges of an agent with fewer than `min_redundant` are always kept.
     weak = mask.sum(axis=1) < min_redundant
     protect = mask & (weak[:, None] | weak[None, :])
+    budget = max(1, n_reweight) * max_iter if max_total_iter is None else max_total_iter
     for r in range(max(1, n_reweight)):
+        if r and total >= budget:
+            break
         new_rw = np.where(protect, 1.0, _biweights((D - _dist(X)) / S, mask, c))
         if r and np.array_equal(new_rw > 0, rw > 0):
             break  # the same ranges are rejected: the soft weights alone move little
         rw = new_rw
-        res = smacof(D, base * rw, X, prior_w=prior_w, prior_xy=prior_xy, max_iter=max_iter,
+        res = smacof(D, base * rw, X, prior_w=prior_w, prior_xy=prior_xy,
+                     max_iter=max(1, min(max_iter, budget - total)),
                      rtol=rtol, xtol=xtol, relax=relax)
         total += res.n_iter
         X = res.X
@@ -672,6 +687,11 @@ class RelativeLocalizer:
         of a solve grows with the square of its agents at least, and the ids come from
         the mesh, which anyone may fill with forged ones. A fleet below it is solved as
         it is.
+    max_total_iter : int, optional
+        Guttman iterations of one :meth:`solve`, the re-solves after dropped references
+        included (default: what the first solve may use alone, 3 reweighting rounds of
+        ``max_iter``, or ``max_iter`` when not robust). With ``max_agents`` it bounds the
+        cost of a call whatever the mesh sends (:meth:`_place`).
     """
 
     def __init__(
@@ -691,6 +711,7 @@ class RelativeLocalizer:
         ref_c: float = 4.0,
         max_ref_drops: int = 3,
         max_agents: int = 32,
+        max_total_iter: int | None = None,
     ):
         if mode not in ("anchored", "relative"):
             raise ValueError(f"mode must be 'anchored' or 'relative', not {mode!r}")
@@ -708,6 +729,10 @@ class RelativeLocalizer:
         self.ref_c = ref_c
         self.max_ref_drops = max_ref_drops
         self.max_agents = max_agents
+        self.max_total_iter = ((_REWEIGHT_ROUNDS if robust else 1) * max_iter
+                               if max_total_iter is None else max_total_iter)
+        if self.max_total_iter < 1:
+            raise ValueError(f"max_total_iter must be at least 1, not {self.max_total_iter}")
         #: solves whose problem was trimmed to ``max_agents`` (see :meth:`solve`)
         self.trimmed = 0
         self.last: dict[int, Array] = {}
@@ -935,10 +960,11 @@ class RelativeLocalizer:
             prob.mask[p, q] = True
 
     def _smacof(
-        self, prob: _Ranges, X_start: Array, ref_set: _RefSet, prior: bool
+        self, prob: _Ranges, X_start: Array, ref_set: _RefSet, prior: bool, budget: int
     ) -> tuple[SmacofResult, Array]:
         """One solve from ``X_start`` (robust or plain), with ``ref_set`` as a prior when
-        ``prior``; returns the solution and the weights it used."""
+        ``prior``, in at most ``budget`` Guttman iterations; returns the solution and the
+        weights it used."""
         n = len(prob.D)
         pw = px = None
         if prior:
@@ -946,33 +972,49 @@ class RelativeLocalizer:
             pw[ref_set.idx] = ref_set.tau
             px = np.zeros((n, 2))
             px[ref_set.idx] = ref_set.xy
-        kw = dict(max_iter=self.max_iter, rtol=self.rtol, xtol=self.xtol,
-                  relax=self.relax, prior_w=pw, prior_xy=px)
+        kw = dict(rtol=self.rtol, xtol=self.xtol, relax=self.relax, prior_w=pw, prior_xy=px)
         if self.robust:
             return robust_smacof(prob.D, prob.S, prob.mask, X_start, c=self.tukey_c,
-                                 pair_w=prob.pair_w, **kw)
+                                 pair_w=prob.pair_w, max_iter=self.max_iter,
+                                 max_total_iter=budget, **kw)
         Wf = np.where(prob.mask, prob.pair_w / (prob.S * prob.S), 0.0)
-        return smacof(prob.D, Wf, X_start, **kw), Wf
+        return smacof(prob.D, Wf, X_start, max_iter=min(self.max_iter, budget), **kw), Wf
 
     def _place(
         self, ids: list[int], prob: _Ranges, refs: Mapping[int, Reference], X0: Array
     ) -> _Placement:
-        """Solve from ``X0`` and align to the references; anchored mode drops stale ones."""
+        """Solve from ``X0`` and align to the references; anchored mode drops stale ones.
+
+        Every solve here, the re-solves after a dropped reference included, draws on one
+        budget of ``max_total_iter`` Guttman iterations (by default what the first solve
+        may use by itself): a re-solve gets only what the solves before it left, and none
+        is started once it is spent. The cost of a call is so bounded whatever the mesh
+        sends: at most ``max_total_iter`` iterations of O(n^2) each, n <= ``max_agents``,
+        and at most ``1 + max_ref_drops`` solves (their set-up O(n^3) each), instead of
+        ``1 + max_ref_drops`` full solves. Forged relay positions make every solve fight
+        its prior to the iteration limit, and each forged reference is dropped and solved
+        for again: that was four solves' worth. Genuine traffic is not changed by it as
+        long as its solves together stay within the budget: a stale relay's ranges agree
+        with the others, so its solves converge in a fraction of it
+        (``docs/benchmarks.md``, fuzz).
+        """
         ref_set = _RefSet.of(ids, refs, [k for k, a in enumerate(ids) if a in refs])
         if self.mode == "relative" or not ref_set.idx:
-            res, W = self._smacof(prob, X0, ref_set, prior=False)
+            res, W = self._smacof(prob, X0, ref_set, prior=False, budget=self.max_total_iter)
             return _Placement(res, W, ref_set.align(res.X), ref_set, ())
         # Global placement by the prior-weighted majorization, started from the
         # warm start (already in the world frame); the final rigid fit only
         # removes what is left of a rotation/translation bias.
-        res, W = self._smacof(prob, X0, ref_set, prior=True)
+        res, W = self._smacof(prob, X0, ref_set, prior=True, budget=self.max_total_iter)
+        used = res.n_iter
         X = ref_set.align(res.X)
         # A reference (not a Tier 1 anchor) the ranges put further than ref_c of its
         # own std from where it claims to be is not there (a relay that moved since
         # it was last heard): drop the worst and solve again, from this solution.
         # Two references are always kept: the rigid fit needs them.
         dropped: list[int] = []
-        while len(dropped) < self.max_ref_drops and len(ref_set.idx) > 2:
+        while (len(dropped) < self.max_ref_drops and len(ref_set.idx) > 2
+               and used < self.max_total_iter):
             u = np.linalg.norm(X[ref_set.idx] - ref_set.xy, axis=1) / ref_set.std
             u[[refs[ids[k]].tier == 1 for k in ref_set.idx]] = 0.0
             j = int(np.argmax(u))
@@ -981,8 +1023,11 @@ class RelativeLocalizer:
             idx = list(ref_set.idx)
             dropped.append(ids[idx.pop(j)])
             ref_set = _RefSet.of(ids, refs, idx)
-            res, W = self._smacof(prob, X, ref_set, prior=True)
+            res, W = self._smacof(prob, X, ref_set, prior=True,
+                                  budget=self.max_total_iter - used)
+            used += res.n_iter
             X = ref_set.align(res.X)
+        res.n_iter = used
         return _Placement(res, W, X, ref_set, tuple(dropped))
 
     @staticmethod

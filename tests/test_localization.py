@@ -380,6 +380,12 @@ def test_a_reference_the_ranges_contradict_is_dropped():
         res = RelativeLocalizer().solve(range(17), D, refs)
         assert res.dropped_refs == (13,)
         errs.append(np.abs(res.positions[14:] - X[14:]).max())
+        # The iteration budget shared by the re-solves is far from binding here: the
+        # same result as with no budget at all.
+        free = RelativeLocalizer(max_total_iter=10**9).solve(range(17), D, refs)
+        assert free.n_iter < RelativeLocalizer().max_total_iter
+        assert np.array_equal(free.positions, res.positions)
+        assert np.array_equal(free.cov, res.cov)
         kept = RelativeLocalizer(max_ref_drops=0).solve(range(17), D, refs)
         assert kept.dropped_refs == ()
         errs_kept.append(np.abs(kept.positions[14:] - X[14:]).max())
@@ -392,3 +398,47 @@ def test_a_reference_the_ranges_contradict_is_dropped():
     two = {5: Reference(tuple(X[5] + 200.0), 8.0, 3), 6: Reference(tuple(X[6]), 8.0, 3)}
     res = RelativeLocalizer().solve(range(17), D, two)
     assert res.dropped_refs == () and np.all(np.isfinite(res.positions))
+
+
+def test_forged_references_and_ranges_share_one_iteration_budget(monkeypatch):
+    # What a forger on the mesh can send: RangeSets from four relays with made-up ranges and
+    # five relays' positions announced hundreds of metres from where they are. Each such
+    # reference the solution contradicts is dropped and solved for again; every solve of
+    # the call draws on one budget of Guttman iterations, so together they cost at most
+    # that many, whatever was forged.
+    import companion.localization as loc_mod
+
+    iters = []
+    real = loc_mod.smacof
+
+    def counted(*args, **kwargs):
+        r = real(*args, **kwargs)
+        iters.append(r.n_iter)
+        return r
+
+    monkeypatch.setattr(loc_mod, "smacof", counted)
+    assert RelativeLocalizer().max_total_iter == 3 * 200  # the first solve's own limit
+    budget, exceeded = 60, 0
+    for seed in range(6):
+        rng = np.random.default_rng(seed)
+        X = fleet(rng)
+        D, _ = noisy(X, np.random.default_rng(seed + 100))
+        F = rng.uniform(50, 1200, (4, 17))
+        D[4:8], D[:, 4:8] = F, F.T
+        np.fill_diagonal(D, 0.0)
+        refs = field_refs(X, rng)
+        for k in (5, 6, 7, 8, 9):
+            refs[k] = Reference(tuple(X[k] + rng.uniform(-400, 400, 2)), 3.0, 2)
+        iters.clear()
+        free = RelativeLocalizer(max_total_iter=10**9).solve(range(17), D, refs)
+        assert free.dropped_refs  # the forged positions are caught ...
+        exceeded += sum(iters) > budget  # ... at a cost over the budget
+        for loc in (RelativeLocalizer(max_total_iter=budget), RelativeLocalizer()):
+            iters.clear()
+            res = loc.solve(range(17), D, refs)
+            assert sum(iters) == res.n_iter <= loc.max_total_iter
+            # at most 1 + max_ref_drops solves of at most 3 reweighting rounds each
+            assert len(iters) <= 3 * (1 + loc.max_ref_drops)
+            assert len(res.dropped_refs) <= loc.max_ref_drops
+            assert np.all(np.isfinite(res.positions))
+    assert exceeded >= 4
