@@ -42,7 +42,9 @@ Choices
   is poor does not lose its good ranges; a range with :math:`|u| > c` gets weight 0.
   References are tested too: a reference (not a Tier 1 anchor) the solution puts more than
   ``ref_c`` of its standard deviations from its announced position (a relay that
-  moved on an order this agent never heard) is dropped and the problem solved again.
+  moved on an order this agent never heard) is dropped and the problem solved again, the
+  solves of one call sharing one budget of iterations (so that forged references cannot
+  multiply a tick's cost, :meth:`RelativeLocalizer._place`).
 * Covariance: the inverse of the Fisher information of the horizontal positions,
   :math:`J = \\sum_{ij} \\frac{w_{ij}}{s_{ij}^2} (e_i - e_j)(e_i - e_j)^T \\otimes u_{ij}u_{ij}^T
   + \\sum_{k \\in \\text{refs}} \\frac{1}{\\sigma_k^2} e_k e_k^T \\otimes I_2`
@@ -990,13 +992,16 @@ class RelativeLocalizer:
         may use by itself): a re-solve gets only what the solves before it left, and none
         is started once it is spent. The cost of a call is so bounded whatever the mesh
         sends: at most ``max_total_iter`` iterations of O(n^2) each, n <= ``max_agents``,
-        and at most ``1 + max_ref_drops`` solves (their set-up O(n^3) each), instead of
-        ``1 + max_ref_drops`` full solves. Forged relay positions make every solve fight
-        its prior to the iteration limit, and each forged reference is dropped and solved
-        for again: that was four solves' worth. Genuine traffic is not changed by it as
-        long as its solves together stay within the budget: a stale relay's ranges agree
-        with the others, so its solves converge in a fraction of it
-        (``docs/benchmarks.md``, fuzz).
+        and at most ``1 + max_ref_drops`` solves of at most 3 reweighting rounds (their
+        set-up O(n^3) each), where it was ``1 + max_ref_drops`` full solves. Forged relay
+        positions can make every solve fight its prior to the iteration limit and every
+        forged reference be dropped and solved for again: four solves' worth, over 50 ms.
+        With the default budget a call costs no more than one genuine solve may already
+        (``docs/benchmarks.md``, fuzz). The results of genuine traffic do not change: a
+        call without a dropped reference is the first solve alone, with its own limits as
+        before, and one with drops changes only if its solves together would need more
+        than the budget (the missions measured drop none; a stale relay's case in the
+        tests takes a fraction of it).
         """
         ref_set = _RefSet.of(ids, refs, [k for k, a in enumerate(ids) if a in refs])
         if self.mode == "relative" or not ref_set.idx:
