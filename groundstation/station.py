@@ -105,6 +105,12 @@ HEARTBEAT_S = 1.0
 #: A State stamped this far past the station's clock is refused [s] (clocks of one fleet
 #: agree to well under a second; a forged far-future one froze the station's view).
 MAX_AHEAD_S = 30.0
+#: anytime: the fewest revolutions planned from (a candidate needs returns from 4,
+#: groundstation.candidates), and the revolutions between two plans while the map firms up
+ANYTIME_REVOLUTIONS = 4
+#: anytime: a later map whose candidates are each within this of the plan's (and as many)
+#: changes nothing [m] (a vessel at 3 m/s drifts 30 m in ANYTIME_REVOLUTIONS revolutions)
+ANYTIME_SAME_M = 60.0
 
 
 class GroundStation:
@@ -128,6 +134,13 @@ class GroundStation:
         ``flown``. Off: one round, then ``flown`` after ``flown_grace_s`` (a coverage
         mission flown to its end).
     sweep : a pattern's next round (:data:`groundstation.rounds.SWEEPS`).
+    objective : informed: the routes' objective, ``makespan`` (the paper's MinMax: all
+        visits flown soonest) or ``expected`` (the least expected time to the target, the
+        candidates ranked by the radar; :func:`groundstation.planner.informed_routes`).
+    anytime : informed: plan from the first revolutions whose map holds a candidate
+        (:data:`ANYTIME_REVOLUTIONS` at least) instead of waiting for ``radar.duration_s``
+        of them, and plan again each :data:`ANYTIME_REVOLUTIONS` revolutions after, up to
+        the full map, when its candidates have changed, the fixed-wings flying meanwhile.
     shared_clock : the station's time and the vehicles' frame times are one clock (SITL:
         the world's): a confirmation is then not earlier than the detection that makes it.
     spiral_rings : informed: turns of the square spiral flown around each radar candidate
@@ -146,8 +159,15 @@ class GroundStation:
                  retask: bool = False, flown_grace_s: float = 60.0,
                  shared_clock: bool = True, spiral_rings: int = 0,
                  engage: bool = False, lost_s: float | None = None, rounds: bool = True,
-                 sweep: str = "reverse") -> None:
+                 sweep: str = "reverse", objective: str = "makespan",
+                 anytime: bool = False) -> None:
         s = scenario
+        if objective not in planner.OBJECTIVES:
+            raise ValueError(f"unknown objective {objective!r}; one of {planner.OBJECTIVES}")
+        self.objective, self.anytime = objective, anytime
+        #: anytime: the revolutions the plan out was made from (0: none yet)
+        self._anytime_revs = 0
+        self._anytime_tried = 0  #: anytime: the revolutions of the last try
         rounds_mod.sweep_shift(sweep, 1)  # (ValueError naming the sweeps)
         self.rounds, self.sweep = rounds, sweep
         self.round = 0  #: the current search's round (1: its first plan; 0: none yet)
@@ -381,6 +401,7 @@ class GroundStation:
             self._engaged = set()  # a new search: its fixed-wings are told to engage
             self._search_t0, self.round, self._round_retry_t = t, 0, -np.inf
             self.round_starts = []
+            self._anytime_revs = self._anytime_tried = 0
         self.request_id, self.strategy = req.request_id, req.strategy
         try:
             plan = self._make_plan(req, t, resumed)
@@ -439,6 +460,7 @@ class GroundStation:
         scans, t_map = self.radar.first_map() if resumed else self.radar.latest_map()
         rng = np.random.default_rng([self.seed, 17])
         return planner.plan_from_scans(s, scans, t_map, rng, self.spiral_rings,
+                                       objective=self.objective,
                                        flown=self._legs if resumed else None,
                                        starts=None if resumed else self._poses_now())
 
@@ -454,9 +476,11 @@ class GroundStation:
         if s.fleet.scan_legs and s.radar.duration_s - t >= 1.0:
             self._send_scan_legs(t)
 
-    def _send_plan(self, plan: planner.Plan, t: float, resumed: bool) -> None:
+    def _send_plan(self, plan: planner.Plan, t: float, resumed: bool,
+                   new_round: bool = True) -> None:
         """Start sending ``plan``, made at ``t`` (``resumed``: the deferred informed one,
-        whose search began at its request, or a next round of the search)."""
+        whose search began at its request, or a next round of the search; not
+        ``new_round``: an anytime plan made again from a firmer map, the same round)."""
         s = self.scenario
         msgs = plan_messages(plan, self.ids, self.plan_id + 1, s.fixed_wing.altitude_m,
                              s.fixed_wing.speed_mps)
@@ -485,8 +509,9 @@ class GroundStation:
         self._lost_share, self._adopted = {}, set()
         self.skipped = []
         self.phase = Phase.SENDING
-        self.round += 1
-        self.round_starts.append(t)
+        if new_round:
+            self.round += 1
+            self.round_starts.append(t)
         n = sum(len(h["waypoints"]) for m in msgs.values() for h in m)
         self.message = (f"plan {self.plan_id} ({plan.strategy}"
                         f"{f', round {self.round}' if self.round > 1 else ''}): "
@@ -661,7 +686,7 @@ class GroundStation:
                         if sup is not None and sup.issued_at is not None else transit)
                 new = planner.replan_informed(s, plan.informed, left, t, active, poses, rng,
                                               self.spiral_rings, relays_moved=moved,
-                                              relay_wait_s=wait)
+                                              relay_wait_s=wait, objective=self.objective)
             else:
                 own = [self.progress.left(self.ids[n], rewind=False) for n in active]
                 adopted: list[list[np.ndarray]] = [[], []]
@@ -776,7 +801,8 @@ class GroundStation:
                 scans, t_map = self.radar.latest_map()
                 rng = np.random.default_rng([self.seed, 17, 1000 + nxt])
                 new = planner.plan_from_scans(s, scans, t_map, rng, self.spiral_rings,
-                                              starts=self._poses_now())
+                                              starts=self._poses_now(),
+                                              objective=self.objective)
             else:
                 new = rounds_mod.next_sweep(s, plan.strategy, self._search_fws,
                                             self._poses(self._search_fws),
@@ -798,6 +824,40 @@ class GroundStation:
         log.info("round %d of the search: plan %d flown with no target confirmed",
                  nxt, self.plan_id)
         self._send_plan(new, t, resumed=True)
+
+    def _anytime_step(self, t: float) -> None:
+        """Anytime (informed, waiting for the map): plan from the revolutions so far once
+        they hold a candidate, then again each :data:`ANYTIME_REVOLUTIONS` revolutions up
+        to the full map (``radar.duration_s``) where its candidates differ, from where the
+        fixed-wings are; at the full map the search waits no more."""
+        s = self.scenario
+        revs, t_map = self.radar.first_map()
+        n, full = len(revs), t + 1e-6 >= s.radar.duration_s
+        if n < ANYTIME_REVOLUTIONS or n == self._anytime_tried:
+            if full and self.plan is not None:
+                self._defer(None)  # (the plan out is the full map's, or as good)
+            return
+        if self.plan is not None and not full and n - self._anytime_revs < ANYTIME_REVOLUTIONS:
+            return
+        self._anytime_tried = n
+        rng = np.random.default_rng([self.seed, 17])
+        try:
+            plan = planner.plan_from_scans(s, revs, t_map, rng, self.spiral_rings,
+                                           starts=self._poses_now(), objective=self.objective)
+        except ValueError:
+            if full and self.plan is not None:  # (the plan out stays)
+                self._defer(None)
+            return  # no candidate yet (at the full map, with none out: planned as without)
+        old = self.plan
+        first = old is None
+        if first or not _same_candidates(old.informed, plan.informed):  # type: ignore[union-attr]
+            self._send_plan(plan, t, resumed=True, new_round=first)
+            if not first:
+                self.message += f" (anytime: a firmer map of {n} revolutions)"
+                log.info(self.message)
+        self._anytime_revs = n
+        if full:
+            self._defer(None)
 
     def _check_rounds(self, t: float) -> None:
         """With ``rounds``: the next round once the plan is flown, the end at the limit."""
@@ -827,6 +887,8 @@ class GroundStation:
         self._clocked = True
         for fid in self.loss.due(t):
             self._on_lost(fid, t)
+        if self.anytime and self._deferred is not None and self.confirmation is None:
+            self._anytime_step(t)
         if self._deferred is not None and t + 1e-6 >= self.scenario.radar.duration_s:
             if self.confirmation is None:
                 self.start_search(self._deferred, t)
@@ -884,3 +946,14 @@ class GroundStation:
             # Its own node's drops: wire.drops counts every decoder of this process (an
             # in-process mission's companions, a test's earlier fuzz run).
             dropped=dict(self.node.drops.counts))
+
+
+def _same_candidates(a: planner.InformedPlan | None, b: planner.InformedPlan | None) -> bool:
+    """Whether maps ``a`` and ``b`` hold as many candidate passes, each of ``b``'s within
+    :data:`ANYTIME_SAME_M` of one of ``a``'s (an anytime plan is not made again for them)."""
+    if a is None or b is None or len(a.centres) != len(b.centres):
+        return False
+    if not len(b.centres):
+        return True
+    d = np.hypot(*(b.centres[:, None, :] - a.centres[None, :, :]).transpose(2, 0, 1))
+    return bool((d.min(axis=1) <= ANYTIME_SAME_M).all())

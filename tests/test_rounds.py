@@ -88,3 +88,54 @@ def test_a_target_outside_the_first_plan_is_found_in_the_next_round():
     assert st.round_starts[1] > first + 10.0
     assert r.time_to_detect_s > st.round_starts[1]
     assert st.plan.informed.t_map > first  # planned from a newer map
+
+
+def test_an_anytime_informed_start_plans_from_the_first_revolutions_and_firms_up():
+    """Anytime: the station plans from the revolutions so far as soon as their map holds a
+    candidate (after ANYTIME_REVOLUTIONS of them, long before the 30 s map), plans again
+    only when a firmer map's candidates differ, and stops waiting at the full map; all in
+    the search's first round. Without it, the plan waits for the full map."""
+    from albatross.scenario import place_vessels
+    from companion.bus import MemoryHub
+    from companion.mesh import MeshNode, MeshRouter
+    from groundstation import local_wire as op
+    from groundstation.station import ANYTIME_REVOLUTIONS, GroundStation
+    from sitl.world.radar import simulate_radar
+
+    s = default_scenario()
+    rng = np.random.default_rng(3)
+    scans, _ = simulate_radar(s, place_vessels(s, rng), rng, duration_s=s.radar.duration_s)
+    period = s.radar.scan_period_s
+    plans: dict[bool, list] = {}
+    for anytime in (True, False):
+        hub = MemoryHub()
+        gs = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)),
+                           anytime=anytime, objective="expected")
+        gs.start_search(op.SearchRequest(1, "r1", "informed"), t=0.0)
+        sent = plans.setdefault(anytime, [])
+        for sc in scans:
+            t = sc.t0 + period  # each revolution handed over as it ends
+            gs.on_radar(op.RadarScanMsg(1, sc.t0, sc.t.tolist(), sc.xy[:, 0].tolist(),
+                                        sc.xy[:, 1].tolist(), sc.sigma_m.tolist()))
+            gs.set_time(t)
+            gs.tick(t)
+            if gs.plan is not None and (not sent or sent[-1][1] is not gs.plan):
+                sent.append((t, gs.plan))
+        assert gs.round == 1 and gs.phase == "sending"
+        assert gs._deferred is None  # the full map: no more waiting
+    first_t, first = plans[True][0]
+    assert first_t <= ANYTIME_REVOLUTIONS * period + 1e-6 < s.radar.duration_s
+    assert first.informed.t_map < s.radar.duration_s and first.informed.objective == "expected"
+    # later plans only from firmer maps, each ANYTIME_REVOLUTIONS revolutions apart at least
+    ts = [t for t, _ in plans[True]]
+    assert all(b - a >= ANYTIME_REVOLUTIONS * period - 1e-6 for a, b in
+               zip(ts, ts[1:], strict=False))
+    assert len(plans[True]) <= 1 + len(scans) // ANYTIME_REVOLUTIONS
+    (t_full, full), = plans[False]
+    assert t_full >= s.radar.duration_s - 1e-6 and full.informed.t_map >= s.radar.duration_s
+
+
+def test_the_command_lines_offer_the_planners_objectives():
+    from groundstation.cli.planning_args import OBJECTIVES
+
+    assert OBJECTIVES == planner.OBJECTIVES

@@ -19,6 +19,7 @@ from companion import registry
 from companion.bus import Bus, open_bus
 from companion.mesh import MeshNode, MeshRouter, random_first_seq
 from groundstation import local_wire as op
+from groundstation.cli.planning_args import add_planning_args
 
 if TYPE_CHECKING:
     from groundstation.station import GroundStation
@@ -62,6 +63,7 @@ def _register_station(sub: argparse._SubParsersAction) -> None:
                    help="informed: take out of the routes the visits of candidates the "
                    "cameras have identified as other vessels (default; --no-retask flies "
                    "the routes as planned at the map time, as the paper does; docs/missions.md)")
+    add_planning_args(p)
     p.add_argument("--engage", action=argparse.BooleanOptionalAction, default=True,
                    help="tell the fixed-wings given a search's plan to take control (default; "
                    "--no-engage leaves that to `albatross vehicle NAME engage` or to "
@@ -81,7 +83,7 @@ def _run_station(args: argparse.Namespace) -> int:
     node = MeshNode(bus, MeshRouter(0, relay=False), random_first_seq(),
                     roster=frozenset(node_ids(scenario).values()))
     gs = GroundStation(scenario, node, seed=args.seed, retask=args.retask, shared_clock=args.sim,
-                       engage=args.engage)
+                       engage=args.engage, objective=args.objective, anytime=args.anytime)
     proc = StationProcess(gs, node, inner, sim=args.sim,
                           status_path=args.run / "groundstation.json" if args.run else None)
     signal.signal(signal.SIGTERM, proc.stop)

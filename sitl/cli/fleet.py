@@ -21,6 +21,7 @@ from albatross.config import dump_toml, seed_arg
 from albatross.scenario import Scenario, default_scenario, load_scenario
 from companion.signing import vehicle_keys
 from companion.wire import Mode
+from groundstation.cli.planning_args import add_planning_args
 from groundstation.cli.search import STATION_BUS_FILE
 from sitl.fleet import processes as P
 from sitl.fleet.manifest import (
@@ -86,6 +87,7 @@ def _register_fleet(sub: argparse._SubParsersAction) -> None:
                     help="the ground station re-tasks informed routes: a candidate the cameras "
                     "have identified as another vessel is not visited (default; --no-retask "
                     "flies the routes as planned; docs/missions.md)")
+    add_planning_args(up)
     up.add_argument("--camera", action="store_true",
                     help="fixed-wings run the vessel detector on SITL camera frames")
     up.add_argument("--signing", action=argparse.BooleanOptionalAction, default=True,
@@ -134,7 +136,8 @@ def _fleet_up(args: argparse.Namespace) -> int:
     keys = ({v.name: vehicle_keys(run.resolve() / "keys" / "mavlink", v.name) for v in vs}
             if args.signing else None)
     specs = layout(scenario, scen_path.resolve(), run.resolve(), args.mode, args.speedup, ports,
-                   seed=args.seed, camera=args.camera, retask=args.retask, mavlink_keys=keys)
+                   seed=args.seed, camera=args.camera, retask=args.retask, mavlink_keys=keys,
+                   objective=args.objective, anytime=args.anytime)
     operator_bus = (zenoh_config([ports["station_zenoh"]]) if args.insecure_bus
                     else secure_fleet(run, specs, vs, ports))
     # The world learns the ranging ports from fleet.json's vehicles.

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from albatross.config import seed_arg
 from companion.detector_config import DEFAULT_RATE_HZ
+from groundstation.cli.planning_args import add_planning_args
 
 __all__ = ["register"]
 
@@ -38,6 +39,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="informed: take out of the routes the visits of candidates the "
                    "cameras have identified as other vessels (default; --no-retask flies "
                    "the routes as planned at the map time, as the paper does; docs/missions.md)")
+    add_planning_args(p)
     p.add_argument("--fault", action="append", default=[], metavar="KIND:VEHICLE@T",
                    help="inject a fault (repeatable): kill:fw1@60 stops fw1's companion 60 s "
                    "into the search; the ground station finds it silent and re-plans")
@@ -114,7 +116,8 @@ def _run(args: argparse.Namespace) -> int:
     try:
         result = run_search(scenario, args.strategy, args.seed, footprint=args.footprint,
                             camera_rate_hz=args.camera_rate, tlog_dir=str(out / "tlogs"),
-                            retask=args.retask, faults=faults,
+                            retask=args.retask, faults=faults, objective=args.objective,
+                            anytime=args.anytime,
                             on_progress=on_progress, on_finish=on_finish)
     finally:
         if live is not None:

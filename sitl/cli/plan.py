@@ -27,6 +27,7 @@ from albatross.scenario import (
     place_vessels,
 )
 from companion.detector_config import load_footprint
+from groundstation.cli.planning_args import add_objective_arg
 
 __all__ = ["register", "run"]
 
@@ -74,6 +75,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--spiral-rings", type=int, default=0, metavar="N",
                    help="informed only: turns of the square spiral around each candidate "
                         "(default 0: one pass straight over it)")
+    add_objective_arg(p)
     p.add_argument("--static-vessels", action="store_true",
                    help="place the vessels with zero speed (a like-for-like check of the "
                         "patterns' geometric coverage against the radar plan)")
@@ -152,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--spiral-rings must be 0 or more")
     plan, truth = plan_for_layout(scenario, args.strategy,
                                   _place(scenario, rng, args.static_vessels), seed,
-                                  args.spiral_rings)
+                                  args.spiral_rings, objective=args.objective)
     m = plan.metrics
     d = {**m.as_dict(), **truth.as_dict()}
     d["strategy"] = args.strategy

@@ -160,13 +160,15 @@ def layout(scenario: Scenario, scenario_path: Path, run: Path, mode: str, speedu
            ports: dict[str, int], seed: int | None = None,
            python: str | None = None, camera: bool = False,
            retask: bool = False,
-           mavlink_keys: dict[str, tuple[Path, Path]] | None = None) -> list[ProcSpec]:
+           mavlink_keys: dict[str, tuple[Path, Path]] | None = None,
+           objective: str = "makespan", anytime: bool = False) -> list[ProcSpec]:
     """The processes of a fleet and their command lines (nothing is started).
 
     ``ports`` holds ``world_udp`` (lockstep), ``world_zenoh``, ``station_zenoh``
     (operator link) and, per vehicle, ``<name>.mavlink`` and ``<name>.ranging``.
     ``mavlink_keys``: per vehicle, the MAVLink signing key files of its shim and its
-    companion (companion/signing.py ``vehicle_keys``); None: unsigned.
+    companion (companion/signing.py ``vehicle_keys``); None: unsigned. ``retask``,
+    ``objective`` and ``anytime``: how the ground station plans (``albatross groundstation``).
     """
     exe = [python or sys.executable, "-m", "albatross.cli"]
     seed = scenario.seed if seed is None else seed
@@ -182,7 +184,8 @@ def layout(scenario: Scenario, scenario_path: Path, run: Path, mode: str, speedu
         "groundstation", "--scenario", str(scenario_path), "--run", str(run), "--sim",
         "--bus", "zenoh:" + zenoh_config([ports["world_zenoh"]],
                                          listen=ports["station_zenoh"]),
-        "--seed", str(seed), "--retask" if retask else "--no-retask"],
+        "--seed", str(seed), "--retask" if retask else "--no-retask",
+        "--objective", objective, "--anytime" if anytime else "--no-anytime"],
         str(logs / "groundstation.log")))
     for v in vehicles(scenario):
         hover = v.role != Role.FIXED_WING

@@ -168,8 +168,12 @@ def write_coverage_outputs(rows: Sequence[dict], summary: dict[str, dict[str, fl
 #: in rounds until found or ``mission.limit_s`` (:mod:`groundstation.rounds`): ``parallel``
 #: sweeps again over the same lanes from where the fixed-wings are, ``parallel-offset``
 #: with its lanes moved across by half their spacing every other round.
+#: ``informed-fast`` is ours: the anytime start (routes from the first revolutions with a
+#: candidate, made again as the map firms up), the expected-time objective (the visits
+#: ordered by the least expected time to the target, candidates ranked by the radar) and
+#: re-tasking; ``informed`` stays the paper's (30 s map, MinMax routes, no re-tasking).
 SEARCH_METHODS = {"informed": "informed", "parallel": "parallel", "informed-retask": "informed",
-                  "parallel-offset": "parallel"}
+                  "parallel-offset": "parallel", "informed-fast": "informed"}
 
 _SEARCH_FIELDS = ["method", "strategy", "seed", "fixed_wings", "found", "time_to_detect_s",
                   "first_detection_s", "position_error_m", "false_confirmation",
@@ -195,8 +199,11 @@ def run_search_job(args: tuple[str | None, str, int, str, float, str]) -> dict:
     scenario = load_scenario(scenario_path) if scenario_path else default_scenario()
     faults = [Fault.parse(f) for f in fault.split(",") if f]
     r = run_search(scenario, SEARCH_METHODS[method], seed, footprint=footprint,
-                   camera_rate_hz=rate, retask=method == "informed-retask",
+                   camera_rate_hz=rate,
+                   retask=method in ("informed-retask", "informed-fast"),
                    sweep="offset" if method == "parallel-offset" else "reverse",
+                   objective="expected" if method == "informed-fast" else "makespan",
+                   anytime=method == "informed-fast",
                    faults=faults).as_dict()
     return {"method": method, "footprint": footprint, **r}
 

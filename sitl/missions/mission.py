@@ -140,8 +140,8 @@ def fixed_wings_of(s: Scenario, strategy: str) -> list[str]:
 
 def build_world(s: Scenario, vehicle: VehicleConfig, seed: int, fixed_wings: Sequence[str],
                 tlog_dir: str | None = None, retask: bool = False, grace_s: float = 60.0,
-                rounds: bool = True, sweep: str = "reverse"
-                ) -> tuple[MeshWorld, GroundStation]:
+                rounds: bool = True, sweep: str = "reverse", objective: str = "makespan",
+                anytime: bool = False) -> tuple[MeshWorld, GroundStation]:
     """The world of a mission and the ground station on its base node.
 
     Anchors at the runway corners, the relays in the first configuration
@@ -150,7 +150,9 @@ def build_world(s: Scenario, vehicle: VehicleConfig, seed: int, fixed_wings: Seq
     and the real :class:`~groundstation.station.GroundStation` (``retask``: it re-tasks
     informed routes; ``rounds``: it plans the next round when the plans are flown with no
     target confirmed, until ``mission.limit_s``, a pattern's by ``sweep``; without,
-    ``grace_s`` is its wait for late detections once the plans are flown).
+    ``grace_s`` is its wait for late detections once the plans are flown; ``objective``
+    and ``anytime``: how it plans an informed search, :class:`~groundstation.station.
+    GroundStation`).
     """
     vehicle.check_planned_bank(s.fixed_wing.bank_limit_deg, "scenario")
     ids = node_ids(s)
@@ -167,7 +169,8 @@ def build_world(s: Scenario, vehicle: VehicleConfig, seed: int, fixed_wings: Seq
                              altitude=fw.altitude_m, speed=fw.speed_mps,
                              plan_radius=fw.min_turn_radius)
     station = GroundStation(s, world.base, seed=seed, retask=retask, flown_grace_s=grace_s,
-                            rounds=rounds, sweep=sweep)
+                            rounds=rounds, sweep=sweep, objective=objective,
+                            anytime=anytime)
     world.attach_station(station)
     return world, station
 
@@ -453,7 +456,8 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
                camera_rate_hz: float = DEFAULT_RATE_HZ, footprint: str = "paper",
                vessels: list[VesselPlacement] | None = None, grace_s: float = 60.0,
                tlog_dir: str | None = None, stop_at_confirmation: bool = True,
-               retask: bool = False, sweep: str = "reverse",
+               retask: bool = False, sweep: str = "reverse", objective: str = "makespan",
+               anytime: bool = False,
                on_progress: Callable[[float, MeshWorld, Confirmation | None], None] | None
                = None,
                on_finish: Callable[[MeshWorld, GroundStation], None] | None = None,
@@ -480,6 +484,9 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
     (informed only): the ground station takes out of the routes the visits of candidates
     the cameras have already identified as other vessels (:mod:`groundstation.retask`).
     ``faults``: injected at their times (:class:`Fault`: a companion killed).
+    ``objective`` (informed: ``makespan``, the paper's, or ``expected``) and ``anytime``
+    (informed: plan from the first revolutions with a candidate, again as the map firms
+    up) are the station's (:class:`~groundstation.station.GroundStation`).
     """
     s = _with_footprint(msgspec.structs.replace(scenario, seed=seed), footprint)
     if strategy not in STRATEGIES:
@@ -490,7 +497,8 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
     vehicle = vehicle or load_vehicle_config()
     world, station = build_world(s, vehicle, seed, fixed_wings_of(s, strategy), tlog_dir,
                                  retask=retask and informed, grace_s=grace_s,
-                                 rounds=stop_at_confirmation, sweep=sweep)
+                                 rounds=stop_at_confirmation, sweep=sweep,
+                                 objective=objective, anytime=anytime and informed)
     world.set_vessels(vessels)
     if informed:
         world.add_radar(BaseRadar(s, seed), RadarScan.message)

@@ -129,7 +129,7 @@ def plan_truth(plan: Plan, vessels: Sequence[VesselPlacement],
 
 
 def simulated_informed_plan(scenario: Scenario, vessels: Sequence[VesselPlacement],
-                            seed: int, spiral_rings: int = 0
+                            seed: int, spiral_rings: int = 0, objective: str = "makespan"
                             ) -> tuple[Plan, list[VesselPlacement]]:
     """The informed plan a mission of ``seed`` on the layout ``vessels`` flies
     (:func:`sitl.missions.mission.run_search`), and the vessels' truth when it is made.
@@ -139,11 +139,12 @@ def simulated_informed_plan(scenario: Scenario, vessels: Sequence[VesselPlacemen
     to a ground station asked for the search at t = 0, as in the mission; the station
     plans at the map time, its scan legs flown since take-off (``fleet.scan_legs``; without,
     the fixed-wings circle the runway). ValueError, with the station's reason, when it can
-    make no plan (a map without a candidate)."""
+    make no plan (a map without a candidate). ``objective``: the station's
+    (:class:`~groundstation.station.GroundStation`)."""
     s = scenario
     sea, radar = Sea(vessels, seed), BaseRadar(s, seed)
     station = GroundStation(s, MeshNode(MemoryHub().connect(0), MeshRouter(0, relay=False)),
-                            seed=seed, spiral_rings=spiral_rings)
+                            seed=seed, spiral_rings=spiral_rings, objective=objective)
     station.start_search(op.SearchRequest(op.OPERATOR_VERSION, "plan", "informed"), 0.0)
     t = 0.0
     while station.plan is None and station.phase != op.Phase.FAILED:
@@ -160,7 +161,8 @@ def simulated_informed_plan(scenario: Scenario, vessels: Sequence[VesselPlacemen
 
 def plan_for_layout(scenario: Scenario, strategy: str, vessels: Sequence[VesselPlacement],
                     seed: int, spiral_rings: int = 0,
-                    camera: Footprint | None = None) -> tuple[Plan, PlanTruth]:
+                    camera: Footprint | None = None, objective: str = "makespan"
+                    ) -> tuple[Plan, PlanTruth]:
     """The plan of ``strategy`` for the layout ``vessels`` (informed:
     :func:`simulated_informed_plan`, the plan a mission of ``seed`` flies; a pattern does
     not depend on the layout) and its score against them."""
@@ -169,5 +171,5 @@ def plan_for_layout(scenario: Scenario, strategy: str, vessels: Sequence[VesselP
         return plan, plan_truth(plan, vessels, camera)
     if strategy != "informed":
         raise ValueError(f"unknown strategy {strategy!r}; choose one of {STRATEGIES}")
-    plan, at_map = simulated_informed_plan(scenario, vessels, seed, spiral_rings)
+    plan, at_map = simulated_informed_plan(scenario, vessels, seed, spiral_rings, objective)
     return plan, plan_truth(plan, at_map, camera)
