@@ -46,7 +46,7 @@ def test_vessel_types_are_distinct_and_complete():
 def test_shipped_and_heldout_styles_load_and_differ():
     names = [s.name for s in shipped_styles()]
     held = [s.name for s in heldout_styles()]
-    assert len(names) >= 4 and held == ["dusk"] and "dusk" not in names
+    assert len(names) >= 4 and held == ["dusk", "tropical"] and not set(held) & set(names)
 
 
 def test_any_style_with_the_required_keys_renders(tmp_path):
@@ -215,7 +215,7 @@ def _sha(res) -> str:
 # Bit for bit, on the platform the pins were taken on: the shipped detector and the measured
 # figures depend on the frames, so a refactor of the renderer must leave every bit alone (the
 # looser pins above also hold elsewhere). Pinned frames above, then dataset frames (seed 5 of
-# the shipped styles, seed 9 of the held-out one: the sampled views and style perturbations).
+# the shipped styles, seed 9 of the held-out dusk: the sampled views and style perturbations).
 BIT_PLATFORM = "numpy 2.4.6, opencv 5.1.0, x86_64 AVX512_SKX"
 BIT_PINNED = {"choppy": "5040b8e76e216f9d", "morning_glint": "ebe9bb8078068aa4",
               "overcast": "d413225a7078b05c", "dusk": "a8a0ca52f440b41d",
@@ -230,5 +230,5 @@ def test_seeded_frames_are_bit_identical():
 
     got = {PINNED[k][0]: _sha(_pinned_render(k)) for k in range(len(PINNED))}
     got |= {f"ship{i}": _sha(frame(i, 5, shipped_styles())[1]) for i in (0, 7)}
-    got["held3"] = _sha(frame(3, 9, heldout_styles())[1])
+    got["held3"] = _sha(frame(3, 9, [s for s in heldout_styles() if s.name == "dusk"])[1])
     assert got == BIT_PINNED

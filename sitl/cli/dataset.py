@@ -11,6 +11,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemaining
 from albatross.config import seed_arg
 from sitl.vision.dataset import write_yolo_dataset
 from sitl.vision.renderer import load_style, shipped_styles
+from sitl.vision.scene_random import SCENE_RANGES_FILE, SceneRanges, load_scene_ranges
 
 __all__ = ["register", "run"]
 
@@ -28,6 +29,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--styles", nargs="+", type=Path, default=None,
                    help="scene style TOML files (default: the shipped training styles)")
+    p.add_argument("--scenes", choices=("styles", "random"), default="styles",
+                   help="'styles': each frame perturbs one of --styles; 'random': each "
+                   "frame's scene is drawn from the continuous ranges of --scene-ranges "
+                   "(default styles)")
+    p.add_argument("--scene-ranges", type=Path, default=SCENE_RANGES_FILE,
+                   help="ranges of --scenes random (default sitl/vision/scene_ranges.toml)")
     p.add_argument("--seed", type=seed_arg, default=0, help="dataset seed (default 0)")
     p.add_argument("--workers", type=int, default=1, help="rendering processes (default 1)")
     p.add_argument("--json", action="store_true", help="end with one JSON summary line")
@@ -36,9 +43,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Render the dataset."""
-    styles = [load_style(s) for s in args.styles] if args.styles else shipped_styles()
     if args.n < 1:
         raise ValueError("--n must be at least 1")
+    if args.scenes == "random":
+        if args.styles:
+            raise ValueError("--styles is for --scenes styles; random scenes come from "
+                             "--scene-ranges")
+        styles = load_scene_ranges(args.scene_ranges)
+    else:
+        styles = [load_style(s) for s in args.styles] if args.styles else shipped_styles()
     with Progress("[progress.description]{task.description}", BarColumn(),
                   MofNCompleteColumn(), TimeRemainingColumn(), transient=args.json) as prog:
         task = prog.add_task("rendering", total=args.n)
@@ -46,7 +59,8 @@ def run(args: argparse.Namespace) -> int:
                                   progress=lambda k: prog.update(task, completed=k))
     n_boxes = sum(len(p.read_text().splitlines()) for p in root.glob("labels/*/*.txt"))
     summary = {"out": str(root), "n": args.n, "boxes": n_boxes, "seed": args.seed,
-               "styles": [s.name for s in styles]}
+               "scenes": args.scenes,
+               "styles": [] if isinstance(styles, SceneRanges) else [s.name for s in styles]}
     if args.json:
         print(json.dumps(summary))
     else:

@@ -23,6 +23,7 @@ from albatross.config import seed_arg
 from companion.detector_config import CLASS_NAMES, FOOTPRINT_FILE, ONNX_FILE, WEIGHTS_FILE
 from sitl.vision.dataset import cached_frames, write_yolo_dataset
 from sitl.vision.renderer import load_style, shipped_styles
+from sitl.vision.scene_random import SCENE_RANGES_FILE, load_scene_ranges
 from sitl.vision.train_config import TrainConfig
 
 # PyTorch (the detector, and the training and evaluation module, which import it) loads
@@ -31,6 +32,8 @@ from sitl.vision.train_config import TrainConfig
 __all__ = ["register", "run"]
 
 DEFAULT_CONF = 0.3
+#: Where training frames' scenes come from (``--scenes``; sitl.vision.dataset.Scenes).
+SCENES = ("styles", "random")
 _DEF = TrainConfig()
 #: Second training stage: a warm restart of the cosine schedule from the first stage's weights
 #: (the shipped weights: 15 000 + 2700 iterations, 48.8 + 9.4 min on an idle 2-core CPU).
@@ -49,9 +52,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     t = sub.add_parser("train", help="reproduce the shipped weights (renders the data first)",
                        description="Render (or reuse) a YOLO dataset from the shipped training "
-                       "styles and train the detector from scratch on the CPU.")
+                       "styles, or from random scenes (--scenes random), and train the "
+                       "detector from scratch on the CPU.")
     t.add_argument("--data", type=Path, default=None,
                    help="existing YOLO dataset (default: render one into runs/)")
+    t.add_argument("--scenes", choices=SCENES, default="styles",
+                   help="the rendered data's scenes: 'styles', each frame a perturbation of "
+                   "one of the five shipped training styles (what the shipped weights learnt), "
+                   "or 'random', each frame's scene drawn from the continuous ranges of "
+                   "--scene-ranges, which leave out the held-out styles (default styles)")
+    t.add_argument("--scene-ranges", type=Path, default=SCENE_RANGES_FILE,
+                   help=f"ranges of --scenes random (default {SCENE_RANGES_FILE.name} in "
+                   "sitl/vision)")
     t.add_argument("--n", type=int, default=8000, help="frames to render (default 8000)")
     t.add_argument("--data-seed", type=seed_arg, default=1, help="dataset seed (default 1)")
     t.add_argument("--iters", type=int, default=_DEF.iters,
@@ -152,11 +164,15 @@ def _train(args: argparse.Namespace) -> int:
 
     data = args.data
     if data is None:
-        data = Path("runs") / f"detector_data_n{args.n}_s{args.data_seed}"
+        scenes = (load_scene_ranges(args.scene_ranges) if args.scenes == "random"
+                  else shipped_styles())
+        # random scenes from other ranges are other data: the folder says which
+        tag = "" if args.scenes == "styles" else f"random_{_ranges_digest(args.scene_ranges)}_"
+        data = Path("runs") / f"detector_data_{tag}n{args.n}_s{args.data_seed}"
         if not (data / "data.yaml").exists():
             with _progress(args.json) as prog:
                 task = prog.add_task("rendering", total=args.n)
-                write_yolo_dataset(data, args.n, shipped_styles(), args.data_seed, workers=2,
+                write_yolo_dataset(data, args.n, scenes, args.data_seed, workers=2,
                                    progress=lambda k: prog.update(task, completed=k))
     cfg = TrainConfig(iters=args.iters, batch=args.batch, seed=args.seed, threads=args.threads,
                       stop_after=args.stop_after or None)
@@ -186,12 +202,21 @@ def _train(args: argparse.Namespace) -> int:
     if logf:
         logf.close()
     cfg = TrainConfig(iters=sum(c.stop_after or c.iters for c, _ in stages))
-    res = {"weights": str(args.out), "data": str(data), **res}
+    res = {"weights": str(args.out), "data": str(data),
+           "scenes": args.scenes if args.data is None else None, **res}
     print(json.dumps(res) if args.json else
           f"trained {cfg.iters} iterations in {res['train_s'] / 60:.1f} min on "
           f"{res['images']} images: loss {res['loss_first']:.3f} -> {res['loss_last']:.3f}; "
           f"weights in {args.out}")
     return 0
+
+
+def _ranges_digest(path: Path) -> str:
+    import hashlib
+
+    import msgspec
+
+    return hashlib.sha256(msgspec.json.encode(load_scene_ranges(path))).hexdigest()[:8]
 
 
 def _eval(args: argparse.Namespace) -> int:

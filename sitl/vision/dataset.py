@@ -2,9 +2,11 @@
 
 :func:`sample_view` draws what a fixed-wing at 60-150 m sees while searching: random heading,
 level flight or a bank up to 30°, small pitch, 0-4 vessels of random type, heading and speed
-placed on the sea inside the camera's view and within ``max_range_m`` (slant) of it, and a
-per-frame perturbation of one scene style. :func:`write_yolo_dataset` renders many such views into
-a YOLO-format tree::
+placed on the sea inside the camera's view and within ``max_range_m`` (slant) of it, and its
+scene: a per-frame perturbation of one of the scene styles given, or, given
+:class:`~sitl.vision.scene_random.SceneRanges` instead, a scene drawn whole from their
+continuous ranges (:func:`~sitl.vision.scene_random.random_style`). :func:`write_yolo_dataset`
+renders many such views into a YOLO-format tree::
 
     DIR/images/{train,val,test}/000123.jpg
     DIR/labels/{train,val,test}/000123.txt   # class cx cy w h, normalised to [0, 1]
@@ -43,11 +45,14 @@ from sitl.vision.renderer import (
     perturb_style,
     render_frame,
 )
+from sitl.vision.scene_random import SceneRanges, random_style
 from sitl.world.vessels import TYPE_LETTERS, VESSEL_TYPES, Vessel, sample_appearance
 
 log = logging.getLogger(__name__)
 
 __all__ = [
+    "Scenes",
+    "scenes_name",
     "View",
     "sample_view",
     "render_view",
@@ -62,6 +67,17 @@ __all__ = [
 ]
 
 SPLITS: tuple[tuple[str, float], ...] = (("train", 0.8), ("val", 0.1), ("test", 0.1))
+
+#: Where a frame's scene comes from: fixed styles (each frame perturbs one of them) or the
+#: continuous ranges of random scenes.
+Scenes = Sequence[SceneStyle] | SceneRanges
+
+
+def scenes_name(scenes: Scenes) -> str:
+    """How a dataset or a test set names its scenes (``random`` or the styles' names)."""
+    if isinstance(scenes, SceneRanges):
+        return "random scenes"
+    return ", ".join(s.name for s in scenes)
 
 
 class View(msgspec.Struct):
@@ -78,13 +94,17 @@ class View(msgspec.Struct):
 
 def sample_view(
     rng: np.random.Generator,
-    styles: Sequence[SceneStyle],
+    styles: Scenes,
     camera: CameraConfig = RENDER_CAMERA,
     height_range: tuple[float, float] = (60.0, 150.0),
     max_range_m: float = 420.0,
     p_empty: float = 0.08,
 ) -> View:
-    """Draw a random search view (see module docstring)."""
+    """Draw a random search view (see module docstring).
+
+    With fixed styles the generator's draws are what they have always been (the shipped
+    detector's frames and the pinned ones stay bit for bit); random scenes draw the scene in
+    their place."""
     h = rng.uniform(*height_range)
     if rng.random() < 0.5:
         roll = rng.normal(0.0, math.radians(4.0))
@@ -93,7 +113,10 @@ def sample_view(
     pitch = rng.normal(math.radians(2.0), math.radians(3.0))
     yaw = rng.uniform(0.0, 2 * math.pi)
     pos = np.array([rng.uniform(-1000, 1000), rng.uniform(-1000, 1000), h])
-    style = perturb_style(styles[int(rng.integers(len(styles)))], rng)
+    if isinstance(styles, SceneRanges):
+        style = random_style(rng, styles)
+    else:
+        style = perturb_style(styles[int(rng.integers(len(styles)))], rng)
     vessels: list[Vessel] = []
     n = 0 if rng.random() < p_empty else int(rng.choice([1, 2, 3, 4], p=[0.35, 0.3, 0.2, 0.15]))
     for _ in range(n):
@@ -124,7 +147,7 @@ def render_view(view: View, rng: np.random.Generator,
                         view.style, rng, camera, view.time_s)
 
 
-def frame(i: int, seed: int, styles: Sequence[SceneStyle],
+def frame(i: int, seed: int, styles: Scenes,
           camera: CameraConfig = RENDER_CAMERA) -> tuple[View, RenderResult]:
     """Frame ``i`` of the dataset with seed ``seed``: its view and render."""
     rng = np.random.default_rng([seed, i])
@@ -152,7 +175,7 @@ def _split_of(i: int, n: int) -> str:
     return SPLITS[-1][0]
 
 
-def _render_one(args: tuple[int, int, int, list[SceneStyle], str]) -> str:
+def _render_one(args: tuple[int, int, int, Scenes, str]) -> str:
     i, n, seed, styles, out = args
     view, res = frame(i, seed, styles)
     split = _split_of(i, n)
@@ -166,13 +189,15 @@ def _render_one(args: tuple[int, int, int, list[SceneStyle], str]) -> str:
             "vessels": [{"type": v.letter, "x": v.x, "y": v.y, "heading": v.heading,
                          "speed": v.speed} for v in view.vessels],
             "boxes": [[a.letter, a.x0, a.y0, a.x1, a.y1] for a in res.annotations]}
+    if isinstance(styles, SceneRanges):  # a drawn scene has no file to look it up in
+        meta["scene"] = msgspec.to_builtins(view.style)
     return json.dumps(meta)
 
 
 def write_yolo_dataset(
     out: str | Path,
     n: int,
-    styles: Sequence[SceneStyle],
+    styles: Scenes,
     seed: int = 0,
     workers: int = 1,
     progress: Callable[[int], None] | None = None,
@@ -185,7 +210,8 @@ def write_yolo_dataset(
     for split, _ in SPLITS:
         (root / "images" / split).mkdir(parents=True, exist_ok=True)
         (root / "labels" / split).mkdir(parents=True, exist_ok=True)
-    jobs = [(i, n, seed, list(styles), str(root)) for i in range(n)]
+    scenes = styles if isinstance(styles, SceneRanges) else list(styles)
+    jobs = [(i, n, seed, scenes, str(root)) for i in range(n)]
     metas: list[str] = []
     if workers > 1:
         import multiprocessing as mp
@@ -203,11 +229,16 @@ def write_yolo_dataset(
     (root / "meta.jsonl").write_text("".join(m + "\n" for m in metas))
     names = "\n".join(f"  {k}: {c}" for k, c in enumerate(TYPE_LETTERS))
     (root / "data.yaml").write_text(
-        f"# Albatross synthetic vessel dataset: {n} frames, seed {seed}, styles "
-        f"{', '.join(s.name for s in styles)}\n"
+        f"# Albatross synthetic vessel dataset: {n} frames, seed {seed}, "
+        f"{_scenes_label(styles)}\n"
         f"path: {root.resolve()}\ntrain: images/train\nval: images/val\ntest: images/test\n"
         f"nc: {len(TYPE_LETTERS)}\nnames:\n{names}\n")
     return root
+
+
+def _scenes_label(scenes: Scenes) -> str:
+    label = scenes_name(scenes)
+    return label if isinstance(scenes, SceneRanges) else f"styles {label}"
 
 
 #: Prefix of the directories :func:`cached_frames` keeps frames in, one per renderer version.
@@ -222,17 +253,22 @@ def renderer_fingerprint() -> str:
     Any edit of those modules changes it (a docstring edit too: a spurious miss re-renders, a
     spurious hit would evaluate old frames)."""
     h = hashlib.sha256()
-    for fn in (render_frame, sample_view, sample_appearance, pixel_to_ground):
+    for fn in (render_frame, sample_view, random_style, sample_appearance, pixel_to_ground):
         h.update(Path(sys.modules[fn.__module__].__file__).read_bytes())
     h.update(msgspec.json.encode([VESSEL_TYPES, RENDER_CAMERA]))
     h.update(f"numpy {np.__version__}; opencv {cv2.__version__}; {platform.machine()}".encode())
     return h.hexdigest()[:16]
 
 
-def frame_cache_dir(cache: str | Path, seed: int, styles: Sequence[SceneStyle]) -> Path:
+def frame_cache_dir(cache: str | Path, seed: int, styles: Scenes) -> Path:
     """Where :func:`cached_frames` keeps the frames of ``(seed, styles)`` under ``cache``:
-    ``render-<renderer fingerprint>/s<seed>-<digest of the styles' values>``."""
-    styles_key = hashlib.sha256(msgspec.json.encode(list(styles))).hexdigest()[:12]
+    ``render-<renderer fingerprint>/s<seed>-<digest of the styles' values>`` (of the ranges'
+    values, tagged, for random scenes)."""
+    if isinstance(styles, SceneRanges):
+        blob = b"random:" + msgspec.json.encode(styles)
+    else:
+        blob = msgspec.json.encode(list(styles))
+    styles_key = hashlib.sha256(blob).hexdigest()[:12]
     return Path(cache) / f"{CACHE_PREFIX}{renderer_fingerprint()}" / f"s{seed}-{styles_key}"
 
 
@@ -246,7 +282,7 @@ def prune_frame_cache(cache: str | Path) -> list[Path]:
     return gone
 
 
-def _rendered_rows(i: int, seed: int, styles: Sequence[SceneStyle]
+def _rendered_rows(i: int, seed: int, styles: Scenes
                    ) -> tuple[np.ndarray, list[list[float]]]:
     _, res = frame(i, seed, styles)
     rows = [[float(a.x0), float(a.y0), float(a.x1), float(a.y1), a.class_id]
@@ -271,7 +307,7 @@ def _write_cached(d: Path, i: int, img: np.ndarray, rows: list[list[float]]) -> 
         os.replace(tmp, d / name)  # whole or absent, even if the run is interrupted
 
 
-def cached_frames(n: int, seed: int, styles: Sequence[SceneStyle],
+def cached_frames(n: int, seed: int, styles: Scenes,
                   cache: str | Path | None = None
                   ) -> Iterator[tuple[np.ndarray, np.ndarray, list[int]]]:
     """Frames ``0 .. n-1`` of ``(seed, styles)`` as (BGR image, true boxes (k, 4) x0 y0 x1 y1,
