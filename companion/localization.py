@@ -314,6 +314,9 @@ def smacof(
     # In 2-D a configuration is a complex vector: one abs() gives all distances.
     cplx = dim == 2
     if cplx:
+        # Cast once: a real matrix times a complex vector is cast in every product, the
+        # same exact cast, so the result is the same to the bit.
+        Minv = Minv.astype(complex)
         x = X[:, 0] + 1j * X[:, 1]
         pc = P[:, 0] + 1j * P[:, 1]
     else:
@@ -346,9 +349,10 @@ def smacof(
         ratio = np.divide(WD, dist, out=zeros.copy(), where=dist > 0)
         bx = (ratio * dz).sum(axis=1) if cplx else np.einsum("ij,ijk->ik", ratio, dz)
         g = Minv @ (bx + tp)
+        step = g - x
         if xtol > 0:
-            moved = float(np.max(np.abs(g - x))) * relax
-        x = x + relax * (g - x) if relax != 1.0 else g
+            moved = float(np.max(np.abs(step))) * relax
+        x = x + relax * step if relax != 1.0 else g
         if xtol > 0 and moved < xtol:
             converged = True
             break
