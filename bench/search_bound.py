@@ -14,6 +14,9 @@ Per seeded layout of the default scenario (the layouts ``albatross experiment se
   mission's first detection of the target: the real camera sometimes detects beyond the
   measured footprint (the rectangle where the detection probability is >= ``p_min``), most
   often right after take-off;
+* the anytime oracle: the same, told at the earliest time an anytime start can plan
+  (``ANYTIME_REVOLUTIONS`` revolutions, 10 s, :mod:`groundstation.station`), turning from
+  where its scan leg has brought it then, straight at the target (where it was then);
 * parallel lines (3 fixed-wings): the plan's prediction, and, if the per-mission CSV of a
   flown experiment is given (default: docs/figures/search_informed_vs_parallel.csv), the
   flown medians, whose early take-off detections the prediction lacks.
@@ -28,6 +31,8 @@ re-tasking ground station could use, where a visit serves that vessel alone.
 
 Medians count a target never in view as slower than any found. Prints the medians and the
 ratios informed / parallel, then a JSON line with ``oracle_median_s``,
+``anytime_oracle_median_s`` and ``anytime_oracle_mean_s`` (a target never seen counted at
+``mission.limit_s``),
 ``oracle_ratio_to_parallel`` (the lower of the two oracles, against the flown parallel median
 where the CSV is there) and ``informed_plan_median_s``.
 
@@ -51,6 +56,7 @@ from albatross.scenario import VesselPlacement, default_scenario, place_vessels 
 from companion.detector_config import Footprint, load_footprint  # noqa: E402
 from groundstation.coverage import first_seen_s  # noqa: E402
 from groundstation.planner import Plan  # noqa: E402
+from groundstation.station import ANYTIME_REVOLUTIONS  # noqa: E402
 from sitl.missions.experiments import median_iqr, read_search_rows  # noqa: E402
 from sitl.missions.plan_truth import PlanTruth, plan_for_layout, target_seen_s  # noqa: E402
 
@@ -68,15 +74,29 @@ def _informed(plan: Plan):
     return plan.informed
 
 
-def oracle_s(plan: Plan, at_map: list[VesselPlacement], camera: Footprint) -> float:
+def oracle_s(plan: Plan, at_map: list[VesselPlacement], camera: Footprint,
+             t_turn: float | None = None) -> float:
     """The oracle's time to see the target (see the module docstring); ``at_map``: the
-    vessels at the map time."""
+    vessels at the map time; ``t_turn``: when the oracle is told (default: the map time;
+    earlier, the anytime oracle, from where its straight scan leg is then)."""
     s = plan.scenario
     info = _informed(plan)
     t_map = float(info.t_map)
     tgt = next(v for v in at_map if v.target)
     xy = np.array([tgt.x, tgt.y])
     vel = tgt.speed * np.array([math.sin(tgt.heading), math.cos(tgt.heading)])
+    if t_turn is not None and t_turn < t_map:
+        legs = list(info.scan_legs)
+        t_legs = first_seen_s(legs, s.fixed_wing.min_turn_radius, camera.width_m,
+                              camera.length_m, s.fixed_wing.speed_mps, xy, vel, t_start=0.0,
+                              t_target=t_map, ahead=camera.near_m + camera.length_m / 2)
+        if t_legs <= t_turn:
+            return float(t_legs)
+        reach = math.hypot(camera.near_m + camera.length_m, camera.width_m / 2)
+        then = xy - vel * (t_map - t_turn)  # (the truth at the map, back along its heading)
+        at = [leg[0] + (leg[-1] - leg[0]) * (t_turn / t_map) for leg in legs]
+        d = min(float(np.hypot(*(then - p))) for p in at)
+        return t_turn + max(0.0, d - reach) / (s.fixed_wing.speed_mps + tgt.speed)
     reach = math.hypot(camera.near_m + camera.length_m, camera.width_m / 2)
     t_legs = first_seen_s(list(info.scan_legs), s.fixed_wing.min_turn_radius,
                           camera.width_m, camera.length_m, s.fixed_wing.speed_mps, xy, vel,
@@ -139,7 +159,8 @@ def main() -> None:
     base = default_scenario()
     if not base.fleet.scan_legs:
         sys.exit("the oracle flies the scan legs: the default scenario has them off")
-    oracle, informed, parallel = [], [], []
+    oracle, anytime, informed, parallel = [], [], [], []
+    t_any = ANYTIME_REVOLUTIONS * base.radar.scan_period_s
     early = over = 0
     for seed in range(a.runs):
         s = msgspec.structs.replace(base, seed=seed)
@@ -148,6 +169,7 @@ def main() -> None:
         plan, truth = plan_for_layout(s, "informed", vessels, seed)
         at_map = list(truth.vessels)
         oracle.append(oracle_s(plan, at_map, camera))
+        anytime.append(min(oracle[-1], oracle_s(plan, at_map, camera, t_any)))
         informed.append(seen_s(truth))
         e, o = seen_early(plan, at_map, camera)
         early, over = early + e, over + o
@@ -155,7 +177,8 @@ def main() -> None:
         if (seed + 1) % 10 == 0:
             print(f"  {seed + 1}/{a.runs} layouts", file=sys.stderr, flush=True)
     flown, first = read_flown(a.csv) if a.csv.exists() else ({}, {})
-    med = {"oracle": median_inf(oracle), "informed plan": median_inf(informed),
+    med = {"oracle": median_inf(oracle), "anytime oracle": median_inf(anytime),
+           "informed plan": median_inf(informed),
            "parallel plan": median_inf(parallel)}
     if first:
         oracle = [min(t, first.get(k, math.inf)) for k, t in enumerate(oracle)]
@@ -166,7 +189,7 @@ def main() -> None:
     for k, v in flown.items():
         print(f"  {k + ' flown':16s} {v:7.1f}   ({a.csv.name})")
     par_ref = flown.get("parallel", med["parallel plan"])
-    for k in ("oracle", "oracle or flown", "informed plan"):
+    for k in ("oracle", "anytime oracle", "oracle or flown", "informed plan"):
         if k in med:
             print(f"  {k} / parallel: {med[k] / par_ref:.2f}")
     share = float(np.mean(np.array(oracle) <= 0.5 * par_ref))
@@ -175,7 +198,12 @@ def main() -> None:
     print(f"  other vessels seen >= 30 s before the informed plan flies over them: {early} of"
           f" {over} ({100 * early / max(over, 1):.0f} %, {early / a.runs:.1f} per layout)")
     best = median_inf(oracle)
+    lim = base.mission.limit_s
+    any_mean = float(np.mean(np.minimum(np.array(anytime, float), lim)))
+    print(f"  anytime oracle mean (a target never seen at {lim:.0f} s): {any_mean:.1f} s")
     print(json.dumps({"runs": a.runs, "oracle_median_s": best,
+                      "anytime_oracle_median_s": med["anytime oracle"],
+                      "anytime_oracle_mean_s": any_mean,
                       "informed_plan_median_s": med["informed plan"],
                       "parallel_plan_median_s": med["parallel plan"],
                       "parallel_flown_median_s": flown.get("parallel"),
