@@ -502,6 +502,14 @@ def _route_end(gs, fid: int) -> tuple[float, float]:
     return (float(x), float(y))
 
 
+def _at(gs, hub, t: float, send) -> None:
+    """At station time ``t``: ``send()`` the vehicles' messages, deliver them, tick."""
+    gs.set_time(t)
+    send()
+    hub.poll_all()
+    gs.tick(t)
+
+
 def test_ground_station_in_one_round_says_when_its_plan_is_flown_with_no_target():
     # Before, `albatross search` waited for its timeout while the fixed-wings loitered at
     # the ends of their routes. In one round (a coverage mission) the station says "flown"
@@ -521,10 +529,7 @@ def test_ground_station_in_one_round_says_when_its_plan_is_flown_with_no_target(
     fws = [MeshNode(hub.connect(i), MeshRouter(i, relay=False)) for i in (101, 102)]
 
     def at(t: float, send) -> None:
-        gs.set_time(t)
-        send()
-        hub.poll_all()
-        gs.tick(t)
+        _at(gs, hub, t, send)
 
     gs.start_search(op.SearchRequest(1, "r1", "parallel"), t=0.0)
     gs.tick(0.0)
@@ -576,10 +581,7 @@ def test_ground_station_plans_the_next_round_until_the_mission_limit():
     fws = [MeshNode(hub.connect(i), MeshRouter(i, relay=False)) for i in (101, 102)]
 
     def at(t: float, send) -> None:
-        gs.set_time(t)
-        send()
-        hub.poll_all()
-        gs.tick(t)
+        _at(gs, hub, t, send)
 
     gs.start_search(op.SearchRequest(1, "r1", "parallel"), t=10.0)
     first = gs.plan
