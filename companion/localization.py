@@ -335,10 +335,24 @@ def smacof(
     check = 8 if xtol > 0 else 1
     f_old = np.inf
     converged = False
+    if cplx:
+        # The 2-D iteration writes into buffers of its own: the same operations on the same
+        # values as the expressions of the general case, without an allocation each. The
+        # ratios live as the real part of a complex matrix (imaginary part 0), which is
+        # what the product with dz would cast them to.
+        dz = np.empty((n, n), complex)
+        dist = np.empty((n, n))
+        pos = np.empty((n, n), bool)
+        ratio_c = np.zeros((n, n), complex)
+        prod = np.empty((n, n), complex)
     k = 0
     for k in range(1, max_iter + 1):
-        dz = x[:, None] - x[None, :]
-        dist = np.abs(dz) if cplx else np.sqrt(np.einsum("ijk,ijk->ij", dz, dz))
+        if cplx:
+            np.subtract(x[:, None], x[None, :], out=dz)
+            np.abs(dz, out=dist)
+        else:
+            dz = x[:, None] - x[None, :]
+            dist = np.sqrt(np.einsum("ijk,ijk->ij", dz, dz))
         if rtol > 0 and k % check == 1 % check:
             f = objective(x, dist)
             if f_old - f <= rtol * f_old and k > 1:
@@ -346,8 +360,14 @@ def smacof(
                 break
             f_old = f
         # Guttman transform: b_ij = w_ij d_ij / ‖x_i − x_j‖, 0 where two points coincide
-        ratio = np.divide(WD, dist, out=zeros.copy(), where=dist > 0)
-        bx = (ratio * dz).sum(axis=1) if cplx else np.einsum("ij,ijk->ik", ratio, dz)
+        if cplx:
+            ratio = ratio_c.real
+            ratio.fill(0.0)
+            np.divide(WD, dist, out=ratio, where=np.greater(dist, 0.0, out=pos))
+            bx = np.multiply(ratio_c, dz, out=prod).sum(axis=1)
+        else:
+            ratio = np.divide(WD, dist, out=zeros.copy(), where=dist > 0)
+            bx = np.einsum("ij,ijk->ik", ratio, dz)
         g = Minv @ (bx + tp)
         step = g - x
         if xtol > 0:
