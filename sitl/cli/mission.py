@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
+import time
 from pathlib import Path
 
 from albatross.config import seed_arg
@@ -25,7 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "truth and the shipped detector on each fixed-wing, confirmation at the ground "
         "station. Stops when the target is confirmed (or the plans end, or the scenario's "
         "time limit). Writes OUT/map.png, summary.json, world.json, detections.csv and "
-        "tlogs/NAME.tlog for every vehicle.",
+        "tlogs/NAME.tlog for every vehicle, and the recording OUT/mission.rrd (Rerun).",
     )
     p.add_argument("--strategy", choices=["informed", "parallel", "creeping", "spiral"],
                    default="informed", help="search method (default: informed)")
@@ -44,7 +46,15 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="inject a fault (repeatable): kill:fw1@60 stops fw1's companion 60 s "
                    "into the search; the ground station finds it silent and re-plans")
     p.add_argument("--out", type=Path, default=Path("runs/mission"), help="report folder")
-    p.add_argument("--no-live", action="store_true", help="no live view (logs, CI)")
+    p.add_argument("--no-live", action="store_true", help="no live table (logs, CI)")
+    p.add_argument("--record", action=argparse.BooleanOptionalAction, default=True,
+                   help="write the mission's recording OUT/mission.rrd (default; open it with "
+                   "`rerun OUT/mission.rrd`, docs/missions.md)")
+    p.add_argument("--view", action="store_true",
+                   help="serve the live map on localhost (prints its URL; nothing online)")
+    p.add_argument("--view-port", type=int, default=0, help="the live map's port (0: a free one)")
+    p.add_argument("--view-hold", type=float, default=0.0, metavar="S",
+                   help="keep serving the live map S seconds after the mission ends")
     p.add_argument("--json", action="store_true", help="end with one JSON line")
     p.set_defaults(func=_run)
 
@@ -111,14 +121,27 @@ def _run(args: argparse.Namespace) -> int:
     def on_finish(world, station) -> None:  # type: ignore[no-untyped-def]
         kept.update(world=world, station=station)
 
+    recorder, server = _recorder(args, out)
+    hooks = recorder.hooks() if recorder is not None else {}
+
+    def on_progress_all(t: float, world, conf) -> None:  # type: ignore[no-untyped-def]
+        if recorder is not None:
+            hooks["on_progress"](t, world, conf)
+        on_progress(t, world, conf)
+
+    def on_finish_all(world, station) -> None:  # type: ignore[no-untyped-def]
+        if recorder is not None:
+            hooks["on_finish"](world, station)
+        on_finish(world, station)
+
     if live is not None:
         live.start()
     try:
         result = run_search(scenario, args.strategy, args.seed, footprint=args.footprint,
                             camera_rate_hz=args.camera_rate, tlog_dir=str(out / "tlogs"),
                             retask=args.retask, faults=faults, objective=args.objective,
-                            anytime=args.anytime,
-                            on_progress=on_progress, on_finish=on_finish)
+                            anytime=args.anytime, on_start=hooks.get("on_start"),
+                            on_progress=on_progress_all, on_finish=on_finish_all)
     finally:
         if live is not None:
             live.stop()
@@ -128,6 +151,33 @@ def _run(args: argparse.Namespace) -> int:
         console.print(line, markup=False, highlight=False)
     console.print(f"report: {', '.join(str(p) for p in paths)}, {out / 'tlogs'}/",
                   markup=False, highlight=False)
+    if recorder is not None and recorder.rrd is not None:
+        console.print(f"recording: {recorder.rrd} (open it with `rerun {recorder.rrd}`)",
+                      markup=False, highlight=False)
     if args.json:
         print(json.dumps(json.loads((out / "summary.json").read_text())["result"]))
+    if server is not None:
+        if args.view_hold > 0:
+            console.print(f"live view: {server.url} (held {args.view_hold:g} s)",
+                          markup=False, highlight=False)
+            time.sleep(args.view_hold)
+        server.close()
     return 0 if result.found else 1
+
+
+def _recorder(args: argparse.Namespace, out: Path):  # type: ignore[no-untyped-def]
+    """The mission's recorder (its recording, its live scene) and the live view's server,
+    as ``--record`` and ``--view`` ask; ``(None, None)`` for neither."""
+    from groundstation.live_view import LiveScene, LiveView
+    from sitl.missions.recording import MissionRecorder
+
+    scene = LiveScene() if args.view else None
+    server = None
+    if scene is not None:
+        server = LiveView(scene, port=args.view_port)
+        # stderr, so the URL shows above the live table and beside --json's stdout
+        print(f"live view: {server.url}", file=sys.stderr, flush=True)
+    if not args.record and scene is None:
+        return None, None
+    rrd = out / "mission.rrd" if args.record else None
+    return MissionRecorder(rrd, scene, name=f"{args.strategy}-seed{args.seed}"), server

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -139,6 +140,10 @@ class MeshWorld:
         #: With a folder, every vehicle's companion-side MAVLink traffic goes to NAME.tlog.
         self.tlog_dir = Path(tlog_dir) if tlog_dir is not None else None
         self._tlogs: list[TlogWriter] = []
+        #: The tlogs' wall-clock epoch, fixed once when the mission starts: a record's stamp
+        #: is this plus its simulated time, so a log viewer dates it now, not in 1970, and
+        #: every vehicle's log of one mission shares it. Read nowhere else: no figure moves.
+        self.tlog_epoch_us = int(time.time() * 1e6)
         self._rng = np.random.default_rng([seed, 11])
         self.relay_position_error_m = relay_position_error_m
         self.clock = SimClock()
@@ -213,7 +218,8 @@ class MeshWorld:
     def _add_member(self, shim: AutopilotShim) -> FleetMember:
         tlog = None
         if self.tlog_dir is not None:
-            tlog = TlogWriter(self.tlog_dir / f"{shim.config.vehicle_id}.tlog")
+            tlog = TlogWriter(self.tlog_dir / f"{shim.config.vehicle_id}.tlog",
+                              epoch_us=self.tlog_epoch_us)
             self._tlogs.append(tlog)
         return self.fleet.add(shim, tlog=tlog)
 

@@ -1,0 +1,198 @@
+"""The live operator view, looked at as a person would: a short mission with ``--view``, the
+page opened in headless Chromium, a screenshot, and what it shows checked.
+
+Chromium is Debian's ``chromium`` package; the set-up installs it when absent (as root, with
+``apt-get``) and the test is skipped, saying why, when it cannot be had. The screenshots are
+kept in ``tests/artifacts/live_view/`` (ignored by git).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from test_search import small_search_scenario
+
+from albatross.config import dump_toml
+from groundstation.live_view import FIXED_WING_COLOURS, MAP_PX, LiveScene, LiveView, project
+
+ARTIFACTS = Path(__file__).parent / "artifacts" / "live_view"
+WINDOW = (1120, 760)
+
+
+def _chromium() -> str:
+    """The chromium binary, installed from Debian's package when absent; skips the test
+    with the reason when it cannot be."""
+    found = shutil.which("chromium") or shutil.which("chromium-browser")
+    if found:
+        return found
+    why = "chromium is not installed"
+    if shutil.which("apt-get") and hasattr(os, "geteuid") and os.geteuid() == 0:
+        env = {**os.environ, "DEBIAN_FRONTEND": "noninteractive"}
+        try:
+            subprocess.run(["apt-get", "update", "-qq"], env=env, capture_output=True,
+                           timeout=300)
+            p = subprocess.run(["apt-get", "install", "-y", "-qq", "chromium"], env=env,
+                               capture_output=True, text=True, timeout=900)
+            why += f"; `apt-get install -y chromium` exited {p.returncode}: " \
+                   f"{(p.stderr or p.stdout).strip()[-300:]}"
+        except (OSError, subprocess.TimeoutExpired) as e:
+            why += f"; `apt-get install -y chromium` failed: {e}"
+    else:
+        why += " and this user cannot apt-get install it (not root, or no apt-get)"
+    found = shutil.which("chromium")
+    if not found:
+        pytest.skip(why)
+    return found
+
+
+def _screenshot(chromium: str, url: str, out: Path) -> np.ndarray:
+    """A headless Chromium screenshot of ``url`` (BGR), the page given a few seconds of
+    virtual time to run its script."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.unlink(missing_ok=True)
+    p = subprocess.run(
+        [chromium, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
+         "--force-device-scale-factor=1", f"--window-size={WINDOW[0]},{WINDOW[1]}",
+         "--virtual-time-budget=3000", f"--user-data-dir={out.parent / 'profile'}",
+         f"--screenshot={out}", url],
+        capture_output=True, text=True, timeout=120)
+    assert out.is_file(), f"no screenshot (exit {p.returncode}): {p.stderr[-2000:]}"
+    img = cv2.imread(str(out))
+    assert img is not None and img.shape[:2] == (WINDOW[1], WINDOW[0])
+    return img
+
+
+def _dom(chromium: str, url: str, profile: Path) -> str:
+    p = subprocess.run(
+        [chromium, "--headless", "--no-sandbox", "--disable-gpu",
+         "--virtual-time-budget=3000", f"--user-data-dir={profile}", "--dump-dom", url],
+        capture_output=True, text=True, timeout=120)
+    return p.stdout
+
+
+def _bgr(hex_colour: str) -> np.ndarray:
+    h = hex_colour.lstrip("#")
+    return np.array([int(h[4:6], 16), int(h[2:4], 16), int(h[0:2], 16)], float)
+
+
+def _share_of_colour(img: np.ndarray, cx: float, cy: float, colour: str, r: int = 5,
+                     tol: float = 40.0) -> float:
+    """Share of the pixels within ``r`` of (cx, cy) that are ``colour`` (± ``tol`` per
+    channel)."""
+    x0, y0 = int(round(cx)) - r, int(round(cy)) - r
+    patch = img[max(y0, 0):y0 + 2 * r + 1, max(x0, 0):x0 + 2 * r + 1].astype(float)
+    if patch.size == 0:
+        return 0.0
+    near = np.all(np.abs(patch - _bgr(colour)) <= tol, axis=2)
+    return float(near.mean())
+
+
+def _get(url: str) -> dict:
+    with urllib.request.urlopen(url, timeout=10) as r:
+        return json.loads(r.read())
+
+
+def test_page_draws_each_vehicle_in_its_colour_where_the_projection_puts_it(tmp_path):
+    """The page alone, on a scene made by hand: each fixed-wing's marker is drawn in its
+    colour at :func:`project` of its position, the phase and the confirmation are shown."""
+    chromium = _chromium()
+    s = small_search_scenario()
+    from groundstation.live_view import static_layers
+
+    scene = LiveScene(static_layers(s))
+    pos = {"fw1": (-200.0, 300.0), "fw2": (150.0, 600.0)}
+    scene.update(t=42.0, phase="searching", message="",
+                 vehicles=[{"name": n, "truth": [[0, 0], list(p)], "est": [[0, 0], list(p)],
+                            "lost": False} for n, p in pos.items()],
+                 confirmed={"x": 0.0, "y": 650.0, "t": 41.0})
+    view = LiveView(scene)
+    try:
+        img = _screenshot(chromium, view.url, ARTIFACTS / "hand_made.png")
+        dom = _dom(chromium, view.url, tmp_path / "profile")
+    finally:
+        view.close()
+    v = static_layers(s)["view"]
+    for k, (name, (x, y)) in enumerate(pos.items()):
+        px, py = project(v, x, y)
+        assert 0 <= px < MAP_PX and 0 <= py < MAP_PX
+        assert _share_of_colour(img, px, py, FIXED_WING_COLOURS[k]) > 0.6, name
+    assert "phase: searching" in dom and 'data-name="fw1"' in dom and 'data-name="fw2"' in dom
+
+
+@pytest.mark.sitl
+def test_mission_view_shows_the_vehicles_live_and_the_confirmed_target(tmp_path):
+    """`albatross mission --view` on a small scenario: the page shows the fixed-wings while
+    the mission flies (their markers' colours on the map, their names in the page), and at
+    its end each fixed-wing's marker where its last truth position projects, the confirmed
+    target's cross, and the phase."""
+    chromium = _chromium()
+    scen = tmp_path / "small.toml"
+    scen.write_text(dump_toml(small_search_scenario()))
+    err = tmp_path / "mission.err"
+    with open(err, "w") as ferr:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "albatross.cli", "mission", "--strategy", "parallel",
+             "--scenario", str(scen), "--seed", "4", "--out", str(tmp_path / "run"),
+             "--no-live", "--json", "--view", "--view-hold", "90"],
+            stdout=subprocess.PIPE, stderr=ferr, text=True)
+    try:
+        url = None
+        deadline = time.monotonic() + 300
+        while url is None and time.monotonic() < deadline and proc.poll() is None:
+            m = re.search(r"live view: (http://127\.0\.0\.1:\d+/)", err.read_text())
+            url = m.group(1) if m else None
+            time.sleep(0.2)
+        assert url, f"no live view URL: {err.read_text()[-2000:]}"
+        # live: wait until the fixed-wings are out over the sea apart (their markers,
+        # 16 px across, do not overlap), then look
+        while time.monotonic() < deadline:
+            assert proc.poll() is None, err.read_text()[-3000:]
+            sc = _get(url + "scene.json")
+            last = [np.asarray(v["truth"][-1]) for v in sc["vehicles"] if v["truth"]]
+            if len(last) == 3 and min(np.linalg.norm(a - b) for i, a in enumerate(last)
+                                      for b in last[i + 1:]) > 80.0:
+                break
+            time.sleep(0.2)
+        live = _screenshot(chromium, url, ARTIFACTS / "mission_live.png")
+        shown = [k for k in range(3)
+                 if np.any(np.all(np.abs(live[:MAP_PX, :MAP_PX].astype(float)
+                                         - _bgr(FIXED_WING_COLOURS[k])) <= 30, axis=2))]
+        assert shown == [0, 1, 2], "the three fixed-wings' markers while the mission flies"
+        # the end: the view is held, the scene no longer moves
+        while time.monotonic() < deadline and not _get(url + "scene.json")["ended"]:
+            assert proc.poll() is None, err.read_text()[-3000:]
+            time.sleep(0.5)
+        sc = _get(url + "scene.json")
+        assert sc["ended"] and sc["confirmed"] is not None and sc["phase"] == "confirmed"
+        img = _screenshot(chromium, url, ARTIFACTS / "mission_end.png")
+        dom = _dom(chromium, url, tmp_path / "profile")
+        # the camera frames with their boxes are served beside the map
+        assert sc["frames"], "no camera frame"
+        name = next(iter(sc["frames"]))
+        with urllib.request.urlopen(f"{url}frame/{name}.jpg", timeout=10) as r:
+            assert r.headers["Content-Type"] == "image/jpeg" and len(r.read()) > 1000
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+    view = sc["static"]["view"]
+    names = [v["name"] for v in sc["vehicles"]]
+    assert names == ["fw1", "fw2", "fw3"]
+    for k, v in enumerate(sc["vehicles"]):
+        px, py = project(view, *v["truth"][-1])
+        assert _share_of_colour(img, px, py, FIXED_WING_COLOURS[k]) > 0.5, v["name"]
+        assert f'data-name="{v["name"]}"' in dom
+    c = sc["confirmed"]
+    px, py = project(view, c["x"], c["y"])
+    assert _share_of_colour(img, px, py, "#00a000", r=3) > 0.5, "the confirmed target's cross"
+    assert "phase: confirmed" in dom and "target confirmed at" in dom
