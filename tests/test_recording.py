@@ -1,0 +1,91 @@
+"""A mission's Rerun recording: what it holds, that it moves no figure of the mission, and the
+tlogs' wall-clock epoch."""
+
+from __future__ import annotations
+
+import collections
+import math
+import struct
+import time
+
+import msgspec
+import pytest
+from test_search import small_search_scenario
+
+from sitl.missions.mission import run_search
+from sitl.missions.recording import TIMELINE, MissionRecorder
+
+
+def _entities(path) -> tuple[collections.Counter, set[str]]:
+    import rerun.chunk as rc
+
+    rows: collections.Counter = collections.Counter()
+    timelines: set[str] = set()
+    for ch in rc.RrdReader(str(path)).stream():
+        rows[str(ch.entity_path)] += ch.num_rows
+        timelines |= set(ch.timeline_names)
+    return rows, timelines
+
+
+@pytest.mark.sitl
+def test_recording_holds_the_layers_and_moves_no_mission_figure(tmp_path):
+    """An informed search on a small scenario (the fixed-wings circle the runway until the
+    radar map, so the plan has a map and candidates), flown twice: with the recorder (the
+    .rrd and the live scene) and without. Every figure of the result but the wall time is
+    the same, and the recording holds each layer on the mission's timeline."""
+    s = small_search_scenario()
+    s = msgspec.structs.replace(s, fleet=msgspec.structs.replace(s.fleet, scan_legs=False))
+    from groundstation.live_view import LiveScene
+
+    scene = LiveScene()
+    rec = MissionRecorder(tmp_path / "mission.rrd", scene, frame_every=5)
+    t0 = time.time()
+    with_rec = run_search(s, "informed", seed=4, retask=True, tlog_dir=str(tmp_path / "tlogs"),
+                          **rec.hooks())
+    without = run_search(s, "informed", seed=4, retask=True)
+    a, b = with_rec.as_dict(), without.as_dict()
+    a.pop("wall_time_s"), b.pop("wall_time_s")
+    assert a == b
+    assert with_rec.found and math.isfinite(with_rec.release_s)
+
+    rows, timelines = _entities(tmp_path / "mission.rrd")
+    assert {TIMELINE, "wall_time"} <= timelines
+    for path in ["/world/zone", "/world/coast", "/world/runway", "/world/radar_map",
+                 "/world/candidates", "/world/relays", "/world/links", "/world/detections",
+                 "/world/confirmed", "/station/phase", "/series/detections_acknowledged",
+                 "/series/target_detections"]:
+        assert rows[path] > 0, path
+    for fw in ("fw1", "fw2"):
+        for path in [f"/world/vehicles/{fw}/truth", f"/world/vehicles/{fw}/estimate",
+                     f"/world/vehicles/{fw}/truth/track",
+                     f"/world/vehicles/{fw}/estimate/track",
+                     f"/series/localization_error_m/{fw}", f"/series/relays_in_range/{fw}",
+                     f"/series/path_to_base/{fw}"]:
+            assert rows[path] > 0, path
+    frames = {p for p in rows if p.startswith("/camera/") and not p.endswith("/boxes")}
+    assert frames and all(rows[p + "/boxes"] == rows[p] for p in frames)
+    # one in frame_every of the frames the detector ran on
+    kept = sum(rows[p] for p in frames)
+    assert with_rec.frames_rendered / 5 <= kept <= with_rec.frames_rendered / 5 + len(frames)
+    # about once a simulated second (the positions), on the mission's own time
+    assert with_rec.sim_time_s - 2 <= rows["/world/vehicles/fw1/truth"] \
+        <= with_rec.sim_time_s + 2
+
+    live = scene.snapshot()
+    assert live["ended"] and live["phase"] == "confirmed" and live["confirmed"] is not None
+    assert live["candidates"] and live["radar"] is not None
+    assert [v["name"] for v in live["vehicles"]] == ["fw1", "fw2"]
+
+    # the tlogs: the stamps of one mission share a wall-clock epoch taken at its start
+    stamps = []
+    for tl in sorted((tmp_path / "tlogs").glob("*.tlog")):
+        raw = tl.read_bytes()
+        stamps.append(struct.unpack(">Q", raw[:8])[0] / 1e6)
+    assert stamps and all(t0 - 60 <= st <= t0 + 600 for st in stamps)
+    assert rec.epoch_s > 1.7e9
+
+
+def test_recorder_without_a_world_writes_nothing(tmp_path):
+    """No recording file is made before a mission starts (the hooks make it)."""
+    rec = MissionRecorder(tmp_path / "x.rrd")
+    assert not (tmp_path / "x.rrd").exists() and rec.rec is None
