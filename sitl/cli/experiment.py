@@ -11,9 +11,28 @@ from pathlib import Path
 
 from albatross.config import seed_arg
 from companion.detector_config import DEFAULT_RATE_HZ
+from sitl.missions.engine import DEFAULT_TRIES, ENGINES
 from sitl.missions.experiments import SEARCH_METHODS
 
 __all__ = ["register"]
+
+
+def _engine_args(p: argparse.ArgumentParser) -> None:
+    """Where the missions run and how they are stored (both experiments alike)."""
+    p.add_argument("--engine", choices=ENGINES, default="local",
+                   help="local: --jobs processes on this machine (default); dask: a Dask "
+                   "distributed cluster, a LocalCluster of --jobs workers or the scheduler at "
+                   "--address (docs/scale.md)")
+    p.add_argument("--address", metavar="ADDR",
+                   help="a running Dask scheduler (tcp://HOST:8786) whose workers fly the "
+                   "missions; needs --engine dask")
+    p.add_argument("--tries", type=int, default=DEFAULT_TRIES,
+                   help="tries of a mission that raises or whose worker dies before it is "
+                   f"recorded as failed (default {DEFAULT_TRIES}; a running scheduler's own "
+                   "allowed-failures bounds its worker deaths)")
+    p.add_argument("--this-commit", action="store_true",
+                   help="take from the results store only the missions flown at this "
+                   "checkout's commit (git describe): those flown at others are flown again")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -29,7 +48,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "repositioned between the halves over the simulated mesh) and report, per "
         "pattern, the mean over the runs of the time to cover the whole area, the "
         "in-the-range time and the share of time with more than five relays, beside the "
-        "paper's Table I. Writes coverage.csv, coverage.md and coverage.png.",
+        "paper's Table I. Each mission's row goes to the results store (results.sqlite) as it "
+        "ends; a rerun with the same --out skips what is there. Writes coverage.csv, "
+        "coverage.md and coverage.png from the store.",
     )
     c.add_argument("--pattern", action="append", choices=["parallel", "creeping", "spiral"],
                    help="pattern to fly (repeatable; default: all three)")
@@ -46,6 +67,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "or ours, measured (a separate, labelled result)")
     c.add_argument("--out", type=Path, default=Path("runs/experiment-coverage"))
     c.add_argument("--json", action="store_true", help="end with one JSON line")
+    _engine_args(c)
     c.set_defaults(func=_run_coverage)
 
     q = esub.add_parser(
@@ -62,9 +84,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "against parallel lines, a method with a fault against it without) on the layouts "
         "both flew, the share where each was faster and the ties, a Wilcoxon signed-rank p "
         "and the ratios of the medians, means and p90s with paired bootstrap 95 % CIs. "
-        "Each mission is appended to search.csv as it ends; a rerun with the same --out "
-        "skips what is there. Writes search.md (the tables and what each column means) and "
-        "search.png (box plot and per-layout scatter, misses drawn at the limit).",
+        "Each mission's row goes to the results store (results.sqlite) and search.csv as it "
+        "ends; a rerun with the same --out skips what is there, and a mission that kept "
+        "failing is reported (exit status 1). Writes search.md (the tables and what each "
+        "column means) and search.png (box plot and per-layout scatter, misses drawn at the "
+        "limit).",
     )
     q.add_argument("--runs", type=int, default=100, help="vessel layouts (default 100)")
     q.add_argument("--seed", type=seed_arg, default=0, help="first layout seed")
@@ -96,7 +120,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "M_median_s, M_iqr_s, M_mean_s, M_p90_s; informed against parallel lines "
                    "median_ratio, mean_ratio, p90_ratio (each with _ci95) and wilcoxon_p, "
                    "another informed method M's as M_median_ratio, M_mean_ratio, ...; "
-                   "fault_found_ratio with --fault; a figure that does not exist is null")
+                   "fault_found_ratio with --fault; failed, the missions that kept "
+                   "failing; a figure that does not exist is null")
+    _engine_args(q)
     q.set_defaults(func=_run_search)
 
 
@@ -112,6 +138,23 @@ def _finite(v: object) -> object:
     return v
 
 
+def _check_engine(args: argparse.Namespace) -> None:
+    if args.address is not None and args.engine != "dask":
+        raise ValueError("--address is a Dask scheduler's: it needs --engine dask")
+    if args.tries < 1:
+        raise ValueError(f"--tries must be at least 1, got {args.tries}")
+
+
+def _report_failed(console: object, failed: list[dict]) -> None:
+    """Name every mission that kept failing, with the last line of its error: a summary
+    without them must say so."""
+    for f in failed:
+        last = (f["error"] or "").strip().splitlines()[-1:] or [""]
+        console.print(f"FAILED after {f['tries']} tries: {f['method']} seed {f['seed']}"
+                      + (f" {f['fault']}" if f["fault"] else "") + f": {last[0]}",
+                      markup=False, highlight=False)
+
+
 def _run_coverage(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -120,6 +163,7 @@ def _run_coverage(args: argparse.Namespace) -> int:
 
     if args.runs < 1:
         raise ValueError("--runs must be at least 1")
+    _check_engine(args)
     if args.scenario is not None and not args.scenario.is_file():
         raise FileNotFoundError(f"scenario file not found: {args.scenario}")
     if args.scenario is not None:
@@ -132,6 +176,9 @@ def _run_coverage(args: argparse.Namespace) -> int:
         load_vehicle_config(args.vehicle)  # a bad file is an error here, not in a worker
     patterns = args.pattern or ["parallel", "creeping", "spiral"]
     console = Console(stderr=args.json)
+    from sitl.missions.store import STORE_NAME
+
+    failed: list[dict] = []
     with Progress(TextColumn("missions"), BarColumn(), MofNCompleteColumn(),
                   TimeElapsedColumn(), console=console) as prog:
         task = prog.add_task("runs", total=len(patterns) * args.runs)
@@ -139,18 +186,24 @@ def _run_coverage(args: argparse.Namespace) -> int:
             patterns, args.runs, str(args.scenario) if args.scenario else None,
             max(args.jobs, 1), args.seed, on_done=lambda r: prog.advance(task),
             footprint=args.footprint,
-            vehicle_path=str(args.vehicle) if args.vehicle else None)
-    summary = summarise(rows)
-    paths = write_coverage_outputs(rows, summary, args.out)
-    console.print(paths[1].read_text(), markup=False, highlight=False)
-    console.print(f"wrote {', '.join(str(p) for p in paths)}")
+            vehicle_path=str(args.vehicle) if args.vehicle else None,
+            store_path=args.out / STORE_NAME, engine=args.engine, address=args.address,
+            tries=args.tries, this_commit=args.this_commit,
+            on_resumed=lambda n: prog.advance(task, n), failed=failed)
+    summary = summarise(rows) if rows else {}
+    if rows:
+        paths = write_coverage_outputs(rows, summary, args.out, failed)
+        console.print(paths[1].read_text(), markup=False, highlight=False)
+        console.print(f"wrote {', '.join(str(p) for p in paths)}")
+    _report_failed(console, failed)
     if args.json:
         out: dict = {"footprint": args.footprint, "patterns": summary}
         if len(summary) == 1:
             (m,) = summary.values()
             out.update({k: m[k] for k in ("coverage_time_s", "in_range_pct", "gt5_relays_pct")})
+        out["failed"] = failed
         print(json.dumps(out))
-    return 0
+    return 1 if failed else 0
 
 
 def _run_search(args: argparse.Namespace) -> int:
@@ -163,6 +216,7 @@ def _run_search(args: argparse.Namespace) -> int:
         raise ValueError("--runs must be at least 1")
     if not args.camera_rate > 0:
         raise ValueError(f"--camera-rate must be positive, got {args.camera_rate:g}")
+    _check_engine(args)
     if args.scenario is not None and not args.scenario.is_file():
         raise FileNotFoundError(f"scenario file not found: {args.scenario}")
     if args.scenario is not None:
@@ -183,30 +237,39 @@ def _run_search(args: argparse.Namespace) -> int:
                   TextColumn("{task.description}"), TimeElapsedColumn(),
                   console=console) as prog:
         task = prog.add_task("", total=len(methods) * args.runs * len(faults))
-        from sitl.missions.experiments import method_label, read_search_rows, search_key
-
-        done = {search_key(r) for r in read_search_rows(csv_path)}
-        prog.advance(task, sum(1 for m in methods for k in range(args.seed, args.seed + args.runs)
-                               for fa in faults
-                               if (m, k, args.footprint, args.camera_rate, fa) in done))
+        from sitl.missions.experiments import method_label
 
         def on_done(r: dict) -> None:
-            t = f"{r['time_to_detect_s']:.0f} s" if r["found"] else "not found"
+            if r.get("status") == "failed":
+                t = f"failed after {r['tries']} tries"
+            else:
+                t = f"{r['time_to_detect_s']:.0f} s" if r["found"] else "not found"
             prog.update(task, advance=1,
                         description=f"last: {method_label(r)} seed {r['seed']} {t}")
 
+        failed: list[dict] = []
         rows = search_experiment(args.runs, csv_path,
                                  str(args.scenario) if args.scenario else None,
                                  max(args.jobs, 1), args.seed, args.footprint, methods,
                                  on_done=on_done, camera_rate_hz=args.camera_rate,
-                                 faults=faults)
+                                 faults=faults, engine=args.engine, address=args.address,
+                                 tries=args.tries, this_commit=args.this_commit,
+                                 on_resumed=lambda n: prog.advance(task, n), failed=failed)
     from albatross.scenario import default_scenario, load_scenario
 
     scenario = load_scenario(args.scenario) if args.scenario else default_scenario()
+    if not rows:
+        _report_failed(console, failed)
+        if args.json:
+            print(json.dumps({"footprint": args.footprint, "layouts": args.runs,
+                              "failed": failed}))
+        return 1
     summary = summarise_search(rows, limit_s=scenario.mission.limit_s)
+    summary["failed"] = failed  # search.md names them
     paths = write_search_outputs(rows, summary, args.out)
     console.print(paths[0].read_text(), markup=False, highlight=False)
     console.print(f"wrote {csv_path}, {', '.join(str(p) for p in paths)}")
+    _report_failed(console, failed)
     if args.json:
         out: dict = {"footprint": args.footprint, "layouts": args.runs,
                      "camera_rate_hz": args.camera_rate, "limit_s": summary["limit_s"]}
@@ -230,5 +293,6 @@ def _run_search(args: argparse.Namespace) -> int:
         if summary.get("fault_ratios"):
             out["fault_found_ratio"] = {m: r["found_ratio"]
                                         for m, r in summary["fault_ratios"].items()}
+        out["failed"] = failed
         print(json.dumps(_finite(out), allow_nan=False))
-    return 0
+    return 1 if failed else 0

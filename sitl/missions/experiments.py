@@ -10,8 +10,11 @@ time to detect = start of the search to the ground station's confirmation, a mis
 at the scenario's ``mission.limit_s`` (:func:`summarise_search`: found share, median, mean,
 p90, IQR per method; per pair of methods the faster shares, a Wilcoxon p and bootstrap CIs
 of the ratios). Every finished
-mission is appended to the CSV at once, and a rerun skips the (method, seed) pairs already
-there: nothing is lost when a long experiment is interrupted. With a fault
+mission is written to the results store at once (:mod:`sitl.missions.store`, with its
+commit; ``search.csv`` is kept from it), and a rerun skips the missions already there:
+nothing is lost when a long experiment is interrupted, and a mission that kept failing is a
+failed row, reported, never missing. The missions run on local processes or a Dask cluster
+(:mod:`sitl.missions.engine`). With a fault
 (``--fault kill:fw1@60``: that fixed-wing's companion stops 60 s into the search,
 :class:`sitl.missions.mission.Fault`) the rows carry it, and a method flown with and
 without it is summarised as two (``informed`` and ``informed, kill:fw1@60``), paired by
@@ -22,20 +25,23 @@ from __future__ import annotations
 
 import csv
 import math
+import os
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from albatross.scenario import Mission
 from companion.detector_config import DEFAULT_RATE_HZ
+from sitl.missions.engine import DEFAULT_TRIES, run_tasks
+from sitl.missions.store import STORE_NAME, Key, ResultStore, code_commit, inputs_digest
 
 __all__ = ["PAPER_TABLE_I", "run_coverage_job", "coverage_experiment", "summarise",
            "write_coverage_outputs", "SEARCH_METHODS", "run_search_job", "search_experiment",
            "read_search_rows", "summarise_search", "write_search_outputs", "method_label",
            "DEFAULT_LIMIT_S", "times_at_limit", "wilcoxon_p", "paired_comparison",
-           "search_markdown"]
+           "search_markdown", "search_key", "IMPORTED_COMMIT"]
 
 #: Table I of the paper: mean of 3 runs, 3 fixed-wings at 25 m/s and 100 m.
 PAPER_TABLE_I = {
@@ -57,28 +63,98 @@ def run_coverage_job(args: tuple[str | None, str, int, str, str | None]) -> dict
     return run_coverage(scenario, pattern, seed, vehicle=vehicle, footprint=footprint).as_dict()
 
 
+def _fly(store: ResultStore, specs: Sequence[tuple[Key, Any]], job: Callable[[Any], dict],
+         *, engine: str, jobs: int, address: str | None, tries: int, this_commit: bool,
+         on_done: Callable[[dict], None] | None, on_resumed: Callable[[int], None] | None,
+         on_row: Callable[[Key, dict], None] | None = None,
+         failed: list[dict] | None = None, in_store_order: bool = False) -> list[dict]:
+    """Fly the specs (key, job's task) the store has no done row of, write each outcome as
+    it comes, and return the done rows of every spec, in the specs' order (or the order
+    they were stored in: the order ``search.csv`` has always had them in).
+
+    Done at any commit counts unless ``this_commit`` (then only at this checkout's
+    ``git describe``, and only those rows are returned). A mission still failing after
+    ``tries`` is a failed row; ``failed`` (when given) gets one dict per spec whose latest
+    record is a failure, with its key, tries and error.
+    """
+    commit = code_commit()
+    at = commit if this_commit else None
+    experiment = specs[0][0].experiment if specs else ""
+    have = store.done_keys(experiment, at)
+    todo = [(k, t) for k, t in specs if k not in have]
+    if on_resumed is not None:
+        on_resumed(len(specs) - len(todo))
+    warned = False
+    for o in run_tasks(job, [t for _, t in todo], engine=engine, jobs=jobs, address=address,
+                       tries=tries):
+        key = todo[o.index][0]
+        if o.row is None:
+            store.put(key, o.commit, None, status="failed", tries=o.tries, error=o.error)
+        else:
+            if o.commit != commit and not warned:
+                warned = True
+                import logging
+
+                logging.getLogger(__name__).warning(
+                    "a worker flew commit %s, this checkout is %s: rows are stored with the "
+                    "worker's (docs/scale.md: every worker needs the same commit)",
+                    o.commit, commit)
+            store.put(key, o.commit, o.row, tries=o.tries)
+            if on_row is not None:
+                on_row(key, o.row)
+        if on_done is not None:
+            on_done(o.row if o.row is not None else {
+                **key._asdict(), "status": "failed", "tries": o.tries, "error": o.error})
+    latest = store.latest(experiment, at)
+    asked = {k for k, _ in specs}
+    rows = []
+    for k in [k for k in latest if k in asked] if in_store_order else [k for k, _ in specs]:
+        r = latest.get(k)
+        if r is None:
+            continue
+        if r.status == "done":
+            rows.append(r.row)
+        elif failed is not None:
+            failed.append({**k._asdict(), "commit": r.commit, "tries": r.tries,
+                           "error": r.error})
+    return rows
+
+
+def _store_at(path: Path | None) -> ResultStore:
+    return ResultStore(path if path is not None else Path(":memory:"))
+
+
 def coverage_experiment(patterns: Sequence[str], runs: int, scenario_path: str | None = None,
                         jobs: int = 2, seed0: int = 0,
                         on_done: Callable[[dict], None] | None = None,
-                        footprint: str = "paper", vehicle_path: str | None = None) -> list[dict]:
-    """Run ``runs`` seeds of each pattern, ``jobs`` at a time; rows in submission order."""
-    tasks = [(scenario_path, p, seed0 + k, footprint, vehicle_path)
+                        footprint: str = "paper", vehicle_path: str | None = None, *,
+                        store_path: Path | None = None, engine: str = "local",
+                        address: str | None = None, tries: int = DEFAULT_TRIES,
+                        this_commit: bool = False,
+                        on_resumed: Callable[[int], None] | None = None,
+                        failed: list[dict] | None = None) -> list[dict]:
+    """Run ``runs`` seeds of each pattern, ``jobs`` at a time on ``engine``; the done rows
+    in submission order.
+
+    Each mission's row goes to the store at ``store_path`` as it ends (None: a store in
+    memory, gone with the call), and a mission the store has done is not flown again
+    (:func:`_fly`): keyed by pattern, seed, footprint and the scenario and vehicle files'
+    contents. Paths are made absolute, so that a worker started elsewhere finds the files.
+    """
+    scenario_path = _absolute(scenario_path)
+    vehicle_path = _absolute(vehicle_path)
+    inputs = inputs_digest(scenario_path, vehicle_path)
+    specs = [(Key("coverage", p, seed0 + k, footprint, 0.0, "", inputs),
+              (scenario_path, p, seed0 + k, footprint, vehicle_path))
              for p in patterns for k in range(runs)]
-    if jobs <= 1:
-        rows = []
-        for t in tasks:
-            rows.append(run_coverage_job(t))
-            if on_done is not None:
-                on_done(rows[-1])
-        return rows
-    out: dict[int, dict] = {}
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        futs = {pool.submit(run_coverage_job, t): i for i, t in enumerate(tasks)}
-        for f in as_completed(futs):
-            out[futs[f]] = f.result()
-            if on_done is not None:
-                on_done(out[futs[f]])
-    return [out[i] for i in range(len(tasks))]
+    with _store_at(store_path) as store:
+        return _fly(store, specs, run_coverage_job, engine=engine, jobs=jobs, address=address,
+                    tries=tries, this_commit=this_commit, on_done=on_done,
+                    on_resumed=on_resumed, failed=failed)
+
+
+def _absolute(path: str | None) -> str | None:
+    return None if path is None else os.path.abspath(path)
 
 
 def summarise(rows: Sequence[dict]) -> dict[str, dict[str, float]]:
@@ -98,9 +174,24 @@ def summarise(rows: Sequence[dict]) -> dict[str, dict[str, float]]:
     return res
 
 
+def _failed_lines(failed: Sequence[dict]) -> list[str]:
+    """The missions that kept failing, for a summary that must not pass over them."""
+    if not failed:
+        return []
+    out = ["", f"**{len(failed)} missions failed** after their tries and are left out above "
+           "(the results store holds each with its error; a rerun tries them again):"]
+    for f in failed:
+        last = (f.get("error") or "").strip().splitlines()[-1:] or [""]
+        out.append(f"- {f['method']} seed {f['seed']}" + (f" {f['fault']}" if f.get("fault")
+                                                          else "")
+                   + f", {f['tries']} tries: {last[0]}")
+    return out
+
+
 def write_coverage_outputs(rows: Sequence[dict], summary: dict[str, dict[str, float]],
-                           out: Path) -> list[Path]:
-    """coverage.csv (every run), coverage.md (ours beside the paper), coverage.png."""
+                           out: Path, failed: Sequence[dict] = ()) -> list[Path]:
+    """coverage.csv (every run), coverage.md (ours beside the paper, and the missions that
+    failed), coverage.png."""
     out.mkdir(parents=True, exist_ok=True)
     csv_path, md_path, png_path = out / "coverage.csv", out / "coverage.md", out / "coverage.png"
     with open(csv_path, "w", newline="") as f:
@@ -128,7 +219,7 @@ def write_coverage_outputs(rows: Sequence[dict], summary: dict[str, dict[str, fl
             f"| {m['gt5_relays_pct']:.1f} ({pp.get('gt5_relays_pct', math.nan)}) "
             f"| {m['gt5_in_range_pct']:.1f} | {m['final_coverage_pct']:.1f} "
             f"| {m['loc_rmse_m']:.1f} |")
-    md_path.write_text("\n".join(lines) + "\n")
+    md_path.write_text("\n".join(lines + _failed_lines(failed)) + "\n")
 
     import matplotlib
 
@@ -221,24 +312,91 @@ def method_label(row: dict) -> str:
     return f"{row['method']}, {fault}" if fault else row["method"]
 
 
+#: The commit recorded for rows imported from a ``search.csv`` written before the store:
+#: the code that flew them is not known.
+IMPORTED_COMMIT = "imported"
+
+
+def _parse_search_row(r: dict[str, str]) -> dict:
+    out: dict = {}
+    for k, v in r.items():
+        if k in ("method", "strategy", "footprint", "fault"):
+            out[k] = v
+        elif k in ("found", "false_confirmation"):
+            out[k] = v == "True"
+        else:
+            out[k] = float(v) if v not in ("", "None") else math.nan
+    out["seed"] = int(out["seed"])
+    return out
+
+
 def read_search_rows(path: Path) -> list[dict]:
     """Rows of a search CSV, numbers as floats, flags as bools."""
     if not path.is_file():
         return []
-    rows = []
     with open(path, newline="") as f:
-        for r in csv.DictReader(f):
-            out: dict = {}
-            for k, v in r.items():
-                if k in ("method", "strategy", "footprint", "fault"):
-                    out[k] = v
-                elif k in ("found", "false_confirmation"):
-                    out[k] = v == "True"
-                else:
-                    out[k] = float(v) if v not in ("", "None") else math.nan
-            out["seed"] = int(out["seed"])
-            rows.append(out)
-    return rows
+        return [_parse_search_row(r) for r in csv.DictReader(f)]
+
+
+def _as_read(row: dict) -> dict:
+    """A stored row as :func:`read_search_rows` gives it back from its CSV line: the summary
+    reads the same values whether a row came from the store or from a CSV."""
+    return _parse_search_row({k: "" if row.get(k) is None else str(row.get(k))
+                              for k in _SEARCH_FIELDS})
+
+
+def _check_search_csv(path: Path) -> None:
+    if not path.is_file():
+        return
+    with open(path, newline="") as f:
+        header = next(csv.reader(f), [])
+    if header != _SEARCH_FIELDS:
+        raise ValueError(f"{path} has other columns than this version writes "
+                         f"(missing: {sorted(set(_SEARCH_FIELDS) - set(header))}, extra: "
+                         f"{sorted(set(header) - set(_SEARCH_FIELDS))}); runs from another "
+                         "version cannot be mixed in: choose another --out")
+
+
+def _search_store_key(row: dict, inputs: str) -> Key:
+    m, seed, fp, rate, fault = search_key(row)
+    return Key("search", m, seed, fp, rate, fault, inputs)
+
+
+class _SearchCsv:
+    """``search.csv`` kept from the store: one line per mission done (the latest row of its
+    key, with this run's inputs), appended as missions end, written anew only when the file
+    and the store disagree, so an unchanged experiment leaves it byte for byte."""
+
+    def __init__(self, path: Path, store: ResultStore, inputs: str, at: str | None) -> None:
+        self.path, self.store, self.inputs, self.at = path, store, inputs, at
+        self.keys = [_search_store_key(r, inputs) for r in read_search_rows(path)]
+        self.dirty = False
+        self.sync()
+
+    def _export(self) -> list[tuple[Key, dict]]:
+        return [(k, r.row) for k, r in self.store.latest("search", self.at).items()
+                if r.status == "done" and k.inputs == self.inputs]
+
+    def sync(self) -> None:
+        rows = self._export()
+        if self.path.is_file() and [k for k, _ in rows] == self.keys and not self.dirty:
+            return
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        with open(tmp, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=_SEARCH_FIELDS)
+            w.writeheader()
+            w.writerows({k: r.get(k) for k in _SEARCH_FIELDS} for _, r in rows)
+        os.replace(tmp, self.path)
+        self.keys, self.dirty = [k for k, _ in rows], False
+
+    def append(self, key: Key, row: dict) -> None:
+        if key in self.keys:  # a mission flown again at this commit: its line changes
+            self.dirty = True
+            return
+        with open(self.path, "a", newline="") as f:
+            csv.DictWriter(f, fieldnames=_SEARCH_FIELDS).writerow(
+                {k: row.get(k) for k in _SEARCH_FIELDS})
+        self.keys.append(key)
 
 
 def search_experiment(runs: int, out_csv: Path, scenario_path: str | None = None,
@@ -246,52 +404,51 @@ def search_experiment(runs: int, out_csv: Path, scenario_path: str | None = None
                       methods: Sequence[str] = ("informed", "parallel"),
                       on_done: Callable[[dict], None] | None = None,
                       camera_rate_hz: float = DEFAULT_RATE_HZ,
-                      faults: Sequence[str] = ("",)) -> list[dict]:
-    """Fly every method on seeds ``seed0 .. seed0 + runs - 1``, appending to ``out_csv``,
-    once per item of ``faults`` (``""``: with none; ``"kill:fw1@60"``: that fault).
+                      faults: Sequence[str] = ("",), *, engine: str = "local",
+                      address: str | None = None, tries: int = DEFAULT_TRIES,
+                      this_commit: bool = False,
+                      on_resumed: Callable[[int], None] | None = None,
+                      failed: list[dict] | None = None) -> list[dict]:
+    """Fly every method on seeds ``seed0 .. seed0 + runs - 1`` on ``engine``, once per item
+    of ``faults`` (``""``: with none; ``"kill:fw1@60"``: that fault).
 
-    Missions already in the CSV (same method, seed, footprint, camera rate and fault) are
-    not flown again.
-    Returns the rows of those seeds (old and new).
+    Each mission's row goes to the results store beside ``out_csv`` (``results.sqlite``)
+    as it ends, and to ``out_csv``, kept from the store. Missions the store has done (same
+    method, seed, footprint, camera rate, fault and scenario file; at this commit if
+    ``this_commit``) are not flown again. A ``search.csv`` from before the store, in a
+    folder with no store yet, is imported into it (commit ``imported``, taken as flown on
+    this run's scenario, as its resume always took it); one with other columns, or with
+    missions a store beside it lacks, is refused rather than overwritten.
+    Returns the rows of those seeds (old and new) as :func:`read_search_rows` reads them.
     """
-    seeds = range(seed0, seed0 + runs)
-    if out_csv.is_file():
-        with open(out_csv, newline="") as f:
-            header = next(csv.reader(f), [])
-        if header != _SEARCH_FIELDS:
-            raise ValueError(f"{out_csv} has other columns than this version writes "
-                             f"(missing: {sorted(set(_SEARCH_FIELDS) - set(header))}, extra: "
-                             f"{sorted(set(header) - set(_SEARCH_FIELDS))}); runs from another "
-                             "version cannot be mixed in: choose another --out")
-    have = {search_key(r) for r in read_search_rows(out_csv)}
-    # Alternate methods so an interrupted run has both for most seeds.
-    tasks = [(scenario_path, m, k, footprint, camera_rate_hz, fa) for k in seeds
-             for m in methods for fa in faults
-             if (m, k, footprint, float(camera_rate_hz), fa) not in have]
-    out_csv.parent.mkdir(parents=True, exist_ok=True)
-    new_file = not out_csv.is_file()
-    with open(out_csv, "a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=_SEARCH_FIELDS)
-        if new_file:
-            w.writeheader()
-
-        def keep(row: dict) -> None:
-            w.writerow({k: row.get(k) for k in _SEARCH_FIELDS})
-            f.flush()
-            if on_done is not None:
-                on_done(row)
-
-        if jobs <= 1:
-            for t in tasks:
-                keep(run_search_job(t))
-        else:
-            with ProcessPoolExecutor(max_workers=jobs) as pool:
-                for fut in as_completed([pool.submit(run_search_job, t) for t in tasks]):
-                    keep(fut.result())
-    return [r for r in read_search_rows(out_csv)
-            if r["seed"] in seeds and r["method"] in methods
-            and search_key(r)[2:4] == (footprint, float(camera_rate_hz))
-            and search_key(r)[4] in faults]
+    _check_search_csv(out_csv)
+    scenario_path = _absolute(scenario_path)
+    inputs = inputs_digest(scenario_path)
+    store_path = out_csv.parent / STORE_NAME
+    new_store = not store_path.is_file()
+    with ResultStore(store_path) as store:
+        old = read_search_rows(out_csv)
+        if new_store and old:
+            store.import_rows("search", [(_search_store_key(r, inputs), r) for r in old],
+                              IMPORTED_COMMIT)
+        lacking = {search_key(r) for r in old} - {tuple(k[1:6]) for k in store.latest("search")}
+        if lacking:
+            raise ValueError(
+                f"{out_csv} has {len(lacking)} missions that the results store {store_path} "
+                f"lacks (e.g. {sorted(lacking)[0]}); the CSV is written from the store, so it "
+                "is not overwritten: move it or the store away, or choose another --out")
+        at = code_commit() if this_commit else None
+        table = _SearchCsv(out_csv, store, inputs, at)
+        # Alternate methods so an interrupted run has both for most seeds.
+        specs = [(Key("search", m, k, footprint, float(camera_rate_hz), fa, inputs),
+                  (scenario_path, m, k, footprint, camera_rate_hz, fa))
+                 for k in range(seed0, seed0 + runs) for m in methods for fa in faults]
+        rows = _fly(store, specs, run_search_job, engine=engine, jobs=jobs, address=address,
+                    tries=tries, this_commit=this_commit, on_done=on_done,
+                    on_resumed=on_resumed, on_row=table.append, failed=failed,
+                    in_store_order=True)
+        table.sync()
+    return [_as_read(r) for r in rows]
 
 
 def median_iqr(v: np.ndarray) -> tuple[float, float, float]:
@@ -553,6 +710,7 @@ def search_markdown(summary: dict) -> str:
                   f"with, {r['lost_declared_without']} without)."]
     if summary.get("ratios"):
         lines += ["", f"({PAPER_SEARCH_NOTE}.)"]
+    lines += _failed_lines(summary.get("failed", ()))
     return "\n".join(lines) + "\n"
 
 
