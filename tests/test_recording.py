@@ -12,6 +12,7 @@ import msgspec
 import pytest
 from test_search import small_search_scenario
 
+from groundstation.station_recording import StationRecorder
 from sitl.missions.mission import run_search
 from sitl.missions.recording import TIMELINE, MissionRecorder
 
@@ -37,11 +38,24 @@ def test_recording_holds_the_layers_and_moves_no_mission_figure(tmp_path):
     s = msgspec.structs.replace(s, fleet=msgspec.structs.replace(s.fleet, scan_legs=False))
     from groundstation.live_view import LiveScene
 
-    scene = LiveScene()
+    scene, station_scene = LiveScene(), LiveScene()
     rec = MissionRecorder(tmp_path / "mission.rrd", scene, frame_every=5)
+    # the fleet's station process records the same way, from the station alone
+    srec = StationRecorder(s, tmp_path / "station.rrd", station_scene)
+    hooks = rec.hooks()
+
+    def on_progress(t, world, conf):  # type: ignore[no-untyped-def]
+        hooks["on_progress"](t, world, conf)
+        srec.sample(world.station, t)
+
+    def on_finish(world, station):  # type: ignore[no-untyped-def]
+        hooks["on_finish"](world, station)
+        srec.close(station, world.clock.now())
+
     t0 = time.time()
     with_rec = run_search(s, "informed", seed=4, retask=True, tlog_dir=str(tmp_path / "tlogs"),
-                          **rec.hooks())
+                          on_start=hooks["on_start"], on_progress=on_progress,
+                          on_finish=on_finish)
     without = run_search(s, "informed", seed=4, retask=True)
     a, b = with_rec.as_dict(), without.as_dict()
     a.pop("wall_time_s"), b.pop("wall_time_s")
@@ -75,6 +89,19 @@ def test_recording_holds_the_layers_and_moves_no_mission_figure(tmp_path):
     assert live["ended"] and live["phase"] == "confirmed" and live["confirmed"] is not None
     assert live["candidates"] and live["radar"] is not None
     assert [v["name"] for v in live["vehicles"]] == ["fw1", "fw2"]
+
+    # as the station saw it: its estimates, plan, detections and phase; no truth, no frames
+    rows, _ = _entities(tmp_path / "station.rrd")
+    for path in ["/world/zone", "/world/radar_map", "/world/candidates", "/world/relays",
+                 "/world/links", "/world/detections", "/world/confirmed", "/station/phase",
+                 "/world/vehicles/fw1/estimate", "/world/vehicles/fw1/estimate/track",
+                 "/series/position_std_m/fw1", "/series/detections_acknowledged"]:
+        assert rows[path] > 0, path
+    assert not any("/truth" in p or p.startswith("/camera") for p in rows)
+    seen = station_scene.snapshot()
+    assert seen["ended"] and seen["confirmed"] == live["confirmed"]
+    assert seen["candidates"] == live["candidates"]
+    assert [v["name"] for v in seen["vehicles"]] == ["fw1", "fw2"]
 
     # the tlogs: the stamps of one mission share a wall-clock epoch taken at its start
     stamps = []

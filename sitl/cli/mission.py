@@ -152,7 +152,8 @@ def _run(args: argparse.Namespace) -> int:
     console.print(f"report: {', '.join(str(p) for p in paths)}, {out / 'tlogs'}/",
                   markup=False, highlight=False)
     if recorder is not None and recorder.rrd is not None:
-        console.print(f"recording: {recorder.rrd} (open it with `rerun {recorder.rrd}`)",
+        console.print(f"recording: {recorder.rrd} (open it with `rerun {recorder.rrd}`; "
+                      f"{recorder.busy_s:.2f} s of the mission's wall time)",
                       markup=False, highlight=False)
     if args.json:
         print(json.dumps(json.loads((out / "summary.json").read_text())["result"]))

@@ -38,6 +38,7 @@ What it holds (entity paths; the world in metres, x east, y north, z up):
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -47,12 +48,17 @@ import numpy as np
 
 from albatross.roles import Role
 from groundstation.live_view import MAX_TRACK, LiveScene, static_layers
+from groundstation.station_recording import (
+    FW_COLOURS,
+    TIMELINE,
+    log_detections,
+    log_plan,
+    log_static,
+    open_recording,
+    plan_layers,
+)
 
 __all__ = ["MissionRecorder", "TIMELINE"]
-
-TIMELINE = "mission_time"  #: the recording's timeline: seconds of the mission's own time
-_GOLD, _GREY = (255, 200, 0), (130, 130, 130)
-_FW_COLOURS = [(230, 0, 126), (0, 119, 255), (255, 136, 0), (0, 176, 80), (155, 48, 255)]
 
 
 class MissionRecorder:
@@ -81,6 +87,8 @@ class MissionRecorder:
         self._frames = 0
         self._world: Any = None
         self._station: Any = None
+        #: wall seconds spent recording (sampling, encoding, writing): the recording's cost
+        self.busy_s = 0.0
 
     # -- the hooks ----------------------------------------------------------------------------
     def hooks(self) -> dict[str, Callable[..., None]]:
@@ -116,45 +124,9 @@ class MissionRecorder:
 
     # -- the file -----------------------------------------------------------------------------
     def _open(self, s: Any) -> None:
-        import rerun as rr
-        import rerun.blueprint as rrb
-
         assert self.rrd is not None
-        self.rrd.parent.mkdir(parents=True, exist_ok=True)
-        rec = rr.RecordingStream("albatross", recording_id=f"{self.name}-{self.epoch_s:.0f}")
-        blueprint = rrb.Blueprint(
-            rrb.Horizontal(
-                rrb.Spatial3DView(origin="world", name="map"),
-                rrb.Vertical(rrb.Spatial2DView(origin="camera", name="cameras"),
-                             rrb.TimeSeriesView(origin="series", name="series"),
-                             rrb.TextLogView(origin="station", name="station")),
-                column_shares=[3, 2]),
-            collapse_panels=True)
-        rec.save(str(self.rrd), default_blueprint=blueprint)
-        self.rec = rec
-        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        z = s.zone
-        rect = [[z.x_min, z.y_min, 0], [z.x_max, z.y_min, 0], [z.x_max, z.y_max, 0],
-                [z.x_min, z.y_max, 0], [z.x_min, z.y_min, 0]]
-        rec.log("world/zone", rr.LineStrips3D([rect, [[z.x_min, z.split_y, 0],
-                                                      [z.x_max, z.split_y, 0]]],
-                                              colors=[(0, 0, 0)]), static=True)
-        coast = np.asarray(s.coast_polygon, float).reshape(-1, 2)
-        if len(coast):
-            ring = np.vstack([coast, coast[:1]])
-            rec.log("world/coast", rr.LineStrips3D([np.c_[ring, np.zeros(len(ring))]],
-                                                   colors=[(138, 122, 85)]), static=True)
-        rw = s.runway
-        rec.log("world/runway", rr.Boxes3D(centers=[[rw.x, rw.y, 0]],
-                                           half_sizes=[[rw.size_m / 2, rw.size_m / 2, 0.5]],
-                                           colors=[(100, 100, 100)]), static=True)
-        if s.fleet.anchors:
-            rec.log("world/anchors", rr.Points3D([[a.x, a.y, a.z] for a in s.fleet.anchors],
-                                                 labels=[a.id for a in s.fleet.anchors],
-                                                 colors=[(0, 0, 0)], radii=[6]), static=True)
-        b = s.fleet.base_station
-        rec.log("world/base", rr.Points3D([[b[0], b[1], b[2] if len(b) > 2 else 0]],
-                                          labels=["base"], radii=[10]), static=True)
+        self.rec = open_recording(self.rrd, self.name, self.epoch_s)
+        log_static(self.rec, s)
 
     def _time(self, t: float) -> None:
         self.rec.set_time(TIMELINE, duration=t)
@@ -164,6 +136,13 @@ class MissionRecorder:
     def _sample(self, t: float, force: bool = False) -> None:
         if not force and t - self._last_t < 1.0 - 1e-9:
             return
+        t_wall = time.perf_counter()
+        try:
+            self._sample_now(t, force)
+        finally:
+            self.busy_s += time.perf_counter() - t_wall
+
+    def _sample_now(self, t: float, force: bool) -> None:
         self._last_t = t
         world, station = self._world, self._station
         if world is None:
@@ -223,7 +202,7 @@ class MissionRecorder:
         rec.log("world/links", rr.LineStrips3D(
             [[ln[:3], ln[3:]] for ln in links], colors=[(214, 39, 40, 90)], radii=[1.0]))
         for k, a in enumerate(fws):
-            col = _FW_COLOURS[k % len(_FW_COLOURS)]
+            col = FW_COLOURS[k % len(FW_COLOURS)]
             p = truth[a.name]
             ex, ey = a.companion.kf.position
             base = f"world/vehicles/{a.name}"
@@ -248,12 +227,9 @@ class MissionRecorder:
         rec.log("series/target_detections",
                 rr.Scalars(sum(1 for _, m in dets if m.vessel == target)))
         if len(dets) != self._n_det and dets:
-            rec.log("world/detections", rr.Points3D(
-                [[m.x, m.y, 0.0] for _, m in dets],
-                colors=[_GOLD if m.vessel == target else _GREY for _, m in dets],
-                radii=[6 if m.vessel == target else 3 for _, m in dets]))
+            log_detections(rec, [m for _, m in dets], target)
         if plan_changed:
-            self._log_plan(station.plan)
+            log_plan(rec, station.plan)
         if phase != self._phase:
             rec.log("station/phase", rr.TextLog(f"{phase[0]}: {phase[1]}" if phase[1]
                                                 else phase[0]))
@@ -261,29 +237,6 @@ class MissionRecorder:
             rec.log("world/confirmed", rr.Points3D(
                 [[conf.x, conf.y, 0.0]], colors=[(0, 160, 0)], radii=[25],
                 labels=[f"confirmed at t = {conf.t:.1f} s"]))
-
-    def _log_plan(self, plan: Any) -> None:
-        import rerun as rr
-
-        info = plan.informed if plan is not None else None
-        if info is None:
-            return
-        rmap = info.radar_map
-        x0, x1, y0, y1 = rmap.bounds
-        img = _radar_rgb(rmap.probability)
-        # The map's row j is y = ys[j] (south first), a texture's row 0 its top: the quad's
-        # texture coordinates put v = 0 at the north edge.
-        self.rec.log("world/radar_map", rr.Mesh3D(
-            vertex_positions=[[x0, y0, -1], [x1, y0, -1], [x1, y1, -1], [x0, y1, -1]],
-            triangle_indices=[[0, 1, 2], [0, 2, 3]],
-            vertex_texcoords=[[0, 1], [1, 1], [1, 0], [0, 0]],
-            albedo_texture=img))
-        if info.candidates:
-            p = _probabilities(info)
-            self.rec.log("world/candidates", rr.Points3D(
-                [[c.x, c.y, 0.0] for c in info.candidates],
-                radii=[10 + 40 * q for q in p], colors=[(0, 188, 212)],
-                labels=[f"{100 * q:.0f} %" for q in p]))
 
     # -- the live scene -------------------------------------------------------------------------
     def _live(self, t, world, station, relays, rxy, fws, links, conf, phase, dets, target,
@@ -309,15 +262,8 @@ class MissionRecorder:
         if len(dets) != self._n_det:
             layers["detections"] = [[round(m.x, 1), round(m.y, 1), int(m.vessel == target)]
                                     for _, m in dets]
-        info = station.plan.informed if station.plan is not None else None
         if plan_changed:
-            layers["candidates"] = [] if info is None else [
-                {"x": c.x, "y": c.y, "p": q} for c, q in zip(
-                    info.candidates, _probabilities(info), strict=True)]
-            if info is not None:
-                ok, png = cv2.imencode(".png", _radar_rgb(info.radar_map.probability)[..., ::-1])
-                if ok:
-                    live.set_radar(png.tobytes(), info.radar_map.bounds)
+            layers.update(plan_layers(live, station.plan))
         live.update(**layers)
 
     # -- camera frames ------------------------------------------------------------------------
@@ -353,6 +299,13 @@ class MissionRecorder:
         vision.detect = tapped_detect
 
     def _frame(self, name: str, t: float, img: np.ndarray, boxes: list) -> None:
+        t_wall = time.perf_counter()
+        try:
+            self._frame_now(name, t, img, boxes)
+        finally:
+            self.busy_s += time.perf_counter() - t_wall
+
+    def _frame_now(self, name: str, t: float, img: np.ndarray, boxes: list) -> None:
         self._frames += 1
         h, w = img.shape[:2]
         if self.rec is not None:
@@ -372,17 +325,3 @@ class MissionRecorder:
                 self.live.set_frame(name, jpg.tobytes(), float(t), [
                     {"x0": b.x0 / w, "y0": b.y0 / h, "x1": b.x1 / w, "y1": b.y1 / h,
                      "label": f"{b.letter} {b.score:.2f}"} for b in boxes])
-
-
-def _probabilities(info: Any) -> list[float]:
-    n = len(info.candidates)
-    if len(info.p_target) == n:
-        return [float(q) for q in info.p_target]
-    return [1.0 / n] * n if n else []
-
-
-def _radar_rgb(prob: np.ndarray) -> np.ndarray:
-    """P(vessel) per cell as an RGB image, north row first: darker is likelier (the map
-    PNG's grey scale)."""
-    g = np.clip(255.0 * (1.0 - np.asarray(prob, float)), 0, 255).astype(np.uint8)[::-1]
-    return np.ascontiguousarray(np.repeat(g[..., None], 3, axis=2))
