@@ -73,7 +73,8 @@ function draw() {
     ` (${se.target_detections ?? "-"} of type ${s.target_type})`;
   document.getElementById("legend").innerHTML = scene.vehicles.map((v, i) =>
     `<span style="color:${FW[i % FW.length]}">&#9679;</span> ${esc(v.name)}`).join(" &nbsp; ") +
-    " &nbsp; black: truth, dashed: estimate";
+    (scene.vehicles.some(v => v.truth.length) ? " &nbsp; black: truth, dashed: estimate"
+                                              : " &nbsp; dashed: each one's own estimate");
   const fr = [];
   for (const [name, f] of Object.entries(scene.frames)) {
     const boxes = f.boxes.map(b => `<div class="box" style="left:${b.x0*100}%;top:${b.y0*100}%;` +

@@ -12,6 +12,7 @@ import json
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -196,3 +197,79 @@ def test_mission_view_shows_the_vehicles_live_and_the_confirmed_target(tmp_path)
     px, py = project(view, c["x"], c["y"])
     assert _share_of_colour(img, px, py, "#00a000", r=3) > 0.5, "the confirmed target's cross"
     assert "phase: confirmed" in dom and "target confirmed at" in dom
+
+
+@pytest.mark.sitl
+def test_fleet_and_search_views_and_the_fleet_recording(tmp_path):
+    """`albatross fleet up --view` (the ground station's process serves its map) and
+    `albatross search --view` (the operator's, from the station's status) on the tiny fleet:
+    both pages show fw1 and the confirmed target; the station's recording RUN/mission.rrd is
+    complete once the fleet is down."""
+    from test_fleet import tiny_scenario
+    from test_recording import _entities
+
+    chromium = _chromium()
+    scen = tmp_path / "tiny.toml"
+    scen.write_text(dump_toml(tiny_scenario()))
+    run = tmp_path / "run"
+    up = subprocess.Popen([sys.executable, "-m", "albatross.cli", "fleet", "up", "--scenario",
+                           str(scen), "--run", str(run), "--lockstep", "--camera", "--quiet",
+                           "--view"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                          text=True, start_new_session=True)
+    search = None
+    try:
+        line = ""
+        deadline = time.monotonic() + 120
+        while "live view:" not in line and time.monotonic() < deadline:
+            line = up.stdout.readline() if up.stdout else ""
+            assert line or up.poll() is None, "fleet up ended"
+        fleet_url = re.search(r"live view: (\S+)", line).group(1)
+        err = tmp_path / "search.err"
+        with open(err, "w") as ferr:
+            search = subprocess.Popen(
+                [sys.executable, "-m", "albatross.cli", "search", "--strategy", "parallel",
+                 "--run", str(run), "--wall-timeout", "200", "--json", "--view",
+                 "--view-hold", "60"],
+                stdout=subprocess.PIPE, stderr=ferr, text=True)
+        search_url = None
+        while time.monotonic() < deadline + 200:
+            m = re.search(r"live view: (\S+)", err.read_text())
+            if m:
+                search_url = m.group(1)
+                sc = _get(search_url + "scene.json")
+                if sc["confirmed"] is not None:
+                    break
+            assert search.poll() is None, err.read_text()[-3000:]
+            time.sleep(0.5)
+        assert search_url and sc["confirmed"] is not None
+        img = _screenshot(chromium, search_url, ARTIFACTS / "search_view.png")
+        fw = sc["vehicles"][0]
+        assert fw["name"] == "fw1" and fw["est"] and not fw["truth"]
+        px, py = project(sc["static"]["view"], *fw["est"][-1])
+        assert _share_of_colour(img, px, py, FIXED_WING_COLOURS[0]) > 0.5
+        # the station's own view: its plan's layers, estimates and the confirmation
+        for _ in range(40):
+            st = _get(fleet_url + "scene.json")
+            if st["confirmed"] is not None:
+                break
+            time.sleep(0.5)
+        assert st["confirmed"] is not None and st["phase"] == "confirmed"
+        assert [v["name"] for v in st["vehicles"]] == ["fw1"] and st["relays"]
+        img = _screenshot(chromium, fleet_url, ARTIFACTS / "fleet_view.png")
+        search.terminate()  # (held: it ended with the confirmation)
+        search.wait(timeout=30)
+        d = subprocess.run([sys.executable, "-m", "albatross.cli", "fleet", "down", "--run",
+                            str(run)], capture_output=True, text=True, timeout=60)
+        assert d.returncode == 0, d.stderr
+        up.wait(timeout=30)
+    finally:
+        if search is not None and search.poll() is None:
+            search.terminate()
+        if up.poll() is None:
+            os.killpg(up.pid, signal.SIGTERM)
+            up.wait(timeout=30)
+    rows, timelines = _entities(run / "mission.rrd")
+    assert "mission_time" in timelines
+    for path in ["/world/zone", "/world/vehicles/fw1/estimate", "/world/relays",
+                 "/world/detections", "/world/confirmed", "/station/phase"]:
+        assert rows[path] > 0, path

@@ -7,7 +7,7 @@ import logging
 import signal
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import msgspec
 
@@ -68,6 +68,12 @@ def _register_station(sub: argparse._SubParsersAction) -> None:
                    help="tell the fixed-wings given a search's plan to take control (default; "
                    "--no-engage leaves that to `albatross vehicle NAME engage` or to "
                    "`albatross companion --engage`)")
+    p.add_argument("--record", type=Path, metavar="RRD",
+                   help="write the mission as the station sees it to a Rerun recording "
+                   "(`fleet up` passes RUN/mission.rrd; groundstation/station_recording.py)")
+    p.add_argument("--view", action="store_true",
+                   help="serve the live map on localhost (prints its URL)")
+    p.add_argument("--view-port", type=int, default=0, help="the live map's port (0: a free one)")
     p.set_defaults(func=_run_station)
 
 
@@ -86,6 +92,7 @@ def _run_station(args: argparse.Namespace) -> int:
                        engage=args.engage, objective=args.objective, anytime=args.anytime)
     proc = StationProcess(gs, node, inner, sim=args.sim,
                           status_path=args.run / "groundstation.json" if args.run else None)
+    proc.recorder = _recorder(args, scenario)
     signal.signal(signal.SIGTERM, proc.stop)
     print(f"groundstation: node 0, {len(gs.ids) - 1} vehicles in the scenario"
           + (", SITL radio and clock" if args.sim else ""), flush=True)
@@ -95,8 +102,23 @@ def _run_station(args: argparse.Namespace) -> int:
         pass
     finally:
         node.close()
+        if proc.recorder is not None:
+            proc.recorder.close(gs, proc.now())
     print(f"groundstation: stopped at t={proc.now():.1f} s, phase {gs.phase}", flush=True)
     return 0
+
+
+def _recorder(args: argparse.Namespace, scenario):  # type: ignore[no-untyped-def]
+    """The station's recorder for ``--record`` and ``--view`` (None for neither)."""
+    if args.record is None and not args.view:
+        return None
+    from groundstation.live_view import LiveScene, LiveView
+    from groundstation.station_recording import StationRecorder
+
+    scene = LiveScene() if args.view else None
+    if scene is not None:
+        print(f"groundstation: live view {LiveView(scene, port=args.view_port).url}", flush=True)
+    return StationRecorder(scenario, args.record, scene)
 
 
 class StationProcess:
@@ -144,6 +166,8 @@ class StationProcess:
         self.stopped = False
         self._next_status = 0.0
         self._said = ""
+        #: a :class:`groundstation.station_recording.StationRecorder`, sampled after each tick
+        self.recorder: Any = None
         local.subscribe(op.CLOCK_KEY, self._on_clock)
         local.subscribe(op.RADAR_KEY, self._on_radar)
         local.subscribe(op.SEARCH_KEY, self._on_search)
@@ -202,6 +226,8 @@ class StationProcess:
                 print(f"groundstation: t={t:.1f} s operator: {cmd.command} {cmd.vehicle}: "
                       f"{answer.message}", flush=True)
         gs.tick(t)
+        if self.recorder is not None:
+            self.recorder.sample(gs, t)
         fresh = min(gs.control.released - self._releases_said, len(gs.control.releases))
         for r in list(gs.control.releases)[len(gs.control.releases) - fresh:]:
             print(f"groundstation: t={r.t:.1f} s {r.vehicle} released control: {r.reason} "

@@ -20,6 +20,7 @@ import time
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from rich.console import Console
 
@@ -81,6 +82,12 @@ def _register_search(sub: argparse._SubParsersAction) -> None:
                    "clock has not moved, for S wall seconds (fleet down, world stopped; "
                    "default 30)")
     p.add_argument("--json", action="store_true", help="end with one JSON line")
+    p.add_argument("--view", action="store_true",
+                   help="serve a live map on localhost (URL printed) of the station's status: "
+                   "each vehicle where the station hears it, the phase, the confirmed target")
+    p.add_argument("--view-port", type=int, default=0, help="the live map's port (0: a free one)")
+    p.add_argument("--view-hold", type=float, default=0.0, metavar="S",
+                   help="keep serving the live map S seconds after the search ends")
     p.set_defaults(func=_run_search)
 
 
@@ -97,11 +104,15 @@ def _time_limit(args: argparse.Namespace) -> float:
     """``--timeout``, else the mission time limit of the scenario in use."""
     if args.timeout is not None:
         return float(args.timeout)
+    return _scenario(args).mission.limit_s
+
+
+def _scenario(args: argparse.Namespace):  # type: ignore[no-untyped-def]
+    """The scenario in use: ``--scenario``, a SITL fleet's, else the built-in one."""
     path = args.scenario
     if path is None and not args.bus and (args.run / "scenario.toml").is_file():
         path = args.run / "scenario.toml"
-    scenario = load_scenario(path) if path is not None else default_scenario()
-    return scenario.mission.limit_s
+    return load_scenario(path) if path is not None else default_scenario()
 
 
 @dataclass
@@ -146,6 +157,8 @@ class SearchFollower:
     releases_shown: set[tuple[int, float]] = field(default_factory=set, init=False)
     #: the vehicles shown as lost (:meth:`follow`)
     lost_shown: set[str] = field(default_factory=set, init=False)
+    #: ``--view``: a :class:`groundstation.live_view.StatusFollower` given every status
+    view: Any = field(default=None, init=False)
 
     def __post_init__(self) -> None:
         self.result = {"strategy": self.request.strategy, "confirmed": False}
@@ -155,6 +168,8 @@ class SearchFollower:
             self.t_moved, self.ticking = now, True
         self.latest = m
         self.t_status = now
+        if self.view is not None:
+            self.view.on_status(m)
 
     def on_control(self, m: op.ControlStatus) -> list[str]:
         """Console lines for the releases in the station's control status not shown yet: a
@@ -271,6 +286,13 @@ def _run_search(args: argparse.Namespace) -> int:
     follower = SearchFollower(
         op.SearchRequest(op.OPERATOR_VERSION, uuid.uuid4().hex[:12], args.strategy),
         _time_limit(args), args.stale_after, hint)
+    view = None
+    if args.view:
+        from groundstation.live_view import LiveScene, LiveView, StatusFollower, static_layers
+
+        view = LiveView(LiveScene(static_layers(_scenario(args))), port=args.view_port)
+        follower.view = StatusFollower(view.scene)
+        print(f"live view: {view.url}", file=sys.stderr, flush=True)
     bus = open_bus(spec, OPERATOR_NODE_ID)
     console = Console(stderr=args.json)
     try:
@@ -279,6 +301,11 @@ def _run_search(args: argparse.Namespace) -> int:
         rc = 130
     finally:
         bus.close()
+        if view is not None:
+            view.scene.update(ended=True)
+            if args.view_hold > 0:
+                time.sleep(args.view_hold)
+            view.close()
     if args.json:
         print(json.dumps(follower.result))
     return rc

@@ -104,6 +104,13 @@ def _register_fleet(sub: argparse._SubParsersAction) -> None:
                     f"for each further restart; at most {RestartPolicy.max_restarts} within "
                     f"{RestartPolicy.window_s:.0f} s, never after exit 2 (default "
                     f"{RestartPolicy.first_delay_s:g}; longer: an outage the station notices)")
+    up.add_argument("--record", action=argparse.BooleanOptionalAction, default=True,
+                    help="the ground station writes the mission as it sees it to "
+                    "RUN/mission.rrd (default; Rerun: `rerun RUN/mission.rrd`, docs/missions.md)")
+    up.add_argument("--view", action="store_true",
+                    help="the ground station serves the live map on localhost (URL printed)")
+    up.add_argument("--view-port", type=int, default=0,
+                    help="the live map's port (0: a free one)")
     up.set_defaults(func=_fleet_up)
     st = fsub.add_parser("status", help="each process alive/dead, each vehicle as the ground "
                          "station sees it", description="Print each process of the fleet "
@@ -138,6 +145,7 @@ def _fleet_up(args: argparse.Namespace) -> int:
     specs = layout(scenario, scen_path.resolve(), run.resolve(), args.mode, args.speedup, ports,
                    seed=args.seed, camera=args.camera, retask=args.retask, mavlink_keys=keys,
                    objective=args.objective, anytime=args.anytime)
+    view_url = _station_view(specs, run, args)
     operator_bus = (zenoh_config([ports["station_zenoh"]]) if args.insecure_bus
                     else secure_fleet(run, specs, vs, ports))
     # The world learns the ranging ports from fleet.json's vehicles.
@@ -174,6 +182,8 @@ def _fleet_up(args: argparse.Namespace) -> int:
                     raise ValueError(f"the world process did not start; see {spec.log}")
         print(f"fleet up: {len(specs)} processes ({len(vs)} vehicles), {args.mode}, "
               f"run folder {run} (started in {time.monotonic() - t0:.1f} s)", flush=True)
+        if view_url:
+            print(f"live view: {view_url}", flush=True)
         policy = RestartPolicy(first_delay_s=args.restart_delay,
                                max_delay_s=max(RestartPolicy.max_delay_s, args.restart_delay))
         sup = Supervisor(zip(specs, children, strict=False),
@@ -193,6 +203,20 @@ def _fleet_up(args: argparse.Namespace) -> int:
         except OSError:
             pass  # the terminal is gone
     return 0
+
+
+def _station_view(specs: list, run: Path, args: argparse.Namespace) -> str | None:
+    """Give the ground station's process ``--record RUN/mission.rrd`` and ``--view`` as
+    asked (it sees the most of the fleet's processes: groundstation/station_recording.py);
+    returns the live view's URL, or None."""
+    station = next(s for s in specs if s.kind == "groundstation")
+    if args.record:
+        station.argv += ["--record", str(run.resolve() / "mission.rrd")]
+    if not args.view:
+        return None
+    port = args.view_port or P.free_ports(1, kind=socket.SOCK_STREAM)[0]
+    station.argv += ["--view", "--view-port", str(port)]
+    return f"http://127.0.0.1:{port}/"
 
 
 def _refuse_a_running_fleet(run: Path) -> None:
