@@ -142,15 +142,6 @@ def _run_pool(fn: Callable[[Any], dict], tasks: Sequence[Any], jobs: int,
                              "to go", len(todo))
 
 
-def _tries_of(key: str, bound: int, dask_scheduler: Any = None) -> int:
-    """On the scheduler: how many times task ``key`` was tried, from its count of workers
-    that died running it and its retries left; ``bound`` when the task is gone."""
-    ts = dask_scheduler.tasks.get(key)
-    if ts is None:
-        return bound
-    return 1 + int(getattr(ts, "suspicious", 0)) + (bound - 1 - int(getattr(ts, "retries", 0)))
-
-
 def _run_dask(fn: Callable[[Any], dict], tasks: Sequence[Any], jobs: int, address: str | None,
               tries: int) -> Iterator[Outcome]:
     import dask
@@ -165,6 +156,14 @@ def _run_dask(fn: Callable[[Any], dict], tasks: Sequence[Any], jobs: int, addres
             cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True,
                                    dashboard_address=None, silence_logs=logging.ERROR)
         client = Client(address if address is not None else cluster)
+    def tries_of(key: str, dask_scheduler: Any = None) -> tuple[int, int] | None:
+        # On the scheduler (defined here so that it travels by value: a scheduler need not
+        # have this package): the workers that died running the task, and its retries used.
+        ts = dask_scheduler.tasks.get(key)
+        if ts is None:
+            return None
+        return int(getattr(ts, "suspicious", 0)), tries - 1 - int(getattr(ts, "retries", 0))
+
     try:
         prefix = f"mission-{uuid.uuid4().hex[:8]}"
         futs = {client.submit(flown, fn, t, key=f"{prefix}-{i}", retries=tries - 1,
@@ -172,18 +171,22 @@ def _run_dask(fn: Callable[[Any], dict], tasks: Sequence[Any], jobs: int, addres
         for f in as_completed(futs):
             i = futs[f]
             try:
-                n = int(client.run_on_scheduler(_tries_of, f.key, tries))
+                count = client.run_on_scheduler(tries_of, f.key)
             except Exception:  # a scheduler that will not run it: the count is unknown
-                n = 1
+                count = None
+            died, used = count if count is not None else (0, 0)
             try:
                 row, commit = f.result()
             except KilledWorker as e:
-                yield Outcome(i, None, code_commit(), tries,
-                              f"its worker died each of the {tries} times it was tried ({e})")
+                n = died + used if count is not None else tries
+                yield Outcome(i, None, code_commit(), n,
+                              f"its worker died each of the {died or n} times it was tried "
+                              f"({e})")
             except Exception as e:
-                yield Outcome(i, None, code_commit(), tries, _error(e))
+                n = died + used + 1 if count is not None else tries
+                yield Outcome(i, None, code_commit(), n, _error(e))
             else:
-                yield Outcome(i, row, commit, min(n, tries))
+                yield Outcome(i, row, commit, died + used + 1)
             f.release()
     finally:
         client.close()

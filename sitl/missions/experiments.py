@@ -24,6 +24,7 @@ layout (``fault_ratios``: found share with the fault over without).
 from __future__ import annotations
 
 import csv
+import logging
 import math
 import os
 from collections.abc import Callable, Sequence
@@ -42,6 +43,8 @@ __all__ = ["PAPER_TABLE_I", "run_coverage_job", "coverage_experiment", "summaris
            "read_search_rows", "summarise_search", "write_search_outputs", "method_label",
            "DEFAULT_LIMIT_S", "times_at_limit", "wilcoxon_p", "paired_comparison",
            "search_markdown", "search_key", "IMPORTED_COMMIT"]
+
+_log = logging.getLogger(__name__)
 
 #: Table I of the paper: mean of 3 runs, 3 fixed-wings at 25 m/s and 100 m.
 PAPER_TABLE_I = {
@@ -93,9 +96,7 @@ def _fly(store: ResultStore, specs: Sequence[tuple[Key, Any]], job: Callable[[An
         else:
             if o.commit != commit and not warned:
                 warned = True
-                import logging
-
-                logging.getLogger(__name__).warning(
+                _log.warning(
                     "a worker flew commit %s, this checkout is %s: rows are stored with the "
                     "worker's (docs/scale.md: every worker needs the same commit)",
                     o.commit, commit)
