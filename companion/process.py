@@ -274,7 +274,9 @@ class CompanionProcess:
         """Open the autopilot link, join the mesh (with --bus) and build the role's
         companion; the order matters: the companion's position fixes come from the mesh."""
         o = self.opts
-        tlog = TlogWriter(o.tlog) if o.tlog else None
+        # Stamped from the wall clock now (the process's start) plus its clock's time, which
+        # starts at 0 (simulated in SITL): a log viewer dates the flight, not 1970.
+        tlog = TlogWriter(o.tlog, epoch_us=int(time.time() * 1e6)) if o.tlog else None
         # A part of the vehicle: the autopilot's system id, the onboard computer's component
         # (docs/autopilots.md, "Links").
         signing = (Signing.from_key_file(o.signing_key, "companion")

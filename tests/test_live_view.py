@@ -268,6 +268,9 @@ def test_fleet_and_search_views_and_the_fleet_recording(tmp_path):
         if up.poll() is None:
             os.killpg(up.pid, signal.SIGTERM)
             up.wait(timeout=30)
+    # the companions' tlogs are dated from their start, not from 1970
+    raw = (run / "tlogs" / "fw1.tlog").read_bytes()
+    assert int.from_bytes(raw[:8], "big") / 1e6 > 1.7e9
     rows, timelines = _entities(run / "mission.rrd")
     assert "mission_time" in timelines
     for path in ["/world/zone", "/world/vehicles/fw1/estimate", "/world/relays",
