@@ -6,7 +6,10 @@ from __future__ import annotations
 import collections
 import math
 import struct
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import msgspec
 import pytest
@@ -62,6 +65,11 @@ def test_recording_holds_the_layers_and_moves_no_mission_figure(tmp_path):
     assert a == b
     assert with_rec.found and math.isfinite(with_rec.release_s)
 
+    # the viewer's own loader takes it
+    rerun = Path(sys.executable).parent / "rerun"
+    v = subprocess.run([str(rerun), "rrd", "verify", str(tmp_path / "mission.rrd")],
+                       capture_output=True, text=True, timeout=120)
+    assert v.returncode == 0, v.stdout + v.stderr
     rows, timelines = _entities(tmp_path / "mission.rrd")
     assert {TIMELINE, "wall_time"} <= timelines
     for path in ["/world/zone", "/world/coast", "/world/runway", "/world/radar_map",
