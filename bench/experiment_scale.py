@@ -11,9 +11,10 @@ the same bar their wall time (the missions are deterministic), or the bench fail
 
 Prints missions per hour per engine and round, the ratio dask / local of the summed rates
 and the engine's overhead (1 − ratio; the target is ≤ 10 %), the same ratio from each run's
-first row to its last (the engine's start-up left out), then a JSON line with
-``local_missions_per_h``, ``dask_missions_per_h``, ``ratio``, ``overhead_pct`` and
-``steady_ratio``.
+first row to its last (the engine's start-up left out), the CPU seconds per mission of each
+(every process of the run: a measure the machine's load hardly moves), then a JSON line with
+``local_missions_per_h``, ``dask_missions_per_h``, ``ratio``, ``overhead_pct``,
+``steady_ratio`` and ``cpu_ratio``.
 
     .venv/bin/python bench/experiment_scale.py [--missions N] [--jobs J] [--rounds R]
 """
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import sys
 import tempfile
 import time
@@ -51,21 +53,29 @@ def small_scenario(path: Path) -> Path:
     return path
 
 
+def _cpu_s() -> float:
+    """CPU seconds of this process and of its children that have ended (the pool's
+    processes, the cluster's nannies and, through them, its workers)."""
+    return sum(r.ru_utime + r.ru_stime for r in (resource.getrusage(resource.RUSAGE_SELF),
+                                                  resource.getrusage(resource.RUSAGE_CHILDREN)))
+
+
 def fly(engine: str, missions: int, jobs: int, scenario: Path,
-        work: Path) -> tuple[float, float, list]:
+        work: Path) -> tuple[float, float, float, list]:
     """Wall seconds to fly and store ``missions`` seeds on ``engine`` (from the call to its
     return: the engine's start and close included), the seconds from its first row to its
-    last (the steady state, start-up left out), and the rows."""
+    last (the steady state, start-up left out), the CPU seconds it took (all its
+    processes: what the load of the machine does not change), and the rows."""
     store = work / f"{engine}-{time.monotonic_ns()}" / STORE_NAME
     ends: list[float] = []
-    t0 = time.perf_counter()
+    c0, t0 = _cpu_s(), time.perf_counter()
     rows = coverage_experiment(["parallel"], missions, str(scenario), jobs=jobs,
                                store_path=store, engine=engine,
                                on_done=lambda r: ends.append(time.perf_counter()))
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, _cpu_s() - c0
     if len(rows) != missions:
         raise SystemExit(f"{engine}: {missions - len(rows)} missions failed")
-    return wall, ends[-1] - ends[0], rows
+    return wall, ends[-1] - ends[0], cpu, rows
 
 
 def same(r: dict) -> dict:
@@ -85,14 +95,18 @@ def main() -> int:
         scenario = small_scenario(work / "small.toml")
         walls: dict[str, float] = {"local": 0.0, "dask": 0.0}
         steady: dict[str, float] = {"local": 0.0, "dask": 0.0}
+        cpus: dict[str, float] = {"local": 0.0, "dask": 0.0}
         rows: dict[str, list] = {}
         for k in range(a.rounds):
             for engine in ("local", "dask") if k % 2 == 0 else ("dask", "local"):
-                wall, between, rows[engine] = fly(engine, a.missions, a.jobs, scenario, work)
+                wall, between, cpu, rows[engine] = fly(engine, a.missions, a.jobs, scenario,
+                                                       work)
                 walls[engine] += wall
                 steady[engine] += between
+                cpus[engine] += cpu
                 print(f"round {k + 1} {engine:>5}: {a.missions} missions in {wall:6.1f} s = "
-                      f"{a.missions * 3600.0 / wall:6.0f} missions/h", flush=True)
+                      f"{a.missions * 3600.0 / wall:6.0f} missions/h, {cpu:6.1f} CPU s",
+                      flush=True)
     if [same(r) for r in rows["local"]] != [same(r) for r in rows["dask"]]:
         raise SystemExit("the engines flew different rows")
     n = a.missions * a.rounds
@@ -105,9 +119,15 @@ def main() -> int:
           f"({a.jobs} workers, {n} missions each): ratio {ratio:.3f}, "
           f"engine overhead {100.0 * (1.0 - ratio):.1f} % (target <= 10 %); "
           f"first row to last: ratio {steady_ratio:.3f}")
+    # CPU per mission: on a loaded machine the wall times of two rounds of one engine differ
+    # by more than the engines do, the CPU they take hardly.
+    cpu_ratio = cpus["dask"] / cpus["local"]
+    print(f"CPU per mission: local {cpus['local'] / n:.2f} s, dask {cpus['dask'] / n:.2f} s: "
+          f"dask / local {cpu_ratio:.3f}")
     print(json.dumps({"local_missions_per_h": rate["local"], "dask_missions_per_h": rate["dask"],
                       "ratio": ratio, "overhead_pct": 100.0 * (1.0 - ratio),
-                      "steady_ratio": steady_ratio, "missions": n, "jobs": a.jobs}))
+                      "steady_ratio": steady_ratio, "cpu_ratio": cpu_ratio,
+                      "missions": n, "jobs": a.jobs}))
     return 0
 
 
