@@ -31,20 +31,26 @@ ARTIFACTS = Path(__file__).parent / "artifacts" / "live_view"
 WINDOW = (1120, 760)
 
 
+_NO_CHROMIUM: list[str] = []  # why it could not be installed, once tried
+
+
 def _chromium() -> str:
-    """The chromium binary, installed from Debian's package when absent; skips the test
-    with the reason when it cannot be."""
+    """The chromium binary, installed from Debian's package when absent (tried once per
+    session, within the test's time limit); skips the test with the reason when it cannot
+    be."""
     found = shutil.which("chromium") or shutil.which("chromium-browser")
     if found:
         return found
+    if _NO_CHROMIUM:
+        pytest.skip(_NO_CHROMIUM[0])
     why = "chromium is not installed"
     if shutil.which("apt-get") and hasattr(os, "geteuid") and os.geteuid() == 0:
         env = {**os.environ, "DEBIAN_FRONTEND": "noninteractive"}
         try:
             subprocess.run(["apt-get", "update", "-qq"], env=env, capture_output=True,
-                           timeout=300)
+                           timeout=150)
             p = subprocess.run(["apt-get", "install", "-y", "-qq", "chromium"], env=env,
-                               capture_output=True, text=True, timeout=900)
+                               capture_output=True, text=True, timeout=400)
             why += f"; `apt-get install -y chromium` exited {p.returncode}: " \
                    f"{(p.stderr or p.stdout).strip()[-300:]}"
         except (OSError, subprocess.TimeoutExpired) as e:
@@ -53,6 +59,7 @@ def _chromium() -> str:
         why += " and this user cannot apt-get install it (not root, or no apt-get)"
     found = shutil.which("chromium")
     if not found:
+        _NO_CHROMIUM.append(why)
         pytest.skip(why)
     return found
 
