@@ -227,7 +227,7 @@ class StatusFollower:
                 tr.append([round(v.x, 1), round(v.y, 1)])
                 del tr[:-MAX_TRACK]
             if v.role == Role.FIXED_WING:
-                vehicles.append({"name": v.name, "truth": [], "est": tr, "lost": v.lost})
+                vehicles.append({"name": v.name, "truth": [], "est": list(tr), "lost": v.lost})
             elif v.role == Role.RELAY:
                 relays.append({"name": v.name, "x": v.x, "y": v.y})
         conf = ({"x": st.target_x, "y": st.target_y, "t": st.confirmed_t}

@@ -198,7 +198,7 @@ class StationRecorder:
         if self.live is not None:
             layers: dict[str, Any] = {
                 "t": t, "phase": str(st.phase), "message": st.message,
-                "vehicles": [{"name": v.name, "truth": [], "est": self._tracks[v.name],
+                "vehicles": [{"name": v.name, "truth": [], "est": list(self._tracks[v.name]),
                               "lost": v.lost} for v in fws],
                 "relays": [{"name": v.name, "x": v.x, "y": v.y} for v in relays],
                 "links": [[a[0], a[1], b[0], b[1]] for a, b in links],

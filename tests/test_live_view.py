@@ -283,3 +283,32 @@ def test_fleet_and_search_views_and_the_fleet_recording(tmp_path):
     for path in ["/world/zone", "/world/vehicles/fw1/estimate", "/world/relays",
                  "/world/detections", "/world/confirmed", "/station/phase"]:
         assert rows[path] > 0, path
+
+
+def test_status_follower_builds_the_scene_from_the_stations_status():
+    """`albatross search --view`'s scene: each vehicle where the station hears it (its
+    track built status by status), relays apart, the phase and the confirmed target."""
+    from albatross.roles import Role
+    from groundstation import local_wire as op
+    from groundstation.live_view import StatusFollower
+
+    scene = LiveScene()
+    f = StatusFollower(scene)
+
+    def status(t: float, x: float, confirmed: bool) -> op.StationStatus:
+        vs = [op.VehicleView("fw1", 10, int(Role.FIXED_WING), 0, t, x, 200.0, 100.0, 3.0, 5),
+              op.VehicleView("r1", 20, int(Role.RELAY), 0, t, 0.0, 400.0, 30.0, 1.0, 5)]
+        return op.StationStatus(op.OPERATOR_VERSION, t, vs, phase=op.Phase.SEARCHING
+                                if not confirmed else op.Phase.CONFIRMED, detections=4,
+                                target_hits=3, confirmed=confirmed, target_x=50.0,
+                                target_y=600.0, confirmed_t=t)
+
+    f.on_status(status(1.0, 0.0, False))
+    f.on_status(status(2.0, 25.0, True))
+    sc = scene.snapshot()
+    assert [v["name"] for v in sc["vehicles"]] == ["fw1"]
+    assert sc["vehicles"][0]["est"] == [[0.0, 200.0], [25.0, 200.0]]
+    assert sc["vehicles"][0]["truth"] == []  # an operator sees no truth
+    assert sc["relays"] == [{"name": "r1", "x": 0.0, "y": 400.0}]
+    assert sc["phase"] == "confirmed" and sc["confirmed"] == {"x": 50.0, "y": 600.0, "t": 2.0}
+    assert sc["series"] == {"detections": 4, "target_detections": 3}
