@@ -682,8 +682,13 @@ class GroundStation:
                 left = self.progress.unvisited(visits, rv.removed if rv is not None else set())
                 rng = np.random.default_rng([self.seed, 17, self.replans + 1])
                 transit = self.relay_orders.command.transit_s
+                if moved and any(v.half == 0 for v in left):
+                    # near-half visits left (a lost one's) with the relays gone to the far
+                    # half: they come back for them (_send_replan), and move again on asking
+                    moved = False
                 wait = (max(sup.issued_at + transit - t, 0.0)
-                        if sup is not None and sup.issued_at is not None else transit)
+                        if moved and sup is not None and sup.issued_at is not None
+                        else transit)
                 new = planner.replan_informed(s, plan.informed, left, t, active, poses, rng,
                                               self.spiral_rings, relays_moved=moved,
                                               relay_wait_s=wait, objective=self.objective)
@@ -725,9 +730,15 @@ class GroundStation:
         else:
             self.plan = new
             # The relays move once every fixed-wing left that flies a first half has asked
-            # (a lost one never will); once moved, they stay.
-            self.relay_orders.new_plan([fid for fid, m in msgs.items() if asks_for_relays(m)],
-                                       t)
+            # (a lost one never will). Moved already, they stay, unless the new plan flies
+            # the near half again (a lost one's share of it): then they come back first,
+            # as for a next round, and move again when asked; a fixed-wing in the near half
+            # with the relays in the far one is out of the mesh, without ranges to fix on
+            # (with fw1 killed 60 s into a search, fw2 was out of the mesh for minutes).
+            asking = [fid for fid, m in msgs.items() if asks_for_relays(m)]
+            if asking and set(asking) == set(flying):  # (none left in the far half)
+                self._relays_back()
+            self.relay_orders.new_plan(asking, t)
             self.delivery.replace(flying)
             self.flights.start(self.delivery.pending)
             skipped = self.retasker.skipped
@@ -813,14 +824,7 @@ class GroundStation:
                             f"t={self._round_retry_t:.0f} s")
             log.warning(self.message)
             return
-        sup = self.supervisor
-        if sup is not None and sup.issued_at is not None:
-            back, _, _ = self._relay_config(0)
-            far, _, _ = self._relay_config(1)
-            there = {r: p for r, p in zip(far.ids, far.positions, strict=True)}
-            self.relay_orders.restart(
-                [(self.ids[r], 0, *p) for r, p in zip(back.ids, back.positions, strict=True)
-                 if np.hypot(p[0] - there[r][0], p[1] - there[r][1]) > 1e-6])
+        self._relays_back()
         log.info("round %d of the search: plan %d flown with no target confirmed",
                  nxt, self.plan_id)
         self._send_plan(new, t, resumed=True)
@@ -858,6 +862,20 @@ class GroundStation:
         self._anytime_revs = n
         if full:
             self._defer(None)
+
+    def _relays_back(self) -> None:
+        """The relays moved for the far half are ordered back to the near half's places (for
+        the relays not lost), and the next plan brings a new supervisor for the move."""
+        sup = self.supervisor
+        if sup is None or sup.issued_at is None:
+            return
+        back, _, _ = self._relay_config(0)
+        far, _, _ = self._relay_config(1)
+        there = {r: p for r, p in zip(far.ids, far.positions, strict=True)}
+        self.relay_orders.restart(
+            [(self.ids[r], 0, *p) for r, p in zip(back.ids, back.positions, strict=True)
+             if np.hypot(p[0] - there[r][0], p[1] - there[r][1]) > 1e-6])
+        log.info("relays ordered back to the near half's places")
 
     def _check_rounds(self, t: float) -> None:
         """With ``rounds``: the next round once the plan is flown, the end at the limit."""
