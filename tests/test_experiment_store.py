@@ -143,6 +143,7 @@ def _busy_worker_pid(address: str) -> int:
     raise AssertionError("no worker got a mission")
 
 
+@pytest.mark.sitl
 def test_a_worker_killed_mid_run_loses_nothing_and_a_rerun_flies_nothing(tmp_path, cluster):
     """Six short coverage missions through the command, on a two-worker cluster: one worker
     is killed (SIGKILL) once the first row is stored; its mission is flown again on the

@@ -25,7 +25,8 @@ def _engine_args(p: argparse.ArgumentParser) -> None:
                    "--address (docs/scale.md)")
     p.add_argument("--address", metavar="ADDR",
                    help="a running Dask scheduler (tcp://HOST:8786) whose workers fly the "
-                   "missions; needs --engine dask")
+                   "missions (as many at once as it has workers: --jobs is not used); needs "
+                   "--engine dask")
     p.add_argument("--tries", type=int, default=DEFAULT_TRIES,
                    help="tries of a mission that raises or whose worker dies before it is "
                    f"recorded as failed (default {DEFAULT_TRIES}; a running scheduler's own "
