@@ -607,6 +607,53 @@ def test_ground_station_plans_the_next_round_until_the_mission_limit():
     assert gs.phase == "confirmed"
 
 
+def test_a_replan_with_the_near_half_to_fly_again_brings_the_relays_back():
+    """Parallel lines, two fixed-wings: both ask for the relay move, the relays go to the
+    far half; fw1 falls silent with lanes of the near half left. The re-plan gives them to
+    fw2, and the relays are ordered back to the near half's places first (fw2 would fly
+    there out of the mesh); a new supervisor moves them again once fw2 asks."""
+    import numpy as np
+
+    from companion.mesh import MeshNode, MeshRouter
+    from groundstation import local_wire as op
+    from groundstation.planner import relay_setup
+    from groundstation.station import GroundStation
+
+    s = tiny_scenario()
+    s = R(s, fleet=R(s.fleet, fixed_wings=["fw1", "fw2"]),
+          mission=R(s.mission, vehicle_lost_s=20.0))
+    hub = MemoryHub()
+    gs = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)),
+                       order_repeats=1)
+    fws = [MeshNode(hub.connect(i), MeshRouter(i, relay=False)) for i in (101, 102)]
+    orders: list = []
+    relay = MeshNode(hub.connect(201), MeshRouter(201, relay=False))
+    relay.on(wire.RelayReposition, orders.append)
+    gs.start_search(op.SearchRequest(1, "r1", "parallel"), t=0.0)
+    plan_id = gs.pending[101].plan_id
+    for fw in fws:
+        _at(gs, hub, 1.0, lambda fw=fw: _ack_plan(fw, plan_id, 1.0))
+        _at(gs, hub, 2.0, lambda fw=fw: _state(fw, 2.0, wire.Mode.SEARCH))
+    for fw in fws:
+        _ask_for_the_relays(fw, gs, hub, 3.0)
+    assert gs.supervisor.issued_at == 3.0
+    hub.poll_all()
+    assert orders and {o.config for o in orders} == {1}
+    orders.clear()
+    for k in range(30):  # fw2 heard each second, fw1 not: lost at 22 s
+        t = 4.0 + k
+        _at(gs, hub, t, lambda t=t: _state(fws[1], t, wire.Mode.SEARCH))
+    hub.poll_all()
+    assert gs.loss.is_lost(101) and gs.replans == 1
+    back = {o.target: (o.x, o.y) for o in orders if o.config == 0}
+    cfg0 = relay_setup(s)[0][0]
+    assert back and all(np.allclose(xy, cfg0.positions[cfg0.ids.index(gs.names[r])][:2])
+                        for r, xy in back.items())
+    assert gs.supervisor.issued_at is None  # moves again when fw2 asks
+    _ask_for_the_relays(fws[1], gs, hub, 40.0)
+    assert gs.supervisor.issued_at == 40.0
+
+
 def test_a_fixed_wing_with_nothing_to_fly_is_not_waited_for(monkeypatch):
     # A vehicle given fewer than two waypoints ignores its plan and never acknowledges it:
     # the station resent it forever, stayed "sending", and so never said "flown".
