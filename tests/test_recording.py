@@ -124,3 +124,47 @@ def test_recorder_without_a_world_writes_nothing(tmp_path):
     """No recording file is made before a mission starts (the hooks make it)."""
     rec = MissionRecorder(tmp_path / "x.rrd")
     assert not (tmp_path / "x.rrd").exists() and rec.rec is None
+
+
+@pytest.mark.sitl
+def test_experiment_search_record_writes_each_recording_and_moves_no_row(tmp_path):
+    """``albatross experiment search --record DIR`` (``search_experiment``'s
+    ``record_dir``): the mission writes ``DIR/METHOD-SEED.rrd``, one the viewer's loader
+    takes, and its row is the row of the same job flown without it, but the wall time."""
+    from albatross.config import dump_toml
+    from companion.detector_config import DEFAULT_RATE_HZ
+    from sitl.missions.experiments import run_search_job, search_experiment
+
+    s = small_search_scenario()
+    s = msgspec.structs.replace(s, fleet=msgspec.structs.replace(s.fleet, scan_legs=False))
+    scen = tmp_path / "small.toml"
+    scen.write_text(dump_toml(s))
+    flown: list[dict] = []  # the rows as the worker gave them, before the store
+    search_experiment(1, tmp_path / "exp" / "search.csv", str(scen), jobs=1, seed0=4,
+                      methods=["informed-retask"], on_done=flown.append,
+                      record_dir=tmp_path / "rrd")
+    plain = run_search_job((str(scen), "informed-retask", 4, "paper", DEFAULT_RATE_HZ, ""))
+    (a,) = flown
+    assert a.get("status") != "failed", a
+    a, b = dict(a), dict(plain)
+    a.pop("wall_time_s"), b.pop("wall_time_s")
+    assert a == b
+    assert [p.name for p in (tmp_path / "rrd").iterdir()] == ["informed-retask-4.rrd"]
+    rrd = tmp_path / "rrd" / "informed-retask-4.rrd"
+    rerun = Path(sys.executable).parent / "rerun"
+    v = subprocess.run([str(rerun), "rrd", "verify", str(rrd)], capture_output=True,
+                       text=True, timeout=120)
+    assert v.returncode == 0, v.stdout + v.stderr
+    rows, timelines = _entities(rrd)
+    assert TIMELINE in timelines and rows["/world/vehicles/fw1/truth"] > 0
+    assert rows["/world/confirmed"] > 0
+
+
+def test_recording_path_names_method_seed_and_fault():
+    """One file per mission of an experiment, its fault in the name in characters any
+    file system and shell take."""
+    from sitl.missions.experiments import recording_path
+
+    assert recording_path("d", "parallel", 7) == Path("d/parallel-7.rrd")
+    assert recording_path("d", "informed", 3, "kill:fw1@60,kill:fw2@90") \
+        == Path("d/informed-3-kill_fw1@60_kill_fw2@90.rrd")

@@ -116,6 +116,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
                    help="missions run at once (default: number of cores)")
     q.add_argument("--out", type=Path, default=Path("runs/experiment-search"))
+    q.add_argument("--record", type=Path, metavar="DIR",
+                   help="each mission flown writes its Rerun recording to "
+                   "DIR/METHOD-SEED[-FAULT].rrd (on the worker's machine; a fault's : and , "
+                   "as _); moves no figure; missions the store already has are not flown, "
+                   "so they get none (default: no recordings)")
     q.add_argument("--json", action="store_true",
                    help="end with one JSON line: limit_s; per method M found_pct[M], "
                    "M_median_s, M_iqr_s, M_mean_s, M_p90_s; informed against parallel lines "
@@ -255,7 +260,8 @@ def _run_search(args: argparse.Namespace) -> int:
                                  on_done=on_done, camera_rate_hz=args.camera_rate,
                                  faults=faults, engine=args.engine, address=args.address,
                                  tries=args.tries, this_commit=args.this_commit,
-                                 on_resumed=lambda n: prog.advance(task, n), failed=failed)
+                                 on_resumed=lambda n: prog.advance(task, n), failed=failed,
+                                 record_dir=args.record)
     from albatross.scenario import default_scenario, load_scenario
 
     scenario = load_scenario(args.scenario) if args.scenario else default_scenario()

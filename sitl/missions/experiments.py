@@ -18,7 +18,9 @@ failed row, reported, never missing. The missions run on local processes or a Da
 (``--fault kill:fw1@60``: that fixed-wing's companion stops 60 s into the search,
 :class:`sitl.missions.mission.Fault`) the rows carry it, and a method flown with and
 without it is summarised as two (``informed`` and ``informed, kill:fw1@60``), paired by
-layout (``fault_ratios``: found share with the fault over without).
+layout (``fault_ratios``: found share with the fault over without). ``record_dir`` (``albatross
+experiment search --record DIR``) has each search mission write its Rerun recording;
+coverage missions record none (``run_coverage`` has no hook that sees the station).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ import csv
 import logging
 import math
 import os
+import re
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -42,7 +45,7 @@ __all__ = ["PAPER_TABLE_I", "run_coverage_job", "coverage_experiment", "summaris
            "write_coverage_outputs", "SEARCH_METHODS", "run_search_job", "search_experiment",
            "read_search_rows", "summarise_search", "write_search_outputs", "method_label",
            "DEFAULT_LIMIT_S", "times_at_limit", "wilcoxon_p", "paired_comparison",
-           "search_markdown", "search_key", "IMPORTED_COMMIT"]
+           "search_markdown", "search_key", "IMPORTED_COMMIT", "recording_path"]
 
 _log = logging.getLogger(__name__)
 
@@ -278,10 +281,22 @@ _SEARCH_FIELDS = ["method", "strategy", "seed", "fixed_wings", "found", "time_to
                   "seen_s", "fault", "vehicles_lost", "replans", "rounds"]
 
 
-def run_search_job(args: tuple[str | None, str, int, str, float, str]) -> dict:
-    """One seeded search mission (a worker process's job); the last item of ``args`` is
-    the fault (``""``: none)."""
-    scenario_path, method, seed, footprint, rate, fault = args
+def recording_path(record_dir: str | Path, method: str, seed: int, fault: str = "") -> Path:
+    """Where ``--record`` puts a search mission's recording: ``DIR/METHOD-SEED[-FAULT].rrd``,
+    the fault's ``:`` and ``,`` written ``_`` (``kill:fw1@60`` -> ``kill_fw1@60``) so the
+    name is one a shell and any file system take as it is."""
+    tail = f"-{re.sub(r'[^A-Za-z0-9@._-]', '_', fault)}" if fault else ""
+    return Path(record_dir) / f"{method}-{seed}{tail}.rrd"
+
+
+def run_search_job(args: tuple[str | None, str, int, str, float, str]
+                   | tuple[str | None, str, int, str, float, str, str | None]) -> dict:
+    """One seeded search mission (a worker process's job); the sixth item of ``args`` is
+    the fault (``""``: none), a seventh, when there and not None, the folder its recording
+    goes to (:func:`recording_path`; :class:`sitl.missions.recording.MissionRecorder`,
+    which moves no figure of the row)."""
+    scenario_path, method, seed, footprint, rate, fault = args[:6]
+    record_dir = args[6] if len(args) > 6 else None
     import torch
 
     torch.set_num_threads(1)  # one mission per core
@@ -290,13 +305,19 @@ def run_search_job(args: tuple[str | None, str, int, str, float, str]) -> dict:
 
     scenario = load_scenario(scenario_path) if scenario_path else default_scenario()
     faults = [Fault.parse(f) for f in fault.split(",") if f]
+    hooks: dict[str, Any] = {}
+    if record_dir is not None:
+        from sitl.missions.recording import MissionRecorder
+
+        rrd = recording_path(record_dir, method, seed, fault)
+        hooks = MissionRecorder(rrd, name=rrd.stem).hooks()
     r = run_search(scenario, SEARCH_METHODS[method], seed, footprint=footprint,
                    camera_rate_hz=rate,
                    retask=method in ("informed-retask", "informed-fast"),
                    sweep="offset" if method == "parallel-offset" else "reverse",
                    objective="expected" if method == "informed-fast" else "makespan",
                    anytime=method == "informed-fast",
-                   faults=faults).as_dict()
+                   faults=faults, **hooks).as_dict()
     return {"method": method, "footprint": footprint, **r}
 
 
@@ -409,9 +430,15 @@ def search_experiment(runs: int, out_csv: Path, scenario_path: str | None = None
                       address: str | None = None, tries: int = DEFAULT_TRIES,
                       this_commit: bool = False,
                       on_resumed: Callable[[int], None] | None = None,
-                      failed: list[dict] | None = None) -> list[dict]:
+                      failed: list[dict] | None = None,
+                      record_dir: Path | None = None) -> list[dict]:
     """Fly every method on seeds ``seed0 .. seed0 + runs - 1`` on ``engine``, once per item
     of ``faults`` (``""``: with none; ``"kill:fw1@60"``: that fault).
+
+    ``record_dir``: each mission flown writes its Rerun recording there
+    (:func:`recording_path`, on the machine of the worker that flies it; the path is made
+    absolute here). It is not part of a mission's key, since a recording moves no figure:
+    a mission the store already has is not flown again and gets no recording.
 
     Each mission's row goes to the results store beside ``out_csv`` (``results.sqlite``)
     as it ends, and to ``out_csv``, kept from the store. Missions the store has done (same
@@ -441,8 +468,10 @@ def search_experiment(runs: int, out_csv: Path, scenario_path: str | None = None
         at = code_commit() if this_commit else None
         table = _SearchCsv(out_csv, store, inputs, at)
         # Alternate methods so an interrupted run has both for most seeds.
+        rec = _absolute(str(record_dir)) if record_dir is not None else None
         specs = [(Key("search", m, k, footprint, float(camera_rate_hz), fa, inputs),
-                  (scenario_path, m, k, footprint, camera_rate_hz, fa))
+                  (scenario_path, m, k, footprint, camera_rate_hz, fa)
+                  + ((rec,) if rec is not None else ()))
                  for k in range(seed0, seed0 + runs) for m in methods for fa in faults]
         rows = _fly(store, specs, run_search_job, engine=engine, jobs=jobs, address=address,
                     tries=tries, this_commit=this_commit, on_done=on_done,
