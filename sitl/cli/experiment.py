@@ -172,14 +172,14 @@ def _run_coverage(args: argparse.Namespace) -> int:
     _check_engine(args)
     if args.scenario is not None and not args.scenario.is_file():
         raise FileNotFoundError(f"scenario file not found: {args.scenario}")
-    if args.scenario is not None:
-        from albatross.scenario import load_scenario
+    from albatross.scenario import default_scenario, load_scenario
+    from companion.vehicle import load_vehicle_config
 
-        load_scenario(args.scenario)  # a bad file is an error here, not in a worker
-    if args.vehicle is not None:
-        from companion.vehicle import load_vehicle_config
-
-        load_vehicle_config(args.vehicle)  # a bad file is an error here, not in a worker
+    # Bad files, and a vehicle that cannot fly the scenario's turns, are errors here (one
+    # line, exit 2), not missions failed in a worker and retried.
+    scenario = load_scenario(args.scenario) if args.scenario is not None else default_scenario()
+    vehicle = load_vehicle_config(args.vehicle)
+    vehicle.check_planned_bank(scenario.fixed_wing.bank_limit_deg, "scenario")
     patterns = args.pattern or ["parallel", "creeping", "spiral"]
     console = Console(stderr=args.json)
     from sitl.missions.store import STORE_NAME
