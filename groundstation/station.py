@@ -309,9 +309,21 @@ class GroundStation:
         if self._plan_dropped(msg, prev):
             return  # (not done with it: sent the rest of its route again)
         p = self.delivery.pending.get(msg.sender)
-        self.flights.on_state(msg, p is not None and p.acked, self._t)
+        self.flights.on_state(msg, p is not None and p.acked, self._t,
+                              at_end=self._at_route_end(msg))
         self.progress.on_state(msg)
         self.retasker.on_state(msg, confirmed=self.confirmation is not None)
+
+    def _at_route_end(self, msg: wire.State) -> bool:
+        """Whether ``msg``'s position is within 3 R of its sender's route's end (True with no
+        route known): a LOITER elsewhere is a pilot's hold or a lost plan, not a plan flown,
+        and starts no next round."""
+        route = self.progress.routes.get(msg.sender)
+        if route is None or not len(route.waypoints):
+            return True
+        x, y = route.waypoints[-1][:2]
+        far = 3.0 * self.scenario.fixed_wing.min_turn_radius
+        return float(np.hypot(msg.x - x, msg.y - y)) <= far
 
     def _plan_dropped(self, msg: wire.State, prev: int | None) -> bool:
         """A fixed-wing seen flying its plan says it loiters far from its route's end, right
@@ -329,8 +341,7 @@ class GroundStation:
                 or self._resent.get(fid) == p.plan_id or not self._replannable()
                 or self.plan is None):
             return False
-        far = 3.0 * self.scenario.fixed_wing.min_turn_radius
-        if float(np.hypot(msg.x - route.waypoints[-1][0], msg.y - route.waypoints[-1][1])) <= far:
+        if self._at_route_end(msg):
             return False  # at its route's end: done with it
         left = self.progress.left(fid)
         if sum(len(h) for h in left) < 2:
