@@ -101,16 +101,7 @@ def latency_cost(points: np.ndarray, starts: np.ndarray, weights: np.ndarray,
                  ) -> tuple[float, np.ndarray, np.ndarray]:
     """(Σ w_i a_i, arrivals a_i, route lengths L_k) of ``routes`` (module docstring)."""
     pb = _problem(points, starts, weights, service, offsets, tail_weight)
-    arr = np.full(pb.n, np.nan)
-    lengths = np.zeros(pb.m)
-    for k, r in enumerate(routes):
-        t, prev = pb.off[k], pb.n + k
-        for v in r:
-            t += pb.d[prev][v]
-            arr[v] = t
-            t += pb.svc[v]
-            prev = v
-        lengths[k] = t
+    arr, lengths = _arrivals(pb, routes)
     ok = ~np.isnan(arr)
     return float(np.dot(np.asarray(pb.w)[ok], arr[ok])), arr, lengths
 
@@ -279,10 +270,10 @@ def solve_latency(points: np.ndarray, starts: np.ndarray, weights: np.ndarray,
     return _solution(pb, best_routes)
 
 
-def _solution(pb: _Problem, routes: list[list[int]]) -> LatencySolution:
+def _arrivals(pb: _Problem, routes: list[list[int]]) -> tuple[np.ndarray, np.ndarray]:
+    """Each point's arrival time along ``routes`` (NaN: on none) and each route's length."""
     arr = np.full(pb.n, np.nan)
     lengths = np.zeros(pb.m)
-    costs = []
     for k, r in enumerate(routes):
         t, prev = pb.off[k], pb.n + k
         for v in r:
@@ -291,7 +282,12 @@ def _solution(pb: _Problem, routes: list[list[int]]) -> LatencySolution:
             t += pb.svc[v]
             prev = v
         lengths[k] = t
-        costs.append(pb.route(r, k))
+    return arr, lengths
+
+
+def _solution(pb: _Problem, routes: list[list[int]]) -> LatencySolution:
+    arr, lengths = _arrivals(pb, routes)
+    costs = [pb.route(r, k) for k, r in enumerate(routes)]
     expected = float(sum(c[0] for c in costs))
     return LatencySolution([list(map(int, r)) for r in routes], arr, lengths, expected,
                            pb.total(costs))
