@@ -26,6 +26,7 @@ from pathlib import Path
 import torch
 
 from albatross.config import seed_arg
+from albatross.jsonsafe import json_safe
 from companion.detector import Detector
 from companion.detector_config import CLASS_NAMES, WEIGHTS_FILE
 from sitl.vision.dataset import cached_frames
@@ -42,16 +43,6 @@ from sitl.vision.training import evaluate, plot_confusion
 
 CONF = 0.3
 TARGET = "E"
-
-
-def _finite(x):
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, list):
-        return [_finite(v) for v in x]
-    return x
 
 
 def main() -> None:
@@ -115,7 +106,7 @@ def main() -> None:
     for r in rows:
         print(f"{r['set']:<16}{r['frames']:>7}{r['e_recall']:>10.3f}{r['e_precision']:>9.3f}"
               f"{r['e_recall_at_p98']:>7.3f}{r['map50']:>7.3f}  {'yes' if r['holds'] else 'no'}")
-    print(json.dumps(_finite({"weights": str(args.weights or WEIGHTS_FILE), "conf": CONF,
+    print(json.dumps(json_safe({"weights": str(args.weights or WEIGHTS_FILE), "conf": CONF,
                               "sets": rows})))
 
 

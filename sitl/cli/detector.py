@@ -20,6 +20,7 @@ import numpy as np
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
 from albatross.config import seed_arg
+from albatross.jsonsafe import json_safe
 from companion.detector_config import CLASS_NAMES, FOOTPRINT_FILE, ONNX_FILE, WEIGHTS_FILE
 from sitl.vision.dataset import cached_frames, write_yolo_dataset
 from sitl.vision.renderer import load_style, shipped_styles
@@ -265,19 +266,8 @@ def _eval(args: argparse.Namespace) -> int:
             "frames": args.n, "seed": args.seed, "conf": args.conf,
             "styles": [s.name for s in styles], "png": str(args.png),
         }
-        print(json.dumps(_finite(summary)))
+        print(json.dumps(json_safe(summary)))
     return 0
-
-
-def _finite(x):
-    """NaN (a class absent from the test set) -> null, so the line is strict JSON."""
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, list):
-        return [_finite(v) for v in x]
-    return x
 
 
 def _footprint(args: argparse.Namespace) -> int:
@@ -308,7 +298,7 @@ def _footprint(args: argparse.Namespace) -> int:
            f"map {args.png}; written to {args.out}")
     print(msg)
     if args.json:
-        print(json.dumps(_finite({"width_m": fp.width_m, "length_m": fp.length_m,
+        print(json.dumps(json_safe({"width_m": fp.width_m, "length_m": fp.length_m,
                                   "near_m": fp.near_m,
                           "p_min": fp.p_min, "height_m": fp.height_m, "png": str(args.png),
                           "mean_pd_inside": fp.mean_pd_inside,

@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 from pathlib import Path
 
 from albatross.config import seed_arg
+from albatross.jsonsafe import json_safe
 from companion.detector_config import DEFAULT_RATE_HZ
 from sitl.missions.engine import DEFAULT_TRIES, ENGINES
 from sitl.missions.experiments import SEARCH_METHODS
@@ -130,18 +130,6 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "failing; a figure that does not exist is null")
     _engine_args(q)
     q.set_defaults(func=_run_search)
-
-
-def _finite(v: object) -> object:
-    """``v`` with every NaN or infinity as None: ``json.dumps`` would write them as NaN and
-    Infinity, which no strict JSON reader takes."""
-    if isinstance(v, dict):
-        return {k: _finite(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_finite(x) for x in v]
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    return v
 
 
 def _check_engine(args: argparse.Namespace) -> None:
@@ -301,5 +289,5 @@ def _run_search(args: argparse.Namespace) -> int:
             out["fault_found_ratio"] = {m: r["found_ratio"]
                                         for m, r in summary["fault_ratios"].items()}
         out["failed"] = failed
-        print(json.dumps(_finite(out), allow_nan=False))
+        print(json.dumps(json_safe(out), allow_nan=False))
     return 1 if failed else 0
