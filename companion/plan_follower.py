@@ -36,6 +36,7 @@ from companion import wire
 from companion.agent import OwnState
 from companion.estimator import HorizontalKF
 from companion.flight import Mission, hold_mission
+from companion.gcs_watch import GcsLossAction
 
 __all__ = ["FlightProgress", "PlanAssembler", "PlanFollower", "RelayTrigger",
            "SECOND_RELAY_CONFIG"]
@@ -281,6 +282,16 @@ class PlanFollower:
             return
         self.base_at_end = base
         self._event(f"plan {self.plans.current}: finishing it, then loitering over the base")
+
+    def ground_station_lost(self, action: GcsLossAction,
+                            base: tuple[float, float, float]) -> None:
+        """The ground station is lost (:mod:`companion.gcs_watch`): carry out ``action``
+        (``finish``: :meth:`finish_then_base`; ``return``: :meth:`go_to_base`;
+        ``continue``: nothing) with ``base`` (x, y, altitude)."""
+        if action is GcsLossAction.FINISH:
+            self.finish_then_base(base)
+        elif action is GcsLossAction.RETURN:
+            self.go_to_base(base)
 
     def go_to_base(self, base: tuple[float, float, float]) -> None:
         """Loiter over ``base`` (x, y, altitude) now, whatever was flown (``return``, or a

@@ -536,10 +536,7 @@ class CompanionProcess:
         if (action is GcsLossAction.FINISH and not self.opts.await_plan
                 and self.follower.plans.current is None):
             return  # the command line's mission: flown to its end, where the process ends
-        if action is GcsLossAction.FINISH:
-            self.follower.finish_then_base(base)
-        elif action is GcsLossAction.RETURN:
-            self.follower.go_to_base(base)
+        self.follower.ground_station_lost(action, base)
 
     def _reposition(self, x: float, y: float, z: float) -> float:
         assert isinstance(self.companion, HoverCompanion)

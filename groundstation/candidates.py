@@ -119,11 +119,16 @@ def _refine(t: np.ndarray, xy: np.ndarray, sig: np.ndarray, t_now: float,
     return p, v, sv
 
 
+#: How far outside the zone [m] a cell may be a candidate (a vessel may drift out across
+#: the edge), and an informed route aims its passes: the area the search looks in.
+ZONE_MARGIN_M = 100.0
+
+
 def extract_candidates(radar_map: RadarMap, zone: tuple[float, float, float, float],
                        coast: np.ndarray | None = None, p_min: float = 0.86,
                        coast_margin: float = 50.0, gate: float = 30.0,
                        merge_dist: float = 40.0, min_span_s: float = 8.0,
-                       peak_sep: float = 40.0, zone_margin: float = 100.0,
+                       peak_sep: float = 40.0, zone_margin: float = ZONE_MARGIN_M,
                        p_low: float = 0.7, min_scans: int = 4,
                        t_now: float | None = None,
                        radar_xy: tuple[float, float] | None = None,

@@ -34,6 +34,7 @@ import numpy as np
 from albatross.scenario import Scenario
 from groundstation.candidate_prior import target_probabilities
 from groundstation.candidates import (
+    ZONE_MARGIN_M,
     Candidate,
     cluster_candidates,
     expanding_square,
@@ -66,7 +67,7 @@ __all__ = ["PATTERNS", "STRATEGIES", "VehiclePlan", "PlanMetrics", "Plan", "Visi
            "InformedPlan", "make_plan", "start_poses", "relay_setup", "coverage_bound_s",
            "pattern_vehicles", "radar_map_from_scans", "informed_routes", "informed_plan",
            "plan_from_scans", "scan_leg_paths", "scan_leg_points", "replan_informed",
-           "replan_pattern", "OBJECTIVES"]
+           "replan_pattern", "in_search_area", "OBJECTIVES"]
 
 STRATEGIES = PATTERNS + ("informed",)
 #: How the informed routes order their visits: ``makespan``, the paper's MinMax mTSP (the
@@ -381,6 +382,17 @@ def scan_leg_points(leg: np.ndarray, t_leg: float, speed: float) -> np.ndarray:
     return np.vstack([a, b])
 
 
+def in_search_area(s: Scenario, xy: np.ndarray) -> np.ndarray:
+    """``xy`` held within the zone grown by :data:`~groundstation.candidates.ZONE_MARGIN_M`,
+    where candidates are taken from: a candidate's velocity, fitted over a map's 30 s and
+    carried forward over a long route (a lone fixed-wing's, after a loss, or a late round's)
+    would otherwise aim a pass far outside the zone, beyond the relays' mesh, where nothing
+    was ever looked for."""
+    x0, x1, y0, y1 = s.zone.bounds()
+    m = ZONE_MARGIN_M
+    return np.clip(np.asarray(xy, float), [x0 - m, y0 - m], [x1 + m, y1 + m])
+
+
 @dataclass(frozen=True)
 class _Clusters:
     """The candidates grouped for the routes: one pass per cluster."""
@@ -502,11 +514,12 @@ class _Router:
 
     def _visit(self, k: int, h: int, i: int, pose: Pose) -> tuple[np.ndarray, Pose]:
         """Vehicle ``k``'s pass over cluster ``i`` from ``pose``, aimed where the candidate
-        is predicted on arrival, c + v̂ (t_arrival − t_map); the leg and the pose after."""
+        is predicted on arrival, c + v̂ (t_arrival − t_map), held in the search's area
+        (:func:`in_search_area`); the leg and the pose after."""
         s, c = self.s, self.c
         rad, speed = s.fixed_wing.min_turn_radius, s.fixed_wing.speed_mps
         eta = self.t_map + (self.elapsed[k] + float(np.hypot(*(c.centres[i] - pose.xy)))) / speed
-        aim = c.centres[i] + c.vel[i] * (eta - self.t_map)
+        aim = in_search_area(s, c.centres[i] + c.vel[i] * (eta - self.t_map))
         leg, sp = _best_visit(s, pose, aim, c.extent[i], self.rings, c.axes[i])
         self.aims.append((c.centres[i], aim))
         axis = c.axes[i]
@@ -619,7 +632,8 @@ def replan_informed(scenario: Scenario, old: InformedPlan, visits: Sequence[Visi
     flies what, not what is flown.
 
     Each visit keeps its half and its pass's axis, and is aimed where its candidate is
-    predicted on the new arrival (from ``old.t_map`` along its fitted velocity). The MinMax
+    predicted on the new arrival (from ``old.t_map`` along its fitted velocity, held in
+    the search's area: :func:`in_search_area`). The MinMax
     mTSP of :func:`informed_routes` shares them out half by half; a fixed-wing done with
     the first half waits there for the relays unless they have moved already
     (``relays_moved``). Each first half lasts ``relay_wait_s`` at least (the relays' transit
@@ -638,7 +652,7 @@ def replan_informed(scenario: Scenario, old: InformedPlan, visits: Sequence[Visi
     if len(ids) != len(poses) or not ids:
         raise ValueError(f"replan_informed: {len(poses)} poses for {len(ids)} fixed-wings")
     vs = list(visits)
-    centres = np.array([v.at(t, old.t_map) for v in vs]).reshape(-1, 2)
+    centres = np.array([in_search_area(s, v.at(t, old.t_map)) for v in vs]).reshape(-1, 2)
     p = np.array([v.p_target if v.p_target is not None else np.nan for v in vs], float)
     if np.isnan(p).any() or p.sum() <= 0:
         p = np.ones(len(vs))

@@ -97,10 +97,10 @@ log = logging.getLogger(__name__)
 
 #: Detections the station keeps a record of (an hour of three cameras at 2 Hz is 21 600).
 RECEIVED_MEMORY = 100_000
-#: With ``engage`` (the station process), a ``State`` of role BASE this often [s]: the
-#: heartbeat by which its vehicles' companions know it is alive (companion/gcs_watch.py). The
-#: in-process missions send none: their companions have no such watch, and more messages on
-#: their seeded radio would move their figures.
+#: With ``heartbeat`` (the station process; the in-process searches), a ``State`` of role
+#: BASE this often [s]: the heartbeat by which its vehicles' companions know it is alive
+#: (companion/gcs_watch.py). The in-process coverage missions send none: more messages on
+#: their seeded radio would move the paper's figures, and they have no station to lose.
 HEARTBEAT_S = 1.0
 #: A State stamped this far past the station's clock is refused [s] (clocks of one fleet
 #: agree to well under a second; a forged far-future one froze the station's view).
@@ -152,6 +152,7 @@ class GroundStation:
         operator decides whether it flies it (``albatross vehicle NAME engage``).
     lost_s : the silence after which a vehicle is lost (None: the scenario's
         ``mission.vehicle_lost_s``).
+    heartbeat : send the heartbeat every :data:`HEARTBEAT_S` (None: with ``engage``).
     """
 
     def __init__(self, scenario: Scenario, node: MeshNode, seed: int = 0,
@@ -160,7 +161,7 @@ class GroundStation:
                  shared_clock: bool = True, spiral_rings: int = 0,
                  engage: bool = False, lost_s: float | None = None, rounds: bool = True,
                  sweep: str = "reverse", objective: str = "makespan",
-                 anytime: bool = False) -> None:
+                 anytime: bool = False, heartbeat: bool | None = None) -> None:
         s = scenario
         if objective not in planner.OBJECTIVES:
             raise ValueError(f"unknown objective {objective!r}; one of {planner.OBJECTIVES}")
@@ -203,6 +204,7 @@ class GroundStation:
         self.inbox = DetectionInbox()
         self.flights = FlightTracker(self.names)
         self.engage = engage
+        self.heartbeat = engage if heartbeat is None else heartbeat
         self._next_heartbeat = 0.0
         self.control = VehicleControl(self.names)
         self.loss = LossWatch(self.names, s.mission.vehicle_lost_s if lost_s is None
@@ -691,6 +693,9 @@ class GroundStation:
                 visits = (rv.visits if rv is not None
                           else [list(v) for v in plan.informed.visits])
                 left = self.progress.unvisited(visits, rv.removed if rv is not None else set())
+                if not left:
+                    self._nothing_left(t, why)
+                    return
                 rng = np.random.default_rng([self.seed, 17, self.replans + 1])
                 transit = self.relay_orders.command.transit_s
                 if moved and any(v.half == 0 for v in left):
@@ -711,6 +716,9 @@ class GroundStation:
                 for fid in taken:  # (an adopter lost later has them in its own lanes)
                     for h in (0, 1):
                         adopted[h].append(self._lost_share[fid][h])
+                if not any(len(x) for h in (*own, *adopted) for x in h):
+                    self._nothing_left(t, why)
+                    return
                 new = planner.replan_pattern(s, plan.strategy, active, poses, own, adopted)
                 self._adopted |= set(taken)
         except ValueError as exc:
@@ -718,6 +726,16 @@ class GroundStation:
             log.warning(self.message)
             return
         self._send_replan(new, t, why)
+
+    def _nothing_left(self, t: float, why: str) -> None:
+        """A re-plan finds nothing of the plan left to fly (a vehicle back after flying the
+        rest of its route out of the mesh's reach, its States unheard): the plan is flown,
+        and with ``rounds`` the next round follows (:meth:`_check_rounds`). Otherwise no
+        vehicle of the plan would ever be seen loitering at its route's end."""
+        self.message = f"re-plan ({why}): nothing of plan {self.plan_id} is left to fly"
+        log.info(self.message)
+        if self.flights.flown_t is None:
+            self.flights.flown_t = t
 
     def _send_replan(self, new: planner.Plan, t: float, why: str,
                      only: int | None = None) -> None:
@@ -933,7 +951,7 @@ class GroundStation:
             self.node.send(self.node.make(wire.Command, t=t, **fields))
         for target, seqs in self.inbox.acks(t):
             self.node.send(self.node.make(wire.DetectionAck, t=t, target=target, seqs=seqs))
-        if self.engage and t >= self._next_heartbeat:
+        if self.heartbeat and t >= self._next_heartbeat:
             self._next_heartbeat = t + HEARTBEAT_S
             bx, by, bz = self.scenario.fleet.base_station
             self.node.send(self.node.make(wire.State, t=max(t, 0.0), role=int(wire.Role.BASE),

@@ -380,9 +380,19 @@ def test_a_lost_autopilot_link_is_failsafe_in_the_state_whatever_the_phase():
 
 
 @pytest.mark.parametrize("engage", [True, False])
-def test_the_station_process_sends_its_heartbeat_and_the_in_process_missions_do_not(engage):
+def test_the_station_process_sends_its_heartbeat_and_the_in_process_coverage_does_not(engage):
     from companion.mesh import MeshNode, MeshRouter
+    from companion.vehicle import load_vehicle_config
     from groundstation.station import HEARTBEAT_S, GroundStation
+    from sitl.missions.mission import build_world
+
+    # The in-process searches (rounds) beat as the station process does, which arms their
+    # fixed-wings' watches; the one-round coverage missions (the paper's figures) do not.
+    for rounds in (True, False):
+        world, station = build_world(default_scenario(), load_vehicle_config(), 0,
+                                     ["fw1"], rounds=rounds)
+        world.close()
+        assert station.heartbeat is rounds
 
     bus = f"memory://test-failsafes-heartbeat-{engage}"
     heard: list[wire.Message] = []

@@ -149,3 +149,70 @@ def test_filter_knocked_off_by_a_wrong_velocity_recovers_through_the_gate():
     assert max(errs[:8]) > 20.0                      # it was knocked off...
     assert fw.mesh.stats.filter_resets >= 1
     assert max(errs[-15:]) < 10.0                    # ...and is back on its fixes
+
+
+#: Where the fixed-wing of the ground-station loss test circles first: its circle within
+#: radio range of the base (500 m).
+START_Y = 250.0
+
+
+class _BeatingStation:
+    """A ground station that only sends its heartbeat, once a second until ``until``."""
+
+    def __init__(self, world: MeshWorld, until: float) -> None:
+        self.world, self.until, self.next_t = world, until, 0.0
+        self.received: list = []
+
+    def set_time(self, t: float) -> None:
+        pass
+
+    def on_radar(self, scan) -> None:
+        pass
+
+    def tick(self, t: float) -> None:
+        from companion import wire
+
+        if t < self.until and t >= self.next_t:
+            self.next_t = t + 1.0
+            node = self.world.base
+            node.send(node.make(wire.State, t=t, role=int(wire.Role.BASE), x=0.0, y=0.0, z=2.0))
+
+
+@pytest.mark.parametrize("beats_until", [10.0, 0.0])
+def test_an_in_process_fixed_wing_the_station_falls_silent_on_goes_to_loiter_over_the_base(
+        beats_until):
+    """As the companion process does (``failsafe.gcs_loss_s``, ``finish``): with no plan
+    being flown, a fixed-wing whose station's heartbeat stops goes to loiter over the base
+    once the silence has lasted ``gcs_loss_s``; one that never heard a heartbeat has
+    nothing to lose and circles on where it is."""
+    import msgspec
+
+    from companion.gcs_watch import FailsafeConfig
+
+    loss_s = 5.0
+    vehicle = msgspec.structs.replace(load_vehicle_config(),
+                                      failsafe=FailsafeConfig(gcs_loss_s=loss_s))
+    w = MeshWorld(seed=4)
+    for i, (x, y) in enumerate([(-25, -25), (25, -25), (25, 25), (-25, 25)]):
+        w.add_anchor(1 + i, (x, y, 10.0))
+    fw = w.add_fixed_wing(FW, None, vehicle, (0.0, START_Y, 0.0), plan_radius=80.0)
+    w.attach_station(_BeatingStation(w, beats_until))
+    lost_at: list[float] = []
+
+    def on_step(t: float) -> None:
+        if fw.plans is not None and fw.plans.at_base and not lost_at:
+            lost_at.append(t)
+
+    w.run(60.0, on_step=on_step)
+    mission = fw.companion.mission
+    if beats_until == 0.0:
+        assert not lost_at and fw.gcs is not None and fw.gcs.losses == 0
+        assert mission is None  # circling where it started, as it was
+        return
+    centre = np.asarray(mission.waypoints)[:, :2].mean(axis=0)
+    assert fw.gcs is not None and fw.gcs.losses == 1
+    # The last heartbeat at t = 9 s: lost 5 s later (within a step of the world).
+    assert lost_at and lost_at[0] == pytest.approx(9.0 + loss_s, abs=0.1)
+    assert np.allclose(centre, (0.0, 0.0), atol=1.0)  # the base's loiter
+    tr = fw.member.shim.truth()
+    assert np.hypot(tr.x, tr.y) < 2.5 * 80.0 * np.sqrt(2) + 30.0, (tr.x, tr.y)

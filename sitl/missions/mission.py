@@ -150,7 +150,10 @@ def build_world(s: Scenario, vehicle: VehicleConfig, seed: int, fixed_wings: Seq
     and the real :class:`~groundstation.station.GroundStation` (``retask``: it re-tasks
     informed routes; ``rounds``: it plans the next round when the plans are flown with no
     target confirmed, until ``mission.limit_s``, a pattern's by ``sweep``; without,
-    ``grace_s`` is its wait for late detections once the plans are flown; ``objective``
+    ``grace_s`` is its wait for late detections once the plans are flown, and with rounds
+    it sends its heartbeat, which arms each fixed-wing's ground-station watch as in the
+    fleet (:mod:`companion.gcs_watch`: a fixed-wing out of its reach finishes its plan and
+    comes back to loiter over the base); ``objective``
     and ``anytime``: how it plans an informed search, :class:`~groundstation.station.
     GroundStation`).
     """
@@ -170,7 +173,7 @@ def build_world(s: Scenario, vehicle: VehicleConfig, seed: int, fixed_wings: Seq
                              plan_radius=fw.min_turn_radius)
     station = GroundStation(s, world.base, seed=seed, retask=retask, flown_grace_s=grace_s,
                             rounds=rounds, sweep=sweep, objective=objective,
-                            anytime=anytime)
+                            anytime=anytime, heartbeat=rounds)
     world.attach_station(station)
     return world, station
 

@@ -34,6 +34,7 @@ code): localization error, connectivity to the base station, relays heard.
 from __future__ import annotations
 
 import json
+import logging
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -51,6 +52,7 @@ from companion.agent import MeshAgent, OwnState
 from companion.bus import MemoryHub
 from companion.detector_config import DEFAULT_RATE_HZ
 from companion.flight import FixedWingCompanion, HoverCompanion, Mission
+from companion.gcs_watch import FailsafeConfig, GcsWatch
 from companion.link import AutopilotLink, ControlState, Release
 from companion.mavio import TlogWriter
 from companion.mesh import MeshNode, MeshRouter
@@ -73,6 +75,8 @@ __all__ = ["BASE_ID", "Agent", "BaseStation", "FixedWingMetrics", "MeshWorld"]
 
 #: Node id of the ground station.
 BASE_ID = 0
+
+log = logging.getLogger(__name__)
 
 
 class BaseStation(Protocol):
@@ -103,6 +107,12 @@ class Agent:
     plans: PlanFollower | None = None
     track: list[tuple[float, float, float, float, float]] = field(default_factory=list)
     #: per second: (t, truth x, truth y, estimate x, estimate y)
+    #: a fixed-wing's ground-station watch (:mod:`companion.gcs_watch`), as the companion
+    #: process has, and what it does on a loss: its vehicle config's ``[failsafe]``, the
+    #: base loiter at its altitude
+    gcs: GcsWatch | None = None
+    failsafe: FailsafeConfig | None = None
+    base_loiter: tuple[float, float, float] | None = None
 
     def distance_flown_m(self) -> float:
         """Length of the truth track sampled once a second."""
@@ -330,6 +340,13 @@ class MeshWorld:
 
         follower = PlanFollower(node_id, comp, command, radius=plan_radius)
         mesh.node.on(wire.Plan, follower.on_plan)
+        gcs = GcsWatch(vehicle.failsafe.gcs_loss_s)
+
+        def from_station(msg: wire.Message) -> None:
+            if msg.sender == BASE_ID:  # (its heartbeat arms the watch, as in the process)
+                gcs.heard(self.clock.now(), heartbeat=isinstance(msg, wire.State))
+
+        mesh.node.on(None, from_station)
 
         def released(release: Release) -> None:
             command(wire.CommandCode.RELEASED,
@@ -339,7 +356,10 @@ class MeshWorld:
         link.engage()
         holder["plans"] = follower
         member.companion = comp
-        agent = Agent(node_id, name, wire.Role.FIXED_WING, member, mesh, comp, plans=follower)
+        bx, by, _ = self._pos[BASE_ID]
+        agent = Agent(node_id, name, wire.Role.FIXED_WING, member, mesh, comp, plans=follower,
+                      gcs=gcs, failsafe=vehicle.failsafe,
+                      base_loiter=(float(bx), float(by), float(altitude)))
         self.agents[node_id] = agent
         self._fixed_wings.append(agent)
         self._pos[node_id] = np.array([x0, y0, altitude])
@@ -430,11 +450,29 @@ class MeshWorld:
         for a in self.fixed_wings:
             if a.plans is not None:
                 a.plans.step()
+                self._check_ground_station(a, t)
             c = a.companion
-            if c.steps and a.member.shim.t <= t + 1e-9:
+            # (a companion stopped, kill_companion, estimates nothing more: its frozen
+            # estimate is no localization error)
+            if c.steps and a.member.companion is not None and a.member.shim.t <= t + 1e-9:
                 tr = a.member.shim.truth()
                 x, y = c.kf.position
                 a.err.append((t, math.hypot(x - tr.x, y - tr.y)))
+
+    @staticmethod
+    def _check_ground_station(a: Agent, t: float) -> None:
+        """A fixed-wing's ground-station watch: after ``failsafe.gcs_loss_s`` of silence
+        from the station, the configured action, once per loss (as the companion process
+        does, :mod:`companion.gcs_watch`)."""
+        if a.gcs is None or a.plans is None or a.failsafe is None or a.base_loiter is None:
+            return
+        event = a.gcs.update(t)
+        if event == "lost":
+            log.info("%s: ground station lost: nothing heard for %g s; %s", a.name,
+                     a.gcs.loss_s, a.failsafe.action.value)
+            a.plans.ground_station_lost(a.failsafe.action, a.base_loiter)
+        elif event == "back":
+            log.info("%s: ground station heard again", a.name)
 
     def run(self, duration: float, until: Callable[[], bool] | None = None,
             on_step: Callable[[float], None] | None = None) -> None:
