@@ -693,9 +693,6 @@ class GroundStation:
                 visits = (rv.visits if rv is not None
                           else [list(v) for v in plan.informed.visits])
                 left = self.progress.unvisited(visits, rv.removed if rv is not None else set())
-                if not left:
-                    self._nothing_left(t, why)
-                    return
                 rng = np.random.default_rng([self.seed, 17, self.replans + 1])
                 transit = self.relay_orders.command.transit_s
                 if moved and any(v.half == 0 for v in left):
@@ -716,9 +713,6 @@ class GroundStation:
                 for fid in taken:  # (an adopter lost later has them in its own lanes)
                     for h in (0, 1):
                         adopted[h].append(self._lost_share[fid][h])
-                if not any(len(x) for h in (*own, *adopted) for x in h):
-                    self._nothing_left(t, why)
-                    return
                 new = planner.replan_pattern(s, plan.strategy, active, poses, own, adopted)
                 self._adopted |= set(taken)
         except ValueError as exc:
@@ -726,16 +720,6 @@ class GroundStation:
             log.warning(self.message)
             return
         self._send_replan(new, t, why)
-
-    def _nothing_left(self, t: float, why: str) -> None:
-        """A re-plan finds nothing of the plan left to fly (a vehicle back after flying the
-        rest of its route out of the mesh's reach, its States unheard): the plan is flown,
-        and with ``rounds`` the next round follows (:meth:`_check_rounds`). Otherwise no
-        vehicle of the plan would ever be seen loitering at its route's end."""
-        self.message = f"re-plan ({why}): nothing of plan {self.plan_id} is left to fly"
-        log.info(self.message)
-        if self.flights.flown_t is None:
-            self.flights.flown_t = t
 
     def _send_replan(self, new: planner.Plan, t: float, why: str,
                      only: int | None = None) -> None:

@@ -411,3 +411,29 @@ def test_the_relays_move_without_waiting_for_a_lost_fixed_wing_s_request():
     assert orders.supervisor.issued_at is None  # fw1 has not asked
     orders.stop_waiting_for(ids["fw1"], 105.0)  # lost before it asked
     assert orders.supervisor.issued_at == 105.0 and orders.due(105.0)
+
+
+def test_a_lone_fixed_wing_s_replan_aims_no_pass_outside_the_search_area():
+    """Every candidate of the map carried on at 3 m/s eastwards for 10 minutes (a lone
+    fixed-wing's long route after a loss): the passes are aimed no further out than the
+    zone grown by the candidates' margin, inside the relays' reach; before, the fit carried
+    them a kilometre and more out of the zone, where the vehicle flew on unheard."""
+    from dataclasses import replace
+
+    from groundstation.candidates import ZONE_MARGIN_M
+    from groundstation.planner import replan_informed, start_poses
+
+    s, f, _ = _informed_fleet()
+    old = f.gs.plan.informed
+    east = [replace(v, vel=np.array([3.0, 0.0])) for vs in old.visits for v in vs]
+    t = old.t_map + 600.0
+    new = replan_informed(s, old, east, t, ["fw2"], start_poses(s, 1),
+                          np.random.default_rng(0)).informed
+    x0, x1, y0, y1 = s.zone.bounds()
+    aims = np.array([aim for _, aim in new.aims])
+    assert len(aims) == len(east)
+    assert aims[:, 0].max() <= x1 + ZONE_MARGIN_M + 1e-9
+    assert aims[:, 0].min() >= x0 - ZONE_MARGIN_M - 1e-9
+    assert ((aims[:, 1] >= y0 - ZONE_MARGIN_M) & (aims[:, 1] <= y1 + ZONE_MARGIN_M)).all()
+    # (the unclamped prediction of the easternmost is far out: the test tests something)
+    assert max(v.at(t, old.t_map)[0] for v in east) > x1 + 1000.0
