@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from albatross.jsonsafe import json_safe
 from albatross.roles import Role
 from albatross.scenario import Scenario
 from groundstation.live_view_page import PAGE as _PAGE
@@ -124,8 +125,12 @@ class LiveScene:
             self._layers["frames"] = frames
 
     def json(self) -> bytes:
+        """The layers as strict JSON (NaN and infinity as null), encoded outside the lock:
+        the layers are replaced whole by :meth:`update` and the setters, never changed in
+        place, so a copy of the top level is a consistent view."""
         with self._lock:
-            return json.dumps(self._layers, allow_nan=False, default=_finite).encode()
+            layers = dict(self._layers)
+        return json.dumps(json_safe(layers), allow_nan=False, default=_finite).encode()
 
     def snapshot(self) -> dict[str, Any]:
         return json.loads(self.json())
@@ -140,10 +145,11 @@ class LiveScene:
 
 
 def _finite(v: Any) -> Any:
+    """``json.dumps``'s hook for what JSON cannot hold: a numpy scalar as its Python value
+    (null where not finite); anything else is an error."""
     if isinstance(v, np.generic):
         v = v.item()
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
+        return None if isinstance(v, float) and not math.isfinite(v) else v
     raise TypeError(f"not JSON: {type(v).__name__}")
 
 

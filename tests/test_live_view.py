@@ -312,3 +312,15 @@ def test_status_follower_builds_the_scene_from_the_stations_status():
     assert sc["relays"] == [{"name": "r1", "x": 0.0, "y": 400.0}]
     assert sc["phase"] == "confirmed" and sc["confirmed"] == {"x": 50.0, "y": 600.0, "t": 2.0}
     assert sc["series"] == {"detections": 4, "target_detections": 3}
+
+
+def test_a_figure_that_does_not_exist_is_null_in_the_scene_not_a_failed_page():
+    """A plain NaN or infinity among the layers (an estimate not yet made, a time not yet
+    reached) is written null: before, ``json.dumps(allow_nan=False)`` raised on a Python
+    float (its ``default`` hook sees only what JSON cannot hold) and the page got nothing."""
+    scene = LiveScene()
+    scene.update(t=float("nan"), vehicles=[{"name": "fw1", "est": [[1.0, float("inf")]]}],
+                 series={"p90": np.float32("nan"), "n": np.int64(3)})
+    sc = json.loads(scene.json())
+    assert sc["t"] is None and sc["vehicles"][0]["est"] == [[1.0, None]]
+    assert sc["series"] == {"p90": None, "n": 3}
