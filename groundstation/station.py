@@ -102,6 +102,9 @@ RECEIVED_MEMORY = 100_000
 #: (companion/gcs_watch.py). The in-process coverage missions send none: more messages on
 #: their seeded radio would move the paper's figures, and they have no station to lose.
 HEARTBEAT_S = 1.0
+#: What a relay's transit may take beyond its distance at the scenario's speed [s] (its climb
+#: to speed and its settling at the place), for the loss watch's excuse.
+TRANSIT_SLACK_S = 10.0
 #: A State stamped this far past the station's clock is refused [s] (clocks of one fleet
 #: agree to well under a second; a forged far-future one froze the station's view).
 MAX_AHEAD_S = 30.0
@@ -640,7 +643,8 @@ class GroundStation:
         the visits left, shared out again with it; a pattern: the lanes it had left)."""
         name = self.names[fid]
         if name in self.scenario.fleet.relays:
-            return  # (its place was given to the others; it is a spare now)
+            self._relay_back(fid)
+            return
         if name not in self._search_fws or not self._replannable():
             return
         plan = self.plan
@@ -796,6 +800,39 @@ class GroundStation:
                         f"{', '.join(r for r, _ in moved)} re-placed")
         log.warning(self.message)
 
+    def _relay_back(self, fid: int) -> None:
+        """A relay declared lost is heard again: it is back in service, and the relays go
+        to the places of the configuration without the gap (the half the fixed-wings fly;
+        the move to the far half re-made likewise). Before, it stayed a spare for good: a
+        relay unheard for a while in transit, declared lost, took its place out of the mesh
+        and moved others, who went unheard in turn."""
+        if fid not in self._relays_gone:
+            return
+        self._relays_gone.discard(fid)
+        s = self.scenario
+        sup = self.supervisor
+        half = 1 if sup is not None and sup.issued_at is not None else 0
+        cur, _, _ = self._relay_config(half)
+        if half == 0:
+            far, _, _ = self._relay_config(1)
+            self.relay_orders.set_command(reposition_command(cur, far, s.relays.speed_mps))
+        self.relay_orders.order_config([(self.ids[r], half, *p)
+                                        for r, p in zip(cur.ids, cur.positions, strict=True)])
+        self.message = (f"relay {self.names[fid]} back in service: the relays go to half "
+                        f"{half}'s places")
+        log.warning(self.message)
+
+    def _excuse_transit(self, order: dict, t: float) -> None:
+        """A relay ordered at ``t`` to ``order``'s place is not declared lost for its
+        transit (from where its latest State put it, at the scenario's relay speed, plus
+        :data:`TRANSIT_SLACK_S`; the whole move's time if it was never heard)."""
+        fid = int(order["target"])
+        seen = self.vehicles.heard.get(fid)
+        speed = self.scenario.relays.speed_mps
+        transit = (float(np.hypot(order["x"] - seen[0].x, order["y"] - seen[0].y)) / speed
+                   if seen is not None else self.relay_orders.command.transit_s)
+        self.loss.excuse(fid, t + transit + TRANSIT_SLACK_S)
+
     def _relay_config(self, h: int) -> tuple[RelayConfiguration, float, float]:
         """Half ``h``'s relay configuration for the relays not lost, a lost one's place
         filled by another where that covers more (:func:`groundstation.relays.
@@ -931,6 +968,7 @@ class GroundStation:
             self.node.send(self.node.make(wire.Plan, t=t, **fields))
         for fields in self.relay_orders.due(t):
             self.node.send(self.node.make(wire.RelayReposition, t=t, **fields))
+            self._excuse_transit(fields, t)
         for fields in self.control.due(t):
             self.node.send(self.node.make(wire.Command, t=t, **fields))
         for target, seqs in self.inbox.acks(t):

@@ -6,7 +6,10 @@ yet, may go unheard for several seconds and still be flying its plan. A vehicle 
 declared lost only after ``lost_s`` of silence by the station's clock (SITL: the world's),
 which is well beyond those gaps (:data:`DEFAULT_LOST_S`); whatever it sends (a State, a
 Detection, a Command) counts as heard. A vehicle never heard is not watched: before its
-first word the station cannot tell a vehicle still starting from one that is gone.
+first word the station cannot tell a vehicle still starting from one that is gone. A relay
+the station has ordered to move is excused for its transit (:meth:`LossWatch.excuse`): on its
+way it may be out of every other's reach, and declaring it lost would re-place the others,
+moving them out of reach in turn.
 
 :class:`LossWatch` says when a vehicle becomes lost (:meth:`LossWatch.due`) and when a lost
 one is heard again (:meth:`LossWatch.heard`); the station re-plans on both
@@ -48,6 +51,8 @@ class LossWatch:
         self.last: dict[int, float] = {}  #: per vehicle heard, when it was last heard
         self.lost: dict[int, float] = {}  #: per lost vehicle, when it was declared lost
         self.losses = 0  #: vehicles declared lost so far (a vehicle once per loss)
+        #: per vehicle, the end of a silence the station expects (:meth:`excuse`)
+        self.excused: dict[int, float] = {}
 
     def _name(self, fid: int) -> str:
         return self.names.get(fid, str(fid))
@@ -64,10 +69,17 @@ class LossWatch:
                     t - since)
         return True
 
+    def excuse(self, fid: int, until: float) -> None:
+        """``fid`` may be out of the mesh's reach until station time ``until`` (a relay
+        ordered to move, in transit): its silence counts from then, if it is not heard
+        after, so a relay on its way is not declared lost for being on its way."""
+        self.excused[fid] = max(until, self.excused.get(fid, -math.inf))
+
     def due(self, t: float) -> list[int]:
         """The vehicles that become lost at ``t`` (each logged once per loss)."""
         out = []
-        for fid, last in self.last.items():
+        for fid, heard in self.last.items():
+            last = max(heard, self.excused.get(fid, -math.inf))
             silent = t - last
             if fid not in self.lost and silent > self.lost_s:
                 self.lost[fid] = t

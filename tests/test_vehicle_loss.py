@@ -281,6 +281,66 @@ def test_a_lost_relay_is_declared_and_the_move_to_the_far_half_fills_its_place()
     assert any((m.x, m.y, m.z) == slot for m in cmd.moves)
 
 
+def test_a_relay_heard_again_is_back_in_service_and_the_move_takes_it_again():
+    """r13 declared lost (the far half's move re-made without it), then heard again: it is
+    back in the configuration, the move to the far half is the plan's own again, and every
+    relay is ordered to its place. Before, it stayed a spare for good, and with every false
+    loss (a relay unheard in transit) the mesh lost a relay and moved others."""
+    from groundstation.planner import relay_setup
+
+    s = default_scenario()
+    f = _Fleet(s, ["fw1", "r13", "r2"])
+    gs = f.gs
+    gs.start_search(op.SearchRequest(1, "p1", "parallel"), 0.0)
+    t = 0.0
+    for _ in range(4):
+        t += 1.0
+        for n in ("r13", "r2"):
+            f.state(n, t, role=wire.Role.RELAY, mode=wire.Mode.LOITER, vy=0.0)
+        f.state("fw1", t)
+        f.step(t)
+    while t < 4.0 + gs.loss.lost_s + 1.0:
+        t += 0.5
+        f.state("fw1", t)
+        f.state("r2", t, role=wire.Role.RELAY, mode=wire.Mode.LOITER, vy=0.0)
+        f.step(t)
+    assert gs.loss.is_lost(f.ids["r13"])
+    assert "r13" not in {m.id for m in gs.relay_orders.command.moves}
+    gs.relay_orders.due(t + 100.0)  # (the orders of the loss sent)
+    t += 0.5
+    f.state("r13", t, role=wire.Role.RELAY, mode=wire.Mode.LOITER, vy=0.0)
+    f.step(t)
+    assert not gs.loss.is_lost(f.ids["r13"])
+    assert "relay r13 back in service" in gs.message
+    cfgs, plan_move, _ = relay_setup(s)
+    assert gs.relay_orders.command.moves == plan_move.moves  # the plan's own move again
+    assert gs.supervisor.command == gs.relay_orders.command
+    orders = {o["target"]: (o["x"], o["y"], o["z"]) for o in gs.relay_orders.due(t + 200.0)}
+    assert orders == {f.ids[r]: tuple(p) for r, p in zip(cfgs[0].ids, cfgs[0].positions,
+                                                           strict=True)}
+
+
+def test_a_relay_ordered_to_move_is_not_lost_while_in_transit():
+    """LossWatch: a relay excused until the end of its transit is lost only ``lost_s``
+    after that end (if still unheard); the station excuses each relay it orders for its
+    distance at the relays' speed."""
+    w = LossWatch({5: "r1"}, lost_s=45.0)
+    w.heard(5, 0.0)
+    w.excuse(5, 100.0)
+    assert w.due(60.0) == [] and w.due(145.0) == []
+    assert w.due(145.5) == [5]
+    s = default_scenario()
+    f = _Fleet(s, ["fw1", "r1"])
+    f.state("r1", 1.0, x=0.0, y=500.0, role=wire.Role.RELAY, mode=wire.Mode.LOITER, vy=0.0)
+    f.step(1.0)
+    f.gs.relay_orders.order_config([(f.ids["r1"], 1, 0.0, 1500.0, 40.0)])
+    f.step(2.0)  # sent: 1000 m at 10 m/s
+    from groundstation.station import TRANSIT_SLACK_S
+
+    assert f.gs.loss.excused[f.ids["r1"]] == pytest.approx(
+        2.0 + 1000.0 / s.relays.speed_mps + TRANSIT_SLACK_S)
+
+
 @pytest.mark.sitl
 def test_a_search_with_a_fixed_wing_killed_still_confirms_the_target():
     """A small zone, the fixed-wings circling while the radar scans; fw1's companion is
