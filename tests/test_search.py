@@ -247,6 +247,22 @@ def test_search_outputs_name_the_misses_and_explain_the_columns(tmp_path):
     assert png.stat().st_size > 10_000
 
 
+def test_a_fault_experiment_s_plot_draws_each_layout_with_the_fault_against_without(tmp_path):
+    """Without parallel lines (``--method informed --fault ...``) the per-layout panel sets
+    the fault's times against the same layouts' without it; it was left blank."""
+    import cv2
+
+    from sitl.missions.experiments import write_search_outputs
+
+    rows = (_rows("informed", [60.0, 90.0, 40.0, 30.0])
+            + _rows("informed", [120.0, None, 40.0, 30.0], fault="kill:fw1@60"))
+    _, png = write_search_outputs(rows, summarise_search(rows, boot=50, limit_s=3600.0),
+                                  tmp_path)
+    img = cv2.imread(str(png), cv2.IMREAD_GRAYSCALE)
+    right = img[:, img.shape[1] // 2 + 40:]
+    assert (right < 128).mean() > 0.01  # axes, points and labels drawn, not a blank half
+
+
 def test_search_experiment_refuses_a_csv_of_another_version(tmp_path):
     old = tmp_path / "search.csv"
     old.write_text("method,strategy,seed,found,time_to_detect_s,footprint\n"

@@ -793,28 +793,41 @@ def write_search_outputs(rows: Sequence[dict], summary: dict, out: Path) -> list
     if any(not ts[m][1].all() for m in methods):
         ax.legend(fontsize=8, loc="lower right")
     informed = [m for m in methods if m != "parallel" and SEARCH_METHODS.get(m) == "informed"]
+    # Per layout: each informed method against parallel lines; without parallel lines, each
+    # method flown with a fault against the same without it.
+    faulted = [m for m in methods if ", " in m and m.split(", ")[0] in by]
     if informed and "parallel" in by:
+        ref, versus, factor = "parallel", informed, 0.5
+        xlabel, ylabel = "parallel lines, 3 FW", "informed, 2 FW"
+        diag = "informed 2× faster"
+    elif faulted:
+        ref = faulted[0].split(", ")[0]
+        versus = [m for m in faulted if m.split(", ")[0] == ref]
+        factor, xlabel, ylabel, diag = 2.0, ref, f"{ref}, with the fault", "2× slower"
+    else:
+        ref, versus = "", []
+    if versus:
         ax = axes[1]
         cap, low = lim / 60, lim / 60
-        for m, color in zip(informed, ("tab:blue", "tab:orange", "tab:green", "tab:purple"),
+        for m, color in zip(versus, ("tab:blue", "tab:orange", "tab:green", "tab:purple"),
                             strict=False):
-            common = sorted(set(by[m]) & set(by["parallel"]))
+            common = sorted(set(by[m]) & set(by[ref]))
             if not common:
                 continue
-            tp, hp = times_at_limit([by["parallel"][k] for k in common], lim)
+            tp, hp = times_at_limit([by[ref][k] for k in common], lim)
             ti, hi = times_at_limit([by[m][k] for k in common], lim)
             xs, ys = np.maximum(tp / 60, floor), np.maximum(ti / 60, floor)
             both = hp & hi
             low = min(low, float(xs.min()), float(ys.min()))
             ax.scatter(xs[both], ys[both], s=14, alpha=0.7, color=color,
-                       label=f"{m} ({(~hi).sum()} missed, parallel {(~hp).sum()})")
+                       label=f"{m} ({(~hi).sum()} missed, {ref} {(~hp).sum()})")
             ax.scatter(xs[~both], ys[~both], s=30, marker="x", color=color)
         ax.plot([low, cap], [low, cap], "k--", lw=0.8, label="equal")
-        ax.plot([low, cap], [low / 2, cap / 2], "g:", lw=0.8, label="informed 2× faster")
+        ax.plot([low, cap], [low * factor, cap * factor], "g:", lw=0.8, label=diag)
         ax.set_xscale("log")
         ax.set_yscale("log")
-        ax.set_xlabel("parallel lines, 3 FW [min] (a miss: at the limit, ×)")
-        ax.set_ylabel("informed, 2 FW [min] (a miss: at the limit, ×)")
+        ax.set_xlabel(f"{xlabel} [min] (a miss: at the limit, ×)")
+        ax.set_ylabel(f"{ylabel} [min] (a miss: at the limit, ×)")
         ax.set_title("per layout")
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
