@@ -9,7 +9,7 @@ that is not finite (TOML has ``nan`` and ``inf``) or an out-of-range value is a
     scenario.toml: radar.x: must be a finite number, got nan
 
 Why total, and why here: a NaN or an infinity that gets past the loader surfaces minutes later,
-deep in numpy or on the wire, naming no key (issue 27). So every ``float`` a file gives must be
+deep in numpy or on the wire, naming no key. So every ``float`` a file gives must be
 finite unless its field says ``Check(finite=False)``, whatever the struct, and the bounds live
 beside the field they bound: a key added to a struct is validated by declaring its ``Check``
 (no second list to keep in step). Values the file does not give (the field's default) are the

@@ -3,7 +3,7 @@
 A table of edits to the shipped scenario, vehicle config and scene style (and the scenario's
 fleet), each run through the real command line in-process: NaN and infinity (valid TOML
 floats), out-of-range values, wrong types, unknown keys, sizes that would run for hours
-(issue 27). The loaders are checked too, for the message's exact shape.
+The loaders are checked too, for the message's exact shape.
 """
 
 from __future__ import annotations

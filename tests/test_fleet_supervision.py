@@ -251,7 +251,7 @@ def _station_lines(run: Path) -> list[tuple[float, str]]:
 
 @pytest.mark.sitl
 def test_a_killed_companion_is_lost_replanned_restarted_and_the_target_confirmed(tmp_path):
-    # Acceptance (issue 27, item 3), in the fleet with `kill -9`: the station says "lost",
+    # In the fleet with `kill -9`: the station says "lost",
     # re-plans, the supervisor restarts the companion, it is heard again and gets its plan
     # back, and the target is confirmed. The restart waits 30 s wall so that the outage
     # (frozen for the shim's 5 s lockstep grace, then flown on without the companion) is

@@ -1,4 +1,4 @@
-"""A vehicle lost, re-planned for, and back: the ground station's side (issue 27, item 3).
+"""A vehicle lost, re-planned for, and back: the ground station's side.
 
 Fast: the real GroundStation on a memory hub, the vehicles' States sent by hand; one short
 in-process mission with a companion killed (marked ``sitl``).

@@ -1,4 +1,4 @@
-"""The fleet's Zenoh with mutual TLS from a fleet CA and access control (issue 27, item 5).
+"""The fleet's Zenoh with mutual TLS from a fleet CA and access control.
 
 Real Zenoh sessions on 127.0.0.1: the station is the router that holds every link, with the
 access control :mod:`companion.zenoh_security` makes from the issued certificates; foreign
