@@ -2,7 +2,7 @@
 
 A table of edits to the shipped scenario, vehicle config and scene style (and the scenario's
 fleet), each run through the real command line in-process: NaN and infinity (valid TOML
-floats), out-of-range values, wrong types, unknown keys, sizes that would run for hours
+floats), out-of-range values, wrong types, unknown keys, sizes that would run for hours.
 The loaders are checked too, for the message's exact shape.
 """
 
