@@ -254,8 +254,9 @@ def test_a_lost_relay_s_place_is_taken_by_the_one_the_mesh_misses_least():
                                                              strict=True) if r != "r2"]
 
 
-def test_a_lost_relay_is_declared_and_the_move_to_the_far_half_fills_its_place():
-    s = default_scenario()
+def _r13_falls_silent(s):
+    """A parallel search; relays r13 and r2 and fw1 heard for 4 s, then r13 silent until it
+    is lost. The fleet and the time."""
     f = _Fleet(s, ["fw1", "r13", "r2"])
     gs = f.gs
     gs.start_search(op.SearchRequest(1, "p1", "parallel"), 0.0)
@@ -271,6 +272,13 @@ def test_a_lost_relay_is_declared_and_the_move_to_the_far_half_fills_its_place()
         f.state("fw1", t)
         f.state("r2", t, role=wire.Role.RELAY, mode=wire.Mode.LOITER, vy=0.0)
         f.step(t)
+    return f, t
+
+
+def test_a_lost_relay_is_declared_and_the_move_to_the_far_half_fills_its_place():
+    s = default_scenario()
+    f, t = _r13_falls_silent(s)
+    gs = f.gs
     assert gs.loss.is_lost(f.ids["r13"]) and gs.status(t).lost == ["r13"]
     assert "relay r13 lost: half 0 100.0 % covered by the mesh without it" in gs.message
     cmd = gs.relay_orders.command
@@ -289,21 +297,8 @@ def test_a_relay_heard_again_is_back_in_service_and_the_move_takes_it_again():
     from groundstation.planner import relay_setup
 
     s = default_scenario()
-    f = _Fleet(s, ["fw1", "r13", "r2"])
+    f, t = _r13_falls_silent(s)
     gs = f.gs
-    gs.start_search(op.SearchRequest(1, "p1", "parallel"), 0.0)
-    t = 0.0
-    for _ in range(4):
-        t += 1.0
-        for n in ("r13", "r2"):
-            f.state(n, t, role=wire.Role.RELAY, mode=wire.Mode.LOITER, vy=0.0)
-        f.state("fw1", t)
-        f.step(t)
-    while t < 4.0 + gs.loss.lost_s + 1.0:
-        t += 0.5
-        f.state("fw1", t)
-        f.state("r2", t, role=wire.Role.RELAY, mode=wire.Mode.LOITER, vy=0.0)
-        f.step(t)
     assert gs.loss.is_lost(f.ids["r13"])
     assert "r13" not in {m.id for m in gs.relay_orders.command.moves}
     gs.relay_orders.due(t + 100.0)  # (the orders of the loss sent)
