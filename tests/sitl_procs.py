@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import queue
+import signal
 import socket
 import subprocess
 import sys
@@ -37,6 +38,14 @@ def stop(proc: subprocess.Popen) -> None:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+
+
+def stop_fleet_up(up: subprocess.Popen, timeout: float = 30.0) -> None:
+    """Stop ``albatross fleet up`` (started with ``start_new_session``) and every process
+    of its group if it still runs, as a failed test leaves it: SIGTERM to the group."""
+    if up.poll() is None:
+        os.killpg(up.pid, signal.SIGTERM)
+        up.wait(timeout=timeout)
 
 
 def stdout_lines(proc: subprocess.Popen) -> queue.Queue[str | None]:

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import msgspec
 import pytest
+from sitl_procs import stop_fleet_up
 
 from albatross.config import dump_toml
 from albatross.scenario import Anchor, default_scenario
@@ -347,9 +348,7 @@ def test_fleet_up_search_down(tmp_path):
         again = _cli("fleet", "down", "--run", str(run))
         assert again.returncode == 1 and "nothing to stop" in again.stderr
     finally:
-        if up.poll() is None:
-            os.killpg(up.pid, signal.SIGTERM)
-            up.wait(timeout=20)
+        stop_fleet_up(up, timeout=20)
         for p in _procs_with(str(run)):
             os.kill(p, signal.SIGKILL)
 

@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 import pytest
+from sitl_procs import stop, stop_fleet_up
 
 from sitl.fleet import processes as P
 from sitl.fleet.manifest import FleetFile, ProcSpec
@@ -351,8 +352,6 @@ def test_a_killed_companion_is_lost_replanned_restarted_and_the_target_confirmed
         assert d.returncode == 0, d.stderr
         up.wait(timeout=30)
     finally:
-        if search is not None and search.poll() is None:
-            search.kill()
-        if up.poll() is None:
-            os.killpg(up.pid, signal.SIGTERM)
-            up.wait(timeout=30)
+        if search is not None:
+            stop(search)
+        stop_fleet_up(up)

@@ -12,7 +12,6 @@ import json
 import os
 import re
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -22,6 +21,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from sitl_procs import stop, stop_fleet_up
 from test_search import small_search_scenario
 
 from albatross.config import dump_toml
@@ -270,11 +270,9 @@ def test_fleet_and_search_views_and_the_fleet_recording(tmp_path):
         assert d.returncode == 0, d.stderr
         up.wait(timeout=30)
     finally:
-        if search is not None and search.poll() is None:
-            search.terminate()
-        if up.poll() is None:
-            os.killpg(up.pid, signal.SIGTERM)
-            up.wait(timeout=30)
+        if search is not None:
+            stop(search)
+        stop_fleet_up(up)
     # the companions' tlogs are dated from their start, not from 1970
     raw = (run / "tlogs" / "fw1.tlog").read_bytes()
     assert int.from_bytes(raw[:8], "big") / 1e6 > 1.7e9
