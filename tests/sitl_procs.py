@@ -40,6 +40,14 @@ def stop(proc: subprocess.Popen) -> None:
             proc.wait()
 
 
+def fleet_down(run: str | os.PathLike, up: subprocess.Popen, timeout: float = 30.0) -> None:
+    """``albatross fleet down --run RUN``, which must succeed, and ``fleet up`` ending."""
+    d = subprocess.run([sys.executable, "-m", "albatross.cli", "fleet", "down", "--run",
+                        str(run)], capture_output=True, text=True, timeout=60)
+    assert d.returncode == 0, d.stderr
+    up.wait(timeout=timeout)
+
+
 def stop_fleet_up(up: subprocess.Popen, timeout: float = 30.0) -> None:
     """Stop ``albatross fleet up`` (started with ``start_new_session``) and every process
     of its group if it still runs, as a failed test leaves it: SIGTERM to the group."""

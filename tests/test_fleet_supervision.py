@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 import pytest
-from sitl_procs import stop, stop_fleet_up
+from sitl_procs import fleet_down, stop, stop_fleet_up
 
 from sitl.fleet import processes as P
 from sitl.fleet.manifest import FleetFile, ProcSpec
@@ -348,9 +348,7 @@ def test_a_killed_companion_is_lost_replanned_restarted_and_the_target_confirmed
               f"end), back at {back_t:.1f} s, confirmed at "
               f"{res['t']:.1f} s, {abs(res['x'] - tx):.0f}/{abs(res['y'] - ty):.0f} m off; "
               f"{time.monotonic() - t_wall:.0f} s wall in all")
-        d = _cli("fleet", "down", "--run", str(run))
-        assert d.returncode == 0, d.stderr
-        up.wait(timeout=30)
+        fleet_down(run, up)
     finally:
         if search is not None:
             stop(search)

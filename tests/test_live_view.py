@@ -21,7 +21,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from sitl_procs import stop, stop_fleet_up
+from sitl_procs import fleet_down, stop, stop_fleet_up
 from test_search import small_search_scenario
 
 from albatross.config import dump_toml
@@ -265,10 +265,7 @@ def test_fleet_and_search_views_and_the_fleet_recording(tmp_path):
         img = _screenshot(chromium, fleet_url, ARTIFACTS / "fleet_view.png")
         search.terminate()  # (held: it ended with the confirmation)
         search.wait(timeout=30)
-        d = subprocess.run([sys.executable, "-m", "albatross.cli", "fleet", "down", "--run",
-                            str(run)], capture_output=True, text=True, timeout=60)
-        assert d.returncode == 0, d.stderr
-        up.wait(timeout=30)
+        fleet_down(run, up)
     finally:
         if search is not None:
             stop(search)
