@@ -86,6 +86,9 @@ class OwnState:
     pos_std: float = 5.0
     mode: int = wire.Mode.SEARCH
     armed: bool = True
+    #: a fixed-wing's plan and the waypoint of it it flies towards (``wire.State``)
+    plan_id: int = 0
+    wp: int = 0
 
 
 @dataclass
@@ -300,7 +303,8 @@ class MeshAgent:
     def _send_state(self, t: float, me: OwnState) -> None:
         self.node.send(self.node.make(
             wire.State, t=t, role=int(self.role), mode=int(me.mode), armed=me.armed,
-            x=me.x, y=me.y, z=me.z, vx=me.vx, vy=me.vy, vz=0.0, pos_std=me.pos_std))
+            x=me.x, y=me.y, z=me.z, vx=me.vx, vy=me.vy, vz=0.0, pos_std=me.pos_std,
+            plan_id=me.plan_id, wp=me.wp))
 
     def send_state_now(self) -> None:
         """Send this agent's ``State`` at once, between periods: a change the ground

@@ -204,6 +204,11 @@ class PlanFollower:
         #: companion time the current plan began, and when it was done (None: not yet)
         self.started_t: float | None = None
         self.done_t: float | None = None
+        #: the current plan's waypoint flown towards, as its State tells it (``wire.State``
+        #: ``wp``: the plan's count once flown to its end, frozen where it was left)
+        self.wp = 0
+        self._lead = 0  # waypoints put before the plan's own (:meth:`_from_here`)
+        self._count = 0  # the plan's own waypoints
 
     @property
     def progress(self) -> FlightProgress:
@@ -228,7 +233,8 @@ class PlanFollower:
         c = self.companion
         (x, y), (vx, vy) = c.kf.position, c.kf.velocity
         return OwnState(float(x), float(y), c.altitude, float(vx), float(vy),
-                        pos_std=c.pos_std, mode=self.mode)
+                        pos_std=c.pos_std, mode=self.mode, plan_id=self.plans.current or 0,
+                        wp=self.wp)
 
     def _event(self, text: str) -> None:
         if self.on_event is not None:
@@ -237,7 +243,10 @@ class PlanFollower:
     def on_plan(self, msg: wire.Plan) -> None:
         new = self.plans.add(msg)
         if new is not None:
-            self.companion.set_mission(self._from_here(new))
+            flown = self._from_here(new)
+            self.companion.set_mission(flown)
+            self._lead = len(flown.waypoints) - len(new.waypoints)
+            self._count, self.wp = len(new.waypoints), 0
             self.done, self.started_t, self.done_t = False, self.companion.t, None
             self.base_at_end, self.at_base = None, False  # the station is back: its plan
             self._event(f"flying plan {self.plans.current} ({len(new.waypoints)} waypoints"
@@ -310,10 +319,13 @@ class PlanFollower:
         c = self.companion
         if self.plans.current is None or self.done or c.path is None:
             return
-        if self.plans.trigger.due(c.t, c.path.i):  # type: ignore[attr-defined]
+        i = c.path.i  # type: ignore[attr-defined]
+        self.wp = max(self.wp, min(i - self._lead, self._count - 1))
+        if self.plans.trigger.due(c.t, i):
             self.send_command(wire.CommandCode.REQUEST_RELAY_CONFIG,
                               [float(SECOND_RELAY_CONFIG)])
         if c.finished:
+            self.wp = self._count
             self._event(f"plan {self.plans.current} done at t={c.t:.1f} s, loitering")
             if self.base_at_end is not None:
                 self.go_to_base(self.base_at_end)

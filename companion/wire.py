@@ -17,7 +17,7 @@ every field's type and range (and cross-field rules such as equal list lengths);
 :func:`decode` logs one line and returns ``None`` for a bad message, it never
 raises. :func:`decode_strict` raises :class:`WireError` instead.
 
-Key expressions (Zenoh) are ``albatross/v1/<topic>/<sender>``; see :func:`key_for`.
+Key expressions (Zenoh) are ``albatross/v2/<topic>/<sender>``; see :func:`key_for`.
 """
 
 from __future__ import annotations
@@ -72,7 +72,7 @@ log = logging.getLogger(__name__)
 drops = DropLog(log, "message")
 
 #: Protocol version carried by every message; a receiver drops any other.
-WIRE_VERSION = 1
+WIRE_VERSION = 2
 #: Root of every key expression.
 KEY_PREFIX = f"albatross/v{WIRE_VERSION}"
 #: ``target`` value addressing every agent.
@@ -260,6 +260,13 @@ class State(Message, kw_only=True):
     vz: Speed = 0.0
     pos_std: Std = 0.0
     battery: Unit = 1.0
+    #: A fixed-wing's progress through its plans (MAVLink's MISSION_CURRENT for our own):
+    #: the id of the plan it flies or last flew (0: none yet), and the index of that
+    #: plan's waypoint it flies towards, its two halves taken as one route (the number of
+    #: waypoints once the plan is flown to its end; where it left off, for a plan it left). The
+    #: station follows a route by them through the stretches where it heard nothing.
+    plan_id: Seq = 0
+    wp: Annotated[int, msgspec.Meta(ge=0, le=2048)] = 0
 
 
 class RangeSet(Message, kw_only=True):
@@ -529,7 +536,7 @@ def topic_of(msg: Message | type[Message]) -> str:
 
 
 def key_for(msg: Message) -> str:
-    """Key expression of a message: ``albatross/v1/<topic>/<sender>``."""
+    """Key expression of a message: ``albatross/v2/<topic>/<sender>``."""
     return f"{KEY_PREFIX}/{msg.TOPIC}/{msg.sender}"
 
 
@@ -537,7 +544,7 @@ _ASCII_DIGITS = frozenset("0123456789")
 
 
 def parse_key(key: str) -> tuple[str, int]:
-    """Split ``albatross/v1/<topic>/<sender>`` into (topic, sender); WireError if bad.
+    """Split ``albatross/v2/<topic>/<sender>`` into (topic, sender); WireError if bad.
 
     The sender must be plain ASCII digits, 0..65535: ``str.isdigit`` also accepts other
     scripts' digits and superscripts, some of which ``int`` refuses (a crash), others it

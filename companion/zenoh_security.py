@@ -20,7 +20,7 @@ that at the transport:
   under its own id, the operator only its requests.
 
 Zenoh matches a rule's key expression against a message's key; a subscription's expression
-(``albatross/v1/*/*``) is a superset of any single key and would match no narrower rule, so
+(``albatross/v2/*/*``) is a superset of any single key and would match no narrower rule, so
 subscriptions are allowed on ``**`` (Zenoh's manual, "Guidelines for configuring ACL").
 
 This module imports nothing from the ground station or the simulator: the keys of their

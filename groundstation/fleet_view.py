@@ -90,15 +90,18 @@ class FlightTracker:
     def clear(self) -> None:
         self.states, self.flown_t = {}, None
 
-    def on_state(self, msg: wire.State, acked: bool, t: float, at_end: bool = True) -> None:
+    def on_state(self, msg: wire.State, acked: bool, t: float, at_end: bool = True,
+                 flown: bool = False) -> None:
         """Note a fixed-wing's progress from its State at station time ``t``; ``acked``:
         it has acknowledged its plan (a State saying SEARCH may be of an older one);
         ``at_end``: it is at its route's end (a LOITER elsewhere, a pilot's hold, is not
-        the plan flown)."""
+        the plan flown); ``flown``: it has said it flew the plan to its end (wherever it
+        loiters now: over the base, the station lost on the way)."""
         state = self.states.get(msg.sender)
-        if state is FlightState.SENT and msg.mode == wire.Mode.SEARCH and acked:
-            self.states[msg.sender] = FlightState.FLYING
-        elif state is FlightState.FLYING and msg.mode == wire.Mode.LOITER and at_end:
+        if state is FlightState.SENT and acked and (msg.mode == wire.Mode.SEARCH or flown):
+            self.states[msg.sender] = state = FlightState.FLYING
+        if state is FlightState.FLYING and (flown or (msg.mode == wire.Mode.LOITER
+                                                      and at_end)):
             self.states[msg.sender] = FlightState.DONE
             log.info("%s has flown its plan", self.names.get(msg.sender, str(msg.sender)))
             if all(v is FlightState.DONE for v in self.states.values()):

@@ -4,7 +4,9 @@ A fixed-wing the station has lost (:mod:`groundstation.vehicle_loss`) flies none
 that the station can count on, and a target on its route would wait until the search's
 time limit. :class:`RouteProgress` follows every fixed-wing of the current plan along its
 route from its States (as the re-tasking does: :class:`groundstation.retask.FlownRoute`),
-so that at a loss the station knows what each has not flown yet:
+and from the progress each State reports (``wire.State`` ``plan_id`` and ``wp``: what a
+vehicle flew where the station heard nothing of it counts once it is heard), so that at a
+loss the station knows what each has not flown yet:
 
 * informed: the visits whose pass a vehicle has not finished (:meth:`RouteProgress.
   unvisited`; the ones re-tasking took out stay out), re-planned among the fixed-wings
@@ -41,13 +43,15 @@ class RouteProgress:
         self.routes: dict[int, FlownRoute] = {}
         #: the plan's fixed-wing ids, in its order (vehicle k of its visits)
         self.order: list[int] = []
+        #: per fixed-wing id, the id of the plan its followed route was sent under
+        self.plan_ids: dict[int, int] = {}
 
     def new_plan(self, plan: Plan, ids: Mapping[str, int],
                  msgs: Mapping[int, list[dict]]) -> None:
         """Follow the routes of ``plan`` as sent (``msgs``: per fixed-wing id, its two
         ``wire.Plan`` field sets; a vehicle sent none is not followed)."""
         self.order = [ids[vp.id] for vp in plan.vehicles]
-        self.routes = {}
+        self.routes, self.plan_ids = {}, {}
         for k, fid in enumerate(self.order):
             m = msgs.get(fid)
             if m is None:
@@ -57,6 +61,7 @@ class RouteProgress:
             if len(pts) >= 2:
                 self.routes[fid] = FlownRoute(k, np.array(pts, float), len(h0["waypoints"]),
                                               h0.get("relay_after", 0))
+                self.plan_ids[fid] = h0["plan_id"]
 
     def add(self, plan: Plan, ids: Mapping[str, int], msgs: Mapping[int, list[dict]]) -> None:
         """Follow also the routes of ``plan`` sent to some fixed-wings only (``msgs``), the
@@ -72,23 +77,37 @@ class RouteProgress:
                 self.order.append(fid)
             self.routes[fid] = FlownRoute(k, np.array(pts, float), len(m[0]["waypoints"]),
                                           m[0].get("relay_after", 0))
+            self.plan_ids[fid] = m[0]["plan_id"]
 
     def clear(self) -> None:
-        self.routes, self.order = {}, []
+        self.routes, self.order, self.plan_ids = {}, [], {}
 
-    def rerouted(self, fid: int, route: FlownRoute) -> None:
-        """Fixed-wing ``fid`` was sent ``route`` instead (re-tasking): follow that one."""
+    def rerouted(self, fid: int, route: FlownRoute, plan_id: int) -> None:
+        """Fixed-wing ``fid`` was sent ``route`` instead, as plan ``plan_id`` (re-tasking):
+        follow that one."""
         old = self.routes.get(fid)
+        self.plan_ids[fid] = plan_id
         self.routes[fid] = FlownRoute(route.k, route.waypoints.copy(), route.half0_len,
                                       route.relay_after, 1,
                                       old.pos if old is not None else None,
                                       old.vel if old is not None else None)
 
     def on_state(self, msg: wire.State) -> None:
-        """Follow a fixed-wing flying its route (a State saying SEARCH)."""
+        """Follow a fixed-wing flying its route (a State saying SEARCH), and take the
+        progress it reports on that route's plan (its ``wp``, whatever its mode: a vehicle
+        that flew its route's end unheard says so over the base)."""
         route = self.routes.get(msg.sender)
-        if route is not None and msg.mode == wire.Mode.SEARCH:
+        if route is None:
+            return
+        if msg.mode == wire.Mode.SEARCH:
             route.follow(msg.x, msg.y, msg.vx, msg.vy)
+        if msg.plan_id and msg.plan_id == self.plan_ids.get(msg.sender):
+            route.heading_to = max(route.heading_to, min(msg.wp, len(route.waypoints)))
+
+    def flown(self, fid: int) -> bool:
+        """Whether ``fid`` has said it flew its route to the end."""
+        r = self.routes.get(fid)
+        return r is not None and r.heading_to >= len(r.waypoints)
 
     def passed(self, fid: int) -> int:
         """Index of the waypoint ``fid`` flies towards (1: not seen flying yet)."""

@@ -314,9 +314,10 @@ class GroundStation:
         if self._plan_dropped(msg, prev):
             return  # (not done with it: sent the rest of its route again)
         p = self.delivery.pending.get(msg.sender)
-        self.flights.on_state(msg, p is not None and p.acked, self._t,
-                              at_end=self._at_route_end(msg))
         self.progress.on_state(msg)
+        self.flights.on_state(msg, p is not None and p.acked, self._t,
+                              at_end=self._at_route_end(msg),
+                              flown=self.progress.flown(msg.sender))
         self.retasker.on_state(msg, confirmed=self.confirmation is not None)
 
     def _at_route_end(self, msg: wire.State) -> bool:
@@ -336,12 +337,14 @@ class GroundStation:
         lost the plan it acknowledged (restarted before the station found it silent for
         ``lost_s``). It is sent the rest of its route under a new id, once per plan (True);
         otherwise False. A vehicle a pilot took back says RELEASED first, and then LOITER
-        while an operator's ENGAGE waits for the autopilot: that plan is not lost."""
+        while an operator's ENGAGE waits for the autopilot: that plan is not lost. Nor is
+        the plan of one whose State still names it (it loiters over the base, the station
+        lost while it flew out of reach)."""
         fid = msg.sender
         p = self.delivery.pending.get(fid)
         route = self.progress.routes.get(fid)
         if (msg.mode != wire.Mode.LOITER or prev not in (wire.Mode.SEARCH, wire.Mode.TRANSIT)
-                or p is None or not p.acked or p.transit
+                or p is None or not p.acked or p.transit or msg.plan_id == p.plan_id
                 or route is None or self.flights.states.get(fid) is not FlightState.FLYING
                 or self._resent.get(fid) == p.plan_id or not self._replannable()
                 or self.plan is None):
@@ -604,7 +607,7 @@ class GroundStation:
         h0 = route.half0_len
         self.delivery.send(fid, plan_halves(fid, self.plan_id, speed, pts[:h0], pts[h0:],
                                             relay_after=min(route.relay_after, h0)))
-        self.progress.rerouted(fid, route)
+        self.progress.rerouted(fid, route, self.plan_id)
         if self.plan is not None and self.plan.informed is not None:
             self.skipped.append((self._t, self.names[fid],
                                  self.plan.informed.visits[route.k][j]))
@@ -649,6 +652,14 @@ class GroundStation:
             return
         plan = self.plan
         assert plan is not None
+        if fid in self.progress.routes and fid in self.delivery.pending:
+            # Nothing of its route went to another while it was lost (none was left to fly
+            # it): it flies on with its own, the progress it reports counted. Re-planned
+            # from where the station last heard it, it would fly the same visit again.
+            self._lost_share.pop(fid, None)
+            self.message = f"{name} back: it flies on with its plan"
+            log.info(self.message)
+            return
         if plan.strategy == "informed":
             self.replan(t, f"{name} back")
             return

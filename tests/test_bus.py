@@ -23,12 +23,12 @@ from companion.wire import Role, State, encode, key_for
 
 
 def test_key_matching():
-    assert key_matches("albatross/v1/*/*", "albatross/v1/state/3")
-    assert key_matches("albatross/**", "albatross/v1/state/3")
-    assert key_matches("albatross/**/3", "albatross/v1/state/3")
+    assert key_matches("albatross/v2/*/*", "albatross/v2/state/3")
+    assert key_matches("albatross/**", "albatross/v2/state/3")
+    assert key_matches("albatross/**/3", "albatross/v2/state/3")
     assert key_matches("a/**", "a")
-    assert not key_matches("albatross/v1/*", "albatross/v1/state/3")
-    assert not key_matches("albatross/v1/ranges/*", "albatross/v1/state/3")
+    assert not key_matches("albatross/v2/*", "albatross/v2/state/3")
+    assert not key_matches("albatross/v2/ranges/*", "albatross/v2/state/3")
 
 
 def test_memory_bus_delivers_in_order_not_to_self():
@@ -98,9 +98,9 @@ def test_typed_layer_and_bad_messages_on_every_topic(caplog, monkeypatch):
             for data in _bad_variants(m).values():
                 tx.publish(key_for(m), data)
                 n_bad += 1
-            tx.publish(f"albatross/v1/{m.TOPIC}/{m.sender + 1}", encode(m))  # wrong key
+            tx.publish(f"albatross/v2/{m.TOPIC}/{m.sender + 1}", encode(m))  # wrong key
             n_bad += 1
-        tx.publish("albatross/v1/nosuchtopic/1", encode(samples()[0]))
+        tx.publish("albatross/v2/nosuchtopic/1", encode(samples()[0]))
         n_bad += 1
         rx.poll()  # must not raise
     assert got == []
@@ -166,7 +166,8 @@ def test_real_zenoh_loopback_round_trip_and_bad_message(caplog, monkeypatch):
                 bad[0] = 99
                 a.publish(key_for(good), msgspec.msgpack.encode(bad))
                 a.publish(key_for(good), encode(good)[:-1])
-                expected += [f"dropped message on {key_for(good)}: version 99, expected 1",
+                expected += [f"dropped message on {key_for(good)}: version 99, expected "
+                             f"{wire.WIRE_VERSION}",
                              f"dropped message on {key_for(good)}: bad"]
             m2 = State(sender=1, seq=2, t=2.0, role=Role.RELAY)
             send(a, m2)

@@ -60,10 +60,10 @@ def test_bridge_drops_beyond_range_and_rejects_malformed_frames(caplog):
     bridge.drops.every_s = 0.0  # a line for each bad frame (no rate limit)
     pos = {0: (0.0, 0.0, 0.0), 5: (300.0, 0.0, 0.0), 7: (800.0, 0.0, 0.0)}
     payload = b"x" * 60
-    out = bridge.route(tx_key(0), encode_tx("albatross/v1/state/0", payload), pos, 0.0)
+    out = bridge.route(tx_key(0), encode_tx("albatross/v2/state/0", payload), pos, 0.0)
     assert [k for k, _ in out] == [rx_key(5)]  # 7 is 800 m away: beyond d_max = 500 m
     frame = decode_rx(out[0][1])
-    assert (frame.tx, frame.key, frame.payload) == (0, "albatross/v1/state/0", payload)
+    assert (frame.tx, frame.key, frame.payload) == (0, "albatross/v2/state/0", payload)
     assert bridge.stats.out_of_range == 1 and bridge.stats.delivered == 1
     with caplog.at_level(logging.WARNING, logger="sitl.radio.bridge"):
         assert bridge.route(tx_key(5), b"\x93\x01garbage", pos, 0.0) == []
@@ -227,6 +227,62 @@ def test_a_plan_is_flown_from_where_the_fixed_wing_is_and_asks_for_the_relays_as
                         waypoints=[(-300.0, 900.0, 100.0), (0.0, 900.0, 100.0)]))
     f.on_plan(wire.Plan(sender=0, seq=6, t=0.0, target=101, plan_id=3, half=1, speed=25.0))
     assert flown[-1].waypoints == ((-300.0, 900.0, 100.0), (0.0, 900.0, 100.0))
+
+
+def test_a_fixed_wing_s_state_tells_its_plan_and_the_plan_s_waypoint_it_flies_towards():
+    """MISSION_CURRENT for our own plans: the State names the plan flown and the index of its
+    waypoint the vehicle flies towards (the waypoint put first not counted), the plan's
+    waypoint count once flown to its end, and where it left off for a plan it left."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from companion.plan_follower import PlanFollower
+
+    comp = SimpleNamespace(t=0.0, mission=None, path=None, finished=False, altitude=100.0,
+                           pos_std=3.0, kf=SimpleNamespace(position=np.array([0.0, -10.0]),
+                                                           velocity=np.array([0.0, 25.0])))
+
+    def set_mission(m):
+        comp.mission, comp.path = m, SimpleNamespace(i=1)
+
+    comp.set_mission = set_mission
+    comp.hold_at_last_waypoint = lambda radius: None
+    f = PlanFollower(101, comp, lambda code, params: None, radius=76.0)
+    assert (f.own_state().plan_id, f.own_state().wp) == (0, 0)  # no plan yet
+    wps = [(0.0, 80.0, 100.0), (-300.0, 150.0, 100.0), (-300.0, 600.0, 100.0)]
+    for h, half in enumerate((wps, [(-300.0, 900.0, 100.0)])):
+        f.on_plan(wire.Plan(sender=0, seq=h, t=0.0, target=101, plan_id=4, half=h,
+                            speed=25.0, waypoints=half))
+    assert len(comp.mission.waypoints) == 5  # the vehicle's own estimate put first
+    seen = []
+    for i in (1, 2, 3, 4):  # mission index i: the plan's waypoint i - 1
+        comp.path.i = i
+        f.step()
+        me = f.own_state()
+        seen.append((me.plan_id, me.wp))
+    assert seen == [(4, 0), (4, 1), (4, 2), (4, 3)]
+    comp.finished = True
+    f.step()
+    assert (f.own_state().plan_id, f.own_state().wp) == (4, 4)  # flown to its end
+    # a new plan, left halfway for the base (the station lost, ``return``)
+    comp.finished = False
+    comp.kf.position = np.array([-300.0, 900.0])
+    for h, half in enumerate(([(-300.0, 900.0, 100.0), (0.0, 900.0, 100.0),
+                               (0.0, 1200.0, 100.0)], [])):
+        f.on_plan(wire.Plan(sender=0, seq=5 + h, t=0.0, target=101, plan_id=5, half=h,
+                            speed=25.0, waypoints=half))
+    assert (f.own_state().plan_id, f.own_state().wp) == (5, 0)
+    comp.path.i = 2
+    f.step()
+    f.go_to_base((0.0, 0.0, 100.0))
+    comp.path.i = 3
+    f.step()
+    assert (f.own_state().plan_id, f.own_state().wp) == (5, 2)
+    m = f.own_state()
+    st = wire.State(sender=101, seq=1, role=int(wire.Role.FIXED_WING), mode=int(m.mode),
+                    plan_id=m.plan_id, wp=m.wp)
+    assert wire.decode_strict(wire.encode(st)) == st
 
 
 def test_layout_has_every_vehicle_and_links_companions_only_to_the_world(tmp_path):

@@ -40,10 +40,10 @@ def test_parse_key_refuses_digits_int_reads_otherwise():
     for sid in ("\u0661", "\u00b2", "\uff11", "\U0001d7d9", "1\u0662", "+1", " 1", "1_0",
                 "65536", "", "0x1"):
         with pytest.raises(wire.WireError):
-            wire.parse_key(f"albatross/v1/state/{sid}")
+            wire.parse_key(f"albatross/v2/state/{sid}")
         assert wire.decode(wire.encode(wire.State(sender=1, seq=0, role=1)),
-                           f"albatross/v1/state/{sid}") is None
-    assert wire.parse_key("albatross/v1/state/65535") == ("state", 65535)
+                           f"albatross/v2/state/{sid}") is None
+    assert wire.parse_key("albatross/v2/state/65535") == ("state", 65535)
 
 
 def test_a_forged_sender_is_refused_and_a_handler_error_does_not_end_the_loop():
@@ -62,12 +62,12 @@ def test_a_forged_sender_is_refused_and_a_handler_error_does_not_end_the_loop():
     node.on(wire.State, boom)
     node.on(None, got.append)
     ok = wire.State(sender=21, seq=1, role=2)
-    raw.publish("albatross/v1/state/21", wire.encode(ok))
-    raw.publish("albatross/v1/state/22", wire.encode(wire.State(sender=22, seq=1, role=2)))
-    raw.publish("albatross/v1/state/22", wire.encode(ok))  # claimed sender is not the key's
-    raw.publish("albatross/v1/ranges/21", wire.encode(wire.RangeSet(
+    raw.publish("albatross/v2/state/21", wire.encode(ok))
+    raw.publish("albatross/v2/state/22", wire.encode(wire.State(sender=22, seq=1, role=2)))
+    raw.publish("albatross/v2/state/22", wire.encode(ok))  # claimed sender is not the key's
+    raw.publish("albatross/v2/ranges/21", wire.encode(wire.RangeSet(
         sender=21, seq=2, peers=[101, 5000], ranges=[10.0, 20.0])))  # a peer nobody flies
-    raw.publish("albatross/v1/detack/21", wire.encode(wire.DetectionAck(
+    raw.publish("albatross/v2/detack/21", wire.encode(wire.DetectionAck(
         sender=21, seq=3, target=101, seqs=[1])))  # only the station acknowledges
     node.poll()
     assert got == [ok]

@@ -193,12 +193,12 @@ def test_range_sets_travel_two_hops_states_the_whole_chain():
 
 
 def test_forwarded_copies_are_shared_and_the_original_untouched():
-    m = wire.decode(wire.encode(wire.State(sender=1, seq=4, role=1)), "albatross/v1/state/1")
+    m = wire.decode(wire.encode(wire.State(sender=1, seq=4, role=1)), "albatross/v2/state/1")
     a, b = MeshRouter(5, relay=True), MeshRouter(6, relay=True)
     fa, fb = a.on_receive(m).forward, b.on_receive(m).forward
     assert fa is fb and fa.hops == 1 and m.hops == 0
     # The same message decoded again is the same (cached) object: same copy again.
-    again = wire.decode(wire.encode(wire.State(sender=1, seq=4, role=1)), "albatross/v1/state/1")
+    again = wire.decode(wire.encode(wire.State(sender=1, seq=4, role=1)), "albatross/v2/state/1")
     assert MeshRouter(7, relay=True).on_receive(again).forward == fa
 
 
@@ -253,9 +253,9 @@ def test_mesh_node_drops_a_malformed_message_with_one_log_line(caplog):
     node.on(None, got.append)
     good = wire.encode(wire.State(sender=1, seq=0, role=1))
     with caplog.at_level(logging.WARNING):
-        raw.publish("albatross/v1/state/1", b"\x93garbage")
-        raw.publish("albatross/v1/ranges/1", good)  # a State on the RangeSet key
-        raw.publish("albatross/v1/state/1", good)
+        raw.publish("albatross/v2/state/1", b"\x93garbage")
+        raw.publish("albatross/v2/ranges/1", good)  # a State on the RangeSet key
+        raw.publish("albatross/v2/state/1", good)
         node.poll()
     assert [m.seq for m in got] == [0] and node.router.stats.received == 1
     assert len([r for r in caplog.records if "dropped message" in r.getMessage()]) == 2

@@ -7,7 +7,9 @@ plan, the radar simulation of layout 50, and the scripted mesh traffic of
 informed plan of layout 50 of the default scenario was pinned again once ``albatross plan``
 made it as the missions fly it (``informed_seed50_made_at``: the mission's own sea, base
 radar and ground station, :mod:`sitl.world.sea`). A refactor that changes a plan, a
-message or its timing fails here.
+message or its timing fails here. Wire version 2 (a State's plan progress) re-pinned the
+station's traffic with every event checked equal to the old one but for the version and the
+State's two new fields (left at 0 in the station's own States); only the digests moved.
 """
 
 from __future__ import annotations

@@ -492,3 +492,70 @@ def test_a_lone_fixed_wing_s_replan_aims_no_pass_outside_the_search_area():
     assert ((aims[:, 1] >= y0 - ZONE_MARGIN_M) & (aims[:, 1] <= y1 + ZONE_MARGIN_M)).all()
     # (the unclamped prediction of the easternmost is far out: the test tests something)
     assert max(v.at(t, old.t_map)[0] for v in east) > x1 + 1000.0
+
+
+def test_a_lone_fixed_wing_heard_again_flies_on_and_what_it_flew_unheard_counts(caplog):
+    """fw1 is lost and fw2 flies the search alone; fw2 then flies out of the mesh's reach
+    and is lost too (no one is left to re-plan for). Heard again, it is not re-planned (it
+    would fly the same visit again, out of reach again: the loop that ran searches to their
+    limit); the progress its State reports counts, the visits it flew unheard are flown;
+    and a State saying its plan is flown ends the plan, and the round, although it loiters
+    over the base."""
+    s, f, t = _informed_fleet()
+    gs = f.gs
+    _acks(f, t)
+    w1, w2 = _route(f, "fw1"), _route(f, "fw2")
+    t += 1.0
+    f.fly("fw1", t, w1, 1)
+    f.fly("fw2", t, w2, 1)
+    f.step(t)
+    silent1 = t
+    while t < silent1 + gs.loss.lost_s + 0.5:  # fw1 silent: lost, fw2 flies it all
+        t += 0.5
+        f.fly("fw2", t, w2, 1)
+        f.step(t)
+    assert gs.loss.is_lost(f.ids["fw1"]) and gs.replans == 1
+    fw2 = f.ids["fw2"]
+    _acks(f, t)
+    f.step(t)
+    w = _route(f, "fw2")
+    plan_id = gs.pending[fw2].plan_id
+    assert gs.pending[fw2].acked and gs.progress.plan_ids[fw2] == plan_id
+    node = f.nodes["fw2"]
+
+    def report(t, k, mode=wire.Mode.SEARCH, xy=None, wp=None):
+        x, y = (w[k] if xy is None else xy)
+        node.send(node.make(wire.State, t=t, role=int(wire.Role.FIXED_WING), mode=int(mode),
+                            x=float(x), y=float(y), vx=0.0, vy=25.0, plan_id=plan_id,
+                            wp=k if wp is None else wp))
+        f.step(t)
+
+    for _ in range(2):
+        t += 1.0
+        report(t, 1)
+    visits = gs.plan.informed.visits
+    ends = [int(np.flatnonzero(np.hypot(*(w - v.spiral[-1]).T) < 1.5)[0]) for v in visits[0]]
+    before = gs.progress.unvisited(visits)
+    h = gs.progress.passed(fw2)
+    silent2 = t
+    while t < silent2 + gs.loss.lost_s + 0.5:  # fw2 out of reach: lost, nobody to fly it
+        t += 0.5
+        f.step(t)
+    assert gs.loss.is_lost(fw2) and gs.replans == 1
+    # heard again far along its route (two more passes flown unheard)
+    k = [e for e in ends if e >= h][1] + 1
+    caplog.set_level(logging.INFO)
+    t += 1.0
+    report(t, k)
+    assert not gs.loss.is_lost(fw2) and gs.replans == 1, "re-planned: the loop"
+    assert gs.pending[fw2].plan_id == plan_id and "fw2 back: it flies on" in caplog.text
+    left = gs.progress.unvisited(visits)
+    assert [id(v) for v in left] == [id(v) for v, e in zip(visits[0], ends, strict=True) if e >= k]
+    assert len(left) == len(before) - 2
+    # it flies its route's end unheard and comes back to loiter over the base
+    t += 60.0
+    bx, by, _ = s.fleet.base_station
+    report(t, k, wire.Mode.LOITER, xy=(bx, by), wp=len(w))
+    assert "fw2 has flown its plan" in caplog.text
+    assert "round 2 of the search: plan 2 flown" in caplog.text  # the next round, at once
+    assert "is lost (a restarted companion)" not in caplog.text  # it said it flew it

@@ -48,7 +48,7 @@ def test_every_type_round_trips_with_its_key():
         data = encode(m)
         back = decode_strict(data, key_for(m))
         assert back == m and type(back) is type(m)
-        assert key_for(m) == f"albatross/v1/{m.TOPIC}/{m.sender}"
+        assert key_for(m) == f"albatross/v2/{m.TOPIC}/{m.sender}"
         topics.add(m.TOPIC)
     assert topics == set(wire.TOPICS)
 
@@ -165,12 +165,12 @@ def test_field_and_cross_field_rules():
 def test_key_must_match_message():
     m = samples()[0]
     with pytest.raises(WireError):
-        decode_strict(encode(m), "albatross/v1/ranges/11")  # wrong topic
+        decode_strict(encode(m), "albatross/v2/ranges/11")  # wrong topic
     with pytest.raises(WireError):
-        decode_strict(encode(m), "albatross/v1/state/12")  # wrong sender
+        decode_strict(encode(m), "albatross/v2/state/12")  # wrong sender
     with pytest.raises(WireError):
-        decode_strict(encode(m), "albatross/v2/state/11")
-    assert decode_strict(encode(m), "albatross/v1/state/11") == m
+        decode_strict(encode(m), "albatross/v1/state/11")  # a version not ours
+    assert decode_strict(encode(m), "albatross/v2/state/11") == m
 
 
 def test_constructor_checks_kind():

@@ -153,7 +153,7 @@ def _forged_key(rng: random.Random, topic: str, sender: int) -> str:
     if k == 8:
         return rng.choice([f"{wire.KEY_PREFIX}/{topic}/-1", f"{wire.KEY_PREFIX}/{topic}/",
                            f"{wire.KEY_PREFIX}/{topic}/65536", f"{wire.KEY_PREFIX}/{topic}/0x1",
-                           f"{wire.KEY_PREFIX}/{topic}/{sender}/x", "albatross/v2/state/1",
+                           f"{wire.KEY_PREFIX}/{topic}/{sender}/x", "albatross/v1/state/1",
                            f"{wire.KEY_PREFIX}/{topic}/ 1", f"{wire.KEY_PREFIX}/{topic}/1" * 40])
     return f"{wire.KEY_PREFIX}/{topic}/{sender:05d}"
 
