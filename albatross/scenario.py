@@ -207,6 +207,10 @@ class VesselSpec(_S):
     zone_margin_m: Annotated[float, _r(0.0, MAX_COORD_M)] = 30.0
     #: minimum distance between two vessels [m]
     min_separation_m: Annotated[float, _r(0.0, 1000.0)] = 30.0
+    #: a vessel keeps to the search zone, turning back at its edge (the zone is the area the
+    #: target is searched in, as MBZIRC's arena; false: they sail out of it, most targets
+    #: within the hour)
+    keep_in_zone: bool = True
 
 
 class Anchor(_S):
@@ -254,6 +258,11 @@ class Scenario(_S):
     vessels: VesselSpec = msgspec.field(default_factory=VesselSpec)
     fleet: Fleet = msgspec.field(default_factory=Fleet)
     mission: Mission = msgspec.field(default_factory=Mission)
+
+    def vessel_bounds(self) -> tuple[float, float, float, float] | None:
+        """The box the vessels keep to (``vessels.keep_in_zone``: the zone's; they keep off
+        the coast then too, :func:`sitl.world.vessels.turn_back`), or None."""
+        return self.zone.bounds() if self.vessels.keep_in_zone else None
 
     @property
     def coast_polygon(self) -> np.ndarray:

@@ -37,12 +37,13 @@ SPEED = 25.0
 
 
 def scenario():
-    """The default scenario shrunk to a 1 km x 1.2 km zone, two fixed-wings, five vessels."""
+    """The default scenario shrunk to a 1 km x 1.2 km zone, two fixed-wings, five vessels
+    (free to sail out of the zone, as when the traffic was pinned: it pins the station)."""
     s = default_scenario()
     return R(s, name="trace",
              zone=R(s.zone, x_min=-500.0, x_max=500.0, y_min=100.0, y_max=1300.0,
                     split_y=700.0),
-             coast=R(s.coast, polygon=[]), vessels=R(s.vessels, n_others=4),
+             coast=R(s.coast, polygon=[]), vessels=R(s.vessels, n_others=4, keep_in_zone=False),
              radar=R(s.radar, duration_s=10.0),
              fleet=R(s.fleet, fixed_wings=["fw1", "fw2"], relays=[f"r{i}" for i in range(1, 6)],
                      informed_fixed_wings=2,

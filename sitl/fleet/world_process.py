@@ -124,7 +124,8 @@ class WorldProcess:
         self.ranging = SimRanging(lambda: {i: p for i, p in positions.items() if i != BASE_ID},
                                   np.random.default_rng([opts.seed, 7]))
         # The mission's sea and base radar, as the in-process world steps them.
-        self.sea = Sea(place_vessels(s, np.random.default_rng(opts.seed)), opts.seed)
+        self.sea = Sea(place_vessels(s, np.random.default_rng(opts.seed)), opts.seed,
+                       s.vessel_bounds(), s.coast_polygon)
         self.radar = BaseRadar(s, opts.seed)
         self.ranging_addr = {ids[n]: ("127.0.0.1", p)
                              for n, p in (opts.ranging_ports or {}).items()}

@@ -502,7 +502,7 @@ def run_search(scenario: Scenario, strategy: str, seed: int = 0,
                                  retask=retask and informed, grace_s=grace_s,
                                  rounds=stop_at_confirmation, sweep=sweep,
                                  objective=objective, anytime=anytime and informed)
-    world.set_vessels(vessels)
+    world.set_vessels(vessels, s.vessel_bounds(), s.coast_polygon)
     if informed:
         world.add_radar(BaseRadar(s, seed), RadarScan.message)
     styles = shipped_styles()

@@ -142,7 +142,7 @@ def simulated_informed_plan(scenario: Scenario, vessels: Sequence[VesselPlacemen
     make no plan (a map without a candidate). ``objective``: the station's
     (:class:`~groundstation.station.GroundStation`)."""
     s = scenario
-    sea, radar = Sea(vessels, seed), BaseRadar(s, seed)
+    sea, radar = Sea(vessels, seed, s.vessel_bounds(), s.coast_polygon), BaseRadar(s, seed)
     station = GroundStation(s, MeshNode(MemoryHub().connect(0), MeshRouter(0, relay=False)),
                             seed=seed, spiral_rings=spiral_rings, objective=objective)
     station.start_search(op.SearchRequest(op.OPERATOR_VERSION, "plan", "informed"), 0.0)

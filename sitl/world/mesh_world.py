@@ -366,9 +366,12 @@ class MeshWorld:
         return agent
 
     # -- vessels and cameras ----------------------------------------------------------------
-    def set_vessels(self, placements: Sequence[VesselPlacement]) -> None:
-        """Put vessels in the world (:class:`sitl.world.sea.Sea`, from the seed)."""
-        self.sea = Sea(placements, self.seed)
+    def set_vessels(self, placements: Sequence[VesselPlacement],
+                    bounds: tuple[float, float, float, float] | None = None,
+                    land: np.ndarray | None = None) -> None:
+        """Put vessels in the world (:class:`sitl.world.sea.Sea`, from the seed), kept within
+        ``bounds`` (the scenario's ``vessel_bounds()``) and off ``land``."""
+        self.sea = Sea(placements, self.seed, bounds, land)
 
     def add_camera(self, agent: Agent, camera: Any, rate_hz: float = DEFAULT_RATE_HZ,
                    min_score: float = 0.3) -> Any:

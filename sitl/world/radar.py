@@ -34,6 +34,7 @@ import numpy as np
 from albatross.scenario import Radar, Scenario, VesselPlacement, point_in_polygon
 from groundstation import local_wire as op
 from groundstation.radarmap import RadarReturns
+from sitl.world.vessels import turn_back
 
 __all__ = ["RadarScan", "ShipRadar", "simulate_radar", "detection_probability",
            "SOURCE_FALSE_ALARM", "SOURCE_CLUTTER"]
@@ -169,6 +170,7 @@ def simulate_radar(scenario: Scenario, vessels: list[VesselPlacement],
     """
     p = scenario.radar
     radar = ShipRadar(p, scenario.coast_polygon)
+    bounds = scenario.vessel_bounds()
     lengths_by_type = hull_lengths()
     lengths = np.array([lengths_by_type.get(v.letter, p.reference_length_m) for v in vessels])
     xy = np.array([[v.x, v.y] for v in vessels], float).reshape(-1, 2)
@@ -183,6 +185,8 @@ def simulate_radar(scenario: Scenario, vessels: list[VesselPlacement],
         # advance one revolution (same kinematics as sitl.world.vessels.step_vessel)
         dt = p.scan_period_s
         hd = (hd + rng.normal(0.0, turn_sigma_rad_s * math.sqrt(dt), len(hd))) % (2 * math.pi)
+        if bounds is not None:
+            hd = turn_back(xy[:, 0], xy[:, 1], hd, sp * dt, bounds, scenario.coast_polygon)
         xy = xy + sp[:, None] * np.stack([np.sin(hd), np.cos(hd)], axis=1) * dt
     final = [VesselPlacement(v.letter, float(x), float(y), float(h), v.speed, v.target)
              for v, (x, y), h in zip(vessels, xy, hd, strict=True)]

@@ -7,7 +7,8 @@ very same objects on the same schedule, so that ``albatross plan`` shows the inf
 mission of that seed flies.
 
 * :class:`Sea`: the vessels (appearances drawn from ``[seed, 29]``), each moved once a second
-  from t = 1 s on (:func:`sitl.world.vessels.step_vessel`, headings from ``[seed, 23]``);
+  from t = 1 s on (:func:`sitl.world.vessels.step_vessel`, headings from ``[seed, 23]``),
+  turning back at the edge of the scenario's ``vessel_bounds()`` (the zone, by default);
 * :class:`BaseRadar`: a revolution every ``radar.scan_period_s`` from t = 0 on
   (:class:`sitl.world.radar.ShipRadar`, noise from ``[seed, 13]``), of the vessels where the
   sea has them when the revolution starts.
@@ -30,20 +31,25 @@ _EPS = 1e-9
 
 
 class Sea:
-    """The vessels of ``placements`` (same order), moved once a second from t = 1 s on."""
+    """The vessels of ``placements`` (same order), moved once a second from t = 1 s on,
+    kept within ``bounds`` (x_min, x_max, y_min, y_max; None: free to sail anywhere) and,
+    so kept, off ``land`` (a polygon)."""
 
-    def __init__(self, placements: Sequence[VesselPlacement], seed: int) -> None:
+    def __init__(self, placements: Sequence[VesselPlacement], seed: int,
+                 bounds: tuple[float, float, float, float] | None = None,
+                 land: np.ndarray | None = None) -> None:
         rng = np.random.default_rng([seed, 29])
         self.vessels = [Vessel(p.letter, p.x, p.y, p.heading, p.speed,
                                sample_appearance(p.letter, rng)) for p in placements]
         self._rng = np.random.default_rng([seed, 23])
         self._next_s = 1.0  #: when the next one-second move is due
+        self.bounds, self.land = bounds, land
 
     def advance(self, t: float) -> None:
         """Make every one-second move due by time ``t``."""
         while t + _EPS >= self._next_s:
             for v in self.vessels:
-                step_vessel(v, 1.0, self._rng)
+                step_vessel(v, 1.0, self._rng, bounds=self.bounds, land=self.land)
             self._next_s += 1.0
 
     def placements(self) -> list[VesselPlacement]:

@@ -18,6 +18,7 @@ import msgspec
 import numpy as np
 
 from albatross.config import ConfigError, check_range, load_toml
+from albatross.scenario import point_in_polygon
 
 __all__ = [
     "VesselPart",
@@ -33,6 +34,7 @@ __all__ = [
     "vessel_faces",
     "vessel_corners",
     "step_vessel",
+    "turn_back",
 ]
 
 DATA_FILE = Path(__file__).with_name("data") / "vessel_types.toml"
@@ -230,11 +232,41 @@ def vessel_corners(vessel: Vessel, types: dict[str, VesselType] | None = None) -
     return np.concatenate([f for f, _ in vessel_faces(vessel, types)])
 
 
+def _mirror(x, y, h, step, bounds: tuple[float, float, float, float]) -> np.ndarray:
+    x0, x1, y0, y1 = bounds
+    dx = step * np.sin(h)
+    h = np.where(((x + dx < x0) & (dx < 0)) | ((x + dx > x1) & (dx > 0)), -h, h)
+    dy = step * np.cos(h)
+    return np.where(((y + dy < y0) & (dy < 0)) | ((y + dy > y1) & (dy > 0)), np.pi - h, h)
+
+
+def turn_back(x, y, heading, step, bounds: tuple[float, float, float, float],
+              land: np.ndarray | None = None):
+    """``heading`` (radians clockwise from north; floats or arrays alike) mirrored off each
+    edge of ``bounds`` (x_min, x_max, y_min, y_max) that a step of length ``step`` from
+    (x, y) would cross outwards: a vessel that keeps to an area turns back at its edge. A
+    vessel outside it heading in, or moving along an edge, keeps its heading. With ``land``
+    (a polygon, (n, 2)), one whose step would end ashore turns about."""
+    h = _mirror(x, y, np.asarray(heading, float), step, bounds)
+    if land is not None and len(land) >= 3:
+        ends = np.stack(np.broadcast_arrays(x + step * np.sin(h), y + step * np.cos(h)), -1)
+        ashore = point_in_polygon(ends.reshape(-1, 2), land).reshape(np.shape(h))
+        h = _mirror(x, y, np.where(ashore, h + np.pi, h), step, bounds)
+    h = np.mod(h, 2 * math.pi)
+    return float(h) if h.ndim == 0 else h
+
+
 def step_vessel(vessel: Vessel, dt: float, rng: np.random.Generator,
-                turn_sigma_rad_s: float = 0.02) -> None:
+                turn_sigma_rad_s: float = 0.02,
+                bounds: tuple[float, float, float, float] | None = None,
+                land: np.ndarray | None = None) -> None:
     """Advance a vessel by ``dt`` seconds: straight at its speed, heading doing a slow random
-    walk (σ ``turn_sigma_rad_s`` per √s)."""
+    walk (σ ``turn_sigma_rad_s`` per √s); with ``bounds``, turned back at their edge and
+    about before ``land`` (:func:`turn_back`). The random draws do not depend on either."""
     vessel.heading = (vessel.heading + rng.normal(0.0, turn_sigma_rad_s * math.sqrt(dt))) % (
         2 * math.pi)
+    if bounds is not None:
+        vessel.heading = turn_back(vessel.x, vessel.y, vessel.heading, vessel.speed * dt,
+                                   bounds, land)
     vessel.x += vessel.speed * math.sin(vessel.heading) * dt
     vessel.y += vessel.speed * math.cos(vessel.heading) * dt
