@@ -40,6 +40,7 @@ __all__ = [
     "swept_coverage",
     "uncovered_points",
     "first_seen_s",
+    "fold_into",
 ]
 
 
@@ -206,17 +207,32 @@ def uncovered_points(covered: np.ndarray, bounds: tuple[float, float, float, flo
     return np.stack([xs[i], ys[j]], axis=1)
 
 
+def fold_into(xy: np.ndarray, bounds: tuple[float, float, float, float]) -> np.ndarray:
+    """Points ``xy`` (n, 2) of a straight track folded into ``bounds`` (x_min, x_max, y_min,
+    y_max): the track mirrored at each edge it crosses, as a body that turns back there."""
+    x0, x1, y0, y1 = bounds
+    out = np.array(xy, float, copy=True)
+    for c, lo, hi in ((0, x0, x1), (1, y0, y1)):
+        w = hi - lo
+        if w > 0:
+            out[:, c] = lo + w - np.abs(np.mod(out[:, c] - lo, 2 * w) - w)
+    return out
+
+
 def first_seen_s(paths: list[np.ndarray], radius: float, footprint_width: float,
                  footprint_length: float, speed: float, target_xy: np.ndarray,
                  target_vel: np.ndarray, t_start: float = 0.0, t_target: float = 0.0,
-                 step_m: float = 10.0, ahead: float = 0.0) -> float:
+                 step_m: float = 10.0, ahead: float = 0.0,
+                 bounds: tuple[float, float, float, float] | None = None) -> float:
     """Earliest time [s] a footprint covers a target moving at constant velocity.
 
     The vehicles fly ``paths`` (fillets of ``radius``) at ``speed`` from time ``t_start``; the
     target is at ``target_xy`` at time ``t_target`` and moves at ``target_vel``. Only straight
     parts image (as in :func:`swept_coverage`); they are sampled every ``step_m`` metres.
     The footprint is centred ``ahead`` metres in front of the vehicle (0: the planners'
-    convention, centred on it; a forward-looking camera sees a rectangle further on).
+    convention, centred on it; a forward-looking camera sees a rectangle further on). With
+    ``bounds`` (x_min, x_max, y_min, y_max) the target's straight track is folded back at
+    their edges, as a vessel that keeps to the zone turns back at them.
     Returns ``inf`` if no footprint ever covers it.
     """
     p0 = np.asarray(target_xy, float)[:2]
@@ -236,6 +252,8 @@ def first_seen_s(paths: list[np.ndarray], radius: float, footprint_width: float,
             tau = t_start + (s + k) / speed
             pos = a + k[:, None] * u
             tgt = p0 + (tau - t_target)[:, None] * v
+            if bounds is not None:
+                tgt = fold_into(tgt, bounds)
             d = tgt - pos
             along = d @ u - ahead
             across = d @ np.array([-u[1], u[0]])

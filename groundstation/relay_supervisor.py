@@ -110,6 +110,13 @@ class RelayOrders:
         if sup.requested >= sup.fixed_wings:  # type: ignore[operator]
             self._order(sup.issue(t))
 
+    def wait_for(self, fid: int) -> None:
+        """Fixed-wing ``fid``, lost and back with its plan, is waited for again (the move has
+        not gone yet)."""
+        sup = self.supervisor
+        if sup is not None and sup.issued_at is None:
+            sup.fixed_wings = frozenset(sup.fixed_wings) | {fid}
+
     def order_config(self, orders: list[tuple[int, int, float, float, float]]) -> None:
         """Send these orders now, each ``(relay id, config, x, y, z)`` (relays re-placed
         after one is lost)."""

@@ -308,16 +308,19 @@ class GroundStation:
             return
         if not self.vehicles.on_state(msg, self._t):
             return
-        self._heard(msg.sender)
+        self._heard(msg.sender, msg)
         prev = self._prev_mode.get(msg.sender)
         self._prev_mode[msg.sender] = msg.mode
+        self.progress.on_state(msg)
         if self._plan_dropped(msg, prev):
             return  # (not done with it: sent the rest of its route again)
         p = self.delivery.pending.get(msg.sender)
-        self.progress.on_state(msg)
+        # (a State saying its plan is flown counts once it loiters: none flying says so)
         self.flights.on_state(msg, p is not None and p.acked, self._t,
                               at_end=self._at_route_end(msg),
-                              flown=self.progress.flown(msg.sender))
+                              flown=self.progress.flown(msg.sender)
+                              and msg.mode not in (wire.Mode.SEARCH, wire.Mode.TRANSIT))
+        self._lift_retask_route(msg.sender)
         self.retasker.on_state(msg, confirmed=self.confirmation is not None)
 
     def _at_route_end(self, msg: wire.State) -> bool:
@@ -338,14 +341,17 @@ class GroundStation:
         ``lost_s``). It is sent the rest of its route under a new id, once per plan (True);
         otherwise False. A vehicle a pilot took back says RELEASED first, and then LOITER
         while an operator's ENGAGE waits for the autopilot: that plan is not lost. Nor is
-        the plan of one whose State still names it (it loiters over the base, the station
-        lost while it flew out of reach)."""
+        the plan of one whose State says it flew it to its end (it loiters over the base,
+        the station lost on the way). One whose State names the plan short of its end left
+        it (``failsafe.gcs_loss_action`` ``return``): it is sent the rest from where it
+        says it left off."""
         fid = msg.sender
         p = self.delivery.pending.get(fid)
         route = self.progress.routes.get(fid)
         if (msg.mode != wire.Mode.LOITER or prev not in (wire.Mode.SEARCH, wire.Mode.TRANSIT)
-                or p is None or not p.acked or p.transit or msg.plan_id == p.plan_id
-                or route is None or self.flights.states.get(fid) is not FlightState.FLYING
+                or p is None or not p.acked or p.transit or route is None
+                or (msg.plan_id == p.plan_id and self.progress.flown(fid))
+                or self.flights.states.get(fid) is not FlightState.FLYING
                 or self._resent.get(fid) == p.plan_id or not self._replannable()
                 or self.plan is None):
             return False
@@ -355,10 +361,11 @@ class GroundStation:
         if sum(len(h) for h in left) < 2:
             return False
         name = self.names[fid]
-        log.warning("%s loiters %.0f m from its route's end: its plan %d is lost (a restarted "
-                    "companion); the rest is sent again", name,
+        why = (f"it left its plan {p.plan_id} at waypoint {msg.wp}" if msg.plan_id == p.plan_id
+               else f"its plan {p.plan_id} is lost (a restarted companion)")
+        log.warning("%s loiters %.0f m from its route's end: %s; the rest is sent again", name,
                     np.hypot(msg.x - route.waypoints[-1][0], msg.y - route.waypoints[-1][1]),
-                    p.plan_id)
+                    why)
         new = planner.replan_pattern(self.scenario, self.plan.strategy, [name],
                                      self._poses([name]), [left], [[], []])
         self._send_replan(new, self._t, f"{name} lost its plan", only=fid)
@@ -367,10 +374,10 @@ class GroundStation:
             self.flights.states[fid] = FlightState.SENT
         return True
 
-    def _heard(self, fid: int) -> None:
-        """``fid`` has said something: a lost vehicle is back."""
+    def _heard(self, fid: int, state: wire.State | None = None) -> None:
+        """``fid`` has said something (``state``: its State): a lost vehicle is back."""
         if self.loss.heard(fid, self._t):
-            self._on_back(fid, self._t)
+            self._on_back(fid, self._t, state)
 
     def _on_detection(self, msg: wire.Detection) -> None:
         if self._forged(msg):
@@ -641,9 +648,11 @@ class GroundStation:
             # its scan leg: not resent; the plan made at the radar map shares its work out
             self.delivery.pending.pop(fid)
 
-    def _on_back(self, fid: int, t: float) -> None:
-        """A lost ``fid`` is heard again: a fixed-wing of the search gets a plan (informed:
-        the visits left, shared out again with it; a pattern: the lanes it had left)."""
+    def _on_back(self, fid: int, t: float, state: wire.State | None = None) -> None:
+        """A lost ``fid`` is heard again (``state``: the State it was heard by, if one): a
+        fixed-wing of the search whose route no one took over flies on with it
+        (:meth:`_flies_on`); otherwise it gets a plan (informed: the visits left, shared out
+        again with it; a pattern: the lanes it had left)."""
         name = self.names[fid]
         if name in self.scenario.fleet.relays:
             self._relay_back(fid)
@@ -652,13 +661,7 @@ class GroundStation:
             return
         plan = self.plan
         assert plan is not None
-        if fid in self.progress.routes and fid in self.delivery.pending:
-            # Nothing of its route went to another while it was lost (none was left to fly
-            # it): it flies on with its own, the progress it reports counted. Re-planned
-            # from where the station last heard it, it would fly the same visit again.
-            self._lost_share.pop(fid, None)
-            self.message = f"{name} back: it flies on with its plan"
-            log.info(self.message)
+        if self._flies_on(fid, t, state):
             return
         if plan.strategy == "informed":
             self.replan(t, f"{name} back")
@@ -671,6 +674,42 @@ class GroundStation:
         new = planner.replan_pattern(self.scenario, plan.strategy, [name], poses,
                                      [share], [[], []])
         self._send_replan(new, t, f"{name} back", only=fid)
+
+    def _lift_retask_route(self, fid: int) -> None:
+        """The re-tasking's copy of ``fid``'s route takes the progress its States reported
+        (what it flew unheard: a visit taken out is then not rejoined from before it)."""
+        r, pr = self.retasker.routes.get(fid), self.progress.routes.get(fid)
+        if (r is not None and pr is not None and len(r.waypoints) == len(pr.waypoints)
+                and np.array_equal(r.waypoints, pr.waypoints)):
+            r.heading_to = max(r.heading_to, min(pr.heading_to, len(r.waypoints) - 1))
+
+    def _flies_on(self, fid: int, t: float, state: wire.State | None) -> bool:
+        """``fid``, back, flies on with its plan (True) if nothing of its route went to
+        another while it was lost (none was left to fly it) and it still names that plan
+        (a State naming another, or none, is of a companion that lost it: re-planned).
+        Re-planned from where the station last heard it, it would fly the same visit, out
+        of reach, again. The relays that moved for the far half without its request (it was
+        the last one left to ask) come back while it still flies the near half, and the
+        move waits for its request again."""
+        p = self.delivery.pending.get(fid)
+        route = self.progress.routes.get(fid)
+        if p is None or route is None:
+            return False
+        if state is not None and p.acked and state.plan_id != p.plan_id:
+            return False
+        self._lost_share.pop(fid, None)
+        self._adopted.discard(fid)
+        trigger = route.relay_after or max(route.half0_len - 1, 1)
+        near = route.half0_len > 0 and self.progress.passed(fid) < trigger
+        sup = self.supervisor
+        if near and sup is not None and sup.issued_at is not None:
+            self._relays_back()
+            self.relay_orders.new_plan([fid], t)
+        elif near:
+            self.relay_orders.wait_for(fid)
+        self.message = f"{self.names[fid]} back: it flies on with its plan"
+        log.info(self.message)
+        return True
 
     def _poses(self, names: list[str]) -> list[Pose]:
         """The fixed-wings' poses from their latest States (the runway's if not heard)."""

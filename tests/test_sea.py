@@ -92,3 +92,24 @@ def test_keep_in_zone_is_a_scenario_switch(tmp_path):
     p.write_text("[vessels]\nkeep_in_zone = 2\n")
     with pytest.raises(Exception, match="keep_in_zone"):
         load_scenario(p)
+
+
+def test_a_straight_track_folded_into_the_zone_turns_back_as_the_vessels_do():
+    from groundstation.coverage import fold_into
+
+    pts = np.array([[50.0, 50.0], [130.0, 50.0], [-150.0, 250.0], [450.0, -30.0]])
+    got = fold_into(pts, BOX)
+    assert np.allclose(got, [[50.0, 50.0], [70.0, 50.0], [-50.0, 150.0], [50.0, 30.0]])
+    # a vessel stepped by turn_back without turns ends where the fold puts it, to within a
+    # step per bounce (it turns before the edge, not on it)
+    x, y, h = 0.0, 150.0, math.radians(60.0)
+    bounces = 0
+    for _ in range(400):
+        h1 = turn_back(x, y, h, 2.0, BOX)
+        bounces += h1 != h
+        h = h1
+        x, y = x + 2.0 * math.sin(h), y + 2.0 * math.cos(h)
+    assert bounces >= 4
+    straight = np.array([[0.0 + 800.0 * math.sin(math.radians(60.0)),
+                          150.0 + 800.0 * math.cos(math.radians(60.0))]])
+    assert np.hypot(*(fold_into(straight, BOX)[0] - [x, y])) <= 2.0 * 2.0 * bounces

@@ -559,3 +559,104 @@ def test_a_lone_fixed_wing_heard_again_flies_on_and_what_it_flew_unheard_counts(
     assert "fw2 has flown its plan" in caplog.text
     assert "round 2 of the search: plan 2 flown" in caplog.text  # the next round, at once
     assert "is lost (a restarted companion)" not in caplog.text  # it said it flew it
+
+
+@pytest.mark.parametrize("names_plan", [True, False])
+def test_a_fixed_wing_that_left_its_plan_or_lost_it_is_sent_the_rest(names_plan, caplog):
+    """fw2, flying its plan, says it loiters over the base: its State naming the plan short
+    of its end (it left it: ``failsafe.gcs_loss_action = return``) or naming none (its
+    companion restarted). Either way the rest of its route is sent again, from where it
+    says it left off; one that says it flew the plan to its end is done with it."""
+    s, f, t = _informed_fleet()
+    gs = f.gs
+    _acks(f, t)
+    t += 1.0
+    f.step(t)
+    w1, w2 = _route(f, "fw1"), _route(f, "fw2")
+    fw2 = f.ids["fw2"]
+    pid = gs.pending[fw2].plan_id
+    node = f.nodes["fw2"]
+
+    def state(t, xy, mode, wp):
+        node.send(node.make(wire.State, t=t, role=int(wire.Role.FIXED_WING), mode=int(mode),
+                            x=float(xy[0]), y=float(xy[1]), vx=0.0, vy=25.0,
+                            plan_id=pid if names_plan else 0, wp=wp))
+
+    for k in (1, 2, 3):
+        t += 1.0
+        f.fly("fw1", t, w1, 1)
+        state(t, w2[k], wire.Mode.SEARCH, k)
+        f.step(t)
+    caplog.set_level(logging.WARNING)
+    bx, by, _ = s.fleet.base_station
+    t += 1.0
+    f.fly("fw1", t, w1, 1)
+    state(t, (bx, by), wire.Mode.LOITER, 3)
+    f.step(t)
+    new = gs.pending[fw2]
+    assert new.plan_id > pid and not new.acked
+    why = "it left its plan 1 at waypoint 3" if names_plan else "its plan 1 is lost"
+    assert why in caplog.text
+    w = _route(f, "fw2")
+    for q in w2[3:]:  # the rest, from the waypoint it flew towards
+        assert np.hypot(*(w - q).T).min() < 1e-6
+
+
+def test_a_lone_fixed_wing_back_in_the_near_half_gets_the_relays_back():
+    """fw1 lost, fw2 flies alone and is lost too in the near half: the relays' move, no one
+    left to ask for it, goes at once. fw2 heard again flies on with its plan: the relays
+    come back to the near half, and the move waits for fw2's request again."""
+    s, f, t = _informed_fleet()
+    gs = f.gs
+    _acks(f, t)
+    w1, w2 = _route(f, "fw1"), _route(f, "fw2")
+    t += 1.0
+    f.fly("fw1", t, w1, 1)
+    f.fly("fw2", t, w2, 1)
+    f.step(t)
+    t0 = t
+    while t < t0 + gs.loss.lost_s + 0.5:
+        t += 0.5
+        f.fly("fw2", t, w2, 1)
+        f.step(t)
+    fw2 = f.ids["fw2"]
+    _acks(f, t)
+    f.step(t)
+    w, pid, node = _route(f, "fw2"), gs.pending[fw2].plan_id, f.nodes["fw2"]
+
+    def report(t, k):
+        node.send(node.make(wire.State, t=t, role=int(wire.Role.FIXED_WING),
+                            mode=int(wire.Mode.SEARCH), x=float(w[k][0]), y=float(w[k][1]),
+                            vx=0.0, vy=25.0, plan_id=pid, wp=k))
+        f.step(t)
+
+    t += 1.0
+    report(t, 1)
+    t1 = t
+    while t < t1 + gs.loss.lost_s + 0.5:
+        t += 0.5
+        f.step(t)
+    assert gs.loss.is_lost(fw2) and gs.supervisor.issued_at is not None  # moved, unasked
+    assert gs.progress.routes[fw2].half0_len > 3
+    t += 1.0
+    report(t, 2)
+    assert gs.message == "fw2 back: it flies on with its plan"
+    assert gs.pending[fw2].plan_id == pid
+    assert gs.supervisor.issued_at is None and gs.supervisor.fixed_wings == {fw2}
+
+
+def test_a_state_saying_its_plan_is_flown_while_it_flies_ends_nothing():
+    s, f, t = _informed_fleet()
+    gs = f.gs
+    _acks(f, t)
+    t += 1.0
+    f.step(t)
+    for n in ("fw1", "fw2"):
+        node, fid = f.nodes[n], f.ids[n]
+        w = _route(f, n)
+        node.send(node.make(wire.State, t=t, role=int(wire.Role.FIXED_WING),
+                            mode=int(wire.Mode.SEARCH), x=float(w[1][0]), y=float(w[1][1]),
+                            vx=0.0, vy=25.0, plan_id=gs.pending[fid].plan_id, wp=len(w)))
+    t += 1.0
+    f.step(t)
+    assert gs.flights.flown_t is None and gs.round == 1

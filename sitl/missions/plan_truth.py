@@ -58,9 +58,11 @@ def target_seen_s(s: Scenario, vehicles: list[VehiclePlan], target: VesselPlacem
     """When a footprint first covers the (moving) ``target``, from the start of the search.
 
     The vehicles fly their paths from ``t_start``; the target is at its placement at
-    ``t_target`` and goes on straight at its speed. The planning footprint of the scenario
-    (centred on the vehicle), or with ``camera`` a measured camera + detector footprint
-    (``width_m`` × ``length_m``, from ``near_m`` ahead). None: never (or no target).
+    ``t_target`` and goes on straight at its speed (turning back at the zone's edge
+    where the scenario's vessels keep to it, ``vessels.keep_in_zone``). The planning
+    footprint of the scenario (centred on the vehicle), or with ``camera`` a measured
+    camera + detector footprint (``width_m`` × ``length_m``, from ``near_m`` ahead).
+    None: never (or no target).
     """
     if target is None:
         return None
@@ -71,7 +73,8 @@ def target_seen_s(s: Scenario, vehicles: list[VehiclePlan], target: VesselPlacem
         w, ln, ahead = camera.width_m, camera.length_m, camera.near_m + camera.length_m / 2
     t = first_seen_s([p.waypoints for p in vehicles], s.fixed_wing.min_turn_radius, w, ln,
                      s.fixed_wing.speed_mps, np.array([target.x, target.y]), vel,
-                     t_start=t_start, t_target=t_target, ahead=ahead)
+                     t_start=t_start, t_target=t_target, ahead=ahead,
+                     bounds=s.vessel_bounds())
     return None if not np.isfinite(t) else t
 
 
