@@ -90,7 +90,7 @@ def _messages(rng: random.Random, t: float = 10.0, fw: int | None = None) -> lis
                    x=100.0, y=200.0, z=30.0),
         wire.State(sender=fws[-1], seq=seq + 1, t=t, role=wire.Role.FIXED_WING,
                    mode=wire.Mode.SEARCH, armed=True, x=-300.0, y=900.0, z=100.0, vx=20.0,
-                   vy=-10.0, pos_std=4.0, battery=0.8),
+                   vy=-10.0, pos_std=4.0, battery=0.8, plan_id=3, wp=7),
         wire.RangeSet(sender=r, seq=seq + 2, t=t, z=30.0, peers=others[:5],
                       ranges=[150.0 + 40 * k for k in range(len(others[:5]))]),
         wire.RangeSet(sender=a, seq=seq + 3, t=t, z=2.0, peers=[fw], ranges=[420.0],
