@@ -494,6 +494,41 @@ def test_a_lone_fixed_wing_s_replan_aims_no_pass_outside_the_search_area():
     assert max(v.at(t, old.t_map)[0] for v in east) > x1 + 1000.0
 
 
+class _Alone:
+    """The informed fleet with fw1 lost (silent after its first State), fw2 flying the whole
+    search alone, its re-made plan acknowledged: ``report`` sends fw2's State at waypoint
+    ``k`` of that route with its plan's progress."""
+
+    def __init__(self) -> None:
+        self.s, f, t = _informed_fleet()
+        self.f, gs = f, f.gs
+        _acks(f, t)
+        w1, w2 = _route(f, "fw1"), _route(f, "fw2")
+        t += 1.0
+        f.fly("fw1", t, w1, 1)
+        f.fly("fw2", t, w2, 1)
+        f.step(t)
+        silent = t
+        while t < silent + gs.loss.lost_s + 0.5:
+            t += 0.5
+            f.fly("fw2", t, w2, 1)
+            f.step(t)
+        assert gs.loss.is_lost(f.ids["fw1"]) and gs.replans == 1
+        self.fw2 = f.ids["fw2"]
+        _acks(f, t)
+        f.step(t)
+        self.t, self.w = t, _route(f, "fw2")
+        self.plan_id = gs.pending[self.fw2].plan_id
+
+    def report(self, t, k, mode=wire.Mode.SEARCH, xy=None, wp=None) -> None:
+        x, y = (self.w[k] if xy is None else xy)
+        node = self.f.nodes["fw2"]
+        node.send(node.make(wire.State, t=t, role=int(wire.Role.FIXED_WING), mode=int(mode),
+                            x=float(x), y=float(y), vx=0.0, vy=25.0, plan_id=self.plan_id,
+                            wp=k if wp is None else wp))
+        self.f.step(t)
+
+
 def test_a_lone_fixed_wing_heard_again_flies_on_and_what_it_flew_unheard_counts(caplog):
     """fw1 is lost and fw2 flies the search alone; fw2 then flies out of the mesh's reach
     and is lost too (no one is left to re-plan for). Heard again, it is not re-planned (it
@@ -501,35 +536,10 @@ def test_a_lone_fixed_wing_heard_again_flies_on_and_what_it_flew_unheard_counts(
     limit); the progress its State reports counts, the visits it flew unheard are flown;
     and a State saying its plan is flown ends the plan, and the round, although it loiters
     over the base."""
-    s, f, t = _informed_fleet()
-    gs = f.gs
-    _acks(f, t)
-    w1, w2 = _route(f, "fw1"), _route(f, "fw2")
-    t += 1.0
-    f.fly("fw1", t, w1, 1)
-    f.fly("fw2", t, w2, 1)
-    f.step(t)
-    silent1 = t
-    while t < silent1 + gs.loss.lost_s + 0.5:  # fw1 silent: lost, fw2 flies it all
-        t += 0.5
-        f.fly("fw2", t, w2, 1)
-        f.step(t)
-    assert gs.loss.is_lost(f.ids["fw1"]) and gs.replans == 1
-    fw2 = f.ids["fw2"]
-    _acks(f, t)
-    f.step(t)
-    w = _route(f, "fw2")
-    plan_id = gs.pending[fw2].plan_id
+    a = _Alone()
+    s, f, gs, t, w, fw2, plan_id, report = (a.s, a.f, a.f.gs, a.t, a.w, a.fw2, a.plan_id,
+                                            a.report)
     assert gs.pending[fw2].acked and gs.progress.plan_ids[fw2] == plan_id
-    node = f.nodes["fw2"]
-
-    def report(t, k, mode=wire.Mode.SEARCH, xy=None, wp=None):
-        x, y = (w[k] if xy is None else xy)
-        node.send(node.make(wire.State, t=t, role=int(wire.Role.FIXED_WING), mode=int(mode),
-                            x=float(x), y=float(y), vx=0.0, vy=25.0, plan_id=plan_id,
-                            wp=k if wp is None else wp))
-        f.step(t)
-
     for _ in range(2):
         t += 1.0
         report(t, 1)
@@ -606,30 +616,8 @@ def test_a_lone_fixed_wing_back_in_the_near_half_gets_the_relays_back():
     """fw1 lost, fw2 flies alone and is lost too in the near half: the relays' move, no one
     left to ask for it, goes at once. fw2 heard again flies on with its plan: the relays
     come back to the near half, and the move waits for fw2's request again."""
-    s, f, t = _informed_fleet()
-    gs = f.gs
-    _acks(f, t)
-    w1, w2 = _route(f, "fw1"), _route(f, "fw2")
-    t += 1.0
-    f.fly("fw1", t, w1, 1)
-    f.fly("fw2", t, w2, 1)
-    f.step(t)
-    t0 = t
-    while t < t0 + gs.loss.lost_s + 0.5:
-        t += 0.5
-        f.fly("fw2", t, w2, 1)
-        f.step(t)
-    fw2 = f.ids["fw2"]
-    _acks(f, t)
-    f.step(t)
-    w, pid, node = _route(f, "fw2"), gs.pending[fw2].plan_id, f.nodes["fw2"]
-
-    def report(t, k):
-        node.send(node.make(wire.State, t=t, role=int(wire.Role.FIXED_WING),
-                            mode=int(wire.Mode.SEARCH), x=float(w[k][0]), y=float(w[k][1]),
-                            vx=0.0, vy=25.0, plan_id=pid, wp=k))
-        f.step(t)
-
+    a = _Alone()
+    f, gs, t, fw2, pid, report = a.f, a.f.gs, a.t, a.fw2, a.plan_id, a.report
     t += 1.0
     report(t, 1)
     t1 = t
