@@ -308,10 +308,11 @@ class GroundStation:
             return
         if not self.vehicles.on_state(msg, self._t):
             return
+        # (its progress first: a vehicle back is judged by where it says it is)
+        self.progress.on_state(msg)
         self._heard(msg.sender, msg)
         prev = self._prev_mode.get(msg.sender)
         self._prev_mode[msg.sender] = msg.mode
-        self.progress.on_state(msg)
         if self._plan_dropped(msg, prev):
             return  # (not done with it: sent the rest of its route again)
         p = self.delivery.pending.get(msg.sender)

@@ -612,10 +612,12 @@ def test_a_fixed_wing_that_left_its_plan_or_lost_it_is_sent_the_rest(names_plan,
         assert np.hypot(*(w - q).T).min() < 1e-6
 
 
-def test_a_lone_fixed_wing_back_in_the_near_half_gets_the_relays_back():
+@pytest.mark.parametrize("past_trigger", [False, True])
+def test_a_lone_fixed_wing_back_in_the_near_half_gets_the_relays_back(past_trigger):
     """fw1 lost, fw2 flies alone and is lost too in the near half: the relays' move, no one
     left to ask for it, goes at once. fw2 heard again flies on with its plan: the relays
-    come back to the near half, and the move waits for fw2's request again."""
+    come back to the near half, and the move waits for fw2's request again; heard again
+    past the point where it would have asked (it says so), they stay where they went."""
     a = _Alone()
     f, gs, t, fw2, pid, report = a.f, a.f.gs, a.t, a.fw2, a.plan_id, a.report
     t += 1.0
@@ -625,12 +627,17 @@ def test_a_lone_fixed_wing_back_in_the_near_half_gets_the_relays_back():
         t += 0.5
         f.step(t)
     assert gs.loss.is_lost(fw2) and gs.supervisor.issued_at is not None  # moved, unasked
-    assert gs.progress.routes[fw2].half0_len > 3
+    route = gs.progress.routes[fw2]
+    assert route.half0_len > 3
+    trigger = route.relay_after or route.half0_len - 1
     t += 1.0
-    report(t, 2)
+    report(t, trigger + 1 if past_trigger else 2)
     assert gs.message == "fw2 back: it flies on with its plan"
     assert gs.pending[fw2].plan_id == pid
-    assert gs.supervisor.issued_at is None and gs.supervisor.fixed_wings == {fw2}
+    if past_trigger:
+        assert gs.supervisor.issued_at is not None
+    else:
+        assert gs.supervisor.issued_at is None and gs.supervisor.fixed_wings == {fw2}
 
 
 def test_a_state_saying_its_plan_is_flown_while_it_flies_ends_nothing():
