@@ -96,8 +96,10 @@ class FlightTracker:
         it has acknowledged its plan (a State saying SEARCH may be of an older one);
         ``at_end``: it is at its route's end (a LOITER elsewhere, a pilot's hold, is not
         the plan flown); ``flown``: it has said it flew the plan to its end (wherever it
-        loiters now: over the base, the station lost on the way)."""
+        loiters now: over the base, the station lost on the way; a State saying so while it
+        flies counts for nothing, none flying says so)."""
         state = self.states.get(msg.sender)
+        flown = flown and msg.mode not in (wire.Mode.SEARCH, wire.Mode.TRANSIT)
         if state is FlightState.SENT and acked and (msg.mode == wire.Mode.SEARCH or flown):
             self.states[msg.sender] = state = FlightState.FLYING
         if state is FlightState.FLYING and (flown or (msg.mode == wire.Mode.LOITER

@@ -316,11 +316,9 @@ class GroundStation:
         if self._plan_dropped(msg, prev):
             return  # (not done with it: sent the rest of its route again)
         p = self.delivery.pending.get(msg.sender)
-        # (a State saying its plan is flown counts once it loiters: none flying says so)
         self.flights.on_state(msg, p is not None and p.acked, self._t,
                               at_end=self._at_route_end(msg),
-                              flown=self.progress.flown(msg.sender)
-                              and msg.mode not in (wire.Mode.SEARCH, wire.Mode.TRANSIT))
+                              flown=self.progress.flown(msg.sender))
         self._lift_retask_route(msg.sender)
         self.retasker.on_state(msg, confirmed=self.confirmation is not None)
 
