@@ -874,13 +874,19 @@ class GroundStation:
     def _excuse_transit(self, order: dict, t: float) -> None:
         """A relay ordered at ``t`` to ``order``'s place is not declared lost for its
         transit (from where its latest State put it, at the scenario's relay speed, plus
-        :data:`TRANSIT_SLACK_S`; the whole move's time if it was never heard)."""
+        :data:`TRANSIT_SLACK_S`; the whole move's time if it was never heard), nor is a
+        fixed-wing of the search: the relays move to the far half before the fixed-wings
+        have flown the near one, so that they are there when the fixed-wings come, and one
+        flying the near half's far lanes is out of the mesh until it follows them (parallel
+        lines on layout 0: 40 s unheard, declared lost, its lanes handed over while it
+        flew them)."""
         fid = int(order["target"])
         seen = self.vehicles.heard.get(fid)
         speed = self.scenario.relays.speed_mps
         transit = (float(np.hypot(order["x"] - seen[0].x, order["y"] - seen[0].y)) / speed
                    if seen is not None else self.relay_orders.command.transit_s)
-        self.loss.excuse(fid, t + transit + TRANSIT_SLACK_S)
+        for v in (fid, *(self.ids[n] for n in self._search_fws)):
+            self.loss.excuse(v, t + transit + TRANSIT_SLACK_S)
 
     def _relay_config(self, h: int) -> tuple[RelayConfiguration, float, float]:
         """Half ``h``'s relay configuration for the relays not lost, a lost one's place

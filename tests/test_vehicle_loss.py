@@ -336,6 +336,43 @@ def test_a_relay_ordered_to_move_is_not_lost_while_in_transit():
         2.0 + 1000.0 / s.relays.speed_mps + TRANSIT_SLACK_S)
 
 
+def test_a_fixed_wing_unheard_while_the_relays_move_is_not_lost_for_it():
+    """The relays leave for the far half before the fixed-wings have flown the near one
+    (to be there when they come): one flying the near half's far lanes is out of the mesh
+    meanwhile. A fixed-wing of the search is excused, as each relay is, until the relays'
+    transit ends; still unheard ``lost_s`` after that end, it is lost."""
+    s = default_scenario()
+    fws = ("fw1", "fw2", "fw3")
+    f = _Fleet(s, list(fws))
+    gs = f.gs
+    t = 0.0
+    gs.start_search(op.SearchRequest(1, "p1", "parallel"), t)
+    routes = {n: _route(f, n) for n in fws}
+    _acks(f, t)
+    t = 1.0
+    for n in fws:
+        f.fly(n, t, routes[n], 1)
+        node = f.nodes[n]
+        node.send(node.make(wire.Command, t=t, target=0,
+                            code=int(wire.CommandCode.REQUEST_RELAY_CONFIG), params=[1.0]))
+    f.step(t)
+    assert gs.supervisor.issued_at == t  # every fixed-wing asked: the relays move
+    fw1 = f.ids["fw1"]
+    moved = [f.ids[r] for r in s.fleet.relays if f.ids[r] in gs.loss.excused]
+    assert moved
+    while t < gs.loss.excused[fw1] + gs.loss.lost_s - 1.0:  # fw1 unheard from the move on
+        t += 1.0
+        for n in ("fw2", "fw3"):
+            f.fly(n, t, routes[n], 1)
+        f.step(t)
+        assert not gs.loss.is_lost(fw1), t
+    # (each order is sent three times, each copy excusing from when it is sent)
+    end = max(gs.loss.excused[r] for r in moved)
+    assert gs.loss.excused[fw1] == pytest.approx(end) and end > 1.0 + gs.loss.lost_s
+    f.step(end + gs.loss.lost_s + 0.5)
+    assert gs.loss.is_lost(fw1)
+
+
 @pytest.mark.sitl
 def test_a_search_with_a_fixed_wing_killed_still_confirms_the_target():
     """A small zone, the fixed-wings circling while the radar scans; fw1's companion is
