@@ -9,7 +9,9 @@ Detection, a Command) counts as heard. A vehicle never heard is not watched: bef
 first word the station cannot tell a vehicle still starting from one that is gone. A relay
 the station has ordered to move is excused for its transit (:meth:`LossWatch.excuse`): on its
 way it may be out of every other's reach, and declaring it lost would re-place the others,
-moving them out of reach in turn.
+moving them out of reach in turn. So is a fixed-wing of the search while the relays move:
+they leave for the far half before it has flown the near one, and it may be out of the
+mesh until it follows them.
 
 :class:`LossWatch` says when a vehicle becomes lost (:meth:`LossWatch.due`) and when a lost
 one is heard again (:meth:`LossWatch.heard`); the station re-plans on both
