@@ -33,7 +33,7 @@ from companion import wire
 from groundstation.planner import Plan, Visit
 from groundstation.retask import FlownRoute, _locate
 
-__all__ = ["RouteProgress"]
+__all__ = ["RouteProgress", "left_of"]
 
 
 class RouteProgress:
@@ -143,9 +143,7 @@ class RouteProgress:
         r = self.routes.get(fid)
         if r is None:
             return [np.zeros((0, 2)), np.zeros((0, 2))]
-        w, h0 = r.waypoints, r.half0_len
-        i = max(r.heading_to - 1, 0) if rewind else r.heading_to
-        return [w[i:h0] if i < h0 else np.zeros((0, 2)), w[max(i, h0):]]
+        return left_of(r, rewind)
 
     def pose_hint(self, fid: int) -> tuple[np.ndarray, np.ndarray] | None:
         """``fid``'s latest position and velocity as its route follower saw them."""
@@ -153,3 +151,10 @@ class RouteProgress:
         if r is None or r.pos is None or r.vel is None:
             return None
         return r.pos, r.vel
+
+
+def left_of(r: FlownRoute, rewind: bool = True) -> list[np.ndarray]:
+    """Per half, the waypoints of route ``r`` not flown yet (:meth:`RouteProgress.left`)."""
+    w, h0 = r.waypoints, r.half0_len
+    i = max(r.heading_to - 1, 0) if rewind else r.heading_to
+    return [w[i:h0] if i < h0 else np.zeros((0, 2)), w[max(i, h0):]]

@@ -84,7 +84,7 @@ from groundstation.planner import Visit
 from groundstation.radarmap import RadarBuffer, RadarReturns
 from groundstation.relay_supervisor import RelayOrders, RelaySupervisor
 from groundstation.relays import RelayConfiguration, cover_for_lost, reposition_command
-from groundstation.replan import RouteProgress
+from groundstation.replan import RouteProgress, left_of
 from groundstation.retask import FlownRoute, Identified, Retasker
 from groundstation.vehicle_loss import LossWatch
 
@@ -218,6 +218,8 @@ class GroundStation:
         self._search_fws: list[str] = []
         #: a pattern's lanes each lost fixed-wing had left (given back when it is heard)
         self._lost_share: dict[int, list[np.ndarray]] = {}
+        #: the route each of them flew when lost, and its plan id
+        self._lost_routes: dict[int, tuple[int, FlownRoute]] = {}
         self._adopted: set[int] = set()  #: lost fixed-wings whose lanes others fly now
         self.replans = 0  #: plans re-made for a vehicle lost or back
         #: per fixed-wing, the plan id it was sent again after it lost its plan
@@ -531,7 +533,7 @@ class GroundStation:
         self.retasker.new_plan(plan, msgs)
         self.progress.new_plan(plan, self.ids, msgs)
         self._search_fws = [vp.id for vp in plan.vehicles]
-        self._lost_share, self._adopted = {}, set()
+        self._lost_share, self._lost_routes, self._adopted = {}, {}, set()
         self.skipped = []
         self.phase = Phase.SENDING
         if new_round:
@@ -548,7 +550,7 @@ class GroundStation:
         if gone:  # planned for a fixed-wing lost meanwhile (on its scan leg)
             if plan.strategy != "informed":
                 for n in gone:
-                    self._lost_share[self.ids[n]] = self.progress.left(self.ids[n])
+                    self._keep_share(self.ids[n])
             self.replan(t, f"{', '.join(gone)} lost")
 
     def _fail(self, message: str) -> None:
@@ -571,7 +573,8 @@ class GroundStation:
         self.retasker.clear()
         self.progress.clear()
         self.flights.clear()
-        self._search_fws, self._lost_share, self._adopted = [], {}, set()
+        self._search_fws, self._adopted = [], set()
+        self._lost_share, self._lost_routes = {}, {}
 
     def _poses_now(self) -> list[Pose] | None:
         """The informed fixed-wings' poses from their latest States (the runway's for one
@@ -641,7 +644,7 @@ class GroundStation:
         self.relay_orders.stop_waiting_for(fid, t)
         if name in self._search_fws and self._replannable():
             if self.plan is not None and self.plan.strategy != "informed":
-                self._lost_share[fid] = self.progress.left(fid)
+                self._keep_share(fid)
             self.replan(t, f"{name} lost")
         elif self.phase == Phase.PLANNING and fid in self.delivery.pending:
             # its scan leg: not resent; the plan made at the radar map shares its work out
@@ -666,13 +669,29 @@ class GroundStation:
             self.replan(t, f"{name} back")
             return
         share = self._lost_share.pop(fid, None)
+        kept = self._lost_routes.pop(fid, None)
         self._adopted.discard(fid)
+        if share is not None and kept is not None and state is not None and (
+                state.plan_id == kept[0]):
+            # it flew on unheard: what it says it flew of that route is not given back
+            route = kept[1]
+            route.heading_to = max(route.heading_to, min(state.wp, len(route.waypoints)))
+            share = left_of(route)
         if share is None or not sum(len(h) for h in share):
             return
         poses = self._poses([name])
         new = planner.replan_pattern(self.scenario, plan.strategy, [name], poses,
                                      [share], [[], []])
         self._send_replan(new, t, f"{name} back", only=fid)
+
+    def _keep_share(self, fid: int) -> None:
+        """A pattern's fixed-wing ``fid`` is lost: the lanes it had left go to the others
+        (:meth:`replan`), and its route is kept, to give it back, when it is heard again,
+        what it has not flown of it by its State (it may have flown on unheard)."""
+        self._lost_share[fid] = self.progress.left(fid)
+        route = self.progress.routes.get(fid)
+        if route is not None:
+            self._lost_routes[fid] = (self.progress.plan_ids[fid], route)
 
     def _lift_retask_route(self, fid: int) -> None:
         """The re-tasking's copy of ``fid``'s route takes the progress its States reported
@@ -697,6 +716,7 @@ class GroundStation:
         if state is not None and p.acked and state.plan_id != p.plan_id:
             return False
         self._lost_share.pop(fid, None)
+        self._lost_routes.pop(fid, None)
         self._adopted.discard(fid)
         trigger = route.relay_after or max(route.half0_len - 1, 1)
         near = route.half0_len > 0 and self.progress.passed(fid) < trigger

@@ -38,21 +38,22 @@ class _Fleet:
                                   MeshRouter(self.ids[n], relay=False)) for n in names}
 
     def state(self, name, t, x=0.0, y=0.0, vx=0.0, vy=25.0, mode=wire.Mode.SEARCH,
-              role=wire.Role.FIXED_WING) -> None:
+              role=wire.Role.FIXED_WING, **progress) -> None:
         node = self.nodes[name]
         node.send(node.make(wire.State, t=t, role=int(role), mode=int(mode), x=x, y=y,
-                            vx=vx, vy=vy))
+                            vx=vx, vy=vy, **progress))
 
     def step(self, t) -> None:
         self.gs.set_time(t)
         self.gs.node.poll()
         self.gs.tick(t)
 
-    def fly(self, name, t, along: np.ndarray, k: int) -> None:
-        """A State of ``name`` at waypoint ``k`` of ``along``, heading to the next."""
+    def fly(self, name, t, along: np.ndarray, k: int, **progress) -> None:
+        """A State of ``name`` at waypoint ``k`` of ``along``, heading to the next
+        (``progress``: the State's ``plan_id`` and ``wp``, if given)."""
         a, b = along[k], along[min(k + 1, len(along) - 1)]
         d = (b - a) / max(np.linalg.norm(b - a), 1e-9) * 25.0
-        self.state(name, t, float(a[0]), float(a[1]), float(d[0]), float(d[1]))
+        self.state(name, t, float(a[0]), float(a[1]), float(d[0]), float(d[1]), **progress)
 
 
 def test_a_vehicle_is_lost_after_the_silence_and_not_before(caplog):
@@ -183,13 +184,17 @@ def test_a_lost_fixed_wing_s_candidates_are_re_planned_among_the_others():
     assert st.replans == 2 and st.lost == []
 
 
-def test_a_lost_fixed_wing_s_lanes_go_to_the_others_and_come_back_to_it():
+def _pattern_fw1_lost():
+    """Parallel lines, fw1 lost after three waypoints' States: the fleet, the time, the
+    routes as first sent, fw1's plan id and the waypoint it flew towards, and the others'
+    progress when it was lost."""
     s = default_scenario()
     f = _Fleet(s, ["fw1", "fw2", "fw3"])
     gs = f.gs
     t = 0.0
     gs.start_search(op.SearchRequest(1, "p1", "parallel"), t)
     routes = {n: _route(f, n) for n in ("fw1", "fw2", "fw3")}
+    pid = gs.pending[f.ids["fw1"]].plan_id
     _acks(f, t)
     for k in range(1, 4):
         t += 1.0
@@ -199,7 +204,6 @@ def test_a_lost_fixed_wing_s_lanes_go_to_the_others_and_come_back_to_it():
     # fw1 flies towards waypoint h: its lane from the one before is not flown
     h = gs.progress.passed(f.ids["fw1"])
     assert 3 <= h <= 4
-    left1 = routes["fw1"][h - 1:]
     silent = t
     passed = {}
     while t < silent + gs.loss.lost_s + 0.5:
@@ -210,6 +214,13 @@ def test_a_lost_fixed_wing_s_lanes_go_to_the_others_and_come_back_to_it():
             passed = {n: gs.progress.passed(f.ids[n]) for n in ("fw2", "fw3")}
         f.step(t)
     assert gs.loss.is_lost(f.ids["fw1"]) and f.ids["fw1"] not in gs.pending
+    return f, t, routes, pid, h, passed
+
+
+def test_a_lost_fixed_wing_s_lanes_go_to_the_others_and_come_back_to_it():
+    f, t, routes, _, h, passed = _pattern_fw1_lost()
+    gs = f.gs
+    left1 = routes["fw1"][h - 1:]
     new = np.vstack([_route(f, n) for n in ("fw2", "fw3")])
     for p in left1:  # every waypoint fw1 had left is flown by one of the others
         assert np.hypot(*(new - p).T).min() < 1e-6
@@ -226,6 +237,25 @@ def test_a_lost_fixed_wing_s_lanes_go_to_the_others_and_come_back_to_it():
     assert gs.pending[f.ids["fw1"]].plan_id == gs.plan_id
     for p in left1:
         assert np.hypot(*(w - p).T).min() < 1e-6
+
+
+def test_a_fixed_wing_back_that_flew_on_unheard_is_given_back_only_what_it_has_not_flown():
+    """A pattern's fixed-wing lost while it flew on out of the mesh says, heard again, how
+    far it got along the plan it was lost with: it is given back its lanes from there on,
+    not from where it was last heard."""
+    f, t, routes, pid, h, _ = _pattern_fw1_lost()
+    gs = f.gs
+    w1 = routes["fw1"]
+    wp = h + 4  # flew four more waypoints unheard
+    t += 1.0
+    f.fly("fw1", t, w1, wp - 1, plan_id=pid, wp=wp)
+    f.step(t)
+    assert gs.pending[f.ids["fw1"]].plan_id == gs.plan_id != pid
+    w = _route(f, "fw1")
+    for p in w1[wp - 1:]:  # the rest, from the segment it flies
+        assert np.hypot(*(w - p).T).min() < 1e-6
+    for p in w1[h - 1:wp - 1]:  # not what it flew unheard
+        assert np.hypot(*(w - p).T).min() > 1.0
 
 
 def test_a_lost_relay_s_place_is_taken_by_the_one_the_mesh_misses_least():
