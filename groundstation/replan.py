@@ -17,8 +17,8 @@ loss the station knows what each has not flown yet:
 
 A vehicle heard again takes part in the next re-plan: informed, the visits still to fly are
 shared out among all again; a pattern, it gets back the lanes it had left when it was
-lost (the one that took them over may fly some twice: coverage, not time, is what a
-pattern is for).
+lost, less what its State says it flew of them unheard (the one that took them over may
+fly some twice: coverage, not time, is what a pattern is for).
 
 Pure logic: States and times come in as arguments.
 """
