@@ -695,11 +695,15 @@ def test_a_replan_with_the_near_half_to_fly_again_brings_the_relays_back():
     hub.poll_all()
     assert orders and {o.config for o in orders} == {1}
     orders.clear()
-    for k in range(30):  # fw2 heard each second, fw1 not: lost at 22 s
+    # fw1 is excused while the relays move (it may fly out of the mesh meanwhile); after
+    # that, 20 s silent and it is lost. fw2 is heard each second.
+    lost_at = gs.loss.excused[101] + 20.0
+    for k in range(int(lost_at) + 8):
         t = 4.0 + k
         _at(gs, hub, t, lambda t=t: _state(fws[1], t, wire.Mode.SEARCH))
     hub.poll_all()
     assert gs.loss.is_lost(101) and gs.replans == 1
+    assert gs.loss.lost[101] > lost_at
     back = {o.target: (o.x, o.y) for o in orders if o.config == 0}
     cfg0 = relay_setup(s)[0][0]
     assert back and all(np.allclose(xy, cfg0.positions[cfg0.ids.index(gs.names[r])][:2])
