@@ -24,10 +24,12 @@ demo: $(STAMP)
 # lint-imports holds the package boundaries of pyproject's [tool.importlinter] (companion and
 # groundstation never import sitl, no import cycles); it exits non-zero on a broken contract.
 # No cache: the check takes under a second, and a cache folder would litter the tree.
+# The slowest tests are listed at the end of every run: the suite must stay well inside
+# 20 minutes on 2 cores, and the list says where its time goes.
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports --no-cache
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest --durations=25
 
 bench: $(STAMP)
 	@for b in bench/*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done

@@ -4,15 +4,29 @@ A single detection is not enough to stop a search: the detector confuses types n
 (C with B or D, the paper says; see ``docs/detector.md`` for ours) and a projection through a
 banked frame can land far off. :class:`TargetConfirmer` clusters the detections of the target
 type on the sea and confirms the target when one cluster holds ``min_hits`` detections taken at
-distinct frames (so one frame cannot confirm itself), with a summed confidence of at least
-``min_score_sum``, and the target's type is at least ``min_type_share`` (60 %) of every detection,
-of any type, within the cluster radius, and outnumbers the others there by ``min_margin`` (2): a
-vessel of another type that the detector calls the target now and then (an F seen as E three
-times out of seventeen; a D seen as E three times out of five, at one aspect, on search layout 7)
-is not confirmed. At least ``min_level_hits`` (1) of the cluster's frames must have been taken
-within the detector's bank envelope (``wire.Detection.banked`` false): banked beyond 45° the
-detector calls a tug the target in 3.4 % of frames instead of 0.5 %, in runs (search layout 70
-confirmed a tug on three frames of one steep turn), ``docs/detector.md``. The confirmed
+distinct frames (so one frame cannot confirm itself), with at least ``min_evidence`` (2.0)
+between them (:func:`call_evidence`, below), and the target's type is at least
+``min_type_share`` (60 %) of every detection, of any type, within the cluster radius, and
+outnumbers the others there by ``min_margin`` (2): a vessel of another type that the detector
+calls the target now and then (an F seen as E three times out of seventeen; a D seen as E
+three times out of five, at one aspect, on search layout 7) is not confirmed. At least
+``min_level_hits`` (1) of the cluster's frames must have been taken within the detector's
+bank envelope (``wire.Detection.banked`` false): banked beyond 45° the detector calls a tug
+the target in 3.4 % of frames instead of 0.5 %, in runs (search layout 70 confirmed a tug on
+three frames of one steep turn), ``docs/detector.md``.
+
+The evidence of a detection is the log-odds of its score, log(c / (1 − c)), where the score
+is above one half, and nothing where it is not: a call at 0.8 adds 1.39, one at 0.6 adds
+0.41, one at 0.55 adds 0.20; no one call adds more than half of ``min_evidence``, so that
+two strong calls at least are needed. The detector calls another vessel the target with weak
+scores, the target mostly with strong ones, and three weak calls are not three strong ones.
+In the acceptance run of the search (100 layouts, every method, when the rule was a summed
+score of 1.2) every miss was another vessel confirmed on three weak calls: a D at 0.36–0.53
+(layout 7; evidence 0.12), a D at 0.55–0.64 (layout 27; 1.05), an F just after take-off at
+0.49–0.64 (layout 94; 0.74). A target whose first calls fall short waits for more frames
+(two a second while it is in view).
+
+The confirmed
 position is the confidence-weighted mean of the cluster, and ``seen_t`` the same mean of its
 frame times: where the target was then. A detection can reach the ground station long after
 its frame (resent, :mod:`companion.delivery`), and a vessel at 3 m/s moves 100 m in 35 s, so
@@ -33,7 +47,16 @@ from dataclasses import dataclass, field
 from companion import wire
 from companion.detector_config import CLASS_NAMES
 
-__all__ = ["Confirmation", "TargetConfirmer", "TargetWatch"]
+__all__ = ["Confirmation", "TargetConfirmer", "TargetWatch", "call_evidence"]
+
+
+def call_evidence(score: float) -> float:
+    """What one detection of the target's type adds to a cluster's evidence: the log-odds
+    of its score where the score is above one half (were it a calibrated probability, how
+    much likelier the call is right than wrong), 0 where it is not (a weak call is counted
+    as a frame but adds nothing)."""
+    c = min(max(score, 0.5), 1.0 - 1e-6)
+    return math.log(c / (1.0 - c))
 
 
 @dataclass(frozen=True)
@@ -89,8 +112,9 @@ class TargetConfirmer:
         Detections within this distance of a cluster's centre join it.
     min_hits : int
         Detections at distinct frame times needed in one cluster.
-    min_score_sum : float
-        Summed detector confidence needed in that cluster.
+    min_evidence : float
+        Summed :func:`call_evidence` of the cluster's detections needed, each call's
+        counted up to half of it.
     max_age_s : float
         A cluster not hit for this long is forgotten (a moving false alarm).
     min_type_share : float
@@ -105,7 +129,7 @@ class TargetConfirmer:
     """
 
     def __init__(self, target_letter: str = "E", radius_m: float = 50.0, min_hits: int = 3,
-                 min_score_sum: float = 1.2, max_age_s: float = 120.0,
+                 min_evidence: float = 2.0, max_age_s: float = 120.0,
                  min_type_share: float = 0.6, min_margin: int = 2,
                  min_level_hits: int = 1) -> None:
         if target_letter not in CLASS_NAMES:
@@ -126,7 +150,9 @@ class TargetConfirmer:
         self.target = CLASS_NAMES.index(target_letter)
         self.radius = radius_m
         self.min_hits = min_hits
-        self.min_score_sum = min_score_sum
+        if min_evidence < 0:
+            raise ValueError("min_evidence must be at least 0")
+        self.min_evidence = min_evidence
         self.max_age_s = max_age_s
         self.clusters: list[_Cluster] = []
         #: every detection received, any type (the latest MAX_DETECTIONS at most)
@@ -156,9 +182,10 @@ class TargetConfirmer:
         best.add(msg.x, msg.y, msg.confidence, msg.t, msg.sender, msg.banked)
         frames = {(h[1], round(h[0], 3)) for h in best.hits}
         level = {(h[1], round(h[0], 3)) for h in best.hits if not h[3]}
-        score = sum(h[2] for h in best.hits)
+        cap = self.min_evidence / 2  # no one call decides: two strong ones at least
+        evidence = sum(min(call_evidence(h[2]), cap) for h in best.hits)
         if (len(frames) < self.min_hits or len(level) < self.min_level_hits
-                or score < self.min_score_sum):
+                or evidence < self.min_evidence):
             return None
         n_target, n_other = self.type_counts(best.x, best.y)  # a scan of every detection
         if (n_target >= self.min_type_share * (n_target + n_other)

@@ -22,7 +22,7 @@ from sitl.missions.mission import run_search, truth_at
 E = 4  # wire index of type E
 
 
-def det(t, x, y, vessel=E, conf=0.6, sender=101, seq=[0], banked=False):  # noqa: B006
+def det(t, x, y, vessel=E, conf=0.8, sender=101, seq=[0], banked=False):  # noqa: B006
     seq[0] += 1  # a counter shared by every call
     return wire.Detection(sender=sender, seq=seq[0], t=t, vessel=vessel, confidence=conf,
                           x=x, y=y, banked=banked)
@@ -32,7 +32,7 @@ def test_frames_taken_steeply_banked_cannot_confirm_on_their_own():
     """Search layout 70: a tug called E on three frames of one steep turn was confirmed.
     Such detections still join the cluster, but one frame within the bank envelope is
     needed, and once it comes the banked frames count."""
-    c = TargetConfirmer("E", radius_m=50, min_hits=3, min_score_sum=1.2)
+    c = TargetConfirmer("E", radius_m=50, min_hits=3)
     for t in (1.0, 1.5, 2.0, 2.5):
         assert c.add(det(t, 100, 100, banked=True), t + 0.1) is None
     got = c.add(det(3.0, 102, 99), 3.1)
@@ -42,7 +42,7 @@ def test_frames_taken_steeply_banked_cannot_confirm_on_their_own():
 
 
 def test_confirmer_needs_repeated_consistent_detections_of_the_target_type():
-    c = TargetConfirmer("E", radius_m=50, min_hits=3, min_score_sum=1.2)
+    c = TargetConfirmer("E", radius_m=50, min_hits=3)
     assert c.add(det(1.0, 100, 100), 1.1) is None
     # the same frame twice (two boxes) does not count twice
     assert c.add(det(1.0, 105, 100), 1.1) is None
@@ -62,8 +62,9 @@ def test_the_confirmed_position_is_where_the_target_was_when_seen():
     """Parallel search layout 60: three detections 7-13 m from a target at 3 m/s, frames at
     349-352 s, reached the ground station resent, confirming at 385 s; the target was 105 m
     on by then. The confirmation gives the time its position is the target's at: the
-    detections' confidence-weighted mean frame time, as the position is their mean."""
-    c = TargetConfirmer("E", radius_m=50, min_hits=3, min_score_sum=1.2)
+    detections' confidence-weighted mean frame time, as the position is their mean (the
+    evidence they must hold is another test's)."""
+    c = TargetConfirmer("E", radius_m=50, min_hits=3, min_evidence=0.0)
     for t, y, conf in ((349.0, 2209.0, 0.9), (350.0, 2212.0, 0.3), (351.0, 2215.0, 0.3)):
         got = c.add(det(t, 550.0, y, conf=conf), 385.0)
     assert got is not None and got.t == 385.0
@@ -74,7 +75,7 @@ def test_the_confirmed_position_is_where_the_target_was_when_seen():
 def test_a_zero_confidence_detection_is_taken_without_dividing_by_zero():
     from groundstation.retask import OtherVessels
 
-    c = TargetConfirmer("E", min_hits=1, min_score_sum=0.0, min_margin=0)
+    c = TargetConfirmer("E", min_hits=1, min_evidence=0.0, min_margin=0)
     got = c.add(det(1.0, 100.0, 200.0, conf=0.0), 1.5)
     assert got is not None and (got.x, got.y, got.seen_t) == pytest.approx((100.0, 200.0, 1.0))
     others = OtherVessels(E)
@@ -90,7 +91,7 @@ def test_truth_is_interpolated_along_the_target_track():
 
 
 def test_confirmer_does_not_confirm_a_vessel_mostly_seen_as_another_type():
-    c = TargetConfirmer("E", min_hits=3, min_score_sum=1.2)
+    c = TargetConfirmer("E", min_hits=3)
     F = 5
     for k in range(10):  # an F, called F ten times ...
         c.add(det(float(k), 500, 500, vessel=F, conf=0.8), float(k))
@@ -107,8 +108,9 @@ def test_confirmer_does_not_confirm_a_vessel_mostly_seen_as_another_type():
 
 def test_confirmer_wants_the_target_type_to_outnumber_the_others():
     # Search layout 7 (parallel lines): a D seen from one aspect, called D, D, E, E, E in
-    # five successive frames. Three of five is 60 %, but not evidence enough.
-    c = TargetConfirmer("E", min_hits=3, min_score_sum=1.2)
+    # five successive frames. Three of five is 60 %, but not evidence enough (the scores'
+    # evidence is another test's).
+    c = TargetConfirmer("E", min_hits=3, min_evidence=0.0)
     D = 3
     seq = [(33.80, E, 0.31), (34.32, D, 0.45), (34.84, D, 0.52), (35.36, E, 0.55),
            (35.88, E, 0.51)]
@@ -120,12 +122,29 @@ def test_confirmer_wants_the_target_type_to_outnumber_the_others():
 
 
 def test_confirmer_weak_scores_do_not_confirm_and_bad_type_is_an_error():
-    c = TargetConfirmer("E", min_hits=3, min_score_sum=1.2)
-    for k in range(3):
-        assert c.add(det(float(k), 0, 0, conf=0.3), float(k)) is None
-    assert c.add(det(3.0, 0, 0, conf=0.35), 3.0) is not None  # 1.25 ≥ 1.2
+    """The acceptance run's false confirmations were three weak calls of another vessel,
+    which a summed score of 1.2 let through (layout 7: a D called E at 0.42, 0.53, 0.36);
+    the target's own calls are mostly strong. Evidence is the calls' log-odds above one
+    half, each counted up to half of what is needed."""
+    from groundstation.confirm import call_evidence
+
+    assert call_evidence(0.3) == 0.0 and call_evidence(0.8) == pytest.approx(math.log(4))
+    c = TargetConfirmer("E", min_hits=3)
+    for k, conf in enumerate((0.42, 0.53, 0.36, 0.3, 0.45, 0.5)):
+        assert c.add(det(float(k), 0, 0, conf=conf), float(k)) is None
+    # three strong calls elsewhere: 0.85 + 0.85 + 1.0 (0.8 adds 1.39, capped) > 2.0
+    for k, conf in enumerate((0.7, 0.7)):
+        assert c.add(det(10.0 + k, 600, 0, conf=conf), 10.0 + k) is None
+    assert c.add(det(12.0, 600, 0, conf=0.8), 12.0) is not None
+    # no one call decides: one near-certain call and two weak ones are not enough
+    c = TargetConfirmer("E", min_hits=3)
+    for k, conf in enumerate((0.999, 0.55, 0.6)):
+        assert c.add(det(float(k), 0, 0, conf=conf), float(k)) is None
+    assert c.add(det(3.0, 0, 0, conf=0.9), 3.0) is not None  # a second strong call
     with pytest.raises(ValueError, match="target type"):
         TargetConfirmer("Q")
+    with pytest.raises(ValueError, match="min_evidence"):
+        TargetConfirmer("E", min_evidence=-1.0)
 
 
 def test_search_summary_counts_not_found_as_slower():
