@@ -6,7 +6,9 @@ A search goes on until the target is confirmed or the mission's limit
 plans each next round itself (:meth:`groundstation.station.GroundStation.tick`):
 
 * informed: from the newest radar map, from where the fixed-wings are
-  (:func:`groundstation.planner.plan_from_scans` with ``starts``);
+  (:func:`groundstation.planner.plan_from_scans` with ``starts``), re-tasking on, less the
+  candidates of vessels the cameras have lately identified as other types
+  (``GroundStation._without_identified``);
 * a coverage pattern: the next sweep, from where the fixed-wings are, by
   :func:`next_sweep`: the same pattern again, either entered from where each fixed-wing
   ended (``reverse``: its lanes flown in the order that is cheapest from there, the far end

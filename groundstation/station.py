@@ -85,7 +85,7 @@ from groundstation.radarmap import RadarBuffer, RadarReturns
 from groundstation.relay_supervisor import RelayOrders, RelaySupervisor
 from groundstation.relays import RelayConfiguration, cover_for_lost, reposition_command
 from groundstation.replan import RouteProgress, left_of
-from groundstation.retask import FlownRoute, Identified, Retasker
+from groundstation.retask import FlownRoute, Identified, Retasker, cleared_visit
 from groundstation.vehicle_loss import LossWatch
 
 # plan_messages, flies, asks_for_relays and plan_halves live in groundstation.plan_delivery;
@@ -105,6 +105,11 @@ HEARTBEAT_S = 1.0
 #: What a relay's transit may take beyond its distance at the scenario's speed [s] (its climb
 #: to speed and its settling at the place), for the loss watch's excuse.
 TRANSIT_SLACK_S = 10.0
+#: An informed round after the first (re-tasking on) leaves out the candidates of vessels
+#: the cameras identified as other types this recently [s]: older, the candidate's fitted
+#: velocity, carried back to the sighting, no longer places it within the 60 m a match
+#: needs, and a match to the wrong vessel could take the target's visit out.
+IDENTIFIED_FOR_S = 120.0
 #: A State stamped this far past the station's clock is refused [s] (clocks of one fleet
 #: agree to well under a second; a forged far-future one froze the station's view).
 MAX_AHEAD_S = 30.0
@@ -922,7 +927,8 @@ class GroundStation:
     def _next_round(self, t: float) -> None:
         """Every fixed-wing has flown the current plan with no target confirmed: plan the
         search's next round from where they are and send it (:mod:`groundstation.rounds`):
-        informed, from the newest radar map; a pattern, its next sweep. The relays that
+        informed, from the newest radar map, less the candidates the cameras have told
+        apart (:meth:`_without_identified`); a pattern, its next sweep. The relays that
         moved for the far half are sent back first. One that cannot be planned is tried
         again a radar map later (the map may hold a candidate by then)."""
         plan = self.plan
@@ -939,6 +945,7 @@ class GroundStation:
                 new = planner.plan_from_scans(s, scans, t_map, rng, self.spiral_rings,
                                               starts=self._poses_now(),
                                               objective=self.objective)
+                new = self._without_identified(new, t, rng)
             else:
                 new = rounds_mod.next_sweep(s, plan.strategy, self._search_fws,
                                             self._poses(self._search_fws),
@@ -953,6 +960,33 @@ class GroundStation:
         log.info("round %d of the search: plan %d flown with no target confirmed",
                  nxt, self.plan_id)
         self._send_plan(new, t, resumed=True)
+
+    def _without_identified(self, plan: planner.Plan, t: float,
+                            rng: np.random.Generator) -> planner.Plan:
+        """A next informed round's ``plan`` without the visits of candidates that vessels
+        the cameras identified as other types in the last :data:`IDENTIFIED_FOR_S` explain
+        (:func:`groundstation.retask.cleared_visit`), re-planned over the rest from the same
+        poses (their probabilities renormalised); ``plan`` as it is with re-tasking off, or
+        where none is explained, or all are."""
+        info = plan.informed
+        if not self.retasker.enabled or info is None:
+            return plan
+        done: set[tuple[int, int]] = set()
+        for ident in self.retasker.others.identified:
+            if t - ident.t <= IDENTIFIED_FOR_S:
+                kj = cleared_visit(info.visits, ident, info.t_map, done)
+                if kj is not None:
+                    done.add(kj)
+        left = [v for k, r in enumerate(info.visits) for j, v in enumerate(r)
+                if (k, j) not in done]
+        if not done or not left:
+            return plan
+        log.info("round %d: %d of its %d candidates identified as other vessels, left out",
+                 self.round + 1, len(done), len(done) + len(left))
+        return planner.replan_informed(self.scenario, info, left, info.t_map,
+                                       [vp.id for vp in plan.vehicles],
+                                       [vp.start for vp in plan.vehicles], rng,
+                                       self.spiral_rings, objective=self.objective)
 
     def _anytime_step(self, t: float) -> None:
         """Anytime (informed, waiting for the map): plan from the revolutions so far once

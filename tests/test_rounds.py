@@ -90,6 +90,57 @@ def test_a_target_outside_the_first_plan_is_found_in_the_next_round():
     assert st.plan.informed.t_map > first  # planned from a newer map
 
 
+def test_an_informed_round_leaves_out_the_vessels_the_cameras_told_apart():
+    """Re-tasking on, the next informed round plans from the newest map without the
+    candidates of vessels the cameras identified as other types lately (three frames of
+    a D where a single candidate is predicted), its other visits kept; an identification
+    older than IDENTIFIED_FOR_S, or re-tasking off, leaves the round's plan whole."""
+    from albatross.scenario import place_vessels
+    from companion import wire
+    from companion.bus import MemoryHub
+    from companion.mesh import MeshNode, MeshRouter
+    from groundstation import local_wire as op
+    from groundstation.station import IDENTIFIED_FOR_S, GroundStation
+    from sitl.world.radar import simulate_radar
+
+    s = default_scenario()
+    rng = np.random.default_rng(3)
+    scans, _ = simulate_radar(s, place_vessels(s, rng), rng, duration_s=s.radar.duration_s)
+    period = s.radar.scan_period_s
+
+    def round_two(retask: bool, t_round: float) -> tuple[planner.Plan, planner.Plan]:
+        hub = MemoryHub()
+        gs = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)),
+                           retask=retask)
+        fw = MeshNode(hub.connect(101), MeshRouter(101, relay=False))
+        gs.start_search(op.SearchRequest(1, "r1", "informed"), t=0.0)
+        for sc in scans:
+            gs.on_radar(op.RadarScanMsg(1, sc.t0, sc.t.tolist(), sc.xy[:, 0].tolist(),
+                                        sc.xy[:, 1].tolist(), sc.sigma_m.tolist()))
+            gs.set_time(sc.t0 + period)
+            gs.tick(sc.t0 + period)
+        first = gs.plan
+        info = first.informed
+        v = next(v for r in info.visits for v in r if v.extent <= 30.0)
+        for k in range(3):  # a D, three frames at 90 s, where v's candidate is predicted
+            t = 90.0 + 0.5 * k
+            x, y = v.at(t, info.t_map)
+            gs.set_time(t)
+            fw.send(fw.make(wire.Detection, t=t, vessel=3, confidence=0.8, x=x, y=y))
+            hub.poll_all()
+        gs._next_round(t_round)
+        return first, gs.plan
+
+    first, left = round_two(True, 100.0)
+    n = sum(len(r) for r in first.informed.visits)
+    got = [v.centre for r in left.informed.visits for v in r]
+    assert left is not first and len(got) == n - 1
+    assert sum(v.p_target for r in left.informed.visits for v in r) == pytest.approx(1.0)
+    for retask, t_round in ((False, 100.0), (True, 91.0 + IDENTIFIED_FOR_S + 5.0)):
+        _, whole = round_two(retask, t_round)
+        assert sum(len(r) for r in whole.informed.visits) == n
+
+
 def test_an_anytime_informed_start_plans_from_the_first_revolutions_and_firms_up():
     """Anytime: the station plans from the revolutions so far as soon as their map holds a
     candidate (after ANYTIME_REVOLUTIONS of them, long before the 30 s map), plans again
