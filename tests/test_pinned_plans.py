@@ -10,6 +10,15 @@ radar and ground station, :mod:`sitl.world.sea`). A refactor that changes a plan
 message or its timing fails here. Wire version 2 (a State's plan progress) re-pinned the
 station's traffic with every event checked equal to the old one but for the version and the
 State's two new fields (left at 0 in the station's own States); only the digests moved.
+
+The radar simulation, the informed plan and the station's traffic go through NumPy's
+float64 sin, cos and exp, which differ in the last bit between the SIMD paths NumPy
+dispatches to (AVX512_SKX has its own), and a plan's discrete choices follow those bits. So
+they are pinned per platform: ``pinned_plans.json`` on AVX512_SKX, ``pinned_plans_avx2.json``
+on AVX2 (taken at d6e0ca4; all three the same on AVX2 at 338a5aa, where wire version 2
+re-pinned the traffic, and at 208f549). On any other platform these three skip,
+saying why; the parallel plan holds everywhere. ``python tests/test_pinned_plans.py FILE``
+writes this platform's pins.
 """
 
 from __future__ import annotations
@@ -28,6 +37,28 @@ from sitl.world.radar import simulate_radar
 
 HERE = Path(__file__).parent
 PINNED = json.loads((HERE / "data" / "pinned_plans.json").read_text())
+PER_PLATFORM = {p["platform"]: p for p in (
+    json.loads((HERE / "data" / name).read_text())
+    for name in ("pinned_plans.json", "pinned_plans_avx2.json"))}
+
+
+def _platform() -> str:
+    """What the float64 results can depend on besides the code: NumPy's version and the SIMD
+    path it dispatches to."""
+    import platform
+
+    from numpy._core._multiarray_umath import __cpu_features__ as cpu
+
+    simd = next((f for f in ("AVX512_SKX", "AVX2", "SSE42", "ASIMD") if cpu.get(f)), "baseline")
+    return f"numpy {np.__version__}, {platform.machine()} {simd}"
+
+
+def _pins() -> dict:
+    """This platform's pins of the radar, the informed plan and the station's traffic."""
+    pins = PER_PLATFORM.get(_platform())
+    if pins is None:
+        pytest.skip(f"pinned on {', '.join(PER_PLATFORM)}; this is {_platform()}")
+    return pins
 
 
 def _arr(a) -> list:
@@ -73,7 +104,7 @@ def _info(plan) -> dict:
                 np.ascontiguousarray(i.radar_map.logodds).tobytes()).hexdigest()}
 
 
-def test_the_radar_simulation_is_pinned():
+def _scans_sha256() -> str:
     s = default_scenario()
     rng = np.random.default_rng(50)
     scans, _ = simulate_radar(s, place_vessels(s, rng), rng)
@@ -81,11 +112,38 @@ def test_the_radar_simulation_is_pinned():
     for sc in scans:
         for a in (sc.t, sc.xy, sc.sigma_m):
             h.update(np.ascontiguousarray(a, float).tobytes())
-    assert h.hexdigest() == PINNED["informed_scans_sha256"]
+    return h.hexdigest()
+
+
+def _informed_pins() -> dict:
+    """The informed plan of layout 50 as ``pinned_plans.json`` holds it."""
+    plan, truth = _informed(default_scenario(), 50)
+    as_dict, raw = _metrics(plan, truth)
+    match = truth.match
+    info = _info(plan) | {
+        "vessels_at_map": [[v.letter, v.x, v.y, v.heading, v.speed, v.target]
+                           for v in truth.vessels],
+        "match": {"false_candidates": int(match.false_candidates),
+                  "found": [bool(x) for x in match.found], "error_m": _arr(match.error_m)}}
+    return json.loads(json.dumps({"strategy": plan.strategy, "vehicles": _vehicles(plan),
+                                  "metrics": as_dict, "metrics_raw": raw, "informed": info}))
+
+
+def _station(seed: int) -> dict:
+    sys.path.insert(0, str(HERE))
+    try:
+        from station_script import drive
+    finally:
+        sys.path.remove(str(HERE))
+    return json.loads(json.dumps(drive(seed)))
+
+
+def test_the_radar_simulation_is_pinned():
+    assert _scans_sha256() == _pins()["informed_scans_sha256"]
 
 
 def test_the_informed_plan_of_layout_50_is_pinned():
-    want = PINNED["informed_seed50"]
+    want = _pins()["informed_seed50"]
     plan, truth = _informed(default_scenario(), 50)
     at_map, match = truth.vessels, truth.match
     assert plan.strategy == want["strategy"]
@@ -114,15 +172,18 @@ def test_the_parallel_plan_is_pinned():
 
 @pytest.mark.parametrize("seed", ["1", "2"])
 def test_the_station_traffic_is_pinned(seed):
-    sys.path.insert(0, str(HERE))
-    try:
-        from station_script import drive
-    finally:
-        sys.path.remove(str(HERE))
-    want = PINNED["station"][seed]
-    got = json.loads(json.dumps(drive(int(seed))))
+    want = _pins()["station"][seed]
+    got = _station(int(seed))
     for n, (a, b) in enumerate(zip(got["events"], want["events"], strict=False)):
         assert a == b, f"event {n} differs"
     assert len(got["events"]) == len(want["events"])
     assert got["plan"] == want["plan"] and got["end_t"] == want["end_t"]
     assert got["digest"] == want["digest"]
+
+
+if __name__ == "__main__":
+    out = Path(sys.argv[1])
+    out.write_text(json.dumps({
+        "platform": _platform(), "made_at": sys.argv[2] if len(sys.argv) > 2 else "",
+        "informed_scans_sha256": _scans_sha256(), "informed_seed50": _informed_pins(),
+        "station": {k: _station(int(k)) for k in ("1", "2")}}, separators=(",", ":")) + "\n")
