@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from numeric_platform import numpy_platform
 
 from albatross.scenario import default_scenario, place_vessels
 from sitl.missions.plan_truth import plan_for_layout
@@ -42,22 +43,11 @@ PER_PLATFORM = {p["platform"]: p for p in (
     for name in ("pinned_plans.json", "pinned_plans_avx2.json"))}
 
 
-def _platform() -> str:
-    """What the float64 results can depend on besides the code: NumPy's version and the SIMD
-    path it dispatches to."""
-    import platform
-
-    from numpy._core._multiarray_umath import __cpu_features__ as cpu
-
-    simd = next((f for f in ("AVX512_SKX", "AVX2", "SSE42", "ASIMD") if cpu.get(f)), "baseline")
-    return f"numpy {np.__version__}, {platform.machine()} {simd}"
-
-
 def _pins() -> dict:
     """This platform's pins of the radar, the informed plan and the station's traffic."""
-    pins = PER_PLATFORM.get(_platform())
+    pins = PER_PLATFORM.get(numpy_platform())
     if pins is None:
-        pytest.skip(f"pinned on {', '.join(PER_PLATFORM)}; this is {_platform()}")
+        pytest.skip(f"pinned on {', '.join(PER_PLATFORM)}; this is {numpy_platform()}")
     return pins
 
 
@@ -184,6 +174,6 @@ def test_the_station_traffic_is_pinned(seed):
 if __name__ == "__main__":
     out = Path(sys.argv[1])
     out.write_text(json.dumps({
-        "platform": _platform(), "made_at": sys.argv[2] if len(sys.argv) > 2 else "",
+        "platform": numpy_platform(), "made_at": sys.argv[2] if len(sys.argv) > 2 else "",
         "informed_scans_sha256": _scans_sha256(), "informed_seed50": _informed_pins(),
         "station": {k: _station(int(k)) for k in ("1", "2")}}, separators=(",", ":")) + "\n")

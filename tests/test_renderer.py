@@ -192,15 +192,13 @@ def test_seeded_frames_keep_their_look(k):
 
 def _numeric_platform() -> str:
     """What float32 results can depend on besides the code: the libraries' versions and the
-    SIMD paths NumPy dispatches to (its float32 exp, cos and power differ in the last bit
-    between them)."""
-    import platform
-
+    SIMD paths NumPy dispatches to (:mod:`numeric_platform`), in the form the pins below
+    were named in."""
     import cv2
-    from numpy._core._multiarray_umath import __cpu_features__ as cpu
+    from numeric_platform import numpy_platform
 
-    simd = next((f for f in ("AVX512_SKX", "AVX2", "SSE42", "ASIMD") if cpu.get(f)), "baseline")
-    return f"numpy {np.__version__}, opencv {cv2.__version__}, {platform.machine()} {simd}"
+    version, machine = numpy_platform().split(", ")
+    return f"{version}, opencv {cv2.__version__}, {machine}"
 
 
 def _sha(res) -> str:
