@@ -400,6 +400,14 @@ def point_in_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     inside = np.zeros(len(pts), bool)
     if len(poly) < 3:
         return inside
+    # Only the points within the polygon's bounding box can be inside: one vessel's step
+    # tested against the coast (each second of a simulated hour) is most often far from it.
+    lo, hi = poly.min(axis=0), poly.max(axis=0)
+    near = ((pts[:, 0] >= lo[0]) & (pts[:, 0] <= hi[0])
+            & (pts[:, 1] >= lo[1]) & (pts[:, 1] <= hi[1]))
+    if not near.all():
+        inside[near] = point_in_polygon(pts[near], poly) if near.any() else False
+        return inside
     x, y = pts[:, 0], pts[:, 1]
     xj, yj = poly[-1]
     for xi, yi in poly:

@@ -78,6 +78,28 @@ def test_cached_frames_are_the_rendered_ones_and_read_back(tmp_path, monkeypatch
     assert sum(len(f[2]) for f in fresh) > 0
 
 
+def test_a_cache_filled_by_two_processes_holds_the_frames_rendered_here(tmp_path):
+    import sitl.vision.dataset as ds
+
+    styles = shipped_styles()[:2]
+    fresh = list(ds.cached_frames(4, 21, styles))
+    assert ds.fill_frame_cache(4, 21, styles, tmp_path, workers=2) == 4
+    assert ds.fill_frame_cache(4, 21, styles, tmp_path, workers=2) == 0  # nothing missing
+    d = ds.frame_cache_dir(tmp_path, 21, styles)
+    for i, (img, boxes, classes) in enumerate(fresh):
+        got = ds._read_cached(d, i)
+        assert got is not None and np.array_equal(got[0], img)
+        assert [r[4] for r in got[1]] == classes
+        assert np.array_equal(np.array([r[:4] for r in got[1]]).reshape(-1, 4), boxes)
+
+
+def test_eval_workers_need_the_frame_cache(capsys):
+    import pytest
+
+    with pytest.raises(SystemExit, match="--cache"):
+        main(["detector", "eval", "--n", "2", "--workers", "2"])
+
+
 def test_a_stale_frame_cache_is_rendered_again(tmp_path, caplog):
     import cv2
 

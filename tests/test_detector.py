@@ -187,12 +187,13 @@ def _eval_json(*extra):
 # The accuracy checks evaluate 450 frames (about a minute, most of it the detector): they are
 # acceptance checks (`pytest -m acceptance`), run by `make test` but not by the unit tests
 # (`pytest -m "not sitl and not acceptance"`). Their frames are rendered once and kept in the
-# pytest cache (conftest.py `frame_cache`), keyed by what the frames depend on.
+# pytest cache (conftest.py `frame_cache`), keyed by what the frames depend on; the missing
+# ones are rendered first by two processes (`--workers 2`).
 @pytest.fixture(scope="module")
 def shipped_eval(tmp_path_factory, frame_cache):
     png = tmp_path_factory.mktemp("eval") / "cm.png"
     return _eval_json("--n", "300", "--seed", "424242", "--png", str(png),
-                      "--cache", str(frame_cache))
+                      "--cache", str(frame_cache), "--workers", "2")
 
 
 @pytest.fixture(scope="module")
@@ -202,7 +203,7 @@ def heldout_eval(tmp_path_factory, frame_cache):
     png = tmp_path_factory.mktemp("held") / "cm.png"
     return _eval_json("--n", "150", "--seed", "99", "--style",
                       str(HELDOUT_STYLE_DIR / "dusk.toml"), "--png", str(png),
-                      "--cache", str(frame_cache))
+                      "--cache", str(frame_cache), "--workers", "2")
 
 
 def test_eval_output_shape(tmp_path):

@@ -57,6 +57,18 @@ def test_polygon_helpers():
     assert d[0] == pytest.approx(-5) and d[1] == pytest.approx(5)
 
 
+def test_point_in_polygon_of_a_concave_coast_inside_and_outside_its_box():
+    """Points outside the polygon's bounding box are left out before the crossing test; the
+    mask is the even-odd rule's over the box and beyond (an L-shaped coast: its notch lies
+    inside the box and outside the polygon)."""
+    ell = np.array([[0, 0], [10, 0], [10, 4], [4, 4], [4, 10], [0, 10]], float)
+    pts = np.array([[2, 8], [8, 2], [8, 8], [11, 2], [2, -0.5], [5, 5], [-3, 20]], float)
+    assert point_in_polygon(pts, ell).tolist() == [True, True, False, False, False, False,
+                                                   False]
+    assert point_in_polygon(pts[[2, 3]], ell).tolist() == [False, False]
+    assert point_in_polygon(pts[[0]], ell).tolist() == [True]
+
+
 def test_place_vessels_seeded_and_valid():
     s = default_scenario()
     a = place_vessels(s, np.random.default_rng(3))

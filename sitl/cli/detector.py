@@ -22,7 +22,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemaining
 from albatross.config import seed_arg
 from albatross.jsonsafe import json_safe
 from companion.detector_config import CLASS_NAMES, FOOTPRINT_FILE, ONNX_FILE, WEIGHTS_FILE
-from sitl.vision.dataset import cached_frames, write_yolo_dataset
+from sitl.vision.dataset import cached_frames, fill_frame_cache, write_yolo_dataset
 from sitl.vision.renderer import load_style, shipped_styles
 from sitl.vision.scene_random import SCENE_RANGES_FILE, load_scene_ranges
 from sitl.vision.train_config import TrainConfig
@@ -103,6 +103,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     e.add_argument("--cache", type=Path, default=None,
                    help="keep the rendered test frames here (lossless, keyed by the renderer's "
                    "code, the styles and the seed) and reuse them")
+    e.add_argument("--workers", type=int, default=1,
+                   help="with --cache: render the frames missing from it first, in this many "
+                   "processes (default 1: each frame rendered as it is evaluated)")
     e.add_argument("--json", action="store_true", help="end with one JSON line of the metrics")
 
     f = sub.add_parser("footprint", help="measure P(detect target) vs ground position",
@@ -228,6 +231,12 @@ def _eval(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(args.threads)
     styles = [load_style(s) for s in args.style] if args.style else shipped_styles()
+    if args.workers < 1:
+        raise SystemExit(f"--workers: {args.workers}; at least 1")
+    if args.workers > 1 and args.cache is None:
+        raise SystemExit("--workers renders into the frame cache: give --cache DIR too")
+    if args.workers > 1:
+        fill_frame_cache(args.n, args.seed, styles, args.cache, args.workers)
     det = Detector(args.weights, score_thr=0.01)
     with _progress(args.json) as prog:
         task = prog.add_task("evaluating", total=args.n)

@@ -59,6 +59,7 @@ __all__ = [
     "frame",
     "yolo_lines",
     "write_yolo_dataset",
+    "fill_frame_cache",
     "SPLITS",
     "renderer_fingerprint",
     "frame_cache_dir",
@@ -305,6 +306,35 @@ def _write_cached(d: Path, i: int, img: np.ndarray, rows: list[list[float]]) -> 
         tmp = d / f".{name}.{os.getpid()}"
         tmp.write_bytes(data)
         os.replace(tmp, d / name)  # whole or absent, even if the run is interrupted
+
+
+def _cache_one(args: tuple[str, int, int, Scenes]) -> None:
+    d, i, seed, styles = args
+    _write_cached(Path(d), i, *_rendered_rows(i, seed, styles))
+
+
+def fill_frame_cache(n: int, seed: int, styles: Scenes, cache: str | Path,
+                     workers: int = 2) -> int:
+    """Render the frames ``0 .. n-1`` of ``(seed, styles)`` missing from ``cache`` with
+    ``workers`` processes (what :func:`cached_frames` then reads back, bit for bit the frames
+    it would render itself: each frame depends on its index, seed and styles alone); returns
+    how many were rendered."""
+    d = frame_cache_dir(cache, seed, styles)
+    todo = [i for i in range(n) if not (d / f"{i:06d}.json").exists()]
+    if not todo:
+        return 0
+    jobs = [(str(d), i, seed, styles if isinstance(styles, SceneRanges) else list(styles))
+            for i in todo]
+    if workers > 1 and len(todo) > 1:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(min(workers, len(todo))) as pool:
+            for _ in pool.imap_unordered(_cache_one, jobs, chunksize=8):
+                pass
+    else:
+        for job in jobs:
+            _cache_one(job)
+    return len(todo)
 
 
 def cached_frames(n: int, seed: int, styles: Scenes,
