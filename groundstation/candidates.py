@@ -24,7 +24,9 @@ squared residual of its returns from the fitted track along the hull axis beside
 measurement noise along it (a hull of length L, painted anywhere along it, adds L²/12).
 
 **Clusters** (:func:`cluster_candidates`): candidates within ``link_dist`` of each other (single
-linkage) share one spiral; the spiral is enlarged to the cluster's extent.
+linkage) share one spiral; the spiral is enlarged to the cluster's extent. A chain of links
+wider than the planner's bound (``max_diameter``) is split by complete linkage, so that no
+spiral grows to cover a chain of vessels across the zone.
 
 **Spiral** (:func:`expanding_square`): a square spiral of increasing radius stepped by the
 footprint width s, flyable with fillets of radius R. The approach crosses the centre c on the
@@ -44,6 +46,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy import ndimage
+from scipy.cluster.hierarchy import fcluster, linkage
+from scipy.spatial.distance import pdist
 
 from albatross.scenario import distance_to_polygon
 from groundstation.radarmap import RadarMap
@@ -260,9 +264,33 @@ def _merge(cands: list[Candidate], dist: float) -> tuple[list[Candidate], list[l
     return out, groups
 
 
-def cluster_candidates(xy: np.ndarray, link_dist: float) -> list[list[int]]:
-    """Single-linkage groups of points closer than ``link_dist`` (lists of indices)."""
+def cluster_candidates(xy: np.ndarray, link_dist: float,
+                       max_diameter: float | None = None) -> list[list[int]]:
+    """Single-linkage groups of points closer than ``link_dist`` (lists of indices, each in
+    increasing order, the groups by their first index). With ``max_diameter``, a group
+    whose points lie farther apart than that (a chain of links) is split by complete
+    linkage into groups no wider than it: one pass can image a group, not a chain across
+    the zone."""
+    groups = _single_linkage(np.asarray(xy, float).reshape(-1, 2), link_dist)
+    if max_diameter is None:
+        return groups
     pts = np.asarray(xy, float).reshape(-1, 2)
+    out: list[list[int]] = []
+    for g in groups:
+        if len(g) == 1 or float(pdist(pts[g]).max()) <= max_diameter:
+            out.append(g)
+            continue
+        labels = fcluster(linkage(pts[g], method="complete"), t=max_diameter,
+                          criterion="distance")
+        parts: dict[int, list[int]] = {}
+        for i, lab in zip(g, labels, strict=True):
+            parts.setdefault(int(lab), []).append(i)
+        out.extend(parts.values())
+    return sorted(out, key=lambda grp: grp[0])
+
+
+def _single_linkage(pts: np.ndarray, link_dist: float) -> list[list[int]]:
+    """The single-linkage groups of :func:`cluster_candidates`."""
     n = len(pts)
     parent = list(range(n))
 

@@ -415,7 +415,7 @@ class _Clusters:
         # a velocity is used only where it is significant (|v̂| > 2σ_v)
         cvel = np.array([[c.vx, c.vy] if np.hypot(c.vx, c.vy) > 2 * c.sigma_v else [0.0, 0.0]
                          for c in cands]).reshape(-1, 2)
-        groups = cluster_candidates(cxy, link)
+        groups = cluster_candidates(cxy, link, max_diameter=link)
         return cls(
             groups,
             np.array([cxy[g].mean(axis=0) for g in groups]).reshape(-1, 2),

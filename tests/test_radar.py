@@ -100,6 +100,22 @@ def test_close_vessels_are_separate_candidates_and_share_a_spiral():
     assert sorted(map(sorted, groups)) == [[0, 1], [2]]
 
 
+def test_a_chain_of_links_is_split_into_groups_one_pass_can_image():
+    """Six vessels 500 m apart in a ring: with a 525 m link (1.5 widths of our measured
+    350 m footprint) single linkage makes one group of them all, 1.6 km across, whose spiral
+    grows to cover it; bounded by the link, no group is wider than it."""
+    ang = np.arange(6) * np.pi / 3
+    pts = 500.0 * np.column_stack([np.cos(ang), np.sin(ang)]) + [0.0, 1200.0]
+    assert cluster_candidates(pts, 525.0) == [[0, 1, 2, 3, 4, 5]]
+    groups = cluster_candidates(pts, 525.0, max_diameter=525.0)
+    assert sorted(i for g in groups for i in g) == list(range(6)) and len(groups) == 3
+    for g in groups:
+        d = np.hypot(*(pts[g][:, None] - pts[g][None]).transpose(2, 0, 1))
+        assert d.max() <= 525.0
+    # a group as narrow as the bound stays whole
+    assert cluster_candidates(pts[:2], 525.0, max_diameter=525.0) == [[0, 1]]
+
+
 @pytest.mark.parametrize("extent", [0.0, 120.0])
 def test_expanding_square_is_flyable_and_covers_around_the_candidate(extent):
     R = S.fixed_wing.min_turn_radius
