@@ -183,6 +183,9 @@ class GroundStation:
         self.round_starts: list[float] = []  #: station time each round's plan was sent
         self._search_t0 = 0.0  #: station time of the current search's request
         self._round_retry_t = -np.inf  #: a round that could not be planned, tried again then
+        #: rounds: an informed search whose map held nothing to visit plans again then
+        self._map_retry_t = -np.inf
+        self._no_plan_why = ""  #: why the last try of that found nothing to plan
         self.scenario, self.node, self.seed = scenario, node, seed
         self.flown_grace_s, self.shared_clock = flown_grace_s, shared_clock
         if spiral_rings < 0:
@@ -432,17 +435,54 @@ class GroundStation:
         if req.request_id != self.request_id:
             self._engaged = set()  # a new search: its fixed-wings are told to engage
             self._search_t0, self.round, self._round_retry_t = t, 0, -np.inf
+            self._map_retry_t = -np.inf
             self.round_starts = []
             self._anytime_revs = self._anytime_tried = 0
         self.request_id, self.strategy = req.request_id, req.strategy
         try:
             plan = self._make_plan(req, t, resumed)
         except ValueError as exc:
+            if resumed and self.rounds:
+                self._wait_for_candidates(req, t, exc)
+                return
             self._legs = None
             self._fail(f"no plan: {exc}")
             return
         if plan is not None:
+            self._map_retry_t = -np.inf
             self._send_plan(plan, t, resumed)
+
+    def _wait_for_candidates(self, req: op.SearchRequest, t: float, exc: ValueError) -> None:
+        """With ``rounds``: an informed search whose radar map holds nothing to visit (or
+        that has no map) is not given up but planned again from the newest map one
+        ``radar.duration_s`` later, from where the fixed-wings are (they loiter where their
+        scan legs end meanwhile), until ``mission.limit_s`` after its request."""
+        s = self.scenario
+        self._legs = None  # (the next try starts from the fixed-wings' poses)
+        self._no_plan_why = str(exc)
+        if self._waited_out(t):
+            return
+        self._defer(req)
+        self.radar.keep_all = False  # (the next try plans from the newest map)
+        self._map_retry_t = t + s.radar.duration_s
+        self.phase = Phase.PLANNING
+        self.message = (f"no plan yet ({exc}); trying again with the radar map at "
+                        f"t={self._map_retry_t:.0f} s")
+        log.warning(self.message)
+
+    def _waited_out(self, t: float) -> bool:
+        """Whether the search waiting for a map with a candidate has reached
+        ``mission.limit_s`` (then it ends: the phase says ``flown``)."""
+        limit = self.scenario.mission.limit_s
+        if t - self._search_t0 < limit:
+            return False
+        self._defer(None)
+        self._map_retry_t = -np.inf
+        self.phase = Phase.FLOWN
+        self.message = (f"mission limit reached: {limit:.0f} s with no informed plan "
+                        f"({self._no_plan_why})")
+        log.info(self.message)
+        return True
 
     def _engage_search(self, t: float) -> None:
         """With ``engage``: tell the fixed-wings given this search's plans (or its scan
@@ -488,13 +528,15 @@ class GroundStation:
             return None
         # The latest map's worth of revolutions, up to the end of the last one. A search
         # resumed after the radar's first map flies on from its scan legs; one asked for
-        # later, from where the fixed-wings are.
-        scans, t_map = self.radar.first_map() if resumed else self.radar.latest_map()
+        # later, or tried again on a later map (:meth:`_wait_for_candidates`), from where
+        # the fixed-wings are.
+        first = resumed and not np.isfinite(self._map_retry_t)
+        scans, t_map = self.radar.first_map() if first else self.radar.latest_map()
         rng = np.random.default_rng([self.seed, 17])
         return planner.plan_from_scans(s, scans, t_map, rng, self.spiral_rings,
                                        objective=self.objective,
-                                       flown=self._legs if resumed else None,
-                                       starts=None if resumed else self._poses_now())
+                                       flown=self._legs if first else None,
+                                       starts=None if first else self._poses_now())
 
     def _wait_for_map(self, req: op.SearchRequest, t: float) -> None:
         """Plan ``req`` once the radar has scanned long enough (tick does it); the
@@ -1064,15 +1106,17 @@ class GroundStation:
         self._clocked = True
         for fid in self.loss.due(t):
             self._on_lost(fid, t)
-        if self.anytime and self._deferred is not None and self.confirmation is None:
+        if (self.anytime and self._deferred is not None and self.confirmation is None
+                and not np.isfinite(self._map_retry_t)):
             self._anytime_step(t)
-        if self._deferred is not None and t + 1e-6 >= self.scenario.radar.duration_s:
-            if self.confirmation is None:
-                self.start_search(self._deferred, t)
-            else:  # confirmed from the scan legs: no routes to fly
+        if (self._deferred is not None and t + 1e-6 >= self.scenario.radar.duration_s
+                and t + 1e-6 >= self._map_retry_t):
+            if self.confirmation is not None:  # confirmed from the scan legs: no routes
                 self._defer(None)
                 self._legs = None
                 self.delivery.drop_transits()
+            elif not (np.isfinite(self._map_retry_t) and self._waited_out(t)):
+                self.start_search(self._deferred, t)
         for fields in self.delivery.due(t):
             self.node.send(self.node.make(wire.Plan, t=t, **fields))
         for fields in self.relay_orders.due(t):

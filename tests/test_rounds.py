@@ -190,3 +190,49 @@ def test_the_command_lines_offer_the_planners_objectives():
     from groundstation.cli.planning_args import OBJECTIVES
 
     assert OBJECTIVES == planner.OBJECTIVES
+
+
+@pytest.mark.parametrize("rounds,limit_s,want", [(True, 3600.0, "planned"),
+                                                 (False, 3600.0, "failed"),
+                                                 (True, 45.0, "flown")])
+def test_an_informed_search_whose_first_map_is_empty_plans_on_a_later_one(rounds, limit_s,
+                                                                          want):
+    """The radar's first map (30 s) holds no return, the next one the vessels: with rounds
+    the station does not give up but plans again on the map at 60 s, from where the
+    fixed-wings are; without rounds (one sweep) the search fails as before; past the
+    mission's limit it ends there."""
+    from albatross.scenario import place_vessels
+    from companion.bus import MemoryHub
+    from companion.mesh import MeshNode, MeshRouter
+    from groundstation import local_wire as op
+    from groundstation.station import GroundStation, Phase
+    from sitl.world.radar import simulate_radar
+
+    s = msgspec.structs.replace(default_scenario(), mission=msgspec.structs.replace(
+        default_scenario().mission, limit_s=limit_s))
+    rng = np.random.default_rng(3)
+    scans, _ = simulate_radar(s, place_vessels(s, rng), rng, duration_s=2 * s.radar.duration_s)
+    period = s.radar.scan_period_s
+    gs = GroundStation(s, MeshNode(MemoryHub().connect(0), MeshRouter(0, relay=False)),
+                       rounds=rounds)
+    gs.start_search(op.SearchRequest(1, "r1", "informed"), t=0.0)
+    for sc in scans:
+        empty = sc.t0 < s.radar.duration_s
+        gs.on_radar(op.RadarScanMsg(1, sc.t0, [] if empty else sc.t.tolist(),
+                                    [] if empty else sc.xy[:, 0].tolist(),
+                                    [] if empty else sc.xy[:, 1].tolist(),
+                                    [] if empty else sc.sigma_m.tolist()))
+        gs.set_time(sc.t0 + period)
+        gs.tick(sc.t0 + period)
+        if sc.t0 + period == s.radar.duration_s:
+            assert gs.plan is None
+            if want == "failed":
+                assert gs.phase == Phase.FAILED and "no candidate" in gs.message
+                return
+            assert gs.phase == Phase.PLANNING and "trying again" in gs.message, gs.message
+    if want == "flown":
+        assert gs.plan is None and gs.phase == Phase.FLOWN and "limit" in gs.message
+        return
+    assert gs.plan is not None and gs.phase == Phase.SENDING, gs.message
+    assert gs.plan.informed.t_map == pytest.approx(2 * s.radar.duration_s)
+    assert len(gs.plan.informed.candidates) >= 3 and gs.round == 1
