@@ -9,7 +9,12 @@ between them (:func:`call_evidence`, below), and the target's type is at least
 ``min_type_share`` (60 %) of every detection, of any type, within the cluster radius, and
 outnumbers the others there by ``min_margin`` (2): a vessel of another type that the detector
 calls the target now and then (an F seen as E three times out of seventeen; a D seen as E
-three times out of five, at one aspect, on search layout 7) is not confirmed. At least
+three times out of five, at one aspect, on search layout 7) is not confirmed. A detection of
+another type counts there only if it could be the same vessel as one of the cluster's: within
+``same_vessel_m`` (20 m) of one of its detections, plus ``vessel_speed_mps`` (3 m/s) for
+each second between their frames. Another vessel beside the target is not a vote against it
+(search layout 98: the target E and an F 35 m from it, both called in the same frames from
+take-off on, were confirmed only at 86 s, once the F had fallen behind). At least
 ``min_level_hits`` (1) of the cluster's frames must have been taken within the detector's
 bank envelope (``wire.Detection.banked`` false): banked beyond 45° the detector calls a tug
 the target in 3.4 % of frames instead of 0.5 %, in runs (search layout 70 confirmed a tug on
@@ -80,6 +85,8 @@ class _Cluster:
     w: float
     #: (frame t, sender, conf, banked)
     hits: list[tuple[float, int, float, bool]] = field(default_factory=list)
+    #: (frame t, x, y) of each hit
+    places: list[tuple[float, float, float]] = field(default_factory=list)
     t: float = 0.0  #: confidence-weighted mean frame time, as x and y
 
     def add(self, x: float, y: float, conf: float, t: float, sender: int,
@@ -91,6 +98,7 @@ class _Cluster:
         self.t = (self.t * self.w + t * conf) / w
         self.w = w
         self.hits.append((t, sender, conf, banked))
+        self.places.append((t, x, y))
 
 
 #: Detections a confirmer keeps (an hour of three cameras at 2 Hz is 21 600): beyond it the
@@ -126,12 +134,17 @@ class TargetConfirmer:
     min_level_hits : int
         Distinct frames of the cluster that must have been taken within the detector's bank
         envelope (detections not marked ``banked``).
+    same_vessel_m, vessel_speed_mps : float
+        A detection of another type is counted against the cluster only if it lies within
+        ``same_vessel_m`` + ``vessel_speed_mps`` × |Δt| of one of the cluster's detections
+        (Δt between their frames): it could be the same vessel.
     """
 
     def __init__(self, target_letter: str = "E", radius_m: float = 50.0, min_hits: int = 3,
                  min_evidence: float = 2.0, max_age_s: float = 120.0,
                  min_type_share: float = 0.6, min_margin: int = 2,
-                 min_level_hits: int = 1) -> None:
+                 min_level_hits: int = 1, same_vessel_m: float = 20.0,
+                 vessel_speed_mps: float = 3.0) -> None:
         if target_letter not in CLASS_NAMES:
             raise ValueError(f"target type {target_letter!r} is not one of {CLASS_NAMES}")
         if min_hits < 1:
@@ -144,6 +157,9 @@ class TargetConfirmer:
             raise ValueError("min_margin must be at least 0")
         if not 0 <= min_level_hits <= min_hits:
             raise ValueError("min_level_hits must be within [0, min_hits]")
+        if same_vessel_m < 0 or vessel_speed_mps < 0:
+            raise ValueError("same_vessel_m and vessel_speed_mps must be at least 0")
+        self.same_vessel_m, self.vessel_speed_mps = same_vessel_m, vessel_speed_mps
         self.min_level_hits = min_level_hits
         self.min_type_share = min_type_share
         self.min_margin = min_margin
@@ -187,7 +203,7 @@ class TargetConfirmer:
         if (len(frames) < self.min_hits or len(level) < self.min_level_hits
                 or evidence < self.min_evidence):
             return None
-        n_target, n_other = self.type_counts(best.x, best.y)  # a scan of every detection
+        n_target, n_other = self.type_counts(best.x, best.y, best)  # a scan of every one
         if (n_target >= self.min_type_share * (n_target + n_other)
                 and n_target - n_other >= self.min_margin):
             self.confirmed = Confirmation(
@@ -196,16 +212,31 @@ class TargetConfirmer:
                 first_detection_t=min(h[0] for h in best.hits), seen_t=best.t)
         return self.confirmed
 
-    def type_counts(self, x: float, y: float) -> tuple[int, int]:
+    def type_counts(self, x: float, y: float, cluster: _Cluster | None = None
+                    ) -> tuple[int, int]:
         """Recent detections (at most ``max_age_s`` older than the one received last: in
         :meth:`add`, the one being added, so that one resent late is weighed among those of
-        its own time) within the radius of (x, y): (of the target's type, of any other)."""
+        its own time) within the radius of (x, y): (of the target's type, of any other).
+        With ``cluster``, one of another type counts only if it could be the same vessel as
+        one of the cluster's detections (see the class)."""
         if not self.detections:
             return 0, 0
         t_new = self.detections[-1].t
-        near = [m.vessel == self.target for m in self.detections
-                if t_new - m.t <= self.max_age_s and math.hypot(m.x - x, m.y - y) <= self.radius]
-        return sum(near), len(near) - sum(near)
+        n_target = n_other = 0
+        for m in self.detections:
+            if t_new - m.t > self.max_age_s or math.hypot(m.x - x, m.y - y) > self.radius:
+                continue
+            if m.vessel == self.target:
+                n_target += 1
+            elif cluster is None or self._same_vessel(m, cluster):
+                n_other += 1
+        return n_target, n_other
+
+    def _same_vessel(self, m: wire.Detection, cluster: _Cluster) -> bool:
+        """Whether detection ``m`` could be of the vessel of one of ``cluster``'s."""
+        return any(math.hypot(m.x - hx, m.y - hy)
+                   <= self.same_vessel_m + self.vessel_speed_mps * abs(m.t - ht)
+                   for ht, hx, hy in cluster.places)
 
     def type_share(self, x: float, y: float) -> float:
         """Share of the target's type among the recent detections within the radius of

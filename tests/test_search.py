@@ -106,6 +106,43 @@ def test_confirmer_does_not_confirm_a_vessel_mostly_seen_as_another_type():
     assert got is not None and math.hypot(got.x + 300, got.y - 900) < 5
 
 
+def test_a_vessel_beside_the_target_is_no_vote_against_it():
+    """Search layout 98: the target E and an F 35 m from it, both called in the same frames
+    from take-off on (the F as often as the E, and more strongly): the F is another vessel
+    (farther from every E call than a vessel could have moved), so the E is confirmed on its
+    own calls. The same F calls at the E's place would be its own type's votes (the
+    F-called-E case) and are counted, and so are an F's calls left behind on its track at up
+    to 3 m/s (one vessel, moving)."""
+    F = 5
+    c = TargetConfirmer("E", min_hits=3)
+    got = None
+    for k in range(4):
+        t = 4.7 + 0.52 * k
+        c.add(det(t, -420.0 + 35.0, 220.0, vessel=F, conf=0.8), t)
+        c.add(det(t + 0.01, -420.0 + 35.0, 221.0, vessel=F, conf=0.7), t)
+        got = c.add(det(t, -420.0, 220.0, conf=0.75), t)
+        if got is not None:
+            break
+    assert got is not None and abs(got.x + 420.0) < 1.0 and got.hits == 3
+    # before: every detection within the 50 m radius counted, the F's too
+    assert c.type_counts(-420.0, 220.0) == (3, 6)
+    # the same F calls where the E calls are: the vessel's own votes, not confirmed
+    c = TargetConfirmer("E", min_hits=3)
+    for k in range(4):
+        t = 4.7 + 0.52 * k
+        c.add(det(t, -418.0, 221.0, vessel=F, conf=0.8), t)
+        c.add(det(t + 0.01, -419.0, 219.0, vessel=F, conf=0.7), t)
+        assert c.add(det(t, -420.0, 220.0, conf=0.75), t) is None
+    # an F called F for 10 s while it moved 30 m at 3 m/s, then E where it now is
+    c = TargetConfirmer("E", min_hits=3)
+    for k in range(20):
+        c.add(det(0.5 * k, 0.0, 1.5 * k, vessel=F, conf=0.8), 0.5 * k)
+    for k in range(3):
+        assert c.add(det(10.0 + 0.5 * k, 0.0, 30.0 + 1.5 * k, conf=0.8), 10.0 + k) is None
+    with pytest.raises(ValueError, match="same_vessel_m"):
+        TargetConfirmer("E", same_vessel_m=-1.0)
+
+
 def test_confirmer_wants_the_target_type_to_outnumber_the_others():
     # Search layout 7 (parallel lines): a D seen from one aspect, called D, D, E, E, E in
     # five successive frames. Three of five is 60 %, but not evidence enough (the scores'
