@@ -85,7 +85,7 @@ class _Cluster:
     w: float
     #: (frame t, sender, conf, banked)
     hits: list[tuple[float, int, float, bool]] = field(default_factory=list)
-    #: (frame t, x, y) of each hit
+    #: (frame t, x, y) of its latest MAX_PLACES hits
     places: list[tuple[float, float, float]] = field(default_factory=list)
     t: float = 0.0  #: confidence-weighted mean frame time, as x and y
 
@@ -99,6 +99,8 @@ class _Cluster:
         self.w = w
         self.hits.append((t, sender, conf, banked))
         self.places.append((t, x, y))
+        if len(self.places) > MAX_PLACES:
+            del self.places[: len(self.places) - MAX_PLACES]
 
 
 #: Detections a confirmer keeps (an hour of three cameras at 2 Hz is 21 600): beyond it the
@@ -107,6 +109,10 @@ class _Cluster:
 MAX_DETECTIONS = 100_000
 #: Clusters a confirmer keeps (each far from the others is one): beyond it the stalest go.
 MAX_CLUSTERS = 10_000
+#: A cluster's latest detections that the same-vessel test of the type share looks at (a
+#: cluster hit for 100 s at 2 Hz and still not confirmed has 200); it bounds that test's cost
+#: per detection of another type nearby.
+MAX_PLACES = 200
 
 
 class TargetConfirmer:

@@ -132,3 +132,10 @@ def test_the_confirmer_keeps_a_bounded_record(monkeypatch):
         c.add(wire.Detection(sender=101, seq=k, t=1.0 + k * 1e-3, vessel=4, confidence=0.1,
                              x=100.0 * k, y=0.0), 1.0)
     assert len(c.detections) <= 200 and len(c.clusters) <= 50 and c.confirmed is None
+    # one cluster hit again and again keeps its latest MAX_PLACES places for the type share
+    c = confirm.TargetConfirmer("E")
+    for k in range(3 * confirm.MAX_PLACES):
+        c.add(wire.Detection(sender=101, seq=k, t=1.0 + k, vessel=4, confidence=0.1,
+                             x=0.0, y=0.0), 1.0 + k)
+    (cl,) = c.clusters
+    assert len(cl.places) == confirm.MAX_PLACES and cl.places[-1][0] == 3.0 * confirm.MAX_PLACES
