@@ -214,19 +214,10 @@ def write_yolo_dataset(
     scenes = styles if isinstance(styles, SceneRanges) else list(styles)
     jobs = [(i, n, seed, scenes, str(root)) for i in range(n)]
     metas: list[str] = []
-    if workers > 1:
-        import multiprocessing as mp
-
-        with mp.get_context("spawn").Pool(workers) as pool:
-            for k, m in enumerate(pool.imap(_render_one, jobs, chunksize=8), 1):
-                metas.append(m)
-                if progress:
-                    progress(k)
-    else:
-        for k, job in enumerate(jobs, 1):
-            metas.append(_render_one(job))
-            if progress:
-                progress(k)
+    for k, m in enumerate(_map_jobs(_render_one, jobs, workers), 1):
+        metas.append(m)
+        if progress:
+            progress(k)
     (root / "meta.jsonl").write_text("".join(m + "\n" for m in metas))
     names = "\n".join(f"  {k}: {c}" for k, c in enumerate(TYPE_LETTERS))
     (root / "data.yaml").write_text(
@@ -325,16 +316,21 @@ def fill_frame_cache(n: int, seed: int, styles: Scenes, cache: str | Path,
         return 0
     jobs = [(str(d), i, seed, styles if isinstance(styles, SceneRanges) else list(styles))
             for i in todo]
-    if workers > 1 and len(todo) > 1:
+    for _ in _map_jobs(_cache_one, jobs, workers):
+        pass
+    return len(todo)
+
+
+def _map_jobs(fn: Callable, jobs: list, workers: int) -> Iterator:
+    """``fn`` over ``jobs``, in order: in ``workers`` spawned processes when more than one
+    (and more than one job), else here."""
+    if workers > 1 and len(jobs) > 1:
         import multiprocessing as mp
 
-        with mp.get_context("spawn").Pool(min(workers, len(todo))) as pool:
-            for _ in pool.imap_unordered(_cache_one, jobs, chunksize=8):
-                pass
+        with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
+            yield from pool.imap(fn, jobs, chunksize=8)
     else:
-        for job in jobs:
-            _cache_one(job)
-    return len(todo)
+        yield from map(fn, jobs)
 
 
 def cached_frames(n: int, seed: int, styles: Scenes,
