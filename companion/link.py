@@ -1002,12 +1002,24 @@ class AutopilotLink:
     def _fresh(self, time_boot_ms: int) -> bool:
         """Whether a target answering the ATTITUDE stamped ``time_boot_ms`` is still the
         autopilot's present: its stamp no older than :attr:`command_timeout_s` before the
-        newest autopilot time the link has seen. Neither autopilot checks a target's
-        time_boot_ms (ArduPlane and PX4 fly whatever comes), so a companion that was
-        frozen must not send what it computed from the telemetry it finds buffered."""
-        if self._att_s is None:
+        newest autopilot time the link has seen, the ATTITUDEs that arrived since the last
+        read included (:meth:`MavEndpoint.read_ahead`: a process stopped between reading an
+        ATTITUDE and answering it finds the newer ones in its socket). Neither autopilot
+        checks a target's time_boot_ms (ArduPlane and PX4 fly whatever comes), so a
+        companion that was frozen must not send what it computed from the telemetry it
+        finds buffered, nor what it computed just before it was stopped."""
+        newest = self._att_s
+        for m in self.endpoint.read_ahead():
+            if (m.get_type() == "ATTITUDE" and m.get_srcSystem() == self.target_system
+                    and m.get_srcComponent() == AUTOPILOT_COMPONENT
+                    and telemetry_invalid(m) is None):
+                t = m.time_boot_ms / 1000.0
+                # (a stamp further back is a restart, which the next poll handles)
+                if newest is None or t > newest:
+                    newest = t
+        if newest is None:
             return True
-        age_s = self._att_s - time_boot_ms / 1000.0
+        age_s = newest - time_boot_ms / 1000.0
         if age_s <= self.command_timeout_s:
             return True
         self.stale_targets += 1

@@ -511,6 +511,8 @@ class MavEndpoint:
         self.rx_bytes = 0  #: bytes received (frames and garbage alike)
         self.tx_bytes = 0  #: bytes sent: the link's load
         self.rx_refused = 0  #: frames refused by signing (unsigned, other key, replayed)
+        #: messages decoded by :meth:`read_ahead`, not yet handed out by :meth:`poll`
+        self.ahead: list[Any] = []
         self.signing = signing
         if signing is not None:
             signing.attach(self.mav, link_id, secure=secure, name=name)
@@ -549,9 +551,23 @@ class MavEndpoint:
                 self.tlog.write(t, f)
 
     def poll(self) -> list[Any]:
-        """Decode everything that has arrived; return the valid messages."""
+        """Decode everything that has arrived; return the valid messages (those
+        :meth:`read_ahead` decoded first)."""
         if self.signing is not None:
             self.signing.tick()
+        out, self.ahead = self.ahead, []
+        out.extend(self._decode())
+        return out
+
+    def read_ahead(self) -> list[Any]:
+        """Decode what has arrived since the last :meth:`poll` without handing it out: it
+        stays in :attr:`ahead`, and the next poll returns it first, in order. The link looks
+        here before it sends a target (a process stopped between reading its telemetry and
+        answering it finds the autopilot's present in its socket)."""
+        self.ahead.extend(self._decode())
+        return self.ahead
+
+    def _decode(self) -> list[Any]:
         data = self.transport.recv()
         out: list[Any] = []
         while data:

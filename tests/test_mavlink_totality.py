@@ -230,6 +230,30 @@ def test_a_target_older_than_the_autopilot_timeout_is_not_sent():
     assert link.stale_targets == 1
 
 
+def test_a_target_is_not_sent_when_newer_telemetry_waits_in_the_socket():
+    """A process stopped between reading an ATTITUDE and sending its answer: the shim ran on
+    meanwhile and its newer ATTITUDEs wait unread. The link reads them before it sends (the
+    target is stale against them: not sent) and the next poll hands them out, in order."""
+    fl = build_flight(rectangle_mission(), load_vehicle_config())
+    fl.fleet.run(3.0)
+    link = fl.companion.link
+    ep = link.endpoint
+    now_ms = int(round(link._att_s * 1000))
+    assert link.send_attitude_target(now_ms, 0.1, 0.0, 0.0, 0.5)  # nothing newer waits
+    ap_mav = M.MAVLink(None, srcSystem=1, srcComponent=1)
+    later = [M.MAVLink_attitude_message(now_ms + dt, 0, 0, 0, 0, 0, 0) for dt in (1000, 60_000)]
+    other = M.MAVLink_attitude_message(now_ms + 900_000, 0, 0, 0, 0, 0, 0)  # another system's
+    ep.transport._inbox.extend(bytes(m.pack(ap_mav)) for m in later)
+    ep.transport._inbox.append(bytes(other.pack(M.MAVLink(None, srcSystem=7, srcComponent=1))))
+    assert not link.send_attitude_target(now_ms, 0.1, 0.0, 0.0, 0.5)
+    assert link.stale_targets == 1
+    # 3 s before the newest of its own autopilot's (the other system's stamp counts not)
+    assert link.send_attitude_target(now_ms + 60_000 - 2900, 0.1, 0.0, 0.0, 0.5)
+    got = [(m.get_srcSystem(), m.time_boot_ms) for m in ep.poll() if m.get_type() == "ATTITUDE"]
+    assert got == [(1, now_ms + 1000), (1, now_ms + 60_000), (7, now_ms + 900_000)]
+    assert ep.ahead == []
+
+
 def test_drain_keeps_the_newest_telemetry_and_every_unstamped_message():
     att = [wire(M.MAVLink_attitude_message(ms, 0, 0, 0, 0, 0, 0), _AP)
            for ms in (1000, 9000, 9600, 10_000)]
