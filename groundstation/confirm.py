@@ -83,21 +83,38 @@ class _Cluster:
     x: float
     y: float
     w: float
-    #: (frame t, sender, conf, banked)
-    hits: list[tuple[float, int, float, bool]] = field(default_factory=list)
+    #: detections it holds
+    n_hits: int = 0
+    #: distinct frames (sender, frame t to the ms), and those taken within the bank envelope
+    frames: set[tuple[int, float]] = field(default_factory=set)
+    level: set[tuple[int, float]] = field(default_factory=set)
+    #: summed evidence of its calls, each capped (:meth:`TargetConfirmer.add`)
+    evidence: float = 0.0
+    senders: set[int] = field(default_factory=set)
+    first_t: float = math.inf  #: frame time of its earliest detection
+    last_t: float = -math.inf  #: and of its latest
     #: (frame t, x, y) of its latest MAX_PLACES hits
     places: list[tuple[float, float, float]] = field(default_factory=list)
     t: float = 0.0  #: confidence-weighted mean frame time, as x and y
 
     def add(self, x: float, y: float, conf: float, t: float, sender: int,
-            banked: bool) -> None:
+            banked: bool, evidence: float) -> None:
+        """One detection more (``evidence``: its call's, capped); the cluster keeps sums
+        and sets, not the detections, so a cluster hit for an hour costs each hit the same."""
         conf = max(conf, 1e-9)  # a zero-confidence detection still places the cluster
         w = self.w + conf
         self.x = (self.x * self.w + x * conf) / w
         self.y = (self.y * self.w + y * conf) / w
         self.t = (self.t * self.w + t * conf) / w
         self.w = w
-        self.hits.append((t, sender, conf, banked))
+        self.n_hits += 1
+        frame = (sender, round(t, 3))
+        self.frames.add(frame)
+        if not banked:
+            self.level.add(frame)
+        self.evidence += evidence
+        self.senders.add(sender)
+        self.first_t, self.last_t = min(self.first_t, t), max(self.last_t, t)
         self.places.append((t, x, y))
         if len(self.places) > MAX_PLACES:
             del self.places[: len(self.places) - MAX_PLACES]
@@ -191,31 +208,27 @@ class TargetConfirmer:
             return self.confirmed
         if msg.vessel != self.target:
             return None
-        self.clusters = [c for c in self.clusters
-                         if msg.t - max(h[0] for h in c.hits) <= self.max_age_s]
+        self.clusters = [c for c in self.clusters if msg.t - c.last_t <= self.max_age_s]
         best = min(self.clusters, key=lambda c: math.hypot(c.x - msg.x, c.y - msg.y),
                    default=None)
         if best is None or math.hypot(best.x - msg.x, best.y - msg.y) > self.radius:
             best = _Cluster(msg.x, msg.y, 0.0)
             if len(self.clusters) >= MAX_CLUSTERS:
-                self.clusters.sort(key=lambda c: max(h[0] for h in c.hits))
+                self.clusters.sort(key=lambda c: c.last_t)
                 del self.clusters[: MAX_CLUSTERS // 2]
             self.clusters.append(best)
-        best.add(msg.x, msg.y, msg.confidence, msg.t, msg.sender, msg.banked)
-        frames = {(h[1], round(h[0], 3)) for h in best.hits}
-        level = {(h[1], round(h[0], 3)) for h in best.hits if not h[3]}
         cap = self.min_evidence / 2  # no one call decides: two strong ones at least
-        evidence = sum(min(call_evidence(h[2]), cap) for h in best.hits)
-        if (len(frames) < self.min_hits or len(level) < self.min_level_hits
-                or evidence < self.min_evidence):
+        best.add(msg.x, msg.y, msg.confidence, msg.t, msg.sender, msg.banked,
+                 min(call_evidence(msg.confidence), cap))
+        if (len(best.frames) < self.min_hits or len(best.level) < self.min_level_hits
+                or best.evidence < self.min_evidence):
             return None
         n_target, n_other = self.type_counts(best.x, best.y, best)  # a scan of every one
         if (n_target >= self.min_type_share * (n_target + n_other)
                 and n_target - n_other >= self.min_margin):
             self.confirmed = Confirmation(
-                t=t, x=best.x, y=best.y, hits=len(best.hits),
-                senders=tuple(sorted({h[1] for h in best.hits})),
-                first_detection_t=min(h[0] for h in best.hits), seen_t=best.t)
+                t=t, x=best.x, y=best.y, hits=best.n_hits, senders=tuple(sorted(best.senders)),
+                first_detection_t=best.first_t, seen_t=best.t)
         return self.confirmed
 
     def type_counts(self, x: float, y: float, cluster: _Cluster | None = None
