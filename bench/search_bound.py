@@ -17,6 +17,12 @@ Per seeded layout of the default scenario (the layouts ``albatross experiment se
 * the anytime oracle: the same, told at the earliest time an anytime start can plan
   (``ANYTIME_REVOLUTIONS`` revolutions, 10 s, :mod:`groundstation.station`), turning from
   where its scan leg has brought it then, straight at the target (where it was then);
+* the anytime oracle in the relays' mesh (:func:`halves_oracle_s`): the same, but its
+  detection counts when it reaches the ground station, i.e. when the aircraft that made it
+  is within radio range of the base or of a relay, the relays in the paper's two
+  configurations (staying in the first, or told the target and moving to the second at
+  their speed); the halves are what the informed plans keep, and this says whether they
+  are what keeps the median out of reach;
 * parallel lines (3 fixed-wings): the plan's prediction, and, if the per-mission CSV of a
   flown experiment is given (default: docs/figures/search_informed_vs_parallel.csv), the
   flown medians, whose early take-off detections the prediction lacks.
@@ -31,8 +37,8 @@ re-tasking ground station could use, where a visit serves that vessel alone.
 
 Medians count a target never in view as slower than any found. Prints the medians and the
 ratios informed / parallel, then a JSON line with ``oracle_median_s``,
-``anytime_oracle_median_s`` and ``anytime_oracle_mean_s`` (a target never seen counted at
-``mission.limit_s``),
+``anytime_oracle_median_s``, ``anytime_oracle_mean_s`` (a target never seen counted at
+``mission.limit_s``), ``mesh_oracle_median_s`` and ``mesh_oracle_ratio_to_parallel``,
 ``oracle_ratio_to_parallel`` (the lower of the two oracles, against the flown parallel median
 where the CSV is there) and ``informed_plan_median_s``.
 
@@ -108,6 +114,91 @@ def oracle_s(plan: Plan, at_map: list[VesselPlacement], camera: Footprint,
     return t_map + max(0.0, d - reach) / (s.fixed_wing.speed_mps + tgt.speed)
 
 
+def relay_nodes(plan: Plan, t: np.ndarray, t_move: float | None) -> np.ndarray:
+    """(len(t), n, 3): the base station and the relays at times ``t``, in the first
+    configuration until ``t_move`` (None: never moved), then each flying straight at the
+    relays' speed to its place in the second (the paper's move, all at once)."""
+    s = plan.scenario
+    a, b = plan.relays[0].xyz(), plan.relays[1].xyz()
+    base = np.asarray(s.fleet.base_station, float)[None, :]
+    a, b = np.vstack([base, a]), np.vstack([base, b])
+    if t_move is None:
+        return np.broadcast_to(a, (len(t), *a.shape))
+    d = np.linalg.norm(b - a, axis=1)
+    flown = np.clip((t - t_move) * s.relays.speed_mps, 0.0, None)[:, None]  # (T, 1)
+    frac = np.divide(np.minimum(flown, d[None, :]), d[None, :], out=np.ones((len(t), len(d))),
+                     where=d[None, :] > 0)
+    return a[None] + frac[..., None] * (b - a)[None]
+
+
+def halves_oracle_s(plan: Plan, at_map: list[VesselPlacement], camera: Footprint,
+                    t_turn: float, step_s: float = 0.5, grid_m: float = 20.0,
+                    horizon_s: float = 400.0) -> float:
+    """The anytime oracle kept to the paper's relay mesh: the time the target's detection
+    can reach the ground station (the time the experiment counts). As :func:`oracle_s`
+    told at ``t_turn`` (the fixed-wings fly straight at cruise speed from their scan legs,
+    without turns, and see the target within the footprint's farthest corner), but a
+    detection arrives only where the aircraft that made it is within radio range of the
+    base station or of a relay (fixed-wings do not forward; the outbox resends until it
+    is back in range, so it may image out of range and fly back). The relays are in the
+    first configuration, and either stay or, told at ``t_turn``, move to the second at
+    their speed (the earlier of the two). Optimistic: every relay within range counts,
+    linked to the base or not; no confirmation delay. ``horizon_s`` after ``t_turn``
+    without a delivery: inf."""
+    s = plan.scenario
+    info = _informed(plan)
+    t_map = float(info.t_map)
+    tgt = next(v for v in at_map if v.target)
+    xy = np.array([tgt.x, tgt.y])
+    vel = tgt.speed * np.array([math.sin(tgt.heading), math.cos(tgt.heading)])
+    legs = list(info.scan_legs)
+    t_legs = first_seen_s(legs, s.fixed_wing.min_turn_radius, camera.width_m,
+                          camera.length_m, s.fixed_wing.speed_mps, xy, vel, t_start=0.0,
+                          t_target=t_map, ahead=camera.near_m + camera.length_m / 2)
+    if t_legs <= t_turn:
+        return float(t_legs)  # (the scan legs fly in the first configuration's range)
+    v = s.fixed_wing.speed_mps
+    reach = math.hypot(camera.near_m + camera.length_m, camera.width_m / 2)
+    frac = min(t_turn / t_map, 1.0)
+    at = np.array([leg[0] + (leg[-1] - leg[0]) * frac for leg in legs])  # (k, 2)
+    t = t_turn + np.arange(0.0, horizon_s + step_s / 2, step_s)  # (T,)
+    track = xy[None, :] + vel[None, :] * (t - t_map)[:, None]  # (T, 2)
+    # points within reach of the target's track: where it can be imaged from
+    lo, hi = track.min(axis=0) - reach, track.max(axis=0) + reach
+    gx, gy = np.meshgrid(np.arange(lo[0], hi[0] + grid_m, grid_m),
+                         np.arange(lo[1], hi[1] + grid_m, grid_m))
+    pts = np.column_stack([gx.ravel(), gy.ravel()])
+    seg, p0 = track[-1] - track[0], track[0]
+    u = np.clip((pts - p0) @ seg / max(float(seg @ seg), 1e-9), 0.0, 1.0)
+    near = np.hypot(*(pts - (p0 + u[:, None] * seg)).T) <= reach
+    pts = pts[near]
+    arrive = t_turn + np.min(np.hypot(*(pts[:, None, :] - at[None]).transpose(2, 0, 1)),
+                             axis=1) / v  # (P,)
+    sees = ((np.hypot(*(pts[None] - track[:, None]).transpose(2, 0, 1)) <= reach)
+            & (t[:, None] >= arrive[None, :]))  # (T, P)
+    k1 = np.where(sees.any(axis=0), sees.argmax(axis=0), -1)
+    ok = k1 >= 0
+    if not ok.any():
+        return math.inf
+    pts, t1 = pts[ok], t[k1[ok]]
+    dz = s.fixed_wing.altitude_m
+    best = math.inf
+    for t_move in (None, t_turn):
+        nodes = relay_nodes(plan, t, t_move)  # (T, n, 3)
+        rh = np.sqrt(np.clip(s.radio.range_m ** 2 - (dz - nodes[..., 2]) ** 2, 0.0, None))
+        gap = np.full((len(t), len(pts)), np.inf)
+        for i in range(nodes.shape[1]):
+            d = np.hypot(pts[None, :, 0] - nodes[:, i, 0:1], pts[None, :, 1] - nodes[:, i, 1:2])
+            np.minimum(gap, d - rh[:, i:i + 1], out=gap)
+        # delivered at the first t with t - (t1 + flight back into range) >= 0
+        latest_start = np.maximum.accumulate(t[:, None] - np.maximum(gap, 0.0) / v, axis=0)
+        done = latest_start >= t1[None, :]
+        k2 = np.where(done.any(axis=0), done.argmax(axis=0), -1)
+        if (k2 >= 0).any():
+            best = min(best, float(t[k2[k2 >= 0]].min()))
+    return best
+
+
 def seen_early(plan: Plan, at_map: list[VesselPlacement], camera: Footprint,
                margin_s: float = 30.0) -> tuple[int, int]:
     """(vessels other than the target the cameras see >= ``margin_s`` before the plan flies
@@ -159,7 +250,7 @@ def main() -> None:
     base = default_scenario()
     if not base.fleet.scan_legs:
         sys.exit("the oracle flies the scan legs: the default scenario has them off")
-    oracle, anytime, informed, parallel = [], [], [], []
+    oracle, anytime, mesh, informed, parallel = [], [], [], [], []
     t_any = ANYTIME_REVOLUTIONS * base.radar.scan_period_s
     early = over = 0
     for seed in range(a.runs):
@@ -170,6 +261,8 @@ def main() -> None:
         at_map = list(truth.vessels)
         oracle.append(oracle_s(plan, at_map, camera))
         anytime.append(min(oracle[-1], oracle_s(plan, at_map, camera, t_any)))
+        mesh.append(min(halves_oracle_s(plan, at_map, camera, t_any),
+                        halves_oracle_s(plan, at_map, camera, _informed(plan).t_map)))
         informed.append(seen_s(truth))
         e, o = seen_early(plan, at_map, camera)
         early, over = early + e, over + o
@@ -178,6 +271,7 @@ def main() -> None:
             print(f"  {seed + 1}/{a.runs} layouts", file=sys.stderr, flush=True)
     flown, first = read_flown(a.csv) if a.csv.exists() else ({}, {})
     med = {"oracle": median_inf(oracle), "anytime oracle": median_inf(anytime),
+           "mesh oracle": median_inf(mesh),
            "informed plan": median_inf(informed),
            "parallel plan": median_inf(parallel)}
     if first:
@@ -189,12 +283,15 @@ def main() -> None:
     for k, v in flown.items():
         print(f"  {k + ' flown':16s} {v:7.1f}   ({a.csv.name})")
     par_ref = flown.get("parallel", med["parallel plan"])
-    for k in ("oracle", "anytime oracle", "oracle or flown", "informed plan"):
+    for k in ("oracle", "anytime oracle", "mesh oracle", "oracle or flown", "informed plan"):
         if k in med:
             print(f"  {k} / parallel: {med[k] / par_ref:.2f}")
     share = float(np.mean(np.array(oracle) <= 0.5 * par_ref))
     print(f"  layouts the oracle sees within half the parallel median ({0.5 * par_ref:.1f} s):"
           f" {100 * share:.0f} % (a median ratio <= 0.5 needs 50 %)")
+    mesh_share = float(np.mean(np.array(mesh) <= 0.9 * par_ref))
+    print(f"  layouts the mesh oracle sees within 0.9 x the parallel median "
+          f"({0.9 * par_ref:.1f} s): {100 * mesh_share:.0f} % (a median ratio <= 0.9 needs 50 %)")
     print(f"  other vessels seen >= 30 s before the informed plan flies over them: {early} of"
           f" {over} ({100 * early / max(over, 1):.0f} %, {early / a.runs:.1f} per layout)")
     best = median_inf(oracle)
@@ -204,6 +301,9 @@ def main() -> None:
     print(json.dumps({"runs": a.runs, "oracle_median_s": best,
                       "anytime_oracle_median_s": med["anytime oracle"],
                       "anytime_oracle_mean_s": any_mean,
+                      "mesh_oracle_median_s": med["mesh oracle"],
+                      "mesh_oracle_ratio_to_parallel": med["mesh oracle"] / par_ref,
+                      "mesh_oracle_within_0.9_parallel_pct": 100 * mesh_share,
                       "informed_plan_median_s": med["informed plan"],
                       "parallel_plan_median_s": med["parallel plan"],
                       "parallel_flown_median_s": flown.get("parallel"),
