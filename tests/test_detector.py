@@ -1,5 +1,6 @@
 import json
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -130,6 +131,24 @@ def test_photometric_augmentation_is_seeded_and_in_range():
     assert np.abs(a - crop).mean() > 3.0  # it changes the light
     noise = np.diff(_photometric(np.full_like(crop, 128), np.random.default_rng(2)), axis=1)
     assert (noise.std(axis=(0, 1)) > 0.1).all()  # sensor noise on every channel
+
+
+def test_hue_shift_rotates_the_crops_colours_and_off_draws_nothing():
+    from sitl.vision.training import _hue_shift, _sample_crop
+
+    # a turquoise-ish sea pixel: rotated by -30 degrees its hue drops by 30, value kept
+    sea = np.full((4, 4, 3), (40.0, 150.0, 160.0), np.float32)
+    out = _hue_shift(sea, -30.0, 1.0)
+    h0 = cv2.cvtColor(sea / 255.0, cv2.COLOR_RGB2HSV)[0, 0]
+    h1 = cv2.cvtColor(out / 255.0, cv2.COLOR_RGB2HSV)[0, 0]
+    assert h1[0] == pytest.approx(h0[0] - 30.0, abs=0.5)
+    assert h1[2] == pytest.approx(h0[2], abs=1e-3) and 0 <= out.min() and out.max() <= 255
+    img = np.random.default_rng(3).integers(0, 255, (360, 640, 3), np.uint8)
+    lab = np.array([[4, 0.5, 0.5, 0.05, 0.05]], np.float32)
+    r0, r1 = np.random.default_rng(9), np.random.default_rng(9)
+    a = _sample_crop(img, lab, TrainConfig(), r0)[0]
+    b = _sample_crop(img, lab, TrainConfig(hue_shift_deg=0.0), r1)[0]
+    assert np.array_equal(a, b) and r0.random() == r1.random()  # the shipped recipe's draws
 
 
 def test_target_weight_scales_only_the_target_channel():

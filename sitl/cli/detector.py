@@ -77,6 +77,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="iterations of the second stage (warm restart from the first stage's "
                    f"averaged weights at lr {FINETUNE_LR:g}, with the strong photometric "
                    f"augmentation and the target emphasis; 0 = none; default {FINETUNE_ITERS})")
+    t.add_argument("--hue-shift", type=float, default=0.0, metavar="DEG",
+                   help="the second stage also rotates half its crops' hue by up to ±DEG "
+                   "degrees (saturation scaled by 0.75-1.3 with it): colours past the scene "
+                   "ranges (default 0: none, as the shipped weights)")
     t.add_argument("--init", type=Path, default=None,
                    help="run only the second stage, starting from these weights")
     t.add_argument("--seed", type=seed_arg, default=0, help="training seed (default 0)")
@@ -166,6 +170,8 @@ def _export(args: argparse.Namespace) -> int:
 def _train(args: argparse.Namespace) -> int:
     from sitl.vision.training import train
 
+    if not 0.0 <= args.hue_shift <= 180.0:
+        raise SystemExit(f"--hue-shift: {args.hue_shift:g} degrees; give 0 to 180")
     data = args.data
     if data is None:
         scenes = (load_scene_ranges(args.scene_ranges) if args.scenes == "random"
@@ -182,7 +188,8 @@ def _train(args: argparse.Namespace) -> int:
                       stop_after=args.stop_after or None)
     cfg2 = TrainConfig(iters=args.finetune_iters, batch=args.batch, seed=args.seed + 1,
                        stop_after=None,
-                       threads=args.threads, lr=FINETUNE_LR, warmup=50, **FINETUNE_EXTRA)
+                       threads=args.threads, lr=FINETUNE_LR, warmup=50,
+                       hue_shift_deg=args.hue_shift, **FINETUNE_EXTRA)
     logf = open(args.log, "a") if args.log else None  # noqa: SIM115 - closed below
 
     def log(line: str) -> None:

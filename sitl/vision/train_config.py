@@ -31,6 +31,10 @@ class TrainConfig(msgspec.Struct, forbid_unknown_fields=True):
     #: 0.6-1.2, colour cast ±15 %, lower contrast, extra sensor noise): light unlike any
     #: shipped style's. 0 draws nothing extra from the generator.
     p_photometric: float = 0.0
+    #: Largest rotation [°] of a crop's hue (uniform ±, on half the crops, the saturation
+    #: scaled by 0.75-1.3 with it): sea and hull colours past the scene ranges' (0: none,
+    #: as the shipped weights; draws nothing extra from the generator).
+    hue_shift_deg: float = 0.0
     #: Weight of the target type's heatmap channel in the focal loss (1: like the others).
     target_weight: float = 1.0
     #: Chance that an object-centred crop is centred on a target-type vessel when the frame

@@ -178,7 +178,20 @@ def _sample_crop(img: np.ndarray, lab: np.ndarray, cfg: TrainConfig, rng: np.ran
     crop = np.clip(crop.astype(np.float32) * (gain * cast) + bias, 0, 255)
     if cfg.p_photometric > 0 and rng.random() < cfg.p_photometric:
         crop = _photometric(crop, rng)
+    if cfg.hue_shift_deg > 0 and rng.random() < 0.5:
+        crop = _hue_shift(crop, rng.uniform(-cfg.hue_shift_deg, cfg.hue_shift_deg),
+                          rng.uniform(0.75, 1.3))
     return crop, bc, cls
+
+
+def _hue_shift(crop: np.ndarray, deg: float, sat: float) -> np.ndarray:
+    """A float32 crop in [0, 255] with its hue rotated by ``deg`` degrees and its
+    saturation scaled by ``sat`` (OpenCV's float HSV: hue in [0, 360), s and v in [0, 1])."""
+    hsv = cv2.cvtColor(crop / np.float32(255.0), cv2.COLOR_RGB2HSV)
+    hsv[..., 0] = (hsv[..., 0] + np.float32(deg)) % np.float32(360.0)
+    hsv[..., 1] = np.clip(hsv[..., 1] * np.float32(sat), 0.0, 1.0)
+    out = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
+    return np.clip(out * np.float32(255.0), 0, 255, out=out)
 
 
 def _photometric(crop: np.ndarray, rng: np.random.Generator) -> np.ndarray:
