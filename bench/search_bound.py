@@ -80,36 +80,40 @@ def _informed(plan: Plan):
     return plan.informed
 
 
+def _target(plan: Plan, at_map: list[VesselPlacement]):
+    """(scenario, informed part, map time, the target, its place and velocity at the map)."""
+    info = _informed(plan)
+    tgt = next(v for v in at_map if v.target)
+    vel = tgt.speed * np.array([math.sin(tgt.heading), math.cos(tgt.heading)])
+    return plan.scenario, info, float(info.t_map), tgt, np.array([tgt.x, tgt.y]), vel
+
+
+def _legs_seen(plan: Plan, camera: Footprint, xy: np.ndarray, vel: np.ndarray) -> float:
+    """When the shipped scan legs bring the target into the footprint (inf: not by the map)."""
+    s, info = plan.scenario, _informed(plan)
+    return float(first_seen_s(list(info.scan_legs), s.fixed_wing.min_turn_radius,
+                              camera.width_m, camera.length_m, s.fixed_wing.speed_mps, xy, vel,
+                              t_start=0.0, t_target=float(info.t_map),
+                              ahead=camera.near_m + camera.length_m / 2))
+
+
 def oracle_s(plan: Plan, at_map: list[VesselPlacement], camera: Footprint,
              t_turn: float | None = None) -> float:
     """The oracle's time to see the target (see the module docstring); ``at_map``: the
     vessels at the map time; ``t_turn``: when the oracle is told (default: the map time;
     earlier, the anytime oracle, from where its straight scan leg is then)."""
-    s = plan.scenario
-    info = _informed(plan)
-    t_map = float(info.t_map)
-    tgt = next(v for v in at_map if v.target)
-    xy = np.array([tgt.x, tgt.y])
-    vel = tgt.speed * np.array([math.sin(tgt.heading), math.cos(tgt.heading)])
+    s, info, t_map, tgt, xy, vel = _target(plan, at_map)
+    t_legs = _legs_seen(plan, camera, xy, vel)
+    reach = math.hypot(camera.near_m + camera.length_m, camera.width_m / 2)
     if t_turn is not None and t_turn < t_map:
-        legs = list(info.scan_legs)
-        t_legs = first_seen_s(legs, s.fixed_wing.min_turn_radius, camera.width_m,
-                              camera.length_m, s.fixed_wing.speed_mps, xy, vel, t_start=0.0,
-                              t_target=t_map, ahead=camera.near_m + camera.length_m / 2)
         if t_legs <= t_turn:
-            return float(t_legs)
-        reach = math.hypot(camera.near_m + camera.length_m, camera.width_m / 2)
+            return t_legs
         then = xy - vel * (t_map - t_turn)  # (the truth at the map, back along its heading)
-        at = [leg[0] + (leg[-1] - leg[0]) * (t_turn / t_map) for leg in legs]
+        at = [leg[0] + (leg[-1] - leg[0]) * (t_turn / t_map) for leg in info.scan_legs]
         d = min(float(np.hypot(*(then - p))) for p in at)
         return t_turn + max(0.0, d - reach) / (s.fixed_wing.speed_mps + tgt.speed)
-    reach = math.hypot(camera.near_m + camera.length_m, camera.width_m / 2)
-    t_legs = first_seen_s(list(info.scan_legs), s.fixed_wing.min_turn_radius,
-                          camera.width_m, camera.length_m, s.fixed_wing.speed_mps, xy, vel,
-                          t_start=0.0, t_target=t_map,
-                          ahead=camera.near_m + camera.length_m / 2)
     if t_legs <= t_map:
-        return float(t_legs)
+        return t_legs
     d = min(float(np.hypot(*(xy - leg[-1]))) for leg in info.scan_legs)
     return t_map + max(0.0, d - reach) / (s.fixed_wing.speed_mps + tgt.speed)
 
@@ -145,18 +149,11 @@ def halves_oracle_s(plan: Plan, at_map: list[VesselPlacement], camera: Footprint
     their speed (the earlier of the two). Optimistic: every relay within range counts,
     linked to the base or not; no confirmation delay. ``horizon_s`` after ``t_turn``
     without a delivery: inf."""
-    s = plan.scenario
-    info = _informed(plan)
-    t_map = float(info.t_map)
-    tgt = next(v for v in at_map if v.target)
-    xy = np.array([tgt.x, tgt.y])
-    vel = tgt.speed * np.array([math.sin(tgt.heading), math.cos(tgt.heading)])
+    s, info, t_map, _, xy, vel = _target(plan, at_map)
     legs = list(info.scan_legs)
-    t_legs = first_seen_s(legs, s.fixed_wing.min_turn_radius, camera.width_m,
-                          camera.length_m, s.fixed_wing.speed_mps, xy, vel, t_start=0.0,
-                          t_target=t_map, ahead=camera.near_m + camera.length_m / 2)
+    t_legs = _legs_seen(plan, camera, xy, vel)
     if t_legs <= t_turn:
-        return float(t_legs)  # (the scan legs fly in the first configuration's range)
+        return t_legs  # (the scan legs fly in the first configuration's range)
     v = s.fixed_wing.speed_mps
     reach = math.hypot(camera.near_m + camera.length_m, camera.width_m / 2)
     frac = min(t_turn / t_map, 1.0)
