@@ -62,9 +62,21 @@ class _Cluster:
     x: float
     y: float
     w: float = 0.0
-    #: (frame t, sender, type, banked)
-    hits: list[tuple[float, int, int, bool]] = field(default_factory=list)
+    #: its detections per type
+    types: dict[int, int] = field(default_factory=dict)
+    #: distinct frames (sender, frame t to the ms)
+    frames: set[tuple[int, float]] = field(default_factory=set)
+    level: int = 0  #: detections taken within the detector's bank envelope
+    last_t: float = -math.inf  #: frame time of the detection added last
     reported: bool = False
+
+    def add(self, t: float, sender: int, vessel: int, banked: bool) -> None:
+        """One detection more: counts and sets, not the detections (a vessel in view for
+        long costs each detection the same)."""
+        self.types[vessel] = self.types.get(vessel, 0) + 1
+        self.frames.add((sender, round(t, 3)))
+        self.level += not banked
+        self.last_t = t
 
 
 class OtherVessels:
@@ -106,7 +118,7 @@ class OtherVessels:
         if msg.vessel == self.target:
             self._targets.append((t, msg.x, msg.y))
         self._targets = [p for p in self._targets if t - p[0] <= self.max_age]
-        self.clusters = [c for c in self.clusters if t - c.hits[-1][0] <= self.max_age]
+        self.clusters = [c for c in self.clusters if t - c.last_t <= self.max_age]
         best = min(self.clusters, key=lambda c: math.hypot(c.x - msg.x, c.y - msg.y),
                    default=None)
         if best is None or math.hypot(best.x - msg.x, best.y - msg.y) > self.radius:
@@ -117,15 +129,15 @@ class OtherVessels:
         best.x = (best.x * best.w + msg.x * conf) / w
         best.y = (best.y * best.w + msg.y * conf) / w
         best.w = w
-        best.hits.append((t, msg.sender, msg.vessel, msg.banked))
+        best.add(t, msg.sender, msg.vessel, msg.banked)
         if best.reported:
             return None
-        types = [h[2] for h in best.hits]
-        letter = max(set(types), key=types.count)
-        frames = {(h[1], round(h[0], 3)) for h in best.hits}
+        # the most common type, the lowest index among equals
+        letter = max(sorted(best.types), key=best.types.__getitem__)
+        frames = best.frames
         if (letter == self.target or len(frames) < self.min_frames
-                or types.count(letter) < self.min_share * len(types)
-                or all(h[3] for h in best.hits)
+                or best.types[letter] < self.min_share * sum(best.types.values())
+                or best.level == 0
                 or any(math.hypot(x - best.x, y - best.y) <= self.exclusion
                        for _, x, y in self._targets)):
             return None
