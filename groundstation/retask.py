@@ -70,13 +70,18 @@ class _Cluster:
     last_t: float = -math.inf  #: frame time of the detection added last
     reported: bool = False
 
-    def add(self, t: float, sender: int, vessel: int, banked: bool) -> None:
-        """One detection more: counts and sets, not the detections (a vessel in view for
-        long costs each detection the same)."""
-        self.types[vessel] = self.types.get(vessel, 0) + 1
-        self.frames.add((sender, round(t, 3)))
-        self.level += not banked
-        self.last_t = t
+    def add(self, msg: wire.Detection) -> None:
+        """One detection more: its place in the confidence-weighted centre, and counts and
+        sets, not the detections (a vessel in view for long costs each detection the same)."""
+        conf = max(msg.confidence, 1e-9)  # a zero-confidence detection still places it
+        w = self.w + conf
+        self.x = (self.x * self.w + msg.x * conf) / w
+        self.y = (self.y * self.w + msg.y * conf) / w
+        self.w = w
+        self.types[msg.vessel] = self.types.get(msg.vessel, 0) + 1
+        self.frames.add((msg.sender, round(msg.t, 3)))
+        self.level += not msg.banked
+        self.last_t = msg.t
 
 
 class OtherVessels:
@@ -124,12 +129,7 @@ class OtherVessels:
         if best is None or math.hypot(best.x - msg.x, best.y - msg.y) > self.radius:
             best = _Cluster(msg.x, msg.y)
             self.clusters.append(best)
-        conf = max(msg.confidence, 1e-9)  # a zero-confidence detection still places it
-        w = best.w + conf
-        best.x = (best.x * best.w + msg.x * conf) / w
-        best.y = (best.y * best.w + msg.y * conf) / w
-        best.w = w
-        best.add(t, msg.sender, msg.vessel, msg.banked)
+        best.add(msg)
         if best.reported:
             return None
         # the most common type, the lowest index among equals
