@@ -147,7 +147,8 @@ def _draw_relays(ax: Axes, s: Scenario, relays: Sequence[RelayConfiguration]) ->
 def _draw_candidates(ax: Axes, info: InformedPlan) -> None:
     """An informed plan's candidates, and where each pass expects its candidate. Ranked
     candidates (``info.p_target``) are drawn larger and warmer the likelier each is the
-    target, labelled with that probability in %."""
+    target, labelled with that probability in %; the clusters the plan leaves to the next
+    round (``info.deferred``) are boxed."""
     if info.candidates:
         cxy = np.array([[c.x, c.y] for c in info.candidates])
         p = np.asarray(info.p_target, float)
@@ -167,6 +168,10 @@ def _draw_candidates(ax: Axes, info: InformedPlan) -> None:
                             textcoords="offset points", fontsize=7, color="tab:purple",
                             bbox=dict(boxstyle="round,pad=0.1", fc="white", ec="none",
                                       alpha=0.7), zorder=9)
+    if info.deferred:  # clusters left to the next round: no pass this round
+        d = info.centres[list(info.deferred)]
+        ax.plot(d[:, 0], d[:, 1], "s", mfc="none", mec="0.35", ms=14, mew=1.2, ls="none",
+                zorder=7, label="left to the next round")
     for k, (c, aim) in enumerate(info.aims):
         ax.plot([c[0], aim[0]], [c[1], aim[1]], "-", color="tab:cyan", lw=0.8, zorder=7)
         ax.plot(aim[0], aim[1], "+", color="tab:cyan", ms=9, mew=1.5, zorder=7,

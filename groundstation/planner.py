@@ -75,6 +75,14 @@ STRATEGIES = PATTERNS + ("informed",)
 #: seen (Σ p_i t_i over the candidates' probabilities, :mod:`groundstation.latency`).
 OBJECTIVES = ("makespan", "expected")
 
+#: Under the ``expected`` objective, the first round's plan leaves the near half's clusters
+#: whose probability of holding the target is below this to the next round: a pass over a
+#: near-half cluster the radar ranks as unlikely delays the whole far half (it starts when
+#: the last fixed-wing is done with the near one), and a round that misses the target is
+#: followed by another over every candidate not identified (:mod:`groundstation.rounds`).
+#: Measured on the 100 default layouts' plans in docs/results.md.
+FIRST_ROUND_DEFER_P = 0.02
+
 
 @dataclass
 class VehiclePlan:
@@ -146,6 +154,8 @@ class InformedPlan:
     p_target: tuple[float, ...] = ()
     #: the routes' objective (:data:`OBJECTIVES`)
     objective: str = "makespan"
+    #: the clusters (indices into ``clusters``) left to the next round: no pass visits them
+    deferred: tuple[int, ...] = ()
 
 
 @dataclass
@@ -447,11 +457,12 @@ class _Router:
 
     def __init__(self, s: Scenario, t_map: float, clusters: _Clusters, rings: int,
                  legs: list[np.ndarray], starts: list[Pose],
-                 objective: str = "makespan") -> None:
+                 objective: str = "makespan", defer_below: float = 0.0) -> None:
         if objective not in OBJECTIVES:
             raise ValueError(f"objective: {objective!r}, not one of {OBJECTIVES}")
         self.s, self.t_map, self.c, self.rings, self.legs = s, t_map, clusters, rings, legs
-        self.objective = objective
+        self.objective, self.defer_below = objective, defer_below
+        self.deferred: list[int] = []  #: the near half's clusters left out (``defer_below``)
         n = len(starts)
         self.poses = [end_pose(leg) for leg in legs] or list(starts)
         self.elapsed = np.zeros(n)  # flown length so far, per vehicle
@@ -485,10 +496,18 @@ class _Router:
         expected length until the target is seen (``expected``: the clusters' probabilities
         as weights, and in the first half the second half's probability on its makespan,
         since the second half starts when the last vehicle is done with the first); then
-        each vehicle's passes in order."""
+        each vehicle's passes in order. The first half's clusters of probability below
+        ``defer_below`` are left out (:attr:`deferred`), unless that leaves nothing to
+        visit."""
         s, c = self.s, self.c
         rad, w = s.fixed_wing.min_turn_radius, s.camera.footprint_width
         in_half = self._in_half(h)
+        if h == 0 and self.defer_below > 0 and c.p is not None:
+            low = c.p[in_half] < self.defer_below
+            if low.all() and not len(self._in_half(1)):
+                low[:] = False
+            self.deferred = [int(i) for i in in_half[low]]
+            in_half = in_half[~low]
         svc = np.array([path_length(expanding_square(c.centres[i], np.array([0.0, 1.0]), w,
                                                      rad, self.rings, c.extent[i]), rad)
                         for i in in_half])
@@ -535,8 +554,8 @@ class _Router:
 def informed_routes(s: Scenario, scans: Sequence[RadarReturns], t_map: float,
                     rng: np.random.Generator, spiral_rings: int = 0,
                     link_dist: float | None = None, flown: Sequence[np.ndarray] | None = None,
-                    starts: Sequence[Pose] | None = None, objective: str = "makespan"
-                    ) -> tuple[list[VehiclePlan], InformedPlan]:
+                    starts: Sequence[Pose] | None = None, objective: str = "makespan",
+                    defer_below: float = 0.0) -> tuple[list[VehiclePlan], InformedPlan]:
     """The informed routes from radar revolutions already received (the ground station's
     view: no truth).
 
@@ -549,7 +568,9 @@ def informed_routes(s: Scenario, scans: Sequence[RadarReturns], t_map: float,
     (:func:`groundstation.candidate_prior.target_probabilities`) and kept on the plan;
     ``objective`` (:data:`OBJECTIVES`) orders the visits by the MinMax mTSP (``makespan``,
     the paper's, the default) or by the least expected time until the target is seen under
-    those probabilities (``expected``).
+    those probabilities (``expected``). ``defer_below`` (> 0: a first round's plan, with
+    a next round to come; :data:`FIRST_ROUND_DEFER_P`): the first half's clusters less
+    likely than that are left out of these routes (:attr:`InformedPlan.deferred`).
 
     ``flown``: per fixed-wing, the waypoints it flew from its take-off pose (t = 0) until
     ``t_map`` while the radar scanned (:func:`scan_leg_paths`); its routes start where that
@@ -566,7 +587,7 @@ def informed_routes(s: Scenario, scans: Sequence[RadarReturns], t_map: float,
     clusters = _Clusters.of(cands, link, p_target)
     ids = s.fleet.fixed_wings[: s.fleet.informed_fixed_wings]
     poses, legs = _route_starts(s, len(ids), flown, starts)
-    router = _Router(s, t_map, clusters, spiral_rings, legs, poses, objective)
+    router = _Router(s, t_map, clusters, spiral_rings, legs, poses, objective, defer_below)
     router.route_half(0, rng)
     router.wait_for_relays()
     router.route_half(1, rng)
@@ -575,14 +596,15 @@ def informed_routes(s: Scenario, scans: Sequence[RadarReturns], t_map: float,
     info = InformedPlan(t_map, rmap, tuple(cands), tuple(clusters.groups), clusters.centres,
                         tuple(router.spirals), tuple(router.aims), tuple(legs),
                         tuple(tuple(v) for v in router.visits),
-                        tuple(float(x) for x in p_target), objective)
+                        tuple(float(x) for x in p_target), objective, tuple(router.deferred))
     return vehicles, info
 
 
 def informed_plan(scenario: Scenario, scans: Sequence[RadarReturns], t_map: float,
                   rng: np.random.Generator | None = None, spiral_rings: int = 0,
                   link_dist: float | None = None, flown: Sequence[np.ndarray] | None = None,
-                  starts: Sequence[Pose] | None = None, objective: str = "makespan") -> Plan:
+                  starts: Sequence[Pose] | None = None, objective: str = "makespan",
+                  defer_below: float = 0.0) -> Plan:
     """The informed :class:`Plan` of :func:`informed_routes`, whatever the map holds (with
     no candidate the routes are empty; :func:`plan_from_scans` refuses that).
 
@@ -590,30 +612,35 @@ def informed_plan(scenario: Scenario, scans: Sequence[RadarReturns], t_map: floa
     (0, the default: one pass straight over it, enough while the radar's candidates lie
     within half a footprint width of the vessels, as they do in 98 % of the default
     scenario's seeds). ``rng`` (default: from ``scenario.seed``) draws the solver's
-    restarts; ``objective``: see :func:`informed_routes`.
+    restarts; ``objective``, ``defer_below``: see :func:`informed_routes`.
     """
     rng = rng if rng is not None else np.random.default_rng(scenario.seed)
     vehicles, info = informed_routes(scenario, scans, t_map, rng, spiral_rings, link_dist,
-                                     flown=flown, starts=starts, objective=objective)
+                                     flown=flown, starts=starts, objective=objective,
+                                     defer_below=defer_below)
     extra = {"candidates": len(info.candidates), "spirals": len(info.clusters),
              "radar_map_s": t_map}
     if objective != "makespan":
         extra["objective"] = objective
+    if info.deferred:
+        extra["deferred"] = len(info.deferred)
     return _finish(scenario, "informed", vehicles, info, extra)
 
 
 def plan_from_scans(scenario: Scenario, scans: Sequence[RadarReturns], t_map: float,
                     rng: np.random.Generator | None = None, spiral_rings: int = 0,
                     flown: Sequence[np.ndarray] | None = None,
-                    starts: Sequence[Pose] | None = None, objective: str = "makespan") -> Plan:
+                    starts: Sequence[Pose] | None = None, objective: str = "makespan",
+                    defer_below: float = 0.0) -> Plan:
     """The informed plan from the radar revolutions the ground station has received;
     ``flown``: the scan legs flown meanwhile, or ``starts``: where the fixed-wings are;
-    ``objective``: ``makespan`` or ``expected`` (:func:`informed_routes`). ValueError
-    without a revolution, or when the map holds no candidate (nothing to visit)."""
+    ``objective``: ``makespan`` or ``expected``, ``defer_below`` (:func:`informed_routes`).
+    ValueError without a revolution, or when the map holds no candidate (nothing to
+    visit)."""
     if not scans:
         raise ValueError("no radar scan received yet: the informed plan needs the radar map")
     plan = informed_plan(scenario, scans, t_map, rng, spiral_rings, flown=flown, starts=starts,
-                         objective=objective)
+                         objective=objective, defer_below=defer_below)
     assert plan.informed is not None
     if not plan.informed.centres.size:
         raise ValueError("the radar map has no candidate vessel: nothing to visit")

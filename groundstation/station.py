@@ -536,7 +536,15 @@ class GroundStation:
         return planner.plan_from_scans(s, scans, t_map, rng, self.spiral_rings,
                                        objective=self.objective,
                                        flown=self._legs if first else None,
-                                       starts=None if first else self._poses_now())
+                                       starts=None if first else self._poses_now(),
+                                       defer_below=self._first_round_defer())
+
+    def _first_round_defer(self) -> float:
+        """The probability below which a first round's informed plan leaves the near half's
+        clusters to the next round (:data:`groundstation.planner.FIRST_ROUND_DEFER_P`):
+        under the ``expected`` objective with rounds on; 0 (none left) otherwise."""
+        return (planner.FIRST_ROUND_DEFER_P
+                if self.rounds and self.objective == "expected" and self.round <= 1 else 0.0)
 
     def _wait_for_map(self, req: op.SearchRequest, t: float) -> None:
         """Plan ``req`` once the radar has scanned long enough (tick does it); the
@@ -1048,7 +1056,8 @@ class GroundStation:
         rng = np.random.default_rng([self.seed, 17])
         try:
             plan = planner.plan_from_scans(s, revs, t_map, rng, self.spiral_rings,
-                                           starts=self._poses_now(), objective=self.objective)
+                                           starts=self._poses_now(), objective=self.objective,
+                                           defer_below=self._first_round_defer())
         except ValueError:
             if full and self.plan is not None:  # (the plan out stays)
                 self._defer(None)

@@ -141,6 +141,56 @@ def test_an_informed_round_leaves_out_the_vessels_the_cameras_told_apart():
         assert sum(len(r) for r in whole.informed.visits) == n
 
 
+def test_a_first_round_leaves_unlikely_near_half_clusters_to_the_next_round():
+    """Under the expected objective with rounds on, the first round's plan leaves the near
+    half's clusters of probability below FIRST_ROUND_DEFER_P out of its routes (layout 0
+    has one at P 0.001), and the next round visits them; the makespan objective, or a
+    search without rounds (no next round to leave them to), visits every cluster."""
+    from albatross.scenario import place_vessels
+    from companion.bus import MemoryHub
+    from companion.mesh import MeshNode, MeshRouter
+    from groundstation import local_wire as op
+    from groundstation.station import GroundStation
+    from sitl.world.radar import simulate_radar
+
+    s = default_scenario()
+    rng = np.random.default_rng(0)
+    scans, _ = simulate_radar(s, place_vessels(s, rng), rng, duration_s=s.radar.duration_s)
+    period = s.radar.scan_period_s
+
+    def first_plan(**kw) -> GroundStation:
+        hub = MemoryHub()
+        gs = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)), **kw)
+        gs.start_search(op.SearchRequest(1, "r1", "informed"), t=0.0)
+        for sc in scans:
+            gs.on_radar(op.RadarScanMsg(1, sc.t0, sc.t.tolist(), sc.xy[:, 0].tolist(),
+                                        sc.xy[:, 1].tolist(), sc.sigma_m.tolist()))
+            gs.set_time(sc.t0 + period)
+            gs.tick(sc.t0 + period)
+        assert gs.plan is not None and gs.round == 1
+        return gs
+
+    def visited(plan: planner.Plan, xy: np.ndarray) -> bool:
+        return any(np.hypot(*(v.centre - xy)) < 1.0 for r in plan.informed.visits for v in r)
+
+    gs = first_plan(objective="expected")
+    info = gs.plan.informed
+    assert len(info.deferred) == 1 and gs.plan.metrics.extra["deferred"] == 1
+    i = info.deferred[0]
+    centre = info.centres[i]
+    assert centre[1] <= s.zone.split_y  # a near-half cluster
+    p = sum(info.p_target[j] for j in info.clusters[i])
+    assert p < planner.FIRST_ROUND_DEFER_P
+    assert not visited(gs.plan, centre)
+    assert sum(len(r) for r in info.visits) == len(info.clusters) - 1
+    gs._next_round(200.0)
+    assert gs.round == 2 and not gs.plan.informed.deferred
+    assert visited(gs.plan, centre)  # (the same scans: the same candidates, at rest)
+    for kw in ({"objective": "makespan"}, {"objective": "expected", "rounds": False}):
+        whole = first_plan(**kw).plan
+        assert not whole.informed.deferred and visited(whole, centre), kw
+
+
 def test_an_anytime_informed_start_plans_from_the_first_revolutions_and_firms_up():
     """Anytime: the station plans from the revolutions so far as soon as their map holds a
     candidate (after ANYTIME_REVOLUTIONS of them, long before the 30 s map), plans again
