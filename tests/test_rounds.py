@@ -191,6 +191,30 @@ def test_a_first_round_leaves_unlikely_near_half_clusters_to_the_next_round():
         assert not whole.informed.deferred and visited(whole, centre), kw
 
 
+def test_a_plan_leaves_nothing_out_where_that_would_leave_no_visit():
+    """Two unlikely near-half clusters are left out beside a likely far-half one; alone,
+    both are visited (a plan with nothing to fly would end its round at once)."""
+    s = default_scenario()
+    starts = planner.start_poses(s, 2)
+
+    def routed(centres, p) -> planner._Router:
+        n = len(p)
+        c = planner._Clusters([[i] for i in range(n)], np.array(centres, float),
+                              np.zeros((n, 2)), np.zeros(n), [None] * n,
+                              p=np.array(p, float))
+        r = planner._Router(s, 30.0, c, 0, [], list(starts), "expected", defer_below=0.02)
+        r.route_half(0, np.random.default_rng(0))
+        r.wait_for_relays()
+        r.route_half(1, np.random.default_rng(1))
+        return r
+
+    r = routed([[0, 400], [300, 600], [0, 1800]], [0.01, 0.01, 0.98])
+    assert r.deferred == [0, 1]
+    assert [v.half for vs in r.visits for v in vs] == [1]
+    r = routed([[0, 400], [300, 600]], [0.01, 0.01])
+    assert r.deferred == [] and sum(len(vs) for vs in r.visits) == 2
+
+
 def test_an_anytime_informed_start_plans_from_the_first_revolutions_and_firms_up():
     """Anytime: the station plans from the revolutions so far as soon as their map holds a
     candidate (after ANYTIME_REVOLUTIONS of them, long before the 30 s map), plans again
