@@ -531,22 +531,48 @@ class _Router:
             self.halves_wp[k].append(np.vstack(wps) if wps else np.zeros((0, 2)))
             self.poses[k] = pose
 
-    def _visit(self, k: int, h: int, i: int, pose: Pose) -> tuple[np.ndarray, Pose]:
-        """Vehicle ``k``'s pass over cluster ``i`` from ``pose``, aimed where the candidate
-        is predicted on arrival, c + v̂ (t_arrival − t_map), held in the search's area
-        (:func:`in_search_area`); the leg and the pose after."""
+    def fill_wait(self) -> None:
+        """The clusters left out of the first half (:attr:`deferred`) that a fixed-wing
+        can visit in the time it would wait for the relays anyway (the first half ends
+        when the longest of it does): the likeliest first, each by the vehicle whose
+        pass there is shortest among those it fits; it delays nothing."""
+        p = self.c.p
+        for i in sorted(self.deferred, key=lambda j: -float(p[j]) if p is not None else 0.0):
+            longest = float(self.elapsed.max())
+            flown = [self._pass(k, i, pose)[3] for k, pose in enumerate(self.poses)]
+            fits = [(f, k) for k, f in enumerate(flown) if self.elapsed[k] + f <= longest]
+            if not fits:
+                continue
+            _, k = min(fits)
+            leg, pose = self._visit(k, 0, i, self.poses[k])
+            self.halves_wp[k][0] = np.vstack([self.halves_wp[k][0], leg])
+            self.poses[k] = pose
+            self.deferred.remove(i)
+
+    def _pass(self, k: int, i: int, pose: Pose
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """Vehicle ``k``'s pass over cluster ``i`` from ``pose`` (:meth:`_visit`): where it
+        is aimed, the leg, its spiral and the length flown."""
         s, c = self.s, self.c
         rad, speed = s.fixed_wing.min_turn_radius, s.fixed_wing.speed_mps
         eta = self.t_map + (self.elapsed[k] + float(np.hypot(*(c.centres[i] - pose.xy)))) / speed
         aim = in_search_area(s, c.centres[i] + c.vel[i] * (eta - self.t_map))
         leg, sp = _best_visit(s, pose, aim, c.extent[i], self.rings, c.axes[i])
+        return aim, leg, sp, path_length(np.vstack([pose.xy, leg]), rad)
+
+    def _visit(self, k: int, h: int, i: int, pose: Pose) -> tuple[np.ndarray, Pose]:
+        """Vehicle ``k``'s pass over cluster ``i`` from ``pose``, aimed where the candidate
+        is predicted on arrival, c + v̂ (t_arrival − t_map), held in the search's area
+        (:func:`in_search_area`); the leg and the pose after."""
+        c = self.c
+        aim, leg, sp, flown = self._pass(k, i, pose)
         self.aims.append((c.centres[i], aim))
         axis = c.axes[i]
         self.visits[k].append(Visit(h, c.centres[i].copy(), c.vel[i].copy(), float(c.extent[i]),
                                     leg[0].copy(), sp,
                                     axis.copy() if axis is not None else None,
                                     float(c.p[i]) if c.p is not None else None))
-        self.elapsed[k] += path_length(np.vstack([pose.xy, leg]), rad)
+        self.elapsed[k] += flown
         self.spirals.append(sp)
         return leg, end_pose(sp)
 
@@ -589,6 +615,7 @@ def informed_routes(s: Scenario, scans: Sequence[RadarReturns], t_map: float,
     poses, legs = _route_starts(s, len(ids), flown, starts)
     router = _Router(s, t_map, clusters, spiral_rings, legs, poses, objective, defer_below)
     router.route_half(0, rng)
+    router.fill_wait()
     router.wait_for_relays()
     router.route_half(1, rng)
     vehicles = [VehiclePlan(i, st, hw)

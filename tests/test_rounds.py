@@ -191,11 +191,13 @@ def test_a_first_round_leaves_unlikely_near_half_clusters_to_the_next_round():
         assert not whole.informed.deferred and visited(whole, centre), kw
 
 
-def test_a_plan_leaves_nothing_out_where_that_would_leave_no_visit():
+def test_a_plan_leaves_out_only_what_would_delay_it():
     """Two unlikely near-half clusters are left out beside a likely far-half one; alone,
-    both are visited (a plan with nothing to fly would end its round at once)."""
+    both are visited (a plan with nothing to fly would end its round at once); and one a
+    fixed-wing can visit while it would wait for the relays anyway is visited."""
     s = default_scenario()
     starts = planner.start_poses(s, 2)
+    ends: list[float] = []
 
     def routed(centres, p) -> planner._Router:
         n = len(p)
@@ -204,6 +206,8 @@ def test_a_plan_leaves_nothing_out_where_that_would_leave_no_visit():
                               p=np.array(p, float))
         r = planner._Router(s, 30.0, c, 0, [], list(starts), "expected", defer_below=0.02)
         r.route_half(0, np.random.default_rng(0))
+        r.fill_wait()
+        ends.append(float(r.elapsed.max()))  # when the first half ends
         r.wait_for_relays()
         r.route_half(1, np.random.default_rng(1))
         return r
@@ -213,6 +217,14 @@ def test_a_plan_leaves_nothing_out_where_that_would_leave_no_visit():
     assert [v.half for vs in r.visits for v in vs] == [1]
     r = routed([[0, 400], [300, 600]], [0.01, 0.01])
     assert r.deferred == [] and sum(len(vs) for vs in r.visits) == 2
+    # a likely cluster far to the west keeps one fixed-wing busy; the other, idle, visits
+    # the unlikely one near the runway in that time, with no later end of the first half
+    far_west = [[-900, 1000], [0, 1800]]
+    routed(far_west, [0.5, 0.5])  # (the first half's end without it: ends[-2])
+    r = routed(far_west + [[200, 300]], [0.5, 0.49, 0.01])
+    assert r.deferred == []
+    assert sorted(len([v for v in vs if v.half == 0]) for vs in r.visits) == [1, 1]
+    assert ends[-1] == pytest.approx(ends[-2])
 
 
 def test_an_anytime_informed_start_plans_from_the_first_revolutions_and_firms_up():
