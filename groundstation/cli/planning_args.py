@@ -16,7 +16,8 @@ def add_objective_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--objective", choices=list(OBJECTIVES), default="makespan",
                    help="informed: order the visits for the least time to fly them all "
                    "(makespan, the paper's MinMax; default) or for the least expected time "
-                   "until the target is seen, the candidates ranked by the radar's returns "
+                   "until the target is seen, the candidates ranked by the radar's returns, "
+                   "a first round leaving the near half's candidates under 2 %% to the next "
                    "(expected; docs/groundstation.md)")
 
 
