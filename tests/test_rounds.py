@@ -61,6 +61,19 @@ def test_sweeps_are_named_and_rounds_count_from_one():
 
 
 @pytest.mark.sitl
+def _hand_over(gs, sc, period: float) -> float:
+    """Radar revolution ``sc`` handed to ground station ``gs`` as it ends, and the station
+    run then; that time."""
+    from groundstation import local_wire as op
+
+    t = sc.t0 + period
+    gs.on_radar(op.RadarScanMsg(1, sc.t0, sc.t.tolist(), sc.xy[:, 0].tolist(),
+                                sc.xy[:, 1].tolist(), sc.sigma_m.tolist()))
+    gs.set_time(t)
+    gs.tick(t)
+    return t
+
+
 def test_a_target_outside_the_first_plan_is_found_in_the_next_round():
     """Informed, small zone, every vehicle in lockstep SITL: the target starts 260 m east
     of the zone (outside the radar map's candidates at 30 s) heading west at 3 m/s. The
@@ -115,10 +128,7 @@ def test_an_informed_round_leaves_out_the_vessels_the_cameras_told_apart():
         fw = MeshNode(hub.connect(101), MeshRouter(101, relay=False))
         gs.start_search(op.SearchRequest(1, "r1", "informed"), t=0.0)
         for sc in scans:
-            gs.on_radar(op.RadarScanMsg(1, sc.t0, sc.t.tolist(), sc.xy[:, 0].tolist(),
-                                        sc.xy[:, 1].tolist(), sc.sigma_m.tolist()))
-            gs.set_time(sc.t0 + period)
-            gs.tick(sc.t0 + period)
+            _hand_over(gs, sc, period)
         first = gs.plan
         info = first.informed
         v = next(v for r in info.visits for v in r if v.extent <= 30.0)
@@ -163,10 +173,7 @@ def test_a_first_round_leaves_unlikely_near_half_clusters_to_the_next_round():
         gs = GroundStation(s, MeshNode(hub.connect(0), MeshRouter(0, relay=False)), **kw)
         gs.start_search(op.SearchRequest(1, "r1", "informed"), t=0.0)
         for sc in scans:
-            gs.on_radar(op.RadarScanMsg(1, sc.t0, sc.t.tolist(), sc.xy[:, 0].tolist(),
-                                        sc.xy[:, 1].tolist(), sc.sigma_m.tolist()))
-            gs.set_time(sc.t0 + period)
-            gs.tick(sc.t0 + period)
+            _hand_over(gs, sc, period)
         assert gs.plan is not None and gs.round == 1
         return gs
 
@@ -251,11 +258,7 @@ def test_an_anytime_informed_start_plans_from_the_first_revolutions_and_firms_up
         gs.start_search(op.SearchRequest(1, "r1", "informed"), t=0.0)
         sent = plans.setdefault(anytime, [])
         for sc in scans:
-            t = sc.t0 + period  # each revolution handed over as it ends
-            gs.on_radar(op.RadarScanMsg(1, sc.t0, sc.t.tolist(), sc.xy[:, 0].tolist(),
-                                        sc.xy[:, 1].tolist(), sc.sigma_m.tolist()))
-            gs.set_time(t)
-            gs.tick(t)
+            t = _hand_over(gs, sc, period)
             if gs.plan is not None and (not sent or sent[-1][1] is not gs.plan):
                 sent.append((t, gs.plan))
         assert gs.round == 1 and gs.phase == "sending"
