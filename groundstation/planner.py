@@ -80,8 +80,9 @@ OBJECTIVES = ("makespan", "expected")
 #: near-half cluster the radar ranks as unlikely delays the whole far half (it starts when
 #: the last fixed-wing is done with the near one), and a round that misses the target is
 #: followed by another over every candidate not identified (:mod:`groundstation.rounds`).
-#: Measured on the 100 default layouts' plans in docs/results.md.
-FIRST_ROUND_DEFER_P = 0.02
+#: Chosen on the plans of layouts 100-199 (0, 0.02, 0.05, 0.10: ``bench/ranking_bound.py
+#: --defer``), then flown on layouts 0-99 (docs/results.md).
+FIRST_ROUND_DEFER_P = 0.10
 
 
 @dataclass

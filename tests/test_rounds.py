@@ -154,8 +154,9 @@ def test_an_informed_round_leaves_out_the_vessels_the_cameras_told_apart():
 def test_a_first_round_leaves_unlikely_near_half_clusters_to_the_next_round():
     """Under the expected objective with rounds on, the first round's plan leaves the near
     half's clusters of probability below FIRST_ROUND_DEFER_P out of its routes (layout 0
-    has one at P 0.001), and the next round visits them; the makespan objective, or a
-    search without rounds (no next round to leave them to), visits every cluster."""
+    has one at P 0.001, more under 0.1), and the next round visits them; the makespan
+    objective, or a search without rounds (no next round to leave them to), visits every
+    cluster."""
     from albatross.scenario import place_vessels
     from companion.bus import MemoryHub
     from companion.mesh import MeshNode, MeshRouter
@@ -182,20 +183,22 @@ def test_a_first_round_leaves_unlikely_near_half_clusters_to_the_next_round():
 
     gs = first_plan(objective="expected")
     info = gs.plan.informed
-    assert len(info.deferred) == 1 and gs.plan.metrics.extra["deferred"] == 1
-    i = info.deferred[0]
-    centre = info.centres[i]
-    assert centre[1] <= s.zone.split_y  # a near-half cluster
-    p = sum(info.p_target[j] for j in info.clusters[i])
-    assert p < planner.FIRST_ROUND_DEFER_P
-    assert not visited(gs.plan, centre)
-    assert sum(len(r) for r in info.visits) == len(info.clusters) - 1
+    left = list(info.deferred)
+    assert left and gs.plan.metrics.extra["deferred"] == len(left)
+    centres = [info.centres[i] for i in left]
+    for i, centre in zip(left, centres, strict=True):
+        assert centre[1] <= s.zone.split_y  # a near-half cluster
+        assert sum(info.p_target[j] for j in info.clusters[i]) < planner.FIRST_ROUND_DEFER_P
+        assert not visited(gs.plan, centre)
+    assert sum(len(r) for r in info.visits) == len(info.clusters) - len(left)
     gs._next_round(200.0)
     assert gs.round == 2 and not gs.plan.informed.deferred
-    assert visited(gs.plan, centre)  # (the same scans: the same candidates, at rest)
+    # (the same scans: the same candidates, at rest)
+    assert all(visited(gs.plan, c) for c in centres)
     for kw in ({"objective": "makespan"}, {"objective": "expected", "rounds": False}):
         whole = first_plan(**kw).plan
-        assert not whole.informed.deferred and visited(whole, centre), kw
+        assert not whole.informed.deferred, kw
+        assert all(visited(whole, c) for c in centres), kw
 
 
 def test_a_plan_leaves_out_only_what_would_delay_it():

@@ -17,7 +17,7 @@ def add_objective_arg(p: argparse.ArgumentParser) -> None:
                    help="informed: order the visits for the least time to fly them all "
                    "(makespan, the paper's MinMax; default) or for the least expected time "
                    "until the target is seen, the candidates ranked by the radar's returns, "
-                   "a first round leaving the near half's candidates under 2 %% to the next "
+                   "a first round leaving the near half's candidates under 10 %% to the next "
                    "(expected; docs/groundstation.md)")
 
 
