@@ -17,6 +17,13 @@ Two measurements:
   given all the probability (the others 10⁻⁴ each, so each is still visited, last). Same
   radar, same candidates, same solver seed: only the ranking differs.
 
+* **The first round's threshold** (``--defer TAU ...``, off by default): on the calibration
+  layouts, the same 30 s plans made with each ``FIRST_ROUND_DEFER_P`` (near-half clusters
+  less likely than it left to the next round, :mod:`groundstation.planner`), scored the
+  same way, a target the first round does not see counted at that plan's end + 60 s (the
+  next round's start and a transit). How the shipped threshold was chosen, on layouts the
+  acceptance does not fly.
+
 Prints the calibration table, both medians and how many layouts each sees the target within
 0.9 × the flown parallel lines' median (over every layout of ``--csv``, default the latest
 acceptance run), the
@@ -25,6 +32,7 @@ p_hi, n, mean_p, target_share), ``target_first_pct``, ``plan_median_s``,
 ``known_target_median_s`` and their ratios to parallel lines.
 
     .venv/bin/python bench/ranking_bound.py [--runs R] [--calibration N] [--csv FILE]
+                                            [--defer TAU ...]
 """
 
 from __future__ import annotations
@@ -49,7 +57,7 @@ from sitl.missions.plan_truth import plan_for_layout  # noqa: E402
 from sitl.world.radar import simulate_radar  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_CSV = ROOT / "docs" / "figures" / "search_acceptance_ab23641.csv"
+DEFAULT_CSV = ROOT / "docs" / "figures" / "search_acceptance_843edf7.csv"
 BINS = (0.0, 0.02, 0.05, 0.10, 0.15, 0.20, 0.30, 1.0)
 MATCH_M = 60.0  #: a candidate within this of the target at the map time is the target's
 
@@ -112,6 +120,37 @@ def seen(v: float | None) -> float:
     return np.inf if v is None else float(v)
 
 
+def lower_median(v: list[float]) -> float:
+    """The lower middle value (as the experiment's summary; a target never seen is last)."""
+    return float(np.sort(np.array(v, float))[(len(v) - 1) // 2])
+
+
+def defer_sweep(s: Scenario, seeds: range, taus: list[float]) -> list[dict]:
+    """Per threshold: the first round's plans' median, mean and p90 time to see the target
+    over ``seeds`` (see the module docstring)."""
+    times: dict[float, list[float]] = {tau: [] for tau in taus}
+    saved = planner.FIRST_ROUND_DEFER_P
+    try:
+        for seed in seeds:
+            vs = place_vessels(s, np.random.default_rng(seed))
+            for tau in taus:
+                planner.FIRST_ROUND_DEFER_P = tau
+                plan, truth = plan_for_layout(s, "informed", vs, seed, objective="expected")
+                t = seen(truth.as_dict()["target_seen_camera_s"])
+                times[tau].append(t if np.isfinite(t) else plan.metrics.est_time_s + 60.0)
+            print(f"  layout {seed:3d}: " + ", ".join(
+                f"{tau:.2f} {times[tau][-1]:6.1f} s" for tau in taus), flush=True)
+    finally:
+        planner.FIRST_ROUND_DEFER_P = saved
+    rows = []
+    for tau in taus:
+        t = np.sort(np.array(times[tau]))
+        rows.append({"defer_p": tau, "median_s": round(lower_median(list(t)), 1),
+                     "mean_s": round(float(t.mean()), 1),
+                     "p90_s": round(float(t[int(np.ceil(0.9 * len(t))) - 1]), 1)})
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--runs", type=int, default=100, help="acceptance layouts (seeds 0..R-1)")
@@ -119,10 +158,22 @@ def main() -> None:
                     help="calibration layouts (seeds 100..100+N-1)")
     ap.add_argument("--csv", type=Path, default=DEFAULT_CSV,
                     help="a flown experiment's per-mission CSV, for parallel lines' median")
+    ap.add_argument("--defer", type=float, nargs="+", metavar="TAU",
+                    help="also sweep the first round's threshold over these values on the "
+                    "calibration layouts (e.g. 0 0.02 0.05 0.1)")
     args = ap.parse_args()
     if args.runs < 1 or args.calibration < 1:
         ap.error("--runs and --calibration must be 1 or more")
+    if args.defer and any(not 0.0 <= t < 1.0 for t in args.defer):
+        ap.error("--defer: thresholds in [0, 1)")
     s = default_scenario()
+    sweep: list[dict] = []
+    if args.defer:
+        print(f"first round's threshold, plans of seeds 100..{99 + args.calibration}:")
+        sweep = defer_sweep(s, range(100, 100 + args.calibration), args.defer)
+        for r in sweep:
+            print(f"  FIRST_ROUND_DEFER_P {r['defer_p']:.2f}: median {r['median_s']:6.1f} s, "
+                  f"mean {r['mean_s']:6.1f} s, p90 {r['p90_s']:6.1f} s")
 
     rows, first_pct = calibration(s, range(100, 100 + args.calibration))
     print(f"calibration, seeds 100..{99 + args.calibration} (30 s maps):")
@@ -143,9 +194,7 @@ def main() -> None:
         known_t.append(seen(known.as_dict()["target_seen_camera_s"]))
         print(f"  layout {seed:3d}: the plan sees the target at {plan_t[-1]:7.1f} s, "
               f"knowing it {known_t[-1]:7.1f} s", flush=True)
-    # (the lower middle value, as the experiment's summary; a target never seen is last)
-    med = {k: float(np.sort(np.array(v))[(len(v) - 1) // 2])
-           for k, v in (("plan", plan_t), ("known", known_t))}
+    med = {k: lower_median(v) for k, v in (("plan", plan_t), ("known", known_t))}
     # (the flown median over every layout of the CSV, a miss last, whatever --runs is)
     par = [r["time_to_detect_s"] if r["found"] else np.inf
            for r in read_search_rows(args.csv) if r["method"] == "parallel"]
@@ -164,7 +213,8 @@ def main() -> None:
                       "plan_within": within["plan"], "known_target_within": within["known"],
                       "parallel_median_s": par_med,
                       "plan_ratio_to_parallel": round(med["plan"] / par_med, 3),
-                      "known_target_ratio_to_parallel": round(med["known"] / par_med, 3)}))
+                      "known_target_ratio_to_parallel": round(med["known"] / par_med, 3),
+                      "defer_sweep": sweep}))
 
 
 if __name__ == "__main__":
