@@ -52,7 +52,7 @@ from albatross.scenario import Scenario, default_scenario, place_vessels  # noqa
 from groundstation import planner  # noqa: E402
 from groundstation.candidate_prior import target_probabilities  # noqa: E402
 from groundstation.candidates import Candidate, extract_candidates  # noqa: E402
-from sitl.missions.experiments import read_search_rows  # noqa: E402
+from sitl.missions.experiments import median_iqr, read_search_rows  # noqa: E402
 from sitl.missions.plan_truth import plan_for_layout  # noqa: E402
 from sitl.world.radar import simulate_radar  # noqa: E402
 
@@ -120,11 +120,6 @@ def seen(v: float | None) -> float:
     return np.inf if v is None else float(v)
 
 
-def lower_median(v: list[float]) -> float:
-    """The lower middle value (as the experiment's summary; a target never seen is last)."""
-    return float(np.sort(np.array(v, float))[(len(v) - 1) // 2])
-
-
 def defer_sweep(s: Scenario, seeds: range, taus: list[float]) -> list[dict]:
     """Per threshold: the first round's plans' median, mean and p90 time to see the target
     over ``seeds`` (see the module docstring)."""
@@ -144,10 +139,10 @@ def defer_sweep(s: Scenario, seeds: range, taus: list[float]) -> list[dict]:
         planner.FIRST_ROUND_DEFER_P = saved
     rows = []
     for tau in taus:
-        t = np.sort(np.array(times[tau]))
-        rows.append({"defer_p": tau, "median_s": round(lower_median(list(t)), 1),
-                     "mean_s": round(float(t.mean()), 1),
-                     "p90_s": round(float(t[int(np.ceil(0.9 * len(t))) - 1]), 1)})
+        t = np.array(times[tau])
+        p90 = float(np.quantile(t, 0.9, method="inverted_cdf"))  # (observed, as the summary)
+        rows.append({"defer_p": tau, "median_s": round(median_iqr(t)[0], 1),
+                     "mean_s": round(float(t.mean()), 1), "p90_s": round(p90, 1)})
     return rows
 
 
@@ -194,11 +189,12 @@ def main() -> None:
         known_t.append(seen(known.as_dict()["target_seen_camera_s"]))
         print(f"  layout {seed:3d}: the plan sees the target at {plan_t[-1]:7.1f} s, "
               f"knowing it {known_t[-1]:7.1f} s", flush=True)
-    med = {k: lower_median(v) for k, v in (("plan", plan_t), ("known", known_t))}
+    # (the experiment's median: an observed time, a target never seen last)
+    med = {k: median_iqr(np.array(v))[0] for k, v in (("plan", plan_t), ("known", known_t))}
     # (the flown median over every layout of the CSV, a miss last, whatever --runs is)
     par = [r["time_to_detect_s"] if r["found"] else np.inf
            for r in read_search_rows(args.csv) if r["method"] == "parallel"]
-    par_med = float(np.sort(par)[(len(par) - 1) // 2]) if par else float("nan")
+    par_med = median_iqr(np.array(par))[0] if par else float("nan")
     bar = 0.9 * par_med
     within = {k: int(np.sum(np.array(v) <= bar))
               for k, v in (("plan", plan_t), ("known", known_t))}

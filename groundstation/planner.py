@@ -540,12 +540,12 @@ class _Router:
         p = self.c.p
         for i in sorted(self.deferred, key=lambda j: -float(p[j]) if p is not None else 0.0):
             longest = float(self.elapsed.max())
-            flown = [self._pass(k, i, pose)[3] for k, pose in enumerate(self.poses)]
-            fits = [(f, k) for k, f in enumerate(flown) if self.elapsed[k] + f <= longest]
+            passes = [self._pass(k, i, pose) for k, pose in enumerate(self.poses)]
+            fits = [(ps[3], k) for k, ps in enumerate(passes) if self.elapsed[k] + ps[3] <= longest]
             if not fits:
                 continue
             _, k = min(fits)
-            leg, pose = self._visit(k, 0, i, self.poses[k])
+            leg, pose = self._visit(k, 0, i, self.poses[k], passes[k])
             self.halves_wp[k][0] = np.vstack([self.halves_wp[k][0], leg])
             self.poses[k] = pose
             self.deferred.remove(i)
@@ -561,12 +561,15 @@ class _Router:
         leg, sp = _best_visit(s, pose, aim, c.extent[i], self.rings, c.axes[i])
         return aim, leg, sp, path_length(np.vstack([pose.xy, leg]), rad)
 
-    def _visit(self, k: int, h: int, i: int, pose: Pose) -> tuple[np.ndarray, Pose]:
+    def _visit(self, k: int, h: int, i: int, pose: Pose,
+               made: tuple[np.ndarray, np.ndarray, np.ndarray, float] | None = None
+               ) -> tuple[np.ndarray, Pose]:
         """Vehicle ``k``'s pass over cluster ``i`` from ``pose``, aimed where the candidate
         is predicted on arrival, c + v̂ (t_arrival − t_map), held in the search's area
-        (:func:`in_search_area`); the leg and the pose after."""
+        (:func:`in_search_area`); the leg and the pose after. ``made``: that pass's
+        :meth:`_pass`, computed already."""
         c = self.c
-        aim, leg, sp, flown = self._pass(k, i, pose)
+        aim, leg, sp, flown = made if made is not None else self._pass(k, i, pose)
         self.aims.append((c.centres[i], aim))
         axis = c.axes[i]
         self.visits[k].append(Visit(h, c.centres[i].copy(), c.vel[i].copy(), float(c.extent[i]),
